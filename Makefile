@@ -1,0 +1,31 @@
+# The README's two commands: `make test` and `make demo`. Both create .venv themselves.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+# nine services share two cores: one BLAS/OpenMP thread per process
+export OMP_NUM_THREADS ?= 1
+export OPENBLAS_NUM_THREADS ?= 1
+
+.PHONY: test demo lint eval bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+test: lint
+	$(BIN)/python -m pytest -q -m "not slow"
+
+demo: $(STAMP)
+	$(BIN)/terrain demo
+
+eval: $(STAMP)
+	$(BIN)/terrain eval marsscapes --json out/eval_marsscapes.json --report out/marsscapes
+
+clean:
+	rm -rf $(VENV) .terrain-work out .pytest_cache .ruff_cache

@@ -1,0 +1,1 @@
+"""All I/O: data-set loaders, reports, the zenoh services and the ``terrain`` CLI."""

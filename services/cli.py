@@ -1,0 +1,47 @@
+"""The ``terrain`` command line: one entry point, one subcommand per job."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from pipeline import PipelineError
+
+log = logging.getLogger("terrain")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``terrain`` argument parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="terrain",
+        description="Vision-based terrain classification and classifier fusion for planetary rovers "
+        "(after Halatci, MIT 2006).",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for register in _COMMANDS:
+        register(sub)
+    return parser
+
+
+_COMMANDS: list = []
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``terrain``; returns the process exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2), format="%(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        return int(args.func(args) or 0)
+    except (PipelineError, FileNotFoundError, ValueError) as exc:
+        print(f"terrain {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,34 @@
+"""Shared fixtures: the real data sets (skipped with a reason where absent) and the committed crops."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from services.paths import data_root
+
+TEST_DATA = Path(__file__).parent / "data"
+
+# nine services share two cores: keep BLAS single-threaded in tests too
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+@pytest.fixture
+def real_data():
+    """Return a function ``real_data("marsscapes") -> Path`` that skips the test if the set is absent."""
+
+    def get(name: str) -> Path:
+        path = data_root() / name
+        if not path.is_dir():
+            pytest.skip(f"real data set {name!r} not at {path} (set TERRAIN_DATA)")
+        return path
+
+    return get
+
+
+@pytest.fixture
+def test_data() -> Path:
+    """The small real crops committed under ``tests/data/``."""
+    return TEST_DATA

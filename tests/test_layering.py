@@ -1,0 +1,41 @@
+"""The layering rule of DESIGN.md §2: ``pipeline/`` is pure and imports no I/O library or sibling package."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PIPELINE = Path(__file__).resolve().parent.parent / "pipeline"
+FORBIDDEN = {"zenoh", "rerun", "mcap", "mcap_ros2", "rosbags", "services", "schemas", "matplotlib"}
+
+
+def imported_roots(path: Path) -> set[str]:
+    """Top-level package names imported anywhere in ``path`` (also inside functions)."""
+    roots = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            roots |= {alias.name.split(".")[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            roots.add(node.module.split(".")[0])
+    return roots
+
+
+MODULES = sorted(PIPELINE.rglob("*.py"))
+
+
+def test_pipeline_has_modules():
+    assert len(MODULES) >= 3
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda p: str(p.relative_to(PIPELINE)))
+def test_pipeline_module_is_pure(module):
+    bad = imported_roots(module) & FORBIDDEN
+    assert not bad, f"{module.name} imports {sorted(bad)}: pipeline/ must stay free of I/O and services"
+
+
+def test_checker_catches_a_forbidden_import(tmp_path):
+    sample = tmp_path / "bad.py"
+    sample.write_text("def f():\n    import zenoh\n    from services.cli import main\n")
+    assert imported_roots(sample) & FORBIDDEN == {"zenoh", "services"}
