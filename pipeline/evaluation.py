@@ -1,0 +1,497 @@
+"""Patch-wise evaluation metrics: accuracy, balanced accuracy, confusion, ROC, frame statistics (§4.2, §4.4.1).
+
+Everything here works on patch-wise class-id arrays as produced by the patch conversion (Eq. 17) and the
+ground-truth rule (Eq. 25): ``uint8``-like integer ids ``0 .. n_classes-1`` with
+:data:`pipeline.classes.UNKNOWN` (255) for "no usable label".
+
+Conventions, fixed once for every method:
+
+* A patch is *scored* when its **truth** is known (truth != 255). Patches of unknown truth are excluded
+  from every count, whatever was predicted for them.
+* A prediction of 255 (the classifier abstained, e.g. no stereo data for a range-only patch) on a patch of
+  known truth counts as **wrong**: it is in the denominator of accuracy and of that class's recall but never
+  in the numerator. Such patches are counted in :attr:`ImageScore.abstained`, not in the confusion matrix.
+* An image with no scored patch has no score: :func:`score_image` returns ``None`` and :func:`summarize`
+  skips it, listing its id in :attr:`MethodSummary.skipped`.
+* Fractions are in ``[0, 1]``; standard deviations over images are population standard deviations
+  (``ddof=0``) unless ``ddof`` says otherwise. The thesis's Table 4-2/4-3 do not state which they use.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.metrics import auc as sk_auc
+from sklearn.metrics import confusion_matrix, roc_curve
+
+from pipeline.classes import UNKNOWN
+
+log = logging.getLogger(__name__)
+
+METHODS: tuple[str, ...] = ("majority", "color", "texture", "range", "bayes", "meta", "data")
+"""The method names used by the CLI, the reports and the JSON results."""
+
+
+@dataclass(frozen=True)
+class ImageScore:
+    """The patch-wise score of one method on one image (§4.2, one cell of Table 4-2).
+
+    Attributes
+    ----------
+    accuracy : float
+        Correct / scored patches, in ``[0, 1]``.
+    balanced_accuracy : float
+        Mean of :attr:`per_class_recall` over the classes present in this image's truth.
+    patches : int
+        Number of scored patches (truth known), including abstentions.
+    per_class_recall : ndarray, shape (n_classes,), float64
+        Recall per truth class; NaN for classes absent from this image's truth.
+    confusion : ndarray, shape (n_classes, n_classes), int64
+        Counts, rows = truth, columns = prediction; abstentions (prediction 255) are not in it.
+    abstained : ndarray, shape (n_classes,), int64
+        Per truth class, patches predicted 255 (counted wrong).
+    """
+
+    accuracy: float
+    balanced_accuracy: float
+    patches: int
+    per_class_recall: np.ndarray
+    confusion: np.ndarray
+    abstained: np.ndarray
+
+    @property
+    def n_classes(self) -> int:
+        """Number of classes of the confusion matrix."""
+        return int(self.confusion.shape[0])
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    """One method over a set of images (one row of a Table 4-2-style summary).
+
+    Attributes
+    ----------
+    mean_accuracy, std : float
+        Mean and standard deviation (``ddof``) of the per-image accuracies.
+    mean_balanced_accuracy, std_balanced_accuracy : float
+        Mean and standard deviation (``ddof``) of the per-image balanced accuracies.
+    pooled_accuracy : float
+        Correct / scored over all patches of all images.
+    pooled_balanced_accuracy : float
+        Mean of :attr:`per_class_recall` over the classes present anywhere in the truth.
+    per_class_recall : ndarray, shape (n_classes,), float64
+        Pooled recall per class (NaN where the class never occurs in the truth).
+    confusion : ndarray, shape (n_classes, n_classes), int64
+        Sum of the per-image confusion matrices (rows = truth).
+    abstained : ndarray, shape (n_classes,), int64
+        Sum of the per-image abstentions per truth class.
+    images : int
+        Number of images scored.
+    patches : int
+        Number of patches scored over all images.
+    skipped : tuple of str
+        Ids of images without any scored patch.
+    ddof : int
+        Delta degrees of freedom of both standard deviations (0 = population).
+    """
+
+    mean_accuracy: float
+    std: float
+    mean_balanced_accuracy: float
+    std_balanced_accuracy: float
+    pooled_accuracy: float
+    pooled_balanced_accuracy: float
+    per_class_recall: np.ndarray
+    confusion: np.ndarray
+    abstained: np.ndarray
+    images: int
+    patches: int
+    skipped: tuple[str, ...] = ()
+    ddof: int = 0
+
+
+@dataclass(frozen=True)
+class RocCurve:
+    """One-vs-rest ROC curve of one class over posterior thresholds (Fig. 4.11).
+
+    Attributes
+    ----------
+    fpr, tpr : ndarray, shape (m,), float64
+        False- and true-positive rates, increasing.
+    thresholds : ndarray, shape (m,), float64
+        Decreasing posterior thresholds; ``thresholds[0]`` is ``inf`` (sklearn's convention).
+    auc : float
+        Area under the curve.
+    """
+
+    fpr: np.ndarray
+    tpr: np.ndarray
+    thresholds: np.ndarray
+    auc: float
+
+
+@dataclass(frozen=True)
+class FrameStatistics:
+    """Mean and standard deviation of one method's per-frame accuracy over a traverse (Table 4-3).
+
+    Attributes
+    ----------
+    method : str
+        Fusion method name (e.g. ``"static"``, ``"majority_voting"``).
+    mean, std : float
+        Over the frames with a finite accuracy, fractions in ``[0, 1]``; NaN if there is none.
+    frames : int
+        Number of frames with a finite accuracy.
+    """
+
+    method: str
+    mean: float
+    std: float
+    frames: int
+
+
+def _check_n_classes(n_classes: int) -> None:
+    if not isinstance(n_classes, int | np.integer) or not 1 <= int(n_classes) < UNKNOWN:
+        raise ValueError(f"n_classes must be an int in 1..{UNKNOWN - 1}, got {n_classes!r}")
+
+
+def _as_labels(values: np.ndarray, name: str, n_classes: int) -> np.ndarray:
+    """Flattened int64 copy of a label array; raises ``ValueError`` naming ``name`` on bad ids."""
+    arr = np.asarray(values)
+    if arr.dtype.kind not in "iu":
+        if arr.dtype.kind == "b" or arr.size and not np.all(np.equal(np.mod(arr, 1), 0)):
+            raise ValueError(f"{name} must hold integer class ids, got dtype {arr.dtype}")
+    arr = arr.astype(np.int64, copy=False).ravel()
+    bad = (arr != UNKNOWN) & ((arr < 0) | (arr >= n_classes))
+    if np.any(bad):
+        raise ValueError(
+            f"{name} holds ids {np.unique(arr[bad])[:5].tolist()} outside 0..{n_classes - 1} and {UNKNOWN}"
+        )
+    return arr
+
+
+def _recall(confusion: np.ndarray, abstained: np.ndarray) -> np.ndarray:
+    """Recall per truth class from a confusion matrix plus abstentions; NaN for empty rows."""
+    totals = confusion.sum(axis=1) + abstained
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(totals > 0, np.diag(confusion) / np.maximum(totals, 1), np.nan)
+
+
+def _nanmean(values: np.ndarray) -> float:
+    finite = np.asarray(values, dtype=np.float64)
+    finite = finite[np.isfinite(finite)]
+    return float(finite.mean()) if finite.size else math.nan
+
+
+def score_image(truth: np.ndarray, predicted: np.ndarray, *, n_classes: int) -> ImageScore | None:
+    """Score one method's patch labels against the patch truth of one image (§4.2, Table 4-2).
+
+    Parameters
+    ----------
+    truth : ndarray, any shape, integer
+        Patch truth (Eq. 25): ids ``0 .. n_classes-1`` or 255 (unknown, excluded).
+    predicted : ndarray, same shape as ``truth``, integer
+        Predicted patch ids, or 255 where the method gave no label; 255 on a patch of known truth counts as
+        wrong (see the module notes).
+    n_classes : int
+        Number of classes of the class set both arrays refer to.
+
+    Returns
+    -------
+    ImageScore or None
+        ``None`` when no patch of this image has a known truth (nothing to score).
+
+    Raises
+    ------
+    ValueError
+        If the shapes differ or an array holds an id outside ``0 .. n_classes-1`` and 255.
+    """
+    _check_n_classes(n_classes)
+    if np.shape(truth) != np.shape(predicted):
+        raise ValueError(f"truth shape {np.shape(truth)} != predicted shape {np.shape(predicted)}")
+    t = _as_labels(truth, "truth", n_classes)
+    p = _as_labels(predicted, "predicted", n_classes)
+    known = t != UNKNOWN
+    if not np.any(known):
+        return None
+    t, p = t[known], p[known]
+    labels = [*range(n_classes), UNKNOWN]
+    full = confusion_matrix(t, p, labels=labels).astype(np.int64)
+    confusion = full[:n_classes, :n_classes].copy()
+    abstained = full[:n_classes, n_classes].copy()
+    recall = _recall(confusion, abstained)
+    patches = int(t.size)
+    return ImageScore(
+        accuracy=float(np.trace(confusion) / patches),
+        balanced_accuracy=_nanmean(recall),
+        patches=patches,
+        per_class_recall=recall,
+        confusion=confusion,
+        abstained=abstained,
+    )
+
+
+def summarize(per_image: Mapping[str, ImageScore | None], *, ddof: int = 0) -> MethodSummary:
+    """Summarise one method over images: means and spreads over images, pooled figures (Table 4-2).
+
+    Parameters
+    ----------
+    per_image : mapping of image id to ImageScore or None
+        Scores from :func:`score_image`; ``None`` entries (no scored patch) are skipped and listed in
+        :attr:`MethodSummary.skipped`.
+    ddof : int, keyword-only
+        Delta degrees of freedom of the standard deviations over images; 0 (default) = population,
+        1 = sample (NaN with a single image).
+
+    Returns
+    -------
+    MethodSummary
+
+    Raises
+    ------
+    ValueError
+        If no image has a score, or the scores have different class counts.
+    """
+    if ddof not in (0, 1):
+        raise ValueError(f"ddof must be 0 or 1, got {ddof!r}")
+    scores = {k: v for k, v in per_image.items() if v is not None}
+    skipped = tuple(k for k, v in per_image.items() if v is None)
+    if skipped:
+        log.info("summarize: skipping %d image(s) without scored patches: %s", len(skipped), skipped)
+    if not scores:
+        raise ValueError("per_image holds no scored image")
+    sizes = {s.n_classes for s in scores.values()}
+    if len(sizes) != 1:
+        raise ValueError(f"per_image scores have different class counts {sorted(sizes)}")
+    acc = np.array([s.accuracy for s in scores.values()])
+    bal = np.array([s.balanced_accuracy for s in scores.values()])
+    confusion = np.sum([s.confusion for s in scores.values()], axis=0).astype(np.int64)
+    abstained = np.sum([s.abstained for s in scores.values()], axis=0).astype(np.int64)
+    patches = int(sum(s.patches for s in scores.values()))
+    recall = _recall(confusion, abstained)
+    return MethodSummary(
+        mean_accuracy=float(acc.mean()),
+        std=_std(acc, ddof),
+        mean_balanced_accuracy=float(bal.mean()),
+        std_balanced_accuracy=_std(bal, ddof),
+        pooled_accuracy=float(np.trace(confusion) / patches),
+        pooled_balanced_accuracy=_nanmean(recall),
+        per_class_recall=recall,
+        confusion=confusion,
+        abstained=abstained,
+        images=len(scores),
+        patches=patches,
+        skipped=skipped,
+        ddof=ddof,
+    )
+
+
+def _std(values: np.ndarray, ddof: int) -> float:
+    return float(np.std(values, ddof=ddof)) if values.size > ddof else math.nan
+
+
+def majority_baseline(train_truth: np.ndarray, *, n_classes: int) -> int:
+    """The most frequent known class of the training truth: the ``majority`` baseline's constant label.
+
+    Parameters
+    ----------
+    train_truth : ndarray, any shape, integer
+        Patch (or pixel) truth of the training images, 255 = unknown (ignored).
+    n_classes : int
+        Number of classes.
+
+    Returns
+    -------
+    int
+        The class id; ties go to the lowest id.
+
+    Raises
+    ------
+    ValueError
+        If ``train_truth`` has no known label or holds bad ids.
+    """
+    _check_n_classes(n_classes)
+    t = _as_labels(train_truth, "train_truth", n_classes)
+    t = t[t != UNKNOWN]
+    if not t.size:
+        raise ValueError("train_truth holds no known label")
+    return int(np.argmax(np.bincount(t, minlength=n_classes)))
+
+
+def score_constant(truth: np.ndarray, class_id: int, *, n_classes: int) -> ImageScore | None:
+    """Score the constant prediction ``class_id`` on one image (the ``majority`` method with
+    ``class_id = majority_baseline(train_truth)``).
+
+    Parameters
+    ----------
+    truth : ndarray, any shape, integer
+        Patch truth of the image, 255 = unknown.
+    class_id : int
+        The constant label, ``0 .. n_classes-1``.
+    n_classes : int
+        Number of classes.
+
+    Returns
+    -------
+    ImageScore or None
+        As :func:`score_image`.
+    """
+    _check_n_classes(n_classes)
+    if not 0 <= int(class_id) < n_classes:
+        raise ValueError(f"class_id must be in 0..{n_classes - 1}, got {class_id!r}")
+    return score_image(truth, np.full(np.shape(truth), int(class_id), dtype=np.int64), n_classes=n_classes)
+
+
+def roc_curves(truth: np.ndarray, posteriors: np.ndarray, *, n_classes: int) -> dict[int, RocCurve]:
+    """Per-class one-vs-rest ROC curves over posterior (confidence) thresholds (Fig. 4.11, Fig. 4.15).
+
+    For class ``c`` the score of a patch is its posterior ``P(c | y)`` and the positives are the patches whose
+    truth is ``c``; sweeping the threshold gives the curve (``sklearn.metrics.roc_curve``).
+
+    Parameters
+    ----------
+    truth : ndarray, shape (n,), integer
+        Patch truth, 255 = unknown (excluded).
+    posteriors : ndarray, shape (n, n_classes), float
+        Patch posteriors. Rows with a non-finite value (e.g. a patch a modality did not see) are excluded.
+    n_classes : int
+        Number of classes.
+
+    Returns
+    -------
+    dict of int to RocCurve
+        Keyed by class id. Classes absent from the scored truth are skipped, as are classes that are the
+        whole scored truth (no negatives, so no false-positive rate).
+
+    Raises
+    ------
+    ValueError
+        On mismatched shapes or bad ids.
+    """
+    _check_n_classes(n_classes)
+    t = _as_labels(truth, "truth", n_classes)
+    post = np.asarray(posteriors, dtype=np.float64)
+    if post.ndim != 2 or post.shape != (t.size, n_classes):
+        raise ValueError(f"posteriors must have shape ({t.size}, {n_classes}), got {post.shape}")
+    finite = np.all(np.isfinite(post), axis=1)
+    if not np.all(finite):
+        log.info("roc_curves: excluding %d patch(es) with non-finite posteriors", int((~finite).sum()))
+    keep = finite & (t != UNKNOWN)
+    t, post = t[keep], post[keep]
+    curves: dict[int, RocCurve] = {}
+    for c in range(n_classes):
+        positive = t == c
+        n_pos = int(positive.sum())
+        if n_pos == 0 or n_pos == t.size:
+            log.debug("roc_curves: class %d has %d of %d patches; skipped", c, n_pos, t.size)
+            continue
+        fpr, tpr, thresholds = roc_curve(positive, post[:, c])
+        curves[c] = RocCurve(fpr=fpr, tpr=tpr, thresholds=thresholds, auc=float(sk_auc(fpr, tpr)))
+    return curves
+
+
+def successive_frame_statistics(
+    per_frame_accuracy: Mapping[str, Sequence[float] | np.ndarray], *, ddof: int = 0
+) -> list[FrameStatistics]:
+    """Mean and standard deviation of the per-frame accuracy of each fusion method (Table 4-3, §4.4.1).
+
+    Parameters
+    ----------
+    per_frame_accuracy : mapping of method name to sequence of float
+        Accuracy per frame of a traverse in ``[0, 1]``; NaN entries (frames without scored patches) are
+        ignored.
+    ddof : int, keyword-only
+        Delta degrees of freedom of the standard deviation (0 = population, default).
+
+    Returns
+    -------
+    list of FrameStatistics
+        One per method, in the mapping's order.
+
+    Raises
+    ------
+    ValueError
+        If an accuracy lies outside ``[0, 1]`` or a sequence is not one-dimensional.
+    """
+    if ddof not in (0, 1):
+        raise ValueError(f"ddof must be 0 or 1, got {ddof!r}")
+    rows = []
+    for method, values in per_frame_accuracy.items():
+        arr = np.asarray(values, dtype=np.float64)
+        if arr.ndim != 1:
+            raise ValueError(f"per_frame_accuracy[{method!r}] must be 1-D, got shape {arr.shape}")
+        arr = arr[np.isfinite(arr)]
+        if np.any((arr < 0) | (arr > 1)):
+            raise ValueError(f"per_frame_accuracy[{method!r}] must hold fractions in [0, 1]")
+        mean = float(arr.mean()) if arr.size else math.nan
+        rows.append(FrameStatistics(method=method, mean=mean, std=_std(arr, ddof), frames=int(arr.size)))
+    return rows
+
+
+def json_float(value: float | None) -> float | None:
+    """``value`` as a JSON-safe float: NaN and infinities become ``None``."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def method_json(
+    per_image: Mapping[str, ImageScore | None],
+    summary: MethodSummary,
+    *,
+    class_names: Sequence[str] | None = None,
+) -> dict:
+    """The JSON record the CLI writes for one method (fractions in ``[0, 1]``, NaN written as ``null``).
+
+    Parameters
+    ----------
+    per_image : mapping of image id to ImageScore or None
+        The per-image scores ``summary`` was made from; ``None`` entries appear with ``null`` scores and
+        0 patches.
+    summary : MethodSummary
+        From :func:`summarize`.
+    class_names : sequence of str, keyword-only, optional
+        Names for the ``per_class_recall`` keys; default the class ids as strings.
+
+    Returns
+    -------
+    dict
+        ``{"mean_accuracy", "std", "mean_balanced_accuracy", "std_balanced_accuracy", "pooled_accuracy",
+        "pooled_balanced_accuracy", "per_class_recall": {name: value}, "confusion": [[int]],
+        "abstained": [int], "images", "patches", "skipped": [id],
+        "per_image": {id: {"accuracy", "balanced_accuracy", "patches"}}}``.
+    """
+    n = summary.confusion.shape[0]
+    names = [str(i) for i in range(n)] if class_names is None else [str(x) for x in class_names]
+    if len(names) != n:
+        raise ValueError(f"class_names has {len(names)} names for {n} classes")
+    images = {}
+    for key, score in per_image.items():
+        if score is None:
+            images[str(key)] = {"accuracy": None, "balanced_accuracy": None, "patches": 0}
+        else:
+            images[str(key)] = {
+                "accuracy": json_float(score.accuracy),
+                "balanced_accuracy": json_float(score.balanced_accuracy),
+                "patches": int(score.patches),
+            }
+    return {
+        "mean_accuracy": json_float(summary.mean_accuracy),
+        "std": json_float(summary.std),
+        "mean_balanced_accuracy": json_float(summary.mean_balanced_accuracy),
+        "std_balanced_accuracy": json_float(summary.std_balanced_accuracy),
+        "pooled_accuracy": json_float(summary.pooled_accuracy),
+        "pooled_balanced_accuracy": json_float(summary.pooled_balanced_accuracy),
+        "per_class_recall": {nm: json_float(v) for nm, v in zip(names, summary.per_class_recall, strict=True)},
+        "confusion": summary.confusion.astype(int).tolist(),
+        "abstained": summary.abstained.astype(int).tolist(),
+        "images": int(summary.images),
+        "patches": int(summary.patches),
+        "skipped": list(summary.skipped),
+        "per_image": images,
+    }
