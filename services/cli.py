@@ -21,12 +21,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for register in _COMMANDS:
+    for register in _commands():
         register(sub)
     return parser
 
 
-_COMMANDS: list = []
+def _commands() -> list:
+    from services import evaluate
+
+    return [evaluate.add_parser]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
