@@ -27,9 +27,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _commands() -> list:
-    from services import evaluate
+    from services import demo, evaluate, pds_info, stereo_eval
 
-    return [evaluate.add_parser]
+    return [demo.add_parser, evaluate.add_parser, stereo_eval.add_parser, pds_info.add_parser]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -68,7 +68,11 @@ def _marsscapes_frames(args: argparse.Namespace) -> tuple[list, list]:
     if args.train is not None:
         return datasets.load_marsscapes(args.train), datasets.load_marsscapes(args.test)
     root = args.dir or data_set("marsscapes")
-    split = datasets.MARSSCAPES_SPLIT
+    present = set(datasets.marsscapes_ids(root))
+    split = {side: [i for i in ids if i in present] for side, ids in datasets.MARSSCAPES_SPLIT.items()}
+    if not split["train"] or not split["test"]:
+        raise ValueError(f"{root}: the fixed split needs panoramas of both sides ({datasets.MARSSCAPES_SPLIT}); "
+                         f"found {sorted(present)}; use --train DIR --test DIR for other images")
     return datasets.load_marsscapes(root, split["train"]), datasets.load_marsscapes(root, split["test"])
 
 

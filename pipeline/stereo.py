@@ -1,0 +1,290 @@
+"""Stereo to points (§2.5, App. C): OpenCV SGBM / BM disparity, reprojection, frames, coverage, bad pixels.
+
+Disparities are float32 pixels with NaN where the matcher found nothing (OpenCV's fixed-point
+``disparity * 16`` divided out). ``reproject`` turns them into points in the rectified left camera's optical
+frame (x right, y down, z forward, the unit of the rig's baseline); ``to_frame`` moves points into the rover
+frame with the mast pose. App. C keeps an image only when at least 35 % of it has stereo data
+(``passes_coverage``). Matchers are built once per configuration and reused.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Literal
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: Rotation from a camera optical frame (x right, y down, z forward) to a REP 103 body frame
+#: (x forward, y left, z up): ``X_body = OPTICAL_TO_BODY @ X_optical``.
+OPTICAL_TO_BODY = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+#: Rotation from the MER rover / site frames (x forward, y right, z down) to REP 103 (x forward, y left, z up).
+MER_TO_REP103 = np.diag([1.0, -1.0, -1.0])
+
+_SGBM_MODES = {
+    "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
+    "hh": cv2.STEREO_SGBM_MODE_HH,
+    "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    "hh4": cv2.STEREO_SGBM_MODE_HH4,
+}
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    """Block-matching parameters (OpenCV names), tuned on Middlebury Cones (see the services report).
+
+    Parameters
+    ----------
+    algorithm : {"sgbm", "bm"}
+        ``cv2.StereoSGBM`` (semi-global) or ``cv2.StereoBM`` (local block matching, faster, sparser).
+    num_disparities : int
+        Disparity search range in pixels, a positive multiple of 16.
+    min_disparity : int
+        Smallest disparity searched.
+    block_size : int
+        Odd matching window side (SGBM >= 1, BM >= 5).
+    mode : {"3way", "sgbm", "hh", "hh4"}
+        SGBM path mode; 3-way is the fastest here (DESIGN §6: 2.6x over the 5-path default).
+    p1, p2 : int or None
+        SGBM smoothness penalties; None gives 8 * channels * block_size**2 and 64 * channels * block_size**2.
+    uniqueness_ratio : int
+        Percent margin by which the best cost must beat the second best.
+    speckle_window_size, speckle_range : int
+        Speckle filter: blobs smaller than the window whose disparity varies by more than the range are removed
+        (0 window disables it).
+    disp12_max_diff : int
+        Left-right consistency tolerance in pixels (-1 disables the check).
+    pre_filter_cap : int
+        Clip of the prefiltered intensity derivative (1..63).
+    texture_threshold : int
+        BM only: minimum texture for a match.
+    pad_margin : bool
+        Pad both images on the left by ``min_disparity + num_disparities`` replicated columns before
+        matching, so that OpenCV also matches the left margin it otherwise leaves invalid (on Cones, 450 px
+        wide with 64 disparities, that margin is 14 % of the image).
+    min_coverage : float
+        App. C's minimum share of pixels with stereo data for an image to be used (35 %).
+    """
+
+    algorithm: Literal["sgbm", "bm"] = "sgbm"
+    num_disparities: int = 64
+    min_disparity: int = 0
+    block_size: int = 5
+    mode: Literal["3way", "sgbm", "hh", "hh4"] = "3way"
+    p1: int | None = None
+    p2: int | None = None
+    uniqueness_ratio: int = 5
+    speckle_window_size: int = 50
+    speckle_range: int = 2
+    disp12_max_diff: int = 1
+    pre_filter_cap: int = 31
+    texture_threshold: int = 10
+    pad_margin: bool = True
+    min_coverage: float = 0.35
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ("sgbm", "bm"):
+            raise ValueError(f"algorithm must be 'sgbm' or 'bm', got {self.algorithm!r}")
+        if self.num_disparities <= 0 or self.num_disparities % 16:
+            raise ValueError(f"num_disparities must be a positive multiple of 16, got {self.num_disparities}")
+        minimum = 5 if self.algorithm == "bm" else 1
+        if self.block_size < minimum or self.block_size % 2 == 0 or (self.algorithm == "bm" and self.block_size > 255):
+            raise ValueError(f"block_size must be odd and >= {minimum} for {self.algorithm}, got {self.block_size}")
+        if self.mode not in _SGBM_MODES:
+            raise ValueError(f"mode must be one of {sorted(_SGBM_MODES)}, got {self.mode!r}")
+        if not 1 <= self.pre_filter_cap <= 63:
+            raise ValueError(f"pre_filter_cap must be in 1..63, got {self.pre_filter_cap}")
+        if not 0.0 <= self.min_coverage <= 1.0:
+            raise ValueError(f"min_coverage must be in [0, 1], got {self.min_coverage}")
+        if self.p1 is not None and self.p2 is not None and not 0 < self.p1 < self.p2:
+            raise ValueError(f"need 0 < p1 < p2, got p1={self.p1}, p2={self.p2}")
+
+
+@lru_cache(maxsize=16)
+def _matcher(config: StereoConfig, channels: int) -> cv2.StereoMatcher:
+    """One OpenCV matcher per (configuration, channel count), built on first use."""
+    c = config
+    if c.algorithm == "bm":
+        m = cv2.StereoBM.create(numDisparities=c.num_disparities, blockSize=c.block_size)
+        m.setMinDisparity(c.min_disparity)
+        m.setUniquenessRatio(c.uniqueness_ratio)
+        m.setSpeckleWindowSize(c.speckle_window_size)
+        m.setSpeckleRange(c.speckle_range)
+        m.setDisp12MaxDiff(c.disp12_max_diff)
+        m.setPreFilterCap(c.pre_filter_cap)
+        m.setTextureThreshold(c.texture_threshold)
+        return m
+    area = channels * c.block_size**2
+    return cv2.StereoSGBM.create(
+        minDisparity=c.min_disparity,
+        numDisparities=c.num_disparities,
+        blockSize=c.block_size,
+        P1=c.p1 if c.p1 is not None else 8 * area,
+        P2=c.p2 if c.p2 is not None else 64 * area,
+        disp12MaxDiff=c.disp12_max_diff,
+        preFilterCap=c.pre_filter_cap,
+        uniquenessRatio=c.uniqueness_ratio,
+        speckleWindowSize=c.speckle_window_size,
+        speckleRange=c.speckle_range,
+        mode=_SGBM_MODES[c.mode],
+    )
+
+
+def _as_image(image: np.ndarray, name: str) -> np.ndarray:
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise ValueError(f"{name} must be uint8 (scale 12/16-bit images to 8 bits first), got {img.dtype}")
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (1, 3)):
+        raise ValueError(f"{name} must be (H, W) or (H, W, 3), got shape {img.shape}")
+    return np.ascontiguousarray(img)
+
+
+def compute_disparity(left: np.ndarray, right: np.ndarray, *, config: StereoConfig | None = None) -> np.ndarray:
+    """Disparity of a rectified pair, left image as reference.
+
+    Parameters
+    ----------
+    left, right : (H, W) or (H, W, 3) uint8
+        Rectified images (same shape). BM works on gray: colour input is converted.
+    config : StereoConfig
+        Matcher parameters (default ``StereoConfig()``: SGBM 3-way, 64 disparities, 5x5).
+
+    Returns
+    -------
+    (H, W) float32
+        Disparity in pixels (``x_left - x_right``), NaN where invalid (no match, failed uniqueness or
+        left-right check, speckle, or the unsearchable left margin).
+    """
+    config = config or StereoConfig()
+    lim, rim = _as_image(left, "left"), _as_image(right, "right")
+    if lim.shape != rim.shape:
+        raise ValueError(f"left and right must have the same shape, got {lim.shape} and {rim.shape}")
+    if config.algorithm == "bm" and lim.ndim == 3:
+        lim, rim = (cv2.cvtColor(x, cv2.COLOR_BGR2GRAY) if x.shape[2] == 3 else x[..., 0] for x in (lim, rim))
+    channels = lim.shape[2] if lim.ndim == 3 else 1
+    margin = config.min_disparity + config.num_disparities if config.pad_margin else 0
+    if margin > 0:
+        lim, rim = (cv2.copyMakeBorder(x, 0, 0, margin, 0, cv2.BORDER_REPLICATE) for x in (lim, rim))
+    raw = _matcher(config, channels).compute(lim, rim)[:, margin:]
+    disparity = raw.astype(np.float32) / 16.0
+    disparity[raw < config.min_disparity * 16] = np.nan
+    return disparity
+
+
+def reproject(disparity: np.ndarray, Q: np.ndarray) -> np.ndarray:  # noqa: N803 - OpenCV's name
+    """Points of a disparity map (``cv2.reprojectImageTo3D``).
+
+    Parameters
+    ----------
+    disparity : (H, W) float
+        Pixels, NaN (or <= 0) where invalid.
+    Q : (4, 4) array
+        Disparity-to-depth matrix (``Rectification.Q``): ``[x y z w]^T = Q [u v d 1]^T``, point = (x, y, z) / w.
+
+    Returns
+    -------
+    (H, W, 3) float32
+        Points in the rectified left optical frame (unit of the baseline); NaN where the disparity is
+        invalid. For a rectified rig z = f b / d.
+    """
+    d = np.asarray(disparity, dtype=np.float32)
+    if d.ndim != 2:
+        raise ValueError(f"disparity must be (H, W), got shape {d.shape}")
+    q = np.asarray(Q, dtype=np.float64)
+    if q.shape != (4, 4):
+        raise ValueError(f"Q must be (4, 4), got shape {q.shape}")
+    valid = np.isfinite(d) & (d > 0)
+    points = cv2.reprojectImageTo3D(np.where(valid, d, 0.0).astype(np.float32), q)
+    points[~valid] = np.nan
+    return points
+
+
+def to_frame(points: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """Rigidly move points into another frame: ``X' = rotation @ X + translation``.
+
+    Parameters
+    ----------
+    points : (..., 3) float
+        E.g. (H, W, 3) from :func:`reproject`; NaN stays NaN.
+    rotation : (3, 3)
+        E.g. the mast pose (camera to rover) composed with :data:`OPTICAL_TO_BODY` for REP 103 (x forward,
+        y left, z up).
+    translation : (3,)
+        The camera's origin in the target frame.
+
+    Returns
+    -------
+    (..., 3) float32
+    """
+    pts = np.asarray(points)
+    if pts.shape[-1:] != (3,):
+        raise ValueError(f"points must have a last axis of 3, got shape {pts.shape}")
+    rot = np.asarray(rotation, dtype=np.float64)
+    if rot.shape != (3, 3):
+        raise ValueError(f"rotation must be (3, 3), got shape {rot.shape}")
+    t = np.asarray(translation, dtype=np.float64).ravel()
+    if t.shape != (3,):
+        raise ValueError(f"translation must be a 3-vector, got shape {t.shape}")
+    matrix = np.hstack((rot, t[:, None]))
+    flat = np.ascontiguousarray(pts, dtype=np.float32).reshape(-1, 1, 3)
+    return cv2.transform(flat, matrix).reshape(pts.shape)
+
+
+def stereo_coverage(disparity: np.ndarray) -> float:
+    """Share of pixels with a valid (finite) disparity, in [0, 1] (App. C's "percent of good range data")."""
+    d = np.asarray(disparity)
+    if d.ndim != 2 or d.size == 0:
+        raise ValueError(f"disparity must be a non-empty (H, W) array, got shape {d.shape}")
+    return float(np.count_nonzero(np.isfinite(d))) / d.size
+
+
+def passes_coverage(disparity: np.ndarray, *, minimum: float = 0.35) -> bool:
+    """App. C's rule: keep an image only if at least ``minimum`` (35 %) of it has stereo data."""
+    if not 0.0 <= minimum <= 1.0:
+        raise ValueError(f"minimum must be in [0, 1], got {minimum}")
+    return stereo_coverage(disparity) >= minimum
+
+
+def bad_pixel_rate(
+    disparity: np.ndarray, ground_truth: np.ndarray, *, threshold: float = 1.0, mask: np.ndarray | None = None
+) -> float:
+    """Middlebury bad-pixel rate: share of known pixels whose disparity error exceeds ``threshold``.
+
+    Parameters
+    ----------
+    disparity : (H, W) float
+        Estimate, NaN where invalid. **Invalid estimates count as bad** (a matcher cannot score by
+        declining to answer).
+    ground_truth : (H, W) float
+        True disparity; pixels with ``ground_truth > 0`` are known, 0 is unknown.
+    threshold : float
+        Error tolerance in pixels (Middlebury's standard: 1).
+    mask : (H, W) bool, optional
+        Restrict to these pixels too (e.g. ``~occluded`` for the non-occluded rate).
+
+    Returns
+    -------
+    float
+        In [0, 1].
+    """
+    d = np.asarray(disparity, dtype=np.float64)
+    gt = np.asarray(ground_truth, dtype=np.float64)
+    if d.shape != gt.shape or d.ndim != 2:
+        raise ValueError(f"disparity and ground_truth must be equal (H, W) shapes, got {d.shape}, {gt.shape}")
+    if threshold < 0:
+        raise ValueError(f"threshold must be >= 0, got {threshold}")
+    known = gt > 0
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != d.shape:
+            raise ValueError(f"mask must have shape {d.shape}, got {m.shape}")
+        known &= m
+    n = np.count_nonzero(known)
+    if n == 0:
+        raise ValueError("ground_truth has no known pixels (gt > 0) inside mask")
+    good = np.abs(d[known] - gt[known]) <= threshold  # NaN compares False: invalid counts as bad
+    return float((n - np.count_nonzero(good)) / n)
