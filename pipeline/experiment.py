@@ -17,7 +17,7 @@ import numpy as np
 
 from pipeline.classes import UNKNOWN, ClassSet
 from pipeline.color import color_features, intensity
-from pipeline.fusion import DataFusionClassifier, GroupingTable, MetaClassifier, bayes_fuse
+from pipeline.fusion import MARS_TABLE, DataFusionClassifier, GroupingTable, MetaClassifier, bayes_fuse
 from pipeline.mog import MoGClassifier
 from pipeline.mog_fast import MixtureEvaluator
 from pipeline.patches import (
@@ -129,17 +129,7 @@ def mars_protocol(classes: Sequence[str], truth: ClassSet) -> Protocol:
             Modality("color", ("rock", "sand"), {rock: 0, sand: 1}, (rock, sand)),
             Modality("texture", ("smooth", "rough"), {sand: 0, mixed: 1}, (sand, mixed)),
         )
-        table = GroupingTable.from_dict(
-            {
-                "rock": [{"color": "rock", "range": "rock", "texture": "smooth"}],
-                "sand": [{"color": "sand", "range": "sand", "texture": "smooth"}],
-                "mixed": [
-                    {"color": "rock", "range": "rock", "texture": "rough"},
-                    {"color": "sand", "range": "sand", "texture": "rough"},
-                ],
-            }
-        )
-        return Protocol(truth, truth, modalities, table, lambda counts: mars_patch_truth(counts))
+        return Protocol(truth, truth, modalities, MARS_TABLE, lambda counts: mars_patch_truth(counts))
     if names == ("rock", "sand"):
         modalities = tuple(Modality(m, ("rock", "sand"), {rock: 0, sand: 1}, (rock, sand)) for m in LOW_LEVEL)
 
@@ -151,7 +141,7 @@ def mars_protocol(classes: Sequence[str], truth: ClassSet) -> Protocol:
         two = truth.subset(("rock", "sand"))
         if (two.index("rock"), two.index("sand")) != (rock, sand):
             raise ValueError("truth: rock and sand must be its first two classes")
-        return Protocol(truth, two, modalities, same_space_table(two.names), two_class_truth)
+        return Protocol(truth, two, modalities, GroupingTable.same_class_space(two.names, LOW_LEVEL), two_class_truth)
     raise ValueError(f"classes must be 'rock,sand,mixed' or 'rock,sand', got {','.join(names)!r}")
 
 
@@ -159,12 +149,13 @@ def same_space_protocol(truth: ClassSet) -> Protocol:
     """All modalities in the truth's own class space, patch truth by majority (AI4Mars; Eq. 18 fusion)."""
     ids = {i: i for i in range(len(truth))}
     modalities = tuple(Modality(m, truth.names, ids, tuple(range(len(truth)))) for m in LOW_LEVEL)
-    return Protocol(truth, truth, modalities, same_space_table(truth.names), lambda c: majority_patch_truth(c))
-
-
-def same_space_table(names: Sequence[str]) -> GroupingTable:
-    """Eq. 18: every modality in one class space; each fused class is the product of that class's posteriors."""
-    return GroupingTable.from_dict({n: [{m: n for m in LOW_LEVEL}] for n in names})
+    return Protocol(
+        truth,
+        truth,
+        modalities,
+        GroupingTable.same_class_space(truth.names, LOW_LEVEL),
+        lambda c: majority_patch_truth(c),
+    )
 
 
 def pixel_features(image: np.ndarray) -> dict[str, np.ndarray]:
