@@ -17,6 +17,7 @@ import numpy as np
 
 from pipeline.classes import UNKNOWN, ClassSet
 from pipeline.color import color_features, intensity
+from pipeline.evaluation import roc_curves, score_image, summarize
 from pipeline.fusion import MARS_TABLE, DataFusionClassifier, GroupingTable, MetaClassifier, bayes_fuse
 from pipeline.mog import MoGClassifier
 from pipeline.mog_fast import MixtureEvaluator
@@ -297,3 +298,19 @@ def _to_modality_truth(truth: np.ndarray, modality: Modality) -> np.ndarray:
     for k, t in enumerate(modality.class_to_truth):
         lut[t] = k
     return lut[truth]
+
+
+def score_predictions(predictions: dict[str, MethodPredictions]) -> tuple[dict, dict, dict]:
+    """Per-image scores, summaries and ROC curves (by class name) of every method."""
+    per_image, summaries, curves = {}, {}, {}
+    for name, mp in predictions.items():
+        n = len(mp.classes)
+        per_image[name] = {i: score_image(mp.truth[i], mp.predicted[i], n_classes=n) for i in mp.truth}
+        summaries[name] = summarize(per_image[name])
+        if mp.posteriors:
+            ids = list(mp.posteriors)
+            truth = np.concatenate([mp.truth[i] for i in ids])
+            post = np.concatenate([mp.posteriors[i] for i in ids])
+            keep = (truth != UNKNOWN) & np.isfinite(post).all(axis=1)
+            curves[name] = {mp.classes[k]: c for k, c in roc_curves(truth[keep], post[keep], n_classes=n).items()}
+    return per_image, summaries, curves

@@ -8,6 +8,8 @@ import sys
 from collections.abc import Sequence
 
 from pipeline import PipelineError
+from schemas.errors import SchemaError
+from services.recording import RecordingError
 
 log = logging.getLogger("terrain")
 
@@ -27,21 +29,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _commands() -> list:
-    from services import demo, evaluate, pds_info, stereo_eval
+    from services import demo, evaluate, importers, info, pds_info, stereo_eval, synth, train
 
-    return [demo.add_parser, evaluate.add_parser, stereo_eval.add_parser, pds_info.add_parser]
+    return [
+        demo.add_parser,
+        evaluate.add_parser,
+        synth.add_parser,
+        train.add_parser,
+        info.add_parser,
+        importers.add_parser,
+        stereo_eval.add_parser,
+        pds_info.add_parser,
+    ]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``terrain``; returns the process exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2), format="%(levelname)s %(name)s: %(message)s"
-    )
+    logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2), format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (PipelineError, FileNotFoundError, ValueError) as exc:
+    except (PipelineError, SchemaError, RecordingError, FileNotFoundError, ValueError) as exc:
         print(f"terrain {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

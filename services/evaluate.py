@@ -9,11 +9,10 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
-from pipeline.classes import MARS, UNKNOWN
-from pipeline.evaluation import MethodSummary, method_json, roc_curves, score_image, summarize
+from pipeline.classes import MARS
+from pipeline.evaluation import MethodSummary, method_json
 from pipeline.experiment import (
     Experiment,
     ExperimentConfig,
@@ -22,8 +21,9 @@ from pipeline.experiment import (
     Protocol,
     mars_protocol,
     same_space_protocol,
+    score_predictions,
 )
-from services import datasets
+from services import datasets, eval_recording
 from services.paths import data_set
 from services.report import markdown_table, write_report
 
@@ -44,21 +44,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "training images, then score every method on the test images' 16x16 px patches (truth by Eq. 25, unknown "
         "excluded). Prints a Table 4-2-style summary; --json and --report write the full results.",
     )
-    p.add_argument("dataset", choices=("marsscapes", "ai4mars"), help="which labelled set")
-    p.add_argument("dir", nargs="?", type=Path, help="the data set folder (default: $TERRAIN_DATA/<set>), split by "
-                   "the fixed documented split")
+    p.add_argument("dataset", choices=("marsscapes", "ai4mars", "recording"),
+                   help="a labelled set, or `recording` for a traverse's test segment (with --models)")
+    p.add_argument(
+        "dir",
+        nargs="?",
+        type=Path,
+        help="the data set folder (default: $TERRAIN_DATA/<set>), split by the fixed documented split; "
+        "for `recording`, the recording file",
+    )
     p.add_argument("--train", type=Path, help="folder of training images (same layout as the set); needs --test")
     p.add_argument("--test", type=Path, help="folder of test images (same layout as the set); needs --train")
-    p.add_argument("--classes", help="class setting: marsscapes rock,sand,mixed (default) or rock,sand; "
-                   "ai4mars soil,bedrock,sand (default) or rock,sand")
+    p.add_argument(
+        "--classes",
+        help="class setting: marsscapes rock,sand,mixed (default) or rock,sand; "
+        "ai4mars soil,bedrock,sand (default) or rock,sand",
+    )
     p.add_argument("--components", type=int, default=3, help="Gaussian modes K per class mixture (default 3)")
     p.add_argument("--patch-px", type=int, default=16, help="patch edge in pixels (default 16)")
     p.add_argument("--max-pixels", type=int, default=20000, help="training pixels per class (default 20000)")
-    p.add_argument("--tile-px", type=int, default=512, help="panoramas are scored per tile of this width, "
-                   "as separate images in the per-image statistics (0: whole images; default 512)")
+    p.add_argument(
+        "--tile-px",
+        type=int,
+        default=512,
+        help="panoramas are scored per tile of this width, "
+        "as separate images in the per-image statistics (0: whole images; default 512)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     p.add_argument("--report", type=Path, help="write report.md and PNG plots into this folder")
+    eval_recording.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -71,8 +86,10 @@ def _marsscapes_frames(args: argparse.Namespace) -> tuple[list, list]:
     present = set(datasets.marsscapes_ids(root))
     split = {side: [i for i in ids if i in present] for side, ids in datasets.MARSSCAPES_SPLIT.items()}
     if not split["train"] or not split["test"]:
-        raise ValueError(f"{root}: the fixed split needs panoramas of both sides ({datasets.MARSSCAPES_SPLIT}); "
-                         f"found {sorted(present)}; use --train DIR --test DIR for other images")
+        raise ValueError(
+            f"{root}: the fixed split needs panoramas of both sides ({datasets.MARSSCAPES_SPLIT}); "
+            f"found {sorted(present)}; use --train DIR --test DIR for other images"
+        )
     return datasets.load_marsscapes(root, split["train"]), datasets.load_marsscapes(root, split["test"])
 
 
@@ -100,24 +117,10 @@ def load_protocol(args: argparse.Namespace) -> tuple[Protocol, list, list, str]:
     return protocol, train, test, classes
 
 
-def score_predictions(predictions: dict[str, MethodPredictions]) -> tuple[dict, dict, dict]:
-    """Per-image scores, summaries and ROC curves (by class name) of every method."""
-    per_image, summaries, curves = {}, {}, {}
-    for name, mp in predictions.items():
-        n = len(mp.classes)
-        per_image[name] = {i: score_image(mp.truth[i], mp.predicted[i], n_classes=n) for i in mp.truth}
-        summaries[name] = summarize(per_image[name])
-        if mp.posteriors:
-            ids = list(mp.posteriors)
-            truth = np.concatenate([mp.truth[i] for i in ids])
-            post = np.concatenate([mp.posteriors[i] for i in ids])
-            keep = (truth != UNKNOWN) & np.isfinite(post).all(axis=1)
-            curves[name] = {mp.classes[k]: c for k, c in roc_curves(truth[keep], post[keep], n_classes=n).items()}
-    return per_image, summaries, curves
-
-
 def run(args: argparse.Namespace) -> int:
     """``terrain eval``: load, train, predict, score, write; prints the summary table."""
+    if args.dataset == "recording":
+        return eval_recording.run_recording(args)
     protocol, train, test, classes = load_protocol(args)
     config = ExperimentConfig(
         patch_px=args.patch_px,
@@ -128,8 +131,10 @@ def run(args: argparse.Namespace) -> int:
     )
     t0 = time.perf_counter()
     to_frames = [LabelledFrame(im.id, im.image, im.labels) for im in train]
-    print(f"{args.dataset}: training on {len(train)} images ({', '.join(im.id for im in train[:8])}"
-          f"{' ...' if len(train) > 8 else ''}), classes {classes}")
+    print(
+        f"{args.dataset}: training on {len(train)} images ({', '.join(im.id for im in train[:8])}"
+        f"{' ...' if len(train) > 8 else ''}), classes {classes}"
+    )
     experiment = Experiment(protocol, config).fit(tqdm(to_frames, desc="train", unit="image", leave=False))
     t_train = time.perf_counter() - t0
     frames = (LabelledFrame(im.id, im.image, im.labels) for im in test)
@@ -139,8 +144,10 @@ def run(args: argparse.Namespace) -> int:
     ordered = {m: summaries[m] for m in METHOD_ORDER if m in summaries}
     title = f"{args.dataset} ({classes}), {args.patch_px}x{args.patch_px} px patches, unknown excluded"
     print(markdown_table(ordered, thesis=THESIS_TABLE_4_2, title=title))
-    print(f"train {t_train:.1f} s, test {t_test:.1f} s on {len(test)} images "
-          f"({sum(len(v) for v in predictions['majority'].truth.values())} scoring units)")
+    print(
+        f"train {t_train:.1f} s, test {t_test:.1f} s on {len(test)} images "
+        f"({sum(len(v) for v in predictions['majority'].truth.values())} scoring units)"
+    )
     result = {
         "dataset": args.dataset,
         "classes": classes.split(","),
@@ -160,8 +167,14 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_report(folder: Path, title: str, summaries: dict[str, MethodSummary], per_image: dict, curves: dict,
-                  predictions: dict[str, MethodPredictions]) -> None:
+def _write_report(
+    folder: Path,
+    title: str,
+    summaries: dict[str, MethodSummary],
+    per_image: dict,
+    curves: dict,
+    predictions: dict[str, MethodPredictions],
+) -> None:
     write_report(
         folder,
         title=title,

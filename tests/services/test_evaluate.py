@@ -16,8 +16,22 @@ def test_eval_marsscapes_train_test_folders(tmp_path, capsys):
     train = write_marsscapes(tmp_path / "train", ["a", "b", "c"], seed=0)
     test = write_marsscapes(tmp_path / "test", ["d", "e"], seed=1)
     out = tmp_path / "eval.json"
-    rc = main(["eval", "marsscapes", "--train", str(train), "--test", str(test), "--max-pixels", "3000",
-               "--json", str(out), "--report", str(tmp_path / "report")])
+    rc = main(
+        [
+            "eval",
+            "marsscapes",
+            "--train",
+            str(train),
+            "--test",
+            str(test),
+            "--max-pixels",
+            "3000",
+            "--json",
+            str(out),
+            "--report",
+            str(tmp_path / "report"),
+        ]
+    )
     assert rc == 0
     printed = capsys.readouterr().out
     assert "| texture |" in printed and "Thesis (%)" in printed
@@ -46,8 +60,25 @@ def test_eval_two_class_setting(tmp_path):
     train = write_marsscapes(tmp_path / "train", ["a", "b"], seed=2)
     test = write_marsscapes(tmp_path / "test", ["c"], seed=3)
     out = tmp_path / "eval.json"
-    assert main(["eval", "marsscapes", "--train", str(train), "--test", str(test), "--classes", "rock,sand",
-                 "--max-pixels", "2000", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "marsscapes",
+                "--train",
+                str(train),
+                "--test",
+                str(test),
+                "--classes",
+                "rock,sand",
+                "--max-pixels",
+                "2000",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     result = json.loads(out.read_text())
     assert result["classes"] == ["rock", "sand"]
     assert set(result["methods"]["bayes"]["per_class_recall"]) == {"rock", "sand"}

@@ -82,8 +82,15 @@ def test_write_report(tmp_path, result):
     per_image, summaries, curves = result
     thesis = {"bayes": 64.7, "majority": 61.0}
     path = write_report(
-        tmp_path / "out", title="Synthetic", summaries=summaries, per_image=per_image, curves=curves,
-        confusions=None, class_names=NAMES, thesis=thesis, extra_markdown="seed 0",
+        tmp_path / "out",
+        title="Synthetic",
+        summaries=summaries,
+        per_image=per_image,
+        curves=curves,
+        confusions=None,
+        class_names=NAMES,
+        thesis=thesis,
+        extra_markdown="seed 0",
     )
     assert path == tmp_path / "out" / "report.md"
     text = path.read_text(encoding="utf-8")
@@ -101,8 +108,16 @@ def test_write_report(tmp_path, result):
 
 def test_write_report_without_curves(tmp_path, result):
     per_image, summaries, _ = result
-    write_report(tmp_path, title="t", summaries=summaries, per_image=per_image, curves=None,
-                 confusions=None, class_names=NAMES, thesis=None)
+    write_report(
+        tmp_path,
+        title="t",
+        summaries=summaries,
+        per_image=per_image,
+        curves=None,
+        confusions=None,
+        class_names=NAMES,
+        thesis=None,
+    )
     assert not (tmp_path / "roc.png").exists()
     assert "roc.png" not in (tmp_path / "report.md").read_text(encoding="utf-8")
     assert (tmp_path / "confusion.png").read_bytes()[:8] == PNG_MAGIC

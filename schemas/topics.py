@@ -1,0 +1,205 @@
+"""Topic names (= zenoh keys = MCAP topics) of DESIGN §3 and the message type each one carries.
+
+Names here are relative (``"stereo/left/image_raw"``); :func:`topic` puts them under a namespace
+(``"rover/stereo/left/image_raw"``), except the global ``tf_static`` and ``tf``, as ROS 2 does. Names have no
+leading slash, so the same string is a valid zenoh key expression and a ROS 2-style MCAP topic.
+
+A topic has one canonical type (:data:`TOPIC_TYPES`, what a publisher should send); :data:`ACCEPTED_TYPES` lists
+what a reader should also take: ground-truth labels arrive as ``Image`` (mono8) or as a lossless PNG
+``CompressedImage`` (as recordings store them).
+
+Per-modality classifier output comes in two forms: patch-wise ``PatchClasses`` on ``terrain/class/<modality>``
+(what fusion consumes; range is patch-wise only) and pixel-wise ``ClassImage`` on
+``terrain/class/<modality>/image`` (for the viewer; color and texture).
+"""
+
+from __future__ import annotations
+
+import re
+
+from schemas.errors import UnknownTopicError
+
+__all__ = [
+    "ACCEPTED_TYPES",
+    "CLASS",
+    "CLASS_IMAGE",
+    "DEFAULT_NAMESPACE",
+    "DIAGNOSTICS",
+    "DISPARITY",
+    "DONE",
+    "FEATURES",
+    "FUSED",
+    "GLOBAL_TOPICS",
+    "LEFT_CAMERA_INFO",
+    "LEFT_DEPTH",
+    "LEFT_IMAGE",
+    "LEFT_IMAGE_COMPRESSED",
+    "LEFT_LABELS",
+    "MAP",
+    "MAP_CELLS",
+    "MAP_OCCUPANCY",
+    "ODOM",
+    "POINTS",
+    "RIGHT_CAMERA_INFO",
+    "RIGHT_IMAGE",
+    "RIGHT_IMAGE_COMPRESSED",
+    "TF",
+    "TF_STATIC",
+    "TOPIC_TYPES",
+    "relative",
+    "topic",
+    "topic_type",
+    "topic_types",
+]
+
+DEFAULT_NAMESPACE = "rover"
+
+# source: stereo camera (live or replayed), odometry, ground truth
+LEFT_IMAGE = "stereo/left/image_raw"
+RIGHT_IMAGE = "stereo/right/image_raw"
+LEFT_IMAGE_COMPRESSED = "stereo/left/image_raw/compressed"  # image_transport's name for the compressed stream
+RIGHT_IMAGE_COMPRESSED = "stereo/right/image_raw/compressed"
+LEFT_CAMERA_INFO = "stereo/left/camera_info"
+RIGHT_CAMERA_INFO = "stereo/right/camera_info"
+ODOM = "odom"
+LEFT_LABELS = "stereo/left/labels"  # ground truth class ids of the left image (mono8), when a recording has it
+LEFT_DEPTH = "stereo/left/depth"  # ground-truth depth of the left image (synthetic recordings): 16-bit PNG, mm
+
+# features
+DISPARITY = "stereo/disparity"
+POINTS = "stereo/points2"
+FEATURES = "terrain/features"
+
+# classifiers and fusion
+MODALITIES: tuple[str, ...] = ("color", "texture", "range")
+FUSION_METHODS: tuple[str, ...] = ("bayes", "meta", "data")
+CLASS: dict[str, str] = {m: f"terrain/class/{m}" for m in MODALITIES}
+"""Patch-wise per-modality posteriors (``PatchClasses``)."""
+CLASS_IMAGE: dict[str, str] = {m: f"terrain/class/{m}/image" for m in ("color", "texture")}
+"""Pixel-wise per-modality posteriors (``ClassImage``)."""
+FUSED: dict[str, str] = {m: f"terrain/fused/{m}" for m in FUSION_METHODS}
+"""Patch-wise fused posteriors (``PatchClasses``)."""
+
+# map, lockstep, diagnostics
+MAP = "terrain/map"
+MAP_OCCUPANCY = "terrain/map/occupancy"
+MAP_CELLS = "terrain/map/cells"  # cells written out of the rover-centred window (MapCells)
+DONE = "terrain/done"
+DIAGNOSTICS = "diagnostics"
+
+# global (never namespaced)
+TF_STATIC = "tf_static"
+TF = "tf"
+GLOBAL_TOPICS: frozenset[str] = frozenset({TF_STATIC, TF})
+
+_IMAGE = "sensor_msgs/msg/Image"
+_PATCH_CLASSES = "terrain_msgs/msg/PatchClasses"
+
+TOPIC_TYPES: dict[str, str] = {
+    LEFT_IMAGE: _IMAGE,
+    RIGHT_IMAGE: _IMAGE,
+    LEFT_IMAGE_COMPRESSED: "sensor_msgs/msg/CompressedImage",
+    RIGHT_IMAGE_COMPRESSED: "sensor_msgs/msg/CompressedImage",
+    LEFT_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
+    RIGHT_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
+    ODOM: "nav_msgs/msg/Odometry",
+    LEFT_LABELS: _IMAGE,
+    LEFT_DEPTH: "sensor_msgs/msg/CompressedImage",
+    DISPARITY: "stereo_msgs/msg/DisparityImage",
+    POINTS: "sensor_msgs/msg/PointCloud2",
+    FEATURES: "terrain_msgs/msg/PatchFeatures",
+    **{name: _PATCH_CLASSES for name in CLASS.values()},
+    **{name: "terrain_msgs/msg/ClassImage" for name in CLASS_IMAGE.values()},
+    **{name: _PATCH_CLASSES for name in FUSED.values()},
+    MAP: "grid_map_msgs/msg/GridMap",
+    MAP_OCCUPANCY: "nav_msgs/msg/OccupancyGrid",
+    MAP_CELLS: "terrain_msgs/msg/MapCells",
+    DONE: "terrain_msgs/msg/FrameDone",
+    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+    TF_STATIC: "tf2_msgs/msg/TFMessage",
+    TF: "tf2_msgs/msg/TFMessage",
+}
+"""Relative topic name -> canonical message type name, for every topic of the project."""
+
+ACCEPTED_TYPES: dict[str, tuple[str, ...]] = {
+    name: (typename, "sensor_msgs/msg/CompressedImage") if name == LEFT_LABELS else (typename,)
+    for name, typename in TOPIC_TYPES.items()
+}
+"""Relative topic name -> the message types a reader accepts on it (the canonical one first)."""
+
+_CHUNK = re.compile(r"^[A-Za-z0-9_\-.~]+$")  # no zenoh wildcards/specials (* $ ? #), no empty chunks
+
+
+def _check_name(name: str, what: str) -> None:
+    if not isinstance(name, str):
+        raise ValueError(f"{what} must be a str, got {name!r}")
+    if name and not all(_CHUNK.match(chunk) for chunk in name.split("/")):
+        raise ValueError(
+            f"{what} {name!r} is not a relative key: no leading/trailing/double '/', no '*', '$', '?', '#', spaces"
+        )
+
+
+def topic(name: str, namespace: str = DEFAULT_NAMESPACE) -> str:
+    """The full topic (zenoh key, MCAP topic) of a relative ``name`` under ``namespace``.
+
+    >>> topic(LEFT_IMAGE)
+    'rover/stereo/left/image_raw'
+    >>> topic(LEFT_IMAGE, namespace="")
+    'stereo/left/image_raw'
+    >>> topic(TF_STATIC, namespace="rover2")
+    'tf_static'
+    """
+    _check_name(name, "topic name")
+    if not name:
+        raise ValueError("topic name must not be empty")
+    _check_name(namespace, "namespace")
+    if name in GLOBAL_TOPICS or not namespace:
+        return name
+    return f"{namespace}/{name}"
+
+
+def relative(full: str, namespace: str | None = None) -> str:
+    """The relative name of a full topic: ``"rover/stereo/left/image_raw"`` -> ``"stereo/left/image_raw"``.
+
+    With ``namespace=None`` any namespace is accepted: the longest known relative name the topic ends with
+    (a topic that is itself a known relative name is returned as is). With a namespace, its prefix is removed.
+
+    Raises
+    ------
+    UnknownTopicError
+        If ``full`` is not a known topic (under ``namespace`` when given).
+    """
+    _check_name(full, "topic")
+    if full in GLOBAL_TOPICS:
+        return full
+    if namespace is not None:
+        _check_name(namespace, "namespace")
+        if not namespace:
+            rel = full
+        elif full.startswith(namespace + "/"):
+            rel = full[len(namespace) + 1 :]
+        else:
+            raise UnknownTopicError(full)
+        if rel not in TOPIC_TYPES or rel in GLOBAL_TOPICS:
+            raise UnknownTopicError(full)
+        return rel
+    if full in TOPIC_TYPES:
+        return full
+    matches = [rel for rel in TOPIC_TYPES if rel not in GLOBAL_TOPICS and full.endswith("/" + rel)]
+    if not matches:
+        raise UnknownTopicError(full)
+    return max(matches, key=len)
+
+
+def topic_type(full_or_relative: str, namespace: str | None = None) -> str:
+    """The message type name of a topic, relative or under any (or the given) namespace.
+
+    >>> topic_type("rover/terrain/fused/bayes")
+    'terrain_msgs/msg/PatchClasses'
+    """
+    return TOPIC_TYPES[relative(full_or_relative, namespace)]
+
+
+def topic_types(namespace: str = DEFAULT_NAMESPACE) -> dict[str, str]:
+    """Full topic -> message type name for every topic under ``namespace`` (what a recorder subscribes to)."""
+    return {topic(name, namespace): typename for name, typename in TOPIC_TYPES.items()}

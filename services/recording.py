@@ -1,0 +1,817 @@
+"""MCAP recordings: write ours (ROS 2 profile, CDR, zstd chunks); read ours, others' MCAP, ROS 1 bags, rosbag2 folders.
+
+Writing goes through :class:`RecordingWriter` (``mcap.writer.Writer``, profile ``ros2``, schema encoding ``ros2msg``,
+message encoding ``cdr``, one channel per topic).  Reading goes through :func:`open_recording`, which returns a
+:class:`Recording` whatever the source format, with topic remapping, a time range and lazy decoding.  Every message
+comes out as ROS 2 CDR bytes (ROS 1 payloads are converted), so consumers see one format (DESIGN.md §3).
+
+MCAP files are read sequentially with ``mcap.stream_reader.StreamReader`` (never the seeking reader, which reads
+nothing of a truncated file, DESIGN.md §7): a file cut short by a crash delivers every message before the cut and
+reports where it stopped in :attr:`Recording.truncation`; a corrupted chunk delivers the messages before it and then
+raises :class:`RecordingError` naming the file and the byte offset.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import decimal
+import logging
+import re
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.summary import Summary
+from mcap.writer import CompressionType, Writer
+from rosbags.typesys import get_types_from_msg, get_typestore
+from rosbags.typesys.stores import Stores
+
+from schemas import codec
+from schemas.errors import DecodeError, SchemaError
+
+log = logging.getLogger(__name__)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+ROS1_MAGIC = b"#ROSBAG V2.0"
+LIBRARY = "terrain-fusion"
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_RECORD_HEADER = 9  # opcode (1 byte) + record length (8 bytes)
+
+
+# --------------------------------------------------------------------------------------------------------- errors
+
+
+class RecordingError(Exception):
+    """A recording cannot be written or read: names the file and, where known, the topic and byte offset.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong.
+    path : str or Path
+        The recording.
+    topic : str, optional
+        The topic concerned.
+    offset : int, optional
+        Byte offset in the file where the problem was found.
+    """
+
+    def __init__(self, message: str, *, path: str | Path, topic: str | None = None, offset: int | None = None):
+        self.path = Path(path)
+        self.topic = topic
+        self.offset = offset
+        self.reason = message
+        where = [str(self.path)]
+        if topic is not None:
+            where.append(f"topic {topic!r}")
+        if offset is not None:
+            where.append(f"byte {offset}")
+        super().__init__(f"{', '.join(where)}: {message}")
+
+
+# --------------------------------------------------------------------------------------------------------- writer
+
+
+def _header_stamp_ns(msg: Any) -> int | None:
+    """The header stamp of ``msg`` in ns, or None when it has no ``header``."""
+    header = getattr(msg, "header", None)
+    if header is None or not hasattr(header, "stamp"):
+        return None
+    return codec.stamp_ns(header)
+
+
+class RecordingWriter:
+    """Write an MCAP recording readable by ``ros2 bag``, Foxglove, Rerun and :func:`open_recording`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.mcap`` file to create (parent folders are created).
+    chunk_size : int
+        Target uncompressed chunk size in bytes.  A crash loses at most the chunk being filled, so smaller chunks
+        lose less and compress slightly worse.
+    compression : {"zstd", "lz4", "none"}
+        Chunk compression.
+
+    Examples
+    --------
+    >>> with RecordingWriter("run.mcap") as rec:                    # doctest: +SKIP
+    ...     rec.write("rover/stereo/left/image_raw", image_msg)     # log time = header stamp
+    ...     rec.add_metadata("training segment", {"start_ns": "0", "end_ns": "5000000000"})
+    """
+
+    def __init__(self, path: str | Path, *, chunk_size: int = 1 << 20, compression: str = "zstd"):
+        if compression not in _COMPRESSION:
+            raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, got {compression!r}")
+        if chunk_size <= 0:
+            raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._writer.start(profile="ros2", library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+        self._sequence: dict[int, int] = {}
+        self.message_count = 0
+        self.payload_bytes = 0
+        self._closed = False
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _channel(self, topic: str, typename: str) -> int:
+        known = self._channels.get(topic)
+        if known is not None:
+            if known[1] != typename:
+                raise RecordingError(
+                    f"topic already carries {known[1]}, cannot also record {typename}", path=self.path, topic=topic
+                )
+            return known[0]
+        if not topic or topic.startswith("/"):
+            raise RecordingError("topic names are zenoh keys: non-empty, no leading '/'", path=self.path, topic=topic)
+        schema_id = self._schemas.get(typename)
+        if schema_id is None:
+            try:
+                text = codec.msgdef(typename)
+            except SchemaError as exc:
+                raise RecordingError(f"no schema for {typename}: {exc}", path=self.path, topic=topic) from exc
+            schema_id = self._writer.register_schema(name=typename, encoding="ros2msg", data=text.encode())
+            self._schemas[typename] = schema_id
+        channel_id = self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=schema_id)
+        self._channels[topic] = (channel_id, typename)
+        return channel_id
+
+    def write(
+        self, topic: str, msg: Any, *, log_time_ns: int | None = None, publish_time_ns: int | None = None
+    ) -> None:
+        """Encode a rosbags message to CDR and record it.
+
+        Parameters
+        ----------
+        topic : str
+            Topic (zenoh key style, e.g. ``rover/stereo/left/image_raw``).
+        msg : rosbags message
+            Any type the codec knows.
+        log_time_ns : int, optional
+            Log time in ns; defaults to the message's header stamp and is required for types without a header.
+        publish_time_ns : int, optional
+            Publish time in ns; defaults to the log time.
+        """
+        if log_time_ns is None:
+            log_time_ns = _header_stamp_ns(msg)
+            if log_time_ns is None:
+                raise RecordingError(
+                    f"{codec.typename_of(msg)} has no header: pass log_time_ns", path=self.path, topic=topic
+                )
+        data = codec.encode(msg, topic=topic)
+        self.write_raw(topic, codec.typename_of(msg), data, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns)
+
+    def write_raw(
+        self,
+        topic: str,
+        typename: str,
+        data: bytes | memoryview,
+        *,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        """Record CDR bytes as received (the recorder stores what zenoh delivers, without re-encoding).
+
+        Parameters
+        ----------
+        topic : str
+            Topic.
+        typename : str
+            ROS 2 type of the payload, e.g. ``sensor_msgs/msg/Image``.
+        data : bytes
+            CDR payload, including its 4-byte encapsulation header.
+        log_time_ns, publish_time_ns : int
+            Log time (the header stamp by convention) and publish time (defaults to the log time), ns.
+        """
+        if self._closed:
+            raise RecordingError("the recording is closed", path=self.path, topic=topic)
+        if log_time_ns < 0:
+            raise RecordingError(f"negative log time {log_time_ns}", path=self.path, topic=topic)
+        channel_id = self._channel(topic, typename)
+        seq = self._sequence.get(channel_id, 0)
+        self._sequence[channel_id] = seq + 1
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=int(log_time_ns),
+            data=bytes(data),
+            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+            sequence=seq & 0xFFFFFFFF,
+        )
+        self.message_count += 1
+        self.payload_bytes += len(data)
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Add a metadata record, e.g. ``add_metadata("training segment", {"start_ns": ..., "end_ns": ...})``."""
+        bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
+        if bad:
+            raise RecordingError(f"metadata {name!r}: keys and values must be str (bad: {bad})", path=self.path)
+        self._writer.add_metadata(name, dict(data))
+
+    def close(self) -> None:
+        """Write the last chunk, the summary and the footer, and close the file (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+
+# --------------------------------------------------------------------------------------------------------- reading
+
+
+def normalize_topic(name: str) -> str:
+    """A topic as a zenoh key: surrounding whitespace and leading/trailing ``/`` removed (``/tf`` → ``tf``)."""
+    return name.strip().strip("/")
+
+
+def parse_remaps(items: Sequence[str]) -> dict[str, str]:
+    """Parse CLI-style remappings ``FROM=TO`` into ``{normalized FROM: normalized TO}``.
+
+    Raises
+    ------
+    ValueError
+        Naming the bad item when it is not exactly one ``=`` between two non-empty topic names.
+    """
+    remap: dict[str, str] = {}
+    for item in items:
+        parts = item.split("=")
+        if len(parts) != 2 or not normalize_topic(parts[0]) or not normalize_topic(parts[1]):
+            raise ValueError(
+                f"bad remapping {item!r}: expected FROM=TO, e.g. /camera/left/image_raw=rover/stereo/left/image_raw"
+            )
+        src, dst = normalize_topic(parts[0]), normalize_topic(parts[1])
+        if src in remap and remap[src] != dst:
+            raise ValueError(f"bad remapping {item!r}: {src!r} is already remapped to {remap[src]!r}")
+        remap[src] = dst
+    return remap
+
+
+_ABS_NS = re.compile(r"^@?(\d+)ns$")
+
+
+def _seconds_ns(text: str) -> int | None:
+    """Decimal seconds text as exact integer ns (no float rounding), or None if it is not a number."""
+    try:
+        value = decimal.Decimal(text)
+    except decimal.InvalidOperation:
+        return None
+    if not value.is_finite():
+        return None
+    return int((value * 1_000_000_000).to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
+
+
+def parse_time(text: str, *, start_ns: int | None = None) -> int:
+    """Parse a time into absolute ns (the recording's clock).
+
+    Accepted forms: ``12.5`` (seconds from the recording start, needs ``start_ns``), ``@1765650000.25`` (absolute
+    seconds), ``1765650000250000000ns`` (absolute ns), or an ISO 8601 date-time (``2026-12-13T18:00:00Z``; naive
+    times are UTC).
+
+    Raises
+    ------
+    ValueError
+        For text that is none of these, or a relative time without ``start_ns``.
+    """
+    s = text.strip()
+    if m := _ABS_NS.match(s):
+        return int(m.group(1))
+    if s.startswith("@"):
+        seconds = _seconds_ns(s[1:])
+        if seconds is None:
+            raise ValueError(f"bad time {text!r}: '@' must be followed by seconds, e.g. @1765650000.25")
+        return seconds
+    rel = _seconds_ns(s)
+    if rel is not None:
+        if start_ns is None:
+            raise ValueError(f"time {text!r} is relative to the recording start, which is not known here")
+        return start_ns + rel
+    try:
+        when = _dt.datetime.fromisoformat(s.replace("Z", "+00:00"))
+    except ValueError:
+        raise ValueError(
+            f"bad time {text!r}: give seconds from the start (12.5), absolute seconds (@1765650000.25), "
+            "absolute ns (1765650000250000000ns) or ISO 8601 (2026-12-13T18:00:00Z)"
+        ) from None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=_dt.UTC)
+    delta = when - _dt.datetime(1970, 1, 1, tzinfo=_dt.UTC)
+    return (delta.days * 86400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedMessage:
+    """One recorded message: ROS 2 CDR bytes with their topic, type and time.
+
+    Attributes
+    ----------
+    topic : str
+        Topic after normalisation and remapping.
+    typename : str
+        ROS 2 type, e.g. ``sensor_msgs/msg/Image``.
+    log_time_ns : int
+        Log time (our recordings: the header stamp), ns.
+    data : bytes
+        CDR payload (converted from ROS 1 serialisation for ``.bag`` files).
+    source : str
+        The topic as named in the file, before normalisation and remapping.
+    publish_time_ns : int
+        Publish time as recorded (MCAP), else the log time.
+    """
+
+    topic: str
+    typename: str
+    log_time_ns: int
+    data: bytes
+    source: str
+    publish_time_ns: int = 0
+    _typestore: Any = field(default=None, repr=False, compare=False)
+
+    def decode(self) -> Any:
+        """The rosbags message (numeric arrays are numpy views), decoded now.
+
+        Raises
+        ------
+        schemas.errors.DecodeError
+            Naming the topic, when the payload does not decode.
+        """
+        if self._typestore is not None:
+            try:
+                return self._typestore.deserialize_cdr(self.data, self.typename)
+            except Exception as exc:  # rosbags raises assorted errors on bad bytes
+                raise DecodeError(f"{exc} ({len(self.data)} bytes)", schema=self.typename, topic=self.topic) from exc
+        return codec.decode(self.data, self.typename, topic=self.topic)
+
+
+@dataclass(frozen=True, slots=True)
+class Truncation:
+    """Where reading a truncated recording stopped.
+
+    Attributes
+    ----------
+    offset : int
+        Byte offset of the end of the last complete record; everything after it was unreadable.
+    file_size : int
+        Size of the file in bytes.
+    messages : int
+        Messages delivered before the cut (after topic/time filtering).
+    reason : str
+        What was found at ``offset``.
+    """
+
+    offset: int
+    file_size: int
+    messages: int
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class TopicSummary:
+    """Per-topic figures of a recording (after remapping and filtering)."""
+
+    topic: str
+    typename: str
+    count: int
+    first_ns: int
+    last_ns: int
+    source: str
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Messages per second over the topic's span, or None for fewer than two messages or a zero span."""
+        span = self.last_ns - self.first_ns
+        return (self.count - 1) / (span * 1e-9) if self.count > 1 and span > 0 else None
+
+
+@dataclass(frozen=True, slots=True)
+class RecordingSummary:
+    """What a recording holds: topics, types, counts, time span, metadata, and truncation if any."""
+
+    path: Path
+    format: str
+    file_size: int
+    topics: dict[str, TopicSummary]
+    message_count: int
+    start_ns: int | None
+    end_ns: int | None
+    metadata: list[tuple[str, dict[str, str]]]
+    truncation: Truncation | None
+
+    @property
+    def duration_s(self) -> float:
+        """Span from the first to the last message, s (0 when empty)."""
+        return 0.0 if self.start_ns is None or self.end_ns is None else (self.end_ns - self.start_ns) * 1e-9
+
+
+def _read_summary(f: Any) -> Summary | None:
+    """The summary section of a complete MCAP file, or None (no summary, or a truncated or damaged file)."""
+    try:
+        return make_reader(f).get_summary()
+    except Exception as exc:  # any damage at the end of the file: fall back to the data section alone
+        log.debug("no usable MCAP summary: %s", exc)
+        return None
+
+
+def _path_size(path: Path) -> int:
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
+
+
+def _detect_format(path: Path) -> str:
+    if not path.exists():
+        raise RecordingError("no such file or folder", path=path)
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            return "rosbag2"
+        raise RecordingError("a folder but not a rosbag2 recording (no metadata.yaml)", path=path)
+    with open(path, "rb") as f:
+        head = f.read(16)
+    if not head:
+        raise RecordingError("empty file (0 bytes)", path=path)
+    if head.startswith(MCAP_MAGIC):
+        return "mcap"
+    if head.startswith(ROS1_MAGIC):
+        return "ros1"
+    if MCAP_MAGIC.startswith(head[:8]) and len(head) < 8:
+        raise RecordingError(f"truncated inside the MCAP magic ({len(head)} bytes)", path=path)
+    raise RecordingError(
+        f"not an MCAP file, ROS 1 bag or rosbag2 folder (starts with {head[:8]!r})", path=path, offset=0
+    )
+
+
+class Recording:
+    """A recording opened for reading; see :func:`open_recording`.
+
+    Attributes
+    ----------
+    path : Path
+    format : {"mcap", "ros1", "rosbag2"}
+    truncation : Truncation or None
+        Set once :meth:`messages` has reached the cut of a truncated MCAP file.
+    metadata : list of (name, dict)
+        MCAP metadata records met so far (all of them after a full :meth:`messages` pass or :meth:`summary`).
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        fmt: str,
+        *,
+        topics: Sequence[str] | None,
+        start_ns: int | None,
+        end_ns: int | None,
+        remap: Mapping[str, str] | None,
+    ):
+        self.path = path
+        self.format = fmt
+        self.remap = {normalize_topic(k): normalize_topic(v) for k, v in (remap or {}).items()}
+        self.topics = None if topics is None else {normalize_topic(t) for t in topics}
+        if start_ns is not None and end_ns is not None and end_ns <= start_ns:
+            raise ValueError(f"end_ns ({end_ns}) must be after start_ns ({start_ns})")
+        self.start_ns = start_ns
+        self.end_ns = end_ns
+        self.truncation: Truncation | None = None
+        self.metadata: list[tuple[str, dict[str, str]]] = []
+        self._foreign: dict[str, Any] = {}
+
+    def __repr__(self) -> str:
+        return f"Recording({str(self.path)!r}, format={self.format!r})"
+
+    # ---- shared helpers
+
+    def _route(self, source: str) -> str | None:
+        """Output topic for a topic named ``source`` in the file, or None when filtered out."""
+        norm = normalize_topic(source)
+        out = self.remap.get(norm, norm)
+        if self.topics is not None and out not in self.topics and norm not in self.topics:
+            return None
+        return out
+
+    def _in_range(self, t: int) -> bool:
+        return (self.start_ns is None or t >= self.start_ns) and (self.end_ns is None or t < self.end_ns)
+
+    def _spans_range(self, first: int, last: int) -> bool:
+        """Whether [first, last] overlaps the time range."""
+        return (self.end_ns is None or first < self.end_ns) and (self.start_ns is None or last >= self.start_ns)
+
+    def _typestore_for(self, typename: str, schema_text: str | None) -> Any:
+        """None when the codec knows ``typename``, else a private typestore built from the file's schema text."""
+        if typename in codec.TYPESTORE.fielddefs:
+            return None
+        if typename in self._foreign:
+            return self._foreign[typename]
+        store = None
+        if schema_text:
+            try:
+                store = get_typestore(Stores.EMPTY)
+                store.register(get_types_from_msg(schema_text, typename))
+            except Exception as exc:  # rosbags parser errors are not one class
+                log.warning("%s: cannot parse the schema of %s (%s); decode() will fail", self.path, typename, exc)
+                store = None
+        self._foreign[typename] = store
+        return store
+
+    # ---- public
+
+    def messages(self) -> Iterator[RecordedMessage]:
+        """Messages in file order (log-time order for our recordings), filtered by topic and time range.
+
+        Raises
+        ------
+        RecordingError
+            On a corrupted record (after delivering every message before it) or an unreadable file.
+        """
+        if self.format == "mcap":
+            return self._mcap_messages()
+        return self._rosbags_messages()
+
+    def summary(self) -> RecordingSummary:
+        """Topics, types, counts, first/last times, metadata and truncation, from one pass over the messages."""
+        stats: dict[str, list] = {}
+        for m in self.messages():
+            s = stats.get(m.topic)
+            if s is None:
+                stats[m.topic] = [m.typename, 1, m.log_time_ns, m.log_time_ns, m.source]
+            else:
+                s[1] += 1
+                s[2] = min(s[2], m.log_time_ns)
+                s[3] = max(s[3], m.log_time_ns)
+        topics = {
+            t: TopicSummary(topic=t, typename=s[0], count=s[1], first_ns=s[2], last_ns=s[3], source=s[4])
+            for t, s in sorted(stats.items())
+        }
+        return RecordingSummary(
+            path=self.path,
+            format=self.format,
+            file_size=_path_size(self.path),
+            topics=topics,
+            message_count=sum(t.count for t in topics.values()),
+            start_ns=min((t.first_ns for t in topics.values()), default=None),
+            end_ns=max((t.last_ns for t in topics.values()), default=None),
+            metadata=list(self.metadata),
+            truncation=self.truncation,
+        )
+
+    # ---- MCAP
+
+    def _classify_stop(self, f: Any, offset: int, size: int, exc: BaseException) -> str | None:
+        """Why reading stopped at ``offset``: a truncation reason, or None when the record there is whole (corrupt)."""
+        if offset + _RECORD_HEADER > size:
+            return f"file ends {size - offset} bytes into a record header"
+        f.seek(offset)
+        head = f.read(_RECORD_HEADER)
+        length = int.from_bytes(head[1:9], "little")
+        if offset + _RECORD_HEADER + length > size:
+            return f"record (opcode 0x{head[0]:02x}) of {length} bytes cut after {size - offset - _RECORD_HEADER}"
+        return None
+
+    def _mcap_messages(self) -> Iterator[RecordedMessage]:
+        path, size = self.path, self.path.stat().st_size
+        self.truncation = None
+        self.metadata = []
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, tuple[str, str, str, Any] | None] = {}
+        count = 0
+        skipped: set[int] = set()
+
+        def channel_info(ch: Channel) -> tuple[str, str, str, Any] | None:
+            out = self._route(ch.topic)
+            if out is None:
+                return None
+            if ch.message_encoding != "cdr":
+                log.warning("%s: skipping topic %r (message encoding %r, not cdr)", path, ch.topic, ch.message_encoding)
+                return None
+            schema = schemas.get(ch.schema_id)
+            if schema is None:
+                raise RecordingError(
+                    f"channel {ch.id} refers to unknown schema {ch.schema_id}", path=path, topic=ch.topic
+                )
+            text = schema.data.decode("utf-8", "replace") if schema.encoding == "ros2msg" else None
+            return out, schema.name, ch.topic, self._typestore_for(schema.name, text)
+
+        def handle(rec: Any, offset: int) -> Iterator[RecordedMessage]:
+            nonlocal count
+            if isinstance(rec, Message):
+                if rec.channel_id not in channels:
+                    if rec.channel_id not in skipped:
+                        skipped.add(rec.channel_id)
+                        log.warning("%s: byte %d: message on unknown channel %d skipped", path, offset, rec.channel_id)
+                    return
+                info = channels[rec.channel_id]
+                if info is None or not self._in_range(rec.log_time):
+                    return
+                count += 1
+                yield RecordedMessage(info[0], info[1], rec.log_time, rec.data, info[2], rec.publish_time, info[3])
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                if rec.id not in channels:
+                    channels[rec.id] = channel_info(rec)
+
+        with open(path, "rb") as f:
+            # a complete file's summary lists every schema and channel, so chunks outside the time range can be
+            # skipped unread; without one (truncated file) every chunk must be opened for the channels it defines
+            preload = _read_summary(f)
+            if preload is not None:
+                schemas.update(preload.schemas)
+                for ch in preload.channels.values():
+                    channels[ch.id] = channel_info(ch)
+            may_skip = preload is not None and len(preload.channels) > 0
+            f.seek(0)
+            reader = StreamReader(f, emit_chunks=True, record_size_limit=None)
+            records = reader.records
+            offset = f.tell()  # end of the last complete record
+            while True:
+                try:
+                    rec = next(records)
+                except StopIteration:
+                    return
+                except Exception as exc:  # EndOfFile, struct.error, McapError ...: where it stopped tells which
+                    reason = self._classify_stop(f, offset, size, exc)
+                    if reason is None:
+                        raise RecordingError(f"corrupted record: {exc}", path=path, offset=offset) from exc
+                    if offset <= len(MCAP_MAGIC):
+                        raise RecordingError(f"truncated before the MCAP header: {reason}", path=path) from exc
+                    self.truncation = Truncation(offset=offset, file_size=size, messages=count, reason=reason)
+                    log.warning(
+                        "%s: truncated at byte %d of %d (%s); %d messages read before the cut",
+                        path,
+                        offset,
+                        size,
+                        reason,
+                        count,
+                    )
+                    return
+                rec_offset, offset = offset, f.tell()
+                if isinstance(rec, Chunk):
+                    if may_skip and not self._spans_range(rec.message_start_time, rec.message_end_time):
+                        continue
+                    try:
+                        inner = breakup_chunk(rec, validate_crc=True)
+                    except Exception as exc:  # ZstdError, CRCValidationError, lz4 errors, short data
+                        raise RecordingError(
+                            f"corrupted {rec.compression or 'uncompressed'} chunk "
+                            f"({len(rec.data)} bytes, times {rec.message_start_time}..{rec.message_end_time}): {exc}",
+                            path=path,
+                            offset=rec_offset,
+                        ) from exc
+                    for r in inner:
+                        yield from handle(r, rec_offset)
+                elif isinstance(rec, Metadata):
+                    self.metadata.append((rec.name, dict(rec.metadata)))
+                elif isinstance(rec, DataEnd | Footer):
+                    return  # the summary section only repeats what the data section held
+                else:
+                    yield from handle(rec, rec_offset)
+
+    # ---- ROS 1 bags and rosbag2 folders (rosbags)
+
+    def _rosbags_messages(self) -> Iterator[RecordedMessage]:
+        from rosbags.highlevel import AnyReader
+
+        path = self.path
+        self.truncation = None
+        self.metadata = []
+        try:
+            reader = AnyReader([path], default_typestore=codec.TYPESTORE)
+            reader.open()
+        except Exception as exc:  # rosbags raises several unrelated classes (reader, typesys, sqlite, yaml)
+            raise RecordingError(f"cannot open {self.format} recording: {exc}", path=path) from exc
+        try:
+            convert = {}
+            for conn in reader.connections:
+                out = self._route(conn.topic)
+                if out is None:
+                    continue
+                convert[conn.id] = (out, *self._converter(reader, conn))
+            selected = [c for c in reader.connections if c.id in convert]
+            if not selected:
+                return
+            stream = reader.messages(connections=selected, start=self.start_ns, stop=self.end_ns)
+            while True:
+                try:
+                    conn, t, raw = next(stream)
+                except StopIteration:
+                    return
+                except Exception as exc:
+                    raise RecordingError(f"cannot read {self.format} recording: {exc}", path=path) from exc
+                out, typename, fn, store = convert[conn.id]
+                try:
+                    data = bytes(fn(raw))
+                except Exception as exc:
+                    raise RecordingError(
+                        f"cannot convert a ROS 1 {conn.msgtype} message to CDR: {exc}", path=path, topic=conn.topic
+                    ) from exc
+                yield RecordedMessage(out, typename, t, data, conn.topic, t, store)
+        finally:
+            reader.close()
+
+    def _converter(self, reader: Any, conn: Any) -> tuple[str, Any, Any]:
+        """(ROS 2 typename, raw → CDR function, private typestore or None) for one rosbags connection."""
+        from rosbags.convert.converter import STATIC_MSGTYPE_RENAMES, is_same_wireformat, migrate_bytes
+
+        if reader.is2:
+            text = conn.msgdef.data if conn.msgdef.format.name == "MSG" else None
+            store = self._typestore_for(conn.msgtype, text) if text else None
+            if store is None and conn.msgtype not in codec.TYPESTORE.fielddefs:
+                store = reader.typestore  # IDL or no definition: rosbags' own store holds the type
+            return conn.msgtype, (lambda raw: raw), store
+        typename = STATIC_MSGTYPE_RENAMES.get(conn.msgtype, conn.msgtype)
+        src = reader.typestore
+        dst = codec.TYPESTORE
+        store = None
+        if typename not in dst.fielddefs:
+            # a type of the bag's own: register it, with the ROS 2 header, in a private ROS 2 store
+            store = get_typestore(Stores.EMPTY)
+            store.register({**src.fielddefs, "std_msgs/msg/Header": dst.fielddefs["std_msgs/msg/Header"]})
+            dst = store
+        if is_same_wireformat(src, dst, conn.msgtype, typename):
+            return typename, (lambda raw, d=dst, n=typename: d.ros1_to_cdr(raw, n)), store
+        cache: dict[str, object] = {}
+        log.info("%s: %s on %r migrated field by field to %s", self.path, conn.msgtype, conn.topic, typename)
+
+        def migrate(raw: bytes) -> memoryview:
+            return migrate_bytes(src, dst, conn.msgtype, typename, cache, raw, src_is2=False, dst_is2=True)
+
+        return typename, migrate, store
+
+
+def open_recording(
+    path: str | Path,
+    *,
+    topics: Sequence[str] | None = None,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    remap: Mapping[str, str] | None = None,
+) -> Recording:
+    """Open an MCAP file, ROS 1 ``.bag`` or rosbag2 folder (sqlite3 or mcap storage) for reading.
+
+    Parameters
+    ----------
+    path : str or Path
+        The recording.
+    topics : sequence of str, optional
+        Keep only these topics (matched after remapping, or by their name in the file; leading ``/`` ignored).
+    start_ns, end_ns : int, optional
+        Keep messages with ``start_ns <= log time < end_ns`` (absolute ns; see :func:`parse_time`).
+    remap : dict, optional
+        ``{name in the file: topic to deliver it on}``, e.g.
+        ``{"/camera/left/image_raw": "rover/stereo/left/image_raw"}``; leading ``/`` normalised.
+
+    Returns
+    -------
+    Recording
+
+    Raises
+    ------
+    RecordingError
+        If the path is missing, empty or not a recording.
+    """
+    path = Path(path)
+    return Recording(path, _detect_format(path), topics=topics, start_ns=start_ns, end_ns=end_ns, remap=remap)
+
+
+def recording_start_ns(path: str | Path) -> int | None:
+    """The earliest log time in a recording (for relative :func:`parse_time`), or None when it has no messages.
+
+    Read from the statistics of a complete MCAP file; otherwise from one pass over the messages.
+    """
+    rec = open_recording(path)
+    if rec.format == "mcap":
+        with open(rec.path, "rb") as f:
+            summary = _read_summary(f)
+        stats = summary.statistics if summary is not None else None
+        if stats is not None and stats.message_count > 0:
+            return stats.message_start_time
+    return rec.summary().start_ns
+
+
+__all__ = [
+    "RecordedMessage",
+    "Recording",
+    "RecordingError",
+    "RecordingSummary",
+    "RecordingWriter",
+    "TopicSummary",
+    "Truncation",
+    "normalize_topic",
+    "open_recording",
+    "parse_remaps",
+    "parse_time",
+    "recording_start_ns",
+]
