@@ -1,7 +1,8 @@
 """``terrain demo``: the main job. Until the streaming services land, the real-data evaluation of every algorithm.
 
 Runs ``terrain eval`` on every labelled set present under ``$TERRAIN_DATA`` (MarsScapes in both class settings,
-AI4Mars in both) and the stereo check on Middlebury Cones; with no data present, on the real crops committed in
+AI4Mars in both), ``terrain eval recording`` on the bundled beach traverse (``recordings/beach.mcap``, with its
+models) and the stereo check on Middlebury Cones; with no data present, on the real crops committed in
 ``tests/data/``. Writes JSON, Markdown reports and plots under ``out/demo/`` and prints one summary table.
 """
 
@@ -44,8 +45,19 @@ def _jobs(out: Path) -> list[tuple[str, list[str]]]:
     if (root / "ai4mars_msl_gold256").is_dir():
         for classes in ("soil,bedrock,sand", "rock,sand"):
             jobs.append((f"AI4Mars {classes}", ["ai4mars", str(root / "ai4mars_msl_gold256"), "--classes", classes]))
+    beach = REPO_ROOT / "recordings" / "beach.mcap"
+    if beach.is_file():
+        jobs.append(
+            (
+                "Beach traverse (bundled, test segment)",
+                ["recording", str(beach), "--models", str(beach.with_suffix(".models"))],
+            )
+        )
     for i, (label, argv) in enumerate(jobs):
-        name = f"{i}_{label.split()[0].lower()}_{argv[argv.index('--classes') + 1] if '--classes' in argv else 'crops'}"
+        setting = (
+            argv[argv.index("--classes") + 1] if "--classes" in argv else {"marsscapes": "crops"}.get(argv[0], argv[0])
+        )
+        name = f"{i}_{label.split()[0].lower()}_{setting}"
         name = name.replace(",", "-")
         argv += ["--json", str(out / f"{name}.json"), "--report", str(out / name)]
     return jobs
@@ -72,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     (out / "stereo_middlebury.json").write_text(json.dumps(stereo, indent=1))
     print(stereo_eval.format_report(stereo))
     print(f"\n=== Summary: mean balanced accuracy over test images (%), {time.perf_counter() - t0:.0f} s ===\n")
-    methods = evaluate.METHOD_ORDER
+    methods = ("majority", "color", "texture", "range", "bayes", "meta", "data")
     print("| Setting | " + " | ".join(methods) + " |")
     print("|:---|" + "---:|" * len(methods))
     for label, res in rows:

@@ -24,6 +24,7 @@ from services.recording import RecordingError, open_recording
 log = logging.getLogger(__name__)
 
 IMAGE_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"}
+_SLOTS = {(True, False, False): "left", (False, True, False): "right", (False, False, True): "labels"}
 
 
 def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
@@ -159,7 +160,22 @@ def read_stereo_frames(
         stats.frames += 1
         return frame
 
+    def finish(before: int | None) -> Iterator[StereoInput]:
+        """Emit (or count as unpaired) the pending stamps older than ``before`` (all of them when None): a
+        recording is in log-time order, so once a later stamp shows up every message of an older one is in."""
+        for s in sorted(pending):
+            if before is not None and s >= before:
+                break
+            q = pending.pop(s)
+            if not complete(q):
+                stats.unpaired += 1
+                continue
+            frame = emit(s, q)
+            if frame is not None:
+                yield frame
+
     for m in rec.messages():
+        yield from finish(m.log_time_ns)
         if m.topic == T.TF_STATIC or m.topic.endswith("/" + T.TF_STATIC):
             for tf in m.decode().transforms:
                 base_to_camera[tf.child_frame_id] = pose_matrix(tf.transform.translation, tf.transform.rotation)
@@ -171,44 +187,15 @@ def read_stereo_frames(
         if m.topic in (names[T.LEFT_CAMERA_INFO], names[T.RIGHT_CAMERA_INFO]):
             infos[m.topic] = m.decode()
             continue
-        slot = (
-            "left"
-            if m.topic in left_topics
-            else "right"
-            if m.topic in right_topics
-            else ("labels" if m.topic == names[T.LEFT_LABELS] else None)
-        )
+        slot = _SLOTS.get((m.topic in left_topics, m.topic in right_topics, m.topic == names[T.LEFT_LABELS]))
         if slot is None or m.typename not in IMAGE_TYPES:
             continue
         msg = m.decode()
-        stamp = _stamp(msg)
-        p = pending.setdefault(stamp, _Pending())
         img = _image(msg, m.typename, m.topic)
         if slot != "labels" and img.ndim == 2:  # grayscale cameras feed the RGB pipeline as three equal bands
             img = np.repeat(img[..., None], 3, axis=2)
-        setattr(p, slot, img)
-        # frames complete in stamp order; older incomplete ones will never pair
-        for s in sorted(pending):
-            if s > stamp:
-                break
-            q = pending[s]
-            waiting_labels = names[T.LEFT_LABELS] in present and q.labels is None and s == stamp
-            if complete(q) and not waiting_labels:
-                del pending[s]
-                frame = emit(s, q)
-                if frame is not None:
-                    yield frame
-            elif s < stamp and not complete(q):
-                del pending[s]
-                stats.unpaired += 1
-    for s in sorted(pending):
-        q = pending.pop(s)
-        if complete(q):
-            frame = emit(s, q)
-            if frame is not None:
-                yield frame
-        else:
-            stats.unpaired += 1
+        setattr(pending.setdefault(_stamp(msg), _Pending()), slot, img)
+    yield from finish(None)
     if stats.unpaired:
         log.warning("%s: %d images never paired into a frame", path, stats.unpaired)
 

@@ -151,9 +151,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         errors = import_pds(args.dir, args.out, namespace=args.namespace)
         print(
-            f"wrote {args.out}: {len(errors)} MER products; linearised pinhole camera_info, largest error "
-            "of that approximation over each image (px):"
+            f"wrote {args.out}: {len(errors)} MER products with App. C's linearised pinhole as camera_info; "
+            "largest error of that approximation over each image:"
         )
         for name, err in errors:
-            print(f"  {name}: {err:.1f}")
+            verdict = "holds" if err <= PINHOLE_TOLERANCE_PX else "does NOT hold (fisheye: use the CAHVORE model)"
+            print(f"  {name}: {err:.1f} px, pinhole {verdict}")
     return 0
