@@ -206,49 +206,73 @@ class TerrainModels:
         return tuple(m for m in MODALITIES if m in self.classifiers_)
 
     # ---- classification -----------------------------------------------------------------------------------
-    def _modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:
-        posts, conf, pixel = {}, {}, {}
-        for name in ("color", "texture"):
-            ev = self.evaluators_[name]
-            img = getattr(f, name)
-            X = img.reshape(-1, img.shape[-1])
-            ll = ev.class_log_likelihood(X)
-            p = softmax_rows(ll).reshape(*img.shape[:2], -1)
-            dens = (logsumexp(ll, axis=1) - np.log(ll.shape[1])).reshape(img.shape[:2])
-            pixel[name] = p
-            posts[name] = patch_mean(p, f.grid)
-            conf[name] = density_confidence(patch_mean(dens, f.grid), self.reference_[name])
+    def _check_trained(self) -> None:
+        if not hasattr(self, "classifiers_"):
+            raise ValueError("TerrainModels is not trained; call fit() or load a bundle")
+
+    def classify_modality(self, name: str, f: FrameFeatures) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """One low-level classifier on one frame: patch posteriors (n, k) (Eq. 17), calibrated confidence (n,), and
+        the pixel posteriors (H, W, k) for color and texture (None for range). NaN rows where it has no data."""
+        self._check_trained()
         n = f.grid.n_patches
-        if "range" in self.evaluators_:
-            rows = np.isfinite(f.patch_range).all(axis=1) if f.has_range else np.zeros(n, bool)
+        if name == "range":
             p = np.full((n, len(self.setup.modality("range").classes)), np.nan)
             c = np.full(n, np.nan)
-            if rows.any():
+            rows = np.isfinite(f.patch_range).all(axis=1) if f.has_range else np.zeros(n, bool)
+            if rows.any() and "range" in self.classifiers_:
                 clf = self.classifiers_["range"]
                 p[rows] = clf.predict_proba(f.patch_range[rows])
                 c[rows] = density_confidence(clf.log_density(f.patch_range[rows]), self.reference_["range"])
-            posts["range"], conf["range"] = p, c
+            return p, c, None
+        img = getattr(f, name)
+        ll = self.evaluators_[name].class_log_likelihood(img.reshape(-1, img.shape[-1]))
+        pixel = softmax_rows(ll).reshape(*img.shape[:2], -1)
+        dens = (logsumexp(ll, axis=1) - np.log(ll.shape[1])).reshape(img.shape[:2])
+        return patch_mean(pixel, f.grid), density_confidence(patch_mean(dens, f.grid), self.reference_[name]), pixel
+
+    def _modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:
+        posts, conf, pixel = {}, {}, {}
+        for name in self.modalities_:
+            posts[name], conf[name], px = self.classify_modality(name, f)
+            if px is not None:
+                pixel[name] = px
         return posts, conf, pixel
+
+    def fuse(
+        self,
+        method: str,
+        posteriors: dict[str, np.ndarray],
+        confidences: dict[str, np.ndarray],
+        features: dict[str, np.ndarray],
+        n_patches: int,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One fusion method on one frame's patches: (posteriors (n, n_classes), P(y_t) (n,), missing bitmask (n,)).
+
+        ``posteriors``/``confidences`` are per modality (NaN rows where missing); ``features`` the patch features
+        (color, texture, range) for data fusion (Eq. 22-24).
+        """
+        self._check_trained()
+        names = {m.name: m.classes for m in self.setup.modalities}
+        posts = {k: v for k, v in posteriors.items() if k in self.modalities_}
+        bayes = bayes_fuse(posts, self.setup.table, names, n_patches=n_patches)
+        if method == "bayes":
+            conf = product_confidence(np.column_stack([confidences[k] for k in self.modalities_]))
+            return bayes.posteriors, conf, bayes.missing
+        if method == "meta":
+            return self.meta_.predict_proba(posts), self.meta_.confidence(posts), bayes.missing
+        if method == "data":
+            feats = {k: features[k] for k in self.modalities_}
+            return self.data_.predict_proba(feats), self.data_.confidence(feats), bayes.missing
+        raise ValueError(f"unknown fusion method {method!r}; use one of {', '.join(FUSION_METHODS)}")
 
     def classify(self, f: FrameFeatures) -> FrameClasses:
         """Per-modality and fused patch posteriors and confidences of one frame."""
-        if not hasattr(self, "classifiers_"):
-            raise ValueError("TerrainModels is not trained; call fit() or load a bundle")
         posts, conf, pixel = self._modality_posteriors(f)
-        names = {m.name: m.classes for m in self.setup.modalities}
-        bayes = bayes_fuse(posts, self.setup.table, names, n_patches=f.grid.n_patches)
-        feats = {k: _patch_features(f, k) for k in self.modalities_}
-        fused = {
-            "bayes": bayes.posteriors,
-            "meta": self.meta_.predict_proba(posts),
-            "data": self.data_.predict_proba(feats),
-        }
-        confidence = {
-            "bayes": product_confidence(np.column_stack([conf[k] for k in self.modalities_])),
-            "meta": self.meta_.confidence(posts),
-            "data": self.data_.confidence(feats),
-        }
-        return FrameClasses(posts, conf, fused, confidence, bayes.missing, pixel)
+        feats = {k: _patch_features(f, k) for k in MODALITIES}
+        fused, confidence = {}, {}
+        for method in FUSION_METHODS:
+            fused[method], confidence[method], missing = self.fuse(method, posts, conf, feats, f.grid.n_patches)
+        return FrameClasses(posts, conf, fused, confidence, missing, pixel)
 
 
 def _patch_features(f: FrameFeatures, modality: str) -> np.ndarray:

@@ -65,7 +65,7 @@ class _Pending:
     labels: np.ndarray | None = None
 
 
-class _Poses:
+class PoseHistory:
     """Odometry poses by stamp, looked up at the latest pose not after a frame's stamp."""
 
     def __init__(self) -> None:
@@ -131,7 +131,7 @@ def read_stereo_frames(
         )
     stereo = bool(right_topics & present)
     pending: dict[int, _Pending] = {}
-    poses = _Poses()
+    poses = PoseHistory()
     infos: dict[str, Any] = {}
     base_to_camera: dict[str, np.ndarray] = {}
     sequence = 0
@@ -147,7 +147,7 @@ def read_stereo_frames(
             stats.unpaired += 1
             return None
         camera = camera_from_info(info_l, topic=names[T.LEFT_CAMERA_INFO])
-        baseline = _baseline(infos.get(names[T.RIGHT_CAMERA_INFO])) if stereo else 0.0
+        baseline = baseline_from_info(infos.get(names[T.RIGHT_CAMERA_INFO])) if stereo else 0.0
         odom = poses.at(stamp)
         if odom is None:
             stats.without_pose += 1
@@ -204,7 +204,7 @@ def _stamp(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def _baseline(info_r: Any) -> float:
+def baseline_from_info(info_r: Any) -> float:
     """Baseline from the right camera_info's P: P[0, 3] = -fx * b (ROS stereo convention)."""
     if info_r is None:
         raise RecordingError("stereo frame without the right camera_info", path="<stream>")

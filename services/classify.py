@@ -1,0 +1,125 @@
+"""``classify`` service: one low-level classifier (``--modality color|texture|range``) on each frame's patches.
+
+Color and texture are pixel-wise (§2.3, §2.4): their pixel features are computed here from the left image (cheaper
+than shipping a float image) and their posteriors averaged over the frame's patches (Eq. 17). Range is patch-wise
+(§2.5) on the range features of ``PatchFeatures``. Output: ``PatchClasses`` on ``terrain/class/<modality>`` and, for
+color and texture, the pixel-wise ``ClassImage`` on ``terrain/class/<modality>/image`` for the viewer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.color import color_features, intensity
+from pipeline.frame import FrameFeatures
+from pipeline.terrain_models import TerrainModels
+from pipeline.texture import texture_features
+from schemas import codec
+from schemas import topics as T
+from schemas.images import image_msg
+from services.features import LEFT, decode_image
+from services.messages import PatchFeaturesData, classes_msg, features_from_msg
+from services.node import Envelope, Node, SeenSequences, out
+
+MAX_WAITING = 16
+
+
+def frame_features(data: PatchFeaturesData, left: np.ndarray | None, models: TerrainModels) -> FrameFeatures:
+    """A FrameFeatures for one modality's classifier from the decoded message (and the left image)."""
+    fc = models.feature_config
+    color = color_features(left) if left is not None else None
+    texture = (
+        texture_features(intensity(left), levels=fc.texture_levels, windows=fc.texture_windows)
+        if left is not None
+        else None
+    )
+    return FrameFeatures(
+        data.sequence,
+        data.stamp_ns,
+        data.grid,
+        color,
+        texture,
+        data.patch_color,
+        data.patch_texture,
+        data.patch_range,
+        data.has_range,
+        0.0,
+        None,
+        data.rover_xy,
+    )
+
+
+@dataclass
+class ClassifyNode(Node):
+    """One modality's classifier."""
+
+    models: TerrainModels
+    modality: str
+
+    name = "classify"
+
+    def __post_init__(self) -> None:
+        super().__init__()
+        if self.modality not in ("color", "texture", "range"):
+            raise ValueError(f"modality must be color, texture or range, got {self.modality!r}")
+        self.name = f"classify_{self.modality}"
+        self.inputs = (T.FEATURES,) if self.modality == "range" else (T.FEATURES, *LEFT)
+        self.classes = self.models.setup.modality(self.modality).classes
+        self.waiting: dict[int, dict[str, Envelope]] = {}
+        self.done = SeenSequences()
+
+    def handle(self, env: Envelope) -> Iterable[Envelope]:
+        if env.sequence in self.done:
+            self.stats.duplicates += 1
+            return []
+        slot = self.waiting.setdefault(env.sequence, {})
+        slot["features" if env.topic == T.FEATURES else "left"] = env
+        if "features" not in slot or (self.modality != "range" and "left" not in slot):
+            while len(self.waiting) > MAX_WAITING:  # a frame whose partner never came
+                self.waiting.pop(min(self.waiting))
+                self.stats.dropped += 1
+            return []
+        del self.waiting[env.sequence]
+        self.done.add(env.sequence)
+        return list(self._classify(slot))
+
+    def _classify(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
+        feats_env = slot["features"]
+        data = features_from_msg(feats_env.decode())
+        left = decode_image(slot["left"]) if "left" in slot else None
+        f = frame_features(data, left, self.models)
+        post, conf, pixel = self.models.classify_modality(self.modality, f)
+        seq, t = feats_env.sequence, feats_env.source_time
+        yield out(
+            T.CLASS[self.modality],
+            classes_msg(
+                method=self.modality,
+                class_names=self.classes,
+                features=data,
+                posteriors=post,
+                confidence=conf,
+                source_time=t,
+            ),
+            seq,
+            t,
+        )
+        if pixel is not None:
+            labels = np.argmax(pixel, axis=2).astype(np.uint8)
+            msg = codec.make(
+                "terrain_msgs/msg/ClassImage",
+                header=codec.header(data.stamp_ns, "left_camera_optical_frame"),
+                sequence=seq,
+                source_publish_time=t,
+                modality=self.modality,
+                class_names=list(self.classes),
+                probabilities=image_msg(
+                    np.ascontiguousarray(pixel, dtype=np.float32),
+                    stamp_ns=data.stamp_ns,
+                    frame_id="left_camera_optical_frame",
+                ),
+                labels=image_msg(labels, stamp_ns=data.stamp_ns, frame_id="left_camera_optical_frame"),
+            )
+            yield out(T.CLASS_IMAGE[self.modality], msg, seq, t)

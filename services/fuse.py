@@ -1,0 +1,71 @@
+"""``fuse`` service: Bayesian, meta-classifier and data fusion (``--method``, one or several) of each frame's patches.
+
+Waits for every modality the models have (``terrain/class/<m>``) and the frame's ``PatchFeatures`` (data fusion's
+features, Eq. 22-24), then publishes ``PatchClasses`` on ``terrain/fused/<method>`` with the posteriors, ML labels,
+P(y_t) (Eq. 34) and the bitmask of modalities that dropped out per patch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from pipeline.terrain_models import TerrainModels
+from schemas import topics as T
+from services.messages import classes_from_msg, classes_msg, features_from_msg
+from services.node import Envelope, Node, SeenSequences, out
+
+MAX_WAITING = 16
+
+
+@dataclass
+class FuseNode(Node):
+    """The fusion methods of one configuration."""
+
+    models: TerrainModels
+    methods: Sequence[str] = ("bayes", "meta", "data")
+
+    name = "fuse"
+
+    def __post_init__(self) -> None:
+        super().__init__()
+        self.modalities = self.models.modalities_
+        self.inputs = (T.FEATURES, *(T.CLASS[m] for m in self.modalities))
+        self.waiting: dict[int, dict[str, Envelope]] = {}
+        self.done = SeenSequences()
+
+    def handle(self, env: Envelope) -> Iterable[Envelope]:
+        if env.sequence in self.done:
+            self.stats.duplicates += 1
+            return []
+        slot = self.waiting.setdefault(env.sequence, {})
+        slot[env.topic] = env
+        if len(slot) < len(self.inputs):
+            while len(self.waiting) > MAX_WAITING:
+                self.waiting.pop(min(self.waiting))
+                self.stats.dropped += 1
+            return []
+        del self.waiting[env.sequence]
+        self.done.add(env.sequence)
+        return list(self._fuse(slot))
+
+    def _fuse(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
+        data = features_from_msg(slot[T.FEATURES].decode())
+        classes = {m: classes_from_msg(slot[T.CLASS[m]].decode()) for m in self.modalities}
+        posts = {m: c.posteriors for m, c in classes.items()}
+        confs = {m: c.confidence for m, c in classes.items()}
+        seq, t = slot[T.FEATURES].sequence, slot[T.FEATURES].source_time
+        names = self.models.setup.classes.names
+        for method in self.methods:
+            post, conf, missing = self.models.fuse(method, posts, confs, data.blocks(), data.grid.n_patches)
+            msg = classes_msg(
+                method=method,
+                class_names=names,
+                features=data,
+                posteriors=post,
+                confidence=conf,
+                missing=missing,
+                modalities=("color", "texture", "range"),
+                source_time=t,
+            )
+            yield out(T.FUSED[method], msg, seq, t)

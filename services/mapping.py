@@ -1,0 +1,255 @@
+"""``map`` service: successive-frame fusion (§4.4.1) of one fused stream on a bounded window around the rover.
+
+Integrates each frame's fused patches (``terrain/fused/<stream>``, default ``bayes``) into a
+:class:`pipeline.terrain_map.TerrainMap` of 512 x 512 cells of 20 cm (102 m square, default) and publishes:
+
+* ``terrain/map``: ``grid_map_msgs/GridMap`` over the observed part of the window, with the four methods
+  (``majority``, ``weighted_distance``, ``weighted_posterior``, ``confidence``; class ids, NaN = unobserved), a
+  ``cost`` layer from the class → cost table of the configuration, and ``observations``;
+* ``terrain/map/occupancy``: ``nav_msgs/OccupancyGrid`` of the traversability cost (0-100, −1 unknown) of the
+  configured method's class map (default ``confidence``);
+* ``terrain/map/cells``: ``MapCells`` for cells that left the window (written out, never lost);
+* ``terrain/done``: ``FrameDone`` after each frame is integrated, which paces lockstep replay.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.classes import UNKNOWN
+from pipeline.terrain_map import METHODS, EvictedCells, TerrainMap
+from schemas import codec
+from schemas import topics as T
+from services.config import MapSection
+from services.messages import classes_from_msg
+from services.node import Envelope, Node, SeenSequences, out
+
+FRAME_ID = "odom"
+
+
+def cost_lut(class_names: tuple[str, ...], cost: dict) -> np.ndarray:
+    """(256,) float32 class id → traversability cost (0-100); unknown classes and 255 → NaN."""
+    lut = np.full(256, np.nan, np.float32)
+    for i, name in enumerate(class_names):
+        if name in cost:
+            lut[i] = float(cost[name])
+    return lut
+
+
+def _pose(x: float, y: float) -> object:
+    return codec.make("geometry_msgs/msg/Pose", position=codec.make("geometry_msgs/msg/Point", x=x, y=y, z=0.0))
+
+
+def grid_map_msg(layers: dict[str, np.ndarray], *, lo: np.ndarray, resolution: float, stamp_ns: int) -> object:
+    """A GridMap of (nx, ny) layers indexed [i, j] = world cell lo + (i, j), in grid_map's storage order.
+
+    grid_map stores index (0, 0) at the (max x, max y) corner, column-major; the layers are flipped accordingly.
+    """
+    nx, ny = next(iter(layers.values())).shape
+    dims = [
+        codec.make("std_msgs/msg/MultiArrayDimension", label="column_index", size=ny, stride=nx * ny),
+        codec.make("std_msgs/msg/MultiArrayDimension", label="row_index", size=nx, stride=nx),
+    ]
+    layout = codec.make("std_msgs/msg/MultiArrayLayout", dim=dims, data_offset=0)
+    data = [
+        codec.make(
+            "std_msgs/msg/Float32MultiArray",
+            layout=layout,
+            data=np.asarray(a[::-1, ::-1], dtype=np.float32).ravel(order="F"),
+        )
+        for a in layers.values()
+    ]
+    center = (lo + np.array([nx, ny]) / 2.0) * resolution
+    info = codec.make(
+        "grid_map_msgs/msg/GridMapInfo",
+        resolution=resolution,
+        length_x=nx * resolution,
+        length_y=ny * resolution,
+        pose=_pose(float(center[0]), float(center[1])),
+    )
+    return codec.make(
+        "grid_map_msgs/msg/GridMap",
+        header=codec.header(stamp_ns, FRAME_ID),
+        info=info,
+        layers=list(layers),
+        basic_layers=[],
+        data=data,
+    )
+
+
+def grid_map_layers(msg: object) -> tuple[dict[str, np.ndarray], np.ndarray, float]:
+    """Inverse of :func:`grid_map_msg`: ({layer: (nx, ny)}, lo world cell (2,), resolution)."""
+    res = float(msg.info.resolution)
+    nx, ny = int(round(msg.info.length_x / res)), int(round(msg.info.length_y / res))
+    out_layers = {}
+    for name, arr in zip(msg.layers, msg.data, strict=True):
+        a = np.asarray(arr.data, dtype=np.float32).reshape((nx, ny), order="F")
+        out_layers[name] = a[::-1, ::-1]
+    center = np.array([msg.info.pose.position.x, msg.info.pose.position.y]) / res
+    lo = np.rint(center - np.array([nx, ny]) / 2.0).astype(np.int64)
+    return out_layers, lo, res
+
+
+def occupancy_msg(cost: np.ndarray, *, lo: np.ndarray, resolution: float, stamp_ns: int) -> object:
+    """``nav_msgs/OccupancyGrid`` of a (nx, ny) cost grid (NaN → −1): row-major with x along a row, as ROS has it."""
+    nx, ny = cost.shape
+    data = np.where(np.isfinite(cost), np.clip(np.rint(cost), 0, 100), -1).astype(np.int8).T.ravel()
+    origin = codec.make(
+        "geometry_msgs/msg/Pose",
+        position=codec.make("geometry_msgs/msg/Point", x=float(lo[0] * resolution), y=float(lo[1] * resolution), z=0.0),
+    )
+    info = codec.make(
+        "nav_msgs/msg/MapMetaData",
+        map_load_time=codec.stamp(stamp_ns),
+        resolution=float(resolution),
+        width=nx,
+        height=ny,
+        origin=origin,
+    )
+    return codec.make("nav_msgs/msg/OccupancyGrid", header=codec.header(stamp_ns, FRAME_ID), info=info, data=data)
+
+
+def map_cells_msg(
+    evicted: EvictedCells,
+    *,
+    class_names: tuple[str, ...],
+    resolution: float,
+    stamp_ns: int,
+    sequence: int,
+    source_time: float,
+) -> object:
+    """``MapCells`` holding the evicted cells with every layer (the map's state for them)."""
+    L = evicted.layers
+    return codec.make(
+        "terrain_msgs/msg/MapCells",
+        header=codec.header(stamp_ns, FRAME_ID),
+        sequence=sequence,
+        source_publish_time=source_time,
+        reason="evicted",
+        cell_size=resolution,
+        class_names=list(class_names),
+        methods=list(METHODS),
+        n_cells=len(evicted.cells),
+        cells=evicted.cells.astype(np.int64).ravel(),
+        observations=L["observations"].astype(np.int32),
+        last_seen=L["last_seen"].astype(np.int64),
+        votes=L["votes"].astype(np.int32).ravel(),
+        vote_sequence=L["vote_sequence"].astype(np.int64).ravel(),
+        distance_votes=L["distance_votes"].astype(np.float64).ravel(),
+        posterior_votes=L["posterior_votes"].astype(np.float64).ravel(),
+        confidence_sums=L["confidence_sums"].astype(np.float64).ravel(),
+        labels=evicted.labels("confidence").astype(np.uint8),
+    )
+
+
+@dataclass
+class MapNode(Node):
+    """Successive-frame fusion of one fused stream."""
+
+    class_names: tuple[str, ...]
+    config: MapSection = field(default_factory=MapSection)
+    resolution: float = 0.2
+
+    name = "map"
+
+    def __post_init__(self) -> None:
+        super().__init__()
+        self.inputs = (T.FUSED[self.config.stream],)
+        self.terrain = TerrainMap(
+            self.class_names, resolution=self.resolution, window_cells=tuple(self.config.window_cells)
+        )
+        self.done = SeenSequences()
+        self.lut = cost_lut(self.class_names, self.config.cost)
+        self.lo: np.ndarray | None = None
+        self.hi: np.ndarray | None = None
+        self.frames = 0
+
+    def handle(self, env: Envelope) -> Iterable[Envelope]:
+        seq, t = env.sequence, env.source_time
+        if not self.done.add(seq):
+            self.stats.duplicates += 1
+            # re-sent frame already integrated: confirm it again so lockstep can go on, change nothing
+            return [self._done(seq, t, codec.stamp_ns(env.decode().header), "duplicate")]
+        fused = classes_from_msg(env.decode())
+        if fused.kind != "ground":
+            return [self._done(seq, t, fused.stamp_ns, "image-block patches: no ground registration, not mapped")]
+        cells = fused.cells.astype(np.int64)
+        evicted = self.terrain.integrate(
+            cells, fused.posteriors, confidence=fused.confidence, rover_xy=fused.camera_to_world[:2, 3], sequence=seq
+        )
+        self.frames += 1
+        outs = []
+        if len(evicted.cells):
+            outs.append(
+                out(
+                    T.MAP_CELLS,
+                    map_cells_msg(
+                        evicted,
+                        class_names=self.class_names,
+                        resolution=self.resolution,
+                        stamp_ns=fused.stamp_ns,
+                        sequence=seq,
+                        source_time=t,
+                    ),
+                    seq,
+                    t,
+                )
+            )
+        self._grow_bbox(cells)
+        if self.frames % self.config.publish_every == 0:
+            outs += self._map_messages(fused.stamp_ns, seq, t)
+        outs.append(self._done(seq, t, fused.stamp_ns, ""))
+        return outs
+
+    def _grow_bbox(self, cells: np.ndarray) -> None:
+        if len(cells) == 0:
+            return
+        lo, hi = cells.min(axis=0), cells.max(axis=0) + 1
+        self.lo = lo if self.lo is None else np.minimum(self.lo, lo)
+        self.hi = hi if self.hi is None else np.maximum(self.hi, hi)
+        origin, size = self.terrain.origin, np.asarray(self.terrain.window_cells)
+        self.lo, self.hi = np.maximum(self.lo, origin), np.minimum(self.hi, origin + size)
+
+    def current_layers(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """The observed part of the window: ({layer: (nx, ny) float32}, lo world cell)."""
+        if self.lo is None:
+            return {}, np.zeros(2, np.int64)
+        nx, ny = (self.hi - self.lo).tolist()
+        ii, jj = np.meshgrid(np.arange(nx) + self.lo[0], np.arange(ny) + self.lo[1], indexing="ij")
+        cells = np.column_stack([ii.ravel(), jj.ravel()])
+        layers = {}
+        for m in METHODS:
+            lab = self.terrain.lookup(cells, m).reshape(nx, ny)
+            layers[m] = np.where(lab == UNKNOWN, np.nan, lab).astype(np.float32)
+        occ = self.terrain.lookup(cells, self.config.occupancy_method).reshape(nx, ny)
+        layers["cost"] = self.lut[occ]
+        return layers, self.lo.copy()
+
+    def _map_messages(self, stamp_ns: int, seq: int, t: float) -> list[Envelope]:
+        layers, lo = self.current_layers()
+        if not layers:
+            return []
+        return [
+            out(T.MAP, grid_map_msg(layers, lo=lo, resolution=self.resolution, stamp_ns=stamp_ns), seq, t),
+            out(
+                T.MAP_OCCUPANCY,
+                occupancy_msg(layers["cost"], lo=lo, resolution=self.resolution, stamp_ns=stamp_ns),
+                seq,
+                t,
+            ),
+        ]
+
+    def _done(self, seq: int, t: float, stamp_ns: int, message: str) -> Envelope:
+        msg = codec.make(
+            "terrain_msgs/msg/FrameDone",
+            header=codec.header(stamp_ns, FRAME_ID),
+            sequence=seq,
+            stage="map",
+            source_publish_time=t,
+            ok=True,
+            message=message,
+        )
+        return out(T.DONE, msg, seq, t)

@@ -1,0 +1,50 @@
+"""The processing stages of one configuration, built once: for the in-process chain, the CLI and the demo."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+
+from pipeline.terrain_models import TerrainModels
+from services.classify import ClassifyNode
+from services.config import PipelineConfig
+from services.features import FeaturesNode
+from services.fuse import FuseNode
+from services.mapping import MapNode
+from services.models import load_models
+from services.node import Envelope, Node, chain
+
+STAGES = ("features", "classify", "fuse", "map")
+
+
+def build_node(name: str, config: PipelineConfig, models: TerrainModels, *, modality: str | None = None,
+               methods: tuple[str, ...] | None = None) -> Node:
+    """One stage: ``features``, ``classify`` (with ``modality``), ``fuse`` (with ``methods``) or ``map``."""
+    if name == "features":
+        return FeaturesNode(models.feature_config, tolerance_ns=int(config.features.sync_tolerance_ms * 1e6),
+                            max_pending=config.features.max_pending)
+    if name == "classify":
+        if modality is None:
+            raise ValueError("classify needs a modality (color, texture or range)")
+        return ClassifyNode(models, modality)
+    if name == "fuse":
+        return FuseNode(models, methods or config.fuse.methods)
+    if name == "map":
+        return MapNode(models.setup.classes.names, config.map, resolution=models.feature_config.cell_size)
+    raise ValueError(f"unknown stage {name!r}; stages are {', '.join(STAGES)}")
+
+
+def build_nodes(config: PipelineConfig, models: TerrainModels | None = None) -> list[Node]:
+    """Every processing stage: features, one classifier per modality of the models, fuse, map."""
+    models = models or load_models(config.models)
+    return [
+        build_node("features", config, models),
+        *(build_node("classify", config, models, modality=m) for m in models.modalities_),
+        build_node("fuse", config, models),
+        build_node("map", config, models),
+    ]
+
+
+def run_in_process(config: PipelineConfig, inputs: Iterable[Envelope], models: TerrainModels | None = None
+                   ) -> Iterator[Envelope]:
+    """The whole chain in this process (no zenoh): every input and every published envelope, in order."""
+    return chain(build_nodes(config, models), inputs)
