@@ -25,7 +25,7 @@ demo: $(STAMP)
 	$(BIN)/terrain demo
 
 eval: $(STAMP)
-	$(BIN)/terrain eval marsscapes --json out/eval_marsscapes.json --report out/marsscapes
+	$(BIN)/terrain eval-all
 
 clean:
 	rm -rf $(VENV) .terrain-work out .pytest_cache .ruff_cache

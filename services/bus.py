@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 
 _ATTACHMENT = struct.Struct("<Qd")
 DIAGNOSTICS_PERIOD_S = 1.0
+CONNECT_RETRY_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,19 @@ def zenoh_config(options: BusOptions) -> zenoh.Config:
     return conf
 
 
+def open_session(options: BusOptions, *, retry_s: float = CONNECT_RETRY_S) -> zenoh.Session:
+    """``zenoh.open`` that keeps trying for ``retry_s`` while the router is not up yet (services may start first)."""
+    deadline = time.monotonic() + retry_s
+    while True:
+        try:
+            return zenoh.open(zenoh_config(options))
+        except zenoh.ZError as exc:
+            if time.monotonic() > deadline:
+                where = ", ".join(options.connect) or "the configured endpoints"
+                raise ConnectionError(f"cannot reach zenoh at {where} within {retry_s:.0f} s: {exc}") from None
+            time.sleep(0.5)
+
+
 def key_of(topic: str, namespace: str) -> str:
     """The zenoh key of a relative topic."""
     return T.topic(topic, namespace)
@@ -96,21 +110,27 @@ class Bus:
 
     def __init__(self, options: BusOptions) -> None:
         self.options = options
-        self.session = zenoh.open(zenoh_config(options))
+        self.session = open_session(options)
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()  # the health thread publishes too
         self._subscribers: list = []
         self.dropped = 0
 
     def publish(self, env: Envelope) -> None:
         """Put an envelope on its key (RELIABLE, BLOCK)."""
         key = key_of(env.topic, self.options.namespace)
-        pub = self._publishers.get(key)
-        if pub is None:
-            pub = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
-            )
-            self._publishers[key] = pub
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self._declare(key)
         pub.put(env.encode(), attachment=attachment(env))
+
+    def _declare(self, key: str) -> zenoh.Publisher:
+        pub = self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+        )
+        self._publishers[key] = pub
+        return pub
 
     def subscribe(self, topics: Sequence[str], inbox: queue.Queue, *, drop_oldest: bool = False) -> None:
         """Deliver envelopes of ``topics`` into ``inbox``; when it is full, block (lockstep) or drop the oldest
@@ -179,21 +199,25 @@ def serve(
     bus = Bus(options)
     inbox: queue.Queue = queue.Queue(maxsize=queue_size)
     bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest)
-    last_diag = [0.0]
+    done = threading.Event()
 
-    def publish(env: Envelope) -> None:
-        bus.publish(env)
-        now = time.time()
-        if now - last_diag[0] >= DIAGNOSTICS_PERIOD_S:
+    def heartbeat() -> None:
+        """Health every second, busy or idle: a supervisor sees a service is up (and alive) from its first one."""
+        while True:
             node.stats.dropped = bus.dropped
-            bus.publish(node.diagnostics(int(now * 1e9)))
-            last_diag[0] = now
+            bus.publish(node.diagnostics(time.time_ns()))
+            if done.wait(DIAGNOSTICS_PERIOD_S):
+                return
 
     log.info("%s: serving %s on namespace %r", node.name, ", ".join(node.inputs), options.namespace)
+    beat = threading.Thread(target=heartbeat, name=f"{node.name}-health", daemon=True)
+    beat.start()
     try:
-        run(node, _drain(inbox, stop, idle_timeout), publish, max_messages=max_messages)
-        node.stats.dropped = bus.dropped
-        bus.publish(node.diagnostics(int(time.time() * 1e9)))
+        run(node, _drain(inbox, stop, idle_timeout), bus.publish, max_messages=max_messages)
     finally:
+        done.set()
+        beat.join()
+        node.stats.dropped = bus.dropped
+        bus.publish(node.diagnostics(time.time_ns()))
         bus.close()
     return 0

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pipeline import PipelineError
 from schemas.errors import SchemaError
 from services.recording import RecordingError
+from services.supervisor import ServiceFailed
 
 log = logging.getLogger("terrain")
 
@@ -29,11 +30,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _commands() -> list:
-    from services import demo, evaluate, importers, info, pds_info, stereo_eval, synth, train
+    from services import (
+        demo,
+        eval_all,
+        evaluate,
+        export_map,
+        importers,
+        info,
+        pds_info,
+        regress,
+        service_cmd,
+        stereo_eval,
+        synth,
+        train,
+    )
 
     return [
         demo.add_parser,
+        service_cmd.add_parser,
         evaluate.add_parser,
+        eval_all.add_parser,
+        regress.add_parser,
+        export_map.add_parser,
         synth.add_parser,
         train.add_parser,
         info.add_parser,
@@ -50,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2), format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (PipelineError, SchemaError, RecordingError, FileNotFoundError, ValueError) as exc:
+    except (PipelineError, SchemaError, RecordingError, ServiceFailed, FileNotFoundError, ValueError) as exc:
         print(f"terrain {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -16,10 +16,13 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class FeaturesSection:
-    """``[features]``: stereo pairing tolerance (left/right stamps) and how long an unpaired image waits."""
+    """``[features]``: stereo pairing tolerance (left/right stamps), how many frames an incomplete one waits, mono
+    mode (no right camera: image blocks, no range), and whether a frame waits for odometry and ``tf_static``."""
 
     sync_tolerance_ms: float = 5.0
     max_pending: int = 8
+    mono: bool = False
+    require_pose: bool = True
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ def training_frames(metadata: dict) -> int:
     return int(metadata.get(TRAVERSE_METADATA, {}).get("training_frames", 0))
 
 
-def _modality_truth(truth: np.ndarray, class_to_truth: tuple[int, ...]) -> np.ndarray:
+def modality_truth(truth: np.ndarray, class_to_truth: tuple[int, ...]) -> np.ndarray:
     lut = np.full(256, UNKNOWN, dtype=np.uint8)
     for k, t in enumerate(class_to_truth):
         lut[t] = k
@@ -74,7 +74,7 @@ def evaluate_recording(
             post = result.modality.get(m.name)
             if post is None:
                 continue
-            scored = _modality_truth(truth, m.class_to_truth)
+            scored = modality_truth(truth, m.class_to_truth)
             scored[~np.isfinite(post).all(axis=1)] = UNKNOWN  # as §4.2.5: patches without that data are not scored
             preds[m.name].add(image_id, scored, result.labels(m.name), post)
         for f in FUSION_METHODS:

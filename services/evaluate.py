@@ -44,8 +44,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "training images, then score every method on the test images' 16x16 px patches (truth by Eq. 25, unknown "
         "excluded). Prints a Table 4-2-style summary; --json and --report write the full results.",
     )
-    p.add_argument("dataset", choices=("marsscapes", "ai4mars", "recording"),
-                   help="a labelled set, or `recording` for a traverse's test segment (with --models)")
+    p.add_argument(
+        "dataset",
+        choices=("marsscapes", "ai4mars", "recording"),
+        help="a labelled set, or `recording` for a traverse's test segment (with --models)",
+    )
     p.add_argument(
         "dir",
         nargs="?",

@@ -2,10 +2,11 @@
 
 Inputs: left/right images (raw or compressed), camera_info, odometry, ``tf_static``. A left image is paired with the
 right image whose stamp is within the tolerance; images that never pair are counted (``unpaired``) and reported on
-diagnostics, never silently lost. Without a right camera (no right camera_info seen) the service runs in mono mode:
-image-block patches, range absent (``has_range = false`` downstream). Output: ``PatchFeatures`` on
-``terrain/features``, plus disparity (``stereo/disparity``) and a decimated point cloud (``stereo/points2``) for the
-viewer.
+diagnostics, never silently lost. A frame waits for its camera_info and (unless ``require_pose`` is off) the
+odometry up to its stamp and the camera's ``tf_static`` mount: zenoh orders messages per key, not across keys. For a
+recording without a right camera the service runs in mono mode (``mono``): image-block patches, range absent
+(``has_range = false`` downstream). Output: ``PatchFeatures`` on ``terrain/features``, plus disparity
+(``stereo/disparity``) and a decimated point cloud (``stereo/points2``) for the viewer.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.frame import FeatureConfig, StereoInput, extract_features
+from schemas import codec
 from schemas import topics as T
 from schemas.images import camera_from_info, compressed_image_array, image_array, image_msg, pointcloud_msg
 from services.frames import PoseHistory, baseline_from_info, pose_matrix
@@ -45,6 +47,22 @@ def decode_image(env: Envelope) -> np.ndarray:
     return img
 
 
+def disparity_msg(disparity: np.ndarray, camera, baseline: float, stamp_ns: int, frame_id: str) -> object:
+    """``stereo_msgs/DisparityImage`` (32FC1, invalid = −1 below min_disparity) with f and T for depth = f T / d."""
+    d = np.where(np.isfinite(disparity), disparity, -1.0).astype(np.float32)
+    valid = d[d > 0]
+    return codec.make(
+        "stereo_msgs/msg/DisparityImage",
+        header=codec.header(stamp_ns, frame_id),
+        image=image_msg(d, stamp_ns=stamp_ns, frame_id=frame_id),
+        f=float(camera.fx),
+        t=float(baseline),
+        min_disparity=float(valid.min()) if valid.size else 0.0,
+        max_disparity=float(valid.max()) if valid.size else 0.0,
+        delta_d=1.0 / 16.0,
+    )
+
+
 @dataclass
 class _Side:
     stamp_ns: int
@@ -61,6 +79,8 @@ class FeaturesNode(Node):
     tolerance_ns: int = 5_000_000
     max_pending: int = 8
     publish_clouds: bool = True
+    mono: bool = False
+    require_pose: bool = True
 
     name = "features"
     inputs = (*LEFT, *RIGHT, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF_STATIC)
@@ -75,47 +95,53 @@ class FeaturesNode(Node):
         self.done = SeenSequences()
         self.unpaired = 0
 
-    @property
-    def stereo(self) -> bool:
-        """True once a right camera_info has been seen."""
-        return T.RIGHT_CAMERA_INFO in self.infos
-
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         topic = env.topic
         if topic in (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO):
             self.infos[topic] = env.decode()
-            return []
-        if topic == T.TF_STATIC:
+        elif topic == T.TF_STATIC:
             for tf in env.decode().transforms:
                 self.mounts[tf.child_frame_id] = pose_matrix(tf.transform.translation, tf.transform.rotation)
-            return []
-        if topic == T.ODOM:
+        elif topic == T.ODOM:
             msg = env.decode()
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            self.poses.add(stamp, pose_matrix(msg.pose.pose.position, msg.pose.pose.orientation))
-            return []
-        msg = env.decode()
-        side = _Side(
-            msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
-            env.sequence,
-            env.source_time,
-            decode_image(env),
-        )
-        (self.lefts if topic in LEFT else self.rights).append(side)
+            self.poses.add(codec.stamp_ns(msg.header), pose_matrix(msg.pose.pose.position, msg.pose.pose.orientation))
+        else:
+            msg = env.decode()
+            side = _Side(codec.stamp_ns(msg.header), env.sequence, env.source_time, decode_image(env))
+            (self.lefts if topic in LEFT else self.rights).append(side)
+        # zenoh keeps order per key, not across keys: a frame waits until its calibration and pose are in
         return list(self._pair())
+
+    def _ready(self, left: _Side) -> bool:
+        """Calibration (and, unless ``require_pose`` is off, odometry up to the frame's stamp and the camera mount)."""
+        info = self.infos.get(T.LEFT_CAMERA_INFO)
+        if info is None or (not self.mono and T.RIGHT_CAMERA_INFO not in self.infos):
+            return False
+        if not self.require_pose:
+            return True
+        return (
+            bool(self.poses.stamps) and self.poses.stamps[-1] >= left.stamp_ns and info.header.frame_id in self.mounts
+        )
 
     def _pair(self) -> Iterable[Envelope]:
         while self.lefts:
             left = self.lefts[0]
-            if not self.stereo:
+            if not self._ready(left):
+                if len(self.lefts) <= self.max_pending:
+                    return
+                self.lefts.pop(0)  # calibration or pose never came for it: count it, go on
+                self.unpaired += 1
+                self.stats.last_error = f"frame {left.sequence}: no camera_info/odometry/tf_static for it"
+                log.warning("features: %s", self.stats.last_error)
+                continue
+            if self.mono:
                 self.lefts.pop(0)
                 yield from self._frame(left, None)
                 continue
             match = next((r for r in self.rights if abs(r.stamp_ns - left.stamp_ns) <= self.tolerance_ns), None)
             if match is None:
-                if len(self.lefts) > self.max_pending or any(
-                    r.stamp_ns > left.stamp_ns + self.tolerance_ns for r in self.rights
-                ):
+                later = any(r.stamp_ns > left.stamp_ns + self.tolerance_ns for r in self.rights)
+                if len(self.lefts) > self.max_pending or later:
                     self.lefts.pop(0)  # its partner will not come: count it, go on
                     self.unpaired += 1
                     self.stats.last_error = f"left image at {left.stamp_ns} ns never paired"
@@ -123,8 +149,7 @@ class FeaturesNode(Node):
                     continue
                 return
             self.lefts.pop(0)
-            stale = [r for r in self.rights if r.stamp_ns < match.stamp_ns]
-            self.unpaired += len(stale)
+            self.unpaired += sum(1 for r in self.rights if r.stamp_ns < match.stamp_ns)
             self.rights = [r for r in self.rights if r.stamp_ns > match.stamp_ns]
             yield from self._frame(left, match)
         if len(self.rights) > self.max_pending:
@@ -135,9 +160,7 @@ class FeaturesNode(Node):
         if not self.done.add(left.sequence):
             self.stats.duplicates += 1
             return
-        info_l = self.infos.get(T.LEFT_CAMERA_INFO)
-        if info_l is None:
-            raise ValueError(f"frame {left.sequence}: no left camera_info received yet")
+        info_l = self.infos[T.LEFT_CAMERA_INFO]
         camera = camera_from_info(info_l, topic=T.LEFT_CAMERA_INFO)
         baseline = baseline_from_info(self.infos[T.RIGHT_CAMERA_INFO]) if right is not None else 0.0
         odom = self.poses.at(left.stamp_ns)
@@ -152,7 +175,7 @@ class FeaturesNode(Node):
             frame_id = info_l.header.frame_id
             yield out(
                 T.DISPARITY,
-                image_msg(np.nan_to_num(f.extras["disparity"], nan=0.0), stamp_ns=left.stamp_ns, frame_id=frame_id),
+                disparity_msg(f.extras["disparity"], camera, baseline, left.stamp_ns, frame_id),
                 left.sequence,
                 t,
             )

@@ -38,8 +38,9 @@ def save_models(models: TerrainModels, folder: str | Path, *, extra: dict | None
     return folder
 
 
-def load_models(folder: str | Path, *, feature_config: FeatureConfig | None = None,
-                classes: ClassSet | None = None) -> TerrainModels:
+def load_models(
+    folder: str | Path, *, feature_config: FeatureConfig | None = None, classes: ClassSet | None = None
+) -> TerrainModels:
     """Read a bundle written by :func:`save_models`.
 
     Raises

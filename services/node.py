@@ -140,7 +140,7 @@ class Node:
             codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
             for k, v in self.stats.summary().items()
         ]
-        level = b"\x01" if self.stats.bad or self.stats.dropped else b"\x00"
+        level = 1 if self.stats.bad or self.stats.dropped else 0  # DiagnosticStatus.WARN / OK
         status = codec.make(
             "diagnostic_msgs/msg/DiagnosticStatus",
             level=level,
@@ -167,7 +167,7 @@ def run(
             outputs = list(node.handle(env))
         except (SchemaError, ValueError) as exc:
             node.stats.bad += 1
-            node.stats.last_error = f"{env.topic}: {exc}"
+            node.stats.last_error = str(exc) if env.topic in str(exc) else f"{env.topic}: {exc}"
             log.warning("%s: bad input on %s (sequence %d): %s", node.name, env.topic, env.sequence, exc)
             outputs = []
         if outputs:

@@ -21,9 +21,7 @@ def data_set(name: str) -> Path:
     """Path of data set ``name`` under :func:`data_root`; raises ``FileNotFoundError`` saying where it looked."""
     path = data_root() / name
     if not path.is_dir():
-        raise FileNotFoundError(
-            f"data set {name!r} not found at {path} (set TERRAIN_DATA to the folder that holds it)"
-        )
+        raise FileNotFoundError(f"data set {name!r} not found at {path} (set TERRAIN_DATA to the folder that holds it)")
     return path
 
 

@@ -78,8 +78,15 @@ def markdown_table(
     """
     if not summaries:
         raise ValueError("summaries is empty")
-    header = ["Method", "Images", "Patches", "Accuracy (%)", "Balanced acc. (%)", "Pooled acc. (%)",
-              "Pooled balanced (%)"]
+    header = [
+        "Method",
+        "Images",
+        "Patches",
+        "Accuracy (%)",
+        "Balanced acc. (%)",
+        "Pooled acc. (%)",
+        "Pooled balanced (%)",
+    ]
     align = [":---"] + ["---:"] * 6
     if thesis is not None:
         header.append("Thesis (%)")
@@ -184,8 +191,14 @@ def plot_roc(curves_by_method: Mapping[str, Mapping[str, RocCurve]], path: str |
             ax.plot(curve.fpr, curve.tpr, linewidth=1.5, label=f"{name} (AUC {curve.auc:.2f})")
         if not curves:
             ax.text(0.5, 0.5, "no curve", ha="center", va="center", transform=ax.transAxes)
-        ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="False positive rate", ylabel="True positive rate",
-               title=str(method), aspect="equal")
+        ax.set(
+            xlim=(0, 1),
+            ylim=(0, 1.02),
+            xlabel="False positive rate",
+            ylabel="True positive rate",
+            title=str(method),
+            aspect="equal",
+        )
         ax.legend(loc="lower right", fontsize="small")
     return _save(fig, path)
 
@@ -247,10 +260,24 @@ def plot_confusion(
             for j in range(len(columns)):
                 frac = norm[i, j]
                 color = "white" if np.isfinite(frac) and frac > 0.6 else "black"
-                ax.text(j, i, f"{int(counts[i, j])}\n{_pct(frac)}%" if np.isfinite(frac) else "0",
-                        ha="center", va="center", fontsize="small", color=color)
-        ax.set(xticks=range(len(columns)), yticks=range(n), xticklabels=columns, yticklabels=rows,
-               xlabel="Predicted", ylabel="Truth", title=str(method))
+                ax.text(
+                    j,
+                    i,
+                    f"{int(counts[i, j])}\n{_pct(frac)}%" if np.isfinite(frac) else "0",
+                    ha="center",
+                    va="center",
+                    fontsize="small",
+                    color=color,
+                )
+        ax.set(
+            xticks=range(len(columns)),
+            yticks=range(n),
+            xticklabels=columns,
+            yticklabels=rows,
+            xlabel="Predicted",
+            ylabel="Truth",
+            title=str(method),
+        )
     if image is not None:
         fig.colorbar(image, ax=list(axes[: len(confusions)]), shrink=0.8, label="fraction of truth row")
     return _save(fig, path)
@@ -287,8 +314,15 @@ def plot_accuracy_bars(
     fig = Figure(figsize=(max(4.0, 1.1 * len(methods) + 1.5), 3.8), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    ax.bar(x, np.nan_to_num(means), yerr=np.nan_to_num(stds), capsize=4, color="tab:blue", alpha=0.8,
-           label="mean balanced accuracy ± std")
+    ax.bar(
+        x,
+        np.nan_to_num(means),
+        yerr=np.nan_to_num(stds),
+        capsize=4,
+        color="tab:blue",
+        alpha=0.8,
+        label="mean balanced accuracy ± std",
+    )
     if thesis:
         tx = [i for i, m in enumerate(methods) if m in thesis]
         ax.plot(tx, [thesis[methods[i]] for i in tx], "D", color="tab:red", label="thesis (accuracy)")

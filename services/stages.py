@@ -16,12 +16,24 @@ from services.node import Envelope, Node, chain
 STAGES = ("features", "classify", "fuse", "map")
 
 
-def build_node(name: str, config: PipelineConfig, models: TerrainModels, *, modality: str | None = None,
-               methods: tuple[str, ...] | None = None) -> Node:
+def build_node(
+    name: str,
+    config: PipelineConfig,
+    models: TerrainModels,
+    *,
+    modality: str | None = None,
+    methods: tuple[str, ...] | None = None,
+) -> Node:
     """One stage: ``features``, ``classify`` (with ``modality``), ``fuse`` (with ``methods``) or ``map``."""
     if name == "features":
-        return FeaturesNode(models.feature_config, tolerance_ns=int(config.features.sync_tolerance_ms * 1e6),
-                            max_pending=config.features.max_pending)
+        fs = config.features
+        return FeaturesNode(
+            models.feature_config,
+            tolerance_ns=int(fs.sync_tolerance_ms * 1e6),
+            max_pending=fs.max_pending,
+            mono=fs.mono,
+            require_pose=fs.require_pose,
+        )
     if name == "classify":
         if modality is None:
             raise ValueError("classify needs a modality (color, texture or range)")
@@ -44,7 +56,8 @@ def build_nodes(config: PipelineConfig, models: TerrainModels | None = None) -> 
     ]
 
 
-def run_in_process(config: PipelineConfig, inputs: Iterable[Envelope], models: TerrainModels | None = None
-                   ) -> Iterator[Envelope]:
+def run_in_process(
+    config: PipelineConfig, inputs: Iterable[Envelope], models: TerrainModels | None = None
+) -> Iterator[Envelope]:
     """The whole chain in this process (no zenoh): every input and every published envelope, in order."""
     return chain(build_nodes(config, models), inputs)

@@ -76,8 +76,9 @@ def load_middlebury(folder: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndar
     disparity = _read(folder / names[2], cv2.IMREAD_UNCHANGED).astype(np.float32) * np.float32(scale)
     occluded = _read(folder / names[3], cv2.IMREAD_UNCHANGED) > 0
     if not left.shape == right.shape == disparity.shape == occluded.shape:
-        raise ValueError(f"{folder}: image sizes differ: {left.shape}, {right.shape}, {disparity.shape}, "
-                         f"{occluded.shape}")
+        raise ValueError(
+            f"{folder}: image sizes differ: {left.shape}, {right.shape}, {disparity.shape}, {occluded.shape}"
+        )
     return left, right, disparity, occluded
 
 
@@ -148,6 +149,12 @@ def middlebury_report(
             "seconds": seconds,
             "block_size": cfg.block_size,
         }
-        log.info("%s on %s: bad %.3f all, %.3f non-occluded, %.1f ms", algorithm, folder,
-                 report[algorithm]["bad_all"], report[algorithm]["bad_nonocc"], 1e3 * seconds)
+        log.info(
+            "%s on %s: bad %.3f all, %.3f non-occluded, %.1f ms",
+            algorithm,
+            folder,
+            report[algorithm]["bad_all"],
+            report[algorithm]["bad_nonocc"],
+            1e3 * seconds,
+        )
     return report

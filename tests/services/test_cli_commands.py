@@ -14,7 +14,7 @@ def test_help_lists_every_command(capsys):
         build_parser().parse_args(["--help"])
     assert exc.value.code == 0
     out = capsys.readouterr().out
-    for command in ("demo", "eval", "stereo-eval", "pds-info"):
+    for command in ("demo", "eval", "eval-all", "stereo-eval", "pds-info", "service"):
         assert command in out
 
 
@@ -40,9 +40,9 @@ def test_missing_file_is_a_clear_error(tmp_path, capsys):
     assert "nope.IMG" in capsys.readouterr().err
 
 
-def test_demo_without_real_data_uses_the_committed_crops(tmp_path, monkeypatch, capsys):
+def test_eval_all_without_real_data_uses_the_committed_crops(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("TERRAIN_DATA", str(tmp_path / "no-data-here"))
-    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
+    assert main(["eval-all", "--out", str(tmp_path / "demo")]) == 0
     out = capsys.readouterr().out
     assert "MarsScapes crops rock,sand,mixed" in out and "committed Cones strip" in out
     result = json.loads((tmp_path / "demo" / "0_marsscapes_crops.json").read_text())

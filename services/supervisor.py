@@ -1,0 +1,133 @@
+"""Start services as processes, restart one that dies, stop the run when one keeps dying, stop all on Ctrl-C."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+class ServiceFailed(RuntimeError):
+    """A service died too often; the message names it and quotes its last error lines."""
+
+
+@dataclass
+class ServiceSpec:
+    """One supervised process: a name and its ``terrain`` arguments."""
+
+    name: str
+    argv: list[str]
+    restart: bool = True
+
+
+@dataclass
+class _Running:
+    spec: ServiceSpec
+    process: subprocess.Popen
+    log_path: Path
+    deaths: deque = field(default_factory=deque)
+    restarts: int = 0
+
+
+class Supervisor:
+    """Processes of ``terrain service ...``, each logging to ``log_dir/<name>.log``.
+
+    Parameters
+    ----------
+    specs : list of ServiceSpec
+    log_dir : Path
+    max_restarts : int
+        Deaths within ``window_s`` after which the run stops with the service's last error.
+    env : dict, optional
+        Extra environment (one BLAS thread per process is always set).
+    """
+
+    def __init__(
+        self,
+        specs: list[ServiceSpec],
+        *,
+        log_dir: Path,
+        max_restarts: int = 3,
+        window_s: float = 60.0,
+        env: dict | None = None,
+    ) -> None:
+        self.specs = specs
+        self.log_dir = Path(log_dir)
+        self.max_restarts = max_restarts
+        self.window_s = window_s
+        self.env = {
+            **os.environ,
+            "OMP_NUM_THREADS": "1",
+            "OPENBLAS_NUM_THREADS": "1",
+            "PYTHONUNBUFFERED": "1",
+            **(env or {}),
+        }
+        self.running: dict[str, _Running] = {}
+
+    def _spawn(self, spec: ServiceSpec) -> subprocess.Popen:
+        path = self.log_dir / f"{spec.name}.log"
+        handle = path.open("ab")
+        cmd = [sys.executable, "-m", "services.cli", *spec.argv]
+        return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+
+    def start(self) -> None:
+        """Start every service."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        for spec in self.specs:
+            self.running[spec.name] = _Running(spec, self._spawn(spec), self.log_dir / f"{spec.name}.log")
+            log.info("started %s (pid %d)", spec.name, self.running[spec.name].process.pid)
+
+    def last_lines(self, name: str, n: int = 5) -> str:
+        """The last ``n`` lines a service wrote."""
+        path = self.running[name].log_path
+        lines = path.read_text(errors="replace").splitlines() if path.is_file() else []
+        return "\n".join(lines[-n:])
+
+    def poll(self) -> None:
+        """Restart services that died (counted); raise ServiceFailed for one that keeps dying."""
+        now = time.monotonic()
+        for name, r in self.running.items():
+            code = r.process.poll()
+            if code is None or not r.spec.restart:
+                continue
+            r.deaths.append(now)
+            while r.deaths and now - r.deaths[0] > self.window_s:
+                r.deaths.popleft()
+            if len(r.deaths) >= self.max_restarts:
+                raise ServiceFailed(
+                    f"service {name} died {len(r.deaths)} times within {self.window_s:.0f} s "
+                    f"(exit {code}); last output:\n{self.last_lines(name)}"
+                )
+            log.warning("service %s exited with %s; restarting", name, code)
+            r.process = self._spawn(r.spec)
+            r.restarts += 1
+
+    def restarts(self) -> dict[str, int]:
+        """Restarts per service so far."""
+        return {n: r.restarts for n, r in self.running.items()}
+
+    def stop(self, names: list[str] | None = None, *, timeout: float = 15.0) -> dict[str, int | None]:
+        """SIGINT the services (all by default), wait, then kill stragglers; returns their exit codes."""
+        targets = [self.running[n] for n in (names or list(self.running)) if n in self.running]
+        for r in targets:
+            r.spec.restart = False
+            if r.process.poll() is None:
+                r.process.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        codes = {}
+        for r in targets:
+            try:
+                codes[r.spec.name] = r.process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop in %.0f s: killing it", r.spec.name, timeout)
+                r.process.kill()
+                codes[r.spec.name] = r.process.wait()
+        return codes
