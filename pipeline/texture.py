@@ -218,6 +218,7 @@ def texture_features(
         else:
             cv2.resize(field, size, dst=scratch, interpolation=cv2.INTER_LINEAR)
             cv2.add(hdv, scratch, dst=hdv)
+    np.maximum(hdv, 0.0, out=hdv)  # amplitudes are >= 0; OpenCV's fixed-point resize can leave -1e-27
     if padded.shape != img.shape:
         hdv = np.ascontiguousarray(hdv[:height, :width])
     return hdv

@@ -6,8 +6,14 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from services.paths import data_root
+
+# CI is deterministic: the same examples every run (HYPOTHESIS_PROFILE=thorough hunts with many random ones)
+settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
+settings.register_profile("thorough", max_examples=1000, deadline=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 TEST_DATA = Path(__file__).parent / "data"
 
