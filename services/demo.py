@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
+import signal
 import socket
 import threading
 import time
@@ -241,13 +242,14 @@ def run_up(args: argparse.Namespace) -> int:
         f"{len(specs)} services up around the zenoh router at {endpoint}; connect a source with "
         f"`terrain service replay FILE --connect {endpoint}` (Ctrl-C stops everything)"
     )
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     try:
-        while True:
+        while not stop.wait(1.0):
             supervisor.poll()
-            time.sleep(1.0)
-    except KeyboardInterrupt:
         print("stopping")
     finally:
-        supervisor.stop()
-        print(f"restarts: {supervisor.restarts()}")
+        codes = supervisor.stop()
+        print(f"restarts: {supervisor.restarts()}; exit codes {codes}")
     return 0
