@@ -27,5 +27,8 @@ demo: $(STAMP)
 eval: $(STAMP)
 	$(BIN)/terrain eval-all
 
+bench: $(STAMP)
+	$(BIN)/terrain bench --json out/bench.json
+
 clean:
 	rm -rf $(VENV) .terrain-work out .pytest_cache .ruff_cache

@@ -87,6 +87,17 @@ class MixtureEvaluator:
         return m + np.log(np.exp(ll - m[:, None]).sum(axis=1)) - np.log(self._n_classes)
 
 
+def posteriors_and_log_density(log_likelihood: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """From class log-likelihoods (N, C): posteriors with equal priors (Eq. 5) and ln f(y) (its denominator), in one
+    pass (one exp of the array; scipy's logsumexp plus a softmax would take three)."""
+    m = log_likelihood.max(axis=1, keepdims=True)
+    e = np.exp(log_likelihood - m)
+    total = e.sum(axis=1, keepdims=True)
+    e /= total
+    log_density = (m + np.log(total))[:, 0] - np.log(log_likelihood.shape[1])
+    return e, log_density
+
+
 def softmax_rows(log_values: np.ndarray) -> np.ndarray:
     """Row-normalised exp of ``log_values`` (N, C), computed stably; rows sum to 1."""
     e = np.exp(log_values - log_values.max(axis=1, keepdims=True))

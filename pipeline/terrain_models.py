@@ -13,14 +13,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
 
 from pipeline.classes import BEACH, MARS, UNKNOWN, ClassSet
 from pipeline.experiment import Modality
 from pipeline.frame import FeatureConfig, FrameFeatures, patch_truth
 from pipeline.fusion import BEACH_TABLE, MARS_TABLE, DataFusionClassifier, GroupingTable, MetaClassifier, bayes_fuse
 from pipeline.mog import MoGClassifier
-from pipeline.mog_fast import MixtureEvaluator, softmax_rows
+from pipeline.mog_fast import MixtureEvaluator, posteriors_and_log_density
 from pipeline.patches import patch_mean
 from pipeline.pixelwise import sample_training_pixels
 from pipeline.terrain_map import density_confidence, product_confidence
@@ -226,8 +225,8 @@ class TerrainModels:
             return p, c, None
         img = getattr(f, name)
         ll = self.evaluators_[name].class_log_likelihood(img.reshape(-1, img.shape[-1]))
-        pixel = softmax_rows(ll).reshape(*img.shape[:2], -1)
-        dens = (logsumexp(ll, axis=1) - np.log(ll.shape[1])).reshape(img.shape[:2])
+        post, dens = posteriors_and_log_density(ll)
+        pixel, dens = post.reshape(*img.shape[:2], -1), dens.reshape(img.shape[:2])
         return patch_mean(pixel, f.grid), density_confidence(patch_mean(dens, f.grid), self.reference_[name]), pixel
 
     def _modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:

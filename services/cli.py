@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _commands() -> list:
     from services import (
+        bench,
         demo,
         eval_all,
         evaluate,
@@ -52,6 +53,7 @@ def _commands() -> list:
         eval_all.add_parser,
         regress.add_parser,
         export_map.add_parser,
+        bench.add_parser,
         synth.add_parser,
         train.add_parser,
         info.add_parser,

@@ -135,3 +135,15 @@ def test_posteriors_sum_to_one(seed, k):
     p = clf.predict_proba(rng.normal(0.4, 0.5, (50, 3)))
     assert np.isfinite(p).all()
     np.testing.assert_allclose(p.sum(1), 1.0, atol=1e-9)
+
+
+def test_posteriors_and_log_density_in_one_pass_match_the_classifier():
+    from pipeline.mog_fast import posteriors_and_log_density
+
+    rng = np.random.default_rng(7)
+    X, y = two_classes(rng, 500)
+    clf = MoGClassifier(2).fit(X, y)
+    ll = clf.class_log_likelihood(X)
+    post, log_density = posteriors_and_log_density(ll)
+    np.testing.assert_allclose(post, clf.predict_proba(X), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(log_density, clf.log_density(X), rtol=1e-12)

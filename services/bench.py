@@ -1,0 +1,242 @@
+"""``terrain bench``: per-stage cost per 640x480 frame beside the bare library call it cannot beat, and the fast MoG
+evaluation against scikit-learn, measured in one run (DESIGN §6). Prints a table; ``--json FILE`` writes flat keys."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from itertools import islice
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pywt
+
+from pipeline.classes import UNKNOWN
+from pipeline.color import color_features, intensity
+from pipeline.frame import disparity_to_points, extract_features
+from pipeline.mog_fast import MixtureEvaluator
+from pipeline.patches import ground_patches, patch_points
+from pipeline.range_features import range_features
+from pipeline.stereo import compute_disparity
+from pipeline.terrain_map import TerrainMap
+from pipeline.terrain_models import FUSION_METHODS, MODALITIES
+from pipeline.texture import texture_features
+from services.frames import read_stereo_frames
+from services.models import load_models
+from services.paths import REPO_ROOT
+
+BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain bench``."""
+    p = sub.add_parser(
+        "bench",
+        help="time every stage per 640x480 frame beside its kernel limit; fast MoG vs sklearn",
+        description=__doc__,
+    )
+    p.add_argument("recording", nargs="?", type=Path, default=BEACH, help="stereo recording (default: bundled)")
+    p.add_argument("--models", type=Path, help="model bundle (default: <recording>.models)")
+    p.add_argument("--frames", type=int, default=5, help="frames to time (default 5)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per frame (default 3)")
+    p.add_argument("--json", type=Path, help="write the figures here")
+    p.set_defaults(func=run)
+
+
+def _times(fn: Callable[[], object], repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out.append(1000 * (time.perf_counter() - t))
+    return out
+
+
+def _stat(samples: list[float]) -> tuple[float, float]:
+    return float(np.median(samples)), float(np.percentile(samples, 99))
+
+
+def stage_timings(frames: list, models, repeats: int) -> dict[str, dict[str, float]]:
+    """{stage: {median_ms, p99_ms, limit_ms}} over ``frames``, each stage beside its bare kernel."""
+    samples: dict[str, tuple[list[float], list[float]]] = {}
+
+    def add(name: str, stage: Callable[[], object], limit: Callable[[], object]) -> None:
+        s, k = samples.setdefault(name, ([], []))
+        s += _times(stage, repeats)
+        k += _times(limit, repeats)
+
+    terrain = TerrainMap(models.setup.classes.names, resolution=models.feature_config.cell_size)
+    for f in frames:
+        _time_frame(f, models, terrain, add)
+    out = {}
+    for name, (s, k) in samples.items():
+        med, p99 = _stat(s)
+        out[name] = {"median_ms": med, "p99_ms": p99, "limit_ms": _stat(k)[0]}
+    return out
+
+
+def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
+    """Every stage of one frame (each timed right here, so the closures see this frame's data)."""
+    fc = models.feature_config
+    sgbm = cv2.StereoSGBM.create(0, fc.num_disparities, fc.block_size, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    gl, gr = cv2.cvtColor(f.left, cv2.COLOR_RGB2GRAY), cv2.cvtColor(f.right, cv2.COLOR_RGB2GRAY)
+    add("stereo", lambda: compute_disparity(f.left, f.right, config=fc.stereo), lambda: sgbm.compute(gl, gr))
+    disp = compute_disparity(f.left, f.right, config=fc.stereo)
+    q = np.float32(
+        [[1, 0, 0, -f.camera.cx], [0, 1, 0, -f.camera.cy], [0, 0, 0, f.camera.fx], [0, 0, 1 / f.baseline, 0]]
+    )
+    add(
+        "reproject",
+        lambda: disparity_to_points(disp, f.camera, f.baseline, max_range=fc.max_range),
+        lambda: cv2.reprojectImageTo3D(disp, q),
+    )
+    feats = extract_features(f, fc)
+    add(
+        "color",
+        lambda: models.classify_modality("color", _with(feats, color=color_features(f.left))),
+        lambda: f.left.astype(np.float32) * np.float32(1 / 255),
+    )
+    gray = intensity(f.left)
+    add(
+        "texture",
+        lambda: models.classify_modality("texture", _with(feats, texture=texture_features(gray))),
+        lambda: _texture_kernel(gray),
+    )
+    world = feats.extras["points"]
+    add("range", lambda: _range_stage(world, feats, models), lambda: _moments_kernel(world, fc.cell_size))
+    posts, confs, _ = models._modality_posteriors(feats)
+    blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
+    product = [np.nan_to_num(posts[k][:, :2]) for k in MODALITIES if k in posts]
+    for method in FUSION_METHODS:
+        add(
+            method,
+            lambda m=method: models.fuse(m, posts, confs, blocks, feats.grid.n_patches),
+            lambda: np.prod(np.stack(product), axis=0),
+        )
+    fused, conf, _ = models.fuse("bayes", posts, confs, blocks, feats.grid.n_patches)
+    cells = feats.grid.cells.astype(np.int64)
+    add(
+        "map",
+        lambda: terrain.integrate(cells, fused, confidence=conf, rover_xy=feats.rover_xy, sequence=0),
+        lambda: np.add.at(np.zeros(len(cells) + 1), np.arange(len(cells)), fused[:, 0]),
+    )
+
+
+def _range_stage(world: np.ndarray, feats, models) -> None:
+    """Ground patches, plane fits and range features, and the range classifier, from the frame's world points."""
+    fc = models.feature_config
+    grid = ground_patches(world, cell_size=fc.cell_size)
+    pts, ids = patch_points(world, grid)
+    rf = range_features(pts, ids, grid.n_patches, method=fc.range_method, min_points=fc.min_points)
+    models.classify_modality("range", replace(feats, grid=grid, patch_range=rf.features.astype(np.float64)))
+
+
+def _moments_kernel(world: np.ndarray, cell: float) -> None:
+    """The bare range kernel: one bincount pass of the ten plane-fit moments over the points' ground cells."""
+    p = world.reshape(-1, 3)
+    p = p[np.isfinite(p).all(axis=1)]
+    key = (np.floor(p[:, 0] / cell).astype(np.int64) << 20) + np.floor(p[:, 1] / cell).astype(np.int64)
+    _, ids = np.unique(key, return_inverse=True)
+    x, y, z = p.T
+    for w in (None, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z):
+        np.bincount(ids, weights=w)
+
+
+def _texture_kernel(gray: np.ndarray) -> None:
+    """The bare texture kernel: pywt.wavedec2 to 3 levels and the three box filters."""
+    coeffs = pywt.wavedec2(gray, "haar", mode="periodization", level=3)
+    for level, w in zip((1, 2, 3), (11, 9, 7), strict=True):
+        for band in coeffs[-level]:
+            cv2.boxFilter(np.abs(band), -1, (w, w))
+
+
+def _with(feats, **images):
+    """The frame's features with pixel feature images replaced (for timing one modality end to end)."""
+    return replace(feats, **images)
+
+
+def mog_comparison(frames: list, models) -> dict[str, dict[str, float]]:
+    """Fast float32 evaluation vs ``GaussianMixture.score_samples`` on every pixel of the first frame, per pixel-wise
+    modality: speed ratio, largest posterior difference, share of labels that differ, accuracy difference."""
+    f = frames[0]
+    feats = extract_features(f, models.feature_config)
+    out = {}
+    for name in ("color", "texture"):
+        clf = models.classifiers_[name]
+        X = getattr(feats, name).reshape(-1, getattr(feats, name).shape[-1])
+        fast = MixtureEvaluator(clf)
+        t_fast = min(_times(lambda fast=fast, X=X: fast.predict_proba(X), 3))
+        t_ref = min(_times(lambda clf=clf, X=X: clf.predict_proba(X), 3))
+        p_fast, p_ref = fast.predict_proba(X), clf.predict_proba(X)
+        lab_fast, lab_ref = p_fast.argmax(1), p_ref.argmax(1)
+        m = models.setup.modality(name)
+        lut = np.full(256, UNKNOWN, np.uint8)
+        for t, k in m.truth_to_class.items():
+            lut[t] = k
+        truth = lut[f.labels.ravel()]
+        known = truth != UNKNOWN
+        out[name] = {
+            "pixels": int(len(X)),
+            "fast_ms": t_fast,
+            "sklearn_ms": t_ref,
+            "speedup": t_ref / t_fast,
+            "max_posterior_diff": float(np.abs(p_fast - p_ref).max()),
+            "label_mismatch": float((lab_fast != lab_ref).mean()),
+            "accuracy_diff": float((lab_fast[known] == truth[known]).mean() - (lab_ref[known] == truth[known]).mean()),
+        }
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Time, print, write."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    cv2.setNumThreads(1)
+    models = load_models(args.models or args.recording.with_suffix(".models"))
+    frames = [f for f in islice(read_stereo_frames(args.recording), 20, 20 + args.frames)]
+    if not frames or frames[0].right is None:
+        raise ValueError(f"{args.recording}: bench needs stereo frames (after the 20 training frames)")
+    h, w = frames[0].left.shape[:2]
+    print(f"terrain bench: {len(frames)} frames {w}x{h} x {args.repeats} repeats, one thread per kernel")
+    stages = stage_timings(frames, models, args.repeats)
+    print("\n| Stage | median (ms) | p99 (ms) | kernel limit (ms) | stage / limit |\n|:---|---:|---:|---:|---:|")
+    for name, s in stages.items():
+        print(
+            f"| {name} | {s['median_ms']:.1f} | {s['p99_ms']:.1f} | {s['limit_ms']:.1f} | "
+            f"{s['median_ms'] / max(s['limit_ms'], 1e-6):.1f} |"
+        )
+    mog = mog_comparison(frames, models)
+    print(
+        "\n| Fast MoG vs sklearn | pixels | fast (ms) | sklearn (ms) | speed-up | max posterior diff | labels differ | "
+        "accuracy diff |\n|:---|---:|---:|---:|---:|---:|---:|---:|"
+    )
+    for name, m in mog.items():
+        print(
+            f"| {name} | {m['pixels']} | {m['fast_ms']:.1f} | {m['sklearn_ms']:.1f} | {m['speedup']:.2f} | "
+            f"{m['max_posterior_diff']:.2e} | {100 * m['label_mismatch']:.3f} % | {100 * m['accuracy_diff']:+.3f} % |"
+        )
+    per_frame = (
+        sum(stages[s]["median_ms"] for s in ("stereo", "color", "texture", "bayes", "map"))
+        + stages["range"]["median_ms"]
+        - stages["stereo"]["median_ms"]
+    )
+    print(
+        f"\none frame through features, color, texture, bayes and map in one process: ~{per_frame:.0f} ms "
+        f"= {1000 / per_frame:.1f} frames/s (target 15)"
+    )
+    result = {
+        "stages": stages,
+        "mog_speedup": min(m["speedup"] for m in mog.values()),
+        "mog_label_mismatch": max(m["label_mismatch"] for m in mog.values()),
+        "mog_max_posterior_diff": max(m["max_posterior_diff"] for m in mog.values()),
+        "mog": mog,
+    }
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1))
+        print(f"wrote {args.json}")
+    return 0
