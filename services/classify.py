@@ -22,9 +22,7 @@ from schemas import topics as T
 from schemas.images import image_msg
 from services.features import LEFT, decode_image
 from services.messages import PatchFeaturesData, classes_msg, features_from_msg
-from services.node import Envelope, Node, SeenSequences, out
-
-MAX_WAITING = 16
+from services.node import Envelope, FrameGather, Node, out
 
 
 def frame_features(data: PatchFeaturesData, left: np.ndarray | None, models: TerrainModels) -> FrameFeatures:
@@ -68,23 +66,12 @@ class ClassifyNode(Node):
         self.name = f"classify_{self.modality}"
         self.inputs = (T.FEATURES,) if self.modality == "range" else (T.FEATURES, *LEFT)
         self.classes = self.models.setup.modality(self.modality).classes
-        self.waiting: dict[int, dict[str, Envelope]] = {}
-        self.done = SeenSequences()
+        self.frames = FrameGather(self.stats)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
-        if env.sequence in self.done:
-            self.stats.duplicates += 1
-            return []
-        slot = self.waiting.setdefault(env.sequence, {})
-        slot["features" if env.topic == T.FEATURES else "left"] = env
-        if "features" not in slot or (self.modality != "range" and "left" not in slot):
-            while len(self.waiting) > MAX_WAITING:  # a frame whose partner never came
-                self.waiting.pop(min(self.waiting))
-                self.stats.dropped += 1
-            return []
-        del self.waiting[env.sequence]
-        self.done.add(env.sequence)
-        return list(self._classify(slot))
+        slot = "features" if env.topic == T.FEATURES else "left"
+        frame = self.frames.add(env, slot, 1 if self.modality == "range" else 2)
+        return [] if frame is None else list(self._classify(frame))
 
     def _classify(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
         feats_env = slot["features"]

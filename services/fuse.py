@@ -13,9 +13,7 @@ from dataclasses import dataclass
 from pipeline.terrain_models import TerrainModels
 from schemas import topics as T
 from services.messages import classes_from_msg, classes_msg, features_from_msg
-from services.node import Envelope, Node, SeenSequences, out
-
-MAX_WAITING = 16
+from services.node import Envelope, FrameGather, Node, out
 
 
 @dataclass
@@ -31,23 +29,11 @@ class FuseNode(Node):
         super().__init__()
         self.modalities = self.models.modalities_
         self.inputs = (T.FEATURES, *(T.CLASS[m] for m in self.modalities))
-        self.waiting: dict[int, dict[str, Envelope]] = {}
-        self.done = SeenSequences()
+        self.frames = FrameGather(self.stats)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
-        if env.sequence in self.done:
-            self.stats.duplicates += 1
-            return []
-        slot = self.waiting.setdefault(env.sequence, {})
-        slot[env.topic] = env
-        if len(slot) < len(self.inputs):
-            while len(self.waiting) > MAX_WAITING:
-                self.waiting.pop(min(self.waiting))
-                self.stats.dropped += 1
-            return []
-        del self.waiting[env.sequence]
-        self.done.add(env.sequence)
-        return list(self._fuse(slot))
+        frame = self.frames.add(env, env.topic, len(self.inputs))
+        return [] if frame is None else list(self._fuse(frame))
 
     def _fuse(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
         data = features_from_msg(slot[T.FEATURES].decode())

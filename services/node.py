@@ -121,6 +121,36 @@ class SeenSequences:
         return True
 
 
+class FrameGather:
+    """Collects the envelopes of one frame (by sequence) from several topics until a stage has all it needs.
+
+    Frames already done are duplicates (counted by the caller's stats); incomplete frames beyond ``capacity`` are
+    given up, oldest first, and counted as dropped.
+    """
+
+    def __init__(self, stats: NodeStats, *, capacity: int = 16) -> None:
+        self.stats = stats
+        self.capacity = capacity
+        self.waiting: dict[int, dict[str, Envelope]] = {}
+        self.done = SeenSequences()
+
+    def add(self, env: Envelope, slot: str, wanted: int) -> dict[str, Envelope] | None:
+        """File ``env`` under ``slot`` of its frame; return the frame's slots once ``wanted`` are filled, else None."""
+        if env.sequence in self.done:
+            self.stats.duplicates += 1
+            return None
+        frame = self.waiting.setdefault(env.sequence, {})
+        frame[slot] = env
+        if len(frame) < wanted:
+            while len(self.waiting) > self.capacity:  # a frame whose other inputs never came
+                self.waiting.pop(min(self.waiting))
+                self.stats.dropped += 1
+            return None
+        del self.waiting[env.sequence]
+        self.done.add(env.sequence)
+        return frame
+
+
 class Node:
     """Base of every service: subclasses set ``name`` and ``inputs`` and implement :meth:`handle`."""
 
