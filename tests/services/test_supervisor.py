@@ -1,0 +1,33 @@
+"""The supervisor restarts a service that dies and stops the run, with its last error, when one keeps dying."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from services.supervisor import ServiceFailed, ServiceSpec, Supervisor
+
+
+def test_a_service_that_keeps_dying_stops_the_run_with_its_last_error(tmp_path):
+    spec = ServiceSpec("broken", ["info", str(tmp_path / "missing.mcap")])  # exits 2 at once, every time
+    sup = Supervisor([spec], log_dir=tmp_path / "logs", max_restarts=3, window_s=60)
+    sup.start()
+    deadline = time.monotonic() + 60
+    with pytest.raises(ServiceFailed, match=r"(?s)broken died 3 times.*missing\.mcap"):
+        while time.monotonic() < deadline:
+            sup.poll()
+            time.sleep(0.2)
+    assert sup.restarts()["broken"] == 2  # restarted twice, then given up on the third death
+    sup.stop()
+
+
+def test_stop_interrupts_every_service(tmp_path):
+    sup = Supervisor([ServiceSpec("router", ["service", "router", "--listen", "tcp/127.0.0.1:0"])],
+                     log_dir=tmp_path / "logs")
+    sup.start()
+    time.sleep(3)
+    sup.poll()
+    codes = sup.stop(timeout=30)
+    assert codes == {"router": 0}
+    assert sup.restarts() == {"router": 0}
