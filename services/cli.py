@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _commands() -> list:
     from services import (
         bench,
+        calibrate,
+        capture,
         demo,
         eval_all,
         evaluate,
@@ -54,6 +56,8 @@ def _commands() -> list:
         regress.add_parser,
         export_map.add_parser,
         bench.add_parser,
+        capture.add_parser,
+        calibrate.add_parser,
         synth.add_parser,
         train.add_parser,
         info.add_parser,

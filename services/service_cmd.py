@@ -51,15 +51,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     f = _stage_parser(services, "fuse", "Bayesian, meta-classifier and/or data fusion")
     f.add_argument("--method", nargs="+", choices=("bayes", "meta", "data"), help="default: [fuse] methods")
     _stage_parser(services, "map", "successive-frame fusion into a grid map (GridMap, OccupancyGrid, FrameDone)")
-    import importlib.util  # noqa: PLC0415
+    from services import capture, record, replay, router, view  # noqa: PLC0415 - rerun is a heavy import
 
-    from services import view  # noqa: PLC0415 - rerun is a heavy import
-
-    for name in ("replay", "record", "router"):
-        if importlib.util.find_spec(f"services.{name}") is not None:
-            module = importlib.import_module(f"services.{name}")
-            if hasattr(module, "add_parser"):
-                module.add_parser(services)
+    for module in (replay, record, router, capture):
+        module.add_parser(services)
     v = services.add_parser(
         "view",
         help="the Rerun sink: every stage on the frame timeline",
