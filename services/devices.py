@@ -4,6 +4,18 @@ Every device has ``open()``, ``grab(timeout_s) -> StereoFrame``, ``close()`` and
 SVS text stored on the device, or None). ``grab`` raises :class:`DeviceLost` when the camera went away (the
 capture loop closes and re-opens it), :class:`EndOfStream` when a file source ends, and :class:`DeviceError` for
 everything else a user must fix (no library, no camera, a bad mode).
+
+Never run against real hardware here (no camera, no libdc1394 on the development machines). On a real Videre head,
+check before trusting it:
+
+1. the ctypes layouts (``dc1394camera_t`` up to ``vendor_id``, ``dc1394video_frame_t``) and the enum values below
+   (YUV422 modes, frame rates, feature ids) against the installed libdc1394 headers;
+2. the byte order of interleaved stereo (``left_byte=1``, as ROS's videre_stereo_cam reads it: a near object must
+   sit further right in the left image) and the Bayer pattern of colour heads;
+3. the SVS conventions: ``proj[0,3]`` in px·mm, kappa/tau on normalised coordinates, Rx/Ry/Rz as a Rodrigues vector;
+4. STOC disparity: the byte·4/dpp scaling is the ROS driver's; its shift of the valid window is not applied;
+5. what ``frame.timestamp`` means on the kernel's FireWire stack, and re-opening after a real unplug or bus reset;
+6. the mast pose (0.63 m, 15° pitch by default) and ``--odom none`` when the rover publishes its own odometry.
 """
 
 from __future__ import annotations
