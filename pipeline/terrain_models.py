@@ -12,6 +12,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from pipeline.classes import BEACH, MARS, UNKNOWN, ClassSet
@@ -209,9 +210,15 @@ class TerrainModels:
         if not hasattr(self, "classifiers_"):
             raise ValueError("TerrainModels is not trained; call fit() or load a bundle")
 
-    def classify_modality(self, name: str, f: FrameFeatures) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def classify_modality(
+        self, name: str, f: FrameFeatures, *, stride: int = 1
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """One low-level classifier on one frame: patch posteriors (n, k) (Eq. 17), calibrated confidence (n,), and
-        the pixel posteriors (H, W, k) for color and texture (None for range). NaN rows where it has no data."""
+        the pixel posteriors (H, W, k) for color and texture (None for range). NaN rows where it has no data.
+
+        ``stride`` > 1 evaluates color and texture on every ``stride``-th pixel in each direction (the patch means of
+        Eq. 17 over the nearest samples): ``stride**2`` times less mixture evaluation.
+        """
         self._check_trained()
         n = f.grid.n_patches
         if name == "range":
@@ -223,10 +230,17 @@ class TerrainModels:
                 p[rows] = clf.predict_proba(f.patch_range[rows])
                 c[rows] = density_confidence(clf.log_density(f.patch_range[rows]), self.reference_["range"])
             return p, c, None
-        img = getattr(f, name)
+        full = getattr(f, name)
+        img = full[::stride, ::stride] if stride > 1 else full
         ll = self.evaluators_[name].class_log_likelihood(img.reshape(-1, img.shape[-1]))
         post, dens = posteriors_and_log_density(ll)
         pixel, dens = post.reshape(*img.shape[:2], -1), dens.reshape(img.shape[:2])
+        if stride > 1:  # back to full size (nearest), so that every patch keeps its samples
+            size = (full.shape[1], full.shape[0])
+            pixel = cv2.resize(pixel.astype(np.float32), size, interpolation=cv2.INTER_NEAREST).reshape(
+                *full.shape[:2], -1
+            )
+            dens = cv2.resize(dens.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
         return patch_mean(pixel, f.grid), density_confidence(patch_mean(dens, f.grid), self.reference_[name]), pixel
 
     def _modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:

@@ -56,6 +56,7 @@ class ClassifyNode(Node):
 
     models: TerrainModels
     modality: str
+    stride: int = 1
 
     name = "classify"
 
@@ -78,7 +79,7 @@ class ClassifyNode(Node):
         data = features_from_msg(feats_env.decode())
         left = decode_image(slot["left"]) if "left" in slot else None
         f = frame_features(data, left, self.models)
-        post, conf, pixel = self.models.classify_modality(self.modality, f)
+        post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride)
         seq, t = feats_env.sequence, feats_env.source_time
         yield out(
             T.CLASS[self.modality],

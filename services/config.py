@@ -26,6 +26,17 @@ class FeaturesSection:
 
 
 @dataclass(frozen=True)
+class ClassifySection:
+    """``[classify]``: evaluate color and texture on every ``pixel_stride``-th pixel in each direction.
+
+    Measured on 11 test frames of the bundled traverse: stride 2 cuts color + texture time 3.3x for −0.9 points of
+    Bayesian-fusion accuracy (84.9 → 84.0 %), stride 3 5x for −1.2 points. Default 1: the thesis's full evaluation.
+    """
+
+    pixel_stride: int = 1
+
+
+@dataclass(frozen=True)
 class FuseSection:
     """``[fuse]``: the fusion methods the fuse service runs."""
 
@@ -56,11 +67,14 @@ class PipelineConfig:
 
     models: Path = REPO_ROOT / "recordings" / "beach.models"
     features: FeaturesSection = FeaturesSection()
+    classify: ClassifySection = ClassifySection()
     fuse: FuseSection = FuseSection()
     map: MapSection = MapSection()
     replay: ReplaySection = ReplaySection()
 
     def __post_init__(self) -> None:
+        if self.classify.pixel_stride < 1:
+            raise ConfigError(f"classify.pixel_stride must be >= 1, got {self.classify.pixel_stride}")
         for m in self.fuse.methods:
             if m not in ("bayes", "meta", "data"):
                 raise ConfigError(f"fuse.methods: unknown method {m!r} (bayes, meta, data)")

@@ -37,7 +37,7 @@ def build_node(
     if name == "classify":
         if modality is None:
             raise ValueError("classify needs a modality (color, texture or range)")
-        return ClassifyNode(models, modality)
+        return ClassifyNode(models, modality, stride=config.classify.pixel_stride)
     if name == "fuse":
         return FuseNode(models, methods or config.fuse.methods)
     if name == "map":

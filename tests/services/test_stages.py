@@ -11,7 +11,7 @@ import pytest
 from pipeline.frame import FeatureConfig
 from schemas import topics as T
 from services.cli import main
-from services.config import FeaturesSection, PipelineConfig
+from services.config import ClassifySection, FeaturesSection, PipelineConfig
 from services.messages import classes_from_msg, features_from_msg
 from services.models import load_models
 from services.node import Envelope, run
@@ -120,3 +120,15 @@ def test_mono_recording_runs_without_range(small):
     assert len(done) == 3 and "not mapped" in done[0].message
     rng = classes_from_msg(next(e for e in outs if e.topic == T.CLASS["range"]).decode())
     assert np.isnan(rng.posteriors).all()  # range absent, marked so downstream
+
+
+def test_pixel_stride_keeps_every_patch_and_is_close_to_full_evaluation(small):
+    rec, models, config = small
+    full = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models))
+    fast_config = replace(config, classify=ClassifySection(pixel_stride=2))
+    fast = list(run_in_process(fast_config, (e for f in frames(rec, 3) for e in f), models))
+    a = [classes_from_msg(e.decode()) for e in full if e.topic == T.CLASS["color"]]
+    b = [classes_from_msg(e.decode()) for e in fast if e.topic == T.CLASS["color"]]
+    for x, y in zip(a, b, strict=True):
+        assert np.isfinite(x.posteriors).all(1).sum() == np.isfinite(y.posteriors).all(1).sum()  # no patch lost
+        assert (x.labels == y.labels).mean() > 0.85  # 0.90 measured at this 160x120 size
