@@ -50,6 +50,8 @@ class MixtureEvaluator:
         self._consts = np.asarray(consts, dtype=self.dtype)  # (M,)
         self._owner = np.asarray(owner)
         self._n_classes = len(classifier.mixtures_)
+        counts = np.bincount(self._owner, minlength=self._n_classes)
+        self._equal_k = bool((counts == counts[0]).all()) and bool((np.diff(self._owner) >= 0).all())
 
     def component_log_likelihood(self, X: np.ndarray) -> np.ndarray:
         """ln alpha_k G(y, mu_k, Sigma_k) for every component of every class. Shape (N, M)."""
@@ -59,12 +61,27 @@ class MixtureEvaluator:
         z = X @ self._factors
         z -= self._offsets
         z *= z
-        maha = z.reshape(X.shape[0], self._n_comp, self.n_features_in_).sum(axis=2)
-        return self._consts - 0.5 * maha
+        # sum over each component's d columns with d strided adds: numpy reduces a short inner axis slowly
+        d = self.n_features_in_
+        maha = z[:, 0::d].copy()
+        for j in range(1, d):
+            maha += z[:, j::d]
+        maha *= -0.5
+        maha += self._consts
+        return maha
 
     def class_log_likelihood(self, X: np.ndarray) -> np.ndarray:
         """ln f(y | x_i) (Eq. 1). Shape (N, n_classes), in the working dtype."""
         comp = self.component_log_likelihood(X)
+        if self._equal_k:  # (N, C*K) with class c's components at c*K + k: log-sum-exp over k by strided slices
+            k = self._n_comp // self._n_classes
+            m = comp[:, 0::k].copy()
+            for j in range(1, k):
+                np.maximum(m, comp[:, j::k], out=m)
+            total = np.zeros_like(m)
+            for j in range(k):
+                total += np.exp(comp[:, j::k] - m)
+            return m + np.log(total)
         out = np.empty((comp.shape[0], self._n_classes), dtype=self.dtype)
         for ci in range(self._n_classes):
             c = comp[:, self._owner == ci]
