@@ -219,15 +219,10 @@ def run(args: argparse.Namespace) -> int:
             f"| {name} | {m['pixels']} | {m['fast_ms']:.1f} | {m['sklearn_ms']:.1f} | {m['speedup']:.2f} | "
             f"{m['max_posterior_diff']:.2e} | {100 * m['label_mismatch']:.3f} % | {100 * m['accuracy_diff']:+.3f} % |"
         )
-    per_frame = (
-        sum(stages[s]["median_ms"] for s in ("stereo", "color", "texture", "bayes", "map"))
-        + stages["range"]["median_ms"]
-        - stages["stereo"]["median_ms"]
-    )
-    print(
-        f"\none frame through features, color, texture, bayes and map in one process: ~{per_frame:.0f} ms "
-        f"= {1000 / per_frame:.1f} frames/s (target 15)"
-    )
+    chain = ("stereo", "reproject", "color", "texture", "range", "bayes", "map")
+    per_frame = sum(stages[s]["median_ms"] for s in chain)
+    print(f"\none frame through {' + '.join(chain)} in one process (sum of medians): ~{per_frame:.0f} ms "
+          f"= {1000 / per_frame:.1f} frames/s (target 15)")
     result = {
         "stages": stages,
         "mog_speedup": min(m["speedup"] for m in mog.values()),
