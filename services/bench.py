@@ -44,6 +44,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--models", type=Path, help="model bundle (default: <recording>.models)")
     p.add_argument("--frames", type=int, default=5, help="frames to time (default 5)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per frame (default 3)")
+    p.add_argument(
+        "--e2e",
+        action="store_true",
+        help="also run every service over zenoh: A as fast as possible, "
+        "B paced at 15 frames/s with live stages (takes minutes)",
+    )
+    p.add_argument("--e2e-frames", type=int, default=300, help="frames per end-to-end run (the recording loops)")
     p.add_argument("--json", type=Path, help="write the figures here")
     p.set_defaults(func=run)
 
@@ -192,6 +199,51 @@ def mog_comparison(frames: list, models) -> dict[str, dict[str, float]]:
     return out
 
 
+def in_process_fps(recording: Path, models, n_frames: int = 12) -> float:
+    """Frames/s of the whole chain in one process (no zenoh) over the first frames of the recording."""
+    from services.config import PipelineConfig  # noqa: PLC0415
+    from services.replay import recording_frames, stamp_envelopes  # noqa: PLC0415
+    from services.stages import run_in_process  # noqa: PLC0415
+
+    frames = [stamp_envelopes(envs) for _, envs in islice(recording_frames(recording), n_frames)]
+    t = time.perf_counter()
+    done = sum(
+        1 for e in run_in_process(PipelineConfig(), (e for f in frames for e in f), models) if e.topic == "terrain/done"
+    )
+    return done / (time.perf_counter() - t)
+
+
+def end_to_end(recording: Path, models, frames: int) -> dict:
+    """Runs A and B over zenoh and the in-process reference; prints and returns the flat keys."""
+    from services.bench_e2e import run_e2e  # noqa: PLC0415 - starts processes: only when asked
+
+    a = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_)
+    b = run_e2e(recording, frames=frames, rate=15.0, live=True, modalities=models.modalities_)
+    local = in_process_fps(recording, models)
+    print(f"\nend to end over zenoh ({frames} frames, every service its own process):")
+    print(
+        f"  A, as fast as possible: {a['fps']:.2f} frames/s at the map, latency p50 {a['latency_p50_ms']:.0f} ms, "
+        f"p99 {a['latency_p99_ms']:.0f} ms, {a['dropped']} frames lost"
+    )
+    print(
+        f"  B, source at 15 frames/s, live stages: {b['frames_mapped']} of {b['frames_sent']} frames mapped "
+        f"({b['dropped']} dropped), {b['fps']:.2f} frames/s, latency p99 {b['latency_p99_ms']:.0f} ms"
+    )
+    print(f"  in one process: {local:.2f} frames/s; transport overhead (in-process / zenoh A) {local / a['fps']:.2f}")
+    print("  peak RSS (MB): " + ", ".join(f"{n} {v:.0f}" for n, v in a["peak_rss_mb"].items()))
+    return {
+        "e2e_fps": a["fps"],
+        "e2e_latency_p50_ms": a["latency_p50_ms"],
+        "e2e_latency_p99_ms": a["latency_p99_ms"],
+        "e2e_dropped_at_15fps": b["dropped"],
+        "transport_overhead": local / a["fps"],
+        "peak_rss_mb": a["peak_rss_mb"],
+        "in_process_fps": local,
+        "e2e_run_a": a,
+        "e2e_run_b": b,
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     """Time, print, write."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -221,8 +273,10 @@ def run(args: argparse.Namespace) -> int:
         )
     chain = ("stereo", "reproject", "color", "texture", "range", "bayes", "map")
     per_frame = sum(stages[s]["median_ms"] for s in chain)
-    print(f"\none frame through {' + '.join(chain)} in one process (sum of medians): ~{per_frame:.0f} ms "
-          f"= {1000 / per_frame:.1f} frames/s (target 15)")
+    print(
+        f"\none frame through {' + '.join(chain)} in one process (sum of medians): ~{per_frame:.0f} ms "
+        f"= {1000 / per_frame:.1f} frames/s (target 15)"
+    )
     result = {
         "stages": stages,
         "mog_speedup": min(m["speedup"] for m in mog.values()),
@@ -230,6 +284,8 @@ def run(args: argparse.Namespace) -> int:
         "mog_max_posterior_diff": max(m["max_posterior_diff"] for m in mog.values()),
         "mog": mog,
     }
+    if args.e2e:
+        result.update(end_to_end(args.recording, models, args.e2e_frames))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1))

@@ -73,6 +73,10 @@ class PoseHistory:
         self.poses: list[np.ndarray] = []
 
     def add(self, stamp: int, pose: np.ndarray) -> None:
+        """Append a pose; time going backwards (a looped replay, a new recording) starts a new history."""
+        if self.stamps and stamp < self.stamps[-1]:
+            self.stamps.clear()
+            self.poses.clear()
         self.stamps.append(stamp)
         self.poses.append(pose)
 

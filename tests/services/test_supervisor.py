@@ -6,6 +6,8 @@ import time
 
 import pytest
 
+from services.demo import wait_listening
+from services.router import free_endpoint
 from services.supervisor import ServiceFailed, ServiceSpec, Supervisor
 
 
@@ -23,11 +25,10 @@ def test_a_service_that_keeps_dying_stops_the_run_with_its_last_error(tmp_path):
 
 
 def test_stop_interrupts_every_service(tmp_path):
-    sup = Supervisor([ServiceSpec("router", ["service", "router", "--listen", "tcp/127.0.0.1:0"])],
-                     log_dir=tmp_path / "logs")
+    endpoint = free_endpoint()
+    sup = Supervisor([ServiceSpec("router", ["service", "router", "--listen", endpoint])], log_dir=tmp_path / "logs")
     sup.start()
-    time.sleep(3)
-    sup.poll()
+    wait_listening(endpoint, sup, timeout=60)  # up (signal handlers installed), however loaded the machine is
     codes = sup.stop(timeout=30)
     assert codes == {"router": 0}
     assert sup.restarts() == {"router": 0}
