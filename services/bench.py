@@ -229,14 +229,15 @@ def end_to_end(recording: Path, models, frames: int) -> dict:
         f"  B, source at 15 frames/s, live stages: {b['frames_mapped']} of {b['frames_sent']} frames mapped "
         f"({b['dropped']} dropped), {b['fps']:.2f} frames/s, latency p99 {b['latency_p99_ms']:.0f} ms"
     )
-    print(f"  in one process: {local:.2f} frames/s; transport overhead (in-process / zenoh A) {local / a['fps']:.2f}")
+    overhead = local / a["fps"] if a["fps"] > 0 else float("inf")
+    print(f"  in one process: {local:.2f} frames/s; transport overhead (in-process / zenoh A) {overhead:.2f}")
     print("  peak RSS (MB): " + ", ".join(f"{n} {v:.0f}" for n, v in a["peak_rss_mb"].items()))
     return {
         "e2e_fps": a["fps"],
         "e2e_latency_p50_ms": a["latency_p50_ms"],
         "e2e_latency_p99_ms": a["latency_p99_ms"],
         "e2e_dropped_at_15fps": b["dropped"],
-        "transport_overhead": local / a["fps"],
+        "transport_overhead": overhead,
         "peak_rss_mb": a["peak_rss_mb"],
         "in_process_fps": local,
         "e2e_run_a": a,

@@ -20,6 +20,7 @@ from schemas import topics as T
 from services import replay as replay_mod
 from services.bus import Bus, BusOptions
 from services.demo import service_specs, wait_listening, wait_ready
+from services.paths import work_dir
 from services.router import free_endpoint
 from services.supervisor import Supervisor
 
@@ -58,7 +59,7 @@ def run_e2e(
     endpoint = free_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
         specs = service_specs(endpoint, None, modalities, record=Path(tmp) / "r.mcap", rrd=None, live=live)
-        sup = Supervisor(specs, log_dir=Path(tmp) / "logs")
+        sup = Supervisor(specs, log_dir=work_dir() / "bench_logs" / ("live" if live else "fast"))
         sup.start()
         bus = None
         done: list[tuple[int, float]] = []
@@ -70,10 +71,13 @@ def run_e2e(
             collector = _collect_done(bus, stop, done)
             t0 = time.perf_counter()
             stats = replay_mod.replay(recording, bus, rate=rate, loop=True, max_frames=frames)
-            deadline = time.monotonic() + drain_s
-            while len({s for s, _ in done}) < stats.frames and time.monotonic() < deadline:
+            # frames still in the pipeline are not lost: wait until no FrameDone came for drain_s
+            last, count = time.monotonic(), len(done)
+            while len({s for s, _ in done}) < stats.frames and time.monotonic() - last < drain_s:
                 time.sleep(0.1)
-            elapsed = time.perf_counter() - t0
+                if len(done) != count:
+                    last, count = time.monotonic(), len(done)
+            elapsed = time.perf_counter() - t0 - (time.monotonic() - last if len(done) else 0.0)
             stop.set()
             collector.join()
             rss = {n: _peak_rss_mb(r.process.pid) for n, r in sup.running.items() if n != "router"}

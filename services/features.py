@@ -79,7 +79,7 @@ class FeaturesNode(Node):
 
     config: FeatureConfig = field(default_factory=FeatureConfig)
     tolerance_ns: int = 5_000_000
-    max_pending: int = 8
+    max_pending: int = 64
     pose_timeout_s: float = 5.0
     publish_clouds: bool = True
     mono: bool = False
@@ -156,9 +156,12 @@ class FeaturesNode(Node):
             self.unpaired += sum(1 for r in self.rights if r.stamp_ns < match.stamp_ns)
             self.rights = [r for r in self.rights if r.stamp_ns > match.stamp_ns]
             yield from self._frame(left, match)
-        if len(self.rights) > self.max_pending:
-            self.unpaired += len(self.rights) - self.max_pending
-            self.rights = self.rights[-self.max_pending :]
+        # right images older than every waiting left image can never pair: count and forget them
+        oldest = self.lefts[0].stamp_ns if self.lefts else None
+        stale = [r for r in self.rights if oldest is None or r.stamp_ns < oldest - self.tolerance_ns]
+        if len(self.rights) > self.max_pending and stale:
+            self.unpaired += len(stale)
+            self.rights = [r for r in self.rights if r not in stale]
 
     def _frame(self, left: _Side, right: _Side | None) -> Iterable[Envelope]:
         if not self.done.add(left.sequence):

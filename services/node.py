@@ -128,7 +128,7 @@ class FrameGather:
     given up, oldest first, and counted as dropped.
     """
 
-    def __init__(self, stats: NodeStats, *, capacity: int = 16) -> None:
+    def __init__(self, stats: NodeStats, *, capacity: int = 256) -> None:
         self.stats = stats
         self.capacity = capacity
         self.waiting: dict[int, dict[str, Envelope]] = {}
