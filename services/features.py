@@ -157,11 +157,15 @@ class FeaturesNode(Node):
             self.rights = [r for r in self.rights if r.stamp_ns > match.stamp_ns]
             yield from self._frame(left, match)
         # right images older than every waiting left image can never pair: count and forget them
-        oldest = self.lefts[0].stamp_ns if self.lefts else None
-        stale = [r for r in self.rights if oldest is None or r.stamp_ns < oldest - self.tolerance_ns]
-        if len(self.rights) > self.max_pending and stale:
-            self.unpaired += len(stale)
-            self.rights = [r for r in self.rights if r not in stale]
+        if len(self.rights) > self.max_pending:  # keep what a waiting left may need, else the newest max_pending
+            oldest = self.lefts[0].stamp_ns - self.tolerance_ns if self.lefts else None
+            keep = (
+                [r for r in self.rights if r.stamp_ns >= oldest]
+                if oldest is not None
+                else self.rights[-self.max_pending :]
+            )
+            self.unpaired += len(self.rights) - len(keep)
+            self.rights = keep
 
     def _frame(self, left: _Side, right: _Side | None) -> Iterable[Envelope]:
         if not self.done.add(left.sequence):

@@ -132,3 +132,19 @@ def test_pixel_stride_keeps_every_patch_and_is_close_to_full_evaluation(small):
     for x, y in zip(a, b, strict=True):
         assert np.isfinite(x.posteriors).all(1).sum() == np.isfinite(y.posteriors).all(1).sum()  # no patch lost
         assert (x.labels == y.labels).mean() > 0.85  # 0.90 measured at this 160x120 size
+
+
+def test_a_backlog_of_right_images_keeps_the_ones_waiting_lefts_need(small):
+    rec, models, config = small
+    features = build_nodes(config, models)[0]
+    features.max_pending = 2
+    stereo = [e for f in frames(rec, 5) for e in f if e.topic in features.inputs]
+    lefts = [e for e in stereo if "left/image" in e.topic]
+    rights = [e for e in stereo if "right/image" in e.topic]
+    others = [e for e in stereo if "image" not in e.topic]
+    # lefts waiting for their calibration, then more right images than max_pending, then calibration and poses:
+    # the rights the waiting lefts need must not be trimmed away
+    published = []
+    stats = run(features, lefts + rights + others, published.append)
+    assert stats.bad == 0
+    assert sum(1 for e in published if e.topic == T.FEATURES) == 5 and features.unpaired == 0
