@@ -20,7 +20,7 @@ class FeaturesSection:
     mode (no right camera: image blocks, no range), and whether a frame waits for odometry and ``tf_static``."""
 
     sync_tolerance_ms: float = 5.0
-    max_pending: int = 64
+    max_pending: int = 128
     mono: bool = False
     require_pose: bool = True
 

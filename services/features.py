@@ -12,7 +12,6 @@ recording without a right camera the service runs in mono mode (``mono``): image
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -70,7 +69,6 @@ class _Side:
     sequence: int
     source_time: float
     image: np.ndarray
-    arrived: float = field(default_factory=time.monotonic)
 
 
 @dataclass
@@ -79,8 +77,7 @@ class FeaturesNode(Node):
 
     config: FeatureConfig = field(default_factory=FeatureConfig)
     tolerance_ns: int = 5_000_000
-    max_pending: int = 64
-    pose_timeout_s: float = 5.0
+    max_pending: int = 128
     publish_clouds: bool = True
     mono: bool = False
     require_pose: bool = True
@@ -130,8 +127,9 @@ class FeaturesNode(Node):
         while self.lefts:
             left = self.lefts[0]
             if not self._ready(left):
-                # its calibration or pose is still queued behind it (zenoh orders per key): wait, up to a timeout
-                if time.monotonic() - left.arrived <= self.pose_timeout_s:
+                # its calibration or pose is still queued behind it (zenoh orders per key, and under a backlog the
+                # keys drift apart by seconds): wait, while fewer than max_pending frames are queued behind it
+                if len(self.lefts) <= self.max_pending:
                     return
                 self.lefts.pop(0)  # calibration or pose never came for it: count it, go on
                 self.unpaired += 1

@@ -137,13 +137,13 @@ def test_pixel_stride_keeps_every_patch_and_is_close_to_full_evaluation(small):
 def test_a_backlog_of_right_images_keeps_the_ones_waiting_lefts_need(small):
     rec, models, config = small
     features = build_nodes(config, models)[0]
-    features.max_pending = 2
-    stereo = [e for f in frames(rec, 5) for e in f if e.topic in features.inputs]
-    lefts = [e for e in stereo if "left/image" in e.topic]
+    features.max_pending = 5
+    stereo = [e for f in frames(rec, 8) for e in f if e.topic in features.inputs]
+    lefts = [e for e in stereo if "left/image" in e.topic][:5]
     rights = [e for e in stereo if "right/image" in e.topic]
     others = [e for e in stereo if "image" not in e.topic]
-    # lefts waiting for their calibration, then more right images than max_pending, then calibration and poses:
-    # the rights the waiting lefts need must not be trimmed away
+    # 5 lefts waiting for their calibration, then 8 right images (more than max_pending), then calibration and
+    # poses: the rights the waiting lefts need must not be trimmed away
     published = []
     stats = run(features, lefts + rights + others, published.append)
     assert stats.bad == 0
