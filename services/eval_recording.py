@@ -35,11 +35,21 @@ def training_frames(metadata: dict) -> int:
     return int(metadata.get(TRAVERSE_METADATA, {}).get("training_frames", 0))
 
 
-def modality_truth(truth: np.ndarray, class_to_truth: tuple[int, ...]) -> np.ndarray:
+def modality_truth(truth: np.ndarray, class_to_truth: tuple[int, ...], posteriors: np.ndarray) -> np.ndarray:
+    """Patch truth in a low-level classifier's class space; patches outside it, or where the classifier had no data
+    (NaN posteriors), are UNKNOWN: as §4.2.5, a modality is scored only where it has data."""
     lut = np.full(256, UNKNOWN, dtype=np.uint8)
     for k, t in enumerate(class_to_truth):
         lut[t] = k
-    return lut[truth]
+    scored = lut[truth]
+    scored[~np.isfinite(posteriors).all(axis=1)] = UNKNOWN
+    return scored
+
+
+def frame_accuracy(truth: np.ndarray, labels: np.ndarray) -> float:
+    """Share of a frame's known-truth patches labelled right (NaN when none is known)."""
+    known = truth != UNKNOWN
+    return float((truth[known] == labels[known]).mean()) if known.any() else float("nan")
 
 
 def evaluate_recording(
@@ -74,13 +84,10 @@ def evaluate_recording(
             post = result.modality.get(m.name)
             if post is None:
                 continue
-            scored = modality_truth(truth, m.class_to_truth)
-            scored[~np.isfinite(post).all(axis=1)] = UNKNOWN  # as §4.2.5: patches without that data are not scored
-            preds[m.name].add(image_id, scored, result.labels(m.name), post)
+            preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, post), result.labels(m.name), post)
         for f in FUSION_METHODS:
             preds[f].add(image_id, truth, result.labels(f), result.fused[f])
-        known = truth != UNKNOWN
-        frame_acc["static"].append(_accuracy(truth, result.labels(successive), known))
+        frame_acc["static"].append(frame_accuracy(truth, result.labels(successive)))
         if feats.cell_centers is None:
             continue  # mono: no ground registration, no map
         terrain.integrate(
@@ -91,14 +98,10 @@ def evaluate_recording(
             sequence=frame.sequence,
         )
         for m in MAP_METHODS:
-            frame_acc[m].append(_accuracy(truth, terrain.lookup(feats.grid.cells.astype(np.int64), m), known))
+            frame_acc[m].append(frame_accuracy(truth, terrain.lookup(feats.grid.cells.astype(np.int64), m)))
     if not preds["bayes"].truth:
         raise ValueError(f"{path}: no test frames (training segment {skip} of {stats.frames} frames)")
     return {"predictions": preds, "frame_accuracy": frame_acc, "stats": stats, "skipped": skip}
-
-
-def _accuracy(truth: np.ndarray, labels: np.ndarray, known: np.ndarray) -> float:
-    return float((truth[known] == labels[known]).mean()) if known.any() else float("nan")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

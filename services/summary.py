@@ -19,7 +19,7 @@ from pipeline.terrain_models import ClassSetup
 from schemas import codec
 from schemas import topics as T
 from schemas.images import compressed_image_array, image_array
-from services.eval_recording import modality_truth
+from services.eval_recording import frame_accuracy, modality_truth
 from services.mapping import grid_map_layers
 from services.messages import classes_from_msg, features_from_msg
 from services.recording import open_recording
@@ -110,22 +110,21 @@ def summarize_run(
         for m in setup.modalities:
             c = classes.get(m.name, {}).get(seq)
             if c is not None:
-                t = modality_truth(truth, m.class_to_truth)
-                t[~np.isfinite(c.posteriors).all(axis=1)] = UNKNOWN
-                preds[m.name].add(image_id, t, c.labels, c.posteriors)
+                preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, c.posteriors), c.labels,
+                                  c.posteriors)
         for method in ("bayes", "meta", "data"):
             c = classes.get(method, {}).get(seq)
             if c is not None:
                 preds[method].add(image_id, truth, c.labels, c.posteriors)
         static = classes.get(stream, {}).get(seq)
         if static is not None and known.any():
-            frame_acc["static"].append(float((static.labels[known] == truth[known]).mean()))
+            frame_acc["static"].append(frame_accuracy(truth, static.labels))
         grid = maps.get(f.stamp_ns)
         if grid is not None and known.any():
             layers, lo, _ = grid
             for method in MAP_METHODS:
                 lab = _map_lookup(layers, lo, f.grid.cells.astype(np.int64), method)
-                frame_acc[method].append(float((lab[known] == truth[known]).mean()))
+                frame_acc[method].append(frame_accuracy(truth, lab))
     preds = {k: v for k, v in preds.items() if v.truth}
     _, summaries, _ = score_predictions(preds) if preds else ({}, {}, {})
     return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), diagnostics)
