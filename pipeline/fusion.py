@@ -42,6 +42,7 @@ from sklearn.exceptions import NotFittedError
 
 from pipeline.classes import UNKNOWN, ClassSet
 from pipeline.mog import MoGClassifier
+from pipeline.mog_fast import MixtureEvaluator
 from pipeline.terrain_map import density_confidence
 
 log = logging.getLogger(__name__)
@@ -410,6 +411,7 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
         else:
             wanted = {int(c) for c in np.unique(codes[keep]) if c} | {full}
         rng = np.random.default_rng(self.random_state)
+        self.__dict__.pop("_evaluators", None)  # evaluators of a previous fit
         self.models_: dict[tuple[str, ...], MoGClassifier] = {}
         self.reference_log_density_: dict[tuple[str, ...], np.ndarray] = {}
         for code in sorted(wanted, key=lambda c: (-bin(c).count("1"), c)):
@@ -456,13 +458,21 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
                      int(fallback.sum()))
         return route, trained
 
+    def _evaluator(self, subset: tuple[str, ...]) -> MixtureEvaluator:
+        """The subset model's float64 one-GEMM evaluator (same values as the classifier, without scikit-learn's
+        per-call validation and per-component loop: ~5x less time per frame of ~2,000 patches)."""
+        cache = self.__dict__.setdefault("_evaluators", {})
+        if subset not in cache:
+            cache[subset] = MixtureEvaluator(self.models_[subset], dtype=np.float64)
+        return cache[subset]
+
     def _per_model(self, inputs: Mapping[str, np.ndarray | None]):
         n, blocks, mask = self._blocks(inputs, fitting=False)
         route, trained = self._route(mask)
         for code, subset in trained.items():
             rows = route == code
             if rows.any():
-                yield rows, subset, self.models_[subset], self._features(blocks, subset, rows)
+                yield rows, subset, self._evaluator(subset), self._features(blocks, subset, rows)
 
     def model_subsets(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
         """(n,) uint8 bitmask (bit j = ``modalities_[j]``) of the modalities of the model used; 0 = none."""

@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 
 from pipeline.classes import UNKNOWN
+from pipeline.kernels import sums_by_id
 
 log = logging.getLogger(__name__)
 
@@ -248,26 +249,16 @@ def patch_mean(values: np.ndarray, grid: PatchGrid) -> np.ndarray:
         raise ValueError(f"values must be real numbers, got dtype {values.dtype}")
     squeeze = values.ndim == 2
     v = values.reshape(grid.shape[0] * grid.shape[1], -1)
-    ids = grid.ids.ravel()
-    in_patch = ids >= 0
-    ids = ids[in_patch]
-    n = grid.n_patches
-    out = np.empty((n, v.shape[1]), np.float64)
-    for c in range(v.shape[1]):  # one bincount per channel (C is 3 or a few), none per patch
-        vc = v[in_patch, c].astype(np.float64)
-        finite = np.isfinite(vc)
-        if finite.all():
-            sums, cnt = np.bincount(ids, weights=vc, minlength=n), grid.counts
-        else:
-            sums = np.bincount(ids[finite], weights=vc[finite], minlength=n)
-            cnt = np.bincount(ids[finite], minlength=n)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[:, c] = np.where(cnt > 0, sums / np.maximum(cnt, 1), np.nan)
+    if not np.issubdtype(v.dtype, np.floating):
+        v = v.astype(np.float64)
+    sums, counts = sums_by_id(grid.ids.ravel(), v, grid.n_patches)  # one compiled pass, NaN/inf left out
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
     return out[:, 0] if squeeze else out
 
 
 def patch_points(points: np.ndarray, grid: PatchGrid) -> tuple[np.ndarray, np.ndarray]:
-    """The points of the pixels that are in a patch, and their patch ids: the input of ``range_features``.
+    """The points of every pixel and their patch ids: the input of ``range_features``, as views (no copy).
 
     Parameters
     ----------
@@ -276,16 +267,15 @@ def patch_points(points: np.ndarray, grid: PatchGrid) -> tuple[np.ndarray, np.nd
 
     Returns
     -------
-    points : (N, 3) float64 array
-    patch_ids : (N,) int64 array
+    points : (H*W, 3) view of ``points``
+    patch_ids : (H*W,) int32 view of ``grid.ids``; -1 for a pixel in no patch (``range_features`` skips those, and
+        points with a non-finite coordinate).
     """
     points = np.asarray(points)
     if points.ndim != 3 or points.shape[2] != 3:
         raise ValueError(f"points must be (H, W, 3), got shape {points.shape}")
     _check_grid_image(points, grid, "points")
-    ids = grid.ids.ravel()
-    keep = np.flatnonzero(ids >= 0)
-    return points.reshape(-1, 3)[keep].astype(np.float64), ids[keep].astype(np.int64)
+    return points.reshape(-1, 3), grid.ids.ravel()
 
 
 def paint_patches(patch_values: np.ndarray, grid: PatchGrid, *, fill: float | int = UNKNOWN) -> np.ndarray:

@@ -21,6 +21,8 @@ from typing import Literal
 
 import numpy as np
 
+from pipeline.kernels import moments_by_id
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -99,10 +101,8 @@ def _unit(v: np.ndarray | tuple[float, float, float], name: str) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _prepare(
-    points: np.ndarray, patch_ids: np.ndarray, n_patches: int
-) -> tuple[list[np.ndarray], np.ndarray, int]:
-    """Validate; drop points with a negative id or a non-finite coordinate; split into float64 columns."""
+def _prepare(points: np.ndarray, patch_ids: np.ndarray, n_patches: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Validate; the kernel skips points with a negative id or a non-finite coordinate itself."""
     points = np.asarray(points)
     patch_ids = np.asarray(patch_ids)
     if points.ndim != 2 or points.shape[1] != 3:
@@ -118,31 +118,13 @@ def _prepare(
     n_patches = int(n_patches)
     if patch_ids.size and patch_ids.max() >= n_patches:
         raise ValueError(f"patch_ids go up to {patch_ids.max()}, but n_patches is {n_patches}")
-    cols = [points[:, i].astype(np.float64) for i in range(3)]  # contiguous columns: fast gathers
-    keep = (patch_ids >= 0) & np.isfinite(cols[0]) & np.isfinite(cols[1]) & np.isfinite(cols[2])
-    if not keep.all():
-        cols, patch_ids = [c[keep] for c in cols], patch_ids[keep]
-    return cols, patch_ids.astype(np.intp, copy=False), n_patches
+    return points, patch_ids, n_patches
 
 
-def _moments(cols: list[np.ndarray], ids: np.ndarray, n: int, up: np.ndarray) -> PatchMoments:
-    count = np.bincount(ids, minlength=n).astype(np.int64)
+def _moments(points: np.ndarray, ids: np.ndarray, n: int, up: np.ndarray) -> PatchMoments:
+    """One compiled two-pass scatter over the points (centred second moments: no cancellation)."""
+    count, mean, cov, z_min, z_max = moments_by_id(points, ids, n, up)
     empty = count == 0
-    denom = np.maximum(count, 1)
-    mean = np.stack([np.bincount(ids, weights=c, minlength=n) / denom for c in cols], axis=1)
-    d = [c - mean[:, i][ids] for i, c in enumerate(cols)]  # second pass: centred, no cancellation
-    cov = np.empty((n, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            cov[:, i, j] = cov[:, j, i] = np.bincount(ids, weights=d[i] * d[j], minlength=n) / denom
-    if np.array_equal(up, (0.0, 0.0, 1.0)):
-        h = cols[2]
-    else:
-        h = cols[0] * up[0] + cols[1] * up[1] + cols[2] * up[2]
-    z_min = np.full(n, np.inf)
-    z_max = np.full(n, -np.inf)
-    np.minimum.at(z_min, ids, h)
-    np.maximum.at(z_max, ids, h)
     mean[empty] = np.nan
     cov[empty] = np.nan
     z_min[empty] = np.nan
@@ -170,8 +152,8 @@ def patch_moments(
     PatchMoments
     """
     up_v = _unit(up, "up")
-    cols, ids, n = _prepare(points, patch_ids, n_patches)
-    return _moments(cols, ids, n, up_v)
+    pts, ids, n = _prepare(points, patch_ids, n_patches)
+    return _moments(pts, ids, n, up_v)
 
 
 def _orient(normals: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -243,8 +225,8 @@ def fit_planes_svd(
         At least 3 points that are neither coincident nor collinear.
     """
     up_v = _unit(up, "up")
-    cols, ids, n = _prepare(points, patch_ids, n_patches)
-    _, normals, ok = _svd(_moments(cols, ids, n, up_v), up_v)
+    pts, ids, n = _prepare(points, patch_ids, n_patches)
+    _, normals, ok = _svd(_moments(pts, ids, n, up_v), up_v)
     return normals, ok
 
 
@@ -299,8 +281,8 @@ def fit_planes_lsq(
         raise ValueError(f"min_offset must be >= 0 metres, got {min_offset}")
     if not max_cond > 1:
         raise ValueError(f"max_cond must be > 1, got {max_cond}")
-    cols, ids, n = _prepare(points, patch_ids, n_patches)
-    return _lsq(_moments(cols, ids, n, up_v), up_v, origin_v, min_offset, max_cond)
+    pts, ids, n = _prepare(points, patch_ids, n_patches)
+    return _lsq(_moments(pts, ids, n, up_v), up_v, origin_v, min_offset, max_cond)
 
 
 def ground_rotation(up: tuple[float, float, float] | np.ndarray = (0, 0, 1)) -> np.ndarray:
@@ -369,8 +351,8 @@ def range_features(
     origin_v = np.asarray(origin, dtype=np.float64)
     if origin_v.shape != (3,) or not np.isfinite(origin_v).all():
         raise ValueError(f"origin must be a finite 3-vector, got {origin}")
-    cols, ids, n = _prepare(points, patch_ids, n_patches)
-    m = _moments(cols, ids, n, up_v)
+    pts, ids, n = _prepare(points, patch_ids, n_patches)
+    m = _moments(pts, ids, n, up_v)
     if method == "svd":
         _, normals, ok = _svd(m, up_v)
     else:
@@ -421,8 +403,8 @@ def vandapel_hebert_features(
     if isinstance(min_points, bool) or not isinstance(min_points, int | np.integer) or min_points < 3:
         raise ValueError(f"min_points must be an int >= 3, got {min_points!r}")
     up_v = _unit(up, "up")
-    cols, ids, n = _prepare(points, patch_ids, n_patches)
-    m = _moments(cols, ids, n, up_v)
+    pts, ids, n = _prepare(points, patch_ids, n_patches)
+    m = _moments(pts, ids, n, up_v)
     w, normals, plane_ok = _svd(m, up_v)
     ok = m.count >= min_points
     feats = np.stack([w[:, 2], w[:, 0] - w[:, 1], w[:, 1] - w[:, 2]], axis=1).astype(np.float32)

@@ -20,7 +20,7 @@ from pipeline.experiment import Modality
 from pipeline.frame import FeatureConfig, FrameFeatures, patch_truth
 from pipeline.fusion import BEACH_TABLE, MARS_TABLE, DataFusionClassifier, GroupingTable, MetaClassifier, bayes_fuse
 from pipeline.mog import MoGClassifier
-from pipeline.mog_fast import MixtureEvaluator, posteriors_and_log_density
+from pipeline.mog_fast import MixtureEvaluator
 from pipeline.patches import patch_mean
 from pipeline.pixelwise import sample_training_pixels
 from pipeline.terrain_map import density_confidence, product_confidence
@@ -232,8 +232,7 @@ class TerrainModels:
             return p, c, None
         full = getattr(f, name)
         img = full[::stride, ::stride] if stride > 1 else full
-        ll = self.evaluators_[name].class_log_likelihood(img.reshape(-1, img.shape[-1]))
-        post, dens = posteriors_and_log_density(ll)
+        post, dens = self.evaluators_[name].posteriors_and_log_density(img.reshape(-1, img.shape[-1]))
         pixel, dens = post.reshape(*img.shape[:2], -1), dens.reshape(img.shape[:2])
         if stride > 1:  # back to full size (nearest), so that every patch keeps its samples
             size = (full.shape[1], full.shape[0])

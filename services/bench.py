@@ -51,6 +51,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "B paced at 15 frames/s with live stages (takes minutes)",
     )
     p.add_argument("--e2e-frames", type=int, default=300, help="frames per end-to-end run (the recording loops)")
+    p.add_argument("--e2e-window", type=int, default=4, metavar="N",
+                   help="run A: frames in flight (lockstep window, default 4)")
     p.add_argument("--json", type=Path, help="write the figures here")
     p.set_defaults(func=run)
 
@@ -213,16 +215,17 @@ def in_process_fps(recording: Path, models, n_frames: int = 12) -> float:
     return done / (time.perf_counter() - t)
 
 
-def end_to_end(recording: Path, models, frames: int) -> dict:
+def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
     """Runs A and B over zenoh and the in-process reference; prints and returns the flat keys."""
     from services.bench_e2e import run_e2e  # noqa: PLC0415 - starts processes: only when asked
 
-    a = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_)
+    a = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window)
     b = run_e2e(recording, frames=frames, rate=15.0, live=True, modalities=models.modalities_)
     local = in_process_fps(recording, models)
     print(f"\nend to end over zenoh ({frames} frames, every service its own process):")
     print(
-        f"  A, as fast as possible: {a['fps']:.2f} frames/s at the map, latency p50 {a['latency_p50_ms']:.0f} ms, "
+        f"  A, as fast as possible ({window} frames in flight): {a['fps']:.2f} frames/s at the map, "
+        f"latency p50 {a['latency_p50_ms']:.0f} ms, "
         f"p99 {a['latency_p99_ms']:.0f} ms, {a['dropped']} frames lost"
     )
     print(
@@ -286,7 +289,7 @@ def run(args: argparse.Namespace) -> int:
         "mog": mog,
     }
     if args.e2e:
-        result.update(end_to_end(args.recording, models, args.e2e_frames))
+        result.update(end_to_end(args.recording, models, args.e2e_frames, args.e2e_window))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1))

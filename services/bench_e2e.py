@@ -1,8 +1,9 @@
-"""End to end over zenoh for ``terrain bench --e2e``: the demo's services as processes, a replay without lockstep.
+"""End to end over zenoh for ``terrain bench --e2e``: the demo's services as processes.
 
-Run A replays as fast as the pipeline allows (frames/s at the map, latency from the source's publish time to the
-map's FrameDone, p50/p99); run B paces the source at 15 frames/s with the stages in live mode (drop the oldest queued
-frame when behind) and counts the frames that never reach the map. Peak RSS of every service is read from
+Run A replays as fast as the pipeline allows: lockstep with a window of frames in flight (credit-based flow
+control, so the stages overlap successive frames and no bounded queue overflows), frames/s at the map and latency
+from the source's publish time to the map's FrameDone, p50/p99; run B paces the source at 15 frames/s with the
+stages in live mode (drop the oldest queued frame when behind) and counts the frames that never reach the map. Peak RSS of every service is read from
 ``/proc/<pid>/status`` (VmHWM). The in-process chain on the same frames gives the transport overhead.
 """
 
@@ -53,9 +54,18 @@ def _collect_done(bus: Bus, stop: threading.Event, out: list[tuple[int, float]])
 
 
 def run_e2e(
-    recording: Path, *, frames: int, rate: float | None, live: bool, modalities: tuple[str, ...], drain_s: float = 10.0
+    recording: Path,
+    *,
+    frames: int,
+    rate: float | None,
+    live: bool,
+    modalities: tuple[str, ...],
+    window: int | None = None,
+    drain_s: float = 10.0,
 ) -> dict:
-    """One run: start the services, replay ``frames`` frames (looping the recording), measure at the map."""
+    """One run: start the services, replay ``frames`` frames (looping the recording), measure at the map.
+
+    ``window`` set: lockstep with that many frames in flight; None: the source does not wait for the map."""
     endpoint = free_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
         specs = service_specs(endpoint, None, modalities, record=Path(tmp) / "r.mcap", rrd=None, live=live)
@@ -70,7 +80,16 @@ def run_e2e(
             wait_ready(bus, {s.name for s in specs if s.name != "router"}, sup)
             collector = _collect_done(bus, stop, done)
             t0 = time.perf_counter()
-            stats = replay_mod.replay(recording, bus, rate=rate, loop=True, max_frames=frames)
+            stats = replay_mod.replay(
+                recording,
+                bus,
+                rate=rate,
+                loop=True,
+                max_frames=frames,
+                lockstep=window is not None,
+                window=window or 1,
+                timeout_s=30.0,
+            )
             # frames still in the pipeline are not lost: wait until no FrameDone came for drain_s
             last, count = time.monotonic(), len(done)
             while len({s for s, _ in done}) < stats.frames and time.monotonic() - last < drain_s:

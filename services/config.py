@@ -56,9 +56,10 @@ class MapSection:
 
 @dataclass(frozen=True)
 class ReplaySection:
-    """``[replay]``: lockstep re-send timeout."""
+    """``[replay]``: lockstep re-send timeout and frames in flight (1 = strict lockstep)."""
 
     lockstep_timeout_s: float = 10.0
+    window: int = 1
 
 
 @dataclass(frozen=True)

@@ -101,20 +101,31 @@ class ReplayTimeout(RuntimeError):
     """Lockstep gave up on a frame after ``max_resends`` re-sends (nothing answers on ``terrain/done``)."""
 
 
-def _wait_done(inbox: queue.Queue, sequence: int, deadline: float, stop: threading.Event) -> bool:
-    """Wait for a FrameDone of ``sequence`` until ``deadline`` (monotonic); older ones are discarded."""
-    while not stop.is_set():
-        left = deadline - time.monotonic()
-        if left <= 0:
-            return False
-        try:
-            env = inbox.get(timeout=min(left, 0.2))
-        except queue.Empty:
-            continue
-        if env.sequence == sequence:
-            return True
-        log.debug("replay: FrameDone %d while waiting for %d (ignored)", env.sequence, sequence)
-    return False
+class _InFlight:
+    """Lockstep bookkeeping: the frames sent and not yet answered by a ``terrain/done`` FrameDone."""
+
+    def __init__(self, inbox: queue.Queue, stop: threading.Event) -> None:
+        self.inbox, self.stop = inbox, stop
+        self.pending: dict[int, tuple[list[Envelope], float]] = {}  # sequence -> (envelopes, last send, monotonic)
+
+    def sent(self, sequence: int, envs: list[Envelope]) -> None:
+        self.pending[sequence] = (envs, time.monotonic())
+
+    def wait_below(self, limit: int, timeout_s: float) -> int | None:
+        """Take FrameDones until fewer than ``limit`` frames are pending. Returns None when there is room (or on
+        stop), else the oldest pending sequence once it has waited ``timeout_s`` since it was last sent."""
+        while not self.stop.is_set() and len(self.pending) >= limit:
+            oldest = min(self.pending)
+            left = self.pending[oldest][1] + timeout_s - time.monotonic()
+            if left <= 0:
+                return oldest
+            try:
+                env = self.inbox.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                continue
+            if self.pending.pop(env.sequence, None) is None:
+                log.debug("replay: FrameDone %d of no pending frame (ignored)", env.sequence)
+        return None
 
 
 def replay(
@@ -124,6 +135,7 @@ def replay(
     rate: float | None = 1.0,
     loop: bool = False,
     lockstep: bool = False,
+    window: int = 1,
     timeout_s: float = 10.0,
     start_ns: int | None = None,
     end_ns: int | None = None,
@@ -149,6 +161,10 @@ def replay(
     lockstep : bool
         Publish frame N+1 only after a ``terrain/done`` FrameDone with sequence N arrived; re-send frame N (same
         sequence, with the latched ``tf_static``) each ``timeout_s`` without one.
+    window : int
+        Lockstep with up to ``window`` frames in flight: frame N+window waits for frame N's FrameDone (credit-based
+        flow control: the stages work on successive frames at once, and none of their bounded queues overflows).
+        1 = strict lockstep.
     timeout_s : float
         Lockstep re-send timeout, s.
     start_ns, end_ns : int, optional
@@ -172,6 +188,8 @@ def replay(
         raise ValueError(f"rate must be positive (or None for as fast as possible), got {rate}")
     if timeout_s <= 0:
         raise ValueError(f"timeout_s must be positive, got {timeout_s}")
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
     stop = stop or threading.Event()
     ns = bus.options.namespace if namespace is None else namespace
     stats = ReplayStats()
@@ -179,7 +197,9 @@ def replay(
     done_inbox: queue.Queue = queue.Queue()
     if lockstep:
         bus.subscribe([T.DONE], done_inbox)
+    in_flight = _InFlight(done_inbox, stop)
     latched: list[Envelope] = []
+    resends: dict[int, int] = {}
     offset = 0  # sequence offset of the current pass (loop)
 
     def send(envs: list[Envelope], sequence: int, extra: list[Envelope]) -> None:
@@ -187,6 +207,21 @@ def replay(
         for e in [*extra, *envs]:
             bus.publish(replace(e, sequence=sequence, source_time=now, msg=None))
             stats.messages += 1
+
+    def wait_below(limit: int) -> None:
+        """Lockstep: re-send the oldest frame each ``timeout_s`` without its FrameDone until there is room."""
+        while (late := in_flight.wait_below(limit, timeout_s)) is not None:
+            resends[late] = tries = resends.get(late, 0) + 1
+            if max_resends is not None and tries > max_resends:
+                raise ReplayTimeout(
+                    f"{path}: no FrameDone on {T.topic(T.DONE, bus.options.namespace)} for frame {late} "
+                    f"after {max_resends} re-sends of {timeout_s} s"
+                )
+            log.warning("replay: no FrameDone for frame %d within %.1f s: re-sending it", late, timeout_s)
+            envs = in_flight.pending[late][0]
+            send(envs, late, [] if any(e.topic == T.TF_STATIC for e in envs) else latched)
+            in_flight.sent(late, envs)
+            stats.resent += 1
 
     while not stop.is_set():
         frames_this_pass = 0
@@ -197,6 +232,8 @@ def replay(
             if offset == 0:
                 latched += [e for e in envs if e.topic == T.TF_STATIC]
             sequence = offset + envs[0].sequence if envs else offset + frames_this_pass
+            if lockstep:
+                wait_below(window)
             if rate is not None:
                 if wall0 is None:
                     wall0, stamp0 = time.monotonic(), stamp
@@ -205,26 +242,15 @@ def replay(
                     break
             send(envs, sequence, [])
             if lockstep:
-                tries = 0
-                while not _wait_done(done_inbox, sequence, time.monotonic() + timeout_s, stop):
-                    if stop.is_set():
-                        break
-                    tries += 1
-                    if max_resends is not None and tries > max_resends:
-                        raise ReplayTimeout(
-                            f"{path}: no FrameDone on {T.topic(T.DONE, bus.options.namespace)} for frame {sequence} "
-                            f"after {max_resends} re-sends of {timeout_s} s"
-                        )
-                    log.warning("replay: no FrameDone for frame %d within %.1f s: re-sending it", sequence, timeout_s)
-                    has_tf = any(e.topic == T.TF_STATIC for e in envs)
-                    send(envs, sequence, [] if has_tf else latched)
-                    stats.resent += 1
+                in_flight.sent(sequence, envs)
             stats.frames += 1
             frames_this_pass += 1
         offset += frames_this_pass
         if not loop or frames_this_pass == 0 or (max_frames is not None and stats.frames >= max_frames):
             break
         log.info("replay: %s: pass done (%d frames), looping", path, frames_this_pass)
+    if lockstep:
+        wait_below(1)  # the last frames' FrameDones
     stats.seconds = time.monotonic() - t_start
     return stats
 
@@ -243,9 +269,9 @@ def _run(args: argparse.Namespace) -> int:
         origin = recording_start_ns(path)
         start = parse_time(args.start, start_ns=origin) if args.start is not None else None
         end = parse_time(args.end, start_ns=origin) if args.end is not None else None
-    timeout = args.timeout
-    if timeout is None:
-        timeout = load_config(args.config).replay.lockstep_timeout_s if args.config else 10.0
+    section = load_config(args.config).replay
+    timeout = section.lockstep_timeout_s if args.timeout is None else args.timeout
+    window = section.window if args.window is None else args.window
     rate = None if args.fast else args.rate
     bus = Bus(bus_options(args))
     stop = threading.Event()
@@ -253,7 +279,7 @@ def _run(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
     try:
-        stats = replay(path, bus, rate=rate, loop=args.loop, lockstep=args.lockstep, timeout_s=timeout,
+        stats = replay(path, bus, rate=rate, loop=args.loop, lockstep=args.lockstep, window=window, timeout_s=timeout,
                        start_ns=start, end_ns=end, remap=parse_remaps(args.remap), max_frames=args.max_frames,
                        namespace=args.recording_namespace, stop=stop)
         time.sleep(args.linger)  # let zenoh deliver what is queued before the session closes
@@ -274,7 +300,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="publish a recording on zenoh frame by frame (real rate, xN, as fast as possible, or lockstep)",
         description="Publish a recording's frames (grouped by header stamp, calibration first) on zenoh with the "
         "wall time as source time. --lockstep waits for the map's FrameDone of each frame before the next and "
-        "re-sends a frame after --timeout s without one.",
+        "re-sends a frame after --timeout s without one; --window N keeps up to N frames in flight (the stages "
+        "overlap successive frames, and no bounded queue overflows).",
     )
     p.add_argument("file", type=Path, help=".mcap file, ROS 1 .bag or rosbag2 folder")
     speed = p.add_mutually_exclusive_group()
@@ -282,6 +309,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     speed.add_argument("--fast", action="store_true", help="as fast as possible")
     p.add_argument("--loop", action="store_true", help="start again at the end (sequences keep counting)")
     p.add_argument("--lockstep", action="store_true", help="wait for terrain/done of frame N before frame N+1")
+    p.add_argument("--window", type=int, default=None, metavar="N",
+                   help="lockstep with up to N frames in flight (default: [replay] window of --config, else 1)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="lockstep re-send timeout, s (default: [replay] lockstep_timeout_s of --config, else 10)")
     p.add_argument("--config", type=Path, default=None, metavar="FILE", help="pipeline TOML (for the timeout)")

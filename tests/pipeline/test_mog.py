@@ -147,3 +147,21 @@ def test_posteriors_and_log_density_in_one_pass_match_the_classifier():
     post, log_density = posteriors_and_log_density(ll)
     np.testing.assert_allclose(post, clf.predict_proba(X), rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(log_density, clf.log_density(X), rtol=1e-12)
+
+
+def test_fast_evaluation_paths_agree_and_return_posteriors_with_density():
+    """The one-reshape log-sum-exp (equal K per class) and the per-class loop give the same values; the fused
+    posteriors/density method equals predict_proba and log_density of the classifier."""
+    rng = np.random.default_rng(8)
+    X, y = two_classes(rng, 400)
+    clf = MoGClassifier(3).fit(X, y)
+    pixels = rng.random((5000, 3))
+    ev = MixtureEvaluator(clf, dtype=np.float64)
+    assert ev._equal_k
+    general = MixtureEvaluator(clf, dtype=np.float64)
+    general._equal_k = False
+    np.testing.assert_allclose(ev.class_log_likelihood(pixels), general.class_log_likelihood(pixels), rtol=1e-12)
+    post, dens = ev.posteriors_and_log_density(pixels)
+    assert post.shape == (5000, 2) and post.flags.c_contiguous and dens.shape == (5000,)
+    np.testing.assert_allclose(post, clf.predict_proba(pixels), atol=1e-12)
+    np.testing.assert_allclose(dens, clf.log_density(pixels), rtol=1e-10)

@@ -182,12 +182,13 @@ def test_paint_patches_round_trip():
     np.testing.assert_array_equal(lab, [[0, UNKNOWN, 1]])
 
 
-def test_patch_points_returns_points_of_patches():
+def test_patch_points_are_views_with_the_patch_ids():
     pts = _points([[(0.05, 0.05), (np.nan, 0.0), (0.5, 0.5)]])
     g = ground_patches(pts)
     p, ids = patch_points(pts, g)
-    np.testing.assert_allclose(p, [[0.05, 0.05, 0.0], [0.5, 0.5, 0.0]], rtol=1e-6)
-    np.testing.assert_array_equal(ids, [0, 1])
+    assert np.shares_memory(p, pts) and np.shares_memory(ids, g.ids)
+    np.testing.assert_allclose(p[[0, 2]], [[0.05, 0.05, 0.0], [0.5, 0.5, 0.0]], rtol=1e-6)
+    np.testing.assert_array_equal(ids, [0, -1, 1])
 
 
 # ---------------------------------------------------------------- label counts and Eq. 25

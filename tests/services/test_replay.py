@@ -131,6 +131,56 @@ def test_lockstep_waits_for_done_and_resends_a_lost_frame(router):
     assert 1.0 <= stats.seconds < 10
 
 
+def test_lockstep_window_keeps_that_many_frames_in_flight(router):
+    """A map that answers a frame only once 3 are waiting sees exactly 3 in flight, and every frame is answered."""
+    most_pending, answered = [0], []
+    stop, ready = threading.Event(), threading.Event()
+
+    def holding_map() -> None:
+        bus = Bus(_options(router))
+        inbox: queue.Queue = queue.Queue()
+        bus.subscribe([T.LEFT_IMAGE_COMPRESSED], inbox)
+        ready.set()
+        pending: list = []
+
+        def answer(env) -> None:
+            msg = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(0, "odom"), sequence=env.sequence,
+                             stage="map", source_publish_time=env.source_time, ok=True, message="")
+            bus.publish(out(T.DONE, msg, env.sequence, env.source_time))
+            answered.append(env.sequence)
+
+        try:
+            while not stop.is_set():
+                try:
+                    pending.append(inbox.get(timeout=0.3))
+                except queue.Empty:
+                    while pending:  # quiet: the source waits for the last frames
+                        answer(pending.pop(0))
+                    continue
+                most_pending[0] = max(most_pending[0], len(pending))
+                if len(pending) == 3:
+                    answer(pending.pop(0))
+        finally:
+            bus.close()
+
+    thread = threading.Thread(target=holding_map, daemon=True)
+    thread.start()
+    assert ready.wait(5)
+    time.sleep(0.5)
+    bus = Bus(_options(router))
+    try:
+        stats = replay(BEACH, bus, rate=None, lockstep=True, window=3, timeout_s=5.0, max_frames=8)
+    finally:
+        bus.close()
+        stop.set()
+        thread.join(timeout=5)
+    assert stats.frames == 8 and stats.resent == 0
+    assert most_pending[0] == 3
+    assert answered == list(range(8))
+    with pytest.raises(ValueError, match="window"):
+        replay(BEACH, bus, lockstep=True, window=0)
+
+
 def test_lockstep_without_map_gives_up_after_max_resends(router):
     bus = Bus(_options(router))
     try:
