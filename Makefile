@@ -28,7 +28,7 @@ eval: $(STAMP)
 	$(BIN)/terrain eval-all
 
 bench: $(STAMP)
-	$(BIN)/terrain bench --json out/bench.json
+	$(BIN)/terrain bench --scale --e2e --json out/bench.json
 
 clean:
 	rm -rf $(VENV) .terrain-work out .pytest_cache .ruff_cache

@@ -26,11 +26,13 @@ from pipeline.stereo import compute_disparity
 from pipeline.terrain_map import TerrainMap
 from pipeline.terrain_models import FUSION_METHODS, MODALITIES
 from pipeline.texture import texture_features
+from schemas import topics as T
 from services.frames import read_stereo_frames
 from services.models import load_models
-from services.paths import REPO_ROOT
+from services.paths import REPO_ROOT, work_dir
 
 BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+MER_SIZED = REPO_ROOT / "recordings" / "mer1024.toml"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -51,6 +53,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "B paced at 15 frames/s with live stages (takes minutes)",
     )
     p.add_argument("--e2e-frames", type=int, default=300, help="frames per end-to-end run (the recording loops)")
+    p.add_argument(
+        "--scale",
+        action="store_true",
+        help="also: map update cost and memory after 1,000 and 10,000 frames; the chain on 1024x1024 frames",
+    )
     p.add_argument("--e2e-window", type=int, default=4, metavar="N",
                    help="run A: frames in flight (lockstep window, default 4)")
     p.add_argument("--json", type=Path, help="write the figures here")
@@ -202,17 +209,71 @@ def mog_comparison(frames: list, models) -> dict[str, dict[str, float]]:
 
 
 def in_process_fps(recording: Path, models, n_frames: int = 12) -> float:
-    """Frames/s of the whole chain in one process (no zenoh) over the first frames of the recording."""
+    """Frames/s of the whole chain in one process (no zenoh) over the first frames of the recording (the same
+    outputs as the zenoh runs, whose recorder listens to its default topics)."""
     from services.config import PipelineConfig  # noqa: PLC0415
+    from services.record import DEFAULT_TOPICS  # noqa: PLC0415
     from services.replay import recording_frames, stamp_envelopes  # noqa: PLC0415
     from services.stages import run_in_process  # noqa: PLC0415
 
     frames = [stamp_envelopes(envs) for _, envs in islice(recording_frames(recording), n_frames)]
+    inputs = (e for f in frames for e in f)
     t = time.perf_counter()
-    done = sum(
-        1 for e in run_in_process(PipelineConfig(), (e for f in frames for e in f), models) if e.topic == "terrain/done"
-    )
+    # the recorder of the zenoh runs listens to its default topics: the same outputs are made here
+    outputs = run_in_process(PipelineConfig(), inputs, models, listeners=DEFAULT_TOPICS)
+    done = sum(1 for e in outputs if e.topic == T.DONE)
     return done / (time.perf_counter() - t)
+
+
+def map_scaling(
+    frame, models, *, frames: int = 10_000, probes: tuple[int, ...] = (1_000, 10_000), speed_m: float = 0.1
+) -> dict[int, dict[str, float]]:
+    """Map update cost and memory after ``probes`` frames of a straight traverse at ``speed_m`` per frame: one real
+    frame's fused cells, moved with the rover each frame. {probe: {ms (median of the 50 frames before), mb}}."""
+    feats = extract_features(frame, models.feature_config)
+    posts, confs, _ = models._modality_posteriors(feats)
+    blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
+    fused, conf, _ = models.fuse("bayes", posts, confs, blocks, feats.grid.n_patches)
+    cells0 = feats.grid.cells.astype(np.int64)
+    terrain = TerrainMap(models.setup.classes.names, resolution=models.feature_config.cell_size)
+    per_cell = speed_m / models.feature_config.cell_size
+    out, window = {}, []
+    for i in range(1, frames + 1):
+        shift = np.array([int(i * per_cell), 0])
+        t = time.perf_counter()
+        terrain.integrate(cells0 + shift, fused, confidence=conf, rover_xy=feats.rover_xy + shift * 0.2, sequence=i)
+        window = [*window[-49:], 1000 * (time.perf_counter() - t)]
+        if i in probes:
+            out[i] = {"ms": float(np.median(window)), "mb": terrain.nbytes / 2**20}
+    return out
+
+
+def mer_sized_fps(models) -> tuple[float, str]:
+    """Frames/s of the whole chain in one process on 1024x1024 frames (rendered once into .terrain-work/)."""
+    from services.synth import load_config, synthesize  # noqa: PLC0415
+
+    path = work_dir() / "bench" / "mer1024.mcap"
+    if not path.exists():
+        print(f"rendering the 1024x1024 frames of {MER_SIZED.name} into {path} (once) ...")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        synthesize(load_config(MER_SIZED), path)
+    return in_process_fps(path, models, n_frames=8), path.name
+
+
+def scale(frame, models) -> dict:
+    """Map scaling and the 1024x1024 chain; prints and returns the flat keys."""
+    grow = map_scaling(frame, models)
+    fps, name = mer_sized_fps(models)
+    print("\nscale:")
+    for n, g in grow.items():
+        print(f"  map after {n:,} frames: {g['ms']:.2f} ms per update, {g['mb']:.1f} MB")
+    print(f"  1024x1024 frames ({name}) through the whole chain in one process: {fps:.2f} frames/s (target 4)")
+    return {
+        "map_cost_ratio_10k_1k": grow[10_000]["ms"] / grow[1_000]["ms"],
+        "map_memory_mb_1k": grow[1_000]["mb"],
+        "map_memory_mb_10k": grow[10_000]["mb"],
+        "mer_1024_fps": fps,
+    }
 
 
 def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
@@ -288,6 +349,8 @@ def run(args: argparse.Namespace) -> int:
         "mog_max_posterior_diff": max(m["max_posterior_diff"] for m in mog.values()),
         "mog": mog,
     }
+    if args.scale:
+        result.update(scale(frames[0], models))
     if args.e2e:
         result.update(end_to_end(args.recording, models, args.e2e_frames, args.e2e_window))
     if args.json:

@@ -125,6 +125,14 @@ class Bus:
                 pub = self._declare(key)
         pub.put(env.encode(), attachment=attachment(env))
 
+    def has_subscribers(self, topic: str) -> bool:
+        """Whether any subscriber matches ``topic`` now (zenoh's matching status, kept current by the router): a
+        stage skips optional outputs nobody listens to (pixel-wise class images, disparity, point clouds)."""
+        key = key_of(topic, self.options.namespace)
+        with self._lock:
+            pub = self._publishers.get(key) or self._declare(key)
+        return bool(pub.matching_status.matching)
+
     def _declare(self, key: str) -> zenoh.Publisher:
         pub = self.session.declare_publisher(
             key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
@@ -197,6 +205,9 @@ def serve(
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
     bus = Bus(options)
+    node.listened = bus.has_subscribers
+    for topic in node.optional_outputs:  # declared now: their matching status is known by the first frame
+        bus.has_subscribers(topic)
     inbox: queue.Queue = queue.Queue(maxsize=queue_size)
     bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest)
     done = threading.Event()

@@ -25,13 +25,16 @@ from services.messages import PatchFeaturesData, classes_msg, features_from_msg
 from services.node import Envelope, FrameGather, Node, out
 
 
-def frame_features(data: PatchFeaturesData, left: np.ndarray | None, models: TerrainModels) -> FrameFeatures:
-    """A FrameFeatures for one modality's classifier from the decoded message (and the left image)."""
+def frame_features(
+    data: PatchFeaturesData, left: np.ndarray | None, models: TerrainModels, modality: str
+) -> FrameFeatures:
+    """A FrameFeatures for one modality's classifier from the decoded message: the pixel features of ``modality``
+    (color or texture) from the left image, only those (the other pixel feature image is None)."""
     fc = models.feature_config
-    color = color_features(left) if left is not None else None
+    color = color_features(left) if left is not None and modality == "color" else None
     texture = (
         texture_features(intensity(left), levels=fc.texture_levels, windows=fc.texture_windows)
-        if left is not None
+        if left is not None and modality == "texture"
         else None
     )
     return FrameFeatures(
@@ -66,6 +69,7 @@ class ClassifyNode(Node):
             raise ValueError(f"modality must be color, texture or range, got {self.modality!r}")
         self.name = f"classify_{self.modality}"
         self.inputs = (T.FEATURES,) if self.modality == "range" else (T.FEATURES, *LEFT)
+        self.optional_outputs = (T.CLASS_IMAGE[self.modality],) if self.modality in T.CLASS_IMAGE else ()
         self.classes = self.models.setup.modality(self.modality).classes
         self.frames = FrameGather(self.stats)
 
@@ -78,7 +82,7 @@ class ClassifyNode(Node):
         feats_env = slot["features"]
         data = features_from_msg(feats_env.decode())
         left = decode_image(slot["left"]) if "left" in slot else None
-        f = frame_features(data, left, self.models)
+        f = frame_features(data, left, self.models, self.modality)
         post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride)
         seq, t = feats_env.sequence, feats_env.source_time
         yield out(
@@ -94,7 +98,7 @@ class ClassifyNode(Node):
             seq,
             t,
         )
-        if pixel is not None:
+        if pixel is not None and self.listened(T.CLASS_IMAGE[self.modality]):
             labels = np.argmax(pixel, axis=2).astype(np.uint8)
             msg = codec.make(
                 "terrain_msgs/msg/ClassImage",

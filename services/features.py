@@ -84,6 +84,7 @@ class FeaturesNode(Node):
 
     name = "features"
     inputs = (*LEFT, *RIGHT, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF_STATIC)
+    optional_outputs = (T.DISPARITY, T.POINTS)
 
     def __post_init__(self) -> None:
         super().__init__()
@@ -180,7 +181,9 @@ class FeaturesNode(Node):
         f = extract_features(frame, self.config)
         t = left.source_time
         yield out(T.FEATURES, features_msg(f, camera_to_world=pose, source_time=t), left.sequence, t)
-        if self.publish_clouds and f.has_range:
+        if not (self.publish_clouds and f.has_range):
+            return
+        if self.listened(T.DISPARITY):
             frame_id = info_l.header.frame_id
             yield out(
                 T.DISPARITY,
@@ -188,6 +191,7 @@ class FeaturesNode(Node):
                 left.sequence,
                 t,
             )
+        if self.listened(T.POINTS):
             pts = f.extras["points"][::CLOUD_STEP, ::CLOUD_STEP].reshape(-1, 3)
             pts = np.ascontiguousarray(pts[np.isfinite(pts).all(axis=1)])
             yield out(T.POINTS, pointcloud_msg(pts, stamp_ns=left.stamp_ns, frame_id="odom"), left.sequence, t)

@@ -156,9 +156,13 @@ class Node:
 
     name: str = "node"
     inputs: tuple[str, ...] = ()
+    optional_outputs: tuple[str, ...] = ()  # made only when someone subscribes (see ``listened``)
 
     def __init__(self) -> None:
         self.stats = NodeStats()
+        # whether anyone subscribes to a topic: behind zenoh the bus's matching status (optional outputs such as
+        # pixel-wise class images are only made when listened to); in one process, always
+        self.listened: Callable[[str], bool] = lambda topic: True
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Process one input; return the envelopes to publish."""

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Collection, Iterable, Iterator
 
 from pipeline.terrain_models import TerrainModels
 from services.classify import ClassifyNode
@@ -57,7 +57,19 @@ def build_nodes(config: PipelineConfig, models: TerrainModels | None = None) -> 
 
 
 def run_in_process(
-    config: PipelineConfig, inputs: Iterable[Envelope], models: TerrainModels | None = None
+    config: PipelineConfig,
+    inputs: Iterable[Envelope],
+    models: TerrainModels | None = None,
+    *,
+    listeners: Collection[str] | None = None,
 ) -> Iterator[Envelope]:
-    """The whole chain in this process (no zenoh): every input and every published envelope, in order."""
-    return chain(build_nodes(config, models), inputs)
+    """The whole chain in this process (no zenoh): every input and every published envelope, in order.
+
+    ``listeners``: topics someone outside the chain subscribes to (e.g. a recorder's); optional outputs on other
+    topics that no stage consumes are not made, as behind zenoh. None: every output is made."""
+    nodes = build_nodes(config, models)
+    if listeners is not None:
+        wanted = {*listeners, *(t for n in nodes for t in n.inputs)}
+        for n in nodes:
+            n.listened = wanted.__contains__
+    return chain(nodes, inputs)

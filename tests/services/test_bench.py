@@ -17,3 +17,18 @@ def test_bench_writes_every_stage_and_the_mog_comparison(tmp_path, capsys):
     # the fast evaluator must agree with scikit-learn (speed is reported, not asserted: shared machines are noisy)
     assert result["mog_max_posterior_diff"] < 1e-3 and result["mog_label_mismatch"] < 1e-3
     assert "| Fast MoG vs sklearn |" in capsys.readouterr().out
+
+
+def test_map_scaling_reports_cost_and_bounded_memory():
+    from itertools import islice
+
+    from services.bench import BEACH, map_scaling
+    from services.frames import read_stereo_frames
+    from services.models import load_models
+
+    models = load_models(BEACH.with_suffix(".models"))
+    frame = next(islice(read_stereo_frames(BEACH), 30, 31))
+    grow = map_scaling(frame, models, frames=400, probes=(100, 400))
+    assert set(grow) == {100, 400}
+    assert all(g["ms"] > 0 for g in grow.values())
+    assert grow[100]["mb"] == grow[400]["mb"] > 0  # the rover-centred window: memory does not grow with frames

@@ -214,3 +214,19 @@ def test_bad_rate_is_refused(router):
             replay(BEACH, bus, rate=0)
     finally:
         bus.close()
+
+
+def test_bus_knows_whether_anyone_subscribes(router):
+    """The matching status the stages use to skip optional outputs follows subscribers as they come and go."""
+    pub, sub = Bus(_options(router)), Bus(_options(router))
+    try:
+        assert not pub.has_subscribers(T.CLASS_IMAGE["color"])
+        sub.subscribe([T.CLASS_IMAGE["color"]], queue.Queue())
+        deadline = time.monotonic() + 5
+        while not pub.has_subscribers(T.CLASS_IMAGE["color"]) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert pub.has_subscribers(T.CLASS_IMAGE["color"])
+        assert not pub.has_subscribers(T.CLASS_IMAGE["texture"])
+    finally:
+        sub.close()
+        pub.close()

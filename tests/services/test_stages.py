@@ -83,6 +83,17 @@ def test_every_frame_flows_through_every_stage(small):
     assert all(e.source_time > 0 for e in outs if e.topic == T.FUSED["bayes"])
 
 
+def test_outputs_nobody_listens_to_are_not_made_and_the_rest_is_unchanged(small):
+    rec, models, config = small
+    everything = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models))
+    recorded = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models, listeners=(T.MAP,)))
+    optional = {T.DISPARITY, T.POINTS, *T.CLASS_IMAGE.values()}
+    assert optional <= {e.topic for e in everything}
+    assert not optional & {e.topic for e in recorded}
+    kept = [e for e in everything if e.topic not in optional]
+    assert [(e.topic, e.sequence, e.data) for e in recorded] == [(e.topic, e.sequence, e.data) for e in kept]
+
+
 def test_resent_frames_are_processed_once(small):
     rec, models, config = small
     first = list(frames(rec, 3))
