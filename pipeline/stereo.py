@@ -5,6 +5,11 @@ Disparities are float32 pixels with NaN where the matcher found nothing (OpenCV'
 frame (x right, y down, z forward, the unit of the rig's baseline); ``to_frame`` moves points into the rover
 frame with the mast pose. App. C keeps an image only when at least 35 % of it has stereo data
 (``passes_coverage``). Matchers are built once per configuration and reused.
+
+Named modes (:data:`PRESETS`, ``StereoConfig.preset(name)``): ``"accurate"`` (3x3 SGBM with tuned penalties,
+background hole filling and a 5x5 median; 3.4 % bad pixels > 1 px on Middlebury Cones, holes counted) and
+``"realtime"`` (the same matcher on half-size gray images, disparity upsampled; for 640x480 at 15 frames/s).
+``StereoConfig()`` keeps the historical defaults the committed regression baseline was recorded with.
 """
 
 from __future__ import annotations
@@ -63,9 +68,32 @@ class StereoConfig:
     texture_threshold : int
         BM only: minimum texture for a match.
     pad_margin : bool
-        Pad both images on the left by ``min_disparity + num_disparities`` replicated columns before
-        matching, so that OpenCV also matches the left margin it otherwise leaves invalid (on Cones, 450 px
-        wide with 64 disparities, that margin is 14 % of the image).
+        Pad both images on the left by ``min_disparity + num_disparities`` replicated columns (of the matched,
+        possibly downscaled, image) before matching, so that OpenCV also matches the left margin it otherwise
+        leaves invalid (on Cones, 450 px wide with 64 disparities, that margin is 14 % of the image). Costs
+        ``(min_disparity + num_disparities) / width`` more matching time (20 % at 640 px, 128 disparities).
+    pad_right : int
+        Replicated columns added on the right before matching (and cropped after): OpenCV's SGBM leaves its
+        last few columns poor (on Cones the 20 rightmost columns had 15 % bad pixels, 11 % with 8 columns
+        of padding). 0 disables.
+    grayscale : bool
+        Match on gray (``cv2.COLOR_RGB2GRAY``) even when given colour: one channel instead of three costs about
+        half the SGBM time and, on Cones and the beach traverse, lost no accuracy. BM always matches on gray.
+    downscale : {1, 2}
+        Match on images resized by ``1 / downscale`` (``cv2.INTER_AREA``) with ``num_disparities /
+        downscale`` disparities, then bring the disparity back to full size (``upsample``) and multiply it by
+        ``downscale``. ``block_size``, ``p1`` and ``p2`` apply to the small image.
+    upsample : {"nearest", "linear"}
+        How a downscaled disparity returns to full size: nearest keeps depth edges sharp (no invented
+        in-between depths); linear is NaN-aware (a pixel is interpolated only from valid neighbours).
+    fill_holes : bool
+        Fill invalid pixels along each row with the smaller (background) of the nearest valid disparities
+        to the left and right (:func:`fill_background`): holes are mostly occlusions, which belong to the
+        background. Coverage becomes 100 % wherever a row has any valid pixel, so App. C's 35 % rule
+        (:func:`passes_coverage`) says nothing about a filled map: apply it with ``fill_holes=False``.
+    median_size : {0, 3, 5}
+        Median filter window (0: none), run on the hole-filled disparity; without ``fill_holes`` the holes
+        are put back afterwards.
     min_coverage : float
         App. C's minimum share of pixels with stereo data for an image to be used (35 %).
     """
@@ -84,6 +112,12 @@ class StereoConfig:
     pre_filter_cap: int = 31
     texture_threshold: int = 10
     pad_margin: bool = True
+    pad_right: int = 0
+    grayscale: bool = False
+    downscale: int = 1
+    upsample: Literal["nearest", "linear"] = "nearest"
+    fill_holes: bool = False
+    median_size: int = 0
     min_coverage: float = 0.35
 
     def __post_init__(self) -> None:
@@ -102,15 +136,93 @@ class StereoConfig:
             raise ValueError(f"min_coverage must be in [0, 1], got {self.min_coverage}")
         if self.p1 is not None and self.p2 is not None and not 0 < self.p1 < self.p2:
             raise ValueError(f"need 0 < p1 < p2, got p1={self.p1}, p2={self.p2}")
+        if self.downscale not in (1, 2):
+            raise ValueError(f"downscale must be 1 or 2, got {self.downscale}")
+        if self.num_disparities % (16 * self.downscale) or self.min_disparity % self.downscale:
+            raise ValueError(
+                f"with downscale={self.downscale}, num_disparities must be a multiple of {16 * self.downscale} "
+                f"and min_disparity of {self.downscale}, got {self.num_disparities} and {self.min_disparity}"
+            )
+        if self.upsample not in ("nearest", "linear"):
+            raise ValueError(f"upsample must be 'nearest' or 'linear', got {self.upsample!r}")
+        if self.median_size not in (0, 3, 5):
+            raise ValueError(f"median_size must be 0, 3 or 5, got {self.median_size}")
+        if self.pad_right < 0:
+            raise ValueError(f"pad_right must be >= 0, got {self.pad_right}")
+
+    @classmethod
+    def preset(cls, name: str, **overrides: object) -> StereoConfig:
+        """A named stereo mode (:data:`PRESETS`), optionally with some fields changed.
+
+        Parameters
+        ----------
+        name : {"default", "accurate", "realtime"}
+            ``"accurate"``: the best Middlebury Cones figure within the time budget; ``"realtime"``: the
+            640x480, 15 frames/s pipeline's matcher; ``"default"``: ``StereoConfig()``.
+        **overrides
+            Fields to change, e.g. ``num_disparities=128`` for a wider search range.
+
+        Returns
+        -------
+        StereoConfig
+        """
+        if name not in PRESETS:
+            raise ValueError(f"unknown stereo mode {name!r}; known: {', '.join(PRESETS)}")
+        return cls(**{**PRESETS[name], **overrides})
+
+    @property
+    def matched_disparities(self) -> tuple[int, int]:
+        """``(min_disparity, num_disparities)`` as searched on the (downscaled) matched image."""
+        return self.min_disparity // self.downscale, self.num_disparities // self.downscale
+
+
+#: Named stereo modes: :class:`StereoConfig` fields over its defaults (``StereoConfig.preset(name)``).
+#: Tuned on Middlebury Cones (and checked on its right view, matched mirrored, which behaved the same);
+#: figures from ``terrain stereo-eval`` (Cones) and ``terrain stereo-eval --beach`` (the 640x480 traverse).
+PRESETS: dict[str, dict] = {
+    "default": {},
+    # 3x3 SGBM, P1 = 8 * 3², P2 = 16 * 3² (the plateau on Cones was P1 48-72, P2 120-150), uniqueness 10,
+    # 8 columns of right padding, background hole filling and a 5x5 median.
+    "accurate": {
+        "block_size": 3,
+        "p1": 72,
+        "p2": 144,
+        "uniqueness_ratio": 10,
+        "speckle_window_size": 100,
+        "speckle_range": 2,
+        "pad_right": 8,
+        "grayscale": True,
+        "fill_holes": True,
+        "median_size": 5,
+    },
+    # The same matcher on half-size gray images (a quarter of the pixels and half the disparities), upsampled
+    # NaN-aware linearly (on the beach traverse 0.8 points more pixels within 1 px than nearest).
+    "realtime": {
+        "num_disparities": 128,
+        "block_size": 3,
+        "p1": 72,
+        "p2": 144,
+        "uniqueness_ratio": 10,
+        "speckle_window_size": 100,
+        "speckle_range": 2,
+        "pad_right": 8,
+        "grayscale": True,
+        "downscale": 2,
+        "upsample": "linear",
+        "fill_holes": True,
+        "median_size": 5,
+    },
+}
 
 
 @lru_cache(maxsize=16)
 def _matcher(config: StereoConfig, channels: int) -> cv2.StereoMatcher:
     """One OpenCV matcher per (configuration, channel count), built on first use."""
     c = config
+    min_disparity, num_disparities = c.matched_disparities
     if c.algorithm == "bm":
-        m = cv2.StereoBM.create(numDisparities=c.num_disparities, blockSize=c.block_size)
-        m.setMinDisparity(c.min_disparity)
+        m = cv2.StereoBM.create(numDisparities=num_disparities, blockSize=c.block_size)
+        m.setMinDisparity(min_disparity)
         m.setUniquenessRatio(c.uniqueness_ratio)
         m.setSpeckleWindowSize(c.speckle_window_size)
         m.setSpeckleRange(c.speckle_range)
@@ -120,8 +232,8 @@ def _matcher(config: StereoConfig, channels: int) -> cv2.StereoMatcher:
         return m
     area = channels * c.block_size**2
     return cv2.StereoSGBM.create(
-        minDisparity=c.min_disparity,
-        numDisparities=c.num_disparities,
+        minDisparity=min_disparity,
+        numDisparities=num_disparities,
         blockSize=c.block_size,
         P1=c.p1 if c.p1 is not None else 8 * area,
         P2=c.p2 if c.p2 is not None else 64 * area,
@@ -149,30 +261,135 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, *, config: StereoConf
     Parameters
     ----------
     left, right : (H, W) or (H, W, 3) uint8
-        Rectified images (same shape). BM works on gray: colour input is converted.
+        Rectified images (same shape; colour in RGB order). BM, and SGBM with ``config.grayscale``, work on
+        gray: colour input is converted.
     config : StereoConfig
-        Matcher parameters (default ``StereoConfig()``: SGBM 3-way, 64 disparities, 5x5).
+        Matcher parameters (default ``StereoConfig()``: SGBM 3-way, 64 disparities, 5x5); see
+        :data:`PRESETS` for the named modes.
 
     Returns
     -------
     (H, W) float32
-        Disparity in pixels (``x_left - x_right``), NaN where invalid (no match, failed uniqueness or
-        left-right check, speckle, or the unsearchable left margin).
+        Disparity in full-size pixels (``x_left - x_right``), NaN where invalid (no match, failed uniqueness
+        or left-right check, speckle, or the unsearchable left margin; with ``fill_holes`` only rows without
+        any valid pixel stay NaN).
     """
     config = config or StereoConfig()
     lim, rim = _as_image(left, "left"), _as_image(right, "right")
     if lim.shape != rim.shape:
         raise ValueError(f"left and right must have the same shape, got {lim.shape} and {rim.shape}")
-    if config.algorithm == "bm" and lim.ndim == 3:
-        lim, rim = (cv2.cvtColor(x, cv2.COLOR_BGR2GRAY) if x.shape[2] == 3 else x[..., 0] for x in (lim, rim))
+    height, width = lim.shape[:2]
+    if (config.algorithm == "bm" or config.grayscale) and lim.ndim == 3:
+        lim, rim = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) if x.shape[2] == 3 else x[..., 0] for x in (lim, rim))
+    scale = config.downscale
+    if scale > 1:
+        size = (max(1, round(width / scale)), max(1, round(height / scale)))
+        lim, rim = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (lim, rim))
     channels = lim.shape[2] if lim.ndim == 3 else 1
-    margin = config.min_disparity + config.num_disparities if config.pad_margin else 0
-    if margin > 0:
-        lim, rim = (cv2.copyMakeBorder(x, 0, 0, margin, 0, cv2.BORDER_REPLICATE) for x in (lim, rim))
-    raw = _matcher(config, channels).compute(lim, rim)[:, margin:]
-    disparity = raw.astype(np.float32) / 16.0
-    disparity[raw < config.min_disparity * 16] = np.nan
+    min_disparity, num_disparities = config.matched_disparities
+    margin = min_disparity + num_disparities if config.pad_margin else 0
+    margin = max(margin, 0)
+    if margin or config.pad_right:
+        lim, rim = (cv2.copyMakeBorder(x, 0, 0, margin, config.pad_right, cv2.BORDER_REPLICATE) for x in (lim, rim))
+    raw = _matcher(config, channels).compute(lim, rim)[:, margin : lim.shape[1] - config.pad_right]
+    disparity = raw.astype(np.float32) * np.float32(1 / 16)
+    disparity[raw < min_disparity * 16] = np.nan
+    if config.fill_holes or config.median_size:
+        filled = fill_background(disparity)
+        if config.median_size:  # on the filled map, so that holes do not drag the windows around them
+            filled = _median(filled, config.median_size)
+            if not config.fill_holes:
+                filled[np.isnan(disparity)] = np.nan
+        disparity = filled
+    if scale > 1:
+        disparity = upsample_disparity(disparity, (height, width), method=config.upsample)
     return disparity
+
+
+def fill_background(disparity: np.ndarray) -> np.ndarray:
+    """Fill invalid disparities along each row with the background (smaller) of the nearest valid ones.
+
+    Holes left by the left-right check are mostly occlusions: background surface seen by one camera only,
+    next to a foreground edge. Each NaN takes ``min(d_left, d_right)`` of the nearest valid pixels on its
+    row (the one that exists at an image edge); rows without any valid pixel stay NaN.
+
+    Parameters
+    ----------
+    disparity : (H, W) float
+        NaN where invalid.
+
+    Returns
+    -------
+    (H, W) float32
+    """
+    d = np.asarray(disparity, dtype=np.float32)
+    if d.ndim != 2:
+        raise ValueError(f"disparity must be (H, W), got shape {d.shape}")
+    width = d.shape[1]
+    flat = d.ravel()
+    out = flat.copy()
+    valid = np.isfinite(flat)
+    holes = np.flatnonzero(~valid)
+    good = np.flatnonzero(valid)
+    if holes.size == 0 or good.size == 0:
+        return out.reshape(d.shape)
+    # nearest valid pixel before / after each hole in raster order, kept only when on the hole's row
+    after = np.searchsorted(good, holes)
+    row = holes // width
+    before_i = good[np.maximum(after - 1, 0)]
+    after_i = good[np.minimum(after, good.size - 1)]
+    from_left = np.where((after > 0) & (before_i // width == row), flat[before_i], np.float32(np.inf))
+    from_right = np.where((after < good.size) & (after_i // width == row), flat[after_i], np.float32(np.inf))
+    fill = np.minimum(from_left, from_right)
+    fill[np.isinf(fill)] = np.nan
+    out[holes] = fill
+    return out.reshape(d.shape)
+
+
+def _median(disparity: np.ndarray, size: int) -> np.ndarray:
+    """``cv2.medianBlur`` (float32 allows 3 or 5) with NaN kept out of the windows' arithmetic and restored."""
+    invalid = np.isnan(disparity)
+    if not invalid.any():
+        return cv2.medianBlur(disparity, size)
+    out = cv2.medianBlur(np.where(invalid, np.float32(0), disparity), size)
+    out[invalid] = np.nan
+    return out
+
+
+def upsample_disparity(
+    disparity: np.ndarray, shape: tuple[int, int], *, method: Literal["nearest", "linear"] = "nearest"
+) -> np.ndarray:
+    """Bring a disparity computed on a downscaled pair back to full size, in full-size pixels.
+
+    Parameters
+    ----------
+    disparity : (h, w) float
+        NaN where invalid, in pixels of the small image.
+    shape : (H, W)
+        Full size; values are multiplied by ``W / w``.
+    method : {"nearest", "linear"}
+        ``cv2.INTER_NEAREST``, or NaN-aware ``cv2.INTER_LINEAR``: values and validity are interpolated
+        separately and a pixel is valid only where all its interpolation neighbours are.
+
+    Returns
+    -------
+    (H, W) float32
+    """
+    d = np.asarray(disparity, dtype=np.float32)
+    if d.ndim != 2 or len(shape) != 2:
+        raise ValueError(f"disparity must be (h, w) and shape (H, W), got {d.shape} and {shape}")
+    height, width = int(shape[0]), int(shape[1])
+    factor = np.float32(width / d.shape[1])
+    if method == "nearest":
+        return cv2.resize(d, (width, height), interpolation=cv2.INTER_NEAREST) * factor
+    if method != "linear":
+        raise ValueError(f"method must be 'nearest' or 'linear', got {method!r}")
+    valid = np.isfinite(d)
+    values = cv2.resize(np.where(valid, d, np.float32(0)), (width, height), interpolation=cv2.INTER_LINEAR)
+    weight = cv2.resize(valid.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR)
+    out = values * factor
+    out[weight < np.float32(0.999)] = np.nan
+    return out
 
 
 def reproject(disparity: np.ndarray, Q: np.ndarray) -> np.ndarray:  # noqa: N803 - OpenCV's name
