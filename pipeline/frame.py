@@ -24,7 +24,7 @@ from pipeline.patches import (
     patch_points,
 )
 from pipeline.range_features import range_features
-from pipeline.stereo import StereoConfig, compute_disparity, stereo_coverage
+from pipeline.stereo import PRESETS, StereoConfig, compute_disparity, stereo_coverage
 from pipeline.texture import texture_features
 
 log = logging.getLogger(__name__)
@@ -36,9 +36,15 @@ class FeatureConfig:
 
     Attributes
     ----------
-    num_disparities, block_size : int
-        SGBM search range (px, multiple of 16) and window; 128 px at fx = 640, b = 0.19 m reaches 0.95 m, about
+    stereo_mode : {"streaming", "realtime", "accurate", "default"}
+        The named stereo mode (:data:`pipeline.stereo.PRESETS`): ``streaming`` (half-size SGBM without hole
+        filling, ~10 ms per 640x480 pair) is what the pipeline runs at 15 frames/s; ``accurate`` (full size,
+        ~70 ms) is the better matcher; ``default`` the plain SGBM of bundles made before modes existed.
+    num_disparities : int
+        SGBM search range (px at full size, multiple of 16); 128 px at fx = 640, b = 0.19 m reaches 0.95 m, about
         the nearest ground the TORTOISE mast camera sees.
+    block_size : int or None
+        SGBM window; None keeps the mode's own.
     max_range : float
         Points farther than this (m, along the optical axis) are not used: stereo depth error grows as Z².
     cell_size : float
@@ -53,9 +59,10 @@ class FeatureConfig:
     texture_windows : tuple of int
     """
 
+    stereo_mode: str = "streaming"
     num_disparities: int = 128
-    block_size: int = 5
-    max_range: float = 12.0
+    block_size: int | None = None
+    max_range: float = 8.0
     cell_size: float = 0.2
     min_points: int = 10
     range_method: str = "svd"
@@ -68,11 +75,16 @@ class FeatureConfig:
             raise ValueError(f"range_method must be 'svd' or 'lsq', got {self.range_method!r}")
         if self.cell_size <= 0 or self.max_range <= 0:
             raise ValueError("cell_size and max_range must be positive")
+        if self.stereo_mode not in PRESETS:
+            raise ValueError(f"stereo_mode must be one of {', '.join(PRESETS)}, got {self.stereo_mode!r}")
 
     @property
     def stereo(self) -> StereoConfig:
-        """The matcher configuration."""
-        return StereoConfig(num_disparities=self.num_disparities, block_size=self.block_size)
+        """The matcher configuration: the named mode with this search range (and window, when set)."""
+        overrides = {"num_disparities": self.num_disparities}
+        if self.block_size is not None:
+            overrides["block_size"] = self.block_size
+        return StereoConfig.preset(self.stereo_mode, **overrides)
 
     def to_dict(self) -> dict:
         """Plain JSON-able form (tuples as lists)."""
@@ -88,6 +100,7 @@ class FeatureConfig:
         if unknown:
             raise ValueError(f"unknown feature configuration keys: {', '.join(sorted(unknown))}")
         v = dict(values)
+        v.setdefault("stereo_mode", "default")  # written before stereo modes existed: the plain SGBM
         if "texture_windows" in v:
             v["texture_windows"] = tuple(v["texture_windows"])
         return cls(**v)

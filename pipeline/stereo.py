@@ -156,7 +156,7 @@ class StereoConfig:
 
         Parameters
         ----------
-        name : {"default", "accurate", "realtime"}
+        name : {"default", "accurate", "realtime", "streaming"}
             ``"accurate"``: the best Middlebury Cones figure within the time budget; ``"realtime"``: the
             640x480, 15 frames/s pipeline's matcher; ``"default"``: ``StereoConfig()``.
         **overrides
@@ -213,6 +213,10 @@ PRESETS: dict[str, dict] = {
         "median_size": 5,
     },
 }
+# The streaming pipeline's matcher: realtime's without hole filling or median. A filled hole invents a surface for
+# the range features; on the traverse (max_range 8 m) this gave bayes 85.6 % and meta 92.4 % against 85.6 % and
+# 90.0 % with filling, and it is ~2 ms cheaper.
+PRESETS["streaming"] = {**PRESETS["realtime"], "fill_holes": False, "median_size": 0}
 
 
 @lru_cache(maxsize=16)

@@ -22,7 +22,7 @@ from pipeline.frame import disparity_to_points, extract_features
 from pipeline.mog_fast import MixtureEvaluator
 from pipeline.patches import ground_patches, patch_points
 from pipeline.range_features import range_features
-from pipeline.stereo import compute_disparity
+from pipeline.stereo import StereoConfig, compute_disparity
 from pipeline.terrain_map import TerrainMap
 from pipeline.terrain_models import FUSION_METHODS, MODALITIES
 from pipeline.texture import texture_features
@@ -99,8 +99,7 @@ def stage_timings(frames: list, models, repeats: int) -> dict[str, dict[str, flo
 def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
     """Every stage of one frame (each timed right here, so the closures see this frame's data)."""
     fc = models.feature_config
-    sgbm = cv2.StereoSGBM.create(0, fc.num_disparities, fc.block_size, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    gl, gr = cv2.cvtColor(f.left, cv2.COLOR_RGB2GRAY), cv2.cvtColor(f.right, cv2.COLOR_RGB2GRAY)
+    sgbm, gl, gr = _bare_matcher(fc.stereo, f.left, f.right)
     add("stereo", lambda: compute_disparity(f.left, f.right, config=fc.stereo), lambda: sgbm.compute(gl, gr))
     disp = compute_disparity(f.left, f.right, config=fc.stereo)
     q = np.float32(
@@ -115,13 +114,13 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
     add(
         "color",
         lambda: models.classify_modality("color", _with(feats, color=color_features(f.left))),
-        lambda: f.left.astype(np.float32) * np.float32(1 / 255),
+        lambda: _mog_kernel(models.evaluators_["color"], f.left.reshape(-1, 3) * np.float32(1 / 255)),
     )
     gray = intensity(f.left)
     add(
         "texture",
         lambda: models.classify_modality("texture", _with(feats, texture=texture_features(gray))),
-        lambda: _texture_kernel(gray),
+        lambda: _mog_kernel(models.evaluators_["texture"], _texture_kernel(gray)),
     )
     world = feats.extras["points"]
     add("range", lambda: _range_stage(world, feats, models), lambda: _moments_kernel(world, fc.cell_size))
@@ -141,6 +140,19 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
         lambda: terrain.integrate(cells, fused, confidence=conf, rover_xy=feats.rover_xy, sequence=0),
         lambda: np.add.at(np.zeros(len(cells) + 1), np.arange(len(cells)), fused[:, 0]),
     )
+
+
+def _bare_matcher(config: StereoConfig, left: np.ndarray, right: np.ndarray) -> tuple:
+    """The stereo kernel limit: ``cv2.StereoSGBM.compute`` with the mode's parameters on the gray (and, for a
+    downscaled mode, resized) pair it matches, prepared outside the timing."""
+    gl, gr = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
+    if config.downscale > 1:
+        size = (left.shape[1] // config.downscale, left.shape[0] // config.downscale)
+        gl, gr = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (gl, gr))
+    _, n = config.matched_disparities
+    p1, p2 = config.p1 or 8 * config.block_size**2, config.p2 or 32 * config.block_size**2
+    sgbm = cv2.StereoSGBM.create(0, n, config.block_size, P1=p1, P2=p2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    return sgbm, gl, gr
 
 
 def _range_stage(world: np.ndarray, feats, models) -> None:
@@ -163,12 +175,22 @@ def _moments_kernel(world: np.ndarray, cell: float) -> None:
         np.bincount(ids, weights=w)
 
 
-def _texture_kernel(gray: np.ndarray) -> None:
-    """The bare texture kernel: pywt.wavedec2 to 3 levels and the three box filters."""
+def _texture_kernel(gray: np.ndarray) -> np.ndarray:
+    """The bare texture kernel: pywt.wavedec2 to 3 levels and the three box filters; (N, 3) of the level-1 bands
+    upsampled by 2 (a stand-in of the right size for the evaluation limit)."""
     coeffs = pywt.wavedec2(gray, "haar", mode="periodization", level=3)
+    first = None
     for level, w in zip((1, 2, 3), (11, 9, 7), strict=True):
-        for band in coeffs[-level]:
-            cv2.boxFilter(np.abs(band), -1, (w, w))
+        bands = [cv2.boxFilter(np.abs(band), -1, (w, w)) for band in coeffs[-level]]
+        first = bands if first is None else first
+    return np.repeat(np.repeat(np.stack(first, axis=-1), 2, axis=0), 2, axis=1).reshape(-1, 3)
+
+
+def _mog_kernel(evaluator: MixtureEvaluator, X: np.ndarray) -> None:
+    """The bare pixel-wise MoG arithmetic: one GEMM of every component's factors (M*d x d) with the pixels, and one
+    exp over the (M, N) component terms; no evaluation can do less per pixel."""
+    z = evaluator._factors @ X.T
+    np.exp(z[: evaluator._n_comp], out=z[: evaluator._n_comp])
 
 
 def _with(feats, **images):

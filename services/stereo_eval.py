@@ -40,16 +40,18 @@ BEACH_MAX_RANGE = 12.0
 #: Middlebury rows, in table order. "sgbm" is ``StereoConfig()`` (the historical default the committed
 #: regression baseline uses) and "bm" :data:`services.stereo_data.BM_CONFIG`, as before; "opencv" is a bare
 #: ``cv2.StereoSGBM.create(numDisparities=64)`` with every other OpenCV default, for reference.
-MIDDLEBURY_MODES = ("opencv", "sgbm", "bm", "realtime", "accurate")
-#: Beach rows: the pipeline's current matcher (``FeatureConfig().stereo``), the same at half size, the modes.
-BEACH_MODES = ("pipeline", "pipeline-ds2", "realtime", "accurate")
+MIDDLEBURY_MODES = ("opencv", "sgbm", "bm", "realtime", "streaming", "accurate")
+#: Beach rows: the pipeline's former matcher (full-size 5x5 SGBM), the same at half size, the modes (the pipeline
+#: now runs ``streaming``, ``FeatureConfig().stereo``).
+BEACH_MODES = ("pipeline", "pipeline-ds2", "realtime", "streaming", "accurate")
 MODE_HELP = {
     "opencv": "cv2.StereoSGBM.create(numDisparities=64), all else OpenCV's defaults, no padding",
     "sgbm": "StereoConfig() (historical default: 3-way, 5x5, P1/P2 8/64 x 25, left padding)",
     "bm": "services.stereo_data.BM_CONFIG (StereoBM 9x9)",
     "realtime": "StereoConfig.preset('realtime'): 3x3 SGBM on half-size gray, hole fill, median 5, linear upsampling",
+    "streaming": "StereoConfig.preset('streaming'): realtime without hole fill or median (the pipeline's mode)",
     "accurate": "StereoConfig.preset('accurate'): 3x3 SGBM, P1 72, P2 144, hole fill, median 5",
-    "pipeline": "FeatureConfig().stereo = StereoConfig(num_disparities=128, block_size=5)",
+    "pipeline": "StereoConfig(num_disparities=128, block_size=5): the pipeline's matcher before stereo modes",
     "pipeline-ds2": "the pipeline's matcher with downscale=2 (only that changed)",
 }
 
@@ -93,6 +95,7 @@ def middlebury_configs(num_disparities: int = 64) -> dict[str, StereoConfig | No
         "sgbm": StereoConfig(num_disparities=num_disparities),
         "bm": BM_CONFIG,
         "realtime": StereoConfig.preset("realtime", num_disparities=num_disparities),
+        "streaming": StereoConfig.preset("streaming", num_disparities=num_disparities),
         "accurate": StereoConfig.preset("accurate", num_disparities=num_disparities),
     }
 
@@ -104,6 +107,7 @@ def beach_configs(num_disparities: int = BEACH_DISPARITIES) -> dict[str, StereoC
         "pipeline": pipeline,
         "pipeline-ds2": StereoConfig(num_disparities=num_disparities, block_size=5, downscale=2),
         "realtime": StereoConfig.preset("realtime", num_disparities=num_disparities),
+        "streaming": StereoConfig.preset("streaming", num_disparities=num_disparities),
         "accurate": StereoConfig.preset("accurate", num_disparities=num_disparities),
     }
 

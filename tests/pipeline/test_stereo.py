@@ -128,7 +128,9 @@ def test_presets_are_named_configs_with_overrides():
     assert (realtime.downscale, realtime.num_disparities, realtime.grayscale) == (2, 128, True)
     assert StereoConfig.preset("accurate", num_disparities=128).num_disparities == 128
     assert StereoConfig.preset("default") == StereoConfig()
-    assert set(PRESETS) == {"default", "accurate", "realtime"}
+    assert set(PRESETS) == {"default", "accurate", "realtime", "streaming"}
+    streaming = StereoConfig.preset("streaming")
+    assert streaming.downscale == 2 and not streaming.fill_holes and streaming.median_size == 0
     with pytest.raises(ValueError, match="unknown stereo mode 'fast'"):
         StereoConfig.preset("fast")
 
