@@ -198,7 +198,12 @@ class TerrainModels:
         self.reference_[name] = np.sort(ref)
 
     def _build_evaluators(self) -> None:
-        self.evaluators_ = {k: MixtureEvaluator(c) for k, c in self.classifiers_.items()}
+        # pixel-wise modalities in float32 (307,200 rows a frame); the patch-wise range classifier in float64 (the
+        # classifier's own values, without scikit-learn's per-call overhead)
+        self.evaluators_ = {
+            k: MixtureEvaluator(c, dtype=np.float64 if k == "range" else np.float32)
+            for k, c in self.classifiers_.items()
+        }
 
     @property
     def modalities_(self) -> tuple[str, ...]:
@@ -226,9 +231,8 @@ class TerrainModels:
             c = np.full(n, np.nan)
             rows = np.isfinite(f.patch_range).all(axis=1) if f.has_range else np.zeros(n, bool)
             if rows.any() and "range" in self.classifiers_:
-                clf = self.classifiers_["range"]
-                p[rows] = clf.predict_proba(f.patch_range[rows])
-                c[rows] = density_confidence(clf.log_density(f.patch_range[rows]), self.reference_["range"])
+                p[rows], dens = self.evaluators_["range"].posteriors_and_log_density(f.patch_range[rows])
+                c[rows] = density_confidence(dens, self.reference_["range"])
             return p, c, None
         full = getattr(f, name)
         img = full[::stride, ::stride] if stride > 1 else full

@@ -190,7 +190,8 @@ def _mog_kernel(evaluator: MixtureEvaluator, X: np.ndarray) -> None:
     """The bare pixel-wise MoG arithmetic: one GEMM of every component's factors (M*d x d) with the pixels, and one
     exp over the (M, N) component terms; no evaluation can do less per pixel."""
     z = evaluator._factors @ X.T
-    np.exp(z[: evaluator._n_comp], out=z[: evaluator._n_comp])
+    with np.errstate(over="ignore"):  # the values are not used: only the work is timed
+        np.exp(z[: evaluator._n_comp], out=z[: evaluator._n_comp])
 
 
 def _with(feats, **images):
@@ -251,7 +252,7 @@ def map_scaling(
     frame, models, *, frames: int = 10_000, probes: tuple[int, ...] = (1_000, 10_000), speed_m: float = 0.1
 ) -> dict[int, dict[str, float]]:
     """Map update cost and memory after ``probes`` frames of a straight traverse at ``speed_m`` per frame: one real
-    frame's fused cells, moved with the rover each frame. {probe: {ms (median of the 50 frames before), mb}}."""
+    frame's fused cells, moved with the rover each frame. {probe: {ms (median of the 200 frames before), mb}}."""
     feats = extract_features(frame, models.feature_config)
     posts, confs, _ = models._modality_posteriors(feats)
     blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
@@ -264,14 +265,16 @@ def map_scaling(
         shift = np.array([int(i * per_cell), 0])
         t = time.perf_counter()
         terrain.integrate(cells0 + shift, fused, confidence=conf, rover_xy=feats.rover_xy + shift * 0.2, sequence=i)
-        window = [*window[-49:], 1000 * (time.perf_counter() - t)]
+        window = [*window[-199:], 1000 * (time.perf_counter() - t)]
         if i in probes:
             out[i] = {"ms": float(np.median(window)), "mb": terrain.nbytes / 2**20}
     return out
 
 
-def mer_sized_fps(models) -> tuple[float, str]:
-    """Frames/s of the whole chain in one process on 1024x1024 frames (rendered once into .terrain-work/)."""
+def mer_sized_fps(models, *, frames: int = 40, window: int = 4) -> dict[str, float]:
+    """Frames/s on 1024x1024 frames (rendered once into .terrain-work/): the whole chain over zenoh, each service
+    its own process (run A's set-up, ``frames`` frames looping the 8 rendered ones), and in one process."""
+    from services.bench_e2e import run_e2e  # noqa: PLC0415 - starts processes
     from services.synth import load_config, synthesize  # noqa: PLC0415
 
     path = work_dir() / "bench" / "mer1024.mcap"
@@ -279,22 +282,27 @@ def mer_sized_fps(models) -> tuple[float, str]:
         print(f"rendering the 1024x1024 frames of {MER_SIZED.name} into {path} (once) ...")
         path.parent.mkdir(parents=True, exist_ok=True)
         synthesize(load_config(MER_SIZED), path)
-    return in_process_fps(path, models, n_frames=8), path.name
+    zenoh = run_e2e(path, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window)
+    return {"zenoh": zenoh["fps"], "in_process": in_process_fps(path, models, n_frames=8)}
 
 
 def scale(frame, models) -> dict:
     """Map scaling and the 1024x1024 chain; prints and returns the flat keys."""
     grow = map_scaling(frame, models)
-    fps, name = mer_sized_fps(models)
+    mer = mer_sized_fps(models)
     print("\nscale:")
     for n, g in grow.items():
         print(f"  map after {n:,} frames: {g['ms']:.2f} ms per update, {g['mb']:.1f} MB")
-    print(f"  1024x1024 frames ({name}) through the whole chain in one process: {fps:.2f} frames/s (target 4)")
+    print(
+        f"  1024x1024 frames through the whole chain: {mer['zenoh']:.2f} frames/s over zenoh (target 4), "
+        f"{mer['in_process']:.2f} in one process"
+    )
     return {
         "map_cost_ratio_10k_1k": grow[10_000]["ms"] / grow[1_000]["ms"],
         "map_memory_mb_1k": grow[1_000]["mb"],
         "map_memory_mb_10k": grow[10_000]["mb"],
-        "mer_1024_fps": fps,
+        "mer_1024_fps": mer["zenoh"],
+        "mer_1024_fps_in_process": mer["in_process"],
     }
 
 
