@@ -119,3 +119,12 @@ def moments_by_id(
     """
     up = np.ascontiguousarray(up, dtype=np.float64)
     return _moments_by_id(np.ascontiguousarray(points), np.ascontiguousarray(ids), int(n), up)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels for the dtypes the stages use, so that a service's first
+    frame does not pay for it (~1 s)."""
+    ids = np.zeros(2, np.int32)
+    for dtype in (np.float32, np.float64):
+        sums_by_id(ids, np.zeros((2, 3), dtype), 1)
+        moments_by_id(np.zeros((2, 3), dtype), ids, 1, np.array([0.0, 0.0, 1.0]))

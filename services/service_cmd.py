@@ -14,6 +14,7 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
+from pipeline.kernels import warm_up
 from services.bus import serve
 from services.cli_common import add_bus_arguments, bus_options
 from services.config import load_config
@@ -84,6 +85,7 @@ def _run_stage(args: argparse.Namespace) -> int:
         modality=getattr(args, "modality", None),
         methods=tuple(args.method) if getattr(args, "method", None) else None,
     )
+    warm_up()  # numba kernels compiled before the first frame, not during it
     return serve(
         node, bus_options(args), max_messages=args.max_messages, idle_timeout=args.idle_timeout, drop_oldest=args.live
     )

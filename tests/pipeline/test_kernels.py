@@ -51,3 +51,10 @@ def test_moments_by_id_match_the_two_pass_numpy_moments():
     np.testing.assert_allclose(h_min, lo)
     np.testing.assert_allclose(h_max, hi)
     assert count[40] == 0 and h_min[40] == np.inf  # an id that never occurs
+
+
+def test_warm_up_compiles_the_stage_signatures():
+    from pipeline.kernels import _moments_by_id, _sums_by_id, warm_up
+
+    warm_up()
+    assert len(_sums_by_id.signatures) >= 2 and len(_moments_by_id.signatures) >= 2
