@@ -15,12 +15,16 @@ RUN if [ "$WITH_DC1394" = "1" ]; then \
         && rm -rf /var/lib/apt/lists/*; \
     fi
 
+# one BLAS thread per service; glibc keeps freed frame buffers in the heap (services.supervisor.SERVICE_MALLOC)
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     OMP_NUM_THREADS=1 \
-    OPENBLAS_NUM_THREADS=1
+    OPENBLAS_NUM_THREADS=1 \
+    MALLOC_MMAP_THRESHOLD_=67108864 \
+    MALLOC_TRIM_THRESHOLD_=268435456 \
+    MALLOC_TOP_PAD_=67108864
 
 WORKDIR /app
 # the project from pyproject.toml; an editable install keeps REPO_ROOT at /app, where the services find the bundled

@@ -326,6 +326,9 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
     overhead = local / a["fps"] if a["fps"] > 0 else float("inf")
     print(f"  in one process: {local:.2f} frames/s; transport overhead (in-process / zenoh A) {overhead:.2f}")
     print("  peak RSS (MB): " + ", ".join(f"{n} {v:.0f}" for n, v in a["peak_rss_mb"].items()))
+    cpu = a["cpu_ms_per_frame"]
+    per_service = ", ".join(f"{n} {v:.1f}" for n, v in cpu.items())
+    print(f"  CPU ms per frame (run A, {sum(cpu.values()):.0f} in all): {per_service}")
     return {
         "e2e_fps": a["fps"],
         "e2e_latency_p50_ms": a["latency_p50_ms"],

@@ -10,6 +10,7 @@ gives the transport overhead.
 
 from __future__ import annotations
 
+import os
 import queue
 import tempfile
 import threading
@@ -35,6 +36,15 @@ def _peak_rss_mb(pid: int) -> float:
     except OSError:
         pass
     return float("nan")
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (``/proc/<pid>/stat``), NaN when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
 
 
 def _collect_done(bus: Bus, stop: threading.Event, out: list[tuple[int, float]]) -> threading.Thread:
@@ -80,6 +90,7 @@ def run_e2e(
             bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
             wait_ready(bus, {s.name for s in specs if s.name != "router"}, sup)
             collector = _collect_done(bus, stop, done)
+            cpu0 = {n: _cpu_s(r.process.pid) for n, r in sup.running.items()}
             t0 = time.perf_counter()
             stats = replay_mod.replay(
                 recording,
@@ -101,6 +112,7 @@ def run_e2e(
             stop.set()
             collector.join()
             rss = {n: _peak_rss_mb(r.process.pid) for n, r in sup.running.items() if n != "router"}
+            cpu = {n: _cpu_s(r.process.pid) - cpu0.get(n, float("nan")) for n, r in sup.running.items()}
         finally:
             if bus is not None:
                 bus.close()
@@ -116,4 +128,6 @@ def run_e2e(
         "latency_p99_ms": float(np.percentile(lat, 99)),
         "dropped": stats.frames - len(seqs),
         "peak_rss_mb": rss,
+        # CPU per mapped frame of every process, ms: where the two cores go
+        "cpu_ms_per_frame": {n: 1000 * c / max(len(seqs), 1) for n, c in cpu.items()},
     }

@@ -37,6 +37,19 @@ class _Running:
     restarts: int = 0
 
 
+#: glibc malloc tuning for the services: keep freed frame-sized buffers (1-4 MB) in the heap instead of returning
+#: them to the OS and page-faulting them in again on the next frame (~2,800 faults and ~5 ms per texture image).
+#: Set only where the environment does not set it already.
+SERVICE_MALLOC = {
+    k: os.environ.get(k, v)
+    for k, v in {
+        "MALLOC_MMAP_THRESHOLD_": str(64 << 20),
+        "MALLOC_TRIM_THRESHOLD_": str(256 << 20),
+        "MALLOC_TOP_PAD_": str(64 << 20),
+    }.items()
+}
+
+
 class Supervisor:
     """Processes of ``terrain service ...``, each logging to ``log_dir/<name>.log``.
 
@@ -68,6 +81,7 @@ class Supervisor:
             "OMP_NUM_THREADS": "1",
             "OPENBLAS_NUM_THREADS": "1",
             "PYTHONUNBUFFERED": "1",
+            **SERVICE_MALLOC,
             **(env or {}),
         }
         self.running: dict[str, _Running] = {}
