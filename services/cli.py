@@ -34,6 +34,7 @@ def _commands() -> list:
         bench,
         calibrate,
         capture,
+        certs,
         demo,
         eval_all,
         evaluate,
@@ -64,6 +65,7 @@ def _commands() -> list:
         importers.add_parser,
         stereo_eval.add_parser,
         pds_info.add_parser,
+        certs.add_parser,
     ]
 
 

@@ -11,6 +11,9 @@ from services.bus import BusOptions
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 """Where a service looks for the router when given neither ``--connect`` nor ``--zenoh-config``."""
+PEER_LISTEN = "tcp/127.0.0.1:0"
+"""What a peer listens on when given ``--mode peer`` without ``--listen`` or ``--zenoh-config`` (zenoh's own peer
+default, ``tcp/[::]:0``, is every interface; DESIGN §7: nothing listens beyond loopback unless asked)."""
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, *, connect_flag: str = "--connect") -> None:
@@ -43,7 +46,8 @@ def bus_options(args: argparse.Namespace) -> BusOptions:
     """The :class:`BusOptions` of parsed common flags (see :func:`add_bus_arguments`).
 
     Without ``--connect``, ``--listen`` and ``--zenoh-config`` a service connects to :data:`DEFAULT_ROUTER` as a
-    client; with ``--connect`` only, the mode defaults to client; with ``--listen``, to peer.
+    client; with ``--connect`` only, the mode defaults to client; with ``--listen``, to peer. A peer given no
+    ``--listen`` (and no ``--zenoh-config``) listens on :data:`PEER_LISTEN`, loopback only.
 
     Raises
     ------
@@ -60,6 +64,8 @@ def bus_options(args: argparse.Namespace) -> BusOptions:
         connect = (DEFAULT_ROUTER,)
     if mode is None and config is None:
         mode = "peer" if listen else "client"
+    if mode == "peer" and not listen and config is None:
+        listen = (PEER_LISTEN,)
     namespace = getattr(args, "namespace", T.DEFAULT_NAMESPACE)
     T.topic("x", namespace)  # validates the namespace (ValueError naming it)
     return BusOptions(namespace=namespace, zenoh_config=config, mode=mode, connect=connect, listen=listen)

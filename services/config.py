@@ -113,7 +113,11 @@ def _build(cls: type, values: dict[str, Any], where: str) -> Any:
 
 
 def load_config(path: Path | None) -> PipelineConfig:
-    """The configuration in ``path`` (TOML), or the defaults; raises ConfigError naming a bad key."""
+    """The configuration in ``path`` (TOML), or the defaults; raises ConfigError naming a bad key.
+
+    A relative ``models`` path is taken from the file's folder and must stay inside it (``../../etc`` is refused);
+    an absolute path is used as given. The bundle is read as JSON + ``npz`` without pickle (:mod:`services.models`).
+    """
     if path is None:
         return PipelineConfig()
     try:
@@ -123,5 +127,10 @@ def load_config(path: Path | None) -> PipelineConfig:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     config = _build(PipelineConfig, values, "")
     if not config.models.is_absolute():
-        config = _build(PipelineConfig, {**values, "models": str((Path(path).parent / config.models).resolve())}, "")
+        base = Path(path).parent.resolve()
+        models = (base / config.models).resolve()
+        if not models.is_relative_to(base):  # a relative path stays in the config's folder; absolute ones are explicit
+            raise ConfigError(f"models: {str(config.models)!r} in {path} leads out of its folder {base} "
+                              "(give an absolute path for a bundle elsewhere)")
+        config = _build(PipelineConfig, {**values, "models": str(models)}, "")
     return config

@@ -59,6 +59,9 @@ def load_models(
         with np.load(npz_path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
     except (json.JSONDecodeError, UnicodeDecodeError, zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        if "pickle" in str(exc):  # numpy's message would suggest loading it unsafely: never
+            raise BundleError(f"model bundle {folder} is corrupt: {npz_path.name} holds pickled (object) data, "
+                              "which is never loaded (allow_pickle=False)") from None
         raise BundleError(f"model bundle {folder} is corrupt: {exc}") from None
     try:
         return models_from_state(state, arrays, feature_config=feature_config, classes=classes)
