@@ -66,6 +66,9 @@ def zenoh_config(options: BusOptions) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
     if options.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
+    elif options.zenoh_config is None and options.mode in (None, "peer"):
+        # zenoh's peer default listens on every interface (tcp/[::]:0): nothing beyond loopback unless configured
+        conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     for key, value in options.extra.items():
         conf.insert_json5(key, json.dumps(value))
     return conf

@@ -465,3 +465,13 @@ def test_config_models_path_inside_its_folder_resolves(tmp_path: Path) -> None:
     cfg = tmp_path / "pipeline.toml"
     cfg.write_text('models = "bundles/./beach.models"\n')
     assert load_config(cfg).models == (tmp_path / "bundles" / "beach.models").resolve()
+
+
+def test_a_bus_without_mode_or_file_listens_on_loopback_only():
+    """BusOptions() opens a zenoh peer; without a file or --listen it must not bind every interface."""
+    import json as _json
+
+    from services.bus import BusOptions, zenoh_config
+
+    conf = zenoh_config(BusOptions())
+    assert _json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
