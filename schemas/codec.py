@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from collections.abc import Iterable
 from importlib import resources
 from typing import Any
 
@@ -340,3 +341,10 @@ def decode(data: bytes | bytearray | memoryview, typename: str, *, topic: str | 
 
 if sys.byteorder != "little":  # pragma: no cover - every supported machine is little endian
     log.warning("big-endian host: decoded numeric arrays are little-endian views; convert before use")
+
+
+def warm_up(typenames: Iterable[str]) -> None:
+    """Encode and decode a default message of each type once: rosbags builds a type's (de)serialiser on first use
+    (2-17 ms each), which would otherwise land on a service's first frame."""
+    for typename in typenames:
+        decode(encode(make(typename)), typename)

@@ -58,8 +58,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="also: map update cost and memory after 1,000 and 10,000 frames; the chain on 1024x1024 frames",
     )
-    p.add_argument("--e2e-window", type=int, default=4, metavar="N",
-                   help="run A: frames in flight (lockstep window, default 4)")
+    p.add_argument("--e2e-window", type=int, default=2, metavar="N",
+                   help="run A: frames in flight (lockstep window, default 2)")
     p.add_argument("--json", type=Path, help="write the figures here")
     p.set_defaults(func=run)
 

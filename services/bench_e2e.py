@@ -127,6 +127,7 @@ def run_e2e(
         "latency_p50_ms": float(np.percentile(lat, 50)),
         "latency_p99_ms": float(np.percentile(lat, 99)),
         "dropped": stats.frames - len(seqs),
+        "latency_ms_by_sequence": {int(seq): round(1000 * lat_s, 1) for seq, lat_s in done},
         "peak_rss_mb": rss,
         # CPU per mapped frame of every process, ms: where the two cores go
         "cpu_ms_per_frame": {n: 1000 * c / max(len(seqs), 1) for n, c in cpu.items()},

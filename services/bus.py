@@ -22,6 +22,7 @@ from pathlib import Path
 
 import zenoh
 
+from schemas import codec
 from schemas import topics as T
 from services.node import Envelope, Node, run
 
@@ -209,8 +210,12 @@ def serve(
             signal.signal(sig, lambda *_: stop.set())
     bus = Bus(options)
     node.listened = bus.has_subscribers
-    for topic in node.optional_outputs:  # declared now: their matching status is known by the first frame
+    # before the first frame: publishers declared (and the optional ones' matching status known), message codecs
+    # built; lazily, they cost the first frame tens of milliseconds per stage
+    for topic in (*node.outputs, *node.optional_outputs):
         bus.has_subscribers(topic)
+    topics = {*node.inputs, *node.outputs, *node.optional_outputs}
+    codec.warm_up(sorted({T.TOPIC_TYPES[t] for t in topics if t in T.TOPIC_TYPES}))
     inbox: queue.Queue = queue.Queue(maxsize=queue_size)
     bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest)
     done = threading.Event()

@@ -69,6 +69,7 @@ class ClassifyNode(Node):
             raise ValueError(f"modality must be color, texture or range, got {self.modality!r}")
         self.name = f"classify_{self.modality}"
         self.inputs = (T.FEATURES,) if self.modality == "range" else (T.FEATURES, *LEFT)
+        self.outputs = (T.CLASS[self.modality],)
         self.optional_outputs = (T.CLASS_IMAGE[self.modality],) if self.modality in T.CLASS_IMAGE else ()
         self.classes = self.models.setup.modality(self.modality).classes
         self.frames = FrameGather(self.stats)

@@ -84,6 +84,7 @@ class FeaturesNode(Node):
 
     name = "features"
     inputs = (*LEFT, *RIGHT, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF_STATIC)
+    outputs = (T.FEATURES,)
     optional_outputs = (T.DISPARITY, T.POINTS)
 
     def __post_init__(self) -> None:

@@ -29,6 +29,7 @@ class FuseNode(Node):
         super().__init__()
         self.modalities = self.models.modalities_
         self.inputs = (T.FEATURES, *(T.CLASS[m] for m in self.modalities))
+        self.outputs = tuple(T.FUSED[m] for m in self.methods)
         self.frames = FrameGather(self.stats)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:

@@ -158,6 +158,7 @@ class MapNode(Node):
     def __post_init__(self) -> None:
         super().__init__()
         self.inputs = (T.FUSED[self.config.stream],)
+        self.outputs = (T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE)
         self.terrain = TerrainMap(
             self.class_names, resolution=self.resolution, window_cells=tuple(self.config.window_cells)
         )

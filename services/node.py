@@ -156,6 +156,7 @@ class Node:
 
     name: str = "node"
     inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()  # published every frame (declared, and their codecs built, at start)
     optional_outputs: tuple[str, ...] = ()  # made only when someone subscribes (see ``listened``)
 
     def __init__(self) -> None:
