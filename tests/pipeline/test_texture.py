@@ -281,3 +281,22 @@ def test_real_marsscapes_crop_gravel_and_rock_are_rougher_than_sand(test_data) -
 def test_mirroring_the_image_mirrors_the_features(img: np.ndarray, axis: int) -> None:
     """|H|, |D|, |V| are mirror-invariant, so a centre-aligned pipeline commutes with flips (sides % 8 == 0)."""
     np.testing.assert_allclose(texture_features(np.flip(img, axis)), np.flip(texture_features(img), axis), atol=1e-6)
+
+
+@pytest.mark.parametrize("levels", [1, 3])
+def test_haar_by_slicing_equals_pywt_wavedec2(levels):
+    import pywt
+
+    from pipeline.texture import haar_wavedec2
+
+    rng = np.random.default_rng(3)
+    image = rng.random((48, 64)).astype(np.float32)
+    mine = haar_wavedec2(image, levels)
+    ref = pywt.wavedec2(image, "haar", mode="periodization", level=levels)
+    np.testing.assert_allclose(mine[0], ref[0], atol=1e-6)
+    for m, r in zip(mine[1:], ref[1:], strict=True):
+        for band_m, band_r in zip(m, r, strict=True):
+            assert band_m.dtype == np.float32
+            np.testing.assert_allclose(band_m, band_r, atol=1e-6)
+    with pytest.raises(ValueError, match="multiples"):
+        haar_wavedec2(image[:47], levels)
