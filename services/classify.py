@@ -75,7 +75,13 @@ class ClassifyNode(Node):
         self.frames = FrameGather(self.stats)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
+        """Gather a frame's features (and left image); bad payloads raise ``SchemaError`` naming topic and field
+        before they take the frame's slot."""
         slot = "features" if env.topic == T.FEATURES else "left"
+        if slot == "features":
+            features_from_msg(env.decode())  # validated on arrival: lengths against n_patches, patch ids
+        else:
+            env.decode()
         frame = self.frames.add(env, slot, 1 if self.modality == "range" else 2)
         return [] if frame is None else list(self._classify(frame))
 
@@ -83,6 +89,11 @@ class ClassifyNode(Node):
         feats_env = slot["features"]
         data = features_from_msg(feats_env.decode())
         left = decode_image(slot["left"]) if "left" in slot else None
+        if left is not None and left.shape[:2] != data.grid.ids.shape:
+            raise ValueError(
+                f"{slot['left'].topic}: image is {left.shape[1]}x{left.shape[0]} but {T.FEATURES} patch_ids are "
+                f"{data.grid.ids.shape[1]}x{data.grid.ids.shape[0]} (frame {feats_env.sequence})"
+            )
         f = frame_features(data, left, self.models, self.modality)
         post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride)
         seq, t = feats_env.sequence, feats_env.source_time

@@ -42,6 +42,7 @@ def _commands() -> list:
         importers,
         info,
         pds_info,
+        recover,
         regress,
         service_cmd,
         stereo_eval,
@@ -62,6 +63,7 @@ def _commands() -> list:
         synth.add_parser,
         train.add_parser,
         info.add_parser,
+        recover.add_parser,
         importers.add_parser,
         stereo_eval.add_parser,
         pds_info.add_parser,
@@ -76,9 +78,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2), format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (PipelineError, SchemaError, RecordingError, ServiceFailed, FileNotFoundError, ValueError) as exc:
-        print(f"terrain {args.command}: error: {exc}", file=sys.stderr)
+    except USER_ERRORS as exc:  # bad input, not a bug: one line naming the file/key, no traceback (DESIGN §7)
+        print(f"terrain {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `terrain info x | head`: the reader went away
+        sys.stderr.close()
+        return 0
+    except KeyboardInterrupt:
+        print(f"terrain {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+USER_ERRORS = (PipelineError, SchemaError, RecordingError, ServiceFailed, ValueError, OSError)
+"""What ``main`` reports as a one-line error with exit status 2: bad recordings, configs, bundles, paths. Anything
+else is a bug and keeps its traceback."""
+
+
+def one_line(exc: BaseException) -> str:
+    """The message of ``exc`` on one line (some libraries put newlines in theirs)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
+        text = f"{exc.filename}: {text}"
+    return text
 
 
 if __name__ == "__main__":

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,51 @@ from services.paths import REPO_ROOT
 
 class ConfigError(ValueError):
     """A configuration file with an unknown key or a bad value; the message names the key."""
+
+
+FUSE_METHODS = ("bayes", "meta", "data")
+MAP_METHODS = ("majority", "weighted_distance", "weighted_posterior", "confidence")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return (_is_int(value) or isinstance(value, float)) and math.isfinite(value)
+
+
+def _at_least(key: str, value: Any, low: float) -> None:
+    if not _is_number(value) or value < low:
+        raise ConfigError(f"{key}: must be a number >= {low}, got {value!r}")
+
+
+def _check_type(key: str, value: Any, default: Any) -> Any:
+    """``value`` for a field whose default is ``default``, refused (naming ``key``) when of another type."""
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+        want = "true or false"
+    elif isinstance(default, int):
+        ok = _is_int(value)
+        want = "an integer"
+    elif isinstance(default, float):
+        ok = _is_number(value)
+        want = "a finite number"
+        value = float(value) if ok else value
+    elif isinstance(default, str | Path):
+        ok = isinstance(value, str) and value != ""
+        want = "a non-empty string"
+    elif isinstance(default, tuple):
+        ok = isinstance(value, list | tuple)
+        want = "an array"
+    elif isinstance(default, dict):
+        ok = isinstance(value, dict)
+        want = "a table"
+    else:
+        return value
+    if not ok:
+        raise ConfigError(f"{key}: expected {want}, got {value!r}")
+    return value
 
 
 @dataclass(frozen=True)
@@ -24,6 +70,10 @@ class FeaturesSection:
     mono: bool = False
     require_pose: bool = True
 
+    def __post_init__(self) -> None:
+        _at_least("features.sync_tolerance_ms", self.sync_tolerance_ms, 0)
+        _at_least("features.max_pending", self.max_pending, 1)
+
 
 @dataclass(frozen=True)
 class ClassifySection:
@@ -35,12 +85,24 @@ class ClassifySection:
 
     pixel_stride: int = 1
 
+    def __post_init__(self) -> None:
+        _at_least("classify.pixel_stride", self.pixel_stride, 1)
+
 
 @dataclass(frozen=True)
 class FuseSection:
     """``[fuse]``: the fusion methods the fuse service runs."""
 
     methods: tuple[str, ...] = ("bayes", "meta", "data")
+
+    def __post_init__(self) -> None:
+        if not self.methods:
+            raise ConfigError("fuse.methods: give at least one of bayes, meta, data")
+        for m in self.methods:
+            if m not in FUSE_METHODS:
+                raise ConfigError(f"fuse.methods: unknown method {m!r} ({', '.join(FUSE_METHODS)})")
+        if len(set(self.methods)) != len(self.methods):
+            raise ConfigError(f"fuse.methods: a method is listed twice in {list(self.methods)}")
 
 
 @dataclass(frozen=True)
@@ -53,6 +115,21 @@ class MapSection:
     cost: dict = field(default_factory=lambda: {"rock": 100, "sand": 10, "grass": 40, "mixed": 60})
     publish_every: int = 1
 
+    def __post_init__(self) -> None:
+        if self.stream not in FUSE_METHODS:
+            raise ConfigError(f"map.stream: unknown fused stream {self.stream!r} ({', '.join(FUSE_METHODS)})")
+        if self.occupancy_method not in MAP_METHODS:
+            raise ConfigError(
+                f"map.occupancy_method: unknown method {self.occupancy_method!r} ({', '.join(MAP_METHODS)})"
+            )
+        cells = self.window_cells
+        if len(cells) != 2 or not all(_is_int(c) and c >= 1 for c in cells):
+            raise ConfigError(f"map.window_cells: expected two positive integers [nx, ny], got {list(cells)}")
+        for name, cost in self.cost.items():
+            if not _is_number(cost) or not 0 <= cost <= 100:
+                raise ConfigError(f"map.cost.{name}: a cost must be a number in 0..100, got {cost!r}")
+        _at_least("map.publish_every", self.publish_every, 1)
+
 
 @dataclass(frozen=True)
 class ReplaySection:
@@ -60,6 +137,11 @@ class ReplaySection:
 
     lockstep_timeout_s: float = 10.0
     window: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.lockstep_timeout_s > 0:
+            raise ConfigError(f"replay.lockstep_timeout_s: must be > 0, got {self.lockstep_timeout_s!r}")
+        _at_least("replay.window", self.window, 1)
 
 
 @dataclass(frozen=True)
@@ -73,17 +155,6 @@ class PipelineConfig:
     map: MapSection = MapSection()
     replay: ReplaySection = ReplaySection()
 
-    def __post_init__(self) -> None:
-        if self.classify.pixel_stride < 1:
-            raise ConfigError(f"classify.pixel_stride must be >= 1, got {self.classify.pixel_stride}")
-        for m in self.fuse.methods:
-            if m not in ("bayes", "meta", "data"):
-                raise ConfigError(f"fuse.methods: unknown method {m!r} (bayes, meta, data)")
-        if self.map.stream not in ("bayes", "meta", "data"):
-            raise ConfigError(f"map.stream: unknown fused stream {self.map.stream!r}")
-        if self.map.occupancy_method not in ("majority", "weighted_distance", "weighted_posterior", "confidence"):
-            raise ConfigError(f"map.occupancy_method: unknown method {self.map.occupancy_method!r}")
-
 
 def _build(cls: type, values: dict[str, Any], where: str) -> Any:
     known = {f.name: f for f in fields(cls)}
@@ -95,7 +166,9 @@ def _build(cls: type, values: dict[str, Any], where: str) -> Any:
     kwargs = {}
     for name, value in values.items():
         f, key = known[name], f"{where}.{name}" if where else name
-        default = f.default
+        default = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
+        if not is_dataclass(default):
+            value = _check_type(key, value, default)
         if is_dataclass(default):
             if not isinstance(value, dict):
                 raise ConfigError(f"{key}: expected a table")
@@ -125,7 +198,10 @@ def load_config(path: Path | None) -> PipelineConfig:
             values = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    config = _build(PipelineConfig, values, "")
+    try:
+        config = _build(PipelineConfig, values, "")
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     if not config.models.is_absolute():
         base = Path(path).parent.resolve()
         models = (base / config.models).resolve()

@@ -20,6 +20,7 @@ import numpy as np
 from pipeline.frame import FeatureConfig, StereoInput, extract_features
 from schemas import codec
 from schemas import topics as T
+from schemas.errors import SchemaError
 from schemas.images import camera_from_info, compressed_image_array, image_array, image_msg, pointcloud_msg
 from services.frames import PoseHistory, baseline_from_info, pose_matrix
 from services.messages import features_msg
@@ -29,6 +30,7 @@ log = logging.getLogger(__name__)
 
 LEFT = (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED)
 RIGHT = (T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED)
+WAIT_REPORTED = 4  # frames queued for calibration/pose before diagnostics say what they wait for
 CLOUD_STEP = 4  # every 4th pixel in each direction goes into the viewer's point cloud
 
 
@@ -45,6 +47,18 @@ def decode_image(env: Envelope) -> np.ndarray:
     if img.dtype != np.uint8 or img.shape[2] != 3:
         raise ValueError(f"{env.topic}: the pipeline takes 8-bit RGB or mono images, got {img.dtype} {img.shape}")
     return img
+
+
+def _checked_pose(position, orientation, topic: str, where: str) -> np.ndarray:
+    """The 4x4 pose of a Point/Vector3 and Quaternion; ValueError naming ``topic`` and field when unusable."""
+    p = np.array([position.x, position.y, position.z], dtype=np.float64)
+    q = np.array([orientation.x, orientation.y, orientation.z, orientation.w], dtype=np.float64)
+    if not np.isfinite(p).all():
+        raise ValueError(f"{topic}: {where} position is not finite ({', '.join(f'{v:g}' for v in p)})")
+    norm = float(np.linalg.norm(q)) if np.isfinite(q).all() else float("nan")
+    if not norm > 1e-6:
+        raise ValueError(f"{topic}: {where} orientation is not a rotation (quaternion {q.tolist()})")
+    return pose_matrix(position, orientation)
 
 
 def disparity_msg(disparity: np.ndarray, camera, baseline: float, stamp_ns: int, frame_id: str) -> object:
@@ -98,21 +112,54 @@ class FeaturesNode(Node):
         self.unpaired = 0
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
+        """Take one input; bad ones raise ``SchemaError``/``ValueError`` naming topic and field, and are not kept."""
         topic = env.topic
         if topic in (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO):
-            self.infos[topic] = env.decode()
+            msg = env.decode()
+            camera_from_info(msg, topic=topic)  # refuses a calibration the pipeline cannot use, before keeping it
+            self.infos[topic] = msg
         elif topic == T.TF_STATIC:
-            for tf in env.decode().transforms:
-                self.mounts[tf.child_frame_id] = pose_matrix(tf.transform.translation, tf.transform.rotation)
+            mounts = {}
+            for i, tf in enumerate(env.decode().transforms):
+                where = f"transforms[{i}] ({tf.child_frame_id!r})"
+                mounts[tf.child_frame_id] = _checked_pose(tf.transform.translation, tf.transform.rotation, topic, where)
+            self.mounts.update(mounts)
         elif topic == T.ODOM:
             msg = env.decode()
-            self.poses.add(codec.stamp_ns(msg.header), pose_matrix(msg.pose.pose.position, msg.pose.pose.orientation))
+            pose = _checked_pose(msg.pose.pose.position, msg.pose.pose.orientation, topic, "pose.pose")
+            self.poses.add(codec.stamp_ns(msg.header), pose)
         else:
             msg = env.decode()
-            side = _Side(codec.stamp_ns(msg.header), env.sequence, env.source_time, decode_image(env))
+            image = decode_image(env)
+            info_topic = T.LEFT_CAMERA_INFO if topic in LEFT else T.RIGHT_CAMERA_INFO
+            info = self.infos.get(info_topic)
+            if info is not None and info.width and info.height and image.shape[:2] != (info.height, info.width):
+                raise ValueError(
+                    f"{topic}: image is {image.shape[1]}x{image.shape[0]} but {info_topic} says "
+                    f"{info.width}x{info.height} (fields width, height)"
+                )
+            side = _Side(codec.stamp_ns(msg.header), env.sequence, env.source_time, image)
             (self.lefts if topic in LEFT else self.rights).append(side)
         # zenoh keeps order per key, not across keys: a frame waits until its calibration and pose are in
         return list(self._pair())
+
+    def _bad_frame(self, sequence: int, reason: str) -> None:
+        """Count a frame refused for bad input (its other outputs and the frames around it go on)."""
+        self.stats.bad += 1
+        self.stats.last_error = f"features: frame {sequence}: {reason}"
+        log.warning("%s", self.stats.last_error)
+
+    def _waiting_for(self, left: _Side) -> str:
+        """What a frame that is not ready waits for."""
+        missing = [t for t in (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO) if t not in self.infos]
+        if self.mono and T.RIGHT_CAMERA_INFO in missing:
+            missing.remove(T.RIGHT_CAMERA_INFO)
+        if self.require_pose and not (self.poses.stamps and self.poses.stamps[-1] >= left.stamp_ns):
+            missing.append(T.ODOM)
+        info = self.infos.get(T.LEFT_CAMERA_INFO)
+        if self.require_pose and info is not None and info.header.frame_id not in self.mounts:
+            missing.append(f"{T.TF_STATIC} ({info.header.frame_id!r})")
+        return ", ".join(missing)
 
     def _ready(self, left: _Side) -> bool:
         """Calibration (and, unless ``require_pose`` is off, odometry up to the frame's stamp and the camera mount)."""
@@ -132,15 +179,26 @@ class FeaturesNode(Node):
                 # its calibration or pose is still queued behind it (zenoh orders per key, and under a backlog the
                 # keys drift apart by seconds): wait, while fewer than max_pending frames are queued behind it
                 if len(self.lefts) <= self.max_pending:
+                    if len(self.lefts) >= WAIT_REPORTED:  # beyond the usual cross-key skew: say what is missing
+                        note = f"{len(self.lefts)} frames wait for {self._waiting_for(left)}"
+                        if note != self.stats.last_error:
+                            self.stats.last_error = note
+                            log.warning("features: %s", note)
                     return
                 self.lefts.pop(0)  # calibration or pose never came for it: count it, go on
                 self.unpaired += 1
-                self.stats.last_error = f"frame {left.sequence}: no camera_info/odometry/tf_static for it"
+                self.stats.dropped += 1
+                self.stats.last_error = f"frame {left.sequence}: no {self._waiting_for(left)} for it"
                 log.warning("features: %s", self.stats.last_error)
                 continue
             if self.mono:
                 self.lefts.pop(0)
-                yield from self._frame(left, None)
+                try:
+                    outputs = list(self._frame(left, None))
+                except (SchemaError, ValueError) as exc:
+                    self._bad_frame(left.sequence, str(exc))
+                    continue
+                yield from outputs
                 continue
             match = next((r for r in self.rights if abs(r.stamp_ns - left.stamp_ns) <= self.tolerance_ns), None)
             if match is None:
@@ -148,14 +206,30 @@ class FeaturesNode(Node):
                 if len(self.lefts) > self.max_pending or later:
                     self.lefts.pop(0)  # its partner will not come: count it, go on
                     self.unpaired += 1
-                    self.stats.last_error = f"left image at {left.stamp_ns} ns never paired"
+                    self.stats.dropped += 1
+                    self.stats.last_error = (
+                        f"frame {left.sequence}: left image at {left.stamp_ns} ns never paired with a right image "
+                        f"within {self.tolerance_ns / 1e6:g} ms"
+                    )
                     log.warning("features: %s", self.stats.last_error)
                     continue
                 return
             self.lefts.pop(0)
             self.unpaired += sum(1 for r in self.rights if r.stamp_ns < match.stamp_ns)
             self.rights = [r for r in self.rights if r.stamp_ns > match.stamp_ns]
-            yield from self._frame(left, match)
+            if match.image.shape != left.image.shape:
+                self._bad_frame(
+                    left.sequence,
+                    f"left {left.image.shape[1]}x{left.image.shape[0]} and right "
+                    f"{match.image.shape[1]}x{match.image.shape[0]} images differ in size",
+                )
+                continue
+            try:  # one bad frame must not take the outputs of the others made in this call with it
+                outputs = list(self._frame(left, match))
+            except (SchemaError, ValueError) as exc:
+                self._bad_frame(left.sequence, str(exc))
+                continue
+            yield from outputs
         # right images older than every waiting left image can never pair: count and forget them
         if len(self.rights) > self.max_pending:  # keep what a waiting left may need, else the newest max_pending
             oldest = self.lefts[0].stamp_ns - self.tolerance_ns if self.lefts else None

@@ -33,12 +33,28 @@ class FuseNode(Node):
         self.frames = FrameGather(self.stats)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
+        """Gather a frame's features and class messages; bad payloads raise ``SchemaError``/``ValueError`` naming
+        topic and field before they take the frame's slot."""
+        if env.topic == T.FEATURES:
+            features_from_msg(env.decode())
+        else:
+            got = classes_from_msg(env.decode())
+            modality = next(m for m in self.modalities if T.CLASS[m] == env.topic)
+            want = tuple(self.models.setup.modality(modality).classes)
+            if got.class_names != want:
+                raise ValueError(f"{env.topic}: class_names {list(got.class_names)} are not the models' {list(want)}")
         frame = self.frames.add(env, env.topic, len(self.inputs))
         return [] if frame is None else list(self._fuse(frame))
 
     def _fuse(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
         data = features_from_msg(slot[T.FEATURES].decode())
         classes = {m: classes_from_msg(slot[T.CLASS[m]].decode()) for m in self.modalities}
+        for m, c in classes.items():
+            if c.posteriors.shape[0] != data.grid.n_patches:
+                raise ValueError(
+                    f"{T.CLASS[m]}: {c.posteriors.shape[0]} patches but {T.FEATURES} has {data.grid.n_patches} "
+                    f"(frame {slot[T.FEATURES].sequence}, field n_patches)"
+                )
         posts = {m: c.posteriors for m, c in classes.items()}
         confs = {m: c.confidence for m, c in classes.items()}
         seq, t = slot[T.FEATURES].sequence, slot[T.FEATURES].source_time

@@ -10,6 +10,7 @@ import numpy as np
 from pipeline.frame import FrameFeatures
 from pipeline.patches import PatchGrid
 from schemas import codec
+from schemas.errors import DecodeError
 from schemas.geometry import quaternion_from_matrix
 from schemas.images import image_array, image_msg
 from services.frames import pose_matrix
@@ -77,10 +78,35 @@ class PatchFeaturesData:
         return {"color": self.patch_color, "texture": self.patch_texture, "range": self.patch_range}
 
 
+def _check_length(msg: Any, name: str, expected: int, per: str) -> None:
+    got = len(getattr(msg, name))
+    if got != expected:
+        raise DecodeError(f"holds {got} values, expected {expected} ({per})", schema=msg.__msgtype__, field=name)
+
+
 def features_from_msg(msg: Any) -> PatchFeaturesData:
-    """Decode a ``PatchFeatures`` message (views on the payload where possible)."""
+    """Decode a ``PatchFeatures`` message (views on the payload where possible).
+
+    Raises
+    ------
+    schemas.errors.DecodeError
+        Naming the field whose length disagrees with ``n_patches``, or a bad ``patch_ids`` image.
+    """
     n = int(msg.n_patches)
+    _check_length(msg, "cells", 2 * n, "2 per patch")
+    _check_length(msg, "pixel_counts", n, "1 per patch")
+    _check_length(msg, "texture_means", 3 * n, "3 per patch")
+    _check_length(msg, "range_features", 3 * n, "3 per patch")
+    if n and (len(msg.color_means) == 0 or len(msg.color_means) % n):
+        raise DecodeError(f"holds {len(msg.color_means)} values, not a positive multiple of {n} patches",
+                          schema=FEATURES_TYPE, field="color_means")
     ids = image_array(msg.patch_ids)
+    if ids.ndim != 2 or ids.dtype != np.int32:
+        raise DecodeError(f"must be a 32SC1 image, got {ids.dtype} {ids.shape}", schema=FEATURES_TYPE,
+                          field="patch_ids")
+    if ids.size and (int(ids.max()) >= n or int(ids.min()) < -1):
+        raise DecodeError(f"ids {int(ids.min())}..{int(ids.max())} outside -1..{n - 1}", schema=FEATURES_TYPE,
+                          field="patch_ids")
     cells = np.asarray(msg.cells, dtype=np.int32).reshape(n, 2)
     grid = PatchGrid(
         ids=ids,
@@ -166,8 +192,21 @@ class PatchClassesData:
 
 
 def classes_from_msg(msg: Any) -> PatchClassesData:
-    """Decode a ``PatchClasses`` message."""
+    """Decode a ``PatchClasses`` message.
+
+    Raises
+    ------
+    schemas.errors.DecodeError
+        Naming the field whose length disagrees with ``n_patches`` and the class count.
+    """
     n, k = int(msg.n_patches), len(msg.class_names)
+    if k == 0:
+        raise DecodeError("no class names", schema=CLASSES_TYPE, field="class_names")
+    _check_length(msg, "cells", 2 * n, "2 per patch")
+    _check_length(msg, "posteriors", n * k, f"{k} classes per patch")
+    _check_length(msg, "labels", n, "1 per patch")
+    _check_length(msg, "confidence", n, "1 per patch")
+    _check_length(msg, "missing", n, "1 per patch")
     return PatchClassesData(
         sequence=int(msg.sequence),
         stamp_ns=codec.stamp_ns(msg.header),

@@ -666,7 +666,8 @@ class Recording:
                     except Exception as exc:  # ZstdError, CRCValidationError, lz4 errors, short data
                         raise RecordingError(
                             f"corrupted {rec.compression or 'uncompressed'} chunk "
-                            f"({len(rec.data)} bytes, times {rec.message_start_time}..{rec.message_end_time}): {exc}",
+                            f"({len(rec.data)} bytes, times {rec.message_start_time}..{rec.message_end_time}): {exc}; "
+                            "`terrain recover` keeps the messages of the other chunks",
                             path=path,
                             offset=rec_offset,
                         ) from exc

@@ -1,0 +1,224 @@
+"""Fuzz (DESIGN §7): random bytes into every decoder and every service's message handler raise only the documented
+errors — ``SchemaError`` or ``ValueError`` from decoders and handlers (what ``services.node.run`` counts as bad
+input), ``RecordingError`` from the recording readers — never anything else."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from schemas import codec
+from schemas import topics as T
+from schemas.errors import SchemaError
+from schemas.images import camera_from_info, compressed_image_array, image_array, pointcloud_array
+from services.config import load_config
+from services.models import load_models
+from services.node import Envelope
+from services.paths import REPO_ROOT
+from services.recording import MCAP_MAGIC, RecordingError, open_recording
+from services.recover import recover
+from services.stages import build_nodes
+from services.view import ViewNode
+
+HANDLER_ERRORS = (SchemaError, ValueError)
+"""What a node's ``handle`` may raise for bad input: exactly what ``services.node.run`` catches and counts."""
+
+FAST = settings(max_examples=40, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+TYPES = sorted(codec.all_typenames())
+ENCODINGS = ["rgb8", "bgr8", "mono8", "mono16", "rgba8", "32FC1", "16UC1", "yuv422", "bayer_rggb8", "", "8UC3"]
+
+
+def _cdr(payload: bytes) -> bytes:
+    """Random bytes behind a valid little-endian CDR encapsulation header (else nearly all fail at byte 0)."""
+    return b"\x00\x01\x00\x00" + payload
+
+
+@settings(FAST, max_examples=25)
+@given(data=st.binary(max_size=256), with_header=st.booleans())
+@pytest.mark.parametrize("typename", TYPES)
+def test_codec_decode_random_bytes(typename, data, with_header):
+    try:
+        codec.decode(_cdr(data) if with_header else data, typename, topic="fuzz")
+    except SchemaError:
+        pass
+
+
+@FAST
+@given(
+    height=st.integers(0, 64),
+    width=st.integers(0, 64),
+    step=st.integers(0, 300),
+    encoding=st.sampled_from(ENCODINGS),
+    big_endian=st.integers(0, 1),
+    data=st.binary(max_size=4096),
+)
+def test_image_array_random_fields(height, width, step, encoding, big_endian, data):
+    msg = codec.make(
+        "sensor_msgs/msg/Image",
+        header=codec.header(0, "f"),
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=big_endian,
+        step=step,
+        data=np.frombuffer(data, np.uint8),
+    )
+    try:
+        img = image_array(msg, topic="fuzz")
+    except HANDLER_ERRORS:
+        return
+    assert img.shape[:2] == (height, width)
+
+
+@FAST
+@given(fmt=st.sampled_from(["png", "jpeg", "rgb8; png compressed bgr8", "16UC1; compressedDepth png", "tiff", ""]),
+       data=st.binary(max_size=2048))
+def test_compressed_image_random_bytes(fmt, data):
+    msg = codec.make("sensor_msgs/msg/CompressedImage", header=codec.header(0, "f"), format=fmt,
+                     data=np.frombuffer(data, np.uint8))
+    try:
+        compressed_image_array(msg, topic="fuzz")
+    except HANDLER_ERRORS:
+        pass
+
+
+@FAST
+@given(
+    k=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=9, max_size=9),
+    size=st.tuples(st.integers(0, 2000), st.integers(0, 2000)),
+    model=st.sampled_from(["plumb_bob", "rational_polynomial", "equidistant", "", "weird"]),
+)
+def test_camera_info_random_fields(k, size, model):
+    msg = codec.make("sensor_msgs/msg/CameraInfo", header=codec.header(0, "f"), width=size[0], height=size[1],
+                     k=np.array(k, np.float64), distortion_model=model, d=np.zeros(5))
+    try:
+        camera_from_info(msg, topic="fuzz")
+    except HANDLER_ERRORS:
+        pass
+
+
+@FAST
+@given(data=st.binary(max_size=512))
+def test_pointcloud_random_bytes(data):
+    try:
+        msg = codec.decode(_cdr(data), "sensor_msgs/msg/PointCloud2", topic="fuzz")
+        pointcloud_array(msg, topic="fuzz")
+    except HANDLER_ERRORS:
+        pass
+
+
+@settings(FAST, max_examples=60)
+@given(body=st.binary(max_size=600), magic=st.booleans())
+def test_mcap_readers_random_bytes(tmp_path_factory, body, magic):
+    folder = tmp_path_factory.mktemp("fuzz_mcap")
+    path = folder / "x.mcap"
+    path.write_bytes((MCAP_MAGIC if magic else b"") + body)
+    try:
+        for _ in open_recording(path).messages():
+            pass
+    except RecordingError:
+        pass
+    try:
+        recover(path, folder / "out.mcap")
+    except RecordingError:
+        pass
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    """A small genuine recording whose bytes the next test damages at random."""
+    from tests.services.test_recover import _write
+
+    path = tmp_path_factory.mktemp("fuzz_rec") / "real.mcap"
+    _write(path)
+    return path
+
+
+@settings(FAST, max_examples=40)
+@given(data=st.data())
+def test_damaged_real_recording(recording, tmp_path_factory, data):
+    raw = bytearray(recording.read_bytes())
+    for _ in range(data.draw(st.integers(1, 4))):
+        at = data.draw(st.integers(8, len(raw) - 1))
+        raw[at] = data.draw(st.integers(0, 255))
+    cut = data.draw(st.integers(8, len(raw)))
+    folder = tmp_path_factory.mktemp("fuzz_damaged")
+    path = folder / "damaged.mcap"
+    path.write_bytes(bytes(raw[:cut]))
+    try:
+        for m in open_recording(path).messages():
+            try:
+                m.decode()
+            except SchemaError:
+                pass
+    except RecordingError:
+        pass
+    report = recover(path, folder / "out.mcap")
+    assert sum(1 for _ in open_recording(folder / "out.mcap").messages()) == report.kept
+
+
+@pytest.fixture(scope="module")
+def nodes():
+    models = load_models(REPO_ROOT / "recordings" / "beach.models")
+    built = build_nodes(load_config(None), models)
+    return [*built, ViewNode(rr.RecordingStream("fuzz"))]
+
+
+def _inputs(nodes):
+    return sorted({(n.name, t) for n in nodes for t in n.inputs})
+
+
+@settings(FAST, max_examples=300)
+@given(data=st.data())
+def test_every_handler_random_payloads(nodes, data):
+    by_name = {n.name: n for n in nodes}
+    name, topic = data.draw(st.sampled_from(_inputs(nodes)))
+    typename = T.topic_type(topic)
+    payload = data.draw(st.binary(max_size=400))
+    env = Envelope(topic, typename, data.draw(st.integers(0, 20)), 1.0, _cdr(payload))
+    try:
+        list(by_name[name].handle(env))
+    except HANDLER_ERRORS:
+        pass
+
+
+@pytest.fixture(scope="module")
+def real_envelopes(tmp_path_factory, nodes):
+    """Every envelope of a 2-frame synthesised traverse through the chain: inputs and each stage's outputs."""
+    from services.cli import main
+    from services.node import chain
+    from services.replay import recording_frames, stamp_envelopes
+
+    folder = tmp_path_factory.mktemp("fuzz_chain")
+    (folder / "beach.toml").write_text("training_fraction = 0.5\n")
+    rec = folder / "two.mcap"
+    args = ["synth", "--config", str(folder / "beach.toml"), "--frames", "2", "--scale", "0.25", "--seed", "3"]
+    assert main([*args, "--out", str(rec)]) == 0
+    inputs = [e for _, f in recording_frames(rec) for e in stamp_envelopes(f, 1.0)]
+    envs = list(chain(nodes[:-1], inputs))
+    for e in envs:
+        e.encode()
+    return [e for e in envs if any(e.topic in n.inputs for n in nodes)]
+
+
+@settings(FAST, max_examples=150)
+@given(data=st.data())
+def test_every_handler_mutated_real_payloads(nodes, real_envelopes, data):
+    env = data.draw(st.sampled_from(real_envelopes))
+    raw = bytearray(env.data)
+    for _ in range(data.draw(st.integers(1, 4))):
+        at = data.draw(st.integers(4, len(raw) - 1))
+        raw[at] = data.draw(st.integers(0, 255))
+    cut = data.draw(st.one_of(st.just(len(raw)), st.integers(4, len(raw))))
+    bad = Envelope(env.topic, env.typename, env.sequence + 100, env.source_time, bytes(raw[:cut]))
+    for node in nodes:
+        if env.topic in node.inputs:
+            try:
+                list(node.handle(bad))
+            except HANDLER_ERRORS:
+                pass
