@@ -469,6 +469,14 @@ class ViewNode(Node):
             ids = image_array(msg, topic=env.topic)
         if ids.dtype != np.uint8 or ids.ndim != 2:
             raise ValueError(f"{env.topic}: labels must be mono8 class ids, got {ids.dtype} {ids.shape}")
+        n = len(self.label_classes.names)
+        unknown = (ids >= n) & (ids != UNKNOWN)
+        if unknown.any():  # shown as unlabelled, counted on diagnostics; the image still goes to the viewer
+            bad = sorted(int(i) for i in np.unique(ids[unknown]))
+            self.stats.bad += 1
+            self.stats.last_error = f"{env.topic}: class ids {bad} are not among the {n} classes (shown as unknown)"
+            log.warning("%s", self.stats.last_error)
+            ids = np.where(unknown, np.uint8(UNKNOWN), ids)
         self._context(self.paths.camera(env.topic), self.label_classes.names)
         self._log(self.paths.entity(env.topic), rr.SegmentationImage(ids, opacity=0.5))
 

@@ -230,6 +230,20 @@ def test_bad_input_is_counted_and_the_node_goes_on(tmp_path: Path) -> None:
     assert temporal["/rover/stereo/left/image_raw"] == 2
 
 
+def test_label_ids_outside_the_classes_are_counted_and_shown_as_unknown(tmp_path: Path) -> None:
+    path = tmp_path / "labels.rrd"
+    node = ViewNode(open_sink(save=path))
+    ids = np.zeros((H, W), np.uint8)
+    ids[:2, :3] = 200  # no beach class has id 200 (255 is unknown)
+    ids[2, :3] = 255
+    env = out(T.LEFT_LABELS, images.image_msg(ids, stamp_ns=T0, frame_id="cam"), 1, 0.0)
+    stats = run(node, [env], lambda e: None)
+    node.close()
+    assert stats.bad == 1 and "class ids [200]" in stats.last_error
+    temporal, _ = _rows(path)
+    assert temporal["/rover/stereo/left/labels"] == 1  # the image is still shown
+
+
 def _listening(port: int) -> list[str]:
     """Local addresses (hex, as /proc/net/tcp{,6} give them) listening on ``port``."""
     found = []
