@@ -432,3 +432,44 @@ class TerrainMap:
         i, j = cells[inside, 0] % H, cells[inside, 1] % W
         out[inside] = decide({n: a[i, j] for n, a in self._layers.items()}, method)
         return out
+
+    # ---- checkpoints
+    def state(self) -> dict[str, np.ndarray]:
+        """The whole state as arrays, for a checkpoint (``np.savez``): every layer in buffer order (copies), the
+        window origin (``origin_set`` 0 before the first frame), the class names, resolution, window and distance
+        floor. :meth:`from_state` rebuilds an identical map (bit for bit: nothing is recomputed)."""
+        out = {f"layer_{n}": a.copy() for n, a in self._layers.items()}
+        out["origin"] = self.origin
+        out["origin_set"] = np.array(self._origin is not None)
+        out["class_names"] = np.array(self.class_names, dtype=np.str_)
+        out["resolution"] = np.array(self.resolution)
+        out["window_cells"] = np.array(self.window_cells, np.int64)
+        out["min_distance"] = np.array(self.min_distance)
+        return out
+
+    @classmethod
+    def from_state(cls, state: dict[str, np.ndarray]) -> TerrainMap:
+        """The map saved by :meth:`state` (a dict or an ``np.load`` archive).
+
+        Raises
+        ------
+        ValueError
+            If a layer is missing or its shape or dtype does not match the saved window and classes.
+        """
+        try:
+            names = tuple(str(n) for n in np.asarray(state["class_names"]).tolist())
+            m = cls(names, resolution=float(state["resolution"]), window_cells=tuple(int(v) for v in
+                    np.asarray(state["window_cells"])), min_distance=float(state["min_distance"]))
+        except KeyError as exc:
+            raise ValueError(f"state: missing {exc.args[0]!r}") from None
+        for name, a in m._layers.items():
+            key = f"layer_{name}"
+            if key not in state:
+                raise ValueError(f"state: missing {key!r}")
+            saved = np.asarray(state[key])
+            if saved.shape != a.shape or saved.dtype != a.dtype:
+                raise ValueError(f"state: {key} is {saved.dtype} {saved.shape}, expected {a.dtype} {a.shape}")
+            a[...] = saved
+        if bool(np.asarray(state["origin_set"])):
+            m._origin = np.asarray(state["origin"], dtype=np.int64).copy()
+        return m

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
+import shutil
 import signal
 import socket
 import threading
@@ -24,6 +25,7 @@ from pathlib import Path
 from schemas import topics as T
 from services.bus import Bus, BusOptions
 from services.config import load_config
+from services.mapping import CHECKPOINT_ENV
 from services.models import load_models
 from services.paths import REPO_ROOT
 from services.record import DEFAULT_TOPICS
@@ -82,15 +84,31 @@ def service_specs(
     rrd: Path | None,
     serve_view: bool = False,
     live: bool = False,
+    checkpoint_dir: Path | None = None,
 ) -> list[ServiceSpec]:
-    """The router, the processing services and the optional recorder and viewer, as supervised processes."""
+    """The router, the processing services and the optional recorder and viewer, as supervised processes.
+
+    Restart groups (``ServiceSpec.restart_with``): every stage drops re-sent frames it has already handled, so the
+    frames that were in flight when a stage died must flow again through the stages upstream of it: those are
+    restarted with it (fresh, they hold no state that matters: calibration, odometry and ``tf_static`` come with
+    every re-sent frame). The map confirms a re-sent frame it has integrated, so it is not restarted with others;
+    a restarted map resumes from ``checkpoint_dir`` (``services.mapping``: journal + snapshot; it must be empty at
+    the start of a run; None: no checkpoint). The router takes the upstream stages with it (frames lost in the
+    restart are re-sent); the map, the recorder and the viewer reconnect by themselves (zenoh clients).
+    """
     common = ["--connect", endpoint] + (["--config", str(config_path)] if config_path else [])
     stage = common + (["--live"] if live else [])
-    specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint])]
+    classifiers = tuple(f"classify_{m}" for m in modalities)
+    upstream_of_map = ("features", *classifiers, "fuse")
+    specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint], restart_with=upstream_of_map)]
     specs.append(ServiceSpec("features", ["service", "features", *stage]))
-    specs += [ServiceSpec(f"classify_{m}", ["service", "classify", "--modality", m, *stage]) for m in modalities]
-    specs.append(ServiceSpec("fuse", ["service", "fuse", *stage]))
-    specs.append(ServiceSpec("map", ["service", "map", *stage]))
+    specs += [
+        ServiceSpec(f"classify_{m}", ["service", "classify", "--modality", m, *stage], restart_with=("features",))
+        for m in modalities
+    ]
+    specs.append(ServiceSpec("fuse", ["service", "fuse", *stage], restart_with=("features", *classifiers)))
+    map_env = {CHECKPOINT_ENV: str(checkpoint_dir)} if checkpoint_dir is not None else None
+    specs.append(ServiceSpec("map", ["service", "map", *stage], restart_with=upstream_of_map, env=map_env))
     if record is not None:
         # the recorder's defaults plus the patch features, whose pixel → patch ids score the run against its labels
         topics = [*DEFAULT_TOPICS, T.FEATURES]
@@ -105,6 +123,14 @@ def service_specs(
         )
         specs.append(ServiceSpec("view", view))
     return specs
+
+
+def fresh_folder(path: Path) -> Path:
+    """``path`` as an empty folder (the map's checkpoint of a new run must not resume an old one)."""
+    if path.exists():
+        shutil.rmtree(path)
+    path.mkdir(parents=True)
+    return path
 
 
 def wait_listening(endpoint: str, supervisor: Supervisor, *, timeout: float = READY_TIMEOUT_S) -> None:
@@ -182,7 +208,9 @@ def run_demo(args: argparse.Namespace) -> int:
     meta = {name: dict(v) for name, v in open_recording(args.recording).summary().metadata}
     first_test = int(meta.get("terrain_traverse", {}).get("training_frames", 0))
     endpoint = free_endpoint()
-    specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out, serve_view=args.view)
+    checkpoint = fresh_folder(results / f"{args.name}_logs" / "map_checkpoint")
+    specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out, serve_view=args.view,
+                          checkpoint_dir=checkpoint)
     supervisor = Supervisor(specs, log_dir=results / f"{args.name}_logs")
     print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")
     supervisor.start()
@@ -233,8 +261,10 @@ def run_up(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     models = load_models(config.models)
     endpoint = args.listen or free_endpoint()
+    checkpoint = fresh_folder(REPO_ROOT / "results" / "up_logs" / "map_checkpoint")
     specs = service_specs(
-        endpoint, args.config, models.modalities_, record=args.record, rrd=args.save_rrd, live=args.live
+        endpoint, args.config, models.modalities_, record=args.record, rrd=args.save_rrd, live=args.live,
+        checkpoint_dir=checkpoint,
     )
     supervisor = Supervisor(specs, log_dir=REPO_ROOT / "results" / "up_logs")
     supervisor.start()

@@ -72,13 +72,22 @@ class PoseHistory:
         self.stamps: list[int] = []
         self.poses: list[np.ndarray] = []
 
+    #: How far back a pose may come and still be taken as a re-sent one (lockstep re-sends the frames in flight):
+    #: farther back is a looped replay or a new recording, which starts a new history.
+    RESEND_HORIZON_NS = 10_000_000_000
+
     def add(self, stamp: int, pose: np.ndarray) -> None:
-        """Append a pose; time going backwards (a looped replay, a new recording) starts a new history."""
-        if self.stamps and stamp < self.stamps[-1]:
+        """Add a pose in stamp order (a re-sent one replaces its stamp's); time going back by more than
+        ``RESEND_HORIZON_NS`` starts a new history."""
+        if self.stamps and stamp < self.stamps[-1] - self.RESEND_HORIZON_NS:
             self.stamps.clear()
             self.poses.clear()
-        self.stamps.append(stamp)
-        self.poses.append(pose)
+        i = bisect.bisect_left(self.stamps, stamp)
+        if i < len(self.stamps) and self.stamps[i] == stamp:
+            self.poses[i] = pose
+            return
+        self.stamps.insert(i, stamp)
+        self.poses.insert(i, pose)
 
     def at(self, stamp: int) -> np.ndarray | None:
         i = bisect.bisect_right(self.stamps, stamp) - 1

@@ -6,6 +6,11 @@ inputs as received (images, camera_info, odometry, ``tf_static``, labels), the p
 patches, the map topics, ``terrain/done`` and diagnostics; disparity, point clouds, pixel-wise class images and
 features only with ``--all`` or ``--topics``. Files can be split by size or by time into ``<name>_0000.mcap`` ...;
 each file starts with a ``terrain record`` metadata record (start time, namespace, topics, part).
+
+Crash safety: the current chunk is closed and written out every ``FLUSH_S`` seconds (and whenever it reaches
+``CHUNK_BYTES``), so a recorder killed mid-run leaves a file readable up to its last flush: at most about a second of
+messages is lost (``services.recording`` reads a truncated file up to the last complete chunk). A restarted recorder
+does not overwrite the file a killed one left: that file is moved aside as ``<stem>.crashed-N.mcap``.
 """
 
 from __future__ import annotations
@@ -29,6 +34,11 @@ from services.node import Envelope, Node
 from services.recording import RecordingWriter
 
 log = logging.getLogger(__name__)
+
+FLUSH_S = 1.0
+"""Seconds between chunk flushes (what a kill -9 of the recorder can lose)."""
+CHUNK_BYTES = 1 << 20
+"""Largest uncompressed chunk, bytes."""
 
 INPUT_TOPICS: tuple[str, ...] = (
     T.LEFT_IMAGE, T.RIGHT_IMAGE, T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED,
@@ -141,7 +151,13 @@ class SplitRecorder:
     def _open(self) -> RecordingWriter:
         index = len(self.stats.files)
         path = self._part_path(index)
-        writer = RecordingWriter(path)
+        if path.exists() and path.stat().st_size > 0:
+            n = 0
+            while (aside := path.with_name(f"{path.stem}.crashed-{n}{path.suffix or '.mcap'}")).exists():
+                n += 1
+            path.rename(aside)
+            log.warning("record: %s exists (left by a killed recorder?): moved to %s", path, aside)
+        writer = RecordingWriter(path, chunk_size=CHUNK_BYTES)
         writer.add_metadata("terrain record", {
             "started": self.started,
             "namespace": self.namespace,
@@ -176,6 +192,16 @@ class SplitRecorder:
         self.stats.messages += 1
         self.stats.payload_bytes += len(data)
         self.stats.per_topic[env.topic] = self.stats.per_topic.get(env.topic, 0) + 1
+
+    def flush(self) -> None:
+        """Close the chunk being filled and write it out (to the OS), so a crash loses nothing before now."""
+        if self._writer is None:
+            return
+        flush = getattr(self._writer, "flush", None)
+        if flush is not None:
+            flush()
+        else:  # RecordingWriter without flush(): the mcap Writer's own (it ends the chunk, flushes the stream)
+            self._writer._writer.flush()  # noqa: SLF001
 
     def close(self) -> None:
         """Finish the current file (idempotent)."""
@@ -228,6 +254,7 @@ def record(
         health = Node()
         health.name = "record"
         last_health = 0.0
+        last_flush = time.monotonic()
         own: deque[bytes] = deque(maxlen=8)  # our own health messages come back: not recorded
         while not stop.is_set():
             now = time.monotonic()
@@ -239,6 +266,9 @@ def record(
                 last_health = now
             if duration_s is not None and now - t0 >= duration_s:
                 break
+            if now - last_flush >= FLUSH_S:
+                recorder.flush()
+                last_flush = now
             try:
                 env = inbox.get(timeout=0.1)
             except queue.Empty:

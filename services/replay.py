@@ -84,7 +84,7 @@ class ReplayStats:
     frames : int
         Frames published (each counted once, whatever the re-sends; over every loop).
     resent : int
-        Lockstep re-sends (a frame published again after ``timeout_s`` without its FrameDone).
+        Lockstep re-sends (frames published again: the one ``timeout_s`` late and those in flight after it).
     seconds : float
         Wall time of the replay.
     messages : int
@@ -160,7 +160,8 @@ def replay(
         stages do not take the repeated frames for duplicates.
     lockstep : bool
         Publish frame N+1 only after a ``terrain/done`` FrameDone with sequence N arrived; re-send frame N (same
-        sequence, with the latched ``tf_static``) each ``timeout_s`` without one.
+        sequence, with the latched ``tf_static``), and the frames in flight after it in order, each ``timeout_s``
+        without one.
     window : int
         Lockstep with up to ``window`` frames in flight: frame N+window waits for frame N's FrameDone (credit-based
         flow control: the stages work on successive frames at once, and none of their bounded queues overflows).
@@ -217,11 +218,16 @@ def replay(
                     f"{path}: no FrameDone on {T.topic(T.DONE, bus.options.namespace)} for frame {late} "
                     f"after {max_resends} re-sends of {timeout_s} s"
                 )
-            log.warning("replay: no FrameDone for frame %d within %.1f s: re-sending it", late, timeout_s)
-            envs = in_flight.pending[late][0]
-            send(envs, late, [] if any(e.topic == T.TF_STATIC for e in envs) else latched)
-            in_flight.sent(late, envs)
-            stats.resent += 1
+            # the late frame and every frame in flight after it, in order: a restarted stage then sees the frames
+            # (their odometry, calibration) in stamp order, as a fresh one expects
+            again = sorted(in_flight.pending)
+            log.warning("replay: no FrameDone for frame %d within %.1f s: re-sending frames %s", late, timeout_s,
+                        ", ".join(map(str, again)))
+            for seq in again:
+                envs = in_flight.pending[seq][0]
+                send(envs, seq, [] if any(e.topic == T.TF_STATIC for e in envs) else latched)
+                in_flight.sent(seq, envs)
+                stats.resent += 1
 
     while not stop.is_set():
         frames_this_pass = 0

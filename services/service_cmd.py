@@ -67,6 +67,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     v.set_defaults(func=lambda a: view.main(a, bus_options(a)))
 
 
+LIVE_QUEUE = 16
+"""Inbox of a live stage (messages): when it is full the oldest is dropped; a few frames' worth, so queueing adds at
+most a few frame periods of latency."""
+LIVE_MAX_PENDING = 4
+"""Live features: frames waiting for a missing message (right image, pose) before the oldest is given up."""
+
+
 def _run_stage(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     config = load_config(args.config)
@@ -77,6 +84,11 @@ def _run_stage(args: argparse.Namespace) -> int:
             require_pose=config.features.require_pose and not args.no_pose,
         )
         config = replace(config, features=features)
+    if args.live and args.stage == "features":
+        # live: a frame missing a message (dropped by a full inbox) is given up after a few newer frames, not
+        # after max_pending, so frames do not queue behind it (latency stays bounded)
+        config = replace(config, features=replace(config.features, max_pending=min(config.features.max_pending,
+                                                                                  LIVE_MAX_PENDING)))
     models = load_models(config.models)
     node = build_node(
         args.stage,
@@ -87,5 +99,10 @@ def _run_stage(args: argparse.Namespace) -> int:
     )
     warm_up()  # numba kernels compiled before the first frame, not during it
     return serve(
-        node, bus_options(args), max_messages=args.max_messages, idle_timeout=args.idle_timeout, drop_oldest=args.live
+        node,
+        bus_options(args),
+        max_messages=args.max_messages,
+        idle_timeout=args.idle_timeout,
+        drop_oldest=args.live,
+        queue_size=LIVE_QUEUE if args.live else 64,
     )

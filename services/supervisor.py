@@ -21,11 +21,29 @@ class ServiceFailed(RuntimeError):
 
 @dataclass
 class ServiceSpec:
-    """One supervised process: a name and its ``terrain`` arguments."""
+    """One supervised process: a name and its ``terrain`` arguments.
+
+    Attributes
+    ----------
+    name : str
+    argv : list of str
+        Arguments of ``terrain`` (``["service", "map", ...]``).
+    restart : bool
+        Restart it when it dies (False: it may exit, e.g. a one-shot job).
+    restart_with : tuple of str
+        Services restarted together with this one when it dies (they are stopped and started again, not counted as
+        deaths). A stage drops re-sent frames it has already handled, so when a stage dies the stages upstream of it
+        are restarted too: the frames that were in flight are re-sent by lockstep replay and must flow through
+        again (``services.demo.service_specs``).
+    env : dict, optional
+        Extra environment of this process only (e.g. the map's checkpoint folder).
+    """
 
     name: str
     argv: list[str]
     restart: bool = True
+    restart_with: tuple[str, ...] = ()
+    env: dict | None = None
 
 
 @dataclass
@@ -35,6 +53,7 @@ class _Running:
     log_path: Path
     deaths: deque = field(default_factory=deque)
     restarts: int = 0
+    last_exit: int | None = None
 
 
 #: glibc malloc tuning for the services: keep freed frame-sized buffers (1-4 MB) in the heap instead of returning
@@ -90,7 +109,11 @@ class Supervisor:
         path = self.log_dir / f"{spec.name}.log"
         handle = path.open("ab")
         cmd = [sys.executable, "-m", "services.cli", *spec.argv]
-        return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+        env = {**self.env, **spec.env} if spec.env else self.env
+        try:
+            return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        finally:
+            handle.close()  # the child has its own descriptor
 
     def start(self) -> None:
         """Start every service."""
@@ -105,24 +128,70 @@ class Supervisor:
         lines = path.read_text(errors="replace").splitlines() if path.is_file() else []
         return "\n".join(lines[-n:])
 
+    def last_error(self, name: str) -> str:
+        """The last error a service logged: the last line of its last traceback, else its last ERROR/CRITICAL line,
+        else its last non-empty line ("" if it wrote nothing)."""
+        path = self.running[name].log_path
+        lines = [ln for ln in (path.read_text(errors="replace").splitlines() if path.is_file() else []) if ln.strip()]
+        for i in range(len(lines) - 1, -1, -1):
+            if lines[i].startswith("Traceback (most recent call last)"):
+                tail = [ln for ln in lines[i + 1 :] if not ln.startswith((" ", "\t"))]
+                return tail[0] if tail else lines[-1]
+        for line in reversed(lines):
+            if "ERROR" in line or "CRITICAL" in line or line.startswith("terrain: error"):
+                return line
+        return lines[-1] if lines else ""
+
     def poll(self) -> None:
-        """Restart services that died (counted); raise ServiceFailed for one that keeps dying."""
+        """Restart services that died (counted) with their ``restart_with`` group; raise ServiceFailed, naming the
+        service, its exit code and its last error, for one that died ``max_restarts`` times within ``window_s``."""
         now = time.monotonic()
         for name, r in self.running.items():
             code = r.process.poll()
             if code is None or not r.spec.restart:
                 continue
+            r.last_exit = code
             r.deaths.append(now)
             while r.deaths and now - r.deaths[0] > self.window_s:
                 r.deaths.popleft()
             if len(r.deaths) >= self.max_restarts:
                 raise ServiceFailed(
                     f"service {name} died {len(r.deaths)} times within {self.window_s:.0f} s "
-                    f"(exit {code}); last output:\n{self.last_lines(name)}"
+                    f"(exit {code}); last error: {self.last_error(name) or '(no output)'}\n"
+                    f"last output:\n{self.last_lines(name)}"
                 )
-            log.warning("service %s exited with %s; restarting", name, code)
-            r.process = self._spawn(r.spec)
-            r.restarts += 1
+            group = [g for g in r.spec.restart_with if g in self.running and g != name]
+            log.warning("service %s exited with %s; restarting it%s", name, code,
+                        f" with {', '.join(group)}" if group else "")
+            self._terminate([self.running[g] for g in group])
+            for member in (r, *(self.running[g] for g in group)):
+                member.process = self._spawn(member.spec)
+                member.restarts += 1
+
+    @staticmethod
+    def _terminate(targets: list[_Running], timeout: float = 5.0) -> None:
+        """SIGTERM live processes, SIGKILL those still there after ``timeout``, reap them all."""
+        for t in targets:
+            if t.process.poll() is None:
+                t.process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for t in targets:
+            try:
+                t.process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                t.process.kill()
+                t.process.wait()
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> int:
+        """Send ``sig`` (default SIGKILL) to one service (fault injection); returns its pid. The next
+        :meth:`poll` restarts it."""
+        pid = self.running[name].process.pid
+        os.kill(pid, sig)
+        return pid
+
+    def pids(self) -> dict[str, int]:
+        """The current process id of every service."""
+        return {n: r.process.pid for n, r in self.running.items()}
 
     def restarts(self) -> dict[str, int]:
         """Restarts per service so far."""

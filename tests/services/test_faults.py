@@ -1,0 +1,216 @@
+"""Faults over real zenoh (DESIGN §7): kill -9 each service in turn, restart the router, kill the recorder, a
+service that keeps failing. Lockstep replay still ends with every frame processed once and the results equal an
+undisturbed (in-process) run's, compared as ``terrain regress`` does."""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from schemas import topics as T
+from services import replay as replay_mod
+from services.bus import Bus, BusOptions
+from services.config import load_config
+from services.demo import BEACH, service_specs, wait_listening, wait_ready, watching
+from services.mapping import MapNode
+from services.models import load_models
+from services.node import collect
+from services.recording import open_recording
+from services.regress import RESULT_TOPICS, compare, run_outputs, write_results
+from services.router import free_endpoint
+from services.supervisor import ServiceFailed, ServiceSpec, Supervisor
+
+FRAMES = 10
+
+
+@pytest.fixture(scope="module")
+def undisturbed(tmp_path_factory):
+    """The first FRAMES frames of the bundled traverse through the stages in one process: (results file, fused)."""
+    folder = tmp_path_factory.mktemp("undisturbed")
+    envs = list(run_outputs(BEACH, load_config(None), max_frames=FRAMES))
+    path = folder / "undisturbed.mcap"
+    write_results(envs, path)
+    return path, [e for e in envs if e.topic == T.FUSED["bayes"]]
+
+
+def _collect(bus: Bus, out: list, done: list) -> None:
+    inbox: queue.Queue = queue.Queue()
+    bus.subscribe(list(RESULT_TOPICS), inbox)
+
+    def loop() -> None:
+        while True:
+            env = inbox.get()
+            if env is None:
+                return
+            out.append(env)
+            if env.topic == T.DONE:
+                done.append(env.sequence)
+
+    threading.Thread(target=loop, daemon=True).start()
+    return inbox
+
+
+def run_with_faults(tmp_path, kills: list[tuple[int, str]], *, frames: int = FRAMES) -> dict:
+    """Start every stage, replay in lockstep (2 frames in flight, re-send after 3 s) and, once frame k is done,
+    kill -9 service s for each (k, s) of ``kills``; returns the results file, restarts and replay stats."""
+    models = load_models(load_config(None).models)
+    endpoint = free_endpoint()
+    specs = service_specs(endpoint, None, models.modalities_, record=None, rrd=None,
+                          checkpoint_dir=tmp_path / "map_checkpoint")
+    sup = Supervisor(specs, log_dir=tmp_path / "logs", max_restarts=3, window_s=120)
+    results: list = []
+    done: list[int] = []
+    injected: list[tuple[str, int, int]] = []  # (service, frames done before, frames done after)
+    bus = None
+    sup.start()
+    try:
+        wait_listening(endpoint, sup)
+        bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
+        inbox = _collect(bus, results, done)
+        wait_ready(bus, {s.name for s in specs if s.name != "router"}, sup)
+        finished = threading.Event()
+
+        def inject() -> None:
+            for k, name in kills:
+                while len(set(done)) <= k and not finished.is_set():
+                    time.sleep(0.02)
+                if finished.is_set():
+                    return
+                sup.kill(name)
+                injected.append((name, len(set(done)), -1))
+
+        injector = threading.Thread(target=inject, daemon=True)
+        injector.start()
+        with watching(sup, period_s=0.2) as stop:
+            stats = replay_mod.replay(BEACH, bus, rate=None, lockstep=True, window=2, timeout_s=2.5,
+                                      max_frames=frames, max_resends=12, stop=stop)
+        finished.set()
+        injector.join()
+        time.sleep(0.5)
+        inbox.put(None)
+    finally:
+        if bus is not None:
+            bus.close()
+        sup.stop()
+    path = tmp_path / "results.mcap"
+    write_results(list(results), path)
+    return {"results": path, "restarts": sup.restarts(), "stats": stats, "injected": injected,
+            "done": sorted(set(done)), "checkpoint": tmp_path / "map_checkpoint"}
+
+
+def _assert_equal_to_undisturbed(run: dict, undisturbed_path) -> None:
+    report = compare(run["results"], undisturbed_path)
+    assert report.passed, report.first_difference
+    assert run["done"] == list(range(FRAMES))
+    assert run["stats"].frames == FRAMES
+
+
+@pytest.mark.parametrize("victims", [("features", "classify_color", "fuse"), ("classify_texture", "classify_range",
+                                                                              "map")])
+def test_kill_9_each_service_in_turn_loses_nothing(tmp_path, undisturbed, victims):
+    run = run_with_faults(tmp_path, [(1, victims[0]), (4, victims[1]), (7, victims[2])])
+    assert [name for name, _, _ in run["injected"]] == list(victims)
+    for name in victims:
+        assert run["restarts"][name] >= 1, run["restarts"]
+    assert run["stats"].resent >= 1
+    _assert_equal_to_undisturbed(run, undisturbed[0])
+    if "map" in victims:
+        # exactly once: the map's state rebuilt from its checkpoint equals the undisturbed map's, bit for bit
+        config = load_config(None)
+        models = load_models(config.models)
+        names, res = models.setup.classes.names, models.feature_config.cell_size
+        ref = MapNode(names, config.map, resolution=res)
+        collect(ref, undisturbed[1])
+        resumed = MapNode(names, config.map, resolution=res, checkpoint_dir=run["checkpoint"])
+        assert resumed.frames == ref.frames == FRAMES
+        a, b = ref.terrain.state(), resumed.terrain.state()
+        assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_router_restart_mid_run_completes(tmp_path, undisturbed):
+    run = run_with_faults(tmp_path, [(3, "router")])
+    assert run["restarts"]["router"] == 1
+    _assert_equal_to_undisturbed(run, undisturbed[0])
+
+
+def test_map_checkpoint_snapshot_and_journal_resume_bit_for_bit(tmp_path, undisturbed):
+    config = load_config(None)
+    models = load_models(config.models)
+    fused = undisturbed[1]
+
+    def node(folder=None):
+        return MapNode(models.setup.classes.names, config.map, resolution=models.feature_config.cell_size,
+                       checkpoint_dir=folder, checkpoint_every=3)
+
+    ref = node()
+    collect(ref, fused)
+    first = node(tmp_path)
+    collect(first, fused[:7])  # snapshots after 3 and 6 frames, frame 6 in the journal; then "killed"
+    (tmp_path / "map_journal.bin").open("ab").write(b"\x01\x02\x03")  # a record cut by the kill
+    resumed = node(tmp_path)
+    assert resumed.restored == 1 and resumed.frames == 7
+    outs = collect(resumed, fused[5:])  # 5, 6 re-sent (already integrated), then the rest
+    done = [(e.sequence, e.decode().message) for e in outs if e.topic == T.DONE]
+    assert done[0] == (5, "duplicate")
+    assert done[1] == (6, "")  # the last journalled frame: its outputs again (they may never have left)
+    assert [s for s, _ in done] == list(range(5, FRAMES))
+    a, b = ref.terrain.state(), resumed.terrain.state()
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_a_killed_recorder_leaves_a_file_readable_up_to_the_cut(tmp_path):
+    endpoint = free_endpoint()
+    out = tmp_path / "rec.mcap"
+    specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint]),
+             ServiceSpec("record", ["service", "record", "--out", str(out), "--connect", endpoint], restart=False)]
+    sup = Supervisor(specs, log_dir=tmp_path / "logs")
+    sup.start()
+    bus = None
+    try:
+        wait_listening(endpoint, sup)
+        bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
+        wait_ready(bus, {"record"}, sup)
+        # 4 frames/s of the bundled traverse (7 messages, ~230 kB a frame) for 4 s, then kill -9 the recorder
+        stop = threading.Event()
+        sent: list[float] = []
+        thread = threading.Thread(target=lambda: sent.append(
+            replay_mod.replay(BEACH, bus, rate=4.0, max_frames=40, stop=stop).frames), daemon=True)
+        thread.start()
+        time.sleep(4.0)
+        sup.kill("record")
+        killed_at = time.time()
+        stop.set()
+        thread.join()
+    finally:
+        if bus is not None:
+            bus.close()
+        sup.stop()
+    messages = list(open_recording(out).messages())
+    frames = {m.log_time_ns for m in messages if m.topic == "rover/stereo/left/image_raw/compressed"}
+    # flushed each second: at most ~1 s (4 frames) of the ~16 frames sent before the kill is lost
+    assert len(frames) >= 10, (len(frames), killed_at)
+    summary = open_recording(out).summary()
+    assert summary.truncation is not None or len(messages) > 0
+
+
+def test_a_service_that_keeps_failing_is_reported_with_its_last_error(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[map]\nno_such_key = 1\n")  # refused at start, every time
+    spec = ServiceSpec("map", ["service", "map", "--config", str(bad), "--connect", free_endpoint()])
+    sup = Supervisor([spec], log_dir=tmp_path / "logs", max_restarts=3, window_s=60)
+    sup.start()
+    deadline = time.monotonic() + 50
+    try:
+        with pytest.raises(ServiceFailed, match=r"(?s)map died 3 times.*last error: .*no_such_key"):
+            while time.monotonic() < deadline:
+                sup.poll()
+                time.sleep(0.2)
+        assert sup.restarts()["map"] == 2  # restarted twice, then given up, not restarted forever
+        time.sleep(1.0)
+        assert sup.running["map"].process.poll() is not None  # nothing left running
+    finally:
+        sup.stop()
