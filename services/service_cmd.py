@@ -19,6 +19,7 @@ from services.bus import serve
 from services.cli_common import add_bus_arguments, bus_options
 from services.config import load_config
 from services.models import load_models
+from services.node import FrameGather
 from services.stages import build_node
 
 log = logging.getLogger(__name__)
@@ -72,6 +73,9 @@ LIVE_QUEUE = 16
 most a few frame periods of latency."""
 LIVE_MAX_PENDING = 4
 """Live features: frames waiting for a missing message (right image, pose) before the oldest is given up."""
+LIVE_GATHER = 8
+"""Live classify/fuse: incomplete frames (an input dropped upstream) kept before the oldest is given up; 256 in
+lockstep, where nothing is dropped (in a 60 s overload run fuse grew to 830 MB holding them)."""
 
 
 def _run_stage(args: argparse.Namespace) -> int:
@@ -97,6 +101,9 @@ def _run_stage(args: argparse.Namespace) -> int:
         modality=getattr(args, "modality", None),
         methods=tuple(args.method) if getattr(args, "method", None) else None,
     )
+    gather = getattr(node, "frames", None)
+    if args.live and isinstance(gather, FrameGather):
+        gather.capacity = LIVE_GATHER
     warm_up()  # numba kernels compiled before the first frame, not during it
     return serve(
         node,
