@@ -273,15 +273,34 @@ class Experiment:
         return {m: names.get(m, ("rock", "sand")) for m in self.protocol.table.modalities}
 
     def _tiles(self, p: _Prepared) -> list[tuple[str, np.ndarray]]:
-        """Per-image units for Table 4-2's statistics: the whole frame, or vertical tiles of a wide panorama."""
-        tile = self.config.tile_px
-        width = p.frame.labels.shape[1]
-        if tile is None or width <= 1.5 * tile:
-            return [(p.frame.id, np.ones(p.grid.n_patches, bool))]
-        per_tile = max(tile // self.config.patch_px, 1)
-        n_tiles = max(int(round(width / tile)), 1)
-        which = np.minimum(p.grid.cells[:, 1] // per_tile, n_tiles - 1)
-        return [(f"{p.frame.id}/{k}", which == k) for k in range(n_tiles)]
+        return scoring_tiles(p.frame.id, p.frame.labels.shape[1], p.grid, self.config)
+
+
+def scoring_tiles(frame_id: str, width: int, grid: PatchGrid, config: ExperimentConfig) -> list[tuple[str, np.ndarray]]:
+    """Per-image units for Table 4-2's statistics: the whole frame, or vertical tiles of a wide panorama.
+
+    Parameters
+    ----------
+    frame_id : str
+    width : int
+        Image width in pixels.
+    grid : PatchGrid
+        The frame's block grid (``cells`` = block row, column).
+    config : ExperimentConfig
+        ``tile_px`` (None = whole images) and ``patch_px``.
+
+    Returns
+    -------
+    list of (unit id, (n_patches,) bool mask)
+        ``frame_id`` alone, or ``frame_id/k`` for tile ``k`` of ``round(width / tile_px)`` tiles.
+    """
+    tile = config.tile_px
+    if tile is None or width <= 1.5 * tile:
+        return [(frame_id, np.ones(grid.n_patches, bool))]
+    per_tile = max(tile // config.patch_px, 1)
+    n_tiles = max(int(round(width / tile)), 1)
+    which = np.minimum(grid.cells[:, 1] // per_tile, n_tiles - 1)
+    return [(f"{frame_id}/{k}", which == k) for k in range(n_tiles)]
 
 
 def _argmax(posteriors: np.ndarray) -> np.ndarray:

@@ -63,6 +63,10 @@ def _jobs(out: Path) -> list[tuple[str, list[str]]]:
     return jobs
 
 
+def _pct(value: float | None) -> str:
+    return "–" if value is None else f"{100 * value:.1f}"
+
+
 def run(args: argparse.Namespace) -> int:
     """Run every evaluation, then print the summary of mean balanced accuracy per method and setting."""
     from services.cli import build_parser  # the CLI imports this module: defer the cycle
@@ -77,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         ev_args = parser.parse_args(["eval", *argv])
         evaluate.run(ev_args)
         result = json.loads(ev_args.json.read_text())
-        rows.append((label, result["methods"]))
+        rows.append((label, result["methods"], result.get("block", {}).get("selected")))
     cones = data_root() / "middlebury_cones"
     print(f"\n=== Stereo: {'Middlebury Cones' if cones.is_dir() else 'committed Cones strip'} ===\n")
     stereo = middlebury_report(cones if cones.is_dir() else STEREO_STRIP)
@@ -85,10 +89,15 @@ def run(args: argparse.Namespace) -> int:
     print(stereo_eval.format_report(stereo))
     print(f"\n=== Summary: mean balanced accuracy over test images (%), {time.perf_counter() - t0:.0f} s ===\n")
     methods = ("majority", "color", "texture", "range", "bayes", "meta", "data")
-    print("| Setting | " + " | ".join(methods) + " |")
-    print("|:---|" + "---:|" * len(methods))
-    for label, res in rows:
-        cells = [f"{100 * res[m]['mean_balanced_accuracy']:.1f}" if m in res else "–" for m in methods]
+    print("| Setting | " + " | ".join(methods) + " | block method (CV-selected) | its accuracy |")
+    print("|:---|" + "---:|" * len(methods) + ":---|---:|")
+    for label, res, selected in rows:
+        cells = [_pct(res[m]["mean_balanced_accuracy"]) if m in res else "–" for m in methods]
+        if selected in res:
+            best = res[selected]
+            cells += [f"{selected} {_pct(best['mean_balanced_accuracy'])}", _pct(best["mean_accuracy"])]
+        else:
+            cells += ["–", "–"]
         print(f"| {label} | " + " | ".join(cells) + " |")
     print(f"\nReports, plots and JSON in {out}")
     return 0

@@ -24,6 +24,8 @@ from pipeline.experiment import (
     score_predictions,
 )
 from services import datasets, eval_recording
+from services.block_eval import BlockRun, add_block_arguments, run_block_methods
+from services.block_methods import select_methods
 from services.paths import data_set
 from services.report import markdown_table, write_report
 
@@ -74,6 +76,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "as separate images in the per-image statistics (0: whole images; default 512)",
     )
     p.add_argument("--seed", type=int, default=0)
+    add_block_arguments(p)
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     p.add_argument("--report", type=Path, help="write report.md and PNG plots into this folder")
     eval_recording.add_arguments(p)
@@ -124,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
     """``terrain eval``: load, train, predict, score, write; prints the summary table."""
     if args.dataset == "recording":
         return eval_recording.run_recording(args)
+    block_methods = select_methods(args.block_methods)  # refuse unknown names before any training
     protocol, train, test, classes = load_protocol(args)
     config = ExperimentConfig(
         patch_px=args.patch_px,
@@ -143,14 +147,30 @@ def run(args: argparse.Namespace) -> int:
     frames = (LabelledFrame(im.id, im.image, im.labels) for im in test)
     predictions = experiment.predict(tqdm(frames, total=len(test), desc="test", unit="image", leave=False))
     t_test = time.perf_counter() - t0 - t_train
+    block: BlockRun | None = None
+    if block_methods:
+        print(
+            f"block methods: {', '.join(m.name for m in block_methods)}"
+            f"{'' if args.no_cv else ' (leave-one-group-out CV over the training images, then fit)'}"
+        )
+        block = run_block_methods(args, protocol, config, to_frames, test, predictions)
+        predictions = {**predictions, **block.predictions}
     per_image, summaries, curves = score_predictions(predictions)
     ordered = {m: summaries[m] for m in METHOD_ORDER if m in summaries}
+    if block is not None:
+        ordered.update({m: summaries[m] for m in block.predictions})
     title = f"{args.dataset} ({classes}), {args.patch_px}x{args.patch_px} px patches, unknown excluded"
     print(markdown_table(ordered, thesis=THESIS_TABLE_4_2, title=title))
     print(
         f"train {t_train:.1f} s, test {t_test:.1f} s on {len(test)} images "
         f"({sum(len(v) for v in predictions['majority'].truth.values())} scoring units)"
     )
+    methods_json = {m: method_json(per_image[m], summaries[m], class_names=predictions[m].classes) for m in ordered}
+    extra = ""
+    if block is not None:
+        block.add_group_scores(methods_json, predictions)
+        extra = block.markdown(ordered, predictions)
+        print(extra)
     result = {
         "dataset": args.dataset,
         "classes": classes.split(","),
@@ -158,14 +178,16 @@ def run(args: argparse.Namespace) -> int:
         "train": [im.id for im in train],
         "test": [im.id for im in test],
         "config": asdict(config),
-        "methods": {m: method_json(per_image[m], summaries[m], class_names=predictions[m].classes) for m in ordered},
+        "methods": methods_json,
     }
+    if block is not None:
+        result["block"] = block.json()
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1))
         print(f"wrote {args.json}")
     if args.report:
-        _write_report(args.report, title, ordered, per_image, curves, predictions)
+        _write_report(args.report, title, ordered, per_image, curves, predictions, extra)
         print(f"wrote {args.report / 'report.md'}")
     return 0
 
@@ -177,6 +199,7 @@ def _write_report(
     per_image: dict,
     curves: dict,
     predictions: dict[str, MethodPredictions],
+    extra_markdown: str = "",
 ) -> None:
     write_report(
         folder,
@@ -187,4 +210,5 @@ def _write_report(
         confusions=None,
         class_names={m: predictions[m].classes for m in summaries},
         thesis=THESIS_TABLE_4_2,
+        extra_markdown=extra_markdown,
     )
