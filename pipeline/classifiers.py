@@ -402,3 +402,26 @@ def _as_2d(X: np.ndarray) -> np.ndarray:
 
 def _jsonable(params: dict) -> dict:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items()}
+
+
+class PosteriorEvaluator:
+    """A discriminative classifier seen through :class:`~pipeline.mog_fast.MixtureEvaluator`'s interface, so that
+    :class:`~pipeline.terrain_models.TerrainModels` classifies pixels and patches with any classifier type.
+
+    A discriminative model has no feature density: the confidence score is ln max_i P(C_i | y) instead, ranked
+    among the training scores like the MoG's ln f(y) (``pipeline.terrain_map.density_confidence``).
+    """
+
+    def __init__(self, classifier: BlockClassifier) -> None:
+        self.classifier = classifier
+        self.classes_ = classifier.classes_
+        self.n_features_in_ = classifier.n_features_in_
+
+    def posteriors_and_log_density(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posteriors (N, n_classes) float32 and the log score ln max posterior (N,)."""
+        post = self.classifier.predict_proba(X).astype(np.float32)
+        return post, np.log(np.maximum(post.max(axis=1), np.float32(1e-30)))
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Posteriors (N, n_classes)."""
+        return self.posteriors_and_log_density(X)[0]

@@ -12,6 +12,7 @@ import numpy as np
 from sklearn.mixture import GaussianMixture
 
 from pipeline.classes import ClassSet
+from pipeline.classifiers import CLASSIFIER_TYPES, BlockClassifier, classifier_from_state
 from pipeline.errors import ModelMismatchError
 from pipeline.experiment import Modality
 from pipeline.frame import FeatureConfig
@@ -68,6 +69,30 @@ def mog_from_state(state: dict, arrays: dict[str, np.ndarray]) -> MoGClassifier:
             raise ModelMismatchError(f"{p}: mixture {i} has {gm.means_.shape[1]} features, not {clf.n_features_in_}")
         clf.mixtures_.append(gm)
     return clf
+
+
+def low_level_state(clf: MoGClassifier | BlockClassifier, prefix: str, arrays: dict[str, np.ndarray]) -> dict:
+    """State of a low-level classifier of any type (the type recorded); arrays under ``prefix/...``."""
+    if isinstance(clf, MoGClassifier):
+        return mog_state(clf, prefix, arrays)
+    meta, own = clf.to_state()
+    for key, value in own.items():
+        arrays[f"{prefix}/{key}"] = value
+    return {"type": meta["type"], "state": meta, "prefix": prefix, "arrays": sorted(own)}
+
+
+def low_level_from_state(state: dict, arrays: dict[str, np.ndarray]) -> MoGClassifier | BlockClassifier:
+    """Rebuild what :func:`low_level_state` stored; refuses an unknown type."""
+    if state.get("type") == CLASSIFIER_TYPE:
+        return mog_from_state(state, arrays)
+    if state.get("type") not in CLASSIFIER_TYPES:
+        raise ModelMismatchError(f"classifier type {state.get('type')!r} is not known")
+    p = state["prefix"]
+    try:
+        own = {key: arrays[f"{p}/{key}"] for key in state["arrays"]}
+        return classifier_from_state(state["state"], own)
+    except (KeyError, ValueError) as exc:
+        raise ModelMismatchError(f"{p}: {state['type']} classifier state is incomplete or invalid: {exc}") from None
 
 
 def fusion_state(model: MetaClassifier | DataFusionClassifier, kind: str, arrays: dict[str, np.ndarray]) -> dict:
@@ -143,7 +168,7 @@ def models_state(models: TerrainModels) -> tuple[dict, dict[str, np.ndarray]]:
     state = {
         "format": FORMAT,
         "version": VERSION,
-        "classifier_type": CLASSIFIER_TYPE,
+        "classifier_type": models.classifier,
         "feature_config": models.feature_config.to_dict(),
         "setup": setup_state(models.setup),
         "params": {
@@ -159,7 +184,7 @@ def models_state(models: TerrainModels) -> tuple[dict, dict[str, np.ndarray]]:
         },
     }
     for name, clf in models.classifiers_.items():
-        state["modalities"][name] = mog_state(clf, name, arrays)
+        state["modalities"][name] = low_level_state(clf, name, arrays)
         arrays[f"{name}/reference"] = models.reference_[name]
     return state, arrays
 
@@ -182,8 +207,11 @@ def models_from_state(
         raise ModelMismatchError(f"not a {FORMAT} bundle (format {state.get('format')!r})")
     if state.get("version") != VERSION:
         raise ModelMismatchError(f"bundle version {state.get('version')} is not supported (this code reads {VERSION})")
-    if state.get("classifier_type") != CLASSIFIER_TYPE:
-        raise ModelMismatchError(f"bundle classifier type {state.get('classifier_type')!r} is not {CLASSIFIER_TYPE!r}")
+    kind = state.get("classifier_type")
+    if kind != CLASSIFIER_TYPE and kind not in CLASSIFIER_TYPES:
+        raise ModelMismatchError(
+            f"bundle classifier type {kind!r} is not one of {', '.join((CLASSIFIER_TYPE, *CLASSIFIER_TYPES))}"
+        )
     stored = FeatureConfig.from_dict(state["feature_config"])
     if feature_config is not None and stored != feature_config:
         diff = {
@@ -193,8 +221,8 @@ def models_from_state(
     setup = setup_from_state(state["setup"])
     if classes is not None and setup.classes.names != classes.names:
         raise ModelMismatchError(f"bundle classes {setup.classes.names} differ from the expected {classes.names}")
-    models = TerrainModels(setup, stored, **state["params"])
-    models.classifiers_ = {k: mog_from_state(v, arrays) for k, v in state["modalities"].items()}
+    models = TerrainModels(setup, stored, **state["params"], classifier=kind)
+    models.classifiers_ = {k: low_level_from_state(v, arrays) for k, v in state["modalities"].items()}
     models.reference_ = {k: arrays[f"{k}/reference"] for k in state["modalities"]}
     models.meta_ = fusion_from_state(state["fusion"]["meta"], arrays)
     models.data_ = fusion_from_state(state["fusion"]["data"], arrays)

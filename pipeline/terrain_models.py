@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from pipeline.classes import BEACH, MARS, UNKNOWN, ClassSet
+from pipeline.classifiers import CLASSIFIER_TYPES, PosteriorEvaluator, make_classifier
 from pipeline.experiment import Modality
 from pipeline.frame import FeatureConfig, FrameFeatures, patch_truth
 from pipeline.fusion import BEACH_TABLE, MARS_TABLE, DataFusionClassifier, GroupingTable, MetaClassifier, bayes_fuse
@@ -125,6 +126,10 @@ class TerrainModels:
     max_reference : int
         Training log densities kept per low-level model for the calibrated confidence.
     seed : int
+    classifier : {"mog", "logistic", "mlp", "gbt"}
+        The low-level classifier of every modality: the thesis's MoG (Eq. 1-6), or one of
+        :data:`pipeline.classifiers.CLASSIFIER_TYPES` (confidence then ranks ln max posterior instead of ln f(y)).
+        The fusion models stay MoG (Eq. 20-24).
     """
 
     def __init__(
@@ -136,7 +141,11 @@ class TerrainModels:
         max_pixels_per_class: int = 20000,
         max_reference: int = 5000,
         seed: int = 0,
+        classifier: str = "mog",
     ) -> None:
+        if classifier != "mog" and classifier not in CLASSIFIER_TYPES:
+            raise ValueError(f"classifier must be mog or one of {', '.join(CLASSIFIER_TYPES)}, got {classifier!r}")
+        self.classifier = classifier
         self.setup = setup
         self.feature_config = feature_config or FeatureConfig()
         self.n_components = n_components
@@ -186,12 +195,15 @@ class TerrainModels:
     def _fit_modality(self, name: str, X: np.ndarray, y: np.ndarray, rng: np.random.Generator) -> None:
         if len(np.unique(y)) < 2:
             raise ValueError(f"{name}: training data holds fewer than 2 of its classes ({np.unique(y).tolist()})")
-        clf = MoGClassifier(self.n_components, max_samples_per_class=None, random_state=self.seed).fit(X, y)
+        if self.classifier == "mog":
+            clf = MoGClassifier(self.n_components, max_samples_per_class=None, random_state=self.seed).fit(X, y)
+        else:
+            clf = make_classifier(self.classifier).fit(X, y)
         if len(clf.classes_) != len(self.setup.modality(name).classes):
             raise ValueError(
                 f"{name}: training data has classes {clf.classes_.tolist()} of {self.setup.modality(name).classes}"
             )
-        ref = clf.log_density(X)
+        ref = _evaluator(clf, np.float64).posteriors_and_log_density(X)[1]
         if len(ref) > self.max_reference:
             ref = rng.choice(ref, self.max_reference, replace=False)
         self.classifiers_[name] = clf
@@ -201,8 +213,7 @@ class TerrainModels:
         # pixel-wise modalities in float32 (307,200 rows a frame); the patch-wise range classifier in float64 (the
         # classifier's own values, without scikit-learn's per-call overhead)
         self.evaluators_ = {
-            k: MixtureEvaluator(c, dtype=np.float64 if k == "range" else np.float32)
-            for k, c in self.classifiers_.items()
+            k: _evaluator(c, np.float64 if k == "range" else np.float32) for k, c in self.classifiers_.items()
         }
 
     @property
@@ -289,6 +300,13 @@ class TerrainModels:
         for method in FUSION_METHODS:
             fused[method], confidence[method], missing = self.fuse(method, posts, conf, feats, f.grid.n_patches)
         return FrameClasses(posts, conf, fused, confidence, missing, pixel)
+
+
+def _evaluator(classifier, dtype: type) -> MixtureEvaluator | PosteriorEvaluator:
+    """The fast evaluator of a low-level classifier: the one-GEMM MoG evaluator, or the posterior adapter."""
+    if isinstance(classifier, MoGClassifier):
+        return MixtureEvaluator(classifier, dtype=dtype)
+    return PosteriorEvaluator(classifier)
 
 
 def _patch_features(f: FrameFeatures, modality: str) -> np.ndarray:

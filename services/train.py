@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
+from pipeline.classifiers import CLASSIFIER_TYPES
 from pipeline.frame import FeatureConfig, extract_features
 from pipeline.terrain_models import SETUPS, TerrainModels
 from services.eval_recording import training_frames
@@ -39,6 +40,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--labels", type=Path, help="folder of <stamp_ns>.png label images for a recording without them")
     p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="topic remapping (repeatable)")
     p.add_argument("--components", type=int, default=3, help="Gaussian modes K per class (default 3)")
+    p.add_argument(
+        "--classifier",
+        choices=("mog", *CLASSIFIER_TYPES),
+        default="mog",
+        help="low-level classifier of every modality: the thesis's MoG (default), logistic regression, an MLP or "
+        "boosted trees (recorded in the bundle; the services use what the bundle holds)",
+    )
     p.add_argument("--max-pixels", type=int, default=20000, help="training pixels per class (default 20000)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
@@ -80,12 +88,17 @@ def run(args: argparse.Namespace) -> int:
     if not features:
         raise ValueError(f"{args.recording}: no labelled frames to train on")
     models = TerrainModels(
-        SETUPS[args.classes], config, n_components=args.components, max_pixels_per_class=args.max_pixels, seed=args.seed
+        SETUPS[args.classes],
+        config,
+        n_components=args.components,
+        max_pixels_per_class=args.max_pixels,
+        seed=args.seed,
+        classifier=args.classifier,
     ).fit(features)
     out = args.out or args.recording.with_suffix(".models")
     save_models(models, out, extra={"recording": args.recording.name, "frames": str(len(features))})
     print(
-        f"trained {', '.join(models.modalities_)} + meta + data on {len(features)} labelled frames "
+        f"trained {args.classifier} {', '.join(models.modalities_)} + meta + data on {len(features)} labelled frames "
         f"({sum(f.grid.n_patches for f in features)} patches) in {time.perf_counter() - t0:.1f} s; wrote {out}"
     )
     return 0

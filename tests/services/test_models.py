@@ -89,3 +89,35 @@ def test_bundle_refusals(trained, tmp_path):
         load_models(folder)
     with pytest.raises(BundleError, match="missing bundle.json"):
         load_models(tmp_path / "nowhere")
+
+
+@pytest.mark.parametrize("kind", ["logistic", "mlp"])
+def test_other_low_level_classifiers_train_save_and_load_without_pickle(crops_recording, tmp_path, kind):
+    frames = list(read_stereo_frames(crops_recording))
+    feats = [extract_features(f) for f in frames]
+    models = TerrainModels(MARS_SETUP, max_pixels_per_class=1500, classifier=kind).fit(feats[:6])
+    save_models(models, tmp_path / kind)
+    bundle = json.loads((tmp_path / kind / "bundle.json").read_text())
+    assert bundle["classifier_type"] == kind
+    assert {m["type"] for m in bundle["modalities"].values()} == {kind}
+    loaded = load_models(tmp_path / kind, feature_config=FeatureConfig(), classes=MARS)
+    assert loaded.classifier == kind
+    a, b = models.classify(feats[7]), loaded.classify(feats[7])
+    for method in ("bayes", "meta", "data"):
+        np.testing.assert_array_equal(a.fused[method], b.fused[method])
+    for name in ("color", "texture"):
+        np.testing.assert_array_equal(a.modality[name], b.modality[name])
+        conf = a.modality_confidence[name]
+        assert ((conf >= 0) & (conf <= 1)).all()  # the rank of ln max posterior among the training scores
+
+
+def test_an_unknown_classifier_type_is_refused(trained, tmp_path):
+    models, _ = trained
+    save_models(models, tmp_path / "b")
+    bundle = json.loads((tmp_path / "b" / "bundle.json").read_text())
+    bundle["classifier_type"] = "svm"
+    (tmp_path / "b" / "bundle.json").write_text(json.dumps(bundle))
+    with pytest.raises(BundleError, match="classifier type 'svm'"):
+        load_models(tmp_path / "b")
+    with pytest.raises(ValueError, match="classifier must be"):
+        TerrainModels(MARS_SETUP, classifier="svm")
