@@ -23,7 +23,7 @@ from pipeline.patches import (
     patch_mean,
     patch_points,
 )
-from pipeline.range_features import range_features
+from pipeline.range_features import RANGE_FEATURE_NAMES, extended_range_features, range_features
 from pipeline.stereo import PRESETS, StereoConfig, compute_disparity, stereo_coverage
 from pipeline.texture import texture_features
 
@@ -53,6 +53,9 @@ class FeatureConfig:
         Fewest points for a patch's plane fit.
     range_method : {"svd", "lsq"}
         Plane fit (centred total least squares, or the thesis's Eq. 8-12).
+    range_set : {"thesis", "extended"}
+        Range features: Eq. 13's [azimuth, inclination, step height], or those plus roughness, curvature and height
+        above the local ground (:func:`pipeline.range_features.extended_range_features`).
     block_px : int
         Image block edge for mono frames (no range).
     texture_levels : int
@@ -66,6 +69,7 @@ class FeatureConfig:
     cell_size: float = 0.2
     min_points: int = 10
     range_method: str = "svd"
+    range_set: str = "thesis"
     block_px: int = 16
     texture_levels: int = 3
     texture_windows: tuple[int, ...] = (11, 9, 7)
@@ -75,6 +79,8 @@ class FeatureConfig:
             raise ValueError(f"range_method must be 'svd' or 'lsq', got {self.range_method!r}")
         if self.cell_size <= 0 or self.max_range <= 0:
             raise ValueError("cell_size and max_range must be positive")
+        if self.range_set not in ("thesis", "extended"):
+            raise ValueError(f"range_set must be 'thesis' or 'extended', got {self.range_set!r}")
         if self.stereo_mode not in PRESETS:
             raise ValueError(f"stereo_mode must be one of {', '.join(PRESETS)}, got {self.stereo_mode!r}")
 
@@ -101,6 +107,7 @@ class FeatureConfig:
             raise ValueError(f"unknown feature configuration keys: {', '.join(sorted(unknown))}")
         v = dict(values)
         v.setdefault("stereo_mode", "default")  # written before stereo modes existed: the plain SGBM
+        v.setdefault("range_set", "thesis")
         if "texture_windows" in v:
             v["texture_windows"] = tuple(v["texture_windows"])
         return cls(**v)
@@ -161,6 +168,7 @@ class FrameFeatures:
     rover_xy: np.ndarray | None  # (2,) camera position in the world
     labels: np.ndarray | None = None
     extras: dict = field(default_factory=dict)
+    range_names: tuple[str, ...] = RANGE_FEATURE_NAMES  # columns of patch_range
 
 
 def disparity_to_points(
@@ -228,21 +236,24 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None) ->
         )
         grid = ground_patches(world, cell_size=config.cell_size)
         pts, ids = patch_points(world, grid)
-        rf = range_features(
-            pts,
-            ids,
-            grid.n_patches,
-            method=config.range_method,
-            min_points=config.min_points,
-            origin=tuple(np.asarray(frame.camera_to_world)[:3, 3]),
-        )
+        fit = {
+            "method": config.range_method,
+            "min_points": config.min_points,
+            "origin": tuple(np.asarray(frame.camera_to_world)[:3, 3]),
+        }
+        if config.range_set == "extended":
+            rf = extended_range_features(pts, ids, grid.cells, **fit)
+        else:
+            rf = range_features(pts, ids, grid.n_patches, **fit)
+        range_names = rf.names
         patch_range = rf.features.astype(np.float64)
         centers = grid.cell_centers()
         has_range = True
         extras = {"disparity": disparity, "points": world}
     else:
         grid = block_patches(frame.left.shape[:2], block=config.block_px)
-        patch_range = np.full((grid.n_patches, 3), np.nan)
+        range_names = RANGE_FEATURE_NAMES
+        patch_range = np.full((grid.n_patches, len(range_names)), np.nan)
         coverage, centers, has_range, extras = 0.0, None, False, {}
     return FrameFeatures(
         sequence=frame.sequence,
@@ -259,6 +270,7 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None) ->
         rover_xy=rover_xy,
         labels=frame.labels,
         extras=extras,
+        range_names=tuple(range_names),
     )
 
 

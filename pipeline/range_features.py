@@ -20,25 +20,32 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from scipy.ndimage import minimum_filter
 
 from pipeline.kernels import moments_by_id
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "EXTENDED_RANGE_NAMES",
     "RANGE_FEATURE_NAMES",
     "VH_FEATURE_NAMES",
     "PatchMoments",
     "RangeFeatures",
+    "extended_range_features",
     "fit_planes_lsq",
     "fit_planes_svd",
     "ground_rotation",
+    "local_minimum",
     "patch_moments",
     "range_features",
     "vandapel_hebert_features",
 ]
 
 RANGE_FEATURE_NAMES: tuple[str, str, str] = ("azimuth", "inclination", "step_height")
+EXTENDED_RANGE_NAMES: tuple[str, ...] = (*RANGE_FEATURE_NAMES, "roughness", "curvature", "height_above_ground")
+"""The thesis's Eq. 13 features, then roughness sqrt(lambda_min) (m), curvature lambda_min / sum lambda, and the
+centroid's height above the lowest centroid within 2 cells (m): :func:`extended_range_features`."""
 """Columns of :func:`range_features` (Eq. 13): radians, radians, metres."""
 
 VH_FEATURE_NAMES: tuple[str, str, str] = ("point_ness", "curve_ness", "surface_ness")
@@ -85,6 +92,8 @@ class RangeFeatures:
     counts : (n_patches,) int64 array
         Points per patch.
     names : tuple of str
+    heights : (n_patches,) float64 array or None
+        Centroid height along ``up`` (NaN for an empty patch), when computed.
     """
 
     features: np.ndarray
@@ -92,6 +101,7 @@ class RangeFeatures:
     normals: np.ndarray
     counts: np.ndarray
     names: tuple[str, ...]
+    heights: np.ndarray | None = None
 
 
 def _unit(v: np.ndarray | tuple[float, float, float], name: str) -> np.ndarray:
@@ -365,7 +375,76 @@ def range_features(
     ).astype(np.float32)
     feats[~ok] = np.nan
     normals = np.where(ok[:, None], normals, np.nan)
-    return RangeFeatures(feats, ok, normals, m.count, RANGE_FEATURE_NAMES)
+    return RangeFeatures(feats, ok, normals, m.count, RANGE_FEATURE_NAMES, heights=m.mean @ up_v)
+
+
+def extended_range_features(
+    points: np.ndarray,
+    patch_ids: np.ndarray,
+    cells: np.ndarray,
+    *,
+    radius: int = 2,
+    **kwargs,
+) -> RangeFeatures:
+    """Eq. 13's features plus roughness, curvature and height above the local ground (issue 8's range options).
+
+    - roughness ``sqrt(lambda_2)``: RMS distance of the patch's points to their plane (m), lambda_2 the smallest
+      eigenvalue of M (Eq. 14);
+    - curvature ``lambda_2 / (lambda_0 + lambda_1 + lambda_2)``: 0 for a plane, 1/3 for isotropic scatter;
+    - height above ground: the centroid's height minus the lowest centroid height among the patches within
+      ``radius`` cells (m): a rock stands above its neighbours, a slope does not (the step height sees both).
+
+    Parameters
+    ----------
+    points, patch_ids : as :func:`range_features`
+    cells : (n_patches, 2) int
+        Ground-cell index of each patch (``PatchGrid.cells``); ``n_patches = len(cells)``.
+    radius : int
+        Neighbourhood half-width in cells.
+    **kwargs
+        Passed to :func:`range_features` (method, min_points, up, origin, min_offset).
+
+    Returns
+    -------
+    RangeFeatures
+        ``features`` (n_patches, 6) float32, columns :data:`EXTENDED_RANGE_NAMES`; NaN rows where invalid.
+    """
+    cells = np.asarray(cells)
+    base = range_features(points, patch_ids, len(cells), **kwargs)
+    up_v = _unit(kwargs.get("up", (0, 0, 1)), "up")
+    pts, ids, n = _prepare(points, patch_ids, len(cells))
+    w, _, _ = _svd(_moments(pts, ids, n, up_v), up_v)  # descending eigenvalues of M
+    with np.errstate(invalid="ignore", divide="ignore"):
+        roughness = np.sqrt(w[:, 2])
+        curvature = w[:, 2] / w.sum(axis=1)
+    above = base.heights - local_minimum(cells, base.heights, radius=radius)
+    feats = np.column_stack([base.features, roughness, curvature, above]).astype(np.float32)
+    feats[~base.valid] = np.nan
+    return RangeFeatures(feats, base.valid, base.normals, base.counts, EXTENDED_RANGE_NAMES, heights=base.heights)
+
+
+def local_minimum(cells: np.ndarray, values: np.ndarray, *, radius: int) -> np.ndarray:
+    """Per cell, the smallest finite value among the cells within ``radius`` (a (2r+1)^2 window), itself included.
+
+    Parameters
+    ----------
+    cells : (n, 2) int cell indices
+    values : (n,) float, NaN = none
+    radius : int
+
+    Returns
+    -------
+    (n,) float64; NaN where the window holds no finite value.
+    """
+    if len(cells) == 0:
+        return np.empty(0)
+    lo = cells.min(axis=0)
+    ij = cells - lo
+    grid = np.full(tuple(ij.max(axis=0) + 1), np.inf)
+    ok = np.isfinite(values)
+    grid[ij[ok, 0], ij[ok, 1]] = values[ok]
+    low = minimum_filter(grid, size=2 * radius + 1, mode="constant", cval=np.inf)[ij[:, 0], ij[:, 1]]
+    return np.where(np.isfinite(low), low, np.nan)
 
 
 def vandapel_hebert_features(

@@ -17,7 +17,6 @@ from services.frames import pose_matrix
 
 FEATURES_TYPE = "terrain_msgs/msg/PatchFeatures"
 CLASSES_TYPE = "terrain_msgs/msg/PatchClasses"
-RANGE_NAMES = ["azimuth", "inclination", "step_height"]
 
 
 def _pose_msg(transform: np.ndarray) -> Any:
@@ -45,7 +44,7 @@ def features_msg(f: FrameFeatures, *, camera_to_world: np.ndarray, source_time: 
         cells=np.ascontiguousarray(f.grid.cells, dtype=np.int32).ravel(),
         pixel_counts=f.grid.counts.astype(np.uint32),
         has_range=f.has_range,
-        range_names=RANGE_NAMES,
+        range_names=list(f.range_names),
         range_features=f.patch_range.astype(np.float32).ravel(),
         color_names=[f"band{i}" for i in range(f.patch_color.shape[1])],
         color_means=f.patch_color.astype(np.float32).ravel(),
@@ -96,7 +95,8 @@ def features_from_msg(msg: Any) -> PatchFeaturesData:
     _check_length(msg, "cells", 2 * n, "2 per patch")
     _check_length(msg, "pixel_counts", n, "1 per patch")
     _check_length(msg, "texture_means", 3 * n, "3 per patch")
-    _check_length(msg, "range_features", 3 * n, "3 per patch")
+    width_r = len(msg.range_names) or 3
+    _check_length(msg, "range_features", width_r * n, f"{width_r} per patch (range_names)")
     if n and (len(msg.color_means) == 0 or len(msg.color_means) % n):
         raise DecodeError(f"holds {len(msg.color_means)} values, not a positive multiple of {n} patches",
                           schema=FEATURES_TYPE, field="color_means")
@@ -123,7 +123,7 @@ def features_from_msg(msg: Any) -> PatchFeaturesData:
         grid=grid,
         patch_color=np.asarray(msg.color_means, dtype=np.float64).reshape(n, width_c),
         patch_texture=np.asarray(msg.texture_means, dtype=np.float64).reshape(n, 3),
-        patch_range=np.asarray(msg.range_features, dtype=np.float64).reshape(n, 3),
+        patch_range=np.asarray(msg.range_features, dtype=np.float64).reshape(n, width_r),
         has_range=bool(msg.has_range),
         camera_to_world=pose_matrix(msg.rover_pose.position, msg.rover_pose.orientation),
     )

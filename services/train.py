@@ -41,6 +41,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="topic remapping (repeatable)")
     p.add_argument("--components", type=int, default=3, help="Gaussian modes K per class (default 3)")
     p.add_argument(
+        "--range-features",
+        choices=("thesis", "extended"),
+        default="thesis",
+        help="range features: Eq. 13's three (default), or with roughness, curvature and height above the local "
+        "ground (part of the feature configuration the bundle records)",
+    )
+    p.add_argument(
         "--classifier",
         choices=("mog", *CLASSIFIER_TYPES),
         default="mog",
@@ -65,7 +72,7 @@ def _labels_from_folder(folder: Path, stamp_ns: int):
 def run(args: argparse.Namespace) -> int:
     """Collect the training frames' features, fit, save."""
     t0 = time.perf_counter()
-    config = FeatureConfig()
+    config = FeatureConfig(range_set=args.range_features)
     stats = FrameStats()
     features = []
     limit = None

@@ -307,3 +307,31 @@ def test_vandapel_hebert_min_points():
     pts = _plane_patch(0, 0, 0, k=3)
     vh = vandapel_hebert_features(pts, np.zeros(9, int), 1, min_points=10)
     assert not vh.valid[0] and np.isnan(vh.features[0]).all()
+
+
+def test_local_minimum_over_the_cell_window():
+    from pipeline.range_features import local_minimum
+
+    cells = np.array([[0, 0], [0, 1], [0, 5], [3, 3], [10, 10]])
+    values = np.array([1.0, 0.5, 2.0, np.nan, 4.0])
+    np.testing.assert_array_equal(local_minimum(cells, values, radius=2), [0.5, 0.5, 2.0, np.nan, 4.0])
+    np.testing.assert_array_equal(local_minimum(cells, values, radius=3), [0.5, 0.5, 2.0, 0.5, 4.0])
+    assert local_minimum(np.empty((0, 2), int), np.empty(0), radius=2).shape == (0,)
+
+
+def test_extended_features_see_roughness_curvature_and_height_above_the_ground():
+    from pipeline.range_features import EXTENDED_RANGE_NAMES, extended_range_features
+
+    h = 0.17
+    x, y = _grid_xy(0.0, 0.0, k=40, size=0.6)  # 3 x 3 cells of 0.2 m
+    z = np.where((x > 0.4) & (y > 0.4), h, 0.0)  # a box filling the corner cell (2, 2) exactly
+    pts = np.stack([x, y, z], axis=1).astype(np.float32)
+    g = ground_patches(pts.reshape(40, 40, 3))
+    p, ids = patch_points(pts.reshape(40, 40, 3), g)
+    rf = extended_range_features(p, ids, g.cells)
+    assert rf.names == EXTENDED_RANGE_NAMES and rf.features.shape == (9, 6)
+    by_cell = {tuple(c): row for c, row in zip(g.cells.tolist(), rf.features, strict=True)}
+    flat, top = by_cell[(0, 0)], by_cell[(2, 2)]
+    assert flat[3] == pytest.approx(0.0, abs=1e-6) and flat[4] == pytest.approx(0.0, abs=1e-6)  # a plane
+    assert flat[5] == pytest.approx(0.0, abs=1e-6) and top[5] == pytest.approx(h, abs=1e-6)  # above its neighbours
+    np.testing.assert_allclose(rf.features[:, :3], range_features(p, ids, 9).features, atol=1e-7)
