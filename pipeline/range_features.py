@@ -353,16 +353,27 @@ def range_features(
     RangeFeatures
         ``features`` (n_patches, 3) float32, columns ``RANGE_FEATURE_NAMES``; NaN rows where invalid.
     """
+    up_v, origin_v = _check_fit(method, min_points, up, origin)
+    pts, ids, n = _prepare(points, patch_ids, n_patches)
+    return _from_moments(_moments(pts, ids, n, up_v), up_v, origin_v, method, min_points, min_offset)
+
+
+def _check_fit(method: str, min_points: int, up, origin) -> tuple[np.ndarray, np.ndarray]:
+    """Validate the plane-fit options; the unit ``up`` and the ``origin`` as float64 3-vectors."""
     if method not in ("svd", "lsq"):
         raise ValueError(f"method must be 'svd' or 'lsq', got {method!r}")
     if isinstance(min_points, bool) or not isinstance(min_points, int | np.integer) or min_points < 3:
         raise ValueError(f"min_points must be an int >= 3, got {min_points!r}")
-    up_v = _unit(up, "up")
     origin_v = np.asarray(origin, dtype=np.float64)
     if origin_v.shape != (3,) or not np.isfinite(origin_v).all():
         raise ValueError(f"origin must be a finite 3-vector, got {origin}")
-    pts, ids, n = _prepare(points, patch_ids, n_patches)
-    m = _moments(pts, ids, n, up_v)
+    return _unit(up, "up"), origin_v
+
+
+def _from_moments(
+    m: PatchMoments, up_v: np.ndarray, origin_v: np.ndarray, method: str, min_points: int, min_offset: float
+) -> RangeFeatures:
+    """Eq. 13's features from the patch moments."""
     if method == "svd":
         _, normals, ok = _svd(m, up_v)
     else:
@@ -384,7 +395,11 @@ def extended_range_features(
     cells: np.ndarray,
     *,
     radius: int = 2,
-    **kwargs,
+    method: Literal["svd", "lsq"] = "svd",
+    min_points: int = 10,
+    up: tuple[float, float, float] = (0, 0, 1),
+    origin: tuple[float, float, float] | np.ndarray = (0, 0, 0),
+    min_offset: float = 0.1,
 ) -> RangeFeatures:
     """Eq. 13's features plus roughness, curvature and height above the local ground (issue 8's range options).
 
@@ -401,8 +416,8 @@ def extended_range_features(
         Ground-cell index of each patch (``PatchGrid.cells``); ``n_patches = len(cells)``.
     radius : int
         Neighbourhood half-width in cells.
-    **kwargs
-        Passed to :func:`range_features` (method, min_points, up, origin, min_offset).
+    method, min_points, up, origin, min_offset
+        As :func:`range_features`.
 
     Returns
     -------
@@ -410,10 +425,11 @@ def extended_range_features(
         ``features`` (n_patches, 6) float32, columns :data:`EXTENDED_RANGE_NAMES`; NaN rows where invalid.
     """
     cells = np.asarray(cells)
-    base = range_features(points, patch_ids, len(cells), **kwargs)
-    up_v = _unit(kwargs.get("up", (0, 0, 1)), "up")
+    up_v, origin_v = _check_fit(method, min_points, up, origin)
     pts, ids, n = _prepare(points, patch_ids, len(cells))
-    w, _, _ = _svd(_moments(pts, ids, n, up_v), up_v)  # descending eigenvalues of M
+    m = _moments(pts, ids, n, up_v)  # one scatter pass for both feature sets
+    base = _from_moments(m, up_v, origin_v, method, min_points, min_offset)
+    w, _, _ = _svd(m, up_v)  # descending eigenvalues of M
     with np.errstate(invalid="ignore", divide="ignore"):
         roughness = np.sqrt(w[:, 2])
         curvature = w[:, 2] / w.sum(axis=1)

@@ -195,24 +195,10 @@ PRESETS: dict[str, dict] = {
         "fill_holes": True,
         "median_size": 5,
     },
-    # The same matcher on half-size gray images (a quarter of the pixels and half the disparities), upsampled
-    # NaN-aware linearly (on the beach traverse 0.8 points more pixels within 1 px than nearest).
-    "realtime": {
-        "num_disparities": 128,
-        "block_size": 3,
-        "p1": 72,
-        "p2": 144,
-        "uniqueness_ratio": 10,
-        "speckle_window_size": 100,
-        "speckle_range": 2,
-        "pad_right": 8,
-        "grayscale": True,
-        "downscale": 2,
-        "upsample": "linear",
-        "fill_holes": True,
-        "median_size": 5,
-    },
 }
+# The same matcher on half-size gray images (a quarter of the pixels and half the disparities), upsampled
+# NaN-aware linearly (on the beach traverse 0.8 points more pixels within 1 px than nearest).
+PRESETS["realtime"] = {**PRESETS["accurate"], "num_disparities": 128, "downscale": 2, "upsample": "linear"}
 # The streaming pipeline's matcher: realtime's without hole filling or median. A filled hole invents a surface for
 # the range features; on the traverse (max_range 8 m) this gave bayes 85.6 % and meta 92.4 % against 85.6 % and
 # 90.0 % with filling, and it is ~2 ms cheaper.

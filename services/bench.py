@@ -117,10 +117,11 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
         lambda: _mog_kernel(models.evaluators_["color"], f.left.reshape(-1, 3) * np.float32(1 / 255)),
     )
     gray = intensity(f.left)
+    hdv = texture_features(gray).reshape(-1, 3)  # the evaluation limit's input, made outside the timing
     add(
         "texture",
         lambda: models.classify_modality("texture", _with(feats, texture=texture_features(gray))),
-        lambda: _mog_kernel(models.evaluators_["texture"], _texture_kernel(gray)),
+        lambda: (_texture_kernel(gray), _mog_kernel(models.evaluators_["texture"], hdv)),
     )
     world = feats.extras["points"]
     add("range", lambda: _range_stage(world, feats, models), lambda: _moments_kernel(world, fc.cell_size))
@@ -175,15 +176,12 @@ def _moments_kernel(world: np.ndarray, cell: float) -> None:
         np.bincount(ids, weights=w)
 
 
-def _texture_kernel(gray: np.ndarray) -> np.ndarray:
-    """The bare texture kernel: pywt.wavedec2 to 3 levels and the three box filters; (N, 3) of the level-1 bands
-    upsampled by 2 (a stand-in of the right size for the evaluation limit)."""
+def _texture_kernel(gray: np.ndarray) -> None:
+    """The bare texture kernel: pywt.wavedec2 to 3 levels and the three box filters."""
     coeffs = pywt.wavedec2(gray, "haar", mode="periodization", level=3)
-    first = None
     for level, w in zip((1, 2, 3), (11, 9, 7), strict=True):
-        bands = [cv2.boxFilter(np.abs(band), -1, (w, w)) for band in coeffs[-level]]
-        first = bands if first is None else first
-    return np.repeat(np.repeat(np.stack(first, axis=-1), 2, axis=0), 2, axis=1).reshape(-1, 3)
+        for band in coeffs[-level]:
+            cv2.boxFilter(np.abs(band), -1, (w, w))
 
 
 def _mog_kernel(evaluator: MixtureEvaluator, X: np.ndarray) -> None:

@@ -24,7 +24,6 @@ from services.calibrate import format_calibration
 from services.capture import Calibration, Capture, LatestQueue, add_parser, relay_ros
 from services.devices import DeviceError, EndOfStream, FakeInterleavedDevice, UvcSideBySide
 from services.replay import recording_frames
-from services.router import free_endpoint, open_router
 
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT / "tests" / "data" / "capture" / "sample.ini"
@@ -32,14 +31,6 @@ BEACH = ROOT / "recordings" / "beach.mcap"
 W, H, SHIFT = 160, 120, 6  # fake frames: 160x120 per eye, right = left shifted by 6 px (disparity 6)
 TOPICS = [T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM,
           T.TF_STATIC, T.DIAGNOSTICS]
-
-
-@pytest.fixture
-def router():
-    endpoint = free_endpoint()
-    session = open_router(endpoint)
-    yield endpoint
-    session.close()
 
 
 def _options(endpoint: str) -> BusOptions:

@@ -15,17 +15,8 @@ from services.node import out
 from services.record import DEFAULT_TOPICS, SplitRecorder, record, resolve_topics
 from services.recording import open_recording
 from services.replay import recording_frames
-from services.router import free_endpoint, open_router
 
 BEACH = Path(__file__).resolve().parents[2] / "recordings" / "beach.mcap"
-
-
-@pytest.fixture
-def router():
-    endpoint = free_endpoint()
-    session = open_router(endpoint)
-    yield endpoint
-    session.close()
 
 
 def _frames(n: int) -> list:

@@ -16,19 +16,10 @@ from schemas import topics as T
 from services.bus import Bus, BusOptions
 from services.node import out
 from services.replay import ReplayTimeout, add_parser, recording_frames, replay
-from services.router import free_endpoint, open_router
 
 BEACH = Path(__file__).resolve().parents[2] / "recordings" / "beach.mcap"
 INPUTS = [T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM,
           T.LEFT_LABELS, T.LEFT_DEPTH, T.TF_STATIC]
-
-
-@pytest.fixture
-def router():
-    endpoint = free_endpoint()
-    session = open_router(endpoint)
-    yield endpoint
-    session.close()
 
 
 def _options(endpoint: str) -> BusOptions:
@@ -84,6 +75,13 @@ def test_real_rate_multiple_paces_frames(router):
     assert 0.28 <= stats.seconds < 3.0
 
 
+def _answer(bus: Bus, env) -> None:
+    """What the map does for a frame in lockstep: a FrameDone with its sequence and source time."""
+    msg = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(0, "odom"), sequence=env.sequence,
+                     stage="map", source_publish_time=env.source_time, ok=True, message="")
+    bus.publish(out(T.DONE, msg, env.sequence, env.source_time))
+
+
 def test_lockstep_waits_for_done_and_resends_a_lost_frame(router):
     seen: list[tuple[str, int]] = []
     stop = threading.Event()
@@ -107,9 +105,7 @@ def test_lockstep_waits_for_done_and_resends_a_lost_frame(router):
                 if env.sequence == 2 and not skipped:
                     skipped = True  # lose this frame's answer once
                     continue
-                msg = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(0, "odom"), sequence=env.sequence,
-                                 stage="map", source_publish_time=env.source_time, ok=True, message="")
-                bus.publish(out(T.DONE, msg, env.sequence, env.source_time))
+                _answer(bus, env)
         finally:
             bus.close()
 
@@ -144,9 +140,7 @@ def test_lockstep_window_keeps_that_many_frames_in_flight(router):
         pending: list = []
 
         def answer(env) -> None:
-            msg = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(0, "odom"), sequence=env.sequence,
-                             stage="map", source_publish_time=env.source_time, ok=True, message="")
-            bus.publish(out(T.DONE, msg, env.sequence, env.source_time))
+            _answer(bus, env)
             answered.append(env.sequence)
 
         try:
