@@ -144,6 +144,59 @@ class ReplaySection:
         _at_least("replay.window", self.window, 1)
 
 
+RANGE_SETS = ("thesis", "extended")
+
+
+def _classifier_types() -> tuple[str, ...]:
+    """``mog`` and :data:`pipeline.classifiers.CLASSIFIER_TYPES`, imported only when needed (it loads scikit-learn,
+    which services that never check a non-MoG type, such as ``replay``, should not pay for at start)."""
+    from pipeline.classifiers import CLASSIFIER_TYPES
+
+    return ("mog", *CLASSIFIER_TYPES)
+
+
+@dataclass(frozen=True)
+class TrainSection:
+    """``[train]``: what ``terrain train --config`` fits; each of its flags given on the command line overrides.
+
+    Only ``terrain train`` reads this section. The bundle it writes records the classifier type and the feature
+    configuration, and the services (and ``terrain eval``) use whatever the bundle holds, not this section.
+
+    Attributes
+    ----------
+    classifier : str
+        Low-level classifier of every modality: ``mog`` (the thesis's mixture of Gaussians), or one of
+        :data:`pipeline.classifiers.CLASSIFIER_TYPES` (``logistic``, ``mlp``, ``gbt``). The fusion models stay MoG.
+    range_features : {"thesis", "extended"}
+        Range features per ground patch: Eq. 13's three, or those plus roughness, curvature and height above the
+        local ground (the bundle's ``FeatureConfig.range_set``).
+    components : int
+        Gaussian modes K per class (>= 1), of the MoG classifiers and of the meta and data fusion models.
+    max_pixels : int
+        Training pixels (or patches) sampled per class (>= 1).
+    seed : int
+        Seed of the sampling and of the fits (0 <= seed < 2**32, the range numpy and scikit-learn accept).
+    """
+
+    classifier: str = "mog"
+    range_features: str = "thesis"
+    components: int = 3
+    max_pixels: int = 20000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.classifier != "mog" and self.classifier not in (choices := _classifier_types()):
+            raise ConfigError(f"train.classifier: unknown classifier {self.classifier!r} ({', '.join(choices)})")
+        if self.range_features not in RANGE_SETS:
+            raise ConfigError(
+                f"train.range_features: unknown range feature set {self.range_features!r} ({', '.join(RANGE_SETS)})"
+            )
+        _at_least("train.components", self.components, 1)
+        _at_least("train.max_pixels", self.max_pixels, 1)
+        if not _is_int(self.seed) or not 0 <= self.seed < 2**32:
+            raise ConfigError(f"train.seed: must be an integer in 0..2**32-1, got {self.seed!r}")
+
+
 @dataclass(frozen=True)
 class PipelineConfig:
     """The whole file."""
@@ -154,6 +207,7 @@ class PipelineConfig:
     fuse: FuseSection = FuseSection()
     map: MapSection = MapSection()
     replay: ReplaySection = ReplaySection()
+    train: TrainSection = TrainSection()
 
 
 def _build(cls: type, values: dict[str, Any], where: str) -> Any:

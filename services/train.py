@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import cv2
@@ -14,6 +14,7 @@ from tqdm import tqdm
 from pipeline.classifiers import CLASSIFIER_TYPES
 from pipeline.frame import FeatureConfig, extract_features
 from pipeline.terrain_models import SETUPS, TerrainModels
+from services.config import RANGE_SETS, TrainSection, load_config
 from services.eval_recording import training_frames
 from services.frames import FrameStats, read_stereo_frames
 from services.models import save_models
@@ -39,24 +40,71 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--all", action="store_true", help="train on every labelled frame, not the training segment")
     p.add_argument("--labels", type=Path, help="folder of <stamp_ns>.png label images for a recording without them")
     p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="topic remapping (repeatable)")
-    p.add_argument("--components", type=int, default=3, help="Gaussian modes K per class (default 3)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="pipeline TOML whose [train] section gives the defaults of the five flags below (default: none, the "
+        "built-in defaults); a flag given here overrides it",
+    )
+    p.add_argument(
+        "--components",
+        type=_positive_int,
+        default=None,
+        help="Gaussian modes K per class (default: [train] components of --config, else 3)",
+    )
     p.add_argument(
         "--range-features",
-        choices=("thesis", "extended"),
-        default="thesis",
-        help="range features: Eq. 13's three (default), or with roughness, curvature and height above the local "
-        "ground (part of the feature configuration the bundle records)",
+        choices=RANGE_SETS,
+        default=None,
+        help="range features: Eq. 13's three (thesis), or with roughness, curvature and height above the local "
+        "ground (extended); part of the feature configuration the bundle records (default: [train] range_features "
+        "of --config, else thesis)",
     )
     p.add_argument(
         "--classifier",
         choices=("mog", *CLASSIFIER_TYPES),
-        default="mog",
-        help="low-level classifier of every modality: the thesis's MoG (default), logistic regression, an MLP or "
-        "boosted trees (recorded in the bundle; the services use what the bundle holds)",
+        default=None,
+        help="low-level classifier of every modality: the thesis's MoG, logistic regression, an MLP or boosted "
+        "trees (recorded in the bundle; the services use what the bundle holds; default: [train] classifier of "
+        "--config, else mog)",
     )
-    p.add_argument("--max-pixels", type=int, default=20000, help="training pixels per class (default 20000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--max-pixels",
+        type=_positive_int,
+        default=None,
+        help="training pixels per class (default: [train] max_pixels of --config, else 20000)",
+    )
+    p.add_argument(
+        "--seed", type=_seed, default=None, help="sampling and fit seed (default: [train] seed of --config, else 0)"
+    )
     p.set_defaults(func=run)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    value = int(text)
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"must be in 0..2**32-1, got {value}")
+    return value
+
+
+_TRAIN_FLAGS = tuple(f.name for f in fields(TrainSection))  # the flags' dests are the [train] keys
+
+
+def train_settings(args: argparse.Namespace) -> TrainSection:
+    """The ``[train]`` section of ``args.config`` (or the defaults) with every flag given on the command line in
+    its place; raises ConfigError naming the file and key of a bad value in the config."""
+    section = load_config(args.config).train
+    given = {name: getattr(args, name) for name in _TRAIN_FLAGS if getattr(args, name, None) is not None}
+    return replace(section, **given)
 
 
 def _labels_from_folder(folder: Path, stamp_ns: int):
@@ -72,7 +120,9 @@ def _labels_from_folder(folder: Path, stamp_ns: int):
 def run(args: argparse.Namespace) -> int:
     """Collect the training frames' features, fit, save."""
     t0 = time.perf_counter()
-    config = FeatureConfig(range_set=args.range_features)
+    settings = train_settings(args)
+    log.info("training with %s", settings)
+    config = FeatureConfig(range_set=settings.range_features)
     stats = FrameStats()
     features = []
     limit = None
@@ -97,15 +147,16 @@ def run(args: argparse.Namespace) -> int:
     models = TerrainModels(
         SETUPS[args.classes],
         config,
-        n_components=args.components,
-        max_pixels_per_class=args.max_pixels,
-        seed=args.seed,
-        classifier=args.classifier,
+        n_components=settings.components,
+        max_pixels_per_class=settings.max_pixels,
+        seed=settings.seed,
+        classifier=settings.classifier,
     ).fit(features)
     out = args.out or args.recording.with_suffix(".models")
     save_models(models, out, extra={"recording": args.recording.name, "frames": str(len(features))})
     print(
-        f"trained {args.classifier} {', '.join(models.modalities_)} + meta + data on {len(features)} labelled frames "
+        f"trained {settings.classifier} ({settings.range_features} range features) "
+        f"{', '.join(models.modalities_)} + meta + data on {len(features)} labelled frames "
         f"({sum(f.grid.n_patches for f in features)} patches) in {time.perf_counter() - t0:.1f} s; wrote {out}"
     )
     return 0
