@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from pipeline.block_cnn import CnnConfig, CnnEnsemble
 from pipeline.block_features import ContextConfig, context_features, row_normalized, select_families
 from pipeline.classes import UNKNOWN
 from pipeline.classifiers import BlockClassifier, make_classifier
@@ -45,9 +46,13 @@ class BlockMethod:
     name : str
         Method name in tables and JSON (e.g. ``gbt_ctx``).
     classifier : str
-        ``logistic``, ``mlp`` or ``gbt`` (:func:`pipeline.classifiers.make_classifier`).
+        ``logistic``, ``mlp`` or ``gbt`` (:func:`pipeline.classifiers.make_classifier`) on block features, or
+        ``cnn``: a :class:`pipeline.block_cnn.CnnEnsemble` trained on the images themselves (no block features;
+        ``prefixes``, ``context``, ``row_norm``, ``stack_sizes`` and ``train_scales`` do not apply); or
+        ``average``: the mean posteriors of the methods named in ``params["of"]`` (listed earlier in the same
+        experiment; nothing of its own is trained).
     params : dict
-        Classifier parameters.
+        Classifier parameters (for ``cnn``: :class:`pipeline.block_cnn.CnnConfig` fields and ``n_models``).
     prefixes : tuple of str or None
         Base feature name prefixes to use (e.g. ``("rgb", "wav")``); None = all.
     context : ContextConfig or None
@@ -203,7 +208,7 @@ def mean_field_smooth(posteriors: np.ndarray, beta: float, iterations: int = 5) 
 # ---- training and prediction ---------------------------------------------------------------------------------
 @dataclass
 class _Fitted:
-    first: BlockClassifier
+    first: BlockClassifier | CnnEnsemble
     second: BlockClassifier | None
 
 
@@ -234,6 +239,10 @@ class BlockExperiment:
         names = [m.name for m in methods]
         if len(set(names)) != len(names):
             raise ValueError(f"method names must be unique, got {names}")
+        for k, m in enumerate(methods):
+            missing = [n for n in m.params.get("of", ()) if n not in names[:k]] if m.classifier == "average" else []
+            if missing:
+                raise ValueError(f"{m.name}: averages {missing}, which must be listed before it")
         self.protocol = protocol
         self.methods = list(methods)
         self.features_of = features_of
@@ -266,7 +275,7 @@ class BlockExperiment:
         prepared = self._prepared(frames)
         if not prepared:
             raise ValueError("frames: no training frames")
-        self.fitted_: dict[str, _Fitted] = {}
+        self.fitted_: dict[str, _Fitted | None] = {}
         for m in self.methods:
             self.fitted_[m.name] = self._fit_method(m, prepared)
         return self
@@ -296,7 +305,11 @@ class BlockExperiment:
             params.setdefault("random_state", self.config.seed)
         return make_classifier(m.classifier, **params)
 
-    def _fit_method(self, m: BlockMethod, prepared: Sequence[BlockFrame]) -> _Fitted:
+    def _fit_method(self, m: BlockMethod, prepared: Sequence[BlockFrame]) -> _Fitted | None:
+        if m.classifier == "average":
+            return None
+        if m.classifier == "cnn":
+            return _Fitted(self._fit_cnn(m, prepared), None)
         X, y = self._training_set(m, prepared)
         self._check_classes(m, y)
         log.info("%s: training %s on %d patches x %d features", m.name, m.classifier, len(y), X.shape[1])
@@ -306,6 +319,21 @@ class BlockExperiment:
         oof = self._out_of_group_context(m, prepared)
         X2, y2 = self._training_set(m, prepared, extra=oof)
         return _Fitted(first, self._new(m).fit(X2, y2))
+
+    def _fit_cnn(self, m: BlockMethod, prepared: Sequence[BlockFrame]) -> CnnEnsemble:
+        """A CNN ensemble trained on the original training images (it does its own scale augmentation)."""
+        originals = [bf for bf in prepared if not bf.is_copy]
+        self._check_classes(m, np.concatenate([bf.truth[bf.truth != UNKNOWN] for bf in originals]))
+        params = dict(m.params)
+        n_models = int(params.pop("n_models", 1))
+        config = CnnConfig(**{"seed": self.config.seed, **params})
+        log.info("%s: training %d CNN(s) on %d images", m.name, n_models, len(originals))
+        return CnnEnsemble(len(self.protocol.classes), config, n_models).fit(
+            [bf.frame.image for bf in originals],
+            [bf.frame.labels for bf in originals],
+            n_truth=len(self.protocol.truth),
+            patch_truth=self.protocol.patch_truth,
+        )
 
     def _check_classes(self, m: BlockMethod, y: np.ndarray) -> None:
         present = np.unique(y)
@@ -340,11 +368,16 @@ class BlockExperiment:
         """Final posteriors (n_patches, n_classes) of method ``name`` on one prepared frame."""
         m = next(x for x in self.methods if x.name == name)
         fit = self.fitted_[name]
-        rows = _rows(bf, method_feature_map(bf, m))
-        post = fit.first.predict_proba(rows)
-        if fit.second is not None:
-            ctx = self._posterior_context(m, bf, fit.first)
-            post = fit.second.predict_proba(np.concatenate([rows, ctx], axis=1))
+        if fit is None:  # an average of other methods
+            post = np.mean([self.frame_posteriors(bf, n) for n in m.params["of"]], axis=0)
+        elif isinstance(fit.first, CnnEnsemble):
+            post = _rows(bf, fit.first.predict_proba_map(bf.frame.image))
+        else:
+            rows = _rows(bf, method_feature_map(bf, m))
+            post = fit.first.predict_proba(rows)
+            if fit.second is not None:
+                ctx = self._posterior_context(m, bf, fit.first)
+                post = fit.second.predict_proba(np.concatenate([rows, ctx], axis=1))
         if m.smooth_beta > 0:
             post = _rows(bf, mean_field_smooth(_to_map(bf, post), m.smooth_beta, m.smooth_iter))
         return post.astype(np.float64)

@@ -18,7 +18,8 @@ from pipeline.block_features import BlockFeatureConfig
 from pipeline.evaluation import MethodSummary, json_float, score_image
 from pipeline.experiment import ExperimentConfig, LabelledFrame, MethodPredictions, Protocol
 from services.block_cache import cached_features
-from services.block_methods import CATALOGUE, ai4mars_site, cv_groups, select_methods
+from services.block_methods import CATALOGUE, cv_groups, select_methods
+from services.datasets import ai4mars_site
 
 log = logging.getLogger(__name__)
 

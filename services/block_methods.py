@@ -7,11 +7,11 @@ the JSON. Model selection is by leave-groups-out cross-validation over the train
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable, Sequence
 
 from pipeline.block_experiment import BlockMethod
 from pipeline.block_features import ContextConfig
+from services.datasets import ai4mars_site
 
 COLOR = ("rgb", "chroma", "lab", "hsv")
 TEXTURE = ("wav", "lbp", "lstd", "grad")
@@ -20,6 +20,7 @@ WIDE = ContextConfig((3, 5, 9, 17))
 
 MLP = {"hidden": (64,), "alpha": 1.0}
 ENSEMBLE = {**MLP, "n_models": 5}
+CNN = {"iterations": 1200}
 
 CATALOGUE: dict[str, BlockMethod] = {
     m.name: m
@@ -37,6 +38,11 @@ CATALOGUE: dict[str, BlockMethod] = {
         BlockMethod("mlp_ctx_autoctx", "mlp", MLP, context=NEAR, stack_sizes=(3, 9, 17)),
         BlockMethod("mlp_ctx_ens", "mlp", ENSEMBLE, context=NEAR),
         BlockMethod("mlp_ctx_ens_smooth", "mlp", ENSEMBLE, context=NEAR, smooth_beta=1.0),
+        BlockMethod("cnn", "cnn", CNN),
+        BlockMethod("cnn_imnorm", "cnn", {**CNN, "input_norm": "image"}),
+        BlockMethod("cnn_gray", "cnn", {**CNN, "input_norm": "image", "gray": True}),
+        BlockMethod("cnn_ens", "cnn", {**CNN, "n_models": 3}),
+        BlockMethod("mlp_cnn_avg", "average", {"of": ("mlp_ctx_ens", "cnn")}),
     )
 }
 """Every named configuration; ``--block-methods`` picks among them. ``lr`` logistic regression, ``gbt`` boosted
@@ -44,7 +50,10 @@ trees, ``mlp`` a 64-unit perceptron (``ens``: 5 seeds averaged); ``block`` = the
 3x3 and 5x5 neighbourhood means, ``wide`` = plus 9x9 and 17x17; ``color``/``texture`` = only those families;
 ``rownorm`` = plus features minus their block-row median; ``scaleaug`` = trained on copies rescaled x0.6 and x1.6
 too; ``autoctx`` = a second stage on neighbourhood means of leave-one-group-out posteriors; ``smooth`` = mean-field
-smoothing of the posteriors over the 8 neighbouring patches."""
+smoothing of the posteriors over the 8 neighbouring patches. ``cnn`` = the small convolutional network of
+:mod:`pipeline.block_cnn` trained here on the training images (needs the ``cnn`` extra, PyTorch): ``imnorm`` =
+input standardised per image, ``gray`` = luminance only, ``ens`` = 3 seeds averaged; ``mlp_cnn_avg`` = the mean
+posteriors of ``mlp_ctx_ens`` and ``cnn``."""
 
 DEFAULT: tuple[str, ...] = (
     "lr_block",
@@ -71,16 +80,24 @@ def select_methods(spec: str | None) -> list[BlockMethod]:
     unknown = [n for n in names if n not in CATALOGUE]
     if unknown:
         raise ValueError(f"unknown block methods {unknown}; choose from {', '.join(CATALOGUE)} (or default/all/none)")
-    return [CATALOGUE[n] for n in names]
+    return [CATALOGUE[n] for n in _with_members(names)]
 
 
-_SITE = re.compile(r"_[A-Z](\d{3})\d{4}")
+def _with_members(names: Sequence[str]) -> list[str]:
+    """``names`` with the members of every ``average`` method inserted before it (each name once)."""
+    out: list[str] = []
+    for n in names:
+        for member in CATALOGUE[n].params.get("of", ()) if CATALOGUE[n].classifier == "average" else ():
+            if member not in out:
+                out.append(member)
+        if n not in out:
+            out.append(n)
+    return out
 
 
-def ai4mars_site(image_id: str) -> str:
-    """The MSL site of a Navcam product id (``NLA_409036068EDR_F0051606NCAM...`` -> ``005``), else the id."""
-    m = _SITE.search(image_id)
-    return m.group(1) if m else image_id
+def needs_torch(methods: Sequence[BlockMethod]) -> bool:
+    """Whether any of the methods is a CNN (PyTorch, the ``cnn`` extra)."""
+    return any(m.classifier == "cnn" for m in methods)
 
 
 def cv_groups(dataset: str, train_ids: Sequence[str], n_folds: int = 4) -> Callable[[str], str]:

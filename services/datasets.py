@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -154,9 +155,28 @@ def _sclk(image_id: str) -> tuple[int, str]:
     return (int(digits) if digits.isdigit() else 0, image_id)
 
 
+_SITE = re.compile(r"_[A-Z](\d{3})\d{4}")
+
+
+def ai4mars_site(image_id: str) -> str:
+    """The MSL site of a Navcam product id (``NLA_409036068EDR_F0051606NCAM...`` -> ``005``), else the id."""
+    m = _SITE.search(image_id)
+    return m.group(1) if m else image_id
+
+
 def ai4mars_split(ids: list[str], *, test_fraction: float = 0.5) -> tuple[list[str], list[str]]:
-    """The fixed AI4Mars split in time: ids ordered by spacecraft clock, the earlier ``1 - test_fraction`` train,
-    the later test, so frames of one drive (taken seconds apart) never fall on both sides but at the one cut."""
+    """The fixed AI4Mars split by site, in time: sites ordered by their first spacecraft clock, whole sites to
+    the training side until it holds ``1 - test_fraction`` of the images, the later sites to the test side. No
+    site (and so no drive: frames taken seconds apart) is on both sides."""
     ids = sorted(ids, key=_sclk)
-    cut = int(round(len(ids) * (1 - test_fraction)))
-    return ids[:cut], ids[cut:]
+    sites = list(dict.fromkeys(ai4mars_site(i) for i in ids))
+    want = (1 - test_fraction) * len(ids)
+    train_sites: set[str] = set()
+    held = 0
+    for site in sites:
+        n = sum(ai4mars_site(i) == site for i in ids)
+        if held and abs(held + n - want) > abs(held - want):
+            break
+        train_sites.add(site)
+        held += n
+    return [i for i in ids if ai4mars_site(i) in train_sites], [i for i in ids if ai4mars_site(i) not in train_sites]

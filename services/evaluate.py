@@ -11,6 +11,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from pipeline.block_cnn import torch_available
 from pipeline.classes import MARS
 from pipeline.evaluation import MethodSummary, method_json
 from pipeline.experiment import (
@@ -25,7 +26,7 @@ from pipeline.experiment import (
 )
 from services import datasets, eval_recording
 from services.block_eval import BlockRun, add_block_arguments, run_block_methods
-from services.block_methods import select_methods
+from services.block_methods import needs_torch, select_methods
 from services.paths import data_set
 from services.report import markdown_table, write_report
 
@@ -128,6 +129,10 @@ def run(args: argparse.Namespace) -> int:
     if args.dataset == "recording":
         return eval_recording.run_recording(args)
     block_methods = select_methods(args.block_methods)  # refuse unknown names before any training
+    if needs_torch(block_methods) and not torch_available():
+        raise ValueError(
+            "the cnn block methods need PyTorch: pip install -e '.[cnn]' (make test and make demo install it)"
+        )
     protocol, train, test, classes = load_protocol(args)
     config = ExperimentConfig(
         patch_px=args.patch_px,

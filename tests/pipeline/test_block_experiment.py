@@ -36,6 +36,7 @@ METHODS = [
     BlockMethod("lr_ctx_smooth", "logistic", context=ContextConfig((3,)), smooth_beta=1.0),
     BlockMethod("gbt_stack", "gbt", {"max_iter": 15}, stack_sizes=(3,)),
     BlockMethod("lr_aug", "logistic", train_scales=(0.75,)),
+    BlockMethod("avg", "average", {"of": ("lr", "lr_aug")}),
 ]
 
 
@@ -70,6 +71,15 @@ def test_block_methods_score_the_thesis_patches(fitted):
         p = np.concatenate(list(mp.predicted.values()))
         known = t != UNKNOWN
         assert (t[known] == p[known]).mean() > 0.85, name
+
+
+def test_average_method_is_the_mean_of_its_members(fitted):
+    exp, prepared = fitted
+    bf = prepared[0]
+    want = (exp.frame_posteriors(bf, "lr") + exp.frame_posteriors(bf, "lr_aug")) / 2
+    np.testing.assert_allclose(exp.frame_posteriors(bf, "avg"), want, rtol=1e-12)
+    with pytest.raises(ValueError, match="listed before it"):
+        BlockExperiment(PROTO, [METHODS[-1], *METHODS[:-1]], features_of)
 
 
 def test_mean_field_smoothing_removes_isolated_labels():

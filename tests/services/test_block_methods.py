@@ -8,7 +8,8 @@ import pytest
 from pipeline.block_features import BlockFeatureConfig
 from pipeline.experiment import LabelledFrame
 from services.block_cache import cached_features
-from services.block_methods import CATALOGUE, DEFAULT, ai4mars_site, cv_groups, select_methods
+from services.block_methods import CATALOGUE, DEFAULT, cv_groups, select_methods
+from services.datasets import ai4mars_site, ai4mars_split
 
 
 def test_select_methods():
@@ -18,6 +19,16 @@ def test_select_methods():
     assert [m.name for m in select_methods("mlp_ctx, lr_block")] == ["mlp_ctx", "lr_block"]
     with pytest.raises(ValueError, match="unknown block methods"):
         select_methods("mlp_ctx,svm")
+    # an average brings its members, once, before it
+    assert [m.name for m in select_methods("mlp_cnn_avg,cnn")] == ["mlp_ctx_ens", "cnn", "mlp_cnn_avg"]
+
+
+def test_ai4mars_split_keeps_every_site_on_one_side():
+    sites = [5, 5, 5, 8, 8, 10, 10, 10, 10, 15, 21, 21]  # in spacecraft-clock order
+    ids = [f"NLA_4{k:08d}EDR_F{s:03d}0000NCAM00001M1" for k, s in enumerate(sites)]
+    train, test = ai4mars_split(ids[::-1])  # the order given does not matter
+    assert train == ids[:5] and test == ids[5:]  # 5 of 12 (cut after site 8) is nearer half than 9 of 12
+    assert not {ai4mars_site(i) for i in train} & {ai4mars_site(i) for i in test}
 
 
 def test_ai4mars_sites_and_groups():
