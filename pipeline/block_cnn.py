@@ -18,7 +18,8 @@ Pure algorithm: numpy and torch in, numpy out; nothing here reads or writes file
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import cv2
@@ -111,6 +112,18 @@ class CnnConfig:
     @property
     def in_channels(self) -> int:
         return 1 if self.gray else 3
+
+
+@contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads set to ``n`` inside the block (0 = unchanged), restored after."""
+    torch = _torch()
+    before = torch.get_num_threads()
+    torch.set_num_threads(n or before)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _block_net(n_classes: int, config: CnnConfig):
@@ -260,12 +273,10 @@ class BlockCnn:
         torch = _torch()
         c = self.config
         torch.manual_seed(c.seed)
-        threads = torch.get_num_threads()
-        torch.set_num_threads(c.threads or threads)
-        try:
+        with _torch_threads(c.threads):
             rng = np.random.default_rng(c.seed)
             sampler = _CropSampler(images, labels, n_truth, patch_truth, c, rng)
-            weights = self._class_weights(images, labels, n_truth, patch_truth)
+            weights = self._class_weights(labels, n_truth, patch_truth)
             net = _block_net(self.n_classes, c)
             opt = torch.optim.AdamW(net.parameters(), lr=c.lr, weight_decay=c.weight_decay)
             sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=c.lr, total_steps=c.iterations, pct_start=0.1)
@@ -294,11 +305,11 @@ class BlockCnn:
                     log.debug("cnn step %d/%d loss %.3f", step + 1, c.iterations, self.losses[-1])
             net.eval()
             self._net = net
-        finally:
-            torch.set_num_threads(threads)
+        first, last = (self.losses[0], self.losses[-1]) if self.losses else (float("nan"), float("nan"))
+        log.info("cnn: %d parameters, %d steps, loss %.3f -> %.3f", self.n_parameters, c.iterations, first, last)
         return self
 
-    def _class_weights(self, images, labels, n_truth, patch_truth) -> np.ndarray:
+    def _class_weights(self, labels, n_truth, patch_truth) -> np.ndarray:
         """Inverse frequency of each class among the training blocks (mean 1 over the classes present)."""
         counts = np.zeros(self.n_classes)
         for lab in labels:
@@ -329,19 +340,13 @@ class BlockCnn:
         torch = _torch()
         h, w = image.shape[:2]
         hb, wb = -(-h // BLOCK), -(-w // BLOCK)
-        padded = cv2.copyMakeBorder(image, 0, hb * BLOCK - h, 0, wb * BLOCK - w, cv2.BORDER_REFLECT_101)
-        _, mean, std = prepare_image(image, self.config)  # statistics of the image, not of its padding
-        x = torch.from_numpy(normalise(prepare_image(padded, self.config)[0][None], mean, std))
-        threads = torch.get_num_threads()
-        torch.set_num_threads(self.config.threads or threads)
-        try:
-            with torch.inference_mode():
-                logits = self._net(x)
-                prob = torch.softmax(logits, dim=1)
-                if flip_average:
-                    prob = 0.5 * (prob + torch.softmax(self._net(torch.flip(x, dims=[3])), dim=1).flip(dims=[3]))
-        finally:
-            torch.set_num_threads(threads)
+        x, mean, std = prepare_image(image, self.config)  # statistics of the image, not of its padding
+        x = np.pad(x, ((0, hb * BLOCK - h), (0, wb * BLOCK - w), (0, 0)), mode="reflect")
+        x = torch.from_numpy(normalise(x[None], mean, std))
+        with _torch_threads(self.config.threads), torch.inference_mode():
+            prob = torch.softmax(self._net(x), dim=1)
+            if flip_average:
+                prob = 0.5 * (prob + torch.softmax(self._net(torch.flip(x, dims=[3])), dim=1).flip(dims=[3]))
         return np.ascontiguousarray(prob[0].numpy().transpose(1, 2, 0))
 
     @property

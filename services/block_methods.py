@@ -87,11 +87,9 @@ def _with_members(names: Sequence[str]) -> list[str]:
     """``names`` with the members of every ``average`` method inserted before it (each name once)."""
     out: list[str] = []
     for n in names:
-        for member in CATALOGUE[n].params.get("of", ()) if CATALOGUE[n].classifier == "average" else ():
-            if member not in out:
-                out.append(member)
-        if n not in out:
-            out.append(n)
+        m = CATALOGUE[n]
+        members = m.params.get("of", ()) if m.classifier == "average" else ()
+        out += [x for x in dict.fromkeys((*members, n)) if x not in out]
     return out
 
 
