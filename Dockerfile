@@ -15,7 +15,7 @@ RUN if [ "$WITH_DC1394" = "1" ]; then \
         && rm -rf /var/lib/apt/lists/*; \
     fi
 
-# one BLAS thread per service; glibc keeps freed frame buffers in the heap (services.supervisor.SERVICE_MALLOC)
+# one BLAS thread per service; glibc keeps freed frame buffers in the heap (services.runtime.supervisor.SERVICE_MALLOC)
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \

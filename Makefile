@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 # nine services share two cores: one BLAS/OpenMP thread per process
 export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
-# keep freed frame buffers in the heap, not page-faulted in again every frame (services.supervisor.SERVICE_MALLOC)
+# keep freed frame buffers in the heap, not page-faulted in again every frame (services.runtime.supervisor.SERVICE_MALLOC)
 export MALLOC_MMAP_THRESHOLD_ ?= 67108864
 export MALLOC_TRIM_THRESHOLD_ ?= 268435456
 export MALLOC_TOP_PAD_ ?= 67108864

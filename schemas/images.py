@@ -20,7 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from pipeline.camera import PinholeCamera
+from pipeline.sensors.camera import PinholeCamera
 from schemas.codec import header, msg_class, typename_of
 from schemas.errors import DecodeError
 
@@ -338,7 +338,7 @@ def camera_info_msg(
     P: np.ndarray | None = None,  # noqa: N803 - CameraInfo's own names
     R: np.ndarray | None = None,  # noqa: N803
 ) -> Any:
-    """A ``sensor_msgs/msg/CameraInfo`` for a :class:`~pipeline.camera.PinholeCamera`.
+    """A ``sensor_msgs/msg/CameraInfo`` for a :class:`~pipeline.sensors.camera.PinholeCamera`.
 
     Parameters
     ----------
@@ -378,7 +378,7 @@ def camera_info_msg(
 
 
 def camera_from_info(msg: Any, *, topic: str | None = None) -> PinholeCamera:
-    """The :class:`~pipeline.camera.PinholeCamera` of a ``sensor_msgs/msg/CameraInfo`` (``k``, ``d``, size).
+    """The :class:`~pipeline.sensors.camera.PinholeCamera` of a ``sensor_msgs/msg/CameraInfo`` (``k``, ``d``, size).
 
     Raises
     ------

@@ -1,7 +1,7 @@
 """Per-topic bandwidth of the pipeline at 640x480: CDR bytes per frame and MB/s at a frame rate (default 15/s).
 
 Runs the first ``--frames`` frames of a recording (default: the bundled beach traverse) through the in-process chain
-(``services.stages.run_in_process`` with the default configuration) and measures ``Envelope.encode()`` of every
+(``services.nodes.stages.run_in_process`` with the default configuration) and measures ``Envelope.encode()`` of every
 message, i.e. the zenoh payload (the attachment adds 16 bytes plus the type name). The recording carries JPEG
 images; a live camera (``terrain service capture`` or a ROS 2 driver) may publish ``image_raw`` instead, so the size
 of an uncompressed 640x480 rgb8 ``sensor_msgs/Image`` is added as two rows. Diagnostics (one DiagnosticArray per
@@ -26,10 +26,10 @@ if str(REPO) not in sys.path:
 
 from schemas import codec  # noqa: E402
 from schemas import topics as T  # noqa: E402
-from services.config import load_config  # noqa: E402
-from services.record import DEFAULT_TOPICS  # noqa: E402
-from services.replay import recording_frames  # noqa: E402
-from services.stages import run_in_process  # noqa: E402
+from services.nodes.record import DEFAULT_TOPICS  # noqa: E402
+from services.nodes.replay import recording_frames  # noqa: E402
+from services.nodes.stages import run_in_process  # noqa: E402
+from services.runtime.config import load_config  # noqa: E402
 
 RAW = "stereo/{side}/image_raw"
 LOCAL = {T.LEFT_IMAGE, T.RIGHT_IMAGE, T.DISPARITY, T.POINTS, T.LEFT_DEPTH, T.FEATURES,

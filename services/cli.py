@@ -9,8 +9,8 @@ from collections.abc import Sequence
 
 from pipeline import PipelineError
 from schemas.errors import SchemaError
-from services.recording import RecordingError
-from services.supervisor import ServiceFailed
+from services.io.recording import RecordingError
+from services.runtime.supervisor import ServiceFailed
 
 log = logging.getLogger("terrain")
 
@@ -30,26 +30,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _commands() -> list:
-    from services import (
-        bench,
-        calibrate,
-        capture,
-        certs,
-        demo,
-        eval_all,
-        evaluate,
-        export_map,
-        importers,
-        info,
-        overload,
-        pds_info,
-        recover,
-        regress,
-        service_cmd,
-        stereo_eval,
-        synth,
-        train,
-    )
+    from services.commands import demo, service
+    from services.commands.bench import bench, overload
+    from services.commands.eval import eval_all, evaluate, stereo_eval
+    from services.commands.results import export_map, regress
+    from services.commands.tools import certs, info, pds_info, synth, train
+    from services.io import calibration as calibrate
+    from services.io import importers, recover
+    from services.nodes import capture
+    service_cmd = service
 
     return [
         demo.add_parser,

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
-from services.paths import data_root
+from services.runtime.paths import data_root
 
 # CI is deterministic: the same examples every run (HYPOTHESIS_PROFILE=thorough hunts with many random ones)
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)

@@ -20,10 +20,10 @@ import pytest
 
 from schemas import topics as T
 from services.cli import build_parser
-from services.config import load_config
-from services.models import load_models
-from services.paths import REPO_ROOT
-from services.record import DEFAULT_TOPICS
+from services.io.bundles import load_models
+from services.nodes.record import DEFAULT_TOPICS
+from services.runtime.config import load_config
+from services.runtime.paths import REPO_ROOT
 
 COMPOSE = REPO_ROOT / "docker-compose.yml"
 DOCKERFILE = REPO_ROOT / "Dockerfile"
@@ -132,7 +132,7 @@ def test_service_command_parses_and_connects_to_the_router(compose: dict, parser
                                                            name: str) -> None:
     service = compose["services"][name]
     if SERVICES[name] == "capture" and "capture" not in _service_names(parser):
-        where = "not registered under `terrain service`" if importlib.util.find_spec("services.capture") else \
+        where = "not registered under `terrain service`" if importlib.util.find_spec("services.nodes.capture") else \
             "not in the tree"
         pytest.skip(f"`terrain service capture` (services/capture.py) is {where} yet")
     argv = _command(service)

@@ -1,5 +1,5 @@
 """Fuzz (DESIGN §7): random bytes into every decoder and every service's message handler raise only the documented
-errors — ``SchemaError`` or ``ValueError`` from decoders and handlers (what ``services.node.run`` counts as bad
+errors — ``SchemaError`` or ``ValueError`` from decoders and handlers (what ``services.runtime.node.run`` counts as bad
 input), ``RecordingError`` from the recording readers — never anything else."""
 
 from __future__ import annotations
@@ -16,17 +16,17 @@ from schemas import codec
 from schemas import topics as T
 from schemas.errors import SchemaError
 from schemas.images import camera_from_info, compressed_image_array, image_array, pointcloud_array
-from services.config import load_config
-from services.models import load_models
-from services.node import Envelope
-from services.paths import REPO_ROOT
-from services.recording import MCAP_MAGIC, RecordingError, open_recording
-from services.recover import recover
-from services.stages import build_nodes
-from services.view import ViewNode
+from services.io.bundles import load_models
+from services.io.recording import MCAP_MAGIC, RecordingError, open_recording
+from services.io.recover import recover
+from services.nodes.stages import build_nodes
+from services.nodes.view import ViewNode
+from services.runtime.config import load_config
+from services.runtime.node import Envelope
+from services.runtime.paths import REPO_ROOT
 
 HANDLER_ERRORS = (SchemaError, ValueError)
-"""What a node's ``handle`` may raise for bad input: exactly what ``services.node.run`` catches and counts."""
+"""What a node's ``handle`` may raise for bad input: exactly what ``services.runtime.node.run`` catches and counts."""
 
 FAST = settings(max_examples=40, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 TYPES = sorted(codec.all_typenames())
@@ -132,7 +132,7 @@ def test_mcap_readers_random_bytes(tmp_path_factory, body, magic):
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory) -> Path:
     """A small genuine recording whose bytes the next test damages at random."""
-    from tests.services.test_recover import _write
+    from tests.services.io.test_recover import _write
 
     path = tmp_path_factory.mktemp("fuzz_rec") / "real.mcap"
     _write(path)
@@ -191,8 +191,8 @@ def test_every_handler_random_payloads(nodes, data):
 def real_envelopes(tmp_path_factory, nodes):
     """Every envelope of a 2-frame synthesised traverse through the chain: inputs and each stage's outputs."""
     from services.cli import main
-    from services.node import chain
-    from services.replay import recording_frames, stamp_envelopes
+    from services.nodes.replay import recording_frames, stamp_envelopes
+    from services.runtime.node import chain
 
     folder = tmp_path_factory.mktemp("fuzz_chain")
     (folder / "beach.toml").write_text("training_fraction = 0.5\n")

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 
 from pipeline.classes import BEACH, UNKNOWN
-from pipeline.frame import FeatureConfig, extract_features, patch_truth
-from services.frames import FrameStats, read_stereo_frames
-from services.models import load_models
-from services.synth import load_config, synthesize
+from pipeline.features.frame import FeatureConfig, extract_features, patch_truth
+from services.commands.tools.synth import load_config, synthesize
+from services.io.bundles import load_models
+from services.io.frames import FrameStats, read_stereo_frames
 
 RECORDINGS = Path(__file__).resolve().parent.parent / "recordings"
 BEACH_MCAP = RECORDINGS / "beach.mcap"

@@ -28,14 +28,14 @@ import pytest
 import zenoh
 
 from schemas import topics as T
-from services import certs
-from services.bus import Bus, BusOptions, open_session, zenoh_config
-from services.cli_common import DEFAULT_ROUTER, PEER_LISTEN, add_bus_arguments, bus_options
-from services.config import ConfigError, load_config
-from services.models import ARRAYS_NPZ, BundleError, load_models
-from services.node import Envelope
-from services.paths import REPO_ROOT
-from services.router import DEFAULT_LISTEN, free_endpoint, free_port, listen_endpoints, open_router
+from services.commands.tools import certs
+from services.io.bundles import ARRAYS_NPZ, BundleError, load_models
+from services.runtime.bus import Bus, BusOptions, open_session, zenoh_config
+from services.runtime.bus_flags import DEFAULT_ROUTER, PEER_LISTEN, add_bus_arguments, bus_options
+from services.runtime.config import ConfigError, load_config
+from services.runtime.node import Envelope
+from services.runtime.paths import REPO_ROOT
+from services.runtime.router import DEFAULT_LISTEN, free_endpoint, free_port, listen_endpoints, open_router
 
 BEACH_MODELS = REPO_ROOT / "recordings" / "beach.models"
 WAIT_S = 5.0
@@ -187,7 +187,7 @@ def test_usrpwd_right_password_passes_wrong_or_none_is_refused(tmp_path: Path) -
         for wrong in (user("replay", "guess"), user("record", "s3cret-r"), user("nobody", None)):
             with pytest.raises(zenoh.ZError, match=DENIED):
                 _open(wrong)
-        # what a service sees (services.bus.open_session): after its connect retries, a ConnectionError
+        # what a service sees (services.runtime.bus.open_session): after its connect retries, a ConnectionError
         with pytest.raises(ConnectionError, match="cannot reach zenoh"):
             open_session(BusOptions(zenoh_config=user("replay", "guess")), retry_s=1.0)
     finally:
@@ -375,7 +375,7 @@ def test_service_sessions_listen_on_loopback_only() -> None:
 
 
 def test_rerun_server_binds_loopback_by_default() -> None:
-    from services.view import add_arguments, open_sink
+    from services.nodes.view import add_arguments, open_sink
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)
@@ -396,7 +396,7 @@ def test_rerun_server_binds_loopback_by_default() -> None:
 
 
 def test_demo_services_use_loopback_endpoints() -> None:
-    from services.demo import service_specs
+    from services.commands.demo import service_specs
 
     endpoint = free_endpoint()
     specs = service_specs(endpoint, None, T.MODALITIES, record=Path("r.mcap"), rrd=Path("r.rrd"), serve_view=True)
@@ -471,7 +471,7 @@ def test_a_bus_without_mode_or_file_listens_on_loopback_only():
     """BusOptions() opens a zenoh peer; without a file or --listen it must not bind every interface."""
     import json as _json
 
-    from services.bus import BusOptions, zenoh_config
+    from services.runtime.bus import BusOptions, zenoh_config
 
     conf = zenoh_config(BusOptions())
     assert _json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]

@@ -27,11 +27,11 @@ from pathlib import Path
 import pytest
 
 from schemas import topics as T
-from services.config import load_config
-from services.models import load_models
-from services.paths import REPO_ROOT
-from services.record import DEFAULT_TOPICS
-from services.regress import compare
+from services.commands.results.regress import compare
+from services.io.bundles import load_models
+from services.nodes.record import DEFAULT_TOPICS
+from services.runtime.config import load_config
+from services.runtime.paths import REPO_ROOT
 
 ROVER_NS, GROUND_NS = "tf-rover", "tf-ground"
 ROVER_IF, GROUND_IF = "tf-veth-r", "tf-veth-g"
@@ -105,7 +105,7 @@ READY_SCRIPT = textwrap.dedent(
     import queue, sys, time
     from pathlib import Path
     from schemas import topics as T
-    from services.bus import Bus, BusOptions
+    from services.runtime.bus import Bus, BusOptions
     endpoint, conf, timeout, names = sys.argv[1], sys.argv[2], float(sys.argv[3]), set(sys.argv[4:])
     bus = Bus(BusOptions(mode="client", connect=(endpoint,), zenoh_config=Path(conf)))
     inbox = queue.Queue()

@@ -21,7 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from pipeline.camera import PinholeCamera
+from pipeline.sensors.camera import PinholeCamera
 
 __all__ = ["BeachConfig"]
 

@@ -26,8 +26,8 @@ import cv2
 import numpy as np
 
 from pipeline.beach.scene import BLOCK_SIZES, GRASS, ROCK, SAND, BeachScene, _bilinear
-from pipeline.camera import PinholeCamera
 from pipeline.classes import UNKNOWN
+from pipeline.sensors.camera import PinholeCamera
 
 __all__ = ["RenderedView", "cast_rays", "render_view", "shadow_map", "sun_direction"]
 

@@ -18,8 +18,8 @@ import numpy as np
 from pipeline.beach.config import BeachConfig
 from pipeline.beach.render import render_view, shadow_map, sun_direction
 from pipeline.beach.scene import BeachScene
-from pipeline.camera import PinholeCamera, StereoRig
-from pipeline.stereo import OPTICAL_TO_BODY
+from pipeline.sensors.camera import PinholeCamera, StereoRig
+from pipeline.sensors.stereo import OPTICAL_TO_BODY
 
 __all__ = ["BeachFrame", "BeachTraverse", "Pose2D", "base_to_optical", "render_stereo"]
 
@@ -48,7 +48,7 @@ def base_to_optical(config: BeachConfig, *, camera: str = "left") -> np.ndarray:
     """Static transform base_link ← ``<camera>_optical_frame`` as a (4, 4) float64 matrix.
 
     ``X_base = T[:3, :3] @ X_optical + T[:3, 3]``. The rotation is a downward pitch about base_link's y axis
-    composed with :data:`pipeline.stereo.OPTICAL_TO_BODY`; the origin is at (mast_x, +-baseline/2, mast_height).
+    composed with :data:`pipeline.sensors.stereo.OPTICAL_TO_BODY`; the origin is at (mast_x, +-baseline/2, mast_height).
     """
     if camera not in ("left", "right"):
         raise ValueError(f"camera must be 'left' or 'right', got {camera!r}")

@@ -8,9 +8,9 @@ import pytest
 from pipeline.beach import BeachConfig, BeachScene, BeachTraverse, shadow_map, sun_direction
 from pipeline.beach.scene import GRASS, ROCK, SAND
 from pipeline.classes import UNKNOWN
-from pipeline.color import intensity
-from pipeline.stereo import StereoConfig, compute_disparity, reproject, to_frame
-from pipeline.texture import texture_features
+from pipeline.features.color import intensity
+from pipeline.features.texture import texture_features
+from pipeline.sensors.stereo import StereoConfig, compute_disparity, reproject, to_frame
 
 BASE = {"frame_count": 11, "world_ahead": 12.0, "seed": 3}
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.beach import BeachConfig, BeachTraverse, base_to_optical
-from pipeline.stereo import OPTICAL_TO_BODY
+from pipeline.sensors.stereo import OPTICAL_TO_BODY
 
 CFG = {"frame_count": 10, "world_ahead": 8.0, "render_scale": 0.25, "speed": 0.2, "frame_rate": 2.0}
 

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from pipeline.camera import PinholeCamera
+from pipeline.sensors.camera import PinholeCamera
 from schemas import codec, images
 from schemas.codec import decode, encode, header, make, msgdef, stamp_ns
 from schemas.errors import DecodeError, EncodeError, SchemaError, UnknownSchemaError

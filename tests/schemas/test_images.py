@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.camera import PinholeCamera
+from pipeline.sensors.camera import PinholeCamera
 from schemas import images
 from schemas.codec import decode, encode, make, stamp_ns
 from schemas.errors import DecodeError

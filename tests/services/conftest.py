@@ -2,7 +2,7 @@
 
 import pytest
 
-from services.router import free_endpoint, open_router
+from services.runtime.router import free_endpoint, open_router
 
 
 @pytest.fixture

@@ -11,18 +11,18 @@ import pytest
 import rerun as rr
 
 from pipeline.classes import ClassSet
-from pipeline.frame import FeatureConfig
+from pipeline.features.frame import FeatureConfig
 from schemas import codec
 from schemas import topics as T
 from schemas.images import compressed_image_array, image_msg
 from services.cli import main
-from services.config import ConfigError, load_config
-from services.models import BundleError, load_models
-from services.node import Envelope, run
-from services.paths import REPO_ROOT
-from services.replay import recording_frames, stamp_envelopes
-from services.stages import build_nodes
-from services.view import ViewNode
+from services.io.bundles import BundleError, load_models
+from services.nodes.replay import recording_frames, stamp_envelopes
+from services.nodes.stages import build_nodes
+from services.nodes.view import ViewNode
+from services.runtime.config import ConfigError, load_config
+from services.runtime.node import Envelope, run
+from services.runtime.paths import REPO_ROOT
 
 MODELS = REPO_ROOT / "recordings" / "beach.models"
 ALL = [0, 1, 2, 3, 4, 5]

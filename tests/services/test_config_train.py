@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from services.cli import main
-from services.config import ConfigError, PipelineConfig, TrainSection, load_config
-from services.models import load_models
-from services.paths import REPO_ROOT
+from services.io.bundles import load_models
+from services.runtime.config import ConfigError, PipelineConfig, TrainSection, load_config
+from services.runtime.paths import REPO_ROOT
 
 BEACH = REPO_ROOT / "recordings" / "beach.mcap"
 CHOICES = "mog, logistic, mlp, gbt"

@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 
 from schemas import topics as T
-from services import replay as replay_mod
-from services.bus import Bus, BusOptions
-from services.config import load_config
-from services.demo import BEACH, service_specs, wait_listening, wait_ready, watching
-from services.mapping import MapNode
-from services.models import load_models
-from services.node import collect
-from services.recording import open_recording
-from services.regress import RESULT_TOPICS, compare, run_outputs, write_results
-from services.router import free_endpoint
-from services.supervisor import ServiceFailed, ServiceSpec, Supervisor
+from services.commands.demo import BEACH, service_specs, wait_listening, wait_ready, watching
+from services.commands.results.regress import RESULT_TOPICS, compare, run_outputs, write_results
+from services.io.bundles import load_models
+from services.io.recording import open_recording
+from services.nodes import replay as replay_mod
+from services.nodes.mapping import MapNode
+from services.runtime.bus import Bus, BusOptions
+from services.runtime.config import load_config
+from services.runtime.node import collect
+from services.runtime.router import free_endpoint
+from services.runtime.supervisor import ServiceFailed, ServiceSpec, Supervisor
 
 FRAMES = 10
 

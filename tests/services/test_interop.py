@@ -18,8 +18,8 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
 from schemas.codec import decode, encode
-from services.recording import RecordingError, open_recording
-from tests.services.test_recording import DT, LEFT, T0, frames, write
+from services.io.recording import RecordingError, open_recording
+from tests.services.io.test_recording import DT, LEFT, T0, frames, write
 
 RERUN = Path(sys.executable).with_name("rerun")
 

@@ -1,0 +1,600 @@
+"""Patch-wise classifier fusion: Bayesian (§3.2, Eq. 18-19, 26-28), meta-classifier (§3.3, Eq. 20-21), data (§3.4).
+
+All inputs are patch-wise (Eq. 17 has already averaged the pixel posteriors, Eq. 22-23 the pixel features):
+per modality an ``(n_patches, k_m)`` array, with NaN rows where the modality has no data for a patch (no
+stereo points, say), or ``None`` when the modality is absent altogether.
+
+Missing modalities
+------------------
+*Bayesian fusion* drops a missing modality out of every product term (its factor is 1) and marks the patch in
+:attr:`FusionResult.missing`. Why that is the right marginal: under the conditional independence behind Eq. 18
+the joint posterior of a Cartesian cell (x_1, ..., x_n) of Eq. 19 is proportional to prod_j P(x_j | y_j).
+When y_m is not observed, P(x_m | nothing) is m's prior, which with the thesis's equal priors (Eq. 5) is the
+same constant 1/k_m in every term; constants cancel when the fused row is normalised, so factor 1 gives the
+same posteriors. Equivalently, summing the cells over x_m when a fused class holds the term for every class of
+m (the m-classes of its terms partition m's space) gives sum_x P(x | y_m) = 1 times the other factors. A
+consequence worth knowing: a fused class that groups more Cartesian cells gains mass when the modality that
+separated them drops out (with MARS_TABLE and no texture, "mixed" = rock + sand), which is the honest answer --
+that modality was the only evidence against it.
+
+*Meta-classifier and data fusion* train one MoG per subset of modalities (every non-empty subset by default,
+``subsets="all"``; or only the full set and the subsets that occur in training, ``"observed"``). A patch is
+classified by the model of exactly the modalities it has; if that model could not be trained, by the largest
+trained model whose modalities it has (logged); if none, its row is NaN and its label UNKNOWN (255).
+:meth:`MetaClassifier.model_subsets` tells which model classified each patch.
+
+Bit order of the ``missing`` masks: bit j is the j-th name of ``FusionResult.modalities``, which lists
+``color``, ``texture``, ``range`` first in that order (bits 0, 1, 2) and any other modality after them in
+alphabetical order.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from scipy.special import logsumexp
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.exceptions import NotFittedError
+
+from pipeline.classes import UNKNOWN, ClassSet
+from pipeline.classify.mog import MoGClassifier
+from pipeline.classify.mog_fast import MixtureEvaluator
+from pipeline.mapping.terrain_map import density_confidence
+
+log = logging.getLogger(__name__)
+
+CANONICAL_MODALITIES: tuple[str, ...] = ("color", "texture", "range")
+"""Modality order of bitmasks and of the meta-classifier's fusion feature (Eq. 21)."""
+
+_SUM_TOL = 1e-6
+
+
+def order_modalities(names: Sequence[str] | set[str], *, canonical: Sequence[str] = CANONICAL_MODALITIES
+                     ) -> tuple[str, ...]:
+    """``names`` in canonical order (``canonical`` first, in that order, then the rest alphabetically)."""
+    names = set(names)
+    return tuple(m for m in canonical if m in names) + tuple(sorted(names - set(canonical)))
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Grouping table (Eq. 19 grouped by physical knowledge, Eq. 26-28)
+
+
+@dataclass(frozen=True)
+class GroupingTable:
+    """Fused classes as sums of products of modality posteriors (Eq. 19 grouped into physical classes).
+
+    Parameters
+    ----------
+    classes : tuple of str
+        Fused class names; their order is the column order of the fused posteriors.
+    terms : tuple
+        Per fused class, a tuple of product terms; each term a tuple of ``(modality, modality class name)``
+        pairs. The fused (un-normalised) posterior of class k is ``sum_terms prod_pairs P(class | y_modality)``.
+    """
+
+    classes: tuple[str, ...]
+    terms: tuple[tuple[tuple[tuple[str, str], ...], ...], ...]
+
+    def __post_init__(self) -> None:
+        if len(self.classes) != len(self.terms):
+            raise ValueError(f"terms: {len(self.terms)} groups for {len(self.classes)} classes")
+        if len(set(self.classes)) != len(self.classes):
+            raise ValueError(f"classes: duplicate fused class names in {self.classes}")
+        for name, group in zip(self.classes, self.terms, strict=True):
+            if not group:
+                raise ValueError(f"{name}: fused class has no product term")
+            for term in group:
+                if not term:
+                    raise ValueError(f"{name}: empty product term")
+                mods = [m for m, _ in term]
+                if len(set(mods)) != len(mods):
+                    raise ValueError(f"{name}: a term names a modality twice: {mods}")
+
+    @classmethod
+    def from_dict(cls, groups: Mapping[str, Sequence[Mapping[str, str]]]) -> GroupingTable:
+        """Build from ``{fused class: [{modality: modality class, ...}, ...]}`` (e.g. a TOML table).
+
+        Raises ``ValueError`` naming the bad key.
+        """
+        if not isinstance(groups, Mapping) or not groups:
+            raise ValueError("groups must be a non-empty mapping of fused class -> list of terms")
+        classes, terms = [], []
+        for name, group in groups.items():
+            if not isinstance(name, str):
+                raise ValueError(f"groups: fused class name {name!r} is not a string")
+            if isinstance(group, Mapping | str) or not isinstance(group, Sequence):
+                raise ValueError(f"groups[{name!r}] must be a list of {{modality: class}} tables")
+            parsed = []
+            for i, term in enumerate(group):
+                if not isinstance(term, Mapping) or not term:
+                    raise ValueError(f"groups[{name!r}][{i}] must be a non-empty {{modality: class}} table")
+                for m, c in term.items():
+                    if not isinstance(m, str) or not isinstance(c, str):
+                        raise ValueError(f"groups[{name!r}][{i}][{m!r}]: modality and class must be strings")
+                parsed.append(tuple(term.items()))
+            classes.append(name)
+            terms.append(tuple(parsed))
+        return cls(tuple(classes), tuple(terms))
+
+    @classmethod
+    def same_class_space(cls, class_names: Sequence[str], modalities: Sequence[str]) -> GroupingTable:
+        """Eq. 18: every modality classifies into the same classes; fused class = product of the same class."""
+        if not class_names or not modalities:
+            raise ValueError("class_names and modalities must be non-empty")
+        return cls(tuple(class_names), tuple(((tuple((m, c) for m in modalities)),) for c in class_names))
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        """The modalities the table uses, in canonical (bit) order."""
+        return order_modalities({m for group in self.terms for term in group for m, _ in term})
+
+    def to_dict(self) -> dict[str, list[dict[str, str]]]:
+        """The inverse of :meth:`from_dict`."""
+        return {n: [dict(t) for t in g] for n, g in zip(self.classes, self.terms, strict=True)}
+
+    def check(self, modality_classes: Mapping[str, ClassSet | Sequence[str]]) -> dict[str, tuple[str, ...]]:
+        """Verify every term names a known modality and class; returns ``{modality: class names}``."""
+        names = {m: tuple(c.names if isinstance(c, ClassSet) else c) for m, c in modality_classes.items()}
+        for fused, group in zip(self.classes, self.terms, strict=True):
+            for i, term in enumerate(group):
+                for m, c in term:
+                    if m not in names:
+                        raise ValueError(f"table[{fused!r}][{i}]: modality {m!r} not in modality_classes "
+                                         f"({', '.join(names)})")
+                    if c not in names[m]:
+                        raise ValueError(f"table[{fused!r}][{i}][{m!r}]: class {c!r} not among {names[m]}")
+        return names
+
+
+MARS_TABLE = GroupingTable.from_dict(
+    {
+        # Eq. 26: rock is dark (colour), has pronounced vertical features (range) and is relatively smooth
+        "rock": [{"color": "rock", "texture": "smooth", "range": "rock"}],
+        # Eq. 27: sand is smooth and low-lying
+        "sand": [{"color": "sand", "texture": "smooth", "range": "sand"}],
+        # Eq. 28: mixed terrain is very rough at the scale of interest, whatever colour and geometry agree on
+        "mixed": [
+            {"color": "rock", "texture": "rough", "range": "rock"},
+            {"color": "sand", "texture": "rough", "range": "sand"},
+        ],
+    }
+)
+"""The MER grouping of Eq. 26-28 (colour and range rock/sand, texture smooth/rough; fused rock/sand/mixed)."""
+
+BEACH_TABLE = GroupingTable.from_dict(
+    {
+        # Rock: colour and geometry are the evidence. Beach rock is both smooth (weathered outcrop faces) and
+        # rough (cracked, partially buried scattered rocks), so texture is marginalised (both texture classes).
+        "rock": [
+            {"color": "rock", "texture": "smooth", "range": "rock"},
+            {"color": "rock", "texture": "rough", "range": "rock"},
+        ],
+        # Sand: as on Mars (Eq. 27), sand-coloured, smooth and low-lying.
+        "sand": [{"color": "sand", "texture": "smooth", "range": "sand"}],
+        # Grass: green (the colour classifier is the only one with a grass class) and rough at patch scale
+        # (blades); tufts stand tens of cm above the sand and stereo in grass is poor (§4.3), so the range
+        # classifier may say either, and both range classes are included.
+        "grass": [
+            {"color": "grass", "texture": "rough", "range": "sand"},
+            {"color": "grass", "texture": "rough", "range": "rock"},
+        ],
+    }
+)
+"""A beach grouping (§4.3): colour rock/sand/grass, texture smooth/rough, range rock/sand -> rock/sand/grass."""
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Bayesian fusion
+
+
+@dataclass(frozen=True)
+class FusionResult:
+    """Fused patch posteriors.
+
+    Attributes
+    ----------
+    posteriors : (n, n_fused) float64
+        Normalised fused posteriors (rows sum to 1); NaN rows where no modality had data or the evidence is 0.
+    labels : (n,) uint8
+        argmax of ``posteriors`` (MAP, Eq. 6); UNKNOWN (255) where the row is NaN.
+    missing : (n,) uint8
+        Bitmask of the modalities that dropped out for the patch; bit j is ``modalities[j]``.
+    evidence : (n,) float64
+        The un-normalised total sum_k prod(...) over the table's terms (0..1). Small when the modalities
+        disagree (their product mass falls on cells the table does not assign). Comparable only between
+        patches with the same ``missing`` mask (a dropped factor is 1); NaN where no modality had data.
+    modalities : tuple of str
+        Bit order of ``missing``.
+    classes : tuple of str
+        Column order of ``posteriors``.
+    """
+
+    posteriors: np.ndarray
+    labels: np.ndarray
+    missing: np.ndarray
+    evidence: np.ndarray
+    modalities: tuple[str, ...]
+    classes: tuple[str, ...]
+
+
+def _check_posteriors(name: str, P: np.ndarray, k: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Validate one modality's patch posteriors; returns (float64 array, (n,) available mask)."""
+    P = np.asarray(P, dtype=np.float64)
+    if P.ndim != 2 or (k is not None and P.shape[1] != k):
+        want = f"(n, {k})" if k is not None else "(n, k)"
+        raise ValueError(f"posteriors[{name!r}] must be {want}, got shape {P.shape}")
+    ok = np.isfinite(P).all(axis=1)
+    Pok = P[ok]
+    if (Pok < 0).any() or (np.abs(Pok.sum(axis=1) - 1.0) > _SUM_TOL).any():
+        raise ValueError(f"posteriors[{name!r}]: rows must be non-negative and sum to 1 (or be NaN)")
+    return P, ok
+
+
+def bayes_fuse(
+    posteriors: Mapping[str, np.ndarray | None],
+    table: GroupingTable,
+    modality_classes: Mapping[str, ClassSet | Sequence[str]],
+    *,
+    n_patches: int | None = None,
+) -> FusionResult:
+    """Bayesian classifier fusion of patch posteriors (Eq. 18-19, grouped as Eq. 26-28).
+
+    Parameters
+    ----------
+    posteriors : dict of str -> (n, k_m) array or None
+        Per modality, patch posteriors P(x | y_m) in the order of ``modality_classes[m]``; NaN rows where the
+        modality has no data for the patch; None (or no key) where it is absent.
+    table : GroupingTable
+        The fused classes as sums of products.
+    modality_classes : dict of str -> ClassSet or tuple of str
+        Class names (column order) of every modality the table uses.
+    n_patches : int, optional
+        n, needed only when every modality is absent.
+
+    Returns
+    -------
+    FusionResult
+        A missing modality's factor is 1 in every term (module docstring); the patch's bit is set in ``missing``.
+    """
+    names = table.check(modality_classes)
+    mods = table.modalities
+    unknown = set(posteriors) - set(mods)
+    if unknown:
+        raise ValueError(f"posteriors: modalities {sorted(unknown)} are not used by the table ({', '.join(mods)})")
+    arrays: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for m in mods:
+        if posteriors.get(m) is not None:
+            arrays[m] = _check_posteriors(m, posteriors[m], len(names[m]))
+    sizes = {a.shape[0] for a, _ in arrays.values()}
+    if n_patches is not None:
+        sizes.add(int(n_patches))
+    if len(sizes) != 1:
+        raise ValueError(f"posteriors: modalities disagree on the number of patches ({sorted(sizes)}) "
+                         "or all are absent and n_patches is not given")
+    n = sizes.pop()
+    missing = np.zeros(n, dtype=np.uint8)
+    factors: dict[str, np.ndarray] = {}
+    for bit, m in enumerate(mods):
+        if m not in arrays:
+            missing |= np.uint8(1 << bit)
+            continue
+        P, ok = arrays[m]
+        missing[~ok] |= np.uint8(1 << bit)
+        factors[m] = np.where(ok[:, None], P, 1.0)  # a missing modality drops out of the product
+    fused = np.zeros((n, len(table.classes)))
+    for k, group in enumerate(table.terms):
+        for term in group:
+            prod = np.ones(n)
+            for m, c in term:
+                if m in factors:
+                    prod *= factors[m][:, names[m].index(c)]
+            fused[:, k] += prod
+    evidence = fused.sum(axis=1)
+    all_missing = missing == (1 << len(mods)) - 1
+    valid = ~all_missing & (evidence > 0)
+    n_conflict = int((~all_missing & ~valid).sum())
+    if n_conflict:
+        log.warning("bayes_fuse: %d patches have zero evidence (modalities contradict); labelled unknown", n_conflict)
+    out = np.full_like(fused, np.nan)
+    out[valid] = fused[valid] / evidence[valid, None]
+    labels = np.full(n, UNKNOWN, dtype=np.uint8)
+    labels[valid] = np.argmax(out[valid], axis=1).astype(np.uint8)
+    evidence = np.where(all_missing, np.nan, evidence)
+    return FusionResult(out, labels, missing, evidence, mods, table.classes)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Meta-classifier and data fusion: one MoG per subset of modalities
+
+
+class _SubsetFusion(ClassifierMixin, BaseEstimator):
+    """One MoG classifier per subset of modalities; each patch is classified by the model of its subset."""
+
+    _ORDER: ClassVar[tuple[str, ...]] = CANONICAL_MODALITIES
+
+    def __init__(
+        self,
+        n_components: int = 3,
+        *,
+        subsets: str = "all",
+        min_samples: int = 10,
+        max_iter: int = 20,
+        rel_tol: float = 0.01,
+        reg_covar: float = 1e-6,
+        max_reference: int = 5000,
+        random_state: int | None = 0,
+    ) -> None:
+        self.n_components = n_components
+        self.subsets = subsets
+        self.min_samples = min_samples
+        self.max_iter = max_iter
+        self.rel_tol = rel_tol
+        self.reg_covar = reg_covar
+        self.max_reference = max_reference
+        self.random_state = random_state
+
+    # ---- per-subclass feature construction
+    def _check_block(self, name: str, A: np.ndarray, width: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """Validate one modality's (n, width) array; returns (float64 array, (n,) available mask)."""
+        raise NotImplementedError
+
+    def _block_features(self, name: str, A: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    # ---- shared machinery
+    def _blocks(self, inputs: Mapping[str, np.ndarray | None], *, fitting: bool
+                ) -> tuple[int, dict[str, np.ndarray], np.ndarray]:
+        if not isinstance(inputs, Mapping):
+            raise ValueError("inputs must be a dict of modality -> (n, d) array or None")
+        present = {m: a for m, a in inputs.items() if a is not None}
+        if fitting:
+            if not present:
+                raise ValueError("inputs: no modality given")
+            self.modalities_ = order_modalities(present, canonical=self._ORDER)
+        else:
+            if not hasattr(self, "models_"):
+                raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(inputs, y) first")
+            extra = set(present) - set(self.modalities_)
+            if extra:
+                raise ValueError(f"inputs: modalities {sorted(extra)} were not in training "
+                                 f"({', '.join(self.modalities_)})")
+        blocks, avail, sizes = {}, {}, set()
+        for m in self.modalities_:
+            if m in present:
+                width = None if fitting else self.block_widths_[m]
+                A, ok = self._check_block(m, present[m], width)
+                blocks[m], avail[m] = A, ok
+                sizes.add(A.shape[0])
+        if len(sizes) != 1:
+            raise ValueError(f"inputs: modalities disagree on the number of patches ({sorted(sizes)})")
+        n = sizes.pop()
+        mask = np.zeros((n, len(self.modalities_)), dtype=bool)
+        for j, m in enumerate(self.modalities_):
+            if m in avail:
+                mask[:, j] = avail[m]
+        return n, blocks, mask
+
+    def _features(self, blocks: dict[str, np.ndarray], subset: tuple[str, ...], rows: np.ndarray) -> np.ndarray:
+        return np.concatenate([self._block_features(m, blocks[m][rows]) for m in subset], axis=1)
+
+    def fit(self, inputs: Mapping[str, np.ndarray | None], y: np.ndarray) -> _SubsetFusion:
+        """Fit one MoG per subset of modalities.
+
+        Parameters
+        ----------
+        inputs : dict of str -> (n, d_m) array or None
+            Per modality the patch arrays (NaN rows where the modality has no data).
+        y : (n,) integer array
+            Patch class ids 0..254; UNKNOWN (255) patches are ignored.
+        """
+        if self.subsets not in ("all", "observed"):
+            raise ValueError(f"subsets must be 'all' or 'observed', got {self.subsets!r}")
+        n, blocks, mask = self._blocks(inputs, fitting=True)
+        self.block_widths_ = {m: A.shape[1] for m, A in blocks.items()}
+        y = np.asarray(y)
+        if y.shape != (n,) or not np.issubdtype(y.dtype, np.integer):
+            raise ValueError(f"y must be an integer array of shape ({n},), got {y.dtype} {y.shape}")
+        keep = y != UNKNOWN
+        self.classes_ = np.unique(y[keep])
+        if len(self.classes_) < 2 or self.classes_.min() < 0 or self.classes_.max() >= UNKNOWN:
+            raise ValueError(f"y must hold at least 2 class ids in 0..254, got {self.classes_.tolist()}")
+        M = len(self.modalities_)
+        full = (1 << M) - 1
+        codes = mask @ (1 << np.arange(M))
+        if self.subsets == "all":
+            wanted = set(range(1, full + 1))
+        else:
+            wanted = {int(c) for c in np.unique(codes[keep]) if c} | {full}
+        rng = np.random.default_rng(self.random_state)
+        self.__dict__.pop("_evaluators", None)  # evaluators of a previous fit
+        self.models_: dict[tuple[str, ...], MoGClassifier] = {}
+        self.reference_log_density_: dict[tuple[str, ...], np.ndarray] = {}
+        for code in sorted(wanted, key=lambda c: (-bin(c).count("1"), c)):
+            subset = self._subset(code)
+            rows = keep & ((codes & code) == code)
+            labels = y[rows]
+            if rows.sum() < self.min_samples or len(np.unique(labels)) < 2:
+                log.info("%s: subset %s not trained (%d patches, classes %s)", type(self).__name__, subset,
+                         rows.sum(), np.unique(labels).tolist())
+                continue
+            X = self._features(blocks, subset, rows)
+            clf = MoGClassifier(self.n_components, max_iter=self.max_iter, rel_tol=self.rel_tol,
+                                reg_covar=self.reg_covar, random_state=self.random_state).fit(X, labels)
+            self.models_[subset] = clf
+            ref = clf.log_density(X)
+            if len(ref) > self.max_reference:
+                ref = rng.choice(ref, self.max_reference, replace=False)
+            self.reference_log_density_[subset] = np.sort(ref)
+        if not self.models_:
+            raise ValueError("inputs: no subset of modalities had enough labelled patches of 2 classes")
+        if self._subset(full) not in self.models_:
+            log.warning("%s: no model for the full set %s", type(self).__name__, self.modalities_)
+        return self
+
+    def _subset(self, code: int) -> tuple[str, ...]:
+        return tuple(m for j, m in enumerate(self.modalities_) if code >> j & 1)
+
+    def _route(self, mask: np.ndarray) -> tuple[np.ndarray, dict[int, tuple[str, ...]]]:
+        """Per patch, the bitmask of the model that classifies it (0 = none) and {bitmask: subset}."""
+        if not hasattr(self, "models_"):
+            raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(inputs, y) first")
+        M = len(self.modalities_)
+        codes = mask @ (1 << np.arange(M))
+        trained = {sum(1 << self.modalities_.index(m) for m in s): s for s in self.models_}
+        choice = np.zeros(1 << M, dtype=np.int64)
+        for code in range(1, 1 << M):  # a loop over subsets (<= 2^M), not patches
+            usable = [c for c in trained if (c & code) == c]
+            if usable:
+                choice[code] = max(usable, key=lambda c: (bin(c).count("1"), -c))
+        route = choice[codes]
+        fallback = (route != codes) & (route != 0)
+        if fallback.any():
+            log.info("%s: %d patches use a smaller model than their modalities", type(self).__name__,
+                     int(fallback.sum()))
+        return route, trained
+
+    def _evaluator(self, subset: tuple[str, ...]) -> MixtureEvaluator:
+        """The subset model's float64 one-GEMM evaluator (same values as the classifier, without scikit-learn's
+        per-call validation and per-component loop: ~5x less time per frame of ~2,000 patches)."""
+        cache = self.__dict__.setdefault("_evaluators", {})
+        if subset not in cache:
+            cache[subset] = MixtureEvaluator(self.models_[subset], dtype=np.float64)
+        return cache[subset]
+
+    def _per_model(self, inputs: Mapping[str, np.ndarray | None]):
+        n, blocks, mask = self._blocks(inputs, fitting=False)
+        route, trained = self._route(mask)
+        for code, subset in trained.items():
+            rows = route == code
+            if rows.any():
+                yield rows, subset, self._evaluator(subset), self._features(blocks, subset, rows)
+
+    def model_subsets(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
+        """(n,) uint8 bitmask (bit j = ``modalities_[j]``) of the modalities of the model used; 0 = none."""
+        _, _, mask = self._blocks(inputs, fitting=False)
+        return self._route(mask)[0].astype(np.uint8)
+
+    def class_log_likelihood(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
+        """ln f(y | x_i) of each patch under its subset's model (Eq. 1). (n, n_classes) float64; NaN rows where
+        no model applies; -inf for a class the subset's model never saw."""
+        n = self._blocks(inputs, fitting=False)[0]
+        out = np.full((n, len(self.classes_)), np.nan)
+        for rows, _, clf, X in self._per_model(inputs):
+            ll = np.full((int(rows.sum()), len(self.classes_)), -np.inf)
+            ll[:, np.searchsorted(self.classes_, clf.classes_)] = clf.class_log_likelihood(X)
+            out[rows] = ll
+        return out
+
+    def predict_proba(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
+        """Posteriors with equal priors (Eq. 5), (n, n_classes) float64, rows sum to 1; NaN rows where no model."""
+        ll = self.class_log_likelihood(inputs)
+        ok = np.isfinite(ll).any(axis=1)
+        out = np.full_like(ll, np.nan)
+        out[ok] = np.exp(ll[ok] - logsumexp(ll[ok], axis=1, keepdims=True))
+        return out
+
+    def predict(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
+        """ML labels (Eq. 4), (n,) uint8 class ids; UNKNOWN (255) where no model applies."""
+        P = self.predict_proba(inputs)
+        ok = ~np.isnan(P).any(axis=1)
+        labels = np.full(len(P), UNKNOWN, dtype=np.uint8)
+        labels[ok] = self.classes_[np.argmax(P[ok], axis=1)].astype(np.uint8)
+        return labels
+
+    def log_density(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
+        """ln f(y) of the fused feature under its subset's model, equal priors (P(y_t) of Eq. 34). (n,) float64.
+
+        Densities of different subsets have different dimensions and are not comparable: use
+        :meth:`confidence` for a calibrated value.
+        """
+        ll = self.class_log_likelihood(inputs)
+        out = np.full(len(ll), np.nan)
+        ok = np.isfinite(ll).any(axis=1)
+        out[ok] = logsumexp(ll[ok], axis=1) - np.log(len(self.classes_))
+        return out
+
+    def confidence(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
+        """Calibrated P(y_t) in [0, 1]: the rank of ln f(y) among the training densities of the same model
+        (:func:`pipeline.mapping.terrain_map.density_confidence`). (n,) float64, NaN where no model applies."""
+        n = self._blocks(inputs, fitting=False)[0]
+        out = np.full(n, np.nan)
+        for rows, subset, clf, X in self._per_model(inputs):
+            out[rows] = density_confidence(clf.log_density(X), self.reference_log_density_[subset])
+        return out
+
+
+class MetaClassifier(_SubsetFusion):
+    """Meta-classifier fusion (§3.3): a MoG classifier on the concatenated low-level posteriors (Eq. 20-21).
+
+    The fusion feature of a patch is, for each modality present (order color, texture, range, then others),
+    the first k_m - 1 posterior columns (the last is 1 minus their sum). One model per subset of modalities
+    (module docstring).
+
+    Parameters
+    ----------
+    n_components : int
+        Gaussian modes per class (Eq. 1).
+    subsets : {"all", "observed"}
+        Train every non-empty subset of modalities, or the full set and the subsets occurring in training.
+    min_samples : int
+        Fewest labelled patches a subset model is trained on.
+    max_iter, rel_tol, reg_covar, random_state
+        Passed to :class:`~pipeline.classify.mog.MoGClassifier`.
+    max_reference : int
+        Training log densities kept per model for :meth:`confidence`.
+
+    Attributes
+    ----------
+    modalities_ : tuple of str
+    classes_ : (n_classes,) array of class ids
+    block_widths_ : dict of str -> int
+        k_m, the posterior columns of each modality
+    models_ : dict of tuple of str -> MoGClassifier
+    reference_log_density_ : dict of tuple of str -> sorted (r,) array
+    """
+
+    def _check_block(self, name: str, A: np.ndarray, width: int | None) -> tuple[np.ndarray, np.ndarray]:
+        P, ok = _check_posteriors(name, A, width)
+        if P.shape[1] < 2:
+            raise ValueError(f"posteriors[{name!r}] needs at least 2 classes, got {P.shape[1]}")
+        return P, ok
+
+    def _block_features(self, name: str, A: np.ndarray) -> np.ndarray:
+        return A[:, :-1]
+
+    def fit(self, inputs: Mapping[str, np.ndarray | None], y: np.ndarray) -> MetaClassifier:
+        """Fit on patch posteriors ``{modality: (n, k_m) or None}`` and patch class ids ``y`` (n,)."""
+        return super().fit(inputs, y)
+
+
+class DataFusionClassifier(_SubsetFusion):
+    """Data fusion (§3.4, Eq. 22-24): one MoG classifier on the patch-mean feature [α β ẑ R̄ Ḡ B̄ H̄ D̄ V̄].
+
+    The caller passes per modality the patch feature arrays: ``range`` (n, 3) = [α β ẑ] (Eq. 13), ``color``
+    (n, C) = mean colour (Eq. 22-23; C = 3 for RGB, any channel count), ``texture`` (n, 3) = mean HDV; NaN rows
+    where the modality has no data. Features are concatenated in the order range, color, texture (Eq. 24),
+    others after. Parameters and attributes as :class:`MetaClassifier` (``block_widths_`` holds d_m).
+    """
+
+    _ORDER: ClassVar[tuple[str, ...]] = ("range", "color", "texture")
+
+    def _check_block(self, name: str, A: np.ndarray, width: int | None) -> tuple[np.ndarray, np.ndarray]:
+        A = np.asarray(A, dtype=np.float64)
+        if A.ndim == 1:
+            A = A[:, None]
+        if A.ndim != 2 or (width is not None and A.shape[1] != width):
+            raise ValueError(f"inputs[{name!r}] must be (n, {width or 'd'}), got shape {A.shape}")
+        return A, np.isfinite(A).all(axis=1)
+
+    def _block_features(self, name: str, A: np.ndarray) -> np.ndarray:
+        return A
+
+    def fit(self, inputs: Mapping[str, np.ndarray | None], y: np.ndarray) -> DataFusionClassifier:
+        """Fit on patch features ``{modality: (n, d_m) or None}`` and patch class ids ``y`` (n,)."""
+        return super().fit(inputs, y)
+

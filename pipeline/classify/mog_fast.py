@@ -1,0 +1,145 @@
+"""Fast per-pixel evaluation of a fitted :class:`~pipeline.classify.mog.MoGClassifier` (DESIGN §6).
+
+scikit-learn's ``score_samples`` loops over components in float64; a frame of 307,200 pixels costs ~170-250 ms per
+classifier. Here every component of every class is evaluated with one float32 matrix product through the precision
+Cholesky factors, ln alpha_k G = ln alpha_k - d/2 ln 2pi + ln|L| - 1/2 |(y - mu) L|^2 (Eq. 2), in a *transposed*
+layout: the products are (components x d, N) with pixels along the contiguous axis, so every following step (square,
+the sum over d, the log-sum-exp over a class's components, the posteriors of Eq. 5) is a SIMD pass over whole rows.
+The row-major layout, (N, components x d), spent most of its time in short strided inner loops: the transposed one
+is 3-3.5x faster on the same pixels (``terrain bench`` measures both against scikit-learn; a test checks agreement).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.classify.mog import MoGClassifier
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+class MixtureEvaluator:
+    """Class log-likelihoods ln f(y | x_i), posteriors and ln f(y) of a fitted MoG classifier, pixels on the fast axis.
+
+    Parameters
+    ----------
+    classifier : MoGClassifier
+        A fitted classifier.
+    dtype : numpy dtype
+        Working precision (float32 by default; float64 for reference checks).
+    """
+
+    def __init__(self, classifier: MoGClassifier, *, dtype: type = np.float32) -> None:
+        if not hasattr(classifier, "mixtures_"):
+            raise ValueError("classifier is not fitted")
+        self.dtype = np.dtype(dtype)
+        self.classes_ = classifier.classes_
+        d = classifier.n_features_in_
+        # fold the classifier's standardisation z = (y - m) / s into the factors
+        m, s = classifier.feature_mean_, classifier.feature_scale_
+        factors, offsets, consts, owner = [], [], [], []
+        for ci, gm in enumerate(classifier.mixtures_):
+            for k in range(gm.n_components):
+                chol = gm.precisions_cholesky_[k]  # (d, d), precision = chol @ chol.T
+                factors.append((chol / s[:, None]).T)  # (d, d): row j gives coordinate j of (y - mu) L
+                offsets.append((m / s + gm.means_[k]) @ chol)
+                log_det = np.log(np.diag(chol)).sum() - np.log(s).sum()
+                consts.append(np.log(gm.weights_[k]) - 0.5 * d * _LOG_2PI + log_det)
+                owner.append(ci)
+        self.n_features_in_ = d
+        self._n_comp = len(factors)
+        self._n_classes = len(classifier.mixtures_)
+        self._factors = np.concatenate(factors, axis=0).astype(self.dtype)  # (M*d, d), component-major rows
+        self._offsets = np.concatenate(offsets).astype(self.dtype)[:, None]  # (M*d, 1)
+        self._consts = np.asarray(consts, dtype=self.dtype)[:, None]  # (M, 1)
+        self._owner = np.asarray(owner)
+        counts = np.bincount(self._owner, minlength=self._n_classes)
+        # equal K per class, classes in order: the log-sum-exp over components is one reshape
+        self._equal_k = bool((counts == counts[0]).all()) and bool((np.diff(self._owner) >= 0).all())
+
+    def _check(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=self.dtype)
+        if X.ndim != 2 or X.shape[1] != self.n_features_in_:
+            raise ValueError(f"X must be (N, {self.n_features_in_}), got {X.shape}")
+        return X
+
+    def component_log_likelihood_t(self, X: np.ndarray) -> np.ndarray:
+        """ln alpha_k G(y, mu_k, Sigma_k) of every component of every class, transposed. Shape (M, N)."""
+        X = self._check(X)
+        z = self._factors @ X.T  # (M*d, N); X.T is a view, BLAS reads it transposed
+        z -= self._offsets
+        np.square(z, out=z)
+        maha = _sum_middle(z.reshape(self._n_comp, self.n_features_in_, -1))
+        maha *= -0.5
+        maha += self._consts
+        return maha
+
+    def class_log_likelihood_t(self, X: np.ndarray) -> np.ndarray:
+        """ln f(y | x_i) (Eq. 1), transposed. Shape (n_classes, N), in the working dtype."""
+        comp = self.component_log_likelihood_t(X)
+        if self._equal_k:
+            per_class = comp.reshape(self._n_classes, -1, comp.shape[1])  # (C, K, N)
+            peak = per_class[:, 0].copy()
+            for k in range(1, per_class.shape[1]):
+                np.maximum(peak, per_class[:, k], out=peak)
+            per_class -= peak[:, None]
+            np.exp(per_class, out=per_class)
+            total = _sum_middle(per_class)
+            np.log(total, out=total)
+            total += peak
+            return total
+        out = np.empty((self._n_classes, comp.shape[1]), dtype=self.dtype)
+        for ci in range(self._n_classes):
+            c = comp[self._owner == ci]
+            peak = c.max(axis=0)
+            out[ci] = peak + np.log(np.exp(c - peak).sum(axis=0))
+        return out
+
+    def class_log_likelihood(self, X: np.ndarray) -> np.ndarray:
+        """ln f(y | x_i) (Eq. 1). Shape (N, n_classes) (a transposed view), in the working dtype."""
+        return self.class_log_likelihood_t(X).T
+
+    def posteriors_and_log_density(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posteriors with equal priors (Eq. 5), shape (N, n_classes), and ln f(y) (its denominator), shape (N,)."""
+        ll = self.class_log_likelihood_t(X)  # (C, N)
+        peak = np.maximum.reduce(ll, axis=0)
+        ll -= peak
+        np.exp(ll, out=ll)
+        total = _sum_middle(ll[None])[0]
+        ll /= total
+        log_density = np.log(total)
+        log_density += peak
+        log_density -= np.log(self._n_classes)
+        return np.ascontiguousarray(ll.T), log_density
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Posteriors with equal priors (Eq. 5). Shape (N, n_classes); rows sum to 1."""
+        return self.posteriors_and_log_density(X)[0]
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """ML labels (Eq. 4). Shape (N,)."""
+        return self.classes_[np.argmax(self.class_log_likelihood_t(X), axis=0)]
+
+    def log_density(self, X: np.ndarray) -> np.ndarray:
+        """ln f(y) with equal class priors (Eq. 5's denominator). Shape (N,)."""
+        return self.posteriors_and_log_density(X)[1]
+
+
+def _sum_middle(a: np.ndarray) -> np.ndarray:
+    """Sum of a (A, B, N) array over B as B - 1 adds of contiguous (A, N) slices (numpy's reduction over a middle
+    axis runs a short strided loop per element)."""
+    out = a[:, 0].copy()
+    for b in range(1, a.shape[1]):
+        out += a[:, b]
+    return out
+
+
+def posteriors_and_log_density(log_likelihood: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """From class log-likelihoods (N, C): posteriors with equal priors (Eq. 5) and ln f(y) (its denominator), in one
+    pass (one exp of the array; scipy's logsumexp plus a softmax would take three)."""
+    m = log_likelihood.max(axis=1, keepdims=True)
+    e = np.exp(log_likelihood - m)
+    total = e.sum(axis=1, keepdims=True)
+    e /= total
+    log_density = (m + np.log(total))[:, 0] - np.log(log_likelihood.shape[1])
+    return e, log_density

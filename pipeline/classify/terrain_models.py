@@ -1,0 +1,330 @@
+"""The trained classifier set of a traverse: color, texture and range classifiers and the patch-wise fusion models.
+
+Training (``terrain train``) and the streaming stages use this one class: :meth:`TerrainModels.fit` trains
+every model from labelled :class:`~pipeline.features.frame.FrameFeatures`, :meth:`TerrainModels.classify` turns one
+frame's
+features into per-modality patch posteriors (Eq. 17) and the fused ones (Eq. 18-24) with their confidence P(y_t)
+(Eq. 34, see ``pipeline.mapping.terrain_map``).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from pipeline.classes import BEACH, MARS, UNKNOWN, ClassSet
+from pipeline.classify.classifiers import CLASSIFIER_TYPES, PosteriorEvaluator, make_classifier
+from pipeline.classify.fusion import (
+    BEACH_TABLE,
+    MARS_TABLE,
+    DataFusionClassifier,
+    GroupingTable,
+    MetaClassifier,
+    bayes_fuse,
+)
+from pipeline.classify.mog import MoGClassifier
+from pipeline.classify.mog_fast import MixtureEvaluator
+from pipeline.classify.pixelwise import sample_training_pixels
+from pipeline.evaluation.experiment import Modality
+from pipeline.features.frame import FeatureConfig, FrameFeatures, patch_truth
+from pipeline.features.patches import patch_mean
+from pipeline.mapping.terrain_map import density_confidence, product_confidence
+
+log = logging.getLogger(__name__)
+
+MODALITIES = ("color", "texture", "range")
+FUSION_METHODS = ("bayes", "meta", "data")
+
+
+@dataclass(frozen=True)
+class ClassSetup:
+    """Fused classes, each modality's class space (with the truth maps) and the Bayesian grouping table."""
+
+    classes: ClassSet
+    modalities: tuple[Modality, ...]
+    table: GroupingTable
+
+    def modality(self, name: str) -> Modality:
+        """The modality called ``name``."""
+        for m in self.modalities:
+            if m.name == name:
+                return m
+        raise ValueError(f"no modality {name!r}; have {', '.join(m.name for m in self.modalities)}")
+
+
+BEACH_SETUP = ClassSetup(
+    BEACH,
+    (
+        # color sees all three beach classes (§4.3: the color classifier had three detectable classes)
+        Modality("color", ("rock", "sand", "grass"), {0: 0, 1: 1, 2: 2}, (0, 1, 2)),
+        # texture: smooth = sand, rough = grass (rock is both, so it is not a texture class, as on Mars)
+        Modality("texture", ("smooth", "rough"), {1: 0, 2: 1}, (1, 2)),
+        # range: rock stands out of the ground; sand and grass lie along it
+        Modality("range", ("rock", "sand"), {0: 0, 1: 1, 2: 1}, (0, 1)),
+    ),
+    BEACH_TABLE,
+)
+"""The beach setting (§4.3) with BEACH_TABLE's grouping."""
+
+MARS_SETUP = ClassSetup(
+    MARS,
+    (
+        Modality("color", ("rock", "sand"), {0: 0, 1: 1}, (0, 1)),  # §4.2.2
+        Modality("texture", ("smooth", "rough"), {1: 0, 2: 1}, (1, 2)),  # §4.2.3: smooth = sand, rough = mixed
+        Modality("range", ("rock", "sand"), {0: 0, 1: 1}, (0, 1)),  # §4.2.4
+    ),
+    MARS_TABLE,
+)
+"""The MER setting (§4.2) with the grouping of Eq. 26-28."""
+
+SETUPS = {"beach": BEACH_SETUP, "mars": MARS_SETUP}
+
+
+@dataclass
+class FrameClasses:
+    """One frame's classification: per modality and per fusion method, patch posteriors and confidence.
+
+    Attributes
+    ----------
+    modality : dict of str -> (n, k_m) float64
+        Patch posteriors of each low-level classifier in its own class space (NaN rows where it has no data).
+    modality_confidence : dict of str -> (n,) float64
+        Calibrated density rank of each modality's feature (NaN where missing).
+    fused : dict of str -> (n, n_classes) float64
+        Posteriors of ``bayes``, ``meta``, ``data`` in the fused classes.
+    confidence : dict of str -> (n,) float64
+        P(y_t) of each fused method (Eq. 34).
+    missing : (n,) uint8
+        Bitmask (color = 1, texture = 2, range = 4) of modalities without data per patch.
+    pixel : dict of str -> (H, W, k_m) float32
+        Pixel-wise posteriors of the color and texture classifiers (for viewing).
+    """
+
+    modality: dict[str, np.ndarray]
+    modality_confidence: dict[str, np.ndarray]
+    fused: dict[str, np.ndarray]
+    confidence: dict[str, np.ndarray]
+    missing: np.ndarray
+    pixel: dict[str, np.ndarray]
+
+    def labels(self, method: str) -> np.ndarray:
+        """argmax labels (uint8, 255 where the row is NaN) of a modality or fused method."""
+        post = self.fused[method] if method in self.fused else self.modality[method]
+        out = np.full(len(post), UNKNOWN, dtype=np.uint8)
+        ok = np.isfinite(post).all(axis=1)
+        out[ok] = np.argmax(post[ok], axis=1)
+        return out
+
+
+class TerrainModels:
+    """Every trained model of one class setup and feature configuration.
+
+    Parameters
+    ----------
+    setup : ClassSetup
+    feature_config : FeatureConfig
+    n_components : int
+        K of every mixture.
+    max_pixels_per_class : int
+        Pixel-wise training budget per class.
+    max_reference : int
+        Training log densities kept per low-level model for the calibrated confidence.
+    seed : int
+    classifier : {"mog", "logistic", "mlp", "gbt"}
+        The low-level classifier of every modality: the thesis's MoG (Eq. 1-6), or one of
+        :data:`pipeline.classify.classifiers.CLASSIFIER_TYPES` (confidence then ranks ln max posterior instead of ln
+        f(y)).
+        The fusion models stay MoG (Eq. 20-24).
+    """
+
+    def __init__(
+        self,
+        setup: ClassSetup = BEACH_SETUP,
+        feature_config: FeatureConfig | None = None,
+        *,
+        n_components: int = 3,
+        max_pixels_per_class: int = 20000,
+        max_reference: int = 5000,
+        seed: int = 0,
+        classifier: str = "mog",
+    ) -> None:
+        if classifier != "mog" and classifier not in CLASSIFIER_TYPES:
+            raise ValueError(f"classifier must be mog or one of {', '.join(CLASSIFIER_TYPES)}, got {classifier!r}")
+        self.classifier = classifier
+        self.setup = setup
+        self.feature_config = feature_config or FeatureConfig()
+        self.n_components = n_components
+        self.max_pixels_per_class = max_pixels_per_class
+        self.max_reference = max_reference
+        self.seed = seed
+
+    # ---- training ---------------------------------------------------------------------------------------
+    def fit(self, frames: Sequence[FrameFeatures]) -> TerrainModels:
+        """Train color and texture pixel-wise, range and the fusion models patch-wise, on labelled frames."""
+        frames = [f for f in frames if f.labels is not None]
+        if not frames:
+            raise ValueError("frames: no labelled frames to train on")
+        rng = np.random.default_rng(self.seed)
+        n_classes = len(self.setup.classes)
+        truths = [patch_truth(f, n_classes=n_classes) for f in frames]
+        self.classifiers_: dict[str, MoGClassifier] = {}
+        self.reference_: dict[str, np.ndarray] = {}
+        for name in ("color", "texture"):
+            m = self.setup.modality(name)
+            X, y = sample_training_pixels(
+                [getattr(f, name) for f in frames],
+                [f.labels for f in frames],
+                class_ids=m.truth_to_class,
+                max_per_class=self.max_pixels_per_class,
+                rng=rng,
+            )
+            self._fit_modality(name, X, y, rng)
+        ranged = [f for f in frames if f.has_range]
+        if ranged:
+            m = self.setup.modality("range")
+            X = np.concatenate([f.patch_range for f in ranged])
+            t = np.concatenate([t for f, t in zip(frames, truths, strict=True) if f.has_range])
+            y = _map_ids(t, m.truth_to_class)
+            ok = (y != UNKNOWN) & np.isfinite(X).all(axis=1)
+            self._fit_modality("range", X[ok], y[ok], rng)
+        self._build_evaluators()
+        per_frame = [self._modality_posteriors(f)[0] for f in frames]
+        posts = {k: np.concatenate([p[k] for p in per_frame]) for k in self.modalities_}
+        feats = {k: np.concatenate([_patch_features(f, k) for f in frames]) for k in self.modalities_}
+        truth = np.concatenate(truths)
+        self.meta_ = MetaClassifier(self.n_components, random_state=self.seed).fit(posts, truth)
+        self.data_ = DataFusionClassifier(self.n_components, random_state=self.seed).fit(feats, truth)
+        log.info("trained on %d frames, %d labelled patches", len(frames), int((truth != UNKNOWN).sum()))
+        return self
+
+    def _fit_modality(self, name: str, X: np.ndarray, y: np.ndarray, rng: np.random.Generator) -> None:
+        if len(np.unique(y)) < 2:
+            raise ValueError(f"{name}: training data holds fewer than 2 of its classes ({np.unique(y).tolist()})")
+        if self.classifier == "mog":
+            clf = MoGClassifier(self.n_components, max_samples_per_class=None, random_state=self.seed).fit(X, y)
+        else:
+            clf = make_classifier(self.classifier).fit(X, y)
+        if len(clf.classes_) != len(self.setup.modality(name).classes):
+            raise ValueError(
+                f"{name}: training data has classes {clf.classes_.tolist()} of {self.setup.modality(name).classes}"
+            )
+        ref = _evaluator(clf, np.float64).posteriors_and_log_density(X)[1]
+        if len(ref) > self.max_reference:
+            ref = rng.choice(ref, self.max_reference, replace=False)
+        self.classifiers_[name] = clf
+        self.reference_[name] = np.sort(ref)
+
+    def _build_evaluators(self) -> None:
+        # pixel-wise modalities in float32 (307,200 rows a frame); the patch-wise range classifier in float64 (the
+        # classifier's own values, without scikit-learn's per-call overhead)
+        self.evaluators_ = {
+            k: _evaluator(c, np.float64 if k == "range" else np.float32) for k, c in self.classifiers_.items()
+        }
+
+    @property
+    def modalities_(self) -> tuple[str, ...]:
+        """The modalities that have a trained classifier, in canonical order."""
+        return tuple(m for m in MODALITIES if m in self.classifiers_)
+
+    # ---- classification -----------------------------------------------------------------------------------
+    def _check_trained(self) -> None:
+        if not hasattr(self, "classifiers_"):
+            raise ValueError("TerrainModels is not trained; call fit() or load a bundle")
+
+    def classify_modality(
+        self, name: str, f: FrameFeatures, *, stride: int = 1
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """One low-level classifier on one frame: patch posteriors (n, k) (Eq. 17), calibrated confidence (n,), and
+        the pixel posteriors (H, W, k) for color and texture (None for range). NaN rows where it has no data.
+
+        ``stride`` > 1 evaluates color and texture on every ``stride``-th pixel in each direction (the patch means of
+        Eq. 17 over the nearest samples): ``stride**2`` times less mixture evaluation.
+        """
+        self._check_trained()
+        n = f.grid.n_patches
+        if name == "range":
+            p = np.full((n, len(self.setup.modality("range").classes)), np.nan)
+            c = np.full(n, np.nan)
+            rows = np.isfinite(f.patch_range).all(axis=1) if f.has_range else np.zeros(n, bool)
+            if rows.any() and "range" in self.classifiers_:
+                p[rows], dens = self.evaluators_["range"].posteriors_and_log_density(f.patch_range[rows])
+                c[rows] = density_confidence(dens, self.reference_["range"])
+            return p, c, None
+        full = getattr(f, name)
+        img = full[::stride, ::stride] if stride > 1 else full
+        post, dens = self.evaluators_[name].posteriors_and_log_density(img.reshape(-1, img.shape[-1]))
+        pixel, dens = post.reshape(*img.shape[:2], -1), dens.reshape(img.shape[:2])
+        if stride > 1:  # back to full size (nearest), so that every patch keeps its samples
+            size = (full.shape[1], full.shape[0])
+            pixel = cv2.resize(pixel.astype(np.float32), size, interpolation=cv2.INTER_NEAREST).reshape(
+                *full.shape[:2], -1
+            )
+            dens = cv2.resize(dens.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
+        return patch_mean(pixel, f.grid), density_confidence(patch_mean(dens, f.grid), self.reference_[name]), pixel
+
+    def _modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:
+        posts, conf, pixel = {}, {}, {}
+        for name in self.modalities_:
+            posts[name], conf[name], px = self.classify_modality(name, f)
+            if px is not None:
+                pixel[name] = px
+        return posts, conf, pixel
+
+    def fuse(
+        self,
+        method: str,
+        posteriors: dict[str, np.ndarray],
+        confidences: dict[str, np.ndarray],
+        features: dict[str, np.ndarray],
+        n_patches: int,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One fusion method on one frame's patches: (posteriors (n, n_classes), P(y_t) (n,), missing bitmask (n,)).
+
+        ``posteriors``/``confidences`` are per modality (NaN rows where missing); ``features`` the patch features
+        (color, texture, range) for data fusion (Eq. 22-24).
+        """
+        self._check_trained()
+        names = {m.name: m.classes for m in self.setup.modalities}
+        posts = {k: v for k, v in posteriors.items() if k in self.modalities_}
+        bayes = bayes_fuse(posts, self.setup.table, names, n_patches=n_patches)
+        if method == "bayes":
+            conf = product_confidence(np.column_stack([confidences[k] for k in self.modalities_]))
+            return bayes.posteriors, conf, bayes.missing
+        if method == "meta":
+            return self.meta_.predict_proba(posts), self.meta_.confidence(posts), bayes.missing
+        if method == "data":
+            feats = {k: features[k] for k in self.modalities_}
+            return self.data_.predict_proba(feats), self.data_.confidence(feats), bayes.missing
+        raise ValueError(f"unknown fusion method {method!r}; use one of {', '.join(FUSION_METHODS)}")
+
+    def classify(self, f: FrameFeatures) -> FrameClasses:
+        """Per-modality and fused patch posteriors and confidences of one frame."""
+        posts, conf, pixel = self._modality_posteriors(f)
+        feats = {k: _patch_features(f, k) for k in MODALITIES}
+        fused, confidence = {}, {}
+        for method in FUSION_METHODS:
+            fused[method], confidence[method], missing = self.fuse(method, posts, conf, feats, f.grid.n_patches)
+        return FrameClasses(posts, conf, fused, confidence, missing, pixel)
+
+
+def _evaluator(classifier, dtype: type) -> MixtureEvaluator | PosteriorEvaluator:
+    """The fast evaluator of a low-level classifier: the one-GEMM MoG evaluator, or the posterior adapter."""
+    if isinstance(classifier, MoGClassifier):
+        return MixtureEvaluator(classifier, dtype=dtype)
+    return PosteriorEvaluator(classifier)
+
+
+def _patch_features(f: FrameFeatures, modality: str) -> np.ndarray:
+    """Patch feature block of a modality for data fusion (Eq. 22-24); range NaN rows where missing."""
+    return {"color": f.patch_color, "texture": f.patch_texture, "range": f.patch_range}[modality]
+
+
+def _map_ids(truth: np.ndarray, mapping: dict[int, int]) -> np.ndarray:
+    lut = np.full(256, UNKNOWN, dtype=np.uint8)
+    for t, k in mapping.items():
+        lut[t] = k
+    return lut[truth]

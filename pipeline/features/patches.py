@@ -1,0 +1,412 @@
+"""The patch grid: pixel -> terrain-patch assignment, patch averages and patch ground truth (§3.1.1, §3.4, §4.2.1).
+
+Range features are defined over 20 cm x 20 cm ground patches (the rover's wheel diameter, §2.5.1), so every
+pixel-wise quantity is brought onto the same patches before fusion: posteriors are averaged (Eq. 17), colour and
+texture features are averaged (Eq. 22-23), and hand-labelled pixels are turned into patch truth (Eq. 25).
+
+A :class:`PatchGrid` is the one shared description of the patches of an image: an ``(H, W)`` int32 map of patch
+ids (``-1`` = pixel in no patch) with ids ``0 .. n_patches-1`` compact, plus each patch's cell index and pixel
+count. :func:`ground_patches` builds it from 3-D points (ground cells), :func:`block_patches` from image blocks
+where there is no range data. Everything here is vectorised with ``np.bincount``; there is no loop per patch.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from pipeline.classes import UNKNOWN
+from pipeline.features.kernels import sums_by_id
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "PatchGrid",
+    "block_patches",
+    "ground_patches",
+    "majority_patch_truth",
+    "mars_patch_truth",
+    "paint_patches",
+    "patch_label_counts",
+    "patch_mean",
+    "patch_points",
+]
+
+_INT32_MAX = np.iinfo(np.int32).max
+# a dense cell-key table is used instead of sorting when the cells' bounding box is at most this many cells
+# (plus a multiple of the pixel count); both give identical ids
+_DENSE_MAX_CELLS = 4_000_000
+
+
+@dataclass(frozen=True)
+class PatchGrid:
+    """The patches of one image.
+
+    Attributes
+    ----------
+    ids : (H, W) int32 array
+        Patch id of each pixel, ``0 .. n_patches-1``; ``-1`` for a pixel in no patch (no 3-D point, masked out).
+    n_patches : int
+        Number of patches; every id in ``0 .. n_patches-1`` has at least one pixel.
+    cells : (n_patches, 2) int32 array
+        For ``kind == "ground"`` the ground-cell index ``(floor(x / cell_size), floor(y / cell_size))`` of each
+        patch; for ``kind == "block"`` the block ``(row, col)``. Patches are numbered in lexicographic order of
+        ``cells``.
+    counts : (n_patches,) int64 array
+        Pixels per patch (``N`` of Eq. 17, 23, 25).
+    cell_size : float
+        Cell edge: metres for ``kind == "ground"``, pixels for ``kind == "block"``.
+    kind : {"ground", "block"}
+        How the patches were made.
+    """
+
+    ids: np.ndarray
+    n_patches: int
+    cells: np.ndarray
+    counts: np.ndarray
+    cell_size: float
+    kind: Literal["ground", "block"]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Image shape ``(H, W)``."""
+        return (int(self.ids.shape[0]), int(self.ids.shape[1]))
+
+    def cell_centers(self) -> np.ndarray:
+        """Centres of the ground cells, ``(n_patches, 2)`` float64 ``(x, y)`` metres (``kind == "ground"`` only)."""
+        if self.kind != "ground":
+            raise ValueError(f"cell_centers: grid kind is {self.kind!r}, not 'ground'")
+        return (self.cells.astype(np.float64) + 0.5) * self.cell_size
+
+
+def _valid_mask(valid: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray | None:
+    if valid is None:
+        return None
+    valid = np.asarray(valid)
+    if valid.shape != shape:
+        raise ValueError(f"valid must have shape {shape}, got {valid.shape}")
+    if valid.dtype != bool:
+        raise ValueError(f"valid must be a bool array, got dtype {valid.dtype}")
+    return valid
+
+
+def _compact(ix: np.ndarray, iy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Compact ids of the cells ``(ix, iy)`` (int64, 1-D), numbered in lexicographic cell order.
+
+    Returns ``(inverse (N,) int64, cells (n, 2) int64)``. Uses a dense key table over the bounding box when it is
+    small (O(N), ~5x faster than sorting on 640x480), else ``np.unique(return_inverse=True)`` on the packed key
+    ``(ix << 32) + (iy + 2**31)``; both orderings are the same.
+    """
+    if ix.size == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
+    x0, y0 = int(ix.min()), int(iy.min())
+    nx, ny = int(ix.max()) - x0 + 1, int(iy.max()) - y0 + 1
+    if nx * ny <= _DENSE_MAX_CELLS + 4 * ix.size:
+        key = (ix - x0) * ny + (iy - y0)
+        occupied = np.bincount(key, minlength=nx * ny) > 0
+        lut = np.cumsum(occupied) - 1
+        inverse = lut[key]
+        used = np.flatnonzero(occupied)
+        cells = np.stack([used // ny + x0, used % ny + y0], axis=1)
+        return inverse, cells
+    key = (ix << 32) + (iy + 2**31)
+    ukey, inverse = np.unique(key, return_inverse=True)
+    cells = np.stack([ukey >> 32, (ukey & 0xFFFFFFFF) - 2**31], axis=1)
+    return inverse.ravel(), cells
+
+
+def _grid(
+    shape: tuple[int, int],
+    flat_pixels: np.ndarray,
+    ix: np.ndarray,
+    iy: np.ndarray,
+    cell_size: float,
+    kind: Literal["ground", "block"],
+) -> PatchGrid:
+    inverse, cells = _compact(ix, iy)
+    n = int(cells.shape[0])
+    ids = np.full(shape[0] * shape[1], -1, np.int32)
+    ids[flat_pixels] = inverse
+    counts = np.bincount(inverse, minlength=n).astype(np.int64)
+    return PatchGrid(ids.reshape(shape), n, cells.astype(np.int32), counts, float(cell_size), kind)
+
+
+def ground_patches(points: np.ndarray, *, cell_size: float = 0.2, valid: np.ndarray | None = None) -> PatchGrid:
+    """Assign each pixel with a 3-D point to its ground cell (§2.5.1: 20 cm x 20 cm grid patches).
+
+    Parameters
+    ----------
+    points : (H, W, 3) float array
+        Point of each pixel in metres in a ground-aligned frame (rover or world frame, REP 103: x forward, y left,
+        z up). A pixel with any non-finite coordinate (NaN = no stereo match) has no point.
+    cell_size : float, keyword-only
+        Cell edge in metres; 0.2 is the thesis's wheel diameter.
+    valid : (H, W) bool array, optional, keyword-only
+        Extra mask; pixels where it is False get no patch.
+
+    Returns
+    -------
+    PatchGrid
+        ``kind == "ground"``; pixel ``(u, v)`` with point ``(x, y, z)`` is in cell
+        ``(floor(x / cell_size), floor(y / cell_size))``; cells numbered in lexicographic order.
+
+    Raises
+    ------
+    ValueError
+        If ``points`` is not ``(H, W, 3)``, ``cell_size`` is not positive, ``valid`` does not match, or a cell index
+        overflows int32 (points ~4e8 cell sizes away: a bad frame).
+    """
+    points = np.asarray(points)
+    if points.ndim != 3 or points.shape[2] != 3:
+        raise ValueError(f"points must be (H, W, 3), got shape {points.shape}")
+    if not np.issubdtype(points.dtype, np.floating):
+        raise ValueError(f"points must be a float array, got dtype {points.dtype}")
+    if not (np.isfinite(cell_size) and cell_size > 0):
+        raise ValueError(f"cell_size must be a positive number of metres, got {cell_size}")
+    shape = (int(points.shape[0]), int(points.shape[1]))
+    valid = _valid_mask(valid, shape)
+    x, y, z = (points[..., i].ravel() for i in range(3))
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+    if valid is not None:
+        ok &= valid.ravel()
+    flat = np.flatnonzero(ok)
+    ix = np.floor(x[flat].astype(np.float64) / cell_size)  # float64: the same cell for float32 or 64 input
+    iy = np.floor(y[flat].astype(np.float64) / cell_size)
+    reach = max(-ix.min(), ix.max(), -iy.min(), iy.max()) if flat.size else 0.0
+    if reach >= _INT32_MAX:
+        raise ValueError(f"points: cell index overflows int32 (|x| or |y| up to {reach * cell_size:.3g} m)")
+    grid = _grid(shape, flat, ix.astype(np.int64), iy.astype(np.int64), cell_size, "ground")
+    log.debug("ground_patches: %d pixels in %d cells of %.3g m", flat.size, grid.n_patches, cell_size)
+    return grid
+
+
+def block_patches(shape: tuple[int, int], *, block: int = 16, valid: np.ndarray | None = None) -> PatchGrid:
+    """Square image blocks as patches, for data without range (§3.1.1 conversion on an image grid).
+
+    Partial blocks at the right and bottom edges are *included* (smaller patches), so every pixel belongs to a
+    patch unless ``valid`` excludes it; their ``counts`` are smaller.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        Image shape ``(H, W)``.
+    block : int, keyword-only
+        Block edge in pixels.
+    valid : (H, W) bool array, optional, keyword-only
+        Pixels where it is False get no patch; a block with no valid pixel is no patch.
+
+    Returns
+    -------
+    PatchGrid
+        ``kind == "block"``, ``cells`` = block ``(row, col)``, ``cell_size = block`` (pixels), patches numbered
+        row-major over the blocks that have pixels.
+    """
+    if len(shape) != 2 or min(shape) < 0:
+        raise ValueError(f"shape must be (H, W) with H, W >= 0, got {shape}")
+    if isinstance(block, bool) or not isinstance(block, int | np.integer) or block < 1:
+        raise ValueError(f"block must be a positive int of pixels, got {block!r}")
+    shape = (int(shape[0]), int(shape[1]))
+    valid = _valid_mask(valid, shape)
+    rows = np.arange(shape[0], dtype=np.int64) // block
+    cols = np.arange(shape[1], dtype=np.int64) // block
+    br = np.broadcast_to(rows[:, None], shape).ravel()
+    bc = np.broadcast_to(cols[None, :], shape).ravel()
+    flat = np.arange(shape[0] * shape[1]) if valid is None else np.flatnonzero(valid)
+    return _grid(shape, flat, br[flat], bc[flat], float(block), "block")
+
+
+def _check_grid_image(values: np.ndarray, grid: PatchGrid, name: str) -> None:
+    if values.shape[:2] != grid.shape:
+        raise ValueError(f"{name} has shape {values.shape}, the grid's image is {grid.shape}")
+
+
+def patch_mean(values: np.ndarray, grid: PatchGrid) -> np.ndarray:
+    """Mean of per-pixel values over each patch (Eq. 17 for posteriors, Eq. 22-23 for RGB / HDV features).
+
+    ``P_patch = (1/N) sum_k P_k`` over the ``N`` pixels of the patch. A NaN (or infinite) pixel value is left out
+    of that channel's mean for its patch (``N`` counts only the finite values of that channel); a patch with no
+    finite value in a channel gets NaN there.
+
+    Parameters
+    ----------
+    values : (H, W) or (H, W, C) array
+        Per-pixel values (any real dtype).
+    grid : PatchGrid
+
+    Returns
+    -------
+    (n_patches,) or (n_patches, C) float64 array
+        One row per patch; the rank follows ``values`` (a 2-D image gives a 1-D result).
+    """
+    values = np.asarray(values)
+    if values.ndim not in (2, 3):
+        raise ValueError(f"values must be (H, W) or (H, W, C), got shape {values.shape}")
+    _check_grid_image(values, grid, "values")
+    if not (np.issubdtype(values.dtype, np.floating) or np.issubdtype(values.dtype, np.integer)):
+        raise ValueError(f"values must be real numbers, got dtype {values.dtype}")
+    squeeze = values.ndim == 2
+    v = values.reshape(grid.shape[0] * grid.shape[1], -1)
+    if not np.issubdtype(v.dtype, np.floating):
+        v = v.astype(np.float64)
+    sums, counts = sums_by_id(grid.ids.ravel(), v, grid.n_patches)  # one compiled pass, NaN/inf left out
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+    return out[:, 0] if squeeze else out
+
+
+def patch_points(points: np.ndarray, grid: PatchGrid) -> tuple[np.ndarray, np.ndarray]:
+    """The points of every pixel and their patch ids: the input of ``range_features``, as views (no copy).
+
+    Parameters
+    ----------
+    points : (H, W, 3) float array
+    grid : PatchGrid
+
+    Returns
+    -------
+    points : (H*W, 3) view of ``points``
+    patch_ids : (H*W,) int32 view of ``grid.ids``; -1 for a pixel in no patch (``range_features`` skips those, and
+        points with a non-finite coordinate).
+    """
+    points = np.asarray(points)
+    if points.ndim != 3 or points.shape[2] != 3:
+        raise ValueError(f"points must be (H, W, 3), got shape {points.shape}")
+    _check_grid_image(points, grid, "points")
+    return points.reshape(-1, 3), grid.ids.ravel()
+
+
+def paint_patches(patch_values: np.ndarray, grid: PatchGrid, *, fill: float | int = UNKNOWN) -> np.ndarray:
+    """Per-pixel image of per-patch values (e.g. patch labels for Fig. 4.2-style displays).
+
+    Parameters
+    ----------
+    patch_values : (n_patches,) or (n_patches, C) array
+    grid : PatchGrid
+    fill : scalar, keyword-only
+        Value of pixels in no patch (default ``UNKNOWN`` = 255).
+
+    Returns
+    -------
+    (H, W) or (H, W, C) array of ``patch_values.dtype``.
+    """
+    patch_values = np.asarray(patch_values)
+    if patch_values.ndim not in (1, 2) or patch_values.shape[0] != grid.n_patches:
+        raise ValueError(f"patch_values must be ({grid.n_patches},) or ({grid.n_patches}, C), "
+                         f"got shape {patch_values.shape}")
+    table = np.concatenate([patch_values, np.full((1, *patch_values.shape[1:]), fill, patch_values.dtype)])
+    return table[grid.ids]  # id -1 picks the appended fill row
+
+
+def patch_label_counts(labels: np.ndarray, grid: PatchGrid, *, n_classes: int) -> np.ndarray:
+    """Pixels of each class in each patch (the ``r``, ``m``, ``u``, ``N`` of Eq. 25).
+
+    Parameters
+    ----------
+    labels : (H, W) integer array
+        Class id per pixel; an id ``>= n_classes`` (e.g. ``UNKNOWN`` = 255) or negative counts as unknown.
+    grid : PatchGrid
+    n_classes : int, keyword-only
+        Number of known classes.
+
+    Returns
+    -------
+    (n_patches, n_classes + 1) int64 array
+        Column ``k < n_classes`` counts class ``k``; the last column counts unknown pixels. Rows sum to
+        ``grid.counts``.
+    """
+    labels = np.asarray(labels)
+    if labels.ndim != 2:
+        raise ValueError(f"labels must be (H, W), got shape {labels.shape}")
+    _check_grid_image(labels, grid, "labels")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise ValueError(f"labels must be an integer array, got dtype {labels.dtype}")
+    if isinstance(n_classes, bool) or not isinstance(n_classes, int | np.integer) or n_classes < 1:
+        raise ValueError(f"n_classes must be a positive int, got {n_classes!r}")
+    ids = grid.ids.ravel()
+    in_patch = ids >= 0
+    lab = labels.ravel()[in_patch].astype(np.int64)
+    lab = np.where((lab < 0) | (lab >= n_classes), n_classes, lab)
+    k = n_classes + 1
+    counts = np.bincount(ids[in_patch].astype(np.int64) * k + lab, minlength=grid.n_patches * k)
+    return counts.reshape(grid.n_patches, k).astype(np.int64)
+
+
+def _check_counts(counts: np.ndarray) -> np.ndarray:
+    counts = np.asarray(counts)
+    if counts.ndim != 2 or counts.shape[1] < 2:
+        raise ValueError(f"counts must be (n_patches, n_classes + 1), got shape {counts.shape}")
+    if not np.issubdtype(counts.dtype, np.integer) or (counts < 0).any():
+        raise ValueError("counts must be non-negative integers")
+    return counts
+
+
+def mars_patch_truth(
+    counts: np.ndarray, *, rock: int = 0, sand: int = 1, mixed: int = 2, threshold: float = 0.25
+) -> np.ndarray:
+    """Patch ground truth by the thesis's rule, Eq. 25, checked in its priority order.
+
+    rock if r/N > .25, else mixed if (m + r)/N > .25, else unknown if u/N > .25, else sand; ``N`` is every
+    pixel of the patch, unknown included. The inequalities are strict (exactly 0.25 does not pass). A patch with
+    ``N = 0`` is unknown.
+
+    Parameters
+    ----------
+    counts : (n_patches, n_classes + 1) integer array
+        From :func:`patch_label_counts`; the last column is the unknown count ``u``.
+    rock, sand, mixed : int, keyword-only
+        Class ids (columns of ``counts``, and the labels written); defaults are ``pipeline.classes.MARS``.
+    threshold : float, keyword-only
+        The 0.25 of Eq. 25.
+
+    Returns
+    -------
+    (n_patches,) uint8 array
+        ``rock``, ``mixed``, ``sand`` or ``UNKNOWN`` (255).
+    """
+    counts = _check_counts(counts)
+    n_known = counts.shape[1] - 1
+    for name, cid in (("rock", rock), ("sand", sand), ("mixed", mixed)):
+        if not 0 <= cid < n_known:
+            raise ValueError(f"{name}={cid} is not a class column of counts (n_classes = {n_known})")
+    if not 0.0 <= threshold < 1.0:
+        raise ValueError(f"threshold must be in [0, 1), got {threshold}")
+    total = counts.sum(axis=1)
+    n = np.maximum(total, 1).astype(np.float64)
+    r, m, u = counts[:, rock] / n, counts[:, mixed] / n, counts[:, -1] / n
+    out = np.full(counts.shape[0], sand, np.uint8)
+    # assign lowest priority first so that higher priorities overwrite: the result is Eq. 25's if-else chain
+    out[u > threshold] = UNKNOWN
+    out[(m + r) > threshold] = mixed
+    out[r > threshold] = rock
+    out[total == 0] = UNKNOWN
+    return out
+
+
+def majority_patch_truth(counts: np.ndarray, *, unknown_fraction: float = 0.25) -> np.ndarray:
+    """Patch ground truth for class sets other than Mars (e.g. the beach set): the majority known class.
+
+    unknown if u/N > ``unknown_fraction`` (strict) or the patch has no known pixel, else the most frequent known
+    class (ties go to the lowest class id).
+
+    Parameters
+    ----------
+    counts : (n_patches, n_classes + 1) integer array
+        From :func:`patch_label_counts`; the last column counts unknown pixels.
+    unknown_fraction : float, keyword-only
+
+    Returns
+    -------
+    (n_patches,) uint8 array of class ids or ``UNKNOWN`` (255).
+    """
+    counts = _check_counts(counts)
+    if not 0.0 <= unknown_fraction <= 1.0:
+        raise ValueError(f"unknown_fraction must be in [0, 1], got {unknown_fraction}")
+    known = counts[:, :-1]
+    total = counts.sum(axis=1)
+    out = np.argmax(known, axis=1).astype(np.uint8)
+    unknown = (counts[:, -1] / np.maximum(total, 1) > unknown_fraction) | (known.sum(axis=1) == 0)
+    out[unknown] = UNKNOWN
+    return out

@@ -1,0 +1,391 @@
+"""``terrain bench``: per-stage cost per 640x480 frame beside the bare library call it cannot beat, and the fast MoG
+evaluation against scikit-learn, measured in one run (DESIGN §6). Prints a table; ``--json FILE`` writes flat keys."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from itertools import islice
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pywt
+
+from pipeline.classes import UNKNOWN
+from pipeline.classify.mog_fast import MixtureEvaluator
+from pipeline.classify.terrain_models import FUSION_METHODS, MODALITIES
+from pipeline.features.color import color_features, intensity
+from pipeline.features.frame import disparity_to_points, extract_features
+from pipeline.features.patches import ground_patches, patch_points
+from pipeline.features.range_features import range_features
+from pipeline.features.texture import texture_features
+from pipeline.mapping.terrain_map import TerrainMap
+from pipeline.sensors.stereo import StereoConfig, compute_disparity
+from schemas import topics as T
+from services.io.bundles import load_models
+from services.io.frames import read_stereo_frames
+from services.runtime.paths import REPO_ROOT, work_dir
+
+BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+MER_SIZED = REPO_ROOT / "recordings" / "mer1024.toml"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain bench``."""
+    p = sub.add_parser(
+        "bench",
+        help="time every stage per 640x480 frame beside its kernel limit; fast MoG vs sklearn",
+        description=__doc__,
+    )
+    p.add_argument("recording", nargs="?", type=Path, default=BEACH, help="stereo recording (default: bundled)")
+    p.add_argument("--models", type=Path, help="model bundle (default: <recording>.models)")
+    p.add_argument("--frames", type=int, default=5, help="frames to time (default 5)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per frame (default 3)")
+    p.add_argument(
+        "--e2e",
+        action="store_true",
+        help="also run every service over zenoh: A as fast as possible, "
+        "B paced at 15 frames/s with live stages (takes minutes)",
+    )
+    p.add_argument("--e2e-frames", type=int, default=300, help="frames per end-to-end run (the recording loops)")
+    p.add_argument(
+        "--scale",
+        action="store_true",
+        help="also: map update cost and memory after 1,000 and 10,000 frames; the chain on 1024x1024 frames",
+    )
+    p.add_argument("--e2e-window", type=int, default=2, metavar="N",
+                   help="run A: frames in flight (lockstep window, default 2)")
+    p.add_argument("--json", type=Path, help="write the figures here")
+    p.set_defaults(func=run)
+
+
+def _times(fn: Callable[[], object], repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out.append(1000 * (time.perf_counter() - t))
+    return out
+
+
+def _stat(samples: list[float]) -> tuple[float, float]:
+    return float(np.median(samples)), float(np.percentile(samples, 99))
+
+
+def stage_timings(frames: list, models, repeats: int) -> dict[str, dict[str, float]]:
+    """{stage: {median_ms, p99_ms, limit_ms}} over ``frames``, each stage beside its bare kernel."""
+    samples: dict[str, tuple[list[float], list[float]]] = {}
+
+    def add(name: str, stage: Callable[[], object], limit: Callable[[], object]) -> None:
+        s, k = samples.setdefault(name, ([], []))
+        s += _times(stage, repeats)
+        k += _times(limit, repeats)
+
+    terrain = TerrainMap(models.setup.classes.names, resolution=models.feature_config.cell_size)
+    for f in frames:
+        _time_frame(f, models, terrain, add)
+    out = {}
+    for name, (s, k) in samples.items():
+        med, p99 = _stat(s)
+        out[name] = {"median_ms": med, "p99_ms": p99, "limit_ms": _stat(k)[0]}
+    return out
+
+
+def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
+    """Every stage of one frame (each timed right here, so the closures see this frame's data)."""
+    fc = models.feature_config
+    sgbm, gl, gr = _bare_matcher(fc.stereo, f.left, f.right)
+    add("stereo", lambda: compute_disparity(f.left, f.right, config=fc.stereo), lambda: sgbm.compute(gl, gr))
+    disp = compute_disparity(f.left, f.right, config=fc.stereo)
+    q = np.float32(
+        [[1, 0, 0, -f.camera.cx], [0, 1, 0, -f.camera.cy], [0, 0, 0, f.camera.fx], [0, 0, 1 / f.baseline, 0]]
+    )
+    add(
+        "reproject",
+        lambda: disparity_to_points(disp, f.camera, f.baseline, max_range=fc.max_range),
+        lambda: cv2.reprojectImageTo3D(disp, q),
+    )
+    feats = extract_features(f, fc)
+    add(
+        "color",
+        lambda: models.classify_modality("color", _with(feats, color=color_features(f.left))),
+        lambda: _mog_kernel(models.evaluators_["color"], f.left.reshape(-1, 3) * np.float32(1 / 255)),
+    )
+    gray = intensity(f.left)
+    hdv = texture_features(gray).reshape(-1, 3)  # the evaluation limit's input, made outside the timing
+    add(
+        "texture",
+        lambda: models.classify_modality("texture", _with(feats, texture=texture_features(gray))),
+        lambda: (_texture_kernel(gray), _mog_kernel(models.evaluators_["texture"], hdv)),
+    )
+    world = feats.extras["points"]
+    add("range", lambda: _range_stage(world, feats, models), lambda: _moments_kernel(world, fc.cell_size))
+    posts, confs, _ = models._modality_posteriors(feats)
+    blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
+    product = [np.nan_to_num(posts[k][:, :2]) for k in MODALITIES if k in posts]
+    for method in FUSION_METHODS:
+        add(
+            method,
+            lambda m=method: models.fuse(m, posts, confs, blocks, feats.grid.n_patches),
+            lambda: np.prod(np.stack(product), axis=0),
+        )
+    fused, conf, _ = models.fuse("bayes", posts, confs, blocks, feats.grid.n_patches)
+    cells = feats.grid.cells.astype(np.int64)
+    add(
+        "map",
+        lambda: terrain.integrate(cells, fused, confidence=conf, rover_xy=feats.rover_xy, sequence=0),
+        lambda: np.add.at(np.zeros(len(cells) + 1), np.arange(len(cells)), fused[:, 0]),
+    )
+
+
+def _bare_matcher(config: StereoConfig, left: np.ndarray, right: np.ndarray) -> tuple:
+    """The stereo kernel limit: ``cv2.StereoSGBM.compute`` with the mode's parameters on the gray (and, for a
+    downscaled mode, resized) pair it matches, prepared outside the timing."""
+    gl, gr = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
+    if config.downscale > 1:
+        size = (left.shape[1] // config.downscale, left.shape[0] // config.downscale)
+        gl, gr = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (gl, gr))
+    _, n = config.matched_disparities
+    p1, p2 = config.p1 or 8 * config.block_size**2, config.p2 or 32 * config.block_size**2
+    sgbm = cv2.StereoSGBM.create(0, n, config.block_size, P1=p1, P2=p2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    return sgbm, gl, gr
+
+
+def _range_stage(world: np.ndarray, feats, models) -> None:
+    """Ground patches, plane fits and range features, and the range classifier, from the frame's world points."""
+    fc = models.feature_config
+    grid = ground_patches(world, cell_size=fc.cell_size)
+    pts, ids = patch_points(world, grid)
+    rf = range_features(pts, ids, grid.n_patches, method=fc.range_method, min_points=fc.min_points)
+    models.classify_modality("range", replace(feats, grid=grid, patch_range=rf.features.astype(np.float64)))
+
+
+def _moments_kernel(world: np.ndarray, cell: float) -> None:
+    """The bare range kernel: one bincount pass of the ten plane-fit moments over the points' ground cells."""
+    p = world.reshape(-1, 3)
+    p = p[np.isfinite(p).all(axis=1)]
+    key = (np.floor(p[:, 0] / cell).astype(np.int64) << 20) + np.floor(p[:, 1] / cell).astype(np.int64)
+    _, ids = np.unique(key, return_inverse=True)
+    x, y, z = p.T
+    for w in (None, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z):
+        np.bincount(ids, weights=w)
+
+
+def _texture_kernel(gray: np.ndarray) -> None:
+    """The bare texture kernel: pywt.wavedec2 to 3 levels and the three box filters."""
+    coeffs = pywt.wavedec2(gray, "haar", mode="periodization", level=3)
+    for level, w in zip((1, 2, 3), (11, 9, 7), strict=True):
+        for band in coeffs[-level]:
+            cv2.boxFilter(np.abs(band), -1, (w, w))
+
+
+def _mog_kernel(evaluator: MixtureEvaluator, X: np.ndarray) -> None:
+    """The bare pixel-wise MoG arithmetic: one GEMM of every component's factors (M*d x d) with the pixels, and one
+    exp over the (M, N) component terms; no evaluation can do less per pixel."""
+    z = evaluator._factors @ X.T
+    with np.errstate(over="ignore"):  # the values are not used: only the work is timed
+        np.exp(z[: evaluator._n_comp], out=z[: evaluator._n_comp])
+
+
+def _with(feats, **images):
+    """The frame's features with pixel feature images replaced (for timing one modality end to end)."""
+    return replace(feats, **images)
+
+
+def mog_comparison(frames: list, models) -> dict[str, dict[str, float]]:
+    """Fast float32 evaluation vs ``GaussianMixture.score_samples`` on every pixel of the first frame, per pixel-wise
+    modality: speed ratio, largest posterior difference, share of labels that differ, accuracy difference."""
+    f = frames[0]
+    feats = extract_features(f, models.feature_config)
+    out = {}
+    for name in ("color", "texture"):
+        clf = models.classifiers_[name]
+        X = getattr(feats, name).reshape(-1, getattr(feats, name).shape[-1])
+        fast = MixtureEvaluator(clf)
+        t_fast = min(_times(lambda fast=fast, X=X: fast.predict_proba(X), 3))
+        t_ref = min(_times(lambda clf=clf, X=X: clf.predict_proba(X), 3))
+        p_fast, p_ref = fast.predict_proba(X), clf.predict_proba(X)
+        lab_fast, lab_ref = p_fast.argmax(1), p_ref.argmax(1)
+        m = models.setup.modality(name)
+        lut = np.full(256, UNKNOWN, np.uint8)
+        for t, k in m.truth_to_class.items():
+            lut[t] = k
+        truth = lut[f.labels.ravel()]
+        known = truth != UNKNOWN
+        out[name] = {
+            "pixels": int(len(X)),
+            "fast_ms": t_fast,
+            "sklearn_ms": t_ref,
+            "speedup": t_ref / t_fast,
+            "max_posterior_diff": float(np.abs(p_fast - p_ref).max()),
+            "label_mismatch": float((lab_fast != lab_ref).mean()),
+            "accuracy_diff": float((lab_fast[known] == truth[known]).mean() - (lab_ref[known] == truth[known]).mean()),
+        }
+    return out
+
+
+def in_process_fps(recording: Path, models, n_frames: int = 12) -> float:
+    """Frames/s of the whole chain in one process (no zenoh) over the first frames of the recording (the same
+    outputs as the zenoh runs, whose recorder listens to its default topics)."""
+    from services.nodes.record import DEFAULT_TOPICS  # noqa: PLC0415
+    from services.nodes.replay import recording_frames, stamp_envelopes  # noqa: PLC0415
+    from services.nodes.stages import run_in_process  # noqa: PLC0415
+    from services.runtime.config import PipelineConfig  # noqa: PLC0415
+
+    frames = [stamp_envelopes(envs) for _, envs in islice(recording_frames(recording), n_frames)]
+    inputs = (e for f in frames for e in f)
+    t = time.perf_counter()
+    # the recorder of the zenoh runs listens to its default topics: the same outputs are made here
+    outputs = run_in_process(PipelineConfig(), inputs, models, listeners=DEFAULT_TOPICS)
+    done = sum(1 for e in outputs if e.topic == T.DONE)
+    return done / (time.perf_counter() - t)
+
+
+def map_scaling(
+    frame, models, *, frames: int = 10_000, probes: tuple[int, ...] = (1_000, 10_000), speed_m: float = 0.1
+) -> dict[int, dict[str, float]]:
+    """Map update cost and memory after ``probes`` frames of a straight traverse at ``speed_m`` per frame: one real
+    frame's fused cells, moved with the rover each frame. {probe: {ms (median of the 200 frames before), mb}}."""
+    feats = extract_features(frame, models.feature_config)
+    posts, confs, _ = models._modality_posteriors(feats)
+    blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
+    fused, conf, _ = models.fuse("bayes", posts, confs, blocks, feats.grid.n_patches)
+    cells0 = feats.grid.cells.astype(np.int64)
+    terrain = TerrainMap(models.setup.classes.names, resolution=models.feature_config.cell_size)
+    per_cell = speed_m / models.feature_config.cell_size
+    out, window = {}, []
+    for i in range(1, frames + 1):
+        shift = np.array([int(i * per_cell), 0])
+        t = time.perf_counter()
+        terrain.integrate(cells0 + shift, fused, confidence=conf, rover_xy=feats.rover_xy + shift * 0.2, sequence=i)
+        window = [*window[-199:], 1000 * (time.perf_counter() - t)]
+        if i in probes:
+            out[i] = {"ms": float(np.median(window)), "mb": terrain.nbytes / 2**20}
+    return out
+
+
+def mer_sized_fps(models, *, frames: int = 40, window: int = 4) -> dict[str, float]:
+    """Frames/s on 1024x1024 frames (rendered once into .terrain-work/): the whole chain over zenoh, each service
+    its own process (run A's set-up, ``frames`` frames looping the 8 rendered ones), and in one process."""
+    from services.commands.bench.bench_e2e import run_e2e  # noqa: PLC0415 - starts processes
+    from services.commands.tools.synth import load_config, synthesize  # noqa: PLC0415
+
+    path = work_dir() / "bench" / "mer1024.mcap"
+    if not path.exists():
+        print(f"rendering the 1024x1024 frames of {MER_SIZED.name} into {path} (once) ...")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        synthesize(load_config(MER_SIZED), path)
+    zenoh = run_e2e(path, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window)
+    return {"zenoh": zenoh["fps"], "in_process": in_process_fps(path, models, n_frames=8)}
+
+
+def scale(frame, models) -> dict:
+    """Map scaling and the 1024x1024 chain; prints and returns the flat keys."""
+    grow = map_scaling(frame, models)
+    mer = mer_sized_fps(models)
+    print("\nscale:")
+    for n, g in grow.items():
+        print(f"  map after {n:,} frames: {g['ms']:.2f} ms per update, {g['mb']:.1f} MB")
+    print(
+        f"  1024x1024 frames through the whole chain: {mer['zenoh']:.2f} frames/s over zenoh (target 4), "
+        f"{mer['in_process']:.2f} in one process"
+    )
+    return {
+        "map_cost_ratio_10k_1k": grow[10_000]["ms"] / grow[1_000]["ms"],
+        "map_memory_mb_1k": grow[1_000]["mb"],
+        "map_memory_mb_10k": grow[10_000]["mb"],
+        "mer_1024_fps": mer["zenoh"],
+        "mer_1024_fps_in_process": mer["in_process"],
+    }
+
+
+def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
+    """Runs A and B over zenoh and the in-process reference; prints and returns the flat keys."""
+    from services.commands.bench.bench_e2e import run_e2e  # noqa: PLC0415 - starts processes: only when asked
+
+    a = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window)
+    b = run_e2e(recording, frames=frames, rate=15.0, live=True, modalities=models.modalities_)
+    local = in_process_fps(recording, models)
+    print(f"\nend to end over zenoh ({frames} frames, every service its own process):")
+    print(
+        f"  A, as fast as possible ({window} frames in flight): {a['fps']:.2f} frames/s at the map, "
+        f"latency p50 {a['latency_p50_ms']:.0f} ms, "
+        f"p99 {a['latency_p99_ms']:.0f} ms, {a['dropped']} frames lost"
+    )
+    print(
+        f"  B, source at 15 frames/s, live stages: {b['frames_mapped']} of {b['frames_sent']} frames mapped "
+        f"({b['dropped']} dropped), {b['fps']:.2f} frames/s, latency p99 {b['latency_p99_ms']:.0f} ms"
+    )
+    overhead = local / a["fps"] if a["fps"] > 0 else float("inf")
+    print(f"  in one process: {local:.2f} frames/s; transport overhead (in-process / zenoh A) {overhead:.2f}")
+    print("  peak RSS (MB): " + ", ".join(f"{n} {v:.0f}" for n, v in a["peak_rss_mb"].items()))
+    cpu = a["cpu_ms_per_frame"]
+    per_service = ", ".join(f"{n} {v:.1f}" for n, v in cpu.items())
+    print(f"  CPU ms per frame (run A, {sum(cpu.values()):.0f} in all): {per_service}")
+    return {
+        "e2e_fps": a["fps"],
+        "e2e_latency_p50_ms": a["latency_p50_ms"],
+        "e2e_latency_p99_ms": a["latency_p99_ms"],
+        "e2e_dropped_at_15fps": b["dropped"],
+        "transport_overhead": overhead,
+        "peak_rss_mb": a["peak_rss_mb"],
+        "in_process_fps": local,
+        "e2e_run_a": a,
+        "e2e_run_b": b,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    """Time, print, write."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    cv2.setNumThreads(1)
+    models = load_models(args.models or args.recording.with_suffix(".models"))
+    frames = [f for f in islice(read_stereo_frames(args.recording), 20, 20 + args.frames)]
+    if not frames or frames[0].right is None:
+        raise ValueError(f"{args.recording}: bench needs stereo frames (after the 20 training frames)")
+    h, w = frames[0].left.shape[:2]
+    print(f"terrain bench: {len(frames)} frames {w}x{h} x {args.repeats} repeats, one thread per kernel")
+    stages = stage_timings(frames, models, args.repeats)
+    print("\n| Stage | median (ms) | p99 (ms) | kernel limit (ms) | stage / limit |\n|:---|---:|---:|---:|---:|")
+    for name, s in stages.items():
+        print(
+            f"| {name} | {s['median_ms']:.1f} | {s['p99_ms']:.1f} | {s['limit_ms']:.1f} | "
+            f"{s['median_ms'] / max(s['limit_ms'], 1e-6):.1f} |"
+        )
+    mog = mog_comparison(frames, models)
+    print(
+        "\n| Fast MoG vs sklearn | pixels | fast (ms) | sklearn (ms) | speed-up | max posterior diff | labels differ | "
+        "accuracy diff |\n|:---|---:|---:|---:|---:|---:|---:|---:|"
+    )
+    for name, m in mog.items():
+        print(
+            f"| {name} | {m['pixels']} | {m['fast_ms']:.1f} | {m['sklearn_ms']:.1f} | {m['speedup']:.2f} | "
+            f"{m['max_posterior_diff']:.2e} | {100 * m['label_mismatch']:.3f} % | {100 * m['accuracy_diff']:+.3f} % |"
+        )
+    chain = ("stereo", "reproject", "color", "texture", "range", "bayes", "map")
+    per_frame = sum(stages[s]["median_ms"] for s in chain)
+    print(
+        f"\none frame through {' + '.join(chain)} in one process (sum of medians): ~{per_frame:.0f} ms "
+        f"= {1000 / per_frame:.1f} frames/s (target 15)"
+    )
+    result = {
+        "stages": stages,
+        "mog_speedup": min(m["speedup"] for m in mog.values()),
+        "mog_label_mismatch": max(m["label_mismatch"] for m in mog.values()),
+        "mog_max_posterior_diff": max(m["max_posterior_diff"] for m in mog.values()),
+        "mog": mog,
+    }
+    if args.scale:
+        result.update(scale(frames[0], models))
+    if args.e2e:
+        result.update(end_to_end(args.recording, models, args.e2e_frames, args.e2e_window))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1))
+        print(f"wrote {args.json}")
+    return 0

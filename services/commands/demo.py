@@ -1,0 +1,285 @@
+"""``terrain demo`` (the main job) and ``terrain up``: every service as its own process around a zenoh router.
+
+``demo`` starts a zenoh router on a free loopback port, the processing services (features, one classifier per
+modality, fuse, map), the recorder and the Rerun sink, each as a supervised process connected as a client; replays
+the bundled traverse in lockstep (frame N+1 only after the map has integrated frame N); records to
+``results/<name>.mcap`` and ``results/<name>.rrd``; prints the summary (per-modality and fusion accuracy, Table 4-3's
+successive-frame statistics, frames/s, drops, restarts) and exits 0. ``up`` starts the same services for a user's
+recording or a live source and runs until Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import shutil
+import signal
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from schemas import topics as T
+from services.io.bundles import load_models
+from services.io.recording import open_recording
+from services.nodes.mapping import CHECKPOINT_ENV
+from services.nodes.record import DEFAULT_TOPICS
+from services.runtime.bus import Bus, BusOptions
+from services.runtime.config import load_config
+from services.runtime.paths import REPO_ROOT
+from services.runtime.router import free_endpoint
+from services.runtime.supervisor import ServiceFailed, ServiceSpec, Supervisor
+
+log = logging.getLogger(__name__)
+
+BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+READY_TIMEOUT_S = 90.0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain demo`` and ``terrain up``."""
+    d = sub.add_parser(
+        "demo",
+        help="the main job: stream the bundled traverse through every service, record, score",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    d.add_argument("recording", nargs="?", type=Path, default=BEACH, help="recording to replay (default: bundled)")
+    d.add_argument("--config", type=Path, help="pipeline.toml")
+    d.add_argument("--name", default="beach", help="results/<name>.mcap and .rrd (default beach)")
+    d.add_argument("--results", type=Path, default=REPO_ROOT / "results", help="results folder")
+    d.add_argument("--max-frames", type=int, help="replay only the first N frames")
+    d.add_argument(
+        "--view",
+        action="store_true",
+        help="also serve the recording to a Rerun viewer over gRPC on "
+        "127.0.0.1:9876 (open it with `rerun rerun+http://127.0.0.1:9876/proxy`)",
+    )
+    d.add_argument("--no-rrd", action="store_true", help="do not run the Rerun sink")
+    d.set_defaults(func=run_demo)
+    u = sub.add_parser(
+        "up",
+        help="start the router and every processing service (and optionally record/view) "
+        "for a recording or a live source; Ctrl-C stops them",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    u.add_argument("--config", type=Path, help="pipeline.toml")
+    u.add_argument("--listen", default=None, help="router endpoint (default: a free tcp/127.0.0.1 port)")
+    u.add_argument("--record", type=Path, help="also record to this MCAP")
+    u.add_argument("--save-rrd", type=Path, help="also run the Rerun sink, saving to this .rrd")
+    u.add_argument("--live", action="store_true", help="live source: stages drop stale frames (newest wins)")
+    u.set_defaults(func=run_up)
+
+
+def service_specs(
+    endpoint: str,
+    config_path: Path | None,
+    modalities: tuple[str, ...],
+    *,
+    record: Path | None,
+    rrd: Path | None,
+    serve_view: bool = False,
+    live: bool = False,
+    checkpoint_dir: Path | None = None,
+) -> list[ServiceSpec]:
+    """The router, the processing services and the optional recorder and viewer, as supervised processes.
+
+    Restart groups (``ServiceSpec.restart_with``): every stage drops re-sent frames it has already handled, so the
+    frames that were in flight when a stage died must flow again through the stages upstream of it: those are
+    restarted with it (fresh, they hold no state that matters: calibration, odometry and ``tf_static`` come with
+    every re-sent frame). The map confirms a re-sent frame it has integrated, so it is not restarted with others;
+    a restarted map resumes from ``checkpoint_dir`` (``services.nodes.mapping``: journal + snapshot; it must be empty at
+    the start of a run; None: no checkpoint). The router takes the upstream stages with it (frames lost in the
+    restart are re-sent); the map, the recorder and the viewer reconnect by themselves (zenoh clients).
+    """
+    common = ["--connect", endpoint] + (["--config", str(config_path)] if config_path else [])
+    stage = common + (["--live"] if live else [])
+    classifiers = tuple(f"classify_{m}" for m in modalities)
+    upstream_of_map = ("features", *classifiers, "fuse")
+    specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint], restart_with=upstream_of_map)]
+    specs.append(ServiceSpec("features", ["service", "features", *stage]))
+    specs += [
+        ServiceSpec(f"classify_{m}", ["service", "classify", "--modality", m, *stage], restart_with=("features",))
+        for m in modalities
+    ]
+    specs.append(ServiceSpec("fuse", ["service", "fuse", *stage], restart_with=("features", *classifiers)))
+    map_env = {CHECKPOINT_ENV: str(checkpoint_dir)} if checkpoint_dir is not None else None
+    specs.append(ServiceSpec("map", ["service", "map", *stage], restart_with=upstream_of_map, env=map_env))
+    if record is not None:
+        # the recorder's defaults plus the patch features, whose pixel → patch ids score the run against its labels
+        topics = [*DEFAULT_TOPICS, T.FEATURES]
+        specs.append(
+            ServiceSpec(
+                "record", ["service", "record", "--out", str(record), "--connect", endpoint, "--topics", *topics]
+            )
+        )
+    if rrd is not None:
+        view = ["service", "view", "--save", str(rrd), "--zenoh-connect", endpoint] + (
+            ["--serve"] if serve_view else []
+        )
+        specs.append(ServiceSpec("view", view))
+    return specs
+
+
+def fresh_folder(path: Path) -> Path:
+    """``path`` as an empty folder (the map's checkpoint of a new run must not resume an old one)."""
+    if path.exists():
+        shutil.rmtree(path)
+    path.mkdir(parents=True)
+    return path
+
+
+def wait_listening(endpoint: str, supervisor: Supervisor, *, timeout: float = READY_TIMEOUT_S) -> None:
+    """Block until the router accepts TCP connections on ``endpoint`` (``tcp/HOST:PORT``)."""
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    deadline = time.monotonic() + timeout
+    while True:
+        supervisor.poll()
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.5):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise ServiceFailed(f"the zenoh router did not listen on {endpoint} within {timeout:.0f} s") from None
+            time.sleep(0.2)
+
+
+def wait_ready(bus: Bus, names: set[str], supervisor: Supervisor, *, timeout: float = READY_TIMEOUT_S) -> None:
+    """Block until every service in ``names`` has published its first diagnostics (it is subscribed)."""
+    inbox: queue.Queue = queue.Queue()
+    bus.subscribe([T.DIAGNOSTICS], inbox)
+    seen: set[str] = set()
+    deadline = time.monotonic() + timeout
+    while not names <= seen:
+        supervisor.poll()
+        if time.monotonic() > deadline:
+            raise ServiceFailed(f"services not ready after {timeout:.0f} s: {sorted(names - seen)}")
+        try:
+            env = inbox.get(timeout=0.5)
+        except queue.Empty:
+            continue
+        seen |= {s.name for s in env.decode().status}
+
+
+@contextmanager
+def watching(supervisor: Supervisor, period_s: float = 0.5) -> Iterator[threading.Event]:
+    """Poll the supervisor in a thread while the body runs (restarting dead services); a service that keeps
+    dying sets the yielded stop event, and its ServiceFailed is raised when the body ends."""
+    stop, done, failure = threading.Event(), threading.Event(), []
+
+    def watch() -> None:
+        while not done.wait(period_s):
+            try:
+                supervisor.poll()
+            except ServiceFailed as exc:
+                failure.append(exc)
+                stop.set()
+                return
+
+    thread = threading.Thread(target=watch, name="supervisor", daemon=True)
+    thread.start()
+    try:
+        yield stop
+    finally:
+        done.set()
+        thread.join()
+    if failure:
+        raise failure[0]
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """The streaming demo: start, replay in lockstep, stop, score, print."""
+    from services.commands.eval.summary import summarize_run  # noqa: PLC0415
+    from services.nodes import replay as replay_mod  # noqa: PLC0415 - needs the zenoh session setup above
+
+    t_start = time.perf_counter()
+    config = load_config(args.config)
+    models = load_models(config.models)
+    results = Path(args.results)
+    results.mkdir(parents=True, exist_ok=True)
+    mcap_out, rrd_out = results / f"{args.name}.mcap", (None if args.no_rrd else results / f"{args.name}.rrd")
+    for p in (mcap_out, rrd_out):
+        if p is not None and p.exists():
+            p.unlink()
+    meta = {name: dict(v) for name, v in open_recording(args.recording).summary().metadata}
+    first_test = int(meta.get("terrain_traverse", {}).get("training_frames", 0))
+    endpoint = free_endpoint()
+    checkpoint = fresh_folder(results / f"{args.name}_logs" / "map_checkpoint")
+    specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out, serve_view=args.view,
+                          checkpoint_dir=checkpoint)
+    supervisor = Supervisor(specs, log_dir=results / f"{args.name}_logs")
+    print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")
+    supervisor.start()
+    bus = None
+    try:
+        wait_listening(endpoint, supervisor)
+        bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
+        wait_ready(
+            bus, {s.name for s in specs if s.name != "router"}, supervisor
+        )  # services publish health each second
+        t_ready = time.perf_counter()
+        print(f"all services ready after {t_ready - t_start:.1f} s; replaying {args.recording.name} in lockstep")
+        with watching(supervisor) as stop:
+            stats = replay_mod.replay(
+                args.recording,
+                bus,
+                rate=None,
+                lockstep=True,
+                max_frames=args.max_frames,
+                timeout_s=config.replay.lockstep_timeout_s,
+                stop=stop,
+            )
+        t_replay = time.perf_counter() - t_ready
+        time.sleep(1.0)  # the recorder and viewer drain their queues
+    finally:
+        if bus is not None:
+            bus.close()
+        codes = supervisor.stop()
+    summary = summarize_run(mcap_out, models.setup, stream=config.map.stream, first_sequence=first_test)
+    print()
+    print(summary.markdown(stream=config.map.stream))
+    drops = {n: d.get("dropped", "?") for n, d in summary.diagnostics.items()}
+    print(
+        f"\n{stats.frames} frames replayed in lockstep in {t_replay:.1f} s = {stats.frames / t_replay:.2f} frames/s; "
+        f"{stats.resent} re-sent; {summary.frames} frames mapped; drops per service {drops}; "
+        f"restarts {supervisor.restarts()}"
+    )
+    print(
+        f"results: {mcap_out} ({mcap_out.stat().st_size / 1e6:.1f} MB)"
+        + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")
+        + f"; total {time.perf_counter() - t_start:.0f} s; exit codes {codes}"
+    )
+    return 0
+
+
+def run_up(args: argparse.Namespace) -> int:
+    """Start the services and supervise them until Ctrl-C."""
+    config = load_config(args.config)
+    models = load_models(config.models)
+    endpoint = args.listen or free_endpoint()
+    checkpoint = fresh_folder(REPO_ROOT / "results" / "up_logs" / "map_checkpoint")
+    specs = service_specs(
+        endpoint, args.config, models.modalities_, record=args.record, rrd=args.save_rrd, live=args.live,
+        checkpoint_dir=checkpoint,
+    )
+    supervisor = Supervisor(specs, log_dir=REPO_ROOT / "results" / "up_logs")
+    supervisor.start()
+    print(
+        f"{len(specs)} services up around the zenoh router at {endpoint}; connect a source with "
+        f"`terrain service replay FILE --connect {endpoint}` (Ctrl-C stops everything)"
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        while not stop.wait(1.0):
+            supervisor.poll()
+        print("stopping")
+    finally:
+        codes = supervisor.stop()
+        print(f"restarts: {supervisor.restarts()}; exit codes {codes}")
+    return 0

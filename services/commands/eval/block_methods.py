@@ -1,0 +1,111 @@
+"""The named block-feature configurations that ``terrain eval`` runs beside the thesis's methods (issue 8).
+
+Each entry is a :class:`pipeline.evaluation.block_experiment.BlockMethod`; their names are the method names of the
+tables and
+the JSON. Model selection is by leave-groups-out cross-validation over the training images only
+(:func:`pipeline.evaluation.block_experiment.cross_validate`); :func:`cv_groups` says what a group is per data set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+from pipeline.evaluation.block_experiment import BlockMethod
+from pipeline.evaluation.block_features import ContextConfig
+from services.io.datasets import ai4mars_site
+
+COLOR = ("rgb", "chroma", "lab", "hsv")
+TEXTURE = ("wav", "lbp", "lstd", "grad")
+NEAR = ContextConfig((3, 5))
+WIDE = ContextConfig((3, 5, 9, 17))
+
+MLP = {"hidden": (64,), "alpha": 1.0}
+ENSEMBLE = {**MLP, "n_models": 5}
+CNN = {"iterations": 1200}
+
+CATALOGUE: dict[str, BlockMethod] = {
+    m.name: m
+    for m in (
+        BlockMethod("lr_block", "logistic", {"C": 0.1}),
+        BlockMethod("lr_ctx", "logistic", {"C": 0.1}, context=NEAR),
+        BlockMethod("gbt_ctx", "gbt", {"max_iter": 100}, context=NEAR),
+        BlockMethod("mlp_block", "mlp", MLP),
+        BlockMethod("mlp_ctx", "mlp", MLP, context=NEAR),
+        BlockMethod("mlp_ctx_color", "mlp", MLP, prefixes=COLOR, context=NEAR),
+        BlockMethod("mlp_ctx_texture", "mlp", MLP, prefixes=TEXTURE, context=NEAR),
+        BlockMethod("mlp_ctx_wide", "mlp", MLP, context=WIDE),
+        BlockMethod("mlp_ctx_rownorm", "mlp", MLP, context=NEAR, row_norm=True),
+        BlockMethod("mlp_ctx_scaleaug", "mlp", MLP, context=NEAR, train_scales=(0.6, 1.6)),
+        BlockMethod("mlp_ctx_autoctx", "mlp", MLP, context=NEAR, stack_sizes=(3, 9, 17)),
+        BlockMethod("mlp_ctx_ens", "mlp", ENSEMBLE, context=NEAR),
+        BlockMethod("mlp_ctx_ens_smooth", "mlp", ENSEMBLE, context=NEAR, smooth_beta=1.0),
+        BlockMethod("cnn", "cnn", CNN),
+        BlockMethod("cnn_imnorm", "cnn", {**CNN, "input_norm": "image"}),
+        BlockMethod("cnn_gray", "cnn", {**CNN, "input_norm": "image", "gray": True}),
+        BlockMethod("cnn_ens", "cnn", {**CNN, "n_models": 3}),
+        BlockMethod("mlp_cnn_avg", "average", {"of": ("mlp_ctx_ens", "cnn")}),
+    )
+}
+"""Every named configuration; ``--block-methods`` picks among them. ``lr`` logistic regression, ``gbt`` boosted
+trees, ``mlp`` a 64-unit perceptron (``ens``: 5 seeds averaged); ``block`` = the block's own features, ``ctx`` = plus
+3x3 and 5x5 neighbourhood means, ``wide`` = plus 9x9 and 17x17; ``color``/``texture`` = only those families;
+``rownorm`` = plus features minus their block-row median; ``scaleaug`` = trained on copies rescaled x0.6 and x1.6
+too; ``autoctx`` = a second stage on neighbourhood means of leave-one-group-out posteriors; ``smooth`` = mean-field
+smoothing of the posteriors over the 8 neighbouring patches. ``cnn`` = the small convolutional network of
+:mod:`pipeline.evaluation.block_cnn` trained here on the training images (needs the ``cnn`` extra, PyTorch):
+``imnorm`` =
+input standardised per image, ``gray`` = luminance only, ``ens`` = 3 seeds averaged; ``mlp_cnn_avg`` = the mean
+posteriors of ``mlp_ctx_ens`` and ``cnn``."""
+
+DEFAULT: tuple[str, ...] = (
+    "lr_block",
+    "lr_ctx",
+    "mlp_block",
+    "mlp_ctx",
+    "mlp_ctx_color",
+    "mlp_ctx_texture",
+    "mlp_ctx_ens",
+    "mlp_ctx_ens_smooth",
+)
+"""What ``terrain eval`` runs when ``--block-methods`` is not given (a few minutes per setting with CV)."""
+
+
+def select_methods(spec: str | None) -> list[BlockMethod]:
+    """The methods named by a ``--block-methods`` value: ``default``, ``all``, ``none`` or comma-separated names."""
+    if spec is None or spec == "default":
+        return [CATALOGUE[n] for n in DEFAULT]
+    if spec == "none":
+        return []
+    if spec == "all":
+        return list(CATALOGUE.values())
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    unknown = [n for n in names if n not in CATALOGUE]
+    if unknown:
+        raise ValueError(f"unknown block methods {unknown}; choose from {', '.join(CATALOGUE)} (or default/all/none)")
+    return [CATALOGUE[n] for n in _with_members(names)]
+
+
+def _with_members(names: Sequence[str]) -> list[str]:
+    """``names`` with the members of every ``average`` method inserted before it (each name once)."""
+    out: list[str] = []
+    for n in names:
+        m = CATALOGUE[n]
+        members = m.params.get("of", ()) if m.classifier == "average" else ()
+        out += [x for x in dict.fromkeys((*members, n)) if x not in out]
+    return out
+
+
+def needs_torch(methods: Sequence[BlockMethod]) -> bool:
+    """Whether any of the methods is a CNN (PyTorch, the ``cnn`` extra)."""
+    return any(m.classifier == "cnn" for m in methods)
+
+
+def cv_groups(dataset: str, train_ids: Sequence[str], n_folds: int = 4) -> Callable[[str], str]:
+    """Frame id -> CV group: the panorama for MarsScapes; for AI4Mars, ``n_folds`` blocks of consecutive sites
+    (in the order the ids come, time order for the fixed split), so one site's frames never straddle a fold."""
+    if dataset != "ai4mars":
+        return lambda frame_id: frame_id
+    sites = list(dict.fromkeys(ai4mars_site(i) for i in train_ids))
+    per_fold = max(1, -(-len(sites) // n_folds))
+    fold = {s: f"sites{k // per_fold}" for k, s in enumerate(sites)}
+    return lambda frame_id: fold.get(ai4mars_site(frame_id), frame_id)

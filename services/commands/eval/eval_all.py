@@ -1,0 +1,103 @@
+"""``terrain eval-all``: every offline evaluation of the algorithms on the real data present, in one run.
+
+Runs ``terrain eval`` on every labelled set present under ``$TERRAIN_DATA`` (MarsScapes in both class settings,
+AI4Mars in both), ``terrain eval recording`` on the bundled beach traverse (``recordings/beach.mcap``, with its
+models) and the stereo check on Middlebury Cones; with no data present, on the real crops committed in
+``tests/data/``. Writes JSON, Markdown reports and plots under ``out/eval/`` and prints one summary table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from services.commands.eval import evaluate, stereo_eval
+from services.io.stereo_data import middlebury_report
+from services.runtime.paths import REPO_ROOT, data_root
+
+CROPS = REPO_ROOT / "tests" / "data" / "marsscapes_crops"
+STEREO_STRIP = REPO_ROOT / "tests" / "data" / "middlebury_cones_strip"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain eval-all``."""
+    p = sub.add_parser(
+        "eval-all",
+        help="evaluate every algorithm on the real data present (or the committed crops), offline",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--out", type=Path, default=REPO_ROOT / "out" / "eval", help="output folder (default out/eval)")
+    p.set_defaults(func=run)
+
+
+def _jobs(out: Path) -> list[tuple[str, list[str]]]:
+    """(label, ``terrain eval`` arguments) of every evaluation the data present allows."""
+    root = data_root()
+    jobs = []
+    if (root / "marsscapes").is_dir():
+        for classes in ("rock,sand,mixed", "rock,sand"):
+            jobs.append((f"MarsScapes {classes}", ["marsscapes", str(root / "marsscapes"), "--classes", classes]))
+    else:
+        jobs.append(("MarsScapes crops rock,sand,mixed", ["marsscapes", str(CROPS), "--tile-px", "0"]))
+    if (root / "ai4mars_msl_gold256").is_dir():
+        for classes in ("soil,bedrock,sand", "rock,sand"):
+            jobs.append((f"AI4Mars {classes}", ["ai4mars", str(root / "ai4mars_msl_gold256"), "--classes", classes]))
+    beach = REPO_ROOT / "recordings" / "beach.mcap"
+    if beach.is_file():
+        jobs.append(
+            (
+                "Beach traverse (bundled, test segment)",
+                ["recording", str(beach), "--models", str(beach.with_suffix(".models"))],
+            )
+        )
+    for i, (label, argv) in enumerate(jobs):
+        setting = (
+            argv[argv.index("--classes") + 1] if "--classes" in argv else {"marsscapes": "crops"}.get(argv[0], argv[0])
+        )
+        name = f"{i}_{label.split()[0].lower()}_{setting}"
+        name = name.replace(",", "-")
+        argv += ["--json", str(out / f"{name}.json"), "--report", str(out / name)]
+    return jobs
+
+
+def _pct(value: float | None) -> str:
+    return "–" if value is None else f"{100 * value:.1f}"
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run every evaluation, then print the summary of mean balanced accuracy per method and setting."""
+    from services.cli import build_parser  # the CLI imports this module: defer the cycle
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    parser = build_parser()
+    rows = []
+    t0 = time.perf_counter()
+    for label, argv in _jobs(out):
+        print(f"\n=== {label} ===")
+        ev_args = parser.parse_args(["eval", *argv])
+        evaluate.run(ev_args)
+        result = json.loads(ev_args.json.read_text())
+        rows.append((label, result["methods"], result.get("block", {}).get("selected")))
+    cones = data_root() / "middlebury_cones"
+    print(f"\n=== Stereo: {'Middlebury Cones' if cones.is_dir() else 'committed Cones strip'} ===\n")
+    stereo = middlebury_report(cones if cones.is_dir() else STEREO_STRIP)
+    (out / "stereo_middlebury.json").write_text(json.dumps(stereo, indent=1))
+    print(stereo_eval.format_report(stereo))
+    print(f"\n=== Summary: mean balanced accuracy over test images (%), {time.perf_counter() - t0:.0f} s ===\n")
+    methods = ("majority", "color", "texture", "range", "bayes", "meta", "data")
+    print("| Setting | " + " | ".join(methods) + " | block method (CV-selected) | its accuracy |")
+    print("|:---|" + "---:|" * len(methods) + ":---|---:|")
+    for label, res, selected in rows:
+        cells = [_pct(res[m]["mean_balanced_accuracy"]) if m in res else "–" for m in methods]
+        if selected in res:
+            best = res[selected]
+            cells += [f"{selected} {_pct(best['mean_balanced_accuracy'])}", _pct(best["mean_accuracy"])]
+        else:
+            cells += ["–", "–"]
+        print(f"| {label} | " + " | ".join(cells) + " |")
+    print(f"\nReports, plots and JSON in {out}")
+    return 0

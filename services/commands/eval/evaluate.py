@@ -1,0 +1,220 @@
+"""``terrain eval``: the thesis's Table 4-2 protocol on real labelled Mars images, as tables, JSON and plots."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from tqdm import tqdm
+
+from pipeline.classes import MARS
+from pipeline.evaluation.block_cnn import torch_available
+from pipeline.evaluation.experiment import (
+    Experiment,
+    ExperimentConfig,
+    LabelledFrame,
+    MethodPredictions,
+    Protocol,
+    mars_protocol,
+    same_space_protocol,
+    score_predictions,
+)
+from pipeline.evaluation.metrics import MethodSummary, method_json
+from services.commands.eval import eval_recording
+from services.commands.eval.block_eval import BlockRun, add_block_arguments, run_block_methods
+from services.commands.eval.block_methods import needs_torch, select_methods
+from services.commands.eval.report import markdown_table, write_report
+from services.io import datasets
+from services.runtime.paths import data_set
+
+log = logging.getLogger(__name__)
+
+METHOD_ORDER = ("majority", "color", "texture", "bayes", "meta", "data")
+
+THESIS_TABLE_4_2 = {"color": 57.2, "texture": 60.9, "range": 75.5, "data": 38.0, "bayes": 64.7, "meta": 60.0}
+"""Table 4-2's means (%): color and texture are 2-class figures; fusion is 3-class and used range (75.5 %)."""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain eval``."""
+    p = sub.add_parser(
+        "eval",
+        help="train on labelled Mars images and report every method patch-wise (Table 4-2's form)",
+        description="Train the color and texture classifiers pixel-wise and the fusion methods patch-wise on the "
+        "training images, then score every method on the test images' 16x16 px patches (truth by Eq. 25, unknown "
+        "excluded). Prints a Table 4-2-style summary; --json and --report write the full results.",
+    )
+    p.add_argument(
+        "dataset",
+        choices=("marsscapes", "ai4mars", "recording"),
+        help="a labelled set, or `recording` for a traverse's test segment (with --models)",
+    )
+    p.add_argument(
+        "dir",
+        nargs="?",
+        type=Path,
+        help="the data set folder (default: $TERRAIN_DATA/<set>), split by the fixed documented split; "
+        "for `recording`, the recording file",
+    )
+    p.add_argument("--train", type=Path, help="folder of training images (same layout as the set); needs --test")
+    p.add_argument("--test", type=Path, help="folder of test images (same layout as the set); needs --train")
+    p.add_argument(
+        "--classes",
+        help="class setting: marsscapes rock,sand,mixed (default) or rock,sand; "
+        "ai4mars soil,bedrock,sand (default) or rock,sand",
+    )
+    p.add_argument("--components", type=int, default=3, help="Gaussian modes K per class mixture (default 3)")
+    p.add_argument("--patch-px", type=int, default=16, help="patch edge in pixels (default 16)")
+    p.add_argument("--max-pixels", type=int, default=20000, help="training pixels per class (default 20000)")
+    p.add_argument(
+        "--tile-px",
+        type=int,
+        default=512,
+        help="panoramas are scored per tile of this width, "
+        "as separate images in the per-image statistics (0: whole images; default 512)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    add_block_arguments(p)
+    p.add_argument("--json", type=Path, help="write the results as JSON here")
+    p.add_argument("--report", type=Path, help="write report.md and PNG plots into this folder")
+    eval_recording.add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def _marsscapes_frames(args: argparse.Namespace) -> tuple[list, list]:
+    if (args.train is None) != (args.test is None):
+        raise ValueError("--train and --test go together")
+    if args.train is not None:
+        return datasets.load_marsscapes(args.train), datasets.load_marsscapes(args.test)
+    root = args.dir or data_set("marsscapes")
+    present = set(datasets.marsscapes_ids(root))
+    split = {side: [i for i in ids if i in present] for side, ids in datasets.MARSSCAPES_SPLIT.items()}
+    if not split["train"] or not split["test"]:
+        raise ValueError(
+            f"{root}: the fixed split needs panoramas of both sides ({datasets.MARSSCAPES_SPLIT}); "
+            f"found {sorted(present)}; use --train DIR --test DIR for other images"
+        )
+    return datasets.load_marsscapes(root, split["train"]), datasets.load_marsscapes(root, split["test"])
+
+
+def _ai4mars_frames(args: argparse.Namespace, setting: str) -> tuple[list, list]:
+    if args.train is not None or args.test is not None:
+        if args.train is None or args.test is None:
+            raise ValueError("--train and --test go together")
+        return datasets.load_ai4mars(args.train, setting), datasets.load_ai4mars(args.test, setting)
+    images = datasets.load_ai4mars(args.dir or data_set("ai4mars_msl_gold256"), setting)
+    train_ids, _ = datasets.ai4mars_split([im.id for im in images])
+    train = set(train_ids)
+    return [im for im in images if im.id in train], [im for im in images if im.id not in train]
+
+
+def load_protocol(args: argparse.Namespace) -> tuple[Protocol, list, list, str]:
+    """The protocol and train/test images for the parsed ``terrain eval`` arguments."""
+    if args.dataset == "marsscapes":
+        classes = args.classes or "rock,sand,mixed"
+        protocol = mars_protocol(classes.split(","), MARS)
+        train, test = _marsscapes_frames(args)
+    else:
+        classes = args.classes or "soil,bedrock,sand"
+        train, test = _ai4mars_frames(args, classes)
+        protocol = same_space_protocol(train[0].classes)
+    return protocol, train, test, classes
+
+
+def run(args: argparse.Namespace) -> int:
+    """``terrain eval``: load, train, predict, score, write; prints the summary table."""
+    if args.dataset == "recording":
+        return eval_recording.run_recording(args)
+    block_methods = select_methods(args.block_methods)  # refuse unknown names before any training
+    if needs_torch(block_methods) and not torch_available():
+        raise ValueError(
+            "the cnn block methods need PyTorch: pip install -e '.[cnn]' (make test and make demo install it)"
+        )
+    protocol, train, test, classes = load_protocol(args)
+    config = ExperimentConfig(
+        patch_px=args.patch_px,
+        n_components=args.components,
+        max_pixels_per_class=args.max_pixels,
+        tile_px=args.tile_px or None,
+        seed=args.seed,
+    )
+    t0 = time.perf_counter()
+    to_frames = [LabelledFrame(im.id, im.image, im.labels) for im in train]
+    print(
+        f"{args.dataset}: training on {len(train)} images ({', '.join(im.id for im in train[:8])}"
+        f"{' ...' if len(train) > 8 else ''}), classes {classes}"
+    )
+    experiment = Experiment(protocol, config).fit(tqdm(to_frames, desc="train", unit="image", leave=False))
+    t_train = time.perf_counter() - t0
+    frames = (LabelledFrame(im.id, im.image, im.labels) for im in test)
+    predictions = experiment.predict(tqdm(frames, total=len(test), desc="test", unit="image", leave=False))
+    t_test = time.perf_counter() - t0 - t_train
+    block: BlockRun | None = None
+    if block_methods:
+        print(
+            f"block methods: {', '.join(m.name for m in block_methods)}"
+            f"{'' if args.no_cv else ' (leave-one-group-out CV over the training images, then fit)'}"
+        )
+        block = run_block_methods(args, protocol, config, to_frames, test, predictions)
+        predictions = {**predictions, **block.predictions}
+    per_image, summaries, curves = score_predictions(predictions)
+    ordered = {m: summaries[m] for m in METHOD_ORDER if m in summaries}
+    if block is not None:
+        ordered.update({m: summaries[m] for m in block.predictions})
+    title = f"{args.dataset} ({classes}), {args.patch_px}x{args.patch_px} px patches, unknown excluded"
+    print(markdown_table(ordered, thesis=THESIS_TABLE_4_2, title=title))
+    print(
+        f"train {t_train:.1f} s, test {t_test:.1f} s on {len(test)} images "
+        f"({sum(len(v) for v in predictions['majority'].truth.values())} scoring units)"
+    )
+    methods_json = {m: method_json(per_image[m], summaries[m], class_names=predictions[m].classes) for m in ordered}
+    extra = ""
+    if block is not None:
+        block.add_group_scores(methods_json, predictions)
+        extra = block.markdown(ordered, predictions)
+        print(extra)
+    result = {
+        "dataset": args.dataset,
+        "classes": classes.split(","),
+        "patch_px": args.patch_px,
+        "train": [im.id for im in train],
+        "test": [im.id for im in test],
+        "config": asdict(config),
+        "methods": methods_json,
+    }
+    if block is not None:
+        result["block"] = block.json()
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1))
+        print(f"wrote {args.json}")
+    if args.report:
+        _write_report(args.report, title, ordered, per_image, curves, predictions, extra)
+        print(f"wrote {args.report / 'report.md'}")
+    return 0
+
+
+def _write_report(
+    folder: Path,
+    title: str,
+    summaries: dict[str, MethodSummary],
+    per_image: dict,
+    curves: dict,
+    predictions: dict[str, MethodPredictions],
+    extra_markdown: str = "",
+) -> None:
+    write_report(
+        folder,
+        title=title,
+        summaries=summaries,
+        per_image={m: per_image[m] for m in summaries},
+        curves={m: curves[m] for m in summaries if m in curves},
+        confusions=None,
+        class_names={m: predictions[m].classes for m in summaries},
+        thesis=THESIS_TABLE_4_2,
+        extra_markdown=extra_markdown,
+    )

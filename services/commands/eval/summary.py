@@ -1,0 +1,130 @@
+"""Score a results recording against its ground truth: per-modality and fusion accuracy, successive-frame methods
+(Table 4-3's form), frame rate, latency and drops — what ``terrain demo`` prints after a streaming run."""
+
+from __future__ import annotations
+
+import logging
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.classes import UNKNOWN
+from pipeline.classify.terrain_models import ClassSetup
+from pipeline.evaluation.experiment import MethodPredictions, score_predictions
+from pipeline.evaluation.metrics import successive_frame_statistics
+from pipeline.features.patches import majority_patch_truth, patch_label_counts
+from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
+from schemas import codec
+from schemas import topics as T
+from schemas.images import compressed_image_array, image_array
+from services.commands.eval.eval_recording import frame_accuracy, modality_truth
+from services.commands.eval.report import markdown_table
+from services.io.messages import classes_from_msg, features_from_msg
+from services.io.recording import open_recording
+from services.nodes.mapping import grid_map_layers
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunSummary:
+    """Scores of one streaming run."""
+
+    frames: int
+    scored_frames: int
+    summaries: dict
+    successive: list
+    diagnostics: dict[str, dict[str, str]]
+
+    def markdown(self, *, stream: str) -> str:
+        """The summary tables."""
+        parts = [markdown_table(self.summaries, thesis=None, title=f"Accuracy on {self.scored_frames} test frames")]
+        rows = ["| Successive-frame method | Mean accuracy (%) | Std (%) | Frames |", "|:---|---:|---:|---:|"]
+        rows += [f"| {r.method} | {100 * r.mean:.1f} | {100 * r.std:.1f} | {r.frames} |" for r in self.successive]
+        parts.append(f"\nSuccessive-frame fusion of the {stream} stream (Table 4-3's form)\n\n" + "\n".join(rows))
+        return "\n".join(parts)
+
+
+def _map_lookup(layers: dict[str, np.ndarray], lo: np.ndarray, cells: np.ndarray, method: str) -> np.ndarray:
+    arr = layers[method]
+    rel = cells - lo
+    inside = ((rel >= 0) & (rel < np.asarray(arr.shape))).all(axis=1)
+    out = np.full(len(cells), UNKNOWN, dtype=np.uint8)
+    vals = arr[rel[inside, 0], rel[inside, 1]]
+    out[inside] = np.where(np.isfinite(vals), vals, UNKNOWN).astype(np.uint8)
+    return out
+
+
+def summarize_run(
+    path: Path,
+    setup: ClassSetup,
+    *,
+    stream: str = "bayes",
+    first_sequence: int = 0,
+    namespace: str = T.DEFAULT_NAMESPACE,
+) -> RunSummary:
+    """Read a results MCAP (as ``record`` writes it) and score every method on frames from ``first_sequence``."""
+    full = {k: T.topic(k, namespace) for k in (T.LEFT_LABELS, T.FEATURES, T.MAP, T.DONE, T.DIAGNOSTICS)}
+    labels: dict[int, np.ndarray] = {}
+    features, done = {}, set()
+    classes: dict[str, dict[int, object]] = defaultdict(dict)
+    maps: dict[int, tuple] = {}  # by frame stamp
+    diagnostics: dict[str, dict[str, str]] = {}
+    method_of = {T.topic(v, namespace): k for k, v in {**T.CLASS, **T.FUSED}.items()}
+    for m in open_recording(path).messages():
+        if m.topic == full[T.LEFT_LABELS]:
+            msg = m.decode()
+            img = compressed_image_array(msg) if m.typename.endswith("CompressedImage") else image_array(msg)
+            labels[codec.stamp_ns(msg.header)] = np.array(img)
+        elif m.topic == full[T.FEATURES]:
+            f = features_from_msg(m.decode())
+            features[f.sequence] = f
+        elif m.topic in method_of:
+            c = classes_from_msg(m.decode())
+            classes[method_of[m.topic]][c.sequence] = c
+        elif m.topic == full[T.MAP]:
+            msg = m.decode()
+            maps[codec.stamp_ns(msg.header)] = grid_map_layers(msg)  # the map after the frame of that stamp
+        elif m.topic == full[T.DONE]:
+            done.add(int(m.decode().sequence))
+        elif m.topic == full[T.DIAGNOSTICS]:
+            for status in m.decode().status:
+                diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
+    preds = {m.name: MethodPredictions(m.classes) for m in setup.modalities if classes.get(m.name)}
+    preds.update({f: MethodPredictions(setup.classes.names) for f in ("bayes", "meta", "data") if classes.get(f)})
+    frame_acc: dict[str, list[float]] = {"static": [], **{m: [] for m in MAP_METHODS}}
+    scored = 0
+    if features and first_sequence > max(features):
+        log.warning("no frame after the training segment (%d) was run: scoring every frame", first_sequence)
+        first_sequence = 0
+    for seq in sorted(features):
+        f = features[seq]
+        if seq < first_sequence or f.stamp_ns not in labels:
+            continue
+        truth = majority_patch_truth(patch_label_counts(labels[f.stamp_ns], f.grid, n_classes=len(setup.classes)))
+        known = truth != UNKNOWN
+        scored += 1
+        image_id = f"frame {seq:04d}"
+        for m in setup.modalities:
+            c = classes.get(m.name, {}).get(seq)
+            if c is not None:
+                preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, c.posteriors), c.labels,
+                                  c.posteriors)
+        for method in ("bayes", "meta", "data"):
+            c = classes.get(method, {}).get(seq)
+            if c is not None:
+                preds[method].add(image_id, truth, c.labels, c.posteriors)
+        static = classes.get(stream, {}).get(seq)
+        if static is not None and known.any():
+            frame_acc["static"].append(frame_accuracy(truth, static.labels))
+        grid = maps.get(f.stamp_ns)
+        if grid is not None and known.any():
+            layers, lo, _ = grid
+            for method in MAP_METHODS:
+                lab = _map_lookup(layers, lo, f.grid.cells.astype(np.int64), method)
+                frame_acc[method].append(frame_accuracy(truth, lab))
+    preds = {k: v for k, v in preds.items() if v.truth}
+    _, summaries, _ = score_predictions(preds) if preds else ({}, {}, {})
+    return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), diagnostics)

@@ -1,0 +1,536 @@
+"""``regress``: run the pipeline on a recording and compare its results with a stored baseline.
+
+Compared: the fused patch classes (``terrain/fused/*``: per frame and method, the agreement of the patch labels
+and the largest posterior difference), the frames confirmed on ``terrain/done``, and the last ``terrain/map``
+GridMap (per layer, the agreement of class ids over the union of the two maps' extents). Images and point clouds
+are not compared. The in-process run (``services.nodes.stages.run_in_process`` over ``recording_frames``) handles one
+frame at a time in order, so it is lockstep and deterministic by construction; a results file recorded from a
+zenoh run (``terrain record``) can be compared too (``--results``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import logging
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.mapping.terrain_map import METHODS
+from schemas import codec
+from schemas import topics as T
+from schemas.errors import UnknownTopicError
+from services.runtime.config import PipelineConfig, load_config
+from services.nodes.mapping import grid_map_layers
+from services.io.messages import PatchClassesData, classes_from_msg
+from services.runtime.node import Envelope
+from services.io.recording import RecordingError, RecordingWriter, open_recording
+from services.nodes.replay import recording_frames
+
+log = logging.getLogger(__name__)
+
+FUSED_TOPICS: tuple[str, ...] = tuple(T.FUSED.values())
+RESULT_TOPICS: tuple[str, ...] = (*FUSED_TOPICS, T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE)
+"""What a regression run writes to its results file."""
+BASELINE_TOPICS: tuple[str, ...] = (*FUSED_TOPICS, T.MAP, T.DONE)
+"""What a baseline keeps (the map only for the last frame)."""
+DEFAULT_TOLERANCE = 1e-5
+"""Largest posterior (and map cost) difference that still counts as equal."""
+BASELINE_QUANTUM = 1e-3
+"""Posteriors and confidences of a baseline are rounded to multiples of this (float32 posteriors do not compress:
+the 64-frame beach baseline is 4.5 MB lossless, 3.1 MB of it posteriors); labels are kept exactly as computed."""
+CONFIDENCE_QUANTUM_FACTOR = 10.0
+
+
+# ------------------------------------------------------------------------------------------------ running
+
+
+def run_outputs(recording: Path, config: PipelineConfig, *, max_frames: int | None = None,
+                namespace: str = T.DEFAULT_NAMESPACE) -> Iterator[Envelope]:
+    """The pipeline's result envelopes (:data:`RESULT_TOPICS`) for the first ``max_frames`` frames of a recording,
+    processed in this process one frame at a time."""
+    from services.nodes.stages import run_in_process
+
+    def inputs() -> Iterator[Envelope]:
+        for i, (_, envs) in enumerate(recording_frames(recording, namespace=namespace)):
+            if max_frames is not None and i >= max_frames:
+                return
+            log.info("regress: frame %d", i)
+            yield from envs
+
+    for env in run_in_process(config, inputs()):
+        if env.topic in RESULT_TOPICS:
+            yield env
+
+
+def quantized(env: Envelope, quantum: float) -> Envelope:
+    """A copy of a fused ``PatchClasses`` envelope with posteriors rounded to multiples of ``quantum`` and the
+    confidence P(y_t) (not compared) to multiples of 10 ``quantum``; NaN kept; labels, cells and the rest unchanged."""
+    msg = codec.decode(env.encode(), env.typename, topic=env.topic)  # a copy: ``env`` itself stays as it is
+    for name, q in (("posteriors", quantum), ("confidence", quantum * CONFIDENCE_QUANTUM_FACTOR)):
+        a = np.asarray(getattr(msg, name), dtype=np.float64)
+        setattr(msg, name, (np.round(a / q) * q).astype(np.float32))
+    copy = Envelope(env.topic, env.typename, env.sequence, env.source_time, None, msg)
+    copy.encode()
+    return copy
+
+
+def write_results(envelopes: Iterable[Envelope], path: Path, *, namespace: str = T.DEFAULT_NAMESPACE,
+                  topics: tuple[str, ...] = RESULT_TOPICS, last_map_only: bool = False, quantum: float | None = None,
+                  metadata: dict[str, str] | None = None) -> int:
+    """Write result envelopes (those on ``topics``) to an MCAP file, log time = header stamp; returns the count.
+
+    With ``last_map_only`` only the last ``terrain/map`` / ``terrain/map/occupancy`` of the run is kept, and with
+    ``quantum`` the fused posteriors and confidences are rounded to its multiples (see :func:`quantized`); the
+    quantum is stored in the ``terrain regress`` metadata record so that :func:`compare` allows for it (baselines).
+    """
+    from services.nodes.record import log_time_ns
+
+    if quantum is not None and not quantum > 0:
+        raise ValueError(f"quantum must be positive, got {quantum}")
+    n = 0
+    last: dict[str, Envelope] = {}
+    with RecordingWriter(path) as writer:
+        meta = dict(metadata or {})
+        if quantum is not None:
+            meta["posterior_quantum"] = repr(float(quantum))
+            meta["confidence_quantum"] = repr(float(quantum) * CONFIDENCE_QUANTUM_FACTOR)
+        if meta:
+            writer.add_metadata("terrain regress", meta)
+
+        def put(env: Envelope) -> None:
+            if quantum is not None and env.topic in FUSED_TOPICS:
+                env = quantized(env, quantum)
+            t = log_time_ns(env, 0)
+            writer.write_raw(T.topic(env.topic, namespace), env.typename, env.encode(), log_time_ns=t,
+                             publish_time_ns=t)
+
+        for env in envelopes:
+            if env.topic not in topics:
+                continue
+            if last_map_only and env.topic in (T.MAP, T.MAP_OCCUPANCY):
+                last[env.topic] = env
+                continue
+            put(env)
+            n += 1
+        for env in last.values():
+            put(env)
+            n += 1
+    return n
+
+
+# ------------------------------------------------------------------------------------------------ reading
+
+
+@dataclass
+class Results:
+    """The comparable content of a results file."""
+
+    path: Path
+    fused: dict[tuple[str, int], PatchClassesData] = field(default_factory=dict)
+    topics: dict[str, str] = field(default_factory=dict)  # relative fused topic → full topic
+    done: set[int] = field(default_factory=set)
+    map_layers: dict[str, np.ndarray] | None = None
+    map_lo: np.ndarray | None = None
+    map_resolution: float = 0.0
+    map_stamp_ns: int = -1
+    quantum: float = 0.0
+
+
+def _relative(topic: str) -> str | None:
+    try:
+        return T.relative(topic)
+    except (UnknownTopicError, ValueError):
+        return None
+
+
+def load_results(path: Path) -> Results:
+    """Read fused patch classes, FrameDone sequences and the last GridMap of a results MCAP.
+
+    Raises
+    ------
+    RecordingError
+        If the file is missing or unreadable, naming it.
+    """
+    res = Results(Path(path))
+    last_map = None
+    rec = open_recording(path)
+    for m in rec.messages():
+        rel = _relative(m.topic)
+        if rel in FUSED_TOPICS:
+            data = classes_from_msg(m.decode())
+            res.fused[(rel, data.sequence)] = data
+            res.topics[rel] = m.topic
+        elif rel == T.DONE:
+            res.done.add(int(m.decode().sequence))
+        elif rel == T.MAP and m.log_time_ns >= res.map_stamp_ns:
+            last_map, res.map_stamp_ns = m, m.log_time_ns
+    for name, meta in rec.metadata:
+        if name == "terrain regress" and meta.get("posterior_quantum"):
+            res.quantum = float(meta["posterior_quantum"])
+    if last_map is not None:
+        res.map_layers, res.map_lo, res.map_resolution = grid_map_layers(last_map.decode())
+    return res
+
+
+# ------------------------------------------------------------------------------------------------ comparing
+
+
+@dataclass
+class FrameComparison:
+    """One frame and fusion method: label agreement over the union of both sides' patches, max posterior diff."""
+
+    sequence: int
+    topic: str
+    patches: int
+    agreement: float
+    max_posterior_diff: float
+    ok: bool
+    note: str = ""
+
+
+@dataclass
+class LayerComparison:
+    """One layer of the last map over the union extent (cells observed on either side)."""
+
+    layer: str
+    cells: int
+    agreement: float
+    max_diff: float
+    ok: bool
+
+
+@dataclass
+class RegressionReport:
+    """The comparison of a results file with a baseline.
+
+    Attributes
+    ----------
+    frames : list of FrameComparison
+        Every (frame, fused topic) of either file, ordered by sequence then topic.
+    map_layers : list of LayerComparison
+        The last GridMap, per layer (empty if neither file has a map).
+    map_note : str
+        Why the maps could not be compared layer by layer (missing on one side, other resolution), else "".
+    done_missing, done_extra : list of int
+        Sequences confirmed on ``terrain/done`` in the baseline only / in the results only.
+    first_difference : (sequence, topic, what) or None
+    """
+
+    results: Path
+    baseline: Path
+    tolerance: float
+    min_agreement: float
+    frames: list[FrameComparison] = field(default_factory=list)
+    map_layers: list[LayerComparison] = field(default_factory=list)
+    map_note: str = ""
+    done_missing: list[int] = field(default_factory=list)
+    done_extra: list[int] = field(default_factory=list)
+    first_difference: tuple[int, str, str] | None = None
+
+    @property
+    def passed(self) -> bool:
+        """True when nothing differs beyond the tolerance."""
+        return self.first_difference is None
+
+    def method_summary(self) -> dict[str, dict[str, float]]:
+        """Per fused topic: frames, mean and minimum agreement, max posterior difference, frames that differ."""
+        out: dict[str, dict[str, float]] = {}
+        for topic in sorted({f.topic for f in self.frames}):
+            rows = [f for f in self.frames if f.topic == topic]
+            out[topic] = {
+                "frames": len(rows),
+                "mean_agreement": float(np.mean([r.agreement for r in rows])),
+                "min_agreement": float(min(r.agreement for r in rows)),
+                "max_posterior_diff": float(max(r.max_posterior_diff for r in rows)),
+                "differing": sum(not r.ok for r in rows),
+            }
+        return out
+
+
+def _cell_keys(cells: np.ndarray) -> np.ndarray:
+    c = cells.astype(np.int64)
+    return (c[:, 0] << 32) ^ (c[:, 1] & 0xFFFFFFFF)
+
+
+def _posterior_diff(a: np.ndarray, b: np.ndarray) -> float:
+    if a.size == 0:
+        return 0.0
+    if a.shape != b.shape:
+        return math.inf
+    na, nb = np.isnan(a), np.isnan(b)
+    if (na != nb).any():
+        return math.inf
+    d = np.abs(np.where(na, 0.0, a) - np.where(nb, 0.0, b))
+    return float(d.max())
+
+
+def compare_frame(res: PatchClassesData, base: PatchClassesData) -> tuple[int, float, float, str]:
+    """(union patch count, label agreement, max posterior difference, note) of one frame's patches.
+
+    Patches are matched by their cell for ground patches (or by index when both have the same cells); patches
+    present on one side only count as disagreements.
+    """
+    note = ""
+    if res.class_names != base.class_names:
+        return max(len(res.labels), len(base.labels)), 0.0, math.inf, (
+            f"class names {list(res.class_names)} vs baseline {list(base.class_names)}")
+    if res.cells.shape == base.cells.shape and np.array_equal(res.cells, base.cells):
+        ia = ib = np.arange(len(res.cells))
+        union = len(res.cells)
+    else:
+        ka, kb = _cell_keys(res.cells), _cell_keys(base.cells)
+        _, ia, ib = np.intersect1d(ka, kb, assume_unique=False, return_indices=True)
+        union = len(np.union1d(ka, kb))
+        note = f"{len(res.cells)} patches vs {len(base.cells)} in the baseline ({len(ia)} common)"
+    if union == 0:
+        return 0, 1.0, 0.0, note
+    same = int(np.count_nonzero(res.labels[ia] == base.labels[ib]))
+    diff = _posterior_diff(res.posteriors[ia], base.posteriors[ib])
+    if len(ia) < union:
+        diff = math.inf if len(ia) == 0 else diff
+    return union, same / union, diff, note
+
+
+def _map_on(layers: dict[str, np.ndarray], lo: np.ndarray, ulo: np.ndarray, shape: tuple[int, int], name: str
+            ) -> np.ndarray:
+    out = np.full(shape, np.nan, np.float32)
+    a = layers.get(name)
+    if a is None:
+        return out
+    off = (np.asarray(lo) - ulo).astype(int)
+    out[off[0]:off[0] + a.shape[0], off[1]:off[1] + a.shape[1]] = a
+    return out
+
+
+def compare_maps(res: Results, base: Results, *, tolerance: float, min_agreement: float
+                 ) -> tuple[list[LayerComparison], str]:
+    """Per layer agreement of the two last GridMaps over the union extent (cells observed on either side)."""
+    if res.map_layers is None and base.map_layers is None:
+        return [], ""
+    if res.map_layers is None or base.map_layers is None:
+        return [], "no terrain/map in the " + ("results" if res.map_layers is None else "baseline")
+    if not math.isclose(res.map_resolution, base.map_resolution, rel_tol=1e-9):
+        return [], f"map resolution {res.map_resolution} vs baseline {base.map_resolution}"
+    sa = np.array(next(iter(res.map_layers.values())).shape)
+    sb = np.array(next(iter(base.map_layers.values())).shape)
+    ulo = np.minimum(res.map_lo, base.map_lo)
+    uhi = np.maximum(res.map_lo + sa, base.map_lo + sb)
+    shape = tuple(int(v) for v in uhi - ulo)
+    rows = []
+    for name in sorted(set(res.map_layers) | set(base.map_layers), key=lambda n: (n not in METHODS, n)):
+        a = _map_on(res.map_layers, res.map_lo, ulo, shape, name)
+        b = _map_on(base.map_layers, base.map_lo, ulo, shape, name)
+        na, nb = np.isnan(a), np.isnan(b)
+        seen = ~(na & nb)
+        n = int(seen.sum())
+        both = ~na & ~nb
+        d = np.abs(a[both] - b[both])
+        tol = 0.0 if name in METHODS or name == "observations" else tolerance
+        equal = (na & nb) | (both & (np.abs(np.where(both, a - b, 0.0)) <= tol))
+        agreement = float(equal[seen].mean()) if n else 1.0
+        max_diff = float(d.max()) if d.size else 0.0
+        if (na != nb).any():
+            max_diff = math.inf
+        rows.append(LayerComparison(name, n, agreement, max_diff, ok=agreement >= min_agreement and (
+            name in METHODS or max_diff <= tolerance)))
+    return rows, ""
+
+
+def compare(results: Path, baseline: Path, *, tolerance: float = DEFAULT_TOLERANCE, min_agreement: float = 1.0
+            ) -> RegressionReport:
+    """Compare a results MCAP with a baseline MCAP.
+
+    Parameters
+    ----------
+    results, baseline : Path
+        MCAP files holding ``terrain/fused/*``, ``terrain/done`` and ``terrain/map`` (any namespace).
+    tolerance : float
+        Largest posterior difference (and map cost difference) that counts as equal; at least half the posterior
+        quantum of a quantized baseline (plus float32 rounding).
+    min_agreement : float
+        Smallest fraction of agreeing patch labels (map cells per class layer) that counts as equal (default 1).
+
+    Returns
+    -------
+    RegressionReport
+        ``passed`` is False when a frame, a FrameDone or a map layer differs beyond these limits; the first
+        difference names the frame sequence and topic.
+    """
+    if tolerance < 0:
+        raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+    res, base = load_results(results), load_results(baseline)
+    quantum = max(res.quantum, base.quantum)
+    if quantum:
+        tolerance = max(tolerance, quantum / 2 * (1 + 1e-6) + 1e-6)
+    report = RegressionReport(Path(results), Path(baseline), tolerance, min_agreement)
+    diffs: list[tuple[int, str, str]] = []
+    for key in sorted(set(res.fused) | set(base.fused), key=lambda k: (k[1], k[0])):
+        rel, seq = key
+        topic = base.topics.get(rel) or res.topics.get(rel) or T.topic(rel)
+        if key not in res.fused or key not in base.fused:
+            side = "results" if key not in res.fused else "baseline"
+            n = len((base.fused.get(key) or res.fused[key]).labels)
+            row = FrameComparison(seq, topic, n, 0.0, math.inf, False, f"missing in the {side}")
+        else:
+            n, agreement, diff, note = compare_frame(res.fused[key], base.fused[key])
+            ok = agreement >= min_agreement and diff <= tolerance
+            row = FrameComparison(seq, topic, n, agreement, diff, ok, note)
+        report.frames.append(row)
+        if not row.ok:
+            what = row.note or (f"label agreement {row.agreement:.4f}, "
+                                f"max posterior difference {row.max_posterior_diff:.3g}")
+            diffs.append((seq, topic, what))
+    report.done_missing = sorted(base.done - res.done)
+    report.done_extra = sorted(res.done - base.done)
+    for seq in report.done_missing:
+        diffs.append((seq, T.topic(T.DONE), "FrameDone missing in the results"))
+    for seq in report.done_extra:
+        diffs.append((seq, T.topic(T.DONE), "FrameDone not in the baseline"))
+    report.map_layers, report.map_note = compare_maps(res, base, tolerance=tolerance, min_agreement=min_agreement)
+    map_seq = max(base.done | res.done, default=-1)
+    if report.map_note:
+        diffs.append((map_seq, T.topic(T.MAP), report.map_note))
+    for layer in report.map_layers:
+        if not layer.ok:
+            diffs.append((map_seq, T.topic(T.MAP), f"last map, layer {layer.layer!r}: agreement "
+                          f"{layer.agreement:.4f}, max difference {layer.max_diff:.3g}"))
+    if diffs:
+        report.first_difference = min(diffs, key=lambda d: (d[0], d[1] == T.topic(T.MAP)))
+    return report
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.2f}"
+
+
+def report_markdown(report: RegressionReport) -> str:
+    """A Markdown report: verdict, first difference, per-method table, differing frames, map layers."""
+    lines = [
+        "# Regression report",
+        "",
+        f"- results: `{report.results}`",
+        f"- baseline: `{report.baseline}`",
+        f"- tolerance: posterior difference <= {report.tolerance:g}, label agreement >= {_pct(report.min_agreement)} %",
+        f"- verdict: **{'PASS' if report.passed else 'FAIL'}**",
+    ]
+    if report.first_difference is not None:
+        seq, topic, what = report.first_difference
+        lines.append(f"- first difference: frame {seq}, `{topic}`: {what}")
+    lines += ["", "## Fused patch classes", "",
+              "| Topic | Frames | Mean agreement (%) | Min agreement (%) | Max posterior diff | Differing frames |",
+              "|:---|---:|---:|---:|---:|---:|"]
+    for topic, s in report.method_summary().items():
+        lines.append(f"| `{topic}` | {s['frames']} | {_pct(s['mean_agreement'])} | {_pct(s['min_agreement'])} | "
+                     f"{s['max_posterior_diff']:.3g} | {s['differing']} |")
+    bad = [f for f in report.frames if not f.ok]
+    if bad:
+        lines += ["", "### Differing frames", "",
+                  "| Frame | Topic | Patches | Agreement (%) | Max posterior diff | Note |",
+                  "|---:|:---|---:|---:|---:|:---|"]
+        for f in bad[:200]:
+            lines.append(f"| {f.sequence} | `{f.topic}` | {f.patches} | {_pct(f.agreement)} | "
+                         f"{f.max_posterior_diff:.3g} | {f.note} |")
+        if len(bad) > 200:
+            lines.append(f"| ... | {len(bad) - 200} more | | | | |")
+    lines += ["", "## Frames done", "",
+              f"- missing in the results: {report.done_missing or 'none'}",
+              f"- not in the baseline: {report.done_extra or 'none'}",
+              "", "## Last map", ""]
+    if report.map_note:
+        lines.append(f"- {report.map_note}")
+    elif not report.map_layers:
+        lines.append("- no map on either side")
+    else:
+        lines += ["| Layer | Cells | Agreement (%) | Max difference | OK |", "|:---|---:|---:|---:|:---|"]
+        for layer in report.map_layers:
+            lines.append(f"| {layer.layer} | {layer.cells} | {_pct(layer.agreement)} | {layer.max_diff:.3g} | "
+                         f"{'yes' if layer.ok else 'no'} |")
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------------------------ command line
+
+
+def _default_results(recording: Path) -> Path:
+    from services.runtime.paths import work_dir
+
+    return work_dir() / "regress" / f"{recording.stem}_results.mcap"
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.results is None:
+        if args.recording is None:
+            raise ValueError("give a RECORDING to run the pipeline on, or --results FILE to compare")
+        recording = Path(args.recording)
+        if not recording.exists():
+            raise FileNotFoundError(f"{recording}: no such recording")
+        config = load_config(args.config)
+        meta = {"recording": str(recording), "config": str(args.config or "defaults"), "models": str(config.models),
+                "max_frames": str(args.max_frames or ""), "created": _dt.datetime.now(_dt.UTC).isoformat()}
+        outputs = run_outputs(recording, config, max_frames=args.max_frames, namespace=args.namespace)
+        if args.update:
+            n = write_results(outputs, args.baseline, namespace=args.namespace, topics=BASELINE_TOPICS,
+                              last_map_only=True, quantum=args.quantum or None, metadata=meta)
+            size = args.baseline.stat().st_size
+            print(f"terrain regress: baseline {args.baseline} written: {n} messages, {size / 1e6:.2f} MB")
+            return 0
+        results = args.out or _default_results(recording)
+        n = write_results(outputs, results, namespace=args.namespace, metadata=meta)
+        print(f"terrain regress: results {results}: {n} messages")
+    else:
+        results = Path(args.results)
+        if args.update:
+            raise ValueError("--update writes a baseline from a run of RECORDING; it cannot be used with --results")
+    if not Path(args.baseline).exists():
+        raise RecordingError("no baseline (create it with --update)", path=args.baseline)
+    report = compare(results, args.baseline, tolerance=args.tolerance, min_agreement=args.min_agreement)
+    for topic, s in report.method_summary().items():
+        print(f"  {topic}: {s['frames']} frames, agreement mean {_pct(s['mean_agreement'])} % "
+              f"min {_pct(s['min_agreement'])} %, max posterior diff {s['max_posterior_diff']:.3g}, "
+              f"{s['differing']} differing")
+    for layer in report.map_layers:
+        print(f"  terrain/map [{layer.layer}]: {layer.cells} cells, agreement {_pct(layer.agreement)} %")
+    if args.report:
+        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.report).write_text(report_markdown(report))
+    if report.passed:
+        print(f"terrain regress: PASS ({len(report.frames)} frame results equal within {report.tolerance:.3g})")
+        return 0
+    seq, topic, what = report.first_difference
+    print(f"terrain regress: FAIL: first difference at frame {seq} on {topic}: {what}")
+    return 1
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain regress``."""
+    p = sub.add_parser(
+        "regress",
+        help="run the pipeline on a recording and compare its results with a baseline",
+        description="Runs every stage in this process, frame by frame (lockstep, deterministic), writes the fused "
+        "patches, map topics and FrameDone to a results MCAP and compares fused patch labels/posteriors, frames "
+        "done and the last map with the baseline. Exit status 1 when they differ beyond the tolerance.",
+    )
+    p.add_argument("recording", type=Path, nargs="?", help="the input recording (not needed with --results)")
+    p.add_argument("--baseline", type=Path, required=True, metavar="RESULTS.mcap", help="the stored baseline")
+    p.add_argument("--update", action="store_true", help="write the baseline from this run instead of comparing")
+    p.add_argument("--results", type=Path, default=None, metavar="FILE",
+                   help="compare this existing results file (e.g. recorded from a zenoh run) without running")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE",
+                   help="where the run's results go (default: .terrain-work/regress/<recording>_results.mcap)")
+    p.add_argument("--report", type=Path, default=None, metavar="FILE.md", help="write a Markdown report")
+    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE, metavar="X",
+                   help=f"largest posterior difference that counts as equal (default {DEFAULT_TOLERANCE:g})")
+    p.add_argument("--min-agreement", type=float, default=1.0, metavar="A",
+                   help="smallest fraction of agreeing labels per frame / map layer (default 1.0)")
+    p.add_argument("--quantum", type=float, default=BASELINE_QUANTUM, metavar="Q",
+                   help=f"with --update: round baseline posteriors to multiples of Q to keep it small (default "
+                   f"{BASELINE_QUANTUM:g}; 0 = lossless); comparisons then allow Q/2")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE", help="pipeline TOML (default: built-in)")
+    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="only the first N frames")
+    p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE, help="topic namespace of the recording")
+    p.set_defaults(func=_run)

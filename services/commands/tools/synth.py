@@ -1,0 +1,145 @@
+"""``terrain synth``: render a procedural beach traverse (pipeline.beach) and write it as a ROS 2 MCAP recording.
+
+Per frame: left and right images (JPEG ``CompressedImage``), camera_info for both (the right one's P carries
+−fx·baseline), odometry with dead-reckoning drift, ground-truth labels of the left image (mono8 PNG) and
+ground-truth depth (16-bit PNG, millimetres); ``tf_static`` base_link → both optical frames once at the start;
+metadata ``terrain_traverse`` with the training segment and the full scene configuration, so that the same
+configuration regenerates the file byte for byte.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from pipeline.beach.config import BeachConfig
+from pipeline.beach.traverse import BeachFrame, BeachTraverse
+from schemas import topics as T
+from schemas.geometry import odometry_msg, tf_message, transform_stamped
+from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from services.commands.eval.eval_recording import TRAVERSE_METADATA
+from services.io.recording import RecordingWriter
+
+log = logging.getLogger(__name__)
+
+DEPTH = "stereo/left/depth"
+"""Ground-truth depth of the left image (synthetic recordings only): 16-bit PNG CompressedImage, millimetres."""
+LEFT_FRAME, RIGHT_FRAME = "left_camera_optical_frame", "right_camera_optical_frame"
+JPEG_QUALITY = 90
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain synth``."""
+    p = sub.add_parser(
+        "synth",
+        help="render a procedural Mars-analog beach traverse into an MCAP recording",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--config", type=Path, help="TOML file of BeachConfig fields (default: all defaults)")
+    p.add_argument("--frames", type=int, help="override frame_count")
+    p.add_argument("--seed", type=int, help="override seed")
+    p.add_argument("--scale", type=float, help="override render_scale (e.g. 0.25 for a quick 160x120 look)")
+    p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE)
+    p.add_argument("--out", type=Path, required=True, help="output .mcap")
+    p.set_defaults(func=run)
+
+
+def load_config(path: Path | None, **overrides) -> BeachConfig:
+    """BeachConfig from a TOML file (unknown keys refused by name) with CLI overrides applied."""
+    values = {}
+    if path is not None:
+        with path.open("rb") as f:
+            values = tomllib.load(f)
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return BeachConfig.from_dict(values)
+
+
+def depth_mm(depth: np.ndarray) -> np.ndarray:
+    """Depth in metres (NaN = none) as uint16 millimetres (0 = none, clipped at 65.535 m)."""
+    mm = np.nan_to_num(depth * 1000.0, nan=0.0, posinf=0.0)
+    return np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
+
+
+def _right_projection(frame: BeachFrame, baseline: float) -> np.ndarray:
+    c = frame.camera
+    return np.array([[c.fx, 0.0, c.cx, -c.fx * baseline], [0.0, c.fy, c.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+
+
+def write_frame(writer: RecordingWriter, frame: BeachFrame, *, namespace: str, baseline: float) -> None:
+    """All topics of one frame, stamped with the frame's stamp."""
+    s, ns = frame.stamp_ns, namespace
+    writer.write(
+        T.topic(T.LEFT_IMAGE_COMPRESSED, ns),
+        compressed_image_msg(frame.left, fmt="jpeg", quality=JPEG_QUALITY, stamp_ns=s, frame_id=LEFT_FRAME),
+    )
+    writer.write(
+        T.topic(T.RIGHT_IMAGE_COMPRESSED, ns),
+        compressed_image_msg(frame.right, fmt="jpeg", quality=JPEG_QUALITY, stamp_ns=s, frame_id=RIGHT_FRAME),
+    )
+    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_msg(frame.camera, stamp_ns=s, frame_id=LEFT_FRAME))
+    writer.write(
+        T.topic(T.RIGHT_CAMERA_INFO, ns),
+        camera_info_msg(frame.camera, stamp_ns=s, frame_id=RIGHT_FRAME, P=_right_projection(frame, baseline)),
+    )
+    writer.write(T.topic(T.ODOM, ns), odometry_msg(frame.odom_pose.matrix(), stamp_ns=s))
+    writer.write(T.topic(T.LEFT_LABELS, ns), image_msg(frame.labels, stamp_ns=s, frame_id=LEFT_FRAME))
+    writer.write(
+        T.topic(DEPTH, ns), compressed_image_msg(depth_mm(frame.depth), fmt="png", stamp_ns=s, frame_id=LEFT_FRAME)
+    )
+
+
+def synthesize(config: BeachConfig, out: Path, *, namespace: str = T.DEFAULT_NAMESPACE, progress: bool = True) -> dict:
+    """Render every frame of the traverse into ``out``; returns a summary (frames, training frames, bytes, s)."""
+    t0 = time.perf_counter()
+    traverse = BeachTraverse(config)
+    n_train = len(traverse.training_frames)
+    with RecordingWriter(out) as writer:
+        writer.add_metadata(
+            TRAVERSE_METADATA,
+            {
+                "frame_count": str(len(traverse)),
+                "training_frames": str(n_train),
+                "config": json.dumps(config.to_dict(), sort_keys=True),
+                "generator": "terrain synth (pipeline.beach)",
+            },
+        )
+        frames = tqdm(traverse, total=len(traverse), desc="render", unit="frame", leave=False, disable=not progress)
+        for i, frame in enumerate(frames):
+            if i == 0:
+                tfs = [
+                    transform_stamped(
+                        frame.base_to_left, stamp_ns=frame.stamp_ns, frame_id="base_link", child_frame_id=LEFT_FRAME
+                    ),
+                    transform_stamped(
+                        frame.base_to_right, stamp_ns=frame.stamp_ns, frame_id="base_link", child_frame_id=RIGHT_FRAME
+                    ),
+                ]
+                writer.write(T.TF_STATIC, tf_message(tfs), log_time_ns=frame.stamp_ns)
+            write_frame(writer, frame, namespace=namespace, baseline=config.baseline)
+    return {
+        "frames": len(traverse),
+        "training_frames": n_train,
+        "bytes": out.stat().st_size,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    """Render and write the traverse."""
+    config = load_config(args.config, frame_count=args.frames, seed=args.seed, render_scale=args.scale)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    s = synthesize(config, args.out, namespace=args.namespace)
+    w, h = config.image_size
+    print(
+        f"wrote {args.out}: {s['frames']} stereo frames {w}x{h} (first {s['training_frames']} = training "
+        f"segment), {s['bytes'] / 1e6:.1f} MB in {s['seconds']:.0f} s"
+    )
+    return 0

@@ -1,0 +1,71 @@
+"""Model bundles on disk: ``bundle.json`` + ``arrays.npz`` (never pickle), written and read with clear refusals."""
+
+from __future__ import annotations
+
+import json
+import logging
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.classes import ClassSet
+from pipeline.classify.model_state import models_from_state, models_state
+from pipeline.classify.terrain_models import TerrainModels
+from pipeline.errors import ModelMismatchError
+from pipeline.features.frame import FeatureConfig
+
+log = logging.getLogger(__name__)
+
+BUNDLE_JSON = "bundle.json"
+ARRAYS_NPZ = "arrays.npz"
+
+
+class BundleError(ModelMismatchError):
+    """A model bundle that cannot be read (missing, corrupt) or does not fit; the message names the file."""
+
+
+def save_models(models: TerrainModels, folder: str | Path, *, extra: dict | None = None) -> Path:
+    """Write a trained set as ``folder/bundle.json`` and ``folder/arrays.npz``; returns the folder."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    state, arrays = models_state(models)
+    if extra:
+        state["provenance"] = extra
+    np.savez_compressed(folder / ARRAYS_NPZ, **arrays)
+    (folder / BUNDLE_JSON).write_text(json.dumps(state, indent=1))
+    log.info("wrote model bundle %s (%d arrays)", folder, len(arrays))
+    return folder
+
+
+def load_models(
+    folder: str | Path, *, feature_config: FeatureConfig | None = None, classes: ClassSet | None = None
+) -> TerrainModels:
+    """Read a bundle written by :func:`save_models`.
+
+    Raises
+    ------
+    BundleError
+        Missing or corrupt files, another format or version, another classifier type, or (when given) another
+        feature configuration or class set — the message names the bundle and what is wrong.
+    """
+    folder = Path(folder)
+    json_path, npz_path = folder / BUNDLE_JSON, folder / ARRAYS_NPZ
+    for path in (json_path, npz_path):
+        if not path.is_file():
+            raise BundleError(f"model bundle {folder}: missing {path.name}")
+    try:
+        state = json.loads(json_path.read_text())
+        with np.load(npz_path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (json.JSONDecodeError, UnicodeDecodeError, zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        if "pickle" in str(exc):  # numpy's message would suggest loading it unsafely: never
+            raise BundleError(f"model bundle {folder} is corrupt: {npz_path.name} holds pickled (object) data, "
+                              "which is never loaded (allow_pickle=False)") from None
+        raise BundleError(f"model bundle {folder} is corrupt: {exc}") from None
+    try:
+        return models_from_state(state, arrays, feature_config=feature_config, classes=classes)
+    except ModelMismatchError as exc:
+        raise BundleError(f"model bundle {folder}: {exc}") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BundleError(f"model bundle {folder} is corrupt or incomplete: {type(exc).__name__}: {exc}") from None

@@ -1,0 +1,160 @@
+"""``terrain import``: the real Mars sets as mono recordings (left image, camera_info, labels) to replay.
+
+MarsScapes panoramas and AI4Mars Navcam frames become one frame per image, 1 s apart, with their labels (class ids
+of the Mars classes); MER PDS products become frames stamped by their spacecraft clock, with the CAHVOR/CAHVORE
+model linearised to a pinhole camera_info and the largest pixel error of that approximation over the image stated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.sensors.cahvor import CAHV, CAHVOR
+from pipeline.sensors.camera import PinholeCamera
+from schemas import topics as T
+from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from services.io import datasets
+from services.io.recording import RecordingWriter
+from services.io.stereo_data import load_pds_product
+
+log = logging.getLogger(__name__)
+
+IMPORT_METADATA = "terrain_import"
+FRAME_ID = "left_camera_optical_frame"
+PINHOLE_TOLERANCE_PX = 2.0
+"""A linearised pinhole 'holds' where it stays within this many pixels of the full model over the image."""
+START_NS = 1_000_000_000  # 1 s after the epoch: import stamps are synthetic, one frame per second
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain import``."""
+    p = sub.add_parser(
+        "import",
+        help="convert MarsScapes, AI4Mars or MER PDS products into a mono MCAP recording",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("dataset", choices=("marsscapes", "ai4mars", "pds"))
+    p.add_argument("dir", type=Path, help="the data set folder (for pds: a folder of .IMG files)")
+    p.add_argument("out", type=Path, help="output .mcap")
+    p.add_argument("--classes", help="AI4Mars class setting (soil,bedrock,sand or rock,sand)")
+    p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE)
+    p.set_defaults(func=run)
+
+
+def nominal_camera(width: int, height: int, *, hfov_deg: float = 60.0) -> PinholeCamera:
+    """A pinhole standing in for a camera with no model (stitched panoramas): the stated horizontal FOV, centred."""
+    f = (width / 2) / np.tan(np.radians(hfov_deg) / 2)
+    return PinholeCamera(width=width, height=height, fx=f, fy=f, cx=(width - 1) / 2, cy=(height - 1) / 2)
+
+
+def pinhole_error(model: CAHV, width: int, height: int, *, step: int = 32) -> float:
+    """Largest distance (px) between a CAHVOR(E) projection and its linearised pinhole over a pixel grid.
+
+    Each grid pixel is unprojected through the full model, and its ray (taken from the model's C) projected with
+    the pinhole of App. C (fx = Hs, fy = Vs, cx = Hc, cy = Vc, rotation from H', V', A).
+    """
+    cam, rotation = model.to_pinhole(width, height)
+    u, v = np.meshgrid(np.arange(0, width, step, dtype=np.float64), np.arange(0, height, step, dtype=np.float64))
+    pixels = np.column_stack([u.ravel(), v.ravel()])
+    origins, dirs = model.unproject(pixels)
+    points = origins + 10.0 * dirs  # 10 m out: the pinhole has a single centre, the CAHVORE pupil moves
+    in_cam = (points - model.c) @ rotation.T
+    return float(np.nanmax(np.linalg.norm(cam.project(in_cam) - pixels, axis=1)))
+
+
+def _write_frame(
+    writer: RecordingWriter, ns: str, stamp: int, image: np.ndarray, camera: PinholeCamera, labels: np.ndarray | None
+) -> None:
+    writer.write(
+        T.topic(T.LEFT_IMAGE_COMPRESSED, ns), compressed_image_msg(image, fmt="png", stamp_ns=stamp, frame_id=FRAME_ID)
+    )
+    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_msg(camera, stamp_ns=stamp, frame_id=FRAME_ID))
+    if labels is not None:
+        writer.write(T.topic(T.LEFT_LABELS, ns), image_msg(labels, stamp_ns=stamp, frame_id=FRAME_ID))
+
+
+def import_labelled(images: list[datasets.LabelledImage], out: Path, *, dataset: str, namespace: str) -> int:
+    """Write labelled images as a mono recording; returns the number of frames."""
+    with RecordingWriter(out) as writer:
+        writer.add_metadata(
+            IMPORT_METADATA,
+            {
+                "dataset": dataset,
+                "classes": json.dumps(list(images[0].classes.names)),
+                "ids": json.dumps([im.id for im in images]),
+                "camera": "nominal 60 deg pinhole (no camera model)",
+            },
+        )
+        for i, im in enumerate(images):
+            h, w = im.labels.shape
+            _write_frame(writer, namespace, START_NS + i * 1_000_000_000, im.image, nominal_camera(w, h), im.labels)
+    return len(images)
+
+
+def import_pds(folder: Path, out: Path, *, namespace: str) -> list[tuple[str, float]]:
+    """Write MER PDS products as mono frames stamped by spacecraft clock; returns (file, pinhole error px)."""
+    files = sorted(folder.glob("*.IMG"))
+    if not files:
+        raise FileNotFoundError(f"no .IMG files in {folder}")
+    errors = []
+    with RecordingWriter(out) as writer:
+        for path in files:
+            product = load_pds_product(path)
+            img = product.image
+            if img.ndim != 2:
+                raise ValueError(f"{path}: multi-band products are not supported")
+            scale = 4095.0 if img.max() < 4096 else 65535.0  # MER: 12-bit data in 16-bit words
+            img8 = np.clip(img.astype(np.float32) * (255.0 / scale), 0, 255).astype(np.uint8)
+            h, w = img8.shape
+            model = product.camera_model
+            if isinstance(model, CAHV):
+                camera, _ = model.to_pinhole(w, h)
+                err = pinhole_error(model, w, h) if isinstance(model, CAHVOR) else 0.0
+            else:
+                camera, err = nominal_camera(w, h), float("nan")
+            errors.append((path.name, err))
+            stamp = int(_sclk(path.stem)) * 1_000_000_000
+            _write_frame(writer, namespace, stamp, img8, camera, None)
+        writer.add_metadata(
+            IMPORT_METADATA,
+            {
+                "dataset": "pds",
+                "files": json.dumps([f for f, _ in errors]),
+                "pinhole_error_px": json.dumps({f: e for f, e in errors}),
+            },
+        )
+    return errors
+
+
+def _sclk(stem: str) -> int:
+    digits = stem[2:11]
+    return int(digits) if digits.isdigit() else 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Import one data set."""
+    if args.dataset == "marsscapes":
+        n = import_labelled(
+            datasets.load_marsscapes(args.dir), args.out, dataset="marsscapes", namespace=args.namespace
+        )
+        print(f"wrote {args.out}: {n} MarsScapes panoramas as mono frames with labels (rock, sand, mixed)")
+    elif args.dataset == "ai4mars":
+        images = datasets.load_ai4mars(args.dir, args.classes or "soil,bedrock,sand")
+        n = import_labelled(images, args.out, dataset="ai4mars", namespace=args.namespace)
+        print(f"wrote {args.out}: {n} AI4Mars frames with labels ({', '.join(images[0].classes.names)})")
+    else:
+        errors = import_pds(args.dir, args.out, namespace=args.namespace)
+        print(
+            f"wrote {args.out}: {len(errors)} MER products with App. C's linearised pinhole as camera_info; "
+            "largest error of that approximation over each image:"
+        )
+        for name, err in errors:
+            verdict = "holds" if err <= PINHOLE_TOLERANCE_PX else "does NOT hold (fisheye: use the CAHVORE model)"
+            print(f"  {name}: {err:.1f} px, pinhole {verdict}")
+    return 0

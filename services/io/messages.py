@@ -1,0 +1,222 @@
+"""Pipeline results ⇄ terrain_msgs: ``PatchFeatures`` and ``PatchClasses``, flat numpy arrays both ways."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pipeline.features.frame import FrameFeatures
+from pipeline.features.patches import PatchGrid
+from schemas import codec
+from schemas.errors import DecodeError
+from schemas.geometry import quaternion_from_matrix
+from schemas.images import image_array, image_msg
+from services.io.frames import pose_matrix
+
+FEATURES_TYPE = "terrain_msgs/msg/PatchFeatures"
+CLASSES_TYPE = "terrain_msgs/msg/PatchClasses"
+
+
+def _pose_msg(transform: np.ndarray) -> Any:
+    x, y, z, w = quaternion_from_matrix(transform[:3, :3])
+    return codec.make(
+        "geometry_msgs/msg/Pose",
+        position=codec.make(
+            "geometry_msgs/msg/Point", x=float(transform[0, 3]), y=float(transform[1, 3]), z=float(transform[2, 3])
+        ),
+        orientation=codec.make("geometry_msgs/msg/Quaternion", x=x, y=y, z=z, w=w),
+    )
+
+
+def features_msg(f: FrameFeatures, *, camera_to_world: np.ndarray, source_time: float, frame_id: str = "odom") -> Any:
+    """A ``PatchFeatures`` message of one frame (patch ids as a 32SC1 image, features flat float32)."""
+    return codec.make(
+        FEATURES_TYPE,
+        header=codec.header(f.stamp_ns, frame_id),
+        sequence=f.sequence,
+        source_publish_time=source_time,
+        kind=f.grid.kind,
+        cell_size=float(f.grid.cell_size),
+        rover_pose=_pose_msg(camera_to_world),
+        n_patches=f.grid.n_patches,
+        cells=np.ascontiguousarray(f.grid.cells, dtype=np.int32).ravel(),
+        pixel_counts=f.grid.counts.astype(np.uint32),
+        has_range=f.has_range,
+        range_names=list(f.range_names),
+        range_features=f.patch_range.astype(np.float32).ravel(),
+        color_names=[f"band{i}" for i in range(f.patch_color.shape[1])],
+        color_means=f.patch_color.astype(np.float32).ravel(),
+        texture_names=["H", "D", "V"],
+        texture_means=f.patch_texture.astype(np.float32).ravel(),
+        patch_ids=image_msg(f.grid.ids.astype(np.int32), encoding="32SC1", stamp_ns=f.stamp_ns, frame_id=frame_id),
+    )
+
+
+@dataclass
+class PatchFeaturesData:
+    """A decoded ``PatchFeatures``: the grid and per-patch feature blocks of one frame."""
+
+    sequence: int
+    stamp_ns: int
+    grid: PatchGrid
+    patch_color: np.ndarray
+    patch_texture: np.ndarray
+    patch_range: np.ndarray
+    has_range: bool
+    camera_to_world: np.ndarray
+
+    @property
+    def rover_xy(self) -> np.ndarray:
+        """Camera position (x, y) in the world."""
+        return self.camera_to_world[:2, 3]
+
+    def blocks(self) -> dict[str, np.ndarray]:
+        """Patch features per modality, for data fusion (Eq. 22-24)."""
+        return {"color": self.patch_color, "texture": self.patch_texture, "range": self.patch_range}
+
+
+def _check_length(msg: Any, name: str, expected: int, per: str) -> None:
+    got = len(getattr(msg, name))
+    if got != expected:
+        raise DecodeError(f"holds {got} values, expected {expected} ({per})", schema=msg.__msgtype__, field=name)
+
+
+def features_from_msg(msg: Any) -> PatchFeaturesData:
+    """Decode a ``PatchFeatures`` message (views on the payload where possible).
+
+    Raises
+    ------
+    schemas.errors.DecodeError
+        Naming the field whose length disagrees with ``n_patches``, or a bad ``patch_ids`` image.
+    """
+    n = int(msg.n_patches)
+    _check_length(msg, "cells", 2 * n, "2 per patch")
+    _check_length(msg, "pixel_counts", n, "1 per patch")
+    _check_length(msg, "texture_means", 3 * n, "3 per patch")
+    width_r = len(msg.range_names) or 3
+    _check_length(msg, "range_features", width_r * n, f"{width_r} per patch (range_names)")
+    if n and (len(msg.color_means) == 0 or len(msg.color_means) % n):
+        raise DecodeError(f"holds {len(msg.color_means)} values, not a positive multiple of {n} patches",
+                          schema=FEATURES_TYPE, field="color_means")
+    ids = image_array(msg.patch_ids)
+    if ids.ndim != 2 or ids.dtype != np.int32:
+        raise DecodeError(f"must be a 32SC1 image, got {ids.dtype} {ids.shape}", schema=FEATURES_TYPE,
+                          field="patch_ids")
+    if ids.size and (int(ids.max()) >= n or int(ids.min()) < -1):
+        raise DecodeError(f"ids {int(ids.min())}..{int(ids.max())} outside -1..{n - 1}", schema=FEATURES_TYPE,
+                          field="patch_ids")
+    cells = np.asarray(msg.cells, dtype=np.int32).reshape(n, 2)
+    grid = PatchGrid(
+        ids=ids,
+        n_patches=n,
+        cells=cells,
+        counts=np.asarray(msg.pixel_counts, dtype=np.int64),
+        cell_size=float(msg.cell_size),
+        kind=msg.kind,
+    )
+    width_c = len(msg.color_means) // max(n, 1) if n else 3
+    return PatchFeaturesData(
+        sequence=int(msg.sequence),
+        stamp_ns=codec.stamp_ns(msg.header),
+        grid=grid,
+        patch_color=np.asarray(msg.color_means, dtype=np.float64).reshape(n, width_c),
+        patch_texture=np.asarray(msg.texture_means, dtype=np.float64).reshape(n, 3),
+        patch_range=np.asarray(msg.range_features, dtype=np.float64).reshape(n, width_r),
+        has_range=bool(msg.has_range),
+        camera_to_world=pose_matrix(msg.rover_pose.position, msg.rover_pose.orientation),
+    )
+
+
+def classes_msg(
+    *,
+    method: str,
+    class_names: tuple[str, ...],
+    features: PatchFeaturesData,
+    posteriors: np.ndarray,
+    confidence: np.ndarray,
+    missing: np.ndarray | None = None,
+    modalities: tuple[str, ...] = (),
+    source_time: float,
+    frame_id: str = "odom",
+) -> Any:
+    """A ``PatchClasses`` message: one method's patch posteriors, ML labels (255 where none) and P(y_t)."""
+    n = features.grid.n_patches
+    post = np.asarray(posteriors, dtype=np.float32)
+    labels = np.full(n, 255, dtype=np.uint8)
+    ok = np.isfinite(post).all(axis=1)
+    labels[ok] = np.argmax(post[ok], axis=1)
+    centers = (
+        ((features.grid.cells + 0.5) * features.grid.cell_size).astype(np.float32)
+        if features.grid.kind == "ground"
+        else np.full((n, 2), np.nan, np.float32)
+    )
+    return codec.make(
+        CLASSES_TYPE,
+        header=codec.header(features.stamp_ns, frame_id),
+        sequence=features.sequence,
+        source_publish_time=source_time,
+        method=method,
+        class_names=list(class_names),
+        modalities=list(modalities),
+        kind=features.grid.kind,
+        cell_size=float(features.grid.cell_size),
+        rover_pose=_pose_msg(features.camera_to_world),
+        n_patches=n,
+        cells=np.ascontiguousarray(features.grid.cells, dtype=np.int32).ravel(),
+        cell_centers=centers.ravel(),
+        posteriors=post.ravel(),
+        labels=labels,
+        confidence=np.asarray(confidence, dtype=np.float32),
+        log_density=np.full(n, np.nan, np.float32),
+        missing=np.zeros(n, np.uint8) if missing is None else np.asarray(missing, dtype=np.uint8),
+    )
+
+
+@dataclass
+class PatchClassesData:
+    """A decoded ``PatchClasses``."""
+
+    sequence: int
+    stamp_ns: int
+    method: str
+    class_names: tuple[str, ...]
+    cells: np.ndarray
+    posteriors: np.ndarray
+    labels: np.ndarray
+    confidence: np.ndarray
+    missing: np.ndarray
+    camera_to_world: np.ndarray
+    kind: str
+
+
+def classes_from_msg(msg: Any) -> PatchClassesData:
+    """Decode a ``PatchClasses`` message.
+
+    Raises
+    ------
+    schemas.errors.DecodeError
+        Naming the field whose length disagrees with ``n_patches`` and the class count.
+    """
+    n, k = int(msg.n_patches), len(msg.class_names)
+    if k == 0:
+        raise DecodeError("no class names", schema=CLASSES_TYPE, field="class_names")
+    _check_length(msg, "cells", 2 * n, "2 per patch")
+    _check_length(msg, "posteriors", n * k, f"{k} classes per patch")
+    _check_length(msg, "labels", n, "1 per patch")
+    _check_length(msg, "confidence", n, "1 per patch")
+    _check_length(msg, "missing", n, "1 per patch")
+    return PatchClassesData(
+        sequence=int(msg.sequence),
+        stamp_ns=codec.stamp_ns(msg.header),
+        method=msg.method,
+        class_names=tuple(msg.class_names),
+        cells=np.asarray(msg.cells, dtype=np.int32).reshape(n, 2),
+        posteriors=np.asarray(msg.posteriors, dtype=np.float64).reshape(n, k),
+        labels=np.asarray(msg.labels),
+        confidence=np.asarray(msg.confidence, dtype=np.float64),
+        missing=np.asarray(msg.missing),
+        camera_to_world=pose_matrix(msg.rover_pose.position, msg.rover_pose.orientation),
+        kind=msg.kind,
+    )

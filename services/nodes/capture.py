@@ -1,0 +1,591 @@
+"""``capture`` service: a live stereo camera → zenoh, publishing per frame what ``replay`` publishes.
+
+Per frame, calibration first: ``stereo/{left,right}/camera_info`` (the right one's P carries −fx·baseline [m]),
+``tf_static`` (first frame only: base_link → both optical frames from ``--mast-*``/``--pitch-deg``), ``odom``
+(``--odom static``: the rover standing at the origin; ``none`` when the rover publishes its own), then the images
+(``stereo/{left,right}/image_raw/compressed`` JPEG like the bundled recordings, or raw ``image_raw`` with
+``--raw``). Sequence = the device's frame counter (so gaps are drops), source time = the publish wall time, header
+stamp = the camera's timestamp. A STOC head in disparity mode sends the left image and ``stereo/disparity``.
+
+Live behaviour: the grab thread puts frames into a bounded queue (``--queue``, default 1) where the newest frame
+wins; stale frames are dropped and counted. Health goes on ``diagnostics`` each second (a DiagnosticArray like every
+service's: grabbed, published, dropped, lost, reopened). A camera that disappears is reported and re-opened.
+
+``--device ros`` relays a ROS 2 stereo driver bridged into zenoh instead: zenoh-bridge-ros2dds publishes a ROS 2
+topic ``/camera/left/image_raw`` on the key ``camera/left/image_raw`` (the leading ``/`` dropped, the bridge's own
+``namespace`` setting prefixed if it has one), with the CDR payload of the DDS sample and **no** terrain attachment.
+The relay subscribes to the bridge keys, takes the payload as it is (already ROS 2 CDR with its encapsulation
+header) and re-publishes it on our topic with our attachment: the type from ``schemas.topics`` of the destination
+topic, sequence = a counter over distinct header stamps, source time = now. ``--remap FROM=TO`` replaces the
+default key mapping (``camera/{left,right}/{image_raw,camera_info}`` → ours).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import signal
+import sys
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.sensors.camera import PinholeCamera
+from pipeline.sensors.stereo import OPTICAL_TO_BODY
+from schemas import codec
+from schemas import topics as T
+from schemas.geometry import odometry_msg, tf_message, transform_stamped
+from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from services.nodes.devices import DeviceError, DeviceLost, EndOfStream, StereoFrame
+from services.runtime.bus import DIAGNOSTICS_PERIOD_S
+from services.runtime.node import Envelope, out
+
+log = logging.getLogger(__name__)
+
+LEFT_FRAME, RIGHT_FRAME = "left_camera_optical_frame", "right_camera_optical_frame"
+JPEG_QUALITY = 90
+DEFAULT_BRIDGE_REMAP: dict[str, str] = {
+    "camera/left/image_raw": T.LEFT_IMAGE,
+    "camera/right/image_raw": T.RIGHT_IMAGE,
+    "camera/left/camera_info": T.LEFT_CAMERA_INFO,
+    "camera/right/camera_info": T.RIGHT_CAMERA_INFO,
+}
+"""Bridge key → our topic for ``--device ros`` (a ROS 2 stereo driver under ``/camera``)."""
+
+
+# ------------------------------------------------------------------------------------------------ frames → messages
+
+
+@dataclass(frozen=True)
+class Mount:
+    """Where the left camera sits on the rover: ``mast_x`` forward, ``mast_height`` up [m], pitched down [deg]."""
+
+    mast_x: float = 0.0
+    mast_height: float = 0.63
+    pitch_deg: float = 15.0
+
+    def base_to_optical(self, side: str, baseline: float) -> np.ndarray:
+        """(4, 4) base_link ← ``<side>_camera_optical_frame`` (the rig centred on base_link's x axis)."""
+        p = math.radians(self.pitch_deg)
+        pitch = np.array([[math.cos(p), 0.0, math.sin(p)], [0.0, 1.0, 0.0], [-math.sin(p), 0.0, math.cos(p)]])
+        m = np.eye(4)
+        m[:3, :3] = pitch @ OPTICAL_TO_BODY
+        m[:3, 3] = (self.mast_x, (0.5 if side == "left" else -0.5) * baseline, self.mast_height)
+        return m
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Both eyes' CameraInfo-like dicts (k, d, r, p, width, height), e.g. from ``SvsCalibration.camera_infos()``."""
+
+    left: Mapping[str, Any]
+    right: Mapping[str, Any]
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.right["p"], dtype=np.float64).reshape(3, 4)
+        if not (p[0, 0] > 0 and p[0, 3] < 0):
+            raise ValueError(f"right camera P must have P[0, 3] = -fx * baseline < 0, got {p[0].tolist()}")
+
+    @property
+    def baseline(self) -> float:
+        p = np.asarray(self.right["p"], dtype=np.float64).reshape(3, 4)
+        return float(-p[0, 3] / p[0, 0])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return int(self.left["width"]), int(self.left["height"])
+
+    def messages(self, stamp_ns: int) -> tuple[Any, Any]:
+        """(left, right) ``sensor_msgs/CameraInfo`` stamped ``stamp_ns``."""
+        msgs = []
+        for info, frame in ((self.left, LEFT_FRAME), (self.right, RIGHT_FRAME)):
+            cam = PinholeCamera.from_camera_info(info)
+            msgs.append(camera_info_msg(cam, stamp_ns=stamp_ns, frame_id=frame,
+                                        P=np.asarray(info["p"], dtype=np.float64).reshape(3, 4),
+                                        R=np.asarray(info["r"], dtype=np.float64).reshape(3, 3)))
+        return msgs[0], msgs[1]
+
+
+def frame_envelopes(frame: StereoFrame, sequence: int, calibration: Calibration, *, first: bool,
+                    compress: str | None = "jpeg", mount: Mount | None = None, odom: bool = True,
+                    source_time: float | None = None) -> list[Envelope]:
+    """The envelopes of one frame, calibration first (the order ``replay`` uses).
+
+    Parameters
+    ----------
+    frame : StereoFrame
+    sequence : int
+        Frame sequence number for every envelope.
+    calibration : Calibration
+    first : bool
+        Add ``tf_static`` (the first frame of a run).
+    compress : {"jpeg", "png"} or None
+        Images as ``CompressedImage`` on ``image_raw/compressed``, or None for raw ``Image`` on ``image_raw``.
+    mount : Mount, optional
+        For ``tf_static`` (default :class:`Mount`).
+    odom : bool
+        Add a stationary ``odom`` (identity pose) stamped with the frame.
+
+    Raises
+    ------
+    ValueError
+        When the frame's size is not the calibration's (wrong ``--mode`` or calibration file).
+    """
+    h, w = frame.left.shape[:2]
+    if (w, h) != calibration.size:
+        raise ValueError(f"frame is {w}x{h} but the calibration is for {calibration.size[0]}x{calibration.size[1]}")
+    t = time.time() if source_time is None else source_time
+    s = frame.stamp_ns
+    left_info, right_info = calibration.messages(s)
+    envs = [out(T.LEFT_CAMERA_INFO, left_info, sequence, t), out(T.RIGHT_CAMERA_INFO, right_info, sequence, t)]
+    if first:
+        m = mount or Mount()
+        b = calibration.baseline
+        tfs = [transform_stamped(m.base_to_optical("left", b), stamp_ns=s, frame_id="base_link",
+                                 child_frame_id=LEFT_FRAME),
+               transform_stamped(m.base_to_optical("right", b), stamp_ns=s, frame_id="base_link",
+                                 child_frame_id=RIGHT_FRAME)]
+        envs.append(out(T.TF_STATIC, tf_message(tfs), sequence, t))
+    if odom:
+        envs.append(out(T.ODOM, odometry_msg(np.eye(4), stamp_ns=s), sequence, t))
+    images = [(T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED, frame.left, LEFT_FRAME)]
+    if frame.right is not None:
+        images.append((T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED, frame.right, RIGHT_FRAME))
+    for raw_topic, compressed_topic, img, frame_id in images:
+        if compress:
+            msg = compressed_image_msg(img, fmt=compress, quality=JPEG_QUALITY, stamp_ns=s, frame_id=frame_id)
+            envs.append(out(compressed_topic, msg, sequence, t))
+        else:
+            envs.append(out(raw_topic, image_msg(img, stamp_ns=s, frame_id=frame_id), sequence, t))
+    if frame.disparity is not None:
+        from services.nodes.features import disparity_msg  # noqa: PLC0415 - only STOC disparity mode needs it
+
+        cam = PinholeCamera.from_camera_info(calibration.left)
+        envs.append(out(T.DISPARITY, disparity_msg(frame.disparity, cam, calibration.baseline, s, LEFT_FRAME),
+                        sequence, t))
+    return envs
+
+
+# ------------------------------------------------------------------------------------------------ live loop
+
+
+class LatestQueue:
+    """A bounded queue where the newest item wins: ``put`` on a full queue drops the oldest and counts it."""
+
+    def __init__(self, maxsize: int = 1) -> None:
+        if maxsize < 1:
+            raise ValueError(f"maxsize must be >= 1, got {maxsize}")
+        self._q: queue.Queue = queue.Queue(maxsize=maxsize)
+        self.dropped = 0
+
+    def put(self, item: Any) -> int:
+        """Enqueue ``item``; returns how many stale items were dropped for it."""
+        dropped = 0
+        while True:
+            try:
+                self._q.put_nowait(item)
+                self.dropped += dropped
+                return dropped
+            except queue.Full:
+                try:
+                    self._q.get_nowait()
+                    dropped += 1
+                except queue.Empty:
+                    pass
+
+    def get(self, timeout: float) -> Any | None:
+        """The oldest queued item, or None after ``timeout`` s."""
+        try:
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def empty(self) -> bool:
+        return self._q.empty()
+
+
+@dataclass
+class CaptureStats:
+    """What a capture run did (also the diagnostics values)."""
+
+    grabbed: int = 0
+    published: int = 0
+    dropped: int = 0
+    lost: int = 0
+    reopened: int = 0
+    bad: int = 0
+    last_error: str = ""
+    seconds: float = 0.0
+
+
+class Capture:
+    """Grab thread → :class:`LatestQueue` → publisher, with health each second and re-open on loss.
+
+    Parameters
+    ----------
+    device
+        An opened device of :mod:`services.nodes.devices` (``grab``, ``open``, ``close``).
+    publish : callable
+        Takes each :class:`~services.runtime.node.Envelope` (``Bus.publish``).
+    calibration : Calibration
+    queue_size : int
+        Frames that may wait for the publisher (1: only the newest).
+    compress, mount, odom
+        As for :func:`frame_envelopes`.
+    max_frames : int, optional
+        Stop after publishing this many frames.
+    reopen_s : float
+        Pause between re-open attempts after the camera disappeared.
+    stop : threading.Event, optional
+    """
+
+    name = "capture"
+
+    def __init__(self, device: Any, publish: Callable[[Envelope], None], calibration: Calibration, *,
+                 queue_size: int = 1, compress: str | None = "jpeg", mount: Mount | None = None, odom: bool = True,
+                 max_frames: int | None = None, reopen_s: float = 0.5, grab_timeout_s: float = 2.0,
+                 stop: threading.Event | None = None) -> None:
+        self.device, self.publish, self.calibration = device, publish, calibration
+        self.queue = LatestQueue(queue_size)
+        self.compress, self.mount, self.odom = compress, mount or Mount(), odom
+        self.max_frames, self.reopen_s, self.grab_timeout_s = max_frames, reopen_s, grab_timeout_s
+        self.stop = stop or threading.Event()
+        self.stats = CaptureStats()
+        self._ended = threading.Event()
+        self._error: BaseException | None = None
+        self.delivered: list[tuple[int, int]] = []  # (frame index, newest grabbed index when it was taken)
+        self._newest = -1
+
+    def _grab_loop(self) -> None:
+        try:
+            while not self.stop.is_set():
+                try:
+                    frame = self.device.grab(self.grab_timeout_s)
+                except EndOfStream as exc:
+                    log.info("capture: %s", exc)
+                    return
+                except DeviceLost as exc:
+                    self.stats.lost += 1
+                    self.stats.last_error = f"camera lost: {exc}"
+                    log.warning("capture: %s; re-opening", self.stats.last_error)
+                    self._reopen()
+                    continue
+                self._newest = frame.index
+                self.stats.grabbed += 1
+                self.stats.dropped += self.queue.put(frame)
+        except BaseException as exc:  # a bug or an unusable device: surface it in the main thread
+            self._error = exc
+        finally:
+            self._ended.set()
+
+    def _reopen(self) -> None:
+        self.device.close()
+        while not self.stop.is_set():
+            try:
+                self.device.open()
+            except DeviceError as exc:
+                self.stats.last_error = f"camera lost, re-open failed: {exc}"
+                log.info("capture: %s", self.stats.last_error)
+                self.stop.wait(self.reopen_s)
+                continue
+            self.stats.reopened += 1
+            self.stats.last_error = f"camera re-opened after {self.stats.lost} loss(es)"
+            log.warning("capture: %s", self.stats.last_error)
+            return
+
+    def diagnostics(self, stamp_ns: int) -> Envelope:
+        """Health as a ``diagnostic_msgs/DiagnosticArray`` on ``diagnostics`` (WARN once frames dropped or lost)."""
+        s = self.stats
+        values = {"grabbed": s.grabbed, "published": s.published, "dropped": s.dropped, "lost": s.lost,
+                  "reopened": s.reopened, "bad": s.bad, "device": type(self.device).__name__}
+        kv = [codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=str(v)) for k, v in values.items()]
+        status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=1 if (s.dropped or s.lost or s.bad) else 0,
+                            name=self.name, message=s.last_error or "ok", hardware_id="terrain-fusion", values=kv)
+        msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])
+        return out(T.DIAGNOSTICS, msg, 0, time.time())
+
+    def run(self) -> CaptureStats:
+        """Capture until ``stop``, ``max_frames`` or the end of a file source; returns the stats.
+
+        Raises
+        ------
+        DeviceError
+            When the device fails for good (not a disappearance, which is re-opened).
+        """
+        t0 = time.monotonic()
+        grabber = threading.Thread(target=self._grab_loop, name="capture-grab", daemon=True)
+        done = threading.Event()
+
+        def health() -> None:
+            while not done.wait(DIAGNOSTICS_PERIOD_S):
+                self.publish(self.diagnostics(time.time_ns()))
+
+        beat = threading.Thread(target=health, name="capture-health", daemon=True)
+        grabber.start()
+        beat.start()
+        first = True
+        try:
+            while not self.stop.is_set():
+                frame = self.queue.get(0.1)
+                if frame is None:
+                    if self._ended.is_set() and self.queue.empty():
+                        break
+                    continue
+                self.delivered.append((frame.index, self._newest))
+                try:
+                    envs = frame_envelopes(frame, frame.index, self.calibration, first=first, compress=self.compress,
+                                           mount=self.mount, odom=self.odom)
+                except ValueError as exc:
+                    self.stats.bad += 1
+                    self.stats.last_error = f"frame {frame.index}: {exc}"
+                    log.warning("capture: %s", self.stats.last_error)
+                    continue
+                for env in envs:
+                    self.publish(env)
+                first = False
+                self.stats.published += 1
+                if self.max_frames is not None and self.stats.published >= self.max_frames:
+                    break
+        finally:
+            self.stop.set()
+            grabber.join(timeout=5.0)
+            done.set()
+            beat.join()
+            self.stats.seconds = time.monotonic() - t0
+            self.publish(self.diagnostics(time.time_ns()))
+            self.device.close()
+        if self._error is not None:
+            raise self._error
+        return self.stats
+
+
+# ------------------------------------------------------------------------------------------------ ROS 2 bridge relay
+
+
+@dataclass
+class RelayStats:
+    """What the ROS relay forwarded: messages per destination topic, and frames (distinct stamps)."""
+
+    messages: dict
+    frames: int = 0
+    bad: int = 0
+
+
+def relay_ros(bus: Any, *, remap: Mapping[str, str] | None = None, stop: threading.Event | None = None,
+              max_frames: int | None = None, idle_timeout: float | None = None, linger_s: float = 0.3) -> RelayStats:
+    """Re-publish a bridged ROS 2 driver's stereo topics on ours (see the module docstring for the assumptions).
+
+    Parameters
+    ----------
+    bus : services.runtime.bus.Bus
+        Our bus; the bridge keys are subscribed in its zenoh session, absolute (no namespace added).
+    remap : mapping, optional
+        Bridge key → our relative topic (default :data:`DEFAULT_BRIDGE_REMAP`); the destination must be a topic
+        of ``schemas.topics`` (its type is taken from there).
+    max_frames : int, optional
+        Stop after this many distinct left-image stamps were forwarded.
+    idle_timeout : float, optional
+        Stop after this many seconds without a message.
+    linger_s : float
+        After ``max_frames``, keep relaying this long for the rest of the last frame.
+    """
+    mapping = dict(remap or DEFAULT_BRIDGE_REMAP)
+    for dst in mapping.values():
+        if dst not in T.TOPIC_TYPES:
+            raise ValueError(f"--remap destination {dst!r} is not one of our topics (schemas.topics)")
+    stop = stop or threading.Event()
+    stats = RelayStats(messages={dst: 0 for dst in mapping.values()})
+    sequences: OrderedDict[int, int] = OrderedDict()
+    lock = threading.Lock()
+    last = [time.monotonic()]
+    left_topics = {T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED}
+    left_frames = [0]
+    enough = threading.Event()
+
+    def handler(dst: str) -> Callable:
+        typename = T.TOPIC_TYPES[dst]
+
+        def forward(sample: Any) -> None:
+            data = sample.payload.to_bytes()
+            try:
+                stamp = codec.stamp_ns(codec.decode(data, typename, topic=str(sample.key_expr)).header)
+            except Exception as exc:  # noqa: BLE001 - any undecodable payload is counted, never fatal
+                stats.bad += 1
+                log.warning("capture --device ros: %s: %s", sample.key_expr, exc)
+                return
+            with lock:
+                if stamp not in sequences:
+                    sequences[stamp] = stats.frames
+                    stats.frames += 1
+                    if len(sequences) > 256:
+                        sequences.popitem(last=False)
+                seq = sequences[stamp]
+                stats.messages[dst] += 1
+                if dst in left_topics:
+                    left_frames[0] += 1
+                last[0] = time.monotonic()
+            bus.publish(Envelope(dst, typename, seq, time.time(), data))
+            if max_frames is not None and left_frames[0] >= max_frames:
+                enough.set()
+
+        return forward
+
+    subs = [bus.session.declare_subscriber(src, handler(dst)) for src, dst in mapping.items()]
+    log.info("capture --device ros: relaying %s", ", ".join(f"{s} -> {d}" for s, d in mapping.items()))
+    try:
+        while not stop.wait(0.1):
+            if enough.is_set():
+                stop.wait(linger_s)  # the rest of the last frame (its right image, its camera_info)
+                break
+            if idle_timeout is not None and time.monotonic() - last[0] > idle_timeout:
+                break
+    finally:
+        for s in subs:
+            s.undeclare()
+    return stats
+
+
+# ------------------------------------------------------------------------------------------------ command line
+
+
+def _size(mode: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in mode.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--video-mode must be WIDTHxHEIGHT such as 640x480, got {mode!r}") from None
+    return w, h
+
+
+def _calibration(args: argparse.Namespace, device: Any) -> Calibration:
+    from pipeline.sensors.svs import parse_svs  # noqa: PLC0415
+    from services.io.calibration import read_calibration  # noqa: PLC0415
+
+    if args.svs is not None:
+        if not args.svs.is_file():
+            raise FileNotFoundError(f"--svs {args.svs}: no such file")
+        return Calibration(*parse_svs(args.svs.read_text()).camera_infos())
+    if args.calibration is not None:
+        return Calibration(*read_calibration(args.calibration))
+    text = device.calibration_text()
+    if text:
+        log.info("capture: calibration read from the camera's flash (%d bytes)", len(text))
+        return Calibration(*parse_svs(text).camera_infos())
+    raise ValueError("no calibration: pass --svs FILE.ini or --calibration FILE.yaml (the camera's flash holds none)")
+
+
+def make_device(args: argparse.Namespace) -> Any:
+    """The device of ``--device`` (not yet opened)."""
+    from services.nodes.devices import Dc1394Camera, FakeInterleavedDevice, UvcSideBySide  # noqa: PLC0415
+
+    w, h = _size(args.video_mode)
+    if args.device == "videre":
+        guid = int(args.guid, 16) if args.guid else None
+        return Dc1394Camera(guid, mode=args.video_mode, fps=args.fps, exposure=args.exposure, gain=args.gain,
+                            stoc=args.stoc, left_byte=args.left_byte, bayer=args.bayer)
+    if args.device == "fake":
+        if args.file is None:
+            raise ValueError("--device fake needs --file FRAMES.raw (interleaved 16-bit frames of --video-mode size)")
+        return FakeInterleavedDevice(args.file, width=w, height=h, fps=args.fps, vanish_after=args.fake_vanish_after,
+                                     left_byte=args.left_byte)
+    source = args.file if args.file is not None else args.index
+    return UvcSideBySide(source, calibration_yaml=args.calibration, width=2 * w, height=h, fps=args.fps)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from services.io.recording import parse_remaps  # noqa: PLC0415
+    from services.runtime.bus import Bus  # noqa: PLC0415
+    from services.runtime.bus_flags import bus_options  # noqa: PLC0415
+
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    if args.device == "ros":
+        remap = parse_remaps(args.remap) if args.remap else None
+        bus = Bus(bus_options(args))
+        try:
+            stats = relay_ros(bus, remap=remap, stop=stop, max_frames=args.max_frames, idle_timeout=args.idle_timeout)
+        finally:
+            bus.close()
+        print(f"terrain capture: relayed {stats.frames} stamps ({sum(stats.messages.values())} messages, "
+              f"{stats.bad} undecodable) from the ROS 2 bridge")
+        return 0
+    try:
+        device = make_device(args)
+        device.open()
+    except DeviceError as exc:
+        print(f"terrain capture: error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        calibration = _calibration(args, device)
+    except BaseException as exc:
+        device.close()
+        if isinstance(exc, DeviceError):
+            print(f"terrain capture: error: {exc}", file=sys.stderr)
+            return 1
+        raise
+    bus = Bus(bus_options(args))
+    capture = Capture(device, bus.publish, calibration, queue_size=args.queue,
+                      compress=None if args.raw else "jpeg",
+                      mount=Mount(args.mast_x, args.mast_height, args.pitch_deg), odom=args.odom == "static",
+                      max_frames=args.max_frames, stop=stop)
+    try:
+        stats = capture.run()
+        time.sleep(args.linger)
+    except DeviceError as exc:
+        print(f"terrain capture: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        bus.close()
+    fps = stats.published / stats.seconds if stats.seconds > 0 else float("nan")
+    print(f"terrain capture: {stats.published} frames published, {stats.grabbed} grabbed, {stats.dropped} dropped, "
+          f"{stats.lost} lost / {stats.reopened} re-opened, {stats.seconds:.1f} s ({fps:.1f} frames/s)")
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``capture`` (as ``terrain capture`` or ``terrain service capture``)."""
+    from services.runtime.bus_flags import add_bus_arguments  # noqa: PLC0415
+
+    p = sub.add_parser("capture", help="publish a live stereo camera (Videre IEEE-1394, UVC, fake, ROS 2 bridge)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", choices=("videre", "uvc", "fake", "ros"), default="videre",
+                   help="videre: libdc1394 head; uvc: side-by-side cv2.VideoCapture; fake: raw interleaved file; "
+                   "ros: relay a ROS 2 driver bridged into zenoh (default videre)")
+    p.add_argument("--guid", help="videre: camera GUID in hex (default: the first Videre head)")
+    p.add_argument("--index", type=int, default=0, help="uvc: camera index (default 0)")
+    p.add_argument("--file", type=Path, help="fake: raw frames file; uvc: a side-by-side video file")
+    p.add_argument("--svs", type=Path, help="SVS parameter file (.ini); videre default: read from the camera flash")
+    p.add_argument("--calibration", type=Path, help="stereo calibration YAML of terrain calibrate (uvc)")
+    p.add_argument("--video-mode", default="640x480", metavar="WxH",
+                   help="image size per eye, e.g. 640x480 or 320x240 (default 640x480; --mode is zenoh's)")
+    p.add_argument("--fps", type=float, default=15.0, help="frame rate (default 15)")
+    p.add_argument("--exposure", type=int, help="videre: manual exposure (IIDC units; default auto)")
+    p.add_argument("--gain", type=int, help="videre: manual gain (IIDC units; default auto)")
+    p.add_argument("--stoc", choices=("none", "rectified", "disparity"), help="videre STOC processing mode")
+    p.add_argument("--bayer", choices=("GRBG", "RGGB", "GBRG", "BGGR"), help="videre colour head: Bayer pattern")
+    p.add_argument("--left-byte", type=int, choices=(0, 1), default=1,
+                   help="byte of each 16-bit pixel that is the left eye (default 1, the ROS driver's layout)")
+    p.add_argument("--raw", action="store_true", help="publish raw Image on image_raw instead of JPEG compressed")
+    p.add_argument("--odom", choices=("static", "none"), default="static",
+                   help="static: publish an identity odom per frame (rover at rest); none: the rover publishes it")
+    p.add_argument("--mast-height", type=float, default=0.63, help="camera height above base_link, m (tf_static)")
+    p.add_argument("--mast-x", type=float, default=0.0, help="camera forward offset from base_link, m")
+    p.add_argument("--pitch-deg", type=float, default=15.0, help="downward camera pitch, degrees")
+    p.add_argument("--queue", type=int, default=1, help="frames that may wait for the publisher (default 1)")
+    p.add_argument("--max-frames", type=int, help="stop after N frames")
+    p.add_argument("--remap", action="append", default=[], metavar="FROM=TO",
+                   help="ros: bridge key -> our topic, e.g. stereo/left/image=stereo/left/image_raw (repeatable)")
+    p.add_argument("--idle-timeout", type=float, help="ros: stop after S seconds without a message")
+    p.add_argument("--fake-vanish-after", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--linger", type=float, default=0.3, help=argparse.SUPPRESS)
+    add_bus_arguments(p)
+    p.set_defaults(func=_run)

@@ -1,0 +1,129 @@
+"""``classify`` service: one low-level classifier (``--modality color|texture|range``) on each frame's patches.
+
+Color and texture are pixel-wise (§2.3, §2.4): their pixel features are computed here from the left image (cheaper
+than shipping a float image) and their posteriors averaged over the frame's patches (Eq. 17). Range is patch-wise
+(§2.5) on the range features of ``PatchFeatures``. Output: ``PatchClasses`` on ``terrain/class/<modality>`` and, for
+color and texture, the pixel-wise ``ClassImage`` on ``terrain/class/<modality>/image`` for the viewer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.classify.terrain_models import TerrainModels
+from pipeline.features.color import color_features, intensity
+from pipeline.features.frame import FrameFeatures
+from pipeline.features.texture import texture_features
+from schemas import codec
+from schemas import topics as T
+from schemas.images import image_msg
+from services.io.messages import PatchFeaturesData, classes_msg, features_from_msg
+from services.nodes.features import LEFT, decode_image
+from services.runtime.node import Envelope, FrameGather, Node, out
+
+
+def frame_features(
+    data: PatchFeaturesData, left: np.ndarray | None, models: TerrainModels, modality: str
+) -> FrameFeatures:
+    """A FrameFeatures for one modality's classifier from the decoded message: the pixel features of ``modality``
+    (color or texture) from the left image, only those (the other pixel feature image is None)."""
+    fc = models.feature_config
+    color = color_features(left) if left is not None and modality == "color" else None
+    texture = (
+        texture_features(intensity(left), levels=fc.texture_levels, windows=fc.texture_windows)
+        if left is not None and modality == "texture"
+        else None
+    )
+    return FrameFeatures(
+        data.sequence,
+        data.stamp_ns,
+        data.grid,
+        color,
+        texture,
+        data.patch_color,
+        data.patch_texture,
+        data.patch_range,
+        data.has_range,
+        0.0,
+        None,
+        data.rover_xy,
+    )
+
+
+@dataclass
+class ClassifyNode(Node):
+    """One modality's classifier."""
+
+    models: TerrainModels
+    modality: str
+    stride: int = 1
+
+    name = "classify"
+
+    def __post_init__(self) -> None:
+        super().__init__()
+        if self.modality not in ("color", "texture", "range"):
+            raise ValueError(f"modality must be color, texture or range, got {self.modality!r}")
+        self.name = f"classify_{self.modality}"
+        self.inputs = (T.FEATURES,) if self.modality == "range" else (T.FEATURES, *LEFT)
+        self.outputs = (T.CLASS[self.modality],)
+        self.optional_outputs = (T.CLASS_IMAGE[self.modality],) if self.modality in T.CLASS_IMAGE else ()
+        self.classes = self.models.setup.modality(self.modality).classes
+        self.frames = FrameGather(self.stats)
+
+    def handle(self, env: Envelope) -> Iterable[Envelope]:
+        """Gather a frame's features (and left image); bad payloads raise ``SchemaError`` naming topic and field
+        before they take the frame's slot."""
+        slot = "features" if env.topic == T.FEATURES else "left"
+        if slot == "features":
+            features_from_msg(env.decode())  # validated on arrival: lengths against n_patches, patch ids
+        else:
+            env.decode()
+        frame = self.frames.add(env, slot, 1 if self.modality == "range" else 2)
+        return [] if frame is None else list(self._classify(frame))
+
+    def _classify(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
+        feats_env = slot["features"]
+        data = features_from_msg(feats_env.decode())
+        left = decode_image(slot["left"]) if "left" in slot else None
+        if left is not None and left.shape[:2] != data.grid.ids.shape:
+            raise ValueError(
+                f"{slot['left'].topic}: image is {left.shape[1]}x{left.shape[0]} but {T.FEATURES} patch_ids are "
+                f"{data.grid.ids.shape[1]}x{data.grid.ids.shape[0]} (frame {feats_env.sequence})"
+            )
+        f = frame_features(data, left, self.models, self.modality)
+        post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride)
+        seq, t = feats_env.sequence, feats_env.source_time
+        yield out(
+            T.CLASS[self.modality],
+            classes_msg(
+                method=self.modality,
+                class_names=self.classes,
+                features=data,
+                posteriors=post,
+                confidence=conf,
+                source_time=t,
+            ),
+            seq,
+            t,
+        )
+        if pixel is not None and self.listened(T.CLASS_IMAGE[self.modality]):
+            labels = np.argmax(pixel, axis=2).astype(np.uint8)
+            msg = codec.make(
+                "terrain_msgs/msg/ClassImage",
+                header=codec.header(data.stamp_ns, "left_camera_optical_frame"),
+                sequence=seq,
+                source_publish_time=t,
+                modality=self.modality,
+                class_names=list(self.classes),
+                probabilities=image_msg(
+                    np.ascontiguousarray(pixel, dtype=np.float32),
+                    stamp_ns=data.stamp_ns,
+                    frame_id="left_camera_optical_frame",
+                ),
+                labels=image_msg(labels, stamp_ns=data.stamp_ns, frame_id="left_camera_optical_frame"),
+            )
+            yield out(T.CLASS_IMAGE[self.modality], msg, seq, t)

@@ -1,0 +1,74 @@
+"""``fuse`` service: Bayesian, meta-classifier and data fusion (``--method``, one or several) of each frame's patches.
+
+Waits for every modality the models have (``terrain/class/<m>``) and the frame's ``PatchFeatures`` (data fusion's
+features, Eq. 22-24), then publishes ``PatchClasses`` on ``terrain/fused/<method>`` with the posteriors, ML labels,
+P(y_t) (Eq. 34) and the bitmask of modalities that dropped out per patch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from pipeline.classify.terrain_models import TerrainModels
+from schemas import topics as T
+from services.io.messages import classes_from_msg, classes_msg, features_from_msg
+from services.runtime.node import Envelope, FrameGather, Node, out
+
+
+@dataclass
+class FuseNode(Node):
+    """The fusion methods of one configuration."""
+
+    models: TerrainModels
+    methods: Sequence[str] = ("bayes", "meta", "data")
+
+    name = "fuse"
+
+    def __post_init__(self) -> None:
+        super().__init__()
+        self.modalities = self.models.modalities_
+        self.inputs = (T.FEATURES, *(T.CLASS[m] for m in self.modalities))
+        self.outputs = tuple(T.FUSED[m] for m in self.methods)
+        self.frames = FrameGather(self.stats)
+
+    def handle(self, env: Envelope) -> Iterable[Envelope]:
+        """Gather a frame's features and class messages; bad payloads raise ``SchemaError``/``ValueError`` naming
+        topic and field before they take the frame's slot."""
+        if env.topic == T.FEATURES:
+            features_from_msg(env.decode())
+        else:
+            got = classes_from_msg(env.decode())
+            modality = next(m for m in self.modalities if T.CLASS[m] == env.topic)
+            want = tuple(self.models.setup.modality(modality).classes)
+            if got.class_names != want:
+                raise ValueError(f"{env.topic}: class_names {list(got.class_names)} are not the models' {list(want)}")
+        frame = self.frames.add(env, env.topic, len(self.inputs))
+        return [] if frame is None else list(self._fuse(frame))
+
+    def _fuse(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
+        data = features_from_msg(slot[T.FEATURES].decode())
+        classes = {m: classes_from_msg(slot[T.CLASS[m]].decode()) for m in self.modalities}
+        for m, c in classes.items():
+            if c.posteriors.shape[0] != data.grid.n_patches:
+                raise ValueError(
+                    f"{T.CLASS[m]}: {c.posteriors.shape[0]} patches but {T.FEATURES} has {data.grid.n_patches} "
+                    f"(frame {slot[T.FEATURES].sequence}, field n_patches)"
+                )
+        posts = {m: c.posteriors for m, c in classes.items()}
+        confs = {m: c.confidence for m, c in classes.items()}
+        seq, t = slot[T.FEATURES].sequence, slot[T.FEATURES].source_time
+        names = self.models.setup.classes.names
+        for method in self.methods:
+            post, conf, missing = self.models.fuse(method, posts, confs, data.blocks(), data.grid.n_patches)
+            msg = classes_msg(
+                method=method,
+                class_names=names,
+                features=data,
+                posteriors=post,
+                confidence=conf,
+                missing=missing,
+                modalities=("color", "texture", "range"),
+                source_time=t,
+            )
+            yield out(T.FUSED[method], msg, seq, t)

@@ -1,0 +1,435 @@
+"""``map`` service: successive-frame fusion (§4.4.1) of one fused stream on a bounded window around the rover.
+
+Integrates each frame's fused patches (``terrain/fused/<stream>``, default ``bayes``) into a
+:class:`pipeline.mapping.terrain_map.TerrainMap` of 512 x 512 cells of 20 cm (102 m square, default) and publishes:
+
+* ``terrain/map``: ``grid_map_msgs/GridMap`` over the observed part of the window, with the four methods
+  (``majority``, ``weighted_distance``, ``weighted_posterior``, ``confidence``; class ids, NaN = unobserved), a
+  ``cost`` layer from the class → cost table of the configuration, and ``observations``;
+* ``terrain/map/occupancy``: ``nav_msgs/OccupancyGrid`` of the traversability cost (0-100, −1 unknown) of the
+  configured method's class map (default ``confidence``);
+* ``terrain/map/cells``: ``MapCells`` for cells that left the window (written out, never lost);
+* ``terrain/done``: ``FrameDone`` after each frame is integrated, which paces lockstep replay.
+
+Checkpoints (DESIGN §7: nothing lost in lockstep)
+-------------------------------------------------
+With a checkpoint folder (``checkpoint_dir``, or the ``TERRAIN_MAP_CHECKPOINT`` environment variable that
+``services.commands.demo.service_specs`` sets per run) the map survives a kill -9: before a frame's FrameDone leaves,
+the
+frame's fused message is appended to a journal (``map_journal.bin``, flushed to the OS, so a killed process loses
+nothing; not fsynced, so a power cut may), and every ``checkpoint_every`` frames the whole state is written as a
+snapshot (``map_state.npz``, atomically) and the journal restarts. A restarted map loads the snapshot and
+re-integrates the journal (the same inputs in the same order: the same state, bit for bit); frames that had their
+FrameDone are then duplicates (confirmed again, not integrated twice), and lockstep replay re-sends the frames that
+had not. The outputs of the last journalled frame are kept and published again if that frame is re-sent (it may
+have been killed between journal and publication). A new run needs an empty folder.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import struct
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.classes import UNKNOWN
+from pipeline.mapping.terrain_map import METHODS, EvictedCells, TerrainMap
+from schemas import codec
+from schemas import topics as T
+from services.io.messages import classes_from_msg
+from services.runtime.config import MapSection
+from services.runtime.node import Envelope, Node, SeenSequences, out
+
+log = logging.getLogger(__name__)
+
+FRAME_ID = "odom"
+CHECKPOINT_ENV = "TERRAIN_MAP_CHECKPOINT"
+"""Environment variable naming the map's checkpoint folder (when ``MapNode.checkpoint_dir`` is not given)."""
+_RECORD = struct.Struct("<IqdH")  # payload length, sequence, source time, type-name length
+
+
+def cost_lut(class_names: tuple[str, ...], cost: dict) -> np.ndarray:
+    """(256,) float32 class id → traversability cost (0-100); unknown classes and 255 → NaN."""
+    lut = np.full(256, np.nan, np.float32)
+    for i, name in enumerate(class_names):
+        if name in cost:
+            lut[i] = float(cost[name])
+    return lut
+
+
+def _pose(x: float, y: float) -> object:
+    return codec.make("geometry_msgs/msg/Pose", position=codec.make("geometry_msgs/msg/Point", x=x, y=y, z=0.0))
+
+
+def grid_map_msg(layers: dict[str, np.ndarray], *, lo: np.ndarray, resolution: float, stamp_ns: int) -> object:
+    """A GridMap of (nx, ny) layers indexed [i, j] = world cell lo + (i, j), in grid_map's storage order.
+
+    grid_map stores index (0, 0) at the (max x, max y) corner, column-major; the layers are flipped accordingly.
+    """
+    nx, ny = next(iter(layers.values())).shape
+    dims = [
+        codec.make("std_msgs/msg/MultiArrayDimension", label="column_index", size=ny, stride=nx * ny),
+        codec.make("std_msgs/msg/MultiArrayDimension", label="row_index", size=nx, stride=nx),
+    ]
+    layout = codec.make("std_msgs/msg/MultiArrayLayout", dim=dims, data_offset=0)
+    data = [
+        codec.make(
+            "std_msgs/msg/Float32MultiArray",
+            layout=layout,
+            data=np.asarray(a[::-1, ::-1], dtype=np.float32).ravel(order="F"),
+        )
+        for a in layers.values()
+    ]
+    center = (lo + np.array([nx, ny]) / 2.0) * resolution
+    info = codec.make(
+        "grid_map_msgs/msg/GridMapInfo",
+        resolution=resolution,
+        length_x=nx * resolution,
+        length_y=ny * resolution,
+        pose=_pose(float(center[0]), float(center[1])),
+    )
+    return codec.make(
+        "grid_map_msgs/msg/GridMap",
+        header=codec.header(stamp_ns, FRAME_ID),
+        info=info,
+        layers=list(layers),
+        basic_layers=[],
+        data=data,
+    )
+
+
+def grid_map_layers(msg: object) -> tuple[dict[str, np.ndarray], np.ndarray, float]:
+    """Inverse of :func:`grid_map_msg`: ({layer: (nx, ny)}, lo world cell (2,), resolution)."""
+    res = float(msg.info.resolution)
+    nx, ny = int(round(msg.info.length_x / res)), int(round(msg.info.length_y / res))
+    out_layers = {}
+    for name, arr in zip(msg.layers, msg.data, strict=True):
+        a = np.asarray(arr.data, dtype=np.float32).reshape((nx, ny), order="F")
+        out_layers[name] = a[::-1, ::-1]
+    center = np.array([msg.info.pose.position.x, msg.info.pose.position.y]) / res
+    lo = np.rint(center - np.array([nx, ny]) / 2.0).astype(np.int64)
+    return out_layers, lo, res
+
+
+def occupancy_msg(cost: np.ndarray, *, lo: np.ndarray, resolution: float, stamp_ns: int) -> object:
+    """``nav_msgs/OccupancyGrid`` of a (nx, ny) cost grid (NaN → −1): row-major with x along a row, as ROS has it."""
+    nx, ny = cost.shape
+    data = np.where(np.isfinite(cost), np.clip(np.rint(cost), 0, 100), -1).astype(np.int8).T.ravel()
+    origin = codec.make(
+        "geometry_msgs/msg/Pose",
+        position=codec.make("geometry_msgs/msg/Point", x=float(lo[0] * resolution), y=float(lo[1] * resolution), z=0.0),
+    )
+    info = codec.make(
+        "nav_msgs/msg/MapMetaData",
+        map_load_time=codec.stamp(stamp_ns),
+        resolution=float(resolution),
+        width=nx,
+        height=ny,
+        origin=origin,
+    )
+    return codec.make("nav_msgs/msg/OccupancyGrid", header=codec.header(stamp_ns, FRAME_ID), info=info, data=data)
+
+
+def map_cells_msg(
+    evicted: EvictedCells,
+    *,
+    class_names: tuple[str, ...],
+    resolution: float,
+    stamp_ns: int,
+    sequence: int,
+    source_time: float,
+) -> object:
+    """``MapCells`` holding the evicted cells with every layer (the map's state for them)."""
+    L = evicted.layers
+    return codec.make(
+        "terrain_msgs/msg/MapCells",
+        header=codec.header(stamp_ns, FRAME_ID),
+        sequence=sequence,
+        source_publish_time=source_time,
+        reason="evicted",
+        cell_size=resolution,
+        class_names=list(class_names),
+        methods=list(METHODS),
+        n_cells=len(evicted.cells),
+        cells=evicted.cells.astype(np.int64).ravel(),
+        observations=L["observations"].astype(np.int32),
+        last_seen=L["last_seen"].astype(np.int64),
+        votes=L["votes"].astype(np.int32).ravel(),
+        vote_sequence=L["vote_sequence"].astype(np.int64).ravel(),
+        distance_votes=L["distance_votes"].astype(np.float64).ravel(),
+        posterior_votes=L["posterior_votes"].astype(np.float64).ravel(),
+        confidence_sums=L["confidence_sums"].astype(np.float64).ravel(),
+        labels=evicted.labels("confidence").astype(np.uint8),
+    )
+
+
+class MapCheckpoint:
+    """The map's journal of integrated frames and its last snapshot, in one folder (module docstring).
+
+    Parameters
+    ----------
+    folder : Path
+        Created if missing.
+    topic : str
+        The fused topic the map integrates (named in decoding errors of journalled frames).
+    """
+
+    def __init__(self, folder: Path, *, topic: str = T.FUSED["bayes"]) -> None:
+        self.folder = Path(folder)
+        self.topic = topic
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.snapshot_path = self.folder / "map_state.npz"
+        self.journal_path = self.folder / "map_journal.bin"
+        self._journal = None
+
+    def load(self) -> tuple[dict[str, np.ndarray] | None, list[Envelope]]:
+        """The snapshot (None if there is none) and the journalled frames after it, in order; a record cut by
+        a kill is dropped (and cut from the file). Opens the journal for appending."""
+        snapshot = None
+        if self.snapshot_path.is_file():
+            with np.load(self.snapshot_path, allow_pickle=False) as z:
+                snapshot = {k: z[k] for k in z.files}
+        records: list[Envelope] = []
+        good = 0
+        if self.journal_path.is_file():
+            raw = self.journal_path.read_bytes()
+            while good + _RECORD.size <= len(raw):
+                n, seq, t, tn = _RECORD.unpack_from(raw, good)
+                end = good + _RECORD.size + tn + n
+                if end > len(raw):
+                    break
+                name = raw[good + _RECORD.size : good + _RECORD.size + tn].decode()
+                records.append(Envelope(self.topic, name, seq, t, raw[end - n : end]))
+                good = end
+            if good < len(raw):
+                log.warning("map: %s: dropping a journal record cut at byte %d", self.journal_path, good)
+        self._journal = self.journal_path.open("ab")
+        self._journal.truncate(good)
+        return snapshot, records
+
+    def append(self, env: Envelope) -> None:
+        """Journal one integrated frame's fused message (flushed to the OS before its FrameDone leaves)."""
+        data, name = env.encode(), env.typename.encode()
+        self._journal.write(_RECORD.pack(len(data), env.sequence, env.source_time, len(name)) + name + data)
+        self._journal.flush()
+
+    def save(self, state: dict[str, np.ndarray]) -> None:
+        """Write a snapshot atomically, then empty the journal (frames in both are skipped on load)."""
+        tmp = self.folder / "map_state.tmp.npz"
+        with tmp.open("wb") as f:
+            np.savez(f, **state)
+        os.replace(tmp, self.snapshot_path)
+        self._journal.truncate(0)
+        self._journal.seek(0)
+
+    def close(self) -> None:
+        """Close the journal."""
+        if self._journal is not None:
+            self._journal.close()
+            self._journal = None
+
+
+@dataclass
+class MapNode(Node):
+    """Successive-frame fusion of one fused stream, optionally checkpointed (module docstring).
+
+    Parameters
+    ----------
+    class_names : tuple of str
+    config : MapSection
+    resolution : float
+        Cell size, m.
+    checkpoint_dir : Path, optional
+        Checkpoint folder (default: ``$TERRAIN_MAP_CHECKPOINT`` if set, else no checkpoints); an existing
+        checkpoint in it is resumed.
+    checkpoint_every : int
+        Frames between snapshots (the journal holds at most this many frames).
+    """
+
+    class_names: tuple[str, ...]
+    config: MapSection = field(default_factory=MapSection)
+    resolution: float = 0.2
+    checkpoint_dir: Path | None = None
+    checkpoint_every: int = 100
+
+    name = "map"
+
+    def __post_init__(self) -> None:
+        super().__init__()
+        if self.checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every must be >= 1, got {self.checkpoint_every}")
+        self.inputs = (T.FUSED[self.config.stream],)
+        self.outputs = (T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE)
+        self.terrain = TerrainMap(
+            self.class_names, resolution=self.resolution, window_cells=tuple(self.config.window_cells)
+        )
+        self.done = SeenSequences()
+        self._done_order: deque[int] = deque(maxlen=self.done.capacity)
+        self.lut = cost_lut(self.class_names, self.config.cost)
+        self.lo: np.ndarray | None = None
+        self.hi: np.ndarray | None = None
+        self.frames = 0
+        self.restored = 0  # frames re-integrated from the journal at start
+        self._since_snapshot = 0
+        self._unconfirmed: tuple[int, list[Envelope]] | None = None
+        folder = self.checkpoint_dir or os.environ.get(CHECKPOINT_ENV) or None
+        self.checkpoint = MapCheckpoint(Path(folder), topic=self.inputs[0]) if folder else None
+        if self.checkpoint is not None:
+            self._resume()
+
+    # ---- checkpoints
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything a restarted map needs: the TerrainMap's state, the frames done, the bounding box, the count."""
+        st = {f"map_{k}": v for k, v in self.terrain.state().items()}
+        st["node_done"] = np.array(self._done_order, np.int64)
+        st["node_frames"] = np.array(self.frames, np.int64)
+        st["node_has_bbox"] = np.array(self.lo is not None)
+        st["node_lo"] = np.zeros(2, np.int64) if self.lo is None else np.asarray(self.lo, np.int64)
+        st["node_hi"] = np.zeros(2, np.int64) if self.hi is None else np.asarray(self.hi, np.int64)
+        return st
+
+    def _resume(self) -> None:
+        snapshot, journal = self.checkpoint.load()
+        if snapshot is not None:
+            terrain = TerrainMap.from_state({k[4:]: v for k, v in snapshot.items() if k.startswith("map_")})
+            if terrain.class_names != tuple(self.class_names) or terrain.window_cells != self.terrain.window_cells:
+                raise ValueError(
+                    f"{self.checkpoint.snapshot_path}: a checkpoint of another map (classes {terrain.class_names}, "
+                    f"window {terrain.window_cells}); give this run an empty checkpoint folder"
+                )
+            self.terrain = terrain
+            for seq in snapshot["node_done"].tolist():
+                self.done.add(seq)
+                self._done_order.append(seq)
+            self.frames = int(snapshot["node_frames"])
+            if bool(snapshot["node_has_bbox"]):
+                self.lo, self.hi = snapshot["node_lo"].copy(), snapshot["node_hi"].copy()
+        last: tuple[int, list[Envelope]] | None = None
+        for env in journal:
+            if env.sequence in self.done:
+                continue  # already in the snapshot (killed between snapshot and journal reset)
+            self._mark_done(env.sequence)
+            last = (env.sequence, self._integrate(env, classes_from_msg(env.decode())))
+            self.restored += 1
+        self._since_snapshot = self.restored
+        self._unconfirmed = last
+        if snapshot is not None or journal:
+            log.warning("map: resumed from %s: %d frames in the snapshot, %d re-integrated from the journal",
+                        self.checkpoint.folder, int(snapshot["node_frames"]) if snapshot is not None else 0,
+                        self.restored)
+
+    def _mark_done(self, seq: int) -> None:
+        self.done.add(seq)
+        self._done_order.append(seq)
+
+    # ---- frames
+    def handle(self, env: Envelope) -> Iterable[Envelope]:
+        seq, t = env.sequence, env.source_time
+        if seq in self.done:
+            self.stats.duplicates += 1
+            if self._unconfirmed is not None and self._unconfirmed[0] == seq:
+                # the last frame journalled before a restart: its outputs may never have left
+                outs, self._unconfirmed = self._unconfirmed[1], None
+                return outs
+            # re-sent frame already integrated: confirm it again so lockstep can go on, change nothing
+            return [self._done(seq, t, codec.stamp_ns(env.decode().header), "duplicate")]
+        fused = classes_from_msg(env.decode())
+        if fused.kind != "ground":
+            self._mark_done(seq)
+            return [self._done(seq, t, fused.stamp_ns, "image-block patches: no ground registration, not mapped")]
+        if self.checkpoint is not None and self._since_snapshot >= self.checkpoint_every:
+            # every earlier frame's outputs have left (run() publishes them before the next input)
+            self.checkpoint.save(self.state())
+            self._since_snapshot = 0
+        self._mark_done(seq)
+        outs = self._integrate(env, fused)
+        if self.checkpoint is not None:
+            self.checkpoint.append(env)
+            self._since_snapshot += 1
+        return outs
+
+    def _integrate(self, env: Envelope, fused: object) -> list[Envelope]:
+        """Integrate one ground frame; its outputs (evicted cells, maps, FrameDone)."""
+        seq, t = env.sequence, env.source_time
+        cells = fused.cells.astype(np.int64)
+        evicted = self.terrain.integrate(
+            cells, fused.posteriors, confidence=fused.confidence, rover_xy=fused.camera_to_world[:2, 3], sequence=seq
+        )
+        self.frames += 1
+        outs = []
+        if len(evicted.cells):
+            outs.append(
+                out(
+                    T.MAP_CELLS,
+                    map_cells_msg(
+                        evicted,
+                        class_names=self.class_names,
+                        resolution=self.resolution,
+                        stamp_ns=fused.stamp_ns,
+                        sequence=seq,
+                        source_time=t,
+                    ),
+                    seq,
+                    t,
+                )
+            )
+        self._grow_bbox(cells)
+        if self.frames % self.config.publish_every == 0:
+            outs += self._map_messages(fused.stamp_ns, seq, t)
+        outs.append(self._done(seq, t, fused.stamp_ns, ""))
+        return outs
+
+    def _grow_bbox(self, cells: np.ndarray) -> None:
+        if len(cells) == 0:
+            return
+        lo, hi = cells.min(axis=0), cells.max(axis=0) + 1
+        self.lo = lo if self.lo is None else np.minimum(self.lo, lo)
+        self.hi = hi if self.hi is None else np.maximum(self.hi, hi)
+        origin, size = self.terrain.origin, np.asarray(self.terrain.window_cells)
+        self.lo, self.hi = np.maximum(self.lo, origin), np.minimum(self.hi, origin + size)
+
+    def current_layers(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """The observed part of the window: ({layer: (nx, ny) float32}, lo world cell)."""
+        if self.lo is None:
+            return {}, np.zeros(2, np.int64)
+        nx, ny = (self.hi - self.lo).tolist()
+        ii, jj = np.meshgrid(np.arange(nx) + self.lo[0], np.arange(ny) + self.lo[1], indexing="ij")
+        cells = np.column_stack([ii.ravel(), jj.ravel()])
+        layers = {}
+        for m in METHODS:
+            lab = self.terrain.lookup(cells, m).reshape(nx, ny)
+            layers[m] = np.where(lab == UNKNOWN, np.nan, lab).astype(np.float32)
+        occ = self.terrain.lookup(cells, self.config.occupancy_method).reshape(nx, ny)
+        layers["cost"] = self.lut[occ]
+        return layers, self.lo.copy()
+
+    def _map_messages(self, stamp_ns: int, seq: int, t: float) -> list[Envelope]:
+        layers, lo = self.current_layers()
+        if not layers:
+            return []
+        return [
+            out(T.MAP, grid_map_msg(layers, lo=lo, resolution=self.resolution, stamp_ns=stamp_ns), seq, t),
+            out(
+                T.MAP_OCCUPANCY,
+                occupancy_msg(layers["cost"], lo=lo, resolution=self.resolution, stamp_ns=stamp_ns),
+                seq,
+                t,
+            ),
+        ]
+
+    def _done(self, seq: int, t: float, stamp_ns: int, message: str) -> Envelope:
+        msg = codec.make(
+            "terrain_msgs/msg/FrameDone",
+            header=codec.header(stamp_ns, FRAME_ID),
+            sequence=seq,
+            stage="map",
+            source_publish_time=t,
+            ok=True,
+            message=message,
+        )
+        return out(T.DONE, msg, seq, t)

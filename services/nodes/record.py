@@ -1,0 +1,341 @@
+"""``record`` service: zenoh → MCAP, storing each message's CDR bytes as received (no re-encoding).
+
+Log time is the message's header stamp (for ``tf2_msgs/TFMessage`` the first transform's stamp), else the time of
+receipt; publish time is the source's wall time carried with the message. The default topics are the pipeline's
+inputs as received (images, camera_info, odometry, ``tf_static``, labels), the patch-wise classes, the fused
+patches, the map topics, ``terrain/done`` and diagnostics; disparity, point clouds, pixel-wise class images and
+features only with ``--all`` or ``--topics``. Files can be split by size or by time into ``<name>_0000.mcap`` ...;
+each file starts with a ``terrain record`` metadata record (start time, namespace, topics, part).
+
+Crash safety: the current chunk is closed and written out every ``FLUSH_S`` seconds (and whenever it reaches
+``CHUNK_BYTES``), so a recorder killed mid-run leaves a file readable up to its last flush: at most about a second of
+messages is lost (``services.io.recording`` reads a truncated file up to the last complete chunk). A restarted recorder
+does not overwrite the file a killed one left: that file is moved aside as ``<stem>.crashed-N.mcap``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from schemas import codec
+from schemas import topics as T
+from services.io.recording import RecordingWriter
+from services.runtime.bus import Bus, BusOptions
+from services.runtime.node import Envelope, Node
+
+log = logging.getLogger(__name__)
+
+FLUSH_S = 1.0
+"""Seconds between chunk flushes (what a kill -9 of the recorder can lose)."""
+CHUNK_BYTES = 1 << 20
+"""Largest uncompressed chunk, bytes."""
+
+INPUT_TOPICS: tuple[str, ...] = (
+    T.LEFT_IMAGE, T.RIGHT_IMAGE, T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED,
+    T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF_STATIC, T.LEFT_LABELS,
+)
+RESULT_TOPICS: tuple[str, ...] = (
+    *T.CLASS.values(), *T.FUSED.values(), T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE, T.DIAGNOSTICS,
+)
+DEFAULT_TOPICS: tuple[str, ...] = INPUT_TOPICS + RESULT_TOPICS
+"""What ``terrain record`` records without ``--topics``/``--all`` (no disparity, point clouds, class images)."""
+ALL_TOPICS: tuple[str, ...] = tuple(T.TOPIC_TYPES)
+
+
+def resolve_topics(names: Sequence[str] | None, *, all_topics: bool = False, namespace: str = T.DEFAULT_NAMESPACE
+                   ) -> tuple[str, ...]:
+    """Relative topics to record: ``names`` (relative or under ``namespace``), every known topic, or the default.
+
+    Raises
+    ------
+    ValueError
+        Naming a topic that is not a valid key.
+    """
+    if all_topics:
+        return ALL_TOPICS
+    if not names:
+        return DEFAULT_TOPICS
+    out = []
+    prefix = namespace + "/" if namespace else ""
+    for n in names:
+        n = n.strip().strip("/")
+        rel = n[len(prefix):] if prefix and n.startswith(prefix) else n
+        T.topic(rel, namespace)  # validates (ValueError naming it)
+        if rel not in out:
+            out.append(rel)
+    return tuple(out)
+
+
+def _stamp_ns(msg: object) -> int | None:
+    header = getattr(msg, "header", None)
+    if header is None or not hasattr(header, "stamp"):
+        return None
+    return codec.stamp_ns(header)
+
+
+def log_time_ns(env: Envelope, received_ns: int) -> int:
+    """The header stamp of ``env`` (TFMessage: its first transform's), else ``received_ns``.
+
+    A payload that does not decode is recorded anyway, at its receipt time.
+    """
+    try:
+        msg = env.decode()
+    except Exception as exc:  # noqa: BLE001 - record what arrived, even if we cannot read it
+        log.warning("record: %s: cannot decode %s (%s); recording it at receipt time", env.topic, env.typename, exc)
+        return received_ns
+    stamp = _stamp_ns(msg)
+    if stamp is None and env.typename == "tf2_msgs/msg/TFMessage" and len(msg.transforms):
+        stamp = _stamp_ns(msg.transforms[0])
+    return received_ns if stamp is None or stamp < 0 else stamp
+
+
+@dataclass
+class RecordStats:
+    """What a recorder wrote: messages per topic and the files (in order)."""
+
+    messages: int = 0
+    per_topic: dict[str, int] = field(default_factory=dict)
+    files: list[Path] = field(default_factory=list)
+    payload_bytes: int = 0
+
+
+class SplitRecorder:
+    """Writes envelopes to one MCAP file, or to ``<stem>_0000.mcap``, ``<stem>_0001.mcap`` ... when splitting.
+
+    Parameters
+    ----------
+    path : Path
+        Output file (``.mcap``).
+    namespace : str
+        Namespace under which topics are written (``rover/terrain/done``; ``tf_static`` stays global).
+    topics : sequence of str
+        The recorded topics (for the metadata record).
+    split_bytes : int, optional
+        Start a new file once this many bytes of message data (CDR, before compression, so the file on disk is
+        at most about this size) have gone into the current one.
+    split_ns : int, optional
+        Start a new file when a message's log time is this far past the first log time of the current file.
+    """
+
+    def __init__(self, path: Path, *, namespace: str = T.DEFAULT_NAMESPACE, topics: Sequence[str] = (),
+                 split_bytes: int | None = None, split_ns: int | None = None) -> None:
+        if split_bytes is not None and split_bytes <= 0:
+            raise ValueError(f"split size must be positive, got {split_bytes} bytes")
+        if split_ns is not None and split_ns <= 0:
+            raise ValueError(f"split time must be positive, got {split_ns} ns")
+        self.path = Path(path)
+        self.namespace = namespace
+        self.topics = tuple(topics)
+        self.split_bytes, self.split_ns = split_bytes, split_ns
+        self.splitting = split_bytes is not None or split_ns is not None
+        self.stats = RecordStats()
+        self.started = _dt.datetime.now(_dt.UTC).isoformat()
+        self._writer: RecordingWriter | None = None
+        self._first_ns: int | None = None
+
+    def _part_path(self, index: int) -> Path:
+        if not self.splitting:
+            return self.path
+        return self.path.with_name(f"{self.path.stem}_{index:04d}{self.path.suffix or '.mcap'}")
+
+    def _open(self) -> RecordingWriter:
+        index = len(self.stats.files)
+        path = self._part_path(index)
+        if path.exists() and path.stat().st_size > 0:
+            n = 0
+            while (aside := path.with_name(f"{path.stem}.crashed-{n}{path.suffix or '.mcap'}")).exists():
+                n += 1
+            path.rename(aside)
+            log.warning("record: %s exists (left by a killed recorder?): moved to %s", path, aside)
+        writer = RecordingWriter(path, chunk_size=CHUNK_BYTES)
+        writer.add_metadata("terrain record", {
+            "started": self.started,
+            "namespace": self.namespace,
+            "topics": ",".join(self.topics),
+            "part": str(index),
+            "split_bytes": str(self.split_bytes or ""),
+            "split_ns": str(self.split_ns or ""),
+        })
+        self.stats.files.append(path)
+        self._first_ns = None
+        log.info("record: writing %s", path)
+        return writer
+
+    def write(self, env: Envelope, *, received_ns: int | None = None) -> None:
+        """Record one envelope's CDR bytes as they are."""
+        received_ns = time.time_ns() if received_ns is None else received_ns
+        t = log_time_ns(env, received_ns)
+        if self._writer is not None and self.splitting:
+            full = (self.split_bytes is not None and self._writer.payload_bytes >= self.split_bytes)
+            late = (self.split_ns is not None and self._first_ns is not None and t - self._first_ns >= self.split_ns)
+            if full or late:
+                self._writer.close()
+                self._writer = None
+        if self._writer is None:
+            self._writer = self._open()
+        if self._first_ns is None:
+            self._first_ns = t
+        data = env.encode()
+        publish_ns = int(env.source_time * 1e9) if env.source_time > 0 else t
+        topic = T.topic(env.topic, self.namespace)
+        self._writer.write_raw(topic, env.typename, data, log_time_ns=t, publish_time_ns=publish_ns)
+        self.stats.messages += 1
+        self.stats.payload_bytes += len(data)
+        self.stats.per_topic[env.topic] = self.stats.per_topic.get(env.topic, 0) + 1
+
+    def flush(self) -> None:
+        """Close the chunk being filled and write it out (to the OS), so a crash loses nothing before now."""
+        if self._writer is None:
+            return
+        flush = getattr(self._writer, "flush", None)
+        if flush is not None:
+            flush()
+        else:  # RecordingWriter without flush(): the mcap Writer's own (it ends the chunk, flushes the stream)
+            self._writer._writer.flush()  # noqa: SLF001
+
+    def close(self) -> None:
+        """Finish the current file (idempotent)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+
+def record(
+    options: BusOptions,
+    path: Path,
+    *,
+    topics: Sequence[str] = DEFAULT_TOPICS,
+    split_bytes: int | None = None,
+    split_ns: int | None = None,
+    max_messages: int | None = None,
+    idle_timeout: float | None = None,
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+    ready: threading.Event | None = None,
+) -> RecordStats:
+    """Record ``topics`` from zenoh into ``path`` until stopped, ``max_messages``, ``idle_timeout`` s without a
+    message (after the first) or ``duration_s``.
+
+    Parameters
+    ----------
+    options : BusOptions
+        How to reach the others (namespace included).
+    path : Path
+        Output MCAP (split into ``<stem>_NNNN.mcap`` when ``split_bytes`` or ``split_ns`` is given).
+    topics : sequence of str
+        Relative topics (see :func:`resolve_topics`).
+    ready : threading.Event, optional
+        Set once the subscriptions are declared.
+
+    Returns
+    -------
+    RecordStats
+    """
+    stop = stop or threading.Event()
+    inbox: queue.Queue = queue.Queue()  # unbounded: zenoh's callback never blocks, so closing cannot deadlock
+    bus = Bus(options)
+    recorder = SplitRecorder(path, namespace=options.namespace, topics=topics, split_bytes=split_bytes,
+                             split_ns=split_ns)
+    t0 = last = time.monotonic()
+    try:
+        bus.subscribe(list(topics), inbox)
+        if ready is not None:
+            ready.set()
+        health = Node()
+        health.name = "record"
+        last_health = 0.0
+        last_flush = time.monotonic()
+        own: deque[bytes] = deque(maxlen=8)  # our own health messages come back: not recorded
+        while not stop.is_set():
+            now = time.monotonic()
+            if now - last_health >= 1.0:  # health each second: a supervisor waits for it to know we subscribed
+                health.stats.received = recorder.stats.messages
+                beat = health.diagnostics(time.time_ns())
+                own.append(beat.encode())
+                bus.publish(beat)
+                last_health = now
+            if duration_s is not None and now - t0 >= duration_s:
+                break
+            if now - last_flush >= FLUSH_S:
+                recorder.flush()
+                last_flush = now
+            try:
+                env = inbox.get(timeout=0.1)
+            except queue.Empty:
+                if idle_timeout is not None and recorder.stats.messages and now - last > idle_timeout:
+                    break
+                continue
+            last = time.monotonic()
+            if env.topic == T.DIAGNOSTICS and env.data in own:
+                continue
+            recorder.write(env, received_ns=time.time_ns())
+            if max_messages is not None and recorder.stats.messages >= max_messages:
+                break
+    finally:
+        bus.close()
+        while max_messages is None or recorder.stats.messages < max_messages:
+            try:  # what arrived before the session closed is still written
+                recorder.write(inbox.get_nowait())
+            except queue.Empty:
+                break
+        recorder.close()
+    return recorder.stats
+
+
+def _run(args: argparse.Namespace) -> int:
+    from services.runtime.bus_flags import bus_options
+
+    options = bus_options(args)
+    topics = resolve_topics(args.topics, all_topics=args.all, namespace=options.namespace)
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    split_bytes = int(args.split_size * 1_000_000) if args.split_size else None
+    split_ns = int(args.split_time * 1e9) if args.split_time else None
+    print(f"terrain record: {len(topics)} topics → {args.out} (Ctrl-C to stop)", flush=True)
+    stats = record(options, args.out, topics=topics, split_bytes=split_bytes, split_ns=split_ns,
+                   max_messages=args.max_messages, idle_timeout=args.idle_timeout, duration_s=args.duration,
+                   stop=stop)
+    print(f"terrain record: {stats.messages} messages ({stats.payload_bytes / 1e6:.1f} MB) in "
+          f"{len(stats.files)} file(s): {', '.join(str(f) for f in stats.files)}")
+    for topic, n in sorted(stats.per_topic.items()):
+        print(f"  {T.topic(topic, options.namespace)}: {n}")
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain record``."""
+    from services.runtime.bus_flags import add_bus_arguments
+
+    p = sub.add_parser(
+        "record",
+        help="record zenoh topics to MCAP as received (for regression and replay)",
+        description="Subscribe to the pipeline's topics and write their CDR bytes unchanged to MCAP (log time = "
+        "header stamp, publish time = source time). Default: inputs, patch classes, fused patches, map topics, "
+        "terrain/done, diagnostics; not disparity, point clouds or pixel-wise class images unless --all/--topics.",
+    )
+    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="output .mcap")
+    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                   help="record only these topics (relative, e.g. terrain/map, or under the namespace)")
+    p.add_argument("--all", action="store_true", help="every topic of the pipeline, disparity and clouds included")
+    p.add_argument("--split-size", type=float, default=None, metavar="MB",
+                   help="new file after MB of message data: FILE_0000.mcap, FILE_0001.mcap ...")
+    p.add_argument("--split-time", type=float, default=None, metavar="S",
+                   help="new file every S seconds of log time")
+    p.add_argument("--max-messages", type=int, default=None, metavar="N", help="stop after N messages")
+    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                   help="stop after S seconds without a message (once one has arrived)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    add_bus_arguments(p)
+    p.set_defaults(func=_run)

@@ -1,0 +1,332 @@
+"""``replay`` service: a recording → zenoh, frame by frame, at real rate, ×N, as fast as possible, or in lockstep.
+
+Messages are grouped into frames by header stamp (log time); within a frame, calibration and poses go first
+(camera_info, tf_static, odometry), then images and labels, so a consumer has what it needs when the image arrives.
+Frame ``sequence`` numbers count frames in stamp order and travel with every message of the frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import threading
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from schemas import topics as T
+from services.io.recording import open_recording, parse_remaps, parse_time, recording_start_ns
+from services.runtime.bus import Bus
+from services.runtime.config import load_config
+from services.runtime.node import Envelope
+
+log = logging.getLogger(__name__)
+
+_FIRST = (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.TF_STATIC, T.ODOM)
+
+
+def _priority(topic: str) -> int:
+    return 0 if topic in _FIRST else 1
+
+
+def recording_frames(path: Path, *, namespace: str = T.DEFAULT_NAMESPACE, remap: Mapping[str, str] | None = None,
+                     start_ns: int | None = None, end_ns: int | None = None) -> Iterator[tuple[int, list[Envelope]]]:
+    """Yield ``(stamp_ns, envelopes)`` per frame of a recording, envelopes with relative topics and the frame's
+    sequence; topics outside ``namespace`` (other than the global ``tf_static``) are skipped."""
+    rec = open_recording(path, start_ns=start_ns, end_ns=end_ns, remap=remap)
+    prefix = namespace + "/" if namespace else ""
+    sequence, stamp, group = 0, None, []
+
+    def flush() -> tuple[int, list[Envelope]]:
+        nonlocal sequence
+        group.sort(key=lambda e: _priority(e.topic))
+        for e in group:
+            e.sequence = sequence
+        sequence += 1
+        return stamp, list(group)
+
+    for m in rec.messages():
+        if m.topic in T.GLOBAL_TOPICS:
+            topic = m.topic
+        elif m.topic.startswith(prefix):
+            topic = m.topic[len(prefix):]
+        else:
+            continue
+        if stamp is not None and m.log_time_ns != stamp:
+            yield flush()
+            group.clear()
+        stamp = m.log_time_ns
+        group.append(Envelope(topic, m.typename, 0, 0.0, m.data))
+    if group:
+        yield flush()
+
+
+def stamp_envelopes(envelopes: list[Envelope], source_time: float | None = None) -> list[Envelope]:
+    """Set the source publish time (now by default) on a frame's envelopes; returns them."""
+    t = time.time() if source_time is None else source_time
+    for e in envelopes:
+        e.source_time = t
+    return envelopes
+
+
+# ------------------------------------------------------------------------------------------------ publishing
+
+
+@dataclass
+class ReplayStats:
+    """What a replay did.
+
+    Attributes
+    ----------
+    frames : int
+        Frames published (each counted once, whatever the re-sends; over every loop).
+    resent : int
+        Lockstep re-sends (frames published again: the one ``timeout_s`` late and those in flight after it).
+    seconds : float
+        Wall time of the replay.
+    messages : int
+        Messages published, re-sends included.
+    """
+
+    frames: int = 0
+    resent: int = 0
+    seconds: float = 0.0
+    messages: int = 0
+
+
+class ReplayTimeout(RuntimeError):
+    """Lockstep gave up on a frame after ``max_resends`` re-sends (nothing answers on ``terrain/done``)."""
+
+
+class _InFlight:
+    """Lockstep bookkeeping: the frames sent and not yet answered by a ``terrain/done`` FrameDone."""
+
+    def __init__(self, inbox: queue.Queue, stop: threading.Event) -> None:
+        self.inbox, self.stop = inbox, stop
+        self.pending: dict[int, tuple[list[Envelope], float]] = {}  # sequence -> (envelopes, last send, monotonic)
+
+    def sent(self, sequence: int, envs: list[Envelope]) -> None:
+        self.pending[sequence] = (envs, time.monotonic())
+
+    def wait_below(self, limit: int, timeout_s: float) -> int | None:
+        """Take FrameDones until fewer than ``limit`` frames are pending. Returns None when there is room (or on
+        stop), else the oldest pending sequence once it has waited ``timeout_s`` since it was last sent."""
+        while not self.stop.is_set() and len(self.pending) >= limit:
+            oldest = min(self.pending)
+            left = self.pending[oldest][1] + timeout_s - time.monotonic()
+            if left <= 0:
+                return oldest
+            try:
+                env = self.inbox.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                continue
+            if self.pending.pop(env.sequence, None) is None:
+                log.debug("replay: FrameDone %d of no pending frame (ignored)", env.sequence)
+        return None
+
+
+def replay(
+    path: Path,
+    bus: Bus,
+    *,
+    rate: float | None = 1.0,
+    loop: bool = False,
+    lockstep: bool = False,
+    window: int = 1,
+    timeout_s: float = 10.0,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    remap: Mapping[str, str] | None = None,
+    max_frames: int | None = None,
+    namespace: str | None = None,
+    max_resends: int | None = None,
+    stop: threading.Event | None = None,
+) -> ReplayStats:
+    """Publish a recording frame by frame on ``bus``, each message stamped with the wall time it is sent.
+
+    Parameters
+    ----------
+    path : Path
+        The recording (MCAP, ROS 1 bag, rosbag2 folder).
+    bus : services.runtime.bus.Bus
+        Where to publish (under ``bus.options.namespace``).
+    rate : float or None
+        1.0 = real rate (frames spaced by their stamp differences), N = N times faster, None = as fast as possible.
+    loop : bool
+        Start again at the end (until ``stop``/``max_frames``); sequences keep counting up across passes so that
+        stages do not take the repeated frames for duplicates.
+    lockstep : bool
+        Publish frame N+1 only after a ``terrain/done`` FrameDone with sequence N arrived; re-send frame N (same
+        sequence, with the latched ``tf_static``), and the frames in flight after it in order, each ``timeout_s``
+        without one.
+    window : int
+        Lockstep with up to ``window`` frames in flight: frame N+window waits for frame N's FrameDone (credit-based
+        flow control: the stages work on successive frames at once, and none of their bounded queues overflows).
+        1 = strict lockstep.
+    timeout_s : float
+        Lockstep re-send timeout, s.
+    start_ns, end_ns : int, optional
+        Time range of the recording (absolute ns).
+    remap : mapping, optional
+        Topic remappings (name in the file → topic).
+    max_frames : int, optional
+        Stop after this many frames.
+    namespace : str, optional
+        The recording's namespace (default: the bus's).
+    max_resends : int, optional
+        Raise :class:`ReplayTimeout` after this many re-sends of one frame (default: keep trying).
+    stop : threading.Event, optional
+        Set to stop between frames.
+
+    Returns
+    -------
+    ReplayStats
+    """
+    if rate is not None and not rate > 0:
+        raise ValueError(f"rate must be positive (or None for as fast as possible), got {rate}")
+    if timeout_s <= 0:
+        raise ValueError(f"timeout_s must be positive, got {timeout_s}")
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    stop = stop or threading.Event()
+    ns = bus.options.namespace if namespace is None else namespace
+    stats = ReplayStats()
+    t_start = time.monotonic()
+    done_inbox: queue.Queue = queue.Queue()
+    if lockstep:
+        bus.subscribe([T.DONE], done_inbox)
+    in_flight = _InFlight(done_inbox, stop)
+    latched: list[Envelope] = []
+    resends: dict[int, int] = {}
+    offset = 0  # sequence offset of the current pass (loop)
+
+    def send(envs: list[Envelope], sequence: int, extra: list[Envelope]) -> None:
+        now = time.time()
+        for e in [*extra, *envs]:
+            bus.publish(replace(e, sequence=sequence, source_time=now, msg=None))
+            stats.messages += 1
+
+    def wait_below(limit: int) -> None:
+        """Lockstep: re-send the oldest frame each ``timeout_s`` without its FrameDone until there is room."""
+        while (late := in_flight.wait_below(limit, timeout_s)) is not None:
+            resends[late] = tries = resends.get(late, 0) + 1
+            if max_resends is not None and tries > max_resends:
+                raise ReplayTimeout(
+                    f"{path}: no FrameDone on {T.topic(T.DONE, bus.options.namespace)} for frame {late} "
+                    f"after {max_resends} re-sends of {timeout_s} s"
+                )
+            # the late frame and every frame in flight after it, in order: a restarted stage then sees the frames
+            # (their odometry, calibration) in stamp order, as a fresh one expects
+            again = sorted(in_flight.pending)
+            log.warning("replay: no FrameDone for frame %d within %.1f s: re-sending frames %s", late, timeout_s,
+                        ", ".join(map(str, again)))
+            for seq in again:
+                envs = in_flight.pending[seq][0]
+                send(envs, seq, [] if any(e.topic == T.TF_STATIC for e in envs) else latched)
+                in_flight.sent(seq, envs)
+                stats.resent += 1
+
+    while not stop.is_set():
+        frames_this_pass = 0
+        wall0 = stamp0 = None
+        for stamp, envs in recording_frames(path, namespace=ns, remap=remap, start_ns=start_ns, end_ns=end_ns):
+            if stop.is_set() or (max_frames is not None and stats.frames >= max_frames):
+                break
+            if offset == 0:
+                latched += [e for e in envs if e.topic == T.TF_STATIC]
+            sequence = offset + envs[0].sequence if envs else offset + frames_this_pass
+            if lockstep:
+                wait_below(window)
+            if rate is not None:
+                if wall0 is None:
+                    wall0, stamp0 = time.monotonic(), stamp
+                delay = wall0 + (stamp - stamp0) / 1e9 / rate - time.monotonic()
+                if delay > 0 and stop.wait(delay):
+                    break
+            send(envs, sequence, [])
+            if lockstep:
+                in_flight.sent(sequence, envs)
+            stats.frames += 1
+            frames_this_pass += 1
+        offset += frames_this_pass
+        if not loop or frames_this_pass == 0 or (max_frames is not None and stats.frames >= max_frames):
+            break
+        log.info("replay: %s: pass done (%d frames), looping", path, frames_this_pass)
+    if lockstep:
+        wait_below(1)  # the last frames' FrameDones
+    stats.seconds = time.monotonic() - t_start
+    return stats
+
+
+# ------------------------------------------------------------------------------------------------ command line
+
+
+def _run(args: argparse.Namespace) -> int:
+    from services.runtime.bus_flags import bus_options
+
+    path = Path(args.file)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such recording")
+    start = end = None
+    if args.start is not None or args.end is not None:
+        origin = recording_start_ns(path)
+        start = parse_time(args.start, start_ns=origin) if args.start is not None else None
+        end = parse_time(args.end, start_ns=origin) if args.end is not None else None
+    section = load_config(args.config).replay
+    timeout = section.lockstep_timeout_s if args.timeout is None else args.timeout
+    window = section.window if args.window is None else args.window
+    rate = None if args.fast else args.rate
+    bus = Bus(bus_options(args))
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    try:
+        stats = replay(path, bus, rate=rate, loop=args.loop, lockstep=args.lockstep, window=window, timeout_s=timeout,
+                       start_ns=start, end_ns=end, remap=parse_remaps(args.remap), max_frames=args.max_frames,
+                       namespace=args.recording_namespace, stop=stop)
+        time.sleep(args.linger)  # let zenoh deliver what is queued before the session closes
+    finally:
+        bus.close()
+    fps = stats.frames / stats.seconds if stats.seconds > 0 else float("nan")
+    print(f"terrain replay: {stats.frames} frames, {stats.messages} messages, {stats.resent} re-sent, "
+          f"{stats.seconds:.2f} s ({fps:.1f} frames/s)")
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``terrain replay``."""
+    from services.runtime.bus_flags import add_bus_arguments
+
+    p = sub.add_parser(
+        "replay",
+        help="publish a recording on zenoh frame by frame (real rate, xN, as fast as possible, or lockstep)",
+        description="Publish a recording's frames (grouped by header stamp, calibration first) on zenoh with the "
+        "wall time as source time. --lockstep waits for the map's FrameDone of each frame before the next and "
+        "re-sends a frame after --timeout s without one; --window N keeps up to N frames in flight (the stages "
+        "overlap successive frames, and no bounded queue overflows).",
+    )
+    p.add_argument("file", type=Path, help=".mcap file, ROS 1 .bag or rosbag2 folder")
+    speed = p.add_mutually_exclusive_group()
+    speed.add_argument("--rate", type=float, default=1.0, help="speed factor: 1 = real rate (default), 2 = twice")
+    speed.add_argument("--fast", action="store_true", help="as fast as possible")
+    p.add_argument("--loop", action="store_true", help="start again at the end (sequences keep counting)")
+    p.add_argument("--lockstep", action="store_true", help="wait for terrain/done of frame N before frame N+1")
+    p.add_argument("--window", type=int, default=None, metavar="N",
+                   help="lockstep with up to N frames in flight (default: [replay] window of --config, else 1)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="lockstep re-send timeout, s (default: [replay] lockstep_timeout_s of --config, else 10)")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE", help="pipeline TOML (for the timeout)")
+    p.add_argument("--start", help="from this time: seconds from the start (12.5), @abs_seconds, NNNns or ISO 8601")
+    p.add_argument("--end", help="up to this time (same forms as --start)")
+    p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="rename a topic (repeatable)")
+    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument("--recording-namespace", default=None, metavar="NS",
+                   help="namespace of the topics in the file (default: --namespace)")
+    p.add_argument("--linger", type=float, default=0.5, metavar="S",
+                   help="seconds to keep the session open after the last frame (default 0.5)")
+    add_bus_arguments(p)
+    p.set_defaults(func=_run)

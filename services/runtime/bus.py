@@ -1,0 +1,242 @@
+"""Zenoh transport for the services: sessions from config, envelopes as CDR payload + attachment, the serve loop.
+
+Key = ``<namespace>/<topic>`` (``tf_static`` stays global), payload = the CDR bytes, attachment = the frame's
+sequence number, the source's publish wall time and the ROS 2 type name (``<Qd`` + UTF-8), so a subscriber needs
+no schema registry and latency is measured from the source. Publishers are RELIABLE with ``CongestionControl.BLOCK``
+(DESIGN §9: 300/300 frames in order), so nothing is dropped silently on the wire; live sources drop stale frames at
+the stage queues instead, and count it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import struct
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from schemas import codec
+from schemas import topics as T
+from services.runtime.node import Envelope, Node, run
+
+log = logging.getLogger(__name__)
+
+_ATTACHMENT = struct.Struct("<Qd")
+DIAGNOSTICS_PERIOD_S = 1.0
+CONNECT_RETRY_S = 60.0
+
+
+@dataclass(frozen=True)
+class BusOptions:
+    """How a service reaches the others.
+
+    Attributes
+    ----------
+    namespace : str
+        Topic namespace (default ``rover``).
+    zenoh_config : Path or None
+        Any zenoh JSON5 configuration file; the fields below override it only where given.
+    mode : {"client", "peer", "router"} or None
+    connect, listen : tuple of str
+        Zenoh endpoints, e.g. ``tcp/127.0.0.1:7447``.
+    """
+
+    namespace: str = T.DEFAULT_NAMESPACE
+    zenoh_config: Path | None = None
+    mode: str | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    extra: dict = field(default_factory=dict)
+
+
+def zenoh_config(options: BusOptions) -> zenoh.Config:
+    """A zenoh Config: the file if given, then mode/endpoints; multicast scouting off unless the file says."""
+    conf = zenoh.Config.from_file(str(options.zenoh_config)) if options.zenoh_config else zenoh.Config()
+    if options.zenoh_config is None:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    if options.mode:
+        conf.insert_json5("mode", json.dumps(options.mode))
+    if options.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
+    if options.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
+    elif options.zenoh_config is None and options.mode in (None, "peer"):
+        # zenoh's peer default listens on every interface (tcp/[::]:0): nothing beyond loopback unless configured
+        conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+    for key, value in options.extra.items():
+        conf.insert_json5(key, json.dumps(value))
+    return conf
+
+
+def open_session(options: BusOptions, *, retry_s: float = CONNECT_RETRY_S) -> zenoh.Session:
+    """``zenoh.open`` that keeps trying for ``retry_s`` while the router is not up yet (services may start first)."""
+    deadline = time.monotonic() + retry_s
+    while True:
+        try:
+            return zenoh.open(zenoh_config(options))
+        except zenoh.ZError as exc:
+            if time.monotonic() > deadline:
+                where = ", ".join(options.connect) or "the configured endpoints"
+                raise ConnectionError(f"cannot reach zenoh at {where} within {retry_s:.0f} s: {exc}") from None
+            time.sleep(0.5)
+
+
+def key_of(topic: str, namespace: str) -> str:
+    """The zenoh key of a relative topic."""
+    return T.topic(topic, namespace)
+
+
+def attachment(env: Envelope) -> bytes:
+    """Sequence, source time and type name of an envelope as zenoh attachment bytes."""
+    return _ATTACHMENT.pack(env.sequence, env.source_time) + env.typename.encode()
+
+
+def envelope_from_sample(sample: zenoh.Sample, namespace: str) -> Envelope:
+    """An envelope from a received zenoh sample (the payload is copied once out of zenoh's buffer)."""
+    att = sample.attachment.to_bytes() if sample.attachment is not None else b""
+    if len(att) < _ATTACHMENT.size:
+        raise ValueError(f"{sample.key_expr}: sample without the terrain attachment (sequence, time, type)")
+    sequence, source_time = _ATTACHMENT.unpack_from(att)
+    key = str(sample.key_expr)
+    topic = T.relative(key, namespace) if key not in T.GLOBAL_TOPICS else key
+    return Envelope(topic, att[_ATTACHMENT.size :].decode(), sequence, source_time, sample.payload.to_bytes())
+
+
+class Bus:
+    """One zenoh session with cached publishers; :meth:`subscribe` feeds a bounded queue."""
+
+    def __init__(self, options: BusOptions) -> None:
+        self.options = options
+        self.session = open_session(options)
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()  # the health thread publishes too
+        self._subscribers: list = []
+        self.dropped = 0
+
+    def publish(self, env: Envelope) -> None:
+        """Put an envelope on its key (RELIABLE, BLOCK)."""
+        key = key_of(env.topic, self.options.namespace)
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self._declare(key)
+        pub.put(env.encode(), attachment=attachment(env))
+
+    def has_subscribers(self, topic: str) -> bool:
+        """Whether any subscriber matches ``topic`` now (zenoh's matching status, kept current by the router): a
+        stage skips optional outputs nobody listens to (pixel-wise class images, disparity, point clouds)."""
+        key = key_of(topic, self.options.namespace)
+        with self._lock:
+            pub = self._publishers.get(key) or self._declare(key)
+        return bool(pub.matching_status.matching)
+
+    def _declare(self, key: str) -> zenoh.Publisher:
+        pub = self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+        )
+        self._publishers[key] = pub
+        return pub
+
+    def subscribe(self, topics: Sequence[str], inbox: queue.Queue, *, drop_oldest: bool = False) -> None:
+        """Deliver envelopes of ``topics`` into ``inbox``; when it is full, block (lockstep) or drop the oldest
+        (live: the newest frame wins), counting drops."""
+        ns = self.options.namespace
+
+        def deliver(sample: zenoh.Sample) -> None:
+            try:
+                env = envelope_from_sample(sample, ns)
+            except ValueError as exc:
+                log.warning("%s", exc)
+                return
+            if not drop_oldest:
+                inbox.put(env)
+                return
+            while True:
+                try:
+                    inbox.put_nowait(env)
+                    return
+                except queue.Full:
+                    try:
+                        inbox.get_nowait()
+                        self.dropped += 1
+                    except queue.Empty:
+                        pass
+
+        for t in topics:
+            self._subscribers.append(self.session.declare_subscriber(key_of(t, ns), deliver))
+
+    def close(self) -> None:
+        """Undeclare and close the session."""
+        for s in self._subscribers:
+            s.undeclare()
+        self.session.close()
+
+
+def _drain(inbox: queue.Queue, stop: threading.Event, idle_timeout: float | None) -> Iterator[Envelope]:
+    last = time.monotonic()
+    while not stop.is_set():
+        try:
+            env = inbox.get(timeout=0.2)
+        except queue.Empty:
+            if idle_timeout is not None and time.monotonic() - last > idle_timeout:
+                return
+            continue
+        last = time.monotonic()
+        yield env
+
+
+def serve(
+    node: Node,
+    options: BusOptions,
+    *,
+    max_messages: int | None = None,
+    queue_size: int = 64,
+    drop_oldest: bool = False,
+    idle_timeout: float | None = None,
+    stop: threading.Event | None = None,
+) -> int:
+    """Run ``node`` behind zenoh until stopped (SIGINT/SIGTERM), ``max_messages`` inputs, or ``idle_timeout`` s
+    without input; publishes diagnostics every second. Returns 0."""
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    bus = Bus(options)
+    node.listened = bus.has_subscribers
+    # before the first frame: publishers declared (and the optional ones' matching status known), message codecs
+    # built; lazily, they cost the first frame tens of milliseconds per stage
+    for topic in (*node.outputs, *node.optional_outputs):
+        bus.has_subscribers(topic)
+    topics = {*node.inputs, *node.outputs, *node.optional_outputs}
+    codec.warm_up(sorted({T.TOPIC_TYPES[t] for t in topics if t in T.TOPIC_TYPES}))
+    inbox: queue.Queue = queue.Queue(maxsize=queue_size)
+    bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest)
+    done = threading.Event()
+
+    def heartbeat() -> None:
+        """Health every second, busy or idle: a supervisor sees a service is up (and alive) from its first one."""
+        while True:
+            node.stats.dropped = bus.dropped
+            bus.publish(node.diagnostics(time.time_ns()))
+            if done.wait(DIAGNOSTICS_PERIOD_S):
+                return
+
+    log.info("%s: serving %s on namespace %r", node.name, ", ".join(node.inputs), options.namespace)
+    beat = threading.Thread(target=heartbeat, name=f"{node.name}-health", daemon=True)
+    beat.start()
+    try:
+        run(node, _drain(inbox, stop, idle_timeout), bus.publish, max_messages=max_messages)
+    finally:
+        done.set()
+        beat.join()
+        node.stats.dropped = bus.dropped
+        bus.publish(node.diagnostics(time.time_ns()))
+        bus.close()
+    return 0

@@ -1,0 +1,268 @@
+"""``pipeline.toml``: one configuration file for every service, as frozen dataclasses; unknown keys are refused."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from services.runtime.paths import REPO_ROOT
+
+
+class ConfigError(ValueError):
+    """A configuration file with an unknown key or a bad value; the message names the key."""
+
+
+FUSE_METHODS = ("bayes", "meta", "data")
+MAP_METHODS = ("majority", "weighted_distance", "weighted_posterior", "confidence")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return (_is_int(value) or isinstance(value, float)) and math.isfinite(value)
+
+
+def _at_least(key: str, value: Any, low: float) -> None:
+    if not _is_number(value) or value < low:
+        raise ConfigError(f"{key}: must be a number >= {low}, got {value!r}")
+
+
+def _check_type(key: str, value: Any, default: Any) -> Any:
+    """``value`` for a field whose default is ``default``, refused (naming ``key``) when of another type."""
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+        want = "true or false"
+    elif isinstance(default, int):
+        ok = _is_int(value)
+        want = "an integer"
+    elif isinstance(default, float):
+        ok = _is_number(value)
+        want = "a finite number"
+        value = float(value) if ok else value
+    elif isinstance(default, str | Path):
+        ok = isinstance(value, str) and value != ""
+        want = "a non-empty string"
+    elif isinstance(default, tuple):
+        ok = isinstance(value, list | tuple)
+        want = "an array"
+    elif isinstance(default, dict):
+        ok = isinstance(value, dict)
+        want = "a table"
+    else:
+        return value
+    if not ok:
+        raise ConfigError(f"{key}: expected {want}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class FeaturesSection:
+    """``[features]``: stereo pairing tolerance (left/right stamps), how many frames an incomplete one waits, mono
+    mode (no right camera: image blocks, no range), and whether a frame waits for odometry and ``tf_static``."""
+
+    sync_tolerance_ms: float = 5.0
+    max_pending: int = 128
+    mono: bool = False
+    require_pose: bool = True
+
+    def __post_init__(self) -> None:
+        _at_least("features.sync_tolerance_ms", self.sync_tolerance_ms, 0)
+        _at_least("features.max_pending", self.max_pending, 1)
+
+
+@dataclass(frozen=True)
+class ClassifySection:
+    """``[classify]``: evaluate color and texture on every ``pixel_stride``-th pixel in each direction.
+
+    Measured on 11 test frames of the bundled traverse: stride 2 cuts color + texture time 3.3x for −0.9 points of
+    Bayesian-fusion accuracy (84.9 → 84.0 %), stride 3 5x for −1.2 points. Default 1: the thesis's full evaluation.
+    """
+
+    pixel_stride: int = 1
+
+    def __post_init__(self) -> None:
+        _at_least("classify.pixel_stride", self.pixel_stride, 1)
+
+
+@dataclass(frozen=True)
+class FuseSection:
+    """``[fuse]``: the fusion methods the fuse service runs."""
+
+    methods: tuple[str, ...] = ("bayes", "meta", "data")
+
+    def __post_init__(self) -> None:
+        if not self.methods:
+            raise ConfigError("fuse.methods: give at least one of bayes, meta, data")
+        for m in self.methods:
+            if m not in FUSE_METHODS:
+                raise ConfigError(f"fuse.methods: unknown method {m!r} ({', '.join(FUSE_METHODS)})")
+        if len(set(self.methods)) != len(self.methods):
+            raise ConfigError(f"fuse.methods: a method is listed twice in {list(self.methods)}")
+
+
+@dataclass(frozen=True)
+class MapSection:
+    """``[map]``: the fused stream the map integrates, window, occupancy method and the class → cost table."""
+
+    stream: str = "bayes"
+    occupancy_method: str = "confidence"
+    window_cells: tuple[int, int] = (512, 512)
+    cost: dict = field(default_factory=lambda: {"rock": 100, "sand": 10, "grass": 40, "mixed": 60})
+    publish_every: int = 1
+
+    def __post_init__(self) -> None:
+        if self.stream not in FUSE_METHODS:
+            raise ConfigError(f"map.stream: unknown fused stream {self.stream!r} ({', '.join(FUSE_METHODS)})")
+        if self.occupancy_method not in MAP_METHODS:
+            raise ConfigError(
+                f"map.occupancy_method: unknown method {self.occupancy_method!r} ({', '.join(MAP_METHODS)})"
+            )
+        cells = self.window_cells
+        if len(cells) != 2 or not all(_is_int(c) and c >= 1 for c in cells):
+            raise ConfigError(f"map.window_cells: expected two positive integers [nx, ny], got {list(cells)}")
+        for name, cost in self.cost.items():
+            if not _is_number(cost) or not 0 <= cost <= 100:
+                raise ConfigError(f"map.cost.{name}: a cost must be a number in 0..100, got {cost!r}")
+        _at_least("map.publish_every", self.publish_every, 1)
+
+
+@dataclass(frozen=True)
+class ReplaySection:
+    """``[replay]``: lockstep re-send timeout and frames in flight (1 = strict lockstep)."""
+
+    lockstep_timeout_s: float = 10.0
+    window: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.lockstep_timeout_s > 0:
+            raise ConfigError(f"replay.lockstep_timeout_s: must be > 0, got {self.lockstep_timeout_s!r}")
+        _at_least("replay.window", self.window, 1)
+
+
+RANGE_SETS = ("thesis", "extended")
+
+
+def _classifier_types() -> tuple[str, ...]:
+    """``mog`` and :data:`pipeline.classify.classifiers.CLASSIFIER_TYPES`, imported only when needed (it loads
+    scikit-learn,
+    which services that never check a non-MoG type, such as ``replay``, should not pay for at start)."""
+    from pipeline.classify.classifiers import CLASSIFIER_TYPES
+
+    return ("mog", *CLASSIFIER_TYPES)
+
+
+@dataclass(frozen=True)
+class TrainSection:
+    """``[train]``: what ``terrain train --config`` fits; each of its flags given on the command line overrides.
+
+    Only ``terrain train`` reads this section. The bundle it writes records the classifier type and the feature
+    configuration, and the services (and ``terrain eval``) use whatever the bundle holds, not this section.
+
+    Attributes
+    ----------
+    classifier : str
+        Low-level classifier of every modality: ``mog`` (the thesis's mixture of Gaussians), or one of
+        :data:`pipeline.classify.classifiers.CLASSIFIER_TYPES` (``logistic``, ``mlp``, ``gbt``). The fusion models
+        stay MoG.
+    range_features : {"thesis", "extended"}
+        Range features per ground patch: Eq. 13's three, or those plus roughness, curvature and height above the
+        local ground (the bundle's ``FeatureConfig.range_set``).
+    components : int
+        Gaussian modes K per class (>= 1), of the MoG classifiers and of the meta and data fusion models.
+    max_pixels : int
+        Training pixels (or patches) sampled per class (>= 1).
+    seed : int
+        Seed of the sampling and of the fits (0 <= seed < 2**32, the range numpy and scikit-learn accept).
+    """
+
+    classifier: str = "mog"
+    range_features: str = "thesis"
+    components: int = 3
+    max_pixels: int = 20000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.classifier != "mog" and self.classifier not in (choices := _classifier_types()):
+            raise ConfigError(f"train.classifier: unknown classifier {self.classifier!r} ({', '.join(choices)})")
+        if self.range_features not in RANGE_SETS:
+            raise ConfigError(
+                f"train.range_features: unknown range feature set {self.range_features!r} ({', '.join(RANGE_SETS)})"
+            )
+        _at_least("train.components", self.components, 1)
+        _at_least("train.max_pixels", self.max_pixels, 1)
+        if not _is_int(self.seed) or not 0 <= self.seed < 2**32:
+            raise ConfigError(f"train.seed: must be an integer in 0..2**32-1, got {self.seed!r}")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """The whole file."""
+
+    models: Path = REPO_ROOT / "recordings" / "beach.models"
+    features: FeaturesSection = FeaturesSection()
+    classify: ClassifySection = ClassifySection()
+    fuse: FuseSection = FuseSection()
+    map: MapSection = MapSection()
+    replay: ReplaySection = ReplaySection()
+    train: TrainSection = TrainSection()
+
+
+def _build(cls: type, values: dict[str, Any], where: str) -> Any:
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(values) - set(known)
+    if unknown:
+        raise ConfigError(
+            f"{where or 'config'}: unknown key(s) {', '.join(sorted(unknown))}; known: {', '.join(known)}"
+        )
+    kwargs = {}
+    for name, value in values.items():
+        f, key = known[name], f"{where}.{name}" if where else name
+        default = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
+        if not is_dataclass(default):
+            value = _check_type(key, value, default)
+        if is_dataclass(default):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{key}: expected a table")
+            kwargs[name] = _build(type(default), value, key)
+        elif isinstance(default, Path):
+            kwargs[name] = Path(value)
+        elif isinstance(default, tuple):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"{where or 'config'}: {exc}") from None
+
+
+def load_config(path: Path | None) -> PipelineConfig:
+    """The configuration in ``path`` (TOML), or the defaults; raises ConfigError naming a bad key.
+
+    A relative ``models`` path is taken from the file's folder and must stay inside it (``../../etc`` is refused);
+    an absolute path is used as given. The bundle is read as JSON + ``npz`` without pickle (:mod:`services.io.bundles`).
+    """
+    if path is None:
+        return PipelineConfig()
+    try:
+        with Path(path).open("rb") as f:
+            values = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        config = _build(PipelineConfig, values, "")
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    if not config.models.is_absolute():
+        base = Path(path).parent.resolve()
+        models = (base / config.models).resolve()
+        if not models.is_relative_to(base):  # a relative path stays in the config's folder; absolute ones are explicit
+            raise ConfigError(f"models: {str(config.models)!r} in {path} leads out of its folder {base} "
+                              "(give an absolute path for a bundle elsewhere)")
+        config = _build(PipelineConfig, {**values, "models": str(models)}, "")
+    return config

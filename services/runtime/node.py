@@ -1,0 +1,241 @@
+"""The shape every streaming service shares: envelopes in, envelopes out, duplicates dropped, health counted.
+
+A service is a :class:`Node`: ``handle(envelope)`` returns the envelopes to publish. :func:`run` drives a node over
+any iterable of envelopes (tests pass lists; ``services.runtime.bus.serve`` passes what zenoh delivers), so the same
+code
+runs in one process or behind zenoh. Every envelope carries the source frame's ``sequence`` and the wall-clock time
+at which the source published it, so latency is measurable on replayed data whose stamps lie in the past.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import OrderedDict, deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from schemas import codec
+from schemas import topics as T
+from schemas.errors import SchemaError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Envelope:
+    """One message on the bus.
+
+    Attributes
+    ----------
+    topic : str
+        Topic relative to the namespace (``stereo/left/image_raw``), or a global one (``tf_static``).
+    typename : str
+        ROS 2 type of the payload.
+    sequence : int
+        Source frame sequence number (0 for messages that belong to no frame, such as camera_info or tf_static).
+    source_time : float
+        Wall-clock time (s, ``time.time()``) at which the source published the frame.
+    data : bytes or None
+        CDR payload; built lazily from ``msg`` when needed.
+    msg : rosbags message or None
+        Decoded message; decoded lazily from ``data`` when needed.
+    """
+
+    topic: str
+    typename: str
+    sequence: int = 0
+    source_time: float = 0.0
+    data: bytes | None = None
+    msg: Any = None
+
+    def decode(self) -> Any:
+        """The message (decoded once); raises ``schemas.errors.DecodeError`` naming topic and schema."""
+        if self.msg is None:
+            self.msg = codec.decode(self.data, self.typename, topic=self.topic)
+        return self.msg
+
+    def encode(self) -> bytes:
+        """The CDR payload (encoded once)."""
+        if self.data is None:
+            self.data = codec.encode(self.msg, topic=self.topic)
+        return self.data
+
+
+def out(topic: str, msg: Any, sequence: int, source_time: float) -> Envelope:
+    """An outgoing envelope for ``msg`` on ``topic`` (relative), typed by the message itself."""
+    return Envelope(topic, codec.typename_of(msg), sequence, source_time, None, msg)
+
+
+@dataclass
+class NodeStats:
+    """Health of one service, published on ``diagnostics``."""
+
+    received: int = 0
+    published: int = 0
+    dropped: int = 0
+    duplicates: int = 0
+    bad: int = 0
+    last_error: str = ""
+    processing_ms: deque = field(default_factory=lambda: deque(maxlen=500))
+    latency_ms: deque = field(default_factory=lambda: deque(maxlen=500))
+
+    def summary(self) -> dict[str, float]:
+        """Counters plus median / p99 processing time and latency (ms) over the recent window."""
+
+        def pct(values: deque, q: float) -> float:
+            return float(np.percentile(values, q)) if values else float("nan")
+
+        return {
+            "in": self.received,
+            "out": self.published,
+            "dropped": self.dropped,
+            "duplicates": self.duplicates,
+            "bad": self.bad,
+            "processing_ms_p50": pct(self.processing_ms, 50),
+            "processing_ms_p99": pct(self.processing_ms, 99),
+            "latency_ms_p50": pct(self.latency_ms, 50),
+            "latency_ms_p99": pct(self.latency_ms, 99),
+        }
+
+
+class SeenSequences:
+    """The sequences a stage has done, bounded (old ones forgotten): for dropping duplicates of re-sent frames."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._seen: OrderedDict[int, None] = OrderedDict()
+        self.capacity = capacity
+
+    def __contains__(self, sequence: int) -> bool:
+        return sequence in self._seen
+
+    def add(self, sequence: int) -> bool:
+        """Record ``sequence``; False if it was already done (a duplicate)."""
+        if sequence in self._seen:
+            return False
+        self._seen[sequence] = None
+        if len(self._seen) > self.capacity:
+            self._seen.popitem(last=False)
+        return True
+
+
+class FrameGather:
+    """Collects the envelopes of one frame (by sequence) from several topics until a stage has all it needs.
+
+    Frames already done are duplicates (counted by the caller's stats); incomplete frames beyond ``capacity`` are
+    given up, oldest first, and counted as dropped.
+    """
+
+    def __init__(self, stats: NodeStats, *, capacity: int = 256) -> None:
+        self.stats = stats
+        self.capacity = capacity
+        self.waiting: dict[int, dict[str, Envelope]] = {}
+        self.done = SeenSequences()
+
+    def add(self, env: Envelope, slot: str, wanted: int) -> dict[str, Envelope] | None:
+        """File ``env`` under ``slot`` of its frame; return the frame's slots once ``wanted`` are filled, else None."""
+        if env.sequence in self.done:
+            self.stats.duplicates += 1
+            return None
+        frame = self.waiting.setdefault(env.sequence, {})
+        frame[slot] = env
+        if len(frame) < wanted:
+            while len(self.waiting) > self.capacity:  # a frame whose other inputs never came
+                self.waiting.pop(min(self.waiting))
+                self.stats.dropped += 1
+            return None
+        del self.waiting[env.sequence]
+        self.done.add(env.sequence)
+        return frame
+
+
+class Node:
+    """Base of every service: subclasses set ``name`` and ``inputs`` and implement :meth:`handle`."""
+
+    name: str = "node"
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()  # published every frame (declared, and their codecs built, at start)
+    optional_outputs: tuple[str, ...] = ()  # made only when someone subscribes (see ``listened``)
+
+    def __init__(self) -> None:
+        self.stats = NodeStats()
+        # whether anyone subscribes to a topic: behind zenoh the bus's matching status (optional outputs such as
+        # pixel-wise class images are only made when listened to); in one process, always
+        self.listened: Callable[[str], bool] = lambda topic: True
+
+    def handle(self, env: Envelope) -> Iterable[Envelope]:
+        """Process one input; return the envelopes to publish."""
+        raise NotImplementedError
+
+    def diagnostics(self, stamp_ns: int) -> Envelope:
+        """This node's health as a ``diagnostic_msgs/DiagnosticArray`` envelope on ``diagnostics``."""
+        values = [
+            codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
+            for k, v in self.stats.summary().items()
+        ]
+        level = 1 if self.stats.bad or self.stats.dropped else 0  # DiagnosticStatus.WARN / OK
+        status = codec.make(
+            "diagnostic_msgs/msg/DiagnosticStatus",
+            level=level,
+            name=self.name,
+            message=self.stats.last_error or "ok",
+            hardware_id="terrain-fusion",
+            values=values,
+        )
+        msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])
+        return out(T.DIAGNOSTICS, msg, 0, time.time())
+
+
+def run(
+    node: Node, inputs: Iterable[Envelope], publish: Callable[[Envelope], None], *, max_messages: int | None = None
+) -> NodeStats:
+    """Drive ``node`` over ``inputs``; bad input is counted and logged, and the loop goes on (DESIGN §7).
+
+    Returns the node's stats after ``inputs`` ends or ``max_messages`` inputs were handled.
+    """
+    for env in inputs:
+        node.stats.received += 1
+        t0 = time.perf_counter()
+        try:
+            outputs = list(node.handle(env))
+        except (SchemaError, ValueError) as exc:
+            node.stats.bad += 1
+            node.stats.last_error = str(exc) if env.topic in str(exc) else f"{env.topic}: {exc}"
+            log.warning("%s: bad input on %s (sequence %d): %s", node.name, env.topic, env.sequence, exc)
+            outputs = []
+        if outputs:
+            node.stats.processing_ms.append(1000 * (time.perf_counter() - t0))
+        for o in outputs:
+            publish(o)
+            node.stats.published += 1
+            if o.source_time:
+                node.stats.latency_ms.append(1000 * (time.time() - o.source_time))
+        if max_messages is not None and node.stats.received >= max_messages:
+            break
+    return node.stats
+
+
+def collect(node: Node, inputs: Iterable[Envelope]) -> list[Envelope]:
+    """Run ``node`` over ``inputs`` in this process and return everything it published (tests, chains)."""
+    published: list[Envelope] = []
+    run(node, inputs, published.append)
+    return published
+
+
+def chain(nodes: Iterable[Node], inputs: Iterable[Envelope]) -> Iterator[Envelope]:
+    """Feed ``inputs`` through ``nodes`` in one process, each node seeing every envelope published before it
+    (inputs and upstream outputs) on its input topics; yields every envelope in publication order."""
+    nodes = list(nodes)
+
+    def feed(env: Envelope) -> Iterator[Envelope]:
+        yield env
+        for node in nodes:
+            if env.topic in node.inputs:
+                for o in collect(node, [env]):
+                    yield from feed(o)
+
+    for env in inputs:
+        yield from feed(env)

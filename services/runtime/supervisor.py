@@ -1,0 +1,216 @@
+"""Start services as processes, restart one that dies, stop the run when one keeps dying, stop all on Ctrl-C."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+class ServiceFailed(RuntimeError):
+    """A service died too often; the message names it and quotes its last error lines."""
+
+
+@dataclass
+class ServiceSpec:
+    """One supervised process: a name and its ``terrain`` arguments.
+
+    Attributes
+    ----------
+    name : str
+    argv : list of str
+        Arguments of ``terrain`` (``["service", "map", ...]``).
+    restart : bool
+        Restart it when it dies (False: it may exit, e.g. a one-shot job).
+    restart_with : tuple of str
+        Services restarted together with this one when it dies (they are stopped and started again, not counted as
+        deaths). A stage drops re-sent frames it has already handled, so when a stage dies the stages upstream of it
+        are restarted too: the frames that were in flight are re-sent by lockstep replay and must flow through
+        again (``services.commands.demo.service_specs``).
+    env : dict, optional
+        Extra environment of this process only (e.g. the map's checkpoint folder).
+    """
+
+    name: str
+    argv: list[str]
+    restart: bool = True
+    restart_with: tuple[str, ...] = ()
+    env: dict | None = None
+
+
+@dataclass
+class _Running:
+    spec: ServiceSpec
+    process: subprocess.Popen
+    log_path: Path
+    deaths: deque = field(default_factory=deque)
+    restarts: int = 0
+    last_exit: int | None = None
+
+
+#: glibc malloc tuning for the services: keep freed frame-sized buffers (1-4 MB) in the heap instead of returning
+#: them to the OS and page-faulting them in again on the next frame (~2,800 faults and ~5 ms per texture image).
+#: Set only where the environment does not set it already.
+SERVICE_MALLOC = {
+    k: os.environ.get(k, v)
+    for k, v in {
+        "MALLOC_MMAP_THRESHOLD_": str(64 << 20),
+        "MALLOC_TRIM_THRESHOLD_": str(256 << 20),
+        "MALLOC_TOP_PAD_": str(64 << 20),
+    }.items()
+}
+
+
+class Supervisor:
+    """Processes of ``terrain service ...``, each logging to ``log_dir/<name>.log``.
+
+    Parameters
+    ----------
+    specs : list of ServiceSpec
+    log_dir : Path
+    max_restarts : int
+        Deaths within ``window_s`` after which the run stops with the service's last error.
+    env : dict, optional
+        Extra environment (one BLAS thread per process is always set).
+    """
+
+    def __init__(
+        self,
+        specs: list[ServiceSpec],
+        *,
+        log_dir: Path,
+        max_restarts: int = 3,
+        window_s: float = 60.0,
+        env: dict | None = None,
+    ) -> None:
+        self.specs = specs
+        self.log_dir = Path(log_dir)
+        self.max_restarts = max_restarts
+        self.window_s = window_s
+        self.env = {
+            **os.environ,
+            "OMP_NUM_THREADS": "1",
+            "OPENBLAS_NUM_THREADS": "1",
+            "PYTHONUNBUFFERED": "1",
+            **SERVICE_MALLOC,
+            **(env or {}),
+        }
+        self.running: dict[str, _Running] = {}
+
+    def _spawn(self, spec: ServiceSpec) -> subprocess.Popen:
+        path = self.log_dir / f"{spec.name}.log"
+        handle = path.open("ab")
+        cmd = [sys.executable, "-m", "services.cli", *spec.argv]
+        env = {**self.env, **spec.env} if spec.env else self.env
+        try:
+            return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        finally:
+            handle.close()  # the child has its own descriptor
+
+    def start(self) -> None:
+        """Start every service."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        for spec in self.specs:
+            self.running[spec.name] = _Running(spec, self._spawn(spec), self.log_dir / f"{spec.name}.log")
+            log.info("started %s (pid %d)", spec.name, self.running[spec.name].process.pid)
+
+    def last_lines(self, name: str, n: int = 5) -> str:
+        """The last ``n`` lines a service wrote."""
+        path = self.running[name].log_path
+        lines = path.read_text(errors="replace").splitlines() if path.is_file() else []
+        return "\n".join(lines[-n:])
+
+    def last_error(self, name: str) -> str:
+        """The last error a service logged: the last line of its last traceback, else its last ERROR/CRITICAL line,
+        else its last non-empty line ("" if it wrote nothing)."""
+        path = self.running[name].log_path
+        lines = [ln for ln in (path.read_text(errors="replace").splitlines() if path.is_file() else []) if ln.strip()]
+        for i in range(len(lines) - 1, -1, -1):
+            if lines[i].startswith("Traceback (most recent call last)"):
+                tail = [ln for ln in lines[i + 1 :] if not ln.startswith((" ", "\t"))]
+                return tail[0] if tail else lines[-1]
+        for line in reversed(lines):
+            if "ERROR" in line or "CRITICAL" in line or line.startswith("terrain: error"):
+                return line
+        return lines[-1] if lines else ""
+
+    def poll(self) -> None:
+        """Restart services that died (counted) with their ``restart_with`` group; raise ServiceFailed, naming the
+        service, its exit code and its last error, for one that died ``max_restarts`` times within ``window_s``."""
+        now = time.monotonic()
+        for name, r in self.running.items():
+            code = r.process.poll()
+            if code is None or not r.spec.restart:
+                continue
+            r.last_exit = code
+            r.deaths.append(now)
+            while r.deaths and now - r.deaths[0] > self.window_s:
+                r.deaths.popleft()
+            if len(r.deaths) >= self.max_restarts:
+                raise ServiceFailed(
+                    f"service {name} died {len(r.deaths)} times within {self.window_s:.0f} s "
+                    f"(exit {code}); last error: {self.last_error(name) or '(no output)'}\n"
+                    f"last output:\n{self.last_lines(name)}"
+                )
+            group = [g for g in r.spec.restart_with if g in self.running and g != name]
+            log.warning("service %s exited with %s; restarting it%s", name, code,
+                        f" with {', '.join(group)}" if group else "")
+            self._terminate([self.running[g] for g in group])
+            for member in (r, *(self.running[g] for g in group)):
+                member.process = self._spawn(member.spec)
+                member.restarts += 1
+
+    @staticmethod
+    def _terminate(targets: list[_Running], timeout: float = 5.0) -> None:
+        """SIGTERM live processes, SIGKILL those still there after ``timeout``, reap them all."""
+        for t in targets:
+            if t.process.poll() is None:
+                t.process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for t in targets:
+            try:
+                t.process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                t.process.kill()
+                t.process.wait()
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> int:
+        """Send ``sig`` (default SIGKILL) to one service (fault injection); returns its pid. The next
+        :meth:`poll` restarts it."""
+        pid = self.running[name].process.pid
+        os.kill(pid, sig)
+        return pid
+
+    def pids(self) -> dict[str, int]:
+        """The current process id of every service."""
+        return {n: r.process.pid for n, r in self.running.items()}
+
+    def restarts(self) -> dict[str, int]:
+        """Restarts per service so far."""
+        return {n: r.restarts for n, r in self.running.items()}
+
+    def stop(self, names: list[str] | None = None, *, timeout: float = 15.0) -> dict[str, int | None]:
+        """SIGINT the services (all by default), wait, then kill stragglers; returns their exit codes."""
+        targets = [self.running[n] for n in (names or list(self.running)) if n in self.running]
+        for r in targets:
+            r.spec.restart = False
+            if r.process.poll() is None:
+                r.process.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        codes = {}
+        for r in targets:
+            try:
+                codes[r.spec.name] = r.process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop in %.0f s: killing it", r.spec.name, timeout)
+                r.process.kill()
+                codes[r.spec.name] = r.process.wait()
+        return codes

@@ -1,0 +1,60 @@
+"""The compiled scatter kernels agree with their numpy formulations (np.bincount, np.minimum.at)."""
+
+import numpy as np
+import pytest
+
+from pipeline.features.kernels import moments_by_id, sums_by_id
+
+
+def _with_holes(rng: np.random.Generator, n_rows: int, n: int, dtype) -> tuple[np.ndarray, np.ndarray]:
+    ids = rng.integers(-1, n, n_rows).astype(np.int32)
+    values = rng.normal(0, 3, (n_rows, 3)).astype(dtype)
+    values[rng.random(n_rows) < 0.05, 1] = np.nan
+    values[rng.random(n_rows) < 0.01, 2] = np.inf
+    return ids, values
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_sums_by_id_match_bincount_per_channel(dtype):
+    rng = np.random.default_rng(0)
+    ids, values = _with_holes(rng, 20000, 50, dtype)
+    sums, counts = sums_by_id(ids, values, 53)  # ids 50..52 never occur: zero rows
+    for c in range(3):
+        ok = (ids >= 0) & np.isfinite(values[:, c])
+        ref = np.bincount(ids[ok], weights=values[ok, c].astype(np.float64), minlength=53)
+        np.testing.assert_allclose(sums[:, c], ref, rtol=1e-12, atol=1e-9)
+        np.testing.assert_array_equal(counts[:, c], np.bincount(ids[ok], minlength=53))
+    assert (sums[50:] == 0).all() and (counts[50:] == 0).all()
+
+
+def test_moments_by_id_match_the_two_pass_numpy_moments():
+    rng = np.random.default_rng(1)
+    ids, pts = _with_holes(rng, 30000, 40, np.float32)
+    up = np.array([0.0, 0.6, 0.8])
+    count, mean, cov, h_min, h_max = moments_by_id(pts, ids, 41, up)
+    ok = (ids >= 0) & np.isfinite(pts).all(axis=1)
+    p, i = pts[ok].astype(np.float64), ids[ok]
+    n_ref = np.bincount(i, minlength=41)
+    np.testing.assert_array_equal(count, n_ref)
+    denom = np.maximum(n_ref, 1)
+    mean_ref = np.stack([np.bincount(i, weights=p[:, k], minlength=41) / denom for k in range(3)], axis=1)
+    np.testing.assert_allclose(mean, mean_ref, rtol=1e-10, atol=1e-12)
+    d = p - mean_ref[i]
+    for a in range(3):
+        for b in range(3):
+            ref = np.bincount(i, weights=d[:, a] * d[:, b], minlength=41) / denom
+            np.testing.assert_allclose(cov[:, a, b], ref, rtol=1e-9, atol=1e-12)
+    h = p @ up
+    lo, hi = np.full(41, np.inf), np.full(41, -np.inf)
+    np.minimum.at(lo, i, h)
+    np.maximum.at(hi, i, h)
+    np.testing.assert_allclose(h_min, lo)
+    np.testing.assert_allclose(h_max, hi)
+    assert count[40] == 0 and h_min[40] == np.inf  # an id that never occurs
+
+
+def test_warm_up_compiles_the_stage_signatures():
+    from pipeline.features.kernels import _moments_by_id, _sums_by_id, warm_up
+
+    warm_up()
+    assert len(_sums_by_id.signatures) >= 2 and len(_moments_by_id.signatures) >= 2

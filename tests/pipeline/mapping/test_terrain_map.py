@@ -1,0 +1,221 @@
+"""Tests of pipeline.mapping.terrain_map: successive-frame fusion (§4.4.1, Eq. 29-34) on a circular-buffer world
+grid."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import kstest
+
+from pipeline.classes import UNKNOWN
+from pipeline.mapping.terrain_map import METHODS, TerrainMap, decide, density_confidence, product_confidence
+
+CELL = np.array([[0, 0]])
+
+
+def _onehot(k: int, K: int = 3) -> np.ndarray:
+    p = np.zeros((1, K))
+    p[0, k] = 1.0
+    return p
+
+
+def test_majority_tie_goes_to_most_recent_eq_29_30():
+    m = TerrainMap(("a", "b", "c"), resolution=1.0, window_cells=(16, 16))
+    seen = []
+    for seq, k in enumerate([1, 0, 0, 1, 2, 2]):
+        m.integrate(CELL, _onehot(k), rover_xy=(0.5, 0.5), sequence=seq)
+        seen.append(int(m.lookup(CELL, "majority")[0]))
+    # votes b; b,a (tie -> a); a wins 2:1; 2:2 tie -> b; 2:2:1 -> b; 2:2:2 tie -> c
+    assert seen == [1, 0, 0, 1, 1, 2]
+    assert m.layers()["votes"][8, 8].tolist() == [2, 2, 2]  # window centred on the rover's cell (0, 0)
+
+
+def test_weighted_distance_prefers_one_near_vote_eq_31():
+    m = TerrainMap(("a", "b"), resolution=1.0, window_cells=(32, 32), min_distance=1.0)
+    # cell (0, 0) has centre (0.5, 0.5)
+    m.integrate(CELL, np.array([[0.9, 0.1]]), rover_xy=(2.5, 0.5), sequence=0)  # d = 2 -> a gets 1/2
+    m.integrate(CELL, np.array([[0.4, 0.6]]), rover_xy=(5.5, 0.5), sequence=1)  # d = 5 -> b gets 1/5
+    m.integrate(CELL, np.array([[0.3, 0.7]]), rover_xy=(0.5, 5.5), sequence=2)  # d = 5 -> b gets 1/5
+    L = {k: v[m.layers()["observations"] > 0][0] for k, v in m.layers().items() if k != "origin"}
+    np.testing.assert_allclose(L["distance_votes"], [0.5, 0.4])
+    np.testing.assert_allclose(L["posterior_votes"], [0.9, 0.6 + 0.7])  # Eq. 32
+    assert m.lookup(CELL, "weighted_distance").tolist() == [0]
+    assert m.lookup(CELL, "majority").tolist() == [1]
+    assert m.lookup(CELL, "weighted_posterior").tolist() == [1]
+    # the floor: the rover on the cell gives weight 1 / min_distance, not 1 / 0
+    m.integrate(CELL, np.array([[0.0, 1.0]]), rover_xy=(0.5, 0.5), sequence=3)
+    np.testing.assert_allclose(m.layers()["distance_votes"][m.layers()["observations"] > 0], [[0.5, 1.4]])
+
+
+def test_confidence_sums_are_exact_eq_34():
+    m = TerrainMap(("a", "b"), resolution=1.0, window_cells=(8, 8))
+    m.integrate(CELL, np.array([[0.7, 0.3]]), confidence=np.array([0.5]), rover_xy=(0.5, 0.5), sequence=0)
+    m.integrate(CELL, np.array([[0.2, 0.8]]), confidence=np.array([0.9]), rover_xy=(0.5, 0.5), sequence=1)
+    m.integrate(CELL, np.array([[0.9, 0.1]]), confidence=np.array([0.1]), rover_xy=(0.5, 0.5), sequence=2)
+    sums = m.layers()["confidence_sums"][4, 4]
+    np.testing.assert_allclose(sums, [0.5 * 0.7 + 0.9 * 0.2 + 0.1 * 0.9, 0.5 * 0.3 + 0.9 * 0.8 + 0.1 * 0.1])
+    assert m.lookup(CELL, "confidence").tolist() == [1]  # .62 vs .88
+    assert m.lookup(CELL, "majority").tolist() == [0]  # a, b, a
+    obs = m.layers()
+    assert obs["observations"][4, 4] == 3 and obs["last_seen"][4, 4] == 2
+
+
+def test_repeats_within_a_frame_accumulate_and_nan_rows_are_skipped():
+    m = TerrainMap(("a", "b"), resolution=1.0, window_cells=(8, 8))
+    cells = np.array([[1, 1], [1, 1], [1, 1], [2, 2]])
+    P = np.array([[0.6, 0.4], [0.1, 0.9], [0.2, 0.8], [np.nan, np.nan]])
+    ev = m.integrate(cells, P, rover_xy=(0.5, 0.5), sequence=7)
+    assert ev.n_integrated == 3 and len(ev) == 0
+    L = m.layers()
+    a, b = 1 - L["origin"][0], 1 - L["origin"][1]
+    assert L["votes"][a, b].tolist() == [1, 2] and L["observations"][a, b] == 3
+    assert L["vote_sequence"][a, b].tolist() == [7, 7]
+    np.testing.assert_allclose(L["confidence_sums"][a, b], [0.6 + 0.1 + 0.2, 0.4 + 0.9 + 0.8])
+    assert m.lookup(np.array([[2, 2]]), "majority").tolist() == [UNKNOWN]
+
+
+def test_class_map_is_in_window_order():
+    m = TerrainMap(("a", "b", "c"), resolution=1.0, window_cells=(6, 4))
+    m.integrate(np.array([[10, -3], [12, -2]]), np.vstack([_onehot(2), _onehot(1)]), rover_xy=(11.2, -2.5),
+                sequence=0)
+    origin = m.origin
+    assert origin.tolist() == [11 - 3, -3 - 2]
+    cm = m.class_map("majority")
+    assert cm.shape == (6, 4) and cm.dtype == np.uint8
+    assert cm[10 - origin[0], -3 - origin[1]] == 2 and cm[12 - origin[0], -2 - origin[1]] == 1
+    assert (cm == UNKNOWN).sum() == 6 * 4 - 2
+
+
+def test_moving_evicts_exactly_the_cells_that_left():
+    K = 2
+    m = TerrainMap(("a", "b"), resolution=1.0, window_cells=(8, 8))
+    ii, jj = np.meshgrid(np.arange(8), np.arange(8), indexing="ij")
+    cells = np.column_stack([ii.ravel(), jj.ravel()])
+    P = np.tile([[0.25, 0.75]], (64, 1))
+    m.integrate(cells, P, rover_xy=(4.5, 4.5), sequence=0)  # origin (0, 0): the whole window observed
+    m.integrate(cells[:10], P[:10], rover_xy=(4.5, 4.5), sequence=1)  # cells (0, 0..7), (1, 0..1) twice
+    assert m.origin.tolist() == [0, 0]
+    ev = m.integrate(np.empty((0, 2), np.int64), np.empty((0, K)), rover_xy=(6.5, 3.5), sequence=2)
+    # origin (2, -1): rows 0, 1 leave, then column 7 of rows 2..7
+    expect = {(i, j) for i in (0, 1) for j in range(8)} | {(i, 7) for i in range(2, 8)}
+    assert {tuple(c) for c in ev.cells.tolist()} == expect and len(ev) == 22
+    counts = dict(zip(map(tuple, ev.cells.tolist()), ev.layers["observations"].tolist(), strict=True))
+    assert counts[(0, 5)] == 2 and counts[(1, 1)] == 2 and counts[(1, 2)] == 1 and counts[(5, 7)] == 1
+    assert ev.layers["votes"].shape == (22, K) and (ev.layers["votes"][:, 0] == 0).all()
+    assert (ev.layers["votes"][:, 1] == ev.layers["observations"]).all()
+    assert (ev.labels("majority") == 1).all()
+    assert ev.n_scanned == 2 * 8 + 8  # only the strips that left were read (a row strip, a column strip)
+    # the evicted cells are gone, the rest kept, the entering cells are empty
+    assert (m.lookup(ev.cells, "majority") == UNKNOWN).all()
+    kept = np.array([[i, j] for i in range(2, 8) for j in range(7)])
+    assert (m.lookup(kept, "majority") == 1).all()
+    assert m.layers()["observations"].sum() == 64 + 10 - sum(counts.values())
+    entering = np.array([[8, 0], [9, 3], [4, -1]])
+    assert (m.lookup(entering, "majority") == UNKNOWN).all()
+    # re-observing an entering cell starts from zero (the buffer slot it reuses was cleared)
+    m.integrate(np.array([[8, 0]]), np.array([[1.0, 0.0]]), rover_xy=(6.5, 3.5), sequence=3)
+    assert m.lookup(np.array([[8, 0]]), "majority").tolist() == [0]
+    # a jump beyond the window evicts everything once
+    held = m.layers()["observations"]
+    assert (held > 0).sum() == 64 - 22 + 1
+    ev = m.integrate(np.empty((0, 2), np.int64), np.empty((0, K)), rover_xy=(100.0, 100.0), sequence=4)
+    assert len(ev) == 43 and ev.layers["observations"].sum() == held.sum()
+    assert m.layers()["observations"].sum() == 0
+
+
+def test_long_traverse_work_is_bounded_and_nothing_is_lost():
+    rng = np.random.default_rng(0)
+    res, n_frames, n_cells = 0.2, 2000, 300
+    m = TerrainMap(("rock", "sand", "grass"), resolution=res, window_cells=(128, 64))
+    evicted_obs, max_scanned, max_evicted = 0, 0, 0
+    for t in range(n_frames):
+        rover = np.array([0.04 * t, 0.0])  # 4 cm per frame along x: 80 m, 400 cells
+        pts = rover + np.column_stack([rng.uniform(2.0, 8.0, n_cells), rng.uniform(-3.0, 3.0, n_cells)])
+        cells = m.world_to_cell(pts)
+        P = rng.dirichlet(np.ones(3), n_cells)
+        ev = m.integrate(cells, P, confidence=rng.random(n_cells), rover_xy=rover, sequence=t)
+        assert ev.n_integrated == n_cells and ev.n_outside == 0
+        max_scanned = max(max_scanned, ev.n_scanned)
+        max_evicted = max(max_evicted, len(ev))
+        evicted_obs += int(ev.layers["observations"].sum())
+    # rover moves < 1 cell per frame: at most one row strip of 64 cells is read per frame
+    assert max_scanned == 64 and max_evicted <= 64
+    assert evicted_obs + m.layers()["observations"].sum() == n_frames * n_cells
+    assert evicted_obs > n_frames * n_cells // 2  # most of the traverse has left the window
+
+
+def test_outside_window_is_counted_not_stored():
+    m = TerrainMap(("a", "b"), resolution=1.0, window_cells=(4, 4))
+    ev = m.integrate(np.array([[0, 0], [50, 50]]), np.array([[0.5, 0.5], [0.5, 0.5]]), rover_xy=(0.5, 0.5),
+                     sequence=0)
+    assert ev.n_outside == 1 and ev.n_integrated == 1
+    assert m.lookup(np.array([[50, 50]]), "confidence").tolist() == [UNKNOWN]
+
+
+def test_validation():
+    m = TerrainMap(("a", "b"))
+    with pytest.raises(ValueError, match="cells"):
+        m.integrate(np.zeros((2, 2)), np.ones((2, 2)) / 2, rover_xy=(0, 0), sequence=0)
+    with pytest.raises(ValueError, match="posteriors"):
+        m.integrate(np.zeros((2, 2), np.int64), np.ones((2, 3)) / 3, rover_xy=(0, 0), sequence=0)
+    with pytest.raises(ValueError, match="rover_xy"):
+        m.integrate(np.zeros((2, 2), np.int64), np.ones((2, 2)) / 2, rover_xy=(0, np.nan), sequence=0)
+    with pytest.raises(ValueError, match="method"):
+        m.class_map("vote")
+    with pytest.raises(ValueError, match="window_cells"):
+        TerrainMap(("a",), window_cells=(0, 4))
+    assert set(METHODS) == {"majority", "weighted_distance", "weighted_posterior", "confidence"}
+
+
+def test_memory_of_default_map():
+    m = TerrainMap(("rock", "sand", "mixed"))
+    # per cell: K x (int32 + int64 + 3 float64) + int32 + int64
+    assert m.nbytes == 512 * 512 * (3 * (4 + 8 + 24) + 12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_decide_picks_the_maximum(seed):
+    rng = np.random.default_rng(seed)
+    n, K = 20, 3
+    layers = {
+        "votes": rng.integers(0, 3, (n, K)).astype(np.int32),
+        "vote_sequence": rng.permutation(n * K).reshape(n, K).astype(np.int64),
+        "distance_votes": rng.random((n, K)),
+        "posterior_votes": rng.random((n, K)),
+        "confidence_sums": rng.random((n, K)),
+        "observations": rng.integers(0, 2, n).astype(np.int32),
+    }
+    for method in METHODS:
+        lab = decide(layers, method)
+        seen = layers["observations"] > 0
+        assert (lab[~seen] == UNKNOWN).all()
+    votes = layers["votes"]
+    lab = decide(layers, "majority")
+    ok = (layers["observations"] > 0) & (votes.max(axis=1) > 0)
+    rows = np.nonzero(ok)[0]
+    assert (votes[rows, lab[rows]] == votes[rows].max(axis=1)).all()
+    tied = votes[rows] == votes[rows].max(axis=1, keepdims=True)
+    latest = np.where(tied, layers["vote_sequence"][rows], -1).max(axis=1)
+    assert (layers["vote_sequence"][rows, lab[rows]] == latest).all()
+
+
+def test_density_confidence_is_the_mid_rank():
+    ref = np.array([3.0, 0.0, 2.0, 1.0])
+    got = density_confidence(np.array([1.5, 1.0, -5.0, 10.0, np.nan]), ref)
+    np.testing.assert_allclose(got, [0.5, 3 / 8, 0.0, 1.0, np.nan])
+    with pytest.raises(ValueError, match="reference"):
+        density_confidence(np.zeros(2), np.array([np.nan]))
+
+
+def test_product_confidence_is_calibrated():
+    u = np.array([[0.3, np.nan, np.nan], [0.5, 0.2, np.nan], [np.nan, np.nan, np.nan], [0.0, 0.5, 0.5]])
+    got = product_confidence(u)
+    p = 0.1
+    np.testing.assert_allclose(got[:2], [0.3, p * (1 - np.log(p))])
+    assert np.isnan(got[2]) and got[3] == 0.0
+    # uniform on independent uniform ranks, for 3 modalities
+    rng = np.random.default_rng(0)
+    assert kstest(product_confidence(rng.random((5000, 3))), "uniform").pvalue > 0.01

@@ -1,0 +1,141 @@
+"""End-to-end tests of ``terrain eval`` on MarsScapes-layout folders (synthetic here, real when marked slow)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from services.cli import main
+from services.io import block_cache
+from tests.synthetic_mars import write_marsscapes
+
+METHODS = {"majority", "color", "texture", "bayes", "meta", "data"}
+BLOCK = {"lr_block", "mlp_ctx"}
+
+
+@pytest.fixture(autouse=True)
+def _cache_in_tmp(tmp_path, monkeypatch):
+    """Block features are cached under the test's tmp folder, not the clone's .terrain-work."""
+    folder = tmp_path / "block_cache"
+    folder.mkdir()
+    monkeypatch.setattr(block_cache, "cache_dir", lambda: folder)
+
+
+def test_eval_marsscapes_train_test_folders(tmp_path, capsys):
+    train = write_marsscapes(tmp_path / "train", ["a", "b", "c"], seed=0)
+    test = write_marsscapes(tmp_path / "test", ["d", "e"], seed=1)
+    out = tmp_path / "eval.json"
+    rc = main(
+        [
+            "eval",
+            "marsscapes",
+            "--train",
+            str(train),
+            "--test",
+            str(test),
+            "--max-pixels",
+            "3000",
+            "--block-methods",
+            "lr_block,mlp_ctx",
+            "--json",
+            str(out),
+            "--report",
+            str(tmp_path / "report"),
+        ]
+    )
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "| texture |" in printed and "Thesis (%)" in printed
+    result = json.loads(out.read_text())
+    assert result["dataset"] == "marsscapes"
+    assert result["classes"] == ["rock", "sand", "mixed"]
+    assert result["patch_px"] == 16
+    assert result["train"] == ["a", "b", "c"] and result["test"] == ["d", "e"]
+    assert set(result["methods"]) == METHODS | BLOCK
+    for name, m in result["methods"].items():
+        assert set(m["per_image"]) == {"d", "e"}, name
+        assert 0.0 <= m["mean_accuracy"] <= 1.0
+        assert m["mean_balanced_accuracy"] is not None
+        for img in m["per_image"].values():
+            assert img["patches"] > 0
+    # the synthetic classes are easy: the learned methods must beat the majority baseline clearly
+    majority = result["methods"]["majority"]["mean_balanced_accuracy"]
+    assert result["methods"]["data"]["mean_balanced_accuracy"] > majority + 0.3
+    assert result["methods"]["texture"]["mean_accuracy"] > 0.85
+    # block methods: same units as the thesis's, CV over the training images only, a selected method
+    for name in BLOCK:
+        assert result["methods"][name]["mean_balanced_accuracy"] > majority + 0.3, name
+        assert set(result["methods"][name]["per_group"]) == {"d", "e"}
+    block = result["block"]
+    assert set(block["cv"]) == BLOCK and block["selected"] in BLOCK
+    assert set(block["cv_groups"]) == {"a", "b", "c"}
+    for cv in block["cv"].values():
+        assert set(cv["per_group"]) <= {"a", "b", "c"}
+    assert "Model selection" in printed and "(selected)" in printed
+    for png in ("accuracy.png", "confusion.png", "roc.png"):
+        assert (tmp_path / "report" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "Per-class recall" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_eval_two_class_setting(tmp_path):
+    train = write_marsscapes(tmp_path / "train", ["a", "b"], seed=2)
+    test = write_marsscapes(tmp_path / "test", ["c"], seed=3)
+    out = tmp_path / "eval.json"
+    assert (
+        main(
+            [
+                "eval",
+                "marsscapes",
+                "--train",
+                str(train),
+                "--test",
+                str(test),
+                "--classes",
+                "rock,sand",
+                "--max-pixels",
+                "2000",
+                "--block-methods",
+                "lr_ctx",
+                "--no-cv",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    result = json.loads(out.read_text())
+    assert result["classes"] == ["rock", "sand"]
+    assert set(result["methods"]["bayes"]["per_class_recall"]) == {"rock", "sand"}
+    assert set(result["methods"]["lr_ctx"]["per_class_recall"]) == {"rock", "sand"}
+    assert result["block"]["selected"] is None and result["block"]["cv"] == {}
+
+
+def test_eval_unknown_block_method_is_refused(tmp_path, capsys):
+    train = write_marsscapes(tmp_path / "train", ["a", "b"], seed=2)
+    test = write_marsscapes(tmp_path / "test", ["c"], seed=3)
+    argv = ["eval", "marsscapes", "--train", str(train), "--test", str(test), "--max-pixels", "500"]
+    assert main([*argv, "--block-methods", "svm_ctx"]) == 2
+    assert "unknown block methods" in capsys.readouterr().err
+
+
+def test_eval_bad_arguments_give_clear_errors(tmp_path, capsys):
+    assert main(["eval", "marsscapes", "--train", str(tmp_path)]) == 2
+    assert "--train and --test go together" in capsys.readouterr().err
+    assert main(["eval", "marsscapes", "--train", str(tmp_path), "--test", str(tmp_path)]) == 2
+    assert "no MarsScapes panoramas" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_eval_real_marsscapes(real_data, tmp_path):
+    root = real_data("marsscapes")
+    out = tmp_path / "eval.json"
+    assert main(["eval", "marsscapes", str(root), "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    methods = result["methods"]
+    # every learned low-level classifier beats the majority baseline on balanced accuracy
+    for name in ("color", "texture"):
+        assert methods[name]["mean_balanced_accuracy"] > 0.5
+    # the CV-selected block method beats the best fused thesis method by a clear margin
+    best_thesis = max(methods[m]["mean_balanced_accuracy"] for m in ("bayes", "meta", "data"))
+    assert methods[result["block"]["selected"]]["mean_balanced_accuracy"] > best_thesis + 0.05

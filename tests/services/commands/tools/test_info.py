@@ -1,0 +1,196 @@
+"""``terrain info``: topics, rates and span of a recording, and what the pipeline can do with it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.rosbag1 import Writer as Writer1
+
+from pipeline.sensors.camera import PinholeCamera
+from schemas.codec import header, make
+from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from services.commands.tools import info
+from services.io.recording import RecordingWriter
+from tests.services.io.test_recording import DT, T0, frames, write
+from tests.services.test_interop import ROS1, _ros1_image, _ros1_odometry
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="terrain")
+    info.add_parser(parser.add_subparsers(dest="command", required=True))
+    return parser.parse_args(["info", *argv])
+
+
+def run(argv: list[str], capsys) -> tuple[int, str, str]:
+    args = parse(argv)
+    rc = args.func(args)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def ours(tmp_path_factory) -> Path:
+    """Our standard frames: left image, right compressed image, left camera_info only, odom, tf, diagnostics."""
+    return write(tmp_path_factory.mktemp("info") / "run.mcap", frames())
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory) -> Path:
+    """A complete stereo recording with both camera_infos and ground-truth labels."""
+    rng = np.random.default_rng(5)
+    path = tmp_path_factory.mktemp("info") / "full.mcap"
+    camera = PinholeCamera(width=32, height=24, fx=30.0, fy=30.0, cx=16.0, cy=12.0)
+    with RecordingWriter(path) as rec:
+        for i in range(5):
+            t = T0 + i * DT
+            img = rng.integers(0, 256, (24, 32, 3), dtype=np.uint8)
+            rec.write("rover/stereo/left/image_raw", image_msg(img, stamp_ns=t, frame_id="left"))
+            rec.write(
+                "rover/stereo/right/image_raw/compressed",
+                compressed_image_msg(img, fmt="png", stamp_ns=t, frame_id="right"),
+            )
+            for side in ("left", "right"):
+                rec.write(
+                    f"rover/stereo/{side}/camera_info",
+                    camera_info_msg(camera, stamp_ns=t, frame_id=side),
+                )
+            rec.write("rover/stereo/left/labels", image_msg(np.zeros((24, 32), np.uint8), stamp_ns=t, frame_id="left"))
+            rec.write("rover/odom", make("nav_msgs/msg/Odometry", header=header(t, "odom")))
+    return path
+
+
+@pytest.fixture(scope="module")
+def ros1_bag(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("info") / "theirs.bag"
+    rng = np.random.default_rng(2)
+    with Writer1(path) as bag:
+        cam = bag.add_connection("/camera/left/image_raw", "sensor_msgs/msg/Image", typestore=ROS1)
+        odo = bag.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ROS1)
+        for i in range(6):
+            img, t = _ros1_image(i, rng)
+            bag.write(cam, t, ROS1.serialize_ros1(img, "sensor_msgs/msg/Image"))
+            bag.write(odo, t + 500, ROS1.serialize_ros1(_ros1_odometry(i, t + 500), "nav_msgs/msg/Odometry"))
+    return path
+
+
+def test_text_report_of_our_recording(ours, capsys):
+    rc, out, err = run([str(ours)], capsys)
+    assert rc == 0 and err == ""
+    assert "mcap" in out and "60 messages" in out and "0.600 s" in out
+    line = next(x for x in out.splitlines() if x.startswith("rover/stereo/left/image_raw "))
+    assert "sensor_msgs/msg/Image" in line and " 10 " in line and "15.00" in line
+    assert "training segment: start_ns=" in out
+    assert "pipeline: mono mode" in out  # right camera_info missing
+    assert "no right camera_info" in out
+    assert "map: rover pose from rover/odom, tf" in out
+
+
+def test_json_report_of_a_full_recording(full, capsys):
+    rc, out, _ = run([str(full), "--json"], capsys)
+    assert rc == 0
+    doc = json.loads(out)
+    assert doc["format"] == "mcap" and doc["message_count"] == 30 and doc["file_size"] == full.stat().st_size
+    caps = doc["capabilities"]
+    assert caps["mode"] == "full" and caps["map"] and caps["evaluation"]
+    assert caps["roles"]["right_image"] == "rover/stereo/right/image_raw/compressed"
+    assert doc["remap_hints"] == {} and doc["truncation"] is None
+    left = next(t for t in doc["topics"] if t["topic"] == "rover/stereo/left/image_raw")
+    assert left["count"] == 5 and left["rate_hz"] == pytest.approx(15.0, rel=1e-6)
+    assert left["first_ns"] == T0 and left["last_ns"] == T0 + 4 * DT
+    assert doc["duration_s"] == pytest.approx(4 * DT / 1e9)
+
+
+def test_ros1_bag_with_hints_then_remapped(ros1_bag, capsys):
+    rc, out, _ = run([str(ros1_bag)], capsys)
+    assert rc == 0
+    assert "ros1" in out and "12 messages" in out
+    assert "pipeline: nothing to classify" in out
+    assert "--remap /camera/left/image_raw=rover/stereo/left/image_raw" in out
+    assert "--remap /odom=rover/odom" in out
+    assert "remapping hints (then: mono mode, map)" in out
+    rc, out, _ = run(
+        [
+            str(ros1_bag),
+            "--json",
+            "--remap",
+            "/camera/left/image_raw=rover/stereo/left/image_raw",
+            "--remap",
+            "odom=rover/odom",
+        ],
+        capsys,
+    )
+    doc = json.loads(out)
+    assert doc["capabilities"]["mode"] == "mono" and doc["capabilities"]["map"] and doc["remap_hints"] == {}
+    assert {t["source"] for t in doc["topics"]} == {"/camera/left/image_raw", "/odom"}
+
+
+def test_time_range(ours, capsys):
+    rc, out, _ = run([str(ours), "--json", "--start", "0.1", "--end", "0.3"], capsys)
+    doc = json.loads(out)
+    # frames 2, 3 and 4 start at 0.133, 0.2 and 0.267 s
+    assert rc == 0 and doc["message_count"] == 18 and doc["start_ns"] == T0 + 2 * DT
+
+
+def test_truncated_file_is_reported_not_an_error(tmp_path, ours, capsys):
+    data = ours.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 3])
+    rc, out, _ = run([str(cut)], capsys)
+    assert rc == 0 and "TRUNCATED at byte" in out
+
+
+@pytest.mark.parametrize("content", [b"", b"hello world, not a recording"])
+def test_unreadable_file_one_line_error(tmp_path, content, capsys):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(content)
+    rc, out, err = run([str(bad)], capsys)
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith("terrain info: error: ") and "bad.mcap" in err
+    assert "Traceback" not in err
+
+
+def test_bad_remap_is_a_one_line_error(ours, capsys):
+    rc, _, err = run([str(ours), "--remap", "nonsense"], capsys)
+    assert rc == 2 and "expected FROM=TO" in err and err.count("\n") == 1
+
+
+def test_remap_hints_for_a_typical_ros_stereo_driver():
+    types = {
+        "stereo/left/image_raw": "sensor_msgs/msg/Image",
+        "stereo/left/image_rect_color": "sensor_msgs/msg/Image",
+        "stereo/right/image_raw": "sensor_msgs/msg/Image",
+        "stereo/left/camera_info": "sensor_msgs/msg/CameraInfo",
+        "stereo/right/camera_info": "sensor_msgs/msg/CameraInfo",
+        "camera/depth/image": "sensor_msgs/msg/Image",
+        "semantic/left/labels": "sensor_msgs/msg/Image",
+        "wheel_odom": "nav_msgs/msg/Odometry",
+        "tf": "tf2_msgs/msg/TFMessage",
+    }
+    hints = info.remap_hints(types)
+    assert hints == {
+        "semantic/left/labels": "rover/stereo/left/labels",
+        "stereo/left/image_raw": "rover/stereo/left/image_raw",
+        "stereo/right/image_raw": "rover/stereo/right/image_raw",
+        "stereo/left/camera_info": "rover/stereo/left/camera_info",
+        "stereo/right/camera_info": "rover/stereo/right/camera_info",
+        "wheel_odom": "rover/odom",
+    }
+    after = info.capabilities({hints.get(t, t): ty for t, ty in types.items()})
+    assert after["mode"] == "full" and after["map"] and after["evaluation"]
+
+
+def test_hints_for_a_lone_compressed_camera_and_another_namespace():
+    types = {"front_cam/image_raw/compressed": "sensor_msgs/msg/CompressedImage"}
+    assert info.remap_hints(types, namespace="rover2") == {
+        "front_cam/image_raw/compressed": "rover2/stereo/left/image_raw/compressed"
+    }
+    assert (
+        info.capabilities(
+            {"rover2/stereo/left/image_raw/compressed": "sensor_msgs/msg/CompressedImage"}, namespace="rover2"
+        )["mode"]
+        == "mono"
+    )

@@ -1,0 +1,24 @@
+"""PatchFeatures carries any number of named range features (the thesis's three, or the extended six)."""
+
+from itertools import islice
+
+import numpy as np
+import pytest
+
+from pipeline.features.frame import FeatureConfig, extract_features
+from pipeline.features.range_features import EXTENDED_RANGE_NAMES, RANGE_FEATURE_NAMES
+from schemas import codec
+from services.io.frames import read_stereo_frames
+from services.io.messages import features_from_msg, features_msg
+from services.runtime.paths import REPO_ROOT
+
+
+@pytest.mark.parametrize(("range_set", "names"), [("thesis", RANGE_FEATURE_NAMES), ("extended", EXTENDED_RANGE_NAMES)])
+def test_range_features_round_trip_with_their_names(range_set, names):
+    frame = next(islice(read_stereo_frames(REPO_ROOT / "recordings" / "beach.mcap"), 30, 31))
+    f = extract_features(frame, FeatureConfig(range_set=range_set))
+    assert f.range_names == names and f.patch_range.shape == (f.grid.n_patches, len(names))
+    msg = features_msg(f, camera_to_world=frame.camera_to_world, source_time=1.0)
+    back = features_from_msg(codec.decode(codec.encode(msg), "terrain_msgs/msg/PatchFeatures"))
+    assert list(msg.range_names) == list(names)
+    np.testing.assert_array_equal(back.patch_range, f.patch_range.astype(np.float32))

@@ -1,0 +1,226 @@
+"""Replay over real zenoh (router on a free loopback port): as fast as possible, paced, lockstep with re-sends."""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import threading
+import time
+from collections import Counter
+
+import pytest
+
+from schemas import codec
+from schemas import topics as T
+from services.nodes.replay import ReplayTimeout, add_parser, recording_frames, replay
+from services.runtime.bus import Bus, BusOptions
+from services.runtime.node import out
+from services.runtime.paths import REPO_ROOT
+
+BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+INPUTS = [T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM,
+          T.LEFT_LABELS, T.LEFT_DEPTH, T.TF_STATIC]
+
+
+def _options(endpoint: str) -> BusOptions:
+    return BusOptions(mode="client", connect=(endpoint,))
+
+
+def _expected(n: int) -> Counter:
+    c: Counter = Counter()
+    for i, (_, envs) in enumerate(recording_frames(BEACH)):
+        if i >= n:
+            break
+        c[i] = len(envs)
+    return c
+
+
+def _drain(inbox: queue.Queue, want: int, timeout: float = 10.0) -> list:
+    got, deadline = [], time.monotonic() + timeout
+    while len(got) < want and time.monotonic() < deadline:
+        try:
+            got.append(inbox.get(timeout=0.2))
+        except queue.Empty:
+            pass
+    return got
+
+
+def test_fast_replay_delivers_every_message_of_every_frame(router, capsys):
+    expected = _expected(6)
+    sub = Bus(_options(router))
+    inbox: queue.Queue = queue.Queue()
+    sub.subscribe(INPUTS, inbox)
+    time.sleep(0.5)
+    try:
+        parser = argparse.ArgumentParser()
+        add_parser(parser.add_subparsers())
+        args = parser.parse_args(["replay", str(BEACH), "--fast", "--max-frames", "6", "--connect", router,
+                                  "--linger", "0.2"])
+        assert args.func(args) == 0
+        got = _drain(inbox, sum(expected.values()))
+    finally:
+        sub.close()
+    assert Counter(e.sequence for e in got) == expected
+    assert all(e.source_time > time.time() - 60 for e in got)  # wall time of publication, not the stamp
+    assert "6 frames" in capsys.readouterr().out
+
+
+def test_real_rate_multiple_paces_frames(router):
+    bus = Bus(_options(router))
+    try:
+        stats = replay(BEACH, bus, rate=10.0, max_frames=4)  # stamps 1 s apart → 0.1 s apart
+    finally:
+        bus.close()
+    assert stats.frames == 4 and stats.resent == 0
+    assert 0.28 <= stats.seconds < 3.0
+
+
+def _answer(bus: Bus, env) -> None:
+    """What the map does for a frame in lockstep: a FrameDone with its sequence and source time."""
+    msg = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(0, "odom"), sequence=env.sequence,
+                     stage="map", source_publish_time=env.source_time, ok=True, message="")
+    bus.publish(out(T.DONE, msg, env.sequence, env.source_time))
+
+
+def test_lockstep_waits_for_done_and_resends_a_lost_frame(router):
+    seen: list[tuple[str, int]] = []
+    stop = threading.Event()
+    ready = threading.Event()
+
+    def fake_map() -> None:
+        bus = Bus(_options(router))
+        inbox: queue.Queue = queue.Queue()
+        bus.subscribe([T.LEFT_IMAGE_COMPRESSED, T.TF_STATIC], inbox)
+        ready.set()
+        skipped = False
+        try:
+            while not stop.is_set():
+                try:
+                    env = inbox.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                seen.append((env.topic, env.sequence))
+                if env.topic != T.LEFT_IMAGE_COMPRESSED:
+                    continue
+                if env.sequence == 2 and not skipped:
+                    skipped = True  # lose this frame's answer once
+                    continue
+                _answer(bus, env)
+        finally:
+            bus.close()
+
+    thread = threading.Thread(target=fake_map, daemon=True)
+    thread.start()
+    assert ready.wait(5)
+    time.sleep(0.5)
+    bus = Bus(_options(router))
+    try:
+        stats = replay(BEACH, bus, rate=None, lockstep=True, timeout_s=1.0, max_frames=5)
+    finally:
+        bus.close()
+        stop.set()
+        thread.join(timeout=5)
+    assert stats.frames == 5 and stats.resent == 1
+    images = [s for t, s in seen if t == T.LEFT_IMAGE_COMPRESSED]
+    assert images == [0, 1, 2, 2, 3, 4]  # N+1 only after N's FrameDone; 2 re-sent with the same sequence
+    assert [s for t, s in seen if t == T.TF_STATIC] == [0, 2]  # the latched tf_static goes with the re-send
+    assert 1.0 <= stats.seconds < 10
+
+
+def test_lockstep_window_keeps_that_many_frames_in_flight(router):
+    """A map that answers a frame only once 3 are waiting sees exactly 3 in flight, and every frame is answered."""
+    most_pending, answered = [0], []
+    stop, ready = threading.Event(), threading.Event()
+
+    def holding_map() -> None:
+        bus = Bus(_options(router))
+        inbox: queue.Queue = queue.Queue()
+        bus.subscribe([T.LEFT_IMAGE_COMPRESSED], inbox)
+        ready.set()
+        pending: list = []
+
+        def answer(env) -> None:
+            _answer(bus, env)
+            answered.append(env.sequence)
+
+        try:
+            while not stop.is_set():
+                try:
+                    pending.append(inbox.get(timeout=0.3))
+                except queue.Empty:
+                    while pending:  # quiet: the source waits for the last frames
+                        answer(pending.pop(0))
+                    continue
+                most_pending[0] = max(most_pending[0], len(pending))
+                if len(pending) == 3:
+                    answer(pending.pop(0))
+        finally:
+            bus.close()
+
+    thread = threading.Thread(target=holding_map, daemon=True)
+    thread.start()
+    assert ready.wait(5)
+    time.sleep(0.5)
+    bus = Bus(_options(router))
+    try:
+        stats = replay(BEACH, bus, rate=None, lockstep=True, window=3, timeout_s=5.0, max_frames=8)
+    finally:
+        bus.close()
+        stop.set()
+        thread.join(timeout=5)
+    assert stats.frames == 8 and stats.resent == 0
+    assert most_pending[0] == 3
+    assert answered == list(range(8))
+    with pytest.raises(ValueError, match="window"):
+        replay(BEACH, bus, lockstep=True, window=0)
+
+
+def test_lockstep_without_map_gives_up_after_max_resends(router):
+    bus = Bus(_options(router))
+    try:
+        with pytest.raises(ReplayTimeout, match="frame 0"):
+            replay(BEACH, bus, rate=None, lockstep=True, timeout_s=0.3, max_frames=2, max_resends=2)
+    finally:
+        bus.close()
+
+
+def test_loop_keeps_sequences_increasing(router):
+    # a 2-frame slice looped: sequences 0, 1, 2, 3 (never repeated, so stages do not drop them as duplicates)
+    sub = Bus(_options(router))
+    inbox: queue.Queue = queue.Queue()
+    sub.subscribe([T.ODOM], inbox)
+    time.sleep(0.5)
+    bus = Bus(_options(router))
+    try:
+        stats = replay(BEACH, bus, rate=None, loop=True, end_ns=2_000_000_000, max_frames=4)
+        got = _drain(inbox, 4)
+    finally:
+        bus.close()
+        sub.close()
+    assert stats.frames == 4
+    assert [e.sequence for e in got] == [0, 1, 2, 3]
+
+
+def test_bad_rate_is_refused(router):
+    bus = Bus(_options(router))
+    try:
+        with pytest.raises(ValueError, match="rate"):
+            replay(BEACH, bus, rate=0)
+    finally:
+        bus.close()
+
+
+def test_bus_knows_whether_anyone_subscribes(router):
+    """The matching status the stages use to skip optional outputs follows subscribers as they come and go."""
+    pub, sub = Bus(_options(router)), Bus(_options(router))
+    try:
+        assert not pub.has_subscribers(T.CLASS_IMAGE["color"])
+        sub.subscribe([T.CLASS_IMAGE["color"]], queue.Queue())
+        deadline = time.monotonic() + 5
+        while not pub.has_subscribers(T.CLASS_IMAGE["color"]) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert pub.has_subscribers(T.CLASS_IMAGE["color"])
+        assert not pub.has_subscribers(T.CLASS_IMAGE["texture"])
+    finally:
+        sub.close()
+        pub.close()

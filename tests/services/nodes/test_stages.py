@@ -1,0 +1,161 @@
+"""The streaming stages chained in one process on a small synthesised traverse: outputs, dedup, bad input, mono."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pipeline.features.frame import FeatureConfig
+from schemas import topics as T
+from services.cli import main
+from services.io.bundles import load_models
+from services.io.messages import classes_from_msg, features_from_msg
+from services.nodes.replay import recording_frames, stamp_envelopes
+from services.nodes.stages import build_nodes, run_in_process
+from services.runtime.config import ClassifySection, FeaturesSection, PipelineConfig
+from services.runtime.node import Envelope, run
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("stages")
+    (folder / "beach.toml").write_text("training_fraction = 0.5\n")
+    rec = folder / "small.mcap"
+    assert (
+        main(
+            [
+                "synth",
+                "--config",
+                str(folder / "beach.toml"),
+                "--frames",
+                "8",
+                "--scale",
+                "0.25",
+                "--seed",
+                "5",
+                "--out",
+                str(rec),
+            ]
+        )
+        == 0
+    )
+    assert main(["train", str(rec), "--out", str(folder / "models"), "--max-pixels", "2000"]) == 0
+    models = load_models(folder / "models", feature_config=FeatureConfig())
+    return rec, models, PipelineConfig(models=folder / "models")
+
+
+def frames(rec, n=None):
+    for i, (_, envs) in enumerate(recording_frames(rec)):
+        if n is not None and i >= n:
+            return
+        yield stamp_envelopes(envs)
+
+
+def test_every_frame_flows_through_every_stage(small):
+    rec, models, config = small
+    outs = list(run_in_process(config, (e for f in frames(rec) for e in f), models))
+    counts = Counter(e.topic for e in outs)
+    for topic in (
+        T.FEATURES,
+        T.CLASS["color"],
+        T.CLASS["texture"],
+        T.CLASS["range"],
+        T.FUSED["bayes"],
+        T.FUSED["meta"],
+        T.FUSED["data"],
+        T.MAP,
+        T.MAP_OCCUPANCY,
+        T.DONE,
+    ):
+        assert counts[topic] == 8, topic
+    done = [e.decode() for e in outs if e.topic == T.DONE]
+    assert [d.sequence for d in done] == list(range(8))
+    feats = features_from_msg(next(e for e in outs if e.topic == T.FEATURES).decode())
+    fused = classes_from_msg(next(e for e in outs if e.topic == T.FUSED["bayes"]).decode())
+    assert feats.has_range and feats.grid.kind == "ground"
+    assert fused.posteriors.shape == (feats.grid.n_patches, 3)
+    ok = np.isfinite(fused.posteriors).all(1)
+    np.testing.assert_allclose(fused.posteriors[ok].sum(1), 1.0, atol=1e-5)
+    # latency is measured from the source's publish time
+    assert all(e.source_time > 0 for e in outs if e.topic == T.FUSED["bayes"])
+
+
+def test_outputs_nobody_listens_to_are_not_made_and_the_rest_is_unchanged(small):
+    rec, models, config = small
+    everything = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models))
+    recorded = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models, listeners=(T.MAP,)))
+    optional = {T.DISPARITY, T.POINTS, *T.CLASS_IMAGE.values()}
+    assert optional <= {e.topic for e in everything}
+    assert not optional & {e.topic for e in recorded}
+    kept = [e for e in everything if e.topic not in optional]
+    assert [(e.topic, e.sequence, e.data) for e in recorded] == [(e.topic, e.sequence, e.data) for e in kept]
+
+
+def test_resent_frames_are_processed_once(small):
+    rec, models, config = small
+    first = list(frames(rec, 3))
+    inputs = [e for f in first for e in f] + [
+        Envelope(e.topic, e.typename, e.sequence, e.source_time, e.data) for e in first[2]
+    ]
+    nodes = build_nodes(config, models)
+    outs = list(run_in_process(config, inputs, models))
+    done = [e.decode() for e in outs if e.topic == T.DONE]
+    assert [d.sequence for d in done] == [0, 1, 2]  # features drops the re-sent frame 2: no second pass
+    assert sum(1 for e in outs if e.topic == T.FUSED["bayes"]) == 3
+    del nodes
+
+
+def test_bad_input_is_counted_and_the_stage_goes_on(small):
+    rec, models, config = small
+    features = build_nodes(config, models)[0]
+    good = next(frames(rec, 1))
+    bad = Envelope(T.LEFT_IMAGE_COMPRESSED, "sensor_msgs/msg/CompressedImage", 7, 0.0, b"\x00\x01garbage")
+    published = []
+    stats = run(features, [bad, *(e for e in good if e.topic in features.inputs)], published.append)
+    assert stats.bad == 1 and "stereo/left/image_raw/compressed" in stats.last_error
+    assert any(e.topic == T.FEATURES for e in published)
+
+
+def test_mono_recording_runs_without_range(small):
+    rec, models, config = small
+    mono = [[e for e in f if "right" not in e.topic] for f in frames(rec, 3)]
+    config = replace(config, features=FeaturesSection(mono=True))
+    outs = list(run_in_process(config, (e for f in mono for e in f), models))
+    feats = [features_from_msg(e.decode()) for e in outs if e.topic == T.FEATURES]
+    assert len(feats) == 3 and not any(f.has_range for f in feats)
+    assert all(f.grid.kind == "block" for f in feats)
+    done = [e.decode() for e in outs if e.topic == T.DONE]
+    assert len(done) == 3 and "not mapped" in done[0].message
+    rng = classes_from_msg(next(e for e in outs if e.topic == T.CLASS["range"]).decode())
+    assert np.isnan(rng.posteriors).all()  # range absent, marked so downstream
+
+
+def test_pixel_stride_keeps_every_patch_and_is_close_to_full_evaluation(small):
+    rec, models, config = small
+    full = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models))
+    fast_config = replace(config, classify=ClassifySection(pixel_stride=2))
+    fast = list(run_in_process(fast_config, (e for f in frames(rec, 3) for e in f), models))
+    a = [classes_from_msg(e.decode()) for e in full if e.topic == T.CLASS["color"]]
+    b = [classes_from_msg(e.decode()) for e in fast if e.topic == T.CLASS["color"]]
+    for x, y in zip(a, b, strict=True):
+        assert np.isfinite(x.posteriors).all(1).sum() == np.isfinite(y.posteriors).all(1).sum()  # no patch lost
+        assert (x.labels == y.labels).mean() > 0.85  # 0.90 measured at this 160x120 size
+
+
+def test_a_backlog_of_right_images_keeps_the_ones_waiting_lefts_need(small):
+    rec, models, config = small
+    features = build_nodes(config, models)[0]
+    features.max_pending = 5
+    stereo = [e for f in frames(rec, 8) for e in f if e.topic in features.inputs]
+    lefts = [e for e in stereo if "left/image" in e.topic][:5]
+    rights = [e for e in stereo if "right/image" in e.topic]
+    others = [e for e in stereo if "image" not in e.topic]
+    # 5 lefts waiting for their calibration, then 8 right images (more than max_pending), then calibration and
+    # poses: the rights the waiting lefts need must not be trimmed away
+    published = []
+    stats = run(features, lefts + rights + others, published.append)
+    assert stats.bad == 0
+    assert sum(1 for e in published if e.topic == T.FEATURES) == 5 and features.unpaired == 0

@@ -1,0 +1,301 @@
+"""The Rerun sink: a synthetic 3-frame stream logged to an .rrd and read back entity by entity."""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from pipeline.sensors.camera import PinholeCamera
+from schemas import images
+from schemas import topics as T
+from schemas.codec import encode, header, make
+from services.nodes.view import (
+    ViewNode,
+    add_arguments,
+    annotation_context,
+    class_colors,
+    grid_layer,
+    open_sink,
+)
+from services.runtime.node import Envelope, collect, out, run
+
+T0 = 1_700_000_000_000_000_000
+W, H = 64, 48
+N_PATCHES = 10
+CLASSES = ["rock", "sand", "grass"]
+
+
+def _pose(x: float = 0.0, y: float = 0.0) -> object:
+    return make("geometry_msgs/msg/Pose", position=make("geometry_msgs/msg/Point", x=x, y=y, z=0.0))
+
+
+def _grid_map(stamp: int, rng: np.random.Generator) -> object:
+    rows, cols = 5, 4  # grid_map: rows along x, columns along y
+    dims = [
+        make("std_msgs/msg/MultiArrayDimension", label="column_index", size=cols, stride=rows * cols),
+        make("std_msgs/msg/MultiArrayDimension", label="row_index", size=rows, stride=rows),
+    ]
+    layout = make("std_msgs/msg/MultiArrayLayout", dim=dims, data_offset=0)
+    majority = rng.integers(0, 3, size=rows * cols).astype(np.float32)
+    majority[3] = np.nan
+    cost = rng.random(rows * cols).astype(np.float32)
+    data = [make("std_msgs/msg/Float32MultiArray", layout=layout, data=v) for v in (majority, cost)]
+    info = make("grid_map_msgs/msg/GridMapInfo", resolution=0.2, length_x=rows * 0.2, length_y=cols * 0.2,
+                pose=_pose(1.0, 0.5))
+    return make("grid_map_msgs/msg/GridMap", header=header(stamp, "odom"), info=info, layers=["majority", "cost"],
+                basic_layers=["majority"], data=data)
+
+
+def _diagnostics(stamp: int, frame: int) -> object:
+    values = {"in": 10 * frame, "out": 10 * frame, "dropped": 0, "bad": 0, "processing_ms_p50": 12.5,
+              "processing_ms_p99": 30.0, "latency_ms_p50": 40.0, "latency_ms_p99": "nan", "accuracy_bayes": 0.8}
+    status = make("diagnostic_msgs/msg/DiagnosticStatus", level=0, name="fuse", message="ok",
+                  values=[make("diagnostic_msgs/msg/KeyValue", key=k, value=str(v)) for k, v in values.items()])
+    return make("diagnostic_msgs/msg/DiagnosticArray", header=header(stamp, ""), status=[status])
+
+
+def _frame(seq: int, rng: np.random.Generator) -> list[Envelope]:
+    stamp = T0 + seq * 1_000_000_000
+    rgb = rng.integers(0, 256, size=(H, W, 3), dtype=np.uint8)
+    labels = rng.integers(0, 3, size=(H, W), dtype=np.uint8)
+    labels[0, :4] = 255
+    disparity = rng.uniform(1, 32, size=(H, W)).astype(np.float32)
+    disparity[0, 0] = np.nan
+    cam = PinholeCamera(width=W, height=H, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
+    pts = rng.normal(size=(20, 3)).astype(np.float32)
+    pts[0] = np.nan
+    post = rng.dirichlet(np.ones(3), size=(H, W)).astype(np.float32)
+    patch_post = rng.dirichlet(np.ones(3), size=N_PATCHES).astype(np.float32)
+    cells = rng.integers(-10, 10, size=(N_PATCHES, 2)).astype(np.int32)
+    src = 1.0e9  # a source publish time in the past: latency is logged
+    msgs = {
+        T.LEFT_IMAGE: images.image_msg(rgb, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
+        T.RIGHT_IMAGE_COMPRESSED: images.compressed_image_msg(rgb, fmt="jpeg", stamp_ns=stamp,
+                                                              frame_id="right_camera_optical_frame"),
+        T.LEFT_CAMERA_INFO: images.camera_info_msg(cam, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
+        T.LEFT_LABELS: images.image_msg(labels, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
+        T.DISPARITY: make("stereo_msgs/msg/DisparityImage", header=header(stamp, "left_camera_optical_frame"),
+                          image=images.image_msg(disparity, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
+                          f=50.0, t=0.19, min_disparity=0.0, max_disparity=64.0),
+        T.POINTS: images.pointcloud_msg(pts, stamp_ns=stamp, frame_id="base_link"),
+        T.CLASS_IMAGE["color"]: make(
+            "terrain_msgs/msg/ClassImage", header=header(stamp, "left_camera_optical_frame"), sequence=seq,
+            modality="color", class_names=CLASSES,
+            probabilities=images.image_msg(post, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
+            labels=images.image_msg(post.argmax(axis=2).astype(np.uint8), stamp_ns=stamp,
+                                    frame_id="left_camera_optical_frame")),
+        T.FUSED["bayes"]: make(
+            "terrain_msgs/msg/PatchClasses", header=header(stamp, "odom"), sequence=seq, method="bayes",
+            class_names=CLASSES, modalities=["color", "texture", "range"], kind="ground", cell_size=0.2,
+            rover_pose=_pose(0.1 * seq), n_patches=N_PATCHES, cells=cells.ravel(),
+            cell_centers=((cells + 0.5) * 0.2).astype(np.float32).ravel(), posteriors=patch_post.ravel(),
+            labels=patch_post.argmax(axis=1).astype(np.uint8), confidence=np.full(N_PATCHES, 0.5, np.float32),
+            missing=np.zeros(N_PATCHES, np.uint8)),
+        T.MAP: _grid_map(stamp, rng),
+        T.ODOM: make("nav_msgs/msg/Odometry", header=header(stamp, "odom"), child_frame_id="base_link",
+                     pose=make("geometry_msgs/msg/PoseWithCovariance", pose=_pose(0.1 * seq))),
+        T.DIAGNOSTICS: _diagnostics(stamp, seq),
+    }
+    envs = [out(topic, msg, 0 if topic in (T.LEFT_CAMERA_INFO, T.DIAGNOSTICS) else seq, src)
+            for topic, msg in msgs.items()]
+    for env in envs:  # over the wire: CDR bytes only, decoded by the node
+        env.encode()
+        env.msg = None
+    return envs
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, ViewNode]:
+    rng = np.random.default_rng(0)
+    path = tmp_path_factory.mktemp("view") / "run.rrd"
+    mast = make("geometry_msgs/msg/Transform", translation=make("geometry_msgs/msg/Vector3", z=0.63))
+    tf = make("tf2_msgs/msg/TFMessage", transforms=[make(
+        "geometry_msgs/msg/TransformStamped", header=header(T0, "base_link"),
+        child_frame_id="left_camera_optical_frame", transform=mast)])
+    envelopes = [out(T.TF_STATIC, tf, 0, 0.0)] + [e for seq in (1, 2, 3) for e in _frame(seq, rng)]
+    node = ViewNode(open_sink(save=path))
+    assert collect(node, envelopes) == []
+    node.close()
+    return path, node
+
+
+def _rows(path: Path) -> tuple[Counter, Counter]:
+    temporal, static = Counter(), Counter()
+    for chunk in RrdReader(path).stream().to_chunks():
+        (static if chunk.is_static else temporal)[chunk.entity_path] += chunk.num_rows
+    return temporal, static
+
+
+def test_every_entity_is_logged_once_per_frame(recording: tuple[Path, ViewNode]) -> None:
+    path, node = recording
+    assert node.stats.received == 1 + 3 * 11
+    assert node.stats.bad == 0
+    temporal, static = _rows(path)
+    per_frame = [
+        "/rover/stereo/left/image_raw",
+        "/rover/stereo/right/image_raw/compressed",
+        "/rover/stereo/left/labels",
+        "/rover/stereo/disparity",
+        "/rover/stereo/points2",
+        "/rover/terrain/class/color/image",
+        "/rover/terrain/class/color/image/max_posterior",
+        "/rover/terrain/fused/bayes",
+        "/rover/terrain/map/layers/majority",
+        "/rover/terrain/map/layers/cost",
+        "/rover/terrain/map/grid",
+        "/rover/odom",
+        "/rover/diagnostics/fuse/in",
+        "/rover/diagnostics/fuse/processing_ms_p50",
+        "/rover/diagnostics/fuse/accuracy_bayes",
+        "/rover/diagnostics/view/latency_ms/terrain/fused/bayes",
+    ]
+    assert {e: temporal[e] for e in per_frame} == dict.fromkeys(per_frame, 3)
+    assert temporal["/rover/diagnostics/fuse/rate_hz"] == 2  # between reports 1-2 and 2-3
+    assert "/rover/diagnostics/fuse/latency_ms_p99" not in temporal  # "nan" is not a value
+    # static: the pinhole and the labels' context on the camera (the calibration never changed, so once), the tf,
+    # and one context per class-map parent
+    assert static["/rover/stereo/left"] == 2
+    for entity in ("/tf_static/left_camera_optical_frame", "/rover/terrain/class/color", "/rover/terrain/fused/bayes",
+                   "/rover/terrain/map/layers"):
+        assert static[entity] == 1, entity
+    assert len(RrdReader(path).blueprints()) == 1
+
+
+def test_annotation_context_and_values_are_stored(recording: tuple[Path, ViewNode]) -> None:
+    path, _ = recording
+    chunks = {c.entity_path: c for c in RrdReader(path).stream().to_chunks() if c.is_static}
+    batch = chunks["/rover/terrain/fused/bayes"].to_record_batch()
+    column = next(n for n in batch.schema.names if "AnnotationContext" in n)
+    text = str(batch.column(column).to_pylist())
+    for name in (*CLASSES, "unknown"):
+        assert name in text
+    temporal = [c for c in RrdReader(path).stream().to_chunks() if c.entity_path == "/rover/diagnostics/fuse/in"]
+    values = []
+    for chunk in temporal:
+        batch = chunk.to_record_batch()
+        col = next(n for n in batch.schema.names if "Scalars:scalars" in n)
+        values += [v[0] for v in batch.column(col).to_pylist()]
+    assert values == [10.0, 20.0, 30.0]
+
+
+def test_class_colours_and_context() -> None:
+    assert class_colors(["rock", "sand", "grass", "gravel"]) == [(90, 80, 70), (230, 215, 170), (70, 150, 60),
+                                                               (214, 39, 40)]
+    assert class_colors(["smooth", "rough"]) == [(200, 200, 255), (90, 60, 30)]
+    ctx = annotation_context(["rock", "sand"])
+    assert isinstance(ctx, rr.AnnotationContext)
+    with pytest.raises(ValueError, match="classes"):
+        annotation_context([f"c{i}" for i in range(256)])
+
+
+def test_grid_layer_undoes_column_major_and_circular_buffer() -> None:
+    rng = np.random.default_rng(1)
+    msg = _grid_map(T0, rng)
+    rows, cols = 5, 4
+    matrix = np.arange(rows * cols, dtype=np.float32).reshape(rows, cols)
+    msg.data[1].data = np.asfortranarray(matrix).ravel(order="F").copy()
+    np.testing.assert_array_equal(grid_layer(msg, 1), matrix)
+    msg.outer_start_index, msg.inner_start_index = 2, 1
+    shifted = np.roll(matrix, (2, 1), axis=(0, 1))  # what a buffer starting at (2, 1) stores
+    msg.data[1].data = np.asfortranarray(shifted).ravel(order="F").copy()
+    np.testing.assert_array_equal(grid_layer(msg, 1), matrix)
+    msg.data[1].data = np.zeros(3, np.float32)
+    with pytest.raises(ValueError, match="layout"):
+        grid_layer(msg, 1)
+
+
+def test_bad_input_is_counted_and_the_node_goes_on(tmp_path: Path) -> None:
+    path = tmp_path / "bad.rrd"
+    node = ViewNode(open_sink(save=path))
+    rgb = np.zeros((H, W, 3), np.uint8)
+    good = out(T.LEFT_IMAGE, images.image_msg(rgb, stamp_ns=T0, frame_id="cam"), 1, 0.0)
+    truncated = Envelope(T.LEFT_IMAGE, "sensor_msgs/msg/Image", 2, 0.0, encode(good.msg)[:40])
+    wrong = make("terrain_msgs/msg/PatchClasses", header=header(T0, "odom"), class_names=CLASSES, n_patches=5,
+                 cell_centers=np.zeros(4, np.float32), labels=np.zeros(5, np.uint8))
+    short = out(T.FUSED["meta"], wrong, 2, 0.0)
+    later = out(T.LEFT_IMAGE, images.image_msg(rgb, stamp_ns=T0 + 2, frame_id="cam"), 3, 0.0)
+    stats = run(node, [good, truncated, short, later], lambda env: None)
+    node.close()
+    assert (stats.received, stats.bad, stats.published) == (4, 2, 0)
+    assert "cell_centers" in stats.last_error
+    temporal, _ = _rows(path)
+    assert temporal["/rover/stereo/left/image_raw"] == 2
+
+
+def test_label_ids_outside_the_classes_are_counted_and_shown_as_unknown(tmp_path: Path) -> None:
+    path = tmp_path / "labels.rrd"
+    node = ViewNode(open_sink(save=path))
+    ids = np.zeros((H, W), np.uint8)
+    ids[:2, :3] = 200  # no beach class has id 200 (255 is unknown)
+    ids[2, :3] = 255
+    env = out(T.LEFT_LABELS, images.image_msg(ids, stamp_ns=T0, frame_id="cam"), 1, 0.0)
+    stats = run(node, [env], lambda e: None)
+    node.close()
+    assert stats.bad == 1 and "class ids [200]" in stats.last_error
+    temporal, _ = _rows(path)
+    assert temporal["/rover/stereo/left/labels"] == 1  # the image is still shown
+
+
+def _listening(port: int) -> list[str]:
+    """Local addresses (hex, as /proc/net/tcp{,6} give them) listening on ``port``."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not Path(table).exists():
+            continue
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            if state == "0A" and int(local.rsplit(":", 1)[1], 16) == port:
+                found.append(local.rsplit(":", 1)[0])
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc/net/tcp")
+def test_serve_binds_loopback_only(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    node = ViewNode(open_sink(save=tmp_path / "served.rrd", serve=True, serve_port=port))
+    try:
+        deadline = time.monotonic() + 5
+        while not _listening(port) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _listening(port) == ["0100007F"]  # 127.0.0.1, not 0.0.0.0
+    finally:
+        node.close()
+
+
+def test_sinks_and_flags(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="no sink"):
+        open_sink()
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--save", str(tmp_path / "x.rrd"), "--serve"])
+    assert (args.save, args.serve, args.serve_host, args.spawn, args.connect) == (tmp_path / "x.rrd", True,
+                                                                                  "127.0.0.1", False, None)
+    assert set(ViewNode.inputs) >= {T.LEFT_IMAGE, T.RIGHT_IMAGE_COMPRESSED, T.POINTS, T.MAP, T.DIAGNOSTICS,
+                                     *T.FUSED.values(), *T.CLASS_IMAGE.values()}
+
+
+def test_main_serves_behind_zenoh_until_idle(tmp_path: Path) -> None:
+    import threading
+
+    from services.nodes.view import main
+    from services.runtime.bus import BusOptions
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--save", str(tmp_path / "live.rrd"), "--idle-timeout", "0.3"])
+    result: list[int] = []
+    worker = threading.Thread(target=lambda: result.append(main(args, BusOptions(mode="peer"))))
+    worker.start()  # off the main thread, so serve() leaves pytest's signal handlers alone
+    worker.join(timeout=15)
+    assert result == [0]
+    assert len(RrdReader(tmp_path / "live.rrd").blueprints()) == 1

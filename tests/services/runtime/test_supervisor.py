@@ -1,0 +1,34 @@
+"""The supervisor restarts a service that dies and stops the run, with its last error, when one keeps dying."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from services.commands.demo import wait_listening
+from services.runtime.router import free_endpoint
+from services.runtime.supervisor import ServiceFailed, ServiceSpec, Supervisor
+
+
+def test_a_service_that_keeps_dying_stops_the_run_with_its_last_error(tmp_path):
+    spec = ServiceSpec("broken", ["info", str(tmp_path / "missing.mcap")])  # exits 2 at once, every time
+    sup = Supervisor([spec], log_dir=tmp_path / "logs", max_restarts=3, window_s=60)
+    sup.start()
+    deadline = time.monotonic() + 60
+    with pytest.raises(ServiceFailed, match=r"(?s)broken died 3 times.*missing\.mcap"):
+        while time.monotonic() < deadline:
+            sup.poll()
+            time.sleep(0.2)
+    assert sup.restarts()["broken"] == 2  # restarted twice, then given up on the third death
+    sup.stop()
+
+
+def test_stop_interrupts_every_service(tmp_path):
+    endpoint = free_endpoint()
+    sup = Supervisor([ServiceSpec("router", ["service", "router", "--listen", endpoint])], log_dir=tmp_path / "logs")
+    sup.start()
+    wait_listening(endpoint, sup, timeout=60)  # up (signal handlers installed), however loaded the machine is
+    codes = sup.stop(timeout=30)
+    assert codes == {"router": 0}
+    assert sup.restarts() == {"router": 0}
