@@ -7,7 +7,7 @@ from collections.abc import Collection, Iterable, Iterator
 from pipeline.classify.terrain_models import TerrainModels
 from services.io.bundles import load_models
 from services.nodes.classify import ClassifyNode
-from services.nodes.features import FeaturesNode
+from services.nodes.features import FeaturesNode, serving_policy
 from services.nodes.fuse import FuseNode
 from services.nodes.mapping import MapNode
 from services.runtime.config import PipelineConfig
@@ -26,14 +26,7 @@ def build_node(
 ) -> Node:
     """One stage: ``features``, ``classify`` (with ``modality``), ``fuse`` (with ``methods``) or ``map``."""
     if name == "features":
-        fs = config.features
-        return FeaturesNode(
-            models.feature_config,
-            tolerance_ns=int(fs.sync_tolerance_ms * 1e6),
-            max_pending=fs.max_pending,
-            mono=fs.mono,
-            require_pose=fs.require_pose,
-        )
+        return FeaturesNode(models.feature_config, policy=serving_policy(config.features))
     if name == "classify":
         if modality is None:
             raise ValueError("classify needs a modality (color, texture or range)")

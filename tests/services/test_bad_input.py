@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +159,7 @@ def test_missing_camera_info_is_reported_while_frames_wait(setup):
     assert nodes["features"].stats.last_error == "6 frames wait for stereo/left/camera_info"
     # with a short queue the waiting frames are given up and counted as dropped
     features = nodes["features"]
-    features.max_pending = 2
+    features.frames.policy = replace(features.frames.policy, max_pending=2)
     run(features, [e for e in _copy(frames)[0] if e.topic == LEFT_C], lambda e: None)
     assert features.stats.dropped >= 1 and "no stereo/left/camera_info" in features.stats.last_error
 

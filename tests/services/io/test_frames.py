@@ -1,8 +1,31 @@
-"""PoseHistory: poses by stamp, robust to lockstep re-sends, reset by a looped replay."""
+"""Frame assembly: pairing, waiting and giving up, one assembler for training and serving; PoseHistory."""
 
 import numpy as np
+import pytest
 
-from services.io.frames import PoseHistory
+from pipeline.sensors.camera import PinholeCamera
+from schemas import codec
+from schemas import topics as T
+from schemas.errors import DecodeError
+from schemas.geometry import odometry_msg, tf_message, transform_stamped
+from schemas.images import camera_info_msg, image_msg
+from services.io.frames import (
+    INCOMPLETE,
+    MISMATCHED,
+    UNPAIRED,
+    Assembled,
+    FrameAssembler,
+    FramePolicy,
+    FrameStats,
+    PoseHistory,
+    Refusal,
+    read_stereo_frames,
+)
+from services.nodes.features import FeaturesNode
+from services.nodes.replay import recording_frames
+from services.runtime.paths import REPO_ROOT
+
+BEACH = REPO_ROOT / "recordings" / "beach.mcap"
 
 S = 1_000_000_000
 
@@ -25,3 +48,131 @@ def test_re_sent_poses_go_in_stamp_order_and_a_loop_starts_over():
     h.add(0, _pose(0))  # 20 s back: a looped replay, a new history
     assert h.stamps == [0] and h.at(5 * S)[0, 3] == 0
     assert PoseHistory().at(0) is None
+
+
+# ------------------------------------------------------------------------------------------------ frame assembly
+
+CAM = PinholeCamera(8, 6, 10.0, 10.0, 4.0, 3.0)
+MOUNT = np.eye(4)
+MOUNT[2, 3] = 0.5  # the camera 0.5 m above base_link
+
+
+def _info(side: str, stamp: int = 0):
+    p = np.array([[10.0, 0, 4, 0], [0, 10, 3, 0], [0, 0, 1, 0]])
+    if side == "right":
+        p[0, 3] = -10.0 * 0.2  # 0.2 m baseline
+    return camera_info_msg(CAM, stamp_ns=stamp, frame_id=f"{side}_camera_optical_frame", P=p)
+
+
+def _img(stamp: int, value: int, shape=(6, 8)):
+    return image_msg(np.full(shape, value, np.uint8), stamp_ns=stamp, frame_id="x")
+
+
+IMAGE = "sensor_msgs/msg/Image"
+
+
+def _feed(assembler: FrameAssembler, items) -> list:
+    """Feed (topic, msg, sequence) items; every outcome in order."""
+    outcomes = []
+    for topic, msg, seq in items:
+        outcomes += assembler.add(topic, codec.typename_of(msg), msg, sequence=seq)
+    return outcomes
+
+
+def _calibration():
+    mount = transform_stamped(MOUNT, stamp_ns=0, frame_id="base_link", child_frame_id="left_camera_optical_frame")
+    return [(T.TF_STATIC, tf_message([mount]), 0), (T.LEFT_CAMERA_INFO, _info("left"), 0),
+            (T.RIGHT_CAMERA_INFO, _info("right"), 0)]
+
+
+def test_pairs_within_the_tolerance_and_refuses_a_left_whose_right_is_later():
+    a = FrameAssembler(FramePolicy(tolerance_ns=3, wait_for_odometry=False))
+    out = _feed(a, [*_calibration(), (T.LEFT_IMAGE, _img(100, 1), 1), (T.RIGHT_IMAGE, _img(102, 2), 1),
+                    (T.LEFT_IMAGE, _img(200, 3), 2), (T.RIGHT_IMAGE, _img(210, 4), 2)])
+    frame, refusal = out
+    assert isinstance(frame, Assembled) and frame.frame.sequence == 1 and frame.frame.stamp_ns == 100
+    assert frame.frame.left[0, 0].tolist() == [1, 1, 1] and frame.frame.right[0, 0].tolist() == [2, 2, 2]
+    assert frame.frame.baseline == pytest.approx(0.2) and frame.frame.camera == CAM
+    assert frame.frame_id == "left_camera_optical_frame"
+    np.testing.assert_allclose(frame.frame.camera_to_world, MOUNT)  # no odometry: identity ∘ mount
+    assert refusal == Refusal(2, 200, UNPAIRED, "left image at 200 ns never paired with a right image within 3e-06 ms")
+    assert (a.stats.frames, a.stats.unpaired, a.stats.without_pose) == (1, 1, 1)
+    assert a.flush() == [] and a.stats.unpaired == 2  # the right image at 210 made no frame
+
+
+def test_a_frame_waits_for_odometry_up_to_its_stamp_and_takes_the_pose_then():
+    a = FrameAssembler(FramePolicy())
+    assert _feed(a, [*_calibration(), (T.LEFT_IMAGE, _img(S, 1), 0), (T.RIGHT_IMAGE, _img(S, 1), 0)]) == []
+    assert a.waiting_for() == "odom"
+    assert a.add(T.ODOM, "nav_msgs/msg/Odometry", odometry_msg(_pose(1.0), stamp_ns=S // 2)) == []
+    (got,) = a.add(T.ODOM, "nav_msgs/msg/Odometry", odometry_msg(_pose(2.0), stamp_ns=2 * S))
+    np.testing.assert_allclose(got.frame.camera_to_world, _pose(1.0) @ MOUNT, atol=1e-12)  # latest at or before
+
+
+def test_given_up_frames_are_refused_without_a_required_pose_and_take_the_identity_otherwise():
+    items = [(T.LEFT_CAMERA_INFO, _info("left"), 0), (T.LEFT_IMAGE, _img(S, 1), 0), (T.LEFT_IMAGE, _img(2 * S, 1), 1)]
+    strict = FrameAssembler(FramePolicy(stereo=False, max_pending=1))
+    (refusal,) = _feed(strict, items)
+    assert refusal.reason == INCOMPLETE and refusal.detail == "no odom, tf_static ('left_camera_optical_frame') for it"
+    lenient = FrameAssembler(FramePolicy(stereo=False, max_pending=1, require_pose=False))
+    (frame,) = _feed(lenient, items)
+    assert frame.frame.right is None and frame.frame.baseline == 0.0
+    np.testing.assert_array_equal(frame.frame.camera_to_world, np.eye(4))
+    assert [o.frame.sequence for o in lenient.flush()] == [1] and lenient.stats.without_pose == 2
+
+
+def test_labels_are_waited_for_until_a_later_label_image():
+    a = FrameAssembler(FramePolicy(wait_for_odometry=False, wait_for_mount=False, wait_for_labels=True))
+    labels = image_msg(np.full((6, 8), 7, np.uint8), stamp_ns=S, frame_id="x")
+    out = _feed(a, [*_calibration(), (T.LEFT_IMAGE, _img(S, 1), 0), (T.RIGHT_IMAGE, _img(S, 1), 0)])
+    assert out == [] and a.waiting_for() == "stereo/left/labels"
+    (frame,) = a.add(T.LEFT_LABELS, IMAGE, labels)
+    assert frame.frame.labels.shape == (6, 8) and int(frame.frame.labels[0, 0]) == 7
+    later = image_msg(np.zeros((6, 8), np.uint8), stamp_ns=3 * S, frame_id="x")
+    out = _feed(a, [(T.LEFT_IMAGE, _img(2 * S, 1), 1), (T.RIGHT_IMAGE, _img(2 * S, 1), 1), (T.LEFT_LABELS, later, 1)])
+    assert [o.frame.labels for o in out] == [None]  # a later label image: this frame has none
+    assert a.flush() == [] and a.stats.unpaired == 1  # the labels at 3 s made no frame
+
+
+def test_left_and_right_images_of_different_sizes_are_refused():
+    a = FrameAssembler(FramePolicy(wait_for_odometry=False))
+    narrow = camera_info_msg(PinholeCamera(4, 6, 10.0, 10.0, 2.0, 3.0), stamp_ns=0, frame_id="r",
+                             P=np.array([[10.0, 0, 2, -2], [0, 10, 3, 0], [0, 0, 1, 0]]))
+    items = [*_calibration(), (T.RIGHT_CAMERA_INFO, narrow, 0), (T.LEFT_IMAGE, _img(S, 1), 4),
+             (T.RIGHT_IMAGE, _img(S, 1, (6, 4)), 4)]
+    (refusal,) = _feed(a, items)
+    assert refusal == Refusal(4, S, MISMATCHED, "left 8x6 and right 4x6 images differ in size")
+    assert (a.stats.bad, a.stats.unpaired, a.pending) == (1, 0, 0)
+    with pytest.raises(ValueError, match="stereo/left/image_raw: image is 4x6 but stereo/left/camera_info says 8x6"):
+        a.add(T.LEFT_IMAGE, IMAGE, _img(2 * S, 1, (6, 4)))
+
+
+def test_bad_calibration_is_refused_on_arrival_naming_the_field():
+    a = FrameAssembler(FramePolicy())
+    info = _info("right")
+    info.p = np.zeros(12)
+    with pytest.raises(DecodeError, match="stereo/right/camera_info.*'p'.*no baseline"):
+        a.add(T.RIGHT_CAMERA_INFO, "sensor_msgs/msg/CameraInfo", info)
+    assert T.RIGHT_CAMERA_INFO not in a.infos
+    odom = odometry_msg(_pose(1.0), stamp_ns=0)
+    odom.pose.pose.orientation.w = 0.0
+    with pytest.raises(ValueError, match="odom: pose.pose orientation is not a rotation"):
+        a.add(T.ODOM, "nav_msgs/msg/Odometry", odom)
+    assert a.poses.stamps == []
+
+
+def test_training_and_serving_assemble_the_same_frames_of_the_bundled_traverse():
+    stats = FrameStats()
+    training = list(read_stereo_frames(BEACH, stats=stats))
+    node = FeaturesNode()
+    serving = [a.frame for _, envs in recording_frames(BEACH) for e in envs if e.topic in node.inputs
+               for a in node.assemble(e)]
+    assert len(training) == len(serving) == 64 and stats.unpaired == node.unpaired == 0
+    for t, s in zip(training, serving, strict=True):
+        assert (t.sequence, t.stamp_ns) == (s.sequence, s.stamp_ns)
+        np.testing.assert_array_equal(t.left, s.left)
+        np.testing.assert_array_equal(t.right, s.right)
+        np.testing.assert_allclose(t.camera_to_world, s.camera_to_world, rtol=0, atol=1e-12)
+        assert t.camera == s.camera and t.baseline == s.baseline
+    assert training[10].stamp_ns == 10 * S and training[10].baseline == pytest.approx(0.19)
+    assert training[10].labels is not None and node.stats.dropped == node.stats.bad == 0

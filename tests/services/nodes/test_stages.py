@@ -148,7 +148,7 @@ def test_pixel_stride_keeps_every_patch_and_is_close_to_full_evaluation(small):
 def test_a_backlog_of_right_images_keeps_the_ones_waiting_lefts_need(small):
     rec, models, config = small
     features = build_nodes(config, models)[0]
-    features.max_pending = 5
+    features.frames.policy = replace(features.frames.policy, max_pending=5)
     stereo = [e for f in frames(rec, 8) for e in f if e.topic in features.inputs]
     lefts = [e for e in stereo if "left/image" in e.topic][:5]
     rights = [e for e in stereo if "right/image" in e.topic]
