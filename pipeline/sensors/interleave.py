@@ -1,4 +1,4 @@
-"""Videre stereo frame layouts: interleaved 16-bit left/right pixels, STOC left + disparity, dual-stream pairing.
+"""Videre stereo frame layouts: interleaved 16-bit left/right pixels, STOC left + disparity, side-by-side UVC.
 
 STH-MDCS and STOC heads send both eyes in one IIDC stream (a YUV422 video mode, 2 bytes a pixel): byte ``2i`` and
 byte ``2i + 1`` of the frame are pixel ``i`` of the two imagers (``raw.reshape(H, W, 2)``). The ROS
@@ -16,8 +16,7 @@ Pure functions on arrays and bytes (no device I/O).
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any
 
 import cv2
 import numpy as np
@@ -26,11 +25,9 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "BAYER_PATTERNS",
-    "StereoPair",
     "demosaic",
     "deinterleave",
     "interleave",
-    "pair_by_stamp",
     "split_disparity",
     "split_side_by_side",
 ]
@@ -177,59 +174,3 @@ def split_side_by_side(frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"frame must be (H, 2W) or (H, 2W, C) with an even width, got {arr.shape}")
     w = arr.shape[1] // 2
     return np.ascontiguousarray(arr[:, :w]), np.ascontiguousarray(arr[:, w:])
-
-
-class StereoPair(NamedTuple):
-    """Two images taken together: the left stamp is the pair's, ``skew_ns`` = right − left stamp."""
-
-    stamp_ns: int
-    left: Any
-    right: Any
-    skew_ns: int
-
-
-def pair_by_stamp(
-    lefts: Sequence[tuple[int, Any]], rights: Sequence[tuple[int, Any]], *, tolerance_ns: int
-) -> list[StereoPair]:
-    """Pair the frames of two streams (STH-DCAM: one IIDC stream per eye) by timestamp.
-
-    Each left frame takes the right frame nearest in time if it is within ``tolerance_ns`` and the left frame
-    is also that right frame's nearest left frame (mutual nearest neighbours), so each frame is used at most
-    once and a dropped frame on one side does not shift the pairing of the rest.
-
-    Parameters
-    ----------
-    lefts, rights : sequence of (stamp_ns, image)
-        In any order.
-    tolerance_ns : int
-        Largest accepted |right − left| [ns] (e.g. a third of the frame period).
-
-    Returns
-    -------
-    list of StereoPair
-        In left-stamp order; frames without a partner are left out.
-    """
-    if tolerance_ns < 0:
-        raise ValueError(f"tolerance_ns must be >= 0, got {tolerance_ns}")
-    ls = sorted(lefts, key=lambda f: f[0])
-    rs = sorted(rights, key=lambda f: f[0])
-    if not ls or not rs:
-        return []
-    l_stamps = np.array([int(s) for s, _ in ls], dtype=np.int64)
-    r_stamps = np.array([int(s) for s, _ in rs], dtype=np.int64)
-
-    def nearest(stamps: np.ndarray, t: np.ndarray) -> np.ndarray:
-        i = np.clip(np.searchsorted(stamps, t), 1, len(stamps) - 1) if len(stamps) > 1 else np.zeros_like(t)
-        if len(stamps) == 1:
-            return i
-        before = np.abs(t - stamps[i - 1]) <= np.abs(stamps[i] - t)
-        return np.where(before, i - 1, i)
-
-    l_to_r = nearest(r_stamps, l_stamps)
-    r_to_l = nearest(l_stamps, r_stamps)
-    pairs = []
-    for i, j in enumerate(l_to_r):
-        skew = int(r_stamps[j] - l_stamps[i])
-        if r_to_l[j] == i and abs(skew) <= tolerance_ns:
-            pairs.append(StereoPair(int(l_stamps[i]), ls[i][1], rs[j][1], skew))
-    return pairs

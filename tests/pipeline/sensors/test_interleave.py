@@ -1,18 +1,11 @@
-"""Interleaved Videre frames: exact round trips, byte order, Bayer, STOC disparity, dual-stream pairing."""
+"""Interleaved Videre frames: exact round trips, byte order, Bayer, STOC disparity, side-by-side frames."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pipeline.sensors.interleave import (
-    deinterleave,
-    demosaic,
-    interleave,
-    pair_by_stamp,
-    split_disparity,
-    split_side_by_side,
-)
+from pipeline.sensors.interleave import deinterleave, demosaic, interleave, split_disparity, split_side_by_side
 
 
 @pytest.fixture
@@ -82,17 +75,3 @@ def test_side_by_side_split():
     np.testing.assert_array_equal(np.concatenate([left, right], axis=1), frame)
     with pytest.raises(ValueError, match="even width"):
         split_side_by_side(np.zeros((2, 5)))
-
-
-def test_pairing_by_stamp_survives_a_dropped_frame_and_skew():
-    period = 66_666_667  # 15 frames/s
-    lefts = [(i * period, f"L{i}") for i in range(10)]
-    rights = [(i * period + 2_000_000, f"R{i}") for i in range(10) if i != 4]  # right frame 4 lost, 2 ms skew
-    rights.append((9 * period + 40_000_000, "late"))  # a stray frame close to nothing
-    pairs = pair_by_stamp(lefts, list(reversed(rights)), tolerance_ns=period // 3)
-    assert [(p.left, p.right) for p in pairs] == [(f"L{i}", f"R{i}") for i in range(10) if i != 4]
-    assert all(p.skew_ns == 2_000_000 for p in pairs)
-    assert pair_by_stamp(lefts, rights, tolerance_ns=1_000_000) == []
-    assert pair_by_stamp([], rights, tolerance_ns=10) == []
-    one = pair_by_stamp([(5, "a")], [(7, "b")], tolerance_ns=2)
-    assert one[0].skew_ns == 2
