@@ -151,14 +151,16 @@ class StereoInput:
 class FrameFeatures:
     """Per-pixel and per-patch features of one frame.
 
-    ``patch_range`` rows are NaN where a patch has too few points (or always, in mono mode).
+    ``patch_range`` rows are NaN where a patch has too few points (or always, in mono mode). What travels between
+    the streaming stages (a ``PatchFeatures`` message) is this record without its pixel feature images: a stage
+    computes the pixel features it needs from the left image.
     """
 
     sequence: int
     stamp_ns: int
     grid: PatchGrid
-    color: np.ndarray  # (H, W, C) float32 in [0, 1]
-    texture: np.ndarray  # (H, W, 3) float32 HDV
+    color: np.ndarray | None  # (H, W, C) float32 in [0, 1]; None where not computed
+    texture: np.ndarray | None  # (H, W, 3) float32 HDV; None where not computed
     patch_color: np.ndarray  # (n, C)
     patch_texture: np.ndarray  # (n, 3)
     patch_range: np.ndarray  # (n, 3) [azimuth, inclination, step] (Eq. 13), NaN rows where missing
@@ -169,6 +171,11 @@ class FrameFeatures:
     labels: np.ndarray | None = None
     extras: dict = field(default_factory=dict)
     range_names: tuple[str, ...] = RANGE_FEATURE_NAMES  # columns of patch_range
+    camera_to_world: np.ndarray | None = None  # (4, 4) float64 pose of the left optical frame in the world
+
+    def patch_blocks(self) -> dict[str, np.ndarray]:
+        """Patch features per modality (``color``, ``texture``, ``range``), for data fusion (Eq. 22-24)."""
+        return {"color": self.patch_color, "texture": self.patch_texture, "range": self.patch_range}
 
 
 def disparity_to_points(
@@ -224,7 +231,8 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None) ->
         raise ValueError(f"left must be (H, W, 3) uint8, got {frame.left.dtype} {frame.left.shape}")
     color = color_features(frame.left)
     texture = texture_features(intensity(frame.left), levels=config.texture_levels, windows=config.texture_windows)
-    rover_xy = np.asarray(frame.camera_to_world, dtype=np.float64)[:2, 3]
+    camera_to_world = np.asarray(frame.camera_to_world, dtype=np.float64)
+    rover_xy = camera_to_world[:2, 3]
     if frame.right is not None:
         if frame.right.shape != frame.left.shape:
             raise ValueError(f"left {frame.left.shape} and right {frame.right.shape} images differ in size")
@@ -232,7 +240,7 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None) ->
         coverage = stereo_coverage(disparity)
         world = transform_points(
             disparity_to_points(disparity, frame.camera, frame.baseline, max_range=config.max_range),
-            np.asarray(frame.camera_to_world, dtype=np.float64),
+            camera_to_world,
         )
         grid = ground_patches(world, cell_size=config.cell_size)
         pts, ids = patch_points(world, grid)
@@ -271,6 +279,7 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None) ->
         labels=frame.labels,
         extras=extras,
         range_names=tuple(range_names),
+        camera_to_world=camera_to_world,
     )
 
 

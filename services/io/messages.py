@@ -9,6 +9,7 @@ import numpy as np
 
 from pipeline.features.frame import FrameFeatures
 from pipeline.features.patches import PatchGrid
+from pipeline.features.range_features import RANGE_FEATURE_NAMES
 from schemas import codec
 from schemas.errors import DecodeError
 from schemas.geometry import quaternion_from_matrix
@@ -30,8 +31,11 @@ def _pose_msg(transform: np.ndarray) -> Any:
     )
 
 
-def features_msg(f: FrameFeatures, *, camera_to_world: np.ndarray, source_time: float, frame_id: str = "odom") -> Any:
-    """A ``PatchFeatures`` message of one frame (patch ids as a 32SC1 image, features flat float32)."""
+def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom") -> Any:
+    """A ``PatchFeatures`` message of one frame (patch ids as a 32SC1 image, features flat float32, the pose
+    ``f.camera_to_world``); its pixel feature images stay behind."""
+    if f.camera_to_world is None:
+        raise ValueError(f"frame {f.sequence}: features without camera_to_world cannot be sent")
     return codec.make(
         FEATURES_TYPE,
         header=codec.header(f.stamp_ns, frame_id),
@@ -39,7 +43,7 @@ def features_msg(f: FrameFeatures, *, camera_to_world: np.ndarray, source_time: 
         source_publish_time=source_time,
         kind=f.grid.kind,
         cell_size=float(f.grid.cell_size),
-        rover_pose=_pose_msg(camera_to_world),
+        rover_pose=_pose_msg(f.camera_to_world),
         n_patches=f.grid.n_patches,
         cells=np.ascontiguousarray(f.grid.cells, dtype=np.int32).ravel(),
         pixel_counts=f.grid.counts.astype(np.uint32),
@@ -54,37 +58,16 @@ def features_msg(f: FrameFeatures, *, camera_to_world: np.ndarray, source_time: 
     )
 
 
-@dataclass
-class PatchFeaturesData:
-    """A decoded ``PatchFeatures``: the grid and per-patch feature blocks of one frame."""
-
-    sequence: int
-    stamp_ns: int
-    grid: PatchGrid
-    patch_color: np.ndarray
-    patch_texture: np.ndarray
-    patch_range: np.ndarray
-    has_range: bool
-    camera_to_world: np.ndarray
-
-    @property
-    def rover_xy(self) -> np.ndarray:
-        """Camera position (x, y) in the world."""
-        return self.camera_to_world[:2, 3]
-
-    def blocks(self) -> dict[str, np.ndarray]:
-        """Patch features per modality, for data fusion (Eq. 22-24)."""
-        return {"color": self.patch_color, "texture": self.patch_texture, "range": self.patch_range}
-
-
 def _check_length(msg: Any, name: str, expected: int, per: str) -> None:
     got = len(getattr(msg, name))
     if got != expected:
         raise DecodeError(f"holds {got} values, expected {expected} ({per})", schema=msg.__msgtype__, field=name)
 
 
-def features_from_msg(msg: Any) -> PatchFeaturesData:
-    """Decode a ``PatchFeatures`` message (views on the payload where possible).
+def features_from_msg(msg: Any) -> FrameFeatures:
+    """Decode a ``PatchFeatures`` message (views on the payload where possible): the frame's
+    :class:`~pipeline.features.frame.FrameFeatures` without pixel feature images (``color``, ``texture`` None),
+    coverage 0, with the grid, patch features, ``camera_to_world`` and (ground patches) the cell centres.
 
     Raises
     ------
@@ -117,15 +100,22 @@ def features_from_msg(msg: Any) -> PatchFeaturesData:
         kind=msg.kind,
     )
     width_c = len(msg.color_means) // max(n, 1) if n else 3
-    return PatchFeaturesData(
+    camera_to_world = pose_matrix(msg.rover_pose.position, msg.rover_pose.orientation)
+    return FrameFeatures(
         sequence=int(msg.sequence),
         stamp_ns=codec.stamp_ns(msg.header),
         grid=grid,
+        color=None,
+        texture=None,
         patch_color=np.asarray(msg.color_means, dtype=np.float64).reshape(n, width_c),
         patch_texture=np.asarray(msg.texture_means, dtype=np.float64).reshape(n, 3),
         patch_range=np.asarray(msg.range_features, dtype=np.float64).reshape(n, width_r),
         has_range=bool(msg.has_range),
-        camera_to_world=pose_matrix(msg.rover_pose.position, msg.rover_pose.orientation),
+        coverage=0.0,
+        cell_centers=grid.cell_centers() if grid.kind == "ground" else None,
+        rover_xy=camera_to_world[:2, 3],
+        range_names=tuple(msg.range_names) or RANGE_FEATURE_NAMES,
+        camera_to_world=camera_to_world,
     )
 
 
@@ -133,7 +123,7 @@ def classes_msg(
     *,
     method: str,
     class_names: tuple[str, ...],
-    features: PatchFeaturesData,
+    features: FrameFeatures,
     posteriors: np.ndarray,
     confidence: np.ndarray,
     missing: np.ndarray | None = None,

@@ -9,48 +9,33 @@ color and texture, the pixel-wise ``ClassImage`` on ``terrain/class/<modality>/i
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from pipeline.classify.terrain_models import TerrainModels
 from pipeline.features.color import color_features, intensity
-from pipeline.features.frame import FrameFeatures
+from pipeline.features.frame import FeatureConfig, FrameFeatures
 from pipeline.features.texture import texture_features
 from schemas import codec
 from schemas import topics as T
 from schemas.images import image_msg
-from services.io.messages import PatchFeaturesData, classes_msg, features_from_msg
+from services.io.messages import classes_msg, features_from_msg
 from services.nodes.features import LEFT, decode_image
 from services.runtime.node import Envelope, FrameGather, Node, out
 
 
-def frame_features(
-    data: PatchFeaturesData, left: np.ndarray | None, models: TerrainModels, modality: str
+def with_pixel_features(
+    features: FrameFeatures, left: np.ndarray | None, config: FeatureConfig, modality: str
 ) -> FrameFeatures:
-    """A FrameFeatures for one modality's classifier from the decoded message: the pixel features of ``modality``
-    (color or texture) from the left image, only those (the other pixel feature image is None)."""
-    fc = models.feature_config
-    color = color_features(left) if left is not None and modality == "color" else None
-    texture = (
-        texture_features(intensity(left), levels=fc.texture_levels, windows=fc.texture_windows)
-        if left is not None and modality == "texture"
-        else None
-    )
-    return FrameFeatures(
-        data.sequence,
-        data.stamp_ns,
-        data.grid,
-        color,
-        texture,
-        data.patch_color,
-        data.patch_texture,
-        data.patch_range,
-        data.has_range,
-        0.0,
-        None,
-        data.rover_xy,
-    )
+    """``features`` (as ``PatchFeatures`` carries them) with the pixel feature image of ``modality`` from the left
+    image (H, W, 3) uint8: color or texture, only that one; unchanged for range or without a left image."""
+    if left is None or modality == "range":
+        return features
+    if modality == "color":
+        return replace(features, color=color_features(left))
+    texture = texture_features(intensity(left), levels=config.texture_levels, windows=config.texture_windows)
+    return replace(features, texture=texture)
 
 
 @dataclass
@@ -94,7 +79,7 @@ class ClassifyNode(Node):
                 f"{slot['left'].topic}: image is {left.shape[1]}x{left.shape[0]} but {T.FEATURES} patch_ids are "
                 f"{data.grid.ids.shape[1]}x{data.grid.ids.shape[0]} (frame {feats_env.sequence})"
             )
-        f = frame_features(data, left, self.models, self.modality)
+        f = with_pixel_features(data, left, self.models.feature_config, self.modality)
         post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride)
         seq, t = feats_env.sequence, feats_env.source_time
         yield out(

@@ -159,7 +159,7 @@ class FeaturesNode(Node):
         frame, t = assembled.frame, assembled.source_time
         f = extract_features(frame, self.config)
         seq, stamp = frame.sequence, frame.stamp_ns
-        yield out(T.FEATURES, features_msg(f, camera_to_world=frame.camera_to_world, source_time=t), seq, t)
+        yield out(T.FEATURES, features_msg(f, source_time=t), seq, t)
         if not (self.publish_clouds and f.has_range):
             return
         if self.listened(T.DISPARITY):

@@ -60,7 +60,7 @@ class FuseNode(Node):
         seq, t = slot[T.FEATURES].sequence, slot[T.FEATURES].source_time
         names = self.models.setup.classes.names
         for method in self.methods:
-            post, conf, missing = self.models.fuse(method, posts, confs, data.blocks(), data.grid.n_patches)
+            post, conf, missing = self.models.fuse(method, posts, confs, data.patch_blocks(), data.grid.n_patches)
             msg = classes_msg(
                 method=method,
                 class_names=names,

@@ -18,7 +18,14 @@ def test_range_features_round_trip_with_their_names(range_set, names):
     frame = next(islice(read_stereo_frames(REPO_ROOT / "recordings" / "beach.mcap"), 30, 31))
     f = extract_features(frame, FeatureConfig(range_set=range_set))
     assert f.range_names == names and f.patch_range.shape == (f.grid.n_patches, len(names))
-    msg = features_msg(f, camera_to_world=frame.camera_to_world, source_time=1.0)
+    msg = features_msg(f, source_time=1.0)
     back = features_from_msg(codec.decode(codec.encode(msg), "terrain_msgs/msg/PatchFeatures"))
-    assert list(msg.range_names) == list(names)
+    assert list(msg.range_names) == list(names) and back.range_names == names
     np.testing.assert_array_equal(back.patch_range, f.patch_range.astype(np.float32))
+    # one record both ways: the decoded message is the frame's FrameFeatures without pixel feature images
+    assert back.color is None and back.texture is None and (back.sequence, back.stamp_ns) == (30, f.stamp_ns)
+    np.testing.assert_array_equal(back.grid.ids, f.grid.ids)
+    np.testing.assert_allclose(back.camera_to_world, frame.camera_to_world, atol=1e-12)
+    np.testing.assert_allclose(back.rover_xy, f.rover_xy, atol=1e-12)
+    np.testing.assert_array_equal(back.cell_centers, f.cell_centers)
+    np.testing.assert_array_equal(back.patch_blocks()["color"], f.patch_color.astype(np.float32))

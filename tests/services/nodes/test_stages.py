@@ -8,11 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from pipeline.features.color import color_features
 from pipeline.features.frame import FeatureConfig
 from schemas import topics as T
 from services.cli import main
 from services.io.bundles import load_models
 from services.io.messages import classes_from_msg, features_from_msg
+from services.nodes.classify import with_pixel_features
+from services.nodes.features import decode_image
 from services.nodes.replay import recording_frames, stamp_envelopes
 from services.nodes.stages import build_nodes, run_in_process
 from services.runtime.config import ClassifySection, FeaturesSection, PipelineConfig
@@ -159,3 +162,20 @@ def test_a_backlog_of_right_images_keeps_the_ones_waiting_lefts_need(small):
     stats = run(features, lefts + rights + others, published.append)
     assert stats.bad == 0
     assert sum(1 for e in published if e.topic == T.FEATURES) == 5 and features.unpaired == 0
+
+
+def test_a_classifier_computes_only_its_own_pixel_features(small):
+    rec, models, config = small
+    features = build_nodes(config, models)[0]
+    envs = next(frames(rec, 1))
+    published = []
+    run(features, [e for e in envs if e.topic in features.inputs], published.append)
+    feats = features_from_msg(next(e for e in published if e.topic == T.FEATURES).decode())
+    left = decode_image(next(e for e in envs if e.topic == T.LEFT_IMAGE_COMPRESSED))
+    assert feats.color is None and feats.texture is None and feats.camera_to_world.shape == (4, 4)
+    color = with_pixel_features(feats, left, models.feature_config, "color")
+    texture = with_pixel_features(feats, left, models.feature_config, "texture")
+    np.testing.assert_array_equal(color.color, color_features(left))
+    assert color.texture is None and texture.color is None and texture.texture.shape == (*left.shape[:2], 3)
+    assert with_pixel_features(feats, left, models.feature_config, "range") is feats
+    assert color.patch_color is feats.patch_color and feats.color is None  # the shared record is not changed

@@ -8,13 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.classes import BEACH, UNKNOWN
+from pipeline.features.frame import FrameFeatures
 from pipeline.features.patches import PatchGrid
 from schemas import topics as T
 from services.runtime.paths import REPO_ROOT
 from services.runtime.config import MapSection, load_config
 from services.commands.results.export_map import add_parser, class_colors, export_map, load_final_map
 from services.nodes.mapping import MapNode
-from services.io.messages import PatchFeaturesData, classes_msg
+from services.io.messages import classes_msg
 from services.runtime.node import collect, out
 from services.commands.results.regress import run_outputs, write_results
 
@@ -27,8 +28,10 @@ def _fused(seq: int, cells: np.ndarray, label: int, rover_x: float) -> object:
                      counts=np.ones(n, np.int64), cell_size=0.2, kind="ground")
     pose = np.eye(4)
     pose[0, 3] = rover_x
-    feats = PatchFeaturesData(seq, seq * 1_000_000_000, grid, np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)),
-                              False, pose)
+    feats = FrameFeatures(sequence=seq, stamp_ns=seq * 1_000_000_000, grid=grid, color=None, texture=None,
+                          patch_color=np.zeros((n, 3)), patch_texture=np.zeros((n, 3)), patch_range=np.zeros((n, 3)),
+                          has_range=False, coverage=0.0, cell_centers=None, rover_xy=pose[:2, 3],
+                          camera_to_world=pose)
     post = np.full((n, 3), 0.1)
     post[:, label] = 0.8
     msg = classes_msg(method="bayes", class_names=BEACH.names, features=feats, posteriors=post,
