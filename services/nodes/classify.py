@@ -64,7 +64,7 @@ class ClassifyNode(Node):
         before they take the frame's slot."""
         slot = "features" if env.topic == T.FEATURES else "left"
         if slot == "features":
-            features_from_msg(env.decode())  # validated on arrival: lengths against n_patches, patch ids
+            env.parsed(features_from_msg)  # validated on arrival: lengths against n_patches, patch ids
         else:
             env.decode()
         frame = self.frames.add(env, slot, 1 if self.modality == "range" else 2)
@@ -72,7 +72,7 @@ class ClassifyNode(Node):
 
     def _classify(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
         feats_env = slot["features"]
-        data = features_from_msg(feats_env.decode())
+        data = feats_env.parsed(features_from_msg)
         left = decode_image(slot["left"]) if "left" in slot else None
         if left is not None and left.shape[:2] != data.grid.ids.shape:
             raise ValueError(

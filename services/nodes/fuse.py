@@ -36,9 +36,9 @@ class FuseNode(Node):
         """Gather a frame's features and class messages; bad payloads raise ``SchemaError``/``ValueError`` naming
         topic and field before they take the frame's slot."""
         if env.topic == T.FEATURES:
-            features_from_msg(env.decode())
+            env.parsed(features_from_msg)
         else:
-            got = classes_from_msg(env.decode())
+            got = env.parsed(classes_from_msg)
             modality = next(m for m in self.modalities if T.CLASS[m] == env.topic)
             want = tuple(self.models.setup.modality(modality).classes)
             if got.class_names != want:
@@ -47,8 +47,8 @@ class FuseNode(Node):
         return [] if frame is None else list(self._fuse(frame))
 
     def _fuse(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
-        data = features_from_msg(slot[T.FEATURES].decode())
-        classes = {m: classes_from_msg(slot[T.CLASS[m]].decode()) for m in self.modalities}
+        data = slot[T.FEATURES].parsed(features_from_msg)
+        classes = {m: slot[T.CLASS[m]].parsed(classes_from_msg) for m in self.modalities}
         for m, c in classes.items():
             if c.posteriors.shape[0] != data.grid.n_patches:
                 raise ValueError(

@@ -14,7 +14,7 @@ import time
 from collections import OrderedDict, deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -23,6 +23,8 @@ from schemas import topics as T
 from schemas.errors import SchemaError
 
 log = logging.getLogger(__name__)
+
+R = TypeVar("R")
 
 
 @dataclass
@@ -51,12 +53,20 @@ class Envelope:
     source_time: float = 0.0
     data: bytes | None = None
     msg: Any = None
+    _parsed: dict[Callable[[Any], Any], Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def decode(self) -> Any:
         """The message (decoded once); raises ``schemas.errors.DecodeError`` naming topic and schema."""
         if self.msg is None:
             self.msg = codec.decode(self.data, self.typename, topic=self.topic)
         return self.msg
+
+    def parsed(self, parse: Callable[[Any], R]) -> R:
+        """``parse(self.decode())``, once per envelope and parser: every stage of a process that this envelope
+        reaches shares the record (so none may change it). A parser that raises keeps nothing."""
+        if parse not in self._parsed:
+            self._parsed[parse] = parse(self.decode())
+        return self._parsed[parse]
 
     def encode(self) -> bytes:
         """The CDR payload (encoded once)."""

@@ -14,6 +14,8 @@ from schemas import topics as T
 from services.cli import main
 from services.io.bundles import load_models
 from services.io.messages import classes_from_msg, features_from_msg
+from services.nodes import classify as classify_node
+from services.nodes import fuse as fuse_node
 from services.nodes.classify import with_pixel_features
 from services.nodes.features import decode_image
 from services.nodes.replay import recording_frames, stamp_envelopes
@@ -164,13 +166,28 @@ def test_a_backlog_of_right_images_keeps_the_ones_waiting_lefts_need(small):
     assert sum(1 for e in published if e.topic == T.FEATURES) == 5 and features.unpaired == 0
 
 
+def test_each_patch_features_message_is_parsed_once_for_every_stage_that_takes_it(small, monkeypatch):
+    rec, models, config = small
+    calls = []
+
+    def counted(msg):
+        calls.append(int(msg.sequence))
+        return features_from_msg(msg)
+
+    monkeypatch.setattr(classify_node, "features_from_msg", counted)
+    monkeypatch.setattr(fuse_node, "features_from_msg", counted)
+    outs = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models))
+    # three classifiers and fuse take every frame's features, each twice (on arrival, then to work): parsed once
+    assert calls == [0, 1, 2] and sum(1 for e in outs if e.topic == T.FUSED["data"]) == 3
+
+
 def test_a_classifier_computes_only_its_own_pixel_features(small):
     rec, models, config = small
     features = build_nodes(config, models)[0]
     envs = next(frames(rec, 1))
     published = []
     run(features, [e for e in envs if e.topic in features.inputs], published.append)
-    feats = features_from_msg(next(e for e in published if e.topic == T.FEATURES).decode())
+    feats = next(e for e in published if e.topic == T.FEATURES).parsed(features_from_msg)
     left = decode_image(next(e for e in envs if e.topic == T.LEFT_IMAGE_COMPRESSED))
     assert feats.color is None and feats.texture is None and feats.camera_to_world.shape == (4, 4)
     color = with_pixel_features(feats, left, models.feature_config, "color")
