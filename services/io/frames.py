@@ -392,7 +392,7 @@ class FrameAssembler:
             return self._refuse(INCOMPLETE, f"no {', '.join(refused_for)} for it")
         right = None
         if self.policy.stereo:
-            right = self._partner(left)
+            right = self._match(self.rights, left)
             if right is None:
                 if not (given_up or any(r.stamp_ns > left.stamp_ns + self.policy.tolerance_ns for r in self.rights)):
                     return None
@@ -425,9 +425,6 @@ class FrameAssembler:
     def _match(self, images: list[_Image], left: _Image) -> _Image | None:
         """The first of ``images`` within the tolerance of ``left``."""
         return next((i for i in images if abs(i.stamp_ns - left.stamp_ns) <= self.policy.tolerance_ns), None)
-
-    def _partner(self, left: _Image) -> _Image | None:
-        return self._match(self.rights, left)
 
     def _take(self, images: list[_Image], match: _Image | None) -> np.ndarray | None:
         """Remove ``match`` from ``images`` with those not after it (the older ones counted unpaired: they can
@@ -560,6 +557,7 @@ def _outcomes(
         topic = relative.get(m.topic)
         if topic is None or (topic in (*LEFT, *RIGHT, T.LEFT_LABELS) and m.typename not in IMAGE_TYPES):
             continue
-        lefts += topic in LEFT
+        if topic in LEFT:
+            lefts += 1
         yield from assembler.add(topic, m.typename, m.decode(), sequence=lefts - 1)
     yield from assembler.flush()
