@@ -21,6 +21,7 @@ from services.io.frames import (
     Refusal,
     read_stereo_frames,
 )
+from services.io.recording import RecordingWriter
 from services.nodes.features import FeaturesNode
 from services.nodes.replay import recording_frames
 from services.runtime.paths import REPO_ROOT
@@ -176,3 +177,23 @@ def test_training_and_serving_assemble_the_same_frames_of_the_bundled_traverse()
         assert t.camera == s.camera and t.baseline == s.baseline
     assert training[10].stamp_ns == 10 * S and training[10].baseline == pytest.approx(0.19)
     assert training[10].labels is not None and node.stats.dropped == node.stats.bad == 0
+
+
+def test_a_bag_logged_after_its_stamps_gives_every_frame(tmp_path):
+    # another robot's bag: each message logged when it was received, milliseconds after its stamp
+    path = tmp_path / "late.mcap"
+    with RecordingWriter(path) as w:
+        w.write(T.TF_STATIC, _calibration()[0][1], log_time_ns=0)
+        for k in range(3):
+            stamp, ms = (k + 1) * S, 1_000_000
+            w.write(T.topic(T.LEFT_CAMERA_INFO), _info("left", stamp), log_time_ns=stamp + 1 * ms)
+            w.write(T.topic(T.RIGHT_CAMERA_INFO), _info("right", stamp), log_time_ns=stamp + 1 * ms)
+            w.write(T.topic(T.LEFT_IMAGE), _img(stamp, 10 + k), log_time_ns=stamp + 5 * ms)
+            w.write(T.topic(T.RIGHT_IMAGE), _img(stamp, 20 + k), log_time_ns=stamp + 7 * ms)
+            w.write(T.topic(T.ODOM), odometry_msg(_pose(k), stamp_ns=stamp), log_time_ns=stamp + 9 * ms)
+    stats = FrameStats()
+    frames = list(read_stereo_frames(path, stats=stats))
+    assert [(f.sequence, f.stamp_ns, int(f.left[0, 0, 0]), int(f.right[0, 0, 0])) for f in frames] == [
+        (0, S, 10, 20), (1, 2 * S, 11, 21), (2, 3 * S, 12, 22)]
+    assert frames[2].camera_to_world[0, 3] == 2.0 and frames[2].camera_to_world[2, 3] == 0.5
+    assert (stats.unpaired, stats.without_pose) == (0, 0)
