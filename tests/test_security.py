@@ -28,10 +28,11 @@ import pytest
 import zenoh
 
 from schemas import topics as T
+from services.cli.flags import add_bus_arguments
 from services.commands.tools import certs
 from services.io.bundles import ARRAYS_NPZ, BundleError, load_models
 from services.runtime.bus import Bus, BusOptions, open_session, zenoh_config
-from services.runtime.bus_flags import DEFAULT_ROUTER, PEER_LISTEN, add_bus_arguments, bus_options
+from services.runtime.bus_flags import DEFAULT_ROUTER, PEER_LISTEN, bus_options
 from services.runtime.config import ConfigError, load_config
 from services.runtime.node import Envelope
 from services.runtime.paths import REPO_ROOT
@@ -375,10 +376,11 @@ def test_service_sessions_listen_on_loopback_only() -> None:
 
 
 def test_rerun_server_binds_loopback_by_default() -> None:
-    from services.nodes.view import add_arguments, open_sink
+    from services.cli.streaming import add_view_arguments
+    from services.nodes.view import open_sink
 
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    add_view_arguments(parser)
     assert parser.parse_args([]).serve_host == "127.0.0.1"
     port = free_port()
     before = _own_listeners()

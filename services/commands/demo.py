@@ -29,50 +29,14 @@ from services.nodes.mapping import CHECKPOINT_ENV
 from services.nodes.record import DEFAULT_TOPICS
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.config import load_config
-from services.runtime.paths import REPO_ROOT
+from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT
 from services.runtime.router import free_endpoint
 from services.runtime.supervisor import ServiceFailed, ServiceSpec, Supervisor
 
 log = logging.getLogger(__name__)
 
-BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+BEACH = BUNDLED_TRAVERSE
 READY_TIMEOUT_S = 90.0
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain demo`` and ``terrain up``."""
-    d = sub.add_parser(
-        "demo",
-        help="the main job: stream the bundled traverse through every service, record, score",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    d.add_argument("recording", nargs="?", type=Path, default=BEACH, help="recording to replay (default: bundled)")
-    d.add_argument("--config", type=Path, help="pipeline.toml")
-    d.add_argument("--name", default="beach", help="results/<name>.mcap and .rrd (default beach)")
-    d.add_argument("--results", type=Path, default=REPO_ROOT / "results", help="results folder")
-    d.add_argument("--max-frames", type=int, help="replay only the first N frames")
-    d.add_argument(
-        "--view",
-        action="store_true",
-        help="also serve the recording to a Rerun viewer over gRPC on "
-        "127.0.0.1:9876 (open it with `rerun rerun+http://127.0.0.1:9876/proxy`)",
-    )
-    d.add_argument("--no-rrd", action="store_true", help="do not run the Rerun sink")
-    d.set_defaults(func=run_demo)
-    u = sub.add_parser(
-        "up",
-        help="start the router and every processing service (and optionally record/view) "
-        "for a recording or a live source; Ctrl-C stops them",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    u.add_argument("--config", type=Path, help="pipeline.toml")
-    u.add_argument("--listen", default=None, help="router endpoint (default: a free tcp/127.0.0.1 port)")
-    u.add_argument("--record", type=Path, help="also record to this MCAP")
-    u.add_argument("--save-rrd", type=Path, help="also run the Rerun sink, saving to this .rrd")
-    u.add_argument("--live", action="store_true", help="live source: stages drop stale frames (newest wins)")
-    u.set_defaults(func=run_up)
 
 
 def service_specs(

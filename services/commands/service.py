@@ -3,7 +3,8 @@
 Processing stages (``features``, ``classify --modality M``, ``fuse --method M ...``, ``map``) share the flags
 ``--config pipeline.toml``, ``--namespace``, ``--zenoh-config FILE``, ``--connect``, ``--mode``, ``--max-messages``,
 ``--idle-timeout`` and ``--live`` (drop the oldest queued input when a stage falls behind, so the newest frame wins;
-default: never drop, as lockstep replay needs). ``replay``, ``record``, ``view`` and ``router`` are registered here too.
+default: never drop, as lockstep replay needs). ``replay``, ``record``, ``view``, ``router`` and ``capture`` run
+through their own modules (flags: :mod:`services.cli.streaming`).
 """
 
 from __future__ import annotations
@@ -12,61 +13,16 @@ import argparse
 import logging
 import os
 from dataclasses import replace
-from pathlib import Path
 
 from pipeline.features.kernels import warm_up
 from services.io.bundles import load_models
 from services.nodes.stages import build_node
 from services.runtime.bus import serve
-from services.runtime.bus_flags import add_bus_arguments, bus_options
+from services.runtime.bus_flags import bus_options
 from services.runtime.config import load_config
 from services.runtime.node import FrameGather
 
 log = logging.getLogger(__name__)
-
-
-def _stage_parser(sub: argparse._SubParsersAction, name: str, help_text: str) -> argparse.ArgumentParser:
-    p = sub.add_parser(name, help=help_text, description=help_text)
-    p.add_argument("--config", type=Path, help="pipeline.toml (default: the bundled traverse's settings)")
-    p.add_argument("--max-messages", type=int, help="stop after this many inputs")
-    p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
-    p.add_argument("--live", action="store_true", help="live source: drop the oldest queued input when behind")
-    add_bus_arguments(p)
-    p.set_defaults(func=_run_stage, stage=name)
-    return p
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain service`` and its services."""
-    p = sub.add_parser(
-        "service",
-        help="run one streaming service (features, classify, fuse, map, replay, record, view, router)",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    services = p.add_subparsers(dest="service", metavar="NAME", required=True)
-    fp = _stage_parser(services, "features", "stereo pairing, disparity, points, color/texture/range patch features")
-    fp.add_argument("--mono", action="store_true", help="no right camera: image-block patches, no range")
-    fp.add_argument("--no-pose", action="store_true", help="do not wait for odometry and tf_static (no map)")
-    c = _stage_parser(services, "classify", "one low-level classifier on each frame's patches")
-    c.add_argument("--modality", required=True, choices=("color", "texture", "range"))
-    f = _stage_parser(services, "fuse", "Bayesian, meta-classifier and/or data fusion")
-    f.add_argument("--method", nargs="+", choices=("bayes", "meta", "data"), help="default: [fuse] methods")
-    _stage_parser(services, "map", "successive-frame fusion into a grid map (GridMap, OccupancyGrid, FrameDone)")
-    from services.nodes import capture, record, replay, view
-    from services.runtime import router  # noqa: PLC0415 - rerun is a heavy import
-
-    for module in (replay, record, router, capture):
-        module.add_parser(services)
-    v = services.add_parser(
-        "view",
-        help="the Rerun sink: every stage on the frame timeline",
-        description=view.__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    view.add_arguments(v)
-    add_bus_arguments(v, connect_flag="--zenoh-connect")
-    v.set_defaults(func=lambda a: view.main(a, bus_options(a)))
 
 
 LIVE_QUEUE = 16
@@ -79,7 +35,8 @@ LIVE_GATHER = 8
 lockstep, where nothing is dropped (in a 60 s overload run fuse grew to 830 MB holding them)."""
 
 
-def _run_stage(args: argparse.Namespace) -> int:
+def run_stage(args: argparse.Namespace) -> int:
+    """Build one processing stage from its flags and the models, then serve it behind zenoh until stopped."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     config = load_config(args.config)
     if getattr(args, "mono", False) or getattr(args, "no_pose", False):

@@ -14,15 +14,12 @@ from pipeline.classify.model_state import models_from_state, models_state
 from pipeline.classify.terrain_models import TerrainModels
 from pipeline.errors import ModelMismatchError
 from pipeline.features.frame import FeatureConfig
+from services.errors import BundleError
 
 log = logging.getLogger(__name__)
 
 BUNDLE_JSON = "bundle.json"
 ARRAYS_NPZ = "arrays.npz"
-
-
-class BundleError(ModelMismatchError):
-    """A model bundle that cannot be read (missing, corrupt) or does not fit; the message names the file."""
 
 
 def save_models(models: TerrainModels, folder: str | Path, *, extra: dict | None = None) -> Path:

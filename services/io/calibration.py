@@ -237,7 +237,7 @@ def _read_gray(paths: list[str]) -> list[np.ndarray]:
     return images
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     lefts, rights = sorted(glob.glob(args.left_glob)), sorted(glob.glob(args.right_glob))
     if not lefts or not rights:
         raise FileNotFoundError(f"no images match {args.left_glob if not lefts else args.right_glob!r}")
@@ -252,13 +252,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain calibrate``."""
-    p = sub.add_parser("calibrate", help="stereo calibration from checkerboard image pairs (OpenCV) -> YAML",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("left_glob", help="left images, e.g. 'calib/left_*.png' (quote it; pairs by sorted name)")
-    p.add_argument("right_glob", help="right images")
-    p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
-    p.add_argument("--square", type=float, default=0.025, help="square side in metres (default 0.025)")
-    p.add_argument("--out", type=Path, default=Path("calib.yaml"), help="output YAML (default calib.yaml)")
-    p.set_defaults(func=_run)

@@ -31,22 +31,6 @@ PINHOLE_TOLERANCE_PX = 2.0
 START_NS = 1_000_000_000  # 1 s after the epoch: import stamps are synthetic, one frame per second
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain import``."""
-    p = sub.add_parser(
-        "import",
-        help="convert MarsScapes, AI4Mars or MER PDS products into a mono MCAP recording",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("dataset", choices=("marsscapes", "ai4mars", "pds"))
-    p.add_argument("dir", type=Path, help="the data set folder (for pds: a folder of .IMG files)")
-    p.add_argument("out", type=Path, help="output .mcap")
-    p.add_argument("--classes", help="AI4Mars class setting (soil,bedrock,sand or rock,sand)")
-    p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE)
-    p.set_defaults(func=run)
-
-
 def nominal_camera(width: int, height: int, *, hfov_deg: float = 60.0) -> PinholeCamera:
     """A pinhole standing in for a camera with no model (stitched panoramas): the stated horizontal FOV, centred."""
     f = (width / 2) / np.tan(np.radians(hfov_deg) / 2)

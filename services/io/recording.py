@@ -32,6 +32,7 @@ from rosbags.typesys.stores import Stores
 
 from schemas import codec
 from schemas.errors import DecodeError, SchemaError
+from services.errors import RecordingError
 
 log = logging.getLogger(__name__)
 
@@ -40,37 +41,6 @@ ROS1_MAGIC = b"#ROSBAG V2.0"
 LIBRARY = "terrain-fusion"
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _RECORD_HEADER = 9  # opcode (1 byte) + record length (8 bytes)
-
-
-# --------------------------------------------------------------------------------------------------------- errors
-
-
-class RecordingError(Exception):
-    """A recording cannot be written or read: names the file and, where known, the topic and byte offset.
-
-    Parameters
-    ----------
-    message : str
-        What is wrong.
-    path : str or Path
-        The recording.
-    topic : str, optional
-        The topic concerned.
-    offset : int, optional
-        Byte offset in the file where the problem was found.
-    """
-
-    def __init__(self, message: str, *, path: str | Path, topic: str | None = None, offset: int | None = None):
-        self.path = Path(path)
-        self.topic = topic
-        self.offset = offset
-        self.reason = message
-        where = [str(self.path)]
-        if topic is not None:
-            where.append(f"topic {topic!r}")
-        if offset is not None:
-            where.append(f"byte {offset}")
-        super().__init__(f"{', '.join(where)}: {message}")
 
 
 # --------------------------------------------------------------------------------------------------------- writer

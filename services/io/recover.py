@@ -413,22 +413,9 @@ def format_report(report: RecoveryReport) -> str:
     return "\n".join(lines)
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     report = recover(args.broken, args.out)
     print(json.dumps(report.to_dict(), indent=1) if args.json else format_report(report))
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain recover BROKEN.mcap OUT.mcap``."""
-    p = sub.add_parser(
-        "recover",
-        help="rewrite a truncated or corrupted MCAP file as a valid, indexed one",
-        description="Keep every readable message of BROKEN (complete chunks, the complete messages of a chunk cut "
-        "mid-way; corrupted chunks are skipped and named) and write them to OUT with a fresh index and summary. "
-        "Prints how many messages were kept, per topic, and where the input stopped.",
-    )
-    p.add_argument("broken", type=Path, metavar="BROKEN.mcap")
-    p.add_argument("out", type=Path, metavar="OUT.mcap")
-    p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.set_defaults(func=_run)

@@ -33,7 +33,6 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -499,7 +498,7 @@ def make_device(args: argparse.Namespace) -> Any:
     return UvcSideBySide(source, calibration_yaml=args.calibration, width=2 * w, height=h, fps=args.fps)
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     from services.io.recording import parse_remaps  # noqa: PLC0415
     from services.runtime.bus import Bus  # noqa: PLC0415
     from services.runtime.bus_flags import bus_options  # noqa: PLC0415
@@ -551,41 +550,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``capture`` (as ``terrain capture`` or ``terrain service capture``)."""
-    from services.runtime.bus_flags import add_bus_arguments  # noqa: PLC0415
-
-    p = sub.add_parser("capture", help="publish a live stereo camera (Videre IEEE-1394, UVC, fake, ROS 2 bridge)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", choices=("videre", "uvc", "fake", "ros"), default="videre",
-                   help="videre: libdc1394 head; uvc: side-by-side cv2.VideoCapture; fake: raw interleaved file; "
-                   "ros: relay a ROS 2 driver bridged into zenoh (default videre)")
-    p.add_argument("--guid", help="videre: camera GUID in hex (default: the first Videre head)")
-    p.add_argument("--index", type=int, default=0, help="uvc: camera index (default 0)")
-    p.add_argument("--file", type=Path, help="fake: raw frames file; uvc: a side-by-side video file")
-    p.add_argument("--svs", type=Path, help="SVS parameter file (.ini); videre default: read from the camera flash")
-    p.add_argument("--calibration", type=Path, help="stereo calibration YAML of terrain calibrate (uvc)")
-    p.add_argument("--video-mode", default="640x480", metavar="WxH",
-                   help="image size per eye, e.g. 640x480 or 320x240 (default 640x480; --mode is zenoh's)")
-    p.add_argument("--fps", type=float, default=15.0, help="frame rate (default 15)")
-    p.add_argument("--exposure", type=int, help="videre: manual exposure (IIDC units; default auto)")
-    p.add_argument("--gain", type=int, help="videre: manual gain (IIDC units; default auto)")
-    p.add_argument("--stoc", choices=("none", "rectified", "disparity"), help="videre STOC processing mode")
-    p.add_argument("--bayer", choices=("GRBG", "RGGB", "GBRG", "BGGR"), help="videre colour head: Bayer pattern")
-    p.add_argument("--left-byte", type=int, choices=(0, 1), default=1,
-                   help="byte of each 16-bit pixel that is the left eye (default 1, the ROS driver's layout)")
-    p.add_argument("--raw", action="store_true", help="publish raw Image on image_raw instead of JPEG compressed")
-    p.add_argument("--odom", choices=("static", "none"), default="static",
-                   help="static: publish an identity odom per frame (rover at rest); none: the rover publishes it")
-    p.add_argument("--mast-height", type=float, default=0.63, help="camera height above base_link, m (tf_static)")
-    p.add_argument("--mast-x", type=float, default=0.0, help="camera forward offset from base_link, m")
-    p.add_argument("--pitch-deg", type=float, default=15.0, help="downward camera pitch, degrees")
-    p.add_argument("--queue", type=int, default=1, help="frames that may wait for the publisher (default 1)")
-    p.add_argument("--max-frames", type=int, help="stop after N frames")
-    p.add_argument("--remap", action="append", default=[], metavar="FROM=TO",
-                   help="ros: bridge key -> our topic, e.g. stereo/left/image=stereo/left/image_raw (repeatable)")
-    p.add_argument("--idle-timeout", type=float, help="ros: stop after S seconds without a message")
-    p.add_argument("--fake-vanish-after", type=int, help=argparse.SUPPRESS)
-    p.add_argument("--linger", type=float, default=0.3, help=argparse.SUPPRESS)
-    add_bus_arguments(p)
-    p.set_defaults(func=_run)

@@ -33,23 +33,12 @@ import numpy as np
 
 from pipeline.sensors.interleave import deinterleave, split_disparity, split_side_by_side
 from pipeline.sensors.svs import text_from_quadlets
+from services.errors import DeviceError, DeviceLost, EndOfStream
 
 log = logging.getLogger(__name__)
 
 VIDERE_VENDOR_ID = 0x5505
 """IEEE-1394 vendor id of Videre Design heads."""
-
-
-class DeviceError(RuntimeError):
-    """A camera cannot be used (no library, no camera, a refused setting): the message says what to do."""
-
-
-class DeviceLost(DeviceError):
-    """The camera disappeared while streaming (unplugged, bus reset): close and re-open it."""
-
-
-class EndOfStream(DeviceError):
-    """A file-backed source has no more frames."""
 
 
 @dataclass

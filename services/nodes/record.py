@@ -292,7 +292,7 @@ def record(
     return recorder.stats
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     from services.runtime.bus_flags import bus_options
 
     options = bus_options(args)
@@ -314,28 +314,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain record``."""
-    from services.runtime.bus_flags import add_bus_arguments
-
-    p = sub.add_parser(
-        "record",
-        help="record zenoh topics to MCAP as received (for regression and replay)",
-        description="Subscribe to the pipeline's topics and write their CDR bytes unchanged to MCAP (log time = "
-        "header stamp, publish time = source time). Default: inputs, patch classes, fused patches, map topics, "
-        "terrain/done, diagnostics; not disparity, point clouds or pixel-wise class images unless --all/--topics.",
-    )
-    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="output .mcap")
-    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
-                   help="record only these topics (relative, e.g. terrain/map, or under the namespace)")
-    p.add_argument("--all", action="store_true", help="every topic of the pipeline, disparity and clouds included")
-    p.add_argument("--split-size", type=float, default=None, metavar="MB",
-                   help="new file after MB of message data: FILE_0000.mcap, FILE_0001.mcap ...")
-    p.add_argument("--split-time", type=float, default=None, metavar="S",
-                   help="new file every S seconds of log time")
-    p.add_argument("--max-messages", type=int, default=None, metavar="N", help="stop after N messages")
-    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
-                   help="stop after S seconds without a message (once one has arrived)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    add_bus_arguments(p)
-    p.set_defaults(func=_run)

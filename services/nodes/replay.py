@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from schemas import topics as T
+from services.errors import ReplayTimeout
 from services.io.recording import open_recording, parse_remaps, parse_time, recording_start_ns
 from services.runtime.bus import Bus
 from services.runtime.config import load_config
@@ -95,10 +96,6 @@ class ReplayStats:
     resent: int = 0
     seconds: float = 0.0
     messages: int = 0
-
-
-class ReplayTimeout(RuntimeError):
-    """Lockstep gave up on a frame after ``max_resends`` re-sends (nothing answers on ``terrain/done``)."""
 
 
 class _InFlight:
@@ -264,7 +261,7 @@ def replay(
 # ------------------------------------------------------------------------------------------------ command line
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     from services.runtime.bus_flags import bus_options
 
     path = Path(args.file)
@@ -297,36 +294,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain replay``."""
-    from services.runtime.bus_flags import add_bus_arguments
-
-    p = sub.add_parser(
-        "replay",
-        help="publish a recording on zenoh frame by frame (real rate, xN, as fast as possible, or lockstep)",
-        description="Publish a recording's frames (grouped by header stamp, calibration first) on zenoh with the "
-        "wall time as source time. --lockstep waits for the map's FrameDone of each frame before the next and "
-        "re-sends a frame after --timeout s without one; --window N keeps up to N frames in flight (the stages "
-        "overlap successive frames, and no bounded queue overflows).",
-    )
-    p.add_argument("file", type=Path, help=".mcap file, ROS 1 .bag or rosbag2 folder")
-    speed = p.add_mutually_exclusive_group()
-    speed.add_argument("--rate", type=float, default=1.0, help="speed factor: 1 = real rate (default), 2 = twice")
-    speed.add_argument("--fast", action="store_true", help="as fast as possible")
-    p.add_argument("--loop", action="store_true", help="start again at the end (sequences keep counting)")
-    p.add_argument("--lockstep", action="store_true", help="wait for terrain/done of frame N before frame N+1")
-    p.add_argument("--window", type=int, default=None, metavar="N",
-                   help="lockstep with up to N frames in flight (default: [replay] window of --config, else 1)")
-    p.add_argument("--timeout", type=float, default=None, metavar="S",
-                   help="lockstep re-send timeout, s (default: [replay] lockstep_timeout_s of --config, else 10)")
-    p.add_argument("--config", type=Path, default=None, metavar="FILE", help="pipeline TOML (for the timeout)")
-    p.add_argument("--start", help="from this time: seconds from the start (12.5), @abs_seconds, NNNns or ISO 8601")
-    p.add_argument("--end", help="up to this time (same forms as --start)")
-    p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="rename a topic (repeatable)")
-    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
-    p.add_argument("--recording-namespace", default=None, metavar="NS",
-                   help="namespace of the topics in the file (default: --namespace)")
-    p.add_argument("--linger", type=float, default=0.5, metavar="S",
-                   help="seconds to keep the session open after the last frame (default 0.5)")
-    add_bus_arguments(p)
-    p.set_defaults(func=_run)

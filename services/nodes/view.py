@@ -31,6 +31,7 @@ from pipeline.classes import BEACH, MARS, TEXTURE, UNKNOWN, ClassSet
 from schemas import codec
 from schemas import topics as T
 from schemas.images import compressed_image_array, image_array, pointcloud_array
+from services.runtime.bus_flags import RERUN_GRPC_PORT
 from services.runtime.node import Envelope, Node
 
 log = logging.getLogger(__name__)
@@ -39,16 +40,16 @@ __all__ = [
     "APPLICATION_ID",
     "DEFAULT_GRPC_PORT",
     "ViewNode",
-    "add_arguments",
     "annotation_context",
     "blueprint",
     "grid_layer",
     "main",
+    "main_cli",
     "open_sink",
 ]
 
 APPLICATION_ID = "terrain-fusion"
-DEFAULT_GRPC_PORT = 9876
+DEFAULT_GRPC_PORT = RERUN_GRPC_PORT
 UNKNOWN_COLOR = (128, 128, 128)
 MAP_METHODS: tuple[str, ...] = ("majority", "weighted_distance", "weighted_posterior", "confidence")
 """Grid-map layers that hold class ids (successive-frame methods, Eq. 29-34); other layers are scalar."""
@@ -704,19 +705,11 @@ def _rr_image(pixels: np.ndarray, encoding: str) -> rr.Image:
 # CLI
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``view`` flags: sinks (any several), the server's address, the world frame and the label classes."""
-    parser.add_argument("--save", type=Path, metavar="FILE.rrd", help="write the recording to an .rrd file")
-    parser.add_argument("--spawn", action="store_true", help="start a Rerun viewer and stream to it")
-    parser.add_argument("--connect", metavar="URL", help="stream to a viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
-    parser.add_argument("--serve", action="store_true", help="serve the recording over gRPC (loopback by default)")
-    parser.add_argument("--serve-host", default="127.0.0.1",
-                        help="address --serve binds (default 127.0.0.1; 0.0.0.0 exposes it to the network)")
-    parser.add_argument("--serve-port", type=int, default=DEFAULT_GRPC_PORT, help="port --serve binds")
-    parser.add_argument("--world-frame", default="odom", help="frame of the 3-D view (default odom)")
-    parser.add_argument("--label-classes", choices=("beach", "mars"), default="beach",
-                        help="class names of the ground-truth label ids")
-    parser.add_argument("--idle-timeout", type=float, default=None, help="stop after this many seconds without input")
+def main_cli(args: argparse.Namespace) -> int:
+    """``terrain service view``: :func:`main` with the zenoh options of the command line."""
+    from services.runtime.bus_flags import bus_options
+
+    return main(args, bus_options(args))
 
 
 def main(args: argparse.Namespace, bus_options: Any) -> int:

@@ -1,49 +1,28 @@
-"""Command-line flags every zenoh service shares (``--zenoh-config``, ``--connect``, ``--listen``, ``--mode``,
-``--namespace``) and the :class:`~services.runtime.bus.BusOptions` they make."""
+"""The :class:`~services.runtime.bus.BusOptions` of the zenoh flags every service shares (``--zenoh-config``,
+``--connect``, ``--listen``, ``--mode``, ``--namespace``; the flags themselves: :mod:`services.cli.flags`)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from schemas import topics as T
-from services.runtime.bus import BusOptions
+
+if TYPE_CHECKING:
+    from services.runtime.bus import BusOptions
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 """Where a service looks for the router when given neither ``--connect`` nor ``--zenoh-config``."""
+RERUN_GRPC_PORT = 9876
+"""Port of the Rerun sink's gRPC server (``view --serve``; bound on loopback unless asked otherwise)."""
 PEER_LISTEN = "tcp/127.0.0.1:0"
 """What a peer listens on when given ``--mode peer`` without ``--listen`` or ``--zenoh-config`` (zenoh's own peer
-default, ``tcp/[::]:0``, is every interface; DESIGN §7: nothing listens beyond loopback unless asked)."""
-
-
-def add_bus_arguments(parser: argparse.ArgumentParser, *, connect_flag: str = "--connect") -> None:
-    """Add the common service flags to ``parser`` (a subcommand's parser).
-
-    Parameters
-    ----------
-    connect_flag : str
-        Name of the endpoint flag; ``view`` uses ``--zenoh-connect`` because its ``--connect`` is the Rerun URL.
-    parser : argparse.ArgumentParser
-        Gets ``--zenoh-config FILE``, ``--connect ENDPOINT`` (repeatable), ``--listen ENDPOINT`` (repeatable),
-        ``--mode client|peer`` and ``--namespace NS``.
-    """
-    g = parser.add_argument_group("zenoh")
-    g.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="zenoh JSON5 configuration (access control, TLS, user/password ...); the flags below "
-                   "override it where given")
-    g.add_argument(connect_flag, dest="zenoh_connect", action="append", default=[], metavar="ENDPOINT",
-                   help=f"zenoh endpoint to connect to, e.g. {DEFAULT_ROUTER} (repeatable; default: {DEFAULT_ROUTER} "
-                   "unless --zenoh-config or --listen is given)")
-    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="zenoh endpoint to listen on (peer mode), e.g. tcp/127.0.0.1:7448 (repeatable)")
-    g.add_argument("--mode", choices=("client", "peer"), default=None,
-                   help="zenoh session mode (default: client when connecting to a router, else peer)")
-    g.add_argument("--namespace", default=T.DEFAULT_NAMESPACE,
-                   help=f"topic namespace (default: {T.DEFAULT_NAMESPACE})")
+default, ``tcp/[::]:0``, is every interface: nothing listens beyond loopback unless asked)."""
 
 
 def bus_options(args: argparse.Namespace) -> BusOptions:
-    """The :class:`BusOptions` of parsed common flags (see :func:`add_bus_arguments`).
+    """The :class:`BusOptions` of parsed common flags (see :func:`services.cli.flags.add_bus_arguments`).
 
     Without ``--connect``, ``--listen`` and ``--zenoh-config`` a service connects to :data:`DEFAULT_ROUTER` as a
     client; with ``--connect`` only, the mode defaults to client; with ``--listen``, to peer. A peer given no
@@ -68,4 +47,6 @@ def bus_options(args: argparse.Namespace) -> BusOptions:
         listen = (PEER_LISTEN,)
     namespace = getattr(args, "namespace", T.DEFAULT_NAMESPACE)
     T.topic("x", namespace)  # validates the namespace (ValueError naming it)
+    from services.runtime.bus import BusOptions  # zenoh loads only in a process that opens a session
+
     return BusOptions(namespace=namespace, zenoh_config=config, mode=mode, connect=connect, listen=listen)

@@ -8,12 +8,8 @@ from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
+from services.errors import ConfigError
 from services.runtime.paths import REPO_ROOT
-
-
-class ConfigError(ValueError):
-    """A configuration file with an unknown key or a bad value; the message names the key."""
-
 
 FUSE_METHODS = ("bayes", "meta", "data")
 MAP_METHODS = ("majority", "weighted_distance", "weighted_posterior", "confidence")

@@ -1,4 +1,5 @@
-"""Where the real data sets live: one setting, ``TERRAIN_DATA`` (default ``../shared/data`` beside the repo)."""
+"""Where things live: the repository, its bundled traverse and results, the real data sets (one setting,
+``TERRAIN_DATA``, default ``../shared/data`` beside the repository) and the work folder for caches."""
 
 from __future__ import annotations
 
@@ -6,6 +7,10 @@ import os
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+BUNDLED_TRAVERSE = REPO_ROOT / "recordings" / "beach.mcap"
+"""The bundled beach traverse: the demo's input, the benchmark's and the regression's."""
+RESULTS_DIR = REPO_ROOT / "results"
+"""Where ``terrain demo`` and ``terrain up`` write their recordings, Rerun files and logs."""
 
 
 def data_root() -> Path:

@@ -102,23 +102,9 @@ def run_router(
     return 0
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     where = args.listen or (f"the endpoints of {args.zenoh_config}" if args.zenoh_config else DEFAULT_LISTEN)
     print(f"terrain router: listening on {where} (Ctrl-C to stop)", flush=True)
     return run_router(args.listen, zenoh_config=args.zenoh_config)
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain router``."""
-    p = sub.add_parser(
-        "router",
-        help="run a zenoh router for the services (loopback only by default)",
-        description="A zenoh router (zenoh-python in router mode, multicast scouting off) that the services reach "
-        "with --connect ENDPOINT. Runs until Ctrl-C / SIGTERM.",
-    )
-    p.add_argument("--listen", default=None, metavar="ENDPOINT",
-                   help=f"endpoint to listen on (default: the --zenoh-config file's listen/endpoints, else "
-                   f"{DEFAULT_LISTEN}; give another host only on purpose)")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="zenoh JSON5 configuration (access control, user/password, TLS: deploy/secure/README.md)")
-    p.set_defaults(func=_run)

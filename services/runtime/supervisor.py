@@ -12,11 +12,9 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from services.errors import ServiceFailed
+
 log = logging.getLogger(__name__)
-
-
-class ServiceFailed(RuntimeError):
-    """A service died too often; the message names it and quotes its last error lines."""
 
 
 @dataclass

@@ -29,39 +29,10 @@ from pipeline.sensors.stereo import StereoConfig, compute_disparity
 from schemas import topics as T
 from services.io.bundles import load_models
 from services.io.frames import read_stereo_frames
-from services.runtime.paths import REPO_ROOT, work_dir
+from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT, work_dir
 
-BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+BEACH = BUNDLED_TRAVERSE
 MER_SIZED = REPO_ROOT / "recordings" / "mer1024.toml"
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain bench``."""
-    p = sub.add_parser(
-        "bench",
-        help="time every stage per 640x480 frame beside its kernel limit; fast MoG vs sklearn",
-        description=__doc__,
-    )
-    p.add_argument("recording", nargs="?", type=Path, default=BEACH, help="stereo recording (default: bundled)")
-    p.add_argument("--models", type=Path, help="model bundle (default: <recording>.models)")
-    p.add_argument("--frames", type=int, default=5, help="frames to time (default 5)")
-    p.add_argument("--repeats", type=int, default=3, help="timed runs per frame (default 3)")
-    p.add_argument(
-        "--e2e",
-        action="store_true",
-        help="also run every service over zenoh: A as fast as possible, "
-        "B paced at 15 frames/s with live stages (takes minutes)",
-    )
-    p.add_argument("--e2e-frames", type=int, default=300, help="frames per end-to-end run (the recording loops)")
-    p.add_argument(
-        "--scale",
-        action="store_true",
-        help="also: map update cost and memory after 1,000 and 10,000 frames; the chain on 1024x1024 frames",
-    )
-    p.add_argument("--e2e-window", type=int, default=2, metavar="N",
-                   help="run A: frames in flight (lockstep window, default 2)")
-    p.add_argument("--json", type=Path, help="write the figures here")
-    p.set_defaults(func=run)
 
 
 def _times(fn: Callable[[], object], repeats: int) -> list[float]:

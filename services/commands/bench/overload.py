@@ -163,7 +163,7 @@ def run_overload(
     }
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     r = run_overload(args.recording, fps=args.fps, seconds=args.seconds)
     print(f"terrain overload: {r['frames_sent']} frames sent at {args.fps:g} frames/s in {r['source_seconds']} s, "
           f"{r['frames_mapped']} mapped")
@@ -182,12 +182,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain overload``."""
-    p = sub.add_parser("overload", help="a live source faster than the pipeline: bounded memory, drops, latency",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("recording", nargs="?", type=Path, default=BEACH, help="recording to loop (default: bundled)")
-    p.add_argument("--fps", type=float, default=30.0, help="source frames per second (default 30)")
-    p.add_argument("--seconds", type=float, default=60.0, help="how long the source runs (default 60)")
-    p.add_argument("--json", type=Path, help="also write the figures here")
-    p.set_defaults(func=_run)

@@ -17,28 +17,13 @@ from pipeline.evaluation.block_experiment import BlockExperiment, BlockMethod, C
 from pipeline.evaluation.block_features import BlockFeatureConfig
 from pipeline.evaluation.experiment import ExperimentConfig, LabelledFrame, MethodPredictions, Protocol
 from pipeline.evaluation.metrics import MethodSummary, json_float, score_image
-from services.commands.eval.block_methods import CATALOGUE, cv_groups, select_methods
+from services.commands.eval.block_methods import cv_groups, select_methods
 from services.io.block_cache import cached_features
 from services.io.datasets import ai4mars_site
 
 log = logging.getLogger(__name__)
 
 CV_CRITERION = "pooled balanced accuracy over the held-out training groups (leave-one-group-out)"
-
-
-def add_block_arguments(p: argparse.ArgumentParser) -> None:
-    """``--block-methods`` and ``--no-cv`` of ``terrain eval``."""
-    p.add_argument(
-        "--block-methods",
-        default="default",
-        help="block-feature methods beside the thesis's: default, all, none, or comma-separated names of "
-        f"{', '.join(CATALOGUE)}",
-    )
-    p.add_argument(
-        "--no-cv",
-        action="store_true",
-        help="skip the leave-groups-out cross-validation over the training images (no model selection)",
-    )
 
 
 @dataclass

@@ -21,18 +21,6 @@ CROPS = REPO_ROOT / "tests" / "data" / "marsscapes_crops"
 STEREO_STRIP = REPO_ROOT / "tests" / "data" / "middlebury_cones_strip"
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain eval-all``."""
-    p = sub.add_parser(
-        "eval-all",
-        help="evaluate every algorithm on the real data present (or the committed crops), offline",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--out", type=Path, default=REPO_ROOT / "out" / "eval", help="output folder (default out/eval)")
-    p.set_defaults(func=run)
-
-
 def _jobs(out: Path) -> list[tuple[str, list[str]]]:
     """(label, ``terrain eval`` arguments) of every evaluation the data present allows."""
     root = data_root()

@@ -104,22 +104,6 @@ def evaluate_recording(
     return {"predictions": preds, "frame_accuracy": frame_acc, "stats": stats, "skipped": skip}
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The recording-specific options of ``terrain eval``."""
-    p.add_argument(
-        "--models",
-        type=Path,
-        help="model bundle folder (recording evaluation; default: beside the recording, <name>.models/)",
-    )
-    p.add_argument(
-        "--successive",
-        default="bayes",
-        choices=FUSION_METHODS,
-        help="fused stream integrated by the successive-frame map (default bayes)",
-    )
-    p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="topic remapping (repeatable)")
-
-
 def run_recording(args: argparse.Namespace) -> int:
     """``terrain eval recording FILE``: print the Table 4-2 and 4-3 style summaries; write JSON and report."""
     path = args.dir

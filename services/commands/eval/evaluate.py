@@ -25,7 +25,7 @@ from pipeline.evaluation.experiment import (
 )
 from pipeline.evaluation.metrics import MethodSummary, method_json
 from services.commands.eval import eval_recording
-from services.commands.eval.block_eval import BlockRun, add_block_arguments, run_block_methods
+from services.commands.eval.block_eval import BlockRun, run_block_methods
 from services.commands.eval.block_methods import needs_torch, select_methods
 from services.commands.eval.report import markdown_table, write_report
 from services.io import datasets
@@ -37,52 +37,6 @@ METHOD_ORDER = ("majority", "color", "texture", "bayes", "meta", "data")
 
 THESIS_TABLE_4_2 = {"color": 57.2, "texture": 60.9, "range": 75.5, "data": 38.0, "bayes": 64.7, "meta": 60.0}
 """Table 4-2's means (%): color and texture are 2-class figures; fusion is 3-class and used range (75.5 %)."""
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain eval``."""
-    p = sub.add_parser(
-        "eval",
-        help="train on labelled Mars images and report every method patch-wise (Table 4-2's form)",
-        description="Train the color and texture classifiers pixel-wise and the fusion methods patch-wise on the "
-        "training images, then score every method on the test images' 16x16 px patches (truth by Eq. 25, unknown "
-        "excluded). Prints a Table 4-2-style summary; --json and --report write the full results.",
-    )
-    p.add_argument(
-        "dataset",
-        choices=("marsscapes", "ai4mars", "recording"),
-        help="a labelled set, or `recording` for a traverse's test segment (with --models)",
-    )
-    p.add_argument(
-        "dir",
-        nargs="?",
-        type=Path,
-        help="the data set folder (default: $TERRAIN_DATA/<set>), split by the fixed documented split; "
-        "for `recording`, the recording file",
-    )
-    p.add_argument("--train", type=Path, help="folder of training images (same layout as the set); needs --test")
-    p.add_argument("--test", type=Path, help="folder of test images (same layout as the set); needs --train")
-    p.add_argument(
-        "--classes",
-        help="class setting: marsscapes rock,sand,mixed (default) or rock,sand; "
-        "ai4mars soil,bedrock,sand (default) or rock,sand",
-    )
-    p.add_argument("--components", type=int, default=3, help="Gaussian modes K per class mixture (default 3)")
-    p.add_argument("--patch-px", type=int, default=16, help="patch edge in pixels (default 16)")
-    p.add_argument("--max-pixels", type=int, default=20000, help="training pixels per class (default 20000)")
-    p.add_argument(
-        "--tile-px",
-        type=int,
-        default=512,
-        help="panoramas are scored per tile of this width, "
-        "as separate images in the per-image statistics (0: whole images; default 512)",
-    )
-    p.add_argument("--seed", type=int, default=0)
-    add_block_arguments(p)
-    p.add_argument("--json", type=Path, help="write the results as JSON here")
-    p.add_argument("--report", type=Path, help="write report.md and PNG plots into this folder")
-    eval_recording.add_arguments(p)
-    p.set_defaults(func=run)
 
 
 def _marsscapes_frames(args: argparse.Namespace) -> tuple[list, list]:

@@ -26,12 +26,12 @@ from schemas.images import compressed_image_array, image_array
 from services.io.frames import read_stereo_frames
 from services.io.recording import open_recording
 from services.io.stereo_data import BM_CONFIG, load_middlebury
-from services.runtime.paths import REPO_ROOT, data_set
+from services.runtime.paths import BUNDLED_TRAVERSE, data_set
 
 log = logging.getLogger(__name__)
 
 #: The bundled 640x480 traverse with ground-truth depth.
-BEACH_RECORDING = REPO_ROOT / "recordings" / "beach.mcap"
+BEACH_RECORDING = BUNDLED_TRAVERSE
 #: The pipeline's search range at 640x480 (``FeatureConfig.num_disparities``: 0.95 m nearest depth).
 BEACH_DISPARITIES = 128
 #: Depths the beach figures are scored on (m): the pipeline drops points beyond ``FeatureConfig.max_range``.
@@ -54,38 +54,6 @@ MODE_HELP = {
     "pipeline": "StereoConfig(num_disparities=128, block_size=5): the pipeline's matcher before stereo modes",
     "pipeline-ds2": "the pipeline's matcher with downscale=2 (only that changed)",
 }
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain stereo-eval``."""
-    p = sub.add_parser(
-        "stereo-eval",
-        help="bad-pixel rate (> 1 px, holes = errors) of the stereo modes on Middlebury Cones; --beach: 640x480",
-        description="Run the stereo modes on a rectified Middlebury pair and report the share of non-occluded "
-        "pixels whose disparity is off by more than 1 px, invalid disparities (holes) counted as errors, the same "
-        "over all pixels with ground truth, coverage, and the median time per pair on one OpenCV thread. With "
-        "--beach, also per-pair time, coverage and depth error at 640x480 on the bundled traverse.",
-    )
-    p.add_argument("dir", nargs="?", type=Path, help="Middlebury folder (default: $TERRAIN_DATA/middlebury_cones)")
-    p.add_argument(
-        "--mode",
-        action="append",
-        choices=sorted({*MIDDLEBURY_MODES, *BEACH_MODES}),
-        help="evaluate only this mode (repeatable; default: all)",
-    )
-    p.add_argument("--repeats", type=int, default=5, help="timed runs per pair (median reported; default 5)")
-    p.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads for the timing (default 1)")
-    p.add_argument(
-        "--beach",
-        nargs="?",
-        const=BEACH_RECORDING,
-        type=Path,
-        metavar="RECORDING",
-        help="also score the 640x480 traverse with ground-truth depth (default recordings/beach.mcap)",
-    )
-    p.add_argument("--frames", type=int, default=8, help="beach frames, spread over the traverse (default 8)")
-    p.add_argument("--json", type=Path, help="write the figures as JSON here (fractions 0-1, seconds)")
-    p.set_defaults(func=run)
 
 
 def middlebury_configs(num_disparities: int = 64) -> dict[str, StereoConfig | None]:

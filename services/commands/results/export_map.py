@@ -229,7 +229,7 @@ def export_map(results: Path, out_dir: Path, *, method: str = "confidence") -> F
     return fmap
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     out = args.out or Path("out") / "map"
     fmap = export_map(args.results, out, method=args.method)
     nx, ny = fmap.shape
@@ -245,16 +245,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain export-map``."""
-    p = sub.add_parser(
-        "export-map",
-        help="write the final class map of a results MCAP as map.png and map.npz",
-        description="Merge the last terrain/map GridMap with every evicted terrain/map/cells record into one class "
-        "map over the union extent; write map.png (class colours, axes in metres) and map.npz (layers, resolution, "
-        "origin, frame).",
-    )
-    p.add_argument("results", type=Path, help="results MCAP (terrain record / terrain regress output)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: out/map)")
-    p.add_argument("--method", default="confidence", choices=METHODS, help="which successive-frame method to draw")
-    p.set_defaults(func=_run)

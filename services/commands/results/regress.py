@@ -462,7 +462,7 @@ def _default_results(recording: Path) -> Path:
     return work_dir() / "regress" / f"{recording.stem}_results.mcap"
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     if args.results is None:
         if args.recording is None:
             raise ValueError("give a RECORDING to run the pipeline on, or --results FILE to compare")
@@ -506,31 +506,3 @@ def _run(args: argparse.Namespace) -> int:
     return 1
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain regress``."""
-    p = sub.add_parser(
-        "regress",
-        help="run the pipeline on a recording and compare its results with a baseline",
-        description="Runs every stage in this process, frame by frame (lockstep, deterministic), writes the fused "
-        "patches, map topics and FrameDone to a results MCAP and compares fused patch labels/posteriors, frames "
-        "done and the last map with the baseline. Exit status 1 when they differ beyond the tolerance.",
-    )
-    p.add_argument("recording", type=Path, nargs="?", help="the input recording (not needed with --results)")
-    p.add_argument("--baseline", type=Path, required=True, metavar="RESULTS.mcap", help="the stored baseline")
-    p.add_argument("--update", action="store_true", help="write the baseline from this run instead of comparing")
-    p.add_argument("--results", type=Path, default=None, metavar="FILE",
-                   help="compare this existing results file (e.g. recorded from a zenoh run) without running")
-    p.add_argument("--out", type=Path, default=None, metavar="FILE",
-                   help="where the run's results go (default: .terrain-work/regress/<recording>_results.mcap)")
-    p.add_argument("--report", type=Path, default=None, metavar="FILE.md", help="write a Markdown report")
-    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE, metavar="X",
-                   help=f"largest posterior difference that counts as equal (default {DEFAULT_TOLERANCE:g})")
-    p.add_argument("--min-agreement", type=float, default=1.0, metavar="A",
-                   help="smallest fraction of agreeing labels per frame / map layer (default 1.0)")
-    p.add_argument("--quantum", type=float, default=BASELINE_QUANTUM, metavar="Q",
-                   help=f"with --update: round baseline posteriors to multiples of Q to keep it small (default "
-                   f"{BASELINE_QUANTUM:g}; 0 = lossless); comparisons then allow Q/2")
-    p.add_argument("--config", type=Path, default=None, metavar="FILE", help="pipeline TOML (default: built-in)")
-    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="only the first N frames")
-    p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE, help="topic namespace of the recording")
-    p.set_defaults(func=_run)

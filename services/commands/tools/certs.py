@@ -30,6 +30,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from services.errors import CertError
 from services.runtime.paths import REPO_ROOT
 
 log = logging.getLogger(__name__)
@@ -56,10 +57,6 @@ DEFAULT_ROUTER_LISTEN = "tls/127.0.0.1:7447"
 ACL_FILE = REPO_ROOT / "deploy" / "secure" / "acl.json5"
 DAYS = 825
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,62}$")
-
-
-class CertError(RuntimeError):
-    """``openssl`` is missing or failed; the message says which step and what openssl printed."""
 
 
 def _openssl(*args: str) -> None:
@@ -265,7 +262,7 @@ def generate(
     return configs
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     configs = generate(args.out, names=args.names or SERVICES, listen=args.listen, hosts=args.host, force=args.force)
     out = Path(args.out)
     print(f"terrain certs: CA, router and {len(configs) - 1} service certificates in {out}")
@@ -277,20 +274,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain certs``."""
-    p = sub.add_parser(
-        "certs",
-        help="generate a CA, TLS keys/certificates per service and the locked-down zenoh configurations",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default: {DEFAULT_OUT})")
-    p.add_argument("--listen", default=DEFAULT_ROUTER_LISTEN,
-                   help=f"the router's TLS endpoint (default {DEFAULT_ROUTER_LISTEN}; clients connect there)")
-    p.add_argument("--host", action="append", default=[], metavar="ADDR",
-                   help="extra address or DNS name in the router's certificate (repeatable), e.g. the rover's "
-                   "radio address")
-    p.add_argument("--names", nargs="+", metavar="NAME", help=f"service names (default: {' '.join(SERVICES)})")
-    p.add_argument("--force", action="store_true", help="replace an existing CA and every key in --out")
-    p.set_defaults(func=_run)

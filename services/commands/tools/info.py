@@ -39,29 +39,6 @@ ROLES: dict[str, tuple[str, ...]] = {
 """Pipeline inputs: role -> the relative topic names (schemas.topics) that fill it, with their TOPIC_TYPES type."""
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain info``."""
-    p = sub.add_parser(
-        "info",
-        help="describe a recording (MCAP, ROS 1 bag, rosbag2 folder) and what the pipeline can use",
-        description="List the topics of a recording with type, count, first/last time and rate, its span, "
-        "metadata and size, say which pipeline modes its topics allow (stereo → full pipeline, left camera only "
-        "→ mono mode: color and texture without range, odometry/TF → map, labels → evaluation) and suggest "
-        "--remap options for topics with non-standard names. A truncated MCAP is read up to the cut.",
-    )
-    p.add_argument("file", type=Path, help=".mcap file, ROS 1 .bag or rosbag2 folder")
-    p.add_argument("--json", action="store_true", help="print a machine-readable JSON document instead")
-    p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="rename a topic (repeatable)")
-    p.add_argument(
-        "--namespace",
-        default=topics.DEFAULT_NAMESPACE,
-        help=f"topic namespace of the pipeline (default: {topics.DEFAULT_NAMESPACE})",
-    )
-    p.add_argument("--start", help="from this time: seconds from the start (12.5), @abs_seconds, NNNns or ISO 8601")
-    p.add_argument("--end", help="up to this time (same forms as --start)")
-    p.set_defaults(func=run)
-
-
 # ------------------------------------------------------------------------------------------------ what it allows
 
 

@@ -12,19 +12,6 @@ from pipeline.sensors.pds import MERProductId, decode_mer_product_id
 from services.io.stereo_data import load_pds_product
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain pds-info``."""
-    p = sub.add_parser(
-        "pds-info",
-        help="describe MER PDS3 .IMG products (product id, image, CAHVOR/CAHVORE model, rover pose)",
-        description="Read MER PDS3 image products and print the decoded product id (thesis App. C, tables "
-        "C-1..C-9), the image size and value range, the camera model with App. C's derived Hs, Hc, Vs, Vc and "
-        "theta, and the rover pose.",
-    )
-    p.add_argument("files", nargs="+", type=Path, help=".IMG files")
-    p.set_defaults(func=run)
-
-
 def describe(path: Path) -> str:
     """A human-readable description of one product."""
     product = load_pds_product(path)

@@ -35,23 +35,6 @@ LEFT_FRAME, RIGHT_FRAME = "left_camera_optical_frame", "right_camera_optical_fra
 JPEG_QUALITY = 90
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain synth``."""
-    p = sub.add_parser(
-        "synth",
-        help="render a procedural Mars-analog beach traverse into an MCAP recording",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--config", type=Path, help="TOML file of BeachConfig fields (default: all defaults)")
-    p.add_argument("--frames", type=int, help="override frame_count")
-    p.add_argument("--seed", type=int, help="override seed")
-    p.add_argument("--scale", type=float, help="override render_scale (e.g. 0.25 for a quick 160x120 look)")
-    p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE)
-    p.add_argument("--out", type=Path, required=True, help="output .mcap")
-    p.set_defaults(func=run)
-
-
 def load_config(path: Path | None, **overrides) -> BeachConfig:
     """BeachConfig from a TOML file (unknown keys refused by name) with CLI overrides applied."""
     values = {}

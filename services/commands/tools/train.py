@@ -11,89 +11,15 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
-from pipeline.classify.classifiers import CLASSIFIER_TYPES
 from pipeline.classify.terrain_models import SETUPS, TerrainModels
 from pipeline.features.frame import FeatureConfig, extract_features
 from services.commands.eval.eval_recording import training_frames
 from services.io.bundles import save_models
 from services.io.frames import FrameStats, read_stereo_frames
 from services.io.recording import parse_remaps
-from services.runtime.config import RANGE_SETS, TrainSection, load_config
+from services.runtime.config import TrainSection, load_config
 
 log = logging.getLogger(__name__)
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain train``."""
-    p = sub.add_parser(
-        "train",
-        help="train every classifier on a recording's labelled frames and write a model bundle",
-        description="Train the pixel-wise color and texture classifiers, the patch-wise range classifier (20 cm "
-        "ground patches) and the meta-classifier and data fusion models on the labelled frames of a recording: its "
-        "training segment (marked by `terrain synth`), or all frames with --all. Labels come from the recording's "
-        "labels topic, or from --labels DIR holding <stamp_ns>.png class-id images matched by stamp. Writes "
-        "bundle.json + arrays.npz (no pickle) with the class names and feature configuration.",
-    )
-    p.add_argument("recording", type=Path, help="MCAP, ROS 1 .bag or rosbag2 folder")
-    p.add_argument("--out", type=Path, help="bundle folder (default: <recording>.models beside it)")
-    p.add_argument("--classes", choices=sorted(SETUPS), default="beach", help="class setup (default beach)")
-    p.add_argument("--all", action="store_true", help="train on every labelled frame, not the training segment")
-    p.add_argument("--labels", type=Path, help="folder of <stamp_ns>.png label images for a recording without them")
-    p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="topic remapping (repeatable)")
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="pipeline TOML whose [train] section gives the defaults of the five flags below (default: none, the "
-        "built-in defaults); a flag given here overrides it",
-    )
-    p.add_argument(
-        "--components",
-        type=_positive_int,
-        default=None,
-        help="Gaussian modes K per class (default: [train] components of --config, else 3)",
-    )
-    p.add_argument(
-        "--range-features",
-        choices=RANGE_SETS,
-        default=None,
-        help="range features: Eq. 13's three (thesis), or with roughness, curvature and height above the local "
-        "ground (extended); part of the feature configuration the bundle records (default: [train] range_features "
-        "of --config, else thesis)",
-    )
-    p.add_argument(
-        "--classifier",
-        choices=("mog", *CLASSIFIER_TYPES),
-        default=None,
-        help="low-level classifier of every modality: the thesis's MoG, logistic regression, an MLP or boosted "
-        "trees (recorded in the bundle; the services use what the bundle holds; default: [train] classifier of "
-        "--config, else mog)",
-    )
-    p.add_argument(
-        "--max-pixels",
-        type=_positive_int,
-        default=None,
-        help="training pixels per class (default: [train] max_pixels of --config, else 20000)",
-    )
-    p.add_argument(
-        "--seed", type=_seed, default=None, help="sampling and fit seed (default: [train] seed of --config, else 0)"
-    )
-    p.set_defaults(func=run)
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _seed(text: str) -> int:
-    value = int(text)
-    if not 0 <= value < 2**32:
-        raise argparse.ArgumentTypeError(f"must be in 0..2**32-1, got {value}")
-    return value
 
 
 _TRAIN_FLAGS = tuple(f.name for f in fields(TrainSection))  # the flags' dests are the [train] keys

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
-
 import cv2
 import numpy as np
 import pytest
 
 from pipeline.sensors.camera import StereoRig
-from services.io.calibration import add_parser, parse_board, read_calibration, stereo_calibrate, write_calibration
+from services.cli import build_parser
+from services.io.calibration import parse_board, read_calibration, stereo_calibrate, write_calibration
 
 SQUARE, BOARD, PX = 0.025, (9, 6), 60  # m, inner corners, texture px per square
 K_L = np.array([[700.0, 0, 320.0], [0, 700.0, 240.0], [0, 0, 1]])
@@ -82,8 +81,7 @@ def test_cli_writes_the_yaml(pairs, tmp_path, capsys):
     for i, (a, b) in enumerate(zip(*pairs, strict=True)):
         cv2.imwrite(str(tmp_path / f"left_{i:02d}.png"), a)
         cv2.imwrite(str(tmp_path / f"right_{i:02d}.png"), b)
-    parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
+    parser = build_parser()
     out = tmp_path / "out" / "calib.yaml"
     args = parser.parse_args(["calibrate", str(tmp_path / "left_*.png"), str(tmp_path / "right_*.png"),
                               "--board", "9x6", "--square", "0.025", "--out", str(out)])

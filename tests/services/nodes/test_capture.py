@@ -3,7 +3,6 @@ side-by-side reader, the ROS 2 bridge relay, stale-frame dropping and re-opening
 
 from __future__ import annotations
 
-import argparse
 import queue
 import threading
 import time
@@ -19,8 +18,9 @@ from pipeline.sensors.svs import parse_svs
 from schemas import codec
 from schemas import topics as T
 from schemas.images import compressed_image_array, image_array, image_msg
+from services.cli import build_parser
 from services.io.calibration import format_calibration
-from services.nodes.capture import Calibration, Capture, LatestQueue, add_parser, relay_ros
+from services.nodes.capture import Calibration, Capture, LatestQueue, relay_ros
 from services.nodes.devices import DeviceError, EndOfStream, FakeInterleavedDevice, UvcSideBySide
 from services.nodes.replay import recording_frames
 from services.runtime.bus import Bus, BusOptions
@@ -84,8 +84,7 @@ def test_cli_publishes_what_replay_publishes(router, frames_file, svs_small, cap
     inbox: queue.Queue = queue.Queue()
     sub.subscribe(TOPICS, inbox)
     time.sleep(0.5)
-    parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
+    parser = build_parser()
     args = parser.parse_args(["capture", "--device", "fake", "--file", str(frames_file), "--svs", str(svs_small),
                               "--video-mode", f"{W}x{H}", "--fps", "30", "--max-frames", "6", "--queue", "8",
                               "--connect", router])
@@ -188,8 +187,7 @@ def test_camera_that_disappears_is_reported_and_reopened(frames_file, svs_small)
 
 
 def test_no_camera_exits_nonzero_with_a_clear_message(tmp_path, svs_small, capsys):
-    parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
+    parser = build_parser()
     args = parser.parse_args(["capture", "--device", "videre", "--connect", "tcp/127.0.0.1:9"])
     assert args.func(args) == 1
     err = capsys.readouterr().err

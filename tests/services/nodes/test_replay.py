@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import queue
 import threading
 import time
@@ -12,7 +11,8 @@ import pytest
 
 from schemas import codec
 from schemas import topics as T
-from services.nodes.replay import ReplayTimeout, add_parser, recording_frames, replay
+from services.cli import build_parser
+from services.nodes.replay import ReplayTimeout, recording_frames, replay
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import out
 from services.runtime.paths import REPO_ROOT
@@ -52,10 +52,8 @@ def test_fast_replay_delivers_every_message_of_every_frame(router, capsys):
     sub.subscribe(INPUTS, inbox)
     time.sleep(0.5)
     try:
-        parser = argparse.ArgumentParser()
-        add_parser(parser.add_subparsers())
-        args = parser.parse_args(["replay", str(BEACH), "--fast", "--max-frames", "6", "--connect", router,
-                                  "--linger", "0.2"])
+        args = build_parser().parse_args(["service", "replay", str(BEACH), "--fast", "--max-frames", "6",
+                                          "--connect", router, "--linger", "0.2"])
         assert args.func(args) == 0
         got = _drain(inbox, sum(expected.values()))
     finally:

@@ -17,9 +17,9 @@ from pipeline.sensors.camera import PinholeCamera
 from schemas import images
 from schemas import topics as T
 from schemas.codec import encode, header, make
+from services.cli.streaming import add_view_arguments
 from services.nodes.view import (
     ViewNode,
-    add_arguments,
     annotation_context,
     class_colors,
     grid_layer,
@@ -276,7 +276,7 @@ def test_sinks_and_flags(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no sink"):
         open_sink()
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    add_view_arguments(parser)
     args = parser.parse_args(["--save", str(tmp_path / "x.rrd"), "--serve"])
     assert (args.save, args.serve, args.serve_host, args.spawn, args.connect) == (tmp_path / "x.rrd", True,
                                                                                   "127.0.0.1", False, None)
@@ -291,7 +291,7 @@ def test_main_serves_behind_zenoh_until_idle(tmp_path: Path) -> None:
     from services.runtime.bus import BusOptions
 
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    add_view_arguments(parser)
     args = parser.parse_args(["--save", str(tmp_path / "live.rrd"), "--idle-timeout", "0.3"])
     result: list[int] = []
     worker = threading.Thread(target=lambda: result.append(main(args, BusOptions(mode="peer"))))

@@ -10,10 +10,12 @@ import time
 
 import zenoh
 
+from services.cli import build_parser
+from services.cli.flags import add_bus_arguments
 from services.runtime.bus import Bus, BusOptions
-from services.runtime.bus_flags import DEFAULT_ROUTER, add_bus_arguments, bus_options
+from services.runtime.bus_flags import DEFAULT_ROUTER, bus_options
 from services.runtime.node import Envelope
-from services.runtime.router import add_parser, free_endpoint, free_port, open_router, run_router
+from services.runtime.router import free_endpoint, free_port, open_router, run_router
 
 
 def _client(endpoint: str) -> zenoh.Session:
@@ -82,8 +84,6 @@ def test_bus_envelopes_through_router_with_common_flags():
 
 
 def test_router_parser():
-    parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
-    args = parser.parse_args(["router", "--listen", "tcp/127.0.0.1:9999"])
+    args = build_parser().parse_args(["service", "router", "--listen", "tcp/127.0.0.1:9999"])
     assert args.listen == "tcp/127.0.0.1:9999" and args.zenoh_config is None and callable(args.func)
     assert isinstance(BusOptions(), BusOptions)

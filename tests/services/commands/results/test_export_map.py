@@ -12,7 +12,8 @@ from pipeline.features.patches import PatchGrid
 from schemas import topics as T
 from services.runtime.paths import REPO_ROOT
 from services.runtime.config import MapSection, load_config
-from services.commands.results.export_map import add_parser, class_colors, export_map, load_final_map
+from services.cli import build_parser
+from services.commands.results.export_map import class_colors, export_map, load_final_map
 from services.nodes.mapping import MapNode
 from services.io.messages import PatchFeaturesData, classes_msg
 from services.runtime.node import collect, out
@@ -73,9 +74,7 @@ def test_export_of_an_in_process_run(tmp_path, capsys):
     write_results(run_outputs(BEACH_MCAP, load_config(None), max_frames=3), path)
     fmap = load_final_map(path)
     assert fmap.class_names == BEACH.names and fmap.from_evicted == 0
-    parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
-    args = parser.parse_args(["export-map", str(path), "--out", str(tmp_path / "m"), "--method", "majority"])
+    args = build_parser().parse_args(["export-map", str(path), "--out", str(tmp_path / "m"), "--method", "majority"])
     assert args.func(args) == 0
     text = capsys.readouterr().out
     assert "extent x [" in text and "cells of 0.2 m" in text and "rock:" in text

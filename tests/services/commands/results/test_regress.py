@@ -12,7 +12,8 @@ from schemas import codec
 from schemas import topics as T
 from services.runtime.paths import REPO_ROOT
 from services.io.recording import RecordingWriter, open_recording
-from services.commands.results.regress import add_parser, compare, report_markdown
+from services.cli import build_parser
+from services.commands.results.regress import compare, report_markdown
 
 ROOT = REPO_ROOT
 BEACH = ROOT / "recordings" / "beach.mcap"
@@ -20,9 +21,7 @@ BASELINE = ROOT / "recordings" / "beach_baseline.mcap"
 
 
 def regress(*argv: str) -> int:
-    parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
-    args = parser.parse_args(["regress", *argv])
+    args = build_parser().parse_args(["regress", *argv])
     return args.func(args)
 
 

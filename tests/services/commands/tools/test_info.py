@@ -13,6 +13,7 @@ from rosbags.rosbag1 import Writer as Writer1
 from pipeline.sensors.camera import PinholeCamera
 from schemas.codec import header, make
 from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from services.cli import build_parser
 from services.commands.tools import info
 from services.io.recording import RecordingWriter
 from tests.services.io.test_recording import DT, T0, frames, write
@@ -20,9 +21,7 @@ from tests.services.test_interop import ROS1, _ros1_image, _ros1_odometry
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="terrain")
-    info.add_parser(parser.add_subparsers(dest="command", required=True))
-    return parser.parse_args(["info", *argv])
+    return build_parser().parse_args(["info", *argv])
 
 
 def run(argv: list[str], capsys) -> tuple[int, str, str]:

@@ -1,0 +1,80 @@
+"""The flags of ``terrain eval``, ``eval-all`` and ``stereo-eval``: the offline evaluations on real data."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from schemas import topics as T
+from services.cli.flags import add_remap, command
+from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT
+
+MIDDLEBURY_MODES = ("opencv", "sgbm", "bm", "realtime", "streaming", "accurate")
+"""Stereo modes scored on Middlebury Cones (``services.commands.eval.stereo_eval``; a test checks they agree)."""
+BEACH_MODES = ("pipeline", "pipeline-ds2", "realtime", "streaming", "accurate")
+"""Stereo modes scored on the 640x480 traverse (``services.commands.eval.stereo_eval``)."""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """``eval``, ``eval-all`` and ``stereo-eval``."""
+    _eval(sub)
+    p = command(sub, "eval-all", "services.commands.eval.eval_all:run",
+                "evaluate every algorithm on the real data present (or the committed crops), offline",
+                doc="services.commands.eval.eval_all")
+    p.add_argument("--out", type=Path, default=REPO_ROOT / "out" / "eval", help="output folder (default out/eval)")
+    _stereo_eval(sub)
+
+
+def _eval(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "eval", "services.commands.eval.evaluate:run",
+                "train on labelled Mars images and report every method patch-wise (Table 4-2's form)",
+                "Train the color and texture classifiers pixel-wise and the fusion methods patch-wise on the "
+                "training images, then score every method on the test images' 16x16 px patches (truth by Eq. 25, "
+                "unknown excluded). Prints a Table 4-2-style summary; --json and --report write the full results.")
+    p.add_argument("dataset", choices=("marsscapes", "ai4mars", "recording"),
+                   help="a labelled set, or `recording` for a traverse's test segment (with --models)")
+    p.add_argument("dir", nargs="?", type=Path,
+                   help="the data set folder (default: $TERRAIN_DATA/<set>), split by the fixed documented split; "
+                   "for `recording`, the recording file")
+    p.add_argument("--train", type=Path, help="folder of training images (same layout as the set); needs --test")
+    p.add_argument("--test", type=Path, help="folder of test images (same layout as the set); needs --train")
+    p.add_argument("--classes", help="class setting: marsscapes rock,sand,mixed (default) or rock,sand; "
+                   "ai4mars soil,bedrock,sand (default) or rock,sand")
+    p.add_argument("--components", type=int, default=3, help="Gaussian modes K per class mixture (default 3)")
+    p.add_argument("--patch-px", type=int, default=16, help="patch edge in pixels (default 16)")
+    p.add_argument("--max-pixels", type=int, default=20000, help="training pixels per class (default 20000)")
+    p.add_argument("--tile-px", type=int, default=512,
+                   help="panoramas are scored per tile of this width, as separate images in the per-image "
+                   "statistics (0: whole images; default 512)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--block-methods", default="default",
+                   help="block-feature methods beside the thesis's: default, all, none, or comma-separated names "
+                   "(an unknown name is refused with the list of them)")
+    p.add_argument("--no-cv", action="store_true",
+                   help="skip the leave-groups-out cross-validation over the training images (no model selection)")
+    p.add_argument("--json", type=Path, help="write the results as JSON here")
+    p.add_argument("--report", type=Path, help="write report.md and PNG plots into this folder")
+    g = p.add_argument_group("recording")
+    g.add_argument("--models", type=Path,
+                   help="model bundle folder (recording evaluation; default: beside the recording, <name>.models/)")
+    g.add_argument("--successive", default="bayes", choices=T.FUSION_METHODS,
+                   help="fused stream integrated by the successive-frame map (default bayes)")
+    add_remap(g, "topic remapping (repeatable)")
+
+
+def _stereo_eval(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "stereo-eval", "services.commands.eval.stereo_eval:run",
+                "bad-pixel rate (> 1 px, holes = errors) of the stereo modes on Middlebury Cones; --beach: 640x480",
+                "Run the stereo modes on a rectified Middlebury pair and report the share of non-occluded pixels "
+                "whose disparity is off by more than 1 px, invalid disparities (holes) counted as errors, the same "
+                "over all pixels with ground truth, coverage, and the median time per pair on one OpenCV thread. "
+                "With --beach, also per-pair time, coverage and depth error at 640x480 on the bundled traverse.")
+    p.add_argument("dir", nargs="?", type=Path, help="Middlebury folder (default: $TERRAIN_DATA/middlebury_cones)")
+    p.add_argument("--mode", action="append", choices=sorted({*MIDDLEBURY_MODES, *BEACH_MODES}),
+                   help="evaluate only this mode (repeatable; default: all)")
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per pair (median reported; default 5)")
+    p.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads for the timing (default 1)")
+    p.add_argument("--beach", nargs="?", const=BUNDLED_TRAVERSE, type=Path, metavar="RECORDING",
+                   help="also score the 640x480 traverse with ground-truth depth (default recordings/beach.mcap)")
+    p.add_argument("--frames", type=int, default=8, help="beach frames, spread over the traverse (default 8)")
+    p.add_argument("--json", type=Path, help="write the figures as JSON here (fractions 0-1, seconds)")

@@ -1,0 +1,200 @@
+"""The flags of ``terrain demo``, ``up``, ``service NAME`` (every streaming service) and ``capture``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from schemas import topics as T
+from services.cli.flags import add_bus_arguments, add_remap, add_time_range, command
+from services.runtime.bus_flags import DEFAULT_ROUTER, RERUN_GRPC_PORT
+from services.runtime.paths import BUNDLED_TRAVERSE, RESULTS_DIR
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """``demo``, ``up``, ``service`` and ``capture``."""
+    _demo(sub)
+    _up(sub)
+    _service(sub)
+    add_capture(sub)
+
+
+def _demo(sub: argparse._SubParsersAction) -> None:
+    d = command(sub, "demo", "services.commands.demo:run_demo",
+                "the main job: stream the bundled traverse through every service, record, score",
+                doc="services.commands.demo")
+    d.add_argument("recording", nargs="?", type=Path, default=BUNDLED_TRAVERSE,
+                   help="recording to replay (default: bundled)")
+    d.add_argument("--config", type=Path, help="pipeline.toml")
+    d.add_argument("--name", default="beach", help="results/<name>.mcap and .rrd (default beach)")
+    d.add_argument("--results", type=Path, default=RESULTS_DIR, help="results folder")
+    d.add_argument("--max-frames", type=int, help="replay only the first N frames")
+    d.add_argument("--view", action="store_true",
+                   help=f"also serve the recording to a Rerun viewer over gRPC on 127.0.0.1:{RERUN_GRPC_PORT} (open "
+                   f"it with `rerun rerun+http://127.0.0.1:{RERUN_GRPC_PORT}/proxy`)")
+    d.add_argument("--no-rrd", action="store_true", help="do not run the Rerun sink")
+
+
+def _up(sub: argparse._SubParsersAction) -> None:
+    u = command(sub, "up", "services.commands.demo:run_up",
+                "start the router and every processing service (and optionally record/view) for a recording or a "
+                "live source; Ctrl-C stops them", doc="services.commands.demo")
+    u.add_argument("--config", type=Path, help="pipeline.toml")
+    u.add_argument("--listen", default=None, help="router endpoint (default: a free tcp/127.0.0.1 port)")
+    u.add_argument("--record", type=Path, help="also record to this MCAP")
+    u.add_argument("--save-rrd", type=Path, help="also run the Rerun sink, saving to this .rrd")
+    u.add_argument("--live", action="store_true", help="live source: stages drop stale frames (newest wins)")
+
+
+def _service(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("service",
+                       help="run one streaming service (features, classify, fuse, map, replay, record, view, router)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.doc_module = "services.commands.service"
+    services = p.add_subparsers(dest="service", metavar="NAME", required=True)
+    fp = _stage(services, "features", "stereo pairing, disparity, points, color/texture/range patch features")
+    fp.add_argument("--mono", action="store_true", help="no right camera: image-block patches, no range")
+    fp.add_argument("--no-pose", action="store_true", help="do not wait for odometry and tf_static (no map)")
+    c = _stage(services, "classify", "one low-level classifier on each frame's patches")
+    c.add_argument("--modality", required=True, choices=T.MODALITIES)
+    f = _stage(services, "fuse", "Bayesian, meta-classifier and/or data fusion")
+    f.add_argument("--method", nargs="+", choices=T.FUSION_METHODS, help="default: [fuse] methods")
+    _stage(services, "map", "successive-frame fusion into a grid map (GridMap, OccupancyGrid, FrameDone)")
+    _replay(services)
+    _record(services)
+    _router(services)
+    add_capture(services)
+    _view(services)
+
+
+def _stage(sub: argparse._SubParsersAction, name: str, help_text: str) -> argparse.ArgumentParser:
+    p = command(sub, name, "services.commands.service:run_stage", help_text)
+    p.add_argument("--config", type=Path, help="pipeline.toml (default: the bundled traverse's settings)")
+    p.add_argument("--max-messages", type=int, help="stop after this many inputs")
+    p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
+    p.add_argument("--live", action="store_true", help="live source: drop the oldest queued input when behind")
+    add_bus_arguments(p)
+    p.set_defaults(stage=name)
+    return p
+
+
+def _replay(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "replay", "services.nodes.replay:main",
+                "publish a recording on zenoh frame by frame (real rate, xN, as fast as possible, or lockstep)",
+                "Publish a recording's frames (grouped by header stamp, calibration first) on zenoh with the wall "
+                "time as source time. --lockstep waits for the map's FrameDone of each frame before the next and "
+                "re-sends a frame after --timeout s without one; --window N keeps up to N frames in flight (the "
+                "stages overlap successive frames, and no bounded queue overflows).")
+    p.add_argument("file", type=Path, help=".mcap file, ROS 1 .bag or rosbag2 folder")
+    speed = p.add_mutually_exclusive_group()
+    speed.add_argument("--rate", type=float, default=1.0, help="speed factor: 1 = real rate (default), 2 = twice")
+    speed.add_argument("--fast", action="store_true", help="as fast as possible")
+    p.add_argument("--loop", action="store_true", help="start again at the end (sequences keep counting)")
+    p.add_argument("--lockstep", action="store_true", help="wait for terrain/done of frame N before frame N+1")
+    p.add_argument("--window", type=int, default=None, metavar="N",
+                   help="lockstep with up to N frames in flight (default: [replay] window of --config, else 1)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="lockstep re-send timeout, s (default: [replay] lockstep_timeout_s of --config, else 10)")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE", help="pipeline TOML (for the timeout)")
+    add_time_range(p)
+    add_remap(p)
+    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument("--recording-namespace", default=None, metavar="NS",
+                   help="namespace of the topics in the file (default: --namespace)")
+    p.add_argument("--linger", type=float, default=0.5, metavar="S",
+                   help="seconds to keep the session open after the last frame (default 0.5)")
+    add_bus_arguments(p)
+
+
+def _record(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "record", "services.nodes.record:main",
+                "record zenoh topics to MCAP as received (for regression and replay)",
+                "Subscribe to the pipeline's topics and write their CDR bytes unchanged to MCAP (log time = header "
+                "stamp, publish time = source time). Default: inputs, patch classes, fused patches, map topics, "
+                "terrain/done, diagnostics; not disparity, point clouds or pixel-wise class images unless "
+                "--all/--topics.")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="output .mcap")
+    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                   help="record only these topics (relative, e.g. terrain/map, or under the namespace)")
+    p.add_argument("--all", action="store_true", help="every topic of the pipeline, disparity and clouds included")
+    p.add_argument("--split-size", type=float, default=None, metavar="MB",
+                   help="new file after MB of message data: FILE_0000.mcap, FILE_0001.mcap ...")
+    p.add_argument("--split-time", type=float, default=None, metavar="S", help="new file every S seconds of log time")
+    p.add_argument("--max-messages", type=int, default=None, metavar="N", help="stop after N messages")
+    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                   help="stop after S seconds without a message (once one has arrived)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    add_bus_arguments(p)
+
+
+def _router(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "router", "services.runtime.router:main",
+                "run a zenoh router for the services (loopback only by default)",
+                "A zenoh router (zenoh-python in router mode, multicast scouting off) that the services reach with "
+                "--connect ENDPOINT. Runs until Ctrl-C / SIGTERM.")
+    p.add_argument("--listen", default=None, metavar="ENDPOINT",
+                   help=f"endpoint to listen on (default: the --zenoh-config file's listen/endpoints, else "
+                   f"{DEFAULT_ROUTER}; give another host only on purpose)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="zenoh JSON5 configuration (access control, user/password, TLS: deploy/secure/README.md)")
+
+
+def add_view_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``view`` flags: sinks (any several), the server's address, the world frame and the label classes."""
+    parser.add_argument("--save", type=Path, metavar="FILE.rrd", help="write the recording to an .rrd file")
+    parser.add_argument("--spawn", action="store_true", help="start a Rerun viewer and stream to it")
+    parser.add_argument("--connect", metavar="URL",
+                        help=f"stream to a viewer, e.g. rerun+http://127.0.0.1:{RERUN_GRPC_PORT}/proxy")
+    parser.add_argument("--serve", action="store_true", help="serve the recording over gRPC (loopback by default)")
+    parser.add_argument("--serve-host", default="127.0.0.1",
+                        help="address --serve binds (default 127.0.0.1; 0.0.0.0 exposes it to the network)")
+    parser.add_argument("--serve-port", type=int, default=RERUN_GRPC_PORT, help="port --serve binds")
+    parser.add_argument("--world-frame", default="odom", help="frame of the 3-D view (default odom)")
+    parser.add_argument("--label-classes", choices=("beach", "mars"), default="beach",
+                        help="class names of the ground-truth label ids")
+    parser.add_argument("--idle-timeout", type=float, default=None, help="stop after this many seconds without input")
+
+
+def _view(sub: argparse._SubParsersAction) -> None:
+    v = command(sub, "view", "services.nodes.view:main_cli", "the Rerun sink: every stage on the frame timeline",
+                doc="services.nodes.view")
+    add_view_arguments(v)
+    add_bus_arguments(v, connect_flag="--zenoh-connect")
+
+
+def add_capture(sub: argparse._SubParsersAction) -> None:
+    """``capture`` (as ``terrain capture`` or ``terrain service capture``)."""
+    p = command(sub, "capture", "services.nodes.capture:main",
+                "publish a live stereo camera (Videre IEEE-1394, UVC, fake, ROS 2 bridge)",
+                doc="services.nodes.capture")
+    p.add_argument("--device", choices=("videre", "uvc", "fake", "ros"), default="videre",
+                   help="videre: libdc1394 head; uvc: side-by-side cv2.VideoCapture; fake: raw interleaved file; "
+                   "ros: relay a ROS 2 driver bridged into zenoh (default videre)")
+    p.add_argument("--guid", help="videre: camera GUID in hex (default: the first Videre head)")
+    p.add_argument("--index", type=int, default=0, help="uvc: camera index (default 0)")
+    p.add_argument("--file", type=Path, help="fake: raw frames file; uvc: a side-by-side video file")
+    p.add_argument("--svs", type=Path, help="SVS parameter file (.ini); videre default: read from the camera flash")
+    p.add_argument("--calibration", type=Path, help="stereo calibration YAML of terrain calibrate (uvc)")
+    p.add_argument("--video-mode", default="640x480", metavar="WxH",
+                   help="image size per eye, e.g. 640x480 or 320x240 (default 640x480; --mode is zenoh's)")
+    p.add_argument("--fps", type=float, default=15.0, help="frame rate (default 15)")
+    p.add_argument("--exposure", type=int, help="videre: manual exposure (IIDC units; default auto)")
+    p.add_argument("--gain", type=int, help="videre: manual gain (IIDC units; default auto)")
+    p.add_argument("--stoc", choices=("none", "rectified", "disparity"), help="videre STOC processing mode")
+    p.add_argument("--bayer", choices=("GRBG", "RGGB", "GBRG", "BGGR"), help="videre colour head: Bayer pattern")
+    p.add_argument("--left-byte", type=int, choices=(0, 1), default=1,
+                   help="byte of each 16-bit pixel that is the left eye (default 1, the ROS driver's layout)")
+    p.add_argument("--raw", action="store_true", help="publish raw Image on image_raw instead of JPEG compressed")
+    p.add_argument("--odom", choices=("static", "none"), default="static",
+                   help="static: publish an identity odom per frame (rover at rest); none: the rover publishes it")
+    p.add_argument("--mast-height", type=float, default=0.63, help="camera height above base_link, m (tf_static)")
+    p.add_argument("--mast-x", type=float, default=0.0, help="camera forward offset from base_link, m")
+    p.add_argument("--pitch-deg", type=float, default=15.0, help="downward camera pitch, degrees")
+    p.add_argument("--queue", type=int, default=1, help="frames that may wait for the publisher (default 1)")
+    p.add_argument("--max-frames", type=int, help="stop after N frames")
+    add_remap(p, "ros: bridge key -> our topic, e.g. stereo/left/image=stereo/left/image_raw (repeatable)")
+    p.add_argument("--idle-timeout", type=float, help="ros: stop after S seconds without a message")
+    p.add_argument("--fake-vanish-after", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--linger", type=float, default=0.3, help=argparse.SUPPRESS)
+    add_bus_arguments(p)
+
