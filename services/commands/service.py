@@ -14,9 +14,8 @@ import logging
 import os
 from dataclasses import replace
 
-from pipeline.features.kernels import warm_up
-from services.io.bundles import load_models
-from services.nodes.stages import build_node
+from services.io.bundles import load_models, read_bundle_info
+from services.nodes.stages import NEEDS_CLASSIFIERS, build_node
 from services.runtime.bus import serve
 from services.runtime.bus_flags import bus_options
 from services.runtime.config import load_config
@@ -51,7 +50,8 @@ def run_stage(args: argparse.Namespace) -> int:
         # after max_pending, so frames do not queue behind it (latency stays bounded)
         config = replace(config, features=replace(config.features, max_pending=min(config.features.max_pending,
                                                                                   LIVE_MAX_PENDING)))
-    models = load_models(config.models)
+    # a stage loads only what it runs: the classifiers (scikit-learn) for classify and fuse, the bundle's info else
+    models = load_models(config.models) if args.stage in NEEDS_CLASSIFIERS else read_bundle_info(config.models)
     node = build_node(
         args.stage,
         config,
@@ -62,7 +62,10 @@ def run_stage(args: argparse.Namespace) -> int:
     gather = getattr(node, "frames", None)
     if args.live and isinstance(gather, FrameGather):
         gather.capacity = LIVE_GATHER
-    warm_up()  # numba kernels compiled before the first frame, not during it
+    if args.stage != "map":  # numba kernels compiled (or loaded from its cache) before the first frame
+        from pipeline.features.kernels import warm_up
+
+        warm_up()
     return serve(
         node,
         bus_options(args),

@@ -1,47 +1,66 @@
-"""The processing stages of one configuration, built once: for the in-process chain, the CLI and the demo."""
+"""The processing stages of one configuration, built once: for the in-process chain, the CLI and the demo.
+
+Each stage's module is imported when that stage is built, so a service process loads only its own (the map and
+features services run without scikit-learn: they take a :class:`~services.io.bundles.BundleInfo`).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Collection, Iterable, Iterator
+from typing import TYPE_CHECKING
 
-from pipeline.classify.terrain_models import TerrainModels
-from services.io.bundles import load_models
-from services.nodes.classify import ClassifyNode
-from services.nodes.features import FeaturesNode
-from services.nodes.fuse import FuseNode
-from services.nodes.mapping import MapNode
+from services.io.bundles import BundleInfo, load_models
 from services.runtime.config import PipelineConfig
 from services.runtime.node import Envelope, Node, chain
 
+if TYPE_CHECKING:
+    from pipeline.classify.terrain_models import TerrainModels
+
 STAGES = ("features", "classify", "fuse", "map")
+NEEDS_CLASSIFIERS = ("classify", "fuse")
+"""Stages that run trained classifiers (the others need only the bundle's :class:`BundleInfo`)."""
 
 
 def build_node(
     name: str,
     config: PipelineConfig,
-    models: TerrainModels,
+    models: TerrainModels | BundleInfo,
     *,
     modality: str | None = None,
     methods: tuple[str, ...] | None = None,
 ) -> Node:
-    """One stage: ``features``, ``classify`` (with ``modality``), ``fuse`` (with ``methods``) or ``map``."""
+    """One stage: ``features``, ``classify`` (with ``modality``), ``fuse`` (with ``methods``) or ``map``.
+
+    ``models``: the trained set; for ``features`` and ``map`` its :class:`BundleInfo` is enough."""
+    if name in NEEDS_CLASSIFIERS and isinstance(models, BundleInfo):
+        raise ValueError(f"the {name} stage needs the trained models, not only the bundle's info")
+    info = models if isinstance(models, BundleInfo) else None
     if name == "features":
+        from services.nodes.features import FeaturesNode
+
         fs = config.features
         return FeaturesNode(
-            models.feature_config,
+            info.feature_config() if info else models.feature_config,
             tolerance_ns=int(fs.sync_tolerance_ms * 1e6),
             max_pending=fs.max_pending,
             mono=fs.mono,
             require_pose=fs.require_pose,
         )
     if name == "classify":
+        from services.nodes.classify import ClassifyNode
+
         if modality is None:
             raise ValueError("classify needs a modality (color, texture or range)")
         return ClassifyNode(models, modality, stride=config.classify.pixel_stride)
     if name == "fuse":
+        from services.nodes.fuse import FuseNode
+
         return FuseNode(models, methods or config.fuse.methods)
     if name == "map":
-        return MapNode(models.setup.classes.names, config.map, resolution=models.feature_config.cell_size)
+        from services.nodes.mapping import MapNode
+
+        info = info or BundleInfo.of(models)
+        return MapNode(info.class_names, config.map, resolution=info.cell_size)
     raise ValueError(f"unknown stage {name!r}; stages are {', '.join(STAGES)}")
 
 

@@ -121,3 +121,20 @@ def test_an_unknown_classifier_type_is_refused(trained, tmp_path):
         load_models(tmp_path / "b")
     with pytest.raises(ValueError, match="classifier must be"):
         TerrainModels(MARS_SETUP, classifier="svm")
+
+
+def test_bundle_info_is_read_without_the_classifiers(tmp_path):
+    """``features`` and ``map`` start from bundle.json alone; the info agrees with the loaded models."""
+    from services.io.bundles import BundleInfo, read_bundle_info
+    from services.runtime.paths import REPO_ROOT
+
+    folder = REPO_ROOT / "recordings" / "beach.models"
+    info = read_bundle_info(folder)
+    models = load_models(folder)
+    of_models = BundleInfo.of(models)
+    assert (info.class_names, info.modalities) == (of_models.class_names, of_models.modalities)
+    assert info.feature_config() == of_models.feature_config() == models.feature_config and info.cell_size == 0.2
+    assert info.class_names == ("rock", "sand", "grass") and info.modalities == ("color", "texture", "range")
+    (tmp_path / "bundle.json").write_text('{"feature_config": {}}')
+    with pytest.raises(BundleError, match="corrupt or incomplete: KeyError"):
+        read_bundle_info(tmp_path)

@@ -159,3 +159,17 @@ def test_a_backlog_of_right_images_keeps_the_ones_waiting_lefts_need(small):
     stats = run(features, lefts + rights + others, published.append)
     assert stats.bad == 0
     assert sum(1 for e in published if e.topic == T.FEATURES) == 5 and features.unpaired == 0
+
+
+def test_features_and_map_stages_build_from_the_bundle_info_alone():
+    from services.io.bundles import read_bundle_info
+    from services.nodes.stages import build_node
+    from services.runtime.config import load_config
+    from services.runtime.paths import REPO_ROOT
+
+    config = load_config(None)
+    info = read_bundle_info(REPO_ROOT / "recordings" / "beach.models")
+    assert build_node("features", config, info).config == info.feature_config()
+    assert build_node("map", config, info).name == "map"
+    with pytest.raises(ValueError, match="needs the trained models"):
+        build_node("classify", config, info, modality="color")
