@@ -57,6 +57,17 @@ class MixtureEvaluator:
         # equal K per class, classes in order: the log-sum-exp over components is one reshape
         self._equal_k = bool((counts == counts[0]).all()) and bool((np.diff(self._owner) >= 0).all())
 
+    @property
+    def factors(self) -> np.ndarray:
+        """(M*d, d) the scaled Cholesky factors of every component, stacked: one GEMM with the pixels evaluates all
+        M components (the kernel the benchmark compares the evaluation with)."""
+        return self._factors
+
+    @property
+    def n_components(self) -> int:
+        """M, the number of mixture components over all classes."""
+        return self._n_comp
+
     def _check(self, X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=self.dtype)
         if X.ndim != 2 or X.shape[1] != self.n_features_in_:

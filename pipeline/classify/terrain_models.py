@@ -192,7 +192,7 @@ class TerrainModels:
             ok = (y != UNKNOWN) & np.isfinite(X).all(axis=1)
             self._fit_modality("range", X[ok], y[ok], rng)
         self._build_evaluators()
-        per_frame = [self._modality_posteriors(f)[0] for f in frames]
+        per_frame = [self.modality_posteriors(f)[0] for f in frames]
         posts = {k: np.concatenate([p[k] for p in per_frame]) for k in self.modalities_}
         feats = {k: np.concatenate([_patch_features(f, k) for f in frames]) for k in self.modalities_}
         truth = np.concatenate(truths)
@@ -266,7 +266,8 @@ class TerrainModels:
             dens = cv2.resize(dens.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
         return patch_mean(pixel, f.grid), density_confidence(patch_mean(dens, f.grid), self.reference_[name]), pixel
 
-    def _modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:
+    def modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:
+        """Every modality's patch posteriors, confidence and pixel posteriors of one frame, by modality name."""
         posts, conf, pixel = {}, {}, {}
         for name in self.modalities_:
             posts[name], conf[name], px = self.classify_modality(name, f)
@@ -303,7 +304,7 @@ class TerrainModels:
 
     def classify(self, f: FrameFeatures) -> FrameClasses:
         """Per-modality and fused patch posteriors and confidences of one frame."""
-        posts, conf, pixel = self._modality_posteriors(f)
+        posts, conf, pixel = self.modality_posteriors(f)
         feats = {k: _patch_features(f, k) for k in MODALITIES}
         fused, confidence = {}, {}
         for method in FUSION_METHODS:

@@ -387,7 +387,7 @@ class RecordingSummary:
         return 0.0 if self.start_ns is None or self.end_ns is None else (self.end_ns - self.start_ns) * 1e-9
 
 
-def _read_summary(f: Any) -> Summary | None:
+def read_summary(f: Any) -> Summary | None:
     """The summary section of a complete MCAP file, or None (no summary, or a truncated or damaged file)."""
     try:
         return make_reader(f).get_summary()
@@ -402,7 +402,8 @@ def _path_size(path: Path) -> int:
     return path.stat().st_size
 
 
-def _detect_format(path: Path) -> str:
+def detect_format(path: Path) -> str:
+    """``mcap``, ``ros1`` or ``rosbag2`` by what ``path`` holds; RecordingError for a missing, empty or other file."""
     if not path.exists():
         raise RecordingError("no such file or folder", path=path)
     if path.is_dir():
@@ -550,7 +551,33 @@ class Recording:
             return f"record (opcode 0x{head[0]:02x}) of {length} bytes cut after {size - offset - _RECORD_HEADER}"
         return None
 
+    def _open_chunk(self, chunk: Chunk, offset: int) -> list:
+        """The records of ``chunk`` (at byte ``offset``), CRC checked; RecordingError naming it if it is damaged."""
+        try:
+            return breakup_chunk(chunk, validate_crc=True)
+        except Exception as exc:  # ZstdError, CRCValidationError, lz4 errors, short data
+            raise RecordingError(
+                f"corrupted {chunk.compression or 'uncompressed'} chunk ({len(chunk.data)} bytes, times "
+                f"{chunk.message_start_time}..{chunk.message_end_time}): {exc}; `terrain recover` keeps the "
+                "messages of the other chunks",
+                path=self.path,
+                offset=offset,
+            ) from exc
+
+    def _stopped_at(self, f: Any, offset: int, size: int, count: int, exc: Exception) -> None:
+        """The reader stopped at byte ``offset``: record the truncation (a cut file), or raise for a corrupted one."""
+        reason = self._classify_stop(f, offset, size, exc)
+        if reason is None:
+            raise RecordingError(f"corrupted record: {exc}", path=self.path, offset=offset) from exc
+        if offset <= len(MCAP_MAGIC):
+            raise RecordingError(f"truncated before the MCAP header: {reason}", path=self.path) from exc
+        self.truncation = Truncation(offset=offset, file_size=size, messages=count, reason=reason)
+        log.warning("%s: truncated at byte %d of %d (%s); %d messages read before the cut", self.path, offset, size,
+                    reason, count)
+
     def _mcap_messages(self) -> Iterator[RecordedMessage]:
+        """Every message of an MCAP file in file order, read with the streaming reader up to a cut (see
+        :attr:`truncation`); chunks outside the time range are skipped unread when the summary allows."""
         path, size = self.path, self.path.stat().st_size
         self.truncation = None
         self.metadata = []
@@ -596,7 +623,7 @@ class Recording:
         with open(path, "rb") as f:
             # a complete file's summary lists every schema and channel, so chunks outside the time range can be
             # skipped unread; without one (truncated file) every chunk must be opened for the channels it defines
-            preload = _read_summary(f)
+            preload = read_summary(f)
             if preload is not None:
                 schemas.update(preload.schemas)
                 for ch in preload.channels.values():
@@ -612,36 +639,13 @@ class Recording:
                 except StopIteration:
                     return
                 except Exception as exc:  # EndOfFile, struct.error, McapError ...: where it stopped tells which
-                    reason = self._classify_stop(f, offset, size, exc)
-                    if reason is None:
-                        raise RecordingError(f"corrupted record: {exc}", path=path, offset=offset) from exc
-                    if offset <= len(MCAP_MAGIC):
-                        raise RecordingError(f"truncated before the MCAP header: {reason}", path=path) from exc
-                    self.truncation = Truncation(offset=offset, file_size=size, messages=count, reason=reason)
-                    log.warning(
-                        "%s: truncated at byte %d of %d (%s); %d messages read before the cut",
-                        path,
-                        offset,
-                        size,
-                        reason,
-                        count,
-                    )
+                    self._stopped_at(f, offset, size, count, exc)
                     return
                 rec_offset, offset = offset, f.tell()
                 if isinstance(rec, Chunk):
                     if may_skip and not self._spans_range(rec.message_start_time, rec.message_end_time):
                         continue
-                    try:
-                        inner = breakup_chunk(rec, validate_crc=True)
-                    except Exception as exc:  # ZstdError, CRCValidationError, lz4 errors, short data
-                        raise RecordingError(
-                            f"corrupted {rec.compression or 'uncompressed'} chunk "
-                            f"({len(rec.data)} bytes, times {rec.message_start_time}..{rec.message_end_time}): {exc}; "
-                            "`terrain recover` keeps the messages of the other chunks",
-                            path=path,
-                            offset=rec_offset,
-                        ) from exc
-                    for r in inner:
+                    for r in self._open_chunk(rec, rec_offset):
                         yield from handle(r, rec_offset)
                 elif isinstance(rec, Metadata):
                     self.metadata.append((rec.name, dict(rec.metadata)))
@@ -754,7 +758,7 @@ def open_recording(
         If the path is missing, empty or not a recording.
     """
     path = Path(path)
-    return Recording(path, _detect_format(path), topics=topics, start_ns=start_ns, end_ns=end_ns, remap=remap)
+    return Recording(path, detect_format(path), topics=topics, start_ns=start_ns, end_ns=end_ns, remap=remap)
 
 
 def recording_start_ns(path: str | Path) -> int | None:
@@ -765,7 +769,7 @@ def recording_start_ns(path: str | Path) -> int | None:
     rec = open_recording(path)
     if rec.format == "mcap":
         with open(rec.path, "rb") as f:
-            summary = _read_summary(f)
+            summary = read_summary(f)
         stats = summary.statistics if summary is not None else None
         if stats is not None and stats.message_count > 0:
             return stats.message_start_time

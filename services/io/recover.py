@@ -34,7 +34,7 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from services.io.recording import MCAP_MAGIC, RecordingError, _detect_format, _read_summary
+from services.io.recording import MCAP_MAGIC, RecordingError, detect_format, read_summary
 
 log = logging.getLogger(__name__)
 
@@ -289,7 +289,7 @@ def recover(source: str | Path, output: str | Path) -> RecoveryReport:
         If ``source`` is missing, empty, not an MCAP file or cut inside its header, or ``output`` is ``source``.
     """
     source, output = Path(source), Path(output)
-    fmt = _detect_format(source)  # missing, empty, not MCAP: one clear RecordingError naming the file
+    fmt = detect_format(source)  # missing, empty, not MCAP: one clear RecordingError naming the file
     if fmt != "mcap":
         raise RecordingError(f"a {fmt} recording, not MCAP: recover reads MCAP files only", path=source)
     if output.exists() and output.resolve() == source.resolve():
@@ -298,7 +298,7 @@ def recover(source: str | Path, output: str | Path) -> RecoveryReport:
     report = RecoveryReport(source=source, output=output, file_size=size)
     output.parent.mkdir(parents=True, exist_ok=True)
     with open(source, "rb") as f:
-        preload = _read_summary(f)  # intact summary (a corrupted chunk in a finished file): every channel is known
+        preload = read_summary(f)  # intact summary (a corrupted chunk in a finished file): every channel is known
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
             if size < len(MCAP_MAGIC) or data[: len(MCAP_MAGIC)] != MCAP_MAGIC:
                 raise RecordingError("truncated inside the MCAP magic", path=source)

@@ -96,7 +96,7 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
     )
     world = feats.extras["points"]
     add("range", lambda: _range_stage(world, feats, models), lambda: _moments_kernel(world, fc.cell_size))
-    posts, confs, _ = models._modality_posteriors(feats)
+    posts, confs, _ = models.modality_posteriors(feats)
     blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
     product = [np.nan_to_num(posts[k][:, :2]) for k in MODALITIES if k in posts]
     for method in FUSION_METHODS:
@@ -158,9 +158,9 @@ def _texture_kernel(gray: np.ndarray) -> None:
 def _mog_kernel(evaluator: MixtureEvaluator, X: np.ndarray) -> None:
     """The bare pixel-wise MoG arithmetic: one GEMM of every component's factors (M*d x d) with the pixels, and one
     exp over the (M, N) component terms; no evaluation can do less per pixel."""
-    z = evaluator._factors @ X.T
+    z = evaluator.factors @ X.T
     with np.errstate(over="ignore"):  # the values are not used: only the work is timed
-        np.exp(z[: evaluator._n_comp], out=z[: evaluator._n_comp])
+        np.exp(z[: evaluator.n_components], out=z[: evaluator.n_components])
 
 
 def _with(feats, **images):
@@ -223,7 +223,7 @@ def map_scaling(
     """Map update cost and memory after ``probes`` frames of a straight traverse at ``speed_m`` per frame: one real
     frame's fused cells, moved with the rover each frame. {probe: {ms (median of the 200 frames before), mb}}."""
     feats = extract_features(frame, models.feature_config)
-    posts, confs, _ = models._modality_posteriors(feats)
+    posts, confs, _ = models.modality_posteriors(feats)
     blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
     fused, conf, _ = models.fuse("bayes", posts, confs, blocks, feats.grid.n_patches)
     cells0 = feats.grid.cells.astype(np.int64)

@@ -13,6 +13,7 @@ import json
 import time
 from pathlib import Path
 
+from services.cli import build_parser  # each evaluation runs as `terrain eval ARGV` would, with its defaults
 from services.commands.eval import evaluate, stereo_eval
 from services.io.stereo_data import middlebury_report
 from services.runtime.paths import REPO_ROOT, data_root
@@ -57,8 +58,6 @@ def _pct(value: float | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run every evaluation, then print the summary of mean balanced accuracy per method and setting."""
-    from services.cli import build_parser  # the CLI imports this module: defer the cycle
-
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     parser = build_parser()
