@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
@@ -10,10 +9,10 @@ import pytest
 
 from schemas import codec
 from schemas import topics as T
-from services.runtime.paths import REPO_ROOT
-from services.io.recording import RecordingWriter, open_recording
 from services.cli import build_parser
 from services.commands.results.regress import compare, report_markdown
+from services.io.recording import RecordingWriter, open_recording
+from services.runtime.paths import REPO_ROOT
 
 ROOT = REPO_ROOT
 BEACH = ROOT / "recordings" / "beach.mcap"
