@@ -20,14 +20,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from pipeline.sensors.camera import PinholeCamera
 from schemas.codec import header, msg_class, typename_of
 from schemas.errors import DecodeError
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "camera_from_info",
     "camera_info_msg",
     "compressed_image_array",
     "compressed_image_msg",
@@ -331,69 +329,65 @@ def compressed_image_array(msg: Any, *, topic: str | None = None) -> np.ndarray:
 
 
 def camera_info_msg(
-    camera: PinholeCamera,
     *,
+    width: int,
+    height: int,
+    k: np.ndarray,
+    d: Sequence[float] = (),
     stamp_ns: int,
     frame_id: str,
-    P: np.ndarray | None = None,  # noqa: N803 - CameraInfo's own names
-    R: np.ndarray | None = None,  # noqa: N803
+    p: np.ndarray | None = None,
+    r: np.ndarray | None = None,
 ) -> Any:
-    """A ``sensor_msgs/msg/CameraInfo`` for a :class:`~pipeline.sensors.camera.PinholeCamera`.
+    """A ``sensor_msgs/msg/CameraInfo`` of plain numbers (``services.io.camera_info`` builds one from a camera).
 
     Parameters
     ----------
-    camera : PinholeCamera
-        Intrinsics and OpenCV distortion; ``d`` is written as given (``plumb_bob`` for 0, 4 or 5 coefficients,
-        ``rational_polynomial`` for 8 or more), zeros(5) when there is none.
+    width, height : int
+        Image size [px].
+    k : (3, 3) array
+        Camera matrix.
+    d : sequence of float
+        OpenCV distortion coefficients, written as given (``plumb_bob`` for up to 5 coefficients,
+        ``rational_polynomial`` for 8 or more); zeros(5) when empty.
     stamp_ns, frame_id
         Header.
-    P : (3, 4) array, optional
-        Rectified projection (e.g. ``Rectification.P1``/``P2``); default ``[K | 0]``.
-    R : (3, 3) array, optional
+    p : (3, 4) array, optional
+        Rectified projection (e.g. ``Rectification.P1``/``P2``); default ``[k | 0]``.
+    r : (3, 3) array, optional
         Rectification rotation; default identity.
+
+    Raises
+    ------
+    ValueError
+        When ``k``, ``p`` or ``r`` is not a finite matrix of its shape.
     """
-    if not isinstance(camera, PinholeCamera):
-        raise ValueError(f"camera must be a PinholeCamera, got {type(camera).__name__}")
-    p = np.hstack((camera.K, np.zeros((3, 1)))) if P is None else np.asarray(P, dtype=np.float64)
-    r = np.eye(3) if R is None else np.asarray(R, dtype=np.float64)
+    k = np.asarray(k, dtype=np.float64)
+    if k.shape != (3, 3) or not np.all(np.isfinite(k)):
+        raise ValueError(f"K must be a finite (3, 3) matrix, got shape {k.shape}")
+    p = np.hstack((k, np.zeros((3, 1)))) if p is None else np.asarray(p, dtype=np.float64)
+    r = np.eye(3) if r is None else np.asarray(r, dtype=np.float64)
     if p.shape != (3, 4) or not np.all(np.isfinite(p)):
         raise ValueError(f"P must be a finite (3, 4) matrix, got shape {p.shape}")
     if r.shape != (3, 3) or not np.all(np.isfinite(r)):
         raise ValueError(f"R must be a finite (3, 3) matrix, got shape {r.shape}")
-    d = np.asarray(camera.distortion, dtype=np.float64) if camera.distortion else np.zeros(5)
+    d = np.asarray(d, dtype=np.float64).ravel()
+    if d.size == 0:
+        d = np.zeros(5)
     roi = msg_class("sensor_msgs/msg/RegionOfInterest")(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
     return msg_class(_CAMERA_INFO)(
         header=header(stamp_ns, frame_id),
-        height=camera.height,
-        width=camera.width,
+        height=int(height),
+        width=int(width),
         distortion_model="plumb_bob" if d.size <= 5 else "rational_polynomial",
         d=d,
-        k=camera.K.reshape(-1).copy(),
+        k=k.reshape(-1).copy(),
         r=r.reshape(-1).copy(),
         p=p.reshape(-1).copy(),
         binning_x=0,
         binning_y=0,
         roi=roi,
     )
-
-
-def camera_from_info(msg: Any, *, topic: str | None = None) -> PinholeCamera:
-    """The :class:`~pipeline.sensors.camera.PinholeCamera` of a ``sensor_msgs/msg/CameraInfo`` (``k``, ``d``, size).
-
-    Raises
-    ------
-    DecodeError
-        For a distortion model other than ``plumb_bob``/``rational_polynomial``/none, or an invalid ``k``/``d``.
-    """
-    schema = typename_of(msg)
-    model = str(msg.distortion_model)
-    if model not in ("", "plumb_bob", "rational_polynomial"):
-        raise DecodeError(f"unsupported distortion model {model!r}", schema=schema, topic=topic,
-                          field="distortion_model")
-    try:
-        return PinholeCamera.from_camera_info(msg)
-    except ValueError as exc:
-        raise DecodeError(str(exc), schema=schema, topic=topic) from exc
 
 
 # ---------------------------------------------------------------------------------------------------------------

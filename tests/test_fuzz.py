@@ -15,8 +15,9 @@ from hypothesis import strategies as st
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import SchemaError
-from schemas.images import camera_from_info, compressed_image_array, image_array, pointcloud_array
+from schemas.images import compressed_image_array, image_array, pointcloud_array
 from services.io.bundles import load_models
+from services.io.camera_info import camera_from_info
 from services.io.recording import MCAP_MAGIC, RecordingError, open_recording
 from services.io.recover import recover
 from services.nodes.stages import build_nodes

@@ -1,4 +1,5 @@
-"""The layering rule of DESIGN.md §2: ``pipeline/`` is pure and imports no I/O library or sibling package."""
+"""The layering rules: ``pipeline/`` is pure (no I/O library, no sibling package) and ``schemas/`` imports
+nothing of ``pipeline/`` or ``services/``."""
 
 from __future__ import annotations
 
@@ -7,8 +8,11 @@ from pathlib import Path
 
 import pytest
 
-PIPELINE = Path(__file__).resolve().parent.parent / "pipeline"
+ROOT = Path(__file__).resolve().parent.parent
+PIPELINE = ROOT / "pipeline"
+SCHEMAS = ROOT / "schemas"
 FORBIDDEN = {"zenoh", "rerun", "mcap", "mcap_ros2", "rosbags", "services", "schemas", "matplotlib"}
+SCHEMAS_FORBIDDEN = {"pipeline", "services"}
 
 
 def imported_roots(path: Path) -> set[str]:
@@ -23,16 +27,23 @@ def imported_roots(path: Path) -> set[str]:
 
 
 MODULES = sorted(PIPELINE.rglob("*.py"))
+SCHEMA_MODULES = sorted(SCHEMAS.rglob("*.py"))
 
 
 def test_pipeline_has_modules():
-    assert len(MODULES) >= 3
+    assert len(MODULES) >= 3 and len(SCHEMA_MODULES) >= 3
 
 
 @pytest.mark.parametrize("module", MODULES, ids=lambda p: str(p.relative_to(PIPELINE)))
 def test_pipeline_module_is_pure(module):
     bad = imported_roots(module) & FORBIDDEN
     assert not bad, f"{module.name} imports {sorted(bad)}: pipeline/ must stay free of I/O and services"
+
+
+@pytest.mark.parametrize("module", SCHEMA_MODULES, ids=lambda p: str(p.relative_to(SCHEMAS)))
+def test_schemas_module_imports_no_pipeline_or_services(module):
+    bad = imported_roots(module) & SCHEMAS_FORBIDDEN
+    assert not bad, f"{module.name} imports {sorted(bad)}: schemas/ must not depend on pipeline/ or services/"
 
 
 def test_checker_catches_a_forbidden_import(tmp_path):

@@ -18,7 +18,8 @@ import numpy as np
 
 from pipeline.features.frame import StereoInput
 from schemas import topics as T
-from schemas.images import camera_from_info, compressed_image_array, image_array
+from schemas.images import compressed_image_array, image_array
+from services.io.camera_info import camera_from_info
 from services.io.recording import RecordingError, open_recording
 
 log = logging.getLogger(__name__)

@@ -17,8 +17,9 @@ import numpy as np
 from pipeline.sensors.cahvor import CAHV, CAHVOR
 from pipeline.sensors.camera import PinholeCamera
 from schemas import topics as T
-from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from schemas.images import compressed_image_msg, image_msg
 from services.io import datasets
+from services.io.camera_info import camera_info_for
 from services.io.recording import RecordingWriter
 from services.io.stereo_data import load_pds_product
 
@@ -74,7 +75,7 @@ def _write_frame(
     writer.write(
         T.topic(T.LEFT_IMAGE_COMPRESSED, ns), compressed_image_msg(image, fmt="png", stamp_ns=stamp, frame_id=FRAME_ID)
     )
-    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_msg(camera, stamp_ns=stamp, frame_id=FRAME_ID))
+    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_for(camera, stamp_ns=stamp, frame_id=FRAME_ID))
     if labels is not None:
         writer.write(T.topic(T.LEFT_LABELS, ns), image_msg(labels, stamp_ns=stamp, frame_id=FRAME_ID))
 

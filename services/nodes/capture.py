@@ -43,7 +43,8 @@ from pipeline.sensors.stereo import OPTICAL_TO_BODY
 from schemas import codec
 from schemas import topics as T
 from schemas.geometry import odometry_msg, tf_message, transform_stamped
-from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from schemas.images import compressed_image_msg, image_msg
+from services.io.camera_info import camera_info_for
 from services.nodes.devices import DeviceError, DeviceLost, EndOfStream, StereoFrame
 from services.runtime.bus import DIAGNOSTICS_PERIOD_S
 from services.runtime.node import Envelope, out
@@ -108,7 +109,7 @@ class Calibration:
         msgs = []
         for info, frame in ((self.left, LEFT_FRAME), (self.right, RIGHT_FRAME)):
             cam = PinholeCamera.from_camera_info(info)
-            msgs.append(camera_info_msg(cam, stamp_ns=stamp_ns, frame_id=frame,
+            msgs.append(camera_info_for(cam, stamp_ns=stamp_ns, frame_id=frame,
                                         P=np.asarray(info["p"], dtype=np.float64).reshape(3, 4),
                                         R=np.asarray(info["r"], dtype=np.float64).reshape(3, 3)))
         return msgs[0], msgs[1]

@@ -21,7 +21,8 @@ from pipeline.features.frame import FeatureConfig, StereoInput, extract_features
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import SchemaError
-from schemas.images import camera_from_info, compressed_image_array, image_array, image_msg, pointcloud_msg
+from schemas.images import compressed_image_array, image_array, image_msg, pointcloud_msg
+from services.io.camera_info import camera_from_info
 from services.io.frames import PoseHistory, baseline_from_info, pose_matrix
 from services.io.messages import features_msg
 from services.runtime.node import Envelope, Node, SeenSequences, out

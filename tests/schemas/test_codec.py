@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from pipeline.sensors.camera import PinholeCamera
 from schemas import codec, images
 from schemas.codec import decode, encode, header, make, msgdef, stamp_ns
 from schemas.errors import DecodeError, EncodeError, SchemaError, UnknownSchemaError
@@ -37,8 +36,7 @@ def sample_messages() -> dict[str, object]:
     rng = np.random.default_rng(RNG_SEED)
     h = header(STAMP, "left_camera_optical_frame")
     rgb = rng.integers(0, 256, size=(4, 5, 3), dtype=np.uint8)
-    camera = PinholeCamera(width=640, height=480, fx=500.5, fy=501.25, cx=319.5, cy=239.5,
-                           distortion=(-0.1, 0.01, 0.001, -0.002, 0.0005))
+    camera_k = np.array([[500.5, 0.0, 319.5], [0.0, 501.25, 239.5], [0.0, 0.0, 1.0]])
     roi = make("sensor_msgs/msg/RegionOfInterest", x_offset=2, y_offset=3, height=400, width=600, do_rectify=True)
     n, k = 5, 3
     post = rng.dirichlet(np.ones(k), size=n).astype(np.float32)
@@ -61,7 +59,9 @@ def sample_messages() -> dict[str, object]:
     return {
         "sensor_msgs/msg/Image": images.image_msg(rgb, stamp_ns=STAMP, frame_id="left_camera_optical_frame"),
         "sensor_msgs/msg/CompressedImage": images.compressed_image_msg(rgb, stamp_ns=STAMP, frame_id="cam"),
-        "sensor_msgs/msg/CameraInfo": images.camera_info_msg(camera, stamp_ns=STAMP, frame_id="cam"),
+        "sensor_msgs/msg/CameraInfo": images.camera_info_msg(width=640, height=480, k=camera_k,
+                                                              d=(-0.1, 0.01, 0.001, -0.002, 0.0005),
+                                                              stamp_ns=STAMP, frame_id="cam"),
         "sensor_msgs/msg/PointCloud2": images.pointcloud_msg(rng.normal(size=(6, 3)).astype(np.float32),
                                                              stamp_ns=STAMP, frame_id="base_link"),
         "stereo_msgs/msg/DisparityImage": make(

@@ -23,8 +23,9 @@ from pipeline.beach.config import BeachConfig
 from pipeline.beach.traverse import BeachFrame, BeachTraverse
 from schemas import topics as T
 from schemas.geometry import odometry_msg, tf_message, transform_stamped
-from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from schemas.images import compressed_image_msg, image_msg
 from services.commands.eval.eval_recording import TRAVERSE_METADATA
+from services.io.camera_info import camera_info_for
 from services.io.recording import RecordingWriter
 
 log = logging.getLogger(__name__)
@@ -84,10 +85,10 @@ def write_frame(writer: RecordingWriter, frame: BeachFrame, *, namespace: str, b
         T.topic(T.RIGHT_IMAGE_COMPRESSED, ns),
         compressed_image_msg(frame.right, fmt="jpeg", quality=JPEG_QUALITY, stamp_ns=s, frame_id=RIGHT_FRAME),
     )
-    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_msg(frame.camera, stamp_ns=s, frame_id=LEFT_FRAME))
+    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_for(frame.camera, stamp_ns=s, frame_id=LEFT_FRAME))
     writer.write(
         T.topic(T.RIGHT_CAMERA_INFO, ns),
-        camera_info_msg(frame.camera, stamp_ns=s, frame_id=RIGHT_FRAME, P=_right_projection(frame, baseline)),
+        camera_info_for(frame.camera, stamp_ns=s, frame_id=RIGHT_FRAME, P=_right_projection(frame, baseline)),
     )
     writer.write(T.topic(T.ODOM, ns), odometry_msg(frame.odom_pose.matrix(), stamp_ns=s))
     writer.write(T.topic(T.LEFT_LABELS, ns), image_msg(frame.labels, stamp_ns=s, frame_id=LEFT_FRAME))

@@ -17,6 +17,7 @@ from pipeline.sensors.camera import PinholeCamera
 from schemas import images
 from schemas import topics as T
 from schemas.codec import encode, header, make
+from services.io.camera_info import camera_info_for
 from services.nodes.view import (
     ViewNode,
     add_arguments,
@@ -80,7 +81,7 @@ def _frame(seq: int, rng: np.random.Generator) -> list[Envelope]:
         T.LEFT_IMAGE: images.image_msg(rgb, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
         T.RIGHT_IMAGE_COMPRESSED: images.compressed_image_msg(rgb, fmt="jpeg", stamp_ns=stamp,
                                                               frame_id="right_camera_optical_frame"),
-        T.LEFT_CAMERA_INFO: images.camera_info_msg(cam, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
+        T.LEFT_CAMERA_INFO: camera_info_for(cam, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
         T.LEFT_LABELS: images.image_msg(labels, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
         T.DISPARITY: make("stereo_msgs/msg/DisparityImage", header=header(stamp, "left_camera_optical_frame"),
                           image=images.image_msg(disparity, stamp_ns=stamp, frame_id="left_camera_optical_frame"),

@@ -12,8 +12,9 @@ from rosbags.rosbag1 import Writer as Writer1
 
 from pipeline.sensors.camera import PinholeCamera
 from schemas.codec import header, make
-from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from schemas.images import compressed_image_msg, image_msg
 from services.commands.tools import info
+from services.io.camera_info import camera_info_for
 from services.io.recording import RecordingWriter
 from tests.services.io.test_recording import DT, T0, frames, write
 from tests.services.test_interop import ROS1, _ros1_image, _ros1_odometry
@@ -56,7 +57,7 @@ def full(tmp_path_factory) -> Path:
             for side in ("left", "right"):
                 rec.write(
                     f"rover/stereo/{side}/camera_info",
-                    camera_info_msg(camera, stamp_ns=t, frame_id=side),
+                    camera_info_for(camera, stamp_ns=t, frame_id=side),
                 )
             rec.write("rover/stereo/left/labels", image_msg(np.zeros((24, 32), np.uint8), stamp_ns=t, frame_id="left"))
             rec.write("rover/odom", make("nav_msgs/msg/Odometry", header=header(t, "odom")))

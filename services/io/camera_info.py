@@ -1,0 +1,72 @@
+"""``sensor_msgs/CameraInfo`` ⇄ :class:`~pipeline.sensors.camera.PinholeCamera`.
+
+The message itself is built and read field by field in :mod:`schemas.images` (which knows no pipeline type);
+this module is where the pipeline's camera model meets it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from pipeline.sensors.camera import PinholeCamera
+from schemas.codec import typename_of
+from schemas.errors import DecodeError
+from schemas.images import camera_info_msg
+
+__all__ = ["camera_from_info", "camera_info_for"]
+
+_DISTORTION_MODELS = ("", "plumb_bob", "rational_polynomial")
+
+
+def camera_info_for(
+    camera: PinholeCamera,
+    *,
+    stamp_ns: int,
+    frame_id: str,
+    P: np.ndarray | None = None,  # noqa: N803 - the rectified projection's usual name
+    R: np.ndarray | None = None,  # noqa: N803
+) -> Any:
+    """The ``sensor_msgs/msg/CameraInfo`` of a camera.
+
+    Parameters
+    ----------
+    camera : PinholeCamera
+        Intrinsics and OpenCV distortion; ``d`` is written as given (``plumb_bob`` for 0, 4 or 5 coefficients,
+        ``rational_polynomial`` for 8 or more), zeros(5) when there is none.
+    stamp_ns, frame_id
+        Header.
+    P : (3, 4) array, optional
+        Rectified projection (e.g. ``Rectification.P1``/``P2``); default ``[K | 0]``.
+    R : (3, 3) array, optional
+        Rectification rotation; default identity.
+
+    Raises
+    ------
+    ValueError
+        When ``camera`` is not a PinholeCamera, or ``P`` / ``R`` is not a finite matrix of its shape.
+    """
+    if not isinstance(camera, PinholeCamera):
+        raise ValueError(f"camera must be a PinholeCamera, got {type(camera).__name__}")
+    return camera_info_msg(width=camera.width, height=camera.height, k=camera.K, d=camera.distortion,
+                           stamp_ns=stamp_ns, frame_id=frame_id, p=P, r=R)
+
+
+def camera_from_info(msg: Any, *, topic: str | None = None) -> PinholeCamera:
+    """The camera of a ``sensor_msgs/msg/CameraInfo`` (``k``, ``d``, size).
+
+    Raises
+    ------
+    DecodeError
+        For a distortion model other than ``plumb_bob``/``rational_polynomial``/none, or an invalid ``k``/``d``.
+    """
+    schema = typename_of(msg)
+    model = str(msg.distortion_model)
+    if model not in _DISTORTION_MODELS:
+        raise DecodeError(f"unsupported distortion model {model!r}", schema=schema, topic=topic,
+                          field="distortion_model")
+    try:
+        return PinholeCamera.from_camera_info(msg)
+    except ValueError as exc:
+        raise DecodeError(str(exc), schema=schema, topic=topic) from exc
