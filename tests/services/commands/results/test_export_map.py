@@ -3,20 +3,19 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 
 from pipeline.classes import BEACH, UNKNOWN
 from pipeline.features.patches import PatchGrid
 from schemas import topics as T
-from services.runtime.paths import REPO_ROOT
-from services.runtime.config import MapSection, load_config
 from services.commands.results.export_map import add_parser, class_colors, export_map, load_final_map
-from services.nodes.mapping import MapNode
-from services.io.messages import PatchFeaturesData, classes_msg
-from services.runtime.node import collect, out
 from services.commands.results.regress import run_outputs, write_results
+from services.io.messages import PatchFeaturesData, classes_msg
+from services.nodes.mapping import MapNode
+from services.runtime.config import MapSection, load_config
+from services.runtime.node import collect, out
+from services.runtime.paths import REPO_ROOT
 
 BEACH_MCAP = REPO_ROOT / "recordings" / "beach.mcap"
 

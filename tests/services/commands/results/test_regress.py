@@ -10,9 +10,9 @@ import pytest
 
 from schemas import codec
 from schemas import topics as T
-from services.runtime.paths import REPO_ROOT
-from services.io.recording import RecordingWriter, open_recording
 from services.commands.results.regress import add_parser, compare, report_markdown
+from services.io.recording import RecordingWriter, open_recording
+from services.runtime.paths import REPO_ROOT
 
 ROOT = REPO_ROOT
 BEACH = ROOT / "recordings" / "beach.mcap"
