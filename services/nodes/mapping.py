@@ -41,6 +41,7 @@ from pipeline.classes import UNKNOWN
 from pipeline.mapping.terrain_map import METHODS, EvictedCells, TerrainMap
 from schemas import codec
 from schemas import topics as T
+from schemas.gridmap import grid_map_msg
 from services.io.messages import classes_from_msg
 from services.runtime.config import MapSection
 from services.runtime.node import Envelope, Node, SeenSequences, out
@@ -60,60 +61,6 @@ def cost_lut(class_names: tuple[str, ...], cost: dict) -> np.ndarray:
         if name in cost:
             lut[i] = float(cost[name])
     return lut
-
-
-def _pose(x: float, y: float) -> object:
-    return codec.make("geometry_msgs/msg/Pose", position=codec.make("geometry_msgs/msg/Point", x=x, y=y, z=0.0))
-
-
-def grid_map_msg(layers: dict[str, np.ndarray], *, lo: np.ndarray, resolution: float, stamp_ns: int) -> object:
-    """A GridMap of (nx, ny) layers indexed [i, j] = world cell lo + (i, j), in grid_map's storage order.
-
-    grid_map stores index (0, 0) at the (max x, max y) corner, column-major; the layers are flipped accordingly.
-    """
-    nx, ny = next(iter(layers.values())).shape
-    dims = [
-        codec.make("std_msgs/msg/MultiArrayDimension", label="column_index", size=ny, stride=nx * ny),
-        codec.make("std_msgs/msg/MultiArrayDimension", label="row_index", size=nx, stride=nx),
-    ]
-    layout = codec.make("std_msgs/msg/MultiArrayLayout", dim=dims, data_offset=0)
-    data = [
-        codec.make(
-            "std_msgs/msg/Float32MultiArray",
-            layout=layout,
-            data=np.asarray(a[::-1, ::-1], dtype=np.float32).ravel(order="F"),
-        )
-        for a in layers.values()
-    ]
-    center = (lo + np.array([nx, ny]) / 2.0) * resolution
-    info = codec.make(
-        "grid_map_msgs/msg/GridMapInfo",
-        resolution=resolution,
-        length_x=nx * resolution,
-        length_y=ny * resolution,
-        pose=_pose(float(center[0]), float(center[1])),
-    )
-    return codec.make(
-        "grid_map_msgs/msg/GridMap",
-        header=codec.header(stamp_ns, FRAME_ID),
-        info=info,
-        layers=list(layers),
-        basic_layers=[],
-        data=data,
-    )
-
-
-def grid_map_layers(msg: object) -> tuple[dict[str, np.ndarray], np.ndarray, float]:
-    """Inverse of :func:`grid_map_msg`: ({layer: (nx, ny)}, lo world cell (2,), resolution)."""
-    res = float(msg.info.resolution)
-    nx, ny = int(round(msg.info.length_x / res)), int(round(msg.info.length_y / res))
-    out_layers = {}
-    for name, arr in zip(msg.layers, msg.data, strict=True):
-        a = np.asarray(arr.data, dtype=np.float32).reshape((nx, ny), order="F")
-        out_layers[name] = a[::-1, ::-1]
-    center = np.array([msg.info.pose.position.x, msg.info.pose.position.y]) / res
-    lo = np.rint(center - np.array([nx, ny]) / 2.0).astype(np.int64)
-    return out_layers, lo, res
 
 
 def occupancy_msg(cost: np.ndarray, *, lo: np.ndarray, resolution: float, stamp_ns: int) -> object:
@@ -412,15 +359,9 @@ class MapNode(Node):
         layers, lo = self.current_layers()
         if not layers:
             return []
-        return [
-            out(T.MAP, grid_map_msg(layers, lo=lo, resolution=self.resolution, stamp_ns=stamp_ns), seq, t),
-            out(
-                T.MAP_OCCUPANCY,
-                occupancy_msg(layers["cost"], lo=lo, resolution=self.resolution, stamp_ns=stamp_ns),
-                seq,
-                t,
-            ),
-        ]
+        grid = grid_map_msg(layers, lo=lo, resolution=self.resolution, stamp_ns=stamp_ns, frame_id=FRAME_ID)
+        occupancy = occupancy_msg(layers["cost"], lo=lo, resolution=self.resolution, stamp_ns=stamp_ns)
+        return [out(T.MAP, grid, seq, t), out(T.MAP_OCCUPANCY, occupancy, seq, t)]
 
     def _done(self, seq: int, t: float, stamp_ns: int, message: str) -> Envelope:
         msg = codec.make(

@@ -28,8 +28,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from pipeline.classes import BEACH, MARS, TEXTURE, UNKNOWN, ClassSet
+from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from schemas import codec
 from schemas import topics as T
+from schemas.gridmap import grid_map_layers
 from schemas.images import compressed_image_array, image_array, pointcloud_array
 from services.runtime.node import Envelope, Node
 
@@ -42,7 +44,6 @@ __all__ = [
     "add_arguments",
     "annotation_context",
     "blueprint",
-    "grid_layer",
     "main",
     "open_sink",
 ]
@@ -50,8 +51,6 @@ __all__ = [
 APPLICATION_ID = "terrain-fusion"
 DEFAULT_GRPC_PORT = 9876
 UNKNOWN_COLOR = (128, 128, 128)
-MAP_METHODS: tuple[str, ...] = ("majority", "weighted_distance", "weighted_posterior", "confidence")
-"""Grid-map layers that hold class ids (successive-frame methods, Eq. 29-34); other layers are scalar."""
 KNOWN_CLASSES: tuple[ClassSet, ...] = (BEACH, MARS, TEXTURE)
 _PALETTE: tuple[tuple[int, int, int], ...] = (
     (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
@@ -228,44 +227,9 @@ class _Paths:
         return f"{self.entity(T.MAP)}/layers/{rr.escape_entity_path_part(layer)}"
 
 
-def grid_layer(msg: Any, index: int, *, topic: str | None = None) -> np.ndarray:
-    """Layer ``index`` of a ``grid_map_msgs/GridMap`` as a (rows, cols) float32 matrix in grid_map's index order.
-
-    grid_map stores each layer column-major (dims ``column_index`` then ``row_index``), row index along -x and
-    column index along -y from the map's +x/+y corner, with a circular-buffer start
-    (``outer_start_index`` = row, ``inner_start_index`` = column), which is undone here.
-
-    Raises
-    ------
-    ValueError
-        When the layout does not match the data size.
-    """
-    layer = msg.data[index]
-    dims = list(layer.layout.dim)
-    values = np.asarray(layer.data, dtype=np.float32)
-    if len(dims) == 2:
-        cols, rows = int(dims[0].size), int(dims[1].size)
-    else:
-        res = float(msg.info.resolution)
-        if res <= 0:
-            raise ValueError(f"{topic}: GridMap info.resolution {res} must be > 0")
-        rows, cols = round(msg.info.length_x / res), round(msg.info.length_y / res)
-    offset = int(layer.layout.data_offset)
-    if rows * cols + offset != values.size:
-        raise ValueError(
-            f"{topic}: GridMap layer {msg.layers[index]!r} holds {values.size} values, layout says "
-            f"{rows} rows x {cols} columns (+ offset {offset})"
-        )
-    matrix = values[offset:].reshape(cols, rows).T
-    start = (int(msg.outer_start_index), int(msg.inner_start_index))
-    if any(start):
-        matrix = np.roll(matrix, (-start[0], -start[1]), axis=(0, 1))
-    return matrix
-
-
-def _north_up(matrix: np.ndarray) -> np.ndarray:
-    """A grid_map matrix as an image with +x to the right and +y up (row 0 = largest y)."""
-    return matrix[::-1, ::-1].T[::-1]
+def _north_up(layer: np.ndarray) -> np.ndarray:
+    """A world-indexed (nx, ny) map layer as an image with +x to the right and +y up (row 0 = largest y)."""
+    return layer.T[::-1]
 
 
 def _quaternion(q: Any) -> list[float]:
@@ -606,21 +570,17 @@ class ViewNode(Node):
     def _grid_map(self, env: Envelope, msg: Any) -> None:
         """Each class-id layer as a segmentation image (+x right, +y up), other layers (cost ...) as scalar images,
         and the first class-id layer as a coloured ``GridMap`` on the ground in the 3-D view."""
-        if len(msg.data) != len(msg.layers):
-            raise ValueError(f"{env.topic}: GridMap has {len(msg.layers)} layers but {len(msg.data)} data arrays")
-        res = float(msg.info.resolution)
-        if not res > 0:
-            raise ValueError(f"{env.topic}: GridMap info.resolution {res} must be > 0")
+        layers = grid_map_layers(msg, topic=env.topic).layers
         root = self.paths.entity(env.topic)
         self._context(f"{root}/layers", self._map_classes)
         colors = np.array([*class_colors(self._map_classes), *[UNKNOWN_COLOR] * (256 - len(self._map_classes))],
                           dtype=np.uint8)
         colors[UNKNOWN] = UNKNOWN_COLOR
         grid_logged = False
-        for i, name in enumerate(msg.layers):
-            image = _north_up(grid_layer(msg, i, topic=env.topic))
-            path = self.paths.map_layer(str(name))
-            if str(name) in MAP_METHODS:
+        for name, layer in layers.items():
+            image = _north_up(layer)
+            path = self.paths.map_layer(name)
+            if name in MAP_METHODS:
                 ids = _class_ids(image)
                 self._log(path, rr.SegmentationImage(ids))
                 if not grid_logged:

@@ -18,12 +18,12 @@ from pipeline.features.patches import majority_patch_truth, patch_label_counts
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from schemas import codec
 from schemas import topics as T
+from schemas.gridmap import grid_map_layers
 from schemas.images import compressed_image_array, image_array
 from services.commands.eval.eval_recording import frame_accuracy, modality_truth
 from services.commands.eval.report import markdown_table
 from services.io.messages import classes_from_msg, features_from_msg
 from services.io.recording import open_recording
-from services.nodes.mapping import grid_map_layers
 
 log = logging.getLogger(__name__)
 

@@ -18,8 +18,9 @@ from pipeline.classes import BEACH, MARS, UNKNOWN
 from pipeline.mapping.terrain_map import METHODS, decide
 from schemas import topics as T
 from schemas.errors import UnknownTopicError
+from schemas.gridmap import grid_map_layers
 from services.io.recording import RecordingError, open_recording
-from services.nodes.mapping import FRAME_ID, grid_map_layers
+from services.nodes.mapping import FRAME_ID
 
 log = logging.getLogger(__name__)
 

@@ -24,9 +24,9 @@ from pipeline.mapping.terrain_map import METHODS
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import UnknownTopicError
+from schemas.gridmap import grid_map_layers
 from services.io.messages import PatchClassesData, classes_from_msg
 from services.io.recording import RecordingError, RecordingWriter, open_recording
-from services.nodes.mapping import grid_map_layers
 from services.nodes.replay import recording_frames
 from services.runtime.config import PipelineConfig, load_config
 from services.runtime.node import Envelope

@@ -23,7 +23,6 @@ from services.nodes.view import (
     add_arguments,
     annotation_context,
     class_colors,
-    grid_layer,
     open_sink,
 )
 from services.runtime.node import Envelope, collect, out, run
@@ -195,22 +194,6 @@ def test_class_colours_and_context() -> None:
     assert isinstance(ctx, rr.AnnotationContext)
     with pytest.raises(ValueError, match="classes"):
         annotation_context([f"c{i}" for i in range(256)])
-
-
-def test_grid_layer_undoes_column_major_and_circular_buffer() -> None:
-    rng = np.random.default_rng(1)
-    msg = _grid_map(T0, rng)
-    rows, cols = 5, 4
-    matrix = np.arange(rows * cols, dtype=np.float32).reshape(rows, cols)
-    msg.data[1].data = np.asfortranarray(matrix).ravel(order="F").copy()
-    np.testing.assert_array_equal(grid_layer(msg, 1), matrix)
-    msg.outer_start_index, msg.inner_start_index = 2, 1
-    shifted = np.roll(matrix, (2, 1), axis=(0, 1))  # what a buffer starting at (2, 1) stores
-    msg.data[1].data = np.asfortranarray(shifted).ravel(order="F").copy()
-    np.testing.assert_array_equal(grid_layer(msg, 1), matrix)
-    msg.data[1].data = np.zeros(3, np.float32)
-    with pytest.raises(ValueError, match="layout"):
-        grid_layer(msg, 1)
 
 
 def test_bad_input_is_counted_and_the_node_goes_on(tmp_path: Path) -> None:
