@@ -6,10 +6,15 @@ Label images are ``uint8`` arrays of class ids ``0 .. n-1`` in the order of a :c
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 UNKNOWN: int = 255
 """Label id of unknown / ignored pixels and patches."""
+GREY: tuple[int, int, int] = (128, 128, 128)
+"""Display colour of ids that name no class."""
 
 
 @dataclass(frozen=True)
@@ -59,3 +64,38 @@ TEXTURE = ClassSet(("smooth", "rough"), ((200, 200, 255), (90, 60, 30)))
 
 BEACH = ClassSet(("rock", "sand", "grass"), ((90, 80, 70), (230, 215, 170), (70, 150, 60)))
 """The Wingaersheek Beach classes (§4.3)."""
+
+KNOWN_CLASS_SETS: tuple[ClassSet, ...] = (BEACH, MARS, TEXTURE)
+"""The class sets whose colours :func:`class_colors` knows by name; earlier sets win (BEACH's rock over MARS's)."""
+PALETTE: tuple[tuple[int, int, int], ...] = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127),
+)
+"""Colours of class names no known set has, by position."""
+
+
+def class_colors(class_names: Sequence[str]) -> list[tuple[int, int, int]]:
+    """A display colour per class name: its colour in a known :class:`ClassSet` (:data:`KNOWN_CLASS_SETS`), else
+    the :data:`PALETTE` colour of its position."""
+    known: dict[str, tuple[int, int, int]] = {}
+    for classes in reversed(KNOWN_CLASS_SETS):
+        known.update(zip(classes.names, classes.colors, strict=True))
+    return [known.get(name, PALETTE[i % len(PALETTE)]) for i, name in enumerate(class_names)]
+
+
+def color_table(class_names: Sequence[str], *, unknown: tuple[int, int, int] = GREY) -> np.ndarray:
+    """(256, 3) uint8 colour per label id: :func:`class_colors` for ids 0 .. k-1, :data:`GREY` for the ids beyond,
+    ``unknown`` for :data:`UNKNOWN`.
+
+    Raises
+    ------
+    ValueError
+        When the classes do not fit below the unknown id.
+    """
+    if len(class_names) > UNKNOWN:
+        raise ValueError(f"class_names: {len(class_names)} classes do not fit below the unknown id {UNKNOWN}")
+    table = np.tile(np.array(GREY, np.uint8), (UNKNOWN + 1, 1))
+    if len(class_names):
+        table[: len(class_names)] = class_colors(class_names)
+    table[UNKNOWN] = unknown
+    return table

@@ -27,7 +27,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pipeline.classes import BEACH, MARS, TEXTURE, UNKNOWN, ClassSet
+from pipeline.classes import BEACH, GREY, MARS, UNKNOWN, ClassSet, class_colors, color_table
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from schemas import codec
 from schemas import topics as T
@@ -50,12 +50,6 @@ __all__ = [
 
 APPLICATION_ID = "terrain-fusion"
 DEFAULT_GRPC_PORT = 9876
-UNKNOWN_COLOR = (128, 128, 128)
-KNOWN_CLASSES: tuple[ClassSet, ...] = (BEACH, MARS, TEXTURE)
-_PALETTE: tuple[tuple[int, int, int], ...] = (
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-    (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127),
-)
 _PATCH_Z = 0.01  # half height of a patch box [m]
 _MAX_TRAJECTORY = 100_000
 
@@ -177,15 +171,6 @@ def blueprint(namespace: str = T.DEFAULT_NAMESPACE, *, world_frame: str = "odom"
 # class colours
 
 
-def class_colors(class_names: Sequence[str]) -> list[tuple[int, int, int]]:
-    """A display colour per class name: its colour in a known :class:`~pipeline.classes.ClassSet`, else the
-    palette's colour for its position."""
-    known: dict[str, tuple[int, int, int]] = {}
-    for classes in reversed(KNOWN_CLASSES):  # earlier sets win (BEACH's rock over MARS's)
-        known.update(zip(classes.names, classes.colors, strict=True))
-    return [known.get(name, _PALETTE[i % len(_PALETTE)]) for i, name in enumerate(class_names)]
-
-
 def annotation_context(class_names: Sequence[str]) -> rr.AnnotationContext:
     """Ids 0..k-1 -> ``class_names`` with :func:`class_colors`; 255 -> ``unknown`` in grey."""
     names = list(class_names)
@@ -193,7 +178,7 @@ def annotation_context(class_names: Sequence[str]) -> rr.AnnotationContext:
         raise ValueError(f"class_names: {len(names)} classes do not fit below the unknown id {UNKNOWN}")
     infos = [rr.AnnotationInfo(id=i, label=n, color=c) for i, (n, c) in enumerate(zip(names, class_colors(names),
                                                                                          strict=True))]
-    infos.append(rr.AnnotationInfo(id=UNKNOWN, label="unknown", color=UNKNOWN_COLOR))
+    infos.append(rr.AnnotationInfo(id=UNKNOWN, label="unknown", color=GREY))
     return rr.AnnotationContext(infos)
 
 
@@ -573,9 +558,7 @@ class ViewNode(Node):
         layers = grid_map_layers(msg, topic=env.topic).layers
         root = self.paths.entity(env.topic)
         self._context(f"{root}/layers", self._map_classes)
-        colors = np.array([*class_colors(self._map_classes), *[UNKNOWN_COLOR] * (256 - len(self._map_classes))],
-                          dtype=np.uint8)
-        colors[UNKNOWN] = UNKNOWN_COLOR
+        colors = color_table(self._map_classes)
         grid_logged = False
         for name, layer in layers.items():
             image = _north_up(layer)

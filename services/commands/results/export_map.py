@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.classes import BEACH, MARS, UNKNOWN
+from pipeline.classes import BEACH, UNKNOWN, color_table
 from pipeline.mapping.terrain_map import METHODS, decide
 from schemas import topics as T
 from schemas.errors import UnknownTopicError
@@ -24,7 +24,6 @@ from services.nodes.mapping import FRAME_ID
 
 log = logging.getLogger(__name__)
 
-UNKNOWN_COLOR = (128, 128, 128)
 UNOBSERVED_COLOR = (255, 255, 255)
 
 
@@ -163,16 +162,6 @@ def load_final_map(path: Path) -> FinalMap:
     return FinalMap(labels, lo, float(res), class_names, cost, from_window, from_evicted)
 
 
-def class_colors(class_names: tuple[str, ...]) -> np.ndarray:
-    """(256, 3) uint8 colour table: classes by name from BEACH, then MARS; unknown names grey; 255 white."""
-    known = {**dict(zip(MARS.names, MARS.colors, strict=True)), **dict(zip(BEACH.names, BEACH.colors, strict=True))}
-    lut = np.tile(np.array(UNKNOWN_COLOR, np.uint8), (256, 1))
-    for i, name in enumerate(class_names):
-        lut[i] = known.get(name, UNKNOWN_COLOR)
-    lut[UNKNOWN] = UNOBSERVED_COLOR
-    return lut
-
-
 def write_png(fmap: FinalMap, path: Path, *, method: str = "confidence") -> None:
     """The class map of ``method`` with class colours, a legend and axes in metres (world x right, y up)."""
     import matplotlib
@@ -182,7 +171,8 @@ def write_png(fmap: FinalMap, path: Path, *, method: str = "confidence") -> None
     from matplotlib.patches import Patch
 
     lab = fmap.labels[method]
-    rgb = class_colors(fmap.class_names)[lab]  # (nx, ny, 3)
+    lut = color_table(fmap.class_names, unknown=UNOBSERVED_COLOR)
+    rgb = lut[lab]  # (nx, ny, 3)
     x0, y0 = fmap.origin
     nx, ny = lab.shape
     extent = (x0, x0 + nx * fmap.resolution, y0, y0 + ny * fmap.resolution)
@@ -193,7 +183,6 @@ def write_png(fmap: FinalMap, path: Path, *, method: str = "confidence") -> None
     ax.set_ylabel(f"y ({FRAME_ID}), m")
     ax.set_aspect("equal")
     ax.set_title(f"terrain classes ({method}), {fmap.resolution:g} m cells")
-    lut = class_colors(fmap.class_names)
     present = sorted(int(v) for v in np.unique(lab) if v != UNKNOWN)
     handles = [Patch(color=lut[i] / 255.0, label=fmap.class_names[i] if i < len(fmap.class_names) else f"class {i}")
                for i in present]

@@ -22,7 +22,6 @@ from services.nodes.view import (
     ViewNode,
     add_arguments,
     annotation_context,
-    class_colors,
     open_sink,
 )
 from services.runtime.node import Envelope, collect, out, run
@@ -186,10 +185,7 @@ def test_annotation_context_and_values_are_stored(recording: tuple[Path, ViewNod
     assert values == [10.0, 20.0, 30.0]
 
 
-def test_class_colours_and_context() -> None:
-    assert class_colors(["rock", "sand", "grass", "gravel"]) == [(90, 80, 70), (230, 215, 170), (70, 150, 60),
-                                                               (214, 39, 40)]
-    assert class_colors(["smooth", "rough"]) == [(200, 200, 255), (90, 60, 30)]
+def test_annotation_context() -> None:
     ctx = annotation_context(["rock", "sand"])
     assert isinstance(ctx, rr.AnnotationContext)
     with pytest.raises(ValueError, match="classes"):

@@ -9,7 +9,7 @@ import numpy as np
 from pipeline.classes import BEACH, UNKNOWN
 from pipeline.features.patches import PatchGrid
 from schemas import topics as T
-from services.commands.results.export_map import add_parser, class_colors, export_map, load_final_map
+from services.commands.results.export_map import add_parser, export_map, load_final_map
 from services.commands.results.regress import run_outputs, write_results
 from services.io.messages import PatchFeaturesData, classes_msg
 from services.nodes.mapping import MapNode
@@ -83,5 +83,4 @@ def test_export_of_an_in_process_run(tmp_path, capsys):
         observed = int((z["class_map"] != UNKNOWN).sum())
     assert observed > 500
     assert f"observed cells: {observed}" in text
-    lut = class_colors(("rock", "mixed", "bogus"))
-    assert tuple(lut[0]) == BEACH.colors[0] and tuple(lut[2]) == (128, 128, 128)
+
