@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import logging
-from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,14 +15,10 @@ from pipeline.evaluation.experiment import MethodPredictions, score_predictions
 from pipeline.evaluation.metrics import successive_frame_statistics
 from pipeline.features.patches import majority_patch_truth, patch_label_counts
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
-from schemas import codec
 from schemas import topics as T
-from schemas.gridmap import grid_map_layers
-from schemas.images import compressed_image_array, image_array
 from services.commands.eval.eval_recording import frame_accuracy, modality_truth
 from services.commands.eval.report import markdown_table
-from services.io.messages import classes_from_msg, features_from_msg
-from services.io.recording import open_recording
+from services.io.results import CLASS_TOPICS, read_results
 
 log = logging.getLogger(__name__)
 
@@ -66,32 +61,11 @@ def summarize_run(
     namespace: str = T.DEFAULT_NAMESPACE,
 ) -> RunSummary:
     """Read a results MCAP (as ``record`` writes it) and score every method on frames from ``first_sequence``."""
-    full = {k: T.topic(k, namespace) for k in (T.LEFT_LABELS, T.FEATURES, T.MAP, T.DONE, T.DIAGNOSTICS)}
-    labels: dict[int, np.ndarray] = {}
-    features, done = {}, set()
-    classes: dict[str, dict[int, object]] = defaultdict(dict)
-    maps: dict[int, tuple] = {}  # by frame stamp
-    diagnostics: dict[str, dict[str, str]] = {}
-    method_of = {T.topic(v, namespace): k for k, v in {**T.CLASS, **T.FUSED}.items()}
-    for m in open_recording(path).messages():
-        if m.topic == full[T.LEFT_LABELS]:
-            msg = m.decode()
-            img = compressed_image_array(msg) if m.typename.endswith("CompressedImage") else image_array(msg)
-            labels[codec.stamp_ns(msg.header)] = np.array(img)
-        elif m.topic == full[T.FEATURES]:
-            f = features_from_msg(m.decode())
-            features[f.sequence] = f
-        elif m.topic in method_of:
-            c = classes_from_msg(m.decode())
-            classes[method_of[m.topic]][c.sequence] = c
-        elif m.topic == full[T.MAP]:
-            msg = m.decode()
-            maps[codec.stamp_ns(msg.header)] = grid_map_layers(msg)  # the map after the frame of that stamp
-        elif m.topic == full[T.DONE]:
-            done.add(int(m.decode().sequence))
-        elif m.topic == full[T.DIAGNOSTICS]:
-            for status in m.decode().status:
-                diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
+    topics = (T.LEFT_LABELS, T.FEATURES, *CLASS_TOPICS, T.MAP, T.DONE, T.DIAGNOSTICS)
+    results = read_results(path, topics=topics, namespace=namespace, every_map=True)
+    labels, features, done = results.labels, results.features, results.done
+    classes = {name: results.classes.get(topic, {}) for name, topic in {**T.CLASS, **T.FUSED}.items()}
+    maps = results.maps  # by frame stamp: the map after the frame of that stamp
     preds = {m.name: MethodPredictions(m.classes) for m in setup.modalities if classes.get(m.name)}
     preds.update({f: MethodPredictions(setup.classes.names) for f in ("bayes", "meta", "data") if classes.get(f)})
     frame_acc: dict[str, list[float]] = {"static": [], **{m: [] for m in MAP_METHODS}}
@@ -127,4 +101,4 @@ def summarize_run(
                 frame_acc[method].append(frame_accuracy(truth, lab))
     preds = {k: v for k, v in preds.items() if v.truth}
     _, summaries, _ = score_predictions(preds) if preds else ({}, {}, {})
-    return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), diagnostics)
+    return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), results.diagnostics)

@@ -17,9 +17,8 @@ import numpy as np
 from pipeline.classes import BEACH, UNKNOWN, color_table
 from pipeline.mapping.terrain_map import METHODS, decide
 from schemas import topics as T
-from schemas.errors import UnknownTopicError
-from schemas.gridmap import grid_map_layers
-from services.io.recording import RecordingError, open_recording
+from services.io.recording import RecordingError
+from services.io.results import FUSED_TOPICS, read_results
 from services.nodes.mapping import FRAME_ID
 
 log = logging.getLogger(__name__)
@@ -65,13 +64,6 @@ class FinalMap:
         return next(iter(self.labels.values())).shape
 
 
-def _rel(topic: str) -> str | None:
-    try:
-        return T.relative(topic)
-    except (UnknownTopicError, ValueError):
-        return None
-
-
 def load_final_map(path: Path) -> FinalMap:
     """Merge the last GridMap and every MapCells of a results MCAP.
 
@@ -80,21 +72,11 @@ def load_final_map(path: Path) -> FinalMap:
     RecordingError
         If the file has neither a ``terrain/map`` nor any ``terrain/map/cells``.
     """
-    last_map, last_stamp = None, -1
-    evicted: list = []
-    class_names: tuple[str, ...] | None = None
-    for m in open_recording(path).messages():
-        rel = _rel(m.topic)
-        if rel == T.MAP and m.log_time_ns >= last_stamp:
-            last_map, last_stamp = m, m.log_time_ns
-        elif rel == T.MAP_CELLS:
-            evicted.append(m.decode())
-        elif class_names is None and rel in T.FUSED.values():
-            class_names = tuple(m.decode().class_names)
-    if last_map is None and not evicted:
+    results = read_results(path, topics=(T.MAP, T.MAP_CELLS, *FUSED_TOPICS))
+    evicted = results.map_cells
+    if results.map is None and not evicted:
         raise RecordingError("no terrain/map GridMap and no terrain/map/cells: not a results file", path=path)
-    if class_names is None and evicted:
-        class_names = tuple(evicted[0].class_names)
+    class_names = results.class_names
     if class_names is None:
         log.warning("%s: no class names in the file (no fused topics or map cells); assuming %s", path, BEACH.names)
         class_names = BEACH.names
@@ -102,8 +84,8 @@ def load_final_map(path: Path) -> FinalMap:
 
     boxes = []
     window = None
-    if last_map is not None:
-        layers, lo, res = grid_map_layers(last_map.decode())
+    if results.map is not None:
+        layers, lo, res = results.map
         window = (layers, lo)
         boxes.append((lo, lo + np.array(next(iter(layers.values())).shape)))
     else:

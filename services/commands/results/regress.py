@@ -23,17 +23,15 @@ import numpy as np
 from pipeline.mapping.terrain_map import METHODS
 from schemas import codec
 from schemas import topics as T
-from schemas.errors import UnknownTopicError
-from schemas.gridmap import grid_map_layers
-from services.io.messages import PatchClassesData, classes_from_msg
-from services.io.recording import RecordingError, RecordingWriter, open_recording
+from services.io.messages import PatchClassesData
+from services.io.recording import RecordingError, RecordingWriter
+from services.io.results import FUSED_TOPICS, Results, read_results
 from services.nodes.replay import recording_frames
 from services.runtime.config import PipelineConfig, load_config
 from services.runtime.node import Envelope
 
 log = logging.getLogger(__name__)
 
-FUSED_TOPICS: tuple[str, ...] = tuple(T.FUSED.values())
 RESULT_TOPICS: tuple[str, ...] = (*FUSED_TOPICS, T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE)
 """What a regression run writes to its results file."""
 BASELINE_TOPICS: tuple[str, ...] = (*FUSED_TOPICS, T.MAP, T.DONE)
@@ -126,28 +124,6 @@ def write_results(envelopes: Iterable[Envelope], path: Path, *, namespace: str =
 # ------------------------------------------------------------------------------------------------ reading
 
 
-@dataclass
-class Results:
-    """The comparable content of a results file."""
-
-    path: Path
-    fused: dict[tuple[str, int], PatchClassesData] = field(default_factory=dict)
-    topics: dict[str, str] = field(default_factory=dict)  # relative fused topic → full topic
-    done: set[int] = field(default_factory=set)
-    map_layers: dict[str, np.ndarray] | None = None
-    map_lo: np.ndarray | None = None
-    map_resolution: float = 0.0
-    map_stamp_ns: int = -1
-    quantum: float = 0.0
-
-
-def _relative(topic: str) -> str | None:
-    try:
-        return T.relative(topic)
-    except (UnknownTopicError, ValueError):
-        return None
-
-
 def load_results(path: Path) -> Results:
     """Read fused patch classes, FrameDone sequences and the last GridMap of a results MCAP.
 
@@ -156,25 +132,18 @@ def load_results(path: Path) -> Results:
     RecordingError
         If the file is missing or unreadable, naming it.
     """
-    res = Results(Path(path))
-    last_map = None
-    rec = open_recording(path)
-    for m in rec.messages():
-        rel = _relative(m.topic)
-        if rel in FUSED_TOPICS:
-            data = classes_from_msg(m.decode())
-            res.fused[(rel, data.sequence)] = data
-            res.topics[rel] = m.topic
-        elif rel == T.DONE:
-            res.done.add(int(m.decode().sequence))
-        elif rel == T.MAP and m.log_time_ns >= res.map_stamp_ns:
-            last_map, res.map_stamp_ns = m, m.log_time_ns
-    for name, meta in rec.metadata:
-        if name == "terrain regress" and meta.get("posterior_quantum"):
-            res.quantum = float(meta["posterior_quantum"])
-    if last_map is not None:
-        res.map_layers, res.map_lo, res.map_resolution = grid_map_layers(last_map.decode())
-    return res
+    return read_results(path, topics=(*FUSED_TOPICS, T.DONE, T.MAP))
+
+
+def _fused_frames(results: Results) -> dict[tuple[str, int], PatchClassesData]:
+    """(relative fused topic, sequence) -> patch classes."""
+    return {(rel, seq): data for rel in FUSED_TOPICS for seq, data in results.classes.get(rel, {}).items()}
+
+
+def _quantum(results: Results) -> float:
+    """The posterior quantum of a quantized baseline (its ``terrain regress`` metadata), else 0."""
+    meta = results.metadata.get("terrain regress", {})
+    return float(meta["posterior_quantum"]) if meta.get("posterior_quantum") else 0.0
 
 
 # ------------------------------------------------------------------------------------------------ comparing
@@ -310,21 +279,22 @@ def _map_on(layers: dict[str, np.ndarray], lo: np.ndarray, ulo: np.ndarray, shap
 def compare_maps(res: Results, base: Results, *, tolerance: float, min_agreement: float
                  ) -> tuple[list[LayerComparison], str]:
     """Per layer agreement of the two last GridMaps over the union extent (cells observed on either side)."""
-    if res.map_layers is None and base.map_layers is None:
+    if res.map is None and base.map is None:
         return [], ""
-    if res.map_layers is None or base.map_layers is None:
-        return [], "no terrain/map in the " + ("results" if res.map_layers is None else "baseline")
-    if not math.isclose(res.map_resolution, base.map_resolution, rel_tol=1e-9):
-        return [], f"map resolution {res.map_resolution} vs baseline {base.map_resolution}"
-    sa = np.array(next(iter(res.map_layers.values())).shape)
-    sb = np.array(next(iter(base.map_layers.values())).shape)
-    ulo = np.minimum(res.map_lo, base.map_lo)
-    uhi = np.maximum(res.map_lo + sa, base.map_lo + sb)
+    if res.map is None or base.map is None:
+        return [], "no terrain/map in the " + ("results" if res.map is None else "baseline")
+    a_map, b_map = res.map, base.map
+    if not math.isclose(a_map.resolution, b_map.resolution, rel_tol=1e-9):
+        return [], f"map resolution {a_map.resolution} vs baseline {b_map.resolution}"
+    sa = np.array(next(iter(a_map.layers.values())).shape)
+    sb = np.array(next(iter(b_map.layers.values())).shape)
+    ulo = np.minimum(a_map.lo, b_map.lo)
+    uhi = np.maximum(a_map.lo + sa, b_map.lo + sb)
     shape = tuple(int(v) for v in uhi - ulo)
     rows = []
-    for name in sorted(set(res.map_layers) | set(base.map_layers), key=lambda n: (n not in METHODS, n)):
-        a = _map_on(res.map_layers, res.map_lo, ulo, shape, name)
-        b = _map_on(base.map_layers, base.map_lo, ulo, shape, name)
+    for name in sorted(set(a_map.layers) | set(b_map.layers), key=lambda n: (n not in METHODS, n)):
+        a = _map_on(a_map.layers, a_map.lo, ulo, shape, name)
+        b = _map_on(b_map.layers, b_map.lo, ulo, shape, name)
         na, nb = np.isnan(a), np.isnan(b)
         seen = ~(na & nb)
         n = int(seen.sum())
@@ -364,20 +334,21 @@ def compare(results: Path, baseline: Path, *, tolerance: float = DEFAULT_TOLERAN
     if tolerance < 0:
         raise ValueError(f"tolerance must be >= 0, got {tolerance}")
     res, base = load_results(results), load_results(baseline)
-    quantum = max(res.quantum, base.quantum)
+    res_fused, base_fused = _fused_frames(res), _fused_frames(base)
+    quantum = max(_quantum(res), _quantum(base))
     if quantum:
         tolerance = max(tolerance, quantum / 2 * (1 + 1e-6) + 1e-6)
     report = RegressionReport(Path(results), Path(baseline), tolerance, min_agreement)
     diffs: list[tuple[int, str, str]] = []
-    for key in sorted(set(res.fused) | set(base.fused), key=lambda k: (k[1], k[0])):
+    for key in sorted(set(res_fused) | set(base_fused), key=lambda k: (k[1], k[0])):
         rel, seq = key
         topic = base.topics.get(rel) or res.topics.get(rel) or T.topic(rel)
-        if key not in res.fused or key not in base.fused:
-            side = "results" if key not in res.fused else "baseline"
-            n = len((base.fused.get(key) or res.fused[key]).labels)
+        if key not in res_fused or key not in base_fused:
+            side = "results" if key not in res_fused else "baseline"
+            n = len((base_fused.get(key) or res_fused[key]).labels)
             row = FrameComparison(seq, topic, n, 0.0, math.inf, False, f"missing in the {side}")
         else:
-            n, agreement, diff, note = compare_frame(res.fused[key], base.fused[key])
+            n, agreement, diff, note = compare_frame(res_fused[key], base_fused[key])
             ok = agreement >= min_agreement and diff <= tolerance
             row = FrameComparison(seq, topic, n, agreement, diff, ok, note)
         report.frames.append(row)

@@ -1,0 +1,92 @@
+"""services.io.results: one reader of results recordings (fused and modality classes, done, maps, cells, labels)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.classes import BEACH
+from pipeline.features.patches import PatchGrid
+from schemas import codec
+from schemas import topics as T
+from schemas.images import image_msg
+from services.io.messages import PatchFeaturesData, classes_msg
+from services.io.recording import RecordingWriter
+from services.io.results import FUSED_TOPICS, read_results
+from services.nodes.mapping import MapNode
+from services.runtime.config import MapSection
+from services.runtime.node import Envelope, collect, out
+from services.runtime.paths import REPO_ROOT
+
+BASELINE = REPO_ROOT / "recordings" / "beach_baseline.mcap"
+STAMP = 1_000_000_000
+
+
+def _fused(seq: int) -> Envelope:
+    cells = np.array([(seq + i, j) for i in range(3) for j in range(3)])
+    n = len(cells)
+    grid = PatchGrid(ids=np.zeros((2, 2), np.int32), n_patches=n, cells=cells.astype(np.int32),
+                     counts=np.ones(n, np.int64), cell_size=0.2, kind="ground")
+    feats = PatchFeaturesData(seq, (seq + 1) * STAMP, grid, np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)),
+                              False, np.eye(4))
+    post = np.full((n, 3), 0.1)
+    post[:, seq % 3] = 0.8
+    msg = classes_msg(method="bayes", class_names=BEACH.names, features=feats, posteriors=post,
+                      confidence=np.full(n, 0.5), source_time=0.0)
+    return out(T.FUSED["bayes"], msg, seq, 0.0)
+
+
+def _diagnostics(stamp: int, received: int) -> object:
+    kv = codec.make("diagnostic_msgs/msg/KeyValue", key="in", value=str(received))
+    status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=0, name="map", message="ok",
+                        hardware_id="terrain-fusion", values=[kv])
+    return codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp, ""), status=[status])
+
+
+def _write(path, namespace: str) -> list[Envelope]:
+    fused = [_fused(seq) for seq in range(3)]
+    outputs = collect(MapNode(BEACH.names, MapSection(), resolution=0.2), fused)
+    with RecordingWriter(path) as w:
+        for env in [*fused, *outputs]:
+            w.write(T.topic(env.topic, namespace), env.decode())
+        for seq in range(3):
+            labels = np.full((4, 5), seq, np.uint8)
+            w.write(T.topic(T.LEFT_LABELS, namespace), image_msg(labels, stamp_ns=(seq + 1) * STAMP, frame_id="cam"))
+            w.write(T.topic(T.DIAGNOSTICS, namespace), _diagnostics((seq + 1) * STAMP, seq))
+        w.add_metadata("terrain regress", {"posterior_quantum": "0.001"})
+    return outputs
+
+
+def test_reads_every_result_topic_under_any_namespace(tmp_path):
+    path = tmp_path / "results.mcap"
+    outputs = _write(path, "rover2")
+    res = read_results(path, every_map=True)
+    assert sorted(res.classes[T.FUSED["bayes"]]) == [0, 1, 2]
+    assert res.topics[T.FUSED["bayes"]] == "rover2/terrain/fused/bayes"
+    assert res.class_names == BEACH.names
+    assert res.done == {0, 1, 2}
+    assert sorted(res.maps) == [STAMP, 2 * STAMP, 3 * STAMP]
+    last = [e for e in outputs if e.topic == T.MAP][-1].decode()
+    assert res.map_log_time_ns == codec.stamp_ns(last.header)
+    for name, layer in res.maps[3 * STAMP].layers.items():
+        np.testing.assert_array_equal(res.map.layers[name], layer)
+    assert set(res.labels) == {STAMP, 2 * STAMP, 3 * STAMP} and (res.labels[2 * STAMP] == 1).all()
+    assert res.diagnostics == {"map": {"in": "2"}}
+    assert res.metadata == {"terrain regress": {"posterior_quantum": "0.001"}}
+
+
+def test_reads_only_what_is_asked_and_the_given_namespace(tmp_path):
+    path = tmp_path / "results.mcap"
+    _write(path, "rover2")
+    res = read_results(path, topics=(*FUSED_TOPICS, T.DONE))
+    assert res.done == {0, 1, 2} and res.classes and res.map is None and not res.labels and not res.diagnostics
+    assert not res.maps  # without every_map, only the last map would be kept
+    elsewhere = read_results(path, namespace="rover")
+    assert not elsewhere.classes and not elsewhere.done and elsewhere.map is None and elsewhere.class_names is None
+
+
+def test_reads_the_committed_baseline():
+    res = read_results(BASELINE, topics=(*FUSED_TOPICS, T.DONE, T.MAP))
+    assert set(res.classes) == set(FUSED_TOPICS)
+    assert all(set(frames) == res.done for frames in res.classes.values())
+    assert res.map is not None and "confidence" in res.map.layers and res.map.resolution > 0
+    assert float(res.metadata["terrain regress"]["posterior_quantum"]) > 0
