@@ -7,7 +7,6 @@ File reading lives here; the algorithms are in ``pipeline.sensors.stereo`` / ``p
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import tifffile
 
 from pipeline.sensors.pds import PDSProduct, read_pds3
 from pipeline.sensors.stereo import StereoConfig, bad_pixel_rate, compute_disparity, stereo_coverage
+from services.runtime.timing import timed
 
 log = logging.getLogger(__name__)
 
@@ -88,16 +88,6 @@ def load_pds_product(path: str | Path) -> PDSProduct:
     return read_pds3(path.read_bytes(), source=str(path))
 
 
-def _timed_disparity(left: np.ndarray, right: np.ndarray, config: StereoConfig, repeats: int):
-    compute_disparity(left, right, config=config)  # build the matcher, warm caches
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        disparity = compute_disparity(left, right, config=config)
-        times.append(time.perf_counter() - start)
-    return disparity, float(np.median(times))
-
-
 def middlebury_report(
     folder: str | Path,
     *,
@@ -141,7 +131,8 @@ def middlebury_report(
         }
     }
     for algorithm, cfg in configs.items():
-        disparity, seconds = _timed_disparity(left, right, cfg, repeats)
+        disparity, times = timed(lambda cfg=cfg: compute_disparity(left, right, config=cfg), repeats)
+        seconds = float(np.median(times))
         report[algorithm] = {
             "bad_all": bad_pixel_rate(disparity, gt),
             "bad_nonocc": bad_pixel_rate(disparity, gt, mask=~occluded),

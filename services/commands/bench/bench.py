@@ -30,6 +30,7 @@ from schemas import topics as T
 from services.io.bundles import load_models
 from services.io.frames import read_stereo_frames
 from services.runtime.paths import REPO_ROOT, work_dir
+from services.runtime.timing import timed
 
 BEACH = REPO_ROOT / "recordings" / "beach.mcap"
 MER_SIZED = REPO_ROOT / "recordings" / "mer1024.toml"
@@ -65,12 +66,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _times(fn: Callable[[], object], repeats: int) -> list[float]:
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        out.append(1000 * (time.perf_counter() - t))
-    return out
+    """Run times [ms] of ``repeats`` calls (no warm-up: a frame's first call is part of its cost)."""
+    return [1000 * s for s in timed(fn, repeats, warm_up=False)[1]]
 
 
 def _stat(samples: list[float]) -> tuple[float, float]:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -27,6 +26,7 @@ from services.io.frames import read_stereo_frames
 from services.io.recording import open_recording
 from services.io.stereo_data import BM_CONFIG, load_middlebury
 from services.runtime.paths import REPO_ROOT, data_set
+from services.runtime.timing import timed
 
 log = logging.getLogger(__name__)
 
@@ -128,17 +128,6 @@ def _matcher_fn(config: StereoConfig | None) -> Callable[[np.ndarray, np.ndarray
     return lambda left, right: compute_disparity(left, right, config=config)
 
 
-def _timed(fn: Callable[[], np.ndarray], repeats: int) -> tuple[np.ndarray, list[float]]:
-    """The result of ``fn`` (after one warm-up call) and ``repeats`` run times in seconds."""
-    out = fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return out, times
-
-
 class _Threads:
     """``cv2.setNumThreads(n)`` for a block, restoring the previous count."""
 
@@ -208,7 +197,7 @@ def mode_report(
         for name in _selected(MIDDLEBURY_MODES, modes):
             config = configs[name]
             fn = _matcher_fn(config)
-            disparity, times = _timed(lambda fn=fn: fn(left, right), repeats)
+            disparity, times = timed(lambda fn=fn: fn(left, right), repeats)
             report["modes"].append(name)
             report[name] = {
                 "bad_nonocc": bad_pixel_rate(disparity, gt, mask=~occluded),
@@ -364,7 +353,7 @@ def beach_report(
             times: list[float] = []
             per_frame = []
             for left, right, fb, depth in data:
-                disparity, t = _timed(
+                disparity, t = timed(
                     lambda left=left, right=right, config=config: compute_disparity(left, right, config=config), repeats
                 )
                 times += t
