@@ -14,7 +14,6 @@ import argparse
 import logging
 import queue
 import shutil
-import signal
 import socket
 import threading
 import time
@@ -31,6 +30,7 @@ from services.runtime.bus import Bus, BusOptions
 from services.runtime.config import load_config
 from services.runtime.paths import REPO_ROOT
 from services.runtime.router import free_endpoint
+from services.runtime.signals import stop_on_signals
 from services.runtime.supervisor import ServiceFailed, ServiceSpec, Supervisor
 
 log = logging.getLogger(__name__)
@@ -272,13 +272,11 @@ def run_up(args: argparse.Namespace) -> int:
         f"{len(specs)} services up around the zenoh router at {endpoint}; connect a source with "
         f"`terrain service replay FILE --connect {endpoint}` (Ctrl-C stops everything)"
     )
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
     try:
-        while not stop.wait(1.0):
-            supervisor.poll()
-        print("stopping")
+        with stop_on_signals(threading.Event()) as stop:
+            while not stop.wait(1.0):
+                supervisor.poll()
+            print("stopping")
     finally:
         codes = supervisor.stop()
         print(f"restarts: {supervisor.restarts()}; exit codes {codes}")

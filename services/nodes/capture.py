@@ -26,7 +26,6 @@ import argparse
 import logging
 import math
 import queue
-import signal
 import sys
 import threading
 import time
@@ -48,6 +47,7 @@ from services.io.camera_info import camera_info_for
 from services.nodes.devices import DeviceError, DeviceLost, EndOfStream, StereoFrame
 from services.runtime.bus import DIAGNOSTICS_PERIOD_S
 from services.runtime.node import Envelope, out
+from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -501,24 +501,32 @@ def make_device(args: argparse.Namespace) -> Any:
 
 
 def _run(args: argparse.Namespace) -> int:
+    with stop_on_signals(threading.Event()) as stop:
+        return _relay(args, stop) if args.device == "ros" else _capture(args, stop)
+
+
+def _relay(args: argparse.Namespace, stop: threading.Event) -> int:
+    """``--device ros``: relay the bridged driver until ``stop``."""
     from services.io.recording import parse_remaps  # noqa: PLC0415
     from services.runtime.bus import Bus  # noqa: PLC0415
     from services.runtime.bus_flags import bus_options  # noqa: PLC0415
 
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-    if args.device == "ros":
-        remap = parse_remaps(args.remap) if args.remap else None
-        bus = Bus(bus_options(args))
-        try:
-            stats = relay_ros(bus, remap=remap, stop=stop, max_frames=args.max_frames, idle_timeout=args.idle_timeout)
-        finally:
-            bus.close()
-        print(f"terrain capture: relayed {stats.frames} stamps ({sum(stats.messages.values())} messages, "
-              f"{stats.bad} undecodable) from the ROS 2 bridge")
-        return 0
+    remap = parse_remaps(args.remap) if args.remap else None
+    bus = Bus(bus_options(args))
+    try:
+        stats = relay_ros(bus, remap=remap, stop=stop, max_frames=args.max_frames, idle_timeout=args.idle_timeout)
+    finally:
+        bus.close()
+    print(f"terrain capture: relayed {stats.frames} stamps ({sum(stats.messages.values())} messages, "
+          f"{stats.bad} undecodable) from the ROS 2 bridge")
+    return 0
+
+
+def _capture(args: argparse.Namespace, stop: threading.Event) -> int:
+    """A camera device: open it, read its calibration and publish its frames until ``stop``."""
+    from services.runtime.bus import Bus  # noqa: PLC0415
+    from services.runtime.bus_flags import bus_options  # noqa: PLC0415
+
     try:
         device = make_device(args)
         device.open()

@@ -19,7 +19,6 @@ import argparse
 import datetime as _dt
 import logging
 import queue
-import signal
 import threading
 import time
 from collections import deque
@@ -32,6 +31,7 @@ from schemas import topics as T
 from services.io.recording import RecordingWriter
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import Envelope, Node
+from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -297,16 +297,13 @@ def _run(args: argparse.Namespace) -> int:
 
     options = bus_options(args)
     topics = resolve_topics(args.topics, all_topics=args.all, namespace=options.namespace)
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
     split_bytes = int(args.split_size * 1_000_000) if args.split_size else None
     split_ns = int(args.split_time * 1e9) if args.split_time else None
     print(f"terrain record: {len(topics)} topics → {args.out} (Ctrl-C to stop)", flush=True)
-    stats = record(options, args.out, topics=topics, split_bytes=split_bytes, split_ns=split_ns,
-                   max_messages=args.max_messages, idle_timeout=args.idle_timeout, duration_s=args.duration,
-                   stop=stop)
+    with stop_on_signals(threading.Event()) as stop:
+        stats = record(options, args.out, topics=topics, split_bytes=split_bytes, split_ns=split_ns,
+                       max_messages=args.max_messages, idle_timeout=args.idle_timeout, duration_s=args.duration,
+                       stop=stop)
     print(f"terrain record: {stats.messages} messages ({stats.payload_bytes / 1e6:.1f} MB) in "
           f"{len(stats.files)} file(s): {', '.join(str(f) for f in stats.files)}")
     for topic, n in sorted(stats.per_topic.items()):

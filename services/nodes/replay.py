@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
-import signal
 import threading
 import time
 from collections.abc import Iterator, Mapping
@@ -22,6 +21,7 @@ from services.io.recording import open_recording, parse_remaps, parse_time, reco
 from services.runtime.bus import Bus
 from services.runtime.config import load_config
 from services.runtime.node import Envelope
+from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -280,15 +280,12 @@ def _run(args: argparse.Namespace) -> int:
     window = section.window if args.window is None else args.window
     rate = None if args.fast else args.rate
     bus = Bus(bus_options(args))
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
     try:
-        stats = replay(path, bus, rate=rate, loop=args.loop, lockstep=args.lockstep, window=window, timeout_s=timeout,
-                       start_ns=start, end_ns=end, remap=parse_remaps(args.remap), max_frames=args.max_frames,
-                       namespace=args.recording_namespace, stop=stop)
-        time.sleep(args.linger)  # let zenoh deliver what is queued before the session closes
+        with stop_on_signals(threading.Event()) as stop:
+            stats = replay(path, bus, rate=rate, loop=args.loop, lockstep=args.lockstep, window=window,
+                           timeout_s=timeout, start_ns=start, end_ns=end, remap=parse_remaps(args.remap),
+                           max_frames=args.max_frames, namespace=args.recording_namespace, stop=stop)
+            time.sleep(args.linger)  # let zenoh deliver what is queued before the session closes
     finally:
         bus.close()
     fps = stats.frames / stats.seconds if stats.seconds > 0 else float("nan")

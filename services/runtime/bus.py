@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import logging
 import queue
-import signal
 import struct
 import threading
 import time
@@ -25,6 +24,7 @@ import zenoh
 from schemas import codec
 from schemas import topics as T
 from services.runtime.node import Envelope, Node, run
+from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -204,10 +204,15 @@ def serve(
 ) -> int:
     """Run ``node`` behind zenoh until stopped (SIGINT/SIGTERM), ``max_messages`` inputs, or ``idle_timeout`` s
     without input; publishes diagnostics every second. Returns 0."""
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    with stop_on_signals(stop or threading.Event()) as stop:
+        _serve(node, options, stop, max_messages=max_messages, queue_size=queue_size, drop_oldest=drop_oldest,
+               idle_timeout=idle_timeout)
+    return 0
+
+
+def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messages: int | None, queue_size: int,
+           drop_oldest: bool, idle_timeout: float | None) -> None:
+    """:func:`serve` within its signal handlers."""
     bus = Bus(options)
     node.listened = bus.has_subscribers
     # before the first frame: publishers declared (and the optional ones' matching status known), message codecs
@@ -239,4 +244,3 @@ def serve(
         node.stats.dropped = bus.dropped
         bus.publish(node.diagnostics(time.time_ns()))
         bus.close()
-    return 0

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import socket
 import threading
 from contextlib import closing
@@ -22,6 +21,7 @@ import zenoh
 
 from services.runtime.bus import BusOptions
 from services.runtime.bus import zenoh_config as make_zenoh_config
+from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -88,17 +88,14 @@ def run_router(
     stop : threading.Event, optional
         Set it to stop the router (tests, the demo).
     """
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-    session = open_router(listen, zenoh_config=zenoh_config)
-    try:
-        while not stop.wait(0.5):
-            pass
-    finally:
-        session.close()
-        log.info("zenoh router on %s stopped", listen or "the configured endpoints")
+    with stop_on_signals(stop or threading.Event()) as stop:
+        session = open_router(listen, zenoh_config=zenoh_config)
+        try:
+            while not stop.wait(0.5):
+                pass
+        finally:
+            session.close()
+            log.info("zenoh router on %s stopped", listen or "the configured endpoints")
     return 0
 
 
