@@ -46,7 +46,7 @@ from schemas.images import compressed_image_msg, image_msg
 from services.io.camera_info import camera_info_for
 from services.nodes.devices import DeviceError, DeviceLost, EndOfStream, StereoFrame
 from services.runtime.bus import DIAGNOSTICS_PERIOD_S
-from services.runtime.node import Envelope, out
+from services.runtime.node import Envelope, NodeStats, diagnostics_envelope, out
 from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -214,17 +214,27 @@ class LatestQueue:
 
 
 @dataclass
-class CaptureStats:
-    """What a capture run did (also the diagnostics values)."""
+class CaptureStats(NodeStats):
+    """What a capture run did (also its diagnostics): ``received`` counts the frames grabbed from the device."""
 
-    grabbed: int = 0
-    published: int = 0
-    dropped: int = 0
     lost: int = 0
     reopened: int = 0
-    bad: int = 0
-    last_error: str = ""
     seconds: float = 0.0
+
+    @property
+    def grabbed(self) -> int:
+        """Frames grabbed from the device."""
+        return self.received
+
+    @property
+    def warn(self) -> bool:
+        """WARN once frames were dropped, lost or bad."""
+        return bool(self.dropped or self.lost or self.bad)
+
+    def summary(self) -> dict[str, float]:
+        """The diagnostics values: grabbed, published, dropped, lost, re-opened, bad."""
+        return {"grabbed": self.received, "published": self.published, "dropped": self.dropped, "lost": self.lost,
+                "reopened": self.reopened, "bad": self.bad}
 
 
 class Capture:
@@ -280,7 +290,7 @@ class Capture:
                     self._reopen()
                     continue
                 self._newest = frame.index
-                self.stats.grabbed += 1
+                self.stats.received += 1
                 self.stats.dropped += self.queue.put(frame)
         except BaseException as exc:  # a bug or an unusable device: surface it in the main thread
             self._error = exc
@@ -304,14 +314,7 @@ class Capture:
 
     def diagnostics(self, stamp_ns: int) -> Envelope:
         """Health as a ``diagnostic_msgs/DiagnosticArray`` on ``diagnostics`` (WARN once frames dropped or lost)."""
-        s = self.stats
-        values = {"grabbed": s.grabbed, "published": s.published, "dropped": s.dropped, "lost": s.lost,
-                  "reopened": s.reopened, "bad": s.bad, "device": type(self.device).__name__}
-        kv = [codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=str(v)) for k, v in values.items()]
-        status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=1 if (s.dropped or s.lost or s.bad) else 0,
-                            name=self.name, message=s.last_error or "ok", hardware_id="terrain-fusion", values=kv)
-        msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])
-        return out(T.DIAGNOSTICS, msg, 0, time.time())
+        return diagnostics_envelope(self.name, self.stats, stamp_ns, extra={"device": type(self.device).__name__})
 
     def run(self) -> CaptureStats:
         """Capture until ``stop``, ``max_frames`` or the end of a file source; returns the stats.

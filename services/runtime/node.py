@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import OrderedDict, deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -82,6 +82,11 @@ class NodeStats:
     last_error: str = ""
     processing_ms: deque = field(default_factory=lambda: deque(maxlen=500))
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=500))
+
+    @property
+    def warn(self) -> bool:
+        """Whether the health is WARN rather than OK: input was bad or dropped."""
+        return bool(self.bad or self.dropped)
 
     def summary(self) -> dict[str, float]:
         """Counters plus median / p99 processing time and latency (ms) over the recent window."""
@@ -172,21 +177,39 @@ class Node:
 
     def diagnostics(self, stamp_ns: int) -> Envelope:
         """This node's health as a ``diagnostic_msgs/DiagnosticArray`` envelope on ``diagnostics``."""
-        values = [
-            codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
-            for k, v in self.stats.summary().items()
-        ]
-        level = 1 if self.stats.bad or self.stats.dropped else 0  # DiagnosticStatus.WARN / OK
-        status = codec.make(
-            "diagnostic_msgs/msg/DiagnosticStatus",
-            level=level,
-            name=self.name,
-            message=self.stats.last_error or "ok",
-            hardware_id="terrain-fusion",
-            values=values,
-        )
-        msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])
-        return out(T.DIAGNOSTICS, msg, 0, time.time())
+        return diagnostics_envelope(self.name, self.stats, stamp_ns)
+
+
+def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, extra: Mapping[str, str] | None = None
+                         ) -> Envelope:
+    """The health of a service as a ``diagnostic_msgs/DiagnosticArray`` envelope on ``diagnostics``.
+
+    Parameters
+    ----------
+    name : str
+        The service (the status's name).
+    stats : NodeStats
+        Its :meth:`~NodeStats.summary` values (floats with 3 decimals), WARN level when :attr:`~NodeStats.warn`,
+        ``last_error`` (else "ok") as the message.
+    stamp_ns : int
+        Header stamp.
+    extra : mapping, optional
+        More values after the summary's (e.g. the device of a camera).
+    """
+    values = [
+        codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
+        for k, v in {**stats.summary(), **(extra or {})}.items()
+    ]
+    status = codec.make(
+        "diagnostic_msgs/msg/DiagnosticStatus",
+        level=1 if stats.warn else 0,  # DiagnosticStatus.WARN / OK
+        name=name,
+        message=stats.last_error or "ok",
+        hardware_id="terrain-fusion",
+        values=values,
+    )
+    msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])
+    return out(T.DIAGNOSTICS, msg, 0, time.time())
 
 
 def run(

@@ -185,6 +185,9 @@ def test_camera_that_disappears_is_reported_and_reopened(frames_file, svs_small)
     assert seqs == list(range(8))  # frame counter continues across the re-open
     diag = [e for e in published if e.topic == T.DIAGNOSTICS][-1].decode().status[0]
     assert diag.level == 1 and "re-opened" in diag.message
+    assert {kv.key: kv.value for kv in diag.values} == {"grabbed": str(stats.grabbed), "published": "8",
+                                                         "dropped": str(stats.dropped), "lost": "1", "reopened": "1",
+                                                         "bad": "0", "device": "FakeInterleavedDevice"}
 
 
 def test_no_camera_exits_nonzero_with_a_clear_message(tmp_path, svs_small, capsys):
