@@ -1,4 +1,4 @@
-"""Terrain class sets and the label conventions every module shares.
+"""Terrain class sets, the modalities and fusion methods, and the label conventions every module shares.
 
 Label images are ``uint8`` arrays of class ids ``0 .. n-1`` in the order of a :class:`ClassSet`;
 ``UNKNOWN`` (255) marks pixels or patches with no usable truth (the thesis's "unknown", §4.2.1).
@@ -15,6 +15,11 @@ UNKNOWN: int = 255
 """Label id of unknown / ignored pixels and patches."""
 GREY: tuple[int, int, int] = (128, 128, 128)
 """Display colour of ids that name no class."""
+MODALITIES: tuple[str, ...] = ("color", "texture", "range")
+"""The low-level classifiers, in canonical order: the order of the missing-modality bitmasks and of the
+meta-classifier's fusion feature (Eq. 21)."""
+FUSION_METHODS: tuple[str, ...] = ("bayes", "meta", "data")
+"""Patch-wise fusion: Bayesian (Eq. 18-19, 26-28), meta-classifier (Eq. 20-21), data fusion (Eq. 22-24)."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,28 @@ class ClassSet:
     def subset(self, names: tuple[str, ...] | list[str]) -> ClassSet:
         """The classes ``names`` (in that order) with their colours."""
         return ClassSet(tuple(names), tuple(self.colors[self.index(n)] for n in names))
+
+
+@dataclass(frozen=True)
+class Modality:
+    """A low-level classifier's class space and how truth maps into and out of it.
+
+    Attributes
+    ----------
+    name : str
+        One of :data:`MODALITIES`.
+    classes : tuple of str
+        The modality's own classes (e.g. ``("smooth", "rough")``).
+    truth_to_class : dict of int to int
+        Truth id -> modality class index, for training pixels (ids not listed are not trained on).
+    class_to_truth : tuple of int
+        Modality class index -> truth id, for scoring its patch predictions (Table 4-2's low-level columns).
+    """
+
+    name: str
+    classes: tuple[str, ...]
+    truth_to_class: dict[int, int]
+    class_to_truth: tuple[int, ...]
 
 
 MARS = ClassSet(("rock", "sand", "mixed"), ((40, 40, 40), (235, 220, 180), (160, 120, 90)))

@@ -29,6 +29,7 @@ __all__ = [
     "DONE",
     "FEATURES",
     "FUSED",
+    "FUSION_METHODS",
     "GLOBAL_TOPICS",
     "LEFT_CAMERA_INFO",
     "LEFT_DEPTH",
@@ -38,6 +39,7 @@ __all__ = [
     "MAP",
     "MAP_CELLS",
     "MAP_OCCUPANCY",
+    "MODALITIES",
     "ODOM",
     "POINTS",
     "RIGHT_CAMERA_INFO",
@@ -72,7 +74,9 @@ FEATURES = "terrain/features"
 
 # classifiers and fusion
 MODALITIES: tuple[str, ...] = ("color", "texture", "range")
+"""The modalities, as ``pipeline.classes.MODALITIES`` (spelled again here: schemas import nothing of pipeline)."""
 FUSION_METHODS: tuple[str, ...] = ("bayes", "meta", "data")
+"""The fusion methods, as ``pipeline.classes.FUSION_METHODS``."""
 CLASS: dict[str, str] = {m: f"terrain/class/{m}" for m in MODALITIES}
 """Patch-wise per-modality posteriors (``PatchClasses``)."""
 CLASS_IMAGE: dict[str, str] = {m: f"terrain/class/{m}/image" for m in ("color", "texture")}

@@ -15,15 +15,20 @@ FORBIDDEN = {"zenoh", "rerun", "mcap", "mcap_ros2", "rosbags", "services", "sche
 SCHEMAS_FORBIDDEN = {"pipeline", "services"}
 
 
-def imported_roots(path: Path) -> set[str]:
-    """Top-level package names imported anywhere in ``path`` (also inside functions)."""
-    roots = set()
+def imported_modules(path: Path) -> set[str]:
+    """Dotted names of the modules imported anywhere in ``path`` (also inside functions)."""
+    names = set()
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
-            roots |= {alias.name.split(".")[0] for alias in node.names}
+            names |= {alias.name for alias in node.names}
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            roots.add(node.module.split(".")[0])
-    return roots
+            names.add(node.module)
+    return names
+
+
+def imported_roots(path: Path) -> set[str]:
+    """Top-level package names imported anywhere in ``path``."""
+    return {name.split(".")[0] for name in imported_modules(path)}
 
 
 MODULES = sorted(PIPELINE.rglob("*.py"))
@@ -44,6 +49,12 @@ def test_pipeline_module_is_pure(module):
 def test_schemas_module_imports_no_pipeline_or_services(module):
     bad = imported_roots(module) & SCHEMAS_FORBIDDEN
     assert not bad, f"{module.name} imports {sorted(bad)}: schemas/ must not depend on pipeline/ or services/"
+
+
+@pytest.mark.parametrize("module", sorted((PIPELINE / "classify").glob("*.py")), ids=lambda p: p.name)
+def test_classifiers_import_no_evaluation(module):
+    bad = {name for name in imported_modules(module) if name.startswith("pipeline.evaluation")}
+    assert not bad, f"{module.name} imports {sorted(bad)}: pipeline/classify must not depend on pipeline/evaluation"
 
 
 def test_checker_catches_a_forbidden_import(tmp_path):

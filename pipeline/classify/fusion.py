@@ -40,20 +40,17 @@ from scipy.special import logsumexp
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.exceptions import NotFittedError
 
-from pipeline.classes import UNKNOWN, ClassSet
+from pipeline.classes import MODALITIES, UNKNOWN, ClassSet
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
 from pipeline.mapping.terrain_map import density_confidence
 
 log = logging.getLogger(__name__)
 
-CANONICAL_MODALITIES: tuple[str, ...] = ("color", "texture", "range")
-"""Modality order of bitmasks and of the meta-classifier's fusion feature (Eq. 21)."""
-
 _SUM_TOL = 1e-6
 
 
-def order_modalities(names: Sequence[str] | set[str], *, canonical: Sequence[str] = CANONICAL_MODALITIES
+def order_modalities(names: Sequence[str] | set[str], *, canonical: Sequence[str] = MODALITIES
                      ) -> tuple[str, ...]:
     """``names`` in canonical order (``canonical`` first, in that order, then the rest alphabetically)."""
     names = set(names)
@@ -315,7 +312,7 @@ def bayes_fuse(
 class _SubsetFusion(ClassifierMixin, BaseEstimator):
     """One MoG classifier per subset of modalities; each patch is classified by the model of its subset."""
 
-    _ORDER: ClassVar[tuple[str, ...]] = CANONICAL_MODALITIES
+    _ORDER: ClassVar[tuple[str, ...]] = MODALITIES
 
     def __init__(
         self,

@@ -11,13 +11,12 @@ from __future__ import annotations
 import numpy as np
 from sklearn.mixture import GaussianMixture
 
-from pipeline.classes import ClassSet
+from pipeline.classes import ClassSet, Modality
 from pipeline.classify.classifiers import CLASSIFIER_TYPES, BlockClassifier, classifier_from_state
 from pipeline.classify.fusion import DataFusionClassifier, GroupingTable, MetaClassifier
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.terrain_models import ClassSetup, TerrainModels
 from pipeline.errors import ModelMismatchError
-from pipeline.evaluation.experiment import Modality
 from pipeline.features.frame import FeatureConfig
 
 FORMAT = "terrain-fusion-models"

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.classes import BEACH, MARS, UNKNOWN, ClassSet
+from pipeline.classes import BEACH, FUSION_METHODS, MARS, MODALITIES, UNKNOWN, ClassSet, Modality
 from pipeline.classify.classifiers import CLASSIFIER_TYPES, PosteriorEvaluator, make_classifier
 from pipeline.classify.fusion import (
     BEACH_TABLE,
@@ -29,15 +29,11 @@ from pipeline.classify.fusion import (
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
 from pipeline.classify.pixelwise import sample_training_pixels
-from pipeline.evaluation.experiment import Modality
 from pipeline.features.frame import FeatureConfig, FrameFeatures, patch_truth
 from pipeline.features.patches import patch_mean
 from pipeline.mapping.terrain_map import density_confidence, product_confidence
 
 log = logging.getLogger(__name__)
-
-MODALITIES = ("color", "texture", "range")
-FUSION_METHODS = ("bayes", "meta", "data")
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.classes import UNKNOWN, ClassSet
+from pipeline.classes import FUSION_METHODS, UNKNOWN, ClassSet, Modality
 from pipeline.classify.fusion import MARS_TABLE, DataFusionClassifier, GroupingTable, MetaClassifier, bayes_fuse
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
@@ -35,29 +35,7 @@ from pipeline.features.texture import texture_features
 log = logging.getLogger(__name__)
 
 LOW_LEVEL = ("color", "texture")
-FUSION = ("bayes", "meta", "data")
-
-
-@dataclass(frozen=True)
-class Modality:
-    """A low-level classifier's class space and how truth maps into and out of it.
-
-    Attributes
-    ----------
-    name : str
-        ``color`` or ``texture``.
-    classes : tuple of str
-        The modality's own classes (e.g. ``("smooth", "rough")``).
-    truth_to_class : dict of int to int
-        Truth id -> modality class index, for training pixels (ids not listed are not trained on).
-    class_to_truth : tuple of int
-        Modality class index -> truth id, for scoring its patch predictions (Table 4-2's low-level columns).
-    """
-
-    name: str
-    classes: tuple[str, ...]
-    truth_to_class: dict[int, int]
-    class_to_truth: tuple[int, ...]
+"""The pixel-wise modalities the image protocol trains (color, texture)."""
 
 
 @dataclass(frozen=True)
@@ -246,7 +224,7 @@ class Experiment:
         out = {"majority": MethodPredictions(proto.classes.names)}
         for m in proto.modalities:
             out[m.name] = MethodPredictions(m.classes)
-        for name in FUSION:
+        for name in FUSION_METHODS:
             out[name] = MethodPredictions(proto.classes.names)
         for frame in frames:
             p = _prepare(frame, proto, self.config)

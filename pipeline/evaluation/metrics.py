@@ -28,11 +28,11 @@ import numpy as np
 from sklearn.metrics import auc as sk_auc
 from sklearn.metrics import confusion_matrix, roc_curve
 
-from pipeline.classes import UNKNOWN
+from pipeline.classes import FUSION_METHODS, MODALITIES, UNKNOWN
 
 log = logging.getLogger(__name__)
 
-METHODS: tuple[str, ...] = ("majority", "color", "texture", "range", "bayes", "meta", "data")
+METHODS: tuple[str, ...] = ("majority", *MODALITIES, *FUSION_METHODS)
 """The method names used by the CLI, the reports and the JSON results."""
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.classes import MODALITIES
 from pipeline.classify.terrain_models import TerrainModels
 from pipeline.features.color import color_features, intensity
 from pipeline.features.frame import FrameFeatures
@@ -65,8 +66,8 @@ class ClassifyNode(Node):
 
     def __post_init__(self) -> None:
         super().__init__()
-        if self.modality not in ("color", "texture", "range"):
-            raise ValueError(f"modality must be color, texture or range, got {self.modality!r}")
+        if self.modality not in MODALITIES:
+            raise ValueError(f"modality must be one of {', '.join(MODALITIES)}, got {self.modality!r}")
         self.name = f"classify_{self.modality}"
         self.inputs = (T.FEATURES,) if self.modality == "range" else (T.FEATURES, *LEFT)
         self.outputs = (T.CLASS[self.modality],)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+from pipeline.classes import FUSION_METHODS, MODALITIES
 from pipeline.classify.terrain_models import TerrainModels
 from schemas import topics as T
 from services.io.messages import classes_from_msg, classes_msg, features_from_msg
@@ -21,7 +22,7 @@ class FuseNode(Node):
     """The fusion methods of one configuration."""
 
     models: TerrainModels
-    methods: Sequence[str] = ("bayes", "meta", "data")
+    methods: Sequence[str] = FUSION_METHODS
 
     name = "fuse"
 
@@ -68,7 +69,7 @@ class FuseNode(Node):
                 posteriors=post,
                 confidence=conf,
                 missing=missing,
-                modalities=("color", "texture", "range"),
+                modalities=MODALITIES,
                 source_time=t,
             )
             yield out(T.FUSED[method], msg, seq, t)

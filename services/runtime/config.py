@@ -8,15 +8,13 @@ from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
+from pipeline.classes import FUSION_METHODS
+from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from services.runtime.paths import REPO_ROOT
 
 
 class ConfigError(ValueError):
     """A configuration file with an unknown key or a bad value; the message names the key."""
-
-
-FUSE_METHODS = ("bayes", "meta", "data")
-MAP_METHODS = ("majority", "weighted_distance", "weighted_posterior", "confidence")
 
 
 def _is_int(value: Any) -> bool:
@@ -93,14 +91,14 @@ class ClassifySection:
 class FuseSection:
     """``[fuse]``: the fusion methods the fuse service runs."""
 
-    methods: tuple[str, ...] = ("bayes", "meta", "data")
+    methods: tuple[str, ...] = FUSION_METHODS
 
     def __post_init__(self) -> None:
         if not self.methods:
-            raise ConfigError("fuse.methods: give at least one of bayes, meta, data")
+            raise ConfigError(f"fuse.methods: give at least one of {', '.join(FUSION_METHODS)}")
         for m in self.methods:
-            if m not in FUSE_METHODS:
-                raise ConfigError(f"fuse.methods: unknown method {m!r} ({', '.join(FUSE_METHODS)})")
+            if m not in FUSION_METHODS:
+                raise ConfigError(f"fuse.methods: unknown method {m!r} ({', '.join(FUSION_METHODS)})")
         if len(set(self.methods)) != len(self.methods):
             raise ConfigError(f"fuse.methods: a method is listed twice in {list(self.methods)}")
 
@@ -116,8 +114,8 @@ class MapSection:
     publish_every: int = 1
 
     def __post_init__(self) -> None:
-        if self.stream not in FUSE_METHODS:
-            raise ConfigError(f"map.stream: unknown fused stream {self.stream!r} ({', '.join(FUSE_METHODS)})")
+        if self.stream not in FUSION_METHODS:
+            raise ConfigError(f"map.stream: unknown fused stream {self.stream!r} ({', '.join(FUSION_METHODS)})")
         if self.occupancy_method not in MAP_METHODS:
             raise ConfigError(
                 f"map.occupancy_method: unknown method {self.occupancy_method!r} ({', '.join(MAP_METHODS)})"

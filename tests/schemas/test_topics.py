@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from pipeline import classes
 from schemas import codec, topics
 from schemas.errors import SchemaError, UnknownTopicError
 from schemas.topics import TOPIC_TYPES, relative, topic, topic_type, topic_types
@@ -56,6 +57,12 @@ def test_constants():
     assert topics.ACCEPTED_TYPES[topics.LEFT_LABELS] == ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
     for name, typename in TOPIC_TYPES.items():
         assert topics.ACCEPTED_TYPES[name][0] == typename
+
+
+def test_modalities_and_fusion_methods_are_pipelines():
+    assert topics.MODALITIES == classes.MODALITIES
+    assert topics.FUSION_METHODS == classes.FUSION_METHODS
+    assert tuple(topics.CLASS) == classes.MODALITIES and tuple(topics.FUSED) == classes.FUSION_METHODS
 
 
 def test_every_topic_type_is_a_project_message_type():

@@ -16,9 +16,8 @@ import cv2
 import numpy as np
 import pywt
 
-from pipeline.classes import UNKNOWN
+from pipeline.classes import FUSION_METHODS, MODALITIES, UNKNOWN
 from pipeline.classify.mog_fast import MixtureEvaluator
-from pipeline.classify.terrain_models import FUSION_METHODS, MODALITIES
 from pipeline.features.color import color_features, intensity
 from pipeline.features.frame import disparity_to_points, extract_features
 from pipeline.features.patches import ground_patches, patch_points
@@ -364,7 +363,7 @@ def run(args: argparse.Namespace) -> int:
             f"| {name} | {m['pixels']} | {m['fast_ms']:.1f} | {m['sklearn_ms']:.1f} | {m['speedup']:.2f} | "
             f"{m['max_posterior_diff']:.2e} | {100 * m['label_mismatch']:.3f} % | {100 * m['accuracy_diff']:+.3f} % |"
         )
-    chain = ("stereo", "reproject", "color", "texture", "range", "bayes", "map")
+    chain = ("stereo", "reproject", *MODALITIES, "bayes", "map")
     per_frame = sum(stages[s]["median_ms"] for s in chain)
     print(
         f"\none frame through {' + '.join(chain)} in one process (sum of medians): ~{per_frame:.0f} ms "

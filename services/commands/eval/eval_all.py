@@ -13,6 +13,7 @@ import json
 import time
 from pathlib import Path
 
+from pipeline.evaluation.metrics import METHODS
 from services.commands.eval import evaluate, stereo_eval
 from services.io.stereo_data import middlebury_report
 from services.runtime.paths import REPO_ROOT, data_root
@@ -88,11 +89,10 @@ def run(args: argparse.Namespace) -> int:
     (out / "stereo_middlebury.json").write_text(json.dumps(stereo, indent=1))
     print(stereo_eval.format_report(stereo))
     print(f"\n=== Summary: mean balanced accuracy over test images (%), {time.perf_counter() - t0:.0f} s ===\n")
-    methods = ("majority", "color", "texture", "range", "bayes", "meta", "data")
-    print("| Setting | " + " | ".join(methods) + " | block method (CV-selected) | its accuracy |")
-    print("|:---|" + "---:|" * len(methods) + ":---|---:|")
+    print("| Setting | " + " | ".join(METHODS) + " | block method (CV-selected) | its accuracy |")
+    print("|:---|" + "---:|" * len(METHODS) + ":---|---:|")
     for label, res, selected in rows:
-        cells = [_pct(res[m]["mean_balanced_accuracy"]) if m in res else "–" for m in methods]
+        cells = [_pct(res[m]["mean_balanced_accuracy"]) if m in res else "–" for m in METHODS]
         if selected in res:
             best = res[selected]
             cells += [f"{selected} {_pct(best['mean_balanced_accuracy'])}", _pct(best["mean_accuracy"])]

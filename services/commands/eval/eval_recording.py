@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.classes import UNKNOWN
-from pipeline.classify.terrain_models import FUSION_METHODS, TerrainModels
+from pipeline.classes import FUSION_METHODS, UNKNOWN
+from pipeline.classify.terrain_models import TerrainModels
 from pipeline.evaluation.experiment import MethodPredictions, score_predictions
 from pipeline.evaluation.metrics import json_float, method_json, successive_frame_statistics
 from pipeline.features.frame import extract_features, patch_truth

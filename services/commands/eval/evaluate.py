@@ -11,9 +11,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from pipeline.classes import MARS
+from pipeline.classes import FUSION_METHODS, MARS
 from pipeline.evaluation.block_cnn import torch_available
 from pipeline.evaluation.experiment import (
+    LOW_LEVEL,
     Experiment,
     ExperimentConfig,
     LabelledFrame,
@@ -33,7 +34,7 @@ from services.runtime.paths import data_set
 
 log = logging.getLogger(__name__)
 
-METHOD_ORDER = ("majority", "color", "texture", "bayes", "meta", "data")
+METHOD_ORDER = ("majority", *LOW_LEVEL, *FUSION_METHODS)
 
 THESIS_TABLE_4_2 = {"color": 57.2, "texture": 60.9, "range": 75.5, "data": 38.0, "bayes": 64.7, "meta": 60.0}
 """Table 4-2's means (%): color and texture are 2-class figures; fusion is 3-class and used range (75.5 %)."""

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.classes import UNKNOWN
+from pipeline.classes import FUSION_METHODS, UNKNOWN
 from pipeline.classify.terrain_models import ClassSetup
 from pipeline.evaluation.experiment import MethodPredictions, score_predictions
 from pipeline.evaluation.metrics import successive_frame_statistics
@@ -67,7 +67,7 @@ def summarize_run(
     classes = {name: results.classes.get(topic, {}) for name, topic in {**T.CLASS, **T.FUSED}.items()}
     maps = results.maps  # by frame stamp: the map after the frame of that stamp
     preds = {m.name: MethodPredictions(m.classes) for m in setup.modalities if classes.get(m.name)}
-    preds.update({f: MethodPredictions(setup.classes.names) for f in ("bayes", "meta", "data") if classes.get(f)})
+    preds.update({f: MethodPredictions(setup.classes.names) for f in FUSION_METHODS if classes.get(f)})
     frame_acc: dict[str, list[float]] = {"static": [], **{m: [] for m in MAP_METHODS}}
     scored = 0
     if features and first_sequence > max(features):
@@ -86,7 +86,7 @@ def summarize_run(
             if c is not None:
                 preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, c.posteriors), c.labels,
                                   c.posteriors)
-        for method in ("bayes", "meta", "data"):
+        for method in FUSION_METHODS:
             c = classes.get(method, {}).get(seq)
             if c is not None:
                 preds[method].add(image_id, truth, c.labels, c.posteriors)
