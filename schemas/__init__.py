@@ -1,8 +1,8 @@
 """ROS 2 message definitions (terrain_msgs, grid_map_msgs), the CDR codec and the topic names.
 
 ``schemas.errors`` and ``schemas.topics`` are light; the codec (``schemas.codec``: the rosbags typestore, built on
-first import in about 0.2 s) and the numpy helpers (``schemas.images``) load when first used, so a CLI can read
-topic names without paying for the typestore.
+first import in about 0.2 s) and the numpy helpers (``schemas.images``, ``schemas.gridmap``) load when first
+used, so a CLI can read topic names without paying for the typestore.
 """
 
 from __future__ import annotations

@@ -28,19 +28,9 @@ def camera_info_for(
     P: np.ndarray | None = None,  # noqa: N803 - the rectified projection's usual name
     R: np.ndarray | None = None,  # noqa: N803
 ) -> Any:
-    """The ``sensor_msgs/msg/CameraInfo`` of a camera.
-
-    Parameters
-    ----------
-    camera : PinholeCamera
-        Intrinsics and OpenCV distortion; ``d`` is written as given (``plumb_bob`` for 0, 4 or 5 coefficients,
-        ``rational_polynomial`` for 8 or more), zeros(5) when there is none.
-    stamp_ns, frame_id
-        Header.
-    P : (3, 4) array, optional
-        Rectified projection (e.g. ``Rectification.P1``/``P2``); default ``[K | 0]``.
-    R : (3, 3) array, optional
-        Rectification rotation; default identity.
+    """The ``sensor_msgs/msg/CameraInfo`` of a camera: its size, ``K`` and distortion, with the rectified projection
+    ``P`` (e.g. ``Rectification.P1``/``P2``, default ``[K | 0]``) and rotation ``R`` (default identity); see
+    :func:`schemas.images.camera_info_msg`.
 
     Raises
     ------
