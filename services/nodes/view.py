@@ -28,7 +28,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from pipeline.classes import BEACH, GREY, MARS, UNKNOWN, ClassSet, class_colors, color_table
-from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
+from pipeline.mapping.terrain_map import METHODS as MAP_METHODS  # the map layers of class ids; the rest are scalar
 from schemas import codec
 from schemas import topics as T
 from schemas.gridmap import grid_map_layers
