@@ -49,11 +49,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.classes import UNKNOWN
+from pipeline.classes import MAP_METHODS, UNKNOWN
 
 log = logging.getLogger(__name__)
 
-METHODS: tuple[str, ...] = ("majority", "weighted_distance", "weighted_posterior", "confidence")
+METHODS: tuple[str, ...] = MAP_METHODS  # the names live with the other method names
 """Successive-frame fusion methods (§4.4.1)."""
 
 _CLASS_LAYERS = ("votes", "vote_sequence", "distance_votes", "posterior_votes", "confidence_sums")

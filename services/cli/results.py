@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pipeline.classes import MAP_METHODS
 from schemas import topics as T
 from services.cli.flags import command
-from services.runtime.config import MAP_METHODS
 
 REGRESS_TOLERANCE = 1e-5
 """Largest posterior difference ``regress`` counts as equal (``services.commands.results.regress``; a test checks

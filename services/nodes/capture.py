@@ -26,7 +26,6 @@ import argparse
 import logging
 import math
 import queue
-import signal
 import sys
 import threading
 import time
@@ -42,10 +41,12 @@ from pipeline.sensors.stereo import OPTICAL_TO_BODY
 from schemas import codec
 from schemas import topics as T
 from schemas.geometry import odometry_msg, tf_message, transform_stamped
-from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from schemas.images import compressed_image_msg, image_msg
+from services.io.camera_info import camera_info_for
 from services.nodes.devices import DeviceError, DeviceLost, EndOfStream, StereoFrame
 from services.runtime.bus import DIAGNOSTICS_PERIOD_S
-from services.runtime.node import Envelope, out
+from services.runtime.node import Envelope, NodeStats, diagnostics_envelope, out
+from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +108,7 @@ class Calibration:
         msgs = []
         for info, frame in ((self.left, LEFT_FRAME), (self.right, RIGHT_FRAME)):
             cam = PinholeCamera.from_camera_info(info)
-            msgs.append(camera_info_msg(cam, stamp_ns=stamp_ns, frame_id=frame,
+            msgs.append(camera_info_for(cam, stamp_ns=stamp_ns, frame_id=frame,
                                         P=np.asarray(info["p"], dtype=np.float64).reshape(3, 4),
                                         R=np.asarray(info["r"], dtype=np.float64).reshape(3, 3)))
         return msgs[0], msgs[1]
@@ -212,17 +213,27 @@ class LatestQueue:
 
 
 @dataclass
-class CaptureStats:
-    """What a capture run did (also the diagnostics values)."""
+class CaptureStats(NodeStats):
+    """What a capture run did (also its diagnostics): ``received`` counts the frames grabbed from the device."""
 
-    grabbed: int = 0
-    published: int = 0
-    dropped: int = 0
     lost: int = 0
     reopened: int = 0
-    bad: int = 0
-    last_error: str = ""
     seconds: float = 0.0
+
+    @property
+    def grabbed(self) -> int:
+        """Frames grabbed from the device."""
+        return self.received
+
+    @property
+    def warn(self) -> bool:
+        """WARN once frames were dropped, lost or bad."""
+        return bool(self.dropped or self.lost or self.bad)
+
+    def summary(self) -> dict[str, float]:
+        """The diagnostics values: grabbed, published, dropped, lost, re-opened, bad."""
+        return {"grabbed": self.received, "published": self.published, "dropped": self.dropped, "lost": self.lost,
+                "reopened": self.reopened, "bad": self.bad}
 
 
 class Capture:
@@ -278,7 +289,7 @@ class Capture:
                     self._reopen()
                     continue
                 self._newest = frame.index
-                self.stats.grabbed += 1
+                self.stats.received += 1
                 self.stats.dropped += self.queue.put(frame)
         except BaseException as exc:  # a bug or an unusable device: surface it in the main thread
             self._error = exc
@@ -302,14 +313,7 @@ class Capture:
 
     def diagnostics(self, stamp_ns: int) -> Envelope:
         """Health as a ``diagnostic_msgs/DiagnosticArray`` on ``diagnostics`` (WARN once frames dropped or lost)."""
-        s = self.stats
-        values = {"grabbed": s.grabbed, "published": s.published, "dropped": s.dropped, "lost": s.lost,
-                  "reopened": s.reopened, "bad": s.bad, "device": type(self.device).__name__}
-        kv = [codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=str(v)) for k, v in values.items()]
-        status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=1 if (s.dropped or s.lost or s.bad) else 0,
-                            name=self.name, message=s.last_error or "ok", hardware_id="terrain-fusion", values=kv)
-        msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])
-        return out(T.DIAGNOSTICS, msg, 0, time.time())
+        return diagnostics_envelope(self.name, self.stats, stamp_ns, extra={"device": type(self.device).__name__})
 
     def run(self) -> CaptureStats:
         """Capture until ``stop``, ``max_frames`` or the end of a file source; returns the stats.
@@ -499,24 +503,32 @@ def make_device(args: argparse.Namespace) -> Any:
 
 
 def main(args: argparse.Namespace) -> int:
+    with stop_on_signals(threading.Event()) as stop:
+        return _relay(args, stop) if args.device == "ros" else _capture(args, stop)
+
+
+def _relay(args: argparse.Namespace, stop: threading.Event) -> int:
+    """``--device ros``: relay the bridged driver until ``stop``."""
     from services.io.recording import parse_remaps  # noqa: PLC0415
     from services.runtime.bus import Bus  # noqa: PLC0415
     from services.runtime.bus_flags import bus_options  # noqa: PLC0415
 
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-    if args.device == "ros":
-        remap = parse_remaps(args.remap) if args.remap else None
-        bus = Bus(bus_options(args))
-        try:
-            stats = relay_ros(bus, remap=remap, stop=stop, max_frames=args.max_frames, idle_timeout=args.idle_timeout)
-        finally:
-            bus.close()
-        print(f"terrain capture: relayed {stats.frames} stamps ({sum(stats.messages.values())} messages, "
-              f"{stats.bad} undecodable) from the ROS 2 bridge")
-        return 0
+    remap = parse_remaps(args.remap) if args.remap else None
+    bus = Bus(bus_options(args))
+    try:
+        stats = relay_ros(bus, remap=remap, stop=stop, max_frames=args.max_frames, idle_timeout=args.idle_timeout)
+    finally:
+        bus.close()
+    print(f"terrain capture: relayed {stats.frames} stamps ({sum(stats.messages.values())} messages, "
+          f"{stats.bad} undecodable) from the ROS 2 bridge")
+    return 0
+
+
+def _capture(args: argparse.Namespace, stop: threading.Event) -> int:
+    """A camera device: open it, read its calibration and publish its frames until ``stop``."""
+    from services.runtime.bus import Bus  # noqa: PLC0415
+    from services.runtime.bus_flags import bus_options  # noqa: PLC0415
+
     try:
         device = make_device(args)
         device.open()

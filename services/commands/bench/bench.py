@@ -16,9 +16,8 @@ import cv2
 import numpy as np
 import pywt
 
-from pipeline.classes import UNKNOWN
+from pipeline.classes import FUSION_METHODS, MODALITIES, UNKNOWN
 from pipeline.classify.mog_fast import MixtureEvaluator
-from pipeline.classify.terrain_models import FUSION_METHODS, MODALITIES
 from pipeline.features.color import color_features, intensity
 from pipeline.features.frame import disparity_to_points, extract_features
 from pipeline.features.patches import ground_patches, patch_points
@@ -30,18 +29,15 @@ from schemas import topics as T
 from services.io.bundles import load_models
 from services.io.frames import read_stereo_frames
 from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT, work_dir
+from services.runtime.timing import timed
 
 BEACH = BUNDLED_TRAVERSE
 MER_SIZED = REPO_ROOT / "recordings" / "mer1024.toml"
 
 
 def _times(fn: Callable[[], object], repeats: int) -> list[float]:
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        out.append(1000 * (time.perf_counter() - t))
-    return out
+    """Run times [ms] of ``repeats`` calls (no warm-up: a frame's first call is part of its cost)."""
+    return [1000 * s for s in timed(fn, repeats, warm_up=False)[1]]
 
 
 def _stat(samples: list[float]) -> tuple[float, float]:
@@ -338,7 +334,7 @@ def run(args: argparse.Namespace) -> int:
             f"| {name} | {m['pixels']} | {m['fast_ms']:.1f} | {m['sklearn_ms']:.1f} | {m['speedup']:.2f} | "
             f"{m['max_posterior_diff']:.2e} | {100 * m['label_mismatch']:.3f} % | {100 * m['accuracy_diff']:+.3f} % |"
         )
-    chain = ("stereo", "reproject", "color", "texture", "range", "bayes", "map")
+    chain = ("stereo", "reproject", *MODALITIES, "bayes", "map")
     per_frame = sum(stages[s]["median_ms"] for s in chain)
     print(
         f"\none frame through {' + '.join(chain)} in one process (sum of medians): ~{per_frame:.0f} ms "
