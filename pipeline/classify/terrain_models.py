@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.classes import BEACH, MARS, UNKNOWN, ClassSet
+from pipeline.classes import BEACH, FUSION_METHODS, MARS, MODALITIES, UNKNOWN, ClassSet, Modality
 from pipeline.classify.classifiers import CLASSIFIER_TYPES, PosteriorEvaluator, make_classifier
 from pipeline.classify.fusion import (
     BEACH_TABLE,
@@ -29,15 +29,11 @@ from pipeline.classify.fusion import (
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
 from pipeline.classify.pixelwise import sample_training_pixels
-from pipeline.evaluation.experiment import Modality
 from pipeline.features.frame import FeatureConfig, FrameFeatures, patch_truth
 from pipeline.features.patches import patch_mean
 from pipeline.mapping.terrain_map import density_confidence, product_confidence
 
 log = logging.getLogger(__name__)
-
-MODALITIES = ("color", "texture", "range")
-FUSION_METHODS = ("bayes", "meta", "data")
 
 
 @dataclass(frozen=True)
@@ -192,7 +188,7 @@ class TerrainModels:
             ok = (y != UNKNOWN) & np.isfinite(X).all(axis=1)
             self._fit_modality("range", X[ok], y[ok], rng)
         self._build_evaluators()
-        per_frame = [self._modality_posteriors(f)[0] for f in frames]
+        per_frame = [self.modality_posteriors(f)[0] for f in frames]
         posts = {k: np.concatenate([p[k] for p in per_frame]) for k in self.modalities_}
         feats = {k: np.concatenate([_patch_features(f, k) for f in frames]) for k in self.modalities_}
         truth = np.concatenate(truths)
@@ -266,7 +262,8 @@ class TerrainModels:
             dens = cv2.resize(dens.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
         return patch_mean(pixel, f.grid), density_confidence(patch_mean(dens, f.grid), self.reference_[name]), pixel
 
-    def _modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:
+    def modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:
+        """Every modality's patch posteriors, confidence and pixel posteriors of one frame, by modality name."""
         posts, conf, pixel = {}, {}, {}
         for name in self.modalities_:
             posts[name], conf[name], px = self.classify_modality(name, f)
@@ -303,7 +300,7 @@ class TerrainModels:
 
     def classify(self, f: FrameFeatures) -> FrameClasses:
         """Per-modality and fused patch posteriors and confidences of one frame."""
-        posts, conf, pixel = self._modality_posteriors(f)
+        posts, conf, pixel = self.modality_posteriors(f)
         feats = {k: _patch_features(f, k) for k in MODALITIES}
         fused, confidence = {}, {}
         for method in FUSION_METHODS:

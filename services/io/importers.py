@@ -17,8 +17,9 @@ import numpy as np
 from pipeline.sensors.cahvor import CAHV, CAHVOR
 from pipeline.sensors.camera import PinholeCamera
 from schemas import topics as T
-from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from schemas.images import compressed_image_msg, image_msg
 from services.io import datasets
+from services.io.camera_info import camera_info_for
 from services.io.recording import RecordingWriter
 from services.io.stereo_data import load_pds_product
 
@@ -29,22 +30,6 @@ FRAME_ID = "left_camera_optical_frame"
 PINHOLE_TOLERANCE_PX = 2.0
 """A linearised pinhole 'holds' where it stays within this many pixels of the full model over the image."""
 START_NS = 1_000_000_000  # 1 s after the epoch: import stamps are synthetic, one frame per second
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain import``."""
-    p = sub.add_parser(
-        "import",
-        help="convert MarsScapes, AI4Mars or MER PDS products into a mono MCAP recording",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("dataset", choices=("marsscapes", "ai4mars", "pds"))
-    p.add_argument("dir", type=Path, help="the data set folder (for pds: a folder of .IMG files)")
-    p.add_argument("out", type=Path, help="output .mcap")
-    p.add_argument("--classes", help="AI4Mars class setting (soil,bedrock,sand or rock,sand)")
-    p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE)
-    p.set_defaults(func=run)
 
 
 def nominal_camera(width: int, height: int, *, hfov_deg: float = 60.0) -> PinholeCamera:
@@ -74,7 +59,7 @@ def _write_frame(
     writer.write(
         T.topic(T.LEFT_IMAGE_COMPRESSED, ns), compressed_image_msg(image, fmt="png", stamp_ns=stamp, frame_id=FRAME_ID)
     )
-    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_msg(camera, stamp_ns=stamp, frame_id=FRAME_ID))
+    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_for(camera, stamp_ns=stamp, frame_id=FRAME_ID))
     if labels is not None:
         writer.write(T.topic(T.LEFT_LABELS, ns), image_msg(labels, stamp_ns=stamp, frame_id=FRAME_ID))
 

@@ -26,14 +26,12 @@ import argparse
 import logging
 import math
 import queue
-import signal
 import sys
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,10 +41,12 @@ from pipeline.sensors.stereo import OPTICAL_TO_BODY
 from schemas import codec
 from schemas import topics as T
 from schemas.geometry import odometry_msg, tf_message, transform_stamped
-from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from schemas.images import compressed_image_msg, image_msg
+from services.io.camera_info import camera_info_for
 from services.nodes.devices import DeviceError, DeviceLost, EndOfStream, StereoFrame
 from services.runtime.bus import DIAGNOSTICS_PERIOD_S
-from services.runtime.node import Envelope, out
+from services.runtime.node import Envelope, NodeStats, diagnostics_envelope, out
+from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -108,7 +108,7 @@ class Calibration:
         msgs = []
         for info, frame in ((self.left, LEFT_FRAME), (self.right, RIGHT_FRAME)):
             cam = PinholeCamera.from_camera_info(info)
-            msgs.append(camera_info_msg(cam, stamp_ns=stamp_ns, frame_id=frame,
+            msgs.append(camera_info_for(cam, stamp_ns=stamp_ns, frame_id=frame,
                                         P=np.asarray(info["p"], dtype=np.float64).reshape(3, 4),
                                         R=np.asarray(info["r"], dtype=np.float64).reshape(3, 3)))
         return msgs[0], msgs[1]
@@ -213,17 +213,27 @@ class LatestQueue:
 
 
 @dataclass
-class CaptureStats:
-    """What a capture run did (also the diagnostics values)."""
+class CaptureStats(NodeStats):
+    """What a capture run did (also its diagnostics): ``received`` counts the frames grabbed from the device."""
 
-    grabbed: int = 0
-    published: int = 0
-    dropped: int = 0
     lost: int = 0
     reopened: int = 0
-    bad: int = 0
-    last_error: str = ""
     seconds: float = 0.0
+
+    @property
+    def grabbed(self) -> int:
+        """Frames grabbed from the device."""
+        return self.received
+
+    @property
+    def warn(self) -> bool:
+        """WARN once frames were dropped, lost or bad."""
+        return bool(self.dropped or self.lost or self.bad)
+
+    def summary(self) -> dict[str, float]:
+        """The diagnostics values: grabbed, published, dropped, lost, re-opened, bad."""
+        return {"grabbed": self.received, "published": self.published, "dropped": self.dropped, "lost": self.lost,
+                "reopened": self.reopened, "bad": self.bad}
 
 
 class Capture:
@@ -279,7 +289,7 @@ class Capture:
                     self._reopen()
                     continue
                 self._newest = frame.index
-                self.stats.grabbed += 1
+                self.stats.received += 1
                 self.stats.dropped += self.queue.put(frame)
         except BaseException as exc:  # a bug or an unusable device: surface it in the main thread
             self._error = exc
@@ -303,14 +313,7 @@ class Capture:
 
     def diagnostics(self, stamp_ns: int) -> Envelope:
         """Health as a ``diagnostic_msgs/DiagnosticArray`` on ``diagnostics`` (WARN once frames dropped or lost)."""
-        s = self.stats
-        values = {"grabbed": s.grabbed, "published": s.published, "dropped": s.dropped, "lost": s.lost,
-                  "reopened": s.reopened, "bad": s.bad, "device": type(self.device).__name__}
-        kv = [codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=str(v)) for k, v in values.items()]
-        status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=1 if (s.dropped or s.lost or s.bad) else 0,
-                            name=self.name, message=s.last_error or "ok", hardware_id="terrain-fusion", values=kv)
-        msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])
-        return out(T.DIAGNOSTICS, msg, 0, time.time())
+        return diagnostics_envelope(self.name, self.stats, stamp_ns, extra={"device": type(self.device).__name__})
 
     def run(self) -> CaptureStats:
         """Capture until ``stop``, ``max_frames`` or the end of a file source; returns the stats.
@@ -499,25 +502,33 @@ def make_device(args: argparse.Namespace) -> Any:
     return UvcSideBySide(source, calibration_yaml=args.calibration, width=2 * w, height=h, fps=args.fps)
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
+    with stop_on_signals(threading.Event()) as stop:
+        return _relay(args, stop) if args.device == "ros" else _capture(args, stop)
+
+
+def _relay(args: argparse.Namespace, stop: threading.Event) -> int:
+    """``--device ros``: relay the bridged driver until ``stop``."""
     from services.io.recording import parse_remaps  # noqa: PLC0415
     from services.runtime.bus import Bus  # noqa: PLC0415
     from services.runtime.bus_flags import bus_options  # noqa: PLC0415
 
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-    if args.device == "ros":
-        remap = parse_remaps(args.remap) if args.remap else None
-        bus = Bus(bus_options(args))
-        try:
-            stats = relay_ros(bus, remap=remap, stop=stop, max_frames=args.max_frames, idle_timeout=args.idle_timeout)
-        finally:
-            bus.close()
-        print(f"terrain capture: relayed {stats.frames} stamps ({sum(stats.messages.values())} messages, "
-              f"{stats.bad} undecodable) from the ROS 2 bridge")
-        return 0
+    remap = parse_remaps(args.remap) if args.remap else None
+    bus = Bus(bus_options(args))
+    try:
+        stats = relay_ros(bus, remap=remap, stop=stop, max_frames=args.max_frames, idle_timeout=args.idle_timeout)
+    finally:
+        bus.close()
+    print(f"terrain capture: relayed {stats.frames} stamps ({sum(stats.messages.values())} messages, "
+          f"{stats.bad} undecodable) from the ROS 2 bridge")
+    return 0
+
+
+def _capture(args: argparse.Namespace, stop: threading.Event) -> int:
+    """A camera device: open it, read its calibration and publish its frames until ``stop``."""
+    from services.runtime.bus import Bus  # noqa: PLC0415
+    from services.runtime.bus_flags import bus_options  # noqa: PLC0415
+
     try:
         device = make_device(args)
         device.open()
@@ -551,41 +562,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``capture`` (as ``terrain capture`` or ``terrain service capture``)."""
-    from services.runtime.bus_flags import add_bus_arguments  # noqa: PLC0415
-
-    p = sub.add_parser("capture", help="publish a live stereo camera (Videre IEEE-1394, UVC, fake, ROS 2 bridge)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", choices=("videre", "uvc", "fake", "ros"), default="videre",
-                   help="videre: libdc1394 head; uvc: side-by-side cv2.VideoCapture; fake: raw interleaved file; "
-                   "ros: relay a ROS 2 driver bridged into zenoh (default videre)")
-    p.add_argument("--guid", help="videre: camera GUID in hex (default: the first Videre head)")
-    p.add_argument("--index", type=int, default=0, help="uvc: camera index (default 0)")
-    p.add_argument("--file", type=Path, help="fake: raw frames file; uvc: a side-by-side video file")
-    p.add_argument("--svs", type=Path, help="SVS parameter file (.ini); videre default: read from the camera flash")
-    p.add_argument("--calibration", type=Path, help="stereo calibration YAML of terrain calibrate (uvc)")
-    p.add_argument("--video-mode", default="640x480", metavar="WxH",
-                   help="image size per eye, e.g. 640x480 or 320x240 (default 640x480; --mode is zenoh's)")
-    p.add_argument("--fps", type=float, default=15.0, help="frame rate (default 15)")
-    p.add_argument("--exposure", type=int, help="videre: manual exposure (IIDC units; default auto)")
-    p.add_argument("--gain", type=int, help="videre: manual gain (IIDC units; default auto)")
-    p.add_argument("--stoc", choices=("none", "rectified", "disparity"), help="videre STOC processing mode")
-    p.add_argument("--bayer", choices=("GRBG", "RGGB", "GBRG", "BGGR"), help="videre colour head: Bayer pattern")
-    p.add_argument("--left-byte", type=int, choices=(0, 1), default=1,
-                   help="byte of each 16-bit pixel that is the left eye (default 1, the ROS driver's layout)")
-    p.add_argument("--raw", action="store_true", help="publish raw Image on image_raw instead of JPEG compressed")
-    p.add_argument("--odom", choices=("static", "none"), default="static",
-                   help="static: publish an identity odom per frame (rover at rest); none: the rover publishes it")
-    p.add_argument("--mast-height", type=float, default=0.63, help="camera height above base_link, m (tf_static)")
-    p.add_argument("--mast-x", type=float, default=0.0, help="camera forward offset from base_link, m")
-    p.add_argument("--pitch-deg", type=float, default=15.0, help="downward camera pitch, degrees")
-    p.add_argument("--queue", type=int, default=1, help="frames that may wait for the publisher (default 1)")
-    p.add_argument("--max-frames", type=int, help="stop after N frames")
-    p.add_argument("--remap", action="append", default=[], metavar="FROM=TO",
-                   help="ros: bridge key -> our topic, e.g. stereo/left/image=stereo/left/image_raw (repeatable)")
-    p.add_argument("--idle-timeout", type=float, help="ros: stop after S seconds without a message")
-    p.add_argument("--fake-vanish-after", type=int, help=argparse.SUPPRESS)
-    p.add_argument("--linger", type=float, default=0.3, help=argparse.SUPPRESS)
-    add_bus_arguments(p)
-    p.set_defaults(func=_run)

@@ -19,7 +19,6 @@ import argparse
 import datetime as _dt
 import logging
 import queue
-import signal
 import threading
 import time
 from collections import deque
@@ -32,6 +31,7 @@ from schemas import topics as T
 from services.io.recording import RecordingWriter
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import Envelope, Node
+from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -292,21 +292,18 @@ def record(
     return recorder.stats
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     from services.runtime.bus_flags import bus_options
 
     options = bus_options(args)
     topics = resolve_topics(args.topics, all_topics=args.all, namespace=options.namespace)
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
     split_bytes = int(args.split_size * 1_000_000) if args.split_size else None
     split_ns = int(args.split_time * 1e9) if args.split_time else None
     print(f"terrain record: {len(topics)} topics → {args.out} (Ctrl-C to stop)", flush=True)
-    stats = record(options, args.out, topics=topics, split_bytes=split_bytes, split_ns=split_ns,
-                   max_messages=args.max_messages, idle_timeout=args.idle_timeout, duration_s=args.duration,
-                   stop=stop)
+    with stop_on_signals(threading.Event()) as stop:
+        stats = record(options, args.out, topics=topics, split_bytes=split_bytes, split_ns=split_ns,
+                       max_messages=args.max_messages, idle_timeout=args.idle_timeout, duration_s=args.duration,
+                       stop=stop)
     print(f"terrain record: {stats.messages} messages ({stats.payload_bytes / 1e6:.1f} MB) in "
           f"{len(stats.files)} file(s): {', '.join(str(f) for f in stats.files)}")
     for topic, n in sorted(stats.per_topic.items()):
@@ -314,28 +311,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain record``."""
-    from services.runtime.bus_flags import add_bus_arguments
-
-    p = sub.add_parser(
-        "record",
-        help="record zenoh topics to MCAP as received (for regression and replay)",
-        description="Subscribe to the pipeline's topics and write their CDR bytes unchanged to MCAP (log time = "
-        "header stamp, publish time = source time). Default: inputs, patch classes, fused patches, map topics, "
-        "terrain/done, diagnostics; not disparity, point clouds or pixel-wise class images unless --all/--topics.",
-    )
-    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="output .mcap")
-    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
-                   help="record only these topics (relative, e.g. terrain/map, or under the namespace)")
-    p.add_argument("--all", action="store_true", help="every topic of the pipeline, disparity and clouds included")
-    p.add_argument("--split-size", type=float, default=None, metavar="MB",
-                   help="new file after MB of message data: FILE_0000.mcap, FILE_0001.mcap ...")
-    p.add_argument("--split-time", type=float, default=None, metavar="S",
-                   help="new file every S seconds of log time")
-    p.add_argument("--max-messages", type=int, default=None, metavar="N", help="stop after N messages")
-    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
-                   help="stop after S seconds without a message (once one has arrived)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    add_bus_arguments(p)
-    p.set_defaults(func=_run)

@@ -27,10 +27,13 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pipeline.classes import BEACH, MARS, TEXTURE, UNKNOWN, ClassSet
+from pipeline.classes import BEACH, GREY, MARS, UNKNOWN, ClassSet, class_colors, color_table
+from pipeline.mapping.terrain_map import METHODS as MAP_METHODS  # the map layers of class ids; the rest are scalar
 from schemas import codec
 from schemas import topics as T
+from schemas.gridmap import grid_map_layers
 from schemas.images import compressed_image_array, image_array, pointcloud_array
+from services.runtime.bus_flags import RERUN_GRPC_PORT
 from services.runtime.node import Envelope, Node
 
 log = logging.getLogger(__name__)
@@ -39,24 +42,15 @@ __all__ = [
     "APPLICATION_ID",
     "DEFAULT_GRPC_PORT",
     "ViewNode",
-    "add_arguments",
     "annotation_context",
     "blueprint",
-    "grid_layer",
     "main",
+    "main_cli",
     "open_sink",
 ]
 
 APPLICATION_ID = "terrain-fusion"
-DEFAULT_GRPC_PORT = 9876
-UNKNOWN_COLOR = (128, 128, 128)
-MAP_METHODS: tuple[str, ...] = ("majority", "weighted_distance", "weighted_posterior", "confidence")
-"""Grid-map layers that hold class ids (successive-frame methods, Eq. 29-34); other layers are scalar."""
-KNOWN_CLASSES: tuple[ClassSet, ...] = (BEACH, MARS, TEXTURE)
-_PALETTE: tuple[tuple[int, int, int], ...] = (
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-    (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127),
-)
+DEFAULT_GRPC_PORT = RERUN_GRPC_PORT
 _PATCH_Z = 0.01  # half height of a patch box [m]
 _MAX_TRAJECTORY = 100_000
 
@@ -178,15 +172,6 @@ def blueprint(namespace: str = T.DEFAULT_NAMESPACE, *, world_frame: str = "odom"
 # class colours
 
 
-def class_colors(class_names: Sequence[str]) -> list[tuple[int, int, int]]:
-    """A display colour per class name: its colour in a known :class:`~pipeline.classes.ClassSet`, else the
-    palette's colour for its position."""
-    known: dict[str, tuple[int, int, int]] = {}
-    for classes in reversed(KNOWN_CLASSES):  # earlier sets win (BEACH's rock over MARS's)
-        known.update(zip(classes.names, classes.colors, strict=True))
-    return [known.get(name, _PALETTE[i % len(_PALETTE)]) for i, name in enumerate(class_names)]
-
-
 def annotation_context(class_names: Sequence[str]) -> rr.AnnotationContext:
     """Ids 0..k-1 -> ``class_names`` with :func:`class_colors`; 255 -> ``unknown`` in grey."""
     names = list(class_names)
@@ -194,7 +179,7 @@ def annotation_context(class_names: Sequence[str]) -> rr.AnnotationContext:
         raise ValueError(f"class_names: {len(names)} classes do not fit below the unknown id {UNKNOWN}")
     infos = [rr.AnnotationInfo(id=i, label=n, color=c) for i, (n, c) in enumerate(zip(names, class_colors(names),
                                                                                          strict=True))]
-    infos.append(rr.AnnotationInfo(id=UNKNOWN, label="unknown", color=UNKNOWN_COLOR))
+    infos.append(rr.AnnotationInfo(id=UNKNOWN, label="unknown", color=GREY))
     return rr.AnnotationContext(infos)
 
 
@@ -228,44 +213,9 @@ class _Paths:
         return f"{self.entity(T.MAP)}/layers/{rr.escape_entity_path_part(layer)}"
 
 
-def grid_layer(msg: Any, index: int, *, topic: str | None = None) -> np.ndarray:
-    """Layer ``index`` of a ``grid_map_msgs/GridMap`` as a (rows, cols) float32 matrix in grid_map's index order.
-
-    grid_map stores each layer column-major (dims ``column_index`` then ``row_index``), row index along -x and
-    column index along -y from the map's +x/+y corner, with a circular-buffer start
-    (``outer_start_index`` = row, ``inner_start_index`` = column), which is undone here.
-
-    Raises
-    ------
-    ValueError
-        When the layout does not match the data size.
-    """
-    layer = msg.data[index]
-    dims = list(layer.layout.dim)
-    values = np.asarray(layer.data, dtype=np.float32)
-    if len(dims) == 2:
-        cols, rows = int(dims[0].size), int(dims[1].size)
-    else:
-        res = float(msg.info.resolution)
-        if res <= 0:
-            raise ValueError(f"{topic}: GridMap info.resolution {res} must be > 0")
-        rows, cols = round(msg.info.length_x / res), round(msg.info.length_y / res)
-    offset = int(layer.layout.data_offset)
-    if rows * cols + offset != values.size:
-        raise ValueError(
-            f"{topic}: GridMap layer {msg.layers[index]!r} holds {values.size} values, layout says "
-            f"{rows} rows x {cols} columns (+ offset {offset})"
-        )
-    matrix = values[offset:].reshape(cols, rows).T
-    start = (int(msg.outer_start_index), int(msg.inner_start_index))
-    if any(start):
-        matrix = np.roll(matrix, (-start[0], -start[1]), axis=(0, 1))
-    return matrix
-
-
-def _north_up(matrix: np.ndarray) -> np.ndarray:
-    """A grid_map matrix as an image with +x to the right and +y up (row 0 = largest y)."""
-    return matrix[::-1, ::-1].T[::-1]
+def _north_up(layer: np.ndarray) -> np.ndarray:
+    """A world-indexed (nx, ny) map layer as an image with +x to the right and +y up (row 0 = largest y)."""
+    return layer.T[::-1]
 
 
 def _quaternion(q: Any) -> list[float]:
@@ -606,21 +556,15 @@ class ViewNode(Node):
     def _grid_map(self, env: Envelope, msg: Any) -> None:
         """Each class-id layer as a segmentation image (+x right, +y up), other layers (cost ...) as scalar images,
         and the first class-id layer as a coloured ``GridMap`` on the ground in the 3-D view."""
-        if len(msg.data) != len(msg.layers):
-            raise ValueError(f"{env.topic}: GridMap has {len(msg.layers)} layers but {len(msg.data)} data arrays")
-        res = float(msg.info.resolution)
-        if not res > 0:
-            raise ValueError(f"{env.topic}: GridMap info.resolution {res} must be > 0")
+        layers = grid_map_layers(msg, topic=env.topic).layers
         root = self.paths.entity(env.topic)
         self._context(f"{root}/layers", self._map_classes)
-        colors = np.array([*class_colors(self._map_classes), *[UNKNOWN_COLOR] * (256 - len(self._map_classes))],
-                          dtype=np.uint8)
-        colors[UNKNOWN] = UNKNOWN_COLOR
+        colors = color_table(self._map_classes)
         grid_logged = False
-        for i, name in enumerate(msg.layers):
-            image = _north_up(grid_layer(msg, i, topic=env.topic))
-            path = self.paths.map_layer(str(name))
-            if str(name) in MAP_METHODS:
+        for name, layer in layers.items():
+            image = _north_up(layer)
+            path = self.paths.map_layer(name)
+            if name in MAP_METHODS:
                 ids = _class_ids(image)
                 self._log(path, rr.SegmentationImage(ids))
                 if not grid_logged:
@@ -704,19 +648,11 @@ def _rr_image(pixels: np.ndarray, encoding: str) -> rr.Image:
 # CLI
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``view`` flags: sinks (any several), the server's address, the world frame and the label classes."""
-    parser.add_argument("--save", type=Path, metavar="FILE.rrd", help="write the recording to an .rrd file")
-    parser.add_argument("--spawn", action="store_true", help="start a Rerun viewer and stream to it")
-    parser.add_argument("--connect", metavar="URL", help="stream to a viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
-    parser.add_argument("--serve", action="store_true", help="serve the recording over gRPC (loopback by default)")
-    parser.add_argument("--serve-host", default="127.0.0.1",
-                        help="address --serve binds (default 127.0.0.1; 0.0.0.0 exposes it to the network)")
-    parser.add_argument("--serve-port", type=int, default=DEFAULT_GRPC_PORT, help="port --serve binds")
-    parser.add_argument("--world-frame", default="odom", help="frame of the 3-D view (default odom)")
-    parser.add_argument("--label-classes", choices=("beach", "mars"), default="beach",
-                        help="class names of the ground-truth label ids")
-    parser.add_argument("--idle-timeout", type=float, default=None, help="stop after this many seconds without input")
+def main_cli(args: argparse.Namespace) -> int:
+    """``terrain service view``: :func:`main` with the zenoh options of the command line."""
+    from services.runtime.bus_flags import bus_options
+
+    return main(args, bus_options(args))
 
 
 def main(args: argparse.Namespace, bus_options: Any) -> int:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import socket
 import threading
 from contextlib import closing
@@ -22,6 +21,7 @@ import zenoh
 
 from services.runtime.bus import BusOptions
 from services.runtime.bus import zenoh_config as make_zenoh_config
+from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -88,37 +88,20 @@ def run_router(
     stop : threading.Event, optional
         Set it to stop the router (tests, the demo).
     """
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-    session = open_router(listen, zenoh_config=zenoh_config)
-    try:
-        while not stop.wait(0.5):
-            pass
-    finally:
-        session.close()
-        log.info("zenoh router on %s stopped", listen or "the configured endpoints")
+    with stop_on_signals(stop or threading.Event()) as stop:
+        session = open_router(listen, zenoh_config=zenoh_config)
+        try:
+            while not stop.wait(0.5):
+                pass
+        finally:
+            session.close()
+            log.info("zenoh router on %s stopped", listen or "the configured endpoints")
     return 0
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     where = args.listen or (f"the endpoints of {args.zenoh_config}" if args.zenoh_config else DEFAULT_LISTEN)
     print(f"terrain router: listening on {where} (Ctrl-C to stop)", flush=True)
     return run_router(args.listen, zenoh_config=args.zenoh_config)
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain router``."""
-    p = sub.add_parser(
-        "router",
-        help="run a zenoh router for the services (loopback only by default)",
-        description="A zenoh router (zenoh-python in router mode, multicast scouting off) that the services reach "
-        "with --connect ENDPOINT. Runs until Ctrl-C / SIGTERM.",
-    )
-    p.add_argument("--listen", default=None, metavar="ENDPOINT",
-                   help=f"endpoint to listen on (default: the --zenoh-config file's listen/endpoints, else "
-                   f"{DEFAULT_LISTEN}; give another host only on purpose)")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="zenoh JSON5 configuration (access control, user/password, TLS: deploy/secure/README.md)")
-    p.set_defaults(func=_run)

@@ -16,9 +16,8 @@ import cv2
 import numpy as np
 import pywt
 
-from pipeline.classes import UNKNOWN
+from pipeline.classes import FUSION_METHODS, MODALITIES, UNKNOWN
 from pipeline.classify.mog_fast import MixtureEvaluator
-from pipeline.classify.terrain_models import FUSION_METHODS, MODALITIES
 from pipeline.features.color import color_features, intensity
 from pipeline.features.frame import disparity_to_points, extract_features
 from pipeline.features.patches import ground_patches, patch_points
@@ -29,48 +28,16 @@ from pipeline.sensors.stereo import StereoConfig, compute_disparity
 from schemas import topics as T
 from services.io.bundles import load_models
 from services.io.frames import read_stereo_frames
-from services.runtime.paths import REPO_ROOT, work_dir
+from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT, work_dir
+from services.runtime.timing import timed
 
-BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+BEACH = BUNDLED_TRAVERSE
 MER_SIZED = REPO_ROOT / "recordings" / "mer1024.toml"
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain bench``."""
-    p = sub.add_parser(
-        "bench",
-        help="time every stage per 640x480 frame beside its kernel limit; fast MoG vs sklearn",
-        description=__doc__,
-    )
-    p.add_argument("recording", nargs="?", type=Path, default=BEACH, help="stereo recording (default: bundled)")
-    p.add_argument("--models", type=Path, help="model bundle (default: <recording>.models)")
-    p.add_argument("--frames", type=int, default=5, help="frames to time (default 5)")
-    p.add_argument("--repeats", type=int, default=3, help="timed runs per frame (default 3)")
-    p.add_argument(
-        "--e2e",
-        action="store_true",
-        help="also run every service over zenoh: A as fast as possible, "
-        "B paced at 15 frames/s with live stages (takes minutes)",
-    )
-    p.add_argument("--e2e-frames", type=int, default=300, help="frames per end-to-end run (the recording loops)")
-    p.add_argument(
-        "--scale",
-        action="store_true",
-        help="also: map update cost and memory after 1,000 and 10,000 frames; the chain on 1024x1024 frames",
-    )
-    p.add_argument("--e2e-window", type=int, default=2, metavar="N",
-                   help="run A: frames in flight (lockstep window, default 2)")
-    p.add_argument("--json", type=Path, help="write the figures here")
-    p.set_defaults(func=run)
-
-
 def _times(fn: Callable[[], object], repeats: int) -> list[float]:
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        out.append(1000 * (time.perf_counter() - t))
-    return out
+    """Run times [ms] of ``repeats`` calls (no warm-up: a frame's first call is part of its cost)."""
+    return [1000 * s for s in timed(fn, repeats, warm_up=False)[1]]
 
 
 def _stat(samples: list[float]) -> tuple[float, float]:
@@ -125,7 +92,7 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
     )
     world = feats.extras["points"]
     add("range", lambda: _range_stage(world, feats, models), lambda: _moments_kernel(world, fc.cell_size))
-    posts, confs, _ = models._modality_posteriors(feats)
+    posts, confs, _ = models.modality_posteriors(feats)
     blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
     product = [np.nan_to_num(posts[k][:, :2]) for k in MODALITIES if k in posts]
     for method in FUSION_METHODS:
@@ -187,9 +154,9 @@ def _texture_kernel(gray: np.ndarray) -> None:
 def _mog_kernel(evaluator: MixtureEvaluator, X: np.ndarray) -> None:
     """The bare pixel-wise MoG arithmetic: one GEMM of every component's factors (M*d x d) with the pixels, and one
     exp over the (M, N) component terms; no evaluation can do less per pixel."""
-    z = evaluator._factors @ X.T
+    z = evaluator.factors @ X.T
     with np.errstate(over="ignore"):  # the values are not used: only the work is timed
-        np.exp(z[: evaluator._n_comp], out=z[: evaluator._n_comp])
+        np.exp(z[: evaluator.n_components], out=z[: evaluator.n_components])
 
 
 def _with(feats, **images):
@@ -252,7 +219,7 @@ def map_scaling(
     """Map update cost and memory after ``probes`` frames of a straight traverse at ``speed_m`` per frame: one real
     frame's fused cells, moved with the rover each frame. {probe: {ms (median of the 200 frames before), mb}}."""
     feats = extract_features(frame, models.feature_config)
-    posts, confs, _ = models._modality_posteriors(feats)
+    posts, confs, _ = models.modality_posteriors(feats)
     blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
     fused, conf, _ = models.fuse("bayes", posts, confs, blocks, feats.grid.n_patches)
     cells0 = feats.grid.cells.astype(np.int64)
@@ -367,7 +334,7 @@ def run(args: argparse.Namespace) -> int:
             f"| {name} | {m['pixels']} | {m['fast_ms']:.1f} | {m['sklearn_ms']:.1f} | {m['speedup']:.2f} | "
             f"{m['max_posterior_diff']:.2e} | {100 * m['label_mismatch']:.3f} % | {100 * m['accuracy_diff']:+.3f} % |"
         )
-    chain = ("stereo", "reproject", "color", "texture", "range", "bayes", "map")
+    chain = ("stereo", "reproject", *MODALITIES, "bayes", "map")
     per_frame = sum(stages[s]["median_ms"] for s in chain)
     print(
         f"\none frame through {' + '.join(chain)} in one process (sum of medians): ~{per_frame:.0f} ms "

@@ -13,24 +13,14 @@ import json
 import time
 from pathlib import Path
 
+from pipeline.evaluation.metrics import METHODS
+from services.cli import build_parser  # each evaluation runs as `terrain eval ARGV` would, with its defaults
 from services.commands.eval import evaluate, stereo_eval
 from services.io.stereo_data import middlebury_report
 from services.runtime.paths import REPO_ROOT, data_root
 
 CROPS = REPO_ROOT / "tests" / "data" / "marsscapes_crops"
 STEREO_STRIP = REPO_ROOT / "tests" / "data" / "middlebury_cones_strip"
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain eval-all``."""
-    p = sub.add_parser(
-        "eval-all",
-        help="evaluate every algorithm on the real data present (or the committed crops), offline",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--out", type=Path, default=REPO_ROOT / "out" / "eval", help="output folder (default out/eval)")
-    p.set_defaults(func=run)
 
 
 def _jobs(out: Path) -> list[tuple[str, list[str]]]:
@@ -69,8 +59,6 @@ def _pct(value: float | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run every evaluation, then print the summary of mean balanced accuracy per method and setting."""
-    from services.cli import build_parser  # the CLI imports this module: defer the cycle
-
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     parser = build_parser()
@@ -88,11 +76,10 @@ def run(args: argparse.Namespace) -> int:
     (out / "stereo_middlebury.json").write_text(json.dumps(stereo, indent=1))
     print(stereo_eval.format_report(stereo))
     print(f"\n=== Summary: mean balanced accuracy over test images (%), {time.perf_counter() - t0:.0f} s ===\n")
-    methods = ("majority", "color", "texture", "range", "bayes", "meta", "data")
-    print("| Setting | " + " | ".join(methods) + " | block method (CV-selected) | its accuracy |")
-    print("|:---|" + "---:|" * len(methods) + ":---|---:|")
+    print("| Setting | " + " | ".join(METHODS) + " | block method (CV-selected) | its accuracy |")
+    print("|:---|" + "---:|" * len(METHODS) + ":---|---:|")
     for label, res, selected in rows:
-        cells = [_pct(res[m]["mean_balanced_accuracy"]) if m in res else "–" for m in methods]
+        cells = [_pct(res[m]["mean_balanced_accuracy"]) if m in res else "–" for m in METHODS]
         if selected in res:
             best = res[selected]
             cells += [f"{selected} {_pct(best['mean_balanced_accuracy'])}", _pct(best["mean_accuracy"])]

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.classes import UNKNOWN
-from pipeline.classify.terrain_models import FUSION_METHODS, TerrainModels
+from pipeline.classes import FUSION_METHODS, UNKNOWN
+from pipeline.classify.terrain_models import TerrainModels
 from pipeline.evaluation.experiment import MethodPredictions, score_predictions
 from pipeline.evaluation.metrics import json_float, method_json, successive_frame_statistics
 from pipeline.features.frame import extract_features, patch_truth
@@ -102,22 +102,6 @@ def evaluate_recording(
     if not preds["bayes"].truth:
         raise ValueError(f"{path}: no test frames (training segment {skip} of {stats.frames} frames)")
     return {"predictions": preds, "frame_accuracy": frame_acc, "stats": stats, "skipped": skip}
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The recording-specific options of ``terrain eval``."""
-    p.add_argument(
-        "--models",
-        type=Path,
-        help="model bundle folder (recording evaluation; default: beside the recording, <name>.models/)",
-    )
-    p.add_argument(
-        "--successive",
-        default="bayes",
-        choices=FUSION_METHODS,
-        help="fused stream integrated by the successive-frame map (default bayes)",
-    )
-    p.add_argument("--remap", action="append", default=[], metavar="FROM=TO", help="topic remapping (repeatable)")
 
 
 def run_recording(args: argparse.Namespace) -> int:

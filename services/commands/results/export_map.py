@@ -14,16 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.classes import BEACH, MARS, UNKNOWN
+from pipeline.classes import BEACH, UNKNOWN, color_table
 from pipeline.mapping.terrain_map import METHODS, decide
 from schemas import topics as T
-from schemas.errors import UnknownTopicError
-from services.nodes.mapping import FRAME_ID, grid_map_layers
-from services.io.recording import RecordingError, open_recording
+from services.io.recording import RecordingError
+from services.io.results import FUSED_TOPICS, read_results
+from services.nodes.mapping import FRAME_ID
 
 log = logging.getLogger(__name__)
 
-UNKNOWN_COLOR = (128, 128, 128)
 UNOBSERVED_COLOR = (255, 255, 255)
 
 
@@ -65,13 +64,6 @@ class FinalMap:
         return next(iter(self.labels.values())).shape
 
 
-def _rel(topic: str) -> str | None:
-    try:
-        return T.relative(topic)
-    except (UnknownTopicError, ValueError):
-        return None
-
-
 def load_final_map(path: Path) -> FinalMap:
     """Merge the last GridMap and every MapCells of a results MCAP.
 
@@ -80,21 +72,11 @@ def load_final_map(path: Path) -> FinalMap:
     RecordingError
         If the file has neither a ``terrain/map`` nor any ``terrain/map/cells``.
     """
-    last_map, last_stamp = None, -1
-    evicted: list = []
-    class_names: tuple[str, ...] | None = None
-    for m in open_recording(path).messages():
-        rel = _rel(m.topic)
-        if rel == T.MAP and m.log_time_ns >= last_stamp:
-            last_map, last_stamp = m, m.log_time_ns
-        elif rel == T.MAP_CELLS:
-            evicted.append(m.decode())
-        elif class_names is None and rel in T.FUSED.values():
-            class_names = tuple(m.decode().class_names)
-    if last_map is None and not evicted:
+    results = read_results(path, topics=(T.MAP, T.MAP_CELLS, *FUSED_TOPICS))
+    evicted = results.map_cells
+    if results.map is None and not evicted:
         raise RecordingError("no terrain/map GridMap and no terrain/map/cells: not a results file", path=path)
-    if class_names is None and evicted:
-        class_names = tuple(evicted[0].class_names)
+    class_names = results.class_names
     if class_names is None:
         log.warning("%s: no class names in the file (no fused topics or map cells); assuming %s", path, BEACH.names)
         class_names = BEACH.names
@@ -102,8 +84,8 @@ def load_final_map(path: Path) -> FinalMap:
 
     boxes = []
     window = None
-    if last_map is not None:
-        layers, lo, res = grid_map_layers(last_map.decode())
+    if results.map is not None:
+        layers, lo, res = results.map
         window = (layers, lo)
         boxes.append((lo, lo + np.array(next(iter(layers.values())).shape)))
     else:
@@ -162,16 +144,6 @@ def load_final_map(path: Path) -> FinalMap:
     return FinalMap(labels, lo, float(res), class_names, cost, from_window, from_evicted)
 
 
-def class_colors(class_names: tuple[str, ...]) -> np.ndarray:
-    """(256, 3) uint8 colour table: classes by name from BEACH, then MARS; unknown names grey; 255 white."""
-    known = {**dict(zip(MARS.names, MARS.colors, strict=True)), **dict(zip(BEACH.names, BEACH.colors, strict=True))}
-    lut = np.tile(np.array(UNKNOWN_COLOR, np.uint8), (256, 1))
-    for i, name in enumerate(class_names):
-        lut[i] = known.get(name, UNKNOWN_COLOR)
-    lut[UNKNOWN] = UNOBSERVED_COLOR
-    return lut
-
-
 def write_png(fmap: FinalMap, path: Path, *, method: str = "confidence") -> None:
     """The class map of ``method`` with class colours, a legend and axes in metres (world x right, y up)."""
     import matplotlib
@@ -181,7 +153,8 @@ def write_png(fmap: FinalMap, path: Path, *, method: str = "confidence") -> None
     from matplotlib.patches import Patch
 
     lab = fmap.labels[method]
-    rgb = class_colors(fmap.class_names)[lab]  # (nx, ny, 3)
+    lut = color_table(fmap.class_names, unknown=UNOBSERVED_COLOR)
+    rgb = lut[lab]  # (nx, ny, 3)
     x0, y0 = fmap.origin
     nx, ny = lab.shape
     extent = (x0, x0 + nx * fmap.resolution, y0, y0 + ny * fmap.resolution)
@@ -192,7 +165,6 @@ def write_png(fmap: FinalMap, path: Path, *, method: str = "confidence") -> None
     ax.set_ylabel(f"y ({FRAME_ID}), m")
     ax.set_aspect("equal")
     ax.set_title(f"terrain classes ({method}), {fmap.resolution:g} m cells")
-    lut = class_colors(fmap.class_names)
     present = sorted(int(v) for v in np.unique(lab) if v != UNKNOWN)
     handles = [Patch(color=lut[i] / 255.0, label=fmap.class_names[i] if i < len(fmap.class_names) else f"class {i}")
                for i in present]
@@ -229,7 +201,7 @@ def export_map(results: Path, out_dir: Path, *, method: str = "confidence") -> F
     return fmap
 
 
-def _run(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     out = args.out or Path("out") / "map"
     fmap = export_map(args.results, out, method=args.method)
     nx, ny = fmap.shape
@@ -245,16 +217,3 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain export-map``."""
-    p = sub.add_parser(
-        "export-map",
-        help="write the final class map of a results MCAP as map.png and map.npz",
-        description="Merge the last terrain/map GridMap with every evicted terrain/map/cells record into one class "
-        "map over the union extent; write map.png (class colours, axes in metres) and map.npz (layers, resolution, "
-        "origin, frame).",
-    )
-    p.add_argument("results", type=Path, help="results MCAP (terrain record / terrain regress output)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: out/map)")
-    p.add_argument("--method", default="confidence", choices=METHODS, help="which successive-frame method to draw")
-    p.set_defaults(func=_run)

@@ -23,8 +23,9 @@ from pipeline.beach.config import BeachConfig
 from pipeline.beach.traverse import BeachFrame, BeachTraverse
 from schemas import topics as T
 from schemas.geometry import odometry_msg, tf_message, transform_stamped
-from schemas.images import camera_info_msg, compressed_image_msg, image_msg
+from schemas.images import compressed_image_msg, image_msg
 from services.commands.eval.eval_recording import TRAVERSE_METADATA
+from services.io.camera_info import camera_info_for
 from services.io.recording import RecordingWriter
 
 log = logging.getLogger(__name__)
@@ -33,23 +34,6 @@ DEPTH = "stereo/left/depth"
 """Ground-truth depth of the left image (synthetic recordings only): 16-bit PNG CompressedImage, millimetres."""
 LEFT_FRAME, RIGHT_FRAME = "left_camera_optical_frame", "right_camera_optical_frame"
 JPEG_QUALITY = 90
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``terrain synth``."""
-    p = sub.add_parser(
-        "synth",
-        help="render a procedural Mars-analog beach traverse into an MCAP recording",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--config", type=Path, help="TOML file of BeachConfig fields (default: all defaults)")
-    p.add_argument("--frames", type=int, help="override frame_count")
-    p.add_argument("--seed", type=int, help="override seed")
-    p.add_argument("--scale", type=float, help="override render_scale (e.g. 0.25 for a quick 160x120 look)")
-    p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE)
-    p.add_argument("--out", type=Path, required=True, help="output .mcap")
-    p.set_defaults(func=run)
 
 
 def load_config(path: Path | None, **overrides) -> BeachConfig:
@@ -84,10 +68,10 @@ def write_frame(writer: RecordingWriter, frame: BeachFrame, *, namespace: str, b
         T.topic(T.RIGHT_IMAGE_COMPRESSED, ns),
         compressed_image_msg(frame.right, fmt="jpeg", quality=JPEG_QUALITY, stamp_ns=s, frame_id=RIGHT_FRAME),
     )
-    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_msg(frame.camera, stamp_ns=s, frame_id=LEFT_FRAME))
+    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_for(frame.camera, stamp_ns=s, frame_id=LEFT_FRAME))
     writer.write(
         T.topic(T.RIGHT_CAMERA_INFO, ns),
-        camera_info_msg(frame.camera, stamp_ns=s, frame_id=RIGHT_FRAME, P=_right_projection(frame, baseline)),
+        camera_info_for(frame.camera, stamp_ns=s, frame_id=RIGHT_FRAME, P=_right_projection(frame, baseline)),
     )
     writer.write(T.topic(T.ODOM, ns), odometry_msg(frame.odom_pose.matrix(), stamp_ns=s))
     writer.write(T.topic(T.LEFT_LABELS, ns), image_msg(frame.labels, stamp_ns=s, frame_id=LEFT_FRAME))

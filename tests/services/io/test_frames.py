@@ -8,7 +8,8 @@ from schemas import codec
 from schemas import topics as T
 from schemas.errors import DecodeError
 from schemas.geometry import odometry_msg, tf_message, transform_stamped
-from schemas.images import camera_info_msg, image_msg
+from schemas.images import image_msg
+from services.io.camera_info import camera_info_for
 from services.io.frames import (
     INCOMPLETE,
     MISMATCHED,
@@ -62,7 +63,7 @@ def _info(side: str, stamp: int = 0):
     p = np.array([[10.0, 0, 4, 0], [0, 10, 3, 0], [0, 0, 1, 0]])
     if side == "right":
         p[0, 3] = -10.0 * 0.2  # 0.2 m baseline
-    return camera_info_msg(CAM, stamp_ns=stamp, frame_id=f"{side}_camera_optical_frame", P=p)
+    return camera_info_for(CAM, stamp_ns=stamp, frame_id=f"{side}_camera_optical_frame", P=p)
 
 
 def _img(stamp: int, value: int, shape=(6, 8)):
@@ -137,7 +138,7 @@ def test_labels_are_waited_for_until_a_later_label_image():
 
 def test_left_and_right_images_of_different_sizes_are_refused():
     a = FrameAssembler(FramePolicy(wait_for_odometry=False))
-    narrow = camera_info_msg(PinholeCamera(4, 6, 10.0, 10.0, 2.0, 3.0), stamp_ns=0, frame_id="r",
+    narrow = camera_info_for(PinholeCamera(4, 6, 10.0, 10.0, 2.0, 3.0), stamp_ns=0, frame_id="r",
                              P=np.array([[10.0, 0, 2, -2], [0, 10, 3, 0], [0, 0, 1, 0]]))
     items = [*_calibration(), (T.RIGHT_CAMERA_INFO, narrow, 0), (T.LEFT_IMAGE, _img(S, 1), 4),
              (T.RIGHT_IMAGE, _img(S, 1, (6, 4)), 4)]

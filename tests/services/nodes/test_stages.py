@@ -196,3 +196,17 @@ def test_a_classifier_computes_only_its_own_pixel_features(small):
     assert color.texture is None and texture.color is None and texture.texture.shape == (*left.shape[:2], 3)
     assert with_pixel_features(feats, left, models.feature_config, "range") is feats
     assert color.patch_color is feats.patch_color and feats.color is None  # the shared record is not changed
+
+
+def test_features_and_map_stages_build_from_the_bundle_info_alone():
+    from services.io.bundles import read_bundle_info
+    from services.nodes.stages import build_node
+    from services.runtime.config import load_config
+    from services.runtime.paths import REPO_ROOT
+
+    config = load_config(None)
+    info = read_bundle_info(REPO_ROOT / "recordings" / "beach.models")
+    assert build_node("features", config, info).config == info.feature_config()
+    assert build_node("map", config, info).name == "map"
+    with pytest.raises(ValueError, match="needs the trained models"):
+        build_node("classify", config, info, modality="color")

@@ -17,12 +17,11 @@ from pipeline.sensors.camera import PinholeCamera
 from schemas import images
 from schemas import topics as T
 from schemas.codec import encode, header, make
+from services.cli.streaming import add_view_arguments
+from services.io.camera_info import camera_info_for
 from services.nodes.view import (
     ViewNode,
-    add_arguments,
     annotation_context,
-    class_colors,
-    grid_layer,
     open_sink,
 )
 from services.runtime.node import Envelope, collect, out, run
@@ -80,7 +79,7 @@ def _frame(seq: int, rng: np.random.Generator) -> list[Envelope]:
         T.LEFT_IMAGE: images.image_msg(rgb, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
         T.RIGHT_IMAGE_COMPRESSED: images.compressed_image_msg(rgb, fmt="jpeg", stamp_ns=stamp,
                                                               frame_id="right_camera_optical_frame"),
-        T.LEFT_CAMERA_INFO: images.camera_info_msg(cam, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
+        T.LEFT_CAMERA_INFO: camera_info_for(cam, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
         T.LEFT_LABELS: images.image_msg(labels, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
         T.DISPARITY: make("stereo_msgs/msg/DisparityImage", header=header(stamp, "left_camera_optical_frame"),
                           image=images.image_msg(disparity, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
@@ -186,30 +185,11 @@ def test_annotation_context_and_values_are_stored(recording: tuple[Path, ViewNod
     assert values == [10.0, 20.0, 30.0]
 
 
-def test_class_colours_and_context() -> None:
-    assert class_colors(["rock", "sand", "grass", "gravel"]) == [(90, 80, 70), (230, 215, 170), (70, 150, 60),
-                                                               (214, 39, 40)]
-    assert class_colors(["smooth", "rough"]) == [(200, 200, 255), (90, 60, 30)]
+def test_annotation_context() -> None:
     ctx = annotation_context(["rock", "sand"])
     assert isinstance(ctx, rr.AnnotationContext)
     with pytest.raises(ValueError, match="classes"):
         annotation_context([f"c{i}" for i in range(256)])
-
-
-def test_grid_layer_undoes_column_major_and_circular_buffer() -> None:
-    rng = np.random.default_rng(1)
-    msg = _grid_map(T0, rng)
-    rows, cols = 5, 4
-    matrix = np.arange(rows * cols, dtype=np.float32).reshape(rows, cols)
-    msg.data[1].data = np.asfortranarray(matrix).ravel(order="F").copy()
-    np.testing.assert_array_equal(grid_layer(msg, 1), matrix)
-    msg.outer_start_index, msg.inner_start_index = 2, 1
-    shifted = np.roll(matrix, (2, 1), axis=(0, 1))  # what a buffer starting at (2, 1) stores
-    msg.data[1].data = np.asfortranarray(shifted).ravel(order="F").copy()
-    np.testing.assert_array_equal(grid_layer(msg, 1), matrix)
-    msg.data[1].data = np.zeros(3, np.float32)
-    with pytest.raises(ValueError, match="layout"):
-        grid_layer(msg, 1)
 
 
 def test_bad_input_is_counted_and_the_node_goes_on(tmp_path: Path) -> None:
@@ -276,7 +256,7 @@ def test_sinks_and_flags(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no sink"):
         open_sink()
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    add_view_arguments(parser)
     args = parser.parse_args(["--save", str(tmp_path / "x.rrd"), "--serve"])
     assert (args.save, args.serve, args.serve_host, args.spawn, args.connect) == (tmp_path / "x.rrd", True,
                                                                                   "127.0.0.1", False, None)
@@ -291,7 +271,7 @@ def test_main_serves_behind_zenoh_until_idle(tmp_path: Path) -> None:
     from services.runtime.bus import BusOptions
 
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    add_view_arguments(parser)
     args = parser.parse_args(["--save", str(tmp_path / "live.rrd"), "--idle-timeout", "0.3"])
     result: list[int] = []
     worker = threading.Thread(target=lambda: result.append(main(args, BusOptions(mode="peer"))))

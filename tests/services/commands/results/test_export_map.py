@@ -2,22 +2,20 @@
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
 import numpy as np
 
 from pipeline.classes import BEACH, UNKNOWN
 from pipeline.features.frame import FrameFeatures
 from pipeline.features.patches import PatchGrid
 from schemas import topics as T
-from services.runtime.paths import REPO_ROOT
-from services.runtime.config import MapSection, load_config
-from services.commands.results.export_map import add_parser, class_colors, export_map, load_final_map
-from services.nodes.mapping import MapNode
-from services.io.messages import classes_msg
-from services.runtime.node import collect, out
+from services.cli import build_parser
+from services.commands.results.export_map import export_map, load_final_map
 from services.commands.results.regress import run_outputs, write_results
+from services.io.messages import classes_msg
+from services.nodes.mapping import MapNode
+from services.runtime.config import MapSection, load_config
+from services.runtime.node import collect, out
+from services.runtime.paths import REPO_ROOT
 
 BEACH_MCAP = REPO_ROOT / "recordings" / "beach.mcap"
 
@@ -76,9 +74,7 @@ def test_export_of_an_in_process_run(tmp_path, capsys):
     write_results(run_outputs(BEACH_MCAP, load_config(None), max_frames=3), path)
     fmap = load_final_map(path)
     assert fmap.class_names == BEACH.names and fmap.from_evicted == 0
-    parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
-    args = parser.parse_args(["export-map", str(path), "--out", str(tmp_path / "m"), "--method", "majority"])
+    args = build_parser().parse_args(["export-map", str(path), "--out", str(tmp_path / "m"), "--method", "majority"])
     assert args.func(args) == 0
     text = capsys.readouterr().out
     assert "extent x [" in text and "cells of 0.2 m" in text and "rock:" in text
@@ -87,5 +83,4 @@ def test_export_of_an_in_process_run(tmp_path, capsys):
         observed = int((z["class_map"] != UNKNOWN).sum())
     assert observed > 500
     assert f"observed cells: {observed}" in text
-    lut = class_colors(("rock", "mixed", "bogus"))
-    assert tuple(lut[0]) == BEACH.colors[0] and tuple(lut[2]) == (128, 128, 128)
+
