@@ -6,7 +6,7 @@
 #                                    on the rover: the router and live capture only (see deploy/README.md)
 #
 # Multicast does not cross Docker networks, so every service connects to the router as a client at tcp/zenoh:7447
-# (DESIGN §5). The router's tag is pinned to the eclipse-zenoh version of the Python services (a test checks it).
+# (ARCHITECTURE.md, "Services and how they start"). The router's tag is pinned to the eclipse-zenoh version of the Python services (a test checks it).
 # The router's port is published on the host's loopback only; set ZENOH_PUBLISH to the radio's address (or 0.0.0.0)
 # on the rover so that a ground station can connect its services to tcp/ROVER:7447.
 

@@ -61,7 +61,8 @@ STANDARD_TYPENAMES: tuple[str, ...] = (
     "tf2_msgs/msg/TFMessage",
     "diagnostic_msgs/msg/DiagnosticArray",
 )
-"""The standard ROS 2 message types the project publishes (DESIGN §3), all built into rosbags' Jazzy store."""
+"""The standard ROS 2 message types the project publishes (ARCHITECTURE.md, "Messages and topics"), all built into
+rosbags' Jazzy store."""
 
 _NS_PER_S = 1_000_000_000
 _INT32 = (-(2**31), 2**31 - 1)
@@ -129,7 +130,7 @@ def typename_of(msg: Any) -> str:
 
 
 def all_typenames() -> tuple[str, ...]:
-    """The project's message types: the standard ones of DESIGN §3, then ours (grid_map_msgs, terrain_msgs)."""
+    """The project's message types: the standard ones we publish, then ours (grid_map_msgs, terrain_msgs)."""
     return STANDARD_TYPENAMES + OWN_TYPENAMES
 
 

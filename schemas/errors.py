@@ -15,7 +15,24 @@ class SchemaError(Exception):
     """Root of every error raised by ``schemas`` (codec, image helpers, topic table)."""
 
 
-class DecodeError(SchemaError):
+class _CodecError(SchemaError):
+    """A message that cannot be decoded or encoded (the two share their context: schema, topic, field)."""
+
+    verb = "handle"
+
+    def __init__(self, reason: str, *, schema: str, topic: str | None = None, field: str | None = None) -> None:
+        self.reason = reason
+        self.schema = schema
+        self.topic = topic
+        self.field = field
+        at = f" (field {field!r})" if field else ""
+        super().__init__(f"cannot {self.verb} {_where(schema, topic)}{at}: {reason}")
+
+    def __reduce__(self):  # keyword-only arguments: keep the exception picklable (multiprocessing, logging)
+        return (_rebuild, (type(self), self.reason, self.schema, self.topic, self.field))
+
+
+class DecodeError(_CodecError):
     """A payload or message cannot be decoded: truncated, garbage, the wrong type, inconsistent sizes.
 
     Parameters
@@ -35,34 +52,16 @@ class DecodeError(SchemaError):
     'cannot decode rover/stereo/left/image_raw as sensor_msgs/msg/Image: truncated'
     """
 
-    def __init__(self, reason: str, *, schema: str, topic: str | None = None, field: str | None = None) -> None:
-        self.reason = reason
-        self.schema = schema
-        self.topic = topic
-        self.field = field
-        at = f" (field {field!r})" if field else ""
-        super().__init__(f"cannot decode {_where(schema, topic)}{at}: {reason}")
-
-    def __reduce__(self):  # keyword-only arguments: keep the exception picklable (multiprocessing, logging)
-        return (_rebuild, (type(self), self.reason, self.schema, self.topic, self.field))
+    verb = "decode"
 
 
-class EncodeError(SchemaError):
+class EncodeError(_CodecError):
     """A message cannot be encoded (a field of the wrong type or out of range).
 
-    Attributes ``schema`` and ``topic`` as for :class:`DecodeError`.
+    Parameters as for :class:`DecodeError`.
     """
 
-    def __init__(self, reason: str, *, schema: str, topic: str | None = None, field: str | None = None) -> None:
-        self.reason = reason
-        self.schema = schema
-        self.topic = topic
-        self.field = field
-        at = f" (field {field!r})" if field else ""
-        super().__init__(f"cannot encode {_where(schema, topic)}{at}: {reason}")
-
-    def __reduce__(self):
-        return (_rebuild, (type(self), self.reason, self.schema, self.topic, self.field))
+    verb = "encode"
 
 
 class UnknownSchemaError(SchemaError, KeyError):

@@ -1,4 +1,4 @@
-"""Topic names (= zenoh keys = MCAP topics) of DESIGN §3 and the message type each one carries.
+"""Topic names (= zenoh keys = MCAP topics) and the message type each one carries.
 
 Names here are relative (``"stereo/left/image_raw"``); :func:`topic` puts them under a namespace
 (``"rover/stereo/left/image_raw"``), except the global ``tf_static`` and ``tf``, as ROS 2 does. Names have no

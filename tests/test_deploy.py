@@ -117,7 +117,7 @@ def test_router_is_the_eclipse_zenoh_release_of_the_python_binding(compose: dict
     argv = _command(router)
     listen = [argv[i + 1] for i, a in enumerate(argv) if a in ("-l", "--listen")]
     assert listen == ["tcp/[::]:7447"], argv
-    assert "--no-multicast-scouting" in argv  # DESIGN §7: nothing announces itself
+    assert "--no-multicast-scouting" in argv  # nothing announces itself
     assert any(str(p).endswith(":7447") for p in router.get("ports", [])), "router port not published"
 
 
@@ -144,7 +144,7 @@ def test_service_command_parses_and_connects_to_the_router(compose: dict, parser
         assert args.modality == name.removeprefix("classify-")
     depends = service.get("depends_on") or []
     assert ROUTER in depends, f"{name} must depend on the router"
-    assert _env(service).get("OMP_NUM_THREADS") == "1", "one BLAS/OpenMP thread per service (DESIGN §6)"
+    assert _env(service).get("OMP_NUM_THREADS") == "1", "one BLAS/OpenMP thread per service "
     assert service.get("restart") in ("no", "always", "on-failure", "unless-stopped"), "set a restart policy"
     assert service.get("image") or service.get("build"), "services run the project's image"
 

@@ -1,4 +1,4 @@
-"""Fuzz (DESIGN §7): random bytes into every decoder and every service's message handler raise only the documented
+"""Fuzz: random bytes into every decoder and every service's message handler raise only the documented
 errors — ``SchemaError`` or ``ValueError`` from decoders and handlers (what ``services.runtime.node.run`` counts as bad
 input), ``RecordingError`` from the recording readers — never anything else."""
 

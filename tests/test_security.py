@@ -1,4 +1,4 @@
-"""The locked-down deployment (issue 7, "Security"; DESIGN §7) on loopback with real zenoh routers and sessions.
+"""The locked-down deployment (issue 7, "Security") on loopback with real zenoh routers and sessions.
 
 - user/password: the right password passes messages; a wrong or missing one is refused at ``zenoh.open``;
 - mutual TLS: a client with a certificate of the CA passes; one without a certificate, or with a certificate of

@@ -1,6 +1,6 @@
 """Trained models as plain state: a JSON-able dict plus named numpy arrays (no pickle), and back.
 
-The bundle format (DESIGN §4): ``bundle.json`` holds this dict, ``arrays.npz`` the arrays (loaded with
+The bundle format: ``bundle.json`` holds this dict, ``arrays.npz`` the arrays (loaded with
 ``allow_pickle=False``). The dict records a format version, the classifier type, the class names and the feature
 configuration, so that a model of another version, classifier type, class set or feature configuration is refused
 with a clear message instead of being misread. ``services/models.py`` does the file I/O.

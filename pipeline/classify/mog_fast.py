@@ -1,4 +1,4 @@
-"""Fast per-pixel evaluation of a fitted :class:`~pipeline.classify.mog.MoGClassifier` (DESIGN §6).
+"""Fast per-pixel evaluation of a fitted :class:`~pipeline.classify.mog.MoGClassifier`: one GEMM per frame.
 
 scikit-learn's ``score_samples`` loops over components in float64; a frame of 307,200 pixels costs ~170-250 ms per
 classifier. Here every component of every class is evaluated with one float32 matrix product through the precision

@@ -1,6 +1,6 @@
 """One stereo frame through the chain: stereo → world points → 20 cm ground patches → color, texture, range features.
 
-This is the per-frame work of the ``features`` stage (DESIGN §1), pure: a :class:`StereoInput` in, a
+This is the per-frame work of the ``features`` stage, pure: a :class:`StereoInput` in, a
 :class:`FrameFeatures` out. Without a right image (mono recordings) the patches are square image blocks and range
 is absent, marked by ``has_range = False``.
 """

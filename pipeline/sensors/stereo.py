@@ -53,7 +53,7 @@ class StereoConfig:
     block_size : int
         Odd matching window side (SGBM >= 1, BM >= 5).
     mode : {"3way", "sgbm", "hh", "hh4"}
-        SGBM path mode; 3-way is the fastest here (DESIGN §6: 2.6x over the 5-path default).
+        SGBM path mode; 3-way is the fastest here (measured: 2.6x over the 5-path default).
     p1, p2 : int or None
         SGBM smoothness penalties; None gives 8 * channels * block_size**2 and 64 * channels * block_size**2.
     uniqueness_ratio : int

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from services.cli.flags import command
-from services.runtime.paths import BUNDLED_TRAVERSE
+from services.cli.flags import add_recording, command
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,8 +13,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = command(sub, "bench", "services.commands.bench.bench:run",
                 "time every stage per 640x480 frame beside its kernel limit; fast MoG vs sklearn",
                 doc="services.commands.bench.bench")
-    p.add_argument("recording", nargs="?", type=Path, default=BUNDLED_TRAVERSE,
-                   help="stereo recording (default: bundled)")
+    add_recording(p, "stereo recording")
     p.add_argument("--models", type=Path, help="model bundle (default: <recording>.models)")
     p.add_argument("--frames", type=int, default=5, help="frames to time (default 5)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per frame (default 3)")
@@ -32,8 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = command(sub, "overload", "services.commands.bench.overload:main",
                 "a live source faster than the pipeline: bounded memory, drops, latency",
                 doc="services.commands.bench.overload")
-    p.add_argument("recording", nargs="?", type=Path, default=BUNDLED_TRAVERSE,
-                   help="recording to loop (default: bundled)")
+    add_recording(p, "recording to loop")
     p.add_argument("--fps", type=float, default=30.0, help="source frames per second (default 30)")
     p.add_argument("--seconds", type=float, default=60.0, help="how long the source runs (default 60)")
     p.add_argument("--json", type=Path, help="also write the figures here")

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from schemas import topics as T
 from services.runtime.bus_flags import DEFAULT_ROUTER
+from services.runtime.paths import BUNDLED_TRAVERSE
 
 
 class Lazy:
@@ -95,6 +96,11 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, connect_flag: str = "-
                    help="zenoh session mode (default: client when connecting to a router, else peer)")
     g.add_argument("--namespace", default=T.DEFAULT_NAMESPACE,
                    help=f"topic namespace (default: {T.DEFAULT_NAMESPACE})")
+
+
+def add_recording(parser: argparse.ArgumentParser, what: str) -> None:
+    """The optional ``recording`` argument, the bundled traverse by default."""
+    parser.add_argument("recording", nargs="?", type=Path, default=BUNDLED_TRAVERSE, help=f"{what} (default: bundled)")
 
 
 def add_time_range(parser: argparse.ArgumentParser) -> None:

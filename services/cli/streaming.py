@@ -6,9 +6,9 @@ import argparse
 from pathlib import Path
 
 from schemas import topics as T
-from services.cli.flags import add_bus_arguments, add_remap, add_time_range, command
+from services.cli.flags import add_bus_arguments, add_recording, add_remap, add_time_range, command
 from services.runtime.bus_flags import DEFAULT_ROUTER, RERUN_GRPC_PORT
-from services.runtime.paths import BUNDLED_TRAVERSE, RESULTS_DIR
+from services.runtime.paths import RESULTS_DIR
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,8 +23,7 @@ def _demo(sub: argparse._SubParsersAction) -> None:
     d = command(sub, "demo", "services.commands.demo:run_demo",
                 "the main job: stream the bundled traverse through every service, record, score",
                 doc="services.commands.demo")
-    d.add_argument("recording", nargs="?", type=Path, default=BUNDLED_TRAVERSE,
-                   help="recording to replay (default: bundled)")
+    add_recording(d, "recording to replay")
     d.add_argument("--config", type=Path, help="pipeline.toml")
     d.add_argument("--name", default="beach", help="results/<name>.mcap and .rrd (default beach)")
     d.add_argument("--results", type=Path, default=RESULTS_DIR, help="results folder")

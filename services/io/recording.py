@@ -3,10 +3,11 @@
 Writing goes through :class:`RecordingWriter` (``mcap.writer.Writer``, profile ``ros2``, schema encoding ``ros2msg``,
 message encoding ``cdr``, one channel per topic).  Reading goes through :func:`open_recording`, which returns a
 :class:`Recording` whatever the source format, with topic remapping, a time range and lazy decoding.  Every message
-comes out as ROS 2 CDR bytes (ROS 1 payloads are converted), so consumers see one format (DESIGN.md §3).
+comes out as ROS 2 CDR bytes (ROS 1 payloads are converted), so consumers see one format (ARCHITECTURE.md, "Messages
+and topics").
 
 MCAP files are read sequentially with ``mcap.stream_reader.StreamReader`` (never the seeking reader, which reads
-nothing of a truncated file, DESIGN.md §7): a file cut short by a crash delivers every message before the cut and
+nothing of a truncated file): a file cut short by a crash delivers every message before the cut and
 reports where it stopped in :attr:`Recording.truncation`; a corrupted chunk delivers the messages before it and then
 raises :class:`RecordingError` naming the file and the byte offset.
 """

@@ -1,7 +1,7 @@
 """``terrain recover``: rewrite a damaged MCAP recording (cut short, or with corrupted chunks) as a valid, indexed one.
 
 The input is walked record by record at the lowest level (``mcap.records`` parsed from each record's bytes; never
-the seeking reader, which reads nothing of a truncated file, DESIGN.md §7):
+the seeking reader, which reads nothing of a truncated file):
 
 * every complete chunk is decompressed and CRC-checked; its schemas, channels and messages are kept;
 * a chunk whose data is corrupted (decompression or CRC fails) is skipped, named by byte offset, and reading goes on

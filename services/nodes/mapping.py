@@ -11,7 +11,7 @@ Integrates each frame's fused patches (``terrain/fused/<stream>``, default ``bay
 * ``terrain/map/cells``: ``MapCells`` for cells that left the window (written out, never lost);
 * ``terrain/done``: ``FrameDone`` after each frame is integrated, which paces lockstep replay.
 
-Checkpoints (DESIGN §7: nothing lost in lockstep)
+Checkpoints (nothing is lost in lockstep, even when the map is killed)
 -------------------------------------------------
 With a checkpoint folder (``checkpoint_dir``, or the ``TERRAIN_MAP_CHECKPOINT`` environment variable that
 ``services.commands.demo.service_specs`` sets per run) the map survives a kill -9: before a frame's FrameDone leaves,

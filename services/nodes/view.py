@@ -1,4 +1,4 @@
-"""The ``view`` service: every topic of the pipeline logged to Rerun (DESIGN §5, "Rerun viewer sink").
+"""The ``view`` service: every topic of the pipeline logged to Rerun (entity paths mirror the topics).
 
 Entity paths mirror the topic keys (``rover/stereo/left/image_raw``, ``rover/terrain/fused/bayes`` ...), on two
 timelines: ``frame`` (the source frame's sequence number) and ``stamp`` (the message header stamp). Class maps are
@@ -84,7 +84,7 @@ def open_sink(
         Serve the recording over gRPC on ``serve_host:serve_port`` (viewers connect to
         ``rerun+http://<host>:<port>/proxy``); buffered in memory for late viewers.
     serve_host : str
-        Address the server binds: loopback by default (DESIGN §7: nothing listens beyond loopback unless asked).
+        Address the server binds: loopback by default (nothing listens beyond loopback unless asked).
     default_blueprint : rerun.blueprint.Blueprint, optional
         Layout sent to every sink; :func:`blueprint` when omitted.
 

@@ -3,7 +3,8 @@
 Key = ``<namespace>/<topic>`` (``tf_static`` stays global), payload = the CDR bytes, attachment = the frame's
 sequence number, the source's publish wall time and the ROS 2 type name (``<Qd`` + UTF-8), so a subscriber needs
 no schema registry and latency is measured from the source. Publishers are RELIABLE with ``CongestionControl.BLOCK``
-(DESIGN §9: 300/300 frames in order), so nothing is dropped silently on the wire; live sources drop stale frames at
+(measured here: 300/300 frames of 921,600 B in order), so nothing is dropped silently on the wire; live sources drop
+stale frames at
 the stage queues instead, and count it.
 """
 
@@ -25,6 +26,7 @@ from schemas import codec
 from schemas import topics as T
 from services.runtime.node import Envelope, Node, run
 from services.runtime.signals import stop_on_signals
+from services.runtime.supervisor import signal_ready
 
 log = logging.getLogger(__name__)
 
@@ -223,6 +225,7 @@ def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messag
     codec.warm_up(sorted({T.TOPIC_TYPES[t] for t in topics if t in T.TOPIC_TYPES}))
     inbox: queue.Queue = queue.Queue(maxsize=queue_size)
     bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest)
+    signal_ready()
     done = threading.Event()
 
     def heartbeat() -> None:

@@ -225,7 +225,7 @@ def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, extra: M
 def run(
     node: Node, inputs: Iterable[Envelope], publish: Callable[[Envelope], None], *, max_messages: int | None = None
 ) -> NodeStats:
-    """Drive ``node`` over ``inputs``; bad input is counted and logged, and the loop goes on (DESIGN §7).
+    """Drive ``node`` over ``inputs``; bad input is counted and logged, and the loop goes on.
 
     Returns the node's stats after ``inputs`` ends or ``max_messages`` inputs were handled.
     """

@@ -1,10 +1,10 @@
 """``router`` service: a zenoh router (zenoh-python in router mode) that the services connect to as clients.
 
 Listens on loopback by default (``tcp/127.0.0.1:7447``) with multicast scouting off, so nothing is reachable beyond
-this host unless asked (DESIGN §7). A zenoh configuration file can add access control, user/password or TLS
-(``deploy/secure/``, ``terrain certs``); a ``listen`` endpoint given here overrides the file's, and a file without
-``listen/endpoints`` gets the loopback default too (zenoh's own router default would be ``tcp/[::]:7447``, every
-interface).
+this host unless asked (ARCHITECTURE.md, "Rules every room keeps"). A zenoh configuration file can add access
+control, user/password or TLS (``deploy/secure/``, ``terrain certs``); a ``listen`` endpoint given here overrides
+the file's, and a file without ``listen/endpoints`` gets the loopback default too (zenoh's own router default would
+be ``tcp/[::]:7447``, every interface).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import zenoh
 from services.runtime.bus import BusOptions
 from services.runtime.bus import zenoh_config as make_zenoh_config
 from services.runtime.signals import stop_on_signals
+from services.runtime.supervisor import signal_ready
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +91,7 @@ def run_router(
     """
     with stop_on_signals(stop or threading.Event()) as stop:
         session = open_router(listen, zenoh_config=zenoh_config)
+        signal_ready()
         try:
             while not stop.wait(0.5):
                 pass

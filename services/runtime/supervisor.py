@@ -16,6 +16,23 @@ from services.errors import ServiceFailed
 
 log = logging.getLogger(__name__)
 
+READY_FILE_ENV = "TERRAIN_READY_FILE"
+"""Environment variable naming the file a supervised service creates once it serves (subscribed, publishers
+declared): see :func:`signal_ready`."""
+READY_TIMEOUT_S = 60.0
+"""How long a restart waits for the restarted service to be ready before it starts the rest of its group."""
+
+
+def signal_ready() -> None:
+    """Tell the supervisor (if any) that this process now serves: create the file :data:`READY_FILE_ENV` names.
+
+    A restart group starts the dead service first and its upstream stages only once it is ready: a fresh upstream
+    stage re-publishes the frames in flight at once, and a zenoh put that finds no subscriber is gone (the stage then
+    drops the next re-send as a duplicate, so the frame would never complete)."""
+    path = os.environ.get(READY_FILE_ENV)
+    if path:
+        Path(path).touch()
+
 
 @dataclass
 class ServiceSpec:
@@ -30,7 +47,8 @@ class ServiceSpec:
         Restart it when it dies (False: it may exit, e.g. a one-shot job).
     restart_with : tuple of str
         Services restarted together with this one when it dies (they are stopped and started again, not counted as
-        deaths). A stage drops re-sent frames it has already handled, so when a stage dies the stages upstream of it
+        deaths), listed from the source: the first is the stage that takes input from outside the group, started
+        last. A stage drops re-sent frames it has already handled, so when a stage dies the stages upstream of it
         are restarted too: the frames that were in flight are re-sent by lockstep replay and must flow through
         again (``services.commands.demo.service_specs``).
     env : dict, optional
@@ -103,11 +121,15 @@ class Supervisor:
         }
         self.running: dict[str, _Running] = {}
 
+    def _ready_file(self, spec: ServiceSpec) -> Path:
+        return self.log_dir / f"{spec.name}.ready"
+
     def _spawn(self, spec: ServiceSpec) -> subprocess.Popen:
         path = self.log_dir / f"{spec.name}.log"
+        self._ready_file(spec).unlink(missing_ok=True)
         handle = path.open("ab")
         cmd = [sys.executable, "-m", "services.cli", *spec.argv]
-        env = {**self.env, **spec.env} if spec.env else self.env
+        env = {**self.env, **(spec.env or {}), READY_FILE_ENV: str(self._ready_file(spec))}
         try:
             return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         finally:
@@ -162,9 +184,30 @@ class Supervisor:
             log.warning("service %s exited with %s; restarting it%s", name, code,
                         f" with {', '.join(group)}" if group else "")
             self._terminate([self.running[g] for g in group])
-            for member in (r, *(self.running[g] for g in group)):
+            self._restart_in_order(r, [self.running[g] for g in group])
+
+    def _restart_in_order(self, dead: _Running, group: list[_Running]) -> None:
+        """Start ``dead`` again, then its group from the consumers to the source, each wave once the one before
+        serves: ``group[0]`` (the stage that takes input from outside the group) last. A fresh stage re-publishes
+        the frames in flight at once, and a zenoh put that finds no subscriber is gone; the stage then drops the
+        next re-send as a duplicate, so a consumer that was not yet listening would never get that frame."""
+        waves = [w for w in ([dead], group[1:], group[:1]) if w]
+        for before, wave in zip([[], *waves], waves, strict=False):
+            for member in before:
+                self._wait_ready(member)
+            for member in wave:
                 member.process = self._spawn(member.spec)
                 member.restarts += 1
+
+    def _wait_ready(self, r: _Running, timeout: float = READY_TIMEOUT_S) -> None:
+        """Wait until ``r`` serves (its ready file exists), exits, or ``timeout`` passes (then go on, logged)."""
+        deadline = time.monotonic() + timeout
+        while not self._ready_file(r.spec).exists():
+            if r.process.poll() is not None or time.monotonic() > deadline:
+                log.warning("%s not ready after its restart; starting the services restarted with it anyway",
+                            r.spec.name)
+                return
+            time.sleep(0.05)
 
     @staticmethod
     def _terminate(targets: list[_Running], timeout: float = 5.0) -> None:

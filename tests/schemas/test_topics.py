@@ -1,4 +1,4 @@
-"""Tests of schemas.topics: the DESIGN §3 topic names, namespacing and each topic's message type."""
+"""Tests of schemas.topics: the pipeline's topic names, namespacing and each topic's message type."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from schemas import codec, topics
 from schemas.errors import SchemaError, UnknownTopicError
 from schemas.topics import TOPIC_TYPES, relative, topic, topic_type, topic_types
 
-# every topic DESIGN.md §3 names, as written there
-DESIGN_TOPICS = {
+# every topic of the pipeline, as ARCHITECTURE.md and the README name them
+PIPELINE_TOPICS = {
     "rover/stereo/left/image_raw": "sensor_msgs/msg/Image",
     "rover/stereo/right/image_raw": "sensor_msgs/msg/Image",
     "rover/stereo/left/camera_info": "sensor_msgs/msg/CameraInfo",
@@ -36,7 +36,7 @@ DESIGN_TOPICS = {
 
 def test_every_design_topic_is_there_with_its_type():
     full = topic_types()
-    for name, typename in DESIGN_TOPICS.items():
+    for name, typename in PIPELINE_TOPICS.items():
         assert full[name] == typename, name
         assert topic_type(name) == typename
 

@@ -1,4 +1,4 @@
-"""Bad input (DESIGN §7): one clear message naming topic/field, counted on diagnostics, the frames around it go on."""
+"""Bad input: one clear message naming topic/field, counted on diagnostics, the frames around it go on."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Faults over real zenoh (DESIGN §7): kill -9 each service in turn, restart the router, kill the recorder, a
+"""Faults over real zenoh: kill -9 each service in turn, restart the router, kill the recorder, a
 service that keeps failing. Lockstep replay still ends with every frame processed once and the results equal an
 undisturbed (in-process) run's, compared as ``terrain regress`` does."""
 

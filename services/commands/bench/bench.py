@@ -1,5 +1,6 @@
 """``terrain bench``: per-stage cost per 640x480 frame beside the bare library call it cannot beat, and the fast MoG
-evaluation against scikit-learn, measured in one run (DESIGN §6). Prints a table; ``--json FILE`` writes flat keys."""
+evaluation against scikit-learn, measured in one run (ARCHITECTURE.md, "Performance"). Prints a table; ``--json FILE``
+writes flat keys."""
 
 from __future__ import annotations
 

@@ -32,3 +32,39 @@ def test_stop_interrupts_every_service(tmp_path):
     codes = sup.stop(timeout=30)
     assert codes == {"router": 0}
     assert sup.restarts() == {"router": 0}
+
+
+def test_a_restart_group_starts_after_the_restarted_service_serves(tmp_path):
+    """The dead router comes back first; the service restarted with it starts only once the router's ready file
+    exists (a fresh upstream stage would otherwise re-publish the frames in flight before anyone subscribes)."""
+    endpoint = free_endpoint()
+    specs = [
+        ServiceSpec("router", ["service", "router", "--listen", endpoint], restart_with=("follower",)),
+        ServiceSpec("follower", ["service", "router", "--listen", free_endpoint()]),
+    ]
+    sup = Supervisor(specs, log_dir=tmp_path / "logs")
+    sup.start()
+    try:
+        wait_listening(endpoint, sup, timeout=60)
+        ready = tmp_path / "logs" / "router.ready"
+        deadline = time.monotonic() + 60
+        while not ready.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert ready.exists(), "a serving router signals that it is ready"
+        follower_pid = sup.pids()["follower"]
+        spawned = []  # (name, whether the router's ready file existed) at each start of a process
+        real_spawn = sup._spawn
+
+        def spawn(spec):
+            spawned.append((spec.name, ready.exists()))
+            return real_spawn(spec)
+
+        sup._spawn = spawn
+        sup.kill("router")
+        sup.running["router"].process.wait(timeout=10)
+        sup.poll()  # returns once the new router is ready, then restarts the follower
+        assert ready.exists() and sup.pids()["follower"] != follower_pid
+        assert spawned == [("router", True), ("follower", True)]  # the old router's file, then the new one's
+        assert sup.restarts() == {"router": 1, "follower": 1}
+    finally:
+        sup.stop(timeout=30)
