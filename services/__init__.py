@@ -1,1 +1,1 @@
-"""All I/O: data-set loaders, reports, the zenoh services and the ``terrain`` CLI."""
+"""All I/O: the runtime, the streaming services (nodes), files (io), the offline commands and the ``terrain`` CLI."""

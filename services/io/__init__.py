@@ -1,0 +1,1 @@
+"""Files: recordings, frame assembly, results, model bundles, messages, data sets, recover, import, calibration."""

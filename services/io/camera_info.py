@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.sensors.camera import PinholeCamera
+from schemas import topics as T
 from schemas.codec import typename_of
 from schemas.errors import DecodeError
 from schemas.images import camera_info_msg
@@ -60,3 +61,18 @@ def camera_from_info(msg: Any, *, topic: str | None = None) -> PinholeCamera:
         return PinholeCamera.from_camera_info(msg)
     except ValueError as exc:
         raise DecodeError(str(exc), schema=schema, topic=topic) from exc
+
+
+def baseline_from_info(info_r: Any, *, topic: str = T.RIGHT_CAMERA_INFO) -> float:
+    """Baseline (m) from the right camera_info's P: P[0, 3] = -fx * b (ROS stereo convention).
+
+    Raises
+    ------
+    schemas.errors.DecodeError
+        Naming ``topic`` and field ``p`` when P holds no baseline.
+    """
+    p = np.asarray(info_r.p, dtype=np.float64).reshape(3, 4)
+    if p[0, 0] <= 0 or p[0, 3] >= 0:
+        raise DecodeError(f"right camera_info P has no baseline (P[0,3] = {p[0, 3]})",
+                          schema="sensor_msgs/msg/CameraInfo", topic=topic, field="p")
+    return float(-p[0, 3] / p[0, 0])

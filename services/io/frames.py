@@ -23,9 +23,8 @@ from pipeline.features.frame import StereoInput
 from pipeline.sensors.camera import PinholeCamera
 from schemas import codec
 from schemas import topics as T
-from schemas.errors import DecodeError
 from schemas.images import compressed_image_array, image_array
-from services.io.camera_info import camera_from_info
+from services.io.camera_info import baseline_from_info, camera_from_info
 from services.io.recording import RecordingError, open_recording
 
 log = logging.getLogger(__name__)
@@ -121,21 +120,6 @@ class PoseHistory:
 
 
 # ------------------------------------------------------------------------------------------------ calibration, images
-
-
-def baseline_from_info(info_r: Any, *, topic: str = T.RIGHT_CAMERA_INFO) -> float:
-    """Baseline (m) from the right camera_info's P: P[0, 3] = -fx * b (ROS stereo convention).
-
-    Raises
-    ------
-    schemas.errors.DecodeError
-        Naming ``topic`` and field ``p`` when P holds no baseline.
-    """
-    p = np.asarray(info_r.p, dtype=np.float64).reshape(3, 4)
-    if p[0, 0] <= 0 or p[0, 3] >= 0:
-        raise DecodeError(f"right camera_info P has no baseline (P[0,3] = {p[0, 3]})",
-                          schema="sensor_msgs/msg/CameraInfo", topic=topic, field="p")
-    return float(-p[0, 3] / p[0, 0])
 
 
 def camera_image(msg: Any, typename: str, topic: str) -> np.ndarray:

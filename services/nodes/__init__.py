@@ -1,0 +1,1 @@
+"""The streaming services: features, classify, fuse, map, replay, capture, record, view."""

@@ -1,0 +1,1 @@
+"""``terrain regress`` and ``terrain export-map``: what a run wrote, compared with a baseline or drawn."""

@@ -1,0 +1,1 @@
+"""The tools: ``train``, ``synth``, ``info``, ``certs``, ``pds-info``."""
