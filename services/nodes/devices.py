@@ -5,11 +5,13 @@ SVS text stored on the device, or None). ``grab`` raises :class:`DeviceLost` whe
 capture loop closes and re-opens it), :class:`EndOfStream` when a file source ends, and :class:`DeviceError` for
 everything else a user must fix (no library, no camera, a bad mode).
 
-Never run against real hardware here (no camera, no libdc1394 on the development machines). On a real Videre head,
-check before trusting it:
+Never run against real hardware here (no camera on the development machines). Where libdc1394-dev is installed,
+``tests/services/nodes/test_devices_dc1394.py`` checks every bound symbol against the real library and the ctypes
+layouts (``dc1394camera_t`` up to ``model_id``, ``dc1394video_frame_t``) and enum values against its headers. On a
+real Videre head, check before trusting it:
 
-1. the ctypes layouts (``dc1394camera_t`` up to ``vendor_id``, ``dc1394video_frame_t``) and the enum values below
-   (YUV422 modes, frame rates, feature ids) against the installed libdc1394 headers;
+1. that the head answers the IIDC calls below (mode, rate, features) and the Videre registers as the ROS driver reads
+   them;
 2. the byte order of interleaved stereo (``left_byte=1``, as ROS's videre_stereo_cam reads it: a near object must
    sit further right in the left image) and the Bayer pattern of colour heads;
 3. the SVS conventions: ``proj[0,3]`` in px·mm, kappa/tau on normalised coordinates, Rx/Ry/Rz as a Rodrigues vector;
@@ -26,6 +28,7 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import cv2
@@ -119,6 +122,52 @@ class _Frame(ctypes.Structure):  # dc1394video_frame_t
     ]
 
 
+_CAM, _FRAME, _ENUM = ctypes.POINTER(_Camera), ctypes.POINTER(_Frame), ctypes.c_int
+DC1394_FUNCTIONS: dict[str, tuple[Any, tuple[Any, ...]]] = {
+    # name: (restype, argtypes) as dc1394/*.h declares them. Exported symbols only: the singular
+    # dc1394_{get,set}_control_register are static inline in register.h, not in libdc1394.so.
+    "dc1394_new": (ctypes.c_void_p, ()),
+    "dc1394_free": (None, (ctypes.c_void_p,)),
+    "dc1394_camera_enumerate": (_ENUM, (ctypes.c_void_p, ctypes.POINTER(ctypes.POINTER(_CameraList)))),
+    "dc1394_camera_free_list": (None, (ctypes.POINTER(_CameraList),)),
+    "dc1394_camera_new": (_CAM, (ctypes.c_void_p, ctypes.c_uint64)),
+    "dc1394_camera_free": (None, (_CAM,)),
+    "dc1394_error_get_string": (ctypes.c_char_p, (_ENUM,)),
+    "dc1394_get_control_registers": (_ENUM, (_CAM, ctypes.c_uint64, ctypes.POINTER(ctypes.c_uint32), ctypes.c_uint32)),
+    "dc1394_set_control_registers": (_ENUM, (_CAM, ctypes.c_uint64, ctypes.POINTER(ctypes.c_uint32), ctypes.c_uint32)),
+    "dc1394_video_set_iso_speed": (_ENUM, (_CAM, _ENUM)),
+    "dc1394_video_set_mode": (_ENUM, (_CAM, _ENUM)),
+    "dc1394_video_set_framerate": (_ENUM, (_CAM, _ENUM)),
+    "dc1394_video_set_transmission": (_ENUM, (_CAM, _ENUM)),
+    "dc1394_feature_set_mode": (_ENUM, (_CAM, _ENUM, _ENUM)),
+    "dc1394_feature_set_value": (_ENUM, (_CAM, _ENUM, ctypes.c_uint32)),
+    "dc1394_capture_setup": (_ENUM, (_CAM, ctypes.c_uint32, ctypes.c_uint32)),
+    "dc1394_capture_dequeue": (_ENUM, (_CAM, _ENUM, ctypes.POINTER(_FRAME))),
+    "dc1394_capture_enqueue": (_ENUM, (_CAM, _FRAME)),
+    "dc1394_capture_stop": (_ENUM, (_CAM,)),
+}
+"""Every libdc1394 function this module calls, with its C signature; :func:`bind_dc1394` binds exactly these."""
+
+
+def bind_dc1394(lib: Any) -> SimpleNamespace:
+    """The functions of :data:`DC1394_FUNCTIONS` from ``lib``, typed; nothing else of the library is reachable.
+
+    Raises
+    ------
+    DeviceError
+        When ``lib`` lacks one of them (another libdc1394 ABI).
+    """
+    bound = {}
+    for name, (restype, argtypes) in DC1394_FUNCTIONS.items():
+        try:
+            func = getattr(lib, name)
+        except AttributeError:
+            raise DeviceError(f"libdc1394 has no function {name}: libdc1394 2.x (libdc1394.so.25) is needed") from None
+        func.restype, func.argtypes = restype, list(argtypes)
+        bound[name] = func
+    return SimpleNamespace(**bound)
+
+
 # libdc1394 v2 enums (dc1394/types.h, control.h, video.h)
 DC1394_VIDEO_MODES = {"320x240": 65, "640x480": 67, "1024x768": 74, "1280x960": 79}  # the YUV422 modes Videre uses
 DC1394_FRAMERATES = {1.875: 32, 3.75: 33, 7.5: 34, 15.0: 35, 30.0: 36, 60.0: 37}
@@ -174,32 +223,10 @@ class Dc1394Camera:
         self.guid, self.mode, self.rate = guid, mode, max(rates)
         self.exposure, self.gain, self.stoc = exposure, gain, stoc
         self.left_byte, self.bayer, self.dpp = left_byte, bayer, dpp
-        self._lib = load_dc1394()
-        self._declare()
+        self._lib = bind_dc1394(load_dc1394())
         self._ctx = None
         self._cam = None
         self._index = 0
-
-    def _declare(self) -> None:
-        lib = self._lib
-        lib.dc1394_new.restype = ctypes.c_void_p
-        lib.dc1394_free.argtypes = [ctypes.c_void_p]
-        lib.dc1394_camera_enumerate.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.POINTER(_CameraList))]
-        lib.dc1394_camera_free_list.argtypes = [ctypes.POINTER(_CameraList)]
-        lib.dc1394_camera_new.restype = ctypes.POINTER(_Camera)
-        lib.dc1394_camera_new.argtypes = [ctypes.c_void_p, ctypes.c_uint64]
-        lib.dc1394_camera_free.argtypes = [ctypes.POINTER(_Camera)]
-        lib.dc1394_error_get_string.restype = ctypes.c_char_p
-        lib.dc1394_get_control_register.argtypes = [ctypes.POINTER(_Camera), ctypes.c_uint64,
-                                                    ctypes.POINTER(ctypes.c_uint32)]
-        lib.dc1394_set_control_register.argtypes = [ctypes.POINTER(_Camera), ctypes.c_uint64, ctypes.c_uint32]
-        lib.dc1394_capture_dequeue.argtypes = [ctypes.POINTER(_Camera), ctypes.c_int,
-                                               ctypes.POINTER(ctypes.POINTER(_Frame))]
-        lib.dc1394_capture_enqueue.argtypes = [ctypes.POINTER(_Camera), ctypes.POINTER(_Frame)]
-        for name in ("dc1394_video_set_mode", "dc1394_video_set_framerate", "dc1394_video_set_iso_speed",
-                     "dc1394_video_set_transmission", "dc1394_capture_stop", "dc1394_feature_set_mode",
-                     "dc1394_feature_set_value", "dc1394_capture_setup"):
-            getattr(lib, name).argtypes = None  # varying int arguments after the camera pointer
 
     def _check(self, err: int, what: str) -> None:
         if err != 0:
@@ -262,12 +289,14 @@ class Dc1394Camera:
 
     def _register(self, offset: int) -> int:
         value = ctypes.c_uint32()
-        self._check(self._lib.dc1394_get_control_register(self._cam, offset, ctypes.byref(value)),
+        self._check(self._lib.dc1394_get_control_registers(self._cam, offset, ctypes.byref(value), 1),
                     f"reading register {offset:#x}")
         return int(value.value)
 
     def _set_register(self, offset: int, value: int) -> None:
-        self._check(self._lib.dc1394_set_control_register(self._cam, offset, value), f"writing register {offset:#x}")
+        word = ctypes.c_uint32(value)
+        self._check(self._lib.dc1394_set_control_registers(self._cam, offset, ctypes.byref(word), 1),
+                    f"writing register {offset:#x}")
 
     def calibration_text(self) -> str | None:
         """The SVS parameter text in the head's flash (None if it holds none)."""
