@@ -11,7 +11,7 @@ export MALLOC_MMAP_THRESHOLD_ ?= 67108864
 export MALLOC_TRIM_THRESHOLD_ ?= 268435456
 export MALLOC_TOP_PAD_ ?= 67108864
 
-.PHONY: test demo lint eval bench clean
+.PHONY: test demo lint system-deps eval bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,7 +22,16 @@ $(STAMP): pyproject.toml
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-test: lint
+# the Videre ABI tests (tests/services/nodes/test_devices_dc1394.py) read libdc1394's headers: install them where we
+# can (root with apt-get; quiet, at most 5 min, never failing the build), else those tests skip
+DC1394_DEV ?= libdc1394-dev
+system-deps:
+	@-if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && ! dpkg -s $(DC1394_DEV) >/dev/null 2>&1; then \
+	  DEBIAN_FRONTEND=noninteractive timeout 300 apt-get install -y -q $(DC1394_DEV) >/dev/null 2>&1 || true; fi; \
+	echo '#include <dc1394/dc1394.h>' | cc -E -x c - >/dev/null 2>&1 || \
+	  echo "libdc1394-dev not installed (needs root and apt-get): the libdc1394 ABI tests skip"
+
+test: lint system-deps
 	$(BIN)/python -m pytest -q -m "not slow"
 
 demo: $(STAMP)
