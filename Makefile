@@ -27,7 +27,9 @@ lint: $(STAMP)
 DC1394_DEV ?= libdc1394-dev
 system-deps:
 	@-if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && ! dpkg -s $(DC1394_DEV) >/dev/null 2>&1; then \
-	  DEBIAN_FRONTEND=noninteractive timeout 300 apt-get install -y -q $(DC1394_DEV) >/dev/null 2>&1 || true; fi; \
+	  export DEBIAN_FRONTEND=noninteractive; timeout 300 apt-get install -y -q $(DC1394_DEV) >/dev/null 2>&1 || \
+	  { timeout 300 apt-get update -q >/dev/null 2>&1 && \
+	    timeout 300 apt-get install -y -q $(DC1394_DEV) >/dev/null 2>&1; } || true; fi; \
 	echo '#include <dc1394/dc1394.h>' | cc -E -x c - >/dev/null 2>&1 || \
 	  echo "libdc1394-dev not installed (needs root and apt-get): the libdc1394 ABI tests skip"
 
