@@ -28,6 +28,8 @@ def _demo(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--name", default="beach", help="results/<name>.mcap and .rrd (default beach)")
     d.add_argument("--results", type=Path, default=RESULTS_DIR, help="results folder")
     d.add_argument("--max-frames", type=int, help="replay only the first N frames")
+    add_remap(d, "rename a topic of the recording to the pipeline's, e.g. /cam/left/image_raw=stereo/left/image_raw "
+                 "(repeatable; `terrain info FILE` suggests them)")
     d.add_argument("--view", action="store_true",
                    help=f"also serve the recording to a Rerun viewer over gRPC on 127.0.0.1:{RERUN_GRPC_PORT} (open "
                    f"it with `rerun rerun+http://127.0.0.1:{RERUN_GRPC_PORT}/proxy`)")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from schemas import topics as T
 from services.io.bundles import load_models
-from services.io.recording import open_recording
+from services.io.recording import open_recording, parse_remaps
 from services.nodes.mapping import CHECKPOINT_ENV
 from services.nodes.record import DEFAULT_TOPICS
 from services.runtime.bus import Bus, BusOptions
@@ -161,6 +161,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from services.nodes import replay as replay_mod  # noqa: PLC0415 - needs the zenoh session setup above
 
     t_start = time.perf_counter()
+    remap = parse_remaps(getattr(args, "remap", []))  # a bad FROM=TO is refused before anything starts
     config = load_config(args.config)
     models = load_models(config.models)
     results = Path(args.results)
@@ -194,6 +195,7 @@ def run_demo(args: argparse.Namespace) -> int:
                 rate=None,
                 lockstep=True,
                 max_frames=args.max_frames,
+                remap=remap,
                 timeout_s=config.replay.lockstep_timeout_s,
                 stop=stop,
             )

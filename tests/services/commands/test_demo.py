@@ -27,3 +27,27 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
     for path in ("/rover/stereo/left/image_raw/compressed", "/rover/stereo/points2", "/rover/terrain/fused/bayes",
                  "/rover/terrain/class/color/image", "/rover/terrain/map/grid"):
         assert entities[path] >= 3, (path, entities[path])  # one row per frame (+ static context)
+
+
+def test_demo_takes_another_robots_topic_names_with_remap(tmp_path, capsys):
+    """The left camera under another robot's name streams through with --remap (given ROS-style, with a leading
+    slash)."""
+    from services.io.recording import RecordingWriter
+    from services.runtime.paths import BUNDLED_TRAVERSE
+
+    renamed = tmp_path / "robot.mcap"
+    rec = open_recording(BUNDLED_TRAVERSE)
+    first_frames = sorted({m.log_time_ns for m in rec.messages() if m.topic.endswith("left/image_raw/compressed")})[:2]
+    with RecordingWriter(renamed) as out:
+        for m in open_recording(BUNDLED_TRAVERSE).messages():
+            if m.log_time_ns > first_frames[-1]:
+                break
+            topic = "robot/cam/left/compressed" if m.topic == "rover/stereo/left/image_raw/compressed" else m.topic
+            out.write_raw(topic, m.typename, m.data, log_time_ns=m.log_time_ns)
+    argv = ["demo", str(renamed), "--name", "r", "--results", str(tmp_path), "--no-rrd"]
+    assert main([*argv, "--remap", "/robot/cam/left/compressed=rover/stereo/left/image_raw/compressed"]) == 0
+    assert "2 frames replayed in lockstep" in capsys.readouterr().out
+    counts = Counter(m.topic for m in open_recording(tmp_path / "r.mcap").messages())
+    assert counts["rover/terrain/done"] == 2 and counts["rover/terrain/fused/bayes"] == 2
+    assert main([*argv, "--remap", "no-equals-sign"]) == 2  # refused in one line before anything starts
+    assert "no-equals-sign" in capsys.readouterr().err
