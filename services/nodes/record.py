@@ -99,6 +99,10 @@ def log_time_ns(env: Envelope, received_ns: int) -> int:
     return received_ns if stamp is None or stamp < 0 else stamp
 
 
+HELD_HEALTH = 256
+"""Health messages kept while no data has come (the oldest go first): about 30 s of nine services' heartbeats."""
+
+
 @dataclass
 class RecordStats:
     """What a recorder wrote: messages per topic and the files (in order)."""
@@ -142,6 +146,8 @@ class SplitRecorder:
         self.started = _dt.datetime.now(_dt.UTC).isoformat()
         self._writer: RecordingWriter | None = None
         self._first_ns: int | None = None
+        self._data_ns: int | None = None  # the latest log time of a data message: the recording's clock
+        self._held: deque[tuple[Envelope, int]] = deque(maxlen=HELD_HEALTH)
 
     def _part_path(self, index: int) -> Path:
         if not self.splitting:
@@ -172,9 +178,26 @@ class SplitRecorder:
         return writer
 
     def write(self, env: Envelope, *, received_ns: int | None = None) -> None:
-        """Record one envelope's CDR bytes as they are."""
+        """Record one envelope's CDR bytes as they are.
+
+        Data messages are logged at their header stamp. Health (``diagnostics``, stamped with the wall clock, which
+        the message keeps) is logged at the latest data log time, so a replayed run's file stays on the
+        recording's clock (and a live run's on the camera's); health that comes before any data waits for it."""
         received_ns = time.time_ns() if received_ns is None else received_ns
+        if env.topic == T.DIAGNOSTICS:
+            if self._data_ns is None:
+                self._held.append((env, received_ns))
+                return
+            self._write(env, self._data_ns)
+            return
         t = log_time_ns(env, received_ns)
+        self._data_ns = t if self._data_ns is None else max(self._data_ns, t)
+        while self._held:
+            self._write(self._held.popleft()[0], t)
+        self._write(env, t)
+
+    def _write(self, env: Envelope, t: int) -> None:
+        """Write ``env`` at log time ``t`` (opening the next part first when splitting)."""
         if self._writer is not None and self.splitting:
             full = (self.split_bytes is not None and self._writer.payload_bytes >= self.split_bytes)
             late = (self.split_ns is not None and self._first_ns is not None and t - self._first_ns >= self.split_ns)
@@ -204,7 +227,10 @@ class SplitRecorder:
             self._writer._writer.flush()  # noqa: SLF001
 
     def close(self) -> None:
-        """Finish the current file (idempotent)."""
+        """Finish the current file (idempotent); health that never saw data is written at its receipt time."""
+        while self._held:
+            env, received_ns = self._held.popleft()
+            self._write(env, received_ns)
         if self._writer is not None:
             self._writer.close()
             self._writer = None

@@ -111,3 +111,30 @@ def test_splitting_by_size_and_time_gives_readable_parts(router, tmp_path):
     assert [f.name for f in rec.stats.files] == [f"t_{i:04d}.mcap" for i in range(4)]
     for i, f in enumerate(rec.stats.files):
         assert {m.log_time_ns for m in open_recording(f).messages()} == {i * 1_000_000_000}
+
+
+def test_health_is_logged_on_the_recordings_clock(tmp_path):
+    """Diagnostics carry the wall clock; in the file they sit at the latest data time, so a replayed run spans the
+    traverse, not 1970 to today (health from before the first frame waits for it)."""
+    from services.runtime.node import NodeStats, diagnostics_envelope
+
+    wall = time.time_ns()
+    data = [out(T.DONE, codec.make("terrain_msgs/msg/FrameDone", header=codec.header(s, "odom"), sequence=i,
+                                   source_publish_time=0.0, message=""), i, 0.0)
+            for i, s in enumerate((5_000_000_000, 5_500_000_000))]
+    health = [diagnostics_envelope("map", NodeStats(), wall + k) for k in range(4)]
+    rec = SplitRecorder(tmp_path / "t.mcap")
+    for env in (health[0], health[1], data[0], health[2], data[1], health[3]):
+        rec.write(env, received_ns=wall)
+    rec.close()
+    got = [(m.topic, m.log_time_ns) for m in open_recording(tmp_path / "t.mcap").messages()]
+    assert got == [("rover/diagnostics", 5_000_000_000)] * 2 + [("rover/terrain/done", 5_000_000_000),
+                   ("rover/diagnostics", 5_000_000_000), ("rover/terrain/done", 5_500_000_000),
+                   ("rover/diagnostics", 5_500_000_000)]
+    first = next(m for m in open_recording(tmp_path / "t.mcap").messages() if m.topic == "rover/diagnostics")
+    assert codec.stamp_ns(first.decode().header) == wall  # the wall time is kept in the message
+
+    only_health = SplitRecorder(tmp_path / "h.mcap")  # no data ever: written at receipt time when closing
+    only_health.write(health[0], received_ns=wall)
+    only_health.close()
+    assert [m.log_time_ns for m in open_recording(tmp_path / "h.mcap").messages()] == [wall]
