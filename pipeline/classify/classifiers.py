@@ -406,8 +406,8 @@ def _jsonable(params: dict) -> dict:
 
 class PosteriorEvaluator:
     """A discriminative classifier seen through :class:`~pipeline.classify.mog_fast.MixtureEvaluator`'s interface, so
-    that
-    :class:`~pipeline.classify.terrain_models.TerrainModels` classifies pixels and patches with any classifier type.
+    that :class:`~pipeline.classify.terrain_models.TerrainModels` classifies pixels and patches with any classifier
+    type.
 
     A discriminative model has no feature density: the confidence score is ln max_i P(C_i | y) instead, ranked
     among the training scores like the MoG's ln f(y) (``pipeline.mapping.terrain_map.density_confidence``).

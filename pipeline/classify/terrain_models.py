@@ -2,8 +2,7 @@
 
 Training (``terrain train``) and the streaming stages use this one class: :meth:`TerrainModels.fit` trains
 every model from labelled :class:`~pipeline.features.frame.FrameFeatures`, :meth:`TerrainModels.classify` turns one
-frame's
-features into per-modality patch posteriors (Eq. 17) and the fused ones (Eq. 18-24) with their confidence P(y_t)
+frame's features into per-modality patch posteriors (Eq. 17) and the fused ones (Eq. 18-24) with their confidence P(y_t)
 (Eq. 34, see ``pipeline.mapping.terrain_map``).
 """
 

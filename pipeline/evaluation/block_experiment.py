@@ -7,10 +7,10 @@ The patches, their truth (Eq. 25) and the per-image scoring units are exactly th
 
 A method is a :class:`BlockMethod`: which base features (by name prefix), which context statistics, which classifier
 (:mod:`pipeline.classify.classifiers`), whether a second stage sees neighbourhood averages of the first stage's
-posteriors
-(auto-context, trained on leave-one-group-out posteriors of the training images), and how much posterior smoothing
-(a mean-field Potts prior over the 8 neighbouring patches). :func:`cross_validate` scores methods by leave-groups-out
-cross-validation over the training images only (groups = panoramas for MarsScapes), for model selection.
+posteriors (auto-context, trained on leave-one-group-out posteriors of the training images), and how much posterior
+smoothing (a mean-field Potts prior over the 8 neighbouring patches). :func:`cross_validate` scores methods by
+leave-groups-out cross-validation over the training images only (groups = panoramas for MarsScapes), for model
+selection.
 
 Base block features come from a caller-supplied function (``services`` caches them on disk); nothing here does I/O.
 """

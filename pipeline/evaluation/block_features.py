@@ -20,8 +20,7 @@ std) of every base feature: the strongest lever measured in issue 8's scratch st
 Blocks are the :func:`pipeline.features.patches.block_patches` cells: block ``(r, c)`` covers rows ``16 r .. 16 r + 15``
 and columns ``16 c .. 16 c + 15``, the last row/column of blocks being partial; means are over the real pixels only
 (identical to :func:`pipeline.features.patches.patch_mean` on that grid). Everything is numpy/OpenCV/PyWavelets, numpy
-in,
-numpy out; no I/O.
+in, numpy out; no I/O.
 """
 
 from __future__ import annotations

@@ -15,8 +15,7 @@ Checkpoints (nothing is lost in lockstep, even when the map is killed)
 -------------------------------------------------
 With a checkpoint folder (``checkpoint_dir``, or the ``TERRAIN_MAP_CHECKPOINT`` environment variable that
 ``services.commands.demo.service_specs`` sets per run) the map survives a kill -9: before a frame's FrameDone leaves,
-the
-frame's fused message is appended to a journal (``map_journal.bin``, flushed to the OS, so a killed process loses
+the frame's fused message is appended to a journal (``map_journal.bin``, flushed to the OS, so a killed process loses
 nothing; not fsynced, so a power cut may), and every ``checkpoint_every`` frames the whole state is written as a
 snapshot (``map_state.npz``, atomically) and the journal restarts. A restarted map loads the snapshot and
 re-integrates the journal (the same inputs in the same order: the same state, bit for bit); frames that had their

@@ -4,8 +4,7 @@ Key = ``<namespace>/<topic>`` (``tf_static`` stays global), payload = the CDR by
 sequence number, the source's publish wall time and the ROS 2 type name (``<Qd`` + UTF-8), so a subscriber needs
 no schema registry and latency is measured from the source. Publishers are RELIABLE with ``CongestionControl.BLOCK``
 (measured here: 300/300 frames of 921,600 B in order), so nothing is dropped silently on the wire; live sources drop
-stale frames at
-the stage queues instead, and count it.
+stale frames at the stage queues instead, and count it.
 """
 
 from __future__ import annotations

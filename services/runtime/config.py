@@ -143,8 +143,7 @@ RANGE_SETS = ("thesis", "extended")
 
 def _classifier_types() -> tuple[str, ...]:
     """``mog`` and :data:`pipeline.classify.classifiers.CLASSIFIER_TYPES`, imported only when needed (it loads
-    scikit-learn,
-    which services that never check a non-MoG type, such as ``replay``, should not pay for at start)."""
+    scikit-learn, which services that never check a non-MoG type, such as ``replay``, should not pay for at start)."""
     from pipeline.classify.classifiers import CLASSIFIER_TYPES
 
     return ("mog", *CLASSIFIER_TYPES)

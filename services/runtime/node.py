@@ -2,8 +2,7 @@
 
 A service is a :class:`Node`: ``handle(envelope)`` returns the envelopes to publish. :func:`run` drives a node over
 any iterable of envelopes (tests pass lists; ``services.runtime.bus.serve`` passes what zenoh delivers), so the same
-code
-runs in one process or behind zenoh. Every envelope carries the source frame's ``sequence`` and the wall-clock time
+code runs in one process or behind zenoh. Every envelope carries the source frame's ``sequence`` and the wall-clock time
 at which the source published it, so latency is measurable on replayed data whose stamps lie in the past.
 """
 

@@ -1,8 +1,7 @@
 """The named block-feature configurations that ``terrain eval`` runs beside the thesis's methods (issue 8).
 
 Each entry is a :class:`pipeline.evaluation.block_experiment.BlockMethod`; their names are the method names of the
-tables and
-the JSON. Model selection is by leave-groups-out cross-validation over the training images only
+tables and the JSON. Model selection is by leave-groups-out cross-validation over the training images only
 (:func:`pipeline.evaluation.block_experiment.cross_validate`); :func:`cv_groups` says what a group is per data set.
 """
 
@@ -53,9 +52,8 @@ trees, ``mlp`` a 64-unit perceptron (``ens``: 5 seeds averaged); ``block`` = the
 too; ``autoctx`` = a second stage on neighbourhood means of leave-one-group-out posteriors; ``smooth`` = mean-field
 smoothing of the posteriors over the 8 neighbouring patches. ``cnn`` = the small convolutional network of
 :mod:`pipeline.evaluation.block_cnn` trained here on the training images (needs the ``cnn`` extra, PyTorch):
-``imnorm`` =
-input standardised per image, ``gray`` = luminance only, ``ens`` = 3 seeds averaged; ``mlp_cnn_avg`` = the mean
-posteriors of ``mlp_ctx_ens`` and ``cnn``."""
+``imnorm`` = input standardised per image, ``gray`` = luminance only, ``ens`` = 3 seeds averaged; ``mlp_cnn_avg`` = the
+mean posteriors of ``mlp_ctx_ens`` and ``cnn``."""
 
 DEFAULT: tuple[str, ...] = (
     "lr_block",
