@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import struct
 from collections.abc import Iterable
 from importlib import resources
 from typing import Any
@@ -349,3 +350,38 @@ def warm_up(typenames: Iterable[str]) -> None:
     (2-17 ms each), which would otherwise land on a service's first frame."""
     for typename in typenames:
         decode(encode(make(typename)), typename)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# header stamps without decoding
+
+_STAMP = {b"\x00\x01": struct.Struct("<iI"), b"\x00\x00": struct.Struct(">iI")}  # CDR_LE, CDR_BE encapsulations
+
+
+def _stamp_offset(typename: str) -> int | None:
+    """Byte offset of the header stamp in a message's CDR (after the 4-byte encapsulation): 4 for a message whose
+    first field is a ``std_msgs/Header``, 8 for a ``TFMessage`` (its first transform's, after the length), else
+    None."""
+    fields = TYPESTORE.fielddefs.get(typename)
+    if not fields or not fields[1]:
+        return None
+    first = fields[1][0][1]
+    if first == (Nodetype.NAME, "std_msgs/msg/Header"):
+        return 4
+    if typename == "tf2_msgs/msg/TFMessage":
+        return 8
+    return None
+
+
+def header_stamp_ns(data: bytes | bytearray | memoryview, typename: str) -> int | None:
+    """The header stamp (ns) of a CDR-encoded message read from its bytes, without decoding the message (an image's
+    pixels are not touched); a ``TFMessage``'s first transform's. None for a type without a header in front, an
+    empty ``TFMessage`` or bytes too short to hold one."""
+    offset = _stamp_offset(typename)
+    fmt = _STAMP.get(bytes(data[:2]))
+    if offset is None or fmt is None or len(data) < offset + fmt.size:
+        return None
+    if typename == "tf2_msgs/msg/TFMessage" and struct.unpack_from(fmt.format[0] + "I", data, 4)[0] == 0:
+        return None
+    sec, nanosec = fmt.unpack_from(data, offset)
+    return sec * _NS_PER_S + nanosec

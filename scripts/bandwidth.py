@@ -27,7 +27,7 @@ if str(REPO) not in sys.path:
 from schemas import codec  # noqa: E402
 from schemas import topics as T  # noqa: E402
 from services.nodes.record import DEFAULT_TOPICS  # noqa: E402
-from services.nodes.replay import recording_frames  # noqa: E402
+from services.nodes.replay import recording_envelopes  # noqa: E402
 from services.nodes.stages import run_in_process  # noqa: E402
 from services.runtime.config import load_config  # noqa: E402
 
@@ -52,7 +52,7 @@ def measure(recording: Path, frames: int) -> tuple[dict[str, list[int]], dict[st
 
     def inputs():
         nonlocal counted
-        for i, (_, envs) in enumerate(recording_frames(recording)):
+        for i, envs in enumerate(recording_envelopes(recording)):
             if i >= frames:
                 return
             counted += 1

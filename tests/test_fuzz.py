@@ -192,7 +192,7 @@ def test_every_handler_random_payloads(nodes, data):
 def real_envelopes(tmp_path_factory, nodes):
     """Every envelope of a 2-frame synthesised traverse through the chain: inputs and each stage's outputs."""
     from services.cli import main
-    from services.nodes.replay import recording_frames, stamp_envelopes
+    from services.nodes.replay import recording_envelopes, stamp_envelopes
     from services.runtime.node import chain
 
     folder = tmp_path_factory.mktemp("fuzz_chain")
@@ -200,7 +200,7 @@ def real_envelopes(tmp_path_factory, nodes):
     rec = folder / "two.mcap"
     args = ["synth", "--config", str(folder / "beach.toml"), "--frames", "2", "--scale", "0.25", "--seed", "3"]
     assert main([*args, "--out", str(rec)]) == 0
-    inputs = [e for _, f in recording_frames(rec) for e in stamp_envelopes(f, 1.0)]
+    inputs = [e for f in recording_envelopes(rec) for e in stamp_envelopes(f, 1.0)]
     envs = list(chain(nodes[:-1], inputs))
     for e in envs:
         e.encode()

@@ -45,6 +45,7 @@ def _up(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--record", type=Path, help="also record to this MCAP")
     u.add_argument("--save-rrd", type=Path, help="also run the Rerun sink, saving to this .rrd")
     u.add_argument("--live", action="store_true", help="live source: stages drop stale frames (newest wins)")
+    add_input_remap(u)
 
 
 def _service(sub: argparse._SubParsersAction) -> None:
@@ -75,6 +76,7 @@ def _stage(sub: argparse._SubParsersAction, name: str, help_text: str) -> argpar
     p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
     p.add_argument("--live", action="store_true", help="live source: drop the oldest queued input when behind")
     add_bus_arguments(p)
+    add_input_remap(p)
     p.set_defaults(stage=name)
     return p
 
@@ -126,6 +128,7 @@ def _record(sub: argparse._SubParsersAction) -> None:
                    help="stop after S seconds without a message (once one has arrived)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     add_bus_arguments(p)
+    add_input_remap(p)
 
 
 def _router(sub: argparse._SubParsersAction) -> None:
@@ -161,6 +164,14 @@ def _view(sub: argparse._SubParsersAction) -> None:
                 doc="services.nodes.view")
     add_view_arguments(v)
     add_bus_arguments(v, connect_flag="--zenoh-connect")
+    add_input_remap(v)
+
+
+def add_input_remap(parser: argparse.ArgumentParser) -> None:
+    """``--remap KEY=TOPIC`` (repeatable) of a service: another robot's zenoh keys taken as our topics."""
+    parser.add_argument("--remap", dest="bus_remap", action="append", default=[], metavar="KEY=TOPIC",
+                        help="also take zenoh KEY as our TOPIC, e.g. camera/left/image_raw=stereo/left/image_raw "
+                        "(another robot's names, as zenoh-bridge-ros2dds publishes them; repeatable)")
 
 
 def add_capture(sub: argparse._SubParsersAction) -> None:

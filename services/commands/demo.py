@@ -17,7 +17,7 @@ import shutil
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -27,6 +27,7 @@ from services.io.recording import open_recording, parse_remaps
 from services.nodes.mapping import CHECKPOINT_ENV
 from services.nodes.record import DEFAULT_TOPICS
 from services.runtime.bus import Bus, BusOptions
+from services.runtime.bus_flags import input_remap
 from services.runtime.config import load_config
 from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT
 from services.runtime.router import free_endpoint
@@ -49,6 +50,7 @@ def service_specs(
     serve_view: bool = False,
     live: bool = False,
     checkpoint_dir: Path | None = None,
+    remap: Sequence[str] = (),
 ) -> list[ServiceSpec]:
     """The router, the processing services and the optional recorder and viewer, as supervised processes.
 
@@ -59,8 +61,10 @@ def service_specs(
     a restarted map resumes from ``checkpoint_dir`` (``services.nodes.mapping``: journal + snapshot; it must be empty at
     the start of a run; None: no checkpoint). The router takes the upstream stages with it (frames lost in the
     restart are re-sent); the map, the recorder and the viewer reconnect by themselves (zenoh clients).
+    ``remap`` (``KEY=TOPIC`` items) is given to every service but the router: another robot's keys as our topics.
     """
-    common = ["--connect", endpoint] + (["--config", str(config_path)] if config_path else [])
+    remaps = [arg for item in remap for arg in ("--remap", item)]
+    common = ["--connect", endpoint, *remaps] + (["--config", str(config_path)] if config_path else [])
     stage = common + (["--live"] if live else [])
     classifiers = tuple(f"classify_{m}" for m in modalities)
     upstream_of_map = ("features", *classifiers, "fuse")
@@ -78,11 +82,12 @@ def service_specs(
         topics = [*DEFAULT_TOPICS, T.FEATURES]
         specs.append(
             ServiceSpec(
-                "record", ["service", "record", "--out", str(record), "--connect", endpoint, "--topics", *topics]
+                "record",
+                ["service", "record", "--out", str(record), "--connect", endpoint, *remaps, "--topics", *topics],
             )
         )
     if rrd is not None:
-        view = ["service", "view", "--save", str(rrd), "--zenoh-connect", endpoint] + (
+        view = ["service", "view", "--save", str(rrd), "--zenoh-connect", endpoint, *remaps] + (
             ["--serve"] if serve_view else []
         )
         specs.append(ServiceSpec("view", view))
@@ -155,6 +160,16 @@ def watching(supervisor: Supervisor, period_s: float = 0.5) -> Iterator[threadin
         raise failure[0]
 
 
+def print_refused(refused: dict[int, str], unanswered: int, *, shown: int = 20) -> None:
+    """The frames a stage refused, with the reason (the first ``shown``), and those no stage answered."""
+    for seq, why in list(refused.items())[:shown]:
+        print(f"  frame {seq} refused by {why}")
+    if len(refused) > shown:
+        print(f"  ... and {len(refused) - shown} more (terrain/done in the results)")
+    if unanswered > 0:
+        print(f"  {unanswered} frames neither mapped nor refused (see the service logs)")
+
+
 def run_demo(args: argparse.Namespace) -> int:
     """The streaming demo: start, replay in lockstep, stop, score, print."""
     from services.commands.eval.summary import summarize_run  # noqa: PLC0415
@@ -197,6 +212,7 @@ def run_demo(args: argparse.Namespace) -> int:
                 max_frames=args.max_frames,
                 remap=remap,
                 timeout_s=config.replay.lockstep_timeout_s,
+                tolerance_ns=int(config.features.sync_tolerance_ms * 1e6),
                 stop=stop,
             )
         t_replay = time.perf_counter() - t_ready
@@ -211,9 +227,10 @@ def run_demo(args: argparse.Namespace) -> int:
     drops = {n: d.get("dropped", "?") for n, d in summary.diagnostics.items()}
     print(
         f"\n{stats.frames} frames replayed in lockstep in {t_replay:.1f} s = {stats.frames / t_replay:.2f} frames/s; "
-        f"{stats.resent} re-sent; {summary.frames} frames mapped; drops per service {drops}; "
-        f"restarts {supervisor.restarts()}"
+        f"{stats.resent} re-sent; {summary.frames} frames mapped; {len(summary.refused)} refused; "
+        f"drops per service {drops}; restarts {supervisor.restarts()}"
     )
+    print_refused(summary.refused, stats.frames - summary.frames - len(summary.refused))
     print(
         f"results: {mcap_out} ({mcap_out.stat().st_size / 1e6:.1f} MB)"
         + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")
@@ -228,9 +245,10 @@ def run_up(args: argparse.Namespace) -> int:
     models = load_models(config.models)
     endpoint = args.listen or free_endpoint()
     checkpoint = fresh_folder(REPO_ROOT / "results" / "up_logs" / "map_checkpoint")
+    input_remap(args.bus_remap, T.DEFAULT_NAMESPACE)  # a bad KEY=TOPIC is refused before anything starts
     specs = service_specs(
         endpoint, args.config, models.modalities_, record=args.record, rrd=args.save_rrd, live=args.live,
-        checkpoint_dir=checkpoint,
+        checkpoint_dir=checkpoint, remap=args.bus_remap,
     )
     supervisor = Supervisor(specs, log_dir=REPO_ROOT / "results" / "up_logs")
     supervisor.start()

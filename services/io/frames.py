@@ -10,8 +10,8 @@ for, and when it is given up, is a :class:`FramePolicy`.
 
 from __future__ import annotations
 
-import bisect
 import logging
+import time
 from collections.abc import Collection, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -25,6 +25,7 @@ from schemas import codec
 from schemas import topics as T
 from schemas.images import compressed_image_array, image_array
 from services.io.camera_info import baseline_from_info, camera_from_info
+from services.io.poses import OK, WAIT, CameraPose, RoverPoses
 from services.io.recording import RecordingError, open_recording
 
 log = logging.getLogger(__name__)
@@ -34,89 +35,12 @@ LEFT = (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED)
 RIGHT = (T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED)
 INFOS = (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO)
 #: Every (relative) topic a :class:`FrameAssembler` takes.
-FRAME_TOPICS = (*LEFT, *RIGHT, T.LEFT_LABELS, *INFOS, T.ODOM, T.TF_STATIC)
+FRAME_TOPICS = (*LEFT, *RIGHT, T.LEFT_LABELS, *INFOS, T.ODOM, T.TF, T.TF_STATIC)
 
 #: Refusal reasons: the right image never came within the tolerance; the calibration (or a required pose) never
-#: came; the left and right images differ in size.
-UNPAIRED, INCOMPLETE, MISMATCHED = "unpaired", "incomplete", "mismatched"
-
-
-# ------------------------------------------------------------------------------------------------ poses
-
-
-def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
-    """3x3 rotation of a unit quaternion (x, y, z, w), as ROS orders it."""
-    n = np.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def pose_matrix(position: Any, orientation: Any) -> np.ndarray:
-    """4x4 transform from a geometry_msgs Point/Vector3 and Quaternion."""
-    out = np.eye(4)
-    out[:3, :3] = quaternion_matrix(orientation.x, orientation.y, orientation.z, orientation.w)
-    out[:3, 3] = (position.x, position.y, position.z)
-    return out
-
-
-def checked_pose_matrix(position: Any, orientation: Any, topic: str, where: str) -> np.ndarray:
-    """:func:`pose_matrix`, refusing a pose the pipeline cannot use.
-
-    Raises
-    ------
-    ValueError
-        Naming ``topic`` and the field (``where``): a position that is not finite, or an orientation that is no
-        rotation (not finite, or a quaternion of norm ~0).
-    """
-    p = np.array([position.x, position.y, position.z], dtype=np.float64)
-    q = np.array([orientation.x, orientation.y, orientation.z, orientation.w], dtype=np.float64)
-    if not np.isfinite(p).all():
-        raise ValueError(f"{topic}: {where} position is not finite ({', '.join(f'{v:g}' for v in p)})")
-    norm = float(np.linalg.norm(q)) if np.isfinite(q).all() else float("nan")
-    if not norm > 1e-6:
-        raise ValueError(f"{topic}: {where} orientation is not a rotation (quaternion {q.tolist()})")
-    return pose_matrix(position, orientation)
-
-
-class PoseHistory:
-    """Odometry poses by stamp, looked up at the latest pose not after a frame's stamp."""
-
-    def __init__(self) -> None:
-        self.stamps: list[int] = []
-        self.poses: list[np.ndarray] = []
-
-    #: How far back a pose may come and still be taken as a re-sent one (lockstep re-sends the frames in flight):
-    #: farther back is a looped replay or a new recording, which starts a new history.
-    RESEND_HORIZON_NS = 10_000_000_000
-
-    def add(self, stamp: int, pose: np.ndarray) -> None:
-        """Add a pose in stamp order (a re-sent one replaces its stamp's); time going back by more than
-        ``RESEND_HORIZON_NS`` starts a new history."""
-        if self.stamps and stamp < self.stamps[-1] - self.RESEND_HORIZON_NS:
-            self.stamps.clear()
-            self.poses.clear()
-        i = bisect.bisect_left(self.stamps, stamp)
-        if i < len(self.stamps) and self.stamps[i] == stamp:
-            self.poses[i] = pose
-            return
-        self.stamps.insert(i, stamp)
-        self.poses.insert(i, pose)
-
-    def at(self, stamp: int) -> np.ndarray | None:
-        """The latest pose at or before ``stamp`` (None before the first)."""
-        i = bisect.bisect_right(self.stamps, stamp) - 1
-        return self.poses[i] if i >= 0 else None
-
-    def reaches(self, stamp: int) -> bool:
-        """Whether a pose at or after ``stamp`` is in: odometry comes in stamp order, so the pose at ``stamp`` is
-        then final."""
-        return bool(self.stamps) and self.stamps[-1] >= stamp
+#: came; the left and right images differ in size; the rover pose is too far from the image stamp (a gap in the
+#: odometry or ``/tf`` wider than the interpolation limit, or past its ends by more than the extrapolation limit).
+UNPAIRED, INCOMPLETE, MISMATCHED, NO_POSE = "unpaired", "incomplete", "mismatched", "no_pose"
 
 
 # ------------------------------------------------------------------------------------------------ calibration, images
@@ -154,41 +78,55 @@ class FramePolicy:
     """How frames are assembled: what pairs, what a frame waits for, and when it is given up.
 
     A frame (a left image) waits for its right image (in stereo), both camera_infos, and as set here for the
-    odometry up to its stamp, its camera's ``tf_static`` mount and its labels. Each input comes in stamp order
-    on its own topic, so a later message on that topic means the awaited one will not come: a right image later
-    than the tolerance refuses the frame as unpaired, a later label image lets it go on without labels. A frame is
-    given up when more than ``max_pending`` frames wait, and at the end of a stream.
+    rover pose up to its stamp (odometry, else ``/tf``), its camera's ``tf_static`` mount and its labels. Each input
+    comes in stamp order on its own topic, so a later message on that topic means the awaited one will not come: a
+    right image later than the tolerance refuses the frame as unpaired, a later label image lets it go on without
+    labels. A frame is given up when more than ``max_pending`` frames wait, when it has waited ``max_wait_s`` and
+    the input is idle (:meth:`FrameAssembler.expire`), and at the end of a stream.
 
     Attributes
     ----------
     stereo : bool
         Pair each left image with a right image; False: mono frames (``right = None``, baseline 0).
     tolerance_ns : int
-        Largest |right − left| (and |labels − left|) stamp difference [ns] of one frame.
+        Largest |right − left| (and |labels − left|) stamp difference [ns] of one frame (approximate-time pairing).
     max_pending : int
         Frames that may wait; beyond, the oldest is given up.
-    wait_for_odometry, wait_for_mount : bool
-        A frame waits for the odometry up to its stamp / the ``tf_static`` transform of its camera's frame.
+    wait_for_pose, wait_for_mount : bool
+        A frame waits for a rover pose (odometry or ``/tf``) at or after its stamp / the ``tf_static`` transform of
+        its camera's frame.
     require_pose : bool
-        A frame given up without what it waited for of its pose is refused; else it takes the latest pose at or
-        before its stamp (the identity when there is none, counted ``without_pose``) and the identity mount.
+        A frame given up without what it waited for of its pose is refused; else it takes the rover pose as far as
+        it is known (the identity when there is none, counted ``without_pose``) and the identity mount.
     wait_for_labels : bool
         A frame waits for its label image.
+    max_gap_ns, max_extrapolation_ns : int
+        The pose is interpolated between rover poses at most ``max_gap_ns`` apart, and held at most
+        ``max_extrapolation_ns`` past the first or last one; beyond, the frame is refused (``no_pose``).
+    max_wait_s : float or None
+        Wall-clock seconds a frame may wait while no input comes (None: no limit, as offline).
     """
 
     stereo: bool = True
     tolerance_ns: int = 0
     max_pending: int = 128
-    wait_for_odometry: bool = True
+    wait_for_pose: bool = True
     wait_for_mount: bool = True
     require_pose: bool = True
     wait_for_labels: bool = False
+    max_gap_ns: int = 1_000_000_000
+    max_extrapolation_ns: int = 100_000_000
+    max_wait_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.tolerance_ns < 0:
             raise ValueError(f"tolerance_ns must be >= 0, got {self.tolerance_ns}")
         if self.max_pending < 1:
             raise ValueError(f"max_pending must be >= 1, got {self.max_pending}")
+        if self.max_gap_ns <= 0 or self.max_extrapolation_ns < 0:
+            raise ValueError("max_gap_ns must be > 0 and max_extrapolation_ns >= 0")
+        if self.max_wait_s is not None and not self.max_wait_s > 0:
+            raise ValueError(f"max_wait_s must be > 0 (or None), got {self.max_wait_s}")
 
 
 @dataclass
@@ -214,13 +152,15 @@ class Assembled:
 
 @dataclass(frozen=True)
 class Refusal:
-    """A frame given up: ``reason`` is :data:`UNPAIRED`, :data:`INCOMPLETE` or :data:`MISMATCHED`, ``detail``
-    says what happened (``"left image at ... ns never paired with a right image within 5 ms"``)."""
+    """A frame given up: ``reason`` is :data:`UNPAIRED`, :data:`INCOMPLETE`, :data:`MISMATCHED` or :data:`NO_POSE`,
+    ``detail`` says what happened (``"left image at ... ns never paired with a right image within 5 ms"``),
+    ``source_time`` is its left image's publish time."""
 
     sequence: int
     stamp_ns: int
     reason: str
     detail: str
+    source_time: float = 0.0
 
 
 @dataclass
@@ -229,15 +169,16 @@ class _Image:
     sequence: int
     source_time: float
     image: np.ndarray
+    arrived: float = field(default_factory=time.monotonic)
 
 
 class FrameAssembler:
-    """Stereo frames from camera_info, ``tf_static``, odometry and left/right (and label) images, fed in arrival
-    order (:meth:`add`); see :class:`FramePolicy` for what a frame waits for.
+    """Stereo frames from camera_info, ``tf_static``, odometry or ``/tf`` and left/right (and label) images, fed in
+    arrival order (:meth:`add`); see :class:`FramePolicy` for what a frame waits for.
 
-    A frame's pose is the odometry at its stamp composed with its camera's mount (base_link → the camera_info's
-    frame, from ``tf_static``); its camera and baseline come from the camera_infos. Frames are given back in the
-    order of their left images.
+    A frame's pose is the rover pose interpolated at its stamp composed with its camera's mount (base_link → the
+    camera_info's frame, from ``tf_static``): :class:`services.io.poses.RoverPoses`. Its camera and baseline come
+    from the camera_infos. Frames are given back in the order of their left images.
     """
 
     def __init__(self, policy: FramePolicy | None = None, *, stats: FrameStats | None = None) -> None:
@@ -246,8 +187,8 @@ class FrameAssembler:
         self.infos: dict[str, Any] = {}
         self.camera: PinholeCamera | None = None
         self.baseline = 0.0
-        self.mounts: dict[str, np.ndarray] = {}
-        self.poses = PoseHistory()
+        self.poses = RoverPoses(max_gap_ns=self.policy.max_gap_ns,
+                                max_extrapolation_ns=self.policy.max_extrapolation_ns)
         self.lefts: list[_Image] = []
         self.rights: list[_Image] = []
         self.labels: list[_Image] = []
@@ -275,10 +216,11 @@ class FrameAssembler:
         if topic in INFOS:
             self._camera_info(topic, msg)
         elif topic == T.TF_STATIC:
-            self._tf_static(msg)
+            self.poses.add_tf_static(msg, topic)
+        elif topic == T.TF:
+            self.poses.add_tf(msg, topic)
         elif topic == T.ODOM:
-            self.poses.add(codec.stamp_ns(msg.header),
-                           checked_pose_matrix(msg.pose.pose.position, msg.pose.pose.orientation, topic, "pose.pose"))
+            self.poses.add_odometry(msg, topic)
         elif topic in (*LEFT, *RIGHT, T.LEFT_LABELS):
             self._image(topic, typename, msg, sequence, source_time)
         else:
@@ -293,6 +235,21 @@ class FrameAssembler:
         self.labels.clear()
         return decided
 
+    def expire(self, now: float | None = None) -> list[Assembled | Refusal]:
+        """Give up the frames that have waited ``max_wait_s`` (wall clock, ``time.monotonic``), oldest first.
+
+        Called while no input comes: in lockstep nothing more arrives for a frame until it is answered, so a pose
+        or an image that never comes must end the frame (refused, naming what it waited for), not hang it.
+        """
+        if self.policy.max_wait_s is None:
+            return []
+        now = time.monotonic() if now is None else now
+        decided = []
+        while self.lefts and now - self.lefts[0].arrived >= self.policy.max_wait_s:
+            decided.append(self._outcome(self.lefts[0], given_up=True))
+        self._trim()
+        return decided
+
     def _camera_info(self, topic: str, msg: Any) -> None:
         camera = camera_from_info(msg, topic=topic)  # refuses a calibration the pipeline cannot use, before keeping it
         if topic == T.LEFT_CAMERA_INFO:
@@ -300,15 +257,6 @@ class FrameAssembler:
         elif self.policy.stereo:
             self.baseline = baseline_from_info(msg, topic=topic)
         self.infos[topic] = msg
-
-    def _tf_static(self, msg: Any) -> None:
-        mounts = {}
-        for i, tf in enumerate(msg.transforms):
-            where = f"transforms[{i}] ({tf.child_frame_id!r})"
-            mounts[tf.child_frame_id] = checked_pose_matrix(
-                tf.transform.translation, tf.transform.rotation, T.TF_STATIC, where
-            )
-        self.mounts.update(mounts)
 
     def _image(self, topic: str, typename: str, msg: Any, sequence: int, source_time: float) -> None:
         stamp = codec.stamp_ns(msg.header)
@@ -331,14 +279,10 @@ class FrameAssembler:
         wanted = INFOS if self.policy.stereo else (T.LEFT_CAMERA_INFO,)
         return [t for t in wanted if t not in self.infos]
 
-    def _missing_pose(self, left: _Image) -> list[str]:
-        missing = []
-        if self.policy.wait_for_odometry and not self.poses.reaches(left.stamp_ns):
-            missing.append(T.ODOM)
-        info = self.infos.get(T.LEFT_CAMERA_INFO)
-        if self.policy.wait_for_mount and info is not None and info.header.frame_id not in self.mounts:
-            missing.append(f"{T.TF_STATIC} ({info.header.frame_id!r})")
-        return missing
+    def _camera_pose(self, left: _Image, *, final: bool) -> CameraPose:
+        """The left camera's pose at the frame's stamp (the left camera_info must be in)."""
+        return self.poses.camera_pose(self._camera_frame(), left.stamp_ns, wait_for_pose=self.policy.wait_for_pose,
+                                      wait_for_mount=self.policy.wait_for_mount, final=final)
 
     def _labels_pending(self, left: _Image) -> bool:
         """Waiting for labels that may still come: none within the tolerance, and none later either."""
@@ -350,7 +294,9 @@ class FrameAssembler:
         if not self.lefts:
             return ""
         left = self.lefts[0]
-        missing = self._missing_calibration() + self._missing_pose(left)
+        missing = self._missing_calibration()
+        if not missing and (pose := self._camera_pose(left, final=False)).status == WAIT:
+            missing.append(pose.detail)
         if self._labels_pending(left):
             missing.append(T.LEFT_LABELS)
         return ", ".join(missing)
@@ -369,12 +315,20 @@ class FrameAssembler:
 
     def _outcome(self, left: _Image, *, given_up: bool) -> Assembled | Refusal | None:
         """The oldest frame's outcome (it leaves the queue), or None while it waits."""
-        calibration, pose = self._missing_calibration(), self._missing_pose(left)
-        if (calibration or pose or self._labels_pending(left)) and not given_up:
+        calibration = self._missing_calibration()
+        pose = None if calibration else self._camera_pose(left, final=given_up)
+        waiting = calibration or pose.status == WAIT or self._labels_pending(left)
+        if waiting and not given_up:
             return None
-        refused_for = calibration + (pose if self.policy.require_pose else [])
-        if refused_for:
-            return self._refuse(INCOMPLETE, f"no {', '.join(refused_for)} for it")
+        if calibration:
+            return self._refuse(INCOMPLETE, f"no {', '.join(calibration)} for it")
+        if pose.status != OK:
+            if self.policy.require_pose:
+                return (self._refuse(INCOMPLETE, f"no {pose.detail} for it") if pose.status == WAIT
+                        else self._refuse(NO_POSE, f"no pose at {left.stamp_ns} ns: {pose.detail}"))
+            pose = self.poses.fallback(self._camera_frame(), left.stamp_ns)
+            if pose.status != OK:
+                pose = CameraPose(OK, np.eye(4), posed=False)
         right = None
         if self.policy.stereo:
             right = self._match(self.rights, left)
@@ -398,14 +352,15 @@ class FrameAssembler:
                     MISMATCHED,
                     f"left {left.image.shape[1]}x{left.image.shape[0]} and right "
                     f"{right.image.shape[1]}x{right.image.shape[0]} images differ in size",
+                    left.source_time,
                 )
-        return self._assembled(left, right, labels)
+        return self._assembled(left, right, labels, pose)
 
     def _refuse(self, reason: str, detail: str) -> Refusal:
         """Give up the oldest frame; its left image is counted unpaired."""
         left = self.lefts.pop(0)
         self.stats.unpaired += 1
-        return Refusal(left.sequence, left.stamp_ns, reason, detail)
+        return Refusal(left.sequence, left.stamp_ns, reason, detail, left.source_time)
 
     def _match(self, images: list[_Image], left: _Image) -> _Image | None:
         """The first of ``images`` within the tolerance of ``left``."""
@@ -420,13 +375,15 @@ class FrameAssembler:
         images[:] = [i for i in images if i.stamp_ns > match.stamp_ns]
         return match.image
 
-    def _assembled(self, left: _Image, right: _Image | None, labels: np.ndarray | None) -> Assembled:
+    def _camera_frame(self) -> str:
+        """The left camera's frame (its camera_info's, a leading ``/`` of ROS 1 names dropped)."""
+        return self.infos[T.LEFT_CAMERA_INFO].header.frame_id.strip("/")
+
+    def _assembled(self, left: _Image, right: _Image | None, labels: np.ndarray | None, pose: CameraPose
+                   ) -> Assembled:
         info = self.infos[T.LEFT_CAMERA_INFO]
-        odom = self.poses.at(left.stamp_ns)
-        if odom is None:
+        if not pose.posed:
             self.stats.without_pose += 1
-            odom = np.eye(4)
-        mount = self.mounts.get(info.header.frame_id, np.eye(4))
         frame = StereoInput(
             left.sequence,
             left.stamp_ns,
@@ -434,7 +391,7 @@ class FrameAssembler:
             None if right is None else right.image,
             self.camera,
             self.baseline if right is not None else 0.0,
-            odom @ mount,
+            pose.matrix,
             labels,
         )
         self.stats.frames += 1
@@ -458,30 +415,100 @@ class FrameAssembler:
 # ------------------------------------------------------------------------------------------------ recordings
 
 
-def recording_policy(topics: Collection[str], *, max_pending: int = 32) -> FramePolicy:
-    """How a recording's frames are assembled, from the (relative) topics it has: exact stamps, stereo when it has
-    a right image topic; a frame waits for the odometry and mount only when the recording has them, and for
-    labels when it has a labels topic; without a pose it takes the identity (counted ``without_pose``)."""
+DEFAULT_TOLERANCE_NS = 5_000_000
+"""Left/right pairing tolerance of recordings, as ``[features] sync_tolerance_ms`` (a stereo head's two images carry
+one stamp; unsynchronised cameras need more)."""
+
+
+def recording_policy(topics: Collection[str], *, max_pending: int = 32,
+                     tolerance_ns: int = DEFAULT_TOLERANCE_NS) -> FramePolicy:
+    """How a recording's frames are assembled, from the (relative) topics it has: stereo when it has a right image
+    topic, paired within ``tolerance_ns``; a frame waits for the rover pose (odometry, else ``/tf``) and the mount
+    only when the recording has them, and for labels when it has a labels topic; without a pose it takes the
+    identity (counted ``without_pose``)."""
     return FramePolicy(
         stereo=bool(set(RIGHT) & set(topics)),
-        tolerance_ns=0,
+        tolerance_ns=tolerance_ns,
         max_pending=max_pending,
-        wait_for_odometry=T.ODOM in topics,
+        wait_for_pose=T.ODOM in topics or T.TF in topics,
         wait_for_mount=T.TF_STATIC in topics,
         require_pose=False,
         wait_for_labels=T.LEFT_LABELS in topics,
     )
 
 
-def _relative_topics(topics: Iterable[str], namespace: str) -> dict[str, str]:
-    """Recording topic → the relative name the assembler takes, for the topics it takes (``tf_static`` also under
-    a namespace)."""
+def recording_namespace(topics: Iterable[str], namespace: str = T.DEFAULT_NAMESPACE) -> str:
+    """The namespace a recording's camera topics are under: ``namespace`` when a left image topic is under it, ""
+    when one is at the root (``/stereo/left/image_raw``, another robot's bag), else ``namespace``."""
+    names = set(topics)
+    if any(T.topic(k, namespace) in names for k in LEFT):
+        return namespace
+    return "" if any(k in names for k in LEFT) else namespace
+
+
+_TYPES = {**{k: IMAGE_TYPES for k in (*LEFT, *RIGHT, T.LEFT_LABELS)}, **{k: {T.TOPIC_TYPES[k]} for k in INFOS},
+          T.ODOM: {T.TOPIC_TYPES[T.ODOM]}, T.TF: {T.TOPIC_TYPES[T.TF]}, T.TF_STATIC: {T.TOPIC_TYPES[T.TF_STATIC]}}
+
+
+@dataclass(frozen=True)
+class InputPlan:
+    """What frame assembly takes from a recording: recording topic -> relative input topic, for one left and at most
+    one right image topic (raw preferred over compressed), the camera_infos, the pose source and labels.
+
+    Attributes
+    ----------
+    namespace : str
+        The namespace the camera topics are under ("" at the root).
+    inputs : dict of str -> str
+        Recording topic -> relative topic the assembler takes it as.
+    ignored : tuple of str
+        The recording's other topics.
+    """
+
+    namespace: str
+    inputs: dict[str, str]
+    ignored: tuple[str, ...]
+
+    def topic(self, *relative: str) -> str | None:
+        """The recording topic taken as the first of ``relative`` it has, or None."""
+        by_role = {rel: t for t, rel in self.inputs.items()}
+        return next((by_role[r] for r in relative if r in by_role), None)
+
+    @property
+    def pose_source(self) -> str | None:
+        """``odom`` (odometry, preferred), ``tf`` (``/tf`` without odometry) or None."""
+        return next((r for r in (T.ODOM, T.TF) if r in self.inputs.values()), None)
+
+    def policy(self, **kwargs: Any) -> FramePolicy:
+        """:func:`recording_policy` of the inputs."""
+        return recording_policy(set(self.inputs.values()), **kwargs)
+
+
+def input_plan(types: Mapping[str, str], namespace: str = T.DEFAULT_NAMESPACE) -> InputPlan:
+    """The :class:`InputPlan` of a recording whose topics are ``{topic: typename}``: topics under ``namespace`` (or
+    at the root, :func:`recording_namespace`) whose type the pipeline takes; odometry, when there, is the pose
+    source and ``/tf`` is then not read."""
+    namespace = recording_namespace(types, namespace)
+    candidates = {t: rel for t, rel in relative_topics(types, namespace).items() if types[t] in _TYPES[rel]}
+    roles = set(candidates.values())
+    skip = {LEFT[1]} if LEFT[0] in roles else set()
+    skip |= {RIGHT[1]} if RIGHT[0] in roles else set()
+    skip |= {T.TF} if T.ODOM in roles else set()
+    inputs = {t: rel for t, rel in candidates.items() if rel not in skip}
+    return InputPlan(namespace, inputs, tuple(sorted(t for t in types if t not in inputs)))
+
+
+def relative_topics(topics: Iterable[str], namespace: str) -> dict[str, str]:
+    """Recording topic → the relative name the assembler takes, for the topics it takes (``tf_static`` and ``tf``
+    also under a namespace)."""
     names = {T.topic(k, namespace): k for k in FRAME_TOPICS}
-    return {
-        t: T.TF_STATIC if t.endswith("/" + T.TF_STATIC) else names[t]
-        for t in topics
-        if t in names or t.endswith("/" + T.TF_STATIC)
-    }
+    out = {}
+    for t in topics:
+        if t in names:
+            out[t] = names[t]
+        elif t.endswith("/" + T.TF_STATIC) or t.endswith("/" + T.TF):
+            out[t] = t.rsplit("/", 1)[1]
+    return out
 
 
 def read_stereo_frames(
@@ -497,8 +524,9 @@ def read_stereo_frames(
 
     The recording's messages go through a :class:`FrameAssembler` in log-time order with :func:`recording_policy`
     (what the ``features`` service does with what the bus delivers): a frame needs the left image, its camera_info
-    and (in stereo) the right image of the same stamp; the pose is odometry (latest at or before the stamp)
-    composed with ``tf_static`` base_link → the camera's frame, or the identity when the recording has neither.
+    and (in stereo) the right image within the tolerance; the pose is the rover's (odometry, else ``/tf``,
+    interpolated at the stamp) composed with ``tf_static`` base_link → the camera's frame, or the identity when the
+    recording has neither. Topics are taken under ``namespace``, or at the root when the camera is there.
     Mono recordings (no right image topic) give frames with ``right = None``. Frames are numbered in order from 0;
     refused ones are logged and counted in ``stats``.
 
@@ -513,7 +541,8 @@ def read_stereo_frames(
     rec = open_recording(path, start_ns=start_ns, end_ns=end_ns, remap=remap)
     summary = rec.summary()
     stats.metadata = {name: dict(values) for name, values in summary.metadata}
-    relative = _relative_topics(summary.topics, namespace)
+    plan = input_plan({t: s.typename for t, s in summary.topics.items()}, namespace)
+    relative = plan.inputs
     if not set(LEFT) & set(relative.values()):
         left_topics = sorted(T.topic(k, namespace) for k in LEFT)
         raise RecordingError(
@@ -521,7 +550,7 @@ def read_stereo_frames(
             f"{', '.join(sorted(summary.topics))} — use --remap",
             path=path,
         )
-    assembler = FrameAssembler(recording_policy(relative.values()), stats=stats)
+    assembler = FrameAssembler(plan.policy(), stats=stats)
     sequence = 0
     for outcome in _outcomes(rec.messages(), relative, assembler):
         if isinstance(outcome, Refusal):

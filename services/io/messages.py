@@ -14,7 +14,7 @@ from schemas import codec
 from schemas.errors import DecodeError
 from schemas.geometry import quaternion_from_matrix
 from schemas.images import image_array, image_msg
-from services.io.frames import pose_matrix
+from services.io.poses import pose_matrix
 
 FEATURES_TYPE = "terrain_msgs/msg/PatchFeatures"
 CLASSES_TYPE = "terrain_msgs/msg/PatchClasses"
@@ -209,4 +209,19 @@ def classes_from_msg(msg: Any) -> PatchClassesData:
         missing=np.asarray(msg.missing),
         camera_to_world=pose_matrix(msg.rover_pose.position, msg.rover_pose.orientation),
         kind=msg.kind,
+    )
+
+
+def frame_done_msg(sequence: int, stamp_ns: int, *, stage: str, source_time: float, ok: bool = True,
+                   message: str = "", frame_id: str = "odom") -> Any:
+    """``terrain_msgs/FrameDone``: ``stage`` has finished frame ``sequence`` (``ok=False``: refused it, ``message``
+    says why; lockstep replay moves on either way)."""
+    return codec.make(
+        "terrain_msgs/msg/FrameDone",
+        header=codec.header(stamp_ns, frame_id),
+        sequence=sequence,
+        stage=stage,
+        source_publish_time=source_time,
+        ok=ok,
+        message=message,
     )

@@ -52,6 +52,8 @@ class Results:
         Relative topic -> the full topic as recorded (the last one, should a file hold several namespaces).
     done : set of int
         Sequences confirmed on ``terrain/done``.
+    refused : dict of int -> str
+        Sequences a stage answered on ``terrain/done`` with ``ok = false`` (and none confirmed) -> ``"stage: why"``.
     map : GridMapLayers or None
         The last ``terrain/map`` (by log time).
     map_log_time_ns : int
@@ -74,6 +76,7 @@ class Results:
     classes: dict[str, dict[int, PatchClassesData]] = field(default_factory=dict)
     topics: dict[str, str] = field(default_factory=dict)
     done: set[int] = field(default_factory=set)
+    refused: dict[int, str] = field(default_factory=dict)
     map: GridMapLayers | None = None
     map_log_time_ns: int = -1
     maps: dict[int, GridMapLayers] = field(default_factory=dict)
@@ -107,7 +110,13 @@ def _read_classes(results: Results, rel: str, m: RecordedMessage) -> None:
 
 
 def _read_done(results: Results, rel: str, m: RecordedMessage) -> None:
-    results.done.add(int(m.decode().sequence))
+    msg = m.decode()
+    seq = int(msg.sequence)
+    if msg.ok:
+        results.done.add(seq)
+        results.refused.pop(seq, None)
+    elif seq not in results.done:
+        results.refused[seq] = f"{msg.stage}: {msg.message}"
 
 
 def _read_map_cells(results: Results, rel: str, m: RecordedMessage) -> None:

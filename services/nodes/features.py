@@ -1,10 +1,12 @@
 """``features`` service: stereo pairing by stamp, disparity, points, color/texture/range patch features.
 
-Inputs: left/right images (raw or compressed), camera_info, odometry, ``tf_static``, assembled into frames by
-:class:`services.io.frames.FrameAssembler`, as training and evaluation read a recording. A left image is paired with
-the right image whose stamp is within the tolerance; images that never pair are counted (``unpaired``) and reported
-on diagnostics, never silently lost. A frame waits for its camera_info and (unless ``require_pose`` is off) the
-odometry up to its stamp and the camera's ``tf_static`` mount: zenoh orders messages per key, not across keys. For a
+Inputs: left/right images (raw or compressed), camera_info, odometry or ``/tf``, ``tf_static``, assembled into frames
+by :class:`services.io.frames.FrameAssembler`, as training and evaluation read a recording. A left image is paired
+with the right image whose stamp is within the tolerance; images that never pair are counted (``unpaired``) and
+reported on diagnostics, never silently lost. A frame waits for its camera_info and (unless ``require_pose`` is off)
+the rover pose up to its stamp and the camera's ``tf_static`` mount: zenoh orders messages per key, not across keys.
+A frame the stage refuses (never paired, no pose, bad input), or that has waited ``max_wait_s`` with no input coming,
+ends with a ``FrameDone`` (``ok = false``, stage ``features``, the reason), so lockstep replay moves on. For a
 recording without a right camera the service runs in mono mode (``mono``): image-block patches, range absent
 (``has_range = false`` downstream). Output: ``PatchFeatures`` on ``terrain/features``, plus disparity
 (``stereo/disparity``) and a decimated point cloud (``stereo/points2``) for the viewer.
@@ -33,7 +35,7 @@ from services.io.frames import (
     Refusal,
     camera_image,
 )
-from services.io.messages import features_msg
+from services.io.messages import features_msg, frame_done_msg
 from services.runtime.config import FeaturesSection
 from services.runtime.node import Envelope, Node, SeenSequences, out
 
@@ -50,15 +52,18 @@ def decode_image(env: Envelope) -> np.ndarray:
 
 def serving_policy(section: FeaturesSection) -> FramePolicy:
     """The frame policy of a ``[features]`` section: stereo pairing within ``sync_tolerance_ms``, at most
-    ``max_pending`` frames waiting, and (``require_pose``) frames wait for their odometry and mount, and are refused
-    without them."""
+    ``max_pending`` frames waiting, each at most ``max_wait_s`` while no input comes, and (``require_pose``) frames
+    wait for their pose and mount, and are refused without them."""
     return FramePolicy(
         stereo=not section.mono,
         tolerance_ns=int(section.sync_tolerance_ms * 1e6),
         max_pending=section.max_pending,
-        wait_for_odometry=section.require_pose,
+        wait_for_pose=section.require_pose,
         wait_for_mount=section.require_pose,
         require_pose=section.require_pose,
+        max_gap_ns=int(section.max_pose_gap_ms * 1e6),
+        max_extrapolation_ns=int(section.max_extrapolation_ms * 1e6),
+        max_wait_s=section.max_wait_s,
     )
 
 
@@ -88,14 +93,15 @@ class FeaturesNode(Node):
     publish_clouds: bool = True
 
     name = "features"
-    inputs = (*LEFT, *RIGHT, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF_STATIC)
-    outputs = (T.FEATURES,)
+    inputs = (*LEFT, *RIGHT, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF, T.TF_STATIC)
+    outputs = (T.FEATURES, T.DONE)
     optional_outputs = (T.DISPARITY, T.POINTS)
 
     def __post_init__(self, policy: FramePolicy | None) -> None:
         super().__init__()
         self.frames = FrameAssembler(policy or serving_policy(FeaturesSection()))
         self.done = SeenSequences()
+        self.ended: list[Envelope] = []  # FrameDones of the frames refused since the last handle/idle
 
     @property
     def unpaired(self) -> int:
@@ -103,13 +109,32 @@ class FeaturesNode(Node):
         return self.frames.stats.unpaired
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
-        """Take one input; bad ones raise ``SchemaError``/``ValueError`` naming topic and field, and are not kept."""
+        """Take one input; bad ones raise ``SchemaError``/``ValueError`` naming topic and field, and are not kept (a
+        bad left image also ends its frame with a FrameDone, as lockstep needs)."""
+        try:
+            return self._outputs(self.assemble(env))
+        except (SchemaError, ValueError) as exc:
+            if env.topic not in LEFT:
+                raise
+            self._bad_frame(env.sequence, 0, str(exc) if env.topic in str(exc) else f"{env.topic}: {exc}",
+                            env.source_time)
+            return self._outputs([])
+
+    def idle(self) -> Iterable[Envelope]:
+        """No input for a while: end the frames that have waited ``max_wait_s`` (refused, naming what they wait
+        for; in lockstep nothing else would come)."""
+        return self._outputs(self._new_frames(self.frames.expire()))
+
+    def _outputs(self, frames: list[Assembled]) -> list[Envelope]:
+        """The features of ``frames`` and the FrameDones of the frames refused on the way."""
         outputs = []
-        for a in self.assemble(env):
+        for a in frames:
             try:  # one bad frame must not take the outputs of the others made in this call with it
                 outputs.extend(self._features(a))
             except (SchemaError, ValueError) as exc:
-                self._bad_frame(a.frame.sequence, str(exc))
+                self._bad_frame(a.frame.sequence, a.frame.stamp_ns, str(exc), a.source_time)
+        outputs += self.ended
+        self.ended = []
         return outputs
 
     def assemble(self, env: Envelope) -> list[Assembled]:
@@ -117,6 +142,10 @@ class FeaturesNode(Node):
         counted). zenoh keeps order per key, not across keys: a frame waits until its calibration and pose are in."""
         decided = self.frames.add(env.topic, env.typename, env.decode(), sequence=env.sequence,
                                   source_time=env.source_time)
+        return self._new_frames(decided)
+
+    def _new_frames(self, decided: list[Assembled | Refusal]) -> list[Assembled]:
+        """The frames among ``decided`` not made before; refusals counted and answered."""
         frames = []
         for outcome in decided:
             if isinstance(outcome, Refusal):
@@ -129,19 +158,26 @@ class FeaturesNode(Node):
         return frames
 
     def _refused(self, refusal: Refusal) -> None:
-        """Count a frame the assembler gave up: bad input when its images disagree, else dropped."""
+        """Count a frame the assembler gave up (bad input when its images disagree, else dropped) and end it."""
         if refusal.reason == MISMATCHED:
-            self._bad_frame(refusal.sequence, refusal.detail)
+            self._bad_frame(refusal.sequence, refusal.stamp_ns, refusal.detail, refusal.source_time)
             return
         self.stats.dropped += 1
         self.stats.last_error = f"frame {refusal.sequence}: {refusal.detail}"
         log.warning("features: %s", self.stats.last_error)
+        self._end(refusal.sequence, refusal.stamp_ns, f"{refusal.reason}: {refusal.detail}", refusal.source_time)
 
-    def _bad_frame(self, sequence: int, reason: str) -> None:
-        """Count a frame refused for bad input (its other outputs and the frames around it go on)."""
+    def _bad_frame(self, sequence: int, stamp_ns: int, reason: str, source_time: float) -> None:
+        """Count a frame refused for bad input (its other outputs and the frames around it go on) and end it."""
         self.stats.bad += 1
         self.stats.last_error = f"features: frame {sequence}: {reason}"
         log.warning("%s", self.stats.last_error)
+        self._end(sequence, stamp_ns, f"bad input: {reason}", source_time)
+
+    def _end(self, sequence: int, stamp_ns: int, message: str, source_time: float) -> None:
+        """Answer a refused frame with a FrameDone (``ok = false``): lockstep replay moves on at once."""
+        done = frame_done_msg(sequence, stamp_ns, stage=self.name, source_time=source_time, ok=False, message=message)
+        self.ended.append(out(T.DONE, done, sequence, source_time))
 
     def _report_waiting(self) -> None:
         """Beyond the usual cross-key skew (zenoh orders per key; under a backlog the keys drift apart by seconds),

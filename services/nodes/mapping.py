@@ -41,7 +41,7 @@ from pipeline.mapping.terrain_map import METHODS, EvictedCells, TerrainMap
 from schemas import codec
 from schemas import topics as T
 from schemas.gridmap import grid_map_msg
-from services.io.messages import classes_from_msg
+from services.io.messages import classes_from_msg, frame_done_msg
 from services.runtime.config import MapSection
 from services.runtime.node import Envelope, Node, SeenSequences, out
 
@@ -363,13 +363,5 @@ class MapNode(Node):
         return [out(T.MAP, grid, seq, t), out(T.MAP_OCCUPANCY, occupancy, seq, t)]
 
     def _done(self, seq: int, t: float, stamp_ns: int, message: str) -> Envelope:
-        msg = codec.make(
-            "terrain_msgs/msg/FrameDone",
-            header=codec.header(stamp_ns, FRAME_ID),
-            sequence=seq,
-            stage="map",
-            source_publish_time=t,
-            ok=True,
-            message=message,
-        )
+        msg = frame_done_msg(seq, stamp_ns, stage="map", source_time=t, message=message, frame_id=FRAME_ID)
         return out(T.DONE, msg, seq, t)

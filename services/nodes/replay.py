@@ -1,8 +1,11 @@
 """``replay`` service: a recording → zenoh, frame by frame, at real rate, ×N, as fast as possible, or in lockstep.
 
-Messages are grouped into frames by header stamp (log time); within a frame, calibration and poses go first
-(camera_info, tf_static, odometry), then images and labels, so a consumer has what it needs when the image arrives.
-Frame ``sequence`` numbers count frames in stamp order and travel with every message of the frame.
+Messages are grouped into frames by header stamp, whatever their log times (:mod:`services.io.frame_groups`: a left
+image with the right image, camera_infos and labels within the tolerance, and the poses up to the first at or after
+its stamp); within a frame, calibration and poses go first, then images and labels, so a consumer has what it needs
+when the image arrives. Frame ``sequence`` numbers count frames in stamp order and travel with every message of the
+frame. Another robot's bag streams through as it is: ROS names with a leading ``/`` and inputs at the root
+(``/stereo/left/image_raw``, ``/odom``) are taken, ``--remap`` renames the rest.
 """
 
 from __future__ import annotations
@@ -16,8 +19,11 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from schemas import codec
 from schemas import topics as T
 from services.errors import ReplayTimeout
+from services.io.frame_groups import LEFT, MATCHED, POSES, FrameGrouper, GroupedFrame
+from services.io.frames import DEFAULT_TOLERANCE_NS
 from services.io.recording import open_recording, parse_remaps, parse_time, recording_start_ns
 from services.runtime.bus import Bus
 from services.runtime.config import load_config
@@ -26,43 +32,42 @@ from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
-_FIRST = (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.TF_STATIC, T.ODOM)
+#: Input topics taken also at the root of a recording (another robot's bag: ``/stereo/left/image_raw``, ``/odom``).
+ROOT_INPUTS = frozenset({*LEFT, *MATCHED, *POSES})
 
 
-def _priority(topic: str) -> int:
-    return 0 if topic in _FIRST else 1
+def _relative(topic: str, prefix: str) -> str | None:
+    """The bus topic of a recording topic: global ones as they are, those under the namespace without it, pipeline
+    inputs at the root as they are; None for the rest."""
+    if topic in T.GLOBAL_TOPICS:
+        return topic
+    if prefix and topic.startswith(prefix):
+        return topic[len(prefix):]
+    return topic if topic in ROOT_INPUTS or not prefix else None
 
 
 def recording_frames(path: Path, *, namespace: str = T.DEFAULT_NAMESPACE, remap: Mapping[str, str] | None = None,
-                     start_ns: int | None = None, end_ns: int | None = None) -> Iterator[tuple[int, list[Envelope]]]:
-    """Yield ``(stamp_ns, envelopes)`` per frame of a recording, envelopes with relative topics and the frame's
-    sequence; topics outside ``namespace`` (other than the global ``tf_static``) are skipped."""
+                     start_ns: int | None = None, end_ns: int | None = None,
+                     tolerance_ns: int = DEFAULT_TOLERANCE_NS) -> Iterator[GroupedFrame]:
+    """The frames of a recording (:class:`~services.io.frame_groups.FrameGrouper`), envelopes with bus topics and
+    the frame's sequence; topics outside ``namespace`` (other than ``tf``, ``tf_static`` and pipeline inputs at the
+    root) are skipped."""
     rec = open_recording(path, start_ns=start_ns, end_ns=end_ns, remap=remap)
     prefix = namespace + "/" if namespace else ""
-    sequence, stamp, group = 0, None, []
-
-    def flush() -> tuple[int, list[Envelope]]:
-        nonlocal sequence
-        group.sort(key=lambda e: _priority(e.topic))
-        for e in group:
-            e.sequence = sequence
-        sequence += 1
-        return stamp, list(group)
-
+    grouper = FrameGrouper(tolerance_ns=tolerance_ns)
     for m in rec.messages():
-        if m.topic in T.GLOBAL_TOPICS:
-            topic = m.topic
-        elif m.topic.startswith(prefix):
-            topic = m.topic[len(prefix):]
-        else:
+        topic = _relative(m.topic, prefix)
+        if topic is None:
             continue
-        if stamp is not None and m.log_time_ns != stamp:
-            yield flush()
-            group.clear()
-        stamp = m.log_time_ns
-        group.append(Envelope(topic, m.typename, 0, 0.0, m.data))
-    if group:
-        yield flush()
+        env = Envelope(topic, m.typename, 0, 0.0, m.data)
+        yield from grouper.add(env, codec.header_stamp_ns(m.data, m.typename), m.log_time_ns)
+    yield from grouper.flush()
+
+
+def recording_envelopes(path: Path, **kwargs: object) -> Iterator[list[Envelope]]:
+    """The envelopes of each frame of :func:`recording_frames` (same arguments), in order."""
+    for frame in recording_frames(path, **kwargs):
+        yield frame.envelopes
 
 
 def stamp_envelopes(envelopes: list[Envelope], source_time: float | None = None) -> list[Envelope]:
@@ -90,12 +95,15 @@ class ReplayStats:
         Wall time of the replay.
     messages : int
         Messages published, re-sends included.
+    unanchored : int
+        Groups of messages sent with no left image (no frame; not waited for).
     """
 
     frames: int = 0
     resent: int = 0
     seconds: float = 0.0
     messages: int = 0
+    unanchored: int = 0
 
 
 class _InFlight:
@@ -140,6 +148,7 @@ def replay(
     max_frames: int | None = None,
     namespace: str | None = None,
     max_resends: int | None = None,
+    tolerance_ns: int = DEFAULT_TOLERANCE_NS,
     stop: threading.Event | None = None,
 ) -> ReplayStats:
     """Publish a recording frame by frame on ``bus``, each message stamped with the wall time it is sent.
@@ -175,6 +184,8 @@ def replay(
         The recording's namespace (default: the bus's).
     max_resends : int, optional
         Raise :class:`ReplayTimeout` after this many re-sends of one frame (default: keep trying).
+    tolerance_ns : int
+        Stamp tolerance of a frame's right image, camera_infos and labels (``[features] sync_tolerance_ms``).
     stop : threading.Event, optional
         Set to stop between frames.
 
@@ -229,13 +240,15 @@ def replay(
     while not stop.is_set():
         frames_this_pass = 0
         wall0 = stamp0 = None
-        for stamp, envs in recording_frames(path, namespace=ns, remap=remap, start_ns=start_ns, end_ns=end_ns):
+        for frame in recording_frames(path, namespace=ns, remap=remap, start_ns=start_ns, end_ns=end_ns,
+                                      tolerance_ns=tolerance_ns):
             if stop.is_set() or (max_frames is not None and stats.frames >= max_frames):
                 break
+            envs, stamp = frame.envelopes, frame.stamp_ns
             if offset == 0:
                 latched += [e for e in envs if e.topic == T.TF_STATIC]
-            sequence = offset + envs[0].sequence if envs else offset + frames_this_pass
-            if lockstep:
+            sequence = offset + frame.sequence
+            if lockstep and frame.anchored:
                 wait_below(window)
             if rate is not None:
                 if wall0 is None:
@@ -244,6 +257,9 @@ def replay(
                 if delay > 0 and stop.wait(delay):
                     break
             send(envs, sequence, [])
+            if not frame.anchored:  # no left image: no stage answers it (a tail of odometry, a camera-less file)
+                stats.unanchored += 1
+                continue
             if lockstep:
                 in_flight.sent(sequence, envs)
             stats.frames += 1
@@ -272,7 +288,8 @@ def main(args: argparse.Namespace) -> int:
         origin = recording_start_ns(path)
         start = parse_time(args.start, start_ns=origin) if args.start is not None else None
         end = parse_time(args.end, start_ns=origin) if args.end is not None else None
-    section = load_config(args.config).replay
+    config = load_config(args.config)
+    section = config.replay
     timeout = section.lockstep_timeout_s if args.timeout is None else args.timeout
     window = section.window if args.window is None else args.window
     rate = None if args.fast else args.rate
@@ -281,7 +298,8 @@ def main(args: argparse.Namespace) -> int:
         with stop_on_signals(threading.Event()) as stop:
             stats = replay(path, bus, rate=rate, loop=args.loop, lockstep=args.lockstep, window=window,
                            timeout_s=timeout, start_ns=start, end_ns=end, remap=parse_remaps(args.remap),
-                           max_frames=args.max_frames, namespace=args.recording_namespace, stop=stop)
+                           max_frames=args.max_frames, namespace=args.recording_namespace,
+                           tolerance_ns=int(config.features.sync_tolerance_ms * 1e6), stop=stop)
             time.sleep(args.linger)  # let zenoh deliver what is queued before the session closes
     finally:
         bus.close()

@@ -31,6 +31,8 @@ log = logging.getLogger(__name__)
 
 _ATTACHMENT = struct.Struct("<Qd")
 DIAGNOSTICS_PERIOD_S = 1.0
+IDLE_S = 0.2
+"""Seconds without input after which a served node gets an idle turn (frames waiting for what never comes end)."""
 CONNECT_RETRY_S = 60.0
 
 
@@ -47,6 +49,10 @@ class BusOptions:
     mode : {"client", "peer", "router"} or None
     connect, listen : tuple of str
         Zenoh endpoints, e.g. ``tcp/127.0.0.1:7447``.
+    remap : dict of str -> str
+        Another robot's keys a subscriber also takes, as our topics: ``{key: relative topic}``, e.g.
+        ``{"camera/left/image_raw": "stereo/left/image_raw"}`` (``--remap``; what ``zenoh-bridge-ros2dds`` names
+        a ROS 2 topic).
     """
 
     namespace: str = T.DEFAULT_NAMESPACE
@@ -55,6 +61,7 @@ class BusOptions:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     extra: dict = field(default_factory=dict)
+    remap: dict[str, str] = field(default_factory=dict)
 
 
 def zenoh_config(options: BusOptions) -> zenoh.Config:
@@ -99,14 +106,18 @@ def attachment(env: Envelope) -> bytes:
     return _ATTACHMENT.pack(env.sequence, env.source_time) + env.typename.encode()
 
 
-def envelope_from_sample(sample: zenoh.Sample, namespace: str) -> Envelope:
-    """An envelope from a received zenoh sample (the payload is copied once out of zenoh's buffer)."""
+def envelope_from_sample(sample: zenoh.Sample, namespace: str, remap: dict[str, str] | None = None) -> Envelope:
+    """An envelope from a received zenoh sample (the payload is copied once out of zenoh's buffer); a key of
+    ``remap`` arrives as its topic."""
     att = sample.attachment.to_bytes() if sample.attachment is not None else b""
     if len(att) < _ATTACHMENT.size:
         raise ValueError(f"{sample.key_expr}: sample without the terrain attachment (sequence, time, type)")
     sequence, source_time = _ATTACHMENT.unpack_from(att)
     key = str(sample.key_expr)
-    topic = T.relative(key, namespace) if key not in T.GLOBAL_TOPICS else key
+    if remap and key in remap:
+        topic = remap[key]
+    else:
+        topic = T.relative(key, namespace) if key not in T.GLOBAL_TOPICS else key
     return Envelope(topic, att[_ATTACHMENT.size :].decode(), sequence, source_time, sample.payload.to_bytes())
 
 
@@ -148,11 +159,11 @@ class Bus:
     def subscribe(self, topics: Sequence[str], inbox: queue.Queue, *, drop_oldest: bool = False) -> None:
         """Deliver envelopes of ``topics`` into ``inbox``; when it is full, block (lockstep) or drop the oldest
         (live: the newest frame wins), counting drops."""
-        ns = self.options.namespace
+        ns, remap = self.options.namespace, self.options.remap
 
         def deliver(sample: zenoh.Sample) -> None:
             try:
-                env = envelope_from_sample(sample, ns)
+                env = envelope_from_sample(sample, ns, remap)
             except ValueError as exc:
                 log.warning("%s", exc)
                 return
@@ -171,7 +182,8 @@ class Bus:
                         pass
 
         for t in topics:
-            self._subscribers.append(self.session.declare_subscriber(key_of(t, ns), deliver))
+            for key in (key_of(t, ns), *(src for src, dst in remap.items() if dst == t)):
+                self._subscribers.append(self.session.declare_subscriber(key, deliver))
 
     def close(self) -> None:
         """Undeclare and close the session."""
@@ -180,14 +192,16 @@ class Bus:
         self.session.close()
 
 
-def _drain(inbox: queue.Queue, stop: threading.Event, idle_timeout: float | None) -> Iterator[Envelope]:
+def _drain(inbox: queue.Queue, stop: threading.Event, idle_timeout: float | None) -> Iterator[Envelope | None]:
+    """What arrives, and None after each 0.2 s without input (the node's :meth:`~Node.idle` turn)."""
     last = time.monotonic()
     while not stop.is_set():
         try:
-            env = inbox.get(timeout=0.2)
+            env = inbox.get(timeout=IDLE_S)
         except queue.Empty:
             if idle_timeout is not None and time.monotonic() - last > idle_timeout:
                 return
+            yield None
             continue
         last = time.monotonic()
         yield env

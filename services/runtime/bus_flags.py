@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -47,6 +48,30 @@ def bus_options(args: argparse.Namespace) -> BusOptions:
         listen = (PEER_LISTEN,)
     namespace = getattr(args, "namespace", T.DEFAULT_NAMESPACE)
     T.topic("x", namespace)  # validates the namespace (ValueError naming it)
+    remap = input_remap(getattr(args, "bus_remap", None) or (), namespace)
     from services.runtime.bus import BusOptions  # zenoh loads only in a process that opens a session
 
-    return BusOptions(namespace=namespace, zenoh_config=config, mode=mode, connect=connect, listen=listen)
+    return BusOptions(namespace=namespace, zenoh_config=config, mode=mode, connect=connect, listen=listen,
+                      remap=remap)
+
+
+def input_remap(items: Sequence[str], namespace: str) -> dict[str, str]:
+    """``--remap FROM=TO`` of a service: ``{zenoh key FROM: our relative topic TO}`` (TO relative or under the
+    namespace; leading ``/`` dropped).
+
+    Raises
+    ------
+    ValueError
+        Naming the item: not ``FROM=TO``, or TO not one of our topics.
+    """
+    out = {}
+    for item in items:
+        src, sep, dst = (part.strip().strip("/") for part in item.partition("="))
+        if not (sep and src and dst):
+            raise ValueError(f"bad --remap {item!r}: expected FROM=TO, e.g. camera/left/image_raw=stereo/left/image_raw")
+        prefix = namespace + "/"
+        rel = dst[len(prefix):] if namespace and dst.startswith(prefix) else dst
+        if rel not in T.TOPIC_TYPES:
+            raise ValueError(f"bad --remap {item!r}: {dst!r} is not one of our topics (e.g. stereo/left/image_raw)")
+        out[src] = rel
+    return out

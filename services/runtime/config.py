@@ -57,16 +57,24 @@ def _check_type(key: str, value: Any, default: Any) -> Any:
 @dataclass(frozen=True)
 class FeaturesSection:
     """``[features]``: stereo pairing tolerance (left/right stamps), how many frames an incomplete one waits, mono
-    mode (no right camera: image blocks, no range), and whether a frame waits for odometry and ``tf_static``."""
+    mode (no right camera: image blocks, no range), whether a frame waits for its pose (odometry or ``/tf``) and
+    ``tf_static``, the pose's interpolation and extrapolation limits, and how long (wall clock, input idle) a frame
+    may wait before it is given up with the reason."""
 
     sync_tolerance_ms: float = 5.0
     max_pending: int = 128
     mono: bool = False
     require_pose: bool = True
+    max_pose_gap_ms: float = 1000.0
+    max_extrapolation_ms: float = 100.0
+    max_wait_s: float = 2.0
 
     def __post_init__(self) -> None:
         _at_least("features.sync_tolerance_ms", self.sync_tolerance_ms, 0)
         _at_least("features.max_pending", self.max_pending, 1)
+        _at_least("features.max_pose_gap_ms", self.max_pose_gap_ms, 1e-3)
+        _at_least("features.max_extrapolation_ms", self.max_extrapolation_ms, 0)
+        _at_least("features.max_wait_s", self.max_wait_s, 1e-3)
 
 
 @dataclass(frozen=True)

@@ -184,6 +184,10 @@ class Node:
         """Process one input; return the envelopes to publish."""
         raise NotImplementedError
 
+    def idle(self) -> Iterable[Envelope]:
+        """A turn while no input comes (behind zenoh, every 0.2 s idle); what to publish. Nothing by default."""
+        return ()
+
     def diagnostics(self, stamp_ns: int) -> Envelope:
         """This node's health as a ``diagnostic_msgs/DiagnosticArray`` envelope on ``diagnostics``."""
         return diagnostics_envelope(self.name, self.stats, stamp_ns)
@@ -222,13 +226,20 @@ def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, extra: M
 
 
 def run(
-    node: Node, inputs: Iterable[Envelope], publish: Callable[[Envelope], None], *, max_messages: int | None = None
+    node: Node, inputs: Iterable[Envelope | None], publish: Callable[[Envelope], None], *,
+    max_messages: int | None = None,
 ) -> NodeStats:
-    """Drive ``node`` over ``inputs``; bad input is counted and logged, and the loop goes on.
+    """Drive ``node`` over ``inputs`` (None: an idle turn, :meth:`Node.idle`); bad input is counted and logged, and
+    the loop goes on.
 
     Returns the node's stats after ``inputs`` ends or ``max_messages`` inputs were handled.
     """
     for env in inputs:
+        if env is None:  # an idle turn
+            for o in node.idle():
+                publish(o)
+                node.stats.published += 1
+            continue
         node.stats.received += 1
         t0 = time.perf_counter()
         try:

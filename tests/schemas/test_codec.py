@@ -458,3 +458,26 @@ def test_fuzz_corrupted_valid_payload_raises_only_decode_error(typename, data):
         decode(bytes(payload[:cut]) if cut < len(payload) else bytes(payload), typename)
     except DecodeError as err:
         assert err.schema == typename
+
+
+def test_header_stamp_read_from_the_bytes_agrees_with_decoding_for_every_type():
+    checked = 0
+    for typename in codec.all_typenames():
+        msg = make(typename)
+        has_header = hasattr(msg, "header") and hasattr(msg.header, "stamp")
+        if has_header:
+            msg.header = header(1_797_476_844_123_456_789, "a_frame_id")
+        elif typename == "tf2_msgs/msg/TFMessage":
+            tf = make("geometry_msgs/msg/TransformStamped", header=header(5_000_000_007, "odom"), child_frame_id="b")
+            msg = make(typename, transforms=[tf])
+        got = codec.header_stamp_ns(encode(msg), typename)
+        if has_header and codec.TYPESTORE.fielddefs[typename][1][0][0] == "header":
+            assert got == 1_797_476_844_123_456_789, typename
+            checked += 1
+        elif typename == "tf2_msgs/msg/TFMessage":
+            assert got == 5_000_000_007
+        else:
+            assert got is None, typename
+    assert checked >= 10  # Image, CompressedImage, CameraInfo, Odometry, PatchFeatures ...
+    assert codec.header_stamp_ns(encode(make("tf2_msgs/msg/TFMessage")), "tf2_msgs/msg/TFMessage") is None
+    assert codec.header_stamp_ns(b"\x00\x01\x00\x00\x01", "sensor_msgs/msg/Image") is None  # cut short

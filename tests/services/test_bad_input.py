@@ -18,7 +18,7 @@ from schemas import topics as T
 from schemas.images import compressed_image_array, image_msg
 from services.cli import main
 from services.io.bundles import BundleError, load_models
-from services.nodes.replay import recording_frames, stamp_envelopes
+from services.nodes.replay import recording_envelopes, stamp_envelopes
 from services.nodes.stages import build_nodes
 from services.nodes.view import ViewNode
 from services.runtime.config import ConfigError, load_config
@@ -36,7 +36,7 @@ def setup(tmp_path_factory):
     rec = folder / "small.mcap"
     args = ["synth", "--config", str(folder / "beach.toml"), "--frames", "6", "--scale", "0.25", "--seed", "5"]
     assert main([*args, "--out", str(rec)]) == 0
-    frames = [stamp_envelopes(f, 1.0) for _, f in recording_frames(rec)]
+    frames = [stamp_envelopes(f, 1.0) for f in recording_envelopes(rec)]
     return rec, load_models(MODELS), frames
 
 
@@ -61,8 +61,10 @@ def _chain(frames, models):
     for f in frames:
         for e in f:
             feed(e)
-    done = sorted(o.sequence for o in outs if o.topic == T.DONE)
-    return {n.name: n for n in nodes}, done
+    done = sorted(o.sequence for o in outs if o.topic == T.DONE and o.decode().ok)
+    refused = sorted(o.sequence for o in outs if o.topic == T.DONE and not o.decode().ok)
+    lefts = sorted({e.sequence for f in frames for e in f if e.topic in (T.LEFT_IMAGE, LEFT_C)})
+    return {n.name: n for n in nodes}, done, refused, lefts
 
 
 def _at(frames, seq, topic, fn):
@@ -97,6 +99,9 @@ def _garbage(e):
     return Envelope(e.topic, e.typename, e.sequence, e.source_time, b"\x00\x01\x00\x00garbage")
 
 
+# a refused odometry leaves a 2 s gap around frame 2 of the 1 Hz traverse: wider than the interpolation limit
+NO_POSE_2 = "frame 2: no pose at 2000000000 ns: odom -> base_link: a 2.000 s gap around 2.000 s"
+
 CASES = {
     # name: (mutation of the frames, node that counts it, counter, text in its last_error, frames mapped)
     "undecodable payload": (lambda f: _at(f, 2, LEFT_C, _garbage), "features", "bad",
@@ -120,10 +125,9 @@ CASES = {
                         np.zeros(9)))), "features", "bad",
                         "cannot decode stereo/left/camera_info as sensor_msgs/msg/CameraInfo: fx must be", ALL),
     "NaN odometry": (lambda f: _at(f, 2, T.ODOM, lambda e: _remsg(e, lambda m: setattr(m.pose.pose.position, "x",
-                     float("nan")))), "features", "bad", "odom: pose.pose position is not finite (nan", ALL),
+                     float("nan")))), "features", "dropped", NO_POSE_2, [0, 1, 3, 4, 5]),
     "zero quaternion": (lambda f: _at(f, 2, T.ODOM, lambda e: _remsg(e, lambda m: [setattr(m.pose.pose.orientation,
-                        a, 0.0) for a in "xyzw"])), "features", "bad", "odom: pose.pose orientation is not a rotation",
-                        ALL),
+                        a, 0.0) for a in "xyzw"])), "features", "dropped", NO_POSE_2, [0, 1, 3, 4, 5]),
     "blank right (all-invalid disparity)": (lambda f: _at(f, 2, RIGHT_C, lambda e: _raw(e, shape=(120, 160, 3))),
                                             None, None, "", ALL),
 }
@@ -134,8 +138,9 @@ def test_bad_input_is_counted_and_the_frames_around_it_go_on(setup, case, caplog
     _, models, frames = setup
     mutate, node, counter, text, expected = CASES[case]
     with caplog.at_level(logging.WARNING):
-        nodes, done = _chain(mutate(_copy(frames)), models)
+        nodes, done, refused, lefts = _chain(mutate(_copy(frames)), models)
     assert done == expected
+    assert sorted(done + refused) == lefts  # every frame ends: mapped, or answered by the stage that refused it
     if node is None:  # valid input that the pipeline handles: nothing counted anywhere
         assert all(n.stats.bad == 0 and n.stats.dropped == 0 for n in nodes.values())
         return
@@ -154,7 +159,7 @@ def test_bad_input_is_counted_and_the_frames_around_it_go_on(setup, case, caplog
 def test_missing_camera_info_is_reported_while_frames_wait(setup):
     _, models, frames = setup
     f = [[e for e in fr if e.topic != T.LEFT_CAMERA_INFO] for fr in _copy(frames)]
-    nodes, done = _chain(f, models)
+    nodes, done, _, _ = _chain(f, models)
     assert done == []
     assert nodes["features"].stats.last_error == "6 frames wait for stereo/left/camera_info"
     # with a short queue the waiting frames are given up and counted as dropped

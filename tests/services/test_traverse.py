@@ -11,7 +11,8 @@ import pytest
 from pipeline.classes import BEACH
 from schemas.geometry import odometry_msg, quaternion_from_matrix
 from services.cli import main
-from services.io.frames import FrameStats, pose_matrix, read_stereo_frames
+from services.io.frames import FrameStats, read_stereo_frames
+from services.io.poses import pose_matrix
 from services.io.recording import open_recording
 
 SMALL = ["--frames", "10", "--scale", "0.25", "--seed", "3"]

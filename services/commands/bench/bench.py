@@ -201,11 +201,11 @@ def in_process_fps(recording: Path, models, n_frames: int = 12) -> float:
     """Frames/s of the whole chain in one process (no zenoh) over the first frames of the recording (the same
     outputs as the zenoh runs, whose recorder listens to its default topics)."""
     from services.nodes.record import DEFAULT_TOPICS  # noqa: PLC0415
-    from services.nodes.replay import recording_frames, stamp_envelopes  # noqa: PLC0415
+    from services.nodes.replay import recording_envelopes, stamp_envelopes  # noqa: PLC0415
     from services.nodes.stages import run_in_process  # noqa: PLC0415
     from services.runtime.config import PipelineConfig  # noqa: PLC0415
 
-    frames = [stamp_envelopes(envs) for _, envs in islice(recording_frames(recording), n_frames)]
+    frames = [stamp_envelopes(envs) for envs in islice(recording_envelopes(recording), n_frames)]
     inputs = (e for f in frames for e in f)
     t = time.perf_counter()
     # the recorder of the zenoh runs listens to its default topics: the same outputs are made here

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,8 @@ class RunSummary:
     summaries: dict
     successive: list
     diagnostics: dict[str, dict[str, str]]
+    refused: dict[int, str] = field(default_factory=dict)
+    """Frame sequence -> ``"stage: reason"`` of the frames a stage refused (never mapped)."""
 
     def markdown(self, *, stream: str) -> str:
         """The summary tables."""
@@ -101,4 +103,5 @@ def summarize_run(
                 frame_acc[method].append(frame_accuracy(truth, lab))
     preds = {k: v for k, v in preds.items() if v.truth}
     _, summaries, _ = score_predictions(preds) if preds else ({}, {}, {})
-    return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), results.diagnostics)
+    return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), results.diagnostics,
+                      dict(sorted(results.refused.items())))

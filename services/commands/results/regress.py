@@ -3,7 +3,7 @@
 Compared: the fused patch classes (``terrain/fused/*``: per frame and method, the agreement of the patch labels
 and the largest posterior difference), the frames confirmed on ``terrain/done``, and the last ``terrain/map``
 GridMap (per layer, the agreement of class ids over the union of the two maps' extents). Images and point clouds
-are not compared. The in-process run (``services.nodes.stages.run_in_process`` over ``recording_frames``) handles one
+are not compared. The in-process run (``services.nodes.stages.run_in_process`` over ``recording_envelopes``) handles one
 frame at a time in order, so it is lockstep and deterministic by construction; a results file recorded from a
 zenoh run (``terrain record``) can be compared too (``--results``).
 """
@@ -26,7 +26,7 @@ from schemas import topics as T
 from services.io.messages import PatchClassesData
 from services.io.recording import RecordingError, RecordingWriter
 from services.io.results import FUSED_TOPICS, Results, read_results
-from services.nodes.replay import recording_frames
+from services.nodes.replay import recording_envelopes
 from services.runtime.config import PipelineConfig, load_config
 from services.runtime.node import Envelope
 
@@ -54,7 +54,7 @@ def run_outputs(recording: Path, config: PipelineConfig, *, max_frames: int | No
     from services.nodes.stages import run_in_process
 
     def inputs() -> Iterator[Envelope]:
-        for i, (_, envs) in enumerate(recording_frames(recording, namespace=namespace)):
+        for i, envs in enumerate(recording_envelopes(recording, namespace=namespace)):
             if max_frames is not None and i >= max_frames:
                 return
             log.info("regress: frame %d", i)

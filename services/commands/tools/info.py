@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas import topics
+from services.io.frames import input_plan, recording_namespace
 from services.io.recording import (
     RecordingError,
     RecordingSummary,
@@ -34,9 +35,11 @@ ROLES: dict[str, tuple[str, ...]] = {
     "left_info": (topics.LEFT_CAMERA_INFO,),
     "right_info": (topics.RIGHT_CAMERA_INFO,),
     "odometry": (topics.ODOM,),
+    "tf": (topics.TF,),
+    "tf_static": (topics.TF_STATIC,),
     "labels": (topics.LEFT_LABELS,),
 }
-"""Pipeline inputs: role -> the relative topic names (schemas.topics) that fill it, with their TOPIC_TYPES type."""
+"""Pipeline inputs: role -> the relative topic names (schemas.topics) that fill it, the first one preferred."""
 
 
 # ------------------------------------------------------------------------------------------------ what it allows
@@ -47,29 +50,43 @@ def _ns_topic(namespace: str, rel: str) -> str:
 
 
 def find_roles(types: Mapping[str, str], *, namespace: str = topics.DEFAULT_NAMESPACE) -> dict[str, str]:
-    """The pipeline inputs present among ``{topic: typename}``: ``{role: topic}`` for the roles of :data:`ROLES`.
+    """The pipeline inputs present among ``{topic: typename}``: ``{role: topic}`` for the roles of :data:`ROLES`, as
+    frame assembly takes them (:func:`services.io.frames.input_plan`: under ``namespace`` or at the root, of a type
+    it reads; raw images before compressed ones, odometry before ``/tf``)."""
+    plan = input_plan(types, namespace)
+    found = {role: plan.topic(*names) for role, names in ROLES.items()}
+    return {role: t for role, t in found.items() if t is not None}
 
-    A role is filled by its standard topic under ``namespace`` carrying the standard type (``schemas.topics``).
-    """
-    found: dict[str, str] = {}
-    for role, names in ROLES.items():
-        for rel in names:
-            full = _ns_topic(namespace, rel)
-            if types.get(full) == topics.TOPIC_TYPES[rel]:
-                found[role] = full
-                break
-    return found
+
+def _pose_notes(roles: Mapping[str, str], types: Mapping[str, str]) -> list[str]:
+    """Where the rover pose and the camera mount come from, as the features stage takes them."""
+    tf = next((t for t, ty in types.items() if t.strip("/").endswith(topics.TF) and ty == TFMESSAGE
+               and not t.strip("/").endswith(topics.TF_STATIC)), None)
+    if "odometry" in roles:
+        notes = [f"pose: odometry on {roles['odometry']}, interpolated at each image stamp"
+                 + (f" ({tf} not read: odometry wins)" if tf else "")]
+    elif "tf" in roles:
+        notes = [f"pose: {roles['tf']} (odom -> base_link; no odometry), interpolated at each image stamp"]
+    else:
+        notes = ["no odometry or /tf: no rover pose (identity), no successive-frame map"]
+    if "tf_static" in roles:
+        notes.append(f"camera mount: {roles['tf_static']} (base_link -> the camera_info's frame)")
+    else:
+        notes.append("no tf_static: the camera is taken at the rover's base frame")
+    return notes
 
 
 def capabilities(types: Mapping[str, str], *, namespace: str = topics.DEFAULT_NAMESPACE) -> dict[str, Any]:
-    """What the pipeline can do with a recording whose topics are ``{topic: typename}``.
+    """What the pipeline will use of a recording whose topics are ``{topic: typename}``, and what it can do.
 
     Returns
     -------
     dict
-        ``mode`` ("full", "mono" or "none"), ``map`` and ``evaluation`` (bool), ``roles`` ({role: topic}) and
-        ``notes`` (list of sentences explaining the verdict).
+        ``mode`` ("full", "mono" or "none"), ``map`` and ``evaluation`` (bool), ``roles`` ({role: topic}),
+        ``pose_source`` ("odom", "tf" or None), ``ignored`` (topics not read) and ``notes`` (sentences explaining
+        the verdict: the camera pair, the pose source, the mount, what is ignored).
     """
+    plan = input_plan(types, namespace)
     roles = find_roles(types, namespace=namespace)
     notes: list[str] = []
     stereo_images = "left_image" in roles and "right_image" in roles
@@ -77,25 +94,24 @@ def capabilities(types: Mapping[str, str], *, namespace: str = topics.DEFAULT_NA
     if stereo_images and calibrated:
         mode = "full"
         notes.append("stereo pair with camera_info: full pipeline (color, texture, range, all fusion methods)")
+        notes.append(f"camera pair: {roles['left_image']} + {roles['right_image']}")
     elif "left_image" in roles:
         mode = "mono"
         if stereo_images:
             missing = [r.split("_")[0] for r in ("left_info", "right_info") if r not in roles]
             notes.append(f"stereo images but no {' or '.join(missing)} camera_info: mono mode (no rectification)")
         else:
-            notes.append("left camera only: mono mode (color and texture, no range)")
+            notes.append(f"left camera only ({roles['left_image']}): mono mode (color and texture, no range)")
     else:
         mode = "none"
         notes.append(f"no left camera image on {_ns_topic(namespace, topics.LEFT_IMAGE)}: nothing to classify")
-    tf = [t for t in (topics.TF, topics.TF_STATIC) if types.get(t) == TFMESSAGE]
-    has_map = "odometry" in roles or bool(tf)
-    if has_map:
-        notes.append(f"map: rover pose from {', '.join(([roles['odometry']] if 'odometry' in roles else []) + tf)}")
-    else:
-        notes.append("no odometry or TF: no successive-frame map")
+    notes += _pose_notes(roles, types)
     if "labels" in roles:
         notes.append(f"evaluation: ground-truth labels on {roles['labels']}")
-    return {"mode": mode, "map": has_map, "evaluation": "labels" in roles, "roles": roles, "notes": notes}
+    if plan.ignored:
+        notes.append(f"ignored: {', '.join(plan.ignored)}")
+    return {"mode": mode, "map": plan.pose_source is not None, "evaluation": "labels" in roles, "roles": roles,
+            "pose_source": plan.pose_source, "ignored": list(plan.ignored), "notes": notes}
 
 
 _SIDE = {"left": re.compile(r"(^|[/_])(left|l)([/_]|$)"), "right": re.compile(r"(^|[/_])(right|r)([/_]|$)")}
@@ -115,9 +131,11 @@ def remap_hints(types: Mapping[str, str], *, namespace: str = topics.DEFAULT_NAM
 
     Camera images and camera_info are matched by ``left``/``right`` in the name (a lone camera counts as left;
     ``*_raw`` is preferred over colour/rectified variants), label images by ``label``/``semantic``/``mask``,
-    odometry by its type.  Roles already present under their standard name get no hint.
+    odometry by its type.  Roles already present under their standard name get no hint; the targets are under the
+    namespace the camera topics are (the root for another robot's ``/stereo/left/image_raw``).
     """
     present = find_roles(types, namespace=namespace)
+    namespace = recording_namespace(types, namespace)
     taken = set(present.values())
     hints: dict[str, str] = {}
 

@@ -1,4 +1,4 @@
-"""Frame assembly: pairing, waiting and giving up, one assembler for training and serving; PoseHistory."""
+"""Frame assembly: pairing, waiting and giving up, poses at the image stamp, one assembler for training and serving."""
 
 import numpy as np
 import pytest
@@ -13,18 +13,19 @@ from services.io.camera_info import camera_info_for
 from services.io.frames import (
     INCOMPLETE,
     MISMATCHED,
+    NO_POSE,
     UNPAIRED,
     Assembled,
     FrameAssembler,
     FramePolicy,
     FrameStats,
-    PoseHistory,
     Refusal,
     read_stereo_frames,
 )
 from services.io.recording import RecordingWriter
 from services.nodes.features import FeaturesNode
-from services.nodes.replay import recording_frames
+from services.nodes.replay import recording_envelopes
+from services.runtime.node import Envelope, collect
 from services.runtime.paths import REPO_ROOT
 
 BEACH = REPO_ROOT / "recordings" / "beach.mcap"
@@ -36,20 +37,6 @@ def _pose(x: float) -> np.ndarray:
     p = np.eye(4)
     p[0, 3] = x
     return p
-
-
-def test_re_sent_poses_go_in_stamp_order_and_a_loop_starts_over():
-    h = PoseHistory()
-    for t in (0, 1, 2, 3):
-        h.add(t * S, _pose(t))
-    h.add(2 * S, _pose(2))  # re-sent with its frame after a restart: same stamp, replaced, not appended
-    assert h.stamps == [0, S, 2 * S, 3 * S]
-    h.add(int(1.5 * S), _pose(1.5))  # an older one within the horizon: inserted in order
-    assert h.at(int(1.7 * S))[0, 3] == 1.5 and h.at(3 * S + 1)[0, 3] == 3
-    h.add(3 * S - PoseHistory.RESEND_HORIZON_NS - 1 + 20 * S, _pose(20))  # forward: appended
-    h.add(0, _pose(0))  # 20 s back: a looped replay, a new history
-    assert h.stamps == [0] and h.at(5 * S)[0, 3] == 0
-    assert PoseHistory().at(0) is None
 
 
 # ------------------------------------------------------------------------------------------------ frame assembly
@@ -88,7 +75,7 @@ def _calibration():
 
 
 def test_pairs_within_the_tolerance_and_refuses_a_left_whose_right_is_later():
-    a = FrameAssembler(FramePolicy(tolerance_ns=3, wait_for_odometry=False))
+    a = FrameAssembler(FramePolicy(tolerance_ns=3, wait_for_pose=False))
     out = _feed(a, [*_calibration(), (T.LEFT_IMAGE, _img(100, 1), 1), (T.RIGHT_IMAGE, _img(102, 2), 1),
                     (T.LEFT_IMAGE, _img(200, 3), 2), (T.RIGHT_IMAGE, _img(210, 4), 2)])
     frame, refusal = out
@@ -102,13 +89,15 @@ def test_pairs_within_the_tolerance_and_refuses_a_left_whose_right_is_later():
     assert a.flush() == [] and a.stats.unpaired == 2  # the right image at 210 made no frame
 
 
-def test_a_frame_waits_for_odometry_up_to_its_stamp_and_takes_the_pose_then():
-    a = FrameAssembler(FramePolicy())
+def test_a_frame_waits_for_odometry_up_to_its_stamp_and_takes_the_pose_interpolated_then():
+    a = FrameAssembler(FramePolicy(max_gap_ns=2 * S))
     assert _feed(a, [*_calibration(), (T.LEFT_IMAGE, _img(S, 1), 0), (T.RIGHT_IMAGE, _img(S, 1), 0)]) == []
     assert a.waiting_for() == "odom"
     assert a.add(T.ODOM, "nav_msgs/msg/Odometry", odometry_msg(_pose(1.0), stamp_ns=S // 2)) == []
+    assert a.waiting_for() == "odom -> base_link at 1.000 s"
     (got,) = a.add(T.ODOM, "nav_msgs/msg/Odometry", odometry_msg(_pose(2.0), stamp_ns=2 * S))
-    np.testing.assert_allclose(got.frame.camera_to_world, _pose(1.0) @ MOUNT, atol=1e-12)  # latest at or before
+    # a third of the way from x = 1 m at 0.5 s to x = 2 m at 2 s, as tf2 interpolates
+    np.testing.assert_allclose(got.frame.camera_to_world, _pose(1.0 + 1.0 / 3.0) @ MOUNT, atol=1e-12)
 
 
 def test_given_up_frames_are_refused_without_a_required_pose_and_take_the_identity_otherwise():
@@ -124,7 +113,7 @@ def test_given_up_frames_are_refused_without_a_required_pose_and_take_the_identi
 
 
 def test_labels_are_waited_for_until_a_later_label_image():
-    a = FrameAssembler(FramePolicy(wait_for_odometry=False, wait_for_mount=False, wait_for_labels=True))
+    a = FrameAssembler(FramePolicy(wait_for_pose=False, wait_for_mount=False, wait_for_labels=True))
     labels = image_msg(np.full((6, 8), 7, np.uint8), stamp_ns=S, frame_id="x")
     out = _feed(a, [*_calibration(), (T.LEFT_IMAGE, _img(S, 1), 0), (T.RIGHT_IMAGE, _img(S, 1), 0)])
     assert out == [] and a.waiting_for() == "stereo/left/labels"
@@ -137,7 +126,7 @@ def test_labels_are_waited_for_until_a_later_label_image():
 
 
 def test_left_and_right_images_of_different_sizes_are_refused():
-    a = FrameAssembler(FramePolicy(wait_for_odometry=False))
+    a = FrameAssembler(FramePolicy(wait_for_pose=False))
     narrow = camera_info_for(PinholeCamera(4, 6, 10.0, 10.0, 2.0, 3.0), stamp_ns=0, frame_id="r",
                              P=np.array([[10.0, 0, 2, -2], [0, 10, 3, 0], [0, 0, 1, 0]]))
     items = [*_calibration(), (T.RIGHT_CAMERA_INFO, narrow, 0), (T.LEFT_IMAGE, _img(S, 1), 4),
@@ -160,14 +149,14 @@ def test_bad_calibration_is_refused_on_arrival_naming_the_field():
     odom.pose.pose.orientation.w = 0.0
     with pytest.raises(ValueError, match="odom: pose.pose orientation is not a rotation"):
         a.add(T.ODOM, "nav_msgs/msg/Odometry", odom)
-    assert a.poses.stamps == []
+    assert a.poses.source is None
 
 
 def test_training_and_serving_assemble_the_same_frames_of_the_bundled_traverse():
     stats = FrameStats()
     training = list(read_stereo_frames(BEACH, stats=stats))
     node = FeaturesNode()
-    serving = [a.frame for _, envs in recording_frames(BEACH) for e in envs if e.topic in node.inputs
+    serving = [a.frame for envs in recording_envelopes(BEACH) for e in envs if e.topic in node.inputs
                for a in node.assemble(e)]
     assert len(training) == len(serving) == 64 and stats.unpaired == node.unpaired == 0
     for t, s in zip(training, serving, strict=True):
@@ -198,3 +187,65 @@ def test_a_bag_logged_after_its_stamps_gives_every_frame(tmp_path):
         (0, S, 10, 20), (1, 2 * S, 11, 21), (2, 3 * S, 12, 22)]
     assert frames[2].camera_to_world[0, 3] == 2.0 and frames[2].camera_to_world[2, 3] == 0.5
     assert (stats.unpaired, stats.without_pose) == (0, 0)
+
+
+# ------------------------------------------------------------------------------------------------ poses
+
+
+def _stereo(stamp: int, seq: int):
+    return [(T.LEFT_IMAGE, _img(stamp, 1), seq), (T.RIGHT_IMAGE, _img(stamp, 1), seq)]
+
+
+def test_pose_from_tf_when_there_is_no_odometry():
+    a = FrameAssembler(FramePolicy())
+    tf = [(T.TF, tf_message([transform_stamped(_pose(float(t)), stamp_ns=t * S, frame_id="odom",
+                                                child_frame_id="base_link")]), 0) for t in (0, 1)]
+    (got,) = _feed(a, [*_calibration(), *_stereo(S // 4, 0), *tf])
+    np.testing.assert_allclose(got.frame.camera_to_world, _pose(0.25) @ MOUNT, atol=1e-12)
+    assert a.poses.source == T.TF and a.stats.without_pose == 0
+
+
+def test_odometry_wins_over_tf_for_the_same_transform():
+    a = FrameAssembler(FramePolicy())
+    odom = [(T.ODOM, odometry_msg(_pose(float(t)), stamp_ns=t * S), 0) for t in (0, 1)]
+    tf = (T.TF, tf_message([transform_stamped(_pose(9.0), stamp_ns=S, frame_id="odom", child_frame_id="base_link")]), 0)
+    (got,) = _feed(a, [*_calibration(), *odom, tf, *_stereo(S, 0)])
+    assert got.frame.camera_to_world[0, 3] == pytest.approx(1.0)
+
+
+def test_a_gap_in_the_odometry_refuses_the_frame_naming_it():
+    a = FrameAssembler(FramePolicy(max_gap_ns=S // 2))
+    odom = [(T.ODOM, odometry_msg(_pose(float(t)), stamp_ns=t * S), 0) for t in (0, 2)]
+    (refusal,) = _feed(a, [*_calibration(), *_stereo(S, 3), *odom])
+    assert (refusal.sequence, refusal.reason) == (3, NO_POSE)
+    assert refusal.detail == ("no pose at 1000000000 ns: odom -> base_link: a 2.000 s gap around 1.000 s "
+                              "(interpolation limit 0.500 s)")
+
+
+def test_a_frame_past_the_last_pose_waits_and_is_given_up_by_expire_with_the_reason():
+    a = FrameAssembler(FramePolicy(max_wait_s=2.0, max_extrapolation_ns=S // 10))
+    odom = [(T.ODOM, odometry_msg(_pose(float(t)), stamp_ns=t * S), 0) for t in (0, 1)]
+    assert _feed(a, [*_calibration(), *odom, *_stereo(S + S // 20, 0), *_stereo(2 * S, 1)]) == []
+    left_arrived = a.lefts[0].arrived
+    assert a.expire(left_arrived + 1.0) == []  # still waiting for odometry
+    held, refused = a.expire(left_arrived + 5.0)
+    assert held.frame.camera_to_world[0, 3] == pytest.approx(1.0)  # 50 ms past the last pose: held
+    assert refused.reason == NO_POSE and "1.000 s after its last transform (extrapolation limit 0.100 s)" in refused.detail
+    assert FrameAssembler(FramePolicy()).expire(1e12) == []  # no limit offline
+
+
+def test_features_answers_a_frame_it_refuses_with_a_frame_done_so_lockstep_moves_on():
+    node = FeaturesNode(policy=FramePolicy(max_gap_ns=S // 2, max_wait_s=1.0))
+    odom = [(T.ODOM, odometry_msg(_pose(float(t)), stamp_ns=t * S), 0) for t in (0, 2)]
+    envs = [Envelope(t, codec.typename_of(m), seq, 12.5, msg=m) for t, m, seq in [*_calibration(), *_stereo(S, 3), *odom]]
+    published = collect(node, envs)
+    (done,) = [e for e in published if e.topic == T.DONE]
+    msg = done.decode()
+    assert (done.sequence, msg.sequence, msg.stage, msg.ok, msg.source_publish_time) == (3, 3, "features", False, 12.5)
+    assert msg.message.startswith("no_pose: no pose at 1000000000 ns: odom -> base_link: a 2.000 s gap")
+    assert node.stats.dropped == 1
+    # a frame that waits for what never comes is ended by the idle turn once it has waited max_wait_s
+    collect(node, [Envelope(t, codec.typename_of(m), 4, 0.0, msg=m) for t, m, _ in _stereo(3 * S, 4)])
+    node.frames.lefts[0].arrived -= 2.0
+    (late,) = node.idle()
+    assert late.decode().message.startswith("no_pose: no pose at 3000000000 ns: odom -> base_link: 1.000 s after")

@@ -22,7 +22,7 @@ from services.cli import build_parser
 from services.io.calibration import format_calibration
 from services.nodes.capture import Calibration, Capture, LatestQueue, relay_ros
 from services.nodes.devices import DeviceError, EndOfStream, FakeInterleavedDevice, UvcSideBySide
-from services.nodes.replay import recording_frames
+from services.nodes.replay import recording_envelopes
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.paths import REPO_ROOT
 
@@ -109,7 +109,7 @@ def test_cli_publishes_what_replay_publishes(router, frames_file, svs_small, cap
             assert c[topic] == 1
 
     # the same message types as replay on the same topics
-    _, replayed = next(iter(recording_frames(BEACH)))
+    replayed = next(recording_envelopes(BEACH))
     replay_types = {e.topic: e.typename for e in replayed}
     for e in frames:
         assert e.typename == replay_types[e.topic]

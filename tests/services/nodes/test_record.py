@@ -11,7 +11,7 @@ from schemas import codec
 from schemas import topics as T
 from services.io.recording import open_recording
 from services.nodes.record import DEFAULT_TOPICS, SplitRecorder, record, resolve_topics
-from services.nodes.replay import recording_frames
+from services.nodes.replay import recording_envelopes
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import out
 from services.runtime.paths import REPO_ROOT
@@ -21,7 +21,7 @@ BEACH = REPO_ROOT / "recordings" / "beach.mcap"
 
 def _frames(n: int) -> list:
     envs = []
-    for i, (_, frame) in enumerate(recording_frames(BEACH)):
+    for i, frame in enumerate(recording_envelopes(BEACH)):
         if i >= n:
             break
         envs += frame

@@ -12,7 +12,7 @@ import pytest
 from schemas import codec
 from schemas import topics as T
 from services.cli import build_parser
-from services.nodes.replay import ReplayTimeout, recording_frames, replay
+from services.nodes.replay import ReplayTimeout, recording_envelopes, replay
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import out
 from services.runtime.paths import REPO_ROOT
@@ -28,7 +28,7 @@ def _options(endpoint: str) -> BusOptions:
 
 def _expected(n: int) -> Counter:
     c: Counter = Counter()
-    for i, (_, envs) in enumerate(recording_frames(BEACH)):
+    for i, envs in enumerate(recording_envelopes(BEACH)):
         if i >= n:
             break
         c[i] = len(envs)

@@ -18,7 +18,7 @@ from services.nodes import classify as classify_node
 from services.nodes import fuse as fuse_node
 from services.nodes.classify import with_pixel_features
 from services.nodes.features import decode_image
-from services.nodes.replay import recording_frames, stamp_envelopes
+from services.nodes.replay import recording_envelopes, stamp_envelopes
 from services.nodes.stages import build_nodes, run_in_process
 from services.runtime.config import ClassifySection, FeaturesSection, PipelineConfig
 from services.runtime.node import Envelope, run
@@ -53,7 +53,7 @@ def small(tmp_path_factory):
 
 
 def frames(rec, n=None):
-    for i, (_, envs) in enumerate(recording_frames(rec)):
+    for i, envs in enumerate(recording_envelopes(rec)):
         if n is not None and i >= n:
             return
         yield stamp_envelopes(envs)

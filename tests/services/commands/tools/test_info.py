@@ -86,7 +86,9 @@ def test_text_report_of_our_recording(ours, capsys):
     assert "training segment: start_ns=" in out
     assert "pipeline: mono mode" in out  # right camera_info missing
     assert "no right camera_info" in out
-    assert "map: rover pose from rover/odom, tf" in out
+    assert "pose: odometry on rover/odom, interpolated at each image stamp (tf not read: odometry wins)" in out
+    assert "no tf_static: the camera is taken at the rover's base frame" in out
+    assert "ignored: rover/diagnostics, tf" in out
 
 
 def test_json_report_of_a_full_recording(full, capsys):
@@ -171,14 +173,8 @@ def test_remap_hints_for_a_typical_ros_stereo_driver():
         "tf": "tf2_msgs/msg/TFMessage",
     }
     hints = info.remap_hints(types)
-    assert hints == {
-        "semantic/left/labels": "rover/stereo/left/labels",
-        "stereo/left/image_raw": "rover/stereo/left/image_raw",
-        "stereo/right/image_raw": "rover/stereo/right/image_raw",
-        "stereo/left/camera_info": "rover/stereo/left/camera_info",
-        "stereo/right/camera_info": "rover/stereo/right/camera_info",
-        "wheel_odom": "rover/odom",
-    }
+    # the camera topics are taken at the root as they are; the others are renamed beside them
+    assert hints == {"semantic/left/labels": "stereo/left/labels", "wheel_odom": "odom"}
     after = info.capabilities({hints.get(t, t): ty for t, ty in types.items()})
     assert after["mode"] == "full" and after["map"] and after["evaluation"]
 
