@@ -36,8 +36,11 @@ class RunSummary:
     """Frame sequence -> ``"stage: reason"`` of the frames a stage refused (never mapped)."""
 
     def markdown(self, *, stream: str) -> str:
-        """The summary tables."""
-        parts = [markdown_table(self.summaries, thesis=None, title=f"Accuracy on {self.scored_frames} test frames")]
+        """The summary tables (the accuracy table only when frames were scored against labels)."""
+        if self.summaries:
+            parts = [markdown_table(self.summaries, thesis=None, title=f"Accuracy on {self.scored_frames} test frames")]
+        else:
+            parts = ["No frame scored: the recording has no ground-truth labels (stereo/left/labels) for them."]
         rows = ["| Successive-frame method | Mean accuracy (%) | Std (%) | Frames |", "|:---|---:|---:|---:|"]
         rows += [f"| {r.method} | {100 * r.mean:.1f} | {100 * r.std:.1f} | {r.frames} |" for r in self.successive]
         parts.append(f"\nSuccessive-frame fusion of the {stream} stream (Table 4-3's form)\n\n" + "\n".join(rows))
