@@ -2,7 +2,8 @@
 
 Names here are relative (``"stereo/left/image_raw"``); :func:`topic` puts them under a namespace
 (``"rover/stereo/left/image_raw"``), except the global ``tf_static`` and ``tf``, as ROS 2 does. Names have no
-leading slash, so the same string is a valid zenoh key expression and a ROS 2-style MCAP topic.
+leading slash, so the same string is a valid zenoh key expression; a recording names the channel as ROS 2 does
+(``/rover/odom``, ``/tf_static``: ``services.io.recording`` adds the slash and its readers strip it).
 
 A topic has one canonical type (:data:`TOPIC_TYPES`, what a publisher should send); :data:`ACCEPTED_TYPES` lists
 what a reader should also take: ground-truth labels arrive as ``Image`` (mono8) or as a lossless PNG
@@ -35,6 +36,7 @@ __all__ = [
     "LEFT_DEPTH",
     "LEFT_IMAGE",
     "LEFT_IMAGE_COMPRESSED",
+    "LATCHED_TOPICS",
     "LEFT_LABELS",
     "MAP",
     "MAP_CELLS",
@@ -95,6 +97,9 @@ DIAGNOSTICS = "diagnostics"
 TF_STATIC = "tf_static"
 TF = "tf"
 GLOBAL_TOPICS: frozenset[str] = frozenset({TF_STATIC, TF})
+LATCHED_TOPICS: frozenset[str] = frozenset({TF_STATIC})
+"""Topics offered transient local (latched) with a history of one, as tf2's static broadcaster offers ``tf_static``:
+a late subscriber still gets the last message. Every other topic is volatile."""
 
 _IMAGE = "sensor_msgs/msg/Image"
 _PATCH_CLASSES = "terrain_msgs/msg/PatchClasses"

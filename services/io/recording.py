@@ -1,10 +1,12 @@
 """MCAP recordings: write ours (ROS 2 profile, CDR, zstd chunks); read ours, others' MCAP, ROS 1 bags, rosbag2 folders.
 
 Writing goes through :class:`RecordingWriter` (``mcap.writer.Writer``, profile ``ros2``, schema encoding ``ros2msg``,
-message encoding ``cdr``, one channel per topic).  Reading goes through :func:`open_recording`, which returns a
-:class:`Recording` whatever the source format, with topic remapping, a time range and lazy decoding.  Every message
-comes out as ROS 2 CDR bytes (ROS 1 payloads are converted), so consumers see one format (ARCHITECTURE.md, "Messages
-and topics").
+message encoding ``cdr``, one channel per topic, named and described as rosbag2 writes it: ``/rover/odom``, with
+``offered_qos_profiles`` and ``topic_type_hash`` metadata).  Reading goes through :func:`open_recording`, which
+returns a :class:`Recording` whatever the source format, with topic remapping, a time range and lazy decoding.  Every
+message comes out as ROS 2 CDR bytes (ROS 1 payloads are converted), so consumers see one format (ARCHITECTURE.md,
+"Messages and topics").  Topics come out without their leading ``/`` (:func:`normalize_topic`), so files written
+before channels had one (``rover/odom``) read the same as today's (``/rover/odom``).
 
 MCAP files are read sequentially with ``mcap.stream_reader.StreamReader`` (never the seeking reader, which reads
 nothing of a truncated file): a file cut short by a crash delivers every message before the cut and
@@ -20,6 +22,8 @@ import logging
 import re
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cache
+from io import StringIO
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +34,10 @@ from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 from rosbags.typesys import get_types_from_msg, get_typestore
 from rosbags.typesys.stores import Stores
+from ruamel.yaml import YAML
 
 from schemas import codec
+from schemas import topics as T
 from schemas.errors import DecodeError, SchemaError
 from services.errors import RecordingError
 
@@ -45,6 +51,70 @@ _RECORD_HEADER = 9  # opcode (1 byte) + record length (8 bytes)
 
 
 # --------------------------------------------------------------------------------------------------------- writer
+
+_RMW_DURATION_INFINITE = {"sec": 9223372036, "nsec": 854775807}
+"""What ``ros2 bag record`` stores for a publisher's unset deadline, lifespan and liveliness lease."""
+VOLATILE_DEPTH = 10
+"""History depth offered on every topic but the latched ones (rclcpp's default, ``rclcpp::QoS(10)``)."""
+
+
+def ros2_topic(name: str) -> str:
+    """A topic as ROS 2 names it in a bag: one leading ``/`` (``rover/odom`` and ``/rover/odom`` → ``/rover/odom``).
+
+    Raises
+    ------
+    ValueError
+        For a name that is empty once its slashes and whitespace are stripped.
+    """
+    norm = normalize_topic(name)
+    if not norm:
+        raise ValueError(f"topic name {name!r} is empty")
+    return "/" + norm
+
+
+@cache
+def offered_qos_profiles(topic: str) -> str:
+    """The ``offered_qos_profiles`` channel metadata of ``topic``, YAML text as rosbag2 (Jazzy) writes it.
+
+    One profile, the ROS 2 profile's required channel metadata: reliable, keep last, liveliness automatic, unset
+    durations as ``RMW_DURATION_INFINITE``; a latched topic (:data:`schemas.topics.LATCHED_TOPICS`, ``tf_static``)
+    transient local with depth 1, so ``ros2 bag play`` offers it latched again and a late tf2 listener still gets
+    the cameras; every other topic volatile with depth :data:`VOLATILE_DEPTH`. Enumerations are names, as rosbag2's
+    metadata version 9 (Jazzy) writes them; Humble's wrote integers (``durability: 1``). rosbags reads both.
+
+    Parameters
+    ----------
+    topic : str
+        The topic, with or without its leading ``/`` (``tf_static``, ``/rover/odom``).
+    """
+    latched = normalize_topic(topic) in T.LATCHED_TOPICS
+    profile = {
+        "history": "keep_last",
+        "depth": 1 if latched else VOLATILE_DEPTH,
+        "reliability": "reliable",
+        "durability": "transient_local" if latched else "volatile",
+        "deadline": dict(_RMW_DURATION_INFINITE),
+        "lifespan": dict(_RMW_DURATION_INFINITE),
+        "liveliness": "automatic",
+        "liveliness_lease_duration": dict(_RMW_DURATION_INFINITE),
+        "avoid_ros_namespace_conventions": False,
+    }
+    yaml = YAML(typ="safe", pure=True)
+    yaml.default_flow_style = False
+    yaml.sort_base_mapping_type_on_output = False  # rosbag2's key order (yaml-cpp keeps insertion order)
+    text = StringIO()
+    yaml.dump([profile], text)
+    return text.getvalue().rstrip("\n")
+
+
+def _channel_metadata(topic: str, typename: str) -> dict[str, str]:
+    """The channel metadata rosbag2 (Jazzy) writes: ``offered_qos_profiles`` and ``topic_type_hash`` (RIHS01)."""
+    meta = {"offered_qos_profiles": offered_qos_profiles(topic)}
+    try:
+        meta["topic_type_hash"] = codec.TYPESTORE.hash_rihs01(typename)
+    except Exception as exc:  # noqa: BLE001 - a type the store cannot hash is still recorded, without its hash
+        log.debug("no RIHS01 hash for %s: %s", typename, exc)
+    return meta
 
 
 def _header_stamp_ns(msg: Any) -> int | None:
@@ -67,6 +137,11 @@ class RecordingWriter:
         lose less and compress slightly worse.
     compression : {"zstd", "lz4", "none"}
         Chunk compression.
+
+    Notes
+    -----
+    Channels are named as ROS 2 names them (:func:`ros2_topic`): ``rover/odom`` and ``/rover/odom`` both write
+    ``/rover/odom``. Each carries the metadata rosbag2 writes (:func:`offered_qos_profiles`, ``topic_type_hash``).
 
     Examples
     --------
@@ -99,15 +174,17 @@ class RecordingWriter:
         self.close()
 
     def _channel(self, topic: str, typename: str) -> int:
-        known = self._channels.get(topic)
+        try:
+            name = ros2_topic(topic)
+        except ValueError as exc:
+            raise RecordingError(str(exc), path=self.path, topic=topic) from None
+        known = self._channels.get(name)
         if known is not None:
             if known[1] != typename:
                 raise RecordingError(
-                    f"topic already carries {known[1]}, cannot also record {typename}", path=self.path, topic=topic
+                    f"topic already carries {known[1]}, cannot also record {typename}", path=self.path, topic=name
                 )
             return known[0]
-        if not topic or topic.startswith("/"):
-            raise RecordingError("topic names are zenoh keys: non-empty, no leading '/'", path=self.path, topic=topic)
         schema_id = self._schemas.get(typename)
         if schema_id is None:
             try:
@@ -116,8 +193,10 @@ class RecordingWriter:
                 raise RecordingError(f"no schema for {typename}: {exc}", path=self.path, topic=topic) from exc
             schema_id = self._writer.register_schema(name=typename, encoding="ros2msg", data=text.encode())
             self._schemas[typename] = schema_id
-        channel_id = self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=schema_id)
-        self._channels[topic] = (channel_id, typename)
+        channel_id = self._writer.register_channel(
+            topic=name, message_encoding="cdr", schema_id=schema_id, metadata=_channel_metadata(name, typename)
+        )
+        self._channels[name] = (channel_id, typename)
         return channel_id
 
     def write(
@@ -128,7 +207,7 @@ class RecordingWriter:
         Parameters
         ----------
         topic : str
-            Topic (zenoh key style, e.g. ``rover/stereo/left/image_raw``).
+            Topic, zenoh key style (``rover/stereo/left/image_raw``) or ROS 2 style (``/rover/...``).
         msg : rosbags message
             Any type the codec knows.
         log_time_ns : int, optional
@@ -159,7 +238,7 @@ class RecordingWriter:
         Parameters
         ----------
         topic : str
-            Topic.
+            Topic, with or without its leading ``/``.
         typename : str
             ROS 2 type of the payload, e.g. ``sensor_msgs/msg/Image``.
         data : bytes
@@ -788,6 +867,8 @@ __all__ = [
     "normalize_topic",
     "open_recording",
     "parse_remaps",
+    "offered_qos_profiles",
     "parse_time",
     "recording_start_ns",
+    "ros2_topic",
 ]

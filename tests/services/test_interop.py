@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosDurability, QosHistory, QosReliability, QosTime
 from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
@@ -42,7 +44,8 @@ def test_mcap_ros2_decoder_reads_every_message(recorded, items):
         got = list(make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(log_time_order=False))
     assert len(got) == len(items)
     for (schema, channel, message, ros_msg), (topic, msg, t) in zip(got, items, strict=True):
-        assert channel.topic == topic and schema.name == type(msg).__msgtype__ and message.log_time == t
+        assert channel.topic == "/" + topic and schema.name == type(msg).__msgtype__ and message.log_time == t
+        assert channel.metadata["offered_qos_profiles"].startswith("- history: keep_last\n")
         if schema.name == "sensor_msgs/msg/Image":
             assert (ros_msg.width, ros_msg.height, ros_msg.encoding) == (32, 24, "rgb8")
             assert bytes(ros_msg.data) == msg.data.tobytes()
@@ -55,6 +58,22 @@ def test_mcap_ros2_decoder_reads_every_message(recorded, items):
             assert ros_msg.status[0].values[0].key == "dropped"
         elif schema.name == "nav_msgs/msg/Odometry":
             assert ros_msg.pose.pose.position.x == pytest.approx(msg.pose.pose.position.x)
+
+
+def test_rosbags_reads_a_bare_mcap_with_its_qos(recorded, items):
+    """rosbags' AnyReader opens our .mcap as it is (no rosbag2 folder, no metadata.yaml needed) and parses the
+    ``offered_qos_profiles`` of every channel into its Qos."""
+    with AnyReader([recorded], default_typestore=ROS2) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        assert sorted(conns) == sorted({"/" + t for t, _, _ in items})
+        for c in conns.values():
+            (qos,) = c.ext.offered_qos_profiles
+            assert (qos.history, qos.depth, qos.reliability, qos.durability) == (
+                QosHistory.KEEP_LAST, 10, QosReliability.RELIABLE, QosDurability.VOLATILE)
+            assert qos.deadline == QosTime(9223372036, 854775807) and not qos.avoid_ros_namespace_conventions
+        got = [(c.topic, t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages()]
+    assert [(topic, t) for topic, t, _ in got] == [("/" + topic, t) for topic, _, t in items]
+    assert got[0][2].width == 32 and got[3][2].pose.pose.position.x == pytest.approx(0.0)
 
 
 def test_rerun_mcap_convert_imports_every_image(tmp_path, recorded):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import logging
 import time
 from pathlib import Path
@@ -9,15 +10,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import breakup_chunk
 
-from schemas.codec import encode, header, make
+from schemas.codec import TYPESTORE, encode, header, make, msgdef
 from schemas.errors import DecodeError
 from schemas.images import compressed_image_array
 from services.io.recording import (
     RecordingError,
     RecordingWriter,
     normalize_topic,
+    offered_qos_profiles,
     open_recording,
     parse_remaps,
     parse_time,
@@ -198,6 +203,48 @@ def test_file_is_a_valid_ros2_mcap(recorded):
     assert len(summary.channels) == 6  # one channel per topic
     assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
     assert summary.statistics.message_count == 60
+    # named as ROS 2 names them, with the channel metadata rosbag2 writes
+    assert sorted(c.topic for c in summary.channels.values()) == [
+        "/rover/diagnostics", "/rover/odom", "/rover/stereo/left/camera_info", "/rover/stereo/left/image_raw",
+        "/rover/stereo/right/image_raw/compressed", "/tf",
+    ]
+    for c in summary.channels.values():
+        assert c.metadata["offered_qos_profiles"] == offered_qos_profiles(c.topic)
+        assert c.metadata["topic_type_hash"] == TYPESTORE.hash_rihs01(summary.schemas[c.schema_id].name)
+    odom = next(c for c in summary.channels.values() if c.topic == "/rover/odom")
+    jazzy = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"  # `ros2 topic info -v` says
+    assert odom.metadata["topic_type_hash"] == jazzy
+
+
+def test_offered_qos_profiles_as_rosbag2_writes_them():
+    """tf_static latched (transient local, depth 1, as tf2's static broadcaster offers it); the rest volatile."""
+    infinite = "    sec: 9223372036\n    nsec: 854775807\n"
+    assert offered_qos_profiles("/tf_static") == (
+        "- history: keep_last\n  depth: 1\n  reliability: reliable\n  durability: transient_local\n"
+        f"  deadline:\n{infinite}  lifespan:\n{infinite}  liveliness: automatic\n"
+        f"  liveliness_lease_duration:\n{infinite}  avoid_ros_namespace_conventions: false"
+    )
+    assert offered_qos_profiles("tf_static") == offered_qos_profiles("/tf_static")
+    volatile = offered_qos_profiles("/rover/odom")
+    assert "  depth: 10\n" in volatile and "  durability: volatile\n" in volatile
+    assert offered_qos_profiles("/tf") == volatile  # /tf is not latched
+
+
+def test_old_files_without_the_leading_slash_read_the_same(tmp_path, items):
+    """Recordings written before channels had ROS 2 names (``rover/odom``, no metadata) read as before."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="terrain-fusion")
+        sid = w.register_schema("nav_msgs/msg/Odometry", "ros2msg", msgdef("nav_msgs/msg/Odometry").encode())
+        cid = w.register_channel("rover/odom", "cdr", sid)
+        w.add_message(cid, items[3][2], encode(items[3][1]), items[3][2])
+        w.finish()
+    (m,) = open_recording(path, topics=["/rover/odom"]).messages()
+    assert (m.topic, m.source, m.log_time_ns) == ("rover/odom", "rover/odom", T0 + 1000)
+    assert m.decode().pose.pose.position.x == 0.0
 
 
 @pytest.mark.parametrize("compression", ["lz4", "none"])
@@ -227,8 +274,10 @@ def test_writer_errors(tmp_path, items):
         rec.write(LEFT, items[0][1])
         with pytest.raises(RecordingError, match="already carries sensor_msgs/msg/Image"):
             rec.write(LEFT, items[2][1])
-        with pytest.raises(RecordingError, match="leading '/'"):
-            rec.write("/camera", items[0][1])
+        with pytest.raises(RecordingError, match="already carries sensor_msgs/msg/Image"):
+            rec.write("/" + LEFT, items[2][1])  # with or without the slash: the same channel
+        with pytest.raises(RecordingError, match="'/' is empty"):
+            rec.write("/", items[0][1])
         with pytest.raises(RecordingError, match="no schema for nope/msg/Nope"):
             rec.write_raw("x", "nope/msg/Nope", b"\0\1\0\0", log_time_ns=1)
         with pytest.raises(RecordingError, match="must be str"):
@@ -284,7 +333,7 @@ def test_remap_topic_filter_and_time_range(recorded):
     )
     got = list(rec.messages())
     assert [m.topic for m in got] == ["cam/left", "odom"] * 3
-    assert [m.source for m in got] == ["rover/stereo/left/image_raw", "rover/odom"] * 3
+    assert [m.source for m in got] == ["/rover/stereo/left/image_raw", "/rover/odom"] * 3  # as named in the file
     assert got[0].log_time_ns == T0 + 2 * DT and got[-1].log_time_ns == T0 + 4 * DT + 1000
     with pytest.raises(ValueError, match="must be after"):
         open_recording(recorded, start_ns=5, end_ns=5)
@@ -367,6 +416,13 @@ def test_cut_inside_magic(tmp_path, recorded):
         open_recording(path)
 
 
+def _chunk_messages(path: Path, index) -> list[Message]:
+    """The Message records of the chunk at ``index`` (a ChunkIndex) of ``path``."""
+    start = index.chunk_start_offset + 9  # past opcode and length
+    raw = path.read_bytes()[start : start + index.chunk_length - 9]
+    return [r for r in breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(raw)))) if isinstance(r, Message)]
+
+
 def test_corrupted_chunk_delivers_messages_before_it(tmp_path, recorded, items):
     data = bytearray(recorded.read_bytes())
     with open(recorded, "rb") as f:
@@ -383,7 +439,7 @@ def test_corrupted_chunk_delivers_messages_before_it(tmp_path, recorded, items):
         for m in open_recording(path).messages():
             got.append(m)
     assert ei.value.offset == bad.chunk_start_offset and ei.value.path == path
-    before = sum(1 for _, _, t in items if t < bad.message_start_time)
+    before = sum(len(_chunk_messages(recorded, c)) for c in chunks[:4])  # chunks may share a boundary time
     assert len(got) == before > 0
     assert [m.data for m in got] == [encode(m) for _, m, _ in items[:before]]
 

@@ -15,7 +15,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from schemas.codec import header, make
 from services.cli import main
-from services.io.recording import RecordingError, RecordingWriter, open_recording
+from services.io.recording import RecordingError, RecordingWriter, normalize_topic, open_recording
 from services.io.recover import recover
 
 T0 = 1_765_650_000_000_000_000
@@ -56,7 +56,7 @@ def _read_indexed(path: Path) -> list[tuple]:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        out = [(ch.topic, m.log_time, m.data) for _, ch, m, _ in reader.iter_decoded_messages()]
+        out = [(normalize_topic(ch.topic), m.log_time, m.data) for _, ch, m, _ in reader.iter_decoded_messages()]
         assert summary.statistics.message_count == len(out)
         if out:
             assert len(summary.chunk_indexes) >= 1
@@ -88,8 +88,8 @@ def test_truncated_file_keeps_every_message_before_the_cut(tmp_path, original, f
         assert report.stopped_at is None and len(got) == len(written)
     assert report.kept == len(got) >= len(readable)
     assert got == written[: len(got)]  # a prefix of the original, byte for byte, in order
-    assert report.per_topic == {
-        t: n for t, n in ((LEFT, sum(g[0] == LEFT for g in got)), (ODOM, sum(g[0] == ODOM for g in got))) if n
+    assert report.per_topic == {  # named as in the file
+        f"/{t}": n for t, n in ((LEFT, sum(g[0] == LEFT for g in got)), (ODOM, sum(g[0] == ODOM for g in got))) if n
     }
     if fraction >= 0.3:
         assert report.kept > 0 and report.complete_chunks > 0
@@ -98,7 +98,7 @@ def test_truncated_file_keeps_every_message_before_the_cut(tmp_path, original, f
 def test_messages_inside_a_chunk_cut_midway_are_salvaged(tmp_path):
     # 1 big chunk of 64x64 images: a cut inside it leaves no complete chunk, yet complete messages
     # uncompressed: every whole record; zstd and lz4 hand out whole compressed blocks (128 kB, 64 kB) only
-    for compression, expected in (("none", 44), ("zstd", 42), ("lz4", 38)):
+    for compression, expected in (("none", 44), ("zstd", 44), ("lz4", 38)):
         path = tmp_path / f"big_{compression}.mcap"
         written = _write(path, side=64, chunk_size=400_000, compression=compression)
         data = path.read_bytes()
@@ -145,7 +145,7 @@ def test_intact_file_is_rewritten_unchanged(tmp_path, original):
     path, written = original
     report = recover(path, tmp_path / "out.mcap")
     assert not report.damaged and report.kept == 2 * FRAMES
-    assert report.per_topic == {LEFT: FRAMES, ODOM: FRAMES}
+    assert report.per_topic == {"/" + LEFT: FRAMES, "/" + ODOM: FRAMES}
     assert _read_indexed(tmp_path / "out.mcap") == written
 
 
@@ -158,7 +158,7 @@ def test_cli_prints_counts_per_topic(tmp_path, original, capsys):
     report = recover(broken, tmp_path / "again.mcap")
     assert f"kept {report.kept} messages on 2 topics" in text
     assert f"cut at byte {report.stopped_at} of {broken.stat().st_size}" in text
-    assert f"{LEFT}  {report.per_topic[LEFT]:>8}" in text
+    assert f"/{LEFT}  {report.per_topic['/' + LEFT]:>8}" in text
 
 
 @pytest.mark.parametrize(
