@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from schemas.codec import header, msg_class
+from schemas.codec import stamp_ns as header_stamp_ns
 
 
 def quaternion_from_matrix(rotation: np.ndarray) -> tuple[float, float, float, float]:
@@ -35,11 +36,54 @@ def _pose(transform: np.ndarray) -> Any:
     return msg_class("geometry_msgs/msg/Pose")(point, msg_class("geometry_msgs/msg/Quaternion")(x, y, z, w))
 
 
+def pose_covariance(covariance: Any) -> np.ndarray:
+    """A pose covariance as the 36 row-major float64 values a ``PoseWithCovariance`` carries.
+
+    Parameters
+    ----------
+    covariance : array_like
+        6x6 (or its 36 values, row-major), or the 6 variances of its diagonal, over x, y, z (m²) and the rotations
+        about x, y, z (roll, pitch, yaw; rad²).
+
+    Raises
+    ------
+    ValueError
+        Naming ``covariance`` when it has another shape, is not finite or has a negative variance.
+    """
+    c = np.asarray(covariance, dtype=np.float64)
+    if c.shape == (6,):
+        c = np.diag(c)
+    if c.shape not in ((6, 6), (36,)):
+        raise ValueError(f"covariance must be 6x6, 36 values or 6 variances, got shape {c.shape}")
+    c = c.reshape(36)
+    if not np.all(np.isfinite(c)) or np.any(c[::7] < 0):
+        raise ValueError("covariance must be finite with non-negative variances on its diagonal")
+    return c.copy()
+
+
 def odometry_msg(
-    transform: np.ndarray, *, stamp_ns: int, frame_id: str = "odom", child_frame_id: str = "base_link"
+    transform: np.ndarray,
+    *,
+    stamp_ns: int,
+    frame_id: str = "odom",
+    child_frame_id: str = "base_link",
+    covariance: Any = None,
 ) -> Any:
-    """``nav_msgs/msg/Odometry`` with the pose of ``child_frame_id`` in ``frame_id`` (covariance and twist zero)."""
-    pose = msg_class("geometry_msgs/msg/PoseWithCovariance")(_pose(np.asarray(transform)), np.zeros(36))
+    """``nav_msgs/msg/Odometry`` with the pose of ``child_frame_id`` in ``frame_id``; twist zero.
+
+    Parameters
+    ----------
+    transform : ndarray, shape (4, 4)
+        Pose of ``child_frame_id`` in ``frame_id``.
+    stamp_ns : int
+        Header stamp, ns.
+    frame_id, child_frame_id : str
+        Parent and child frames (REP 105: ``odom`` → ``base_link``).
+    covariance : array_like, optional
+        Pose covariance (see :func:`pose_covariance`). None: all zeros, which ROS tools read as "not known".
+    """
+    cov = np.zeros(36) if covariance is None else pose_covariance(covariance)
+    pose = msg_class("geometry_msgs/msg/PoseWithCovariance")(_pose(np.asarray(transform)), cov)
     vec = msg_class("geometry_msgs/msg/Vector3")
     twist = msg_class("geometry_msgs/msg/Twist")(vec(0.0, 0.0, 0.0), vec(0.0, 0.0, 0.0))
     twist_cov = msg_class("geometry_msgs/msg/TwistWithCovariance")(twist, np.zeros(36))
@@ -55,6 +99,18 @@ def transform_stamped(transform: np.ndarray, *, stamp_ns: int, frame_id: str, ch
         msg_class("geometry_msgs/msg/Quaternion")(x, y, z, w),
     )
     return msg_class("geometry_msgs/msg/TransformStamped")(header(stamp_ns, frame_id), child_frame_id, tf)
+
+
+def odometry_transform(odometry: Any) -> Any:
+    """The ``geometry_msgs/msg/TransformStamped`` an odometry message states, as an odometry node broadcasts it on
+    ``/tf``: ``child_frame_id`` in the header's frame, at the header stamp, translation and rotation = the pose."""
+    p, q = odometry.pose.pose.position, odometry.pose.pose.orientation
+    tf = msg_class("geometry_msgs/msg/Transform")(
+        msg_class("geometry_msgs/msg/Vector3")(float(p.x), float(p.y), float(p.z)),
+        msg_class("geometry_msgs/msg/Quaternion")(float(q.x), float(q.y), float(q.z), float(q.w)),
+    )
+    head = header(header_stamp_ns(odometry.header), odometry.header.frame_id)
+    return msg_class("geometry_msgs/msg/TransformStamped")(head, odometry.child_frame_id, tf)
 
 
 def tf_message(transforms: list[Any]) -> Any:

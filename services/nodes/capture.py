@@ -52,6 +52,9 @@ log = logging.getLogger(__name__)
 
 LEFT_FRAME, RIGHT_FRAME = "left_camera_optical_frame", "right_camera_optical_frame"
 JPEG_QUALITY = 90
+STATIC_ODOM_COVARIANCE: tuple[float, ...] = (1e-6,) * 6
+"""Pose variances of ``--odom static`` (x, y, z in m², roll, pitch, yaw in rad²): 1 mm and 1 mrad standard
+deviations, a rover standing still at the origin; small but not zero, which ROS tools read as "not known"."""
 DEFAULT_BRIDGE_REMAP: dict[str, str] = {
     "camera/left/image_raw": T.LEFT_IMAGE,
     "camera/right/image_raw": T.RIGHT_IMAGE,
@@ -132,7 +135,7 @@ def frame_envelopes(frame: StereoFrame, sequence: int, calibration: Calibration,
     mount : Mount, optional
         For ``tf_static`` (default :class:`Mount`).
     odom : bool
-        Add a stationary ``odom`` (identity pose) stamped with the frame.
+        Add a stationary ``odom`` (identity pose, covariance :data:`STATIC_ODOM_COVARIANCE`) stamped with the frame.
 
     Raises
     ------
@@ -155,7 +158,7 @@ def frame_envelopes(frame: StereoFrame, sequence: int, calibration: Calibration,
                                  child_frame_id=RIGHT_FRAME)]
         envs.append(out(T.TF_STATIC, tf_message(tfs), sequence, t))
     if odom:
-        envs.append(out(T.ODOM, odometry_msg(np.eye(4), stamp_ns=s), sequence, t))
+        envs.append(out(T.ODOM, odometry_msg(np.eye(4), stamp_ns=s, covariance=STATIC_ODOM_COVARIANCE), sequence, t))
     images = [(T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED, frame.left, LEFT_FRAME)]
     if frame.right is not None:
         images.append((T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED, frame.right, RIGHT_FRAME))

@@ -1,9 +1,10 @@
 """``terrain synth``: render a procedural beach traverse (pipeline.beach) and write it as a ROS 2 MCAP recording.
 
 Per frame: left and right images (JPEG ``CompressedImage``), camera_info for both (the right one's P carries
-−fx·baseline), odometry with dead-reckoning drift, ground-truth labels of the left image (mono8 PNG) and
-ground-truth depth (16-bit PNG, millimetres); ``tf_static`` base_link → both optical frames once at the start;
-metadata ``terrain_traverse`` with the training segment and the full scene configuration, so that the same
+−fx·baseline), odometry with dead-reckoning drift (pose covariance zero, "not known": the drift is a deterministic
+scale and heading error, not noise, so it has no variance to state), ground-truth labels of the left image (mono8
+PNG) and ground-truth depth (16-bit PNG, millimetres); ``tf_static`` base_link → both optical frames once at the
+start; metadata ``terrain_traverse`` with the training segment and the full scene configuration, so that the same
 configuration regenerates the file byte for byte.
 """
 

@@ -120,6 +120,11 @@ def test_cli_publishes_what_replay_publishes(router, frames_file, svs_small, cap
     assert right.p[3] == pytest.approx(-right.p[0] * 0.0900027, rel=1e-5)
     assert right.p[0] == pytest.approx(644.10326 / 4, rel=1e-6)
 
+    # --odom static: standing at the origin, 1 mm / 1 mrad standard deviations on the pose
+    odom = next(e for e in frames if e.topic == T.ODOM).decode()
+    assert odom.pose.pose.position.x == 0.0 and odom.pose.pose.orientation.w == 1.0
+    np.testing.assert_array_equal(odom.pose.covariance.reshape(6, 6), np.eye(6) * 1e-6)
+
     # images: frame k is file frame k % 5, through JPEG
     for e in frames:
         if e.topic == T.LEFT_IMAGE_COMPRESSED:
