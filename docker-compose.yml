@@ -67,7 +67,7 @@ services:
     command: >-
       service record --out /data/results/beach.mcap --connect tcp/zenoh:7447
       --topics stereo/left/image_raw stereo/right/image_raw stereo/left/image_raw/compressed
-      stereo/right/image_raw/compressed stereo/left/camera_info stereo/right/camera_info odom tf_static
+      stereo/right/image_raw/compressed stereo/left/camera_info stereo/right/camera_info odom tf_static tf
       stereo/left/labels terrain/class/color terrain/class/texture terrain/class/range terrain/fused/bayes
       terrain/fused/meta terrain/fused/data terrain/map terrain/map/occupancy terrain/map/cells terrain/done
       diagnostics terrain/features

@@ -2,10 +2,16 @@
 
 Log time is the message's header stamp (for ``tf2_msgs/TFMessage`` the first transform's stamp), else the time of
 receipt; publish time is the source's wall time carried with the message. The default topics are the pipeline's
-inputs as received (images, camera_info, odometry, ``tf_static``, labels), the patch-wise classes, the fused
+inputs as received (images, camera_info, odometry, ``tf_static``, ``tf``, labels), the patch-wise classes, the fused
 patches, the map topics, ``terrain/done`` and diagnostics; disparity, point clouds, pixel-wise class images and
 features only with ``--all`` or ``--topics``. Files can be split by size or by time into ``<name>_0000.mcap`` ...;
 each file starts with a ``terrain record`` metadata record (start time, namespace, topics, part).
+
+``/tf`` from odometry: an odometry message (``nav_msgs/Odometry``) is also written as the ``tf`` transform it
+states (``odom`` → ``base_link`` at its stamp, :func:`schemas.geometry.odometry_transform`), at the same log time,
+unless the run has delivered a ``tf`` transform for that parent → child pair (a foreign ``/tf`` passes through as
+it came, and from then on that pair is not derived), so that Foxglove and RViz place ``base_link``, and through
+``tf_static`` the cameras, in ``odom``.
 
 Crash safety: the current chunk is closed and written out every ``FLUSH_S`` seconds (and whenever it reaches
 ``CHUNK_BYTES``), so a recorder killed mid-run leaves a file readable up to its last flush: at most about a second of
@@ -28,9 +34,10 @@ from pathlib import Path
 
 from schemas import codec
 from schemas import topics as T
+from schemas.geometry import odometry_transform, tf_message
 from services.io.recording import RecordingWriter
 from services.runtime.bus import Bus, BusOptions
-from services.runtime.node import Envelope, Node
+from services.runtime.node import Envelope, Node, out
 from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -42,7 +49,7 @@ CHUNK_BYTES = 1 << 20
 
 INPUT_TOPICS: tuple[str, ...] = (
     T.LEFT_IMAGE, T.RIGHT_IMAGE, T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED,
-    T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF_STATIC, T.LEFT_LABELS,
+    T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF_STATIC, T.TF, T.LEFT_LABELS,
 )
 RESULT_TOPICS: tuple[str, ...] = (
     *T.CLASS.values(), *T.FUSED.values(), T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE, T.DIAGNOSTICS,
@@ -99,15 +106,44 @@ def log_time_ns(env: Envelope, received_ns: int) -> int:
     return received_ns if stamp is None or stamp < 0 else stamp
 
 
+ODOMETRY = T.TOPIC_TYPES[T.ODOM]
+TF_MESSAGE = T.TOPIC_TYPES[T.TF]
+
+
+class OdometryTf:
+    """The ``tf`` envelopes that recorded odometry states, for the parent → child pairs no ``tf`` has delivered."""
+
+    def __init__(self) -> None:
+        self.delivered: set[tuple[str, str]] = set()  # (parent, child) pairs a tf message of the run carried
+
+    def derive(self, env: Envelope) -> Envelope | None:
+        """The ``tf`` envelope stating ``env``'s pose when it is an odometry of an undelivered pair, else None;
+        a ``tf`` envelope's pairs are noted. A payload that does not decode derives nothing."""
+        if env.typename not in (ODOMETRY, TF_MESSAGE):
+            return None
+        try:
+            msg = env.decode()
+        except Exception:  # noqa: BLE001 - log_time_ns has already said so; it is recorded as received
+            return None
+        if env.typename == TF_MESSAGE:
+            self.delivered.update((t.header.frame_id, t.child_frame_id) for t in msg.transforms)
+            return None
+        if (msg.header.frame_id, msg.child_frame_id) in self.delivered:
+            return None
+        return out(T.TF, tf_message([odometry_transform(msg)]), env.sequence, env.source_time)
+
+
 HELD_HEALTH = 256
 """Health messages kept while no data has come (the oldest go first): about 30 s of nine services' heartbeats."""
 
 
 @dataclass
 class RecordStats:
-    """What a recorder wrote: messages per topic and the files (in order)."""
+    """What a recorder wrote: the messages received (``messages``), the ``tf`` it derived from odometry
+    (``derived``), messages per topic in the files (both kinds) and the files (in order)."""
 
     messages: int = 0
+    derived: int = 0
     per_topic: dict[str, int] = field(default_factory=dict)
     files: list[Path] = field(default_factory=list)
     payload_bytes: int = 0
@@ -148,6 +184,7 @@ class SplitRecorder:
         self._first_ns: int | None = None
         self._data_ns: int | None = None  # the latest log time of a data message: the recording's clock
         self._held: deque[tuple[Envelope, int]] = deque(maxlen=HELD_HEALTH)
+        self._odometry_tf = OdometryTf()
 
     def _part_path(self, index: int) -> Path:
         if not self.splitting:
@@ -182,7 +219,8 @@ class SplitRecorder:
 
         Data messages are logged at their header stamp. Health (``diagnostics``, stamped with the wall clock, which
         the message keeps) is logged at the latest data log time, so a replayed run's file stays on the
-        recording's clock (and a live run's on the camera's); health that comes before any data waits for it."""
+        recording's clock (and a live run's on the camera's); health that comes before any data waits for it.
+        An odometry is followed by the ``tf`` it states (see the module docstring), at its log time."""
         received_ns = time.time_ns() if received_ns is None else received_ns
         if env.topic == T.DIAGNOSTICS:
             if self._data_ns is None:
@@ -195,8 +233,11 @@ class SplitRecorder:
         while self._held:
             self._write(self._held.popleft()[0], t)
         self._write(env, t)
+        derived = self._odometry_tf.derive(env)
+        if derived is not None:
+            self._write(derived, t, derived=True)
 
-    def _write(self, env: Envelope, t: int) -> None:
+    def _write(self, env: Envelope, t: int, *, derived: bool = False) -> None:
         """Write ``env`` at log time ``t`` (opening the next part first when splitting)."""
         if self._writer is not None and self.splitting:
             full = (self.split_bytes is not None and self._writer.payload_bytes >= self.split_bytes)
@@ -212,7 +253,10 @@ class SplitRecorder:
         publish_ns = int(env.source_time * 1e9) if env.source_time > 0 else t
         topic = T.topic(env.topic, self.namespace)
         self._writer.write_raw(topic, env.typename, data, log_time_ns=t, publish_time_ns=publish_ns)
-        self.stats.messages += 1
+        if derived:
+            self.stats.derived += 1
+        else:
+            self.stats.messages += 1
         self.stats.payload_bytes += len(data)
         self.stats.per_topic[env.topic] = self.stats.per_topic.get(env.topic, 0) + 1
 
@@ -330,7 +374,8 @@ def main(args: argparse.Namespace) -> int:
         stats = record(options, args.out, topics=topics, split_bytes=split_bytes, split_ns=split_ns,
                        max_messages=args.max_messages, idle_timeout=args.idle_timeout, duration_s=args.duration,
                        stop=stop)
-    print(f"terrain record: {stats.messages} messages ({stats.payload_bytes / 1e6:.1f} MB) in "
+    derived = f" and {stats.derived} tf from odometry" if stats.derived else ""
+    print(f"terrain record: {stats.messages} messages{derived} ({stats.payload_bytes / 1e6:.1f} MB) in "
           f"{len(stats.files)} file(s): {', '.join(str(f) for f in stats.files)}")
     for topic, n in sorted(stats.per_topic.items()):
         print(f"  {T.topic(topic, options.namespace)}: {n}")

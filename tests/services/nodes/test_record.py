@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from schemas import codec
@@ -71,17 +72,23 @@ def test_recorded_bytes_are_identical_and_stamped(router, tmp_path):
     finally:
         pub.close()
     stats = result["stats"]
-    assert stats.files == [path] and stats.messages == len(recorded)
+    odoms = [e for e in recorded if e.topic == T.ODOM]
+    assert stats.files == [path] and stats.messages == len(recorded) and stats.derived == len(odoms) == 3
     rec = open_recording(path)
     back = list(rec.messages())
-    assert len(back) == len(recorded)
+    assert len(back) == len(recorded) + len(odoms)  # each odometry followed by the /tf it states
     want = {(T.topic(e.topic), e.encode()) for e in recorded}
-    assert {(m.topic, m.data) for m in back} == want
+    assert {(m.topic, m.data) for m in back if m.topic != T.TF} == want
     for m in back:
         assert m.topic != T.topic(T.DISPARITY)
-        expected_stamp = 0 if m.topic == T.TF_STATIC else m.decode().header.stamp.sec * 1_000_000_000
-        assert m.log_time_ns == expected_stamp  # header stamps (tf_static: its transform's)
+        msg = m.decode()
+        head = msg.transforms[0].header if m.topic in (T.TF_STATIC, T.TF) else msg.header
+        assert m.log_time_ns == codec.stamp_ns(head)  # header stamps (tf, tf_static: the first transform's)
+        assert m.log_time_ns in (0, 10**9, 2 * 10**9)  # the traverse's frames 0..2 (tf_static: frame 0)
         assert abs(m.publish_time_ns / 1e9 - t_pub) < 1e-3
+    tfs = [m.decode().transforms[0] for m in back if m.topic == T.TF]
+    assert [(t.header.frame_id, t.child_frame_id) for t in tfs] == [("odom", "base_link")] * 3
+    assert [codec.stamp_ns(t.header) for t in tfs] == [codec.stamp_ns(e.decode().header) for e in odoms]
     meta = dict(rec.summary().metadata)["terrain record"]
     assert meta["part"] == "0" and "terrain/done" in meta["topics"]
 
@@ -101,7 +108,7 @@ def test_splitting_by_size_and_time_gives_readable_parts(router, tmp_path):
     assert len(files) >= 3
     assert [f.name for f in files[:2]] == ["big_0000.mcap", "big_0001.mcap"]
     counts = [sum(1 for _ in open_recording(f).messages()) for f in files]
-    assert sum(counts) == len(envs) and all(counts)
+    assert sum(counts) == len(envs) + sum(e.topic == T.ODOM for e in envs) and all(counts)  # + the derived /tf
 
     # by time, in process (the splitting logic does not depend on the transport): one file per 1 s frame
     rec = SplitRecorder(tmp_path / "t.mcap", split_ns=1_000_000_000)
@@ -138,3 +145,43 @@ def test_health_is_logged_on_the_recordings_clock(tmp_path):
     only_health.write(health[0], received_ns=wall)
     only_health.close()
     assert [m.log_time_ns for m in open_recording(tmp_path / "h.mcap").messages()] == [wall]
+
+
+def _odometry(stamp_ns: int, x: float, child: str = "base_link"):
+    from schemas.geometry import odometry_msg
+
+    pose = np.eye(4)
+    pose[:3, 3] = (x, 0.5, 0.0)
+    return odometry_msg(pose, stamp_ns=stamp_ns, child_frame_id=child)
+
+
+def test_odometry_is_recorded_with_the_tf_it_states_until_a_tf_comes(tmp_path):
+    """/tf odom -> base_link from each odometry (same log time) so viewers can place base_link; a foreign /tf passes
+    through as it came and its pair is no longer derived; other pairs still are."""
+    from schemas.geometry import tf_message, transform_stamped
+
+    foreign = np.eye(4)
+    foreign[:3, 3] = (9.0, 9.0, 0.0)
+    envs = [out(T.ODOM, _odometry(1_000_000_000, 1.0), 1, 0.0),
+            out(T.TF, tf_message([transform_stamped(foreign, stamp_ns=1_500_000_000, frame_id="odom",
+                                                    child_frame_id="base_link")]), 1, 0.0),
+            out(T.ODOM, _odometry(2_000_000_000, 2.0), 2, 0.0),
+            out(T.ODOM, _odometry(3_000_000_000, 3.0, child="mast"), 3, 0.0)]
+    rec = SplitRecorder(tmp_path / "t.mcap")
+    for env in envs:
+        rec.write(env)
+    rec.close()
+    assert (rec.stats.messages, rec.stats.derived, rec.stats.per_topic) == (4, 2, {T.ODOM: 3, T.TF: 3})
+    got = list(open_recording(tmp_path / "t.mcap").messages())
+    assert [(m.topic, m.log_time_ns) for m in got] == [
+        ("rover/odom", 1_000_000_000), ("tf", 1_000_000_000),  # derived
+        ("tf", 1_500_000_000),  # the foreign one, as it came
+        ("rover/odom", 2_000_000_000),  # odom -> base_link now comes from the foreign tf: none derived
+        ("rover/odom", 3_000_000_000), ("tf", 3_000_000_000)]  # odom -> mast is not delivered: derived
+    assert got[2].data == envs[1].encode()
+    first, last = got[1].decode().transforms, got[5].decode().transforms
+    assert len(first) == 1 and (first[0].header.frame_id, first[0].child_frame_id) == ("odom", "base_link")
+    t = first[0].transform
+    assert (t.translation.x, t.translation.y, t.rotation.w) == (1.0, 0.5, 1.0)
+    assert codec.stamp_ns(first[0].header) == 1_000_000_000
+    assert last[0].child_frame_id == "mast" and last[0].transform.translation.x == 3.0
