@@ -5,7 +5,9 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import time
 from collections import Counter
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,7 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
+from schemas import topics as T
 from schemas.codec import decode, encode
 from services.io.recording import RecordingError, open_recording
 from tests.services.io.test_recording import DT, LEFT, T0, frames, write
@@ -76,15 +79,21 @@ def test_rosbags_reads_a_bare_mcap_with_its_qos(recorded, items):
     assert got[0][2].width == 32 and got[3][2].pose.pose.position.x == pytest.approx(0.0)
 
 
-def test_rerun_mcap_convert_imports_every_image(tmp_path, recorded):
-    if not RERUN.exists() and shutil.which("rerun") is None:
+def _rerun(*args: str) -> subprocess.CompletedProcess:
+    """``rerun ARGS`` (the CLI rerun-sdk installs next to this Python), or skip the test without it."""
+    exe = str(RERUN) if RERUN.exists() else shutil.which("rerun")
+    if exe is None:
         pytest.skip("the rerun CLI (installed by rerun-sdk) is not on this machine")
+    proc = subprocess.run([exe, *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc
+
+
+def test_rerun_mcap_convert_imports_every_image(tmp_path, recorded):
     import rerun.chunk
 
     out = tmp_path / "run.rrd"
-    exe = str(RERUN) if RERUN.exists() else shutil.which("rerun")
-    proc = subprocess.run([exe, "mcap", "convert", str(recorded), "-o", str(out)], capture_output=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
+    _rerun("mcap", "convert", str(recorded), "-o", str(out))
     rows: Counter[str] = Counter()
     for chunk in rerun.chunk.RrdReader(out).stream():
         if chunk.is_static:
@@ -93,6 +102,105 @@ def test_rerun_mcap_convert_imports_every_image(tmp_path, recorded):
         if "Image:buffer" in names:
             rows[chunk.entity_path] += chunk.num_rows
     assert rows[f"/{LEFT}"] == 10  # the image entity came through with every row
+
+
+# ------------------------------------------------------------------------------------------------ results, by others
+
+RESULT_FRAMES = 3
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> Path:
+    """A results file as ``terrain record`` writes one: the bundled traverse's first frames through the whole chain
+    (in this process), each envelope into the recorder, with services' health stamped by the wall clock (one
+    before any data, one after each frame)."""
+    from services.nodes.record import DEFAULT_TOPICS, SplitRecorder
+    from services.nodes.replay import recording_frames
+    from services.nodes.stages import run_in_process
+    from services.runtime.config import PipelineConfig
+    from services.runtime.node import NodeStats, diagnostics_envelope
+    from services.runtime.paths import REPO_ROOT
+
+    frames = islice(recording_frames(REPO_ROOT / "recordings" / "beach.mcap"), RESULT_FRAMES)
+    recorder = SplitRecorder(tmp_path_factory.mktemp("results") / "results.mcap", topics=DEFAULT_TOPICS)
+    recorder.write(diagnostics_envelope("map", NodeStats(), time.time_ns()))
+    for env in run_in_process(PipelineConfig(), (e for _, envs in frames for e in envs), listeners=DEFAULT_TOPICS):
+        if env.topic in DEFAULT_TOPICS:
+            recorder.write(env)
+            if env.topic == T.DONE:
+                recorder.write(diagnostics_envelope("map", NodeStats(), time.time_ns()))
+    recorder.close()
+    assert recorder.stats.derived == RESULT_FRAMES  # one /tf per odometry
+    return recorder.path
+
+
+RESULT_CHANNELS = {
+    "/tf_static", "/tf", "/rover/odom", "/rover/diagnostics", "/rover/stereo/left/camera_info",
+    "/rover/stereo/right/camera_info", "/rover/stereo/left/image_raw/compressed",
+    "/rover/stereo/right/image_raw/compressed", "/rover/stereo/left/labels", "/rover/terrain/class/color",
+    "/rover/terrain/class/texture", "/rover/terrain/class/range", "/rover/terrain/fused/bayes",
+    "/rover/terrain/fused/meta", "/rover/terrain/fused/data", "/rover/terrain/map", "/rover/terrain/map/occupancy",
+    "/rover/terrain/done",
+}  # the recorder's default topics the first frames fill (no cell leaves the map window in three frames)
+
+
+def test_results_decode_with_mcap_ros2(results):
+    with open(results, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        got = list(reader.iter_decoded_messages(log_time_order=False))
+    assert len(got) == summary.statistics.message_count == 53  # 50 received + 3 /tf from odometry
+    assert {c.topic for c in summary.channels.values()} == RESULT_CHANNELS
+    assert all(c.metadata["offered_qos_profiles"] for c in summary.channels.values())
+    by_topic: dict[str, list] = {}
+    for _, channel, message, msg in got:
+        by_topic.setdefault(channel.topic, []).append((message.log_time, msg))
+    assert [t for t, _ in by_topic["/rover/terrain/done"]] == [0, 10**9, 2 * 10**9]
+    assert [m.sequence for _, m in by_topic["/rover/terrain/done"]] == [0, 1, 2]
+    for (t, tf), (t_odom, odom) in zip(by_topic["/tf"], by_topic["/rover/odom"], strict=True):
+        (tr,) = tf.transforms
+        assert t == t_odom and (tr.header.frame_id, tr.child_frame_id) == ("odom", "base_link")
+        assert tr.transform.translation.x == odom.pose.pose.position.x
+    (_, static), = by_topic["/tf_static"]
+    assert {tr.child_frame_id for tr in static.transforms} == {"left_camera_optical_frame",
+                                                                "right_camera_optical_frame"}
+    assert [t for t, _ in by_topic["/rover/diagnostics"]] == [0, 0, 10**9, 2 * 10**9]  # on the data's clock
+    grid = by_topic["/rover/terrain/map"][-1][1]
+    assert grid.info.resolution > 0 and "majority" in grid.layers
+
+
+def test_results_open_in_rosbags_as_a_bare_mcap(results):
+    """rosbags' AnyReader reads the file itself (no rosbag2 folder): the latched /tf_static, every message decoded
+    with the types of ROS 2 Jazzy and, for terrain_msgs and grid_map_msgs, the file's own schemas."""
+    with AnyReader([results], default_typestore=ROS2) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        assert set(conns) == RESULT_CHANNELS
+        qos = {topic: c.ext.offered_qos_profiles for topic, c in conns.items()}
+        assert [(q.durability, q.depth, q.reliability) for q in qos["/tf_static"]] == [
+            (QosDurability.TRANSIENT_LOCAL, 1, QosReliability.RELIABLE)]
+        assert {(q.durability, q.depth) for t, (q,) in qos.items() if t != "/tf_static"} == {
+            (QosDurability.VOLATILE, 10)}
+        msgs = [(c.topic, t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages()]
+        assert (reader.start_time, reader.end_time) == (0, 2 * 10**9 + 1)  # rosbags' end is exclusive
+    assert len(msgs) == 53
+    fused = [m for topic, _, m in msgs if topic == "/rover/terrain/fused/bayes"]
+    assert [f.sequence for f in fused] == [0, 1, 2] and all(len(f.labels) > 0 for f in fused)
+
+
+def test_rerun_mcap_info_and_check_find_the_results_on_one_clock(results):
+    """``rerun mcap info``: the traverse's 2.0 s (frames 0..2), not 1970 to today, and no overlapping chunks;
+    ``rerun mcap check``: every channel ok, no issue."""
+    info = _rerun("mcap", "info", str(results)).stdout
+    fields = dict(line.split(None, 1) for line in info.splitlines() if line.startswith("  ") and len(line.split()) > 1)
+    assert fields["Duration"] == "2.0s" and fields["Messages"] == "53" and fields["Channels"] == "18"
+    assert (fields["Start"], fields["End"]) == ("1970-01-01T00:00:00Z", "1970-01-01T00:00:02Z")
+    assert info.count("Overlapping time ranges  no") == 1
+    check = _rerun("mcap", "check", "--full", str(results)).stdout
+    lines = check.splitlines()
+    table = next(i for i, line in enumerate(lines) if line.startswith("──"))  # Status ID Chunks Topic Issues
+    rows = [line.split() for line in lines[table + 1 :] if line.strip()]
+    assert sorted(r[3] for r in rows) == sorted(RESULT_CHANNELS)
+    assert {r[0] for r in rows} == {"ok"} and {r[-1] for r in rows} == {"—"}, check
 
 
 # ------------------------------------------------------------------------------------------------ others', read by ours
