@@ -115,16 +115,16 @@ def results(tmp_path_factory) -> Path:
     (in this process), each envelope into the recorder, with services' health stamped by the wall clock (one
     before any data, one after each frame)."""
     from services.nodes.record import DEFAULT_TOPICS, SplitRecorder
-    from services.nodes.replay import recording_frames
+    from services.nodes.replay import recording_envelopes
     from services.nodes.stages import run_in_process
     from services.runtime.config import PipelineConfig
     from services.runtime.node import NodeStats, diagnostics_envelope
     from services.runtime.paths import REPO_ROOT
 
-    frames = islice(recording_frames(REPO_ROOT / "recordings" / "beach.mcap"), RESULT_FRAMES)
+    frames = islice(recording_envelopes(REPO_ROOT / "recordings" / "beach.mcap"), RESULT_FRAMES)
     recorder = SplitRecorder(tmp_path_factory.mktemp("results") / "results.mcap", topics=DEFAULT_TOPICS)
     recorder.write(diagnostics_envelope("map", NodeStats(), time.time_ns()))
-    for env in run_in_process(PipelineConfig(), (e for _, envs in frames for e in envs), listeners=DEFAULT_TOPICS):
+    for env in run_in_process(PipelineConfig(), (e for envs in frames for e in envs), listeners=DEFAULT_TOPICS):
         if env.topic in DEFAULT_TOPICS:
             recorder.write(env)
             if env.topic == T.DONE:
