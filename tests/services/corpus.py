@@ -1,0 +1,465 @@
+"""A corpus of recordings this project did not write: rosbag2 (sqlite3, mcap) folders and ROS 1 bags, as recorded.
+
+Each variant is the first ``n`` stereo frames of the bundled traverse (``recordings/beach.mcap``), rewritten the way
+``ros2 bag record`` and ``rosbag record`` leave them on a real robot, with rosbags' own writers
+(``rosbags.rosbag2.Writer``, ``rosbags.rosbag1.Writer``):
+
+- ROS names, with the leading slash and no ``rover`` namespace (``/stereo/left/image_raw``, ``/odom``, ``/tf``,
+  ``/tf_static``, ``/stereo/left/labels``);
+- header stamps on the robot's clock (``T0_NS`` + the traverse's stamp: frames 1 s apart), and every message logged
+  at its own receive time, stamp + a transport delay drawn in :data:`DELAY_NS` (seeded), so a frame's left, right
+  and camera_info messages have different log times, interleaved with the odometry;
+- each topic delivered in order (a message is never logged before the one published ahead of it on its topic);
+- ``/tf_static`` latched: one message at the start, logged :data:`TF_STATIC_LEAD_NS` before the first image (the
+  first odometry or a camera_info may come before it: the recorder subscribes topic by topic);
+- poses at 50 Hz on the odometry's own clock (the first stamp :data:`ODOM_START_NS` off the first image's, none
+  equal to an image stamp), interpolated from the traverse's per-frame poses (linear position, slerp rotation), as
+  ``/odom`` (nav_msgs/Odometry) or as ``/tf`` odom → base_link; or one odometry per frame at the image stamp,
+  logged :data:`LATE_NS` after its left image;
+- images raw (``rgb8``, ``bgr8`` with the channels in that order, ``mono8``) or image_transport's compressed JPEG.
+
+Raw colour frames keep the rows :data:`ROI_ROWS` of the camera (a 640x240 window on the ground 2-8 m ahead;
+camera_info's height and the cy of ``K`` and ``P`` adjusted) so a variant stays well under 10 MB (whole 640x480 rgb8
+frames are 11 MB): the pixels are the traverse's, so the bundled models classify them as the traverse (``terrain
+eval recording``: color 98 %, fused 95-98 % on the window). The mono8 variant is whole frames in gray: it exercises
+the plumbing, not the color classifier (trained on colour, it scores poorly on gray).
+
+:data:`CORPUS` maps each variant's name to its builder, ``builder(folder, n=N_FRAMES) -> path``; :data:`VARIANTS`
+says what each holds; :func:`remaps_for` gives the ``--remap FROM=TO`` a recording needs for the pipeline's names.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from rosbags.convert.converter import migrate_message
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from scipy.spatial.transform import Rotation, Slerp
+
+from schemas import codec
+from schemas.codec import header, make
+from services.io.recording import open_recording
+from services.runtime.paths import BUNDLED_TRAVERSE
+
+N_FRAMES = 6
+T0_NS = 1_765_650_000_000_000_000  # the robot's clock at the first frame: 2025-12-13T18:20:00Z
+DELAY_NS = (2_000_000, 30_000_000)  # transport delay, stamp -> log time: 2-30 ms
+TF_STATIC_LEAD_NS = 1_200  # /tf_static is logged 1.2 us before the first image
+ODOM_PERIOD_NS = 20_000_000  # 50 Hz
+ODOM_START_NS = -7_000_000  # the odometry's first stamp, relative to the first image's
+ODOM_TAIL_NS = 200_000_000  # odometry goes on this long after the last frame
+LATE_NS = 1_000_000  # odom_late: the odometry is logged 1 ms after its left image
+ROI_ROWS = (100, 340)  # the rows raw colour variants keep: the ground 2-8 m ahead
+
+#: The topics a recorder wrote (ROS names): role -> name.
+TOPICS = {
+    "left": "/stereo/left/image_raw",
+    "right": "/stereo/right/image_raw",
+    "left_info": "/stereo/left/camera_info",
+    "right_info": "/stereo/right/camera_info",
+    "labels": "/stereo/left/labels",
+    "odom": "/odom",
+    "tf": "/tf",
+    "tf_static": "/tf_static",
+}
+IMAGE_TRANSPORT_JPEG = "rgb8; jpeg compressed bgr8"  # image_transport's compressed format for an rgb8 camera
+GLOBAL = ("/tf", "/tf_static")  # need no remap: the pipeline takes them without a namespace
+
+ROS2 = get_typestore(Stores.ROS2_JAZZY)
+ROS1 = get_typestore(Stores.ROS1_NOETIC)
+ROS1.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+
+
+# ------------------------------------------------------------------------------------------------ variants
+
+
+@dataclass(frozen=True)
+class Variant:
+    """What one corpus recording holds.
+
+    Attributes
+    ----------
+    name : str
+    container : {"sqlite3", "mcap", "ros1"}
+        rosbag2 folder with sqlite3 or mcap (zstd chunks, as ``ros2 bag record -s mcap``) storage, or a ROS 1 bag.
+    images : {"rgb8", "bgr8", "mono8", "compressed"}
+        Raw ``sensor_msgs/Image`` of that encoding, or ``CompressedImage`` JPEG on ``<image topic>/compressed``.
+    pose : {"odom50", "tf50", "odom_late"}
+        ``/odom`` at 50 Hz on its own stamps; ``/tf`` odom → base_link at 50 Hz and no ``/odom``; one ``/odom``
+        per frame at the image stamp, logged :data:`LATE_NS` after the left image.
+    labels : bool
+        Also ``/stereo/left/labels`` (mono8 class ids).
+    jpeg_format : str
+        The compressed images' ``format``.
+    rows : (int, int) or None
+        The image rows kept (a camera window; camera_info adjusted), None for the whole image.
+    seed : int
+        Of the transport delays.
+    """
+
+    name: str
+    container: str
+    images: str
+    pose: str
+    labels: bool = False
+    jpeg_format: str = IMAGE_TRANSPORT_JPEG
+    rows: tuple[int, int] | None = None
+    seed: int = 0
+
+    def topic(self, role: str) -> str:
+        """The recorded name of ``role`` (a key of :data:`TOPICS`), ``/compressed`` for compressed images."""
+        name = TOPICS[role]
+        return name + "/compressed" if role in ("left", "right") and self.images == "compressed" else name
+
+    @property
+    def topics(self) -> set[str]:
+        """Every topic this variant records."""
+        roles = ["left", "right", "left_info", "right_info", "tf_static", "tf" if self.pose == "tf50" else "odom"]
+        return {self.topic(r) for r in roles + (["labels"] if self.labels else [])}
+
+
+VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        Variant("ros2_sqlite_rgb8_odom50", "sqlite3", "rgb8", "odom50", labels=True, rows=ROI_ROWS, seed=1),
+        Variant("ros2_mcap_bgr8_odom50", "mcap", "bgr8", "odom50", rows=ROI_ROWS, seed=2),
+        Variant("ros2_sqlite_mono8", "sqlite3", "mono8", "odom50", labels=True, seed=3),
+        Variant("ros2_mcap_compressed_tf_only", "mcap", "compressed", "tf50", labels=True, seed=4),
+        Variant("ros2_sqlite_compressed_jpeg", "sqlite3", "compressed", "odom50", jpeg_format="jpeg", seed=5),
+        Variant("ros2_mcap_odom_late_1ms", "mcap", "compressed", "odom_late", labels=True, seed=6),
+        Variant("ros1_bgr8_odom50", "ros1", "bgr8", "odom50", labels=True, rows=ROI_ROWS, seed=7),
+        Variant("ros1_compressed_tf_only", "ros1", "compressed", "tf50", seed=8),
+    )
+}
+
+
+# ------------------------------------------------------------------------------------------------ the traverse
+
+
+@dataclass(frozen=True)
+class Traverse:
+    """The first frames of the bundled traverse.
+
+    Attributes
+    ----------
+    stamps : (n,) int64
+        Frame stamps [ns] on the traverse's clock (from 0).
+    jpegs : dict
+        ``"left"``/``"right"`` -> n JPEG buffers (uint8).
+    infos : dict
+        ``"left"``/``"right"`` -> the camera_info message.
+    labels : list of (H, W) uint8
+    pose_stamps : (n + 1,) int64
+        Stamps of the per-frame poses (one more than the frames, so poses interpolate past the last frame).
+    positions : (n + 1, 3) float
+    rotations : scipy Rotation of n + 1
+    mounts : TFMessage
+        ``tf_static``: base_link → the cameras' optical frames.
+    """
+
+    stamps: np.ndarray
+    jpegs: dict[str, list[np.ndarray]]
+    infos: dict[str, Any]
+    labels: list[np.ndarray]
+    pose_stamps: np.ndarray
+    positions: np.ndarray
+    rotations: Rotation
+    mounts: Any
+
+
+_SOURCE_TOPICS = {
+    "rover/stereo/left/image_raw/compressed": "left",
+    "rover/stereo/right/image_raw/compressed": "right",
+    "rover/stereo/left/camera_info": "left_info",
+    "rover/stereo/right/camera_info": "right_info",
+    "rover/stereo/left/labels": "labels",
+    "rover/odom": "odom",
+    "tf_static": "tf_static",
+}
+
+
+@functools.lru_cache(maxsize=4)
+def traverse(n: int = N_FRAMES) -> Traverse:
+    """The first ``n`` frames (and ``n + 1`` poses) of ``recordings/beach.mcap``, read with ``open_recording``."""
+    got: dict[str, list] = {role: [] for role in _SOURCE_TOPICS.values()}
+    for m in open_recording(BUNDLED_TRAVERSE, topics=list(_SOURCE_TOPICS)).messages():
+        got[_SOURCE_TOPICS[m.topic]].append(m.decode())
+        if len(got["odom"]) > n:
+            break
+    if len(got["odom"]) <= n or len(got["left"]) < n:
+        raise ValueError(f"{BUNDLED_TRAVERSE} has fewer than {n + 1} frames")
+    odoms = got["odom"][: n + 1]
+    positions = np.array([[o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z] for o in odoms])
+    quats = [[o.pose.pose.orientation.x, o.pose.pose.orientation.y, o.pose.pose.orientation.z,
+              o.pose.pose.orientation.w] for o in odoms]
+    return Traverse(
+        stamps=np.array([codec.stamp_ns(m.header) for m in got["left"][:n]], dtype=np.int64),
+        jpegs={side: [np.array(m.data, dtype=np.uint8) for m in got[side][:n]] for side in ("left", "right")},
+        infos={side: got[f"{side}_info"][0] for side in ("left", "right")},
+        labels=[np.array(m.data, dtype=np.uint8).reshape(m.height, m.width) for m in got["labels"][:n]],
+        pose_stamps=np.array([codec.stamp_ns(o.header) for o in odoms], dtype=np.int64),
+        positions=positions,
+        rotations=Rotation.from_quat(quats),
+        mounts=got["tf_static"][0],
+    )
+
+
+def poses_at(src: Traverse, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (k, 3) and quaternions (k, 4; x, y, z, w) at traverse ``stamps`` [ns]: linear position and slerp
+    rotation between the per-frame poses, held at the first/last pose outside them."""
+    t = np.clip(stamps, src.pose_stamps[0], src.pose_stamps[-1]).astype(np.float64)
+    positions = np.stack([np.interp(t, src.pose_stamps, src.positions[:, k]) for k in range(3)], axis=1)
+    quats = Slerp(src.pose_stamps.astype(np.float64), src.rotations)(t).as_quat()
+    return positions, quats
+
+
+# ------------------------------------------------------------------------------------------------ messages (ROS 2)
+
+
+def _raw_pixels(jpeg: np.ndarray, encoding: str, rows: tuple[int, int] | None) -> np.ndarray:
+    """The JPEG decoded (OpenCV, BGR) into ``encoding``'s channel order, cropped to ``rows``."""
+    bgr = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+    pixels = {"bgr8": bgr, "rgb8": bgr[..., ::-1], "mono8": cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)}[encoding]
+    if rows is not None:
+        pixels = pixels[rows[0] : rows[1]]
+    return np.ascontiguousarray(pixels)
+
+
+def image_message(variant: Variant, jpeg: np.ndarray, stamp: int, frame_id: str) -> Any:
+    """The camera's message for one image: raw ``sensor_msgs/Image`` of the variant's encoding, or the JPEG as
+    image_transport's ``CompressedImage``."""
+    if variant.images == "compressed":
+        return make("sensor_msgs/msg/CompressedImage", header=header(stamp, frame_id), format=variant.jpeg_format,
+                    data=jpeg)
+    return raw_image_message(_raw_pixels(jpeg, variant.images, variant.rows), variant.images, stamp, frame_id)
+
+
+def raw_image_message(pixels: np.ndarray, encoding: str, stamp: int, frame_id: str) -> Any:
+    """A ``sensor_msgs/Image`` of (H, W) or (H, W, C) uint8 ``pixels`` in ``encoding``."""
+    height, width = pixels.shape[:2]
+    return make("sensor_msgs/msg/Image", header=header(stamp, frame_id), height=height, width=width,
+                encoding=encoding, is_bigendian=0, step=pixels[0].nbytes, data=pixels.reshape(-1))
+
+
+def camera_info_message(info: Any, stamp: int, rows: tuple[int, int] | None) -> Any:
+    """``info`` re-stamped; for a window of ``rows``, its height and principal point (``K``, ``P``) moved."""
+    k, p, height = np.array(info.k, dtype=np.float64), np.array(info.p, dtype=np.float64), info.height
+    if rows is not None:
+        k[5] -= rows[0]
+        p[6] -= rows[0]
+        height = rows[1] - rows[0]
+    return make("sensor_msgs/msg/CameraInfo", header=header(stamp, info.header.frame_id), height=height,
+                width=info.width, distortion_model=info.distortion_model, d=np.array(info.d, dtype=np.float64),
+                k=k, r=np.array(info.r, dtype=np.float64), p=p)
+
+
+def _set_pose(position: Any, orientation: Any, xyz: np.ndarray, quat: np.ndarray) -> None:
+    position.x, position.y, position.z = (float(v) for v in xyz)
+    orientation.x, orientation.y, orientation.z, orientation.w = (float(v) for v in quat)
+
+
+def odometry_message(stamp: int, xyz: np.ndarray, quat: np.ndarray) -> Any:
+    """``nav_msgs/Odometry`` odom → base_link."""
+    msg = make("nav_msgs/msg/Odometry", header=header(stamp, "odom"), child_frame_id="base_link")
+    _set_pose(msg.pose.pose.position, msg.pose.pose.orientation, xyz, quat)
+    return msg
+
+
+def tf_message(stamp: int, xyz: np.ndarray, quat: np.ndarray) -> Any:
+    """``tf2_msgs/TFMessage`` with one transform odom → base_link."""
+    tr = make("geometry_msgs/msg/TransformStamped", header=header(stamp, "odom"), child_frame_id="base_link")
+    _set_pose(tr.transform.translation, tr.transform.rotation, xyz, quat)
+    return make("tf2_msgs/msg/TFMessage", transforms=[tr])
+
+
+def tf_static_message(mounts: Any, stamp: int) -> Any:
+    """The traverse's camera mounts, stamped ``stamp``."""
+    transforms = []
+    for tf in mounts.transforms:
+        tr = make("geometry_msgs/msg/TransformStamped", header=header(stamp, tf.header.frame_id),
+                  child_frame_id=tf.child_frame_id)
+        t, r = tf.transform.translation, tf.transform.rotation
+        _set_pose(tr.transform.translation, tr.transform.rotation, np.array([t.x, t.y, t.z]),
+                  np.array([r.x, r.y, r.z, r.w]))
+        transforms.append(tr)
+    return make("tf2_msgs/msg/TFMessage", transforms=transforms)
+
+
+# ------------------------------------------------------------------------------------------------ the timeline
+
+
+@dataclass(frozen=True)
+class Logged:
+    """One recorded message: its log (receive) time [ns], recorded topic and ROS 2 message."""
+
+    log_ns: int
+    topic: str
+    msg: Any
+
+
+def _delay(rng: np.random.Generator) -> int:
+    return int(rng.integers(DELAY_NS[0], DELAY_NS[1], endpoint=True))
+
+
+def frame_messages(variant: Variant, src: Traverse, i: int, rng: np.random.Generator) -> list[Logged]:
+    """Frame ``i``'s images, camera_infos (and labels), each logged at its stamp + its own transport delay."""
+    stamp = T0_NS + int(src.stamps[i])
+    out = []
+    for side in ("left", "right"):
+        frame_id = src.infos[side].header.frame_id
+        out.append(Logged(stamp + _delay(rng), variant.topic(side),
+                          image_message(variant, src.jpegs[side][i], stamp, frame_id)))
+        out.append(Logged(stamp + _delay(rng), variant.topic(f"{side}_info"),
+                          camera_info_message(src.infos[side], stamp, variant.rows)))
+    if variant.labels:
+        labels = src.labels[i] if variant.rows is None else src.labels[i][variant.rows[0] : variant.rows[1]]
+        msg = raw_image_message(np.ascontiguousarray(labels), "mono8", stamp, src.infos["left"].header.frame_id)
+        out.append(Logged(stamp + _delay(rng), variant.topic("labels"), msg))
+    return out
+
+
+def pose_stream(variant: Variant, src: Traverse, rng: np.random.Generator) -> list[Logged]:
+    """``/odom`` or ``/tf`` at 50 Hz on the odometry's own stamps, each logged at its stamp + a transport delay."""
+    rel = np.arange(src.stamps[0] + ODOM_START_NS, src.stamps[-1] + ODOM_TAIL_NS, ODOM_PERIOD_NS, dtype=np.int64)
+    positions, quats = poses_at(src, rel)
+    build, topic = (tf_message, "tf") if variant.pose == "tf50" else (odometry_message, "odom")
+    return [Logged(T0_NS + int(t) + _delay(rng), variant.topic(topic), build(T0_NS + int(t), xyz, q))
+            for t, xyz, q in zip(rel, positions, quats, strict=True)]
+
+
+def late_odometry(variant: Variant, src: Traverse, frames: list[Logged]) -> list[Logged]:
+    """One ``/odom`` per frame at the image stamp (the traverse's pose), logged :data:`LATE_NS` after its left
+    image."""
+    lefts = [m for m in frames if m.topic == variant.topic("left")]
+    positions, quats = poses_at(src, src.stamps)
+    return [Logged(left.log_ns + LATE_NS, variant.topic("odom"),
+                   odometry_message(codec.stamp_ns(left.msg.header), xyz, q))
+            for left, xyz, q in zip(lefts, positions, quats, strict=True)]
+
+
+def stamp_of(msg: Any) -> int:
+    """A message's stamp [ns]: its header's, or (TFMessage) its first transform's."""
+    return codec.stamp_ns(msg.header if hasattr(msg, "header") else msg.transforms[0].header)
+
+
+def in_order(messages: list[Logged], gap_ns: int = 1_000) -> list[Logged]:
+    """``messages`` with each topic delivered in stamp order: a message overtaking the one before it on its topic
+    is logged ``gap_ns`` after that one instead (delays stay within :data:`DELAY_NS`: the 50 Hz period is below
+    their spread)."""
+    out, last = [], {}
+    for m in sorted(messages, key=lambda m: (m.topic, stamp_of(m.msg))):
+        log_ns = max(m.log_ns, last.get(m.topic, m.log_ns - gap_ns) + gap_ns)
+        last[m.topic] = log_ns
+        out.append(Logged(log_ns, m.topic, m.msg))
+    return out
+
+
+def timeline(variant: Variant, src: Traverse) -> list[Logged]:
+    """Every message of the recording in log-time order, ``/tf_static`` :data:`TF_STATIC_LEAD_NS` before the first
+    image."""
+    rng = np.random.default_rng(variant.seed)
+    frames = [m for i in range(len(src.stamps)) for m in frame_messages(variant, src, i, rng)]
+    poses = late_odometry(variant, src, frames) if variant.pose == "odom_late" else pose_stream(variant, src, rng)
+    images = {variant.topic("left"), variant.topic("right")}
+    first_image = min(m.log_ns for m in frames if m.topic in images)
+    latched = Logged(first_image - TF_STATIC_LEAD_NS, variant.topic("tf_static"),
+                     tf_static_message(src.mounts, T0_NS + int(src.stamps[0])))
+    return sorted([latched, *in_order(frames + poses)], key=lambda m: m.log_ns)
+
+
+# ------------------------------------------------------------------------------------------------ writers
+
+
+_INFINITE = QosTime(sec=9_223_372_036, nsec=854_775_807)  # rmw's "infinite" duration, as ros2 bag records it
+
+
+def offered_qos(topic: str) -> list[Qos]:
+    """The QoS the publisher offered, as ``ros2 bag record`` stores it: ``/tf_static`` latched (transient local,
+    depth 1), the rest reliable volatile."""
+    latched = topic == TOPICS["tf_static"]
+    return [Qos(QosHistory.KEEP_LAST, 1 if latched else 10, QosReliability.RELIABLE,
+                QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE, _INFINITE, _INFINITE,
+                QosLiveliness.AUTOMATIC, _INFINITE, False)]
+
+
+def write_rosbag2(path: Path, storage: str, messages: list[Logged]) -> Path:
+    """A rosbag2 folder (metadata.yaml + one ``.db3`` or ``.mcap``), version 9 as Jazzy's ``ros2 bag record``;
+    mcap storage with zstd chunks (the mcap plugin's default). Connections in order of first message."""
+    bag = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
+    if storage == "mcap":
+        bag.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    conns: dict[str, Any] = {}
+    with bag:
+        for m in messages:
+            typename = codec.typename_of(m.msg)
+            if m.topic not in conns:
+                conns[m.topic] = bag.add_connection(m.topic, typename, typestore=ROS2,
+                                                    offered_qos_profiles=offered_qos(m.topic))
+            bag.write(conns[m.topic], m.log_ns, codec.encode(m.msg))
+    return path
+
+
+#: ``rosbag record`` stores each connection's publishing node.
+CALLERIDS = {"/odom": "/odometry", "/tf": "/odometry", "/tf_static": "/robot_state_publisher"}
+
+
+def to_ros1(msg: Any, seq: int, cache: dict) -> Any:
+    """A ROS 2 message as its ROS 1 type (rosbags' converter: ``d``/``k``/... → ``D``/``K``/...), header ``seq``
+    set."""
+    typename = codec.typename_of(msg)
+    out = migrate_message(codec.TYPESTORE, ROS1, typename, typename, cache, msg)
+    if hasattr(out, "header"):
+        out.header.seq = seq
+    return out
+
+
+def write_rosbag1(path: Path, messages: list[Logged]) -> Path:
+    """A ROS 1 bag (v2.0, uncompressed chunks) as ``rosbag record``: ROS 1 types and md5sums, headers counting
+    ``seq`` per topic, ``/tf_static`` latched."""
+    cache: dict = {}
+    conns: dict[str, Any] = {}
+    seqs: dict[str, int] = {}
+    with Writer1(path) as bag:
+        for m in messages:
+            typename = codec.typename_of(m.msg)
+            if m.topic not in conns:
+                conns[m.topic] = bag.add_connection(
+                    m.topic, typename, typestore=ROS1, callerid=CALLERIDS.get(m.topic, "/stereo_camera"),
+                    latching=1 if m.topic == TOPICS["tf_static"] else 0)
+            seq = seqs[m.topic] = seqs.get(m.topic, -1) + 1
+            bag.write(conns[m.topic], m.log_ns, ROS1.serialize_ros1(to_ros1(m.msg, seq, cache), typename))
+    return path
+
+
+def build(variant: Variant, folder: Path, n: int = N_FRAMES) -> Path:
+    """Write ``variant`` of the first ``n`` traverse frames into ``folder``: ``folder/<name>`` (a rosbag2 folder) or
+    ``folder/<name>.bag``; returns its path."""
+    messages = timeline(variant, traverse(n))
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    if variant.container == "ros1":
+        return write_rosbag1(folder / f"{variant.name}.bag", messages)
+    return write_rosbag2(folder / variant.name, variant.container, messages)
+
+
+CORPUS: dict[str, Callable[..., Path]] = {name: functools.partial(build, v) for name, v in VARIANTS.items()}
+
+
+def remaps_for(path: str | Path, namespace: str = "rover") -> list[str]:
+    """The ``--remap FROM=TO`` items that put a corpus recording's topics under the pipeline's ``namespace``
+    (``/stereo/left/image_raw=rover/stereo/left/image_raw``); ``/tf`` and ``/tf_static`` are global and stay."""
+    with AnyReader([Path(path)], default_typestore=ROS2) as reader:
+        topics = sorted(reader.topics)
+    return [f"{t}={namespace}/{t.lstrip('/')}" for t in topics if t not in GLOBAL]
