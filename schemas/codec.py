@@ -19,8 +19,8 @@ Examples
 from __future__ import annotations
 
 import logging
-import sys
 import struct
+import sys
 from collections.abc import Iterable
 from importlib import resources
 from typing import Any

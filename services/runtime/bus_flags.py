@@ -68,7 +68,9 @@ def input_remap(items: Sequence[str], namespace: str) -> dict[str, str]:
     for item in items:
         src, sep, dst = (part.strip().strip("/") for part in item.partition("="))
         if not (sep and src and dst):
-            raise ValueError(f"bad --remap {item!r}: expected FROM=TO, e.g. camera/left/image_raw=stereo/left/image_raw")
+            raise ValueError(
+                f"bad --remap {item!r}: expected FROM=TO, e.g. camera/left/image_raw=stereo/left/image_raw"
+            )
         prefix = namespace + "/"
         rel = dst[len(prefix):] if namespace and dst.startswith(prefix) else dst
         if rel not in T.TOPIC_TYPES:

@@ -107,6 +107,10 @@ class Variant:
         The image rows kept (a camera window; camera_info adjusted), None for the whole image.
     seed : int
         Of the transport delays.
+    odometry_until_s : float or None
+        The pose stream stops this long after the first frame (frames past it cannot be posed), None: it runs on.
+    lost_right : tuple of int
+        Frames whose right image the recorder never got.
     """
 
     name: str
@@ -117,6 +121,8 @@ class Variant:
     jpeg_format: str = IMAGE_TRANSPORT_JPEG
     rows: tuple[int, int] | None = None
     seed: int = 0
+    odometry_until_s: float | None = None
+    lost_right: tuple[int, ...] = ()
 
     def topic(self, role: str) -> str:
         """The recorded name of ``role`` (a key of :data:`TOPICS`), ``/compressed`` for compressed images."""
@@ -141,6 +147,9 @@ VARIANTS: dict[str, Variant] = {
         Variant("ros2_mcap_odom_late_1ms", "mcap", "compressed", "odom_late", labels=True, seed=6),
         Variant("ros1_bgr8_odom50", "ros1", "bgr8", "odom50", labels=True, rows=ROI_ROWS, seed=7),
         Variant("ros1_compressed_tf_only", "ros1", "compressed", "tf50", seed=8),
+        # what goes wrong in a real bag: the odometry node died 3.5 s in, a right image was lost on the way
+        Variant("ros2_mcap_odom_stops_right_lost", "mcap", "compressed", "odom50", labels=True, seed=9,
+                odometry_until_s=3.5, lost_right=(1,)),
     )
 }
 
@@ -317,7 +326,7 @@ def frame_messages(variant: Variant, src: Traverse, i: int, rng: np.random.Gener
     """Frame ``i``'s images, camera_infos (and labels), each logged at its stamp + its own transport delay."""
     stamp = T0_NS + int(src.stamps[i])
     out = []
-    for side in ("left", "right"):
+    for side in ("left", "right") if i not in variant.lost_right else ("left",):
         frame_id = src.infos[side].header.frame_id
         out.append(Logged(stamp + _delay(rng), variant.topic(side),
                           image_message(variant, src.jpegs[side][i], stamp, frame_id)))
@@ -332,7 +341,10 @@ def frame_messages(variant: Variant, src: Traverse, i: int, rng: np.random.Gener
 
 def pose_stream(variant: Variant, src: Traverse, rng: np.random.Generator) -> list[Logged]:
     """``/odom`` or ``/tf`` at 50 Hz on the odometry's own stamps, each logged at its stamp + a transport delay."""
-    rel = np.arange(src.stamps[0] + ODOM_START_NS, src.stamps[-1] + ODOM_TAIL_NS, ODOM_PERIOD_NS, dtype=np.int64)
+    end = src.stamps[-1] + ODOM_TAIL_NS
+    if variant.odometry_until_s is not None:
+        end = src.stamps[0] + int(variant.odometry_until_s * 1e9)
+    rel = np.arange(src.stamps[0] + ODOM_START_NS, end, ODOM_PERIOD_NS, dtype=np.int64)
     positions, quats = poses_at(src, rel)
     build, topic = (tf_message, "tf") if variant.pose == "tf50" else (odometry_message, "odom")
     return [Logged(T0_NS + int(t) + _delay(rng), variant.topic(topic), build(T0_NS + int(t), xyz, q))

@@ -106,7 +106,8 @@ def test_corpus_covers_every_kind_of_recording():
     assert {i for _, i, _ in kinds} == {"rgb8", "bgr8", "mono8", "compressed"}
     assert {p for _, _, p in kinds} == {"odom50", "tf50", "odom_late"}
     assert {v.jpeg_format for v in VARIANTS.values() if v.images == "compressed"} == {IMAGE_TRANSPORT_JPEG, "jpeg"}
-    assert len(VARIANTS) == 8 and len({v.seed for v in VARIANTS.values()}) == 8
+    assert len(VARIANTS) == 9 and len({v.seed for v in VARIANTS.values()}) == 9
+    assert any(v.odometry_until_s for v in VARIANTS.values()) and any(v.lost_right for v in VARIANTS.values())
 
 
 def test_corpus_builds_fast_and_small(built):
@@ -211,7 +212,10 @@ def _xyz(msg: Any) -> np.ndarray:
     return np.array([p.x, p.y, p.z])
 
 
-@pytest.mark.parametrize("name", [n for n in NAMES if VARIANTS[n].pose != "odom_late"])
+STEADY_POSES = [n for n in NAMES if VARIANTS[n].pose != "odom_late" and not VARIANTS[n].odometry_until_s]
+
+
+@pytest.mark.parametrize("name", STEADY_POSES)
 def test_poses_at_50_hz_on_their_own_clock(back, name):
     variant, b = VARIANTS[name], back[name]
     poses = b.on(_pose_topic(variant))
@@ -298,6 +302,10 @@ def test_open_recording_summary_counts_every_topic(built, name):
     counts = {t: s.count for t, s in summary.topics.items()}
     poses = {"tf50": ("tf", ODOM_COUNT), "odom50": ("odom", ODOM_COUNT), "odom_late": ("odom", N_FRAMES)}
     want = {variant.topic(r).lstrip("/"): N_FRAMES for r in ("left", "right", "left_info", "right_info")}
+    want[variant.topic("right").lstrip("/")] -= len(variant.lost_right)
+    want[variant.topic("right_info").lstrip("/")] -= len(variant.lost_right)
+    if variant.odometry_until_s:  # 50 Hz from 7 ms before the first frame to the stop
+        poses["odom50"] = ("odom", int(np.ceil((variant.odometry_until_s * 1e9 + 7_000_000) / ODOM_PERIOD_NS)))
     want |= {"tf_static": 1, poses[variant.pose][0]: poses[variant.pose][1]}
     if variant.labels:
         want["stereo/left/labels"] = N_FRAMES

@@ -6,7 +6,6 @@ must fail the test, not hang the suite. Two representative variants run by defau
 
 from __future__ import annotations
 
-import ast
 import os
 import re
 import signal
@@ -22,15 +21,15 @@ from tests.services.corpus import CORPUS, N_FRAMES, remaps_for
 
 TIMEOUT_S = 120.0
 STOP_S = 30.0  # after the timeout, the demo gets this long to stop its services on Ctrl-C
-DEFAULT_RUN = ("ros2_sqlite_rgb8_odom50", "ros1_compressed_tf_only")
-REASON = re.compile(r"features: frame \d+: \S")
+DEFAULT_RUN = ("ros1_compressed_tf_only", "ros2_mcap_odom_stops_right_lost")
+REFUSED = re.compile(r"^  frame (\d+) refused by (\w+): (\w+): (.+)$", re.M)
 
-#: How the demo fails on the corpus today (issue 14), measured: delete an entry once the fix makes it pass (strict:
-#: an unexpected pass fails the run, so a stale entry is noticed).
-_GROUPING = ("replay groups frames by exact log time: frame 0 is the recording's first message alone (no image), its "
-             "FrameDone never comes and lockstep re-sends it every 10 s until the timeout")
-_NO_TF_POSE = "; and features takes no pose from /tf (frames wait for an /odom that never comes)"
-KNOWN_FAILURES = {name: _GROUPING + (_NO_TF_POSE if "tf_only" in name else "") for name in CORPUS}
+#: What each recording's frames come to: frames -> (stage, reason) of those refused (the rest are mapped).
+EXPECTED_REFUSALS = {
+    # frame 1 lost its right image; odometry stops at 3.5 s: frames 4 and 5 lie 0.5 and 1.5 s past its last pose
+    "ros2_mcap_odom_stops_right_lost": {1: ("features", "unpaired"), 4: ("features", "no_pose"),
+                                        5: ("features", "no_pose")},
+}
 
 
 @dataclass(frozen=True)
@@ -46,9 +45,10 @@ class DemoRun:
         return f"--- stdout\n{self.out[-chars:]}\n--- stderr\n{self.err[-chars:]}"
 
 
-def run_demo(recording: Path, name: str, results: Path) -> DemoRun:
-    """``terrain demo RECORDING`` with the corpus remaps, stopped (Ctrl-C, then kill) after :data:`TIMEOUT_S`."""
-    remaps = [arg for r in remaps_for(recording) for arg in ("--remap", r)]
+def run_demo(recording: Path, name: str, results: Path, *, remap: bool = False) -> DemoRun:
+    """``terrain demo RECORDING`` (with the corpus remaps under ``rover`` when ``remap``: by default the pipeline
+    takes the inputs at the root as they are), stopped (Ctrl-C, then kill) after :data:`TIMEOUT_S`."""
+    remaps = [arg for r in remaps_for(recording) for arg in ("--remap", r)] if remap else []
     cmd = [sys.executable, "-m", "services.cli", "demo", str(recording), "--no-rrd", "--name", name,
            "--results", str(results), "--max-frames", str(N_FRAMES), *remaps]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -66,33 +66,35 @@ def run_demo(recording: Path, name: str, results: Path) -> DemoRun:
         return DemoRun(None, out, err, True)
 
 
-def frame_counts(out: str) -> tuple[int, int, dict[str, int]]:
-    """(frames replayed, frames mapped, drops per service) from the demo's closing line."""
-    replayed = re.search(r"(\d+) frames replayed in lockstep", out)
-    mapped = re.search(r"(\d+) frames mapped; drops per service (\{[^}]*\})", out)
-    assert replayed and mapped, "the demo printed no frame counts"
-    drops = {k: int(v) for k, v in ast.literal_eval(mapped.group(2)).items()}
-    return int(replayed.group(1)), int(mapped.group(1)), drops
+def frame_counts(out: str) -> tuple[int, int, int]:
+    """(frames replayed, mapped, refused) from the demo's closing line."""
+    counts = re.search(r"(\d+) frames replayed in lockstep .*?; (\d+) frames mapped; (\d+) refused;", out)
+    assert counts, "the demo printed no frame counts"
+    return int(counts.group(1)), int(counts.group(2)), int(counts.group(3))
 
 
 def _params():
     for name in sorted(CORPUS):
         marks = [] if name in DEFAULT_RUN else [pytest.mark.slow]
-        if name in KNOWN_FAILURES:
-            marks.append(pytest.mark.xfail(strict=True, reason=f"issue 14: {KNOWN_FAILURES[name]}"))
         yield pytest.param(name, marks=marks, id=name)
 
 
 @pytest.mark.parametrize("name", list(_params()))
-def test_demo_maps_or_drops_every_frame_of_a_recorded_bag(tmp_path, name):
+def test_demo_maps_or_refuses_with_a_reason_every_frame_of_a_recorded_bag(tmp_path, name):
     recording = CORPUS[name](tmp_path / "corpus")
     run = run_demo(recording, name, tmp_path / "results")
     assert not run.timed_out, f"{name}: terrain demo still running after {TIMEOUT_S:.0f} s\n{run.tail()}"
     assert run.returncode == 0, f"{name}: exit {run.returncode}\n{run.tail()}"
-    replayed, mapped, drops = frame_counts(run.out)
+    replayed, mapped, refused = frame_counts(run.out)
     assert replayed == N_FRAMES, f"{name}: {replayed} frames replayed for {N_FRAMES} stereo frames\n{run.tail()}"
-    dropped = drops.get("features", 0)
-    assert mapped + dropped == N_FRAMES, f"{name}: {mapped} mapped + {dropped} dropped != {N_FRAMES}\n{run.tail()}"
-    if dropped:  # each drop with its reason in the features log
-        log = (tmp_path / "results" / f"{name}_logs" / "features.log").read_text()
-        assert len(REASON.findall(log)) >= dropped, f"{name}: {dropped} frames dropped without a reason\n{log[-2000:]}"
+    reasons = {int(seq): (stage, reason) for seq, stage, reason, _ in REFUSED.findall(run.out)}
+    assert reasons == EXPECTED_REFUSALS.get(name, {}), run.tail()
+    assert (mapped, refused) == (N_FRAMES - len(reasons), len(reasons)), run.tail()
+    assert "neither mapped nor refused" not in run.out and " 0 re-sent" in run.out
+
+
+@pytest.mark.slow
+def test_the_corpus_remapped_under_our_namespace_streams_the_same(tmp_path):
+    name = "ros2_sqlite_rgb8_odom50"
+    run = run_demo(CORPUS[name](tmp_path / "corpus"), name, tmp_path / "results", remap=True)
+    assert run.returncode == 0 and frame_counts(run.out) == (N_FRAMES, N_FRAMES, 0), run.tail()

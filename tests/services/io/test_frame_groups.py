@@ -28,7 +28,8 @@ def _received(rng: np.random.Generator, frames: int = 5) -> list[tuple[int, Enve
     for k in range(frames):
         stamp = S + k * 100 * MS
         for topic in (T.LEFT_IMAGE, T.RIGHT_IMAGE):
-            items.append((stamp + int(rng.integers(2, 30)) * MS, _env(topic, image_msg(image, stamp_ns=stamp, frame_id="c"))))
+            msg = image_msg(image, stamp_ns=stamp, frame_id="c")
+            items.append((stamp + int(rng.integers(2, 30)) * MS, _env(topic, msg)))
     for j in range(80):  # odometry 7 ms off the camera clock, on for a second after the last image
         stamp = S - 20 * MS + 7 * MS + j * 20 * MS
         items.append((stamp + int(rng.integers(1, 5)) * MS, _env(T.ODOM, odometry_msg(np.eye(4), stamp_ns=stamp))))

@@ -230,14 +230,16 @@ def test_a_frame_past_the_last_pose_waits_and_is_given_up_by_expire_with_the_rea
     assert a.expire(left_arrived + 1.0) == []  # still waiting for odometry
     held, refused = a.expire(left_arrived + 5.0)
     assert held.frame.camera_to_world[0, 3] == pytest.approx(1.0)  # 50 ms past the last pose: held
-    assert refused.reason == NO_POSE and "1.000 s after its last transform (extrapolation limit 0.100 s)" in refused.detail
+    assert refused.reason == NO_POSE
+    assert "1.000 s after its last transform (extrapolation limit 0.100 s)" in refused.detail
     assert FrameAssembler(FramePolicy()).expire(1e12) == []  # no limit offline
 
 
 def test_features_answers_a_frame_it_refuses_with_a_frame_done_so_lockstep_moves_on():
     node = FeaturesNode(policy=FramePolicy(max_gap_ns=S // 2, max_wait_s=1.0))
     odom = [(T.ODOM, odometry_msg(_pose(float(t)), stamp_ns=t * S), 0) for t in (0, 2)]
-    envs = [Envelope(t, codec.typename_of(m), seq, 12.5, msg=m) for t, m, seq in [*_calibration(), *_stereo(S, 3), *odom]]
+    items = [*_calibration(), *_stereo(S, 3), *odom]
+    envs = [Envelope(t, codec.typename_of(m), seq, 12.5, msg=m) for t, m, seq in items]
     published = collect(node, envs)
     (done,) = [e for e in published if e.topic == T.DONE]
     msg = done.decode()

@@ -190,3 +190,39 @@ def test_hints_for_a_lone_compressed_camera_and_another_namespace():
         )["mode"]
         == "mono"
     )
+
+
+# ------------------------------------------------------------------------------------------------ info = what is used
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    from tests.services.corpus import CORPUS
+
+    folder = tmp_path_factory.mktemp("corpus")
+    return {name: build(folder) for name, build in CORPUS.items()}
+
+
+def test_info_states_what_the_features_stage_then_takes_from_another_robots_bag(corpus):
+    from services.nodes.features import FeaturesNode
+    from services.nodes.replay import recording_envelopes
+
+    for name, path in corpus.items():
+        doc = info.info(path)
+        caps = doc["capabilities"]
+        node = FeaturesNode(publish_clouds=False)
+        taken = set()
+        for envs in recording_envelopes(path):
+            for e in envs:
+                if e.topic in node.inputs:
+                    taken.add(e.topic)
+                    node.handle(e)
+        # the pose source and the camera pair that info names are what the stage used, and nothing else
+        assert caps["pose_source"] == node.frames.poses.source, name
+        roles = {k: v for k, v in caps["roles"].items() if k in ("left_image", "right_image", "odometry", "tf")}
+        assert set(roles.values()) <= taken, name
+        if caps["pose_source"] == "tf":
+            assert "odometry" not in caps["roles"] and any("pose: tf (odom -> base_link" in n for n in caps["notes"])
+        assert caps["mode"] == "full" and caps["map"], name
+        # every left image made a frame, was refused (counted), or waits for a pose (the idle turn would end it)
+        assert node.frames.stats.frames + node.stats.dropped + node.frames.pending == 6, name
