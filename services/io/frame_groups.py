@@ -17,10 +17,16 @@ from schemas import topics as T
 from services.runtime.node import Envelope
 
 LEFT = (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED)
-MATCHED = (T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.LEFT_LABELS,
-           T.LEFT_DEPTH)
+RIGHT = (T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED)
+INFOS = (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO)
+DEFAULT_TOLERANCE_NS = 5_000_000
+"""Left/right pairing tolerance of recordings, as ``[features] sync_tolerance_ms`` (a stereo head's two images carry
+one stamp; unsynchronised cameras need more)."""
+
+MATCHED = (*RIGHT, *INFOS, T.LEFT_LABELS, T.LEFT_DEPTH)
+"""Topics that join the frame of the nearest left image stamp within the tolerance."""
 POSES = (T.ODOM, T.TF)
-_FIRST = (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.TF_STATIC, T.ODOM, T.TF)
+_FIRST = (*INFOS, T.TF_STATIC, *POSES)
 
 HORIZON_NS = 500_000_000
 """How long after a frame's stamp its messages may still be logged (receive delay, jitter)."""

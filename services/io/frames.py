@@ -1,11 +1,12 @@
 """Assemble stereo frames: left/right images paired by stamp, with their camera_info, pose and labels.
 
 One :class:`FrameAssembler` makes every frame the pipeline sees: ``terrain train`` and ``terrain eval recording``
-drive it over a recording (:func:`read_stereo_frames`; ours, or another robot's bag with ``--remap``), the
-``features`` service over what the bus delivers. It is fed camera_info, ``tf_static``, odometry and images (raw
-``sensor_msgs/Image`` or compressed png/jpeg) in arrival order, and gives back each frame once it is complete, or
-its refusal with a named reason: images that never make a frame are counted, not silently lost. What a frame waits
-for, and when it is given up, is a :class:`FramePolicy`.
+drive it over a recording (:func:`read_stereo_frames`; ours, or another robot's bag, its inputs at the root or
+renamed with ``--remap``), the ``features`` service over what the bus delivers. It is fed camera_info,
+``tf_static``, odometry or ``/tf`` and images (raw ``sensor_msgs/Image`` or compressed png/jpeg) in arrival order,
+and gives back each frame once it is complete, or its refusal with a named reason: images that never make a frame
+are counted, not silently lost. What a frame waits for, and when it is given up, is a :class:`FramePolicy`; which
+of a recording's topics it takes, an :class:`InputPlan`.
 """
 
 from __future__ import annotations
@@ -25,15 +26,13 @@ from schemas import codec
 from schemas import topics as T
 from schemas.images import compressed_image_array, image_array
 from services.io.camera_info import baseline_from_info, camera_from_info
+from services.io.frame_groups import DEFAULT_TOLERANCE_NS, INFOS, LEFT, RIGHT
 from services.io.poses import OK, WAIT, CameraPose, RoverPoses
 from services.io.recording import RecordingError, open_recording
 
 log = logging.getLogger(__name__)
 
 IMAGE_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"}
-LEFT = (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED)
-RIGHT = (T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED)
-INFOS = (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO)
 #: Every (relative) topic a :class:`FrameAssembler` takes.
 FRAME_TOPICS = (*LEFT, *RIGHT, T.LEFT_LABELS, *INFOS, T.ODOM, T.TF, T.TF_STATIC)
 
@@ -413,11 +412,6 @@ class FrameAssembler:
 
 
 # ------------------------------------------------------------------------------------------------ recordings
-
-
-DEFAULT_TOLERANCE_NS = 5_000_000
-"""Left/right pairing tolerance of recordings, as ``[features] sync_tolerance_ms`` (a stereo head's two images carry
-one stamp; unsynchronised cameras need more)."""
 
 
 def recording_policy(topics: Collection[str], *, max_pending: int = 32,

@@ -22,8 +22,7 @@ from pathlib import Path
 from schemas import codec
 from schemas import topics as T
 from services.errors import ReplayTimeout
-from services.io.frame_groups import LEFT, MATCHED, POSES, FrameGrouper, GroupedFrame
-from services.io.frames import DEFAULT_TOLERANCE_NS
+from services.io.frame_groups import DEFAULT_TOLERANCE_NS, LEFT, MATCHED, POSES, FrameGrouper, GroupedFrame
 from services.io.recording import open_recording, parse_remaps, parse_time, recording_start_ns
 from services.runtime.bus import Bus
 from services.runtime.config import load_config
