@@ -13,9 +13,14 @@ unless the run has delivered a ``tf`` transform for that parent → child pair (
 it came, and from then on that pair is not derived), so that Foxglove and RViz place ``base_link``, and through
 ``tf_static`` the cameras, in ``odom``.
 
+In log-time order: messages of one frame come from several services, so a frame's results can arrive after the next
+frame's inputs; each message is held up to ``HOLD_S`` seconds (or until the log time has moved ``REORDER_NS`` past
+it) and written in log-time order, so chunks do not overlap in time (``rerun mcap info``: no overlapping time
+ranges) and readers see one ordered stream.
+
 Crash safety: the current chunk is closed and written out every ``FLUSH_S`` seconds (and whenever it reaches
-``CHUNK_BYTES``), so a recorder killed mid-run leaves a file readable up to its last flush: at most about a second of
-messages is lost (``services.io.recording`` reads a truncated file up to the last complete chunk). A restarted recorder
+``CHUNK_BYTES``), so a recorder killed mid-run leaves a file readable up to its last flush: at most about
+``FLUSH_S + HOLD_S`` (two seconds) of messages is lost (``services.io.recording`` reads a truncated file up to the last complete chunk). A restarted recorder
 does not overwrite the file a killed one left: that file is moved aside as ``<stem>.crashed-N.mcap``.
 """
 
@@ -23,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import heapq
 import logging
 import queue
 import threading
@@ -133,6 +139,11 @@ class OdometryTf:
         return out(T.TF, tf_message([odometry_transform(msg)]), env.sequence, env.source_time)
 
 
+HOLD_S = 1.0
+"""Wall seconds a message may wait to be written in log-time order."""
+REORDER_NS = 2_000_000_000
+"""A message is written once the recording's log time is this far past it (or it has waited ``HOLD_S``)."""
+
 HELD_HEALTH = 256
 """Health messages kept while no data has come (the oldest go first): about 30 s of nine services' heartbeats."""
 
@@ -185,6 +196,8 @@ class SplitRecorder:
         self._data_ns: int | None = None  # the latest log time of a data message: the recording's clock
         self._held: deque[tuple[Envelope, int]] = deque(maxlen=HELD_HEALTH)
         self._odometry_tf = OdometryTf()
+        self._order: list[tuple[int, int, float, Envelope, bool]] = []  # (log time, arrival, held since, env, derived)
+        self._arrivals = 0
 
     def _part_path(self, index: int) -> Path:
         if not self.splitting:
@@ -226,16 +239,32 @@ class SplitRecorder:
             if self._data_ns is None:
                 self._held.append((env, received_ns))
                 return
-            self._write(env, self._data_ns)
+            self._hold(env, self._data_ns)
             return
         t = log_time_ns(env, received_ns)
         self._data_ns = t if self._data_ns is None else max(self._data_ns, t)
         while self._held:
-            self._write(self._held.popleft()[0], t)
-        self._write(env, t)
+            self._hold(self._held.popleft()[0], t)
+        self._hold(env, t)
         derived = self._odometry_tf.derive(env)
         if derived is not None:
-            self._write(derived, t, derived=True)
+            self._hold(derived, t, derived=True)
+        self._release()
+
+    def _hold(self, env: Envelope, t: int, *, derived: bool = False) -> None:
+        heapq.heappush(self._order, (t, self._arrivals, time.monotonic(), env, derived))
+        self._arrivals += 1
+
+    def _release(self, *, everything: bool = False) -> None:
+        """Write, in log-time order, the held messages that have waited ``HOLD_S`` or that the log time has left
+        ``REORDER_NS`` behind (every one with ``everything``)."""
+        now = time.monotonic()
+        while self._order:
+            t, _, since, env, derived = self._order[0]
+            if not (everything or now - since >= HOLD_S or t <= self._data_ns - REORDER_NS):
+                return
+            heapq.heappop(self._order)
+            self._write(env, t, derived=derived)
 
     def _write(self, env: Envelope, t: int, *, derived: bool = False) -> None:
         """Write ``env`` at log time ``t`` (opening the next part first when splitting)."""
@@ -261,7 +290,9 @@ class SplitRecorder:
         self.stats.per_topic[env.topic] = self.stats.per_topic.get(env.topic, 0) + 1
 
     def flush(self) -> None:
-        """Close the chunk being filled and write it out (to the OS), so a crash loses nothing before now."""
+        """Close the chunk being filled and write it out (to the OS), so a crash loses nothing held longer than
+        ``HOLD_S``."""
+        self._release()
         if self._writer is None:
             return
         flush = getattr(self._writer, "flush", None)
@@ -272,6 +303,7 @@ class SplitRecorder:
 
     def close(self) -> None:
         """Finish the current file (idempotent); health that never saw data is written at its receipt time."""
+        self._release(everything=True)
         while self._held:
             env, received_ns = self._held.popleft()
             self._write(env, received_ns)

@@ -20,6 +20,9 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
                   "rover/terrain/class/range", "rover/terrain/map", "rover/terrain/done", "rover/terrain/features"):
         assert counts[topic] == 3, topic
     assert counts["rover/diagnostics"] > 0
+    # written in log-time order on the recording's clock, whatever order the services' outputs arrived in
+    times = [m.log_time_ns for m in open_recording(tmp_path / "t.mcap").messages()]
+    assert times == sorted(times) and times[-1] - times[0] == 2_000_000_000  # frames 0-2 of the 1 Hz traverse
     # the Rerun recording has every stage
     entities = Counter()
     for chunk in rr.chunk.RrdReader(str(tmp_path / "t.rrd")).stream():

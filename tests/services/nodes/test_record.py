@@ -147,6 +147,31 @@ def test_health_is_logged_on_the_recordings_clock(tmp_path):
     assert [m.log_time_ns for m in open_recording(tmp_path / "h.mcap").messages()] == [wall]
 
 
+def test_a_frames_late_results_are_written_in_log_time_order(tmp_path, monkeypatch):
+    """The map's outputs of frame k can arrive after frame k+1's inputs: held and written in log-time order, a
+    message goes out once the log time is REORDER_NS past it, or it has waited HOLD_S."""
+    import services.nodes.record as record_mod
+
+    def done(i: int, stamp: int):
+        msg = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(stamp, "odom"), sequence=i)
+        return out(T.DONE, msg, i, 0.0)
+
+    s = 1_000_000_000
+    rec = SplitRecorder(tmp_path / "o.mcap")
+    for i, stamp in ((1, s), (0, 0)):  # frame 1's before frame 0's
+        rec.write(done(i, stamp))
+    assert rec.stats.messages == 0  # both held: neither is REORDER_NS (2 s) behind the latest log time
+    rec.write(done(2, 5 * s // 2))
+    assert rec.stats.messages == 1  # frame 0: 2.5 s behind
+    rec.write(done(4, 4 * s))
+    assert rec.stats.messages == 2  # frame 1: 3 s behind; frame 2 is 1.5 s behind, still held
+    monkeypatch.setattr(record_mod, "HOLD_S", 0.0)
+    rec.flush()  # held long enough: out
+    assert rec.stats.messages == 4
+    rec.close()
+    assert [m.log_time_ns for m in open_recording(tmp_path / "o.mcap").messages()] == [0, s, 5 * s // 2, 4 * s]
+
+
 def _odometry(stamp_ns: int, x: float, child: str = "base_link"):
     from schemas.geometry import odometry_msg
 
