@@ -34,8 +34,8 @@ ALLOWED: dict[str, set[str]] = {
     "services.nodes": {"services.errors", "services.runtime", "services.io", "pipeline", "schemas"},
     "services.commands": {"services", "pipeline", "schemas"},
     "services.cli": {"services.errors", "services.runtime.bus_flags", "services.runtime.config",
-                     "services.runtime.paths", "schemas.topics", "schemas.errors", "pipeline.errors",
-                     "pipeline.classes"},
+                     "services.runtime.paths", "services.runtime.signals", "schemas.topics", "schemas.errors",
+                     "pipeline.errors", "pipeline.classes"},
 }
 
 

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from pipeline.errors import PipelineError
@@ -19,6 +21,7 @@ from schemas.errors import SchemaError
 from services.cli import bench, evaluation, results, streaming, tools
 from services.cli.flags import Parser
 from services.errors import TerrainError
+from services.runtime.signals import stop_with_parent
 
 log = logging.getLogger("terrain")
 
@@ -44,6 +47,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run ``terrain``; returns the process exit status."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2), format="%(levelname)s %(name)s: %(message)s")
+    stop_with_parent()
+    # SIGTERM (timeout, docker stop, systemd) as Ctrl-C: cleanup runs (a service's own handler sets its stop event)
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler) if _main_thread() else None
     try:
         return int(args.func(args) or 0)
     except USER_ERRORS as exc:  # bad input, not a bug: one line naming the file/key, no traceback
@@ -55,6 +61,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"terrain {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
 
 
 USER_ERRORS = (TerrainError, PipelineError, SchemaError, ValueError, OSError)

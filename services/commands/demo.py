@@ -203,7 +203,7 @@ def run_demo(args: argparse.Namespace) -> int:
         )  # services publish health each second
         t_ready = time.perf_counter()
         print(f"all services ready after {t_ready - t_start:.1f} s; replaying {args.recording.name} in lockstep")
-        with watching(supervisor) as stop:
+        with watching(supervisor) as stop, stop_on_signals(stop):  # SIGINT/SIGTERM: stop replaying, then finish
             stats = replay_mod.replay(
                 args.recording,
                 bus,
@@ -216,6 +216,9 @@ def run_demo(args: argparse.Namespace) -> int:
                 stop=stop,
             )
         t_replay = time.perf_counter() - t_ready
+        interrupted = stop.is_set()
+        if interrupted:
+            print(f"interrupted after {stats.frames} frames: stopping the services, scoring what ran")
         time.sleep(1.0)  # the recorder and viewer drain their queues
     finally:
         if bus is not None:
@@ -236,7 +239,7 @@ def run_demo(args: argparse.Namespace) -> int:
         + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")
         + f"; total {time.perf_counter() - t_start:.0f} s; exit codes {codes}"
     )
-    return 0
+    return 130 if interrupted else 0
 
 
 def run_up(args: argparse.Namespace) -> int:

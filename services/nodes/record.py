@@ -20,8 +20,9 @@ ranges) and readers see one ordered stream.
 
 Crash safety: the current chunk is closed and written out every ``FLUSH_S`` seconds (and whenever it reaches
 ``CHUNK_BYTES``), so a recorder killed mid-run leaves a file readable up to its last flush: at most about
-``FLUSH_S + HOLD_S`` (two seconds) of messages is lost (``services.io.recording`` reads a truncated file up to the last complete chunk). A restarted recorder
-does not overwrite the file a killed one left: that file is moved aside as ``<stem>.crashed-N.mcap``.
+``FLUSH_S + HOLD_S`` (two seconds) of messages is lost (``services.io.recording`` reads a truncated file up to the
+last complete chunk). A restarted recorder does not overwrite the file a killed one left: that file is moved aside
+as ``<stem>.crashed-N.mcap``.
 """
 
 from __future__ import annotations

@@ -244,7 +244,7 @@ def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messag
     def heartbeat() -> None:
         """Health every second, busy or idle: a supervisor sees a service is up (and alive) from its first one."""
         while True:
-            node.stats.dropped = bus.dropped
+            node.stats.queue_dropped = bus.dropped
             bus.publish(node.diagnostics(time.time_ns()))
             if done.wait(DIAGNOSTICS_PERIOD_S):
                 return
@@ -257,6 +257,6 @@ def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messag
     finally:
         done.set()
         beat.join()
-        node.stats.dropped = bus.dropped
+        node.stats.queue_dropped = bus.dropped
         bus.publish(node.diagnostics(time.time_ns()))
         bus.close()

@@ -81,11 +81,14 @@ def out(topic: str, msg: Any, sequence: int, source_time: float) -> Envelope:
 
 @dataclass
 class NodeStats:
-    """Health of one service, published on ``diagnostics``."""
+    """Health of one service, published on ``diagnostics``: ``dropped`` counts the frames the stage itself gave up
+    (never paired, no pose, a frame whose other inputs never came), ``queue_dropped`` the inputs its live queue
+    let go (the newest wins); diagnostics give both and their sum."""
 
     received: int = 0
     published: int = 0
     dropped: int = 0
+    queue_dropped: int = 0
     duplicates: int = 0
     bad: int = 0
     last_error: str = ""
@@ -95,7 +98,7 @@ class NodeStats:
     @property
     def warn(self) -> bool:
         """Whether the health is WARN rather than OK: input was bad or dropped."""
-        return bool(self.bad or self.dropped)
+        return bool(self.bad or self.dropped or self.queue_dropped)
 
     def summary(self) -> dict[str, float]:
         """Counters plus median / p99 processing time and latency (ms) over the recent window."""
@@ -106,7 +109,9 @@ class NodeStats:
         return {
             "in": self.received,
             "out": self.published,
-            "dropped": self.dropped,
+            "dropped": self.dropped + self.queue_dropped,
+            "dropped_by_stage": self.dropped,
+            "dropped_from_queue": self.queue_dropped,
             "duplicates": self.duplicates,
             "bad": self.bad,
             "processing_ms_p50": pct(self.processing_ms, 50),

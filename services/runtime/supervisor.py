@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.errors import ServiceFailed
+from services.runtime.signals import PARENT_ENV
 
 log = logging.getLogger(__name__)
 
@@ -129,7 +130,8 @@ class Supervisor:
         self._ready_file(spec).unlink(missing_ok=True)
         handle = path.open("ab")
         cmd = [sys.executable, "-m", "services.cli", *spec.argv]
-        env = {**self.env, **(spec.env or {}), READY_FILE_ENV: str(self._ready_file(spec))}
+        env = {**self.env, **(spec.env or {}), READY_FILE_ENV: str(self._ready_file(spec)),
+               PARENT_ENV: str(os.getpid())}  # the service stops when we die, however we die
         try:
             return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         finally:

@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pytest
 
+from schemas import codec
 from schemas import topics as T
 from schemas.images import image_msg
 from services.runtime.bus import Bus, BusOptions
@@ -39,3 +40,43 @@ def test_a_remapped_key_arrives_as_our_topic_and_ours_still_does(router):
 def test_a_bad_remap_is_refused_naming_it(item, error):
     with pytest.raises(ValueError, match=error):
         input_remap([item], "rover")
+
+
+def test_served_health_keeps_the_stages_own_drops_beside_the_queues(router):
+    """The heartbeat once overwrote a stage's drop count with its queue's (so 'never paired' frames read 0)."""
+    import threading
+
+    from services.runtime.bus import serve
+    from services.runtime.node import Node
+
+    class Dropping(Node):
+        name = "dropping"
+        inputs = (T.FEATURES,)
+
+        def handle(self, env):
+            self.stats.dropped += 1
+            return ()
+
+    options = BusOptions(mode="client", connect=(router,))
+    probe = Bus(options)
+    stop = threading.Event()
+    node = Dropping()
+    server = threading.Thread(target=serve, args=(node, options), kwargs={"stop": stop}, daemon=True)
+    try:
+        inbox: queue.Queue = queue.Queue()
+        probe.subscribe([T.DIAGNOSTICS], inbox)
+        server.start()
+        time.sleep(1.0)
+        for seq in range(3):
+            probe.publish(out(T.FEATURES, codec.make("terrain_msgs/msg/PatchFeatures"), seq, 0.0))
+        deadline, values = time.monotonic() + 10.0, {}
+        while time.monotonic() < deadline and values.get("dropped") != "3":
+            status = inbox.get(timeout=5.0).decode().status[0]
+            if status.name == "dropping":
+                values = {kv.key: kv.value for kv in status.values}
+        assert (values["dropped"], values["dropped_by_stage"], values["dropped_from_queue"]) == ("3", "3", "0")
+    finally:
+        stop.set()
+        server.join(timeout=10.0)
+        probe.close()
+

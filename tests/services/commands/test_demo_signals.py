@@ -1,0 +1,84 @@
+"""``terrain demo`` stopped as ``timeout``, ``docker stop`` and systemd stop it: every service ends, results finalised.
+
+Real processes: the demo, its router and services; the signal goes to the demo alone (as ``kill PID`` sends it),
+never to its process group.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from services.runtime.paths import REPO_ROOT
+
+
+def _services_of(endpoint: str) -> list[int]:
+    """Pids of the processes whose command line names the run's router endpoint."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if endpoint in cmdline and "services.cli" in cmdline:
+            pids.append(int(entry.name))
+    return pids
+
+
+def _start_demo(tmp_path: Path) -> tuple[subprocess.Popen, str]:
+    """The demo over the whole traverse, once its services are ready; its router endpoint."""
+    cmd = [sys.executable, "-m", "services.cli", "demo", "--name", "s", "--results", str(tmp_path), "--no-rrd"]
+    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    endpoint = None
+    deadline = time.monotonic() + 90
+    for line in proc.stdout:
+        if m := re.search(r"router at (tcp/\S+)", line):
+            endpoint = m.group(1)
+        if "all services ready" in line or time.monotonic() > deadline:
+            break
+    assert endpoint and _services_of(endpoint), "the demo did not start its services"
+    return proc, endpoint
+
+
+def _gone(endpoint: str, within_s: float) -> list[int]:
+    deadline = time.monotonic() + within_s
+    while (left := _services_of(endpoint)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return left
+
+
+def _finalised(path: Path) -> bool:
+    with open(path, "rb") as f:
+        return make_reader(f).get_summary() is not None
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_mid_demo_ends_every_service_and_scores_what_ran(tmp_path, sig):
+    proc, endpoint = _start_demo(tmp_path)
+    time.sleep(2.0)  # a few frames in
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=90)
+    assert proc.returncode == 130, out[-2000:]
+    frames = int(re.search(r"interrupted after (\d+) frames", out).group(1))
+    assert 0 < frames < 64 and f"{frames} frames replayed in lockstep" in out
+    assert _gone(endpoint, 5.0) == []
+    assert _finalised(tmp_path / "s.mcap")
+
+
+def test_services_stop_when_the_demo_is_killed_outright(tmp_path):
+    proc, endpoint = _start_demo(tmp_path)
+    proc.kill()  # SIGKILL: no handler runs in the demo
+    proc.communicate(timeout=30)
+    assert _gone(endpoint, 15.0) == []  # each service saw its parent go and stopped itself
+    assert _finalised(tmp_path / "s.mcap")  # the recorder finished its file on the way out
