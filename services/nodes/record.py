@@ -42,7 +42,7 @@ from pathlib import Path
 from schemas import codec
 from schemas import topics as T
 from schemas.geometry import odometry_transform, tf_message
-from services.io.recording import RecordingWriter
+from services.io.recording import RecordingError, RecordingWriter
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import Envelope, Node, out
 from services.runtime.signals import stop_on_signals
@@ -152,10 +152,12 @@ HELD_HEALTH = 256
 @dataclass
 class RecordStats:
     """What a recorder wrote: the messages received (``messages``), the ``tf`` it derived from odometry
-    (``derived``), messages per topic in the files (both kinds) and the files (in order)."""
+    (``derived``), the messages it could not record by reason (``skipped``: a type it has no schema for, another
+    type than the topic's), messages per topic in the files (both kinds) and the files (in order)."""
 
     messages: int = 0
     derived: int = 0
+    skipped: dict[str, int] = field(default_factory=dict)
     per_topic: dict[str, int] = field(default_factory=dict)
     files: list[Path] = field(default_factory=list)
     payload_bytes: int = 0
@@ -236,6 +238,10 @@ class SplitRecorder:
         recording's clock (and a live run's on the camera's); health that comes before any data waits for it.
         An odometry is followed by the ``tf`` it states (see the module docstring), at its log time."""
         received_ns = time.time_ns() if received_ns is None else received_ns
+        accepted = T.ACCEPTED_TYPES.get(env.topic)
+        if accepted is not None and env.typename not in accepted:  # an intruder's type must not claim our topic
+            self._skip(env.topic, f"{env.typename} is not a type of this topic ({' or '.join(accepted)})")
+            return
         if env.topic == T.DIAGNOSTICS:
             if self._data_ns is None:
                 self._held.append((env, received_ns))
@@ -282,13 +288,24 @@ class SplitRecorder:
         data = env.encode()
         publish_ns = int(env.source_time * 1e9) if env.source_time > 0 else t
         topic = T.topic(env.topic, self.namespace)
-        self._writer.write_raw(topic, env.typename, data, log_time_ns=t, publish_time_ns=publish_ns)
+        try:
+            self._writer.write_raw(topic, env.typename, data, log_time_ns=t, publish_time_ns=publish_ns)
+        except RecordingError as exc:  # anyone on the bus can send anything: skip it, count it, go on
+            self._skip(env.topic, exc.reason)
+            return
         if derived:
             self.stats.derived += 1
         else:
             self.stats.messages += 1
         self.stats.payload_bytes += len(data)
         self.stats.per_topic[env.topic] = self.stats.per_topic.get(env.topic, 0) + 1
+
+    def _skip(self, topic: str, why: str) -> None:
+        """Count a message that cannot be recorded (logged the first time for each reason)."""
+        reason = f"{topic}: {why}"
+        if reason not in self.stats.skipped:
+            log.warning("record: not recorded (the like from now on only counted): %s", reason)
+        self.stats.skipped[reason] = self.stats.skipped.get(reason, 0) + 1
 
     def flush(self) -> None:
         """Close the chunk being filled and write it out (to the OS), so a crash loses nothing held longer than
@@ -363,6 +380,8 @@ def record(
             now = time.monotonic()
             if now - last_health >= 1.0:  # health each second: a supervisor waits for it to know we subscribed
                 health.stats.received = recorder.stats.messages
+                health.stats.bad = sum(recorder.stats.skipped.values())
+                health.stats.last_error = next(reversed(recorder.stats.skipped), "")
                 beat = health.diagnostics(time.time_ns())
                 own.append(beat.encode())
                 bus.publish(beat)

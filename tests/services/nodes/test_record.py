@@ -210,3 +210,40 @@ def test_odometry_is_recorded_with_the_tf_it_states_until_a_tf_comes(tmp_path):
     assert (t.translation.x, t.translation.y, t.rotation.w) == (1.0, 0.5, 1.0)
     assert codec.stamp_ns(first[0].header) == 1_000_000_000
     assert last[0].child_frame_id == "mast" and last[0].transform.translation.x == 3.0
+
+
+def test_the_recorder_survives_what_anyone_on_the_bus_sends(router, tmp_path):
+    """An unknown type (11 bytes) and another known type on a recorded topic are counted and skipped; the
+    recorder goes on and records the real FrameDone after them."""
+    from services.runtime.node import Envelope
+
+    options = BusOptions(mode="client", connect=(router,))
+    path = tmp_path / "run.mcap"
+    thread, result = _run_recorder(options, path, 1)
+    intruder = Bus(options)
+    try:
+        intruder.publish(Envelope(T.DONE, "foo_msgs/msg/Bar", 0, 0.0, b"\x00\x01\x00\x00garbage"))
+        intruder.publish(out(T.DONE, _odometry(0, 1.0), 0, 0.0))
+        done = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(10**9, "odom"), sequence=1, ok=True)
+        time.sleep(0.3)
+        intruder.publish(out(T.DONE, done, 1, 0.0))
+        thread.join(timeout=20)
+    finally:
+        intruder.close()
+    stats = result["stats"]
+    assert stats.messages == 1 and sorted(stats.skipped) == [
+        "terrain/done: foo_msgs/msg/Bar is not a type of this topic (terrain_msgs/msg/FrameDone)",
+        "terrain/done: nav_msgs/msg/Odometry is not a type of this topic (terrain_msgs/msg/FrameDone)",
+    ]
+    (back,) = list(open_recording(path).messages())
+    assert back.typename == "terrain_msgs/msg/FrameDone" and back.decode().sequence == 1
+
+
+def test_a_type_without_a_schema_on_a_topic_of_no_type_is_skipped(tmp_path):
+    from services.runtime.node import Envelope
+
+    rec = SplitRecorder(tmp_path / "x.mcap")
+    rec.write(Envelope("their/topic", "foo_msgs/msg/Bar", 0, 0.0, b"\x00\x01\x00\x00garbage"), received_ns=5)
+    rec.close()
+    assert rec.stats.messages == 0 and list(rec.stats.skipped.values()) == [1]
+    assert "no schema for foo_msgs/msg/Bar" in next(iter(rec.stats.skipped))
