@@ -477,3 +477,35 @@ def test_a_bus_without_mode_or_file_listens_on_loopback_only():
 
     conf = zenoh_config(BusOptions())
     assert _json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+
+
+def test_a_zenoh_config_file_without_listen_or_scouting_keys_stays_on_loopback(tmp_path: Path) -> None:
+    """A user's file naming only the mode and the router: zenoh's own defaults would listen on every interface and
+    join UDP multicast; what the file leaves unset stays on loopback, what it sets is kept."""
+    import json as _json
+
+    from services.runtime.bus import BusOptions, zenoh_config
+
+    endpoint = free_endpoint()
+    bare = tmp_path / "peer.json5"
+    bare.write_text(f'{{ mode: "peer", connect: {{ endpoints: ["{endpoint}"] }} }}\n')
+    conf = zenoh_config(BusOptions(zenoh_config=bare))
+    assert _json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert _json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+    router = open_router(endpoint)
+    try:
+        before = _own_listeners()
+        session = zenoh.open(conf)
+        try:
+            new = _own_listeners() - before
+            assert new and not _beyond_loopback(new), new
+        finally:
+            session.close()
+    finally:
+        router.close()
+    explicit = tmp_path / "lan.json5"
+    explicit.write_text('{ mode: "peer", listen: { endpoints: ["tcp/0.0.0.0:0"] }, '
+                        'scouting: { multicast: { enabled: true } } }\n')
+    conf = zenoh_config(BusOptions(zenoh_config=explicit))
+    assert _json.loads(conf.get_json("listen/endpoints")) == ["tcp/0.0.0.0:0"]
+    assert _json.loads(conf.get_json("scouting/multicast/enabled")) is True

@@ -282,6 +282,7 @@ def main(args: argparse.Namespace) -> int:
     path = Path(args.file)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such recording")
+    open_recording(path)  # not a recording: said now, before waiting for a router
     start = end = None
     if args.start is not None or args.end is not None:
         origin = recording_start_ns(path)

@@ -64,10 +64,17 @@ class BusOptions:
     remap: dict[str, str] = field(default_factory=dict)
 
 
+def _unset(conf: zenoh.Config, key: str) -> bool:
+    """Whether ``key`` of ``conf`` is still zenoh's default (a file that does not name it)."""
+    return conf.get_json(key) == zenoh.Config().get_json(key)
+
+
 def zenoh_config(options: BusOptions) -> zenoh.Config:
-    """A zenoh Config: the file if given, then mode/endpoints; multicast scouting off unless the file says."""
+    """A zenoh Config: the file if given, then mode/endpoints. Whatever the file leaves unset stays on loopback:
+    multicast scouting off and a peer listening on ``tcp/127.0.0.1:0`` (zenoh's own defaults are multicast on and
+    ``tcp/[::]:0``, every interface) unless the file or ``--listen`` says otherwise."""
     conf = zenoh.Config.from_file(str(options.zenoh_config)) if options.zenoh_config else zenoh.Config()
-    if options.zenoh_config is None:
+    if _unset(conf, "scouting/multicast/enabled"):
         conf.insert_json5("scouting/multicast/enabled", "false")
     if options.mode:
         conf.insert_json5("mode", json.dumps(options.mode))
@@ -75,7 +82,7 @@ def zenoh_config(options: BusOptions) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
     if options.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
-    elif options.zenoh_config is None and options.mode in (None, "peer"):
+    elif _unset(conf, "listen/endpoints") and json.loads(conf.get_json("mode")) in ("peer", None):
         # zenoh's peer default listens on every interface (tcp/[::]:0): nothing beyond loopback unless configured
         conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     for key, value in options.extra.items():

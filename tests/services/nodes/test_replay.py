@@ -222,3 +222,17 @@ def test_bus_knows_whether_anyone_subscribes(router):
     finally:
         sub.close()
         pub.close()
+
+
+def test_replay_of_a_file_that_is_no_recording_says_so_before_looking_for_a_router(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    bad = tmp_path / "BAD.mcap"
+    bad.write_bytes(b"not an mcap at all")
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "service", "replay", str(bad), "--connect",
+                           "tcp/127.0.0.1:1"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "not an MCAP file, ROS 1 bag or rosbag2 folder" in proc.stderr
+    assert time.monotonic() - t0 < 20  # not the 60 s a missing router would cost
