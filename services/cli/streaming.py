@@ -98,6 +98,9 @@ def _replay(sub: argparse._SubParsersAction) -> None:
                    help="lockstep with up to N frames in flight (default: [replay] window of --config, else 1)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="lockstep re-send timeout, s (default: [replay] lockstep_timeout_s of --config, else 10)")
+    p.add_argument("--max-resends", type=int, default=None, metavar="N",
+                   help="lockstep: give a frame up after N re-sends, listing it (default: [replay] max_resends, "
+                   "else 3)")
     p.add_argument("--config", type=Path, default=None, metavar="FILE", help="pipeline TOML (for the timeout)")
     add_time_range(p)
     add_remap(p)

@@ -160,12 +160,15 @@ def watching(supervisor: Supervisor, period_s: float = 0.5) -> Iterator[threadin
         raise failure[0]
 
 
-def print_refused(refused: dict[int, str], unanswered: int, *, shown: int = 20) -> None:
-    """The frames a stage refused, with the reason (the first ``shown``), and those no stage answered."""
+def print_refused(refused: dict[int, str], given_up: dict[int, str], unanswered: int, *, shown: int = 20) -> None:
+    """The frames a stage refused, with the reason (the first ``shown``), those lockstep gave up, and how many no
+    stage answered."""
     for seq, why in list(refused.items())[:shown]:
         print(f"  frame {seq} refused by {why}")
     if len(refused) > shown:
         print(f"  ... and {len(refused) - shown} more (terrain/done in the results)")
+    for seq, why in list(given_up.items())[:shown]:
+        print(f"  frame {seq} given up: {why}")
     if unanswered > 0:
         print(f"  {unanswered} frames neither mapped nor refused (see the service logs)")
 
@@ -213,6 +216,7 @@ def run_demo(args: argparse.Namespace) -> int:
                 remap=remap,
                 timeout_s=config.replay.lockstep_timeout_s,
                 tolerance_ns=int(config.features.sync_tolerance_ms * 1e6),
+                max_resends=config.replay.max_resends,
                 stop=stop,
             )
         t_replay = time.perf_counter() - t_ready
@@ -233,7 +237,7 @@ def run_demo(args: argparse.Namespace) -> int:
         f"{stats.resent} re-sent; {summary.frames} frames mapped; {len(summary.refused)} refused; "
         f"drops per service {drops}; restarts {supervisor.restarts()}"
     )
-    print_refused(summary.refused, stats.frames - summary.frames - len(summary.refused))
+    print_refused(summary.refused, stats.given_up, stats.frames - summary.frames - len(summary.refused))
     print(
         f"results: {mcap_out} ({mcap_out.stat().st_size / 1e6:.1f} MB)"
         + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")

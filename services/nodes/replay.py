@@ -16,7 +16,7 @@ import queue
 import threading
 import time
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from schemas import codec
@@ -96,6 +96,8 @@ class ReplayStats:
         Messages published, re-sends included.
     unanchored : int
         Groups of messages sent with no left image (no frame; not waited for).
+    given_up : dict of int -> str
+        Lockstep frames given up after ``max_resends`` re-sends, with why.
     """
 
     frames: int = 0
@@ -103,6 +105,7 @@ class ReplayStats:
     seconds: float = 0.0
     messages: int = 0
     unanchored: int = 0
+    given_up: dict[int, str] = field(default_factory=dict)
 
 
 class _InFlight:
@@ -111,6 +114,7 @@ class _InFlight:
     def __init__(self, inbox: queue.Queue, stop: threading.Event) -> None:
         self.inbox, self.stop = inbox, stop
         self.pending: dict[int, tuple[list[Envelope], float]] = {}  # sequence -> (envelopes, last send, monotonic)
+        self.answered = 0
 
     def sent(self, sequence: int, envs: list[Envelope]) -> None:
         self.pending[sequence] = (envs, time.monotonic())
@@ -129,6 +133,8 @@ class _InFlight:
                 continue
             if self.pending.pop(env.sequence, None) is None:
                 log.debug("replay: FrameDone %d of no pending frame (ignored)", env.sequence)
+            else:
+                self.answered += 1
         return None
 
 
@@ -182,7 +188,8 @@ def replay(
     namespace : str, optional
         The recording's namespace (default: the bus's).
     max_resends : int, optional
-        Raise :class:`ReplayTimeout` after this many re-sends of one frame (default: keep trying).
+        Give a frame up after this many re-sends (listed in ``given_up``; default: keep trying); raise
+        :class:`ReplayTimeout` instead when no frame has been answered at all (nothing answers).
     tolerance_ns : int
         Stamp tolerance of a frame's right image, camera_infos and labels (``[features] sync_tolerance_ms``).
     stop : threading.Event, optional
@@ -221,10 +228,14 @@ def replay(
         while (late := in_flight.wait_below(limit, timeout_s)) is not None:
             resends[late] = tries = resends.get(late, 0) + 1
             if max_resends is not None and tries > max_resends:
-                raise ReplayTimeout(
-                    f"{path}: no FrameDone on {T.topic(T.DONE, bus.options.namespace)} for frame {late} "
-                    f"after {max_resends} re-sends of {timeout_s} s"
-                )
+                why = (f"no FrameDone on {T.topic(T.DONE, bus.options.namespace)} for frame {late} after "
+                       f"{max_resends} re-sends of {timeout_s} s")
+                if not in_flight.answered:
+                    raise ReplayTimeout(f"{path}: {why}")
+                log.warning("replay: %s: giving it up", why)
+                stats.given_up[late] = why
+                in_flight.pending.pop(late)
+                continue
             # the late frame and every frame in flight after it, in order: a restarted stage then sees the frames
             # (their odometry, calibration) in stamp order, as a fresh one expects
             again = sorted(in_flight.pending)
@@ -292,6 +303,7 @@ def main(args: argparse.Namespace) -> int:
     section = config.replay
     timeout = section.lockstep_timeout_s if args.timeout is None else args.timeout
     window = section.window if args.window is None else args.window
+    max_resends = section.max_resends if args.max_resends is None else args.max_resends
     rate = None if args.fast else args.rate
     bus = Bus(bus_options(args))
     try:
@@ -299,13 +311,16 @@ def main(args: argparse.Namespace) -> int:
             stats = replay(path, bus, rate=rate, loop=args.loop, lockstep=args.lockstep, window=window,
                            timeout_s=timeout, start_ns=start, end_ns=end, remap=parse_remaps(args.remap),
                            max_frames=args.max_frames, namespace=args.recording_namespace,
-                           tolerance_ns=int(config.features.sync_tolerance_ms * 1e6), stop=stop)
+                           tolerance_ns=int(config.features.sync_tolerance_ms * 1e6), max_resends=max_resends,
+                           stop=stop)
             time.sleep(args.linger)  # let zenoh deliver what is queued before the session closes
     finally:
         bus.close()
     fps = stats.frames / stats.seconds if stats.seconds > 0 else float("nan")
     print(f"terrain replay: {stats.frames} frames, {stats.messages} messages, {stats.resent} re-sent, "
           f"{stats.seconds:.2f} s ({fps:.1f} frames/s)")
+    for seq, why in stats.given_up.items():
+        print(f"  frame {seq} given up: {why}")
     return 0
 
 

@@ -135,15 +135,18 @@ class MapSection:
 
 @dataclass(frozen=True)
 class ReplaySection:
-    """``[replay]``: lockstep re-send timeout and frames in flight (1 = strict lockstep)."""
+    """``[replay]``: lockstep re-send timeout, frames in flight (1 = strict lockstep), and re-sends of one frame before
+    it is given up (listed with why; 0 = never re-sent)."""
 
     lockstep_timeout_s: float = 10.0
     window: int = 1
+    max_resends: int = 3
 
     def __post_init__(self) -> None:
         if not self.lockstep_timeout_s > 0:
             raise ConfigError(f"replay.lockstep_timeout_s: must be > 0, got {self.lockstep_timeout_s!r}")
         _at_least("replay.window", self.window, 1)
+        _at_least("replay.max_resends", self.max_resends, 0)
 
 
 RANGE_SETS = ("thesis", "extended")

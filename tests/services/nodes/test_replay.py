@@ -236,3 +236,39 @@ def test_replay_of_a_file_that_is_no_recording_says_so_before_looking_for_a_rout
                            "tcp/127.0.0.1:1"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "not an MCAP file, ROS 1 bag or rosbag2 folder" in proc.stderr
     assert time.monotonic() - t0 < 20  # not the 60 s a missing router would cost
+
+
+def test_lockstep_gives_up_a_frame_nobody_answers_and_goes_on(router):
+    """Frame 1 is never answered (a stage lost it): after max_resends it is given up and listed, and the run ends."""
+    import threading
+
+    from schemas import codec
+    from services.runtime.node import out
+
+    bus, answerer = Bus(_options(router)), Bus(_options(router))
+    inbox: queue.Queue = queue.Queue()
+    answerer.subscribe([T.LEFT_IMAGE_COMPRESSED], inbox)
+    stop = threading.Event()
+
+    def answer() -> None:  # a map that answers every frame but 1
+        while not stop.is_set():
+            try:
+                env = inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if env.sequence != 1:
+                done = codec.make("terrain_msgs/msg/FrameDone", sequence=env.sequence, ok=True)
+                answerer.publish(out(T.DONE, done, env.sequence, 0.0))
+
+    thread = threading.Thread(target=answer, daemon=True)
+    thread.start()
+    time.sleep(0.5)
+    try:
+        stats = replay(BEACH, bus, rate=None, lockstep=True, timeout_s=0.3, max_frames=3, max_resends=2)
+    finally:
+        stop.set()
+        thread.join()
+        bus.close()
+        answerer.close()
+    assert stats.frames == 3 and stats.resent == 2 and list(stats.given_up) == [1]
+    assert "for frame 1 after 2 re-sends of 0.3 s" in stats.given_up[1]
