@@ -119,6 +119,20 @@ class _InFlight:
     def sent(self, sequence: int, envs: list[Envelope]) -> None:
         self.pending[sequence] = (envs, time.monotonic())
 
+    def give_up(self, sequence: int, why: str, path: Path) -> str:
+        """Stop waiting for frame ``sequence``; returns ``why``.
+
+        Raises
+        ------
+        ReplayTimeout
+            When no frame has been answered at all: nothing answers, every frame would wait as long.
+        """
+        if not self.answered:
+            raise ReplayTimeout(f"{path}: {why}")
+        log.warning("replay: %s: giving it up", why)
+        self.pending.pop(sequence)
+        return why
+
     def wait_below(self, limit: int, timeout_s: float) -> int | None:
         """Take FrameDones until fewer than ``limit`` frames are pending. Returns None when there is room (or on
         stop), else the oldest pending sequence once it has waited ``timeout_s`` since it was last sent."""
@@ -206,7 +220,8 @@ def replay(
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
     stop = stop or threading.Event()
-    ns = bus.options.namespace if namespace is None else namespace
+    bus_ns = bus.options.namespace
+    ns = bus_ns if namespace is None else namespace
     stats = ReplayStats()
     t_start = time.monotonic()
     done_inbox: queue.Queue = queue.Queue()
@@ -228,13 +243,8 @@ def replay(
         while (late := in_flight.wait_below(limit, timeout_s)) is not None:
             resends[late] = tries = resends.get(late, 0) + 1
             if max_resends is not None and tries > max_resends:
-                why = (f"no FrameDone on {T.topic(T.DONE, bus.options.namespace)} for frame {late} after "
-                       f"{max_resends} re-sends of {timeout_s} s")
-                if not in_flight.answered:
-                    raise ReplayTimeout(f"{path}: {why}")
-                log.warning("replay: %s: giving it up", why)
-                stats.given_up[late] = why
-                in_flight.pending.pop(late)
+                stats.given_up[late] = in_flight.give_up(late, f"no FrameDone on {T.topic(T.DONE, bus_ns)} for frame "
+                                                         f"{late} after {max_resends} re-sends of {timeout_s} s", path)
                 continue
             # the late frame and every frame in flight after it, in order: a restarted stage then sees the frames
             # (their odometry, calibration) in stamp order, as a fresh one expects
