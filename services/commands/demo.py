@@ -160,6 +160,20 @@ def watching(supervisor: Supervisor, period_s: float = 0.5) -> Iterator[threadin
         raise failure[0]
 
 
+def health_lines(diagnostics: dict[str, dict[str, str]]) -> list[str]:
+    """One line per service that dropped or refused anything, counted per reason (its last health values)."""
+    lines = []
+    for name, values in sorted(diagnostics.items()):
+        reasons = {k: v for k, v in values.items() if k.startswith(("dropped.", "bad.")) and v not in ("0", "")}
+        if reasons or values.get("dropped_from_queue", "0") != "0":
+            counts = ", ".join(f"{k} {v}" for k, v in reasons.items())
+            lines.append(f"  {name}: dropped {values.get('dropped', '?')}, bad {values.get('bad', '?')}"
+                         + (f" ({counts})" if counts else "")
+                         + (f", from its queue {values['dropped_from_queue']}" if values.get("dropped_from_queue",
+                                                                                              "0") != "0" else ""))
+    return lines
+
+
 def print_refused(refused: dict[int, str], given_up: dict[int, str], unanswered: int, *, shown: int = 20) -> None:
     """The frames a stage refused, with the reason (the first ``shown``), those lockstep gave up, and how many no
     stage answered."""
@@ -238,6 +252,8 @@ def run_demo(args: argparse.Namespace) -> int:
         f"drops per service {drops}; restarts {supervisor.restarts()}"
     )
     print_refused(summary.refused, stats.given_up, stats.frames - summary.frames - len(summary.refused))
+    for line in health_lines(summary.diagnostics):
+        print(line)
     print(
         f"results: {mcap_out} ({mcap_out.stat().st_size / 1e6:.1f} MB)"
         + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")

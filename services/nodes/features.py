@@ -37,11 +37,11 @@ from services.io.frames import (
 )
 from services.io.messages import features_msg, frame_done_msg
 from services.runtime.config import FeaturesSection
-from services.runtime.node import Envelope, Node, SeenSequences, out
+from services.runtime.node import Envelope, Node, NodeStats, SeenSequences, out
 
 log = logging.getLogger(__name__)
 
-WAIT_REPORTED = 4  # frames queued for calibration/pose before diagnostics say what they wait for
+WAIT_REPORTED = NodeStats.WAITING_WARN  # frames queued for calibration/pose before diagnostics say what they wait for
 CLOUD_STEP = 4  # every 4th pixel in each direction goes into the viewer's point cloud
 
 
@@ -162,15 +162,13 @@ class FeaturesNode(Node):
         if refusal.reason == MISMATCHED:
             self._bad_frame(refusal.sequence, refusal.stamp_ns, refusal.detail, refusal.source_time)
             return
-        self.stats.dropped += 1
-        self.stats.last_error = f"frame {refusal.sequence}: {refusal.detail}"
+        self.stats.count("dropped", refusal.reason, f"frame {refusal.sequence}: {refusal.detail}")
         log.warning("features: %s", self.stats.last_error)
         self._end(refusal.sequence, refusal.stamp_ns, f"{refusal.reason}: {refusal.detail}", refusal.source_time)
 
     def _bad_frame(self, sequence: int, stamp_ns: int, reason: str, source_time: float) -> None:
         """Count a frame refused for bad input (its other outputs and the frames around it go on) and end it."""
-        self.stats.bad += 1
-        self.stats.last_error = f"features: frame {sequence}: {reason}"
+        self.stats.count("bad", "frame", f"features: frame {sequence}: {reason}")
         log.warning("%s", self.stats.last_error)
         self._end(sequence, stamp_ns, f"bad input: {reason}", source_time)
 
@@ -181,8 +179,9 @@ class FeaturesNode(Node):
 
     def _report_waiting(self) -> None:
         """Beyond the usual cross-key skew (zenoh orders per key; under a backlog the keys drift apart by seconds),
-        say on diagnostics what the oldest frame waits for."""
+        say on diagnostics what the oldest frame waits for (WARN while they wait)."""
         what = self.frames.waiting_for()
+        self.stats.waiting = self.frames.pending if what else 0
         if self.frames.pending < WAIT_REPORTED or not what:
             return
         note = f"{self.frames.pending} frames wait for {what}"

@@ -423,8 +423,8 @@ class ViewNode(Node):
         unknown = (ids >= n) & (ids != UNKNOWN)
         if unknown.any():  # shown as unlabelled, counted on diagnostics; the image still goes to the viewer
             bad = sorted(int(i) for i in np.unique(ids[unknown]))
-            self.stats.bad += 1
-            self.stats.last_error = f"{env.topic}: class ids {bad} are not among the {n} classes (shown as unknown)"
+            self.stats.count("bad", "label_ids",
+                             f"{env.topic}: class ids {bad} are not among the {n} classes (shown as unknown)")
             log.warning("%s", self.stats.last_error)
             ids = np.where(unknown, np.uint8(UNKNOWN), ids)
         self._context(self.paths.camera(env.topic), self.label_classes.names)

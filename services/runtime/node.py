@@ -91,14 +91,28 @@ class NodeStats:
     queue_dropped: int = 0
     duplicates: int = 0
     bad: int = 0
+    waiting: int = 0
     last_error: str = ""
+    reasons: dict[str, int] = field(default_factory=dict)
     processing_ms: deque = field(default_factory=lambda: deque(maxlen=500))
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=500))
 
+    #: Frames that may wait (for a right image, a pose) before the health says WARN.
+    WAITING_WARN = 4
+
     @property
     def warn(self) -> bool:
-        """Whether the health is WARN rather than OK: input was bad or dropped."""
-        return bool(self.bad or self.dropped or self.queue_dropped)
+        """Whether the health is WARN rather than OK: input was bad or dropped, or frames wait for what is late."""
+        return bool(self.bad or self.dropped or self.queue_dropped or self.waiting >= self.WAITING_WARN)
+
+    def count(self, kind: str, reason: str, message: str = "") -> None:
+        """One frame or input ``"dropped"`` or ``"bad"`` for ``reason`` (a short key, e.g. ``unpaired``), counted
+        per reason on diagnostics (``dropped.unpaired``); ``message`` becomes ``last_error``."""
+        setattr(self, kind, getattr(self, kind) + 1)
+        key = f"{kind}.{reason}"
+        self.reasons[key] = self.reasons.get(key, 0) + 1
+        if message:
+            self.last_error = message
 
     def summary(self) -> dict[str, float]:
         """Counters plus median / p99 processing time and latency (ms) over the recent window."""
@@ -114,6 +128,8 @@ class NodeStats:
             "dropped_from_queue": self.queue_dropped,
             "duplicates": self.duplicates,
             "bad": self.bad,
+            "waiting": self.waiting,
+            **dict(sorted(self.reasons.items())),
             "processing_ms_p50": pct(self.processing_ms, 50),
             "processing_ms_p99": pct(self.processing_ms, 99),
             "latency_ms_p50": pct(self.latency_ms, 50),
@@ -164,7 +180,7 @@ class FrameGather:
         if len(frame) < wanted:
             while len(self.waiting) > self.capacity:  # a frame whose other inputs never came
                 self.waiting.pop(min(self.waiting))
-                self.stats.dropped += 1
+                self.stats.count("dropped", "incomplete")
             return None
         del self.waiting[env.sequence]
         self.done.add(env.sequence)
@@ -250,8 +266,8 @@ def run(
         try:
             outputs = list(node.handle(env))
         except (SchemaError, ValueError) as exc:
-            node.stats.bad += 1
-            node.stats.last_error = str(exc) if env.topic in str(exc) else f"{env.topic}: {exc}"
+            node.stats.count("bad", env.topic.replace("/", "_"),
+                             str(exc) if env.topic in str(exc) else f"{env.topic}: {exc}")
             log.warning("%s: bad input on %s (sequence %d): %s", node.name, env.topic, env.sequence, exc)
             outputs = []
         if outputs:

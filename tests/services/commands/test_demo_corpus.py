@@ -11,6 +11,7 @@ import re
 import signal
 import subprocess
 import sys
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -91,6 +92,10 @@ def test_demo_maps_or_refuses_with_a_reason_every_frame_of_a_recorded_bag(tmp_pa
     assert reasons == EXPECTED_REFUSALS.get(name, {}), run.tail()
     assert (mapped, refused) == (N_FRAMES - len(reasons), len(reasons)), run.tail()
     assert "neither mapped nor refused" not in run.out and " 0 re-sent" in run.out
+    if reasons:  # the stage's health counts them per reason
+        counts = Counter(reason for _, reason in reasons.values())
+        per_reason = ", ".join(f"dropped.{r} {n}" for r, n in sorted(counts.items()))
+        assert f"features: dropped {len(reasons)}, bad 0 ({per_reason})" in run.out, run.tail()
 
 
 @pytest.mark.slow
