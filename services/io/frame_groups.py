@@ -90,13 +90,15 @@ class FrameGrouper:
         self.sequence = 0
 
     def add(self, env: Envelope, stamp_ns: int | None, log_time_ns: int) -> list[GroupedFrame]:
-        """Take one message (relative topic, its header stamp or None, its log time); the frames it closes."""
+        """Take one message (relative topic, its header stamp or None, its log time); the frames it closes. A stamp
+        of 0 (unset) groups by the log time, and such a right image or camera_info goes with the oldest open frame;
+        frame assembly then refuses the repeated stamps with the reason."""
         self.cursor = log_time_ns if self.cursor is None else max(self.cursor, log_time_ns)
         closed = self._close(final=False)
-        stamp = log_time_ns if stamp_ns is None else stamp_ns
+        stamp = stamp_ns or log_time_ns  # no header, or a driver that leaves it at 0: grouped by when it came
         if env.topic in LEFT:
             self._open_frame(stamp, env)
-        elif env.topic in MATCHED:
+        elif env.topic in MATCHED and stamp_ns:
             self._match(_Loose(stamp, log_time_ns, env))
         else:
             if env.topic in POSES:

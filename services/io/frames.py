@@ -40,6 +40,10 @@ FRAME_TOPICS = (*LEFT, *RIGHT, T.LEFT_LABELS, *INFOS, T.ODOM, T.TF, T.TF_STATIC)
 #: came; the left and right images differ in size; the rover pose is too far from the image stamp (a gap in the
 #: odometry or ``/tf`` wider than the interpolation limit, or past its ends by more than the extrapolation limit).
 UNPAIRED, INCOMPLETE, MISMATCHED, NO_POSE = "unpaired", "incomplete", "mismatched", "no_pose"
+#: ... and a left image carrying the stamp of another frame's (a camera or driver that does not stamp its images:
+#: its frames would be merged, one image placed with another frame's pose).
+DUPLICATE_STAMP = "duplicate_stamp"
+STAMPS_KEPT = 1024  # left image stamps remembered for the duplicate check
 
 
 # ------------------------------------------------------------------------------------------------ calibration, images
@@ -151,7 +155,8 @@ class Assembled:
 
 @dataclass(frozen=True)
 class Refusal:
-    """A frame given up: ``reason`` is :data:`UNPAIRED`, :data:`INCOMPLETE`, :data:`MISMATCHED` or :data:`NO_POSE`,
+    """A frame given up: ``reason`` is :data:`UNPAIRED`, :data:`INCOMPLETE`, :data:`MISMATCHED`, :data:`NO_POSE` or
+    :data:`DUPLICATE_STAMP`,
     ``detail`` says what happened (``"left image at ... ns never paired with a right image within 5 ms"``),
     ``source_time`` is its left image's publish time."""
 
@@ -189,6 +194,7 @@ class FrameAssembler:
         self.poses = RoverPoses(max_gap_ns=self.policy.max_gap_ns,
                                 max_extrapolation_ns=self.policy.max_extrapolation_ns)
         self.lefts: list[_Image] = []
+        self.left_stamps: dict[int, int] = {}  # stamp -> the sequence of the first left image with it
         self.rights: list[_Image] = []
         self.labels: list[_Image] = []
 
@@ -220,6 +226,8 @@ class FrameAssembler:
             self.poses.add_tf(msg, topic)
         elif topic == T.ODOM:
             self.poses.add_odometry(msg, topic)
+        elif topic in LEFT and (refusal := self._duplicate(msg, sequence, source_time)) is not None:
+            return [refusal, *self._decide(flushing=False)]
         elif topic in (*LEFT, *RIGHT, T.LEFT_LABELS):
             self._image(topic, typename, msg, sequence, source_time)
         else:
@@ -256,6 +264,23 @@ class FrameAssembler:
         elif self.policy.stereo:
             self.baseline = baseline_from_info(msg, topic=topic)
         self.infos[topic] = msg
+
+    def _duplicate(self, msg: Any, sequence: int, source_time: float) -> Refusal | None:
+        """The refusal of a left image whose stamp another frame (another sequence) has, else None; a re-sent frame
+        (same sequence) is no duplicate, and time going back at a later sequence (a looped replay, another
+        recording) starts the check again."""
+        stamp = codec.stamp_ns(msg.header)
+        newest = max(self.left_stamps.items(), default=None)
+        if newest is not None and stamp < newest[0] and sequence > newest[1]:
+            self.left_stamps.clear()
+        first = self.left_stamps.setdefault(stamp, sequence)
+        while len(self.left_stamps) > STAMPS_KEPT:
+            del self.left_stamps[next(iter(self.left_stamps))]
+        if first == sequence:
+            return None
+        self.stats.unpaired += 1
+        return Refusal(sequence, stamp, DUPLICATE_STAMP, f"left image stamped {stamp} ns, as frame {first} is",
+                       source_time)
 
     def _image(self, topic: str, typename: str, msg: Any, sequence: int, source_time: float) -> None:
         stamp = codec.stamp_ns(msg.header)

@@ -111,6 +111,8 @@ class Variant:
         The pose stream stops this long after the first frame (frames past it cannot be posed), None: it runs on.
     lost_right : tuple of int
         Frames whose right image the recorder never got.
+    unstamped : bool
+        The camera driver leaves every header stamp at 0 (images, camera_infos, labels).
     """
 
     name: str
@@ -123,6 +125,7 @@ class Variant:
     seed: int = 0
     odometry_until_s: float | None = None
     lost_right: tuple[int, ...] = ()
+    unstamped: bool = False
 
     def topic(self, role: str) -> str:
         """The recorded name of ``role`` (a key of :data:`TOPICS`), ``/compressed`` for compressed images."""
@@ -150,6 +153,7 @@ VARIANTS: dict[str, Variant] = {
         # what goes wrong in a real bag: the odometry node died 3.5 s in, a right image was lost on the way
         Variant("ros2_mcap_odom_stops_right_lost", "mcap", "compressed", "odom50", labels=True, seed=9,
                 odometry_until_s=3.5, lost_right=(1,)),
+        Variant("ros2_sqlite_unstamped_camera", "sqlite3", "compressed", "odom50", seed=10, unstamped=True),
     )
 }
 
@@ -323,19 +327,21 @@ def _delay(rng: np.random.Generator) -> int:
 
 
 def frame_messages(variant: Variant, src: Traverse, i: int, rng: np.random.Generator) -> list[Logged]:
-    """Frame ``i``'s images, camera_infos (and labels), each logged at its stamp + its own transport delay."""
-    stamp = T0_NS + int(src.stamps[i])
+    """Frame ``i``'s images, camera_infos (and labels), each logged at its stamp + its own transport delay (the
+    header says 0 for an unstamped camera)."""
+    received = T0_NS + int(src.stamps[i])
+    stamp = 0 if variant.unstamped else received
     out = []
     for side in ("left", "right") if i not in variant.lost_right else ("left",):
         frame_id = src.infos[side].header.frame_id
-        out.append(Logged(stamp + _delay(rng), variant.topic(side),
+        out.append(Logged(received + _delay(rng), variant.topic(side),
                           image_message(variant, src.jpegs[side][i], stamp, frame_id)))
-        out.append(Logged(stamp + _delay(rng), variant.topic(f"{side}_info"),
+        out.append(Logged(received + _delay(rng), variant.topic(f"{side}_info"),
                           camera_info_message(src.infos[side], stamp, variant.rows)))
     if variant.labels:
         labels = src.labels[i] if variant.rows is None else src.labels[i][variant.rows[0] : variant.rows[1]]
         msg = raw_image_message(np.ascontiguousarray(labels), "mono8", stamp, src.infos["left"].header.frame_id)
-        out.append(Logged(stamp + _delay(rng), variant.topic("labels"), msg))
+        out.append(Logged(received + _delay(rng), variant.topic("labels"), msg))
     return out
 
 

@@ -106,7 +106,7 @@ def test_corpus_covers_every_kind_of_recording():
     assert {i for _, i, _ in kinds} == {"rgb8", "bgr8", "mono8", "compressed"}
     assert {p for _, _, p in kinds} == {"odom50", "tf50", "odom_late"}
     assert {v.jpeg_format for v in VARIANTS.values() if v.images == "compressed"} == {IMAGE_TRANSPORT_JPEG, "jpeg"}
-    assert len(VARIANTS) == 9 and len({v.seed for v in VARIANTS.values()}) == 9
+    assert len(VARIANTS) == 10 and len({v.seed for v in VARIANTS.values()}) == 10
     assert any(v.odometry_until_s for v in VARIANTS.values()) and any(v.lost_right for v in VARIANTS.values())
 
 
@@ -167,11 +167,17 @@ def test_rosbag2_tf_static_offered_latched(back):
 # ------------------------------------------------------------------------------------------------ times
 
 
+def test_an_unstamped_camera_says_0_in_every_header_and_is_logged_when_received(back):
+    (name,) = [n for n in NAMES if VARIANTS[n].unstamped]
+    camera = [m for m in back[name].messages if m.topic in _camera(VARIANTS[name])]
+    assert {m.stamp_ns for m in camera} == {0} and min(m.log_ns for m in camera) > T0_NS
+
+
 def _camera(variant) -> set[str]:
     return variant.topics - {"/odom", "/tf", "/tf_static"}
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", [n for n in NAMES if not VARIANTS[n].unstamped])
 def test_each_message_logged_at_its_stamp_plus_a_transport_delay(back, name):
     variant, msgs = VARIANTS[name], back[name].messages
     late = variant.pose == "odom_late"

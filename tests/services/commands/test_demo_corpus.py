@@ -30,6 +30,9 @@ EXPECTED_REFUSALS = {
     # frame 1 lost its right image; odometry stops at 3.5 s: frames 4 and 5 lie 0.5 and 1.5 s past its last pose
     "ros2_mcap_odom_stops_right_lost": {1: ("features", "unpaired"), 4: ("features", "no_pose"),
                                         5: ("features", "no_pose")},
+    # every header stamp 0: frame 0 lies decades before the odometry, the others repeat its stamp
+    "ros2_sqlite_unstamped_camera": {0: ("features", "no_pose"),
+                                     **{k: ("features", "duplicate_stamp") for k in range(1, 6)}},
 }
 
 

@@ -251,3 +251,18 @@ def test_features_answers_a_frame_it_refuses_with_a_frame_done_so_lockstep_moves
     node.frames.lefts[0].arrived -= 2.0
     (late,) = node.idle()
     assert late.decode().message.startswith("no_pose: no pose at 3000000000 ns: odom -> base_link: 1.000 s after")
+
+
+def test_a_left_image_with_another_frames_stamp_is_refused_but_a_re_sent_or_looped_one_is_not():
+    from services.io.frames import DUPLICATE_STAMP
+
+    a = FrameAssembler(FramePolicy(wait_for_pose=False))
+    out = _feed(a, [*_calibration(), *_stereo(S, 0), *_stereo(S, 1)])  # a camera that stamps every image alike
+    assert [type(o).__name__ for o in out] == ["Assembled", "Refusal"]
+    assert (out[1].sequence, out[1].reason, out[1].detail) == (1, DUPLICATE_STAMP,
+                                                               "left image stamped 1000000000 ns, as frame 0 is")
+    resent = _feed(a, _stereo(S, 0))  # frame 0 re-sent (lockstep): not refused (the stage drops it as seen)
+    assert [(type(o).__name__, o.frame.sequence) for o in resent] == [("Assembled", 0)]
+    assert not any(isinstance(o, Refusal) for o in _feed(a, _stereo(2 * S, 2)))
+    looped = _feed(a, _stereo(S, 3))  # time back at a later sequence: a new pass of a looped replay
+    assert [o.frame.sequence for o in looped] == [3]
