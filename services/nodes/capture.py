@@ -45,7 +45,7 @@ from schemas.images import compressed_image_msg, image_msg
 from services.io.camera_info import camera_info_for
 from services.nodes.devices import DeviceError, DeviceLost, EndOfStream, StereoFrame
 from services.runtime.bus import DIAGNOSTICS_PERIOD_S
-from services.runtime.node import Envelope, NodeStats, diagnostics_envelope, out
+from services.runtime.node import Envelope, NodeStats, diagnostics_envelope, new_source_id, out
 from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -267,6 +267,7 @@ class Capture:
                  max_frames: int | None = None, reopen_s: float = 0.5, grab_timeout_s: float = 2.0,
                  stop: threading.Event | None = None) -> None:
         self.device, self.publish, self.calibration = device, publish, calibration
+        self.source = new_source_id()  # this run's frames: a restarted capture counts from 0 in a new session
         self.queue = LatestQueue(queue_size)
         self.compress, self.mount, self.odom = compress, mount or Mount(), odom
         self.max_frames, self.reopen_s, self.grab_timeout_s = max_frames, reopen_s, grab_timeout_s
@@ -355,6 +356,7 @@ class Capture:
                     log.warning("capture: %s", self.stats.last_error)
                     continue
                 for env in envs:
+                    env.source = self.source
                     self.publish(env)
                 first = False
                 self.stats.published += 1
@@ -409,6 +411,7 @@ def relay_ros(bus: Any, *, remap: Mapping[str, str] | None = None, stop: threadi
             raise ValueError(f"--remap destination {dst!r} is not one of our topics (schemas.topics)")
     stop = stop or threading.Event()
     stats = RelayStats(messages={dst: 0 for dst in mapping.values()})
+    source = new_source_id()
     sequences: OrderedDict[int, int] = OrderedDict()
     lock = threading.Lock()
     last = [time.monotonic()]
@@ -438,7 +441,7 @@ def relay_ros(bus: Any, *, remap: Mapping[str, str] | None = None, stop: threadi
                 if dst in left_topics:
                     left_frames[0] += 1
                 last[0] = time.monotonic()
-            bus.publish(Envelope(dst, typename, seq, time.time(), data))
+            bus.publish(Envelope(dst, typename, seq, time.time(), data, source=source))
             if max_frames is not None and left_frames[0] >= max_frames:
                 enough.set()
 

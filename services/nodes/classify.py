@@ -60,6 +60,10 @@ class ClassifyNode(Node):
         self.classes = self.models.setup.modality(self.modality).classes
         self.frames = FrameGather(self.stats)
 
+    def new_source(self) -> None:
+        """A new source session: the frames gathered or done are forgotten."""
+        self.frames.clear()
+
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features (and left image); bad payloads raise ``SchemaError`` naming topic and field
         before they take the frame's slot."""

@@ -103,6 +103,11 @@ class FeaturesNode(Node):
         self.done = SeenSequences()
         self.ended: list[Envelope] = []  # FrameDones of the frames refused since the last handle/idle
 
+    def new_source(self) -> None:
+        """A new source session: its frames, poses and calibration start afresh."""
+        self.frames = FrameAssembler(self.frames.policy)
+        self.done = SeenSequences()
+
     @property
     def unpaired(self) -> int:
         """Images that never made a frame."""

@@ -33,6 +33,10 @@ class FuseNode(Node):
         self.outputs = tuple(T.FUSED[m] for m in self.methods)
         self.frames = FrameGather(self.stats)
 
+    def new_source(self) -> None:
+        """A new source session: the frames gathered or done are forgotten."""
+        self.frames.clear()
+
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features and class messages; bad payloads raise ``SchemaError``/``ValueError`` naming
         topic and field before they take the frame's slot."""

@@ -274,6 +274,12 @@ class MapNode(Node):
         self._done_order.append(seq)
 
     # ---- frames
+    def new_source(self) -> None:
+        """A new source session: its sequences count again, so the frames done are forgotten (the map is kept:
+        a second camera, or a restarted one, goes on mapping the same ground)."""
+        self.done = SeenSequences(self.done.capacity)
+        self._done_order.clear()
+
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         seq, t = env.sequence, env.source_time
         if seq in self.done:

@@ -26,7 +26,7 @@ from services.io.frame_groups import DEFAULT_TOLERANCE_NS, LEFT, MATCHED, POSES,
 from services.io.recording import open_recording, parse_remaps, parse_time, recording_start_ns
 from services.runtime.bus import Bus
 from services.runtime.config import load_config
-from services.runtime.node import Envelope
+from services.runtime.node import Envelope, new_source_id
 from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -228,6 +228,7 @@ def replay(
     if lockstep:
         bus.subscribe([T.DONE], done_inbox)
     in_flight = _InFlight(done_inbox, stop)
+    source = new_source_id()  # one session for the whole replay (loops included: their sequences count on)
     latched: list[Envelope] = []
     resends: dict[int, int] = {}
     offset = 0  # sequence offset of the current pass (loop)
@@ -235,7 +236,7 @@ def replay(
     def send(envs: list[Envelope], sequence: int, extra: list[Envelope]) -> None:
         now = time.time()
         for e in [*extra, *envs]:
-            bus.publish(replace(e, sequence=sequence, source_time=now, msg=None))
+            bus.publish(replace(e, sequence=sequence, source_time=now, msg=None, source=source))
             stats.messages += 1
 
     def wait_below(limit: int) -> None:

@@ -29,7 +29,7 @@ from services.runtime.supervisor import signal_ready
 
 log = logging.getLogger(__name__)
 
-_ATTACHMENT = struct.Struct("<Qd")
+_ATTACHMENT = struct.Struct("<QdI")  # sequence, source time, source session
 DIAGNOSTICS_PERIOD_S = 1.0
 IDLE_S = 0.2
 """Seconds without input after which a served node gets an idle turn (frames waiting for what never comes end)."""
@@ -109,8 +109,8 @@ def key_of(topic: str, namespace: str) -> str:
 
 
 def attachment(env: Envelope) -> bytes:
-    """Sequence, source time and type name of an envelope as zenoh attachment bytes."""
-    return _ATTACHMENT.pack(env.sequence, env.source_time) + env.typename.encode()
+    """Sequence, source time, source session and type name of an envelope as zenoh attachment bytes."""
+    return _ATTACHMENT.pack(env.sequence, env.source_time, env.source) + env.typename.encode()
 
 
 def envelope_from_sample(sample: zenoh.Sample, namespace: str, remap: dict[str, str] | None = None) -> Envelope:
@@ -118,14 +118,15 @@ def envelope_from_sample(sample: zenoh.Sample, namespace: str, remap: dict[str, 
     ``remap`` arrives as its topic."""
     att = sample.attachment.to_bytes() if sample.attachment is not None else b""
     if len(att) < _ATTACHMENT.size:
-        raise ValueError(f"{sample.key_expr}: sample without the terrain attachment (sequence, time, type)")
-    sequence, source_time = _ATTACHMENT.unpack_from(att)
+        raise ValueError(f"{sample.key_expr}: sample without the terrain attachment (sequence, time, source, type)")
+    sequence, source_time, source = _ATTACHMENT.unpack_from(att)
     key = str(sample.key_expr)
     if remap and key in remap:
         topic = remap[key]
     else:
         topic = T.relative(key, namespace) if key not in T.GLOBAL_TOPICS else key
-    return Envelope(topic, att[_ATTACHMENT.size :].decode(), sequence, source_time, sample.payload.to_bytes())
+    return Envelope(topic, att[_ATTACHMENT.size :].decode(), sequence, source_time, sample.payload.to_bytes(),
+                    source=source)
 
 
 class Bus:

@@ -9,6 +9,7 @@ at which the source published it, so latency is measurable on replayed data whos
 from __future__ import annotations
 
 import logging
+import random
 import time
 from collections import OrderedDict, deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -44,6 +45,9 @@ class Envelope:
         CDR payload; built lazily from ``msg`` when needed.
     msg : rosbags message or None
         Decoded message; decoded lazily from ``data`` when needed.
+    source : int
+        The source session (a replay pass, a capture run; 0 = unknown): sequences count within one, so a new
+        one (a second source, a restarted camera starting again at 0) resets what the stages have seen.
     """
 
     topic: str
@@ -52,6 +56,7 @@ class Envelope:
     source_time: float = 0.0
     data: bytes | None = None
     msg: Any = None
+    source: int = 0
     _parsed: dict[Callable[[Any], Any], Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def decode(self) -> Any:
@@ -72,6 +77,11 @@ class Envelope:
         if self.data is None:
             self.data = codec.encode(self.msg, topic=self.topic)
         return self.data
+
+
+def new_source_id() -> int:
+    """A source session id for a replay or a capture run (random, non-zero)."""
+    return random.getrandbits(32) | 1
 
 
 def out(topic: str, msg: Any, sequence: int, source_time: float) -> Envelope:
@@ -170,6 +180,11 @@ class FrameGather:
         self.waiting: dict[int, dict[str, Envelope]] = {}
         self.done = SeenSequences()
 
+    def clear(self) -> None:
+        """Forget every frame, waiting or done (a new source session)."""
+        self.waiting.clear()
+        self.done = SeenSequences(self.done.capacity)
+
     def add(self, env: Envelope, slot: str, wanted: int) -> dict[str, Envelope] | None:
         """File ``env`` under ``slot`` of its frame; return the frame's slots once ``wanted`` are filled, else None."""
         if env.sequence in self.done:
@@ -200,6 +215,7 @@ class Node:
         # whether anyone subscribes to a topic: behind zenoh the bus's matching status (optional outputs such as
         # pixel-wise class images are only made when listened to); in one process, always
         self.listened: Callable[[str], bool] = lambda topic: True
+        self.source = 0  # the source session of the inputs (0: none seen)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Process one input; return the envelopes to publish."""
@@ -209,6 +225,19 @@ class Node:
         """A turn while no input comes (behind zenoh, every 0.2 s idle); what to publish. Nothing by default."""
         return ()
 
+    def new_source(self) -> None:
+        """A new source session began (:attr:`Envelope.source`): forget the frames seen (their sequences count
+        again from 0) and what belongs to the old source (poses, frames waiting). Nothing to forget by default."""
+
+    def _follow_source(self, env: Envelope) -> None:
+        """Note ``env``'s source session; a change from a known one calls :meth:`new_source`."""
+        if not env.source or env.source == self.source:
+            return
+        if self.source:
+            log.warning("%s: a new source session (%08x after %08x): frames seen are forgotten", self.name,
+                        env.source, self.source)
+            self.new_source()
+        self.source = env.source
     def diagnostics(self, stamp_ns: int) -> Envelope:
         """This node's health as a ``diagnostic_msgs/DiagnosticArray`` envelope on ``diagnostics``."""
         return diagnostics_envelope(self.name, self.stats, stamp_ns)
@@ -262,6 +291,7 @@ def run(
                 node.stats.published += 1
             continue
         node.stats.received += 1
+        node._follow_source(env)  # noqa: SLF001 - the driver's part of the node contract
         t0 = time.perf_counter()
         try:
             outputs = list(node.handle(env))
@@ -273,6 +303,7 @@ def run(
         if outputs:
             node.stats.processing_ms.append(1000 * (time.perf_counter() - t0))
         for o in outputs:
+            o.source = o.source or env.source  # outputs belong to their input's session
             publish(o)
             node.stats.published += 1
             if o.source_time:

@@ -1,0 +1,44 @@
+"""A second source over real zenoh: a new replay (or a restarted camera) counts its frames from 0 again, and the
+running services take them as new frames, not as duplicates of the first source's."""
+
+from __future__ import annotations
+
+import queue
+
+from schemas import topics as T
+from services.commands.demo import BEACH, service_specs, wait_listening, wait_ready
+from services.io.bundles import load_models
+from services.nodes import replay as replay_mod
+from services.runtime.bus import Bus, BusOptions
+from services.runtime.config import load_config
+from services.runtime.router import free_endpoint
+from services.runtime.supervisor import Supervisor
+
+
+def test_a_second_source_starting_again_at_0_is_mapped_not_dropped_as_duplicates(tmp_path):
+    models = load_models(load_config(None).models)
+    endpoint = free_endpoint()
+    specs = service_specs(endpoint, None, models.modalities_, record=None, rrd=None)
+    sup = Supervisor(specs, log_dir=tmp_path / "logs")
+    sup.start()
+    bus = None
+    try:
+        wait_listening(endpoint, sup)
+        bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
+        done: queue.Queue = queue.Queue()
+        bus.subscribe([T.DONE], done)
+        wait_ready(bus, {s.name for s in specs if s.name != "router"}, sup)
+        runs = [replay_mod.replay(BEACH, bus, rate=None, lockstep=True, max_frames=3, timeout_s=5.0, max_resends=1)
+                for _ in range(2)]  # two sources, each with sequences 0, 1, 2
+        answers = []
+        while not done.empty():
+            msg = done.get().decode()
+            answers.append((msg.sequence, msg.stage, msg.ok, msg.message))
+    finally:
+        if bus is not None:
+            bus.close()
+        sup.stop()
+    assert [(r.frames, r.resent, r.given_up) for r in runs] == [(3, 0, {})] * 2
+    # each source's frames integrated by the map (a duplicate would be confirmed with message "duplicate")
+    assert sorted(a[:3] for a in answers) == sorted([(s, "map", True) for s in (0, 1, 2)] * 2)
+    assert not any(a[3] == "duplicate" for a in answers)
