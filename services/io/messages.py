@@ -181,13 +181,29 @@ class PatchClassesData:
     kind: str
 
 
+POSTERIOR_SUM_TOLERANCE = 1e-3
+
+
+def _check_distributions(posteriors: np.ndarray) -> None:
+    """Refuse (DecodeError naming the patch) rows that are neither all NaN nor a probability distribution."""
+    empty = np.isnan(posteriors).all(axis=1)
+    rows = posteriors[~empty]
+    sums_to_1 = np.abs(rows.sum(axis=1) - 1) <= POSTERIOR_SUM_TOLERANCE
+    ok = np.isfinite(rows).all(axis=1) & (rows >= 0).all(axis=1) & sums_to_1
+    if not ok.all():
+        patch = int(np.flatnonzero(~empty)[np.argmin(ok)])
+        raise DecodeError(f"patch {patch} posteriors {posteriors[patch].tolist()} are not a distribution",
+                          schema=CLASSES_TYPE, field="posteriors")
+
+
 def classes_from_msg(msg: Any) -> PatchClassesData:
     """Decode a ``PatchClasses`` message.
 
     Raises
     ------
     schemas.errors.DecodeError
-        Naming the field whose length disagrees with ``n_patches`` and the class count.
+        Naming the field whose length disagrees with ``n_patches`` and the class count, or posteriors that are no
+        distributions (a row is all NaN, for a patch without data, or finite, >= 0 and summing to 1).
     """
     n, k = int(msg.n_patches), len(msg.class_names)
     if k == 0:
@@ -197,13 +213,15 @@ def classes_from_msg(msg: Any) -> PatchClassesData:
     _check_length(msg, "labels", n, "1 per patch")
     _check_length(msg, "confidence", n, "1 per patch")
     _check_length(msg, "missing", n, "1 per patch")
+    posteriors = np.asarray(msg.posteriors, dtype=np.float64).reshape(n, k)
+    _check_distributions(posteriors)
     return PatchClassesData(
         sequence=int(msg.sequence),
         stamp_ns=codec.stamp_ns(msg.header),
         method=msg.method,
         class_names=tuple(msg.class_names),
         cells=np.asarray(msg.cells, dtype=np.int32).reshape(n, 2),
-        posteriors=np.asarray(msg.posteriors, dtype=np.float64).reshape(n, k),
+        posteriors=posteriors,
         labels=np.asarray(msg.labels),
         confidence=np.asarray(msg.confidence, dtype=np.float64),
         missing=np.asarray(msg.missing),
@@ -211,17 +229,3 @@ def classes_from_msg(msg: Any) -> PatchClassesData:
         kind=msg.kind,
     )
 
-
-def frame_done_msg(sequence: int, stamp_ns: int, *, stage: str, source_time: float, ok: bool = True,
-                   message: str = "", frame_id: str = "odom") -> Any:
-    """``terrain_msgs/FrameDone``: ``stage`` has finished frame ``sequence`` (``ok=False``: refused it, ``message``
-    says why; lockstep replay moves on either way)."""
-    return codec.make(
-        "terrain_msgs/msg/FrameDone",
-        header=codec.header(stamp_ns, frame_id),
-        sequence=sequence,
-        stage=stage,
-        source_publish_time=source_time,
-        ok=ok,
-        message=message,
-    )

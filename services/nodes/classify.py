@@ -48,6 +48,7 @@ class ClassifyNode(Node):
     stride: int = 1
 
     name = "classify"
+    ends_bad_frames = True
 
     def __post_init__(self) -> None:
         super().__init__()

@@ -35,9 +35,9 @@ from services.io.frames import (
     Refusal,
     camera_image,
 )
-from services.io.messages import features_msg, frame_done_msg
+from services.io.messages import features_msg
 from services.runtime.config import FeaturesSection
-from services.runtime.node import Envelope, Node, NodeStats, SeenSequences, out
+from services.runtime.node import Envelope, Node, NodeStats, SeenSequences, frame_done_msg, out
 
 log = logging.getLogger(__name__)
 

@@ -25,6 +25,7 @@ class FuseNode(Node):
     methods: Sequence[str] = FUSION_METHODS
 
     name = "fuse"
+    ends_bad_frames = True
 
     def __post_init__(self) -> None:
         super().__init__()

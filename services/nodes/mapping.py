@@ -41,9 +41,9 @@ from pipeline.mapping.terrain_map import METHODS, EvictedCells, TerrainMap
 from schemas import codec
 from schemas import topics as T
 from schemas.gridmap import grid_map_msg
-from services.io.messages import classes_from_msg, frame_done_msg
+from services.io.messages import classes_from_msg
 from services.runtime.config import MapSection
-from services.runtime.node import Envelope, Node, SeenSequences, out
+from services.runtime.node import Envelope, Node, SeenSequences, frame_done_msg, out
 
 log = logging.getLogger(__name__)
 
@@ -204,6 +204,7 @@ class MapNode(Node):
     checkpoint_every: int = 100
 
     name = "map"
+    ends_bad_frames = True
 
     def __post_init__(self) -> None:
         super().__init__()
@@ -220,6 +221,7 @@ class MapNode(Node):
         self.lo: np.ndarray | None = None
         self.hi: np.ndarray | None = None
         self.frames = 0
+        self.last_xy: np.ndarray | None = None  # the rover's position at the last frame mapped
         self.restored = 0  # frames re-integrated from the journal at start
         self._since_snapshot = 0
         self._unconfirmed: tuple[int, list[Envelope]] | None = None
@@ -274,6 +276,20 @@ class MapNode(Node):
         self._done_order.append(seq)
 
     # ---- frames
+    def _check(self, fused: object) -> None:
+        """Refuse (ValueError: counted bad, the frame ended) another bundle's classes, and a rover pose that is not
+        finite or jumped farther than the map window from the last frame's (it would evict every cell)."""
+        if tuple(fused.class_names) != tuple(self.class_names):
+            raise ValueError(f"{self.inputs[0]}: class_names {list(fused.class_names)} are not the map's "
+                             f"{list(self.class_names)}")
+        xy = fused.camera_to_world[:2, 3]
+        reach = max(self.config.window_cells) * self.resolution
+        if not np.isfinite(xy).all() or (self.last_xy is not None and np.hypot(*(xy - self.last_xy)) > reach):
+            raise ValueError(f"{self.inputs[0]}: rover at ({xy[0]:.6g}, {xy[1]:.6g}) m, "
+                             f"{np.hypot(*(xy - self.last_xy)) if self.last_xy is not None else float('nan'):.6g} m "
+                             f"from the last frame's: beyond the {reach:g} m map window (field rover_pose)")
+        self.last_xy = xy.copy()
+
     def new_source(self) -> None:
         """A new source session: its sequences count again, so the frames done are forgotten (the map is kept:
         a second camera, or a restarted one, goes on mapping the same ground)."""
@@ -291,6 +307,7 @@ class MapNode(Node):
             # re-sent frame already integrated: confirm it again so lockstep can go on, change nothing
             return [self._done(seq, t, codec.stamp_ns(env.decode().header), "duplicate")]
         fused = classes_from_msg(env.decode())
+        self._check(fused)
         if fused.kind != "ground":
             self._mark_done(seq)
             return [self._done(seq, t, fused.stamp_ns, "image-block patches: no ground registration, not mapped")]

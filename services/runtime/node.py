@@ -79,6 +79,21 @@ class Envelope:
         return self.data
 
 
+def frame_done_msg(sequence: int, stamp_ns: int, *, stage: str, source_time: float, ok: bool = True,
+                   message: str = "", frame_id: str = "odom") -> Any:
+    """``terrain_msgs/FrameDone``: ``stage`` has finished frame ``sequence`` (``ok=False``: refused it, ``message``
+    says why; lockstep replay moves on either way)."""
+    return codec.make(
+        "terrain_msgs/msg/FrameDone",
+        header=codec.header(stamp_ns, frame_id),
+        sequence=sequence,
+        stage=stage,
+        source_publish_time=source_time,
+        ok=ok,
+        message=message,
+    )
+
+
 def new_source_id() -> int:
     """A source session id for a replay or a capture run (random, non-zero)."""
     return random.getrandbits(32) | 1
@@ -206,6 +221,9 @@ class Node:
     """Base of every service: subclasses set ``name`` and ``inputs`` and implement :meth:`handle`."""
 
     name: str = "node"
+    #: Every input belongs to one frame (patch features, classes): an input refused as bad ends its frame with a
+    #: FrameDone (``ok = false``, the reason), so lockstep moves on at once.
+    ends_bad_frames: bool = False
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()  # published every frame (declared, and their codecs built, at start)
     optional_outputs: tuple[str, ...] = ()  # made only when someone subscribes (see ``listened``)
@@ -299,7 +317,7 @@ def run(
             node.stats.count("bad", env.topic.replace("/", "_"),
                              str(exc) if env.topic in str(exc) else f"{env.topic}: {exc}")
             log.warning("%s: bad input on %s (sequence %d): %s", node.name, env.topic, env.sequence, exc)
-            outputs = []
+            outputs = [_refused(node, env)] if node.ends_bad_frames else []
         if outputs:
             node.stats.processing_ms.append(1000 * (time.perf_counter() - t0))
         for o in outputs:
@@ -311,6 +329,13 @@ def run(
         if max_messages is not None and node.stats.received >= max_messages:
             break
     return node.stats
+
+
+def _refused(node: Node, env: Envelope) -> Envelope:
+    """The FrameDone (``ok = false``) by which ``node`` ends the frame of a bad input."""
+    done = frame_done_msg(env.sequence, 0, stage=node.name, source_time=env.source_time, ok=False,
+                          message=f"bad input: {node.stats.last_error}")
+    return out(T.DONE, done, env.sequence, env.source_time)
 
 
 def collect(node: Node, inputs: Iterable[Envelope]) -> list[Envelope]:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from pipeline.classes import ClassSet
+from pipeline.classes import BEACH, ClassSet
 from pipeline.features.frame import FeatureConfig
 from schemas import codec
 from schemas import topics as T
@@ -140,7 +140,8 @@ def test_bad_input_is_counted_and_the_frames_around_it_go_on(setup, case, caplog
     with caplog.at_level(logging.WARNING):
         nodes, done, refused, lefts = _chain(mutate(_copy(frames)), models)
     assert done == expected
-    assert sorted(done + refused) == lefts  # every frame ends: mapped, or answered by the stage that refused it
+    # every frame ends: mapped, or answered by the stages that refused it
+    assert sorted(set(done) | set(refused)) == lefts and not set(done) & set(refused)
     if node is None:  # valid input that the pipeline handles: nothing counted anywhere
         assert all(n.stats.bad == 0 and n.stats.dropped == 0 for n in nodes.values())
         return
@@ -275,3 +276,51 @@ def test_commands_given_bad_recordings_exit_2_in_one_line(setup, tmp_path, capsy
     cut.write_bytes(data[: len(data) // 2])
     assert main(["info", str(cut)]) == 0
     assert "TRUNCATED at byte" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def fused_and_classes():
+    """The first two frames of the bundled traverse through the stages in one process: fused bayes envelopes and
+    the color classes."""
+    from services.commands.results.regress import run_outputs
+    from services.runtime.paths import BUNDLED_TRAVERSE
+
+    envs = list(run_outputs(BUNDLED_TRAVERSE, load_config(None), max_frames=2))
+    return [e for e in envs if e.topic == T.FUSED["bayes"]], [e for e in envs if e.topic == T.CLASS["color"]]
+
+
+def _mutated(env, change):
+    msg = codec.decode(env.encode(), env.typename)
+    change(msg)
+    return Envelope(env.topic, env.typename, env.sequence, env.source_time, codec.encode(msg))
+
+
+def _answers(node, envs):
+    published = []
+    run(node, envs, published.append)
+    return [(e.sequence, e.decode().ok, e.decode().message) for e in published if e.topic == T.DONE]
+
+
+def test_a_rover_pose_beyond_the_map_window_is_refused_and_ends_its_frame(fused_and_classes):
+    from services.nodes.mapping import MapNode
+
+    fused, _ = fused_and_classes
+    node = MapNode(BEACH.names)
+    far = _mutated(fused[1], lambda m: setattr(m.rover_pose.position, "x", 1e7))
+    (first, second) = _answers(node, [fused[0], far])
+    assert first[:2] == (0, True) and second[:2] == (1, False)
+    assert "rover at (1e+07, " in second[2] and "beyond the 102.4 m map window (field rover_pose)" in second[2]
+    assert node.stats.bad == 1 and node.frames == 1  # the map kept its cells
+
+
+def test_posteriors_that_are_no_distribution_are_refused_where_they_enter(fused_and_classes):
+    from services.nodes.mapping import MapNode
+
+    fused, _ = fused_and_classes
+    def first_row_half_nan(m) -> None:
+        m.posteriors = np.array(m.posteriors)
+        m.posteriors[:2] = [float("nan"), 0.5]
+
+    nan_row = _mutated(fused[0], first_row_half_nan)
+    ((seq, ok, message),) = _answers(MapNode(BEACH.names), [nan_row])
+    assert (seq, ok) == (0, False) and "field 'posteriors'" in message and "patch 0 posteriors" in message
