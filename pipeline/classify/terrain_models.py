@@ -230,6 +230,14 @@ class TerrainModels:
         if not hasattr(self, "classifiers_"):
             raise ValueError("TerrainModels is not trained; call fit() or load a bundle")
 
+    def color_trained_on_gray(self) -> bool | None:
+        """Whether the color classifier learned from gray images (its training features' mean has R = G = B), None
+        when the classifier does not say (it keeps no feature mean)."""
+        mean = getattr(self.classifiers_.get("color"), "feature_mean_", None) if hasattr(self, "classifiers_") else None
+        if mean is None or len(mean) != 3:
+            return None
+        return bool(np.ptp(np.asarray(mean, dtype=np.float64)) < 1e-3)
+
     def classify_modality(
         self, name: str, f: FrameFeatures, *, stride: int = 1
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

@@ -61,6 +61,16 @@ class ClassifyNode(Node):
         self.classes = self.models.setup.modality(self.modality).classes
         self.frames = FrameGather(self.stats)
 
+    def _check_colour(self, left: np.ndarray, topic: str) -> None:
+        """Refuse a gray image (R = G = B) when the color model learned from colour: scored, it would look valid and
+        be wrong (on the traverse, color accuracy 92 -> 8 %)."""
+        if self.models.color_trained_on_gray() is not False:
+            return
+        sample = left[::8, ::8]
+        if np.array_equal(sample[..., 0], sample[..., 1]) and np.array_equal(sample[..., 1], sample[..., 2]):
+            raise ValueError(f"{topic}: a gray image into a color model trained on colour images (mono camera? "
+                             "train the models on its images)")
+
     def new_source(self) -> None:
         """A new source session: the frames gathered or done are forgotten."""
         self.frames.clear()
@@ -85,6 +95,8 @@ class ClassifyNode(Node):
                 f"{slot['left'].topic}: image is {left.shape[1]}x{left.shape[0]} but {T.FEATURES} patch_ids are "
                 f"{data.grid.ids.shape[1]}x{data.grid.ids.shape[0]} (frame {feats_env.sequence})"
             )
+        if self.modality == "color" and left is not None:
+            self._check_colour(left, slot["left"].topic)
         f = with_pixel_features(data, left, self.models.feature_config, self.modality)
         post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride)
         seq, t = feats_env.sequence, feats_env.source_time

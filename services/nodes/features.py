@@ -175,7 +175,7 @@ class FeaturesNode(Node):
         """Count a frame refused for bad input (its other outputs and the frames around it go on) and end it."""
         self.stats.count("bad", "frame", f"features: frame {sequence}: {reason}")
         log.warning("%s", self.stats.last_error)
-        self._end(sequence, stamp_ns, f"bad input: {reason}", source_time)
+        self._end(sequence, stamp_ns, f"bad_input: {reason}", source_time)
 
     def _end(self, sequence: int, stamp_ns: int, message: str, source_time: float) -> None:
         """Answer a refused frame with a FrameDone (``ok = false``): lockstep replay moves on at once."""

@@ -334,7 +334,7 @@ def run(
 def _refused(node: Node, env: Envelope) -> Envelope:
     """The FrameDone (``ok = false``) by which ``node`` ends the frame of a bad input."""
     done = frame_done_msg(env.sequence, 0, stage=node.name, source_time=env.source_time, ok=False,
-                          message=f"bad input: {node.stats.last_error}")
+                          message=f"bad_input: {node.stats.last_error}")
     return out(T.DONE, done, env.sequence, env.source_time)
 
 

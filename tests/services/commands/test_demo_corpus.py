@@ -22,7 +22,7 @@ from tests.services.corpus import CORPUS, N_FRAMES, remaps_for
 
 TIMEOUT_S = 120.0
 STOP_S = 30.0  # after the timeout, the demo gets this long to stop its services on Ctrl-C
-DEFAULT_RUN = ("ros1_compressed_tf_only", "ros2_mcap_odom_stops_right_lost")
+DEFAULT_RUN = ("ros1_compressed_tf_only", "ros2_mcap_odom_stops_right_lost", "ros2_sqlite_mono8")
 REFUSED = re.compile(r"^  frame (\d+) refused by (\w+): (\w+): (.+)$", re.M)
 
 #: What each recording's frames come to: frames -> (stage, reason) of those refused (the rest are mapped).
@@ -30,6 +30,8 @@ EXPECTED_REFUSALS = {
     # frame 1 lost its right image; odometry stops at 3.5 s: frames 4 and 5 lie 0.5 and 1.5 s past its last pose
     "ros2_mcap_odom_stops_right_lost": {1: ("features", "unpaired"), 4: ("features", "no_pose"),
                                         5: ("features", "no_pose")},
+    # gray images into the color model trained on the traverse's colours: refused, not scored at 8 %
+    "ros2_sqlite_mono8": {k: ("classify_color", "bad_input") for k in range(6)},
     # every header stamp 0: frame 0 lies decades before the odometry, the others repeat its stamp
     "ros2_sqlite_unstamped_camera": {0: ("features", "no_pose"),
                                      **{k: ("features", "duplicate_stamp") for k in range(1, 6)}},
@@ -95,10 +97,13 @@ def test_demo_maps_or_refuses_with_a_reason_every_frame_of_a_recorded_bag(tmp_pa
     assert reasons == EXPECTED_REFUSALS.get(name, {}), run.tail()
     assert (mapped, refused) == (N_FRAMES - len(reasons), len(reasons)), run.tail()
     assert "neither mapped nor refused" not in run.out and " 0 re-sent" in run.out
-    if reasons:  # the stage's health counts them per reason
-        counts = Counter(reason for _, reason in reasons.values())
-        per_reason = ", ".join(f"dropped.{r} {n}" for r, n in sorted(counts.items()))
-        assert f"features: dropped {len(reasons)}, bad 0 ({per_reason})" in run.out, run.tail()
+    dropped = Counter(reason for stage, reason in reasons.values() if stage == "features")
+    if dropped:  # the stage's health counts them per reason
+        per_reason = ", ".join(f"dropped.{r} {n}" for r, n in sorted(dropped.items()))
+        assert f"features: dropped {sum(dropped.values())}, bad 0 ({per_reason})" in run.out, run.tail()
+    for stage in {stage for stage, _ in reasons.values()} - {"features"}:  # bad input, counted per topic
+        bad = sum(s == stage for s, _ in reasons.values())
+        assert re.search(rf"{stage}: dropped 0, bad {bad} \(bad\.\S+ {bad}\)", run.out), run.tail()
 
 
 @pytest.mark.slow

@@ -138,3 +138,17 @@ def test_bundle_info_is_read_without_the_classifiers(tmp_path):
     (tmp_path / "bundle.json").write_text('{"feature_config": {}}')
     with pytest.raises(BundleError, match="corrupt or incomplete: KeyError"):
         read_bundle_info(tmp_path)
+
+
+def test_the_color_model_says_whether_it_learned_from_gray_images():
+    import numpy as np
+
+    from services.io.bundles import load_models
+    from services.runtime.config import load_config
+
+    models = load_models(load_config(None).models)
+    assert models.color_trained_on_gray() is False  # the traverse's sand, rock and grass colours
+    models.classifiers_["color"].feature_mean_ = np.array([0.4, 0.4, 0.4])
+    assert models.color_trained_on_gray() is True
+    del models.classifiers_["color"].feature_mean_
+    assert models.color_trained_on_gray() is None  # a classifier that keeps no mean does not say
