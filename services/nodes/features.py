@@ -199,6 +199,13 @@ class FeaturesNode(Node):
         frame, t = assembled.frame, assembled.source_time
         f = extract_features(frame, self.config)
         seq, stamp = frame.sequence, frame.stamp_ns
+        if f.grid.n_patches == 0:  # a tiny or blank image, no valid disparity: nothing to classify, said so
+            h, w = frame.left.shape[:2]
+            why = f"no patches in the {w}x{h} frame (too small, blank, or no valid disparity)"
+            self.stats.count("dropped", "no_patches", f"frame {seq}: {why}")
+            log.warning("features: %s", self.stats.last_error)
+            self._end(seq, stamp, f"no_patches: {why}", t)
+            return
         yield out(T.FEATURES, features_msg(f, source_time=t), seq, t)
         if not (self.publish_clouds and f.has_range):
             return

@@ -93,6 +93,17 @@ def _raw(e: Envelope, *, encoding: str | None = None, shape=None, dtype=np.uint8
 
 
 LEFT_C, RIGHT_C = T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED
+INFO_TOPICS = (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO)
+
+
+def _resized_info(e: Envelope, width: int, height: int) -> Envelope:
+    """The camera_info of ``e`` for a ``width`` x ``height`` image (principal point at its centre)."""
+    msg = codec.decode(e.data, e.typename)
+    msg.width, msg.height = width, height
+    k, p = np.array(msg.k, dtype=np.float64), np.array(msg.p, dtype=np.float64)
+    k[2], k[5], p[2], p[6] = width / 2, height / 2, width / 2, height / 2
+    msg.k, msg.p = k, p
+    return Envelope(e.topic, e.typename, e.sequence, e.source_time, codec.encode(msg))
 
 
 def _garbage(e):
@@ -128,8 +139,14 @@ CASES = {
                      float("nan")))), "features", "dropped", NO_POSE_2, [0, 1, 3, 4, 5]),
     "zero quaternion": (lambda f: _at(f, 2, T.ODOM, lambda e: _remsg(e, lambda m: [setattr(m.pose.pose.orientation,
                         a, 0.0) for a in "xyzw"])), "features", "dropped", NO_POSE_2, [0, 1, 3, 4, 5]),
+    # no valid disparity: no ground patch to classify; the frame ends with the reason, not "mapped" with nothing
     "blank right (all-invalid disparity)": (lambda f: _at(f, 2, RIGHT_C, lambda e: _raw(e, shape=(120, 160, 3))),
-                                            None, None, "", ALL),
+                                            "features", "dropped", "frame 2: no patches in the 160x120 frame",
+                                            [0, 1, 3, 4, 5]),
+    "tiny 8x8 frame": (lambda f: [[_raw(e, shape=(8, 8, 3)) if e.sequence == 2 and e.topic in (LEFT_C, RIGHT_C)
+                                   else _resized_info(e, 8, 8) if e.sequence == 2 and e.topic in INFO_TOPICS else e
+                                   for e in fr] for fr in f],
+                       "features", "dropped", "frame 2: no patches in the 8x8 frame", [0, 1, 3, 4, 5]),
 }
 
 
