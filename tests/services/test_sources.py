@@ -31,8 +31,8 @@ def test_a_second_source_starting_again_at_0_is_mapped_not_dropped_as_duplicates
         runs = [replay_mod.replay(BEACH, bus, rate=None, lockstep=True, max_frames=3, timeout_s=5.0, max_resends=1)
                 for _ in range(2)]  # two sources, each with sequences 0, 1, 2
         answers = []
-        while not done.empty():
-            msg = done.get().decode()
+        while len(answers) < 6:  # the replay has had each; ours may come a moment later
+            msg = done.get(timeout=10).decode()
             answers.append((msg.sequence, msg.stage, msg.ok, msg.message))
     finally:
         if bus is not None:
