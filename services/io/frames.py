@@ -60,10 +60,10 @@ def camera_image(msg: Any, typename: str, topic: str) -> np.ndarray:
         Naming ``topic``, for an image that is not 8-bit RGB or mono.
     """
     img = _image_array(msg, typename, topic)
+    if img.dtype != np.uint8 or (img.ndim == 3 and img.shape[2] != 3):
+        raise ValueError(f"{topic}: the pipeline takes 8-bit RGB or mono images, got {img.dtype} {img.shape}")
     if img.ndim == 2:  # grayscale cameras feed the RGB pipeline as three equal bands
         img = np.repeat(img[..., None], 3, axis=2)
-    if img.dtype != np.uint8 or img.shape[2] != 3:
-        raise ValueError(f"{topic}: the pipeline takes 8-bit RGB or mono images, got {img.dtype} {img.shape}")
     return img
 
 

@@ -94,7 +94,7 @@ class Variant:
     name : str
     container : {"sqlite3", "mcap", "ros1"}
         rosbag2 folder with sqlite3 or mcap (zstd chunks, as ``ros2 bag record -s mcap``) storage, or a ROS 1 bag.
-    images : {"rgb8", "bgr8", "mono8", "compressed"}
+    images : {"rgb8", "bgr8", "mono8", "rgba8", "16UC1", "compressed"}
         Raw ``sensor_msgs/Image`` of that encoding, or ``CompressedImage`` JPEG on ``<image topic>/compressed``.
     pose : {"odom50", "tf50", "odom_late"}
         ``/odom`` at 50 Hz on its own stamps; ``/tf`` odom → base_link at 50 Hz and no ``/odom``; one ``/odom``
@@ -113,6 +113,8 @@ class Variant:
         Frames whose right image the recorder never got.
     unstamped : bool
         The camera driver leaves every header stamp at 0 (images, camera_infos, labels).
+    mount : bool
+        ``/tf_static`` with the camera mounts is recorded (False: the robot_state_publisher was not running).
     """
 
     name: str
@@ -126,6 +128,7 @@ class Variant:
     odometry_until_s: float | None = None
     lost_right: tuple[int, ...] = ()
     unstamped: bool = False
+    mount: bool = True
 
     def topic(self, role: str) -> str:
         """The recorded name of ``role`` (a key of :data:`TOPICS`), ``/compressed`` for compressed images."""
@@ -135,7 +138,8 @@ class Variant:
     @property
     def topics(self) -> set[str]:
         """Every topic this variant records."""
-        roles = ["left", "right", "left_info", "right_info", "tf_static", "tf" if self.pose == "tf50" else "odom"]
+        roles = ["left", "right", "left_info", "right_info", "tf" if self.pose == "tf50" else "odom"]
+        roles += ["tf_static"] if self.mount else []
         return {self.topic(r) for r in roles + (["labels"] if self.labels else [])}
 
 
@@ -154,6 +158,11 @@ VARIANTS: dict[str, Variant] = {
         Variant("ros2_mcap_odom_stops_right_lost", "mcap", "compressed", "odom50", labels=True, seed=9,
                 odometry_until_s=3.5, lost_right=(1,)),
         Variant("ros2_sqlite_unstamped_camera", "sqlite3", "compressed", "odom50", seed=10, unstamped=True),
+        # what the pipeline cannot take: a camera driver in rgba8, a depth camera's 16UC1 on the image topics,
+        # a bag recorded without the robot_state_publisher (no camera mounts)
+        Variant("ros2_mcap_rgba8", "mcap", "rgba8", "odom50", rows=ROI_ROWS, seed=11),
+        Variant("ros2_mcap_16uc1", "mcap", "16UC1", "odom50", rows=ROI_ROWS, seed=12),
+        Variant("ros2_sqlite_no_tf_static", "sqlite3", "compressed", "odom50", seed=13, mount=False),
     )
 }
 
@@ -244,7 +253,9 @@ def poses_at(src: Traverse, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 def _raw_pixels(jpeg: np.ndarray, encoding: str, rows: tuple[int, int] | None) -> np.ndarray:
     """The JPEG decoded (OpenCV, BGR) into ``encoding``'s channel order, cropped to ``rows``."""
     bgr = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
-    pixels = {"bgr8": bgr, "rgb8": bgr[..., ::-1], "mono8": cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)}[encoding]
+    gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    pixels = {"bgr8": bgr, "rgb8": bgr[..., ::-1], "mono8": gray, "rgba8": cv2.cvtColor(bgr, cv2.COLOR_BGR2RGBA),
+              "16UC1": gray.astype(np.uint16) * 257}[encoding]
     if rows is not None:
         pixels = pixels[rows[0] : rows[1]]
     return np.ascontiguousarray(pixels)
@@ -260,10 +271,10 @@ def image_message(variant: Variant, jpeg: np.ndarray, stamp: int, frame_id: str)
 
 
 def raw_image_message(pixels: np.ndarray, encoding: str, stamp: int, frame_id: str) -> Any:
-    """A ``sensor_msgs/Image`` of (H, W) or (H, W, C) uint8 ``pixels`` in ``encoding``."""
+    """A ``sensor_msgs/Image`` of (H, W) or (H, W, C) ``pixels`` (uint8, or uint16 little endian) in ``encoding``."""
     height, width = pixels.shape[:2]
     return make("sensor_msgs/msg/Image", header=header(stamp, frame_id), height=height, width=width,
-                encoding=encoding, is_bigendian=0, step=pixels[0].nbytes, data=pixels.reshape(-1))
+                encoding=encoding, is_bigendian=0, step=pixels[0].nbytes, data=pixels.reshape(-1).view(np.uint8))
 
 
 def camera_info_message(info: Any, stamp: int, rows: tuple[int, int] | None) -> Any:
@@ -394,7 +405,7 @@ def timeline(variant: Variant, src: Traverse) -> list[Logged]:
     first_image = min(m.log_ns for m in frames if m.topic in images)
     latched = Logged(first_image - TF_STATIC_LEAD_NS, variant.topic("tf_static"),
                      tf_static_message(src.mounts, T0_NS + int(src.stamps[0])))
-    return sorted([latched, *in_order(frames + poses)], key=lambda m: m.log_ns)
+    return sorted([latched] * variant.mount + in_order(frames + poses), key=lambda m: m.log_ns)
 
 
 # ------------------------------------------------------------------------------------------------ writers

@@ -103,10 +103,11 @@ def _size(path: Path) -> int:
 def test_corpus_covers_every_kind_of_recording():
     kinds = [(v.container, v.images, v.pose) for v in VARIANTS.values()]
     assert {c for c, _, _ in kinds} == {"sqlite3", "mcap", "ros1"}
-    assert {i for _, i, _ in kinds} == {"rgb8", "bgr8", "mono8", "compressed"}
+    assert {i for _, i, _ in kinds} == {"rgb8", "bgr8", "mono8", "rgba8", "16UC1", "compressed"}
     assert {p for _, _, p in kinds} == {"odom50", "tf50", "odom_late"}
     assert {v.jpeg_format for v in VARIANTS.values() if v.images == "compressed"} == {IMAGE_TRANSPORT_JPEG, "jpeg"}
-    assert len(VARIANTS) == 10 and len({v.seed for v in VARIANTS.values()}) == 10
+    assert len(VARIANTS) == 13 and len({v.seed for v in VARIANTS.values()}) == 13
+    assert not all(v.mount for v in VARIANTS.values())
     assert any(v.odometry_until_s for v in VARIANTS.values()) and any(v.lost_right for v in VARIANTS.values())
 
 
@@ -158,7 +159,7 @@ def test_ros1_bags_carry_ros1_types_seq_and_latching(back):
 
 
 def test_rosbag2_tf_static_offered_latched(back):
-    for name in (n for n in NAMES if VARIANTS[n].container != "ros1"):
+    for name in (n for n in NAMES if VARIANTS[n].container != "ros1" and VARIANTS[n].mount):
         (conn,) = [c for c in back[name].connections if c.topic == "/tf_static"]
         assert [q.durability for q in conn.ext.offered_qos_profiles] == [QosDurability.TRANSIENT_LOCAL]
         assert conn.digest.startswith("RIHS01_")
@@ -195,7 +196,7 @@ def test_each_message_logged_at_its_stamp_plus_a_transport_delay(back, name):
         assert stamps == sorted(stamps), topic
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", [n for n in NAMES if VARIANTS[n].mount])
 def test_tf_static_once_just_before_the_first_image(back, name):
     variant, b = VARIANTS[name], back[name]
     (tf_static,) = b.on("/tf_static")
@@ -258,8 +259,9 @@ def test_late_odometry_logged_1ms_after_its_image_at_its_stamp(back):
 
 
 def _pixels(msg: Any) -> np.ndarray:
-    channels = 1 if msg.encoding == "mono8" else 3
-    return np.asarray(msg.data).reshape(msg.height, msg.width, channels).squeeze()
+    dtype, channels = {"mono8": (np.uint8, 1), "16UC1": ("<u2", 1), "rgba8": (np.uint8, 4)}.get(msg.encoding,
+                                                                                               (np.uint8, 3))
+    return np.asarray(msg.data).view(dtype).reshape(msg.height, msg.width, channels).squeeze()
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -273,10 +275,12 @@ def test_images_are_encoded_as_named(back, name):
             np.testing.assert_array_equal(m.msg.data, jpeg)  # image_transport's bytes, untouched
             continue
         bgr = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
-        want = {"rgb8": bgr[..., ::-1], "bgr8": bgr, "mono8": cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)}[variant.images]
+        gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+        want = {"rgb8": bgr[..., ::-1], "bgr8": bgr, "mono8": gray, "rgba8": cv2.cvtColor(bgr, cv2.COLOR_BGR2RGBA),
+                "16UC1": gray.astype(np.uint16) * 257}[variant.images]
         if variant.rows is not None:
             want = want[variant.rows[0] : variant.rows[1]]
-        assert m.msg.encoding == variant.images and m.msg.step == m.msg.width * (1 if want.ndim == 2 else 3)
+        assert m.msg.encoding == variant.images and m.msg.step == want[0].nbytes
         np.testing.assert_array_equal(_pixels(m.msg), want)
 
 
@@ -312,7 +316,8 @@ def test_open_recording_summary_counts_every_topic(built, name):
     want[variant.topic("right_info").lstrip("/")] -= len(variant.lost_right)
     if variant.odometry_until_s:  # 50 Hz from 7 ms before the first frame to the stop
         poses["odom50"] = ("odom", int(np.ceil((variant.odometry_until_s * 1e9 + 7_000_000) / ODOM_PERIOD_NS)))
-    want |= {"tf_static": 1, poses[variant.pose][0]: poses[variant.pose][1]}
+    want |= {"tf_static": 1} if variant.mount else {}
+    want |= {poses[variant.pose][0]: poses[variant.pose][1]}
     if variant.labels:
         want["stereo/left/labels"] = N_FRAMES
     assert counts == want

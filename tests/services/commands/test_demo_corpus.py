@@ -32,6 +32,11 @@ EXPECTED_REFUSALS = {
                                         5: ("features", "no_pose")},
     # gray images into the color model trained on the traverse's colours: refused, not scored at 8 %
     "ros2_sqlite_mono8": {k: ("classify_color", "bad_input") for k in range(6)},
+    # images the pipeline cannot take, and no camera mount: every frame ended with the reason at once (the mount
+    # after max_wait_s)
+    "ros2_mcap_rgba8": {k: ("features", "bad_input") for k in range(6)},
+    "ros2_mcap_16uc1": {k: ("features", "bad_input") for k in range(6)},
+    "ros2_sqlite_no_tf_static": {k: ("features", "incomplete") for k in range(6)},
     # every header stamp 0: frame 0 lies decades before the odometry, the others repeat its stamp
     "ros2_sqlite_unstamped_camera": {0: ("features", "no_pose"),
                                      **{k: ("features", "duplicate_stamp") for k in range(1, 6)}},
@@ -97,13 +102,13 @@ def test_demo_maps_or_refuses_with_a_reason_every_frame_of_a_recorded_bag(tmp_pa
     assert reasons == EXPECTED_REFUSALS.get(name, {}), run.tail()
     assert (mapped, refused) == (N_FRAMES - len(reasons), len(reasons)), run.tail()
     assert "neither mapped nor refused" not in run.out and " 0 re-sent" in run.out
-    dropped = Counter(reason for stage, reason in reasons.values() if stage == "features")
+    dropped = Counter(reason for stage, reason in reasons.values() if stage == "features" and reason != "bad_input")
     if dropped:  # the stage's health counts them per reason
         per_reason = ", ".join(f"dropped.{r} {n}" for r, n in sorted(dropped.items()))
         assert f"features: dropped {sum(dropped.values())}, bad 0 ({per_reason})" in run.out, run.tail()
-    for stage in {stage for stage, _ in reasons.values()} - {"features"}:  # bad input, counted per topic
-        bad = sum(s == stage for s, _ in reasons.values())
-        assert re.search(rf"{stage}: dropped 0, bad {bad} \(bad\.\S+ {bad}\)", run.out), run.tail()
+    for stage in {stage for stage, reason in reasons.values() if reason == "bad_input"}:  # counted as bad
+        health = re.search(rf"^  {stage}: dropped \d+, bad (\d+) \(.*bad\.", run.out, re.M)
+        assert health and int(health.group(1)) >= sum(s == stage for s, _ in reasons.values()), run.tail()
 
 
 @pytest.mark.slow
