@@ -42,7 +42,7 @@ from schemas import codec
 from schemas import topics as T
 from schemas.gridmap import grid_map_msg
 from services.io.messages import classes_from_msg
-from services.runtime.config import MapSection
+from services.runtime.config import ConfigError, MapSection
 from services.runtime.node import Envelope, Node, SeenSequences, frame_done_msg, out
 
 log = logging.getLogger(__name__)
@@ -217,6 +217,10 @@ class MapNode(Node):
         )
         self.done = SeenSequences()
         self._done_order: deque[int] = deque(maxlen=self.done.capacity)
+        uncosted = [name for name in self.class_names if name not in self.config.cost]
+        if uncosted:  # their cells would have no cost: the occupancy grid would lie about them
+            raise ConfigError(f"map.cost: no cost for the models' classes {uncosted} (costs are given for "
+                              f"{sorted(self.config.cost)})")
         self.lut = cost_lut(self.class_names, self.config.cost)
         self.lo: np.ndarray | None = None
         self.hi: np.ndarray | None = None

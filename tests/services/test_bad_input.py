@@ -299,11 +299,16 @@ def test_commands_given_bad_recordings_exit_2_in_one_line(setup, tmp_path, capsy
 def fused_and_classes():
     """The first two frames of the bundled traverse through the stages in one process: fused bayes envelopes and
     the color classes."""
-    from services.commands.results.regress import run_outputs
+    from itertools import islice
+
+    from services.nodes.stages import run_in_process
     from services.runtime.paths import BUNDLED_TRAVERSE
 
-    envs = list(run_outputs(BUNDLED_TRAVERSE, load_config(None), max_frames=2))
-    return [e for e in envs if e.topic == T.FUSED["bayes"]], [e for e in envs if e.topic == T.CLASS["color"]]
+    inputs = (e for envs in islice(recording_envelopes(BUNDLED_TRAVERSE), 2) for e in envs)
+    envs = list(run_in_process(load_config(None), inputs, listeners=(T.FUSED["bayes"], T.CLASS["color"])))
+    fused, color = ([e for e in envs if e.topic == topic] for topic in (T.FUSED["bayes"], T.CLASS["color"]))
+    assert len(fused) == len(color) == 2
+    return fused, color
 
 
 def _mutated(env, change):
@@ -341,3 +346,20 @@ def test_posteriors_that_are_no_distribution_are_refused_where_they_enter(fused_
     nan_row = _mutated(fused[0], first_row_half_nan)
     ((seq, ok, message),) = _answers(MapNode(BEACH.names), [nan_row])
     assert (seq, ok) == (0, False) and "field 'posteriors'" in message and "patch 0 posteriors" in message
+
+
+def test_a_bundle_of_another_class_set_is_refused_per_frame_in_fuse_and_at_start_by_the_map(fused_and_classes):
+    from pipeline.classes import MARS
+    from pipeline.classify.terrain_models import MARS_SETUP, TerrainModels
+    from services.nodes.fuse import FuseNode
+    from services.nodes.mapping import MapNode
+    from services.runtime.config import MapSection
+
+    _, color = fused_and_classes
+    node = FuseNode(load_models(load_config(None).models))
+    node.models = TerrainModels(MARS_SETUP)  # fuse given a Mars bundle, the classifiers the traverse's
+    ((seq, ok, message),) = _answers(node, color[:1])
+    assert (seq, ok) == (0, False)
+    assert "class_names ['rock', 'sand', 'grass'] are not the models' ['rock', 'sand']" in message
+    with pytest.raises(ConfigError, match=r"no cost for the models' classes \['mixed'\]"):
+        MapNode(MARS.names, MapSection(cost={"rock": 100, "sand": 10}))
