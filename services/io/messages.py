@@ -182,6 +182,7 @@ class PatchClassesData:
 
 
 POSTERIOR_SUM_TOLERANCE = 1e-3
+"""How far from 1 a posterior row a stage takes may sum (float32 messages: ~1e-7)."""
 
 
 def _check_distributions(posteriors: np.ndarray) -> None:
@@ -196,14 +197,28 @@ def _check_distributions(posteriors: np.ndarray) -> None:
                           schema=CLASSES_TYPE, field="posteriors")
 
 
+def checked_classes_from_msg(msg: Any) -> PatchClassesData:
+    """:func:`classes_from_msg` for a stage that computes with them: the posteriors must be distributions (a row
+    all NaN, for a patch without data, or finite, >= 0 and summing to 1); results files are read unchecked
+    (``terrain regress`` reports a perturbed posterior as a difference).
+
+    Raises
+    ------
+    schemas.errors.DecodeError
+        As :func:`classes_from_msg`, or naming the first patch whose posteriors are no distribution.
+    """
+    data = classes_from_msg(msg)
+    _check_distributions(data.posteriors)
+    return data
+
+
 def classes_from_msg(msg: Any) -> PatchClassesData:
     """Decode a ``PatchClasses`` message.
 
     Raises
     ------
     schemas.errors.DecodeError
-        Naming the field whose length disagrees with ``n_patches`` and the class count, or posteriors that are no
-        distributions (a row is all NaN, for a patch without data, or finite, >= 0 and summing to 1).
+        Naming the field whose length disagrees with ``n_patches`` and the class count.
     """
     n, k = int(msg.n_patches), len(msg.class_names)
     if k == 0:
@@ -214,7 +229,6 @@ def classes_from_msg(msg: Any) -> PatchClassesData:
     _check_length(msg, "confidence", n, "1 per patch")
     _check_length(msg, "missing", n, "1 per patch")
     posteriors = np.asarray(msg.posteriors, dtype=np.float64).reshape(n, k)
-    _check_distributions(posteriors)
     return PatchClassesData(
         sequence=int(msg.sequence),
         stamp_ns=codec.stamp_ns(msg.header),

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pipeline.classes import FUSION_METHODS, MODALITIES
 from pipeline.classify.terrain_models import TerrainModels
 from schemas import topics as T
-from services.io.messages import classes_from_msg, classes_msg, features_from_msg
+from services.io.messages import checked_classes_from_msg, classes_msg, features_from_msg
 from services.runtime.node import Envelope, FrameGather, Node, out
 
 
@@ -44,7 +44,7 @@ class FuseNode(Node):
         if env.topic == T.FEATURES:
             env.parsed(features_from_msg)
         else:
-            got = env.parsed(classes_from_msg)
+            got = env.parsed(checked_classes_from_msg)
             modality = next(m for m in self.modalities if T.CLASS[m] == env.topic)
             want = tuple(self.models.setup.modality(modality).classes)
             if got.class_names != want:
@@ -54,7 +54,7 @@ class FuseNode(Node):
 
     def _fuse(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
         data = slot[T.FEATURES].parsed(features_from_msg)
-        classes = {m: slot[T.CLASS[m]].parsed(classes_from_msg) for m in self.modalities}
+        classes = {m: slot[T.CLASS[m]].parsed(checked_classes_from_msg) for m in self.modalities}
         for m, c in classes.items():
             if c.posteriors.shape[0] != data.grid.n_patches:
                 raise ValueError(

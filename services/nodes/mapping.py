@@ -41,7 +41,7 @@ from pipeline.mapping.terrain_map import METHODS, EvictedCells, TerrainMap
 from schemas import codec
 from schemas import topics as T
 from schemas.gridmap import grid_map_msg
-from services.io.messages import classes_from_msg
+from services.io.messages import checked_classes_from_msg
 from services.runtime.config import ConfigError, MapSection
 from services.runtime.node import Envelope, Node, SeenSequences, frame_done_msg, out
 
@@ -266,7 +266,7 @@ class MapNode(Node):
             if env.sequence in self.done:
                 continue  # already in the snapshot (killed between snapshot and journal reset)
             self._mark_done(env.sequence)
-            last = (env.sequence, self._integrate(env, classes_from_msg(env.decode())))
+            last = (env.sequence, self._integrate(env, checked_classes_from_msg(env.decode())))
             self.restored += 1
         self._since_snapshot = self.restored
         self._unconfirmed = last
@@ -310,7 +310,7 @@ class MapNode(Node):
                 return outs
             # re-sent frame already integrated: confirm it again so lockstep can go on, change nothing
             return [self._done(seq, t, codec.stamp_ns(env.decode().header), "duplicate")]
-        fused = classes_from_msg(env.decode())
+        fused = checked_classes_from_msg(env.decode())
         self._check(fused)
         if fused.kind != "ground":
             self._mark_done(seq)

@@ -72,7 +72,9 @@ def _pose_notes(roles: Mapping[str, str], types: Mapping[str, str]) -> list[str]
     if "tf_static" in roles:
         notes.append(f"camera mount: {roles['tf_static']} (base_link -> the camera_info's frame)")
     else:
-        notes.append("no tf_static: the camera is taken at the rover's base frame")
+        notes.append("no tf_static: the features service waits for the camera mount and refuses every frame without "
+                     "it (`terrain service features --no-pose` does without); training and evaluation take the "
+                     "camera at the rover's base frame")
     return notes
 
 

@@ -87,7 +87,7 @@ def test_text_report_of_our_recording(ours, capsys):
     assert "pipeline: mono mode" in out  # right camera_info missing
     assert "no right camera_info" in out
     assert "pose: odometry on rover/odom, interpolated at each image stamp (tf not read: odometry wins)" in out
-    assert "no tf_static: the camera is taken at the rover's base frame" in out
+    assert "no tf_static: the features service waits for the camera mount and refuses every frame" in out
     assert "ignored: rover/diagnostics, tf" in out
 
 
@@ -206,6 +206,7 @@ def corpus(tmp_path_factory):
 def test_info_states_what_the_features_stage_then_takes_from_another_robots_bag(corpus):
     from services.nodes.features import FeaturesNode
     from services.nodes.replay import recording_envelopes
+    from services.runtime.node import run
 
     for name, path in corpus.items():
         doc = info.info(path)
@@ -213,10 +214,8 @@ def test_info_states_what_the_features_stage_then_takes_from_another_robots_bag(
         node = FeaturesNode(publish_clouds=False)
         taken = set()
         for envs in recording_envelopes(path):
-            for e in envs:
-                if e.topic in node.inputs:
-                    taken.add(e.topic)
-                    node.handle(e)
+            taken |= {e.topic for e in envs if e.topic in node.inputs}
+            run(node, (e for e in envs if e.topic in node.inputs), lambda _: None)
         # the pose source and the camera pair that info names are what the stage used, and nothing else
         assert caps["pose_source"] == node.frames.poses.source, name
         roles = {k: v for k, v in caps["roles"].items() if k in ("left_image", "right_image", "odometry", "tf")}
@@ -224,5 +223,8 @@ def test_info_states_what_the_features_stage_then_takes_from_another_robots_bag(
         if caps["pose_source"] == "tf":
             assert "odometry" not in caps["roles"] and any("pose: tf (odom -> base_link" in n for n in caps["notes"])
         assert caps["mode"] == "full" and caps["map"], name
-        # every left image made a frame, was refused (counted), or waits for a pose (the idle turn would end it)
-        assert node.frames.stats.frames + node.stats.dropped + node.frames.pending == 6, name
+        # every left image made a frame, was refused or bad (counted), or waits (the idle turn would end it)
+        ended = node.frames.stats.frames + node.stats.dropped + node.stats.reasons.get("bad.frame", 0)
+        assert ended + node.frames.pending == 6, name
+        if "tf_static" not in caps["roles"]:  # as info says: the stage waits for the mount
+            assert node.frames.stats.frames == 0 and node.frames.waiting_for().startswith("tf_static")
