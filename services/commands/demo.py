@@ -181,7 +181,7 @@ def print_refused(refused: dict[int, str], given_up: dict[int, str], unanswered:
         print(f"  frame {seq} refused by {why}")
     if len(refused) > shown:
         print(f"  ... and {len(refused) - shown} more (terrain/done in the results)")
-    for seq, why in list(given_up.items())[:shown]:
+    for seq, why in [(s, w) for s, w in given_up.items() if s not in refused][:shown]:  # if the recorder missed it
         print(f"  frame {seq} given up: {why}")
     if unanswered > 0:
         print(f"  {unanswered} frames neither mapped nor refused (see the service logs)")

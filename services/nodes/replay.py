@@ -15,7 +15,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -26,7 +26,7 @@ from services.io.frame_groups import DEFAULT_TOLERANCE_NS, LEFT, MATCHED, POSES,
 from services.io.recording import open_recording, parse_remaps, parse_time, recording_start_ns
 from services.runtime.bus import Bus
 from services.runtime.config import load_config
-from services.runtime.node import Envelope, new_source_id
+from services.runtime.node import Envelope, frame_done_msg, new_source_id, out
 from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -119,8 +119,9 @@ class _InFlight:
     def sent(self, sequence: int, envs: list[Envelope]) -> None:
         self.pending[sequence] = (envs, time.monotonic())
 
-    def give_up(self, sequence: int, why: str, path: Path) -> str:
-        """Stop waiting for frame ``sequence``; returns ``why``.
+    def give_up(self, sequence: int, why: str, path: Path, publish: Callable[[Envelope], None]) -> str:
+        """Stop waiting for frame ``sequence`` and end it on ``terrain/done`` (``ok = false``, stage ``replay``: the
+        results list it too); returns ``why``.
 
         Raises
         ------
@@ -131,6 +132,8 @@ class _InFlight:
             raise ReplayTimeout(f"{path}: {why}")
         log.warning("replay: %s: giving it up", why)
         self.pending.pop(sequence)
+        done = frame_done_msg(sequence, 0, stage="replay", source_time=0.0, ok=False, message=f"given_up: {why}")
+        publish(out(T.DONE, done, sequence, 0.0))
         return why
 
     def wait_below(self, limit: int, timeout_s: float) -> int | None:
@@ -150,6 +153,15 @@ class _InFlight:
             else:
                 self.answered += 1
         return None
+
+
+def _check_pacing(rate: float | None, timeout_s: float, window: int) -> None:
+    if rate is not None and not rate > 0:
+        raise ValueError(f"rate must be positive (or None for as fast as possible), got {rate}")
+    if timeout_s <= 0:
+        raise ValueError(f"timeout_s must be positive, got {timeout_s}")
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
 
 
 def replay(
@@ -213,12 +225,7 @@ def replay(
     -------
     ReplayStats
     """
-    if rate is not None and not rate > 0:
-        raise ValueError(f"rate must be positive (or None for as fast as possible), got {rate}")
-    if timeout_s <= 0:
-        raise ValueError(f"timeout_s must be positive, got {timeout_s}")
-    if window < 1:
-        raise ValueError(f"window must be >= 1, got {window}")
+    _check_pacing(rate, timeout_s, window)
     stop = stop or threading.Event()
     bus_ns = bus.options.namespace
     ns = bus_ns if namespace is None else namespace
@@ -245,7 +252,8 @@ def replay(
             resends[late] = tries = resends.get(late, 0) + 1
             if max_resends is not None and tries > max_resends:
                 stats.given_up[late] = in_flight.give_up(late, f"no FrameDone on {T.topic(T.DONE, bus_ns)} for frame "
-                                                         f"{late} after {max_resends} re-sends of {timeout_s} s", path)
+                                                         f"{late} after {max_resends} re-sends of {timeout_s} s", path,
+                                                         bus.publish)
                 continue
             # the late frame and every frame in flight after it, in order: a restarted stage then sees the frames
             # (their odometry, calibration) in stamp order, as a fresh one expects

@@ -246,8 +246,9 @@ def test_lockstep_gives_up_a_frame_nobody_answers_and_goes_on(router):
     from services.runtime.node import out
 
     bus, answerer = Bus(_options(router)), Bus(_options(router))
-    inbox: queue.Queue = queue.Queue()
+    inbox, dones = queue.Queue(), queue.Queue()
     answerer.subscribe([T.LEFT_IMAGE_COMPRESSED], inbox)
+    answerer.subscribe([T.DONE], dones)
     stop = threading.Event()
 
     def answer() -> None:  # a map that answers every frame but 1
@@ -272,3 +273,5 @@ def test_lockstep_gives_up_a_frame_nobody_answers_and_goes_on(router):
         answerer.close()
     assert stats.frames == 3 and stats.resent == 2 and list(stats.given_up) == [1]
     assert "for frame 1 after 2 re-sends of 0.3 s" in stats.given_up[1]
+    ends = [m for m in (dones.get(timeout=5).decode() for _ in range(3)) if m.stage == "replay"]
+    assert [(m.sequence, m.ok) for m in ends] == [(1, False)] and ends[0].message.startswith("given_up: no FrameDone")
