@@ -213,6 +213,20 @@ class _Paths:
         return f"{self.entity(T.MAP)}/layers/{rr.escape_entity_path_part(layer)}"
 
 
+DEPTH_RANGE_M = 8.0
+"""Stereo depth shown from 0 to this range (``FeatureConfig.max_range``): beyond it the stereo is not trusted."""
+
+
+def depth_mm(disparity: np.ndarray, f_times_baseline: float, max_range_m: float) -> np.ndarray:
+    """(H, W) uint16 depth in millimetres Z = f T / d of a disparity image [px], 0 where the disparity is invalid
+    or the depth beyond ``max_range_m`` (outliers of thousands of metres would stretch any colour scale)."""
+    valid = np.isfinite(disparity) & (disparity > 0)
+    depth = np.zeros(disparity.shape, dtype=np.float64)
+    depth[valid] = f_times_baseline / disparity[valid]
+    depth[depth > max_range_m] = 0.0
+    return np.rint(1000.0 * depth).astype(np.uint16)
+
+
 def _north_up(layer: np.ndarray) -> np.ndarray:
     """A world-indexed (nx, ny) map layer as an image with +x to the right and +y up (row 0 = largest y)."""
     return layer.T[::-1]
@@ -285,9 +299,11 @@ class ViewNode(Node):
         namespace: str = T.DEFAULT_NAMESPACE,
         world_frame: str = "odom",
         label_classes: ClassSet = BEACH,
+        max_range_m: float = DEPTH_RANGE_M,
     ) -> None:
         super().__init__()
         self.rec = recording
+        self.max_range_m = max_range_m
         self.paths = _Paths(namespace)
         self.world_frame = world_frame
         self.label_classes = label_classes
@@ -444,12 +460,13 @@ class ViewNode(Node):
             raise ValueError(f"{env.topic}: disparity must be 32FC1, got {msg.image.encoding!r}")
         ft = float(msg.f) * float(msg.t)
         valid = np.isfinite(disparity) & (disparity > 0)
-        if ft > 0:
-            depth = np.zeros(disparity.shape, dtype=np.float32)
-            depth[valid] = ft / disparity[valid]
-        else:
-            depth = np.where(valid, disparity, 0).astype(np.float32)
-        self._log(self.paths.entity(env.topic), rr.DepthImage(depth, meter=1.0, colormap="turbo"))
+        if ft <= 0:
+            self._log(self.paths.entity(env.topic), rr.DepthImage(np.where(valid, disparity, 0).astype(np.float32),
+                                                                  meter=1.0, colormap="turbo"))
+            return
+        self._log(self.paths.entity(env.topic), rr.DepthImage(depth_mm(disparity, ft, self.max_range_m), meter=1000.0,
+                                                              colormap="turbo",
+                                                              depth_range=(0.0, 1000.0 * self.max_range_m)))
 
     # -- 3-D -----------------------------------------------------------------------------------------------------
 
@@ -548,8 +565,9 @@ class ViewNode(Node):
         path = self.paths.entity(env.topic)
         self._context(path.rsplit("/", 1)[0], msg.class_names)
         self._log(path, rr.SegmentationImage(labels))
-        self._log(f"{path}/max_posterior", rr.DepthImage(best.astype(np.float32), meter=1.0, colormap="viridis",
-                                                         depth_range=(0.0, 1.0)))
+        best8 = np.rint(255.0 * best).astype(np.uint8)  # a quarter of float32's bytes; 1/255 is finer than the eye
+        self._log(f"{path}/max_posterior", rr.DepthImage(best8, meter=255.0, colormap="viridis",
+                                                         depth_range=(0.0, 255.0)))
 
     # -- map -----------------------------------------------------------------------------------------------------
 

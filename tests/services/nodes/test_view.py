@@ -279,3 +279,11 @@ def test_main_serves_behind_zenoh_until_idle(tmp_path: Path) -> None:
     worker.join(timeout=15)
     assert result == [0]
     assert len(RrdReader(tmp_path / "live.rrd").blueprints()) == 1
+
+
+def test_stereo_depth_is_millimetres_on_a_fixed_range() -> None:
+    from services.nodes.view import depth_mm
+
+    disparity = np.array([[50.0 * 0.19 / 2.0, np.nan, -1.0, 50.0 * 0.19 / 9.5, 0.0]], np.float32)  # Z = 2 m, ..., 9.5 m
+    got = depth_mm(disparity, 50.0 * 0.19, 8.0)
+    assert got.dtype == np.uint16 and got.tolist() == [[2000, 0, 0, 0, 0]]  # 9.5 m is past the 8 m range: shown as none
