@@ -241,12 +241,15 @@ class Supervisor:
         return {n: r.restarts for n, r in self.running.items()}
 
     def stop(self, names: list[str] | None = None, *, timeout: float = 15.0) -> dict[str, int | None]:
-        """SIGINT the services (all by default), wait, then kill stragglers; returns their exit codes."""
+        """SIGTERM the services (all by default), wait, then kill stragglers; returns their exit codes.
+
+        SIGTERM, not SIGINT: a process started from a background shell inherits SIGINT ignored, so a service still
+        starting (before its own handlers) would never see it; ``terrain`` takes SIGTERM as Ctrl-C from the start."""
         targets = [self.running[n] for n in (names or list(self.running)) if n in self.running]
         for r in targets:
             r.spec.restart = False
             if r.process.poll() is None:
-                r.process.send_signal(signal.SIGINT)
+                r.process.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + timeout
         codes = {}
         for r in targets:

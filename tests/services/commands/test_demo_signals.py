@@ -82,3 +82,20 @@ def test_services_stop_when_the_demo_is_killed_outright(tmp_path):
     proc.communicate(timeout=30)
     assert _gone(endpoint, 15.0) == []  # each service saw its parent go and stopped itself
     assert _finalised(tmp_path / "s.mcap")  # the recorder finished its file on the way out
+
+
+def test_terrain_up_started_from_a_background_shell_stops_on_sigterm_at_once():
+    """A background shell starts its jobs with SIGINT ignored, and children inherit it: the supervisor stops its
+    services with SIGTERM, which ``terrain`` takes as Ctrl-C from its first line, even while a service starts."""
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up"], cwd=REPO_ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    line = proc.stdout.readline()
+    endpoint = re.search(r"router at (tcp/\S+?);", line).group(1)
+    time.sleep(1.0)  # services still importing
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=60)
+    assert time.monotonic() - t0 < 12, out  # not the 15 s kill timeout
+    assert "-9" not in out.split("exit codes")[-1], out
+    assert _gone(endpoint, 5.0) == []
