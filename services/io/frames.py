@@ -195,6 +195,7 @@ class FrameAssembler:
                                 max_extrapolation_ns=self.policy.max_extrapolation_ns)
         self.lefts: list[_Image] = []
         self.left_stamps: dict[int, int] = {}  # stamp -> the sequence of the first left image with it
+        self._newest_left: tuple[int, int] | None = None  # (stamp, sequence) of the latest left image
         self.rights: list[_Image] = []
         self.labels: list[_Image] = []
 
@@ -270,9 +271,10 @@ class FrameAssembler:
         (same sequence) is no duplicate, and time going back at a later sequence (a looped replay, another
         recording) starts the check again."""
         stamp = codec.stamp_ns(msg.header)
-        newest = max(self.left_stamps.items(), default=None)
-        if newest is not None and stamp < newest[0] and sequence > newest[1]:
+        if self._newest_left is not None and stamp < self._newest_left[0] and sequence > self._newest_left[1]:
             self.left_stamps.clear()
+        if self._newest_left is None or stamp >= self._newest_left[0] or not self.left_stamps:
+            self._newest_left = (stamp, sequence)
         first = self.left_stamps.setdefault(stamp, sequence)
         while len(self.left_stamps) > STAMPS_KEPT:
             del self.left_stamps[next(iter(self.left_stamps))]
