@@ -398,10 +398,11 @@ def test_rerun_server_binds_loopback_by_default() -> None:
 
 
 def test_demo_services_use_loopback_endpoints() -> None:
-    from services.commands.demo import service_specs
+    from services.commands.demo import LiveView, service_specs
 
     endpoint = free_endpoint()
-    specs = service_specs(endpoint, None, T.MODALITIES, record=Path("r.mcap"), rrd=Path("r.rrd"), serve_view=True)
+    specs = service_specs(endpoint, None, T.MODALITIES, record=Path("r.mcap"), rrd=Path("r.rrd"),
+                          live_view=LiveView(web=True))
     for spec in specs:
         for i, arg in enumerate(spec.argv):
             if arg in ("--listen", "--connect", "--zenoh-connect"):

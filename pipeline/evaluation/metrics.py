@@ -294,6 +294,26 @@ def _std(values: np.ndarray, ddof: int) -> float:
     return float(np.std(values, ddof=ddof)) if values.size > ddof else math.nan
 
 
+def frame_accuracy(truth: np.ndarray, labels: np.ndarray) -> float:
+    """Share of a frame's known-truth patches labelled right (an unknown label counts as wrong).
+
+    Parameters
+    ----------
+    truth, labels : (n_patches,) integer arrays
+        Patch truth (Eq. 25, ``UNKNOWN`` = 255 where unknown) and the method's labels.
+
+    Returns
+    -------
+    float
+        In [0, 1]; NaN when no patch's truth is known.
+    """
+    truth, labels = np.asarray(truth), np.asarray(labels)
+    if truth.shape != labels.shape:
+        raise ValueError(f"truth {truth.shape} and labels {labels.shape} differ in shape")
+    known = truth != UNKNOWN
+    return float((truth[known] == labels[known]).mean()) if known.any() else float("nan")
+
+
 def majority_baseline(train_truth: np.ndarray, *, n_classes: int) -> int:
     """The most frequent known class of the training truth: the ``majority`` baseline's constant label.
 

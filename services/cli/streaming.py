@@ -7,7 +7,7 @@ from pathlib import Path
 
 from schemas import topics as T
 from services.cli.flags import add_bus_arguments, add_recording, add_remap, add_time_range, command
-from services.runtime.bus_flags import DEFAULT_ROUTER, RERUN_GRPC_PORT
+from services.runtime.bus_flags import DEFAULT_ROUTER, RERUN_GRPC_PORT, WEB_VIEWER_PORT
 from services.runtime.paths import RESULTS_DIR
 
 
@@ -30,10 +30,13 @@ def _demo(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--max-frames", type=int, help="replay only the first N frames")
     add_remap(d, "rename a topic of the recording to the pipeline's, e.g. /cam/left/image_raw=stereo/left/image_raw "
                  "(repeatable; `terrain info FILE` suggests them)")
-    d.add_argument("--view", action="store_true",
-                   help=f"also serve the recording to a Rerun viewer over gRPC on 127.0.0.1:{RERUN_GRPC_PORT} (open "
-                   f"it with `rerun rerun+http://127.0.0.1:{RERUN_GRPC_PORT}/proxy`)")
-    d.add_argument("--no-rrd", action="store_true", help="do not run the Rerun sink")
+    d.add_argument("--window", type=int, default=3, metavar="N",
+                   help="frames in flight in lockstep (default 3: the stages overlap successive frames; 1 = one at "
+                   "a time)")
+    d.add_argument("--no-rrd", action="store_true", help="do not write results/<name>.rrd")
+    add_live_view(d)
+    d.add_argument("--linger", type=float, default=None, metavar="S",
+                   help="with --view/--web: keep serving S seconds after the run (default: until Ctrl-C; 0: stop)")
 
 
 def _up(sub: argparse._SubParsersAction) -> None:
@@ -45,7 +48,22 @@ def _up(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--record", type=Path, help="also record to this MCAP")
     u.add_argument("--save-rrd", type=Path, help="also run the Rerun sink, saving to this .rrd")
     u.add_argument("--live", action="store_true", help="live source: stages drop stale frames (newest wins)")
+    add_live_view(u)
     add_input_remap(u)
+
+
+def add_live_view(parser: argparse.ArgumentParser) -> None:
+    """``--view`` / ``--web`` of ``demo`` and ``up``: the viewer serves the run live, on loopback."""
+    parser.add_argument("--view", action="store_true",
+                        help="serve the run live to Rerun viewers over gRPC on 127.0.0.1:--view-port (open it with "
+                        f"`rerun rerun+http://127.0.0.1:{RERUN_GRPC_PORT}/proxy`)")
+    parser.add_argument("--web", action="store_true",
+                        help="also serve Rerun's web viewer on 127.0.0.1:--web-port pointed at the run (implies "
+                        "--view; the URL is printed)")
+    parser.add_argument("--view-port", type=int, default=RERUN_GRPC_PORT,
+                        help=f"gRPC port of --view (default {RERUN_GRPC_PORT})")
+    parser.add_argument("--web-port", type=int, default=WEB_VIEWER_PORT,
+                        help=f"HTTP port of --web (default {WEB_VIEWER_PORT})")
 
 
 def _service(sub: argparse._SubParsersAction) -> None:
@@ -156,7 +174,16 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--serve-host", default="127.0.0.1",
                         help="address --serve binds (default 127.0.0.1; 0.0.0.0 exposes it to the network)")
     parser.add_argument("--serve-port", type=int, default=RERUN_GRPC_PORT, help="port --serve binds")
-    parser.add_argument("--world-frame", default="odom", help="frame of the 3-D view (default odom)")
+    parser.add_argument("--web", action="store_true",
+                        help="also serve Rerun's web viewer on --serve-host:--web-port pointed at the recording "
+                        "(implies --serve; prints the URL to open)")
+    parser.add_argument("--web-port", type=int, default=WEB_VIEWER_PORT,
+                        help=f"port of the web viewer (default {WEB_VIEWER_PORT})")
+    parser.add_argument("--world-frame", default="odom", help="frame of 3-D data naming none (default odom)")
+    parser.add_argument("--ground-boxes", choices=T.FUSION_METHODS, default="bayes",
+                        help="fusion method whose patches are drawn on the ground in 3-D (default bayes)")
+    parser.add_argument("--posteriors", action="store_true",
+                        help="also log each pixel-wise classifier's max posterior (about 0.2 MB a frame each)")
     parser.add_argument("--label-classes", choices=("beach", "mars"), default="beach",
                         help="class names of the ground-truth label ids")
     parser.add_argument("--idle-timeout", type=float, default=None, help="stop after this many seconds without input")

@@ -17,9 +17,12 @@ import shutil
 import socket
 import threading
 import time
+import urllib.parse
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from schemas import topics as T
 from services.io.bundles import load_models
@@ -27,7 +30,7 @@ from services.io.recording import open_recording, parse_remaps
 from services.nodes.mapping import CHECKPOINT_ENV
 from services.nodes.record import DEFAULT_TOPICS
 from services.runtime.bus import Bus, BusOptions
-from services.runtime.bus_flags import input_remap
+from services.runtime.bus_flags import RERUN_GRPC_PORT, WEB_VIEWER_PORT, input_remap
 from services.runtime.config import load_config
 from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT
 from services.runtime.router import free_endpoint
@@ -47,7 +50,7 @@ def service_specs(
     *,
     record: Path | None,
     rrd: Path | None,
-    serve_view: bool = False,
+    live_view: LiveView | None = None,
     live: bool = False,
     checkpoint_dir: Path | None = None,
     remap: Sequence[str] = (),
@@ -62,6 +65,7 @@ def service_specs(
     the start of a run; None: no checkpoint). The router takes the upstream stages with it (frames lost in the
     restart are re-sent); the map, the recorder and the viewer reconnect by themselves (zenoh clients).
     ``remap`` (``KEY=TOPIC`` items) is given to every service but the router: another robot's keys as our topics.
+    The viewer runs when there is an ``rrd`` to write or a ``live_view`` to serve (or both).
     """
     remaps = [arg for item in remap for arg in ("--remap", item)]
     common = ["--connect", endpoint, *remaps] + (["--config", str(config_path)] if config_path else [])
@@ -86,12 +90,54 @@ def service_specs(
                 ["service", "record", "--out", str(record), "--connect", endpoint, *remaps, "--topics", *topics],
             )
         )
-    if rrd is not None:
-        view = ["service", "view", "--save", str(rrd), "--zenoh-connect", endpoint, *remaps] + (
-            ["--serve"] if serve_view else []
-        )
-        specs.append(ServiceSpec("view", view))
+    if rrd is not None or live_view is not None:
+        save = ["--save", str(rrd)] if rrd is not None else []
+        serve = live_view.flags() if live_view is not None else []
+        specs.append(ServiceSpec("view", ["service", "view", *save, *serve, "--zenoh-connect", endpoint, *remaps]))
     return specs
+
+
+@dataclass(frozen=True)
+class LiveView:
+    """The viewer serving the run live: gRPC for native viewers on ``grpc_port``, and with ``web`` Rerun's web
+    viewer on ``web_port``, both on loopback."""
+
+    web: bool = False
+    grpc_port: int = RERUN_GRPC_PORT
+    web_port: int = WEB_VIEWER_PORT
+
+    def flags(self) -> list[str]:
+        """The ``terrain service view`` flags."""
+        web = ["--web", "--web-port", str(self.web_port)] if self.web else []
+        return ["--serve", "--serve-port", str(self.grpc_port), *web]
+
+    def how_to_watch(self) -> list[str]:
+        """What to run or open to watch."""
+        url = f"rerun+http://127.0.0.1:{self.grpc_port}/proxy"
+        lines = [f"watch natively: rerun {url}"]
+        if self.web:
+            page = f"http://127.0.0.1:{self.web_port}/?url={urllib.parse.quote(url, safe='')}"
+            lines.append(f"watch in a browser: {page}")
+        return lines
+
+
+def live_view_of(args: argparse.Namespace) -> LiveView | None:
+    """The ``--view`` / ``--web`` flags of ``demo`` and ``up`` as a :class:`LiveView` (None: no live viewer)."""
+    if not (getattr(args, "view", False) or getattr(args, "web", False)):
+        return None
+    return LiveView(web=args.web, grpc_port=args.view_port, web_port=args.web_port)
+
+
+def linger(live_view: LiveView, seconds: float | None, supervisor: Supervisor) -> None:
+    """Keep the viewer serving after the run: ``seconds`` (None: until Ctrl-C / SIGTERM)."""
+    for line in live_view.how_to_watch():
+        print(line)
+    print("the viewer keeps serving " + ("until Ctrl-C" if seconds is None else f"for {seconds:.0f} s (--linger)"),
+          flush=True)
+    deadline = None if seconds is None else time.monotonic() + seconds
+    with stop_on_signals(threading.Event()) as stop:
+        while not stop.wait(0.5) and (deadline is None or time.monotonic() < deadline):
+            supervisor.poll()
 
 
 def fresh_folder(path: Path) -> Path:
@@ -188,10 +234,8 @@ def print_refused(refused: dict[int, str], given_up: dict[int, str], unanswered:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    """The streaming demo: start, replay in lockstep, stop, score, print."""
-    from services.commands.eval.summary import summarize_run  # noqa: PLC0415
-    from services.nodes import replay as replay_mod  # noqa: PLC0415 - needs the zenoh session setup above
-
+    """The streaming demo: start, replay in lockstep, stop, score, print (and with ``--view`` / ``--web`` keep the
+    viewer serving afterwards)."""
     t_start = time.perf_counter()
     remap = parse_remaps(getattr(args, "remap", []))  # a bad FROM=TO is refused before anything starts
     config = load_config(args.config)
@@ -202,46 +246,70 @@ def run_demo(args: argparse.Namespace) -> int:
     for p in (mcap_out, rrd_out):
         if p is not None and p.exists():
             p.unlink()
-    meta = {name: dict(v) for name, v in open_recording(args.recording).summary().metadata}
-    first_test = int(meta.get("terrain_traverse", {}).get("training_frames", 0))
+    live_view = live_view_of(args)
     endpoint = free_endpoint()
     checkpoint = fresh_folder(results / f"{args.name}_logs" / "map_checkpoint")
-    specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out, serve_view=args.view,
-                          checkpoint_dir=checkpoint)
+    specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out,
+                          live_view=live_view, checkpoint_dir=checkpoint)
     supervisor = Supervisor(specs, log_dir=results / f"{args.name}_logs")
     print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")
     supervisor.start()
+    codes: dict[str, int | None] = {}
+    try:
+        stats, t_replay, interrupted = _replay_demo(args, supervisor, specs, endpoint, config, remap, live_view)
+        codes = supervisor.stop([s.name for s in specs if s.name != "view"] if live_view else None)
+        _print_demo_summary(args, config, models, mcap_out, stats, t_replay, supervisor)
+        if live_view is not None and not interrupted and args.linger != 0:
+            linger(live_view, args.linger, supervisor)
+    finally:
+        codes.update(supervisor.stop())
+    print(
+        f"results: {mcap_out} ({mcap_out.stat().st_size / 1e6:.1f} MB)"
+        + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")
+        + f"; total {time.perf_counter() - t_start:.0f} s; exit codes {codes}"
+    )
+    return 130 if interrupted else 0
+
+
+def _replay_demo(args: argparse.Namespace, supervisor: Supervisor, specs: list[ServiceSpec], endpoint: str,
+                 config: Any, remap: dict[str, str], live_view: LiveView | None) -> tuple[Any, float, bool]:
+    """Wait for the services, replay the recording in lockstep (``--window`` frames in flight); returns the replay
+    statistics, its duration [s] and whether Ctrl-C / SIGTERM cut it short."""
+    from services.nodes import replay as replay_mod  # noqa: PLC0415 - needs the zenoh session setup above
+
     bus = None
     try:
         wait_listening(endpoint, supervisor)
         bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
-        wait_ready(
-            bus, {s.name for s in specs if s.name != "router"}, supervisor
-        )  # services publish health each second
+        wait_ready(bus, {s.name for s in specs if s.name != "router"}, supervisor)  # health each second
         t_ready = time.perf_counter()
-        print(f"all services ready after {t_ready - t_start:.1f} s; replaying {args.recording.name} in lockstep")
+        print(f"all services ready; replaying {args.recording.name} in lockstep ({args.window} frames in flight)")
+        for line in live_view.how_to_watch() if live_view is not None else []:
+            print(line, flush=True)
         with watching(supervisor) as stop, stop_on_signals(stop):  # SIGINT/SIGTERM: stop replaying, then finish
             stats = replay_mod.replay(
-                args.recording,
-                bus,
-                rate=None,
-                lockstep=True,
-                max_frames=args.max_frames,
-                remap=remap,
-                timeout_s=config.replay.lockstep_timeout_s,
-                tolerance_ns=int(config.features.sync_tolerance_ms * 1e6),
-                max_resends=config.replay.max_resends,
+                args.recording, bus, rate=None, lockstep=True, window=args.window, max_frames=args.max_frames,
+                remap=remap, timeout_s=config.replay.lockstep_timeout_s,
+                tolerance_ns=int(config.features.sync_tolerance_ms * 1e6), max_resends=config.replay.max_resends,
                 stop=stop,
             )
         t_replay = time.perf_counter() - t_ready
-        interrupted = stop.is_set()
-        if interrupted:
+        if stop.is_set():
             print(f"interrupted after {stats.frames} frames: stopping the services, scoring what ran")
         time.sleep(1.0)  # the recorder and viewer drain their queues
+        return stats, t_replay, stop.is_set()
     finally:
         if bus is not None:
             bus.close()
-        codes = supervisor.stop()
+
+
+def _print_demo_summary(args: argparse.Namespace, config: Any, models: Any, mcap_out: Path, stats: Any,
+                        t_replay: float, supervisor: Supervisor) -> None:
+    """Score the recorded results on the test segment and print the tables, rates, refusals and health."""
+    from services.commands.eval.summary import summarize_run  # noqa: PLC0415
+
+    meta = {name: dict(v) for name, v in open_recording(args.recording).summary().metadata}
+    first_test = int(meta.get("terrain_traverse", {}).get("training_frames", 0))
     summary = summarize_run(mcap_out, models.setup, stream=config.map.stream, first_sequence=first_test)
     print()
     print(summary.markdown(stream=config.map.stream))
@@ -254,24 +322,20 @@ def run_demo(args: argparse.Namespace) -> int:
     print_refused(summary.refused, stats.given_up, stats.frames - summary.frames - len(summary.refused))
     for line in health_lines(summary.diagnostics):
         print(line)
-    print(
-        f"results: {mcap_out} ({mcap_out.stat().st_size / 1e6:.1f} MB)"
-        + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")
-        + f"; total {time.perf_counter() - t_start:.0f} s; exit codes {codes}"
-    )
-    return 130 if interrupted else 0
 
 
 def run_up(args: argparse.Namespace) -> int:
-    """Start the services and supervise them until Ctrl-C."""
+    """Start the services and supervise them until Ctrl-C (with ``--view`` / ``--web`` the viewer serves the run
+    live)."""
     config = load_config(args.config)
     models = load_models(config.models)
     endpoint = args.listen or free_endpoint()
     checkpoint = fresh_folder(REPO_ROOT / "results" / "up_logs" / "map_checkpoint")
     input_remap(args.bus_remap, T.DEFAULT_NAMESPACE)  # a bad KEY=TOPIC is refused before anything starts
+    live_view = live_view_of(args)
     specs = service_specs(
         endpoint, args.config, models.modalities_, record=args.record, rrd=args.save_rrd, live=args.live,
-        checkpoint_dir=checkpoint, remap=args.bus_remap,
+        checkpoint_dir=checkpoint, remap=args.bus_remap, live_view=live_view,
     )
     supervisor = Supervisor(specs, log_dir=REPO_ROOT / "results" / "up_logs")
     supervisor.start()
@@ -279,6 +343,8 @@ def run_up(args: argparse.Namespace) -> int:
         f"{len(specs)} services up around the zenoh router at {endpoint}; connect a source with "
         f"`terrain service replay FILE --connect {endpoint}` (Ctrl-C stops everything)"
     )
+    for line in live_view.how_to_watch() if live_view is not None else []:
+        print(line)
     try:
         with stop_on_signals(threading.Event()) as stop:
             while not stop.wait(1.0):

@@ -142,8 +142,10 @@ class OdometryTf:
 
 HOLD_S = 1.0
 """Wall seconds a message may wait to be written in log-time order."""
-REORDER_NS = 2_000_000_000
-"""A message is written once the recording's log time is this far past it (or it has waited ``HOLD_S``)."""
+REORDER_NS = 5_000_000_000
+"""A message is written once the recording's log time is this far past it (or it has waited ``HOLD_S``): longer
+than the frames a lockstep replay keeps in flight (``terrain demo --window 3`` of the 1 Hz traverse puts frame N+2's
+inputs 2 s after frame N's, before frame N's results)."""
 
 HELD_HEALTH = 256
 """Health messages kept while no data has come (the oldest go first): about 30 s of nine services' heartbeats."""

@@ -1,17 +1,22 @@
-"""The ``view`` service: every topic of the pipeline logged to Rerun (entity paths mirror the topics).
+"""The ``view`` service: every stage of the pipeline logged to Rerun, laid out for a rover engineer.
 
-Entity paths mirror the topic keys (``rover/stereo/left/image_raw``, ``rover/terrain/fused/bayes`` ...), on two
-timelines: ``frame`` (the source frame's sequence number) and ``stamp`` (the message header stamp). Class maps are
-``SegmentationImage`` / class-id boxes whose names and colours come from an ``AnnotationContext`` logged static
-(ids -> the message's ``class_names`` coloured as in :mod:`pipeline.classes`, 255 = unknown in grey).
+Entity paths mirror the topic keys (``rover/stereo/left/image_raw``, ``rover/terrain/fused/bayes`` ...), except
+the class maps drawn over the left picture, which live under the left camera (``rover/stereo/left/classes/<name>``:
+the color and texture classes pixel by pixel, the range classes and each fusion method's classes painted on their
+patches through the features' pixel -> patch map) with the patch grid (``rover/stereo/left/patches``). Every entity
+is on the ``frame`` timeline (the source frame's sequence; diagnostics on the latest frame) and the ``stamp``
+timeline (the source frame's header stamp; diagnostics on the latest frame's). Class maps are ``SegmentationImage``
+/ class-id boxes whose names and colours come from an ``AnnotationContext`` logged static (ids -> the message's
+``class_names`` coloured as in :mod:`pipeline.classes`, 255 = unknown in grey, transparent over the picture); a
+legend panel names them. Where the recording has labels, each method's patch accuracy against them (Eq. 25
+truth) is plotted per frame.
 
 3-D data lives in named transform frames, as in ROS: each 3-D entity carries a ``CoordinateFrame`` (its header's
 ``frame_id``), ``tf_static`` / ``tf`` and odometry become ``Transform3D`` relations between frames, and the
-default blueprint's 3-D view looks from the world frame (``odom``). The camera pinhole connects the camera entity
-(``rover/stereo/left``, parent of the image and the labels) to the camera's optical frame.
+default blueprint's 3-D view (:mod:`services.viewer.layout`) looks from behind and above ``base_link``.
 
-Sinks (:func:`open_sink`): an ``.rrd`` file, a spawned viewer, a remote viewer (gRPC URL) and a gRPC server bound
-to loopback unless asked otherwise (``rr.serve_grpc`` would bind 0.0.0.0), any several at once.
+Compact by default (about 0.4 MB a frame on the bundled traverse): cameras as their JPEG/PNG bytes, depth as
+16-bit PNG millimetres, class maps as uint8, the point cloud decimated, posteriors only with ``posteriors=True``.
 """
 
 from __future__ import annotations
@@ -19,239 +24,50 @@ from __future__ import annotations
 import argparse
 import logging
 import time
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
-from pipeline.classes import BEACH, GREY, MARS, UNKNOWN, ClassSet, class_colors, color_table
+from pipeline.classes import BEACH, MARS, UNKNOWN, ClassSet, color_table
+from pipeline.evaluation.metrics import frame_accuracy
+from pipeline.features.patches import PatchGrid, majority_patch_truth, paint_patches, patch_label_counts
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS  # the map layers of class ids; the rest are scalar
 from schemas import codec
 from schemas import topics as T
 from schemas.gridmap import grid_map_layers
 from schemas.images import compressed_image_array, image_array, pointcloud_array
-from services.runtime.bus_flags import RERUN_GRPC_PORT
+from services.io.messages import features_from_msg
 from services.runtime.node import Envelope, Node
+from services.viewer.convert import (
+    DEPTH_RANGE_M,
+    EDGE,
+    PATCH,
+    class_ids,
+    decimate,
+    depth_mm,
+    depth_png,
+    north_up,
+    number,
+    patch_edges,
+    quaternion,
+    rotate,
+    rr_image,
+)
+from services.viewer.layout import ViewPaths, annotation_context, blueprint, diagnostic_group, legend_boxes
+from services.viewer.sinks import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, WebViewer, grpc_url, open_sink
 
 log = logging.getLogger(__name__)
 
-__all__ = [
-    "APPLICATION_ID",
-    "DEFAULT_GRPC_PORT",
-    "ViewNode",
-    "annotation_context",
-    "blueprint",
-    "main",
-    "main_cli",
-    "open_sink",
-]
+__all__ = ["DEPTH_RANGE_M", "ViewNode", "depth_mm", "main", "main_cli"]
 
-APPLICATION_ID = "terrain-fusion"
-DEFAULT_GRPC_PORT = RERUN_GRPC_PORT
 _PATCH_Z = 0.01  # half height of a patch box [m]
-_MAX_TRAJECTORY = 100_000
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# sinks and blueprint
-
-
-def open_sink(
-    *,
-    save: Path | None = None,
-    spawn: bool = False,
-    connect: str | None = None,
-    serve: bool = False,
-    serve_host: str = "127.0.0.1",
-    serve_port: int = DEFAULT_GRPC_PORT,
-    spawn_port: int = DEFAULT_GRPC_PORT,
-    default_blueprint: rrb.Blueprint | None = None,
-) -> rr.RecordingStream:
-    """One Rerun recording (application id ``terrain-fusion``) streaming to every requested sink at once.
-
-    Parameters
-    ----------
-    save : Path, optional
-        Write an ``.rrd`` file.
-    spawn : bool
-        Start a native viewer (listening on ``spawn_port``) and stream to it.
-    connect : str, optional
-        Stream to a running viewer, e.g. ``rerun+http://127.0.0.1:9876/proxy``.
-    serve : bool
-        Serve the recording over gRPC on ``serve_host:serve_port`` (viewers connect to
-        ``rerun+http://<host>:<port>/proxy``); buffered in memory for late viewers.
-    serve_host : str
-        Address the server binds: loopback by default (nothing listens beyond loopback unless asked).
-    default_blueprint : rerun.blueprint.Blueprint, optional
-        Layout sent to every sink; :func:`blueprint` when omitted.
-
-    Returns
-    -------
-    rerun.RecordingStream
-        Not the global recording; pass it to :class:`ViewNode`.
-
-    Raises
-    ------
-    ValueError
-        When no sink is requested, or ``spawn`` and ``connect`` name the same viewer.
-    """
-    if not (save or spawn or connect or serve):
-        raise ValueError("open_sink: no sink requested (give save, spawn, connect and/or serve)")
-    rec = rr.RecordingStream(APPLICATION_ID)
-    sinks: list[Any] = []
-    if save is not None:
-        Path(save).parent.mkdir(parents=True, exist_ok=True)
-        sinks.append(rr.FileSink(str(save)))
-    urls: list[str] = []
-    if spawn:
-        rr.spawn(port=spawn_port, connect=False, recording=rec)
-        urls.append(f"rerun+http://127.0.0.1:{spawn_port}/proxy")
-    if connect:
-        if connect in urls:
-            raise ValueError(f"open_sink: connect={connect!r} is the spawned viewer already")
-        urls.append(connect)
-    sinks.extend(rr.GrpcSink(url) for url in urls)
-    if serve:
-        sinks.append(rr.GrpcServerSink(bind_ip=serve_host, port=serve_port))
-        log.info("view: serving on rerun+http://%s:%d/proxy", serve_host, serve_port)
-    rec.set_sinks(*sinks, default_blueprint=default_blueprint or blueprint())
-    return rec
-
-
-def blueprint(namespace: str = T.DEFAULT_NAMESPACE, *, world_frame: str = "odom") -> rrb.Blueprint:
-    """The default layout: cameras, labels and class maps in 2-D views, points/patches/map/trajectory in one 3-D
-    view (looking from ``world_frame``), time series below."""
-    p = _Paths(namespace)
-
-    def view2d(origin: str, name: str, contents: Sequence[str] | str = "$origin/**") -> rrb.Spatial2DView:
-        return rrb.Spatial2DView(origin=origin, contents=contents, name=name)
-
-    cameras = rrb.Tabs(
-        view2d(p.camera(T.LEFT_IMAGE), "left + labels"),
-        view2d(p.entity(T.RIGHT_IMAGE), "right"),
-        view2d(p.entity(T.DISPARITY), "stereo depth"),
-        view2d(p.entity(T.LEFT_LABELS), "ground truth"),
-    )
-    classes = rrb.Tabs(*(
-        view2d(p.entity(topic), f"{modality} classes", ["$origin", "$origin/max_posterior"])
-        for modality, topic in T.CLASS_IMAGE.items()
-    ))
-    maps = rrb.Tabs(*(view2d(p.map_layer(m), f"map: {m}") for m in MAP_METHODS))
-    world = rrb.Spatial3DView(
-        origin="/",
-        name="world",
-        contents=[
-            f"{p.entity(T.POINTS)}/**",
-            f"{p.entity(T.ODOM)}/**",
-            f"{p.camera(T.LEFT_IMAGE)}/**",
-            f"{namespace}/terrain/fused/**" if namespace else "terrain/fused/**",
-            f"{p.entity(T.MAP)}/grid",
-            p.entity(T.MAP_OCCUPANCY),
-        ],
-        spatial_information=rrb.archetypes.SpatialInformation(target_frame=world_frame),
-    )
-    series = rrb.Tabs(
-        rrb.TimeSeriesView(origin=p.entity(T.DIAGNOSTICS), name="diagnostics"),
-        rrb.TimeSeriesView(origin=f"{p.entity(T.DIAGNOSTICS)}/view/latency_ms", name="latency (ms)"),
-    )
-    return rrb.Blueprint(
-        rrb.Vertical(
-            rrb.Horizontal(cameras, classes, maps),
-            world,
-            series,
-            row_shares=[2, 3, 1],
-        ),
-        collapse_panels=False,
-    )
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# class colours
-
-
-def annotation_context(class_names: Sequence[str]) -> rr.AnnotationContext:
-    """Ids 0..k-1 -> ``class_names`` with :func:`class_colors`; 255 -> ``unknown`` in grey."""
-    names = list(class_names)
-    if len(names) > UNKNOWN:
-        raise ValueError(f"class_names: {len(names)} classes do not fit below the unknown id {UNKNOWN}")
-    infos = [rr.AnnotationInfo(id=i, label=n, color=c) for i, (n, c) in enumerate(zip(names, class_colors(names),
-                                                                                         strict=True))]
-    infos.append(rr.AnnotationInfo(id=UNKNOWN, label="unknown", color=GREY))
-    return rr.AnnotationContext(infos)
-
-
-def _class_ids(values: np.ndarray) -> np.ndarray:
-    """uint8 class ids of a float array of ids; NaN / out of range -> 255."""
-    v = np.asarray(values, dtype=np.float32)
-    ok = np.isfinite(v) & (v >= 0) & (v < UNKNOWN)
-    out = np.full(v.shape, UNKNOWN, dtype=np.uint8)
-    out[ok] = v[ok].astype(np.uint8)
-    return out
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# message helpers
-
-
-class _Paths:
-    """Entity paths of topics under a namespace."""
-
-    def __init__(self, namespace: str) -> None:
-        self.namespace = namespace
-
-    def entity(self, topic: str) -> str:
-        return T.topic(topic, self.namespace)
-
-    def camera(self, image_topic: str) -> str:
-        """The camera entity (pinhole) of an image topic: ``rover/stereo/left``."""
-        return self.entity(image_topic).rsplit("/", 1)[0]
-
-    def map_layer(self, layer: str) -> str:
-        return f"{self.entity(T.MAP)}/layers/{rr.escape_entity_path_part(layer)}"
-
-
-DEPTH_RANGE_M = 8.0
-"""Stereo depth shown from 0 to this range (``FeatureConfig.max_range``): beyond it the stereo is not trusted."""
-
-
-def depth_mm(disparity: np.ndarray, f_times_baseline: float, max_range_m: float) -> np.ndarray:
-    """(H, W) uint16 depth in millimetres Z = f T / d of a disparity image [px], 0 where the disparity is invalid
-    or the depth beyond ``max_range_m`` (outliers of thousands of metres would stretch any colour scale)."""
-    valid = np.isfinite(disparity) & (disparity > 0)
-    depth = np.zeros(disparity.shape, dtype=np.float64)
-    depth[valid] = f_times_baseline / disparity[valid]
-    depth[depth > max_range_m] = 0.0
-    return np.rint(1000.0 * depth).astype(np.uint16)
-
-
-def _north_up(layer: np.ndarray) -> np.ndarray:
-    """A world-indexed (nx, ny) map layer as an image with +x to the right and +y up (row 0 = largest y)."""
-    return layer.T[::-1]
-
-
-def _quaternion(q: Any) -> list[float]:
-    return [float(q.x), float(q.y), float(q.z), float(q.w)]
-
-
-def _rotate(q: Sequence[float], v: np.ndarray) -> np.ndarray:
-    x, y, z, w = q
-    u = np.array([x, y, z])
-    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
-
-
-def _number(text: str) -> float | None:
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        return None
-    return value if np.isfinite(value) else None
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# the node
+_MAX_PATH = 2_000  # points of the drawn rover path (halved when full: a whole traverse, bounded bytes a frame)
+_PATH_STEP_M = 0.05  # the path grows by a point once the rover moved this far
+_KEEP_FRAMES = 8  # frames of grids / truth kept for class messages that arrive after them
+_ROVER_HALF_SIZE = (0.35, 0.25, 0.15)  # the box drawn at base_link [m]
 
 
 class ViewNode(Node):
@@ -260,13 +76,22 @@ class ViewNode(Node):
     Parameters
     ----------
     recording : rerun.RecordingStream
-        Where to log (:func:`open_sink`).
+        Where to log (:func:`services.viewer.sinks.open_sink`).
     namespace : str
         Topic namespace; entity paths are the full topic keys.
     world_frame : str
         Frame of 3-D entities whose header has no ``frame_id``.
     label_classes : ClassSet
         Class names of the ground-truth label ids (labels carry no names), default the beach classes.
+    max_range_m : float
+        Depth images are shown from 0 to this range.
+    ground_boxes : str
+        The fusion method whose patches are drawn as boxes on the ground in 3-D (every method is drawn over the
+        picture).
+    max_points : int
+        The point cloud is decimated to at most this many points.
+    posteriors : bool
+        Also log each pixel-wise classifier's max posterior (uint8; about 0.2 MB a frame each).
     """
 
     name = "view"
@@ -282,11 +107,11 @@ class ViewNode(Node):
         T.ODOM,
         T.DISPARITY,
         T.POINTS,
+        T.FEATURES,
         *T.CLASS.values(),
         *T.CLASS_IMAGE.values(),
         *T.FUSED.values(),
         T.MAP,
-        T.MAP_OCCUPANCY,
         T.DIAGNOSTICS,
         T.TF_STATIC,
         T.TF,
@@ -300,19 +125,28 @@ class ViewNode(Node):
         world_frame: str = "odom",
         label_classes: ClassSet = BEACH,
         max_range_m: float = DEPTH_RANGE_M,
+        ground_boxes: str = "bayes",
+        max_points: int = 4_000,
+        posteriors: bool = False,
     ) -> None:
         super().__init__()
+        if ground_boxes not in T.FUSED:
+            raise ValueError(f"ground_boxes: {ground_boxes!r} is not a fusion method {list(T.FUSED)}")
         self.rec = recording
         self.max_range_m = max_range_m
-        self.paths = _Paths(namespace)
+        self.paths = ViewPaths(namespace)
         self.world_frame = world_frame
         self.label_classes = label_classes
+        self.ground_boxes, self.max_points, self.posteriors = ground_boxes, max_points, posteriors
         self._contexts: dict[str, tuple[str, ...]] = {}
         self._statics: dict[str, Any] = {}
-        self._trajectory: list[tuple[float, float, float]] = []
+        self._path: list[tuple[float, float, float]] = []
         self._map_classes: tuple[str, ...] = label_classes.names
-        self._last_frame = 0
+        self._last_frame, self._last_stamp_ns = 0, 0
         self._counters: dict[str, tuple[float, float]] = {}
+        self._labels: OrderedDict[int, np.ndarray] = OrderedDict()  # sequence -> label ids
+        self._grids: OrderedDict[int, tuple[PatchGrid, np.ndarray | None]] = OrderedDict()  # -> grid, patch truth
+        self._waiting: OrderedDict[int, list[tuple[Envelope, Any]]] = OrderedDict()  # patch classes before features
         self._handlers = {
             T.LEFT_IMAGE: self._image,
             T.RIGHT_IMAGE: self._image,
@@ -320,19 +154,21 @@ class ViewNode(Node):
             T.RIGHT_IMAGE_COMPRESSED: self._compressed,
             T.LEFT_CAMERA_INFO: self._camera_info,
             T.RIGHT_CAMERA_INFO: self._camera_info,
-            T.LEFT_LABELS: self._labels,
+            T.LEFT_LABELS: self._ground_truth,
             T.LEFT_DEPTH: self._depth,
             T.ODOM: self._odometry,
             T.DISPARITY: self._disparity,
             T.POINTS: self._points,
+            T.FEATURES: self._features,
             **{t: self._patch_classes for t in (*T.CLASS.values(), *T.FUSED.values())},
             **{t: self._class_image for t in T.CLASS_IMAGE.values()},
             T.MAP: self._grid_map,
-            T.MAP_OCCUPANCY: self._occupancy,
             T.DIAGNOSTICS: self._diagnostics,
             T.TF_STATIC: self._tf,
             T.TF: self._tf,
         }
+        self._log_rover()
+        self._legend()
 
     # -- driving -------------------------------------------------------------------------------------------------
 
@@ -347,9 +183,9 @@ class ViewNode(Node):
             self._last_frame = max(self._last_frame, int(env.sequence))
         self._set_time(env, msg)
         handler(env, msg)
-        if env.source_time > 0:
+        if env.topic == T.MAP and env.source_time > 0:  # the last stage's output: from the camera to the screen
             latency = 1000.0 * (time.time() - env.source_time)
-            self._log(f"{self.paths.entity(T.DIAGNOSTICS)}/view/latency_ms/{env.topic}", rr.Scalars(latency))
+            self._log(f"{self.paths.diagnostics('latency')}/view/map_shown_ms", rr.Scalars(latency))
         return []
 
     def close(self) -> None:
@@ -358,15 +194,18 @@ class ViewNode(Node):
         self.rec.disconnect()
 
     def _set_time(self, env: Envelope, msg: Any) -> None:
-        """``frame`` = the envelope's sequence (the latest frame for frameless messages such as diagnostics),
-        ``stamp`` = the header stamp when it has one."""
+        """``frame`` = the envelope's sequence, ``stamp`` = its header stamp; a message of no frame (diagnostics,
+        calibration) goes on the latest frame and its stamp, so everything shares one timeline."""
         self.rec.reset_time()
-        self.rec.set_time("frame", sequence=int(env.sequence) or self._last_frame)
         header = getattr(msg, "header", None)
-        if header is not None:
-            ns = codec.stamp_ns(header)
-            if ns > 0:
-                self.rec.set_time("stamp", timestamp=np.datetime64(ns, "ns"))
+        ns = codec.stamp_ns(header) if header is not None else 0
+        if env.sequence and ns > 0:
+            self._last_stamp_ns = max(self._last_stamp_ns, ns)
+        else:
+            ns = self._last_stamp_ns
+        self.rec.set_time("frame", sequence=int(env.sequence) or self._last_frame)
+        if ns > 0:
+            self.rec.set_time("stamp", timestamp=np.datetime64(ns, "ns"))
 
     def _log(self, path: str, *archetypes: Any, static: bool = False) -> None:
         self.rec.log(path, *archetypes, static=static)
@@ -374,12 +213,23 @@ class ViewNode(Node):
     def _frame_of(self, msg: Any) -> rr.CoordinateFrame:
         return rr.CoordinateFrame(str(msg.header.frame_id) or self.world_frame)
 
-    def _context(self, path: str, class_names: Sequence[str]) -> None:
+    def _context(self, path: str, class_names: Sequence[str], *, unknown_alpha: int = 255) -> None:
         """Log the annotation context of ``path`` (static) when its class names change."""
         names = tuple(str(n) for n in class_names)
         if self._contexts.get(path) != names:
-            self._log(path, annotation_context(names), static=True)
+            self._log(path, annotation_context(names, unknown_alpha=unknown_alpha), static=True)
             self._contexts[path] = names
+            self._legend()
+
+    def _legend(self) -> None:
+        """The legend panel: every class name of the labels and of any class map seen so far."""
+        names: list[str] = list(self.label_classes.names)
+        for path, classes in self._contexts.items():
+            if path != self.paths.patches:
+                names += [n for n in classes if n not in names]
+        if self._statics.get(self.paths.legend) != names:
+            self._statics[self.paths.legend] = names
+            self._log(self.paths.legend, *legend_boxes(names), static=True)
 
     def _static_changed(self, path: str, key: Any) -> bool:
         if path in self._statics and self._statics[path] == key:
@@ -387,24 +237,21 @@ class ViewNode(Node):
         self._statics[path] = key
         return True
 
+    def _log_rover(self) -> None:
+        box = rr.Boxes3D(centers=[[0.0, 0.0, _ROVER_HALF_SIZE[2]]], half_sizes=[_ROVER_HALF_SIZE],
+                         colors=[(255, 200, 0)], fill_mode="solid")
+        self._log(self.paths.rover, box, rr.CoordinateFrame("base_link"), static=True)
+
     # -- cameras -------------------------------------------------------------------------------------------------
 
     def _image(self, env: Envelope, msg: Any) -> None:
         pixels = image_array(msg, topic=env.topic)
-        self._log(self.paths.entity(env.topic), _rr_image(pixels, msg.encoding))
+        self._log(self.paths.entity(env.topic), rr_image(pixels, msg.encoding))
 
     def _compressed(self, env: Envelope, msg: Any) -> None:
-        fmt = str(msg.format).lower()
-        if "jpeg" in fmt or "jpg" in fmt:
-            media = "image/jpeg"
-        elif "png" in fmt:
-            media = "image/png"
-        else:
-            raise ValueError(f"{env.topic}: unsupported compressed format {msg.format!r} (png or jpeg)")
-        data = np.asarray(msg.data, dtype=np.uint8)
-        if data.size == 0:
-            raise ValueError(f"{env.topic}: empty compressed image")
-        self._log(self.paths.entity(env.topic), rr.EncodedImage(contents=data.tobytes(), media_type=media))
+        """The JPEG / PNG bytes as they came: the viewer decodes them."""
+        self._log(self.paths.entity(env.topic), rr.EncodedImage(contents=_encoded_bytes(env.topic, msg),
+                                                                media_type=_media_type(env.topic, msg)))
 
     def _camera_info(self, env: Envelope, msg: Any) -> None:
         """The pinhole on the camera entity (parent of image_raw and labels), connecting it to the optical frame;
@@ -423,12 +270,19 @@ class ViewNode(Node):
             width=width,
             height=height,
             camera_xyz=rr.ViewCoordinates.RDF,
-            image_plane_distance=1.0,
+            image_plane_distance=0.5,
             **({"parent_frame": frame, "child_frame": f"tf#/{camera}"} if frame else {}),
         )
         self._log(camera, pinhole, static=True)
 
-    def _labels(self, env: Envelope, msg: Any) -> None:
+    def _ground_truth(self, env: Envelope, msg: Any) -> None:
+        """The labels over the left picture (half transparent), kept a few frames to score the methods."""
+        ids = self._label_ids(env, msg)
+        self._context(self.paths.camera(env.topic), self.label_classes.names)
+        self._log(self.paths.entity(env.topic), rr.SegmentationImage(ids, opacity=0.5))
+        _remember(self._labels, int(env.sequence), ids)
+
+    def _label_ids(self, env: Envelope, msg: Any) -> np.ndarray:
         if codec.typename_of(msg) == "sensor_msgs/msg/CompressedImage":
             ids = compressed_image_array(msg, topic=env.topic)
         else:
@@ -443,37 +297,37 @@ class ViewNode(Node):
                              f"{env.topic}: class ids {bad} are not among the {n} classes (shown as unknown)")
             log.warning("%s", self.stats.last_error)
             ids = np.where(unknown, np.uint8(UNKNOWN), ids)
-        self._context(self.paths.camera(env.topic), self.label_classes.names)
-        self._log(self.paths.entity(env.topic), rr.SegmentationImage(ids, opacity=0.5))
+        return ids
 
     def _depth(self, env: Envelope, msg: Any) -> None:
-        depth = compressed_image_array(msg, topic=env.topic)
-        if depth.ndim != 2 or depth.dtype != np.uint16:
-            raise ValueError(f"{env.topic}: depth must be a 16-bit mono PNG (mm), got {depth.dtype} {depth.shape}")
-        self._log(self.paths.entity(env.topic), rr.DepthImage(depth, meter=1000.0, colormap="turbo"))
+        """Ground-truth depth: the message's 16-bit PNG (millimetres) passed through, on the fixed range."""
+        if "png" not in str(msg.format).lower():
+            raise ValueError(f"{env.topic}: depth must be a 16-bit mono PNG (mm), got format {msg.format!r}")
+        self._log(self.paths.entity(env.topic), rr.EncodedDepthImage(
+            _encoded_bytes(env.topic, msg), media_type="image/png", meter=1000.0, colormap="turbo",
+            depth_range=(0.0, 1000.0 * self.max_range_m)))
 
     def _disparity(self, env: Envelope, msg: Any) -> None:
-        """Disparity as metric depth Z = f T / d (``DisparityImage.f``, ``.t``) where d > 0; raw disparity [px]
-        when f or T is unknown."""
+        """Disparity as metric depth Z = f T / d (``DisparityImage.f``, ``.t``) in mm where d > 0, as PNG; raw
+        disparity [px] when f or T is unknown."""
         disparity = image_array(msg.image, topic=env.topic)
         if disparity.ndim != 2 or disparity.dtype != np.float32:
             raise ValueError(f"{env.topic}: disparity must be 32FC1, got {msg.image.encoding!r}")
         ft = float(msg.f) * float(msg.t)
-        valid = np.isfinite(disparity) & (disparity > 0)
         if ft <= 0:
+            valid = np.isfinite(disparity) & (disparity > 0)
             self._log(self.paths.entity(env.topic), rr.DepthImage(np.where(valid, disparity, 0).astype(np.float32),
                                                                   meter=1.0, colormap="turbo"))
             return
-        self._log(self.paths.entity(env.topic), rr.DepthImage(depth_mm(disparity, ft, self.max_range_m), meter=1000.0,
-                                                              colormap="turbo",
-                                                              depth_range=(0.0, 1000.0 * self.max_range_m)))
+        self._log(self.paths.entity(env.topic), depth_png(depth_mm(disparity, ft, self.max_range_m),
+                                                          max_range_m=self.max_range_m))
 
     # -- 3-D -----------------------------------------------------------------------------------------------------
 
     def _points(self, env: Envelope, msg: Any) -> None:
         xyz = pointcloud_array(msg, topic=env.topic)
-        xyz = xyz[np.isfinite(xyz).all(axis=1)]
-        self._log(self.paths.entity(env.topic), rr.Points3D(xyz, radii=0.01), self._frame_of(msg))
+        xyz = decimate(xyz[np.isfinite(xyz).all(axis=1)], self.max_points)
+        self._log(self.paths.entity(env.topic), rr.Points3D(xyz, radii=0.015), self._frame_of(msg))
 
     def _tf(self, env: Envelope, msg: Any) -> None:
         static = env.topic == T.TF_STATIC
@@ -485,41 +339,58 @@ class ViewNode(Node):
             tr = t.transform
             transform = rr.Transform3D(
                 translation=[tr.translation.x, tr.translation.y, tr.translation.z],
-                quaternion=rr.Quaternion(xyzw=_quaternion(tr.rotation)),
+                quaternion=rr.Quaternion(xyzw=quaternion(tr.rotation)),
                 parent_frame=parent,
                 child_frame=child,
             )
             self._log(f"{env.topic}/{rr.escape_entity_path_part(child)}", transform, static=static)
 
     def _odometry(self, env: Envelope, msg: Any) -> None:
-        """The growing trajectory (odom frame) and the odom -> base_link transform."""
+        """The odom -> base_link transform, and the path so far (a point every 5 cm, at most 2,000 drawn)."""
         pose = msg.pose.pose
         position = (float(pose.position.x), float(pose.position.y), float(pose.position.z))
         if not np.all(np.isfinite(position)):
             raise ValueError(f"{env.topic}: non-finite odometry position {position}")
-        self._trajectory.append(position)
-        if len(self._trajectory) > _MAX_TRAJECTORY:
-            self._trajectory = self._trajectory[::2]
-        path = self.paths.entity(env.topic)
         parent = str(msg.header.frame_id) or self.world_frame
         child = str(msg.child_frame_id) or "base_link"
-        self._log(
-            path,
-            rr.LineStrips3D([self._trajectory], radii=0.02, colors=[(255, 200, 0)]),
-            rr.CoordinateFrame(parent),
-            rr.Transform3D(
-                translation=list(position),
-                quaternion=rr.Quaternion(xyzw=_quaternion(pose.orientation)),
-                parent_frame=parent,
-                child_frame=child,
-            ),
-        )
+        rotation = rr.Quaternion(xyzw=quaternion(pose.orientation))
+        transform = rr.Transform3D(translation=list(position), quaternion=rotation, parent_frame=parent,
+                                   child_frame=child)
+        path = self.paths.entity(env.topic)
+        if self._path and np.hypot(*np.subtract(position, self._path[-1])[:2]) < _PATH_STEP_M:
+            self._log(path, transform, rr.CoordinateFrame(parent))
+            return
+        self._path.append(position)
+        if len(self._path) > _MAX_PATH:
+            self._path = self._path[::2]
+        self._log(path, transform, rr.CoordinateFrame(parent),
+                  rr.LineStrips3D([self._path], radii=0.03, colors=[(255, 200, 0)]))
 
-    # -- classes -------------------------------------------------------------------------------------------------
+    # -- features and classes ------------------------------------------------------------------------------------
+
+    def _features(self, env: Envelope, msg: Any) -> None:
+        """The patch grid over the picture and its coverage; the grid (and the patch truth of a labelled frame) is
+        kept to paint and score the class messages of the frame."""
+        grid = features_from_msg(msg).grid
+        if grid.ids.size == 0:
+            return
+        self._context(self.paths.patches, ("no patch", "patch", "patch edge"), unknown_alpha=0)
+        self._log(self.paths.patches, rr.SegmentationImage(_patch_ids(grid.ids), opacity=0.35))
+        self._log(self.paths.coverage, rr.Scalars(100.0 * float((grid.ids >= 0).mean())))
+        seq = int(env.sequence)
+        labels = self._labels.get(seq)
+        truth = None
+        if labels is not None and labels.shape == grid.ids.shape:
+            counts = patch_label_counts(labels, grid, n_classes=len(self.label_classes.names))
+            truth = majority_patch_truth(counts)
+        _remember(self._grids, seq, (grid, truth))
+        for waiting_env, waiting_msg in self._waiting.pop(seq, []):
+            self._set_time(waiting_env, waiting_msg)
+            self._overlay_patches(waiting_env, waiting_msg)
 
     def _patch_classes(self, env: Envelope, msg: Any) -> None:
-        """Patch-wise classes as flat boxes at the cell centres, coloured by class id through the entity's own
-        annotation context (the color, texture and range class spaces differ, so they share no parent)."""
+        """A modality's or fusion method's patch classes: painted over the picture (and scored) once the frame's
+        grid is known, and, for the ``ground_boxes`` method, flat boxes at the cell centres in 3-D."""
         n, k = int(msg.n_patches), len(msg.class_names)
         centers = np.asarray(msg.cell_centers, dtype=np.float32)
         labels = np.asarray(msg.labels, dtype=np.uint8)
@@ -528,12 +399,39 @@ class ViewNode(Node):
                              f"(expected {2 * n}) and {labels.size} labels (expected {n})")
         if k == 0:
             raise ValueError(f"{env.topic}: PatchClasses without class_names")
-        path = self.paths.entity(env.topic)
-        self._context(path, msg.class_names)
         if env.topic in T.FUSED.values():
             self._map_classes = tuple(str(c) for c in msg.class_names)
-        xy = centers.reshape(n, 2)
+        seq = int(env.sequence)
+        if seq in self._grids:
+            self._overlay_patches(env, msg)
+        else:
+            _remember(self._waiting, seq, [*self._waiting.get(seq, []), (env, msg)])
+        if env.topic == T.FUSED[self.ground_boxes]:
+            self._ground_patches(env, msg, centers.reshape(n, 2), labels)
+
+    def _overlay_patches(self, env: Envelope, msg: Any) -> None:
+        """Patch labels painted through the frame's grid over the picture; accuracy against the patch truth."""
+        grid, truth = self._grids[int(env.sequence)]
+        labels = np.asarray(msg.labels, dtype=np.uint8)
+        if labels.size != grid.n_patches:
+            return  # features and classes of different runs of a frame: nothing to paint
+        method = str(msg.method) or env.topic.rsplit("/", 1)[-1]
+        if method not in T.CLASS_IMAGE:  # color and texture are shown pixel by pixel (their ClassImage)
+            path = self.paths.overlay(method)
+            self._context(path, msg.class_names, unknown_alpha=0)
+            self._log(path, rr.SegmentationImage(paint_patches(labels, grid), opacity=0.6))
+        if truth is not None:
+            scored = _in_label_ids(labels, msg.class_names, self.label_classes.names)
+            if scored is not None:
+                accuracy = frame_accuracy(truth, scored)
+                if np.isfinite(accuracy):
+                    self._log(f"{self.paths.accuracy}/{method}", rr.Scalars(100.0 * accuracy))
+
+    def _ground_patches(self, env: Envelope, msg: Any, xy: np.ndarray, labels: np.ndarray) -> None:
+        path = self.paths.entity(env.topic)
+        self._context(path, msg.class_names)
         half = 0.5 * float(msg.cell_size) if msg.cell_size > 0 else 0.1
+        n = len(labels)
         boxes = rr.Boxes3D(
             centers=np.column_stack((xy, np.zeros(n, dtype=np.float32))),
             half_sizes=np.tile(np.array([half, half, _PATCH_Z], dtype=np.float32), (n, 1)),
@@ -543,8 +441,8 @@ class ViewNode(Node):
         self._log(path, boxes, self._frame_of(msg))
 
     def _class_image(self, env: Envelope, msg: Any) -> None:
-        """ML labels as a segmentation image (argmax of the posteriors when no labels were sent) and the max
-        posterior as a grey image below it."""
+        """Pixel-wise ML labels over the picture (argmax of the posteriors when no labels were sent); the max
+        posterior as a uint8 image when asked for."""
         k = len(msg.class_names)
         probabilities = image_array(msg.probabilities, topic=env.topic)
         if probabilities.ndim == 2:
@@ -561,105 +459,119 @@ class ViewNode(Node):
         else:
             labels = np.where(finite, np.argmax(np.nan_to_num(probabilities, nan=-1.0), axis=2), UNKNOWN)
             labels = labels.astype(np.uint8)
-        best = np.where(finite, np.nanmax(np.where(finite[..., None], probabilities, 0), axis=2), 0)
-        path = self.paths.entity(env.topic)
-        self._context(path.rsplit("/", 1)[0], msg.class_names)
-        self._log(path, rr.SegmentationImage(labels))
-        best8 = np.rint(255.0 * best).astype(np.uint8)  # a quarter of float32's bytes; 1/255 is finer than the eye
-        self._log(f"{path}/max_posterior", rr.DepthImage(best8, meter=255.0, colormap="viridis",
-                                                         depth_range=(0.0, 255.0)))
+        modality = str(msg.modality) or env.topic.rsplit("/", 2)[-2]
+        path = self.paths.overlay(modality)
+        self._context(path, msg.class_names, unknown_alpha=0)
+        self._log(path, rr.SegmentationImage(labels, opacity=0.6))
+        if self.posteriors:
+            best = np.where(finite, np.nanmax(np.where(finite[..., None], probabilities, 0), axis=2), 0)
+            best8 = np.rint(255.0 * best).astype(np.uint8)
+            self._log(f"{self.paths.entity(env.topic)}/max_posterior",
+                      rr.DepthImage(best8, meter=255.0, colormap="viridis", depth_range=(0.0, 255.0)))
 
     # -- map -----------------------------------------------------------------------------------------------------
 
     def _grid_map(self, env: Envelope, msg: Any) -> None:
-        """Each class-id layer as a segmentation image (+x right, +y up), other layers (cost ...) as scalar images,
+        """Each class-id layer as a segmentation image (+x right, +y up), other layers (cost ...) on a colour scale,
         and the first class-id layer as a coloured ``GridMap`` on the ground in the 3-D view."""
         layers = grid_map_layers(msg, topic=env.topic).layers
         root = self.paths.entity(env.topic)
         self._context(f"{root}/layers", self._map_classes)
-        colors = color_table(self._map_classes)
         grid_logged = False
         for name, layer in layers.items():
-            image = _north_up(layer)
+            image = north_up(layer)
             path = self.paths.map_layer(name)
             if name in MAP_METHODS:
-                ids = _class_ids(image)
+                ids = class_ids(image)
                 self._log(path, rr.SegmentationImage(ids))
                 if not grid_logged:
-                    self._log(f"{root}/grid", self._ground_grid(msg, ids[::-1], colors), self._frame_of(msg))
+                    colors = color_table(self._map_classes)
+                    self._log(f"{root}/grid", _ground_grid(msg, ids[::-1], colors), self._frame_of(msg))
                     grid_logged = True
             else:
-                self._log(path, rr.Image(np.nan_to_num(image, nan=0.0).astype(np.float32)))
-
-    def _ground_grid(self, msg: Any, ids_y_up: np.ndarray, colors: np.ndarray) -> rr.GridMap:
-        """A coloured ``rr.GridMap`` (row 0 = smallest y, as rerun lays out grid maps) at the map's pose."""
-        height, width = ids_y_up.shape
-        rgba = np.dstack((colors[ids_y_up], np.where(ids_y_up == UNKNOWN, 0, 200).astype(np.uint8)))
-        pose = msg.info.pose
-        q = _quaternion(pose.orientation)
-        centre = np.array([pose.position.x, pose.position.y, pose.position.z])
-        corner = centre + _rotate(q, np.array([-msg.info.length_x / 2, -msg.info.length_y / 2, 0.0]))
-        return rr.GridMap(
-            data=np.ascontiguousarray(rgba).tobytes(),
-            format=rr.components.ImageFormat(width=width, height=height, color_model="RGBA", channel_datatype="U8"),
-            cell_size=float(msg.info.resolution),
-            translation=corner.tolist(),
-            quaternion=rr.Quaternion(xyzw=q),
-        )
-
-    def _occupancy(self, env: Envelope, msg: Any) -> None:
-        width, height = int(msg.info.width), int(msg.info.height)
-        data = np.asarray(msg.data, dtype=np.int8)
-        if data.size != width * height:
-            raise ValueError(f"{env.topic}: OccupancyGrid {width}x{height} has {data.size} values")
-        origin = msg.info.origin
-        self._log(
-            self.paths.entity(env.topic),
-            rr.GridMap(
-                data=data.tobytes(),
-                format=rr.components.ImageFormat(width=width, height=height, color_model="L", channel_datatype="U8"),
-                cell_size=float(msg.info.resolution),
-                translation=[origin.position.x, origin.position.y, origin.position.z],
-                quaternion=rr.Quaternion(xyzw=_quaternion(origin.orientation)),
-                colormap=rr.components.Colormap.RvizMap,
-            ),
-            self._frame_of(msg),
-        )
+                values = np.nan_to_num(image, nan=0.0).astype(np.float32)
+                top = float(values.max()) if values.size and values.max() > 0 else 1.0
+                self._log(path, rr.DepthImage(values, meter=1.0, colormap="inferno", depth_range=(0.0, top)))
 
     # -- diagnostics ---------------------------------------------------------------------------------------------
 
     def _diagnostics(self, env: Envelope, msg: Any) -> None:
-        """Every numeric KeyValue of every status as a scalar series ``diagnostics/<stage>/<key>`` (counters,
-        processing and latency percentiles, accuracy_* ...), plus ``rate_hz``: frames per second from the ``in``
-        counter between two reports."""
-        root = self.paths.entity(T.DIAGNOSTICS)
+        """Every numeric KeyValue of every status as ``diagnostics/<group>/<stage>/<key>`` (the plot it belongs on:
+        :func:`services.viewer.layout.diagnostic_group`), plus ``throughput/<stage>/rate_hz``: frames per second
+        from the ``in`` counter between two reports."""
         stamp_s = codec.stamp_ns(msg.header) / 1e9
         for status in msg.status:
             stage = "/".join(rr.escape_entity_path_part(p) for p in str(status.name).split("/") if p) or "unnamed"
-            for kv in status.values:
-                value = _number(kv.value)
+            counts = {str(kv.key): number(kv.value) for kv in status.values}
+            for key, value in counts.items():
                 if value is not None:
-                    self._log(f"{root}/{stage}/{rr.escape_entity_path_part(str(kv.key))}", rr.Scalars(value))
-            counts = {str(kv.key): _number(kv.value) for kv in status.values}
+                    path = f"{self.paths.diagnostics(diagnostic_group(key))}/{stage}/{rr.escape_entity_path_part(key)}"
+                    self._log(path, rr.Scalars(value))
             received = counts.get("in")
             if received is None or stamp_s <= 0:
                 continue
             previous = self._counters.get(stage)
             self._counters[stage] = (stamp_s, received)
             if previous is not None and stamp_s > previous[0]:
-                self._log(f"{root}/{stage}/rate_hz", rr.Scalars((received - previous[1]) / (stamp_s - previous[0])))
+                rate = (received - previous[1]) / (stamp_s - previous[0])
+                self._log(f"{self.paths.diagnostics('throughput')}/{stage}/rate_hz", rr.Scalars(rate))
 
 
-def _rr_image(pixels: np.ndarray, encoding: str) -> rr.Image:
-    """An ``rr.Image`` of decoded pixels (RGB order already): mono, RGB, RGBA or a float/int scalar image."""
-    if pixels.ndim == 2:
-        return rr.Image(np.ascontiguousarray(pixels), color_model="L")
-    channels = pixels.shape[2]
-    if channels in (3, 4) and pixels.dtype in (np.uint8, np.uint16):
-        return rr.Image(np.ascontiguousarray(pixels), color_model="RGB" if channels == 3 else "RGBA")
-    if channels == 1:
-        return rr.Image(np.ascontiguousarray(pixels[..., 0]), color_model="L")
-    raise ValueError(f"image encoding {encoding!r} ({channels} channels) cannot be shown")
+def _remember(cache: OrderedDict, key: int, value: Any) -> None:
+    """Keep ``value`` under ``key`` among the last :data:`_KEEP_FRAMES` frames."""
+    cache[key] = value
+    cache.move_to_end(key)
+    while len(cache) > _KEEP_FRAMES:
+        cache.popitem(last=False)
+
+
+def _patch_ids(ids: np.ndarray) -> np.ndarray:
+    """The patch grid as segmentation ids: 255 (transparent) in no patch, else patch / patch edge."""
+    edges = patch_edges(ids)
+    return np.select([edges == EDGE, edges == PATCH], [np.uint8(2), np.uint8(1)], np.uint8(UNKNOWN))
+
+
+def _in_label_ids(labels: np.ndarray, class_names: Sequence[str], label_names: Sequence[str]) -> np.ndarray | None:
+    """A method's labels as ids of the label classes (by name), or None when it has classes the labels lack."""
+    names = [str(n) for n in class_names]
+    if any(n not in label_names for n in names):
+        return None
+    lut = np.full(UNKNOWN + 1, UNKNOWN, dtype=np.uint8)
+    lut[: len(names)] = [list(label_names).index(n) for n in names]
+    return lut[labels]
+
+
+def _encoded_bytes(topic: str, msg: Any) -> bytes:
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if data.size == 0:
+        raise ValueError(f"{topic}: empty compressed image")
+    return data.tobytes()
+
+
+def _media_type(topic: str, msg: Any) -> str:
+    fmt = str(msg.format).lower()
+    if "jpeg" in fmt or "jpg" in fmt:
+        return "image/jpeg"
+    if "png" in fmt:
+        return "image/png"
+    raise ValueError(f"{topic}: unsupported compressed format {msg.format!r} (png or jpeg)")
+
+
+def _ground_grid(msg: Any, ids_y_up: np.ndarray, colors: np.ndarray) -> rr.GridMap:
+    """A coloured ``rr.GridMap`` (row 0 = smallest y, as rerun lays out grid maps) at the map's pose."""
+    height, width = ids_y_up.shape
+    rgba = np.dstack((colors[ids_y_up], np.where(ids_y_up == UNKNOWN, 0, 200).astype(np.uint8)))
+    pose = msg.info.pose
+    q = quaternion(pose.orientation)
+    centre = np.array([pose.position.x, pose.position.y, pose.position.z])
+    corner = centre + rotate(q, np.array([-msg.info.length_x / 2, -msg.info.length_y / 2, 0.0]))
+    return rr.GridMap(
+        data=np.ascontiguousarray(rgba).tobytes(),
+        format=rr.components.ImageFormat(width=width, height=height, color_model="RGBA", channel_datatype="U8"),
+        cell_size=float(msg.info.resolution),
+        translation=corner.tolist(),
+        quaternion=rr.Quaternion(xyzw=q),
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -674,23 +586,34 @@ def main_cli(args: argparse.Namespace) -> int:
 
 
 def main(args: argparse.Namespace, bus_options: Any) -> int:
-    """Open the sinks, build the node and serve it behind zenoh until stopped; returns 0."""
+    """Open the sinks (and the web viewer with ``--web``), build the node and serve it behind zenoh until stopped;
+    returns 0."""
     from services.runtime import bus
 
     namespace = bus_options.namespace
-    world_frame = getattr(args, "world_frame", "odom")
+    web = getattr(args, "web", False)
+    serve_port = getattr(args, "serve_port", DEFAULT_GRPC_PORT)
+    ground_boxes = getattr(args, "ground_boxes", "bayes")
     recording = open_sink(
         save=args.save,
         spawn=args.spawn,
         connect=args.connect,
-        serve=args.serve,
+        serve=args.serve or web,
         serve_host=args.serve_host,
-        serve_port=getattr(args, "serve_port", DEFAULT_GRPC_PORT),
-        default_blueprint=blueprint(namespace, world_frame=world_frame),
+        serve_port=serve_port,
+        default_blueprint=blueprint(namespace, ground_boxes=ground_boxes),
     )
     classes = MARS if getattr(args, "label_classes", "beach") == "mars" else BEACH
-    node = ViewNode(recording, namespace=namespace, world_frame=world_frame, label_classes=classes)
+    node = ViewNode(recording, namespace=namespace, world_frame=getattr(args, "world_frame", "odom"),
+                    label_classes=classes, ground_boxes=ground_boxes, posteriors=getattr(args, "posteriors", False))
+    viewer = None
     try:
+        if web:
+            viewer = WebViewer(grpc_url(args.serve_host, serve_port), host=args.serve_host,
+                               port=getattr(args, "web_port", DEFAULT_WEB_PORT))
+            print(f"view: open {viewer.url} in a browser", flush=True)
         return bus.serve(node, bus_options, idle_timeout=getattr(args, "idle_timeout", None))
     finally:
+        if viewer is not None:
+            viewer.close()
         node.close()

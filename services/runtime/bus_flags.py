@@ -16,6 +16,7 @@ if TYPE_CHECKING:
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 """Where a service looks for the router when given neither ``--connect`` nor ``--zenoh-config``."""
 RERUN_GRPC_PORT = 9876
+WEB_VIEWER_PORT = 9090  # Rerun's web viewer, served by `terrain service view --web`
 """Port of the Rerun sink's gRPC server (``view --serve``; bound on loopback unless asked otherwise)."""
 PEER_LISTEN = "tcp/127.0.0.1:0"
 """What a peer listens on when given ``--mode peer`` without ``--listen`` or ``--zenoh-config`` (zenoh's own peer

@@ -15,7 +15,7 @@ from tqdm import tqdm
 from pipeline.classes import FUSION_METHODS, UNKNOWN
 from pipeline.classify.terrain_models import TerrainModels
 from pipeline.evaluation.experiment import MethodPredictions, score_predictions
-from pipeline.evaluation.metrics import json_float, method_json, successive_frame_statistics
+from pipeline.evaluation.metrics import frame_accuracy, json_float, method_json, successive_frame_statistics
 from pipeline.features.frame import extract_features, patch_truth
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from pipeline.mapping.terrain_map import TerrainMap
@@ -44,12 +44,6 @@ def modality_truth(truth: np.ndarray, class_to_truth: tuple[int, ...], posterior
     scored = lut[truth]
     scored[~np.isfinite(posteriors).all(axis=1)] = UNKNOWN
     return scored
-
-
-def frame_accuracy(truth: np.ndarray, labels: np.ndarray) -> float:
-    """Share of a frame's known-truth patches labelled right (NaN when none is known)."""
-    known = truth != UNKNOWN
-    return float((truth[known] == labels[known]).mean()) if known.any() else float("nan")
 
 
 def evaluate_recording(

@@ -12,11 +12,11 @@ import numpy as np
 from pipeline.classes import FUSION_METHODS, UNKNOWN
 from pipeline.classify.terrain_models import ClassSetup
 from pipeline.evaluation.experiment import MethodPredictions, score_predictions
-from pipeline.evaluation.metrics import successive_frame_statistics
+from pipeline.evaluation.metrics import frame_accuracy, successive_frame_statistics
 from pipeline.features.patches import majority_patch_truth, patch_label_counts
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from schemas import topics as T
-from services.commands.eval.eval_recording import frame_accuracy, modality_truth
+from services.commands.eval.eval_recording import modality_truth
 from services.commands.eval.report import markdown_table
 from services.io.results import CLASS_TOPICS, read_results
 

@@ -27,8 +27,12 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
     entities = Counter()
     for chunk in rr.chunk.RrdReader(str(tmp_path / "t.rrd")).stream():
         entities[str(chunk.entity_path)] += chunk.num_rows
-    for path in ("/rover/stereo/left/image_raw/compressed", "/rover/stereo/points2", "/rover/terrain/fused/bayes",
-                 "/rover/terrain/class/color/image", "/rover/terrain/map/grid"):
+    stages = ("/rover/stereo/left/image_raw/compressed", "/rover/stereo/disparity", "/rover/stereo/points2",
+              "/rover/stereo/left/patches", *(f"/rover/stereo/left/classes/{m}" for m in (
+                  "color", "texture", "range", "bayes", "meta", "data")),
+              "/rover/terrain/fused/bayes", "/rover/terrain/map/grid", "/rover/terrain/map/layers/cost",
+              "/rover/terrain/accuracy/bayes", "/rover/terrain/features/coverage")
+    for path in stages:
         assert entities[path] >= 3, (path, entities[path])  # one row per frame (+ static context)
 
 

@@ -13,22 +13,24 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
+from pipeline.features.frame import FrameFeatures
+from pipeline.features.patches import block_patches, paint_patches
 from pipeline.sensors.camera import PinholeCamera
 from schemas import images
 from schemas import topics as T
 from schemas.codec import encode, header, make
 from services.cli.streaming import add_view_arguments
 from services.io.camera_info import camera_info_for
-from services.nodes.view import (
-    ViewNode,
-    annotation_context,
-    open_sink,
-)
+from services.io.messages import features_msg
+from services.nodes.view import ViewNode
+from services.viewer.layout import annotation_context
+from services.viewer.sinks import open_sink
 from services.runtime.node import Envelope, collect, out, run
 
 T0 = 1_700_000_000_000_000_000
 W, H = 64, 48
-N_PATCHES = 10
+GRID = block_patches((H, W), block=16)  # 3 x 4 image blocks
+N_PATCHES = GRID.n_patches
 CLASSES = ["rock", "sand", "grass"]
 
 
@@ -54,18 +56,31 @@ def _grid_map(stamp: int, rng: np.random.Generator) -> object:
 
 
 def _diagnostics(stamp: int, frame: int) -> object:
-    values = {"in": 10 * frame, "out": 10 * frame, "dropped": 0, "bad": 0, "processing_ms_p50": 12.5,
-              "processing_ms_p99": 30.0, "latency_ms_p50": 40.0, "latency_ms_p99": "nan", "accuracy_bayes": 0.8}
+    values = {"in": 10 * frame, "out": 10 * frame, "dropped": 0, "bad": 0, "bad.no_pose": 1, "processing_ms_p50": 12.5,
+              "processing_ms_p99": 30.0, "latency_ms_p50": 40.0, "latency_ms_p99": "nan"}
     status = make("diagnostic_msgs/msg/DiagnosticStatus", level=0, name="fuse", message="ok",
                   values=[make("diagnostic_msgs/msg/KeyValue", key=k, value=str(v)) for k, v in values.items()])
     return make("diagnostic_msgs/msg/DiagnosticArray", header=header(stamp, ""), status=[status])
 
 
+def _features(seq: int, stamp: int) -> object:
+    n = N_PATCHES
+    f = FrameFeatures(sequence=seq, stamp_ns=stamp, grid=GRID, color=None, texture=None,
+                      patch_color=np.zeros((n, 3), np.float32), patch_texture=np.zeros((n, 3), np.float32),
+                      patch_range=np.full((n, 3), np.nan, np.float32), has_range=False, coverage=1.0, cell_centers=None,
+                      rover_xy=None, camera_to_world=np.eye(4))
+    return features_msg(f, source_time=0.0)
+
+
 def _frame(seq: int, rng: np.random.Generator) -> list[Envelope]:
+    """One frame's messages; the bayes labels are the patch truth but for patch 0 (accuracy (n - 1) / n); in frame
+    3 the fused classes come before the features (painted once the grid arrives)."""
     stamp = T0 + seq * 1_000_000_000
     rgb = rng.integers(0, 256, size=(H, W, 3), dtype=np.uint8)
-    labels = rng.integers(0, 3, size=(H, W), dtype=np.uint8)
-    labels[0, :4] = 255
+    truth = rng.integers(0, 3, size=N_PATCHES).astype(np.uint8)
+    labels = paint_patches(truth, GRID)
+    bayes = truth.copy()
+    bayes[0] = (truth[0] + 1) % 3
     disparity = rng.uniform(1, 32, size=(H, W)).astype(np.float32)
     disparity[0, 0] = np.nan
     cam = PinholeCamera(width=W, height=H, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
@@ -73,7 +88,7 @@ def _frame(seq: int, rng: np.random.Generator) -> list[Envelope]:
     pts[0] = np.nan
     post = rng.dirichlet(np.ones(3), size=(H, W)).astype(np.float32)
     patch_post = rng.dirichlet(np.ones(3), size=N_PATCHES).astype(np.float32)
-    cells = rng.integers(-10, 10, size=(N_PATCHES, 2)).astype(np.int32)
+    cells = GRID.cells
     src = 1.0e9  # a source publish time in the past: latency is logged
     msgs = {
         T.LEFT_IMAGE: images.image_msg(rgb, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
@@ -85,6 +100,7 @@ def _frame(seq: int, rng: np.random.Generator) -> list[Envelope]:
                           image=images.image_msg(disparity, stamp_ns=stamp, frame_id="left_camera_optical_frame"),
                           f=50.0, t=0.19, min_disparity=0.0, max_disparity=64.0),
         T.POINTS: images.pointcloud_msg(pts, stamp_ns=stamp, frame_id="base_link"),
+        T.FEATURES: _features(seq, stamp),
         T.CLASS_IMAGE["color"]: make(
             "terrain_msgs/msg/ClassImage", header=header(stamp, "left_camera_optical_frame"), sequence=seq,
             modality="color", class_names=CLASSES,
@@ -96,13 +112,15 @@ def _frame(seq: int, rng: np.random.Generator) -> list[Envelope]:
             class_names=CLASSES, modalities=["color", "texture", "range"], kind="ground", cell_size=0.2,
             rover_pose=_pose(0.1 * seq), n_patches=N_PATCHES, cells=cells.ravel(),
             cell_centers=((cells + 0.5) * 0.2).astype(np.float32).ravel(), posteriors=patch_post.ravel(),
-            labels=patch_post.argmax(axis=1).astype(np.uint8), confidence=np.full(N_PATCHES, 0.5, np.float32),
+            labels=bayes, confidence=np.full(N_PATCHES, 0.5, np.float32),
             missing=np.zeros(N_PATCHES, np.uint8)),
         T.MAP: _grid_map(stamp, rng),
         T.ODOM: make("nav_msgs/msg/Odometry", header=header(stamp, "odom"), child_frame_id="base_link",
                      pose=make("geometry_msgs/msg/PoseWithCovariance", pose=_pose(0.1 * seq))),
         T.DIAGNOSTICS: _diagnostics(stamp, seq),
     }
+    if seq == 3:
+        msgs[T.FEATURES] = msgs.pop(T.FEATURES)
     envs = [out(topic, msg, 0 if topic in (T.LEFT_CAMERA_INFO, T.DIAGNOSTICS) else seq, src)
             for topic, msg in msgs.items()]
     for env in envs:  # over the wire: CDR bytes only, decoded by the node
@@ -135,37 +153,75 @@ def _rows(path: Path) -> tuple[Counter, Counter]:
 
 def test_every_entity_is_logged_once_per_frame(recording: tuple[Path, ViewNode]) -> None:
     path, node = recording
-    assert node.stats.received == 1 + 3 * 11
+    assert node.stats.received == 1 + 3 * 12
     assert node.stats.bad == 0
     temporal, static = _rows(path)
     per_frame = [
         "/rover/stereo/left/image_raw",
         "/rover/stereo/right/image_raw/compressed",
         "/rover/stereo/left/labels",
+        "/rover/stereo/left/patches",
+        "/rover/stereo/left/classes/color",
+        "/rover/stereo/left/classes/bayes",
         "/rover/stereo/disparity",
         "/rover/stereo/points2",
-        "/rover/terrain/class/color/image",
-        "/rover/terrain/class/color/image/max_posterior",
         "/rover/terrain/fused/bayes",
         "/rover/terrain/map/layers/majority",
         "/rover/terrain/map/layers/cost",
         "/rover/terrain/map/grid",
-        "/rover/odom",
-        "/rover/diagnostics/fuse/in",
-        "/rover/diagnostics/fuse/processing_ms_p50",
-        "/rover/diagnostics/fuse/accuracy_bayes",
-        "/rover/diagnostics/view/latency_ms/terrain/fused/bayes",
+        "/rover/terrain/accuracy/bayes",
+        "/rover/terrain/features/coverage",
+        "/rover/diagnostics/counts/fuse/in",
+        "/rover/diagnostics/processing/fuse/processing_ms_p50",
+        "/rover/diagnostics/latency/fuse/latency_ms_p50",
+        "/rover/diagnostics/problems/fuse/bad",
+        "/rover/diagnostics/problems/fuse/bad.no_pose",
+        "/rover/diagnostics/latency/view/map_shown_ms",
     ]
     assert {e: temporal[e] for e in per_frame} == dict.fromkeys(per_frame, 3)
-    assert temporal["/rover/diagnostics/fuse/rate_hz"] == 2  # between reports 1-2 and 2-3
-    assert "/rover/diagnostics/fuse/latency_ms_p99" not in temporal  # "nan" is not a value
+    assert temporal["/rover/diagnostics/throughput/fuse/rate_hz"] == 2  # between reports 1-2 and 2-3
+    assert "/rover/diagnostics/latency/fuse/latency_ms_p99" not in temporal  # "nan" is not a value
+    assert not [e for e in temporal if e.endswith("max_posterior")]  # only on demand (posteriors=True)
+    assert temporal["/rover/odom"] == 3  # the transform and the path (the rover moved 10 cm a frame)
     # static: the pinhole and the labels' context on the camera (the calibration never changed, so once), the tf,
-    # and one context per class-map parent
+    # one context per class map, the rover's box, the legend (once per new class set: labels, patch grid)
     assert static["/rover/stereo/left"] == 2
-    for entity in ("/tf_static/left_camera_optical_frame", "/rover/terrain/class/color", "/rover/terrain/fused/bayes",
-                   "/rover/terrain/map/layers"):
+    for entity in ("/tf_static/left_camera_optical_frame", "/rover/stereo/left/classes/color",
+                   "/rover/stereo/left/classes/bayes", "/rover/terrain/fused/bayes", "/rover/terrain/map/layers",
+                   "/rover/base_link"):
         assert static[entity] == 1, entity
+    assert static["/rover/legend"] >= 1
     assert len(RrdReader(path).blueprints()) == 1
+
+
+def _scalars(path: Path, entity: str) -> list[float]:
+    values = []
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path != entity:
+            continue
+        batch = chunk.to_record_batch()
+        col = next(n for n in batch.schema.names if "Scalars:scalars" in n)
+        values += [v[0] for v in batch.column(col).to_pylist()]
+    return values
+
+
+def test_accuracy_against_the_labels_and_coverage_per_frame(recording: tuple[Path, ViewNode]) -> None:
+    path, _ = recording
+    expected = 100.0 * (N_PATCHES - 1) / N_PATCHES  # one patch of the bayes labels is wrong in every frame
+    assert _scalars(path, "/rover/terrain/accuracy/bayes") == pytest.approx([expected] * 3)
+    assert _scalars(path, "/rover/terrain/features/coverage") == pytest.approx([100.0] * 3)
+
+
+def test_patch_classes_are_painted_on_their_patches() -> None:
+    from services.nodes.view import _patch_ids
+    from services.viewer.convert import patch_edges
+
+    ids = GRID.ids
+    edges = patch_edges(ids)
+    assert edges[0, 15] == 2 and edges[15, 0] == 2 and edges[5, 5] == 1  # block borders at 16 px
+    masked = ids.copy()
+    masked[:, :16] = -1
+    assert (_patch_ids(masked)[:, :16] == 255).all()
 
 
 def test_annotation_context_and_values_are_stored(recording: tuple[Path, ViewNode]) -> None:
@@ -176,13 +232,7 @@ def test_annotation_context_and_values_are_stored(recording: tuple[Path, ViewNod
     text = str(batch.column(column).to_pylist())
     for name in (*CLASSES, "unknown"):
         assert name in text
-    temporal = [c for c in RrdReader(path).stream().to_chunks() if c.entity_path == "/rover/diagnostics/fuse/in"]
-    values = []
-    for chunk in temporal:
-        batch = chunk.to_record_batch()
-        col = next(n for n in batch.schema.names if "Scalars:scalars" in n)
-        values += [v[0] for v in batch.column(col).to_pylist()]
-    assert values == [10.0, 20.0, 30.0]
+    assert _scalars(path, "/rover/diagnostics/counts/fuse/in") == [10.0, 20.0, 30.0]
 
 
 def test_annotation_context() -> None:
@@ -252,6 +302,23 @@ def test_serve_binds_loopback_only(tmp_path: Path) -> None:
         node.close()
 
 
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc/net/tcp")
+def test_web_viewer_binds_loopback_only_and_serves_the_page() -> None:
+    import urllib.request
+
+    from services.viewer.sinks import WebViewer, grpc_url
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with WebViewer(grpc_url("127.0.0.1", 9876), port=port) as viewer:
+        assert _listening(port) == ["0100007F"]
+        assert viewer.url == f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as page:
+            assert b"Rerun" in page.read()
+    assert _listening(port) == []
+
+
 def test_sinks_and_flags(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no sink"):
         open_sink()
@@ -282,7 +349,7 @@ def test_main_serves_behind_zenoh_until_idle(tmp_path: Path) -> None:
 
 
 def test_stereo_depth_is_millimetres_on_a_fixed_range() -> None:
-    from services.nodes.view import depth_mm
+    from services.viewer.convert import depth_mm
 
     disparity = np.array([[50.0 * 0.19 / 2.0, np.nan, -1.0, 50.0 * 0.19 / 9.5, 0.0]], np.float32)  # Z = 2 m, ..., 9.5 m
     got = depth_mm(disparity, 50.0 * 0.19, 8.0)

@@ -1,0 +1,1 @@
+"""What the Rerun sink needs besides the node: where the recording goes (sinks, web viewer) and how it is laid out."""
