@@ -56,7 +56,7 @@ from services.viewer.convert import (
     rotate,
     rr_image,
 )
-from services.viewer.layout import ViewPaths, annotation_context, blueprint, diagnostic_group, legend_boxes
+from services.viewer.layout import ViewPaths, annotation_context, blueprint, diagnostic_group, legend
 from services.viewer.sinks import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, WebViewer, grpc_url, open_sink
 
 log = logging.getLogger(__name__)
@@ -68,6 +68,10 @@ _MAX_PATH = 2_000  # points of the drawn rover path (halved when full: a whole t
 _PATH_STEP_M = 0.05  # the path grows by a point once the rover moved this far
 _KEEP_FRAMES = 8  # frames of grids / truth kept for class messages that arrive after them
 _ROVER_HALF_SIZE = (0.35, 0.25, 0.15)  # the box drawn at base_link [m]
+_OVERLAY_OPACITY = 0.85  # class maps over the picture: the class colours are those of the terrain itself (sand is
+# sand-coloured), so a faint overlay would vanish into the picture; unknown stays transparent
+_POINT_COLOR = (120, 180, 255)
+_UNSEEN_CELL = (50, 50, 50, 255)  # map cells never observed, inside the observed cells' box
 
 
 class ViewNode(Node):
@@ -229,7 +233,8 @@ class ViewNode(Node):
                 names += [n for n in classes if n not in names]
         if self._statics.get(self.paths.legend) != names:
             self._statics[self.paths.legend] = names
-            self._log(self.paths.legend, *legend_boxes(names), static=True)
+            for part, archetypes in legend(names).items():
+                self._log(f"{self.paths.legend}/{part}", *archetypes, static=True)
 
     def _static_changed(self, path: str, key: Any) -> bool:
         if path in self._statics and self._statics[path] == key:
@@ -327,7 +332,8 @@ class ViewNode(Node):
     def _points(self, env: Envelope, msg: Any) -> None:
         xyz = pointcloud_array(msg, topic=env.topic)
         xyz = decimate(xyz[np.isfinite(xyz).all(axis=1)], self.max_points)
-        self._log(self.paths.entity(env.topic), rr.Points3D(xyz, radii=0.015), self._frame_of(msg))
+        self._log(self.paths.entity(env.topic), rr.Points3D(xyz, radii=0.025, colors=[_POINT_COLOR]),
+                  self._frame_of(msg))
 
     def _tf(self, env: Envelope, msg: Any) -> None:
         static = env.topic == T.TF_STATIC
@@ -419,7 +425,7 @@ class ViewNode(Node):
         if method not in T.CLASS_IMAGE:  # color and texture are shown pixel by pixel (their ClassImage)
             path = self.paths.overlay(method)
             self._context(path, msg.class_names, unknown_alpha=0)
-            self._log(path, rr.SegmentationImage(paint_patches(labels, grid), opacity=0.6))
+            self._log(path, rr.SegmentationImage(paint_patches(labels, grid), opacity=_OVERLAY_OPACITY))
         if truth is not None:
             scored = _in_label_ids(labels, msg.class_names, self.label_classes.names)
             if scored is not None:
@@ -462,7 +468,7 @@ class ViewNode(Node):
         modality = str(msg.modality) or env.topic.rsplit("/", 2)[-2]
         path = self.paths.overlay(modality)
         self._context(path, msg.class_names, unknown_alpha=0)
-        self._log(path, rr.SegmentationImage(labels, opacity=0.6))
+        self._log(path, rr.SegmentationImage(labels, opacity=_OVERLAY_OPACITY))
         if self.posteriors:
             best = np.where(finite, np.nanmax(np.where(finite[..., None], probabilities, 0), axis=2), 0)
             best8 = np.rint(255.0 * best).astype(np.uint8)
@@ -484,10 +490,10 @@ class ViewNode(Node):
             if name in MAP_METHODS:
                 ids = class_ids(image)
                 self._log(path, rr.SegmentationImage(ids))
-                if not grid_logged:
-                    colors = color_table(self._map_classes)
-                    self._log(f"{root}/grid", _ground_grid(msg, ids[::-1], colors), self._frame_of(msg))
-                    grid_logged = True
+                ground = None if grid_logged else _ground_grid(msg, ids[::-1], color_table(self._map_classes))
+                if ground is not None:
+                    self._log(f"{root}/grid", ground, self._frame_of(msg))
+                grid_logged = True
             else:
                 values = np.nan_to_num(image, nan=0.0).astype(np.float32)
                 top = float(values.max()) if values.size and values.max() > 0 else 1.0
@@ -557,19 +563,26 @@ def _media_type(topic: str, msg: Any) -> str:
     raise ValueError(f"{topic}: unsupported compressed format {msg.format!r} (png or jpeg)")
 
 
-def _ground_grid(msg: Any, ids_y_up: np.ndarray, colors: np.ndarray) -> rr.GridMap:
-    """A coloured ``rr.GridMap`` (row 0 = smallest y, as rerun lays out grid maps) at the map's pose."""
-    height, width = ids_y_up.shape
-    rgba = np.dstack((colors[ids_y_up], np.where(ids_y_up == UNKNOWN, 0, 200).astype(np.uint8)))
-    pose = msg.info.pose
+def _ground_grid(msg: Any, ids_y_up: np.ndarray, colors: np.ndarray) -> rr.GridMap | None:
+    """A coloured ``rr.GridMap`` (row 0 = smallest y, as rerun lays out grid maps) of the box of observed cells at
+    the map's pose (unobserved cells inside it dark); None before any cell is observed."""
+    seen_rows, seen_cols = np.nonzero(ids_y_up != UNKNOWN)
+    if seen_rows.size == 0:
+        return None
+    r0, r1, c0, c1 = seen_rows.min(), seen_rows.max() + 1, seen_cols.min(), seen_cols.max() + 1
+    box = ids_y_up[r0:r1, c0:c1]
+    rgba = np.dstack((colors[box], np.full(box.shape, 255, np.uint8)))
+    rgba[box == UNKNOWN] = _UNSEEN_CELL
+    pose, res = msg.info.pose, float(msg.info.resolution)
     q = quaternion(pose.orientation)
     centre = np.array([pose.position.x, pose.position.y, pose.position.z])
-    corner = centre + rotate(q, np.array([-msg.info.length_x / 2, -msg.info.length_y / 2, 0.0]))
+    corner = np.array([-msg.info.length_x / 2 + c0 * res, -msg.info.length_y / 2 + r0 * res, 0.0])
     return rr.GridMap(
         data=np.ascontiguousarray(rgba).tobytes(),
-        format=rr.components.ImageFormat(width=width, height=height, color_model="RGBA", channel_datatype="U8"),
-        cell_size=float(msg.info.resolution),
-        translation=corner.tolist(),
+        format=rr.components.ImageFormat(width=box.shape[1], height=box.shape[0], color_model="RGBA",
+                                         channel_datatype="U8"),
+        cell_size=res,
+        translation=(centre + rotate(q, corner)).tolist(),
         quaternion=rr.Quaternion(xyzw=q),
     )
 

@@ -13,7 +13,7 @@ from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from schemas import topics as T
 
 __all__ = ["DIAGNOSTIC_GROUPS", "OVERLAYS", "ViewPaths", "annotation_context", "blueprint", "diagnostic_group",
-           "legend_boxes"]
+           "legend"]
 
 OVERLAYS: tuple[str, ...] = (*T.CLASS_IMAGE, "range", *T.FUSED)
 """Class maps drawn over the left camera image: the pixel-wise color and texture classes, the range classes and
@@ -107,14 +107,17 @@ def annotation_context(class_names: Sequence[str], *, unknown_alpha: int = 255) 
     return rr.AnnotationContext(infos)
 
 
-def legend_boxes(class_names: Sequence[str]) -> tuple[rr.AnnotationContext, rr.Boxes2D]:
-    """The legend panel: one labelled swatch per class (and ``unknown``), top to bottom, in the classes' colours."""
+def legend(class_names: Sequence[str]) -> dict[str, list]:
+    """The legend panel, entity suffix -> archetypes: a filled swatch per class (and ``unknown``) in its colour,
+    top to bottom, and the class names in white beside them (a label in the class's own colour would be unreadable
+    for dark classes such as rock)."""
     names = [*class_names, "unknown"]
     ids = np.array([*range(len(class_names)), UNKNOWN], dtype=np.uint16)
-    centers = np.column_stack((np.zeros(len(names)), 1.5 * np.arange(len(names))))
-    boxes = rr.Boxes2D(centers=centers, half_sizes=np.tile([2.0, 0.6], (len(names), 1)), class_ids=ids,
+    rows = 1.5 * np.arange(len(names), dtype=np.float32)
+    swatches = rr.Points2D(np.column_stack((np.zeros(len(names)), rows)), radii=0.6, class_ids=ids)
+    text = rr.Points2D(np.column_stack((np.full(len(names), 1.0), rows)), radii=0.01, colors=[(255, 255, 255)],
                        labels=names, show_labels=True)
-    return annotation_context(class_names), boxes
+    return {"swatches": [annotation_context(class_names), swatches], "names": [text]}
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -186,5 +189,5 @@ def blueprint(namespace: str = T.DEFAULT_NAMESPACE, *, ground_boxes: str = "baye
         ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline="frame", state="expanded"),
+        rrb.TimePanel(timeline="frame", state="collapsed"),
     )

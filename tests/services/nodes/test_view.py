@@ -190,7 +190,7 @@ def test_every_entity_is_logged_once_per_frame(recording: tuple[Path, ViewNode])
                    "/rover/stereo/left/classes/bayes", "/rover/terrain/fused/bayes", "/rover/terrain/map/layers",
                    "/rover/base_link"):
         assert static[entity] == 1, entity
-    assert static["/rover/legend"] >= 1
+    assert static["/rover/legend/swatches"] >= 1 and static["/rover/legend/names"] >= 1
     assert len(RrdReader(path).blueprints()) == 1
 
 
