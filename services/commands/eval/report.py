@@ -1,4 +1,4 @@
-"""Evaluation reports: Table 4-2-style Markdown tables and PNG plots (ROC, confusion, accuracy bars).
+"""Evaluation reports: Table 4-2-style Markdown tables and PNG plots (ROC, confusion, accuracy bars), each titled.
 
 Plots are drawn on the Agg backend, fixed in this module: every figure is a
 :class:`matplotlib.figure.Figure` attached to a :class:`~matplotlib.backends.backend_agg.FigureCanvasAgg`,
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -148,10 +149,20 @@ def per_image_table(
     return _table(["Image", *methods], rows, align=[":---"] + ["---:"] * len(methods))
 
 
-def _figure(n_panels: int, *, panel: float = 3.6, max_cols: int = 3) -> tuple[Figure, np.ndarray]:
+ACCURACY_METRICS: tuple[tuple[str, str | None, str], ...] = (
+    ("mean_accuracy", "std", "Mean accuracy per image (± std)"),
+    ("mean_balanced_accuracy", "std_balanced_accuracy", "Mean balanced accuracy per image (± std)"),
+    ("pooled_accuracy", None, "Pooled accuracy (all patches)"),
+    ("pooled_balanced_accuracy", None, "Pooled balanced accuracy (all patches)"),
+)
+"""The panels of ``accuracy.png``, one metric each: :class:`MethodSummary` attribute, its std attribute, title."""
+
+
+def _figure(n_panels: int, *, panel: float = 3.6, max_cols: int = 3,
+            width: float | None = None) -> tuple[Figure, np.ndarray]:
     cols = max(1, min(max_cols, n_panels))
     rows = math.ceil(n_panels / cols)
-    fig = Figure(figsize=(panel * cols, panel * rows), dpi=100, layout="constrained")
+    fig = Figure(figsize=((width or panel) * cols, panel * rows), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False).ravel())
     for ax in axes[n_panels:]:
@@ -167,20 +178,57 @@ def _save(fig: Figure, path: str | Path) -> Path:
     return path
 
 
-def plot_roc(curves_by_method: Mapping[str, Mapping[str, RocCurve]], path: str | Path) -> Path:
+def _suptitle(fig: Figure, what: str, title: str | None) -> None:
+    """``what`` (the kind of figure) above ``title`` (the data set and classes), as the figure's suptitle."""
+    fig.suptitle(what if not title else f"{title}\n{what}", fontsize="medium")
+
+
+def class_setting(
+    class_names: Sequence[str] | Mapping[str, Sequence[str]], methods: Sequence[str] | None = None
+) -> str:
+    """The class setting of a report in words, e.g. ``"3-class rock/sand/mixed"``.
+
+    Parameters
+    ----------
+    class_names : sequence of str, or mapping of method name to sequence of str
+        Shared class names, or each method's.
+    methods : sequence of str, optional
+        With a mapping: the methods to describe, in order (default: every key).
+
+    Returns
+    -------
+    str
+        The first largest class space as ``"<k>-class a/b/c"``; methods of another space are added after a
+        semicolon, e.g. ``"3-class rock/sand/mixed; color: 2-class rock/sand; texture: 2-class smooth/rough"``.
+    """
+    if not isinstance(class_names, Mapping):
+        return f"{len(class_names)}-class {'/'.join(class_names)}"
+    spaces = {m: tuple(class_names[m]) for m in (methods if methods is not None else list(class_names))}
+    main = max(spaces.values(), key=len)  # the first of the most classes (fusion's, not a modality's own space)
+    text = f"{len(main)}-class {'/'.join(main)}"
+    others: dict[tuple[str, ...], list[str]] = {}
+    for method, names in spaces.items():
+        if names != main:
+            others.setdefault(names, []).append(method)
+    for names, ms in others.items():
+        text += f"; {', '.join(ms)}: {len(names)}-class {'/'.join(names)}"
+    return text
+
+
+def roc_figure(curves_by_method: Mapping[str, Mapping[str, RocCurve]], *, title: str | None = None) -> Figure:
     """ROC curves per class over confidence thresholds, one panel per method (Fig. 4.11).
 
     Parameters
     ----------
     curves_by_method : mapping of method name to mapping of class name to RocCurve
         From :func:`pipeline.evaluation.metrics.roc_curves` with the ids mapped to names.
-    path : str or Path
-        PNG file to write.
+    title : str, keyword-only, optional
+        The data set and classes, above the figure's own title.
 
     Returns
     -------
-    Path
-        ``path``.
+    matplotlib.figure.Figure
+        On the Agg canvas; suptitle names the figure (and ``title``).
     """
     if not curves_by_method:
         raise ValueError("curves_by_method is empty")
@@ -200,16 +248,62 @@ def plot_roc(curves_by_method: Mapping[str, Mapping[str, RocCurve]], path: str |
             aspect="equal",
         )
         ax.legend(loc="lower right", fontsize="small")
-    return _save(fig, path)
+    _suptitle(fig, "ROC curves per class (one vs rest, over confidence thresholds)", title)
+    return fig
 
 
-def plot_confusion(
+def plot_roc(
+    curves_by_method: Mapping[str, Mapping[str, RocCurve]], path: str | Path, *, title: str | None = None
+) -> Path:
+    """Write :func:`roc_figure` as a PNG at ``path``; returns ``path``."""
+    return _save(roc_figure(curves_by_method, title=title), path)
+
+
+def _check_confusions(
+    confusions: Mapping[str, np.ndarray], names_of: Mapping[str, list[str]], abstained: Mapping[str, np.ndarray]
+) -> None:
+    """Refuse (ValueError) a matrix or abstention vector whose shape disagrees with its method's class names."""
+    for method, cm in confusions.items():
+        n = len(names_of[method])
+        if np.shape(cm) != (n, n):
+            raise ValueError(f"confusions[{method!r}] has shape {np.shape(cm)}, expected ({n}, {n})")
+    for method, ab in abstained.items():
+        n = len(names_of.get(method, ()))
+        if method in names_of and np.shape(ab) != (n,):
+            raise ValueError(f"abstained[{method!r}] has shape {np.shape(ab)}, expected ({n},)")
+
+
+def _confusion_panel(ax: object, counts: np.ndarray, rows: list[str], columns: list[str], method: str) -> object:
+    """One method's row-normalised heat map annotated with counts and percentages; returns the image."""
+    totals = counts.sum(axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        norm = np.where(totals > 0, counts / np.maximum(totals, 1), np.nan)
+    image = ax.imshow(norm, vmin=0.0, vmax=1.0, cmap="Blues")
+    for i in range(len(rows)):
+        for j in range(len(columns)):
+            frac = norm[i, j]
+            color = "white" if np.isfinite(frac) and frac > 0.6 else "black"
+            text = f"{int(counts[i, j])}\n{_pct(frac)}%" if np.isfinite(frac) else "0"
+            ax.text(j, i, text, ha="center", va="center", fontsize="small", color=color)
+    ax.set(
+        xticks=range(len(columns)),
+        yticks=range(len(rows)),
+        xticklabels=columns,
+        yticklabels=rows,
+        xlabel="Predicted",
+        ylabel="Truth",
+        title=str(method),
+    )
+    return image
+
+
+def confusion_figure(
     confusions: Mapping[str, np.ndarray],
     class_names: Sequence[str] | Mapping[str, Sequence[str]],
-    path: str | Path,
     *,
     abstained: Mapping[str, np.ndarray] | None = None,
-) -> Path:
+    title: str | None = None,
+) -> Figure:
     """Row-normalised confusion matrices (rows = truth) as heat maps annotated with the counts.
 
     Parameters
@@ -218,69 +312,120 @@ def plot_confusion(
         Counts, rows = truth, columns = prediction.
     class_names : sequence of str, or mapping of method name to sequence of str
         ``n_classes`` names, shared or per method (low-level classifiers have their own class spaces).
-    path : str or Path
-        PNG file to write.
     abstained : mapping of method name to ndarray, shape (n_classes,), keyword-only, optional
         Per truth class, patches the method left unlabelled (:attr:`MethodSummary.abstained`); when given
         for a method, its matrix gets a "none" column and rows are normalised over it too, so the diagonal
         equals the recall.
+    title : str, keyword-only, optional
+        The data set and classes, above the figure's own title.
 
     Returns
     -------
-    Path
-        ``path``.
+    matplotlib.figure.Figure
+        On the Agg canvas; suptitle names the figure (and ``title``).
     """
     if not confusions:
         raise ValueError("confusions is empty")
     names_of = {m: list(_names_for(class_names, m)) for m in confusions}
-    for method, cm in confusions.items():
-        n = len(names_of[method])
-        if np.shape(cm) != (n, n):
-            raise ValueError(f"confusions[{method!r}] has shape {np.shape(cm)}, expected ({n}, {n})")
     abstained = abstained or {}
-    for method, ab in abstained.items():
-        n = len(names_of.get(method, ()))
-        if method in names_of and np.shape(ab) != (n,):
-            raise ValueError(f"abstained[{method!r}] has shape {np.shape(ab)}, expected ({n},)")
+    _check_confusions(confusions, names_of, abstained)
     fig, axes = _figure(len(confusions), panel=3.4)
     image = None
     for ax, (method, cm) in zip(axes, confusions.items(), strict=False):
         counts = np.asarray(cm, dtype=np.float64)
-        rows = names_of[method]
-        n = len(rows)
-        columns = list(rows)
+        columns = list(names_of[method])
         if method in abstained:
             counts = np.column_stack([counts, np.asarray(abstained[method], dtype=np.float64)])
             columns.append("none")
-        totals = counts.sum(axis=1, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            norm = np.where(totals > 0, counts / np.maximum(totals, 1), np.nan)
-        image = ax.imshow(norm, vmin=0.0, vmax=1.0, cmap="Blues")
-        for i in range(n):
-            for j in range(len(columns)):
-                frac = norm[i, j]
-                color = "white" if np.isfinite(frac) and frac > 0.6 else "black"
-                ax.text(
-                    j,
-                    i,
-                    f"{int(counts[i, j])}\n{_pct(frac)}%" if np.isfinite(frac) else "0",
-                    ha="center",
-                    va="center",
-                    fontsize="small",
-                    color=color,
-                )
-        ax.set(
-            xticks=range(len(columns)),
-            yticks=range(n),
-            xticklabels=columns,
-            yticklabels=rows,
-            xlabel="Predicted",
-            ylabel="Truth",
-            title=str(method),
-        )
+        image = _confusion_panel(ax, counts, names_of[method], columns, method)
     if image is not None:
         fig.colorbar(image, ax=list(axes[: len(confusions)]), shrink=0.8, label="fraction of truth row")
-    return _save(fig, path)
+    _suptitle(fig, "Confusion matrices (rows = truth, row-normalised; counts and %)", title)
+    return fig
+
+
+def plot_confusion(
+    confusions: Mapping[str, np.ndarray],
+    class_names: Sequence[str] | Mapping[str, Sequence[str]],
+    path: str | Path,
+    *,
+    abstained: Mapping[str, np.ndarray] | None = None,
+    title: str | None = None,
+) -> Path:
+    """Write :func:`confusion_figure` as a PNG at ``path``; returns ``path``."""
+    return _save(confusion_figure(confusions, class_names, abstained=abstained, title=title), path)
+
+
+def _chance_lines(ax: object, ks: Sequence[int]) -> None:
+    """Chance (1/k, in %) for the bars at x = 0, 1, ...: one line across the axis when every method has the same k,
+    else a segment over each bar, labelled once per k."""
+    if len(set(ks)) == 1:
+        ax.axhline(100.0 / ks[0], color="0.25", linestyle="--", linewidth=1.2, label=f"chance (1/{ks[0]})")
+        return
+    labelled: set[int] = set()
+    for i, k in enumerate(ks):
+        label = f"_chance (1/{k})" if k in labelled else f"chance (1/{k})"  # "_": not in the legend again
+        labelled.add(k)
+        ax.hlines(100.0 / k, i - 0.45, i + 0.45, color="0.25", linestyle="--", linewidth=1.2, label=label)
+
+
+def accuracy_figure(
+    summaries: Mapping[str, MethodSummary],
+    *,
+    thesis: Mapping[str, float] | None = None,
+    title: str | None = None,
+    class_names: Sequence[str] | Mapping[str, Sequence[str]] | None = None,
+) -> Figure:
+    """Accuracy per method, one metric per panel (:data:`ACCURACY_METRICS`), each with its chance line (1/k).
+
+    Parameters
+    ----------
+    summaries : mapping of method name to MethodSummary
+        Bars, in the mapping's order; a method's ``k`` is its number of classes (``len(per_class_recall)``).
+    thesis : mapping of method name to float, keyword-only, optional
+        The thesis's mean accuracy per method in percent (Table 4-2), drawn as red diamonds on the mean-accuracy
+        panel (the metric it reports).
+    title : str, keyword-only, optional
+        The data set (e.g. ``"MarsScapes"`` or the recording's name), first line of the suptitle.
+    class_names : sequence of str, or mapping of method name to sequence of str, keyword-only, optional
+        The class setting, named in the suptitle by :func:`class_setting`.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Four axes (2 x 2) on the Agg canvas, in percent from 0 to 100.
+    """
+    if not summaries:
+        raise ValueError("summaries is empty")
+    methods = list(summaries)
+    x = np.arange(len(methods))
+    ks = [len(summaries[m].per_class_recall) for m in methods]
+    tilt = len(methods) > 4
+    fig, axes = _figure(len(ACCURACY_METRICS), panel=3.2, max_cols=2, width=max(3.6, 0.55 * len(methods) + 1.4))
+    for ax, (metric, std, name) in zip(axes, ACCURACY_METRICS, strict=True):
+        values = np.array([100 * getattr(summaries[m], metric) for m in methods])
+        errors = None if std is None else np.nan_to_num([100 * getattr(summaries[m], std) for m in methods])
+        ax.bar(x, np.nan_to_num(values), yerr=errors, capsize=3 if errors is not None else 0, color="tab:blue",
+               alpha=0.8)
+        _chance_lines(ax, ks)
+        if thesis and metric == "mean_accuracy":
+            tx = [i for i, m in enumerate(methods) if m in thesis]
+            ax.plot(tx, [thesis[methods[i]] for i in tx], "D", color="tab:red", label="thesis (Table 4-2)")
+        ax.set(xticks=x, ylim=(0, 100), ylabel="%", title=name)
+        ax.set_xticklabels(methods, rotation=45 if tilt else 0, ha="right" if tilt else "center")
+        ax.grid(axis="y", alpha=0.3)
+    legend: dict[str, object] = {}
+    for ax in axes:
+        handles, labels = ax.get_legend_handles_labels()
+        for handle, label in zip(handles, labels, strict=True):
+            legend.setdefault(label, handle)
+    fig.legend(legend.values(), legend.keys(), loc="outside lower center", ncols=len(legend), fontsize="small",
+               frameon=False)
+    setting = class_setting(class_names, methods) if class_names is not None else ""
+    setting = textwrap.fill(setting, width=int(13 * fig.get_figwidth()), break_on_hyphens=False)
+    head = "\n".join(part for part in (title, setting) if part)
+    _suptitle(fig, "Accuracy per method, one metric per panel; dashed: chance = 1/k for k classes", head or None)
+    return fig
 
 
 def plot_accuracy_bars(
@@ -288,48 +433,11 @@ def plot_accuracy_bars(
     path: str | Path,
     *,
     thesis: Mapping[str, float] | None = None,
+    title: str | None = None,
+    class_names: Sequence[str] | Mapping[str, Sequence[str]] | None = None,
 ) -> Path:
-    """Mean balanced accuracy per method with ± std error bars; thesis figures (percent) as markers.
-
-    Parameters
-    ----------
-    summaries : mapping of method name to MethodSummary
-        Bars, in the mapping's order.
-    path : str or Path
-        PNG file to write.
-    thesis : mapping of method name to float, keyword-only, optional
-        The thesis's accuracy per method in percent (Table 4-2), drawn as red diamonds.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    if not summaries:
-        raise ValueError("summaries is empty")
-    methods = list(summaries)
-    x = np.arange(len(methods))
-    means = np.array([100 * summaries[m].mean_balanced_accuracy for m in methods])
-    stds = np.array([100 * summaries[m].std_balanced_accuracy for m in methods])
-    fig = Figure(figsize=(max(4.0, 1.1 * len(methods) + 1.5), 3.8), dpi=100, layout="constrained")
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    ax.bar(
-        x,
-        np.nan_to_num(means),
-        yerr=np.nan_to_num(stds),
-        capsize=4,
-        color="tab:blue",
-        alpha=0.8,
-        label="mean balanced accuracy ± std",
-    )
-    if thesis:
-        tx = [i for i, m in enumerate(methods) if m in thesis]
-        ax.plot(tx, [thesis[methods[i]] for i in tx], "D", color="tab:red", label="thesis (accuracy)")
-    ax.set(xticks=x, xticklabels=methods, ylim=(0, 100), ylabel="Accuracy (%)", xlabel="Method")
-    ax.legend(loc="upper left", fontsize="small")
-    ax.grid(axis="y", alpha=0.3)
-    return _save(fig, path)
+    """Write :func:`accuracy_figure` as a PNG at ``path``; returns ``path``."""
+    return _save(accuracy_figure(summaries, thesis=thesis, title=title, class_names=class_names), path)
 
 
 def write_report(
@@ -383,13 +491,13 @@ def write_report(
     if per_image:
         parts.append("## Balanced accuracy per image (%)\n\n" + per_image_table(per_image) + "\n")
         parts.append("## Accuracy per image (%)\n\n" + per_image_table(per_image, metric="accuracy") + "\n")
-    plot_accuracy_bars(summaries, folder / ACCURACY_PNG, thesis=thesis)
-    parts.append(f"## Plots\n\n![Mean balanced accuracy per method]({ACCURACY_PNG})\n")
+    plot_accuracy_bars(summaries, folder / ACCURACY_PNG, thesis=thesis, title=title, class_names=class_names)
+    parts.append(f"## Plots\n\n![Accuracy per method, one metric per panel, chance = 1/k]({ACCURACY_PNG})\n")
     if confusions:
-        plot_confusion(confusions, class_names, folder / CONFUSION_PNG, abstained=abstained)
+        plot_confusion(confusions, class_names, folder / CONFUSION_PNG, abstained=abstained, title=title)
         parts.append(f"![Confusion matrices, row-normalised]({CONFUSION_PNG})\n")
     if curves:
-        plot_roc(curves, folder / ROC_PNG)
+        plot_roc(curves, folder / ROC_PNG, title=title)
         parts.append(f"![ROC curves per class]({ROC_PNG})\n")
     if extra_markdown:
         parts.append(extra_markdown.rstrip() + "\n")
