@@ -23,10 +23,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                 "write the final class map of a results MCAP as map.png and map.npz",
                 "Merge the last terrain/map GridMap with every evicted terrain/map/cells record into one class map "
                 "over the union extent; write map.png (class colours, axes in metres) and map.npz (layers, "
-                "resolution, origin, frame).")
+                "resolution, origin, frame, rover path). --truth adds the ground truth and where the map differs.")
     p.add_argument("results", type=Path, help="results MCAP (terrain record / terrain regress output)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: out/map)")
     p.add_argument("--method", default="confidence", choices=MAP_METHODS, help="which successive-frame method to draw")
+    p.add_argument("--path", action=argparse.BooleanOptionalAction, default=True,
+                   help="draw the rover path (the fused patch classes' rover_pose per frame) over the map "
+                   "(default: on)")
+    p.add_argument("--truth", action="store_true",
+                   help="also draw the ground truth accumulated from the file's labelled frames (stereo/left/labels "
+                   "on the terrain/features ground patches) and where the map differs from it; saved as truth in "
+                   "map.npz")
     p = command(sub, "recover", "services.io.recover:main",
                 "rewrite a truncated or corrupted MCAP file as a valid, indexed one",
                 "Keep every readable message of BROKEN (complete chunks, the complete messages of a chunk cut "
