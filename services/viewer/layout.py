@@ -20,7 +20,7 @@ OVERLAYS: tuple[str, ...] = (*T.CLASS_IMAGE, "range", *T.FUSED)
 each fusion method's classes painted on their patches."""
 
 DIAGNOSTIC_GROUPS: dict[str, str] = {
-    "throughput": "frames/s",
+    "throughput": "messages/s",
     "latency": "source → stage, ms",
     "processing": "ms a message",
     "problems": "dropped, refused, waiting",
@@ -114,7 +114,7 @@ def legend(class_names: Sequence[str]) -> dict[str, list]:
     names = [*class_names, "unknown"]
     ids = np.array([*range(len(class_names)), UNKNOWN], dtype=np.uint16)
     rows = 1.5 * np.arange(len(names), dtype=np.float32)
-    swatches = rr.Points2D(np.column_stack((np.zeros(len(names)), rows)), radii=0.6, class_ids=ids)
+    swatches = rr.Points2D(np.column_stack((np.zeros(len(names)), rows)), radii=0.6, class_ids=ids, show_labels=False)
     text = rr.Points2D(np.column_stack((np.full(len(names), 1.0), rows)), radii=0.01, colors=[(255, 255, 255)],
                        labels=names, show_labels=True)
     return {"swatches": [annotation_context(class_names), swatches], "names": [text]}
