@@ -456,13 +456,14 @@ class ViewNode(Node):
         if probabilities.dtype != np.float32 or probabilities.shape[2] != k or k == 0:
             raise ValueError(f"{env.topic}: probabilities must be 32FC{k} for {k} classes, got "
                              f"{msg.probabilities.encoding!r}")
-        finite = np.isfinite(probabilities).all(axis=2)
+        finite = None
         if msg.labels.height and msg.labels.width:
             labels = image_array(msg.labels, topic=env.topic)
             if labels.shape != probabilities.shape[:2] or labels.dtype != np.uint8:
                 raise ValueError(f"{env.topic}: labels {labels.dtype} {labels.shape} do not match probabilities "
                                  f"{probabilities.shape[:2]}")
         else:
+            finite = np.isfinite(probabilities).all(axis=2)
             labels = np.where(finite, np.argmax(np.nan_to_num(probabilities, nan=-1.0), axis=2), UNKNOWN)
             labels = labels.astype(np.uint8)
         modality = str(msg.modality) or env.topic.rsplit("/", 2)[-2]
@@ -470,6 +471,7 @@ class ViewNode(Node):
         self._context(path, msg.class_names, unknown_alpha=0)
         self._log(path, rr.SegmentationImage(labels, opacity=_OVERLAY_OPACITY))
         if self.posteriors:
+            finite = np.isfinite(probabilities).all(axis=2) if finite is None else finite
             best = np.where(finite, np.nanmax(np.where(finite[..., None], probabilities, 0), axis=2), 0)
             best8 = np.rint(255.0 * best).astype(np.uint8)
             self._log(f"{self.paths.entity(env.topic)}/max_posterior",

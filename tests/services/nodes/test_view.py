@@ -354,3 +354,16 @@ def test_stereo_depth_is_millimetres_on_a_fixed_range() -> None:
     disparity = np.array([[50.0 * 0.19 / 2.0, np.nan, -1.0, 50.0 * 0.19 / 9.5, 0.0]], np.float32)  # Z = 2 m, ..., 9.5 m
     got = depth_mm(disparity, 50.0 * 0.19, 8.0)
     assert got.dtype == np.uint16 and got.tolist() == [[2000, 0, 0, 0, 0]]  # 9.5 m is past the 8 m range: shown as none
+
+
+def test_posteriors_are_logged_only_on_demand(tmp_path: Path) -> None:
+    rng = np.random.default_rng(5)
+    class_image = next(e for e in _frame(1, rng) if e.topic == T.CLASS_IMAGE["color"])
+    for posteriors, expected in ((False, 0), (True, 1)):
+        path = tmp_path / f"posteriors_{posteriors}.rrd"
+        node = ViewNode(open_sink(save=path), posteriors=posteriors)
+        assert collect(node, [class_image]) == []
+        node.close()
+        temporal, _ = _rows(path)
+        assert temporal["/rover/terrain/class/color/image/max_posterior"] == expected
+        assert temporal["/rover/stereo/left/classes/color"] == 1
