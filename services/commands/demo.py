@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas import topics as T
+from services.errors import TerrainError
 from services.io.bundles import load_models
 from services.io.recording import open_recording, parse_remaps
 from services.nodes.mapping import CHECKPOINT_ENV
@@ -263,12 +264,27 @@ def run_demo(args: argparse.Namespace) -> int:
             linger(live_view, args.linger, supervisor)
     finally:
         codes.update(supervisor.stop())
+    if rrd_out is not None and rrd_out.exists():
+        _optimize(rrd_out)
     print(
         f"results: {mcap_out} ({mcap_out.stat().st_size / 1e6:.1f} MB)"
         + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")
         + f"; total {time.perf_counter() - t_start:.0f} s; exit codes {codes}"
     )
     return 130 if interrupted else 0
+
+
+def _optimize(rrd: Path) -> None:
+    """Merge the live stream's small chunks of the saved ``.rrd`` (the viewer loads it faster); a failure only
+    warns."""
+    from services.viewer.sinks import optimize_rrd  # noqa: PLC0415
+
+    try:
+        before, after = optimize_rrd(rrd)
+    except TerrainError as exc:
+        log.warning("%s (the .rrd is kept as recorded)", exc)
+        return
+    log.info("%s: optimized %.1f -> %.1f MB", rrd, before / 1e6, after / 1e6)
 
 
 def _replay_demo(args: argparse.Namespace, supervisor: Supervisor, specs: list[ServiceSpec], endpoint: str,

@@ -58,3 +58,23 @@ def test_ground_grid_is_cropped_to_the_observed_cells() -> None:
     rgba = np.frombuffer(grid.data.as_arrow_array()[0].values.to_numpy(), np.uint8).reshape(3, 4, 4)
     assert rgba[0, 0].tolist() == [*BEACH.colors[1], 255] and rgba[1, 1].tolist() == [50, 50, 50, 255]
     assert _ground_grid(_map_msg(8, 10, 0.5), np.full((10, 8), UNKNOWN, np.uint8), color_table(BEACH.names)) is None
+
+
+def test_optimize_rrd_merges_chunks_and_keeps_every_row(tmp_path) -> None:
+    import rerun as rr
+    from rerun.chunk import RrdReader
+
+    from services.viewer.sinks import optimize_rrd
+
+    path = tmp_path / "many.rrd"
+    rec = rr.RecordingStream("terrain-fusion-test")
+    rec.save(str(path))
+    for i in range(50):  # a flush after every row: one chunk each, as a slow live stream gives
+        rec.set_time("frame", sequence=i)
+        rec.log("series", rr.Scalars(float(i)))
+        rec.flush()
+    rec.disconnect()
+    chunks_before = len([c for c in RrdReader(path).stream().to_chunks() if c.entity_path == "/series"])
+    optimize_rrd(path)
+    chunks = [c for c in RrdReader(path).stream().to_chunks() if c.entity_path == "/series"]
+    assert chunks_before == 50 and len(chunks) < 5 and sum(c.num_rows for c in chunks) == 50
