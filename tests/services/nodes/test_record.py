@@ -156,20 +156,20 @@ def test_a_frames_late_results_are_written_in_log_time_order(tmp_path, monkeypat
         msg = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(stamp, "odom"), sequence=i)
         return out(T.DONE, msg, i, 0.0)
 
-    s = 1_000_000_000
+    r = record_mod.REORDER_NS
     rec = SplitRecorder(tmp_path / "o.mcap")
-    for i, stamp in ((1, s), (0, 0)):  # frame 1's before frame 0's
+    for i, stamp in ((1, r // 2), (0, 0)):  # frame 1's before frame 0's
         rec.write(done(i, stamp))
-    assert rec.stats.messages == 0  # both held: neither is REORDER_NS (2 s) behind the latest log time
-    rec.write(done(2, 5 * s // 2))
-    assert rec.stats.messages == 1  # frame 0: 2.5 s behind
-    rec.write(done(4, 4 * s))
-    assert rec.stats.messages == 2  # frame 1: 3 s behind; frame 2 is 1.5 s behind, still held
+    assert rec.stats.messages == 0  # both held: neither is REORDER_NS behind the latest log time
+    rec.write(done(2, 5 * r // 4))
+    assert rec.stats.messages == 1  # frame 0: 1.25 REORDER_NS behind
+    rec.write(done(4, 2 * r))
+    assert rec.stats.messages == 2  # frame 1: 1.5 REORDER_NS behind; frame 2 0.75, still held
     monkeypatch.setattr(record_mod, "HOLD_S", 0.0)
     rec.flush()  # held long enough: out
     assert rec.stats.messages == 4
     rec.close()
-    assert [m.log_time_ns for m in open_recording(tmp_path / "o.mcap").messages()] == [0, s, 5 * s // 2, 4 * s]
+    assert [m.log_time_ns for m in open_recording(tmp_path / "o.mcap").messages()] == [0, r // 2, 5 * r // 4, 2 * r]
 
 
 def _odometry(stamp_ns: int, x: float, child: str = "base_link"):
