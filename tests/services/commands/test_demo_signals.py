@@ -99,3 +99,50 @@ def test_terrain_up_started_from_a_background_shell_stops_on_sigterm_at_once():
     assert time.monotonic() - t0 < 12, out  # not the 15 s kill timeout
     assert "-9" not in out.split("exit codes")[-1], out
     assert _gone(endpoint, 5.0) == []
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_demo_web_keeps_serving_after_the_run_until_ctrl_c(tmp_path):
+    """``--web``: after the last frame the viewer serves on (native gRPC and the web page), until Ctrl-C; then it
+    stops and the saved .rrd is complete."""
+    import urllib.request
+
+    grpc_port, web_port = _free_port(), _free_port()
+    cmd = [sys.executable, "-m", "services.cli", "demo", "--max-frames", "2", "--name", "w", "--results",
+           str(tmp_path), "--web", "--view-port", str(grpc_port), "--web-port", str(web_port)]
+    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    printed = []
+    try:
+        for line in proc.stdout:
+            printed.append(line)
+            if "keeps serving until Ctrl-C" in line:
+                break
+        text = "".join(printed)
+        assert "2 frames replayed in lockstep" in text, text[-2000:]
+        assert f"rerun rerun+http://127.0.0.1:{grpc_port}/proxy" in text
+        page = f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+        assert page in text
+        time.sleep(2.0)  # still serving, well after the run
+        with urllib.request.urlopen(page, timeout=5) as response:
+            assert b"Rerun" in response.read()
+        import socket
+
+        with socket.create_connection(("127.0.0.1", grpc_port), timeout=2):
+            pass
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-2000:]
+    assert "w.rrd" in out and (tmp_path / "w.rrd").stat().st_size > 100_000
+    with pytest.raises(OSError):
+        urllib.request.urlopen(page, timeout=2)
