@@ -11,7 +11,7 @@ export MALLOC_MMAP_THRESHOLD_ ?= 67108864
 export MALLOC_TRIM_THRESHOLD_ ?= 268435456
 export MALLOC_TOP_PAD_ ?= 67108864
 
-.PHONY: test demo lint system-deps eval bench clean
+.PHONY: test demo lint system-deps viewer-deps screenshots eval bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,26 @@ system-deps:
 	    timeout 300 apt-get install -y -q $(DC1394_DEV) >/dev/null 2>&1; } || true; fi; \
 	echo '#include <dc1394/dc1394.h>' | cc -E -x c - >/dev/null 2>&1 || \
 	  echo "libdc1394-dev not installed (needs root and apt-get): the libdc1394 ABI tests skip"
+
+# screenshots of the Rerun viewers (scripts/viewer_screenshots.py, tests/services/viewer/test_web_viewer.py): Xvfb,
+# Mesa's Vulkan drivers (lavapipe), Chromium and xdotool from Debian where we can (root with apt-get; quiet, at most
+# 5 min each try, never failing the build), else the screenshots say what is missing and the browser test skips
+VIEWER_DEPS ?= xvfb chromium mesa-vulkan-drivers xdotool
+viewer-deps:
+	@-if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	  missing=""; for p in $(VIEWER_DEPS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	  if [ -n "$$missing" ]; then export DEBIAN_FRONTEND=noninteractive; \
+	    timeout 300 apt-get install -y -q $$missing >/dev/null 2>&1 || \
+	    { timeout 300 apt-get update -q >/dev/null 2>&1 && \
+	      timeout 300 apt-get install -y -q $$missing >/dev/null 2>&1; } || true; fi; fi; \
+	for t in Xvfb /usr/bin/chromium; do command -v $$t >/dev/null || \
+	  echo "$$t not installed (needs root and apt-get: $(VIEWER_DEPS)): no screenshot of that viewer"; done
+
+# the two viewers showing the demo's recording (make demo writes results/beach.rrd), as docs/beach_{native,web}.png
+SCREENSHOT_RRD ?= results/beach.rrd
+screenshots: $(STAMP) viewer-deps
+	@test -f $(SCREENSHOT_RRD) || $(MAKE) demo
+	$(BIN)/python scripts/viewer_screenshots.py $(SCREENSHOT_RRD) --out-dir docs
 
 test: lint system-deps
 	$(BIN)/python -m pytest -q -m "not slow"
