@@ -25,8 +25,8 @@ size (``--web-load-size``): the web viewer takes data in between frames, on one 
 fast, so the demo recording loads in about 1.5 minutes instead of over 10. Once the page stops changing it is
 resized to ``--size`` and shot when that settles. The page's time cursor cannot be set from outside (a Viewer URL's
 ``#when=`` fragment did not move it for a streamed recording), so for ``--at`` other than ``end`` the page is
-served the recording cut after that time (``rerun rrd split``; static data and the blueprint go with the first
-part) and shows its end.
+served the recording cut after that time (``rerun rrd split``, static data and the blueprint going with the first
+part, then ``rerun rrd optimize`` to put the blueprint first) and shows its end.
 
 Needs Xvfb, Mesa's Vulkan drivers, Chromium and xdotool (optional: parks the pointer): ``make viewer-deps``.
 """
@@ -528,23 +528,30 @@ def _cut(rrd: Path, at: str, timeline: str | None, tmp: Path) -> tuple[Path, str
     name = timeline or "frame"
     if at == "start":
         at = str(_split_starts(_split(rrd, name, ["--num-parts", "2"], tmp / "halves"))[0][0])
-    parts = _split_starts(_split(rrd, name, ["--time", str(int(at) + 1)], tmp / "cut"))
-    return parts[0][1], f"{name}={at}"
+    first = _split_starts(_split(rrd, name, ["--time", str(int(at) + 1)], tmp / "cut"))[0][1]
+    # the split writes the blueprint after the data, and a viewer that saw the data first keeps the layout it made up
+    # for it; `rrd optimize` writes the blueprint first (and compacts the chunks)
+    cut = tmp / f"{rrd.stem}_to_{name}_{at}.rrd"
+    _rerun_rrd(["optimize", str(first), "--output", str(cut)], f"rerun rrd optimize of the cut at {name}={at}")
+    return cut, f"{name}={at}"
 
 
 def _split(rrd: Path, timeline: str, how: list[str], folder: Path) -> Path:
-    """``rerun rrd split`` of ``rrd`` on ``timeline`` into ``folder`` (static data and blueprint go with the first
-    part; its file name says the times it holds)."""
+    """``rerun rrd split`` of ``rrd`` on ``timeline`` into ``folder`` (static data and the blueprint go with the first
+    part; each file's name says the times it holds)."""
     folder.mkdir(exist_ok=True)
-    try:
-        subprocess.run([rerun_command(), "rrd", "split", "--output-dir", str(folder), "--timeline", timeline, *how,
-                        str(rrd)], check=True, capture_output=True, timeout=300)
-    except subprocess.CalledProcessError as e:
-        raise ScreenshotError(f"rerun rrd split on {timeline} ({' '.join(how)}) failed: "
-                              f"{e.stderr.decode(errors='replace')[-800:]}") from e
-    except subprocess.TimeoutExpired as e:
-        raise ScreenshotError(f"rerun rrd split on {timeline} took over 300 s") from e
+    _rerun_rrd(["split", "--output-dir", str(folder), "--timeline", timeline, *how, str(rrd)],
+               f"rerun rrd split on {timeline} ({' '.join(how)})")
     return folder
+
+
+def _rerun_rrd(args: list[str], what: str, timeout_s: float = 300.0) -> None:
+    try:
+        subprocess.run([rerun_command(), "rrd", *args], check=True, capture_output=True, timeout=timeout_s)
+    except subprocess.CalledProcessError as e:
+        raise ScreenshotError(f"{what} failed: {e.stderr.decode(errors='replace')[-800:]}") from e
+    except subprocess.TimeoutExpired as e:
+        raise ScreenshotError(f"{what} took over {timeout_s:.0f} s") from e
 
 
 def _split_starts(folder: Path) -> list[tuple[int, Path]]:
