@@ -23,9 +23,9 @@ from services.cli.streaming import add_view_arguments
 from services.io.camera_info import camera_info_for
 from services.io.messages import features_msg
 from services.nodes.view import ViewNode
+from services.runtime.node import Envelope, collect, out, run
 from services.viewer.layout import annotation_context
 from services.viewer.sinks import open_sink
-from services.runtime.node import Envelope, collect, out, run
 
 T0 = 1_700_000_000_000_000_000
 W, H = 64, 48
