@@ -51,7 +51,7 @@ viewer-deps:
 SCREENSHOT_RRD ?= results/beach.rrd
 screenshots: $(STAMP) viewer-deps
 	@test -f $(SCREENSHOT_RRD) || $(MAKE) demo
-	$(BIN)/python scripts/viewer_screenshots.py $(SCREENSHOT_RRD) --out-dir docs
+	$(BIN)/python scripts/viewer_screenshots.py $(SCREENSHOT_RRD) --out-dir docs --name viewer --at 40
 
 test: lint system-deps
 	$(BIN)/python -m pytest -q -m "not slow"
