@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from collections import Counter
 
 import rerun as rr
@@ -58,3 +59,28 @@ def test_demo_takes_another_robots_topic_names_with_remap(tmp_path, capsys):
     assert counts["rover/terrain/done"] == 2 and counts["rover/terrain/fused/bayes"] == 2
     assert main([*argv, "--remap", "no-equals-sign"]) == 2  # refused in one line before anything starts
     assert "no-equals-sign" in capsys.readouterr().err
+
+
+def test_a_live_view_runs_the_viewer_without_an_rrd_and_names_its_urls():
+    """``terrain up --web`` (no --save-rrd): the viewer still runs, serving gRPC and the web page on loopback."""
+    from pathlib import Path
+
+    from services.commands.demo import LiveView, live_view_of, service_specs
+
+    view = LiveView(web=True, grpc_port=9999, web_port=9998)
+    specs = {s.name: s for s in service_specs("tcp/127.0.0.1:7447", None, ("color",), record=None, rrd=None,
+                                              live_view=view)}
+    assert specs["view"].argv[:2] == ["service", "view"] and "--save" not in specs["view"].argv
+    argv = specs["view"].argv
+    assert argv[argv.index("--serve-port") + 1] == "9999" and argv[argv.index("--web-port") + 1] == "9998"
+    assert "view" not in {s.name for s in service_specs("tcp/127.0.0.1:7447", None, ("color",), record=None,
+                                                         rrd=None)}
+    saved = service_specs("tcp/127.0.0.1:7447", None, ("color",), record=None, rrd=Path("r.rrd"))[-1].argv
+    assert "--save" in saved and "--serve" not in saved
+    assert view.how_to_watch() == [
+        "watch natively: rerun rerun+http://127.0.0.1:9999/proxy",
+        "watch in a browser: http://127.0.0.1:9998/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9999%2Fproxy",
+    ]
+    args = argparse.Namespace(view=False, web=True, view_port=1, web_port=2)
+    assert live_view_of(args) == LiveView(web=True, grpc_port=1, web_port=2)
+    assert live_view_of(argparse.Namespace(view=False, web=False)) is None
