@@ -64,6 +64,7 @@ __all__ = ["DEPTH_RANGE_M", "ViewNode", "depth_mm", "main", "main_cli"]
 _PATCH_Z = 0.01  # half height of a patch box [m]
 _MAX_PATH = 2_000  # points of the drawn rover path (halved when full: a whole traverse, bounded bytes a frame)
 _PATH_STEP_M = 0.05  # the path grows by a point once the rover moved this far
+_RATE_WINDOW_S = 3.0  # frames/s over this many seconds of wall time
 _KEEP_FRAMES = 8  # frames of grids / truth kept for class messages that arrive after them
 _ROVER_HALF_SIZE = (0.35, 0.25, 0.15)  # the box drawn at base_link [m]
 _OVERLAY_OPACITY = 0.85  # class maps over the picture: the class colours are those of the terrain itself (sand is
@@ -115,6 +116,7 @@ class ViewNode(Node):
         *T.FUSED.values(),
         T.MAP,
         T.DIAGNOSTICS,
+        T.DONE,
         T.TF_STATIC,
         T.TF,
     )
@@ -146,6 +148,8 @@ class ViewNode(Node):
         self._map_classes: tuple[str, ...] = label_classes.names
         self._last_frame, self._last_stamp_ns = 0, 0
         self._counters: dict[str, tuple[float, float]] = {}
+        self._done_times: list[float] = []  # wall times of the frames ended in the last RATE_WINDOW_S
+        self._refused = 0
         self._labels: OrderedDict[int, np.ndarray] = OrderedDict()  # sequence -> label ids
         self._grids: OrderedDict[int, tuple[PatchGrid, np.ndarray | None]] = OrderedDict()  # -> grid, patch truth
         self._waiting: OrderedDict[int, list[tuple[Envelope, Any]]] = OrderedDict()  # patch classes before features
@@ -166,6 +170,7 @@ class ViewNode(Node):
             **{t: self._class_image for t in T.CLASS_IMAGE.values()},
             T.MAP: self._grid_map,
             T.DIAGNOSTICS: self._diagnostics,
+            T.DONE: self._frame_done,
             T.TF_STATIC: self._tf,
             T.TF: self._tf,
         }
@@ -523,6 +528,19 @@ class ViewNode(Node):
             if previous is not None and stamp_s > previous[0]:
                 rate = (received - previous[1]) / (stamp_s - previous[0])
                 self._log(f"{self.paths.diagnostics('throughput')}/{stage}/rate_hz", rr.Scalars(rate))
+
+
+    def _frame_done(self, env: Envelope, msg: Any) -> None:
+        """End to end: frames ended per second over the last :data:`_RATE_WINDOW_S` (a frame ends when the map has
+        integrated it, or a stage refused it), and the frames refused so far."""
+        now = time.monotonic()
+        self._done_times = [t for t in self._done_times if now - t < _RATE_WINDOW_S] + [now]
+        if len(self._done_times) > 1:
+            rate = (len(self._done_times) - 1) / max(now - self._done_times[0], 1e-3)
+            self._log(f"{self.paths.diagnostics('throughput')}/pipeline/frames_per_s", rr.Scalars(rate))
+        if not msg.ok:
+            self._refused += 1
+        self._log(f"{self.paths.diagnostics('problems')}/pipeline/frames_refused", rr.Scalars(float(self._refused)))
 
 
 def _remember(cache: OrderedDict, key: int, value: Any) -> None:

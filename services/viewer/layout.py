@@ -20,7 +20,7 @@ OVERLAYS: tuple[str, ...] = (*T.CLASS_IMAGE, "range", *T.FUSED)
 each fusion method's classes painted on their patches."""
 
 DIAGNOSTIC_GROUPS: dict[str, str] = {
-    "throughput": "messages/s",
+    "throughput": "frames/s end to end, messages/s per stage",
     "latency": "source → stage, ms",
     "processing": "ms a message",
     "problems": "dropped, refused, waiting",

@@ -118,6 +118,8 @@ def _frame(seq: int, rng: np.random.Generator) -> list[Envelope]:
         T.ODOM: make("nav_msgs/msg/Odometry", header=header(stamp, "odom"), child_frame_id="base_link",
                      pose=make("geometry_msgs/msg/PoseWithCovariance", pose=_pose(0.1 * seq))),
         T.DIAGNOSTICS: _diagnostics(stamp, seq),
+        T.DONE: make("terrain_msgs/msg/FrameDone", header=header(stamp, "odom"), sequence=seq, stage="map" if seq != 2
+                     else "features", ok=seq != 2, message="" if seq != 2 else "no_pose: test"),
     }
     if seq == 3:
         msgs[T.FEATURES] = msgs.pop(T.FEATURES)
@@ -153,7 +155,7 @@ def _rows(path: Path) -> tuple[Counter, Counter]:
 
 def test_every_entity_is_logged_once_per_frame(recording: tuple[Path, ViewNode]) -> None:
     path, node = recording
-    assert node.stats.received == 1 + 3 * 12
+    assert node.stats.received == 1 + 3 * 13
     assert node.stats.bad == 0
     temporal, static = _rows(path)
     per_frame = [
@@ -180,6 +182,7 @@ def test_every_entity_is_logged_once_per_frame(recording: tuple[Path, ViewNode])
     ]
     assert {e: temporal[e] for e in per_frame} == dict.fromkeys(per_frame, 3)
     assert temporal["/rover/diagnostics/throughput/fuse/rate_hz"] == 2  # between reports 1-2 and 2-3
+    assert temporal["/rover/diagnostics/throughput/pipeline/frames_per_s"] == 2  # from the second ended frame on
     assert "/rover/diagnostics/latency/fuse/latency_ms_p99" not in temporal  # "nan" is not a value
     assert not [e for e in temporal if e.endswith("max_posterior")]  # only on demand (posteriors=True)
     assert temporal["/rover/odom"] == 3  # the transform and the path (the rover moved 10 cm a frame)
@@ -233,6 +236,7 @@ def test_annotation_context_and_values_are_stored(recording: tuple[Path, ViewNod
     for name in (*CLASSES, "unknown"):
         assert name in text
     assert _scalars(path, "/rover/diagnostics/counts/fuse/in") == [10.0, 20.0, 30.0]
+    assert _scalars(path, "/rover/diagnostics/problems/pipeline/frames_refused") == [0.0, 1.0, 1.0]  # frame 2
 
 
 def test_annotation_context() -> None:
