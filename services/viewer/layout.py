@@ -84,11 +84,11 @@ class ViewPaths:
     @property
     def rover(self) -> str:
         """A box where the rover is (in ``base_link``)."""
-        return f"{self.entity('base_link')}"
+        return self.entity("base_link")
 
     @property
     def legend(self) -> str:
-        return f"{self.entity('legend')}"
+        return self.entity("legend")
 
 
 # ---------------------------------------------------------------------------------------------------------------
