@@ -13,6 +13,8 @@ MIDDLEBURY_MODES = ("opencv", "sgbm", "bm", "realtime", "streaming", "accurate")
 """Stereo modes scored on Middlebury Cones (``services.commands.eval.stereo_eval``; a test checks they agree)."""
 BEACH_MODES = ("pipeline", "pipeline-ds2", "realtime", "streaming", "accurate")
 """Stereo modes scored on the 640x480 traverse (``services.commands.eval.stereo_eval``)."""
+MARSSCAPES_SPLITS = ("sol", "legacy")
+"""The named MarsScapes splits (``services.io.datasets.MARSSCAPES_SPLITS``; a test checks they agree)."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,8 +36,12 @@ def _eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dataset", choices=("marsscapes", "ai4mars", "recording"),
                    help="a labelled set, or `recording` for a traverse's test segment (with --models)")
     p.add_argument("dir", nargs="?", type=Path,
-                   help="the data set folder (default: $TERRAIN_DATA/<set>), split by the fixed documented split; "
-                   "for `recording`, the recording file")
+                   help="the data set folder, split by the fixed documented split (default: $TERRAIN_DATA/<set>; "
+                   "marsscapes: $TERRAIN_DATA itself, whose marsscapes/ and marsscapes_more/ are both used, or one "
+                   "MarsScapes folder); for `recording`, the recording file")
+    p.add_argument("--split", choices=MARSSCAPES_SPLITS, default="sol",
+                   help="marsscapes: `sol` (default) = the 31 panoramas split by sol, 21 train / 10 test, CV folds of "
+                   "whole sols (docs/marsscapes_split.md); `legacy` = the old 4/4 split of marsscapes/")
     p.add_argument("--train", type=Path, help="folder of training images (same layout as the set); needs --test")
     p.add_argument("--test", type=Path, help="folder of test images (same layout as the set); needs --train")
     p.add_argument("--classes", help="class setting: marsscapes rock,sand,mixed (default) or rock,sand; "

@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 
 from pipeline.evaluation.block_experiment import BlockMethod
 from pipeline.evaluation.block_features import ContextConfig
-from services.io.datasets import ai4mars_site
+from services.io.datasets import MARSSCAPES_CLASS_PIXELS, ai4mars_site, sol_folds, sol_of
 
 COLOR = ("rgb", "chroma", "lab", "hsv")
 TEXTURE = ("wav", "lbp", "lstd", "grad")
@@ -99,8 +99,18 @@ def needs_torch(methods: Sequence[BlockMethod]) -> bool:
 
 
 def cv_groups(dataset: str, train_ids: Sequence[str], n_folds: int = 4) -> Callable[[str], str]:
-    """Frame id -> CV group: the panorama for MarsScapes; for AI4Mars, ``n_folds`` blocks of consecutive sites
-    (in the order the ids come, time order for the fixed split), so one site's frames never straddle a fold."""
+    """Frame id -> CV group, never splitting a sol (MarsScapes) or a site (AI4Mars).
+
+    MarsScapes: the sol itself when the training side holds at most ``n_folds`` sols (the legacy split: one
+    panorama each), else ``fold0 .. fold{n_folds-1}`` of :func:`services.io.datasets.sol_folds`. AI4Mars:
+    ``n_folds`` blocks of consecutive sites (in the order the ids come, time order for the fixed split).
+    """
+    if dataset == "marsscapes":
+        sols = {sol_of(i) for i in train_ids}
+        if len(sols) <= n_folds:
+            return sol_of
+        folds = sol_folds(train_ids, MARSSCAPES_CLASS_PIXELS, n_folds)
+        return lambda frame_id: f"fold{folds[sol_of(frame_id)]}" if sol_of(frame_id) in folds else sol_of(frame_id)
     if dataset != "ai4mars":
         return lambda frame_id: frame_id
     sites = list(dict.fromkeys(ai4mars_site(i) for i in train_ids))

@@ -1,9 +1,10 @@
 """``terrain eval-all``: every offline evaluation of the algorithms on the real data present, in one run.
 
-Runs ``terrain eval`` on every labelled set present under ``$TERRAIN_DATA`` (MarsScapes in both class settings,
-AI4Mars in both), ``terrain eval recording`` on the bundled beach traverse (``recordings/beach.mcap``, with its
-models) and the stereo check on Middlebury Cones; with no data present, on the real crops committed in
-``tests/data/``. Writes JSON, Markdown reports and plots under ``out/eval/`` and prints one summary table.
+Runs ``terrain eval`` on every labelled set present under ``$TERRAIN_DATA`` (MarsScapes, its 31 panoramas split by
+sol, in both class settings; AI4Mars in both), ``terrain eval recording`` on the bundled beach traverse
+(``recordings/beach.mcap``, with its models) and the stereo check on Middlebury Cones; with no data present, on the
+real crops committed in ``tests/data/``. Writes JSON, Markdown reports and plots under ``out/eval/`` and prints one
+summary table.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 from pipeline.evaluation.metrics import METHODS
 from services.cli import build_parser  # each evaluation runs as `terrain eval ARGV` would, with its defaults
 from services.commands.eval import evaluate, stereo_eval
+from services.io.datasets import MARSSCAPES_SETS
 from services.io.stereo_data import middlebury_report
 from services.runtime.paths import REPO_ROOT, data_root
 
@@ -27,11 +29,12 @@ def _jobs(out: Path) -> list[tuple[str, list[str]]]:
     """(label, ``terrain eval`` arguments) of every evaluation the data present allows."""
     root = data_root()
     jobs = []
-    if (root / "marsscapes").is_dir():
+    if any((root / name).is_dir() for name in MARSSCAPES_SETS):
         for classes in ("rock,sand,mixed", "rock,sand"):
-            jobs.append((f"MarsScapes {classes}", ["marsscapes", str(root / "marsscapes"), "--classes", classes]))
+            jobs.append((f"MarsScapes {classes}", ["marsscapes", str(root), "--classes", classes]))
     else:
-        jobs.append(("MarsScapes crops rock,sand,mixed", ["marsscapes", str(CROPS), "--tile-px", "0"]))
+        crops = ["marsscapes", str(CROPS), "--split", "legacy", "--tile-px", "0"]
+        jobs.append(("MarsScapes crops rock,sand,mixed", crops))
     if (root / "ai4mars_msl_gold256").is_dir():
         for classes in ("soil,bedrock,sand", "rock,sand"):
             jobs.append((f"AI4Mars {classes}", ["ai4mars", str(root / "ai4mars_msl_gold256"), "--classes", classes]))

@@ -30,7 +30,7 @@ from services.commands.eval.block_eval import BlockRun, run_block_methods
 from services.commands.eval.block_methods import needs_torch, select_methods
 from services.commands.eval.report import markdown_table, write_report
 from services.io import datasets
-from services.runtime.paths import data_set
+from services.runtime.paths import data_root, data_set
 
 log = logging.getLogger(__name__)
 
@@ -41,19 +41,36 @@ THESIS_TABLE_4_2 = {"color": 57.2, "texture": 60.9, "range": 75.5, "data": 38.0,
 
 
 def _marsscapes_frames(args: argparse.Namespace) -> tuple[list, list]:
+    """Train and test panoramas: ``--train``/``--test`` folders, else the named ``--split`` of the panoramas in
+    DIR (one MarsScapes folder, or a folder holding ``marsscapes/`` and ``marsscapes_more/``; default
+    ``$TERRAIN_DATA``)."""
     if (args.train is None) != (args.test is None):
         raise ValueError("--train and --test go together")
     if args.train is not None:
         return datasets.load_marsscapes(args.train), datasets.load_marsscapes(args.test)
-    root = args.dir or data_set("marsscapes")
-    present = set(datasets.marsscapes_ids(root))
-    split = {side: [i for i in ids if i in present] for side, ids in datasets.MARSSCAPES_SPLIT.items()}
+    index = datasets.marsscapes_index(datasets.marsscapes_roots(args.dir or data_root()))
+    fixed = datasets.MARSSCAPES_SPLITS[args.split]
+    split = {side: [i for i in ids if i in index] for side, ids in fixed.items()}
     if not split["train"] or not split["test"]:
         raise ValueError(
-            f"{root}: the fixed split needs panoramas of both sides ({datasets.MARSSCAPES_SPLIT}); "
-            f"found {sorted(present)}; use --train DIR --test DIR for other images"
+            f"the {args.split!r} split needs panoramas of both sides ({fixed}); found {sorted(index)} "
+            f"in {sorted(set(map(str, index.values())))}; use --train DIR --test DIR for other images"
         )
-    return datasets.load_marsscapes(root, split["train"]), datasets.load_marsscapes(root, split["test"])
+    absent = [i for ids in fixed.values() for i in ids if i not in index]
+    if absent:
+        log.warning("the %r split: %d panorama(s) absent, evaluating without them: %s", args.split, len(absent), absent)
+        print(f"note: {len(absent)} panorama(s) of the {args.split!r} split are absent: {', '.join(absent)}")
+    return (
+        datasets.load_marsscapes_index(index, split["train"]),
+        datasets.load_marsscapes_index(index, split["test"]),
+    )
+
+
+def _split_name(args: argparse.Namespace) -> str:
+    """The split the run used: a named MarsScapes split, ``folders`` (--train/--test), or the AI4Mars split."""
+    if args.train is not None:
+        return "folders"
+    return args.split if args.dataset == "marsscapes" else "by-site"
 
 
 def _ai4mars_frames(args: argparse.Namespace, setting: str) -> tuple[list, list]:
@@ -136,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
         "dataset": args.dataset,
         "classes": classes.split(","),
         "patch_px": args.patch_px,
+        "split": _split_name(args),
         "train": [im.id for im in train],
         "test": [im.id for im in test],
         "config": asdict(config),

@@ -9,7 +9,7 @@ from pipeline.evaluation.block_features import BlockFeatureConfig
 from pipeline.evaluation.experiment import LabelledFrame
 from services.commands.eval.block_methods import CATALOGUE, DEFAULT, cv_groups, select_methods
 from services.io.block_cache import cached_features
-from services.io.datasets import ai4mars_site, ai4mars_split
+from services.io.datasets import MARSSCAPES_SOL_SPLIT, ai4mars_site, ai4mars_split
 
 
 def test_select_methods():
@@ -38,7 +38,12 @@ def test_ai4mars_sites_and_groups():
     groups = cv_groups("ai4mars", ids, n_folds=3)
     folds = [groups(i) for i in ids]
     assert folds == ["sites0"] * 3 + ["sites1"] * 3 + ["sites2"] * 2  # 6 sites, 2 per fold, never split
-    assert cv_groups("marsscapes", ["125_1"])("125_1") == "125_1"
+    # MarsScapes: leave one sol out for a few sols (the legacy split), else 4 folds of whole sols
+    assert cv_groups("marsscapes", ["125_1"])("125_1") == "125"
+    train = MARSSCAPES_SOL_SPLIT["train"]
+    groups = cv_groups("marsscapes", train)
+    assert groups("438_1") == groups("438_3") == "fold1" and groups("125_1") == "fold0"
+    assert {groups(i) for i in train} == {"fold0", "fold1", "fold2", "fold3"}
 
 
 def test_block_feature_cache_hits(tmp_path):

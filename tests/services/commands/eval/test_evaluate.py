@@ -8,6 +8,7 @@ import pytest
 
 from services.cli import main
 from services.io import block_cache
+from services.io.datasets import MARSSCAPES_CLASS_PIXELS, MARSSCAPES_SOL_SPLIT, MARSSCAPES_SPLIT
 from tests.synthetic_mars import write_marsscapes
 
 METHODS = {"majority", "color", "texture", "bayes", "meta", "data"}
@@ -126,11 +127,56 @@ def test_eval_bad_arguments_give_clear_errors(tmp_path, capsys):
     assert "no MarsScapes panoramas" in capsys.readouterr().err
 
 
+def _split_layout(root):
+    """Synthetic scenes under the 31 real panorama ids, in the real two-folder layout under ``root``."""
+    legacy = [i for ids in MARSSCAPES_SPLIT.values() for i in ids]
+    more = [i for i in MARSSCAPES_CLASS_PIXELS if i not in legacy]
+    write_marsscapes(root / "marsscapes", legacy, seed=4)
+    write_marsscapes(root / "marsscapes_more", more, seed=5)
+    return root
+
+
+def test_eval_marsscapes_default_is_the_split_by_sol(tmp_path, monkeypatch, capsys):
+    root = _split_layout(tmp_path / "data")
+    monkeypatch.setenv("TERRAIN_DATA", str(root))
+    flags = ["--max-pixels", "1000", "--block-methods", "lr_block", "--tile-px", "0"]
+    base = ["eval", "marsscapes", *flags]
+    out = tmp_path / "sol.json"
+    assert main([*base, "--json", str(out)]) == 0  # no DIR: both folders of $TERRAIN_DATA
+    result = json.loads(out.read_text())
+    assert result["split"] == "sol"
+    assert result["train"] == list(MARSSCAPES_SOL_SPLIT["train"])
+    assert result["test"] == list(MARSSCAPES_SOL_SPLIT["test"])
+    groups = result["block"]["cv_groups"]
+    assert set(groups.values()) == {"fold0", "fold1", "fold2", "fold3"} and groups["438_1"] == groups["438_3"]
+    assert set(result["block"]["cv"]["lr_block"]["per_group"]) == {"fold0", "fold1", "fold2", "fold3"}
+    assert "note:" not in capsys.readouterr().out
+    # the legacy 4/4 split, by name, on the same folders
+    assert main([*base, "--block-methods", "none", "--split", "legacy", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["split"] == "legacy"
+    assert result["train"] == list(MARSSCAPES_SPLIT["train"]) and result["test"] == list(MARSSCAPES_SPLIT["test"])
+    # an explicit folder of the 8 only: the split by sol restricted to them, with a note naming the absent ones
+    one = ["eval", "marsscapes", str(root / "marsscapes"), *flags, "--block-methods", "none", "--json", str(out)]
+    assert main(one) == 0
+    result = json.loads(out.read_text())
+    assert result["train"] == ["125_1", "412_1", "432_2", "456_1"]
+    assert result["test"] == ["147_1", "340_1", "388_4", "527_1"]
+    assert "note: 23 panorama(s) of the 'sol' split are absent" in capsys.readouterr().out
+
+
+def test_cli_split_names_agree():
+    from services.cli import evaluation
+    from services.io.datasets import MARSSCAPES_SPLITS
+
+    assert evaluation.MARSSCAPES_SPLITS == tuple(MARSSCAPES_SPLITS)
+
+
 @pytest.mark.slow
 def test_eval_real_marsscapes(real_data, tmp_path):
     root = real_data("marsscapes")
     out = tmp_path / "eval.json"
-    assert main(["eval", "marsscapes", str(root), "--json", str(out)]) == 0
+    assert main(["eval", "marsscapes", str(root), "--split", "legacy", "--json", str(out)]) == 0
     result = json.loads(out.read_text())
     methods = result["methods"]
     # every learned low-level classifier beats the majority baseline on balanced accuracy
