@@ -18,6 +18,7 @@ Base block features come from a caller-supplied function (``services`` caches th
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -279,8 +280,11 @@ class BlockExperiment:
         if not prepared:
             raise ValueError("frames: no training frames")
         self.fitted_: dict[str, _Fitted | None] = {}
+        self.seconds_: dict[str, dict[str, float]] = {}
         for m in self.methods:
+            t0 = time.perf_counter()
             self.fitted_[m.name] = self._fit_method(m, prepared)
+            self.seconds_[m.name] = {"fit": time.perf_counter() - t0, "predict": 0.0}
         return self
 
     def _prepared(self, frames: Iterable[LabelledFrame] | Sequence[BlockFrame]) -> list[BlockFrame]:
@@ -386,13 +390,18 @@ class BlockExperiment:
         return post.astype(np.float64)
 
     def predict(self, frames: Iterable[LabelledFrame] | Sequence[BlockFrame]) -> dict[str, MethodPredictions]:
-        """Patch truths, predictions and posteriors of every method on every scoring tile of every frame."""
+        """Patch truths, predictions and posteriors of every method on every scoring tile of every frame.
+
+        ``seconds_[name]`` holds each method's fit and (summed) predict wall time; an average re-predicts its members.
+        """
         out = {m.name: MethodPredictions(self.protocol.classes.names) for m in self.methods}
         for bf in self._prepared(frames):
             if bf.is_copy:
                 continue  # rescaled or shifted training copies are never scored
             for m in self.methods:
+                t0 = time.perf_counter()
                 post = self.frame_posteriors(bf, m.name)
+                self.seconds_[m.name]["predict"] += time.perf_counter() - t0
                 pred = np.argmax(post, axis=1).astype(np.uint8)
                 for tile, sel in scoring_tiles(bf.frame.id, bf.frame.labels.shape[1], bf.grid, self.config):
                     out[m.name].add(tile, bf.truth[sel], pred[sel], post[sel])

@@ -13,6 +13,8 @@ MIDDLEBURY_MODES = ("opencv", "sgbm", "bm", "realtime", "streaming", "accurate")
 """Stereo modes scored on Middlebury Cones (``services.commands.eval.stereo_eval``; a test checks they agree)."""
 BEACH_MODES = ("pipeline", "pipeline-ds2", "realtime", "streaming", "accurate")
 """Stereo modes scored on the 640x480 traverse (``services.commands.eval.stereo_eval``)."""
+DEFAULT_CURVE_METHODS = "bayes,mlp_ctx_ens"
+"""The methods of ``terrain eval --learning-curve`` unless ``--curve-methods`` says otherwise."""
 MARSSCAPES_SPLITS = ("sol", "legacy")
 """The named MarsScapes splits (``services.io.datasets.MARSSCAPES_SPLITS``; a test checks they agree)."""
 
@@ -32,7 +34,15 @@ def _eval(sub: argparse._SubParsersAction) -> None:
                 "train on labelled Mars images and report every method patch-wise (Table 4-2's form)",
                 "Train the color and texture classifiers pixel-wise and the fusion methods patch-wise on the "
                 "training images, then score every method on the test images' 16x16 px patches (truth by Eq. 25, "
-                "unknown excluded). Prints a Table 4-2-style summary; --json and --report write the full results.")
+                "unknown excluded). Prints a Table 4-2-style summary; --json and --report write the full results.\n\n"
+                "MarsScapes: by default the 31 panoramas of $TERRAIN_DATA/marsscapes and marsscapes_more, split by "
+                "sol (21 train / 10 test; docs/marsscapes_split.md); block-method CV over 4 folds of whole training "
+                "sols. --split legacy: the old 4/4 split of marsscapes/.\n\n"
+                "Learning curve: --learning-curve DIR instead fits the --curve-methods on random draws of 1, 2, 4, "
+                "8, 16 and all training panoramas (--curve-draws per size, seeded by --seed) and scores each on the "
+                "whole test side; writes DIR/learning_curve.json and DIR/learning_curve.png (mean balanced "
+                "accuracy over test tiles and pooled, against the number of training panoramas, chance line) and "
+                "prints the table. E.g. terrain eval marsscapes --learning-curve out/curve --classes rock,sand")
     p.add_argument("dataset", choices=("marsscapes", "ai4mars", "recording"),
                    help="a labelled set, or `recording` for a traverse's test segment (with --models)")
     p.add_argument("dir", nargs="?", type=Path,
@@ -60,6 +70,16 @@ def _eval(sub: argparse._SubParsersAction) -> None:
                    help="skip the leave-groups-out cross-validation over the training images (no model selection)")
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     p.add_argument("--report", type=Path, help="write report.md and PNG plots into this folder")
+    c = p.add_argument_group("learning curve")
+    c.add_argument("--learning-curve", type=Path, metavar="DIR",
+                   help="instead of the table: test accuracy against the number of training images, written to "
+                   "DIR/learning_curve.json and .png")
+    c.add_argument("--curve-methods", default=DEFAULT_CURVE_METHODS,
+                   help=f"comma-separated thesis or block method names (default {DEFAULT_CURVE_METHODS})")
+    c.add_argument("--curve-sizes", default="1,2,4,8,16,all",
+                   help="training-set sizes, `all` = the whole training side (default 1,2,4,8,16,all)")
+    c.add_argument("--curve-draws", type=int, default=3,
+                   help="random draws of the training images per size below all (default 3)")
     g = p.add_argument_group("recording")
     g.add_argument("--models", type=Path,
                    help="model bundle folder (recording evaluation; default: beside the recording, <name>.models/)")

@@ -292,26 +292,26 @@ def sol_split(counts: Mapping[str, Sequence[int]], *, test_fraction: float = 1 /
 def sol_folds(
     train_ids: Sequence[str], counts: Mapping[str, Sequence[int]], n_folds: int = MARSSCAPES_CV_FOLDS
 ) -> dict[str, int]:
-    """Sol -> CV fold ``0 .. n_folds-1`` for the training panoramas, whole sols per fold, by a fixed rule.
+    """Sol -> CV fold ``0 .. n_folds-1`` for the training panoramas, whole sols per fold, by a fixed greedy rule.
 
-    Sols are ordered by stratum (their dominant class, the class rarest overall first), then by their share of the
-    rarest class (descending), then by number, and dealt to the folds in turn, so the rare-class-rich sols spread
-    over the folds. Sols of ``train_ids`` without counts come last, in number order.
+    Every class's pixels and the panoramas count as loads, each relative to its training-side total. Sols are taken
+    in decreasing order of their largest relative load (ties by number), each to the fold whose loads, with the
+    sol's added, have the least sum of squares (ties: the lowest fold), so the few sols rich in a rare class land in
+    different folds. Sols of ``train_ids`` without counts come last, dealt in turn.
     """
     sols = _sol_totals({p: counts[p] for p in train_ids if p in counts})
-    if not sols:
-        return {s: k % n_folds for k, s in enumerate(sorted({sol_of(p) for p in train_ids}, key=_sol_key))}
-    totals = np.sum(list(sols.values()), axis=0)[:-1]
-    rarity = list(np.argsort(totals, kind="stable"))
-    rarest = rarity[0]
-
-    def key(s: str) -> tuple:
-        share = sols[s][rarest] / max(sols[s][:-1].sum(), 1)
-        return (rarity.index(int(np.argmax(sols[s][:-1]))), -share, _sol_key(s))
-
-    ordered = sorted(sols, key=key)
-    ordered += sorted({sol_of(p) for p in train_ids} - set(ordered), key=_sol_key)
-    return {s: k % n_folds for k, s in enumerate(ordered)}
+    out: dict[str, int] = {}
+    if sols:
+        loads = np.array(list(sols.values()))
+        loads = loads / np.maximum(loads.sum(axis=0), 1)
+        folds = np.zeros((n_folds, loads.shape[1]))
+        for k in sorted(range(len(sols)), key=lambda k: (-loads[k].max(), k)):  # sols are in number order
+            best = int(np.argmin(((folds + loads[k]) ** 2).sum(axis=1)))
+            folds[best] += loads[k]
+            out[list(sols)[k]] = best
+    rest = sorted({sol_of(p) for p in train_ids} - set(out), key=_sol_key)
+    out.update({s: k % n_folds for k, s in enumerate(rest)})
+    return out
 
 
 def ai4mars_labels(mask: np.ndarray, setting: str) -> tuple[np.ndarray, ClassSet]:

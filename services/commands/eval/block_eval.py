@@ -37,6 +37,8 @@ class BlockRun:
     cv_groups: dict[str, str] = field(default_factory=dict)
     selected: str | None = None
     seconds: dict[str, float] = field(default_factory=dict)
+    method_seconds: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Per method: ``fit`` (on the whole training side) and ``predict_per_image`` (mean over the test images), s."""
 
     def group_of(self, unit_id: str) -> str:
         """The test group (panorama for MarsScapes, site for AI4Mars) of a scoring unit."""
@@ -83,6 +85,7 @@ class BlockRun:
             },
             "selected": self.selected,
             "seconds": self.seconds,
+            "method_seconds": self.method_seconds,
         }
 
     def markdown(self, summaries: Mapping[str, MethodSummary], predictions: Mapping[str, MethodPredictions]) -> str:
@@ -114,6 +117,11 @@ class BlockRun:
                 vals = np.array([v for v in sc.values() if math.isfinite(v)])
                 spread = f"{_pct(vals.mean())} ± {_pct(vals.std())}" if vals.size else "–"
                 rows.append(f"| {m} | {spread} | " + " | ".join(_pct(sc.get(g, math.nan)) for g in groups) + " |")
+            parts.append("\n".join(rows) + "\n")
+        if self.method_seconds:
+            parts.append("## Cost of the block methods (wall time, s)\n")
+            rows = ["| Method | fit on the training side | predict per test image |", "|:---|---:|---:|"]
+            rows += [f"| {n} | {t['fit']:.1f} | {t['predict_per_image']:.2f} |" for n, t in self.method_seconds.items()]
             parts.append("\n".join(rows) + "\n")
         if self.selected is not None:
             s = summaries[self.selected]
@@ -156,6 +164,11 @@ def run_block_methods(
     frames = [LabelledFrame(im.id, im.image, im.labels) for im in test]
     run.predictions = exp.predict(frames)
     run.seconds["predict"] = round(time.perf_counter() - t3, 2)
+    n_test = len(frames)
+    run.method_seconds = {
+        n: {"fit": round(t["fit"], 2), "predict_per_image": round(t["predict"] / max(n_test, 1), 3)}
+        for n, t in exp.seconds_.items()
+    }
     _check_same_patches(run.predictions, reference)
     return run
 

@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from pathlib import Path
 
@@ -13,6 +14,8 @@ from tqdm import tqdm
 
 from pipeline.classes import FUSION_METHODS, MARS
 from pipeline.evaluation.block_cnn import torch_available
+from pipeline.evaluation.block_experiment import BlockExperiment, BlockMethod
+from pipeline.evaluation.block_features import BlockFeatureConfig
 from pipeline.evaluation.experiment import (
     LOW_LEVEL,
     Experiment,
@@ -24,12 +27,27 @@ from pipeline.evaluation.experiment import (
     same_space_protocol,
     score_predictions,
 )
+from pipeline.evaluation.learning_curve import (
+    class_patches,
+    curve_summary,
+    draw_training_sets,
+    learning_curve,
+    point_json,
+)
 from pipeline.evaluation.metrics import MethodSummary, method_json
 from services.commands.eval import eval_recording
 from services.commands.eval.block_eval import BlockRun, run_block_methods
 from services.commands.eval.block_methods import needs_torch, select_methods
-from services.commands.eval.report import markdown_table, write_report
+from services.commands.eval.report import (
+    CURVE_JSON,
+    CURVE_PNG,
+    curve_markdown,
+    markdown_table,
+    plot_learning_curve,
+    write_report,
+)
 from services.io import datasets
+from services.io.block_cache import cached_features
 from services.runtime.paths import data_root, data_set
 
 log = logging.getLogger(__name__)
@@ -97,23 +115,121 @@ def load_protocol(args: argparse.Namespace) -> tuple[Protocol, list, list, str]:
     return protocol, train, test, classes
 
 
-def run(args: argparse.Namespace) -> int:
-    """``terrain eval``: load, train, predict, score, write; prints the summary table."""
-    if args.dataset == "recording":
-        return eval_recording.run_recording(args)
-    block_methods = select_methods(args.block_methods)  # refuse unknown names before any training
-    if needs_torch(block_methods) and not torch_available():
-        raise ValueError(
-            "the cnn block methods need PyTorch: pip install -e '.[cnn]' (make test and make demo install it)"
-        )
-    protocol, train, test, classes = load_protocol(args)
-    config = ExperimentConfig(
+def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
+    """The protocol tuning of the parsed ``terrain eval`` arguments."""
+    return ExperimentConfig(
         patch_px=args.patch_px,
         n_components=args.components,
         max_pixels_per_class=args.max_pixels,
         tile_px=args.tile_px or None,
         seed=args.seed,
     )
+
+
+def curve_methods(spec: str) -> tuple[list[str], list[BlockMethod]]:
+    """The thesis methods and the block methods named by ``--curve-methods`` (an unknown name is refused)."""
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    if not names:
+        raise ValueError("--curve-methods names no method")
+    thesis = [n for n in names if n in METHOD_ORDER]
+    block = select_methods(",".join(n for n in names if n not in METHOD_ORDER)) if len(thesis) < len(names) else []
+    if needs_torch(block) and not torch_available():
+        raise ValueError("the cnn block methods need PyTorch: pip install -e '.[cnn]'")
+    return thesis, block
+
+
+def curve_sizes(spec: str) -> list[int]:
+    """``--curve-sizes``: positive integers and ``all`` (0)."""
+    try:
+        sizes = [0 if s.strip() == "all" else int(s) for s in spec.split(",") if s.strip()]
+    except ValueError:
+        raise ValueError(f"--curve-sizes must be integers or `all`, got {spec!r}") from None
+    if not sizes or any(n < 0 for n in sizes):
+        raise ValueError(f"--curve-sizes must be positive integers or `all`, got {spec!r}")
+    return sizes
+
+
+def _curve_fitter(
+    protocol: Protocol, config: ExperimentConfig, train: list, test: list, thesis: bool, block: list[BlockMethod]
+) -> Callable[[Sequence[str]], dict[str, MethodPredictions]]:
+    """Training ids -> test predictions of the thesis methods (if ``thesis``) and the block methods, fitted on
+    those images only; block features of every image are computed (or read from the cache) once, up front."""
+    frames = {im.id: LabelledFrame(im.id, im.image, im.labels) for im in train}
+    test_frames = [LabelledFrame(im.id, im.image, im.labels) for im in test]
+    exp = prepared = prepared_test = None
+    if block:
+        exp = BlockExperiment(protocol, block, cached_features(BlockFeatureConfig(block=config.patch_px)), config)
+        prepared = {i: exp.prepare([f], augment=True) for i, f in frames.items()}
+        prepared_test = exp.prepare(test_frames)
+
+    def fit_predict(ids: Sequence[str]) -> dict[str, MethodPredictions]:
+        out: dict[str, MethodPredictions] = {}
+        if thesis:
+            out.update(Experiment(protocol, config).fit([frames[i] for i in ids]).predict(test_frames))
+        if exp is not None:
+            out.update(exp.fit([bf for i in ids for bf in prepared[i]]).predict(prepared_test))
+        return out
+
+    return fit_predict
+
+
+def run_learning_curve(args: argparse.Namespace) -> int:
+    """``terrain eval --learning-curve DIR``: test accuracy against the number of training images; JSON and PNG."""
+    thesis, block = curve_methods(args.curve_methods)
+    sizes = curve_sizes(args.curve_sizes)
+    protocol, train, test, classes = load_protocol(args)
+    config = experiment_config(args)
+    patches = {im.id: class_patches(LabelledFrame(im.id, im.image, im.labels), protocol, config.patch_px)
+               for im in train}  # fmt: skip
+    subsets = draw_training_sets(patches, sizes=sizes, draws=args.curve_draws, seed=args.seed)
+    names = [n.strip() for n in args.curve_methods.split(",") if n.strip()]  # not the members of an average
+    print(f"{args.dataset} ({classes}) learning curve of {', '.join(names)}: {len(subsets)} training sets of "
+          f"{sorted({n for n, _, _ in subsets})} of {len(train)} images, test side {len(test)} images")  # fmt: skip
+    t0 = time.perf_counter()
+    fit_predict = _curve_fitter(protocol, config, train, test, bool(thesis), block)
+    points = learning_curve(tqdm(subsets, desc="curve", unit="fit", leave=False), fit_predict, names)
+    seconds = time.perf_counter() - t0
+    summary = curve_summary(points)
+    chance = 1.0 / len(protocol.classes)
+    title = f"{args.dataset} ({classes}), split {_split_name(args)}: {len(test)} test images"
+    print(curve_markdown(summary, chance=chance, title=title))
+    print(f"{len(subsets)} training sets in {seconds:.0f} s")
+    out: Path = args.learning_curve
+    out.mkdir(parents=True, exist_ok=True)
+    result = {
+        "dataset": args.dataset,
+        "classes": classes.split(","),
+        "split": _split_name(args),
+        "train": [im.id for im in train],
+        "test": [im.id for im in test],
+        "config": asdict(config),
+        "methods": names,
+        "sizes": sizes,
+        "draws": args.curve_draws,
+        "chance": chance,
+        "seconds": round(seconds, 1),
+        "summary": summary,
+        "points": [point_json(p) for p in points],
+    }
+    (out / CURVE_JSON).write_text(json.dumps(result, indent=1))
+    plot_learning_curve(summary, out / CURVE_PNG, chance=chance, title=title, n_all=len(train))
+    print(f"wrote {out / CURVE_JSON} and {out / CURVE_PNG}")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """``terrain eval``: load, train, predict, score, write; prints the summary table."""
+    if args.dataset == "recording":
+        return eval_recording.run_recording(args)
+    if getattr(args, "learning_curve", None) is not None:
+        return run_learning_curve(args)
+    block_methods = select_methods(args.block_methods)  # refuse unknown names before any training
+    if needs_torch(block_methods) and not torch_available():
+        raise ValueError(
+            "the cnn block methods need PyTorch: pip install -e '.[cnn]' (make test and make demo install it)"
+        )
+    protocol, train, test, classes = load_protocol(args)
+    config = experiment_config(args)
     t0 = time.perf_counter()
     to_frames = [LabelledFrame(im.id, im.image, im.labels) for im in train]
     print(

@@ -63,16 +63,19 @@ def test_sol_split_rule_on_a_small_case():
         sol_split({"1_1": (9, 1, 0), "2_1": (0, 9, 1), "3_1": (0, 1, 9)})  # one sol per stratum
 
 
-def test_sol_folds_keep_sols_whole_and_spread_the_rare_class():
-    folds = sol_folds(MARSSCAPES_SOL_SPLIT["train"], MARSSCAPES_CLASS_PIXELS)
-    assert set(folds) == {sol_of(p) for p in MARSSCAPES_SOL_SPLIT["train"]} and len(folds) == 19
-    assert sorted(set(folds.values())) == [0, 1, 2, 3]
-    # the two rock-dominant sols and the two mixed-dominant ones go to four different folds
-    assert [folds[s] for s in ("125", "401", "515", "425")] == [0, 1, 2, 3]
+def test_sol_folds_keep_sols_whole_and_balance_the_classes():
+    train = MARSSCAPES_SOL_SPLIT["train"]
+    folds = sol_folds(train, MARSSCAPES_CLASS_PIXELS)
+    assert set(folds) == {sol_of(p) for p in train} and len(folds) == 19
+    assert folds == sol_folds(tuple(reversed(train)), MARSSCAPES_CLASS_PIXELS)  # the order given does not matter
+    # the four rock-richest sols go to four different folds, the two mixed-dominant ones to two
+    assert sorted(folds[s] for s in ("125", "401", "412", "438")) == [0, 1, 2, 3]
+    assert folds["425"] != folds["515"]
+    total = np.array([MARSSCAPES_CLASS_PIXELS[p] for p in train]).sum(axis=0)
     for k in range(4):
-        held = [p for p in MARSSCAPES_SOL_SPLIT["train"] if folds[sol_of(p)] == k]
-        pixels = np.array([MARSSCAPES_CLASS_PIXELS[p] for p in held]).sum(axis=0)
-        assert 4 <= len(held) <= 6 and np.all(pixels > 100_000), (k, held, pixels)
+        held = [p for p in train if folds[sol_of(p)] == k]
+        share = np.array([MARSSCAPES_CLASS_PIXELS[p] for p in held]).sum(axis=0) / total
+        assert 5 <= len(held) <= 6 and np.all((share > 0.15) & (share < 0.39)), (k, held, share)
     assert sol_folds(["a", "b_1", "b_2"], {}, n_folds=2) == {"a": 0, "b": 1}
 
 

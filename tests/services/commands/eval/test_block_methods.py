@@ -42,7 +42,7 @@ def test_ai4mars_sites_and_groups():
     assert cv_groups("marsscapes", ["125_1"])("125_1") == "125"
     train = MARSSCAPES_SOL_SPLIT["train"]
     groups = cv_groups("marsscapes", train)
-    assert groups("438_1") == groups("438_3") == "fold1" and groups("125_1") == "fold0"
+    assert groups("438_1") == groups("438_3") == "fold2" and groups("125_1") == "fold0"
     assert {groups(i) for i in train} == {"fold0", "fold1", "fold2", "fold3"}
 
 

@@ -185,3 +185,32 @@ def test_eval_real_marsscapes(real_data, tmp_path):
     # the CV-selected block method beats the best fused thesis method by a clear margin
     best_thesis = max(methods[m]["mean_balanced_accuracy"] for m in ("bayes", "meta", "data"))
     assert methods[result["block"]["selected"]]["mean_balanced_accuracy"] > best_thesis + 0.05
+
+
+def test_eval_learning_curve(tmp_path, capsys):
+    train = write_marsscapes(tmp_path / "train", ["a_1", "b_1", "c_1", "d_1"], seed=6)
+    test = write_marsscapes(tmp_path / "test", ["e_1", "f_1"], seed=7)
+    out = tmp_path / "curve"
+    argv = ["eval", "marsscapes", "--train", str(train), "--test", str(test), "--max-pixels", "1000"]
+    curve = ["--learning-curve", str(out), "--curve-methods", "bayes,lr_block", "--curve-sizes", "1,2,all"]
+    assert main([*argv, *curve, "--curve-draws", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "## Learning curve" in printed and "| bayes | Mean balanced accuracy over test tiles |" in printed
+    result = json.loads((out / "learning_curve.json").read_text())
+    assert result["methods"] == ["bayes", "lr_block"] and result["split"] == "folders"
+    assert result["chance"] == pytest.approx(1 / 3)
+    # every synthetic scene holds all three classes: 2 draws of 1 and of 2 images, and all 4 once
+    assert [(p["n_train"], p["draw"]) for p in result["points"] if p["method"] == "bayes"] == [
+        (1, 0), (1, 1), (2, 0), (2, 1), (4, 0)
+    ]  # fmt: skip
+    for p in result["points"]:
+        assert len(p["train"]) == p["n_train"] and set(p["train"]) <= {"a_1", "b_1", "c_1", "d_1"}
+    for method, rows in result["summary"].items():
+        assert [r["n_train"] for r in rows] == [1, 2, 4], method
+        # the synthetic classes are easy: far above chance with all four training scenes
+        assert rows[-1]["mean_balanced_accuracy"] > 0.8, method
+    assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main([*argv, *curve, "--curve-methods", "bayes,svm"]) == 2
+    assert "unknown block methods" in capsys.readouterr().err
+    assert main([*argv, "--learning-curve", str(out), "--curve-sizes", "1,two"]) == 2
+    assert "--curve-sizes" in capsys.readouterr().err
