@@ -246,8 +246,8 @@ def sol_split(counts: Mapping[str, Sequence[int]], *, test_fraction: float = 1 /
     Each sol's stratum is its dominant class (of its panoramas' pooled pixels). From a stratum of ``n`` sols,
     ``max(1, round(n * test_fraction))`` go to the test side; among all such choices, the one whose test side holds
     shares of every class's pixels and of the panoramas nearest ``test_fraction`` (least sum of squared
-    differences) is taken; ties go to the first in the order of ``itertools.combinations`` over sols in number
-    order. No seed: the search is exhaustive.
+    differences) is taken; ties go to the first found, choices enumerated by ``itertools.combinations`` over sols in
+    number order. No seed: the search is exhaustive.
 
     Parameters
     ----------
