@@ -75,7 +75,7 @@ def draw_training_sets(
     patches: Mapping[str, np.ndarray],
     *,
     sizes: Sequence[int] = CURVE_SIZES,
-    draws: int = 3,
+    draws: int = 5,
     seed: int = 0,
     min_patches: int = 10,
     max_tries: int = 500,

@@ -13,7 +13,7 @@ MIDDLEBURY_MODES = ("opencv", "sgbm", "bm", "realtime", "streaming", "accurate")
 """Stereo modes scored on Middlebury Cones (``services.commands.eval.stereo_eval``; a test checks they agree)."""
 BEACH_MODES = ("pipeline", "pipeline-ds2", "realtime", "streaming", "accurate")
 """Stereo modes scored on the 640x480 traverse (``services.commands.eval.stereo_eval``)."""
-DEFAULT_CURVE_METHODS = "bayes,mlp_ctx_ens"
+DEFAULT_CURVE_METHODS = "bayes,lr_ctx"
 """The methods of ``terrain eval --learning-curve`` unless ``--curve-methods`` says otherwise."""
 MARSSCAPES_SPLITS = ("sol", "legacy")
 """The named MarsScapes splits (``services.io.datasets.MARSSCAPES_SPLITS``; a test checks they agree)."""
@@ -78,8 +78,8 @@ def _eval(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated thesis or block method names (default {DEFAULT_CURVE_METHODS})")
     c.add_argument("--curve-sizes", default="1,2,4,8,16,all",
                    help="training-set sizes, `all` = the whole training side (default 1,2,4,8,16,all)")
-    c.add_argument("--curve-draws", type=int, default=3,
-                   help="random draws of the training images per size below all (default 3)")
+    c.add_argument("--curve-draws", type=int, default=5,
+                   help="random draws of the training images per size below all (default 5)")
     g = p.add_argument_group("recording")
     g.add_argument("--models", type=Path,
                    help="model bundle folder (recording evaluation; default: beside the recording, <name>.models/)")
