@@ -214,3 +214,20 @@ def test_eval_learning_curve(tmp_path, capsys):
     assert "unknown block methods" in capsys.readouterr().err
     assert main([*argv, "--learning-curve", str(out), "--curve-sizes", "1,two"]) == 2
     assert "--curve-sizes" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_eval_real_marsscapes_split_by_sol(real_data, tmp_path):
+    """The 31 real panoramas, the split by sol: the figures of docs/marsscapes_split.md (about 3 min)."""
+    root = real_data("marsscapes").parent
+    real_data("marsscapes_more")
+    out = tmp_path / "eval.json"
+    assert main(["eval", "marsscapes", str(root), "--block-methods", "lr_ctx", "--no-cv", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["test"] == list(MARSSCAPES_SOL_SPLIT["test"])
+    methods = result["methods"]
+    assert methods["majority"]["images"] == 53 and methods["majority"]["patches"] == 46440  # 512 px tiles
+    measured = {"texture": (0.709, 0.721), "bayes": (0.453, 0.513), "meta": (0.550, 0.608), "lr_ctx": (0.613, 0.638)}
+    for name, (mean, pooled) in measured.items():
+        assert methods[name]["mean_balanced_accuracy"] == pytest.approx(mean, abs=0.01), name
+        assert methods[name]["pooled_balanced_accuracy"] == pytest.approx(pooled, abs=0.01), name
