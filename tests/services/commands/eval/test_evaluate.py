@@ -8,6 +8,7 @@ import pytest
 
 from services.cli import main
 from services.io import block_cache
+from services.io.datasets import MARSSCAPES_CLASS_PIXELS, MARSSCAPES_SOL_SPLIT, MARSSCAPES_SPLIT
 from tests.synthetic_mars import write_marsscapes
 
 METHODS = {"majority", "color", "texture", "bayes", "meta", "data"}
@@ -126,11 +127,56 @@ def test_eval_bad_arguments_give_clear_errors(tmp_path, capsys):
     assert "no MarsScapes panoramas" in capsys.readouterr().err
 
 
+def _split_layout(root):
+    """Synthetic scenes under the 31 real panorama ids, in the real two-folder layout under ``root``."""
+    legacy = [i for ids in MARSSCAPES_SPLIT.values() for i in ids]
+    more = [i for i in MARSSCAPES_CLASS_PIXELS if i not in legacy]
+    write_marsscapes(root / "marsscapes", legacy, seed=4)
+    write_marsscapes(root / "marsscapes_more", more, seed=5)
+    return root
+
+
+def test_eval_marsscapes_default_is_the_split_by_sol(tmp_path, monkeypatch, capsys):
+    root = _split_layout(tmp_path / "data")
+    monkeypatch.setenv("TERRAIN_DATA", str(root))
+    flags = ["--max-pixels", "1000", "--block-methods", "lr_block", "--tile-px", "0"]
+    base = ["eval", "marsscapes", *flags]
+    out = tmp_path / "sol.json"
+    assert main([*base, "--json", str(out)]) == 0  # no DIR: both folders of $TERRAIN_DATA
+    result = json.loads(out.read_text())
+    assert result["split"] == "sol"
+    assert result["train"] == list(MARSSCAPES_SOL_SPLIT["train"])
+    assert result["test"] == list(MARSSCAPES_SOL_SPLIT["test"])
+    groups = result["block"]["cv_groups"]
+    assert set(groups.values()) == {"fold0", "fold1", "fold2", "fold3"} and groups["438_1"] == groups["438_3"]
+    assert set(result["block"]["cv"]["lr_block"]["per_group"]) == {"fold0", "fold1", "fold2", "fold3"}
+    assert "note:" not in capsys.readouterr().out
+    # the legacy 4/4 split, by name, on the same folders
+    assert main([*base, "--block-methods", "none", "--split", "legacy", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["split"] == "legacy"
+    assert result["train"] == list(MARSSCAPES_SPLIT["train"]) and result["test"] == list(MARSSCAPES_SPLIT["test"])
+    # an explicit folder of the 8 only: the split by sol restricted to them, with a note naming the absent ones
+    one = ["eval", "marsscapes", str(root / "marsscapes"), *flags, "--block-methods", "none", "--json", str(out)]
+    assert main(one) == 0
+    result = json.loads(out.read_text())
+    assert result["train"] == ["125_1", "412_1", "432_2", "456_1"]
+    assert result["test"] == ["147_1", "340_1", "388_4", "527_1"]
+    assert "note: 23 panorama(s) of the 'sol' split are absent" in capsys.readouterr().out
+
+
+def test_cli_split_names_agree():
+    from services.cli import evaluation
+    from services.io.datasets import MARSSCAPES_SPLITS
+
+    assert evaluation.MARSSCAPES_SPLITS == tuple(MARSSCAPES_SPLITS)
+
+
 @pytest.mark.slow
 def test_eval_real_marsscapes(real_data, tmp_path):
     root = real_data("marsscapes")
     out = tmp_path / "eval.json"
-    assert main(["eval", "marsscapes", str(root), "--json", str(out)]) == 0
+    assert main(["eval", "marsscapes", str(root), "--split", "legacy", "--json", str(out)]) == 0
     result = json.loads(out.read_text())
     methods = result["methods"]
     # every learned low-level classifier beats the majority baseline on balanced accuracy
@@ -139,3 +185,49 @@ def test_eval_real_marsscapes(real_data, tmp_path):
     # the CV-selected block method beats the best fused thesis method by a clear margin
     best_thesis = max(methods[m]["mean_balanced_accuracy"] for m in ("bayes", "meta", "data"))
     assert methods[result["block"]["selected"]]["mean_balanced_accuracy"] > best_thesis + 0.05
+
+
+def test_eval_learning_curve(tmp_path, capsys):
+    train = write_marsscapes(tmp_path / "train", ["a_1", "b_1", "c_1", "d_1"], seed=6)
+    test = write_marsscapes(tmp_path / "test", ["e_1", "f_1"], seed=7)
+    out = tmp_path / "curve"
+    argv = ["eval", "marsscapes", "--train", str(train), "--test", str(test), "--max-pixels", "1000"]
+    curve = ["--learning-curve", str(out), "--curve-methods", "bayes,lr_block", "--curve-sizes", "1,2,all"]
+    assert main([*argv, *curve, "--curve-draws", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "## Learning curve" in printed and "| bayes | Mean balanced accuracy over test tiles |" in printed
+    result = json.loads((out / "learning_curve.json").read_text())
+    assert result["methods"] == ["bayes", "lr_block"] and result["split"] == "folders"
+    assert result["chance"] == pytest.approx(1 / 3)
+    # every synthetic scene holds all three classes: 2 draws of 1 and of 2 images, and all 4 once
+    assert [(p["n_train"], p["draw"]) for p in result["points"] if p["method"] == "bayes"] == [
+        (1, 0), (1, 1), (2, 0), (2, 1), (4, 0)
+    ]  # fmt: skip
+    for p in result["points"]:
+        assert len(p["train"]) == p["n_train"] and set(p["train"]) <= {"a_1", "b_1", "c_1", "d_1"}
+    for method, rows in result["summary"].items():
+        assert [r["n_train"] for r in rows] == [1, 2, 4], method
+        # the synthetic classes are easy: far above chance with all four training scenes
+        assert rows[-1]["mean_balanced_accuracy"] > 0.8, method
+    assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main([*argv, *curve, "--curve-methods", "bayes,svm"]) == 2
+    assert "unknown block methods" in capsys.readouterr().err
+    assert main([*argv, "--learning-curve", str(out), "--curve-sizes", "1,two"]) == 2
+    assert "--curve-sizes" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_eval_real_marsscapes_split_by_sol(real_data, tmp_path):
+    """The 31 real panoramas, the split by sol: the figures of docs/marsscapes_split.md (about 3 min)."""
+    root = real_data("marsscapes").parent
+    real_data("marsscapes_more")
+    out = tmp_path / "eval.json"
+    assert main(["eval", "marsscapes", str(root), "--block-methods", "lr_ctx", "--no-cv", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["test"] == list(MARSSCAPES_SOL_SPLIT["test"])
+    methods = result["methods"]
+    assert methods["majority"]["images"] == 53 and methods["majority"]["patches"] == 46440  # 512 px tiles
+    measured = {"texture": (0.709, 0.721), "bayes": (0.453, 0.513), "meta": (0.550, 0.608), "lr_ctx": (0.613, 0.638)}
+    for name, (mean, pooled) in measured.items():
+        assert methods[name]["mean_balanced_accuracy"] == pytest.approx(mean, abs=0.01), name
+        assert methods[name]["pooled_balanced_accuracy"] == pytest.approx(pooled, abs=0.01), name
