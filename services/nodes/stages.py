@@ -6,7 +6,7 @@ features services run without scikit-learn: they take a :class:`~services.io.bun
 
 from __future__ import annotations
 
-from collections.abc import Collection, Iterable, Iterator
+from collections.abc import Collection, Iterable, Iterator, Sequence
 from typing import TYPE_CHECKING
 
 from services.io.bundles import BundleInfo, load_models
@@ -49,13 +49,20 @@ def build_node(
     if name == "fuse":
         from services.nodes.fuse import FuseNode
 
-        return FuseNode(models, methods or config.fuse.methods)
+        return FuseNode(models, map_stream_last(methods or config.fuse.methods, config.map.stream))
     if name == "map":
         from services.nodes.mapping import MapNode
 
         info = info or BundleInfo.of(models)
         return MapNode(info.class_names, config.map, resolution=info.cell_size)
     raise ValueError(f"unknown stage {name!r}; stages are {', '.join(STAGES)}")
+
+
+def map_stream_last(methods: Sequence[str], stream: str) -> tuple[str, ...]:
+    """The fusion methods in publishing order, the map's stream last: the map ends a frame on that stream, so once
+    it has, every other fused output of the frame has left fuse too (a fuse killed right after the map's FrameDone
+    loses nothing, and the frame is not re-sent)."""
+    return (*(m for m in methods if m != stream), *(m for m in methods if m == stream))
 
 
 def build_nodes(config: PipelineConfig, models: TerrainModels | None = None) -> list[Node]:

@@ -210,3 +210,12 @@ def test_features_and_map_stages_build_from_the_bundle_info_alone():
     assert build_node("map", config, info).name == "map"
     with pytest.raises(ValueError, match="needs the trained models"):
         build_node("classify", config, info, modality="color")
+
+
+def test_fuse_publishes_the_map_stream_last():
+    """The map ends a frame on its stream: the other fused outputs must have left fuse before it."""
+    from services.nodes.stages import map_stream_last
+
+    assert map_stream_last(("bayes", "meta", "data"), "bayes") == ("meta", "data", "bayes")
+    assert map_stream_last(("bayes", "meta", "data"), "meta") == ("bayes", "data", "meta")
+    assert map_stream_last(("data",), "bayes") == ("data",)
