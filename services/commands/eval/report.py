@@ -567,9 +567,10 @@ def curve_markdown(summary: Mapping[str, Sequence[Mapping]], *, chance: float, t
             cells = [_pct_pm(by_n[n][key], by_n[n][std]) if n in by_n else DASH for n in sizes]
             rows.append([str(method), name.split(" (")[0], *cells])
     table = _table(header, rows, align=[":---", ":---"] + ["---:"] * len(sizes))
-    draws = sorted({int(r["draws"]) for rows_ in summary.values() for r in rows_})
-    note = (f"Mean ± population std over {'/'.join(map(str, draws))} random draws of the training images "
-            f"(n = training images); chance {_pct(chance)} %.")  # fmt: skip
+    draws = {int(r["n_train"]): int(r["draws"]) for rows_ in summary.values() for r in rows_}
+    per_size = ", ".join(f"{d} of n = {n}" for n, d in sorted(draws.items()))
+    note = (f"n = training images; mean ± population std over random draws of them (draws: {per_size}); "
+            f"chance {_pct(chance)} %.")  # fmt: skip
     return f"## Learning curve: {title}\n\n{table}\n\n{note}\n"
 
 
