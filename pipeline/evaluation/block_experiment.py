@@ -28,16 +28,16 @@ import numpy as np
 from pipeline.classes import UNKNOWN
 from pipeline.classify.classifiers import BlockClassifier, make_classifier
 from pipeline.evaluation.block_cnn import CnnConfig, CnnEnsemble
-from pipeline.evaluation.block_features import ContextConfig, context_features, row_normalized, select_families
 from pipeline.evaluation.experiment import ExperimentConfig, LabelledFrame, MethodPredictions, Protocol, scoring_tiles
 from pipeline.evaluation.metrics import score_image, summarize
+from pipeline.features.blocks import ContextConfig, context_features, row_normalized, select_families
 from pipeline.features.patches import PatchGrid, block_patches, patch_label_counts
 
 log = logging.getLogger(__name__)
 
 FeatureFn = Callable[[LabelledFrame], tuple[np.ndarray, list[str]]]
 """Frame -> base block features (Hb, Wb, F) float32 and their names
-(:func:`pipeline.evaluation.block_features.block_features`)."""
+(:func:`pipeline.features.blocks.block_features`)."""
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.evaluation.block_experiment import FeatureFn
-from pipeline.evaluation.block_features import BlockFeatureConfig, block_features
 from pipeline.evaluation.experiment import LabelledFrame
+from pipeline.features.blocks import BlockFeatureConfig, block_features
 from services.runtime.paths import work_dir
 
 log = logging.getLogger(__name__)

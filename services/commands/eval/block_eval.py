@@ -14,9 +14,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from pipeline.evaluation.block_experiment import BlockExperiment, BlockMethod, CVScore, cross_validate
-from pipeline.evaluation.block_features import BlockFeatureConfig
 from pipeline.evaluation.experiment import ExperimentConfig, LabelledFrame, MethodPredictions, Protocol
 from pipeline.evaluation.metrics import MethodSummary, json_float, score_image
+from pipeline.features.blocks import BlockFeatureConfig
 from services.commands.eval.block_methods import cv_groups, select_methods
 from services.io.block_cache import cached_features
 from services.io.datasets import ai4mars_site

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from pipeline.evaluation.block_experiment import BlockMethod
-from pipeline.evaluation.block_features import ContextConfig
+from pipeline.features.blocks import ContextConfig
 from services.io.datasets import MARSSCAPES_CLASS_PIXELS, ai4mars_site, sol_folds, sol_of
 
 COLOR = ("rgb", "chroma", "lab", "hsv")

@@ -15,7 +15,6 @@ from tqdm import tqdm
 from pipeline.classes import FUSION_METHODS, MARS
 from pipeline.evaluation.block_cnn import torch_available
 from pipeline.evaluation.block_experiment import BlockExperiment, BlockMethod
-from pipeline.evaluation.block_features import BlockFeatureConfig
 from pipeline.evaluation.experiment import (
     LOW_LEVEL,
     Experiment,
@@ -35,6 +34,7 @@ from pipeline.evaluation.learning_curve import (
     point_json,
 )
 from pipeline.evaluation.metrics import MethodSummary, method_json
+from pipeline.features.blocks import BlockFeatureConfig
 from services.commands.eval import eval_recording
 from services.commands.eval.block_eval import BlockRun, run_block_methods
 from services.commands.eval.block_methods import needs_torch, select_methods

@@ -14,8 +14,8 @@ from pipeline.evaluation.block_experiment import (
     mean_field_smooth,
     rescaled_frame,
 )
-from pipeline.evaluation.block_features import BlockFeatureConfig, ContextConfig, block_features
 from pipeline.evaluation.experiment import Experiment, ExperimentConfig, LabelledFrame, mars_protocol
+from pipeline.features.blocks import BlockFeatureConfig, ContextConfig, block_features
 from tests.synthetic_mars import scene
 
 CFG = BlockFeatureConfig(families=("rgb", "lab", "local_std", "lbp"))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.evaluation.block_features import BlockFeatureConfig
 from pipeline.evaluation.experiment import LabelledFrame
+from pipeline.features.blocks import BlockFeatureConfig
 from services.commands.eval.block_methods import CATALOGUE, DEFAULT, cv_groups, select_methods
 from services.io.block_cache import cached_features
 from services.io.datasets import MARSSCAPES_SOL_SPLIT, ai4mars_site, ai4mars_split

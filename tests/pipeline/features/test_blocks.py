@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.evaluation.block_features import (
+from pipeline.features.blocks import (
     ALL_FAMILIES,
     BlockFeatureConfig,
     ContextConfig,
