@@ -20,8 +20,15 @@ GREY: tuple[int, int, int] = (128, 128, 128)
 MODALITIES: tuple[str, ...] = ("color", "texture", "range")
 """The low-level classifiers, in canonical order: the order of the missing-modality bitmasks and of the
 meta-classifier's fusion feature (Eq. 21)."""
+BLOCK: str = "block"
+"""The learned block classifier run as a live modality (block features of the left image, posteriors in the fused
+classes): optional, after :data:`MODALITIES` in every bit order."""
+STREAM_MODALITIES: tuple[str, ...] = (*MODALITIES, BLOCK)
+"""Every modality a stream may run, in bit order."""
 FUSION_METHODS: tuple[str, ...] = ("bayes", "meta", "data")
 """Patch-wise fusion: Bayesian (Eq. 18-19, 26-28), meta-classifier (Eq. 20-21), data fusion (Eq. 22-24)."""
+MAP_STREAMS: tuple[str, ...] = (*FUSION_METHODS, BLOCK)
+"""What the map may integrate: a fusion method's output, or the block classifier's own classes."""
 MAP_METHODS: tuple[str, ...] = ("majority", "weighted_distance", "weighted_posterior", "confidence")
 """Successive-frame fusion (§4.4.1): majority voting (Eq. 29-30), weighted voting by distance or posterior
 (Eq. 31-33), the confidence method (Eq. 34)."""

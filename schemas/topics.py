@@ -75,8 +75,9 @@ POINTS = "stereo/points2"
 FEATURES = "terrain/features"
 
 # classifiers and fusion
-MODALITIES: tuple[str, ...] = ("color", "texture", "range")
-"""The modalities, as ``pipeline.classes.MODALITIES`` (spelled again here: schemas import nothing of pipeline)."""
+MODALITIES: tuple[str, ...] = ("color", "texture", "range", "block")
+"""The modalities, as ``pipeline.classes.STREAM_MODALITIES`` (spelled again here: schemas import nothing of
+pipeline): the thesis's three and the learned block classifier."""
 FUSION_METHODS: tuple[str, ...] = ("bayes", "meta", "data")
 """The fusion methods, as ``pipeline.classes.FUSION_METHODS``."""
 CLASS: dict[str, str] = {m: f"terrain/class/{m}" for m in MODALITIES}
@@ -85,6 +86,15 @@ CLASS_IMAGE: dict[str, str] = {m: f"terrain/class/{m}/image" for m in ("color", 
 """Pixel-wise per-modality posteriors (``ClassImage``)."""
 FUSED: dict[str, str] = {m: f"terrain/fused/{m}" for m in FUSION_METHODS}
 """Patch-wise fused posteriors (``PatchClasses``)."""
+MAP_STREAMS: tuple[str, ...] = (*FUSION_METHODS, "block")
+"""What the map may integrate: a fused stream, or the block classifier's own (in place of a fused output)."""
+
+
+def map_stream_topic(stream: str) -> str:
+    """The topic of a map stream: ``terrain/fused/<method>``, or ``terrain/class/block``."""
+    if stream not in MAP_STREAMS:
+        raise ValueError(f"unknown map stream {stream!r}; use one of {', '.join(MAP_STREAMS)}")
+    return FUSED.get(stream) or CLASS[stream]
 
 # map, lockstep, diagnostics
 MAP = "terrain/map"

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 from sklearn.mixture import GaussianMixture
 
-from pipeline.classes import ClassSet, Modality
+from pipeline.classes import BLOCK, ClassSet, Modality
+from pipeline.classify.block_model import BlockModel
 from pipeline.classify.classifiers import CLASSIFIER_TYPES, BlockClassifier, classifier_from_state
 from pipeline.classify.fusion import DataFusionClassifier, GroupingTable, MetaClassifier
 from pipeline.classify.mog import MoGClassifier
@@ -185,7 +186,19 @@ def models_state(models: TerrainModels) -> tuple[dict, dict[str, np.ndarray]]:
     for name, clf in models.classifiers_.items():
         state["modalities"][name] = low_level_state(clf, name, arrays)
         arrays[f"{name}/reference"] = models.reference_[name]
+    if hasattr(models, "block_"):
+        block, own = models.block_.to_state()
+        state[BLOCK] = block
+        arrays.update({f"{BLOCK}/{k}": v for k, v in own.items()})
     return state, arrays
+
+
+def _block_from_state(state: dict, arrays: dict[str, np.ndarray]) -> BlockModel:
+    own = {k.removeprefix(f"{BLOCK}/"): v for k, v in arrays.items() if k.startswith(f"{BLOCK}/")}
+    try:
+        return BlockModel.from_state(state, own)
+    except (KeyError, ValueError) as exc:
+        raise ModelMismatchError(f"{BLOCK}: block classifier state is incomplete or invalid: {exc}") from None
 
 
 def models_from_state(
@@ -223,6 +236,10 @@ def models_from_state(
     models = TerrainModels(setup, stored, **state["params"], classifier=kind)
     models.classifiers_ = {k: low_level_from_state(v, arrays) for k, v in state["modalities"].items()}
     models.reference_ = {k: arrays[f"{k}/reference"] for k in state["modalities"]}
+    if BLOCK in state:
+        models.block_ = _block_from_state(state[BLOCK], arrays)
+        models.block = models.block_.config
+        models.reference_[BLOCK] = models.block_.reference_
     models.meta_ = fusion_from_state(state["fusion"]["meta"], arrays)
     models.data_ = fusion_from_state(state["fusion"]["data"], arrays)
     models._build_evaluators()

@@ -8,6 +8,7 @@ frame's features into per-modality patch posteriors (Eq. 17) and the fused ones 
 
 from __future__ import annotations
 
+import copy
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -15,7 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.classes import BEACH, FUSION_METHODS, MARS, MODALITIES, UNKNOWN, ClassSet, Modality
+from pipeline.classes import BEACH, BLOCK, FUSION_METHODS, MARS, MODALITIES, UNKNOWN, ClassSet, Modality
+from pipeline.classify.block_model import BlockModel, BlockModelConfig
 from pipeline.classify.classifiers import CLASSIFIER_TYPES, PosteriorEvaluator, make_classifier
 from pipeline.classify.fusion import (
     BEACH_TABLE,
@@ -49,6 +51,20 @@ class ClassSetup:
             if m.name == name:
                 return m
         raise ValueError(f"no modality {name!r}; have {', '.join(m.name for m in self.modalities)}")
+
+    def with_block(self) -> ClassSetup:
+        """This setup with the block modality: it classifies into the fused classes themselves, so in the Bayesian
+        table every term of a fused class gains the factor P(that class | block features) (Eq. 18 for a modality
+        that shares the fused class space)."""
+        if any(m.name == BLOCK for m in self.modalities):
+            return self
+        identity = {i: i for i in range(len(self.classes))}
+        block = Modality(BLOCK, self.classes.names, identity, tuple(range(len(self.classes))))
+        terms = tuple(
+            tuple((*term, (BLOCK, name)) for term in group)
+            for name, group in zip(self.table.classes, self.table.terms, strict=True)
+        )
+        return ClassSetup(self.classes, (*self.modalities, block), GroupingTable(self.table.classes, terms))
 
 
 BEACH_SETUP = ClassSetup(
@@ -134,6 +150,9 @@ class TerrainModels:
         :data:`pipeline.classify.classifiers.CLASSIFIER_TYPES` (confidence then ranks ln max posterior instead of ln
         f(y)).
         The fusion models stay MoG (Eq. 20-24).
+    block : BlockModelConfig, optional
+        A learned block classifier trained beside them as the ``block`` modality (fused by the Bayesian and the
+        meta-classifier fusion; data fusion keeps the thesis's features, Eq. 24).
     """
 
     def __init__(
@@ -146,11 +165,13 @@ class TerrainModels:
         max_reference: int = 5000,
         seed: int = 0,
         classifier: str = "mog",
+        block: BlockModelConfig | None = None,
     ) -> None:
         if classifier != "mog" and classifier not in CLASSIFIER_TYPES:
             raise ValueError(f"classifier must be mog or one of {', '.join(CLASSIFIER_TYPES)}, got {classifier!r}")
         self.classifier = classifier
-        self.setup = setup
+        self.block = block
+        self.setup = setup.with_block() if block is not None else setup
         self.feature_config = feature_config or FeatureConfig()
         self.n_components = n_components
         self.max_pixels_per_class = max_pixels_per_class
@@ -186,10 +207,12 @@ class TerrainModels:
             y = _map_ids(t, m.truth_to_class)
             ok = (y != UNKNOWN) & np.isfinite(X).all(axis=1)
             self._fit_modality("range", X[ok], y[ok], rng)
+        if self.block is not None:
+            self._fit_block(frames)
         self._build_evaluators()
         per_frame = [self.modality_posteriors(f)[0] for f in frames]
         posts = {k: np.concatenate([p[k] for p in per_frame]) for k in self.modalities_}
-        feats = {k: np.concatenate([_patch_features(f, k) for f in frames]) for k in self.modalities_}
+        feats = {k: np.concatenate([_patch_features(f, k) for f in frames]) for k in self.data_modalities_}
         truth = np.concatenate(truths)
         self.meta_ = MetaClassifier(self.n_components, random_state=self.seed).fit(posts, truth)
         self.data_ = DataFusionClassifier(self.n_components, random_state=self.seed).fit(feats, truth)
@@ -213,6 +236,14 @@ class TerrainModels:
         self.classifiers_[name] = clf
         self.reference_[name] = np.sort(ref)
 
+    def _fit_block(self, frames: Sequence[FrameFeatures]) -> None:
+        missing = [f.sequence for f in frames if f.left is None]
+        if missing:
+            raise ValueError(f"block model: frames {missing[:5]} carry no left image to compute block features from")
+        block = BlockModel(self.block, seed=self.seed)
+        self.block_ = block.fit([f.left for f in frames], [f.labels for f in frames], len(self.setup.classes))
+        self.reference_[BLOCK] = self.block_.reference_
+
     def _build_evaluators(self) -> None:
         # pixel-wise modalities in float32 (307,200 rows a frame); the patch-wise range classifier in float64 (the
         # classifier's own values, without scikit-learn's per-call overhead)
@@ -223,7 +254,36 @@ class TerrainModels:
     @property
     def modalities_(self) -> tuple[str, ...]:
         """The modalities that have a trained classifier, in canonical order."""
-        return tuple(m for m in MODALITIES if m in self.classifiers_)
+        block = (BLOCK,) if hasattr(self, "block_") else ()
+        return (*(m for m in MODALITIES if m in self.classifiers_), *block)
+
+    def with_block_method(self, method: str) -> TerrainModels:
+        """These models as a stream runs them under ``[classify] method``: ``auto`` as they are (with their block
+        classifier if they hold one), ``thesis`` without it (color, texture, range; the Bayesian product drops the
+        block factor and the meta-classifier uses its model without the block, as for any missing modality), or a
+        block method's name, which must be the one these models hold."""
+        held = self.block_.config.name if hasattr(self, "block_") else None
+        if method == "auto" or method == held:
+            return self
+        if method != "thesis":
+            raise ValueError(f"classify.method {method!r}: the models hold "
+                             f"{f'the block method {held!r}' if held else 'no block method'} (train with --block)")
+        if held is None:
+            return self
+        thesis = copy.copy(self)
+        del thesis.block_
+        thesis.reference_ = {k: v for k, v in self.reference_.items() if k != BLOCK}
+        return thesis
+
+    @property
+    def data_modalities_(self) -> tuple[str, ...]:
+        """The modalities whose patch features data fusion concatenates (Eq. 24: the thesis's, not the block's)."""
+        return tuple(m for m in self.modalities_ if m in MODALITIES)
+
+    @property
+    def fusion_modalities(self) -> tuple[str, ...]:
+        """Bit order of the fused outputs' missing-modality masks: the Bayesian table's modalities."""
+        return self.setup.table.modalities
 
     # ---- classification -----------------------------------------------------------------------------------
     def _check_trained(self) -> None:
@@ -242,13 +302,16 @@ class TerrainModels:
         self, name: str, f: FrameFeatures, *, stride: int = 1
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """One low-level classifier on one frame: patch posteriors (n, k) (Eq. 17), calibrated confidence (n,), and
-        the pixel posteriors (H, W, k) for color and texture (None for range). NaN rows where it has no data.
+        the pixel posteriors (H, W, k) for color and texture (None for range and block). NaN rows where it has no
+        data. ``block`` runs the block classifier on ``f.left`` (the frame's left image).
 
         ``stride`` > 1 evaluates color and texture on every ``stride``-th pixel in each direction (the patch means of
         Eq. 17 over the nearest samples): ``stride**2`` times less mixture evaluation.
         """
         self._check_trained()
         n = f.grid.n_patches
+        if name == BLOCK:
+            return (*self._classify_block(f), None)
         if name == "range":
             p = np.full((n, len(self.setup.modality("range").classes)), np.nan)
             c = np.full(n, np.nan)
@@ -268,6 +331,14 @@ class TerrainModels:
             )
             dens = cv2.resize(dens.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
         return patch_mean(pixel, f.grid), density_confidence(patch_mean(dens, f.grid), self.reference_[name]), pixel
+
+    def _classify_block(self, f: FrameFeatures) -> tuple[np.ndarray, np.ndarray]:
+        if not hasattr(self, "block_"):
+            raise ValueError("these models have no block classifier (train with a block method)")
+        if f.left is None:
+            raise ValueError(f"frame {f.sequence}: the block classifier needs the left image")
+        post, score = self.block_.patch_posteriors(self.block_.block_posteriors(f.left), f.grid)
+        return post, density_confidence(score, self.reference_[BLOCK])
 
     def modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:
         """Every modality's patch posteriors, confidence and pixel posteriors of one frame, by modality name."""
@@ -296,12 +367,12 @@ class TerrainModels:
         posts = {k: v for k, v in posteriors.items() if k in self.modalities_}
         bayes = bayes_fuse(posts, self.setup.table, names, n_patches=n_patches)
         if method == "bayes":
-            conf = product_confidence(np.column_stack([confidences[k] for k in self.modalities_]))
+            conf = product_confidence(np.column_stack([confidences[k] for k in self.modalities_ if k in posts]))
             return bayes.posteriors, conf, bayes.missing
         if method == "meta":
             return self.meta_.predict_proba(posts), self.meta_.confidence(posts), bayes.missing
         if method == "data":
-            feats = {k: features[k] for k in self.modalities_}
+            feats = {k: features[k] for k in self.data_modalities_}
             return self.data_.predict_proba(feats), self.data_.confidence(feats), bayes.missing
         raise ValueError(f"unknown fusion method {method!r}; use one of {', '.join(FUSION_METHODS)}")
 

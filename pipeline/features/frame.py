@@ -172,6 +172,7 @@ class FrameFeatures:
     extras: dict = field(default_factory=dict)
     range_names: tuple[str, ...] = RANGE_FEATURE_NAMES  # columns of patch_range
     camera_to_world: np.ndarray | None = None  # (4, 4) float64 pose of the left optical frame in the world
+    left: np.ndarray | None = None  # (H, W, 3) uint8 left image, for the block classifier; None where not kept
 
     def patch_blocks(self) -> dict[str, np.ndarray]:
         """Patch features per modality (``color``, ``texture``, ``range``), for data fusion (Eq. 22-24)."""
@@ -280,6 +281,7 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None) ->
         extras=extras,
         range_names=tuple(range_names),
         camera_to_world=camera_to_world,
+        left=frame.left,
     )
 
 

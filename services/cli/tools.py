@@ -75,7 +75,7 @@ def _train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--labels", type=Path, help="folder of <stamp_ns>.png label images for a recording without them")
     add_remap(p, "topic remapping (repeatable)")
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
-                   help="pipeline TOML whose [train] section gives the defaults of the five flags below (default: "
+                   help="pipeline TOML whose [train] section gives the defaults of the six flags below (default: "
                    "none, the built-in defaults); a flag given here overrides it")
     p.add_argument("--components", type=positive_int, default=None,
                    help="Gaussian modes K per class (default: [train] components of --config, else 3)")
@@ -91,6 +91,11 @@ def _train(sub: argparse._SubParsersAction) -> None:
                    help="training pixels per class (default: [train] max_pixels of --config, else 20000)")
     p.add_argument("--seed", type=seed, default=None,
                    help="sampling and fit seed (default: [train] seed of --config, else 0)")
+    p.add_argument("--block", default=None, metavar="METHOD",
+                   help="also train this block method of `terrain eval` (e.g. lr_ctx, mlp_ctx; see `terrain eval "
+                   "--help`) on the frames' 16 px blocks as the `block` modality, which the stream runs and fuses "
+                   "beside color, texture and range ([classify] method; default: [train] block of --config, else "
+                   "none)")
 
 
 def _info(sub: argparse._SubParsersAction) -> None:

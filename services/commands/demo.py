@@ -26,10 +26,10 @@ from typing import Any
 
 from schemas import topics as T
 from services.errors import TerrainError
-from services.io.bundles import load_models
 from services.io.recording import open_recording, parse_remaps
 from services.nodes.mapping import CHECKPOINT_ENV
 from services.nodes.record import DEFAULT_TOPICS
+from services.nodes.stages import stream_models
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.bus_flags import RERUN_GRPC_PORT, WEB_VIEWER_PORT, input_remap
 from services.runtime.config import load_config
@@ -240,7 +240,7 @@ def run_demo(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     remap = parse_remaps(getattr(args, "remap", []))  # a bad FROM=TO is refused before anything starts
     config = load_config(args.config)
-    models = load_models(config.models)
+    models = stream_models(config)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     mcap_out, rrd_out = results / f"{args.name}.mcap", (None if args.no_rrd else results / f"{args.name}.rrd")
@@ -344,7 +344,7 @@ def run_up(args: argparse.Namespace) -> int:
     """Start the services and supervise them until Ctrl-C (with ``--view`` / ``--web`` the viewer serves the run
     live)."""
     config = load_config(args.config)
-    models = load_models(config.models)
+    models = stream_models(config)
     endpoint = args.listen or free_endpoint()
     checkpoint = fresh_folder(REPO_ROOT / "results" / "up_logs" / "map_checkpoint")
     input_remap(args.bus_remap, T.DEFAULT_NAMESPACE)  # a bad KEY=TOPIC is refused before anything starts

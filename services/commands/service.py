@@ -14,8 +14,8 @@ import logging
 import os
 from dataclasses import replace
 
-from services.io.bundles import load_models, read_bundle_info
-from services.nodes.stages import NEEDS_CLASSIFIERS, build_node
+from services.io.bundles import read_bundle_info
+from services.nodes.stages import NEEDS_CLASSIFIERS, build_node, stream_models
 from services.runtime.bus import serve
 from services.runtime.bus_flags import bus_options
 from services.runtime.config import load_config
@@ -51,7 +51,7 @@ def run_stage(args: argparse.Namespace) -> int:
         config = replace(config, features=replace(config.features, max_pending=min(config.features.max_pending,
                                                                                   LIVE_MAX_PENDING)))
     # a stage loads only what it runs: the classifiers (scikit-learn) for classify and fuse, the bundle's info else
-    models = load_models(config.models) if args.stage in NEEDS_CLASSIFIERS else read_bundle_info(config.models)
+    models = stream_models(config) if args.stage in NEEDS_CLASSIFIERS else read_bundle_info(config.models)
     node = build_node(
         args.stage,
         config,

@@ -1,9 +1,11 @@
-"""``classify`` service: one low-level classifier (``--modality color|texture|range``) on each frame's patches.
+"""``classify`` service: one low-level classifier (``--modality color|texture|range|block``) on each frame's patches.
 
 Color and texture are pixel-wise (§2.3, §2.4): their pixel features are computed here from the left image (cheaper
 than shipping a float image) and their posteriors averaged over the frame's patches (Eq. 17). Range is patch-wise
-(§2.5) on the range features of ``PatchFeatures``. Output: ``PatchClasses`` on ``terrain/class/<modality>`` and, for
-color and texture, the pixel-wise ``ClassImage`` on ``terrain/class/<modality>/image`` for the viewer.
+(§2.5) on the range features of ``PatchFeatures``. Block (when the models hold a block classifier) classifies the
+left image's 16 px blocks into the fused classes and averages them over the patches. Output: ``PatchClasses`` on
+``terrain/class/<modality>`` and, for color and texture, the pixel-wise ``ClassImage`` on
+``terrain/class/<modality>/image`` for the viewer.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pipeline.classes import MODALITIES
+from pipeline.classes import BLOCK, STREAM_MODALITIES
 from pipeline.classify.terrain_models import TerrainModels
 from pipeline.features.color import color_features, intensity
 from pipeline.features.frame import FeatureConfig, FrameFeatures
@@ -29,10 +31,13 @@ from services.runtime.node import Envelope, FrameGather, Node, out
 def with_pixel_features(
     features: FrameFeatures, left: np.ndarray | None, config: FeatureConfig, modality: str
 ) -> FrameFeatures:
-    """``features`` (as ``PatchFeatures`` carries them) with the pixel feature image of ``modality`` from the left
-    image (H, W, 3) uint8: color or texture, only that one; unchanged for range or without a left image."""
+    """``features`` (as ``PatchFeatures`` carries them) with what ``modality`` computes from the left image (H, W, 3)
+    uint8: the color or texture pixel features, or the image itself for the block classifier; unchanged for range
+    or without a left image."""
     if left is None or modality == "range":
         return features
+    if modality == BLOCK:
+        return replace(features, left=left)
     if modality == "color":
         return replace(features, color=color_features(left))
     texture = texture_features(intensity(left), levels=config.texture_levels, windows=config.texture_windows)
@@ -52,8 +57,11 @@ class ClassifyNode(Node):
 
     def __post_init__(self) -> None:
         super().__init__()
-        if self.modality not in MODALITIES:
-            raise ValueError(f"modality must be one of {', '.join(MODALITIES)}, got {self.modality!r}")
+        if self.modality not in STREAM_MODALITIES:
+            raise ValueError(f"modality must be one of {', '.join(STREAM_MODALITIES)}, got {self.modality!r}")
+        if self.modality not in self.models.modalities_:
+            raise ValueError(f"the models have no {self.modality} classifier (they have "
+                             f"{', '.join(self.models.modalities_)})")
         self.name = f"classify_{self.modality}"
         self.inputs = (T.FEATURES,) if self.modality == "range" else (T.FEATURES, *LEFT)
         self.outputs = (T.CLASS[self.modality],)

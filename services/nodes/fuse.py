@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from pipeline.classes import FUSION_METHODS, MODALITIES
+from pipeline.classes import FUSION_METHODS
 from pipeline.classify.terrain_models import TerrainModels
 from schemas import topics as T
 from services.io.messages import checked_classes_from_msg, classes_msg, features_from_msg
@@ -74,7 +74,7 @@ class FuseNode(Node):
                 posteriors=post,
                 confidence=conf,
                 missing=missing,
-                modalities=MODALITIES,
+                modalities=self.models.fusion_modalities,
                 source_time=t,
             )
             yield out(T.FUSED[method], msg, seq, t)

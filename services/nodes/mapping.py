@@ -210,7 +210,7 @@ class MapNode(Node):
         super().__init__()
         if self.checkpoint_every < 1:
             raise ValueError(f"checkpoint_every must be >= 1, got {self.checkpoint_every}")
-        self.inputs = (T.FUSED[self.config.stream],)
+        self.inputs = (T.map_stream_topic(self.config.stream),)
         self.outputs = (T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE)
         self.terrain = TerrainMap(
             self.class_names, resolution=self.resolution, window_cells=tuple(self.config.window_cells)

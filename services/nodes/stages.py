@@ -44,7 +44,7 @@ def build_node(
         from services.nodes.classify import ClassifyNode
 
         if modality is None:
-            raise ValueError("classify needs a modality (color, texture or range)")
+            raise ValueError("classify needs a modality (color, texture, range or block)")
         return ClassifyNode(models, modality, stride=config.classify.pixel_stride)
     if name == "fuse":
         from services.nodes.fuse import FuseNode
@@ -65,9 +65,15 @@ def map_stream_last(methods: Sequence[str], stream: str) -> tuple[str, ...]:
     return (*(m for m in methods if m != stream), *(m for m in methods if m == stream))
 
 
+def stream_models(config: PipelineConfig) -> TerrainModels:
+    """The bundle of ``config.models`` as the stream runs it: with or without its block classifier
+    (``[classify] method``, :meth:`~pipeline.classify.terrain_models.TerrainModels.with_block_method`)."""
+    return load_models(config.models).with_block_method(config.classify.method)
+
+
 def build_nodes(config: PipelineConfig, models: TerrainModels | None = None) -> list[Node]:
-    """Every processing stage: features, one classifier per modality of the models, fuse, map."""
-    models = models or load_models(config.models)
+    """Every processing stage: features, one classifier per modality the stream runs, fuse, map."""
+    models = (models or load_models(config.models)).with_block_method(config.classify.method)
     return [
         build_node("features", config, models),
         *(build_node("classify", config, models, modality=m) for m in models.modalities_),

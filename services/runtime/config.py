@@ -8,7 +8,7 @@ from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
-from pipeline.classes import FUSION_METHODS, MAP_METHODS
+from pipeline.classes import FUSION_METHODS, MAP_METHODS, MAP_STREAMS
 from services.errors import ConfigError
 from services.runtime.paths import REPO_ROOT
 
@@ -79,16 +79,26 @@ class FeaturesSection:
 
 @dataclass(frozen=True)
 class ClassifySection:
-    """``[classify]``: evaluate color and texture on every ``pixel_stride``-th pixel in each direction.
+    """``[classify]``: evaluate color and texture on every ``pixel_stride``-th pixel in each direction, and which
+    classifiers run.
 
-    Measured on 11 test frames of the bundled traverse: stride 2 cuts color + texture time 3.3x for −0.9 points of
-    Bayesian-fusion accuracy (84.9 → 84.0 %), stride 3 5x for −1.2 points. Default 1: the thesis's full evaluation.
+    ``pixel_stride``, measured on 11 test frames of the bundled traverse: stride 2 cuts color + texture time 3.3x
+    for −0.9 points of Bayesian-fusion accuracy (84.9 → 84.0 %), stride 3 5x for −1.2 points. Default 1: the
+    thesis's full evaluation.
+
+    ``method``: ``auto`` runs every classifier the bundle holds, its learned block classifier (``terrain train
+    --block``) too, as the ``block`` modality fused beside color, texture and range; ``thesis`` runs only the
+    thesis's three; a block method's name (``lr_ctx``) runs that one and refuses a bundle holding another or none.
+    To map the block classifier's classes in place of a fusion, set ``[map] stream = "block"``.
     """
 
     pixel_stride: int = 1
+    method: str = "auto"
 
     def __post_init__(self) -> None:
         _at_least("classify.pixel_stride", self.pixel_stride, 1)
+        if not isinstance(self.method, str) or not self.method:
+            raise ConfigError(f"classify.method: expected auto, thesis or a block method's name, got {self.method!r}")
 
 
 @dataclass(frozen=True)
@@ -109,7 +119,8 @@ class FuseSection:
 
 @dataclass(frozen=True)
 class MapSection:
-    """``[map]``: the fused stream the map integrates, window, occupancy method and the class → cost table."""
+    """``[map]``: the stream the map integrates (a fusion method, or ``block``: the block classifier's own classes),
+    window, occupancy method and the class → cost table."""
 
     stream: str = "bayes"
     occupancy_method: str = "confidence"
@@ -118,8 +129,8 @@ class MapSection:
     publish_every: int = 1
 
     def __post_init__(self) -> None:
-        if self.stream not in FUSION_METHODS:
-            raise ConfigError(f"map.stream: unknown fused stream {self.stream!r} ({', '.join(FUSION_METHODS)})")
+        if self.stream not in MAP_STREAMS:
+            raise ConfigError(f"map.stream: unknown stream {self.stream!r} ({', '.join(MAP_STREAMS)})")
         if self.occupancy_method not in MAP_METHODS:
             raise ConfigError(
                 f"map.occupancy_method: unknown method {self.occupancy_method!r} ({', '.join(MAP_METHODS)})"
@@ -182,6 +193,9 @@ class TrainSection:
         Training pixels (or patches) sampled per class (>= 1).
     seed : int
         Seed of the sampling and of the fits (0 <= seed < 2**32, the range numpy and scikit-learn accept).
+    block : str
+        A block method of ``terrain eval`` (e.g. ``lr_ctx``) trained beside them as the ``block`` modality and
+        stored in the bundle; empty: none.
     """
 
     classifier: str = "mog"
@@ -189,8 +203,11 @@ class TrainSection:
     components: int = 3
     max_pixels: int = 20000
     seed: int = 0
+    block: str = ""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.block, str):
+            raise ConfigError(f"train.block: expected a block method's name or \"\", got {self.block!r}")
         if self.classifier != "mog" and self.classifier not in (choices := _classifier_types()):
             raise ConfigError(f"train.classifier: unknown classifier {self.classifier!r} ({', '.join(choices)})")
         if self.range_features not in RANGE_SETS:

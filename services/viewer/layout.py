@@ -15,9 +15,9 @@ from schemas import topics as T
 __all__ = ["DIAGNOSTIC_GROUPS", "OVERLAYS", "ViewPaths", "annotation_context", "blueprint", "diagnostic_group",
            "legend"]
 
-OVERLAYS: tuple[str, ...] = (*T.CLASS_IMAGE, "range", *T.FUSED)
-"""Class maps drawn over the left camera image: the pixel-wise color and texture classes, the range classes and
-each fusion method's classes painted on their patches."""
+OVERLAYS: tuple[str, ...] = (*T.CLASS_IMAGE, "range", "block", *T.FUSED)
+"""Class maps drawn over the left camera image: the pixel-wise color and texture classes, the range and block
+classes and each fusion method's classes painted on their patches."""
 
 DIAGNOSTIC_GROUPS: dict[str, str] = {
     "throughput": "frames/s end to end, messages/s per stage",
@@ -172,7 +172,7 @@ def blueprint(namespace: str = T.DEFAULT_NAMESPACE, *, ground_boxes: str = "baye
     meaning (:data:`DIAGNOSTIC_GROUPS`), all on the ``frame`` timeline.
     """
     p = ViewPaths(namespace)
-    modalities = rrb.Tabs(*(_camera_view(p, f"{m} classes", p.overlay(m)) for m in (*T.CLASS_IMAGE, "range")),
+    modalities = rrb.Tabs(*(_camera_view(p, f"{m} classes", p.overlay(m)) for m in (*T.CLASS_IMAGE, "range", "block")),
                           name="modalities")
     fused = rrb.Tabs(*(_camera_view(p, f"fused: {m}", p.overlay(m)) for m in T.FUSED), name="fusion")
     legend = rrb.Spatial2DView(origin=p.legend, name="classes")

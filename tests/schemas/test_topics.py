@@ -47,22 +47,27 @@ def test_constants():
     assert topic(topics.DONE) == "rover/terrain/done"
     assert topics.FUSED == {"bayes": "terrain/fused/bayes", "meta": "terrain/fused/meta", "data": "terrain/fused/data"}
     assert topics.CLASS == {"color": "terrain/class/color", "texture": "terrain/class/texture",
-                            "range": "terrain/class/range"}
+                            "range": "terrain/class/range", "block": "terrain/class/block"}
     assert topics.CLASS_IMAGE == {"color": "terrain/class/color/image", "texture": "terrain/class/texture/image"}
     assert TOPIC_TYPES[topics.CLASS_IMAGE["color"]] == "terrain_msgs/msg/ClassImage"
     assert TOPIC_TYPES[topics.MAP_CELLS] == "terrain_msgs/msg/MapCells"
     assert TOPIC_TYPES[topics.LEFT_IMAGE_COMPRESSED] == "sensor_msgs/msg/CompressedImage"
     assert TOPIC_TYPES[topics.LEFT_DEPTH] == "sensor_msgs/msg/CompressedImage"
-    assert len(TOPIC_TYPES) == 27
+    assert len(TOPIC_TYPES) == 28
     assert topics.ACCEPTED_TYPES[topics.LEFT_LABELS] == ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
     for name, typename in TOPIC_TYPES.items():
         assert topics.ACCEPTED_TYPES[name][0] == typename
 
 
 def test_modalities_and_fusion_methods_are_pipelines():
-    assert topics.MODALITIES == classes.MODALITIES
+    assert topics.MODALITIES == classes.STREAM_MODALITIES
     assert topics.FUSION_METHODS == classes.FUSION_METHODS
-    assert tuple(topics.CLASS) == classes.MODALITIES and tuple(topics.FUSED) == classes.FUSION_METHODS
+    assert topics.MAP_STREAMS == classes.MAP_STREAMS
+    assert tuple(topics.CLASS) == classes.STREAM_MODALITIES and tuple(topics.FUSED) == classes.FUSION_METHODS
+    assert topics.map_stream_topic("bayes") == "terrain/fused/bayes"
+    assert topics.map_stream_topic("block") == "terrain/class/block"
+    with pytest.raises(ValueError, match="map stream"):
+        topics.map_stream_topic("color")
 
 
 def test_every_topic_type_is_a_project_message_type():

@@ -174,17 +174,12 @@ def test_a_killed_recorder_leaves_a_file_readable_up_to_the_cut(tmp_path):
         wait_listening(endpoint, sup)
         bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
         wait_ready(bus, {"record"}, sup)
-        # 4 frames/s of the bundled traverse (7 messages, ~230 kB a frame) for 4 s, then kill -9 the recorder
-        stop = threading.Event()
-        sent: list[float] = []
-        thread = threading.Thread(target=lambda: sent.append(
-            replay_mod.replay(BEACH, bus, rate=4.0, max_frames=40, stop=stop).frames), daemon=True)
-        thread.start()
-        time.sleep(4.0)
+        # 16 frames of the bundled traverse (7 messages, ~230 kB a frame) at 4 frames/s, then kill -9 the recorder
+        # (once all are sent, however long a loaded machine took to send them)
+        stats = replay_mod.replay(BEACH, bus, rate=4.0, max_frames=16)
+        assert stats.frames == 16
         sup.kill("record")
         killed_at = time.time()
-        stop.set()
-        thread.join()
     finally:
         if bus is not None:
             bus.close()

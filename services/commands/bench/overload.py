@@ -25,8 +25,8 @@ import numpy as np
 
 from schemas import topics as T
 from services.commands.demo import BEACH, service_specs, wait_listening, wait_ready, watching
-from services.io.bundles import load_models
 from services.nodes import replay as replay_mod
+from services.nodes.stages import stream_models
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.config import load_config
 from services.runtime.router import free_endpoint
@@ -85,8 +85,7 @@ def run_overload(
         ``frames_sent``, ``frames_mapped``, ``dropped`` (per stage, from diagnostics), ``rss_mb`` (per service:
         samples over time), ``latency`` (p50/p99 ms, first and last window), ``restarts``.
     """
-    config = load_config(None)
-    models = load_models(config.models)
+    models = stream_models(load_config(None))
     endpoint = free_endpoint()
     tmp = tempfile.TemporaryDirectory()
     specs = service_specs(endpoint, None, models.modalities_, record=None, rrd=None, live=True)

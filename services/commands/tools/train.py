@@ -1,4 +1,4 @@
-"""``terrain train``: fit the color, texture and range classifiers and the meta/data fusion models, write a bundle."""
+"""``terrain train``: fit the color, texture, range (and block) classifiers and the fusion models, write a bundle."""
 
 from __future__ import annotations
 
@@ -11,8 +11,10 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
+from pipeline.classify.block_model import BlockModelConfig
 from pipeline.classify.terrain_models import SETUPS, TerrainModels
 from pipeline.features.frame import FeatureConfig, extract_features
+from services.commands.eval.block_methods import CATALOGUE
 from services.commands.eval.eval_recording import training_frames
 from services.io.bundles import save_models
 from services.io.frames import FrameStats, read_stereo_frames
@@ -33,6 +35,19 @@ def train_settings(args: argparse.Namespace) -> TrainSection:
     return replace(section, **given)
 
 
+def live_block_config(name: str) -> BlockModelConfig:
+    """The block method ``name`` of ``terrain eval``'s catalogue as a model the stream can run; refuses a method
+    that needs more than one frame's block features and one classifier (the CNN, averages, auto-context,
+    smoothing, scale augmentation)."""
+    if name not in CATALOGUE:
+        raise ValueError(f"--block {name!r}: not a block method; choose from {', '.join(CATALOGUE)}")
+    m = CATALOGUE[name]
+    if m.classifier in ("cnn", "average") or m.stack_sizes or m.smooth_beta or m.train_scales or m.train_shift:
+        raise ValueError(f"--block {name!r}: the stream runs only block-feature methods with one classifier "
+                         "(no cnn, average, autoctx, smooth or scale augmentation), e.g. lr_ctx or mlp_ctx")
+    return BlockModelConfig(m.name, m.classifier, dict(m.params), m.prefixes, m.context, m.row_norm)
+
+
 def _labels_from_folder(folder: Path, stamp_ns: int):
     path = folder / f"{stamp_ns}.png"
     if not path.is_file():
@@ -47,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     """Collect the training frames' features, fit, save."""
     t0 = time.perf_counter()
     settings = train_settings(args)
+    block = live_block_config(settings.block) if settings.block else None  # a bad name is refused before the work
     log.info("training with %s", settings)
     config = FeatureConfig(range_set=settings.range_features)
     stats = FrameStats()
@@ -77,12 +93,14 @@ def run(args: argparse.Namespace) -> int:
         max_pixels_per_class=settings.max_pixels,
         seed=settings.seed,
         classifier=settings.classifier,
+        block=block,
     ).fit(features)
     out = args.out or args.recording.with_suffix(".models")
     save_models(models, out, extra={"recording": args.recording.name, "frames": str(len(features))})
+    trained = ", ".join(f"block ({block.name})" if m == "block" else m for m in models.modalities_)
     print(
         f"trained {settings.classifier} ({settings.range_features} range features) "
-        f"{', '.join(models.modalities_)} + meta + data on {len(features)} labelled frames "
+        f"{trained} + meta + data on {len(features)} labelled frames "
         f"({sum(f.grid.n_patches for f in features)} patches) in {time.perf_counter() - t0:.1f} s; wrote {out}"
     )
     return 0

@@ -219,3 +219,52 @@ def test_fuse_publishes_the_map_stream_last():
     assert map_stream_last(("bayes", "meta", "data"), "bayes") == ("meta", "data", "bayes")
     assert map_stream_last(("bayes", "meta", "data"), "meta") == ("bayes", "data", "meta")
     assert map_stream_last(("data",), "bayes") == ("data",)
+
+
+@pytest.fixture(scope="module")
+def small_block(tmp_path_factory):
+    """A 320x240 traverse (16 px blocks of every class) and its models with a block classifier (``terrain train
+    --block lr_ctx``)."""
+    folder = tmp_path_factory.mktemp("block")
+    (folder / "beach.toml").write_text("training_fraction = 0.5\n")
+    rec = folder / "half.mcap"
+    synth = ["synth", "--config", str(folder / "beach.toml"), "--frames", "6", "--scale", "0.5", "--seed", "5"]
+    assert main([*synth, "--out", str(rec)]) == 0
+    train = ["train", str(rec), "--out", str(folder / "models"), "--max-pixels", "2000", "--block", "lr_ctx"]
+    assert main(train) == 0
+    return rec, load_models(folder / "models"), PipelineConfig(models=folder / "models")
+
+
+def test_a_trained_block_classifier_runs_as_a_fourth_modality_and_is_fused(small_block):
+    rec, models, config = small_block
+    assert models.modalities_ == ("color", "texture", "range", "block")
+    outs = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models))
+    counts = Counter(e.topic for e in outs)
+    assert counts[T.CLASS["block"]] == 3 and counts[T.FUSED["bayes"]] == 3 and counts[T.DONE] == 3
+    block = classes_from_msg(next(e for e in outs if e.topic == T.CLASS["block"]).decode())
+    bayes = classes_from_msg(next(e for e in outs if e.topic == T.FUSED["bayes"]).decode())
+    assert block.class_names == models.setup.classes.names  # the block classifies into the fused classes
+    assert block.posteriors.shape == bayes.posteriors.shape
+    bayes_msg = next(e for e in outs if e.topic == T.FUSED["bayes"]).decode()
+    assert list(bayes_msg.modalities) == ["color", "texture", "range", "block"]  # the bits of `missing`
+    # the same frame's features, classified in this process, give the published block posteriors
+    feats = features_from_msg(next(e for e in outs if e.topic == T.FEATURES).decode())
+    lefts = (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED)
+    left = decode_image(next(e for f in frames(rec, 1) for e in f if e.topic in lefts))
+    post, _, _ = models.classify_modality("block", with_pixel_features(feats, left, models.feature_config, "block"))
+    np.testing.assert_allclose(block.posteriors, post, rtol=1e-5, atol=1e-6)
+
+
+def test_classify_method_thesis_leaves_the_block_out_and_map_stream_block_maps_it(small_block):
+    rec, models, config = small_block
+    thesis = replace(config, classify=ClassifySection(method="thesis"))
+    outs = list(run_in_process(thesis, (e for f in frames(rec, 2) for e in f), models))
+    assert T.CLASS["block"] not in {e.topic for e in outs} and Counter(e.topic for e in outs)[T.DONE] == 2
+    with pytest.raises(ValueError, match="the models hold the block method 'lr_ctx'"):
+        list(run_in_process(replace(config, classify=ClassifySection(method="mlp_ctx")), iter(()), models))
+    from services.runtime.config import MapSection
+
+    alone = replace(config, map=MapSection(stream="block"))
+    outs = list(run_in_process(alone, (e for f in frames(rec, 2) for e in f), models))
+    done = [e.decode() for e in outs if e.topic == T.DONE]
+    assert [d.sequence for d in done] == [0, 1] and all(d.ok for d in done)

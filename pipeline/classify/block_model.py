@@ -1,0 +1,236 @@
+"""A learned block classifier as a live modality: block features of the left image -> posteriors per patch.
+
+The block methods of ``terrain eval`` (block features, neighbourhood context, a discriminative classifier: the
+strongest classifiers this project has on real Mars images) as one model the stream runs beside the thesis's
+color, texture and range classifiers. Per frame: the block features of the left image on its 16 px block grid
+(:mod:`pipeline.features.blocks`), the classifier's posteriors per block in the fused classes, painted back to the
+pixels and averaged over each ground patch (Eq. 17 with a block's posterior as its pixels' posterior).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.classes import UNKNOWN
+from pipeline.classify.classifiers import CLASSIFIER_TYPES, BlockClassifier, classifier_from_state, make_classifier
+from pipeline.features.blocks import (
+    ALL_FAMILIES,
+    BlockFeatureConfig,
+    ContextConfig,
+    block_features,
+    context_features,
+    row_normalized,
+    select_families,
+)
+from pipeline.features.patches import PatchGrid, block_patches, majority_patch_truth, patch_label_counts, patch_mean
+
+log = logging.getLogger(__name__)
+
+PREFIX_FAMILY: dict[str, str] = {
+    "rgb": "rgb", "chroma": "chroma", "lab": "lab", "hsv": "hsv",
+    "wav": "wavelet", "lbp": "lbp", "lstd": "local_std", "grad": "gradient", "row": "row",
+}
+"""Feature-name prefix -> the block feature family that computes it (a method's prefixes name the families)."""
+
+
+@dataclass(frozen=True)
+class BlockModelConfig:
+    """What a block model computes and learns: a block method of ``terrain eval`` in a form the stream can run.
+
+    Attributes
+    ----------
+    name : str
+        The method's name (e.g. ``lr_ctx``), recorded in the bundle.
+    classifier : {"logistic", "mlp", "gbt"}
+        :func:`pipeline.classify.classifiers.make_classifier` type.
+    params : dict
+        Its parameters.
+    prefixes : tuple of str or None
+        Base feature name prefixes (keys of :data:`PREFIX_FAMILY`); None = every family.
+    context : ContextConfig or None
+        Neighbourhood means appended to the base features.
+    row_norm : bool
+        Append each feature minus its block-row median (the distance normalisation of texture, §2.4.2).
+    block : int
+        Block edge in pixels.
+    """
+
+    name: str
+    classifier: str = "logistic"
+    params: dict = field(default_factory=dict)
+    prefixes: tuple[str, ...] | None = None
+    context: ContextConfig | None = None
+    row_norm: bool = False
+    block: int = 16
+
+    def __post_init__(self) -> None:
+        if self.classifier not in CLASSIFIER_TYPES:
+            raise ValueError(f"{self.name}: a live block model needs one of {', '.join(CLASSIFIER_TYPES)}, "
+                             f"not {self.classifier!r}")
+        unknown = [p for p in self.prefixes or () if p not in PREFIX_FAMILY]
+        if unknown:
+            raise ValueError(f"{self.name}: unknown feature prefixes {unknown}; known: {', '.join(PREFIX_FAMILY)}")
+
+    @property
+    def features(self) -> BlockFeatureConfig:
+        """Only the families the prefixes need (all of them with no prefixes), in the canonical order."""
+        if self.prefixes is None:
+            return BlockFeatureConfig(block=self.block)
+        wanted = {PREFIX_FAMILY[p] for p in self.prefixes}
+        return BlockFeatureConfig(block=self.block, families=tuple(f for f in ALL_FAMILIES if f in wanted))
+
+    def to_dict(self) -> dict:
+        """JSON form (the inverse of :meth:`from_dict`)."""
+        return {
+            "name": self.name,
+            "classifier": self.classifier,
+            "params": {k: list(v) if isinstance(v, tuple) else v for k, v in self.params.items()},
+            "prefixes": None if self.prefixes is None else list(self.prefixes),
+            "context": None if self.context is None else {"sizes": list(self.context.sizes),
+                                                          "std_sizes": list(self.context.std_sizes)},
+            "row_norm": self.row_norm,
+            "block": self.block,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> BlockModelConfig:
+        """Rebuild from :meth:`to_dict` output."""
+        ctx = d.get("context")
+        params = {k: tuple(v) if k == "hidden" else v for k, v in d.get("params", {}).items()}
+        return cls(
+            name=d["name"],
+            classifier=d["classifier"],
+            params=params,
+            prefixes=None if d.get("prefixes") is None else tuple(d["prefixes"]),
+            context=None if ctx is None else ContextConfig(tuple(ctx["sizes"]), tuple(ctx["std_sizes"])),
+            row_norm=bool(d.get("row_norm", False)),
+            block=int(d.get("block", 16)),
+        )
+
+
+def feature_map(image: np.ndarray, config: BlockModelConfig) -> np.ndarray:
+    """The model's features of every block of one image.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 array
+    config : BlockModelConfig
+
+    Returns
+    -------
+    (Hb, Wb, F) float32 array, ``Hb = ceil(H / block)``, ``Wb = ceil(W / block)``: the selected base features, their
+    row-normalised copies (with ``row_norm``) and their neighbourhood means (with ``context``).
+    """
+    f, names = block_features(image, config.features)
+    if config.prefixes is not None:
+        f, names = select_families(f, names, config.prefixes)
+    if config.row_norm:
+        f = np.concatenate([f, row_normalized(f)], axis=2)
+        names = names + [f"{n}~row" for n in names]
+    if config.context is not None:
+        f, _ = context_features(f, names, config.context)
+    return f
+
+
+def block_truth(labels: np.ndarray, block: int, n_classes: int, *, unknown_fraction: float = 0.25) -> np.ndarray:
+    """Truth of every block of a label image (the majority class, UNKNOWN where more than ``unknown_fraction`` of
+    its pixels are unlabelled: the rule of the ground patches' truth). (Hb, Wb) uint8."""
+    grid = block_patches(labels.shape, block=block)
+    counts = patch_label_counts(labels, grid, n_classes=n_classes)
+    truth = majority_patch_truth(counts, unknown_fraction=unknown_fraction)
+    hb, wb = -(-labels.shape[0] // block), -(-labels.shape[1] // block)
+    out = np.full((hb, wb), UNKNOWN, np.uint8)
+    out[grid.cells[:, 0], grid.cells[:, 1]] = truth
+    return out
+
+
+class BlockModel:
+    """A fitted block classifier and what it needs to run on a frame.
+
+    Parameters
+    ----------
+    config : BlockModelConfig
+    seed : int
+        Seed of the classifiers that draw (mlp, gbt).
+    """
+
+    def __init__(self, config: BlockModelConfig, *, seed: int = 0) -> None:
+        self.config = config
+        self.seed = seed
+
+    def fit(self, images: Sequence[np.ndarray], labels: Sequence[np.ndarray], n_classes: int) -> BlockModel:
+        """Fit on images (H, W, 3) uint8 and their truth label images (H, W) uint8 (class ids, UNKNOWN)."""
+        X, y = [], []
+        for image, lab in zip(images, labels, strict=True):
+            truth = block_truth(lab, self.config.block, n_classes).ravel()
+            known = truth != UNKNOWN
+            f = feature_map(image, self.config)
+            X.append(f.reshape(-1, f.shape[-1])[known])
+            y.append(truth[known])
+        X, y = np.concatenate(X), np.concatenate(y)
+        held = np.unique(y).tolist()
+        if len(held) < 2:
+            raise ValueError(f"block model {self.config.name}: the training blocks hold only the classes {held} of "
+                             f"0..{n_classes - 1} (at least two are needed)")
+        if len(held) < n_classes:
+            log.warning("block model %s: no training block of the classes %s; they get probability 0",
+                        self.config.name, sorted(set(range(n_classes)) - set(held)))
+        self.n_classes = n_classes
+        params = dict(self.config.params)
+        if self.config.classifier in ("mlp", "gbt"):
+            params.setdefault("random_state", self.seed)
+        log.info("block model %s: %s on %d blocks x %d features", self.config.name, self.config.classifier, *X.shape)
+        self.classifier_: BlockClassifier = make_classifier(self.config.classifier, **params).fit(X, y)
+        self.reference_ = np.sort(self._score(self.classifier_.predict_proba(X)))
+        return self
+
+    def _proba(self, X: np.ndarray) -> np.ndarray:
+        """(N, n_classes) posteriors: the classifier's columns in their classes' places, 0 for a class it never
+        saw."""
+        post = self.classifier_.predict_proba(X)
+        if post.shape[1] == self.n_classes:
+            return post
+        out = np.zeros((len(post), self.n_classes))
+        out[:, self.classifier_.classes_.astype(np.int64)] = post
+        return out
+
+    @staticmethod
+    def _score(posteriors: np.ndarray) -> np.ndarray:
+        """ln max posterior, the confidence score of a discriminative model (ranked among the training scores)."""
+        return np.log(np.maximum(posteriors.max(axis=-1), 1e-30))
+
+    def block_posteriors(self, image: np.ndarray) -> np.ndarray:
+        """Posteriors of every block of an (H, W, 3) uint8 image: (Hb, Wb, n_classes) float32."""
+        f = feature_map(image, self.config)
+        post = self._proba(f.reshape(-1, f.shape[-1]))
+        return post.reshape(*f.shape[:2], -1).astype(np.float32)
+
+    def patch_posteriors(self, block_post: np.ndarray, grid: PatchGrid) -> tuple[np.ndarray, np.ndarray]:
+        """Block posteriors (Hb, Wb, k) on the patches of ``grid``: each pixel takes its block's posterior, each
+        patch the mean over its pixels (Eq. 17). Returns posteriors (n, k) float64 and the score ln max posterior
+        (n,) of each patch's mean posterior."""
+        b = self.config.block
+        h, w = grid.shape
+        pixel = np.repeat(np.repeat(block_post, b, axis=0), b, axis=1)[:h, :w]
+        post = patch_mean(pixel, grid)
+        return post, self._score(post)
+
+    def to_state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """``(JSON-able dict, named arrays)``: the configuration, the classifier's state and the reference scores."""
+        meta, arrays = self.classifier_.to_state()
+        return ({"config": self.config.to_dict(), "seed": self.seed, "n_classes": self.n_classes, "classifier": meta},
+                {**arrays, "reference": self.reference_})
+
+    @classmethod
+    def from_state(cls, state: dict, arrays: dict[str, np.ndarray]) -> BlockModel:
+        """Rebuild what :meth:`to_state` stored."""
+        model = cls(BlockModelConfig.from_dict(state["config"]), seed=int(state.get("seed", 0)))
+        own = {k: v for k, v in arrays.items() if k != "reference"}
+        model.classifier_ = classifier_from_state(state["classifier"], own)
+        model.n_classes = int(state["n_classes"])
+        model.reference_ = np.asarray(arrays["reference"], dtype=np.float64)
+        return model
