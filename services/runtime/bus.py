@@ -24,6 +24,7 @@ import zenoh
 from schemas import codec
 from schemas import topics as T
 from services.runtime.node import Envelope, Node, run
+from services.runtime.process import configure_process
 from services.runtime.signals import stop_on_signals
 from services.runtime.supervisor import signal_ready
 
@@ -236,6 +237,7 @@ def serve(
 def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messages: int | None, queue_size: int,
            drop_oldest: bool, idle_timeout: float | None) -> None:
     """:func:`serve` within its signal handlers."""
+    configure_process()  # the node's modules are loaded: limit their thread pools, keep the heap warm
     bus = Bus(options)
     node.listened = bus.has_subscribers
     # before the first frame: publishers declared (and the optional ones' matching status known), message codecs

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.errors import ServiceFailed
+from services.runtime.process import MALLOC
 from services.runtime.signals import PARENT_ENV
 
 log = logging.getLogger(__name__)
@@ -73,17 +74,9 @@ class _Running:
     last_exit: int | None = None
 
 
-#: glibc malloc tuning for the services: keep freed frame-sized buffers (1-4 MB) in the heap instead of returning
-#: them to the OS and page-faulting them in again on the next frame (~2,800 faults and ~5 ms per texture image).
-#: Set only where the environment does not set it already.
-SERVICE_MALLOC = {
-    k: os.environ.get(k, v)
-    for k, v in {
-        "MALLOC_MMAP_THRESHOLD_": str(64 << 20),
-        "MALLOC_TRIM_THRESHOLD_": str(256 << 20),
-        "MALLOC_TOP_PAD_": str(64 << 20),
-    }.items()
-}
+#: glibc malloc tuning for the services (:data:`services.runtime.process.MALLOC`), in their environment so that it
+#: holds from their first allocation. Set only where the environment does not set it already.
+SERVICE_MALLOC = {k: os.environ.get(k, str(value)) for k, (_, value) in MALLOC.items()}
 
 
 class Supervisor:
