@@ -68,9 +68,9 @@ services:
       service record --out /data/results/beach.mcap --connect tcp/zenoh:7447
       --topics stereo/left/image_raw stereo/right/image_raw stereo/left/image_raw/compressed
       stereo/right/image_raw/compressed stereo/left/camera_info stereo/right/camera_info odom tf_static tf
-      stereo/left/labels terrain/class/color terrain/class/texture terrain/class/range terrain/fused/bayes
-      terrain/fused/meta terrain/fused/data terrain/map terrain/map/occupancy terrain/map/cells terrain/done
-      diagnostics terrain/features
+      stereo/left/labels terrain/class/color terrain/class/texture terrain/class/range terrain/class/block
+      terrain/fused/bayes terrain/fused/meta terrain/fused/data terrain/map terrain/map/occupancy terrain/map/cells
+      terrain/done diagnostics terrain/features
 
   view:
     # the Rerun sink saving an .rrd (its --connect is a Rerun URL, so zenoh's endpoint is --zenoh-connect)

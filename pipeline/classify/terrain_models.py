@@ -211,6 +211,9 @@ class TerrainModels:
             self._fit_block(frames)
         self._build_evaluators()
         per_frame = [self.modality_posteriors(f)[0] for f in frames]
+        if self.block is not None:  # the meta-classifier learns from block posteriors of frames the block never saw
+            for p, post in zip(per_frame, self._held_out_block_posteriors(frames), strict=True):
+                p[BLOCK] = post
         posts = {k: np.concatenate([p[k] for p in per_frame]) for k in self.modalities_}
         feats = {k: np.concatenate([_patch_features(f, k) for f in frames]) for k in self.data_modalities_}
         truth = np.concatenate(truths)
@@ -243,6 +246,23 @@ class TerrainModels:
         block = BlockModel(self.block, seed=self.seed)
         self.block_ = block.fit([f.left for f in frames], [f.labels for f in frames], len(self.setup.classes))
         self.reference_[BLOCK] = self.block_.reference_
+
+    def _held_out_block_posteriors(self, frames: Sequence[FrameFeatures], folds: int = 4) -> list[np.ndarray]:
+        """Per frame, the patch posteriors of a block model fitted on the other folds of frames (contiguous runs:
+        neighbouring frames see the same ground). A flexible model is near-certain on its own training blocks,
+        and a meta-classifier fitted on those would trust it more than it deserves on new terrain."""
+        n_classes = len(self.setup.classes)
+        out: list[np.ndarray] = []
+        for held in np.array_split(np.arange(len(frames)), min(folds, len(frames))):
+            rest = [f for i, f in enumerate(frames) if i not in set(held)]
+            try:
+                model = BlockModel(self.block, seed=self.seed).fit(
+                    [f.left for f in rest], [f.labels for f in rest], n_classes)
+            except ValueError:  # the other folds lack classes: the full model's own posteriors
+                log.info("block model: fold of frames %s held out leaves too few classes", held.tolist())
+                model = self.block_
+            out += [model.patch_posteriors(model.block_posteriors(frames[i].left), frames[i].grid)[0] for i in held]
+        return out
 
     def _build_evaluators(self) -> None:
         # pixel-wise modalities in float32 (307,200 rows a frame); the patch-wise range classifier in float64 (the

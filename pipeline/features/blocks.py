@@ -123,12 +123,20 @@ def block_mean(values: np.ndarray, block: int) -> np.ndarray:
         raise ValueError(f"values must be (H, W) or (H, W, C), got {values.shape}")
     h, w, c = v.shape
     hb, wb = block_grid_shape((h, w), block)
-    padded = np.zeros((hb * block, wb * block, c), np.float32)
-    padded[:h, :w] = v
-    sums = padded.reshape(hb, block, wb, block, c).sum(axis=(1, 3), dtype=np.float64)
+    if (h, w) != (hb * block, wb * block):
+        padded = np.zeros((hb * block, wb * block, c), np.float32)
+        padded[:h, :w] = v
+        v = padded
+    # OpenCV's area resampling by an integer factor is the block mean (over the zero padding too), 6-20x faster
+    # than a numpy reshape-sum; partial edge blocks are then rescaled to the mean over their real pixels
+    out = np.concatenate([  # OpenCV's Python binding takes at most 128 channels a call
+        cv2.resize(np.ascontiguousarray(v[..., i : i + 64]), (wb, hb), interpolation=cv2.INTER_AREA).reshape(hb, wb, -1)
+        for i in range(0, c, 64)
+    ], axis=2)
     rows = np.minimum(block, h - block * np.arange(hb))
     cols = np.minimum(block, w - block * np.arange(wb))
-    out = (sums / (rows[:, None] * cols[None, :])[..., None]).astype(np.float32)
+    if rows[-1] != block or cols[-1] != block:
+        out = out * (block * block / (rows[:, None] * cols[None, :]))[..., None].astype(np.float32)
     return out[..., 0] if squeeze else out
 
 
@@ -223,23 +231,42 @@ def wavelet_family(gray: np.ndarray, block: int, levels: int) -> tuple[np.ndarra
 _NEIGHBOURS = 8
 
 
+def _riu2_table() -> np.ndarray:
+    """riu2 code of every 8-bit circular pattern: the number of ones if it has at most two 0/1 transitions, else 9."""
+    patterns = np.arange(256, dtype=np.uint16)
+    bits = (patterns[:, None] >> np.arange(_NEIGHBOURS)) & 1
+    transitions = (bits != np.roll(bits, 1, axis=1)).sum(axis=1)
+    return np.where(transitions <= 2, bits.sum(axis=1), _NEIGHBOURS + 1).astype(np.uint8)
+
+
+_RIU2 = _riu2_table()
+
+
 def lbp_codes(gray: np.ndarray, radius: int) -> np.ndarray:
     """Rotation-invariant uniform LBP (riu2, P = 8) of an (H, W) image: (H, W) uint8 codes in ``0 .. 9``.
 
     Neighbour ``p`` is the pixel nearest to ``radius * (cos(2 pi p / 8), -sin(2 pi p / 8))``; code = number of
-    neighbours >= the centre if the circular pattern has at most two 0/1 transitions, else 9.
+    neighbours >= the centre if the circular pattern has at most two 0/1 transitions, else 9 (a 256-entry table
+    of the 8-bit pattern).
     """
     g = np.pad(gray, radius, mode="edge")
     h, w = gray.shape
-    bits = []
+    pattern = np.zeros((h, w), np.uint8)
     for p in range(_NEIGHBOURS):
         dy = int(round(-radius * np.sin(2 * np.pi * p / _NEIGHBOURS)))
         dx = int(round(radius * np.cos(2 * np.pi * p / _NEIGHBOURS)))
-        bits.append(g[radius + dy : radius + dy + h, radius + dx : radius + dx + w] >= gray)
-    bits = np.stack(bits).astype(np.uint8)
-    ones = bits.sum(axis=0)
-    transitions = (bits != np.roll(bits, 1, axis=0)).sum(axis=0)
-    return np.where(transitions <= 2, ones, _NEIGHBOURS + 1).astype(np.uint8)
+        pattern |= (g[radius + dy : radius + dy + h, radius + dx : radius + dx + w] >= gray).view(np.uint8) << p
+    return _RIU2[pattern]
+
+
+def _block_histogram(codes: np.ndarray, block: int, n_codes: int) -> np.ndarray:
+    """Share of each code among the real pixels of every block: (Hb, Wb, n_codes) float32."""
+    h, w = codes.shape
+    hb, wb = block_grid_shape((h, w), block)
+    block_id = (np.arange(h)[:, None] // block) * wb + np.arange(w)[None, :] // block
+    counts = np.bincount((block_id * n_codes + codes).ravel(), minlength=hb * wb * n_codes)
+    counts = counts.reshape(hb, wb, n_codes).astype(np.float32)
+    return counts / counts.sum(axis=2, keepdims=True)
 
 
 def lbp_family(gray: np.ndarray, block: int, radii: tuple[int, ...] = (1, 2)) -> tuple[np.ndarray, list[str]]:
@@ -247,9 +274,7 @@ def lbp_family(gray: np.ndarray, block: int, radii: tuple[int, ...] = (1, 2)) ->
     smooth = cv2.GaussianBlur(gray, (3, 3), 0.6)
     feats, names = [], []
     for r in radii:
-        codes = lbp_codes(smooth, r)
-        onehot = (codes[..., None] == np.arange(_NEIGHBOURS + 2, dtype=np.uint8)).astype(np.float32)
-        feats.append(block_mean(onehot, block))
+        feats.append(_block_histogram(lbp_codes(smooth, r), block, _NEIGHBOURS + 2))
         names += [f"lbp{r}_{k}" for k in range(_NEIGHBOURS + 2)]
     return np.concatenate(feats, axis=2), names
 

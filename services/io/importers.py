@@ -56,10 +56,11 @@ def pinhole_error(model: CAHV, width: int, height: int, *, step: int = 32) -> fl
 def _write_frame(
     writer: RecordingWriter, ns: str, stamp: int, image: np.ndarray, camera: PinholeCamera, labels: np.ndarray | None
 ) -> None:
+    # the camera_info first: panoramas differ in size, and a reader checks an image against the last camera_info
+    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_for(camera, stamp_ns=stamp, frame_id=FRAME_ID))
     writer.write(
         T.topic(T.LEFT_IMAGE_COMPRESSED, ns), compressed_image_msg(image, fmt="png", stamp_ns=stamp, frame_id=FRAME_ID)
     )
-    writer.write(T.topic(T.LEFT_CAMERA_INFO, ns), camera_info_for(camera, stamp_ns=stamp, frame_id=FRAME_ID))
     if labels is not None:
         writer.write(T.topic(T.LEFT_LABELS, ns), image_msg(labels, stamp_ns=stamp, frame_id=FRAME_ID))
 

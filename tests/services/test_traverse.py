@@ -11,6 +11,7 @@ import pytest
 from pipeline.classes import BEACH
 from schemas.geometry import odometry_msg, quaternion_from_matrix
 from services.cli import main
+from services.io.bundles import load_models
 from services.io.frames import FrameStats, read_stereo_frames
 from services.io.poses import pose_matrix
 from services.io.recording import open_recording
@@ -84,6 +85,26 @@ def test_train_without_segment_needs_all(tmp_path, small_traverse, capsys):
     assert main(["train", str(rec), "--classes", "mars"]) == 2
     assert "--all" in capsys.readouterr().err
     assert main(["train", str(rec), "--classes", "mars", "--all", "--out", str(tmp_path / "m")]) == 0
+
+
+def test_panoramas_of_different_sizes_import_and_train_with_a_block_method(tmp_path, test_data):
+    """MarsScapes panoramas differ in size: each frame's camera_info goes before its image, so a reader checks the
+    image against its own calibration; the block method learns from them as from a traverse."""
+    import cv2
+
+    crops = test_data / "marsscapes_crops"
+    for sub in ("image", "semantic"):
+        (tmp_path / "pano" / sub).mkdir(parents=True)
+    for k, path in enumerate(sorted((crops / "image").glob("*.png"))[:4]):
+        label = crops / "semantic" / f"{path.stem}_color.png"
+        h, w = (96, 192) if k % 2 else (80, 160)  # two sizes, alternating
+        for src, sub in ((path, "image"), (label, "semantic")):
+            cv2.imwrite(str(tmp_path / "pano" / sub / src.name), cv2.imread(str(src))[:h, :w])
+    rec = tmp_path / "pano.mcap"
+    assert main(["import", "marsscapes", str(tmp_path / "pano"), str(rec)]) == 0
+    out = tmp_path / "models"
+    assert main(["train", str(rec), "--classes", "mars", "--all", "--block", "lr_ctx", "--out", str(out)]) == 0
+    assert load_models(out).modalities_ == ("color", "texture", "block")
 
 
 def test_import_pds_states_the_pinhole_error(test_data, tmp_path, capsys):

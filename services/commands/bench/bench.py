@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -30,6 +29,7 @@ from schemas import topics as T
 from services.io.bundles import load_models
 from services.io.frames import read_stereo_frames
 from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT, work_dir
+from services.runtime.process import configure_process
 from services.runtime.timing import timed
 
 BEACH = BUNDLED_TRAVERSE
@@ -93,6 +93,8 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
     )
     world = feats.extras["points"]
     add("range", lambda: _range_stage(world, feats, models), lambda: _moments_kernel(world, fc.cell_size))
+    if "block" in models.modalities_:
+        add("block", lambda: models.classify_modality("block", feats), _block_kernel(models.block_, f.left))
     posts, confs, _ = models.modality_posteriors(feats)
     blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
     product = [np.nan_to_num(posts[k][:, :2]) for k in MODALITIES if k in posts]
@@ -109,6 +111,17 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
         lambda: terrain.integrate(cells, fused, confidence=conf, rover_xy=feats.rover_xy, sequence=0),
         lambda: np.add.at(np.zeros(len(cells) + 1), np.arange(len(cells)), fused[:, 0]),
     )
+
+
+def _block_kernel(block, left: np.ndarray) -> Callable[[], object]:
+    """The block stage's limit: one area-pooling pass over the image (the least any block feature reads) and the
+    classifier's own matrix products on the frame's block features (computed outside the timing)."""
+    from pipeline.classify.block_model import feature_map
+
+    f = feature_map(left, block.config)
+    xs = block.classifier_._standardize(f.reshape(-1, f.shape[-1]).astype(np.float64))
+    size = (f.shape[1], f.shape[0])
+    return lambda: (cv2.resize(left, size, interpolation=cv2.INTER_AREA), block.classifier_._raw_proba(xs))
 
 
 def _bare_matcher(config: StereoConfig, left: np.ndarray, right: np.ndarray) -> tuple:
@@ -310,14 +323,14 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Time, print, write."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    cv2.setNumThreads(1)
     models = load_models(args.models or args.recording.with_suffix(".models"))
+    settings = configure_process()  # as every service does: one thread per pool, a warm heap
     frames = [f for f in islice(read_stereo_frames(args.recording), 20, 20 + args.frames)]
     if not frames or frames[0].right is None:
         raise ValueError(f"{args.recording}: bench needs stereo frames (after the 20 training frames)")
     h, w = frames[0].left.shape[:2]
-    print(f"terrain bench: {len(frames)} frames {w}x{h} x {args.repeats} repeats, one thread per kernel")
+    print(f"terrain bench: {len(frames)} frames {w}x{h} x {args.repeats} repeats, one thread per kernel\n"
+          f"{settings.describe()}")
     stages = stage_timings(frames, models, args.repeats)
     print("\n| Stage | median (ms) | p99 (ms) | kernel limit (ms) | stage / limit |\n|:---|---:|---:|---:|---:|")
     for name, s in stages.items():
@@ -335,7 +348,7 @@ def run(args: argparse.Namespace) -> int:
             f"| {name} | {m['pixels']} | {m['fast_ms']:.1f} | {m['sklearn_ms']:.1f} | {m['speedup']:.2f} | "
             f"{m['max_posterior_diff']:.2e} | {100 * m['label_mismatch']:.3f} % | {100 * m['accuracy_diff']:+.3f} % |"
         )
-    chain = ("stereo", "reproject", *MODALITIES, "bayes", "map")
+    chain = ("stereo", "reproject", *models.modalities_, "bayes", "map")
     per_frame = sum(stages[s]["median_ms"] for s in chain)
     print(
         f"\none frame through {' + '.join(chain)} in one process (sum of medians): ~{per_frame:.0f} ms "

@@ -142,3 +142,15 @@ def test_terrain_models_refuse_a_block_model_without_left_images():
     frames = [f.__class__(**{**f.__dict__, "left": None}) for f in _mono_frames(rng, 2)]
     with pytest.raises(ValueError, match="left image"):
         TerrainModels(BEACH_SETUP, n_components=2, block=LIVE).fit(frames)
+
+
+def test_the_meta_classifier_learns_from_block_posteriors_of_frames_the_block_never_saw():
+    rng = np.random.default_rng(6)
+    frames = _mono_frames(rng, 4)
+    models = TerrainModels(BEACH_SETUP, n_components=2, max_pixels_per_class=2000, block=LIVE).fit(frames)
+    held = models._held_out_block_posteriors(frames)
+    without_first = BlockModel(LIVE).fit([f.left for f in frames[1:]], [f.labels for f in frames[1:]], 3)
+    expected, _ = without_first.patch_posteriors(without_first.block_posteriors(frames[0].left), frames[0].grid)
+    np.testing.assert_allclose(held[0], expected)
+    own, _ = models.block_.patch_posteriors(models.block_.block_posteriors(frames[0].left), frames[0].grid)
+    assert not np.allclose(held[0], own)
