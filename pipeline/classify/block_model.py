@@ -164,11 +164,14 @@ class BlockModel:
 
     def fit(self, images: Sequence[np.ndarray], labels: Sequence[np.ndarray], n_classes: int) -> BlockModel:
         """Fit on images (H, W, 3) uint8 and their truth label images (H, W) uint8 (class ids, UNKNOWN)."""
+        return self.fit_maps([feature_map(image, self.config) for image in images], labels, n_classes)
+
+    def fit_maps(self, maps: Sequence[np.ndarray], labels: Sequence[np.ndarray], n_classes: int) -> BlockModel:
+        """Fit on the images' :func:`feature_map` (Hb, Wb, F) (computed once for several fits) and their labels."""
         X, y = [], []
-        for image, lab in zip(images, labels, strict=True):
+        for f, lab in zip(maps, labels, strict=True):
             truth = block_truth(lab, self.config.block, n_classes).ravel()
             known = truth != UNKNOWN
-            f = feature_map(image, self.config)
             X.append(f.reshape(-1, f.shape[-1])[known])
             y.append(truth[known])
         X, y = np.concatenate(X), np.concatenate(y)
@@ -205,7 +208,10 @@ class BlockModel:
 
     def block_posteriors(self, image: np.ndarray) -> np.ndarray:
         """Posteriors of every block of an (H, W, 3) uint8 image: (Hb, Wb, n_classes) float32."""
-        f = feature_map(image, self.config)
+        return self.map_posteriors(feature_map(image, self.config))
+
+    def map_posteriors(self, f: np.ndarray) -> np.ndarray:
+        """Posteriors of every block of a :func:`feature_map` (Hb, Wb, F): (Hb, Wb, n_classes) float32."""
         post = self._proba(f.reshape(-1, f.shape[-1]))
         return post.reshape(*f.shape[:2], -1).astype(np.float32)
 

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from pipeline.classes import BEACH, BLOCK, FUSION_METHODS, MARS, MODALITIES, UNKNOWN, ClassSet, Modality
-from pipeline.classify.block_model import BlockModel, BlockModelConfig
+from pipeline.classify.block_model import BlockModel, BlockModelConfig, feature_map
 from pipeline.classify.classifiers import CLASSIFIER_TYPES, PosteriorEvaluator, make_classifier
 from pipeline.classify.fusion import (
     BEACH_TABLE,
@@ -210,7 +210,8 @@ class TerrainModels:
         if self.block is not None:
             self._fit_block(frames)
         self._build_evaluators()
-        per_frame = [self.modality_posteriors(f)[0] for f in frames]
+        thesis = [m for m in self.modalities_ if m != BLOCK]
+        per_frame = [{m: self.classify_modality(m, f)[0] for m in thesis} for f in frames]
         if self.block is not None:  # the meta-classifier learns from block posteriors of frames the block never saw
             for p, post in zip(per_frame, self._held_out_block_posteriors(frames), strict=True):
                 p[BLOCK] = post
@@ -243,8 +244,9 @@ class TerrainModels:
         missing = [f.sequence for f in frames if f.left is None]
         if missing:
             raise ValueError(f"block model: frames {missing[:5]} carry no left image to compute block features from")
+        self._block_maps = [feature_map(f.left, self.block) for f in frames]  # for the held-out fits too
         block = BlockModel(self.block, seed=self.seed)
-        self.block_ = block.fit([f.left for f in frames], [f.labels for f in frames], len(self.setup.classes))
+        self.block_ = block.fit_maps(self._block_maps, [f.labels for f in frames], len(self.setup.classes))
         self.reference_[BLOCK] = self.block_.reference_
 
     def _held_out_block_posteriors(self, frames: Sequence[FrameFeatures], folds: int = 4) -> list[np.ndarray]:
@@ -252,16 +254,17 @@ class TerrainModels:
         neighbouring frames see the same ground). A flexible model is near-certain on its own training blocks,
         and a meta-classifier fitted on those would trust it more than it deserves on new terrain."""
         n_classes = len(self.setup.classes)
+        maps = self.__dict__.pop("_block_maps", None) or [feature_map(f.left, self.block) for f in frames]
         out: list[np.ndarray] = []
         for held in np.array_split(np.arange(len(frames)), min(folds, len(frames))):
-            rest = [f for i, f in enumerate(frames) if i not in set(held)]
+            rest = [i for i in range(len(frames)) if i not in set(held)]
             try:
-                model = BlockModel(self.block, seed=self.seed).fit(
-                    [f.left for f in rest], [f.labels for f in rest], n_classes)
+                model = BlockModel(self.block, seed=self.seed).fit_maps(
+                    [maps[i] for i in rest], [frames[i].labels for i in rest], n_classes)
             except ValueError:  # the other folds lack classes: the full model's own posteriors
                 log.info("block model: fold of frames %s held out leaves too few classes", held.tolist())
                 model = self.block_
-            out += [model.patch_posteriors(model.block_posteriors(frames[i].left), frames[i].grid)[0] for i in held]
+            out += [model.patch_posteriors(model.map_posteriors(maps[i]), frames[i].grid)[0] for i in held]
         return out
 
     def _build_evaluators(self) -> None:

@@ -87,7 +87,7 @@ def test_train_without_segment_needs_all(tmp_path, small_traverse, capsys):
     assert main(["train", str(rec), "--classes", "mars", "--all", "--out", str(tmp_path / "m")]) == 0
 
 
-def test_panoramas_of_different_sizes_import_and_train_with_a_block_method(tmp_path, test_data):
+def test_panoramas_of_different_sizes_import_and_train_with_a_block_method(tmp_path, test_data, capsys):
     """MarsScapes panoramas differ in size: each frame's camera_info goes before its image, so a reader checks the
     image against its own calibration; the block method learns from them as from a traverse."""
     import cv2
@@ -105,6 +105,11 @@ def test_panoramas_of_different_sizes_import_and_train_with_a_block_method(tmp_p
     out = tmp_path / "models"
     assert main(["train", str(rec), "--classes", "mars", "--all", "--block", "lr_ctx", "--out", str(out)]) == 0
     assert load_models(out).modalities_ == ("color", "texture", "block")
+    # scored like a traverse (every frame a test frame: an import marks no training segment), without range
+    capsys.readouterr()
+    assert main(["eval", "recording", str(rec), "--models", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "| block | 4 |" in table and "| bayes | 4 |" in table and "| range |" not in table
 
 
 def test_import_pds_states_the_pinhole_error(test_data, tmp_path, capsys):

@@ -58,7 +58,8 @@ def evaluate_recording(
     """
     setup = models.setup
     stats = FrameStats()
-    preds = {m.name: MethodPredictions(m.classes) for m in setup.modalities}
+    modalities = [m for m in setup.modalities if m.name in models.modalities_]  # mono bundles have no range
+    preds = {m.name: MethodPredictions(m.classes) for m in modalities}
     preds.update({f: MethodPredictions(setup.classes.names) for f in FUSION_METHODS})
     terrain = TerrainMap(setup.classes.names, resolution=models.feature_config.cell_size)
     frame_acc: dict[str, list[float]] = {"static": [], **{m: [] for m in MAP_METHODS}}
@@ -74,10 +75,8 @@ def evaluate_recording(
         result = models.classify(feats)
         truth = patch_truth(feats, n_classes=len(setup.classes))
         image_id = f"frame {frame.sequence:04d}"
-        for m in setup.modalities:
-            post = result.modality.get(m.name)
-            if post is None:
-                continue
+        for m in modalities:
+            post = result.modality[m.name]
             preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, post), result.labels(m.name), post)
         for f in FUSION_METHODS:
             preds[f].add(image_id, truth, result.labels(f), result.fused[f])
@@ -109,7 +108,7 @@ def run_recording(args: argparse.Namespace) -> int:
     per_image, summaries, curves = score_predictions(out["predictions"])
     title = f"{path.name}: test segment, {models.feature_config.cell_size * 100:.0f} cm ground patches"
     print(markdown_table(summaries, thesis=None, title=title))
-    rows = successive_frame_statistics(out["frame_accuracy"])
+    rows = [r for r in successive_frame_statistics(out["frame_accuracy"]) if r.frames]  # mono: no map, no rows
     table = ["| Successive-frame method | Mean accuracy (%) | Std (%) | Frames |", "|:---|---:|---:|---:|"]
     table += [f"| {r.method} | {100 * r.mean:.1f} | {100 * r.std:.1f} | {r.frames} |" for r in rows]
     print(
