@@ -15,6 +15,8 @@ from services.io.datasets import MARSSCAPES_CLASS_PIXELS, ai4mars_site, sol_fold
 
 COLOR = ("rgb", "chroma", "lab", "hsv")
 TEXTURE = ("wav", "lbp", "lstd", "grad")
+LIVE = ("rgb", "chroma", "wav", "lstd", "row")
+"""The cheapest families per 640x480 frame (``terrain bench``): no LBP, Lab, HSV or gradient statistics."""
 NEAR = ContextConfig((3, 5))
 WIDE = ContextConfig((3, 5, 9, 17))
 
@@ -43,6 +45,7 @@ CATALOGUE: dict[str, BlockMethod] = {
         BlockMethod("cnn_gray", "cnn", {**CNN, "input_norm": "image", "gray": True}),
         BlockMethod("cnn_ens", "cnn", {**CNN, "n_models": 3}),
         BlockMethod("mlp_cnn_avg", "average", {"of": ("mlp_ctx_ens", "cnn")}),
+        BlockMethod("lr_ctx_live", "logistic", {"C": 0.1}, prefixes=LIVE, context=NEAR),
     )
 }
 """Every named configuration; ``--block-methods`` picks among them. ``lr`` logistic regression, ``gbt`` boosted
@@ -53,7 +56,7 @@ too; ``autoctx`` = a second stage on neighbourhood means of leave-one-group-out 
 smoothing of the posteriors over the 8 neighbouring patches. ``cnn`` = the small convolutional network of
 :mod:`pipeline.evaluation.block_cnn` trained here on the training images (needs the ``cnn`` extra, PyTorch):
 ``imnorm`` = input standardised per image, ``gray`` = luminance only, ``ens`` = 3 seeds averaged; ``mlp_cnn_avg`` = the
-mean posteriors of ``mlp_ctx_ens`` and ``cnn``."""
+mean posteriors of ``mlp_ctx_ens`` and ``cnn``; ``live`` = only the cheap families of :data:`LIVE` (for the stream)."""
 
 DEFAULT: tuple[str, ...] = (
     "lr_block",
