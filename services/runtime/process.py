@@ -86,7 +86,9 @@ def _configure_malloc() -> dict[str, str]:
     out = {}
     for var, (param, value) in MALLOC.items():
         if var in os.environ:
-            out[var] = f"{os.environ[var]} (environment)"
+            value = os.environ[var]
+            shown = f"{int(value) >> 20} MB" if value.isdigit() and int(value) >= 1 << 20 else value
+            out[var] = f"{shown} (environment)"
         elif mallopt is not None and mallopt(param, value) == 1:
             out[var] = f"{value >> 20} MB (mallopt)"
     return out

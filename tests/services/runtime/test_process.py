@@ -34,6 +34,7 @@ def test_a_process_started_without_the_makefiles_variables_runs_one_thread_per_p
 
 
 def test_malloc_settings_from_the_environment_are_kept_and_said_so():
-    got = _probe(MALLOC_TOP_PAD_="1048576")
-    assert got["malloc"]["MALLOC_TOP_PAD_"] == "1048576 (environment)"
+    got = _probe(MALLOC_TOP_PAD_="2097152", MALLOC_MMAP_THRESHOLD_="4096")
+    assert got["malloc"]["MALLOC_TOP_PAD_"] == "2 MB (environment)"
+    assert got["malloc"]["MALLOC_MMAP_THRESHOLD_"] == "4096 (environment)"
     assert got["malloc"]["MALLOC_TRIM_THRESHOLD_"] == "256 MB (mallopt)"
