@@ -207,13 +207,12 @@ class TerrainModels:
             y = _map_ids(t, m.truth_to_class)
             ok = (y != UNKNOWN) & np.isfinite(X).all(axis=1)
             self._fit_modality("range", X[ok], y[ok], rng)
-        if self.block is not None:
-            self._fit_block(frames)
+        block_maps = self._fit_block(frames) if self.block is not None else None
         self._build_evaluators()
         thesis = [m for m in self.modalities_ if m != BLOCK]
         per_frame = [{m: self.classify_modality(m, f)[0] for m in thesis} for f in frames]
         if self.block is not None:  # the meta-classifier learns from block posteriors of frames the block never saw
-            for p, post in zip(per_frame, self._held_out_block_posteriors(frames), strict=True):
+            for p, post in zip(per_frame, self._held_out_block_posteriors(frames, block_maps), strict=True):
                 p[BLOCK] = post
         posts = {k: np.concatenate([p[k] for p in per_frame]) for k in self.modalities_}
         feats = {k: np.concatenate([_patch_features(f, k) for f in frames]) for k in self.data_modalities_}
@@ -240,21 +239,26 @@ class TerrainModels:
         self.classifiers_[name] = clf
         self.reference_[name] = np.sort(ref)
 
-    def _fit_block(self, frames: Sequence[FrameFeatures]) -> None:
+    def _fit_block(self, frames: Sequence[FrameFeatures]) -> list[np.ndarray]:
+        """Fit the block model on the frames' left images; returns their feature maps (for the held-out fits)."""
         missing = [f.sequence for f in frames if f.left is None]
         if missing:
             raise ValueError(f"block model: frames {missing[:5]} carry no left image to compute block features from")
-        self._block_maps = [feature_map(f.left, self.block) for f in frames]  # for the held-out fits too
+        maps = [feature_map(f.left, self.block) for f in frames]
         block = BlockModel(self.block, seed=self.seed)
-        self.block_ = block.fit_maps(self._block_maps, [f.labels for f in frames], len(self.setup.classes))
+        self.block_ = block.fit_maps(maps, [f.labels for f in frames], len(self.setup.classes))
         self.reference_[BLOCK] = self.block_.reference_
+        return maps
 
-    def _held_out_block_posteriors(self, frames: Sequence[FrameFeatures], folds: int = 4) -> list[np.ndarray]:
+    def _held_out_block_posteriors(
+        self, frames: Sequence[FrameFeatures], maps: Sequence[np.ndarray] | None = None, folds: int = 4
+    ) -> list[np.ndarray]:
         """Per frame, the patch posteriors of a block model fitted on the other folds of frames (contiguous runs:
         neighbouring frames see the same ground). A flexible model is near-certain on its own training blocks,
-        and a meta-classifier fitted on those would trust it more than it deserves on new terrain."""
+        and a meta-classifier fitted on those would trust it more than it deserves on new terrain. ``maps``: the
+        frames' block feature maps, if already computed."""
         n_classes = len(self.setup.classes)
-        maps = self.__dict__.pop("_block_maps", None) or [feature_map(f.left, self.block) for f in frames]
+        maps = maps if maps is not None else [feature_map(f.left, self.block) for f in frames]
         out: list[np.ndarray] = []
         for held in np.array_split(np.arange(len(frames)), min(folds, len(frames))):
             rest = [i for i in range(len(frames)) if i not in set(held)]
