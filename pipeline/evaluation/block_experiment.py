@@ -30,7 +30,14 @@ from pipeline.classify.classifiers import BlockClassifier, make_classifier
 from pipeline.evaluation.block_cnn import CnnConfig, CnnEnsemble
 from pipeline.evaluation.experiment import ExperimentConfig, LabelledFrame, MethodPredictions, Protocol, scoring_tiles
 from pipeline.evaluation.metrics import score_image, summarize
-from pipeline.features.blocks import ContextConfig, context_features, row_normalized, select_families
+from pipeline.features.blocks import (
+    ContextConfig,
+    context_features,
+    image_standardized,
+    row_normalized,
+    row_standardized,
+    select_families,
+)
 from pipeline.features.patches import PatchGrid, block_patches, patch_label_counts
 
 log = logging.getLogger(__name__)
@@ -87,6 +94,15 @@ class BlockMethod:
     train_shift: int = 0
     """Non-zero: extra training copies with the block grid shifted by this many pixels down, right and both
     (more, overlapping training patches from the same images)."""
+    row_std: tuple[str, ...] = ()
+    """Name prefixes of features (e.g. ``("wav", "lstd")``) appended as robust z-scores over their block row
+    (:func:`pipeline.features.blocks.row_standardized`: distance-normalised texture on panoramas, §2.4.2)."""
+    image_std: bool = False
+    """Append every selected feature as a robust z-score over its image
+    (:func:`pipeline.features.blocks.image_standardized`: per-panorama normalisation)."""
+    max_train_patches: int = 0
+    """Non-zero: fit on at most this many training patches, drawn at random (seeded) with equal shares per class
+    where a class has enough (all of a rarer class are kept)."""
 
 
 # ---- per-frame inputs ----------------------------------------------------------------------------------------
@@ -152,9 +168,17 @@ def shifted_frame(frame: LabelledFrame, dy: int, dx: int) -> LabelledFrame:
 def method_feature_map(bf: BlockFrame, method: BlockMethod) -> np.ndarray:
     """The method's feature map (Hb, Wb, F') of one frame: selection, row normalisation, context."""
     f, names = (bf.base, bf.names) if method.prefixes is None else select_families(bf.base, bf.names, method.prefixes)
+    base, base_names = f, names
     if method.row_norm:
         f = np.concatenate([f, row_normalized(f)], axis=2)
         names = names + [f"{n}~row" for n in names]
+    if method.row_std:
+        sub, sub_names = select_families(base, base_names, method.row_std)
+        f = np.concatenate([f, row_standardized(sub)], axis=2)
+        names = names + [f"{n}~rowz" for n in sub_names]
+    if method.image_std:
+        f = np.concatenate([f, image_standardized(base)], axis=2)
+        names = names + [f"{n}~imz" for n in base_names]
     if method.context is not None:
         f, _ = context_features(f, names, method.context)
     return f
@@ -169,6 +193,27 @@ def _to_map(bf: BlockFrame, rows: np.ndarray) -> np.ndarray:
     out = np.zeros((*bf.block_shape, rows.shape[1]), np.float32)
     out[bf.grid.cells[:, 0], bf.grid.cells[:, 1]] = rows
     return out
+
+
+def balanced_subsample(y: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """Sorted indices of at most ``n`` samples of labels ``y`` (n_samples,), equal shares per class where a class
+    has enough (the share a rare class cannot fill goes to the others); seeded, reproducible."""
+    rng = np.random.default_rng(seed)
+    classes, counts = np.unique(y, return_counts=True)
+    quota = np.zeros(len(classes), np.int64)
+    left, open_ = n, list(range(len(classes)))
+    while left > 0 and open_:
+        share = left // len(open_) or 1
+        for k in list(open_):
+            take = min(share, counts[k] - quota[k], left)
+            quota[k] += take
+            left -= take
+            if quota[k] >= counts[k]:
+                open_.remove(k)
+            if left <= 0:
+                break
+    picks = [rng.choice(np.flatnonzero(y == c), size=q, replace=False) for c, q in zip(classes, quota, strict=True)]
+    return np.sort(np.concatenate(picks))
 
 
 # ---- posteriors on the block grid ----------------------------------------------------------------------------
@@ -304,7 +349,11 @@ class BlockExperiment:
                 rows = np.concatenate([rows, extra[i]], axis=1)
             X.append(rows[known])
             y.append(bf.truth[known])
-        return np.concatenate(X), np.concatenate(y)
+        X, y = np.concatenate(X), np.concatenate(y)
+        if m.max_train_patches and len(y) > m.max_train_patches:
+            keep = balanced_subsample(y, m.max_train_patches, self.config.seed)
+            X, y = X[keep], y[keep]
+        return X, y
 
     def _new(self, m: BlockMethod) -> BlockClassifier:
         params = dict(m.params)

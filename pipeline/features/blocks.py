@@ -399,3 +399,31 @@ def row_normalized(features: np.ndarray) -> np.ndarray:
     at the same range (a distance normalisation of texture, §2.4.2), at the cost of the absolute level.
     """
     return features - np.median(features, axis=1, keepdims=True)
+
+
+def _robust_standardize(features: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """``(f - median) / (IQR / 1.349)`` over ``axes`` of a (Hb, Wb, F) map (a robust z-score; 0 where constant)."""
+    med = np.median(features, axis=axes, keepdims=True)
+    q1, q3 = np.percentile(features, [25, 75], axis=axes, keepdims=True)
+    scale = (q3 - q1) / 1.349
+    out = (features - med) / np.where(scale > 1e-6, scale, 1.0)
+    return np.clip(out, -8.0, 8.0).astype(np.float32)
+
+
+def row_standardized(features: np.ndarray) -> np.ndarray:
+    """Each feature as a robust z-score over the blocks of its block row: (Hb, Wb, F) -> same shape.
+
+    A distance normalisation of texture (§2.4.2) on panoramas, where a block row is at roughly one range: a
+    wavelet energy is compared with the energies of the terrain at the same range, so its change of scale with
+    distance (finer texture, lower energy far away) is divided out, level and spread alike.
+    """
+    return _robust_standardize(np.asarray(features, dtype=np.float32), (1,))
+
+
+def image_standardized(features: np.ndarray) -> np.ndarray:
+    """Each feature as a robust z-score over all blocks of the image: (Hb, Wb, F) -> same shape.
+
+    Removes the image's own level and contrast of every feature (illumination, exposure, camera and dust differ
+    between panoramas), keeping how a block stands out from the rest of its image.
+    """
+    return _robust_standardize(np.asarray(features, dtype=np.float32), (0, 1))

@@ -17,6 +17,9 @@ COLOR = ("rgb", "chroma", "lab", "hsv")
 TEXTURE = ("wav", "lbp", "lstd", "grad")
 NEAR = ContextConfig((3, 5))
 WIDE = ContextConfig((3, 5, 9, 17))
+MULTI = ContextConfig((3, 5, 9, 17), std_sizes=(3, 9))
+ROW_TEXTURE = ("wav", "lstd", "grad")
+SUB = 30000
 
 MLP = {"hidden": (64,), "alpha": 1.0}
 ENSEMBLE = {**MLP, "n_models": 5}
@@ -43,6 +46,13 @@ CATALOGUE: dict[str, BlockMethod] = {
         BlockMethod("cnn_gray", "cnn", {**CNN, "input_norm": "image", "gray": True}),
         BlockMethod("cnn_ens", "cnn", {**CNN, "n_models": 3}),
         BlockMethod("mlp_cnn_avg", "average", {"of": ("mlp_ctx_ens", "cnn")}),
+        BlockMethod("cnn_long", "cnn", {**CNN, "iterations": 3000}),
+        BlockMethod("lr_sub", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB),
+        BlockMethod("lr_ms", "logistic", {"C": 0.1}, context=MULTI, max_train_patches=SUB),
+        BlockMethod("lr_imz", "logistic", {"C": 0.1}, context=NEAR, image_std=True, max_train_patches=SUB),
+        BlockMethod("lr_rowz", "logistic", {"C": 0.1}, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("lr_ms_imz", "logistic", {"C": 0.1}, context=MULTI, image_std=True, max_train_patches=SUB),
+        BlockMethod("lr_ms_rowz", "logistic", {"C": 0.1}, context=MULTI, row_std=ROW_TEXTURE, max_train_patches=SUB),
     )
 }
 """Every named configuration; ``--block-methods`` picks among them. ``lr`` logistic regression, ``gbt`` boosted

@@ -9,8 +9,10 @@ from pipeline.classes import MARS, UNKNOWN
 from pipeline.evaluation.block_experiment import (
     BlockExperiment,
     BlockMethod,
+    balanced_subsample,
     base_id,
     cross_validate,
+    method_feature_map,
     mean_field_smooth,
     rescaled_frame,
 )
@@ -101,6 +103,39 @@ def test_cross_validation_holds_out_whole_groups(fitted):
     for score in cv.values():
         assert set(score.per_group) == {"s0_0", "s0_1", "s0_2"}  # rescaled copies are never scored
         assert 0.7 < score.pooled_balanced_accuracy <= 1.0
+
+
+def test_balanced_subsample_equal_shares_and_rare_classes_kept():
+    y = np.array([0] * 100 + [1] * 50 + [2] * 5)
+    keep = balanced_subsample(y, 65, seed=0)
+    assert len(keep) == 65 and np.all(np.diff(keep) > 0)
+    np.testing.assert_array_equal(np.bincount(y[keep]), [30, 30, 5])  # 5 of class 2 kept, the rest shared
+    np.testing.assert_array_equal(balanced_subsample(y, 65, seed=0), keep)  # seeded
+    assert not np.array_equal(balanced_subsample(y, 65, seed=1), keep)
+    np.testing.assert_array_equal(np.bincount(y[balanced_subsample(y, 30, seed=0)]), [13, 12, 5])
+
+
+def test_row_and_image_standardised_features_are_appended(fitted):
+    _, prepared = fitted
+    bf = prepared[0]
+    plain = method_feature_map(bf, BlockMethod("a"))
+    rowz = method_feature_map(bf, BlockMethod("b", row_std=("lstd",)))
+    imz = method_feature_map(bf, BlockMethod("c", image_std=True, context=ContextConfig((3,))))
+    n_lstd = sum(n.startswith("lstd") for n in bf.names)
+    assert plain.shape[2] == len(bf.names)
+    assert rowz.shape[2] == len(bf.names) + n_lstd
+    np.testing.assert_array_equal(rowz[..., : plain.shape[2]], plain)
+    np.testing.assert_allclose(np.median(rowz[..., plain.shape[2] :], axis=1), 0.0, atol=1e-5)
+    assert imz.shape[2] == 2 * len(bf.names) * 2  # features and their z-scores, each with its 3x3 mean
+
+
+def test_subsampled_training_uses_at_most_max_patches(fitted):
+    exp, prepared = fitted
+    m = BlockMethod("sub", "logistic", max_train_patches=200)
+    X, y = exp._training_set(m, prepared)
+    assert X.shape == (200, len(prepared[0].names)) and len(np.unique(y)) == 3
+    full = exp._training_set(BlockMethod("full", "logistic"), prepared)[1]
+    assert len(full) > 200
 
 
 def test_duplicate_method_names_are_refused():

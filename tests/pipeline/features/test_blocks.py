@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from pipeline.features.blocks import (
+    image_standardized,
+    row_standardized,
     ALL_FAMILIES,
     BlockFeatureConfig,
     ContextConfig,
@@ -104,6 +106,26 @@ def test_row_normalisation_and_selection():
     assert names == ["rgb_a", "rgb_c"] and sub.shape == (2, 3, 2)
     with pytest.raises(ValueError, match="no feature"):
         select_families(feats, ["a", "b", "c", "d"], ("zz",))
+
+
+def test_row_and_image_standardisation_are_robust_z_scores():
+    rng = np.random.default_rng(3)
+    # every block row has its own level and spread (a range-dependent texture energy)
+    level = np.arange(4, dtype=np.float32)[:, None, None] * 10.0
+    spread = 1.0 + np.arange(4, dtype=np.float32)[:, None, None]
+    feats = (level + spread * rng.normal(size=(4, 50, 2))).astype(np.float32)
+    rowz = row_standardized(feats)
+    assert rowz.shape == feats.shape and rowz.dtype == np.float32
+    np.testing.assert_allclose(np.median(rowz, axis=1), 0.0, atol=1e-5)
+    q1, q3 = np.percentile(rowz, [25, 75], axis=1)
+    np.testing.assert_allclose((q3 - q1) / 1.349, 1.0, atol=1e-4)  # each row's spread divided out
+    imz = image_standardized(feats)
+    np.testing.assert_allclose(np.median(imz, axis=(0, 1)), 0.0, atol=1e-5)
+    assert np.abs(np.median(imz, axis=1)).max() > 0.5  # the rows' levels are kept
+    const = image_standardized(np.full((3, 3, 1), 7.0, np.float32))
+    np.testing.assert_array_equal(const, 0.0)  # a constant feature gives 0, not NaN
+    # an image 2x brighter and 3x more contrasted standardises to the same values
+    np.testing.assert_allclose(image_standardized(3 * feats + 2), imz, atol=1e-4)
 
 
 def test_bad_configurations_are_refused():
