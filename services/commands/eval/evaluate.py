@@ -40,10 +40,12 @@ from services.commands.eval.block_eval import BlockRun, run_block_methods
 from services.commands.eval.block_methods import needs_torch, select_methods
 from services.commands.eval.report import (
     CURVE_JSON,
+    CURVE_MD,
     CURVE_PNG,
     curve_markdown,
     markdown_table,
     plot_learning_curve,
+    write_curve_report,
     write_report,
 )
 from services.io import datasets
@@ -192,7 +194,8 @@ def run_learning_curve(args: argparse.Namespace) -> int:
     summary = curve_summary(points)
     chance = 1.0 / len(protocol.classes)
     title = f"{args.dataset} ({classes}), split {_split_name(args)}: {len(test)} test images"
-    print(curve_markdown(summary, chance=chance, title=title))
+    table = curve_markdown(summary, chance=chance, title=title)
+    print(table)
     print(f"{len(subsets)} training sets in {seconds:.0f} s")
     out: Path = args.learning_curve
     out.mkdir(parents=True, exist_ok=True)
@@ -213,7 +216,8 @@ def run_learning_curve(args: argparse.Namespace) -> int:
     }
     (out / CURVE_JSON).write_text(json.dumps(result, indent=1))
     plot_learning_curve(summary, out / CURVE_PNG, chance=chance, title=title, n_all=len(train))
-    print(f"wrote {out / CURVE_JSON} and {out / CURVE_PNG}")
+    write_curve_report(out, table, title=f"Learning curve: {title}")
+    print(f"wrote {out / CURVE_JSON}, {out / CURVE_PNG} and {out / CURVE_MD}")
     return 0
 
 
@@ -254,7 +258,8 @@ def run(args: argparse.Namespace) -> int:
     if block is not None:
         ordered.update({m: summaries[m] for m in block.predictions})
     title = f"{args.dataset} ({classes}), {args.patch_px}x{args.patch_px} px patches, unknown excluded"
-    print(markdown_table(ordered, thesis=THESIS_TABLE_4_2, title=title))
+    names = {m: predictions[m].classes for m in ordered}
+    print(markdown_table(ordered, thesis=THESIS_TABLE_4_2, title=title, class_names=names))
     print(
         f"train {t_train:.1f} s, test {t_test:.1f} s on {len(test)} images "
         f"({sum(len(v) for v in predictions['majority'].truth.values())} scoring units)"

@@ -58,6 +58,7 @@ def markdown_table(
     *,
     thesis: Mapping[str, float] | None = None,
     title: str = "Classifier results",
+    class_names: Mapping[str, Sequence[str]] | None = None,
 ) -> str:
     """A Table 4-2-style summary: one row per method (§4.2).
 
@@ -70,12 +71,15 @@ def markdown_table(
         column, with a dash for methods it lacks.
     title : str, keyword-only
         Heading above the table (level 2).
+    class_names : mapping of method name to sequence of str, keyword-only, optional
+        Each method's class names; adds a last column with its pooled recall per class
+        (``rock 74.0 · sand 72.1 · mixed 71.3``).
 
     Returns
     -------
     str
         Markdown: heading, a blank line, the table. Columns: method, images, patches, mean accuracy % ± std,
-        mean balanced accuracy % ± std, pooled accuracy %, pooled balanced accuracy %, [thesis %].
+        mean balanced accuracy % ± std, pooled accuracy %, pooled balanced accuracy %, [thesis %], [recall %].
     """
     if not summaries:
         raise ValueError("summaries is empty")
@@ -92,6 +96,9 @@ def markdown_table(
     if thesis is not None:
         header.append("Thesis (%)")
         align.append("---:")
+    if class_names is not None:
+        header.append("Recall per class (pooled, %)")
+        align.append(":---")
     rows = []
     for method, s in summaries.items():
         row = [
@@ -106,10 +113,19 @@ def markdown_table(
         if thesis is not None:
             value = thesis.get(method)
             row.append(DASH if value is None else f"{float(value):.1f}")
+        if class_names is not None:
+            row.append(recall_cell(s, class_names.get(method, ())))
         rows.append(row)
     std_kind = "population" if all(s.ddof == 0 for s in summaries.values()) else "sample"
     note = f"Mean ± {std_kind} standard deviation over images; pooled = over all patches of all images."
     return f"## {title}\n\n{_table(header, rows, align=align)}\n\n{note}\n"
+
+
+def recall_cell(summary: MethodSummary, names: Sequence[str]) -> str:
+    """Pooled recall per class as ``rock 74.0 · sand 72.1`` (a dash for a class absent from the truth)."""
+    if len(names) != len(summary.per_class_recall):
+        return DASH
+    return " · ".join(f"{n} {_pct(r)}" for n, r in zip(names, summary.per_class_recall, strict=True))
 
 
 def per_image_table(
@@ -440,6 +456,76 @@ def plot_accuracy_bars(
     return _save(accuracy_figure(summaries, thesis=thesis, title=title, class_names=class_names), path)
 
 
+RECALL_PNG = "recall.png"
+RECALL_TARGET = 0.6
+"""The per-class recall every class must reach (issue 17), drawn on :func:`recall_figure`."""
+
+
+def recall_figure(
+    summaries: Mapping[str, MethodSummary],
+    class_names: Sequence[str] | Mapping[str, Sequence[str]],
+    *,
+    title: str | None = None,
+    target: float | None = RECALL_TARGET,
+) -> Figure:
+    """Pooled recall per class, grouped bars per method, with the per-class target as a dashed line.
+
+    Parameters
+    ----------
+    summaries : mapping of method name to MethodSummary
+        Groups of bars, in the mapping's order.
+    class_names : sequence of str, or mapping of method name to sequence of str
+        Each method's classes (bars within a group); a class name keeps its colour across methods.
+    title : str, keyword-only, optional
+        The data set and classes, above the figure's own title.
+    target : float or None, keyword-only
+        Fraction drawn as the target line (None: none).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axis on the Agg canvas, y in percent (0 to 100).
+    """
+    if not summaries:
+        raise ValueError("summaries is empty")
+    methods = list(summaries)
+    names_of = {m: list(_names_for(class_names, m)) for m in methods}
+    all_names = list(dict.fromkeys(n for m in methods for n in names_of[m]))
+    width = 0.8 / max(len(v) for v in names_of.values())
+    fig, axes = _figure(1, panel=3.8, max_cols=1, width=max(5.0, 0.6 * len(methods) + 2.0))
+    ax = axes[0]
+    colors = {n: f"C{k}" for k, n in enumerate(all_names)}
+    labelled: set[str] = set()
+    for i, m in enumerate(methods):
+        recall = summaries[m].per_class_recall
+        offset = -0.4 + width / 2
+        for j, name in enumerate(names_of[m]):
+            label = name if name not in labelled else f"_{name}"
+            labelled.add(name)
+            ax.bar(i + offset + j * width, 100 * np.nan_to_num(recall[j]), width, color=colors[name], label=label)
+    if target is not None:
+        ax.axhline(100 * target, color="0.25", linestyle="--", linewidth=1.2, label=f"target {_pct(target)} %")
+    tilt = len(methods) > 4
+    ax.set(xticks=np.arange(len(methods)), ylim=(0, 100), xlabel="Method", ylabel="Recall (%)",
+           title="Recall per class, all test patches pooled")
+    ax.set_xticklabels(methods, rotation=45 if tilt else 0, ha="right" if tilt else "center")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(loc="lower right", fontsize="small", ncols=2)
+    _suptitle(fig, "Per-class recall per method", title)
+    return fig
+
+
+def plot_recall(
+    summaries: Mapping[str, MethodSummary],
+    class_names: Sequence[str] | Mapping[str, Sequence[str]],
+    path: str | Path,
+    *,
+    title: str | None = None,
+) -> Path:
+    """Write :func:`recall_figure` as a PNG at ``path``; returns ``path``."""
+    return _save(recall_figure(summaries, class_names, title=title), path)
+
+
 def write_report(
     folder: str | Path,
     *,
@@ -452,7 +538,8 @@ def write_report(
     thesis: Mapping[str, float] | None,
     extra_markdown: str = "",
 ) -> Path:
-    """Write ``report.md`` and its PNGs (``accuracy.png``, ``confusion.png``, ``roc.png``) into ``folder``.
+    """Write ``report.md`` and its PNGs (``accuracy.png``, ``recall.png``, ``confusion.png``, ``roc.png``) into
+    ``folder``.
 
     Parameters
     ----------
@@ -493,6 +580,8 @@ def write_report(
         parts.append("## Accuracy per image (%)\n\n" + per_image_table(per_image, metric="accuracy") + "\n")
     plot_accuracy_bars(summaries, folder / ACCURACY_PNG, thesis=thesis, title=title, class_names=class_names)
     parts.append(f"## Plots\n\n![Accuracy per method, one metric per panel, chance = 1/k]({ACCURACY_PNG})\n")
+    plot_recall(summaries, class_names, folder / RECALL_PNG, title=title)
+    parts.append(f"![Per-class recall per method, target 60 %]({RECALL_PNG})\n")
     if confusions:
         plot_confusion(confusions, class_names, folder / CONFUSION_PNG, abstained=abstained, title=title)
         parts.append(f"![Confusion matrices, row-normalised]({CONFUSION_PNG})\n")
@@ -534,6 +623,7 @@ def _recall_table(
 
 CURVE_JSON = "learning_curve.json"
 CURVE_PNG = "learning_curve.png"
+CURVE_MD = "learning_curve.md"
 CURVE_METRICS: tuple[tuple[str, str, str], ...] = (
     ("mean_balanced_accuracy", "std_over_draws", "Mean balanced accuracy over test tiles"),
     ("pooled_balanced_accuracy", "pooled_std_over_draws", "Pooled balanced accuracy (all test patches)"),
@@ -572,6 +662,18 @@ def curve_markdown(summary: Mapping[str, Sequence[Mapping]], *, chance: float, t
     note = (f"n = training images; mean ± population std over random draws of them (draws: {per_size}); "
             f"chance {_pct(chance)} %.")  # fmt: skip
     return f"## Learning curve: {title}\n\n{table}\n\n{note}\n"
+
+
+def write_curve_report(folder: str | Path, markdown: str, *, title: str) -> Path:
+    """Write ``learning_curve.md`` into ``folder``: a level-1 title, the curve table (:func:`curve_markdown`) and the
+    PNG beside it (:data:`CURVE_PNG`, written by :func:`plot_learning_curve`); returns its path."""
+    path = Path(folder) / CURVE_MD
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image = f"![Learning curve: test accuracy against training panoramas]({CURVE_PNG})"
+    text = f"# {title}\n\n{markdown.rstrip()}\n\n{image}\n"
+    path.write_text(text, encoding="utf-8")
+    log.info("wrote %s", path)
+    return path
 
 
 def learning_curve_figure(

@@ -12,8 +12,8 @@ from pipeline.evaluation.block_experiment import (
     balanced_subsample,
     base_id,
     cross_validate,
-    method_feature_map,
     mean_field_smooth,
+    method_feature_map,
     rescaled_frame,
 )
 from pipeline.evaluation.experiment import Experiment, ExperimentConfig, LabelledFrame, mars_protocol

@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 
 from pipeline.features.blocks import (
-    image_standardized,
-    row_standardized,
     ALL_FAMILIES,
     BlockFeatureConfig,
     ContextConfig,
     block_features,
     block_mean,
     context_features,
+    image_standardized,
     lbp_codes,
     row_normalized,
+    row_standardized,
     select_families,
 )
 from pipeline.features.patches import block_patches, patch_mean

@@ -16,7 +16,10 @@ from services.commands.eval.report import (
     markdown_table,
     per_image_table,
     plot_confusion,
+    recall_cell,
+    recall_figure,
     roc_figure,
+    write_curve_report,
     write_report,
 )
 
@@ -58,6 +61,32 @@ def test_markdown_table_numbers(result):
     assert majority == "| majority | 2 | 10 | 66.7 ± 33.3 | 66.7 ± 33.3 | 60.0 | 33.3 | – |"
     assert "Thesis (%)" in text
     assert "Thesis" not in markdown_table(summaries, title="x")
+
+
+def test_markdown_table_recall_column(result):
+    _, summaries, _ = result
+    names = {"bayes": NAMES, "majority": NAMES}
+    text = markdown_table(summaries, title="MER", class_names=names)
+    bayes = next(line for line in text.splitlines() if line.startswith("| bayes"))
+    # pooled recall rock 2/3, sand 4/6, mixed 1/1
+    assert bayes.endswith("| 70.0 | 77.8 | rock 66.7 · sand 66.7 · mixed 100.0 |")
+    assert "Recall per class (pooled, %)" in text
+    assert recall_cell(summaries["bayes"], ("rock", "sand")) == "–"  # names that do not fit
+
+
+def test_recall_figure_and_curve_report(tmp_path, result):
+    _, summaries, _ = result
+    fig = recall_figure(summaries, NAMES, title="MarsScapes")
+    ax = fig.axes[0]
+    assert "MarsScapes" in fig.get_suptitle() and ax.get_xlabel() == "Method" and ax.get_ylabel() == "Recall (%)"
+    heights = sorted(round(p.get_height(), 1) for p in ax.patches)
+    assert heights == [0.0, 0.0, 66.7, 66.7, 100.0, 100.0]  # bayes 2/3, 4/6, 1/1; majority (0, 1, 0)
+    assert any(line.get_ydata()[0] == 60.0 for line in ax.get_lines())  # the 60 % target
+    path = write_curve_report(tmp_path, "## Learning curve: x\n\n| a |", title="Curve")
+    assert path.read_text(encoding="utf-8") == (
+        "# Curve\n\n## Learning curve: x\n\n| a |\n\n"
+        "![Learning curve: test accuracy against training panoramas](learning_curve.png)\n"
+    )
 
 
 def test_per_image_table(result):
@@ -102,7 +131,7 @@ def test_write_report(tmp_path, result):
     assert text.startswith("# Synthetic\n")
     assert "| bayes | 2 | 10 | 70.8 ± 4.2 | 73.6 ± 1.4 | 70.0 | 77.8 | 64.7 |" in text
     assert "| bayes | 66.7 | 66.7 | 100.0 |" in text  # pooled recall rock 2/3, sand 4/6, mixed 1/1
-    for png in ("accuracy.png", "confusion.png", "roc.png"):
+    for png in ("accuracy.png", "recall.png", "confusion.png", "roc.png"):
         assert f"]({png})" in text
     assert text.rstrip().endswith("seed 0")
     _assert_png(tmp_path / "out" / "roc.png", (360, 720))  # two 3.6-inch panels at 100 dpi
