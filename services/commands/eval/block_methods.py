@@ -53,6 +53,16 @@ CATALOGUE: dict[str, BlockMethod] = {
         BlockMethod("lr_rowz", "logistic", {"C": 0.1}, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB),
         BlockMethod("lr_ms_imz", "logistic", {"C": 0.1}, context=MULTI, image_std=True, max_train_patches=SUB),
         BlockMethod("lr_ms_rowz", "logistic", {"C": 0.1}, context=MULTI, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("mlp_sub", "mlp", MLP, context=NEAR, max_train_patches=SUB),
+        BlockMethod("mlp_ms", "mlp", MLP, context=MULTI, max_train_patches=SUB),
+        BlockMethod("mlp_rowz", "mlp", MLP, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("mlp_ms_rowz", "mlp", MLP, context=MULTI, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("gbt_ms", "gbt", {"max_iter": 100}, context=MULTI, max_train_patches=SUB),
+        BlockMethod("gbt_rowz", "gbt", {"max_iter": 100}, context=NEAR, row_std=ROW_TEXTURE),
+        BlockMethod("lr_mlp_sub", "average", {"of": ("lr_sub", "mlp_sub")}),
+        BlockMethod("lr_gbt", "average", {"of": ("lr_ctx", "gbt_ctx")}),
+        BlockMethod("lr_mlp_gbt", "average", {"of": ("lr_ctx", "mlp_ctx", "gbt_ctx")}),
+        BlockMethod("gbt_ms_rowz", "gbt", {"max_iter": 100}, context=MULTI, row_std=ROW_TEXTURE, max_train_patches=SUB),
     )
 }
 """Every named configuration; ``--block-methods`` picks among them. ``lr`` logistic regression, ``gbt`` boosted
