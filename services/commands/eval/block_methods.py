@@ -73,7 +73,14 @@ too; ``autoctx`` = a second stage on neighbourhood means of leave-one-group-out 
 smoothing of the posteriors over the 8 neighbouring patches. ``cnn`` = the small convolutional network of
 :mod:`pipeline.evaluation.block_cnn` trained here on the training images (needs the ``cnn`` extra, PyTorch):
 ``imnorm`` = input standardised per image, ``gray`` = luminance only, ``ens`` = 3 seeds averaged; ``mlp_cnn_avg`` = the
-mean posteriors of ``mlp_ctx_ens`` and ``cnn``."""
+mean posteriors of ``mlp_ctx_ens`` and ``cnn``.
+
+Issue 17's levers: ``cnn_long`` = the CNN with 3000 steps (2.5x the schedule); ``sub`` = fitted on 30,000 training
+patches drawn with equal class shares (``max_train_patches``: the fits of the split by sol fall from minutes to
+seconds); ``ms`` = multi-scale context (3/5/9/17 means plus 3/9 std); ``rowz`` = texture (wavelet, local std,
+gradient) also as robust z-scores over the block row (distance-normalised texture, §2.4.2); ``imz`` = every feature
+also as a robust z-score over its image; ``lr_mlp_sub``, ``lr_gbt``, ``lr_mlp_gbt`` = mean posteriors of those
+methods (an ensemble is kept only when CV over the training sols picks it)."""
 
 DEFAULT: tuple[str, ...] = (
     "lr_block",
