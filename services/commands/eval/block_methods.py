@@ -62,6 +62,9 @@ CATALOGUE: dict[str, BlockMethod] = {
         BlockMethod("lr_mlp_sub", "average", {"of": ("lr_sub", "mlp_sub")}),
         BlockMethod("lr_gbt", "average", {"of": ("lr_ctx", "gbt_ctx")}),
         BlockMethod("lr_mlp_gbt", "average", {"of": ("lr_ctx", "mlp_ctx", "gbt_ctx")}),
+        BlockMethod("rowz_avg", "average", {"of": ("lr_rowz", "mlp_rowz")}),
+        BlockMethod("ms_rowz_avg", "average", {"of": ("lr_ms_rowz", "mlp_ms_rowz")}),
+        BlockMethod("mlp_rowz_ens", "mlp", ENSEMBLE, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB),
         BlockMethod("gbt_ms_rowz", "gbt", {"max_iter": 100}, context=MULTI, row_std=ROW_TEXTURE, max_train_patches=SUB),
     )
 }
@@ -79,8 +82,9 @@ Issue 17's levers: ``cnn_long`` = the CNN with 3000 steps (2.5x the schedule); `
 patches drawn with equal class shares (``max_train_patches``: the fits of the split by sol fall from minutes to
 seconds); ``ms`` = multi-scale context (3/5/9/17 means plus 3/9 std); ``rowz`` = texture (wavelet, local std,
 gradient) also as robust z-scores over the block row (distance-normalised texture, §2.4.2); ``imz`` = every feature
-also as a robust z-score over its image; ``lr_mlp_sub``, ``lr_gbt``, ``lr_mlp_gbt`` = mean posteriors of those
-methods (an ensemble is kept only when CV over the training sols picks it)."""
+also as a robust z-score over its image; ``lr_mlp_sub``, ``lr_gbt``, ``lr_mlp_gbt``, ``rowz_avg``,
+``ms_rowz_avg`` = mean posteriors of those methods (an ensemble is kept only when CV over the training groups picks
+it)."""
 
 DEFAULT: tuple[str, ...] = (
     "lr_block",
