@@ -16,16 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.classes import UNKNOWN
-from pipeline.classify.classifiers import CLASSIFIER_TYPES, BlockClassifier, classifier_from_state, make_classifier
-from pipeline.features.blocks import (
-    ALL_FAMILIES,
-    BlockFeatureConfig,
-    ContextConfig,
-    block_features,
-    context_features,
-    row_normalized,
-    select_families,
+from pipeline.classify.classifiers import (
+    CLASSIFIER_TYPES,
+    BlockClassifier,
+    balanced_subsample,
+    classifier_from_state,
+    make_classifier,
 )
+from pipeline.features.blocks import ALL_FAMILIES, BlockFeatureConfig, ContextConfig, assemble_features, block_features
 from pipeline.features.patches import PatchGrid, block_patches, majority_patch_truth, patch_label_counts, patch_mean
 
 log = logging.getLogger(__name__)
@@ -55,6 +53,12 @@ class BlockModelConfig:
         Neighbourhood means appended to the base features.
     row_norm : bool
         Append each feature minus its block-row median (the distance normalisation of texture, §2.4.2).
+    row_std : tuple of str
+        Append the features of these prefixes as robust z-scores over their block row.
+    image_std : bool
+        Append every feature as a robust z-score over its image.
+    max_train_patches : int
+        Fit on at most this many training blocks, equal shares per class (0: all).
     block : int
         Block edge in pixels.
     """
@@ -65,6 +69,9 @@ class BlockModelConfig:
     prefixes: tuple[str, ...] | None = None
     context: ContextConfig | None = None
     row_norm: bool = False
+    row_std: tuple[str, ...] = ()
+    image_std: bool = False
+    max_train_patches: int = 0
     block: int = 16
 
     def __post_init__(self) -> None:
@@ -93,6 +100,9 @@ class BlockModelConfig:
             "context": None if self.context is None else {"sizes": list(self.context.sizes),
                                                           "std_sizes": list(self.context.std_sizes)},
             "row_norm": self.row_norm,
+            "row_std": list(self.row_std),
+            "image_std": self.image_std,
+            "max_train_patches": self.max_train_patches,
             "block": self.block,
         }
 
@@ -108,6 +118,9 @@ class BlockModelConfig:
             prefixes=None if d.get("prefixes") is None else tuple(d["prefixes"]),
             context=None if ctx is None else ContextConfig(tuple(ctx["sizes"]), tuple(ctx["std_sizes"])),
             row_norm=bool(d.get("row_norm", False)),
+            row_std=tuple(d.get("row_std", ())),
+            image_std=bool(d.get("image_std", False)),
+            max_train_patches=int(d.get("max_train_patches", 0)),
             block=int(d.get("block", 16)),
         )
 
@@ -122,18 +135,12 @@ def feature_map(image: np.ndarray, config: BlockModelConfig) -> np.ndarray:
 
     Returns
     -------
-    (Hb, Wb, F) float32 array, ``Hb = ceil(H / block)``, ``Wb = ceil(W / block)``: the selected base features, their
-    row-normalised copies (with ``row_norm``) and their neighbourhood means (with ``context``).
+    (Hb, Wb, F) float32 array, ``Hb = ceil(H / block)``, ``Wb = ceil(W / block)``: exactly what ``terrain eval``
+    scores for the same method (:func:`pipeline.features.blocks.assemble_features` of the base features).
     """
-    f, names = block_features(image, config.features)
-    if config.prefixes is not None:
-        f, names = select_families(f, names, config.prefixes)
-    if config.row_norm:
-        f = np.concatenate([f, row_normalized(f)], axis=2)
-        names = names + [f"{n}~row" for n in names]
-    if config.context is not None:
-        f, _ = context_features(f, names, config.context)
-    return f
+    base, names = block_features(image, config.features)
+    return assemble_features(base, names, prefixes=config.prefixes, row_norm=config.row_norm,
+                             row_std=config.row_std, image_std=config.image_std, context=config.context)
 
 
 def block_truth(labels: np.ndarray, block: int, n_classes: int, *, unknown_fraction: float = 0.25) -> np.ndarray:
@@ -183,6 +190,9 @@ class BlockModel:
             log.warning("block model %s: no training block of the classes %s; they get probability 0",
                         self.config.name, sorted(set(range(n_classes)) - set(held)))
         self.n_classes = n_classes
+        if self.config.max_train_patches and len(y) > self.config.max_train_patches:
+            keep = balanced_subsample(y, self.config.max_train_patches, self.seed)
+            X, y = X[keep], y[keep]
         params = dict(self.config.params)
         if self.config.classifier in ("mlp", "gbt"):
             params.setdefault("random_state", self.seed)

@@ -42,6 +42,27 @@ def balanced_weights(y: np.ndarray) -> np.ndarray:
     return w[inverse].astype(np.float64)
 
 
+def balanced_subsample(y: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """Sorted indices of at most ``n`` samples of labels ``y`` (n_samples,), equal shares per class where a class
+    has enough (the share a rare class cannot fill goes to the others); seeded, reproducible."""
+    rng = np.random.default_rng(seed)
+    classes, counts = np.unique(y, return_counts=True)
+    quota = np.zeros(len(classes), np.int64)
+    left, open_ = n, list(range(len(classes)))
+    while left > 0 and open_:
+        share = left // len(open_) or 1
+        for k in list(open_):
+            take = min(share, counts[k] - quota[k], left)
+            quota[k] += take
+            left -= take
+            if quota[k] >= counts[k]:
+                open_.remove(k)
+            if left <= 0:
+                break
+    picks = [rng.choice(np.flatnonzero(y == c), size=q, replace=False) for c, q in zip(classes, quota, strict=True)]
+    return np.sort(np.concatenate(picks))
+
+
 class BlockClassifier(ClassifierMixin, BaseEstimator):
     """Base of the discriminative block classifiers: standardisation, class bookkeeping, state.
 

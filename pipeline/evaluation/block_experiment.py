@@ -26,11 +26,11 @@ import cv2
 import numpy as np
 
 from pipeline.classes import UNKNOWN
-from pipeline.classify.classifiers import BlockClassifier, make_classifier
+from pipeline.classify.classifiers import BlockClassifier, balanced_subsample, make_classifier
 from pipeline.evaluation.block_cnn import CnnConfig, CnnEnsemble
 from pipeline.evaluation.experiment import ExperimentConfig, LabelledFrame, MethodPredictions, Protocol, scoring_tiles
 from pipeline.evaluation.metrics import score_image, summarize
-from pipeline.features.blocks import ContextConfig, context_features, row_normalized, select_families
+from pipeline.features.blocks import ContextConfig, assemble_features
 from pipeline.features.patches import PatchGrid, block_patches, patch_label_counts
 
 log = logging.getLogger(__name__)
@@ -87,6 +87,15 @@ class BlockMethod:
     train_shift: int = 0
     """Non-zero: extra training copies with the block grid shifted by this many pixels down, right and both
     (more, overlapping training patches from the same images)."""
+    row_std: tuple[str, ...] = ()
+    """Name prefixes of features (e.g. ``("wav", "lstd")``) appended as robust z-scores over their block row
+    (:func:`pipeline.features.blocks.row_standardized`: distance-normalised texture on panoramas, §2.4.2)."""
+    image_std: bool = False
+    """Append every selected feature as a robust z-score over its image
+    (:func:`pipeline.features.blocks.image_standardized`: per-panorama normalisation)."""
+    max_train_patches: int = 0
+    """Non-zero: fit on at most this many training patches, drawn at random (seeded) with equal shares per class
+    where a class has enough (all of a rarer class are kept)."""
 
 
 # ---- per-frame inputs ----------------------------------------------------------------------------------------
@@ -150,14 +159,9 @@ def shifted_frame(frame: LabelledFrame, dy: int, dx: int) -> LabelledFrame:
 
 
 def method_feature_map(bf: BlockFrame, method: BlockMethod) -> np.ndarray:
-    """The method's feature map (Hb, Wb, F') of one frame: selection, row normalisation, context."""
-    f, names = (bf.base, bf.names) if method.prefixes is None else select_families(bf.base, bf.names, method.prefixes)
-    if method.row_norm:
-        f = np.concatenate([f, row_normalized(f)], axis=2)
-        names = names + [f"{n}~row" for n in names]
-    if method.context is not None:
-        f, _ = context_features(f, names, method.context)
-    return f
+    """The method's feature map (Hb, Wb, F') of one frame (:func:`pipeline.features.blocks.assemble_features`)."""
+    return assemble_features(bf.base, bf.names, prefixes=method.prefixes, row_norm=method.row_norm,
+                             row_std=method.row_std, image_std=method.image_std, context=method.context)
 
 
 def _rows(bf: BlockFrame, fmap: np.ndarray) -> np.ndarray:
@@ -304,7 +308,11 @@ class BlockExperiment:
                 rows = np.concatenate([rows, extra[i]], axis=1)
             X.append(rows[known])
             y.append(bf.truth[known])
-        return np.concatenate(X), np.concatenate(y)
+        X, y = np.concatenate(X), np.concatenate(y)
+        if m.max_train_patches and len(y) > m.max_train_patches:
+            keep = balanced_subsample(y, m.max_train_patches, self.config.seed)
+            X, y = X[keep], y[keep]
+        return X, y
 
     def _new(self, m: BlockMethod) -> BlockClassifier:
         params = dict(m.params)

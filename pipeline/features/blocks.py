@@ -426,3 +426,81 @@ def row_normalized(features: np.ndarray) -> np.ndarray:
     at the same range (a distance normalisation of texture, §2.4.2), at the cost of the absolute level.
     """
     return features - np.median(features, axis=1, keepdims=True)
+
+
+def assemble_features(
+    base: np.ndarray,
+    names: list[str],
+    *,
+    prefixes: tuple[str, ...] | None = None,
+    row_norm: bool = False,
+    row_std: tuple[str, ...] = (),
+    image_std: bool = False,
+    context: ContextConfig | None = None,
+) -> np.ndarray:
+    """A block method's feature map from base block features: selection, distance normalisations, context.
+
+    Parameters
+    ----------
+    base : (Hb, Wb, F) float32 array
+        :func:`block_features` of one image.
+    names : list of str
+        Its ``F`` names.
+    prefixes : tuple of str, optional
+        Keep only the features of these families (:func:`select_families`); None = all.
+    row_norm : bool
+        Append every kept feature minus its block-row median (:func:`row_normalized`).
+    row_std : tuple of str
+        Append the kept features of these prefixes as robust z-scores over the block row (:func:`row_standardized`).
+    image_std : bool
+        Append every kept feature as a robust z-score over the image (:func:`image_standardized`).
+    context : ContextConfig, optional
+        Then append neighbourhood statistics of all of them (:func:`context_features`).
+
+    Returns
+    -------
+    (Hb, Wb, F') float32 array.
+    """
+    f, names = (base, names) if prefixes is None else select_families(base, names, prefixes)
+    kept, kept_names = f, names
+    if row_norm:
+        f = np.concatenate([f, row_normalized(f)], axis=2)
+        names = names + [f"{n}~row" for n in names]
+    if row_std:
+        sub, sub_names = select_families(kept, kept_names, row_std)
+        f = np.concatenate([f, row_standardized(sub)], axis=2)
+        names = names + [f"{n}~rowz" for n in sub_names]
+    if image_std:
+        f = np.concatenate([f, image_standardized(kept)], axis=2)
+        names = names + [f"{n}~imz" for n in kept_names]
+    if context is not None:
+        f, _ = context_features(f, names, context)
+    return f
+
+
+def _robust_standardize(features: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """``(f - median) / (IQR / 1.349)`` over ``axes`` of a (Hb, Wb, F) map (a robust z-score; 0 where constant)."""
+    med = np.median(features, axis=axes, keepdims=True)
+    q1, q3 = np.percentile(features, [25, 75], axis=axes, keepdims=True)
+    scale = (q3 - q1) / 1.349
+    out = (features - med) / np.where(scale > 1e-6, scale, 1.0)
+    return np.clip(out, -8.0, 8.0).astype(np.float32)
+
+
+def row_standardized(features: np.ndarray) -> np.ndarray:
+    """Each feature as a robust z-score over the blocks of its block row: (Hb, Wb, F) -> same shape.
+
+    A distance normalisation of texture (§2.4.2) on panoramas, where a block row is at roughly one range: a
+    wavelet energy is compared with the energies of the terrain at the same range, so its change of scale with
+    distance (finer texture, lower energy far away) is divided out, level and spread alike.
+    """
+    return _robust_standardize(np.asarray(features, dtype=np.float32), (1,))
+
+
+def image_standardized(features: np.ndarray) -> np.ndarray:
+    """Each feature as a robust z-score over all blocks of the image: (Hb, Wb, F) -> same shape.
+
+    Removes the image's own level and contrast of every feature (illumination, exposure, camera and dust differ
+    between panoramas), keeping how a block stands out from the rest of its image.
+    """
+    return _robust_standardize(np.asarray(features, dtype=np.float32), (0, 1))

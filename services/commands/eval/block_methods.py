@@ -19,6 +19,9 @@ LIVE = ("rgb", "chroma", "wav", "lstd", "row")
 """The cheapest families per 640x480 frame (``terrain bench``): no LBP, Lab, HSV or gradient statistics."""
 NEAR = ContextConfig((3, 5))
 WIDE = ContextConfig((3, 5, 9, 17))
+MULTI = ContextConfig((3, 5, 9, 17), std_sizes=(3, 9))
+ROW_TEXTURE = ("wav", "lstd", "grad")
+SUB = 30000
 
 MLP = {"hidden": (64,), "alpha": 1.0}
 ENSEMBLE = {**MLP, "n_models": 5}
@@ -46,6 +49,26 @@ CATALOGUE: dict[str, BlockMethod] = {
         BlockMethod("cnn_ens", "cnn", {**CNN, "n_models": 3}),
         BlockMethod("mlp_cnn_avg", "average", {"of": ("mlp_ctx_ens", "cnn")}),
         BlockMethod("lr_ctx_live", "logistic", {"C": 0.1}, prefixes=LIVE, context=NEAR),
+        BlockMethod("cnn_long", "cnn", {**CNN, "iterations": 3000}),
+        BlockMethod("lr_sub", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB),
+        BlockMethod("lr_ms", "logistic", {"C": 0.1}, context=MULTI, max_train_patches=SUB),
+        BlockMethod("lr_imz", "logistic", {"C": 0.1}, context=NEAR, image_std=True, max_train_patches=SUB),
+        BlockMethod("lr_rowz", "logistic", {"C": 0.1}, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("lr_ms_imz", "logistic", {"C": 0.1}, context=MULTI, image_std=True, max_train_patches=SUB),
+        BlockMethod("lr_ms_rowz", "logistic", {"C": 0.1}, context=MULTI, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("mlp_sub", "mlp", MLP, context=NEAR, max_train_patches=SUB),
+        BlockMethod("mlp_ms", "mlp", MLP, context=MULTI, max_train_patches=SUB),
+        BlockMethod("mlp_rowz", "mlp", MLP, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("mlp_ms_rowz", "mlp", MLP, context=MULTI, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("gbt_ms", "gbt", {"max_iter": 100}, context=MULTI, max_train_patches=SUB),
+        BlockMethod("gbt_rowz", "gbt", {"max_iter": 100}, context=NEAR, row_std=ROW_TEXTURE),
+        BlockMethod("lr_mlp_sub", "average", {"of": ("lr_sub", "mlp_sub")}),
+        BlockMethod("lr_gbt", "average", {"of": ("lr_ctx", "gbt_ctx")}),
+        BlockMethod("lr_mlp_gbt", "average", {"of": ("lr_ctx", "mlp_ctx", "gbt_ctx")}),
+        BlockMethod("rowz_avg", "average", {"of": ("lr_rowz", "mlp_rowz")}),
+        BlockMethod("ms_rowz_avg", "average", {"of": ("lr_ms_rowz", "mlp_ms_rowz")}),
+        BlockMethod("mlp_rowz_ens", "mlp", ENSEMBLE, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("gbt_ms_rowz", "gbt", {"max_iter": 100}, context=MULTI, row_std=ROW_TEXTURE, max_train_patches=SUB),
     )
 }
 """Every named configuration; ``--block-methods`` picks among them. ``lr`` logistic regression, ``gbt`` boosted
@@ -56,7 +79,15 @@ too; ``autoctx`` = a second stage on neighbourhood means of leave-one-group-out 
 smoothing of the posteriors over the 8 neighbouring patches. ``cnn`` = the small convolutional network of
 :mod:`pipeline.evaluation.block_cnn` trained here on the training images (needs the ``cnn`` extra, PyTorch):
 ``imnorm`` = input standardised per image, ``gray`` = luminance only, ``ens`` = 3 seeds averaged; ``mlp_cnn_avg`` = the
-mean posteriors of ``mlp_ctx_ens`` and ``cnn``; ``live`` = only the cheap families of :data:`LIVE` (for the stream)."""
+mean posteriors of ``mlp_ctx_ens`` and ``cnn``; ``live`` = only the cheap families of :data:`LIVE` (for the stream).
+
+Issue 17's levers: ``cnn_long`` = the CNN with 3000 steps (2.5x the schedule); ``sub`` = fitted on 30,000 training
+patches drawn with equal class shares (``max_train_patches``: the fits of the split by sol fall from minutes to
+seconds); ``ms`` = multi-scale context (3/5/9/17 means plus 3/9 std); ``rowz`` = texture (wavelet, local std,
+gradient) also as robust z-scores over the block row (distance-normalised texture, §2.4.2); ``imz`` = every feature
+also as a robust z-score over its image; ``lr_mlp_sub``, ``lr_gbt``, ``lr_mlp_gbt``, ``rowz_avg``,
+``ms_rowz_avg`` = mean posteriors of those methods (an ensemble is kept only when CV over the training groups picks
+it)."""
 
 DEFAULT: tuple[str, ...] = (
     "lr_block",

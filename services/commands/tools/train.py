@@ -38,14 +38,15 @@ def train_settings(args: argparse.Namespace) -> TrainSection:
 def live_block_config(name: str) -> BlockModelConfig:
     """The block method ``name`` of ``terrain eval``'s catalogue as a model the stream can run; refuses a method
     that needs more than one frame's block features and one classifier (the CNN, averages, auto-context,
-    smoothing, scale augmentation)."""
+    smoothing, scale augmentation, shifted copies)."""
     if name not in CATALOGUE:
         raise ValueError(f"--block {name!r}: not a block method; choose from {', '.join(CATALOGUE)}")
     m = CATALOGUE[name]
     if m.classifier in ("cnn", "average") or m.stack_sizes or m.smooth_beta or m.train_scales or m.train_shift:
         raise ValueError(f"--block {name!r}: the stream runs only block-feature methods with one classifier "
                          "(no cnn, average, autoctx, smooth or scale augmentation), e.g. lr_ctx or mlp_ctx")
-    return BlockModelConfig(m.name, m.classifier, dict(m.params), m.prefixes, m.context, m.row_norm)
+    return BlockModelConfig(m.name, m.classifier, dict(m.params), m.prefixes, m.context, m.row_norm, m.row_std,
+                            m.image_std, m.max_train_patches)
 
 
 def _labels_from_folder(folder: Path, stamp_ns: int):

@@ -38,7 +38,8 @@ def terrain_picture(rng: np.random.Generator, shape=(96, 128)) -> tuple[np.ndarr
 
 def test_config_round_trips_and_computes_only_the_families_its_prefixes_name():
     cfg = BlockModelConfig("m", "mlp", {"hidden": (8,), "alpha": 1.0}, prefixes=("rgb", "wav"),
-                           context=ContextConfig((3, 5), (3,)), row_norm=True)
+                           context=ContextConfig((3, 5), (3,)), row_norm=True, row_std=("wav",), image_std=True,
+                           max_train_patches=100)
     assert BlockModelConfig.from_dict(cfg.to_dict()) == cfg
     assert cfg.features.families == ("rgb", "wavelet")
     assert BlockModelConfig("all").features == BlockFeatureConfig()
@@ -51,11 +52,16 @@ def test_config_round_trips_and_computes_only_the_families_its_prefixes_name():
 def test_feature_map_is_the_evaluation_methods_feature_map():
     """The live model computes exactly what ``terrain eval`` scored for the same method."""
     image, labels = terrain_picture(np.random.default_rng(0))
-    method = BlockMethod("m", "logistic", prefixes=LIVE.prefixes, context=LIVE.context, row_norm=True)
+    options = {"prefixes": LIVE.prefixes, "context": LIVE.context, "row_norm": True, "row_std": ("wav", "lstd"),
+               "image_std": True}
+    method = BlockMethod("m", "logistic", **options)
     base, names = block_features(image)
     bf = BlockFrame(None, block_patches(labels.shape), labels, base, names)
-    live = BlockModelConfig("m", prefixes=LIVE.prefixes, context=LIVE.context, row_norm=True)
-    np.testing.assert_allclose(feature_map(image, live), method_feature_map(bf, method), rtol=1e-6, atol=1e-6)
+    live = feature_map(image, BlockModelConfig("m", **options))
+    # kept (rgb 6 + chroma 4 + wavelet 50 + local std 6) x 3 (itself, row-normalised, image z) + row z of the
+    # wavelet and local std (56), all twice (themselves and their 3 x 3 means)
+    assert live.shape[2] == 2 * (3 * 66 + 56)
+    np.testing.assert_allclose(live, method_feature_map(bf, method), rtol=1e-6, atol=1e-6)
 
 
 def test_block_truth_takes_the_majority_and_marks_mostly_unlabelled_blocks_unknown():
@@ -78,6 +84,14 @@ def test_fitted_model_classifies_new_pictures_and_survives_its_state():
     assert (post.argmax(axis=2) == truth).mean() > 0.95
     restored = BlockModel.from_state(*model.to_state())
     np.testing.assert_array_equal(restored.block_posteriors(image), post)
+
+
+def test_a_model_with_a_training_budget_fits_on_equal_class_shares(caplog):
+    rng = np.random.default_rng(7)
+    train = [terrain_picture(rng) for _ in range(3)]
+    budget = BlockModelConfig("lr_sub", "logistic", {"C": 0.1}, prefixes=("rgb",), max_train_patches=30)
+    model = BlockModel(budget).fit([i for i, _ in train], [lab for _, lab in train], 3)
+    assert model.reference_.shape == (30,)  # the training scores of the 30 blocks it was fitted on
 
 
 def test_a_class_without_training_blocks_gets_probability_zero_and_one_class_is_refused():
