@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -37,14 +37,16 @@ PREFIX_FAMILY: dict[str, str] = {
 
 @dataclass(frozen=True)
 class BlockModelConfig:
-    """What a block model computes and learns: a block method of ``terrain eval`` in a form the stream can run.
+    """What a block model computes and learns from one image's block features: the part of a block method of
+    ``terrain eval`` (:class:`pipeline.evaluation.block_experiment.BlockMethod` extends it) that the stream runs.
 
     Attributes
     ----------
     name : str
         The method's name (e.g. ``lr_ctx``), recorded in the bundle.
-    classifier : {"logistic", "mlp", "gbt"}
-        :func:`pipeline.classify.classifiers.make_classifier` type.
+    classifier : str
+        :func:`pipeline.classify.classifiers.make_classifier` type; a live model needs one of
+        :data:`~pipeline.classify.classifiers.CLASSIFIER_TYPES` (:meth:`check_live`).
     params : dict
         Its parameters.
     prefixes : tuple of str or None
@@ -74,13 +76,20 @@ class BlockModelConfig:
     max_train_patches: int = 0
     block: int = 16
 
-    def __post_init__(self) -> None:
+    def check_live(self) -> None:
+        """Refuse what a :class:`BlockModel` cannot run: another classifier type, a prefix of no family."""
         if self.classifier not in CLASSIFIER_TYPES:
             raise ValueError(f"{self.name}: a live block model needs one of {', '.join(CLASSIFIER_TYPES)}, "
                              f"not {self.classifier!r}")
         unknown = [p for p in self.prefixes or () if p not in PREFIX_FAMILY]
         if unknown:
             raise ValueError(f"{self.name}: unknown feature prefixes {unknown}; known: {', '.join(PREFIX_FAMILY)}")
+
+    def live(self) -> BlockModelConfig:
+        """This configuration alone (of a subclass: without its evaluation-only fields), checked."""
+        own = BlockModelConfig(**{f.name: getattr(self, f.name) for f in fields(BlockModelConfig)})
+        own.check_live()
+        return own
 
     @property
     def features(self) -> BlockFeatureConfig:
@@ -166,6 +175,7 @@ class BlockModel:
     """
 
     def __init__(self, config: BlockModelConfig, *, seed: int = 0) -> None:
+        config.check_live()
         self.config = config
         self.seed = seed
 

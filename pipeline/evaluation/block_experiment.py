@@ -20,17 +20,18 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from pipeline.classes import UNKNOWN
+from pipeline.classify.block_model import BlockModelConfig
 from pipeline.classify.classifiers import BlockClassifier, balanced_subsample, make_classifier
 from pipeline.evaluation.block_cnn import CnnConfig, CnnEnsemble
 from pipeline.evaluation.experiment import ExperimentConfig, LabelledFrame, MethodPredictions, Protocol, scoring_tiles
 from pipeline.evaluation.metrics import score_image, summarize
-from pipeline.features.blocks import ContextConfig, assemble_features
+from pipeline.features.blocks import assemble_features
 from pipeline.features.patches import PatchGrid, block_patches, patch_label_counts
 
 log = logging.getLogger(__name__)
@@ -41,8 +42,9 @@ FeatureFn = Callable[[LabelledFrame], tuple[np.ndarray, list[str]]]
 
 
 @dataclass(frozen=True)
-class BlockMethod:
-    """One block-feature configuration.
+class BlockMethod(BlockModelConfig):
+    """One block-feature configuration: a :class:`pipeline.classify.block_model.BlockModelConfig` (features,
+    classifier, training budget: what a live block model runs too) and what only an evaluation does.
 
     Attributes
     ----------
@@ -63,6 +65,8 @@ class BlockMethod:
         Neighbourhood statistics appended to the selected features; None = the block alone.
     row_norm : bool
         Subtract each feature's median over the block row first (distance normalisation).
+    row_std, image_std, max_train_patches
+        As :class:`~pipeline.classify.block_model.BlockModelConfig`.
     stack_sizes : tuple of int
         Non-empty: a second-stage classifier sees the features plus the k x k means of the first stage's
         posteriors for each k (auto-context).
@@ -72,12 +76,6 @@ class BlockMethod:
         Mean-field iterations.
     """
 
-    name: str
-    classifier: str = "logistic"
-    params: dict = field(default_factory=dict)
-    prefixes: tuple[str, ...] | None = None
-    context: ContextConfig | None = None
-    row_norm: bool = False
     stack_sizes: tuple[int, ...] = ()
     smooth_beta: float = 0.0
     smooth_iter: int = 5
@@ -87,15 +85,6 @@ class BlockMethod:
     train_shift: int = 0
     """Non-zero: extra training copies with the block grid shifted by this many pixels down, right and both
     (more, overlapping training patches from the same images)."""
-    row_std: tuple[str, ...] = ()
-    """Name prefixes of features (e.g. ``("wav", "lstd")``) appended as robust z-scores over their block row
-    (:func:`pipeline.features.blocks.row_standardized`: distance-normalised texture on panoramas, §2.4.2)."""
-    image_std: bool = False
-    """Append every selected feature as a robust z-score over its image
-    (:func:`pipeline.features.blocks.image_standardized`: per-panorama normalisation)."""
-    max_train_patches: int = 0
-    """Non-zero: fit on at most this many training patches, drawn at random (seeded) with equal shares per class
-    where a class has enough (all of a rarer class are kept)."""
 
 
 # ---- per-frame inputs ----------------------------------------------------------------------------------------

@@ -45,8 +45,7 @@ def live_block_config(name: str) -> BlockModelConfig:
     if m.classifier in ("cnn", "average") or m.stack_sizes or m.smooth_beta or m.train_scales or m.train_shift:
         raise ValueError(f"--block {name!r}: the stream runs only block-feature methods with one classifier "
                          "(no cnn, average, autoctx, smooth or scale augmentation), e.g. lr_ctx or mlp_ctx")
-    return BlockModelConfig(m.name, m.classifier, dict(m.params), m.prefixes, m.context, m.row_norm, m.row_std,
-                            m.image_std, m.max_train_patches)
+    return m.live()
 
 
 def _labels_from_folder(folder: Path, stamp_ns: int):

@@ -44,9 +44,13 @@ def test_config_round_trips_and_computes_only_the_families_its_prefixes_name():
     assert cfg.features.families == ("rgb", "wavelet")
     assert BlockModelConfig("all").features == BlockFeatureConfig()
     with pytest.raises(ValueError, match="cnn"):
-        BlockModelConfig("x", "cnn")
+        BlockModel(BlockModelConfig("x", "cnn"))
     with pytest.raises(ValueError, match="prefixes"):
-        BlockModelConfig("x", prefixes=("nope",))
+        BlockModel(BlockModelConfig("x", prefixes=("nope",)))
+    # an evaluation method is a model configuration plus what only an evaluation does
+    method = BlockMethod("m", "mlp", cfg.params, prefixes=cfg.prefixes, context=cfg.context, row_norm=True,
+                         row_std=("wav",), image_std=True, max_train_patches=100, smooth_beta=1.0)
+    assert method.live() == cfg and type(method.live()) is BlockModelConfig
 
 
 def test_feature_map_is_the_evaluation_methods_feature_map():
