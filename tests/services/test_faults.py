@@ -162,6 +162,15 @@ def test_map_checkpoint_snapshot_and_journal_resume_bit_for_bit(tmp_path, undist
     assert all(np.array_equal(a[k], b[k]) for k in a)
 
 
+def _left_frames_on_disk(path, snapshot) -> int:
+    """Left images readable in a copy of a recording being written (0 while it has none)."""
+    try:
+        snapshot.write_bytes(path.read_bytes())
+        return sum(m.topic == "rover/stereo/left/image_raw/compressed" for m in open_recording(snapshot).messages())
+    except Exception:  # not yet a readable MCAP: nothing flushed
+        return 0
+
+
 def test_a_killed_recorder_leaves_a_file_readable_up_to_the_cut(tmp_path):
     endpoint = free_endpoint()
     out = tmp_path / "rec.mcap"
@@ -174,20 +183,24 @@ def test_a_killed_recorder_leaves_a_file_readable_up_to_the_cut(tmp_path):
         wait_listening(endpoint, sup)
         bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
         wait_ready(bus, {"record"}, sup)
-        # 16 frames of the bundled traverse (7 messages, ~230 kB a frame) at 4 frames/s, then kill -9 the recorder
-        # (once all are sent, however long a loaded machine took to send them)
+        # 16 frames of the bundled traverse (7 messages, ~230 kB a frame) at 4 frames/s; kill -9 the recorder once
+        # its file holds 12 of them (it flushes every second; how far behind the sender it writes depends on the
+        # machine's load, so the test waits for the file, not for a time)
         stats = replay_mod.replay(BEACH, bus, rate=4.0, max_frames=16)
         assert stats.frames == 16
+        deadline, flushed = time.monotonic() + 30, 0
+        while flushed < 12 and time.monotonic() < deadline:
+            time.sleep(0.25)
+            flushed = _left_frames_on_disk(out, tmp_path / "snapshot.mcap")
         sup.kill("record")
-        killed_at = time.time()
     finally:
         if bus is not None:
             bus.close()
         sup.stop()
+    assert flushed >= 12, f"the recorder's file held {flushed} of 16 frames 30 s after they were sent"
     messages = list(open_recording(out).messages())
     frames = {m.log_time_ns for m in messages if m.topic == "rover/stereo/left/image_raw/compressed"}
-    # flushed each second: at most ~1 s (4 frames) of the ~16 frames sent before the kill is lost
-    assert len(frames) >= 10, (len(frames), killed_at)
+    assert len(frames) >= flushed  # what was on disk before the kill is still readable after it
     summary = open_recording(out).summary()
     assert summary.truncation is not None or len(messages) > 0
 
