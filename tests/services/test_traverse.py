@@ -131,3 +131,30 @@ def test_odometry_pose_round_trip():
     msg = odometry_msg(t, stamp_ns=42)
     np.testing.assert_allclose(pose_matrix(msg.pose.pose.position, msg.pose.pose.orientation), t, atol=1e-12)
     assert quaternion_from_matrix(np.eye(3)) == (0.0, 0.0, 0.0, 1.0)
+
+
+@pytest.mark.slow
+def test_the_stream_lifts_the_fused_classes_on_real_marsscapes_with_a_block_method(real_data, tmp_path):
+    """The 31 real panoramas imported side by side of the split by sol, trained with ``--block lr_sub`` and scored
+    through the stream's code path (``terrain eval recording``): the README's figures (about 2 min)."""
+    from services.io.datasets import MARSSCAPES_SOL_SPLIT
+
+    folders = [real_data("marsscapes"), real_data("marsscapes_more")]
+    for side, ids in MARSSCAPES_SOL_SPLIT.items():
+        for sub, suffix in (("image", ".png"), ("semantic", "_color.png")):
+            (tmp_path / side / sub).mkdir(parents=True)
+            for i in ids:
+                src = next(f / sub / f"{i}{suffix}" for f in folders if (f / sub / f"{i}{suffix}").is_file())
+                (tmp_path / side / sub / src.name).symlink_to(src)
+        assert main(["import", "marsscapes", str(tmp_path / side), str(tmp_path / f"{side}.mcap")]) == 0
+    models = tmp_path / "models"
+    train = ["train", str(tmp_path / "train.mcap"), "--all", "--classes", "mars", "--block", "lr_sub"]
+    assert main([*train, "--out", str(models)]) == 0
+    out = tmp_path / "eval.json"
+    assert main(["eval", "recording", str(tmp_path / "test.mcap"), "--models", str(models), "--json", str(out)]) == 0
+    methods = json.loads(out.read_text())["methods"]
+    assert methods["block"]["images"] == 10
+    measured = {"block": (0.585, 0.639), "bayes": (0.575, 0.632), "meta": (0.579, 0.631)}
+    for name, (mean, pooled) in measured.items():
+        assert methods[name]["mean_balanced_accuracy"] == pytest.approx(mean, abs=0.01), name
+        assert methods[name]["pooled_balanced_accuracy"] == pytest.approx(pooled, abs=0.01), name
