@@ -23,7 +23,14 @@ from pipeline.classify.classifiers import (
     classifier_from_state,
     make_classifier,
 )
-from pipeline.features.blocks import ALL_FAMILIES, BlockFeatureConfig, ContextConfig, assemble_features, block_features
+from pipeline.features.blocks import (
+    ALL_FAMILIES,
+    BlockFeatureConfig,
+    ContextConfig,
+    assemble_features,
+    block_features,
+    block_grid_shape,
+)
 from pipeline.features.patches import PatchGrid, block_patches, majority_patch_truth, patch_label_counts, patch_mean
 
 log = logging.getLogger(__name__)
@@ -158,8 +165,7 @@ def block_truth(labels: np.ndarray, block: int, n_classes: int, *, unknown_fract
     grid = block_patches(labels.shape, block=block)
     counts = patch_label_counts(labels, grid, n_classes=n_classes)
     truth = majority_patch_truth(counts, unknown_fraction=unknown_fraction)
-    hb, wb = -(-labels.shape[0] // block), -(-labels.shape[1] // block)
-    out = np.full((hb, wb), UNKNOWN, np.uint8)
+    out = np.full(block_grid_shape(labels.shape, block), UNKNOWN, np.uint8)
     out[grid.cells[:, 0], grid.cells[:, 1]] = truth
     return out
 
@@ -203,11 +209,9 @@ class BlockModel:
         if self.config.max_train_patches and len(y) > self.config.max_train_patches:
             keep = balanced_subsample(y, self.config.max_train_patches, self.seed)
             X, y = X[keep], y[keep]
-        params = dict(self.config.params)
-        if self.config.classifier in ("mlp", "gbt"):
-            params.setdefault("random_state", self.seed)
         log.info("block model %s: %s on %d blocks x %d features", self.config.name, self.config.classifier, *X.shape)
-        self.classifier_: BlockClassifier = make_classifier(self.config.classifier, **params).fit(X, y)
+        clf = make_classifier(self.config.classifier, seed=self.seed, **self.config.params)
+        self.classifier_: BlockClassifier = clf.fit(X, y)
         self.reference_ = np.sort(self._score(self.classifier_.predict_proba(X)))
         return self
 

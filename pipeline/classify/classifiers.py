@@ -394,11 +394,15 @@ def tree_raw_predict(arrays: dict[str, np.ndarray], X: np.ndarray) -> np.ndarray
 CLASSIFIER_TYPES = ("logistic", "mlp", "gbt")
 
 
-def make_classifier(kind: str, **params: Any) -> BlockClassifier:
-    """A new, unfitted classifier of type ``kind`` (``logistic``, ``mlp`` or ``gbt``)."""
+def make_classifier(kind: str, *, seed: int | None = None, **params: Any) -> BlockClassifier:
+    """A new, unfitted classifier of type ``kind`` (``logistic``, ``mlp`` or ``gbt``); ``seed`` is its
+    ``random_state`` where it draws (mlp, gbt) and ``params`` names none."""
     if kind not in BlockClassifier._registry:
         raise ValueError(f"unknown classifier type {kind!r}; choose from {', '.join(CLASSIFIER_TYPES)}")
-    return BlockClassifier._registry[kind](**params)
+    cls = BlockClassifier._registry[kind]
+    if seed is not None and "random_state" in cls._get_param_names():
+        params.setdefault("random_state", seed)
+    return cls(**params)
 
 
 def classifier_from_state(meta: dict, arrays: dict[str, np.ndarray]) -> BlockClassifier:

@@ -304,10 +304,7 @@ class BlockExperiment:
         return X, y
 
     def _new(self, m: BlockMethod) -> BlockClassifier:
-        params = dict(m.params)
-        if m.classifier in ("mlp", "gbt"):
-            params.setdefault("random_state", self.config.seed)
-        return make_classifier(m.classifier, **params)
+        return make_classifier(m.classifier, seed=self.config.seed, **m.params)
 
     def _fit_method(self, m: BlockMethod, prepared: Sequence[BlockFrame]) -> _Fitted | None:
         if m.classifier == "average":

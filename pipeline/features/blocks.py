@@ -37,8 +37,9 @@ log = logging.getLogger(__name__)
 COLOR_FAMILIES = ("rgb", "chroma", "lab", "hsv")
 TEXTURE_FAMILIES = ("wavelet", "lbp", "local_std", "gradient")
 ALL_FAMILIES = (*COLOR_FAMILIES, *TEXTURE_FAMILIES, "row")
-FEATURE_VERSION = 1
-"""Bumped whenever a family's definition changes (cache keys include it)."""
+FEATURE_VERSION = 2
+"""Bumped whenever a family's values change (cache keys include it). 2: luma by OpenCV, whose last-bit differences
+from the numpy product flip LBP ties (up to 2 of a block's 256 pixels change code); the rest within rounding."""
 
 _EPS = 1e-4
 

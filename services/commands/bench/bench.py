@@ -115,13 +115,14 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
 
 def _block_kernel(block, left: np.ndarray) -> Callable[[], object]:
     """The block stage's limit: one area-pooling pass over the image (the least any block feature reads) and the
-    classifier's own matrix products on the frame's block features (computed outside the timing)."""
+    classifier on the frame's block features (its standardisation and matrix products; features computed outside
+    the timing)."""
     from pipeline.classify.block_model import feature_map
 
     f = feature_map(left, block.config)
-    xs = block.classifier_._standardize(f.reshape(-1, f.shape[-1]).astype(np.float64))
+    x = f.reshape(-1, f.shape[-1])
     size = (f.shape[1], f.shape[0])
-    return lambda: (cv2.resize(left, size, interpolation=cv2.INTER_AREA), block.classifier_._raw_proba(xs))
+    return lambda: (cv2.resize(left, size, interpolation=cv2.INTER_AREA), block.classifier_.predict_proba(x))
 
 
 def _bare_matcher(config: StereoConfig, left: np.ndarray, right: np.ndarray) -> tuple:

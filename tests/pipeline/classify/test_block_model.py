@@ -90,7 +90,7 @@ def test_fitted_model_classifies_new_pictures_and_survives_its_state():
     np.testing.assert_array_equal(restored.block_posteriors(image), post)
 
 
-def test_a_model_with_a_training_budget_fits_on_equal_class_shares(caplog):
+def test_a_model_with_a_training_budget_fits_on_that_many_blocks():
     rng = np.random.default_rng(7)
     train = [terrain_picture(rng) for _ in range(3)]
     budget = BlockModelConfig("lr_sub", "logistic", {"C": 0.1}, prefixes=("rgb",), max_train_patches=30)
