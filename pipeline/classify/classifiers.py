@@ -448,6 +448,10 @@ class PosteriorEvaluator:
         post = self.classifier.predict_proba(X).astype(np.float32)
         return post, np.log(np.maximum(post.max(axis=1), np.float32(1e-30)))
 
+    def posterior_density_rows(self, X: np.ndarray) -> np.ndarray:
+        """Posteriors and the log score side by side, (N, n_classes + 1) float32."""
+        return np.column_stack(self.posteriors_and_log_density(X))
+
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """Posteriors (N, n_classes)."""
         return self.posteriors_and_log_density(X)[0]

@@ -232,6 +232,24 @@ def _check_posteriors(name: str, P: np.ndarray, k: int | None) -> tuple[np.ndarr
     return P, ok
 
 
+def missing_modalities(posteriors: Mapping[str, np.ndarray | None], modalities: Sequence[str], n: int) -> np.ndarray:
+    """The (n,) uint8 bitmask of the fused outputs: bit i set where ``modalities[i]`` has no posterior for the patch
+    (absent, or a row that is not all finite), as :func:`bayes_fuse` reports it, without fusing."""
+    available = {m: np.isfinite(np.asarray(posteriors[m])).all(axis=1) for m in modalities
+                 if posteriors.get(m) is not None}
+    return _missing_bits(modalities, available, n)
+
+
+def _missing_bits(modalities: Sequence[str], available: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+    missing = np.zeros(n, dtype=np.uint8)
+    for bit, m in enumerate(modalities):
+        if m in available:
+            missing[~available[m]] |= np.uint8(1 << bit)
+        else:
+            missing |= np.uint8(1 << bit)
+    return missing
+
+
 def bayes_fuse(
     posteriors: Mapping[str, np.ndarray | None],
     table: GroupingTable,
@@ -274,15 +292,9 @@ def bayes_fuse(
         raise ValueError(f"posteriors: modalities disagree on the number of patches ({sorted(sizes)}) "
                          "or all are absent and n_patches is not given")
     n = sizes.pop()
-    missing = np.zeros(n, dtype=np.uint8)
-    factors: dict[str, np.ndarray] = {}
-    for bit, m in enumerate(mods):
-        if m not in arrays:
-            missing |= np.uint8(1 << bit)
-            continue
-        P, ok = arrays[m]
-        missing[~ok] |= np.uint8(1 << bit)
-        factors[m] = np.where(ok[:, None], P, 1.0)  # a missing modality drops out of the product
+    missing = _missing_bits(mods, {m: ok for m, (_, ok) in arrays.items()}, n)
+    # a missing modality drops out of the product
+    factors = {m: np.where(ok[:, None], P, 1.0) for m, (P, ok) in arrays.items()}
     fused = np.zeros((n, len(table.classes)))
     for k, group in enumerate(table.terms):
         for term in group:
@@ -464,7 +476,11 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
         return cache[subset]
 
     def _per_model(self, inputs: Mapping[str, np.ndarray | None]):
-        n, blocks, mask = self._blocks(inputs, fitting=False)
+        _, blocks, mask = self._blocks(inputs, fitting=False)
+        return self._per_model_of(blocks, mask)
+
+    def _per_model_of(self, blocks: dict[str, np.ndarray], mask: np.ndarray):
+        """(rows, subset, evaluator, fused features) of every trained subset model that classifies some patch."""
         route, trained = self._route(mask)
         for code, subset in trained.items():
             rows = route == code
@@ -514,6 +530,19 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
         ok = np.isfinite(ll).any(axis=1)
         out[ok] = logsumexp(ll[ok], axis=1) - np.log(len(self.classes_))
         return out
+
+    def predict_proba_and_confidence(self, inputs: Mapping[str, np.ndarray | None]) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict_proba` and :meth:`confidence` from one evaluation of each subset's model (what a stream's
+        fuse stage publishes): (n, n_classes) and (n,) float64, NaN rows where no model applies."""
+        n, blocks, mask = self._blocks(inputs, fitting=False)
+        post, conf = np.full((n, len(self.classes_)), np.nan), np.full(n, np.nan)
+        for rows, subset, clf, X in self._per_model_of(blocks, mask):
+            p, log_density = clf.posteriors_and_log_density(X)
+            full = np.zeros((len(p), len(self.classes_)))  # a class the subset's model never saw: posterior 0
+            full[:, np.searchsorted(self.classes_, clf.classes_)] = p
+            post[rows] = full
+            conf[rows] = density_confidence(log_density, self.reference_log_density_[subset])
+        return post, conf
 
     def confidence(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
         """Calibrated P(y_t) in [0, 1]: the rank of ln f(y) among the training densities of the same model

@@ -1,12 +1,12 @@
-"""Fast per-pixel evaluation of a fitted :class:`~pipeline.classify.mog.MoGClassifier`: one GEMM per frame.
+"""Fast per-pixel evaluation of a fitted :class:`~pipeline.classify.mog.MoGClassifier`.
 
-scikit-learn's ``score_samples`` loops over components in float64; a frame of 307,200 pixels costs ~170-250 ms per
-classifier. Here every component of every class is evaluated with one float32 matrix product through the precision
-Cholesky factors, ln alpha_k G = ln alpha_k - d/2 ln 2pi + ln|L| - 1/2 |(y - mu) L|^2 (Eq. 2), in a *transposed*
-layout: the products are (components x d, N) with pixels along the contiguous axis, so every following step (square,
-the sum over d, the log-sum-exp over a class's components, the posteriors of Eq. 5) is a SIMD pass over whole rows.
-The row-major layout, (N, components x d), spent most of its time in short strided inner loops: the transposed one
-is 3-3.5x faster on the same pixels (``terrain bench`` measures both against scikit-learn; a test checks agreement).
+scikit-learn's ``score_samples`` loops over components in float64; a frame of 307,200 pixels costs ~240-350 ms per
+classifier. Every component of every class is evaluated through the precision Cholesky factors, ln alpha_k G =
+ln alpha_k - d/2 ln 2pi + ln|L| - 1/2 |(y - mu) L|^2 (Eq. 2). In float32 (the pixel-wise classifiers) that is one
+compiled pass (:mod:`pipeline.classify.mog_kernel`, ~30x scikit-learn); in float64 (the patch-wise classifiers, and
+the reference) one GEMM in a *transposed* layout, (components x d, N) with pixels along the contiguous axis, so that
+the square, the sum over d, the log-sum-exp and the posteriors of Eq. 5 are SIMD passes over whole rows (3-3.5x the
+row-major layout). ``terrain bench`` measures the float32 path against scikit-learn; tests check both.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.classify.mog import MoGClassifier
+from pipeline.classify.mog_kernel import mixture_posteriors
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -53,20 +54,18 @@ class MixtureEvaluator:
         self._offsets = np.concatenate(offsets).astype(self.dtype)[:, None]  # (M*d, 1)
         self._consts = np.asarray(consts, dtype=self.dtype)[:, None]  # (M, 1)
         self._owner = np.asarray(owner)
+        # the compiled kernel's arguments: per component (d, d) factors, (d,) offsets, one constant, the owning
+        # class; and the number of classes
+        self.kernel_args = (
+            np.ascontiguousarray(self._factors.reshape(self._n_comp, d, d), dtype=np.float32),
+            np.ascontiguousarray(self._offsets.reshape(self._n_comp, d), dtype=np.float32),
+            np.ascontiguousarray(self._consts[:, 0], dtype=np.float32),
+            self._owner.astype(np.int64),
+            self._n_classes,
+        )
         counts = np.bincount(self._owner, minlength=self._n_classes)
         # equal K per class, classes in order: the log-sum-exp over components is one reshape
         self._equal_k = bool((counts == counts[0]).all()) and bool((np.diff(self._owner) >= 0).all())
-
-    @property
-    def factors(self) -> np.ndarray:
-        """(M*d, d) the scaled Cholesky factors of every component, stacked: one GEMM with the pixels evaluates all
-        M components (the kernel the benchmark compares the evaluation with)."""
-        return self._factors
-
-    @property
-    def n_components(self) -> int:
-        """M, the number of mixture components over all classes."""
-        return self._n_comp
 
     def _check(self, X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=self.dtype)
@@ -110,8 +109,30 @@ class MixtureEvaluator:
         """ln f(y | x_i) (Eq. 1). Shape (N, n_classes) (a transposed view), in the working dtype."""
         return self.class_log_likelihood_t(X).T
 
+    def posterior_density_rows(self, X: np.ndarray) -> np.ndarray:
+        """Posteriors with equal priors (Eq. 5) and ln f(y) (its denominator) side by side: (N, n_classes + 1).
+
+        float32: one compiled pass (:func:`pipeline.classify.mog_kernel.mixture_posteriors`, 3-4x faster than the
+        NumPy evaluation); float64, or rows that are not all finite: the NumPy evaluation, the reference."""
+        X = self._check(X)
+        if self._compiled(X):
+            return mixture_posteriors(X, *self.kernel_args)
+        return np.column_stack(self._numpy_posteriors(X))
+
     def posteriors_and_log_density(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Posteriors with equal priors (Eq. 5), shape (N, n_classes), and ln f(y) (its denominator), shape (N,)."""
+        """Posteriors with equal priors (Eq. 5), shape (N, n_classes), and ln f(y) (its denominator), shape (N,)
+        (float32: views of :meth:`posterior_density_rows`)."""
+        X = self._check(X)
+        if self._compiled(X):
+            rows = mixture_posteriors(X, *self.kernel_args)
+            return rows[:, :-1], rows[:, -1]
+        return self._numpy_posteriors(X)
+
+    def _compiled(self, X: np.ndarray) -> bool:
+        """Whether the compiled kernel evaluates ``X``: float32, and every row finite (the kernel uses fastmath)."""
+        return self.dtype == np.float32 and bool(np.isfinite(X.sum()))
+
+    def _numpy_posteriors(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ll = self.class_log_likelihood_t(X)  # (C, N)
         peak = np.maximum.reduce(ll, axis=0)
         ll -= peak

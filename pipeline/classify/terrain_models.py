@@ -26,12 +26,14 @@ from pipeline.classify.fusion import (
     GroupingTable,
     MetaClassifier,
     bayes_fuse,
+    missing_modalities,
 )
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
 from pipeline.classify.pixelwise import sample_training_pixels
 from pipeline.features.frame import FeatureConfig, FrameFeatures, patch_truth
-from pipeline.features.patches import patch_mean
+from pipeline.features.kernels import ColourIndex, distinct_rows
+from pipeline.features.patches import patch_mean, patch_mean_of_rows
 from pipeline.mapping.terrain_map import density_confidence, product_confidence
 
 log = logging.getLogger(__name__)
@@ -210,7 +212,7 @@ class TerrainModels:
         block_maps = self._fit_block(frames) if self.block is not None else None
         self._build_evaluators()
         thesis = [m for m in self.modalities_ if m != BLOCK]
-        per_frame = [{m: self.classify_modality(m, f)[0] for m in thesis} for f in frames]
+        per_frame = [{m: self.classify_modality(m, f, pixels=False)[0] for m in thesis} for f in frames]
         if self.block is not None:  # the meta-classifier learns from block posteriors of frames the block never saw
             for p, post in zip(per_frame, self._held_out_block_posteriors(frames, block_maps), strict=True):
                 p[BLOCK] = post
@@ -326,11 +328,12 @@ class TerrainModels:
         return bool(np.ptp(np.asarray(mean, dtype=np.float64)) < 1e-3)
 
     def classify_modality(
-        self, name: str, f: FrameFeatures, *, stride: int = 1
+        self, name: str, f: FrameFeatures, *, stride: int = 1, pixels: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """One low-level classifier on one frame: patch posteriors (n, k) (Eq. 17), calibrated confidence (n,), and
-        the pixel posteriors (H, W, k) for color and texture (None for range and block). NaN rows where it has no
-        data. ``block`` runs the block classifier on ``f.left`` (the frame's left image).
+        the pixel posteriors (H, W, k) for color and texture (None for range and block, or when ``pixels`` is
+        false). NaN rows where it has no data. ``block`` runs the block classifier on ``f.left`` (the frame's left
+        image).
 
         ``stride`` > 1 evaluates color and texture on every ``stride``-th pixel in each direction (the patch means of
         Eq. 17 over the nearest samples): ``stride**2`` times less mixture evaluation.
@@ -347,16 +350,41 @@ class TerrainModels:
                 p[rows], dens = self.evaluators_["range"].posteriors_and_log_density(f.patch_range[rows])
                 c[rows] = density_confidence(dens, self.reference_["range"])
             return p, c, None
+        if stride > 1:
+            return self._classify_strided(name, f, stride)
+        image = getattr(f, name)
+        rows = image.reshape(-1, image.shape[-1])
+        inverse = None
+        if name == "color":  # a camera's colours repeat (~30,000 distinct in 640x480): each is evaluated once
+            first, inverse = self._distinct_colours(f, rows)
+            rows = rows[first]
+        values = self.evaluators_[name].posterior_density_rows(rows)  # (rows, k + 1): posteriors, ln f(y)
+        means = patch_mean_of_rows(values, f.grid, inverse)  # Eq. 17, posteriors and ln f(y) in one pass
+        pixel = None
+        if pixels:
+            pixel = (values if inverse is None else values[inverse])[:, :-1].reshape(*image.shape[:2], -1)
+        return means[:, :-1], density_confidence(means[:, -1], self.reference_[name]), pixel
+
+    def _distinct_colours(self, f: FrameFeatures, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(first, inverse)`` of the color feature rows (:func:`~pipeline.features.kernels.distinct_rows`): from
+        the 8-bit left image when the frame carries it (its colours index a direct table), else by hashing."""
+        left = f.left
+        if left is None or left.dtype != np.uint8 or left.shape != (*f.grid.shape, 3) or rows.shape[1] != 3:
+            return distinct_rows(rows)
+        index = self.__dict__.get("_colour_index")
+        if index is None:
+            index = self.__dict__["_colour_index"] = ColourIndex()
+        return index(left.reshape(-1, 3))
+
+    def _classify_strided(self, name: str, f: FrameFeatures, stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Color or texture on every ``stride``-th pixel, painted back to full size (nearest) for the patch means."""
         full = getattr(f, name)
-        img = full[::stride, ::stride] if stride > 1 else full
+        img = full[::stride, ::stride]
         post, dens = self.evaluators_[name].posteriors_and_log_density(img.reshape(-1, img.shape[-1]))
-        pixel, dens = post.reshape(*img.shape[:2], -1), dens.reshape(img.shape[:2])
-        if stride > 1:  # back to full size (nearest), so that every patch keeps its samples
-            size = (full.shape[1], full.shape[0])
-            pixel = cv2.resize(pixel.astype(np.float32), size, interpolation=cv2.INTER_NEAREST).reshape(
-                *full.shape[:2], -1
-            )
-            dens = cv2.resize(dens.astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
+        size = (full.shape[1], full.shape[0])
+        pixel = cv2.resize(post.reshape(*img.shape[:2], -1), size, interpolation=cv2.INTER_NEAREST)
+        pixel = pixel.reshape(*full.shape[:2], -1)
+        dens = cv2.resize(dens.reshape(img.shape[:2]).astype(np.float32), size, interpolation=cv2.INTER_NEAREST)
         return patch_mean(pixel, f.grid), density_confidence(patch_mean(dens, f.grid), self.reference_[name]), pixel
 
     def _classify_block(self, f: FrameFeatures) -> tuple[np.ndarray, np.ndarray]:
@@ -390,17 +418,18 @@ class TerrainModels:
         (color, texture, range) for data fusion (Eq. 22-24).
         """
         self._check_trained()
-        names = {m.name: m.classes for m in self.setup.modalities}
         posts = {k: v for k, v in posteriors.items() if k in self.modalities_}
-        bayes = bayes_fuse(posts, self.setup.table, names, n_patches=n_patches)
         if method == "bayes":
+            names = {m.name: m.classes for m in self.setup.modalities}
+            bayes = bayes_fuse(posts, self.setup.table, names, n_patches=n_patches)
             conf = product_confidence(np.column_stack([confidences[k] for k in self.modalities_ if k in posts]))
             return bayes.posteriors, conf, bayes.missing
+        missing = missing_modalities(posts, self.setup.table.modalities, n_patches)
         if method == "meta":
-            return self.meta_.predict_proba(posts), self.meta_.confidence(posts), bayes.missing
+            return (*self.meta_.predict_proba_and_confidence(posts), missing)
         if method == "data":
             feats = {k: features[k] for k in self.data_modalities_}
-            return self.data_.predict_proba(feats), self.data_.confidence(feats), bayes.missing
+            return (*self.data_.predict_proba_and_confidence(feats), missing)
         raise ValueError(f"unknown fusion method {method!r}; use one of {', '.join(FUSION_METHODS)}")
 
     def classify(self, f: FrameFeatures) -> FrameClasses:

@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 
 from pipeline.classes import UNKNOWN
-from pipeline.features.kernels import sums_by_id
+from pipeline.features.kernels import dense_cell_ids, ground_cell_coordinates, sums_by_id
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +32,7 @@ __all__ = [
     "paint_patches",
     "patch_label_counts",
     "patch_mean",
+    "patch_mean_of_rows",
     "patch_points",
 ]
 
@@ -94,24 +95,10 @@ def _valid_mask(valid: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray 
 
 
 def _compact(ix: np.ndarray, iy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Compact ids of the cells ``(ix, iy)`` (int64, 1-D), numbered in lexicographic cell order.
-
-    Returns ``(inverse (N,) int64, cells (n, 2) int64)``. Uses a dense key table over the bounding box when it is
-    small (O(N), ~5x faster than sorting on 640x480), else ``np.unique(return_inverse=True)`` on the packed key
-    ``(ix << 32) + (iy + 2**31)``; both orderings are the same.
-    """
-    if ix.size == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 2), np.int64)
-    x0, y0 = int(ix.min()), int(iy.min())
-    nx, ny = int(ix.max()) - x0 + 1, int(iy.max()) - y0 + 1
-    if nx * ny <= _DENSE_MAX_CELLS + 4 * ix.size:
-        key = (ix - x0) * ny + (iy - y0)
-        occupied = np.bincount(key, minlength=nx * ny) > 0
-        lut = np.cumsum(occupied) - 1
-        inverse = lut[key]
-        used = np.flatnonzero(occupied)
-        cells = np.stack([used // ny + x0, used % ny + y0], axis=1)
-        return inverse, cells
+    """Compact ids of the cells ``(ix, iy)`` (int64, 1-D, not empty), numbered in lexicographic cell order, by
+    ``np.unique(return_inverse=True)`` on the packed key ``(ix << 32) + (iy + 2**31)``: for cells too spread out for
+    :func:`~pipeline.features.kernels.dense_cell_ids`'s table (the same numbering). Returns ``(inverse (N,) int64,
+    cells (n, 2) int64)``."""
     key = (ix << 32) + (iy + 2**31)
     ukey, inverse = np.unique(key, return_inverse=True)
     cells = np.stack([ukey >> 32, (ukey & 0xFFFFFFFF) - 2**31], axis=1)
@@ -126,12 +113,23 @@ def _grid(
     cell_size: float,
     kind: Literal["ground", "block"],
 ) -> PatchGrid:
-    inverse, cells = _compact(ix, iy)
-    n = int(cells.shape[0])
-    ids = np.full(shape[0] * shape[1], -1, np.int32)
-    ids[flat_pixels] = inverse
-    counts = np.bincount(inverse, minlength=n).astype(np.int64)
-    return PatchGrid(ids.reshape(shape), n, cells.astype(np.int32), counts, float(cell_size), kind)
+    n_pixels = shape[0] * shape[1]
+    if ix.size == 0:
+        ids, cells, counts = np.full(n_pixels, -1, np.int32), np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    elif _dense_box(ix, iy):  # one compiled pass over a dense cell table (O(N), ~5x faster than sorting)
+        ids, cells, counts = dense_cell_ids(flat_pixels, ix, iy, n_pixels)
+    else:
+        inverse, cells = _compact(ix, iy)
+        ids = np.full(n_pixels, -1, np.int32)
+        ids[flat_pixels] = inverse
+        counts = np.bincount(inverse, minlength=int(cells.shape[0])).astype(np.int64)
+    return PatchGrid(ids.reshape(shape), int(cells.shape[0]), cells.astype(np.int32), counts, float(cell_size), kind)
+
+
+def _dense_box(ix: np.ndarray, iy: np.ndarray) -> bool:
+    """Whether the cells' bounding box is small enough for a dense key table (else sorting is cheaper)."""
+    nx, ny = int(ix.max()) - int(ix.min()) + 1, int(iy.max()) - int(iy.min()) + 1
+    return nx * ny <= _DENSE_MAX_CELLS + 4 * ix.size
 
 
 def ground_patches(points: np.ndarray, *, cell_size: float = 0.2, valid: np.ndarray | None = None) -> PatchGrid:
@@ -168,13 +166,7 @@ def ground_patches(points: np.ndarray, *, cell_size: float = 0.2, valid: np.ndar
         raise ValueError(f"cell_size must be a positive number of metres, got {cell_size}")
     shape = (int(points.shape[0]), int(points.shape[1]))
     valid = _valid_mask(valid, shape)
-    x, y, z = (points[..., i].ravel() for i in range(3))
-    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
-    if valid is not None:
-        ok &= valid.ravel()
-    flat = np.flatnonzero(ok)
-    ix = np.floor(x[flat].astype(np.float64) / cell_size)  # float64: the same cell for float32 or 64 input
-    iy = np.floor(y[flat].astype(np.float64) / cell_size)
+    flat, ix, iy = ground_cell_coordinates(points.reshape(-1, 3), cell_size, None if valid is None else valid.ravel())
     reach = max(-ix.min(), ix.max(), -iy.min(), iy.max()) if flat.size else 0.0
     if reach >= _INT32_MAX:
         raise ValueError(f"points: cell index overflows int32 (|x| or |y| up to {reach * cell_size:.3g} m)")
@@ -248,13 +240,30 @@ def patch_mean(values: np.ndarray, grid: PatchGrid) -> np.ndarray:
     if not (np.issubdtype(values.dtype, np.floating) or np.issubdtype(values.dtype, np.integer)):
         raise ValueError(f"values must be real numbers, got dtype {values.dtype}")
     squeeze = values.ndim == 2
-    v = values.reshape(grid.shape[0] * grid.shape[1], -1)
-    if not np.issubdtype(v.dtype, np.floating):
-        v = v.astype(np.float64)
-    sums, counts = sums_by_id(grid.ids.ravel(), v, grid.n_patches)  # one compiled pass, NaN/inf left out
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+    out = patch_mean_of_rows(values.reshape(grid.shape[0] * grid.shape[1], -1), grid)
     return out[:, 0] if squeeze else out
+
+
+def patch_mean_of_rows(values: np.ndarray, grid: PatchGrid, rows: np.ndarray | None = None) -> np.ndarray:
+    """:func:`patch_mean` of pixel values given as rows: ``values[rows]`` (rows = each pixel's distinct value, the
+    inverse of :func:`pipeline.features.kernels.distinct_rows`), or ``values`` itself, one row per pixel.
+
+    Parameters
+    ----------
+    values : (U, C) or, without ``rows``, (H*W, C) real array
+    grid : PatchGrid
+    rows : (H*W,) integer array, optional
+
+    Returns
+    -------
+    (n_patches, C) float64
+    """
+    if not np.issubdtype(values.dtype, np.floating):
+        values = values.astype(np.float64)
+    # one compiled pass, NaN/inf left out
+    sums, counts = sums_by_id(grid.ids.ravel(), values, grid.n_patches, rows=rows)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
 
 
 def patch_points(points: np.ndarray, grid: PatchGrid) -> tuple[np.ndarray, np.ndarray]:

@@ -63,9 +63,12 @@ def run_stage(args: argparse.Namespace) -> int:
     if args.live and isinstance(gather, FrameGather):
         gather.capacity = LIVE_GATHER
     if args.stage != "map":  # numba kernels compiled (or loaded from its cache) before the first frame
-        from pipeline.features.kernels import warm_up
+        from pipeline.classify import mog_kernel
+        from pipeline.features import kernels
 
-        warm_up()
+        kernels.warm_up()
+        if args.stage in NEEDS_CLASSIFIERS:
+            mog_kernel.warm_up()
     return serve(
         node,
         bus_options(args),

@@ -38,8 +38,8 @@ def with_pixel_features(
         return features
     if modality == BLOCK:
         return replace(features, left=left)
-    if modality == "color":
-        return replace(features, color=color_features(left))
+    if modality == "color":  # the image too: its 8-bit colours index the distinct colours evaluated
+        return replace(features, color=color_features(left), left=left)
     texture = texture_features(intensity(left), levels=config.texture_levels, windows=config.texture_windows)
     return replace(features, texture=texture)
 
@@ -106,7 +106,9 @@ class ClassifyNode(Node):
         if self.modality == "color" and left is not None:
             self._check_colour(left, slot["left"].topic)
         f = with_pixel_features(data, left, self.models.feature_config, self.modality)
-        post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride)
+        image_topic = T.CLASS_IMAGE.get(self.modality)
+        wanted = image_topic is not None and self.listened(image_topic)  # the pixel image only for its listeners
+        post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride, pixels=wanted)
         seq, t = feats_env.sequence, feats_env.source_time
         yield out(
             T.CLASS[self.modality],
@@ -121,7 +123,7 @@ class ClassifyNode(Node):
             seq,
             t,
         )
-        if pixel is not None and self.listened(T.CLASS_IMAGE[self.modality]):
+        if pixel is not None:
             labels = np.argmax(pixel, axis=2).astype(np.uint8)
             msg = codec.make(
                 "terrain_msgs/msg/ClassImage",
@@ -137,4 +139,4 @@ class ClassifyNode(Node):
                 ),
                 labels=image_msg(labels, stamp_ns=data.stamp_ns, frame_id="left_camera_optical_frame"),
             )
-            yield out(T.CLASS_IMAGE[self.modality], msg, seq, t)
+            yield out(image_topic, msg, seq, t)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -16,10 +17,13 @@ import cv2
 import numpy as np
 import pywt
 
-from pipeline.classes import FUSION_METHODS, MODALITIES, UNKNOWN
+from pipeline.classes import FUSION_METHODS, UNKNOWN
+from pipeline.classify.fusion import MetaClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
+from pipeline.classify.mog_kernel import mixture_posteriors
 from pipeline.features.color import color_features, intensity
 from pipeline.features.frame import disparity_to_points, extract_features
+from pipeline.features.kernels import ColourIndex, sums_by_id
 from pipeline.features.patches import ground_patches, patch_points
 from pipeline.features.range_features import range_features
 from pipeline.features.texture import texture_features
@@ -81,15 +85,14 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
     feats = extract_features(f, fc)
     add(
         "color",
-        lambda: models.classify_modality("color", _with(feats, color=color_features(f.left))),
-        lambda: _mog_kernel(models.evaluators_["color"], f.left.reshape(-1, 3) * np.float32(1 / 255)),
+        lambda: models.classify_modality("color", _with(feats, color=color_features(f.left)), pixels=False),
+        _color_kernel(models.evaluators_["color"], f.left, feats.grid),
     )
     gray = intensity(f.left)
-    hdv = texture_features(gray).reshape(-1, 3)  # the evaluation limit's input, made outside the timing
     add(
         "texture",
-        lambda: models.classify_modality("texture", _with(feats, texture=texture_features(gray))),
-        lambda: (_texture_kernel(gray), _mog_kernel(models.evaluators_["texture"], hdv)),
+        lambda: models.classify_modality("texture", _with(feats, texture=texture_features(gray)), pixels=False),
+        _texture_kernel(models.evaluators_["texture"], gray, feats.grid),
     )
     world = feats.extras["points"]
     add("range", lambda: _range_stage(world, feats, models), lambda: _moments_kernel(world, fc.cell_size))
@@ -97,20 +100,74 @@ def _time_frame(f, models, terrain: TerrainMap, add: Callable) -> None:
         add("block", lambda: models.classify_modality("block", feats), _block_kernel(models.block_, f.left))
     posts, confs, _ = models.modality_posteriors(feats)
     blocks = {"color": feats.patch_color, "texture": feats.patch_texture, "range": feats.patch_range}
-    product = [np.nan_to_num(posts[k][:, :2]) for k in MODALITIES if k in posts]
+    kernels = {"bayes": _bayes_kernel(models, posts), "meta": _subset_kernel(models.meta_, posts),
+               "data": _subset_kernel(models.data_, {k: blocks[k] for k in models.data_modalities_})}
     for method in FUSION_METHODS:
-        add(
-            method,
-            lambda m=method: models.fuse(m, posts, confs, blocks, feats.grid.n_patches),
-            lambda: np.prod(np.stack(product), axis=0),
-        )
+        add(method, lambda m=method: models.fuse(m, posts, confs, blocks, feats.grid.n_patches), kernels[method])
     fused, conf, _ = models.fuse("bayes", posts, confs, blocks, feats.grid.n_patches)
     cells = feats.grid.cells.astype(np.int64)
     add(
         "map",
         lambda: terrain.integrate(cells, fused, confidence=conf, rover_xy=feats.rover_xy, sequence=0),
-        lambda: np.add.at(np.zeros(len(cells) + 1), np.arange(len(cells)), fused[:, 0]),
+        lambda: terrain._accumulate(cells, fused, np.nan_to_num(conf), feats.rover_xy, 0),  # without the checks
     )
+
+
+def _color_kernel(evaluator: MixtureEvaluator, left: np.ndarray, grid) -> Callable[[], object]:
+    """The color stage's limit: the work no implementation avoids, without the stage's checks and conversions: one
+    pass finding every pixel's colour among the image's distinct colours, the compiled MoG pass on those colours
+    (features made outside the timing), one pass adding every pixel's posteriors to its patch (Eq. 17)."""
+    index = ColourIndex()
+    first, _ = index(left.reshape(-1, 3))
+    colours = color_features(left).reshape(-1, 3)[first]
+    ids = grid.ids.ravel()
+
+    def kernel() -> None:
+        _, inverse = index(left.reshape(-1, 3))
+        sums_by_id(ids, mixture_posteriors(colours, *evaluator.kernel_args), grid.n_patches, rows=inverse)
+
+    return kernel
+
+
+def _texture_kernel(evaluator: MixtureEvaluator, gray: np.ndarray, grid) -> Callable[[], object]:
+    """The texture stage's limit: pywt.wavedec2 to 3 levels and the three box filters, the compiled MoG pass on the
+    HDV pixels (made outside the timing) and one pass adding them to their patches."""
+    hdv = texture_features(gray).reshape(-1, 3)
+    ids = grid.ids.ravel()
+
+    def kernel() -> None:
+        coeffs = pywt.wavedec2(gray, "haar", mode="periodization", level=3)
+        for level, w in zip((1, 2, 3), (11, 9, 7), strict=True):
+            for band in coeffs[-level]:
+                cv2.boxFilter(np.abs(band), -1, (w, w))
+        sums_by_id(ids, mixture_posteriors(hdv, *evaluator.kernel_args), grid.n_patches)
+
+    return kernel
+
+
+def _bayes_kernel(models, posts: dict[str, np.ndarray]) -> Callable[[], object]:
+    """Bayesian fusion's limit: the table's sums of products (Eq. 18-19, 26-28) on checked posteriors, normalised."""
+    table = models.setup.table
+    names = table.check({m.name: m.classes for m in models.setup.modalities})
+    factors = {m: np.nan_to_num(posts[m], nan=1.0) for m in table.modalities if m in posts}
+    columns = [[[factors[m][:, names[m].index(c)] for m, c in term if m in factors] for term in group]
+               for group in table.terms]
+
+    def kernel() -> None:
+        fused = np.column_stack([sum(np.prod(term, axis=0) for term in group) for group in columns])
+        fused /= fused.sum(axis=1, keepdims=True)
+
+    return kernel
+
+
+def _subset_kernel(fusion, inputs: dict[str, np.ndarray]) -> Callable[[], object]:
+    """Meta or data fusion's limit: the float64 MoG evaluation of the full model on every patch's fused feature
+    (built outside the timing: posteriors without their last column, Eq. 21, or the patch features, Eq. 24)."""
+    full = tuple(fusion.modalities_)
+    drop_last = isinstance(fusion, MetaClassifier)
+    X = np.column_stack([np.nan_to_num(inputs[m])[:, :-1] if drop_last else np.nan_to_num(inputs[m]) for m in full])
+    evaluator = MixtureEvaluator(fusion.models_[full], dtype=np.float64)
+    return lambda: evaluator.posteriors_and_log_density(X)
 
 
 def _block_kernel(block, left: np.ndarray) -> Callable[[], object]:
@@ -127,12 +184,16 @@ def _block_kernel(block, left: np.ndarray) -> Callable[[], object]:
 
 def _bare_matcher(config: StereoConfig, left: np.ndarray, right: np.ndarray) -> tuple:
     """The stereo kernel limit: ``cv2.StereoSGBM.compute`` with the mode's parameters on the gray (and, for a
-    downscaled mode, resized) pair it matches, prepared outside the timing."""
+    downscaled mode, resized) pair it matches, with the mode's margins (the left margin of ``pad_margin`` makes the
+    first columns searchable: 22 % more pixels to match in the streaming mode), prepared outside the timing."""
     gl, gr = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
     if config.downscale > 1:
         size = (left.shape[1] // config.downscale, left.shape[0] // config.downscale)
         gl, gr = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (gl, gr))
-    _, n = config.matched_disparities
+    low, n = config.matched_disparities
+    margin = max(low + n, 0) if config.pad_margin else 0
+    if margin or config.pad_right:
+        gl, gr = (cv2.copyMakeBorder(x, 0, 0, margin, config.pad_right, cv2.BORDER_REPLICATE) for x in (gl, gr))
     p1, p2 = config.p1 or 8 * config.block_size**2, config.p2 or 32 * config.block_size**2
     sgbm = cv2.StereoSGBM.create(0, n, config.block_size, P1=p1, P2=p2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
     return sgbm, gl, gr
@@ -156,22 +217,6 @@ def _moments_kernel(world: np.ndarray, cell: float) -> None:
     x, y, z = p.T
     for w in (None, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z):
         np.bincount(ids, weights=w)
-
-
-def _texture_kernel(gray: np.ndarray) -> None:
-    """The bare texture kernel: pywt.wavedec2 to 3 levels and the three box filters."""
-    coeffs = pywt.wavedec2(gray, "haar", mode="periodization", level=3)
-    for level, w in zip((1, 2, 3), (11, 9, 7), strict=True):
-        for band in coeffs[-level]:
-            cv2.boxFilter(np.abs(band), -1, (w, w))
-
-
-def _mog_kernel(evaluator: MixtureEvaluator, X: np.ndarray) -> None:
-    """The bare pixel-wise MoG arithmetic: one GEMM of every component's factors (M*d x d) with the pixels, and one
-    exp over the (M, N) component terms; no evaluation can do less per pixel."""
-    z = evaluator.factors @ X.T
-    with np.errstate(over="ignore"):  # the values are not used: only the work is timed
-        np.exp(z[: evaluator.n_components], out=z[: evaluator.n_components])
 
 
 def _with(feats, **images):
@@ -322,6 +367,19 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
     }
 
 
+def kernel_limited_rate(stages: dict[str, dict[str, float]], modalities: tuple[str, ...]) -> float:
+    """Frames/s the stream could reach on this machine's cores if every stage cost only its kernel (or itself, where
+    it beats the bare library call): cores x 1000 / the sum over every stage a frame passes (each classifier, all
+    three fusion methods, the map). Prints it; the end-to-end rate over it is the figure to push up."""
+    cores = len(os.sched_getaffinity(0))
+    chain = ("stereo", "reproject", *modalities, *FUSION_METHODS, "map")
+    floor = sum(min(stages[s]["median_ms"], stages[s]["limit_ms"]) for s in chain)
+    rate = cores * 1000 / floor
+    print(f"kernel-limited rate on {cores} cores: {rate:.1f} frames/s (the kernels of every stage: {floor:.1f} ms a "
+          "frame)")
+    return rate
+
+
 def run(args: argparse.Namespace) -> int:
     """Time, print, write."""
     models = load_models(args.models or args.recording.with_suffix(".models"))
@@ -355,8 +413,10 @@ def run(args: argparse.Namespace) -> int:
         f"\none frame through {' + '.join(chain)} in one process (sum of medians): ~{per_frame:.0f} ms "
         f"= {1000 / per_frame:.1f} frames/s (target 15)"
     )
+    limit_fps = kernel_limited_rate(stages, models.modalities_)
     result = {
         "stages": stages,
+        "kernel_limited_fps": limit_fps,
         "mog_speedup": min(m["speedup"] for m in mog.values()),
         "mog_label_mismatch": max(m["label_mismatch"] for m in mog.values()),
         "mog_max_posterior_diff": max(m["max_posterior_diff"] for m in mog.values()),
@@ -366,6 +426,9 @@ def run(args: argparse.Namespace) -> int:
         result.update(scale(frames[0], models))
     if args.e2e:
         result.update(end_to_end(args.recording, models, args.e2e_frames, args.e2e_window))
+        result["e2e_over_kernel_limit"] = result["e2e_fps"] / limit_fps
+        print(f"  achieved / kernel-limited rate: {result['e2e_fps']:.2f} / {limit_fps:.1f} = "
+              f"{result['e2e_over_kernel_limit']:.2f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1))

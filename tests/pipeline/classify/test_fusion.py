@@ -19,6 +19,7 @@ from pipeline.classify.fusion import (
     GroupingTable,
     MetaClassifier,
     bayes_fuse,
+    missing_modalities,
 )
 
 MARS_MODS = {"color": COLOR_MARS, "texture": TEXTURE, "range": COLOR_MARS}
@@ -224,6 +225,10 @@ def test_meta_observed_subsets_fall_back_to_largest_trained():
     labels = meta.predict(test)
     assert labels[3] == UNKNOWN and np.isnan(meta.predict_proba(test)[3]).all()
     assert (np.delete(labels, 3) != UNKNOWN).all()
+    # the stream's one-pass call gives both, NaN rows included
+    post_once, conf_once = meta.predict_proba_and_confidence(test)
+    np.testing.assert_allclose(post_once, meta.predict_proba(test), rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(conf_once, meta.confidence(test))
 
 
 def test_meta_errors():
@@ -264,3 +269,12 @@ def test_data_fusion_eq_24_with_missing_range():
     assert (clf.predict(inputs) == y).mean() > 0.9
     np.testing.assert_allclose(clf.predict_proba(inputs).sum(axis=1), 1.0)
     assert clf.log_density(inputs).shape == (n,)
+
+
+def test_missing_modalities_is_the_bitmask_bayes_fusion_reports():
+    post, _ = _mars_patches(50, seed=9)
+    post["texture"][5] = np.nan
+    for inputs in (post, {k: v for k, v in post.items() if k != "color"}):
+        expected = bayes_fuse(inputs, MARS_TABLE, MARS_MODS).missing
+        assert expected.any()
+        np.testing.assert_array_equal(missing_modalities(inputs, MARS_TABLE.modalities, 50), expected)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.features.kernels import moments_by_id, sums_by_id
+from pipeline.features.kernels import distinct_rows, moments_by_id, sums_by_id
 
 
 def _with_holes(rng: np.random.Generator, n_rows: int, n: int, dtype) -> tuple[np.ndarray, np.ndarray]:
@@ -58,3 +58,48 @@ def test_warm_up_compiles_the_stage_signatures():
 
     warm_up()
     assert len(_sums_by_id.signatures) >= 2 and len(_moments_by_id.signatures) >= 2
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+def test_distinct_rows_match_numpy_unique(dtype):
+    """The same distinct rows as ``np.unique(axis=0)`` (in order of first appearance), and an inverse that rebuilds
+    the input, on a camera image's colours and on rows that collide in no pattern."""
+    rng = np.random.default_rng(5)
+    x = rng.integers(0, 6, (20_000, 3)).astype(dtype)
+    x[::7] = x[0]  # many repeats of one row
+    first, inverse = distinct_rows(x)
+    expected, index = np.unique(x, axis=0, return_index=True)
+    np.testing.assert_array_equal(np.sort(first), np.sort(index))
+    np.testing.assert_array_equal(x[first][inverse], x)
+    assert len(first) == len(expected) and first[0] == 0 and inverse.dtype == np.int32
+
+
+def test_distinct_rows_of_all_distinct_rows_and_indexed_sums():
+    rng = np.random.default_rng(6)
+    x = rng.random((5000, 3)).astype(np.float32)
+    first, inverse = distinct_rows(x)
+    np.testing.assert_array_equal(first, np.arange(5000))
+    ids = rng.integers(-1, 40, 5000).astype(np.int32)
+    values = rng.random((300, 2))
+    rows = rng.integers(0, 300, 5000)
+    sums, counts = sums_by_id(ids, values, 40, rows=rows)
+    direct, direct_counts = sums_by_id(ids, values[rows], 40)
+    np.testing.assert_array_equal(sums, direct)
+    np.testing.assert_array_equal(counts, direct_counts)
+
+
+def test_colour_index_equals_hashing_and_leaves_its_table_empty():
+    from pipeline.features.kernels import ColourIndex
+
+    rng = np.random.default_rng(7)
+    rgb = rng.integers(0, 256, (30_000, 3)).astype(np.uint8)
+    rgb[::3] = rgb[1]
+    index = ColourIndex()
+    for image in (rgb, rgb[::-1], rgb[:10]):  # the table is reused: nothing of one image leaks into the next
+        first, inverse = index(image)
+        expected_first, expected_inverse = distinct_rows(image)
+        np.testing.assert_array_equal(first, expected_first)
+        np.testing.assert_array_equal(inverse, expected_inverse)
+    assert not index._table.any()
+    with pytest.raises(ValueError, match="uint8"):
+        index(rgb.astype(np.float32))
