@@ -430,7 +430,8 @@ class TerrainMap:
         inside = self._in_window(cells)
         H, W = self.window_cells
         i, j = cells[inside, 0] % H, cells[inside, 1] % W
-        out[inside] = decide({n: a[i, j] for n, a in self._layers.items()}, method)
+        needed = (_METHOD_LAYER[method], "vote_sequence", "observations")  # what decide reads, not every layer
+        out[inside] = decide({n: self._layers[n][i, j] for n in needed}, method)
         return out
 
     # ---- checkpoints

@@ -25,6 +25,7 @@ from schemas import topics as T
 from schemas.images import image_msg
 from services.io.messages import classes_msg, features_from_msg
 from services.nodes.features import LEFT, decode_image
+from services.nodes.warm import warm_features
 from services.runtime.node import Envelope, FrameGather, Node, out
 
 
@@ -82,6 +83,13 @@ class ClassifyNode(Node):
     def new_source(self) -> None:
         """A new source session: the frames gathered or done are forgotten."""
         self.frames.clear()
+
+    def warm_up(self) -> None:
+        """Classify :func:`~services.nodes.warm.warm_stereo_frame` once (the color stage's colour table is
+        page-faulted in here, not on the first frame)."""
+        f = warm_features(self.models.feature_config)
+        f = with_pixel_features(f, f.left, self.models.feature_config, self.modality)
+        self.models.classify_modality(self.modality, f, stride=self.stride, pixels=False)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features (and left image); bad payloads raise ``SchemaError`` naming topic and field

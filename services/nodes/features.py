@@ -108,6 +108,13 @@ class FeaturesNode(Node):
         self.frames = FrameAssembler(self.frames.policy)
         self.done = SeenSequences()
 
+    def warm_up(self) -> None:
+        """Extract the features of :func:`~services.nodes.warm.warm_stereo_frame` once (the matcher's buffers, the
+        compiled kernels' first calls)."""
+        from services.nodes.warm import warm_features  # noqa: PLC0415 - warm imports this module's neighbours
+
+        warm_features(self.config)
+
     @property
     def unpaired(self) -> int:
         """Images that never made a frame."""

@@ -14,6 +14,7 @@ from pipeline.classes import FUSION_METHODS
 from pipeline.classify.terrain_models import TerrainModels
 from schemas import topics as T
 from services.io.messages import checked_classes_from_msg, classes_msg, features_from_msg
+from services.nodes.warm import warm_features
 from services.runtime.node import Envelope, FrameGather, Node, out
 
 
@@ -37,6 +38,13 @@ class FuseNode(Node):
     def new_source(self) -> None:
         """A new source session: the frames gathered or done are forgotten."""
         self.frames.clear()
+
+    def warm_up(self) -> None:
+        """Fuse the low-level posteriors of :func:`~services.nodes.warm.warm_stereo_frame` once by every method."""
+        f = warm_features(self.models.feature_config)
+        posts, confs, _ = self.models.modality_posteriors(f)
+        for method in self.methods:
+            self.models.fuse(method, posts, confs, f.patch_blocks(), f.grid.n_patches)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features and class messages; bad payloads raise ``SchemaError``/``ValueError`` naming

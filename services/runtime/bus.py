@@ -246,6 +246,9 @@ def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messag
         bus.has_subscribers(topic)
     topics = {*node.inputs, *node.outputs, *node.optional_outputs}
     codec.warm_up(sorted({T.TOPIC_TYPES[t] for t in topics if t in T.TOPIC_TYPES}))
+    started = time.perf_counter()
+    node.warm_up()
+    log.info("%s: warmed up on a synthetic frame in %.0f ms", node.name, 1000 * (time.perf_counter() - started))
     inbox: queue.Queue = queue.Queue(maxsize=queue_size)
     bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest)
     signal_ready()

@@ -243,6 +243,11 @@ class Node:
         """A turn while no input comes (behind zenoh, every 0.2 s idle); what to publish. Nothing by default."""
         return ()
 
+    def warm_up(self) -> None:
+        """Run the stage once on a synthetic frame before serving, its outputs thrown away and its state untouched:
+        a process's first calls allocate, page-fault and resolve compiled kernels (the color stage's first frame
+        alone took 80 ms), and every frame queued behind a slow first one is late too. Nothing by default."""
+
     def new_source(self) -> None:
         """A new source session began (:attr:`Envelope.source`): forget the frames seen (their sequences count
         again from 0) and what belongs to the old source (poses, frames waiting). Nothing to forget by default."""

@@ -268,3 +268,24 @@ def test_classify_method_thesis_leaves_the_block_out_and_map_stream_block_maps_i
     outs = list(run_in_process(alone, (e for f in frames(rec, 2) for e in f), models))
     done = [e.decode() for e in outs if e.topic == T.DONE]
     assert [d.sequence for d in done] == [0, 1] and all(d.ok for d in done)
+
+
+def test_warming_up_every_stage_leaves_its_outputs_unchanged(small):
+    """Each stage's warm-up runs it on the synthetic frame (1,000+ ground patches: the whole code path) and keeps no
+    trace of it: the chain then gives the same envelopes, bit for bit, as a cold one."""
+    from services.nodes.warm import warm_features
+    from services.runtime.node import chain
+
+    rec, models, config = small
+    assert warm_features(models.feature_config).grid.n_patches > 1000
+    inputs = [e for f in frames(rec, 3) for e in f]
+    cold = list(chain(build_nodes(config, models), iter(inputs)))
+    warm_nodes = build_nodes(config, models)
+    for node in warm_nodes:
+        node.warm_up()
+    warm = list(chain(warm_nodes, iter(inputs)))
+    assert [(e.topic, e.sequence) for e in warm] == [(e.topic, e.sequence) for e in cold]
+    for a, b in zip(warm, cold, strict=True):
+        if a.topic.startswith("terrain/fused/"):
+            np.testing.assert_array_equal(classes_from_msg(a.decode()).posteriors,
+                                          classes_from_msg(b.decode()).posteriors)
