@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from pipeline.classes import FUSION_METHODS
 from pipeline.classify.terrain_models import TerrainModels
 from schemas import topics as T
@@ -40,11 +42,15 @@ class FuseNode(Node):
         self.frames.clear()
 
     def warm_up(self) -> None:
-        """Fuse the low-level posteriors of :func:`~services.nodes.warm.warm_stereo_frame` once by every method."""
+        """Fuse random posteriors (fixed seed) of :func:`~services.nodes.warm.warm_stereo_frame`'s patches once by
+        every method (without running the classifiers, whose buffers this process never needs)."""
         f = warm_features(self.models.feature_config)
-        posts, confs, _ = self.models.modality_posteriors(f)
+        rng, n = np.random.default_rng(0), f.grid.n_patches
+        sizes = {m: len(tuple(self.models.setup.modality(m).classes)) for m in self.modalities}
+        posts = {m: rng.dirichlet(np.ones(k), n) for m, k in sizes.items()}
+        confs = {m: rng.random(n) for m in self.modalities}
         for method in self.methods:
-            self.models.fuse(method, posts, confs, f.patch_blocks(), f.grid.n_patches)
+            self.models.fuse(method, posts, confs, f.patch_blocks(), n)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features and class messages; bad payloads raise ``SchemaError``/``ValueError`` naming
