@@ -17,7 +17,7 @@ __all__ = ["ColourIndex", "dense_cell_ids", "distinct_rows", "ground_cell_coordi
 
 
 @numba.njit(cache=True, nogil=True)
-def _sums_by_id(ids, values, n):  # pragma: no cover - compiled
+def _sums_by_id(ids, values, n, rows):  # pragma: no cover - compiled
     c = values.shape[1]
     sums = np.zeros((n, c), np.float64)
     counts = np.zeros((n, c), np.int64)
@@ -25,24 +25,9 @@ def _sums_by_id(ids, values, n):  # pragma: no cover - compiled
         p = ids[i]
         if p < 0:
             continue
-        for j in range(c):
-            v = values[i, j]
-            if np.isfinite(v):
-                sums[p, j] += v
-                counts[p, j] += 1
-    return sums, counts
-
-
-@numba.njit(cache=True, nogil=True)
-def _sums_by_id_indexed(ids, rows, values, n):  # pragma: no cover - compiled
-    c = values.shape[1]
-    sums = np.zeros((n, c), np.float64)
-    counts = np.zeros((n, c), np.int64)
-    for i in range(ids.shape[0]):
-        p = ids[i]
-        if p < 0:
-            continue
-        r = rows[i]
+        r = i
+        if rows is not None:  # numba compiles one version per case: no test in the None one
+            r = rows[i]
         for j in range(c):
             v = values[r, j]
             if np.isfinite(v):
@@ -73,10 +58,8 @@ def sums_by_id(
     counts : (n, C) int64
         Finite values summed per group and channel.
     """
-    if rows is not None:
-        return _sums_by_id_indexed(np.ascontiguousarray(ids), np.ascontiguousarray(rows), np.ascontiguousarray(values),
-                                   int(n))
-    return _sums_by_id(np.ascontiguousarray(ids), np.ascontiguousarray(values), int(n))
+    rows = None if rows is None else np.ascontiguousarray(rows)
+    return _sums_by_id(np.ascontiguousarray(ids), np.ascontiguousarray(values), int(n), rows)
 
 
 @numba.njit(cache=True, nogil=True)
