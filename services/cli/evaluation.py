@@ -1,4 +1,4 @@
-"""The flags of ``terrain eval``, ``eval-all`` and ``stereo-eval``: the offline evaluations on real data."""
+"""The flags of ``terrain eval``, ``eval-all``, ``stereo-eval`` and ``proprio-eval``: the offline evaluations."""
 
 from __future__ import annotations
 
@@ -20,13 +20,28 @@ MARSSCAPES_SPLITS = ("sol", "legacy")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """``eval``, ``eval-all`` and ``stereo-eval``."""
+    """``eval``, ``eval-all``, ``stereo-eval`` and ``proprio-eval``."""
     _eval(sub)
     p = command(sub, "eval-all", "services.commands.eval.eval_all:run",
                 "evaluate every algorithm on the real data present (or the committed crops), offline",
                 doc="services.commands.eval.eval_all")
     p.add_argument("--out", type=Path, default=REPO_ROOT / "out" / "eval", help="output folder (default out/eval)")
     _stereo_eval(sub)
+    _proprio_eval(sub)
+
+
+def _proprio_eval(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "proprio-eval", "services.commands.eval.proprio_eval:run",
+                "accuracy of the wheel-vibration (+ sinkage) terrain classifier on synthetic drives",
+                "Synthesise one wheel's vibration at 100 Hz and its sinkage over random beach terrain segments "
+                "(pipeline/proprio/wheel_signals.py), train the Brooks-Iagnemma classifier (log Welch spectra of 1 s "
+                "windows, PCA, LDA) on one drive and score it per window on a drive of another seed: on vibration "
+                "alone and with sinkage. Prints accuracy, balanced accuracy, per-class recall and the confusion.")
+    p.add_argument("--train-seconds", type=float, default=1200.0, help="training drive length (default 1200 s)")
+    p.add_argument("--test-seconds", type=float, default=600.0, help="test drive length (default 600 s)")
+    p.add_argument("--speeds", default="0.05,0.15", help="segment speeds drawn from LOW,HIGH m/s (default 0.05,0.15)")
+    p.add_argument("--seed", type=int, default=0, help="training drive seed; the test drive uses seed + 1")
+    p.add_argument("--json", type=Path, help="write the scores as JSON here")
 
 
 def _eval(sub: argparse._SubParsersAction) -> None:

@@ -1,0 +1,133 @@
+"""The proprioceptive terrain classifier after Brooks and Iagnemma (2005): vibration spectra (+ sinkage) -> class.
+
+A wheel leg's vertical vibration is cut into windows (1 s, half overlapping); each window's power spectral density
+(Welch, 0.5 s segments: 26 bins over 0-50 Hz at 100 Hz) is log-scaled, and the window's mean sinkage (Brooks 2004)
+is appended. Brooks and Iagnemma reduced the log spectra by PCA and classified them with linear discriminant
+analysis; here the same chain from scikit-learn (standardise, PCA, LDA), whose posteriors give the confidence that a
+label from the wheels carries into the online learner.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+from sklearn.decomposition import PCA
+from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+from sklearn.pipeline import Pipeline, make_pipeline
+from sklearn.preprocessing import StandardScaler
+
+from pipeline.proprio.wheel_signals import IMU_RATE_HZ
+
+__all__ = ["WINDOW_S", "VibrationClassifier", "window_features", "window_labels", "window_starts"]
+
+WINDOW_S = 1.0  # seconds a window spans (Brooks and Iagnemma used 1 s)
+_SEGMENT_S = 0.5  # Welch segment
+_FLOOR = 1e-10  # (m/s²)²/Hz: below any sensor's noise floor, keeps the log finite
+_V_REF = 0.1  # m/s, the speed spectra are normalised to
+
+
+def window_starts(n_samples: int, *, rate_hz: float = IMU_RATE_HZ, window_s: float = WINDOW_S) -> np.ndarray:
+    """First sample of every whole window, half overlapping. (W,) int64."""
+    size = int(round(window_s * rate_hz))
+    if n_samples < size:
+        return np.zeros(0, np.int64)
+    return np.arange(0, n_samples - size + 1, size // 2, dtype=np.int64)
+
+
+def window_features(
+    vibration: np.ndarray,
+    sinkage: np.ndarray | None = None,
+    *,
+    speed: np.ndarray | None = None,
+    rate_hz: float = IMU_RATE_HZ,
+    window_s: float = WINDOW_S,
+) -> np.ndarray:
+    """Per window the log10 PSD of the vibration (Welch) and, with ``sinkage``, its mean (mm).
+
+    With ``speed`` (the wheel odometry) each window's spectrum is brought to the reference speed v_ref = 0.1 m/s:
+    the ground's roughness is spatial, so at speed v a wavelength shows at v / v_ref times its reference frequency
+    and with ~(v / v_ref)^1.6 times its power; PSD_ref(f) = PSD(f v / v_ref) / (v / v_ref)^1.6 (log-interpolated,
+    held at the Nyquist bin beyond it). Without it, spectra of one terrain at different speeds differ.
+
+    Parameters
+    ----------
+    vibration : (T,) float, m/s²
+    sinkage : (T,) float, m, optional
+    speed : (T,) float, m/s, optional
+    rate_hz, window_s : float
+
+    Returns
+    -------
+    (W, F) float64
+        F = segment bins (26 at 100 Hz) + 1 with sinkage; W = ``len(window_starts(T))``.
+    """
+    vibration = np.asarray(vibration, dtype=np.float64)
+    if vibration.ndim != 1 or not np.isfinite(vibration).all():
+        raise ValueError(f"vibration must be a finite (T,) array, got shape {vibration.shape}")
+    for name, other in (("sinkage", sinkage), ("speed", speed)):
+        if other is not None and np.shape(other) != vibration.shape:
+            raise ValueError(f"{name} must be (T,) = {vibration.shape}, got {np.shape(other)}")
+    starts = window_starts(len(vibration), rate_hz=rate_hz, window_s=window_s)
+    index = starts[:, None] + np.arange(int(round(window_s * rate_hz)))  # (W, size)
+    freqs, psd = signal.welch(vibration[index], fs=rate_hz, nperseg=int(round(_SEGMENT_S * rate_hz)), axis=-1)
+    features = np.log10(psd + _FLOOR)
+    if speed is not None:
+        features = _at_reference_speed(freqs, features, np.asarray(speed, dtype=np.float64)[index].mean(axis=1))
+    if sinkage is None:
+        return features
+    return np.column_stack([features, 1000.0 * np.asarray(sinkage, dtype=np.float64)[index].mean(axis=1)])
+
+
+def _at_reference_speed(freqs: np.ndarray, log_psd: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """(W, F) log10 spectra of windows driven at ``speed`` (W,) as at 0.1 m/s (:func:`window_features`)."""
+    ratio = np.maximum(speed, 1e-3) / _V_REF
+    out = np.empty_like(log_psd)
+    for w, (row, r) in enumerate(zip(log_psd, ratio, strict=True)):
+        out[w] = np.interp(freqs * r, freqs, row) - 1.6 * np.log10(r)
+    return out
+
+
+def window_labels(classes: np.ndarray, *, rate_hz: float = IMU_RATE_HZ, window_s: float = WINDOW_S,
+                  min_share: float = 0.8) -> np.ndarray:
+    """The class of each window: the majority class of its samples when it holds at least ``min_share`` of them,
+    else -1 (a window across a class boundary). (W,) int64."""
+    classes = np.asarray(classes)
+    starts = window_starts(len(classes), rate_hz=rate_hz, window_s=window_s)
+    size = int(round(window_s * rate_hz))
+    windows = classes[starts[:, None] + np.arange(size)]
+    counts = np.stack([(windows == k).sum(axis=1) for k in range(int(classes.max()) + 1)], axis=1)
+    label = counts.argmax(axis=1)
+    return np.where(counts.max(axis=1) >= min_share * size, label, -1).astype(np.int64)
+
+
+class VibrationClassifier:
+    """Standardise -> PCA -> LDA on window features (Brooks and Iagnemma 2005).
+
+    Parameters
+    ----------
+    n_components : int
+        PCA dimensions kept (at most the feature count).
+    """
+
+    def __init__(self, n_components: int = 10) -> None:
+        self.n_components = n_components
+
+    def fit(self, features: np.ndarray, labels: np.ndarray) -> VibrationClassifier:
+        """Fit on (W, F) window features and (W,) class ids (windows labelled -1 are left out)."""
+        features, labels = np.asarray(features, dtype=np.float64), np.asarray(labels)
+        keep = labels >= 0
+        if len(np.unique(labels[keep])) < 2:
+            raise ValueError("labels: at least 2 classes of labelled windows are needed")
+        pca = PCA(n_components=min(self.n_components, features.shape[1], int(keep.sum()) - 1), random_state=0)
+        self.model_: Pipeline = make_pipeline(StandardScaler(), pca, LinearDiscriminantAnalysis())
+        self.model_.fit(features[keep], labels[keep])
+        self.classes_ = self.model_.classes_
+        return self
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        """Posteriors (W, n_classes), columns in ``classes_`` order."""
+        return self.model_.predict_proba(np.asarray(features, dtype=np.float64))
+
+    def predict(self, features: np.ndarray) -> np.ndarray:
+        """Class ids (W,)."""
+        return self.classes_[np.argmax(self.predict_proba(features), axis=1)]
