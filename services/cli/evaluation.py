@@ -1,4 +1,5 @@
-"""The flags of ``terrain eval``, ``eval-all``, ``stereo-eval`` and ``proprio-eval``: the offline evaluations."""
+"""The flags of ``terrain eval``, ``eval-all``, ``stereo-eval``, ``proprio-eval``, ``near-to-far``: the offline
+evaluations."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ MARSSCAPES_SPLITS = ("sol", "legacy")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """``eval``, ``eval-all``, ``stereo-eval`` and ``proprio-eval``."""
+    """``eval``, ``eval-all``, ``stereo-eval``, ``proprio-eval`` and ``near-to-far``."""
     _eval(sub)
     p = command(sub, "eval-all", "services.commands.eval.eval_all:run",
                 "evaluate every algorithm on the real data present (or the committed crops), offline",
@@ -28,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=REPO_ROOT / "out" / "eval", help="output folder (default out/eval)")
     _stereo_eval(sub)
     _proprio_eval(sub)
+    _near_to_far(sub)
 
 
 def _proprio_eval(sub: argparse._SubParsersAction) -> None:
@@ -119,3 +121,23 @@ def _stereo_eval(sub: argparse._SubParsersAction) -> None:
                    help="also score the 640x480 traverse with ground-truth depth (default recordings/beach.mcap)")
     p.add_argument("--frames", type=int, default=8, help="beach frames, spread over the traverse (default 8)")
     p.add_argument("--json", type=Path, help="write the figures as JSON here (fractions 0-1, seconds)")
+
+
+def _near_to_far(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "near-to-far", "services.commands.eval.near_to_far:run",
+                "far-field accuracy against metres driven, learning from the wheels alone (no hand labels)",
+                "Drive a beach traverse (rendered from its config), let four wheels' synthetic vibration and sinkage "
+                "label the cells the cameras saw (the proprioceptive classifier trained on a synthetic drive of "
+                "another seed), update a softmax head on the patch colour and texture once a frame, and score it every "
+                "frame on the patches 4-8 m ahead: against the same head fitted on the labelled segment's true "
+                "labels, and against the learner's first version never updated. Prints the curve at 10, 20 and 40 m; "
+                "--plot writes it as a PNG.")
+    p.add_argument("--config", type=Path, default=REPO_ROOT / "recordings" / "beach.toml",
+                   help="BeachConfig TOML (default recordings/beach.toml)")
+    p.add_argument("--frames", type=int, default=400, help="frames to drive, 0.1 m each at the default speed "
+                   "(default 400 = 40 m)")
+    p.add_argument("--scale", type=float, default=0.25, help="render scale (default 0.25: 160x120, ~4 min for 400 "
+                   "frames)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the wheel signals (the classifier's drive: +100)")
+    p.add_argument("--plot", type=Path, help="write the accuracy curve here (PNG)")
+    p.add_argument("--json", type=Path, help="write the per-frame figures here")

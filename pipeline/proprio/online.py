@@ -1,0 +1,183 @@
+"""Near-to-far learning (thesis §5.2): the wheels label the cells the cameras saw, and a remote classifier learns.
+
+The learner keeps, per ground cell, the mean of the patch features the cameras measured there (bounded: the oldest
+cells are forgotten first). When a wheel crosses a cell it has seen, the proprioceptive classifier's posterior and
+confidence label it (several crossings: their confidence-weighted mean). :meth:`NearToFarLearner.update` then
+fits a softmax (multinomial logistic) head on every labelled cell: soft targets (the wheels' posterior), each cell
+weighted by the wheels' mean confidence, features standardised by the statistics of all the cells seen, a fixed
+number of full-batch gradient steps from the previous weights (warm start, L2 0.01). Each update makes a new,
+numbered model version; the same inputs in the same order give the same weights bit for bit (no randomness,
+float64, a fixed order by cell).
+
+scikit-learn's logistic regression takes hard labels and no warm start from given weights with soft targets: the
+head is these few lines of NumPy; a test checks that on hard labels it agrees with ``LogisticRegression``.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+__all__ = ["NearToFarLearner", "softmax_regression"]
+
+
+def _softmax(z: np.ndarray) -> np.ndarray:
+    z = z - z.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(axis=1, keepdims=True)
+
+
+def softmax_regression(
+    X: np.ndarray,
+    targets: np.ndarray,
+    weights: np.ndarray,
+    *,
+    start: tuple[np.ndarray, np.ndarray] | None = None,
+    steps: int = 200,
+    learning_rate: float = 0.5,
+    l2: float = 0.01,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Full-batch gradient descent on the weighted soft-target cross-entropy of a softmax head.
+
+    Parameters
+    ----------
+    X : (n, d) float, standardised features
+    targets : (n, k) float, rows summing to 1 (the wheels' posteriors)
+    weights : (n,) float >= 0 (the wheels' confidences)
+    start : ((d, k), (k,)), optional
+        Weights to continue from (the previous version); zeros otherwise.
+    steps, learning_rate, l2 : int, float, float
+
+    Returns
+    -------
+    coef : (d, k) float64
+    intercept : (k,) float64
+    """
+    n, d = X.shape
+    k = targets.shape[1]
+    coef, intercept = (np.zeros((d, k)), np.zeros(k)) if start is None else (start[0].copy(), start[1].copy())
+    w = weights / max(weights.sum(), 1e-12)
+    for _ in range(steps):
+        residual = (_softmax(X @ coef + intercept) - targets) * w[:, None]  # d loss / d logits
+        coef -= learning_rate * (X.T @ residual + l2 * coef)
+        intercept -= learning_rate * residual.sum(axis=0)
+    return coef, intercept
+
+
+class NearToFarLearner:
+    """What the cameras saw, what the wheels felt, and the remote head learned from them (module docstring).
+
+    Parameters
+    ----------
+    n_classes : int
+    max_cells : int
+        Cells remembered (the oldest seen are forgotten first).
+    steps : int
+        Gradient steps per update.
+    """
+
+    def __init__(self, n_classes: int, *, max_cells: int = 50_000, steps: int = 200) -> None:
+        if n_classes < 2:
+            raise ValueError(f"n_classes must be >= 2, got {n_classes}")
+        self.n_classes = n_classes
+        self.max_cells = max_cells
+        self.steps = steps
+        self._seen: OrderedDict[tuple[int, int], tuple[np.ndarray, int]] = OrderedDict()  # cell -> (sum, count)
+        # cell -> (sum of confidence x posterior, sum of confidence, crossings)
+        self._labels: dict[tuple[int, int], tuple[np.ndarray, float, int]] = {}
+        self.version = 0
+        self.coef_: np.ndarray | None = None
+        self.intercept_: np.ndarray | None = None
+        self.mean_: np.ndarray | None = None
+        self.scale_: np.ndarray | None = None
+
+    @property
+    def n_seen(self) -> int:
+        """Cells whose features are remembered."""
+        return len(self._seen)
+
+    @property
+    def n_labelled(self) -> int:
+        """Remembered cells a wheel has labelled."""
+        return sum(1 for c in self._labels if c in self._seen)
+
+    def features_of(self, cell: tuple[int, int]) -> np.ndarray | None:
+        """The mean patch feature (d,) the cameras measured in ``cell``; None when it is not remembered."""
+        seen = self._seen.get((int(cell[0]), int(cell[1])))
+        return None if seen is None else seen[0] / seen[1]
+
+    def observe(self, cells: np.ndarray, features: np.ndarray) -> None:
+        """Add one frame's patch features (n, d) of the world cells (n, 2); rows that are not finite are skipped."""
+        cells, features = np.asarray(cells), np.asarray(features, dtype=np.float64)
+        if cells.ndim != 2 or cells.shape[1] != 2 or features.ndim != 2 or len(features) != len(cells):
+            raise ValueError(f"cells (n, 2) and features (n, d) must match, got {cells.shape} and {features.shape}")
+        for cell, f in zip(map(tuple, cells.tolist()), features, strict=True):
+            if not np.isfinite(f).all():
+                continue
+            total, count = self._seen.pop(cell, (np.zeros_like(f), 0))
+            self._seen[cell] = (total + f, count + 1)  # re-inserted: the most recently seen last
+        while len(self._seen) > self.max_cells:
+            old, _ = self._seen.popitem(last=False)
+            self._labels.pop(old, None)
+
+    def wheel_label(self, cell: tuple[int, int], posterior: np.ndarray, confidence: float) -> bool:
+        """A wheel crossed ``cell``: label it with the proprioceptive ``posterior`` (k,) and ``confidence`` in [0, 1].
+        Crossings add up: the cell's target is the confidence-weighted mean posterior, its weight the mean
+        confidence. False when the cameras never saw the cell (nothing to learn from)."""
+        posterior = np.asarray(posterior, dtype=np.float64)
+        if posterior.shape != (self.n_classes,) or not np.isclose(posterior.sum(), 1.0) or (posterior < 0).any():
+            raise ValueError(f"posterior must be ({self.n_classes},), non-negative, summing to 1, got {posterior}")
+        if not 0.0 <= confidence <= 1.0:
+            raise ValueError(f"confidence must be in [0, 1], got {confidence}")
+        cell = (int(cell[0]), int(cell[1]))
+        if cell not in self._seen:
+            return False
+        total, weight, crossings = self._labels.get(cell, (np.zeros(self.n_classes), 0.0, 0))
+        self._labels[cell] = (total + confidence * posterior, weight + float(confidence), crossings + 1)
+        return True
+
+    def update(self) -> int:
+        """Fit the head on every labelled cell (warm start); the new version number, or the old one when fewer than
+        2 classes carry labels (no model to learn yet)."""
+        cells = sorted(c for c in self._labels if c in self._seen and self._labels[c][1] > 0)
+        targets = np.array([self._labels[c][0] / self._labels[c][1] for c in cells]).reshape(len(cells), self.n_classes)
+        if len(cells) < 2 or len(np.unique(targets.argmax(axis=1))) < 2:
+            return self.version
+        X_all = np.array([s / n for s, n in self._seen.values()])
+        self.mean_, self.scale_ = X_all.mean(axis=0), np.maximum(X_all.std(axis=0), 1e-9)
+        X = (np.array([self.features_of(c) for c in cells]) - self.mean_) / self.scale_
+        weights = np.array([self._labels[c][1] / self._labels[c][2] for c in cells])
+        start = None if self.coef_ is None or self.coef_.shape[0] != X.shape[1] else (self.coef_, self.intercept_)
+        self.coef_, self.intercept_ = softmax_regression(X, targets, weights, start=start, steps=self.steps)
+        self.version += 1
+        return self.version
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        """Posteriors (n, k) of patch features (n, d) under the current version; NaN rows before the first one or
+        where a feature is not finite."""
+        features = np.asarray(features, dtype=np.float64)
+        out = np.full((len(features), self.n_classes), np.nan)
+        ok = np.isfinite(features).all(axis=1)
+        if self.coef_ is not None and ok.any():
+            out[ok] = _softmax(((features[ok] - self.mean_) / self.scale_) @ self.coef_ + self.intercept_)
+        return out
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The current version's model as arrays (a version message, a checkpoint); :meth:`from_state` restores
+        exactly these weights."""
+        if self.coef_ is None:
+            raise ValueError("no model version yet (no update with labels of 2 classes)")
+        return {"version": np.array(self.version), "coef": self.coef_.copy(), "intercept": self.intercept_.copy(),
+                "mean": self.mean_.copy(), "scale": self.scale_.copy()}
+
+    @classmethod
+    def head_from_state(cls, state: dict[str, np.ndarray], n_classes: int | None = None) -> NearToFarLearner:
+        """A learner that predicts with a stored version (a classify stage swapping in a published model)."""
+        coef = np.asarray(state["coef"], dtype=np.float64)
+        learner = cls(n_classes or coef.shape[1])
+        learner.version = int(state["version"])
+        learner.coef_, learner.intercept_ = coef, np.asarray(state["intercept"], dtype=np.float64)
+        learner.mean_, learner.scale_ = (np.asarray(state[k], dtype=np.float64) for k in ("mean", "scale"))
+        return learner
+
