@@ -56,6 +56,7 @@ STANDARD_TYPENAMES: tuple[str, ...] = (
     "sensor_msgs/msg/CompressedImage",
     "sensor_msgs/msg/CameraInfo",
     "sensor_msgs/msg/PointCloud2",
+    "sensor_msgs/msg/Imu",
     "stereo_msgs/msg/DisparityImage",
     "nav_msgs/msg/Odometry",
     "nav_msgs/msg/OccupancyGrid",

@@ -50,6 +50,9 @@ __all__ = [
     "TF",
     "TF_STATIC",
     "TOPIC_TYPES",
+    "WHEELS",
+    "WHEEL_IMU",
+    "WHEEL_STATE",
     "relative",
     "topic",
     "topic_type",
@@ -69,6 +72,13 @@ ODOM = "odom"
 LEFT_LABELS = "stereo/left/labels"  # ground truth class ids of the left image (mono8), when a recording has it
 LEFT_DEPTH = "stereo/left/depth"  # ground-truth depth of the left image (synthetic recordings): 16-bit PNG, mm
 
+# proprioception (synthetic recordings): each wheel leg's IMU at 100 Hz, its sinkage and speed at 10 Hz
+WHEELS: tuple[str, ...] = ("front_left", "front_right", "rear_left", "rear_right")
+"""The rover's wheels, as ``pipeline.proprio.wheel_signals.ROVER_WHEELS`` (spelled again here; a test checks)."""
+WHEEL_IMU: dict[str, str] = {w: f"wheels/{w}/imu" for w in WHEELS}
+"""Per wheel its leg's ``sensor_msgs/Imu`` (linear acceleration only; orientation and rates not given)."""
+WHEEL_STATE: dict[str, str] = {w: f"wheels/{w}/state" for w in WHEELS}
+"""Per wheel its ``WheelState`` (sinkage, ground speed)."""
 # features
 DISPARITY = "stereo/disparity"
 POINTS = "stereo/points2"
@@ -124,6 +134,8 @@ TOPIC_TYPES: dict[str, str] = {
     ODOM: "nav_msgs/msg/Odometry",
     LEFT_LABELS: _IMAGE,
     LEFT_DEPTH: "sensor_msgs/msg/CompressedImage",
+    **{name: "sensor_msgs/msg/Imu" for name in WHEEL_IMU.values()},
+    **{name: "rover_msgs/msg/WheelState" for name in WHEEL_STATE.values()},
     DISPARITY: "stereo_msgs/msg/DisparityImage",
     POINTS: "sensor_msgs/msg/PointCloud2",
     FEATURES: "terrain_msgs/msg/PatchFeatures",

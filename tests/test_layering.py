@@ -25,7 +25,8 @@ ALLOWED: dict[str, set[str]] = {
     "pipeline.classify": {"pipeline.classes", "pipeline.errors", "pipeline.sensors", "pipeline.features",
                           "pipeline.mapping"},
     "pipeline.evaluation": {"pipeline"},
-    "pipeline.beach": {"pipeline.classes", "pipeline.errors", "pipeline.sensors"},
+    "pipeline.proprio": {"pipeline.classes", "pipeline.errors"},
+    "pipeline.beach": {"pipeline.classes", "pipeline.errors", "pipeline.sensors", "pipeline.proprio"},
     "schemas": {"schemas"},
     "services": {"services", "pipeline", "schemas"},  # services/__init__
     "services.errors": {"pipeline.errors"},

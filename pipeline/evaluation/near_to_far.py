@@ -2,11 +2,11 @@
 
 The rover drives the traverse of a :class:`~pipeline.beach.config.BeachConfig`. Every frame its features stage
 gives ground patches and their patch features (mean colour and texture, Eq. 22-23); the learner
-(:class:`~pipeline.proprio.online.NearToFarLearner`) remembers them per odometry cell. Four wheels (a rover
-0.6 m long, 0.5 m wide) roll over the true terrain: their vibration at 100 Hz and sinkage come from
-:mod:`pipeline.proprio.wheel_signals`, the proprioceptive classifier (trained beforehand on a synthetic drive of
-another seed, never on this traverse) labels each 1 s window, and the label goes to the odometry cell under the
-wheel at the window's centre, with the classifier's top posterior as its confidence. The learner updates once a
+(:class:`~pipeline.proprio.online.NearToFarLearner`) remembers them per odometry cell. Four wheels roll over the
+true terrain (:func:`pipeline.beach.wheels.wheel_tracks`: vibration at 100 Hz and sinkage), the proprioceptive
+classifier (trained beforehand on a synthetic drive of another seed, never on this traverse) labels each 1 s
+window, and the label goes to the odometry cell under the wheel at the window's centre, with the classifier's top
+posterior as its confidence. The learner updates once a
 frame (1 Hz).
 
 Scored every frame on the patches 4-8 m ahead against their ground truth (Eq. 25-style majority, beach classes):
@@ -24,16 +24,15 @@ import numpy as np
 
 from pipeline.beach.config import BeachConfig
 from pipeline.beach.traverse import BeachTraverse
+from pipeline.beach.wheels import wheel_tracks
 from pipeline.classes import BEACH, UNKNOWN
 from pipeline.features.frame import FeatureConfig, StereoInput, extract_features, patch_truth
-from pipeline.proprio.classifier import VibrationClassifier, window_features, window_starts
+from pipeline.proprio.classifier import WINDOW_S, VibrationClassifier, window_features, window_starts
 from pipeline.proprio.online import NearToFarLearner, softmax_regression
-from pipeline.proprio.wheel_signals import IMU_RATE_HZ, wheel_sinkage, wheel_vibration
+from pipeline.proprio.wheel_signals import IMU_RATE_HZ
 
-__all__ = ["WHEELS", "NearToFarResult", "run_near_to_far", "wheel_labels"]
+__all__ = ["NearToFarResult", "run_near_to_far", "wheel_labels"]
 
-WHEELS = ((0.3, 0.25), (0.3, -0.25), (-0.3, 0.25), (-0.3, -0.25))
-"""Wheel contact points in base_link (x forward, y left), metres."""
 FAR = (4.0, 8.0)  # metres ahead of the rover: the far field scored
 
 
@@ -64,38 +63,17 @@ class WheelLabel:
     truth: int
 
 
-def _wheel_points(pose, wheel: tuple[float, float]) -> np.ndarray:
-    """World (x, y) of a wheel at a :class:`~pipeline.beach.traverse.Pose2D`."""
-    c, s = np.cos(pose.yaw), np.sin(pose.yaw)
-    return np.array([pose.x + c * wheel[0] - s * wheel[1], pose.y + s * wheel[0] + c * wheel[1]])
-
-
 def wheel_labels(traverse: BeachTraverse, proprio: VibrationClassifier, *, seed: int,
                  cell_size: float = 0.2) -> list[WheelLabel]:
     """Every wheel's labelled windows over the whole traverse, in time order (module docstring)."""
-    c = traverse.config
-    n = int((c.frame_count - 1) / c.frame_rate * IMU_RATE_HZ) + 1
-    t = np.arange(n) / IMU_RATE_HZ
-    frame_t = np.arange(c.frame_count) / c.frame_rate
-    true = [traverse.true_pose(i) for i in range(c.frame_count)]
-    odom = [traverse.odom_pose(i) for i in range(c.frame_count)]
-    rng = np.random.default_rng(seed)
     labels = []
-    for wheel in WHEELS:
-        world = np.array([_wheel_points(p, wheel) for p in true])
-        at = np.column_stack([np.interp(t, frame_t, world[:, k]) for k in (0, 1)])
-        classes = traverse.scene.class_at(at[:, 0], at[:, 1]).astype(np.int64)
-        classes[classes == UNKNOWN] = BEACH.index("sand")  # off the strip: the beach's sand
-        speed = np.full(n, c.speed)
-        vibration = wheel_vibration(classes, speed, names=BEACH.names, rng=rng)
-        sinkage = wheel_sinkage(classes, names=BEACH.names, rng=rng)
-        posterior = proprio.predict_proba(window_features(vibration, sinkage, speed=speed))
-        est = np.array([_wheel_points(p, wheel) for p in odom])
-        for start, p in zip(window_starts(n), posterior, strict=True):
+    for track in wheel_tracks(traverse, seed=seed).values():
+        posterior = proprio.predict_proba(window_features(track.vibration, track.sinkage, speed=track.speed))
+        for start, p in zip(window_starts(len(track.time_s)), posterior, strict=True):
             centre = start + int(IMU_RATE_HZ) // 2
-            xy = [np.interp(t[centre], frame_t, est[:, k]) for k in (0, 1)]
-            cell = (int(np.floor(xy[0] / cell_size)), int(np.floor(xy[1] / cell_size)))
-            labels.append(WheelLabel(t[start] + 1.0, cell, p, float(p.max()), int(classes[centre])))
+            cell = tuple(int(v) for v in np.floor(track.odom_xy[centre] / cell_size))
+            labels.append(WheelLabel(track.time_s[start] + WINDOW_S, cell, p, float(p.max()),
+                                     int(track.classes[centre])))
     return sorted(labels, key=lambda label: label.time_s)
 
 

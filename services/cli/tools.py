@@ -39,6 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="override seed")
     p.add_argument("--scale", type=float, help="override render_scale (e.g. 0.25 for a quick 160x120 look)")
     p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE)
+    p.add_argument("--wheels", action="store_true",
+                   help="also what the four wheels feel: each leg's sensor_msgs/Imu at 100 Hz (vertical vibration by "
+                   "the terrain under it, pipeline/proprio/wheel_signals.py) and its WheelState (sinkage, speed) at "
+                   "10 Hz, on wheels/<wheel>/imu and wheels/<wheel>/state")
     p.add_argument("--out", type=Path, required=True, help="output .mcap")
     _train(sub)
     _info(sub)

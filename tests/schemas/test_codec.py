@@ -120,6 +120,11 @@ def sample_messages() -> dict[str, object]:
             labels=np.array([0, 1, 255, 2, 1], dtype=np.uint8),
             confidence=np.array([0.5, 0.9, np.nan, 0.1, 0.0], dtype=np.float32),
             log_density=rng.normal(size=n).astype(np.float32), missing=np.array([0, 4, 7, 0, 4], dtype=np.uint8)),
+        "sensor_msgs/msg/Imu": make(
+            "sensor_msgs/msg/Imu", header=h, orientation_covariance=np.array([-1.0, *[0.0] * 8]),
+            linear_acceleration=make("geometry_msgs/msg/Vector3", x=0.0, y=0.0, z=9.81),
+            linear_acceleration_covariance=np.diag([4e-4] * 3).ravel()),
+        "rover_msgs/msg/WheelState": make("rover_msgs/msg/WheelState", header=h, sinkage=0.015625, speed=0.125),
         "terrain_msgs/msg/FrameDone": make(
             "terrain_msgs/msg/FrameDone", header=h, sequence=42, stage="map", source_publish_time=1.7e9 + 0.5,
             ok=False, message="range: no stereo (coverage 12 % < 35 %)"),
@@ -193,7 +198,7 @@ def assert_same_plain(ours, theirs, path="msg"):
 
 def test_samples_cover_every_project_type():
     assert set(SAMPLES) == set(TYPENAMES)
-    assert len(TYPENAMES) == len(set(TYPENAMES)) == 16
+    assert len(TYPENAMES) == len(set(TYPENAMES)) == 18
 
 
 def test_all_typenames_lists_standard_and_own_types():
@@ -203,7 +208,8 @@ def test_all_typenames_lists_standard_and_own_types():
                  "grid_map_msgs/msg/GridMap"):
         assert name in TYPENAMES
     assert codec.OWN_TYPENAMES == (
-        "grid_map_msgs/msg/GridMap", "grid_map_msgs/msg/GridMapInfo", "terrain_msgs/msg/ClassImage",
+        "grid_map_msgs/msg/GridMap", "grid_map_msgs/msg/GridMapInfo", "rover_msgs/msg/WheelState",
+        "terrain_msgs/msg/ClassImage",
         "terrain_msgs/msg/FrameDone", "terrain_msgs/msg/MapCells", "terrain_msgs/msg/PatchClasses",
         "terrain_msgs/msg/PatchFeatures",
     )

@@ -5,7 +5,10 @@ Per frame: left and right images (JPEG ``CompressedImage``), camera_info for bot
 scale and heading error, not noise, so it has no variance to state), ground-truth labels of the left image (mono8
 PNG) and ground-truth depth (16-bit PNG, millimetres); ``tf_static`` base_link → both optical frames once at the
 start; metadata ``terrain_traverse`` with the training segment and the full scene configuration, so that the same
-configuration regenerates the file byte for byte.
+configuration regenerates the file byte for byte. With ``--wheels``, what each of the four wheels feels
+(:func:`pipeline.beach.wheels.wheel_tracks`): its leg's ``sensor_msgs/Imu`` at 100 Hz (linear acceleration only:
+gravity + the terrain's vibration; orientation and rates "not provided", covariance[0] = -1 as REP 145 says) and its
+``WheelState`` (sinkage, speed) at 10 Hz, written between the frames in time order.
 """
 
 from __future__ import annotations
@@ -22,6 +25,9 @@ from tqdm import tqdm
 
 from pipeline.beach.config import BeachConfig
 from pipeline.beach.traverse import BeachFrame, BeachTraverse
+from pipeline.beach.wheels import WheelTrack, wheel_tracks
+from pipeline.proprio.wheel_signals import IMU_RATE_HZ
+from schemas import codec
 from schemas import topics as T
 from schemas.geometry import odometry_msg, tf_message, transform_stamped
 from schemas.images import compressed_image_msg, image_msg
@@ -35,6 +41,9 @@ DEPTH = "stereo/left/depth"
 """Ground-truth depth of the left image (synthetic recordings only): 16-bit PNG CompressedImage, millimetres."""
 LEFT_FRAME, RIGHT_FRAME = "left_camera_optical_frame", "right_camera_optical_frame"
 JPEG_QUALITY = 90
+GRAVITY = 9.80665  # m/s²: a leg IMU at rest reads +g along z
+IMU_NOISE = 0.02  # m/s² rms, stated in the IMU messages' covariance (pipeline.proprio.wheel_signals's sensor noise)
+STATE_EVERY = 10  # IMU samples per WheelState (10 Hz)
 
 
 def load_config(path: Path | None, **overrides) -> BeachConfig:
@@ -81,10 +90,44 @@ def write_frame(writer: RecordingWriter, frame: BeachFrame, *, namespace: str, b
     )
 
 
-def synthesize(config: BeachConfig, out: Path, *, namespace: str = T.DEFAULT_NAMESPACE, progress: bool = True) -> dict:
-    """Render every frame of the traverse into ``out``; returns a summary (frames, training frames, bytes, s)."""
+def _imu_msg(stamp_ns: int, frame_id: str, vertical: float) -> object:
+    """A wheel leg's IMU sample: linear acceleration only (m/s², z up, gravity included)."""
+    not_given = np.zeros(9)
+    not_given[0] = -1.0
+    return codec.make(
+        "sensor_msgs/msg/Imu",
+        header=codec.header(stamp_ns, frame_id),
+        orientation_covariance=not_given,
+        angular_velocity_covariance=not_given.copy(),
+        linear_acceleration=codec.make("geometry_msgs/msg/Vector3", x=0.0, y=0.0, z=GRAVITY + vertical),
+        linear_acceleration_covariance=np.diag([IMU_NOISE**2] * 3).ravel(),
+    )
+
+
+def write_wheels(writer: RecordingWriter, tracks: dict[str, WheelTrack], samples: slice, *, namespace: str) -> None:
+    """The wheels' IMU samples ``samples`` (and a WheelState at every 10th) of :func:`wheel_tracks`, in time order."""
+    topics = {name: (T.topic(T.WHEEL_IMU[name], namespace), T.topic(T.WHEEL_STATE[name], namespace))
+              for name in tracks}
+    n = len(next(iter(tracks.values())).time_s)
+    for i in range(*samples.indices(n)):
+        for name, track in tracks.items():
+            frame_id, stamp = f"{name}_wheel", round(track.time_s[i] * 1e9)
+            writer.write(topics[name][0], _imu_msg(stamp, frame_id, float(track.vibration[i])))
+            if i % STATE_EVERY == STATE_EVERY - 1:
+                recent = slice(i - STATE_EVERY + 1, i + 1)
+                writer.write(topics[name][1], codec.make(
+                    "rover_msgs/msg/WheelState", header=codec.header(stamp, frame_id),
+                    sinkage=float(track.sinkage[recent].mean()), speed=float(track.speed[recent].mean())))
+
+
+def synthesize(config: BeachConfig, out: Path, *, namespace: str = T.DEFAULT_NAMESPACE, progress: bool = True,
+               wheels: bool = False) -> dict:
+    """Render every frame of the traverse into ``out`` (and with ``wheels`` what the wheels feel); returns a summary
+    (frames, training frames, bytes, s)."""
     t0 = time.perf_counter()
     traverse = BeachTraverse(config)
+    tracks = wheel_tracks(traverse, seed=config.seed) if wheels else {}
+    per_frame = round(IMU_RATE_HZ / config.frame_rate)
     n_train = len(traverse.training_frames)
     with RecordingWriter(out) as writer:
         writer.add_metadata(
@@ -109,6 +152,8 @@ def synthesize(config: BeachConfig, out: Path, *, namespace: str = T.DEFAULT_NAM
                 ]
                 writer.write(T.TF_STATIC, tf_message(tfs), log_time_ns=frame.stamp_ns)
             write_frame(writer, frame, namespace=namespace, baseline=config.baseline)
+            if tracks:  # the samples from this frame up to the next one
+                write_wheels(writer, tracks, slice(i * per_frame, (i + 1) * per_frame), namespace=namespace)
     return {
         "frames": len(traverse),
         "training_frames": n_train,
@@ -121,10 +166,11 @@ def run(args: argparse.Namespace) -> int:
     """Render and write the traverse."""
     config = load_config(args.config, frame_count=args.frames, seed=args.seed, render_scale=args.scale)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    s = synthesize(config, args.out, namespace=args.namespace)
+    s = synthesize(config, args.out, namespace=args.namespace, wheels=args.wheels)
     w, h = config.image_size
     print(
         f"wrote {args.out}: {s['frames']} stereo frames {w}x{h} (first {s['training_frames']} = training "
-        f"segment), {s['bytes'] / 1e6:.1f} MB in {s['seconds']:.0f} s"
+        f"segment){', the four wheels at 100 Hz' if args.wheels else ''}, {s['bytes'] / 1e6:.1f} MB in "
+        f"{s['seconds']:.0f} s"
     )
     return 0

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from pipeline.beach.traverse import BeachTraverse
+from pipeline.beach.wheels import ROVER_WHEELS
 from pipeline.classes import BEACH
-from pipeline.evaluation.near_to_far import WHEELS, run_near_to_far, wheel_labels
+from pipeline.evaluation.near_to_far import run_near_to_far, wheel_labels
 from pipeline.evaluation.proprio import synthetic_drive
 from pipeline.proprio.classifier import VibrationClassifier, window_features, window_labels
 from services.commands.tools.synth import load_config
@@ -25,7 +26,7 @@ def test_wheel_labels_name_the_terrain_under_each_wheel_in_time_order(proprio):
     config = load_config(BEACH_TOML, render_scale=0.25)
     labels = wheel_labels(BeachTraverse(config), proprio, seed=0)
     seconds = (config.frame_count - 1) / config.frame_rate
-    per_wheel = len(labels) / len(WHEELS)
+    per_wheel = len(labels) / len(ROVER_WHEELS)
     assert abs(per_wheel - (2 * seconds - 1)) <= 1  # 1 s windows, half overlapping
     times = [label.time_s for label in labels]
     assert times == sorted(times) and times[0] >= 1.0
