@@ -1,6 +1,6 @@
-"""``terrain bench``: per-stage cost per 640x480 frame beside the bare library call it cannot beat, and the fast MoG
-evaluation against scikit-learn, measured in one run (ARCHITECTURE.md, "Performance"). Prints a table; ``--json FILE``
-writes flat keys."""
+"""``terrain bench``: per-stage cost per 640x480 frame beside the kernel it cannot avoid, the rate those kernels allow
+on this machine, and the fast MoG evaluation against scikit-learn, measured in one run (README, "Performance").
+Prints a table; ``--json FILE`` writes flat keys."""
 
 from __future__ import annotations
 
