@@ -362,7 +362,7 @@ class TerrainModels:
         means = patch_mean_of_rows(values, f.grid, inverse)  # Eq. 17, posteriors and ln f(y) in one pass
         pixel = None
         if pixels:
-            pixel = (values if inverse is None else values[inverse])[:, :-1].reshape(*image.shape[:2], -1)
+            pixel = (values[:, :-1] if inverse is None else values[inverse, :-1]).reshape(*image.shape[:2], -1)
         return means[:, :-1], density_confidence(means[:, -1], self.reference_[name]), pixel
 
     def _distinct_colours(self, f: FrameFeatures, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -90,11 +90,10 @@ def _accuracy(proba: np.ndarray, truth: np.ndarray) -> float:
 
 def _supervised_head(X: np.ndarray, y: np.ndarray) -> NearToFarLearner:
     """The softmax head on the labelled segment's true patch classes (the supervised reference)."""
-    head = NearToFarLearner(len(BEACH.names))
-    head.mean_, head.scale_ = X.mean(axis=0), np.maximum(X.std(axis=0), 1e-9)
-    head.coef_, head.intercept_ = softmax_regression((X - head.mean_) / head.scale_, np.eye(len(BEACH.names))[y],
-                                                     np.ones(len(y)), steps=head.steps)
-    return head
+    mean, scale = X.mean(axis=0), np.maximum(X.std(axis=0), 1e-9)
+    coef, intercept = softmax_regression((X - mean) / scale, np.eye(len(BEACH.names))[y], np.ones(len(y)))
+    return NearToFarLearner.head_from_state({"version": np.array(1), "coef": coef, "intercept": intercept,
+                                             "mean": mean, "scale": scale})
 
 
 def run_near_to_far(config: BeachConfig, proprio: VibrationClassifier, *, features: FeatureConfig | None = None,

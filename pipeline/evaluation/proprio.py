@@ -18,7 +18,7 @@ from sklearn.metrics import confusion_matrix
 from pipeline.proprio.classifier import VibrationClassifier, window_features, window_labels
 from pipeline.proprio.wheel_signals import IMU_RATE_HZ, wheel_sinkage, wheel_vibration
 
-__all__ = ["FEATURE_SETS", "Drive", "evaluate_proprio", "synthetic_drive"]
+__all__ = ["FEATURE_SETS", "Drive", "drive_classifier", "evaluate_proprio", "synthetic_drive"]
 
 
 @dataclass(frozen=True)
@@ -81,3 +81,11 @@ def evaluate_proprio(names: Sequence[str], *, train_s: float = 1200.0, test_s: f
                                  speed=d.speed if normalised else None, rate_hz=d.rate_hz) for d in (train, test))
         out[label] = _score(VibrationClassifier().fit(X, y), Xt, yt, len(names))
     return out
+
+
+def drive_classifier(names: Sequence[str], *, seconds: float = 1200.0, seed: int = 100) -> VibrationClassifier:
+    """The wheels' classifier as the near-to-far learner uses it: trained on one synthetic drive of ``seconds``,
+    on spectra at the reference speed and the sinkage."""
+    d = synthetic_drive(seconds, names=names, seed=seed)
+    features = window_features(d.vibration, d.sinkage, speed=d.speed, rate_hz=d.rate_hz)
+    return VibrationClassifier().fit(features, window_labels(d.classes))

@@ -100,8 +100,8 @@ def distinct_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The distinct rows of ``x`` (bit for bit) and the distinct row of every row, in one hashed pass.
 
     A 640x480 camera image holds ~30,000 distinct colours: a per-pixel function of the colour alone (the color
-    classifier) is evaluated once per colour. ~1 ms per 640x480 image where ``np.unique(..., axis=0)`` sorts in
-    ~20 ms.
+    classifier) is evaluated once per colour. ~3 ms per 640x480 image of float32 colours where ``np.unique`` on the
+    packed colours sorts in ~18 ms (:class:`ColourIndex` does 8-bit RGB in ~0.9 ms).
 
     Parameters
     ----------
@@ -246,7 +246,7 @@ def _ground_cell_coordinates(points, valid, cell):  # pragma: no cover - compile
     m = 0
     for i in range(n):
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        if valid[i] and np.isfinite(x) and np.isfinite(y) and np.isfinite(z):
+        if (valid is None or valid[i]) and np.isfinite(x) and np.isfinite(y) and np.isfinite(z):
             flat[m] = i
             fx[m] = np.floor(np.float64(x) / cell)  # float64: the same cell for float32 or 64 input
             fy[m] = np.floor(np.float64(y) / cell)
@@ -271,8 +271,8 @@ def ground_cell_coordinates(
     flat : (M,) int64 indices of the pixels kept, ascending
     ix, iy : (M,) float64 whole numbers (cast by the caller once it has checked their range)
     """
-    ok = np.ones(len(points), np.bool_) if valid is None else np.ascontiguousarray(valid, dtype=np.bool_)
-    return _ground_cell_coordinates(np.ascontiguousarray(points), ok, float(cell))
+    valid = None if valid is None else np.ascontiguousarray(valid, dtype=np.bool_)
+    return _ground_cell_coordinates(np.ascontiguousarray(points), valid, float(cell))
 
 
 @numba.njit(cache=True, nogil=True)

@@ -25,11 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-__all__ = ["BEACH_RESPONSES", "IMU_RATE_HZ", "WheelResponse", "wheel_sinkage", "wheel_vibration"]
+__all__ = ["BEACH_RESPONSES", "IMU_RATE_HZ", "SENSOR_NOISE", "WheelResponse", "wheel_sinkage", "wheel_vibration"]
 
 IMU_RATE_HZ = 100.0
 _V_REF = 0.1  # m/s, the speed the amplitudes are given at (the thesis's traverse speed)
-_SENSOR_NOISE = 0.02  # m/s² rms
+SENSOR_NOISE = 0.02  # m/s² rms of the leg IMU (a MEMS IMU at 100 Hz)
 _IMPACT_HZ, _IMPACT_TAU = 30.0, 0.05  # the ring of one impact: frequency (Hz), decay time (s)
 _ROUGHNESS_SPREAD, _ROUGHNESS_TAU = 0.35, 3.0  # log-amplitude spread within a class, its time constant (s)
 _OVERSAMPLE = 4  # the ground's roughness is drawn this much finer than the IMU samples at the reference speed
@@ -156,7 +156,7 @@ def wheel_vibration(
             per_sample = np.where(here, r.impacts_per_m * speed / rate_hz, 0.0)
             out += _impacts(per_sample, np.full(n, 5 * r.rms), rate_hz, rng)
     out = signal.sosfilt(_leg_filter(rate_hz), out)  # the leg's resonance, then the IMU's anti-alias low-pass
-    return out + _SENSOR_NOISE * rng.standard_normal(n)
+    return out + SENSOR_NOISE * rng.standard_normal(n)
 
 
 def _leg_filter(rate: float) -> np.ndarray:

@@ -11,17 +11,10 @@ from tqdm import tqdm
 
 from pipeline.classes import BEACH
 from pipeline.evaluation.near_to_far import NearToFarResult, run_near_to_far
-from pipeline.evaluation.proprio import synthetic_drive
-from pipeline.proprio.classifier import VibrationClassifier, window_features, window_labels
+from pipeline.evaluation.proprio import drive_classifier
 from services.commands.tools.synth import load_config
 
 CHECKPOINTS_M = (10.0, 20.0, 40.0)
-
-
-def proprio_classifier(seed: int) -> VibrationClassifier:
-    """The wheels' classifier, trained on a 1,200 s synthetic drive (speed-normalised spectra + sinkage)."""
-    d = synthetic_drive(1200.0, names=BEACH.names, seed=seed)
-    return VibrationClassifier().fit(window_features(d.vibration, d.sinkage, speed=d.speed), window_labels(d.classes))
 
 
 def _at(result: NearToFarResult, metres: float) -> dict[str, float]:
@@ -54,7 +47,7 @@ def _plot(result: NearToFarResult, path: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     """Drive, learn, print the curve at the checkpoints, write --plot and --json."""
     config = load_config(args.config, frame_count=args.frames, render_scale=args.scale)
-    proprio = proprio_classifier(args.seed + 100)
+    proprio = drive_classifier(BEACH.names, seed=args.seed + 100)
     with tqdm(total=args.frames, desc="near-to-far", unit="frame", leave=False) as bar:
         result = run_near_to_far(config, proprio, seed=args.seed, progress=lambda _: bar.update())
     print(f"terrain near-to-far: {args.frames} frames ({result.metres[-1]:.1f} m), wheel labels right "

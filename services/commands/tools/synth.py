@@ -26,7 +26,7 @@ from tqdm import tqdm
 from pipeline.beach.config import BeachConfig
 from pipeline.beach.traverse import BeachFrame, BeachTraverse
 from pipeline.beach.wheels import WheelTrack, wheel_tracks
-from pipeline.proprio.wheel_signals import IMU_RATE_HZ
+from pipeline.proprio.wheel_signals import IMU_RATE_HZ, SENSOR_NOISE
 from schemas import codec
 from schemas import topics as T
 from schemas.geometry import odometry_msg, tf_message, transform_stamped
@@ -42,7 +42,6 @@ DEPTH = "stereo/left/depth"
 LEFT_FRAME, RIGHT_FRAME = "left_camera_optical_frame", "right_camera_optical_frame"
 JPEG_QUALITY = 90
 GRAVITY = 9.80665  # m/s²: a leg IMU at rest reads +g along z
-IMU_NOISE = 0.02  # m/s² rms, stated in the IMU messages' covariance (pipeline.proprio.wheel_signals's sensor noise)
 STATE_EVERY = 10  # IMU samples per WheelState (10 Hz)
 
 
@@ -100,7 +99,7 @@ def _imu_msg(stamp_ns: int, frame_id: str, vertical: float) -> object:
         orientation_covariance=not_given,
         angular_velocity_covariance=not_given.copy(),
         linear_acceleration=codec.make("geometry_msgs/msg/Vector3", x=0.0, y=0.0, z=GRAVITY + vertical),
-        linear_acceleration_covariance=np.diag([IMU_NOISE**2] * 3).ravel(),
+        linear_acceleration_covariance=np.diag([SENSOR_NOISE**2] * 3).ravel(),  # the noise the signals carry
     )
 
 

@@ -9,8 +9,7 @@ from pipeline.beach.traverse import BeachTraverse
 from pipeline.beach.wheels import ROVER_WHEELS
 from pipeline.classes import BEACH
 from pipeline.evaluation.near_to_far import run_near_to_far, wheel_labels
-from pipeline.evaluation.proprio import synthetic_drive
-from pipeline.proprio.classifier import VibrationClassifier, window_features, window_labels
+from pipeline.evaluation.proprio import drive_classifier
 from services.commands.tools.synth import load_config
 
 BEACH_TOML = Path(__file__).resolve().parents[3] / "recordings" / "beach.toml"
@@ -18,8 +17,7 @@ BEACH_TOML = Path(__file__).resolve().parents[3] / "recordings" / "beach.toml"
 
 @pytest.fixture(scope="module")
 def proprio():
-    d = synthetic_drive(600, names=BEACH.names, seed=100)
-    return VibrationClassifier().fit(window_features(d.vibration, d.sinkage, speed=d.speed), window_labels(d.classes))
+    return drive_classifier(BEACH.names, seconds=600)
 
 
 def test_wheel_labels_name_the_terrain_under_each_wheel_in_time_order(proprio):
