@@ -24,6 +24,7 @@ __all__ = [
     "ACCEPTED_TYPES",
     "CLASS",
     "CLASS_IMAGE",
+    "CLASS_LEARNED",
     "DEFAULT_NAMESPACE",
     "DIAGNOSTICS",
     "DISPARITY",
@@ -37,6 +38,8 @@ __all__ = [
     "LEFT_IMAGE",
     "LEFT_IMAGE_COMPRESSED",
     "LATCHED_TOPICS",
+    "LEARNED",
+    "LEARN_MODEL",
     "LEFT_LABELS",
     "MAP",
     "MAP_CELLS",
@@ -96,6 +99,12 @@ CLASS_IMAGE: dict[str, str] = {m: f"terrain/class/{m}/image" for m in ("color", 
 """Pixel-wise per-modality posteriors (``ClassImage``)."""
 FUSED: dict[str, str] = {m: f"terrain/fused/{m}" for m in FUSION_METHODS}
 """Patch-wise fused posteriors (``PatchClasses``)."""
+LEARNED = "learned"
+"""The near-to-far learner's remote head (thesis §5.2), classified by ``classify --modality learned``."""
+LEARN_MODEL = "terrain/learn/model"
+"""The learner's model after each features frame (``ModelVersion``)."""
+CLASS_LEARNED = f"terrain/class/{LEARNED}"
+"""Patch-wise posteriors of the learned head (``PatchClasses``, ``model_version`` set)."""
 MAP_STREAMS: tuple[str, ...] = (*FUSION_METHODS, "block")
 """What the map may integrate: a fused stream, or the block classifier's own (in place of a fused output)."""
 
@@ -142,6 +151,8 @@ TOPIC_TYPES: dict[str, str] = {
     **{name: _PATCH_CLASSES for name in CLASS.values()},
     **{name: "terrain_msgs/msg/ClassImage" for name in CLASS_IMAGE.values()},
     **{name: _PATCH_CLASSES for name in FUSED.values()},
+    CLASS_LEARNED: _PATCH_CLASSES,
+    LEARN_MODEL: "terrain_msgs/msg/ModelVersion",
     MAP: "grid_map_msgs/msg/GridMap",
     MAP_OCCUPANCY: "nav_msgs/msg/OccupancyGrid",
     MAP_CELLS: "terrain_msgs/msg/MapCells",

@@ -11,7 +11,7 @@ import pytest
 
 from pipeline.classes import BEACH, UNKNOWN
 from pipeline.features.frame import FeatureConfig, extract_features, patch_truth
-from services.commands.tools.synth import load_config, synthesize
+from services.commands.tools.synth import load_config, synthesize, writes_wheels
 from services.io.bundles import load_models
 from services.io.frames import FrameStats, read_stereo_frames
 
@@ -43,5 +43,6 @@ def test_bundled_models_match_and_classify_a_test_frame():
 @pytest.mark.slow
 def test_bundled_traverse_regenerates_byte_for_byte(tmp_path):
     out = tmp_path / "beach.mcap"
-    synthesize(load_config(RECORDINGS / "beach.toml"), out, progress=False)
+    toml = RECORDINGS / "beach.toml"
+    synthesize(load_config(toml), out, progress=False, wheels=writes_wheels(toml))
     assert hashlib.sha256(out.read_bytes()).hexdigest() == hashlib.sha256(BEACH_MCAP.read_bytes()).hexdigest()

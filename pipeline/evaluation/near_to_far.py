@@ -28,12 +28,11 @@ from pipeline.beach.wheels import wheel_tracks
 from pipeline.classes import BEACH, UNKNOWN
 from pipeline.features.frame import FeatureConfig, StereoInput, extract_features, patch_truth
 from pipeline.proprio.classifier import WINDOW_S, VibrationClassifier, window_features, window_starts
-from pipeline.proprio.online import NearToFarLearner, softmax_regression
+from pipeline.proprio.online import FAR_FIELD_M, NearToFarLearner, softmax_regression
 from pipeline.proprio.wheel_signals import IMU_RATE_HZ
 
 __all__ = ["NearToFarResult", "run_near_to_far", "wheel_labels"]
 
-FAR = (4.0, 8.0)  # metres ahead of the rover: the far field scored
 
 
 @dataclass(frozen=True)
@@ -129,7 +128,7 @@ def run_near_to_far(config: BeachConfig, proprio: VibrationClassifier, *, featur
         if frozen is None and version > 0:
             frozen = NearToFarLearner.head_from_state(learner.state())
         distance = np.hypot(*(f.grid.cell_centers() - f.rover_xy).T)
-        far = (distance >= FAR[0]) & (distance <= FAR[1])
+        far = (distance >= FAR_FIELD_M[0]) & (distance <= FAR_FIELD_M[1])
         scores = [_accuracy(m.predict_proba(X[far]), truth[far]) if m is not None and m.coef_ is not None
                   else float("nan") for m in (learner, supervised, frozen)]
         rows.append([config.speed * i / config.frame_rate, *scores, version, learner.n_labelled, update_ms])

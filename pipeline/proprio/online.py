@@ -19,7 +19,10 @@ from collections import OrderedDict
 
 import numpy as np
 
-__all__ = ["NearToFarLearner", "softmax_regression"]
+__all__ = ["FAR_FIELD_M", "NearToFarLearner", "softmax_regression"]
+
+FAR_FIELD_M = (4.0, 8.0)
+"""Distances from the rover (m) of the far field whose accuracy near-to-far learning is judged by."""
 
 
 def _softmax(z: np.ndarray) -> np.ndarray:

@@ -68,7 +68,8 @@ def add_live_view(parser: argparse.ArgumentParser) -> None:
 
 def _service(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("service",
-                       help="run one streaming service (features, classify, fuse, map, replay, record, view, router)",
+                       help="run one streaming service (features, classify, fuse, map, learn, replay, record, view, "
+                       "router)",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.doc_module = "services.commands.service"
     services = p.add_subparsers(dest="service", metavar="NAME", required=True)
@@ -76,10 +77,13 @@ def _service(sub: argparse._SubParsersAction) -> None:
     fp.add_argument("--mono", action="store_true", help="no right camera: image-block patches, no range")
     fp.add_argument("--no-pose", action="store_true", help="do not wait for odometry and tf_static (no map)")
     c = _stage(services, "classify", "one low-level classifier on each frame's patches")
-    c.add_argument("--modality", required=True, choices=T.MODALITIES)
+    c.add_argument("--modality", required=True, choices=(*T.MODALITIES, T.LEARNED),
+                   help="learned: the near-to-far head of `terrain service learn`, in the version each frame made")
     f = _stage(services, "fuse", "Bayesian, meta-classifier and/or data fusion")
     f.add_argument("--method", nargs="+", choices=T.FUSION_METHODS, help="default: [fuse] methods")
     _stage(services, "map", "successive-frame fusion into a grid map (GridMap, OccupancyGrid, FrameDone)")
+    _stage(services, "learn", "near-to-far learning: the wheels' vibration labels the cells the cameras saw, a "
+           "head on their colour and texture is refitted once a second ([learn]; terrain/learn/model)")
     _replay(services)
     _record(services)
     _router(services)

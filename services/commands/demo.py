@@ -26,10 +26,11 @@ from typing import Any
 
 from schemas import topics as T
 from services.errors import TerrainError
+from services.io.bundles import BundleInfo
 from services.io.recording import open_recording, parse_remaps
 from services.nodes.mapping import CHECKPOINT_ENV
 from services.nodes.record import DEFAULT_TOPICS
-from services.nodes.stages import stream_models
+from services.nodes.stages import learning_runs, stream_models
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.bus_flags import RERUN_GRPC_PORT, WEB_VIEWER_PORT, input_remap
 from services.runtime.config import load_config
@@ -55,6 +56,7 @@ def service_specs(
     live: bool = False,
     checkpoint_dir: Path | None = None,
     remap: Sequence[str] = (),
+    learning: bool = False,
 ) -> list[ServiceSpec]:
     """The router, the processing services and the optional recorder and viewer, as supervised processes.
 
@@ -66,7 +68,10 @@ def service_specs(
     the start of a run; None: no checkpoint). The router takes the upstream stages with it (frames lost in the
     restart are re-sent); the map, the recorder and the viewer reconnect by themselves (zenoh clients).
     ``remap`` (``KEY=TOPIC`` items) is given to every service but the router: another robot's keys as our topics.
-    The viewer runs when there is an ``rrd`` to write or a ``live_view`` to serve (or both).
+    The viewer runs when there is an ``rrd`` to write or a ``live_view`` to serve (or both). With ``learning`` the
+    near-to-far learner and its head's classifier run too (``learn``, ``classify_learned``). They are off the
+    lockstep path (the map's FrameDone does not wait for them), so nothing is re-sent for them: each restarts alone,
+    the frames in flight when one died have no learned classes, and a restarted learner starts from nothing.
     """
     remaps = [arg for item in remap for arg in ("--remap", item)]
     common = ["--connect", endpoint, *remaps] + (["--config", str(config_path)] if config_path else [])
@@ -82,6 +87,9 @@ def service_specs(
     specs.append(ServiceSpec("fuse", ["service", "fuse", *stage], restart_with=("features", *classifiers)))
     map_env = {CHECKPOINT_ENV: str(checkpoint_dir)} if checkpoint_dir is not None else None
     specs.append(ServiceSpec("map", ["service", "map", *stage], restart_with=upstream_of_map, env=map_env))
+    if learning:
+        specs.append(ServiceSpec("learn", ["service", "learn", *stage]))
+        specs.append(ServiceSpec("classify_learned", ["service", "classify", "--modality", T.LEARNED, *stage]))
     if record is not None:
         # the recorder's defaults plus the patch features, whose pixel → patch ids score the run against its labels
         topics = [*DEFAULT_TOPICS, T.FEATURES]
@@ -251,7 +259,8 @@ def run_demo(args: argparse.Namespace) -> int:
     endpoint = free_endpoint()
     checkpoint = fresh_folder(results / f"{args.name}_logs" / "map_checkpoint")
     specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out,
-                          live_view=live_view, checkpoint_dir=checkpoint)
+                          live_view=live_view, checkpoint_dir=checkpoint,
+                          learning=learning_runs(config, BundleInfo.of(models).class_names))
     supervisor = Supervisor(specs, log_dir=results / f"{args.name}_logs")
     print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")
     supervisor.start()
@@ -352,6 +361,7 @@ def run_up(args: argparse.Namespace) -> int:
     specs = service_specs(
         endpoint, args.config, models.modalities_, record=args.record, rrd=args.save_rrd, live=args.live,
         checkpoint_dir=checkpoint, remap=args.bus_remap, live_view=live_view,
+        learning=learning_runs(config, BundleInfo.of(models).class_names),
     )
     supervisor = Supervisor(specs, log_dir=REPO_ROOT / "results" / "up_logs")
     supervisor.start()

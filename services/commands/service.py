@@ -1,6 +1,6 @@
 """``terrain service NAME``: run one streaming service as its own process, connected through zenoh.
 
-Processing stages (``features``, ``classify --modality M``, ``fuse --method M ...``, ``map``) share the flags
+Processing stages (``features``, ``classify --modality M``, ``fuse --method M ...``, ``map``, ``learn``) share the flags
 ``--config pipeline.toml``, ``--namespace``, ``--zenoh-config FILE``, ``--connect``, ``--mode``, ``--max-messages``,
 ``--idle-timeout`` and ``--live`` (drop the oldest queued input when a stage falls behind, so the newest frame wins;
 default: never drop, as lockstep replay needs). ``replay``, ``record``, ``view``, ``router`` and ``capture`` run
@@ -14,6 +14,7 @@ import logging
 import os
 from dataclasses import replace
 
+from schemas.topics import LEARNED
 from services.io.bundles import read_bundle_info
 from services.nodes.stages import NEEDS_CLASSIFIERS, build_node, stream_models
 from services.runtime.bus import serve
@@ -51,7 +52,9 @@ def run_stage(args: argparse.Namespace) -> int:
         config = replace(config, features=replace(config.features, max_pending=min(config.features.max_pending,
                                                                                   LIVE_MAX_PENDING)))
     # a stage loads only what it runs: the classifiers (scikit-learn) for classify and fuse, the bundle's info else
-    models = stream_models(config) if args.stage in NEEDS_CLASSIFIERS else read_bundle_info(config.models)
+    # (the learned head's classifier needs only the class names)
+    trained = args.stage in NEEDS_CLASSIFIERS and getattr(args, "modality", None) != LEARNED
+    models = stream_models(config) if trained else read_bundle_info(config.models)
     node = build_node(
         args.stage,
         config,
@@ -67,7 +70,7 @@ def run_stage(args: argparse.Namespace) -> int:
         from pipeline.features import kernels
 
         kernels.warm_up()
-        if args.stage in NEEDS_CLASSIFIERS:
+        if trained:
             mog_kernel.warm_up()
     return serve(
         node,

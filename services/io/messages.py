@@ -1,4 +1,5 @@
-"""Pipeline results ⇄ terrain_msgs: ``PatchFeatures`` and ``PatchClasses``, flat numpy arrays both ways."""
+"""Pipeline results ⇄ terrain_msgs: ``PatchFeatures``, ``PatchClasses`` and ``ModelVersion``, flat numpy arrays both
+ways."""
 
 from __future__ import annotations
 
@@ -130,8 +131,10 @@ def classes_msg(
     modalities: tuple[str, ...] = (),
     source_time: float,
     frame_id: str = "odom",
+    model_version: int = 0,
 ) -> Any:
-    """A ``PatchClasses`` message: one method's patch posteriors, ML labels (255 where none) and P(y_t)."""
+    """A ``PatchClasses`` message: one method's patch posteriors, ML labels (255 where none) and P(y_t);
+    ``model_version``: the learned model's version that classified them (0: fixed trained models)."""
     n = features.grid.n_patches
     post = np.asarray(posteriors, dtype=np.float32)
     labels = np.full(n, 255, dtype=np.uint8)
@@ -161,6 +164,7 @@ def classes_msg(
         confidence=np.asarray(confidence, dtype=np.float32),
         log_density=np.full(n, np.nan, np.float32),
         missing=np.zeros(n, np.uint8) if missing is None else np.asarray(missing, dtype=np.uint8),
+        model_version=int(model_version),
     )
 
 
@@ -179,6 +183,7 @@ class PatchClassesData:
     missing: np.ndarray
     camera_to_world: np.ndarray
     kind: str
+    model_version: int = 0
 
 
 POSTERIOR_SUM_TOLERANCE = 1e-3
@@ -241,5 +246,98 @@ def classes_from_msg(msg: Any) -> PatchClassesData:
         missing=np.asarray(msg.missing),
         camera_to_world=pose_matrix(msg.rover_pose.position, msg.rover_pose.orientation),
         kind=msg.kind,
+        model_version=int(msg.model_version),
     )
 
+
+
+MODEL_TYPE = "terrain_msgs/msg/ModelVersion"
+MODEL_ARRAYS = ("coef", "intercept", "mean", "scale")
+"""The arrays of a learned model version (``NearToFarLearner.state``), as ``ModelVersion`` carries them."""
+
+
+@dataclass
+class ModelVersionData:
+    """A decoded ``ModelVersion``: the learner after one frame. ``state`` holds :data:`MODEL_ARRAYS` (float64,
+    ``coef`` (d, k)) and ``version``, or is None while version = 0; ``labelled_*`` are the frame's wheel labels."""
+
+    sequence: int
+    stamp_ns: int
+    version: int
+    class_names: tuple[str, ...]
+    state: dict[str, np.ndarray] | None
+    cell_size: float
+    n_seen: int
+    n_labelled: int
+    labelled_cells: np.ndarray
+    labelled_classes: np.ndarray
+    labelled_confidence: np.ndarray
+    update_ms: float
+
+
+def model_version_msg(data: ModelVersionData, *, source_time: float, frame_id: str = "odom") -> Any:
+    """A ``ModelVersion`` message of :class:`ModelVersionData`."""
+    state = data.state or {}
+    k = len(data.class_names)
+    coef = np.asarray(state.get("coef", np.zeros((0, k))), dtype=np.float64)
+    return codec.make(
+        MODEL_TYPE,
+        header=codec.header(data.stamp_ns, frame_id),
+        sequence=data.sequence,
+        source_publish_time=source_time,
+        version=int(data.version),
+        class_names=list(data.class_names),
+        n_features=int(coef.shape[0]),
+        **{name: np.ascontiguousarray(state.get(name, np.zeros(0)), dtype=np.float64).ravel()
+           for name in MODEL_ARRAYS},
+        cell_size=float(data.cell_size),
+        n_seen=int(data.n_seen),
+        n_labelled=int(data.n_labelled),
+        labelled_cells=np.ascontiguousarray(data.labelled_cells, dtype=np.int32).ravel(),
+        labelled_classes=np.asarray(data.labelled_classes, dtype=np.uint8),
+        labelled_confidence=np.asarray(data.labelled_confidence, dtype=np.float32),
+        update_ms=float(data.update_ms),
+    )
+
+
+def model_version_from_msg(msg: Any) -> ModelVersionData:
+    """Decode a ``ModelVersion``.
+
+    Raises
+    ------
+    schemas.errors.DecodeError
+        Naming the field whose length disagrees with ``n_features`` and the classes, or the labelled cells.
+    """
+    d, k, m = int(msg.n_features), len(msg.class_names), len(msg.labelled_classes)
+    if k < 2:
+        raise DecodeError(f"{k} class names (at least 2)", schema=MODEL_TYPE, field="class_names")
+    version = int(msg.version)
+    sizes = {"coef": d * k, "intercept": k, "mean": d, "scale": d} if version else dict.fromkeys(MODEL_ARRAYS, 0)
+    for name, size in sizes.items():
+        if len(getattr(msg, name)) != size:
+            raise DecodeError(f"holds {len(getattr(msg, name))} values, expected {size} (version {version}, "
+                              f"{d} features, {k} classes)", schema=MODEL_TYPE, field=name)
+    if version and (d == 0 or not (np.asarray(msg.scale) > 0).all()):
+        raise DecodeError("a model needs features with positive scales", schema=MODEL_TYPE, field="scale")
+    for name, size in (("labelled_cells", 2 * m), ("labelled_confidence", m)):
+        if len(getattr(msg, name)) != size:
+            raise DecodeError(f"holds {len(getattr(msg, name))} values, expected {size} ({m} labels)",
+                              schema=MODEL_TYPE, field=name)
+    state = None
+    if version:
+        state = {"version": np.array(version), "coef": np.asarray(msg.coef, dtype=np.float64).reshape(d, k),
+                 **{name: np.asarray(getattr(msg, name), dtype=np.float64) for name in MODEL_ARRAYS[1:]}}
+    return ModelVersionData(
+        sequence=int(msg.sequence),
+        stamp_ns=codec.stamp_ns(msg.header),
+        version=version,
+        class_names=tuple(msg.class_names),
+        state=state,
+        cell_size=float(msg.cell_size),
+        n_seen=int(msg.n_seen),
+        n_labelled=int(msg.n_labelled),
+        labelled_cells=np.asarray(msg.labelled_cells, dtype=np.int32).reshape(m, 2),
+        labelled_classes=np.asarray(msg.labelled_classes),
+        labelled_confidence=np.asarray(msg.labelled_confidence, dtype=np.float64),
+        update_ms=float(msg.update_ms),
+    )

@@ -1,9 +1,10 @@
 """Read a results recording back: what the pipeline published (``terrain record``, ``terrain regress``, the demo).
 
 One pass over the file (MCAP, bag or rosbag2; any namespace unless one is given) collects the patch classes of
-every modality and fusion method by frame, the frames confirmed on ``terrain/done``, the last ``terrain/map`` (and,
-when asked, every one), the cells the map wrote out, the ground-truth labels and patch features by frame, the
-last health of every service and the file's metadata. Only the topics asked for are decoded.
+every modality and fusion method (and the learned head) by frame, the near-to-far learner's models by frame, the
+frames confirmed on ``terrain/done``, the last ``terrain/map`` (and, when asked, every one), the cells the map
+wrote out, the ground-truth labels and patch features by frame, the last health of every service and the file's
+metadata. Only the topics asked for are decoded.
 """
 
 from __future__ import annotations
@@ -22,7 +23,13 @@ from schemas import topics as T
 from schemas.errors import UnknownTopicError
 from schemas.gridmap import GridMapLayers, grid_map_layers
 from schemas.images import compressed_image_array, image_array
-from services.io.messages import PatchClassesData, classes_from_msg, features_from_msg
+from services.io.messages import (
+    ModelVersionData,
+    PatchClassesData,
+    classes_from_msg,
+    features_from_msg,
+    model_version_from_msg,
+)
 from services.io.recording import RecordedMessage, open_recording
 
 log = logging.getLogger(__name__)
@@ -31,9 +38,9 @@ __all__ = ["CLASS_TOPICS", "FUSED_TOPICS", "READ_TOPICS", "Results", "read_resul
 
 FUSED_TOPICS: tuple[str, ...] = tuple(T.FUSED.values())
 """Fused patch classes, one topic per fusion method."""
-CLASS_TOPICS: tuple[str, ...] = (*T.CLASS.values(), *FUSED_TOPICS)
-"""Every topic of patch classes: per modality, then fused."""
-READ_TOPICS: tuple[str, ...] = (T.LEFT_LABELS, T.FEATURES, *CLASS_TOPICS, T.MAP, T.MAP_CELLS, T.DONE,
+CLASS_TOPICS: tuple[str, ...] = (*T.CLASS.values(), *FUSED_TOPICS, T.CLASS_LEARNED)
+"""Every topic of patch classes: per modality, fused, the near-to-far learner's head."""
+READ_TOPICS: tuple[str, ...] = (T.LEFT_LABELS, T.FEATURES, *CLASS_TOPICS, T.LEARN_MODEL, T.MAP, T.MAP_CELLS, T.DONE,
                                   T.DIAGNOSTICS)
 """Every topic :func:`read_results` reads (relative names)."""
 
@@ -66,6 +73,8 @@ class Results:
         Header stamp -> ground-truth label image.
     features : dict of int -> FrameFeatures
         Frame sequence -> patch features.
+    models : dict of int -> ModelVersionData
+        Frame sequence -> the near-to-far learner's model after it (``terrain/learn/model``).
     diagnostics : dict of str -> dict of str -> str
         Service -> its last health values.
     metadata : dict of str -> dict of str -> str
@@ -83,6 +92,7 @@ class Results:
     map_cells: list[Any] = field(default_factory=list)
     labels: dict[int, np.ndarray] = field(default_factory=dict)
     features: dict[int, FrameFeatures] = field(default_factory=dict)
+    models: dict[int, ModelVersionData] = field(default_factory=dict)
     diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
 
@@ -134,6 +144,11 @@ def _read_features(results: Results, rel: str, m: RecordedMessage) -> None:
     results.features[data.sequence] = data
 
 
+def _read_model(results: Results, rel: str, m: RecordedMessage) -> None:
+    data = model_version_from_msg(m.decode())
+    results.models[data.sequence] = data
+
+
 def _read_diagnostics(results: Results, rel: str, m: RecordedMessage) -> None:
     for status in m.decode().status:
         results.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
@@ -145,6 +160,7 @@ _READERS: dict[str, Callable[[Results, str, RecordedMessage], None]] = {
     T.MAP_CELLS: _read_map_cells,
     T.LEFT_LABELS: _read_labels,
     T.FEATURES: _read_features,
+    T.LEARN_MODEL: _read_model,
     T.DIAGNOSTICS: _read_diagnostics,
 }
 

@@ -57,9 +57,11 @@ CHUNK_BYTES = 1 << 20
 INPUT_TOPICS: tuple[str, ...] = (
     T.LEFT_IMAGE, T.RIGHT_IMAGE, T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED,
     T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF_STATIC, T.TF, T.LEFT_LABELS,
+    *T.WHEEL_IMU.values(), *T.WHEEL_STATE.values(),
 )
 RESULT_TOPICS: tuple[str, ...] = (
-    *T.CLASS.values(), *T.FUSED.values(), T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE, T.DIAGNOSTICS,
+    *T.CLASS.values(), *T.FUSED.values(), T.CLASS_LEARNED, T.LEARN_MODEL, T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS,
+    T.DONE, T.DIAGNOSTICS,
 )
 DEFAULT_TOPICS: tuple[str, ...] = INPUT_TOPICS + RESULT_TOPICS
 """What ``terrain record`` records without ``--topics``/``--all`` (no disparity, point clouds, class images)."""

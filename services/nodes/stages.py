@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Collection, Iterable, Iterator, Sequence
 from typing import TYPE_CHECKING
 
+from schemas.topics import LEARNED
 from services.io.bundles import BundleInfo, load_models
 from services.runtime.config import PipelineConfig
 from services.runtime.node import Envelope, Node, chain
@@ -16,7 +17,7 @@ from services.runtime.node import Envelope, Node, chain
 if TYPE_CHECKING:
     from pipeline.classify.terrain_models import TerrainModels
 
-STAGES = ("features", "classify", "fuse", "map")
+STAGES = ("features", "classify", "fuse", "map", "learn")
 NEEDS_CLASSIFIERS = ("classify", "fuse")
 """Stages that run trained classifiers (the others need only the bundle's :class:`BundleInfo`)."""
 
@@ -29,9 +30,13 @@ def build_node(
     modality: str | None = None,
     methods: tuple[str, ...] | None = None,
 ) -> Node:
-    """One stage: ``features``, ``classify`` (with ``modality``), ``fuse`` (with ``methods``) or ``map``.
+    """One stage: ``features``, ``classify`` (with ``modality``; ``learned``: the near-to-far head), ``fuse`` (with
+    ``methods``), ``map`` or ``learn``.
 
-    ``models``: the trained set; for ``features`` and ``map`` its :class:`BundleInfo` is enough."""
+    ``models``: the trained set; for ``features``, ``map``, ``learn`` and ``classify --modality learned`` its
+    :class:`BundleInfo` is enough."""
+    if name == "learn" or (name == "classify" and modality == LEARNED):
+        return _learning_node(name, config, models)
     if name in NEEDS_CLASSIFIERS and isinstance(models, BundleInfo):
         raise ValueError(f"the {name} stage needs the trained models, not only the bundle's info")
     info = models if isinstance(models, BundleInfo) else None
@@ -58,6 +63,24 @@ def build_node(
     raise ValueError(f"unknown stage {name!r}; stages are {', '.join(STAGES)}")
 
 
+def _learning_node(name: str, config: PipelineConfig, models: TerrainModels | BundleInfo) -> Node:
+    """The ``learn`` stage or the learned head's classifier (:mod:`services.nodes.learn`)."""
+    from services.nodes.learn import LearnedClassifyNode, LearnNode, train_wheel_classifier
+
+    class_names = (models if isinstance(models, BundleInfo) else BundleInfo.of(models)).class_names
+    if name == "classify":
+        return LearnedClassifyNode(tuple(class_names))
+    return LearnNode(tuple(class_names), config.learn, train_wheel_classifier(tuple(class_names), config.learn))
+
+
+def learning_runs(config: PipelineConfig, class_names: Sequence[str]) -> bool:
+    """Whether the stream runs the near-to-far learner: ``[learn] enabled`` and a class set the wheel signal model
+    knows (:data:`pipeline.proprio.wheel_signals.BEACH_RESPONSES`)."""
+    from pipeline.proprio.wheel_signals import BEACH_RESPONSES
+
+    return config.learn.enabled and all(n in BEACH_RESPONSES for n in class_names)
+
+
 def map_stream_last(methods: Sequence[str], stream: str) -> tuple[str, ...]:
     """The fusion methods in publishing order, the map's stream last: the map ends a frame on that stream, so once
     it has, every other fused output of the frame has left fuse too (a fuse killed right after the map's FrameDone
@@ -72,13 +95,17 @@ def stream_models(config: PipelineConfig) -> TerrainModels:
 
 
 def build_nodes(config: PipelineConfig, models: TerrainModels | None = None) -> list[Node]:
-    """Every processing stage: features, one classifier per modality the stream runs, fuse, map."""
+    """Every processing stage: features, one classifier per modality the stream runs, fuse, map, and the
+    near-to-far learner with its head's classifier (:func:`learning_runs`)."""
     models = (models or load_models(config.models)).with_block_method(config.classify.method)
+    learning = learning_runs(config, BundleInfo.of(models).class_names)
     return [
         build_node("features", config, models),
         *(build_node("classify", config, models, modality=m) for m in models.modalities_),
         build_node("fuse", config, models),
         build_node("map", config, models),
+        *((build_node("learn", config, models), build_node("classify", config, models, modality=LEARNED))
+          if learning else ()),
     ]
 
 

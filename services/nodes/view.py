@@ -35,11 +35,12 @@ from pipeline.classes import BEACH, MARS, UNKNOWN, ClassSet, color_table
 from pipeline.evaluation.metrics import frame_accuracy
 from pipeline.features.patches import PatchGrid, majority_patch_truth, paint_patches, patch_label_counts
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS  # the map layers of class ids; the rest are scalar
+from pipeline.proprio.online import FAR_FIELD_M
 from schemas import codec
 from schemas import topics as T
 from schemas.gridmap import grid_map_layers
 from schemas.images import compressed_image_array, image_array, pointcloud_array
-from services.io.messages import features_from_msg
+from services.io.messages import features_from_msg, model_version_from_msg
 from services.runtime.node import Envelope, Node
 from services.viewer.convert import (
     DEPTH_RANGE_M,
@@ -114,6 +115,8 @@ class ViewNode(Node):
         *T.CLASS.values(),
         *T.CLASS_IMAGE.values(),
         *T.FUSED.values(),
+        T.CLASS_LEARNED,
+        T.LEARN_MODEL,
         T.MAP,
         T.DIAGNOSTICS,
         T.DONE,
@@ -153,6 +156,7 @@ class ViewNode(Node):
         self._labels: OrderedDict[int, np.ndarray] = OrderedDict()  # sequence -> label ids
         self._grids: OrderedDict[int, tuple[PatchGrid, np.ndarray | None]] = OrderedDict()  # -> grid, patch truth
         self._waiting: OrderedDict[int, list[tuple[Envelope, Any]]] = OrderedDict()  # patch classes before features
+        self._wheel_labels: dict[tuple[int, int], int] = {}  # cell -> the wheels' latest class
         self._handlers = {
             T.LEFT_IMAGE: self._image,
             T.RIGHT_IMAGE: self._image,
@@ -166,7 +170,8 @@ class ViewNode(Node):
             T.DISPARITY: self._disparity,
             T.POINTS: self._points,
             T.FEATURES: self._features,
-            **{t: self._patch_classes for t in (*T.CLASS.values(), *T.FUSED.values())},
+            **{t: self._patch_classes for t in (*T.CLASS.values(), *T.FUSED.values(), T.CLASS_LEARNED)},
+            T.LEARN_MODEL: self._learn_model,
             **{t: self._class_image for t in T.CLASS_IMAGE.values()},
             T.MAP: self._grid_map,
             T.DIAGNOSTICS: self._diagnostics,
@@ -434,9 +439,36 @@ class ViewNode(Node):
         if truth is not None:
             scored = _in_label_ids(labels, msg.class_names, self.label_classes.names)
             if scored is not None:
-                accuracy = frame_accuracy(truth, scored)
-                if np.isfinite(accuracy):
-                    self._log(f"{self.paths.accuracy}/{method}", rr.Scalars(100.0 * accuracy))
+                self._log_accuracy(method, truth, scored)
+                if method == T.LEARNED:  # what near-to-far learning is judged by: the far field
+                    far = _far_field(msg)
+                    self._log_accuracy(f"{method}_{FAR_FIELD_M[0]:g}-{FAR_FIELD_M[1]:g}m", truth[far], scored[far])
+
+    def _log_accuracy(self, name: str, truth: np.ndarray, labels: np.ndarray) -> None:
+        accuracy = frame_accuracy(truth, labels)
+        if np.isfinite(accuracy):
+            self._log(f"{self.paths.accuracy}/{name}", rr.Scalars(100.0 * accuracy))
+
+    def _learn_model(self, env: Envelope, msg: Any) -> None:
+        """The learner after a frame: its version, labelled cells and update time as series, and every cell the
+        wheels have labelled as a box on the ground in the wheels' class."""
+        data = model_version_from_msg(msg)
+        for name, value in (("model_version", data.version), ("labelled_cells", data.n_labelled),
+                            ("update_ms", data.update_ms)):
+            self._log(f"{self.paths.learning}/{name}", rr.Scalars(float(value)))
+        for cell, label in zip(map(tuple, data.labelled_cells.tolist()), data.labelled_classes.tolist(), strict=True):
+            if label != UNKNOWN:
+                self._wheel_labels[cell] = label
+        if not self._wheel_labels or not len(data.labelled_cells):
+            return
+        path = self.paths.wheel_labels
+        self._context(path, data.class_names)
+        cells = np.array(list(self._wheel_labels), dtype=np.float32)
+        size = data.cell_size
+        boxes = rr.Boxes3D(centers=np.column_stack(((cells + 0.5) * size, np.full(len(cells), 2 * _PATCH_Z))),
+                           half_sizes=[0.5 * size, 0.5 * size, _PATCH_Z],
+                           class_ids=np.array(list(self._wheel_labels.values()), dtype=np.uint16), fill_mode="solid")
+        self._log(path, boxes, self._frame_of(msg))
 
     def _ground_patches(self, env: Envelope, msg: Any, xy: np.ndarray, labels: np.ndarray) -> None:
         path = self.paths.entity(env.topic)
@@ -541,6 +573,14 @@ class ViewNode(Node):
         if not msg.ok:
             self._refused += 1
         self._log(f"{self.paths.diagnostics('problems')}/pipeline/frames_refused", rr.Scalars(float(self._refused)))
+
+
+def _far_field(msg: Any) -> np.ndarray:
+    """(n,) bool: the patches of a ``PatchClasses`` whose cell centre lies in the far field from the rover."""
+    xy = np.asarray(msg.cell_centers, dtype=np.float64).reshape(-1, 2)
+    rover = np.array([msg.rover_pose.position.x, msg.rover_pose.position.y])
+    distance = np.hypot(*(xy - rover).T)
+    return (distance >= FAR_FIELD_M[0]) & (distance <= FAR_FIELD_M[1])
 
 
 def _remember(cache: OrderedDict, key: int, value: Any) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.classes import FUSION_METHODS, MAP_METHODS, MAP_STREAMS
+from schemas.topics import WHEELS
 from services.errors import ConfigError
 from services.runtime.paths import REPO_ROOT
 
@@ -160,6 +161,61 @@ class ReplaySection:
         _at_least("replay.max_resends", self.max_resends, 0)
 
 
+@dataclass(frozen=True)
+class LearnSection:
+    """``[learn]``: the near-to-far learner (thesis §5.2; ``terrain service learn`` and ``classify --modality
+    learned``).
+
+    Attributes
+    ----------
+    enabled : bool
+        Whether ``terrain demo``/``up``/``regress`` run the learner beside the classifiers (it needs wheel signals
+        in the stream and a class set the wheels' classifier knows: the beach's).
+    period_s : float
+        Seconds of stream time between model updates (> 0; 1 = 1 Hz).
+    steps : int
+        Gradient steps of an update (warm-started from the previous version).
+    max_cells : int
+        Ground cells whose camera features are remembered (the oldest seen are forgotten first).
+    min_speed : float
+        A wheel's window slower than this (m/s) labels nothing (a standing wheel feels no terrain).
+    max_wait_s : float
+        How long (wall time) a frame waits for every wheel's signals to pass its stamp before it is taken in with
+        what came (counted ``late.wheels`` on diagnostics).
+    proprio_seconds, proprio_seed : float, int
+        The synthetic drive the wheels' vibration classifier is trained on at start (seconds, seed).
+    wheels : table of name -> [x, y]
+        Wheel contact points in base_link (m), by the names of their ``wheels/<name>/imu`` topics.
+    """
+
+    enabled: bool = True
+    period_s: float = 1.0
+    steps: int = 200
+    max_cells: int = 50_000
+    min_speed: float = 0.02
+    max_wait_s: float = 2.0
+    proprio_seconds: float = 1200.0
+    proprio_seed: int = 100
+    wheels: dict = field(default_factory=lambda: {"front_left": [0.3, 0.25], "front_right": [0.3, -0.25],
+                                                  "rear_left": [-0.3, 0.25], "rear_right": [-0.3, -0.25]})
+
+    def __post_init__(self) -> None:
+        if not _is_number(self.period_s) or not self.period_s > 0:
+            raise ConfigError(f"learn.period_s: must be a number > 0, got {self.period_s!r}")
+        _at_least("learn.steps", self.steps, 1)
+        _at_least("learn.max_cells", self.max_cells, 1)
+        _at_least("learn.min_speed", self.min_speed, 0)
+        _at_least("learn.max_wait_s", self.max_wait_s, 0)
+        _at_least("learn.proprio_seconds", self.proprio_seconds, 60)
+        if not self.wheels:
+            raise ConfigError("learn.wheels: give at least one wheel")
+        for name, point in self.wheels.items():
+            if name not in WHEELS:
+                raise ConfigError(f"learn.wheels.{name}: no topic for that wheel (wheels are {', '.join(WHEELS)})")
+            if not (isinstance(point, list | tuple) and len(point) == 2 and all(_is_number(v) for v in point)):
+                raise ConfigError(f"learn.wheels.{name}: expected [x, y] in metres, got {point!r}")
+
+
 RANGE_SETS = ("thesis", "extended")
 
 
@@ -231,6 +287,7 @@ class PipelineConfig:
     map: MapSection = MapSection()
     replay: ReplaySection = ReplaySection()
     train: TrainSection = TrainSection()
+    learn: LearnSection = LearnSection()
 
 
 def _build(cls: type, values: dict[str, Any], where: str) -> Any:

@@ -77,6 +77,16 @@ class ViewPaths:
         return f"{self.entity('terrain')}/accuracy"
 
     @property
+    def learning(self) -> str:
+        """The near-to-far learner: model version, labelled cells, update time."""
+        return f"{self.entity('terrain')}/learning"
+
+    @property
+    def wheel_labels(self) -> str:
+        """Every cell a wheel has labelled, in its class's colour, on the ground (3-D)."""
+        return f"{self.entity(T.LEARN_MODEL)}/wheel_labels"
+
+    @property
     def coverage(self) -> str:
         """Share of the left image's pixels in a patch."""
         return f"{self.entity('terrain')}/features/coverage"
@@ -152,6 +162,7 @@ def _world(p: ViewPaths, ground_boxes: str) -> rrb.Spatial3DView:
             p.rover,
             f"{p.entity(T.FUSED[ground_boxes])}/**",
             f"{p.entity(T.MAP)}/grid",
+            p.wheel_labels,
         ],
         spatial_information=rrb.archetypes.SpatialInformation(target_frame="base_link"),
         eye_controls=rrb.EyeControls3D(position=[-6.0, -3.0, 5.0], look_target=[4.0, 0.0, 0.0], eye_up=[0, 0, 1]),
@@ -166,19 +177,22 @@ def blueprint(namespace: str = T.DEFAULT_NAMESPACE, *, ground_boxes: str = "baye
     """The default layout, a row per concern.
 
     Top: the cameras (left with the ground truth, right, stereo depth on a fixed range, true depth, the patch
-    grid), each modality's classes and each fusion method's classes over the left picture, and the legend. Middle:
-    the 3-D world seen from behind and above the rover (``ground_boxes``'s patches, the map on the ground, the
-    path, the point cloud) and the map layers. Bottom: accuracy against the labels, then the diagnostics grouped by
-    meaning (:data:`DIAGNOSTIC_GROUPS`), all on the ``frame`` timeline.
+    grid), each modality's classes (and the near-to-far head's) and each fusion method's classes over the left
+    picture, and the legend. Middle: the 3-D world seen from behind and above the rover (``ground_boxes``'s patches,
+    the map on the ground, the cells the wheels labelled, the path, the point cloud) and the map layers. Bottom:
+    accuracy against the labels (the learned head's far field too), the learner's version, labelled cells and update
+    time, then the diagnostics grouped by meaning (:data:`DIAGNOSTIC_GROUPS`), all on the ``frame`` timeline.
     """
     p = ViewPaths(namespace)
-    modalities = rrb.Tabs(*(_camera_view(p, f"{m} classes", p.overlay(m)) for m in (*T.CLASS_IMAGE, "range", "block")),
+    modalities = rrb.Tabs(*(_camera_view(p, f"{m} classes", p.overlay(m)) for m in
+                            (*T.CLASS_IMAGE, "range", "block", T.LEARNED)),
                           name="modalities")
     fused = rrb.Tabs(*(_camera_view(p, f"fused: {m}", p.overlay(m)) for m in T.FUSED), name="fusion")
     legend = rrb.Spatial2DView(origin=p.legend, name="classes")
     maps = rrb.Tabs(*(rrb.Spatial2DView(origin=p.map_layer(m), name=f"map: {m}") for m in (*MAP_METHODS, "cost")),
                     name="map")
-    quality = rrb.Tabs(_series(p.accuracy, "accuracy vs labels"), _series(p.coverage, "patch coverage"))
+    quality = rrb.Tabs(_series(p.accuracy, "accuracy vs labels"), _series(p.learning, "near-to-far learning"),
+                       _series(p.coverage, "patch coverage"))
     diagnostics = rrb.Tabs(*(_series(p.diagnostics(g), f"{g} ({unit})") for g, unit in DIAGNOSTIC_GROUPS.items()))
     return rrb.Blueprint(
         rrb.Vertical(

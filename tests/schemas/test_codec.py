@@ -128,6 +128,12 @@ def sample_messages() -> dict[str, object]:
         "terrain_msgs/msg/FrameDone": make(
             "terrain_msgs/msg/FrameDone", header=h, sequence=42, stage="map", source_publish_time=1.7e9 + 0.5,
             ok=False, message="range: no stereo (coverage 12 % < 35 %)"),
+        "terrain_msgs/msg/ModelVersion": make(
+            "terrain_msgs/msg/ModelVersion", header=world, sequence=42, source_publish_time=1.7e9, version=7,
+            class_names=["rock", "sand", "grass"], n_features=2, coef=rng.normal(size=6), intercept=rng.normal(size=3),
+            mean=rng.normal(size=2), scale=np.array([0.5, 2.0]), cell_size=0.2, n_seen=900, n_labelled=12,
+            labelled_cells=np.array([3, -4, 5, -4], dtype=np.int32), labelled_classes=np.array([1, 255], np.uint8),
+            labelled_confidence=np.array([0.75, 0.5], np.float32), update_ms=10.5),
         "terrain_msgs/msg/MapCells": make(
             "terrain_msgs/msg/MapCells", header=world, sequence=42, source_publish_time=1.7e9, reason="evicted",
             cell_size=0.2, class_names=["rock", "sand", "grass"],
@@ -198,7 +204,7 @@ def assert_same_plain(ours, theirs, path="msg"):
 
 def test_samples_cover_every_project_type():
     assert set(SAMPLES) == set(TYPENAMES)
-    assert len(TYPENAMES) == len(set(TYPENAMES)) == 18
+    assert len(TYPENAMES) == len(set(TYPENAMES)) == 19
 
 
 def test_all_typenames_lists_standard_and_own_types():
@@ -210,7 +216,8 @@ def test_all_typenames_lists_standard_and_own_types():
     assert codec.OWN_TYPENAMES == (
         "grid_map_msgs/msg/GridMap", "grid_map_msgs/msg/GridMapInfo", "rover_msgs/msg/WheelState",
         "terrain_msgs/msg/ClassImage",
-        "terrain_msgs/msg/FrameDone", "terrain_msgs/msg/MapCells", "terrain_msgs/msg/PatchClasses",
+        "terrain_msgs/msg/FrameDone", "terrain_msgs/msg/MapCells", "terrain_msgs/msg/ModelVersion",
+        "terrain_msgs/msg/PatchClasses",
         "terrain_msgs/msg/PatchFeatures",
     )
     for name in TYPENAMES:

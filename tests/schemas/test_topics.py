@@ -53,7 +53,9 @@ def test_constants():
     assert TOPIC_TYPES[topics.MAP_CELLS] == "terrain_msgs/msg/MapCells"
     assert TOPIC_TYPES[topics.LEFT_IMAGE_COMPRESSED] == "sensor_msgs/msg/CompressedImage"
     assert TOPIC_TYPES[topics.LEFT_DEPTH] == "sensor_msgs/msg/CompressedImage"
-    assert len(TOPIC_TYPES) == 36
+    assert len(TOPIC_TYPES) == 38
+    assert TOPIC_TYPES[topics.LEARN_MODEL] == "terrain_msgs/msg/ModelVersion"
+    assert TOPIC_TYPES[topics.CLASS_LEARNED] == "terrain_msgs/msg/PatchClasses"
     assert TOPIC_TYPES[topics.WHEEL_IMU["rear_left"]] == "sensor_msgs/msg/Imu"
     assert topic(topics.WHEEL_STATE["front_right"]) == "rover/wheels/front_right/state"
     assert topics.ACCEPTED_TYPES[topics.LEFT_LABELS] == ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")

@@ -334,11 +334,17 @@ def scale(frame, models) -> dict:
 def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
     """Runs A and B over zenoh and the in-process reference; prints and returns the flat keys."""
     from services.commands.bench.bench_e2e import run_e2e  # noqa: PLC0415 - starts processes: only when asked
+    from services.io.bundles import BundleInfo  # noqa: PLC0415
+    from services.nodes.stages import learning_runs  # noqa: PLC0415
+    from services.runtime.config import PipelineConfig  # noqa: PLC0415
 
-    a = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window)
-    b = run_e2e(recording, frames=frames, rate=15.0, live=True, modalities=models.modalities_)
+    learning = learning_runs(PipelineConfig(), BundleInfo.of(models).class_names)
+    a = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window,
+                learning=learning)
+    b = run_e2e(recording, frames=frames, rate=15.0, live=True, modalities=models.modalities_, learning=learning)
     local = in_process_fps(recording, models)
-    print(f"\nend to end over zenoh ({frames} frames, every service its own process):")
+    print(f"\nend to end over zenoh ({frames} frames, every service its own process"
+          f"{', the near-to-far learner too' if learning else ''}):")
     print(
         f"  A, as fast as possible ({window} frames in flight): {a['fps']:.2f} frames/s at the map, "
         f"latency p50 {a['latency_p50_ms']:.0f} ms, "
@@ -350,6 +356,9 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
     )
     overhead = local / a["fps"] if a["fps"] > 0 else float("inf")
     print(f"  in one process: {local:.2f} frames/s; transport overhead (in-process / zenoh A) {overhead:.2f}")
+    if learning:
+        print(f"  learned head: classified {a['learned_frames']} of {a['frames_mapped']} mapped frames in A, "
+              f"{b['learned_frames']} of {b['frames_mapped']} in B")
     print("  peak RSS (MB): " + ", ".join(f"{n} {v:.0f}" for n, v in a["peak_rss_mb"].items()))
     cpu = a["cpu_ms_per_frame"]
     per_service = ", ".join(f"{n} {v:.1f}" for n, v in cpu.items())

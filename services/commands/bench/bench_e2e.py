@@ -47,9 +47,12 @@ def _cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def _collect_done(bus: Bus, stop: threading.Event, out: list[tuple[int, float]]) -> threading.Thread:
+def _collect_done(bus: Bus, stop: threading.Event, out: list[tuple[int, float]], learned: set[int]
+                  ) -> threading.Thread:
+    """Collect (sequence, latency s) of every FrameDone into ``out`` and the sequences the learned head
+    classified into ``learned``, until ``stop``."""
     inbox: queue.Queue = queue.Queue()
-    bus.subscribe([T.DONE], inbox)
+    bus.subscribe([T.DONE, T.CLASS_LEARNED], inbox)
 
     def loop() -> None:
         while not stop.is_set() or not inbox.empty():
@@ -57,7 +60,10 @@ def _collect_done(bus: Bus, stop: threading.Event, out: list[tuple[int, float]])
                 env = inbox.get(timeout=0.2)
             except queue.Empty:
                 continue
-            out.append((env.sequence, time.time() - env.decode().source_publish_time))
+            if env.topic == T.CLASS_LEARNED:
+                learned.add(env.sequence)
+            else:
+                out.append((env.sequence, time.time() - env.decode().source_publish_time))
 
     t = threading.Thread(target=loop, daemon=True)
     t.start()
@@ -73,23 +79,27 @@ def run_e2e(
     modalities: tuple[str, ...],
     window: int | None = None,
     drain_s: float = 10.0,
+    learning: bool = False,
 ) -> dict:
     """One run: start the services, replay ``frames`` frames (looping the recording), measure at the map.
 
-    ``window`` set: lockstep with that many frames in flight; None: the source does not wait for the map."""
+    ``window`` set: lockstep with that many frames in flight; None: the source does not wait for the map. With
+    ``learning`` the near-to-far learner and its head run too (counted: the frames the head classified)."""
     endpoint = free_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
-        specs = service_specs(endpoint, None, modalities, record=Path(tmp) / "r.mcap", rrd=None, live=live)
+        specs = service_specs(endpoint, None, modalities, record=Path(tmp) / "r.mcap", rrd=None, live=live,
+                              learning=learning)
         sup = Supervisor(specs, log_dir=work_dir() / "bench_logs" / ("live" if live else "fast"))
         sup.start()
         bus = None
         done: list[tuple[int, float]] = []
+        learned: set[int] = set()
         stop = threading.Event()
         try:
             wait_listening(endpoint, sup)
             bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
             wait_ready(bus, {s.name for s in specs if s.name != "router"}, sup)
-            collector = _collect_done(bus, stop, done)
+            collector = _collect_done(bus, stop, done, learned)
             cpu0 = {n: _cpu_s(r.process.pid) for n, r in sup.running.items()}
             t0 = time.perf_counter()
             stats = replay_mod.replay(
@@ -127,6 +137,7 @@ def run_e2e(
         "latency_p50_ms": float(np.percentile(lat, 50)),
         "latency_p99_ms": float(np.percentile(lat, 99)),
         "dropped": stats.frames - len(seqs),
+        "learned_frames": len(learned),
         "latency_ms_by_sequence": {int(seq): round(1000 * lat_s, 1) for seq, lat_s in done},
         "peak_rss_mb": rss,
         # CPU per mapped frame of every process, ms: where the two cores go

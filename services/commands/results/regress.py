@@ -1,8 +1,10 @@
 """``regress``: run the pipeline on a recording and compare its results with a stored baseline.
 
 Compared: the fused patch classes (``terrain/fused/*``: per frame and method, the agreement of the patch labels
-and the largest posterior difference), the frames confirmed on ``terrain/done``, and the last ``terrain/map``
-GridMap (per layer, the agreement of class ids over the union of the two maps' extents). Images and point clouds
+and the largest posterior difference) and the near-to-far head's (``terrain/class/learned``, its model version
+too), the learner's models (``terrain/learn/model``: every frame's version and weights, bit for bit), the frames
+confirmed on ``terrain/done``, and the last ``terrain/map`` GridMap (per layer, the agreement of class ids over the
+union of the two maps' extents). Images and point clouds
 are not compared. The in-process run (``services.nodes.stages.run_in_process`` over ``recording_envelopes``) handles one
 frame at a time in order, so it is lockstep and deterministic by construction; a results file recorded from a
 zenoh run (``terrain record``) can be compared too (``--results``).
@@ -23,7 +25,7 @@ import numpy as np
 from pipeline.mapping.terrain_map import METHODS
 from schemas import codec
 from schemas import topics as T
-from services.io.messages import PatchClassesData
+from services.io.messages import MODEL_ARRAYS, PatchClassesData
 from services.io.recording import RecordingError, RecordingWriter
 from services.io.results import FUSED_TOPICS, Results, read_results
 from services.nodes.replay import recording_envelopes
@@ -32,9 +34,11 @@ from services.runtime.node import Envelope
 
 log = logging.getLogger(__name__)
 
-RESULT_TOPICS: tuple[str, ...] = (*FUSED_TOPICS, T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE)
+COMPARED_CLASSES: tuple[str, ...] = (*FUSED_TOPICS, T.CLASS_LEARNED)
+"""Patch classes compared frame by frame."""
+RESULT_TOPICS: tuple[str, ...] = (*COMPARED_CLASSES, T.LEARN_MODEL, T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE)
 """What a regression run writes to its results file."""
-BASELINE_TOPICS: tuple[str, ...] = (*FUSED_TOPICS, T.MAP, T.DONE)
+BASELINE_TOPICS: tuple[str, ...] = (*COMPARED_CLASSES, T.LEARN_MODEL, T.MAP, T.DONE)
 """What a baseline keeps (the map only for the last frame)."""
 DEFAULT_TOLERANCE = 1e-5
 """Largest posterior (and map cost) difference that still counts as equal."""
@@ -101,7 +105,7 @@ def write_results(envelopes: Iterable[Envelope], path: Path, *, namespace: str =
             writer.add_metadata("terrain regress", meta)
 
         def put(env: Envelope) -> None:
-            if quantum is not None and env.topic in FUSED_TOPICS:
+            if quantum is not None and env.topic in COMPARED_CLASSES:
                 env = quantized(env, quantum)
             t = log_time_ns(env, 0)
             writer.write_raw(T.topic(env.topic, namespace), env.typename, env.encode(), log_time_ns=t,
@@ -125,19 +129,20 @@ def write_results(envelopes: Iterable[Envelope], path: Path, *, namespace: str =
 
 
 def load_results(path: Path) -> Results:
-    """Read fused patch classes, FrameDone sequences and the last GridMap of a results MCAP.
+    """Read the compared patch classes, the learner's models, FrameDone sequences and the last GridMap of a results
+    MCAP.
 
     Raises
     ------
     RecordingError
         If the file is missing or unreadable, naming it.
     """
-    return read_results(path, topics=(*FUSED_TOPICS, T.DONE, T.MAP))
+    return read_results(path, topics=(*COMPARED_CLASSES, T.LEARN_MODEL, T.DONE, T.MAP))
 
 
 def _fused_frames(results: Results) -> dict[tuple[str, int], PatchClassesData]:
-    """(relative fused topic, sequence) -> patch classes."""
-    return {(rel, seq): data for rel in FUSED_TOPICS for seq, data in results.classes.get(rel, {}).items()}
+    """(relative compared topic, sequence) -> patch classes."""
+    return {(rel, seq): data for rel in COMPARED_CLASSES for seq, data in results.classes.get(rel, {}).items()}
 
 
 def _quantum(results: Results) -> float:
@@ -185,6 +190,8 @@ class RegressionReport:
         The last GridMap, per layer (empty if neither file has a map).
     map_note : str
         Why the maps could not be compared layer by layer (missing on one side, other resolution), else "".
+    models_compared : int
+        Frames whose learner model (``terrain/learn/model``) either side holds.
     done_missing, done_extra : list of int
         Sequences confirmed on ``terrain/done`` in the baseline only / in the results only.
     first_difference : (sequence, topic, what) or None
@@ -197,6 +204,7 @@ class RegressionReport:
     frames: list[FrameComparison] = field(default_factory=list)
     map_layers: list[LayerComparison] = field(default_factory=list)
     map_note: str = ""
+    models_compared: int = 0
     done_missing: list[int] = field(default_factory=list)
     done_extra: list[int] = field(default_factory=list)
     first_difference: tuple[int, str, str] | None = None
@@ -263,6 +271,25 @@ def compare_frame(res: PatchClassesData, base: PatchClassesData) -> tuple[int, f
     if len(ia) < union:
         diff = math.inf if len(ia) == 0 else diff
     return union, same / union, diff, note
+
+
+def compare_models(res: Results, base: Results) -> tuple[int, list[tuple[int, str]]]:
+    """The learner's models of every frame of either side, bit for bit: (frames compared, [(sequence, what
+    differs)]). The update's CPU time is no part of the model and not compared."""
+    diffs = []
+    for seq in sorted(set(res.models) | set(base.models)):
+        a, b = res.models.get(seq), base.models.get(seq)
+        if a is None or b is None:
+            diffs.append((seq, f"model missing in the {'results' if a is None else 'baseline'}"))
+        elif a.version != b.version:
+            diffs.append((seq, f"model version {a.version} vs {b.version} in the baseline"))
+        elif (a.state is None) != (b.state is None) or (a.state is not None and not all(
+                np.array_equal(a.state[k], b.state[k]) for k in MODEL_ARRAYS)):
+            diffs.append((seq, f"model version {a.version}: weights differ from the baseline's"))
+        elif not (np.array_equal(a.labelled_cells, b.labelled_cells)
+                  and np.array_equal(a.labelled_classes, b.labelled_classes)):
+            diffs.append((seq, "the wheel labels taken in differ from the baseline's"))
+    return len(set(res.models) | set(base.models)), diffs
 
 
 def _map_on(layers: dict[str, np.ndarray], lo: np.ndarray, ulo: np.ndarray, shape: tuple[int, int], name: str
@@ -350,12 +377,17 @@ def compare(results: Path, baseline: Path, *, tolerance: float = DEFAULT_TOLERAN
         else:
             n, agreement, diff, note = compare_frame(res_fused[key], base_fused[key])
             ok = agreement >= min_agreement and diff <= tolerance
+            versions = res_fused[key].model_version, base_fused[key].model_version
+            if versions[0] != versions[1]:
+                ok, note = False, f"model version {versions[0]} vs {versions[1]} in the baseline"
             row = FrameComparison(seq, topic, n, agreement, diff, ok, note)
         report.frames.append(row)
         if not row.ok:
             what = row.note or (f"label agreement {row.agreement:.4f}, "
                                 f"max posterior difference {row.max_posterior_diff:.3g}")
             diffs.append((seq, topic, what))
+    report.models_compared, model_diffs = compare_models(res, base)
+    diffs += [(seq, T.topic(T.LEARN_MODEL), what) for seq, what in model_diffs]
     report.done_missing = sorted(base.done - res.done)
     report.done_extra = sorted(res.done - base.done)
     for seq in report.done_missing:
@@ -392,7 +424,7 @@ def report_markdown(report: RegressionReport) -> str:
     if report.first_difference is not None:
         seq, topic, what = report.first_difference
         lines.append(f"- first difference: frame {seq}, `{topic}`: {what}")
-    lines += ["", "## Fused patch classes", "",
+    lines += ["", "## Fused (and learned) patch classes", "",
               "| Topic | Frames | Mean agreement (%) | Min agreement (%) | Max posterior diff | Differing frames |",
               "|:---|---:|---:|---:|---:|---:|"]
     for topic, s in report.method_summary().items():
@@ -408,6 +440,8 @@ def report_markdown(report: RegressionReport) -> str:
                          f"{f.max_posterior_diff:.3g} | {f.note} |")
         if len(bad) > 200:
             lines.append(f"| ... | {len(bad) - 200} more | | | | |")
+    if report.models_compared:
+        lines += ["", "## Near-to-far models", "", f"- {report.models_compared} frames' models compared bit for bit"]
     lines += ["", "## Frames done", "",
               f"- missing in the results: {report.done_missing or 'none'}",
               f"- not in the baseline: {report.done_extra or 'none'}",
@@ -464,6 +498,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"  {topic}: {s['frames']} frames, agreement mean {_pct(s['mean_agreement'])} % "
               f"min {_pct(s['min_agreement'])} %, max posterior diff {s['max_posterior_diff']:.3g}, "
               f"{s['differing']} differing")
+    if report.models_compared:
+        print(f"  {T.LEARN_MODEL}: {report.models_compared} frames' models compared bit for bit")
     for layer in report.map_layers:
         print(f"  terrain/map [{layer.layer}]: {layer.cells} cells, agreement {_pct(layer.agreement)} %")
     if args.report:

@@ -45,14 +45,31 @@ GRAVITY = 9.80665  # m/s²: a leg IMU at rest reads +g along z
 STATE_EVERY = 10  # IMU samples per WheelState (10 Hz)
 
 
+SYNTH_KEYS = ("wheels",)
+"""Keys of a traverse TOML that are ``terrain synth``'s own, not the scene's: ``wheels = true`` as ``--wheels``."""
+
+
+def _toml(path: Path | None) -> dict:
+    if path is None:
+        return {}
+    with path.open("rb") as f:
+        return tomllib.load(f)
+
+
 def load_config(path: Path | None, **overrides) -> BeachConfig:
-    """BeachConfig from a TOML file (unknown keys refused by name) with CLI overrides applied."""
-    values = {}
-    if path is not None:
-        with path.open("rb") as f:
-            values = tomllib.load(f)
+    """BeachConfig from a TOML file (unknown keys refused by name, :data:`SYNTH_KEYS` left to
+    :func:`writes_wheels`) with CLI overrides applied."""
+    values = {k: v for k, v in _toml(path).items() if k not in SYNTH_KEYS}
     values.update({k: v for k, v in overrides.items() if v is not None})
     return BeachConfig.from_dict(values)
+
+
+def writes_wheels(path: Path | None) -> bool:
+    """Whether the traverse TOML asks for the wheels' signals (``wheels = true``)."""
+    wheels = _toml(path).get("wheels", False)
+    if not isinstance(wheels, bool):
+        raise ValueError(f"{path}: wheels must be true or false, got {wheels!r}")
+    return wheels
 
 
 def depth_mm(depth: np.ndarray) -> np.ndarray:
@@ -165,11 +182,12 @@ def run(args: argparse.Namespace) -> int:
     """Render and write the traverse."""
     config = load_config(args.config, frame_count=args.frames, seed=args.seed, render_scale=args.scale)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    s = synthesize(config, args.out, namespace=args.namespace, wheels=args.wheels)
+    wheels = args.wheels or writes_wheels(args.config)
+    s = synthesize(config, args.out, namespace=args.namespace, wheels=wheels)
     w, h = config.image_size
     print(
         f"wrote {args.out}: {s['frames']} stereo frames {w}x{h} (first {s['training_frames']} = training "
-        f"segment){', the four wheels at 100 Hz' if args.wheels else ''}, {s['bytes'] / 1e6:.1f} MB in "
+        f"segment){', the four wheels at 100 Hz' if wheels else ''}, {s['bytes'] / 1e6:.1f} MB in "
         f"{s['seconds']:.0f} s"
     )
     return 0

@@ -18,12 +18,15 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
     assert "restarts {'router': 0" in printed
     counts = Counter(m.topic for m in open_recording(tmp_path / "t.mcap").messages())
     for topic in ("rover/terrain/fused/bayes", "rover/terrain/fused/meta", "rover/terrain/fused/data",
-                  "rover/terrain/class/range", "rover/terrain/map", "rover/terrain/done", "rover/terrain/features"):
+                  "rover/terrain/class/range", "rover/terrain/map", "rover/terrain/done", "rover/terrain/features",
+                  "rover/terrain/class/learned", "rover/terrain/learn/model"):
         assert counts[topic] == 3, topic
+    assert counts["rover/wheels/front_left/imu"] >= 200  # the wheels' inputs are recorded with the cameras'
     assert counts["rover/diagnostics"] > 0
     # written in log-time order on the recording's clock, whatever order the services' outputs arrived in
     times = [m.log_time_ns for m in open_recording(tmp_path / "t.mcap").messages()]
-    assert times == sorted(times) and times[-1] - times[0] == 2_000_000_000  # frames 0-2 of the 1 Hz traverse
+    # frames 0-2 of the 1 Hz traverse, and the wheels' samples that came with them (up to 0.5 s after the last)
+    assert times == sorted(times) and 2_000_000_000 <= times[-1] - times[0] < 2_500_000_000
     # the Rerun recording has every stage
     entities = Counter()
     for chunk in rr.chunk.RrdReader(str(tmp_path / "t.rrd")).stream():
@@ -32,7 +35,8 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
               "/rover/stereo/left/patches", *(f"/rover/stereo/left/classes/{m}" for m in (
                   "color", "texture", "range", "bayes", "meta", "data")),
               "/rover/terrain/fused/bayes", "/rover/terrain/map/grid", "/rover/terrain/map/layers/cost",
-              "/rover/terrain/accuracy/bayes", "/rover/terrain/features/coverage")
+              "/rover/terrain/accuracy/bayes", "/rover/terrain/features/coverage",
+              "/rover/stereo/left/classes/learned", "/rover/terrain/learning/model_version")
     for path in stages:
         assert entities[path] >= 3, (path, entities[path])  # one row per frame (+ static context)
 

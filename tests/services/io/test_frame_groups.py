@@ -82,9 +82,14 @@ def test_a_right_image_logged_before_its_left_and_one_that_never_pairs():
 def test_our_recordings_group_as_they_always_did():
     frames = list(recording_envelopes(BEACH))
     assert len(frames) == 64
+    wheels = {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
     for k, envs in enumerate(frames):
         assert {e.sequence for e in envs} == {k}
-        stamps = {codec.header_stamp_ns(e.data, e.typename) for e in envs if e.topic != T.TF_STATIC}
+        stamps = {codec.header_stamp_ns(e.data, e.typename) for e in envs if e.topic not in {T.TF_STATIC, *wheels}}
         assert stamps == {k * S}
+        # the wheels' samples go with the frame open when they were logged: from the previous frame's half-horizon
+        # to this one's (the frame closes 0.5 s after its stamp), so a frame brings its own stamp's sample
+        wheel_stamps = [codec.header_stamp_ns(e.data, e.typename) for e in envs if e.topic in wheels]
+        assert min(wheel_stamps) >= max(k - 0.5, 0) * S and max(wheel_stamps) < (k + 0.5) * S
         assert [e.topic for e in envs][:1] != [T.LEFT_IMAGE_COMPRESSED]  # calibration and poses first
     assert sum(e.topic == T.TF_STATIC for e in frames[0]) == 1

@@ -20,12 +20,16 @@ from services.runtime.paths import REPO_ROOT
 BEACH = REPO_ROOT / "recordings" / "beach.mcap"
 
 
+WHEELS = {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
+
+
 def _frames(n: int) -> list:
+    """The first ``n`` frames' envelopes, without the wheels' 100 Hz samples (stamped between the frames)."""
     envs = []
     for i, frame in enumerate(recording_envelopes(BEACH)):
         if i >= n:
             break
-        envs += frame
+        envs += [e for e in frame if e.topic not in WHEELS]
     return envs
 
 

@@ -31,7 +31,7 @@ def _expected(n: int) -> Counter:
     for i, envs in enumerate(recording_envelopes(BEACH)):
         if i >= n:
             break
-        c[i] = len(envs)
+        c[i] = sum(e.topic in INPUTS for e in envs)
     return c
 
 

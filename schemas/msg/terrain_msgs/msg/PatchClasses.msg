@@ -38,3 +38,6 @@ float32[] confidence
 float32[] log_density
 # (n,) bitmask: bit i set = modalities[i] was missing for that patch (e.g. no range data)
 uint8[] missing
+# the version of a learned model that classified the frame (terrain/class/learned: the near-to-far learner's
+# ModelVersion.version, 0 = none yet); 0 for the trained bundle's fixed classifiers and the fusions
+uint32 model_version

@@ -37,17 +37,34 @@ def _perturbed_copy(src: Path, dst: Path, *, sequence: int, topic: str, delta: f
             w.write_raw(m.topic, m.typename, data, log_time_ns=m.log_time_ns, publish_time_ns=m.publish_time_ns)
 
 
+def _perturbed_model_copy(src: Path, dst: Path, *, sequence: int) -> None:
+    """``src`` with one weight of the learner's model of frame ``sequence`` off by one unit in the last place."""
+    topic = T.topic(T.LEARN_MODEL)
+    with RecordingWriter(dst) as w:
+        for m in open_recording(src).messages():
+            data = m.data
+            if m.topic == topic and m.decode().sequence == sequence:
+                msg = m.decode()
+                coef = np.array(msg.coef)
+                coef[0] = np.nextafter(coef[0], np.inf)
+                msg.coef = coef
+                data = codec.encode(msg, topic=topic)
+            w.write_raw(m.topic, m.typename, data, log_time_ns=m.log_time_ns, publish_time_ns=m.publish_time_ns)
+
+
 def test_identical_run_passes_and_a_perturbed_posterior_fails(tmp_path, capsys):
     base, res = tmp_path / "base.mcap", tmp_path / "res.mcap"
-    assert regress(str(BEACH), "--max-frames", "8", "--baseline", str(base), "--update") == 0
-    assert base.stat().st_size < 400_000
-    assert regress(str(BEACH), "--max-frames", "8", "--baseline", str(base), "--out", str(res),
+    # 10 frames: the wheels have labelled two classes by frame 8, so the last frames carry learned models
+    assert regress(str(BEACH), "--max-frames", "10", "--baseline", str(base), "--update") == 0
+    assert base.stat().st_size < 500_000
+    assert regress(str(BEACH), "--max-frames", "10", "--baseline", str(base), "--out", str(res),
                    "--report", str(tmp_path / "ok.md")) == 0
     assert "PASS" in capsys.readouterr().out
     assert "**PASS**" in (tmp_path / "ok.md").read_text()
     report = compare(res, base)
-    assert report.passed and len(report.frames) == 8 * 3
+    assert report.passed and len(report.frames) == 10 * 4  # three fusions and the learned head
     assert all(f.agreement == 1.0 for f in report.frames)
+    assert report.models_compared == 10
     assert {layer.layer for layer in report.map_layers} >= {"majority", "confidence", "cost"}
 
     topic = T.topic(T.FUSED["meta"])
@@ -65,6 +82,16 @@ def test_identical_run_passes_and_a_perturbed_posterior_fails(tmp_path, capsys):
     # within a loose enough tolerance the same files pass
     assert compare(bad, base, tolerance=0.06).passed
     assert "Differing frames" in report_markdown(report)
+
+
+def test_a_learned_model_one_ulp_off_fails(tmp_path):
+    base, bad = tmp_path / "base.mcap", tmp_path / "bad.mcap"
+    assert regress(str(BEACH), "--max-frames", "10", "--baseline", str(base), "--update") == 0
+    _perturbed_model_copy(base, bad, sequence=9)
+    report = compare(bad, base)
+    assert not report.passed
+    assert report.first_difference == (9, T.topic(T.LEARN_MODEL), "model version 2: weights differ from the "
+                                       "baseline's")
 
 
 def test_missing_frames_are_differences(tmp_path):

@@ -1,0 +1,111 @@
+"""One wheel's signals as they stream in, cut into the classifier's windows: the online side of ``window_features``.
+
+:func:`~pipeline.proprio.classifier.window_features` cuts a whole recorded track into 1 s windows, half overlapping,
+from its first sample. A running rover has no whole track: :class:`WheelWindows` takes the wheel leg's vertical
+vibration sample by sample (and its sinkage and speed at their own, slower rate) and hands out each window once it
+is complete, cut the same way (from the first sample's stamp, every half window), with the time it is known (its
+end), the time it describes (its centre sample, where the wheel was) and the states stamped within it. A sample
+that is not newer than the last one (a re-sent frame's copy) is dropped, so what comes out depends only on the
+samples' stamps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.proprio.classifier import WINDOW_S
+from pipeline.proprio.wheel_signals import IMU_RATE_HZ
+
+__all__ = ["VibrationWindow", "WheelWindows"]
+
+
+@dataclass(frozen=True)
+class VibrationWindow:
+    """One complete window: its first sample's stamp, its end (first stamp + the window's span: when it is known),
+    its centre sample's stamp (ns), the (size,) vibration (m/s²), and the mean sinkage (m) and speed (m/s) of the
+    states stamped in [start, end) (NaN without one)."""
+
+    start_ns: int
+    end_ns: int
+    centre_ns: int
+    vibration: np.ndarray
+    sinkage: float
+    speed: float
+
+
+class WheelWindows:
+    """A wheel's vibration samples and states in, its complete windows out (module docstring).
+
+    Parameters
+    ----------
+    rate_hz : float
+        The IMU's sample rate (the window is ``round(window_s * rate_hz)`` samples).
+    window_s : float
+        Window span (s); windows start every half window.
+    """
+
+    def __init__(self, *, rate_hz: float = IMU_RATE_HZ, window_s: float = WINDOW_S) -> None:
+        if not rate_hz > 0 or not window_s > 0:
+            raise ValueError(f"rate_hz and window_s must be > 0, got {rate_hz}, {window_s}")
+        self.size = int(round(window_s * rate_hz))
+        if self.size < 2:
+            raise ValueError(f"a window of {window_s} s at {rate_hz} Hz holds fewer than 2 samples")
+        self.hop = self.size // 2
+        self.span_ns = int(round(window_s * 1e9))
+        self.hop_ns = self.span_ns // 2
+        self.next_start_ns: int | None = None  # the next window's first stamp
+        self._stamps: list[int] = []  # samples from the next window's first on
+        self._values: list[float] = []
+        self._states: list[tuple[int, float, float]] = []  # (stamp, sinkage, speed), in stamp order
+        self.latest_ns: int | None = None  # the newest sample's stamp
+        self._latest_state_ns: int | None = None
+        self._period_ns = 1e9 / rate_hz
+        self.gaps = 0  # windows skipped: fewer samples than they span (samples lost)
+
+    def add_sample(self, stamp_ns: int, vertical: float) -> bool:
+        """One vibration sample (m/s², gravity removed); False (dropped) when not newer than the last or not
+        finite."""
+        if (self.latest_ns is not None and stamp_ns <= self.latest_ns) or not np.isfinite(vertical):
+            return False
+        if self.next_start_ns is None:
+            self.next_start_ns = int(stamp_ns)  # windows are cut from the first sample on
+        self._stamps.append(int(stamp_ns))
+        self._values.append(float(vertical))
+        self.latest_ns = int(stamp_ns)
+        return True
+
+    def add_state(self, stamp_ns: int, sinkage: float, speed: float) -> bool:
+        """One state (sinkage m, speed m/s); False (dropped) when not newer than the last or not finite."""
+        if (self._latest_state_ns is not None and stamp_ns <= self._latest_state_ns) or not (
+                np.isfinite(sinkage) and np.isfinite(speed)):
+            return False
+        self._states.append((int(stamp_ns), float(sinkage), float(speed)))
+        self._latest_state_ns = int(stamp_ns)
+        return True
+
+    def windows(self, until_ns: int) -> list[VibrationWindow]:
+        """The complete windows that end at or before ``until_ns``, in order, each handed out once. Windows start
+        every half window from the first sample's stamp; one with fewer samples than it spans (samples lost) is
+        skipped and counted in :attr:`gaps`."""
+        out = []
+        while self._stamps and self.next_start_ns is not None:
+            start, end = self.next_start_ns, self.next_start_ns + self.span_ns
+            if end > until_ns or self.latest_ns < end - self._period_ns:
+                break  # not ended, or its last sample has not come
+            inside = [i for i, t in enumerate(self._stamps) if start <= t < end]
+            if len(inside) < self.size:
+                self.gaps += 1  # not the spectrum of one whole window
+            else:
+                states = [s for s in self._states if start <= s[0] < end]
+                sinkage, speed = (np.mean([s[k] for s in states]) if states else float("nan") for k in (1, 2))
+                first = inside[0]
+                out.append(VibrationWindow(start, end, self._stamps[first + self.hop],
+                                           np.array(self._values[first:first + self.size]), float(sinkage),
+                                           float(speed)))
+            self.next_start_ns = start + self.hop_ns
+            keep = next((i for i, t in enumerate(self._stamps) if t >= self.next_start_ns), len(self._stamps))
+            del self._stamps[:keep], self._values[:keep]
+            self._states = [s for s in self._states if s[0] >= self.next_start_ns]
+        return out

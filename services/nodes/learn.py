@@ -1,0 +1,286 @@
+"""``learn`` service: near-to-far learning (thesis §5.2), the wheels teaching the cameras the terrain ahead.
+
+For every features frame, in sequence order, the learner (:class:`~pipeline.proprio.online.NearToFarLearner`)
+takes in the frame's patches (mean colour and texture per ground cell), then every wheel window that ended at or
+before the frame's stamp: each wheel leg's IMU (``wheels/<wheel>/imu``, gravity removed) and its sinkage and speed
+(``wheels/<wheel>/state``) are cut into 1 s windows (:class:`~pipeline.proprio.windows.WheelWindows`), classified
+by the Brooks-Iagnemma vibration classifier (trained at start on a synthetic drive,
+:func:`~pipeline.evaluation.proprio.drive_classifier`), and the label goes to the odometry cell under the wheel at
+the window's centre (the rover pose from ``odom``/``tf`` at that stamp, the wheel's contact point from ``[learn]
+wheels``). Once per ``[learn] period_s`` of stream time the head is refitted; the frame's ``ModelVersion`` goes out
+on ``terrain/learn/model`` either way.
+
+Deterministic: a frame waits until every wheel of ``[learn] wheels`` has sent a sample at or after its stamp, so the
+windows it takes are those of the stamps, not of the arrival order (in lockstep replay and in one process alike); a
+frame that waits longer than ``[learn] max_wait_s`` is taken with what came (``late.wheels`` on diagnostics: a
+stream without those wheels learns nothing, and says so).
+
+:class:`LearnedClassifyNode` (``classify --modality learned``) classifies each frame with the version that
+frame made: it waits for the frame's ``ModelVersion``, swaps the head in when the version changed (no restart) and
+records the version in the ``PatchClasses`` (``terrain/class/learned``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+from threadpoolctl import ThreadpoolController
+
+from pipeline.proprio.classifier import VibrationClassifier, window_features
+from pipeline.proprio.online import NearToFarLearner
+from pipeline.proprio.windows import VibrationWindow, WheelWindows
+from schemas import codec
+from schemas import topics as T
+from services.io.messages import (
+    ModelVersionData,
+    classes_msg,
+    features_from_msg,
+    model_version_from_msg,
+    model_version_msg,
+)
+from services.io.poses import OK, RoverPoses
+from services.runtime.config import LearnSection
+from services.runtime.node import Envelope, FrameGather, Node, SeenSequences, out
+
+log = logging.getLogger(__name__)
+
+GRAVITY = 9.80665
+"""m/s²: what a leg IMU at rest reads along z (taken off to leave the vibration)."""
+UNSEEN = 255
+"""``ModelVersion.labelled_classes`` of a wheel label on a cell the cameras never saw."""
+
+_CONTROLLER: list[ThreadpoolController] = []
+
+
+def _one_thread():
+    """A context in which BLAS and OpenMP run on one thread: the same sums in the same order whatever the caller's
+    pools (a replay in one process reproduces a zenoh run's models bit for bit)."""
+    if not _CONTROLLER:  # made on first use: it sees the libraries loaded by then (scipy's, scikit-learn's)
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1)
+
+
+def frame_patch_features(f) -> np.ndarray:
+    """The learner's features of a frame's patches: mean colour and texture, (n, d) float64 (as offline)."""
+    return np.column_stack([f.patch_color, f.patch_texture]).astype(np.float64)
+
+
+def train_wheel_classifier(class_names: tuple[str, ...], config: LearnSection) -> VibrationClassifier:
+    """The wheels' vibration classifier, trained on the ``[learn]`` synthetic drive (ValueError naming the classes
+    when the wheel signal model knows none of theirs)."""
+    from pipeline.evaluation.proprio import drive_classifier
+
+    with _one_thread():  # the same fit whatever the caller's thread pools
+        return drive_classifier(class_names, seconds=config.proprio_seconds, seed=config.proprio_seed)
+
+
+@dataclass
+class _Waiting:
+    env: Envelope
+    stamp_ns: int
+    since: float  # monotonic arrival
+
+
+@dataclass
+class LearnNode(Node):
+    """The near-to-far learner as a stage (module docstring)."""
+
+    class_names: tuple[str, ...]
+    config: LearnSection
+    wheel_classifier: VibrationClassifier
+    name = "learn"
+
+    def __post_init__(self) -> None:
+        super().__init__()
+        self.imu_topics = {T.WHEEL_IMU[w]: w for w in self.config.wheels}
+        self.state_topics = {T.WHEEL_STATE[w]: w for w in self.config.wheels}
+        self.inputs = (T.FEATURES, T.ODOM, T.TF, T.TF_STATIC, *self.imu_topics, *self.state_topics)
+        self.outputs = (T.LEARN_MODEL,)
+        self._reset()
+
+    def _reset(self) -> None:
+        self.learner = NearToFarLearner(len(self.class_names), max_cells=self.config.max_cells,
+                                        steps=self.config.steps)
+        self.poses = RoverPoses()
+        self.wheels = {w: WheelWindows() for w in self.config.wheels}
+        self.waiting: dict[int, _Waiting] = {}
+        self.done = SeenSequences()
+        self.last_update_ns: int | None = None
+
+    def new_source(self) -> None:
+        """A new source session: a new learner (what was learned belongs to the old run)."""
+        self._reset()
+
+    def handle(self, env: Envelope) -> Iterable[Envelope]:
+        """File one input; the ``ModelVersion`` of every frame it lets through."""
+        topic = env.topic
+        if topic == T.FEATURES:
+            f = env.parsed(features_from_msg)
+            if env.sequence in self.done or env.sequence in self.waiting:
+                self.stats.duplicates += 1
+                return []
+            self.waiting[env.sequence] = _Waiting(env, f.stamp_ns, time.monotonic())
+        elif topic in self.imu_topics:
+            msg = env.decode()
+            wheel = self.imu_topics[topic]
+            self.wheels[wheel].add_sample(codec.stamp_ns(msg.header), float(msg.linear_acceleration.z) - GRAVITY)
+        elif topic in self.state_topics:
+            msg = env.decode()
+            self.wheels[self.state_topics[topic]].add_state(codec.stamp_ns(msg.header), float(msg.sinkage),
+                                                            float(msg.speed))
+        elif topic == T.ODOM:
+            self.poses.add_odometry(env.decode(), topic)
+        elif topic == T.TF:
+            self.poses.add_tf(env.decode(), topic)
+        elif topic == T.TF_STATIC:
+            self.poses.add_tf_static(env.decode(), topic)
+        return self._release(final=False)
+
+    def idle(self) -> Iterable[Envelope]:
+        """Frames that waited longer than ``max_wait_s`` for the wheels go in with what came."""
+        return self._release(final=False, timed_out=True)
+
+    def _ready(self, stamp_ns: int) -> bool:
+        """Whether every wheel has sent a sample at or after ``stamp_ns`` (all its windows ended by then are in)."""
+        return all(w.latest_ns is not None and w.latest_ns >= stamp_ns for w in self.wheels.values())
+
+    def _release(self, *, final: bool, timed_out: bool = False) -> list[Envelope]:
+        outputs = []
+        now = time.monotonic()
+        while self.waiting:
+            seq = min(self.waiting)
+            w = self.waiting[seq]
+            if not (final or self._ready(w.stamp_ns)):
+                if not (timed_out and now - w.since >= self.config.max_wait_s):
+                    break
+                self.stats.reasons["late.wheels"] = self.stats.reasons.get("late.wheels", 0) + 1
+            del self.waiting[seq]
+            self.done.add(seq)
+            outputs.append(self._take(w.env))
+        return outputs
+
+    def _take(self, env: Envelope) -> Envelope:
+        """Take one frame in: its patches, the wheel windows up to its stamp, an update when one is due."""
+        f = env.parsed(features_from_msg)
+        if f.grid.kind == "ground":  # image blocks (a mono camera) have no cells a wheel could cross
+            self.learner.observe(f.grid.cells, frame_patch_features(f))
+        cells, classes, confidence = self._wheel_labels(f.stamp_ns, f.grid.cell_size)
+        update_ms = 0.0
+        period_ns = round(self.config.period_s * 1e9)
+        if self.last_update_ns is None or f.stamp_ns - self.last_update_ns >= period_ns:
+            started = time.process_time()
+            with _one_thread():
+                self.learner.update()
+            update_ms = 1000 * (time.process_time() - started)
+            self.last_update_ns = f.stamp_ns
+        data = ModelVersionData(
+            sequence=env.sequence, stamp_ns=f.stamp_ns, version=self.learner.version, class_names=self.class_names,
+            state=self.learner.state() if self.learner.version else None, cell_size=f.grid.cell_size,
+            n_seen=self.learner.n_seen,
+            n_labelled=self.learner.n_labelled, labelled_cells=cells, labelled_classes=classes,
+            labelled_confidence=confidence, update_ms=update_ms)
+        return out(T.LEARN_MODEL, model_version_msg(data, source_time=env.source_time), env.sequence,
+                   env.source_time)
+
+    def _wheel_labels(self, until_ns: int, cell_size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every wheel window ended by ``until_ns``, classified and given to the learner: (m, 2) cells, (m,) classes
+        (:data:`UNSEEN` where the cameras never saw the cell) and confidences."""
+        placed = []
+        for wheel, windows in self.wheels.items():
+            for w in windows.windows(until_ns):
+                cell = self._cell_under(wheel, w, cell_size)
+                if cell is not None:
+                    placed.append((w, cell))
+        if not placed:
+            return np.zeros((0, 2), np.int32), np.zeros(0, np.uint8), np.zeros(0)
+        with _one_thread():
+            posteriors = self.wheel_classifier.predict_proba(np.vstack([_window_row(w) for w, _ in placed]))
+        cells, classes, confidence = [], [], []
+        for (_, cell), p in zip(placed, posteriors, strict=True):
+            p = p / p.sum()
+            seen = self.learner.wheel_label(cell, p, float(p.max()))
+            cells.append(cell)
+            classes.append(int(p.argmax()) if seen else UNSEEN)
+            confidence.append(float(p.max()))
+        return np.array(cells, np.int32), np.array(classes, np.uint8), np.array(confidence)
+
+    def _cell_under(self, wheel: str, w: VibrationWindow, cell_size: float) -> tuple[int, int] | None:
+        """The cell under ``wheel`` at the window's centre, or None (counted) when the window cannot label."""
+        if not np.isfinite(w.sinkage):
+            self.stats.reasons["skipped.no_state"] = self.stats.reasons.get("skipped.no_state", 0) + 1
+            return None
+        if w.speed < self.config.min_speed:
+            return None  # a standing wheel feels no terrain: nothing to count
+        if self.poses.world is None or self.poses.base is None:
+            self.stats.reasons["skipped.no_pose"] = self.stats.reasons.get("skipped.no_pose", 0) + 1
+            return None
+        pose = self.poses.buffer.lookup(self.poses.world, self.poses.base, w.centre_ns, final=True)
+        if pose.status != OK:
+            self.stats.reasons["skipped.no_pose"] = self.stats.reasons.get("skipped.no_pose", 0) + 1
+            return None
+        x, y = self.config.wheels[wheel]
+        point = pose.matrix @ np.array([x, y, 0.0, 1.0])
+        return int(np.floor(point[0] / cell_size)), int(np.floor(point[1] / cell_size))
+
+
+def _window_row(w: VibrationWindow) -> np.ndarray:
+    """The classifier's (F,) features of one window: spectrum at the reference speed and mean sinkage."""
+    n = len(w.vibration)
+    return window_features(w.vibration, np.full(n, w.sinkage), speed=np.full(n, w.speed))[0]
+
+
+@dataclass
+class LearnedClassifyNode(Node):
+    """The learned head on each frame's patches, with the version that frame made (module docstring)."""
+
+    class_names: tuple[str, ...]
+    name = "classify_learned"
+    ends_bad_frames = True
+
+    def __post_init__(self) -> None:
+        super().__init__()
+        self.inputs = (T.FEATURES, T.LEARN_MODEL)
+        self.outputs = (T.CLASS_LEARNED,)
+        self.frames = FrameGather(self.stats)
+        self.head: NearToFarLearner | None = None
+
+    def new_source(self) -> None:
+        """A new source session: the frames gathered and the head are forgotten."""
+        self.frames.clear()
+        self.head = None
+
+    def handle(self, env: Envelope) -> Iterable[Envelope]:
+        """Gather a frame's features and model version; classify once both are there."""
+        if env.topic == T.FEATURES:
+            env.parsed(features_from_msg)
+            slot = "features"
+        else:
+            model = env.parsed(model_version_from_msg)
+            if model.class_names != self.class_names:
+                raise ValueError(f"{T.LEARN_MODEL}: classes {list(model.class_names)}, the stream's are "
+                                 f"{list(self.class_names)}")
+            slot = "model"
+        frame = self.frames.add(env, slot, 2)
+        return [] if frame is None else [self._classify(frame["features"], frame["model"])]
+
+    def _classify(self, feats_env: Envelope, model_env: Envelope) -> Envelope:
+        f = feats_env.parsed(features_from_msg)
+        model = model_env.parsed(model_version_from_msg)
+        if model.state is None:
+            self.head = None
+        elif self.head is None or self.head.version != model.version:
+            self.head = NearToFarLearner.head_from_state(model.state, len(self.class_names))  # swapped in
+        X = frame_patch_features(f)
+        if self.head is None:
+            posteriors = np.full((len(X), len(self.class_names)), np.nan)
+        else:
+            posteriors = self.head.predict_proba(X)
+        # confidence: the head's top posterior (a discriminative head has no density P(y_t)); NaN where none
+        msg = classes_msg(method=T.LEARNED, class_names=self.class_names, features=f, posteriors=posteriors,
+                          confidence=posteriors.max(axis=1), source_time=feats_env.source_time,
+                          model_version=model.version)
+        return out(T.CLASS_LEARNED, msg, feats_env.sequence, feats_env.source_time)

@@ -1,0 +1,63 @@
+"""Streamed wheel windows: the same windows and features as the whole-track cut, each once, gaps refused."""
+
+import numpy as np
+import pytest
+
+from pipeline.proprio.classifier import window_features, window_starts
+from pipeline.proprio.windows import WheelWindows
+
+MS = 1_000_000
+
+
+def _track(n: int, seed: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal(n), rng.uniform(0.0, 0.03, n), rng.uniform(0.05, 0.15, n)
+
+
+def _feed(windows: WheelWindows, vibration, sinkage, speed, *, lost: int | None = None) -> None:
+    """100 Hz samples (10 ms apart from 0) and a state at every 10th sample averaging the last 10, as synth."""
+    for i, v in enumerate(vibration):
+        if i != lost:
+            windows.add_sample(i * 10 * MS, float(v))
+        if i % 10 == 9:
+            windows.add_state(i * 10 * MS, float(sinkage[i - 9:i + 1].mean()), float(speed[i - 9:i + 1].mean()))
+
+
+def test_streamed_windows_are_the_whole_track_cut_with_their_times():
+    vibration, sinkage, speed = _track(1000)
+    w = WheelWindows()
+    _feed(w, vibration, sinkage, speed)
+    got = w.windows(until_ns=10_000 * MS)
+    starts = window_starts(1000)
+    assert [x.start_ns for x in got] == [int(s) * 10 * MS for s in starts]
+    assert [x.end_ns - x.start_ns for x in got] == [1000 * MS] * len(starts)
+    assert [x.centre_ns for x in got] == [(int(s) + 50) * 10 * MS for s in starts]
+    whole = window_features(vibration, sinkage)
+    for x, row in zip(got, whole, strict=True):  # the state means average to the samples' mean
+        streamed = window_features(x.vibration, np.full(100, x.sinkage))[0]
+        np.testing.assert_allclose(streamed, row, rtol=1e-12, atol=1e-9)
+    s0 = starts[3]
+    assert got[3].speed == pytest.approx(speed[s0:s0 + 100].mean())
+    assert w.windows(until_ns=10_000 * MS) == []  # each handed out once
+
+
+def test_a_window_comes_out_once_it_has_ended_and_stale_samples_are_dropped():
+    vibration, sinkage, speed = _track(300)
+    w = WheelWindows()
+    _feed(w, vibration, sinkage, speed)
+    assert not w.add_sample(100 * MS, 0.0)  # not newer than the last: a re-sent frame's copy
+    assert not w.add_sample(5_000 * MS, float("nan"))
+    assert w.windows(until_ns=999 * MS) == []
+    assert [x.start_ns for x in w.windows(until_ns=1_500 * MS)] == [0, 500 * MS]
+    assert [x.start_ns for x in w.windows(until_ns=3_000 * MS)] == [1_000 * MS, 1_500 * MS, 2_000 * MS]
+
+
+def test_windows_across_lost_samples_are_skipped_and_counted():
+    vibration, sinkage, speed = _track(300)
+    w = WheelWindows()
+    _feed(w, vibration, sinkage, speed, lost=120)
+    got = w.windows(until_ns=3_000 * MS)
+    # the windows starting at 0.5 and 1 s hold sample 120's gap; those after it are cut as before
+    assert [x.start_ns for x in got] == [0, 1_500 * MS, 2_000 * MS] and w.gaps == 2
+    with pytest.raises(ValueError, match="fewer than 2"):
+        WheelWindows(rate_hz=1.0, window_s=1.0)

@@ -1,0 +1,101 @@
+"""The learn service and the learned head's classifier on the bundled traverse's first frames: the same models
+whatever order the wheels' samples and the features arrive in, versions swapped in and recorded per frame."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pipeline.proprio.online import NearToFarLearner
+from schemas import topics as T
+from services.io.bundles import read_bundle_info
+from services.io.messages import classes_from_msg, features_from_msg, model_version_from_msg
+from services.nodes.learn import UNSEEN, LearnedClassifyNode, frame_patch_features
+from services.nodes.replay import recording_envelopes
+from services.nodes.stages import build_node
+from services.runtime.config import PipelineConfig
+from services.runtime.node import collect
+from services.runtime.paths import REPO_ROOT
+
+BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+FRAMES = 11
+WHEELS = {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
+
+
+@pytest.fixture(scope="module")
+def stream():
+    """The first frames' envelopes in replay order, with the features stage's outputs after each frame's inputs."""
+    config = PipelineConfig()
+    info = read_bundle_info(config.models)
+    features = build_node("features", config, info)
+    envelopes = []
+    for frame in list(recording_envelopes(BEACH))[:FRAMES]:
+        envelopes += frame
+        taken = [e for e in frame if e.topic in features.inputs]
+        envelopes += [e for e in collect(features, taken) if e.topic == T.FEATURES]
+    return config, info, envelopes
+
+
+def _models(config, info, envelopes):
+    learn = build_node("learn", config, info)
+    taken = [e for e in envelopes if e.topic in learn.inputs]
+    return [e.parsed(model_version_from_msg) for e in collect(learn, taken)], learn
+
+
+def _same(a, b) -> bool:
+    return a.version == b.version and (a.state is None) == (b.state is None) and (
+        a.state is None or all(np.array_equal(a.state[k], b.state[k]) for k in a.state))
+
+
+def test_the_models_do_not_depend_on_arrival_order(stream):
+    config, info, envelopes = stream
+    in_order, learn = _models(config, info, envelopes)
+    assert [m.sequence for m in in_order] == list(range(FRAMES))
+    assert [m.version for m in in_order][:8] == [0] * 8 and in_order[-1].version == 3  # two classes by frame 8
+    assert learn.learner.n_labelled == sum(1 for _ in learn.learner._labels)  # noqa: SLF001 - all seen
+    assert sum((m.labelled_classes != UNSEEN).sum() for m in in_order) > 0
+    assert in_order[0].labelled_cells.shape == (0, 2)  # no window has ended at the first frame
+    features = [e for e in envelopes if e.topic == T.FEATURES]
+    wheels = [e for e in envelopes if e.topic in WHEELS]
+    rest = [e for e in envelopes if e.topic not in WHEELS and e.topic != T.FEATURES]
+    # every frame's features before any wheel sample: each frame waits until every wheel has passed its stamp
+    late_wheels, _ = _models(config, info, rest + features + wheels)
+    # the wheels long ahead of the cameras: each frame takes only the windows ended by its stamp
+    early_wheels, _ = _models(config, info, rest + wheels + features)
+    for a, b, c in zip(in_order, late_wheels, early_wheels, strict=True):
+        assert _same(a, b) and _same(a, c)
+        np.testing.assert_array_equal(a.labelled_cells, c.labelled_cells)
+
+
+def test_the_head_is_swapped_in_per_frame_and_its_version_recorded(stream):
+    config, info, envelopes = stream
+    models = collect(build_node("learn", config, info), envelopes)
+    features = [e for e in envelopes if e.topic == T.FEATURES]
+    node = build_node("classify", config, info, modality=T.LEARNED)
+    assert isinstance(node, LearnedClassifyNode)
+    out = collect(node, [*reversed(models), *features])  # the models first: gathered by frame all the same
+    assert [e.topic for e in out] == [T.CLASS_LEARNED] * FRAMES
+    for env, model_env, feats in zip(out, models, features, strict=True):
+        c, m = env.parsed(classes_from_msg), model_env.parsed(model_version_from_msg)
+        assert c.model_version == m.version and c.method == T.LEARNED
+        if m.state is None:  # no model yet: every patch unknown, nothing scored as if valid
+            assert (c.labels == 255).all() and np.isnan(c.posteriors).all()
+            continue
+        head = NearToFarLearner.head_from_state(m.state)
+        expected = head.predict_proba(frame_patch_features(feats.parsed(features_from_msg)))
+        np.testing.assert_allclose(c.posteriors, expected, atol=1e-6)
+        np.testing.assert_array_equal(c.labels, expected.argmax(axis=1))
+    assert node.head.version == models[-1].parsed(model_version_from_msg).version
+
+
+def test_a_stream_without_wheels_learns_nothing_and_says_so(stream):
+    config, info, envelopes = stream
+    config = replace(config, learn=replace(config.learn, max_wait_s=0.0))
+    learn = build_node("learn", config, info)
+    taken = [e for e in envelopes if e.topic in learn.inputs and e.topic not in WHEELS]
+    assert collect(learn, taken) == []  # every frame waits for the wheels
+    out = [e.parsed(model_version_from_msg) for e in learn.idle()]
+    assert [m.sequence for m in out] == list(range(FRAMES)) and {m.version for m in out} == {0}
+    assert learn.stats.reasons["late.wheels"] == FRAMES
