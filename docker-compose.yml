@@ -59,6 +59,16 @@ services:
     <<: *terrain
     command: service map --connect tcp/zenoh:7447
 
+  learn:
+    # near-to-far learning ([learn]): the wheels' IMU and state label the cells the cameras saw
+    <<: *terrain
+    command: service learn --connect tcp/zenoh:7447
+
+  classify-learned:
+    # the learned head, in the version each frame made
+    <<: *terrain
+    command: service classify --modality learned --connect tcp/zenoh:7447
+
   record:
     # the recorder's default topics plus the patch features (their pixel → patch ids score a run against the labels),
     # as `terrain demo` records them
@@ -68,9 +78,11 @@ services:
       service record --out /data/results/beach.mcap --connect tcp/zenoh:7447
       --topics stereo/left/image_raw stereo/right/image_raw stereo/left/image_raw/compressed
       stereo/right/image_raw/compressed stereo/left/camera_info stereo/right/camera_info odom tf_static tf
-      stereo/left/labels terrain/class/color terrain/class/texture terrain/class/range terrain/class/block
-      terrain/fused/bayes terrain/fused/meta terrain/fused/data terrain/map terrain/map/occupancy terrain/map/cells
-      terrain/done diagnostics terrain/features
+      stereo/left/labels wheels/front_left/imu wheels/front_right/imu wheels/rear_left/imu wheels/rear_right/imu
+      wheels/front_left/state wheels/front_right/state wheels/rear_left/state wheels/rear_right/state
+      terrain/class/color terrain/class/texture terrain/class/range terrain/class/block
+      terrain/fused/bayes terrain/fused/meta terrain/fused/data terrain/class/learned terrain/learn/model
+      terrain/map terrain/map/occupancy terrain/map/cells terrain/done diagnostics terrain/features
 
   view:
     # the Rerun sink saving an .rrd (its --connect is a Rerun URL, so zenoh's endpoint is --zenoh-connect)
@@ -91,6 +103,8 @@ services:
       - classify-range
       - fuse
       - map
+      - learn
+      - classify-learned
       - record
     command: service replay /data/recordings/beach.mcap --lockstep --fast --timeout 15 --connect tcp/zenoh:7447
 

@@ -37,6 +37,8 @@ SERVICES = {
     "classify-range": "classify",
     "fuse": "fuse",
     "map": "map",
+    "learn": "learn",
+    "classify-learned": "classify",
     "record": "record",
     "view": "view",
     "replay": "replay",

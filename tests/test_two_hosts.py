@@ -258,9 +258,12 @@ def _two_host_run(tmp_path: Path, *, ground_router: bool) -> None:
         _delete_namespaces()
     assert results.is_file(), procs.log("record")
 
-    # one host, in process: the same frames as a baseline
+    # one host, in process: the same frames as a baseline (the layout above runs no near-to-far learner)
+    no_learning = tmp_path / "no_learning.toml"
+    no_learning.write_text("[learn]\nenabled = false\n")
     r = subprocess.run([sys.executable, "-m", "services.cli", "regress", str(BEACH), "--max-frames", str(FRAMES),
-                        "--update", "--baseline", str(baseline)], cwd=REPO_ROOT, env=env, capture_output=True,
+                        "--config", str(no_learning), "--update", "--baseline", str(baseline)], cwd=REPO_ROOT,
+                       env=env, capture_output=True,
                        text=True, timeout=left(40.0))
     assert r.returncode == 0, r.stderr
     report = compare(results, baseline)

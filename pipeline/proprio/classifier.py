@@ -18,7 +18,8 @@ from sklearn.preprocessing import StandardScaler
 
 from pipeline.proprio.wheel_signals import IMU_RATE_HZ
 
-__all__ = ["WINDOW_S", "VibrationClassifier", "window_features", "window_labels", "window_starts"]
+__all__ = ["WINDOW_S", "VibrationClassifier", "cut_window_features", "window_features", "window_labels",
+           "window_starts"]
 
 WINDOW_S = 1.0  # seconds a window spans (Brooks and Iagnemma used 1 s)
 _SEGMENT_S = 0.5  # Welch segment
@@ -69,13 +70,38 @@ def window_features(
             raise ValueError(f"{name} must be (T,) = {vibration.shape}, got {np.shape(other)}")
     starts = window_starts(len(vibration), rate_hz=rate_hz, window_s=window_s)
     index = starts[:, None] + np.arange(int(round(window_s * rate_hz)))  # (W, size)
-    freqs, psd = signal.welch(vibration[index], fs=rate_hz, nperseg=int(round(_SEGMENT_S * rate_hz)), axis=-1)
+
+    def window_means(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.asarray(a, dtype=np.float64)[index].mean(axis=1)
+
+    return cut_window_features(vibration[index], window_means(sinkage), speed=window_means(speed), rate_hz=rate_hz)
+
+
+def cut_window_features(windows: np.ndarray, sinkage: np.ndarray | None = None, *, speed: np.ndarray | None = None,
+                        rate_hz: float = IMU_RATE_HZ) -> np.ndarray:
+    """:func:`window_features` of windows already cut (a stream's, :mod:`pipeline.proprio.windows`).
+
+    Parameters
+    ----------
+    windows : (W, size) float, m/s²
+    sinkage, speed : (W,) float, m and m/s, optional
+        Each window's mean.
+    rate_hz : float
+
+    Returns
+    -------
+    (W, F) float64
+    """
+    windows = np.asarray(windows, dtype=np.float64)
+    if windows.ndim != 2 or not np.isfinite(windows).all():
+        raise ValueError(f"windows must be a finite (W, size) array, got shape {windows.shape}")
+    freqs, psd = signal.welch(windows, fs=rate_hz, nperseg=int(round(_SEGMENT_S * rate_hz)), axis=-1)
     features = np.log10(psd + _FLOOR)
     if speed is not None:
-        features = _at_reference_speed(freqs, features, np.asarray(speed, dtype=np.float64)[index].mean(axis=1))
+        features = _at_reference_speed(freqs, features, np.asarray(speed, dtype=np.float64))
     if sinkage is None:
         return features
-    return np.column_stack([features, 1000.0 * np.asarray(sinkage, dtype=np.float64)[index].mean(axis=1)])
+    return np.column_stack([features, 1000.0 * np.asarray(sinkage, dtype=np.float64)])
 
 
 def _at_reference_speed(freqs: np.ndarray, log_psd: np.ndarray, speed: np.ndarray) -> np.ndarray:

@@ -15,8 +15,6 @@ head is these few lines of NumPy; a test checks that on hard labels it agrees wi
 
 from __future__ import annotations
 
-from collections import OrderedDict
-
 import numpy as np
 
 __all__ = ["FAR_FIELD_M", "NearToFarLearner", "softmax_regression"]
@@ -68,14 +66,23 @@ def softmax_regression(
     return coef, intercept
 
 
+def _cell_keys(cells: np.ndarray) -> np.ndarray:
+    """(n,) int64 key of each (n, 2) cell index: x in the high 32 bits, y in the low ones."""
+    c = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    return (c[:, 0] << 32) ^ (c[:, 1] & 0xFFFFFFFF)
+
+
 class NearToFarLearner:
     """What the cameras saw, what the wheels felt, and the remote head learned from them (module docstring).
+
+    The cells' features are arrays (a row per remembered cell, found through the sorted cell keys), so a frame's
+    ~1,000 patches go in with a few vectorised operations.
 
     Parameters
     ----------
     n_classes : int
     max_cells : int
-        Cells remembered (the oldest seen are forgotten first).
+        Cells remembered (those seen longest ago are forgotten first; among them the lower cell key).
     steps : int
         Gradient steps per update.
     """
@@ -86,9 +93,15 @@ class NearToFarLearner:
         self.n_classes = n_classes
         self.max_cells = max_cells
         self.steps = steps
-        self._seen: OrderedDict[tuple[int, int], tuple[np.ndarray, int]] = OrderedDict()  # cell -> (sum, count)
-        # cell -> (sum of confidence x posterior, sum of confidence, crossings)
-        self._labels: dict[tuple[int, int], tuple[np.ndarray, float, int]] = {}
+        self._keys = np.zeros(0, np.int64)  # sorted keys of the remembered cells
+        self._rows = np.zeros(0, np.int64)  # the row of each sorted key
+        self._row_keys = np.zeros(0, np.int64)  # key of each row
+        self._sums: np.ndarray | None = None  # (rows, d) sum of the patch features seen in the cell
+        self._counts = np.zeros(0, np.int64)
+        self._seen_at = np.zeros(0, np.int64)  # the observe() call that last saw the cell
+        self._frames = 0
+        # cell key -> (sum of confidence x posterior, sum of confidence, crossings)
+        self._labels: dict[int, tuple[np.ndarray, float, int]] = {}
         self.version = 0
         self.coef_: np.ndarray | None = None
         self.intercept_: np.ndarray | None = None
@@ -98,31 +111,66 @@ class NearToFarLearner:
     @property
     def n_seen(self) -> int:
         """Cells whose features are remembered."""
-        return len(self._seen)
+        return len(self._keys)
 
     @property
     def n_labelled(self) -> int:
         """Remembered cells a wheel has labelled."""
-        return sum(1 for c in self._labels if c in self._seen)
+        return len(self._labels)  # a forgotten cell's label goes with it
+
+    def _rows_of(self, keys: np.ndarray) -> np.ndarray:
+        """The row of each key (n,), -1 where the cell is not remembered."""
+        pos = np.minimum(np.searchsorted(self._keys, keys), max(len(self._keys) - 1, 0))
+        found = (self._keys[pos] == keys) if len(self._keys) else np.zeros(len(keys), bool)
+        return np.where(found, self._rows[pos] if len(self._keys) else -1, -1)
 
     def features_of(self, cell: tuple[int, int]) -> np.ndarray | None:
         """The mean patch feature (d,) the cameras measured in ``cell``; None when it is not remembered."""
-        seen = self._seen.get((int(cell[0]), int(cell[1])))
-        return None if seen is None else seen[0] / seen[1]
+        row = int(self._rows_of(_cell_keys(np.array(cell)))[0])
+        return None if row < 0 else self._sums[row] / self._counts[row]
 
     def observe(self, cells: np.ndarray, features: np.ndarray) -> None:
         """Add one frame's patch features (n, d) of the world cells (n, 2); rows that are not finite are skipped."""
         cells, features = np.asarray(cells), np.asarray(features, dtype=np.float64)
         if cells.ndim != 2 or cells.shape[1] != 2 or features.ndim != 2 or len(features) != len(cells):
             raise ValueError(f"cells (n, 2) and features (n, d) must match, got {cells.shape} and {features.shape}")
-        for cell, f in zip(map(tuple, cells.tolist()), features, strict=True):
-            if not np.isfinite(f).all():
-                continue
-            total, count = self._seen.pop(cell, (np.zeros_like(f), 0))
-            self._seen[cell] = (total + f, count + 1)  # re-inserted: the most recently seen last
-        while len(self._seen) > self.max_cells:
-            old, _ = self._seen.popitem(last=False)
-            self._labels.pop(old, None)
+        if self._sums is not None and features.shape[1] != self._sums.shape[1]:
+            raise ValueError(f"features have {features.shape[1]} columns, the cells seen so far "
+                             f"{self._sums.shape[1]}")
+        ok = np.isfinite(features).all(axis=1)
+        keys, features = _cell_keys(cells[ok]), features[ok]
+        if self._sums is None:
+            self._sums = np.zeros((0, features.shape[1]))
+        unique, inverse = np.unique(keys, return_inverse=True)
+        rows = self._rows_of(unique)
+        new = rows < 0
+        grow = int(new.sum())
+        rows[new] = len(self._row_keys) + np.arange(grow)
+        at = np.searchsorted(self._keys, unique[new])  # new keys are sorted: one insert keeps the index sorted
+        self._keys, self._rows = np.insert(self._keys, at, unique[new]), np.insert(self._rows, at, rows[new])
+        self._row_keys = np.concatenate([self._row_keys, unique[new]])
+        self._sums = np.concatenate([self._sums, np.zeros((grow, self._sums.shape[1]))])
+        self._counts = np.concatenate([self._counts, np.zeros(grow, np.int64)])
+        self._seen_at = np.concatenate([self._seen_at, np.zeros(grow, np.int64)])
+        rows = rows[inverse]
+        np.add.at(self._sums, rows, features)  # in patch order: the sums of adding them one by one
+        np.add.at(self._counts, rows, 1)
+        self._seen_at[rows] = self._frames
+        self._frames += 1
+        if len(self._row_keys) > self.max_cells:
+            self._forget(len(self._row_keys) - self.max_cells)
+
+    def _forget(self, n: int) -> None:
+        """Drop the ``n`` cells seen longest ago (ties: the lower key) and their labels."""
+        drop = np.lexsort((self._row_keys, self._seen_at))[:n]
+        keep = np.ones(len(self._row_keys), bool)
+        keep[drop] = False
+        for key in self._row_keys[drop].tolist():
+            self._labels.pop(key, None)
+        self._row_keys, self._sums = self._row_keys[keep], self._sums[keep]
+        self._counts, self._seen_at = self._counts[keep], self._seen_at[keep]
+        self._rows = np.argsort(self._row_keys)  # rows stay in the order cells were first seen
+        self._keys = self._row_keys[self._rows]
 
     def wheel_label(self, cell: tuple[int, int], posterior: np.ndarray, confidence: float) -> bool:
         """A wheel crossed ``cell``: label it with the proprioceptive ``posterior`` (k,) and ``confidence`` in [0, 1].
@@ -133,24 +181,25 @@ class NearToFarLearner:
             raise ValueError(f"posterior must be ({self.n_classes},), non-negative, summing to 1, got {posterior}")
         if not 0.0 <= confidence <= 1.0:
             raise ValueError(f"confidence must be in [0, 1], got {confidence}")
-        cell = (int(cell[0]), int(cell[1]))
-        if cell not in self._seen:
+        key = int(_cell_keys(np.array(cell))[0])
+        if self._rows_of(np.array([key]))[0] < 0:
             return False
-        total, weight, crossings = self._labels.get(cell, (np.zeros(self.n_classes), 0.0, 0))
-        self._labels[cell] = (total + confidence * posterior, weight + float(confidence), crossings + 1)
+        total, weight, crossings = self._labels.get(key, (np.zeros(self.n_classes), 0.0, 0))
+        self._labels[key] = (total + confidence * posterior, weight + float(confidence), crossings + 1)
         return True
 
     def update(self) -> int:
         """Fit the head on every labelled cell (warm start); the new version number, or the old one when fewer than
         2 classes carry labels (no model to learn yet)."""
-        cells = sorted(c for c in self._labels if c in self._seen and self._labels[c][1] > 0)
-        targets = np.array([self._labels[c][0] / self._labels[c][1] for c in cells]).reshape(len(cells), self.n_classes)
-        if len(cells) < 2 or len(np.unique(targets.argmax(axis=1))) < 2:
+        keys = sorted(k for k, (_, weight, _) in self._labels.items() if weight > 0)
+        labels = [self._labels[k] for k in keys]
+        targets = np.array([total / weight for total, weight, _ in labels]).reshape(len(keys), self.n_classes)
+        if len(keys) < 2 or len(np.unique(targets.argmax(axis=1))) < 2:
             return self.version
-        X_all = np.array([s / n for s, n in self._seen.values()])
+        X_all = self._sums / self._counts[:, None]
         self.mean_, self.scale_ = X_all.mean(axis=0), np.maximum(X_all.std(axis=0), 1e-9)
-        X = (np.array([self.features_of(c) for c in cells]) - self.mean_) / self.scale_
-        weights = np.array([self._labels[c][1] / self._labels[c][2] for c in cells])
+        X = (X_all[self._rows_of(np.array(keys, np.int64))] - self.mean_) / self.scale_
+        weights = np.array([weight / crossings for _, weight, crossings in labels])
         start = None if self.coef_ is None or self.coef_.shape[0] != X.shape[1] else (self.coef_, self.intercept_)
         self.coef_, self.intercept_ = softmax_regression(X, targets, weights, start=start, steps=self.steps)
         self.version += 1

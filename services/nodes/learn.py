@@ -30,11 +30,12 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from pipeline.proprio.classifier import VibrationClassifier, window_features
+from pipeline.proprio.classifier import VibrationClassifier, cut_window_features
 from pipeline.proprio.online import NearToFarLearner
 from pipeline.proprio.windows import VibrationWindow, WheelWindows
 from schemas import codec
 from schemas import topics as T
+from schemas.imu import imu_linear_acceleration
 from services.io.messages import (
     ModelVersionData,
     classes_msg,
@@ -124,10 +125,9 @@ class LearnNode(Node):
                 self.stats.duplicates += 1
                 return []
             self.waiting[env.sequence] = _Waiting(env, f.stamp_ns, time.monotonic())
-        elif topic in self.imu_topics:
-            msg = env.decode()
-            wheel = self.imu_topics[topic]
-            self.wheels[wheel].add_sample(codec.stamp_ns(msg.header), float(msg.linear_acceleration.z) - GRAVITY)
+        elif topic in self.imu_topics:  # 100 Hz a wheel: read from the bytes, not decoded (schemas.imu)
+            stamp_ns, _, _, vertical = imu_linear_acceleration(env.encode(), topic=topic)
+            self.wheels[self.imu_topics[topic]].add_sample(stamp_ns, vertical - GRAVITY)
         elif topic in self.state_topics:
             msg = env.decode()
             self.wheels[self.state_topics[topic]].add_state(codec.stamp_ns(msg.header), float(msg.sinkage),
@@ -197,8 +197,11 @@ class LearnNode(Node):
                     placed.append((w, cell))
         if not placed:
             return np.zeros((0, 2), np.int32), np.zeros(0, np.uint8), np.zeros(0)
+        windows = [w for w, _ in placed]
+        X = cut_window_features(np.stack([w.vibration for w in windows]), np.array([w.sinkage for w in windows]),
+                                speed=np.array([w.speed for w in windows]))  # spectra at the reference speed, sinkage
         with _one_thread():
-            posteriors = self.wheel_classifier.predict_proba(np.vstack([_window_row(w) for w, _ in placed]))
+            posteriors = self.wheel_classifier.predict_proba(X)
         cells, classes, confidence = [], [], []
         for (_, cell), p in zip(placed, posteriors, strict=True):
             p = p / p.sum()
@@ -225,12 +228,6 @@ class LearnNode(Node):
         x, y = self.config.wheels[wheel]
         point = pose.matrix @ np.array([x, y, 0.0, 1.0])
         return int(np.floor(point[0] / cell_size)), int(np.floor(point[1] / cell_size))
-
-
-def _window_row(w: VibrationWindow) -> np.ndarray:
-    """The classifier's (F,) features of one window: spectrum at the reference speed and mean sinkage."""
-    n = len(w.vibration)
-    return window_features(w.vibration, np.full(n, w.sinkage), speed=np.full(n, w.speed))[0]
 
 
 @dataclass

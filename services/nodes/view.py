@@ -436,7 +436,7 @@ class ViewNode(Node):
             path = self.paths.overlay(method)
             self._context(path, msg.class_names, unknown_alpha=0)
             self._log(path, rr.SegmentationImage(paint_patches(labels, grid), opacity=_OVERLAY_OPACITY))
-        if truth is not None:
+        if truth is not None and not (method == T.LEARNED and msg.model_version == 0):  # no model yet: no score
             scored = _in_label_ids(labels, msg.class_names, self.label_classes.names)
             if scored is not None:
                 self._log_accuracy(method, truth, scored)

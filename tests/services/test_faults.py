@@ -7,6 +7,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -31,7 +32,10 @@ FRAMES = 10
 def undisturbed(tmp_path_factory):
     """The first FRAMES frames of the bundled traverse through the stages in one process: (results file, fused)."""
     folder = tmp_path_factory.mktemp("undisturbed")
-    envs = list(run_outputs(BEACH, load_config(None), max_frames=FRAMES))
+    # the chain the replay waits for: the near-to-far learner is off the lockstep path (nothing is re-sent for it,
+    # a killed one starts over), so these runs leave it out
+    config = load_config(None)
+    envs = list(run_outputs(BEACH, replace(config, learn=replace(config.learn, enabled=False)), max_frames=FRAMES))
     path = folder / "undisturbed.mcap"
     write_results(envs, path)
     return path, [e for e in envs if e.topic == T.FUSED["bayes"]]

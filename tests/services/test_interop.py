@@ -140,8 +140,11 @@ RESULT_CHANNELS = {
     "/rover/stereo/right/image_raw/compressed", "/rover/stereo/left/labels", "/rover/terrain/class/color",
     "/rover/terrain/class/texture", "/rover/terrain/class/range", "/rover/terrain/fused/bayes",
     "/rover/terrain/fused/meta", "/rover/terrain/fused/data", "/rover/terrain/map", "/rover/terrain/map/occupancy",
-    "/rover/terrain/done",
+    "/rover/terrain/done", "/rover/terrain/class/learned", "/rover/terrain/learn/model",
+    *(f"/rover/wheels/{w}/{kind}" for w in T.WHEELS for kind in ("imu", "state")),
 }  # the recorder's default topics the first frames fill (no cell leaves the map window in three frames)
+WHEEL_MESSAGES = 4 * 250 + 4 * 25  # each wheel's IMU (100 Hz) and state (10 Hz) up to 0.5 s after the third frame
+RESULT_MESSAGES = 59 + WHEEL_MESSAGES  # 56 received (with the learner's model and classes) + 3 /tf from odometry
 
 
 def test_results_decode_with_mcap_ros2(results):
@@ -149,7 +152,7 @@ def test_results_decode_with_mcap_ros2(results):
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         got = list(reader.iter_decoded_messages(log_time_order=False))
-    assert len(got) == summary.statistics.message_count == 53  # 50 received + 3 /tf from odometry
+    assert len(got) == summary.statistics.message_count == RESULT_MESSAGES
     assert {c.topic for c in summary.channels.values()} == RESULT_CHANNELS
     assert all(c.metadata["offered_qos_profiles"] for c in summary.channels.values())
     by_topic: dict[str, list] = {}
@@ -181,19 +184,21 @@ def test_results_open_in_rosbags_as_a_bare_mcap(results):
         assert {(q.durability, q.depth) for t, (q,) in qos.items() if t != "/tf_static"} == {
             (QosDurability.VOLATILE, 10)}
         msgs = [(c.topic, t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages()]
-        assert (reader.start_time, reader.end_time) == (0, 2 * 10**9 + 1)  # rosbags' end is exclusive
-    assert len(msgs) == 53
+        assert (reader.start_time, reader.end_time) == (0, 2_490_000_000 + 1)  # rosbags' end is exclusive
+    assert len(msgs) == RESULT_MESSAGES
     fused = [m for topic, _, m in msgs if topic == "/rover/terrain/fused/bayes"]
     assert [f.sequence for f in fused] == [0, 1, 2] and all(len(f.labels) > 0 for f in fused)
 
 
 def test_rerun_mcap_info_and_check_find_the_results_on_one_clock(results):
-    """``rerun mcap info``: the traverse's 2.0 s (frames 0..2), not 1970 to today, and no overlapping chunks;
+    """``rerun mcap info``: the traverse's 2.49 s (frames 0..2 and their wheel samples), not 1970 to today, and no
+    overlapping chunks;
     ``rerun mcap check``: every channel ok, no issue."""
     info = _rerun("mcap", "info", str(results)).stdout
     fields = dict(line.split(None, 1) for line in info.splitlines() if line.startswith("  ") and len(line.split()) > 1)
-    assert fields["Duration"] == "2.0s" and fields["Messages"] == "53" and fields["Channels"] == "18"
-    assert (fields["Start"], fields["End"]) == ("1970-01-01T00:00:00Z", "1970-01-01T00:00:02Z")
+    assert fields["Duration"] == "2.490s" and fields["Messages"] == str(RESULT_MESSAGES)
+    assert fields["Channels"] == str(len(RESULT_CHANNELS))
+    assert (fields["Start"], fields["End"]) == ("1970-01-01T00:00:00Z", "1970-01-01T00:00:02.49Z")
     assert info.count("Overlapping time ranges  no") == 1
     check = _rerun("mcap", "check", "--full", str(results)).stdout
     lines = check.splitlines()

@@ -39,6 +39,9 @@ class RunSummary:
         """The summary tables (the accuracy table only when frames were scored against labels)."""
         if self.summaries:
             parts = [markdown_table(self.summaries, thesis=None, title=f"Accuracy on {self.scored_frames} test frames")]
+            if T.LEARNED in self.summaries:
+                parts.append(f"{T.LEARNED}: the near-to-far head, taught by the wheels alone (no hand label), on the "
+                             "frames after its first version, each classified by the version it made.\n")
         else:
             parts = ["No frame scored: the recording has no ground-truth labels (stereo/left/labels) for them."]
         rows = ["| Successive-frame method | Mean accuracy (%) | Std (%) | Frames |", "|:---|---:|---:|---:|"]
@@ -69,10 +72,11 @@ def summarize_run(
     topics = (T.LEFT_LABELS, T.FEATURES, *CLASS_TOPICS, T.MAP, T.DONE, T.DIAGNOSTICS)
     results = read_results(path, topics=topics, namespace=namespace, every_map=True)
     labels, features, done = results.labels, results.features, results.done
-    classes = {name: results.classes.get(topic, {}) for name, topic in {**T.CLASS, **T.FUSED}.items()}
+    classes = {name: results.classes.get(topic, {})
+               for name, topic in {**T.CLASS, **T.FUSED, T.LEARNED: T.CLASS_LEARNED}.items()}
     maps = results.maps  # by frame stamp: the map after the frame of that stamp
     preds = {m.name: MethodPredictions(m.classes) for m in setup.modalities if classes.get(m.name)}
-    preds.update({f: MethodPredictions(setup.classes.names) for f in FUSION_METHODS if classes.get(f)})
+    preds.update({f: MethodPredictions(setup.classes.names) for f in (*FUSION_METHODS, T.LEARNED) if classes.get(f)})
     frame_acc: dict[str, list[float]] = {"static": [], **{m: [] for m in MAP_METHODS}}
     scored = 0
     if features and first_sequence > max(features):
@@ -91,9 +95,9 @@ def summarize_run(
             if c is not None:
                 preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, c.posteriors), c.labels,
                                   c.posteriors)
-        for method in FUSION_METHODS:
+        for method in (*FUSION_METHODS, T.LEARNED):
             c = classes.get(method, {}).get(seq)
-            if c is not None:
+            if c is not None and (method != T.LEARNED or c.model_version):  # the head before its first version: none
                 preds[method].add(image_id, truth, c.labels, c.posteriors)
         static = classes.get(stream, {}).get(seq)
         if static is not None and known.any():

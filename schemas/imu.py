@@ -1,0 +1,45 @@
+"""A ``sensor_msgs/Imu``'s stamp and linear acceleration read from its CDR bytes, without decoding the message.
+
+The learn service takes every wheel leg's IMU at 100 Hz: four wheels are 400 messages a second of stream time, and
+a replay runs many times faster. rosbags decodes one in ~20-40 µs; the two fields it needs sit at offsets that
+depend only on the ``frame_id``'s length, so they are read in ~1 µs (a test checks the two agree).
+
+CDR layout after the 4-byte encapsulation: ``header.stamp`` (int32 sec, uint32 nanosec), ``header.frame_id``
+(uint32 length with the NUL, the bytes), padding to 8, then float64s: orientation (4), its covariance (9),
+angular_velocity (3), its covariance (9), linear_acceleration (3), its covariance (9).
+"""
+
+from __future__ import annotations
+
+import struct
+
+from schemas.errors import DecodeError
+
+__all__ = ["IMU_TYPE", "imu_linear_acceleration"]
+
+IMU_TYPE = "sensor_msgs/msg/Imu"
+_ENDIAN = {b"\x00\x01": "<", b"\x00\x00": ">"}  # CDR_LE, CDR_BE
+_DOUBLES_BEFORE = 4 + 9 + 3 + 9  # orientation, its covariance, angular velocity, its covariance
+_SIZE_AFTER = 8 * (_DOUBLES_BEFORE + 3 + 9)
+
+
+def imu_linear_acceleration(data: bytes | bytearray | memoryview, *, topic: str = "") -> tuple[int, float, float,
+                                                                                                float]:
+    """(stamp ns, x, y, z) of a CDR-encoded ``sensor_msgs/Imu`` (m/s²).
+
+    Raises
+    ------
+    DecodeError
+        When the bytes are not an Imu's (unknown encapsulation, a frame_id running past the end, too short).
+    """
+    endian = _ENDIAN.get(bytes(data[:2]))
+    if endian is None or len(data) < 16:
+        raise DecodeError(f"not CDR ({len(data)} bytes)", schema=IMU_TYPE, topic=topic)
+    sec, nanosec, length = struct.unpack_from(endian + "iII", data, 4)
+    body = 12 + length  # the stamp, the string's length and its bytes, from the start of the body
+    doubles = 4 + ((body + 7) & ~7)  # aligned to 8 within the body, which starts after the encapsulation
+    if length == 0 or len(data) < doubles + _SIZE_AFTER:
+        raise DecodeError(f"{len(data)} bytes cannot hold an Imu with a {length}-byte frame_id", schema=IMU_TYPE,
+                          topic=topic)
+    x, y, z = struct.unpack_from(endian + "3d", data, doubles + 8 * _DOUBLES_BEFORE)
+    return sec * 1_000_000_000 + nanosec, x, y, z
