@@ -57,6 +57,7 @@ def service_specs(
     checkpoint_dir: Path | None = None,
     remap: Sequence[str] = (),
     learning: bool = False,
+    record_wheels: bool = True,
 ) -> list[ServiceSpec]:
     """The router, the processing services and the optional recorder and viewer, as supervised processes.
 
@@ -72,6 +73,9 @@ def service_specs(
     near-to-far learner and its head's classifier run too (``learn``, ``classify_learned``). They are off the
     lockstep path (the map's FrameDone does not wait for them), so nothing is re-sent for them: each restarts alone,
     the frames in flight when one died have no learned classes, and a restarted learner starts from nothing.
+    ``record_wheels`` False leaves the wheels' 100 Hz samples out of the recording, for a replay that has them in
+    its own file (on the bundled 1 Hz traverse replayed at ~10 frames/s they are ~4,400 messages a second, ~30 ms of
+    the recorder's CPU a frame); a live run's must be recorded to be replayed.
     """
     remaps = [arg for item in remap for arg in ("--remap", item)]
     common = ["--connect", endpoint, *remaps] + (["--config", str(config_path)] if config_path else [])
@@ -92,7 +96,8 @@ def service_specs(
         specs.append(ServiceSpec("classify_learned", ["service", "classify", "--modality", T.LEARNED, *stage]))
     if record is not None:
         # the recorder's defaults plus the patch features, whose pixel → patch ids score the run against its labels
-        topics = [*DEFAULT_TOPICS, T.FEATURES]
+        skipped = set() if record_wheels else {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
+        topics = [*(t for t in DEFAULT_TOPICS if t not in skipped), T.FEATURES]
         specs.append(
             ServiceSpec(
                 "record",
@@ -260,7 +265,7 @@ def run_demo(args: argparse.Namespace) -> int:
     checkpoint = fresh_folder(results / f"{args.name}_logs" / "map_checkpoint")
     specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out,
                           live_view=live_view, checkpoint_dir=checkpoint,
-                          learning=learning_runs(config, BundleInfo.of(models).class_names))
+                          learning=learning_runs(config, BundleInfo.of(models).class_names), record_wheels=False)
     supervisor = Supervisor(specs, log_dir=results / f"{args.name}_logs")
     print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")
     supervisor.start()

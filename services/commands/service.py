@@ -28,6 +28,9 @@ log = logging.getLogger(__name__)
 LIVE_QUEUE = 16
 """Inbox of a live stage (messages): when it is full the oldest is dropped; a few frames' worth, so queueing adds at
 most a few frame periods of latency."""
+LEARN_QUEUE = 4096
+"""Inbox of a live ``learn``: it takes every wheel sample (a lost one leaves a gap in a window's spectrum), so it
+holds ~10 s of four wheels at 100 Hz before the oldest is dropped; it is off the lockstep path, latency matters less."""
 LIVE_MAX_PENDING = 4
 """Live features: frames waiting for a missing message (right image, pose) before the oldest is given up."""
 LIVE_GATHER = 8
@@ -65,7 +68,9 @@ def run_stage(args: argparse.Namespace) -> int:
     gather = getattr(node, "frames", None)
     if args.live and isinstance(gather, FrameGather):
         gather.capacity = LIVE_GATHER
-    if args.stage != "map":  # numba kernels compiled (or loaded from its cache) before the first frame
+    if trained or args.stage == "features":
+        # numba kernels compiled (or loaded from its cache) before the first frame (the map, the learner and its
+        # head run none)
         from pipeline.classify import mog_kernel
         from pipeline.features import kernels
 
@@ -78,5 +83,5 @@ def run_stage(args: argparse.Namespace) -> int:
         max_messages=args.max_messages,
         idle_timeout=args.idle_timeout,
         drop_oldest=args.live,
-        queue_size=LIVE_QUEUE if args.live else 64,
+        queue_size=(LEARN_QUEUE if args.stage == "learn" else LIVE_QUEUE) if args.live else 64,
     )

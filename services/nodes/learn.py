@@ -15,9 +15,8 @@ windows it takes are those of the stamps, not of the arrival order (in lockstep 
 frame that waits longer than ``[learn] max_wait_s`` is taken with what came (``late.wheels`` on diagnostics: a
 stream without those wheels learns nothing, and says so).
 
-:class:`LearnedClassifyNode` (``classify --modality learned``) classifies each frame with the version that
-frame made: it waits for the frame's ``ModelVersion``, swaps the head in when the version changed (no restart) and
-records the version in the ``PatchClasses`` (``terrain/class/learned``).
+:class:`~services.nodes.learned.LearnedClassifyNode` (``classify --modality learned``) classifies each frame with
+the version that frame made.
 """
 
 from __future__ import annotations
@@ -36,16 +35,11 @@ from pipeline.proprio.windows import VibrationWindow, WheelWindows
 from schemas import codec
 from schemas import topics as T
 from schemas.imu import imu_linear_acceleration
-from services.io.messages import (
-    ModelVersionData,
-    classes_msg,
-    features_from_msg,
-    model_version_from_msg,
-    model_version_msg,
-)
+from services.io.messages import ModelVersionData, features_from_msg, model_version_msg
 from services.io.poses import OK, RoverPoses
+from services.nodes.learned import frame_patch_features
 from services.runtime.config import LearnSection
-from services.runtime.node import Envelope, FrameGather, Node, SeenSequences, out
+from services.runtime.node import Envelope, Node, SeenSequences, out
 
 log = logging.getLogger(__name__)
 
@@ -63,11 +57,6 @@ def _one_thread():
     if not _CONTROLLER:  # made on first use: it sees the libraries loaded by then (scipy's, scikit-learn's)
         _CONTROLLER.append(ThreadpoolController())
     return _CONTROLLER[0].limit(limits=1)
-
-
-def frame_patch_features(f) -> np.ndarray:
-    """The learner's features of a frame's patches: mean colour and texture, (n, d) float64 (as offline)."""
-    return np.column_stack([f.patch_color, f.patch_texture]).astype(np.float64)
 
 
 def train_wheel_classifier(class_names: tuple[str, ...], config: LearnSection) -> VibrationClassifier:
@@ -228,56 +217,3 @@ class LearnNode(Node):
         x, y = self.config.wheels[wheel]
         point = pose.matrix @ np.array([x, y, 0.0, 1.0])
         return int(np.floor(point[0] / cell_size)), int(np.floor(point[1] / cell_size))
-
-
-@dataclass
-class LearnedClassifyNode(Node):
-    """The learned head on each frame's patches, with the version that frame made (module docstring)."""
-
-    class_names: tuple[str, ...]
-    name = "classify_learned"
-    ends_bad_frames = True
-
-    def __post_init__(self) -> None:
-        super().__init__()
-        self.inputs = (T.FEATURES, T.LEARN_MODEL)
-        self.outputs = (T.CLASS_LEARNED,)
-        self.frames = FrameGather(self.stats)
-        self.head: NearToFarLearner | None = None
-
-    def new_source(self) -> None:
-        """A new source session: the frames gathered and the head are forgotten."""
-        self.frames.clear()
-        self.head = None
-
-    def handle(self, env: Envelope) -> Iterable[Envelope]:
-        """Gather a frame's features and model version; classify once both are there."""
-        if env.topic == T.FEATURES:
-            env.parsed(features_from_msg)
-            slot = "features"
-        else:
-            model = env.parsed(model_version_from_msg)
-            if model.class_names != self.class_names:
-                raise ValueError(f"{T.LEARN_MODEL}: classes {list(model.class_names)}, the stream's are "
-                                 f"{list(self.class_names)}")
-            slot = "model"
-        frame = self.frames.add(env, slot, 2)
-        return [] if frame is None else [self._classify(frame["features"], frame["model"])]
-
-    def _classify(self, feats_env: Envelope, model_env: Envelope) -> Envelope:
-        f = feats_env.parsed(features_from_msg)
-        model = model_env.parsed(model_version_from_msg)
-        if model.state is None:
-            self.head = None
-        elif self.head is None or self.head.version != model.version:
-            self.head = NearToFarLearner.head_from_state(model.state, len(self.class_names))  # swapped in
-        X = frame_patch_features(f)
-        if self.head is None:
-            posteriors = np.full((len(X), len(self.class_names)), np.nan)
-        else:
-            posteriors = self.head.predict_proba(X)
-        # confidence: the head's top posterior (a discriminative head has no density P(y_t)); NaN where none
-        msg = classes_msg(method=T.LEARNED, class_names=self.class_names, features=f, posteriors=posteriors,
-                          confidence=posteriors.max(axis=1), source_time=feats_env.source_time,
-                          model_version=model.version)
-        return out(T.CLASS_LEARNED, msg, feats_env.sequence, feats_env.source_time)

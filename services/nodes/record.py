@@ -102,8 +102,13 @@ def _stamp_ns(msg: object) -> int | None:
 def log_time_ns(env: Envelope, received_ns: int) -> int:
     """The header stamp of ``env`` (TFMessage: its first transform's), else ``received_ns``.
 
-    A payload that does not decode is recorded anyway, at its receipt time.
+    A payload that does not decode is recorded anyway, at its receipt time. The stamp is read from the bytes when
+    the type has a header in front (nothing decoded: the wheels' IMU alone are 400 messages a second).
     """
+    if env.msg is None and env.data is not None:
+        stamp = codec.header_stamp_ns(env.data, env.typename)
+        if stamp is not None:
+            return received_ns if stamp < 0 else stamp
     try:
         msg = env.decode()
     except Exception as exc:  # noqa: BLE001 - record what arrived, even if we cannot read it
@@ -204,6 +209,7 @@ class SplitRecorder:
         self._held: deque[tuple[Envelope, int]] = deque(maxlen=HELD_HEALTH)
         self._odometry_tf = OdometryTf()
         self._order: list[tuple[int, int, float, Envelope, bool]] = []  # (log time, arrival, held since, env, derived)
+        self._full_topics: dict[str, str] = {}  # relative topic -> the recorded one
         self._arrivals = 0
 
     def _part_path(self, index: int) -> Path:
@@ -291,7 +297,9 @@ class SplitRecorder:
             self._first_ns = t
         data = env.encode()
         publish_ns = int(env.source_time * 1e9) if env.source_time > 0 else t
-        topic = T.topic(env.topic, self.namespace)
+        topic = self._full_topics.get(env.topic)
+        if topic is None:  # validated once per topic (the wheels' IMU alone are 400 messages a second)
+            topic = self._full_topics[env.topic] = T.topic(env.topic, self.namespace)
         try:
             self._writer.write_raw(topic, env.typename, data, log_time_ns=t, publish_time_ns=publish_ns)
         except RecordingError as exc:  # anyone on the bus can send anything: skip it, count it, go on

@@ -64,12 +64,15 @@ def build_node(
 
 
 def _learning_node(name: str, config: PipelineConfig, models: TerrainModels | BundleInfo) -> Node:
-    """The ``learn`` stage or the learned head's classifier (:mod:`services.nodes.learn`)."""
-    from services.nodes.learn import LearnedClassifyNode, LearnNode, train_wheel_classifier
-
+    """The ``learn`` stage (:mod:`services.nodes.learn`) or the learned head's classifier
+    (:mod:`services.nodes.learned`, no scikit-learn)."""
     class_names = (models if isinstance(models, BundleInfo) else BundleInfo.of(models)).class_names
     if name == "classify":
+        from services.nodes.learned import LearnedClassifyNode
+
         return LearnedClassifyNode(tuple(class_names))
+    from services.nodes.learn import LearnNode, train_wheel_classifier
+
     return LearnNode(tuple(class_names), config.learn, train_wheel_classifier(tuple(class_names), config.learn))
 
 

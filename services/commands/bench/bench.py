@@ -266,9 +266,10 @@ def in_process_fps(recording: Path, models, n_frames: int = 12) -> float:
 
     frames = [stamp_envelopes(envs) for envs in islice(recording_envelopes(recording), n_frames)]
     inputs = (e for f in frames for e in f)
-    t = time.perf_counter()
-    # the recorder of the zenoh runs listens to its default topics: the same outputs are made here
+    # the recorder of the zenoh runs listens to its default topics: the same outputs are made here (the stages are
+    # built before the clock starts, as the services are before they serve)
     outputs = run_in_process(PipelineConfig(), inputs, models, listeners=DEFAULT_TOPICS)
+    t = time.perf_counter()
     done = sum(1 for e in outputs if e.topic == T.DONE)
     return done / (time.perf_counter() - t)
 
@@ -332,7 +333,8 @@ def scale(frame, models) -> dict:
 
 
 def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
-    """Runs A and B over zenoh and the in-process reference; prints and returns the flat keys."""
+    """Runs A and B over zenoh (and, when the stream runs the near-to-far learner, A again without it: the cost of
+    learning measured in the same run) and the in-process reference; prints and returns the flat keys."""
     from services.commands.bench.bench_e2e import run_e2e  # noqa: PLC0415 - starts processes: only when asked
     from services.io.bundles import BundleInfo  # noqa: PLC0415
     from services.nodes.stages import learning_runs  # noqa: PLC0415
@@ -342,6 +344,8 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
     a = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window,
                 learning=learning)
     b = run_e2e(recording, frames=frames, rate=15.0, live=True, modalities=models.modalities_, learning=learning)
+    a0 = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window,
+                 learning=False) if learning else None
     local = in_process_fps(recording, models)
     print(f"\nend to end over zenoh ({frames} frames, every service its own process"
           f"{', the near-to-far learner too' if learning else ''}):")
@@ -356,9 +360,10 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
     )
     overhead = local / a["fps"] if a["fps"] > 0 else float("inf")
     print(f"  in one process: {local:.2f} frames/s; transport overhead (in-process / zenoh A) {overhead:.2f}")
-    if learning:
+    if a0 is not None:
         print(f"  learned head: classified {a['learned_frames']} of {a['frames_mapped']} mapped frames in A, "
-              f"{b['learned_frames']} of {b['frames_mapped']} in B")
+              f"{b['learned_frames']} of {b['frames_mapped']} in B; A without the learner: {a0['fps']:.2f} frames/s, "
+              f"{sum(a0['cpu_ms_per_frame'].values()):.0f} ms CPU a frame")
     print("  peak RSS (MB): " + ", ".join(f"{n} {v:.0f}" for n, v in a["peak_rss_mb"].items()))
     cpu = a["cpu_ms_per_frame"]
     per_service = ", ".join(f"{n} {v:.1f}" for n, v in cpu.items())
@@ -373,6 +378,7 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
         "in_process_fps": local,
         "e2e_run_a": a,
         "e2e_run_b": b,
+        **({"e2e_fps_without_learning": a0["fps"], "e2e_run_a_without_learning": a0} if a0 is not None else {}),
     }
 
 

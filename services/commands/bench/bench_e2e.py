@@ -88,7 +88,7 @@ def run_e2e(
     endpoint = free_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
         specs = service_specs(endpoint, None, modalities, record=Path(tmp) / "r.mcap", rrd=None, live=live,
-                              learning=learning)
+                              learning=learning, record_wheels=False)  # as the demo: the replayed file has them
         sup = Supervisor(specs, log_dir=work_dir() / "bench_logs" / ("live" if live else "fast"))
         sup.start()
         bus = None

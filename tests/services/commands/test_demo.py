@@ -21,7 +21,7 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
                   "rover/terrain/class/range", "rover/terrain/map", "rover/terrain/done", "rover/terrain/features",
                   "rover/terrain/class/learned", "rover/terrain/learn/model"):
         assert counts[topic] == 3, topic
-    assert counts["rover/wheels/front_left/imu"] >= 200  # the wheels' inputs are recorded with the cameras'
+    assert counts["rover/wheels/front_left/imu"] == 0  # the wheels' samples stay in the replayed recording
     assert counts["rover/diagnostics"] > 0
     # written in log-time order on the recording's clock, whatever order the services' outputs arrived in
     times = [m.log_time_ns for m in open_recording(tmp_path / "t.mcap").messages()]

@@ -12,7 +12,8 @@ from pipeline.proprio.online import NearToFarLearner
 from schemas import topics as T
 from services.io.bundles import read_bundle_info
 from services.io.messages import classes_from_msg, features_from_msg, model_version_from_msg
-from services.nodes.learn import UNSEEN, LearnedClassifyNode, frame_patch_features
+from services.nodes.learn import UNSEEN
+from services.nodes.learned import LearnedClassifyNode, frame_patch_features
 from services.nodes.replay import recording_envelopes
 from services.nodes.stages import build_node
 from services.runtime.config import PipelineConfig
