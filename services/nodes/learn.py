@@ -127,26 +127,36 @@ class LearnNode(Node):
             self.poses.add_tf(env.decode(), topic)
         elif topic == T.TF_STATIC:
             self.poses.add_tf_static(env.decode(), topic)
-        return self._release(final=False)
+        return self._release()
 
     def idle(self) -> Iterable[Envelope]:
         """Frames that waited longer than ``max_wait_s`` for the wheels go in with what came."""
-        return self._release(final=False, timed_out=True)
+        return self._release(timed_out=True)
 
     def _ready(self, stamp_ns: int) -> bool:
         """Whether every wheel has sent a sample at or after ``stamp_ns`` (all its windows ended by then are in)."""
         return all(w.latest_ns is not None and w.latest_ns >= stamp_ns for w in self.wheels.values())
 
-    def _release(self, *, final: bool, timed_out: bool = False) -> list[Envelope]:
+    def _note(self, reason: str) -> None:
+        """Count ``reason`` on diagnostics (not a dropped frame or a bad input: the frame goes on)."""
+        self.stats.reasons[reason] = self.stats.reasons.get(reason, 0) + 1
+
+    def _release(self, *, timed_out: bool = False) -> list[Envelope]:
+        """Take the waiting frames in sequence order while the wheels have passed their stamps (on an idle turn,
+        also those that waited ``max_wait_s``); their ``ModelVersion`` envelopes."""
         outputs = []
         now = time.monotonic()
         while self.waiting:
             seq = min(self.waiting)
             w = self.waiting[seq]
-            if not (final or self._ready(w.stamp_ns)):
+            if not self._ready(w.stamp_ns):
                 if not (timed_out and now - w.since >= self.config.max_wait_s):
                     break
-                self.stats.reasons["late.wheels"] = self.stats.reasons.get("late.wheels", 0) + 1
+                self._note("late.wheels")
+                if self.stats.reasons["late.wheels"] == 1:
+                    log.warning("learn: frame %d taken in after %.1f s without every wheel's signals past its stamp "
+                                "(does the stream carry %s?); counted as late.wheels", seq, now - w.since,
+                                ", ".join(self.imu_topics))
             del self.waiting[seq]
             self.done.add(seq)
             outputs.append(self._take(w.env))
@@ -169,9 +179,8 @@ class LearnNode(Node):
         data = ModelVersionData(
             sequence=env.sequence, stamp_ns=f.stamp_ns, version=self.learner.version, class_names=self.class_names,
             state=self.learner.state() if self.learner.version else None, cell_size=f.grid.cell_size,
-            n_seen=self.learner.n_seen,
-            n_labelled=self.learner.n_labelled, labelled_cells=cells, labelled_classes=classes,
-            labelled_confidence=confidence, update_ms=update_ms)
+            n_seen=self.learner.n_seen, n_labelled=self.learner.n_labelled, labelled_cells=cells,
+            labelled_classes=classes, labelled_confidence=confidence, update_ms=update_ms)
         return out(T.LEARN_MODEL, model_version_msg(data, source_time=env.source_time), env.sequence,
                    env.source_time)
 
@@ -203,16 +212,16 @@ class LearnNode(Node):
     def _cell_under(self, wheel: str, w: VibrationWindow, cell_size: float) -> tuple[int, int] | None:
         """The cell under ``wheel`` at the window's centre, or None (counted) when the window cannot label."""
         if not np.isfinite(w.sinkage):
-            self.stats.reasons["skipped.no_state"] = self.stats.reasons.get("skipped.no_state", 0) + 1
+            self._note("skipped.no_state")
             return None
         if w.speed < self.config.min_speed:
             return None  # a standing wheel feels no terrain: nothing to count
         if self.poses.world is None or self.poses.base is None:
-            self.stats.reasons["skipped.no_pose"] = self.stats.reasons.get("skipped.no_pose", 0) + 1
+            self._note("skipped.no_pose")
             return None
         pose = self.poses.buffer.lookup(self.poses.world, self.poses.base, w.centre_ns, final=True)
         if pose.status != OK:
-            self.stats.reasons["skipped.no_pose"] = self.stats.reasons.get("skipped.no_pose", 0) + 1
+            self._note("skipped.no_pose")
             return None
         x, y = self.config.wheels[wheel]
         point = pose.matrix @ np.array([x, y, 0.0, 1.0])
