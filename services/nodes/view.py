@@ -467,7 +467,8 @@ class ViewNode(Node):
         size = data.cell_size
         boxes = rr.Boxes3D(centers=np.column_stack(((cells + 0.5) * size, np.full(len(cells), 2 * _PATCH_Z))),
                            half_sizes=[0.5 * size, 0.5 * size, _PATCH_Z],
-                           class_ids=np.array(list(self._wheel_labels.values()), dtype=np.uint16), fill_mode="solid")
+                           class_ids=np.array(list(self._wheel_labels.values()), dtype=np.uint16), fill_mode="solid",
+                           show_labels=False)  # hundreds of cells: the colour says the class, the legend its name
         self._log(path, boxes, self._frame_of(msg))
 
     def _ground_patches(self, env: Envelope, msg: Any, xy: np.ndarray, labels: np.ndarray) -> None:
