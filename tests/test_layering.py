@@ -25,7 +25,7 @@ ALLOWED: dict[str, set[str]] = {
     "pipeline.classify": {"pipeline.classes", "pipeline.errors", "pipeline.sensors", "pipeline.features",
                           "pipeline.mapping"},
     "pipeline.evaluation": {"pipeline"},
-    "pipeline.proprio": {"pipeline.classes", "pipeline.errors"},
+    "pipeline.proprio": {"pipeline.classes", "pipeline.errors", "pipeline.features"},  # learns on ground cells
     "pipeline.beach": {"pipeline.classes", "pipeline.errors", "pipeline.sensors", "pipeline.proprio"},
     "schemas": {"schemas"},
     "services": {"services", "pipeline", "schemas"},  # services/__init__

@@ -24,6 +24,7 @@ from pipeline.features.kernels import dense_cell_ids, ground_cell_coordinates, s
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "cell_keys",
     "PatchGrid",
     "block_patches",
     "ground_patches",
@@ -81,6 +82,13 @@ class PatchGrid:
         if self.kind != "ground":
             raise ValueError(f"cell_centers: grid kind is {self.kind!r}, not 'ground'")
         return (self.cells.astype(np.float64) + 0.5) * self.cell_size
+
+
+def cell_keys(cells: np.ndarray) -> np.ndarray:
+    """One int64 per ground cell index (n, 2) -> (n,): x in the high 32 bits, y's 32 bits in the low ones (unique
+    for int32 indices; a key to match, sort or look cells up by)."""
+    c = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    return (c[:, 0] << 32) ^ (c[:, 1] & 0xFFFFFFFF)
 
 
 def _valid_mask(valid: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray | None:

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.features.patches import cell_keys
+
 __all__ = ["FAR_FIELD_M", "NearToFarLearner", "softmax_regression"]
 
 FAR_FIELD_M = (4.0, 8.0)
@@ -66,12 +68,6 @@ def softmax_regression(
     return coef, intercept
 
 
-def _cell_keys(cells: np.ndarray) -> np.ndarray:
-    """(n,) int64 key of each (n, 2) cell index: x in the high 32 bits, y in the low ones."""
-    c = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-    return (c[:, 0] << 32) ^ (c[:, 1] & 0xFFFFFFFF)
-
-
 class NearToFarLearner:
     """What the cameras saw, what the wheels felt, and the remote head learned from them (module docstring).
 
@@ -95,7 +91,9 @@ class NearToFarLearner:
         self.steps = steps
         self._keys = np.zeros(0, np.int64)  # sorted keys of the remembered cells
         self._rows = np.zeros(0, np.int64)  # the row of each sorted key
-        self._row_keys = np.zeros(0, np.int64)  # key of each row
+        # per row, the first self._n in use (the arrays grow by doubling, not by a copy every frame):
+        self._n = 0
+        self._row_keys = np.zeros(0, np.int64)  # the cell's key
         self._sums: np.ndarray | None = None  # (rows, d) sum of the patch features seen in the cell
         self._counts = np.zeros(0, np.int64)
         self._seen_at = np.zeros(0, np.int64)  # the observe() call that last saw the cell
@@ -120,13 +118,14 @@ class NearToFarLearner:
 
     def _rows_of(self, keys: np.ndarray) -> np.ndarray:
         """The row of each key (n,), -1 where the cell is not remembered."""
-        pos = np.minimum(np.searchsorted(self._keys, keys), max(len(self._keys) - 1, 0))
-        found = (self._keys[pos] == keys) if len(self._keys) else np.zeros(len(keys), bool)
-        return np.where(found, self._rows[pos] if len(self._keys) else -1, -1)
+        if not len(self._keys):
+            return np.full(len(keys), -1, np.int64)
+        pos = np.minimum(np.searchsorted(self._keys, keys), len(self._keys) - 1)
+        return np.where(self._keys[pos] == keys, self._rows[pos], -1)
 
     def features_of(self, cell: tuple[int, int]) -> np.ndarray | None:
         """The mean patch feature (d,) the cameras measured in ``cell``; None when it is not remembered."""
-        row = int(self._rows_of(_cell_keys(np.array(cell)))[0])
+        row = int(self._rows_of(cell_keys(np.array(cell)))[0])
         return None if row < 0 else self._sums[row] / self._counts[row]
 
     def observe(self, cells: np.ndarray, features: np.ndarray) -> None:
@@ -138,38 +137,53 @@ class NearToFarLearner:
             raise ValueError(f"features have {features.shape[1]} columns, the cells seen so far "
                              f"{self._sums.shape[1]}")
         ok = np.isfinite(features).all(axis=1)
-        keys, features = _cell_keys(cells[ok]), features[ok]
+        keys, features = cell_keys(cells[ok]), features[ok]
         if self._sums is None:
             self._sums = np.zeros((0, features.shape[1]))
         unique, inverse = np.unique(keys, return_inverse=True)
         rows = self._rows_of(unique)
         new = rows < 0
-        grow = int(new.sum())
-        rows[new] = len(self._row_keys) + np.arange(grow)
+        rows[new] = self._n + np.arange(int(new.sum()))
         at = np.searchsorted(self._keys, unique[new])  # new keys are sorted: one insert keeps the index sorted
         self._keys, self._rows = np.insert(self._keys, at, unique[new]), np.insert(self._rows, at, rows[new])
-        self._row_keys = np.concatenate([self._row_keys, unique[new]])
-        self._sums = np.concatenate([self._sums, np.zeros((grow, self._sums.shape[1]))])
-        self._counts = np.concatenate([self._counts, np.zeros(grow, np.int64)])
-        self._seen_at = np.concatenate([self._seen_at, np.zeros(grow, np.int64)])
+        self._add_rows(unique[new])
         rows = rows[inverse]
         np.add.at(self._sums, rows, features)  # in patch order: the sums of adding them one by one
         np.add.at(self._counts, rows, 1)
         self._seen_at[rows] = self._frames
         self._frames += 1
-        if len(self._row_keys) > self.max_cells:
-            self._forget(len(self._row_keys) - self.max_cells)
+        if self._n > self.max_cells:
+            self._forget(self._n - self.max_cells)
+
+    def _add_rows(self, keys: np.ndarray) -> None:
+        """Rows for new cells ``keys``, zeroed; the arrays double when full."""
+        end = self._n + len(keys)
+        if end > len(self._row_keys):
+            capacity = max(end, 2 * len(self._row_keys), 1024)
+
+            def grown(a: np.ndarray) -> np.ndarray:
+                out = np.zeros((capacity, *a.shape[1:]), a.dtype)
+                out[:self._n] = a[:self._n]
+                return out
+
+            self._row_keys, self._sums, self._counts, self._seen_at = (
+                grown(a) for a in (self._row_keys, self._sums, self._counts, self._seen_at))
+        self._row_keys[self._n:end] = keys
+        self._sums[self._n:end], self._counts[self._n:end], self._seen_at[self._n:end] = 0.0, 0, 0
+        self._n = end
 
     def _forget(self, n: int) -> None:
         """Drop the ``n`` cells seen longest ago (ties: the lower key) and their labels."""
-        drop = np.lexsort((self._row_keys, self._seen_at))[:n]
-        keep = np.ones(len(self._row_keys), bool)
+        m = self._n
+        drop = np.lexsort((self._row_keys[:m], self._seen_at[:m]))[:n]
+        keep = np.ones(m, bool)
         keep[drop] = False
         for key in self._row_keys[drop].tolist():
             self._labels.pop(key, None)
-        self._row_keys, self._sums = self._row_keys[keep], self._sums[keep]
-        self._counts, self._seen_at = self._counts[keep], self._seen_at[keep]
-        self._rows = np.argsort(self._row_keys)  # rows stay in the order cells were first seen
+        self._n = int(keep.sum())
+        for a in (self._row_keys, self._sums, self._counts, self._seen_at):
+            a[:self._n] = a[:m][keep]  # rows stay in the order cells were first seen
+        self._rows = np.argsort(self._row_keys[:self._n])
         self._keys = self._row_keys[self._rows]
 
     def wheel_label(self, cell: tuple[int, int], posterior: np.ndarray, confidence: float) -> bool:
@@ -181,7 +195,7 @@ class NearToFarLearner:
             raise ValueError(f"posterior must be ({self.n_classes},), non-negative, summing to 1, got {posterior}")
         if not 0.0 <= confidence <= 1.0:
             raise ValueError(f"confidence must be in [0, 1], got {confidence}")
-        key = int(_cell_keys(np.array(cell))[0])
+        key = int(cell_keys(np.array(cell))[0])
         if self._rows_of(np.array([key]))[0] < 0:
             return False
         total, weight, crossings = self._labels.get(key, (np.zeros(self.n_classes), 0.0, 0))
@@ -196,7 +210,7 @@ class NearToFarLearner:
         targets = np.array([total / weight for total, weight, _ in labels]).reshape(len(keys), self.n_classes)
         if len(keys) < 2 or len(np.unique(targets.argmax(axis=1))) < 2:
             return self.version
-        X_all = self._sums / self._counts[:, None]
+        X_all = self._sums[:self._n] / self._counts[:self._n, None]
         self.mean_, self.scale_ = X_all.mean(axis=0), np.maximum(X_all.std(axis=0), 1e-9)
         X = (X_all[self._rows_of(np.array(keys, np.int64))] - self.mean_) / self.scale_
         weights = np.array([weight / crossings for _, weight, crossings in labels])

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.features.patches import cell_keys
 from pipeline.mapping.terrain_map import METHODS
 from schemas import codec
 from schemas import topics as T
@@ -229,11 +230,6 @@ class RegressionReport:
         return out
 
 
-def _cell_keys(cells: np.ndarray) -> np.ndarray:
-    c = cells.astype(np.int64)
-    return (c[:, 0] << 32) ^ (c[:, 1] & 0xFFFFFFFF)
-
-
 def _posterior_diff(a: np.ndarray, b: np.ndarray) -> float:
     if a.size == 0:
         return 0.0
@@ -260,7 +256,7 @@ def compare_frame(res: PatchClassesData, base: PatchClassesData) -> tuple[int, f
         ia = ib = np.arange(len(res.cells))
         union = len(res.cells)
     else:
-        ka, kb = _cell_keys(res.cells), _cell_keys(base.cells)
+        ka, kb = cell_keys(res.cells), cell_keys(base.cells)
         _, ia, ib = np.intersect1d(ka, kb, assume_unique=False, return_indices=True)
         union = len(np.union1d(ka, kb))
         note = f"{len(res.cells)} patches vs {len(base.cells)} in the baseline ({len(ia)} common)"

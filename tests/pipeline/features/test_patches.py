@@ -260,3 +260,12 @@ def test_majority_patch_truth():
     np.testing.assert_array_equal(majority_patch_truth(counts, unknown_fraction=0.6)[2], 0)
     with pytest.raises(ValueError, match="counts"):
         majority_patch_truth(np.array([[1, -1]]))
+
+
+def test_cell_keys_are_unique_and_signed_indices_stay_apart():
+    from pipeline.features.patches import cell_keys
+
+    cells = np.array([[0, 0], [0, -1], [-1, 0], [1, 0], [0, 1], [-(2**31), 2**31 - 1], [2**31 - 1, -(2**31)]])
+    keys = cell_keys(cells)
+    assert keys.dtype == np.int64 and len(np.unique(keys)) == len(cells)
+    assert cell_keys(np.array([3, -4]))[0] == (3 << 32) ^ ((-4) & 0xFFFFFFFF)

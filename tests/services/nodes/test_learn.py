@@ -55,7 +55,9 @@ def test_the_models_do_not_depend_on_arrival_order(stream):
     in_order, learn = _models(config, info, envelopes)
     assert [m.sequence for m in in_order] == list(range(FRAMES))
     assert [m.version for m in in_order][:8] == [0] * 8 and in_order[-1].version == 3  # two classes by frame 8
-    assert learn.learner.n_labelled == sum(1 for _ in learn.learner._labels)  # noqa: SLF001 - all seen
+    labelled = {tuple(c) for m in in_order for c, k in zip(m.labelled_cells.tolist(), m.labelled_classes,
+                                                             strict=True) if k != UNSEEN}
+    assert in_order[-1].n_labelled == learn.learner.n_labelled == len(labelled) > 0  # the labels published
     assert sum((m.labelled_classes != UNSEEN).sum() for m in in_order) > 0
     assert in_order[0].labelled_cells.shape == (0, 2)  # no window has ended at the first frame
     features = [e for e in envelopes if e.topic == T.FEATURES]
