@@ -1,8 +1,8 @@
 """A ``sensor_msgs/Imu``'s stamp and linear acceleration read from its CDR bytes, without decoding the message.
 
 The learn service takes every wheel leg's IMU at 100 Hz: four wheels are 400 messages a second of stream time, and
-a replay runs many times faster. rosbags decodes one in ~20-40 µs; the two fields it needs sit at offsets that
-depend only on the ``frame_id``'s length, so they are read in ~1 µs (a test checks the two agree).
+a replay runs many times faster. rosbags decodes one in ~23 µs here; the two fields it needs sit at offsets that
+depend only on the ``frame_id``'s length, so they are read in ~2 µs (a test checks the two agree).
 
 CDR layout after the 4-byte encapsulation: ``header.stamp`` (int32 sec, uint32 nanosec), ``header.frame_id``
 (uint32 length with the NUL, the bytes), padding to 8, then float64s: orientation (4), its covariance (9),
