@@ -11,6 +11,7 @@ samples' stamps.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,10 @@ from pipeline.proprio.classifier import WINDOW_S
 from pipeline.proprio.wheel_signals import IMU_RATE_HZ
 
 __all__ = ["VibrationWindow", "WheelWindows"]
+
+
+def _stamp(state: tuple[int, float, float]) -> int:
+    return state[0]
 
 
 @dataclass(frozen=True)
@@ -94,18 +99,16 @@ class WheelWindows:
             start, end = self.next_start_ns, self.next_start_ns + self.span_ns
             if end > until_ns or self.latest_ns < end - self._period_ns:
                 break  # not ended, or its last sample has not come
-            inside = [i for i, t in enumerate(self._stamps) if start <= t < end]
-            if len(inside) < self.size:
+            # the samples before ``start`` were dropped, so are the states: the window's are a prefix of what is held
+            del self._states[:bisect.bisect_left(self._states, start, key=_stamp)]
+            if bisect.bisect_left(self._stamps, end) < self.size:
                 self.gaps += 1  # not the spectrum of one whole window
             else:
-                states = [s for s in self._states if start <= s[0] < end]
+                states = self._states[:bisect.bisect_left(self._states, end, key=_stamp)]
                 sinkage, speed = (np.mean([s[k] for s in states]) if states else float("nan") for k in (1, 2))
-                first = inside[0]
-                out.append(VibrationWindow(start, end, self._stamps[first + self.hop],
-                                           np.array(self._values[first:first + self.size]), float(sinkage),
-                                           float(speed)))
+                out.append(VibrationWindow(start, end, self._stamps[self.hop], np.array(self._values[:self.size]),
+                                           float(sinkage), float(speed)))
             self.next_start_ns = start + self.hop_ns
-            keep = next((i for i, t in enumerate(self._stamps) if t >= self.next_start_ns), len(self._stamps))
+            keep = bisect.bisect_left(self._stamps, self.next_start_ns)
             del self._stamps[:keep], self._values[:keep]
-            self._states = [s for s in self._states if s[0] >= self.next_start_ns]
         return out
