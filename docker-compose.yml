@@ -77,7 +77,10 @@ services:
     command: >-
       service record --out /data/results/beach.mcap --connect tcp/zenoh:7447
       --topics stereo/left/image_raw stereo/right/image_raw stereo/left/image_raw/compressed
-      stereo/right/image_raw/compressed stereo/left/camera_info stereo/right/camera_info odom tf_static tf
+      stereo/right/image_raw/compressed stereo/left/image_rect_color stereo/right/image_rect_color
+      stereo/left/image_rect_color/compressed stereo/right/image_rect_color/compressed stereo/left/image_rect
+      stereo/right/image_rect stereo/left/image_rect/compressed stereo/right/image_rect/compressed
+      stereo/left/camera_info stereo/right/camera_info odom tf_static tf
       stereo/left/labels wheels/front_left/imu wheels/front_right/imu wheels/rear_left/imu wheels/rear_right/imu
       wheels/front_left/state wheels/front_right/state wheels/rear_left/state wheels/rear_right/state
       terrain/class/color terrain/class/texture terrain/class/range terrain/class/block

@@ -27,8 +27,10 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "camera_info_msg",
+    "compressed_encodings",
     "compressed_image_array",
     "compressed_image_msg",
+    "encoding_layout",
     "encoding_of",
     "field_array",
     "image_array",
@@ -49,6 +51,14 @@ _NAMED: dict[str, tuple[str, int]] = {
     "bgr16": ("u2", 3),
     "rgba16": ("u2", 4),
     "bgra16": ("u2", 4),
+    # Bayer mosaics: one sample a pixel, the pattern names the top-left 2x2 block row by row
+    **{f"bayer_{p}{bits}": ("u1" if bits == 8 else "u2", 1)
+       for p in ("rggb", "bggr", "gbrg", "grbg") for bits in (8, 16)},
+    # YUV 4:2:2, 2 bytes a pixel (chroma shared by pixel pairs): yuv422 is UYVY (as cv_bridge), yuv422_yuy2 YUYV
+    "yuv422": ("u1", 2),
+    "uyvy": ("u1", 2),
+    "yuv422_yuy2": ("u1", 2),
+    "yuyv": ("u1", 2),
 }
 _GENERIC = re.compile(r"^(8U|8S|16U|16S|32S|32F|64F)C(\d+)$")
 _GENERIC_DTYPE = {"8U": "u1", "8S": "i1", "16U": "u2", "16S": "i2", "32S": "i4", "32F": "f4", "64F": "f8"}
@@ -72,6 +82,17 @@ def _parse_encoding(encoding: str) -> tuple[np.dtype, int] | None:
     if m and 1 <= int(m.group(2)) <= 512:
         return np.dtype("<" + _GENERIC_DTYPE[m.group(1)]), int(m.group(2))
     return None
+
+
+def encoding_layout(encoding: str) -> tuple[np.dtype, int] | None:
+    """How :func:`image_array` stores a pixel of a ROS image ``encoding``: (dtype, channels), None if unknown.
+
+    The named encodings of ``sensor_msgs/image_encodings`` (``mono8`` ... ``bgra16``; ``bayer_<pattern>8|16``:
+    uint8/uint16 x 1; ``yuv422``/``uyvy``/``yuv422_yuy2``/``yuyv``: uint8 x 2, the byte pair of each pixel) and
+    the generic ``<depth><type>C<n>`` (``32FC1``, ``16UC3`` ...). The dtype is little endian (``is_bigendian``
+    data is converted by :func:`image_array`).
+    """
+    return _parse_encoding(str(encoding))
 
 
 def encoding_of(array: np.ndarray) -> str:
@@ -170,7 +191,10 @@ def image_array(msg: Any, *, topic: str | None = None, rgb: bool = True) -> np.n
     Parameters
     ----------
     msg : sensor_msgs/msg/Image
-        Any encoding of ``encoding_of`` plus ``bgr8``/``bgra8``/``rgb16``/``bgr16``/... and ``<d><t>C<n>``.
+        Any encoding of ``encoding_of`` plus ``bgr8``/``bgra8``/``rgb16``/``bgr16``/..., ``<d><t>C<n>``, the Bayer
+        mosaics ``bayer_<pattern>8|16`` (as stored: (H, W) uint8/uint16, not demosaiced) and YUV 4:2:2
+        (``yuv422`` = ``uyvy``, ``yuv422_yuy2`` = ``yuyv``: (H, W, 2) uint8, each pixel's byte pair as stored):
+        :func:`encoding_layout`.
     topic : str, optional
         For error messages.
     rgb : bool, keyword-only
@@ -277,27 +301,50 @@ def compressed_image_msg(
     )
 
 
+def compressed_encodings(fmt: str) -> tuple[str, str]:
+    """The encodings an image_transport ``CompressedImage.format`` names: (the image's, the one compressed).
+
+    ``"rgb8; jpeg compressed bgr8"`` gives ``("rgb8", "bgr8")``, ``"bayer_rggb8; jpeg compressed bgr8"``
+    ``("bayer_rggb8", "bgr8")`` (the mosaic was demosaiced before compression), ``"16UC1; compressedDepth png"``
+    ``("16UC1", "")``, a plain ``"jpeg"`` / ``"png"`` ``("", "")``: an empty string where the format says nothing.
+    """
+    text = str(fmt)
+    if ";" not in text:
+        return "", ""
+    original, rest = (part.strip() for part in text.split(";", 1))
+    words = rest.split()
+    lowered = [w.lower() for w in words]
+    stored = words[lowered.index("compressed") + 1] if "compressed" in lowered[:-1] else ""
+    return original, stored
+
+
+def _stores_mosaic_or_yuv(encoding: str) -> bool:
+    return encoding.startswith("bayer_") or encoding in ("yuv422", "uyvy", "yuv422_yuy2", "yuyv")
+
+
 def compressed_image_array(msg: Any, *, topic: str | None = None) -> np.ndarray:
     """Decode a ``sensor_msgs/msg/CompressedImage`` (``cv2.imdecode``) to a new array.
 
     Returns
     -------
     (H, W) or (H, W, 3|4) array
-        uint8 mono, RGB or RGBA (colour images always in RGB order), or uint16 (H, W) for 16-bit PNG. Also
-        reads the plain ``"jpeg"`` / ``"png"`` formats and compressed_depth_image_transport's
-        ``"16UC1; compressedDepth png"``.
+        uint8 mono, RGB or RGBA (colour images always in RGB order), or uint16 (H, W) or (H, W, 3|4) for 16-bit
+        PNG. Also reads the plain ``"jpeg"`` / ``"png"`` formats and compressed_depth_image_transport's
+        ``"16UC1; compressedDepth png"``. A Bayer image compressed as its mosaic decodes to that (H, W) mosaic;
+        :func:`compressed_encodings` says which.
 
     Raises
     ------
     DecodeError
         An unknown ``format`` or ``data`` that OpenCV cannot decode, or a result that contradicts the encoding
-        named in ``format``.
+        ``format`` says was compressed (``... compressed <encoding>``; else the image's own encoding, unless that
+        is a Bayer or YUV one, which may be compressed as the mosaic or as colour).
     """
     schema = typename_of(msg)
     fmt = str(msg.format)
     lower = fmt.lower()
     data = _bytes_of(msg, schema, topic)
-    original = fmt.split(";")[0].strip() if ";" in fmt else ""
+    original, stored = compressed_encodings(fmt)
     if "compresseddepth" in lower:
         if original not in ("16UC1", "mono16") or "png" not in lower:
             raise DecodeError(f"unsupported compressedDepth format {fmt!r} (only 16UC1 png)", schema=schema,
@@ -313,14 +360,14 @@ def compressed_image_array(msg: Any, *, topic: str | None = None) -> np.ndarray:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     elif img.ndim == 3 and img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
-    if original:
-        parsed = _parse_encoding(original)
-        if parsed is not None:
-            dtype, channels = parsed
-            got = 1 if img.ndim == 2 else img.shape[2]
-            if img.dtype.str[1:] != dtype.str[1:] or got != channels:
-                raise DecodeError(f"format says {original} but the image decodes to {img.dtype} with {got} channel(s)",
-                                  schema=schema, topic=topic, field="format")
+    said = stored or ("" if _stores_mosaic_or_yuv(original) else original)
+    parsed = _parse_encoding(said) if said else None
+    if parsed is not None:
+        dtype, channels = parsed
+        got = 1 if img.ndim == 2 else img.shape[2]
+        if img.dtype.str[1:] != dtype.str[1:] or got != channels:
+            raise DecodeError(f"format says {said} but the image decodes to {img.dtype} with {got} channel(s)",
+                              schema=schema, topic=topic, field="format")
     return img
 
 

@@ -37,6 +37,10 @@ __all__ = [
     "LEFT_DEPTH",
     "LEFT_IMAGE",
     "LEFT_IMAGE_COMPRESSED",
+    "LEFT_IMAGE_RECT",
+    "LEFT_IMAGE_RECT_COLOR",
+    "LEFT_IMAGE_RECT_COLOR_COMPRESSED",
+    "LEFT_IMAGE_RECT_COMPRESSED",
     "LATCHED_TOPICS",
     "LEARNED",
     "LEARN_MODEL",
@@ -50,6 +54,10 @@ __all__ = [
     "RIGHT_CAMERA_INFO",
     "RIGHT_IMAGE",
     "RIGHT_IMAGE_COMPRESSED",
+    "RIGHT_IMAGE_RECT",
+    "RIGHT_IMAGE_RECT_COLOR",
+    "RIGHT_IMAGE_RECT_COLOR_COMPRESSED",
+    "RIGHT_IMAGE_RECT_COMPRESSED",
     "TF",
     "TF_STATIC",
     "TOPIC_TYPES",
@@ -69,6 +77,15 @@ LEFT_IMAGE = "stereo/left/image_raw"
 RIGHT_IMAGE = "stereo/right/image_raw"
 LEFT_IMAGE_COMPRESSED = "stereo/left/image_raw/compressed"  # image_transport's name for the compressed stream
 RIGHT_IMAGE_COMPRESSED = "stereo/right/image_raw/compressed"
+# already rectified images, as stereo_image_proc publishes them (mono and colour); image_raw is preferred when both
+LEFT_IMAGE_RECT = "stereo/left/image_rect"
+RIGHT_IMAGE_RECT = "stereo/right/image_rect"
+LEFT_IMAGE_RECT_COLOR = "stereo/left/image_rect_color"
+RIGHT_IMAGE_RECT_COLOR = "stereo/right/image_rect_color"
+LEFT_IMAGE_RECT_COMPRESSED = "stereo/left/image_rect/compressed"
+RIGHT_IMAGE_RECT_COMPRESSED = "stereo/right/image_rect/compressed"
+LEFT_IMAGE_RECT_COLOR_COMPRESSED = "stereo/left/image_rect_color/compressed"
+RIGHT_IMAGE_RECT_COLOR_COMPRESSED = "stereo/right/image_rect_color/compressed"
 LEFT_CAMERA_INFO = "stereo/left/camera_info"
 RIGHT_CAMERA_INFO = "stereo/right/camera_info"
 ODOM = "odom"
@@ -138,6 +155,10 @@ TOPIC_TYPES: dict[str, str] = {
     RIGHT_IMAGE: _IMAGE,
     LEFT_IMAGE_COMPRESSED: "sensor_msgs/msg/CompressedImage",
     RIGHT_IMAGE_COMPRESSED: "sensor_msgs/msg/CompressedImage",
+    **{name: _IMAGE for name in (LEFT_IMAGE_RECT, RIGHT_IMAGE_RECT, LEFT_IMAGE_RECT_COLOR, RIGHT_IMAGE_RECT_COLOR)},
+    **{name: "sensor_msgs/msg/CompressedImage" for name in (
+        LEFT_IMAGE_RECT_COMPRESSED, RIGHT_IMAGE_RECT_COMPRESSED, LEFT_IMAGE_RECT_COLOR_COMPRESSED,
+        RIGHT_IMAGE_RECT_COLOR_COMPRESSED)},
     LEFT_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
     RIGHT_CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
     ODOM: "nav_msgs/msg/Odometry",

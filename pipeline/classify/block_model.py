@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -25,6 +25,7 @@ from pipeline.classify.classifiers import (
 )
 from pipeline.features.blocks import (
     ALL_FAMILIES,
+    COLOR_FAMILIES,
     BlockFeatureConfig,
     ContextConfig,
     assemble_features,
@@ -40,6 +41,8 @@ PREFIX_FAMILY: dict[str, str] = {
     "wav": "wavelet", "lbp": "lbp", "lstd": "local_std", "grad": "gradient", "row": "row",
 }
 """Feature-name prefix -> the block feature family that computes it (a method's prefixes name the families)."""
+GRAY_PREFIXES: tuple[str, ...] = tuple(p for p, fam in PREFIX_FAMILY.items() if fam not in COLOR_FAMILIES)
+"""The prefixes of the families a gray image gives information to: texture and the block row, no colour."""
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,29 @@ class BlockModelConfig:
         own = BlockModelConfig(**{f.name: getattr(self, f.name) for f in fields(BlockModelConfig)})
         own.check_live()
         return own
+
+    @property
+    def uses_colour(self) -> bool:
+        """Whether any of its feature families is a colour one (:data:`~pipeline.features.blocks.COLOR_FAMILIES`)."""
+        return any(f in COLOR_FAMILIES for f in self.features.families)
+
+    def gray_only(self) -> BlockModelConfig:
+        """This method on the families of a gray camera: its prefixes (every family's when None) and ``row_std``
+        without the colour ones (``rgb``, ``chroma``, ``lab``, ``hsv`` of R = G = B carry nothing but the
+        intensity the texture families already see); the same name, so ``[classify] method`` still names it.
+
+        Raises
+        ------
+        ValueError
+            A method of colour families only.
+        """
+        prefixes = tuple(p for p in (self.prefixes if self.prefixes is not None else PREFIX_FAMILY)
+                         if p in GRAY_PREFIXES)
+        if not prefixes:
+            raise ValueError(f"{self.name}: its features are all colour ({', '.join(self.prefixes or ())}); "
+                             "a gray camera needs a method with texture features")
+        row_std = tuple(p for p in self.row_std if p in GRAY_PREFIXES)
+        return replace(self, prefixes=prefixes, row_std=row_std)
 
     @property
     def features(self) -> BlockFeatureConfig:

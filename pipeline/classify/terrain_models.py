@@ -155,6 +155,10 @@ class TerrainModels:
     block : BlockModelConfig, optional
         A learned block classifier trained beside them as the ``block`` modality (fused by the Bayesian and the
         meta-classifier fusion; data fusion keeps the thesis's features, Eq. 24).
+    modalities : sequence of str
+        The thesis modalities to train, of ``color``, ``texture`` and ``range`` (range only when the frames have
+        it): a gray camera's models leave out color, whose features would be R = G = B. The fusion models then fuse
+        the modalities trained (the Bayesian product gives an absent one the factor 1, Eq. 18).
     """
 
     def __init__(
@@ -168,9 +172,15 @@ class TerrainModels:
         seed: int = 0,
         classifier: str = "mog",
         block: BlockModelConfig | None = None,
+        modalities: Sequence[str] = MODALITIES,
     ) -> None:
         if classifier != "mog" and classifier not in CLASSIFIER_TYPES:
             raise ValueError(f"classifier must be mog or one of {', '.join(CLASSIFIER_TYPES)}, got {classifier!r}")
+        unknown = [m for m in modalities if m not in MODALITIES]
+        if unknown or not modalities:
+            raise ValueError(f"modalities must be a non-empty subset of {', '.join(MODALITIES)}, "
+                             f"got {list(modalities)}")
+        self.train_modalities = tuple(m for m in MODALITIES if m in modalities)
         self.classifier = classifier
         self.block = block
         self.setup = setup.with_block() if block is not None else setup
@@ -182,7 +192,8 @@ class TerrainModels:
 
     # ---- training ---------------------------------------------------------------------------------------
     def fit(self, frames: Sequence[FrameFeatures]) -> TerrainModels:
-        """Train color and texture pixel-wise, range and the fusion models patch-wise, on labelled frames."""
+        """Train color and texture pixel-wise, range and the fusion models patch-wise, on labelled frames (of those,
+        the modalities of ``modalities``)."""
         frames = [f for f in frames if f.labels is not None]
         if not frames:
             raise ValueError("frames: no labelled frames to train on")
@@ -191,7 +202,7 @@ class TerrainModels:
         truths = [patch_truth(f, n_classes=n_classes) for f in frames]
         self.classifiers_: dict[str, MoGClassifier] = {}
         self.reference_: dict[str, np.ndarray] = {}
-        for name in ("color", "texture"):
+        for name in (m for m in ("color", "texture") if m in self.train_modalities):
             m = self.setup.modality(name)
             X, y = sample_training_pixels(
                 [getattr(f, name) for f in frames],
@@ -201,7 +212,7 @@ class TerrainModels:
                 rng=rng,
             )
             self._fit_modality(name, X, y, rng)
-        ranged = [f for f in frames if f.has_range]
+        ranged = [f for f in frames if f.has_range] if "range" in self.train_modalities else []
         if ranged:
             m = self.setup.modality("range")
             X = np.concatenate([f.patch_range for f in ranged])
@@ -209,6 +220,9 @@ class TerrainModels:
             y = _map_ids(t, m.truth_to_class)
             ok = (y != UNKNOWN) & np.isfinite(X).all(axis=1)
             self._fit_modality("range", X[ok], y[ok], rng)
+        if not self.classifiers_:
+            raise ValueError(f"frames: none of the modalities {', '.join(self.train_modalities)} can be trained "
+                             "(range needs stereo frames)")
         block_maps = self._fit_block(frames) if self.block is not None else None
         self._build_evaluators()
         thesis = [m for m in self.modalities_ if m != BLOCK]
@@ -350,6 +364,8 @@ class TerrainModels:
                 p[rows], dens = self.evaluators_["range"].posteriors_and_log_density(f.patch_range[rows])
                 c[rows] = density_confidence(dens, self.reference_["range"])
             return p, c, None
+        if name not in self.classifiers_:
+            raise ValueError(f"these models have no {name} classifier (they have {', '.join(self.modalities_)})")
         if stride > 1:
             return self._classify_strided(name, f, stride)
         image = getattr(f, name)

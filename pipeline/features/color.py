@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-__all__ = ["color_features", "intensity"]
+__all__ = ["color_features", "intensity", "is_gray"]
 
 
 def _as_hwc(image: np.ndarray) -> np.ndarray:
@@ -124,3 +124,20 @@ def intensity(image: np.ndarray, *, band: int | None = None, max_value: float | 
     gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     # rounding can lift a saturated pixel a few ulp above 1
     return np.clip(gray, 0.0, 1.0, out=gray)
+
+
+def is_gray(image: np.ndarray, *, step: int = 8) -> bool:
+    """Whether an RGB image is gray: R = G = B on every ``step``-th pixel of every ``step``-th row (a gray camera's
+    frames reach the pipeline as three equal bands).
+
+    Parameters
+    ----------
+    image : (H, W, 3) or (H, W) array
+        A 2-D image is gray.
+    step : int
+        Sampling stride [px] (8: 1/64 of the pixels, enough for a camera image).
+    """
+    if image.ndim == 2:
+        return True
+    sample = image[::step, ::step]
+    return bool(np.array_equal(sample[..., 0], sample[..., 1]) and np.array_equal(sample[..., 1], sample[..., 2]))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import asdict, dataclass, field, fields
+from typing import Any
 
 import cv2
 import numpy as np
@@ -174,6 +175,7 @@ class FrameFeatures:
     range_names: tuple[str, ...] = RANGE_FEATURE_NAMES  # columns of patch_range
     camera_to_world: np.ndarray | None = None  # (4, 4) float64 pose of the left optical frame in the world
     left: np.ndarray | None = None  # (H, W, 3) uint8 left image (block classifier; color's distinct colours)
+    camera_info: Any = None  # the left camera's calibration as the source gave it (services fill it; opaque here)
 
     def patch_blocks(self) -> dict[str, np.ndarray]:
         """Patch features per modality (``color``, ``texture``, ``range``), for data fusion (Eq. 22-24)."""

@@ -23,9 +23,13 @@ def _demo(sub: argparse._SubParsersAction) -> None:
     d = command(sub, "demo", "services.commands.demo:run_demo",
                 "the main job: stream the bundled traverse through every service, record, score",
                 doc="services.commands.demo")
+    d.epilog = DEMO_EXIT_CODES
     add_recording(d, "recording to replay")
     d.add_argument("--config", type=Path, help="pipeline.toml")
-    d.add_argument("--name", default="beach", help="results/<name>.mcap and .rrd (default beach)")
+    add_models(d)
+    d.add_argument("--name", default=None,
+                   help="results/<name>.mcap and .rrd (default: the recording's stem, beach for the bundled one; "
+                   "<stem>-2, -3 ... when results/<stem>.* came from another recording)")
     d.add_argument("--results", type=Path, default=RESULTS_DIR, help="results folder")
     d.add_argument("--max-frames", type=int, help="replay only the first N frames")
     add_remap(d, "rename a topic of the recording to the pipeline's, e.g. /cam/left/image_raw=stereo/left/image_raw "
@@ -44,12 +48,30 @@ def _up(sub: argparse._SubParsersAction) -> None:
                 "start the router and every processing service (and optionally record/view) for a recording or a "
                 "live source; Ctrl-C stops them", doc="services.commands.demo")
     u.add_argument("--config", type=Path, help="pipeline.toml")
+    add_models(u)
     u.add_argument("--listen", default=None, help="router endpoint (default: a free tcp/127.0.0.1 port)")
     u.add_argument("--record", type=Path, help="also record to this MCAP")
     u.add_argument("--save-rrd", type=Path, help="also run the Rerun sink, saving to this .rrd")
     u.add_argument("--live", action="store_true", help="live source: stages drop stale frames (newest wins)")
     add_live_view(u)
     add_input_remap(u)
+
+
+DEMO_EXIT_CODES = """exit status:
+  0    the run mapped frames
+  2    a user error: a bad flag, file, config or model bundle (one line on stderr)
+  3    no topic of the recording matched the left image (the closest topics and the --remap to use are printed),
+       or it has no right image and [features] is not mono (the pipeline.toml lines are printed); nothing started
+  4    the run mapped no frame: why is printed ("0 of 6 frames mapped: 6 refused by features: bad_input ...")
+  130  interrupted (Ctrl-C, SIGTERM)"""
+"""The ``terrain demo --help`` epilog: its exit codes (``services.commands.demo.EXIT_*``; a test checks)."""
+
+
+def add_models(parser: argparse.ArgumentParser) -> None:
+    """``--models DIR`` of ``demo``, ``up`` and the processing stages: the bundle every stage runs."""
+    parser.add_argument("--models", type=Path, default=None, metavar="DIR",
+                        help="model bundle folder (bundle.json + arrays.npz, from `terrain train`; default: the "
+                        "models key of --config, else recordings/beach.models)")
 
 
 def add_live_view(parser: argparse.ArgumentParser) -> None:
@@ -94,6 +116,7 @@ def _service(sub: argparse._SubParsersAction) -> None:
 def _stage(sub: argparse._SubParsersAction, name: str, help_text: str) -> argparse.ArgumentParser:
     p = command(sub, name, "services.commands.service:run_stage", help_text)
     p.add_argument("--config", type=Path, help="pipeline.toml (default: the bundled traverse's settings)")
+    add_models(p)
     p.add_argument("--max-messages", type=int, help="stop after this many inputs")
     p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
     p.add_argument("--live", action="store_true", help="live source: drop the oldest queued input when behind")

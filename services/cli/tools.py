@@ -14,6 +14,8 @@ CLASS_SETUPS = ("beach", "mars")
 """``terrain train --classes``: the class setups of ``pipeline.classify.terrain_models.SETUPS`` (a test checks)."""
 CLASSIFIERS = ("mog", "logistic", "mlp", "gbt")
 """``terrain train --classifier``: the thesis's MoG and ``pipeline.classify.classifiers.CLASSIFIER_TYPES``."""
+INPUT_KINDS = ("auto", "gray", "colour")
+"""``terrain train --input``: ``services.commands.tools.train.INPUT_CHOICES`` (a test checks)."""
 CERT_SERVICES = ("capture", "replay", "features", "classify", "fuse", "map", "record", "view")
 """``terrain certs --names`` default: one identity per service (``services.commands.tools.certs.SERVICES``)."""
 SECRETS_DIR = REPO_ROOT / "deploy" / "secrets"
@@ -70,8 +72,10 @@ def _train(sub: argparse._SubParsersAction) -> None:
                 "patches) and the meta-classifier and data fusion models on the labelled frames of a recording: "
                 "its training segment (marked by `terrain synth`), or all frames with --all. Labels come from the "
                 "recording's labels topic, or from --labels DIR holding <stamp_ns>.png class-id images matched by "
-                "stamp. Writes bundle.json + arrays.npz (no pickle) with the class names and feature "
-                "configuration.")
+                "stamp. A gray recording (every training frame's left image R = G = B) trains texture, range and "
+                "the block method on gray features, without color (--input). Writes bundle.json + arrays.npz (no "
+                "pickle) with the class names, the feature configuration and what it was trained on (gray or "
+                "colour, the image size range, the recording and frame count).")
     p.add_argument("recording", type=Path, help="MCAP, ROS 1 .bag or rosbag2 folder")
     p.add_argument("--out", type=Path, help="bundle folder (default: <recording>.models beside it)")
     p.add_argument("--classes", choices=CLASS_SETUPS, default="beach", help="class setup (default beach)")
@@ -100,20 +104,36 @@ def _train(sub: argparse._SubParsersAction) -> None:
                    "--help`) on the frames' 16 px blocks as the `block` modality, which the stream runs and fuses "
                    "beside color, texture and range ([classify] method; default: [train] block of --config, else "
                    "none)")
+    p.add_argument("--input", dest="input_kind", choices=INPUT_KINDS, default="auto",
+                   help="what the camera gives: auto (default) detects a gray recording (every training frame's left "
+                   "image R = G = B: mono, or gray stored as colour) and trains only what gray images inform: "
+                   "texture, range (stereo), the block method on its gray feature families (no rgb, chroma, lab, "
+                   "hsv) and the fusion of those, no color classifier; gray or colour forces it. The bundle records "
+                   "the input and the training image sizes")
 
 
 def _info(sub: argparse._SubParsersAction) -> None:
     p = command(sub, "info", "services.commands.tools.info:run",
-                "describe a recording (MCAP, ROS 1 bag, rosbag2 folder) and what the pipeline can use",
+                "describe a recording (MCAP, ROS 1 bag, rosbag2 folder) and what the features stage does with its "
+                "frames",
                 "List the topics of a recording with type, count, first/last time and rate, its span, metadata and "
-                "size, say which pipeline modes its topics allow (stereo → full pipeline, left camera only → mono "
-                "mode: color and texture without range, odometry/TF → map, labels → evaluation) and suggest "
-                "--remap options for topics with non-standard names. A truncated MCAP is read up to the cut.")
+                "size; name the topic taken for each input (left/right image, camera_infos, pose source, "
+                "tf_static, labels) and suggest --remap options for topics with non-standard names. Then feed the "
+                "first --frames frames, as replay sends them, through the features stage's own frame assembly with "
+                "the [features] section of --config, and say for each whether it is assembled or refused, with the "
+                "stage's reason and detail (encoding, size, pairing, calibration, pose, camera mount). A left-only "
+                "recording needs [features] mono = true: the two lines are shown. A truncated MCAP is read up to "
+                "the cut.")
     p.add_argument("file", type=Path, help=".mcap file, ROS 1 .bag or rosbag2 folder")
     p.add_argument("--json", action="store_true", help="print a machine-readable JSON document instead")
     add_remap(p)
     p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE,
                    help=f"topic namespace of the pipeline (default: {T.DEFAULT_NAMESPACE})")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="pipeline.toml whose [features] section the frames are assembled with (default: the "
+                   "defaults, as `terrain demo` without --config)")
+    p.add_argument("--frames", type=int, default=6, metavar="N",
+                   help="frames fed through the frame assembly (default 6; 0: none)")
     add_time_range(p)
 
 

@@ -4,13 +4,25 @@
 modality, fuse, map), the recorder and the Rerun sink, each as a supervised process connected as a client; replays
 the bundled traverse in lockstep (frame N+1 only after the map has integrated frame N); records to
 ``results/<name>.mcap`` and ``results/<name>.rrd``; prints the summary (per-modality and fusion accuracy, Table 4-3's
-successive-frame statistics, frames/s, drops, restarts) and exits 0. ``up`` starts the same services for a user's
-recording or a live source and runs until Ctrl-C.
+successive-frame statistics, frames/s, drops, restarts). ``up`` starts the same services for a user's recording or
+a live source and runs until Ctrl-C.
+
+Before starting anything ``demo`` names the topic of the recording taken for each input (left/right image,
+camera_infos, pose source, tf_static, labels) and the model bundle (``--models DIR``, else the config's ``models``;
+every service runs it). ``<name>`` is the recording's stem (``beach`` for the bundled traverse) unless ``--name``
+is given; results of another recording under that name are never overwritten: ``<stem>-2``, ``-3`` ... are used
+(``results/<name>_logs/source.json`` says which recording a name's results came from).
+
+Exit status: 0 the run mapped frames; 2 a user error (a bad flag, file, config or bundle: one line); 3 no topic of
+the recording matched the left image, or it has no right image and ``[features]`` is not mono (the closest topics
+and the ``--remap`` or the ``pipeline.toml`` lines are printed; nothing was started); 4 the run mapped no frame
+(why: the stage and reason of the refusals); 130 interrupted (Ctrl-C, SIGTERM).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import queue
 import shutil
@@ -20,20 +32,20 @@ import time
 import urllib.parse
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from schemas import topics as T
-from services.errors import TerrainError
-from services.io.bundles import BundleInfo
+from services.errors import BundleError, TerrainError
+from services.io.bundles import BundleInfo, read_bundle_info
 from services.io.recording import open_recording, parse_remaps
 from services.nodes.mapping import CHECKPOINT_ENV
 from services.nodes.record import DEFAULT_TOPICS
 from services.nodes.stages import learning_runs, stream_models
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.bus_flags import RERUN_GRPC_PORT, WEB_VIEWER_PORT, input_remap
-from services.runtime.config import load_config
+from services.runtime.config import PipelineConfig, load_config
 from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT
 from services.runtime.router import free_endpoint
 from services.runtime.signals import stop_on_signals
@@ -43,6 +55,19 @@ log = logging.getLogger(__name__)
 
 BEACH = BUNDLED_TRAVERSE
 READY_TIMEOUT_S = 90.0
+
+EXIT_OK = 0
+"""The run mapped frames."""
+EXIT_USER_ERROR = 2
+"""A bad flag, file, config or bundle (``services.cli.main`` prints it in one line)."""
+EXIT_NO_INPUT = 3
+"""No topic of the recording matched the left image, or no right image for a stereo ``[features]``: nothing started."""
+EXIT_NOTHING_MAPPED = 4
+"""The run mapped no frame (every one refused, given up, or none replayed)."""
+EXIT_INTERRUPTED = 130
+"""Ctrl-C or SIGTERM cut the run short."""
+SOURCE_JSON = "source.json"
+"""``results/<name>_logs/source.json``: the recording a name's results came from."""
 
 
 def service_specs(
@@ -58,6 +83,7 @@ def service_specs(
     remap: Sequence[str] = (),
     learning: bool = False,
     record_wheels: bool = True,
+    models: Path | None = None,
 ) -> list[ServiceSpec]:
     """The router, the processing services and the optional recorder and viewer, as supervised processes.
 
@@ -75,11 +101,12 @@ def service_specs(
     the frames in flight when one died have no learned classes, and a restarted learner starts from nothing.
     ``record_wheels`` False leaves the wheels' 100 Hz samples out of the recording, for a replay that has them in
     its own file (on the bundled 1 Hz traverse replayed at ~10 frames/s they are ~4,400 messages a second, ~30 ms of
-    the recorder's CPU a frame); a live run's must be recorded to be replayed.
+    the recorder's CPU a frame); a live run's must be recorded to be replayed. ``models`` (a bundle folder) is given
+    to every processing stage as ``--models`` (None: each takes its config's ``models``).
     """
     remaps = [arg for item in remap for arg in ("--remap", item)]
     common = ["--connect", endpoint, *remaps] + (["--config", str(config_path)] if config_path else [])
-    stage = common + (["--live"] if live else [])
+    stage = common + (["--models", str(models)] if models is not None else []) + (["--live"] if live else [])
     classifiers = tuple(f"classify_{m}" for m in modalities)
     upstream_of_map = ("features", *classifiers, "fuse")
     specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint], restart_with=upstream_of_map)]
@@ -221,13 +248,16 @@ def watching(supervisor: Supervisor, period_s: float = 0.5) -> Iterator[threadin
 
 
 def health_lines(diagnostics: dict[str, dict[str, str]]) -> list[str]:
-    """One line per service that dropped or refused anything, counted per reason (its last health values)."""
+    """One line per service that dropped, refused or abstained from anything, counted per reason (its last health
+    values)."""
     lines = []
     for name, values in sorted(diagnostics.items()):
-        reasons = {k: v for k, v in values.items() if k.startswith(("dropped.", "bad.")) and v not in ("0", "")}
+        reasons = {k: v for k, v in values.items()
+                   if k.startswith(("dropped.", "bad.", "abstained.")) and v not in ("0", "")}
         if reasons or values.get("dropped_from_queue", "0") != "0":
             counts = ", ".join(f"{k} {v}" for k, v in reasons.items())
-            lines.append(f"  {name}: dropped {values.get('dropped', '?')}, bad {values.get('bad', '?')}"
+            abstained = f", abstained {values['abstained']}" if values.get("abstained", "0") != "0" else ""
+            lines.append(f"  {name}: dropped {values.get('dropped', '?')}, bad {values.get('bad', '?')}{abstained}"
                          + (f" ({counts})" if counts else "")
                          + (f", from its queue {values['dropped_from_queue']}" if values.get("dropped_from_queue",
                                                                                               "0") != "0" else ""))
@@ -247,33 +277,189 @@ def print_refused(refused: dict[int, str], given_up: dict[int, str], unanswered:
         print(f"  {unanswered} frames neither mapped nor refused (see the service logs)")
 
 
+def chosen_models(config: PipelineConfig, models: Path | None) -> PipelineConfig:
+    """``config`` with the bundle of ``--models`` (None: its own ``models``), checked before anything starts.
+
+    Raises
+    ------
+    BundleError
+        A path that is not a folder, or a folder without a readable ``bundle.json`` and ``arrays.npz``.
+    """
+    folder = Path(models).resolve() if models is not None else config.models
+    if not folder.is_dir():
+        raise BundleError(f"model bundle {folder}: no such folder (a bundle is a folder holding bundle.json and "
+                          "arrays.npz, written by `terrain train`)")
+    read_bundle_info(folder)  # a missing or unreadable bundle.json, said in one line
+    if not (folder / "arrays.npz").is_file():
+        raise BundleError(f"model bundle {folder}: missing arrays.npz")
+    return replace(config, models=folder)
+
+
+def bundle_line(folder: Path, info: BundleInfo | None = None) -> str:
+    """One line naming the bundle a run uses: its path, classes, modalities and what it was trained on
+    (:meth:`BundleInfo.describe` where the bundle module has it)."""
+    info = info or read_bundle_info(folder)
+    describe = getattr(info, "describe", None)
+    what = describe() if describe is not None else (f"classes {', '.join(info.class_names)}; modalities "
+                                                    f"{', '.join(info.modalities)}")
+    return f"models: {_shown(folder)}: {what}"
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the repository when inside it."""
+    path = Path(path).resolve()
+    return str(path.relative_to(REPO_ROOT)) if path.is_relative_to(REPO_ROOT) else str(path)
+
+
+def recording_stem(recording: Path) -> str:
+    """The name a recording's results take: its file's stem (``beach`` of ``beach.mcap``), a rosbag2 folder's
+    name."""
+    recording = Path(recording)
+    return recording.name if recording.is_dir() else recording.stem
+
+
+def results_source(results: Path, name: str) -> str | None:
+    """The recording the results ``results/<name>.*`` came from (``<name>_logs/source.json``), None when there
+    are none or they do not say (results written before the file existed)."""
+    try:
+        return str(json.loads((results / f"{name}_logs" / SOURCE_JSON).read_text())["recording"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def results_name(results: Path, recording: Path, name: str | None = None) -> tuple[str, str | None]:
+    """The name of a run's results in ``results`` and, when it is not the plain one, why.
+
+    ``name`` (``--name``) is taken as given (the results of another recording under it are replaced, and said so).
+    Else the recording's stem, or ``<stem>-2``, ``<stem>-3`` ... when results under the stem came from another
+    recording (re-running the same recording replaces its own results) or would be the recording itself (a
+    recording inside the results folder).
+
+    Raises
+    ------
+    TerrainError
+        When ``name`` would write over the recording itself.
+    """
+    source = str(Path(recording).resolve())
+
+    def is_the_recording(candidate: str) -> bool:  # results/<name>.mcap would be the recording itself
+        return any(str((results / f"{candidate}{ext}").resolve()) == source for ext in (".mcap", ".rrd"))
+
+    if name is not None:
+        if is_the_recording(name):
+            raise TerrainError(f"--name {name}: {results / name}.mcap is the recording being replayed")
+        owner = results_source(results, name)
+        return name, (None if owner in (None, source) else f"replacing {results / name}.* of {owner} (--name {name})")
+    stem = recording_stem(recording)
+    candidate, n = stem, 1
+    while is_the_recording(candidate) or results_source(results, candidate) not in (None, source):
+        n += 1
+        candidate = f"{stem}-{n}"
+    if candidate == stem:
+        return candidate, None
+    owner = "is the recording itself" if is_the_recording(stem) else f"came from {results_source(results, stem)}"
+    return candidate, f"{results / stem}.* {owner}: this run writes {results / candidate}.*"
+
+
+def claim_results(results: Path, name: str, recording: Path) -> None:
+    """Record that ``results/<name>.*`` come from ``recording`` (``<name>_logs/source.json``)."""
+    logs = results / f"{name}_logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    (logs / SOURCE_JSON).write_text(json.dumps({"recording": str(Path(recording).resolve())}, indent=1) + "\n")
+
+
+def check_inputs(recording: Path, remap: dict[str, str], config: PipelineConfig,
+                 namespace: str = T.DEFAULT_NAMESPACE) -> int | None:
+    """Print the topic of ``recording`` taken for each input role; when the pipeline cannot run on it (no left
+    image, or no right image for a stereo ``[features]``), say why and what to give, and return
+    :data:`EXIT_NO_INPUT` (else None)."""
+    from services.commands.tools import info  # noqa: PLC0415 - the heuristics of `terrain info`
+
+    summary = open_recording(recording, remap=remap).summary()
+    types = {t: s.typename for t, s in summary.topics.items()}
+    roles = info.find_roles(types, namespace=namespace)
+    print(f"inputs of {recording.name}:")
+    for role, what in info.matched_inputs(types, namespace=namespace):
+        unused = role == "right image" and config.features.mono and "right_image" in roles
+        print(f"  {role:<13} {what}" + (" (not used: [features] mono = true)" if unused else ""))
+    if "left_image" not in roles:
+        sources = {t: s.source for t, s in summary.topics.items()}
+        closest, remaps = info.left_image_remaps(types, namespace=namespace, sources=sources)
+        wanted = " or ".join(T.topic(k, namespace) for k in (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED))
+        if not closest:
+            print(f"no topic of {recording} matched the left image ({wanted}), and it has no image topic at all "
+                  "(sensor_msgs/msg/Image or CompressedImage): nothing to classify")
+            return EXIT_NO_INPUT
+        print(f"no topic of {recording} matched the left image ({wanted}); its closest image topics: "
+              f"{', '.join(sources.get(t, t) for t in closest)}. Run it with:")
+        print(f"  terrain demo {recording} " + " ".join(f"--remap {r}" for r in remaps))
+        return EXIT_NO_INPUT
+    if "right_image" not in roles and not config.features.mono:
+        print(f"{recording} has no right image topic, and [features] pairs stereo: every frame would be refused (the "
+              "features stage waits for a right image and its camera_info). For a left-only rig, put these two "
+              "lines in a pipeline.toml and add --config pipeline.toml:")
+        for line in info.MONO_LINES:
+            print(f"    {line}")
+        return EXIT_NO_INPUT
+    return None
+
+
+def nothing_mapped(replayed: int, mapped: int, refused: dict[int, str], given_up: dict[int, str]) -> str | None:
+    """Why a run mapped no frame (``"0 of 6 frames mapped: 6 refused by features: bad_input (frame 0: ...)"``), or
+    None when it mapped some."""
+    if mapped > 0:
+        return None
+    if replayed == 0:
+        return "0 frames mapped: none replayed (no left image in the recording's range, or --max-frames 0)"
+    groups: dict[str, list[tuple[int, str]]] = {}
+    for seq, why in refused.items():
+        stage, _, rest = why.partition(": ")
+        reason, _, detail = rest.partition(": ")
+        groups.setdefault(f"{stage}: {reason}", []).append((seq, detail))
+    for seq, why in given_up.items():
+        if seq not in refused:
+            groups.setdefault("lockstep: given_up", []).append((seq, why))
+    parts = [f"{len(items)} refused by {key} (frame {items[0][0]}: {items[0][1]})" for key, items in groups.items()]
+    unanswered = replayed - sum(len(items) for items in groups.values())
+    if unanswered > 0:
+        parts.append(f"{unanswered} neither mapped nor refused (see the service logs)")
+    return f"0 of {replayed} frames mapped: " + "; ".join(parts)
+
+
 def run_demo(args: argparse.Namespace) -> int:
-    """The streaming demo: start, replay in lockstep, stop, score, print (and with ``--view`` / ``--web`` keep the
-    viewer serving afterwards)."""
+    """The streaming demo: check the inputs and the bundle, start, replay in lockstep, stop, score, print (and with
+    ``--view`` / ``--web`` keep the viewer serving afterwards); returns the exit status (module docstring)."""
     t_start = time.perf_counter()
     remap = parse_remaps(getattr(args, "remap", []))  # a bad FROM=TO is refused before anything starts
-    config = load_config(args.config)
+    config = chosen_models(load_config(args.config), getattr(args, "models", None))
+    if (code := check_inputs(args.recording, remap, config)) is not None:
+        return code
     models = stream_models(config)
+    print(bundle_line(config.models))
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
-    mcap_out, rrd_out = results / f"{args.name}.mcap", (None if args.no_rrd else results / f"{args.name}.rrd")
+    name, why = results_name(results, args.recording, getattr(args, "name", None))
+    if why:
+        print(why)
+    claim_results(results, name, args.recording)
+    mcap_out, rrd_out = results / f"{name}.mcap", (None if args.no_rrd else results / f"{name}.rrd")
     for p in (mcap_out, rrd_out):
         if p is not None and p.exists():
             p.unlink()
     live_view = live_view_of(args)
     endpoint = free_endpoint()
-    checkpoint = fresh_folder(results / f"{args.name}_logs" / "map_checkpoint")
+    checkpoint = fresh_folder(results / f"{name}_logs" / "map_checkpoint")
     specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out,
-                          live_view=live_view, checkpoint_dir=checkpoint,
+                          live_view=live_view, checkpoint_dir=checkpoint, models=config.models,
                           learning=learning_runs(config, BundleInfo.of(models).class_names), record_wheels=False)
-    supervisor = Supervisor(specs, log_dir=results / f"{args.name}_logs")
+    supervisor = Supervisor(specs, log_dir=results / f"{name}_logs")
     print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")
     supervisor.start()
     codes: dict[str, int | None] = {}
     try:
         stats, t_replay, interrupted = _replay_demo(args, supervisor, specs, endpoint, config, remap, live_view)
         codes = supervisor.stop([s.name for s in specs if s.name != "view"] if live_view else None)
-        _print_demo_summary(args, config, models, mcap_out, stats, t_replay, supervisor)
+        summary = _print_demo_summary(args, config, models, mcap_out, stats, t_replay, supervisor)
         if live_view is not None and not interrupted and args.linger != 0:
             linger(live_view, args.linger, supervisor)
     finally:
@@ -285,7 +471,13 @@ def run_demo(args: argparse.Namespace) -> int:
         + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")
         + f"; total {time.perf_counter() - t_start:.0f} s; exit codes {codes}"
     )
-    return 130 if interrupted else 0
+    if interrupted:
+        return EXIT_INTERRUPTED
+    why_none = nothing_mapped(stats.frames, summary.frames, summary.refused, stats.given_up)
+    if why_none is not None:
+        print(why_none)
+        return EXIT_NOTHING_MAPPED
+    return EXIT_OK
 
 
 def _optimize(rrd: Path) -> None:
@@ -334,8 +526,9 @@ def _replay_demo(args: argparse.Namespace, supervisor: Supervisor, specs: list[S
 
 
 def _print_demo_summary(args: argparse.Namespace, config: Any, models: Any, mcap_out: Path, stats: Any,
-                        t_replay: float, supervisor: Supervisor) -> None:
-    """Score the recorded results on the test segment and print the tables, rates, refusals and health."""
+                        t_replay: float, supervisor: Supervisor) -> Any:
+    """Score the recorded results on the test segment and print the tables, rates, refusals and health; returns
+    the :class:`~services.commands.eval.summary.RunSummary`."""
     from services.commands.eval.summary import summarize_run  # noqa: PLC0415
 
     meta = {name: dict(v) for name, v in open_recording(args.recording).summary().metadata}
@@ -352,20 +545,79 @@ def _print_demo_summary(args: argparse.Namespace, config: Any, models: Any, mcap
     print_refused(summary.refused, stats.given_up, stats.frames - summary.frames - len(summary.refused))
     for line in health_lines(summary.diagnostics):
         print(line)
+    return summary
+
+
+INPUT_ROLES: dict[str, tuple[str, ...]] = {
+    "left image": (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED),
+    "right image": (T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED),
+    "camera_infos": (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO),
+    "pose source": (T.ODOM, T.TF),
+    "tf_static": (T.TF_STATIC,),
+    "labels": (T.LEFT_LABELS,),
+}
+"""``terrain up``: the input roles watched on the bus, and the topics that fill each."""
+INPUT_WAIT_S = 30.0
+"""``terrain up``: seconds after the first input message before the roles still unseen are named."""
+
+
+class InputWatch:
+    """``terrain up``: which of the pipeline's inputs arrive on the bus, each role said once, as its first message
+    comes (a live source's topics are not known before it publishes); the roles still missing are named
+    :data:`INPUT_WAIT_S` after the first input came.
+
+    Parameters
+    ----------
+    bus : Bus
+        A client of the run's router (with the services' ``--remap`` as its remap); subscribed to the inputs with a
+        small queue whose oldest messages are dropped, so a camera's images never pile up here.
+    """
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
+        self.inbox: queue.Queue = queue.Queue(maxsize=8)
+        self.seen: dict[str, list[str]] = {}
+        self.first: float | None = None
+        self.warned = False
+        bus.subscribe([t for topics in INPUT_ROLES.values() for t in topics], self.inbox, drop_oldest=True)
+
+    def poll(self, now: float | None = None) -> list[str]:
+        """The lines to print for what arrived since the last call."""
+        lines = []
+        while True:
+            try:
+                env = self.inbox.get_nowait()
+            except queue.Empty:
+                break
+            self.first = time.monotonic() if self.first is None else self.first
+            role = next(r for r, topics in INPUT_ROLES.items() if env.topic in topics)
+            if env.topic not in self.seen.setdefault(role, []):
+                self.seen[role].append(env.topic)
+                lines.append(f"input {role}: {env.topic} ({env.typename})")
+        now = time.monotonic() if now is None else now
+        if not self.warned and self.first is not None and now - self.first > INPUT_WAIT_S:
+            self.warned = True
+            missing = [r for r in INPUT_ROLES if r not in self.seen]
+            if missing:
+                lines.append(f"no {', '.join(missing)} after {INPUT_WAIT_S:.0f} s of input"
+                             + (": nothing is classified; `terrain info FILE` names the topics to --remap"
+                                if "left image" in missing else ""))
+        return lines
 
 
 def run_up(args: argparse.Namespace) -> int:
     """Start the services and supervise them until Ctrl-C (with ``--view`` / ``--web`` the viewer serves the run
-    live)."""
-    config = load_config(args.config)
+    live), saying which inputs arrive; returns 0 (Ctrl-C is how it ends)."""
+    config = chosen_models(load_config(args.config), getattr(args, "models", None))
     models = stream_models(config)
+    print(bundle_line(config.models))
     endpoint = args.listen or free_endpoint()
     checkpoint = fresh_folder(REPO_ROOT / "results" / "up_logs" / "map_checkpoint")
-    input_remap(args.bus_remap, T.DEFAULT_NAMESPACE)  # a bad KEY=TOPIC is refused before anything starts
+    bus_remap = input_remap(args.bus_remap, T.DEFAULT_NAMESPACE)  # a bad KEY=TOPIC is refused before anything starts
     live_view = live_view_of(args)
     specs = service_specs(
         endpoint, args.config, models.modalities_, record=args.record, rrd=args.save_rrd, live=args.live,
-        checkpoint_dir=checkpoint, remap=args.bus_remap, live_view=live_view,
+        checkpoint_dir=checkpoint, remap=args.bus_remap, live_view=live_view, models=config.models,
         learning=learning_runs(config, BundleInfo.of(models).class_names),
     )
     supervisor = Supervisor(specs, log_dir=REPO_ROOT / "results" / "up_logs")
@@ -376,12 +628,20 @@ def run_up(args: argparse.Namespace) -> int:
     )
     for line in live_view.how_to_watch() if live_view is not None else []:
         print(line)
+    bus = None
     try:
         with stop_on_signals(threading.Event()) as stop:
+            wait_listening(endpoint, supervisor)
+            bus = Bus(BusOptions(mode="client", connect=(endpoint,), remap=bus_remap))
+            watch = InputWatch(bus)
             while not stop.wait(1.0):
                 supervisor.poll()
+                for line in watch.poll():
+                    print(line, flush=True)
             print("stopping")
     finally:
+        if bus is not None:
+            bus.close()
         codes = supervisor.stop()
         print(f"restarts: {supervisor.restarts()}; exit codes {codes}")
-    return 0
+    return EXIT_OK

@@ -1,9 +1,10 @@
 """``terrain service NAME``: run one streaming service as its own process, connected through zenoh.
 
 Processing stages (``features``, ``classify --modality M``, ``fuse --method M ...``, ``map``, ``learn``) share the flags
-``--config pipeline.toml``, ``--namespace``, ``--zenoh-config FILE``, ``--connect``, ``--mode``, ``--max-messages``,
-``--idle-timeout`` and ``--live`` (drop the oldest queued input when a stage falls behind, so the newest frame wins;
-default: never drop, as lockstep replay needs). ``replay``, ``record``, ``view``, ``router`` and ``capture`` run
+``--config pipeline.toml``, ``--models DIR`` (the bundle, in place of the config's ``models``), ``--namespace``,
+``--zenoh-config FILE``, ``--connect``, ``--mode``, ``--max-messages``, ``--idle-timeout`` and ``--live`` (drop the
+oldest queued input when a stage falls behind, so the newest frame wins; default: never drop, as lockstep replay
+needs). ``replay``, ``record``, ``view``, ``router`` and ``capture`` run
 through their own modules (flags: :mod:`services.cli.streaming`).
 """
 
@@ -42,6 +43,8 @@ def run_stage(args: argparse.Namespace) -> int:
     """Build one processing stage from its flags and the models, then serve it behind zenoh until stopped."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     config = load_config(args.config)
+    if getattr(args, "models", None) is not None:  # --models: this bundle, not the config's
+        config = replace(config, models=args.models)
     if getattr(args, "mono", False) or getattr(args, "no_pose", False):
         features = replace(
             config.features,

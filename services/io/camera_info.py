@@ -1,7 +1,8 @@
 """``sensor_msgs/CameraInfo`` ⇄ :class:`~pipeline.sensors.camera.PinholeCamera`.
 
 The message itself is built and read field by field in :mod:`schemas.images` (which knows no pipeline type);
-this module is where the pipeline's camera model meets it.
+this module is where the pipeline's camera model meets it. How a camera_info's images are rectified is
+:mod:`services.io.rectification`'s.
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ from schemas.codec import typename_of
 from schemas.errors import DecodeError
 from schemas.images import camera_info_msg
 
-__all__ = ["camera_from_info", "camera_info_for"]
+__all__ = ["DISTORTION_MODELS", "baseline_from_info", "camera_from_info", "camera_info_for", "distortion_model"]
 
-_DISTORTION_MODELS = ("", "plumb_bob", "rational_polynomial")
+DISTORTION_MODELS = ("", "plumb_bob", "rational_polynomial", "equidistant")
+"""The distortion models a camera_info may name ("": none)."""
+_ALIASES = {"fisheye": "equidistant"}  # what some drivers (and Kalibr exports) write for the equidistant model
 
 
 def camera_info_for(
@@ -44,18 +47,29 @@ def camera_info_for(
                            stamp_ns=stamp_ns, frame_id=frame_id, p=P, r=R)
 
 
+def distortion_model(msg: Any) -> str:
+    """The distortion model of a camera_info, ``fisheye`` read as ``equidistant`` (unknown names as written)."""
+    model = str(msg.distortion_model)
+    return _ALIASES.get(model, model)
+
+
 def camera_from_info(msg: Any, *, topic: str | None = None) -> PinholeCamera:
-    """The camera of a ``sensor_msgs/msg/CameraInfo`` (``k``, ``d``, size).
+    """The raw camera of a ``sensor_msgs/msg/CameraInfo`` (``k``, ``d``, size).
 
     Raises
     ------
     DecodeError
-        For a distortion model other than ``plumb_bob``/``rational_polynomial``/none, or an invalid ``k``/``d``.
+        For a distortion model other than ``plumb_bob``/``rational_polynomial``/none (an ``equidistant`` lens is
+        no PinholeCamera's: :mod:`services.io.rectification` rectifies its images), or an invalid ``k``/``d``.
     """
     schema = typename_of(msg)
-    model = str(msg.distortion_model)
-    if model not in _DISTORTION_MODELS:
+    model = distortion_model(msg)
+    if model not in DISTORTION_MODELS:
         raise DecodeError(f"unsupported distortion model {model!r}", schema=schema, topic=topic,
+                          field="distortion_model")
+    if model == "equidistant":
+        raise DecodeError("an equidistant (fisheye) lens has no PinholeCamera model; its rectification has "
+                          "(services.io.rectification)", schema=schema, topic=topic,
                           field="distortion_model")
     try:
         return PinholeCamera.from_camera_info(msg)

@@ -6,7 +6,9 @@ within the tolerance of its stamp (approximate-time matching, as ROS's message_f
 interpolated as soon as the frame has arrived. ``tf_static`` and other topics go with the oldest frame still open.
 Real recorders log each message when it was received (milliseconds after its stamp, each topic with its own delay
 and rate), so a frame is closed once the recording's log time has passed its stamp by ``horizon_ns`` and every
-pose stream has reached its stamp, or by ``pose_horizon_ns`` whatever came. Frames come out in stamp order.
+pose stream has reached its stamp, or by ``pose_horizon_ns`` whatever came. Frames come out in stamp order. A
+recording with its left image on several topics (``image_raw`` and ``image_rect_color``) anchors its frames on the
+most preferred one (the order of :data:`LEFT`); the others ride along with the frame of their stamp.
 """
 
 from __future__ import annotations
@@ -16,8 +18,15 @@ from dataclasses import dataclass, field
 from schemas import topics as T
 from services.runtime.node import Envelope
 
-LEFT = (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED)
-RIGHT = (T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED)
+LEFT = (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED, T.LEFT_IMAGE_RECT_COLOR, T.LEFT_IMAGE_RECT_COLOR_COMPRESSED,
+        T.LEFT_IMAGE_RECT, T.LEFT_IMAGE_RECT_COMPRESSED)
+"""A left image topic, most preferred first: image_raw (raw, then compressed), then the already rectified ones
+(colour first: the pipeline is RGB)."""
+RIGHT = (T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_RECT_COLOR, T.RIGHT_IMAGE_RECT_COLOR_COMPRESSED,
+         T.RIGHT_IMAGE_RECT, T.RIGHT_IMAGE_RECT_COMPRESSED)
+"""A right image topic, most preferred first (as :data:`LEFT`)."""
+RECTIFIED = frozenset((*LEFT[2:], *RIGHT[2:]))
+"""The image topics that come rectified already (``stereo_image_proc``'s ``image_rect[_color]``)."""
 INFOS = (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO)
 DEFAULT_TOLERANCE_NS = 5_000_000
 """Left/right pairing tolerance of recordings, as ``[features] sync_tolerance_ms`` (a stereo head's two images carry
@@ -57,6 +66,7 @@ class GroupedFrame:
 class _Open:
     stamp_ns: int
     envelopes: list[Envelope] = field(default_factory=list)
+    anchor: int = 0  # the rank in LEFT of the left image topic that opened it
 
 
 @dataclass
@@ -88,6 +98,7 @@ class FrameGrouper:
         self.latest_pose: dict[str, int] = {}  # pose stream -> latest stamp seen
         self.cursor = None
         self.sequence = 0
+        self.left_rank: int | None = None  # the most preferred left image topic seen (its rank in LEFT)
 
     def add(self, env: Envelope, stamp_ns: int | None, log_time_ns: int) -> list[GroupedFrame]:
         """Take one message (relative topic, its header stamp or None, its log time); the frames it closes. A stamp
@@ -97,7 +108,12 @@ class FrameGrouper:
         closed = self._close(final=False)
         stamp = stamp_ns or log_time_ns  # no header, or a driver that leaves it at 0: grouped by when it came
         if env.topic in LEFT:
-            self._open_frame(stamp, env)
+            rank = LEFT.index(env.topic)
+            self.left_rank = rank if self.left_rank is None else min(self.left_rank, rank)
+            if rank == self.left_rank:
+                self._open_frame(stamp, env)
+            else:  # a left image on a less preferred topic too (image_rect beside image_raw): it rides along
+                self._match(_Loose(stamp, log_time_ns, env))
         elif env.topic in MATCHED and stamp_ns:
             self._match(_Loose(stamp, log_time_ns, env))
         else:
@@ -116,7 +132,13 @@ class FrameGrouper:
     # ---- placing messages
 
     def _open_frame(self, stamp: int, env: Envelope) -> None:
-        frame = _Open(stamp, [env])
+        rank = LEFT.index(env.topic)
+        lesser = [f for f in self.open if f.anchor > rank and abs(f.stamp_ns - stamp) <= self.tolerance_ns]
+        if lesser:  # its frame was opened by the same image on a less preferred topic: this one anchors it now
+            lesser[0].envelopes.append(env)
+            lesser[0].anchor = rank
+            return
+        frame = _Open(stamp, [env], rank)
         i = next((k for k, f in enumerate(self.open) if f.stamp_ns > stamp), len(self.open))
         self.open.insert(i, frame)
         if i == 0:  # the oldest open frame takes what waited for one
@@ -127,8 +149,8 @@ class FrameGrouper:
         self.matched = [m for m in self.matched if abs(m.stamp_ns - stamp) > self.tolerance_ns]
 
     def _match(self, item: _Loose) -> None:
-        """A right image (camera_info, labels) joins the open frame of the nearest stamp within the tolerance, else
-        waits for its left image."""
+        """A right image (camera_info, labels, a left image on a less preferred topic) joins the open frame of the
+        nearest stamp within the tolerance, else waits for its left image."""
         near = [f for f in self.open if abs(f.stamp_ns - item.stamp_ns) <= self.tolerance_ns]
         if near:
             min(near, key=lambda f: abs(f.stamp_ns - item.stamp_ns)).envelopes.append(item.envelope)

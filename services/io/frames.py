@@ -24,11 +24,11 @@ from pipeline.features.frame import StereoInput
 from pipeline.sensors.camera import PinholeCamera
 from schemas import codec
 from schemas import topics as T
-from schemas.images import compressed_image_array, image_array
-from services.io.camera_info import baseline_from_info, camera_from_info
-from services.io.frame_groups import DEFAULT_TOLERANCE_NS, INFOS, LEFT, RIGHT
+from services.io.camera_images import camera_image, message_pixels
+from services.io.frame_groups import DEFAULT_TOLERANCE_NS, INFOS, LEFT, RECTIFIED, RIGHT
 from services.io.poses import OK, WAIT, CameraPose, RoverPoses
 from services.io.recording import RecordingError, open_recording
+from services.io.rectification import Rectification, Unrectifiable, rectification, stereo_rectification
 
 log = logging.getLogger(__name__)
 
@@ -43,34 +43,10 @@ UNPAIRED, INCOMPLETE, MISMATCHED, NO_POSE = "unpaired", "incomplete", "mismatche
 #: ... and a left image carrying the stamp of another frame's (a camera or driver that does not stamp its images:
 #: its frames would be merged, one image placed with another frame's pose).
 DUPLICATE_STAMP = "duplicate_stamp"
+#: ... and a calibration that cannot give a rectified pair (unknown distortion model, R not a rotation, P no camera
+#: matrix or without a baseline, maps that leave most of the image out): the detail says which.
+UNRECTIFIABLE = "unrectifiable"
 STAMPS_KEPT = 1024  # left image stamps remembered for the duplicate check
-
-
-# ------------------------------------------------------------------------------------------------ calibration, images
-
-
-def camera_image(msg: Any, typename: str, topic: str) -> np.ndarray:
-    """RGB (H, W, 3) uint8 of an Image or CompressedImage (gray is repeated into three bands).
-
-    Raises
-    ------
-    schemas.errors.DecodeError
-        For an image that cannot be decoded.
-    ValueError
-        Naming ``topic``, for an image that is not 8-bit RGB or mono.
-    """
-    img = _image_array(msg, typename, topic)
-    if img.dtype != np.uint8 or (img.ndim == 3 and img.shape[2] != 3):
-        raise ValueError(f"{topic}: the pipeline takes 8-bit RGB or mono images, got {img.dtype} {img.shape}")
-    if img.ndim == 2:  # grayscale cameras feed the RGB pipeline as three equal bands
-        img = np.repeat(img[..., None], 3, axis=2)
-    return img
-
-
-def _image_array(msg: Any, typename: str, topic: str) -> np.ndarray:
-    if typename.endswith("CompressedImage"):
-        return compressed_image_array(msg, topic=topic)
-    return image_array(msg, topic=topic)
 
 
 # ------------------------------------------------------------------------------------------------ assembly
@@ -146,17 +122,19 @@ class FrameStats:
 
 @dataclass(frozen=True)
 class Assembled:
-    """A complete frame, with the publish time of its left image and its camera's frame id."""
+    """A complete frame, with the publish time of its left image, its camera's frame id and its left camera_info
+    (as received: the calibration its images were rectified with)."""
 
     frame: StereoInput
     source_time: float
     frame_id: str
+    camera_info: Any = None
 
 
 @dataclass(frozen=True)
 class Refusal:
-    """A frame given up: ``reason`` is :data:`UNPAIRED`, :data:`INCOMPLETE`, :data:`MISMATCHED`, :data:`NO_POSE` or
-    :data:`DUPLICATE_STAMP`,
+    """A frame given up: ``reason`` is :data:`UNPAIRED`, :data:`INCOMPLETE`, :data:`MISMATCHED`, :data:`NO_POSE`,
+    :data:`DUPLICATE_STAMP` or :data:`UNRECTIFIABLE`,
     ``detail`` says what happened (``"left image at ... ns never paired with a right image within 5 ms"``),
     ``source_time`` is its left image's publish time."""
 
@@ -174,6 +152,8 @@ class _Image:
     source_time: float
     image: np.ndarray
     arrived: float = field(default_factory=time.monotonic)
+    rectified: bool = False  # came on an image_rect topic: not remapped again
+    rank: int = 0  # of its topic among its side's (LEFT, RIGHT: most preferred first)
 
 
 class FrameAssembler:
@@ -182,15 +162,21 @@ class FrameAssembler:
 
     A frame's pose is the rover pose interpolated at its stamp composed with its camera's mount (base_link → the
     camera_info's frame, from ``tf_static``): :class:`services.io.poses.RoverPoses`. Its camera and baseline come
-    from the camera_infos. Frames are given back in the order of their left images.
+    from the camera_infos, as ``stereo_image_proc`` takes them: each image is rectified with its own camera_info's
+    rectifier (:func:`services.io.rectification.rectification`, built once per calibration; an already rectified one
+    passes through untouched), the frame carries the rectified left camera (``P[:3, :3]``), the baseline
+    ``-P_right[0, 3] / P_right[0, 0]`` and the rectified camera's pose (the camera pose composed with ``Rᵀ``:
+    ``x_rect = R x_cam``); label images are rectified nearest-neighbour. Frames are given back in the order of
+    their left images.
     """
 
     def __init__(self, policy: FramePolicy | None = None, *, stats: FrameStats | None = None) -> None:
         self.policy = policy or FramePolicy()
         self.stats = stats if stats is not None else FrameStats()
         self.infos: dict[str, Any] = {}
-        self.camera: PinholeCamera | None = None
+        self.camera: PinholeCamera | None = None  # the rectified left camera of the latest calibration
         self.baseline = 0.0
+        self._rig: tuple[Any, Any, Rectification | None, Rectification | None, str] | None = None
         self.poses = RoverPoses(max_gap_ns=self.policy.max_gap_ns,
                                 max_extrapolation_ns=self.policy.max_extrapolation_ns)
         self.lefts: list[_Image] = []
@@ -227,6 +213,8 @@ class FrameAssembler:
             self.poses.add_tf(msg, topic)
         elif topic == T.ODOM:
             self.poses.add_odometry(msg, topic)
+        elif topic in (*LEFT, *RIGHT) and not self._preferred(topic, msg, sequence):
+            return []
         elif topic in LEFT and (refusal := self._duplicate(msg, sequence, source_time)) is not None:
             return [refusal, *self._decide(flushing=False)]
         elif topic in (*LEFT, *RIGHT, T.LEFT_LABELS):
@@ -259,12 +247,46 @@ class FrameAssembler:
         return decided
 
     def _camera_info(self, topic: str, msg: Any) -> None:
-        camera = camera_from_info(msg, topic=topic)  # refuses a calibration the pipeline cannot use, before keeping it
-        if topic == T.LEFT_CAMERA_INFO:
-            self.camera = camera
-        elif self.policy.stereo:
-            self.baseline = baseline_from_info(msg, topic=topic)
+        try:  # refuses a k or size that is no camera's before keeping it; what cannot rectify ends its frames
+            rectification(msg, topic=topic)
+        except Unrectifiable:
+            pass
         self.infos[topic] = msg
+
+    def _rectification(self) -> tuple[Rectification | None, Rectification | None, str]:
+        """(left, right) rectification of the current camera_infos (right None in mono) and "", or (None, None,
+        why the calibration cannot give a rectified pair); cached while the camera_infos are the same messages."""
+        left = self.infos[T.LEFT_CAMERA_INFO]
+        right = self.infos.get(T.RIGHT_CAMERA_INFO) if self.policy.stereo else None
+        if self._rig is not None and self._rig[0] is left and self._rig[1] is right:
+            return self._rig[2:]
+        try:
+            rect_l, rect_r, baseline = stereo_rectification(left, right)
+            problem = ""
+            self.camera, self.baseline = rect_l.camera, baseline
+        except Unrectifiable as exc:
+            rect_l, rect_r, problem = None, None, exc.detail
+        self._rig = (left, right, rect_l, rect_r, problem)
+        return rect_l, rect_r, problem
+
+    def _preferred(self, topic: str, msg: Any, sequence: int) -> bool:
+        """Whether to keep an image: False when an image of its stamp (a left one: of its frame, the same sequence)
+        waits on a more preferred topic of its side (image_raw beside image_rect: the order of
+        :data:`~services.io.frame_groups.LEFT`); one on a more preferred topic replaces those waiting on the others.
+        Decided per frame, so a stream whose images come on another topic from some frame on loses none."""
+        side = LEFT if topic in LEFT else RIGHT
+        rank, stamp = side.index(topic), codec.stamp_ns(msg.header)
+        images = self.lefts if side is LEFT else self.rights
+
+        def same(i: _Image) -> bool:
+            return abs(i.stamp_ns - stamp) <= self.policy.tolerance_ns and (side is RIGHT or i.sequence == sequence)
+
+        if any(same(i) and i.rank < rank for i in images):
+            log.debug("%s: ignored, the image of its stamp came on %s", topic, side[min(i.rank for i in images
+                                                                                      if same(i))])
+            return False
+        images[:] = [i for i in images if not (same(i) and i.rank > rank)]
+        return True
 
     def _duplicate(self, msg: Any, sequence: int, source_time: float) -> Refusal | None:
         """The refusal of a left image whose stamp another frame (another sequence) has, else None; a re-sent frame
@@ -287,7 +309,7 @@ class FrameAssembler:
     def _image(self, topic: str, typename: str, msg: Any, sequence: int, source_time: float) -> None:
         stamp = codec.stamp_ns(msg.header)
         if topic == T.LEFT_LABELS:
-            self.labels.append(_Image(stamp, sequence, source_time, _image_array(msg, typename, topic)))
+            self.labels.append(_Image(stamp, sequence, source_time, message_pixels(msg, typename, topic)))
             return
         image = camera_image(msg, typename, topic)
         info_topic = T.LEFT_CAMERA_INFO if topic in LEFT else T.RIGHT_CAMERA_INFO
@@ -297,7 +319,9 @@ class FrameAssembler:
                 f"{topic}: image is {image.shape[1]}x{image.shape[0]} but {info_topic} says "
                 f"{info.width}x{info.height} (fields width, height)"
             )
-        (self.lefts if topic in LEFT else self.rights).append(_Image(stamp, sequence, source_time, image))
+        side = LEFT if topic in LEFT else RIGHT
+        (self.lefts if side is LEFT else self.rights).append(
+            _Image(stamp, sequence, source_time, image, rectified=topic in RECTIFIED, rank=side.index(topic)))
 
     # ---- what a frame waits for
 
@@ -380,6 +404,9 @@ class FrameAssembler:
                     f"{right.image.shape[1]}x{right.image.shape[0]} images differ in size",
                     left.source_time,
                 )
+        if problem := self._rectification()[2]:
+            self.stats.unpaired += 1
+            return Refusal(left.sequence, left.stamp_ns, UNRECTIFIABLE, problem, left.source_time)
         return self._assembled(left, right, labels, pose)
 
     def _refuse(self, reason: str, detail: str) -> Refusal:
@@ -408,20 +435,30 @@ class FrameAssembler:
     def _assembled(self, left: _Image, right: _Image | None, labels: np.ndarray | None, pose: CameraPose
                    ) -> Assembled:
         info = self.infos[T.LEFT_CAMERA_INFO]
+        rect_l, rect_r, _ = self._rectification()
         if not pose.posed:
             self.stats.without_pose += 1
+        left_image, right_image, camera_to_world = left.image, None if right is None else right.image, pose.matrix
+        if rect_l.rectifier is not None:  # image_rect topics come rectified: only the camera and pose change
+            camera_to_world = camera_to_world @ rect_l.camera_from_rectified
+            if not left.rectified:
+                left_image = rect_l.rectifier.rectify(left_image)
+                if labels is not None and labels.shape[:2] == left_image.shape[:2]:  # in the raw image's pixels
+                    labels = rect_l.rectifier.rectify_labels(labels)
+        if right is not None and not right.rectified and rect_r is not None and rect_r.rectifier is not None:
+            right_image = rect_r.rectifier.rectify(right_image)
         frame = StereoInput(
             left.sequence,
             left.stamp_ns,
-            left.image,
-            None if right is None else right.image,
-            self.camera,
+            left_image,
+            right_image,
+            rect_l.camera,
             self.baseline if right is not None else 0.0,
-            pose.matrix,
+            camera_to_world,
             labels,
         )
         self.stats.frames += 1
-        return Assembled(frame, left.source_time, info.header.frame_id)
+        return Assembled(frame, left.source_time, info.header.frame_id, info)
 
     def _trim(self) -> None:
         """Beyond ``max_pending`` right (label) images, forget those no waiting frame can use (the newest
@@ -474,7 +511,8 @@ _TYPES = {**{k: IMAGE_TYPES for k in (*LEFT, *RIGHT, T.LEFT_LABELS)}, **{k: {T.T
 @dataclass(frozen=True)
 class InputPlan:
     """What frame assembly takes from a recording: recording topic -> relative input topic, for one left and at most
-    one right image topic (raw preferred over compressed), the camera_infos, the pose source and labels.
+    one right image topic (image_raw preferred over image_rect, raw over compressed: the order of
+    :data:`~services.io.frame_groups.LEFT`), the camera_infos, the pose source and labels.
 
     Attributes
     ----------
@@ -512,9 +550,10 @@ def input_plan(types: Mapping[str, str], namespace: str = T.DEFAULT_NAMESPACE) -
     namespace = recording_namespace(types, namespace)
     candidates = {t: rel for t, rel in relative_topics(types, namespace).items() if types[t] in _TYPES[rel]}
     roles = set(candidates.values())
-    skip = {LEFT[1]} if LEFT[0] in roles else set()
-    skip |= {RIGHT[1]} if RIGHT[0] in roles else set()
-    skip |= {T.TF} if T.ODOM in roles else set()
+    skip = {T.TF} if T.ODOM in roles else set()
+    for side in (LEFT, RIGHT):  # one image topic per side: the most preferred the recording has
+        taken = next((t for t in side if t in roles), None)
+        skip |= {t for t in side if t != taken}
     inputs = {t: rel for t, rel in candidates.items() if rel not in skip}
     return InputPlan(namespace, inputs, tuple(sorted(t for t in types if t not in inputs)))
 

@@ -32,9 +32,11 @@ def _pose_msg(transform: np.ndarray) -> Any:
     )
 
 
-def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom") -> Any:
+def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom", camera_info: Any = None) -> Any:
     """A ``PatchFeatures`` message of one frame (patch ids as a 32SC1 image, features flat float32, the pose
-    ``f.camera_to_world``); its pixel feature images stay behind."""
+    ``f.camera_to_world``, the left ``camera_info`` as received: default ``f.camera_info``, else an empty one); its
+    pixel feature images stay behind."""
+    camera_info = f.camera_info if camera_info is None else camera_info
     if f.camera_to_world is None:
         raise ValueError(f"frame {f.sequence}: features without camera_to_world cannot be sent")
     return codec.make(
@@ -56,6 +58,7 @@ def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom"
         texture_names=["H", "D", "V"],
         texture_means=f.patch_texture.astype(np.float32).ravel(),
         patch_ids=image_msg(f.grid.ids.astype(np.int32), encoding="32SC1", stamp_ns=f.stamp_ns, frame_id=frame_id),
+        camera_info=codec.make("sensor_msgs/msg/CameraInfo") if camera_info is None else camera_info,
     )
 
 
@@ -68,7 +71,8 @@ def _check_length(msg: Any, name: str, expected: int, per: str) -> None:
 def features_from_msg(msg: Any) -> FrameFeatures:
     """Decode a ``PatchFeatures`` message (views on the payload where possible): the frame's
     :class:`~pipeline.features.frame.FrameFeatures` without pixel feature images (``color``, ``texture`` None),
-    coverage 0, with the grid, patch features, ``camera_to_world`` and (ground patches) the cell centres.
+    coverage 0, with the grid, patch features, ``camera_to_world``, (ground patches) the cell centres and the left
+    ``camera_info`` (None when the message carries none: size 0, or written before the field).
 
     Raises
     ------
@@ -102,6 +106,7 @@ def features_from_msg(msg: Any) -> FrameFeatures:
     )
     width_c = len(msg.color_means) // max(n, 1) if n else 3
     camera_to_world = pose_matrix(msg.rover_pose.position, msg.rover_pose.orientation)
+    info = getattr(msg, "camera_info", None)
     return FrameFeatures(
         sequence=int(msg.sequence),
         stamp_ns=codec.stamp_ns(msg.header),
@@ -117,6 +122,7 @@ def features_from_msg(msg: Any) -> FrameFeatures:
         rover_xy=camera_to_world[:2, 3],
         range_names=tuple(msg.range_names) or RANGE_FEATURE_NAMES,
         camera_to_world=camera_to_world,
+        camera_info=info if info is not None and info.width and info.height else None,
     )
 
 
@@ -132,9 +138,11 @@ def classes_msg(
     source_time: float,
     frame_id: str = "odom",
     model_version: int = 0,
+    abstained: str = "",
 ) -> Any:
     """A ``PatchClasses`` message: one method's patch posteriors, ML labels (255 where none) and P(y_t);
-    ``model_version``: the learned model's version that classified them (0: fixed trained models)."""
+    ``model_version``: the learned model's version that classified them (0: fixed trained models); ``abstained``:
+    ``"<reason>: <detail>"`` when the method did not judge the frame (see :func:`abstained_msg`)."""
     n = features.grid.n_patches
     post = np.asarray(posteriors, dtype=np.float32)
     labels = np.full(n, 255, dtype=np.uint8)
@@ -165,7 +173,25 @@ def classes_msg(
         log_density=np.full(n, np.nan, np.float32),
         missing=np.zeros(n, np.uint8) if missing is None else np.asarray(missing, dtype=np.uint8),
         model_version=int(model_version),
+        abstained=abstained,
     )
+
+
+def abstained_msg(*, method: str, class_names: tuple[str, ...], features: FrameFeatures, reason: str, detail: str,
+                  source_time: float, modalities: tuple[str, ...] = ()) -> Any:
+    """The ``PatchClasses`` of a method that cannot judge the frame: NaN posteriors and confidence, labels 255, every
+    modality bit of ``missing`` set, and ``abstained = "<reason>: <detail>"`` (``reason`` a short key, counted
+    ``abstained.<reason>`` on diagnostics). Fusion drops such a modality as one without data (Eq. 18)."""
+    n, k = features.grid.n_patches, len(class_names)
+    return classes_msg(method=method, class_names=class_names, features=features,
+                       posteriors=np.full((n, k), np.nan, np.float32), confidence=np.full(n, np.nan, np.float32),
+                       missing=np.full(n, (1 << len(modalities)) - 1, np.uint8), modalities=modalities,
+                       source_time=source_time, abstained=f"{reason}: {detail}")
+
+
+def abstention_reason(abstained: str) -> str:
+    """The reason key of a ``PatchClasses.abstained`` text (``"gray_input: ..."`` -> ``"gray_input"``)."""
+    return abstained.split(":", 1)[0].strip()
 
 
 @dataclass
@@ -184,6 +210,7 @@ class PatchClassesData:
     camera_to_world: np.ndarray
     kind: str
     model_version: int = 0
+    abstained: str = ""
 
 
 POSTERIOR_SUM_TOLERANCE = 1e-3
@@ -247,6 +274,7 @@ def classes_from_msg(msg: Any) -> PatchClassesData:
         camera_to_world=pose_matrix(msg.rover_pose.position, msg.rover_pose.orientation),
         kind=msg.kind,
         model_version=int(msg.model_version),
+        abstained=str(getattr(msg, "abstained", "")),  # results recorded before the field read as judged
     )
 
 

@@ -561,19 +561,29 @@ class Recording:
         return (self.end_ns is None or first < self.end_ns) and (self.start_ns is None or last >= self.start_ns)
 
     def _typestore_for(self, typename: str, schema_text: str | None) -> Any:
-        """None when the codec knows ``typename``, else a private typestore built from the file's schema text."""
-        if typename in codec.TYPESTORE.fielddefs:
-            return None
+        """None when the codec's ``typename`` is the file's, else a private typestore built from the file's schema
+        text: a foreign type, or another version of one of ours (a results file recorded before a field was added
+        decodes with the fields it has)."""
         if typename in self._foreign:
             return self._foreign[typename]
+        known = typename in codec.TYPESTORE.fielddefs
+        if known and not schema_text:
+            return None
         store = None
-        if schema_text:
-            try:
+        try:
+            types = get_types_from_msg(schema_text, typename) if schema_text else {}
+            if known and _field_names(types.get(typename)) == _field_names(codec.TYPESTORE.fielddefs[typename]):
+                types = {}  # the codec's own version: its typestore (and its fast paths) decode it
+            if types:
                 store = get_typestore(Stores.EMPTY)
-                store.register(get_types_from_msg(schema_text, typename))
-            except Exception as exc:  # rosbags parser errors are not one class
+                store.register(types)
+                if known:
+                    log.info("%s: %s recorded with other fields than this version's: decoded with its own schema",
+                             self.path, typename)
+        except Exception as exc:  # rosbags parser errors are not one class
+            if not known:
                 log.warning("%s: cannot parse the schema of %s (%s); decode() will fail", self.path, typename, exc)
-                store = None
+            store = None
         self._foreign[typename] = store
         return store
 
@@ -872,3 +882,8 @@ __all__ = [
     "recording_start_ns",
     "ros2_topic",
 ]
+
+
+def _field_names(fielddef: Any) -> tuple[str, ...] | None:
+    """The field names of a rosbags type definition (constants, fields), None without one."""
+    return None if fielddef is None else tuple(name for name, _ in fielddef[1])

@@ -31,6 +31,7 @@ from services.io.messages import (
     model_version_from_msg,
 )
 from services.io.recording import RecordedMessage, open_recording
+from services.io.rectification import rectifier_of
 
 log = logging.getLogger(__name__)
 
@@ -211,3 +212,11 @@ def read_results(
     if last_map is not None:
         results.map = grid_map_layers(last_map.decode(), topic=last_map.topic)
     return results
+
+
+def labels_in_patch_pixels(labels: np.ndarray, features: Any) -> np.ndarray:
+    """A frame's (H, W) label image as recorded (the raw camera's pixels) in the pixels of its patches: rectified
+    (nearest class id, 255 outside the raw image) when ``features.camera_info`` says its camera was, else as is."""
+    info = getattr(features, "camera_info", None)
+    rectifier = None if info is None else rectifier_of(info)
+    return labels if rectifier is None else rectifier.rectify_labels(labels)

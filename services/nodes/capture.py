@@ -117,6 +117,21 @@ class Calibration:
         return msgs[0], msgs[1]
 
 
+_EYE_TOPICS = {  # side -> (raw, rectified gray, rectified colour) image topics; compressed: + "/compressed"
+    "left": (T.LEFT_IMAGE, T.LEFT_IMAGE_RECT, T.LEFT_IMAGE_RECT_COLOR),
+    "right": (T.RIGHT_IMAGE, T.RIGHT_IMAGE_RECT, T.RIGHT_IMAGE_RECT_COLOR),
+}
+
+
+def _image_topics(side: str, frame: StereoFrame) -> tuple[str, str]:
+    """Where one eye's image goes: ``image_raw``, or for a head that rectified on board ``image_rect`` (gray) /
+    ``image_rect_color``, as ``stereo_image_proc`` names them (the camera_info stays the raw calibration)."""
+    raw, rect, rect_color = _EYE_TOPICS[side]
+    image = frame.left if side == "left" else frame.right
+    topic = raw if not frame.rectified else rect_color if image.ndim == 3 else rect
+    return topic, f"{topic}/compressed"
+
+
 def frame_envelopes(frame: StereoFrame, sequence: int, calibration: Calibration, *, first: bool,
                     compress: str | None = "jpeg", mount: Mount | None = None, odom: bool = True,
                     source_time: float | None = None) -> list[Envelope]:
@@ -131,7 +146,8 @@ def frame_envelopes(frame: StereoFrame, sequence: int, calibration: Calibration,
     first : bool
         Add ``tf_static`` (the first frame of a run).
     compress : {"jpeg", "png"} or None
-        Images as ``CompressedImage`` on ``image_raw/compressed``, or None for raw ``Image`` on ``image_raw``.
+        Images as ``CompressedImage`` on ``image_raw/compressed``, or None for raw ``Image`` on ``image_raw``
+        (``image_rect[_color]`` for a frame the head rectified: :attr:`StereoFrame.rectified`).
     mount : Mount, optional
         For ``tf_static`` (default :class:`Mount`).
     odom : bool
@@ -159,9 +175,9 @@ def frame_envelopes(frame: StereoFrame, sequence: int, calibration: Calibration,
         envs.append(out(T.TF_STATIC, tf_message(tfs), sequence, t))
     if odom:
         envs.append(out(T.ODOM, odometry_msg(np.eye(4), stamp_ns=s, covariance=STATIC_ODOM_COVARIANCE), sequence, t))
-    images = [(T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED, frame.left, LEFT_FRAME)]
+    images = [(*_image_topics("left", frame), frame.left, LEFT_FRAME)]
     if frame.right is not None:
-        images.append((T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED, frame.right, RIGHT_FRAME))
+        images.append((*_image_topics("right", frame), frame.right, RIGHT_FRAME))
     for raw_topic, compressed_topic, img, frame_id in images:
         if compress:
             msg = compressed_image_msg(img, fmt=compress, quality=JPEG_QUALITY, stamp_ns=s, frame_id=frame_id)

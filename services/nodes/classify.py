@@ -10,6 +10,7 @@ left image's 16 px blocks into the fused classes and averages them over the patc
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
@@ -17,16 +18,21 @@ import numpy as np
 
 from pipeline.classes import BLOCK, STREAM_MODALITIES
 from pipeline.classify.terrain_models import TerrainModels
-from pipeline.features.color import color_features, intensity
+from pipeline.features.color import color_features, intensity, is_gray
 from pipeline.features.frame import FeatureConfig, FrameFeatures
 from pipeline.features.texture import texture_features
 from schemas import codec
 from schemas import topics as T
 from schemas.images import image_msg
-from services.io.messages import classes_msg, features_from_msg
-from services.nodes.features import LEFT, decode_image
+from services.io.messages import abstained_msg, classes_msg, features_from_msg
+from services.nodes.features import LEFT, decode_rectified
 from services.nodes.warm import warm_features
 from services.runtime.node import Envelope, FrameGather, Node, out
+
+log = logging.getLogger(__name__)
+
+#: Abstention reasons (``PatchClasses.abstained``): a gray image into a model that learned from colour.
+GRAY_INPUT = "gray_input"
 
 
 def with_pixel_features(
@@ -70,15 +76,21 @@ class ClassifyNode(Node):
         self.classes = self.models.setup.modality(self.modality).classes
         self.frames = FrameGather(self.stats)
 
-    def _check_colour(self, left: np.ndarray, topic: str) -> None:
-        """Refuse a gray image (R = G = B) when the color model learned from colour: scored, it would look valid and
-        be wrong (on the traverse, color accuracy 92 -> 8 %)."""
-        if self.models.color_trained_on_gray() is not False:
-            return
-        sample = left[::8, ::8]
-        if np.array_equal(sample[..., 0], sample[..., 1]) and np.array_equal(sample[..., 1], sample[..., 2]):
-            raise ValueError(f"{topic}: a gray image into a color model trained on colour images (mono camera? "
-                             "train the models on its images)")
+    def _abstention(self, left: np.ndarray | None) -> tuple[str, str] | None:
+        """Why this modality cannot judge a frame whose left image is ``left`` ((reason, detail)), or None.
+
+        A gray image (R = G = B) into a model that learned from colour (the color classifier, or a block method
+        with colour families): scored, its classes would look valid and be wrong (on the traverse, color accuracy
+        92 -> 8 %). The modality abstains and fusion goes on with the others (Eq. 18 drops its factor).
+        """
+        if left is None or self.modality not in ("color", BLOCK) or not is_gray(left):
+            return None
+        if self.modality == "color" and self.models.color_trained_on_gray() is False:
+            return GRAY_INPUT, "a gray image into a color model trained on colour images"
+        block = getattr(self.models, "block_", None)
+        if self.modality == BLOCK and block is not None and block.config.uses_colour:
+            return GRAY_INPUT, "a gray image into a block method with colour features"
+        return None
 
     def new_source(self) -> None:
         """A new source session: the frames gathered or done are forgotten."""
@@ -105,19 +117,20 @@ class ClassifyNode(Node):
     def _classify(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
         feats_env = slot["features"]
         data = feats_env.parsed(features_from_msg)
-        left = decode_image(slot["left"]) if "left" in slot else None
+        left = decode_rectified(slot["left"], data.camera_info) if "left" in slot else None
         if left is not None and left.shape[:2] != data.grid.ids.shape:
             raise ValueError(
                 f"{slot['left'].topic}: image is {left.shape[1]}x{left.shape[0]} but {T.FEATURES} patch_ids are "
                 f"{data.grid.ids.shape[1]}x{data.grid.ids.shape[0]} (frame {feats_env.sequence})"
             )
-        if self.modality == "color" and left is not None:
-            self._check_colour(left, slot["left"].topic)
+        seq, t = feats_env.sequence, feats_env.source_time
+        if (abstention := self._abstention(left)) is not None:
+            yield self._abstain(data, *abstention, seq, t)
+            return
         f = with_pixel_features(data, left, self.models.feature_config, self.modality)
         image_topic = T.CLASS_IMAGE.get(self.modality)
         wanted = image_topic is not None and self.listened(image_topic)  # the pixel image only for its listeners
         post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride, pixels=wanted)
-        seq, t = feats_env.sequence, feats_env.source_time
         yield out(
             T.CLASS[self.modality],
             classes_msg(
@@ -148,3 +161,13 @@ class ClassifyNode(Node):
                 labels=image_msg(labels, stamp_ns=data.stamp_ns, frame_id="left_camera_optical_frame"),
             )
             yield out(image_topic, msg, seq, t)
+
+    def _abstain(self, data: FrameFeatures, reason: str, detail: str, seq: int, t: float) -> Envelope:
+        """The frame's abstained ``PatchClasses``, counted ``abstained.<reason>``; the first of a reason is logged."""
+        if f"abstained.{reason}" not in self.stats.reasons:
+            log.warning("%s abstains from frame %d on: %s (counted abstained.%s; fusion goes on without it)",
+                        self.name, seq, detail, reason)
+        self.stats.count("abstained", reason)
+        msg = abstained_msg(method=self.modality, class_names=self.classes, features=data, reason=reason,
+                            detail=detail, source_time=t)
+        return out(T.CLASS[self.modality], msg, seq, t)

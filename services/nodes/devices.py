@@ -58,6 +58,10 @@ class StereoFrame:
         STOC disparity [px], NaN = none.
     index : int
         Frames grabbed from this source so far, 0-based (counts across re-opens).
+    rectified : bool
+        The head rectified the images on board (STOC ``rectified`` and ``disparity`` modes): they go out on
+        ``image_rect[_color]`` beside the raw calibration, as ``stereo_image_proc`` publishes them, and are not
+        rectified again.
     """
 
     stamp_ns: int
@@ -65,6 +69,7 @@ class StereoFrame:
     right: np.ndarray | None
     disparity: np.ndarray | None = None
     index: int = 0
+    rectified: bool = False
 
 
 # ------------------------------------------------------------------------------------------------ libdc1394
@@ -336,9 +341,9 @@ class Dc1394Camera:
         index, self._index = self._index, self._index + 1
         if self.stoc == "disparity":
             left, disp = split_disparity(raw, width=w, height=h, dpp=self.dpp, left_byte=self.left_byte)
-            return StereoFrame(stamp, left, None, disp, index)
+            return StereoFrame(stamp, left, None, disp, index, rectified=True)
         left, right = deinterleave(raw, width=w, height=h, left_byte=self.left_byte, bayer=self.bayer)
-        return StereoFrame(stamp, left, right, None, index)
+        return StereoFrame(stamp, left, right, None, index, rectified=self.stoc == "rectified")
 
     def close(self) -> None:
         """Stop transmission and free the camera and the context (safe to call twice)."""

@@ -17,14 +17,18 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterable
 from dataclasses import InitVar, dataclass, field
+from typing import Any
 
 import numpy as np
 
-from pipeline.features.frame import FeatureConfig, extract_features
+from pipeline.features.color import is_gray
+from pipeline.features.frame import FeatureConfig, StereoInput, extract_features
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import SchemaError
 from schemas.images import image_msg, pointcloud_msg
+from services.io.bundles import BundleInfo
+from services.io.frame_groups import RECTIFIED
 from services.io.frames import (
     LEFT,
     MISMATCHED,
@@ -36,6 +40,7 @@ from services.io.frames import (
     camera_image,
 )
 from services.io.messages import features_msg
+from services.io.rectification import rectifier_of
 from services.runtime.config import FeaturesSection
 from services.runtime.node import Envelope, Node, NodeStats, SeenSequences, frame_done_msg, out
 
@@ -48,6 +53,25 @@ CLOUD_STEP = 4  # every 4th pixel in each direction goes into the viewer's point
 def decode_image(env: Envelope) -> np.ndarray:
     """RGB (H, W, 3) uint8 of an Image or CompressedImage envelope (gray is repeated into three bands)."""
     return camera_image(env.decode(), env.typename, env.topic)
+
+
+def decode_rectified(env: Envelope, camera_info: Any | None) -> np.ndarray:
+    """The left image of an envelope as frame assembly gave it to the features: :func:`decode_image`, rectified
+    with ``camera_info``'s cached rectifier (:func:`services.io.rectification.rectifier_of`), so that it lines up
+    with the frame's ``PatchFeatures.patch_ids``. Unchanged when ``camera_info`` is None (a message without one),
+    already rectified, or the image came on an ``image_rect`` topic.
+
+    Raises
+    ------
+    schemas.errors.SchemaError, ValueError
+        For an image that cannot be decoded, a calibration that cannot rectify (``Unrectifiable``) or an image of
+        another size than the calibration's.
+    """
+    image = decode_image(env)
+    if camera_info is None or env.topic in RECTIFIED:
+        return image
+    rectifier = rectifier_of(camera_info, topic=T.LEFT_CAMERA_INFO)
+    return image if rectifier is None else rectifier.rectify(image)
 
 
 def serving_policy(section: FeaturesSection) -> FramePolicy:
@@ -91,6 +115,7 @@ class FeaturesNode(Node):
     config: FeatureConfig = field(default_factory=FeatureConfig)
     policy: InitVar[FramePolicy | None] = None
     publish_clouds: bool = True
+    bundle: BundleInfo | None = None  # what the models were trained on: a frame unlike it is named once
 
     name = "features"
     inputs = (*LEFT, *RIGHT, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF, T.TF_STATIC)
@@ -102,6 +127,7 @@ class FeaturesNode(Node):
         self.frames = FrameAssembler(policy or serving_policy(FeaturesSection()))
         self.done = SeenSequences()
         self.ended: list[Envelope] = []  # FrameDones of the frames refused since the last handle/idle
+        self.mismatches: set[str] = set()  # how frames differed from the models' training input, said once each
 
     def new_source(self) -> None:
         """A new source session: its frames, poses and calibration start afresh."""
@@ -189,6 +215,18 @@ class FeaturesNode(Node):
         done = frame_done_msg(sequence, stamp_ns, stage=self.name, source_time=source_time, ok=False, message=message)
         self.ended.append(out(T.DONE, done, sequence, source_time))
 
+    def _check_training_input(self, frame: StereoInput) -> None:
+        """Say once (a warning, and diagnostics' ``last_error``) how this stream's frames differ from the input the
+        models were trained on (a gray camera into colour models, another image size), if they do."""
+        if self.bundle is None:
+            return
+        h, w = frame.left.shape[:2]
+        why = self.bundle.input_mismatch(is_gray(frame.left), w, h)
+        if why is not None and why not in self.mismatches:
+            self.mismatches.add(why)
+            self.stats.last_error = f"frame {frame.sequence}: {why}"
+            log.warning("features: frame %d: %s (said once)", frame.sequence, why)
+
     def _report_waiting(self) -> None:
         """Beyond the usual cross-key skew (zenoh orders per key; under a backlog the keys drift apart by seconds),
         say on diagnostics what the oldest frame waits for (WARN while they wait)."""
@@ -204,6 +242,7 @@ class FeaturesNode(Node):
     def _features(self, assembled: Assembled) -> Iterable[Envelope]:
         """The frame's ``PatchFeatures`` and, when listened to, its disparity and point cloud."""
         frame, t = assembled.frame, assembled.source_time
+        self._check_training_input(frame)
         f = extract_features(frame, self.config)
         seq, stamp = frame.sequence, frame.stamp_ns
         if f.grid.n_patches == 0:  # a tiny or blank image, no valid disparity: nothing to classify, said so
@@ -213,7 +252,7 @@ class FeaturesNode(Node):
             log.warning("features: %s", self.stats.last_error)
             self._end(seq, stamp, f"no_patches: {why}", t)
             return
-        yield out(T.FEATURES, features_msg(f, source_time=t), seq, t)
+        yield out(T.FEATURES, features_msg(f, source_time=t, camera_info=assembled.camera_info), seq, t)
         if not (self.publish_clouds and f.has_range):
             return
         if self.listened(T.DISPARITY):

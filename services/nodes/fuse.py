@@ -2,7 +2,8 @@
 
 Waits for every modality the models have (``terrain/class/<m>``) and the frame's ``PatchFeatures`` (data fusion's
 features, Eq. 22-24), then publishes ``PatchClasses`` on ``terrain/fused/<method>`` with the posteriors, ML labels,
-P(y_t) (Eq. 34) and the bitmask of modalities that dropped out per patch.
+P(y_t) (Eq. 34) and the bitmask of modalities that dropped out per patch. A modality that abstained from the frame
+(``PatchClasses.abstained``) drops out as one without data; when every modality abstained, so does every method.
 """
 
 from __future__ import annotations
@@ -15,9 +16,12 @@ import numpy as np
 from pipeline.classes import FUSION_METHODS
 from pipeline.classify.terrain_models import TerrainModels
 from schemas import topics as T
-from services.io.messages import checked_classes_from_msg, classes_msg, features_from_msg
+from services.io.messages import abstained_msg, checked_classes_from_msg, classes_msg, features_from_msg
 from services.nodes.warm import warm_features
 from services.runtime.node import Envelope, FrameGather, Node, out
+
+#: The abstention reason of a fusion method whose every modality abstained.
+ALL_ABSTAINED = "all_abstained"
 
 
 @dataclass
@@ -75,12 +79,24 @@ class FuseNode(Node):
                     f"{T.CLASS[m]}: {c.posteriors.shape[0]} patches but {T.FEATURES} has {data.grid.n_patches} "
                     f"(frame {slot[T.FEATURES].sequence}, field n_patches)"
                 )
-        posts = {m: c.posteriors for m, c in classes.items()}
-        confs = {m: c.confidence for m, c in classes.items()}
+        abstained = {m: c.abstained for m, c in classes.items() if c.abstained}
+        judged = {m: c for m, c in classes.items() if m not in abstained}
         seq, t = slot[T.FEATURES].sequence, slot[T.FEATURES].source_time
         names = self.models.setup.classes.names
+        if not judged:  # no modality could judge the frame: every method abstains (the map refuses the frame)
+            detail = "every modality abstained (" + "; ".join(f"{m}: {a}" for m, a in abstained.items()) + ")"
+            for method in self.methods:
+                msg = abstained_msg(method=method, class_names=names, features=data, reason=ALL_ABSTAINED,
+                                    detail=detail, source_time=t, modalities=self.models.fusion_modalities)
+                yield out(T.FUSED[method], msg, seq, t)
+            return
+        # an abstaining modality drops out as one without data: Bayes drops its factor (Eq. 18), meta and data
+        # fusion use the model of the modalities present (data fusion without its patch features too)
+        posts = {m: c.posteriors for m, c in judged.items()}
+        confs = {m: c.confidence for m, c in judged.items()}
+        features = {m: (None if m in abstained else block) for m, block in data.patch_blocks().items()}
         for method in self.methods:
-            post, conf, missing = self.models.fuse(method, posts, confs, data.patch_blocks(), data.grid.n_patches)
+            post, conf, missing = self.models.fuse(method, posts, confs, features, data.grid.n_patches)
             msg = classes_msg(
                 method=method,
                 class_names=names,

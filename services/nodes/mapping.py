@@ -41,7 +41,7 @@ from pipeline.mapping.terrain_map import METHODS, EvictedCells, TerrainMap
 from schemas import codec
 from schemas import topics as T
 from schemas.gridmap import grid_map_msg
-from services.io.messages import checked_classes_from_msg
+from services.io.messages import abstention_reason, checked_classes_from_msg
 from services.runtime.config import ConfigError, MapSection
 from services.runtime.node import Envelope, Node, SeenSequences, frame_done_msg, out
 
@@ -312,6 +312,10 @@ class MapNode(Node):
             return [self._done(seq, t, codec.stamp_ns(env.decode().header), "duplicate")]
         fused = checked_classes_from_msg(env.decode())
         self._check(fused)
+        if fused.abstained:  # no modality could judge the frame: it ends refused, the map unchanged
+            self._mark_done(seq)
+            self.stats.count("dropped", abstention_reason(fused.abstained), fused.abstained)
+            return [self._done(seq, t, fused.stamp_ns, fused.abstained, ok=False)]
         if fused.kind != "ground":
             self._mark_done(seq)
             return [self._done(seq, t, fused.stamp_ns, "image-block patches: no ground registration, not mapped")]
@@ -389,6 +393,6 @@ class MapNode(Node):
         occupancy = occupancy_msg(layers["cost"], lo=lo, resolution=self.resolution, stamp_ns=stamp_ns)
         return [out(T.MAP, grid, seq, t), out(T.MAP_OCCUPANCY, occupancy, seq, t)]
 
-    def _done(self, seq: int, t: float, stamp_ns: int, message: str) -> Envelope:
-        msg = frame_done_msg(seq, stamp_ns, stage="map", source_time=t, message=message, frame_id=FRAME_ID)
+    def _done(self, seq: int, t: float, stamp_ns: int, message: str, *, ok: bool = True) -> Envelope:
+        msg = frame_done_msg(seq, stamp_ns, stage="map", source_time=t, ok=ok, message=message, frame_id=FRAME_ID)
         return out(T.DONE, msg, seq, t)

@@ -44,7 +44,7 @@ def build_node(
         from services.nodes.features import FeaturesNode, serving_policy
 
         feature_config = info.feature_config() if info else models.feature_config
-        return FeaturesNode(feature_config, policy=serving_policy(config.features))
+        return FeaturesNode(feature_config, policy=serving_policy(config.features), bundle=info)
     if name == "classify":
         from services.nodes.classify import ClassifyNode
 

@@ -38,9 +38,12 @@ from pipeline.mapping.terrain_map import METHODS as MAP_METHODS  # the map layer
 from pipeline.proprio.online import FAR_FIELD_M
 from schemas import codec
 from schemas import topics as T
+from schemas.errors import SchemaError
 from schemas.gridmap import grid_map_layers
 from schemas.images import compressed_image_array, image_array, pointcloud_array
+from services.io.camera_images import camera_image
 from services.io.messages import features_from_msg, model_version_from_msg
+from services.io.rectification import rectifier_of
 from services.runtime.node import Envelope, Node
 from services.viewer.convert import (
     DEPTH_RANGE_M,
@@ -68,6 +71,14 @@ _PATH_STEP_M = 0.05  # the path grows by a point once the rover moved this far
 _RATE_WINDOW_S = 3.0  # frames/s over this many seconds of wall time
 _KEEP_FRAMES = 8  # frames of grids / truth kept for class messages that arrive after them
 _ROVER_HALF_SIZE = (0.35, 0.25, 0.15)  # the box drawn at base_link [m]
+#: Already rectified images (stereo_image_proc's ``image_rect[_color]``), shown on their camera's image entity.
+_IMAGE_ENTITY = {
+    **{t: T.LEFT_IMAGE for t in (T.LEFT_IMAGE_RECT_COLOR, T.LEFT_IMAGE_RECT)},
+    **{t: T.RIGHT_IMAGE for t in (T.RIGHT_IMAGE_RECT_COLOR, T.RIGHT_IMAGE_RECT)},
+    **{t: T.LEFT_IMAGE_COMPRESSED for t in (T.LEFT_IMAGE_RECT_COLOR_COMPRESSED, T.LEFT_IMAGE_RECT_COMPRESSED)},
+    **{t: T.RIGHT_IMAGE_COMPRESSED for t in (T.RIGHT_IMAGE_RECT_COLOR_COMPRESSED, T.RIGHT_IMAGE_RECT_COMPRESSED)},
+}
+_SHOWN_AS_IS = ("rgb8", "rgba8", "mono8", "8UC1")  # encodings Rerun shows from the message's pixels
 _OVERLAY_OPACITY = 0.85  # class maps over the picture: the class colours are those of the terrain itself (sand is
 # sand-coloured), so a faint overlay would vanish into the picture; unknown stays transparent
 _POINT_COLOR = (120, 180, 255)
@@ -104,6 +115,7 @@ class ViewNode(Node):
         T.RIGHT_IMAGE,
         T.LEFT_IMAGE_COMPRESSED,
         T.RIGHT_IMAGE_COMPRESSED,
+        *_IMAGE_ENTITY,
         T.LEFT_CAMERA_INFO,
         T.RIGHT_CAMERA_INFO,
         T.LEFT_LABELS,
@@ -153,14 +165,17 @@ class ViewNode(Node):
         self._counters: dict[str, tuple[float, float]] = {}
         self._done_times: list[float] = []  # wall times of the frames ended in the last RATE_WINDOW_S
         self._refused = 0
+        self._abstaining: set[str] = set()  # methods whose overlay shows why they abstained
         self._labels: OrderedDict[int, np.ndarray] = OrderedDict()  # sequence -> label ids
         self._grids: OrderedDict[int, tuple[PatchGrid, np.ndarray | None]] = OrderedDict()  # -> grid, patch truth
         self._waiting: OrderedDict[int, list[tuple[Envelope, Any]]] = OrderedDict()  # patch classes before features
         self._wheel_labels: dict[tuple[int, int], int] = {}  # cell -> the wheels' latest class
+        self._left_info: Any = None  # the latest left camera_info: the left picture is shown rectified with it
         self._handlers = {
             T.LEFT_IMAGE: self._image,
             T.RIGHT_IMAGE: self._image,
             T.LEFT_IMAGE_COMPRESSED: self._compressed,
+            **{t: self._compressed if t.endswith("/compressed") else self._image for t in _IMAGE_ENTITY},
             T.RIGHT_IMAGE_COMPRESSED: self._compressed,
             T.LEFT_CAMERA_INFO: self._camera_info,
             T.RIGHT_CAMERA_INFO: self._camera_info,
@@ -258,13 +273,35 @@ class ViewNode(Node):
     # -- cameras -------------------------------------------------------------------------------------------------
 
     def _image(self, env: Envelope, msg: Any) -> None:
-        pixels = image_array(msg, topic=env.topic)
-        self._log(self.paths.entity(env.topic), rr_image(pixels, msg.encoding))
+        """A camera image as the pipeline sees it: a Bayer mosaic demosaiced, 4:2:2 and 16-bit images in 8-bit RGB
+        (``services.io.camera_images``), the left image_raw rectified; an ``image_rect*`` topic's on the camera's
+        image entity (the views show the camera's image_raw)."""
+        if msg.encoding in _SHOWN_AS_IS:
+            pixels = image_array(msg, topic=env.topic)
+        else:
+            pixels = camera_image(msg, env.typename, env.topic)
+        if env.topic == T.LEFT_IMAGE and (rectifier := self._left_rectifier()) is not None:
+            pixels = rectifier.rectify(pixels)  # in the pixels of the features' patch ids
+        self._log(self.paths.entity(_IMAGE_ENTITY.get(env.topic, env.topic)), rr_image(pixels, msg.encoding))
 
     def _compressed(self, env: Envelope, msg: Any) -> None:
-        """The JPEG / PNG bytes as they came: the viewer decodes them."""
-        self._log(self.paths.entity(env.topic), rr.EncodedImage(contents=_encoded_bytes(env.topic, msg),
-                                                                media_type=_media_type(env.topic, msg)))
+        """The JPEG / PNG bytes as they came: the viewer decodes them (a left image to rectify is decoded here)."""
+        if env.topic == T.LEFT_IMAGE_COMPRESSED and (rectifier := self._left_rectifier()) is not None:
+            pixels = rectifier.rectify(compressed_image_array(msg, topic=env.topic))
+            self._log(self.paths.entity(env.topic), rr_image(pixels, str(msg.format)))
+            return
+        self._log(self.paths.entity(_IMAGE_ENTITY.get(env.topic, env.topic)),
+                  rr.EncodedImage(contents=_encoded_bytes(env.topic, msg), media_type=_media_type(env.topic, msg)))
+
+    def _left_rectifier(self) -> Any:
+        """The rectifier of the latest left camera_info (cached per calibration), None when its images pass through
+        (already rectified, none yet, or a calibration that cannot rectify: features refuses those frames)."""
+        if self._left_info is None:
+            return None
+        try:
+            return rectifier_of(self._left_info, topic=T.LEFT_CAMERA_INFO)
+        except (SchemaError, ValueError):
+            return None
 
     def _camera_info(self, env: Envelope, msg: Any) -> None:
         """The pinhole on the camera entity (parent of image_raw and labels), connecting it to the optical frame;
@@ -275,6 +312,10 @@ class ViewNode(Node):
             raise ValueError(f"{env.topic}: CameraInfo needs a finite k with fx, fy > 0 and a size, got k={k.tolist()}"
                              f" {width}x{height}")
         camera = self.paths.camera(env.topic)
+        if env.topic == T.LEFT_CAMERA_INFO:
+            self._left_info = msg
+            if self._left_rectifier() is not None:  # the left picture is shown rectified: its camera is P's
+                k = np.asarray(msg.p, dtype=np.float64).reshape(3, 4)[:, :3].ravel()
         frame = str(msg.header.frame_id)
         if not self._static_changed(camera, (k.tobytes(), width, height, frame)):
             return
@@ -289,8 +330,11 @@ class ViewNode(Node):
         self._log(camera, pinhole, static=True)
 
     def _ground_truth(self, env: Envelope, msg: Any) -> None:
-        """The labels over the left picture (half transparent), kept a few frames to score the methods."""
+        """The labels over the left picture (half transparent; rectified with it, nearest class id), kept a few frames
+        to score the methods."""
         ids = self._label_ids(env, msg)
+        if (rectifier := self._left_rectifier()) is not None:
+            ids = rectifier.rectify_labels(ids)
         self._context(self.paths.camera(env.topic), self.label_classes.names)
         self._log(self.paths.entity(env.topic), rr.SegmentationImage(ids, opacity=0.5))
         _remember(self._labels, int(env.sequence), ids)
@@ -417,6 +461,9 @@ class ViewNode(Node):
             raise ValueError(f"{env.topic}: PatchClasses without class_names")
         if env.topic in T.FUSED.values():
             self._map_classes = tuple(str(c) for c in msg.class_names)
+        if msg.abstained:
+            self._abstained(env, msg)
+            return
         seq = int(env.sequence)
         if seq in self._grids:
             self._overlay_patches(env, msg)
@@ -424,6 +471,22 @@ class ViewNode(Node):
             _remember(self._waiting, seq, [*self._waiting.get(seq, []), (env, msg)])
         if env.topic == T.FUSED[self.ground_boxes]:
             self._ground_patches(env, msg, centers.reshape(n, 2), labels)
+
+    def _abstained(self, env: Envelope, msg: Any) -> None:
+        """A method that did not judge the frame: its overlay cleared (no older frame's classes over this picture)
+        and the reason written in its place; not scored."""
+        method = str(msg.method) or env.topic.rsplit("/", 1)[-1]
+        path = self.paths.overlay(method)
+        self._log(path, rr.Clear(recursive=False))
+        self._abstaining.add(method)
+        self._log(f"{path}/abstained", rr.Boxes2D(mins=[[0.0, 0.0]], sizes=[[1.0, 1.0]], labels=[
+            f"{method} abstained: {msg.abstained}"], colors=[[255, 160, 0]]))
+
+    def _judged(self, method: str) -> None:
+        """``method`` judged a frame again: the reason it abstained before leaves its overlay."""
+        if method in self._abstaining:
+            self._abstaining.discard(method)
+            self._log(f"{self.paths.overlay(method)}/abstained", rr.Clear(recursive=False))
 
     def _overlay_patches(self, env: Envelope, msg: Any) -> None:
         """Patch labels painted through the frame's grid over the picture; accuracy against the patch truth."""
@@ -436,6 +499,7 @@ class ViewNode(Node):
             path = self.paths.overlay(method)
             self._context(path, msg.class_names, unknown_alpha=0)
             self._log(path, rr.SegmentationImage(paint_patches(labels, grid), opacity=_OVERLAY_OPACITY))
+        self._judged(method)
         if truth is not None and not (method == T.LEARNED and msg.model_version == 0):  # no model yet: no score
             scored = _in_label_ids(labels, msg.class_names, self.label_classes.names)
             if scored is not None:
@@ -508,6 +572,7 @@ class ViewNode(Node):
         path = self.paths.overlay(modality)
         self._context(path, msg.class_names, unknown_alpha=0)
         self._log(path, rr.SegmentationImage(labels, opacity=_OVERLAY_OPACITY))
+        self._judged(modality)
         if self.posteriors:
             finite = np.isfinite(probabilities).all(axis=2) if finite is None else finite
             best = np.where(finite, np.nanmax(np.where(finite[..., None], probabilities, 0), axis=2), 0)

@@ -116,6 +116,7 @@ class NodeStats:
     queue_dropped: int = 0
     duplicates: int = 0
     bad: int = 0
+    abstained: int = 0
     waiting: int = 0
     last_error: str = ""
     reasons: dict[str, int] = field(default_factory=dict)
@@ -131,8 +132,9 @@ class NodeStats:
         return bool(self.bad or self.dropped or self.queue_dropped or self.waiting >= self.WAITING_WARN)
 
     def count(self, kind: str, reason: str, message: str = "") -> None:
-        """One frame or input ``"dropped"`` or ``"bad"`` for ``reason`` (a short key, e.g. ``unpaired``), counted
-        per reason on diagnostics (``dropped.unpaired``); ``message`` becomes ``last_error``."""
+        """One frame or input ``"dropped"`` or ``"bad"``, or one frame a classifier ``"abstained"`` from, for
+        ``reason`` (a short key, e.g. ``unpaired``, ``gray_input``), counted per reason on diagnostics
+        (``dropped.unpaired``, ``abstained.gray_input``); ``message`` becomes ``last_error``."""
         setattr(self, kind, getattr(self, kind) + 1)
         key = f"{kind}.{reason}"
         self.reasons[key] = self.reasons.get(key, 0) + 1
@@ -153,6 +155,7 @@ class NodeStats:
             "dropped_from_queue": self.queue_dropped,
             "duplicates": self.duplicates,
             "bad": self.bad,
+            "abstained": self.abstained,
             "waiting": self.waiting,
             **dict(sorted(self.reasons.items())),
             "processing_ms_p50": pct(self.processing_ms, 50),

@@ -23,7 +23,7 @@ DIAGNOSTIC_GROUPS: dict[str, str] = {
     "throughput": "frames/s end to end, messages/s per stage",
     "latency": "source → stage, ms",
     "processing": "ms a message",
-    "problems": "dropped, refused, waiting",
+    "problems": "dropped, refused, abstained, waiting",
     "counts": "messages in/out",
 }
 """Time-series groups of the diagnostics (one plot each), with their units."""

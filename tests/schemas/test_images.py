@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -62,7 +63,9 @@ def test_image_explicit_encoding_and_mismatch():
     with pytest.raises(ValueError, match="'rgb8' needs uint8 with 3 channel"):
         images.image_msg(depth_mm, encoding="rgb8", stamp_ns=0, frame_id="cam")
     with pytest.raises(ValueError, match="not a supported ROS image encoding"):
-        images.image_msg(depth_mm, encoding="bayer_rggb16", stamp_ns=0, frame_id="cam")
+        images.image_msg(depth_mm, encoding="nv21", stamp_ns=0, frame_id="cam")
+    with pytest.raises(ValueError, match="'yuv422' needs uint8 with 2 channel"):
+        images.image_msg(depth_mm, encoding="yuv422", stamp_ns=0, frame_id="cam")
     with pytest.raises(ValueError, match="no ROS encoding"):
         images.image_msg(np.zeros((2, 2), dtype=bool), stamp_ns=0, frame_id="cam")
     with pytest.raises(ValueError, match=r"\(H, W\) or \(H, W, C\)"):
@@ -113,9 +116,34 @@ def test_bgr8_is_returned_in_rgb_order():
     assert (out[..., 3] == 7).all()
 
 
+@pytest.mark.parametrize(
+    ("encoding", "dtype", "channels"),
+    [("bayer_rggb8", np.uint8, 1), ("bayer_bggr8", np.uint8, 1), ("bayer_gbrg8", np.uint8, 1),
+     ("bayer_grbg8", np.uint8, 1), ("bayer_rggb16", np.uint16, 1), ("bayer_grbg16", np.uint16, 1),
+     ("yuv422", np.uint8, 2), ("uyvy", np.uint8, 2), ("yuv422_yuy2", np.uint8, 2), ("yuyv", np.uint8, 2)],
+)
+def test_bayer_and_yuv422_are_stored_as_their_bytes(encoding, dtype, channels):
+    assert images.encoding_layout(encoding) == (np.dtype(dtype).newbyteorder("<"), channels)
+    shape = (6, 8) if channels == 1 else (6, 8, channels)
+    pixels = rng(11).integers(0, np.iinfo(dtype).max, size=shape, endpoint=True).astype(dtype)
+    msg = images.image_msg(pixels, encoding=encoding, stamp_ns=0, frame_id="cam")
+    assert msg.step == 8 * channels * np.dtype(dtype).itemsize
+    back, payload = through_cdr(msg)
+    out = images.image_array(back)
+    np.testing.assert_array_equal(out, pixels)  # as stored: not demosaiced, not converted
+    assert out.dtype == dtype and np.shares_memory(out, payload)
+
+
+def test_encoding_layout_of_generic_and_unknown_encodings():
+    assert images.encoding_layout("32FC1") == (np.dtype("<f4"), 1)
+    assert images.encoding_layout("8UC2") == (np.dtype("u1"), 2)
+    assert images.encoding_layout("bgra16") == (np.dtype("<u2"), 4)
+    assert images.encoding_layout("nv21") is None and images.encoding_layout("bayer_rgbg8") is None
+
+
 def test_image_array_errors_name_field_and_topic():
     msg = images.image_msg(np.zeros((4, 5, 3), np.uint8), stamp_ns=0, frame_id="cam")
-    bad = make(IMAGE, height=4, width=5, encoding="bayer_rggb8", step=5, data=np.zeros(20, np.uint8))
+    bad = make(IMAGE, height=4, width=5, encoding="nv21", step=5, data=np.zeros(30, np.uint8))
     with pytest.raises(DecodeError, match=r"rover/stereo/left/image_raw as sensor_msgs/msg/Image \(field 'encoding'\)"):
         images.image_array(bad, topic="rover/stereo/left/image_raw")
     short = make(IMAGE, height=4, width=5, encoding="rgb8", step=15, data=msg.data[:-1])
@@ -181,6 +209,37 @@ def test_compressed_mono_and_foreign_formats():
     png.data = np.concatenate([np.zeros(12, np.uint8), png.data])  # compressed_depth_image_transport header
     png.format = "16UC1; compressedDepth png"
     np.testing.assert_array_equal(images.compressed_image_array(png), depth)
+
+
+@pytest.mark.parametrize(
+    ("fmt", "encodings"),
+    [("rgb8; jpeg compressed bgr8", ("rgb8", "bgr8")), ("mono16; png compressed mono16", ("mono16", "mono16")),
+     ("bayer_rggb8; jpeg compressed bgr8", ("bayer_rggb8", "bgr8")), ("16UC1; compressedDepth png", ("16UC1", "")),
+     ("mono8; jpeg compressed ", ("mono8", "")), ("jpeg", ("", "")), ("png", ("", ""))],
+)
+def test_compressed_encodings_of_image_transport_formats(fmt, encodings):
+    assert images.compressed_encodings(fmt) == encodings
+
+
+def test_compressed_check_follows_the_encoding_compressed():
+    rgb = rng().integers(0, 256, size=(8, 10, 3), dtype=np.uint8)
+    bgr_png = images.compressed_image_msg(rgb, fmt="png", stamp_ns=0, frame_id="cam").data
+    mosaic = rgb[..., 1].copy()
+    _, mosaic_png = cv2.imencode(".png", mosaic)
+    for fmt, data, expected in (("bayer_rggb8; png compressed bgr8", bgr_png, rgb),  # demosaiced, then compressed
+                                ("bayer_rggb8; png compressed bayer_rggb8", mosaic_png, mosaic),  # the mosaic itself
+                                ("bayer_rggb8; png compressed ", mosaic_png, mosaic),
+                                ("yuv422; png compressed bgr8", bgr_png, rgb),
+                                ("mono16; jpeg compressed mono8", mosaic_png, mosaic)):  # 16 bits sent as 8
+        msg = make("sensor_msgs/msg/CompressedImage", format=fmt, data=np.asarray(data).reshape(-1))
+        np.testing.assert_array_equal(images.compressed_image_array(through_cdr(msg)[0]), expected)
+    rgb16 = rng().integers(0, 65536, size=(8, 10, 3), dtype=np.uint16)
+    _, png16 = cv2.imencode(".png", np.ascontiguousarray(rgb16[..., ::-1]))
+    msg = make("sensor_msgs/msg/CompressedImage", format="rgb16; png compressed bgr16", data=png16.reshape(-1))
+    np.testing.assert_array_equal(images.compressed_image_array(msg), rgb16)  # 16-bit colour PNG, RGB order
+    lying = make("sensor_msgs/msg/CompressedImage", format="bayer_rggb8; png compressed bayer_rggb8", data=bgr_png)
+    with pytest.raises(DecodeError, match="format says bayer_rggb8 but the image decodes to uint8 with 3 channel"):
+        images.compressed_image_array(lying)
 
 
 def test_compressed_errors():

@@ -16,7 +16,15 @@ Each variant is the first ``n`` stereo frames of the bundled traverse (``recordi
   equal to an image stamp), interpolated from the traverse's per-frame poses (linear position, slerp rotation), as
   ``/odom`` (nav_msgs/Odometry) or as ``/tf`` odom → base_link; or one odometry per frame at the image stamp,
   logged :data:`LATE_NS` after its left image;
-- images raw (``rgb8``, ``bgr8`` with the channels in that order, ``mono8``) or image_transport's compressed JPEG.
+- images raw in any encoding a stereo driver publishes (``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``, ``mono8``,
+  ``mono16``/``16UC1``, the four Bayer mosaics, ``yuv422``/``uyvy``/``yuyv``: the pixels
+  ``tests.services.encodings.pixels_in_encoding`` packs from the formats' own definitions), gray in ``rgb8``,
+  image_transport's compressed JPEG or a 16-bit PNG;
+- raw, distorted ``image_raw`` pairs as a stereo driver publishes them: each camera's image distorted by OpenCV from
+  the traverse's rectified one (``plumb_bob`` or ``rational_polynomial`` D, a small rectifying rotation R per camera,
+  P the traverse's rectified projection), with the camera mounts on ``/tf_static`` of those raw cameras;
+- a left-only rig (no right camera), and a ZED-like topic set (``/zed/zed_node/left/image_rect_color`` in ``bgra8``,
+  ``/zed/zed_node/odom``) that takes a ``--remap`` per input (:meth:`Variant.remaps`).
 
 Raw colour frames keep the rows :data:`ROI_ROWS` of the camera (a 640x240 window on the ground 2-8 m ahead;
 camera_info's height and the cy of ``K`` and ``P`` adjusted) so a variant stays well under 10 MB (whole 640x480 rgb8
@@ -52,6 +60,7 @@ from schemas import codec
 from schemas.codec import header, make
 from services.io.recording import open_recording
 from services.runtime.paths import BUNDLED_TRAVERSE
+from tests.services.encodings import pixels_in_encoding
 
 N_FRAMES = 6
 T0_NS = 1_765_650_000_000_000_000  # the robot's clock at the first frame: 2025-12-13T18:20:00Z
@@ -75,6 +84,26 @@ TOPICS = {
     "tf_static": "/tf_static",
 }
 IMAGE_TRANSPORT_JPEG = "rgb8; jpeg compressed bgr8"  # image_transport's compressed format for an rgb8 camera
+PNG16_FORMAT = "mono16; png compressed mono16"  # image_transport's format for a 16-bit gray camera's PNG
+COMPRESSED = ("compressed", "png16")  # the image kinds that go on <image topic>/compressed
+#: A ZED camera's topics (zed-ros2-wrapper): rectified colour images in bgra8, its own odometry.
+ZED_TOPICS = {
+    "left": "/zed/zed_node/left/image_rect_color",
+    "right": "/zed/zed_node/right/image_rect_color",
+    "left_info": "/zed/zed_node/left/camera_info",
+    "right_info": "/zed/zed_node/right/camera_info",
+    "labels": "/zed/zed_node/left/labels",
+    "odom": "/zed/zed_node/odom",
+    "tf": "/tf",
+    "tf_static": "/tf_static",
+}
+#: The raw cameras' distortion (``D`` as the model orders it) and the rotation R (a rotation vector, rad) from each
+#: raw camera to its rectified one, as a stereo calibration gives them: a wide lens's barrel distortion.
+DISTORTION = {
+    "plumb_bob": [-0.28, 0.07, 0.0006, -0.0004, 0.0],
+    "rational_polynomial": [-0.05, -0.02, 0.0005, -0.0003, 0.001, 0.25, -0.01, 0.002],
+}
+RECTIFYING_ROTATION = {"left": (0.004, -0.012, 0.003), "right": (-0.003, -0.010, -0.002)}
 GLOBAL = ("/tf", "/tf_static")  # need no remap: the pipeline takes them without a namespace
 
 ROS2 = get_typestore(Stores.ROS2_JAZZY)
@@ -94,8 +123,10 @@ class Variant:
     name : str
     container : {"sqlite3", "mcap", "ros1"}
         rosbag2 folder with sqlite3 or mcap (zstd chunks, as ``ros2 bag record -s mcap``) storage, or a ROS 1 bag.
-    images : {"rgb8", "bgr8", "mono8", "rgba8", "16UC1", "compressed"}
-        Raw ``sensor_msgs/Image`` of that encoding, or ``CompressedImage`` JPEG on ``<image topic>/compressed``.
+    images : str
+        Raw ``sensor_msgs/Image`` of that encoding (any of ``tests.services.encodings.ENCODINGS``), ``gray_rgb8``
+        (a gray camera's image in ``rgb8``), ``compressed`` (``CompressedImage`` JPEG on
+        ``<image topic>/compressed``) or ``png16`` (the gray image x 257 as a 16-bit PNG there).
     pose : {"odom50", "tf50", "odom_late"}
         ``/odom`` at 50 Hz on its own stamps; ``/tf`` odom → base_link at 50 Hz and no ``/odom``; one ``/odom``
         per frame at the image stamp, logged :data:`LATE_NS` after the left image.
@@ -115,6 +146,13 @@ class Variant:
         The camera driver leaves every header stamp at 0 (images, camera_infos, labels).
     mount : bool
         ``/tf_static`` with the camera mounts is recorded (False: the robot_state_publisher was not running).
+    distortion : {"plumb_bob", "rational_polynomial"} or None
+        Raw distorted pairs: each camera's image as its raw camera sees it (:func:`distorted`), its camera_info the
+        raw camera's K, D, R, P (:func:`raw_camera`), the mounts those of the raw cameras.
+    stereo : bool
+        False: a left-only rig (no right image or camera_info).
+    names : dict or None
+        The recorded topic of each role (:data:`ZED_TOPICS`), None for :data:`TOPICS`; see :meth:`remaps`.
     """
 
     name: str
@@ -129,18 +167,37 @@ class Variant:
     lost_right: tuple[int, ...] = ()
     unstamped: bool = False
     mount: bool = True
+    distortion: str | None = None
+    stereo: bool = True
+    names: dict[str, str] | None = None
 
     def topic(self, role: str) -> str:
         """The recorded name of ``role`` (a key of :data:`TOPICS`), ``/compressed`` for compressed images."""
-        name = TOPICS[role]
-        return name + "/compressed" if role in ("left", "right") and self.images == "compressed" else name
+        name = (self.names or TOPICS)[role]
+        return name + "/compressed" if role in ("left", "right") and self.images in COMPRESSED else name
+
+    @property
+    def roles(self) -> list[str]:
+        """The roles (keys of :data:`TOPICS`) this variant records."""
+        cameras = ["left", "left_info"] + (["right", "right_info"] if self.stereo else [])
+        return (cameras + ["tf" if self.pose == "tf50" else "odom"] + (["tf_static"] if self.mount else [])
+                + (["labels"] if self.labels else []))
 
     @property
     def topics(self) -> set[str]:
         """Every topic this variant records."""
-        roles = ["left", "right", "left_info", "right_info", "tf" if self.pose == "tf50" else "odom"]
-        roles += ["tf_static"] if self.mount else []
-        return {self.topic(r) for r in roles + (["labels"] if self.labels else [])}
+        return {self.topic(r) for r in self.roles}
+
+    def remaps(self, namespace: str = "rover") -> list[str]:
+        """The ``--remap FROM=TO`` items a variant with its own topic names needs (none for the ROS names)."""
+        if self.names is None:
+            return []
+        return [f"{self.topic(r)}={namespace}/{self.topic_as_ros(r).lstrip('/')}" for r in self.roles
+                if r not in ("tf", "tf_static")]
+
+    def topic_as_ros(self, role: str) -> str:
+        """The pipeline's name of ``role`` (:data:`TOPICS`), ``/compressed`` as recorded."""
+        return TOPICS[role] + ("/compressed" if role in ("left", "right") and self.images in COMPRESSED else "")
 
 
 VARIANTS: dict[str, Variant] = {
@@ -163,6 +220,27 @@ VARIANTS: dict[str, Variant] = {
         Variant("ros2_mcap_rgba8", "mcap", "rgba8", "odom50", rows=ROI_ROWS, seed=11),
         Variant("ros2_mcap_16uc1", "mcap", "16UC1", "odom50", rows=ROI_ROWS, seed=12),
         Variant("ros2_sqlite_no_tf_static", "sqlite3", "compressed", "odom50", seed=13, mount=False),
+        # what real stereo heads deliver: a gray head (gray stored in rgb8), a left-only rig, raw distorted pairs
+        # with their calibration, another driver's topic names
+        Variant("ros2_mcap_gray_rgb8", "mcap", "gray_rgb8", "odom50", labels=True, rows=ROI_ROWS, seed=14),
+        Variant("ros2_sqlite_left_only", "sqlite3", "compressed", "odom50", labels=True, seed=15, stereo=False),
+        Variant("ros2_mcap_raw_plumb_bob", "mcap", "rgb8", "odom50", labels=True, rows=ROI_ROWS, seed=16,
+                distortion="plumb_bob"),
+        Variant("ros2_mcap_raw_rational_polynomial", "mcap", "rgb8", "odom50", labels=True, rows=ROI_ROWS,
+                seed=17, distortion="rational_polynomial"),
+        Variant("ros2_mcap_zed_bgra8_remap", "mcap", "bgra8", "odom50", labels=True, rows=ROI_ROWS, seed=18,
+                names=ZED_TOPICS),
+    )
+}
+
+#: One recording per camera encoding a stereo driver publishes (raw ``sensor_msgs/Image``, a 16-bit PNG): the
+#: encodings not in :data:`VARIANTS` already, each rosbag2 mcap with odometry at 50 Hz and labels.
+ENCODING_VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        Variant(f"ros2_mcap_{enc.lower()}", "mcap", enc, "odom50", labels=True, rows=ROI_ROWS, seed=100 + k)
+        for k, enc in enumerate(("bgra8", "mono16", "bayer_rggb8", "bayer_bggr8", "bayer_gbrg8", "bayer_grbg8",
+                                 "yuv422", "uyvy", "yuv422_yuy2", "png16"))
     )
 }
 
@@ -250,24 +328,70 @@ def poses_at(src: Traverse, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 # ------------------------------------------------------------------------------------------------ messages (ROS 2)
 
 
-def _raw_pixels(jpeg: np.ndarray, encoding: str, rows: tuple[int, int] | None) -> np.ndarray:
-    """The JPEG decoded (OpenCV, BGR) into ``encoding``'s channel order, cropped to ``rows``."""
-    bgr = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
-    gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-    pixels = {"bgr8": bgr, "rgb8": bgr[..., ::-1], "mono8": gray, "rgba8": cv2.cvtColor(bgr, cv2.COLOR_BGR2RGBA),
-              "16UC1": gray.astype(np.uint16) * 257}[encoding]
+def _raw_pixels(rgb: np.ndarray, encoding: str, rows: tuple[int, int] | None) -> np.ndarray:
+    """(H, W, 3) RGB in ``encoding``'s pixels (``gray_rgb8``: OpenCV's gray in three equal bands), cropped to
+    ``rows``."""
+    if encoding == "gray_rgb8":
+        pixels = np.repeat(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
+    else:
+        pixels = pixels_in_encoding(rgb, encoding)
     if rows is not None:
         pixels = pixels[rows[0] : rows[1]]
     return np.ascontiguousarray(pixels)
 
 
-def image_message(variant: Variant, jpeg: np.ndarray, stamp: int, frame_id: str) -> Any:
-    """The camera's message for one image: raw ``sensor_msgs/Image`` of the variant's encoding, or the JPEG as
-    image_transport's ``CompressedImage``."""
+def rgb_of(jpeg: np.ndarray) -> np.ndarray:
+    """The traverse's JPEG as (H, W, 3) RGB (OpenCV's decoder)."""
+    return cv2.cvtColor(cv2.imdecode(jpeg, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def image_message(variant: Variant, jpeg: np.ndarray, stamp: int, frame_id: str, side: str = "left") -> Any:
+    """The camera's message for one image: raw ``sensor_msgs/Image`` of the variant's encoding (distorted as the
+    raw camera sees it for a distorted variant), the JPEG as image_transport's ``CompressedImage``, or a 16-bit PNG
+    of the gray image (x 257)."""
     if variant.images == "compressed":
         return make("sensor_msgs/msg/CompressedImage", header=header(stamp, frame_id), format=variant.jpeg_format,
                     data=jpeg)
-    return raw_image_message(_raw_pixels(jpeg, variant.images, variant.rows), variant.images, stamp, frame_id)
+    rgb = rgb_of(jpeg)
+    if variant.distortion is not None:
+        rgb = distorted(rgb, variant.distortion, side, cv2.INTER_LINEAR)
+    if variant.images == "png16":
+        gray16 = pixels_in_encoding(rgb, "mono16")
+        gray16 = gray16 if variant.rows is None else gray16[variant.rows[0] : variant.rows[1]]
+        ok, png = cv2.imencode(".png", np.ascontiguousarray(gray16))
+        assert ok
+        return make("sensor_msgs/msg/CompressedImage", header=header(stamp, frame_id), format=PNG16_FORMAT,
+                    data=png.ravel())
+    encoding = "rgb8" if variant.images == "gray_rgb8" else variant.images
+    return raw_image_message(_raw_pixels(rgb, variant.images, variant.rows), encoding, stamp, frame_id)
+
+
+def raw_camera(info: Any, model: str, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The raw camera behind the traverse's rectified ``info``: K (its rectified intrinsics), D of ``model``, R
+    (:data:`RECTIFYING_ROTATION`) and P (the rectified projection, unchanged)."""
+    k = np.array(info.k, dtype=np.float64).reshape(3, 3)
+    rot, _ = cv2.Rodrigues(np.array(RECTIFYING_ROTATION[side], dtype=np.float64))
+    return k, np.array(DISTORTION[model], dtype=np.float64), rot, np.array(info.p, dtype=np.float64).reshape(3, 4)
+
+
+def distorted(image: np.ndarray, model: str, side: str, interpolation: int, *, fill: int = 0) -> np.ndarray:
+    """What the raw ``side`` camera sees of the traverse's rectified ``image`` (full 640x480): each raw pixel's
+    rectified location by ``cv2.undistortPoints(pixel, K, D, R=R, P=P)``, sampled there by ``cv2.remap``
+    (``fill`` outside the rectified image)."""
+    rect = _raw_to_rectified(model, side, image.shape[:2])
+    border = (fill,) * (image.shape[2] if image.ndim == 3 else 1)
+    return cv2.remap(image, rect[..., 0], rect[..., 1], interpolation, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=border)
+
+
+@functools.lru_cache(maxsize=8)
+def _raw_to_rectified(model: str, side: str, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W, 2) float32: the rectified pixel each raw pixel of the ``side`` camera sees."""
+    k, d, rot, p = raw_camera(traverse().infos[side], model, side)
+    h, w = shape
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    pixels = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    return cv2.undistortPoints(pixels, k, d, R=rot, P=p).reshape(h, w, 2).astype(np.float32)
 
 
 def raw_image_message(pixels: np.ndarray, encoding: str, stamp: int, frame_id: str) -> Any:
@@ -277,16 +401,21 @@ def raw_image_message(pixels: np.ndarray, encoding: str, stamp: int, frame_id: s
                 encoding=encoding, is_bigendian=0, step=pixels[0].nbytes, data=pixels.reshape(-1).view(np.uint8))
 
 
-def camera_info_message(info: Any, stamp: int, rows: tuple[int, int] | None) -> Any:
-    """``info`` re-stamped; for a window of ``rows``, its height and principal point (``K``, ``P``) moved."""
+def camera_info_message(info: Any, stamp: int, rows: tuple[int, int] | None, *, distortion: str | None = None,
+                        side: str = "left") -> Any:
+    """``info`` re-stamped; for a window of ``rows``, its height and principal point (``K``, ``P``) moved; for a
+    raw ``distortion`` variant, the raw camera's calibration (:func:`raw_camera`: D, R)."""
     k, p, height = np.array(info.k, dtype=np.float64), np.array(info.p, dtype=np.float64), info.height
+    d, r, model = np.array(info.d, dtype=np.float64), np.array(info.r, dtype=np.float64), info.distortion_model
+    if distortion is not None:
+        _, d, rot, _ = raw_camera(info, distortion, side)
+        r, model = rot.ravel(), distortion
     if rows is not None:
         k[5] -= rows[0]
         p[6] -= rows[0]
         height = rows[1] - rows[0]
     return make("sensor_msgs/msg/CameraInfo", header=header(stamp, info.header.frame_id), height=height,
-                width=info.width, distortion_model=info.distortion_model, d=np.array(info.d, dtype=np.float64),
-                k=k, r=np.array(info.r, dtype=np.float64), p=p)
+                width=info.width, distortion_model=model, d=d, k=k, r=r, p=p)
 
 
 def _set_pose(position: Any, orientation: Any, xyz: np.ndarray, quat: np.ndarray) -> None:
@@ -308,15 +437,20 @@ def tf_message(stamp: int, xyz: np.ndarray, quat: np.ndarray) -> Any:
     return make("tf2_msgs/msg/TFMessage", transforms=[tr])
 
 
-def tf_static_message(mounts: Any, stamp: int) -> Any:
-    """The traverse's camera mounts, stamped ``stamp``."""
+def tf_static_message(mounts: Any, stamp: int, *, distortion: str | None = None) -> Any:
+    """The traverse's camera mounts, stamped ``stamp``; for a raw ``distortion`` variant, the mounts of the raw
+    cameras: a raw camera's point p is R p in its rectified camera, so base_link -> raw = base_link -> rectified
+    composed with R."""
     transforms = []
     for tf in mounts.transforms:
         tr = make("geometry_msgs/msg/TransformStamped", header=header(stamp, tf.header.frame_id),
                   child_frame_id=tf.child_frame_id)
         t, r = tf.transform.translation, tf.transform.rotation
-        _set_pose(tr.transform.translation, tr.transform.rotation, np.array([t.x, t.y, t.z]),
-                  np.array([r.x, r.y, r.z, r.w]))
+        rotation = Rotation.from_quat([r.x, r.y, r.z, r.w])
+        side = tf.child_frame_id.split("_", 1)[0]
+        if distortion is not None and side in RECTIFYING_ROTATION:
+            rotation = rotation * Rotation.from_rotvec(RECTIFYING_ROTATION[side])
+        _set_pose(tr.transform.translation, tr.transform.rotation, np.array([t.x, t.y, t.z]), rotation.as_quat())
         transforms.append(tr)
     return make("tf2_msgs/msg/TFMessage", transforms=transforms)
 
@@ -343,14 +477,18 @@ def frame_messages(variant: Variant, src: Traverse, i: int, rng: np.random.Gener
     received = T0_NS + int(src.stamps[i])
     stamp = 0 if variant.unstamped else received
     out = []
-    for side in ("left", "right") if i not in variant.lost_right else ("left",):
+    for side in ("left", "right") if variant.stereo and i not in variant.lost_right else ("left",):
         frame_id = src.infos[side].header.frame_id
         out.append(Logged(received + _delay(rng), variant.topic(side),
-                          image_message(variant, src.jpegs[side][i], stamp, frame_id)))
+                          image_message(variant, src.jpegs[side][i], stamp, frame_id, side)))
         out.append(Logged(received + _delay(rng), variant.topic(f"{side}_info"),
-                          camera_info_message(src.infos[side], stamp, variant.rows)))
+                          camera_info_message(src.infos[side], stamp, variant.rows, distortion=variant.distortion,
+                                              side=side)))
     if variant.labels:
-        labels = src.labels[i] if variant.rows is None else src.labels[i][variant.rows[0] : variant.rows[1]]
+        labels = src.labels[i]
+        if variant.distortion is not None:  # class ids where the raw camera sees them
+            labels = distorted(labels, variant.distortion, "left", cv2.INTER_NEAREST, fill=255)
+        labels = labels if variant.rows is None else labels[variant.rows[0] : variant.rows[1]]
         msg = raw_image_message(np.ascontiguousarray(labels), "mono8", stamp, src.infos["left"].header.frame_id)
         out.append(Logged(received + _delay(rng), variant.topic("labels"), msg))
     return out
@@ -404,7 +542,7 @@ def timeline(variant: Variant, src: Traverse) -> list[Logged]:
     images = {variant.topic("left"), variant.topic("right")}
     first_image = min(m.log_ns for m in frames if m.topic in images)
     latched = Logged(first_image - TF_STATIC_LEAD_NS, variant.topic("tf_static"),
-                     tf_static_message(src.mounts, T0_NS + int(src.stamps[0])))
+                     tf_static_message(src.mounts, T0_NS + int(src.stamps[0]), distortion=variant.distortion))
     return sorted([latched] * variant.mount + in_order(frames + poses), key=lambda m: m.log_ns)
 
 
@@ -483,7 +621,8 @@ def build(variant: Variant, folder: Path, n: int = N_FRAMES) -> Path:
     return write_rosbag2(folder / variant.name, variant.container, messages)
 
 
-CORPUS: dict[str, Callable[..., Path]] = {name: functools.partial(build, v) for name, v in VARIANTS.items()}
+ALL_VARIANTS: dict[str, Variant] = {**VARIANTS, **ENCODING_VARIANTS}
+CORPUS: dict[str, Callable[..., Path]] = {name: functools.partial(build, v) for name, v in ALL_VARIANTS.items()}
 
 
 def remaps_for(path: str | Path, namespace: str = "rover") -> list[str]:

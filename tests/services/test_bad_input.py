@@ -121,7 +121,7 @@ CASES = {
     "unknown schema": (lambda f: _at(f, 2, LEFT_C, lambda e: Envelope(e.topic, "foo_msgs/msg/Bar", 2, 1.0, e.data)),
                        "features", "bad", "unknown message type 'foo_msgs/msg/Bar' (topic stereo/left/image_raw",
                        [0, 1, 3, 4, 5]),
-    "unsupported encoding": (lambda f: _at(f, 2, LEFT_C, lambda e: _raw(e, encoding="yuv422")), "features", "bad",
+    "unsupported encoding": (lambda f: _at(f, 2, LEFT_C, lambda e: _raw(e, encoding="nv21")), "features", "bad",
                              "stereo/left/image_raw as sensor_msgs/msg/Image (field 'encoding'): unsupported encoding",
                              [0, 1, 3, 4, 5]),
     "float image": (lambda f: _at(f, 2, LEFT_C, lambda e: _raw(e, shape=(120, 160), dtype=np.float32)), "features",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter, defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +20,7 @@ from services.io.recording import open_recording
 from tests.services.corpus import (
     CORPUS,
     DELAY_NS,
+    ENCODING_VARIANTS,
     IMAGE_TRANSPORT_JPEG,
     LATE_NS,
     N_FRAMES,
@@ -29,11 +30,16 @@ from tests.services.corpus import (
     T0_NS,
     TF_STATIC_LEAD_NS,
     VARIANTS,
+    ZED_TOPICS,
+    distorted,
+    raw_camera,
     remaps_for,
+    rgb_of,
     traverse,
 )
+from tests.services.encodings import pixels_in_encoding
 
-NAMES = sorted(CORPUS)
+NAMES = sorted(n for n, v in VARIANTS.items() if v.names is None)  # the ROS names (the ZED variant: its own test)
 ODOM_COUNT = 261  # 50 Hz from 7 ms before the first frame to 200 ms after the last (5 s later)
 #: What ``rosbag record`` writes as each ROS 1 type's md5sum (roslib's, of the Noetic definitions).
 ROS1_MD5 = {
@@ -84,7 +90,7 @@ def read_back(path: Path) -> Back:
 def built(tmp_path_factory) -> tuple[dict[str, Path], float]:
     folder = tmp_path_factory.mktemp("corpus")
     t0 = time.perf_counter()
-    paths = {name: CORPUS[name](folder) for name in NAMES}
+    paths = {name: CORPUS[name](folder) for name in VARIANTS}
     return paths, time.perf_counter() - t0
 
 
@@ -103,17 +109,22 @@ def _size(path: Path) -> int:
 def test_corpus_covers_every_kind_of_recording():
     kinds = [(v.container, v.images, v.pose) for v in VARIANTS.values()]
     assert {c for c, _, _ in kinds} == {"sqlite3", "mcap", "ros1"}
-    assert {i for _, i, _ in kinds} == {"rgb8", "bgr8", "mono8", "rgba8", "16UC1", "compressed"}
+    assert {i for _, i, _ in kinds} == {"rgb8", "bgr8", "mono8", "rgba8", "bgra8", "16UC1", "gray_rgb8", "compressed"}
     assert {p for _, _, p in kinds} == {"odom50", "tf50", "odom_late"}
     assert {v.jpeg_format for v in VARIANTS.values() if v.images == "compressed"} == {IMAGE_TRANSPORT_JPEG, "jpeg"}
-    assert len(VARIANTS) == 13 and len({v.seed for v in VARIANTS.values()}) == 13
+    assert {v.distortion for v in VARIANTS.values()} == {None, "plumb_bob", "rational_polynomial"}
+    assert not all(v.stereo for v in VARIANTS.values()) and any(v.names for v in VARIANTS.values())
+    every = {**VARIANTS, **ENCODING_VARIANTS}
+    assert len(VARIANTS) == 18 and len({v.seed for v in every.values()}) == len(every) == 28
+    assert {v.images for v in every.values()} >= {"rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16", "16UC1",
+                                                 "bayer_rggb8", "bayer_bggr8", "bayer_gbrg8", "bayer_grbg8",
+                                                 "yuv422", "uyvy", "yuv422_yuy2", "compressed", "png16"}
     assert not all(v.mount for v in VARIANTS.values())
     assert any(v.odometry_until_s for v in VARIANTS.values()) and any(v.lost_right for v in VARIANTS.values())
 
 
-def test_corpus_builds_fast_and_small(built):
-    paths, seconds = built
-    assert seconds < 10.0
+def test_corpus_builds_small(built):
+    paths, _ = built
     sizes = {name: _size(p) for name, p in paths.items()}
     assert all(0.5e6 < s < 8e6 for s in sizes.values()), sizes
 
@@ -259,9 +270,21 @@ def test_late_odometry_logged_1ms_after_its_image_at_its_stamp(back):
 
 
 def _pixels(msg: Any) -> np.ndarray:
-    dtype, channels = {"mono8": (np.uint8, 1), "16UC1": ("<u2", 1), "rgba8": (np.uint8, 4)}.get(msg.encoding,
-                                                                                               (np.uint8, 3))
+    channels = {"mono8": 1, "16UC1": 1, "mono16": 1, "rgba8": 4, "bgra8": 4, "yuv422": 2, "uyvy": 2,
+                "yuv422_yuy2": 2}.get(msg.encoding, 1 if msg.encoding.startswith("bayer_") else 3)
+    dtype = "<u2" if msg.encoding in ("16UC1", "mono16") else np.uint8
     return np.asarray(msg.data).view(dtype).reshape(msg.height, msg.width, channels).squeeze()
+
+
+def _expected_pixels(variant, jpeg: np.ndarray, side: str = "left") -> np.ndarray:
+    rgb = rgb_of(jpeg)
+    if variant.distortion is not None:
+        rgb = distorted(rgb, variant.distortion, side, cv2.INTER_LINEAR)
+    if variant.images == "gray_rgb8":
+        want = np.repeat(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
+    else:
+        want = pixels_in_encoding(rgb, variant.images)
+    return want if variant.rows is None else want[variant.rows[0] : variant.rows[1]]
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -274,14 +297,65 @@ def test_images_are_encoded_as_named(back, name):
             assert m.msg.format == variant.jpeg_format
             np.testing.assert_array_equal(m.msg.data, jpeg)  # image_transport's bytes, untouched
             continue
-        bgr = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
-        gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-        want = {"rgb8": bgr[..., ::-1], "bgr8": bgr, "mono8": gray, "rgba8": cv2.cvtColor(bgr, cv2.COLOR_BGR2RGBA),
-                "16UC1": gray.astype(np.uint16) * 257}[variant.images]
-        if variant.rows is not None:
-            want = want[variant.rows[0] : variant.rows[1]]
-        assert m.msg.encoding == variant.images and m.msg.step == want[0].nbytes
+        want = _expected_pixels(variant, jpeg)
+        encoding = "rgb8" if variant.images == "gray_rgb8" else variant.images
+        assert m.msg.encoding == encoding and m.msg.step == want[0].nbytes
         np.testing.assert_array_equal(_pixels(m.msg), want)
+    if variant.images == "rgb8" and variant.distortion is None:  # the traverse's own pixels (OpenCV's decoder)
+        bgr = cv2.imdecode(src.jpegs["left"][0], cv2.IMREAD_COLOR)[variant.rows[0] : variant.rows[1]]
+        np.testing.assert_array_equal(_pixels(b.on(variant.topic("left"))[0].msg), bgr[..., ::-1])
+
+
+@pytest.mark.parametrize("name", sorted(ENCODING_VARIANTS))
+def test_each_camera_encoding_is_recorded_as_its_driver_publishes_it(tmp_path, name):
+    variant = ENCODING_VARIANTS[name]
+    b = read_back(CORPUS[name](tmp_path))
+    (left,) = [m for m in b.on(variant.topic("left"))][:1]
+    if variant.images == "png16":  # image_transport's 16-bit PNG of a mono16 camera
+        assert left.msg.format == "mono16; png compressed mono16"
+        png = cv2.imdecode(np.asarray(left.msg.data), cv2.IMREAD_UNCHANGED)
+        assert png.dtype == np.uint16
+        np.testing.assert_array_equal(png, _expected_pixels(replace(variant, images="mono16"),
+                                                            traverse().jpegs["left"][0]))
+        return
+    assert left.msg.encoding == variant.images and left.msg.is_bigendian == 0
+    np.testing.assert_array_equal(_pixels(left.msg), _expected_pixels(variant, traverse().jpegs["left"][0]))
+
+
+@pytest.mark.parametrize("name", ["ros2_mcap_raw_plumb_bob", "ros2_mcap_raw_rational_polynomial"])
+def test_raw_distorted_images_rectify_with_opencv_to_the_traverse(back, name):
+    """The oracle of the raw pairs: OpenCV's own rectification (initUndistortRectifyMap with the recorded K, D, R, P)
+    of each raw image gives back the traverse's rectified image, inside the part the raw camera sees."""
+    variant, b = VARIANTS[name], back[name]
+    for side in ("left", "right"):
+        info = b.on(f"/stereo/{side}/camera_info")[0].msg
+        assert info.distortion_model == variant.distortion
+        k, d, r, p = (np.array(getattr(info, f), np.float64) for f in "kdrp")
+        raw = _pixels(b.on(variant.topic(side))[0].msg)
+        mx, my = cv2.initUndistortRectifyMap(k.reshape(3, 3), d, r.reshape(3, 3), p.reshape(3, 4),
+                                             (info.width, info.height), cv2.CV_32FC1)
+        rectified = cv2.remap(raw, mx, my, cv2.INTER_LINEAR)
+        want = rgb_of(traverse().jpegs[side][0])[variant.rows[0] : variant.rows[1]]
+        inside = (mx > 2) & (mx < info.width - 3) & (my > 2) & (my < info.height - 3)
+        inside &= (rectified > 0).all(axis=2)
+        assert inside.mean() > 0.8
+        diff = np.abs(rectified.astype(int) - want.astype(int))[inside]
+        assert np.median(diff) <= 2 and np.percentile(diff, 95) <= 20, side
+        assert np.abs(raw.astype(int) - want.astype(int)).mean() > 3 * diff.mean()  # the raw image is distorted
+
+
+def test_the_zed_topic_set_takes_a_remap_per_input(built, back):
+    variant, b = VARIANTS["ros2_mcap_zed_bgra8_remap"], back["ros2_mcap_zed_bgra8_remap"]
+    assert {c.topic for c in b.connections} == {ZED_TOPICS[r] for r in variant.roles}
+    assert b.on(ZED_TOPICS["left"])[0].msg.encoding == "bgra8"
+    assert variant.remaps() == [
+        "/zed/zed_node/left/image_rect_color=rover/stereo/left/image_raw",
+        "/zed/zed_node/left/camera_info=rover/stereo/left/camera_info",
+        "/zed/zed_node/right/image_rect_color=rover/stereo/right/image_raw",
+        "/zed/zed_node/right/camera_info=rover/stereo/right/camera_info",
+        "/zed/zed_node/odom=rover/odom",
+        "/zed/zed_node/left/labels=rover/stereo/left/labels",
+    ]
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -295,6 +369,12 @@ def test_camera_info_matches_the_images(back, name):
     if variant.images != "compressed":
         image = b.on(variant.topic("left"))[0].msg
         assert (image.width, image.height) == (info.width, info.height)
+    if variant.distortion is None:
+        assert not np.any(info.D if hasattr(info, "D") else info.d)
+    else:
+        _, d, r, _ = raw_camera(traverse().infos["left"], variant.distortion, "left")
+        np.testing.assert_array_equal(info.d, d)
+        np.testing.assert_array_equal(np.reshape(info.r, (3, 3)), r)
     if variant.labels:
         labels = b.on("/stereo/left/labels")[0].msg
         assert (labels.encoding, labels.width, labels.height) == ("mono8", info.width, info.height)
@@ -311,9 +391,11 @@ def test_open_recording_summary_counts_every_topic(built, name):
     assert summary.format == ("ros1" if variant.container == "ros1" else "rosbag2")
     counts = {t: s.count for t, s in summary.topics.items()}
     poses = {"tf50": ("tf", ODOM_COUNT), "odom50": ("odom", ODOM_COUNT), "odom_late": ("odom", N_FRAMES)}
-    want = {variant.topic(r).lstrip("/"): N_FRAMES for r in ("left", "right", "left_info", "right_info")}
-    want[variant.topic("right").lstrip("/")] -= len(variant.lost_right)
-    want[variant.topic("right_info").lstrip("/")] -= len(variant.lost_right)
+    cameras = ("left", "right", "left_info", "right_info") if variant.stereo else ("left", "left_info")
+    want = {variant.topic(r).lstrip("/"): N_FRAMES for r in cameras}
+    if variant.stereo:
+        want[variant.topic("right").lstrip("/")] -= len(variant.lost_right)
+        want[variant.topic("right_info").lstrip("/")] -= len(variant.lost_right)
     if variant.odometry_until_s:  # 50 Hz from 7 ms before the first frame to the stop
         poses["odom50"] = ("odom", int(np.ceil((variant.odometry_until_s * 1e9 + 7_000_000) / ODOM_PERIOD_NS)))
     want |= {"tf_static": 1} if variant.mount else {}

@@ -18,7 +18,8 @@ from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from schemas import topics as T
 from services.commands.eval.eval_recording import modality_truth
 from services.commands.eval.report import markdown_table
-from services.io.results import CLASS_TOPICS, read_results
+from services.io.messages import abstention_reason
+from services.io.results import CLASS_TOPICS, labels_in_patch_pixels, read_results
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +35,8 @@ class RunSummary:
     diagnostics: dict[str, dict[str, str]]
     refused: dict[int, str] = field(default_factory=dict)
     """Frame sequence -> ``"stage: reason"`` of the frames a stage refused (never mapped)."""
+    abstained: dict[str, dict[str, int]] = field(default_factory=dict)
+    """Method -> {reason: frames} it abstained from (not scored)."""
 
     def markdown(self, *, stream: str) -> str:
         """The summary tables (the accuracy table only when frames were scored against labels)."""
@@ -44,6 +47,9 @@ class RunSummary:
                              "frames after its first version, each classified by the version it made.\n")
         else:
             parts = ["No frame scored: the recording has no ground-truth labels (stereo/left/labels) for them."]
+        for method, reasons in self.abstained.items():
+            parts.append(f"{method} abstained from " + ", ".join(f"{n} frames ({r})" for r, n in reasons.items())
+                         + ": not scored, fused without it")
         rows = ["| Successive-frame method | Mean accuracy (%) | Std (%) | Frames |", "|:---|---:|---:|---:|"]
         rows += [f"| {r.method} | {100 * r.mean:.1f} | {100 * r.std:.1f} | {r.frames} |" for r in self.successive]
         parts.append(f"\nSuccessive-frame fusion of the {stream} stream (Table 4-3's form)\n\n" + "\n".join(rows))
@@ -78,6 +84,8 @@ def summarize_run(
     preds = {m.name: MethodPredictions(m.classes) for m in setup.modalities if classes.get(m.name)}
     preds.update({f: MethodPredictions(setup.classes.names) for f in (*FUSION_METHODS, T.LEARNED) if classes.get(f)})
     frame_acc: dict[str, list[float]] = {"static": [], **{m: [] for m in MAP_METHODS}}
+    abstained = _abstentions(classes)
+    classes = {name: {seq: c for seq, c in by_seq.items() if not c.abstained} for name, by_seq in classes.items()}
     scored = 0
     if features and first_sequence > max(features):
         log.warning("no frame after the training segment (%d) was run: scoring every frame", first_sequence)
@@ -86,18 +94,20 @@ def summarize_run(
         f = features[seq]
         if seq < first_sequence or f.stamp_ns not in labels:
             continue
-        truth = majority_patch_truth(patch_label_counts(labels[f.stamp_ns], f.grid, n_classes=len(setup.classes)))
+        truth = majority_patch_truth(patch_label_counts(labels_in_patch_pixels(labels[f.stamp_ns], f), f.grid,
+                                                        n_classes=len(setup.classes)))
         known = truth != UNKNOWN
         scored += 1
         image_id = f"frame {seq:04d}"
         for m in setup.modalities:
             c = classes.get(m.name, {}).get(seq)
-            if c is not None:
+            if c is not None and (c.labels != UNKNOWN).any():  # a modality without data (mono: range) scores none
                 preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, c.posteriors), c.labels,
                                   c.posteriors)
         for method in (*FUSION_METHODS, T.LEARNED):
             c = classes.get(method, {}).get(seq)
-            if c is not None and (method != T.LEARNED or c.model_version):  # the head before its first version: none
+            # the learned head before its first version, and a method that judged no patch, score nothing
+            if c is not None and (method != T.LEARNED or c.model_version) and (c.labels != UNKNOWN).any():
                 preds[method].add(image_id, truth, c.labels, c.posteriors)
         static = classes.get(stream, {}).get(seq)
         if static is not None and known.any():
@@ -111,4 +121,15 @@ def summarize_run(
     preds = {k: v for k, v in preds.items() if v.truth}
     _, summaries, _ = score_predictions(preds) if preds else ({}, {}, {})
     return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), results.diagnostics,
-                      dict(sorted(results.refused.items())))
+                      dict(sorted(results.refused.items())), abstained)
+
+
+def _abstentions(classes: dict[str, dict[int, object]]) -> dict[str, dict[str, int]]:
+    """Method -> {abstention reason: frames} over a run's classes."""
+    out: dict[str, dict[str, int]] = {}
+    for name, by_seq in classes.items():
+        for c in by_seq.values():
+            if c.abstained:
+                reason = abstention_reason(c.abstained)
+                out.setdefault(name, {})[reason] = out.get(name, {}).get(reason, 0) + 1
+    return out

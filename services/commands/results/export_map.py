@@ -25,7 +25,7 @@ from pipeline.features.patches import majority_patch_truth, patch_label_counts
 from pipeline.mapping.terrain_map import METHODS, decide
 from schemas import topics as T
 from services.io.recording import RecordingError
-from services.io.results import FUSED_TOPICS, Results, read_results
+from services.io.results import FUSED_TOPICS, Results, labels_in_patch_pixels, read_results
 from services.nodes.mapping import FRAME_ID
 
 log = logging.getLogger(__name__)
@@ -227,7 +227,7 @@ def truth_map(path: Path, fmap: FinalMap) -> np.ndarray:
                                  topic=T.FEATURES)
         ij = f.grid.cells.astype(np.int64) - fmap.lo
         inside = ((ij >= 0) & (ij < np.array([nx, ny]))).all(axis=1)
-        per_patch = patch_label_counts(results.labels[f.stamp_ns], f.grid, n_classes=k)
+        per_patch = patch_label_counts(labels_in_patch_pixels(results.labels[f.stamp_ns], f), f.grid, n_classes=k)
         np.add.at(counts, ij[inside, 0] * ny + ij[inside, 1], per_patch[inside])
     log.info("%s: ground truth of %d labelled frames", path, len(frames))
     return majority_patch_truth(counts).reshape(nx, ny)

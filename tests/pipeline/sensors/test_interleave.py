@@ -57,6 +57,34 @@ def test_bayer_patterns_give_the_true_colour(pattern):
     np.testing.assert_array_equal(left, out)
 
 
+def _mosaic_of(rgb: np.ndarray, pattern: str) -> np.ndarray:
+    """What a sensor behind ``pattern``'s filters records: each pixel the channel its site of the 2x2 block has."""
+    out = np.empty(rgb.shape[:2], np.uint8)
+    for i, colour in enumerate(pattern):
+        dy, dx = divmod(i, 2)
+        out[dy::2, dx::2] = rgb[dy::2, dx::2, "RGB".index(colour)]
+    return out
+
+
+@pytest.mark.parametrize("pattern", ["RGGB", "GRBG", "GBRG", "BGGR"])
+def test_demosaic_recovers_pure_primaries_and_a_smooth_scene(pattern):
+    # three 16 px patches, pure red, green and blue: any wrong pattern code puts a primary in the wrong band
+    primaries = np.zeros((32, 48, 3), np.uint8)
+    for k in range(3):
+        primaries[:, 16 * k:16 * (k + 1), k] = 255
+    out = demosaic(_mosaic_of(primaries, pattern), pattern=pattern)
+    assert out.shape == (32, 48, 3) and out.dtype == np.uint8
+    for k in range(3):
+        patch = out[4:-4, 16 * k + 4:16 * (k + 1) - 4].reshape(-1, 3)
+        np.testing.assert_array_equal(patch, np.tile(np.eye(3, dtype=np.uint8)[k] * 255, (len(patch), 1)))
+    # a smooth scene: bilinear interpolation is within a few levels of it away from the border
+    y, x = np.mgrid[0:48, 0:64].astype(np.float64)
+    smooth = np.stack([128 + 90 * np.sin(x / 9), 128 + 90 * np.cos(y / 11), 128 + 60 * np.sin((x + y) / 13)], axis=-1)
+    smooth = np.rint(smooth).astype(np.uint8)
+    err = np.abs(demosaic(_mosaic_of(smooth, pattern), pattern=pattern).astype(int) - smooth)[2:-2, 2:-2]
+    assert err.max() <= 2 and err.mean() < 0.5
+
+
 def test_stoc_disparity_scaling_and_invalid():
     left = np.full((2, 3), 77, np.uint8)
     code = np.array([[0, 1, 4], [64, 200, 255]], np.uint8)

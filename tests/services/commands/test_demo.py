@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import json
 from collections import Counter
+from pathlib import Path
 
+import pytest
 import rerun as rr
 
 from services.cli import main
+from services.errors import TerrainError
 from services.io.recording import open_recording
 
 
@@ -15,6 +19,10 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
     assert main(["demo", "--max-frames", "3", "--name", "t", "--results", str(tmp_path)]) == 0
     printed = capsys.readouterr().out
     assert "3 frames replayed in lockstep" in printed and "Successive-frame method" in printed
+    # the inputs it took and the bundle every service ran, said before starting
+    assert "  left image    rover/stereo/left/image_raw/compressed\n" in printed
+    assert "  pose source   rover/odom (odometry)\n" in printed
+    assert "models: recordings/beach.models: classes rock, sand, grass; modalities color, texture, range" in printed
     assert "restarts {'router': 0" in printed
     counts = Counter(m.topic for m in open_recording(tmp_path / "t.mcap").messages())
     for topic in ("rover/terrain/fused/bayes", "rover/terrain/fused/meta", "rover/terrain/fused/data",
@@ -88,3 +96,158 @@ def test_a_live_view_runs_the_viewer_without_an_rrd_and_names_its_urls():
     args = argparse.Namespace(view=False, web=True, view_port=1, web_port=2)
     assert live_view_of(args) == LiveView(web=True, grpc_port=1, web_port=2)
     assert live_view_of(argparse.Namespace(view=False, web=False)) is None
+
+
+def _first_frames(out: Path, keep, *, frames: int = 1, rename=None) -> Path:
+    """The first ``frames`` frames of the bundled traverse, only the topics ``keep(topic)`` accepts, renamed by
+    ``rename``."""
+    from services.io.recording import RecordingWriter
+    from services.runtime.paths import BUNDLED_TRAVERSE
+
+    stamps = sorted({m.log_time_ns for m in open_recording(BUNDLED_TRAVERSE).messages()
+                     if m.topic.endswith("left/image_raw/compressed")})[:frames]
+    with RecordingWriter(out) as rec:
+        for m in open_recording(BUNDLED_TRAVERSE).messages():
+            if m.log_time_ns > stamps[-1]:
+                break
+            if keep(m.topic):
+                rec.write_raw((rename or {}).get(m.topic, m.topic), m.typename, m.data, log_time_ns=m.log_time_ns)
+    return out
+
+
+def test_no_left_image_topic_names_the_remap_and_starts_nothing(tmp_path, capsys):
+    recording = _first_frames(tmp_path / "robot.mcap", lambda t: "right" not in t and "wheels" not in t,
+                              rename={"rover/stereo/left/image_raw/compressed": "robot/cam/front/compressed"})
+    assert main(["demo", str(recording), "--results", str(tmp_path / "results"), "--no-rrd"]) == 3
+    out = capsys.readouterr().out
+    assert "  left image    none\n" in out and "  right image   none (no right camera)\n" in out
+    assert "its closest image topics: /robot/cam/front/compressed" in out
+    assert f"  terrain demo {recording} --remap /robot/cam/front/compressed=rover/stereo/left/image_raw/compressed" \
+        in out
+    assert "starting" not in out and not (tmp_path / "results").exists()  # nothing started, nothing written
+
+
+def test_a_left_only_recording_is_told_the_mono_lines_before_anything_starts(tmp_path, capsys):
+    recording = _first_frames(tmp_path / "left.mcap", lambda t: "right" not in t and "wheels" not in t)
+    assert main(["demo", str(recording), "--results", str(tmp_path), "--no-rrd"]) == 3
+    out = capsys.readouterr().out
+    assert "has no right image topic, and [features] pairs stereo: every frame would be refused (the features " \
+        "stage waits for a right image" in out
+    assert "    [features]\n    mono = true\n" in out and "starting" not in out
+
+
+def test_a_bad_models_folder_is_one_line_before_anything_starts(tmp_path, capsys):
+    assert main(["demo", "--models", str(tmp_path / "nowhere"), "--results", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nowhere: no such folder" in err and "bundle.json" in err
+    (tmp_path / "empty").mkdir()
+    assert main(["up", "--models", str(tmp_path / "empty")]) == 2
+    assert "empty: missing bundle.json" in capsys.readouterr().err
+
+
+def test_a_run_that_maps_no_frame_exits_4_and_says_why(tmp_path, capsys):
+    """No camera mount (tf_static) in the recording: the features stage refuses every frame."""
+    recording = _first_frames(tmp_path / "unmounted.mcap", lambda t: t != "tf_static" and "wheels" not in t,
+                              frames=2)
+    assert main(["demo", str(recording), "--results", str(tmp_path), "--no-rrd"]) == 4
+    out = capsys.readouterr().out
+    assert "  tf_static     none (no camera mount)\n" in out
+    assert "\n0 of 2 frames mapped: 2 refused by features: incomplete (frame 0: no tf_static " in out
+    # the results beside the recording do not overwrite it
+    assert f"{tmp_path}/unmounted.* is the recording itself: this run writes {tmp_path}/unmounted-2.*" in out
+    assert open_recording(recording).summary().message_count > 0
+    assert json.loads((tmp_path / "unmounted-2_logs" / "source.json").read_text()) == {
+        "recording": str(recording.resolve())}
+    assert (tmp_path / "unmounted-2.mcap").is_file()
+
+
+def test_results_are_named_after_the_recording_and_never_overwrite_another_ones(tmp_path):
+    from services.commands.demo import claim_results, recording_stem, results_name
+
+    results = tmp_path / "results"
+    a, b = tmp_path / "a" / "run.mcap", tmp_path / "b" / "run.mcap"
+    bag2 = tmp_path / "rosbag2_2025_12_13"
+    for path in (a, b):
+        path.parent.mkdir()
+        path.write_bytes(b"")
+    bag2.mkdir()
+    assert recording_stem(a) == "run" and recording_stem(bag2) == "rosbag2_2025_12_13"
+    assert results_name(results, a) == ("run", None)  # nothing there yet
+    claim_results(results, "run", a)
+    assert results_name(results, a) == ("run", None)  # the same recording again: its own results replaced
+    why = f"{results}/run.* came from {a.resolve()}: this run writes {results}/run-2.*"
+    assert results_name(results, b) == ("run-2", why)
+    claim_results(results, "run-2", b)
+    assert results_name(results, b) == ("run-2", why)  # its own results, said why they are not run.*
+    assert results_name(results, tmp_path / "c" / "run.mcap")[0] == "run-3"
+    # --name is taken as given, and says whose results it replaces
+    assert results_name(results, b, "run") == ("run", f"replacing {results}/run.* of {a.resolve()} (--name run)")
+    assert results_name(results, a, "run") == ("run", None)
+    # a recording inside the results folder is never written over
+    inside = results / "run-3.mcap"
+    inside.write_bytes(b"")
+    assert results_name(results, inside) == ("run-3-2", f"{results}/run-3.* is the recording itself: this run "
+                                                          f"writes {results}/run-3-2.*")
+    with pytest.raises(TerrainError, match="is the recording being replayed"):
+        results_name(results, inside, "run-3")
+
+
+def test_nothing_mapped_groups_the_refusals_by_stage_and_reason():
+    from services.commands.demo import nothing_mapped
+
+    refused = {0: "features: bad_input: stereo/left/image_raw: unsupported encoding '32FC1'",
+               1: "features: bad_input: stereo/left/image_raw: unsupported encoding '32FC1'",
+               2: "classify_color: bad_input: gray"}
+    assert nothing_mapped(4, 0, refused, {3: "no FrameDone"}) == (
+        "0 of 4 frames mapped: 2 refused by features: bad_input (frame 0: stereo/left/image_raw: unsupported "
+        "encoding '32FC1'); 1 refused by classify_color: bad_input (frame 2: gray); 1 refused by lockstep: "
+        "given_up (frame 3: no FrameDone)")
+    assert nothing_mapped(6, 0, {}, {}) == "0 of 6 frames mapped: 6 neither mapped nor refused (see the service logs)"
+    assert nothing_mapped(0, 0, {}, {}).startswith("0 frames mapped: none replayed")
+    assert nothing_mapped(6, 1, refused, {}) is None
+
+
+def test_every_processing_stage_runs_the_chosen_bundle_and_the_help_lists_the_exit_codes(tmp_path):
+    from services.cli import build_parser
+    from services.cli.streaming import DEMO_EXIT_CODES
+    from services.commands import demo
+    from services.commands.demo import service_specs
+
+    bundle = tmp_path / "mine.models"
+    specs = service_specs("tcp/127.0.0.1:7447", None, ("color", "range"), record=tmp_path / "r.mcap", rrd=None,
+                          learning=True, models=bundle)
+    with_models = {s.name for s in specs if "--models" in s.argv and s.argv[s.argv.index("--models") + 1] ==
+                   str(bundle)}
+    assert with_models == {"features", "classify_color", "classify_range", "fuse", "map", "learn",
+                           "classify_learned"}
+    assert all("--models" not in s.argv for s in service_specs("tcp/127.0.0.1:7447", None, ("color",),
+                                                                 record=None, rrd=None))
+    assert build_parser().parse_args(["service", "classify", "--modality", "color", "--models", "m"]).models.name \
+        == "m"
+    codes = {int(line.split()[0]) for line in DEMO_EXIT_CODES.splitlines()[1:] if line.split()[0].isdigit()}
+    assert codes == {demo.EXIT_OK, demo.EXIT_USER_ERROR, demo.EXIT_NO_INPUT, demo.EXIT_NOTHING_MAPPED,
+                     demo.EXIT_INTERRUPTED} == {0, 2, 3, 4, 130}
+
+
+def test_up_says_which_inputs_arrive_on_the_bus():
+    import queue
+
+    from services.commands.demo import INPUT_WAIT_S, InputWatch
+    from services.runtime.node import Envelope
+
+    class FakeBus:
+        def subscribe(self, topics, inbox, *, drop_oldest=False):
+            self.topics, self.inbox, self.drop_oldest = topics, inbox, drop_oldest
+
+    bus = FakeBus()
+    watch = InputWatch(bus)
+    assert bus.drop_oldest and "stereo/left/image_raw" in bus.topics and "tf_static" in bus.topics
+    for topic in ("stereo/right/image_raw", "odom", "odom", "tf_static"):
+        bus.inbox.put(Envelope(topic, "t/msg/T", 0, 0.0, b""))
+    assert watch.poll(now=0.0) == ["input right image: stereo/right/image_raw (t/msg/T)",
+                                   "input pose source: odom (t/msg/T)", "input tf_static: tf_static (t/msg/T)"]
+    assert watch.poll(now=0.0) == []
+    late = watch.poll(now=watch.first + INPUT_WAIT_S + 1)
+    assert late == [f"no left image, camera_infos, labels after {INPUT_WAIT_S:.0f} s of input: nothing is "
+                    "classified; `terrain info FILE` names the topics to --remap"]
+    assert isinstance(watch.inbox, queue.Queue) and watch.poll(now=watch.first + 2 * INPUT_WAIT_S) == []

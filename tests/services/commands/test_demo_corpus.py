@@ -1,41 +1,33 @@
 """``terrain demo`` on each recording of the corpus (tests/services/corpus.py): every frame mapped or dropped.
 
 Each run is a subprocess with a hard timeout: a recording the pipeline cannot pace (a frame that never completes)
-must fail the test, not hang the suite. Two representative variants run by default, the rest are ``slow``.
+must fail the test, not hang the suite. Five representative variants run by default (:data:`DEFAULT_RUN`), the
+rest are ``slow``.
 """
 
 from __future__ import annotations
 
-import os
 import re
-import signal
-import subprocess
-import sys
 from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from services.runtime.paths import REPO_ROOT
-from tests.services.corpus import CORPUS, N_FRAMES, remaps_for
+from services.commands.demo import EXIT_NO_INPUT, EXIT_NOTHING_MAPPED, EXIT_OK
+from tests.services.corpus import ALL_VARIANTS, CORPUS, N_FRAMES, remaps_for
+from tests.services.demo_runs import TIMEOUT_S, DemoRun, run_demo
 
-TIMEOUT_S = 120.0
-STOP_S = 30.0  # after the timeout, the demo gets this long to stop its services on Ctrl-C
-DEFAULT_RUN = ("ros1_compressed_tf_only", "ros2_mcap_odom_stops_right_lost", "ros2_sqlite_mono8")
-REFUSED = re.compile(r"^  frame (\d+) refused by (\w+): (\w+): (.+)$", re.M)
+LEFT_ONLY = "ros2_sqlite_left_only"
+DEFAULT_RUN = ("ros1_compressed_tf_only", "ros2_mcap_odom_stops_right_lost", "ros2_sqlite_mono8",
+               "ros2_mcap_raw_plumb_bob", "ros2_mcap_bayer_grbg8")
+
 
 #: What each recording's frames come to: frames -> (stage, reason) of those refused (the rest are mapped).
 EXPECTED_REFUSALS = {
     # frame 1 lost its right image; odometry stops at 3.5 s: frames 4 and 5 lie 0.5 and 1.5 s past its last pose
     "ros2_mcap_odom_stops_right_lost": {1: ("features", "unpaired"), 4: ("features", "no_pose"),
                                         5: ("features", "no_pose")},
-    # gray images into the color model trained on the traverse's colours: refused, not scored at 8 %
-    "ros2_sqlite_mono8": {k: ("classify_color", "bad_input") for k in range(6)},
-    # images the pipeline cannot take, and no camera mount: every frame ended with the reason at once (the mount
-    # after max_wait_s)
-    "ros2_mcap_rgba8": {k: ("features", "bad_input") for k in range(6)},
-    "ros2_mcap_16uc1": {k: ("features", "bad_input") for k in range(6)},
+    # no camera mount: every frame ended with the reason after max_wait_s
     "ros2_sqlite_no_tf_static": {k: ("features", "incomplete") for k in range(6)},
     # every header stamp 0: frame 0 lies decades before the odometry, the others repeat its stamp
     "ros2_sqlite_unstamped_camera": {0: ("features", "no_pose"),
@@ -43,62 +35,36 @@ EXPECTED_REFUSALS = {
 }
 
 
-@dataclass(frozen=True)
-class DemoRun:
-    """What one ``terrain demo`` subprocess did."""
-
-    returncode: int | None
-    out: str
-    err: str
-    timed_out: bool
-
-    def tail(self, chars: int = 3000) -> str:
-        return f"--- stdout\n{self.out[-chars:]}\n--- stderr\n{self.err[-chars:]}"
-
-
-def run_demo(recording: Path, name: str, results: Path, *, remap: bool = False) -> DemoRun:
-    """``terrain demo RECORDING`` (with the corpus remaps under ``rover`` when ``remap``: by default the pipeline
-    takes the inputs at the root as they are), stopped (Ctrl-C, then kill) after :data:`TIMEOUT_S`."""
-    remaps = [arg for r in remaps_for(recording) for arg in ("--remap", r)] if remap else []
-    cmd = [sys.executable, "-m", "services.cli", "demo", str(recording), "--no-rrd", "--name", name,
-           "--results", str(results), "--max-frames", str(N_FRAMES), *remaps]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        out, err = proc.communicate(timeout=TIMEOUT_S)
-        return DemoRun(proc.returncode, out, err, False)
-    except subprocess.TimeoutExpired:
-        proc.send_signal(signal.SIGINT)  # the demo stops its supervised services on the way out
-        try:
-            out, err = proc.communicate(timeout=STOP_S)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, err = proc.communicate()
-        return DemoRun(None, out, err, True)
-
-
-def frame_counts(out: str) -> tuple[int, int, int]:
-    """(frames replayed, mapped, refused) from the demo's closing line."""
-    counts = re.search(r"(\d+) frames replayed in lockstep .*?; (\d+) frames mapped; (\d+) refused;", out)
-    assert counts, "the demo printed no frame counts"
-    return int(counts.group(1)), int(counts.group(2)), int(counts.group(3))
+def demo_of(name: str, folder: Path, *, remap: bool = False, config: str | None = None) -> DemoRun:
+    """``terrain demo`` on corpus recording ``name`` (its own remaps when it has other topic names; with ``remap``,
+    the ROS names put under ``rover``: by default the pipeline takes the inputs at the root as they are), with a
+    pipeline.toml of ``config`` when given."""
+    recording = CORPUS[name](folder / "corpus")
+    remaps = ALL_VARIANTS[name].remaps() or (remaps_for(recording) if remap else [])
+    extra = []
+    if config is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "pipeline.toml").write_text(config)
+        extra = ["--config", str(folder / "pipeline.toml")]
+    return run_demo(recording, name, folder / "results", max_frames=N_FRAMES, remaps=remaps, extra=extra)
 
 
 def _params():
-    for name in sorted(CORPUS):
+    for name in sorted(set(CORPUS) - {LEFT_ONLY}):
         marks = [] if name in DEFAULT_RUN else [pytest.mark.slow]
         yield pytest.param(name, marks=marks, id=name)
 
 
 @pytest.mark.parametrize("name", list(_params()))
 def test_demo_maps_or_refuses_with_a_reason_every_frame_of_a_recorded_bag(tmp_path, name):
-    recording = CORPUS[name](tmp_path / "corpus")
-    run = run_demo(recording, name, tmp_path / "results")
+    run = demo_of(name, tmp_path)
     assert not run.timed_out, f"{name}: terrain demo still running after {TIMEOUT_S:.0f} s\n{run.tail()}"
-    assert run.returncode == 0, f"{name}: exit {run.returncode}\n{run.tail()}"
-    replayed, mapped, refused = frame_counts(run.out)
+    assert run.counts() is not None, f"the demo printed no frame counts\n{run.tail()}"
+    replayed, mapped, refused = run.counts()
+    want = EXIT_OK if mapped else EXIT_NOTHING_MAPPED  # a run that mapped nothing says so in its exit code
+    assert run.returncode == want, f"{name}: exit {run.returncode}, not {want}\n{run.tail()}"
     assert replayed == N_FRAMES, f"{name}: {replayed} frames replayed for {N_FRAMES} stereo frames\n{run.tail()}"
-    reasons = {int(seq): (stage, reason) for seq, stage, reason, _ in REFUSED.findall(run.out)}
+    reasons = run.refusals()
     assert reasons == EXPECTED_REFUSALS.get(name, {}), run.tail()
     assert (mapped, refused) == (N_FRAMES - len(reasons), len(reasons)), run.tail()
     assert "neither mapped nor refused" not in run.out and " 0 re-sent" in run.out
@@ -113,6 +79,14 @@ def test_demo_maps_or_refuses_with_a_reason_every_frame_of_a_recorded_bag(tmp_pa
 
 @pytest.mark.slow
 def test_the_corpus_remapped_under_our_namespace_streams_the_same(tmp_path):
-    name = "ros2_sqlite_rgb8_odom50"
-    run = run_demo(CORPUS[name](tmp_path / "corpus"), name, tmp_path / "results", remap=True)
-    assert run.returncode == 0 and frame_counts(run.out) == (N_FRAMES, N_FRAMES, 0), run.tail()
+    run = demo_of("ros2_sqlite_rgb8_odom50", tmp_path, remap=True)
+    assert run.returncode == 0 and run.counts() == (N_FRAMES, N_FRAMES, 0), run.tail()
+
+
+@pytest.mark.slow
+def test_a_left_only_rig_is_refused_before_it_starts_and_streams_with_mono_true(tmp_path):
+    run = demo_of(LEFT_ONLY, tmp_path / "stereo")
+    assert run.returncode == EXIT_NO_INPUT and run.counts() is None, run.tail()
+    assert "mono = true" in run.out + run.err, run.tail()
+    run = demo_of(LEFT_ONLY, tmp_path / "mono", config="[features]\nmono = true\n")
+    assert run.returncode == EXIT_OK and run.counts() == (N_FRAMES, N_FRAMES, 0), run.tail()

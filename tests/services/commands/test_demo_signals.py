@@ -90,8 +90,11 @@ def test_terrain_up_started_from_a_background_shell_stops_on_sigterm_at_once():
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up"], cwd=REPO_ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    line = proc.stdout.readline()
-    endpoint = re.search(r"router at (tcp/\S+?);", line).group(1)
+    line = ""
+    while (found := re.search(r"router at (tcp/\S+?);", line)) is None:  # after the bundle's line
+        line = proc.stdout.readline()
+        assert line, "terrain up printed no router line"
+    endpoint = found.group(1)
     time.sleep(1.0)  # services still importing
     t0 = time.monotonic()
     proc.send_signal(signal.SIGTERM)

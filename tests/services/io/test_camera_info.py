@@ -65,3 +65,6 @@ def test_camera_from_info_errors():
 def test_camera_info_for_refuses_other_cameras():
     with pytest.raises(ValueError, match="PinholeCamera"):
         camera_info_for(object(), stamp_ns=0, frame_id="cam")
+
+
+# ------------------------------------------------------------------------------------------------ rectification

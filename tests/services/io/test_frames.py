@@ -1,9 +1,12 @@
 """Frame assembly: pairing, waiting and giving up, poses at the image stamp, one assembler for training and serving."""
 
+import cv2
 import numpy as np
 import pytest
 
+from pipeline.features.frame import FeatureConfig, extract_features
 from pipeline.sensors.camera import PinholeCamera
+from pipeline.sensors.stereo import compute_disparity
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import DecodeError
@@ -15,11 +18,13 @@ from services.io.frames import (
     MISMATCHED,
     NO_POSE,
     UNPAIRED,
+    UNRECTIFIABLE,
     Assembled,
     FrameAssembler,
     FramePolicy,
     FrameStats,
     Refusal,
+    input_plan,
     read_stereo_frames,
 )
 from services.io.recording import RecordingWriter
@@ -141,8 +146,8 @@ def test_left_and_right_images_of_different_sizes_are_refused():
 def test_bad_calibration_is_refused_on_arrival_naming_the_field():
     a = FrameAssembler(FramePolicy())
     info = _info("right")
-    info.p = np.zeros(12)
-    with pytest.raises(DecodeError, match="stereo/right/camera_info.*'p'.*no baseline"):
+    info.k[1] = 2.0
+    with pytest.raises(DecodeError, match="stereo/right/camera_info.*skew"):
         a.add(T.RIGHT_CAMERA_INFO, "sensor_msgs/msg/CameraInfo", info)
     assert T.RIGHT_CAMERA_INFO not in a.infos
     odom = odometry_msg(_pose(1.0), stamp_ns=0)
@@ -266,3 +271,178 @@ def test_a_left_image_with_another_frames_stamp_is_refused_but_a_re_sent_or_loop
     assert not any(isinstance(o, Refusal) for o in _feed(a, _stereo(2 * S, 2)))
     looped = _feed(a, _stereo(S, 3))  # time back at a later sequence: a new pass of a looped replay
     assert [o.frame.sequence for o in looped] == [3]
+
+
+# ------------------------------------------------------------------------------------------------ rectification
+
+F, CX, CY = 640.0, 319.5, 239.5  # the bundled traverse's rectified camera (baseline 0.19 m)
+P_L = np.array([[F, 0, CX, 0], [0, F, CY, 0], [0, 0, 1, 0]])
+P_R = P_L + np.array([[0, 0, 0, -F * 0.19], [0, 0, 0, 0], [0, 0, 0, 0]])
+RAW = {  # side -> raw camera (distortion), rotation into the rectified frame
+    "left": (PinholeCamera(640, 480, 600.0, 603.0, 322.0, 236.0, (-0.28, 0.07, 0.001, -0.0005, 0.0)),
+             cv2.Rodrigues(np.array([0.012, -0.02, 0.004]))[0]),
+    "right": (PinholeCamera(640, 480, 605.0, 604.0, 317.0, 242.0, (0.4, 0.05, -0.0008, 0.0006, 0.0, 0.7, 0.1, 0.0)),
+              cv2.Rodrigues(np.array([-0.01, 0.015, -0.006]))[0]),
+}
+
+
+def _distorted(rectified: np.ndarray, camera: PinholeCamera, rotation: np.ndarray, p: np.ndarray,
+               interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+    """The raw image a camera (K, D, R, P) takes of a rectified one, by OpenCV: each raw pixel's rectified place is
+    cv2.undistortPoints(pixel, K, D, R=R, P=P); the rectified image is remapped there."""
+    v, u = np.mgrid[0:480, 0:640].astype(np.float64)
+    pixels = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)
+    rect = cv2.undistortPoints(pixels, camera.K, camera.D, R=rotation, P=p, criteria=criteria).reshape(480, 640, 2)
+    return cv2.remap(rectified, rect[..., 0].astype(np.float32), rect[..., 1].astype(np.float32), interpolation,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=255 if rectified.ndim == 2 else 0)
+
+
+def _raw_info(side: str, p: np.ndarray, stamp: int = 0):
+    camera, rotation = RAW[side]
+    return camera_info_for(camera, stamp_ns=stamp, frame_id=f"{side}_camera_optical_frame", P=p, R=rotation)
+
+
+@pytest.fixture(scope="module")
+def beach_frame():
+    return next(iter(read_stereo_frames(BEACH)))
+
+
+def _assemble_raw(original, infos):
+    """The frame assembled from the raw images of ``original`` and the raw camera_infos ``infos``; the mount puts
+    the raw left camera where the rectified one is composed with R (so that the rectified pose is the original)."""
+    rot4 = np.eye(4)
+    rot4[:3, :3] = RAW["left"][1]
+    mount = transform_stamped(original.camera_to_world @ rot4, stamp_ns=0, frame_id="base_link",
+                              child_frame_id="left_camera_optical_frame")
+    raw_l = _distorted(original.left, *RAW["left"], P_L)
+    raw_r = _distorted(original.right, *RAW["right"], P_R)
+    raw_labels = _distorted(original.labels, *RAW["left"], P_L, cv2.INTER_NEAREST)
+    a = FrameAssembler(FramePolicy(wait_for_pose=False, wait_for_labels=True))
+    items = [(T.TF_STATIC, tf_message([mount]), 0), *[(t, info, 0) for t, info in infos],
+             (T.LEFT_IMAGE, image_msg(raw_l, stamp_ns=S, frame_id="l"), 0),
+             (T.RIGHT_IMAGE, image_msg(raw_r, stamp_ns=S, frame_id="r"), 0),
+             (T.LEFT_LABELS, image_msg(raw_labels, stamp_ns=S, frame_id="l"), 0)]
+    return _feed(a, items), raw_l
+
+
+def test_a_distorted_rotated_pair_is_rectified_as_stereo_image_proc_does(beach_frame):
+    original = beach_frame
+    infos = [(T.LEFT_CAMERA_INFO, _raw_info("left", P_L)), (T.RIGHT_CAMERA_INFO, _raw_info("right", P_R))]
+    (got,), raw_l = _assemble_raw(original, infos)
+    frame = got.frame
+    assert isinstance(got, Assembled) and got.camera_info is infos[0][1]
+    assert frame.camera == PinholeCamera(640, 480, F, F, CX, CY) and frame.baseline == pytest.approx(0.19)
+    np.testing.assert_allclose(frame.camera_to_world, original.camera_to_world, atol=1e-9)
+    assert np.abs(raw_l.astype(int) - original.left).mean() > 20  # the raw image is far from the rectified one
+    config = FeatureConfig()
+    d0 = compute_disparity(original.left, original.right, config=config.stereo)
+    d1 = compute_disparity(frame.left, frame.right, config=config.stereo)
+    interior = np.zeros_like(d0, bool)
+    interior[40:-40, 140:-40] = True  # the rectified views see past the raw images' borders near the edges
+    both = interior & np.isfinite(d0) & np.isfinite(d1)
+    diff = np.abs(d1[both] - d0[both])
+    assert both.sum() > 0.5 * interior.sum()
+    assert np.median(diff) < 0.5 and (diff <= 1.0).mean() > 0.90  # measured: median 0.08 px, 98.5 % within 1 px
+    # labels (raw pixels) come back nearest-neighbour, class ids only
+    inner = frame.labels[40:-40, 40:-40]
+    assert set(np.unique(frame.labels)) <= set(np.unique(original.labels)) | {255}
+    assert (inner == original.labels[40:-40, 40:-40]).mean() > 0.97
+    # the ground cells land where they are in the world (measured: IoU 0.83 over every cell, 0.87 over those of 20
+    # pixels or more, 95 % of the pixels in a patch of both frames in the same cell)
+    f0, f1 = extract_features(original, config), extract_features(frame, config)
+    for fewest, iou in ((0, 0.8), (20, 0.85)):
+        cells0 = {tuple(c) for c, n in zip(f0.grid.cells, f0.grid.counts, strict=True) if n >= fewest}
+        cells1 = {tuple(c) for c, n in zip(f1.grid.cells, f1.grid.counts, strict=True) if n >= fewest}
+        assert len(cells0 & cells1) / len(cells0 | cells1) > iou
+    ids0, ids1 = f0.grid.ids, f1.grid.ids
+    in_both = (ids0 >= 0) & (ids1 >= 0)
+    same = (f0.grid.cells[ids0[in_both]] == f1.grid.cells[ids1[in_both]]).all(axis=1)
+    assert same.mean() > 0.9
+
+
+def test_an_already_rectified_calibration_passes_through_untouched(beach_frame, monkeypatch):
+    original = beach_frame
+
+    def no_remap(*args, **kwargs):
+        raise AssertionError("cv2.remap called on an already rectified frame")
+
+    monkeypatch.setattr(cv2, "remap", no_remap)
+    infos = [(T.LEFT_CAMERA_INFO, camera_info_for(original.camera, stamp_ns=0, frame_id="left_camera_optical_frame",
+                                                   P=P_L)),
+             (T.RIGHT_CAMERA_INFO, camera_info_for(original.camera, stamp_ns=0, frame_id="r", P=P_R))]
+    a = FrameAssembler(FramePolicy(wait_for_pose=False, wait_for_mount=False, require_pose=False))
+    left = image_msg(original.left, stamp_ns=S, frame_id="l")
+    (got,) = _feed(a, [*[(t, i, 0) for t, i in infos], (T.LEFT_IMAGE, left, 0),
+                       (T.RIGHT_IMAGE, image_msg(original.right, stamp_ns=S, frame_id="r"), 0)])
+    np.testing.assert_array_equal(got.frame.left, original.left)
+    np.testing.assert_array_equal(got.frame.right, original.right)
+    assert got.frame.camera == original.camera and got.frame.baseline == original.baseline
+    np.testing.assert_array_equal(got.frame.camera_to_world, np.eye(4))
+
+
+def test_image_rect_topics_are_not_remapped_again_and_image_raw_is_preferred(beach_frame):
+    original = beach_frame
+    infos = [(T.LEFT_CAMERA_INFO, _raw_info("left", P_L)), (T.RIGHT_CAMERA_INFO, _raw_info("right", P_R))]
+    a = FrameAssembler(FramePolicy(wait_for_pose=False, wait_for_mount=False, require_pose=False))
+    items = [*[(t, i, 0) for t, i in infos],
+             (T.LEFT_IMAGE_RECT_COLOR, image_msg(original.left, stamp_ns=S, frame_id="l"), 0),
+             (T.RIGHT_IMAGE_RECT_COLOR, image_msg(original.right, stamp_ns=S, frame_id="r"), 0)]
+    (got,) = _feed(a, items)
+    np.testing.assert_array_equal(got.frame.left, original.left)  # already rectified: as it came
+    assert got.frame.camera == PinholeCamera(640, 480, F, F, CX, CY)  # ... but the camera is the rectified one
+    np.testing.assert_allclose(got.frame.camera_to_world[:3, :3], RAW["left"][1].T, atol=1e-12)
+    # image_raw beside image_rect: one left image per frame, the raw one
+    raw = _distorted(original.left, *RAW["left"], P_L)
+    items = [(T.LEFT_IMAGE_RECT_COLOR, image_msg(original.left, stamp_ns=2 * S, frame_id="l"), 1),
+             (T.LEFT_IMAGE, image_msg(raw, stamp_ns=2 * S, frame_id="l"), 1),
+             (T.LEFT_IMAGE_RECT_COLOR, image_msg(original.left, stamp_ns=3 * S, frame_id="l"), 2),
+             (T.RIGHT_IMAGE_RECT_COLOR, image_msg(original.right, stamp_ns=2 * S, frame_id="r"), 1)]
+    (got,) = _feed(a, items)
+    assert got.frame.sequence == 1 and not np.array_equal(got.frame.left, original.left)
+    # the preference is per frame: frame 2's left came on image_rect only, and waits for its right image
+    assert a.pending == 1 and a.lefts[0].sequence == 2
+    plan = input_plan({T.topic(t): T.TOPIC_TYPES[t] for t in (T.LEFT_IMAGE_RECT, T.LEFT_IMAGE_RECT_COLOR_COMPRESSED,
+                                                              T.LEFT_IMAGE, T.RIGHT_IMAGE_RECT_COMPRESSED,
+                                                              T.RIGHT_IMAGE_RECT)})
+    assert sorted(plan.inputs.values()) == [T.LEFT_IMAGE, T.RIGHT_IMAGE_RECT]
+    plan = input_plan({T.topic(t): T.TOPIC_TYPES[t] for t in (T.LEFT_IMAGE_RECT, T.LEFT_IMAGE_RECT_COLOR_COMPRESSED)})
+    assert list(plan.inputs.values()) == [T.LEFT_IMAGE_RECT_COLOR_COMPRESSED]
+
+
+def _unrectifiable(infos) -> Refusal:
+    a = FrameAssembler(FramePolicy(wait_for_pose=False, wait_for_mount=False, require_pose=False))
+    (refusal,) = _feed(a, [*[(t, i, 0) for t, i in infos], (T.LEFT_IMAGE, _img(S, 1, (480, 640)), 7),
+                           (T.RIGHT_IMAGE, _img(S, 1, (480, 640)), 7)])
+    assert isinstance(refusal, Refusal) and (refusal.sequence, refusal.reason) == (7, UNRECTIFIABLE)
+    assert a.pending == 0 and not a.rights
+    return refusal
+
+
+def test_a_calibration_that_cannot_rectify_ends_its_frame_naming_why():
+    left, right = _raw_info("left", P_L), _raw_info("right", P_R)
+    weird = _raw_info("left", P_L)
+    weird.distortion_model = "kannala_brandt_v9"
+    assert _unrectifiable([(T.LEFT_CAMERA_INFO, weird), (T.RIGHT_CAMERA_INFO, right)]).detail == (
+        "stereo/left/camera_info: unknown distortion model 'kannala_brandt_v9' (known: plumb_bob, "
+        "rational_polynomial, equidistant)")
+    scaled = _raw_info("right", P_R)
+    scaled.r = scaled.r * 1.1
+    assert _unrectifiable([(T.LEFT_CAMERA_INFO, left), (T.RIGHT_CAMERA_INFO, scaled)]).detail.startswith(
+        "stereo/right/camera_info: R is not a rotation")
+    singular = _raw_info("left", np.zeros((3, 4)))
+    assert "stereo/left/camera_info: P[:3, :3] is no camera matrix" in _unrectifiable(
+        [(T.LEFT_CAMERA_INFO, singular), (T.RIGHT_CAMERA_INFO, right)]).detail
+    assert "stereo/right/camera_info: P has no baseline" in _unrectifiable(
+        [(T.LEFT_CAMERA_INFO, left), (T.RIGHT_CAMERA_INFO, _raw_info("right", P_L))]).detail
+    away = P_L.copy()
+    away[0, 2] = 3000.0
+    assert "leave most of the image out" in _unrectifiable(
+        [(T.LEFT_CAMERA_INFO, _raw_info("left", away)), (T.RIGHT_CAMERA_INFO, right)]).detail
+    # the features stage ends such a frame with the reason, so lockstep moves on
+    node = FeaturesNode(policy=FramePolicy(wait_for_pose=False, wait_for_mount=False, require_pose=False))
+    items = [(T.LEFT_CAMERA_INFO, weird, 3), (T.RIGHT_CAMERA_INFO, right, 3),
+             (T.LEFT_IMAGE, _img(S, 1, (480, 640)), 3), (T.RIGHT_IMAGE, _img(S, 1, (480, 640)), 3)]
+    published = collect(node, [Envelope(t, codec.typename_of(m), seq, 0.0, msg=m) for t, m, seq in items])
+    (done,) = [e.decode() for e in published if e.topic == T.DONE]
+    assert not done.ok and done.message.startswith("unrectifiable: stereo/left/camera_info: unknown distortion")

@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk
 
-from schemas.codec import TYPESTORE, encode, header, make, msgdef
+from schemas.codec import TYPESTORE, decode, encode, header, make, msgdef
 from schemas.errors import DecodeError
 from schemas.images import compressed_image_array
 from services.io.recording import (
@@ -245,6 +245,48 @@ def test_old_files_without_the_leading_slash_read_the_same(tmp_path, items):
     (m,) = open_recording(path, topics=["/rover/odom"]).messages()
     assert (m.topic, m.source, m.log_time_ns) == ("rover/odom", "rover/odom", T0 + 1000)
     assert m.decode().pose.pose.position.x == 0.0
+
+
+def test_results_recorded_before_a_field_was_added_decode_with_their_own_schema(tmp_path):
+    """A PatchClasses of the version before ``abstained`` (its schema and bytes, serialized by rosbags from that
+    schema) reads back through the file's schema: every field it has, ``abstained`` read as "" (judged)."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from services.io.messages import classes_from_msg
+
+    typename = "terrain_msgs/msg/PatchClasses"
+    current = msgdef(typename)
+    old_text = current.replace("string abstained\n", "", 1)
+    assert old_text != current
+    old = get_typestore(Stores.EMPTY)
+    old.register(get_types_from_msg(old_text, typename))
+    cls = old.types[typename]
+    fields = {name: getattr(make(typename), name) for name, _ in old.fielddefs[typename][1]}
+    fields.update(n_patches=1, class_names=["rock", "sand"], cells=np.array([3, 4], np.int32),
+                  posteriors=np.array([0.25, 0.75], np.float32), labels=np.array([1], np.uint8),
+                  confidence=np.array([0.5], np.float32), missing=np.zeros(1, np.uint8), method="bayes")
+    fields["header"] = old.types["std_msgs/msg/Header"](stamp=old.types["builtin_interfaces/msg/Time"](sec=5,
+                                                                                                      nanosec=0),
+                                                         frame_id="odom")
+    fields["rover_pose"] = old.types["geometry_msgs/msg/Pose"](
+        position=old.types["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+        orientation=old.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
+    data = bytes(old.serialize_cdr(cls(**fields), typename))
+    path = tmp_path / "old_results.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="terrain-fusion")
+        sid = w.register_schema(typename, "ros2msg", old_text.encode())
+        cid = w.register_channel("/rover/terrain/fused/bayes", "cdr", sid)
+        w.add_message(cid, 5_000_000_000, data, 5_000_000_000)
+        w.finish()
+    with pytest.raises(DecodeError):
+        decode(data, typename)  # this version's codec cannot read the older bytes
+    (m,) = open_recording(path).messages()
+    got = classes_from_msg(m.decode())
+    assert got.abstained == "" and got.class_names == ("rock", "sand") and got.cells.tolist() == [[3, 4]]
+    np.testing.assert_array_equal(got.posteriors, [[0.25, 0.75]])
 
 
 @pytest.mark.parametrize("compression", ["lz4", "none"])

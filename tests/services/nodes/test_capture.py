@@ -262,3 +262,34 @@ def test_ros_bridge_topics_are_relayed_with_our_attachment(router):
     left1 = next(e for e in got if e.topic == T.LEFT_IMAGE and e.sequence == 1)
     np.testing.assert_array_equal(image_array(left1.decode()), images[2])
     assert result["stats"].frames == 2
+
+
+@pytest.mark.parametrize("colour", [False, True])
+def test_a_head_that_rectified_on_board_publishes_image_rect_and_is_not_rectified_again(svs_small, colour):
+    """STOC rectified mode: the images go out on image_rect (gray) / image_rect_color beside the head's raw
+    calibration (D and R not zero, as stereo_image_proc publishes them), and frame assembly takes them as they are
+    with the rectified camera (P), never remapping them a second time; the raw calibration on image_raw is
+    rectified."""
+    from services.io.frames import FrameAssembler, FramePolicy
+    from services.nodes.capture import frame_envelopes
+    from services.nodes.devices import StereoFrame
+
+    calibration = _calibration(svs_small)
+    assert np.any(calibration.left["d"])  # the sample head's lens is distorted
+    left, right = _eyes(0)
+    if colour:
+        left, right = (np.repeat(e[..., None], 3, axis=2) for e in (left, right))
+    topics = {True: (T.LEFT_IMAGE_RECT_COLOR, T.RIGHT_IMAGE_RECT_COLOR) if colour else
+              (T.LEFT_IMAGE_RECT, T.RIGHT_IMAGE_RECT), False: (T.LEFT_IMAGE, T.RIGHT_IMAGE)}
+    for rectified in (True, False):
+        frame = StereoFrame(1_000, left, right, None, 0, rectified=rectified)
+        envs = frame_envelopes(frame, 0, calibration, first=True, compress=None)
+        images = [e for e in envs if e.typename == "sensor_msgs/msg/Image"]
+        assert [e.topic for e in images] == list(topics[rectified])
+        assembler = FrameAssembler(FramePolicy(wait_for_pose=False, wait_for_mount=False, require_pose=False))
+        (got,) = [o for e in envs if e.topic != T.ODOM and e.topic != T.TF_STATIC
+                  for o in assembler.add(e.topic, e.typename, e.decode(), sequence=0)]
+        p = np.asarray(calibration.left["p"]).reshape(3, 4)
+        assert (got.frame.camera.fx, got.frame.camera.cx) == pytest.approx((p[0, 0], p[0, 2]))
+        passed_through = np.array_equal(got.frame.left[..., 0], left if left.ndim == 2 else left[..., 0])
+        assert passed_through == rectified

@@ -289,3 +289,113 @@ def test_warming_up_every_stage_leaves_its_outputs_unchanged(small):
         if a.topic.startswith("terrain/fused/"):
             np.testing.assert_array_equal(classes_from_msg(a.decode()).posteriors,
                                           classes_from_msg(b.decode()).posteriors)
+
+
+def gray_frames(rec, n):
+    """The recording's first ``n`` frames with both cameras delivering mono8 (OpenCV's gray of their colour)."""
+    import cv2
+
+    from schemas import codec
+    from schemas.images import image_msg
+
+    for f in frames(rec, n):
+        out_f = []
+        for e in f:
+            if e.topic in (T.LEFT_IMAGE, T.RIGHT_IMAGE, T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED):
+                gray = cv2.cvtColor(decode_image(e), cv2.COLOR_RGB2GRAY)
+                head = e.decode().header
+                msg = image_msg(gray, stamp_ns=codec.stamp_ns(head), frame_id=head.frame_id)
+                topic = T.LEFT_IMAGE if "left" in e.topic else T.RIGHT_IMAGE
+                e = Envelope(topic, "sensor_msgs/msg/Image", e.sequence, e.source_time, msg=msg)
+            out_f.append(e)
+        yield out_f
+
+
+def test_gray_frames_make_color_abstain_and_the_others_map_every_frame(small):
+    rec, models, config = small
+    assert models.color_trained_on_gray() is False
+    outs = list(run_in_process(config, (e for f in gray_frames(rec, 4) for e in f), models))
+    color = [classes_from_msg(e.decode()) for e in outs if e.topic == T.CLASS["color"]]
+    assert len(color) == 4
+    assert all(c.abstained.startswith("gray_input: ") and np.isnan(c.posteriors).all() and (c.labels == 255).all()
+               for c in color)
+    texture = {c.sequence: c for c in (classes_from_msg(e.decode()) for e in outs if e.topic == T.CLASS["texture"])}
+    assert all(not t.abstained and np.isfinite(t.posteriors).all() for t in texture.values())
+    bit = 1 << models.fusion_modalities.index("color")
+    for method in ("bayes", "meta", "data"):
+        fused = [classes_from_msg(e.decode()) for e in outs if e.topic == T.FUSED[method]]
+        assert len(fused) == 4 and not any(f.abstained for f in fused), method
+        assert all((f.missing & bit).all() for f in fused), method  # color dropped out of every patch
+        assert all(np.isfinite(f.posteriors).any() for f in fused), method
+    done = [e.decode() for e in outs if e.topic == T.DONE]
+    assert [d.ok for d in done] == [True] * 4 and not any(e.topic == T.CLASS_IMAGE["color"] for e in outs)
+
+
+def test_bayes_without_an_abstaining_modality_is_the_product_of_the_others(small):
+    """Eq. 18 with color's factor dropped: P(C | texture, range) ∝ Σ over the grouped terms of P(texture) P(range),
+    computed here from the published modality posteriors and the grouping table."""
+    rec, models, config = small
+    outs = list(run_in_process(config, (e for f in gray_frames(rec, 2) for e in f), models))
+    posts = {m: [classes_from_msg(e.decode()) for e in outs if e.topic == T.CLASS[m]] for m in ("texture", "range")}
+    fused = [classes_from_msg(e.decode()) for e in outs if e.topic == T.FUSED["bayes"]]
+    for k, f in enumerate(fused):
+        want = np.zeros_like(f.posteriors)
+        for c, terms in enumerate(models.setup.table.terms):
+            for term in terms:
+                factors = [_column(posts[m][k], models, m, name) for m, name in term if m in posts]
+                want[:, c] += np.prod(factors, axis=0)
+        want /= want.sum(axis=1, keepdims=True)
+        ok = np.isfinite(f.posteriors).all(axis=1)
+        assert ok.sum() == len(ok) - np.isnan(posts["texture"][k].posteriors).all(axis=1).sum()
+        np.testing.assert_allclose(f.posteriors[ok], want[ok], atol=1e-5)
+
+
+def _column(classes, models, modality, name):
+    """P(name | y_modality) per patch; 1 where the modality has no data (its factor drops out)."""
+    col = classes.posteriors[:, list(models.setup.modality(modality).classes).index(name)]
+    return np.where(np.isfinite(col), col, 1.0)
+
+
+def test_when_every_modality_abstains_every_method_does_and_the_map_refuses_the_frame(small):
+    from services.io.messages import abstained_msg
+    from services.nodes.fuse import FuseNode
+
+    rec, models, config = small
+    feats_env = next(e for e in run_in_process(config, (e for f in frames(rec, 1) for e in f), models)
+                     if e.topic == T.FEATURES)
+    data = features_from_msg(feats_env.decode())
+    inputs = [feats_env] + [
+        Envelope(T.CLASS[m], "terrain_msgs/msg/PatchClasses", feats_env.sequence, 0.0,
+                 msg=abstained_msg(method=m, class_names=tuple(models.setup.modality(m).classes), features=data,
+                                   reason="gray_input", detail="test", source_time=0.0))
+        for m in models.modalities_]
+    fused = []
+    run(FuseNode(models), inputs, fused.append)
+    assert sorted(e.topic for e in fused) == sorted(T.FUSED.values())
+    bayes = classes_from_msg(next(e for e in fused if e.topic == T.FUSED["bayes"]).decode())
+    assert bayes.abstained.startswith("all_abstained: every modality abstained (color: gray_input: test")
+    assert np.isnan(bayes.posteriors).all()
+    mapped = []
+    map_node = next(n for n in build_nodes(config, models) if n.name == "map")
+    run(map_node, [e for e in fused if e.topic == T.FUSED[config.map.stream]], mapped.append)
+    done = [e.decode() for e in mapped if e.topic == T.DONE]
+    assert len(done) == 1 and not done[0].ok and done[0].message.startswith("all_abstained: ")
+    assert not any(e.topic == T.MAP for e in mapped)
+    assert map_node.stats.reasons == {"dropped.all_abstained": 1}
+
+
+def test_the_features_stage_says_once_that_a_gray_camera_is_unlike_the_colour_training_input(small, caplog):
+    import logging
+
+    from services.io.bundles import read_bundle_info
+    from services.nodes.stages import build_node
+    from services.runtime.paths import REPO_ROOT
+
+    rec, _, config = small
+    info = read_bundle_info(REPO_ROOT / "recordings" / "beach.models")  # trained on colour 640x480
+    node = build_node("features", config, info)
+    with caplog.at_level(logging.WARNING):
+        run(node, (e for f in gray_frames(rec, 3) for e in f if e.topic in node.inputs), lambda e: None)
+    said = [r.getMessage() for r in caplog.records if "training" in r.getMessage() or "trained on" in r.getMessage()]
+    assert len(said) == 1 and "a gray frame into models trained on colour images" in said[0], said
+    assert node.stats.published >= 3  # said, not refused: color abstains downstream, the rest map the frame

@@ -278,6 +278,67 @@ def test_label_ids_outside_the_classes_are_counted_and_shown_as_unknown(tmp_path
     assert temporal["/rover/stereo/left/labels"] == 1  # the image is still shown
 
 
+def _texts(path: Path, entity: str) -> list[str]:
+    """The Boxes2D labels logged at ``entity``, in order."""
+    values = []
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path != entity:
+            continue
+        batch = chunk.to_record_batch()
+        col = next((n for n in batch.schema.names if n.endswith(":labels") or "Text" in n and "labels" in n), None)
+        if col is not None:
+            values += [v[0] for v in batch.column(col).to_pylist() if v]
+    return values
+
+
+def test_an_abstaining_method_clears_its_overlay_and_says_why(tmp_path: Path) -> None:
+    path = tmp_path / "abstained.rrd"
+    node = ViewNode(open_sink(save=path))
+    rng = np.random.default_rng(1)
+    envs = [e for e in _frame(1, rng) if e.topic in (T.FEATURES, T.FUSED["bayes"], T.LEFT_IMAGE)]
+    stamp = T0 + 2_000_000_000
+    abstained = make("terrain_msgs/msg/PatchClasses", header=header(stamp, "odom"), sequence=2, method="bayes",
+                     class_names=CLASSES, modalities=["color"], kind="ground", cell_size=0.2, rover_pose=_pose(),
+                     n_patches=N_PATCHES, cells=GRID.cells.ravel(),
+                     cell_centers=np.zeros(2 * N_PATCHES, np.float32),
+                     posteriors=np.full(3 * N_PATCHES, np.nan, np.float32), labels=np.full(N_PATCHES, 255, np.uint8),
+                     confidence=np.full(N_PATCHES, np.nan, np.float32), missing=np.ones(N_PATCHES, np.uint8),
+                     abstained="all_abstained: every modality abstained (color: gray_input: test)")
+    envs += [out(T.FEATURES, _features(2, stamp), 2, 0.0), out(T.FUSED["bayes"], abstained, 2, 0.0)]
+    envs += [e for e in _frame(3, rng) if e.topic in (T.FEATURES, T.FUSED["bayes"])]
+    stats = run(node, envs, lambda e: None)
+    node.close()
+    assert stats.bad == 0
+    temporal, _ = _rows(path)
+    # frame 1 painted, frame 2 cleared (no older classes over its picture), frame 3 painted again; scored 1 and 3
+    assert temporal["/rover/stereo/left/classes/bayes"] == 3
+    assert _texts(path, "/rover/stereo/left/classes/bayes/abstained") == [
+        "bayes abstained: all_abstained: every modality abstained (color: gray_input: test)"]
+    assert temporal["/rover/stereo/left/classes/bayes/abstained"] == 2  # the reason, then cleared on frame 3
+    assert len(_scalars(path, "/rover/terrain/accuracy/bayes")) == 0  # no labels here: nothing scored at all
+
+
+@pytest.mark.parametrize("topic", [T.LEFT_IMAGE, T.LEFT_IMAGE_RECT_COLOR])
+def test_a_bayer_camera_is_shown_demosaiced_on_the_left_image(tmp_path: Path, topic: str) -> None:
+    from pipeline.sensors.interleave import demosaic
+    from tests.services.encodings import mosaic
+
+    path = tmp_path / "bayer.rrd"
+    node = ViewNode(open_sink(save=path))
+    rgb = np.random.default_rng(2).integers(0, 256, size=(H, W, 3), dtype=np.uint8)
+    raw = mosaic(rgb, "rggb")
+    msg = images.image_msg(raw, encoding="bayer_rggb8", stamp_ns=T0, frame_id="cam")
+    stats = run(node, [out(topic, msg, 1, 0.0)], lambda e: None)
+    node.close()
+    assert stats.bad == 0
+    (chunk,) = [c for c in RrdReader(path).stream().to_chunks() if c.entity_path == "/rover/stereo/left/image_raw"
+                and not c.is_static]
+    batch = chunk.to_record_batch()
+    col = next(n for n in batch.schema.names if n.endswith("Image:buffer"))
+    shown = np.asarray(batch.column(col).to_pylist()[0][0], dtype=np.uint8).reshape(H, W, 3)
+    np.testing.assert_array_equal(shown, demosaic(raw, pattern="RGGB"))
+
+
 def _listening(port: int) -> list[str]:
     """Local addresses (hex, as /proc/net/tcp{,6} give them) listening on ``port``."""
     found = []

@@ -41,3 +41,8 @@ uint8[] missing
 # the version of a learned model that classified the frame (terrain/class/learned: the near-to-far learner's
 # ModelVersion.version, 0 = none yet); 0 for the trained bundle's fixed classifiers and the fusions
 uint32 model_version
+# why the method did not judge this frame, "" when it did: "<reason>: <detail>" (e.g. "gray_input: a gray image
+# into a color model trained on colour images"). An abstaining modality publishes NaN posteriors, labels 255 and NaN
+# confidence for every patch; fusion drops it as it drops a modality without data (Eq. 18), and a fusion method
+# abstains only when every modality did.
+string abstained

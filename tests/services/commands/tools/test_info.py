@@ -84,8 +84,12 @@ def test_text_report_of_our_recording(ours, capsys):
     line = next(x for x in out.splitlines() if x.startswith("rover/stereo/left/image_raw "))
     assert "sensor_msgs/msg/Image" in line and " 10 " in line and "15.00" in line
     assert "training segment: start_ns=" in out
-    assert "pipeline: mono mode" in out  # right camera_info missing
-    assert "no right camera_info" in out
+    assert "pipeline: mono (left camera only)" in out  # right camera_info missing
+    assert "no right camera_info: the features stage waits for it and refuses every frame (incomplete)" in out
+    # ... as the stage's own frame assembly says, frame by frame: no claim it does not check
+    refused = [x for x in out.splitlines() if x.startswith("  frame ")]
+    assert len(refused) == 6 and all("refused: incomplete: no stereo/right/camera_info" in x for x in refused)
+    assert "0 of 6 frames assembled (6 incomplete refused)" in out and "full pipeline" not in out
     assert "pose: odometry on rover/odom, interpolated at each image stamp (tf not read: odometry wins)" in out
     assert "no tf_static: the features service waits for the camera mount and refuses every frame" in out
     assert "ignored: rover/diagnostics, tf" in out
@@ -113,7 +117,11 @@ def test_ros1_bag_with_hints_then_remapped(ros1_bag, capsys):
     assert "pipeline: nothing to classify" in out
     assert "--remap /camera/left/image_raw=rover/stereo/left/image_raw" in out
     assert "--remap /odom=rover/odom" in out
-    assert "remapping hints (then: mono mode, map)" in out
+    assert "remapping hints (then: mono (left camera only), map)" in out
+    # the frames, read with those hints: a left camera alone, which [features] (stereo by default) cannot pair
+    assert "frames (the first 6 through the features stage's frame assembly: stereo pairs within 5 ms" in out
+    assert "with the remapping hints above" in out
+    assert "    [features]\n    mono = true" in out
     rc, out, _ = run(
         [
             str(ros1_bag),
@@ -209,22 +217,71 @@ def test_info_states_what_the_features_stage_then_takes_from_another_robots_bag(
     from services.runtime.node import run
 
     for name, path in corpus.items():
-        doc = info.info(path)
+        hints = info.info(path, frames=0)["remap_hints"]  # another driver's names: as info suggests them
+        doc = info.info(path, remap=hints)
         caps = doc["capabilities"]
         node = FeaturesNode(publish_clouds=False)
         taken = set()
-        for envs in recording_envelopes(path):
+        for envs in recording_envelopes(path, remap=hints):
             taken |= {e.topic for e in envs if e.topic in node.inputs}
             run(node, (e for e in envs if e.topic in node.inputs), lambda _: None)
         # the pose source and the camera pair that info names are what the stage used, and nothing else
         assert caps["pose_source"] == node.frames.poses.source, name
-        roles = {k: v for k, v in caps["roles"].items() if k in ("left_image", "right_image", "odometry", "tf")}
+        roles = {k: v.removeprefix("rover/") for k, v in caps["roles"].items()  # remapped under the namespace
+                 if k in ("left_image", "right_image", "odometry", "tf")}
         assert set(roles.values()) <= taken, name
         if caps["pose_source"] == "tf":
             assert "odometry" not in caps["roles"] and any("pose: tf (odom -> base_link" in n for n in caps["notes"])
-        assert caps["mode"] == "full" and caps["map"], name
+        assert caps["mode"] == ("mono" if name == "ros2_sqlite_left_only" else "full") and caps["map"], name
         # every left image made a frame, was refused or bad (counted), or waits (the idle turn would end it)
         ended = node.frames.stats.frames + node.stats.dropped + node.stats.reasons.get("bad.frame", 0)
         assert ended + node.frames.pending == 6, name
         if "tf_static" not in caps["roles"]:  # as info says: the stage waits for the mount
             assert node.frames.stats.frames == 0 and node.frames.waiting_for().startswith("tf_static")
+
+
+#: What the features stage does with the first six frames of each corpus recording (the others: every frame
+#: assembled): refused frames -> the stage's reason.
+PREVIEW_REFUSALS = {
+    # a right image lost on the way (frame 1); the odometry stops at 3.5 s: frames 4 and 5 lie past its last pose
+    "ros2_mcap_odom_stops_right_lost": {1: "unpaired", 4: "no_pose", 5: "no_pose"},
+    "ros2_sqlite_no_tf_static": {k: "incomplete" for k in range(6)},
+    # every header stamp 0: frame 0 lies decades before the odometry, the others repeat its stamp
+    "ros2_sqlite_unstamped_camera": {0: "no_pose", **{k: "duplicate_stamp" for k in range(1, 6)}},
+    # no right camera, and [features] pairs stereo by default: every frame waits for the right camera_info
+    "ros2_sqlite_left_only": {k: "incomplete" for k in range(6)},
+}
+
+
+def test_info_says_what_the_features_stage_does_with_each_of_the_first_frames(corpus):
+    for name, path in corpus.items():
+        preview = info.info(path)["frames"]
+        assert [f["sequence"] for f in preview["frames"]] == list(range(6)), name
+        refused = {f["sequence"]: f["reason"] for f in preview["frames"] if not f["assembled"]}
+        assert refused == PREVIEW_REFUSALS.get(name, {}), name
+    lost = {f["sequence"]: f for f in info.info(corpus["ros2_mcap_odom_stops_right_lost"])["frames"]["frames"]}
+    assert "never paired with a right image within 5 ms" in lost[1]["detail"]
+    assert "0.507 s after its last transform (extrapolation limit 0.100 s)" in lost[4]["detail"]
+    assert lost[0]["detail"] == "640x480 stereo pair, baseline 0.190 m" and lost[0]["left"].startswith("compressed")
+    text = info.format_info(info.info(corpus["ros2_sqlite_no_tf_static"]))
+    assert "  frame 0 at -0.020 s (compressed rgb8; jpeg compressed bgr8): refused: incomplete: no tf_static " \
+           "('left_camera_optical_frame') for it" in text
+    assert "0 of 6 frames assembled (6 incomplete refused); `terrain demo` would map none" in text
+
+
+def test_a_left_only_rig_is_told_the_two_lines_it_needs(corpus):
+    from services.runtime.config import FeaturesSection
+
+    path = corpus["ros2_sqlite_rgb8_odom50"]
+    left_only = {"/stereo/right/image_raw": "/unused/right"}  # the right camera out of the pipeline's sight
+    doc = info.info(path, remap=left_only)
+    assert doc["capabilities"]["mode"] == "mono"
+    assert {f["reason"] for f in doc["frames"]["frames"]} == {"unpaired"}  # stereo [features]: nothing pairs
+    assert doc["advice"][-2:] == ["    [features]", "    mono = true"]
+    assert "--config pipeline.toml" in doc["advice"][0]
+    mono = info.info(path, remap=left_only, features=FeaturesSection(mono=True))
+    assert mono["advice"] == [] and mono["frames"]["policy"].startswith("mono (left image only)")
+    assert [f["detail"] for f in mono["frames"]["frames"]] == ["640x240 left image (mono), baseline 0.000 m"] * 6
+    inputs = {i["role"]: i["topic"] for i in mono["inputs"]}
+    assert inputs["left image"] == "stereo/left/image_raw" and inputs["right image"] == "none (no right camera)"
+    assert inputs["pose source"] == "odom (odometry)" and inputs["labels"] == "stereo/left/labels"
