@@ -39,6 +39,7 @@ from typing import Any
 from schemas import topics as T
 from services.errors import BundleError, TerrainError
 from services.io.bundles import BundleInfo, read_bundle_info
+from services.io.frame_groups import LEFT, RIGHT
 from services.io.recording import open_recording, parse_remaps
 from services.nodes.mapping import CHECKPOINT_ENV
 from services.nodes.record import DEFAULT_TOPICS
@@ -297,12 +298,8 @@ def chosen_models(config: PipelineConfig, models: Path | None) -> PipelineConfig
 
 def bundle_line(folder: Path, info: BundleInfo | None = None) -> str:
     """One line naming the bundle a run uses: its path, classes, modalities and what it was trained on
-    (:meth:`BundleInfo.describe` where the bundle module has it)."""
-    info = info or read_bundle_info(folder)
-    describe = getattr(info, "describe", None)
-    what = describe() if describe is not None else (f"classes {', '.join(info.class_names)}; modalities "
-                                                    f"{', '.join(info.modalities)}")
-    return f"models: {_shown(folder)}: {what}"
+    (:meth:`BundleInfo.describe`)."""
+    return f"models: {_shown(folder)}: {(info or read_bundle_info(folder)).describe()}"
 
 
 def _shown(path: Path) -> str:
@@ -549,8 +546,8 @@ def _print_demo_summary(args: argparse.Namespace, config: Any, models: Any, mcap
 
 
 INPUT_ROLES: dict[str, tuple[str, ...]] = {
-    "left image": (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED),
-    "right image": (T.RIGHT_IMAGE, T.RIGHT_IMAGE_COMPRESSED),
+    "left image": LEFT,
+    "right image": RIGHT,
     "camera_infos": (T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO),
     "pose source": (T.ODOM, T.TF),
     "tf_static": (T.TF_STATIC,),

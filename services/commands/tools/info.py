@@ -22,7 +22,7 @@ from typing import Any
 from schemas import topics
 from schemas.errors import SchemaError
 from services.errors import TerrainError
-from services.io.frames import LEFT, MISMATCHED, Assembled, FrameAssembler, input_plan, recording_namespace
+from services.io.frames import LEFT, MISMATCHED, RIGHT, Assembled, FrameAssembler, input_plan, recording_namespace
 from services.io.recording import (
     RecordingError,
     RecordingSummary,
@@ -46,8 +46,8 @@ TFMESSAGE = "tf2_msgs/msg/TFMessage"
 IMAGE_TYPES = (IMAGE, COMPRESSED)
 
 ROLES: dict[str, tuple[str, ...]] = {
-    "left_image": (topics.LEFT_IMAGE, topics.LEFT_IMAGE_COMPRESSED),
-    "right_image": (topics.RIGHT_IMAGE, topics.RIGHT_IMAGE_COMPRESSED),
+    "left_image": LEFT,  # image_raw, its compressed, then image_rect_color and image_rect (and theirs)
+    "right_image": RIGHT,
     "left_info": (topics.LEFT_CAMERA_INFO,),
     "right_info": (topics.RIGHT_CAMERA_INFO,),
     "odometry": (topics.ODOM,),
