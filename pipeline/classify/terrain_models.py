@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -31,12 +31,16 @@ from pipeline.classify.fusion import (
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
 from pipeline.classify.pixelwise import sample_training_pixels
+from pipeline.features.color import is_gray
 from pipeline.features.frame import FeatureConfig, FrameFeatures, patch_truth
 from pipeline.features.kernels import ColourIndex, distinct_rows
 from pipeline.features.patches import patch_mean, patch_mean_of_rows
 from pipeline.mapping.terrain_map import density_confidence, product_confidence
 
 log = logging.getLogger(__name__)
+
+#: Abstention reason (``PatchClasses.abstained``): a gray image into a model that learned from colour.
+GRAY_INPUT = "gray_input"
 
 
 @dataclass(frozen=True)
@@ -115,6 +119,8 @@ class FrameClasses:
         Bitmask (color = 1, texture = 2, range = 4) of modalities without data per patch.
     pixel : dict of str -> (H, W, k_m) float32
         Pixel-wise posteriors of the color and texture classifiers (for viewing).
+    abstained : dict of str -> str
+        The modalities that abstained from the frame and why (``"gray_input: ..."``; :meth:`TerrainModels.abstention`).
     """
 
     modality: dict[str, np.ndarray]
@@ -123,6 +129,7 @@ class FrameClasses:
     confidence: dict[str, np.ndarray]
     missing: np.ndarray
     pixel: dict[str, np.ndarray]
+    abstained: dict[str, str] = field(default_factory=dict)
 
     def labels(self, method: str) -> np.ndarray:
         """argmax labels (uint8, 255 where the row is NaN) of a modality or fused method."""
@@ -341,6 +348,23 @@ class TerrainModels:
             return None
         return bool(np.ptp(np.asarray(mean, dtype=np.float64)) < 1e-3)
 
+    def abstention(self, name: str, left: np.ndarray | None) -> tuple[str, str] | None:
+        """Why modality ``name`` cannot judge a frame whose left image is ``left`` (reason key, detail), or None.
+
+        A gray image (R = G = B: :func:`~pipeline.features.color.is_gray`) into a model that learned from colour (the
+        color classifier, or a block method with colour families): its classes would look valid and be wrong (on
+        the traverse, color accuracy 92 -> 8 %). The modality abstains and fusion goes on without it (Eq. 18 drops
+        its factor; meta and data fusion take the model of the modalities present).
+        """
+        if left is None or name not in ("color", BLOCK) or not is_gray(left):
+            return None
+        if name == "color" and self.color_trained_on_gray() is False:
+            return GRAY_INPUT, "a gray image into a color model trained on colour images"
+        block = getattr(self, "block_", None)
+        if name == BLOCK and block is not None and block.config.uses_colour:
+            return GRAY_INPUT, "a gray image into a block method with colour features"
+        return None
+
     def classify_modality(
         self, name: str, f: FrameFeatures, *, stride: int = 1, pixels: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -411,10 +435,16 @@ class TerrainModels:
         post, score = self.block_.patch_posteriors(self.block_.block_posteriors(f.left), f.grid)
         return post, density_confidence(score, self.reference_[BLOCK])
 
-    def modality_posteriors(self, f: FrameFeatures) -> tuple[dict, dict, dict]:
-        """Every modality's patch posteriors, confidence and pixel posteriors of one frame, by modality name."""
+    def modality_posteriors(self, f: FrameFeatures, *, skip: Sequence[str] = ()) -> tuple[dict, dict, dict]:
+        """Every modality's patch posteriors, confidence and pixel posteriors of one frame, by modality name (those
+        of ``skip``: NaN, not computed)."""
         posts, conf, pixel = {}, {}, {}
+        n = f.grid.n_patches
         for name in self.modalities_:
+            if name in skip:
+                k = len(self.setup.modality(name).classes)
+                posts[name], conf[name] = np.full((n, k), np.nan), np.full(n, np.nan)
+                continue
             posts[name], conf[name], px = self.classify_modality(name, f)
             if px is not None:
                 pixel[name] = px
@@ -449,13 +479,17 @@ class TerrainModels:
         raise ValueError(f"unknown fusion method {method!r}; use one of {', '.join(FUSION_METHODS)}")
 
     def classify(self, f: FrameFeatures) -> FrameClasses:
-        """Per-modality and fused patch posteriors and confidences of one frame."""
-        posts, conf, pixel = self.modality_posteriors(f)
-        feats = {k: _patch_features(f, k) for k in MODALITIES}
+        """Per-modality and fused patch posteriors and confidences of one frame; a modality that cannot judge it
+        (:meth:`abstention`, on ``f.left``) abstains: NaN rows, named in :attr:`FrameClasses.abstained`, and fused
+        as a modality without data (data fusion without its patch features), as the stream does."""
+        abstained = {m: f"{r}: {d}" for m in self.modalities_ if (a := self.abstention(m, f.left)) for r, d in [a]}
+        posts, conf, pixel = self.modality_posteriors(f, skip=tuple(abstained))
+        feats = {k: None if k in abstained else _patch_features(f, k) for k in MODALITIES}
+        judged = {k: v for k, v in posts.items() if k not in abstained}
         fused, confidence = {}, {}
         for method in FUSION_METHODS:
-            fused[method], confidence[method], missing = self.fuse(method, posts, conf, feats, f.grid.n_patches)
-        return FrameClasses(posts, conf, fused, confidence, missing, pixel)
+            fused[method], confidence[method], missing = self.fuse(method, judged, conf, feats, f.grid.n_patches)
+        return FrameClasses(posts, conf, fused, confidence, missing, pixel, abstained)
 
 
 def _evaluator(classifier, dtype: type) -> MixtureEvaluator | PosteriorEvaluator:

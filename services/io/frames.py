@@ -122,8 +122,9 @@ class FrameStats:
 
 @dataclass(frozen=True)
 class Assembled:
-    """A complete frame, with the publish time of its left image, its camera's frame id and its left camera_info
-    (as received: the calibration its images were rectified with)."""
+    """A complete frame, with the publish time of its left image, its camera's frame id and, when its left image was
+    rectified here, the left camera_info it was rectified with (as received; None: the image came rectified, on an
+    ``image_rect`` topic or with an already rectified calibration)."""
 
     frame: StereoInput
     source_time: float
@@ -458,7 +459,8 @@ class FrameAssembler:
             labels,
         )
         self.stats.frames += 1
-        return Assembled(frame, left.source_time, info.header.frame_id, info)
+        remapped = rect_l.rectifier is not None and not left.rectified
+        return Assembled(frame, left.source_time, info.header.frame_id, info if remapped else None)
 
     def _trim(self) -> None:
         """Beyond ``max_pending`` right (label) images, forget those no waiting frame can use (the newest

@@ -18,7 +18,7 @@ import numpy as np
 
 from pipeline.classes import BLOCK, STREAM_MODALITIES
 from pipeline.classify.terrain_models import TerrainModels
-from pipeline.features.color import color_features, intensity, is_gray
+from pipeline.features.color import color_features, intensity
 from pipeline.features.frame import FeatureConfig, FrameFeatures
 from pipeline.features.texture import texture_features
 from schemas import codec
@@ -30,9 +30,6 @@ from services.nodes.warm import warm_features
 from services.runtime.node import Envelope, FrameGather, Node, out
 
 log = logging.getLogger(__name__)
-
-#: Abstention reasons (``PatchClasses.abstained``): a gray image into a model that learned from colour.
-GRAY_INPUT = "gray_input"
 
 
 def with_pixel_features(
@@ -76,22 +73,6 @@ class ClassifyNode(Node):
         self.classes = self.models.setup.modality(self.modality).classes
         self.frames = FrameGather(self.stats)
 
-    def _abstention(self, left: np.ndarray | None) -> tuple[str, str] | None:
-        """Why this modality cannot judge a frame whose left image is ``left`` ((reason, detail)), or None.
-
-        A gray image (R = G = B) into a model that learned from colour (the color classifier, or a block method
-        with colour families): scored, its classes would look valid and be wrong (on the traverse, color accuracy
-        92 -> 8 %). The modality abstains and fusion goes on with the others (Eq. 18 drops its factor).
-        """
-        if left is None or self.modality not in ("color", BLOCK) or not is_gray(left):
-            return None
-        if self.modality == "color" and self.models.color_trained_on_gray() is False:
-            return GRAY_INPUT, "a gray image into a color model trained on colour images"
-        block = getattr(self.models, "block_", None)
-        if self.modality == BLOCK and block is not None and block.config.uses_colour:
-            return GRAY_INPUT, "a gray image into a block method with colour features"
-        return None
-
     def new_source(self) -> None:
         """A new source session: the frames gathered or done are forgotten."""
         self.frames.clear()
@@ -124,7 +105,7 @@ class ClassifyNode(Node):
                 f"{data.grid.ids.shape[1]}x{data.grid.ids.shape[0]} (frame {feats_env.sequence})"
             )
         seq, t = feats_env.sequence, feats_env.source_time
-        if (abstention := self._abstention(left)) is not None:
+        if (abstention := self.models.abstention(self.modality, left)) is not None:
             yield self._abstain(data, *abstention, seq, t)
             return
         f = with_pixel_features(data, left, self.models.feature_config, self.modality)

@@ -171,6 +171,7 @@ class ViewNode(Node):
         self._waiting: OrderedDict[int, list[tuple[Envelope, Any]]] = OrderedDict()  # patch classes before features
         self._wheel_labels: dict[tuple[int, int], int] = {}  # cell -> the wheels' latest class
         self._left_info: Any = None  # the latest left camera_info: the left picture is shown rectified with it
+        self._left_raw = True  # the latest left picture came on image_raw (rectified here), not on image_rect
         self._handlers = {
             T.LEFT_IMAGE: self._image,
             T.RIGHT_IMAGE: self._image,
@@ -276,6 +277,7 @@ class ViewNode(Node):
         """A camera image as the pipeline sees it: a Bayer mosaic demosaiced, 4:2:2 and 16-bit images in 8-bit RGB
         (``services.io.camera_images``), the left image_raw rectified; an ``image_rect*`` topic's on the camera's
         image entity (the views show the camera's image_raw)."""
+        self._note_left(env.topic)
         if msg.encoding in _SHOWN_AS_IS:
             pixels = image_array(msg, topic=env.topic)
         else:
@@ -286,12 +288,19 @@ class ViewNode(Node):
 
     def _compressed(self, env: Envelope, msg: Any) -> None:
         """The JPEG / PNG bytes as they came: the viewer decodes them (a left image to rectify is decoded here)."""
+        self._note_left(env.topic)
         if env.topic == T.LEFT_IMAGE_COMPRESSED and (rectifier := self._left_rectifier()) is not None:
             pixels = rectifier.rectify(compressed_image_array(msg, topic=env.topic))
             self._log(self.paths.entity(env.topic), rr_image(pixels, str(msg.format)))
             return
         self._log(self.paths.entity(_IMAGE_ENTITY.get(env.topic, env.topic)),
                   rr.EncodedImage(contents=_encoded_bytes(env.topic, msg), media_type=_media_type(env.topic, msg)))
+
+    def _note_left(self, topic: str) -> None:
+        if topic in (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED):
+            self._left_raw = True
+        elif _IMAGE_ENTITY.get(topic, "").startswith("stereo/left/"):
+            self._left_raw = False
 
     def _left_rectifier(self) -> Any:
         """The rectifier of the latest left camera_info (cached per calibration), None when its images pass through
@@ -333,7 +342,7 @@ class ViewNode(Node):
         """The labels over the left picture (half transparent; rectified with it, nearest class id), kept a few frames
         to score the methods."""
         ids = self._label_ids(env, msg)
-        if (rectifier := self._left_rectifier()) is not None:
+        if self._left_raw and (rectifier := self._left_rectifier()) is not None:  # in the raw picture's pixels
             ids = rectifier.rectify_labels(ids)
         self._context(self.paths.camera(env.topic), self.label_classes.names)
         self._log(self.paths.entity(env.topic), rr.SegmentationImage(ids, opacity=0.5))

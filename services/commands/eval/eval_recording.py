@@ -7,6 +7,7 @@ import argparse
 import json
 import logging
 import time
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -53,8 +54,9 @@ def evaluate_recording(
 
     Returns
     -------
-    dict with ``predictions`` (method -> MethodPredictions), ``frame_accuracy`` (map method -> per-frame accuracy,
-    plus ``static``), ``frames`` (ids), ``stats`` (FrameStats).
+    dict with ``predictions`` (method -> MethodPredictions; a modality that abstained from every frame has none),
+    ``frame_accuracy`` (map method -> per-frame accuracy, plus ``static``), ``frames`` (ids), ``stats``
+    (FrameStats), ``abstained`` (modality -> {reason: frames} it did not judge).
     """
     setup = models.setup
     stats = FrameStats()
@@ -64,6 +66,7 @@ def evaluate_recording(
     terrain = TerrainMap(setup.classes.names, resolution=models.feature_config.cell_size)
     frame_acc: dict[str, list[float]] = {"static": [], **{m: [] for m in MAP_METHODS}}
     skip = None
+    abstained: dict[str, dict[str, int]] = defaultdict(dict)
     for frame in tqdm(read_stereo_frames(path, remap=remap, stats=stats), desc="frames", unit="frame", leave=False):
         if skip is None:
             skip = 0 if include_training else training_frames(stats.metadata)
@@ -75,7 +78,9 @@ def evaluate_recording(
         result = models.classify(feats)
         truth = patch_truth(feats, n_classes=len(setup.classes))
         image_id = f"frame {frame.sequence:04d}"
-        for m in modalities:
+        for name, why in result.abstained.items():  # not judged, so not scored (fused without it)
+            abstained[name][why.split(":", 1)[0]] = abstained[name].get(why.split(":", 1)[0], 0) + 1
+        for m in (m for m in modalities if m.name not in result.abstained):
             post = result.modality[m.name]
             preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, post), result.labels(m.name), post)
         for f in FUSION_METHODS:
@@ -94,7 +99,9 @@ def evaluate_recording(
             frame_acc[m].append(frame_accuracy(truth, terrain.lookup(feats.grid.cells.astype(np.int64), m)))
     if not preds["bayes"].truth:
         raise ValueError(f"{path}: no test frames (training segment {skip} of {stats.frames} frames)")
-    return {"predictions": preds, "frame_accuracy": frame_acc, "stats": stats, "skipped": skip}
+    preds = {k: v for k, v in preds.items() if v.truth}  # a modality that abstained from every frame: unscored
+    return {"predictions": preds, "frame_accuracy": frame_acc, "stats": stats, "skipped": skip,
+            "abstained": dict(abstained)}
 
 
 def run_recording(args: argparse.Namespace) -> int:
@@ -115,6 +122,9 @@ def run_recording(args: argparse.Namespace) -> int:
         f"\nSuccessive-frame fusion of the {args.successive} stream (Table 4-3's form; thesis: static 49.3 ± 21.3, "
         "majority 51.3 ± 11.5, weighted 53.3 ± 11.7, confidence 62.1 ± 11.6)\n\n" + "\n".join(table)
     )
+    for name, reasons in out["abstained"].items():
+        print(f"\n{name} abstained from " + ", ".join(f"{n} frames ({r})" for r, n in reasons.items())
+              + ": not scored, fused without it")
     st = out["stats"]
     print(
         f"\n{len(out['predictions']['bayes'].truth)} test frames after {out['skipped']} training frames, "

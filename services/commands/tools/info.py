@@ -346,15 +346,17 @@ def _bundle_info(folder: Path) -> Any:
 
 
 def _models_mismatch(models: Any, left: Any) -> str | None:
-    """Why the bundle's input does not match a frame (``BundleInfo.input_mismatch``, with the classify stage's
-    gray test), or None."""
-    check = getattr(models, "input_mismatch", None)
-    if check is None:
-        return None
-    from services.nodes.classify import is_gray  # noqa: PLC0415 - the classify stage's own test
+    """Why the bundle's input does not match a frame (``BundleInfo.input_mismatch``, with the gray test the stages
+    use) and, for a gray frame into colour-trained models, what the stream does with it; or None."""
+    from pipeline.features.color import is_gray  # noqa: PLC0415 - the stages' own test
 
     h, w = left.shape[:2]
-    return check(is_gray(left), w, h)
+    gray = is_gray(left)
+    why = models.input_mismatch(gray, w, h)
+    if why is not None and gray and models.trained_on.kind == "colour" and "color" in models.modalities:
+        others = ", ".join(m for m in models.modalities if m != "color")
+        why += f": color abstains (gray_input), {others} map the frame"
+    return why
 
 
 # ------------------------------------------------------------------------------------------------ report

@@ -399,3 +399,26 @@ def test_the_features_stage_says_once_that_a_gray_camera_is_unlike_the_colour_tr
     said = [r.getMessage() for r in caplog.records if "training" in r.getMessage() or "trained on" in r.getMessage()]
     assert len(said) == 1 and "a gray frame into models trained on colour images" in said[0], said
     assert node.stats.published >= 3  # said, not refused: color abstains downstream, the rest map the frame
+
+
+def test_offline_classification_abstains_as_the_stream_does(small):
+    """TerrainModels.classify (terrain eval recording, train's scoring) and the chained stages decide alike on gray
+    frames: color abstains, and every fusion method's posteriors are the stream's."""
+    from pipeline.features.frame import extract_features
+    from services.io.frames import FrameAssembler, FramePolicy
+
+    rec, models, config = small
+    outs = list(run_in_process(config, (e for f in gray_frames(rec, 2) for e in f), models))
+    assembler = FrameAssembler(FramePolicy(wait_for_pose=True, wait_for_mount=True))
+    offline = {}
+    for env in (e for f in gray_frames(rec, 2) for e in f if e.topic in build_nodes(config, models)[0].inputs):
+        for got in assembler.add(env.topic, env.typename, env.decode(), sequence=env.sequence):
+            offline[got.frame.sequence] = models.classify(extract_features(got.frame, models.feature_config))
+    assert sorted(offline) == [0, 1]
+    for seq, result in offline.items():
+        assert list(result.abstained) == ["color"] and result.abstained["color"].startswith("gray_input: ")
+        assert np.isnan(result.modality["color"]).all()
+        for method in ("bayes", "meta", "data"):
+            streamed = next(classes_from_msg(e.decode()) for e in outs
+                            if e.topic == T.FUSED[method] and e.sequence == seq)
+            np.testing.assert_allclose(streamed.posteriors, result.fused[method], atol=1e-5, err_msg=method)  # f32

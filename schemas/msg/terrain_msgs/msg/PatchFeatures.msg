@@ -43,6 +43,7 @@ float32[] texture_means
 
 # optional pixel -> patch map: 32SC1 image of patch ids (-1 = no patch); height = width = 0 when not sent
 sensor_msgs/Image patch_ids
-# the left camera_info as the source sent it (raw K, D, R, P): patch_ids are in the pixels of its rectified image, so
-# a stage that decodes the left image itself rectifies it with this calibration first; width = height = 0 when unknown
+# the left camera_info the features stage rectified the left image with (raw K, D, R, P, as the source sent it):
+# patch_ids are in the pixels of its rectified image, so a stage that decodes the left image itself rectifies it with
+# this calibration first; width = height = 0 when the image came rectified (image_rect, or D = 0, R = I, P = K)
 sensor_msgs/CameraInfo camera_info
