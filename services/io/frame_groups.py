@@ -8,7 +8,8 @@ Real recorders log each message when it was received (milliseconds after its sta
 and rate), so a frame is closed once the recording's log time has passed its stamp by ``horizon_ns`` and every
 pose stream has reached its stamp, or by ``pose_horizon_ns`` whatever came. Frames come out in stamp order. A
 recording with its left image on several topics (``image_raw`` and ``image_rect_color``) anchors its frames on the
-most preferred one (the order of :data:`LEFT`); the others ride along with the frame of their stamp.
+most preferred one it has for that frame (the order of :data:`LEFT`); the others ride along with the frame of their
+stamp, and a frame whose image came on a less preferred topic only is a frame all the same.
 """
 
 from __future__ import annotations
@@ -98,7 +99,6 @@ class FrameGrouper:
         self.latest_pose: dict[str, int] = {}  # pose stream -> latest stamp seen
         self.cursor = None
         self.sequence = 0
-        self.left_rank: int | None = None  # the most preferred left image topic seen (its rank in LEFT)
 
     def add(self, env: Envelope, stamp_ns: int | None, log_time_ns: int) -> list[GroupedFrame]:
         """Take one message (relative topic, its header stamp or None, its log time); the frames it closes. A stamp
@@ -108,12 +108,7 @@ class FrameGrouper:
         closed = self._close(final=False)
         stamp = stamp_ns or log_time_ns  # no header, or a driver that leaves it at 0: grouped by when it came
         if env.topic in LEFT:
-            rank = LEFT.index(env.topic)
-            self.left_rank = rank if self.left_rank is None else min(self.left_rank, rank)
-            if rank == self.left_rank:
-                self._open_frame(stamp, env)
-            else:  # a left image on a less preferred topic too (image_rect beside image_raw): it rides along
-                self._match(_Loose(stamp, log_time_ns, env))
+            self._open_frame(stamp, env)
         elif env.topic in MATCHED and stamp_ns:
             self._match(_Loose(stamp, log_time_ns, env))
         else:
@@ -132,11 +127,13 @@ class FrameGrouper:
     # ---- placing messages
 
     def _open_frame(self, stamp: int, env: Envelope) -> None:
+        """A left image opens the frame of its stamp, or joins the one the same image on another topic opened (the
+        more preferred of the two anchors it: image_rect beside image_raw rides along, per frame)."""
         rank = LEFT.index(env.topic)
-        lesser = [f for f in self.open if f.anchor > rank and abs(f.stamp_ns - stamp) <= self.tolerance_ns]
-        if lesser:  # its frame was opened by the same image on a less preferred topic: this one anchors it now
-            lesser[0].envelopes.append(env)
-            lesser[0].anchor = rank
+        same = [f for f in self.open if f.anchor != rank and abs(f.stamp_ns - stamp) <= self.tolerance_ns]
+        if same:
+            same[0].envelopes.append(env)
+            same[0].anchor = min(same[0].anchor, rank)
             return
         frame = _Open(stamp, [env], rank)
         i = next((k for k, f in enumerate(self.open) if f.stamp_ns > stamp), len(self.open))

@@ -93,3 +93,21 @@ def test_our_recordings_group_as_they_always_did():
         assert min(wheel_stamps) >= max(k - 0.5, 0) * S and max(wheel_stamps) < (k + 0.5) * S
         assert [e.topic for e in envs][:1] != [T.LEFT_IMAGE_COMPRESSED]  # calibration and poses first
     assert sum(e.topic == T.TF_STATIC for e in frames[0]) == 1
+
+
+def test_image_rect_beside_image_raw_rides_along_and_alone_is_a_frame():
+    """A recording with image_raw and stereo_image_proc's image_rect_color of frames 0-2, and image_rect_color
+    alone from frame 3 (the raw topic was dropped from the recording): one frame per stamp, anchored on the raw
+    image where it came, on the rectified one where it is all there is."""
+    items = _received(np.random.default_rng(7))
+    for k in range(5):
+        stamp = S + k * 100 * MS
+        rect = image_msg(np.zeros((4, 6), np.uint8), stamp_ns=stamp, frame_id="c")
+        items.append((stamp + 35 * MS, _env(T.LEFT_IMAGE_RECT_COLOR, rect)))  # after its image_raw
+    items = [(t, e) for t, e in items if not (e.topic == T.LEFT_IMAGE and codec.header_stamp_ns(
+        e.data, e.typename) >= S + 300 * MS)]
+    frames = [f for f in _group(sorted(items, key=lambda item: item[0])) if f.anchored]
+    assert [f.stamp_ns for f in frames] == [S + k * 100 * MS for k in range(5)]
+    for k, f in enumerate(frames):
+        lefts = [e.topic for e in f.envelopes if e.topic in (T.LEFT_IMAGE, T.LEFT_IMAGE_RECT_COLOR)]
+        assert lefts == ([T.LEFT_IMAGE, T.LEFT_IMAGE_RECT_COLOR] if k < 3 else [T.LEFT_IMAGE_RECT_COLOR]), k

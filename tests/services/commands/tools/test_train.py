@@ -99,9 +99,12 @@ def test_a_gray_recording_trains_texture_range_and_a_gray_block_method(gray_run)
     accuracy = {m: (result.labels(m)[known] == truth[known]).mean() for m in (BLOCK, "bayes", "meta", "data")}
     # a training frame (measured: block 0.81, bayes 0.78, meta 0.65, data 0.70; a 3-class guess is 0.33)
     assert accuracy[BLOCK] > 0.75 and accuracy["bayes"] > 0.7 and accuracy["meta"] > 0.6 and accuracy["data"] > 0.65
-    # the committed colour-trained bundle on the same gray frame: its color classifier sees R = G = B
+    # the committed colour-trained bundle on the same gray frame: its color classifier would see R = G = B (bayes
+    # 0.02-0.12 when it judged them), so it abstains, and texture and range alone give its Bayesian product (0.46
+    # measured); the gray bundle's block method is what lifts it past 0.7
     colour = load_models(REPO_ROOT / "recordings" / "beach.models").classify(feats)
-    assert (colour.labels("bayes")[known] == truth[known]).mean() < 0.2
+    assert list(colour.abstained) == ["color"] and np.isnan(colour.modality["color"]).all()
+    assert 0.3 < (colour.labels("bayes")[known] == truth[known]).mean() < accuracy["bayes"]
 
 
 def test_a_colour_recording_keeps_its_color_classifier(tmp_path, capsys):
