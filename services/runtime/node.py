@@ -20,7 +20,7 @@ import numpy as np
 
 from schemas import codec
 from schemas import topics as T
-from schemas.errors import SchemaError
+from schemas.errors import DecodeError, SchemaError
 
 log = logging.getLogger(__name__)
 
@@ -60,8 +60,12 @@ class Envelope:
     _parsed: dict[Callable[[Any], Any], Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def decode(self) -> Any:
-        """The message (decoded once); raises ``schemas.errors.DecodeError`` naming topic and schema."""
+        """The message (decoded once); raises ``schemas.errors.DecodeError`` naming topic and schema, also for bytes
+        whose type (as the sender names it) is not one its topic carries (:func:`wrong_type`): a stage then counts
+        it bad and ends its frame as for any input it cannot use."""
         if self.msg is None:
+            if (wrong := wrong_type(self)) is not None:
+                raise DecodeError(wrong, schema=self.typename, topic=self.topic)
             self.msg = codec.decode(self.data, self.typename, topic=self.topic)
         return self.msg
 
@@ -337,6 +341,16 @@ def run(
         if max_messages is not None and node.stats.received >= max_messages:
             break
     return node.stats
+
+
+def wrong_type(env: Envelope) -> str | None:
+    """Why ``env`` is not a message its topic carries (its type, as the sender names it, is none of
+    :data:`schemas.topics.ACCEPTED_TYPES` of the topic), or None. A stage decodes a topic's bytes as its own type
+    only: another type (a CameraInfo on ``terrain/features``) would decode as what it is and break the stage."""
+    accepted = T.ACCEPTED_TYPES.get(env.topic)
+    if accepted is None or env.typename in accepted:
+        return None
+    return f"a {env.typename or 'message of no type'} where {' or '.join(accepted)} goes"
 
 
 def _refused(node: Node, env: Envelope) -> Envelope:

@@ -119,7 +119,7 @@ CASES = {
                             "cannot decode stereo/left/image_raw/compressed as sensor_msgs/msg/CompressedImage",
                             [0, 1, 3, 4, 5]),
     "unknown schema": (lambda f: _at(f, 2, LEFT_C, lambda e: Envelope(e.topic, "foo_msgs/msg/Bar", 2, 1.0, e.data)),
-                       "features", "bad", "unknown message type 'foo_msgs/msg/Bar' (topic stereo/left/image_raw",
+                       "features", "bad", "a foo_msgs/msg/Bar where sensor_msgs/msg/CompressedImage goes",
                        [0, 1, 3, 4, 5]),
     "unsupported encoding": (lambda f: _at(f, 2, LEFT_C, lambda e: _raw(e, encoding="nv21")), "features", "bad",
                              "stereo/left/image_raw as sensor_msgs/msg/Image (field 'encoding'): unsupported encoding",

@@ -422,3 +422,29 @@ def test_offline_classification_abstains_as_the_stream_does(small):
             streamed = next(classes_from_msg(e.decode()) for e in outs
                             if e.topic == T.FUSED[method] and e.sequence == seq)
             np.testing.assert_allclose(streamed.posteriors, result.fused[method], atol=1e-5, err_msg=method)  # f32
+
+
+def test_a_message_of_another_type_on_a_topic_is_bad_input_for_every_stage_that_takes_it(small):
+    """A well-formed CameraInfo on terrain/features, named CameraInfo in its attachment (it would decode as what it
+    is and break a stage reading patch features): every stage that takes terrain/features counts it bad, ends its
+    frame, and the next frames flow as before."""
+    from schemas import codec
+    from schemas.images import camera_info_msg
+
+    rec, models, config = small
+    nodes = build_nodes(config, models)
+    info = camera_info_msg(width=4, height=3, k=np.eye(3), stamp_ns=1, frame_id="cam")
+    spoof = Envelope(T.FEATURES, "sensor_msgs/msg/CameraInfo", 99, 0.0, codec.encode(info))
+    takers = [n for n in nodes if T.FEATURES in n.inputs]
+    assert {n.name for n in takers} >= {"classify_color", "classify_texture", "classify_range", "fuse", "learn"}
+    for node in takers:
+        published = []
+        stats = run(node, [spoof], published.append)
+        assert stats.bad == 1 and "a sensor_msgs/msg/CameraInfo where terrain_msgs/msg/PatchFeatures goes" in \
+            stats.last_error, node.name
+        if node.ends_bad_frames:
+            (done,) = [e.decode() for e in published if e.topic == T.DONE]
+            assert (done.sequence, done.ok) == (99, False) and done.message.startswith("bad_input: "), node.name
+    outs = list(run_in_process(config, [spoof, *(e for f in frames(rec, 2) for e in f)], models))
+    done = [e.decode() for e in outs if e.topic == T.DONE and e.decode().stage == "map"]
+    assert [d.sequence for d in done] == [0, 1] and all(d.ok for d in done)
