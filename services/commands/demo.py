@@ -327,7 +327,8 @@ def results_source(results: Path, name: str) -> str | None:
 def results_name(results: Path, recording: Path, name: str | None = None) -> tuple[str, str | None]:
     """The name of a run's results in ``results`` and, when it is not the plain one, why.
 
-    ``name`` (``--name``) is taken as given (the results of another recording under it are replaced, and said so).
+    ``name`` (``--name``: a name, not a path) is taken as given (the results of another recording under it are
+    replaced, and said so). Results of an earlier run that are replaced are always said.
     Else the recording's stem, or ``<stem>-2``, ``<stem>-3`` ... when results under the stem came from another
     recording (re-running the same recording replaces its own results) or would be the recording itself (a
     recording inside the results folder).
@@ -343,19 +344,30 @@ def results_name(results: Path, recording: Path, name: str | None = None) -> tup
         return any(str((results / f"{candidate}{ext}").resolve()) == source for ext in (".mcap", ".rrd"))
 
     if name is not None:
+        if name in ("", ".", "..") or Path(name).name != name or "\\" in name:
+            raise TerrainError(f"--name {name!r}: a name, not a path (the results go in --results DIR as NAME.mcap "
+                               "and NAME.rrd)")
         if is_the_recording(name):
             raise TerrainError(f"--name {name}: {results / name}.mcap is the recording being replayed")
         owner = results_source(results, name)
-        return name, (None if owner in (None, source) else f"replacing {results / name}.* of {owner} (--name {name})")
+        if owner not in (None, source):
+            return name, f"replacing {results / name}.* of {owner} (--name {name})"
+        return name, _replacing(results, name)
     stem = recording_stem(recording)
     candidate, n = stem, 1
     while is_the_recording(candidate) or results_source(results, candidate) not in (None, source):
         n += 1
         candidate = f"{stem}-{n}"
     if candidate == stem:
-        return candidate, None
+        return candidate, _replacing(results, candidate)
     owner = "is the recording itself" if is_the_recording(stem) else f"came from {results_source(results, stem)}"
     return candidate, f"{results / stem}.* {owner}: this run writes {results / candidate}.*"
+
+
+def _replacing(results: Path, name: str) -> str | None:
+    """What a run named ``name`` replaces of an earlier run of the same recording (said, never silent), or None."""
+    there = [p.name for p in (results / f"{name}.mcap", results / f"{name}.rrd") if p.exists()]
+    return f"replacing {' and '.join(there)} of an earlier run of this recording in {results}" if there else None
 
 
 def claim_results(results: Path, name: str, recording: Path) -> None:

@@ -190,6 +190,13 @@ def test_results_are_named_after_the_recording_and_never_overwrite_another_ones(
                                                           f"writes {results}/run-3-2.*")
     with pytest.raises(TerrainError, match="is the recording being replayed"):
         results_name(results, inside, "run-3")
+    # --name is a name, never a path out of --results; an earlier run's files replaced are said
+    for bad in ("../../x", "sub/x", "/tmp/x", "..", "", "a\\b"):
+        with pytest.raises(TerrainError, match="a name, not a path"):
+            results_name(results, a, bad)
+    (results / "run.mcap").write_bytes(b"")
+    assert results_name(results, a) == ("run", f"replacing run.mcap of an earlier run of this recording in {results}")
+    assert results_name(results, a, "run")[1] == f"replacing run.mcap of an earlier run of this recording in {results}"
 
 
 def test_nothing_mapped_groups_the_refusals_by_stage_and_reason():
