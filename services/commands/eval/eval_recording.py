@@ -23,6 +23,7 @@ from pipeline.mapping.terrain_map import TerrainMap
 from services.commands.eval.report import markdown_table, write_report
 from services.io.bundles import load_models
 from services.io.frames import FrameStats, read_stereo_frames
+from services.io.messages import abstention_reason
 from services.io.recording import parse_remaps
 
 log = logging.getLogger(__name__)
@@ -79,7 +80,8 @@ def evaluate_recording(
         truth = patch_truth(feats, n_classes=len(setup.classes))
         image_id = f"frame {frame.sequence:04d}"
         for name, why in result.abstained.items():  # not judged, so not scored (fused without it)
-            abstained[name][why.split(":", 1)[0]] = abstained[name].get(why.split(":", 1)[0], 0) + 1
+            reason = abstention_reason(why)
+            abstained[name][reason] = abstained[name].get(reason, 0) + 1
         for m in (m for m in modalities if m.name not in result.abstained):
             post = result.modality[m.name]
             preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, post), result.labels(m.name), post)
