@@ -9,7 +9,11 @@ when it runs (:class:`~services.cli.flags.Lazy`).
 
 from __future__ import annotations
 
-import argparse
+from services.runtime.signals import guard_orphan, stop_with_parent
+
+guard_orphan()  # a service whose supervisor is already gone stops here, before anything else loads
+
+import argparse  # noqa: E402
 import logging
 import signal
 import sys
@@ -21,7 +25,6 @@ from schemas.errors import SchemaError
 from services.cli import bench, evaluation, results, streaming, tools
 from services.cli.flags import Parser
 from services.errors import TerrainError
-from services.runtime.signals import stop_with_parent
 
 log = logging.getLogger("terrain")
 

@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -14,7 +15,7 @@ from pathlib import Path
 
 from services.errors import ServiceFailed
 from services.runtime.process import MALLOC
-from services.runtime.signals import PARENT_ENV
+from services.runtime.signals import DEATHSIG_ENV, PARENT_ENV
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +126,8 @@ class Supervisor:
         cmd = [sys.executable, "-m", "services.cli", *spec.argv]
         env = {**self.env, **(spec.env or {}), READY_FILE_ENV: str(self._ready_file(spec)),
                PARENT_ENV: str(os.getpid())}  # the service stops when we die, however we die
+        if threading.current_thread() is threading.main_thread():  # the kernel's signal follows the forking thread
+            env[DEATHSIG_ENV] = "1"
         try:
             return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         finally:

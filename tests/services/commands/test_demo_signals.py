@@ -84,6 +84,23 @@ def test_services_stop_when_the_demo_is_killed_outright(tmp_path):
     assert _finalised(tmp_path / "s.mcap")  # the recorder finished its file on the way out
 
 
+@pytest.mark.parametrize("after_s", [0.05, 0.8])
+def test_a_demo_killed_while_its_services_start_leaves_no_orphan(tmp_path, after_s):
+    """SIGKILL of the demo ~50 ms after "starting N services" (the services are still in the interpreter's start:
+    none has reached its main) and later, while they import: the kernel's parent-death signal and the check at
+    start stop every one of them."""
+    cmd = [sys.executable, "-m", "services.cli", "demo", "--name", "k", "--results", str(tmp_path), "--no-rrd"]
+    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    line = ""
+    while (found := re.search(r"router at (tcp/\S+)", line)) is None:
+        line = proc.stdout.readline()
+        assert line, "the demo printed no router line"
+    time.sleep(after_s)
+    proc.kill()
+    proc.communicate(timeout=30)
+    assert _gone(found.group(1), 15.0) == []
+
+
 def test_terrain_up_started_from_a_background_shell_stops_on_sigterm_at_once():
     """A background shell starts its jobs with SIGINT ignored, and children inherit it: the supervisor stops its
     services with SIGTERM, which ``terrain`` takes as Ctrl-C from its first line, even while a service starts."""
