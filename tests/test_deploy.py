@@ -129,6 +129,16 @@ def test_every_service_is_there(compose: dict) -> None:
     assert {f"classify-{m}" for m in modalities} <= set(compose["services"])
 
 
+def test_every_compose_service_has_a_certificate_and_an_acl_subject(compose: dict) -> None:
+    """The locked-down profile (deploy/secure) covers every container: ``classify-color`` is ``classify_color``."""
+    from services.commands.tools import certs
+
+    names = {n.replace("-", "_") for n in compose["services"]} - {ROUTER}
+    assert names <= set(certs.SERVICES), names - set(certs.SERVICES)
+    subjects = {s["id"]: s["cert_common_names"] for s in certs.acl_config()["subjects"]}
+    assert names <= set(subjects["services"])
+
+
 @pytest.mark.parametrize("name", sorted(SERVICES))
 def test_service_command_parses_and_connects_to_the_router(compose: dict, parser: argparse.ArgumentParser,
                                                            name: str) -> None:

@@ -6,6 +6,8 @@
 - access control (the ``terrain certs`` profile: mTLS + usrpwd + ``deploy/secure/acl.json5``): ``features`` cannot
   put a camera frame or camera_info (the router drops it, nobody receives it), ``replay`` can; a client whose
   certificate names no known service receives nothing;
+- coverage: every service ``terrain demo`` runs (``service_specs``: every classifier incl. block and learned, learn,
+  record, view) and the sources have a certificate, and each may put exactly the topics its stage publishes;
 - nothing listens beyond 127.0.0.1 by default: the router, a peer, a client, the Rerun gRPC server (checked on this
   process's own listening sockets in ``/proc``);
 - model bundles are never unpickled, and a config's relative ``models`` path cannot leave the config's folder.
@@ -316,6 +318,141 @@ def test_acl_file_names_every_service_and_only_sources_put_camera_keys() -> None
                for cn in subjects[s]["cert_common_names"]}
     assert granted == set(certs.SOURCES)
     assert set(subjects["services"]["cert_common_names"]) == set(certs.SERVICES)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# coverage: every service the demo runs has a certificate and may put exactly its own outputs (static checks)
+
+NAMESPACE = T.DEFAULT_NAMESPACE
+#: What the sources publish: a recording's (or a camera's) images, calibrations, labels, depth, odometry, tf and
+#: wheels; replay also ends a frame it gives up (FrameDone), capture may send the camera's own disparity (STOC).
+SOURCE_TOPICS = frozenset(t for t in T.TOPIC_TYPES if t.startswith(("stereo/left/", "stereo/right/", "wheels/"))
+                          or t in (T.ODOM, T.TF, T.TF_STATIC))
+
+
+def _demo_service_names() -> set[str]:
+    """Every service ``terrain demo`` runs (every modality, learning, recorder and viewer), by its spec name."""
+    from services.commands.demo import service_specs
+
+    specs = service_specs(free_endpoint(), None, T.MODALITIES, record=Path("r.mcap"), rrd=Path("r.rrd"),
+                          learning=True)
+    return {spec.name for spec in specs}
+
+
+def _stage_outputs(node) -> set[str]:
+    """What a stage publishes: its outputs, optional outputs, diagnostics and (a stage that ends bad frames) its
+    FrameDones."""
+    outputs = {*node.outputs, *node.optional_outputs, T.DIAGNOSTICS}
+    return outputs | ({T.DONE} if node.ends_bad_frames else set())
+
+
+def _outputs_by_service() -> dict[str, set[str]]:
+    """Service name -> every relative topic it publishes, from the stage classes themselves."""
+    from types import SimpleNamespace
+
+    from pipeline.classes import STREAM_MODALITIES
+    from services.nodes.classify import ClassifyNode
+    from services.nodes.features import FeaturesNode
+    from services.nodes.fuse import FuseNode
+    from services.nodes.learn import LearnNode
+    from services.nodes.learned import LearnedClassifyNode
+    from services.nodes.mapping import MapNode
+    from services.nodes.view import ViewNode
+    from services.runtime.config import LearnSection, MapSection
+
+    setup = SimpleNamespace(modality=lambda m: SimpleNamespace(classes=("rock", "sand")))
+    models = SimpleNamespace(modalities_=STREAM_MODALITIES, setup=setup)
+    stages = [FeaturesNode(), FuseNode(models), MapNode(("rock", "sand"), MapSection(window_cells=(4, 4))),
+              LearnNode(("rock", "sand"), LearnSection(), None), LearnedClassifyNode(("rock", "sand")),
+              *(ClassifyNode(models, m) for m in STREAM_MODALITIES)]
+    out = {node.name: _stage_outputs(node) for node in stages}
+    out["view"] = {*ViewNode.outputs, *ViewNode.optional_outputs, T.DIAGNOSTICS}
+    out["record"] = {T.DIAGNOSTICS}
+    out["replay"] = {*SOURCE_TOPICS, T.DONE, T.DIAGNOSTICS}
+    out["capture"] = {*SOURCE_TOPICS, T.DISPARITY, T.DIAGNOSTICS}
+    return out
+
+
+def _may_put(acl: dict, name: str) -> list[zenoh.KeyExpr]:
+    """The key expressions a certificate name may put (ingress) by the ACL's allow rules."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    subjects = {s["id"] for s in acl["subjects"] if name in s["cert_common_names"]}
+    allowed = [rules[r] for p in acl["policies"] if subjects & set(p["subjects"]) for r in p["rules"]]
+    return [zenoh.KeyExpr(k) for r in allowed if r["permission"] == "allow" and "ingress" in r["flows"]
+            and "put" in r["messages"] for k in r["key_exprs"]]
+
+
+def test_every_service_the_demo_runs_has_a_certificate_and_an_acl_subject() -> None:
+    names = _demo_service_names()
+    assert {"features", "fuse", "map", "learn", "record", "view", "classify_block", "classify_learned"} <= names
+    assert names - {"router"} | set(certs.SOURCES) == set(certs.SERVICES)
+    acl = certs.acl_config()
+    subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    assert set(subjects["services"]) == set(certs.SERVICES)
+    in_policies = {cn for p in acl["policies"] for s in p["subjects"] for cn in subjects[s]}
+    assert in_policies <= set(certs.SERVICES)  # no rule for a name that has no certificate
+    assert set(_outputs_by_service()) == set(certs.SERVICES)
+
+
+@pytest.mark.parametrize("name", certs.SERVICES)
+def test_each_service_may_put_its_own_outputs_and_nothing_else(name: str) -> None:
+    acl = certs.acl_config()
+    may = _may_put(acl, name)
+    own = _outputs_by_service()[name]
+
+    def allowed(topic: str) -> bool:
+        key = zenoh.KeyExpr(T.topic(topic, NAMESPACE))
+        return any(k.includes(key) for k in may)
+
+    assert {t for t in own if not allowed(t)} == set(), f"{name}: its outputs the router would drop"
+    others = set(T.TOPIC_TYPES) - own
+    assert {t for t in others if allowed(t)} == set(), f"{name}: may put topics that are not its own"
+
+
+def test_certs_makes_a_certificate_for_every_service_the_demo_runs(profile: tuple[Path, str]) -> None:
+    out, endpoint = profile
+    for name in {*_demo_service_names(), *certs.SOURCES}:
+        assert (out / f"{name}.pem").is_file() and (out / f"{name}.key").is_file(), name
+        if name == "router":  # its own configuration: the listener
+            continue
+        client = json.loads((out / f"{name}.json5").read_text())
+        assert client["transport"]["auth"]["usrpwd"]["user"] == name and client["connect"]["endpoints"] == [endpoint]
+    assert certs.service_command("classify_learned") == "classify --modality learned"
+    assert certs.service_command("learn") == "learn"
+
+
+def test_acl_lets_each_stage_end_frames_and_the_learner_and_viewer_publish(profile: tuple[Path, str]) -> None:
+    """Live, on the router of the profile: what the demo's stages publish beyond the thesis's chain arrives (the
+    features' FrameDone of a refused frame, the view's shown, the learner's model, the learned classes), and a
+    classifier cannot put another's classes."""
+    out, _ = profile
+    router = open_router(zenoh_config=out / "router.json5")
+    names = ("record", "features", "view", "learn", "classify_learned", "classify_color")
+    buses: dict[str, Bus] = {}
+    try:
+        for name in names:
+            buses[name] = Bus(BusOptions(zenoh_config=out / f"{name}.json5"))
+        topics = [T.DONE, T.SHOWN, T.LEARN_MODEL, T.CLASS_LEARNED, T.CLASS["texture"]]
+        inbox: queue.Queue = queue.Queue()
+        buses["record"].subscribe(topics, inbox)
+        time.sleep(0.5)
+
+        def put(name: str, topic: str, tag: str) -> None:
+            buses[name].publish(Envelope(topic, T.TOPIC_TYPES[topic], 1, time.time(), tag.encode()))
+
+        put("classify_color", T.CLASS["texture"], "forged-texture")
+        put("features", T.DONE, "features-done")
+        put("view", T.SHOWN, "view-shown")
+        put("learn", T.LEARN_MODEL, "learn-model")
+        put("classify_learned", T.CLASS_LEARNED, "learned-classes")
+        expected = {(T.DONE, b"features-done"), (T.SHOWN, b"view-shown"), (T.LEARN_MODEL, b"learn-model"),
+                    (T.CLASS_LEARNED, b"learned-classes")}
+        got = _drain(inbox, {tag.decode() for _, tag in expected})
+        assert set(got) == expected and len(got) == len(expected), got
+    finally:
+        for bus in buses.values():
+            bus.close()
+        router.close()
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -46,7 +46,83 @@ DUPLICATE_STAMP = "duplicate_stamp"
 #: ... and a calibration that cannot give a rectified pair (unknown distortion model, R not a rotation, P no camera
 #: matrix or without a baseline, maps that leave most of the image out): the detail says which.
 UNRECTIFIABLE = "unrectifiable"
+#: ... and an image (or a calibration) larger than the pipeline is built for (``FramePolicy.max_image_pixels``):
+#: refused from the size its message says (``width`` x ``height``, or a compressed image's JPEG/PNG header) before
+#: it is decoded; the detail names the size and the limit.
+TOO_LARGE = "too_large"
 STAMPS_KEPT = 1024  # left image stamps remembered for the duplicate check
+LIMIT_KEY = "[features] max_image_pixels"  # the config key that sets FramePolicy.max_image_pixels, for messages
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame markers (not DHT, JPG, DAC)
+_JPEG_STANDALONE = frozenset({0x01, *range(0xD0, 0xD9)})  # markers without a length: TEM, RSTn, SOI
+
+
+# ------------------------------------------------------------------------------------------------ image sizes
+
+
+def encoded_size(data: Any) -> tuple[int, int] | None:
+    """(width, height) of a PNG or JPEG from its header, without decoding it; None when ``data`` is neither (or
+    its header is cut short).
+
+    Parameters
+    ----------
+    data : bytes-like or uint8 array
+        The compressed image (``sensor_msgs/CompressedImage.data``).
+
+    Returns
+    -------
+    tuple of int or None
+        PNG: the ``IHDR`` chunk's width and height; JPEG: those of the first start-of-frame segment (baseline,
+        progressive, lossless ...), the segments before it skipped by their lengths.
+    """
+    buf = memoryview(np.ascontiguousarray(np.frombuffer(data, np.uint8) if not isinstance(data, np.ndarray)
+                                          else data.reshape(-1).view(np.uint8))).cast("B")
+    if bytes(buf[:8]) == _PNG_SIGNATURE and len(buf) >= 24 and bytes(buf[12:16]) == b"IHDR":
+        return int.from_bytes(buf[16:20], "big"), int.from_bytes(buf[20:24], "big")
+    if bytes(buf[:2]) != b"\xff\xd8":
+        return None
+    return _jpeg_size(buf)
+
+
+def _jpeg_size(buf: memoryview) -> tuple[int, int] | None:
+    """(width, height) of the first start-of-frame segment of a JPEG (``buf`` starts with SOI), or None."""
+    i, n = 2, len(buf)
+    while i + 4 <= n:
+        if buf[i] != 0xFF:
+            return None
+        marker = buf[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _JPEG_STANDALONE:
+            i += 2
+            continue
+        length = int.from_bytes(buf[i + 2 : i + 4], "big")
+        if marker in _JPEG_SOF:
+            if i + 9 > n:
+                return None
+            return int.from_bytes(buf[i + 7 : i + 9], "big"), int.from_bytes(buf[i + 5 : i + 7], "big")
+        if marker == 0xD9 or length < 2:  # EOI before any frame, or a broken length
+            return None
+        i += 2 + length
+    return None
+
+
+def image_size(msg: Any, typename: str) -> tuple[int, int] | None:
+    """(width, height) an image message says it has, read without decoding its pixels: a ``sensor_msgs/Image``'s
+    ``width`` and ``height``, a ``CompressedImage``'s JPEG/PNG header (:func:`encoded_size`; None when it has
+    none that is readable, e.g. a ``compressedDepth`` image)."""
+    if typename == "sensor_msgs/msg/CompressedImage":
+        return encoded_size(msg.data)
+    return int(msg.width), int(msg.height)
+
+
+def size_problem(width: int, height: int, limit: int | None, what: str = "") -> str | None:
+    """Why a ``width`` x ``height`` image is refused by ``limit`` pixels (None: it is not, or no limit), e.g.
+    ``"6000x4000 = 24.0 MP > [features] max_image_pixels 3.0 MP"``; ``what`` goes first (``"camera_info says "``)."""
+    if limit is None or width * height <= limit:
+        return None
+    return f"{what}{width}x{height} = {width * height / 1e6:.1f} MP > {LIMIT_KEY} {limit / 1e6:.1f} MP"
 
 
 # ------------------------------------------------------------------------------------------------ assembly
@@ -84,6 +160,10 @@ class FramePolicy:
         ``max_extrapolation_ns`` past the first or last one; beyond, the frame is refused (``no_pose``).
     max_wait_s : float or None
         Wall-clock seconds a frame may wait while no input comes (None: no limit, as offline).
+    max_image_pixels : int or None
+        Largest width x height of an image (and of a camera_info's size); a larger left image ends its frame as
+        :data:`TOO_LARGE` before it is decoded, a larger right or label image is not kept (counted unpaired), and a
+        larger calibration is never rectified (None: no limit, as offline).
     """
 
     stereo: bool = True
@@ -96,6 +176,7 @@ class FramePolicy:
     max_gap_ns: int = 1_000_000_000
     max_extrapolation_ns: int = 100_000_000
     max_wait_s: float | None = None
+    max_image_pixels: int | None = None
 
     def __post_init__(self) -> None:
         if self.tolerance_ns < 0:
@@ -106,6 +187,8 @@ class FramePolicy:
             raise ValueError("max_gap_ns must be > 0 and max_extrapolation_ns >= 0")
         if self.max_wait_s is not None and not self.max_wait_s > 0:
             raise ValueError(f"max_wait_s must be > 0 (or None), got {self.max_wait_s}")
+        if self.max_image_pixels is not None and self.max_image_pixels < 1:
+            raise ValueError(f"max_image_pixels must be >= 1 (or None), got {self.max_image_pixels}")
 
 
 @dataclass
@@ -135,7 +218,7 @@ class Assembled:
 @dataclass(frozen=True)
 class Refusal:
     """A frame given up: ``reason`` is :data:`UNPAIRED`, :data:`INCOMPLETE`, :data:`MISMATCHED`, :data:`NO_POSE`,
-    :data:`DUPLICATE_STAMP` or :data:`UNRECTIFIABLE`,
+    :data:`DUPLICATE_STAMP`, :data:`UNRECTIFIABLE` or :data:`TOO_LARGE`,
     ``detail`` says what happened (``"left image at ... ns never paired with a right image within 5 ms"``),
     ``source_time`` is its left image's publish time."""
 
@@ -214,6 +297,8 @@ class FrameAssembler:
             self.poses.add_tf(msg, topic)
         elif topic == T.ODOM:
             self.poses.add_odometry(msg, topic)
+        elif topic in (*LEFT, *RIGHT, T.LEFT_LABELS) and (why := self._too_large(msg, typename)) is not None:
+            return self._refuse_image(topic, msg, why, sequence, source_time)
         elif topic in (*LEFT, *RIGHT) and not self._preferred(topic, msg, sequence):
             return []
         elif topic in LEFT and (refusal := self._duplicate(msg, sequence, source_time)) is not None:
@@ -247,11 +332,40 @@ class FrameAssembler:
         self._trim()
         return decided
 
+    def _too_large(self, msg: Any, typename: str) -> str | None:
+        """Why an image message is larger than ``max_image_pixels`` (its size as its header says), else None."""
+        if self.policy.max_image_pixels is None:
+            return None
+        size = image_size(msg, typename)
+        return None if size is None else size_problem(*size, self.policy.max_image_pixels)
+
+    def _refuse_image(self, topic: str, msg: Any, why: str, sequence: int, source_time: float
+                      ) -> list[Assembled | Refusal]:
+        """An image larger than the limit, not decoded: a left one ends its frame (:data:`TOO_LARGE`), a right or
+        label one is not kept; counted unpaired either way."""
+        self.stats.unpaired += 1
+        stamp = codec.stamp_ns(msg.header)
+        if topic not in LEFT:
+            log.debug("%s: image at %d ns not kept: %s", topic, stamp, why)
+            return self._decide(flushing=False)
+        return [Refusal(sequence, stamp, TOO_LARGE, f"{topic}: {why}", source_time), *self._decide(flushing=False)]
+
+    def _calibration_too_large(self) -> str | None:
+        """Why a camera_info of the frame says a size beyond ``max_image_pixels`` (its maps are never built)."""
+        for topic in INFOS:
+            info = self.infos.get(topic)
+            if info is not None and (why := size_problem(int(info.width), int(info.height),
+                                                         self.policy.max_image_pixels, f"{topic} says ")):
+                return why
+        return None
+
     def _camera_info(self, topic: str, msg: Any) -> None:
-        try:  # refuses a k or size that is no camera's before keeping it; what cannot rectify ends its frames
-            rectification(msg, topic=topic)
-        except Unrectifiable:
-            pass
+        if size_problem(int(msg.width), int(msg.height), self.policy.max_image_pixels) is None:
+            try:  # refuses a k or size that is no camera's before keeping it; what cannot rectify ends its frames
+                rectification(msg, topic=topic)
+            except Unrectifiable:
+                pass
+        # else its frames are refused as too large (_calibration_too_large): its maps are never built
         self.infos[topic] = msg
 
     def _rectification(self) -> tuple[Rectification | None, Rectification | None, str]:
@@ -313,6 +427,8 @@ class FrameAssembler:
             self.labels.append(_Image(stamp, sequence, source_time, message_pixels(msg, typename, topic)))
             return
         image = camera_image(msg, typename, topic)
+        if (why := size_problem(image.shape[1], image.shape[0], self.policy.max_image_pixels)) is not None:
+            raise ValueError(f"{topic}: {why} (its compressed header gave no size: refused once decoded)")
         info_topic = T.LEFT_CAMERA_INFO if topic in LEFT else T.RIGHT_CAMERA_INFO
         info = self.infos.get(info_topic)
         if info is not None and info.width and info.height and image.shape[:2] != (info.height, info.width):
@@ -405,6 +521,9 @@ class FrameAssembler:
                     f"{right.image.shape[1]}x{right.image.shape[0]} images differ in size",
                     left.source_time,
                 )
+        if (why := self._calibration_too_large()) is not None:
+            self.stats.unpaired += 1
+            return Refusal(left.sequence, left.stamp_ns, TOO_LARGE, why, left.source_time)
         if problem := self._rectification()[2]:
             self.stats.unpaired += 1
             return Refusal(left.sequence, left.stamp_ns, UNRECTIFIABLE, problem, left.source_time)

@@ -6,6 +6,11 @@ than shipping a float image) and their posteriors averaged over the frame's patc
 left image's 16 px blocks into the fused classes and averages them over the patches. Output: ``PatchClasses`` on
 ``terrain/class/<modality>`` and, for color and texture, the pixel-wise ``ClassImage`` on
 ``terrain/class/<modality>/image`` for the viewer.
+
+A left image larger than ``max_image_pixels`` (its message's header, before it is decoded) is not kept: the features
+stage refuses its frame (``too_large``), so no ``PatchFeatures`` would come for it; counted ``dropped.too_large``.
+A left image is decoded only once its frame's ``PatchFeatures`` came and its header's size is that of their patch
+ids.
 """
 
 from __future__ import annotations
@@ -24,9 +29,11 @@ from pipeline.features.texture import texture_features
 from schemas import codec
 from schemas import topics as T
 from schemas.images import image_msg
+from services.io.frames import image_size, size_problem
 from services.io.messages import abstained_msg, classes_msg, features_from_msg
 from services.nodes.features import LEFT, decode_rectified
 from services.nodes.warm import warm_features
+from services.runtime.config import DEFAULT_MAX_IMAGE_PIXELS
 from services.runtime.node import Envelope, FrameGather, Node, out
 
 log = logging.getLogger(__name__)
@@ -48,13 +55,29 @@ def with_pixel_features(
     return replace(features, texture=texture)
 
 
+def _check_left_size(env: Envelope, shape: tuple[int, ...], sequence: int) -> None:
+    """Refuse a left image whose header says another size than the patch ids' (H, W), before it is decoded.
+
+    Raises
+    ------
+    ValueError
+        Naming the topic, both sizes and the frame.
+    """
+    size = image_size(env.decode(), env.typename)
+    if size is not None and size != (shape[1], shape[0]):
+        raise ValueError(f"{env.topic}: image is {size[0]}x{size[1]} but {T.FEATURES} patch_ids are "
+                         f"{shape[1]}x{shape[0]} (frame {sequence})")
+
+
 @dataclass
 class ClassifyNode(Node):
-    """One modality's classifier."""
+    """One modality's classifier; left images beyond ``max_image_pixels`` (``[features] max_image_pixels``) are
+    dropped undecoded."""
 
     models: TerrainModels
     modality: str
     stride: int = 1
+    max_image_pixels: int | None = DEFAULT_MAX_IMAGE_PIXELS
 
     name = "classify"
     ends_bad_frames = True
@@ -90,14 +113,28 @@ class ClassifyNode(Node):
         slot = "features" if env.topic == T.FEATURES else "left"
         if slot == "features":
             env.parsed(features_from_msg)  # validated on arrival: lengths against n_patches, patch ids
-        else:
-            env.decode()
+        elif self._too_large(env):
+            return []
         frame = self.frames.add(env, slot, 1 if self.modality == "range" else 2)
         return [] if frame is None else list(self._classify(frame))
+
+    def _too_large(self, env: Envelope) -> bool:
+        """Whether a left image is beyond ``max_image_pixels`` by its header (counted, not kept, not decoded)."""
+        size = image_size(env.decode(), env.typename)
+        why = None if size is None else size_problem(*size, self.max_image_pixels)
+        if why is None:
+            return False
+        if "dropped.too_large" not in self.stats.reasons:
+            log.warning("%s: frame %d: %s: %s (not decoded; counted dropped.too_large)", self.name, env.sequence,
+                        env.topic, why)
+        self.stats.count("dropped", "too_large", f"frame {env.sequence}: {env.topic}: {why}")
+        return True
 
     def _classify(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
         feats_env = slot["features"]
         data = feats_env.parsed(features_from_msg)
+        if "left" in slot:
+            _check_left_size(slot["left"], data.grid.ids.shape, feats_env.sequence)
         left = decode_rectified(slot["left"], data.camera_info) if "left" in slot else None
         if left is not None and left.shape[:2] != data.grid.ids.shape:
             raise ValueError(

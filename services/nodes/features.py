@@ -6,7 +6,9 @@ with the right image whose stamp is within the tolerance; images that never pair
 reported on diagnostics, never silently lost. A frame waits for its camera_info and (unless ``require_pose`` is off)
 the rover pose up to its stamp and the camera's ``tf_static`` mount: zenoh orders messages per key, not across keys.
 A frame the stage refuses (never paired, no pose, bad input), or that has waited ``max_wait_s`` with no input coming,
-ends with a ``FrameDone`` (``ok = false``, stage ``features``, the reason), so lockstep replay moves on. For a
+ends with a ``FrameDone`` (``ok = false``, stage ``features``, the reason), so lockstep replay moves on. An image
+larger than ``[features] max_image_pixels`` is refused from its header before it is decoded (``too_large: 6000x4000
+= 24.0 MP > [features] max_image_pixels 3.0 MP``, counted ``dropped.too_large``). For a
 recording without a right camera the service runs in mono mode (``mono``): image-block patches, range absent
 (``has_range = false`` downstream). Output: ``PatchFeatures`` on ``terrain/features``, plus disparity
 (``stereo/disparity``) and a decimated point cloud (``stereo/points2``) for the viewer.
@@ -76,8 +78,9 @@ def decode_rectified(env: Envelope, camera_info: Any | None) -> np.ndarray:
 
 def serving_policy(section: FeaturesSection) -> FramePolicy:
     """The frame policy of a ``[features]`` section: stereo pairing within ``sync_tolerance_ms``, at most
-    ``max_pending`` frames waiting, each at most ``max_wait_s`` while no input comes, and (``require_pose``) frames
-    wait for their pose and mount, and are refused without them."""
+    ``max_pending`` frames waiting, each at most ``max_wait_s`` while no input comes, (``require_pose``) frames
+    wait for their pose and mount, and are refused without them, and images beyond ``max_image_pixels`` are refused
+    before they are decoded (``too_large``)."""
     return FramePolicy(
         stereo=not section.mono,
         tolerance_ns=int(section.sync_tolerance_ms * 1e6),
@@ -88,6 +91,7 @@ def serving_policy(section: FeaturesSection) -> FramePolicy:
         max_gap_ns=int(section.max_pose_gap_ms * 1e6),
         max_extrapolation_ns=int(section.max_extrapolation_ms * 1e6),
         max_wait_s=section.max_wait_s,
+        max_image_pixels=section.max_image_pixels,
     )
 
 

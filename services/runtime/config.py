@@ -1,4 +1,10 @@
-"""``pipeline.toml``: one configuration file for every service, as frozen dataclasses; unknown keys are refused."""
+"""``pipeline.toml``: one configuration file for every service, as frozen dataclasses; unknown keys are refused.
+
+Every value is checked for type and range before any service starts, the error naming the key, the value and the
+range. Every numeric field has a :class:`Range` in :data:`RANGES` (``"section.field"``); sizes that allocate
+(images, frames waiting, map cells, remembered cells, training pixels, frames in flight) have upper bounds too, so
+that no value of this file makes a service allocate more than a few GB.
+"""
 
 from __future__ import annotations
 
@@ -22,9 +28,101 @@ def _is_number(value: Any) -> bool:
     return (_is_int(value) or isinstance(value, float)) and math.isfinite(value)
 
 
-def _at_least(key: str, value: Any, low: float) -> None:
-    if not _is_number(value) or value < low:
-        raise ConfigError(f"{key}: must be a number >= {low}, got {value!r}")
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric config field takes: ``low <= x <= high`` (``low < x`` when ``open_low``).
+
+    Attributes
+    ----------
+    low, high : float
+        The bounds (inclusive, but for ``low`` when ``open_low``).
+    unit : str
+        What the value counts, for the error message (``"ms"``, ``"frames"``).
+    open_low : bool
+        ``low`` itself is refused (a period or timeout must be > 0).
+    """
+
+    low: float
+    high: float
+    unit: str = ""
+    open_low: bool = False
+
+    def describe(self) -> str:
+        """The range as the error message gives it: ``0..1000 ms``, ``> 0 and <= 3600 s``."""
+        low, high = _number(self.low), _number(self.high)
+        text = f"> {low} and <= {high}" if self.open_low else f"{low}..{high}"
+        return f"{text} {self.unit}" if self.unit else text
+
+    def problem(self, value: Any) -> str | None:
+        """Why ``value`` is out of range (None: it is in)."""
+        if not _is_number(value):
+            return f"must be a number {'>' if self.open_low else '>='} {_number(self.low)}"
+        if value < self.low or (self.open_low and value == self.low):
+            return f"must be a number {'>' if self.open_low else '>='} {_number(self.low)}"
+        if value > self.high:
+            return f"must be a number <= {_number(self.high)}"
+        return None
+
+    def check(self, key: str, value: Any) -> None:
+        """Refuse ``value`` out of range, naming ``key``, the value and the range."""
+        if (why := self.problem(value)) is not None:
+            raise ConfigError(f"{key}: {why}, got {value!r} (range {self.describe()})")
+
+
+def _number(value: float) -> str:
+    """``value`` as the messages write it: ``1000`` for 1000.0, ``2**32-1`` for the seed bound."""
+    if value == 2**32 - 1:
+        return "2**32-1"
+    return f"{value:g}" if isinstance(value, float) and not value.is_integer() else f"{int(value)}"
+
+
+GB = 1e9
+#: The largest image (width x height) ``[features] max_image_pixels`` may allow: a 16 MP pair takes the features
+#: stage about 10 s and 1 GB a frame.
+MAX_IMAGE_PIXELS_LIMIT = 16_000_000
+#: ``[features] max_image_pixels`` by default: 3.0 MP, so that MER's 1024x1024, 1280x1024 and the ZED's 2208x1242
+#: (2.7 MP) and 1920x1080 pass; the bundled traverse is 640x480 (0.3 MP).
+DEFAULT_MAX_IMAGE_PIXELS = 3_000_000
+#: Bytes the frames waiting in the features stage may hold: ``max_pending`` stereo pairs of RGB images at
+#: ``max_image_pixels``.
+MAX_PENDING_BYTES = 4 * GB
+MAP_SIDE_LIMIT = 2048  # cells per side of the map window: 2048^2 cells, ~160 bytes each with four classes: 0.7 GB
+
+#: Every numeric field's range, by ``"section.field"`` (the table the tests go through).
+RANGES: dict[str, Range] = {
+    "features.sync_tolerance_ms": Range(0, 1000, "ms"),
+    "features.max_pending": Range(1, 1024, "frames"),
+    "features.max_pose_gap_ms": Range(1e-3, 60_000, "ms"),
+    "features.max_extrapolation_ms": Range(0, 10_000, "ms"),
+    "features.max_wait_s": Range(1e-3, 600, "s"),
+    "features.max_image_pixels": Range(4096, MAX_IMAGE_PIXELS_LIMIT, "pixels"),
+    "classify.pixel_stride": Range(1, 16, "pixels"),
+    "map.window_cells": Range(1, MAP_SIDE_LIMIT, "cells per side"),
+    "map.cost": Range(0, 100),
+    "map.publish_every": Range(1, 100_000, "frames"),
+    "replay.lockstep_timeout_s": Range(0, 3600, "s", open_low=True),
+    "replay.window": Range(1, 64, "frames in flight"),
+    "replay.max_resends": Range(0, 100, "re-sends"),
+    "learn.period_s": Range(0, 3600, "s", open_low=True),
+    "learn.steps": Range(1, 10_000, "gradient steps"),
+    "learn.max_cells": Range(1, 1_000_000, "cells"),
+    "learn.min_speed": Range(0, 10, "m/s"),
+    "learn.max_wait_s": Range(0, 600, "s"),
+    "learn.proprio_seconds": Range(60, 7200, "s"),
+    "learn.proprio_seed": Range(0, 2**32 - 1),
+    "learn.wheels": Range(-10, 10, "m"),
+    "train.components": Range(1, 64, "modes per class"),
+    "train.max_pixels": Range(1, 1_000_000, "pixels per class"),
+    "train.seed": Range(0, 2**32 - 1),
+}
+
+
+def _check_ranges(section: Any, name: str) -> None:
+    """Check every scalar numeric field of ``section`` (the ``[name]`` table) against :data:`RANGES`."""
+    for f in fields(section):
+        value = getattr(section, f.name)
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            RANGES[f"{name}.{f.name}"].check(f"{name}.{f.name}", value)
 
 
 def _check_type(key: str, value: Any, default: Any) -> Any:
@@ -59,8 +157,19 @@ def _check_type(key: str, value: Any, default: Any) -> Any:
 class FeaturesSection:
     """``[features]``: stereo pairing tolerance (left/right stamps), how many frames an incomplete one waits, mono
     mode (no right camera: image blocks, no range), whether a frame waits for its pose (odometry or ``/tf``) and
-    ``tf_static``, the pose's interpolation and extrapolation limits, and how long (wall clock, input idle) a frame
-    may wait before it is given up with the reason."""
+    ``tf_static``, the pose's interpolation and extrapolation limits, how long (wall clock, input idle) a frame
+    may wait before it is given up with the reason, and the largest image a frame may have.
+
+    Ranges (:data:`RANGES`): ``sync_tolerance_ms`` 0..1000, ``max_pending`` 1..1024 frames (and at most
+    :data:`MAX_PENDING_BYTES` of waiting stereo pairs at ``max_image_pixels``), ``max_pose_gap_ms`` 0.001..60000,
+    ``max_extrapolation_ms`` 0..10000, ``max_wait_s`` 0.001..600, ``max_image_pixels`` 4096..16,000,000.
+
+    ``max_image_pixels``: a left or right image of more pixels (width x height, read from the message's header, or
+    from a compressed image's JPEG/PNG header, before it is decoded) is refused, its frame ended as ``too_large``
+    (counted ``dropped.too_large`` on diagnostics). Default 3.0 MP (:data:`DEFAULT_MAX_IMAGE_PIXELS`): 1280x1024,
+    MER's 1024x1024, the Videre's 640x480 and the ZED's 2208x1242 pass; a 6000x4000 pair (24 MP) took the stage 14 s
+    and 1.6 GB and gave no patches.
+    """
 
     sync_tolerance_ms: float = 5.0
     max_pending: int = 128
@@ -69,13 +178,17 @@ class FeaturesSection:
     max_pose_gap_ms: float = 1000.0
     max_extrapolation_ms: float = 100.0
     max_wait_s: float = 2.0
+    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS
 
     def __post_init__(self) -> None:
-        _at_least("features.sync_tolerance_ms", self.sync_tolerance_ms, 0)
-        _at_least("features.max_pending", self.max_pending, 1)
-        _at_least("features.max_pose_gap_ms", self.max_pose_gap_ms, 1e-3)
-        _at_least("features.max_extrapolation_ms", self.max_extrapolation_ms, 0)
-        _at_least("features.max_wait_s", self.max_wait_s, 1e-3)
+        _check_ranges(self, "features")
+        held = self.max_pending * self.max_image_pixels * 3 * (1 if self.mono else 2)  # RGB, left (and right)
+        if held > MAX_PENDING_BYTES:
+            raise ConfigError(
+                f"features.max_pending: {self.max_pending} frames waiting with images of up to "
+                f"features.max_image_pixels {self.max_image_pixels} pixels would hold {held / GB:.1f} GB "
+                f"(at most {MAX_PENDING_BYTES / GB:.0f} GB: lower one of them)"
+            )
 
 
 @dataclass(frozen=True)
@@ -85,7 +198,7 @@ class ClassifySection:
 
     ``pixel_stride``, measured on 11 test frames of the bundled traverse: stride 2 cuts color + texture time 3.3x
     for −0.9 points of Bayesian-fusion accuracy (84.9 → 84.0 %), stride 3 5x for −1.2 points. Default 1: the
-    thesis's full evaluation.
+    thesis's full evaluation; range 1..16.
 
     ``method``: ``auto`` runs every classifier the bundle holds, its learned block classifier (``terrain train
     --block``) too, as the ``block`` modality fused beside color, texture and range; ``thesis`` runs only the
@@ -97,7 +210,7 @@ class ClassifySection:
     method: str = "auto"
 
     def __post_init__(self) -> None:
-        _at_least("classify.pixel_stride", self.pixel_stride, 1)
+        _check_ranges(self, "classify")
         if not isinstance(self.method, str) or not self.method:
             raise ConfigError(f"classify.method: expected auto, thesis or a block method's name, got {self.method!r}")
 
@@ -121,7 +234,11 @@ class FuseSection:
 @dataclass(frozen=True)
 class MapSection:
     """``[map]``: the stream the map integrates (a fusion method, or ``block``: the block classifier's own classes),
-    window, occupancy method and the class → cost table."""
+    window, occupancy method and the class → cost table.
+
+    Ranges: ``window_cells`` 1..2048 cells per side (the window's votes take ~160 bytes a cell with four classes:
+    0.7 GB at 2048x2048), a cost 0..100, ``publish_every`` 1..100000 frames.
+    """
 
     stream: str = "bayes"
     occupancy_method: str = "confidence"
@@ -139,26 +256,27 @@ class MapSection:
         cells = self.window_cells
         if len(cells) != 2 or not all(_is_int(c) and c >= 1 for c in cells):
             raise ConfigError(f"map.window_cells: expected two positive integers [nx, ny], got {list(cells)}")
+        for c in cells:
+            RANGES["map.window_cells"].check("map.window_cells", c)
         for name, cost in self.cost.items():
             if not _is_number(cost) or not 0 <= cost <= 100:
                 raise ConfigError(f"map.cost.{name}: a cost must be a number in 0..100, got {cost!r}")
-        _at_least("map.publish_every", self.publish_every, 1)
+        _check_ranges(self, "map")
 
 
 @dataclass(frozen=True)
 class ReplaySection:
     """``[replay]``: lockstep re-send timeout, frames in flight (1 = strict lockstep), and re-sends of one frame before
-    it is given up (listed with why; 0 = never re-sent)."""
+    it is given up (listed with why; 0 = never re-sent).
+
+    Ranges: ``lockstep_timeout_s`` > 0 .. 3600, ``window`` 1..64 frames, ``max_resends`` 0..100."""
 
     lockstep_timeout_s: float = 10.0
     window: int = 1
     max_resends: int = 3
 
     def __post_init__(self) -> None:
-        if not self.lockstep_timeout_s > 0:
-            raise ConfigError(f"replay.lockstep_timeout_s: must be > 0, got {self.lockstep_timeout_s!r}")
-        _at_least("replay.window", self.window, 1)
-        _at_least("replay.max_resends", self.max_resends, 0)
+        _check_ranges(self, "replay")
 
 
 @dataclass(frozen=True)
@@ -186,6 +304,9 @@ class LearnSection:
         The synthetic drive the wheels' vibration classifier is trained on at start (seconds, seed).
     wheels : table of name -> [x, y]
         Wheel contact points in base_link (m), by the names of their ``wheels/<name>/imu`` topics.
+
+    Ranges: ``period_s`` > 0 .. 3600, ``steps`` 1..10000, ``max_cells`` 1..1,000,000, ``min_speed`` 0..10 m/s,
+    ``max_wait_s`` 0..600, ``proprio_seconds`` 60..7200, ``proprio_seed`` 0..2**32-1, a wheel's x and y -10..10 m.
     """
 
     enabled: bool = True
@@ -200,13 +321,7 @@ class LearnSection:
                                                   "rear_left": [-0.3, 0.25], "rear_right": [-0.3, -0.25]})
 
     def __post_init__(self) -> None:
-        if not _is_number(self.period_s) or not self.period_s > 0:
-            raise ConfigError(f"learn.period_s: must be a number > 0, got {self.period_s!r}")
-        _at_least("learn.steps", self.steps, 1)
-        _at_least("learn.max_cells", self.max_cells, 1)
-        _at_least("learn.min_speed", self.min_speed, 0)
-        _at_least("learn.max_wait_s", self.max_wait_s, 0)
-        _at_least("learn.proprio_seconds", self.proprio_seconds, 60)
+        _check_ranges(self, "learn")
         if not self.wheels:
             raise ConfigError("learn.wheels: give at least one wheel")
         for name, point in self.wheels.items():
@@ -214,6 +329,8 @@ class LearnSection:
                 raise ConfigError(f"learn.wheels.{name}: no topic for that wheel (wheels are {', '.join(WHEELS)})")
             if not (isinstance(point, list | tuple) and len(point) == 2 and all(_is_number(v) for v in point)):
                 raise ConfigError(f"learn.wheels.{name}: expected [x, y] in metres, got {point!r}")
+            for v in point:
+                RANGES["learn.wheels"].check(f"learn.wheels.{name}", v)
 
 
 RANGE_SETS = ("thesis", "extended")
@@ -244,9 +361,9 @@ class TrainSection:
         Range features per ground patch: Eq. 13's three, or those plus roughness, curvature and height above the
         local ground (the bundle's ``FeatureConfig.range_set``).
     components : int
-        Gaussian modes K per class (>= 1), of the MoG classifiers and of the meta and data fusion models.
+        Gaussian modes K per class (1..64), of the MoG classifiers and of the meta and data fusion models.
     max_pixels : int
-        Training pixels (or patches) sampled per class (>= 1).
+        Training pixels (or patches) sampled per class (1..1,000,000).
     seed : int
         Seed of the sampling and of the fits (0 <= seed < 2**32, the range numpy and scikit-learn accept).
     block : str
@@ -270,10 +387,9 @@ class TrainSection:
             raise ConfigError(
                 f"train.range_features: unknown range feature set {self.range_features!r} ({', '.join(RANGE_SETS)})"
             )
-        _at_least("train.components", self.components, 1)
-        _at_least("train.max_pixels", self.max_pixels, 1)
         if not _is_int(self.seed) or not 0 <= self.seed < 2**32:
             raise ConfigError(f"train.seed: must be an integer in 0..2**32-1, got {self.seed!r}")
+        _check_ranges(self, "train")
 
 
 @dataclass(frozen=True)

@@ -3,10 +3,12 @@
 Writes, into ``--out DIR`` (default ``deploy/secrets``, which git ignores):
 
 - ``ca.pem`` / ``ca.key`` — a self-signed certificate authority (EC P-256, 825 days); keep ``ca.key`` offline.
-- ``<name>.pem`` / ``<name>.key`` for ``router`` and every service (``capture``, ``replay``, ``features``,
-  ``classify``, ``fuse``, ``map``, ``record``, ``view``): signed by the CA, common name = the service name (the
-  router's access-control subjects match ``cert_common_names``), subject alternative names ``IP:127.0.0.1`` and
-  ``DNS:localhost`` plus any ``--host`` (the router's certificate must name the address clients connect to).
+- ``<name>.pem`` / ``<name>.key`` for ``router`` and every service ``terrain demo`` runs, by the name it runs it
+  under (:data:`SERVICES`: ``capture``, ``replay``, ``features``, ``classify_<modality>`` for color, texture,
+  range, block and learned, ``fuse``, ``map``, ``learn``, ``record``, ``view``): signed by the CA, common name = the
+  service name (the router's access-control subjects match ``cert_common_names``, and each service may put only its
+  own outputs), subject alternative names ``IP:127.0.0.1`` and ``DNS:localhost`` plus any ``--host`` (the router's
+  certificate must name the address clients connect to).
 - ``passwords`` — the router's ``user:password`` dictionary (``transport/auth/usrpwd/dictionary_file``), one random
   password per service; ``<name>.json5`` — each service's zenoh client configuration (TLS with its certificate,
   its user and password, ``connect`` to the router); ``router.json5`` — the router's (mTLS listener, usrpwd,
@@ -30,6 +32,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from schemas import topics as T
 from services.errors import CertError
 from services.runtime.paths import REPO_ROOT
 
@@ -48,8 +51,11 @@ __all__ = [
     "router_config",
 ]
 
-SERVICES: tuple[str, ...] = ("capture", "replay", "features", "classify", "fuse", "map", "record", "view")
-"""Common names of the service certificates (and their usrpwd user names)."""
+CLASSIFIERS: tuple[str, ...] = tuple(f"classify_{m}" for m in (*T.MODALITIES, T.LEARNED))
+"""The classifiers' names, as ``terrain demo`` runs them (``terrain service classify --modality <m>``)."""
+SERVICES: tuple[str, ...] = ("capture", "replay", "features", *CLASSIFIERS, "fuse", "map", "learn", "record", "view")
+"""Common names of the service certificates (and their usrpwd user names): every service ``terrain demo`` runs
+(``services.commands.demo.service_specs``) but the router, which has its own, and the sources."""
 SOURCES: tuple[str, ...] = ("capture", "replay")
 """The only services allowed to publish camera, odometry and tf topics."""
 DEFAULT_OUT = REPO_ROOT / "deploy" / "secrets"
@@ -192,6 +198,14 @@ def client_config(name: str, out: Path, password: str, *, connect: str = DEFAULT
     }
 
 
+def service_command(name: str) -> str:
+    """The ``terrain service`` command line of a certificate name: ``classify --modality color`` for
+    ``classify_color``, else the name."""
+    if name in CLASSIFIERS:
+        return f"classify --modality {name.removeprefix('classify_')}"
+    return name
+
+
 def _write_private(path: Path, text: str) -> None:
     path.write_text(text)
     _private(path)
@@ -266,10 +280,10 @@ def main(args: argparse.Namespace) -> int:
     configs = generate(args.out, names=args.names or SERVICES, listen=args.listen, hosts=args.host, force=args.force)
     out = Path(args.out)
     print(f"terrain certs: CA, router and {len(configs) - 1} service certificates in {out}")
-    print(f"  router:   terrain service router --zenoh-config {configs['router']}")
+    print(f"  {'router:':17} terrain service router --zenoh-config {configs['router']}")
     for name, path in configs.items():
         if name != "router":
-            print(f"  {name + ':':9} terrain service {name} ... --zenoh-config {path}")
+            print(f"  {name + ':':17} terrain service {service_command(name)} ... --zenoh-config {path}")
     print(f"Keep {out / 'ca.key'} and {out / 'passwords'} private; never commit {out}.")
     return 0
 
