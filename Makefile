@@ -47,11 +47,17 @@ viewer-deps:
 	for t in Xvfb /usr/bin/chromium; do command -v $$t >/dev/null || \
 	  echo "$$t not installed (needs root and apt-get: $(VIEWER_DEPS)): no screenshot of that viewer"; done
 
-# the two viewers showing the demo's recording (make demo writes results/beach.rrd), as docs/beach_{native,web}.png
-SCREENSHOT_RRD ?= results/beach.rrd
+# the two viewers at frame 40 of a fresh short demo (a .rrd carries the layout it was recorded with, so an older
+# results/beach.rrd would show an older layout), as docs/viewer_{native,web}.png in 256 colours (small in git);
+# SCREENSHOT_RRD=FILE.rrd shoots that recording instead of running the demo
+SCREENSHOT_RRD ?=
+SCREENSHOT_WORK ?= .terrain-work/screenshots
+SCREENSHOT_FRAMES ?= 44
 screenshots: $(STAMP) viewer-deps
-	@test -f $(SCREENSHOT_RRD) || $(MAKE) demo
-	$(BIN)/python scripts/viewer_screenshots.py $(SCREENSHOT_RRD) --out-dir docs --name viewer --at 40
+	@rrd="$(SCREENSHOT_RRD)"; if [ -z "$$rrd" ]; then rm -rf $(SCREENSHOT_WORK) && \
+	  $(BIN)/terrain demo --results $(SCREENSHOT_WORK) --max-frames $(SCREENSHOT_FRAMES) || exit 1; \
+	  rrd=$(SCREENSHOT_WORK)/beach.rrd; fi; \
+	$(BIN)/python scripts/viewer_screenshots.py "$$rrd" --out-dir docs --name viewer --at 40 --colors 256
 
 test: lint system-deps
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -189,6 +189,24 @@ def _read_line(fd: int, timeout_s: float) -> str:
     return data.decode(errors="replace").strip()
 
 
+def write_png(image: Any, out: Path, colors: int = 0) -> None:
+    """Write ``image`` (a PIL image or PNG bytes) to ``out`` as PNG; with ``colors`` (2..256) quantized to that many
+    colours first (octree, no dithering: for a viewer's flat panels a palette PNG of about a fifth of the bytes)."""
+    from PIL import Image
+
+    if isinstance(image, bytes):
+        if not colors:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_bytes(image)
+            return
+        image = Image.open(io.BytesIO(image))
+    image = image.convert("RGB")
+    if colors:
+        image = image.quantize(colors=colors, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    image.save(out, optimize=True)
+
+
 def grab(display: str):
     """The screen of ``display`` as an RGB PIL image."""
     from PIL import ImageGrab
@@ -197,7 +215,7 @@ def grab(display: str):
 
 
 def native_screenshot(rrd: Path, out: Path, *, size: tuple[int, int], at: str, timeline: str | None,
-                      load_timeout_s: float, settle_timeout_s: float, tmp: Path) -> str:
+                      load_timeout_s: float, settle_timeout_s: float, tmp: Path, colors: int = 0) -> str:
     """Screenshot of the native viewer showing ``rrd`` at ``at``; returns what the time cursor was set to."""
     import rerun as rr
 
@@ -221,8 +239,7 @@ def native_screenshot(rrd: Path, out: Path, *, size: tuple[int, int], at: str, t
         image = _settled(lambda: grab(display), settle_timeout_s)
         if viewer.poll() is not None:
             raise ScreenshotError(f"the native viewer exited ({viewer.returncode}){_tail(log)}")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        image.save(out)
+        write_png(image, out, colors)
         return where
 
 
@@ -430,7 +447,7 @@ class Chromium:
 
 def web_screenshot(rrd: Path, out: Path, *, size: tuple[int, int], at: str, timeline: str | None,
                    timeout_s: float, settle_timeout_s: float, load_size: tuple[int, int], dark: bool,
-                   tmp: Path) -> str:
+                   tmp: Path, colors: int = 0) -> str:
     """Screenshot of the web viewer (loading ``rrd`` over HTTP) in headless Chromium; returns what it shows.
 
     The page loads at ``load_size`` (little to draw: the web viewer takes in data between frames, and a frame at
@@ -460,8 +477,7 @@ def web_screenshot(rrd: Path, out: Path, *, size: tuple[int, int], at: str, time
                   "last one", file=sys.stderr)
         if server.poll() is not None:
             raise ScreenshotError(f"the web viewer's server exited ({server.returncode}){_tail(log)}")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_bytes(png)
+        write_png(png, out, colors)
         return f"{where} (WebGL: {renderer})"
 
 
@@ -622,6 +638,9 @@ def parser() -> argparse.ArgumentParser:
                         "single-threaded viewer takes its data in faster (default: 400x250)")
     p.add_argument("--web-theme", choices=("dark", "light"), default="dark",
                    help="colour scheme the page is told the system prefers (default: dark, as the native viewer)")
+    p.add_argument("--colors", type=int, default=0, choices=[0, *range(2, 257)], metavar="N",
+                   help="quantize the PNGs to N colours (2..256; 0, the default: lossless RGB), to keep committed "
+                        "screenshots small")
     p.add_argument("--keep-logs", type=Path, help="copy the processes' logs (Xvfb, viewers, Chromium) into this folder")
     return p
 
@@ -655,12 +674,13 @@ def _one(kind: str, rrd: Path, out: Path, args: argparse.Namespace, tmp: Path) -
     try:
         if kind == "native":
             where = native_screenshot(rrd, out, size=args.size, at=args.at, timeline=args.timeline,
-                                      load_timeout_s=args.wait, settle_timeout_s=args.settle, tmp=tmp)
+                                      load_timeout_s=args.wait, settle_timeout_s=args.settle, tmp=tmp,
+                                      colors=args.colors)
         else:
             where = web_screenshot(rrd, out, size=args.size, at=args.at, timeline=args.timeline,
                                    timeout_s=args.web_wait, settle_timeout_s=args.web_settle,
                                    load_size=args.web_load_size,
-                                   dark=args.web_theme == "dark", tmp=tmp)
+                                   dark=args.web_theme == "dark", tmp=tmp, colors=args.colors)
     except (ScreenshotError, TimeoutError, OSError, RuntimeError) as e:
         print(f"error: {kind} viewer: {e}", file=sys.stderr)
         return False

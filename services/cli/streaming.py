@@ -206,6 +206,9 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
                         "(implies --serve; prints the URL to open)")
     parser.add_argument("--web-port", type=int, default=WEB_VIEWER_PORT,
                         help=f"port of the web viewer (default {WEB_VIEWER_PORT})")
+    parser.add_argument("--recording-name", metavar="NAME",
+                        help="the name viewers list the recording as, e.g. 'terrain demo: beach' (default: "
+                        "'terrain view: <--save file's stem>', else 'terrain view: live')")
     parser.add_argument("--world-frame", default="odom", help="frame of 3-D data naming none (default odom)")
     parser.add_argument("--ground-boxes", choices=T.FUSION_METHODS, default="bayes",
                         help="fusion method whose patches are drawn on the ground in 3-D (default bayes)")

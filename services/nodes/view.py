@@ -59,7 +59,14 @@ from services.viewer.convert import (
     rr_image,
 )
 from services.viewer.layout import ViewPaths, annotation_context, blueprint, diagnostic_group, legend
-from services.viewer.sinks import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, WebViewer, grpc_url, open_sink
+from services.viewer.sinks import (
+    DEFAULT_GRPC_PORT,
+    DEFAULT_WEB_PORT,
+    WebViewer,
+    default_recording_name,
+    grpc_url,
+    open_sink,
+)
 
 log = logging.getLogger(__name__)
 
@@ -172,6 +179,7 @@ class ViewNode(Node):
         self._wheel_labels: dict[tuple[int, int], int] = {}  # cell -> the wheels' latest class
         self._left_info: Any = None  # the latest left camera_info: the left picture is shown rectified with it
         self._left_raw = True  # the latest left picture came on image_raw (rectified here), not on image_rect
+        self._tf_children: set[str] = set()  # child frames a tf_static / tf transform defined: odometry's are not
         self._handlers = {
             T.LEFT_IMAGE: self._image,
             T.RIGHT_IMAGE: self._image,
@@ -399,12 +407,15 @@ class ViewNode(Node):
                   self._frame_of(msg))
 
     def _tf(self, env: Envelope, msg: Any) -> None:
+        """Each transform on ``tf_static/<child>`` (static) or ``tf/<child>``: one entity per child frame (Rerun
+        refuses a child frame that two entities define), which odometry's transform then leaves alone."""
         static = env.topic == T.TF_STATIC
         for t in msg.transforms:
             child = str(t.child_frame_id)
             parent = str(t.header.frame_id)
             if not child or not parent:
                 raise ValueError(f"{env.topic}: transform without frame ids ({parent!r} -> {child!r})")
+            self._tf_children.add(child)
             tr = t.transform
             transform = rr.Transform3D(
                 translation=[tr.translation.x, tr.translation.y, tr.translation.z],
@@ -412,10 +423,12 @@ class ViewNode(Node):
                 parent_frame=parent,
                 child_frame=child,
             )
-            self._log(f"{env.topic}/{rr.escape_entity_path_part(child)}", transform, static=static)
+            self._log(_transform_entity(env.topic, child), transform, static=static)
 
     def _odometry(self, env: Envelope, msg: Any) -> None:
-        """The odom -> base_link transform, and the path so far (a point every 5 cm, at most 2,000 drawn)."""
+        """The odom -> base_link transform on ``tf/<child>`` (the entity a ``tf`` transform of that child frame would
+        go on), unless ``tf_static`` or ``tf`` has defined that child frame already (a bag with both: its ``/tf``
+        wins, and no two entities define one frame), and the path so far (a point every 5 cm, at most 2,000 drawn)."""
         pose = msg.pose.pose
         position = (float(pose.position.x), float(pose.position.y), float(pose.position.z))
         if not np.all(np.isfinite(position)):
@@ -423,17 +436,17 @@ class ViewNode(Node):
         parent = str(msg.header.frame_id) or self.world_frame
         child = str(msg.child_frame_id) or "base_link"
         rotation = rr.Quaternion(xyzw=quaternion(pose.orientation))
-        transform = rr.Transform3D(translation=list(position), quaternion=rotation, parent_frame=parent,
-                                   child_frame=child)
+        if child not in self._tf_children:
+            self._log(_transform_entity(T.TF, child), rr.Transform3D(
+                translation=list(position), quaternion=rotation, parent_frame=parent, child_frame=child))
         path = self.paths.entity(env.topic)
         if self._path and np.hypot(*np.subtract(position, self._path[-1])[:2]) < _PATH_STEP_M:
-            self._log(path, transform, rr.CoordinateFrame(parent))
+            self._log(path, rr.CoordinateFrame(parent))
             return
         self._path.append(position)
         if len(self._path) > _MAX_PATH:
             self._path = self._path[::2]
-        self._log(path, transform, rr.CoordinateFrame(parent),
-                  rr.LineStrips3D([self._path], radii=0.03, colors=[(255, 200, 0)]))
+        self._log(path, rr.CoordinateFrame(parent), rr.LineStrips3D([self._path], radii=0.03, colors=[(255, 200, 0)]))
 
     # -- features and classes ------------------------------------------------------------------------------------
 
@@ -617,8 +630,9 @@ class ViewNode(Node):
 
     def _diagnostics(self, env: Envelope, msg: Any) -> None:
         """Every numeric KeyValue of every status as ``diagnostics/<group>/<stage>/<key>`` (the plot it belongs on:
-        :func:`services.viewer.layout.diagnostic_group`), plus ``throughput/<stage>/rate_hz``: frames per second
-        from the ``in`` counter between two reports."""
+        :func:`services.viewer.layout.diagnostic_group`), plus ``throughput/<stage>/rate_hz``: messages per second
+        from the ``in`` counter between two reports (thousands for the stages that take the 100 Hz wheel messages:
+        the layout plots frames/s end to end apart from them)."""
         stamp_s = codec.stamp_ns(msg.header) / 1e9
         for status in msg.status:
             stage = "/".join(rr.escape_entity_path_part(p) for p in str(status.name).split("/") if p) or "unnamed"
@@ -656,6 +670,11 @@ def _far_field(msg: Any) -> np.ndarray:
     rover = np.array([msg.rover_pose.position.x, msg.rover_pose.position.y])
     distance = np.hypot(*(xy - rover).T)
     return (distance >= FAR_FIELD_M[0]) & (distance <= FAR_FIELD_M[1])
+
+
+def _transform_entity(topic: str, child_frame: str) -> str:
+    """The entity of the transforms to ``child_frame`` from ``topic`` (``tf`` or ``tf_static``): ``tf/base_link``."""
+    return f"{topic}/{rr.escape_entity_path_part(child_frame)}"
 
 
 def _remember(cache: OrderedDict, key: int, value: Any) -> None:
@@ -752,6 +771,7 @@ def main(args: argparse.Namespace, bus_options: Any) -> int:
         serve_host=args.serve_host,
         serve_port=serve_port,
         default_blueprint=blueprint(namespace, ground_boxes=ground_boxes),
+        recording_name=getattr(args, "recording_name", None) or default_recording_name(args.save),
     )
     classes = MARS if getattr(args, "label_classes", "beach") == "mars" else BEACH
     node = ViewNode(recording, namespace=namespace, world_frame=getattr(args, "world_frame", "odom"),

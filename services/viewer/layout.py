@@ -12,21 +12,25 @@ from pipeline.classes import GREY, UNKNOWN, class_colors
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from schemas import topics as T
 
-__all__ = ["DIAGNOSTIC_GROUPS", "OVERLAYS", "ViewPaths", "annotation_context", "blueprint", "diagnostic_group",
-           "legend"]
+__all__ = ["DIAGNOSTIC_GROUPS", "FRAMES_PER_S", "LEGEND_GAP", "OVERLAYS", "ViewPaths", "annotation_context",
+           "blueprint", "diagnostic_group", "legend", "legend_context", "legend_swatches"]
 
 OVERLAYS: tuple[str, ...] = (*T.CLASS_IMAGE, "range", "block", *T.FUSED)
 """Class maps drawn over the left camera image: the pixel-wise color and texture classes, the range and block
 classes and each fusion method's classes painted on their patches."""
 
 DIAGNOSTIC_GROUPS: dict[str, str] = {
-    "throughput": "frames/s end to end, messages/s per stage",
+    "throughput": "messages/s per stage",
     "latency": "source → stage, ms",
     "processing": "ms a message",
     "problems": "dropped, refused, abstained, waiting",
     "counts": "messages in/out",
 }
-"""Time-series groups of the diagnostics (one plot each), with their units."""
+"""Time-series groups of the diagnostics (one plot each), with their units. The throughput group's end-to-end
+series (``throughput/pipeline/frames_per_s``, about 1-20 frames/s) has a plot of its own beside them: on the
+messages/s plot, the stages that take the 100 Hz wheel messages (thousands a second) would flatten it to zero."""
+FRAMES_PER_S = "pipeline/frames_per_s"
+"""The end-to-end series under the throughput group: frames ended per second."""
 
 _GROUP_OF_KEY = {
     "rate_hz": "throughput",
@@ -108,26 +112,69 @@ class ViewPaths:
 def annotation_context(class_names: Sequence[str], *, unknown_alpha: int = 255) -> rr.AnnotationContext:
     """Ids 0..k-1 -> ``class_names`` with :func:`class_colors`; 255 -> ``unknown`` in grey (``unknown_alpha`` 0
     lets the picture below show through an overlay)."""
+    return rr.AnnotationContext(_class_infos(class_names, unknown_alpha=unknown_alpha))
+
+
+def _class_infos(class_names: Sequence[str], *, unknown_alpha: int = 255) -> list[rr.AnnotationInfo]:
+    """Ids 0..k-1 -> ``class_names`` in :func:`class_colors`, 255 -> ``unknown`` in grey."""
     names = list(class_names)
     if len(names) > UNKNOWN:
         raise ValueError(f"class_names: {len(names)} classes do not fit below the unknown id {UNKNOWN}")
     infos = [rr.AnnotationInfo(id=i, label=n, color=c) for i, (n, c) in enumerate(zip(names, class_colors(names),
                                                                                          strict=True))]
     infos.append(rr.AnnotationInfo(id=UNKNOWN, label="unknown", color=(*GREY, unknown_alpha)))
-    return rr.AnnotationContext(infos)
+    return infos
+
+
+LEGEND_GAP = UNKNOWN - 1
+"""The legend image's id around its swatches: transparent (the names are written there)."""
+_SWATCH_W, _SWATCH_H, _NAME_H = 24, 8, 8  # a swatch's size and the room under it for its name [legend pixels]
+
+
+def legend_context(class_names: Sequence[str]) -> rr.AnnotationContext:
+    """:func:`annotation_context` of the legend: every class opaque, ``unknown`` opaque grey and
+    :data:`LEGEND_GAP` transparent."""
+    if len(class_names) >= LEGEND_GAP:
+        raise ValueError(f"class_names: {len(class_names)} classes do not fit below the legend's gap id {LEGEND_GAP}")
+    gap = rr.AnnotationInfo(id=LEGEND_GAP, label="", color=(0, 0, 0, 0))
+    return rr.AnnotationContext([*_class_infos(class_names), gap])
+
+
+def legend_swatches(class_names: Sequence[str]) -> np.ndarray:
+    """(H, W) uint8 class ids of the legend: a flat bar per class (and ``unknown``, id 255) top to bottom, each
+    with room under it for its name (:data:`LEGEND_GAP`), so the view's auto-fit keeps every name in sight."""
+    ids = [*range(len(class_names)), UNKNOWN]
+    pitch = _SWATCH_H + _NAME_H
+    image = np.full((len(ids) * pitch, _SWATCH_W), LEGEND_GAP, dtype=np.uint8)
+    for row, class_id in enumerate(ids):
+        image[row * pitch : row * pitch + _SWATCH_H] = class_id
+    return image
 
 
 def legend(class_names: Sequence[str]) -> dict[str, list]:
-    """The legend panel, entity suffix -> archetypes: a filled swatch per class (and ``unknown``) in its colour,
-    top to bottom, and the class names in white beside them (a label in the class's own colour would be unreadable
-    for dark classes such as rock)."""
+    """The legend panel, entity suffix -> archetypes.
+
+    ``swatches`` is a small class-id image of flat bars in the class colours (:func:`legend_swatches` with
+    :func:`legend_context`: hovering a bar names its class too), ``names`` each class name in white centred under
+    its bar (Rerun writes a point's label centred below it; a label in the class's own colour would be unreadable
+    for dark classes such as rock).
+
+    Parameters
+    ----------
+    class_names : sequence of str
+        The classes, in id order; ``unknown`` is added last.
+
+    Returns
+    -------
+    dict of str to list
+        ``{"swatches": [context, image], "names": [points]}``, to be logged static under the legend entity.
+    """
     names = [*class_names, "unknown"]
-    ids = np.array([*range(len(class_names)), UNKNOWN], dtype=np.uint16)
-    rows = 1.5 * np.arange(len(names), dtype=np.float32)
-    swatches = rr.Points2D(np.column_stack((np.zeros(len(names)), rows)), radii=0.6, class_ids=ids, show_labels=False)
-    text = rr.Points2D(np.column_stack((np.full(len(names), 1.0), rows)), radii=0.01, colors=[(255, 255, 255)],
-                       labels=names, show_labels=True)
-    return {"swatches": [annotation_context(class_names), swatches], "names": [text]}
+    bottoms = (_SWATCH_H + _NAME_H) * np.arange(len(names), dtype=np.float32) + _SWATCH_H
+    text = rr.Points2D(np.column_stack((np.full(len(names), 0.5 * _SWATCH_W), bottoms)), radii=0.01,
+                       colors=[(255, 255, 255)], labels=names, show_labels=True)
+    swatches = rr.SegmentationImage(legend_swatches(class_names), opacity=1.0)
+    return {"swatches": [legend_context(class_names), swatches], "names": [text]}
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -169,8 +216,24 @@ def _world(p: ViewPaths, ground_boxes: str) -> rrb.Spatial3DView:
     )
 
 
-def _series(origin: str, name: str) -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(origin=origin, name=name, plot_legend=rrb.PlotLegend(corner="LeftTop"))
+def _series(origin: str, name: str, contents: Sequence[str] = ("$origin/**",), *,
+            plot_legend: bool = True) -> rrb.TimeSeriesView:
+    legend = rrb.PlotLegend(corner="LeftTop") if plot_legend else rrb.PlotLegend(visible=False)
+    return rrb.TimeSeriesView(origin=origin, name=name, contents=list(contents), plot_legend=legend)
+
+
+def _frames_per_s(p: ViewPaths) -> rrb.TimeSeriesView:
+    """Frames/s end to end, alone on its axis (one series: no plot legend)."""
+    return _series(f"{p.diagnostics('throughput')}/{FRAMES_PER_S}", "frames/s end to end", plot_legend=False)
+
+
+def _diagnostics(p: ViewPaths) -> rrb.Tabs:
+    """A tab per :data:`DIAGNOSTIC_GROUPS` group; the throughput tab without the end-to-end frames/s."""
+    views = []
+    for group, unit in DIAGNOSTIC_GROUPS.items():
+        drop = [f"- $origin/{FRAMES_PER_S}"] if group == "throughput" else []
+        views.append(_series(p.diagnostics(group), f"{group} ({unit})", ["$origin/**", *drop]))
+    return rrb.Tabs(*views)
 
 
 def blueprint(namespace: str = T.DEFAULT_NAMESPACE, *, ground_boxes: str = "bayes") -> rrb.Blueprint:
@@ -181,24 +244,24 @@ def blueprint(namespace: str = T.DEFAULT_NAMESPACE, *, ground_boxes: str = "baye
     picture, and the legend. Middle: the 3-D world seen from behind and above the rover (``ground_boxes``'s patches,
     the map on the ground, the cells the wheels labelled, the path, the point cloud) and the map layers. Bottom:
     accuracy against the labels (the learned head's far field too), the learner's version, labelled cells and update
-    time, then the diagnostics grouped by meaning (:data:`DIAGNOSTIC_GROUPS`), all on the ``frame`` timeline.
+    time, then frames/s end to end on a plot of its own, then the diagnostics grouped by meaning
+    (:data:`DIAGNOSTIC_GROUPS`: messages/s per stage first), all on the ``frame`` timeline.
     """
     p = ViewPaths(namespace)
     modalities = rrb.Tabs(*(_camera_view(p, f"{m} classes", p.overlay(m)) for m in
                             (*T.CLASS_IMAGE, "range", "block", T.LEARNED)),
                           name="modalities")
     fused = rrb.Tabs(*(_camera_view(p, f"fused: {m}", p.overlay(m)) for m in T.FUSED), name="fusion")
-    legend = rrb.Spatial2DView(origin=p.legend, name="classes")
+    legend = rrb.Spatial2DView(origin=p.legend, name="class legend")
     maps = rrb.Tabs(*(rrb.Spatial2DView(origin=p.map_layer(m), name=f"map: {m}") for m in (*MAP_METHODS, "cost")),
                     name="map")
     quality = rrb.Tabs(_series(p.accuracy, "accuracy vs labels"), _series(p.learning, "near-to-far learning"),
                        _series(p.coverage, "patch coverage"))
-    diagnostics = rrb.Tabs(*(_series(p.diagnostics(g), f"{g} ({unit})") for g, unit in DIAGNOSTIC_GROUPS.items()))
     return rrb.Blueprint(
         rrb.Vertical(
-            rrb.Horizontal(_cameras(p), modalities, fused, legend, column_shares=[3, 3, 3, 1]),
+            rrb.Horizontal(_cameras(p), modalities, fused, legend, column_shares=[3, 3, 3, 1.4]),
             rrb.Horizontal(_world(p, ground_boxes), maps, column_shares=[3, 2]),
-            rrb.Horizontal(quality, diagnostics, column_shares=[1, 2]),
+            rrb.Horizontal(quality, _frames_per_s(p), _diagnostics(p), column_shares=[2, 1.2, 3]),
             row_shares=[4, 4, 2],
         ),
         rrb.BlueprintPanel(state="collapsed"),

@@ -20,13 +20,19 @@ from services.viewer.layout import blueprint
 
 log = logging.getLogger(__name__)
 
-__all__ = ["APPLICATION_ID", "DEFAULT_GRPC_PORT", "DEFAULT_WEB_PORT", "WebViewer", "grpc_url", "open_sink",
-           "optimize_rrd"]
+__all__ = ["APPLICATION_ID", "DEFAULT_GRPC_PORT", "DEFAULT_WEB_PORT", "WebViewer", "default_recording_name",
+           "grpc_url", "open_sink", "optimize_rrd"]
 
 APPLICATION_ID = "terrain-fusion"
 DEFAULT_GRPC_PORT = RERUN_GRPC_PORT
 DEFAULT_WEB_PORT = WEB_VIEWER_PORT
 _BATCH_TICK_S = 0.5  # rows of one entity logged within this become one chunk (a frame's worth, not one per row)
+
+
+def default_recording_name(save: Path | str | None) -> str:
+    """The recording's name when none is given: ``terrain view: <stem of the .rrd>`` (``terrain view: beach`` for
+    ``results/beach.rrd``), else ``terrain view: live``."""
+    return f"terrain view: {Path(save).stem if save else 'live'}"
 
 
 def grpc_url(host: str, port: int) -> str:
@@ -44,6 +50,7 @@ def open_sink(
     serve_port: int = DEFAULT_GRPC_PORT,
     spawn_port: int = DEFAULT_GRPC_PORT,
     default_blueprint: rrb.Blueprint | None = None,
+    recording_name: str | None = None,
 ) -> rr.RecordingStream:
     """One Rerun recording (application id ``terrain-fusion``) streaming to every requested sink at once.
 
@@ -62,6 +69,9 @@ def open_sink(
         Address the server binds: loopback by default (``rr.serve_grpc`` would bind 0.0.0.0).
     default_blueprint : rerun.blueprint.Blueprint, optional
         Layout sent to every sink; :func:`services.viewer.layout.blueprint` when omitted.
+    recording_name : str, optional
+        The recording's name property, what the viewers list it as (``terrain demo: beach``); without it they show
+        ``<unnamed>``.
 
     Returns
     -------
@@ -77,6 +87,8 @@ def open_sink(
         raise ValueError("open_sink: no sink requested (give save, spawn, connect and/or serve)")
     batching = rr.ChunkBatcherConfig(flush_tick=_BATCH_TICK_S)
     rec = rr.RecordingStream(APPLICATION_ID, batcher_config=batching)
+    if recording_name:
+        rec.send_recording_name(recording_name)  # a static property, buffered until the sinks are set
     sinks: list[Any] = []
     if save is not None:
         Path(save).parent.mkdir(parents=True, exist_ok=True)

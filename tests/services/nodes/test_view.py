@@ -141,7 +141,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, ViewNode]
         child_frame_id="left_camera_optical_frame", transform=mast)])
     envelopes = [out(T.TF_STATIC, tf, 0, 0.0)] + [e for seq in (1, 2, 3) for e in _frame(seq, rng)]
     node = ViewNode(open_sink(save=path))
-    assert collect(node, envelopes) == []
+    assert {e.topic for e in collect(node, envelopes)} <= {"terrain/shown"}  # at most the frames it has shown
     node.close()
     return path, node
 
@@ -185,7 +185,8 @@ def test_every_entity_is_logged_once_per_frame(recording: tuple[Path, ViewNode])
     assert temporal["/rover/diagnostics/throughput/pipeline/frames_per_s"] == 2  # from the second ended frame on
     assert "/rover/diagnostics/latency/fuse/latency_ms_p99" not in temporal  # "nan" is not a value
     assert not [e for e in temporal if e.endswith("max_posterior")]  # only on demand (posteriors=True)
-    assert temporal["/rover/odom"] == 3  # the transform and the path (the rover moved 10 cm a frame)
+    assert temporal["/rover/odom"] == 3  # its frame and the path (the rover moved 10 cm a frame)
+    assert temporal["/tf/base_link"] == 3  # odometry's odom -> base_link, where a tf of base_link would go
     # static: the pinhole and the labels' context on the camera (the calibration never changed, so once), the tf,
     # one context per class map, the rover's box, the legend (once per new class set: labels, patch grid)
     assert static["/rover/stereo/left"] == 2
@@ -392,6 +393,8 @@ def test_sinks_and_flags(tmp_path: Path) -> None:
     args = parser.parse_args(["--save", str(tmp_path / "x.rrd"), "--serve"])
     assert (args.save, args.serve, args.serve_host, args.spawn, args.connect) == (tmp_path / "x.rrd", True,
                                                                                   "127.0.0.1", False, None)
+    assert args.recording_name is None
+    assert parser.parse_args(["--recording-name", "terrain demo: beach"]).recording_name == "terrain demo: beach"
     assert set(ViewNode.inputs) >= {T.LEFT_IMAGE, T.RIGHT_IMAGE_COMPRESSED, T.POINTS, T.MAP, T.DIAGNOSTICS,
                                      *T.FUSED.values(), *T.CLASS_IMAGE.values()}
 
@@ -411,6 +414,93 @@ def test_main_serves_behind_zenoh_until_idle(tmp_path: Path) -> None:
     worker.join(timeout=15)
     assert result == [0]
     assert len(RrdReader(tmp_path / "live.rrd").blueprints()) == 1
+    assert _recording_names(tmp_path / "live.rrd") == ["terrain view: live"]  # no --recording-name: the file's stem
+
+
+def _recording_names(path: Path) -> list[str]:
+    """The recording name properties of an .rrd (what the viewers list it as)."""
+    names = []
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path == "/__properties":
+            names += [n for row in chunk.to_record_batch().to_pylist() for n in row.get("RecordingInfo:name") or []]
+    return names
+
+
+def test_the_recording_is_named(tmp_path: Path) -> None:
+    from services.viewer.sinks import default_recording_name
+
+    node = ViewNode(open_sink(save=tmp_path / "named.rrd", recording_name="terrain demo: beach"))
+    node.close()
+    assert _recording_names(tmp_path / "named.rrd") == ["terrain demo: beach"]
+    assert default_recording_name(Path("results/beach.rrd")) == "terrain view: beach"
+    assert default_recording_name(None) == "terrain view: live"
+
+
+def _odometry(stamp: int, x: float) -> object:
+    return make("nav_msgs/msg/Odometry", header=header(stamp, "odom"), child_frame_id="base_link",
+                pose=make("geometry_msgs/msg/PoseWithCovariance", pose=_pose(x)))
+
+
+def _tf_message(stamp: int, parent: str, child: str, x: float) -> object:
+    transform = make("geometry_msgs/msg/Transform", translation=make("geometry_msgs/msg/Vector3", x=x))
+    return make("tf2_msgs/msg/TFMessage", transforms=[make(
+        "geometry_msgs/msg/TransformStamped", header=header(stamp, parent), child_frame_id=child,
+        transform=transform)])
+
+
+def _child_frames(path: Path) -> dict[str, set[str]]:
+    """Child frame -> the entities whose Transform3D defines it."""
+    defined: dict[str, set[str]] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        column = next((n for n in batch.schema.names if n == "Transform3D:child_frame"), None)
+        for value in batch.column(column).to_pylist() if column else []:
+            for child in value or []:
+                defined.setdefault(child, set()).add(chunk.entity_path)
+    return defined
+
+
+def _translations_x(path: Path, entity: str) -> list[float]:
+    """The x of every Transform3D translation logged at ``entity`` (in chunk order, not time order)."""
+    xs = []
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path == entity:
+            batch = chunk.to_record_batch()
+            xs += [v[0][0] for v in batch.column("Transform3D:translation").to_pylist() if v]
+    return xs
+
+
+@pytest.mark.parametrize("tf_first", [False, True])
+def test_each_child_frame_is_defined_by_one_entity(tmp_path: Path, tf_first: bool) -> None:
+    """A foreign bag's odometry (child base_link) and its /tf odom -> base_link: Rerun's "two entities define the
+    same child frame base_link" must not happen; once /tf has defined base_link, odometry's transform is not logged."""
+    path = tmp_path / "bag.rrd"
+    node = ViewNode(open_sink(save=path))
+    bag = []
+    for seq in (1, 2, 3):
+        stamp = T0 + seq * 100_000_000
+        pair = [out(T.ODOM, _odometry(stamp, 0.1 * seq), seq, 0.0),
+                out(T.TF, _tf_message(stamp, "odom", "base_link", 10.0 + seq), seq, 0.0)]
+        bag += pair[::-1] if tf_first else pair
+    bag.append(out(T.TF_STATIC, _tf_message(T0, "base_link", "mast", 0.5), 0, 0.0))
+    stats = run(node, bag, lambda e: None)
+    node.close()
+    assert stats.bad == 0
+    defined = _child_frames(path)
+    assert defined == {"base_link": {"/tf/base_link"}, "mast": {"/tf_static/mast"}}
+    odometry_first = [] if tf_first else [0.1]  # odometry's transform only before /tf named base_link
+    assert sorted(_translations_x(path, "/tf/base_link")) == pytest.approx([*odometry_first, 11.0, 12.0, 13.0])
+    temporal, _ = _rows(path)
+    assert temporal["/rover/odom"] == 3  # the path is drawn all the same
+
+
+def test_odometry_alone_defines_its_child_frame(tmp_path: Path) -> None:
+    path = tmp_path / "odom.rrd"
+    node = ViewNode(open_sink(save=path))
+    run(node, [out(T.ODOM, _odometry(T0 + i, 0.1 * i), i, 0.0) for i in (1, 2)], lambda e: None)
+    node.close()
+    assert _child_frames(path) == {"base_link": {"/tf/base_link"}}
+    assert sorted(_translations_x(path, "/tf/base_link")) == pytest.approx([0.1, 0.2])
 
 
 def test_stereo_depth_is_millimetres_on_a_fixed_range() -> None:
