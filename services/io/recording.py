@@ -12,6 +12,12 @@ MCAP files are read sequentially with ``mcap.stream_reader.StreamReader`` (never
 nothing of a truncated file): a file cut short by a crash delivers every message before the cut and
 reports where it stopped in :attr:`Recording.truncation`; a corrupted chunk delivers the messages before it and then
 raises :class:`RecordingError` naming the file and the byte offset.
+
+A write that fails (a full disk: ``ENOSPC``, or any ``OSError``) stops the writer with :class:`RecordingWriteError`:
+the file is cut back to its last complete record (every chunk written before is kept) and, when the disk allows, ends
+with a ``recording stopped`` metadata record (the error, the messages kept) and a footer. A recording continued by a
+restarted recorder names the part it continues in its ``terrain record`` metadata (``continues``);
+:func:`recording_parts` lists every part of such a run, oldest first.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import datetime as _dt
 import decimal
 import logging
+import os
 import re
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +34,7 @@ from io import StringIO
 from pathlib import Path
 from typing import Any
 
+from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -117,6 +125,67 @@ def _channel_metadata(topic: str, typename: str) -> dict[str, str]:
     return meta
 
 
+STOPPED_METADATA = "recording stopped"
+"""Name of the metadata record a writer stopped by a failed write ends its file with (``error``, ``messages``)."""
+RECORD_METADATA = "terrain record"
+"""Name of the metadata record the recorder starts each file with; its ``continues`` names the part it continues."""
+CONTINUES_KEY = "continues"
+
+
+class RecordingWriteError(RecordingError):
+    """A write to a recording failed (``os_error``: a full disk, an I/O error); the writer is stopped, its file cut
+    back to its last complete record (``saved_messages`` messages, ``lost_messages`` of the chunk being filled lost)."""
+
+    def __init__(self, message: str, *, path: str | Path, os_error: OSError, saved_messages: int = 0,
+                 lost_messages: int = 0) -> None:
+        super().__init__(message, path=path)
+        self.os_error = os_error
+        self.saved_messages = saved_messages
+        self.lost_messages = lost_messages
+
+
+class _RecordFile:
+    """The writer's output file: every ``write`` goes whole to the OS or raises, and :attr:`position` counts only
+    the whole ones, so it is always the end of a complete record (the mcap writer writes whole records)."""
+
+    def __init__(self, path: Path) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+        self.position = 0
+
+    def write(self, data: bytes | memoryview) -> int:
+        view = memoryview(data).cast("B")
+        done = 0
+        while done < len(view):
+            done += os.write(self._fd, view[done:])
+        self.position += len(view)
+        return len(view)
+
+    def tell(self) -> int:
+        return self.position
+
+    def flush(self) -> None:
+        """Nothing is buffered here (every write went to the OS)."""
+
+    def cut(self) -> None:
+        """Drop whatever a failed write left after the last complete record."""
+        os.ftruncate(self._fd, self.position)
+        os.lseek(self._fd, self.position, os.SEEK_SET)
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            fd, self._fd = self._fd, -1
+            os.close(fd)
+
+
+def _stop_records(error: str, saved: int) -> bytes:
+    """A ``recording stopped`` metadata record, a data end and a footer (no summary), and the closing magic."""
+    builder = RecordBuilder()
+    Metadata(name=STOPPED_METADATA, metadata={"error": error, "messages": str(saved)}).write(builder)
+    DataEnd(0).write(builder)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+    return builder.end() + MCAP_MAGIC
+
+
 def _header_stamp_ns(msg: Any) -> int | None:
     """The header stamp of ``msg`` in ns, or None when it has no ``header``."""
     header = getattr(msg, "header", None)
@@ -138,10 +207,18 @@ class RecordingWriter:
     compression : {"zstd", "lz4", "none"}
         Chunk compression.
 
+    Raises
+    ------
+    RecordingWriteError
+        From any method, when writing to the file failed (a full disk): the writer is stopped and its file cut back
+        to its last complete record (see the module docstring); ``error`` then holds the ``OSError``.
+
     Notes
     -----
     Channels are named as ROS 2 names them (:func:`ros2_topic`): ``rover/odom`` and ``/rover/odom`` both write
     ``/rover/odom``. Each carries the metadata rosbag2 writes (:func:`offered_qos_profiles`, ``topic_type_hash``).
+    Every chunk goes to the OS as it is closed (nothing waits in a Python buffer), so a killed process loses only
+    the chunk being filled.
 
     Examples
     --------
@@ -156,16 +233,22 @@ class RecordingWriter:
         if chunk_size <= 0:
             raise ValueError(f"chunk_size must be positive, got {chunk_size}")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-        self._writer.start(profile="ros2", library=LIBRARY)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}
         self._sequence: dict[int, int] = {}
         self.message_count = 0
+        self.saved_messages = 0  # messages in complete chunks on disk (the rest wait in the chunk being filled)
         self.payload_bytes = 0
+        self.error: OSError | None = None
         self._closed = False
+        self._file: _RecordFile | None = None
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = _RecordFile(self.path)
+            self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+            self._writer.start(profile="ros2", library=LIBRARY)
+        except OSError as exc:
+            raise self._failed(exc) from exc
 
     def __enter__(self) -> RecordingWriter:
         return self
@@ -250,35 +333,90 @@ class RecordingWriter:
             raise RecordingError("the recording is closed", path=self.path, topic=topic)
         if log_time_ns < 0:
             raise RecordingError(f"negative log time {log_time_ns}", path=self.path, topic=topic)
-        channel_id = self._channel(topic, typename)
-        seq = self._sequence.get(channel_id, 0)
-        self._sequence[channel_id] = seq + 1
-        self._writer.add_message(
-            channel_id=channel_id,
-            log_time=int(log_time_ns),
-            data=bytes(data),
-            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
-            sequence=seq & 0xFFFFFFFF,
-        )
+        written = self._file.position
+        try:
+            channel_id = self._channel(topic, typename)
+            seq = self._sequence.get(channel_id, 0)
+            self._sequence[channel_id] = seq + 1
+            self._writer.add_message(
+                channel_id=channel_id,
+                log_time=int(log_time_ns),
+                data=bytes(data),
+                publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+                sequence=seq & 0xFFFFFFFF,
+            )
+        except OSError as exc:
+            raise self._failed(exc) from exc
         self.message_count += 1
         self.payload_bytes += len(data)
+        if self._file.position != written:  # the chunk (this message included) went out
+            self.saved_messages = self.message_count
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Add a metadata record, e.g. ``add_metadata("training segment", {"start_ns": ..., "end_ns": ...})``."""
         bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
         if bad:
             raise RecordingError(f"metadata {name!r}: keys and values must be str (bad: {bad})", path=self.path)
-        self._writer.add_metadata(name, dict(data))
+        if self._closed:
+            raise RecordingError("the recording is closed", path=self.path)
+        try:
+            self._writer.add_metadata(name, dict(data))
+        except OSError as exc:
+            raise self._failed(exc) from exc
+
+    def flush(self) -> None:
+        """Close the chunk being filled and write it out to the OS (not fsynced): a crash after it loses nothing
+        written before (no-op once closed)."""
+        if self._closed:
+            return
+        try:
+            self._writer.flush()
+        except OSError as exc:
+            raise self._failed(exc) from exc
+        self.saved_messages = self.message_count
 
     def close(self) -> None:
-        """Write the last chunk, the summary and the footer, and close the file (idempotent)."""
+        """Write the last chunk, the summary and the footer, and close the file (idempotent; a writer stopped by
+        a failed write is already closed)."""
         if self._closed:
             return
         self._closed = True
         try:
             self._writer.finish()
+        except OSError as exc:
+            raise self._failed(exc) from exc
+        self.saved_messages = self.message_count
+        self._file.close()
+
+    def _failed(self, exc: OSError) -> RecordingWriteError:
+        """Stop after a failed write: cut the file back to its last complete record, end it with the stop records
+        when the disk takes them, close it; returns the error to raise."""
+        self._closed = True
+        self.error = exc
+        where = "" if self._file is None else f" at byte {self._file.position}"
+        if self._file is not None:
+            self._end_cut(f"{exc.strerror or exc}")
+        lost = self.message_count - self.saved_messages
+        return RecordingWriteError(
+            f"{exc.strerror or exc}: recording stopped{where}; the file keeps its {self.saved_messages} messages in "
+            f"complete chunks ({lost} of the chunk being written lost)",
+            path=self.path, os_error=exc, saved_messages=self.saved_messages, lost_messages=lost,
+        )
+
+    def _end_cut(self, error: str) -> None:
+        """Cut the file at its last complete record and try to end it readably (stop records); closes it."""
+        f = self._file
+        try:
+            f.cut()
+            f.write(_stop_records(error, self.saved_messages))
+        except OSError as again:  # still no room: the file ends at a record boundary, read as cut there
+            log.debug("%s: cannot end the file after the failed write: %s", self.path, again)
+            try:
+                f.cut()
+            except OSError:
+                log.debug("%s: cannot cut the file either", self.path)
         finally:
-            self._file.close()
+            f.close()
 
 
 # --------------------------------------------------------------------------------------------------------- reading
@@ -851,6 +989,64 @@ def open_recording(
     return Recording(path, detect_format(path), topics=topics, start_ns=start_ns, end_ns=end_ns, remap=remap)
 
 
+def head_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """The metadata records at the head of an MCAP file (before its first chunk or message), by name; {} for a
+    file that is not MCAP or holds none there (read without opening a chunk, whole or cut short)."""
+    found: dict[str, dict[str, str]] = {}
+    try:
+        with open(path, "rb") as f:
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                return found
+            f.seek(0)
+            for rec in StreamReader(f, emit_chunks=True, record_size_limit=None).records:
+                if isinstance(rec, Metadata):
+                    found[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Chunk | Message | DataEnd | Footer):
+                    break
+    except Exception as exc:  # noqa: BLE001 - a file cut inside its head: what came before the cut
+        log.debug("%s: head metadata read up to %s", path, exc)
+    return found
+
+
+def _split_parts(path: Path) -> list[Path]:
+    """``<stem>_0000.mcap``, ``<stem>_0001.mcap`` ... next to ``path`` (a split recording), in order."""
+    parts, index = [], 0
+    while (part := path.with_name(f"{path.stem}_{index:04d}{path.suffix or '.mcap'}")).exists():
+        parts.append(part)
+        index += 1
+    return parts
+
+
+def _continued(path: Path) -> list[Path]:
+    """``path`` preceded by the parts it continues (its ``terrain record`` metadata's ``continues``, followed
+    back), oldest first; a named part that is missing ends the chain (warned)."""
+    chain, seen = [path], {path.resolve()}
+    while name := head_metadata(chain[0]).get(RECORD_METADATA, {}).get(CONTINUES_KEY, ""):
+        before = chain[0].with_name(name)
+        if before.resolve() in seen:
+            break
+        if not before.exists():
+            log.warning("%s continues %s, which is missing: its messages are not read", chain[0], before)
+            break
+        seen.add(before.resolve())
+        chain.insert(0, before)
+    return chain
+
+
+def recording_parts(path: str | Path) -> list[Path]:
+    """Every file of one recorded run, oldest first: the parts a restarted recorder continued (``<stem>.crashed-N
+    .mcap``, named by each file's ``continues``) before ``path``; for a split run (``path`` itself absent)
+    ``<stem>_0000.mcap`` ... each with the parts it continues. ``[path]`` for any other recording (a bag, a
+    rosbag2 folder, a missing path)."""
+    path = Path(path)
+    if path.is_dir() or path.suffix not in (".mcap", ""):
+        return [path]
+    parts = [path] if path.exists() else _split_parts(path)
+    if not parts:
+        return [path]
+    return [p for part in parts for p in _continued(part)]
+
+
 def recording_start_ns(path: str | Path) -> int | None:
     """The earliest log time in a recording (for relative :func:`parse_time`), or None when it has no messages.
 
@@ -871,12 +1067,18 @@ __all__ = [
     "Recording",
     "RecordingError",
     "RecordingSummary",
+    "RecordingWriteError",
     "RecordingWriter",
+    "CONTINUES_KEY",
+    "RECORD_METADATA",
+    "STOPPED_METADATA",
     "TopicSummary",
     "Truncation",
     "normalize_topic",
+    "head_metadata",
     "open_recording",
     "parse_remaps",
+    "recording_parts",
     "offered_qos_profiles",
     "parse_time",
     "recording_start_ns",

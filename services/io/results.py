@@ -5,11 +5,17 @@ every modality and fusion method (and the learned head) by frame, the near-to-fa
 frames confirmed on ``terrain/done``, the last ``terrain/map`` (and, when asked, every one), the cells the map
 wrote out, the ground-truth labels and patch features by frame, the last health of every service and the file's
 metadata. Only the topics asked for are decoded.
+
+A run is every part of it (:func:`services.io.recording.recording_parts`): the parts a restarted recorder continued
+are read first, oldest first, each message once, and :attr:`Results.parts` says which files were read and how far.
+A message that does not decode, or whose content does not read (anyone on the bus could have sent it), is counted
+per topic and reason (:attr:`Results.skipped`) and skipped, never raised.
 """
 
 from __future__ import annotations
 
 import logging
+import zlib
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +26,7 @@ import numpy as np
 from pipeline.features.frame import FrameFeatures
 from schemas import codec
 from schemas import topics as T
-from schemas.errors import UnknownTopicError
+from schemas.errors import DecodeError, UnknownTopicError
 from schemas.gridmap import GridMapLayers, grid_map_layers
 from schemas.images import compressed_image_array, image_array
 from services.io.messages import (
@@ -30,12 +36,19 @@ from services.io.messages import (
     features_from_msg,
     model_version_from_msg,
 )
-from services.io.recording import RecordedMessage, open_recording
+from services.io.recording import (
+    STOPPED_METADATA,
+    RecordedMessage,
+    RecordingError,
+    Truncation,
+    open_recording,
+    recording_parts,
+)
 from services.io.rectification import rectifier_of
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CLASS_TOPICS", "FUSED_TOPICS", "READ_TOPICS", "Results", "read_results"]
+__all__ = ["CLASS_TOPICS", "FUSED_TOPICS", "READ_TOPICS", "PartRead", "Results", "read_results"]
 
 FUSED_TOPICS: tuple[str, ...] = tuple(T.FUSED.values())
 """Fused patch classes, one topic per fusion method."""
@@ -44,6 +57,21 @@ CLASS_TOPICS: tuple[str, ...] = (*T.CLASS.values(), *FUSED_TOPICS, T.CLASS_LEARN
 READ_TOPICS: tuple[str, ...] = (T.LEFT_LABELS, T.FEATURES, *CLASS_TOPICS, T.LEARN_MODEL, T.MAP, T.MAP_CELLS, T.DONE,
                                   T.DIAGNOSTICS)
 """Every topic :func:`read_results` reads (relative names)."""
+
+
+@dataclass(frozen=True)
+class PartRead:
+    """One file of a results run as read: its messages (every topic), where it was cut (a killed recorder's part),
+    why reading it stopped early (``error``: a part that could not be read to its end), when its writer was
+    stopped by a failed write (a full disk) that write's error (``stopped``), and the frames it confirmed."""
+
+    path: Path
+    messages: int
+    truncation: Truncation | None = None
+    error: str = ""
+    stopped: str = ""
+    frames: tuple[int, int] | None = None
+    """The first and last sequence this part confirmed on ``terrain/done`` (when read), else None."""
 
 
 @dataclass
@@ -79,7 +107,11 @@ class Results:
     diagnostics : dict of str -> dict of str -> str
         Service -> its last health values.
     metadata : dict of str -> dict of str -> str
-        The file's metadata records by name.
+        The file's metadata records by name (of every part; a later part's record of a name wins).
+    parts : list of PartRead
+        The files read, oldest first (several when a restarted recorder continued a killed one's).
+    skipped : dict of str -> dict of str -> int
+        Recorded topic -> reason (``undecodable``, ``unreadable``) -> messages skipped.
     """
 
     path: Path
@@ -96,6 +128,24 @@ class Results:
     models: dict[int, ModelVersionData] = field(default_factory=dict)
     diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    parts: list[PartRead] = field(default_factory=list)
+    skipped: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    @property
+    def stopped(self) -> str:
+        """The error that stopped the recording (a full disk), "" when none did."""
+        return next((p.stopped for p in reversed(self.parts) if p.stopped), "")
+
+    def skip(self, topic: str, exc: Exception, reason: str | None = None) -> None:
+        """Count a message of ``topic`` that could not be read, by ``reason`` (default ``undecodable`` for a
+        payload that does not decode, else ``unreadable``: content that does not read); the first of each reason is
+        logged with the error."""
+        reason = reason or ("undecodable" if isinstance(exc, DecodeError) else "unreadable")
+        by_reason = self.skipped.setdefault(topic, {})
+        if reason not in by_reason:
+            log.warning("%s: %s message on %s skipped (the like from now on only counted): %s", self.path, reason,
+                        topic, exc)
+        by_reason[reason] = by_reason.get(reason, 0) + 1
 
     @property
     def class_names(self) -> tuple[str, ...] | None:
@@ -166,14 +216,91 @@ _READERS: dict[str, Callable[[Results, str, RecordedMessage], None]] = {
 }
 
 
+@dataclass
+class _Reading:
+    """What one :func:`read_results` pass carries from message to message and part to part."""
+
+    wanted: set[str]
+    namespace: str | None
+    every_map: bool
+    once: bool  # several parts: each message once (a message in two parts is read from the first)
+    seen: set[tuple[str, int, int, int, int]] = field(default_factory=set)
+    last_map: RecordedMessage | None = None
+
+
+def _first_time(reading: _Reading, m: RecordedMessage) -> bool:
+    """Whether ``m`` was not met before in this run (always, reading one file)."""
+    if not reading.once:
+        return True
+    key = (m.topic, m.log_time_ns, m.publish_time_ns, len(m.data), zlib.crc32(m.data))
+    if key in reading.seen:
+        return False
+    reading.seen.add(key)
+    return True
+
+
+def _read_map(results: Results, reading: _Reading, m: RecordedMessage) -> None:
+    """A ``terrain/map``: the newest (by log time) that decodes is kept for the end; every one with ``every_map``."""
+    newest = m.log_time_ns >= results.map_log_time_ns
+    if not (newest or reading.every_map):
+        return
+    msg = m.decode()
+    if reading.every_map:
+        results.maps[codec.stamp_ns(msg.header)] = grid_map_layers(msg, topic=m.topic)
+    if newest:
+        reading.last_map, results.map_log_time_ns = m, m.log_time_ns
+
+
+def _take(results: Results, reading: _Reading, m: RecordedMessage) -> None:
+    """Read one message into ``results`` if its topic is wanted; one that does not read is counted and skipped."""
+    rel = _relative(m.topic, reading.namespace)
+    if rel not in reading.wanted or not _first_time(reading, m):
+        return
+    results.topics[rel] = m.topic
+    try:
+        if rel == T.MAP:
+            _read_map(results, reading, m)
+        else:
+            _READERS[rel](results, rel, m)
+    except Exception as exc:  # noqa: BLE001 - bytes anyone may have sent: DecodeError, ValueError, IndexError ...
+        results.skip(m.topic, exc)
+
+
+def _read_part(results: Results, reading: _Reading, path: Path, *, alone: bool) -> None:
+    """Read one file of the run; a file that cannot be read to its end is noted in :attr:`Results.parts` (raised
+    when it is the run's only file)."""
+    count, truncation, error = 0, None, ""
+    metadata: list[tuple[str, dict[str, str]]] = []
+    done_before = set(results.done)
+    try:
+        rec = open_recording(path)
+        try:
+            for m in rec.messages():
+                count += 1
+                _take(results, reading, m)
+        finally:
+            truncation, metadata = rec.truncation, rec.metadata
+    except RecordingError as exc:
+        if alone:
+            raise
+        error = str(exc)
+        log.warning("%s: %s (read %d messages of it)", results.path, exc, count)
+    for name, meta in metadata:
+        results.metadata[name] = dict(meta)
+    stopped = next((meta.get("error", "?") for name, meta in metadata if name == STOPPED_METADATA), "")
+    done = results.done - done_before
+    results.parts.append(PartRead(path, count, truncation, error, stopped, (min(done), max(done)) if done else None))
+
+
 def read_results(
     path: str | Path,
     *,
     topics: Collection[str] = READ_TOPICS,
     namespace: str | None = None,
     every_map: bool = False,
+    every_part: bool = True,
 ) -> Results:
-    """Read a results recording.
+    """Read a results recording: every part of its run, oldest first (see the module docstring).
 
     Parameters
     ----------
@@ -185,32 +312,26 @@ def read_results(
         Read topics under this namespace only; default any.
     every_map : bool
         Keep every ``terrain/map`` by header stamp (:attr:`Results.maps`), not only the last.
+    every_part : bool
+        Read the parts ``path`` continues (a restarted recorder's, :func:`~services.io.recording.recording_parts`)
+        before it; False reads ``path`` alone.
 
     Raises
     ------
     RecordingError
-        If the file is missing or unreadable, naming it.
+        If the run's only file is missing or unreadable, naming it (a part of several that cannot be read is noted
+        in :attr:`Results.parts`).
     """
     results = Results(Path(path))
-    wanted = set(topics)
-    last_map: RecordedMessage | None = None
-    rec = open_recording(path)
-    for m in rec.messages():
-        rel = _relative(m.topic, namespace)
-        if rel not in wanted:
-            continue
-        results.topics[rel] = m.topic
-        if rel != T.MAP:
-            _READERS[rel](results, rel, m)
-            continue
-        if m.log_time_ns >= results.map_log_time_ns:
-            last_map, results.map_log_time_ns = m, m.log_time_ns
-        if every_map:
-            msg = m.decode()
-            results.maps[codec.stamp_ns(msg.header)] = grid_map_layers(msg, topic=m.topic)
-    results.metadata = {name: dict(meta) for name, meta in rec.metadata}
-    if last_map is not None:
-        results.map = grid_map_layers(last_map.decode(), topic=last_map.topic)
+    parts = recording_parts(path) if every_part else [Path(path)]
+    reading = _Reading(set(topics), namespace, every_map, once=len(parts) > 1)
+    for part in parts:
+        _read_part(results, reading, part, alone=len(parts) == 1)
+    if reading.last_map is not None:
+        try:
+            results.map = grid_map_layers(reading.last_map.decode(), topic=reading.last_map.topic)
+        except Exception as exc:  # noqa: BLE001 - decoded before; its layers may still not read
+            results.skip(reading.last_map.topic, exc)
     return results
 
 

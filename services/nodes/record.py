@@ -22,13 +22,27 @@ Crash safety: the current chunk is closed and written out every ``FLUSH_S`` seco
 ``CHUNK_BYTES``), so a recorder killed mid-run leaves a file readable up to its last flush: at most about
 ``FLUSH_S + HOLD_S`` (two seconds) of messages is lost (``services.io.recording`` reads a truncated file up to the
 last complete chunk). A restarted recorder does not overwrite the file a killed one left: that file is moved aside
-as ``<stem>.crashed-N.mcap``.
+as ``<stem>.crashed-N.mcap`` and, when it was cut (no footer: a killed recorder's), the new file continues it: its
+``terrain record`` metadata names it (``continues``), so the readers (:func:`services.io.recording.recording_parts`,
+:func:`services.io.results.read_results`) read every part of the run, oldest first.
+
+A full disk (or any ``OSError`` writing, flushing or closing) stops the recording, not the recorder: one ERROR names
+the file and the error, the file is kept readable up to its last complete chunk (and ends with a ``recording
+stopped`` metadata record when the disk takes it), and every message that comes after is consumed and counted
+(``dropped.disk_full`` on the recorder's diagnostics, :attr:`RecordStats.dropped`); the recorder exits 0 at stop.
+
+What anyone on the bus sends cannot break the recorder: a type that is not the topic's is counted and skipped
+(:attr:`RecordStats.skipped`); a payload of a results topic (:data:`CHECKED_TOPICS`, what :mod:`services.io.results`
+reads) that does not decode is recorded as it came, at the recording's latest log time (its stamp cannot be trusted),
+and counted (:attr:`RecordStats.undecodable`, ``bad.undecodable`` on diagnostics), so the readers, which count and
+skip it, can say so; the inputs' bytes are recorded unread.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import errno
 import heapq
 import logging
 import queue
@@ -42,9 +56,16 @@ from pathlib import Path
 from schemas import codec
 from schemas import topics as T
 from schemas.geometry import odometry_transform, tf_message
-from services.io.recording import RecordingError, RecordingWriter
+from services.io.recording import (
+    CONTINUES_KEY,
+    MCAP_MAGIC,
+    RECORD_METADATA,
+    RecordingError,
+    RecordingWriteError,
+    RecordingWriter,
+)
 from services.runtime.bus import Bus, BusOptions
-from services.runtime.node import Envelope, Node, out
+from services.runtime.node import Envelope, Node, NodeStats, out
 from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -66,6 +87,10 @@ RESULT_TOPICS: tuple[str, ...] = (
     *T.CLASS.values(), *T.FUSED.values(), T.CLASS_LEARNED, T.LEARN_MODEL, T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS,
     T.DONE, T.DIAGNOSTICS,
 )
+CHECKED_TOPICS: frozenset[str] = frozenset((*RESULT_TOPICS, T.FEATURES, T.LEFT_LABELS))
+"""Topics whose payloads are decoded before they are recorded (the results read back, about 15 messages a frame);
+one that does not decode is recorded at the latest log time and counted. The inputs (images, the wheels' 400 samples
+a second) are recorded unread."""
 DEFAULT_TOPICS: tuple[str, ...] = INPUT_TOPICS + RESULT_TOPICS
 """What ``terrain record`` records without ``--topics``/``--all`` (no disparity, point clouds, class images)."""
 ALL_TOPICS: tuple[str, ...] = tuple(T.TOPIC_TYPES)
@@ -165,7 +190,10 @@ HELD_HEALTH = 256
 class RecordStats:
     """What a recorder wrote: the messages received (``messages``), the ``tf`` it derived from odometry
     (``derived``), the messages it could not record by reason (``skipped``: a type it has no schema for, another
-    type than the topic's), messages per topic in the files (both kinds) and the files (in order)."""
+    type than the topic's), the results recorded although they do not decode by topic (``undecodable``), messages
+    per topic in the files (both kinds) and the files (in order); once a write failed, ``stopped`` says why and
+    ``dropped`` counts by reason (``disk_full``, ``write_error``) the messages not written (those of the chunk lost
+    with the failed write included)."""
 
     messages: int = 0
     derived: int = 0
@@ -173,6 +201,35 @@ class RecordStats:
     per_topic: dict[str, int] = field(default_factory=dict)
     files: list[Path] = field(default_factory=list)
     payload_bytes: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    stopped: str = ""
+    undecodable: dict[str, int] = field(default_factory=dict)
+
+
+def _ended(path: Path) -> bool:
+    """Whether an MCAP file ends with its closing magic (closed by its writer, not cut by a kill)."""
+    with open(path, "rb") as f:
+        f.seek(0, 2)
+        if f.tell() < 2 * len(MCAP_MAGIC):
+            return False
+        f.seek(-len(MCAP_MAGIC), 2)
+        return f.read() == MCAP_MAGIC
+
+
+def _move_aside(path: Path) -> Path | None:
+    """Move a non-empty ``path`` to ``<stem>.crashed-N.mcap`` (the first free N); returns where, or None."""
+    if not path.exists() or path.stat().st_size == 0:
+        return None
+    n = 0
+    while (aside := path.with_name(f"{path.stem}.crashed-{n}{path.suffix or '.mcap'}")).exists():
+        n += 1
+    path.rename(aside)
+    return aside
+
+
+def drop_reason(exc: OSError) -> str:
+    """``disk_full`` for a full disk or quota (``ENOSPC``, ``EDQUOT``), else ``write_error``."""
+    return "disk_full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "write_error"
 
 
 class SplitRecorder:
@@ -214,6 +271,7 @@ class SplitRecorder:
         self._order: list[tuple[int, int, float, Envelope, bool]] = []  # (log time, arrival, held since, env, derived)
         self._full_topics: dict[str, str] = {}  # relative topic -> the recorded one
         self._arrivals = 0
+        self._drop_reason = "write_error"
 
     def _part_path(self, index: int) -> Path:
         if not self.splitting:
@@ -221,24 +279,27 @@ class SplitRecorder:
         return self.path.with_name(f"{self.path.stem}_{index:04d}{self.path.suffix or '.mcap'}")
 
     def _open(self) -> RecordingWriter:
+        """The next file: a killed recorder's file there is moved aside and continued (module docstring)."""
         index = len(self.stats.files)
         path = self._part_path(index)
-        if path.exists() and path.stat().st_size > 0:
-            n = 0
-            while (aside := path.with_name(f"{path.stem}.crashed-{n}{path.suffix or '.mcap'}")).exists():
-                n += 1
-            path.rename(aside)
-            log.warning("record: %s exists (left by a killed recorder?): moved to %s", path, aside)
+        cut = path.exists() and path.stat().st_size > 0 and not _ended(path)
+        aside = _move_aside(path)
+        if aside is not None and cut:
+            log.warning("record: %s was cut (left by a killed recorder): moved to %s, continued by the new %s",
+                        path, aside, path.name)
+        elif aside is not None:
+            log.warning("record: %s exists (an earlier, finished recording): moved to %s", path, aside)
         writer = RecordingWriter(path, chunk_size=CHUNK_BYTES)
-        writer.add_metadata("terrain record", {
+        self.stats.files.append(path)
+        writer.add_metadata(RECORD_METADATA, {
             "started": self.started,
             "namespace": self.namespace,
             "topics": ",".join(self.topics),
             "part": str(index),
             "split_bytes": str(self.split_bytes or ""),
             "split_ns": str(self.split_ns or ""),
+            CONTINUES_KEY: aside.name if aside is not None and cut else "",
         })
-        self.stats.files.append(path)
         self._first_ns = None
         log.info("record: writing %s", path)
         return writer
@@ -255,11 +316,8 @@ class SplitRecorder:
         if accepted is not None and env.typename not in accepted:  # an intruder's type must not claim our topic
             self._skip(env.topic, f"{env.typename} is not a type of this topic ({' or '.join(accepted)})")
             return
-        if env.topic == T.DIAGNOSTICS:
-            if self._data_ns is None:
-                self._held.append((env, received_ns))
-                return
-            self._hold(env, self._data_ns)
+        if env.topic == T.DIAGNOSTICS or (env.topic in CHECKED_TOPICS and not self._decodes(env)):
+            self._at_the_clock(env, received_ns)
             return
         t = log_time_ns(env, received_ns)
         self._data_ns = t if self._data_ns is None else max(self._data_ns, t)
@@ -270,6 +328,29 @@ class SplitRecorder:
         if derived is not None:
             self._hold(derived, t, derived=True)
         self._release()
+
+    def _at_the_clock(self, env: Envelope, received_ns: int) -> None:
+        """Hold ``env`` at the latest data log time (health, an undecodable result); before any data, until some
+        comes."""
+        if self._data_ns is None:
+            self._held.append((env, received_ns))
+            return
+        self._hold(env, self._data_ns)
+        if env.topic != T.DIAGNOSTICS:
+            self._release()
+
+    def _decodes(self, env: Envelope) -> bool:
+        """Whether ``env``'s payload decodes (kept decoded); one that does not is counted in
+        :attr:`RecordStats.undecodable` (the first of each topic logged with its error)."""
+        try:
+            env.decode()
+        except Exception as exc:  # noqa: BLE001 - anyone on the bus can send any bytes
+            if env.topic not in self.stats.undecodable:
+                log.warning("record: %s: recorded as it came, at the latest log time, although it does not decode "
+                            "(the like from now on only counted): %s", env.topic, exc)
+            self.stats.undecodable[env.topic] = self.stats.undecodable.get(env.topic, 0) + 1
+            return False
+        return True
 
     def _hold(self, env: Envelope, t: int, *, derived: bool = False) -> None:
         heapq.heappush(self._order, (t, self._arrivals, time.monotonic(), env, derived))
@@ -287,15 +368,17 @@ class SplitRecorder:
             self._write(env, t, derived=derived)
 
     def _write(self, env: Envelope, t: int, *, derived: bool = False) -> None:
-        """Write ``env`` at log time ``t`` (opening the next part first when splitting)."""
-        if self._writer is not None and self.splitting:
-            full = (self.split_bytes is not None and self._writer.payload_bytes >= self.split_bytes)
-            late = (self.split_ns is not None and self._first_ns is not None and t - self._first_ns >= self.split_ns)
-            if full or late:
-                self._writer.close()
-                self._writer = None
-        if self._writer is None:
-            self._writer = self._open()
+        """Write ``env`` at log time ``t`` (opening the next part first when splitting); once a write has failed,
+        count it dropped instead."""
+        if self.stats.stopped:
+            self._drop(1)
+            return
+        try:
+            self._next_part(t)
+        except RecordingWriteError as exc:
+            self._stop_writing(exc, t)
+            self._drop(1)
+            return
         if self._first_ns is None:
             self._first_ns = t
         data = env.encode()
@@ -305,6 +388,10 @@ class SplitRecorder:
             topic = self._full_topics[env.topic] = T.topic(env.topic, self.namespace)
         try:
             self._writer.write_raw(topic, env.typename, data, log_time_ns=t, publish_time_ns=publish_ns)
+        except RecordingWriteError as exc:  # a full disk: the recording stops, the recorder goes on
+            self._stop_writing(exc, t)
+            self._drop(1)
+            return
         except RecordingError as exc:  # anyone on the bus can send anything: skip it, count it, go on
             self._skip(env.topic, exc.reason)
             return
@@ -314,6 +401,33 @@ class SplitRecorder:
             self.stats.messages += 1
         self.stats.payload_bytes += len(data)
         self.stats.per_topic[env.topic] = self.stats.per_topic.get(env.topic, 0) + 1
+
+    def _next_part(self, t: int) -> None:
+        """Close the current part when it is full or long enough (splitting), and open the next if none is open."""
+        if self._writer is not None and self.splitting:
+            full = (self.split_bytes is not None and self._writer.payload_bytes >= self.split_bytes)
+            late = (self.split_ns is not None and self._first_ns is not None and t - self._first_ns >= self.split_ns)
+            if full or late:
+                writer, self._writer = self._writer, None
+                writer.close()
+        if self._writer is None:
+            self._writer = self._open()
+
+    def _stop_writing(self, exc: RecordingWriteError, t: int | None = None) -> None:
+        """A write failed: say so once (ERROR naming the file and the error), count what the failed write lost and
+        write nothing more."""
+        reason = self._drop_reason = drop_reason(exc.os_error)
+        self.stats.stopped = str(exc)
+        self._writer = None
+        self._drop(exc.lost_messages)
+        at = "" if t is None else f" (log time {t * 1e-9:.3f} s)"
+        log.error("record: %s%s; the recorder goes on without writing, counting what comes as dropped.%s",
+                  exc, at, reason)
+
+    def _drop(self, n: int) -> None:
+        """Count ``n`` messages not written since the recording stopped (by the reason it stopped)."""
+        if n > 0:
+            self.stats.dropped[self._drop_reason] = self.stats.dropped.get(self._drop_reason, 0) + n
 
     def _skip(self, topic: str, why: str) -> None:
         """Count a message that cannot be recorded (logged the first time for each reason)."""
@@ -328,21 +442,36 @@ class SplitRecorder:
         self._release()
         if self._writer is None:
             return
-        flush = getattr(self._writer, "flush", None)
-        if flush is not None:
-            flush()
-        else:  # RecordingWriter without flush(): the mcap Writer's own (it ends the chunk, flushes the stream)
-            self._writer._writer.flush()  # noqa: SLF001
+        try:
+            self._writer.flush()
+        except RecordingWriteError as exc:
+            self._stop_writing(exc)
 
     def close(self) -> None:
-        """Finish the current file (idempotent); health that never saw data is written at its receipt time."""
+        """Finish the current file (idempotent); health that never saw data is written at its receipt time. A
+        failed write (now or before) is said and counted, never raised."""
         self._release(everything=True)
         while self._held:
             env, received_ns = self._held.popleft()
             self._write(env, received_ns)
         if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+            writer, self._writer = self._writer, None
+            try:
+                writer.close()
+            except RecordingWriteError as exc:
+                self._stop_writing(exc)
+
+
+def _health_of(health: NodeStats, stats: RecordStats) -> None:
+    """The recorder's health from what it wrote: in, bad (skipped), dropped by reason once it stopped writing."""
+    health.received = stats.messages
+    undecodable = sum(stats.undecodable.values())
+    health.bad = sum(stats.skipped.values()) + undecodable
+    health.dropped = sum(stats.dropped.values())
+    health.reasons = {f"dropped.{k}": v for k, v in stats.dropped.items()}
+    if undecodable:
+        health.reasons["bad.undecodable"] = undecodable
+    health.last_error = stats.stopped or next(reversed(stats.skipped), "")
 
 
 def record(
@@ -394,9 +523,7 @@ def record(
         while not stop.is_set():
             now = time.monotonic()
             if now - last_health >= 1.0:  # health each second: a supervisor waits for it to know we subscribed
-                health.stats.received = recorder.stats.messages
-                health.stats.bad = sum(recorder.stats.skipped.values())
-                health.stats.last_error = next(reversed(recorder.stats.skipped), "")
+                _health_of(health.stats, recorder.stats)
                 beat = health.diagnostics(time.time_ns())
                 own.append(beat.encode())
                 bus.publish(beat)
@@ -406,6 +533,8 @@ def record(
             if now - last_flush >= FLUSH_S:
                 recorder.flush()
                 last_flush = now
+                if max_messages is not None and recorder.stats.messages >= max_messages:
+                    break  # the flush wrote the last of them out of the hold
             try:
                 env = inbox.get(timeout=0.1)
             except queue.Empty:
@@ -446,6 +575,9 @@ def main(args: argparse.Namespace) -> int:
           f"{len(stats.files)} file(s): {', '.join(str(f) for f in stats.files)}")
     for topic, n in sorted(stats.per_topic.items()):
         print(f"  {T.topic(topic, options.namespace)}: {n}")
+    if stats.stopped:
+        dropped = ", ".join(f"{n} {reason}" for reason, n in stats.dropped.items())
+        print(f"terrain record: recording stopped: {stats.stopped}; not written: {dropped or 0}")
     return 0
 
 

@@ -1,5 +1,11 @@
 """Score a results recording against its ground truth: per-modality and fusion accuracy, successive-frame methods
-(Table 4-3's form), frame rate, latency and drops — what ``terrain demo`` prints after a streaming run."""
+(Table 4-3's form), frame rate, latency and drops — what ``terrain demo`` prints after a streaming run.
+
+Every part of the run is scored (a restarted recorder's parts included, each message once) and the summary names the
+files it read, where a recording stopped (a full disk: ``recording stopped at frame N: No space left on device``)
+and the messages it skipped because they did not read (``1 undecodable message on rover/terrain/fused/bayes
+skipped``); a message that does not read never stops the summary.
+"""
 
 from __future__ import annotations
 
@@ -19,7 +25,7 @@ from schemas import topics as T
 from services.commands.eval.eval_recording import modality_truth
 from services.commands.eval.report import markdown_table
 from services.io.messages import abstention_reason
-from services.io.results import CLASS_TOPICS, labels_in_patch_pixels, read_results
+from services.io.results import CLASS_TOPICS, PartRead, Results, labels_in_patch_pixels, read_results
 
 log = logging.getLogger(__name__)
 
@@ -37,9 +43,26 @@ class RunSummary:
     """Frame sequence -> ``"stage: reason"`` of the frames a stage refused (never mapped)."""
     abstained: dict[str, dict[str, int]] = field(default_factory=dict)
     """Method -> {reason: frames} it abstained from (not scored)."""
+    parts: list[PartRead] = field(default_factory=list)
+    """The files read, oldest first."""
+    skipped: dict[str, dict[str, int]] = field(default_factory=dict)
+    """Recorded topic -> {reason: messages} skipped because they did not read (or did not fit their frame)."""
+    stopped: str = ""
+    """Where and why the recording stopped early (a full disk), "" when it did not."""
+
+    def notes(self) -> list[str]:
+        """What was read: the files (and how far), where the recording stopped, the messages skipped."""
+        lines = [files_line(self.parts)]
+        if self.stopped:
+            lines.append(self.stopped)
+        for topic, reasons in sorted(self.skipped.items()):
+            lines += [f"{n} {reason} message{'s' if n != 1 else ''} on {topic} skipped"
+                      for reason, n in reasons.items()]
+        return lines
 
     def markdown(self, *, stream: str) -> str:
-        """The summary tables (the accuracy table only when frames were scored against labels)."""
+        """The summary tables (the accuracy table only when frames were scored against labels), then the
+        :meth:`notes`."""
         if self.summaries:
             parts = [markdown_table(self.summaries, thesis=None, title=f"Accuracy on {self.scored_frames} test frames")]
             if T.LEARNED in self.summaries:
@@ -53,7 +76,45 @@ class RunSummary:
         rows = ["| Successive-frame method | Mean accuracy (%) | Std (%) | Frames |", "|:---|---:|---:|---:|"]
         rows += [f"| {r.method} | {100 * r.mean:.1f} | {100 * r.std:.1f} | {r.frames} |" for r in self.successive]
         parts.append(f"\nSuccessive-frame fusion of the {stream} stream (Table 4-3's form)\n\n" + "\n".join(rows))
+        parts.append("\n" + "\n".join(self.notes()))
         return "\n".join(parts)
+
+
+def _part_line(part: PartRead) -> str:
+    """``results/x.crashed-0.mcap (812 messages, frames 0-17 done, cut at byte 123456 of 123456: the recorder was
+    killed)``."""
+    what = [f"{part.messages} messages"]
+    if part.frames is not None:
+        what.append(f"frames {part.frames[0]}-{part.frames[1]} done")
+    if part.stopped:
+        what.append(f"stopped: {part.stopped}")
+    elif part.truncation is not None:
+        what.append(f"cut at byte {part.truncation.offset} of {part.truncation.file_size}: the recorder was killed")
+    if part.error:
+        what.append(f"unreadable after that: {part.error}")
+    return f"{part.path} ({', '.join(what)})"
+
+
+def files_line(parts: list[PartRead]) -> str:
+    """Which files a summary read: ``Results read from results/x.mcap (1020 messages)``, or with a restarted
+    recorder's parts ``Results read from 2 files (the recorder restarted 1 time; each message once): ...``."""
+    if len(parts) == 1:
+        return f"Results read from {_part_line(parts[0])}"
+    if not parts:
+        return "Results read from no file"
+    return (f"Results read from {len(parts)} files (the recorder restarted {len(parts) - 1} "
+            f"time{'s' if len(parts) > 2 else ''}; each message once): " + ", ".join(_part_line(p) for p in parts))
+
+
+def stopped_line(results: Results) -> str:
+    """``recording stopped at frame 12: No space left on device (...)`` when a failed write stopped the recording
+    (the last frame of the run in the files), else ""."""
+    if not results.stopped:
+        return ""
+    frames = results.done | set(results.features) | {s for by_seq in results.classes.values() for s in by_seq}
+    at = f"at frame {max(frames)}" if frames else "before the first frame"
+    return (f"recording stopped {at}: {results.stopped} (what came after was not recorded; the file is readable up "
+            "to its last complete chunk)")
 
 
 def _map_lookup(layers: dict[str, np.ndarray], lo: np.ndarray, cells: np.ndarray, method: str) -> np.ndarray:
@@ -78,7 +139,7 @@ def summarize_run(
     topics = (T.LEFT_LABELS, T.FEATURES, *CLASS_TOPICS, T.MAP, T.DONE, T.DIAGNOSTICS)
     results = read_results(path, topics=topics, namespace=namespace, every_map=True)
     labels, features, done = results.labels, results.features, results.done
-    classes = {name: results.classes.get(topic, {})
+    classes = {name: _fitting(results, topic)
                for name, topic in {**T.CLASS, **T.FUSED, T.LEARNED: T.CLASS_LEARNED}.items()}
     maps = results.maps  # by frame stamp: the map after the frame of that stamp
     preds = {m.name: MethodPredictions(m.classes) for m in setup.modalities if classes.get(m.name)}
@@ -94,8 +155,9 @@ def summarize_run(
         f = features[seq]
         if seq < first_sequence or f.stamp_ns not in labels:
             continue
-        truth = majority_patch_truth(patch_label_counts(labels_in_patch_pixels(labels[f.stamp_ns], f), f.grid,
-                                                        n_classes=len(setup.classes)))
+        truth = _truth(results, f, len(setup.classes))
+        if truth is None:
+            continue
         known = truth != UNKNOWN
         scored += 1
         image_id = f"frame {seq:04d}"
@@ -121,7 +183,33 @@ def summarize_run(
     preds = {k: v for k, v in preds.items() if v.truth}
     _, summaries, _ = score_predictions(preds) if preds else ({}, {}, {})
     return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), results.diagnostics,
-                      dict(sorted(results.refused.items())), abstained)
+                      dict(sorted(results.refused.items())), abstained, results.parts, results.skipped,
+                      stopped_line(results))
+
+
+def _fitting(results: Results, topic: str) -> dict[int, object]:
+    """The patch classes of ``topic`` by frame, without those whose patches are not their frame's (counted in
+    :attr:`Results.skipped`: they cannot be scored against its truth)."""
+    features, kept = results.features, {}
+    for seq, c in results.classes.get(topic, {}).items():
+        f = features.get(seq)
+        if f is not None and len(c.labels) != f.grid.n_patches:
+            results.skip(results.topics.get(topic, topic), ValueError(
+                f"frame {seq}: {len(c.labels)} patches, its features {f.grid.n_patches}"), "mismatched")
+            continue
+        kept[seq] = c
+    return kept
+
+
+def _truth(results: Results, f: object, n_classes: int) -> np.ndarray | None:
+    """The frame's patch truth (Eq. 25) from its label image, or None (counted skipped) when the labels do not fit
+    its patches."""
+    try:
+        return majority_patch_truth(patch_label_counts(labels_in_patch_pixels(results.labels[f.stamp_ns], f), f.grid,
+                                                       n_classes=n_classes))
+    except (ValueError, IndexError) as exc:
+        results.skip(results.topics.get(T.LEFT_LABELS, T.LEFT_LABELS), exc)
+        return None
 
 
 def _abstentions(classes: dict[str, dict[int, object]]) -> dict[str, dict[str, int]]:

@@ -11,7 +11,7 @@ from schemas import codec
 from schemas import topics as T
 from schemas.images import image_msg
 from services.io.messages import classes_msg
-from services.io.recording import RecordingWriter
+from services.io.recording import RecordingWriter, open_recording
 from services.io.results import FUSED_TOPICS, read_results
 from services.nodes.mapping import MapNode
 from services.runtime.config import MapSection
@@ -93,3 +93,55 @@ def test_reads_the_committed_baseline():
     assert all(set(frames) == res.done for frames in res.classes.values())
     assert res.map is not None and "confidence" in res.map.layers and res.map.resolution > 0
     assert float(res.metadata["terrain regress"]["posterior_quantum"]) > 0
+
+
+GARBAGE = b"\x00\x01\x00\x00" + np.random.default_rng(5).integers(0, 256, 300, dtype=np.uint8).tobytes()
+
+
+def test_what_does_not_read_is_counted_by_topic_and_reason_and_skipped(tmp_path):
+    """Garbage CDR with the right type on fused/bayes, done and the map (the newest by log time), and a PatchClasses
+    whose fields disagree (decodes, but is no patch classes): each counted and skipped; everything else reads as
+    without them."""
+    path = tmp_path / "results.mcap"
+    outputs = _write(path, "rover")
+    clean = read_results(path, every_map=False)
+    bad = tmp_path / "bad.mcap"
+    broken = codec.decode(_fused(1).encode(), T.TOPIC_TYPES[T.FUSED["bayes"]])
+    broken.posteriors = broken.posteriors[:3]  # 3 posteriors for 9 patches of 3 classes
+    with RecordingWriter(bad) as w:
+        for m in open_recording(path).messages():
+            w.write_raw(m.topic, m.typename, m.data, log_time_ns=m.log_time_ns)
+        for topic in (T.FUSED["bayes"], T.DONE, T.MAP):
+            w.write_raw(T.topic(topic), T.TOPIC_TYPES[topic], GARBAGE, log_time_ns=9 * STAMP)
+        w.write(T.topic(T.FUSED["bayes"]), broken, log_time_ns=9 * STAMP)
+    res = read_results(bad)
+    assert res.skipped == {"rover/terrain/fused/bayes": {"undecodable": 2},
+                           "rover/terrain/done": {"undecodable": 1}, "rover/terrain/map": {"undecodable": 1}}
+    assert res.done == clean.done == {0, 1, 2} and sorted(res.classes[T.FUSED["bayes"]]) == [0, 1, 2]
+    last = [e for e in outputs if e.topic == T.MAP][-1].decode()
+    assert res.map_log_time_ns == codec.stamp_ns(last.header)  # the garbage map is not the last map
+    assert res.map.layers.keys() == clean.map.layers.keys() and res.map.layers
+    for name, layer in clean.map.layers.items():
+        np.testing.assert_array_equal(res.map.layers[name], layer)
+
+
+def test_every_part_of_a_run_is_read_once_oldest_first(tmp_path):
+    """A run cut by a killed recorder and continued: both parts read, a message in both read once (map cells are a
+    list: a double would show), the last health the newest part's; every_part=False reads the file alone."""
+    whole = tmp_path / "whole.mcap"
+    _write(whole, "rover")
+    messages = list(open_recording(whole).messages())
+    cut = next(i for i, m in enumerate(messages) if m.topic == "rover/terrain/done") + 1
+    first, run = tmp_path / "run.crashed-0.mcap", tmp_path / "run.mcap"
+    for path, part, continues in ((first, messages[:cut + 2], ""), (run, messages[cut:], first.name)):
+        with RecordingWriter(path) as w:
+            w.add_metadata("terrain record", {"continues": continues})
+            for m in part:
+                w.write_raw(m.topic, m.typename, m.data, log_time_ns=m.log_time_ns)
+    one, parts = read_results(whole, every_map=True), read_results(run, every_map=True)
+    assert [(p.path, p.messages) for p in parts.parts] == [(first, cut + 2), (run, len(messages) - cut)]
+    assert parts.done == one.done and parts.classes.keys() == one.classes.keys()
+    assert len(parts.map_cells) == len(one.map_cells) and sorted(parts.maps) == sorted(one.maps)
+    assert parts.diagnostics == one.diagnostics == {"map": {"in": "2"}}
+    alone = read_results(run, every_part=False)
+    assert [p.path for p in alone.parts] == [run] and len(alone.done) < len(one.done)

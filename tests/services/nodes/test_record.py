@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 
@@ -16,6 +17,7 @@ from services.nodes.replay import recording_envelopes
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import out
 from services.runtime.paths import REPO_ROOT
+from tests.services.small_disk import small_disk  # noqa: F401 - the fixture
 
 BEACH = REPO_ROOT / "recordings" / "beach.mcap"
 
@@ -251,3 +253,166 @@ def test_a_type_without_a_schema_on_a_topic_of_no_type_is_skipped(tmp_path):
     rec.close()
     assert rec.stats.messages == 0 and list(rec.stats.skipped.values()) == [1]
     assert "no schema for foo_msgs/msg/Bar" in next(iter(rec.stats.skipped))
+
+
+# ------------------------------------------------------------------------ faults: a kill, a full disk, garbage
+
+def _left_frames(path) -> int:
+    """Left images readable in a copy of a file being written (0 while it is not yet readable)."""
+    snapshot = path.with_name(f"snapshot-{path.name}")
+    try:
+        snapshot.write_bytes(path.read_bytes())
+        return sum(m.topic == "rover/stereo/left/image_raw/compressed" for m in open_recording(snapshot).messages())
+    except Exception:  # noqa: BLE001 - not yet a readable MCAP: nothing flushed
+        return 0
+    finally:
+        snapshot.unlink(missing_ok=True)
+
+
+def _wait_for(predicate, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.25)
+    return True
+
+
+def test_a_restarted_recorder_continues_the_killed_ones_results(tmp_path):
+    """kill -9 of the recorder service mid-run: the supervisor restarts it, the new file continues the cut one
+    (``continues``), and the results reader reads both, oldest first, every left frame once."""
+    from services.commands.demo import wait_listening, wait_ready
+    from services.io.recording import head_metadata, recording_parts
+    from services.io.results import read_results
+    from services.nodes import replay as replay_mod
+    from services.runtime.router import free_endpoint
+    from services.runtime.supervisor import ServiceSpec, Supervisor
+
+    endpoint = free_endpoint()
+    out_path = tmp_path / "rec.mcap"
+    specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint]),
+             ServiceSpec("record", ["service", "record", "--out", str(out_path), "--connect", endpoint])]
+    sup = Supervisor(specs, log_dir=tmp_path / "logs", max_restarts=3, window_s=120)
+    sup.start()
+    bus = None
+    start_ns = open_recording(BEACH).summary().start_ns
+    try:
+        wait_listening(endpoint, sup)
+        bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
+        wait_ready(bus, {"record"}, sup)
+        assert replay_mod.replay(BEACH, bus, rate=4.0, max_frames=8).frames == 8
+        assert _wait_for(lambda: _left_frames(out_path) >= 6, 30), "the recorder flushed < 6 frames in 30 s"
+        sup.kill("record")
+        assert _wait_for(lambda: (sup.poll(), sup.restarts()["record"])[1] == 1, 30)
+        wait_ready(bus, {"record"}, sup)
+        stats = replay_mod.replay(BEACH, bus, rate=4.0, max_frames=8, start_ns=start_ns + 8 * 10**9 - 10**8)
+        assert stats.frames == 8
+        time.sleep(2.5)  # the restarted recorder writes what it holds (HOLD_S) and flushes (FLUSH_S)
+    finally:
+        if bus is not None:
+            bus.close()
+        codes = sup.stop()
+    assert codes["record"] == 0
+    aside = tmp_path / "rec.crashed-0.mcap"
+    assert recording_parts(out_path) == [aside, out_path]
+    assert head_metadata(out_path)["terrain record"]["continues"] == "rec.crashed-0.mcap"
+    assert head_metadata(aside)["terrain record"]["continues"] == ""
+    left = "rover/stereo/left/image_raw/compressed"
+    before = [m.log_time_ns for m in open_recording(aside).messages() if m.topic == left]
+    after = [m.log_time_ns for m in open_recording(out_path).messages() if m.topic == left]
+    assert len(before) >= 6 and len(after) == 8 and not set(before) & set(after)
+    res = read_results(out_path, topics=(T.LEFT_LABELS,))
+    assert [p.path for p in res.parts] == [aside, out_path] and res.parts[0].truncation is not None
+    assert len(res.labels) == len(before) + len(after)  # each frame's labels once, from both parts
+
+
+@pytest.mark.usefixtures("small_disk")
+def test_a_full_disk_stops_the_recording_not_the_recorder(tmp_path):
+    """The recorder service writing onto a full 1 MB tmpfs: one ERROR naming the file and the error, it goes on
+    consuming (``dropped.disk_full`` on its health), the file stays readable, and it exits 0 at stop."""
+    from services.commands.demo import wait_listening, wait_ready
+    from services.io.results import read_results
+    from services.nodes import replay as replay_mod
+    from services.runtime.router import free_endpoint
+    from services.runtime.supervisor import ServiceSpec, Supervisor
+
+    endpoint = free_endpoint()
+    out_path = tmp_path / "disk" / "rec.mcap"
+    specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint]),
+             ServiceSpec("record", ["service", "record", "--out", str(out_path), "--connect", endpoint])]
+    sup = Supervisor(specs, log_dir=tmp_path / "logs", max_restarts=1, window_s=120)
+    sup.start()
+    bus = None
+    health: list[dict[str, str]] = []
+    try:
+        wait_listening(endpoint, sup)
+        bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
+        wait_ready(bus, {"record"}, sup)
+        inbox = queue.Queue()
+        bus.subscribe([T.DIAGNOSTICS], inbox)
+        assert replay_mod.replay(BEACH, bus, rate=4.0, max_frames=12).frames == 12  # ~230 kB a frame
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not any(h.get("dropped.disk_full", "0") != "0" for h in health):
+            sup.poll()  # raises ServiceFailed should the recorder die
+            health += _record_health(inbox)
+        assert sup.running["record"].process.poll() is None  # still running
+    finally:
+        if bus is not None:
+            bus.close()
+        codes = sup.stop()
+    assert codes["record"] == 0 and sup.restarts()["record"] == 0
+    full = next(h for h in health if h.get("dropped.disk_full", "0") != "0")
+    assert int(full["dropped.disk_full"]) > 0 and int(full["dropped"]) >= int(full["dropped.disk_full"])
+    log_lines = (tmp_path / "logs" / "record.log").read_text().splitlines()
+    errors = [line for line in log_lines if "ERROR" in line.split()[:3]]
+    assert len(errors) == 1 and str(out_path) in errors[0] and "No space left on device" in errors[0], errors
+    messages = list(open_recording(out_path).messages())  # readable, up to its last complete chunk
+    frames = {m.log_time_ns for m in messages if m.topic == "rover/stereo/left/image_raw/compressed"}
+    assert 1 <= len(frames) < 12
+    res = read_results(out_path, topics=(T.LEFT_LABELS,))
+    assert "No space left on device" in res.stopped and len(res.labels) >= len(frames) - 1
+
+
+def _record_health(inbox) -> list[dict[str, str]]:
+    """The recorder's health values among the diagnostics that came within 0.5 s."""
+    found = []
+    try:
+        while True:
+            env = inbox.get(timeout=0.5)
+            for status in env.decode().status:
+                if status.name == "record":
+                    found.append({kv.key: kv.value for kv in status.values})
+    except queue.Empty:
+        return found
+
+
+def test_an_undecodable_result_is_recorded_counted_and_skipped_by_the_readers(router, tmp_path):
+    """Garbage CDR with the right type name on fused/bayes from another zenoh client: the recorder records it at
+    the recording's clock and counts it; the results reader counts and skips it; the real FrameDone reads."""
+    from services.io.results import read_results
+    from services.runtime.node import Envelope
+
+    options = BusOptions(mode="client", connect=(router,))
+    path = tmp_path / "run.mcap"
+    thread, result = _run_recorder(options, path, 3)
+    intruder = Bus(options)
+    garbage = b"\x00\x01\x00\x00" + np.random.default_rng(3).integers(0, 256, 300, dtype=np.uint8).tobytes()
+    try:
+        done = [codec.make("terrain_msgs/msg/FrameDone", header=codec.header(s * 10**9, "odom"), sequence=s, ok=True)
+                for s in (1, 2)]
+        intruder.publish(out(T.DONE, done[0], 1, 0.0))
+        time.sleep(0.3)
+        intruder.publish(Envelope(T.FUSED["bayes"], T.TOPIC_TYPES[T.FUSED["bayes"]], 1, 0.0, garbage))
+        time.sleep(0.3)
+        intruder.publish(out(T.DONE, done[1], 2, 0.0))
+        thread.join(timeout=20)
+    finally:
+        intruder.close()
+    stats = result["stats"]
+    assert stats.messages == 3 and stats.undecodable == {T.FUSED["bayes"]: 1} and not stats.skipped
+    got = [(m.topic, m.log_time_ns) for m in open_recording(path).messages()]
+    assert got == [("rover/terrain/done", 10**9), ("rover/terrain/fused/bayes", 10**9),  # at the clock then
+                   ("rover/terrain/done", 2 * 10**9)]
+    res = read_results(path)
+    assert res.done == {1, 2} and not res.classes
+    assert res.skipped == {"rover/terrain/fused/bayes": {"undecodable": 1}}
