@@ -29,6 +29,7 @@ __all__ = [
     "DIAGNOSTICS",
     "DISPARITY",
     "DONE",
+    "SHOWN",
     "FEATURES",
     "FUSED",
     "FUSION_METHODS",
@@ -137,6 +138,7 @@ MAP = "terrain/map"
 MAP_OCCUPANCY = "terrain/map/occupancy"
 MAP_CELLS = "terrain/map/cells"  # cells written out of the rover-centred window (MapCells)
 DONE = "terrain/done"
+SHOWN = "terrain/shown"  # the view's FrameDone: the frame is in the Rerun recording (lockstep waits for it)
 DIAGNOSTICS = "diagnostics"
 
 # global (never namespaced)
@@ -178,6 +180,7 @@ TOPIC_TYPES: dict[str, str] = {
     MAP_OCCUPANCY: "nav_msgs/msg/OccupancyGrid",
     MAP_CELLS: "terrain_msgs/msg/MapCells",
     DONE: "terrain_msgs/msg/FrameDone",
+    SHOWN: "terrain_msgs/msg/FrameDone",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     TF_STATIC: "tf2_msgs/msg/TFMessage",
     TF: "tf2_msgs/msg/TFMessage",

@@ -96,6 +96,10 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, connect_flag: str = "-
                    help="zenoh session mode (default: client when connecting to a router, else peer)")
     g.add_argument("--namespace", default=T.DEFAULT_NAMESPACE,
                    help=f"topic namespace (default: {T.DEFAULT_NAMESPACE})")
+    g.add_argument("--session", metavar="HEX", default=None,
+                   help="take frames of this source session only (hex, as a replay or capture logs it; terrain demo "
+                   "gives its own to every service); default: follow the source, a new session taken once the "
+                   "current one has been quiet for 2 s, any other refused and counted")
 
 
 def add_recording(parser: argparse.ArgumentParser, what: str) -> None:

@@ -16,7 +16,8 @@ CLASSIFIERS = ("mog", "logistic", "mlp", "gbt")
 """``terrain train --classifier``: the thesis's MoG and ``pipeline.classify.classifiers.CLASSIFIER_TYPES``."""
 INPUT_KINDS = ("auto", "gray", "colour")
 """``terrain train --input``: ``services.commands.tools.train.INPUT_CHOICES`` (a test checks)."""
-CERT_SERVICES = ("capture", "replay", "features", "classify", "fuse", "map", "record", "view")
+CERT_SERVICES = ("capture", "replay", "features", "classify_color", "classify_texture", "classify_range",
+                 "classify_block", "classify_learned", "fuse", "map", "learn", "record", "view")
 """``terrain certs --names`` default: one identity per service (``services.commands.tools.certs.SERVICES``)."""
 SECRETS_DIR = REPO_ROOT / "deploy" / "secrets"
 """``terrain certs --out`` default (git-ignored)."""

@@ -47,6 +47,7 @@ from services.nodes.stages import learning_runs, stream_models
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.bus_flags import RERUN_GRPC_PORT, WEB_VIEWER_PORT, input_remap
 from services.runtime.config import PipelineConfig, load_config
+from services.runtime.node import STARTING, new_source_id
 from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT
 from services.runtime.router import free_endpoint
 from services.runtime.signals import stop_on_signals
@@ -56,6 +57,13 @@ log = logging.getLogger(__name__)
 
 BEACH = BUNDLED_TRAVERSE
 READY_TIMEOUT_S = 90.0
+"""Seconds the router may take to listen."""
+STALL_S = 60.0
+"""A service still starting that shows no progress (no word, no CPU) for this long is taken as hung."""
+READY_LIMIT_S = 900.0
+"""The longest the services may take to start, in all, however busy the machine."""
+READY_REPORT_S = 15.0
+"""Seconds between the lines naming the services still starting."""
 
 EXIT_OK = 0
 """The run mapped frames."""
@@ -85,6 +93,7 @@ def service_specs(
     learning: bool = False,
     record_wheels: bool = True,
     models: Path | None = None,
+    session: int = 0,
 ) -> list[ServiceSpec]:
     """The router, the processing services and the optional recorder and viewer, as supervised processes.
 
@@ -103,9 +112,12 @@ def service_specs(
     ``record_wheels`` False leaves the wheels' 100 Hz samples out of the recording, for a replay that has them in
     its own file (on the bundled 1 Hz traverse replayed at ~10 frames/s they are ~4,400 messages a second, ~30 ms of
     the recorder's CPU a frame); a live run's must be recorded to be replayed. ``models`` (a bundle folder) is given
-    to every processing stage as ``--models`` (None: each takes its config's ``models``).
+    to every processing stage as ``--models`` (None: each takes its config's ``models``). ``session`` (non-zero:
+    the run's replay's) pins every service to that source session (``--session``,
+    :mod:`services.runtime.sessions`): another client's messages are refused and counted, never a reset.
     """
     remaps = [arg for item in remap for arg in ("--remap", item)]
+    remaps += ["--session", f"{session:08x}"] if session else []
     common = ["--connect", endpoint, *remaps] + (["--config", str(config_path)] if config_path else [])
     stage = common + (["--models", str(models)] if models is not None else []) + (["--live"] if live else [])
     classifiers = tuple(f"classify_{m}" for m in modalities)
@@ -133,7 +145,7 @@ def service_specs(
             )
         )
     if rrd is not None or live_view is not None:
-        save = ["--save", str(rrd)] if rrd is not None else []
+        save = ["--save", str(rrd), "--recording-name", f"terrain demo: {Path(rrd).stem}"] if rrd is not None else []
         serve = live_view.flags() if live_view is not None else []
         specs.append(ServiceSpec("view", ["service", "view", *save, *serve, "--zenoh-connect", endpoint, *remaps]))
     return specs
@@ -205,21 +217,61 @@ def wait_listening(endpoint: str, supervisor: Supervisor, *, timeout: float = RE
             time.sleep(0.2)
 
 
-def wait_ready(bus: Bus, names: set[str], supervisor: Supervisor, *, timeout: float = READY_TIMEOUT_S) -> None:
-    """Block until every service in ``names`` has published its first diagnostics (it is subscribed)."""
+def wait_ready(bus: Bus, names: set[str], supervisor: Supervisor, *, stall_s: float = STALL_S,
+               limit_s: float = READY_LIMIT_S, report_s: float = READY_REPORT_S) -> None:
+    """Block until every service in ``names`` serves (its first health that is not ``starting: ...``).
+
+    No fixed timeout: a cold start on a loaded machine takes minutes, and it is fine as long as every service
+    still starting shows progress (it said ``starting: <what>``, or its CPU time grows while it imports and
+    compiles). Every ``report_s`` the services still starting are named, with what they do.
+
+    Raises
+    ------
+    ServiceFailed
+        A service made no progress for ``stall_s`` (hung), the services took over ``limit_s`` in all, or one kept
+        dying (from the supervisor).
+    """
     inbox: queue.Queue = queue.Queue()
     bus.subscribe([T.DIAGNOSTICS], inbox)
-    seen: set[str] = set()
-    deadline = time.monotonic() + timeout
-    while not names <= seen:
+    ready: set[str] = set()
+    doing: dict[str, str] = {}  # what a service starting said it does
+    t0 = time.monotonic()
+    progress = dict.fromkeys(names, t0)  # when each last showed progress
+    cpu = supervisor.cpu_seconds()
+    next_report = t0 + report_s
+    while not names <= ready:
         supervisor.poll()
-        if time.monotonic() > deadline:
-            raise ServiceFailed(f"services not ready after {timeout:.0f} s: {sorted(names - seen)}")
+        now = time.monotonic()
+        for name, seconds in supervisor.cpu_seconds().items():
+            if name in progress and seconds > cpu.get(name, 0.0):  # NaN compares False: no progress seen
+                progress[name], cpu[name] = now, seconds
+        waiting = sorted(names - ready)
+        if now - t0 > limit_s or any(now - progress[n] > stall_s for n in waiting):
+            stalled = [n for n in waiting if now - progress[n] > stall_s]
+            why = (f"{', '.join(stalled)} made no progress for {stall_s:.0f} s" if stalled
+                   else f"still starting after {limit_s:.0f} s")
+            raise ServiceFailed(f"services not ready: {why}: {_starting(waiting, doing, cpu)}")
+        if now > next_report:
+            print(f"still starting after {now - t0:.0f} s: {_starting(waiting, doing, cpu)}", flush=True)
+            next_report = now + report_s
         try:
             env = inbox.get(timeout=0.5)
         except queue.Empty:
             continue
-        seen |= {s.name for s in env.decode().status}
+        for status in env.decode().status:
+            name, message = str(status.name), str(status.message)
+            if name not in names:
+                continue
+            progress[name] = time.monotonic()
+            if message.startswith(STARTING):
+                doing[name] = message.partition(": ")[2]
+            else:
+                ready.add(name)
+
+
+def _starting(names: list[str], doing: dict[str, str], cpu: dict[str, float]) -> str:
+    """``features (warming up, 12 s of CPU), map (importing, 3 s of CPU)``."""
+    return ", ".join(f"{n} ({doing.get(n, 'importing')}, {cpu.get(n, float('nan')):.0f} s of CPU)" for n in names)
 
 
 @contextmanager
@@ -458,16 +510,19 @@ def run_demo(args: argparse.Namespace) -> int:
     live_view = live_view_of(args)
     endpoint = free_endpoint()
     checkpoint = fresh_folder(results / f"{name}_logs" / "map_checkpoint")
+    session = new_source_id()  # the replay's: every service takes this session's frames only
     specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out,
                           live_view=live_view, checkpoint_dir=checkpoint, models=config.models,
-                          learning=learning_runs(config, BundleInfo.of(models).class_names), record_wheels=False)
+                          learning=learning_runs(config, BundleInfo.of(models).class_names), record_wheels=False,
+                          session=session)
     supervisor = Supervisor(specs, log_dir=results / f"{name}_logs")
     print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")
     supervisor.start()
     codes: dict[str, int | None] = {}
     try:
-        stats, t_replay, interrupted = _replay_demo(args, supervisor, specs, endpoint, config, remap, live_view)
-        codes = supervisor.stop([s.name for s in specs if s.name != "view"] if live_view else None)
+        stats, t_replay, interrupted = _replay_demo(args, supervisor, specs, endpoint, config, remap, live_view,
+                                                    session)
+        codes = stop_in_order(supervisor, keep=("view",) if live_view else ())
         summary = _print_demo_summary(args, config, models, mcap_out, stats, t_replay, supervisor)
         if live_view is not None and not interrupted and args.linger != 0:
             linger(live_view, args.linger, supervisor)
@@ -475,6 +530,7 @@ def run_demo(args: argparse.Namespace) -> int:
         codes.update(supervisor.stop())
     if rrd_out is not None and rrd_out.exists():
         _optimize(rrd_out)
+        _print_rrd_rows(rrd_out, stats)
     print(
         f"results: {mcap_out} ({mcap_out.stat().st_size / 1e6:.1f} MB)"
         + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")
@@ -487,6 +543,23 @@ def run_demo(args: argparse.Namespace) -> int:
         print(why_none)
         return EXIT_NOTHING_MAPPED
     return EXIT_OK
+
+
+def _print_rrd_rows(rrd: Path, stats: Any) -> None:
+    """The saved ``.rrd`` read back: per per-frame entity, its rows against the frames mapped
+    (:func:`services.viewer.readback.rows_report`)."""
+    from services.viewer.readback import rows_report  # noqa: PLC0415
+
+    try:
+        lines, complete = rows_report(rrd, stats.lockstep.mapped)
+    except Exception as exc:  # noqa: BLE001 - a recording that cannot be read back is said, the run is not lost
+        print(f"{rrd}: cannot read it back ({exc})")
+        return
+    mapped = len(stats.lockstep.mapped)
+    print(f"{rrd.name}: every per-frame entity has a row for each of the {mapped} frames mapped" if complete else
+          f"{rrd.name}: frames missing against the {mapped} mapped:")
+    for line in lines:
+        print(line)
 
 
 def _optimize(rrd: Path) -> None:
@@ -502,17 +575,36 @@ def _optimize(rrd: Path) -> None:
     log.info("%s: optimized %.1f -> %.1f MB", rrd, before / 1e6, after / 1e6)
 
 
+SINKS = ("record", "view")
+"""The services that write what the others publish: stopped last, once nothing more comes."""
+SINK_GRACE_S = 0.5
+"""Seconds between stopping the processing services and the sinks."""
+
+
+def stop_in_order(supervisor: Supervisor, keep: Sequence[str] = ()) -> dict[str, int | None]:
+    """Stop the processing services, then the sinks (which handle what they have received before they close),
+    all but ``keep``; returns the exit codes."""
+    names = [n for n in supervisor.running if n not in keep]
+    codes = supervisor.stop([n for n in names if n not in SINKS])
+    time.sleep(SINK_GRACE_S)  # what the last stages published reaches the sinks
+    codes.update(supervisor.stop([n for n in names if n in SINKS]))
+    return codes
+
+
 def _replay_demo(args: argparse.Namespace, supervisor: Supervisor, specs: list[ServiceSpec], endpoint: str,
-                 config: Any, remap: dict[str, str], live_view: LiveView | None) -> tuple[Any, float, bool]:
-    """Wait for the services, replay the recording in lockstep (``--window`` frames in flight); returns the replay
-    statistics, its duration [s] and whether Ctrl-C / SIGTERM cut it short."""
+                 config: Any, remap: dict[str, str], live_view: LiveView | None, session: int
+                 ) -> tuple[Any, float, bool]:
+    """Wait for the services, replay the recording in lockstep (``--window`` frames in flight; with a viewer, a
+    frame ends once the view has shown it too, so its recording misses nothing); returns the replay statistics,
+    its duration [s] and whether Ctrl-C / SIGTERM cut it short."""
     from services.nodes import replay as replay_mod  # noqa: PLC0415 - needs the zenoh session setup above
 
     bus = None
     try:
         wait_listening(endpoint, supervisor)
         bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
-        wait_ready(bus, {s.name for s in specs if s.name != "router"}, supervisor)  # health each second
+        names = [s.name for s in specs if s.name != "router"]
+        wait_ready(bus, set(names), supervisor)
         t_ready = time.perf_counter()
         print(f"all services ready; replaying {args.recording.name} in lockstep ({args.window} frames in flight)")
         for line in live_view.how_to_watch() if live_view is not None else []:
@@ -522,12 +614,12 @@ def _replay_demo(args: argparse.Namespace, supervisor: Supervisor, specs: list[S
                 args.recording, bus, rate=None, lockstep=True, window=args.window, max_frames=args.max_frames,
                 remap=remap, timeout_s=config.replay.lockstep_timeout_s,
                 tolerance_ns=int(config.features.sync_tolerance_ms * 1e6), max_resends=config.replay.max_resends,
-                stop=stop,
+                stop=stop, session=session, acks=tuple(n for n in ("view",) if n in names),
+                expected=tuple(names),
             )
         t_replay = time.perf_counter() - t_ready
         if stop.is_set():
             print(f"interrupted after {stats.frames} frames: stopping the services, scoring what ran")
-        time.sleep(1.0)  # the recorder and viewer drain their queues
         return stats, t_replay, stop.is_set()
     finally:
         if bus is not None:

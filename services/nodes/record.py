@@ -66,6 +66,7 @@ from services.io.recording import (
 )
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import Envelope, Node, NodeStats, out
+from services.runtime.sessions import SessionGate
 from services.runtime.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -193,7 +194,8 @@ class RecordStats:
     type than the topic's), the results recorded although they do not decode by topic (``undecodable``), messages
     per topic in the files (both kinds) and the files (in order); once a write failed, ``stopped`` says why and
     ``dropped`` counts by reason (``disk_full``, ``write_error``) the messages not written (those of the chunk lost
-    with the failed write included)."""
+    with the failed write included); ``foreign`` counts the messages of another session than a pinned run's, kept
+    out (``--session``)."""
 
     messages: int = 0
     derived: int = 0
@@ -204,6 +206,7 @@ class RecordStats:
     dropped: dict[str, int] = field(default_factory=dict)
     stopped: str = ""
     undecodable: dict[str, int] = field(default_factory=dict)
+    foreign: int = 0
 
 
 def _ended(path: Path) -> bool:
@@ -471,6 +474,9 @@ def _health_of(health: NodeStats, stats: RecordStats) -> None:
     health.reasons = {f"dropped.{k}": v for k, v in stats.dropped.items()}
     if undecodable:
         health.reasons["bad.undecodable"] = undecodable
+    if stats.foreign:
+        health.bad += stats.foreign
+        health.reasons["bad.foreign_session"] = stats.foreign
     health.last_error = stats.stopped or next(reversed(stats.skipped), "")
 
 
@@ -511,8 +517,16 @@ def record(
     recorder = SplitRecorder(path, namespace=options.namespace, topics=topics, split_bytes=split_bytes,
                              split_ns=split_ns)
     t0 = last = time.monotonic()
+    gate = SessionGate(options.session)
+
+    def admit(env: Envelope) -> bool:  # a pinned run's recorder keeps another client's messages out of its results
+        if gate.admits(env.topic, env.source):
+            return True
+        recorder.stats.foreign += 1
+        return False
+
     try:
-        bus.subscribe(list(topics), inbox)
+        bus.subscribe(list(topics), inbox, admit=admit if gate.pinned else None)
         if ready is not None:
             ready.set()
         health = Node()

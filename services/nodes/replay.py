@@ -15,7 +15,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -24,6 +24,7 @@ from schemas import topics as T
 from services.errors import ReplayTimeout
 from services.io.frame_groups import DEFAULT_TOLERANCE_NS, LEFT, MATCHED, POSES, FrameGrouper, GroupedFrame
 from services.io.recording import open_recording, parse_remaps, parse_time, recording_start_ns
+from services.nodes.lockstep import Lockstep, LockstepCounts
 from services.runtime.bus import Bus
 from services.runtime.config import load_config
 from services.runtime.node import Envelope, frame_done_msg, new_source_id, out
@@ -97,7 +98,12 @@ class ReplayStats:
     unanchored : int
         Groups of messages sent with no left image (no frame; not waited for).
     given_up : dict of int -> str
-        Lockstep frames given up after ``max_resends`` re-sends, with why.
+        Lockstep frames given up after ``max_resends`` re-sends (or a stage silent too long), with why.
+    lockstep : LockstepCounts
+        Lockstep: the frames the map's ``FrameDone`` said mapped, those refused (by whom, why), and the
+        ``FrameDone``s of other sessions ignored.
+    session : int
+        The replay's source session.
     """
 
     frames: int = 0
@@ -106,53 +112,80 @@ class ReplayStats:
     messages: int = 0
     unanchored: int = 0
     given_up: dict[int, str] = field(default_factory=dict)
+    lockstep: LockstepCounts = field(default_factory=LockstepCounts)
+    session: int = 0
 
 
-class _InFlight:
-    """Lockstep bookkeeping: the frames sent and not yet answered by a ``terrain/done`` FrameDone."""
+class _Sender:
+    """A replay's publishing: a frame's envelopes in its session, and in lockstep the re-sends and give-ups
+    :class:`~services.nodes.lockstep.Lockstep` calls for."""
 
-    def __init__(self, inbox: queue.Queue, stop: threading.Event) -> None:
-        self.inbox, self.stop = inbox, stop
-        self.pending: dict[int, tuple[list[Envelope], float]] = {}  # sequence -> (envelopes, last send, monotonic)
-        self.answered = 0
+    def __init__(self, bus: Bus, path: Path, steps: Lockstep, stats: ReplayStats, *, timeout_s: float, window: int,
+                 max_resends: int | None) -> None:
+        self.bus, self.path, self.steps, self.stats = bus, path, steps, stats
+        self.timeout_s, self.window, self.max_resends = timeout_s, window, max_resends
+        self.latched: list[Envelope] = []  # tf_static of the first pass, sent again with a re-sent frame
+        self.resends: dict[int, int] = {}
 
-    def sent(self, sequence: int, envs: list[Envelope]) -> None:
-        self.pending[sequence] = (envs, time.monotonic())
+    def send(self, envs: list[Envelope], sequence: int, extra: list[Envelope]) -> None:
+        """Publish a frame's envelopes (after ``extra``) with its sequence, the wall time and the session."""
+        now = time.time()
+        for e in [*extra, *envs]:
+            self.bus.publish(replace(e, sequence=sequence, source_time=now, msg=None, source=self.stats.session))
+            self.stats.messages += 1
 
-    def give_up(self, sequence: int, why: str, path: Path, publish: Callable[[Envelope], None]) -> str:
-        """Stop waiting for frame ``sequence`` and end it on ``terrain/done`` (``ok = false``, stage ``replay``: the
-        results list it too); returns ``why``.
+    def give_up(self, sequence: int, why: str) -> None:
+        """End frame ``sequence`` on ``terrain/done`` (``ok = false``, stage ``replay``: the results list it).
 
         Raises
         ------
         ReplayTimeout
             When no frame has been answered at all: nothing answers, every frame would wait as long.
         """
-        if not self.answered:
-            raise ReplayTimeout(f"{path}: {why}")
+        if not self.steps.answered:
+            raise ReplayTimeout(f"{self.path}: {why}")
         log.warning("replay: %s: giving it up", why)
-        self.pending.pop(sequence)
+        self.steps.drop(sequence)
+        self.stats.given_up[sequence] = why
         done = frame_done_msg(sequence, 0, stage="replay", source_time=0.0, ok=False, message=f"given_up: {why}")
-        publish(out(T.DONE, done, sequence, 0.0))
-        return why
+        self.bus.publish(replace(out(T.DONE, done, sequence, 0.0), source=self.stats.session))
 
-    def wait_below(self, limit: int, timeout_s: float) -> int | None:
-        """Take FrameDones until fewer than ``limit`` frames are pending. Returns None when there is room (or on
-        stop), else the oldest pending sequence once it has waited ``timeout_s`` since it was last sent."""
-        while not self.stop.is_set() and len(self.pending) >= limit:
-            oldest = min(self.pending)
-            left = self.pending[oldest][1] + timeout_s - time.monotonic()
-            if left <= 0:
-                return oldest
-            try:
-                env = self.inbox.get(timeout=min(left, 0.2))
-            except queue.Empty:
+    def wait_below(self, limit: int) -> None:
+        """Lockstep: until fewer than ``limit`` frames are in flight, re-send them when the oldest is late (or the
+        stages it waited for are back), and give frames up as :mod:`services.nodes.lockstep` says."""
+        steps = self.steps
+        while (late := steps.wait_below(limit, self.timeout_s, self.window)) is not None:
+            oldest, why = late
+            if why == "silent":
+                if self.max_resends is not None:
+                    for seq in sorted(steps.pending):
+                        self.give_up(seq, f"frame {seq}: a stage stopped answering: {steps.silent_stages()}")
                 continue
-            if self.pending.pop(env.sequence, None) is None:
-                log.debug("replay: FrameDone %d of no pending frame (ignored)", env.sequence)
-            else:
-                self.answered += 1
-        return None
+            if why == "late" and self._over_budget(oldest):
+                continue
+            # the late frame and every frame in flight after it, in order: a restarted stage then sees the frames
+            # (their odometry, calibration) in stamp order, as a fresh one expects
+            again = sorted(steps.pending)
+            log.warning("replay: %s frame %d: re-sending frames %s",
+                        "no FrameDone for" if why == "late" else "stages back for", oldest, ", ".join(map(str, again)))
+            for seq in again:
+                envs = steps.pending[seq].envelopes
+                self.send(envs, seq, [] if any(e.topic == T.TF_STATIC for e in envs) else self.latched)
+                steps.sent(seq, envs)
+                self.stats.resent += 1
+
+    def _over_budget(self, sequence: int) -> bool:
+        """Count a re-send of a late frame (every stage answering, yet no FrameDone); give it up and return True
+        once it is over ``max_resends``."""
+        self.resends[sequence] = tries = self.resends.get(sequence, 0) + 1
+        if self.max_resends is None or tries <= self.max_resends:
+            return False
+        acks = self.steps.acks
+        self.give_up(sequence, f"no FrameDone on {T.topic(T.DONE, self.bus.options.namespace)} for frame {sequence} "
+                               f"after {self.max_resends} re-sends of "
+                               f"{self.steps.health.resend_after(self.timeout_s, self.window):.1f} s"
+                               + (f" (and {', '.join(sorted(acks))} showing it)" if acks else ""))
+        return True
 
 
 def _check_pacing(rate: float | None, timeout_s: float, window: int) -> None:
@@ -181,6 +214,9 @@ def replay(
     max_resends: int | None = None,
     tolerance_ns: int = DEFAULT_TOLERANCE_NS,
     stop: threading.Event | None = None,
+    session: int | None = None,
+    acks: tuple[str, ...] = (),
+    expected: tuple[str, ...] = (),
 ) -> ReplayStats:
     """Publish a recording frame by frame on ``bus``, each message stamped with the wall time it is sent.
 
@@ -220,6 +256,14 @@ def replay(
         Stamp tolerance of a frame's right image, camera_infos and labels (``[features] sync_tolerance_ms``).
     stop : threading.Event, optional
         Set to stop between frames.
+    session : int, optional
+        The source session of every message (the stages of a run pinned to it take nothing else); a new random
+        one by default.
+    acks : tuple of str
+        Lockstep: stages that must also show each frame (``("view",)``: its ``terrain/shown``) before the next
+        one goes, so a viewer's recording misses nothing (:mod:`services.nodes.lockstep`).
+    expected : tuple of str
+        Lockstep: the stages that run, silent until they report.
 
     Returns
     -------
@@ -227,44 +271,18 @@ def replay(
     """
     _check_pacing(rate, timeout_s, window)
     stop = stop or threading.Event()
-    bus_ns = bus.options.namespace
-    ns = bus_ns if namespace is None else namespace
-    stats = ReplayStats()
+    ns = bus.options.namespace if namespace is None else namespace
+    source = session or new_source_id()  # one session for the whole replay (loops included: their sequences count on)
+    stats = ReplayStats(session=source)
     t_start = time.monotonic()
-    done_inbox: queue.Queue = queue.Queue()
+    inbox: queue.Queue = queue.Queue()
     if lockstep:
-        bus.subscribe([T.DONE], done_inbox)
-    in_flight = _InFlight(done_inbox, stop)
-    source = new_source_id()  # one session for the whole replay (loops included: their sequences count on)
-    latched: list[Envelope] = []
-    resends: dict[int, int] = {}
+        bus.subscribe([T.DONE, T.SHOWN, T.DIAGNOSTICS], inbox)
+    steps = Lockstep(inbox, stop, session=source, acks=acks, expected=expected)
+    stats.lockstep = steps.counts
+    sender = _Sender(bus, path, steps, stats, timeout_s=timeout_s, window=window, max_resends=max_resends)
+    latched, send, wait_below = sender.latched, sender.send, sender.wait_below
     offset = 0  # sequence offset of the current pass (loop)
-
-    def send(envs: list[Envelope], sequence: int, extra: list[Envelope]) -> None:
-        now = time.time()
-        for e in [*extra, *envs]:
-            bus.publish(replace(e, sequence=sequence, source_time=now, msg=None, source=source))
-            stats.messages += 1
-
-    def wait_below(limit: int) -> None:
-        """Lockstep: re-send the oldest frame each ``timeout_s`` without its FrameDone until there is room."""
-        while (late := in_flight.wait_below(limit, timeout_s)) is not None:
-            resends[late] = tries = resends.get(late, 0) + 1
-            if max_resends is not None and tries > max_resends:
-                stats.given_up[late] = in_flight.give_up(late, f"no FrameDone on {T.topic(T.DONE, bus_ns)} for frame "
-                                                         f"{late} after {max_resends} re-sends of {timeout_s} s", path,
-                                                         bus.publish)
-                continue
-            # the late frame and every frame in flight after it, in order: a restarted stage then sees the frames
-            # (their odometry, calibration) in stamp order, as a fresh one expects
-            again = sorted(in_flight.pending)
-            log.warning("replay: no FrameDone for frame %d within %.1f s: re-sending frames %s", late, timeout_s,
-                        ", ".join(map(str, again)))
-            for seq in again:
-                envs = in_flight.pending[seq][0]
-                send(envs, seq, [] if any(e.topic == T.TF_STATIC for e in envs) else latched)
-                in_flight.sent(seq, envs)
-                stats.resent += 1
 
     while not stop.is_set():
         frames_this_pass = 0
@@ -290,7 +308,7 @@ def replay(
                 stats.unanchored += 1
                 continue
             if lockstep:
-                in_flight.sent(sequence, envs)
+                steps.sent(sequence, envs)
             stats.frames += 1
             frames_this_pass += 1
         offset += frames_this_pass
@@ -331,7 +349,7 @@ def main(args: argparse.Namespace) -> int:
                            timeout_s=timeout, start_ns=start, end_ns=end, remap=parse_remaps(args.remap),
                            max_frames=args.max_frames, namespace=args.recording_namespace,
                            tolerance_ns=int(config.features.sync_tolerance_ms * 1e6), max_resends=max_resends,
-                           stop=stop)
+                           stop=stop, session=bus.options.session or None)
             time.sleep(args.linger)  # let zenoh deliver what is queued before the session closes
     finally:
         bus.close()

@@ -50,7 +50,8 @@ def build_node(
 
         if modality is None:
             raise ValueError("classify needs a modality (color, texture, range or block)")
-        return ClassifyNode(models, modality, stride=config.classify.pixel_stride)
+        return ClassifyNode(models, modality, stride=config.classify.pixel_stride,
+                            max_image_pixels=config.features.max_image_pixels)
     if name == "fuse":
         from services.nodes.fuse import FuseNode
 

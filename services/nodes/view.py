@@ -44,7 +44,7 @@ from schemas.images import compressed_image_array, image_array, pointcloud_array
 from services.io.camera_images import camera_image
 from services.io.messages import features_from_msg, model_version_from_msg
 from services.io.rectification import rectifier_of
-from services.runtime.node import Envelope, Node
+from services.runtime.node import Envelope, Node, frame_done_msg, out
 from services.viewer.convert import (
     DEPTH_RANGE_M,
     class_ids,
@@ -85,6 +85,7 @@ _IMAGE_ENTITY = {
     **{t: T.LEFT_IMAGE_COMPRESSED for t in (T.LEFT_IMAGE_RECT_COLOR_COMPRESSED, T.LEFT_IMAGE_RECT_COMPRESSED)},
     **{t: T.RIGHT_IMAGE_COMPRESSED for t in (T.RIGHT_IMAGE_RECT_COLOR_COMPRESSED, T.RIGHT_IMAGE_RECT_COMPRESSED)},
 }
+_FRAMELESS = frozenset({T.DIAGNOSTICS, T.TF_STATIC})  # messages of no frame: shown on the latest one
 _SHOWN_AS_IS = ("rgb8", "rgba8", "mono8", "8UC1")  # encodings Rerun shows from the message's pixels
 _OVERLAY_OPACITY = 0.85  # class maps over the picture: the class colours are those of the terrain itself (sand is
 # sand-coloured), so a faint overlay would vanish into the picture; unknown stays transparent
@@ -117,6 +118,8 @@ class ViewNode(Node):
     """
 
     name = "view"
+    drains_on_stop = True  # what it has received goes into the recording before it closes
+    outputs = (T.SHOWN,)
     inputs: tuple[str, ...] = (
         T.LEFT_IMAGE,
         T.RIGHT_IMAGE,
@@ -209,19 +212,25 @@ class ViewNode(Node):
     # -- driving -------------------------------------------------------------------------------------------------
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
-        """Log one message; returns no envelopes. Bad payloads raise ``SchemaError`` / ``ValueError``."""
+        """Log one message; returns the frame's ``terrain/shown`` once a ``FrameDone`` ended it (what lockstep
+        waits for: everything of the frame that came before is in the recording), else nothing. Bad payloads
+        raise ``SchemaError`` / ``ValueError``."""
         handler = self._handlers.get(env.topic)
         if handler is None:
             log.debug("view: no visualisation for %s", env.topic)
             return []
         msg = env.decode()
-        if env.sequence:
+        if env.topic not in _FRAMELESS:
             self._last_frame = max(self._last_frame, int(env.sequence))
         self._set_time(env, msg)
         handler(env, msg)
         if env.topic == T.MAP and env.source_time > 0:  # the last stage's output: from the camera to the screen
             latency = 1000.0 * (time.time() - env.source_time)
             self._log(f"{self.paths.diagnostics('latency')}/view/map_shown_ms", rr.Scalars(latency))
+        if env.topic == T.DONE and (msg.stage == "map" or not msg.ok):
+            shown = frame_done_msg(int(env.sequence), codec.stamp_ns(msg.header), stage=self.name,
+                                   source_time=env.source_time, message=f"after {msg.stage}")
+            return [out(T.SHOWN, shown, env.sequence, env.source_time)]
         return []
 
     def close(self) -> None:
@@ -230,16 +239,18 @@ class ViewNode(Node):
         self.rec.disconnect()
 
     def _set_time(self, env: Envelope, msg: Any) -> None:
-        """``frame`` = the envelope's sequence, ``stamp`` = its header stamp; a message of no frame (diagnostics,
-        calibration) goes on the latest frame and its stamp, so everything shares one timeline."""
+        """``frame`` = the envelope's sequence (frame 0 included), ``stamp`` = its header stamp; a message of no
+        frame (diagnostics, ``tf_static``) goes on the latest frame and its stamp, so everything shares one
+        timeline."""
         self.rec.reset_time()
         header = getattr(msg, "header", None)
         ns = codec.stamp_ns(header) if header is not None else 0
-        if env.sequence and ns > 0:
+        frameless = env.topic in _FRAMELESS
+        if not frameless and ns > 0:
             self._last_stamp_ns = max(self._last_stamp_ns, ns)
         else:
             ns = self._last_stamp_ns
-        self.rec.set_time("frame", sequence=int(env.sequence) or self._last_frame)
+        self.rec.set_time("frame", sequence=self._last_frame if frameless else int(env.sequence))
         if ns > 0:
             self.rec.set_time("stamp", timestamp=np.datetime64(ns, "ns"))
 
@@ -782,7 +793,8 @@ def main(args: argparse.Namespace, bus_options: Any) -> int:
             viewer = WebViewer(grpc_url(args.serve_host, serve_port), host=args.serve_host,
                                port=getattr(args, "web_port", DEFAULT_WEB_PORT))
             print(f"view: open {viewer.url} in a browser", flush=True)
-        return bus.serve(node, bus_options, idle_timeout=getattr(args, "idle_timeout", None))
+        # a queue that holds a few frames in flight without blocking zenoh's delivery (lockstep bounds it)
+        return bus.serve(node, bus_options, idle_timeout=getattr(args, "idle_timeout", None), queue_size=4096)
     finally:
         if viewer is not None:
             viewer.close()

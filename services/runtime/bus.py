@@ -15,7 +15,7 @@ import queue
 import struct
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,8 +23,9 @@ import zenoh
 
 from schemas import codec
 from schemas import topics as T
-from services.runtime.node import Envelope, Node, run
+from services.runtime.node import Envelope, Node, run, starting_envelope
 from services.runtime.process import configure_process
+from services.runtime.sessions import SessionGate
 from services.runtime.signals import stop_on_signals
 from services.runtime.supervisor import signal_ready
 
@@ -35,6 +36,8 @@ DIAGNOSTICS_PERIOD_S = 1.0
 IDLE_S = 0.2
 """Seconds without input after which a served node gets an idle turn (frames waiting for what never comes end)."""
 CONNECT_RETRY_S = 60.0
+DRAIN_S = 10.0
+"""Seconds a sink (:attr:`Node.drains_on_stop`) may take at a stop to handle what it has received."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,9 @@ class BusOptions:
         Another robot's keys a subscriber also takes, as our topics: ``{key: relative topic}``, e.g.
         ``{"camera/left/image_raw": "stereo/left/image_raw"}`` (``--remap``; what ``zenoh-bridge-ros2dds`` names
         a ROS 2 topic).
+    session : int
+        The source session a served stage takes (``--session``; 0: follow the source,
+        :class:`~services.runtime.sessions.SessionGate`).
     """
 
     namespace: str = T.DEFAULT_NAMESPACE
@@ -63,6 +69,7 @@ class BusOptions:
     listen: tuple[str, ...] = ()
     extra: dict = field(default_factory=dict)
     remap: dict[str, str] = field(default_factory=dict)
+    session: int = 0
 
 
 def _unset(conf: zenoh.Config, key: str) -> bool:
@@ -165,9 +172,11 @@ class Bus:
         self._publishers[key] = pub
         return pub
 
-    def subscribe(self, topics: Sequence[str], inbox: queue.Queue, *, drop_oldest: bool = False) -> None:
+    def subscribe(self, topics: Sequence[str], inbox: queue.Queue, *, drop_oldest: bool = False,
+                  admit: Callable[[Envelope], bool] | None = None) -> None:
         """Deliver envelopes of ``topics`` into ``inbox``; when it is full, block (lockstep) or drop the oldest
-        (live: the newest frame wins), counting drops."""
+        (live: the newest frame wins), counting drops. ``admit`` (a served stage's session check) sees each
+        envelope first: one it refuses never takes a place in the queue, however many come."""
         ns, remap = self.options.namespace, self.options.remap
 
         def deliver(sample: zenoh.Sample) -> None:
@@ -175,6 +184,8 @@ class Bus:
                 env = envelope_from_sample(sample, ns, remap)
             except ValueError as exc:
                 log.warning("%s", exc)
+                return
+            if admit is not None and not admit(env):
                 return
             if not drop_oldest:
                 inbox.put(env)
@@ -194,11 +205,53 @@ class Bus:
             for key in (key_of(t, ns), *(src for src, dst in remap.items() if dst == t)):
                 self._subscribers.append(self.session.declare_subscriber(key, deliver))
 
-    def close(self) -> None:
-        """Undeclare and close the session."""
+    def unsubscribe(self) -> None:
+        """Undeclare every subscriber: nothing more arrives (what is queued stays)."""
         for s in self._subscribers:
             s.undeclare()
+        self._subscribers.clear()
+
+    def close(self) -> None:
+        """Undeclare and close the session."""
+        self.unsubscribe()
         self.session.close()
+
+
+def _drain_queued(node: Node, bus: Bus, inbox: queue.Queue, *, limit_s: float = DRAIN_S) -> None:
+    """At a stop, a sink handles what has arrived: subscribers undeclared, the queue run through to its end (for
+    ``limit_s`` at most; what is left then is counted ``dropped.at_stop``)."""
+    bus.unsubscribe()
+    started, queued = time.monotonic(), inbox.qsize()
+
+    def queued_envelopes() -> Iterator[Envelope]:
+        while time.monotonic() - started < limit_s:
+            try:
+                yield inbox.get_nowait()
+            except queue.Empty:
+                return
+
+    run(node, queued_envelopes(), bus.publish)
+    left = inbox.qsize()
+    for _ in range(left):
+        node.stats.count("dropped", "at_stop")
+    log.info("%s: handled %d queued messages at stop in %.2f s%s", node.name, queued - left,
+             time.monotonic() - started, f"; {left} left unhandled" if left else "")
+
+
+def _prefilter(node: Node) -> Callable[[Envelope], bool] | None:
+    """The check a pinned stage makes before queueing (zenoh's thread): another session's message is counted and
+    let go at once, so a flood of them takes no place in the stage's queue (None for an open gate: the stage
+    judges in order, :meth:`Node.admit`)."""
+    if not node.gate.pinned:
+        return None
+
+    def admit(env: Envelope) -> bool:
+        if node.gate.admits(env.topic, env.source):
+            return True
+        node.admit(env)  # counts and says it
+        return False
+
+    return admit
 
 
 def _drain(inbox: queue.Queue, stop: threading.Event, idle_timeout: float | None) -> Iterator[Envelope | None]:
@@ -246,11 +299,13 @@ def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messag
         bus.has_subscribers(topic)
     topics = {*node.inputs, *node.outputs, *node.optional_outputs}
     codec.warm_up(sorted({T.TOPIC_TYPES[t] for t in topics if t in T.TOPIC_TYPES}))
+    bus.publish(starting_envelope(node.name, "warming up on a synthetic frame"))
     started = time.perf_counter()
     node.warm_up()
     log.info("%s: warmed up on a synthetic frame in %.0f ms", node.name, 1000 * (time.perf_counter() - started))
     inbox: queue.Queue = queue.Queue(maxsize=queue_size)
-    bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest)
+    node.gate = SessionGate(options.session)
+    bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest, admit=_prefilter(node))
     signal_ready()
     done = threading.Event()
 
@@ -267,6 +322,8 @@ def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messag
     beat.start()
     try:
         run(node, _drain(inbox, stop, idle_timeout), bus.publish, max_messages=max_messages)
+        if node.drains_on_stop:
+            _drain_queued(node, bus, inbox)
     finally:
         done.set()
         beat.join()

@@ -34,6 +34,8 @@ def bus_options(args: argparse.Namespace) -> BusOptions:
     ------
     FileNotFoundError
         If ``--zenoh-config`` names a missing file.
+    ValueError
+        A ``--session`` that is not a non-zero 32-bit hex number.
     """
     config = getattr(args, "zenoh_config", None)
     if config is not None and not Path(config).is_file():
@@ -50,10 +52,12 @@ def bus_options(args: argparse.Namespace) -> BusOptions:
     namespace = getattr(args, "namespace", T.DEFAULT_NAMESPACE)
     T.topic("x", namespace)  # validates the namespace (ValueError naming it)
     remap = input_remap(getattr(args, "bus_remap", None) or (), namespace)
+    session = getattr(args, "session", None)
     from services.runtime.bus import BusOptions  # zenoh loads only in a process that opens a session
+    from services.runtime.sessions import parse_session
 
     return BusOptions(namespace=namespace, zenoh_config=config, mode=mode, connect=connect, listen=listen,
-                      remap=remap)
+                      remap=remap, session=parse_session(session) if session else 0)
 
 
 def input_remap(items: Sequence[str], namespace: str) -> dict[str, str]:

@@ -21,6 +21,7 @@ import numpy as np
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import DecodeError, SchemaError
+from services.runtime.sessions import SessionGate, Verdict
 
 log = logging.getLogger(__name__)
 
@@ -231,6 +232,8 @@ class Node:
     #: Every input belongs to one frame (patch features, classes): an input refused as bad ends its frame with a
     #: FrameDone (``ok = false``, the reason), so lockstep moves on at once.
     ends_bad_frames: bool = False
+    #: At a stop, what has already arrived is handled before the node closes (a sink: the recording keeps it).
+    drains_on_stop: bool = False
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()  # published every frame (declared, and their codecs built, at start)
     optional_outputs: tuple[str, ...] = ()  # made only when someone subscribes (see ``listened``)
@@ -241,6 +244,7 @@ class Node:
         # pixel-wise class images are only made when listened to); in one process, always
         self.listened: Callable[[str], bool] = lambda topic: True
         self.source = 0  # the source session of the inputs (0: none seen)
+        self.gate = SessionGate()  # which sessions it takes (behind zenoh: the bus's --session pins one)
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Process one input; return the envelopes to publish."""
@@ -259,15 +263,24 @@ class Node:
         """A new source session began (:attr:`Envelope.source`): forget the frames seen (their sequences count
         again from 0) and what belongs to the old source (poses, frames waiting). Nothing to forget by default."""
 
-    def _follow_source(self, env: Envelope) -> None:
-        """Note ``env``'s source session; a change from a known one calls :meth:`new_source`."""
-        if not env.source or env.source == self.source:
-            return
-        if self.source:
+    def admit(self, env: Envelope) -> bool:
+        """Whether ``env``'s source session is one this node takes (:class:`~services.runtime.sessions.SessionGate`):
+        a refused one is counted ``bad.foreign_session``; a new one (the old one quiet) calls :meth:`new_source`."""
+        verdict = self.gate.judge(env.topic, env.source)
+        if verdict is Verdict.REFUSE:
+            self.stats.count("bad", "foreign_session", f"{env.topic}: {self.gate.why(env.source)}")
+            if self.gate.refused in (1, 10, 100, 1000, 10000):  # said, not once per message of a flood
+                log.warning("%s: %d messages of another session refused (%s)", self.name, self.gate.refused,
+                            self.stats.last_error)
+            return False
+        if verdict is Verdict.NEW and self.source:
             log.warning("%s: a new source session (%08x after %08x): frames seen are forgotten", self.name,
                         env.source, self.source)
             self.new_source()
-        self.source = env.source
+        if env.source and env.topic != T.DIAGNOSTICS:
+            self.source = env.source
+        return True
+
     def diagnostics(self, stamp_ns: int) -> Envelope:
         """This node's health as a ``diagnostic_msgs/DiagnosticArray`` envelope on ``diagnostics``."""
         return diagnostics_envelope(self.name, self.stats, stamp_ns)
@@ -305,6 +318,19 @@ def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, extra: M
     return out(T.DIAGNOSTICS, msg, 0, time.time())
 
 
+STARTING = "starting"
+"""The first word of a service's health message while it is not serving yet (``starting: warming up``)."""
+
+
+def starting_envelope(name: str, what: str) -> Envelope:
+    """The health of a service that is not serving yet (``diagnostics``, level WARN, message ``starting: <what>``):
+    a supervisor waiting for it knows it is alive and what it does."""
+    status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=1, name=name, message=f"{STARTING}: {what}",
+                        hardware_id="terrain-fusion", values=[])
+    msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(time.time_ns(), ""), status=[status])
+    return out(T.DIAGNOSTICS, msg, 0, time.time())
+
+
 def run(
     node: Node, inputs: Iterable[Envelope | None], publish: Callable[[Envelope], None], *,
     max_messages: int | None = None,
@@ -317,11 +343,13 @@ def run(
     for env in inputs:
         if env is None:  # an idle turn
             for o in node.idle():
+                o.source = o.source or node.source  # a frame ended while idle belongs to the session it came in
                 publish(o)
                 node.stats.published += 1
             continue
         node.stats.received += 1
-        node._follow_source(env)  # noqa: SLF001 - the driver's part of the node contract
+        if not node.admit(env):
+            continue
         t0 = time.perf_counter()
         try:
             outputs = list(node.handle(env))

@@ -232,6 +232,19 @@ class Supervisor:
         """The current process id of every service."""
         return {n: r.process.pid for n, r in self.running.items()}
 
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system, s) each live service has used so far (Linux ``/proc``; NaN where unknown):
+        a service still importing or compiling shows it is working by this growing."""
+        tick = os.sysconf("SC_CLK_TCK")
+        out = {}
+        for name, r in self.running.items():
+            try:
+                fields = Path(f"/proc/{r.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                out[name] = (int(fields[11]) + int(fields[12])) / tick  # utime, stime (fields 14, 15 of stat)
+            except (OSError, IndexError, ValueError):
+                out[name] = float("nan")
+        return out
+
     def restarts(self) -> dict[str, int]:
         """Restarts per service so far."""
         return {n: r.restarts for n, r in self.running.items()}

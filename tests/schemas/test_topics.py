@@ -53,7 +53,8 @@ def test_constants():
     assert TOPIC_TYPES[topics.MAP_CELLS] == "terrain_msgs/msg/MapCells"
     assert TOPIC_TYPES[topics.LEFT_IMAGE_COMPRESSED] == "sensor_msgs/msg/CompressedImage"
     assert TOPIC_TYPES[topics.LEFT_DEPTH] == "sensor_msgs/msg/CompressedImage"
-    assert len(TOPIC_TYPES) == 46  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera
+    assert len(TOPIC_TYPES) == 47  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera, the view's
+    # shown frames
     assert TOPIC_TYPES[topics.LEFT_IMAGE_RECT_COLOR] == "sensor_msgs/msg/Image"
     assert TOPIC_TYPES[topics.RIGHT_IMAGE_RECT_COMPRESSED] == "sensor_msgs/msg/CompressedImage"
     assert TOPIC_TYPES[topics.LEARN_MODEL] == "terrain_msgs/msg/ModelVersion"

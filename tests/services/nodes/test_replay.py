@@ -6,6 +6,7 @@ import queue
 import threading
 import time
 from collections import Counter
+from dataclasses import replace
 
 import pytest
 
@@ -74,10 +75,10 @@ def test_real_rate_multiple_paces_frames(router):
 
 
 def _answer(bus: Bus, env) -> None:
-    """What the map does for a frame in lockstep: a FrameDone with its sequence and source time."""
+    """What the map does for a frame in lockstep: a FrameDone with its sequence, source time and session."""
     msg = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(0, "odom"), sequence=env.sequence,
                      stage="map", source_publish_time=env.source_time, ok=True, message="")
-    bus.publish(out(T.DONE, msg, env.sequence, env.source_time))
+    bus.publish(replace(out(T.DONE, msg, env.sequence, env.source_time), source=env.source))
 
 
 def test_lockstep_waits_for_done_and_resends_a_lost_frame(router):
@@ -258,8 +259,8 @@ def test_lockstep_gives_up_a_frame_nobody_answers_and_goes_on(router):
             except queue.Empty:
                 continue
             if env.sequence != 1:
-                done = codec.make("terrain_msgs/msg/FrameDone", sequence=env.sequence, ok=True)
-                answerer.publish(out(T.DONE, done, env.sequence, 0.0))
+                done = codec.make("terrain_msgs/msg/FrameDone", sequence=env.sequence, stage="map", ok=True)
+                answerer.publish(replace(out(T.DONE, done, env.sequence, 0.0), source=env.source))
 
     thread = threading.Thread(target=answer, daemon=True)
     thread.start()
