@@ -54,6 +54,8 @@ FUSED_TOPICS: tuple[str, ...] = tuple(T.FUSED.values())
 """Fused patch classes, one topic per fusion method."""
 CLASS_TOPICS: tuple[str, ...] = (*T.CLASS.values(), *FUSED_TOPICS, T.CLASS_LEARNED)
 """Every topic of patch classes: per modality, fused, the near-to-far learner's head."""
+MAP_STAGE = "map"
+"""The stage whose ``FrameDone`` says a frame was mapped."""
 READ_TOPICS: tuple[str, ...] = (T.LEFT_LABELS, T.FEATURES, *CLASS_TOPICS, T.LEARN_MODEL, T.MAP, T.MAP_CELLS, T.DONE,
                                   T.DIAGNOSTICS)
 """Every topic :func:`read_results` reads (relative names)."""
@@ -87,7 +89,7 @@ class Results:
     topics : dict of str -> str
         Relative topic -> the full topic as recorded (the last one, should a file hold several namespaces).
     done : set of int
-        Sequences confirmed on ``terrain/done``.
+        Sequences the map confirmed on ``terrain/done`` (and, when maps are read, whose map was recorded).
     refused : dict of int -> str
         Sequences a stage answered on ``terrain/done`` with ``ok = false`` (and none confirmed) -> ``"stage: why"``.
     map : GridMapLayers or None
@@ -112,6 +114,13 @@ class Results:
         The files read, oldest first (several when a restarted recorder continued a killed one's).
     skipped : dict of str -> dict of str -> int
         Recorded topic -> reason (``undecodable``, ``unreadable``) -> messages skipped.
+    done_stamps : dict of int -> int
+        Confirmed sequence -> the header stamp of its ``FrameDone``.
+    map_stamps : set of int
+        Header stamps of every ``terrain/map`` recorded.
+    unconfirmed : dict of int -> str
+        Sequences an ``ok`` ``FrameDone`` named that are not counted as mapped, and why (not the map's; no map
+        recorded at its stamp: a spoofed one).
     """
 
     path: Path
@@ -130,6 +139,9 @@ class Results:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     parts: list[PartRead] = field(default_factory=list)
     skipped: dict[str, dict[str, int]] = field(default_factory=dict)
+    done_stamps: dict[int, int] = field(default_factory=dict)
+    map_stamps: set[int] = field(default_factory=set)
+    unconfirmed: dict[int, str] = field(default_factory=dict)
 
     @property
     def stopped(self) -> str:
@@ -171,11 +183,16 @@ def _read_classes(results: Results, rel: str, m: RecordedMessage) -> None:
 
 
 def _read_done(results: Results, rel: str, m: RecordedMessage) -> None:
+    """A ``FrameDone``: ``ok`` from the map confirms its frame (any other stage's ``ok`` ends nothing: a frame is
+    mapped by the map), ``ok = false`` from any stage refuses it."""
     msg = m.decode()
     seq = int(msg.sequence)
-    if msg.ok:
+    if msg.ok and msg.stage == MAP_STAGE:
         results.done.add(seq)
+        results.done_stamps[seq] = codec.stamp_ns(msg.header)
         results.refused.pop(seq, None)
+    elif msg.ok:
+        results.unconfirmed[seq] = f"a FrameDone of {msg.stage or 'no stage'}, not the map's"
     elif seq not in results.done:
         results.refused[seq] = f"{msg.stage}: {msg.message}"
 
@@ -259,6 +276,7 @@ def _take(results: Results, reading: _Reading, m: RecordedMessage) -> None:
     results.topics[rel] = m.topic
     try:
         if rel == T.MAP:
+            results.map_stamps.add(codec.header_stamp_ns(m.data, m.typename))
             _read_map(results, reading, m)
         else:
             _READERS[rel](results, rel, m)
@@ -311,7 +329,9 @@ def read_results(
     namespace : str, optional
         Read topics under this namespace only; default any.
     every_map : bool
-        Keep every ``terrain/map`` by header stamp (:attr:`Results.maps`), not only the last.
+        Keep every ``terrain/map`` by header stamp (:attr:`Results.maps`), not only the last; and, as a
+        streaming run's recording holds every map, count a frame done only when its map was recorded too (the
+        others go to :attr:`Results.unconfirmed`).
     every_part : bool
         Read the parts ``path`` continues (a restarted recorder's, :func:`~services.io.recording.recording_parts`)
         before it; False reads ``path`` alone.
@@ -332,7 +352,19 @@ def read_results(
             results.map = grid_map_layers(reading.last_map.decode(), topic=reading.last_map.topic)
         except Exception as exc:  # noqa: BLE001 - decoded before; its layers may still not read
             results.skip(reading.last_map.topic, exc)
+    if every_map and T.MAP in reading.wanted:  # a streaming run's recording: every map is in it
+        _confirm_by_maps(results)
     return results
+
+
+def _confirm_by_maps(results: Results) -> None:
+    """Keep in :attr:`Results.done` only the frames whose map output was recorded too (a ``FrameDone`` any client
+    can send; the map publishes ``terrain/map`` at the frame's stamp before it): the others move to
+    :attr:`Results.unconfirmed`."""
+    for seq in sorted(results.done):
+        if results.done_stamps.get(seq) not in results.map_stamps:
+            results.done.discard(seq)
+            results.unconfirmed[seq] = "a FrameDone of the map with no map recorded at its frame's stamp"
 
 
 def labels_in_patch_pixels(labels: np.ndarray, features: Any) -> np.ndarray:

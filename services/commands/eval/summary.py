@@ -49,6 +49,8 @@ class RunSummary:
     """Recorded topic -> {reason: messages} skipped because they did not read (or did not fit their frame)."""
     stopped: str = ""
     """Where and why the recording stopped early (a full disk), "" when it did not."""
+    unconfirmed: dict[int, str] = field(default_factory=dict)
+    """Sequence -> why an ``ok`` FrameDone of it was not counted as mapped (not the map's, or no map recorded)."""
 
     def notes(self) -> list[str]:
         """What was read: the files (and how far), where the recording stopped, the messages skipped."""
@@ -58,6 +60,9 @@ class RunSummary:
         for topic, reasons in sorted(self.skipped.items()):
             lines += [f"{n} {reason} message{'s' if n != 1 else ''} on {topic} skipped"
                       for reason, n in reasons.items()]
+        if self.unconfirmed:
+            first, why = next(iter(sorted(self.unconfirmed.items())))
+            lines.append(f"{len(self.unconfirmed)} FrameDones not counted as mapped (frame {first}: {why})")
         return lines
 
     def markdown(self, *, stream: str) -> str:
@@ -184,7 +189,7 @@ def summarize_run(
     _, summaries, _ = score_predictions(preds) if preds else ({}, {}, {})
     return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), results.diagnostics,
                       dict(sorted(results.refused.items())), abstained, results.parts, results.skipped,
-                      stopped_line(results))
+                      stopped_line(results), dict(results.unconfirmed))
 
 
 def _fitting(results: Results, topic: str) -> dict[int, object]:
