@@ -22,6 +22,13 @@ re-integrates the journal (the same inputs in the same order: the same state, bi
 FrameDone are then duplicates (confirmed again, not integrated twice), and lockstep replay re-sends the frames that
 had not. The outputs of the last journalled frame are kept and published again if that frame is re-sent (it may
 have been killed between journal and publication). A new run needs an empty folder.
+
+A checkpoint that cannot be written (a full disk, any ``OSError`` appending to the journal, writing, syncing or
+renaming the snapshot) stops checkpointing, not mapping: one ERROR names the folder and the error, the journal is
+cut back to its last whole record, and the map goes on integrating and confirming every frame; its diagnostics say
+``checkpoint = stopped: No space left on device`` (level WARN) and count the frames mapped since
+(``checkpoint_unsaved_frames``). The checkpoint keeps what it held before the error: a restarted map resumes from
+those frames (the frames after them are not in it).
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ import logging
 import os
 import struct
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,7 +50,7 @@ from schemas import topics as T
 from schemas.gridmap import grid_map_msg
 from services.io.messages import abstention_reason, checked_classes_from_msg
 from services.runtime.config import ConfigError, MapSection
-from services.runtime.node import Envelope, Node, SeenSequences, frame_done_msg, out
+from services.runtime.node import Envelope, Node, SeenSequences, diagnostics_envelope, frame_done_msg, out
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +139,7 @@ class MapCheckpoint:
         self.snapshot_path = self.folder / "map_state.npz"
         self.journal_path = self.folder / "map_journal.bin"
         self._journal = None
+        self._end = 0  # bytes of whole records in the journal
 
     def load(self) -> tuple[dict[str, np.ndarray] | None, list[Envelope]]:
         """The snapshot (None if there is none) and the journalled frames after it, in order; a record cut by
@@ -154,24 +162,50 @@ class MapCheckpoint:
                 good = end
             if good < len(raw):
                 log.warning("map: %s: dropping a journal record cut at byte %d", self.journal_path, good)
-        self._journal = self.journal_path.open("ab")
+        self._journal = self.journal_path.open("ab", buffering=0)  # unbuffered: each write goes to the OS
         self._journal.truncate(good)
+        self._end = good
         return snapshot, records
 
     def append(self, env: Envelope) -> None:
-        """Journal one integrated frame's fused message (flushed to the OS before its FrameDone leaves)."""
+        """Journal one integrated frame's fused message (written to the OS before its FrameDone leaves); on an
+        ``OSError`` (a full disk) the journal is cut back to its last whole record and the error raised."""
         data, name = env.encode(), env.typename.encode()
-        self._journal.write(_RECORD.pack(len(data), env.sequence, env.source_time, len(name)) + name + data)
-        self._journal.flush()
+        record = _RECORD.pack(len(data), env.sequence, env.source_time, len(name)) + name + data
+        left = memoryview(record)
+        try:
+            while left:  # an unbuffered write may take part of it
+                left = left[self._journal.write(left):]
+        except OSError:
+            self._cut_back()
+            raise
+        self._end += len(record)
+
+    def _cut_back(self) -> None:
+        """Cut the journal back to its whole records (best effort: a truncation needs no space)."""
+        try:
+            self._journal.truncate(self._end)
+        except OSError as exc:
+            log.warning("map: %s: cannot cut the journal back to byte %d: %s (a restart drops the cut record)",
+                        self.journal_path, self._end, exc)
 
     def save(self, state: dict[str, np.ndarray]) -> None:
-        """Write a snapshot atomically, then empty the journal (frames in both are skipped on load)."""
+        """Write a snapshot atomically (synced, then renamed), then empty the journal (frames in both are skipped on
+        load); on an ``OSError`` (a full disk) the partial snapshot is removed, the last one and the journal kept,
+        and the error raised."""
         tmp = self.folder / "map_state.tmp.npz"
-        with tmp.open("wb") as f:
-            np.savez(f, **state)
-        os.replace(tmp, self.snapshot_path)
+        try:
+            with tmp.open("wb") as f:
+                np.savez(f, **state)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.snapshot_path)
+        except OSError:
+            tmp.unlink(missing_ok=True)
+            raise
         self._journal.truncate(0)
         self._journal.seek(0)
+        self._end = 0
 
     def close(self) -> None:
         """Close the journal."""
@@ -192,7 +226,7 @@ class MapNode(Node):
         Cell size, m.
     checkpoint_dir : Path, optional
         Checkpoint folder (default: ``$TERRAIN_MAP_CHECKPOINT`` if set, else no checkpoints); an existing
-        checkpoint in it is resumed.
+        checkpoint in it is resumed. One that cannot be written stops checkpointing, not mapping (module docstring).
     checkpoint_every : int
         Frames between snapshots (the journal holds at most this many frames).
     """
@@ -230,9 +264,12 @@ class MapNode(Node):
         self._since_snapshot = 0
         self._unconfirmed: tuple[int, list[Envelope]] | None = None
         folder = self.checkpoint_dir or os.environ.get(CHECKPOINT_ENV) or None
-        self.checkpoint = MapCheckpoint(Path(folder), topic=self.inputs[0]) if folder else None
-        if self.checkpoint is not None:
-            self._resume()
+        self.checkpoint_folder = Path(folder) if folder else None
+        self.checkpoint_stopped = ""  # why checkpointing stopped ("" while it goes on, or without a checkpoint)
+        self.unsaved = 0  # frames integrated since the checkpoint stopped (not in it)
+        self.checkpoint: MapCheckpoint | None = None
+        if self.checkpoint_folder is not None:
+            self._open_checkpoint(self.checkpoint_folder)
 
     # ---- checkpoints
     def state(self) -> dict[str, np.ndarray]:
@@ -245,8 +282,54 @@ class MapNode(Node):
         st["node_hi"] = np.zeros(2, np.int64) if self.hi is None else np.asarray(self.hi, np.int64)
         return st
 
-    def _resume(self) -> None:
-        snapshot, journal = self.checkpoint.load()
+    def _open_checkpoint(self, folder: Path) -> None:
+        """Open the checkpoint in ``folder`` and resume what it holds; one that cannot be opened (``OSError``: a
+        full disk, no permission) is not used, said."""
+        try:
+            checkpoint = MapCheckpoint(folder, topic=self.inputs[0])
+            snapshot, journal = checkpoint.load()
+        except OSError as exc:
+            self._stop_checkpoint(exc, "opening")
+            return
+        self.checkpoint = checkpoint
+        self._resume(snapshot, journal)
+
+    def _checkpointed(self, write: Callable[[], None], what: str) -> bool:
+        """Run one checkpoint write (``what``: for the error); False when it failed and checkpointing stopped."""
+        try:
+            write()
+        except OSError as exc:
+            self._stop_checkpoint(exc, what)
+            return False
+        return True
+
+    def _stop_checkpoint(self, exc: OSError, what: str) -> None:
+        """Stop checkpointing after ``exc`` (one ERROR naming the folder and the error); the map goes on."""
+        reason = exc.strerror or str(exc)
+        self.checkpoint_stopped = f"stopped: {reason}"
+        self.stats.last_error = f"checkpoint {self.checkpoint_folder}: {what}: {reason}: checkpointing stopped"
+        if self.checkpoint is None:  # it could not be opened: nothing of it is resumed
+            log.error("map: checkpoint folder %s: %s failed: %s; this run is not checkpointed, mapping goes on",
+                      self.checkpoint_folder, what, exc)
+            return
+        held = self.frames - 1 if what == "journal" else self.frames  # a journal append follows its integration
+        log.error("map: checkpoint folder %s: %s failed: %s; checkpointing stopped, mapping goes on (a restart "
+                  "resumes from the %d frames the checkpoint holds)", self.checkpoint_folder, what, exc, held)
+        self.checkpoint.close()
+        self.checkpoint = None
+
+    def diagnostics(self, stamp_ns: int) -> Envelope:
+        """The map's health plus its checkpoint's: ``checkpoint`` (``off``, ``on`` or ``stopped: <error>``, then
+        level WARN) and ``checkpoint_unsaved_frames`` (frames mapped since it stopped)."""
+        state = self.checkpoint_stopped or ("on" if self.checkpoint is not None else "off")
+        env = diagnostics_envelope(self.name, self.stats, stamp_ns,
+                                   extra={"checkpoint": state, "checkpoint_unsaved_frames": str(self.unsaved)})
+        if self.checkpoint_stopped:
+            status = env.msg.status[0]
+            status.level = max(int(status.level), 1)  # DiagnosticStatus.WARN: the map is no longer kill-proof
+        return env
+
+    def _resume(self, snapshot: dict[str, np.ndarray] | None, journal: list[Envelope]) -> None:
         if snapshot is not None:
             terrain = TerrainMap.from_state({k[4:]: v for k, v in snapshot.items() if k.startswith("map_")})
             if terrain.class_names != tuple(self.class_names) or terrain.window_cells != self.terrain.window_cells:
@@ -321,13 +404,14 @@ class MapNode(Node):
             return [self._done(seq, t, fused.stamp_ns, "image-block patches: no ground registration, not mapped")]
         if self.checkpoint is not None and self._since_snapshot >= self.checkpoint_every:
             # every earlier frame's outputs have left (run() publishes them before the next input)
-            self.checkpoint.save(self.state())
-            self._since_snapshot = 0
+            if self._checkpointed(lambda: self.checkpoint.save(self.state()), "snapshot"):
+                self._since_snapshot = 0
         self._mark_done(seq)
         outs = self._integrate(env, fused)
-        if self.checkpoint is not None:
-            self.checkpoint.append(env)
+        if self.checkpoint is not None and self._checkpointed(lambda: self.checkpoint.append(env), "journal"):
             self._since_snapshot += 1
+        if self.checkpoint_stopped:
+            self.unsaved += 1
         return outs
 
     def _integrate(self, env: Envelope, fused: object) -> list[Envelope]:

@@ -42,8 +42,10 @@ from schemas.errors import SchemaError
 from schemas.gridmap import grid_map_layers
 from schemas.images import compressed_image_array, image_array, pointcloud_array
 from services.io.camera_images import camera_image
+from services.io.frames import image_size, size_problem
 from services.io.messages import features_from_msg, model_version_from_msg
 from services.io.rectification import rectifier_of
+from services.runtime.config import DEFAULT_MAX_IMAGE_PIXELS
 from services.runtime.node import Envelope, Node, frame_done_msg, out
 from services.viewer.convert import (
     DEPTH_RANGE_M,
@@ -115,6 +117,11 @@ class ViewNode(Node):
         The point cloud is decimated to at most this many points.
     posteriors : bool
         Also log each pixel-wise classifier's max posterior (uint8; about 0.2 MB a frame each).
+    max_image_pixels : int or None
+        Images (camera pictures, labels) larger than this (width x height, read from the message's header or its
+        JPEG/PNG header) are not decoded: counted ``bad.too_large`` with the size and the limit, their entity
+        cleared (no older picture stays under a newer frame's classes); a camera_info larger builds no rectifier.
+        Default :data:`~services.runtime.config.DEFAULT_MAX_IMAGE_PIXELS`, the pipeline's; None: no limit.
     """
 
     name = "view"
@@ -157,8 +164,10 @@ class ViewNode(Node):
         ground_boxes: str = "bayes",
         max_points: int = 4_000,
         posteriors: bool = False,
+        max_image_pixels: int | None = DEFAULT_MAX_IMAGE_PIXELS,
     ) -> None:
         super().__init__()
+        self.max_image_pixels = max_image_pixels
         if ground_boxes not in T.FUSED:
             raise ValueError(f"ground_boxes: {ground_boxes!r} is not a fusion method {list(T.FUSED)}")
         self.rec = recording
@@ -295,25 +304,50 @@ class ViewNode(Node):
     def _image(self, env: Envelope, msg: Any) -> None:
         """A camera image as the pipeline sees it: a Bayer mosaic demosaiced, 4:2:2 and 16-bit images in 8-bit RGB
         (``services.io.camera_images``), the left image_raw rectified; an ``image_rect*`` topic's on the camera's
-        image entity (the views show the camera's image_raw)."""
+        image entity (the views show the camera's image_raw); one larger than ``max_image_pixels`` is not decoded
+        (counted, its entity cleared)."""
         self._note_left(env.topic)
+        entity = self.paths.entity(_IMAGE_ENTITY.get(env.topic, env.topic))
+        if self._too_large(env, image_size(msg, codec.typename_of(msg)), clear=entity):
+            return
         if msg.encoding in _SHOWN_AS_IS:
             pixels = image_array(msg, topic=env.topic)
         else:
             pixels = camera_image(msg, env.typename, env.topic)
         if env.topic == T.LEFT_IMAGE and (rectifier := self._left_rectifier()) is not None:
             pixels = rectifier.rectify(pixels)  # in the pixels of the features' patch ids
-        self._log(self.paths.entity(_IMAGE_ENTITY.get(env.topic, env.topic)), rr_image(pixels, msg.encoding))
+        self._log(entity, rr_image(pixels, msg.encoding))
 
     def _compressed(self, env: Envelope, msg: Any) -> None:
-        """The JPEG / PNG bytes as they came: the viewer decodes them (a left image to rectify is decoded here)."""
+        """The JPEG / PNG bytes as they came: the viewer decodes them (a left image to rectify is decoded here); one
+        whose JPEG/PNG header says it is larger than ``max_image_pixels`` is neither decoded here nor passed to the
+        viewer (counted, its entity cleared)."""
         self._note_left(env.topic)
+        entity = self.paths.entity(_IMAGE_ENTITY.get(env.topic, env.topic))
+        if self._too_large(env, image_size(msg, codec.typename_of(msg)), clear=entity):
+            return
         if env.topic == T.LEFT_IMAGE_COMPRESSED and (rectifier := self._left_rectifier()) is not None:
             pixels = rectifier.rectify(compressed_image_array(msg, topic=env.topic))
-            self._log(self.paths.entity(env.topic), rr_image(pixels, str(msg.format)))
+            self._log(entity, rr_image(pixels, str(msg.format)))
             return
-        self._log(self.paths.entity(_IMAGE_ENTITY.get(env.topic, env.topic)),
+        self._log(entity,
                   rr.EncodedImage(contents=_encoded_bytes(env.topic, msg), media_type=_media_type(env.topic, msg)))
+
+    def _too_large(self, env: Envelope, size: tuple[int, int] | None, *, clear: str | None, what: str = "") -> bool:
+        """Whether ``size`` (width, height; None: unknown, taken) is beyond ``max_image_pixels``: then counted
+        ``bad.too_large`` with the size and the limit (the first one logged), and ``clear`` (an image's entity; None
+        for a calibration) cleared, so no older picture stays under this frame's classes."""
+        why = None if size is None else size_problem(*size, self.max_image_pixels, what)
+        if why is None:
+            return False
+        first = "bad.too_large" not in self.stats.reasons
+        done = "not decoded, cleared" if clear is not None else "no rectifier built"
+        self.stats.count("bad", "too_large", f"frame {env.sequence}: {env.topic}: {why} ({done})")
+        if first:
+            log.warning("view: %s; counted bad.too_large", self.stats.last_error)
+        if clear is not None:
+            self._log(clear, rr.Clear(recursive=False))
+        return True
 
     def _note_left(self, topic: str) -> None:
         if topic in (T.LEFT_IMAGE, T.LEFT_IMAGE_COMPRESSED):
@@ -333,7 +367,8 @@ class ViewNode(Node):
 
     def _camera_info(self, env: Envelope, msg: Any) -> None:
         """The pinhole on the camera entity (parent of image_raw and labels), connecting it to the optical frame;
-        static, logged again only when the calibration changes."""
+        static, logged again only when the calibration changes. A left one larger than ``max_image_pixels`` builds
+        no rectifier (counted; its pictures, refused as too large too, would need maps of that size)."""
         k = np.asarray(msg.k, dtype=np.float64)
         width, height = int(msg.width), int(msg.height)
         if k.size != 9 or not np.all(np.isfinite(k)) or k[0] <= 0 or k[4] <= 0 or width <= 0 or height <= 0:
@@ -341,7 +376,8 @@ class ViewNode(Node):
                              f" {width}x{height}")
         camera = self.paths.camera(env.topic)
         if env.topic == T.LEFT_CAMERA_INFO:
-            self._left_info = msg
+            too_large = self._too_large(env, (width, height), clear=None, what="camera_info says ")
+            self._left_info = None if too_large else msg
             if self._left_rectifier() is not None:  # the left picture is shown rectified: its camera is P's
                 k = np.asarray(msg.p, dtype=np.float64).reshape(3, 4)[:, :3].ravel()
         frame = str(msg.header.frame_id)
@@ -359,7 +395,9 @@ class ViewNode(Node):
 
     def _ground_truth(self, env: Envelope, msg: Any) -> None:
         """The labels over the left picture (half transparent; rectified with it, nearest class id), kept a few frames
-        to score the methods."""
+        to score the methods; labels larger than ``max_image_pixels`` are not decoded (counted, cleared, not scored)."""
+        if self._too_large(env, image_size(msg, codec.typename_of(msg)), clear=self.paths.entity(env.topic)):
+            return
         ids = self._label_ids(env, msg)
         if self._left_raw and (rectifier := self._left_rectifier()) is not None:  # in the raw picture's pixels
             ids = rectifier.rectify_labels(ids)

@@ -522,3 +522,90 @@ def test_posteriors_are_logged_only_on_demand(tmp_path: Path) -> None:
         temporal, _ = _rows(path)
         assert temporal["/rover/terrain/class/color/image/max_posterior"] == expected
         assert temporal["/rover/stereo/left/classes/color"] == 1
+
+
+BIG_W, BIG_H = 6000, 4000
+TOO_LARGE = "6000x4000 = 24.0 MP > [features] max_image_pixels 3.0 MP"
+
+
+def _wire(env: Envelope) -> Envelope:
+    env.encode()
+    env.msg = None  # CDR bytes only, as over the wire
+    return env
+
+
+def _entity_rows(path: Path, entity: str) -> list[tuple[int, list[str]]]:
+    """(frame, component columns) of each temporal row of ``entity``, by frame (chunks come in no set order)."""
+    rows = []
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path == entity and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            columns = [n for n in batch.schema.names if ":" in n]
+            rows += [(frame, columns) for frame in batch.column("frame").to_pylist()]
+    return sorted(rows)
+
+
+def test_images_larger_than_the_pipeline_takes_are_not_decoded(tmp_path: Path, monkeypatch, caplog) -> None:
+    """A 6000x4000 raw and JPEG left image and a 6000x4000 left camera_info (24 MP > the 3 MP default): refused from
+    their headers (decoding or a rectifier of them fails the test), counted bad.too_large with the size and the
+    limit, logged once, the image entities cleared; a normal frame after them is shown, rectified."""
+    import logging
+
+    import cv2
+
+    from schemas.codec import stamp_ns
+    from services.nodes import view as view_mod
+
+    def guarded(real):
+        def call(msg, *args, **kwargs):
+            if stamp_ns(msg.header) in (T0 + 1, T0 + 2) or int(getattr(msg, "width", 0)) == BIG_W:
+                raise AssertionError("decoded (or rectified with) an image the size check should have refused")
+            return real(msg, *args, **kwargs)
+        return call
+
+    for name in ("image_array", "camera_image", "compressed_image_array", "rectifier_of"):
+        monkeypatch.setattr(view_mod, name, guarded(getattr(view_mod, name)))
+    cam = PinholeCamera(width=W, height=H, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
+    big_cam = PinholeCamera(width=BIG_W, height=BIG_H, fx=4000.0, fy=4000.0, cx=3000.0, cy=2000.0)
+    info = out(T.LEFT_CAMERA_INFO, camera_info_for(cam, stamp_ns=T0, frame_id="cam"), 0, 0.0)
+    big_info = out(T.LEFT_CAMERA_INFO, camera_info_for(big_cam, stamp_ns=T0 + 3, frame_id="cam"), 3, 0.0)
+    big_raw = out(T.LEFT_IMAGE, images.image_msg(np.zeros((BIG_H, BIG_W), np.uint8), stamp_ns=T0 + 1,
+                                                 frame_id="cam"), 1, 0.0)
+    ok, jpeg = cv2.imencode(".jpg", np.full((BIG_H, BIG_W, 3), 90, np.uint8))
+    assert ok
+    big_jpeg = out(T.LEFT_IMAGE_COMPRESSED, make("sensor_msgs/msg/CompressedImage", header=header(T0 + 2, "cam"),
+                                                 format="jpeg", data=jpeg.ravel()), 2, 0.0)
+    rgb = np.random.default_rng(6).integers(0, 256, size=(H, W, 3), dtype=np.uint8)
+    normal = out(T.LEFT_IMAGE, images.image_msg(rgb, stamp_ns=T0 + 4, frame_id="cam"), 4, 0.0)
+
+    path = tmp_path / "too_large.rrd"
+    node = ViewNode(open_sink(save=path))
+    errors = []
+    with caplog.at_level(logging.WARNING, logger=view_mod.__name__):
+        for envs in ([info, big_raw], [big_jpeg], [big_info], [info, normal]):
+            run(node, [_wire(e) for e in envs], lambda e: None)
+            errors.append(node.stats.last_error)
+    node.close()
+    assert node.stats.bad == node.stats.reasons["bad.too_large"] == 3
+    assert errors[:3] == [f"frame 1: stereo/left/image_raw: {TOO_LARGE} (not decoded, cleared)",
+                          f"frame 2: stereo/left/image_raw/compressed: {TOO_LARGE} (not decoded, cleared)",
+                          f"frame 3: stereo/left/camera_info: camera_info says {TOO_LARGE} (no rectifier built)"]
+    warned = [r.getMessage() for r in caplog.records if "too_large" in r.getMessage()]
+    assert warned == [f"view: {errors[0]}; counted bad.too_large"]  # said once, then counted
+    (cleared, c_columns), (shown, s_columns) = _entity_rows(path, "/rover/stereo/left/image_raw")
+    assert (cleared, shown) == (1, 4) and "Clear:is_recursive" in c_columns and "Image:buffer" in s_columns
+    # no older picture stays on the compressed entity either
+    assert _entity_rows(path, "/rover/stereo/left/image_raw/compressed") == [(2, ["Clear:is_recursive"])]
+    assert node._left_info is not None  # the normal calibration again: the normal frame was rectified with it
+
+
+def test_max_image_pixels_none_takes_any_size(tmp_path: Path) -> None:
+    """``max_image_pixels=None`` (as the pipeline's None): a 6 MP left image, beyond the default, is shown."""
+    path = tmp_path / "no_limit.rrd"
+    node = ViewNode(open_sink(save=path), max_image_pixels=None)
+    big = out(T.LEFT_IMAGE, images.image_msg(np.zeros((2000, 3000), np.uint8), stamp_ns=T0, frame_id="cam"), 1, 0.0)
+    stats = run(node, [_wire(big)], lambda e: None)
+    node.close()
+    assert stats.bad == 0
+    ((frame, columns),) = _entity_rows(path, "/rover/stereo/left/image_raw")
+    assert frame == 1 and "Image:buffer" in columns
