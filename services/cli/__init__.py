@@ -9,11 +9,7 @@ when it runs (:class:`~services.cli.flags.Lazy`).
 
 from __future__ import annotations
 
-from services.runtime.signals import guard_orphan, stop_with_parent
-
-guard_orphan()  # a service whose supervisor is already gone stops here, before anything else loads
-
-import argparse  # noqa: E402
+import argparse
 import logging
 import signal
 import sys
@@ -25,6 +21,7 @@ from schemas.errors import SchemaError
 from services.cli import bench, evaluation, results, streaming, tools
 from services.cli.flags import Parser
 from services.errors import TerrainError
+from services.runtime.signals import guard_orphan, stop_with_parent
 
 log = logging.getLogger("terrain")
 
@@ -48,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``terrain``; returns the process exit status."""
+    guard_orphan()  # a service whose supervisor is already gone stops here, before any command's code loads
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2), format="%(levelname)s %(name)s: %(message)s")
     stop_with_parent()

@@ -13,7 +13,8 @@ from pathlib import Path
 
 __all__ = ["PER_FRAME", "frames_per_entity", "rows_report"]
 
-PER_FRAME = ("/stereo/left/image_raw", "/stereo/left/image_raw/compressed", "/stereo/left/patches", "/stereo/left/classes/", "/terrain/accuracy/")
+PER_FRAME = ("/stereo/left/image_raw", "/stereo/left/image_raw/compressed", "/stereo/left/patches",
+             "/stereo/left/classes/", "/terrain/accuracy/")
 """Entity paths (under the namespace; a trailing ``/`` takes every child) that hold a row for every frame shown:
 the left picture, the patch grid, each method's classes over it and each method's accuracy."""
 

@@ -13,6 +13,7 @@ import rerun as rr
 from services.cli import main
 from services.errors import TerrainError
 from services.io.recording import open_recording
+from services.viewer.readback import frames_per_entity
 
 
 def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
@@ -47,6 +48,13 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
               "/rover/stereo/left/classes/learned", "/rover/terrain/learning/model_version")
     for path in stages:
         assert entities[path] >= 3, (path, entities[path])  # one row per frame (+ static context)
+    # read back by the demo itself: each per-frame entity on frames 0, 1 and 2 (frame 0 was on the next frame's)
+    assert "t.rrd: every per-frame entity has a row for each of the 3 frames mapped" in printed
+    frames = frames_per_entity(tmp_path / "t.rrd")
+    for path in ("/rover/stereo/left/image_raw/compressed", "/rover/stereo/left/classes/data",
+                 "/rover/terrain/accuracy/meta"):
+        assert frames[path] == {0, 1, 2}, (path, frames[path])
+    assert "'view': 0" in printed.rsplit("exit codes", 1)[1]  # stopped by itself, not killed
 
 
 def test_demo_takes_another_robots_topic_names_with_remap(tmp_path, capsys):

@@ -145,3 +145,27 @@ def test_every_part_of_a_run_is_read_once_oldest_first(tmp_path):
     assert parts.diagnostics == one.diagnostics == {"map": {"in": "2"}}
     alone = read_results(run, every_part=False)
     assert [p.path for p in alone.parts] == [run] and len(alone.done) < len(one.done)
+
+
+def _frame_done(seq: int, stage: str, stamp: int) -> object:
+    return codec.make("terrain_msgs/msg/FrameDone", header=codec.header(stamp, "odom"), sequence=seq, stage=stage,
+                      ok=True)
+
+
+def test_a_frame_counts_as_mapped_only_by_the_maps_frame_done_and_its_recorded_map(tmp_path):
+    """Anyone can put a FrameDone on the bus: one that is not the map's, or (in a streaming run's recording, which
+    holds every map) one with no map recorded at its frame's stamp, is not counted, and said."""
+    path = tmp_path / "run.mcap"
+    outputs = _write(path, "rover")  # frames 0-2 mapped by a real MapNode: their maps and FrameDones
+    with RecordingWriter(tmp_path / "spoofed.mcap") as w:
+        for m in open_recording(path).messages():
+            w.write(m.topic, m.decode())
+        w.write(T.topic(T.DONE, "rover"), _frame_done(7, "map", 99 * STAMP))  # no map at that stamp
+        w.write(T.topic(T.DONE, "rover"), _frame_done(8, "fuse", 4 * STAMP))  # not the map's
+    assert sum(e.topic == T.DONE for e in outputs) == 3
+    streamed = read_results(tmp_path / "spoofed.mcap", every_map=True)
+    assert streamed.done == {0, 1, 2}
+    assert set(streamed.unconfirmed) == {7, 8}
+    assert "no map recorded" in streamed.unconfirmed[7] and "fuse" in streamed.unconfirmed[8]
+    # a regression baseline keeps the last map only: its FrameDones are the map's word
+    assert read_results(tmp_path / "spoofed.mcap").done == {0, 1, 2, 7}
