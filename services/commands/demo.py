@@ -577,6 +577,8 @@ def _optimize(rrd: Path) -> None:
 
 SINKS = ("record", "view")
 """The services that write what the others publish: stopped last, once nothing more comes."""
+LAST_HEALTH_S = 1.2
+"""Seconds after the last frame before stopping: one more round of every service's health (each second)."""
 SINK_GRACE_S = 0.5
 """Seconds between stopping the processing services and the sinks."""
 
@@ -585,9 +587,15 @@ def stop_in_order(supervisor: Supervisor, keep: Sequence[str] = ()) -> dict[str,
     """Stop the processing services, then the sinks (which handle what they have received before they close),
     all but ``keep``; returns the exit codes."""
     names = [n for n in supervisor.running if n not in keep]
+    t0 = time.perf_counter()
     codes = supervisor.stop([n for n in names if n not in SINKS])
+    t1 = time.perf_counter()
     time.sleep(SINK_GRACE_S)  # what the last stages published reaches the sinks
-    codes.update(supervisor.stop([n for n in names if n in SINKS]))
+    sinks = [n for n in names if n in SINKS]
+    codes.update(supervisor.stop(sinks))
+    if sinks:
+        print(f"stopped the services in {t1 - t0:.1f} s, then {' and '.join(sinks)} (each writing what it had "
+              f"received) in {time.perf_counter() - t1 - SINK_GRACE_S:.1f} s")
     return codes
 
 
@@ -620,6 +628,8 @@ def _replay_demo(args: argparse.Namespace, supervisor: Supervisor, specs: list[S
         t_replay = time.perf_counter() - t_ready
         if stop.is_set():
             print(f"interrupted after {stats.frames} frames: stopping the services, scoring what ran")
+        else:
+            time.sleep(LAST_HEALTH_S)  # every service's health after the last frame reaches the recorder
         return stats, t_replay, stop.is_set()
     finally:
         if bus is not None:

@@ -9,10 +9,10 @@ The budgets follow what the stages report on ``diagnostics`` instead of assuming
 
 - a frame is re-sent once it has waited ``timeout_s``, or :data:`RESEND_FACTOR` times the slowest stage's recent
   p99 processing time per frame in flight, whichever is longer (a loaded machine is slower, not lossy);
-- while a stage on the frame's path is silent (no health for :data:`SILENT_S`: it died and is restarting, it is
-  stopped, it is still starting), nothing is re-sent and no re-send is counted against the give-up budget: a
-  re-send would find no subscriber. Once every silent stage reports again, the frames in flight are re-sent at
-  once;
+- while a stage on the frame's path has not reported for :data:`FRESH_S` (it died and is restarting, it is
+  stopped, it is still starting: a "starting" health does not count), nothing is re-sent and no re-send is
+  counted against the give-up budget: a re-send would find no subscriber, or one that takes half a frame. Once
+  every stage reports again, an overdue frame is re-sent at once, not counted;
 - a frame is given up only after ``max_resends`` re-sends while the whole path was heard, or when a stage has been
   silent for :data:`SILENT_GIVE_UP_S`; the reason names the stage that stopped answering.
 """
@@ -28,12 +28,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from schemas import topics as T
-from services.runtime.node import Envelope
+from services.runtime.node import STARTING, Envelope
 
 log = logging.getLogger(__name__)
 
+FRESH_S = 1.6
+"""Seconds without a stage's health (it reports every second) after which re-sends wait for it."""
 SILENT_S = 5.0
-"""Seconds without a stage's health after which it counts as not answering (it reports every second)."""
+"""Seconds without a stage's health after which it is said not to answer."""
 SILENT_GIVE_UP_S = 120.0
 """Seconds a stage may stay silent before the frames waiting for it are given up (with ``max_resends`` set)."""
 RESEND_FACTOR = 4.0
@@ -71,6 +73,8 @@ class StageHealth:
         now = self.clock()
         for status in msg.status:
             name = str(status.name)
+            if str(status.message).startswith(STARTING):  # alive, not yet subscribed: a frame would be lost on it
+                continue
             self.heard[name] = now
             for kv in status.values:
                 if kv.key == "processing_ms_p99":
@@ -81,10 +85,10 @@ class StageHealth:
                     if value == value:  # not NaN (no frame yet)
                         self.p99_ms[name] = value
 
-    def silent(self, on_path: Callable[[str], bool]) -> dict[str, float]:
-        """The stages on the path heard once and not for :data:`SILENT_S`, with the seconds since."""
+    def silent(self, on_path: Callable[[str], bool], after_s: float = SILENT_S) -> dict[str, float]:
+        """The stages on the path heard once and not for ``after_s``, with the seconds since."""
         now = self.clock()
-        return {n: now - t for n, t in self.heard.items() if on_path(n) and now - t > SILENT_S}
+        return {n: now - t for n, t in self.heard.items() if on_path(n) and now - t > after_s}
 
     def resend_after(self, timeout_s: float, window: int) -> float:
         """Seconds a frame waits before it is re-sent: ``timeout_s``, or longer when the stages are slow."""
@@ -131,7 +135,8 @@ class Lockstep:
         self.counts = LockstepCounts()
         self.health = StageHealth(clock)
         self.health.heard.update(dict.fromkeys(expected, clock()))
-        self._held_for: tuple[str, ...] = ()  # the silent stages re-sends are held for
+        self._held_for: tuple[str, ...] = ()  # the silent stages re-sends are held for (said once)
+        self._held = False  # re-sends were held since the oldest frame was last due
 
     def on_path(self, stage: str) -> bool:
         """Whether a frame's end waits for ``stage``."""
@@ -178,32 +183,44 @@ class Lockstep:
 
     def wait_below(self, limit: int, timeout_s: float, window: int) -> tuple[int, str] | None:
         """Take what arrives until fewer than ``limit`` frames are pending. Returns None when there is room (or on
-        stop), else ``(oldest pending sequence, why)`` once it is late: ``"late"`` (waited its re-send time with
-        every stage answering), ``"back"`` (the stages it was held for report again) or ``"silent"`` (a stage
-        has been silent for :data:`SILENT_GIVE_UP_S`; :meth:`silent_stages` names it)."""
+        stop), else ``(oldest pending sequence, why)`` once it is due a re-send: ``"late"`` (it waited its re-send
+        time with every stage answering: the re-send counts), ``"back"`` (it is overdue, and re-sends were held
+        since it was sent because a stage was not answering: the re-send does not count) or ``"silent"`` (a stage
+        has been silent for :data:`SILENT_GIVE_UP_S`; :meth:`silent_stages` names it).
+
+        Re-sends wait while a stage on the path has not reported for :data:`FRESH_S` (it reports every second):
+        a stage restarted by its supervisor is silent until it serves again, and a frame re-sent before it
+        subscribes would reach it in part."""
         while not self.stop.is_set() and len(self.pending) >= limit:
             oldest = min(self.pending)
-            silent = self.health.silent(self.on_path)
-            if silent:
-                if tuple(sorted(silent)) != self._held_for:
-                    self._held_for = tuple(sorted(silent))
-                    log.warning("replay: %s not answering (no health for %.0f s): holding re-sends until it is back",
-                                ", ".join(self._held_for), max(silent.values()))
-                if max(silent.values()) > SILENT_GIVE_UP_S:
+            quiet = self.health.silent(self.on_path, FRESH_S)
+            if quiet:
+                self._held = True
+                if self._note_silent(quiet) > SILENT_GIVE_UP_S:
                     return oldest, "silent"
-            elif self._held_for:
-                log.warning("replay: %s answering again: re-sending the frames in flight", ", ".join(self._held_for))
-                self._held_for = ()
-                return oldest, "back"
             left = self.pending[oldest].sent + self.health.resend_after(timeout_s, window) - self.clock()
-            if left <= 0 and not silent:
-                return oldest, "late"
+            if left <= 0 and not quiet:
+                why = "back" if self._held else "late"
+                if self._held_for:
+                    log.warning("replay: %s answering again: re-sending the frames in flight",
+                                ", ".join(self._held_for))
+                self._held, self._held_for = False, ()
+                return oldest, why
             try:
                 env = self.inbox.get(timeout=min(max(left, 0.05), 0.2))
             except queue.Empty:
                 continue
             self.take(env)
         return None
+
+    def _note_silent(self, quiet: dict[str, float]) -> float:
+        """Say (once per set) the stages silent for :data:`SILENT_S`; returns the longest silence."""
+        silent = tuple(sorted(n for n, s in quiet.items() if s > SILENT_S))
+        if silent and silent != self._held_for:
+            self._held_for = silent
+            log.warning("replay: %s not answering (no health for %.0f s): holding re-sends until it is back",
+                        ", ".join(silent), max(quiet.values()))
+        return max(quiet.values())
 
     def silent_stages(self) -> str:
         """The stages not answering, for a give-up's reason (``"fuse (no health for 121 s)"``)."""

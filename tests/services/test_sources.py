@@ -1,9 +1,11 @@
 """A second source over real zenoh: a new replay (or a restarted camera) counts its frames from 0 again, and the
-running services take them as new frames, not as duplicates of the first source's."""
+running services take them as new frames, not as duplicates of the first source's, once the first has been quiet
+for ``SESSION_QUIET_S`` (a second replay process takes longer than that to start)."""
 
 from __future__ import annotations
 
 import queue
+import time
 
 from schemas import topics as T
 from services.commands.demo import BEACH, service_specs, wait_listening, wait_ready
@@ -12,6 +14,7 @@ from services.nodes import replay as replay_mod
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.config import load_config
 from services.runtime.router import free_endpoint
+from services.runtime.sessions import SESSION_QUIET_S
 from services.runtime.supervisor import Supervisor
 
 
@@ -28,8 +31,11 @@ def test_a_second_source_starting_again_at_0_is_mapped_not_dropped_as_duplicates
         done: queue.Queue = queue.Queue()
         bus.subscribe([T.DONE], done)
         wait_ready(bus, {s.name for s in specs if s.name != "router"}, sup)
-        runs = [replay_mod.replay(BEACH, bus, rate=None, lockstep=True, max_frames=3, timeout_s=5.0, max_resends=1)
-                for _ in range(2)]  # two sources, each with sequences 0, 1, 2
+        runs = []
+        for _ in range(2):  # two sources, each with sequences 0, 1, 2
+            runs.append(replay_mod.replay(BEACH, bus, rate=None, lockstep=True, max_frames=3, timeout_s=5.0,
+                                          max_resends=1))
+            time.sleep(SESSION_QUIET_S + 0.5)
         answers = []
         while len(answers) < 6:  # the replay has had each; ours may come a moment later
             msg = done.get(timeout=10).decode()

@@ -71,10 +71,11 @@ def test_the_resend_time_follows_the_slowest_stage():
     steps.take(_health("map", 20.0))
     assert steps.health.resend_after(1.0, 2) == RESEND_FACTOR * 0.4 * 2  # 3.2 s, not 1 s, on a slow machine
     assert steps.health.resend_after(10.0, 2) == 10.0
-    clock.t += 3.0
-    assert _one_turn(steps, 2, timeout_s=1.0, window=2) is None  # not late yet: 3.0 < 3.2 s
-    clock.t += 0.3
-    assert _one_turn(steps, 2, timeout_s=1.0, window=2) == (0, "late")
+    for dt, verdict in ((3.0, None), (0.3, (0, "late"))):  # not late at 3.0 s < 3.2 s; late at 3.3 s
+        clock.t += dt
+        steps.take(_health("features", 400.0))  # both still reporting
+        steps.take(_health("map", 20.0))
+        assert _one_turn(steps, 2, timeout_s=1.0, window=2) == verdict
 
 
 def test_a_silent_stage_holds_resends_and_is_named_when_frames_are_given_up():
@@ -89,12 +90,29 @@ def test_a_silent_stage_holds_resends_and_is_named_when_frames_are_given_up():
     assert "record" not in steps.silent_stages() and "features" not in steps.silent_stages()
 
 
-def test_a_stage_back_from_silence_gets_the_frames_at_once():
-    steps, clock = _steps(expected=("fuse",))
-    clock.t += SILENT_S + 1
-    steps.inbox.put(_health("fuse"))  # it answers again (restarted, SIGCONT)
-    first = _wait_with_clock(steps, clock, limit=2, advance=0.0, until=1.0)
-    assert first == (0, "back")
+def test_resends_wait_while_a_stage_is_restarting_and_do_not_count_then():
+    """fuse was killed and is restarting (its health stopped, or it says only "starting"): a due re-send is held
+    (it would reach a stage not yet subscribed); once fuse serves again the overdue frame goes, marked "back"."""
+    steps, clock = _steps(expected=("fuse", "map"))
+    clock.t += 3.0  # overdue for a 1 s re-send time, but neither reported for 3 s
+    assert _one_turn(steps, 2, timeout_s=1.0) is None
+    steps.inbox.put(_starting("fuse"))
+    steps.inbox.put(_health("map"))
+    assert _one_turn(steps, 2, timeout_s=1.0) is None  # alive, not serving: still held
+    steps.inbox.put(_health("fuse"))
+    assert _one_turn(steps, 2, timeout_s=1.0) == (0, "back")
+    steps.sent(0, [])
+    steps.sent(1, [])
+    clock.t += 1.5
+    steps.take(_health("fuse"))
+    steps.take(_health("map"))
+    assert _one_turn(steps, 2, timeout_s=1.0) == (0, "late")  # every stage answers: this one counts
+
+
+def _starting(name: str) -> Envelope:
+    from services.runtime.node import starting_envelope
+
+    return starting_envelope(name, "warming up")
 
 
 def _wait_with_clock(steps: Lockstep, clock: _Clock, *, limit: int, advance: float, until: float):

@@ -398,8 +398,8 @@ def test_an_undecodable_result_is_recorded_counted_and_skipped_by_the_readers(ro
     intruder = Bus(options)
     garbage = b"\x00\x01\x00\x00" + np.random.default_rng(3).integers(0, 256, 300, dtype=np.uint8).tobytes()
     try:
-        done = [codec.make("terrain_msgs/msg/FrameDone", header=codec.header(s * 10**9, "odom"), sequence=s, ok=True)
-                for s in (1, 2)]
+        done = [codec.make("terrain_msgs/msg/FrameDone", header=codec.header(s * 10**9, "odom"), sequence=s,
+                           stage="map", ok=True) for s in (1, 2)]
         intruder.publish(out(T.DONE, done[0], 1, 0.0))
         time.sleep(0.3)
         intruder.publish(Envelope(T.FUSED["bayes"], T.TOPIC_TYPES[T.FUSED["bayes"]], 1, 0.0, garbage))
