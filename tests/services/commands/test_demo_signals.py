@@ -63,7 +63,7 @@ def _finalised(path: Path) -> bool:
         return make_reader(f).get_summary() is not None
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_a_stop_signal_mid_demo_ends_every_service_and_scores_what_ran(tmp_path, sig):
     proc, endpoint = _start_demo(tmp_path)
     time.sleep(2.0)  # a few frames in
@@ -129,6 +129,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # 23 s; the web viewer's page is also checked in tests/services/viewer (slow)
 def test_demo_web_keeps_serving_after_the_run_until_ctrl_c(tmp_path):
     """``--web``: after the last frame the viewer serves on (native gRPC and the web page), until Ctrl-C; then it
     stops and the saved .rrd is complete."""
