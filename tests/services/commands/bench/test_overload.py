@@ -23,7 +23,9 @@ def test_a_live_source_faster_than_the_pipeline_stays_bounded(tmp_path):
     # latency does not grow without limit: the last seconds are not much slower than the first ones (a queue that
     # grew with the backlog would make them 8 s / 30 fps x the deficit slower), and it stays within a few seconds
     lat = r["latency"]
-    assert lat["last_p50_ms"] < max(3 * lat["first_p50_ms"], 1500), lat
+    # (on a loaded machine the first window may map nothing yet: then the absolute bound alone)
+    first = lat["first_p50_ms"] if np.isfinite(lat["first_p50_ms"]) else 0.0
+    assert lat["last_p50_ms"] < max(3 * first, 1500), lat
     assert lat["last_p99_ms"] < 5000, lat
     # memory bounded: no service grows by more than 250 MB during the run (64 queued messages per stage)
     for name, samples in r["rss_mb"].items():
