@@ -306,14 +306,13 @@ def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, extra: M
         codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
         for k, v in {**stats.summary(), **(extra or {})}.items()
     ]
-    status = codec.make(
-        "diagnostic_msgs/msg/DiagnosticStatus",
-        level=1 if stats.warn else 0,  # DiagnosticStatus.WARN / OK
-        name=name,
-        message=stats.last_error or "ok",
-        hardware_id="terrain-fusion",
-        values=values,
-    )
+    return _health_envelope(name, 1 if stats.warn else 0, stats.last_error or "ok", values, stamp_ns)
+
+
+def _health_envelope(name: str, level: int, message: str, values: list, stamp_ns: int) -> Envelope:
+    """One service's ``DiagnosticStatus`` (``level`` 0 OK / 1 WARN) in a ``DiagnosticArray`` on ``diagnostics``."""
+    status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=level, name=name, message=message,
+                        hardware_id="terrain-fusion", values=values)
     msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])
     return out(T.DIAGNOSTICS, msg, 0, time.time())
 
@@ -325,10 +324,7 @@ STARTING = "starting"
 def starting_envelope(name: str, what: str) -> Envelope:
     """The health of a service that is not serving yet (``diagnostics``, level WARN, message ``starting: <what>``):
     a supervisor waiting for it knows it is alive and what it does."""
-    status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=1, name=name, message=f"{STARTING}: {what}",
-                        hardware_id="terrain-fusion", values=[])
-    msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(time.time_ns(), ""), status=[status])
-    return out(T.DIAGNOSTICS, msg, 0, time.time())
+    return _health_envelope(name, 1, f"{STARTING}: {what}", [], time.time_ns())
 
 
 def run(
