@@ -280,18 +280,28 @@ def serve(
     stop: threading.Event | None = None,
 ) -> int:
     """Run ``node`` behind zenoh until stopped (SIGINT/SIGTERM), ``max_messages`` inputs, or ``idle_timeout`` s
-    without input; publishes diagnostics every second. Returns 0."""
-    with stop_on_signals(stop or threading.Event()) as stop:
-        _serve(node, options, stop, max_messages=max_messages, queue_size=queue_size, drop_oldest=drop_oldest,
-               idle_timeout=idle_timeout)
+    without input; publishes diagnostics every second. Returns 0.
+
+    The start (session, codecs, the node's warm-up) runs under the process's own signal handling: ``terrain``
+    takes SIGTERM as Ctrl-C (:func:`services.cli.main`), so a warm-up that compiles kernels for a minute on a
+    cold cache ends at the signal instead of running on to its end. Only serving turns the signals into a stop
+    request, which lets the message in hand finish."""
+    stop = stop or threading.Event()
+    configure_process()  # the node's modules are loaded: limit their thread pools, keep the heap warm
+    bus = Bus(options)
+    try:
+        inbox = _start(node, bus, options, queue_size=queue_size, drop_oldest=drop_oldest)
+        with stop_on_signals(stop):
+            if not stop.is_set():  # stopped (by its owner, in a thread) while it warmed up: nothing to serve
+                _serve(node, bus, inbox, stop, max_messages=max_messages, idle_timeout=idle_timeout)
+    finally:
+        bus.close()
     return 0
 
 
-def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messages: int | None, queue_size: int,
-           drop_oldest: bool, idle_timeout: float | None) -> None:
-    """:func:`serve` within its signal handlers."""
-    configure_process()  # the node's modules are loaded: limit their thread pools, keep the heap warm
-    bus = Bus(options)
+def _start(node: Node, bus: Bus, options: BusOptions, *, queue_size: int, drop_oldest: bool) -> queue.Queue:
+    """Declare the node's publishers, build its codecs, warm it up, then subscribe its inputs and say ready;
+    returns the queue its inputs arrive on."""
     node.listened = bus.has_subscribers
     # before the first frame: publishers declared (and the optional ones' matching status known), message codecs
     # built; lazily, they cost the first frame tens of milliseconds per stage
@@ -307,6 +317,12 @@ def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messag
     node.gate = SessionGate(options.session)
     bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest, admit=_prefilter(node))
     signal_ready()
+    return inbox
+
+
+def _serve(node: Node, bus: Bus, inbox: queue.Queue, stop: threading.Event, *, max_messages: int | None,
+           idle_timeout: float | None) -> None:
+    """:func:`serve` once started, within its signal handlers: the node's loop with its health every second."""
     done = threading.Event()
 
     def heartbeat() -> None:
@@ -317,7 +333,7 @@ def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messag
             if done.wait(DIAGNOSTICS_PERIOD_S):
                 return
 
-    log.info("%s: serving %s on namespace %r", node.name, ", ".join(node.inputs), options.namespace)
+    log.info("%s: serving %s on namespace %r", node.name, ", ".join(node.inputs), bus.options.namespace)
     beat = threading.Thread(target=heartbeat, name=f"{node.name}-health", daemon=True)
     beat.start()
     try:
@@ -329,4 +345,3 @@ def _serve(node: Node, options: BusOptions, stop: threading.Event, *, max_messag
         beat.join()
         node.stats.queue_dropped = bus.dropped
         bus.publish(node.diagnostics(time.time_ns()))
-        bus.close()

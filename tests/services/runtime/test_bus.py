@@ -80,3 +80,45 @@ def test_served_health_keeps_the_stages_own_drops_beside_the_queues(router):
         server.join(timeout=10.0)
         probe.close()
 
+
+
+_SLOW_WARM_UP = """
+import signal, sys, time
+from services.runtime.bus import BusOptions, serve
+from services.runtime.node import Node
+
+class Compiling(Node):
+    name = "compiling"
+    inputs = ("terrain/features",)
+
+    def warm_up(self):
+        print("warming up", flush=True)
+        time.sleep(120)  # a cold cache's kernel compilation
+
+    def handle(self, env):
+        return ()
+
+signal.signal(signal.SIGTERM, signal.default_int_handler)  # as services.cli.main does
+try:
+    serve(Compiling(), BusOptions(mode="client", connect=(sys.argv[1],)))
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+
+
+def test_a_service_still_warming_up_stops_at_sigterm(router):
+    """A warm-up that compiles kernels for a minute on a cold cache once ran on to its end after SIGTERM (the
+    stop request waited for serving): the supervisor killed it after 15 s. It ends at the signal now."""
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", _SLOW_WARM_UP, router], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == "warming up\n"
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 130
+        assert time.monotonic() - t0 < 10.0
+    finally:
+        proc.kill()
