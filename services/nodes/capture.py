@@ -293,6 +293,7 @@ class Capture:
         self._error: BaseException | None = None
         self.delivered: list[tuple[int, int]] = []  # (frame index, newest grabbed index when it was taken)
         self._newest = -1
+        self.clock_ns = 0  # the camera's clock: the latest frame's stamp (its health is stamped on it)
 
     def _grab_loop(self) -> None:
         try:
@@ -331,9 +332,11 @@ class Capture:
             log.warning("capture: %s", self.stats.last_error)
             return
 
-    def diagnostics(self, stamp_ns: int) -> Envelope:
-        """Health as a ``diagnostic_msgs/DiagnosticArray`` on ``diagnostics`` (WARN once frames dropped or lost)."""
-        return diagnostics_envelope(self.name, self.stats, stamp_ns, extra={"device": type(self.device).__name__})
+    def diagnostics(self, wall_ns: int | None = None) -> Envelope:
+        """Health as a ``diagnostic_msgs/DiagnosticArray`` on ``diagnostics`` (WARN once frames dropped or lost),
+        stamped on the camera's clock (its latest frame's stamp), made at wall time ``wall_ns`` (default now)."""
+        return diagnostics_envelope(self.name, self.stats, self.clock_ns, wall_ns=wall_ns,
+                                    extra={"device": type(self.device).__name__})
 
     def run(self) -> CaptureStats:
         """Capture until ``stop``, ``max_frames`` or the end of a file source; returns the stats.
@@ -375,6 +378,7 @@ class Capture:
                     env.source = self.source
                     self.publish(env)
                 first = False
+                self.clock_ns = max(self.clock_ns, frame.stamp_ns)
                 self.stats.published += 1
                 if self.max_frames is not None and self.stats.published >= self.max_frames:
                     break

@@ -318,11 +318,11 @@ class MapNode(Node):
         self.checkpoint.close()
         self.checkpoint = None
 
-    def diagnostics(self, stamp_ns: int) -> Envelope:
+    def diagnostics(self, wall_ns: int | None = None) -> Envelope:
         """The map's health plus its checkpoint's: ``checkpoint`` (``off``, ``on`` or ``stopped: <error>``, then
         level WARN) and ``checkpoint_unsaved_frames`` (frames mapped since it stopped)."""
         state = self.checkpoint_stopped or ("on" if self.checkpoint is not None else "off")
-        env = diagnostics_envelope(self.name, self.stats, stamp_ns,
+        env = diagnostics_envelope(self.name, self.stats, self.clock.now_ns, wall_ns=wall_ns,
                                    extra={"checkpoint": state, "checkpoint_unsaved_frames": str(self.unsaved)})
         if self.checkpoint_stopped:
             status = env.msg.status[0]

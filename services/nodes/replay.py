@@ -116,6 +116,14 @@ class ReplayStats:
     session: int = 0
 
 
+def _left_stamp_ns(envs: list[Envelope]) -> int:
+    """The stamp of a frame's left image (the frame's stamp: :mod:`services.io.frame_groups`), 0 without one."""
+    for e in envs:
+        if e.topic in LEFT and e.data is not None:
+            return codec.header_stamp_ns(e.data, e.typename) or 0
+    return 0
+
+
 class _Sender:
     """A replay's publishing: a frame's envelopes in its session, and in lockstep the re-sends and give-ups
     :class:`~services.nodes.lockstep.Lockstep` calls for."""
@@ -145,9 +153,12 @@ class _Sender:
         if not self.steps.answered:
             raise ReplayTimeout(f"{self.path}: {why}")
         log.warning("replay: %s: giving it up", why)
+        pending = self.steps.pending.get(sequence)
+        stamp_ns = _left_stamp_ns(pending.envelopes) if pending is not None else 0
         self.steps.drop(sequence)
         self.stats.given_up[sequence] = why
-        done = frame_done_msg(sequence, 0, stage="replay", source_time=0.0, ok=False, message=f"given_up: {why}")
+        done = frame_done_msg(sequence, stamp_ns, stage="replay", source_time=0.0, ok=False,
+                              message=f"given_up: {why}")
         self.bus.publish(replace(out(T.DONE, done, sequence, 0.0), source=self.stats.session))
 
     def wait_below(self, limit: int) -> None:

@@ -26,6 +26,7 @@ import logging
 import time
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
+from datetime import datetime
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,7 @@ from services.io.camera_images import camera_image
 from services.io.frames import image_size, size_problem
 from services.io.messages import features_from_msg, model_version_from_msg
 from services.io.rectification import rectifier_of
+from services.runtime.clock import WALL_TIME_KEY
 from services.runtime.config import DEFAULT_MAX_IMAGE_PIXELS
 from services.runtime.node import Envelope, Node, frame_done_msg, out
 from services.viewer.convert import (
@@ -93,6 +95,18 @@ _OVERLAY_OPACITY = 0.85  # class maps over the picture: the class colours are th
 # sand-coloured), so a faint overlay would vanish into the picture; unknown stays transparent
 _POINT_COLOR = (120, 180, 255)
 _UNSEEN_CELL = (50, 50, 50, 255)  # map cells never observed, inside the observed cells' box
+
+
+def _wall_s(text: str | None, msg: Any) -> float:
+    """The wall time (s) a health message was made at: its :data:`~services.runtime.clock.WALL_TIME_KEY` value,
+    else (a service of before it, which stamped its health with the wall clock) its header stamp; 0 when the value
+    does not parse (the rate is then not plotted)."""
+    if text is not None:
+        try:
+            return datetime.fromisoformat(text).timestamp()
+        except ValueError:
+            return 0.0
+    return codec.stamp_ns(msg.header) / 1e9
 
 
 class ViewNode(Node):
@@ -682,10 +696,11 @@ class ViewNode(Node):
         :func:`services.viewer.layout.diagnostic_group`), plus ``throughput/<stage>/rate_hz``: messages per second
         from the ``in`` counter between two reports (thousands for the stages that take the 100 Hz wheel messages:
         the layout plots frames/s end to end apart from them)."""
-        stamp_s = codec.stamp_ns(msg.header) / 1e9
         for status in msg.status:
             stage = "/".join(rr.escape_entity_path_part(p) for p in str(status.name).split("/") if p) or "unnamed"
-            counts = {str(kv.key): number(kv.value) for kv in status.values}
+            texts = {str(kv.key): str(kv.value) for kv in status.values}
+            stamp_s = _wall_s(texts.pop(WALL_TIME_KEY, None), msg)
+            counts = {key: number(value) for key, value in texts.items()}
             for key, value in counts.items():
                 if value is not None:
                     path = f"{self.paths.diagnostics(diagnostic_group(key))}/{stage}/{rr.escape_entity_path_part(key)}"

@@ -21,6 +21,7 @@ import numpy as np
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import DecodeError, SchemaError
+from services.runtime.clock import WALL_TIME_KEY, DataClock, envelope_stamp_ns, wall_time_text
 from services.runtime.sessions import SessionGate, Verdict
 
 log = logging.getLogger(__name__)
@@ -245,6 +246,7 @@ class Node:
         self.listened: Callable[[str], bool] = lambda topic: True
         self.source = 0  # the source session of the inputs (0: none seen)
         self.gate = SessionGate()  # which sessions it takes (behind zenoh: the bus's --session pins one)
+        self.clock = DataClock()  # the data clock: its health and the frames it refuses are stamped on it
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Process one input; return the envelopes to publish."""
@@ -277,17 +279,19 @@ class Node:
             log.warning("%s: a new source session (%08x after %08x): frames seen are forgotten", self.name,
                         env.source, self.source)
             self.new_source()
+            self.clock.reset()
         if env.source and env.topic != T.DIAGNOSTICS:
             self.source = env.source
         return True
 
-    def diagnostics(self, stamp_ns: int) -> Envelope:
-        """This node's health as a ``diagnostic_msgs/DiagnosticArray`` envelope on ``diagnostics``."""
-        return diagnostics_envelope(self.name, self.stats, stamp_ns)
+    def diagnostics(self, wall_ns: int | None = None) -> Envelope:
+        """This node's health as a ``diagnostic_msgs/DiagnosticArray`` envelope on ``diagnostics``, stamped on its
+        data clock, made at wall time ``wall_ns`` (default now)."""
+        return diagnostics_envelope(self.name, self.stats, self.clock.now_ns, wall_ns=wall_ns)
 
 
-def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, extra: Mapping[str, str] | None = None
-                         ) -> Envelope:
+def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, wall_ns: int | None = None,
+                         extra: Mapping[str, str] | None = None) -> Envelope:
     """The health of a service as a ``diagnostic_msgs/DiagnosticArray`` envelope on ``diagnostics``.
 
     Parameters
@@ -298,7 +302,9 @@ def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, extra: M
         Its :meth:`~NodeStats.summary` values (floats with 3 decimals), WARN level when :attr:`~NodeStats.warn`,
         ``last_error`` (else "ok") as the message.
     stamp_ns : int
-        Header stamp.
+        Header stamp: the data clock (:class:`~services.runtime.clock.DataClock`; 0 before any data).
+    wall_ns : int, optional
+        The wall time the health was made at (default now), as :data:`~services.runtime.clock.WALL_TIME_KEY`.
     extra : mapping, optional
         More values after the summary's (e.g. the device of a camera).
     """
@@ -306,11 +312,14 @@ def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, extra: M
         codec.make("diagnostic_msgs/msg/KeyValue", key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
         for k, v in {**stats.summary(), **(extra or {})}.items()
     ]
-    return _health_envelope(name, 1 if stats.warn else 0, stats.last_error or "ok", values, stamp_ns)
+    return _health_envelope(name, 1 if stats.warn else 0, stats.last_error or "ok", values, stamp_ns, wall_ns)
 
 
-def _health_envelope(name: str, level: int, message: str, values: list, stamp_ns: int) -> Envelope:
-    """One service's ``DiagnosticStatus`` (``level`` 0 OK / 1 WARN) in a ``DiagnosticArray`` on ``diagnostics``."""
+def _health_envelope(name: str, level: int, message: str, values: list, stamp_ns: int, wall_ns: int | None = None
+                     ) -> Envelope:
+    """One service's ``DiagnosticStatus`` (``level`` 0 OK / 1 WARN) in a ``DiagnosticArray`` on ``diagnostics``,
+    the wall time last among its values."""
+    values = [*values, codec.make("diagnostic_msgs/msg/KeyValue", key=WALL_TIME_KEY, value=wall_time_text(wall_ns))]
     status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=level, name=name, message=message,
                         hardware_id="terrain-fusion", values=values)
     msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])
@@ -324,7 +333,7 @@ STARTING = "starting"
 def starting_envelope(name: str, what: str) -> Envelope:
     """The health of a service that is not serving yet (``diagnostics``, level WARN, message ``starting: <what>``):
     a supervisor waiting for it knows it is alive and what it does."""
-    return _health_envelope(name, 1, f"{STARTING}: {what}", [], time.time_ns())
+    return _health_envelope(name, 1, f"{STARTING}: {what}", [], 0)  # no data yet: the clock's 0
 
 
 def run(
@@ -346,6 +355,8 @@ def run(
         node.stats.received += 1
         if not node.admit(env):
             continue
+        if env.topic != T.DIAGNOSTICS:
+            node.clock.note(env.sequence, envelope_stamp_ns(env.typename, env.data, env.msg))
         t0 = time.perf_counter()
         try:
             outputs = list(node.handle(env))
@@ -384,8 +395,8 @@ def wrong_type(env: Envelope) -> str | None:
 
 def _refused(node: Node, env: Envelope) -> Envelope:
     """The FrameDone (``ok = false``) by which ``node`` ends the frame of a bad input."""
-    done = frame_done_msg(env.sequence, 0, stage=node.name, source_time=env.source_time, ok=False,
-                          message=f"bad_input: {node.stats.last_error}")
+    done = frame_done_msg(env.sequence, node.clock.frame_ns(env.sequence), stage=node.name,
+                          source_time=env.source_time, ok=False, message=f"bad_input: {node.stats.last_error}")
     return out(T.DONE, done, env.sequence, env.source_time)
 
 

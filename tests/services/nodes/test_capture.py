@@ -7,6 +7,7 @@ import queue
 import threading
 import time
 from collections import Counter, defaultdict
+from datetime import datetime
 from pathlib import Path
 
 import cv2
@@ -187,11 +188,16 @@ def test_camera_that_disappears_is_reported_and_reopened(frames_file, svs_small)
     assert device.opens == 2
     seqs = [e.sequence for e in published if e.topic == T.LEFT_IMAGE]
     assert seqs == list(range(8))  # frame counter continues across the re-open
-    diag = [e for e in published if e.topic == T.DIAGNOSTICS][-1].decode().status[0]
+    health = [e for e in published if e.topic == T.DIAGNOSTICS][-1].decode()
+    diag = health.status[0]
     assert diag.level == 1 and "re-opened" in diag.message
-    assert {kv.key: kv.value for kv in diag.values} == {"grabbed": str(stats.grabbed), "published": "8",
-                                                         "dropped": str(stats.dropped), "lost": "1", "reopened": "1",
-                                                         "bad": "0", "device": "FakeInterleavedDevice"}
+    values = {kv.key: kv.value for kv in diag.values}
+    made = datetime.fromisoformat(values.pop("wall_time")).timestamp()
+    assert abs(made - time.time()) < 60  # the wall time rides along in a field ...
+    last_left = [e for e in published if e.topic == T.LEFT_IMAGE][-1].decode()
+    assert codec.stamp_ns(health.header) == codec.stamp_ns(last_left.header)  # ... stamped on the camera's clock
+    assert values == {"grabbed": str(stats.grabbed), "published": "8", "dropped": str(stats.dropped), "lost": "1",
+                      "reopened": "1", "bad": "0", "device": "FakeInterleavedDevice"}
 
 
 def test_no_camera_exits_nonzero_with_a_clear_message(tmp_path, svs_small, capsys):

@@ -251,6 +251,7 @@ def test_lockstep_gives_up_a_frame_nobody_answers_and_goes_on(router):
     answerer.subscribe([T.LEFT_IMAGE_COMPRESSED], inbox)
     answerer.subscribe([T.DONE], dones)
     stop = threading.Event()
+    stamps: dict[int, int | None] = {}
 
     def answer() -> None:  # a map that answers every frame but 1
         while not stop.is_set():
@@ -258,6 +259,7 @@ def test_lockstep_gives_up_a_frame_nobody_answers_and_goes_on(router):
                 env = inbox.get(timeout=0.1)
             except queue.Empty:
                 continue
+            stamps[env.sequence] = codec.header_stamp_ns(env.data, env.typename)
             if env.sequence != 1:
                 done = codec.make("terrain_msgs/msg/FrameDone", sequence=env.sequence, stage="map", ok=True)
                 answerer.publish(replace(out(T.DONE, done, env.sequence, 0.0), source=env.source))
@@ -276,3 +278,4 @@ def test_lockstep_gives_up_a_frame_nobody_answers_and_goes_on(router):
     assert "for frame 1 after 2 re-sends of 0.3 s" in stats.given_up[1]
     ends = [m for m in (dones.get(timeout=5).decode() for _ in range(3)) if m.stage == "replay"]
     assert [(m.sequence, m.ok) for m in ends] == [(1, False)] and ends[0].message.startswith("given_up: no FrameDone")
+    assert codec.stamp_ns(ends[0].header) == stamps[1] > 0  # a frame given up keeps its stamp (not 1970)
