@@ -239,6 +239,10 @@ class RecordingWriter:
         self.message_count = 0
         self.saved_messages = 0  # messages in complete chunks on disk (the rest wait in the chunk being filled)
         self.payload_bytes = 0
+        self._counts: dict[int, int] = {}  # channel id -> messages written
+        self._topic_info: dict[int, TopicInfo] = {}  # channel id -> its topic as a bag's metadata.yaml names it
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
         self.error: OSError | None = None
         self._closed = False
         self._file: _RecordFile | None = None
@@ -276,10 +280,13 @@ class RecordingWriter:
                 raise RecordingError(f"no schema for {typename}: {exc}", path=self.path, topic=topic) from exc
             schema_id = self._writer.register_schema(name=typename, encoding="ros2msg", data=text.encode())
             self._schemas[typename] = schema_id
+        metadata = _channel_metadata(name, typename)
         channel_id = self._writer.register_channel(
-            topic=name, message_encoding="cdr", schema_id=schema_id, metadata=_channel_metadata(name, typename)
+            topic=name, message_encoding="cdr", schema_id=schema_id, metadata=metadata
         )
         self._channels[name] = (channel_id, typename)
+        self._topic_info[channel_id] = TopicInfo.of_channel(name, typename, "cdr", metadata)
+        self._counts[channel_id] = 0
         return channel_id
 
     def write(
@@ -349,8 +356,18 @@ class RecordingWriter:
             raise self._failed(exc) from exc
         self.message_count += 1
         self.payload_bytes += len(data)
+        self._counts[channel_id] += 1
+        self.first_ns = log_time_ns if self.first_ns is None else min(self.first_ns, log_time_ns)
+        self.last_ns = log_time_ns if self.last_ns is None else max(self.last_ns, log_time_ns)
         if self._file.position != written:  # the chunk (this message included) went out
             self.saved_messages = self.message_count
+
+    def part_stats(self) -> PartStats:
+        """What this file holds so far, as a rosbag2 folder's ``metadata.yaml`` lists a file and its topics."""
+        return PartStats(
+            self.path.name, self.message_count, self.first_ns, self.last_ns,
+            tuple((self._topic_info[c], n) for c, n in self._counts.items()),
+        )
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Add a metadata record, e.g. ``add_metadata("training segment", {"start_ns": ..., "end_ns": ...})``."""
@@ -417,6 +434,201 @@ class RecordingWriter:
                 log.debug("%s: cannot cut the file either", self.path)
         finally:
             f.close()
+
+
+# --------------------------------------------------------------------------------------------------------- rosbag2
+
+BAG_VERSION = 9
+"""``rosbag2_bagfile_information`` version written: 9, Jazzy's (QoS profiles as a YAML list with enum names;
+rosbags' ``Writer.VERSION_LATEST`` and the newest its reader accepts, ``rosbags.rosbag2.reader``: "Version 9:
+Changed QoS metadata serialization and enums")."""
+BAG_ROS_DISTRO = "jazzy"
+"""``ros_distro`` written: the distribution whose bag format (version 9, QoS enum names) the folder follows."""
+BAG_METADATA = "metadata.yaml"
+
+
+@dataclass(frozen=True, slots=True)
+class TopicInfo:
+    """A topic as a rosbag2 ``metadata.yaml`` describes it (``topic_metadata``)."""
+
+    name: str
+    type: str
+    serialization_format: str
+    offered_qos_profiles: str  # the channel's YAML text (empty: none offered)
+    type_description_hash: str
+
+    @classmethod
+    def of_channel(cls, topic: str, typename: str, encoding: str, metadata: Mapping[str, str]) -> TopicInfo:
+        """From an MCAP channel: its topic, schema name, message encoding and rosbag2 channel metadata."""
+        return cls(topic, typename, encoding, metadata.get("offered_qos_profiles", ""),
+                   metadata.get("topic_type_hash", ""))
+
+
+@dataclass(frozen=True, slots=True)
+class PartStats:
+    """One file of a rosbag2 folder as ``metadata.yaml`` lists it: its name, messages, first and last log time (None
+    when empty) and the messages per topic."""
+
+    path: str
+    message_count: int
+    first_ns: int | None
+    last_ns: int | None
+    topics: tuple[tuple[TopicInfo, int], ...]
+
+
+def _qos_list(text: str) -> list[dict[str, Any]]:
+    """A channel's ``offered_qos_profiles`` YAML text as version 9 writes it in ``metadata.yaml`` (a list; enum
+    names, also from a Humble file's integers), through rosbags' own parser and dumper."""
+    from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
+
+    try:
+        return [dict(q) for q in dump_qos_v9(parse_qos(text))]
+    except Exception as exc:  # noqa: BLE001 - a foreign channel's unreadable QoS: listed without profiles
+        log.debug("offered_qos_profiles not read (%s): %r", exc, text[:80])
+        return []
+
+
+def bag_metadata(parts: Sequence[PartStats], *, custom_data: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The ``metadata.yaml`` content of a rosbag2 folder of MCAP ``parts`` (oldest first), field for field as
+    ``ros2 bag record -s mcap`` and rosbags' ``Writer`` write it (version :data:`BAG_VERSION`): the span and count
+    of every message, per topic its metadata and count, per file its span and count, no bag-level compression
+    (the MCAP chunks are zstd-compressed inside each file, as rosbag2's mcap plugin does)."""
+    topics: dict[tuple[str, str], list] = {}
+    for part in parts:
+        for info, n in part.topics:
+            entry = topics.setdefault((info.name, info.type), [info, 0])
+            entry[1] += n
+    firsts = [p.first_ns for p in parts if p.first_ns is not None and p.message_count]
+    lasts = [p.last_ns for p in parts if p.last_ns is not None and p.message_count]
+    start = min(firsts, default=0)
+    files = []
+    for p in parts:
+        empty = p.first_ns is None or not p.message_count
+        files.append({
+            "path": p.path,
+            "starting_time": {"nanoseconds_since_epoch": 0 if empty else p.first_ns},
+            "duration": {"nanoseconds": 0 if empty else max(0, p.last_ns - p.first_ns)},
+            "message_count": p.message_count,
+        })
+    return {"rosbag2_bagfile_information": {
+        "version": BAG_VERSION,
+        "storage_identifier": "mcap",
+        "relative_file_paths": [p.path for p in parts],
+        "duration": {"nanoseconds": max(0, max(lasts, default=start) - start)},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": sum(p.message_count for p in parts),
+        "topics_with_message_count": [
+            {
+                "topic_metadata": {
+                    "name": info.name,
+                    "type": info.type,
+                    "serialization_format": info.serialization_format,
+                    "offered_qos_profiles": _qos_list(info.offered_qos_profiles),
+                    "type_description_hash": info.type_description_hash,
+                },
+                "message_count": n,
+            }
+            for info, n in topics.values()
+        ],
+        "compression_format": "",
+        "compression_mode": "",
+        "files": files,
+        "custom_data": dict(custom_data) if custom_data else {"recorded_by": LIBRARY},
+        "ros_distro": BAG_ROS_DISTRO,
+    }}
+
+
+def write_bag_metadata(folder: str | Path, parts: Sequence[PartStats], **kwargs: Any) -> Path:
+    """Write ``folder/metadata.yaml`` for ``parts`` (:func:`bag_metadata`), as rosbags' ``Writer`` dumps it (ruamel
+    safe dumper, block style) and atomically (a temporary file renamed over it: a crash leaves the old one or the
+    new one, never half of one). Returns its path; ``OSError`` when the disk refuses it."""
+    folder = Path(folder)
+    yaml = YAML(typ="safe")
+    yaml.default_flow_style = False
+    text = StringIO()
+    yaml.dump(bag_metadata(parts, **kwargs), text)
+    path = folder / BAG_METADATA
+    tmp = path.with_suffix(".yaml.tmp")
+    tmp.write_text(text.getvalue(), "utf8")
+    tmp.replace(path)
+    return path
+
+
+def part_stats_of(path: str | Path) -> PartStats:
+    """What an MCAP file on disk holds, for ``metadata.yaml``: from its summary's statistics when it has them, else
+    (a file cut by a kill) from one pass over its messages, up to the cut.
+
+    Raises
+    ------
+    RecordingError
+        For a file that is not MCAP or cannot be read.
+    """
+    path = Path(path)
+    with open(path, "rb") as f:
+        summary = read_summary(f)
+    stats = summary.statistics if summary is not None else None
+    if stats is not None:
+        infos = {cid: TopicInfo.of_channel(ch.topic, summary.schemas[ch.schema_id].name if ch.schema_id in
+                                           summary.schemas else "", ch.message_encoding, ch.metadata)
+                 for cid, ch in summary.channels.items()}
+        counts = tuple((infos[cid], n) for cid, n in stats.channel_message_counts.items() if cid in infos)
+        empty = stats.message_count == 0
+        return PartStats(path.name, stats.message_count, None if empty else stats.message_start_time,
+                         None if empty else stats.message_end_time, counts)
+    per: dict[tuple[str, str], int] = {}
+    first = last = None
+    count = 0
+    for m in Recording(path, "mcap", topics=None, start_ns=None, end_ns=None, remap=None).messages():
+        per[(m.source, m.typename)] = per.get((m.source, m.typename), 0) + 1
+        first = m.log_time_ns if first is None else min(first, m.log_time_ns)
+        last = m.log_time_ns if last is None else max(last, m.log_time_ns)
+        count += 1
+    topics = tuple((TopicInfo.of_channel(t, ty, "cdr", _channel_metadata(t, ty)), n) for (t, ty), n in per.items())
+    return PartStats(path.name, count, first, last, topics)
+
+
+def bag_info(folder: str | Path) -> dict[str, Any]:
+    """A rosbag2 folder's ``metadata.yaml`` (its ``rosbag2_bagfile_information``); {} when it is missing or does not
+    read."""
+    try:
+        info = YAML(typ="safe").load((Path(folder) / BAG_METADATA).read_text())["rosbag2_bagfile_information"]
+    except Exception as exc:  # noqa: BLE001 - missing, unreadable, not YAML, not a bag's
+        log.debug("%s: no readable %s: %s", folder, BAG_METADATA, exc)
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+_PART_INDEX = re.compile(r"_(\d+)\.mcap$")
+
+
+def _part_index(path: Path) -> tuple[int, str]:
+    """Where a bag's file goes among its files: ``<name>_<N>.mcap`` by N (the bag-split convention), else last."""
+    m = _PART_INDEX.search(path.name)
+    return (int(m.group(1)), path.name) if m else (1 << 62, path.name)
+
+
+def bag_parts(folder: str | Path) -> list[Path]:
+    """The MCAP files of a rosbag2 folder, oldest first: those its ``metadata.yaml`` lists (``relative_file_paths``,
+    the missing ones warned and left out), then any other ``*.mcap`` in it by its ``_<N>`` index (a part a crash
+    left before the metadata named it)."""
+    folder = Path(folder)
+    listed = [folder / Path(str(name)).name for name in bag_info(folder).get("relative_file_paths") or []]
+    for p in listed:
+        if not p.exists():
+            log.warning("%s: %s lists %s, which is missing: its messages are not read", folder, BAG_METADATA, p.name)
+    parts = [p for p in listed if p.exists()]
+    known = set(parts)
+    parts += sorted((p for p in folder.glob("*.mcap") if p not in known and p.is_file()), key=_part_index)
+    return parts
+
+
+def mcap_bag(folder: str | Path) -> bool:
+    """Whether ``folder`` is a rosbag2 folder of plain MCAP files (storage ``mcap``, no bag-level compression), read
+    with this module's own MCAP reader (a part cut by a crash reads up to its cut); others go through rosbags."""
+    info = bag_info(folder)
+    if str(info.get("storage_identifier", "")) != "mcap" or str(info.get("compression_mode") or "") not in ("", "none"):
+        return False
+    return all(p.suffix == ".mcap" for p in bag_parts(folder))
 
 
 # --------------------------------------------------------------------------------------------------------- reading
@@ -735,7 +947,7 @@ class Recording:
         RecordingError
             On a corrupted record (after delivering every message before it) or an unreadable file.
         """
-        if self.format == "mcap":
+        if self.format == "mcap" or (self.format == "rosbag2" and mcap_bag(self.path)):
             return self._mcap_messages()
         return self._rosbags_messages()
 
@@ -779,8 +991,9 @@ class Recording:
             return f"record (opcode 0x{head[0]:02x}) of {length} bytes cut after {size - offset - _RECORD_HEADER}"
         return None
 
-    def _open_chunk(self, chunk: Chunk, offset: int) -> list:
-        """The records of ``chunk`` (at byte ``offset``), CRC checked; RecordingError naming it if it is damaged."""
+    def _open_chunk(self, chunk: Chunk, offset: int, path: Path) -> list:
+        """The records of ``chunk`` (at byte ``offset`` of ``path``), CRC checked; RecordingError naming it if it is
+        damaged."""
         try:
             return breakup_chunk(chunk, validate_crc=True)
         except Exception as exc:  # ZstdError, CRCValidationError, lz4 errors, short data
@@ -788,27 +1001,34 @@ class Recording:
                 f"corrupted {chunk.compression or 'uncompressed'} chunk ({len(chunk.data)} bytes, times "
                 f"{chunk.message_start_time}..{chunk.message_end_time}): {exc}; `terrain recover` keeps the "
                 "messages of the other chunks",
-                path=self.path,
+                path=path,
                 offset=offset,
             ) from exc
 
-    def _stopped_at(self, f: Any, offset: int, size: int, count: int, exc: Exception) -> None:
-        """The reader stopped at byte ``offset``: record the truncation (a cut file), or raise for a corrupted one."""
+    def _stopped_at(self, f: Any, offset: int, size: int, count: int, exc: Exception, path: Path) -> None:
+        """The reader stopped at byte ``offset`` of ``path``: record the truncation (a cut file), or raise for a
+        corrupted one."""
         reason = self._classify_stop(f, offset, size, exc)
         if reason is None:
-            raise RecordingError(f"corrupted record: {exc}", path=self.path, offset=offset) from exc
+            raise RecordingError(f"corrupted record: {exc}", path=path, offset=offset) from exc
         if offset <= len(MCAP_MAGIC):
-            raise RecordingError(f"truncated before the MCAP header: {reason}", path=self.path) from exc
+            raise RecordingError(f"truncated before the MCAP header: {reason}", path=path) from exc
         self.truncation = Truncation(offset=offset, file_size=size, messages=count, reason=reason)
-        log.warning("%s: truncated at byte %d of %d (%s); %d messages read before the cut", self.path, offset, size,
+        log.warning("%s: truncated at byte %d of %d (%s); %d messages read before the cut", path, offset, size,
                     reason, count)
 
     def _mcap_messages(self) -> Iterator[RecordedMessage]:
-        """Every message of an MCAP file in file order, read with the streaming reader up to a cut (see
-        :attr:`truncation`); chunks outside the time range are skipped unread when the summary allows."""
-        path, size = self.path, self.path.stat().st_size
+        """Every message of an MCAP file, or of each MCAP file of a rosbag2 folder in turn (:func:`bag_parts`), in
+        file order; see :meth:`_mcap_file_messages`."""
         self.truncation = None
         self.metadata = []
+        for path in bag_parts(self.path) if self.path.is_dir() else [self.path]:
+            yield from self._mcap_file_messages(path)
+
+    def _mcap_file_messages(self, path: Path) -> Iterator[RecordedMessage]:
+        """Every message of one MCAP file in file order, read with the streaming reader up to a cut (see
+        :attr:`truncation`); chunks outside the time range are skipped unread when the summary allows."""
+        size = path.stat().st_size
         schemas: dict[int, Schema] = {}
         channels: dict[int, tuple[str, str, str, Any] | None] = {}
         count = 0
@@ -867,13 +1087,13 @@ class Recording:
                 except StopIteration:
                     return
                 except Exception as exc:  # EndOfFile, struct.error, McapError ...: where it stopped tells which
-                    self._stopped_at(f, offset, size, count, exc)
+                    self._stopped_at(f, offset, size, count, exc, path)
                     return
                 rec_offset, offset = offset, f.tell()
                 if isinstance(rec, Chunk):
                     if may_skip and not self._spans_range(rec.message_start_time, rec.message_end_time):
                         continue
-                    for r in self._open_chunk(rec, rec_offset):
+                    for r in self._open_chunk(rec, rec_offset, path):
                         yield from handle(r, rec_offset)
                 elif isinstance(rec, Metadata):
                     self.metadata.append((rec.name, dict(rec.metadata)))
@@ -1034,12 +1254,16 @@ def _continued(path: Path) -> list[Path]:
 
 
 def recording_parts(path: str | Path) -> list[Path]:
-    """Every file of one recorded run, oldest first: the parts a restarted recorder continued (``<stem>.crashed-N
-    .mcap``, named by each file's ``continues``) before ``path``; for a split run (``path`` itself absent)
-    ``<stem>_0000.mcap`` ... each with the parts it continues. ``[path]`` for any other recording (a bag, a
-    rosbag2 folder, a missing path)."""
+    """Every file of one recorded run, oldest first: a rosbag2 folder of MCAP files (the results of ``terrain
+    demo``) its files (:func:`bag_parts`: its splits and a restarted recorder's continuations are its next parts);
+    for a bare MCAP file the parts a restarted recorder continued (``<stem>.crashed-N.mcap``, named by each file's
+    ``continues``) before ``path``; for a split run (``path`` itself absent) ``<stem>_0000.mcap`` ... each with the
+    parts it continues. ``[path]`` for any other recording (a bag, a rosbag2 folder of sqlite3, a missing path)."""
     path = Path(path)
-    if path.is_dir() or path.suffix not in (".mcap", ""):
+    if path.is_dir():
+        parts = bag_parts(path) if (path / BAG_METADATA).is_file() and mcap_bag(path) else []
+        return parts or [path]
+    if path.suffix not in (".mcap", ""):
         return [path]
     parts = [path] if path.exists() else _split_parts(path)
     if not parts:
@@ -1063,6 +1287,16 @@ def recording_start_ns(path: str | Path) -> int | None:
 
 
 __all__ = [
+    "BAG_METADATA",
+    "BAG_VERSION",
+    "PartStats",
+    "TopicInfo",
+    "bag_info",
+    "bag_metadata",
+    "bag_parts",
+    "mcap_bag",
+    "part_stats_of",
+    "write_bag_metadata",
     "RecordedMessage",
     "Recording",
     "RecordingError",

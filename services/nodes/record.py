@@ -1,17 +1,27 @@
-"""``record`` service: zenoh → MCAP, storing each message's CDR bytes as received (no re-encoding).
+"""``record`` service: zenoh → a rosbag2 folder of MCAP files (or one bare MCAP file), storing each message's CDR
+bytes as received (no re-encoding).
 
-Log time is the message's header stamp (for ``tf2_msgs/TFMessage`` the first transform's stamp), else the time of
-receipt; publish time is the source's wall time carried with the message. The default topics are the pipeline's
-inputs as received (images, camera_info, odometry, ``tf_static``, ``tf``, labels), the patch-wise classes, the fused
-patches, the map topics, ``terrain/done`` and diagnostics; disparity, point clouds, pixel-wise class images and
-features only with ``--all`` or ``--topics``. Files can be split by size or by time into ``<name>_0000.mcap`` ...;
-each file starts with a ``terrain record`` metadata record (start time, namespace, topics, part).
+One clock: log time is the message's header stamp (for ``tf2_msgs/TFMessage`` the first transform's stamp), and
+publish time is the log time too (the recording's clock, the camera's on a live run; the source's wall time each
+message carries stays on the bus, where latency is measured). A message without a stamp (none, or 0: a refused
+frame's ``FrameDone`` of an older service) is logged at the latest data log time, as health is, never at 1970. The
+default topics are the pipeline's inputs as received (images, camera_info, odometry, ``tf_static``, ``tf``,
+labels), the patch-wise classes, the fused patches, the map topics, ``terrain/done`` and diagnostics; disparity,
+point clouds, pixel-wise class images and features only with ``--all`` or ``--topics``.
+
+An output without the ``.mcap`` suffix is a rosbag2 folder as ``ros2 bag record -s mcap -o <name>`` writes it:
+``<name>/metadata.yaml`` and ``<name>/<name>_0.mcap``, split by size or by time into ``<name>_1.mcap`` ...
+(:class:`SplitRecorder`); an output ``FILE.mcap`` is one bare file, split into ``FILE_0000.mcap`` .... Each file
+starts with a ``terrain record`` metadata record (start time, namespace, topics, part).
+
+A re-sent message (the same topic, sequence, session and bytes: lockstep re-sends refused or slow frames) is
+recorded once and counted (:attr:`RecordStats.duplicates`).
 
 ``/tf`` from odometry: an odometry message (``nav_msgs/Odometry``) is also written as the ``tf`` transform it
 states (``odom`` → ``base_link`` at its stamp, :func:`schemas.geometry.odometry_transform`), at the same log time,
-unless the run has delivered a ``tf`` transform for that parent → child pair (a foreign ``/tf`` passes through as
-it came, and from then on that pair is not derived), so that Foxglove and RViz place ``base_link``, and through
-``tf_static`` the cameras, in ``odom``.
+once per (parent, child, stamp), unless the run has delivered a ``tf`` transform for that parent → child pair (a
+foreign ``/tf`` passes through as it came, and from then on that pair is not derived), so that Foxglove and RViz
+place ``base_link``, and through ``tf_static`` the cameras, in ``odom``.
 
 In log-time order: messages of one frame come from several services, so a frame's results can arrive after the next
 frame's inputs; each message is held up to ``HOLD_S`` seconds (or until the log time has moved ``REORDER_NS`` past
@@ -19,12 +29,14 @@ it) and written in log-time order, so chunks do not overlap in time (``rerun mca
 ranges) and readers see one ordered stream.
 
 Crash safety: the current chunk is closed and written out every ``FLUSH_S`` seconds (and whenever it reaches
-``CHUNK_BYTES``), so a recorder killed mid-run leaves a file readable up to its last flush: at most about
-``FLUSH_S + HOLD_S`` (two seconds) of messages is lost (``services.io.recording`` reads a truncated file up to the
-last complete chunk). A restarted recorder does not overwrite the file a killed one left: that file is moved aside
-as ``<stem>.crashed-N.mcap`` and, when it was cut (no footer: a killed recorder's), the new file continues it: its
-``terrain record`` metadata names it (``continues``), so the readers (:func:`services.io.recording.recording_parts`,
-:func:`services.io.results.read_results`) read every part of the run, oldest first.
+``CHUNK_BYTES``), and a folder's ``metadata.yaml`` rewritten with it, so a recorder killed mid-run leaves a
+recording readable up to its last flush: at most about ``FLUSH_S + HOLD_S`` (two seconds) of messages is lost
+(``services.io.recording`` reads a truncated file up to the last complete chunk). A restarted recorder does not
+overwrite what a killed one left: in a folder it writes the next part (``<name>_<N+1>.mcap``, its ``terrain record``
+metadata naming the cut part it ``continues``) and lists both; a bare file is moved aside as
+``<stem>.crashed-N.mcap`` and, when it was cut (no footer: a killed recorder's), the new file continues it. The
+readers (:func:`services.io.recording.recording_parts`, :func:`services.io.results.read_results`) read every part
+of the run, oldest first.
 
 A full disk (or any ``OSError`` writing, flushing or closing) stops the recording, not the recorder: one ERROR names
 the file and the error, the file is kept readable up to its last complete chunk (and ends with a ``recording
@@ -48,7 +60,8 @@ import logging
 import queue
 import threading
 import time
-from collections import deque
+import zlib
+from collections import OrderedDict, deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,12 +70,17 @@ from schemas import codec
 from schemas import topics as T
 from schemas.geometry import odometry_transform, tf_message
 from services.io.recording import (
+    BAG_METADATA,
     CONTINUES_KEY,
     MCAP_MAGIC,
     RECORD_METADATA,
+    PartStats,
     RecordingError,
     RecordingWriteError,
     RecordingWriter,
+    bag_parts,
+    part_stats_of,
+    write_bag_metadata,
 )
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import Envelope, Node, NodeStats, out
@@ -128,40 +146,57 @@ def _stamp_ns(msg: object) -> int | None:
     return codec.stamp_ns(header)
 
 
-def log_time_ns(env: Envelope, received_ns: int) -> int:
-    """The header stamp of ``env`` (TFMessage: its first transform's), else ``received_ns``.
+def stamp_of(env: Envelope) -> int | None:
+    """The header stamp of ``env`` in ns (TFMessage: its first transform's); None when it has none, it is negative,
+    or the payload does not decode (warned).
 
-    A payload that does not decode is recorded anyway, at its receipt time. The stamp is read from the bytes when
-    the type has a header in front (nothing decoded: the wheels' IMU alone are 400 messages a second).
+    The stamp is read from the bytes when the type has a header in front (nothing decoded: the wheels' IMU alone
+    are 400 messages a second).
     """
     if env.msg is None and env.data is not None:
         stamp = codec.header_stamp_ns(env.data, env.typename)
         if stamp is not None:
-            return received_ns if stamp < 0 else stamp
+            return stamp if stamp >= 0 else None
     try:
         msg = env.decode()
     except Exception as exc:  # noqa: BLE001 - record what arrived, even if we cannot read it
-        log.warning("record: %s: cannot decode %s (%s); recording it at receipt time", env.topic, env.typename, exc)
-        return received_ns
+        log.warning("record: %s: cannot decode %s (%s); recording it at the recording's clock", env.topic,
+                    env.typename, exc)
+        return None
     stamp = _stamp_ns(msg)
     if stamp is None and env.typename == "tf2_msgs/msg/TFMessage" and len(msg.transforms):
         stamp = _stamp_ns(msg.transforms[0])
-    return received_ns if stamp is None or stamp < 0 else stamp
+    return stamp if stamp is not None and stamp >= 0 else None
+
+
+def log_time_ns(env: Envelope, received_ns: int) -> int:
+    """The header stamp of ``env`` (:func:`stamp_of`), else ``received_ns``."""
+    stamp = stamp_of(env)
+    return received_ns if stamp is None else stamp
 
 
 ODOMETRY = T.TOPIC_TYPES[T.ODOM]
 TF_MESSAGE = T.TOPIC_TYPES[T.TF]
 
 
+DERIVED_KEPT = 4096
+"""(parent, child, stamp) of the ``tf`` derived last, kept to derive each one once (a re-sent frame's odometry
+derives nothing): over an hour of a 1 Hz traverse, over two minutes of a 30 Hz camera."""
+
+
 class OdometryTf:
-    """The ``tf`` envelopes that recorded odometry states, for the parent → child pairs no ``tf`` has delivered."""
+    """The ``tf`` envelopes that recorded odometry states, for the parent → child pairs no ``tf`` has delivered,
+    one per (parent, child, stamp): an odometry recorded again (a lockstep re-send, a restarted source) derives no
+    second ``tf`` at a stamp (tf2's ``TF_REPEATED_DATA``)."""
 
     def __init__(self) -> None:
         self.delivered: set[tuple[str, str]] = set()  # (parent, child) pairs a tf message of the run carried
+        self.derived: OrderedDict[tuple[str, str, int], None] = OrderedDict()  # the latest DERIVED_KEPT
 
     def derive(self, env: Envelope) -> Envelope | None:
-        """The ``tf`` envelope stating ``env``'s pose when it is an odometry of an undelivered pair, else None;
-        a ``tf`` envelope's pairs are noted. A payload that does not decode derives nothing."""
+        """The ``tf`` envelope stating ``env``'s pose when it is an odometry of an undelivered pair at a stamp not
+        derived yet, else None; a ``tf`` envelope's pairs are noted. A payload that does not decode derives
+        nothing."""
         if env.typename not in (ODOMETRY, TF_MESSAGE):
             return None
         try:
@@ -173,6 +208,12 @@ class OdometryTf:
             return None
         if (msg.header.frame_id, msg.child_frame_id) in self.delivered:
             return None
+        key = (msg.header.frame_id, msg.child_frame_id, codec.stamp_ns(msg.header))
+        if key in self.derived:
+            return None
+        self.derived[key] = None
+        if len(self.derived) > DERIVED_KEPT:
+            self.derived.popitem(last=False)
         return out(T.TF, tf_message([odometry_transform(msg)]), env.sequence, env.source_time)
 
 
@@ -185,6 +226,8 @@ inputs 2 s after frame N's, before frame N's results)."""
 
 HELD_HEALTH = 256
 """Health messages kept while no data has come (the oldest go first): about 30 s of nine services' heartbeats."""
+SEEN_KEPT = 1 << 16
+"""Messages remembered to record a re-sent one once (about two minutes of a 30 Hz run's every topic)."""
 
 
 @dataclass
@@ -195,7 +238,9 @@ class RecordStats:
     per topic in the files (both kinds) and the files (in order); once a write failed, ``stopped`` says why and
     ``dropped`` counts by reason (``disk_full``, ``write_error``) the messages not written (those of the chunk lost
     with the failed write included); ``foreign`` counts the messages of another session than a pinned run's, kept
-    out (``--session``)."""
+    out (``--session``); ``duplicates`` the exact re-sends recorded once (the same topic, sequence, session and
+    bytes: a lockstep re-send of a frame, a restarted stage's same answer); ``bag`` is the rosbag2 folder written
+    (None for a bare ``.mcap``)."""
 
     messages: int = 0
     derived: int = 0
@@ -207,6 +252,8 @@ class RecordStats:
     stopped: str = ""
     undecodable: dict[str, int] = field(default_factory=dict)
     foreign: int = 0
+    duplicates: int = 0
+    bag: Path | None = None
 
 
 def _ended(path: Path) -> bool:
@@ -235,13 +282,30 @@ def drop_reason(exc: OSError) -> str:
     return "disk_full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "write_error"
 
 
+def _move_folder_aside(folder: Path) -> Path:
+    """Move ``folder`` to ``<name>.crashed-N`` (the first free N); returns where."""
+    n = 0
+    while (aside := folder.with_name(f"{folder.name}.crashed-{n}")).exists():
+        n += 1
+    folder.rename(aside)
+    return aside
+
+
 class SplitRecorder:
-    """Writes envelopes to one MCAP file, or to ``<stem>_0000.mcap``, ``<stem>_0001.mcap`` ... when splitting.
+    """Writes envelopes to a rosbag2 folder (``<name>/metadata.yaml``, ``<name>/<name>_0.mcap``, ``_1.mcap`` ... when
+    splitting), or to one bare MCAP file (``path`` ending ``.mcap``; ``<stem>_0000.mcap`` ... when splitting).
+
+    A folder is what ``ros2 bag record -s mcap -o <name>`` writes: its ``metadata.yaml``
+    (:func:`services.io.recording.bag_metadata`) is rewritten at each part's opening and closing, at each flush and
+    at the end, so a killed recorder leaves a folder every reader opens. A restarted recorder that finds a killed
+    one's folder (its last part cut: no footer) continues it with the next part (``<name>_<N+1>.mcap``, its ``terrain
+    record`` metadata's ``continues`` naming the cut one) and lists both; a finished recording's folder there is
+    moved aside as ``<name>.crashed-N``.
 
     Parameters
     ----------
     path : Path
-        Output file (``.mcap``).
+        Output folder (a rosbag2 bag), or file (``.mcap``).
     namespace : str
         Namespace under which topics are written (``rover/terrain/done``; ``tf_static`` stays global).
     topics : sequence of str
@@ -260,6 +324,13 @@ class SplitRecorder:
         if split_ns is not None and split_ns <= 0:
             raise ValueError(f"split time must be positive, got {split_ns} ns")
         self.path = Path(path)
+        self.folder = None if self.path.suffix == ".mcap" else self.path  # a rosbag2 bag, as ros2 bag record -o
+        self._base = 0  # the first part index this recorder writes (after a killed recorder's parts, in a folder)
+        self._parts: list[PartStats] = []  # the parts closed (and a killed recorder's), for metadata.yaml
+        self._continues = ""  # the killed recorder's cut part this one's first part continues (in a folder)
+        self._seen: OrderedDict[tuple[str, int, int, int, int], None] = OrderedDict()
+        self._held_data: list[tuple[Envelope, int, bool]] = []  # (env, received, stamped 0) before any data
+        self._metadata_error = ""
         self.namespace = namespace
         self.topics = tuple(topics)
         self.split_bytes, self.split_ns = split_bytes, split_ns
@@ -277,66 +348,169 @@ class SplitRecorder:
         self._drop_reason = "write_error"
 
     def _part_path(self, index: int) -> Path:
+        if self.folder is not None:  # the bag-split convention: <name>_0.mcap, <name>_1.mcap ...
+            return self.folder / f"{self.folder.name}_{self._base + index}.mcap"
         if not self.splitting:
             return self.path
         return self.path.with_name(f"{self.path.stem}_{index:04d}{self.path.suffix or '.mcap'}")
 
+    def _claim_folder(self) -> None:
+        """Before the first part: a killed recorder's folder is continued (its parts kept and listed, the new parts
+        numbered after them), a finished recording's moved aside (class docstring)."""
+        folder = self.folder
+        parts = bag_parts(folder) if folder.is_dir() else []
+        if parts and _ended(parts[-1]):
+            aside = _move_folder_aside(folder)
+            log.warning("record: %s exists (an earlier, finished recording): moved to %s", folder, aside)
+            parts = []
+        elif parts:
+            for part in parts:
+                try:
+                    self._parts.append(part_stats_of(part))
+                except (RecordingError, OSError) as exc:  # listed empty: the readers say what it holds
+                    log.warning("record: %s: %s", part, exc)
+                    self._parts.append(PartStats(part.name, 0, None, None, ()))
+            indices = [int(i) for p in parts if (i := p.stem.rpartition("_")[2]).isdigit()]
+            self._base = max(indices, default=len(parts) - 1) + 1
+            self._continues = parts[-1].name
+            log.warning("record: %s was cut (left by a killed recorder): continued by %s", parts[-1],
+                        self._part_path(0).name)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.stats.bag = folder
+
     def _open(self) -> RecordingWriter:
-        """The next file: a killed recorder's file there is moved aside and continued (module docstring)."""
+        """The next file: a killed recorder's file there is moved aside and continued (module docstring); in a
+        folder, the next part (class docstring)."""
         index = len(self.stats.files)
-        path = self._part_path(index)
-        cut = path.exists() and path.stat().st_size > 0 and not _ended(path)
-        aside = _move_aside(path)
-        if aside is not None and cut:
-            log.warning("record: %s was cut (left by a killed recorder): moved to %s, continued by the new %s",
-                        path, aside, path.name)
-        elif aside is not None:
-            log.warning("record: %s exists (an earlier, finished recording): moved to %s", path, aside)
+        continues = ""
+        if self.folder is not None:
+            if index == 0:
+                self._claim_folder()
+                continues = self._continues
+            path = self._part_path(index)
+        else:
+            path = self._part_path(index)
+            cut = path.exists() and path.stat().st_size > 0 and not _ended(path)
+            aside = _move_aside(path)
+            if aside is not None and cut:
+                log.warning("record: %s was cut (left by a killed recorder): moved to %s, continued by the new %s",
+                            path, aside, path.name)
+                continues = aside.name
+            elif aside is not None:
+                log.warning("record: %s exists (an earlier, finished recording): moved to %s", path, aside)
         writer = RecordingWriter(path, chunk_size=CHUNK_BYTES)
         self.stats.files.append(path)
         writer.add_metadata(RECORD_METADATA, {
             "started": self.started,
             "namespace": self.namespace,
             "topics": ",".join(self.topics),
-            "part": str(index),
+            "part": str(self._base + index),
             "split_bytes": str(self.split_bytes or ""),
             "split_ns": str(self.split_ns or ""),
-            CONTINUES_KEY: aside.name if aside is not None and cut else "",
+            CONTINUES_KEY: continues,
         })
         self._first_ns = None
         log.info("record: writing %s", path)
+        self._write_metadata(writer)
         return writer
+
+    def _write_metadata(self, writer: RecordingWriter | None = None) -> None:
+        """Rewrite the folder's ``metadata.yaml``: the closed parts and the open one (``writer``, else the current
+        one) as they stand; a disk that refuses it is said once, never raised (no-op for a bare file)."""
+        if self.folder is None or not self.stats.files:
+            return
+        writer = writer or self._writer
+        parts = self._parts + ([writer.part_stats()] if writer is not None else [])
+        try:
+            write_bag_metadata(self.folder, parts)
+        except OSError as exc:
+            if not self._metadata_error:
+                log.error("record: cannot write %s: %s", self.folder / BAG_METADATA, exc)
+            self._metadata_error = str(exc)
+
+    def _part_closed(self, stats: PartStats | None = None) -> None:
+        """The current part is closed (``stats``: as its writer counted; None: as read back from the file, after a
+        failed write); listed once in ``metadata.yaml``."""
+        if self.folder is None or not self.stats.files:
+            return
+        path = self.stats.files[-1]
+        if any(p.path == path.name for p in self._parts):
+            return
+        if stats is None:
+            try:
+                stats = part_stats_of(path)
+            except (RecordingError, OSError) as exc:
+                log.warning("record: %s: %s", path, exc)
+                stats = PartStats(path.name, 0, None, None, ())
+        self._parts.append(stats)
+        self._write_metadata()
+
+    def _first_time(self, env: Envelope) -> bool:
+        """Whether ``env`` is not an exact re-send of a message recorded (the same topic, sequence, session and
+        bytes, among the last :data:`SEEN_KEPT`); a re-send is counted in :attr:`RecordStats.duplicates`."""
+        data = env.encode()
+        key = (env.topic, env.sequence, env.source, len(data), zlib.crc32(data))
+        if key in self._seen:
+            self.stats.duplicates += 1
+            return False
+        self._seen[key] = None
+        if len(self._seen) > SEEN_KEPT:
+            self._seen.popitem(last=False)
+        return True
 
     def write(self, env: Envelope, *, received_ns: int | None = None) -> None:
         """Record one envelope's CDR bytes as they are.
 
         Data messages are logged at their header stamp. Health (``diagnostics``, stamped with the wall clock, which
-        the message keeps) is logged at the latest data log time, so a replayed run's file stays on the
-        recording's clock (and a live run's on the camera's); health that comes before any data waits for it.
-        An odometry is followed by the ``tf`` it states (see the module docstring), at its log time."""
+        the message keeps) and a message without a stamp (none, or 0) are logged at the latest data log time, so a
+        replayed run's file stays on the recording's clock (and a live run's on the camera's); those that come
+        before any data wait for it. An exact re-send of a recorded message is recorded once (counted
+        ``duplicates``). An odometry is followed by the ``tf`` it states (see the module docstring), at its log
+        time, once per stamp."""
         received_ns = time.time_ns() if received_ns is None else received_ns
         accepted = T.ACCEPTED_TYPES.get(env.topic)
         if accepted is not None and env.typename not in accepted:  # an intruder's type must not claim our topic
             self._skip(env.topic, f"{env.typename} is not a type of this topic ({' or '.join(accepted)})")
             return
+        if not self._first_time(env):
+            return
         if env.topic == T.DIAGNOSTICS or (env.topic in CHECKED_TOPICS and not self._decodes(env)):
             self._at_the_clock(env, received_ns)
             return
-        t = log_time_ns(env, received_ns)
+        t = stamp_of(env)
+        if t is None or (t == 0 and not self._zero_is_data()):  # at the recording's clock, never at 1970
+            self._at_the_clock(env, received_ns, zero=t == 0)
+            return
         self._data_ns = t if self._data_ns is None else max(self._data_ns, t)
         while self._held:
             self._hold(self._held.popleft()[0], t)
+        held, self._held_data = self._held_data, []
+        for before, _, zero in held:  # a stamp of 0 is the clock's start when the recording's clock starts there
+            self._hold_data(before, 0 if zero and t <= REORDER_NS else t)
+        self._hold_data(env, t)
+        self._release()
+
+    def _zero_is_data(self) -> bool:
+        """Whether a stamp of 0 is the recording's clock (a replay of a traverse stamped from 0, whose first frame
+        is at 0: the recording's clock is within ``REORDER_NS`` of it) rather than an unset stamp (a refused
+        frame's ``FrameDone`` of an older service, a ``tf_static`` stamped 0 on a live run)."""
+        return self._data_ns is not None and self._data_ns <= REORDER_NS
+
+    def _hold_data(self, env: Envelope, t: int) -> None:
+        """Hold a data message at log time ``t`` and the ``tf`` it states (odometry), at the same log time."""
         self._hold(env, t)
         derived = self._odometry_tf.derive(env)
         if derived is not None:
             self._hold(derived, t, derived=True)
-        self._release()
 
-    def _at_the_clock(self, env: Envelope, received_ns: int) -> None:
-        """Hold ``env`` at the latest data log time (health, an undecodable result); before any data, until some
-        comes."""
+    def _at_the_clock(self, env: Envelope, received_ns: int, *, zero: bool = False) -> None:
+        """Hold ``env`` at the latest data log time (health, an undecodable result, a message without a stamp or
+        stamped 0: ``zero``); before any data, until some comes."""
         if self._data_ns is None:
-            self._held.append((env, received_ns))
+            if env.topic == T.DIAGNOSTICS:
+                self._held.append((env, received_ns))
+            else:
+                self._held_data.append((env, received_ns, zero))
             return
         self._hold(env, self._data_ns)
         if env.topic != T.DIAGNOSTICS:
@@ -385,12 +559,12 @@ class SplitRecorder:
         if self._first_ns is None:
             self._first_ns = t
         data = env.encode()
-        publish_ns = int(env.source_time * 1e9) if env.source_time > 0 else t
         topic = self._full_topics.get(env.topic)
         if topic is None:  # validated once per topic (the wheels' IMU alone are 400 messages a second)
             topic = self._full_topics[env.topic] = T.topic(env.topic, self.namespace)
         try:
-            self._writer.write_raw(topic, env.typename, data, log_time_ns=t, publish_time_ns=publish_ns)
+            # publish time on the data clock too (the log time): the wall clock of the source stays on the bus
+            self._writer.write_raw(topic, env.typename, data, log_time_ns=t, publish_time_ns=t)
         except RecordingWriteError as exc:  # a full disk: the recording stops, the recorder goes on
             self._stop_writing(exc, t)
             self._drop(1)
@@ -413,6 +587,7 @@ class SplitRecorder:
             if full or late:
                 writer, self._writer = self._writer, None
                 writer.close()
+                self._part_closed(writer.part_stats())
         if self._writer is None:
             self._writer = self._open()
 
@@ -422,6 +597,7 @@ class SplitRecorder:
         reason = self._drop_reason = drop_reason(exc.os_error)
         self.stats.stopped = str(exc)
         self._writer = None
+        self._part_closed()
         self._drop(exc.lost_messages)
         at = "" if t is None else f" (log time {t * 1e-9:.3f} s)"
         log.error("record: %s%s; the recorder goes on without writing, counting what comes as dropped.%s",
@@ -449,13 +625,17 @@ class SplitRecorder:
             self._writer.flush()
         except RecordingWriteError as exc:
             self._stop_writing(exc)
+            return
+        self._write_metadata()
 
     def close(self) -> None:
         """Finish the current file (idempotent); health that never saw data is written at its receipt time. A
         failed write (now or before) is said and counted, never raised."""
         self._release(everything=True)
-        while self._held:
-            env, received_ns = self._held.popleft()
+        held = sorted([*self._held, *((e, r) for e, r, _ in self._held_data)], key=lambda item: item[1])
+        self._held.clear()
+        self._held_data.clear()
+        for env, received_ns in held:
             self._write(env, received_ns)
         if self._writer is not None:
             writer, self._writer = self._writer, None
@@ -463,11 +643,14 @@ class SplitRecorder:
                 writer.close()
             except RecordingWriteError as exc:
                 self._stop_writing(exc)
+            else:
+                self._part_closed(writer.part_stats())
 
 
 def _health_of(health: NodeStats, stats: RecordStats) -> None:
     """The recorder's health from what it wrote: in, bad (skipped), dropped by reason once it stopped writing."""
     health.received = stats.messages
+    health.duplicates = stats.duplicates
     undecodable = sum(stats.undecodable.values())
     health.bad = sum(stats.skipped.values()) + undecodable
     health.dropped = sum(stats.dropped.values())
@@ -585,8 +768,12 @@ def main(args: argparse.Namespace) -> int:
                        max_messages=args.max_messages, idle_timeout=args.idle_timeout, duration_s=args.duration,
                        stop=stop)
     derived = f" and {stats.derived} tf from odometry" if stats.derived else ""
+    bag = f" of the rosbag2 folder {stats.bag}" if stats.bag is not None else ""
     print(f"terrain record: {stats.messages} messages{derived} ({stats.payload_bytes / 1e6:.1f} MB) in "
-          f"{len(stats.files)} file(s): {', '.join(str(f) for f in stats.files)}")
+          f"{len(stats.files)} file(s){bag}: {', '.join(str(f) for f in stats.files)}")
+    if stats.duplicates:
+        print(f"terrain record: {stats.duplicates} exact re-sends (the same topic, sequence, session and bytes: "
+              "re-sent frames) recorded once")
     for topic, n in sorted(stats.per_topic.items()):
         print(f"  {T.topic(topic, options.namespace)}: {n}")
     if stats.stopped:

@@ -91,7 +91,7 @@ def test_recorded_bytes_are_identical_and_stamped(router, tmp_path):
         head = msg.transforms[0].header if m.topic in (T.TF_STATIC, T.TF) else msg.header
         assert m.log_time_ns == codec.stamp_ns(head)  # header stamps (tf, tf_static: the first transform's)
         assert m.log_time_ns in (0, 10**9, 2 * 10**9)  # the traverse's frames 0..2 (tf_static: frame 0)
-        assert abs(m.publish_time_ns / 1e9 - t_pub) < 1e-3
+        assert m.publish_time_ns == m.log_time_ns  # one clock: the data clock, not the source wall time
     tfs = [m.decode().transforms[0] for m in back if m.topic == T.TF]
     assert [(t.header.frame_id, t.child_frame_id) for t in tfs] == [("odom", "base_link")] * 3
     assert [codec.stamp_ns(t.header) for t in tfs] == [codec.stamp_ns(e.decode().header) for e in odoms]
