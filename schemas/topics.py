@@ -23,7 +23,9 @@ from schemas.errors import UnknownTopicError
 __all__ = [
     "ACCEPTED_TYPES",
     "CLASS",
+    "CLASS_IDS",
     "CLASS_IMAGE",
+    "CLASS_OVERLAY",
     "CLASS_LEARNED",
     "DEFAULT_NAMESPACE",
     "DIAGNOSTICS",
@@ -51,6 +53,7 @@ __all__ = [
     "MAP_OCCUPANCY",
     "MODALITIES",
     "ODOM",
+    "PATCH_CLOUD",
     "POINTS",
     "RIGHT_CAMERA_INFO",
     "RIGHT_IMAGE",
@@ -59,6 +62,8 @@ __all__ = [
     "RIGHT_IMAGE_RECT_COLOR",
     "RIGHT_IMAGE_RECT_COLOR_COMPRESSED",
     "RIGHT_IMAGE_RECT_COMPRESSED",
+    "ROS_IMAGE_SOURCES",
+    "ROS_IMAGE_TOPICS",
     "TF",
     "TF_STATIC",
     "TOPIC_TYPES",
@@ -123,6 +128,19 @@ LEARN_MODEL = "terrain/learn/model"
 """The learner's model after each features frame (``ModelVersion``)."""
 CLASS_LEARNED = f"terrain/class/{LEARNED}"
 """Patch-wise posteriors of the learned head (``PatchClasses``, ``model_version`` set)."""
+ROS_IMAGE_SOURCES: dict[str, str] = {**CLASS, LEARNED: CLASS_LEARNED, **FUSED}
+"""The patch classes drawn as standard messages for Foxglove (``services.nodes.ros_images``): each modality's, the
+learned head's and each fusion method's ``PatchClasses`` topic, by source name."""
+CLASS_IDS: dict[str, str] = {name: f"{t}/ids" for name, t in ROS_IMAGE_SOURCES.items()}
+"""Per source its class ids over the left image (``Image`` mono8, the left image's size; 255 = no patch)."""
+CLASS_OVERLAY: dict[str, str] = {name: f"{t}/overlay/compressed" for name, t in ROS_IMAGE_SOURCES.items()}
+"""Per source the class colours blended over the left image (``CompressedImage`` JPEG; image_transport's name for
+the compressed stream of ``<source>/overlay``, which is not sent raw)."""
+PATCH_CLOUD = "terrain/patches/points2"
+"""Every patch of a frame as a point at its ground cell centre with ``class_<source>`` (uint8) and
+``confidence_<source>`` (float32) fields per source (``PointCloud2``)."""
+ROS_IMAGE_TOPICS: tuple[str, ...] = (*CLASS_IDS.values(), *CLASS_OVERLAY.values(), PATCH_CLOUD)
+"""Every topic ``services.nodes.ros_images`` publishes."""
 MAP_STREAMS: tuple[str, ...] = (*FUSION_METHODS, "block")
 """What the map may integrate: a fused stream, or the block classifier's own (in place of a fused output)."""
 
@@ -175,6 +193,9 @@ TOPIC_TYPES: dict[str, str] = {
     **{name: "terrain_msgs/msg/ClassImage" for name in CLASS_IMAGE.values()},
     **{name: _PATCH_CLASSES for name in FUSED.values()},
     CLASS_LEARNED: _PATCH_CLASSES,
+    **{name: _IMAGE for name in CLASS_IDS.values()},
+    **{name: "sensor_msgs/msg/CompressedImage" for name in CLASS_OVERLAY.values()},
+    PATCH_CLOUD: "sensor_msgs/msg/PointCloud2",
     LEARN_MODEL: "terrain_msgs/msg/ModelVersion",
     MAP: "grid_map_msgs/msg/GridMap",
     MAP_OCCUPANCY: "nav_msgs/msg/OccupancyGrid",

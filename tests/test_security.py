@@ -357,6 +357,7 @@ def _outputs_by_service() -> dict[str, set[str]]:
     from services.nodes.learn import LearnNode
     from services.nodes.learned import LearnedClassifyNode
     from services.nodes.mapping import MapNode
+    from services.nodes.ros_images import RosImagesNode
     from services.nodes.view import ViewNode
     from services.runtime.config import LearnSection, MapSection
 
@@ -367,6 +368,8 @@ def _outputs_by_service() -> dict[str, set[str]]:
               *(ClassifyNode(models, m) for m in STREAM_MODALITIES)]
     out = {node.name: _stage_outputs(node) for node in stages}
     out["view"] = {*ViewNode.outputs, *ViewNode.optional_outputs, T.DIAGNOSTICS}
+    ros_images = RosImagesNode(T.ROS_IMAGE_SOURCES)
+    out["ros_images"] = {*ros_images.outputs, *ros_images.optional_outputs, T.DIAGNOSTICS}
     out["record"] = {T.DIAGNOSTICS}
     out["replay"] = {*SOURCE_TOPICS, T.DONE, T.DIAGNOSTICS}
     out["capture"] = {*SOURCE_TOPICS, T.DISPARITY, T.DIAGNOSTICS}

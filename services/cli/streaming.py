@@ -111,6 +111,7 @@ def _service(sub: argparse._SubParsersAction) -> None:
     _router(services)
     add_capture(services)
     _view(services)
+    _ros_images(services)
 
 
 def _stage(sub: argparse._SubParsersAction, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -225,6 +226,25 @@ def _view(sub: argparse._SubParsersAction) -> None:
     add_view_arguments(v)
     add_bus_arguments(v, connect_flag="--zenoh-connect")
     add_input_remap(v)
+
+
+def _ros_images(sub: argparse._SubParsersAction) -> None:
+    p = command(sub, "ros-images", "services.nodes.ros_images:main_cli",
+                "the classes as standard ROS messages for Foxglove: class-id images, JPEG overlays, a patch cloud",
+                doc="services.nodes.ros_images")
+    p.add_argument("--config", type=Path, help="pipeline.toml (its [fuse] methods; default: the bundled settings)")
+    add_models(p)
+    p.add_argument("--modalities", nargs="+", choices=T.MODALITIES, metavar="M",
+                   help="the modalities the stream runs (default: the bundle's)")
+    p.add_argument("--methods", nargs="+", choices=T.FUSION_METHODS, metavar="M",
+                   help="the fusion methods it runs (default: [fuse] methods)")
+    p.add_argument("--learned", action="store_true", help="also the learned head (terrain/class/learned)")
+    p.add_argument("--jpeg-quality", type=int, default=75, metavar="Q", help="of the overlays (default 75)")
+    p.add_argument("--max-messages", type=int, help="stop after this many inputs")
+    p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
+    p.add_argument("--live", action="store_true", help="live source: drop the oldest queued input when behind")
+    add_bus_arguments(p)
+    add_input_remap(p)
 
 
 def add_input_remap(parser: argparse.ArgumentParser) -> None:

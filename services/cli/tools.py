@@ -17,7 +17,7 @@ CLASSIFIERS = ("mog", "logistic", "mlp", "gbt")
 INPUT_KINDS = ("auto", "gray", "colour")
 """``terrain train --input``: ``services.commands.tools.train.INPUT_CHOICES`` (a test checks)."""
 CERT_SERVICES = ("capture", "replay", "features", "classify_color", "classify_texture", "classify_range",
-                 "classify_block", "classify_learned", "fuse", "map", "learn", "record", "view")
+                 "classify_block", "classify_learned", "fuse", "map", "learn", "record", "view", "ros_images")
 """``terrain certs --names`` default: one identity per service (``services.commands.tools.certs.SERVICES``)."""
 SECRETS_DIR = REPO_ROOT / "deploy" / "secrets"
 """``terrain certs --out`` default (git-ignored)."""

@@ -135,9 +135,13 @@ def service_specs(
         specs.append(ServiceSpec("learn", ["service", "learn", *stage]))
         specs.append(ServiceSpec("classify_learned", ["service", "classify", "--modality", T.LEARNED, *stage]))
     if record is not None:
+        # the classes as standard messages for Foxglove (services.nodes.ros_images), recorded; off the lockstep path
+        sources = ["--modalities", *modalities, *(["--learned"] if learning else [])]
+        specs.append(ServiceSpec("ros_images", ["service", "ros-images", *sources, *common, *(["--live"] if live
+                                                                                                  else [])]))
         # the recorder's defaults plus the patch features, whose pixel → patch ids score the run against its labels
         skipped = set() if record_wheels else {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
-        topics = [*(t for t in DEFAULT_TOPICS if t not in skipped), T.FEATURES]
+        topics = [*(t for t in DEFAULT_TOPICS if t not in skipped), T.FEATURES, *T.ROS_IMAGE_TOPICS]
         specs.append(
             ServiceSpec(
                 "record",

@@ -53,8 +53,13 @@ def test_constants():
     assert TOPIC_TYPES[topics.MAP_CELLS] == "terrain_msgs/msg/MapCells"
     assert TOPIC_TYPES[topics.LEFT_IMAGE_COMPRESSED] == "sensor_msgs/msg/CompressedImage"
     assert TOPIC_TYPES[topics.LEFT_DEPTH] == "sensor_msgs/msg/CompressedImage"
-    assert len(TOPIC_TYPES) == 47  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera, the view's
-    # shown frames
+    assert len(TOPIC_TYPES) == 64  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera, the view's
+    # shown frames, and for Foxglove 8 class-id images, 8 overlays and the patch cloud
+    assert TOPIC_TYPES[topics.CLASS_IDS["bayes"]] == "sensor_msgs/msg/Image"
+    assert topics.CLASS_IDS["bayes"] == "terrain/fused/bayes/ids"
+    assert topics.CLASS_OVERLAY["learned"] == "terrain/class/learned/overlay/compressed"
+    assert TOPIC_TYPES[topics.CLASS_OVERLAY["color"]] == "sensor_msgs/msg/CompressedImage"
+    assert TOPIC_TYPES[topics.PATCH_CLOUD] == "sensor_msgs/msg/PointCloud2"
     assert TOPIC_TYPES[topics.LEFT_IMAGE_RECT_COLOR] == "sensor_msgs/msg/Image"
     assert TOPIC_TYPES[topics.RIGHT_IMAGE_RECT_COMPRESSED] == "sensor_msgs/msg/CompressedImage"
     assert TOPIC_TYPES[topics.LEARN_MODEL] == "terrain_msgs/msg/ModelVersion"

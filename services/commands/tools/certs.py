@@ -5,9 +5,10 @@ Writes, into ``--out DIR`` (default ``deploy/secrets``, which git ignores):
 - ``ca.pem`` / ``ca.key`` — a self-signed certificate authority (EC P-256, 825 days); keep ``ca.key`` offline.
 - ``<name>.pem`` / ``<name>.key`` for ``router`` and every service ``terrain demo`` runs, by the name it runs it
   under (:data:`SERVICES`: ``capture``, ``replay``, ``features``, ``classify_<modality>`` for color, texture,
-  range, block and learned, ``fuse``, ``map``, ``learn``, ``record``, ``view``): signed by the CA, common name = the
-  service name (the router's access-control subjects match ``cert_common_names``, and each service may put only its
-  own outputs), subject alternative names ``IP:127.0.0.1`` and ``DNS:localhost`` plus any ``--host`` (the router's
+  range, block and learned, ``fuse``, ``map``, ``learn``, ``record``, ``view``, ``ros_images``): signed by the CA,
+  common name = the service name (the router's access-control subjects match ``cert_common_names``, and each
+  service may put only its own outputs), subject alternative names ``IP:127.0.0.1`` and ``DNS:localhost`` plus
+  any ``--host`` (the router's
   certificate must name the address clients connect to).
 - ``passwords`` — the router's ``user:password`` dictionary (``transport/auth/usrpwd/dictionary_file``), one random
   password per service; ``<name>.json5`` — each service's zenoh client configuration (TLS with its certificate,
@@ -53,7 +54,8 @@ __all__ = [
 
 CLASSIFIERS: tuple[str, ...] = tuple(f"classify_{m}" for m in (*T.MODALITIES, T.LEARNED))
 """The classifiers' names, as ``terrain demo`` runs them (``terrain service classify --modality <m>``)."""
-SERVICES: tuple[str, ...] = ("capture", "replay", "features", *CLASSIFIERS, "fuse", "map", "learn", "record", "view")
+SERVICES: tuple[str, ...] = ("capture", "replay", "features", *CLASSIFIERS, "fuse", "map", "learn", "record", "view",
+                             "ros_images")
 """Common names of the service certificates (and their usrpwd user names): every service ``terrain demo`` runs
 (``services.commands.demo.service_specs``) but the router, which has its own, and the sources."""
 SOURCES: tuple[str, ...] = ("capture", "replay")
@@ -200,10 +202,10 @@ def client_config(name: str, out: Path, password: str, *, connect: str = DEFAULT
 
 def service_command(name: str) -> str:
     """The ``terrain service`` command line of a certificate name: ``classify --modality color`` for
-    ``classify_color``, else the name."""
+    ``classify_color``, else the name (``ros-images`` for ``ros_images``)."""
     if name in CLASSIFIERS:
         return f"classify --modality {name.removeprefix('classify_')}"
-    return name
+    return name.replace("_", "-")
 
 
 def _write_private(path: Path, text: str) -> None:
