@@ -3,8 +3,9 @@
 Per frame: left and right images (JPEG ``CompressedImage``), camera_info for both (the right one's P carries
 −fx·baseline), odometry with dead-reckoning drift (pose covariance zero, "not known": the drift is a deterministic
 scale and heading error, not noise, so it has no variance to state), ground-truth labels of the left image (mono8
-PNG) and ground-truth depth (16-bit PNG, millimetres); ``tf_static`` base_link → both optical frames once at the
-start; metadata ``terrain_traverse`` with the training segment and the full scene configuration, so that the same
+PNG) and ground-truth depth (16-bit PNG, millimetres); ``tf_static`` base_link → both optical frames (and, with
+the wheels, base_link → each wheel's IMU frame) once at the start, so every frame a message names has a transform;
+metadata ``terrain_traverse`` with the training segment and the full scene configuration, so that the same
 configuration regenerates the file byte for byte. With ``--wheels``, what each of the four wheels feels
 (:func:`pipeline.beach.wheels.wheel_tracks`): its leg's ``sensor_msgs/Imu`` at 100 Hz (linear acceleration only:
 gravity + the terrain's vibration; orientation and rates "not provided", covariance[0] = -1 as REP 145 says) and its
@@ -18,6 +19,7 @@ import json
 import logging
 import time
 import tomllib
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +27,7 @@ from tqdm import tqdm
 
 from pipeline.beach.config import BeachConfig
 from pipeline.beach.traverse import BeachFrame, BeachTraverse
-from pipeline.beach.wheels import WheelTrack, wheel_tracks
+from pipeline.beach.wheels import ROVER_WHEELS, WheelTrack, wheel_tracks
 from pipeline.proprio.wheel_signals import IMU_RATE_HZ, SENSOR_NOISE
 from schemas import codec
 from schemas import topics as T
@@ -120,6 +122,28 @@ def _imu_msg(stamp_ns: int, frame_id: str, vertical: float) -> object:
     )
 
 
+def wheel_frame(wheel: str) -> str:
+    """The frame of a wheel's IMU and state messages (``front_left_wheel``)."""
+    return f"{wheel}_wheel"
+
+
+def static_transforms(frame: BeachFrame, wheels: Iterable[str] = ()) -> list:
+    """``tf_static``'s transforms at the first frame: base_link → both optical frames and base_link → the frame of
+    each of ``wheels`` at its contact point (:data:`~pipeline.beach.wheels.ROVER_WHEELS`, on the ground plane of
+    base_link, axes as base_link's)."""
+    tfs = [
+        transform_stamped(frame.base_to_left, stamp_ns=frame.stamp_ns, frame_id="base_link", child_frame_id=LEFT_FRAME),
+        transform_stamped(frame.base_to_right, stamp_ns=frame.stamp_ns, frame_id="base_link",
+                          child_frame_id=RIGHT_FRAME),
+    ]
+    for name in wheels:
+        mount = np.eye(4)
+        mount[:2, 3] = ROVER_WHEELS[name]
+        tfs.append(transform_stamped(mount, stamp_ns=frame.stamp_ns, frame_id="base_link",
+                                     child_frame_id=wheel_frame(name)))
+    return tfs
+
+
 def write_wheels(writer: RecordingWriter, tracks: dict[str, WheelTrack], samples: slice, *, namespace: str) -> None:
     """The wheels' IMU samples ``samples`` (and a WheelState at every 10th) of :func:`wheel_tracks`, in time order."""
     topics = {name: (T.topic(T.WHEEL_IMU[name], namespace), T.topic(T.WHEEL_STATE[name], namespace))
@@ -127,7 +151,7 @@ def write_wheels(writer: RecordingWriter, tracks: dict[str, WheelTrack], samples
     n = len(next(iter(tracks.values())).time_s)
     for i in range(*samples.indices(n)):
         for name, track in tracks.items():
-            frame_id, stamp = f"{name}_wheel", round(track.time_s[i] * 1e9)
+            frame_id, stamp = wheel_frame(name), round(track.time_s[i] * 1e9)
             writer.write(topics[name][0], _imu_msg(stamp, frame_id, float(track.vibration[i])))
             if i % STATE_EVERY == STATE_EVERY - 1:
                 recent = slice(i - STATE_EVERY + 1, i + 1)
@@ -158,15 +182,7 @@ def synthesize(config: BeachConfig, out: Path, *, namespace: str = T.DEFAULT_NAM
         frames = tqdm(traverse, total=len(traverse), desc="render", unit="frame", leave=False, disable=not progress)
         for i, frame in enumerate(frames):
             if i == 0:
-                tfs = [
-                    transform_stamped(
-                        frame.base_to_left, stamp_ns=frame.stamp_ns, frame_id="base_link", child_frame_id=LEFT_FRAME
-                    ),
-                    transform_stamped(
-                        frame.base_to_right, stamp_ns=frame.stamp_ns, frame_id="base_link", child_frame_id=RIGHT_FRAME
-                    ),
-                ]
-                writer.write(T.TF_STATIC, tf_message(tfs), log_time_ns=frame.stamp_ns)
+                writer.write(T.TF_STATIC, tf_message(static_transforms(frame, tracks)), log_time_ns=frame.stamp_ns)
             write_frame(writer, frame, namespace=namespace, baseline=config.baseline)
             if tracks:  # the samples from this frame up to the next one
                 write_wheels(writer, tracks, slice(i * per_frame, (i + 1) * per_frame), namespace=namespace)

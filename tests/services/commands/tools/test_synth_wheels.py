@@ -53,3 +53,36 @@ def test_the_wheels_of_schemas_and_of_the_beach_are_the_same():
     from pipeline.beach.wheels import ROVER_WHEELS
 
     assert tuple(ROVER_WHEELS) == T.WHEELS
+
+
+def _named_frames_and_parents(path: Path) -> tuple[set[str], dict[str, str]]:
+    """Every ``header.frame_id`` a message of ``path`` names, and each child frame's parent on ``/tf``,
+    ``/tf_static`` and in odometry (its frame → its child frame, what an odometry node broadcasts), read with
+    rosbags' reader and Jazzy's own types."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    named: set[str] = set()
+    parents: dict[str, str] = {}
+    with AnyReader([path], default_typestore=store) as reader:
+        for connection, _, raw in reader.messages():
+            try:
+                msg = store.deserialize_cdr(raw, connection.msgtype)
+            except KeyError:  # our own types (rover_msgs, terrain_msgs): not Jazzy's
+                msg = codec.decode(raw, connection.msgtype)
+            for t in [*getattr(msg, "transforms", ()), *([msg] if hasattr(msg, "child_frame_id") else [])]:
+                parents[t.child_frame_id] = t.header.frame_id
+            if hasattr(msg, "header"):
+                named.add(msg.header.frame_id)
+    return named - {""}, parents
+
+
+@pytest.mark.parametrize("which", ["synthesised", pytest.param("bundled", marks=pytest.mark.slow)])
+def test_every_frame_a_message_names_has_a_transform_to_the_tree(which, with_wheels):
+    """The wheels' IMU frames (``front_left_wheel`` ...) had no transform: a tf2 listener could place no sample."""
+    from services.runtime.paths import REPO_ROOT
+
+    named, parents = _named_frames_and_parents(with_wheels if which == "synthesised" else
+                                               REPO_ROOT / "recordings" / "beach.mcap")
+    roots = set(parents.values()) - set(parents)
+    assert roots == {"odom"}, parents  # one tree, rooted at odom (REP 105)
+    assert named <= set(parents) | roots, named - set(parents) - roots
+    assert {f"{w}_wheel" for w in T.WHEELS} <= named
