@@ -7,7 +7,7 @@ from pathlib import Path
 
 from schemas import topics as T
 from services.cli.flags import add_bus_arguments, add_recording, add_remap, add_time_range, command
-from services.runtime.bus_flags import DEFAULT_ROUTER, RERUN_GRPC_PORT, WEB_VIEWER_PORT
+from services.runtime.bus_flags import DEFAULT_ROUTER, RERUN_GRPC_PORT, WEB_VIEWER_PORT, add_ros2_argument
 from services.runtime.paths import RESULTS_DIR
 
 
@@ -38,6 +38,7 @@ def _demo(sub: argparse._SubParsersAction) -> None:
                    help="frames in flight in lockstep (default 3: the stages overlap successive frames; 1 = one at "
                    "a time)")
     d.add_argument("--no-rrd", action="store_true", help="do not write results/<name>.rrd")
+    add_ros2_argument(d)
     add_live_view(d)
     d.add_argument("--linger", type=float, default=None, metavar="S",
                    help="with --view/--web: keep serving S seconds after the run (default: until Ctrl-C; 0: stop)")
@@ -53,6 +54,7 @@ def _up(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--record", type=Path, help="also record to this MCAP")
     u.add_argument("--save-rrd", type=Path, help="also run the Rerun sink, saving to this .rrd")
     u.add_argument("--live", action="store_true", help="live source: stages drop stale frames (newest wins)")
+    add_ros2_argument(u)
     add_live_view(u)
     add_input_remap(u)
 
@@ -122,6 +124,7 @@ def _stage(sub: argparse._SubParsersAction, name: str, help_text: str) -> argpar
     p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
     p.add_argument("--live", action="store_true", help="live source: drop the oldest queued input when behind")
     add_bus_arguments(p)
+    add_ros2_argument(p)
     add_input_remap(p)
     p.set_defaults(stage=name)
     return p
@@ -156,6 +159,7 @@ def _replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--linger", type=float, default=0.5, metavar="S",
                    help="seconds to keep the session open after the last frame (default 0.5)")
     add_bus_arguments(p)
+    add_ros2_argument(p)
 
 
 def _record(sub: argparse._SubParsersAction) -> None:

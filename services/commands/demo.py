@@ -94,6 +94,7 @@ def service_specs(
     record_wheels: bool = True,
     models: Path | None = None,
     session: int = 0,
+    ros2: int | None = None,
 ) -> list[ServiceSpec]:
     """The router, the processing services and the optional recorder and viewer, as supervised processes.
 
@@ -115,11 +116,13 @@ def service_specs(
     to every processing stage as ``--models`` (None: each takes its config's ``models``). ``session`` (non-zero:
     the run's replay's) pins every service to that source session (``--session``,
     :mod:`services.runtime.sessions`): another client's messages are refused and counted, never a reset.
+    ``ros2`` (a ROS 2 domain id) gives every processing stage ``--ros2 DOMAIN`` (:mod:`services.runtime.ros2`).
     """
     remaps = [arg for item in remap for arg in ("--remap", item)]
     remaps += ["--session", f"{session:08x}"] if session else []
     common = ["--connect", endpoint, *remaps] + (["--config", str(config_path)] if config_path else [])
     stage = common + (["--models", str(models)] if models is not None else []) + (["--live"] if live else [])
+    stage += ["--ros2", str(ros2)] if ros2 is not None else []
     classifiers = tuple(f"classify_{m}" for m in modalities)
     upstream_of_map = ("features", *classifiers, "fuse")
     specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint], restart_with=upstream_of_map)]
@@ -518,7 +521,7 @@ def run_demo(args: argparse.Namespace) -> int:
     specs = service_specs(endpoint, args.config, models.modalities_, record=mcap_out, rrd=rrd_out,
                           live_view=live_view, checkpoint_dir=checkpoint, models=config.models,
                           learning=learning_runs(config, BundleInfo.of(models).class_names), record_wheels=False,
-                          session=session)
+                          session=session, ros2=getattr(args, "ros2", None))
     supervisor = Supervisor(specs, log_dir=results / f"{name}_logs")
     print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")
     supervisor.start()
@@ -614,7 +617,8 @@ def _replay_demo(args: argparse.Namespace, supervisor: Supervisor, specs: list[S
     bus = None
     try:
         wait_listening(endpoint, supervisor)
-        bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
+        bus = Bus(BusOptions(mode="client", connect=(endpoint,), ros2_domain=getattr(args, "ros2", None)),
+                  node_name="replay")
         names = [s.name for s in specs if s.name != "router"]
         wait_ready(bus, set(names), supervisor)
         t_ready = time.perf_counter()
@@ -733,7 +737,7 @@ def run_up(args: argparse.Namespace) -> int:
     specs = service_specs(
         endpoint, args.config, models.modalities_, record=args.record, rrd=args.save_rrd, live=args.live,
         checkpoint_dir=checkpoint, remap=args.bus_remap, live_view=live_view, models=config.models,
-        learning=learning_runs(config, BundleInfo.of(models).class_names),
+        learning=learning_runs(config, BundleInfo.of(models).class_names), ros2=getattr(args, "ros2", None),
     )
     supervisor = Supervisor(specs, log_dir=REPO_ROOT / "results" / "up_logs")
     supervisor.start()

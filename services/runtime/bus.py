@@ -25,6 +25,7 @@ from schemas import codec
 from schemas import topics as T
 from services.runtime.node import Envelope, Node, run, starting_envelope
 from services.runtime.process import configure_process
+from services.runtime.ros2 import Ros2Mirror
 from services.runtime.sessions import SessionGate
 from services.runtime.signals import stop_on_signals
 from services.runtime.supervisor import signal_ready
@@ -60,6 +61,9 @@ class BusOptions:
     session : int
         The source session a served stage takes (``--session``; 0: follow the source,
         :class:`~services.runtime.sessions.SessionGate`).
+    ros2_domain : int or None
+        Also publish every output on rmw_zenoh's keys of this ROS 2 domain, with its liveliness tokens
+        (``--ros2``; :mod:`services.runtime.ros2`); None: off.
     """
 
     namespace: str = T.DEFAULT_NAMESPACE
@@ -70,6 +74,7 @@ class BusOptions:
     extra: dict = field(default_factory=dict)
     remap: dict[str, str] = field(default_factory=dict)
     session: int = 0
+    ros2_domain: int | None = None
 
 
 def _unset(conf: zenoh.Config, key: str) -> bool:
@@ -138,32 +143,41 @@ def envelope_from_sample(sample: zenoh.Sample, namespace: str, remap: dict[str, 
 
 
 class Bus:
-    """One zenoh session with cached publishers; :meth:`subscribe` feeds a bounded queue."""
+    """One zenoh session with cached publishers; :meth:`subscribe` feeds a bounded queue. With
+    ``options.ros2_domain`` every envelope published also goes out on its rmw_zenoh key, the service being the ROS 2
+    node ``node_name`` (:class:`~services.runtime.ros2.Ros2Mirror`)."""
 
-    def __init__(self, options: BusOptions) -> None:
+    def __init__(self, options: BusOptions, *, node_name: str = "terrain") -> None:
         self.options = options
         self.session = open_session(options)
+        self.ros2 = (Ros2Mirror(self.session, options.ros2_domain, options.namespace, node_name)
+                     if options.ros2_domain is not None else None)
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()  # the health thread publishes too
         self._subscribers: list = []
         self.dropped = 0
 
     def publish(self, env: Envelope) -> None:
-        """Put an envelope on its key (RELIABLE, BLOCK)."""
+        """Put an envelope on its key (RELIABLE, BLOCK), and on its rmw_zenoh key when ROS 2 is on."""
         key = key_of(env.topic, self.options.namespace)
         with self._lock:
             pub = self._publishers.get(key)
             if pub is None:
                 pub = self._declare(key)
-        pub.put(env.encode(), attachment=attachment(env))
+        payload = env.encode()
+        pub.put(payload, attachment=attachment(env))
+        if self.ros2 is not None:
+            self.ros2.publish(env.topic, env.typename, payload)
 
     def has_subscribers(self, topic: str) -> bool:
         """Whether any subscriber matches ``topic`` now (zenoh's matching status, kept current by the router): a
-        stage skips optional outputs nobody listens to (pixel-wise class images, disparity, point clouds)."""
+        stage skips optional outputs nobody listens to (pixel-wise class images, disparity, point clouds). With ROS
+        2 on, a subscriber of the topic's rmw_zenoh key counts too (its publisher and token are declared here)."""
         key = key_of(topic, self.options.namespace)
         with self._lock:
             pub = self._publishers.get(key) or self._declare(key)
-        return bool(pub.matching_status.matching)
+        ros2 = self.ros2 is not None and self.ros2.matching(topic, T.TOPIC_TYPES.get(topic))
+        return bool(pub.matching_status.matching) or ros2
 
     def _declare(self, key: str) -> zenoh.Publisher:
         pub = self.session.declare_publisher(
@@ -214,6 +228,8 @@ class Bus:
     def close(self) -> None:
         """Undeclare and close the session."""
         self.unsubscribe()
+        if self.ros2 is not None:
+            self.ros2.close()
         self.session.close()
 
 
@@ -288,7 +304,7 @@ def serve(
     request, which lets the message in hand finish."""
     stop = stop or threading.Event()
     configure_process()  # the node's modules are loaded: limit their thread pools, keep the heap warm
-    bus = Bus(options)
+    bus = Bus(options, node_name=node.name)
     try:
         inbox = _start(node, bus, options, queue_size=queue_size, drop_oldest=drop_oldest)
         with stop_on_signals(stop):
