@@ -33,6 +33,22 @@ system-deps:
 	echo '#include <dc1394/dc1394.h>' | cc -E -x c - >/dev/null 2>&1 || \
 	  echo "libdc1394-dev not installed (needs root and apt-get): the libdc1394 ABI tests skip"
 
+# Foxglove's own decoders for tests/services/nodes/test_ros_images.py (tests/js: @mcap/core,
+# @foxglove/rosmsg2-serialization, the committed package-lock.json): nodejs and npm from Debian where we can (root with
+# apt-get; quiet, at most 5 min each try, never failing the build), then `npm ci` when the lock is newer than the
+# modules; without them that test skips
+JS_DEPS ?= nodejs npm
+js-deps:
+	@-if ! command -v npm >/dev/null && command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	  export DEBIAN_FRONTEND=noninteractive; timeout 300 apt-get install -y -q $(JS_DEPS) >/dev/null 2>&1 || \
+	  { timeout 300 apt-get update -q >/dev/null 2>&1 && \
+	    timeout 300 apt-get install -y -q $(JS_DEPS) >/dev/null 2>&1; } || true; fi; \
+	if ! command -v npm >/dev/null; then \
+	  echo "node and npm not installed (needs root and apt-get): the Foxglove decoder test skips"; \
+	elif [ ! tests/js/node_modules/.package-lock.json -nt tests/js/package-lock.json ]; then \
+	  timeout 300 npm ci --prefix tests/js --no-audit --no-fund --loglevel=error >/dev/null 2>&1 || \
+	  echo "npm ci --prefix tests/js failed: the Foxglove decoder test skips"; fi
+
 # screenshots of the Rerun viewers (scripts/viewer_screenshots.py, tests/services/viewer/test_web_viewer.py): Xvfb,
 # Mesa's Vulkan drivers (lavapipe), Chromium and xdotool from Debian where we can (root with apt-get; quiet, at most
 # 5 min each try, never failing the build), else the screenshots say what is missing and the browser test skips
@@ -59,7 +75,7 @@ screenshots: $(STAMP) viewer-deps
 	  rrd=$(SCREENSHOT_WORK)/beach.rrd; fi; \
 	$(BIN)/python scripts/viewer_screenshots.py "$$rrd" --out-dir docs --name viewer --at 40 --colors 256
 
-test: lint system-deps
+test: lint system-deps js-deps
 	$(BIN)/python -m pytest -q -m "not slow"
 
 demo: $(STAMP)

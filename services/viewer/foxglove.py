@@ -92,9 +92,7 @@ def class_overlay(left: np.ndarray, ids: np.ndarray, class_names: Sequence[str],
     # table lookups and the blend in OpenCV: numpy's fancy indexing took 9 ms a 640x480 frame, these take 1
     colours = cv2.LUT(cv2.merge((ids, ids, ids)), color_table(class_names).reshape(256, 1, 3))
     blended = cv2.addWeighted(left, 1.0 - alpha, colours, alpha, 0.0)
-    unclassified = np.zeros(256, np.uint8)
-    unclassified[len(class_names):] = 1
-    cv2.copyTo(left, cv2.LUT(ids, unclassified), blended)  # pixels of no class keep the picture
+    cv2.copyTo(left, cv2.compare(ids, len(class_names), cv2.CMP_GE), blended)  # pixels of no class keep the picture
     return blended
 
 

@@ -241,3 +241,24 @@ def test_foxglove_decoders_read_the_class_images_overlays_cloud_and_map(results)
     last = occupancy["messages"][-1]
     assert last["cells"] == last["width"] * last["height"] > 0
     assert all(int(v) == -1 or 0 <= int(v) <= 100 for v in last["values"])
+
+
+def test_the_foxglove_layout_shows_topics_the_pipeline_publishes() -> None:
+    layout = json.loads((REPO_ROOT / "deploy" / "foxglove" / "terrain-layout.json").read_text())
+    panels = layout["configById"]
+
+    def relative(full: str) -> str:
+        return T.relative(full.lstrip("/"), T.DEFAULT_NAMESPACE)
+
+    images = {relative(c["imageMode"]["imageTopic"]) for k, c in panels.items() if k.startswith("Image!")}
+    assert {T.CLASS_OVERLAY[s] for s in T.ROS_IMAGE_SOURCES if s != "block"} <= images
+    assert all(T.TOPIC_TYPES[t] == "sensor_msgs/msg/CompressedImage" for t in images)
+    scene = {relative(t): c for t, c in panels["3D!map"]["topics"].items()}
+    assert scene[T.PATCH_CLOUD]["visible"] and scene[T.PATCH_CLOUD]["colorField"] == "class_bayes"
+    assert scene[T.MAP_OCCUPANCY]["visible"] and T.MAP in scene
+    tabs = {tab["layout"] for c in panels.values() for tab in c.get("tabs", ())}
+
+    def leaves(node) -> set[str]:
+        return {node} if isinstance(node, str) else leaves(node["first"]) | leaves(node["second"])
+
+    assert leaves(layout["layout"]) | tabs == set(panels)  # every panel is placed, and only those
