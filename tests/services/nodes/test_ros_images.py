@@ -186,7 +186,7 @@ def test_every_frame_has_its_images_at_the_left_size_and_one_point_per_patch(res
         points = structured_cloud_array(e.decode())
         assert len(points) == features[e.sequence].grid.n_patches
         assert e.decode().header.frame_id == "odom"
-    assert cpu < 0.25, f"{1000 * cpu:.0f} ms of CPU a frame"
+    assert cpu < 0.5, f"{1000 * cpu:.0f} ms of CPU a frame"  # ~25-40 ms on two shared cores; a loose bound
 
 
 def _node_modules() -> str | None:
