@@ -3,8 +3,9 @@
 ``demo`` starts a zenoh router on a free loopback port, the processing services (features, one classifier per
 modality, fuse, map), the recorder and the Rerun sink, each as a supervised process connected as a client; replays
 the bundled traverse in lockstep (frame N+1 only after the map has integrated frame N); records to
-``results/<name>.mcap`` and ``results/<name>.rrd``; prints the summary (per-modality and fusion accuracy, Table 4-3's
-successive-frame statistics, frames/s, drops, restarts). ``up`` starts the same services for a user's recording or
+``results/<name>/`` (a rosbag2 folder: ``metadata.yaml``, ``<name>_0.mcap`` ...) and ``results/<name>.rrd``;
+prints the summary (per-modality and fusion accuracy, Table 4-3's successive-frame statistics, frames/s, drops,
+restarts). ``up`` starts the same services for a user's recording or
 a live source and runs until Ctrl-C.
 
 Before starting anything ``demo`` names the topic of the recording taken for each input (left/right image,
@@ -399,15 +400,15 @@ def results_name(results: Path, recording: Path, name: str | None = None) -> tup
     """
     source = str(Path(recording).resolve())
 
-    def is_the_recording(candidate: str) -> bool:  # results/<name>.mcap would be the recording itself
-        return any(str((results / f"{candidate}{ext}").resolve()) == source for ext in (".mcap", ".rrd"))
+    def is_the_recording(candidate: str) -> bool:  # results/<name>/ would be the recording itself
+        return any(str((results / f"{candidate}{ext}").resolve()) == source for ext in ("", ".mcap", ".rrd"))
 
     if name is not None:
         if name in ("", ".", "..") or Path(name).name != name or "\\" in name:
-            raise TerrainError(f"--name {name!r}: a name, not a path (the results go in --results DIR as NAME.mcap "
+            raise TerrainError(f"--name {name!r}: a name, not a path (the results go in --results DIR as NAME/ "
                                "and NAME.rrd)")
         if is_the_recording(name):
-            raise TerrainError(f"--name {name}: {results / name}.mcap is the recording being replayed")
+            raise TerrainError(f"--name {name}: {results / name} is the recording being replayed")
         owner = results_source(results, name)
         if owner not in (None, source):
             return name, f"replacing {results / name}.* of {owner} (--name {name})"
@@ -425,8 +426,14 @@ def results_name(results: Path, recording: Path, name: str | None = None) -> tup
 
 def _replacing(results: Path, name: str) -> str | None:
     """What a run named ``name`` replaces of an earlier run of the same recording (said, never silent), or None."""
-    there = [p.name for p in (results / f"{name}.mcap", results / f"{name}.rrd") if p.exists()]
+    there = [p.name + ("/" if p.is_dir() else "") for p in results_paths(results, name) if p.exists()]
     return f"replacing {' and '.join(there)} of an earlier run of this recording in {results}" if there else None
+
+
+def results_paths(results: Path, name: str) -> tuple[Path, Path, Path]:
+    """What a run named ``name`` writes in ``results`` and replaces: its rosbag2 folder ``<name>/``, an earlier
+    version's bare ``<name>.mcap``, its ``<name>.rrd``."""
+    return results / name, results / f"{name}.mcap", results / f"{name}.rrd"
 
 
 def claim_results(results: Path, name: str, recording: Path) -> None:
@@ -510,9 +517,11 @@ def run_demo(args: argparse.Namespace) -> int:
     if why:
         print(why)
     claim_results(results, name, args.recording)
-    mcap_out, rrd_out = results / f"{name}.mcap", (None if args.no_rrd else results / f"{name}.rrd")
-    for p in (mcap_out, rrd_out):
-        if p is not None and p.exists():
+    mcap_out, rrd_out = results / name, (None if args.no_rrd else results / f"{name}.rrd")  # a rosbag2 folder
+    for p in results_paths(results, name):
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
             p.unlink()
     live_view = live_view_of(args)
     endpoint = free_endpoint()
@@ -539,7 +548,7 @@ def run_demo(args: argparse.Namespace) -> int:
         _optimize(rrd_out)
         _print_rrd_rows(rrd_out, stats)
     print(
-        f"results: {mcap_out} ({mcap_out.stat().st_size / 1e6:.1f} MB)"
+        f"results: {mcap_out}/ ({sum(f.stat().st_size for f in mcap_out.glob('*')) / 1e6:.1f} MB)"
         + (f", {rrd_out} ({rrd_out.stat().st_size / 1e6:.1f} MB)" if rrd_out and rrd_out.exists() else "")
         + f"; total {time.perf_counter() - t_start:.0f} s; exit codes {codes}"
     )
@@ -658,13 +667,22 @@ def _print_demo_summary(args: argparse.Namespace, config: Any, models: Any, mcap
     drops = {n: d.get("dropped", "?") for n, d in summary.diagnostics.items()}
     print(
         f"\n{stats.frames} frames replayed in lockstep in {t_replay:.1f} s = {stats.frames / t_replay:.2f} frames/s; "
-        f"{stats.resent} re-sent; {summary.frames} frames mapped; {len(summary.refused)} refused; "
+        f"{stats.resent} re-sent{recorded_once(mcap_out)}; {summary.frames} frames mapped; "
+        f"{len(summary.refused)} refused; "
         f"drops per service {drops}; restarts {supervisor.restarts()}"
     )
     print_refused(summary.refused, stats.given_up, stats.frames - summary.frames - len(summary.refused))
     for line in health_lines(summary.diagnostics):
         print(line)
     return summary
+
+
+def recorded_once(results: Path) -> str:
+    """`` (N messages re-sent recorded once)`` from a results folder's ``metadata.yaml``, "" without any."""
+    from services.io.recording import DUPLICATES_KEY, bag_info  # noqa: PLC0415
+
+    n = (bag_info(results).get("custom_data") or {}).get(DUPLICATES_KEY, "0")
+    return "" if str(n) in ("0", "") else f" ({n} messages re-sent recorded once)"
 
 
 INPUT_ROLES: dict[str, tuple[str, ...]] = {

@@ -22,6 +22,7 @@ restarted recorder names the part it continues in its ``terrain record`` metadat
 
 from __future__ import annotations
 
+import copy
 import datetime as _dt
 import decimal
 import logging
@@ -445,6 +446,8 @@ Changed QoS metadata serialization and enums")."""
 BAG_ROS_DISTRO = "jazzy"
 """``ros_distro`` written: the distribution whose bag format (version 9, QoS enum names) the folder follows."""
 BAG_METADATA = "metadata.yaml"
+DUPLICATES_KEY = "duplicates"
+"""The ``custom_data`` key of the recorder's ``metadata.yaml`` counting the exact re-sends it recorded once."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -478,7 +481,14 @@ class PartStats:
 
 def _qos_list(text: str) -> list[dict[str, Any]]:
     """A channel's ``offered_qos_profiles`` YAML text as version 9 writes it in ``metadata.yaml`` (a list; enum
-    names, also from a Humble file's integers), through rosbags' own parser and dumper."""
+    names, also from a Humble file's integers), through rosbags' own parser and dumper; a new copy each call (the
+    dumper would write a shared one as YAML aliases)."""
+    return copy.deepcopy(_parsed_qos(text))
+
+
+@cache
+def _parsed_qos(text: str) -> list[dict[str, Any]]:
+    """:func:`_qos_list`, parsed once per text (a YAML load per topic each time metadata.yaml is written is slow)."""
     from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 
     try:
@@ -549,8 +559,12 @@ def write_bag_metadata(folder: str | Path, parts: Sequence[PartStats], **kwargs:
     yaml.dump(bag_metadata(parts, **kwargs), text)
     path = folder / BAG_METADATA
     tmp = path.with_suffix(".yaml.tmp")
-    tmp.write_text(text.getvalue(), "utf8")
-    tmp.replace(path)
+    try:
+        tmp.write_text(text.getvalue(), "utf8")
+        tmp.replace(path)
+    except OSError:
+        tmp.unlink(missing_ok=True)  # a full disk: the metadata.yaml written before stays
+        raise
     return path
 
 
@@ -620,6 +634,16 @@ def bag_parts(folder: str | Path) -> list[Path]:
     known = set(parts)
     parts += sorted((p for p in folder.glob("*.mcap") if p not in known and p.is_file()), key=_part_index)
     return parts
+
+
+def rebuild_bag_metadata(folder: str | Path) -> Path:
+    """Write ``folder/metadata.yaml`` anew from the MCAP files in it (:func:`bag_parts`, each read by
+    :func:`part_stats_of`: a cut one up to its cut), keeping the ``custom_data`` of the one there; returns its
+    path."""
+    folder = Path(folder)
+    custom = bag_info(folder).get("custom_data") or None
+    return write_bag_metadata(folder, [part_stats_of(p) for p in bag_parts(folder)],
+                              custom_data={str(k): str(v) for k, v in custom.items()} if custom else None)
 
 
 def mcap_bag(folder: str | Path) -> bool:
@@ -1289,6 +1313,7 @@ def recording_start_ns(path: str | Path) -> int | None:
 __all__ = [
     "BAG_METADATA",
     "BAG_VERSION",
+    "DUPLICATES_KEY",
     "PartStats",
     "TopicInfo",
     "bag_info",
@@ -1296,6 +1321,7 @@ __all__ = [
     "bag_parts",
     "mcap_bag",
     "part_stats_of",
+    "rebuild_bag_metadata",
     "write_bag_metadata",
     "RecordedMessage",
     "Recording",

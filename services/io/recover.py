@@ -13,6 +13,10 @@ the seeking reader, which reads nothing of a truncated file):
 
 The output is written with ``mcap.writer.Writer`` (zstd chunks, chunk/message indexes, statistics, summary), with
 the input's profile, schemas, channels (ids renumbered), metadata and attachments, messages in file order.
+
+A rosbag2 folder of MCAP files (``terrain demo``'s results, a killed recorder's included) is recovered file by file
+into an output folder of the same file names, whose ``metadata.yaml`` is rebuilt from what was kept
+(:func:`services.io.recording.rebuild_bag_metadata`): ``ros2 bag``, rosbags and every reader open it.
 """
 
 from __future__ import annotations
@@ -34,7 +38,17 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from services.io.recording import MCAP_MAGIC, RecordingError, detect_format, read_summary
+from services.io.recording import (
+    BAG_METADATA,
+    MCAP_MAGIC,
+    RecordingError,
+    bag_info,
+    bag_parts,
+    detect_format,
+    part_stats_of,
+    read_summary,
+    write_bag_metadata,
+)
 
 log = logging.getLogger(__name__)
 
@@ -289,6 +303,8 @@ def recover(source: str | Path, output: str | Path) -> RecoveryReport:
         If ``source`` is missing, empty, not an MCAP file or cut inside its header, or ``output`` is ``source``.
     """
     source, output = Path(source), Path(output)
+    if source.is_dir():
+        return recover_bag(source, output)
     fmt = detect_format(source)  # missing, empty, not MCAP: one clear RecordingError naming the file
     if fmt != "mcap":
         raise RecordingError(f"a {fmt} recording, not MCAP: recover reads MCAP files only", path=source)
@@ -311,6 +327,47 @@ def recover(source: str | Path, output: str | Path) -> RecoveryReport:
             finally:
                 out.close()
     log.info("%s: kept %d messages in %s", source, report.kept, output)
+    return report
+
+
+def recover_bag(source: str | Path, output: str | Path) -> RecoveryReport:
+    """Recover every MCAP file of the rosbag2 folder ``source`` (:func:`~services.io.recording.bag_parts`, its
+    ``metadata.yaml`` there or not) into the folder ``output`` under the same names, and write ``output``'s
+    ``metadata.yaml`` from what was kept (its ``custom_data`` kept); one report for the folder (offsets and cuts
+    named with their file).
+
+    Raises
+    ------
+    RecordingError
+        If ``source`` holds no MCAP file, or ``output`` is ``source`` or an existing folder with a bag in it.
+    """
+    source, output = Path(source), Path(output)
+    parts = bag_parts(source)
+    if not parts:
+        raise RecordingError("a folder without MCAP files: nothing to recover", path=source)
+    if output.exists() and output.resolve() == source.resolve():
+        raise RecordingError("the output would overwrite the input; give another OUT folder", path=source)
+    if (output / BAG_METADATA).exists() or (output.exists() and not output.is_dir()):
+        raise RecordingError("exists already (a bag or a file): give a new OUT folder", path=output)
+    output.mkdir(parents=True, exist_ok=True)
+    report = RecoveryReport(source=source, output=output, file_size=sum(p.stat().st_size for p in parts))
+    for part in parts:
+        one = recover(part, output / part.name)
+        report.kept += one.kept
+        for topic, n in one.per_topic.items():
+            report.per_topic[topic] = report.per_topic.get(topic, 0) + n
+        report.complete_chunks += one.complete_chunks
+        report.partial_messages += one.partial_messages
+        report.corrupted += [(o, f"{part.name}: {why}") for o, why in one.corrupted]
+        if one.stopped_at is not None:
+            report.stopped_at, report.stop_reason = one.stopped_at, f"{part.name}: {one.stop_reason}"
+        report.skipped_unknown_channel += one.skipped_unknown_channel
+        report.metadata += one.metadata
+        report.attachments += one.attachments
+    custom = bag_info(source).get("custom_data") or None
+    write_bag_metadata(output, [part_stats_of(output / p.name) for p in parts],
+                       custom_data={str(k): str(v) for k, v in custom.items()} if custom else None)
+    log.info("%s: kept %d messages of %d files in %s", source, report.kept, len(parts), output)
     return report
 
 

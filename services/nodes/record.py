@@ -29,9 +29,10 @@ it) and written in log-time order, so chunks do not overlap in time (``rerun mca
 ranges) and readers see one ordered stream.
 
 Crash safety: the current chunk is closed and written out every ``FLUSH_S`` seconds (and whenever it reaches
-``CHUNK_BYTES``), and a folder's ``metadata.yaml`` rewritten with it, so a recorder killed mid-run leaves a
-recording readable up to its last flush: at most about ``FLUSH_S + HOLD_S`` (two seconds) of messages is lost
-(``services.io.recording`` reads a truncated file up to the last complete chunk). A restarted recorder does not
+``CHUNK_BYTES``), and a folder's ``metadata.yaml`` rewritten at each part's opening and closing (and every
+``METADATA_S`` at a flush), so a recorder killed mid-run leaves a recording readable up to its last flush: at
+most about ``FLUSH_S + HOLD_S`` (two seconds) of messages is lost (``services.io.recording`` reads a truncated file
+up to the last complete chunk). A restarted recorder does not
 overwrite what a killed one left: in a folder it writes the next part (``<name>_<N+1>.mcap``, its ``terrain record``
 metadata naming the cut part it ``continues``) and lists both; a bare file is moved aside as
 ``<stem>.crashed-N.mcap`` and, when it was cut (no footer: a killed recorder's), the new file continues it. The
@@ -72,6 +73,8 @@ from schemas.geometry import odometry_transform, tf_message
 from services.io.recording import (
     BAG_METADATA,
     CONTINUES_KEY,
+    DUPLICATES_KEY,
+    LIBRARY,
     MCAP_MAGIC,
     RECORD_METADATA,
     PartStats,
@@ -91,6 +94,9 @@ log = logging.getLogger(__name__)
 
 FLUSH_S = 1.0
 """Seconds between chunk flushes (what a kill -9 of the recorder can lose)."""
+METADATA_S = 10.0
+"""Seconds between rewrites of a folder's ``metadata.yaml`` at a flush (a fraction of a second of pure-Python YAML
+each; it is also rewritten at each part's opening and closing and at the end, so it always lists every part)."""
 CHUNK_BYTES = 1 << 20
 """Largest uncompressed chunk, bytes."""
 
@@ -296,11 +302,11 @@ class SplitRecorder:
     splitting), or to one bare MCAP file (``path`` ending ``.mcap``; ``<stem>_0000.mcap`` ... when splitting).
 
     A folder is what ``ros2 bag record -s mcap -o <name>`` writes: its ``metadata.yaml``
-    (:func:`services.io.recording.bag_metadata`) is rewritten at each part's opening and closing, at each flush and
-    at the end, so a killed recorder leaves a folder every reader opens. A restarted recorder that finds a killed
-    one's folder (its last part cut: no footer) continues it with the next part (``<name>_<N+1>.mcap``, its ``terrain
-    record`` metadata's ``continues`` naming the cut one) and lists both; a finished recording's folder there is
-    moved aside as ``<name>.crashed-N``.
+    (:func:`services.io.recording.bag_metadata`) is rewritten at each part's opening and closing, every
+    ``METADATA_S`` at a flush and at the end, so a killed recorder leaves a folder every reader opens. A restarted
+    recorder that finds a killed one's folder (its last part cut: no footer) continues it with the next part
+    (``<name>_<N+1>.mcap``, its ``terrain record`` metadata's ``continues`` naming the cut one) and lists both; a
+    finished recording's folder there is moved aside as ``<name>.crashed-N``.
 
     Parameters
     ----------
@@ -331,6 +337,7 @@ class SplitRecorder:
         self._seen: OrderedDict[tuple[str, int, int, int, int], None] = OrderedDict()
         self._held_data: list[tuple[Envelope, int, bool]] = []  # (env, received, stamped 0) before any data
         self._metadata_error = ""
+        self._metadata_at = 0.0  # monotonic time metadata.yaml was last written
         self.namespace = namespace
         self.topics = tuple(topics)
         self.split_bytes, self.split_ns = split_bytes, split_ns
@@ -421,11 +428,14 @@ class SplitRecorder:
             return
         writer = writer or self._writer
         parts = self._parts + ([writer.part_stats()] if writer is not None else [])
-        try:
-            write_bag_metadata(self.folder, parts)
-        except OSError as exc:
+        self._metadata_at = time.monotonic()
+        try:  # the exact re-sends recorded once, for the run's summary (the recorder's own health is not recorded)
+            write_bag_metadata(self.folder, parts, custom_data={"recorded_by": LIBRARY,
+                                                                DUPLICATES_KEY: str(self.stats.duplicates)})
+        except OSError as exc:  # a full disk: said once by the failed write (ERROR), here only warned
             if not self._metadata_error:
-                log.error("record: cannot write %s: %s", self.folder / BAG_METADATA, exc)
+                log.warning("record: cannot write %s (the one written before stays): %s", self.folder / BAG_METADATA,
+                            exc)
             self._metadata_error = str(exc)
 
     def _part_closed(self, stats: PartStats | None = None) -> None:
@@ -626,7 +636,8 @@ class SplitRecorder:
         except RecordingWriteError as exc:
             self._stop_writing(exc)
             return
-        self._write_metadata()
+        if time.monotonic() - self._metadata_at >= METADATA_S:
+            self._write_metadata()
 
     def close(self) -> None:
         """Finish the current file (idempotent); health that never saw data is written at its receipt time. A

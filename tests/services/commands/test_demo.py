@@ -25,7 +25,7 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
     assert "  pose source   rover/odom (odometry)\n" in printed
     assert "models: recordings/beach.models: classes rock, sand, grass; modalities color, texture, range" in printed
     assert "restarts {'router': 0" in printed
-    counts = Counter(m.topic for m in open_recording(tmp_path / "t.mcap").messages())
+    counts = Counter(m.topic for m in open_recording(tmp_path / "t").messages())
     for topic in ("rover/terrain/fused/bayes", "rover/terrain/fused/meta", "rover/terrain/fused/data",
                   "rover/terrain/class/range", "rover/terrain/map", "rover/terrain/done", "rover/terrain/features",
                   "rover/terrain/class/learned", "rover/terrain/learn/model"):
@@ -33,7 +33,7 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
     assert counts["rover/wheels/front_left/imu"] == 0  # the wheels' samples stay in the replayed recording
     assert counts["rover/diagnostics"] > 0
     # written in log-time order on the recording's clock, whatever order the services' outputs arrived in
-    times = [m.log_time_ns for m in open_recording(tmp_path / "t.mcap").messages()]
+    times = [m.log_time_ns for m in open_recording(tmp_path / "t").messages()]
     # frames 0-2 of the 1 Hz traverse, and the wheels' samples that came with them (up to 0.5 s after the last)
     assert times == sorted(times) and 2_000_000_000 <= times[-1] - times[0] < 2_500_000_000
     # the Rerun recording has every stage
@@ -75,7 +75,7 @@ def test_demo_takes_another_robots_topic_names_with_remap(tmp_path, capsys):
     argv = ["demo", str(renamed), "--name", "r", "--results", str(tmp_path), "--no-rrd"]
     assert main([*argv, "--remap", "/robot/cam/left/compressed=rover/stereo/left/image_raw/compressed"]) == 0
     assert "2 frames replayed in lockstep" in capsys.readouterr().out
-    counts = Counter(m.topic for m in open_recording(tmp_path / "r.mcap").messages())
+    counts = Counter(m.topic for m in open_recording(tmp_path / "r").messages())
     assert counts["rover/terrain/done"] == 2 and counts["rover/terrain/fused/bayes"] == 2
     assert main([*argv, "--remap", "no-equals-sign"]) == 2  # refused in one line before anything starts
     assert "no-equals-sign" in capsys.readouterr().err
@@ -166,7 +166,7 @@ def test_a_run_that_maps_no_frame_exits_4_and_says_why(tmp_path, capsys):
     assert open_recording(recording).summary().message_count > 0
     assert json.loads((tmp_path / "unmounted-2_logs" / "source.json").read_text()) == {
         "recording": str(recording.resolve())}
-    assert (tmp_path / "unmounted-2.mcap").is_file()
+    assert (tmp_path / "unmounted-2" / "metadata.yaml").is_file()
 
 
 def test_results_are_named_after_the_recording_and_never_overwrite_another_ones(tmp_path):
@@ -202,9 +202,15 @@ def test_results_are_named_after_the_recording_and_never_overwrite_another_ones(
     for bad in ("../../x", "sub/x", "/tmp/x", "..", "", "a\\b"):
         with pytest.raises(TerrainError, match="a name, not a path"):
             results_name(results, a, bad)
+    (results / "run").mkdir()  # the rosbag2 folder of an earlier run (and an earlier version's bare file)
     (results / "run.mcap").write_bytes(b"")
-    assert results_name(results, a) == ("run", f"replacing run.mcap of an earlier run of this recording in {results}")
-    assert results_name(results, a, "run")[1] == f"replacing run.mcap of an earlier run of this recording in {results}"
+    replacing = f"replacing run/ and run.mcap of an earlier run of this recording in {results}"
+    assert results_name(results, a) == ("run", replacing)
+    assert results_name(results, a, "run")[1] == replacing
+    # a rosbag2 folder recording inside the results folder is never written over either
+    bag_inside = results / "bag"
+    bag_inside.mkdir()
+    assert results_name(results, bag_inside)[0] == "bag-2"
 
 
 def test_nothing_mapped_groups_the_refusals_by_stage_and_reason():

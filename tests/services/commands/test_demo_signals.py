@@ -73,7 +73,7 @@ def test_a_stop_signal_mid_demo_ends_every_service_and_scores_what_ran(tmp_path,
     frames = int(re.search(r"interrupted after (\d+) frames", out).group(1))
     assert 0 < frames < 64 and f"{frames} frames replayed in lockstep" in out
     assert _gone(endpoint, 5.0) == []
-    assert _finalised(tmp_path / "s.mcap")
+    assert _finalised(tmp_path / "s" / "s_0.mcap")
 
 
 def test_services_stop_when_the_demo_is_killed_outright(tmp_path):
@@ -81,7 +81,7 @@ def test_services_stop_when_the_demo_is_killed_outright(tmp_path):
     proc.kill()  # SIGKILL: no handler runs in the demo
     proc.communicate(timeout=30)
     assert _gone(endpoint, 15.0) == []  # each service saw its parent go and stopped itself
-    assert _finalised(tmp_path / "s.mcap")  # the recorder finished its file on the way out
+    assert _finalised(tmp_path / "s" / "s_0.mcap")  # the recorder finished its file on the way out
 
 
 @pytest.mark.parametrize("after_s", [0.05, 0.8])

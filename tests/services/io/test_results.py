@@ -169,3 +169,32 @@ def test_a_frame_counts_as_mapped_only_by_the_maps_frame_done_and_its_recorded_m
     assert "no map recorded" in streamed.unconfirmed[7] and "fuse" in streamed.unconfirmed[8]
     # a regression baseline keeps the last map only: its FrameDones are the map's word
     assert read_results(tmp_path / "spoofed.mcap").done == {0, 1, 2, 7}
+
+
+def test_a_results_folder_reads_as_its_bare_file_in_every_reader(tmp_path, capsys):
+    """The results as a rosbag2 folder (``terrain demo``'s ``results/<name>/``) read as the bare ``.mcap`` they hold:
+    the same frames, classes and map; ``terrain regress`` compares the folder with a bare baseline, ``terrain info``
+    and ``terrain recover`` take it, and an old bare ``.mcap`` still reads."""
+    import shutil
+
+    from services.cli import main
+    from services.io.recording import bag_info, rebuild_bag_metadata
+
+    folder = tmp_path / "beach"
+    folder.mkdir()
+    shutil.copy(BASELINE, folder / "beach_0.mcap")
+    rebuild_bag_metadata(folder)  # what `terrain recover` and a restarted recorder write
+    assert bag_info(folder)["relative_file_paths"] == ["beach_0.mcap"]
+    bare, bag = read_results(BASELINE), read_results(folder)
+    assert [p.path for p in bag.parts] == [folder / "beach_0.mcap"] and [p.path for p in bare.parts] == [BASELINE]
+    assert bag.done == bare.done and bag.done and bag.classes.keys() == bare.classes.keys()
+    for topic, frames in bare.classes.items():
+        for seq, data in frames.items():
+            np.testing.assert_array_equal(bag.classes[topic][seq].posteriors, data.posteriors)
+    for name, layer in bare.map.layers.items():
+        np.testing.assert_array_equal(bag.map.layers[name], layer)
+    assert main(["regress", "--results", str(folder), "--baseline", str(BASELINE)]) == 0
+    assert main(["info", str(folder)]) == 0
+    assert "rosbag2" in capsys.readouterr().out
+    assert main(["recover", str(folder), str(tmp_path / "again")]) == 0
+    assert read_results(tmp_path / "again").done == bare.done

@@ -416,3 +416,113 @@ def test_an_undecodable_result_is_recorded_counted_and_skipped_by_the_readers(ro
     res = read_results(path)
     assert res.done == {1, 2} and not res.classes
     assert res.skipped == {"rover/terrain/fused/bayes": {"undecodable": 1}}
+
+
+# ------------------------------------------------------------------------------------------------ rosbag2 folders
+
+
+def _any_reader(folder):
+    """Every message of ``folder`` through rosbags' own reader (folder mode), decoded: [(topic, log time, msg)]."""
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([folder], default_typestore=codec.TYPESTORE) as reader:
+        return [(c.topic, t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages()]
+
+
+def _frame_envelopes(n: int, *, resend: int | None = None):
+    """The first ``n`` frames (no wheels), frame ``resend`` published twice (what lockstep does with a late frame:
+    the same bytes, sequence and session)."""
+    frames = []
+    for i, frame in enumerate(recording_envelopes(BEACH)):
+        if i >= n:
+            break
+        frame = [e for e in frame if e.topic not in WHEELS]
+        frames.append(frame)
+        if i == resend:
+            frames.append(list(frame))
+    return frames
+
+
+def test_a_folder_is_a_rosbag2_bag_on_one_clock_with_one_tf_per_stamp(tmp_path):
+    """``record`` into a folder: metadata.yaml and <name>_0.mcap, opened by rosbags' AnyReader in folder mode
+    (every message decoded, its counts those of metadata.yaml); publish time is the log time for every message; a
+    re-sent frame is recorded once (its odometry derives no second /tf: before, 8 /tf for 7 stamps), counted; a
+    refused frame's FrameDone stamped 0 (an older service's) is at the data clock, not at 1970."""
+    from services.io.recording import bag_info
+
+    folder = tmp_path / "run"
+    rec = SplitRecorder(folder, topics=DEFAULT_TOPICS)
+    frames = _frame_envelopes(7, resend=1)
+    for i, frame in enumerate(frames):
+        for env in frame:
+            rec.write(env)
+        if i == 7:  # after frame 6 (6 s, past REORDER_NS: a stamp of 0 is no longer the clock's): a refusal
+            done = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(0, "odom"), sequence=1,
+                              stage="fuse", ok=False, message="bad_input: x")
+            rec.write(out(T.DONE, done, 1, 0.0))
+    rec.close()
+    resent = len(frames[1])
+    assert rec.stats.duplicates == resent and rec.stats.derived == 7
+    assert sorted(p.name for p in folder.iterdir()) == ["metadata.yaml", "run_0.mcap"]
+    info = bag_info(folder)
+    assert info["relative_file_paths"] == ["run_0.mcap"] and info["custom_data"]["duplicates"] == str(resent)
+    got = _any_reader(folder)
+    assert len(got) == info["message_count"] == rec.stats.messages + rec.stats.derived
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    assert counts == {topic: sum(1 for t, _, _ in got if t == topic) for topic in counts}
+    tf = [(m.transforms[0].header.frame_id, m.transforms[0].child_frame_id, codec.stamp_ns(m.transforms[0].header))
+          for t, _, m in got if t == "/tf"]
+    assert tf == [("odom", "base_link", s * 10**9) for s in range(7)]  # one per stamp
+    back = list(open_recording(folder).messages())
+    assert all(m.publish_time_ns == m.log_time_ns for m in back)
+    refusal = next(m for m in back if m.topic == T.topic(T.DONE) and not m.decode().ok)
+    assert refusal.log_time_ns == 6 * 10**9  # the data clock when it came (frame 6's stamp)
+    assert min(m.log_time_ns for m in back) == 0  # the traverse's frame 0 is stamped 0: that is its clock
+    assert [m.log_time_ns for m in back] == sorted(m.log_time_ns for m in back)
+
+
+def test_a_folder_split_and_continued_after_a_kill_lists_every_part(tmp_path, monkeypatch):
+    """Split parts and a killed recorder's continuation are the next parts of the folder (<name>_1.mcap ...), each
+    listed in metadata.yaml (rewritten as each part opens, so the killed one's folder already reads); the readers read
+    them all, oldest first, each message once; ``terrain recover`` makes the cut part whole for rosbags' reader; a
+    finished recording's folder is moved aside, not continued."""
+    from services.io.recording import bag_info, head_metadata
+    from services.io.recover import recover
+    from services.io.results import read_results
+    from services.nodes import record as record_mod
+
+    monkeypatch.setattr(record_mod, "HOLD_S", 0.0)  # each flush writes what it holds (a second later in a run)
+    folder = tmp_path / "run"
+    frames = _frame_envelopes(6)
+    killed = SplitRecorder(folder, topics=DEFAULT_TOPICS, split_bytes=150_000)
+    for frame in frames[:3]:
+        for env in frame:
+            killed.write(env)
+        killed.flush()  # never closed: what a kill -9 leaves after its last flush
+    cut = sorted(p.name for p in folder.glob("*.mcap"))
+    assert len(cut) >= 2 and bag_info(folder)["relative_file_paths"] == cut  # readable as the kill left it
+    assert sum(1 for _ in open_recording(folder).messages()) > 0  # up to the last part's cut (rosbags: no footer)
+    again = SplitRecorder(folder, topics=DEFAULT_TOPICS)
+    for frame in frames[3:]:
+        for env in frame:
+            again.write(env)
+    again.close()
+    names = [f"run_{i}.mcap" for i in range(len(cut) + 1)]
+    assert sorted(p.name for p in folder.glob("*.mcap")) == sorted(names)
+    info = bag_info(folder)
+    assert info["relative_file_paths"] == names and [f["path"] for f in info["files"]] == names
+    assert head_metadata(folder / names[-1])["terrain record"]["continues"] == cut[-1]
+    every = list(open_recording(folder).messages())
+    assert info["message_count"] == sum(f["message_count"] for f in info["files"]) == len(every)
+    fixed = recover(folder, tmp_path / "fixed")  # the cut part indexed anew: rosbags' reader opens every part
+    assert fixed.kept == len(every) and len(_any_reader(tmp_path / "fixed")) == len(every)
+    assert bag_info(tmp_path / "fixed")["relative_file_paths"] == names
+    res = read_results(folder, topics=(T.LEFT_LABELS,))
+    assert [p.path.name for p in res.parts] == names and len(res.labels) == 6
+    assert res.parts[len(cut) - 1].truncation is not None  # the killed recorder's last part, cut
+    finished = SplitRecorder(folder, topics=DEFAULT_TOPICS)  # the folder of a finished run: moved aside
+    for env in frames[0]:
+        finished.write(env)
+    finished.close()
+    assert (tmp_path / "run.crashed-0" / "metadata.yaml").is_file()
+    assert bag_info(folder)["relative_file_paths"] == ["run_0.mcap"]

@@ -160,10 +160,10 @@ def test_the_demo_goes_on_when_its_results_disk_is_full(small_disk, tmp_path, ca
         subprocess.run(["umount", "-l", str(small_disk / "full_logs")], capture_output=True, check=False)
     printed = capsys.readouterr().out
     assert code == 0, printed
-    assert f"Results read from {small_disk / 'full.mcap'} (" in printed
+    assert f"Results read from {small_disk / 'full' / 'full_0.mcap'} (" in printed
     assert "stopped: No space left on device" in printed
     stopped = next(line for line in printed.splitlines() if line.startswith("recording stopped at frame "))
     assert stopped.split(": ")[1].startswith("No space left on device (what came after was not recorded")
     assert "'record': 0" in printed.split("exit codes")[-1] and "restarts {'router': 0" in printed
     errors = [line for line in (logs / "record.log").read_text().splitlines() if "ERROR" in line.split()[:3]]
-    assert len(errors) == 1 and "full.mcap: No space left on device" in errors[0]
+    assert len(errors) == 1 and "full_0.mcap: No space left on device" in errors[0]
