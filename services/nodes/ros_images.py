@@ -16,8 +16,8 @@ them into standard ones, beside them (every topic of :data:`schemas.topics.ROS_I
   stream runs (:func:`services.viewer.foxglove.patch_cloud`); one cloud per frame, sent once every source's classes
   came, or after :data:`WAIT_S` of wall time (or :data:`KEEP_FRAMES` newer frames) with those that did.
 
-The map needs nothing here: ``terrain/map`` is a ``grid_map_msgs/GridMap`` (class-id layers of the four map methods,
-``cost``, ``observations``) and ``terrain/map/occupancy`` an ``OccupancyGrid`` of the traversability cost 0-100
+The map needs nothing here: ``terrain/map`` is a ``grid_map_msgs/GridMap`` (class-id layers of the four map methods
+and ``cost``) and ``terrain/map/occupancy`` an ``OccupancyGrid`` of the traversability cost 0-100
 (−1 unknown) of the configured method's classes (:mod:`services.nodes.mapping`), both standard already.
 
 Off the lockstep path: it sends no ``FrameDone``, and every output is optional (made only for a topic someone
