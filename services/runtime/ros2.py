@@ -49,11 +49,11 @@ log = logging.getLogger(__name__)
 
 RMW_ZENOH_DESIGN = (
     "ros2/rmw_zenoh docs/design.md at commit 2feea92b2e423b74ae2a4c0171c56ac851db45af (rolling): the attachment "
-    "layout of rmw_zenoh_cpp 0.6.0 (2025-04-18, 'Change serialization format in attachment_helpers.cpp' #601; "
-    "backported to Humble 0.1.2), zenoh 1.x"
+    "layout of rmw_zenoh_cpp 0.6.0 (2025-04-18, 'Change serialization format in attachment_helpers.cpp' #601), "
+    "zenoh 1.x"
 )
-"""The rmw_zenoh design document every key, token and attachment here follows (older rmw_zenoh releases, with
-their key-value attachment, are not supported)."""
+"""The rmw_zenoh design document every key, token and attachment here follows. Older rmw_zenoh releases (their
+key-value attachment) are not supported, nor Humble's (no type hashes: its keys end in ``TypeHashNotSupported``)."""
 RMW_ZENOH_VERSION = "0.6.0"
 """The first rmw_zenoh_cpp release (rolling) whose attachment is :data:`RMW_ZENOH_DESIGN`'s."""
 

@@ -383,7 +383,8 @@ def test_terrain_up_gives_ros2_to_the_processing_stages_only():
 
     specs = service_specs("tcp/127.0.0.1:7999", None, ("color",), record=Path("x.mcap"), rrd=Path("x.rrd"), ros2=4)
     with_flag = {s.name for s in specs if "--ros2" in s.argv}
-    assert with_flag == {"features", "classify_color", "fuse", "map"}
+    assert {"features", "classify_color", "fuse", "map"} <= with_flag
+    assert not with_flag & {"router", "record", "view"}  # the recorder and the viewer publish no results
     for s in specs:
         if s.name in with_flag:
             assert s.argv[s.argv.index("--ros2") + 1] == "4"
@@ -402,6 +403,7 @@ def test_terrain_demo_ros2_puts_the_results_on_the_domain(tmp_path):
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**__import__("os").environ, "ROS_DOMAIN_ID": "0"})
     keys: set[str] = set()
+    nodes: set[str] = set()
     listener = sub = None
     lines = []
     try:
@@ -418,6 +420,9 @@ def test_terrain_demo_ros2_puts_the_results_on_the_domain(tmp_path):
                             raise
                         time.sleep(0.2)
                 sub = listener.declare_subscriber("0/**", lambda s: keys.add(str(s.key_expr)))
+            if "all services ready" in line and listener is not None:  # what `ros2 node list` would ask
+                tokens = [str(r.ok.key_expr) for r in listener.liveliness().get("@ros2_lv/0/**", timeout=5.0) if r.ok]
+                nodes = {t.rsplit("/", 1)[1] for t in tokens if t.split("/")[5] == ros2.NODE}
         assert proc.wait(timeout=600) == 0, "".join(lines[-30:])
     finally:
         if proc.poll() is None:
@@ -427,7 +432,8 @@ def test_terrain_demo_ros2_puts_the_results_on_the_domain(tmp_path):
         if listener is not None:
             listener.close()
     names = {"/" + "/".join(k.split("/")[1:-2]) for k in keys}
-    print(f"{len(names)} topics on 0/**: {sorted(names)}")
+    print(f"{len(names)} topics on 0/**: {sorted(names)}; nodes: {sorted(nodes)}")
+    assert {"features", "classify_color", "classify_texture", "classify_range", "fuse", "map", "replay"} <= nodes
     for topic in (T.MAP, T.MAP_OCCUPANCY, T.FUSED["bayes"], T.DONE, T.FEATURES, T.DIAGNOSTICS, T.DISPARITY, T.POINTS,
                   T.TF_STATIC, T.ODOM, T.LEFT_CAMERA_INFO):  # the stages' results, and the replay's source topics
         assert "/" + T.topic(topic, "rover") in names
