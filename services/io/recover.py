@@ -351,8 +351,15 @@ def recover_bag(source: str | Path, output: str | Path) -> RecoveryReport:
         raise RecordingError("exists already (a bag or a file): give a new OUT folder", path=output)
     output.mkdir(parents=True, exist_ok=True)
     report = RecoveryReport(source=source, output=output, file_size=sum(p.stat().st_size for p in parts))
+    kept = []
     for part in parts:
-        one = recover(part, output / part.name)
+        try:
+            one = recover(part, output / part.name)
+        except RecordingError as exc:  # an empty part (a recorder killed as it opened it): named, left out
+            report.corrupted.append((0, f"{part.name}: {exc.reason}"))
+            log.warning("%s: %s; left out", part, exc)
+            continue
+        kept.append(part)
         report.kept += one.kept
         for topic, n in one.per_topic.items():
             report.per_topic[topic] = report.per_topic.get(topic, 0) + n
@@ -365,7 +372,7 @@ def recover_bag(source: str | Path, output: str | Path) -> RecoveryReport:
         report.metadata += one.metadata
         report.attachments += one.attachments
     custom = bag_info(source).get("custom_data") or None
-    write_bag_metadata(output, [part_stats_of(output / p.name) for p in parts],
+    write_bag_metadata(output, [part_stats_of(output / p.name) for p in kept],
                        custom_data={str(k): str(v) for k, v in custom.items()} if custom else None)
     log.info("%s: kept %d messages of %d files in %s", source, report.kept, len(parts), output)
     return report

@@ -365,6 +365,9 @@ class SplitRecorder:
         """Before the first part: a killed recorder's folder is continued (its parts kept and listed, the new parts
         numbered after them), a finished recording's moved aside (class docstring)."""
         folder = self.folder
+        if folder.exists() and not folder.is_dir():  # a file where the bag goes: kept, moved aside
+            aside = _move_folder_aside(folder)
+            log.warning("record: %s exists and is not a folder: moved to %s", folder, aside)
         parts = bag_parts(folder) if folder.is_dir() else []
         if parts and _ended(parts[-1]):
             aside = _move_folder_aside(folder)

@@ -179,6 +179,7 @@ def test_a_results_folder_reads_as_its_bare_file_in_every_reader(tmp_path, capsy
 
     from services.cli import main
     from services.io.recording import bag_info, rebuild_bag_metadata
+    from services.io.recover import recover
 
     folder = tmp_path / "beach"
     folder.mkdir()
@@ -198,3 +199,9 @@ def test_a_results_folder_reads_as_its_bare_file_in_every_reader(tmp_path, capsy
     assert "rosbag2" in capsys.readouterr().out
     assert main(["recover", str(folder), str(tmp_path / "again")]) == 0
     assert read_results(tmp_path / "again").done == bare.done
+    (folder / "beach_1.mcap").write_bytes(b"")  # a recorder killed as it opened its next part
+    report = recover(folder, tmp_path / "third")
+    assert report.corrupted == [(0, "beach_1.mcap: empty file (0 bytes)")] and report.kept == bare.parts[0].messages
+    assert bag_info(tmp_path / "third")["relative_file_paths"] == ["beach_0.mcap"]
+    run = read_results(folder)  # the empty part is noted, the run read
+    assert run.done == bare.done and run.parts[1].error and run.parts[1].path.name == "beach_1.mcap"
