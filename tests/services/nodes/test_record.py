@@ -326,6 +326,56 @@ def test_a_restarted_recorder_continues_the_killed_ones_results(tmp_path):
     assert len(res.labels) == len(before) + len(after)  # each frame's labels once, from both parts
 
 
+def test_a_restarted_recorder_continues_the_killed_ones_folder_with_its_next_part(tmp_path):
+    """kill -9 of the recorder service writing a rosbag2 folder (what ``terrain demo`` records): the restarted one
+    writes ``rec_1.mcap`` after the cut ``rec_0.mcap`` (continuing it), metadata.yaml lists both, the results reader
+    reads both, every left frame once, and the folder recovered opens in rosbags' AnyReader."""
+    from services.commands.demo import wait_listening, wait_ready
+    from services.io.recording import bag_info, head_metadata
+    from services.io.recover import recover
+    from services.io.results import read_results
+    from services.nodes import replay as replay_mod
+    from services.runtime.router import free_endpoint
+    from services.runtime.supervisor import ServiceSpec, Supervisor
+
+    endpoint = free_endpoint()
+    folder = tmp_path / "rec"
+    specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint]),
+             ServiceSpec("record", ["service", "record", "--out", str(folder), "--connect", endpoint])]
+    sup = Supervisor(specs, log_dir=tmp_path / "logs", max_restarts=3, window_s=120)
+    sup.start()
+    bus = None
+    start_ns = open_recording(BEACH).summary().start_ns
+    try:
+        wait_listening(endpoint, sup)
+        bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
+        wait_ready(bus, {"record"}, sup)
+        assert replay_mod.replay(BEACH, bus, rate=4.0, max_frames=8).frames == 8
+        assert _wait_for(lambda: _left_frames(folder / "rec_0.mcap") >= 6, 30), "< 6 frames flushed in 30 s"
+        sup.kill("record")
+        assert _wait_for(lambda: (sup.poll(), sup.restarts()["record"])[1] == 1, 30)
+        wait_ready(bus, {"record"}, sup)
+        stats = replay_mod.replay(BEACH, bus, rate=4.0, max_frames=8, start_ns=start_ns + 8 * 10**9 - 10**8)
+        assert stats.frames == 8
+        time.sleep(2.5)  # the restarted recorder writes what it holds (HOLD_S) and flushes (FLUSH_S)
+    finally:
+        if bus is not None:
+            bus.close()
+        codes = sup.stop()
+    assert codes["record"] == 0
+    assert sorted(p.name for p in folder.iterdir()) == ["metadata.yaml", "rec_0.mcap", "rec_1.mcap"]
+    info = bag_info(folder)
+    assert info["relative_file_paths"] == ["rec_0.mcap", "rec_1.mcap"]
+    assert head_metadata(folder / "rec_1.mcap")["terrain record"]["continues"] == "rec_0.mcap"
+    res = read_results(folder, topics=(T.LEFT_LABELS,))
+    assert [p.path.name for p in res.parts] == ["rec_0.mcap", "rec_1.mcap"] and res.parts[0].truncation is not None
+    assert len(res.labels) >= 6 + 8  # each frame's labels once, from both parts
+    every = sum(1 for _ in open_recording(folder).messages())
+    assert info["message_count"] == every  # the cut part counted up to its cut, as read
+    recover(folder, tmp_path / "fixed")
+    assert len(_any_reader(tmp_path / "fixed")) == every
+
+
 @pytest.mark.usefixtures("small_disk")
 def test_a_full_disk_stops_the_recording_not_the_recorder(tmp_path):
     """The recorder service writing onto a full 1 MB tmpfs: one ERROR naming the file and the error, it goes on
