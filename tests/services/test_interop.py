@@ -166,8 +166,10 @@ def test_results_decode_with_mcap_ros2(results):
         assert tr.transform.translation.x == odom.pose.pose.position.x
     (_, static), = by_topic["/tf_static"]
     assert {tr.child_frame_id for tr in static.transforms} == {"left_camera_optical_frame",
-                                                                "right_camera_optical_frame"}
-    assert [t for t, _ in by_topic["/rover/diagnostics"]] == [0, 0, 10**9, 2 * 10**9]  # on the data's clock
+                                                                "right_camera_optical_frame",
+                                                                *(f"{w}_wheel" for w in T.WHEELS)}
+    health = [t for t, _ in by_topic["/rover/diagnostics"]]  # wall-clock stamped (an older service's) ...
+    assert health == sorted(health) and health[1] < 10**9 and health[2:] == [10**9, 2 * 10**9]  # ... on the data's
     grid = by_topic["/rover/terrain/map"][-1][1]
     assert grid.info.resolution > 0 and "majority" in grid.layers
 
