@@ -29,7 +29,14 @@ from pipeline.classes import UNKNOWN
 from pipeline.classify.block_model import BlockModelConfig
 from pipeline.classify.classifiers import BlockClassifier, balanced_subsample, make_classifier
 from pipeline.evaluation.block_cnn import CnnConfig, CnnEnsemble
-from pipeline.evaluation.experiment import ExperimentConfig, LabelledFrame, MethodPredictions, Protocol, scoring_tiles
+from pipeline.evaluation.experiment import (
+    ExperimentConfig,
+    LabelledFrame,
+    MethodPredictions,
+    Protocol,
+    scored_counts,
+    scoring_tiles,
+)
 from pipeline.evaluation.metrics import score_image, summarize
 from pipeline.features.blocks import assemble_features
 from pipeline.features.patches import PatchGrid, block_patches, patch_label_counts
@@ -90,7 +97,8 @@ class BlockMethod(BlockModelConfig):
 # ---- per-frame inputs ----------------------------------------------------------------------------------------
 @dataclass
 class BlockFrame:
-    """One frame's patches: grid, patch truth (n,), and the base block feature map (Hb, Wb, F) with names."""
+    """One frame's patches: grid, patch truth (n,), and the base block feature map (Hb, Wb, F) with names; the
+    patches' pixel counts per truth class (n, n_truth + 1), for the pixel-level metrics."""
 
     frame: LabelledFrame
     grid: PatchGrid
@@ -101,6 +109,9 @@ class BlockFrame:
     """1 for an original frame; the factor of a rescaled training copy (:func:`rescaled_frame`)."""
     shift: int = 0
     """0 for an original frame; the grid shift of a shifted training copy (:func:`shifted_frame`)."""
+    counts: np.ndarray | None = None
+    """Pixels per truth class in each patch, last column unknown (:func:`pipeline.features.patches.patch_label_counts`);
+    None: the frame's pixel metrics fall back to its patches."""
 
     @property
     def is_copy(self) -> bool:
@@ -120,7 +131,7 @@ def prepare_block_frame(frame: LabelledFrame, protocol: Protocol, patch_px: int,
     hb, wb = -(-frame.labels.shape[0] // patch_px), -(-frame.labels.shape[1] // patch_px)
     if base.shape[:2] != (hb, wb):
         raise ValueError(f"{frame.id}: block features {base.shape[:2]} do not match the {hb}x{wb} patch grid")
-    return BlockFrame(frame, grid, protocol.patch_truth(counts), base, names)
+    return BlockFrame(frame, grid, protocol.patch_truth(counts), base, names, counts=counts)
 
 
 SCALE_SEP = "@x"
@@ -397,8 +408,9 @@ class BlockExperiment:
                 post = self.frame_posteriors(bf, m.name)
                 self.seconds_[m.name]["predict"] += time.perf_counter() - t0
                 pred = np.argmax(post, axis=1).astype(np.uint8)
+                counts = None if bf.counts is None else scored_counts(self.protocol, bf.counts)
                 for tile, sel in scoring_tiles(bf.frame.id, bf.frame.labels.shape[1], bf.grid, self.config):
-                    out[m.name].add(tile, bf.truth[sel], pred[sel], post[sel])
+                    out[m.name].add(tile, bf.truth[sel], pred[sel], post[sel], None if counts is None else counts[sel])
         return out
 
 

@@ -4,7 +4,8 @@ Pixel-wise color and texture classifiers are trained on the training images in t
 §4.2.3), their posteriors are averaged over square image patches (Eq. 17), and the patch-wise fusion methods
 (Bayesian Eq. 18-19/26-28, meta-classifier Eq. 20-21, data fusion Eq. 22-24) are trained on the training images'
 patches. Each test image's patches are then predicted by every method. Scoring lives in ``pipeline.evaluation.metrics``;
-this module returns patch truths, predictions and posteriors.
+this module returns patch truths, predictions, posteriors and each patch's pixel counts per class (for the pixel
+accuracy and IoU, at the pixel level).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pipeline.classify.fusion import MARS_TABLE, DataFusionClassifier, GroupingT
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
 from pipeline.classify.pixelwise import posterior_image, sample_training_pixels
-from pipeline.evaluation.metrics import roc_curves, score_image, summarize
+from pipeline.evaluation.metrics import counts_in_space, roc_curves, score_image, summarize
 from pipeline.features.color import color_features, intensity
 from pipeline.features.patches import (
     PatchGrid,
@@ -77,20 +78,37 @@ class MethodPredictions:
     """Patch truths and predictions of one method, per scored image, and pooled posteriors for ROC curves.
 
     ``classes`` is the method's class space; ``truth`` and ``predicted`` hold ids of that space (``UNKNOWN`` where
-    the patch is out of the method's space or unclassified).
+    the patch is out of the method's space or unclassified). ``pixel_counts`` holds, per image, the pixels of each
+    class of that space in each patch, last column unscored (``(n, n_classes + 1)``,
+    :func:`pipeline.evaluation.metrics.counts_in_space`): with them the pixel metrics are pixel-level, without
+    them patch-level (and say so).
     """
 
     classes: tuple[str, ...]
     truth: dict[str, np.ndarray] = field(default_factory=dict)
     predicted: dict[str, np.ndarray] = field(default_factory=dict)
     posteriors: dict[str, np.ndarray] = field(default_factory=dict)
+    pixel_counts: dict[str, np.ndarray] = field(default_factory=dict)
 
-    def add(self, image_id: str, truth: np.ndarray, predicted: np.ndarray, posteriors: np.ndarray | None) -> None:
-        """Record one image's patch truths (n,), predictions (n,) and posteriors (n, n_classes) if any."""
+    def add(
+        self,
+        image_id: str,
+        truth: np.ndarray,
+        predicted: np.ndarray,
+        posteriors: np.ndarray | None,
+        pixel_counts: np.ndarray | None = None,
+    ) -> None:
+        """Record one image's patch truths (n,), predictions (n,), posteriors (n, n_classes) and pixel counts
+        (n, n_classes + 1) if any."""
         self.truth[image_id] = truth
         self.predicted[image_id] = predicted
         if posteriors is not None:
             self.posteriors[image_id] = posteriors
+        if pixel_counts is not None:
+            if np.shape(pixel_counts) != (len(truth), len(self.classes) + 1):
+                raise ValueError(f"{image_id}: pixel counts {np.shape(pixel_counts)} for {len(truth)} patches of "
+                                 f"{len(self.classes)} classes")
+            self.pixel_counts[image_id] = pixel_counts
 
 
 def mars_protocol(classes: Sequence[str], truth: ClassSet) -> Protocol:
@@ -148,12 +166,24 @@ class _Prepared:
     features: dict[str, np.ndarray]
     grid: PatchGrid
     truth: np.ndarray  # (n_patches,) uint8
+    counts: np.ndarray  # (n_patches, n_truth + 1) int64: pixels per truth class, last column unknown
 
 
 def _prepare(frame: LabelledFrame, protocol: Protocol, config: ExperimentConfig) -> _Prepared:
     grid = block_patches(frame.labels.shape, block=config.patch_px)
     counts = patch_label_counts(frame.labels, grid, n_classes=len(protocol.truth))
-    return _Prepared(frame, pixel_features(frame.image), grid, protocol.patch_truth(counts))
+    return _Prepared(frame, pixel_features(frame.image), grid, protocol.patch_truth(counts), counts)
+
+
+def scored_counts(protocol: Protocol, counts: np.ndarray) -> np.ndarray:
+    """Pixel counts (n_patches, n_truth + 1) in the protocol's scored class space (n_patches, n_classes + 1): the
+    scored classes are the truth's first ids; pixels of the others (``mixed`` in the 2-class setting) are unscored."""
+    return counts_in_space(counts, range(len(protocol.classes)))
+
+
+def modality_counts(modality: Modality, counts: np.ndarray) -> np.ndarray:
+    """Pixel counts in a low-level modality's class space (its ``class_to_truth``); other pixels are unscored."""
+    return counts_in_space(counts, modality.class_to_truth)
 
 
 class Experiment:
@@ -235,14 +265,16 @@ class Experiment:
                 "meta": self.meta_.predict_proba(posts),
                 "data": self.data_.predict_proba(feats),
             }
+            counts = scored_counts(proto, p.counts)
+            per_modality = {m.name: modality_counts(m, p.counts) for m in proto.modalities}
             for tile, sel in self._tiles(p):
-                t = p.truth[sel]
-                out["majority"].add(tile, t, np.full_like(t, self.majority_), None)
+                t, c = p.truth[sel], counts[sel]
+                out["majority"].add(tile, t, np.full_like(t, self.majority_), None, c)
                 for m in proto.modalities:
                     pm = posts[m.name][sel]
-                    out[m.name].add(tile, _to_modality_truth(t, m), _argmax(pm), pm)
+                    out[m.name].add(tile, _to_modality_truth(t, m), _argmax(pm), pm, per_modality[m.name][sel])
                 for name, pf in fused.items():
-                    out[name].add(tile, t, _argmax(pf[sel]), pf[sel])
+                    out[name].add(tile, t, _argmax(pf[sel]), pf[sel], c)
         return out
 
     def _modality_classes(self) -> dict[str, tuple[str, ...]]:
@@ -298,11 +330,15 @@ def _to_modality_truth(truth: np.ndarray, modality: Modality) -> np.ndarray:
 
 
 def score_predictions(predictions: dict[str, MethodPredictions]) -> tuple[dict, dict, dict]:
-    """Per-image scores, summaries and ROC curves (by class name) of every method."""
+    """Per-image scores, summaries and ROC curves (by class name) of every method; pixel-level pixel accuracy and
+    IoU where the method's predictions carry pixel counts."""
     per_image, summaries, curves = {}, {}, {}
     for name, mp in predictions.items():
         n = len(mp.classes)
-        per_image[name] = {i: score_image(mp.truth[i], mp.predicted[i], n_classes=n) for i in mp.truth}
+        per_image[name] = {
+            i: score_image(mp.truth[i], mp.predicted[i], n_classes=n, pixel_counts=mp.pixel_counts.get(i))
+            for i in mp.truth
+        }
         summaries[name] = summarize(per_image[name])
         if mp.posteriors:
             ids = list(mp.posteriors)

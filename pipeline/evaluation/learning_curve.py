@@ -50,6 +50,10 @@ class CurvePoint:
         Mean over the test units of their accuracy.
     per_class_recall : tuple of float
         Pooled recall per class (NaN where absent).
+    pixel_accuracy, mean_iou : float
+        Of the pooled pixel confusion of the test side (:class:`pipeline.evaluation.metrics.MethodSummary`).
+    pixel_level : bool
+        Whether those two are pixel-level (False: the predictions had no pixel counts, patch-level).
     """
 
     method: str
@@ -61,6 +65,9 @@ class CurvePoint:
     pooled_balanced_accuracy: float
     mean_accuracy: float
     per_class_recall: tuple[float, ...]
+    pixel_accuracy: float = math.nan
+    mean_iou: float = math.nan
+    pixel_level: bool = False
 
 
 def class_patches(frame: LabelledFrame, protocol: Protocol, patch_px: int) -> np.ndarray:
@@ -141,6 +148,7 @@ def learning_curve(
                 CurvePoint(
                     m, n, d, tuple(train), s.mean_balanced_accuracy, s.std_balanced_accuracy,
                     s.pooled_balanced_accuracy, s.mean_accuracy, tuple(float(r) for r in s.per_class_recall),
+                    s.pixel_accuracy, s.mean_iou, s.pixel_level,
                 )  # fmt: skip
             )
     return points
@@ -181,7 +189,8 @@ def point_json(point: CurvePoint) -> dict:
     d = asdict(point)
     d["train"] = list(point.train)
     d["per_class_recall"] = [v if math.isfinite(v) else None for v in point.per_class_recall]
-    for k in ("mean_balanced_accuracy", "std_balanced_accuracy", "pooled_balanced_accuracy", "mean_accuracy"):
+    for k in ("mean_balanced_accuracy", "std_balanced_accuracy", "pooled_balanced_accuracy", "mean_accuracy",
+              "pixel_accuracy", "mean_iou"):
         d[k] = d[k] if math.isfinite(d[k]) else None
     return d
 

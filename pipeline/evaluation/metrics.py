@@ -1,4 +1,5 @@
-"""Patch-wise evaluation metrics: accuracy, balanced accuracy, confusion, ROC, frame statistics (§4.2, §4.4.1).
+"""Evaluation metrics: patch-wise accuracy, balanced accuracy, confusion, ROC, frame statistics (§4.2, §4.4.1) and the
+field's pixel accuracy and IoU / mIoU.
 
 Everything here works on patch-wise class-id arrays as produced by the patch conversion (Eq. 17) and the
 ground-truth rule (Eq. 25): ``uint8``-like integer ids ``0 .. n_classes-1`` with
@@ -15,6 +16,29 @@ Conventions, fixed once for every method:
   skips it, listing its id in :attr:`MethodSummary.skipped`.
 * Fractions are in ``[0, 1]``; standard deviations over images are population standard deviations
   (``ddof=0``) unless ``ddof`` says otherwise. The thesis's Table 4-2/4-3 do not state which they use.
+
+Pixel metrics (what the segmentation literature reports: AI4Mars, Swan et al. CVPRW 2021; SPOC; DINOv2's
+linear segmenters), computed at the **pixel level** from the patches' label counts
+(:func:`pipeline.features.patches.patch_label_counts`):
+
+* A patch's predicted label applies to every labelled pixel of the patch, so the pixel confusion is
+  ``C[t, c] = sum over patches p with prediction c of n_p(t)``, ``n_p(t)`` = pixels of truth class ``t`` in ``p``.
+  Every patch given a count row is scored this way, whatever its patch truth (a patch of unknown Eq. 25 truth
+  still has labelled pixels); pixels that are unknown, outside the scored class space or in no patch are excluded.
+* A patch predicted 255 (abstention) counts its pixels wrong: they go to ``A[t]`` (:attr:`ImageScore.pixel_abstained`),
+  in the denominator of the pixel accuracy and in the false negatives of their truth class, never a false positive.
+* ``pixel accuracy = trace(C) / (sum(C) + sum(A))``.
+* ``IoU_c = TP_c / (TP_c + FP_c + FN_c)`` with ``TP_c = C[c, c]``, ``FP_c = sum_t C[t, c] - TP_c``,
+  ``FN_c = sum_k C[c, k] + A[c] - TP_c``; NaN when ``TP_c + FP_c + FN_c = 0`` (class absent from the truth and
+  never predicted).
+* ``mIoU = mean of IoU_c over the classes present in the truth or the prediction`` (those with a non-empty union):
+  the classes absent from both are excluded, the common convention (mmsegmentation's ``IoUMetric``: ``nanmean``
+  of ``intersect / union``; the Cityscapes scripts alike). A class in the truth never predicted right counts 0.
+* Over a data set (:func:`summarize`) the field pools first: the summary's IoU and mIoU come from the **pooled**
+  pixel confusion of every image (as mmsegmentation and the AI4Mars benchmark do); the mean over images of each
+  image's mIoU and pixel accuracy is given beside it (:attr:`MethodSummary.mean_image_iou`).
+* Where a caller has only patch labels (no counts), the patch confusion stands in for the pixel one and every
+  result says so: :attr:`ImageScore.pixel_level` / :attr:`MethodSummary.pixel_level` is False.
 """
 
 from __future__ import annotations
@@ -54,6 +78,21 @@ class ImageScore:
         Counts, rows = truth, columns = prediction; abstentions (prediction 255) are not in it.
     abstained : ndarray, shape (n_classes,), int64
         Per truth class, patches predicted 255 (counted wrong).
+    pixel_accuracy : float
+        ``trace(C) / (sum(C) + sum(A))`` over the pixel confusion (module notes); NaN with no scored pixel.
+    per_class_iou : ndarray, shape (n_classes,), float64
+        ``TP / (TP + FP + FN)`` per class; NaN for a class absent from both truth and prediction.
+    mean_iou : float
+        Mean of :attr:`per_class_iou` over the classes present in the truth or the prediction.
+    pixel_confusion : ndarray, shape (n_classes, n_classes), int64
+        Pixels, rows = truth, columns = the predicted label of their patch; abstentions not in it.
+    pixel_abstained : ndarray, shape (n_classes,), int64
+        Per truth class, pixels of patches predicted 255 (counted wrong).
+    pixels : int
+        Scored pixels (``sum(C) + sum(A)``).
+    pixel_level : bool
+        True when the pixel figures come from per-patch pixel counts; False when no counts were given and the
+        patch confusion stood in for the pixel one (then ``pixels`` = patches).
     """
 
     accuracy: float
@@ -62,6 +101,13 @@ class ImageScore:
     per_class_recall: np.ndarray
     confusion: np.ndarray
     abstained: np.ndarray
+    pixel_accuracy: float = math.nan
+    per_class_iou: np.ndarray | None = None
+    mean_iou: float = math.nan
+    pixel_confusion: np.ndarray | None = None
+    pixel_abstained: np.ndarray | None = None
+    pixels: int = 0
+    pixel_level: bool = False
 
     @property
     def n_classes(self) -> int:
@@ -97,6 +143,23 @@ class MethodSummary:
         Ids of images without any scored patch.
     ddof : int
         Delta degrees of freedom of both standard deviations (0 = population).
+    pixel_accuracy : float
+        Pixel accuracy of the pooled pixel confusion (every scored pixel of every image).
+    per_class_iou : ndarray, shape (n_classes,), float64
+        IoU per class of the pooled pixel confusion (NaN where a class is absent from truth and prediction).
+    mean_iou : float
+        mIoU of the pooled pixel confusion: the field's figure (module notes).
+    mean_image_pixel_accuracy, mean_image_iou : float
+        Mean over images of each image's pixel accuracy and mIoU (each image's mIoU over the classes present
+        in its own truth or prediction); NaN-valued images are left out.
+    pixel_confusion : ndarray, shape (n_classes, n_classes), int64
+        Sum of the per-image pixel confusions.
+    pixel_abstained : ndarray, shape (n_classes,), int64
+        Sum of the per-image abstained pixels.
+    pixels : int
+        Scored pixels over all images.
+    pixel_level : bool
+        As :attr:`ImageScore.pixel_level` (every image alike; :func:`summarize` refuses a mix).
     """
 
     mean_accuracy: float
@@ -112,6 +175,15 @@ class MethodSummary:
     patches: int
     skipped: tuple[str, ...] = ()
     ddof: int = 0
+    pixel_accuracy: float = math.nan
+    per_class_iou: np.ndarray | None = None
+    mean_iou: float = math.nan
+    mean_image_pixel_accuracy: float = math.nan
+    mean_image_iou: float = math.nan
+    pixel_confusion: np.ndarray | None = None
+    pixel_abstained: np.ndarray | None = None
+    pixels: int = 0
+    pixel_level: bool = False
 
 
 @dataclass(frozen=True)
@@ -187,8 +259,115 @@ def _nanmean(values: np.ndarray) -> float:
     return float(finite.mean()) if finite.size else math.nan
 
 
-def score_image(truth: np.ndarray, predicted: np.ndarray, *, n_classes: int) -> ImageScore | None:
-    """Score one method's patch labels against the patch truth of one image (§4.2, Table 4-2).
+def counts_in_space(
+    counts: np.ndarray, class_to_truth: Sequence[int], *, scored: np.ndarray | None = None
+) -> np.ndarray:
+    """Per-patch pixel counts of the truth classes re-expressed in a scored class space.
+
+    Parameters
+    ----------
+    counts : ndarray, shape (n_patches, n_truth + 1), integer
+        From :func:`pipeline.features.patches.patch_label_counts`; the last column counts unknown pixels.
+    class_to_truth : sequence of int
+        Truth class (column of ``counts``) of each scored class ``0 .. k-1`` (e.g. ``(1, 2)`` for the texture
+        classifier's smooth = sand, rough = mixed; ``range(k)`` for a prefix of the truth's classes).
+    scored : ndarray, shape (n_patches,), bool, keyword-only, optional
+        Patches to score; the pixels of the others all go to the unscored column (e.g. where a modality had no
+        data). Default: every patch.
+
+    Returns
+    -------
+    ndarray, shape (n_patches, k + 1), int64
+        Column ``j < k`` counts the pixels of truth class ``class_to_truth[j]``; the last column counts every
+        other pixel of the patch (unknown, or a class outside the space: not scored). Rows keep their sums.
+    """
+    c = np.asarray(counts)
+    if c.ndim != 2 or c.shape[1] < 2 or not np.issubdtype(c.dtype, np.integer):
+        raise ValueError(f"counts must be an integer (n_patches, n_truth + 1) array, got {c.dtype} {c.shape}")
+    cols = [int(t) for t in class_to_truth]
+    if any(not 0 <= t < c.shape[1] - 1 for t in cols):
+        raise ValueError(f"class_to_truth {cols} names columns outside 0..{c.shape[1] - 2} of counts")
+    c = c.astype(np.int64, copy=False)
+    out = np.empty((c.shape[0], len(cols) + 1), np.int64)
+    out[:, :-1] = c[:, cols]
+    if scored is not None:
+        keep = np.asarray(scored, dtype=bool).ravel()
+        if keep.shape != (c.shape[0],):
+            raise ValueError(f"scored has shape {keep.shape}, counts {c.shape[0]} patches")
+        out[~keep, :-1] = 0
+    out[:, -1] = c.sum(axis=1) - out[:, :-1].sum(axis=1)
+    return out
+
+
+def pixel_confusion(counts: np.ndarray, predicted: np.ndarray, *, n_classes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pixel confusion of patch predictions: each patch's label applied to every labelled pixel of it.
+
+    ``C[t, c] = sum over patches p predicted c of counts[p, t]``; the pixels of patches predicted 255 go to
+    ``A[t]`` (counted wrong). The last column of ``counts`` (unknown or unscored pixels) is left out.
+
+    Parameters
+    ----------
+    counts : ndarray, shape (n_patches, n_classes + 1), integer
+        Pixels per scored class in each patch, last column unscored (:func:`counts_in_space`,
+        :func:`pipeline.features.patches.patch_label_counts`).
+    predicted : ndarray, shape (n_patches,) (any shape of that size), integer
+        Predicted patch ids ``0 .. n_classes-1`` or 255.
+    n_classes : int
+        Number of scored classes.
+
+    Returns
+    -------
+    confusion : ndarray, shape (n_classes, n_classes), int64
+        Rows = truth, columns = prediction.
+    abstained : ndarray, shape (n_classes,), int64
+        Pixels per truth class whose patch was predicted 255.
+    """
+    _check_n_classes(n_classes)
+    c = np.asarray(counts)
+    p = _as_labels(predicted, "predicted", n_classes)
+    if c.ndim != 2 or c.shape != (p.size, n_classes + 1):
+        raise ValueError(f"pixel counts must have shape ({p.size}, {n_classes + 1}), got {c.shape}")
+    if not np.issubdtype(c.dtype, np.integer) or (c < 0).any():
+        raise ValueError("pixel counts must be non-negative integers")
+    full = np.zeros((n_classes + 1, n_classes), np.int64)  # predicted column (255 -> n_classes) x truth
+    np.add.at(full, np.where(p == UNKNOWN, n_classes, p), c[:, :n_classes].astype(np.int64, copy=False))
+    return full[:n_classes].T.copy(), full[n_classes].copy()
+
+
+def iou_per_class(confusion: np.ndarray, abstained: np.ndarray | None = None) -> np.ndarray:
+    """``IoU_c = TP_c / (TP_c + FP_c + FN_c)`` from a confusion (rows = truth) and abstentions per truth class.
+
+    Abstentions are false negatives of their truth class and false positives of none. NaN where
+    ``TP + FP + FN = 0`` (the class absent from the truth and never predicted).
+
+    Returns
+    -------
+    ndarray, shape (n_classes,), float64
+    """
+    conf = np.asarray(confusion, dtype=np.float64)
+    missed = np.zeros(conf.shape[0]) if abstained is None else np.asarray(abstained, dtype=np.float64)
+    tp = np.diag(conf)
+    union = conf.sum(axis=1) + missed + conf.sum(axis=0) - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(union > 0, tp / np.maximum(union, 1), np.nan)
+
+
+def _pixel_figures(confusion: np.ndarray, abstained: np.ndarray) -> tuple[float, np.ndarray, float, int]:
+    """Pixel accuracy, IoU per class, mIoU (classes with a non-empty union) and the scored count."""
+    total = int(confusion.sum() + abstained.sum())
+    accuracy = float(np.trace(confusion) / total) if total else math.nan
+    iou = iou_per_class(confusion, abstained)
+    return accuracy, iou, _nanmean(iou), total
+
+
+def score_image(
+    truth: np.ndarray,
+    predicted: np.ndarray,
+    *,
+    n_classes: int,
+    pixel_counts: np.ndarray | None = None,
+) -> ImageScore | None:
+    """Score one method's patch labels against the patch truth of one image (§4.2, Table 4-2), and its pixels.
 
     Parameters
     ----------
@@ -199,6 +378,10 @@ def score_image(truth: np.ndarray, predicted: np.ndarray, *, n_classes: int) -> 
         wrong (see the module notes).
     n_classes : int
         Number of classes of the class set both arrays refer to.
+    pixel_counts : ndarray, shape (truth.size, n_classes + 1), integer, keyword-only, optional
+        Pixels of each scored class in each patch, last column unscored (:func:`counts_in_space`): the pixel
+        accuracy and IoU are then pixel-level (:func:`pixel_confusion`, every patch's row counted). Without it
+        they are computed from the patch confusion and :attr:`ImageScore.pixel_level` is False.
 
     Returns
     -------
@@ -218,13 +401,18 @@ def score_image(truth: np.ndarray, predicted: np.ndarray, *, n_classes: int) -> 
     known = t != UNKNOWN
     if not np.any(known):
         return None
+    if pixel_counts is not None:
+        pix_conf, pix_abst = pixel_confusion(pixel_counts, p, n_classes=n_classes)
     t, p = t[known], p[known]
     labels = [*range(n_classes), UNKNOWN]
     full = confusion_matrix(t, p, labels=labels).astype(np.int64)
     confusion = full[:n_classes, :n_classes].copy()
     abstained = full[:n_classes, n_classes].copy()
+    if pixel_counts is None:
+        pix_conf, pix_abst = confusion, abstained
     recall = _recall(confusion, abstained)
     patches = int(t.size)
+    pix_acc, iou, miou, pixels = _pixel_figures(pix_conf, pix_abst)
     return ImageScore(
         accuracy=float(np.trace(confusion) / patches),
         balanced_accuracy=_nanmean(recall),
@@ -232,11 +420,21 @@ def score_image(truth: np.ndarray, predicted: np.ndarray, *, n_classes: int) -> 
         per_class_recall=recall,
         confusion=confusion,
         abstained=abstained,
+        pixel_accuracy=pix_acc,
+        per_class_iou=iou,
+        mean_iou=miou,
+        pixel_confusion=pix_conf,
+        pixel_abstained=pix_abst,
+        pixels=pixels,
+        pixel_level=pixel_counts is not None,
     )
 
 
 def summarize(per_image: Mapping[str, ImageScore | None], *, ddof: int = 0) -> MethodSummary:
     """Summarise one method over images: means and spreads over images, pooled figures (Table 4-2).
+
+    The pixel accuracy, IoU and mIoU of the summary are those of the pooled pixel confusion (the sum over
+    images: the field's convention); :attr:`MethodSummary.mean_image_iou` is the mean of the per-image mIoUs.
 
     Parameters
     ----------
@@ -254,7 +452,7 @@ def summarize(per_image: Mapping[str, ImageScore | None], *, ddof: int = 0) -> M
     Raises
     ------
     ValueError
-        If no image has a score, or the scores have different class counts.
+        If no image has a score, the scores have different class counts, or some are pixel-level and some not.
     """
     if ddof not in (0, 1):
         raise ValueError(f"ddof must be 0 or 1, got {ddof!r}")
@@ -267,12 +465,18 @@ def summarize(per_image: Mapping[str, ImageScore | None], *, ddof: int = 0) -> M
     sizes = {s.n_classes for s in scores.values()}
     if len(sizes) != 1:
         raise ValueError(f"per_image scores have different class counts {sorted(sizes)}")
+    levels = {s.pixel_level for s in scores.values()}
+    if len(levels) != 1:
+        raise ValueError("per_image mixes pixel-level scores and patch-level ones: their confusions do not add")
     acc = np.array([s.accuracy for s in scores.values()])
     bal = np.array([s.balanced_accuracy for s in scores.values()])
     confusion = np.sum([s.confusion for s in scores.values()], axis=0).astype(np.int64)
     abstained = np.sum([s.abstained for s in scores.values()], axis=0).astype(np.int64)
     patches = int(sum(s.patches for s in scores.values()))
     recall = _recall(confusion, abstained)
+    pix_conf = np.sum([_or(s.pixel_confusion, s.confusion) for s in scores.values()], axis=0).astype(np.int64)
+    pix_abst = np.sum([_or(s.pixel_abstained, s.abstained) for s in scores.values()], axis=0).astype(np.int64)
+    pix_acc, iou, miou, pixels = _pixel_figures(pix_conf, pix_abst)
     return MethodSummary(
         mean_accuracy=float(acc.mean()),
         std=_std(acc, ddof),
@@ -287,7 +491,20 @@ def summarize(per_image: Mapping[str, ImageScore | None], *, ddof: int = 0) -> M
         patches=patches,
         skipped=skipped,
         ddof=ddof,
+        pixel_accuracy=pix_acc,
+        per_class_iou=iou,
+        mean_iou=miou,
+        mean_image_pixel_accuracy=_nanmean(np.array([s.pixel_accuracy for s in scores.values()])),
+        mean_image_iou=_nanmean(np.array([s.mean_iou for s in scores.values()])),
+        pixel_confusion=pix_conf,
+        pixel_abstained=pix_abst,
+        pixels=pixels,
+        pixel_level=levels.pop(),
     )
+
+
+def _or(value: np.ndarray | None, default: np.ndarray) -> np.ndarray:
+    return default if value is None else value
 
 
 def _std(values: np.ndarray, ddof: int) -> float:
@@ -482,9 +699,13 @@ def method_json(
     -------
     dict
         ``{"mean_accuracy", "std", "mean_balanced_accuracy", "std_balanced_accuracy", "pooled_accuracy",
-        "pooled_balanced_accuracy", "per_class_recall": {name: value}, "confusion": [[int]],
-        "abstained": [int], "images", "patches", "skipped": [id],
-        "per_image": {id: {"accuracy", "balanced_accuracy", "patches"}}}``.
+        "pooled_balanced_accuracy", "per_class_recall": {name: value}, "pixel_accuracy", "mean_iou",
+        "per_class_iou": {name: value}, "mean_image_pixel_accuracy", "mean_image_iou", "pixel_level", "pixels",
+        "confusion": [[int]], "abstained": [int], "pixel_confusion": [[int]], "pixel_abstained": [int],
+        "images", "patches", "skipped": [id], "per_image": {id: {"accuracy", "balanced_accuracy", "patches",
+        "pixel_accuracy", "mean_iou", "pixels"}}}``. ``pixel_accuracy``, ``mean_iou`` and ``per_class_iou`` are
+        the pooled pixel confusion's (module notes); ``pixel_level`` False says they come from the patch
+        confusion (no pixel counts were given).
     """
     n = summary.confusion.shape[0]
     names = [str(i) for i in range(n)] if class_names is None else [str(x) for x in class_names]
@@ -493,13 +714,20 @@ def method_json(
     images = {}
     for key, score in per_image.items():
         if score is None:
-            images[str(key)] = {"accuracy": None, "balanced_accuracy": None, "patches": 0}
+            images[str(key)] = {"accuracy": None, "balanced_accuracy": None, "patches": 0,
+                                "pixel_accuracy": None, "mean_iou": None, "pixels": 0}
         else:
             images[str(key)] = {
                 "accuracy": json_float(score.accuracy),
                 "balanced_accuracy": json_float(score.balanced_accuracy),
                 "patches": int(score.patches),
+                "pixel_accuracy": json_float(score.pixel_accuracy),
+                "mean_iou": json_float(score.mean_iou),
+                "pixels": int(score.pixels),
             }
+    iou = summary.per_class_iou if summary.per_class_iou is not None else np.full(n, np.nan)
+    pix_conf = summary.confusion if summary.pixel_confusion is None else summary.pixel_confusion
+    pix_abst = summary.abstained if summary.pixel_abstained is None else summary.pixel_abstained
     return {
         "mean_accuracy": json_float(summary.mean_accuracy),
         "std": json_float(summary.std),
@@ -508,8 +736,17 @@ def method_json(
         "pooled_accuracy": json_float(summary.pooled_accuracy),
         "pooled_balanced_accuracy": json_float(summary.pooled_balanced_accuracy),
         "per_class_recall": {nm: json_float(v) for nm, v in zip(names, summary.per_class_recall, strict=True)},
+        "pixel_accuracy": json_float(summary.pixel_accuracy),
+        "mean_iou": json_float(summary.mean_iou),
+        "per_class_iou": {nm: json_float(v) for nm, v in zip(names, iou, strict=True)},
+        "mean_image_pixel_accuracy": json_float(summary.mean_image_pixel_accuracy),
+        "mean_image_iou": json_float(summary.mean_image_iou),
+        "pixel_level": bool(summary.pixel_level),
+        "pixels": int(summary.pixels),
         "confusion": summary.confusion.astype(int).tolist(),
         "abstained": summary.abstained.astype(int).tolist(),
+        "pixel_confusion": np.asarray(pix_conf).astype(int).tolist(),
+        "pixel_abstained": np.asarray(pix_abst).astype(int).tolist(),
         "images": int(summary.images),
         "patches": int(summary.patches),
         "skipped": list(summary.skipped),

@@ -128,7 +128,8 @@ class BlockRun:
             parts.append(
                 f"Selected by CV: **{self.selected}**: test mean balanced accuracy "
                 f"{_pct(s.mean_balanced_accuracy)} ± {_pct(s.std_balanced_accuracy)}, "
-                f"pooled balanced {_pct(s.pooled_balanced_accuracy)}, mean accuracy {_pct(s.mean_accuracy)} "
+                f"pooled balanced {_pct(s.pooled_balanced_accuracy)}, pixel accuracy {_pct(s.pixel_accuracy)}, "
+                f"mIoU {_pct(s.mean_iou)}, mean accuracy {_pct(s.mean_accuracy)} "
                 f"(majority {_pct(summaries['majority'].mean_accuracy) if 'majority' in summaries else '–'}).\n"
             )
         return "\n".join(parts)

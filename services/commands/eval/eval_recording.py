@@ -16,8 +16,15 @@ from tqdm import tqdm
 from pipeline.classes import FUSION_METHODS, UNKNOWN
 from pipeline.classify.terrain_models import TerrainModels
 from pipeline.evaluation.experiment import MethodPredictions, score_predictions
-from pipeline.evaluation.metrics import frame_accuracy, json_float, method_json, successive_frame_statistics
-from pipeline.features.frame import extract_features, patch_truth
+from pipeline.evaluation.metrics import (
+    counts_in_space,
+    frame_accuracy,
+    json_float,
+    method_json,
+    successive_frame_statistics,
+)
+from pipeline.features.frame import extract_features
+from pipeline.features.patches import majority_patch_truth, patch_label_counts
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from pipeline.mapping.terrain_map import TerrainMap
 from services.commands.eval.report import markdown_table, write_report
@@ -77,16 +84,19 @@ def evaluate_recording(
             raise ValueError(f"{path}: frame {frame.sequence} has no labels; evaluation needs a labels topic")
         feats = extract_features(frame, models.feature_config)
         result = models.classify(feats)
-        truth = patch_truth(feats, n_classes=len(setup.classes))
+        counts = patch_label_counts(feats.labels, feats.grid, n_classes=len(setup.classes))
+        truth = majority_patch_truth(counts)  # pipeline.features.frame.patch_truth, its counts kept for the pixels
         image_id = f"frame {frame.sequence:04d}"
         for name, why in result.abstained.items():  # not judged, so not scored (fused without it)
             reason = abstention_reason(why)
             abstained[name][reason] = abstained[name].get(reason, 0) + 1
         for m in (m for m in modalities if m.name not in result.abstained):
             post = result.modality[m.name]
-            preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, post), result.labels(m.name), post)
+            pixels = counts_in_space(counts, m.class_to_truth, scored=np.isfinite(post).all(axis=1))
+            preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, post), result.labels(m.name), post,
+                              pixels)
         for f in FUSION_METHODS:
-            preds[f].add(image_id, truth, result.labels(f), result.fused[f])
+            preds[f].add(image_id, truth, result.labels(f), result.fused[f], counts)
         frame_acc["static"].append(frame_accuracy(truth, result.labels(successive)))
         if feats.cell_centers is None:
             continue  # mono: no ground registration, no map

@@ -53,6 +53,10 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]], *, align: Seque
     return "\n".join(lines)
 
 
+PIXEL_LEVEL_MARK = "†"
+"""Marks a pixel accuracy or mIoU computed from the patch confusion (the method's predictions had no pixel counts)."""
+
+
 def markdown_table(
     summaries: Mapping[str, MethodSummary],
     *,
@@ -60,47 +64,40 @@ def markdown_table(
     title: str = "Classifier results",
     class_names: Mapping[str, Sequence[str]] | None = None,
 ) -> str:
-    """A Table 4-2-style summary: one row per method (§4.2).
+    """A Table 4-2-style summary: one row per method (§4.2), with the field's pixel accuracy and mIoU.
 
     Parameters
     ----------
     summaries : mapping of method name to MethodSummary
         Rows, in the mapping's order.
     thesis : mapping of method name to float, keyword-only, optional
-        The thesis's figure per method **in percent** (e.g. ``{"bayes": 64.7}``); adds a "Thesis (%)"
-        column, with a dash for methods it lacks.
+        The thesis's figure per method **in percent** (e.g. ``{"bayes": 64.7}``); adds a "Thesis" column,
+        with a dash for methods it lacks.
     title : str, keyword-only
         Heading above the table (level 2).
     class_names : mapping of method name to sequence of str, keyword-only, optional
-        Each method's class names; adds a last column with its pooled recall per class
+        Each method's class names; adds a per-class table below: pooled recall and pooled pixel IoU per class
         (``rock 74.0 · sand 72.1 · mixed 71.3``).
 
     Returns
     -------
     str
-        Markdown: heading, a blank line, the table. Columns: method, images, patches, mean accuracy % ± std,
-        mean balanced accuracy % ± std, pooled accuracy %, pooled balanced accuracy %, [thesis %], [recall %].
+        Markdown: heading, a blank line, the table, a note. Columns (all %): method, images, patches, accuracy
+        (mean ± std over images), mean balanced (± std), pooled accuracy, pooled balanced (patches of all
+        images), pixel acc and mIoU (the pooled pixel confusion; marked † where patch-level), [thesis]. Lines
+        stay within 120 columns for method names of up to 20 characters.
     """
     if not summaries:
         raise ValueError("summaries is empty")
-    header = [
-        "Method",
-        "Images",
-        "Patches",
-        "Accuracy (%)",
-        "Balanced acc. (%)",
-        "Pooled acc. (%)",
-        "Pooled balanced (%)",
-    ]
-    align = [":---"] + ["---:"] * 6
+    header = ["Method", "Images", "Patches", "Accuracy", "Mean balanced", "Pooled acc", "Pooled balanced",
+              "Pixel acc", "mIoU"]  # fmt: skip
+    align = [":---"] + ["---:"] * 8
     if thesis is not None:
-        header.append("Thesis (%)")
+        header.append("Thesis")
         align.append("---:")
-    if class_names is not None:
-        header.append("Recall per class (pooled, %)")
-        align.append(":---")
     rows = []
     for method, s in summaries.items():
+        mark = "" if s.pixel_level else PIXEL_LEVEL_MARK
         row = [
             str(method),
             str(s.images),
@@ -109,16 +106,44 @@ def markdown_table(
             _pct_pm(s.mean_balanced_accuracy, s.std_balanced_accuracy),
             _pct(s.pooled_accuracy),
             _pct(s.pooled_balanced_accuracy),
+            _pct(s.pixel_accuracy) + mark,
+            _pct(s.mean_iou) + mark,
         ]
         if thesis is not None:
             value = thesis.get(method)
             row.append(DASH if value is None else f"{float(value):.1f}")
-        if class_names is not None:
-            row.append(recall_cell(s, class_names.get(method, ())))
         rows.append(row)
     std_kind = "population" if all(s.ddof == 0 for s in summaries.values()) else "sample"
-    note = f"Mean ± {std_kind} standard deviation over images; pooled = over all patches of all images."
-    return f"## {title}\n\n{_table(header, rows, align=align)}\n\n{note}\n"
+    note = [f"All in %. Accuracy, mean balanced: mean ± {std_kind} std over images; pooled: over all patches of all "
+            "images.",
+            "Pixel acc, mIoU: over all labelled pixels of all images, a patch's label applying to each of its pixels;",
+            "mIoU = mean IoU over the classes in the truth or the prediction, of the pooled pixel confusion."]
+    if any(not s.pixel_level for s in summaries.values()):
+        note.append(f"{PIXEL_LEVEL_MARK} patch-level: no pixel counts, the patch confusion stands in for the pixels.")
+    text = f"## {title}\n\n{_table(header, rows, align=align)}\n\n" + "\n".join(note) + "\n"
+    if class_names is not None:
+        text += "\n" + per_class_table(summaries, class_names) + "\n"
+    return text
+
+
+def per_class_table(summaries: Mapping[str, MethodSummary], class_names: Mapping[str, Sequence[str]]) -> str:
+    """Per method, pooled recall per class (over patches) beside pooled IoU per class (over pixels), in %.
+
+    Parameters
+    ----------
+    summaries : mapping of method name to MethodSummary
+    class_names : mapping of method name to sequence of str
+        Each method's class names (a method missing, or whose names do not fit, shows dashes).
+
+    Returns
+    -------
+    str
+        The Markdown table (no heading).
+    """
+    rows = [[str(m), recall_cell(s, class_names.get(m, ())), iou_cell(s, class_names.get(m, ()))]
+            for m, s in summaries.items()]  # fmt: skip
+    return _table(["Method", "Recall per class (pooled, %)", "IoU per class (pooled pixels, %)"], rows,
+                  align=[":---", ":---", ":---"])
 
 
 def recall_cell(summary: MethodSummary, names: Sequence[str]) -> str:
@@ -126,6 +151,18 @@ def recall_cell(summary: MethodSummary, names: Sequence[str]) -> str:
     if len(names) != len(summary.per_class_recall):
         return DASH
     return " · ".join(f"{n} {_pct(r)}" for n, r in zip(names, summary.per_class_recall, strict=True))
+
+
+def iou_cell(summary: MethodSummary, names: Sequence[str]) -> str:
+    """Pooled IoU per class as ``rock 52.0 · sand 61.3`` (a dash for a class absent from truth and prediction)."""
+    iou = summary.per_class_iou
+    if iou is None or len(names) != len(iou):
+        return DASH
+    return " · ".join(f"{n} {_pct(v)}" for n, v in zip(names, iou, strict=True))
+
+
+PER_IMAGE_METRICS = ("balanced_accuracy", "accuracy", "pixel_accuracy", "mean_iou")
+"""The :class:`ImageScore` attributes :func:`per_image_table` shows."""
 
 
 def per_image_table(
@@ -139,7 +176,7 @@ def per_image_table(
     ----------
     per_image_by_method : mapping of method name to mapping of image id to ImageScore or None
         Image rows are the union of the ids, in first-seen order; a missing or ``None`` score is a dash.
-    metric : {"balanced_accuracy", "accuracy"}, keyword-only
+    metric : {"balanced_accuracy", "accuracy", "pixel_accuracy", "mean_iou"}, keyword-only
         Which score to show, in percent.
 
     Returns
@@ -147,8 +184,8 @@ def per_image_table(
     str
         The Markdown table (no heading).
     """
-    if metric not in ("balanced_accuracy", "accuracy"):
-        raise ValueError(f"metric must be 'balanced_accuracy' or 'accuracy', got {metric!r}")
+    if metric not in PER_IMAGE_METRICS:
+        raise ValueError(f"metric must be one of {', '.join(PER_IMAGE_METRICS)}, got {metric!r}")
     if not per_image_by_method:
         raise ValueError("per_image_by_method is empty")
     methods = list(per_image_by_method)
@@ -575,9 +612,15 @@ def write_report(
         abstained = {m: s.abstained for m, s in summaries.items() if np.any(s.abstained)}
     parts = [f"# {title}\n", markdown_table(summaries, thesis=thesis, title="Summary")]
     parts.append("## Per-class recall (pooled, %)\n\n" + _recall_table(summaries, class_names) + "\n")
+    parts.append("## Per-class IoU (pooled pixel confusion, %)\n\n"
+                 + _recall_table(summaries, class_names, attribute="per_class_iou") + "\n")
     if per_image:
         parts.append("## Balanced accuracy per image (%)\n\n" + per_image_table(per_image) + "\n")
         parts.append("## Accuracy per image (%)\n\n" + per_image_table(per_image, metric="accuracy") + "\n")
+        parts.append("## Pixel accuracy per image (%)\n\n" + per_image_table(per_image, metric="pixel_accuracy")
+                     + "\n")
+        parts.append("## mIoU per image (%, over the classes in its truth or prediction)\n\n"
+                     + per_image_table(per_image, metric="mean_iou") + "\n")
     plot_accuracy_bars(summaries, folder / ACCURACY_PNG, thesis=thesis, title=title, class_names=class_names)
     parts.append(f"## Plots\n\n![Accuracy per method, one metric per panel, chance = 1/k]({ACCURACY_PNG})\n")
     plot_recall(summaries, class_names, folder / RECALL_PNG, title=title)
@@ -606,16 +649,22 @@ def _names_for(class_names: Sequence[str] | Mapping[str, Sequence[str]], method:
 
 
 def _recall_table(
-    summaries: Mapping[str, MethodSummary], class_names: Sequence[str] | Mapping[str, Sequence[str]]
+    summaries: Mapping[str, MethodSummary],
+    class_names: Sequence[str] | Mapping[str, Sequence[str]],
+    *,
+    attribute: str = "per_class_recall",
 ) -> str:
-    """Pooled recall per class, one column per class name of any method (blank where not in its space)."""
+    """Pooled recall (or ``attribute``: ``per_class_iou``) per class, one column per class name of any method
+    (blank where not in its space)."""
     columns: list[str] = []
     per_method = {}
     for method, s in summaries.items():
         names = list(_names_for(class_names, method))
         if len(s.per_class_recall) != len(names):
             raise ValueError(f"summaries[{method!r}] has {len(s.per_class_recall)} classes, class_names {len(names)}")
-        per_method[method] = dict(zip(names, s.per_class_recall, strict=True))
+        values = getattr(s, attribute)
+        values = np.full(len(names), np.nan) if values is None else values
+        per_method[method] = dict(zip(names, values, strict=True))
         columns += [n for n in names if n not in columns]
     rows = [[str(m), *(_pct(r[c]) if c in r else "" for c in columns)] for m, r in per_method.items()]
     return _table(["Method", *columns], rows, align=[":---"] + ["---:"] * len(columns))

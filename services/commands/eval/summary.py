@@ -18,7 +18,7 @@ import numpy as np
 from pipeline.classes import FUSION_METHODS, UNKNOWN
 from pipeline.classify.terrain_models import ClassSetup
 from pipeline.evaluation.experiment import MethodPredictions, score_predictions
-from pipeline.evaluation.metrics import frame_accuracy, successive_frame_statistics
+from pipeline.evaluation.metrics import counts_in_space, frame_accuracy, successive_frame_statistics
 from pipeline.features.patches import majority_patch_truth, patch_label_counts
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS
 from schemas import topics as T
@@ -160,22 +160,24 @@ def summarize_run(
         f = features[seq]
         if seq < first_sequence or f.stamp_ns not in labels:
             continue
-        truth = _truth(results, f, len(setup.classes))
-        if truth is None:
+        counted = _truth(results, f, len(setup.classes))
+        if counted is None:
             continue
+        truth, counts = counted
         known = truth != UNKNOWN
         scored += 1
         image_id = f"frame {seq:04d}"
         for m in setup.modalities:
             c = classes.get(m.name, {}).get(seq)
             if c is not None and (c.labels != UNKNOWN).any():  # a modality without data (mono: range) scores none
+                pixels = counts_in_space(counts, m.class_to_truth, scored=np.isfinite(c.posteriors).all(axis=1))
                 preds[m.name].add(image_id, modality_truth(truth, m.class_to_truth, c.posteriors), c.labels,
-                                  c.posteriors)
+                                  c.posteriors, pixels)
         for method in (*FUSION_METHODS, T.LEARNED):
             c = classes.get(method, {}).get(seq)
             # the learned head before its first version, and a method that judged no patch, score nothing
             if c is not None and (method != T.LEARNED or c.model_version) and (c.labels != UNKNOWN).any():
-                preds[method].add(image_id, truth, c.labels, c.posteriors)
+                preds[method].add(image_id, truth, c.labels, c.posteriors, counts)
         static = classes.get(stream, {}).get(seq)
         if static is not None and known.any():
             frame_acc["static"].append(frame_accuracy(truth, static.labels))
@@ -206,12 +208,12 @@ def _fitting(results: Results, topic: str) -> dict[int, object]:
     return kept
 
 
-def _truth(results: Results, f: object, n_classes: int) -> np.ndarray | None:
-    """The frame's patch truth (Eq. 25) from its label image, or None (counted skipped) when the labels do not fit
-    its patches."""
+def _truth(results: Results, f: object, n_classes: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The frame's patch truth (Eq. 25) from its label image and the patches' pixel counts per class (for the pixel
+    accuracy and IoU), or None (counted skipped) when the labels do not fit its patches."""
     try:
-        return majority_patch_truth(patch_label_counts(labels_in_patch_pixels(results.labels[f.stamp_ns], f), f.grid,
-                                                       n_classes=n_classes))
+        counts = patch_label_counts(labels_in_patch_pixels(results.labels[f.stamp_ns], f), f.grid, n_classes=n_classes)
+        return majority_patch_truth(counts), counts
     except (ValueError, IndexError) as exc:
         results.skip(results.topics.get(T.LEFT_LABELS, T.LEFT_LABELS), exc)
         return None

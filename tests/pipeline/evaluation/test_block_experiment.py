@@ -16,7 +16,13 @@ from pipeline.evaluation.block_experiment import (
     method_feature_map,
     rescaled_frame,
 )
-from pipeline.evaluation.experiment import Experiment, ExperimentConfig, LabelledFrame, mars_protocol
+from pipeline.evaluation.experiment import (
+    Experiment,
+    ExperimentConfig,
+    LabelledFrame,
+    mars_protocol,
+    score_predictions,
+)
 from pipeline.features.blocks import BlockFeatureConfig, ContextConfig, block_features
 from tests.synthetic_mars import scene
 
@@ -73,6 +79,12 @@ def test_block_methods_score_the_thesis_patches(fitted):
         p = np.concatenate(list(mp.predicted.values()))
         known = t != UNKNOWN
         assert (t[known] == p[known]).mean() > 0.85, name
+        # the same pixel counts as the thesis methods': pixel accuracy and IoU at the pixel level
+        assert list(mp.pixel_counts) == list(thesis["majority"].pixel_counts), name
+        for unit in mp.pixel_counts:
+            np.testing.assert_array_equal(mp.pixel_counts[unit], thesis["majority"].pixel_counts[unit])
+    _, summaries, _ = score_predictions(ours)
+    assert all(s.pixel_level and s.pixel_accuracy > 0.8 for s in summaries.values())
 
 
 def test_average_method_is_the_mean_of_its_members(fitted):
@@ -145,7 +157,6 @@ def test_duplicate_method_names_are_refused():
 
 def test_real_crops_context_mlp_beats_majority(test_data):
     """On the committed 96x192 real crops (fixed split by panorama), the context MLP beats the majority class."""
-    from pipeline.evaluation.experiment import score_predictions
     from services.io.datasets import MARSSCAPES_SPLIT, load_marsscapes
 
     root = test_data / "marsscapes_crops"

@@ -12,6 +12,7 @@ from pipeline.evaluation.experiment import (
     LabelledFrame,
     mars_protocol,
     same_space_protocol,
+    score_predictions,
 )
 from tests.synthetic_mars import scene
 
@@ -87,3 +88,33 @@ def test_wide_images_are_scored_per_tile():
 def test_unknown_class_setting_is_refused():
     with pytest.raises(ValueError, match="rock,sand"):
         mars_protocol(("rock", "gravel"), MARS)
+
+
+def test_pixel_counts_are_threaded_into_every_method_and_scored_pixel_level(three_class):
+    _, pred = three_class
+    labels = {f.id: f.labels for f in frames(1, 2)}
+    for name, mp in pred.items():
+        assert set(mp.pixel_counts) == set(mp.truth), name
+        for unit, counts in mp.pixel_counts.items():
+            assert counts.shape == (len(mp.truth[unit]), len(mp.classes) + 1)
+            assert counts.sum() == labels[unit].size  # every pixel of the image is in one patch's row
+    # fusion's space is the label space: its scored pixels are every labelled pixel
+    lab = labels["s1_0"]
+    assert pred["bayes"].pixel_counts["s1_0"][:, :3].sum() == int((lab != UNKNOWN).sum())
+    # texture's space: smooth = sand, rough = mixed; rock pixels are not scored
+    assert pred["texture"].pixel_counts["s1_0"][:, :2].sum() == int(((lab == 1) | (lab == 2)).sum())
+    _, summaries, _ = score_predictions(pred)
+    for name, s in summaries.items():
+        assert s.pixel_level, name
+        assert 0.0 <= s.pixel_accuracy <= 1.0 and 0.0 <= s.mean_iou <= 1.0
+    assert summaries["data"].pixel_accuracy > 0.8 and summaries["data"].mean_iou > 0.6
+
+
+def test_two_class_pixel_counts_leave_mixed_pixels_out():
+    exp = Experiment(mars_protocol(("rock", "sand"), MARS), ExperimentConfig(max_pixels_per_class=2000))
+    test = frames(3, 1)
+    pred = exp.fit(frames(2, 2)).predict(test)
+    lab = test[0].labels
+    counts = pred["bayes"].pixel_counts[test[0].id]
+    assert counts.shape[1] == 3
+    assert counts[:, :2].sum() == int(((lab == 0) | (lab == 1)).sum())

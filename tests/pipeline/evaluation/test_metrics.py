@@ -9,12 +9,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sklearn.metrics import accuracy_score, balanced_accuracy_score
+from sklearn.metrics import accuracy_score, balanced_accuracy_score, jaccard_score
 
 from pipeline.classes import UNKNOWN
 from pipeline.evaluation.metrics import (
+    counts_in_space,
+    iou_per_class,
     majority_baseline,
     method_json,
+    pixel_confusion,
     roc_curves,
     score_constant,
     score_image,
@@ -167,9 +170,152 @@ def test_method_json_structure_and_nan_to_null():
     assert back["pooled_balanced_accuracy"] == pytest.approx(7 / 9)
     assert back["per_class_recall"] == pytest.approx({"rock": 2 / 3, "sand": 2 / 3, "mixed": 1.0})
     assert back["confusion"] == [[2, 1, 0], [1, 4, 0], [0, 0, 1]]
-    assert back["per_image"]["b"] == {"accuracy": 0.75, "balanced_accuracy": 0.75, "patches": 4}
-    assert back["per_image"]["empty"] == {"accuracy": None, "balanced_accuracy": None, "patches": 0}
+    # no pixel counts: the pixel figures are the patch confusion's, and the record says so
+    assert back["pixel_level"] is False and back["pixels"] == back["patches"] == 10
+    assert back["pixel_accuracy"] == pytest.approx(7 / 10)
+    assert back["per_image"]["b"] == {"accuracy": 0.75, "balanced_accuracy": 0.75, "patches": 4,
+                                      "pixel_accuracy": 0.75, "mean_iou": 0.375, "pixels": 4}
+    assert back["per_image"]["empty"] == {"accuracy": None, "balanced_accuracy": None, "patches": 0,
+                                          "pixel_accuracy": None, "mean_iou": None, "pixels": 0}
     only_b = {"b": per_image["b"]}
     doc_b = method_json(only_b, summarize(only_b))
     assert doc_b["per_class_recall"] == {"0": None, "1": 0.75, "2": None}
     json.dumps(doc_b, allow_nan=False)
+
+
+# ---- pixel accuracy, IoU, mIoU ---------------------------------------------------------------------------------
+# a 2x2 patch image of 4x4 px patches: pixels per class (0, 1, 2, unknown) in each patch, and each patch's label
+COUNTS_2X2 = np.array([[10, 4, 0, 2], [0, 12, 3, 1], [5, 0, 8, 3], [0, 6, 0, 10]])
+PRED_2X2 = np.array([0, 1, 1, U])  # the last patch abstains: its 6 class-1 pixels count wrong
+
+
+def _labels_of(counts: np.ndarray, patch: int = 4) -> np.ndarray:
+    """A (2 patch, 2 patch) label image whose patches hold exactly ``counts`` (column 3 = unknown, 255)."""
+    labels = np.zeros((2 * patch, 2 * patch), np.uint8)
+    for k, row in enumerate(counts):
+        ids = np.repeat(np.array([0, 1, 2, U], np.uint8), row)
+        r, c = divmod(k, 2)
+        labels[r * patch:(r + 1) * patch, c * patch:(c + 1) * patch] = ids.reshape(patch, patch)
+    return labels
+
+
+def test_pixel_metrics_hand_computed_on_a_2x2_patch_image():
+    from pipeline.features.patches import block_patches, patch_label_counts
+
+    grid = block_patches((8, 8), block=4)
+    counts = patch_label_counts(_labels_of(COUNTS_2X2), grid, n_classes=3)
+    np.testing.assert_array_equal(counts, COUNTS_2X2)  # patches in row-major order
+    truth = np.array([0, 1, 2, 1])
+    s = score_image(truth, PRED_2X2, n_classes=3, pixel_counts=counts)
+    # column 0 <- patch 0 (10 of class 0, 4 of class 1); column 1 <- patches 1 and 2; patch 3 abstains
+    np.testing.assert_array_equal(s.pixel_confusion, [[10, 5, 0], [4, 12, 0], [0, 11, 0]])
+    np.testing.assert_array_equal(s.pixel_abstained, [0, 6, 0])
+    assert s.pixel_level and s.pixels == 48  # 64 pixels less 16 unknown
+    assert s.pixel_accuracy == pytest.approx(22 / 48)
+    # IoU = TP / (TP + FP + FN): 10 / (10 + 4 + 5), 12 / (12 + 16 + 10), 0 / 11
+    np.testing.assert_allclose(s.per_class_iou, [10 / 19, 12 / 38, 0.0])
+    assert s.mean_iou == pytest.approx((10 / 19 + 12 / 38 + 0) / 3)
+    # the patch figures are unchanged by the pixel counts
+    assert s.accuracy == pytest.approx(2 / 4) and s.patches == 4
+    assert score_image(truth, PRED_2X2, n_classes=3).accuracy == s.accuracy
+
+
+def test_pixel_metrics_agree_with_scikit_learn_on_the_expanded_pixels():
+    rng = np.random.default_rng(7)
+    seen = {True: 0, False: 0}
+    for case in range(40):
+        n = int(rng.integers(2, 5))
+        patches = int(rng.integers(1, 30))
+        counts = rng.integers(0, 20, (patches, n + 1)) * (rng.random((patches, n + 1)) < 0.6)
+        if case % 4 == 0:
+            counts[:, n - 1] = 0  # a class absent from the truth
+        pred = rng.integers(0, n, patches)
+        pred[rng.random(patches) < 0.15] = U  # abstentions
+        if case % 8 == 0:
+            pred[pred == n - 1] = 0  # ... and, some cases, never predicted either
+        truth = np.full(patches, 0)
+        s = score_image(truth, pred, n_classes=n, pixel_counts=counts)
+        # one sample per (patch, truth class), weighted by its pixel count
+        y_true = np.tile(np.arange(n), patches)
+        y_pred = np.repeat(pred, n)
+        w = counts[:, :n].ravel()
+        if w.sum() == 0:
+            assert math.isnan(s.pixel_accuracy) and math.isnan(s.mean_iou)
+            continue
+        assert s.pixel_accuracy == pytest.approx(accuracy_score(y_true, y_pred, sample_weight=w))
+        # sklearn gives 0 (zero_division) where we give NaN: a class absent from truth and prediction
+        oracle = jaccard_score(y_true, y_pred, labels=list(range(n)), average=None, sample_weight=w, zero_division=0)
+        present = [c for c in range(n) if w[y_true == c].sum() or w[y_pred == c].sum()]
+        absent = [c for c in range(n) if c not in present]
+        np.testing.assert_allclose(s.per_class_iou[present], oracle[present])
+        assert np.isnan(s.per_class_iou[absent]).all()
+        assert s.mean_iou == pytest.approx(np.mean(oracle[present]))
+        seen[bool(absent)] += 1
+    assert seen[True] and seen[False]  # both kinds of case were drawn
+
+
+def test_classes_absent_from_truth_and_prediction_leave_the_mean_iou():
+    counts = np.array([[6, 2, 0, 0], [1, 5, 0, 3]])
+    s = score_image(np.array([0, 1]), np.array([0, 1]), n_classes=3, pixel_counts=counts)
+    assert math.isnan(s.per_class_iou[2])  # class 2: no pixel, never predicted
+    np.testing.assert_allclose(s.per_class_iou[:2], [6 / 9, 5 / 8])
+    assert s.mean_iou == pytest.approx((6 / 9 + 5 / 8) / 2)
+    # predicted but absent from the truth: in the mean, IoU 0
+    t = score_image(np.array([0, 1]), np.array([2, 1]), n_classes=3, pixel_counts=counts)
+    np.testing.assert_allclose(t.per_class_iou, [0.0, 5 / 8, 0.0])  # class 1: TP 5, FP 1, FN 2
+    assert t.mean_iou == pytest.approx(5 / 24)
+
+
+def test_abstentions_are_false_negatives_never_false_positives():
+    conf, abst = pixel_confusion(np.array([[3, 1, 0], [2, 2, 9]]), np.array([U, 0]), n_classes=2)
+    np.testing.assert_array_equal(conf, [[2, 0], [2, 0]])
+    np.testing.assert_array_equal(abst, [3, 1])
+    np.testing.assert_allclose(iou_per_class(conf, abst), [2 / (2 + 2 + 3), 0.0])  # FN 0 + 3 abstained
+    # every patch abstaining: nothing right, IoU 0 for the classes present
+    s = score_image(np.array([0, 1]), np.array([U, U]), n_classes=2, pixel_counts=np.array([[3, 1, 0], [2, 2, 9]]))
+    assert s.pixel_accuracy == 0.0 and s.mean_iou == 0.0
+
+
+def test_summary_pools_the_pixel_confusion_and_gives_the_mean_over_images():
+    a = score_image(np.array([0, 1, 2, 1]), PRED_2X2, n_classes=3, pixel_counts=COUNTS_2X2)
+    b = score_image(np.array([1]), np.array([1]), n_classes=3, pixel_counts=np.array([[0, 30, 0, 0]]))
+    summary = summarize({"a": a, "b": b})
+    np.testing.assert_array_equal(summary.pixel_confusion, [[10, 5, 0], [4, 42, 0], [0, 11, 0]])
+    assert summary.pixels == 78 and summary.pixel_level
+    assert summary.pixel_accuracy == pytest.approx(52 / 78)
+    np.testing.assert_allclose(summary.per_class_iou, [10 / 19, 42 / 68, 0.0])
+    assert summary.mean_iou == pytest.approx((10 / 19 + 42 / 68) / 3)
+    assert summary.mean_image_iou == pytest.approx((a.mean_iou + 1.0) / 2)  # b: class 1 alone, all right
+    assert summary.mean_image_pixel_accuracy == pytest.approx((22 / 48 + 1.0) / 2)
+    doc = json.loads(json.dumps(method_json({"a": a, "b": b}, summary, class_names=("r", "s", "m")), allow_nan=False))
+    assert doc["pixel_level"] is True and doc["pixels"] == 78
+    assert doc["pixel_accuracy"] == pytest.approx(52 / 78) and doc["mean_iou"] == pytest.approx(summary.mean_iou)
+    assert doc["per_class_iou"] == pytest.approx({"r": 10 / 19, "s": 42 / 68, "m": 0.0})
+    assert doc["pixel_confusion"] == [[10, 5, 0], [4, 42, 0], [0, 11, 0]] and doc["pixel_abstained"] == [0, 6, 0]
+    assert doc["per_image"]["b"]["pixels"] == 30 and doc["per_image"]["b"]["mean_iou"] == 1.0
+
+
+def test_summary_refuses_pixel_and_patch_level_scores_mixed():
+    a = score_image(np.array([0, 1, 2, 1]), PRED_2X2, n_classes=3, pixel_counts=COUNTS_2X2)
+    b = score_image(np.array([1]), np.array([1]), n_classes=3)
+    assert not b.pixel_level
+    with pytest.raises(ValueError, match="pixel-level"):
+        summarize({"a": a, "b": b})
+
+
+def test_pixel_counts_must_fit_the_patches():
+    with pytest.raises(ValueError, match=r"\(2, 4\)"):
+        score_image(np.array([0, 1]), np.array([0, 1]), n_classes=3, pixel_counts=np.ones((2, 3), int))
+    with pytest.raises(ValueError, match="non-negative"):
+        pixel_confusion(-np.ones((1, 3), int), np.array([0]), n_classes=2)
+
+
+def test_counts_in_space_maps_columns_and_sends_the_rest_to_unscored():
+    counts = np.array([[4, 3, 2, 1], [0, 5, 5, 0]])
+    # texture's space: smooth = sand (1), rough = mixed (2); rock pixels are not scored
+    np.testing.assert_array_equal(counts_in_space(counts, (1, 2)), [[3, 2, 5], [5, 5, 0]])
+    np.testing.assert_array_equal(counts_in_space(counts, range(2)), [[4, 3, 3], [0, 5, 5]])  # 2-class: mixed out
+    np.testing.assert_array_equal(counts_in_space(counts, (1, 2), scored=np.array([True, False])),
+                                  [[3, 2, 5], [0, 0, 10]])
+    with pytest.raises(ValueError, match="outside"):
+        counts_in_space(counts, (3,))

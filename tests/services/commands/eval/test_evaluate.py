@@ -47,7 +47,10 @@ def test_eval_marsscapes_train_test_folders(tmp_path, capsys):
     )
     assert rc == 0
     printed = capsys.readouterr().out
-    assert "| texture |" in printed and "Thesis (%)" in printed
+    assert "| texture |" in printed and "| Thesis |" in printed
+    assert "| Pooled balanced | Pixel acc | mIoU |" in printed and "IoU per class (pooled pixels, %)" in printed
+    assert "†" not in printed  # every method scored at the pixel level
+    assert max(len(line) for line in printed.split("train ")[0].splitlines()) <= 120  # the tables
     result = json.loads(out.read_text())
     assert result["dataset"] == "marsscapes"
     assert result["classes"] == ["rock", "sand", "mixed"]
@@ -60,6 +63,13 @@ def test_eval_marsscapes_train_test_folders(tmp_path, capsys):
         assert m["mean_balanced_accuracy"] is not None
         for img in m["per_image"].values():
             assert img["patches"] > 0
+            assert img["pixels"] >= img["patches"] and 0.0 <= img["pixel_accuracy"] <= 1.0
+        # the field's metrics, at the pixel level: pooled pixel accuracy and mIoU, IoU per class
+        assert m["pixel_level"] is True, name
+        assert 0.0 <= m["pixel_accuracy"] <= 1.0 and 0.0 <= m["mean_iou"] <= 1.0
+        assert set(m["per_class_iou"]) == set(m["per_class_recall"])
+        assert m["mean_image_iou"] is not None and m["pixels"] == sum(map(sum, m["pixel_confusion"])) + sum(
+            m["pixel_abstained"])
     # the synthetic classes are easy: the learned methods must beat the majority baseline clearly
     majority = result["methods"]["majority"]["mean_balanced_accuracy"]
     assert result["methods"]["data"]["mean_balanced_accuracy"] > majority + 0.3
@@ -76,7 +86,8 @@ def test_eval_marsscapes_train_test_folders(tmp_path, capsys):
     assert "Model selection" in printed and "(selected)" in printed
     for png in ("accuracy.png", "confusion.png", "roc.png"):
         assert (tmp_path / "report" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "Per-class recall" in (tmp_path / "report" / "report.md").read_text()
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "Per-class recall" in report and "Per-class IoU" in report and "| Pixel acc | mIoU |" in report
 
 
 def test_eval_two_class_setting(tmp_path):
@@ -109,6 +120,8 @@ def test_eval_two_class_setting(tmp_path):
     assert result["classes"] == ["rock", "sand"]
     assert set(result["methods"]["bayes"]["per_class_recall"]) == {"rock", "sand"}
     assert set(result["methods"]["lr_ctx"]["per_class_recall"]) == {"rock", "sand"}
+    assert set(result["methods"]["lr_ctx"]["per_class_iou"]) == {"rock", "sand"}
+    assert all(m["pixel_level"] for m in result["methods"].values())
     assert result["block"]["selected"] is None and result["block"]["cv"] == {}
 
 
