@@ -288,6 +288,22 @@ def drop_reason(exc: OSError) -> str:
     return "disk_full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "write_error"
 
 
+def _health_on_the_clock(env: Envelope, t: int) -> bytes:
+    """The bytes of a health message to record at log time ``t``: as they came, unless its header stamp is 0 (a
+    service that has seen no data yet has no clock: its ``starting`` health and what it says while it waits) and
+    ``t`` is not; then the one message the recorder re-encodes, stamped ``t``, so no timeline of the recording
+    reaches back to 1970 (the wall time it was made at stays in its ``wall_time`` value)."""
+    data = env.encode()
+    if t <= 0 or codec.header_stamp_ns(data, env.typename) != 0:
+        return data
+    try:
+        msg = codec.decode(data, env.typename)
+    except Exception:  # noqa: BLE001 - recorded as it came: _decodes has said why
+        return data
+    msg.header.stamp = codec.header(t, msg.header.frame_id).stamp
+    return codec.encode(msg)
+
+
 def _move_folder_aside(folder: Path) -> Path:
     """Move ``folder`` to ``<name>.crashed-N`` (the first free N); returns where."""
     n = 0
@@ -571,7 +587,7 @@ class SplitRecorder:
             return
         if self._first_ns is None:
             self._first_ns = t
-        data = env.encode()
+        data = _health_on_the_clock(env, t) if env.topic == T.DIAGNOSTICS else env.encode()
         topic = self._full_topics.get(env.topic)
         if topic is None:  # validated once per topic (the wheels' IMU alone are 400 messages a second)
             topic = self._full_topics[env.topic] = T.topic(env.topic, self.namespace)

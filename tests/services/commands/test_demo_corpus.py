@@ -75,6 +75,57 @@ def test_demo_maps_or_refuses_with_a_reason_every_frame_of_a_recorded_bag(tmp_pa
     for stage in {stage for stage, reason in reasons.values() if reason == "bad_input"}:  # counted as bad
         health = re.search(rf"^  {stage}: dropped \d+, bad (\d+) \(.*bad\.", run.out, re.M)
         assert health and int(health.group(1)) >= sum(s == stage for s, _ in reasons.values()), run.tail()
+    recording = next(p for p in (tmp_path / "corpus").iterdir() if p.name.startswith(name))
+    assert_one_clock(recording, tmp_path / "results" / name)
+
+
+def _stamps(path: Path) -> list[tuple[str, int, int | None]]:
+    """(topic, log time, header stamp or None) of every message of a recording (file or rosbag2 folder; a
+    TFMessage's first transform's stamp), decoded by rosbags' AnyReader with Jazzy's types (ours from our
+    typestore)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from schemas import codec
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    rows = []
+    with AnyReader([path], default_typestore=store) as reader:
+        for connection, log_ns, raw in reader.messages():
+            try:
+                msg = store.deserialize_cdr(raw, connection.msgtype)
+            except KeyError:  # terrain_msgs, grid_map_msgs: not Jazzy's
+                msg = codec.decode(raw, connection.msgtype)
+            header = getattr(msg, "header", None)
+            if header is None and getattr(msg, "transforms", None):  # a TFMessage: its transforms' stamp
+                header = msg.transforms[0].header
+            stamp = None if header is None else header.stamp.sec * 10**9 + header.stamp.nanosec
+            rows.append((connection.topic, log_ns, stamp))
+    return rows
+
+
+def assert_one_clock(recording: Path, results: Path) -> None:
+    """The results (a rosbag2 folder, opened by rosbags in folder mode) are on the recording's clock: every log time
+    and header stamp within the recording's own stamps (a refused frame's FrameDone and the stages' health
+    included: never 1970, never the wall clock), publish time = log time, one ``/tf`` per stamp."""
+    from mcap.reader import make_reader
+
+    stamps = [s for *_, s in _stamps(recording) if s is not None]
+    first, last = min(stamps), max(stamps)
+    assert (results / "metadata.yaml").is_file(), sorted(p.name for p in results.parent.iterdir())
+    rows = _stamps(results)
+    assert rows
+    late = [(t, log_ns) for t, log_ns, _ in rows if not first <= log_ns <= last]
+    assert late == [], late[:5]
+    off = [(t, s) for t, _, s in rows if s is not None and s != 0 and not first <= s <= last]
+    assert off == [], off[:5]
+    zero = [t for t, _, s in rows if s == 0 and first > 0]
+    assert zero == [], zero[:5]  # a stamp of 0 where the recording has none: 1970 in every timeline
+    for part in sorted(results.glob("*.mcap")):
+        with part.open("rb") as f:
+            assert all(m.publish_time == m.log_time for _, _, m in make_reader(f).iter_messages())
+    tf = Counter(s for t, _, s in rows if t == "/tf")
+    assert [s for s, n in tf.items() if n > 1] == []  # tf2's TF_REPEATED_DATA
 
 
 @pytest.mark.slow

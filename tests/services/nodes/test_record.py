@@ -153,6 +153,29 @@ def test_health_is_logged_on_the_recordings_clock(tmp_path):
     assert [m.log_time_ns for m in open_recording(tmp_path / "h.mcap").messages()] == [wall]
 
 
+def test_health_of_a_service_without_a_clock_yet_is_stamped_at_the_recordings(tmp_path):
+    """A service that has seen no data stamps its health 0 (its ``starting`` health, what it says while it waits):
+    recorded as it came it put 1970 into every timeline of the header stamps (Rerun's ros2_timestamp). The
+    recorder stamps it at its log time; the status and the wall time it was made at stay as they were."""
+    from services.runtime.clock import WALL_TIME_KEY
+    from services.runtime.node import NodeStats, diagnostics_envelope, starting_envelope
+
+    done = out(T.DONE, codec.make("terrain_msgs/msg/FrameDone", header=codec.header(7_000_000_000, "odom"),
+                                  sequence=0, source_publish_time=0.0, message=""), 0, 0.0)
+    waiting = diagnostics_envelope("learn", NodeStats(), 0, wall_ns=1_766_550_000_000_000_000)
+    clocked = diagnostics_envelope("map", NodeStats(), 6_500_000_000)  # a stage's own data clock: kept
+    rec = SplitRecorder(tmp_path / "t.mcap")
+    for env in (starting_envelope("fuse", "warming up"), done, waiting, clocked):
+        rec.write(env)
+    rec.close()
+    health = [m.decode() for m in open_recording(tmp_path / "t.mcap").messages() if m.topic == "rover/diagnostics"]
+    assert [(h.status[0].name, codec.stamp_ns(h.header)) for h in health] == [
+        ("fuse", 7_000_000_000), ("learn", 7_000_000_000), ("map", 6_500_000_000)]
+    assert health[0].status[0].message == "starting: warming up"
+    values = {kv.key: kv.value for kv in health[1].status[0].values}
+    assert values[WALL_TIME_KEY] == "2025-12-24T04:20:00.000000+00:00" and values["in"] == "0"
+
+
 def test_a_frames_late_results_are_written_in_log_time_order(tmp_path, monkeypatch):
     """The map's outputs of frame k can arrive after frame k+1's inputs: held and written in log-time order, a
     message goes out once the log time is REORDER_NS past it, or it has waited HOLD_S."""
