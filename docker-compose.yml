@@ -1,7 +1,7 @@
 # terrain-fusion: the eclipse/zenoh router and one container per service, all from one image (Dockerfile).
 #
 #   docker compose up --build        replay the bundled traverse once (lockstep, as fast as possible) through every
-#                                    service; results in ./results/beach.mcap and ./results/beach.rrd
+#                                    service; results in ./results/beach/ (a rosbag2 folder) and ./results/beach.rrd
 #   docker compose --profile rover up zenoh capture
 #                                    on the rover: the router and live capture only (see deploy/README.md)
 #
@@ -69,13 +69,18 @@ services:
     <<: *terrain
     command: service classify --modality learned --connect tcp/zenoh:7447
 
+  ros-images:
+    # the classes as standard messages for Foxglove (class-id images, JPEG overlays, the patch cloud), recorded
+    <<: *terrain
+    command: service ros-images --learned --connect tcp/zenoh:7447
+
   record:
-    # the recorder's default topics plus the patch features (their pixel → patch ids score a run against the labels),
-    # as `terrain demo` records them
+    # the recorder's default topics plus the patch features (their pixel → patch ids score a run against the labels)
+    # and the classes for Foxglove, as `terrain demo` records them
     <<: *terrain
     restart: on-failure
     command: >-
-      service record --out /data/results/beach.mcap --connect tcp/zenoh:7447
+      service record --out /data/results/beach --connect tcp/zenoh:7447
       --topics stereo/left/image_raw stereo/right/image_raw stereo/left/image_raw/compressed
       stereo/right/image_raw/compressed stereo/left/image_rect_color stereo/right/image_rect_color
       stereo/left/image_rect_color/compressed stereo/right/image_rect_color/compressed stereo/left/image_rect
@@ -86,6 +91,12 @@ services:
       terrain/class/color terrain/class/texture terrain/class/range terrain/class/block
       terrain/fused/bayes terrain/fused/meta terrain/fused/data terrain/class/learned terrain/learn/model
       terrain/map terrain/map/occupancy terrain/map/cells terrain/done diagnostics terrain/features
+      terrain/class/color/ids terrain/class/texture/ids terrain/class/range/ids terrain/class/block/ids
+      terrain/class/learned/ids terrain/fused/bayes/ids terrain/fused/meta/ids terrain/fused/data/ids
+      terrain/class/color/overlay/compressed terrain/class/texture/overlay/compressed
+      terrain/class/range/overlay/compressed terrain/class/block/overlay/compressed
+      terrain/class/learned/overlay/compressed terrain/fused/bayes/overlay/compressed
+      terrain/fused/meta/overlay/compressed terrain/fused/data/overlay/compressed terrain/patches/points2
 
   view:
     # the Rerun sink saving an .rrd (its --connect is a Rerun URL, so zenoh's endpoint is --zenoh-connect)

@@ -39,6 +39,7 @@ SERVICES = {
     "map": "map",
     "learn": "learn",
     "classify-learned": "classify",
+    "ros-images": "ros-images",
     "record": "record",
     "view": "view",
     "replay": "replay",

@@ -52,10 +52,12 @@ def _regress(sub: argparse._SubParsersAction) -> None:
                 "frames done and the last map with the baseline. Exit status 1 when they differ beyond the "
                 "tolerance.")
     p.add_argument("recording", type=Path, nargs="?", help="the input recording (not needed with --results)")
-    p.add_argument("--baseline", type=Path, required=True, metavar="RESULTS.mcap", help="the stored baseline")
+    p.add_argument("--baseline", type=Path, required=True, metavar="RESULTS",
+                   help="the stored baseline (a results folder or .mcap file)")
     p.add_argument("--update", action="store_true", help="write the baseline from this run instead of comparing")
-    p.add_argument("--results", type=Path, default=None, metavar="FILE",
-                   help="compare this existing results file (e.g. recorded from a zenoh run) without running")
+    p.add_argument("--results", type=Path, default=None, metavar="RESULTS",
+                   help="compare these existing results (a folder or .mcap file, e.g. recorded from a zenoh run) "
+                   "without running")
     p.add_argument("--out", type=Path, default=None, metavar="FILE",
                    help="where the run's results go (default: .terrain-work/regress/<recording>_results.mcap)")
     p.add_argument("--report", type=Path, default=None, metavar="FILE.md", help="write a Markdown report")

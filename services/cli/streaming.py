@@ -28,8 +28,9 @@ def _demo(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--config", type=Path, help="pipeline.toml")
     add_models(d)
     d.add_argument("--name", default=None,
-                   help="results/<name>.mcap and .rrd (default: the recording's stem, beach for the bundled one; "
-                   "<stem>-2, -3 ... when results/<stem>.* came from another recording)")
+                   help="results/<name>/ (a rosbag2 folder: metadata.yaml, <name>_0.mcap) and results/<name>.rrd "
+                   "(default: the recording's stem, beach for the bundled one; <stem>-2, -3 ... when "
+                   "results/<stem>* came from another recording)")
     d.add_argument("--results", type=Path, default=RESULTS_DIR, help="results folder")
     d.add_argument("--max-frames", type=int, help="replay only the first N frames")
     add_remap(d, "rename a topic of the recording to the pipeline's, e.g. /cam/left/image_raw=stereo/left/image_raw "
@@ -164,17 +165,19 @@ def _replay(sub: argparse._SubParsersAction) -> None:
 
 def _record(sub: argparse._SubParsersAction) -> None:
     p = command(sub, "record", "services.nodes.record:main",
-                "record zenoh topics to MCAP as received (for regression and replay)",
-                "Subscribe to the pipeline's topics and write their CDR bytes unchanged to MCAP (log time = header "
-                "stamp, publish time = source time). Default: inputs, patch classes, fused patches, map topics, "
-                "terrain/done, diagnostics; not disparity, point clouds or pixel-wise class images unless "
-                "--all/--topics.")
-    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="output .mcap")
+                "record zenoh topics to a rosbag2 folder or an MCAP file as received (for regression and replay)",
+                "Subscribe to the pipeline's topics and write their CDR bytes unchanged (log time = publish time = "
+                "header stamp: the data's clock) to a rosbag2 folder as `ros2 bag record -s mcap -o OUT` writes "
+                "it (OUT/metadata.yaml, OUT/OUT_0.mcap ...), or to one MCAP file when OUT ends in .mcap. Default: "
+                "inputs, patch classes, fused patches, map topics, terrain/done, diagnostics; not disparity, point "
+                "clouds or pixel-wise class images unless --all/--topics.")
+    p.add_argument("--out", type=Path, required=True, metavar="OUT",
+                   help="output rosbag2 folder, or FILE.mcap for one bare file")
     p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
                    help="record only these topics (relative, e.g. terrain/map, or under the namespace)")
     p.add_argument("--all", action="store_true", help="every topic of the pipeline, disparity and clouds included")
     p.add_argument("--split-size", type=float, default=None, metavar="MB",
-                   help="new file after MB of message data: FILE_0000.mcap, FILE_0001.mcap ...")
+                   help="new file after MB of message data: OUT/OUT_1.mcap ... (FILE_0000.mcap ... for a bare file)")
     p.add_argument("--split-time", type=float, default=None, metavar="S", help="new file every S seconds of log time")
     p.add_argument("--max-messages", type=int, default=None, metavar="N", help="stop after N messages")
     p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
