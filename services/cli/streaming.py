@@ -251,6 +251,7 @@ def _ros_images(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
     p.add_argument("--live", action="store_true", help="live source: drop the oldest queued input when behind")
     add_bus_arguments(p)
+    add_ros2_argument(p)
     add_input_remap(p)
 
 

@@ -117,7 +117,8 @@ def service_specs(
     to every processing stage as ``--models`` (None: each takes its config's ``models``). ``session`` (non-zero:
     the run's replay's) pins every service to that source session (``--session``,
     :mod:`services.runtime.sessions`): another client's messages are refused and counted, never a reset.
-    ``ros2`` (a ROS 2 domain id) gives every processing stage ``--ros2 DOMAIN`` (:mod:`services.runtime.ros2`).
+    ``ros2`` (a ROS 2 domain id) gives every processing stage ``--ros2 DOMAIN`` (:mod:`services.runtime.ros2`),
+    and the standard images of the classes (``ros-images``, also run to be recorded) with them.
     """
     remaps = [arg for item in remap for arg in ("--remap", item)]
     remaps += ["--session", f"{session:08x}"] if session else []
@@ -138,11 +139,14 @@ def service_specs(
     if learning:
         specs.append(ServiceSpec("learn", ["service", "learn", *stage]))
         specs.append(ServiceSpec("classify_learned", ["service", "classify", "--modality", T.LEARNED, *stage]))
-    if record is not None:
-        # the classes as standard messages for Foxglove (services.nodes.ros_images), recorded; off the lockstep path
+    if record is not None or ros2 is not None:
+        # the classes as standard messages for Foxglove and ROS 2 (services.nodes.ros_images), recorded; off the
+        # lockstep path
         sources = ["--modalities", *modalities, *(["--learned"] if learning else [])]
-        specs.append(ServiceSpec("ros_images", ["service", "ros-images", *sources, *common, *(["--live"] if live
-                                                                                                  else [])]))
+        ros = ["--ros2", str(ros2)] if ros2 is not None else []
+        specs.append(ServiceSpec("ros_images", ["service", "ros-images", *sources, *common, *ros,
+                                                *(["--live"] if live else [])]))
+    if record is not None:
         # the recorder's defaults plus the patch features, whose pixel → patch ids score the run against its labels
         skipped = set() if record_wheels else {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
         topics = [*(t for t in DEFAULT_TOPICS if t not in skipped), T.FEATURES, *T.ROS_IMAGE_TOPICS]
