@@ -289,12 +289,13 @@ def drop_reason(exc: OSError) -> str:
 
 
 def _health_on_the_clock(env: Envelope, t: int) -> bytes:
-    """The bytes of a health message to record at log time ``t``: as they came, unless its header stamp is 0 (a
-    service that has seen no data yet has no clock: its ``starting`` health and what it says while it waits) and
-    ``t`` is not; then the one message the recorder re-encodes, stamped ``t``, so no timeline of the recording
-    reaches back to 1970 (the wall time it was made at stays in its ``wall_time`` value)."""
+    """The bytes of a health message to record at log time ``t``: re-encoded with its header stamped ``t`` (the one
+    message the recorder re-encodes), so the header stamps of the topic, whose services each stamp their own data
+    clock (0 for one that has seen no data yet: its ``starting`` health), run with the log time: no timeline of the
+    recording reaches back to 1970 or runs backwards (Rerun's ros2_timestamp). What the stamp was stays in the
+    message's ``data_clock_ns`` value, the wall time in ``wall_time``."""
     data = env.encode()
-    if t <= 0 or codec.header_stamp_ns(data, env.typename) != 0:
+    if t <= 0 or codec.header_stamp_ns(data, env.typename) in (None, t):
         return data
     try:
         msg = codec.decode(data, env.typename)

@@ -46,7 +46,7 @@ from services.io.camera_images import camera_image
 from services.io.frames import image_size, size_problem
 from services.io.messages import features_from_msg, model_version_from_msg
 from services.io.rectification import rectifier_of
-from services.runtime.clock import WALL_TIME_KEY
+from services.runtime.clock import DATA_CLOCK_KEY, WALL_TIME_KEY
 from services.runtime.config import DEFAULT_MAX_IMAGE_PIXELS
 from services.runtime.node import Envelope, Node, frame_done_msg, out
 from services.viewer.convert import (
@@ -700,6 +700,7 @@ class ViewNode(Node):
             stage = "/".join(rr.escape_entity_path_part(p) for p in str(status.name).split("/") if p) or "unnamed"
             texts = {str(kv.key): str(kv.value) for kv in status.values}
             stamp_s = _wall_s(texts.pop(WALL_TIME_KEY, None), msg)
+            texts.pop(DATA_CLOCK_KEY, None)  # a stamp, not a count to plot
             counts = {key: number(value) for key, value in texts.items()}
             for key, value in counts.items():
                 if value is not None:

@@ -2,8 +2,8 @@
 
 Everything a run writes is on one clock, the data's (a recording's stamps when replayed, the camera's when live), as
 ROS 2 with ``use_sim_time`` has it: a stage's health is stamped with the latest stamp it has seen (the wall time
-rides along in a field, :data:`WALL_TIME_KEY`), and a frame a stage refuses keeps its frame's stamp even when the
-input that broke it carries none it can read.
+and that stamp ride along in fields, :data:`WALL_TIME_KEY` and :data:`DATA_CLOCK_KEY`), and a frame a stage refuses
+keeps its frame's stamp even when the input that broke it carries none it can read.
 """
 
 from __future__ import annotations
@@ -15,10 +15,13 @@ from typing import Any
 
 from schemas import codec
 
-__all__ = ["WALL_TIME_KEY", "DataClock", "envelope_stamp_ns", "wall_time_text"]
+__all__ = ["DATA_CLOCK_KEY", "WALL_TIME_KEY", "DataClock", "envelope_stamp_ns", "wall_time_text"]
 
 WALL_TIME_KEY = "wall_time"
 """The ``diagnostic_msgs/KeyValue`` of a health message that holds the wall time it was made at (ISO 8601, UTC)."""
+DATA_CLOCK_KEY = "data_clock_ns"
+"""The ``diagnostic_msgs/KeyValue`` of a health message that holds the stage's data clock (its header stamp as the
+stage made it, ns): a recording stamps every health message at its log time, and this keeps how far the stage was."""
 
 
 def wall_time_text(wall_ns: int | None = None) -> str:

@@ -21,7 +21,7 @@ import numpy as np
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import DecodeError, SchemaError
-from services.runtime.clock import WALL_TIME_KEY, DataClock, envelope_stamp_ns, wall_time_text
+from services.runtime.clock import DATA_CLOCK_KEY, WALL_TIME_KEY, DataClock, envelope_stamp_ns, wall_time_text
 from services.runtime.sessions import SessionGate, Verdict
 
 log = logging.getLogger(__name__)
@@ -318,8 +318,9 @@ def diagnostics_envelope(name: str, stats: NodeStats, stamp_ns: int, *, wall_ns:
 def _health_envelope(name: str, level: int, message: str, values: list, stamp_ns: int, wall_ns: int | None = None
                      ) -> Envelope:
     """One service's ``DiagnosticStatus`` (``level`` 0 OK / 1 WARN) in a ``DiagnosticArray`` on ``diagnostics``,
-    the wall time last among its values."""
-    values = [*values, codec.make("diagnostic_msgs/msg/KeyValue", key=WALL_TIME_KEY, value=wall_time_text(wall_ns))]
+    its data clock and the wall time last among its values."""
+    values = [*values, codec.make("diagnostic_msgs/msg/KeyValue", key=DATA_CLOCK_KEY, value=str(stamp_ns)),
+              codec.make("diagnostic_msgs/msg/KeyValue", key=WALL_TIME_KEY, value=wall_time_text(wall_ns))]
     status = codec.make("diagnostic_msgs/msg/DiagnosticStatus", level=level, name=name, message=message,
                         hardware_id="terrain-fusion", values=values)
     msg = codec.make("diagnostic_msgs/msg/DiagnosticArray", header=codec.header(stamp_ns, ""), status=[status])

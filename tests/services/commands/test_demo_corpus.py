@@ -80,9 +80,9 @@ def test_demo_maps_or_refuses_with_a_reason_every_frame_of_a_recorded_bag(tmp_pa
 
 
 def _stamps(path: Path) -> list[tuple[str, int, int | None]]:
-    """(topic, log time, header stamp or None) of every message of a recording (file or rosbag2 folder; a
-    TFMessage's first transform's stamp), decoded by rosbags' AnyReader with Jazzy's types (ours from our
-    typestore)."""
+    """(topic, log time, header stamp or None) of every message of a recording (a ROS 1 bag, file or rosbag2
+    folder; a TFMessage's first transform's stamp), decoded by rosbags' AnyReader with Jazzy's types and the
+    recording's own definitions (ours from our typestore where rosbags has none)."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
@@ -92,8 +92,8 @@ def _stamps(path: Path) -> list[tuple[str, int, int | None]]:
     rows = []
     with AnyReader([path], default_typestore=store) as reader:
         for connection, log_ns, raw in reader.messages():
-            try:
-                msg = store.deserialize_cdr(raw, connection.msgtype)
+            try:  # CDR or a ROS 1 bag's serialization, by rosbags
+                msg = reader.deserialize(raw, connection.msgtype)
             except KeyError:  # terrain_msgs, grid_map_msgs: not Jazzy's
                 msg = codec.decode(raw, connection.msgtype)
             header = getattr(msg, "header", None)

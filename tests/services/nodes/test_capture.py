@@ -193,6 +193,7 @@ def test_camera_that_disappears_is_reported_and_reopened(frames_file, svs_small)
     assert diag.level == 1 and "re-opened" in diag.message
     values = {kv.key: kv.value for kv in diag.values}
     made = datetime.fromisoformat(values.pop("wall_time")).timestamp()
+    assert values.pop("data_clock_ns") == str(codec.stamp_ns(health.header))
     assert abs(made - time.time()) < 60  # the wall time rides along in a field ...
     last_left = [e for e in published if e.topic == T.LEFT_IMAGE][-1].decode()
     assert codec.stamp_ns(health.header) == codec.stamp_ns(last_left.header)  # ... stamped on the camera's clock

@@ -145,7 +145,9 @@ def test_health_is_logged_on_the_recordings_clock(tmp_path):
                    ("rover/diagnostics", 5_000_000_000), ("rover/terrain/done", 5_500_000_000),
                    ("rover/diagnostics", 5_500_000_000)]
     first = next(m for m in open_recording(tmp_path / "t.mcap").messages() if m.topic == "rover/diagnostics")
-    assert codec.stamp_ns(first.decode().header) == wall  # the wall time is kept in the message
+    first = first.decode()
+    assert codec.stamp_ns(first.header) == 5_000_000_000  # stamped as logged: the header stamps run with the log
+    assert {kv.key: kv.value for kv in first.status[0].values}["data_clock_ns"] == str(wall)  # what it said, kept
 
     only_health = SplitRecorder(tmp_path / "h.mcap")  # no data ever: written at receipt time when closing
     only_health.write(health[0], received_ns=wall)
@@ -155,9 +157,10 @@ def test_health_is_logged_on_the_recordings_clock(tmp_path):
 
 def test_health_of_a_service_without_a_clock_yet_is_stamped_at_the_recordings(tmp_path):
     """A service that has seen no data stamps its health 0 (its ``starting`` health, what it says while it waits):
-    recorded as it came it put 1970 into every timeline of the header stamps (Rerun's ros2_timestamp). The
-    recorder stamps it at its log time; the status and the wall time it was made at stay as they were."""
-    from services.runtime.clock import WALL_TIME_KEY
+    recorded as it came it put 1970 into every timeline of the header stamps (Rerun's ros2_timestamp), and the
+    services' own clocks ran the topic's stamps backwards. The recorder stamps health at its log time; the status,
+    the stage's clock and the wall time it was made at stay in its values."""
+    from services.runtime.clock import DATA_CLOCK_KEY, WALL_TIME_KEY
     from services.runtime.node import NodeStats, diagnostics_envelope, starting_envelope
 
     done = out(T.DONE, codec.make("terrain_msgs/msg/FrameDone", header=codec.header(7_000_000_000, "odom"),
@@ -170,10 +173,12 @@ def test_health_of_a_service_without_a_clock_yet_is_stamped_at_the_recordings(tm
     rec.close()
     health = [m.decode() for m in open_recording(tmp_path / "t.mcap").messages() if m.topic == "rover/diagnostics"]
     assert [(h.status[0].name, codec.stamp_ns(h.header)) for h in health] == [
-        ("fuse", 7_000_000_000), ("learn", 7_000_000_000), ("map", 6_500_000_000)]
+        ("fuse", 7_000_000_000), ("learn", 7_000_000_000), ("map", 7_000_000_000)]
     assert health[0].status[0].message == "starting: warming up"
     values = {kv.key: kv.value for kv in health[1].status[0].values}
     assert values[WALL_TIME_KEY] == "2025-12-24T04:20:00.000000+00:00" and values["in"] == "0"
+    assert [{kv.key: kv.value for kv in h.status[0].values}[DATA_CLOCK_KEY] for h in health] == [
+        "0", "0", "6500000000"]  # the map's own clock, kept
 
 
 def test_a_frames_late_results_are_written_in_log_time_order(tmp_path, monkeypatch):

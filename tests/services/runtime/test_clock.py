@@ -11,7 +11,7 @@ import numpy as np
 from schemas import codec
 from schemas import topics as T
 from schemas.images import image_msg
-from services.runtime.clock import WALL_TIME_KEY, DataClock, envelope_stamp_ns
+from services.runtime.clock import DATA_CLOCK_KEY, WALL_TIME_KEY, DataClock, envelope_stamp_ns
 from services.runtime.node import Envelope, Node, collect, out
 from services.runtime.sessions import SessionGate
 
@@ -67,6 +67,7 @@ def test_health_is_on_the_data_clock_and_says_the_wall_time():
     health = node.diagnostics().decode()
     assert codec.stamp_ns(health.header) == S + 2_000  # the recording's clock, not 2026's
     values = {kv.key: kv.value for kv in health.status[0].values}
+    assert values[DATA_CLOCK_KEY] == str(S + 2_000)  # said in a value too: a recording stamps health as logged
     made = datetime.fromisoformat(values[WALL_TIME_KEY]).timestamp()
     assert before - 1 <= made <= time.time() + 1
     assert datetime.fromisoformat(values[WALL_TIME_KEY]).utcoffset().total_seconds() == 0
