@@ -8,6 +8,7 @@ from pathlib import Path
 
 from schemas import topics as T
 from services.cli.flags import add_remap, command
+from services.cli.streaming import models_help, resolve_models
 from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT
 
 MIDDLEBURY_MODES = ("opencv", "sgbm", "bm", "realtime", "streaming", "accurate")
@@ -98,8 +99,8 @@ def _eval(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--curve-draws", type=int, default=5,
                    help="random draws of the training images per size below all (default 5)")
     g = p.add_argument_group("recording")
-    g.add_argument("--models", type=Path,
-                   help="model bundle folder (recording evaluation; default: beside the recording, <name>.models/)")
+    g.add_argument("--models", type=resolve_models, metavar="NAME|DIR",
+                   help=models_help("beside the recording, <name>.models/"))
     g.add_argument("--successive", default="bayes", choices=T.FUSION_METHODS,
                    help="fused stream integrated by the successive-frame map (default bayes)")
     add_remap(g, "topic remapping (repeatable)")

@@ -8,7 +8,11 @@ from pathlib import Path
 from schemas import topics as T
 from services.cli.flags import add_bus_arguments, add_recording, add_remap, add_time_range, command
 from services.runtime.bus_flags import DEFAULT_ROUTER, RERUN_GRPC_PORT, WEB_VIEWER_PORT, add_ros2_argument
-from services.runtime.paths import RESULTS_DIR
+from services.runtime.paths import REPO_ROOT, RESULTS_DIR
+
+BUNDLES_DIR = REPO_ROOT / "recordings"
+"""Where the named model bundles live: ``recordings/<name>.models`` (``beach``, ``mars``, ``navcam``)."""
+BUNDLE_SUFFIX = ".models"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -70,11 +74,50 @@ DEMO_EXIT_CODES = """exit status:
 """The ``terrain demo --help`` epilog: its exit codes (``services.commands.demo.EXIT_*``; a test checks)."""
 
 
+def bundle_names(folder: Path = BUNDLES_DIR) -> tuple[str, ...]:
+    """The names of the bundles in ``folder``: every ``<name>.models`` folder holding a ``bundle.json``."""
+    return tuple(sorted(p.name[: -len(BUNDLE_SUFFIX)] for p in folder.glob(f"*{BUNDLE_SUFFIX}")
+                        if (p / "bundle.json").is_file()))
+
+
+def resolve_models(value: str | Path, folder: Path = BUNDLES_DIR) -> Path:
+    """The bundle folder ``--models`` names: a bundle name (``beach``, ``mars``, ``navcam``:
+    ``recordings/<name>.models``) or a folder path, as given.
+
+    A bare word (no path separator) that is neither a bundle name nor an existing folder is refused with the names
+    there are; a path that does not exist is left to the bundle reader (which names what is missing).
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        One line: the unknown name and the bundle names.
+    """
+    text = str(value)
+    names = bundle_names(folder)
+    if text in names:
+        return folder / f"{text}{BUNDLE_SUFFIX}"
+    path = Path(text)
+    if path.is_dir() or any(sep in text for sep in ("/", "\\")) or text.endswith(BUNDLE_SUFFIX):
+        return path
+    raise argparse.ArgumentTypeError(f"unknown model bundle {text!r}: not a folder, nor one of the bundles "
+                                     f"{', '.join(names) or '(none)'} (recordings/<name>{BUNDLE_SUFFIX})")
+
+
+MODELS_HELP = ("model bundle: a name, {names} (recordings/<name>.models: the synthetic beach's rock, sand, grass; "
+               "MarsScapes colour rock, sand, mixed; AI4Mars gray Navcam soil, bedrock, sand), or a bundle folder "
+               "(bundle.json + arrays.npz, from `terrain train`)")
+"""The ``--models`` help of every command that takes a bundle (``{names}``: the bundle names)."""
+
+
+def models_help(default: str) -> str:
+    """:data:`MODELS_HELP` with the bundle names and ``default`` (what is taken without the flag)."""
+    return MODELS_HELP.format(names=", ".join(bundle_names()) or "none") + f"; default: {default}"
+
+
 def add_models(parser: argparse.ArgumentParser) -> None:
-    """``--models DIR`` of ``demo``, ``up`` and the processing stages: the bundle every stage runs."""
-    parser.add_argument("--models", type=Path, default=None, metavar="DIR",
-                        help="model bundle folder (bundle.json + arrays.npz, from `terrain train`; default: the "
-                        "models key of --config, else recordings/beach.models)")
+    """``--models NAME|DIR`` of ``demo``, ``up`` and the processing stages: the bundle every stage runs."""
+    parser.add_argument("--models", type=resolve_models, default=None, metavar="NAME|DIR",
+                        help=models_help("the models key of --config, else recordings/beach.models"))
 
 
 def add_live_view(parser: argparse.ArgumentParser) -> None:

@@ -15,6 +15,10 @@ CLASS_SETUPS = ("beach", "mars")
 CLASSIFIERS = ("mog", "logistic", "mlp", "gbt")
 """``terrain train --classifier``: the thesis's MoG and ``pipeline.classify.classifiers.CLASSIFIER_TYPES``."""
 INPUT_KINDS = ("auto", "gray", "colour")
+RECORDING_CLASSES = "recording"
+"""``terrain train --classes recording``: ``services.commands.tools.train.RECORDING_CLASSES``."""
+IMPORT_SPLITS = ("all", "train", "test")
+"""``terrain import --split``: ``services.io.importers.SPLITS``."""
 """``terrain train --input``: ``services.commands.tools.train.INPUT_CHOICES`` (a test checks)."""
 CERT_SERVICES = ("capture", "replay", "features", "classify_color", "classify_texture", "classify_range",
                  "classify_block", "classify_learned", "fuse", "map", "learn", "record", "view", "ros_images")
@@ -56,6 +60,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dir", type=Path, help="the data set folder (for pds: a folder of .IMG files)")
     p.add_argument("out", type=Path, help="output .mcap")
     p.add_argument("--classes", help="AI4Mars class setting (soil,bedrock,sand or rock,sand)")
+    p.add_argument("--split", choices=IMPORT_SPLITS, default="all",
+                   help="marsscapes, ai4mars: only one side of the documented split, so the other stays unseen "
+                   "(marsscapes: by sol, 21 train / 10 test, docs/marsscapes_split.md, the split of `terrain eval "
+                   "marsscapes`; ai4mars: by site, in time, that of `terrain eval ai4mars`); default all")
+    p.add_argument("--ids", metavar="ID,ID", help="marsscapes, ai4mars: only these images (of --split's side)")
+    p.add_argument("--scale", type=float, default=1.0,
+                   help="marsscapes, ai4mars: resize every image by this factor in (0, 1] (area-averaged; labels "
+                   "nearest), e.g. 0.25 for a small test recording; default 1")
     p.add_argument("--namespace", default=T.DEFAULT_NAMESPACE)
     p = command(sub, "pds-info", "services.commands.tools.pds_info:run",
                 "describe MER PDS3 .IMG products (product id, image, CAHVOR/CAHVORE model, rover pose)",
@@ -79,7 +91,11 @@ def _train(sub: argparse._SubParsersAction) -> None:
                 "colour, the image size range, the recording and frame count).")
     p.add_argument("recording", type=Path, help="MCAP, ROS 1 .bag or rosbag2 folder")
     p.add_argument("--out", type=Path, help="bundle folder (default: <recording>.models beside it)")
-    p.add_argument("--classes", choices=CLASS_SETUPS, default="beach", help="class setup (default beach)")
+    p.add_argument("--classes", choices=(*CLASS_SETUPS, RECORDING_CLASSES), default="beach",
+                   help="class setup: beach (rock, sand, grass), mars (the thesis's rock, sand, mixed = gravel, each "
+                   "modality in its own space, Eq. 26-28), or recording: the recording's own label classes (`terrain "
+                   "import` names them, e.g. AI4Mars soil, bedrock, sand), every modality in that one space fused by "
+                   "Eq. 18, as `terrain eval ai4mars` (default beach)")
     p.add_argument("--all", action="store_true", help="train on every labelled frame, not the training segment")
     p.add_argument("--labels", type=Path, help="folder of <stamp_ns>.png label images for a recording without them")
     add_remap(p, "topic remapping (repeatable)")

@@ -65,8 +65,11 @@ def _write_frame(
         writer.write(T.topic(T.LEFT_LABELS, ns), image_msg(labels, stamp_ns=stamp, frame_id=FRAME_ID))
 
 
-def import_labelled(images: list[datasets.LabelledImage], out: Path, *, dataset: str, namespace: str) -> int:
-    """Write labelled images as a mono recording; returns the number of frames."""
+def import_labelled(
+    images: list[datasets.LabelledImage], out: Path, *, dataset: str, namespace: str, split: str = "all"
+) -> int:
+    """Write labelled images as a mono recording (``split``: which side of the documented split they are, kept in
+    the metadata); returns the number of frames."""
     with RecordingWriter(out) as writer:
         writer.add_metadata(
             IMPORT_METADATA,
@@ -74,6 +77,7 @@ def import_labelled(images: list[datasets.LabelledImage], out: Path, *, dataset:
                 "dataset": dataset,
                 "classes": json.dumps(list(images[0].classes.names)),
                 "ids": json.dumps([im.id for im in images]),
+                "split": split,
                 "camera": "nominal 60 deg pinhole (no camera model)",
             },
         )
@@ -123,17 +127,84 @@ def _sclk(stem: str) -> int:
     return int(digits) if digits.isdigit() else 0
 
 
+SPLITS = ("all", "train", "test")
+"""``terrain import --split``: every image, or one side of the documented split (MarsScapes: by sol,
+:data:`~services.io.datasets.MARSSCAPES_SOL_SPLIT`; AI4Mars: by site, :func:`~services.io.datasets.ai4mars_split`)."""
+
+
+def split_ids(dataset: str, ids: list[str], split: str) -> list[str]:
+    """The ids of ``ids`` on side ``split`` of ``dataset``'s documented split (``all``: every one, in order).
+
+    MarsScapes keeps the order of :data:`~services.io.datasets.MARSSCAPES_SOL_SPLIT` (ids of the split not present
+    are skipped; an id present in neither side is refused); AI4Mars the time order of the split by site.
+    """
+    if split not in SPLITS:
+        raise ValueError(f"--split {split!r}: choose from {', '.join(SPLITS)}")
+    if split == "all":
+        return list(ids)
+    if dataset == "marsscapes":
+        side = datasets.MARSSCAPES_SOL_SPLIT
+        unknown = sorted(set(ids) - set(side["train"]) - set(side["test"]))
+        if unknown:
+            raise ValueError(f"MarsScapes panoramas {unknown} are in neither side of the split by sol")
+        present = set(ids)
+        return [i for i in side[split] if i in present]
+    if dataset == "ai4mars":
+        train, test = datasets.ai4mars_split(list(ids))
+        return train if split == "train" else test
+    raise ValueError(f"--split applies to marsscapes and ai4mars, not {dataset}")
+
+
+def choose_images(
+    images: list[datasets.LabelledImage], dataset: str, *, split: str = "all", ids: str | None = None,
+    scale: float = 1.0,
+) -> list[datasets.LabelledImage]:
+    """The images of side ``split`` (:func:`split_ids`), then only the comma-separated ``ids`` (in that order),
+    each resized by ``scale`` (image area-averaged, labels nearest); refuses an id that is not on that side."""
+    if not 0 < scale <= 1:
+        raise ValueError(f"--scale must be in (0, 1], got {scale}")
+    by_id = {im.id: im for im in images}
+    chosen = split_ids(dataset, list(by_id), split)
+    if ids:
+        wanted = [i.strip() for i in ids.split(",") if i.strip()]
+        missing = [i for i in wanted if i not in chosen]
+        if missing:
+            raise ValueError(f"--ids {','.join(missing)}: not among the {len(chosen)} {split} images of {dataset}")
+        chosen = wanted
+    out = [by_id[i] for i in chosen]
+    if not out:
+        raise ValueError(f"no {dataset} images on the {split} side")
+    return [_scaled(im, scale) for im in out] if scale != 1 else out
+
+
+def _scaled(im: datasets.LabelledImage, scale: float) -> datasets.LabelledImage:
+    import cv2
+
+    h, w = im.labels.shape
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    image = cv2.resize(im.image, size, interpolation=cv2.INTER_AREA)
+    labels = cv2.resize(im.labels, size, interpolation=cv2.INTER_NEAREST)
+    return datasets.LabelledImage(im.id, image, labels, im.classes)
+
+
 def run(args: argparse.Namespace) -> int:
     """Import one data set."""
+    split, ids, scale = getattr(args, "split", "all"), getattr(args, "ids", None), getattr(args, "scale", 1.0)
+    side = "" if split == "all" else f" ({split} side of the documented split)"
     if args.dataset == "marsscapes":
-        n = import_labelled(
-            datasets.load_marsscapes(args.dir), args.out, dataset="marsscapes", namespace=args.namespace
-        )
-        print(f"wrote {args.out}: {n} MarsScapes panoramas as mono frames with labels (rock, sand, mixed)")
+        index = datasets.marsscapes_index(datasets.marsscapes_roots(args.dir))
+        split_ids("marsscapes", sorted(index), split)  # an id outside the split is refused before any is read
+        wanted = {i.strip() for i in ids.split(",")} if ids else set(index)
+        loaded = datasets.load_marsscapes_index(index, [i for i in sorted(index) if i in wanted])
+        images = choose_images(loaded, "marsscapes", split=split, ids=ids, scale=scale)
+        n = import_labelled(images, args.out, dataset="marsscapes", namespace=args.namespace, split=split)
+        print(f"wrote {args.out}: {n} MarsScapes panoramas{side} as mono frames with labels (rock, sand, mixed): "
+              + " ".join(im.id for im in images))
     elif args.dataset == "ai4mars":
         images = datasets.load_ai4mars(args.dir, args.classes or "soil,bedrock,sand")
-        n = import_labelled(images, args.out, dataset="ai4mars", namespace=args.namespace)
-        print(f"wrote {args.out}: {n} AI4Mars frames with labels ({', '.join(images[0].classes.names)})")
+        images = choose_images(images, "ai4mars", split=split, ids=ids, scale=scale)
+        n = import_labelled(images, args.out, dataset="ai4mars", namespace=args.namespace, split=split)
+        print(f"wrote {args.out}: {n} AI4Mars frames{side} with labels ({', '.join(images[0].classes.names)})")
     else:
         errors = import_pds(args.dir, args.out, namespace=args.namespace)
         print(

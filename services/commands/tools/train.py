@@ -8,6 +8,7 @@ bundle records the input kind and the image size range (``bundle.json`` ``traine
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import time
 from dataclasses import fields, replace
@@ -17,14 +18,16 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.classes import BLOCK, MODALITIES
+from pipeline.classes import BLOCK, MODALITIES, ClassSet, Modality, class_colors
 from pipeline.classify.block_model import BlockModelConfig
-from pipeline.classify.terrain_models import SETUPS, TerrainModels
+from pipeline.classify.fusion import GroupingTable
+from pipeline.classify.terrain_models import SETUPS, ClassSetup, TerrainModels
 from pipeline.features.frame import FeatureConfig, extract_features
 from services.commands.eval.block_methods import CATALOGUE
 from services.commands.eval.eval_recording import training_frames
 from services.io.bundles import TrainingInput, save_models
 from services.io.frames import FrameStats, read_stereo_frames
+from services.io.importers import IMPORT_METADATA
 from services.io.recording import parse_remaps
 from services.runtime.config import TrainSection, load_config
 
@@ -53,6 +56,33 @@ def live_block_config(name: str) -> BlockModelConfig:
         raise ValueError(f"--block {name!r}: the stream runs only block-feature methods with one classifier "
                          "(no cnn, average, autoctx, smooth or scale augmentation), e.g. lr_ctx or mlp_ctx")
     return m.live()
+
+
+RECORDING_CLASSES = "recording"
+"""``terrain train --classes recording``: the recording's own label classes (:func:`recording_setup`)."""
+
+
+def same_space_setup(names: list[str] | tuple[str, ...]) -> ClassSetup:
+    """Every modality in the one class space ``names`` (label id k = class k) fused by Eq. 18's product of the same
+    class: the setting of ``terrain eval ai4mars`` (``pipeline.evaluation.experiment.same_space_protocol``)."""
+    names = tuple(names)
+    if len(names) < 2:
+        raise ValueError(f"a class setup needs 2 classes or more, got {list(names)}")
+    ids = {i: i for i in range(len(names))}
+    modalities = tuple(Modality(m, names, ids, tuple(range(len(names)))) for m in MODALITIES)
+    return ClassSetup(ClassSet(names, tuple(class_colors(names))), modalities,
+                      GroupingTable.same_class_space(names, MODALITIES))
+
+
+def recording_setup(metadata: dict, recording: Path) -> ClassSetup:
+    """:func:`same_space_setup` of the classes an imported recording's labels are ids of (its ``terrain_import``
+    metadata, e.g. AI4Mars ``soil, bedrock, sand``); refuses a recording that does not say."""
+    try:
+        names = json.loads(metadata[IMPORT_METADATA]["classes"])
+    except (KeyError, TypeError, json.JSONDecodeError):
+        raise ValueError(f"--classes {RECORDING_CLASSES}: {recording} does not name its label classes (no "
+                         f"{IMPORT_METADATA} metadata with classes: record it with `terrain import`)") from None
+    return same_space_setup(names)
 
 
 INPUT_CHOICES = ("auto", "gray", "colour")
@@ -129,8 +159,10 @@ def run(args: argparse.Namespace) -> int:
     if gray or forced != "auto":  # a colour recording trains as it always has: its last line says so
         stereo = any(f.has_range for f in features)
         print(_input_line(kind, detected, forced, len(features), stereo=stereo, block=block is not None))
+    setup = (recording_setup(stats.metadata, args.recording) if args.classes == RECORDING_CLASSES
+             else SETUPS[args.classes])
     models = TerrainModels(
-        SETUPS[args.classes],
+        setup,
         config,
         n_components=settings.components,
         max_pixels_per_class=settings.max_pixels,
