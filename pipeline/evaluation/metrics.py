@@ -24,7 +24,8 @@ linear segmenters), computed at the **pixel level** from the patches' label coun
 * A patch's predicted label applies to every labelled pixel of the patch, so the pixel confusion is
   ``C[t, c] = sum over patches p with prediction c of n_p(t)``, ``n_p(t)`` = pixels of truth class ``t`` in ``p``.
   Every patch given a count row is scored this way, whatever its patch truth (a patch of unknown Eq. 25 truth
-  still has labelled pixels); pixels that are unknown, outside the scored class space or in no patch are excluded.
+  still has labelled pixels); pixels that are unknown, outside the scored class space or in no patch are excluded,
+  and so are the pixels of an image with no scored patch (it has no score at all, as above).
 * A patch predicted 255 (abstention) counts its pixels wrong: they go to ``A[t]`` (:attr:`ImageScore.pixel_abstained`),
   in the denominator of the pixel accuracy and in the false negatives of their truth class, never a false positive.
 * ``pixel accuracy = trace(C) / (sum(C) + sum(A))``.
