@@ -56,7 +56,7 @@ def _up(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--config", type=Path, help="pipeline.toml")
     add_models(u)
     u.add_argument("--listen", default=None, help="router endpoint (default: a free tcp/127.0.0.1 port)")
-    u.add_argument("--record", type=Path, help="also record to this MCAP")
+    u.add_argument("--record", type=Path, help="also record to this rosbag2 folder (or FILE.mcap)")
     u.add_argument("--save-rrd", type=Path, help="also run the Rerun sink, saving to this .rrd")
     u.add_argument("--live", action="store_true", help="live source: stages drop stale frames (newest wins)")
     add_ros2_argument(u)
@@ -160,16 +160,21 @@ def _service(sub: argparse._SubParsersAction) -> None:
     _ros_images(services)
 
 
-def _stage(sub: argparse._SubParsersAction, name: str, help_text: str) -> argparse.ArgumentParser:
-    p = command(sub, name, "services.commands.service:run_stage", help_text)
-    p.add_argument("--config", type=Path, help="pipeline.toml (default: the bundled traverse's settings)")
-    add_models(p)
+def add_serving(p: argparse.ArgumentParser) -> None:
+    """What every served stage takes: when to stop, ``--live``, the bus, ``--ros2`` and the input remaps."""
     p.add_argument("--max-messages", type=int, help="stop after this many inputs")
     p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
     p.add_argument("--live", action="store_true", help="live source: drop the oldest queued input when behind")
     add_bus_arguments(p)
     add_ros2_argument(p)
     add_input_remap(p)
+
+
+def _stage(sub: argparse._SubParsersAction, name: str, help_text: str) -> argparse.ArgumentParser:
+    p = command(sub, name, "services.commands.service:run_stage", help_text)
+    p.add_argument("--config", type=Path, help="pipeline.toml (default: the bundled traverse's settings)")
+    add_models(p)
+    add_serving(p)
     p.set_defaults(stage=name)
     return p
 
@@ -290,12 +295,7 @@ def _ros_images(sub: argparse._SubParsersAction) -> None:
                    help="the fusion methods it runs (default: [fuse] methods)")
     p.add_argument("--learned", action="store_true", help="also the learned head (terrain/class/learned)")
     p.add_argument("--jpeg-quality", type=int, default=75, metavar="Q", help="of the overlays (default 75)")
-    p.add_argument("--max-messages", type=int, help="stop after this many inputs")
-    p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
-    p.add_argument("--live", action="store_true", help="live source: drop the oldest queued input when behind")
-    add_bus_arguments(p)
-    add_ros2_argument(p)
-    add_input_remap(p)
+    add_serving(p)
 
 
 def add_input_remap(parser: argparse.ArgumentParser) -> None:

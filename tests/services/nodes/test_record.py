@@ -306,18 +306,16 @@ def _wait_for(predicate, timeout: float) -> bool:
     return True
 
 
-def test_a_restarted_recorder_continues_the_killed_ones_results(tmp_path):
-    """kill -9 of the recorder service mid-run: the supervisor restarts it, the new file continues the cut one
-    (``continues``), and the results reader reads both, oldest first, every left frame once."""
+def _recorder_killed_mid_run(tmp_path, out_path) -> dict:
+    """The recorder service writing ``out_path`` (a folder, or a bare ``.mcap``) under a supervisor: 8 frames
+    replayed, ``kill -9`` once at least 6 are flushed, restarted, 8 more frames; returns the exit codes at stop."""
     from services.commands.demo import wait_listening, wait_ready
-    from services.io.recording import head_metadata, recording_parts
-    from services.io.results import read_results
     from services.nodes import replay as replay_mod
     from services.runtime.router import free_endpoint
     from services.runtime.supervisor import ServiceSpec, Supervisor
 
     endpoint = free_endpoint()
-    out_path = tmp_path / "rec.mcap"
+    first = out_path / f"{out_path.name}_0.mcap" if out_path.suffix != ".mcap" else out_path
     specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint]),
              ServiceSpec("record", ["service", "record", "--out", str(out_path), "--connect", endpoint])]
     sup = Supervisor(specs, log_dir=tmp_path / "logs", max_restarts=3, window_s=120)
@@ -329,7 +327,7 @@ def test_a_restarted_recorder_continues_the_killed_ones_results(tmp_path):
         bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
         wait_ready(bus, {"record"}, sup)
         assert replay_mod.replay(BEACH, bus, rate=4.0, max_frames=8).frames == 8
-        assert _wait_for(lambda: _left_frames(out_path) >= 6, 30), "the recorder flushed < 6 frames in 30 s"
+        assert _wait_for(lambda: _left_frames(first) >= 6, 30), "the recorder flushed < 6 frames in 30 s"
         sup.kill("record")
         assert _wait_for(lambda: (sup.poll(), sup.restarts()["record"])[1] == 1, 30)
         wait_ready(bus, {"record"}, sup)
@@ -340,6 +338,17 @@ def test_a_restarted_recorder_continues_the_killed_ones_results(tmp_path):
         if bus is not None:
             bus.close()
         codes = sup.stop()
+    return codes
+
+
+def test_a_restarted_recorder_continues_the_killed_ones_results(tmp_path):
+    """kill -9 of the recorder service mid-run: the supervisor restarts it, the new file continues the cut one
+    (``continues``), and the results reader reads both, oldest first, every left frame once."""
+    from services.io.recording import head_metadata, recording_parts
+    from services.io.results import read_results
+
+    out_path = tmp_path / "rec.mcap"
+    codes = _recorder_killed_mid_run(tmp_path, out_path)
     assert codes["record"] == 0
     aside = tmp_path / "rec.crashed-0.mcap"
     assert recording_parts(out_path) == [aside, out_path]
@@ -358,38 +367,12 @@ def test_a_restarted_recorder_continues_the_killed_ones_folder_with_its_next_par
     """kill -9 of the recorder service writing a rosbag2 folder (what ``terrain demo`` records): the restarted one
     writes ``rec_1.mcap`` after the cut ``rec_0.mcap`` (continuing it), metadata.yaml lists both, the results reader
     reads both, every left frame once, and the folder recovered opens in rosbags' AnyReader."""
-    from services.commands.demo import wait_listening, wait_ready
     from services.io.recording import bag_info, head_metadata
     from services.io.recover import recover
     from services.io.results import read_results
-    from services.nodes import replay as replay_mod
-    from services.runtime.router import free_endpoint
-    from services.runtime.supervisor import ServiceSpec, Supervisor
 
-    endpoint = free_endpoint()
     folder = tmp_path / "rec"
-    specs = [ServiceSpec("router", ["service", "router", "--listen", endpoint]),
-             ServiceSpec("record", ["service", "record", "--out", str(folder), "--connect", endpoint])]
-    sup = Supervisor(specs, log_dir=tmp_path / "logs", max_restarts=3, window_s=120)
-    sup.start()
-    bus = None
-    start_ns = open_recording(BEACH).summary().start_ns
-    try:
-        wait_listening(endpoint, sup)
-        bus = Bus(BusOptions(mode="client", connect=(endpoint,)))
-        wait_ready(bus, {"record"}, sup)
-        assert replay_mod.replay(BEACH, bus, rate=4.0, max_frames=8).frames == 8
-        assert _wait_for(lambda: _left_frames(folder / "rec_0.mcap") >= 6, 30), "< 6 frames flushed in 30 s"
-        sup.kill("record")
-        assert _wait_for(lambda: (sup.poll(), sup.restarts()["record"])[1] == 1, 30)
-        wait_ready(bus, {"record"}, sup)
-        stats = replay_mod.replay(BEACH, bus, rate=4.0, max_frames=8, start_ns=start_ns + 8 * 10**9 - 10**8)
-        assert stats.frames == 8
-        time.sleep(2.5)  # the restarted recorder writes what it holds (HOLD_S) and flushes (FLUSH_S)
-    finally:
-        if bus is not None:
-            bus.close()
-        codes = sup.stop()
+    codes = _recorder_killed_mid_run(tmp_path, folder)
     assert codes["record"] == 0
     assert sorted(p.name for p in folder.iterdir()) == ["metadata.yaml", "rec_0.mcap", "rec_1.mcap"]
     info = bag_info(folder)
