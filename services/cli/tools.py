@@ -57,7 +57,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                 "convert MarsScapes, AI4Mars or MER PDS products into a mono MCAP recording",
                 doc="services.io.importers")
     p.add_argument("dataset", choices=("marsscapes", "ai4mars", "pds"))
-    p.add_argument("dir", type=Path, help="the data set folder (for pds: a folder of .IMG files)")
+    p.add_argument("dir", type=Path, help="the data set folder (marsscapes: one MarsScapes folder, or the data root "
+                   "holding marsscapes/ and marsscapes_more/, all 31 panoramas; pds: a folder of .IMG files)")
     p.add_argument("out", type=Path, help="output .mcap")
     p.add_argument("--classes", help="AI4Mars class setting (soil,bedrock,sand or rock,sand)")
     p.add_argument("--split", choices=IMPORT_SPLITS, default="all",
