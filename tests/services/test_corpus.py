@@ -16,6 +16,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.interfaces import QosDurability
 
 from schemas import codec
+from schemas import topics as T
 from services.io.recording import open_recording
 from tests.services.corpus import (
     CORPUS,
@@ -218,7 +219,8 @@ def test_tf_static_once_just_before_the_first_image(back, name):
                           "/stereo/left/labels"}  # what a recorder may receive before the latched message
     assert len(early) <= 4 and tf_static.log_ns - b.messages[0].log_ns < DELAY_NS[1]  # at the start
     mounts = {(t.header.frame_id, t.child_frame_id) for t in tf_static.msg.transforms}
-    assert mounts == {("base_link", "left_camera_optical_frame"), ("base_link", "right_camera_optical_frame")}
+    assert mounts == {("base_link", "left_camera_optical_frame"), ("base_link", "right_camera_optical_frame"),
+                      *(("base_link", f"{w}_wheel") for w in T.WHEELS)}  # the traverse's: its cameras and wheels
 
 
 def _pose_topic(variant) -> str:
