@@ -76,7 +76,7 @@ screenshots: $(STAMP) viewer-deps
 	$(BIN)/python scripts/viewer_screenshots.py "$$rrd" --out-dir docs --name viewer --at 40 --colors 256
 
 test: lint system-deps js-deps
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -m "not slow" --durations=15
 
 demo: $(STAMP)
 	$(BIN)/terrain demo
