@@ -329,9 +329,12 @@ def health_lines(diagnostics: dict[str, dict[str, str]]) -> list[str]:
     return lines
 
 
-def print_refused(refused: dict[int, str], given_up: dict[int, str], unanswered: int, *, shown: int = 20) -> None:
-    """The frames a stage refused, with the reason (the first ``shown``), those lockstep gave up, and how many no
-    stage answered."""
+def print_refused(refused: dict[int, str], given_up: dict[int, str], unanswered: int, *, shown: int = 20,
+                  unmapped: dict[int, str] | None = None) -> None:
+    """The frames classified but not mapped (how many, the map's reason), the frames a stage refused, with the
+    reason (the first ``shown``), those lockstep gave up, and how many no stage answered."""
+    if unmapped:
+        print(f"  {len(unmapped)} frames classified, not mapped ({next(iter(unmapped.values()))})")
     for seq, why in list(refused.items())[:shown]:
         print(f"  frame {seq} refused by {why}")
     if len(refused) > shown:
@@ -483,10 +486,12 @@ def check_inputs(recording: Path, remap: dict[str, str], config: PipelineConfig,
     return None
 
 
-def nothing_mapped(replayed: int, mapped: int, refused: dict[int, str], given_up: dict[int, str]) -> str | None:
+def nothing_mapped(replayed: int, mapped: int, refused: dict[int, str], given_up: dict[int, str],
+                   unmapped: int = 0) -> str | None:
     """Why a run mapped no frame (``"0 of 6 frames mapped: 6 refused by features: bad_input (frame 0: ...)"``), or
-    None when it mapped some."""
-    if mapped > 0:
+    None when it mapped some or classified some the map cannot place (``unmapped``: image-block patches, which
+    is what a run of a camera without range does)."""
+    if mapped > 0 or unmapped > 0:
         return None
     if replayed == 0:
         return "0 frames mapped: none replayed (no left image in the recording's range, or --max-frames 0)"
@@ -558,7 +563,7 @@ def run_demo(args: argparse.Namespace) -> int:
     )
     if interrupted:
         return EXIT_INTERRUPTED
-    why_none = nothing_mapped(stats.frames, summary.frames, summary.refused, stats.given_up)
+    why_none = nothing_mapped(stats.frames, summary.frames, summary.refused, stats.given_up, len(summary.unmapped))
     if why_none is not None:
         print(why_none)
         return EXIT_NOTHING_MAPPED
@@ -675,7 +680,8 @@ def _print_demo_summary(args: argparse.Namespace, config: Any, models: Any, mcap
         f"{len(summary.refused)} refused; "
         f"drops per service {drops}; restarts {supervisor.restarts()}"
     )
-    print_refused(summary.refused, stats.given_up, stats.frames - summary.frames - len(summary.refused))
+    unanswered = stats.frames - summary.frames - len(summary.refused) - len(summary.unmapped)
+    print_refused(summary.refused, stats.given_up, unanswered, unmapped=summary.unmapped)
     for line in health_lines(summary.diagnostics):
         print(line)
     return summary

@@ -45,6 +45,7 @@ from services.io.recording import (
     recording_parts,
 )
 from services.io.rectification import rectifier_of
+from services.runtime.node import UNMAPPED
 
 log = logging.getLogger(__name__)
 
@@ -121,6 +122,9 @@ class Results:
     unconfirmed : dict of int -> str
         Sequences an ``ok`` ``FrameDone`` named that are not counted as mapped, and why (not the map's; no map
         recorded at its stamp: a spoofed one).
+    unmapped : dict of int -> str
+        Sequences the map ended classified but not mapped (:data:`~services.runtime.node.UNMAPPED`: image-block
+        patches), with its message.
     """
 
     path: Path
@@ -142,6 +146,7 @@ class Results:
     done_stamps: dict[int, int] = field(default_factory=dict)
     map_stamps: set[int] = field(default_factory=set)
     unconfirmed: dict[int, str] = field(default_factory=dict)
+    unmapped: dict[int, str] = field(default_factory=dict)
 
     @property
     def stopped(self) -> str:
@@ -184,10 +189,14 @@ def _read_classes(results: Results, rel: str, m: RecordedMessage) -> None:
 
 def _read_done(results: Results, rel: str, m: RecordedMessage) -> None:
     """A ``FrameDone``: ``ok`` from the map confirms its frame (any other stage's ``ok`` ends nothing: a frame is
-    mapped by the map), ``ok = false`` from any stage refuses it."""
+    mapped by the map) or, :data:`~services.runtime.node.UNMAPPED`, ends it classified but not mapped; ``ok =
+    false`` from any stage refuses it."""
     msg = m.decode()
     seq = int(msg.sequence)
-    if msg.ok and msg.stage == MAP_STAGE:
+    if msg.ok and msg.stage == MAP_STAGE and str(msg.message).startswith(f"{UNMAPPED}:"):
+        results.unmapped[seq] = str(msg.message)
+        results.refused.pop(seq, None)
+    elif msg.ok and msg.stage == MAP_STAGE:
         results.done.add(seq)
         results.done_stamps[seq] = codec.stamp_ns(msg.header)
         results.refused.pop(seq, None)

@@ -50,7 +50,15 @@ from schemas import topics as T
 from schemas.gridmap import grid_map_msg
 from services.io.messages import abstention_reason, checked_classes_from_msg
 from services.runtime.config import ConfigError, MapSection
-from services.runtime.node import Envelope, Node, SeenSequences, diagnostics_envelope, frame_done_msg, out
+from services.runtime.node import (
+    UNMAPPED,
+    Envelope,
+    Node,
+    SeenSequences,
+    diagnostics_envelope,
+    frame_done_msg,
+    out,
+)
 
 log = logging.getLogger(__name__)
 
@@ -401,7 +409,8 @@ class MapNode(Node):
             return [self._done(seq, t, fused.stamp_ns, fused.abstained, ok=False)]
         if fused.kind != "ground":
             self._mark_done(seq)
-            return [self._done(seq, t, fused.stamp_ns, "image-block patches: no ground registration, not mapped")]
+            return [self._done(seq, t, fused.stamp_ns, f"{UNMAPPED}: image-block patches (a camera without range): "
+                               "no ground registration")]
         if self.checkpoint is not None and self._since_snapshot >= self.checkpoint_every:
             # every earlier frame's outputs have left (run() publishes them before the next input)
             if self._checkpointed(lambda: self.checkpoint.save(self.state()), "snapshot"):

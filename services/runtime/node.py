@@ -85,6 +85,11 @@ class Envelope:
         return self.data
 
 
+UNMAPPED = "unmapped"
+"""The reason key of the map's ``FrameDone`` (``ok = true``) for a frame it has classified but cannot place on the
+ground (image-block patches: a camera without range, imported images): ended, scored, not mapped."""
+
+
 def frame_done_msg(sequence: int, stamp_ns: int, *, stage: str, source_time: float, ok: bool = True,
                    message: str = "", frame_id: str = "odom") -> Any:
     """``terrain_msgs/FrameDone``: ``stage`` has finished frame ``sequence`` (``ok=False``: refused it, ``message``

@@ -51,6 +51,8 @@ class RunSummary:
     """Where and why the recording stopped early (a full disk), "" when it did not."""
     unconfirmed: dict[int, str] = field(default_factory=dict)
     """Sequence -> why an ``ok`` FrameDone of it was not counted as mapped (not the map's, or no map recorded)."""
+    unmapped: dict[int, str] = field(default_factory=dict)
+    """Sequence -> the map's message for a frame it ended classified but not mapped (image-block patches)."""
 
     def notes(self) -> list[str]:
         """What was read: the files (and how far), where the recording stopped, the messages skipped."""
@@ -191,7 +193,7 @@ def summarize_run(
     _, summaries, _ = score_predictions(preds) if preds else ({}, {}, {})
     return RunSummary(len(done), scored, summaries, successive_frame_statistics(frame_acc), results.diagnostics,
                       dict(sorted(results.refused.items())), abstained, results.parts, results.skipped,
-                      stopped_line(results), dict(results.unconfirmed))
+                      stopped_line(results), dict(results.unconfirmed), dict(sorted(results.unmapped.items())))
 
 
 def _fitting(results: Results, topic: str) -> dict[int, object]:

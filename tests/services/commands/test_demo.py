@@ -226,6 +226,7 @@ def test_nothing_mapped_groups_the_refusals_by_stage_and_reason():
     assert nothing_mapped(6, 0, {}, {}) == "0 of 6 frames mapped: 6 neither mapped nor refused (see the service logs)"
     assert nothing_mapped(0, 0, {}, {}).startswith("0 frames mapped: none replayed")
     assert nothing_mapped(6, 1, refused, {}) is None
+    assert nothing_mapped(2, 0, {}, {}, unmapped=2) is None  # a camera without range: classified, not mapped
 
 
 def test_every_processing_stage_runs_the_chosen_bundle_and_the_help_lists_the_exit_codes(tmp_path):

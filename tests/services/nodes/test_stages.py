@@ -124,7 +124,7 @@ def test_bad_input_is_counted_and_the_stage_goes_on(small):
     assert any(e.topic == T.FEATURES for e in published)
 
 
-def test_mono_recording_runs_without_range(small):
+def test_mono_recording_runs_without_range(small, tmp_path):
     rec, models, config = small
     mono = [[e for e in f if "right" not in e.topic] for f in frames(rec, 3)]
     config = replace(config, features=FeaturesSection(mono=True))
@@ -133,7 +133,16 @@ def test_mono_recording_runs_without_range(small):
     assert len(feats) == 3 and not any(f.has_range for f in feats)
     assert all(f.grid.kind == "block" for f in feats)
     done = [e.decode() for e in outs if e.topic == T.DONE]
-    assert len(done) == 3 and "not mapped" in done[0].message
+    assert len(done) == 3 and all(d.ok and d.message.startswith("unmapped: image-block patches") for d in done)
+    from services.io.recording import RecordingWriter
+    from services.io.results import read_results
+
+    with RecordingWriter(tmp_path / "mono.mcap") as w:
+        for e in outs:
+            if e.topic in (T.DONE, T.FEATURES, T.MAP):
+                w.write(T.topic(e.topic), e.decode())
+    res = read_results(tmp_path / "mono.mcap", every_map=True)  # a streaming run's: classified, not mapped
+    assert (res.done, sorted(res.unmapped), res.refused, res.unconfirmed) == (set(), [0, 1, 2], {}, {})
     rng = classes_from_msg(next(e for e in outs if e.topic == T.CLASS["range"]).decode())
     assert np.isnan(rng.posteriors).all()  # range absent, marked so downstream
 
