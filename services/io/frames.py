@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from collections.abc import Collection, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -51,6 +52,7 @@ UNRECTIFIABLE = "unrectifiable"
 #: it is decoded; the detail names the size and the limit.
 TOO_LARGE = "too_large"
 STAMPS_KEPT = 1024  # left image stamps remembered for the duplicate check
+CALIBRATIONS_KEPT = 16  # camera_infos kept per camera: each frame in flight is taken with its own
 LIMIT_KEY = "[features] max_image_pixels"  # the config key that sets FramePolicy.max_image_pixels, for messages
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame markers (not DHT, JPG, DAC)
@@ -257,7 +259,8 @@ class FrameAssembler:
     def __init__(self, policy: FramePolicy | None = None, *, stats: FrameStats | None = None) -> None:
         self.policy = policy or FramePolicy()
         self.stats = stats if stats is not None else FrameStats()
-        self.infos: dict[str, Any] = {}
+        self.infos: dict[str, Any] = {}  # the latest camera_info of each camera
+        self.info_log: dict[str, deque] = {t: deque(maxlen=CALIBRATIONS_KEPT) for t in INFOS}
         self.camera: PinholeCamera | None = None  # the rectified left camera of the latest calibration
         self.baseline = 0.0
         self._rig: tuple[Any, Any, Rectification | None, Rectification | None, str] | None = None
@@ -350,10 +353,10 @@ class FrameAssembler:
             return self._decide(flushing=False)
         return [Refusal(sequence, stamp, TOO_LARGE, f"{topic}: {why}", source_time), *self._decide(flushing=False)]
 
-    def _calibration_too_large(self) -> str | None:
-        """Why a camera_info of the frame says a size beyond ``max_image_pixels`` (its maps are never built)."""
-        for topic in INFOS:
-            info = self.infos.get(topic)
+    def _calibration_too_large(self, left: _Image) -> str | None:
+        """Why a camera_info of the frame of ``left`` says a size beyond ``max_image_pixels`` (its maps are never
+        built)."""
+        for topic, info in zip(INFOS, self._frame_infos(left), strict=True):
             if info is not None and (why := size_problem(int(info.width), int(info.height),
                                                          self.policy.max_image_pixels, f"{topic} says ")):
                 return why
@@ -367,12 +370,44 @@ class FrameAssembler:
                 pass
         # else its frames are refused as too large (_calibration_too_large): its maps are never built
         self.infos[topic] = msg
+        self.info_log[topic].append(msg)
 
-    def _rectification(self) -> tuple[Rectification | None, Rectification | None, str]:
-        """(left, right) rectification of the current camera_infos (right None in mono) and "", or (None, None,
-        why the calibration cannot give a rectified pair); cached while the camera_infos are the same messages."""
-        left = self.infos[T.LEFT_CAMERA_INFO]
-        right = self.infos.get(T.RIGHT_CAMERA_INFO) if self.policy.stereo else None
+    def _info_at(self, topic: str, stamp_ns: int) -> Any | None:
+        """The camera_info of ``topic`` an image stamped ``stamp_ns`` is taken with: the latest kept one stamped at
+        or before it (or within the tolerance after it), as a driver publishes one with each image, or once at
+        the start; the latest when every kept one is later. Frames in flight whose calibrations differ (imported
+        images of different sizes) each get their own, not the newest frame's."""
+        limit = stamp_ns + self.policy.tolerance_ns
+        for info in reversed(self.info_log[topic]):
+            if codec.stamp_ns(info.header) <= limit:
+                return info
+        return self.infos.get(topic)
+
+    def _disagrees_with_calibration(self, left: _Image, right: _Image | None) -> str | None:
+        """Why an image of the frame of ``left`` is not the size its camera_info says, else None."""
+        for image, side, info in zip((left, right), (LEFT, RIGHT), self._frame_infos(left), strict=True):
+            if image is None or info is None or not (info.width and info.height):
+                continue
+            if image.image.shape[:2] != (info.height, info.width):
+                info_topic = T.LEFT_CAMERA_INFO if side is LEFT else T.RIGHT_CAMERA_INFO
+                return (f"{side[image.rank]}: image is {image.image.shape[1]}x{image.image.shape[0]} but "
+                        f"{info_topic} says {info.width}x{info.height} (fields width, height)")
+        return None
+
+    def _own_calibration_in(self, left: _Image) -> bool:
+        """Whether the frame of ``left`` has had its own left camera_info (stamped at it, within the tolerance) or
+        one of a later frame (camera_infos come in stamp order: its own can come no more)."""
+        earliest = left.stamp_ns - self.policy.tolerance_ns
+        return any(codec.stamp_ns(info.header) >= earliest for info in self.info_log[T.LEFT_CAMERA_INFO])
+
+    def _frame_infos(self, left: _Image) -> tuple[Any, Any | None]:
+        """(left, right) camera_info of the frame of ``left`` (right None in mono)."""
+        right = self._info_at(T.RIGHT_CAMERA_INFO, left.stamp_ns) if self.policy.stereo else None
+        return self._info_at(T.LEFT_CAMERA_INFO, left.stamp_ns), right
+
+    def _rectification(self, left: Any, right: Any | None) -> tuple[Rectification | None, Rectification | None, str]:
+        """(left, right) rectification of a frame's camera_infos (right None in mono) and "", or (None, None, why
+        the calibration cannot give a rectified pair); cached while the camera_infos are the same messages."""
         if self._rig is not None and self._rig[0] is left and self._rig[1] is right:
             return self._rig[2:]
         try:
@@ -429,13 +464,6 @@ class FrameAssembler:
         image = camera_image(msg, typename, topic)
         if (why := size_problem(image.shape[1], image.shape[0], self.policy.max_image_pixels)) is not None:
             raise ValueError(f"{topic}: {why} (its compressed header gave no size: refused once decoded)")
-        info_topic = T.LEFT_CAMERA_INFO if topic in LEFT else T.RIGHT_CAMERA_INFO
-        info = self.infos.get(info_topic)
-        if info is not None and info.width and info.height and image.shape[:2] != (info.height, info.width):
-            raise ValueError(
-                f"{topic}: image is {image.shape[1]}x{image.shape[0]} but {info_topic} says "
-                f"{info.width}x{info.height} (fields width, height)"
-            )
         side = LEFT if topic in LEFT else RIGHT
         (self.lefts if side is LEFT else self.rights).append(
             _Image(stamp, sequence, source_time, image, rectified=topic in RECTIFIED, rank=side.index(topic)))
@@ -448,7 +476,7 @@ class FrameAssembler:
 
     def _camera_pose(self, left: _Image, *, final: bool) -> CameraPose:
         """The left camera's pose at the frame's stamp (the left camera_info must be in)."""
-        return self.poses.camera_pose(self._camera_frame(), left.stamp_ns, wait_for_pose=self.policy.wait_for_pose,
+        return self.poses.camera_pose(self._camera_frame(left), left.stamp_ns, wait_for_pose=self.policy.wait_for_pose,
                                       wait_for_mount=self.policy.wait_for_mount, final=final)
 
     def _labels_pending(self, left: _Image) -> bool:
@@ -493,7 +521,7 @@ class FrameAssembler:
             if self.policy.require_pose:
                 return (self._refuse(INCOMPLETE, f"no {pose.detail} for it") if pose.status == WAIT
                         else self._refuse(NO_POSE, f"no pose at {left.stamp_ns} ns: {pose.detail}"))
-            pose = self.poses.fallback(self._camera_frame(), left.stamp_ns)
+            pose = self.poses.fallback(self._camera_frame(left), left.stamp_ns)
             if pose.status != OK:
                 pose = CameraPose(OK, np.eye(4), posed=False)
         right = None
@@ -507,6 +535,13 @@ class FrameAssembler:
                     f"left image at {left.stamp_ns} ns never paired with a right image within "
                     f"{self.policy.tolerance_ns / 1e6:g} ms",
                 )
+        if (why := self._disagrees_with_calibration(left, right)) is not None:
+            if not (given_up or self._own_calibration_in(left)):  # its own camera_info may be on its way
+                return None
+            self.lefts.pop(0)
+            self._take(self.rights, right)
+            self.stats.bad += 1
+            return Refusal(left.sequence, left.stamp_ns, MISMATCHED, why, left.source_time)
         self.lefts.pop(0)
         labels = self._take(self.labels, self._match(self.labels, left))
         if right is not None:
@@ -521,10 +556,10 @@ class FrameAssembler:
                     f"{right.image.shape[1]}x{right.image.shape[0]} images differ in size",
                     left.source_time,
                 )
-        if (why := self._calibration_too_large()) is not None:
+        if (why := self._calibration_too_large(left)) is not None:
             self.stats.unpaired += 1
             return Refusal(left.sequence, left.stamp_ns, TOO_LARGE, why, left.source_time)
-        if problem := self._rectification()[2]:
+        if problem := self._rectification(*self._frame_infos(left))[2]:
             self.stats.unpaired += 1
             return Refusal(left.sequence, left.stamp_ns, UNRECTIFIABLE, problem, left.source_time)
         return self._assembled(left, right, labels, pose)
@@ -548,14 +583,15 @@ class FrameAssembler:
         images[:] = [i for i in images if i.stamp_ns > match.stamp_ns]
         return match.image
 
-    def _camera_frame(self) -> str:
-        """The left camera's frame (its camera_info's, a leading ``/`` of ROS 1 names dropped)."""
-        return self.infos[T.LEFT_CAMERA_INFO].header.frame_id.strip("/")
+    def _camera_frame(self, left: _Image) -> str:
+        """The left camera's frame (the camera_info's of the frame of ``left``, a leading ``/`` of ROS 1 names
+        dropped)."""
+        return self._frame_infos(left)[0].header.frame_id.strip("/")
 
     def _assembled(self, left: _Image, right: _Image | None, labels: np.ndarray | None, pose: CameraPose
                    ) -> Assembled:
-        info = self.infos[T.LEFT_CAMERA_INFO]
-        rect_l, rect_r, _ = self._rectification()
+        info, right_info = self._frame_infos(left)
+        rect_l, rect_r, _ = self._rectification(info, right_info)
         if not pose.posed:
             self.stats.without_pose += 1
         left_image, right_image, camera_to_world = left.image, None if right is None else right.image, pose.matrix

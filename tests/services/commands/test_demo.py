@@ -244,8 +244,8 @@ def test_every_processing_stage_runs_the_chosen_bundle_and_the_help_lists_the_ex
                            "classify_learned"}
     assert all("--models" not in s.argv for s in service_specs("tcp/127.0.0.1:7447", None, ("color",),
                                                                  record=None, rrd=None))
-    assert build_parser().parse_args(["service", "classify", "--modality", "color", "--models", "m"]).models.name \
-        == "m"
+    assert build_parser().parse_args(["service", "classify", "--modality", "color", "--models", str(bundle)]).models \
+        == bundle
     codes = {int(line.split()[0]) for line in DEMO_EXIT_CODES.splitlines()[1:] if line.split()[0].isdigit()}
     assert codes == {demo.EXIT_OK, demo.EXIT_USER_ERROR, demo.EXIT_NO_INPUT, demo.EXIT_NOTHING_MAPPED,
                      demo.EXIT_INTERRUPTED} == {0, 2, 3, 4, 130}

@@ -139,8 +139,35 @@ def test_left_and_right_images_of_different_sizes_are_refused():
     (refusal,) = _feed(a, items)
     assert refusal == Refusal(4, S, MISMATCHED, "left 8x6 and right 4x6 images differ in size")
     assert (a.stats.bad, a.stats.unpaired, a.pending) == (1, 0, 0)
-    with pytest.raises(ValueError, match="stereo/left/image_raw: image is 4x6 but stereo/left/camera_info says 8x6"):
-        a.add(T.LEFT_IMAGE, IMAGE, _img(2 * S, 1, (6, 4)))
+    a = FrameAssembler(FramePolicy(stereo=False, wait_for_pose=False))
+    wrong = _feed(a, [*_calibration(), (T.LEFT_IMAGE, _img(2 * S, 1, (6, 4)), 5)])  # its own camera_info may come
+    assert wrong == [] and a.pending == 1
+    (refusal,) = a.flush()
+    assert refusal == Refusal(5, 2 * S, MISMATCHED, "stereo/left/image_raw: image is 4x6 but stereo/left/camera_info "
+                              "says 8x6 (fields width, height)")
+
+
+def test_frames_in_flight_each_take_their_own_calibration():
+    """Imported images of different sizes, each frame with its camera_info, three frames in flight: each image was
+    checked against the newest frame's camera_info (3 of 10 MarsScapes test panoramas refused ``bad_input: image
+    is 816x133 but stereo/left/camera_info says 593x145``), and would have been rectified with it."""
+    a = FrameAssembler(FramePolicy(stereo=False, wait_for_pose=False, wait_for_mount=False, require_pose=False))
+    sizes = [(6, 8), (4, 10), (8, 6)]  # (height, width) of frames 0, 1, 2
+    items = []
+    for seq, (h, w) in enumerate(sizes):  # as a replay with a window of 3 sends them: calibration first
+        cam = PinholeCamera(w, h, 10.0, 10.0, w / 2, h / 2)
+        items.append((T.LEFT_CAMERA_INFO, camera_info_for(cam, stamp_ns=seq * S, frame_id="left_camera"), seq))
+    for seq, shape in enumerate(sizes):
+        items.append((T.LEFT_IMAGE, _img(seq * S, seq + 1, shape), seq))
+    out = _feed(a, items)
+    assert [type(o).__name__ for o in out] == ["Assembled"] * 3
+    assert [(o.frame.left.shape[:2], o.frame.camera.width, o.frame.camera.height) for o in out] == [
+        ((h, w), w, h) for h, w in sizes]
+    own = camera_info_for(PinholeCamera(8, 6, 10.0, 10.0, 4.0, 3.0), stamp_ns=10 * S, frame_id="left_camera")
+    (refusal,) = _feed(a, [(T.LEFT_CAMERA_INFO, own, 10), (T.LEFT_IMAGE, _img(10 * S, 1, (4, 10)), 10)])
+    assert refusal.reason == MISMATCHED and "image is 10x4 but stereo/left/camera_info says 8x6" in refusal.detail
+    later = [(T.LEFT_IMAGE, _img(11 * S, 1, (6, 8)), 11), (T.LEFT_CAMERA_INFO, own, 11)]  # its own comes after it
+    assert [type(o).__name__ for o in _feed(a, later)] == ["Assembled"]
 
 
 def test_bad_calibration_is_refused_on_arrival_naming_the_field():
