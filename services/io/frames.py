@@ -535,7 +535,8 @@ class FrameAssembler:
                     f"left image at {left.stamp_ns} ns never paired with a right image within "
                     f"{self.policy.tolerance_ns / 1e6:g} ms",
                 )
-        if (why := self._disagrees_with_calibration(left, right)) is not None:
+        too_large = self._calibration_too_large(left) is not None  # refused as such below, whatever its size
+        if not too_large and (why := self._disagrees_with_calibration(left, right)) is not None:
             if not (given_up or self._own_calibration_in(left)):  # its own camera_info may be on its way
                 return None
             self.lefts.pop(0)
