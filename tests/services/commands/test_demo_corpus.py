@@ -1,7 +1,7 @@
 """``terrain demo`` on each recording of the corpus (tests/services/corpus.py): every frame mapped or dropped.
 
 Each run is a subprocess with a hard timeout: a recording the pipeline cannot pace (a frame that never completes)
-must fail the test, not hang the suite. Four representative variants run by default (:data:`DEFAULT_RUN`), the
+must fail the test, not hang the suite. Three representative variants run by default (:data:`DEFAULT_RUN`), the
 rest are ``slow``.
 """
 
@@ -18,8 +18,8 @@ from tests.services.corpus import ALL_VARIANTS, CORPUS, N_FRAMES, remaps_for
 from tests.services.demo_runs import TIMEOUT_S, DemoRun, run_demo
 
 LEFT_ONLY = "ros2_sqlite_left_only"
-DEFAULT_RUN = ("ros1_compressed_tf_only", "ros2_mcap_odom_stops_right_lost", "ros2_sqlite_mono8",
-               "ros2_mcap_raw_plumb_bob")
+DEFAULT_RUN = ("ros2_mcap_odom_stops_right_lost", "ros2_sqlite_mono8", "ros2_mcap_raw_plumb_bob")
+"""The ROS 1 bags run with the slow set: their reading is checked by default in tests/services/test_corpus.py."""
 
 
 #: What each recording's frames come to: frames -> (stage, reason) of those refused (the rest are mapped).

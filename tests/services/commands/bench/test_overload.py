@@ -5,10 +5,12 @@ not growing."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from services.commands.bench.overload import run_overload
 
 
+@pytest.mark.slow  # 20 s of the default run's 12 min: `terrain overload` measures the same, with figures
 def test_a_live_source_faster_than_the_pipeline_stays_bounded(tmp_path):
     r = run_overload(fps=30.0, seconds=8.0, window_s=3.0, sample_s=1.0, drain_s=2.0, log_dir=tmp_path / "logs")
     sent, mapped = r["frames_sent"], r["frames_mapped"]
