@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from services.runtime.bus import DRAIN_S
 from services.runtime.paths import REPO_ROOT
 
 
@@ -51,11 +52,19 @@ def _start_demo(tmp_path: Path) -> tuple[subprocess.Popen, str]:
     return proc, endpoint
 
 
-def _gone(endpoint: str, within_s: float) -> list[int]:
+def _gone(endpoint: str, within_s: float) -> list[str]:
+    """The services of the run still alive after ``within_s`` (their command lines, to name the one that stayed)."""
     deadline = time.monotonic() + within_s
     while (left := _services_of(endpoint)) and time.monotonic() < deadline:
         time.sleep(0.2)
-    return left
+    return [_cmdline(pid) for pid in left]
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return f"{pid}: " + Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return f"{pid}: (gone)"
 
 
 def _finalised(path: Path) -> bool:
@@ -80,7 +89,9 @@ def test_services_stop_when_the_demo_is_killed_outright(tmp_path):
     proc, endpoint = _start_demo(tmp_path)
     proc.kill()  # SIGKILL: no handler runs in the demo
     proc.communicate(timeout=30)
-    assert _gone(endpoint, 15.0) == []  # each service saw its parent go and stopped itself
+    # each service sees its parent go and stops itself; a sink first handles what it has queued (DRAIN_S at most:
+    # the learner's wheel backlog on a loaded machine), then closes; CI once saw one still draining at 15 s
+    assert _gone(endpoint, DRAIN_S + 15.0) == []
     assert _finalised(tmp_path / "s" / "s_0.mcap")  # the recorder finished its file on the way out
 
 
