@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from pipeline.classify.classifiers import (
     classifier_from_state,
     make_classifier,
 )
+from pipeline.classify.transductive import SelfTrainConfig, self_train
 from pipeline.features.blocks import (
     ALL_FAMILIES,
     COLOR_FAMILIES,
@@ -73,6 +74,9 @@ class BlockModelConfig:
         Fit on at most this many training blocks, equal shares per class (0: all).
     block : int
         Block edge in pixels.
+    self_train : SelfTrainConfig
+        Adaptation of the posteriors to each image on its own confident blocks
+        (:func:`pipeline.classify.transductive.self_train`; off by default).
     """
 
     name: str
@@ -85,6 +89,7 @@ class BlockModelConfig:
     image_std: bool = False
     max_train_patches: int = 0
     block: int = 16
+    self_train: SelfTrainConfig = SelfTrainConfig()
 
     def check_live(self) -> None:
         """Refuse what a :class:`BlockModel` cannot run: another classifier type, a prefix of no family."""
@@ -146,7 +151,7 @@ class BlockModelConfig:
             "image_std": self.image_std,
             "max_train_patches": self.max_train_patches,
             "block": self.block,
-        }
+        } | ({"self_train": asdict(self.self_train)} if self.self_train.enabled else {})
 
     @classmethod
     def from_dict(cls, d: dict) -> BlockModelConfig:
@@ -164,6 +169,7 @@ class BlockModelConfig:
             image_std=bool(d.get("image_std", False)),
             max_train_patches=int(d.get("max_train_patches", 0)),
             block=int(d.get("block", 16)),
+            self_train=SelfTrainConfig(**d.get("self_train", {})),
         )
 
 
@@ -262,7 +268,8 @@ class BlockModel:
 
     def map_posteriors(self, f: np.ndarray) -> np.ndarray:
         """Posteriors of every block of a :func:`feature_map` (Hb, Wb, F): (Hb, Wb, n_classes) float32."""
-        post = self._proba(f.reshape(-1, f.shape[-1]))
+        rows = f.reshape(-1, f.shape[-1])
+        post = self_train(rows, self._proba(rows), self.config.self_train)
         return post.reshape(*f.shape[:2], -1).astype(np.float32)
 
     def patch_posteriors(self, block_post: np.ndarray, grid: PatchGrid) -> tuple[np.ndarray, np.ndarray]:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 
 import cv2
@@ -27,7 +27,9 @@ import numpy as np
 
 from pipeline.classes import UNKNOWN
 from pipeline.classify.block_model import BlockModelConfig
+from pipeline.classify.class_bias import apply_class_bias, fit_class_bias
 from pipeline.classify.classifiers import BlockClassifier, balanced_subsample, make_classifier
+from pipeline.classify.transductive import self_train
 from pipeline.evaluation.block_cnn import CnnConfig, CnnEnsemble
 from pipeline.evaluation.experiment import (
     ExperimentConfig,
@@ -89,6 +91,9 @@ class BlockMethod(BlockModelConfig):
     train_scales: tuple[float, ...] = ()
     """Extra training copies of every training image rescaled by these factors (labels nearest-neighbour):
     scale augmentation, so texture is learnt over a range of viewing distances and resolutions."""
+    class_bias: bool = False
+    """Per-class log offsets on the posteriors, fitted on the training groups' held-out posteriors to maximise
+    balanced accuracy (:func:`pipeline.classify.class_bias.fit_class_bias`)."""
     train_shift: int = 0
     """Non-zero: extra training copies with the block grid shifted by this many pixels down, right and both
     (more, overlapping training patches from the same images)."""
@@ -218,6 +223,7 @@ def mean_field_smooth(posteriors: np.ndarray, beta: float, iterations: int = 5) 
 class _Fitted:
     first: BlockClassifier | CnnEnsemble
     second: BlockClassifier | None
+    bias: np.ndarray | None = None
 
 
 class BlockExperiment:
@@ -326,11 +332,12 @@ class BlockExperiment:
         self._check_classes(m, y)
         log.info("%s: training %s on %d patches x %d features", m.name, m.classifier, len(y), X.shape[1])
         first = self._new(m).fit(X, y)
+        bias = self._held_out_bias(m, prepared) if m.class_bias else None
         if not m.stack_sizes:
-            return _Fitted(first, None)
+            return _Fitted(first, None, bias)
         oof = self._out_of_group_context(m, prepared)
         X2, y2 = self._training_set(m, prepared, extra=oof)
-        return _Fitted(first, self._new(m).fit(X2, y2))
+        return _Fitted(first, self._new(m).fit(X2, y2), bias)
 
     def _fit_cnn(self, m: BlockMethod, prepared: Sequence[BlockFrame]) -> CnnEnsemble:
         """A CNN ensemble trained on the original training images (it does its own scale augmentation)."""
@@ -355,21 +362,43 @@ class BlockExperiment:
                 f"{list(self.protocol.classes.names)}"
             )
 
-    def _out_of_group_context(self, m: BlockMethod, prepared: Sequence[BlockFrame]) -> list[np.ndarray]:
-        """Context of first-stage posteriors for each training frame, from a model not trained on its group."""
+    def _out_of_group_models(self, m: BlockMethod,
+                             prepared: Sequence[BlockFrame]) -> Iterator[tuple[list[int], BlockClassifier]]:
+        """Per training group: the indices of its frames and a first-stage model not trained on it."""
         groups = [self._group_of(bf.frame.id) for bf in prepared]
-        out: list[np.ndarray | None] = [None] * len(prepared)
         for g in dict.fromkeys(groups):
             inside = [i for i, gi in enumerate(groups) if gi == g]
             rest = [bf for bf, gi in zip(prepared, groups, strict=True) if gi != g]
             X, y = self._training_set(m, rest) if rest else (None, None)
             if y is None or len(np.unique(y)) < len(self.protocol.classes):
-                log.warning("%s: group %s holds a whole class; its context posteriors are in-sample", m.name, g)
+                log.warning("%s: group %s holds a whole class; its held-out posteriors are in-sample", m.name, g)
                 X, y = self._training_set(m, prepared)
-            clf = self._new(m).fit(X, y)
+            yield inside, self._new(m).fit(X, y)
+
+    def _out_of_group_context(self, m: BlockMethod, prepared: Sequence[BlockFrame]) -> list[np.ndarray]:
+        """Context of first-stage posteriors for each training frame, from a model not trained on its group."""
+        out: list[np.ndarray | None] = [None] * len(prepared)
+        for inside, clf in self._out_of_group_models(m, prepared):
             for i in inside:
                 out[i] = self._posterior_context(m, prepared[i], clf)
         return out  # type: ignore[return-value]
+
+    def _held_out_bias(self, m: BlockMethod, prepared: Sequence[BlockFrame]) -> np.ndarray:
+        """Class offsets fitted on every original training frame's known patches, each predicted by a model not
+        trained on its group."""
+        posts, truths = [], []
+        for inside, clf in self._out_of_group_models(m, prepared):
+            for i in inside:
+                bf = prepared[i]
+                known = bf.truth != UNKNOWN
+                if bf.is_copy or not known.any():
+                    continue
+                rows = _rows(bf, method_feature_map(bf, m))[known]
+                posts.append(self_train(rows, clf.predict_proba(rows), m.self_train))
+                truths.append(bf.truth[known])
+        bias = fit_class_bias(np.concatenate(posts), np.concatenate(truths))
+        log.info("%s: class offsets %s", m.name, np.round(bias, 2).tolist())
+        return bias
 
     def _posterior_context(self, m: BlockMethod, bf: BlockFrame, clf: BlockClassifier) -> np.ndarray:
         post = _to_map(bf, clf.predict_proba(_rows(bf, method_feature_map(bf, m))))
@@ -390,6 +419,9 @@ class BlockExperiment:
             if fit.second is not None:
                 ctx = self._posterior_context(m, bf, fit.first)
                 post = fit.second.predict_proba(np.concatenate([rows, ctx], axis=1))
+            post = self_train(rows, post, m.self_train)
+            if fit.bias is not None:
+                post = apply_class_bias(post, fit.bias)
         if m.smooth_beta > 0:
             post = _rows(bf, mean_field_smooth(_to_map(bf, post), m.smooth_beta, m.smooth_iter))
         return post.astype(np.float64)

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-__all__ = ["BEACH_RESPONSES", "IMU_RATE_HZ", "SENSOR_NOISE", "WheelResponse", "wheel_sinkage", "wheel_vibration"]
+__all__ = ["BEACH_RESPONSES", "IMU_RATE_HZ", "SENSOR_NOISE", "WHEEL_RESPONSES", "WheelResponse", "wheel_sinkage",
+           "wheel_vibration"]
 
 IMU_RATE_HZ = 100.0
 _V_REF = 0.1  # m/s, the speed the amplitudes are given at (the thesis's traverse speed)
@@ -64,6 +65,17 @@ BEACH_RESPONSES: dict[str, WheelResponse] = {
 }
 """Responses of the beach classes: rock rings high and hard and barely sinks, sand hums low and sinks ~2 cm,
 grass lies between (its band and its sinkage overlap both)."""
+
+WHEEL_RESPONSES: dict[str, WheelResponse] = {
+    **BEACH_RESPONSES,
+    "mixed": WheelResponse(rms=0.18, band=(8.0, 26.0), impacts_per_m=0.3, sinkage=(0.010, 0.005)),
+    "gravel": WheelResponse(rms=0.18, band=(8.0, 26.0), impacts_per_m=0.3, sinkage=(0.010, 0.005)),
+    "bedrock": BEACH_RESPONSES["rock"],
+    "soil": BEACH_RESPONSES["grass"],
+}
+"""Every class name a bundle can hold (beach, ``mars``: rock / sand / mixed, ``navcam``: soil / bedrock / sand):
+gravel ("mixed") rings between rock and sand and strikes a pebble every 3 m; bedrock is rock; firm soil is the
+beach's grass (between rock and loose sand in band and sinkage). The beach classes' are :data:`BEACH_RESPONSES`."""
 
 
 def _band_noise(band: tuple[float, float], n: int, rate: float, rng: np.random.Generator) -> np.ndarray:
@@ -111,7 +123,7 @@ def wheel_vibration(
     *,
     names: Sequence[str],
     rng: np.random.Generator,
-    responses: Mapping[str, WheelResponse] = BEACH_RESPONSES,
+    responses: Mapping[str, WheelResponse] = WHEEL_RESPONSES,
     rate_hz: float = IMU_RATE_HZ,
 ) -> np.ndarray:
     """The vertical acceleration of one wheel leg (module docstring), one sample per entry of ``classes``.
@@ -173,7 +185,7 @@ def wheel_sinkage(
     *,
     names: Sequence[str],
     rng: np.random.Generator,
-    responses: Mapping[str, WheelResponse] = BEACH_RESPONSES,
+    responses: Mapping[str, WheelResponse] = WHEEL_RESPONSES,
     rate_hz: float = IMU_RATE_HZ,
 ) -> np.ndarray:
     """The wheel's sinkage estimate (m, >= 0), one sample per entry of ``classes`` (module docstring). (T,)."""

@@ -79,10 +79,10 @@ def _learning_node(name: str, config: PipelineConfig, models: TerrainModels | Bu
 
 def learning_runs(config: PipelineConfig, class_names: Sequence[str]) -> bool:
     """Whether the stream runs the near-to-far learner: ``[learn] enabled`` and a class set the wheel signal model
-    knows (:data:`pipeline.proprio.wheel_signals.BEACH_RESPONSES`)."""
-    from pipeline.proprio.wheel_signals import BEACH_RESPONSES
+    knows (:data:`pipeline.proprio.wheel_signals.WHEEL_RESPONSES`: the beach's and the Mars bundles')."""
+    from pipeline.proprio.wheel_signals import WHEEL_RESPONSES
 
-    return config.learn.enabled and all(n in BEACH_RESPONSES for n in class_names)
+    return config.learn.enabled and all(n in WHEEL_RESPONSES for n in class_names)
 
 
 def map_stream_last(methods: Sequence[str], stream: str) -> tuple[str, ...]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+from pipeline.classify.transductive import SelfTrainConfig
 from pipeline.evaluation.block_experiment import BlockMethod
 from pipeline.features.blocks import ContextConfig
 from services.io.datasets import MARSSCAPES_CLASS_PIXELS, ai4mars_site, sol_folds, sol_of
@@ -22,6 +23,9 @@ WIDE = ContextConfig((3, 5, 9, 17))
 MULTI = ContextConfig((3, 5, 9, 17), std_sizes=(3, 9))
 ROW_TEXTURE = ("wav", "lstd", "grad")
 SUB = 30000
+ST = SelfTrainConfig(weight=0.5, keep=0.5)
+ST_LO = SelfTrainConfig(weight=0.3, keep=0.2)
+ST_HI = SelfTrainConfig(weight=0.8, keep=0.5)
 
 MLP = {"hidden": (64,), "alpha": 1.0}
 ENSEMBLE = {**MLP, "n_models": 5}
@@ -69,6 +73,20 @@ CATALOGUE: dict[str, BlockMethod] = {
         BlockMethod("ms_rowz_avg", "average", {"of": ("lr_ms_rowz", "mlp_ms_rowz")}),
         BlockMethod("mlp_rowz_ens", "mlp", ENSEMBLE, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB),
         BlockMethod("gbt_ms_rowz", "gbt", {"max_iter": 100}, context=MULTI, row_std=ROW_TEXTURE, max_train_patches=SUB),
+        BlockMethod("lr_sub_st", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB, self_train=ST),
+        BlockMethod("lr_sub_st_lo", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB, self_train=ST_LO),
+        BlockMethod("lr_sub_smooth", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB, smooth_beta=1.0),
+        BlockMethod("lr_sub_cal", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB, class_bias=True),
+        BlockMethod("mlp_sub_cal", "mlp", MLP, context=NEAR, max_train_patches=SUB, class_bias=True),
+        BlockMethod("lr_rowz_st_hi", "logistic", {"C": 0.1}, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB,
+                    self_train=ST_HI),
+        BlockMethod("mlp_rowz_st", "mlp", MLP, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB, self_train=ST),
+        BlockMethod("rowz_st_avg", "average", {"of": ("lr_rowz_st", "mlp_rowz_st")}),
+        BlockMethod("lr_rowz_cal", "logistic", {"C": 0.1}, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB,
+                    class_bias=True),
+        BlockMethod("mlp_sub_st", "mlp", MLP, context=NEAR, max_train_patches=SUB, self_train=ST),
+        BlockMethod("lr_rowz_st", "logistic", {"C": 0.1}, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB,
+                    self_train=ST),
     )
 }
 """Every named configuration; ``--block-methods`` picks among them. ``lr`` logistic regression, ``gbt`` boosted
@@ -87,7 +105,12 @@ seconds); ``ms`` = multi-scale context (3/5/9/17 means plus 3/9 std); ``rowz`` =
 gradient) also as robust z-scores over the block row (distance-normalised texture, §2.4.2); ``imz`` = every feature
 also as a robust z-score over its image; ``lr_mlp_sub``, ``lr_gbt``, ``lr_mlp_gbt``, ``rowz_avg``,
 ``ms_rowz_avg`` = mean posteriors of those methods (an ensemble is kept only when CV over the training groups picks
-it)."""
+it).
+
+Issue 30's levers: ``st`` = self-trained on each test image's own confident patches
+(:mod:`pipeline.classify.transductive`; ``lo`` a lighter blend, ``hi`` a heavier one; ``rowz_st_avg`` the mean of
+two self-trained methods), ``smooth``/``smooth2`` = mean-field smoothing of ``lr_sub`` (beta 1 / 2), ``cal`` =
+per-class offsets fitted on the training groups' held-out posteriors (:mod:`pipeline.classify.class_bias`)."""
 
 DEFAULT: tuple[str, ...] = (
     "lr_block",

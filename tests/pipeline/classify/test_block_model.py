@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from pipeline.classes import BLOCK, UNKNOWN
 from pipeline.classify.block_model import BlockModel, BlockModelConfig, block_truth, feature_map
 from pipeline.classify.model_state import models_from_state, models_state
 from pipeline.classify.terrain_models import BEACH_SETUP, TerrainModels
+from pipeline.classify.transductive import SelfTrainConfig, self_train
 from pipeline.evaluation.block_experiment import BlockFrame, BlockMethod, method_feature_map
 from pipeline.features.blocks import BlockFeatureConfig, ContextConfig, block_features
 from pipeline.features.frame import StereoInput, extract_features
@@ -51,6 +54,24 @@ def test_config_round_trips_and_computes_only_the_families_its_prefixes_name():
     method = BlockMethod("m", "mlp", cfg.params, prefixes=cfg.prefixes, context=cfg.context, row_norm=True,
                          row_std=("wav",), image_std=True, max_train_patches=100, smooth_beta=1.0)
     assert method.live() == cfg and type(method.live()) is BlockModelConfig
+    adapted = BlockModelConfig("st", self_train=SelfTrainConfig(weight=0.5, keep=0.4, rounds=2))
+    assert BlockModelConfig.from_dict(adapted.to_dict()) == adapted
+    assert "self_train" not in cfg.to_dict()  # off: the bundles written before it read and write as they were
+
+
+def test_a_self_trained_model_adapts_each_image_as_the_function_does():
+    """The live model's posteriors are :func:`self_train` of the trained classifier's on the image's own blocks."""
+    rng = np.random.default_rng(4)
+    pictures = [terrain_picture(rng) for _ in range(3)]
+    config = replace(LIVE, name="st", self_train=SelfTrainConfig(weight=0.5, min_per_class=5))
+    model = BlockModel(config).fit([p[0] for p in pictures], [p[1] for p in pictures], n_classes=3)
+    plain = BlockModel(LIVE).fit([p[0] for p in pictures], [p[1] for p in pictures], n_classes=3)
+    image, _ = terrain_picture(rng)
+    f = feature_map(image, LIVE)
+    rows = f.reshape(-1, f.shape[-1])
+    expected = self_train(rows, plain.classifier_.predict_proba(rows), config.self_train)
+    np.testing.assert_allclose(model.block_posteriors(image).reshape(-1, 3), expected, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(expected, plain.classifier_.predict_proba(rows), atol=1e-3)  # it did adapt
 
 
 def test_feature_map_is_the_evaluation_methods_feature_map():

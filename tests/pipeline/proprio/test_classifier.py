@@ -56,3 +56,11 @@ def test_classifier_refuses_one_class_and_gives_posteriors():
         VibrationClassifier().fit(X, np.where(y >= 0, 0, -1))
     p = VibrationClassifier().fit(X, y).predict_proba(X)
     np.testing.assert_allclose(p.sum(axis=1), 1.0)
+
+
+@pytest.mark.parametrize("names", [("rock", "sand", "mixed"), ("soil", "bedrock", "sand")])
+def test_the_wheels_tell_the_mars_bundles_classes_apart(names):
+    """The ``mars`` and ``navcam`` bundles' classes have wheel responses too (the near-to-far learner runs with
+    them): held out, the wheels tell each class from the others."""
+    both = evaluate_proprio(names, train_s=600, test_s=300, seed=0)["vibration at 0.1 m/s + sinkage"]
+    assert both["balanced"] > 0.85 and min(both["recall"]) > 0.6

@@ -12,7 +12,7 @@ from pipeline.features.color import color_features
 from pipeline.features.frame import FeatureConfig
 from schemas import topics as T
 from services.cli import main
-from services.io.bundles import load_models
+from services.io.bundles import BundleInfo, load_models
 from services.io.messages import classes_from_msg, features_from_msg
 from services.nodes import classify as classify_node
 from services.nodes import fuse as fuse_node
@@ -457,3 +457,17 @@ def test_a_message_of_another_type_on_a_topic_is_bad_input_for_every_stage_that_
     outs = list(run_in_process(config, [spoof, *(e for f in frames(rec, 2) for e in f)], models))
     done = [e.decode() for e in outs if e.topic == T.DONE and e.decode().stage == "map"]
     assert [d.sequence for d in done] == [0, 1] and all(d.ok for d in done)
+
+
+@pytest.mark.parametrize("bundle", ["beach", "mars", "navcam"])
+def test_the_near_to_far_learner_runs_with_every_bundle_the_repository_ships(bundle):
+    """Its classes come from the bundle; the wheels know each shipped bundle's (a class they do not know turns the
+    learner off rather than teaching it with another class's signal)."""
+    from services.nodes.stages import learning_runs
+    from services.runtime.config import load_config
+    from services.runtime.paths import REPO_ROOT
+
+    config = load_config(None)
+    names = BundleInfo.of(load_models(REPO_ROOT / "recordings" / f"{bundle}.models")).class_names
+    assert learning_runs(config, names)
+    assert not learning_runs(config, (*names, "lava"))
