@@ -17,6 +17,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev,cnn]'
+	$(BIN)/python -m services.runtime.kernel_cache  # the numba kernels compiled once here, not in every service
 	touch $(STAMP)
 
 lint: $(STAMP)

@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.linear_model import LogisticRegression
 
 __all__ = ["SelfTrainConfig", "self_train"]
 
@@ -118,6 +117,8 @@ def _own_model_posteriors(Z: np.ndarray, post: np.ndarray, config: SelfTrainConf
     present = np.unique(labels)
     if len(present) < 2:
         return None
+    from sklearn.linear_model import LogisticRegression  # noqa: PLC0415 - only where an image adapts
+
     clf = LogisticRegression(C=config.C, class_weight="balanced", max_iter=200)
     clf.fit(Z[idx], labels)
     q_present = np.clip(clf.predict_proba(Z), _EPS, 1.0)

@@ -543,6 +543,7 @@ def run_demo(args: argparse.Namespace) -> int:
     supervisor = Supervisor(specs, log_dir=results / f"{name}_logs")
     print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")
     supervisor.start()
+    _say_compiled(supervisor)
     codes: dict[str, int | None] = {}
     try:
         stats, t_replay, interrupted = _replay_demo(args, supervisor, specs, endpoint, config, remap, live_view,
@@ -606,6 +607,12 @@ LAST_HEALTH_S = 1.2
 """Seconds after the last frame before stopping: one more round of every service's health (each second)."""
 SINK_GRACE_S = 0.5
 """Seconds between stopping the processing services and the sinks."""
+
+
+def _say_compiled(supervisor: Supervisor) -> None:
+    if supervisor.compiled_s is not None:
+        print(f"compiled the numba kernels once in {supervisor.compiled_s:.1f} s (first run since install): every "
+              "service loads them from numba's cache")
 
 
 def stop_in_order(supervisor: Supervisor, keep: Sequence[str] = ()) -> dict[str, int | None]:
@@ -769,6 +776,7 @@ def run_up(args: argparse.Namespace) -> int:
     )
     supervisor = Supervisor(specs, log_dir=REPO_ROOT / "results" / "up_logs")
     supervisor.start()
+    _say_compiled(supervisor)
     print(
         f"{len(specs)} services up around the zenoh router at {endpoint}; connect a source with "
         f"`terrain service replay FILE --connect {endpoint}` (Ctrl-C stops everything)"

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.errors import ServiceFailed
+from services.runtime.kernel_cache import compile_kernels_once
 from services.runtime.process import MALLOC
 from services.runtime.signals import DEATHSIG_ENV, PARENT_ENV
 
@@ -115,6 +116,7 @@ class Supervisor:
             **(env or {}),
         }
         self.running: dict[str, _Running] = {}
+        self.compiled_s: float | None = None
 
     def _ready_file(self, spec: ServiceSpec) -> Path:
         return self.log_dir / f"{spec.name}.ready"
@@ -134,8 +136,10 @@ class Supervisor:
             handle.close()  # the child has its own descriptor
 
     def start(self) -> None:
-        """Start every service."""
+        """Start every service, once the kernels they share are compiled (:attr:`compiled_s`: the seconds that took in
+        this process, None when they were cached)."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.compiled_s = compile_kernels_once()
         for spec in self.specs:
             self.running[spec.name] = _Running(spec, self._spawn(spec), self.log_dir / f"{spec.name}.log")
             log.info("started %s (pid %d)", spec.name, self.running[spec.name].process.pid)
