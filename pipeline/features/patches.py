@@ -314,7 +314,7 @@ def paint_patches(patch_values: np.ndarray, grid: PatchGrid, *, fill: float | in
         raise ValueError(f"patch_values must be ({grid.n_patches},) or ({grid.n_patches}, C), "
                          f"got shape {patch_values.shape}")
     table = np.concatenate([patch_values, np.full((1, *patch_values.shape[1:]), fill, patch_values.dtype)])
-    return table[grid.ids]  # id -1 picks the appended fill row
+    return np.take(table, grid.ids, axis=0)  # id -1 picks the appended fill row; take: ~2x numpy's fancy indexing
 
 
 def patch_label_counts(labels: np.ndarray, grid: PatchGrid, *, n_classes: int) -> np.ndarray:

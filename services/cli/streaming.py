@@ -295,6 +295,9 @@ def _ros_images(sub: argparse._SubParsersAction) -> None:
                    help="the fusion methods it runs (default: [fuse] methods)")
     p.add_argument("--learned", action="store_true", help="also the learned head (terrain/class/learned)")
     p.add_argument("--jpeg-quality", type=int, default=75, metavar="Q", help="of the overlays (default 75)")
+    p.add_argument("--overlay-step", type=int, default=2, metavar="N",
+                   help="the overlays take every N-th pixel along each axis (default 2: 320x240 of a 640x480 "
+                        "camera, a quarter of the CPU; 1 = full size); the class-id images keep every pixel")
     add_serving(p)
 
 

@@ -8,8 +8,8 @@ them into standard ones, beside them (every topic of :data:`schemas.topics.ROS_I
   through the frame's pixel -> patch map (``PatchFeatures.patch_ids``): class ids in the order of the message's
   ``class_names``, 255 = no patch (or no class: an abstaining method's image is all 255);
 * ``<source>/overlay/compressed`` (``sensor_msgs/CompressedImage`` JPEG, image_transport's naming): the class
-  colours of :mod:`pipeline.classes` blended over the left image (rectified as the features stage rectified it),
-  made once the frame's left image came;
+  colours of :mod:`pipeline.classes` blended over the left image (rectified as the features stage rectified it) at
+  every :data:`OVERLAY_STEP`-th pixel (half size by default), made once the frame's left image came;
 * ``terrain/patches/points2`` (``sensor_msgs/PointCloud2``, frame of the features' points, ``odom``): one point per
   ground patch at its cell centre (z = 0: the ground plane, where the map's GridMap lies) with fields x, y, z,
   ``confidence_<source>`` (float32, NaN unknown) and ``class_<source>`` (uint8, 255 unknown) for every source the
@@ -53,10 +53,16 @@ from services.viewer.foxglove import DEFAULT_ALPHA, class_id_image, class_overla
 
 log = logging.getLogger(__name__)
 
-__all__ = ["JPEG_QUALITY", "KEEP_FRAMES", "WAIT_S", "RosImagesNode", "default_sources", "main", "main_cli"]
+__all__ = ["JPEG_QUALITY", "KEEP_FRAMES", "OVERLAY_STEP", "WAIT_S", "RosImagesNode", "default_sources", "main",
+           "main_cli"]
 
 JPEG_QUALITY = 75
-"""Quality of the overlays' JPEG (a 640x480 overlay: ~40 KB, ~2 ms to encode)."""
+"""Quality of the overlays' JPEG (a 640x480 overlay: ~40 KB, ~1 ms to encode)."""
+OVERLAY_STEP = 2
+"""The overlays take every ``OVERLAY_STEP``-th pixel along each axis of the left image (320x240 of a 640x480
+camera): a quarter of the pixels to blend and encode, ~14 ms less CPU a frame for the seven sources of the demo
+(36 → 20 ms a frame with the ids painted by ``np.take``, the node run in one process on the bundled traverse); the
+class-id images keep every pixel. 1 = full size (``--overlay-step 1``)."""
 KEEP_FRAMES = 8
 """Frames kept waiting for their inputs; an older one's cloud goes with the sources that came."""
 WAIT_S = 2.0
@@ -98,6 +104,7 @@ class _Frame:
     sent_ids: set[str] = field(default_factory=set)
     sent_overlay: set[str] = field(default_factory=set)
     cloud_sent: bool = False
+    overlay_left: np.ndarray | None = None  # the left picture at the overlays' step
 
 
 class RosImagesNode(Node):
@@ -112,13 +119,18 @@ class RosImagesNode(Node):
         Of the overlays.
     alpha : float
         Weight of the class colour in the overlays.
+    overlay_step : int
+        The overlays' pixel step (:data:`OVERLAY_STEP`).
     """
 
     name = "ros_images"
 
     def __init__(self, sources: Sequence[str], *, jpeg_quality: int = JPEG_QUALITY,
-                 alpha: float = DEFAULT_ALPHA) -> None:
+                 alpha: float = DEFAULT_ALPHA, overlay_step: int = OVERLAY_STEP) -> None:
         super().__init__()
+        if int(overlay_step) < 1:
+            raise ValueError(f"overlay_step must be a whole number >= 1, got {overlay_step!r}")
+        self.overlay_step = int(overlay_step)
         self.sources = default_sources(sources, ())
         if not self.sources:
             raise ValueError("ros_images needs at least one source")
@@ -241,9 +253,11 @@ class RosImagesNode(Node):
                 frame.sent_ids.add(source)
                 yield out(T.CLASS_IDS[source], image_msg(ids, encoding="mono8", stamp_ns=frame.stamp_ns,
                                                          frame_id=frame.frame_id), seq, frame.source_time)
-            if wants_overlay and (left := self._left(frame)) is not None:
+            if wants_overlay and (left := self._overlay_left(frame)) is not None:
                 frame.sent_overlay.add(source)
-                picture = class_overlay(left, ids, [str(c) for c in msg.class_names], alpha=self.alpha)
+                step = self.overlay_step
+                picture = class_overlay(left, ids[::step, ::step], [str(c) for c in msg.class_names],
+                                        alpha=self.alpha)
                 yield out(T.CLASS_OVERLAY[source],
                           compressed_image_msg(picture, fmt="jpeg", quality=self.jpeg_quality,
                                                stamp_ns=frame.stamp_ns, frame_id=frame.frame_id),
@@ -280,6 +294,14 @@ class RosImagesNode(Node):
                                  f"{T.FEATURES} patch_ids are {shape[1]}x{shape[0]} (frame {env.sequence})")
             frame.left, frame.left_env = left, env
         return frame.left
+
+    def _overlay_left(self, frame: _Frame) -> np.ndarray | None:
+        """The left picture at the overlays' step (every ``overlay_step``-th pixel, as the ids are sampled), made
+        once a frame."""
+        if frame.overlay_left is None and (left := self._left(frame)) is not None:
+            step = self.overlay_step
+            frame.overlay_left = left if step == 1 else np.ascontiguousarray(left[::step, ::step])
+        return frame.overlay_left
 
     def _cloud(self, seq: int, frame: _Frame) -> list[Envelope]:
         """The frame's patch cloud (ground patches only; when listened to)."""
@@ -324,7 +346,8 @@ def main(args: argparse.Namespace, bus_options: Any) -> int:
     modalities = getattr(args, "modalities", None) or read_bundle_info(config.models).modalities
     methods = getattr(args, "methods", None) or config.fuse.methods
     sources = default_sources(modalities, methods, learned=getattr(args, "learned", False))
-    node = RosImagesNode(sources, jpeg_quality=getattr(args, "jpeg_quality", JPEG_QUALITY))
+    node = RosImagesNode(sources, jpeg_quality=getattr(args, "jpeg_quality", JPEG_QUALITY),
+                         overlay_step=getattr(args, "overlay_step", OVERLAY_STEP))
     log.info("ros_images: sources %s", ", ".join(sources))
     return bus.serve(node, bus_options, max_messages=getattr(args, "max_messages", None),
                      idle_timeout=getattr(args, "idle_timeout", None), queue_size=1024,

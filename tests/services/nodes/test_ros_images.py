@@ -25,11 +25,12 @@ from services.io.messages import classes_msg, features_from_msg, features_msg
 from services.io.recording import RecordingWriter
 from services.nodes import ros_images
 from services.nodes.replay import recording_envelopes, stamp_envelopes
-from services.nodes.ros_images import RosImagesNode, default_sources
+from services.nodes.ros_images import OVERLAY_STEP, RosImagesNode, default_sources
 from services.nodes.stages import learning_runs, run_in_process, stream_models
 from services.runtime.config import load_config
 from services.runtime.node import Envelope, collect, out
 from services.runtime.paths import REPO_ROOT
+from services.viewer.foxglove import class_overlay
 
 JS = REPO_ROOT / "tests" / "js"
 FRAMES = 4
@@ -75,7 +76,7 @@ def test_a_frame_makes_ids_overlays_and_one_cloud_once_its_sources_came() -> Non
     np.testing.assert_array_equal(ids, expected)
     overlay = next(e for e in outs if e.topic == T.CLASS_OVERLAY["bayes"]).decode()
     assert overlay.format == "rgb8; jpeg compressed bgr8" and overlay.header.frame_id == "cam"
-    assert compressed_image_array(overlay).shape == (H, W, 3)
+    assert compressed_image_array(overlay).shape == (-(-H // OVERLAY_STEP), -(-W // OVERLAY_STEP), 3)
     cloud = structured_cloud_array(next(e for e in outs if e.topic == T.PATCH_CLOUD).decode())
     assert cloud.dtype.names == ("x", "y", "z", "confidence_color", "confidence_bayes", "class_color", "class_bayes")
     np.testing.assert_array_equal(cloud["class_bayes"], [0, 2, 1])
@@ -107,6 +108,22 @@ def test_an_abstaining_source_has_no_classes_and_a_missing_one_leaves_its_fields
     assert (cloud["class_color"] == UNKNOWN).all()  # abstained
     np.testing.assert_array_equal(cloud["class_bayes"], [0, 2, 1])
     assert node.stats.reasons["dropped.incomplete"] >= 1 and "no meta" in node.stats.last_error
+
+
+@pytest.mark.parametrize("step", [1, 2, 3])
+def test_an_overlay_is_the_blend_of_the_left_pixels_and_class_ids_at_its_step(step) -> None:
+    """Every ``step``-th pixel of the picture blended with the class colour of the same pixel's id (JPEG-lossy)."""
+    node = RosImagesNode(("bayes",), overlay_step=step, jpeg_quality=100)
+    envs = _frame(0, sources=("bayes",))
+    outs = collect(node, [envs["features"], envs["bayes"], envs["left"]])
+    ids = image_array(next(e for e in outs if e.topic == T.CLASS_IDS["bayes"]).decode())
+    overlay = compressed_image_array(next(e for e in outs if e.topic == T.CLASS_OVERLAY["bayes"]).decode())
+    left = compressed_image_array(envs["left"].decode())
+    expected = class_overlay(np.ascontiguousarray(left[::step, ::step]), ids[::step, ::step], BEACH.names)
+    assert overlay.shape == expected.shape == (-(-H // step), -(-W // step), 3)
+    assert np.abs(overlay.astype(int) - expected).mean() < 6  # quality 100: the JPEG's own error only
+    with pytest.raises(ValueError, match="overlay_step"):
+        RosImagesNode(("bayes",), overlay_step=0)
 
 
 def test_a_left_image_of_another_size_is_refused_by_name() -> None:
@@ -179,7 +196,7 @@ def test_every_frame_has_its_images_at_the_left_size_and_one_point_per_patch(res
             np.testing.assert_array_equal(image[inside], labels[e.sequence][grid.ids[inside]])
             assert (image[~inside] == UNKNOWN).all()
         for e in overlays:
-            assert cv2.imdecode(np.asarray(e.decode().data), cv2.IMREAD_COLOR).shape == (480, 640, 3)
+            assert cv2.imdecode(np.asarray(e.decode().data), cv2.IMREAD_COLOR).shape == (240, 320, 3)  # step 2
     clouds = [e for e in envs if e.topic == T.PATCH_CLOUD]
     assert sorted(e.sequence for e in clouds) == list(range(FRAMES))
     for e in clouds:
@@ -220,7 +237,7 @@ def test_foxglove_decoders_read_the_class_images_overlays_cloud_and_map(results)
         overlay = topics[ns + T.CLASS_OVERLAY[source]]
         assert overlay["schema"] == "sensor_msgs/msg/CompressedImage" and overlay["count"] == FRAMES
         assert {(m["width"], m["height"], m["format"]) for m in overlay["messages"]} == {
-            (640, 480, "rgb8; jpeg compressed bgr8")}
+            (320, 240, "rgb8; jpeg compressed bgr8")}
     cloud = topics[ns + T.PATCH_CLOUD]
     assert cloud["schema"] == "sensor_msgs/msg/PointCloud2" and cloud["count"] == FRAMES
     names = ["x", "y", "z", *(f"confidence_{s}" for s in sources), *(f"class_{s}" for s in sources)]
