@@ -346,6 +346,8 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
     b = run_e2e(recording, frames=frames, rate=15.0, live=True, modalities=models.modalities_, learning=learning)
     a0 = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window,
                  learning=False) if learning else None
+    viewed = run_e2e(recording, frames=frames, rate=None, live=False, modalities=models.modalities_, window=window,
+                     learning=learning, view=True)
     local = in_process_fps(recording, models)
     print(f"\nend to end over zenoh ({frames} frames, every service its own process"
           f"{', the near-to-far learner too' if learning else ''}):")
@@ -364,10 +366,15 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
         print(f"  learned head: classified {a['learned_frames']} of {a['frames_mapped']} mapped frames in A, "
               f"{b['learned_frames']} of {b['frames_mapped']} in B; A without the learner: {a0['fps']:.2f} frames/s, "
               f"{sum(a0['cpu_ms_per_frame'].values()):.0f} ms CPU a frame")
+    print(f"  A with the Rerun viewer too (saving an .rrd; a frame ends once the view has shown it, as in the demo): "
+          f"{viewed['fps']:.2f} frames/s beside A's {a['fps']:.2f}, {viewed['dropped']} frames lost; the view "
+          f"{viewed['cpu_ms_per_frame'].get('view', float('nan')):.1f} ms CPU a frame")
     print("  peak RSS (MB): " + ", ".join(f"{n} {v:.0f}" for n, v in a["peak_rss_mb"].items()))
     cpu = a["cpu_ms_per_frame"]
-    per_service = ", ".join(f"{n} {v:.1f}" for n, v in cpu.items())
-    print(f"  CPU ms per frame (run A, {sum(cpu.values()):.0f} in all): {per_service}")
+    total = sum(cpu.values())
+    per_service = ", ".join(f"{n} {v:.1f} ({100 * v / total:.0f} %)"
+                            for n, v in sorted(cpu.items(), key=lambda kv: -kv[1]))
+    print(f"  CPU ms per frame (run A, {total:.0f} in all; share of the total): {per_service}")
     return {
         "e2e_fps": a["fps"],
         "e2e_latency_p50_ms": a["latency_p50_ms"],
@@ -379,6 +386,8 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
         "e2e_run_a": a,
         "e2e_run_b": b,
         **({"e2e_fps_without_learning": a0["fps"], "e2e_run_a_without_learning": a0} if a0 is not None else {}),
+        "e2e_fps_with_view": viewed["fps"],
+        "e2e_run_a_with_view": viewed,
     }
 
 

@@ -80,14 +80,18 @@ def run_e2e(
     window: int | None = None,
     drain_s: float = 10.0,
     learning: bool = False,
+    view: bool = False,
 ) -> dict:
     """One run: start the services, replay ``frames`` frames (looping the recording), measure at the map.
 
     ``window`` set: lockstep with that many frames in flight; None: the source does not wait for the map. With
-    ``learning`` the near-to-far learner and its head run too (counted: the frames the head classified)."""
+    ``learning`` the near-to-far learner and its head run too (counted: the frames the head classified); with
+    ``view`` the Rerun viewer service too, saving an ``.rrd``, and a frame ends once it has shown it (as in the
+    demo)."""
     endpoint = free_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
-        specs = service_specs(endpoint, None, modalities, record=Path(tmp) / "r.mcap", rrd=None, live=live,
+        specs = service_specs(endpoint, None, modalities, record=Path(tmp) / "r.mcap",
+                              rrd=Path(tmp) / "r.rrd" if view else None, live=live,
                               learning=learning, record_wheels=False)  # as the demo: the replayed file has them
         sup = Supervisor(specs, log_dir=work_dir() / "bench_logs" / ("live" if live else "fast"))
         sup.start()
@@ -111,6 +115,7 @@ def run_e2e(
                 lockstep=window is not None,
                 window=window or 1,
                 timeout_s=30.0,
+                acks=("view",) if view else (),
             )
             # frames still in the pipeline are not lost: wait until no FrameDone came for drain_s
             last, count = time.monotonic(), len(done)
