@@ -231,6 +231,9 @@ def _record(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
                    help="stop after S seconds without a message (once one has arrived)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--compression", choices=("lz4", "zstd", "none"), default="lz4",
+                   help="the MCAP chunks' compression (default lz4: half zstd's CPU for ~40%% more disk; zstd is "
+                        "what ros2 bag record -s mcap writes by default)")
     add_bus_arguments(p)
     add_input_remap(p)
 

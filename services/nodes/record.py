@@ -99,6 +99,12 @@ METADATA_S = 10.0
 each; it is also rewritten at each part's opening and closing and at the end, so it always lists every part)."""
 CHUNK_BYTES = 1 << 20
 """Largest uncompressed chunk, bytes."""
+COMPRESSIONS: tuple[str, ...] = ("lz4", "zstd", "none")
+COMPRESSION = "lz4"
+"""The chunks' default compression: lz4 takes half zstd's CPU (the demo's results: 5.7 vs 12-13 ms a frame, the
+recorder's second-largest cost) for 40 % more disk (0.60 vs 0.43 MB a frame); ``--compression zstd`` writes what
+``ros2 bag record -s mcap`` does by default. Every reader here, mcap's, rosbags', Foxglove's and Rerun's read
+both."""
 
 INPUT_TOPICS: tuple[str, ...] = (
     T.LEFT_IMAGE, T.RIGHT_IMAGE, T.LEFT_IMAGE_COMPRESSED, T.RIGHT_IMAGE_COMPRESSED,
@@ -338,10 +344,16 @@ class SplitRecorder:
         at most about this size) have gone into the current one.
     split_ns : int, optional
         Start a new file when a message's log time is this far past the first log time of the current file.
+    compression : {"lz4", "zstd", "none"}
+        The chunks' compression (:data:`COMPRESSION`).
     """
 
     def __init__(self, path: Path, *, namespace: str = T.DEFAULT_NAMESPACE, topics: Sequence[str] = (),
-                 split_bytes: int | None = None, split_ns: int | None = None) -> None:
+                 split_bytes: int | None = None, split_ns: int | None = None,
+                 compression: str = COMPRESSION) -> None:
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"compression must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
+        self.compression = compression
         if split_bytes is not None and split_bytes <= 0:
             raise ValueError(f"split size must be positive, got {split_bytes} bytes")
         if split_ns is not None and split_ns <= 0:
@@ -425,7 +437,7 @@ class SplitRecorder:
                 continues = aside.name
             elif aside is not None:
                 log.warning("record: %s exists (an earlier, finished recording): moved to %s", path, aside)
-        writer = RecordingWriter(path, chunk_size=CHUNK_BYTES)
+        writer = RecordingWriter(path, chunk_size=CHUNK_BYTES, compression=self.compression)
         self.stats.files.append(path)
         writer.add_metadata(RECORD_METADATA, {
             "started": self.started,
@@ -706,6 +718,7 @@ def record(
     duration_s: float | None = None,
     stop: threading.Event | None = None,
     ready: threading.Event | None = None,
+    compression: str = COMPRESSION,
 ) -> RecordStats:
     """Record ``topics`` from zenoh into ``path`` until stopped, ``max_messages``, ``idle_timeout`` s without a
     message (after the first) or ``duration_s``.
@@ -720,6 +733,8 @@ def record(
         Relative topics (see :func:`resolve_topics`).
     ready : threading.Event, optional
         Set once the subscriptions are declared.
+    compression : {"lz4", "zstd", "none"}
+        The chunks' compression (:data:`COMPRESSION`).
 
     Returns
     -------
@@ -729,7 +744,7 @@ def record(
     inbox: queue.Queue = queue.Queue()  # unbounded: zenoh's callback never blocks, so closing cannot deadlock
     bus = Bus(options)
     recorder = SplitRecorder(path, namespace=options.namespace, topics=topics, split_bytes=split_bytes,
-                             split_ns=split_ns)
+                             split_ns=split_ns, compression=compression)
     t0 = last = time.monotonic()
     gate = SessionGate(options.session)
 
@@ -797,7 +812,7 @@ def main(args: argparse.Namespace) -> int:
     with stop_on_signals(threading.Event()) as stop:
         stats = record(options, args.out, topics=topics, split_bytes=split_bytes, split_ns=split_ns,
                        max_messages=args.max_messages, idle_timeout=args.idle_timeout, duration_s=args.duration,
-                       stop=stop)
+                       stop=stop, compression=args.compression)
     derived = f" and {stats.derived} tf from odometry" if stats.derived else ""
     bag = f" of the rosbag2 folder {stats.bag}" if stats.bag is not None else ""
     print(f"terrain record: {stats.messages} messages{derived} ({stats.payload_bytes / 1e6:.1f} MB) in "

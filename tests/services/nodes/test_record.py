@@ -587,3 +587,25 @@ def test_a_folder_split_and_continued_after_a_kill_lists_every_part(tmp_path, mo
     finished.close()
     assert (tmp_path / "run.crashed-0" / "metadata.yaml").is_file()
     assert bag_info(folder)["relative_file_paths"] == ["run_0.mcap"]
+
+
+@pytest.mark.parametrize("compression", ["lz4", "zstd", "none"])
+def test_the_chunks_compression_is_lz4_unless_asked_and_every_reader_reads_it(tmp_path, compression):
+    """lz4 by default (half zstd's CPU), zstd or none on request; mcap's reader and rosbags' both read the file."""
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+
+    envs = [e for e in _frames(3) if e.topic in DEFAULT_TOPICS]
+    kwargs = {} if compression == "lz4" else {"compression": compression}
+    rec = SplitRecorder(tmp_path / "bag", **kwargs)
+    for env in envs:
+        rec.write(env)
+    rec.close()
+    part = tmp_path / "bag" / "bag_0.mcap"
+    with open(part, "rb") as f:
+        chunks = {c.compression for c in make_reader(f).get_summary().chunk_indexes}
+    assert chunks == {"" if compression == "none" else compression}
+    with AnyReader([tmp_path / "bag"]) as reader:
+        assert sum(1 for _ in reader.messages()) == len(envs) + sum(e.topic == T.ODOM for e in envs)
+    with pytest.raises(ValueError, match="compression"):
+        SplitRecorder(tmp_path / "x.mcap", compression="gzip")
