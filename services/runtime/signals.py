@@ -45,14 +45,36 @@ def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
         yield stop
         return
     previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    handler = _one_shot_setter(stop)
     for sig in STOP_SIGNALS:
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, handler)
     try:
         yield stop
     finally:
         for sig, handler in previous.items():
             if handler is not None:  # None: installed outside Python, cannot be put back from here
                 signal.signal(sig, handler)
+
+
+def _one_shot_setter(stop: threading.Event):
+    """A signal handler that sets ``stop`` once, from a thread of its own, and never blocks the main thread.
+
+    A handler runs in the main thread between two bytecodes, wherever that thread is, and ``Event.set`` takes the
+    event's lock: a second SIGTERM landing inside the first handler's ``set`` (a supervised service gets two when its
+    supervisor dies: the kernel's parent-death signal and its own watch's, :func:`stop_with_parent`), or a signal
+    landing while the main thread is inside ``stop.wait``, waited for a lock its own thread held, for ever (a fresh
+    clone's ``make test`` found a classifier hung so after ``SIGKILL`` of its demo). ``list.pop`` is one atomic call:
+    the first signal takes the token, every later one returns at once."""
+    token = [True]
+
+    def handler(*_: object) -> None:
+        try:
+            token.pop()
+        except IndexError:
+            return  # stopping already
+        threading.Thread(target=stop.set, name="stop-signal", daemon=True).start()
+
+    return handler
 
 
 def die_with_parent(sig: int = signal.SIGTERM) -> bool:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 
 from services.runtime.signals import stop_on_signals
@@ -30,3 +32,23 @@ def test_outside_the_main_thread_nothing_changes():
     t.start()
     t.join()
     assert seen == [(before, False)]
+
+
+def test_a_signal_inside_the_events_own_lock_does_not_hang_the_service():
+    """Two SIGTERMs in a row (a supervised service gets the kernel's parent-death signal and its own watch's), or one
+    landing while the main thread is inside ``stop.wait``: the handler runs where the main thread is, and a handler
+    that took the event's lock there waited for ever (a classifier hung after its demo was killed). Run in a child
+    process, so a hang fails the test instead of stopping the run."""
+    code = """
+import signal, threading
+from services.runtime.signals import stop_on_signals
+with stop_on_signals(threading.Event()) as stop:
+    handler = signal.getsignal(signal.SIGTERM)
+    with stop._cond:  # the main thread inside the event's lock, as inside a first handler's set() or stop.wait()
+        handler(signal.SIGTERM, None)
+        handler(signal.SIGINT, None)
+    assert stop.wait(5.0)
+print("stopped")
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    assert done.returncode == 0 and done.stdout.strip() == "stopped", done.stderr
