@@ -58,7 +58,7 @@ def test_bundled_traverse_regenerates_byte_for_byte(tmp_path):
 MARS_BUNDLES = {
     # name: (classes, input, modalities, block method, the block's feature families)
     "mars": (("rock", "sand", "mixed"), "colour", ("color", "texture", BLOCK), "lr_ctx", True),
-    "navcam": (("soil", "bedrock", "sand"), "gray", ("texture", BLOCK), "lr_rowz", False),
+    "navcam": (("soil", "bedrock", "sand"), "gray", ("texture", BLOCK), "lr_rowz_st", False),
 }
 MAX_BUNDLE_BYTES = 2_000_000
 
