@@ -89,6 +89,7 @@ class LearnNode(Node):
         self.imu_topics = {T.WHEEL_IMU[w]: w for w in self.config.wheels}
         self.state_topics = {T.WHEEL_STATE[w]: w for w in self.config.wheels}
         self.inputs = (T.FEATURES, T.ODOM, T.TF, T.TF_STATIC, *self.imu_topics, *self.state_topics)
+        self.unclocked_topics = frozenset((*self.imu_topics, *self.state_topics))
         self.outputs = (T.LEARN_MODEL,)
         self._reset()
 

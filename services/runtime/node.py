@@ -243,6 +243,9 @@ class Node:
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()  # published every frame (declared, and their codecs built, at start)
     optional_outputs: tuple[str, ...] = ()  # made only when someone subscribes (see ``listened``)
+    #: High-rate sensor inputs whose stamps do not move the data clock (a wheel's 100 Hz IMU: the frames' stamps
+    #: bracket them, and reading each one's header stamp cost 5 us of the learner's ~20 us a message).
+    unclocked_topics: frozenset[str] = frozenset()
 
     def __init__(self) -> None:
         self.stats = NodeStats()
@@ -361,7 +364,7 @@ def run(
         node.stats.received += 1
         if not node.admit(env):
             continue
-        if env.topic != T.DIAGNOSTICS:
+        if env.topic != T.DIAGNOSTICS and env.topic not in node.unclocked_topics:
             node.clock.note(env.sequence, envelope_stamp_ns(env.typename, env.data, env.msg))
         t0 = time.perf_counter()
         try:

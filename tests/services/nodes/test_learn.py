@@ -102,3 +102,15 @@ def test_a_stream_without_wheels_learns_nothing_and_says_so(stream):
     out = [e.parsed(model_version_from_msg) for e in learn.idle()]
     assert [m.sequence for m in out] == list(range(FRAMES)) and {m.version for m in out} == {0}
     assert learn.stats.reasons["late.wheels"] == FRAMES
+
+
+def test_the_wheels_100_hz_stamps_do_not_move_the_learners_data_clock(stream):
+    """Its health is stamped with the stamps of its frames and poses; the wheel samples between them are read for
+    their windows only (no header read per 100 Hz message for the clock)."""
+    config, info, envelopes = stream
+    learn = build_node("learn", config, info)
+    features = [e for e in envelopes if e.topic == T.FEATURES]
+    collect(learn, [e for e in envelopes if e.topic in WHEELS])
+    assert learn.clock.now_ns == 0  # wheel samples alone: no clock yet
+    collect(learn, features)
+    assert learn.clock.now_ns == max(e.parsed(features_from_msg).stamp_ns for e in features)
