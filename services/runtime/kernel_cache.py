@@ -34,7 +34,8 @@ def _cached(module: str) -> bool:
 
 def kernels_cached() -> bool:
     """Whether every kernel of :data:`KERNEL_MODULES` has been compiled into numba's cache (a source edited since is
-    recompiled by the first process that runs it; numba checks the source's time stamp)."""
+    recompiled by the first process that runs it; numba checks the source's time stamp). With ``NUMBA_CACHE_DIR``
+    set the cache lies elsewhere: this says False, and the supervisor loads the kernels once each start (~1 s)."""
     return all(_cached(m) for m in KERNEL_MODULES)
 
 
