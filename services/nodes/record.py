@@ -31,7 +31,7 @@ ranges) and readers see one ordered stream.
 Crash safety: the current chunk is closed and written out every ``FLUSH_S`` seconds (and whenever it reaches
 ``CHUNK_BYTES``), and a folder's ``metadata.yaml`` rewritten at each part's opening and closing (and every
 ``METADATA_S`` at a flush), so a recorder killed mid-run leaves a recording readable up to its last flush: at
-most about ``FLUSH_S + HOLD_S`` (two seconds) of messages is lost (``services.io.recording`` reads a truncated file
+most about ``FLUSH_S + HOLD_S`` (3.5 s) of messages is lost (``services.io.recording`` reads a truncated file
 up to the last complete chunk). A restarted recorder does not
 overwrite what a killed one left: in a folder it writes the next part (``<name>_<N+1>.mcap``, its ``terrain record``
 metadata naming the cut part it ``continues``) and lists both; a bare file is moved aside as
@@ -229,8 +229,10 @@ class OdometryTf:
         return out(T.TF, tf_message([odometry_transform(msg)]), env.sequence, env.source_time)
 
 
-HOLD_S = 1.0
-"""Wall seconds a message may wait to be written in log-time order."""
+HOLD_S = 2.5
+"""Wall seconds a message may wait to be written in log-time order: longer than a frame's results can lag the next
+frames' inputs at the start of a lockstep run (1.0 s let a 3-frame demo on a quiet machine write a frame's late
+result after a later frame's messages, now and then)."""
 REORDER_NS = 5_000_000_000
 """A message is written once the recording's log time is this far past it (or it has waited ``HOLD_S``): longer
 than the frames a lockstep replay keeps in flight (``terrain demo --window 3`` of the 1 Hz traverse puts frame N+2's

@@ -33,9 +33,12 @@ def test_demo_streams_three_frames_through_every_service(tmp_path, capsys):
     assert counts["rover/wheels/front_left/imu"] == 0  # the wheels' samples stay in the replayed recording
     assert counts["rover/diagnostics"] > 0
     # written in log-time order on the recording's clock, whatever order the services' outputs arrived in
-    times = [m.log_time_ns for m in open_recording(tmp_path / "t").messages()]
+    written = [(m.log_time_ns, m.topic) for m in open_recording(tmp_path / "t").messages()]
+    late = [(written[i - 1], written[i]) for i in range(1, len(written)) if written[i][0] < written[i - 1][0]]
+    assert not late, f"written after a later message: {late[:5]}"
+    times = [t for t, _ in written]
     # frames 0-2 of the 1 Hz traverse, and the wheels' samples that came with them (up to 0.5 s after the last)
-    assert times == sorted(times) and 2_000_000_000 <= times[-1] - times[0] < 2_500_000_000
+    assert 2_000_000_000 <= times[-1] - times[0] < 2_500_000_000
     # the Rerun recording has every stage
     entities = Counter()
     for chunk in rr.chunk.RrdReader(str(tmp_path / "t.rrd")).stream():

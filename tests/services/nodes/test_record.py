@@ -12,7 +12,7 @@ import pytest
 from schemas import codec
 from schemas import topics as T
 from services.io.recording import open_recording
-from services.nodes.record import DEFAULT_TOPICS, SplitRecorder, record, resolve_topics
+from services.nodes.record import DEFAULT_TOPICS, FLUSH_S, HOLD_S, SplitRecorder, record, resolve_topics
 from services.nodes.replay import recording_envelopes
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import out
@@ -333,7 +333,7 @@ def _recorder_killed_mid_run(tmp_path, out_path) -> dict:
         wait_ready(bus, {"record"}, sup)
         stats = replay_mod.replay(BEACH, bus, rate=4.0, max_frames=8, start_ns=start_ns + 8 * 10**9 - 10**8)
         assert stats.frames == 8
-        time.sleep(2.5)  # the restarted recorder writes what it holds (HOLD_S) and flushes (FLUSH_S)
+        time.sleep(HOLD_S + FLUSH_S + 0.5)  # the restarted recorder writes what it holds, and flushes
     finally:
         if bus is not None:
             bus.close()
