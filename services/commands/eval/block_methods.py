@@ -76,6 +76,7 @@ CATALOGUE: dict[str, BlockMethod] = {
         BlockMethod("lr_sub_st", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB, self_train=ST),
         BlockMethod("lr_sub_st_lo", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB, self_train=ST_LO),
         BlockMethod("lr_sub_smooth", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB, smooth_beta=1.0),
+        BlockMethod("lr_sub_smooth2", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB, smooth_beta=2.0),
         BlockMethod("lr_sub_cal", "logistic", {"C": 0.1}, context=NEAR, max_train_patches=SUB, class_bias=True),
         BlockMethod("mlp_sub_cal", "mlp", MLP, context=NEAR, max_train_patches=SUB, class_bias=True),
         BlockMethod("lr_rowz_st_hi", "logistic", {"C": 0.1}, context=NEAR, row_std=ROW_TEXTURE, max_train_patches=SUB,
