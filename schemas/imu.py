@@ -1,4 +1,5 @@
-"""A ``sensor_msgs/Imu``'s stamp and linear acceleration read from its CDR bytes, without decoding the message.
+"""A ``sensor_msgs/Imu``'s stamp and linear acceleration, and a ``rover_msgs/WheelState``'s stamp, sinkage and speed,
+read from their CDR bytes without decoding the messages.
 
 The learn service takes every wheel leg's IMU at 100 Hz: four wheels are 400 messages a second of stream time, and
 a replay runs many times faster. rosbags decodes one in ~23 µs here; the two fields it needs sit at offsets that
@@ -6,7 +7,8 @@ depend only on the ``frame_id``'s length, so they are read in ~2 µs (a test che
 
 CDR layout after the 4-byte encapsulation: ``header.stamp`` (int32 sec, uint32 nanosec), ``header.frame_id``
 (uint32 length with the NUL, the bytes), padding to 8, then float64s: orientation (4), its covariance (9),
-angular_velocity (3), its covariance (9), linear_acceleration (3), its covariance (9).
+angular_velocity (3), its covariance (9), linear_acceleration (3), its covariance (9). A WheelState's two float32s
+follow its frame_id, aligned to 4.
 """
 
 from __future__ import annotations
@@ -15,9 +17,10 @@ import struct
 
 from schemas.errors import DecodeError
 
-__all__ = ["IMU_TYPE", "imu_linear_acceleration"]
+__all__ = ["IMU_TYPE", "WHEEL_STATE_TYPE", "imu_linear_acceleration", "wheel_state_values"]
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
+WHEEL_STATE_TYPE = "rover_msgs/msg/WheelState"
 _ENDIAN = {b"\x00\x01": "<", b"\x00\x00": ">"}  # CDR_LE, CDR_BE
 _DOUBLES_BEFORE = 4 + 9 + 3 + 9  # orientation, its covariance, angular velocity, its covariance
 _SIZE_AFTER = 8 * (_DOUBLES_BEFORE + 3 + 9)
@@ -43,3 +46,23 @@ def imu_linear_acceleration(data: bytes | bytearray | memoryview, *, topic: str 
                           topic=topic)
     x, y, z = struct.unpack_from(endian + "3d", data, doubles + 8 * _DOUBLES_BEFORE)
     return sec * 1_000_000_000 + nanosec, x, y, z
+
+
+def wheel_state_values(data: bytes | bytearray | memoryview, *, topic: str = "") -> tuple[int, float, float]:
+    """(stamp ns, sinkage m, speed m/s) of a CDR-encoded ``rover_msgs/WheelState`` (float32s widened).
+
+    Raises
+    ------
+    DecodeError
+        When the bytes are not a WheelState's (unknown encapsulation, a frame_id running past the end, too short).
+    """
+    endian = _ENDIAN.get(bytes(data[:2]))
+    if endian is None or len(data) < 16:
+        raise DecodeError(f"not CDR ({len(data)} bytes)", schema=WHEEL_STATE_TYPE, topic=topic)
+    sec, nanosec, length = struct.unpack_from(endian + "iII", data, 4)
+    floats = 4 + ((12 + length + 3) & ~3)  # aligned to 4 within the body
+    if length == 0 or len(data) < floats + 8:
+        raise DecodeError(f"{len(data)} bytes cannot hold a WheelState with a {length}-byte frame_id",
+                          schema=WHEEL_STATE_TYPE, topic=topic)
+    sinkage, speed = struct.unpack_from(endian + "2f", data, floats)
+    return sec * 1_000_000_000 + nanosec, sinkage, speed

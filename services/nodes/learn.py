@@ -23,8 +23,10 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
@@ -32,20 +34,22 @@ from threadpoolctl import ThreadpoolController
 from pipeline.proprio.classifier import VibrationClassifier, cut_window_features
 from pipeline.proprio.online import NearToFarLearner
 from pipeline.proprio.windows import VibrationWindow, WheelWindows
-from schemas import codec
 from schemas import topics as T
-from schemas.imu import imu_linear_acceleration
+from schemas.errors import DecodeError
+from schemas.imu import imu_linear_acceleration, wheel_state_values
 from services.io.messages import ModelVersionData, features_from_msg, model_version_msg
 from services.io.poses import OK, RoverPoses
 from services.nodes.learned import frame_patch_features
 from services.runtime.config import LearnSection
-from services.runtime.node import Envelope, Node, SeenSequences, out
+from services.runtime.node import Envelope, Node, SeenSequences, out, wrong_type
 
 log = logging.getLogger(__name__)
 
 GRAVITY = 9.80665
 """m/s²: what a leg IMU at rest reads along z (taken off to leave the vibration)."""
 UNSEEN = 255
+MAX_HELD_SAMPLES = 100_000
+"""Wheel samples kept for a source session whose frames have not come yet (a few minutes of four wheels)."""
 """``ModelVersion.labelled_classes`` of a wheel label on a cell the cameras never saw."""
 
 _CONTROLLER: list[ThreadpoolController] = []
@@ -66,6 +70,17 @@ def train_wheel_classifier(class_names: tuple[str, ...], config: LearnSection) -
 
     with _one_thread():  # the same fit whatever the caller's thread pools
         return drive_classifier(class_names, seconds=config.proprio_seconds, seed=config.proprio_seed)
+
+
+class _Sample(NamedTuple):
+    """One wheel message as :meth:`LearnNode.take_sample` read it."""
+
+    source: int
+    wheel: str
+    stamp_ns: int
+    value: float  # vertical acceleration (gravity removed) of an IMU, or a state's sinkage
+    speed: float | None  # a state's speed; None for an IMU sample
+    counted: bool  # counted as an input by the loop already (it came as an envelope)
 
 
 @dataclass
@@ -89,7 +104,10 @@ class LearnNode(Node):
         self.imu_topics = {T.WHEEL_IMU[w]: w for w in self.config.wheels}
         self.state_topics = {T.WHEEL_STATE[w]: w for w in self.config.wheels}
         self.inputs = (T.FEATURES, T.ODOM, T.TF, T.TF_STATIC, *self.imu_topics, *self.state_topics)
-        self.unclocked_topics = frozenset((*self.imu_topics, *self.state_topics))
+        self.unclocked_topics = self.sampled_topics = frozenset((*self.imu_topics, *self.state_topics))
+        self._samples: deque[_Sample] = deque()  # appended by take_sample in zenoh's thread
+        self._held: list[_Sample] = []  # samples of one source session after the frames' (its frames to come)
+        self._wanted_ns: int | None = None  # the stamp the oldest waiting frame waits for the wheels to pass
         self.outputs = (T.LEARN_MODEL,)
         self._reset()
 
@@ -115,13 +133,10 @@ class LearnNode(Node):
                 self.stats.duplicates += 1
                 return []
             self.waiting[env.sequence] = _Waiting(env, f.stamp_ns, time.monotonic())
-        elif topic in self.imu_topics:  # 100 Hz a wheel: read from the bytes, not decoded (schemas.imu)
-            stamp_ns, _, _, vertical = imu_linear_acceleration(env.encode(), topic=topic)
-            self.wheels[self.imu_topics[topic]].add_sample(stamp_ns, vertical - GRAVITY)
-        elif topic in self.state_topics:
-            msg = env.decode()
-            self.wheels[self.state_topics[topic]].add_state(codec.stamp_ns(msg.header), float(msg.sinkage),
-                                                            float(msg.speed))
+        elif topic in self.sampled_topics:  # behind zenoh these come to take_sample directly
+            if wrong := wrong_type(env):
+                raise DecodeError(wrong, schema=env.typename, topic=topic)
+            self._queue_sample(topic, env.encode(), env.source, counted=True)
         elif topic == T.ODOM:
             self.poses.add_odometry(env.decode(), topic)
         elif topic == T.TF:
@@ -129,6 +144,43 @@ class LearnNode(Node):
         elif topic == T.TF_STATIC:
             self.poses.add_tf_static(env.decode(), topic)
         return self._release()
+
+    def take_sample(self, topic: str, data: bytes, source: int) -> bool:
+        """A wheel's IMU or state from its bytes (:mod:`schemas.imu`, no decode; zenoh's thread behind the bus),
+        queued for the loop; True when it passes the stamp the oldest waiting frame waits for."""
+        return self._queue_sample(topic, data, source, counted=False)
+
+    def _queue_sample(self, topic: str, data: bytes, source: int, *, counted: bool) -> bool:
+        if (wheel := self.imu_topics.get(topic)) is not None:
+            stamp_ns, _, _, vertical = imu_linear_acceleration(data, topic=topic)
+            self._samples.append(_Sample(source, wheel, stamp_ns, vertical - GRAVITY, None, counted))
+        else:
+            stamp_ns, sinkage, speed = wheel_state_values(data, topic=topic)
+            self._samples.append(_Sample(source, self.state_topics[topic], stamp_ns, sinkage, speed, counted))
+        wanted = self._wanted_ns
+        return wanted is not None and stamp_ns >= wanted
+
+    def _absorb(self) -> None:
+        """Move the samples taken so far into the wheels' windows (the loop's thread); those of another source
+        session than the frames' are held for it (a new run's wheels may come before its first frame), those of
+        the session before are let go."""
+        current = self.source
+        if self._held and self._held[0].source == current:
+            self._samples.extendleft(reversed(self._held))
+        self._held = [h for h in self._held if h.source != current]
+        while self._samples:
+            sample = self._samples.popleft()
+            if not sample.counted:  # came straight from zenoh: an input the loop never saw
+                self.stats.received += 1
+            if sample.source and current and sample.source != current:
+                if self._held and self._held[0].source != sample.source:
+                    self._held = []  # one session ahead is held at most
+                if len(self._held) < MAX_HELD_SAMPLES:
+                    self._held.append(sample._replace(counted=True))
+            elif sample.speed is None:
+                self.wheels[sample.wheel].add_sample(sample.stamp_ns, sample.value)
+            else:
+                self.wheels[sample.wheel].add_state(sample.stamp_ns, sample.value, sample.speed)
 
     def idle(self) -> Iterable[Envelope]:
         """Frames that waited longer than ``max_wait_s`` for the wheels go in with what came."""
@@ -150,6 +202,8 @@ class LearnNode(Node):
         while self.waiting:
             seq = min(self.waiting)
             w = self.waiting[seq]
+            self._wanted_ns = w.stamp_ns  # set before absorbing: a sample taken after it wakes the loop
+            self._absorb()
             if not self._ready(w.stamp_ns):
                 if not (timed_out and now - w.since >= self.config.max_wait_s):
                     break
@@ -161,6 +215,8 @@ class LearnNode(Node):
             del self.waiting[seq]
             self.done.add(seq)
             outputs.append(self._take(w.env))
+        if not self.waiting:
+            self._wanted_ns = None
         return outputs
 
     def _take(self, env: Envelope) -> Envelope:

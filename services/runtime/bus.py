@@ -23,6 +23,7 @@ import zenoh
 
 from schemas import codec
 from schemas import topics as T
+from schemas.errors import SchemaError
 from services.runtime.node import Envelope, Node, run, starting_envelope
 from services.runtime.process import configure_process
 from services.runtime.ros2 import Ros2Mirror
@@ -219,6 +220,45 @@ class Bus:
             for key in (key_of(t, ns), *(src for src, dst in remap.items() if dst == t)):
                 self._subscribers.append(self.session.declare_subscriber(key, deliver))
 
+    def subscribe_samples(self, topics: Sequence[str], take: Callable[[str, bytes, int], bool], inbox: queue.Queue,
+                          *, admit: Callable[[Envelope], bool] | None = None) -> None:
+        """Hand each message of ``topics`` to ``take(topic, bytes, source)`` in zenoh's thread (a node's
+        :meth:`~services.runtime.node.Node.take_sample`): ~10 us a message less than an envelope through the queue
+        and the loop. One ``take`` cannot read goes into ``inbox`` as an envelope (counted bad there, in order); a
+        True from ``take`` puts an idle turn (None) in ``inbox`` unless it is full (the loop is busy then anyway).
+        ``admit`` sees the envelope of a message whose source session is not the pinned one."""
+        ns, remap = self.options.namespace, self.options.remap
+        topics_of: dict[str, str] = {}  # zenoh key -> topic, made once a key
+
+        def deliver(sample: zenoh.Sample) -> None:
+            att = sample.attachment.to_bytes() if sample.attachment is not None else b""
+            key = str(sample.key_expr)
+            topic = topics_of.get(key)
+            if topic is None:
+                topic = topics_of[key] = remap.get(key) or (T.relative(key, ns) if key not in T.GLOBAL_TOPICS
+                                                            else key)
+            if len(att) < _ATTACHMENT.size:
+                log.warning("%s: sample without the terrain attachment (sequence, time, source, type)", key)
+                return
+            source = _ATTACHMENT.unpack_from(att)[2]
+            if admit is not None and not admit(Envelope(topic, "", 0, 0.0, None, source=source)):
+                return
+            data = sample.payload.to_bytes()
+            try:
+                wake = take(topic, data, source)
+            except (SchemaError, ValueError):  # counted bad by the loop, in order
+                inbox.put(envelope_from_sample(sample, ns, remap))
+                return
+            if wake:
+                try:
+                    inbox.put_nowait(None)
+                except queue.Full:
+                    pass
+
+        for t in topics:
+            for key in (key_of(t, ns), *(src for src, dst in remap.items() if dst == t)):
+                self._subscribers.append(self.session.declare_subscriber(key, deliver))
+
     def unsubscribe(self) -> None:
         """Undeclare every subscriber: nothing more arrives (what is queued stays)."""
         for s in self._subscribers:
@@ -331,7 +371,10 @@ def _start(node: Node, bus: Bus, options: BusOptions, *, queue_size: int, drop_o
     log.info("%s: warmed up on a synthetic frame in %.0f ms", node.name, 1000 * (time.perf_counter() - started))
     inbox: queue.Queue = queue.Queue(maxsize=queue_size)
     node.gate = SessionGate(options.session)
-    bus.subscribe(node.inputs, inbox, drop_oldest=drop_oldest, admit=_prefilter(node))
+    queued = tuple(t for t in node.inputs if t not in node.sampled_topics)
+    bus.subscribe(queued, inbox, drop_oldest=drop_oldest, admit=_prefilter(node))
+    bus.subscribe_samples(tuple(t for t in node.inputs if t in node.sampled_topics), node.take_sample, inbox,
+                          admit=_prefilter(node))
     signal_ready()
     return inbox
 

@@ -246,6 +246,9 @@ class Node:
     #: High-rate sensor inputs whose stamps do not move the data clock (a wheel's 100 Hz IMU: the frames' stamps
     #: bracket them, and reading each one's header stamp cost 5 us of the learner's ~20 us a message).
     unclocked_topics: frozenset[str] = frozenset()
+    #: Inputs of those that, behind zenoh, go straight from zenoh's thread to :meth:`take_sample` as bytes: no
+    #: envelope, no queue, no turn of the loop (a replay's wheels are ~440 messages a frame).
+    sampled_topics: frozenset[str] = frozenset()
 
     def __init__(self) -> None:
         self.stats = NodeStats()
@@ -258,6 +261,14 @@ class Node:
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Process one input; return the envelopes to publish."""
+        raise NotImplementedError
+
+    def take_sample(self, topic: str, data: bytes, source: int) -> bool:
+        """Take one message of :attr:`sampled_topics` (its CDR bytes and source session), called from zenoh's thread
+        while :meth:`handle` may run: it may only hand the values on thread-safely (``deque.append``). Raises
+        ``SchemaError`` or ``ValueError`` for bytes it cannot read (the bus then queues the message as an envelope,
+        to be counted bad in order). Returns whether the loop should take an idle turn now (a frame it waits for
+        can go)."""
         raise NotImplementedError
 
     def idle(self) -> Iterable[Envelope]:

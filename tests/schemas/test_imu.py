@@ -1,11 +1,11 @@
-"""The Imu fast path agrees with rosbags' decoder, little- and big-endian, whatever the frame_id's length."""
+"""The Imu and WheelState fast paths agree with rosbags' decoder, little- and big-endian, whatever the frame_id's length."""
 
 import numpy as np
 import pytest
 
 from schemas import codec
 from schemas.errors import DecodeError
-from schemas.imu import IMU_TYPE, imu_linear_acceleration
+from schemas.imu import IMU_TYPE, WHEEL_STATE_TYPE, imu_linear_acceleration, wheel_state_values
 
 
 @pytest.mark.parametrize("little_endian", [True, False])
@@ -30,3 +30,24 @@ def test_bytes_that_are_no_imu_are_refused():
         imu_linear_acceleration(data[:-8], topic="wheels/front_left/imu")
     with pytest.raises(DecodeError, match="not CDR"):
         imu_linear_acceleration(b"\x07\x07" + data[2:])
+
+
+@pytest.mark.parametrize("little_endian", [True, False])
+def test_wheel_state_agrees_with_the_decoder_for_every_padding(little_endian):
+    rng = np.random.default_rng(6)
+    for length in range(9):  # every remainder of the frame_id's length modulo 4, twice
+        sinkage, speed = rng.uniform(0, 0.05), rng.uniform(-0.2, 0.2)
+        msg = codec.make(WHEEL_STATE_TYPE, header=codec.header(int(rng.integers(0, 2**61 // 1000)), "w" * length),
+                         sinkage=sinkage, speed=speed)
+        data = codec.TYPESTORE.serialize_cdr(msg, WHEEL_STATE_TYPE, little_endian=little_endian)
+        back = codec.TYPESTORE.deserialize_cdr(data, WHEEL_STATE_TYPE)
+        assert wheel_state_values(data) == (codec.stamp_ns(back.header), float(back.sinkage), float(back.speed))
+        assert wheel_state_values(data)[1] == pytest.approx(sinkage, rel=1e-6)
+
+
+def test_bytes_that_are_no_wheel_state_are_refused():
+    data = codec.encode(codec.make(WHEEL_STATE_TYPE, header=codec.header(5, "front_left_wheel")))
+    with pytest.raises(DecodeError, match="cannot hold a WheelState"):
+        wheel_state_values(data[:-4], topic="wheels/front_left/state")
+    with pytest.raises(DecodeError, match="not CDR"):
+        wheel_state_values(b"\x07\x07" + data[2:])
