@@ -1,4 +1,4 @@
-"""The Imu and WheelState fast paths agree with rosbags' decoder, little- and big-endian, whatever the frame_id's length."""
+"""The Imu and WheelState fast paths agree with rosbags' decoder, little- and big-endian, for any frame_id length."""
 
 import numpy as np
 import pytest
