@@ -228,15 +228,13 @@ class Bus:
         True from ``take`` puts an idle turn (None) in ``inbox`` unless it is full (the loop is busy then anyway).
         ``admit`` sees the envelope of a message whose source session is not the pinned one."""
         ns, remap = self.options.namespace, self.options.remap
-        topics_of: dict[str, str] = {}  # zenoh key -> topic, made once a key
+        keys = [k for t in topics for k in (key_of(t, ns), *(src for src, dst in remap.items() if dst == t))]
+        topics_of = {k: remap.get(k) or (T.relative(k, ns) if k not in T.GLOBAL_TOPICS else k) for k in keys}
 
         def deliver(sample: zenoh.Sample) -> None:
-            att = sample.attachment.to_bytes() if sample.attachment is not None else b""
             key = str(sample.key_expr)
-            topic = topics_of.get(key)
-            if topic is None:
-                topic = topics_of[key] = remap.get(key) or (T.relative(key, ns) if key not in T.GLOBAL_TOPICS
-                                                            else key)
+            topic = topics_of[key]
+            att = sample.attachment.to_bytes() if sample.attachment is not None else b""
             if len(att) < _ATTACHMENT.size:
                 log.warning("%s: sample without the terrain attachment (sequence, time, source, type)", key)
                 return
@@ -255,9 +253,8 @@ class Bus:
                 except queue.Full:
                     pass
 
-        for t in topics:
-            for key in (key_of(t, ns), *(src for src, dst in remap.items() if dst == t)):
-                self._subscribers.append(self.session.declare_subscriber(key, deliver))
+        for key in keys:
+            self._subscribers.append(self.session.declare_subscriber(key, deliver))
 
     def unsubscribe(self) -> None:
         """Undeclare every subscriber: nothing more arrives (what is queued stays)."""

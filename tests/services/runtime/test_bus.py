@@ -122,3 +122,63 @@ def test_a_service_still_warming_up_stops_at_sigterm(router):
         assert time.monotonic() - t0 < 10.0
     finally:
         proc.kill()
+
+
+def test_sampled_topics_go_to_take_sample_as_bytes_and_bad_ones_are_counted_in_order(router):
+    """A node's high-rate inputs skip the envelope and the queue (``Node.sampled_topics``): every message of its
+    wheels reaches ``take_sample`` once, with its bytes and session; a wheel it did not ask for does not; bytes it
+    cannot read come through the loop and are counted bad there."""
+    import threading
+
+    from schemas.imu import IMU_TYPE, imu_linear_acceleration
+    from services.runtime.bus import serve
+    from services.runtime.node import Node
+
+    wanted = (T.WHEEL_IMU["front_left"], T.WHEEL_IMU["rear_right"])
+
+    class Sampling(Node):
+        name = "sampling"
+        inputs = (T.FEATURES, *wanted)
+        sampled_topics = frozenset(wanted)
+
+        def __init__(self):
+            super().__init__()
+            self.taken = []
+
+        def take_sample(self, topic, data, source):
+            self.taken.append((topic, imu_linear_acceleration(data, topic=topic)[0], source))
+            return False
+
+        def handle(self, env):
+            imu_linear_acceleration(env.encode(), topic=env.topic)  # raises for the bad bytes
+            return ()
+
+    options = BusOptions(mode="client", connect=(router,))
+    probe = Bus(options)
+    stop, node = threading.Event(), Sampling()
+    server = threading.Thread(target=serve, args=(node, options), kwargs={"stop": stop}, daemon=True)
+    try:
+        server.start()
+        deadline = time.monotonic() + 15.0
+        while not probe.has_subscribers(wanted[0]) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sent = []
+        for i in range(200):
+            topic = (*wanted, T.WHEEL_IMU["front_right"])[i % 3]  # front_right: not asked for
+            env = out(topic, codec.make(IMU_TYPE, header=codec.header(1000 + i, "wheel")), 0, 0.0)
+            env.source = 7
+            probe.publish(env)
+            if topic in wanted:
+                sent.append((topic, 1000 + i, 7))
+        bad = out(wanted[1], codec.make(IMU_TYPE, header=codec.header(5, "w")), 0, 0.0)
+        bad.data, bad.source = bad.encode()[:-8], 7
+        probe.publish(bad)
+        deadline = time.monotonic() + 10.0
+        while (len(node.taken) < len(sent) or not node.stats.bad) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert sorted(node.taken) == sorted(sent)
+        assert node.stats.bad == 1 and "cannot hold an Imu" in node.stats.last_error
+    finally:
+        stop.set()
+        server.join(timeout=10.0)
+        probe.close()
