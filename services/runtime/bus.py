@@ -233,7 +233,7 @@ class Bus:
 
         def deliver(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            topic = topics_of[key]
+            topic = topics_of.get(key) or T.relative(key, ns)
             att = sample.attachment.to_bytes() if sample.attachment is not None else b""
             if len(att) < _ATTACHMENT.size:
                 log.warning("%s: sample without the terrain attachment (sequence, time, source, type)", key)
