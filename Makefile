@@ -16,7 +16,7 @@ export MALLOC_TOP_PAD_ ?= 67108864
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev,cnn]'
+	$(BIN)/python -m pip install -q -e '.[dev,cnn,fleet]'
 	$(BIN)/python -m services.runtime.kernel_cache  # the numba kernels compiled once here, not in every service
 	touch $(STAMP)
 

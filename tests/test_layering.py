@@ -148,3 +148,11 @@ def test_services_functions_are_short():
     services = [p for p in MODULES if p.relative_to(ROOT).parts[0] == "services"]
     long = {str(p.relative_to(ROOT)): f for p in services if (f := _long_functions(p))}
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines with no reason in their docstring: {long}"
+
+
+def test_only_the_batch_room_imports_ray():
+    """Ray is the optional ``fleet`` extra of ``terrain batch``: no streaming service, I/O or pipeline module may
+    need it (a ``make demo`` install has no Ray)."""
+    users = [p.relative_to(ROOT).as_posix() for p in MODULES
+             if any(m == "ray" or m.startswith("ray.") for m in imports(p))]
+    assert users and all(u.startswith("services/commands/batch/") for u in users), users

@@ -18,14 +18,14 @@ from collections.abc import Sequence
 
 from pipeline.errors import PipelineError
 from schemas.errors import SchemaError
-from services.cli import bench, evaluation, results, streaming, tools
+from services.cli import batch, bench, evaluation, results, streaming, tools
 from services.cli.flags import Parser
 from services.errors import TerrainError
 from services.runtime.signals import guard_orphan, stop_with_parent
 
 log = logging.getLogger("terrain")
 
-GROUPS = (streaming, evaluation, results, bench, tools)
+GROUPS = (streaming, evaluation, results, batch, bench, tools)
 """The command groups, in the order ``terrain --help`` lists them."""
 
 
