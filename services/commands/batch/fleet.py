@@ -25,6 +25,9 @@ log = logging.getLogger(__name__)
 
 TASK_RETRIES = 3
 """Times Ray runs a task again whose worker or node died."""
+LOCAL_NODE_IP = "127.0.0.2"
+"""The address of a local cluster's node: loopback, but not 127.0.0.1, which Ray replaces by the machine's network
+address (``resolve_ip_for_localhost``); on this one every connection of the cluster stays on loopback."""
 OBJECT_STORE_BYTES = 512 * 1024**2
 """A local cluster's object store: tasks return small outcomes (their results go to files), so 512 MB of a
 24 GiB machine is plenty and leaves the rest to the workers."""
@@ -39,7 +42,18 @@ def start_ray(address: str | None, workers: int | None) -> None:
         ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
     else:
         ray.init(num_cpus=workers or os.cpu_count(), object_store_memory=OBJECT_STORE_BYTES, include_dashboard=False,
-                 log_to_driver=False, logging_level=logging.WARNING)
+                 log_to_driver=False, logging_level=logging.WARNING, _node_ip_address=LOCAL_NODE_IP)
+
+
+def _on_node(kind: str, recording: str, name: str, settings: BatchSettings) -> Outcome:
+    """:func:`process_recording` in a Ray task, the outcome naming the node that ran it (host and Ray node id)."""
+    import platform
+
+    import ray
+
+    outcome = process_recording(kind, recording, name, settings)
+    outcome.node = f"{platform.node()}:{ray.get_runtime_context().get_node_id()[:12]}"
+    return outcome
 
 
 def run_batch(kind: str, recordings: list[Path], settings: BatchSettings, *, workers: int | None = None,
@@ -48,7 +62,7 @@ def run_batch(kind: str, recordings: list[Path], settings: BatchSettings, *, wor
     the order they finished."""
     import ray
 
-    task = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(process_recording)
+    task = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_on_node)
     names = recording_names(recordings)
     todo = list(zip(recordings, names, strict=True))
     in_flight = max(1, workers or int(ray.cluster_resources().get("CPU", 1)))

@@ -88,7 +88,7 @@ class Outcome:
     first_difference: str = ""
     results: str = ""
     seconds: float = 0.0
-    node: str = ""
+    node: str = ""  # the host and Ray node that ran it
     warnings: list[str] = field(default_factory=list)
 
 
@@ -133,9 +133,7 @@ class _FrameCount:
 
 def process_recording(kind: str, recording: str, name: str, settings: BatchSettings) -> Outcome:
     """Run ``kind`` on one recording; never raises (a recording that cannot be run is ``failed``, with why)."""
-    import platform
-
-    outcome = Outcome(recording=recording, name=name, kind=kind, node=platform.node())
+    outcome = Outcome(recording=recording, name=name, kind=kind)
     started = time.perf_counter()
     warnings = _Warnings()
     readers = logging.getLogger("services.io")
