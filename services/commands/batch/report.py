@@ -25,7 +25,8 @@ def totals(outcomes: list[Outcome], wall_s: float) -> dict:
         by_status[o.status] = by_status.get(o.status, 0) + 1
     return {"recordings": len(outcomes), "by_status": by_status, "frames": sum(o.frames for o in outcomes),
             "refused": sum(o.refused for o in outcomes), "task_s": round(sum(o.seconds for o in outcomes), 2),
-            "wall_s": round(wall_s, 2), "nodes": sorted({o.node for o in outcomes if o.node})}
+            "wall_s": round(wall_s, 2), "nodes": sorted({o.node for o in outcomes if o.node}),
+            "peak_rss_mb": round(max((o.peak_rss_mb for o in outcomes), default=0.0), 1)}
 
 
 def report_markdown(kind: str, outcomes: list[Outcome], wall_s: float) -> str:
@@ -34,7 +35,8 @@ def report_markdown(kind: str, outcomes: list[Outcome], wall_s: float) -> str:
     status = ", ".join(f"{n} {s}" for s, n in sorted(t["by_status"].items(), key=lambda kv: ORDER.get(kv[0], 9)))
     lines = [f"# terrain batch {kind}: {t['recordings']} recordings", "",
              f"{status}; {t['frames']} frames ({t['refused']} refused); {t['wall_s']:.1f} s wall, "
-             f"{t['task_s']:.1f} s in tasks, on {len(t['nodes'])} node(s)", ""]
+             f"{t['task_s']:.1f} s in tasks, on {len(t['nodes'])} node(s); peak memory of a worker "
+             f"{t['peak_rss_mb']:.0f} MB", ""]
     methods = sorted({m for o in outcomes for m in o.accuracy})
     head = ["Recording", "Status", "Frames", "Refused", *(f"{m} (%)" for m in methods), "Why / first difference",
             "Time (s)"]

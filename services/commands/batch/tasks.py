@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import logging
+import resource
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -74,6 +75,9 @@ class Outcome:
         ``regress`` fail: the first difference (frame, topic, what).
     warnings : list of str
         What the readers warned of while the task ran (a truncated file: read up to its cut).
+    peak_rss_mb : float
+        The peak resident memory of the process that ran it, at its end (a Ray worker runs many tasks: the largest
+        of them so far).
     """
 
     recording: str
@@ -90,6 +94,7 @@ class Outcome:
     seconds: float = 0.0
     node: str = ""  # the host and Ray node that ran it
     warnings: list[str] = field(default_factory=list)
+    peak_rss_mb: float = 0.0
 
 
 class _Warnings(logging.Handler):
@@ -154,6 +159,7 @@ def process_recording(kind: str, recording: str, name: str, settings: BatchSetti
         readers.removeHandler(warnings)
     outcome.warnings = warnings.messages
     outcome.seconds = time.perf_counter() - started
+    outcome.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: kB
     return outcome
 
 

@@ -1,0 +1,94 @@
+"""A fleet's logs for ``terrain batch``: a corpus of recordings of every kind the pipeline reads, in one folder.
+
+- the bundled traverse (``recordings/beach.mcap``) and ``--seeds`` regenerated variants (``terrain synth --seed``,
+  ``--frames`` frames each), each with the beach model bundle beside it (``<name>.models``) so ``batch eval``
+  scores it;
+- the foreign recordings of ``tests/services/corpus.py`` (rosbag2 folders, sqlite3 and mcap, and ROS 1 bags written
+  with rosbags' own writers the way ``ros2 bag record`` and real drivers leave them: every ``sensor_msgs``
+  encoding, raw distorted pairs, a left-only rig, another driver's topic names);
+- when the real data is present (``TERRAIN_DATA``): the AI4Mars test split and the MarsScapes test panoramas at
+  quarter size (``terrain import``), with the navcam and mars bundles beside them;
+- one broken file (a recording cut after 5 kB).
+
+    .venv/bin/python scripts/fleet_corpus.py [--out .terrain-work/fleet] [--seeds 4] [--frames 16] [--foreign 12]
+    .venv/bin/terrain batch run .terrain-work/fleet/corpus --workers 1 --out .terrain-work/fleet/run1
+    .venv/bin/terrain batch regress .terrain-work/fleet/corpus --update --baseline-dir .terrain-work/fleet/base
+    .venv/bin/terrain batch regress .terrain-work/fleet/corpus --baseline-dir .terrain-work/fleet/base
+    .venv/bin/terrain batch eval .terrain-work/fleet/corpus
+
+Recordings that cannot be scored (no labels, no bundle) are what ``batch eval`` reports as failed, with why.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+
+def _terrain(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=REPO, check=True, stdout=subprocess.DEVNULL)
+
+
+def _bundle_beside(recording: Path, bundle: Path) -> None:
+    link = recording.with_suffix(".models")
+    if not link.exists():
+        link.symlink_to(bundle.resolve(), target_is_directory=True)
+
+
+def build(out: Path, *, seeds: int, frames: int, foreign: int) -> list[Path]:
+    """Write the corpus into ``out``; the recordings written."""
+    from tests.services.corpus import ALL_VARIANTS
+    from tests.services.corpus import build as build_variant
+
+    out.mkdir(parents=True, exist_ok=True)
+    beach_models = REPO / "recordings" / "beach.models"
+    made = [out / "beach.mcap"]
+    shutil.copy(REPO / "recordings" / "beach.mcap", made[0])
+    for seed in range(1, seeds + 1):
+        path = out / f"beach_seed{seed}.mcap"
+        if not path.exists():
+            _terrain("synth", "--out", str(path), "--seed", str(seed), "--frames", str(frames), "--wheels")
+        made.append(path)
+    for p in made:
+        _bundle_beside(p, beach_models)
+    for name in list(ALL_VARIANTS)[:foreign]:
+        if not any(out.glob(f"{name}*")):
+            build_variant(ALL_VARIANTS[name], out)
+        made.append(next(out.glob(f"{name}*")))
+    data = Path(os.environ.get("TERRAIN_DATA", REPO.parent / "shared" / "data"))
+    for kind, folder, bundle, extra in (("ai4mars", "ai4mars_msl_gold256", "navcam", ()),
+                                        ("marsscapes", "", "mars", ("--scale", "0.25"))):
+        path = out / f"{kind}_test.mcap"
+        if (data / folder).exists() and not path.exists():
+            _terrain("import", kind, str(data / folder), str(path), "--split", "test", *extra)
+        if path.exists():
+            _bundle_beside(path, REPO / "recordings" / f"{bundle}.models")
+            made.append(path)
+    broken = out / "cut_short.mcap"
+    broken.write_bytes((REPO / "recordings" / "beach.mcap").read_bytes()[:5000])
+    made.append(broken)
+    return made
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=REPO / ".terrain-work" / "fleet" / "corpus")
+    parser.add_argument("--seeds", type=int, default=4, help="regenerated beach traverses (other seeds)")
+    parser.add_argument("--frames", type=int, default=16, help="frames of each regenerated traverse")
+    parser.add_argument("--foreign", type=int, default=12, help="foreign rosbag2 / ROS 1 recordings")
+    args = parser.parse_args()
+    made = build(args.out, seeds=args.seeds, frames=args.frames, foreign=args.foreign)
+    print(f"{len(made)} recordings in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
