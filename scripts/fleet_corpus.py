@@ -7,7 +7,8 @@
   with rosbags' own writers the way ``ros2 bag record`` and real drivers leave them: every ``sensor_msgs``
   encoding, raw distorted pairs, a left-only rig, another driver's topic names);
 - when the real data is present (``TERRAIN_DATA``): the AI4Mars test split and the MarsScapes test panoramas at
-  quarter size (``terrain import``), with the navcam and mars bundles beside them;
+  quarter size (``terrain import``), with the navcam and mars bundles and their TOMLs (``[features] mono``) beside
+  them;
 - one broken file (a recording cut after 5 kB).
 
     .venv/bin/python scripts/fleet_corpus.py [--out .terrain-work/fleet] [--seeds 4] [--frames 16] [--foreign 12]
@@ -37,10 +38,11 @@ def _terrain(*args: str) -> None:
     subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=REPO, check=True, stdout=subprocess.DEVNULL)
 
 
-def _bundle_beside(recording: Path, bundle: Path) -> None:
-    link = recording.with_suffix(".models")
-    if not link.exists():
-        link.symlink_to(bundle.resolve(), target_is_directory=True)
+def _bundle_beside(recording: Path, bundle: Path, config: Path | None = None) -> None:
+    """The model bundle (for ``batch eval``) and the pipeline TOML (``run``, ``regress``) beside a recording."""
+    for link, target in ((recording.with_suffix(".models"), bundle), (recording.with_suffix(".toml"), config)):
+        if target is not None and not link.exists():
+            link.symlink_to(target.resolve(), target_is_directory=target.is_dir())
 
 
 def build(out: Path, *, seeds: int, frames: int, foreign: int) -> list[Path]:
@@ -70,7 +72,8 @@ def build(out: Path, *, seeds: int, frames: int, foreign: int) -> list[Path]:
         if (data / folder).exists() and not path.exists():
             _terrain("import", kind, str(data / folder), str(path), "--split", "test", *extra)
         if path.exists():
-            _bundle_beside(path, REPO / "recordings" / f"{bundle}.models")
+            recordings = REPO / "recordings"
+            _bundle_beside(path, recordings / f"{bundle}.models", recordings / f"{bundle}.toml")
             made.append(path)
     broken = out / "cut_short.mcap"
     broken.write_bytes((REPO / "recordings" / "beach.mcap").read_bytes()[:5000])

@@ -27,7 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--update", action="store_true", help="regress: write the baselines instead of comparing")
     p.add_argument("--models", default=None, metavar="BUNDLE",
                    help="eval: one model bundle for every recording (default: each recording's <recording>.models)")
-    p.add_argument("--config", type=Path, default=None, metavar="FILE", help="pipeline TOML (default: built-in)")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="pipeline TOML for every recording (default: each recording's <recording>.toml beside it, "
+                   "else the built-in defaults)")
     p.add_argument("--max-frames", type=int, default=None, metavar="N", help="only the first N frames of each")
     p.add_argument("--address", default=None, metavar="ADDR",
                    help="a running Ray cluster: auto (the one started on this machine with ray start), HOST:PORT "

@@ -111,7 +111,8 @@ def main(args: argparse.Namespace) -> int:
     t = totals(outcomes, wall)
     for o in ordered(outcomes)[:10]:
         extra = o.first_difference or o.reason or (", ".join(f"{m} {100 * a:.1f}" for m, a in o.accuracy.items()))
-        print(f"  {o.status:11s} {o.name}: {o.frames} frames, {o.refused} refused{'; ' + extra if extra else ''}")
+        print(f"  {o.status:11s} {o.name}: {o.frames_in} frames in, {o.frames} ended, {o.refused} refused"
+              + (f"; {extra}" if extra else ""))
     if len(outcomes) > 10:
         print(f"  ... {len(outcomes) - 10} more in {md}")
     print(f"terrain batch: {t['recordings']} recordings ({', '.join(f'{n} {s}' for s, n in t['by_status'].items())}), "

@@ -23,7 +23,8 @@ def totals(outcomes: list[Outcome], wall_s: float) -> dict:
     by_status: dict[str, int] = {}
     for o in outcomes:
         by_status[o.status] = by_status.get(o.status, 0) + 1
-    return {"recordings": len(outcomes), "by_status": by_status, "frames": sum(o.frames for o in outcomes),
+    return {"recordings": len(outcomes), "by_status": by_status, "frames_in": sum(o.frames_in for o in outcomes),
+            "frames": sum(o.frames for o in outcomes),
             "refused": sum(o.refused for o in outcomes), "task_s": round(sum(o.seconds for o in outcomes), 2),
             "wall_s": round(wall_s, 2), "nodes": sorted({o.node for o in outcomes if o.node}),
             "peak_rss_mb": round(max((o.peak_rss_mb for o in outcomes), default=0.0), 1)}
@@ -34,20 +35,21 @@ def report_markdown(kind: str, outcomes: list[Outcome], wall_s: float) -> str:
     t = totals(outcomes, wall_s)
     status = ", ".join(f"{n} {s}" for s, n in sorted(t["by_status"].items(), key=lambda kv: ORDER.get(kv[0], 9)))
     lines = [f"# terrain batch {kind}: {t['recordings']} recordings", "",
-             f"{status}; {t['frames']} frames ({t['refused']} refused); {t['wall_s']:.1f} s wall, "
+             f"{status}; {t['frames_in']} frames in, {t['frames']} ended ({t['refused']} refused); "
+             f"{t['wall_s']:.1f} s wall, "
              f"{t['task_s']:.1f} s in tasks, on {len(t['nodes'])} node(s); peak memory of a worker "
              f"{t['peak_rss_mb']:.0f} MB", ""]
     methods = sorted({m for o in outcomes for m in o.accuracy})
-    head = ["Recording", "Status", "Frames", "Refused", *(f"{m} (%)" for m in methods), "Why / first difference",
-            "Time (s)"]
-    lines += ["| " + " | ".join(head) + " |", "|:---|:---|" + "---:|" * (2 + len(methods)) + ":---|---:|"]
+    head = ["Recording", "Status", "Frames in", "Ended", "Refused", *(f"{m} (%)" for m in methods),
+            "Why / first difference", "Time (s)"]
+    lines += ["| " + " | ".join(head) + " |", "|:---|:---|" + "---:|" * (3 + len(methods)) + ":---|---:|"]
     for o in ordered(outcomes):
         refused = str(o.refused) + (f" ({', '.join(f'{r}: {n}' for r, n in o.refusals.items())})" if o.refused
                                     else "")
         acc = [f"{100 * o.accuracy[m]:.1f}" if m in o.accuracy else "" for m in methods]
         why = (o.first_difference or o.reason or "; ".join(o.warnings)).replace("|", "/").replace("\n", " ")
-        lines.append(f"| {o.name} | {o.status} | {o.frames} | {refused} | " + "".join(f"{a} | " for a in acc)
-                     + f"{why} | {o.seconds:.1f} |")
+        lines.append(f"| {o.name} | {o.status} | {o.frames_in} | {o.frames} | {refused} | "
+                     + "".join(f"{a} | " for a in acc) + f"{why} | {o.seconds:.1f} |")
     return "\n".join(lines) + "\n"
 
 

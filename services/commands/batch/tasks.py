@@ -7,7 +7,9 @@ it never raises, so one bad recording never stops the batch.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import io
 import logging
 import resource
 import time
@@ -67,8 +69,9 @@ class Outcome:
     status : str
         ``pass`` / ``fail`` (regress), ``ok`` (run, eval, a baseline written), ``no_baseline``, ``failed`` (the
         recording could not be run: ``reason`` says why).
-    frames, refused : int
-        Frames that ended, and those of them a stage refused (``refusals``: reason -> frames).
+    frames_in, frames, refused : int
+        Frames the recording gave the pipeline, those that ended (a frame no stage answered for is in the first
+        only), and those a stage refused (``refusals``: reason -> frames).
     accuracy : dict
         ``eval``: method -> mean balanced accuracy over the test frames.
     first_difference : str
@@ -85,6 +88,7 @@ class Outcome:
     kind: str
     status: str = "ok"
     reason: str = ""
+    frames_in: int = 0
     frames: int = 0
     refused: int = 0
     refusals: dict[str, int] = field(default_factory=dict)
@@ -155,6 +159,8 @@ def process_recording(kind: str, recording: str, name: str, settings: BatchSetti
     except Exception as exc:  # noqa: BLE001 - any recording may be broken in its own way: reported, never raised
         log.warning("batch: %s failed: %s: %s", recording, type(exc).__name__, exc)
         outcome.status, outcome.reason = "failed", f"{type(exc).__name__}: {exc}"
+        if warnings.messages and warnings.messages[0] not in outcome.reason:  # what the reader found comes first
+            outcome.reason = f"{warnings.messages[0]}; {outcome.reason}"
     finally:
         readers.removeHandler(warnings)
     outcome.warnings = warnings.messages
@@ -170,24 +176,25 @@ def _run(kind: str, recording: Path, name: str, settings: BatchSettings, outcome
 
     if not recording.exists():
         raise FileNotFoundError(f"{recording}: no such recording")
-    config = load_config(Path(settings.config) if settings.config else None)
+    config = load_config(config_of(recording, settings))
+    _check_inputs(recording, config, settings.namespace)
     meta = {"recording": str(recording), "config": str(settings.config or "defaults"), "models": str(config.models),
             "max_frames": str(settings.max_frames or ""), "created": _dt.datetime.now(_dt.UTC).isoformat()}
-    count = _FrameCount()
+    count, frames_in = _FrameCount(), []
     outputs = count.watch(run_outputs(recording, config, max_frames=settings.max_frames,
-                                      namespace=settings.namespace))
+                                      namespace=settings.namespace, frames_in=frames_in))
     baseline = Path(settings.baseline_dir or settings.out_dir) / f"{name}.baseline.mcap"
     if kind == "regress" and settings.update:
         baseline.parent.mkdir(parents=True, exist_ok=True)
         write_results(outputs, baseline, namespace=settings.namespace, topics=BASELINE_TOPICS, last_map_only=True,
                       quantum=settings.quantum or None, metadata=meta)
-        outcome.results = str(baseline)
+        outcome.results, outcome.frames_in = str(baseline), len(frames_in)
         count.into(outcome)
         return
     results = Path(settings.out_dir) / f"{name}_results.mcap"
     results.parent.mkdir(parents=True, exist_ok=True)
     write_results(outputs, results, namespace=settings.namespace, metadata=meta)
-    outcome.results = str(results)
+    outcome.results, outcome.frames_in = str(results), len(frames_in)
     count.into(outcome)
     if kind == "run":
         return
@@ -200,6 +207,29 @@ def _run(kind: str, recording: Path, name: str, settings: BatchSettings, outcome
     else:
         seq, topic, what = report.first_difference
         outcome.status, outcome.first_difference = "fail", f"frame {seq} on {topic}: {what}"
+
+
+def config_of(recording: Path, settings: BatchSettings) -> Path | None:
+    """The pipeline TOML for ``recording``: ``--config``, else ``<recording>.toml`` beside it (a symlink is
+    followed, so the paths in it are read from where it really is), else None (the built-in defaults)."""
+    if settings.config:
+        return Path(settings.config)
+    beside = recording.with_suffix(".toml")
+    return beside.resolve() if beside.is_file() else None
+
+
+def _check_inputs(recording: Path, config: object, namespace: str) -> None:
+    """``terrain demo``'s check that the pipeline can run on the recording with ``config`` (a left image; a right
+    one unless ``[features] mono``); ValueError with what it says (and the lines to add) when not."""
+    from services.commands.demo import check_inputs
+
+    said = io.StringIO()
+    with contextlib.redirect_stdout(said):
+        refused = check_inputs(recording, {}, config, namespace) is not None
+    if refused:
+        lines = said.getvalue().splitlines()
+        why = next((i for i, line in enumerate(lines) if i and not line.startswith(" ")), 0)
+        raise ValueError(" ".join(line.strip() for line in lines[why:]))
 
 
 def _evaluate(recording: Path, settings: BatchSettings, outcome: Outcome) -> None:

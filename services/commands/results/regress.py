@@ -53,9 +53,9 @@ CONFIDENCE_QUANTUM_FACTOR = 10.0
 
 
 def run_outputs(recording: Path, config: PipelineConfig, *, max_frames: int | None = None,
-                namespace: str = T.DEFAULT_NAMESPACE) -> Iterator[Envelope]:
+                namespace: str = T.DEFAULT_NAMESPACE, frames_in: list[int] | None = None) -> Iterator[Envelope]:
     """The pipeline's result envelopes (:data:`RESULT_TOPICS`) for the first ``max_frames`` frames of a recording,
-    processed in this process one frame at a time."""
+    processed in this process one frame at a time; each input frame's index is appended to ``frames_in``."""
     from services.nodes.stages import run_in_process
 
     def inputs() -> Iterator[Envelope]:
@@ -63,6 +63,8 @@ def run_outputs(recording: Path, config: PipelineConfig, *, max_frames: int | No
             if max_frames is not None and i >= max_frames:
                 return
             log.info("regress: frame %d", i)
+            if frames_in is not None:
+                frames_in.append(i)
             yield from envs
 
     for env in run_in_process(config, inputs()):

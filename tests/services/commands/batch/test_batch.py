@@ -99,3 +99,20 @@ def test_batch_eval_scores_as_terrain_eval_recording(tmp_path):
     serial = json.loads((tmp_path / "e.json").read_text())["methods"]
     assert ours["accuracy"] == {m: v["mean_balanced_accuracy"] for m, v in serial.items()}
     assert ours["frames"] == len(json.loads((tmp_path / "e.json").read_text())["test"]) > 10
+
+
+def test_a_left_only_rig_is_told_its_mono_lines_and_runs_with_its_toml_beside_it(tmp_path):
+    from tests.services.corpus import CORPUS
+
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    rig = CORPUS["ros2_sqlite_left_only"](corpus)
+    out = tmp_path / "out"
+    assert terrain("batch", "run", str(rig), "--out", str(out)) == 1
+    first = json.loads((out / "report.json").read_text())["recordings"][0]
+    assert first["status"] == "failed" and "no right image topic" in first["reason"] and "mono = true" in first[
+        "reason"]
+    rig.with_suffix(".toml").write_text("[features]\nmono = true\n")  # <recording>.toml: its own pipeline config
+    assert terrain("batch", "run", str(rig), "--out", str(out)) == 0
+    second = json.loads((out / "report.json").read_text())["recordings"][0]
+    assert second["status"] == "ok" and second["frames_in"] == second["frames"] > 0
