@@ -5,7 +5,7 @@
   scores it;
 - the foreign recordings of ``tests/services/corpus.py`` (rosbag2 folders, sqlite3 and mcap, and ROS 1 bags written
   with rosbags' own writers the way ``ros2 bag record`` and real drivers leave them: every ``sensor_msgs``
-  encoding, raw distorted pairs, a left-only rig, another driver's topic names);
+  encoding, raw distorted pairs, a left-only rig, another driver's topic names), with the beach bundle too;
 - when the real data is present (``TERRAIN_DATA``): the AI4Mars test split and the MarsScapes test panoramas at
   quarter size (``terrain import``), with the navcam and mars bundles and their TOMLs (``[features] mono``) beside
   them;
@@ -16,6 +16,7 @@
     .venv/bin/terrain batch regress .terrain-work/fleet/corpus --update --baseline-dir .terrain-work/fleet/base
     .venv/bin/terrain batch regress .terrain-work/fleet/corpus --baseline-dir .terrain-work/fleet/base
     .venv/bin/terrain batch eval .terrain-work/fleet/corpus
+    .venv/bin/python scripts/fleet_corpus.py --compare .terrain-work/fleet/run1   # the serial commands, compared
 
 Recordings that cannot be scored (no labels, no bundle) are what ``batch eval`` reports as failed, with why.
 """
@@ -65,6 +66,7 @@ def build(out: Path, *, seeds: int, frames: int, foreign: int) -> list[Path]:
         if not any(out.glob(f"{name}*")):
             build_variant(ALL_VARIANTS[name], out)
         made.append(next(out.glob(f"{name}*")))
+        _bundle_beside(made[-1], beach_models)  # the same beach scenes, delivered as other robots record
     data = Path(os.environ.get("TERRAIN_DATA", REPO.parent / "shared" / "data"))
     for kind, folder, bundle, extra in (("ai4mars", "ai4mars_msl_gold256", "navcam", ()),
                                         ("marsscapes", "", "mars", ("--scale", "0.25"))):
@@ -81,13 +83,63 @@ def build(out: Path, *, seeds: int, frames: int, foreign: int) -> list[Path]:
     return made
 
 
+def _messages(path: Path) -> list[tuple[str, bytes]]:
+    """Every message's topic and bytes, a learner model's ``update_ms`` (the refit's own CPU time) set to 0."""
+    from schemas import codec
+    from schemas import topics as T
+    from services.io.recording import open_recording
+
+    out = []
+    for m in open_recording(path).messages():
+        data = bytes(m.data)
+        if m.topic.endswith(T.LEARN_MODEL):
+            msg = m.decode()
+            msg.update_ms = 0.0
+            data = codec.encode(msg, topic=T.LEARN_MODEL)
+        out.append((m.topic, data))
+    return out
+
+
+def compare_serial(corpus: Path, batch_out: Path) -> int:
+    """``terrain regress`` on each recording of ``corpus``, one after the other, its results compared message for
+    message with those ``terrain batch regress|run`` wrote to ``batch_out``; prints a line each, returns the
+    number that differ."""
+    import json
+    import time
+
+    report = json.loads((batch_out / "report.json").read_text())
+    serial, differ = batch_out / "serial", 0
+    started = time.perf_counter()
+    for r in report["recordings"]:
+        if r["status"] == "failed":
+            print(f"  {r['name']}: failed in the batch ({r['reason'][:80]}...): not compared")
+            continue
+        ours = serial / f"{r['name']}_results.mcap"
+        config = Path(r["recording"]).with_suffix(".toml")
+        args = ["regress", r["recording"], "--baseline", str(serial / "b.mcap"), "--update"]
+        args += ["--config", str(config.resolve())] if config.is_file() else []
+        _terrain(*args)  # a baseline to compare with (the serial run's own), then the run itself
+        _terrain(*[a for a in args if a != "--update"], "--out", str(ours))
+        same = _messages(ours) == _messages(Path(r["results"]))
+        differ += not same
+        print(f"  {r['name']}: {len(_messages(ours))} messages, {'identical' if same else 'DIFFERENT'}")
+    print(f"{len(report['recordings'])} recordings, {differ} differ; serial regress "
+          f"{time.perf_counter() - started:.1f} s")
+    return differ
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=REPO / ".terrain-work" / "fleet" / "corpus")
     parser.add_argument("--seeds", type=int, default=4, help="regenerated beach traverses (other seeds)")
     parser.add_argument("--frames", type=int, default=16, help="frames of each regenerated traverse")
     parser.add_argument("--foreign", type=int, default=12, help="foreign rosbag2 / ROS 1 recordings")
+    parser.add_argument("--compare", type=Path, default=None, metavar="BATCH_OUT",
+                        help="instead: run terrain regress on each recording of --out serially and compare its "
+                        "results message for message with those of a batch run written to BATCH_OUT")
     args = parser.parse_args()
+    if args.compare:
+        return 1 if compare_serial(args.out, args.compare) else 0
     made = build(args.out, seeds=args.seeds, frames=args.frames, foreign=args.foreign)
     print(f"{len(made)} recordings in {args.out}")
     return 0

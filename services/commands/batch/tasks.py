@@ -233,13 +233,17 @@ def _check_inputs(recording: Path, config: object, namespace: str) -> None:
 
 
 def _evaluate(recording: Path, settings: BatchSettings, outcome: Outcome) -> None:
-    """``terrain eval recording``'s scores: mean balanced accuracy per method over the test frames."""
+    """``terrain eval recording``'s scores: mean balanced accuracy per method over the test frames (``frames``:
+    those scored; ``frames_in``: every frame read, the training segment's too)."""
     from pipeline.evaluation.experiment import score_predictions
     from services.commands.eval.eval_recording import evaluate_recording
     from services.io.bundles import load_models
 
-    models = load_models(Path(settings.models) if settings.models else recording.with_suffix(".models"))
-    out = evaluate_recording(recording, models)
+    bundle = Path(settings.models) if settings.models else recording.with_suffix(".models")
+    if not bundle.exists():
+        raise FileNotFoundError(f"no model bundle: {bundle} does not exist (give --models BUNDLE, or put the "
+                                "recording's bundle beside it)")
+    out = evaluate_recording(recording, load_models(bundle))
     _, summaries, _ = score_predictions(out["predictions"])
-    outcome.frames = len(out["predictions"]["bayes"].truth)
+    outcome.frames_in, outcome.frames = out["stats"].frames, len(out["predictions"]["bayes"].truth)
     outcome.accuracy = {m: float(s.mean_balanced_accuracy) for m, s in summaries.items()}
