@@ -92,27 +92,27 @@ def test_batch_regress_equals_the_serial_command_and_reports_broken_files(tmp_pa
 
 
 def test_batch_eval_scores_as_terrain_eval_recording(tmp_path):
+    from tests.services.corpus import CORPUS
+
+    bag = CORPUS["ros2_sqlite_rgb8_odom50"](tmp_path / "corpus")  # labelled beach frames, as ros2 bag records them
     out = tmp_path / "out"
-    assert terrain("batch", "eval", str(BEACH), "--models", str(MODELS), "--out", str(out)) == 0
+    assert terrain("batch", "eval", str(bag), "--models", str(MODELS), "--out", str(out)) == 0
     ours = json.loads((out / "report.json").read_text())["recordings"][0]
-    assert terrain("eval", "recording", str(BEACH), "--models", str(MODELS), "--json", str(tmp_path / "e.json")) == 0
-    serial = json.loads((tmp_path / "e.json").read_text())["methods"]
-    assert ours["accuracy"] == {m: v["mean_balanced_accuracy"] for m, v in serial.items()}
-    assert ours["frames"] == len(json.loads((tmp_path / "e.json").read_text())["test"]) > 10
+    assert terrain("eval", "recording", str(bag), "--models", str(MODELS), "--json", str(tmp_path / "e.json")) == 0
+    serial = json.loads((tmp_path / "e.json").read_text())
+    assert ours["accuracy"] == {m: v["mean_balanced_accuracy"] for m, v in serial["methods"].items()}
+    assert len(ours["accuracy"]) >= 6 and ours["frames"] == len(serial["test"]) > 0
 
 
 def test_a_left_only_rig_is_told_its_mono_lines_and_runs_with_its_toml_beside_it(tmp_path):
     from tests.services.corpus import CORPUS
 
-    corpus = tmp_path / "corpus"
-    corpus.mkdir()
-    rig = CORPUS["ros2_sqlite_left_only"](corpus)
+    told, configured = (CORPUS["ros2_sqlite_left_only"](tmp_path / name) for name in ("told", "configured"))
+    configured.with_suffix(".toml").write_text("[features]\nmono = true\n")  # its own pipeline config beside it
     out = tmp_path / "out"
-    assert terrain("batch", "run", str(rig), "--out", str(out)) == 1
-    first = json.loads((out / "report.json").read_text())["recordings"][0]
+    assert terrain("batch", "run", str(told), str(configured), "--out", str(out)) == 1
+    first, second = json.loads((out / "report.json").read_text())["recordings"]  # worse first
+    assert first["recording"] == str(told.resolve())
     assert first["status"] == "failed" and "no right image topic" in first["reason"] and "mono = true" in first[
         "reason"]
-    rig.with_suffix(".toml").write_text("[features]\nmono = true\n")  # <recording>.toml: its own pipeline config
-    assert terrain("batch", "run", str(rig), "--out", str(out)) == 0
-    second = json.loads((out / "report.json").read_text())["recordings"][0]
     assert second["status"] == "ok" and second["frames_in"] == second["frames"] > 0
