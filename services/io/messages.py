@@ -33,9 +33,9 @@ def _pose_msg(transform: np.ndarray) -> Any:
 
 
 def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom", camera_info: Any = None) -> Any:
-    """A ``PatchFeatures`` message of one frame (patch ids as a 32SC1 image, features flat float32, the pose
-    ``f.camera_to_world``, the left ``camera_info`` as received: default ``f.camera_info``, else an empty one); its
-    pixel feature images stay behind."""
+    """A ``PatchFeatures`` message of one frame (patch ids as a 16SC1 image, 32SC1 past 32,767 patches; features
+    flat float32, the pose ``f.camera_to_world``, the left ``camera_info`` as received: default ``f.camera_info``,
+    else an empty one); its pixel feature images stay behind."""
     camera_info = f.camera_info if camera_info is None else camera_info
     if f.camera_to_world is None:
         raise ValueError(f"frame {f.sequence}: features without camera_to_world cannot be sent")
@@ -57,9 +57,17 @@ def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom"
         color_means=f.patch_color.astype(np.float32).ravel(),
         texture_names=["H", "D", "V"],
         texture_means=f.patch_texture.astype(np.float32).ravel(),
-        patch_ids=image_msg(f.grid.ids.astype(np.int32), encoding="32SC1", stamp_ns=f.stamp_ns, frame_id=frame_id),
+        patch_ids=_patch_ids_msg(f.grid.ids, f.grid.n_patches, stamp_ns=f.stamp_ns, frame_id=frame_id),
         camera_info=codec.make("sensor_msgs/msg/CameraInfo") if camera_info is None else camera_info,
     )
+
+
+def _patch_ids_msg(ids: np.ndarray, n_patches: int, *, stamp_ns: int, frame_id: str) -> Any:
+    """The pixel -> patch image (-1: no patch): ``16SC1`` while the ids fit (half the bytes of the frame's largest
+    field, which every stage that takes ``terrain/features`` receives), else ``32SC1``."""
+    if n_patches <= np.iinfo(np.int16).max:
+        return image_msg(ids.astype(np.int16), encoding="16SC1", stamp_ns=stamp_ns, frame_id=frame_id)
+    return image_msg(ids.astype(np.int32), encoding="32SC1", stamp_ns=stamp_ns, frame_id=frame_id)
 
 
 def _check_length(msg: Any, name: str, expected: int, per: str) -> None:
@@ -89,12 +97,13 @@ def features_from_msg(msg: Any) -> FrameFeatures:
         raise DecodeError(f"holds {len(msg.color_means)} values, not a positive multiple of {n} patches",
                           schema=FEATURES_TYPE, field="color_means")
     ids = image_array(msg.patch_ids)
-    if ids.ndim != 2 or ids.dtype != np.int32:
-        raise DecodeError(f"must be a 32SC1 image, got {ids.dtype} {ids.shape}", schema=FEATURES_TYPE,
+    if ids.ndim != 2 or ids.dtype not in (np.int16, np.int32):
+        raise DecodeError(f"must be a 16SC1 or 32SC1 image, got {ids.dtype} {ids.shape}", schema=FEATURES_TYPE,
                           field="patch_ids")
     if ids.size and (int(ids.max()) >= n or int(ids.min()) < -1):
         raise DecodeError(f"ids {int(ids.min())}..{int(ids.max())} outside -1..{n - 1}", schema=FEATURES_TYPE,
                           field="patch_ids")
+    ids = ids.astype(np.int32, copy=False)  # the kernels index with int32
     cells = np.asarray(msg.cells, dtype=np.int32).reshape(n, 2)
     grid = PatchGrid(
         ids=ids,

@@ -29,3 +29,23 @@ def test_range_features_round_trip_with_their_names(range_set, names):
     np.testing.assert_allclose(back.rover_xy, f.rover_xy, atol=1e-12)
     np.testing.assert_array_equal(back.cell_centers, f.cell_centers)
     np.testing.assert_array_equal(back.patch_blocks()["color"], f.patch_color.astype(np.float32))
+
+
+def test_patch_ids_travel_in_16_bits_while_they_fit_and_in_32_past_that():
+    """The pixel -> patch image is the frame's largest field, sent to every stage: 16SC1 halves it (600 kB of a
+    640x480 frame's 1.2 MB); a grid of more than 32,767 patches still goes, as 32SC1; both decode to int32."""
+    frame = next(islice(read_stereo_frames(REPO_ROOT / "recordings" / "beach.mcap"), 30, 31))
+    f = extract_features(frame, FeatureConfig())
+    msg = features_msg(f, source_time=1.0)
+    assert msg.patch_ids.encoding == "16SC1" and len(msg.patch_ids.data) == 2 * f.grid.ids.size
+    back = features_from_msg(codec.decode(codec.encode(msg), "terrain_msgs/msg/PatchFeatures"))
+    assert back.grid.ids.dtype == np.int32
+    np.testing.assert_array_equal(back.grid.ids, f.grid.ids)
+    from services.io.messages import _patch_ids_msg
+
+    many = np.arange(40_000, dtype=np.int32).reshape(200, 200) - 1  # -1 .. 39,998
+    big = _patch_ids_msg(many, 40_000, stamp_ns=0, frame_id="odom")
+    assert big.encoding == "32SC1"
+    from schemas.images import image_array
+
+    np.testing.assert_array_equal(image_array(codec.decode(codec.encode(big), "sensor_msgs/msg/Image")), many)
