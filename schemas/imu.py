@@ -26,6 +26,15 @@ _DOUBLES_BEFORE = 4 + 9 + 3 + 9  # orientation, its covariance, angular velocity
 _SIZE_AFTER = 8 * (_DOUBLES_BEFORE + 3 + 9)
 
 
+def _header(data: bytes | bytearray | memoryview, schema: str, topic: str) -> tuple[str, int, int]:
+    """(struct byte order, stamp ns, frame_id length with its NUL) of a CDR message that starts with a Header."""
+    endian = _ENDIAN.get(bytes(data[:2]))
+    if endian is None or len(data) < 16:
+        raise DecodeError(f"not CDR ({len(data)} bytes)", schema=schema, topic=topic)
+    sec, nanosec, length = struct.unpack_from(endian + "iII", data, 4)
+    return endian, sec * 1_000_000_000 + nanosec, length
+
+
 def imu_linear_acceleration(data: bytes | bytearray | memoryview, *, topic: str = "") -> tuple[int, float, float,
                                                                                                 float]:
     """(stamp ns, x, y, z) of a CDR-encoded ``sensor_msgs/Imu`` (m/s²).
@@ -35,17 +44,14 @@ def imu_linear_acceleration(data: bytes | bytearray | memoryview, *, topic: str 
     DecodeError
         When the bytes are not an Imu's (unknown encapsulation, a frame_id running past the end, too short).
     """
-    endian = _ENDIAN.get(bytes(data[:2]))
-    if endian is None or len(data) < 16:
-        raise DecodeError(f"not CDR ({len(data)} bytes)", schema=IMU_TYPE, topic=topic)
-    sec, nanosec, length = struct.unpack_from(endian + "iII", data, 4)
+    endian, stamp_ns, length = _header(data, IMU_TYPE, topic)
     body = 12 + length  # the stamp, the string's length and its bytes, from the start of the body
     doubles = 4 + ((body + 7) & ~7)  # aligned to 8 within the body, which starts after the encapsulation
     if length == 0 or len(data) < doubles + _SIZE_AFTER:
         raise DecodeError(f"{len(data)} bytes cannot hold an Imu with a {length}-byte frame_id", schema=IMU_TYPE,
                           topic=topic)
     x, y, z = struct.unpack_from(endian + "3d", data, doubles + 8 * _DOUBLES_BEFORE)
-    return sec * 1_000_000_000 + nanosec, x, y, z
+    return stamp_ns, x, y, z
 
 
 def wheel_state_values(data: bytes | bytearray | memoryview, *, topic: str = "") -> tuple[int, float, float]:
@@ -56,13 +62,10 @@ def wheel_state_values(data: bytes | bytearray | memoryview, *, topic: str = "")
     DecodeError
         When the bytes are not a WheelState's (unknown encapsulation, a frame_id running past the end, too short).
     """
-    endian = _ENDIAN.get(bytes(data[:2]))
-    if endian is None or len(data) < 16:
-        raise DecodeError(f"not CDR ({len(data)} bytes)", schema=WHEEL_STATE_TYPE, topic=topic)
-    sec, nanosec, length = struct.unpack_from(endian + "iII", data, 4)
+    endian, stamp_ns, length = _header(data, WHEEL_STATE_TYPE, topic)
     floats = 4 + ((12 + length + 3) & ~3)  # aligned to 4 within the body
     if length == 0 or len(data) < floats + 8:
         raise DecodeError(f"{len(data)} bytes cannot hold a WheelState with a {length}-byte frame_id",
                           schema=WHEEL_STATE_TYPE, topic=topic)
     sinkage, speed = struct.unpack_from(endian + "2f", data, floats)
-    return sec * 1_000_000_000 + nanosec, sinkage, speed
+    return stamp_ns, sinkage, speed

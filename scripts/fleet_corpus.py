@@ -83,29 +83,14 @@ def build(out: Path, *, seeds: int, frames: int, foreign: int) -> list[Path]:
     return made
 
 
-def _messages(path: Path) -> list[tuple[str, bytes]]:
-    """Every message's topic and bytes, a learner model's ``update_ms`` (the refit's own CPU time) set to 0."""
-    from schemas import codec
-    from schemas import topics as T
-    from services.io.recording import open_recording
-
-    out = []
-    for m in open_recording(path).messages():
-        data = bytes(m.data)
-        if m.topic.endswith(T.LEARN_MODEL):
-            msg = m.decode()
-            msg.update_ms = 0.0
-            data = codec.encode(msg, topic=T.LEARN_MODEL)
-        out.append((m.topic, data))
-    return out
-
-
 def compare_serial(corpus: Path, batch_out: Path) -> int:
     """``terrain regress`` on each recording of ``corpus``, one after the other, its results compared message for
     message with those ``terrain batch regress|run`` wrote to ``batch_out``; prints a line each, returns the
     number that differ."""
     import json
     import time
+
+    from services.commands.results.regress import comparable_messages
 
     report = json.loads((batch_out / "report.json").read_text())
     serial, differ = batch_out / "serial", 0
@@ -120,9 +105,10 @@ def compare_serial(corpus: Path, batch_out: Path) -> int:
         args += ["--config", str(config.resolve())] if config.is_file() else []
         _terrain(*args)  # a baseline to compare with (the serial run's own), then the run itself
         _terrain(*[a for a in args if a != "--update"], "--out", str(ours))
-        same = _messages(ours) == _messages(Path(r["results"]))
+        serial_messages = comparable_messages(ours)
+        same = serial_messages == comparable_messages(Path(r["results"]))
         differ += not same
-        print(f"  {r['name']}: {len(_messages(ours))} messages, {'identical' if same else 'DIFFERENT'}")
+        print(f"  {r['name']}: {len(serial_messages)} messages, {'identical' if same else 'DIFFERENT'}")
     print(f"{len(report['recordings'])} recordings, {differ} differ; serial regress "
           f"{time.perf_counter() - started:.1f} s")
     return differ

@@ -27,7 +27,7 @@ from pipeline.mapping.terrain_map import METHODS
 from schemas import codec
 from schemas import topics as T
 from services.io.messages import MODEL_ARRAYS, PatchClassesData
-from services.io.recording import RecordingError, RecordingWriter
+from services.io.recording import RecordingError, RecordingWriter, open_recording
 from services.io.results import FUSED_TOPICS, Results, read_results
 from services.nodes.replay import recording_envelopes
 from services.runtime.config import PipelineConfig, load_config
@@ -457,6 +457,20 @@ def report_markdown(report: RegressionReport) -> str:
 
 
 # ------------------------------------------------------------------------------------------------ command line
+
+
+def comparable_messages(path: Path) -> list[tuple[str, bytes]]:
+    """Every message of a results file as (topic, bytes), in order, a learner model's ``update_ms`` (the refit's own
+    CPU time, which no two runs share) set to 0: equal lists are results equal bit for bit."""
+    out = []
+    for m in open_recording(path).messages():
+        data = bytes(m.data)
+        if m.topic.endswith(T.LEARN_MODEL):
+            msg = m.decode()
+            msg.update_ms = 0.0
+            data = codec.encode(msg, topic=T.LEARN_MODEL)
+        out.append((m.topic, data))
+    return out
 
 
 def _default_results(recording: Path) -> Path:

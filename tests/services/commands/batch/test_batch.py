@@ -10,11 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from schemas import codec
-from schemas import topics as T
 from services.cli import build_parser
 from services.commands.batch.corpus import find_recordings, recording_names
-from services.io.recording import open_recording
+from services.commands.results.regress import comparable_messages
 from services.runtime.paths import REPO_ROOT
 
 pytest.importorskip("ray", reason="terrain batch needs the fleet extra (pip install .[fleet]; make test installs it)")
@@ -26,19 +24,6 @@ MODELS = REPO_ROOT / "recordings" / "beach.models"
 def terrain(*argv: str) -> int:
     args = build_parser().parse_args([*argv])
     return args.func(args)
-
-
-def _messages(path: Path) -> list[tuple[str, bytes]]:
-    """Every message's topic and bytes, a learner model's ``update_ms`` (the refit's own CPU time) set to 0."""
-    out = []
-    for m in open_recording(path).messages():
-        data = bytes(m.data)
-        if m.topic.endswith(T.LEARN_MODEL):
-            msg = m.decode()
-            msg.update_ms = 0.0
-            data = codec.encode(msg, topic=T.LEARN_MODEL)
-        out.append((m.topic, data))
-    return out
 
 
 def test_the_corpus_is_every_recording_once_in_a_stable_order(tmp_path):
@@ -86,9 +71,9 @@ def test_batch_regress_equals_the_serial_command_and_reports_broken_files(tmp_pa
                    "--update") == 0
     assert terrain("regress", str(corpus / "beach.mcap"), "--max-frames", "3", "--baseline", str(tmp_path / "b.mcap"),
                    "--out", str(serial)) == 0
-    ours = _messages(out / "beach_results.mcap")
-    assert len(ours) > 3 * 4 and ours == _messages(serial)  # every result message, byte for byte
-    assert _messages(base / "beach.baseline.mcap") == _messages(tmp_path / "b.mcap")
+    ours = comparable_messages(out / "beach_results.mcap")
+    assert len(ours) > 3 * 4 and ours == comparable_messages(serial)  # every result message, byte for byte
+    assert comparable_messages(base / "beach.baseline.mcap") == comparable_messages(tmp_path / "b.mcap")
 
 
 def test_batch_eval_scores_as_terrain_eval_recording(tmp_path):
