@@ -48,9 +48,9 @@ log = logging.getLogger(__name__)
 GRAVITY = 9.80665
 """m/s²: what a leg IMU at rest reads along z (taken off to leave the vibration)."""
 UNSEEN = 255
+"""``ModelVersion.labelled_classes`` of a wheel label on a cell the cameras never saw."""
 MAX_HELD_SAMPLES = 100_000
 """Wheel samples kept for a source session whose frames have not come yet (a few minutes of four wheels)."""
-"""``ModelVersion.labelled_classes`` of a wheel label on a cell the cameras never saw."""
 
 _CONTROLLER: list[ThreadpoolController] = []
 

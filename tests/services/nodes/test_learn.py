@@ -19,6 +19,7 @@ from services.nodes.stages import build_node
 from services.runtime.config import PipelineConfig
 from services.runtime.node import collect
 from services.runtime.paths import REPO_ROOT
+from services.runtime.sessions import SessionGate
 
 BEACH = REPO_ROOT / "recordings" / "beach.mcap"
 FRAMES = 11
@@ -114,3 +115,55 @@ def test_the_wheels_100_hz_stamps_do_not_move_the_learners_data_clock(stream):
     assert learn.clock.now_ns == 0  # wheel samples alone: no clock yet
     collect(learn, features)
     assert learn.clock.now_ns == max(e.parsed(features_from_msg).stamp_ns for e in features)
+
+
+def test_the_wheels_taken_straight_from_the_bus_make_the_same_models_and_wait_for_their_session(stream):
+    """Behind zenoh the wheels come to ``take_sample`` as bytes, not through the loop (``Node.sampled_topics``):
+    the models are the loop's, every wheel message is counted in; a new run's wheels that come before its first
+    frame (another source session) wait for it rather than going into the old run's windows."""
+    config, info, envelopes = stream
+    in_loop, _ = _models(config, info, envelopes)
+
+    def sampled(learn, source):
+        outputs = []
+        for e in (e for e in envelopes if e.topic in learn.inputs):
+            if e.topic in learn.sampled_topics:
+                if learn.take_sample(e.topic, e.encode(), source):
+                    outputs += list(learn.idle())
+            else:
+                e = replace(e, source=source)
+                if learn.admit(e):
+                    outputs += list(learn.handle(e))
+        return [o.parsed(model_version_from_msg) for o in outputs], learn
+
+    learn = build_node("learn", config, info)
+    learn.gate = SessionGate(quiet_s=0.0)  # a run that ends is quiet at once: the next session is taken then
+    direct, learn = sampled(learn, 7)
+    assert [m.sequence for m in direct] == list(range(FRAMES))
+    assert all(_same(a, b) for a, b in zip(in_loop, direct, strict=True))
+    wheels = sum(e.topic in learn.sampled_topics for e in envelopes)
+    assert learn.stats.received == wheels > 1000  # each one counted in (the loop counts the rest; not run here)
+    second, _ = sampled(learn, 9)  # the same stream as a new session of the same learner: wheels first
+    assert [m.sequence for m in second] == list(range(FRAMES))
+    assert all(_same(a, b) for a, b in zip(in_loop, second, strict=True))
+
+
+def test_a_new_runs_wheels_that_come_while_the_old_runs_frame_waits_are_held_for_it(stream):
+    config, info, envelopes = stream
+    in_loop, _ = _models(config, info, envelopes)
+    learn = build_node("learn", config, info)
+    learn.gate = SessionGate(quiet_s=0.0)
+    inputs = [e for e in envelopes if e.topic in learn.inputs]
+    first = next(e for e in inputs if e.topic == T.FEATURES)
+    assert learn.admit(replace(first, source=7)) and not list(learn.handle(replace(first, source=7)))  # it waits
+    for e in (e for e in inputs if e.topic in learn.sampled_topics):
+        if learn.take_sample(e.topic, e.encode(), 9):  # the new run's wheels, before any frame of it
+            assert not list(learn.idle())
+    assert learn._held and all(w.latest_ns is None for w in learn.wheels.values())  # not in the old run's windows
+    outputs = []
+    for e in (replace(e, source=9) for e in inputs if e.topic not in learn.sampled_topics):
+        if learn.admit(e):
+            outputs += list(learn.handle(e))
+    models = [o.parsed(model_version_from_msg) for o in outputs]
+    assert [m.sequence for m in models] == list(range(FRAMES))
+    assert all(_same(a, b) for a, b in zip(in_loop, models, strict=True))
