@@ -24,7 +24,7 @@ import zenoh
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import SchemaError
-from services.runtime.node import Envelope, Node, run, starting_envelope
+from services.runtime.node import Envelope, Node, run, starting_envelope, wrong_type
 from services.runtime.process import configure_process
 from services.runtime.ros2 import Ros2Mirror
 from services.runtime.sessions import SessionGate
@@ -134,13 +134,21 @@ def envelope_from_sample(sample: zenoh.Sample, namespace: str, remap: dict[str, 
     if len(att) < _ATTACHMENT.size:
         raise ValueError(f"{sample.key_expr}: sample without the terrain attachment (sequence, time, source, type)")
     sequence, source_time, source = _ATTACHMENT.unpack_from(att)
-    key = str(sample.key_expr)
+    return Envelope(topic_of_key(str(sample.key_expr), namespace, remap), att[_ATTACHMENT.size :].decode(),
+                    sequence, source_time, sample.payload.to_bytes(), source=source)
+
+
+def topic_of_key(key: str, namespace: str, remap: dict[str, str] | None = None) -> str:
+    """The topic a zenoh key arrives as: its ``remap`` one, a global topic as it is, else relative to the
+    namespace."""
     if remap and key in remap:
-        topic = remap[key]
-    else:
-        topic = T.relative(key, namespace) if key not in T.GLOBAL_TOPICS else key
-    return Envelope(topic, att[_ATTACHMENT.size :].decode(), sequence, source_time, sample.payload.to_bytes(),
-                    source=source)
+        return remap[key]
+    return T.relative(key, namespace) if key not in T.GLOBAL_TOPICS else key
+
+
+def keys_of(topics: Sequence[str], namespace: str, remap: dict[str, str]) -> list[str]:
+    """The zenoh keys that carry ``topics``: each one's own, and every ``remap`` source that arrives as it."""
+    return [k for t in topics for k in (key_of(t, namespace), *(src for src, dst in remap.items() if dst == t))]
 
 
 class Bus:
@@ -216,9 +224,8 @@ class Bus:
                     except queue.Empty:
                         pass
 
-        for t in topics:
-            for key in (key_of(t, ns), *(src for src, dst in remap.items() if dst == t)):
-                self._subscribers.append(self.session.declare_subscriber(key, deliver))
+        for key in keys_of(topics, ns, remap):
+            self._subscribers.append(self.session.declare_subscriber(key, deliver))
 
     def subscribe_samples(self, topics: Sequence[str], take: Callable[[str, bytes, int], bool], inbox: queue.Queue,
                           *, admit: Callable[[Envelope], bool] | None = None) -> None:
@@ -226,14 +233,15 @@ class Bus:
         :meth:`~services.runtime.node.Node.take_sample`): ~10 us a message less than an envelope through the queue
         and the loop. One ``take`` cannot read goes into ``inbox`` as an envelope (counted bad there, in order); a
         True from ``take`` puts an idle turn (None) in ``inbox`` unless it is full (the loop is busy then anyway).
-        ``admit`` sees the envelope of a message whose source session is not the pinned one."""
+        ``admit`` sees the envelope of a message whose source session is not the pinned one; a message whose type
+        (as its sender names it) is not one its topic carries goes to ``inbox`` too, never to ``take``."""
         ns, remap = self.options.namespace, self.options.remap
-        keys = [k for t in topics for k in (key_of(t, ns), *(src for src, dst in remap.items() if dst == t))]
-        topics_of = {k: remap.get(k) or (T.relative(k, ns) if k not in T.GLOBAL_TOPICS else k) for k in keys}
+        keys = keys_of(topics, ns, remap)
+        topics_of = {k: topic_of_key(k, ns, remap) for k in keys}
 
         def deliver(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            topic = topics_of.get(key) or T.relative(key, ns)
+            topic = topics_of.get(key) or topic_of_key(key, ns, remap)
             att = sample.attachment.to_bytes() if sample.attachment is not None else b""
             if len(att) < _ATTACHMENT.size:
                 log.warning("%s: sample without the terrain attachment (sequence, time, source, type)", key)
@@ -241,10 +249,11 @@ class Bus:
             source = _ATTACHMENT.unpack_from(att)[2]
             if admit is not None and not admit(Envelope(topic, "", 0, 0.0, None, source=source)):
                 return
-            data = sample.payload.to_bytes()
             try:
-                wake = take(topic, data, source)
-            except (SchemaError, ValueError):  # counted bad by the loop, in order
+                if wrong_type(Envelope(topic, att[_ATTACHMENT.size:].decode())) is not None:
+                    raise ValueError("a type its topic does not carry")
+                wake = take(topic, sample.payload.to_bytes(), source)
+            except (SchemaError, ValueError, UnicodeDecodeError):  # counted bad by the loop, in order
                 inbox.put(envelope_from_sample(sample, ns, remap))
                 return
             if wake:

@@ -132,7 +132,7 @@ def test_sampled_topics_go_to_take_sample_as_bytes_and_bad_ones_are_counted_in_o
 
     from schemas.imu import IMU_TYPE, imu_linear_acceleration
     from services.runtime.bus import serve
-    from services.runtime.node import Node
+    from services.runtime.node import Node, wrong_type
 
     wanted = (T.WHEEL_IMU["front_left"], T.WHEEL_IMU["rear_right"])
 
@@ -149,8 +149,10 @@ def test_sampled_topics_go_to_take_sample_as_bytes_and_bad_ones_are_counted_in_o
             self.taken.append((topic, imu_linear_acceleration(data, topic=topic)[0], source))
             return False
 
-        def handle(self, env):
-            imu_linear_acceleration(env.encode(), topic=env.topic)  # raises for the bad bytes
+        def handle(self, env):  # as the learner's: a wrong type named, bad bytes read as an Imu raise
+            if wrong_type(env) is not None:
+                env.decode()  # raises, naming the type
+            imu_linear_acceleration(env.encode(), topic=env.topic)
             return ()
 
     options = BusOptions(mode="client", connect=(router,))
@@ -178,6 +180,14 @@ def test_sampled_topics_go_to_take_sample_as_bytes_and_bad_ones_are_counted_in_o
             time.sleep(0.05)
         assert sorted(node.taken) == sorted(sent)
         assert node.stats.bad == 1 and "cannot hold an Imu" in node.stats.last_error
+        # a CameraInfo on a wheel's topic: never read as an Imu, counted bad by the loop (a type the topic lacks)
+        info = out(wanted[0], codec.make("sensor_msgs/msg/CameraInfo", header=codec.header(6, "w")), 0, 0.0)
+        info.source = 7
+        probe.publish(info)
+        deadline = time.monotonic() + 10.0
+        while node.stats.bad < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert node.stats.bad == 2 and "CameraInfo" in node.stats.last_error and len(node.taken) == len(sent)
     finally:
         stop.set()
         server.join(timeout=10.0)
