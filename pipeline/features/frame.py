@@ -170,7 +170,7 @@ class FrameFeatures:
     color: np.ndarray | None  # (H, W, C) float32 in [0, 1]; None where not computed
     texture: np.ndarray | None  # (H, W, 3) float32 HDV; None where not computed
     patch_color: np.ndarray  # (n, C)
-    patch_texture: np.ndarray  # (n, 3)
+    patch_texture: np.ndarray | None  # (n, 3); None where the texture stage computes it (``texture=False``)
     patch_range: np.ndarray  # (n, 3) [azimuth, inclination, step] (Eq. 13), NaN rows where missing
     has_range: bool
     coverage: float
@@ -227,13 +227,17 @@ def transform_points(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     return cv2.transform(flat, np.asarray(pose, np.float64)[:3].astype(np.float32)).reshape(points.shape)
 
 
-def extract_features(frame: StereoInput, config: FeatureConfig | None = None) -> FrameFeatures:
+def extract_features(frame: StereoInput, config: FeatureConfig | None = None, *, texture: bool = True) -> FrameFeatures:
     """Features of one frame: ground patches from stereo (or image blocks in mono), patch means and range features.
 
     Parameters
     ----------
     frame : StereoInput
     config : FeatureConfig
+    texture : bool
+        Whether to compute the texture features and their patch means (§2.4, Eq. 23). A stream that runs a texture
+        classifier leaves them to it (it computes the pixel features anyway and sends their patch means), so the
+        ``features`` stage passes False: ``texture`` and ``patch_texture`` are then None.
 
     Returns
     -------
@@ -244,7 +248,11 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None) ->
         raise ValueError(f"left must be (H, W, 3) uint8, got {frame.left.dtype} {frame.left.shape}")
     color = color_features(frame.left)
     # the texture's intensity from the colour features: the left image is scaled to [0, 1] once
-    texture = texture_features(luminance(color), levels=config.texture_levels, windows=config.texture_windows)
+    hdv = (
+        texture_features(luminance(color), levels=config.texture_levels, windows=config.texture_windows)
+        if texture
+        else None
+    )
     camera_to_world = np.asarray(frame.camera_to_world, dtype=np.float64)
     rover_xy = camera_to_world[:2, 3]
     if frame.right is not None:
@@ -282,9 +290,9 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None) ->
         stamp_ns=frame.stamp_ns,
         grid=grid,
         color=color,
-        texture=texture,
+        texture=hdv,
         patch_color=patch_mean(color, grid),
-        patch_texture=patch_mean(texture, grid),
+        patch_texture=None if hdv is None else patch_mean(hdv, grid),
         patch_range=patch_range,
         has_range=has_range,
         coverage=coverage,

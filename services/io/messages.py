@@ -3,7 +3,7 @@ ways."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -11,7 +11,9 @@ import numpy as np
 from pipeline.features.frame import FrameFeatures
 from pipeline.features.patches import PatchGrid
 from pipeline.features.range_features import RANGE_FEATURE_NAMES
+from pipeline.features.texture import FEATURE_NAMES as TEXTURE_NAMES
 from schemas import codec
+from schemas import topics as T
 from schemas.errors import DecodeError
 from schemas.images import image_array, image_msg
 from services.io.pose_messages import pose_matrix, pose_of
@@ -23,7 +25,8 @@ CLASSES_TYPE = "terrain_msgs/msg/PatchClasses"
 def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom", camera_info: Any = None) -> Any:
     """A ``PatchFeatures`` message of one frame (patch ids as a 16SC1 image, 32SC1 past 32,767 patches; features
     flat float32, the pose ``f.camera_to_world``, the left ``camera_info`` as received: default ``f.camera_info``,
-    else an empty one); its pixel feature images stay behind."""
+    else an empty one); its pixel feature images stay behind. Without ``f.patch_texture`` (the stream's texture stage
+    sends the texture means) ``texture_names`` and ``texture_means`` are empty."""
     camera_info = f.camera_info if camera_info is None else camera_info
     if f.camera_to_world is None:
         raise ValueError(f"frame {f.sequence}: features without camera_to_world cannot be sent")
@@ -43,8 +46,8 @@ def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom"
         range_features=f.patch_range.astype(np.float32).ravel(),
         color_names=[f"band{i}" for i in range(f.patch_color.shape[1])],
         color_means=f.patch_color.astype(np.float32).ravel(),
-        texture_names=["H", "D", "V"],
-        texture_means=f.patch_texture.astype(np.float32).ravel(),
+        texture_names=[] if f.patch_texture is None else list(TEXTURE_NAMES),
+        texture_means=np.zeros(0, np.float32) if f.patch_texture is None else f.patch_texture.astype(np.float32).ravel(),
         patch_ids=_patch_ids_msg(f.grid.ids, f.grid.n_patches, stamp_ns=f.stamp_ns, frame_id=frame_id),
         camera_info=codec.make("sensor_msgs/msg/CameraInfo") if camera_info is None else camera_info,
     )
@@ -67,8 +70,9 @@ def _check_length(msg: Any, name: str, expected: int, per: str) -> None:
 def features_from_msg(msg: Any) -> FrameFeatures:
     """Decode a ``PatchFeatures`` message (views on the payload where possible): the frame's
     :class:`~pipeline.features.frame.FrameFeatures` without pixel feature images (``color``, ``texture`` None),
-    coverage 0, with the grid, patch features, ``camera_to_world``, (ground patches) the cell centres and the left
-    ``camera_info`` (None when the message carries none: size 0, or written before the field).
+    coverage 0, with the grid, patch features (``patch_texture`` None when the message has no ``texture_names``: the
+    texture stage sends them), ``camera_to_world``, (ground patches) the cell centres and the left ``camera_info``
+    (None when the message carries none: size 0, or written before the field).
 
     Raises
     ------
@@ -78,7 +82,8 @@ def features_from_msg(msg: Any) -> FrameFeatures:
     n = int(msg.n_patches)
     _check_length(msg, "cells", 2 * n, "2 per patch")
     _check_length(msg, "pixel_counts", n, "1 per patch")
-    _check_length(msg, "texture_means", 3 * n, "3 per patch")
+    texture = len(msg.texture_names) > 0
+    _check_length(msg, "texture_means", 3 * n if texture else 0, "3 per patch" if texture else "no texture_names")
     width_r = len(msg.range_names) or 3
     _check_length(msg, "range_features", width_r * n, f"{width_r} per patch (range_names)")
     if n and (len(msg.color_means) == 0 or len(msg.color_means) % n):
@@ -116,7 +121,7 @@ def features_from_msg(msg: Any) -> FrameFeatures:
         color=None,
         texture=None,
         patch_color=np.asarray(msg.color_means, dtype=np.float64).reshape(n, width_c),
-        patch_texture=np.asarray(msg.texture_means, dtype=np.float64).reshape(n, 3),
+        patch_texture=np.asarray(msg.texture_means, dtype=np.float64).reshape(n, 3) if texture else None,
         patch_range=np.asarray(msg.range_features, dtype=np.float64).reshape(n, width_r),
         has_range=bool(msg.has_range),
         coverage=0.0,
@@ -126,6 +131,31 @@ def features_from_msg(msg: Any) -> FrameFeatures:
         camera_to_world=camera_to_world,
         camera_info=info if info is not None and info.width and info.height else None,
     )
+
+
+def with_texture_means(f: FrameFeatures, texture: PatchClassesData) -> FrameFeatures:
+    """``f`` with the texture stage's patch means (``texture.feature_means``, Eq. 23) as ``patch_texture``, where the
+    features stage left them out (``f.patch_texture`` None); unchanged when ``f`` has its own.
+
+    Raises
+    ------
+    ValueError
+        When neither has texture means (the texture stage's message carries none) or their patch counts differ.
+    """
+    if f.patch_texture is not None:
+        return f
+    means = texture.feature_means
+    if means is None or texture.feature_names != TEXTURE_NAMES:
+        raise ValueError(
+            f"frame {f.sequence}: no texture means in {T.FEATURES} nor in the texture stage's PatchClasses "
+            f"(feature_names {list(texture.feature_names)})"
+        )
+    if means.shape[0] != f.grid.n_patches:
+        raise ValueError(
+            f"frame {f.sequence}: the texture stage's PatchClasses have {means.shape[0]} patches, {T.FEATURES} "
+            f"{f.grid.n_patches} (field feature_means)"
+        )
+    return replace(f, patch_texture=means)
 
 
 def classes_msg(
@@ -141,10 +171,14 @@ def classes_msg(
     frame_id: str = "odom",
     model_version: int = 0,
     abstained: str = "",
+    feature_names: tuple[str, ...] = (),
+    feature_means: np.ndarray | None = None,
 ) -> Any:
     """A ``PatchClasses`` message: one method's patch posteriors, ML labels (255 where none) and P(y_t);
     ``model_version``: the learned model's version that classified them (0: fixed trained models); ``abstained``:
-    ``"<reason>: <detail>"`` when the method did not judge the frame (see :func:`abstained_msg`)."""
+    ``"<reason>: <detail>"`` when the method did not judge the frame (see :func:`abstained_msg`);
+    ``feature_means`` (n, len(``feature_names``)): the modality's pixel features averaged over each patch (the
+    texture stage's HDV means), empty when None."""
     n = features.grid.n_patches
     post = np.asarray(posteriors, dtype=np.float32)
     labels = np.full(n, 255, dtype=np.uint8)
@@ -176,7 +210,19 @@ def classes_msg(
         missing=np.zeros(n, np.uint8) if missing is None else np.asarray(missing, dtype=np.uint8),
         model_version=int(model_version),
         abstained=abstained,
+        feature_names=list(feature_names),
+        feature_means=_feature_means(feature_means, n, len(feature_names)),
     )
+
+
+def _feature_means(means: np.ndarray | None, n: int, width: int) -> np.ndarray:
+    """``PatchClasses.feature_means``: (n, width) float32 flattened, or empty (None, no names)."""
+    if means is None or width == 0:
+        return np.zeros(0, np.float32)
+    means = np.asarray(means, dtype=np.float32)
+    if means.shape != (n, width):
+        raise ValueError(f"feature_means must be ({n}, {width}) for {n} patches and {width} names, got {means.shape}")
+    return means.ravel()
 
 
 def abstained_msg(
@@ -231,6 +277,8 @@ class PatchClassesData:
     cell_size: float
     model_version: int = 0
     abstained: str = ""
+    feature_names: tuple[str, ...] = ()
+    feature_means: np.ndarray | None = None  # (n, len(feature_names)) float64; None when the message has none
 
 
 POSTERIOR_SUM_TOLERANCE = 1e-3
@@ -284,6 +332,9 @@ def classes_from_msg(msg: Any) -> PatchClassesData:
     _check_length(msg, "labels", n, "1 per patch")
     _check_length(msg, "confidence", n, "1 per patch")
     _check_length(msg, "missing", n, "1 per patch")
+    feature_names = tuple(getattr(msg, "feature_names", ()))  # results recorded before the field have none
+    if feature_names:
+        _check_length(msg, "feature_means", n * len(feature_names), f"{len(feature_names)} per patch (feature_names)")
     posteriors = np.asarray(msg.posteriors, dtype=np.float64).reshape(n, k)
     return PatchClassesData(
         sequence=int(msg.sequence),
@@ -301,6 +352,10 @@ def classes_from_msg(msg: Any) -> PatchClassesData:
         cell_size=float(msg.cell_size),
         model_version=int(msg.model_version),
         abstained=str(getattr(msg, "abstained", "")),  # results recorded before the field read as judged
+        feature_names=feature_names,
+        feature_means=(
+            np.asarray(msg.feature_means, dtype=np.float64).reshape(n, len(feature_names)) if feature_names else None
+        ),
     )
 
 

@@ -1,7 +1,9 @@
 """``classify`` service: one low-level classifier (``--modality color|texture|range|block``) on each frame's patches.
 
 Color and texture are pixel-wise (§2.3, §2.4): their pixel features are computed here from the left image (cheaper
-than shipping a float image) and their posteriors averaged over the frame's patches (Eq. 17). Range is patch-wise
+than shipping a float image) and their posteriors averaged over the frame's patches (Eq. 17). The texture stage also
+sends its HDV features' patch means (Eq. 23, ``PatchClasses.feature_means``): in a stream with a texture classifier
+no other stage computes the texture features. Range is patch-wise
 (§2.5) on the range features of ``PatchFeatures``. Block (when the models hold a block classifier) classifies the
 left image's 16 px blocks into the fused classes and averages them over the patches. Output: ``PatchClasses`` on
 ``terrain/class/<modality>`` and, for color and texture, the pixel-wise ``ClassImage`` on
@@ -25,6 +27,8 @@ from pipeline.classes import BLOCK, STREAM_MODALITIES
 from pipeline.classify.terrain_models import TerrainModels
 from pipeline.features.color import color_features, intensity
 from pipeline.features.frame import FeatureConfig, FrameFeatures
+from pipeline.features.patches import patch_mean
+from pipeline.features.texture import FEATURE_NAMES as TEXTURE_NAMES
 from pipeline.features.texture import texture_features
 from schemas import codec
 from schemas import topics as T
@@ -153,6 +157,8 @@ class ClassifyNode(Node):
         image_topic = T.CLASS_IMAGE.get(self.modality)
         wanted = image_topic is not None and self.listened(image_topic)  # the pixel image only for its listeners
         post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride, pixels=wanted)
+        # the texture stage's HDV patch means (Eq. 23): data fusion and the learner take them from here
+        means = patch_mean(f.texture, data.grid) if self.modality == "texture" else None
         yield out(
             T.CLASS[self.modality],
             classes_msg(
@@ -162,6 +168,8 @@ class ClassifyNode(Node):
                 posteriors=post,
                 confidence=conf,
                 source_time=t,
+                feature_names=TEXTURE_NAMES if means is not None else (),
+                feature_means=means,
             ),
             seq,
             t,

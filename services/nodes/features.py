@@ -120,6 +120,9 @@ class FeaturesNode(Node):
     policy: InitVar[FramePolicy | None] = None
     publish_clouds: bool = True
     bundle: BundleInfo | None = None  # what the models were trained on: a frame unlike it is named once
+    #: Whether this stage computes the texture patch means (Eq. 23); False when the stream runs a texture classifier,
+    #: which computes the HDV pixel features anyway and sends their means (``PatchClasses.feature_means``)
+    texture_means: bool = True
 
     name = "features"
     inputs = (*LEFT, *RIGHT, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF, T.TF_STATIC)
@@ -249,7 +252,7 @@ class FeaturesNode(Node):
         """The frame's ``PatchFeatures`` and, when listened to, its disparity and point cloud."""
         frame, t = assembled.frame, assembled.source_time
         self._check_training_input(frame)
-        f = extract_features(frame, self.config)
+        f = extract_features(frame, self.config, texture=self.texture_means)
         seq, stamp = frame.sequence, frame.stamp_ns
         if f.grid.n_patches == 0:  # a tiny or blank image, no valid disparity: nothing to classify, said so
             h, w = frame.left.shape[:2]

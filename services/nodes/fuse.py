@@ -1,7 +1,7 @@
 """``fuse`` service: Bayesian, meta-classifier and data fusion (``--method``, one or several) of each frame's patches.
 
 Waits for every modality the models have (``terrain/class/<m>``) and the frame's ``PatchFeatures`` (data fusion's
-features, Eq. 22-24), then publishes ``PatchClasses`` on ``terrain/fused/<method>`` with the posteriors, ML labels,
+features, Eq. 22-24; the texture means come with the texture stage's classes), then publishes ``PatchClasses`` on ``terrain/fused/<method>`` with the posteriors, ML labels,
 P(y_t) (Eq. 34) and the bitmask of modalities that dropped out per patch. A modality that abstained from the frame
 (``PatchClasses.abstained``) drops out as one without data; when every modality abstained, so does every method.
 """
@@ -16,7 +16,13 @@ import numpy as np
 from pipeline.classes import FUSION_METHODS
 from pipeline.classify.terrain_models import TerrainModels
 from schemas import topics as T
-from services.io.messages import abstained_msg, checked_classes_from_msg, classes_msg, features_from_msg
+from services.io.messages import (
+    abstained_msg,
+    checked_classes_from_msg,
+    classes_msg,
+    features_from_msg,
+    with_texture_means,
+)
 from services.nodes.warm import warm_features
 from services.runtime.node import Envelope, FrameGather, Node, out
 
@@ -101,6 +107,8 @@ class FuseNode(Node):
         # fusion use the model of the modalities present (data fusion without its patch features too)
         posts = {m: c.posteriors for m, c in judged.items()}
         confs = {m: c.confidence for m, c in judged.items()}
+        if "texture" in judged:  # the texture means come with the texture stage's classes
+            data = with_texture_means(data, judged["texture"])
         features = {m: (None if m in abstained else block) for m, block in data.patch_blocks().items()}
         for method in self.methods:
             post, conf, missing = self.models.fuse(method, posts, confs, features, data.grid.n_patches)

@@ -1,7 +1,8 @@
 """``learn`` service: near-to-far learning (thesis §5.2), the wheels teaching the cameras the terrain ahead.
 
 For every features frame, in sequence order, the learner (:class:`~pipeline.proprio.online.NearToFarLearner`)
-takes in the frame's patches (mean colour and texture per ground cell), then every wheel window that ended at or
+takes in the frame's patches (mean colour and texture per ground cell; the texture means come with the texture
+stage's classes when the stream runs one), then every wheel window that ended at or
 before the frame's stamp: each wheel leg's IMU (``wheels/<wheel>/imu``, gravity removed) and its sinkage and speed
 (``wheels/<wheel>/state``) are cut into 1 s windows (:class:`~pipeline.proprio.windows.WheelWindows`), classified
 by the Brooks-Iagnemma vibration classifier (trained at start on a synthetic drive,
@@ -37,11 +38,17 @@ from pipeline.proprio.windows import VibrationWindow, WheelWindows
 from schemas import topics as T
 from schemas.errors import DecodeError
 from schemas.imu import imu_linear_acceleration, wheel_state_values
-from services.io.messages import ModelVersionData, features_from_msg, model_version_msg
+from services.io.messages import (
+    ModelVersionData,
+    classes_from_msg,
+    features_from_msg,
+    model_version_msg,
+    with_texture_means,
+)
 from services.io.poses import OK, RoverPoses
 from services.nodes.learned import frame_patch_features
 from services.runtime.config import LearnSection
-from services.runtime.node import Envelope, Node, SeenSequences, out, wrong_type
+from services.runtime.node import Envelope, FrameGather, Node, SeenSequences, out, wrong_type
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +95,7 @@ class _Waiting:
     env: Envelope
     stamp_ns: int
     since: float  # monotonic arrival
+    texture: Envelope | None = None  # the texture stage's classes, with the texture means (``texture_classes``)
 
 
 @dataclass
@@ -97,13 +105,16 @@ class LearnNode(Node):
     class_names: tuple[str, ...]
     config: LearnSection
     wheel_classifier: VibrationClassifier
+    #: Whether the texture means come with the texture stage's classes (:func:`~services.nodes.stages.texture_stage_runs`)
+    texture_classes: bool = False
     name = "learn"
 
     def __post_init__(self) -> None:
         super().__init__()
         self.imu_topics = {T.WHEEL_IMU[w]: w for w in self.config.wheels}
         self.state_topics = {T.WHEEL_STATE[w]: w for w in self.config.wheels}
-        self.inputs = (T.FEATURES, T.ODOM, T.TF, T.TF_STATIC, *self.imu_topics, *self.state_topics)
+        frame_inputs = (T.FEATURES, T.CLASS["texture"]) if self.texture_classes else (T.FEATURES,)
+        self.inputs = (*frame_inputs, T.ODOM, T.TF, T.TF_STATIC, *self.imu_topics, *self.state_topics)
         self.unclocked_topics = self.sampled_topics = frozenset((*self.imu_topics, *self.state_topics))
         self._samples: deque[_Sample] = deque()  # appended by take_sample in zenoh's thread
         self._held: list[_Sample] = []  # samples of one source session after the frames' (its frames to come)
@@ -118,6 +129,7 @@ class LearnNode(Node):
         self.waiting: dict[int, _Waiting] = {}
         self.done = SeenSequences()
         self.last_update_ns: int | None = None
+        self.frames = FrameGather(self.stats)  # a frame's features (and texture classes) until both are in
 
     def new_source(self) -> None:
         """A new source session: a new learner (what was learned belongs to the old run)."""
@@ -126,12 +138,8 @@ class LearnNode(Node):
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """File one input; the ``ModelVersion`` of every frame it lets through."""
         topic = env.topic
-        if topic == T.FEATURES:
-            f = env.parsed(features_from_msg)
-            if env.sequence in self.done or env.sequence in self.waiting:
-                self.stats.duplicates += 1
-                return []
-            self.waiting[env.sequence] = _Waiting(env, f.stamp_ns, time.monotonic())
+        if topic == T.FEATURES or topic == T.CLASS["texture"]:
+            self._gather(env)
         elif topic in self.sampled_topics:  # behind zenoh these come to take_sample directly
             if wrong := wrong_type(env):
                 raise DecodeError(wrong, schema=env.typename, topic=topic)
@@ -143,6 +151,21 @@ class LearnNode(Node):
         elif topic == T.TF_STATIC:
             self.poses.add_tf_static(env.decode(), topic)
         return self._release()
+
+    def _gather(self, env: Envelope) -> None:
+        """File a frame's features (and texture classes); a complete frame waits for the wheels."""
+        if env.topic == T.FEATURES:
+            env.parsed(features_from_msg)
+        else:
+            env.parsed(classes_from_msg)
+        if env.sequence in self.done or env.sequence in self.waiting:
+            self.stats.duplicates += 1
+            return
+        frame = self.frames.add(env, env.topic, 2 if self.texture_classes else 1)
+        if frame is not None:
+            feats = frame[T.FEATURES]
+            stamp_ns = feats.parsed(features_from_msg).stamp_ns
+            self.waiting[env.sequence] = _Waiting(feats, stamp_ns, time.monotonic(), frame.get(T.CLASS["texture"]))
 
     def take_sample(self, topic: str, data: bytes, source: int) -> bool:
         """A wheel's IMU or state from its bytes (:mod:`schemas.imu`, no decode; zenoh's thread behind the bus),
@@ -217,14 +240,16 @@ class LearnNode(Node):
                     )
             del self.waiting[seq]
             self.done.add(seq)
-            outputs.append(self._take(w.env))
+            outputs.append(self._take(w.env, w.texture))
         if not self.waiting:
             self._wanted_ns = None
         return outputs
 
-    def _take(self, env: Envelope) -> Envelope:
+    def _take(self, env: Envelope, texture: Envelope | None = None) -> Envelope:
         """Take one frame in: its patches, the wheel windows up to its stamp, an update when one is due."""
         f = env.parsed(features_from_msg)
+        if texture is not None:
+            f = with_texture_means(f, texture.parsed(classes_from_msg))
         if f.grid.kind == "ground":  # image blocks (a mono camera) have no cells a wheel could cross
             self.learner.observe(f.grid.cells, frame_patch_features(f))
         cells, classes, confidence = self._wheel_labels(f.stamp_ns, f.grid.cell_size)

@@ -3,7 +3,8 @@ version that frame made.
 
 It waits for the frame's ``ModelVersion`` (``terrain/learn/model``), swaps the head in when the version changed (no
 restart) and records the version in the frame's ``PatchClasses`` (``terrain/class/learned``, ``model_version``);
-before the first version every patch is unknown. It loads no scikit-learn (the head is a softmax in NumPy).
+before the first version every patch is unknown. Its features are the patches' mean colour and texture; the texture
+means come with the texture stage's classes (``terrain/class/texture``) when the stream runs one. It loads no scikit-learn (the head is a softmax in NumPy).
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ import numpy as np
 from pipeline.features.frame import FrameFeatures
 from pipeline.proprio.online import NearToFarLearner
 from schemas import topics as T
-from services.io.messages import classes_msg, features_from_msg, model_version_from_msg
+from services.io.messages import (
+    classes_from_msg,
+    classes_msg,
+    features_from_msg,
+    model_version_from_msg,
+    with_texture_means,
+)
 from services.runtime.node import Envelope, FrameGather, Node, out
 
 
@@ -30,12 +37,14 @@ class LearnedClassifyNode(Node):
     """The learned head on each frame's patches, with the version that frame made (module docstring)."""
 
     class_names: tuple[str, ...]
+    #: Whether the texture means come with the texture stage's classes (:func:`~services.nodes.stages.texture_stage_runs`)
+    texture_classes: bool = False
     name = "classify_learned"
     ends_bad_frames = True
 
     def __post_init__(self) -> None:
         super().__init__()
-        self.inputs = (T.FEATURES, T.LEARN_MODEL)
+        self.inputs = (T.FEATURES, T.LEARN_MODEL, *((T.CLASS["texture"],) if self.texture_classes else ()))
         self.outputs = (T.CLASS_LEARNED,)
         self.frames = FrameGather(self.stats)
         self.head: NearToFarLearner | None = None
@@ -46,10 +55,13 @@ class LearnedClassifyNode(Node):
         self.head = None
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
-        """Gather a frame's features and model version; classify once both are there."""
+        """Gather a frame's features, model version (and texture classes); classify once all are there."""
         if env.topic == T.FEATURES:
             env.parsed(features_from_msg)
             slot = "features"
+        elif env.topic != T.LEARN_MODEL:
+            env.parsed(classes_from_msg)
+            slot = "texture"
         else:
             model = env.parsed(model_version_from_msg)
             if model.class_names != self.class_names:
@@ -57,11 +69,13 @@ class LearnedClassifyNode(Node):
                     f"{T.LEARN_MODEL}: classes {list(model.class_names)}, the stream's are {list(self.class_names)}"
                 )
             slot = "model"
-        frame = self.frames.add(env, slot, 2)
-        return [] if frame is None else [self._classify(frame["features"], frame["model"])]
+        frame = self.frames.add(env, slot, len(self.inputs))
+        return [] if frame is None else [self._classify(frame["features"], frame["model"], frame.get("texture"))]
 
-    def _classify(self, feats_env: Envelope, model_env: Envelope) -> Envelope:
+    def _classify(self, feats_env: Envelope, model_env: Envelope, texture_env: Envelope | None) -> Envelope:
         f = feats_env.parsed(features_from_msg)
+        if texture_env is not None:
+            f = with_texture_means(f, texture_env.parsed(classes_from_msg))
         model = model_env.parsed(model_version_from_msg)
         if model.state is None:
             self.head = None

@@ -44,7 +44,12 @@ def build_node(
         from services.nodes.features import FeaturesNode, serving_policy
 
         feature_config = info.feature_config() if info else models.feature_config
-        return FeaturesNode(feature_config, policy=serving_policy(config.features), bundle=info)
+        return FeaturesNode(
+            feature_config,
+            policy=serving_policy(config.features),
+            bundle=info,
+            texture_means=not texture_stage_runs(models),
+        )
     if name == "classify":
         from services.nodes.classify import ClassifyNode
 
@@ -65,17 +70,32 @@ def build_node(
     raise ValueError(f"unknown stage {name!r}; stages are {', '.join(STAGES)}")
 
 
+def texture_stage_runs(models: TerrainModels | BundleInfo) -> bool:
+    """Whether the stream runs a texture classifier: its stage then computes the HDV features and sends their patch
+    means (``PatchClasses.feature_means`` on ``terrain/class/texture``), and the features stage leaves them out;
+    data fusion, the learner and its head take them from there. Every stage of a stream loads the same bundle, so
+    they agree."""
+    modalities = models.modalities if isinstance(models, BundleInfo) else models.modalities_
+    return "texture" in modalities
+
+
 def _learning_node(name: str, config: PipelineConfig, models: TerrainModels | BundleInfo) -> Node:
     """The ``learn`` stage (:mod:`services.nodes.learn`) or the learned head's classifier
     (:mod:`services.nodes.learned`, no scikit-learn)."""
     class_names = (models if isinstance(models, BundleInfo) else BundleInfo.of(models)).class_names
+    texture_classes = texture_stage_runs(models)
     if name == "classify":
         from services.nodes.learned import LearnedClassifyNode
 
-        return LearnedClassifyNode(tuple(class_names))
+        return LearnedClassifyNode(tuple(class_names), texture_classes=texture_classes)
     from services.nodes.learn import LearnNode, train_wheel_classifier
 
-    return LearnNode(tuple(class_names), config.learn, train_wheel_classifier(tuple(class_names), config.learn))
+    return LearnNode(
+        tuple(class_names),
+        config.learn,
+        train_wheel_classifier(tuple(class_names), config.learn),
+        texture_classes=texture_classes,
+    )
 
 
 def learning_runs(config: PipelineConfig, class_names: Sequence[str]) -> bool:

@@ -10,8 +10,9 @@ import pytest
 
 from pipeline.proprio.online import NearToFarLearner
 from schemas import topics as T
-from services.io.bundles import read_bundle_info
-from services.io.messages import classes_from_msg, features_from_msg, model_version_from_msg
+from services.io.bundles import load_models, read_bundle_info
+from services.io.messages import classes_from_msg, features_from_msg, model_version_from_msg, with_texture_means
+from services.nodes.features import FeaturesNode, serving_policy
 from services.nodes.learn import UNSEEN
 from services.nodes.learned import LearnedClassifyNode, frame_patch_features
 from services.nodes.replay import recording_envelopes
@@ -26,18 +27,48 @@ FRAMES = 11
 WHEELS = {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
 
 
+TEXTURE = T.CLASS["texture"]
+FRAME = (T.FEATURES, TEXTURE)
+"""What the learner and its head take of a frame: its features and the texture stage's classes (the texture means)."""
+
+
 @pytest.fixture(scope="module")
 def stream():
-    """The first frames' envelopes in replay order, with the features stage's outputs after each frame's inputs."""
+    """The first frames' envelopes in replay order, with the features and texture stages' outputs after each frame's
+    inputs."""
     config = PipelineConfig()
     info = read_bundle_info(config.models)
     features = build_node("features", config, info)
+    texture = build_node("classify", config, load_models(config.models), modality="texture")
     envelopes = []
     for frame in list(recording_envelopes(BEACH))[:FRAMES]:
         envelopes += frame
         taken = [e for e in frame if e.topic in features.inputs]
-        envelopes += [e for e in collect(features, taken) if e.topic == T.FEATURES]
+        made = [e for e in collect(features, taken) if e.topic == T.FEATURES]
+        envelopes += made
+        envelopes += [
+            e for e in collect(texture, [*made, *(e for e in frame if e.topic in texture.inputs)]) if e.topic == TEXTURE
+        ]
     return config, info, envelopes
+
+
+def test_the_learner_takes_the_texture_means_from_the_texture_stage(stream):
+    """The features stage leaves the texture to the texture stage (the stream runs one); the means it sends are the
+    HDV features of the frame's left image averaged over its patches, as the features stage computes them alone."""
+    config, info, envelopes = stream
+    assert build_node("learn", config, info).inputs[:2] == FRAME
+    feats = [e.parsed(features_from_msg) for e in envelopes if e.topic == T.FEATURES]
+    textures = [e.parsed(classes_from_msg) for e in envelopes if e.topic == TEXTURE]
+    assert len(feats) == len(textures) == FRAMES and all(f.patch_texture is None for f in feats)
+    alone = FeaturesNode(info.feature_config(), policy=serving_policy(config.features), publish_clouds=False)
+    own = [
+        e.parsed(features_from_msg)
+        for e in collect(alone, [e for e in envelopes if e.topic in alone.inputs])
+        if e.topic == T.FEATURES
+    ]
+    for f, c, o in zip(feats, textures, own, strict=True):
+        assert c.feature_names == ("H", "D", "V")
+        np.testing.assert_array_equal(with_texture_means(f, c).patch_texture, o.patch_texture)
 
 
 def _models(config, info, envelopes):
@@ -68,9 +99,9 @@ def test_the_models_do_not_depend_on_arrival_order(stream):
     assert in_order[-1].n_labelled == learn.learner.n_labelled == len(labelled) > 0  # the labels published
     assert sum((m.labelled_classes != UNSEEN).sum() for m in in_order) > 0
     assert in_order[0].labelled_cells.shape == (0, 2)  # no window has ended at the first frame
-    features = [e for e in envelopes if e.topic == T.FEATURES]
+    features = [e for e in envelopes if e.topic in FRAME]
     wheels = [e for e in envelopes if e.topic in WHEELS]
-    rest = [e for e in envelopes if e.topic not in WHEELS and e.topic != T.FEATURES]
+    rest = [e for e in envelopes if e.topic not in WHEELS and e.topic not in FRAME]
     # every frame's features before any wheel sample: each frame waits until every wheel has passed its stamp
     late_wheels, _ = _models(config, info, rest + features + wheels)
     # the wheels long ahead of the cameras: each frame takes only the windows ended by its stamp
@@ -84,18 +115,20 @@ def test_the_head_is_swapped_in_per_frame_and_its_version_recorded(stream):
     config, info, envelopes = stream
     models = collect(build_node("learn", config, info), envelopes)
     features = [e for e in envelopes if e.topic == T.FEATURES]
+    textures = [e for e in envelopes if e.topic == TEXTURE]
     node = build_node("classify", config, info, modality=T.LEARNED)
     assert isinstance(node, LearnedClassifyNode)
-    out = collect(node, [*reversed(models), *features])  # the models first: gathered by frame all the same
+    out = collect(node, [*reversed(models), *textures, *features])  # the models first: gathered by frame all the same
     assert [e.topic for e in out] == [T.CLASS_LEARNED] * FRAMES
-    for env, model_env, feats in zip(out, models, features, strict=True):
+    for env, model_env, feats, texture in zip(out, models, features, textures, strict=True):
         c, m = env.parsed(classes_from_msg), model_env.parsed(model_version_from_msg)
         assert c.model_version == m.version and c.method == T.LEARNED
         if m.state is None:  # no model yet: every patch unknown, nothing scored as if valid
             assert (c.labels == 255).all() and np.isnan(c.posteriors).all()
             continue
         head = NearToFarLearner.head_from_state(m.state)
-        expected = head.predict_proba(frame_patch_features(feats.parsed(features_from_msg)))
+        f = with_texture_means(feats.parsed(features_from_msg), texture.parsed(classes_from_msg))
+        expected = head.predict_proba(frame_patch_features(f))
         np.testing.assert_allclose(c.posteriors, expected, atol=1e-6)
         np.testing.assert_array_equal(c.labels, expected.argmax(axis=1))
     assert node.head.version == models[-1].parsed(model_version_from_msg).version
@@ -163,8 +196,8 @@ def test_a_new_runs_wheels_that_come_while_the_old_runs_frame_waits_are_held_for
     learn = build_node("learn", replace(config, learn=replace(config.learn, max_wait_s=600.0)), info)
     learn.gate = SessionGate(quiet_s=0.0)
     inputs = [e for e in envelopes if e.topic in learn.inputs]
-    first = next(e for e in inputs if e.topic == T.FEATURES)
-    assert learn.admit(replace(first, source=7)) and not list(learn.handle(replace(first, source=7)))  # it waits
+    for first in (next(e for e in inputs if e.topic == topic) for topic in FRAME):
+        assert learn.admit(replace(first, source=7)) and not list(learn.handle(replace(first, source=7)))  # it waits
     for e in (e for e in inputs if e.topic in learn.sampled_topics):
         if learn.take_sample(e.topic, e.encode(), 9):  # the new run's wheels, before any frame of it
             assert not list(learn.idle())

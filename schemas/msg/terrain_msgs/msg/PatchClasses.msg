@@ -46,3 +46,9 @@ uint32 model_version
 # confidence for every patch; fusion drops it as it drops a modality without data (Eq. 18), and a fusion method
 # abstains only when every modality did.
 string abstained
+# names of the columns of `feature_means` (e.g. H, D, V); empty when the message carries none
+string[] feature_names
+# (n, len(feature_names)) the modality's pixel features averaged over each patch (Eq. 22-23), float32: the stage that
+# computes a modality's pixel features anyway publishes their patch means here (the texture stage its HDV means, for
+# data fusion and the near-to-far learner), so no other stage computes them again; empty otherwise
+float32[] feature_means

@@ -36,7 +36,8 @@ float32[] range_features
 string[] color_names
 # (n, len(color_names)) mean color per patch (Eq. 22), intensity in [0, 1]
 float32[] color_means
-# names of the texture features (e.g. h, d, v)
+# names of the texture features (e.g. H, D, V); empty when the texture stage sends the texture means instead (its
+# PatchClasses.feature_means: a stream that runs a texture classifier computes the HDV features there only)
 string[] texture_names
 # (n, len(texture_names)) mean texture features per patch (Eq. 23)
 float32[] texture_means
