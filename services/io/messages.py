@@ -47,10 +47,15 @@ def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom"
         color_names=[f"band{i}" for i in range(f.patch_color.shape[1])],
         color_means=f.patch_color.astype(np.float32).ravel(),
         texture_names=[] if f.patch_texture is None else list(TEXTURE_NAMES),
-        texture_means=np.zeros(0, np.float32) if f.patch_texture is None else f.patch_texture.astype(np.float32).ravel(),
+        texture_means=_flat_float32(f.patch_texture),
         patch_ids=_patch_ids_msg(f.grid.ids, f.grid.n_patches, stamp_ns=f.stamp_ns, frame_id=frame_id),
         camera_info=codec.make("sensor_msgs/msg/CameraInfo") if camera_info is None else camera_info,
     )
+
+
+def _flat_float32(values: np.ndarray | None) -> np.ndarray:
+    """(n, c) values as the flat float32 of a message field; empty for None."""
+    return np.zeros(0, np.float32) if values is None else values.astype(np.float32).ravel()
 
 
 def _patch_ids_msg(ids: np.ndarray, n_patches: int, *, stamp_ns: int, frame_id: str) -> Any:

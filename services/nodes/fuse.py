@@ -1,8 +1,9 @@
 """``fuse`` service: Bayesian, meta-classifier and data fusion (``--method``, one or several) of each frame's patches.
 
 Waits for every modality the models have (``terrain/class/<m>``) and the frame's ``PatchFeatures`` (data fusion's
-features, Eq. 22-24; the texture means come with the texture stage's classes), then publishes ``PatchClasses`` on ``terrain/fused/<method>`` with the posteriors, ML labels,
-P(y_t) (Eq. 34) and the bitmask of modalities that dropped out per patch. A modality that abstained from the frame
+features, Eq. 22-24; the texture means come with the texture stage's classes), then publishes ``PatchClasses`` on
+``terrain/fused/<method>`` with the posteriors, ML labels, P(y_t) (Eq. 34) and the bitmask of modalities that dropped
+out per patch. A modality that abstained from the frame
 (``PatchClasses.abstained``) drops out as one without data; when every modality abstained, so does every method.
 """
 

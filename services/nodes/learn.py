@@ -105,7 +105,8 @@ class LearnNode(Node):
     class_names: tuple[str, ...]
     config: LearnSection
     wheel_classifier: VibrationClassifier
-    #: Whether the texture means come with the texture stage's classes (:func:`~services.nodes.stages.texture_stage_runs`)
+    #: Whether the texture means come with the texture stage's classes
+    #: (:func:`~services.nodes.stages.texture_stage_runs`)
     texture_classes: bool = False
     name = "learn"
 

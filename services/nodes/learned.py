@@ -4,7 +4,8 @@ version that frame made.
 It waits for the frame's ``ModelVersion`` (``terrain/learn/model``), swaps the head in when the version changed (no
 restart) and records the version in the frame's ``PatchClasses`` (``terrain/class/learned``, ``model_version``);
 before the first version every patch is unknown. Its features are the patches' mean colour and texture; the texture
-means come with the texture stage's classes (``terrain/class/texture``) when the stream runs one. It loads no scikit-learn (the head is a softmax in NumPy).
+means come with the texture stage's classes (``terrain/class/texture``) when the stream runs one. It loads no
+scikit-learn (the head is a softmax in NumPy).
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ class LearnedClassifyNode(Node):
     """The learned head on each frame's patches, with the version that frame made (module docstring)."""
 
     class_names: tuple[str, ...]
-    #: Whether the texture means come with the texture stage's classes (:func:`~services.nodes.stages.texture_stage_runs`)
+    #: Whether the texture means come with the texture stage's classes
+    #: (:func:`~services.nodes.stages.texture_stage_runs`)
     texture_classes: bool = False
     name = "classify_learned"
     ends_bad_frames = True
