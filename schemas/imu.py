@@ -26,18 +26,27 @@ __all__ = ["IMU_TYPE", "WHEEL_STATE_TYPE", "imu_linear_acceleration", "wheel_sta
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 WHEEL_STATE_TYPE = "rover_msgs/msg/WheelState"
-_ENDIAN = {b"\x00\x01": "<", b"\x00\x00": ">"}  # CDR_LE, CDR_BE
 _DOUBLES_BEFORE = 4 + 9 + 3 + 9  # orientation, its covariance, angular velocity, its covariance
 _SIZE_AFTER = 8 * (_DOUBLES_BEFORE + 3 + 9)
+# per CDR encapsulation (LE, BE): the header's (sec, nanosec, frame_id length), an Imu's linear acceleration, a
+# WheelState's two floats; compiled once (a format string per call cost a third of the read)
+_STRUCTS = {
+    key: (struct.Struct(e + "iII"), struct.Struct(e + "3d"), struct.Struct(e + "2f"))
+    for key, e in ((b"\x00\x01", "<"), (b"\x00\x00", ">"))
+}
 
 
-def _header(data: bytes | bytearray | memoryview, schema: str, topic: str) -> tuple[str, int, int]:
-    """(struct byte order, stamp ns, frame_id length with its NUL) of a CDR message that starts with a Header."""
-    endian = _ENDIAN.get(bytes(data[:2]))
-    if endian is None or len(data) < 16:
+def _header(
+    data: bytes | bytearray | memoryview, schema: str, topic: str
+) -> tuple[tuple[struct.Struct, struct.Struct, struct.Struct], int, int]:
+    """(the byte order's structs, stamp ns, frame_id length with its NUL) of a CDR message that starts with a
+    Header."""
+    head = data[:2]
+    structs = _STRUCTS.get(head if type(head) is bytes else bytes(head))
+    if structs is None or len(data) < 16:
         raise DecodeError(f"not CDR ({len(data)} bytes)", schema=schema, topic=topic)
-    sec, nanosec, length = struct.unpack_from(endian + "iII", data, 4)
-    return endian, sec * 1_000_000_000 + nanosec, length
+    sec, nanosec, length = structs[0].unpack_from(data, 4)
+    return structs, sec * 1_000_000_000 + nanosec, length
 
 
 def imu_linear_acceleration(
@@ -50,14 +59,14 @@ def imu_linear_acceleration(
     DecodeError
         When the bytes are not an Imu's (unknown encapsulation, a frame_id running past the end, too short).
     """
-    endian, stamp_ns, length = _header(data, IMU_TYPE, topic)
+    structs, stamp_ns, length = _header(data, IMU_TYPE, topic)
     body = 12 + length  # the stamp, the string's length and its bytes, from the start of the body
     doubles = 4 + ((body + 7) & ~7)  # aligned to 8 within the body, which starts after the encapsulation
     if length == 0 or len(data) < doubles + _SIZE_AFTER:
         raise DecodeError(
             f"{len(data)} bytes cannot hold an Imu with a {length}-byte frame_id", schema=IMU_TYPE, topic=topic
         )
-    x, y, z = struct.unpack_from(endian + "3d", data, doubles + 8 * _DOUBLES_BEFORE)
+    x, y, z = structs[1].unpack_from(data, doubles + 8 * _DOUBLES_BEFORE)
     return stamp_ns, x, y, z
 
 
@@ -69,7 +78,7 @@ def wheel_state_values(data: bytes | bytearray | memoryview, *, topic: str = "")
     DecodeError
         When the bytes are not a WheelState's (unknown encapsulation, a frame_id running past the end, too short).
     """
-    endian, stamp_ns, length = _header(data, WHEEL_STATE_TYPE, topic)
+    structs, stamp_ns, length = _header(data, WHEEL_STATE_TYPE, topic)
     floats = 4 + ((12 + length + 3) & ~3)  # aligned to 4 within the body
     if length == 0 or len(data) < floats + 8:
         raise DecodeError(
@@ -77,5 +86,5 @@ def wheel_state_values(data: bytes | bytearray | memoryview, *, topic: str = "")
             schema=WHEEL_STATE_TYPE,
             topic=topic,
         )
-    sinkage, speed = struct.unpack_from(endian + "2f", data, floats)
+    sinkage, speed = structs[2].unpack_from(data, floats)
     return stamp_ns, sinkage, speed

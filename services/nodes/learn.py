@@ -73,7 +73,7 @@ def train_wheel_classifier(class_names: tuple[str, ...], config: LearnSection) -
 
 
 class _Sample(NamedTuple):
-    """One wheel message as :meth:`LearnNode.take_sample` read it."""
+    """One wheel message as :meth:`LearnNode.take_sample` read it (queued as a plain tuple of these fields)."""
 
     source: int
     wheel: str
@@ -105,7 +105,9 @@ class LearnNode(Node):
         self.state_topics = {T.WHEEL_STATE[w]: w for w in self.config.wheels}
         self.inputs = (T.FEATURES, T.ODOM, T.TF, T.TF_STATIC, *self.imu_topics, *self.state_topics)
         self.unclocked_topics = self.sampled_topics = frozenset((*self.imu_topics, *self.state_topics))
-        self._samples: deque[_Sample] = deque()  # appended by take_sample in zenoh's thread
+        # appended by take_sample (behind zenoh: the loop's thread, pulling the bus's channels), as plain tuples of
+        # _Sample's fields (a NamedTuple made per 100 Hz message cost as much as reading it)
+        self._samples: deque[tuple] = deque()
         self._held: list[_Sample] = []  # samples of one source session after the frames' (its frames to come)
         self._wanted_ns: int | None = None  # the stamp the oldest waiting frame waits for the wheels to pass
         self.outputs = (T.LEARN_MODEL,)
@@ -145,17 +147,18 @@ class LearnNode(Node):
         return self._release()
 
     def take_sample(self, topic: str, data: bytes, source: int) -> bool:
-        """A wheel's IMU or state from its bytes (:mod:`schemas.imu`, no decode; zenoh's thread behind the bus),
-        queued for the loop; True when it passes the stamp the oldest waiting frame waits for."""
+        """A wheel's IMU or state from its bytes (:mod:`schemas.imu`, no decode; behind the bus, pulled from its
+        channels between two inputs), queued for the next frame; True when it passes the stamp the oldest waiting
+        frame waits for."""
         return self._queue_sample(topic, data, source, counted=False)
 
     def _queue_sample(self, topic: str, data: bytes, source: int, *, counted: bool) -> bool:
         if (wheel := self.imu_topics.get(topic)) is not None:
             stamp_ns, _, _, vertical = imu_linear_acceleration(data, topic=topic)
-            self._samples.append(_Sample(source, wheel, stamp_ns, vertical - GRAVITY, None, counted))
+            self._samples.append((source, wheel, stamp_ns, vertical - GRAVITY, None, counted))
         else:
             stamp_ns, sinkage, speed = wheel_state_values(data, topic=topic)
-            self._samples.append(_Sample(source, self.state_topics[topic], stamp_ns, sinkage, speed, counted))
+            self._samples.append((source, self.state_topics[topic], stamp_ns, sinkage, speed, counted))
         wanted = self._wanted_ns
         return wanted is not None and stamp_ns >= wanted
 
@@ -167,19 +170,21 @@ class LearnNode(Node):
         if self._held and self._held[0].source == current:
             self._samples.extendleft(reversed(self._held))
         self._held = [h for h in self._held if h.source != current]
-        while self._samples:
-            sample = self._samples.popleft()
-            if not sample.counted:  # came straight from zenoh: an input the loop never saw
-                self.stats.received += 1
-            if sample.source and current and sample.source != current:
-                if self._held and self._held[0].source != sample.source:
+        samples, wheels, received = self._samples, self.wheels, 0
+        while samples:
+            source, wheel, stamp_ns, value, speed, counted = samples.popleft()  # a _Sample's fields
+            if not counted:  # came from take_sample: an input the loop never saw
+                received += 1
+            if source and current and source != current:
+                if self._held and self._held[0].source != source:
                     self._held = []  # one session ahead is held at most
                 if len(self._held) < MAX_HELD_SAMPLES:
-                    self._held.append(sample._replace(counted=True))
-            elif sample.speed is None:
-                self.wheels[sample.wheel].add_sample(sample.stamp_ns, sample.value)
+                    self._held.append(_Sample(source, wheel, stamp_ns, value, speed, True))
+            elif speed is None:
+                wheels[wheel].add_sample(stamp_ns, value)
             else:
-                self.wheels[sample.wheel].add_state(sample.stamp_ns, sample.value, sample.speed)
+                wheels[wheel].add_state(stamp_ns, value, speed)
+        self.stats.received += received
 
     def idle(self) -> Iterable[Envelope]:
         """Frames that waited longer than ``max_wait_s`` for the wheels go in with what came."""

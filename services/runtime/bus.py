@@ -24,7 +24,7 @@ import zenoh
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import SchemaError
-from services.runtime.node import Envelope, Node, run, starting_envelope, wrong_type
+from services.runtime.node import Envelope, Node, run, starting_envelope
 from services.runtime.process import configure_process
 from services.runtime.ros2 import Ros2Mirror
 from services.runtime.sessions import SessionGate
@@ -34,6 +34,13 @@ from services.runtime.supervisor import signal_ready
 log = logging.getLogger(__name__)
 
 _ATTACHMENT = struct.Struct("<QdI")  # sequence, source time, source session
+_SOURCE, _SOURCE_AT = struct.Struct("<I"), 16  # the source session alone
+SAMPLE_CAPACITY = 1 << 14
+"""Messages a sampled topic's channel holds (:meth:`Bus.subscribe_samples`): 2.5 s of the traverse's four wheels
+replayed at 15 frames/s (6,600 messages a second), ~6 MB of IMUs at the most."""
+POLL_S = 0.01
+"""Seconds between two pulls of the sampled topics' channels while no other input comes (a frame that waits for
+the wheels goes at most this late after they pass it)."""
 DIAGNOSTICS_PERIOD_S = 1.0
 IDLE_S = 0.2
 """Seconds without input after which a served node gets an idle turn (frames waiting for what never comes end)."""
@@ -136,7 +143,7 @@ def envelope_from_sample(sample: zenoh.Sample, namespace: str, remap: dict[str, 
     sequence, source_time, source = _ATTACHMENT.unpack_from(att)
     return Envelope(
         topic_of_key(str(sample.key_expr), namespace, remap),
-        att[_ATTACHMENT.size :].decode(),
+        att[_ATTACHMENT.size :].decode(errors="replace"),  # not UTF-8: a wrong type, counted bad by the node
         sequence,
         source_time,
         sample.payload.to_bytes(),
@@ -150,6 +157,19 @@ def topic_of_key(key: str, namespace: str, remap: dict[str, str] | None = None) 
     if remap and key in remap:
         return remap[key]
     return T.relative(key, namespace) if key not in T.GLOBAL_TOPICS else key
+
+
+@dataclass(frozen=True)
+class _Channel:
+    """One key's FIFO channel of :meth:`Bus.subscribe_samples`: its topic, the type names (attachment bytes) the
+    topic carries (None: any), the subscriber, and the node's ``take`` and ``admit``."""
+
+    topic: str
+    types: frozenset[bytes] | None
+    sub: zenoh.Subscriber
+    take: Callable[[str, bytes, int], bool]
+    admit: Callable[[Envelope], bool] | None
+    capacity: int
 
 
 def keys_of(topics: Sequence[str], namespace: str, remap: dict[str, str]) -> list[str]:
@@ -174,6 +194,7 @@ class Bus:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()  # the health thread publishes too
         self._subscribers: list = []
+        self._channels: list[_Channel] = []  # subscribe_samples's, in pull order
         self.dropped = 0
         self.closed = False
 
@@ -254,51 +275,64 @@ class Bus:
         self,
         topics: Sequence[str],
         take: Callable[[str, bytes, int], bool],
-        inbox: queue.Queue,
         *,
         admit: Callable[[Envelope], bool] | None = None,
+        capacity: int = SAMPLE_CAPACITY,
     ) -> None:
-        """Hand each message of ``topics`` to ``take(topic, bytes, source)`` in zenoh's thread (a node's
-        :meth:`~services.runtime.node.Node.take_sample`): ~10 us a message less than an envelope through the queue
-        and the loop. One ``take`` cannot read goes into ``inbox`` as an envelope (counted bad there, in order); a
-        True from ``take`` puts an idle turn (None) in ``inbox`` unless it is full (the loop is busy then anyway).
-        ``admit`` sees the envelope of a message whose source session is not the pinned one; a message whose type
-        (as its sender names it) is not one its topic carries goes to ``inbox`` too, never to ``take``."""
+        """Keep each message of ``topics`` in a zenoh FIFO channel (one per key, ``capacity`` messages) until
+        :meth:`pull_samples` hands it to ``take(topic, bytes, source)`` (a node's
+        :meth:`~services.runtime.node.Node.take_sample`) in the caller's thread, a batch at a time: zenoh's thread
+        runs no Python for them (a callable subscriber takes the GIL per message: ~9 us a message against ~2 to
+        drain a channel, ``scripts/wheel_intake.py``). Nothing is lost: a full channel blocks zenoh's receiving
+        thread until it is pulled (the router then holds what comes, and the publishers block: RELIABLE, BLOCK).
+        Channels are pulled in the order of ``topics``, each in arrival order."""
         ns, remap = self.options.namespace, self.options.remap
-        keys = keys_of(topics, ns, remap)
-        topics_of = {k: topic_of_key(k, ns, remap) for k in keys}
+        for topic in topics:
+            accepted = T.ACCEPTED_TYPES.get(topic)
+            types = None if accepted is None else frozenset(a.encode() for a in accepted)
+            for key in keys_of((topic,), ns, remap):
+                sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+                self._subscribers.append(sub)
+                self._channels.append(_Channel(topic, types, sub, take, admit, capacity))
 
-        def deliver(sample: zenoh.Sample) -> None:
-            key = str(sample.key_expr)
-            topic = topics_of.get(key) or topic_of_key(key, ns, remap)
-            att = sample.attachment.to_bytes() if sample.attachment is not None else b""
-            if len(att) < _ATTACHMENT.size:
-                log.warning("%s: sample without the terrain attachment (sequence, time, source, type)", key)
-                return
-            source = _ATTACHMENT.unpack_from(att)[2]
-            if admit is not None and not admit(Envelope(topic, "", 0, 0.0, None, source=source)):
-                return
-            try:
-                if wrong_type(Envelope(topic, att[_ATTACHMENT.size :].decode())) is not None:
-                    raise ValueError("a type its topic does not carry")
-                wake = take(topic, sample.payload.to_bytes(), source)
-            except (SchemaError, ValueError, UnicodeDecodeError):  # counted bad by the loop, in order
-                inbox.put(envelope_from_sample(sample, ns, remap))
-                return
-            if wake:
+    def pull_samples(self) -> tuple[list[Envelope], bool]:
+        """Hand what the channels of :meth:`subscribe_samples` hold to their ``take`` (at most a channel's capacity
+        each, so a pull ends however fast they fill). Returns the messages ``take`` could not read, as envelopes (to
+        be counted bad in order by the node's loop: bytes ``take`` raises on, a type the topic does not carry), and
+        whether a ``take`` asked for a turn (True: a frame it waits for can go). ``admit`` sees the envelope of a
+        message whose source session is not the pinned one (counted there, let go)."""
+        bad: list[Envelope] = []
+        wake = False
+        ns, remap = self.options.namespace, self.options.remap
+        for ch in self._channels:
+            recv, take, topic, types, admit = ch.sub.try_recv, ch.take, ch.topic, ch.types, ch.admit
+            for _ in range(ch.capacity):
+                sample = recv()
+                if sample is None:
+                    break
+                att = sample.attachment
+                att = att.to_bytes() if att is not None else b""
+                if len(att) < _ATTACHMENT.size:
+                    log.warning("%s: sample without the terrain attachment (sequence, time, source, type)", topic)
+                    continue
+                source = _SOURCE.unpack_from(att, _SOURCE_AT)[0]
+                if admit is not None and not admit(Envelope(topic, "", 0, 0.0, None, source=source)):
+                    continue
+                if types is not None and att[_ATTACHMENT.size :] not in types:
+                    bad.append(envelope_from_sample(sample, ns, remap))
+                    continue
                 try:
-                    inbox.put_nowait(None)
-                except queue.Full:
-                    pass
-
-        for key in keys:
-            self._subscribers.append(self.session.declare_subscriber(key, deliver))
+                    wake = take(topic, sample.payload.to_bytes(), source) or wake
+                except (SchemaError, ValueError):  # counted bad by the loop, in order
+                    bad.append(envelope_from_sample(sample, ns, remap))
+        return bad, wake
 
     def unsubscribe(self) -> None:
         """Undeclare every subscriber: nothing more arrives (what is queued stays)."""
         for s in self._subscribers:
             s.undeclare()
         self._subscribers.clear()
+        self._channels.clear()
 
     def close(self) -> None:
         """Undeclare and close the session (once: closing a closed bus does nothing)."""
@@ -314,10 +348,12 @@ class Bus:
 def _drain_queued(node: Node, bus: Bus, inbox: queue.Queue, *, limit_s: float = DRAIN_S) -> None:
     """At a stop, a sink handles what has arrived: subscribers undeclared, the queue run through to its end (for
     ``limit_s`` at most; what is left then is counted ``dropped.at_stop``)."""
+    bad, _ = bus.pull_samples()  # what the sampled topics' channels hold, before they go
     bus.unsubscribe()
     started, queued = time.monotonic(), inbox.qsize()
 
     def queued_envelopes() -> Iterator[Envelope]:
+        yield from bad
         while time.monotonic() - started < limit_s:
             try:
                 yield inbox.get_nowait()
@@ -353,19 +389,38 @@ def _prefilter(node: Node) -> Callable[[Envelope], bool] | None:
     return admit
 
 
-def _drain(inbox: queue.Queue, stop: threading.Event, idle_timeout: float | None) -> Iterator[Envelope | None]:
-    """What arrives, and None after each 0.2 s without input (the node's :meth:`~Node.idle` turn)."""
-    last = time.monotonic()
+def _drain(
+    inbox: queue.Queue,
+    stop: threading.Event,
+    idle_timeout: float | None,
+    pull: Callable[[], tuple[list[Envelope], bool]] | None = None,
+) -> Iterator[Envelope | None]:
+    """What arrives, and None after each 0.2 s without input (the node's :meth:`~Node.idle` turn). With sampled
+    topics (``pull``: :meth:`Bus.pull_samples`), their channels are pulled before each input is handed on and every
+    :data:`POLL_S` while none comes; what they could not read is handed on (to be counted bad), and a pull that
+    asks for a turn yields None at once."""
+    last = last_turn = time.monotonic()
+    wait = IDLE_S if pull is None else POLL_S
     while not stop.is_set():
         try:
-            env = inbox.get(timeout=IDLE_S)
+            env = inbox.get(timeout=wait)
         except queue.Empty:
-            if idle_timeout is not None and time.monotonic() - last > idle_timeout:
+            env = None
+        if pull is not None:
+            bad, wake = pull()
+            yield from bad
+            if wake:
+                last_turn = time.monotonic()
+                yield None
+        now = time.monotonic()
+        if env is not None:
+            last = last_turn = now
+            yield env
+        elif now - last_turn >= IDLE_S:
+            if idle_timeout is not None and now - last > idle_timeout:
                 return
+            last_turn = now
             yield None
-            continue
-        last = time.monotonic()
-        yield env
 
 
 def serve(
@@ -413,8 +468,10 @@ def _start(node: Node, bus: Bus, options: BusOptions, *, queue_size: int, drop_o
     node.gate = SessionGate(options.session)
     queued = tuple(t for t in node.inputs if t not in node.sampled_topics)
     bus.subscribe(queued, inbox, drop_oldest=drop_oldest, admit=_prefilter(node))
+    # pulled in the order of the node's inputs (the learner's IMUs before the states: a state that came before the
+    # last IMU taken is taken in the same pull)
     bus.subscribe_samples(
-        tuple(t for t in node.inputs if t in node.sampled_topics), node.take_sample, inbox, admit=_prefilter(node)
+        tuple(t for t in node.inputs if t in node.sampled_topics), node.take_sample, admit=_prefilter(node)
     )
     signal_ready()
     return inbox
@@ -444,7 +501,8 @@ def _serve(
     beat = threading.Thread(target=heartbeat, name=f"{node.name}-health", daemon=True)
     beat.start()
     try:
-        run(node, _drain(inbox, stop, idle_timeout), bus.publish, max_messages=max_messages)
+        pull = bus.pull_samples if node.sampled_topics else None
+        run(node, _drain(inbox, stop, idle_timeout, pull), bus.publish, max_messages=max_messages)
         if node.drains_on_stop:
             _drain_queued(node, bus, inbox)
     finally:

@@ -254,8 +254,10 @@ class Node:
     #: High-rate sensor inputs whose stamps do not move the data clock (a wheel's 100 Hz IMU: the frames' stamps
     #: bracket them, and reading each one's header stamp cost 5 us of the learner's ~20 us a message).
     unclocked_topics: frozenset[str] = frozenset()
-    #: Inputs of those that, behind zenoh, go straight from zenoh's thread to :meth:`take_sample` as bytes: no
-    #: envelope, no queue, no turn of the loop (a replay's wheels are ~440 messages a frame).
+    #: Inputs of those that, behind zenoh, wait in zenoh's own FIFO channels and reach :meth:`take_sample` as bytes
+    #: a batch at a time, from the loop's thread before each input and every 10 ms: no envelope, no queue, no turn
+    #: of the loop, no Python in zenoh's thread (a replay's wheels are ~440 messages a frame). They are pulled in
+    #: the order of :attr:`inputs`, each topic in arrival order.
     sampled_topics: frozenset[str] = frozenset()
 
     def __init__(self) -> None:
@@ -272,11 +274,12 @@ class Node:
         raise NotImplementedError
 
     def take_sample(self, topic: str, data: bytes, source: int) -> bool:
-        """Take one message of :attr:`sampled_topics` (its CDR bytes and source session), called from zenoh's thread
-        while :meth:`handle` may run: it may only hand the values on thread-safely (``deque.append``). Raises
-        ``SchemaError`` or ``ValueError`` for bytes it cannot read (the bus then queues the message as an envelope,
-        to be counted bad in order). Returns whether the loop should take an idle turn now (a frame it waits for
-        can go)."""
+        """Take one message of :attr:`sampled_topics` (its CDR bytes and source session). Behind zenoh it is called
+        from the loop's thread between two inputs (``services.runtime.bus.Bus.pull_samples``), in one process by
+        whoever feeds the node; it should only hand the values on (``deque.append``), the next :meth:`handle` or
+        :meth:`idle` taking them in. Raises ``SchemaError`` or ``ValueError`` for bytes it cannot read (the bus then
+        hands the message to the loop as an envelope, to be counted bad in order). Returns whether the loop should
+        take an idle turn now (a frame it waits for can go)."""
         raise NotImplementedError
 
     def idle(self) -> Iterable[Envelope]:

@@ -176,3 +176,41 @@ def test_a_new_runs_wheels_that_come_while_the_old_runs_frame_waits_are_held_for
     models = [o.parsed(model_version_from_msg) for o in outputs]
     assert [m.sequence for m in models] == list(range(FRAMES))
     assert all(_same(a, b) for a, b in zip(in_loop, models, strict=True))
+
+
+def test_the_learner_served_behind_zenoh_takes_every_wheel_message_and_makes_the_same_models(stream, router):
+    """Behind a real router the wheels wait in the bus's channels and are pulled between the loop's inputs: every
+    message published reaches the learner (its count), in order (the models are those of the loop in one
+    process), and each frame's ``ModelVersion`` goes out."""
+    import queue
+    import threading
+    import time
+
+    from services.runtime.bus import Bus, BusOptions, serve
+
+    config, info, envelopes = stream
+    in_loop, _ = _models(config, info, envelopes)
+    learn = build_node("learn", config, info)
+    options = BusOptions(mode="client", connect=(router,))
+    probe = Bus(options)
+    stop = threading.Event()
+    server = threading.Thread(target=serve, args=(learn, options), kwargs={"stop": stop}, daemon=True)
+    try:
+        models: queue.Queue = queue.Queue()
+        probe.subscribe([T.LEARN_MODEL], models)
+        server.start()
+        deadline = time.monotonic() + 60.0  # its warm-up, then its subscriptions
+        while not all(probe.has_subscribers(t) for t in (T.FEATURES, *WHEELS)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        taken = [replace(e, source=7) for e in envelopes if e.topic in learn.inputs]
+        for e in taken:
+            probe.publish(e)
+        served = [models.get(timeout=60.0).parsed(model_version_from_msg) for _ in range(FRAMES)]
+    finally:
+        stop.set()
+        server.join(timeout=10.0)
+        probe.close()
+    assert [m.sequence for m in served] == list(range(FRAMES))
+    assert all(_same(a, b) for a, b in zip(in_loop, served, strict=True))
+    wheels = sum(e.topic in WHEELS for e in taken)
+    assert wheels > 1000 and learn.stats.received == len(taken) and learn.stats.bad == 0

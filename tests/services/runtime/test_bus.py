@@ -207,3 +207,52 @@ def test_sampled_topics_go_to_take_sample_as_bytes_and_bad_ones_are_counted_in_o
         stop.set()
         server.join(timeout=10.0)
         probe.close()
+
+
+def test_sampled_topics_wait_in_bounded_channels_and_every_message_is_pulled_in_order(router):
+    """Sampled topics wait in zenoh's FIFO channels until the loop pulls them (``Bus.pull_samples``): nothing comes
+    before a pull, and a channel far smaller than what is sent loses nothing and reorders nothing (a full channel
+    holds zenoh's receiving thread, so the rest waits upstream); channels are pulled in the order of the topics."""
+    from schemas.imu import IMU_TYPE, WHEEL_STATE_TYPE, imu_linear_acceleration, wheel_state_values
+
+    imu, state = T.WHEEL_IMU["front_left"], T.WHEEL_STATE["front_left"]
+    taken = []
+
+    def take(topic, data, source):
+        read = imu_linear_acceleration if topic == imu else wheel_state_values
+        taken.append((topic, read(data, topic=topic)[0], source))
+        return topic == imu and len(taken) == 1  # a turn asked for once
+
+    sink = Bus(BusOptions(mode="client", connect=(router,)))
+    probe = Bus(BusOptions(mode="client", connect=(router,)))
+    try:
+        sink.subscribe_samples((imu, state), take, capacity=8)
+        deadline = time.monotonic() + 15.0
+        while not probe.has_subscribers(state) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sent = []
+        for i in range(300):  # a state every 10th message: 270 IMUs, 30 states through channels of 8
+            topic = state if i % 10 == 9 else imu
+            if topic == imu:
+                msg = codec.make(IMU_TYPE, header=codec.header(1000 + i, "front_left_wheel"))
+            else:
+                msg = codec.make(WHEEL_STATE_TYPE, header=codec.header(1000 + i, "w"), sinkage=0.01, speed=0.2)
+            env = out(topic, msg, 0, 0.0)
+            env.source = 5
+            probe.publish(env)
+            sent.append((topic, 1000 + i, 5))
+        time.sleep(0.3)
+        assert taken == []  # nothing runs in zenoh's thread: the messages wait for a pull
+        bad, wake = sink.pull_samples()
+        assert bad == [] and wake and taken[:8] == [s for s in sent if s[0] == imu][:8]  # the IMUs' channel first
+        deadline = time.monotonic() + 10.0
+        while len(taken) < len(sent) and time.monotonic() < deadline:
+            bad, wake = sink.pull_samples()
+            assert bad == [] and not wake
+            time.sleep(0.01)
+        assert len(taken) == len(sent)
+        for topic in (imu, state):  # each topic whole and in its order
+            assert [t for t in taken if t[0] == topic] == [s for s in sent if s[0] == topic]
+    finally:
+        sink.close()
+        probe.close()
