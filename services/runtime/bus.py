@@ -299,13 +299,15 @@ class Bus:
         """Hand what the channels of :meth:`subscribe_samples` hold to their ``take`` (at most a channel's capacity
         each, so a pull ends however fast they fill). Returns the messages ``take`` could not read, as envelopes (to
         be counted bad in order by the node's loop: bytes ``take`` raises on, a type the topic does not carry), and
-        whether a ``take`` asked for a turn (True: a frame it waits for can go). ``admit`` sees the envelope of a
-        message whose source session is not the pinned one (counted there, let go)."""
+        whether a ``take`` asked for a turn (True: a frame it waits for can go). ``admit`` (a pinned stage's check,
+        whose verdict depends on the source session alone) sees the first message of a pull from each session and
+        every one it refuses (counted there, let go)."""
         bad: list[Envelope] = []
         wake = False
         ns, remap = self.options.namespace, self.options.remap
         for ch in self._channels:
             recv, take, topic, types, admit = ch.sub.try_recv, ch.take, ch.topic, ch.types, ch.admit
+            admitted = None  # the source admit let through last: a pinned gate's verdict depends on the source only
             for _ in range(ch.capacity):
                 sample = recv()
                 if sample is None:
@@ -316,8 +318,10 @@ class Bus:
                     log.warning("%s: sample without the terrain attachment (sequence, time, source, type)", topic)
                     continue
                 source = _SOURCE.unpack_from(att, _SOURCE_AT)[0]
-                if admit is not None and not admit(Envelope(topic, "", 0, 0.0, None, source=source)):
-                    continue
+                if admit is not None and source != admitted:
+                    if not admit(Envelope(topic, "", 0, 0.0, None, source=source)):
+                        continue
+                    admitted = source
                 if types is not None and att[_ATTACHMENT.size :] not in types:
                     bad.append(envelope_from_sample(sample, ns, remap))
                     continue

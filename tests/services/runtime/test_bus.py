@@ -256,3 +256,41 @@ def test_sampled_topics_wait_in_bounded_channels_and_every_message_is_pulled_in_
     finally:
         sink.close()
         probe.close()
+
+
+def test_a_pulled_message_of_another_session_is_refused_each_time_and_never_taken(router):
+    """A pinned stage's check (``admit``) sees every message of another session (each one counted there) and the
+    first of its own in a pull; only its own session's reach ``take``, in order."""
+    from schemas.imu import IMU_TYPE, imu_linear_acceleration
+
+    imu = T.WHEEL_IMU["rear_left"]
+    taken, refused, asked = [], [], []
+
+    def admit(env):
+        asked.append(env.source)
+        if env.source != 5:
+            refused.append(env.source)
+            return False
+        return True
+
+    sink = Bus(BusOptions(mode="client", connect=(router,)))
+    probe = Bus(BusOptions(mode="client", connect=(router,)))
+    try:
+        sink.subscribe_samples((imu,), lambda t, d, s: taken.append((imu_linear_acceleration(d)[0], s)), admit=admit)
+        deadline = time.monotonic() + 15.0
+        while not probe.has_subscribers(imu) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sources = [5, 5, 6, 5, 6, 6, 5, 5]
+        for i, source in enumerate(sources):
+            env = out(imu, codec.make(IMU_TYPE, header=codec.header(100 + i, "w")), 0, 0.0)
+            env.source = source
+            probe.publish(env)
+        deadline = time.monotonic() + 10.0
+        while len(taken) + len(refused) < len(sources) and time.monotonic() < deadline:
+            sink.pull_samples()
+            time.sleep(0.05)
+        assert taken == [(100 + i, 5) for i, s in enumerate(sources) if s == 5]
+        assert refused == [6, 6, 6] and asked.count(5) <= 4  # its own: asked once after each refusal at most
+    finally:
+        sink.close()
+        probe.close()
