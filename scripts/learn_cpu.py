@@ -138,7 +138,8 @@ def main() -> int:
     for tree, runs in results.items():
         ms = statistics.median(r["ms_frame"] for r in runs)
         up = statistics.median(r["update_ms"] for r in runs)
-        print(f"{tree}: learn {ms:.2f} ms CPU a frame (median of {len(runs)}), of which the refit {up:.2f}")
+        rest = statistics.median(r["ms_frame"] - r["update_ms"] for r in runs)  # the refit's CPU swings with load
+        print(f"{tree}: learn {ms:.2f} ms CPU a frame (median of {len(runs)}), the refit {up:.2f}, the rest {rest:.2f}")
     return 0
 
 
