@@ -55,7 +55,7 @@ import zenoh  # noqa: E402
 from schemas import codec  # noqa: E402
 from schemas import topics as T  # noqa: E402
 from schemas.imu import imu_linear_acceleration, wheel_state_values  # noqa: E402
-from services.runtime.bus import Bus, BusOptions, attachment  # noqa: E402
+from services.runtime.bus import SAMPLE_CAPACITY, Bus, BusOptions, attachment  # noqa: E402
 from services.runtime.node import Envelope, wrong_type  # noqa: E402
 from services.runtime.router import free_endpoint, open_router  # noqa: E402
 
@@ -77,7 +77,7 @@ OPTIONS = (
     "bus",
 )
 POLL_S = 0.01
-CAPACITY = 1 << 16
+CAPACITY = SAMPLE_CAPACITY  # never full here: drained every 10 ms
 _ATT = struct.Struct("<QdI")
 
 

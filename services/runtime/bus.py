@@ -35,9 +35,10 @@ log = logging.getLogger(__name__)
 
 _ATTACHMENT = struct.Struct("<QdI")  # sequence, source time, source session
 _SOURCE, _SOURCE_AT = struct.Struct("<I"), 16  # the source session alone
-SAMPLE_CAPACITY = 1 << 14
-"""Messages a sampled topic's channel holds (:meth:`Bus.subscribe_samples`): 2.5 s of the traverse's four wheels
-replayed at 15 frames/s (6,600 messages a second), ~6 MB of IMUs at the most."""
+SAMPLE_CAPACITY = 4096
+"""Messages one key's channel of a sampled topic holds (:meth:`Bus.subscribe_samples`): 2.7 s of a wheel's 100 Hz
+IMU replayed at 15 frames/s (1,500 messages a second) while the loop is busy (it pulls every 10 ms otherwise), ~1.6
+MB of IMUs at the most."""
 POLL_S = 0.01
 """Seconds between two pulls of the sampled topics' channels while no other input comes (a frame that waits for
 the wheels goes at most this late after they pass it)."""
