@@ -468,8 +468,9 @@ def relay_ros(
     bus : services.runtime.bus.Bus
         Our bus; the bridge keys are subscribed in its zenoh session, absolute (no namespace added).
     remap : mapping, optional
-        Bridge key → our relative topic (default :data:`DEFAULT_BRIDGE_REMAP`); the destination must be a topic
-        of ``schemas.topics`` (its type is taken from there).
+        Bridge key → our relative topic (default :data:`DEFAULT_BRIDGE_REMAP`), as
+        :func:`services.runtime.bus_flags.input_remap` parses and checks ``--remap``: the destination is a topic of
+        ``schemas.topics`` (its type is taken from there).
     max_frames : int, optional
         Stop after this many distinct left-image stamps were forwarded.
     idle_timeout : float, optional
@@ -478,9 +479,6 @@ def relay_ros(
         After ``max_frames``, keep relaying this long for the rest of the last frame.
     """
     mapping = dict(remap or DEFAULT_BRIDGE_REMAP)
-    for dst in mapping.values():
-        if dst not in T.TOPIC_TYPES:
-            raise ValueError(f"--remap destination {dst!r} is not one of our topics (schemas.topics)")
     stop = stop or threading.Event()
     stats = RelayStats(messages={dst: 0 for dst in mapping.values()})
     source = new_source_id()
@@ -597,11 +595,11 @@ def main(args: argparse.Namespace) -> int:
 def _relay(args: argparse.Namespace, stop: threading.Event) -> int:
     """``--device ros``: relay the bridged driver until ``stop``."""
     from services.runtime.bus import Bus
-    from services.runtime.bus_flags import bus_options
-    from services.runtime.topic_names import parse_remaps
+    from services.runtime.bus_flags import bus_options, input_remap
 
-    remap = parse_remaps(args.remap) if args.remap else None
-    bus = Bus(bus_options(args))
+    options = bus_options(args)
+    remap = input_remap(args.remap, options.namespace) if args.remap else None  # TO one of our topics, or refused
+    bus = Bus(options)
     try:
         stats = relay_ros(bus, remap=remap, stop=stop, max_frames=args.max_frames, idle_timeout=args.idle_timeout)
     finally:

@@ -222,7 +222,7 @@ def test_health_of_a_service_without_a_clock_yet_is_stamped_at_the_recordings(tm
 def test_a_frames_late_results_are_written_in_log_time_order(tmp_path, monkeypatch):
     """The map's outputs of frame k can arrive after frame k+1's inputs: held and written in log-time order, a
     message goes out once the log time is REORDER_NS past it, or it has waited HOLD_S."""
-    import services.nodes.record as record_mod
+    import services.io.split_recorder as record_mod
 
     def done(i: int, stamp: int):
         msg = codec.make("terrain_msgs/msg/FrameDone", header=codec.header(stamp, "odom"), sequence=i)
@@ -602,11 +602,11 @@ def test_a_folder_split_and_continued_after_a_kill_lists_every_part(tmp_path, mo
     listed in metadata.yaml (rewritten as each part opens, so the killed one's folder already reads); the readers read
     them all, oldest first, each message once; ``terrain recover`` makes the cut part whole for rosbags' reader; a
     finished recording's folder is moved aside, not continued."""
+    from services.io import split_recorder as record_mod
     from services.io.recording_bags import bag_info
     from services.io.recording_format import head_metadata
     from services.io.recover import recover
     from services.io.results import read_results
-    from services.nodes import record as record_mod
 
     monkeypatch.setattr(record_mod, "HOLD_S", 0.0)  # each flush writes what it holds (a second later in a run)
     folder = tmp_path / "run"

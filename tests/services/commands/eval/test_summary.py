@@ -10,11 +10,11 @@ import pytest
 
 from schemas import topics as T
 from services.commands.eval.summary import summarize_run
+from services.io import split_recorder as record_mod
 from services.io.bundles import load_models
 from services.io.recording_parts import recording_parts
 from services.io.recording_reader import open_recording
 from services.io.recording_writer import RecordingWriter
-from services.nodes import record as record_mod
 from services.nodes.record import DEFAULT_TOPICS, SplitRecorder
 from services.nodes.replay import recording_envelopes
 from services.nodes.stages import run_in_process
