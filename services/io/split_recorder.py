@@ -64,9 +64,11 @@ from services.runtime.node import Envelope
 
 log = logging.getLogger(__name__)
 
-METADATA_S = 10.0
-"""Seconds between rewrites of a folder's ``metadata.yaml`` at a flush (a fraction of a second of pure-Python YAML
-each; it is also rewritten at each part's opening and closing and at the end, so it always lists every part)."""
+METADATA_S = 30.0
+"""Seconds between rewrites of a folder's ``metadata.yaml`` at a flush: each is 0.1-0.2 s of pure-Python YAML
+(ruamel's emitter; 36 topics), which every 10 s was 11 % of the demo recorder's CPU (py-spy). It is also rewritten
+at each part's opening and closing and at the end, so it always lists every part; a killed recorder's counts are
+at most this old (the parts themselves are readable up to their last flush)."""
 CHUNK_BYTES = 1 << 20
 """Largest uncompressed chunk, bytes."""
 COMPRESSIONS: tuple[str, ...] = ("lz4", "zstd", "none")
