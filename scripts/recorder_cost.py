@@ -7,9 +7,12 @@ the demo's recorder records (:func:`services.commands.demo.service_specs`: the d
 features and the ROS images) are kept as bytes. Then each configuration writes them ``--repeat`` times into a bare
 ``.mcap`` (write, a flush a frame as the loop does at 1 Hz, close) and the median ms a frame is printed, with the
 messages and bytes a frame by topic. ``--profile`` prints cProfile's top functions (CPU time) of the steady state
-of one pass with lz4 and 1 MB chunks.
+of one pass with lz4 and 1 MB chunks. ``--bus PASSES`` first runs the ``record`` service itself behind a loopback
+zenoh router, fed the frames PASSES times at ``--fps``, and prints its CPU a frame (per ``--bus-compression``; with
+``--gc`` the part its garbage collector took).
 
     PYTHONPATH=. .venv/bin/python scripts/recorder_cost.py [--frames 12] [--repeat 5] [--profile]
+        [--bus 5 [--bus-compression lz4 none] [--gc]]
 """
 
 from __future__ import annotations
@@ -122,16 +125,46 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def over_the_bus(frames: list[list[Envelope]], passes: int, fps: float, out: Path, compression: str = "lz4") -> float:
+GC_PROBE = """
+import atexit, gc, sys, time
+spent = [0.0, 0]
+def probe(phase, info):
+    if phase == "start":
+        spent.append(time.process_time())
+    else:
+        spent[0] += time.process_time() - spent.pop(); spent[1] += 1
+gc.callbacks.append(probe)
+report = sys.argv[1]
+atexit.register(lambda: open(report, "w").write(f"{spent[0]} {spent[1]}"))
+sys.argv = ["terrain", *sys.argv[2:]]
+from services.cli import main
+sys.exit(main())
+"""
+"""The record service with a probe of the CPU its garbage collector takes (``gc.callbacks``)."""
+
+
+def over_the_bus(
+    frames: list[list[Envelope]],
+    passes: int,
+    fps: float,
+    out: Path,
+    compression: str = "lz4",
+    gc_probe: bool = False,
+) -> tuple[float, float]:
     """CPU ms a frame of a ``terrain service record`` process (``compression``, bare file) fed ``passes`` times
     the frames over a loopback zenoh router at ``fps`` frames a second, less its idle CPU over as long: what the
-    service costs with the bus (zenoh's threads, the queue, the loop, its health), beside the writer alone."""
+    service costs with the bus (zenoh's threads, the queue, the loop, its health), beside the writer alone; and
+    with ``gc_probe``, the ms a frame in its garbage collector (NaN without)."""
     from services.runtime.bus import Bus, BusOptions
     from services.runtime.router import free_endpoint, open_router
 
     endpoint = free_endpoint()
     router = open_router(endpoint)
-    cmd = [sys.executable, "-m", "services.cli", "service", "record", "--out", str(out), "--connect", endpoint]
+    report = out.with_suffix(".gc")
+    cmd = [sys.executable, "-m", "services.cli"]
+    if gc_probe:
+        cmd = [sys.executable, "-c", GC_PROBE, str(report)]
+    cmd += ["service", "record", "--out", str(out), "--connect", endpoint]
     cmd += ["--compression", compression]
     proc = subprocess.Popen([*cmd, "--topics", *sorted(RECORDED)], stdout=subprocess.DEVNULL)
     bus = Bus(BusOptions(connect=(endpoint,), mode="client"))
@@ -158,7 +191,8 @@ def over_the_bus(frames: list[list[Envelope]], passes: int, fps: float, out: Pat
         proc.terminate()
         proc.wait(timeout=30)
         router.close()
-    return 1000 * busy / sent
+    gc_ms = float(report.read_text().split()[0]) * 1000 / sent if report.exists() else float("nan")
+    return 1000 * busy / sent, gc_ms
 
 
 def per_topic(frames: list[list[Envelope]]) -> None:
@@ -185,6 +219,7 @@ def main() -> int:
         "--bus", type=int, default=0, metavar="PASSES", help="also the service over zenoh: the frames PASSES times"
     )
     p.add_argument("--bus-compression", nargs="+", default=["lz4"], choices=("lz4", "zstd", "none"))
+    p.add_argument("--gc", action="store_true", help="over the bus: also the CPU its garbage collector takes")
     p.add_argument("--fps", type=float, default=5.0, help="the frames' rate over the bus (default 5)")
     args = p.parse_args()
     frames = pipeline_frames(args.recording, args.frames)
@@ -192,9 +227,10 @@ def main() -> int:
     if args.bus:
         for compression in args.bus_compression:
             with tempfile.TemporaryDirectory() as tmp:
-                ms = over_the_bus(frames, args.bus, args.fps, Path(tmp) / "bus.mcap", compression)
+                ms, gc_ms = over_the_bus(frames, args.bus, args.fps, Path(tmp) / "bus.mcap", compression, args.gc)
             n = args.bus * len(frames)
-            print(f"over the bus, {compression}: {ms:.2f} ms a frame of the record service's CPU ({n} frames)")
+            in_gc = f", {gc_ms:.2f} of them in its garbage collector" if args.gc else ""
+            print(f"over the bus, {compression}: {ms:.2f} ms a frame of the record service's CPU{in_gc} ({n} frames)")
     split_recorder.HOLD_S = 0.0  # each flush writes the frame out (a second later in a run)
     configs: dict[str, Callable[[Path], float]] = {
         f"{c} {mb} MB chunks": lambda path, c=c, mb=mb: one_pass(frames, path, chunk_bytes=mb << 20, compression=c)

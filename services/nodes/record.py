@@ -14,7 +14,6 @@ recorder's health each second (``dropped.disk_full`` once the disk is full, ``ba
 from __future__ import annotations
 
 import argparse
-import gc
 import logging
 import queue
 import threading
@@ -193,7 +192,6 @@ def record(
 
     try:
         bus.subscribe(list(topics), inbox, admit=admit if gate.pinned else None)
-        gc.freeze()  # what start-up loaded (the type store, the codec, zenoh): out of every later collection's walk
         if ready is not None:
             ready.set()
         health = Node()
