@@ -242,6 +242,8 @@ def main() -> int:
             prof = cProfile.Profile(time.process_time)
             one_pass(frames, Path(tmp) / "profile.mcap", chunk_bytes=1 << 20, compression="lz4", profile=prof)
             pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+        for name, run in configs.items():  # once untimed: what a process does once (imports, caches) left out
+            run(Path(tmp) / f"warm {name}.mcap")
         times: dict[str, list[float]] = defaultdict(list)
         for _ in range(args.repeat):  # interleaved: the machine's load falls on every configuration alike
             for name, run in configs.items():
