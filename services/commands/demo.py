@@ -86,6 +86,7 @@ def service_specs(
     remap: Sequence[str] = (),
     learning: bool = False,
     record_wheels: bool = True,
+    record_class_ids: bool = True,
     models: Path | None = None,
     session: int = 0,
     ros2: int | None = None,
@@ -106,7 +107,11 @@ def service_specs(
     the frames in flight when one died have no learned classes, and a restarted learner starts from nothing.
     ``record_wheels`` False leaves the wheels' 100 Hz samples out of the recording, for a replay that has them in
     its own file (on the bundled 1 Hz traverse replayed at ~10 frames/s they are ~4,400 messages a second, ~30 ms of
-    the recorder's CPU a frame); a live run's must be recorded to be replayed. ``models`` (a bundle folder) is given
+    the recorder's CPU a frame); a live run's must be recorded to be replayed. ``record_class_ids`` False leaves
+    ``ros-images``' per-pixel class ids (``<source>/ids``, mono8 at the camera's size: 1.84 of the 3.33 MB a frame
+    the demo recorded) out of the recording, and so unmade (``ros-images`` makes only what is listened to): the
+    recording's ``terrain/features`` patch ids and each source's ``PatchClasses`` paint them again, and the overlays
+    Foxglove's layout shows are recorded. ``models`` (a bundle folder) is given
     to every processing stage as ``--models`` (None: each takes its config's ``models``). ``session`` (non-zero:
     the run's replay's) pins every service to that source session (``--session``,
     :mod:`services.runtime.sessions`): another client's messages are refused and counted, never a reset.
@@ -143,7 +148,8 @@ def service_specs(
     if record is not None:
         # the recorder's defaults plus the patch features, whose pixel → patch ids score the run against its labels
         skipped = set() if record_wheels else {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
-        topics = [*(t for t in DEFAULT_TOPICS if t not in skipped), T.FEATURES, *T.ROS_IMAGE_TOPICS]
+        skipped |= set() if record_class_ids else set(T.CLASS_IDS.values())
+        topics = [*(t for t in (*DEFAULT_TOPICS, T.FEATURES, *T.ROS_IMAGE_TOPICS) if t not in skipped)]
         specs.append(
             ServiceSpec(
                 "record",
@@ -494,6 +500,7 @@ def run_demo(args: argparse.Namespace) -> int:
         models=config.models,
         learning=learning_runs(config, BundleInfo.of(models).class_names),
         record_wheels=False,
+        record_class_ids=False,
         session=session,
         ros2=getattr(args, "ros2", None),
     )

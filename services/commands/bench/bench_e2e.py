@@ -99,7 +99,8 @@ def run_e2e(
             live=live,
             learning=learning,
             record_wheels=False,
-        )  # as the demo: the replayed file has them
+            record_class_ids=False,
+        )  # as the demo: the replayed file has the wheels, the recorded patch ids and classes paint the class ids
         sup = Supervisor(specs, log_dir=work_dir() / "bench_logs" / ("live" if live else "fast"))
         done: list[tuple[int, float]] = []
         learned: set[int] = set()
