@@ -25,31 +25,11 @@ from services.runtime.node import Envelope, run
 
 
 @pytest.fixture(scope="module")
-def small(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("stages")
-    (folder / "beach.toml").write_text("training_fraction = 0.5\n")
-    rec = folder / "small.mcap"
-    assert (
-        main(
-            [
-                "synth",
-                "--config",
-                str(folder / "beach.toml"),
-                "--frames",
-                "8",
-                "--scale",
-                "0.25",
-                "--seed",
-                "5",
-                "--out",
-                str(rec),
-            ]
-        )
-        == 0
-    )
-    assert main(["train", str(rec), "--out", str(folder / "models"), "--max-pixels", "2000"]) == 0
-    models = load_models(folder / "models", feature_config=FeatureConfig())
-    return rec, models, PipelineConfig(models=folder / "models")
+def small(small_trained_traverse):
+    """The shared small traverse (tests/services/conftest.py): (recording, its models, a config naming them)."""
+    rec, folder = small_trained_traverse
+    models = load_models(folder, feature_config=FeatureConfig())
+    return rec, models, PipelineConfig(models=folder)
 
 
 def frames(rec, n=None):

@@ -14,20 +14,12 @@ from services.commands.eval.eval_recording import evaluate_recording
 from services.io.bundles import load_models
 from services.io.frames import read_stereo_frames
 
-SMALL = ["--frames", "8", "--scale", "0.25", "--seed", "5"]
-
 
 @pytest.fixture(scope="module")
-def traverse(tmp_path_factory):
-    """A small synthesised traverse (half of it the training segment) and a bundle trained on it."""
-    folder = tmp_path_factory.mktemp("traverse")
-    config = folder / "beach.toml"
-    config.write_text("training_fraction = 0.5\n")
-    path = folder / "small.mcap"
-    assert main(["synth", "--config", str(config), *SMALL, "--out", str(path)]) == 0
-    models = folder / "models"
-    assert main(["train", str(path), "--out", str(models), "--max-pixels", "2000"]) == 0
-    return path, models
+def traverse(small_trained_traverse):
+    """A small synthesised traverse (half of it the training segment) and a bundle trained on it: the session's
+    (tests/services/conftest.py)."""
+    return small_trained_traverse
 
 
 def test_eval_recording_json_and_table_carry_pixel_accuracy_and_miou(traverse, tmp_path, capsys):
