@@ -1,5 +1,6 @@
 """Fixtures shared by the service tests."""
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -34,3 +35,24 @@ def small_trained_traverse(tmp_path_factory) -> tuple[Path, Path]:
     models = folder / "models"
     assert main(["train", str(rec), "--out", str(models), "--max-pixels", "2000"]) == 0
     return rec, models
+
+
+@pytest.fixture(scope="session")
+def corpus_recordings(tmp_path_factory) -> Callable[[str], Path]:
+    """``corpus_recordings(name) -> Path``: the corpus recording ``name`` (tests/services/corpus.py, its
+    ``N_FRAMES`` frames), built the first time a test asks for it and shared by the rest of the session.
+
+    Read only: the corpus tests (tests/services/test_corpus.py) and ``terrain info``'s (tests/services/commands/
+    tools/test_info.py) read the same recordings; a test that writes beside one builds its own.
+    """
+    from tests.services.corpus import CORPUS
+
+    folder = tmp_path_factory.mktemp("corpus")
+    paths: dict[str, Path] = {}
+
+    def get(name: str) -> Path:
+        if name not in paths:
+            paths[name] = CORPUS[name](folder)
+        return paths[name]
+
+    return get

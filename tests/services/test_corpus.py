@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -19,7 +18,6 @@ from schemas import codec
 from schemas import topics as T
 from services.io.recording_reader import open_recording
 from tests.services.corpus import (
-    CORPUS,
     DELAY_NS,
     ENCODING_VARIANTS,
     IMAGE_TRANSPORT_JPEG,
@@ -88,16 +86,14 @@ def read_back(path: Path) -> Back:
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory) -> tuple[dict[str, Path], float]:
-    folder = tmp_path_factory.mktemp("corpus")
-    t0 = time.perf_counter()
-    paths = {name: CORPUS[name](folder) for name in VARIANTS}
-    return paths, time.perf_counter() - t0
+def built(corpus_recordings) -> dict[str, Path]:
+    """Every recording of :data:`VARIANTS`, built once per session (tests/services/conftest.py)."""
+    return {name: corpus_recordings(name) for name in VARIANTS}
 
 
 @pytest.fixture(scope="module")
 def back(built) -> dict[str, Back]:
-    return {name: read_back(path) for name, path in built[0].items()}
+    return {name: read_back(path) for name, path in built.items()}
 
 
 def _size(path: Path) -> int:
@@ -140,14 +136,14 @@ def test_corpus_covers_every_kind_of_recording():
 
 
 def test_corpus_builds_small(built):
-    paths, _ = built
+    paths = built
     sizes = {name: _size(p) for name, p in paths.items()}
     assert all(0.5e6 < s < 8e6 for s in sizes.values()), sizes
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_container_is_the_recorders(built, name):
-    path, variant = built[0][name], VARIANTS[name]
+    path, variant = built[name], VARIANTS[name]
     if variant.container == "ros1":
         assert path.suffix == ".bag" and path.read_bytes().startswith(b"#ROSBAG V2.0")
         return
@@ -340,9 +336,9 @@ def test_images_are_encoded_as_named(back, name):
 
 
 @pytest.mark.parametrize("name", sorted(ENCODING_VARIANTS))
-def test_each_camera_encoding_is_recorded_as_its_driver_publishes_it(tmp_path, name):
+def test_each_camera_encoding_is_recorded_as_its_driver_publishes_it(corpus_recordings, name):
     variant = ENCODING_VARIANTS[name]
-    b = read_back(CORPUS[name](tmp_path))
+    b = read_back(corpus_recordings(name))
     (left,) = [m for m in b.on(variant.topic("left"))][:1]
     if variant.images == "png16":  # image_transport's 16-bit PNG of a mono16 camera
         assert left.msg.format == "mono16; png compressed mono16"
@@ -422,7 +418,7 @@ def test_camera_info_matches_the_images(back, name):
 @pytest.mark.parametrize("name", NAMES)
 def test_open_recording_summary_counts_every_topic(built, name):
     variant = VARIANTS[name]
-    summary = open_recording(built[0][name]).summary()
+    summary = open_recording(built[name]).summary()
     assert summary.format == ("ros1" if variant.container == "ros1" else "rosbag2")
     counts = {t: s.count for t, s in summary.topics.items()}
     poses = {"tf50": ("tf", ODOM_COUNT), "odom50": ("odom", ODOM_COUNT), "odom_late": ("odom", N_FRAMES)}
@@ -442,12 +438,12 @@ def test_open_recording_summary_counts_every_topic(built, name):
 
 
 def test_remaps_put_the_topics_under_the_namespace(built):
-    assert remaps_for(built[0]["ros2_mcap_compressed_tf_only"]) == [
+    assert remaps_for(built["ros2_mcap_compressed_tf_only"]) == [
         "/stereo/left/camera_info=rover/stereo/left/camera_info",
         "/stereo/left/image_raw/compressed=rover/stereo/left/image_raw/compressed",
         "/stereo/left/labels=rover/stereo/left/labels",
         "/stereo/right/camera_info=rover/stereo/right/camera_info",
         "/stereo/right/image_raw/compressed=rover/stereo/right/image_raw/compressed",
     ]
-    assert "/odom=rover/odom" in remaps_for(built[0]["ros1_bgr8_odom50"])
-    assert Counter(r.split("=")[0] for n in NAMES for r in remaps_for(built[0][n]))["/tf_static"] == 0
+    assert "/odom=rover/odom" in remaps_for(built["ros1_bgr8_odom50"])
+    assert Counter(r.split("=")[0] for n in NAMES for r in remaps_for(built[n]))["/tf_static"] == 0

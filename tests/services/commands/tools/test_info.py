@@ -204,11 +204,11 @@ def test_hints_for_a_lone_compressed_camera_and_another_namespace():
 
 
 @pytest.fixture(scope="module")
-def corpus(tmp_path_factory):
+def corpus(corpus_recordings):
+    """Every corpus recording (tests/services/corpus.py), built once per session (tests/services/conftest.py)."""
     from tests.services.corpus import CORPUS
 
-    folder = tmp_path_factory.mktemp("corpus")
-    return {name: build(folder) for name, build in CORPUS.items()}
+    return {name: corpus_recordings(name) for name in CORPUS}
 
 
 def test_info_states_what_the_features_stage_then_takes_from_another_robots_bag(corpus):
