@@ -182,12 +182,34 @@ def _assert_equal_to_undisturbed(run: dict, undisturbed_path) -> None:
     assert run["stats"].frames == FRAMES
 
 
-@pytest.mark.parametrize(
-    "victims", [("features", "classify_color", "fuse"), ("classify_texture", "classify_range", "map")]
-)
-def test_kill_9_each_service_in_turn_loses_nothing(tmp_path, undisturbed, victims):
-    run = run_with_faults(tmp_path, [(1, victims[0]), (4, victims[1]), (7, victims[2])])
-    assert [name for name, _ in run["injected"]] == list(victims)
+FIRST, SECOND = ("features", "classify_color", "fuse"), ("classify_texture", "classify_range", "map")
+KILLS = {
+    # the router restarted between the first run's kills (every service heard again through the new router before
+    # the next kill): one start of every service fewer than a run of its own
+    FIRST: [(1, FIRST[0]), (3, "router"), (5, FIRST[1]), (7, FIRST[2])],
+    SECOND: [(1, SECOND[0]), (4, SECOND[1]), (7, SECOND[2])],
+}
+"""The faults of each faulty run: (frames done before the kill, the service killed -9 or the router restarted)."""
+
+
+@pytest.fixture(scope="module")
+def faulty_run(tmp_path_factory):
+    """``faulty_run(victims)``: :func:`run_with_faults` with ``KILLS[victims]``, run once for the module (the
+    router's test and the kill test of ``FIRST`` check the same run)."""
+    runs: dict[tuple[str, ...], dict] = {}
+
+    def get(victims: tuple[str, ...]) -> dict:
+        if victims not in runs:
+            runs[victims] = run_with_faults(tmp_path_factory.mktemp("faults"), KILLS[victims])
+        return runs[victims]
+
+    return get
+
+
+@pytest.mark.parametrize("victims", [FIRST, SECOND])
+def test_kill_9_each_service_in_turn_loses_nothing(faulty_run, undisturbed, victims):
+    run = faulty_run(victims)
+    assert [name for name, _ in run["injected"]] == [name for _, name in KILLS[victims]]
     for name in victims:
         assert run["restarts"][name] >= 1, run["restarts"]
     assert run["stats"].resent >= 1
@@ -205,8 +227,9 @@ def test_kill_9_each_service_in_turn_loses_nothing(tmp_path, undisturbed, victim
         assert all(np.array_equal(a[k], b[k]) for k in a)
 
 
-def test_router_restart_mid_run_completes(tmp_path, undisturbed):
-    run = run_with_faults(tmp_path, [(3, "router")])
+def test_router_restart_mid_run_completes(faulty_run, undisturbed):
+    run = faulty_run(FIRST)  # the router restarted once frame 3 was done, between kills of the stages
+    assert [name for name, _ in run["injected"]].count("router") == 1
     assert run["restarts"]["router"] == 1
     _assert_equal_to_undisturbed(run, undisturbed[0])
 
