@@ -21,8 +21,10 @@ and ``cost``) and ``terrain/map/occupancy`` an ``OccupancyGrid`` of the traversa
 (−1 unknown) of the configured method's classes (:mod:`services.nodes.mapping`), both standard already.
 
 Off the lockstep path: it sends no ``FrameDone``, and every output is optional (made only for a topic someone
-subscribes to: behind zenoh the bus's matching status). The pixel work is a frame's left image decoded once, and per
-source a LUT paint, a blend and a JPEG encode (quality :data:`JPEG_QUALITY`).
+subscribes to: behind zenoh the bus's matching status). The pixel work is a frame's left image decoded once (a JPEG
+that needs no rectification straight at the overlays' step: libjpeg's scaled decode, a third of the full one's
+time), and per source a paint of its ids, a blend at the overlays' step and a JPEG encode (quality
+:data:`JPEG_QUALITY`).
 """
 
 from __future__ import annotations
@@ -35,21 +37,25 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 
 from pipeline.classes import UNKNOWN
 from pipeline.features.frame import FrameFeatures
+from pipeline.features.kernels import paint_by_id
 from pipeline.features.patches import PatchGrid
 from schemas import codec
 from schemas import topics as T
 from schemas.clouds import structured_cloud_msg
-from schemas.images import compressed_image_msg, image_msg
-from services.io.frame_groups import LEFT
+from schemas.errors import SchemaError
+from schemas.images import compressed_encodings, compressed_image_msg, image_msg
+from services.io.frame_groups import LEFT, RECTIFIED
 from services.io.frames import image_size
 from services.io.messages import features_from_msg
+from services.io.rectification import rectifier_of
 from services.nodes.features import decode_rectified
 from services.runtime.node import Envelope, Node, out
-from services.viewer.foxglove import DEFAULT_ALPHA, class_id_image, class_overlay, patch_cloud
+from services.viewer.foxglove import DEFAULT_ALPHA, class_id_image, class_overlay, patch_cloud, patch_labels
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +85,8 @@ CAMERA_FRAME = "left_camera_optical_frame"
 """Frame of the images when the left image names none (as the classifiers' ``ClassImage``)."""
 CLOUD_FRAME = "odom"
 """Frame of the patch cloud when the features name none: that of their ground cells and point cloud."""
+_REDUCED_JPEG = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+"""Overlay steps libjpeg decodes to directly (its DCT scaling: each pixel the mean of its step x step block)."""
 
 
 def default_sources(modalities: Sequence[str], methods: Sequence[str], *, learned: bool = False) -> tuple[str, ...]:
@@ -103,7 +111,7 @@ class _Frame:
     arrived: float
     features: FrameFeatures | None = None
     left_env: Envelope | None = None
-    left: np.ndarray | None = None  # the decoded, rectified picture (decoded once)
+    left: np.ndarray | None = None  # the decoded, rectified picture at the overlays' step (decoded once)
     frame_id: str = CAMERA_FRAME
     cloud_frame: str = "odom"
     stamp_ns: int = 0
@@ -112,7 +120,7 @@ class _Frame:
     sent_ids: set[str] = field(default_factory=set)
     sent_overlay: set[str] = field(default_factory=set)
     cloud_sent: bool = False
-    overlay_left: np.ndarray | None = None  # the left picture at the overlays' step
+    step_ids: np.ndarray | None = None  # the pixel -> patch map at the overlays' step
 
 
 class RosImagesNode(Node):
@@ -274,19 +282,24 @@ class RosImagesNode(Node):
             wants_ids = source not in frame.sent_ids and self.listened(T.CLASS_IDS[source])
             if not (wants_ids or (wants_overlay and frame.left_env is not None)):
                 continue
-            ids = self._ids(msg, grid, T.ROS_IMAGE_SOURCES[source])
+            labels = self._labels(msg, grid, T.ROS_IMAGE_SOURCES[source])
             if wants_ids:
                 frame.sent_ids.add(source)
                 yield out(
                     T.CLASS_IDS[source],
-                    image_msg(ids, encoding="mono8", stamp_ns=frame.stamp_ns, frame_id=frame.frame_id),
+                    image_msg(
+                        paint_by_id(labels, grid.ids, UNKNOWN),
+                        encoding="mono8",
+                        stamp_ns=frame.stamp_ns,
+                        frame_id=frame.frame_id,
+                    ),
                     seq,
                     frame.source_time,
                 )
-            if wants_overlay and (left := self._overlay_left(frame)) is not None:
+            if wants_overlay and (left := self._left(frame)) is not None:
                 frame.sent_overlay.add(source)
-                step = self.overlay_step
-                picture = class_overlay(left, ids[::step, ::step], [str(c) for c in msg.class_names], alpha=self.alpha)
+                ids = paint_by_id(labels, self._step_ids(frame), UNKNOWN)  # the class ids at the overlays' step
+                picture = class_overlay(left, ids, [str(c) for c in msg.class_names], alpha=self.alpha)
                 yield out(
                     T.CLASS_OVERLAY[source],
                     compressed_image_msg(
@@ -303,20 +316,21 @@ class RosImagesNode(Node):
             self.frames.pop(seq, None)  # nothing more to make of it
             self._mark_done(seq)
 
-    def _ids(self, msg: Any, grid: PatchGrid, topic: str) -> np.ndarray:
-        """The class-id image of one source's ``PatchClasses`` (all 255 when it abstained)."""
-        labels = np.asarray(msg.labels, dtype=np.uint8)
+    def _labels(self, msg: Any, grid: PatchGrid, topic: str) -> np.ndarray:
+        """(n_patches,) uint8 class ids of one source's ``PatchClasses`` (255 beyond 254; all 255 when it
+        abstained)."""
+        labels = np.asarray(msg.labels)
         if labels.size != grid.n_patches:
             raise ValueError(
                 f"{topic}: {labels.size} labels for the frame's {grid.n_patches} patches "
                 f"({T.FEATURES} of another run of frame {msg.sequence}?)"
             )
         if msg.abstained:
-            labels = np.full(grid.n_patches, UNKNOWN, np.uint8)
-        return class_id_image(labels, grid)
+            return np.full(grid.n_patches, UNKNOWN, np.uint8)
+        return patch_labels(labels, grid)
 
     def _left(self, frame: _Frame) -> np.ndarray | None:
-        """The frame's left picture, decoded and rectified once (None: none came)."""
+        """The frame's left picture at the overlays' step, decoded and rectified once (None: none came)."""
         if frame.left is None and frame.left_env is not None:
             env, shape = frame.left_env, frame.features.grid.ids.shape
             frame.left_env = None  # one that cannot be used is not tried again (another left topic may come)
@@ -326,22 +340,50 @@ class RosImagesNode(Node):
                     f"{env.topic}: image is {size[0]}x{size[1]} but {T.FEATURES} patch_ids are "
                     f"{shape[1]}x{shape[0]} (frame {env.sequence})"
                 )
-            left = decode_rectified(env, frame.features.camera_info)
-            if left.shape[:2] != shape:
-                raise ValueError(
-                    f"{env.topic}: rectified image is {left.shape[1]}x{left.shape[0]} but "
-                    f"{T.FEATURES} patch_ids are {shape[1]}x{shape[0]} (frame {env.sequence})"
-                )
+            step = self.overlay_step
+            left = self._reduced_jpeg(env, frame.features.camera_info, shape)
+            if left is None:
+                left = decode_rectified(env, frame.features.camera_info)
+                if left.shape[:2] != shape:
+                    raise ValueError(
+                        f"{env.topic}: rectified image is {left.shape[1]}x{left.shape[0]} but "
+                        f"{T.FEATURES} patch_ids are {shape[1]}x{shape[0]} (frame {env.sequence})"
+                    )
+                left = left if step == 1 else np.ascontiguousarray(left[::step, ::step])
             frame.left, frame.left_env = left, env
         return frame.left
 
-    def _overlay_left(self, frame: _Frame) -> np.ndarray | None:
-        """The left picture at the overlays' step (every ``overlay_step``-th pixel, as the ids are sampled), made
-        once a frame."""
-        if frame.overlay_left is None and (left := self._left(frame)) is not None:
+    def _reduced_jpeg(self, env: Envelope, camera_info: Any, shape: tuple[int, int]) -> np.ndarray | None:
+        """A colour JPEG left image that needs no rectification, decoded straight at the overlays' step (RGB); None
+        for any other (a PNG, a Bayer mosaic, one to rectify, a step libjpeg does not scale by): decoded in full."""
+        flag = _REDUCED_JPEG.get(self.overlay_step)
+        if flag is None or not env.typename.endswith("CompressedImage"):
+            return None
+        msg = env.decode()
+        fmt = str(msg.format).lower()
+        original, stored = compressed_encodings(str(msg.format))
+        colour = ("", "rgb8", "bgr8", "mono8")
+        if not ("jpeg" in fmt or "jpg" in fmt) or original not in colour or stored not in colour:
+            return None
+        if camera_info is not None and env.topic not in RECTIFIED:
+            try:
+                if rectifier_of(camera_info, topic=T.LEFT_CAMERA_INFO) is not None:
+                    return None
+            except (SchemaError, ValueError):
+                return None  # the full decode says why
+        picture = cv2.imdecode(np.asarray(msg.data, dtype=np.uint8), flag)
+        wanted = tuple(-(-n // self.overlay_step) for n in shape)
+        if picture is None or picture.shape[:2] != wanted:
+            return None
+        return cv2.cvtColor(picture, cv2.COLOR_BGR2RGB)
+
+    def _step_ids(self, frame: _Frame) -> np.ndarray:
+        """The frame's pixel -> patch map at the overlays' step (every ``overlay_step``-th pixel), made once."""
+        if frame.step_ids is None:
             step = self.overlay_step
-            frame.overlay_left = left if step == 1 else np.ascontiguousarray(left[::step, ::step])
-        return frame.overlay_left
+            ids = frame.features.grid.ids
+            frame.step_ids = ids if step == 1 else np.ascontiguousarray(ids[::step, ::step])
+        return frame.step_ids
 
     def _cloud(self, seq: int, frame: _Frame) -> list[Envelope]:
         """The frame's patch cloud (ground patches only; when listened to)."""

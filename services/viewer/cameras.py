@@ -19,7 +19,7 @@ from services.io.camera_images import camera_image
 from services.io.frames import image_size, size_problem
 from services.io.rectification import rectifier_of
 from services.runtime.node import Envelope, NodeStats
-from services.viewer.convert import encoded_bytes, media_type, rr_image
+from services.viewer.convert import encoded_bytes, media_type, rr_image, segmentation_image
 from services.viewer.scene import Scene
 
 log = logging.getLogger(__name__)
@@ -139,7 +139,7 @@ class CameraLogger:
         if self._left_raw and (rectifier := self._left_rectifier()) is not None:  # in the raw picture's pixels
             ids = rectifier.rectify_labels(ids)
         self.scene.context(self.scene.paths.camera(env.topic), self.scene.label_classes.names)
-        self.scene.log(entity, rr.SegmentationImage(ids, opacity=0.5))
+        self.scene.log(entity, segmentation_image(ids, opacity=0.5))
         self.labelled(int(env.sequence), ids)
 
     def _label_ids(self, env: Envelope, msg: Any) -> np.ndarray:

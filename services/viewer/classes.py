@@ -16,6 +16,7 @@ from schemas import topics as T
 from schemas.images import image_array
 from services.io.messages import PatchClassesData, classes_from_msg
 from services.runtime.node import Envelope
+from services.viewer.convert import segmentation_image
 from services.viewer.patches import PatchFrames
 from services.viewer.scene import Scene
 
@@ -107,7 +108,7 @@ class ClassesLogger:
         modality = str(msg.modality) or env.topic.rsplit("/", 2)[-2]
         path = self.scene.paths.overlay(modality)
         self.scene.context(path, msg.class_names, unknown_alpha=0)
-        self.scene.log(path, rr.SegmentationImage(labels, opacity=_OVERLAY_OPACITY))
+        self.scene.log(path, segmentation_image(labels, opacity=_OVERLAY_OPACITY))
         self._judged(modality)
         if self.posteriors:
             finite = np.isfinite(probabilities).all(axis=2) if finite is None else finite
@@ -151,7 +152,7 @@ class ClassesLogger:
         if method not in T.CLASS_IMAGE:  # color and texture are shown pixel by pixel (their ClassImage)
             path = self.scene.paths.overlay(method)
             self.scene.context(path, data.class_names, unknown_alpha=0)
-            self.scene.log(path, rr.SegmentationImage(paint_patches(labels, grid), opacity=_OVERLAY_OPACITY))
+            self.scene.log(path, segmentation_image(paint_patches(labels, grid), opacity=_OVERLAY_OPACITY))
         self._judged(method)
         if truth is not None and not (method == T.LEARNED and data.model_version == 0):  # no model yet: no score
             self._score(method, truth, labels, data)

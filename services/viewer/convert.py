@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 from typing import Any
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import rerun as rr
+from rerun.components import ImageBufferBatch, ImageFormat, ImageFormatBatch, OpacityBatch
+from rerun.encodings import ChannelDatatype
 
 from pipeline.classes import UNKNOWN
 
@@ -21,10 +25,12 @@ __all__ = [
     "media_type",
     "north_up",
     "number",
+    "patch_codes",
     "patch_edges",
     "quaternion",
     "rotate",
     "rr_image",
+    "segmentation_image",
 ]
 
 DEPTH_RANGE_M = 8.0
@@ -76,14 +82,35 @@ def class_ids(values: np.ndarray) -> np.ndarray:
 
 def patch_edges(patch_ids: np.ndarray) -> np.ndarray:
     """(H, W) uint8 of a pixel -> patch id image: 0 in no patch, :data:`PATCH` inside one, :data:`EDGE` where the
-    right or lower neighbour belongs to another patch (the patch grid drawn over the picture)."""
+    right or lower neighbour belongs to another patch (the patch grid drawn over the picture).
+
+    OpenCV's comparisons and a table lookup (~0.3 ms a 640x480 image; numpy's boolean masks took ~1.7 ms)."""
+    return patch_codes(patch_ids, _EDGE_CODES)
+
+
+_EDGE_CODES = np.array([0, PATCH, 0, EDGE], dtype=np.uint8)  # (inside, on an edge) bits -> patch_edges' ids
+
+
+def patch_codes(patch_ids: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 ``codes[inside + 2 * edge]`` of a pixel -> patch id image: ``codes`` (4,) uint8 of a pixel in no
+    patch (0, 2), inside a patch (1) and on its edge (3: its right or lower neighbour is of another patch)."""
     ids = np.asarray(patch_ids)
-    out = np.where(ids >= 0, np.uint8(PATCH), np.uint8(0))
-    border = np.zeros(ids.shape, dtype=bool)
-    border[:, :-1] |= ids[:, :-1] != ids[:, 1:]
-    border[:-1, :] |= ids[:-1, :] != ids[1:, :]
-    out[border & (ids >= 0)] = EDGE
-    return out
+    if ids.ndim != 2:
+        raise ValueError(f"patch ids must be (H, W), got shape {ids.shape}")
+    if ids.dtype not in (np.int32, np.int16, np.uint8, np.uint16, np.float32):  # the depths OpenCV compares
+        ids = ids.astype(np.int32)
+    if ids.size == 0:
+        return np.zeros(ids.shape, np.uint8)
+    bits = np.zeros(ids.shape, np.uint8)
+    if ids.shape[1] > 1:
+        cv2.bitwise_or(bits[:, :-1], cv2.compare(ids[:, :-1], ids[:, 1:], cv2.CMP_NE), dst=bits[:, :-1])
+    if ids.shape[0] > 1:
+        cv2.bitwise_or(bits[:-1], cv2.compare(ids[:-1], ids[1:], cv2.CMP_NE), dst=bits[:-1])
+    bits &= 2  # 255 (differs from a neighbour) -> 2
+    bits |= ids >= 0  # + 1 inside a patch: the index into codes
+    table = np.zeros(256, np.uint8)
+    table[:4] = codes
+    return cv2.LUT(bits, table)
 
 
 def decimate(points: np.ndarray, max_points: int) -> np.ndarray:
@@ -145,3 +172,34 @@ def media_type(topic: str, msg: Any) -> str:
     if "png" in fmt:
         return "image/png"
     raise ValueError(f"{topic}: unsupported compressed format {msg.format!r} (png or jpeg)")
+
+
+def segmentation_image(ids: np.ndarray, *, opacity: float | None = None) -> rr.SegmentationImage:
+    """``rr.SegmentationImage(ids, opacity=opacity)`` of (H, W) uint8 class ids, the same arrow arrays built for less.
+
+    ``rr.SegmentationImage`` copies the pixels twice and builds its ``ImageFormat`` and opacity arrays in Python on
+    every call (~0.4 ms, whatever the size: a frame logs a dozen); here the pixels go to arrow as the array's own
+    buffer (one copy when not contiguous) and the format and opacity arrays are made once per size and value.
+    """
+    ids = np.asarray(ids)
+    if ids.ndim != 2 or ids.dtype != np.uint8:
+        raise ValueError(f"segmentation ids must be (H, W) uint8, got {ids.dtype} {ids.shape}")
+    pixels = pa.array(np.ascontiguousarray(ids).reshape(-1))
+    buffer = pa.ListArray.from_arrays(
+        pa.array([0, len(pixels)], pa.int32()), pixels, type=ImageBufferBatch._ARROW_DATATYPE
+    )
+    return rr.SegmentationImage.from_fields(
+        buffer=buffer,
+        format=_u8_format(ids.shape[1], ids.shape[0]),
+        opacity=None if opacity is None else _opacity(float(opacity)),
+    )
+
+
+@lru_cache(maxsize=64)
+def _u8_format(width: int, height: int) -> pa.Array:
+    return ImageFormatBatch(ImageFormat(width=width, height=height, channel_datatype=ChannelDatatype.U8)).pa_array
+
+
+@lru_cache(maxsize=64)
+def _opacity(value: float) -> pa.Array:
+    return OpacityBatch(value).pa_array

@@ -15,6 +15,7 @@ What :mod:`services.nodes.ros_images` turns into standard messages:
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -22,7 +23,7 @@ import numpy as np
 from pipeline.classes import UNKNOWN, color_table
 from pipeline.features.patches import PatchGrid, paint_patches
 
-__all__ = ["DEFAULT_ALPHA", "class_id_image", "class_overlay", "cloud_dtype", "patch_cloud"]
+__all__ = ["DEFAULT_ALPHA", "class_id_image", "class_overlay", "cloud_dtype", "patch_cloud", "patch_labels"]
 
 DEFAULT_ALPHA = 0.6
 """Weight of the class colour in an overlay: the class colours are those of the terrain itself (sand is
@@ -49,11 +50,21 @@ def class_id_image(labels: np.ndarray, grid: PatchGrid) -> np.ndarray:
     ValueError
         When ``labels`` has not one value per patch.
     """
+    return paint_patches(patch_labels(labels, grid), grid)
+
+
+def patch_labels(labels: np.ndarray, grid: PatchGrid) -> np.ndarray:
+    """(n_patches,) uint8 class ids of a frame's patch labels: 255 for any id outside 0 .. 254.
+
+    Raises
+    ------
+    ValueError
+        When ``labels`` has not one value per patch.
+    """
     ids = np.asarray(labels)
     if ids.ndim != 1 or ids.shape[0] != grid.n_patches:
         raise ValueError(f"labels must be ({grid.n_patches},) for the frame's patches, got shape {ids.shape}")
-    ids = np.where((ids >= 0) & (ids < UNKNOWN), ids, UNKNOWN).astype(np.uint8)
-    return paint_patches(ids, grid)
+    return np.where((ids >= 0) & (ids < UNKNOWN), ids, UNKNOWN).astype(np.uint8)
 
 
 def class_overlay(
@@ -94,11 +105,20 @@ def class_overlay(
     left = np.ascontiguousarray(left)
     # table lookups and the blend in OpenCV: numpy's fancy indexing took 9 ms a 640x480 frame, these take 1; one
     # single-band LUT per colour band, merged: a third of the time of one three-band LUT, the same bytes
-    table = color_table(class_names)
-    colours = cv2.merge([cv2.LUT(ids, np.ascontiguousarray(table[:, band])) for band in range(3)])
+    colours = cv2.merge([cv2.LUT(ids, band) for band in _colour_bands(tuple(map(str, class_names)))])
     blended = cv2.addWeighted(left, 1.0 - alpha, colours, alpha, 0.0)
     cv2.copyTo(left, cv2.compare(ids, len(class_names), cv2.CMP_GE), blended)  # pixels of no class keep the picture
     return blended
+
+
+@lru_cache(maxsize=64)
+def _colour_bands(class_names: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+    """The three (256,) uint8 bands of :func:`pipeline.classes.color_table`, made once per class set (read-only)."""
+    table = color_table(class_names)
+    bands = tuple(np.ascontiguousarray(table[:, band]) for band in range(3))
+    for band in bands:
+        band.flags.writeable = False
+    return bands
 
 
 def cloud_dtype(sources: Sequence[str]) -> np.dtype:

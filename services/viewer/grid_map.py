@@ -13,7 +13,7 @@ from pipeline.classes import UNKNOWN, color_table
 from pipeline.mapping.terrain_map import METHODS as MAP_METHODS  # the map layers of class ids; the rest are scalar
 from schemas.gridmap import grid_map_layers
 from services.runtime.node import Envelope
-from services.viewer.convert import class_ids, north_up, quaternion, rotate
+from services.viewer.convert import class_ids, north_up, quaternion, rotate, segmentation_image
 from services.viewer.scene import Scene
 
 __all__ = ["MapLogger", "ground_grid"]
@@ -48,7 +48,7 @@ class MapLogger:
             path = self.scene.paths.map_layer(name)
             if name in MAP_METHODS:
                 ids = class_ids(image)
-                self.scene.log(path, rr.SegmentationImage(ids))
+                self.scene.log(path, segmentation_image(ids))
                 ground = None if grid_logged else ground_grid(msg, ids[::-1], color_table(names))
                 if ground is not None:
                     self.scene.log(f"{root}/grid", ground, self.scene.frame_of(msg))

@@ -13,14 +13,14 @@ from pipeline.classes import UNKNOWN
 from pipeline.features.patches import PatchGrid, majority_patch_truth, patch_label_counts
 from services.io.messages import features_from_msg
 from services.runtime.node import Envelope
-from services.viewer.convert import patch_edges
+from services.viewer.convert import patch_codes, segmentation_image
 from services.viewer.scene import Scene
 
 __all__ = ["KEEP_FRAMES", "PatchFrames", "patch_ids"]
 
 KEEP_FRAMES = 8
 """Frames of labels, grids and waiting class messages kept (for class messages that arrive after their grid)."""
-_PATCH_IDS = np.array([UNKNOWN, 1, 2], dtype=np.uint8)  # patch_edges' 0 / PATCH / EDGE -> segmentation ids
+_PATCH_IDS = np.array([UNKNOWN, 1, UNKNOWN, 2], dtype=np.uint8)  # no patch, inside, -, edge -> segmentation ids
 
 
 class PatchFrames:
@@ -53,7 +53,7 @@ class PatchFrames:
             return []
         paths = self.scene.paths
         self.scene.context(paths.patches, ("no patch", "patch", "patch edge"), unknown_alpha=0)
-        self.scene.log(paths.patches, rr.SegmentationImage(patch_ids(grid.ids), opacity=0.35))
+        self.scene.log(paths.patches, segmentation_image(patch_ids(grid.ids), opacity=0.35))
         self.scene.log(paths.coverage, rr.Scalars(100.0 * float((grid.ids >= 0).mean())))
         seq = int(env.sequence)
         labels = self._labels.get(seq)
@@ -74,7 +74,7 @@ class PatchFrames:
 
 def patch_ids(ids: np.ndarray) -> np.ndarray:
     """The patch grid as segmentation ids: 255 (transparent) in no patch, else 1 = patch, 2 = patch edge."""
-    return _PATCH_IDS[patch_edges(ids)]
+    return patch_codes(ids, _PATCH_IDS)
 
 
 def _remember(cache: OrderedDict, key: int, value: Any) -> None:

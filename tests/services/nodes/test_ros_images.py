@@ -155,6 +155,68 @@ def test_an_overlay_is_the_blend_of_the_left_pixels_and_class_ids_at_its_step(st
         RosImagesNode(("bayes",), overlay_step=0)
 
 
+@pytest.mark.parametrize("step", [2, 4])
+def test_a_jpeg_left_is_decoded_at_the_overlay_step(step) -> None:
+    """A JPEG that needs no rectification is decoded by libjpeg at the step (each pixel the mean of its block):
+    the overlay is the blend of that picture and the class ids at the step."""
+    h, w = 64, 96
+    ids = np.repeat(np.repeat(np.arange(12, dtype=np.int32).reshape(3, 4), h // 3 + 1, 0), w // 4, 1)[:h]
+    grid = PatchGrid(
+        ids=ids,
+        n_patches=12,
+        cells=np.column_stack((np.arange(12) // 4, np.arange(12) % 4)).astype(np.int32),
+        counts=np.bincount(ids.ravel()),
+        cell_size=0.2,
+        kind="ground",
+    )
+    yy, xx = np.mgrid[:h, :w]
+    left = np.dstack((2 * xx, 3 * yy, xx + yy)).clip(0, 255).astype(np.uint8)  # smooth: JPEG keeps it
+    f = FrameFeatures(
+        sequence=0,
+        stamp_ns=10**9,
+        grid=grid,
+        color=None,
+        texture=None,
+        patch_color=np.zeros((12, 3)),
+        patch_texture=np.zeros((12, 3)),
+        patch_range=np.full((12, 3), np.nan),
+        has_range=False,
+        coverage=1.0,
+        cell_centers=grid.cell_centers(),
+        rover_xy=np.zeros(2),
+        camera_to_world=np.eye(4),
+    )
+    post = np.eye(3, dtype=np.float32)[np.arange(12) % 3]
+    classes = classes_msg(
+        method="bayes",
+        class_names=BEACH.names,
+        features=f,
+        posteriors=post,
+        confidence=np.full(12, 0.9, np.float32),
+        source_time=1.0,
+    )
+    jpeg = compressed_image_msg(left, fmt="jpeg", quality=100, stamp_ns=f.stamp_ns, frame_id="cam")
+    node = RosImagesNode(("bayes",), overlay_step=step, jpeg_quality=100)
+    outs = collect(
+        node,
+        [
+            out(T.FEATURES, features_msg(f, source_time=1.0), 0, 1.0),
+            out(T.FUSED["bayes"], classes, 0, 1.0),
+            out(T.LEFT_IMAGE_COMPRESSED, jpeg, 0, 1.0),
+        ],
+    )
+    overlay = compressed_image_array(next(e for e in outs if e.topic == T.CLASS_OVERLAY["bayes"]).decode())
+    block_means = cv2.resize(compressed_image_array(jpeg), (w // step, h // step), interpolation=cv2.INTER_AREA)
+    expected = class_overlay(block_means, np.ascontiguousarray(paint_ids(ids)[::step, ::step]), BEACH.names)
+    assert overlay.shape == expected.shape == (h // step, w // step, 3)
+    assert np.abs(overlay.astype(int) - expected).mean() < 4  # the two JPEGs' own error (chroma at half size)
+
+
+def paint_ids(ids: np.ndarray) -> np.ndarray:
+    """The class ids of the patches of the JPEG test (patch i is class i mod 3)."""
+    return (ids % 3).astype(np.uint8)
+
+
 def test_a_left_image_of_another_size_is_refused_by_name() -> None:
     node = RosImagesNode(("bayes",))
     envs = _frame(0, sources=("bayes",))

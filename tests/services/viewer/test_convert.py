@@ -6,9 +6,20 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+import rerun as rr
 
 from schemas.codec import make
-from services.viewer.convert import EDGE, PATCH, decimate, depth_mm, depth_png, encoded_bytes, media_type, patch_edges
+from services.viewer.convert import (
+    EDGE,
+    PATCH,
+    decimate,
+    depth_mm,
+    depth_png,
+    encoded_bytes,
+    media_type,
+    patch_edges,
+    segmentation_image,
+)
 
 
 def test_depth_png_is_lossless_on_centimetre_steps_and_keeps_the_range() -> None:
@@ -68,3 +79,35 @@ def test_optimize_rrd_merges_chunks_and_keeps_every_row(tmp_path) -> None:
     optimize_rrd(path)
     chunks = [c for c in RrdReader(path).stream().to_chunks() if c.entity_path == "/series"]
     assert chunks_before == 50 and len(chunks) < 5 and sum(c.num_rows for c in chunks) == 50
+
+
+def _numpy_patch_edges(ids: np.ndarray) -> np.ndarray:
+    """patch_edges as numpy's boolean masks say it (what OpenCV's comparisons replaced)."""
+    out = np.where(ids >= 0, np.uint8(PATCH), np.uint8(0))
+    border = np.zeros(ids.shape, dtype=bool)
+    border[:, :-1] |= ids[:, :-1] != ids[:, 1:]
+    border[:-1, :] |= ids[:-1, :] != ids[1:, :]
+    out[border & (ids >= 0)] = EDGE
+    return out
+
+
+@pytest.mark.parametrize("shape", [(480, 640), (7, 9), (1, 5), (5, 1), (1, 1), (0, 3)])
+def test_patch_edges_agree_with_numpy_masks(shape) -> None:
+    rng = np.random.default_rng(sum(shape))
+    noisy = rng.integers(-1, 4, shape).astype(np.int32)
+    blocks = np.repeat(np.repeat(rng.integers(-1, 400, (60, 80)), 8, 0), 8, 1)[: shape[0], : shape[1]]
+    for ids in (noisy, blocks.astype(np.int32), noisy.astype(np.int64), noisy.astype(np.int16)):
+        np.testing.assert_array_equal(patch_edges(ids), _numpy_patch_edges(ids))
+
+
+def test_a_segmentation_image_holds_the_arrays_rerun_makes() -> None:
+    ids = np.random.default_rng(5).integers(0, 4, (48, 64)).astype(np.uint8)
+    for image, opacity in ((ids, 0.85), (ids[::2, 1::3], None)):  # a strided view is copied
+        got, want = segmentation_image(image, opacity=opacity), rr.SegmentationImage(image, opacity=opacity)
+        for field in ("buffer", "format", "opacity"):
+            ours, theirs = getattr(got, field), getattr(want, field)
+            assert (ours is None) == (theirs is None), field
+            if ours is not None:
+                assert ours.pa_array.equals(theirs.pa_array), field
+    with pytest.raises(ValueError, match="uint8"):
+        segmentation_image(ids.astype(np.int32))
