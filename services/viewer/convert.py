@@ -58,11 +58,20 @@ def depth_png(
 
     Centimetre steps are finer than stereo resolves (about 7 cm at 5 m for a 0.19 m baseline and 0.25 px of
     disparity error) and halve the PNG: 56 KB a 640x480 frame of the traverse in 12 ms (zlib level 1, run-length
-    strategy), against 127 KB at millimetres and 614 KB raw.
+    strategy), against 127 KB at millimetres and 614 KB raw. Every row takes libpng's "sub" filter (its difference
+    from the left neighbour) instead of the best of five tried per row: the same size within 1 %, ~40 % less time
+    (the half-size disparity of the traverse: 22.8 KB in 1.6 ms against 22.6 KB in 2.9 ms).
     """
     if step_mm > 1:
         depth_mm_image = (np.rint(depth_mm_image / step_mm) * step_mm).astype(np.uint16)
-    params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    params = [
+        cv2.IMWRITE_PNG_COMPRESSION,
+        1,
+        cv2.IMWRITE_PNG_STRATEGY,
+        cv2.IMWRITE_PNG_STRATEGY_RLE,
+        cv2.IMWRITE_PNG_FILTER,
+        cv2.IMWRITE_PNG_FILTER_SUB,
+    ]
     ok, png = cv2.imencode(".png", depth_mm_image, params)
     if not ok:
         raise ValueError(f"depth image {depth_mm_image.dtype} {depth_mm_image.shape} could not be PNG-encoded")

@@ -20,6 +20,7 @@ __all__ = ["RATE_WINDOW_S", "DiagnosticsLogger"]
 
 RATE_WINDOW_S = 3.0
 """Frames/s end to end over this many seconds of wall time."""
+_MAX_PATHS = 4096  # entity paths of status keys kept made
 
 
 class DiagnosticsLogger:
@@ -36,31 +37,47 @@ class DiagnosticsLogger:
         self._counters: dict[str, tuple[float, float]] = {}  # stage -> wall time, "in" count of its last report
         self._done_times: list[float] = []  # wall times of the frames ended in the last RATE_WINDOW_S
         self._refused = 0
+        self._paths: dict[tuple[str, str | None, str | None], str] = {}
 
     def diagnostics(self, env: Envelope, msg: Any) -> None:
         """Every numeric KeyValue of every status as ``diagnostics/<group>/<stage>/<key>`` (the plot it belongs on:
         :func:`services.viewer.layout.diagnostic_group`), plus ``throughput/<stage>/rate_hz``: messages per second
         from the ``in`` counter between two reports (thousands for the stages that take the 100 Hz wheel messages:
         the layout plots frames/s end to end apart from them)."""
-        paths = self.scene.paths
         for status in msg.status:
-            stage = "/".join(rr.escape_entity_path_part(p) for p in str(status.name).split("/") if p) or "unnamed"
+            name = str(status.name)
             texts = {str(kv.key): str(kv.value) for kv in status.values}
             stamp_s = _wall_s(texts.pop(WALL_TIME_KEY, None), msg)
             texts.pop(DATA_CLOCK_KEY, None)  # a stamp, not a count to plot
             counts = {key: number(value) for key, value in texts.items()}
             for key, value in counts.items():
                 if value is not None:
-                    path = f"{paths.diagnostics(diagnostic_group(key))}/{stage}/{rr.escape_entity_path_part(key)}"
-                    self.scene.log(path, rr.Scalars(value))
+                    self.scene.log(self._path(name, key), rr.Scalars(value))
             received = counts.get("in")
             if received is None or stamp_s <= 0:
                 continue
+            stage = self._path(name, None)
             previous = self._counters.get(stage)
             self._counters[stage] = (stamp_s, received)
             if previous is not None and stamp_s > previous[0]:
                 rate = (received - previous[1]) / (stamp_s - previous[0])
-                self.scene.log(f"{paths.diagnostics('throughput')}/{stage}/rate_hz", rr.Scalars(rate))
+                self.scene.log(self._path(name, "rate_hz", group="throughput"), rr.Scalars(rate))
+
+    def _path(self, name: str, key: str | None, *, group: str | None = None) -> str:
+        """The entity of a status's ``key`` (``diagnostics/<group>/<stage>/<key>``; None: the stage's escaped name),
+        made once per status name and key (a dozen services report a dozen keys every second)."""
+        cached = self._paths.get((name, key, group))
+        if cached is None:
+            stage = "/".join(rr.escape_entity_path_part(p) for p in name.split("/") if p) or "unnamed"
+            if key is None:
+                cached = stage
+            else:
+                where = self.scene.paths.diagnostics(group or diagnostic_group(key))
+                cached = f"{where}/{stage}/{rr.escape_entity_path_part(key)}"
+            if len(self._paths) >= _MAX_PATHS:  # bounded, whatever names the bus carries
+                self._paths.clear()
+            self._paths[(name, key, group)] = cached
+        return cached
 
     def frame_done(self, env: Envelope, msg: Any) -> None:
         """End to end: frames ended per second over the last :data:`RATE_WINDOW_S` (a frame ends when the map has
