@@ -26,6 +26,7 @@ __all__ = [
     "CLASS",
     "CLASS_IDS",
     "CLASS_IMAGE",
+    "CLASS_POSTERIORS",
     "CLASS_OVERLAY",
     "CLASS_LEARNED",
     "DEFAULT_NAMESPACE",
@@ -120,7 +121,9 @@ FUSION_METHODS: tuple[str, ...] = ("bayes", "meta", "data")
 CLASS: dict[str, str] = {m: f"terrain/class/{m}" for m in MODALITIES}
 """Patch-wise per-modality posteriors (``PatchClasses``)."""
 CLASS_IMAGE: dict[str, str] = {m: f"terrain/class/{m}/image" for m in ("color", "texture")}
-"""Pixel-wise per-modality posteriors (``ClassImage``)."""
+"""Pixel-wise per-modality ML labels (``ClassImage``, its ``probabilities`` empty: 0.3 MB a 640x480 frame)."""
+CLASS_POSTERIORS: dict[str, str] = {m: f"terrain/class/{m}/posteriors" for m in CLASS_IMAGE}
+"""Pixel-wise per-modality posteriors and labels (``ClassImage``: 32FC<k>, 3.7 MB a 640x480 frame of 3 classes)."""
 FUSED: dict[str, str] = {m: f"terrain/fused/{m}" for m in FUSION_METHODS}
 """Patch-wise fused posteriors (``PatchClasses``)."""
 LEARNED = "learned"
@@ -198,7 +201,7 @@ TOPIC_TYPES: dict[str, str] = {
     POINTS: "sensor_msgs/msg/PointCloud2",
     FEATURES: "terrain_msgs/msg/PatchFeatures",
     **{name: _PATCH_CLASSES for name in CLASS.values()},
-    **{name: "terrain_msgs/msg/ClassImage" for name in CLASS_IMAGE.values()},
+    **{name: "terrain_msgs/msg/ClassImage" for name in (*CLASS_IMAGE.values(), *CLASS_POSTERIORS.values())},
     **{name: _PATCH_CLASSES for name in FUSED.values()},
     CLASS_LEARNED: _PATCH_CLASSES,
     **{name: _IMAGE for name in CLASS_IDS.values()},

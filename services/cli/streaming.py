@@ -403,7 +403,8 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--posteriors",
         action="store_true",
-        help="also log each pixel-wise classifier's max posterior (about 0.2 MB a frame each)",
+        help="also log each pixel-wise classifier's max posterior (about 0.2 MB a frame each; it takes "
+        "terrain/class/<m>/posteriors, 3.7 MB a frame each, in place of the labels-only terrain/class/<m>/image)",
     )
     parser.add_argument(
         "--label-classes", choices=("beach", "mars"), default="beach", help="class names of the ground-truth label ids"

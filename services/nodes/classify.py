@@ -6,8 +6,9 @@ sends its HDV features' patch means (Eq. 23, ``PatchClasses.feature_means``): in
 no other stage computes the texture features. Range is patch-wise
 (§2.5) on the range features of ``PatchFeatures``. Block (when the models hold a block classifier) classifies the
 left image's 16 px blocks into the fused classes and averages them over the patches. Output: ``PatchClasses`` on
-``terrain/class/<modality>`` and, for color and texture, the pixel-wise ``ClassImage`` on
-``terrain/class/<modality>/image`` for the viewer.
+``terrain/class/<modality>`` and, for color and texture, when listened to, the pixel-wise ``ClassImage``: the ML
+labels on ``terrain/class/<modality>/image`` (the viewer's overlays), the labels and posteriors on
+``terrain/class/<modality>/posteriors`` (its ``--posteriors``).
 
 A left image larger than ``max_image_pixels`` (its message's header, before it is decoded) is not kept: the features
 stage refuses its frame (``too_large``), so no ``PatchFeatures`` would come for it; counted ``dropped.too_large``.
@@ -99,7 +100,9 @@ class ClassifyNode(Node):
         self.name = f"classify_{self.modality}"
         self.inputs = (T.FEATURES,) if self.modality == "range" else (T.FEATURES, *LEFT)
         self.outputs = (T.CLASS[self.modality],)
-        self.optional_outputs = (T.CLASS_IMAGE[self.modality],) if self.modality in T.CLASS_IMAGE else ()
+        self.optional_outputs = (
+            (T.CLASS_IMAGE[self.modality], T.CLASS_POSTERIORS[self.modality]) if self.modality in T.CLASS_IMAGE else ()
+        )
         self.classes = self.models.setup.modality(self.modality).classes
         self.frames = FrameGather(self.stats)
 
@@ -154,9 +157,10 @@ class ClassifyNode(Node):
             yield self._abstain(data, *abstention, seq, t)
             return
         f = with_pixel_features(data, left, self.models.feature_config, self.modality)
-        image_topic = T.CLASS_IMAGE.get(self.modality)
-        wanted = image_topic is not None and self.listened(image_topic)  # the pixel image only for its listeners
-        post, conf, pixel = self.models.classify_modality(self.modality, f, stride=self.stride, pixels=wanted)
+        image_topics = self._image_topics()
+        post, conf, pixel = self.models.classify_modality(
+            self.modality, f, stride=self.stride, pixels=bool(image_topics)
+        )
         # the texture stage's HDV patch means (Eq. 23): data fusion and the learner take them from here
         means = patch_mean(f.texture, data.grid) if self.modality == "texture" else None
         yield out(
@@ -175,22 +179,40 @@ class ClassifyNode(Node):
             t,
         )
         if pixel is not None:
-            labels = np.argmax(pixel, axis=2).astype(np.uint8)
+            yield from self._class_images(pixel, image_topics, data.stamp_ns, seq, t)
+
+    def _image_topics(self) -> tuple[str, ...]:
+        """The pixel-wise outputs someone listens to: the labels (``terrain/class/<m>/image``) and the posteriors
+        (``.../posteriors``, 12x the bytes); none for range and block."""
+        if self.modality not in T.CLASS_IMAGE:
+            return ()
+        return tuple(t for t in (T.CLASS_IMAGE[self.modality], T.CLASS_POSTERIORS[self.modality]) if self.listened(t))
+
+    def _class_images(
+        self, pixel: np.ndarray, topics: tuple[str, ...], stamp_ns: int, seq: int, t: float
+    ) -> Iterable[Envelope]:
+        """The ``ClassImage`` of each topic of ``topics``: the (H, W) ML labels, and on the posteriors topic the
+        (H, W, k) pixel posteriors too."""
+        frame_id = "left_camera_optical_frame"
+        labels = image_msg(np.argmax(pixel, axis=2).astype(np.uint8), stamp_ns=stamp_ns, frame_id=frame_id)
+        for topic in topics:
+            with_posteriors = topic == T.CLASS_POSTERIORS[self.modality]
+            probabilities = (
+                image_msg(np.ascontiguousarray(pixel, dtype=np.float32), stamp_ns=stamp_ns, frame_id=frame_id)
+                if with_posteriors
+                else codec.make("sensor_msgs/msg/Image", header=codec.header(stamp_ns, frame_id))
+            )
             msg = codec.make(
                 "terrain_msgs/msg/ClassImage",
-                header=codec.header(data.stamp_ns, "left_camera_optical_frame"),
+                header=codec.header(stamp_ns, frame_id),
                 sequence=seq,
                 source_publish_time=t,
                 modality=self.modality,
                 class_names=list(self.classes),
-                probabilities=image_msg(
-                    np.ascontiguousarray(pixel, dtype=np.float32),
-                    stamp_ns=data.stamp_ns,
-                    frame_id="left_camera_optical_frame",
-                ),
-                labels=image_msg(labels, stamp_ns=data.stamp_ns, frame_id="left_camera_optical_frame"),
+                probabilities=probabilities,
+                labels=labels,
             )
-            yield out(image_topic, msg, seq, t)
+            yield out(topic, msg, seq, t)
 
     def _abstain(self, data: FrameFeatures, reason: str, detail: str, seq: int, t: float) -> Envelope:
         """The frame's abstained ``PatchClasses``, counted ``abstained.<reason>``; the first of a reason is logged."""

@@ -55,6 +55,9 @@ from services.viewer.transforms import TransformLogger
 
 log = logging.getLogger(__name__)
 
+_POSTERIORS_OF = {T.CLASS_IMAGE[m]: T.CLASS_POSTERIORS[m] for m in T.CLASS_IMAGE}
+"""The labels' topic -> the labels-and-posteriors topic, which ``posteriors=True`` takes instead."""
+
 __all__ = ["ViewNode", "main", "main_cli"]
 
 Handler = Callable[[Envelope, Any], None]
@@ -148,6 +151,8 @@ class ViewNode(Node):
         self._learner = LearnerLogger(self._scene)
         self._health = DiagnosticsLogger(self._scene)
         self._handlers = self._routes()
+        if posteriors:  # the posteriors' topic carries the labels too: one ClassImage a frame, not two
+            self.inputs = tuple(_POSTERIORS_OF.get(t, t) for t in self.inputs)
         self._scene.legend()
 
     def _routes(self) -> dict[str, tuple[Handler, ...]]:
@@ -170,7 +175,7 @@ class ViewNode(Node):
             T.TF: (self._transforms.tf,),
             T.FEATURES: (classes.features,),
             **{t: (classes.patch_classes,) for t in (*T.CLASS.values(), *T.FUSED.values(), T.CLASS_LEARNED)},
-            **{t: (classes.class_image,) for t in T.CLASS_IMAGE.values()},
+            **{t: (classes.class_image,) for t in (*T.CLASS_IMAGE.values(), *T.CLASS_POSTERIORS.values())},
             T.LEARN_MODEL: (self._learner.model,),
             T.MAP: (self._map.grid_map, self._health.map_shown),  # the last stage's output: camera to screen
             T.DIAGNOSTICS: (self._health.diagnostics,),

@@ -84,38 +84,44 @@ class ClassesLogger:
 
     def class_image(self, env: Envelope, msg: Any) -> None:
         """Pixel-wise ML labels over the picture (argmax of the posteriors when no labels were sent); the max
-        posterior as a uint8 image when asked for."""
+        posterior as a uint8 image when asked for (the posteriors' topic)."""
         k = len(msg.class_names)
-        probabilities = image_array(msg.probabilities, topic=env.topic)
-        if probabilities.ndim == 2:
-            probabilities = probabilities[..., None]
-        if probabilities.dtype != np.float32 or probabilities.shape[2] != k or k == 0:
-            raise ValueError(
-                f"{env.topic}: probabilities must be 32FC{k} for {k} classes, got {msg.probabilities.encoding!r}"
-            )
+        if k == 0:
+            raise ValueError(f"{env.topic}: no class_names")
+        probabilities = None
+        if msg.probabilities.height and msg.probabilities.width:
+            probabilities = image_array(msg.probabilities, topic=env.topic)
+            if probabilities.ndim == 2:
+                probabilities = probabilities[..., None]
+            if probabilities.dtype != np.float32 or probabilities.shape[2] != k:
+                raise ValueError(
+                    f"{env.topic}: probabilities must be 32FC{k} for {k} classes, got {msg.probabilities.encoding!r}"
+                )
         finite = None
         if msg.labels.height and msg.labels.width:
             labels = image_array(msg.labels, topic=env.topic)
-            if labels.shape != probabilities.shape[:2] or labels.dtype != np.uint8:
+            if labels.dtype != np.uint8 or (probabilities is not None and labels.shape != probabilities.shape[:2]):
                 raise ValueError(
                     f"{env.topic}: labels {labels.dtype} {labels.shape} do not match probabilities "
-                    f"{probabilities.shape[:2]}"
+                    f"{None if probabilities is None else probabilities.shape[:2]}"
                 )
-        else:
+        elif probabilities is not None:
             finite = np.isfinite(probabilities).all(axis=2)
             labels = np.where(finite, np.argmax(np.nan_to_num(probabilities, nan=-1.0), axis=2), UNKNOWN)
             labels = labels.astype(np.uint8)
+        else:
+            raise ValueError(f"{env.topic}: neither labels nor probabilities (both images are empty)")
         modality = str(msg.modality) or env.topic.rsplit("/", 2)[-2]
         path = self.scene.paths.overlay(modality)
         self.scene.context(path, msg.class_names, unknown_alpha=0)
         self.scene.log(path, segmentation_image(labels, opacity=_OVERLAY_OPACITY))
         self._judged(modality)
-        if self.posteriors:
+        if self.posteriors and probabilities is not None:
             finite = np.isfinite(probabilities).all(axis=2) if finite is None else finite
             best = np.where(finite, np.nanmax(np.where(finite[..., None], probabilities, 0), axis=2), 0)
             best8 = np.rint(255.0 * best).astype(np.uint8)
             self.scene.log(
-                f"{self.scene.paths.entity(env.topic)}/max_posterior",
+                f"{self.scene.paths.entity(T.CLASS_IMAGE.get(modality, env.topic))}/max_posterior",
                 rr.DepthImage(best8, meter=255.0, colormap="viridis", depth_range=(0.0, 255.0)),
             )
 

@@ -54,11 +54,13 @@ def test_constants():
     }
     assert topics.CLASS_IMAGE == {"color": "terrain/class/color/image", "texture": "terrain/class/texture/image"}
     assert TOPIC_TYPES[topics.CLASS_IMAGE["color"]] == "terrain_msgs/msg/ClassImage"
+    assert topics.CLASS_POSTERIORS["texture"] == "terrain/class/texture/posteriors"
+    assert TOPIC_TYPES[topics.CLASS_POSTERIORS["texture"]] == "terrain_msgs/msg/ClassImage"
     assert TOPIC_TYPES[topics.MAP_CELLS] == "terrain_msgs/msg/MapCells"
     assert TOPIC_TYPES[topics.LEFT_IMAGE_COMPRESSED] == "sensor_msgs/msg/CompressedImage"
     assert TOPIC_TYPES[topics.LEFT_DEPTH] == "sensor_msgs/msg/CompressedImage"
-    assert len(TOPIC_TYPES) == 64  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera, the view's
-    # shown frames, and for Foxglove 8 class-id images, 8 overlays and the patch cloud
+    assert len(TOPIC_TYPES) == 66  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera, the view's
+    # shown frames, for Foxglove 8 class-id images, 8 overlays and the patch cloud, and 2 pixel posteriors
     assert TOPIC_TYPES[topics.CLASS_IDS["bayes"]] == "sensor_msgs/msg/Image"
     assert topics.CLASS_IDS["bayes"] == "terrain/fused/bayes/ids"
     assert topics.CLASS_OVERLAY["learned"] == "terrain/class/learned/overlay/compressed"

@@ -11,6 +11,7 @@ import pytest
 from pipeline.features.color import color_features
 from pipeline.features.frame import FeatureConfig
 from schemas import topics as T
+from schemas.images import image_array
 from services.cli import main
 from services.io.bundles import BundleInfo, load_models
 from services.io.messages import classes_from_msg, features_from_msg
@@ -72,7 +73,7 @@ def test_outputs_nobody_listens_to_are_not_made_and_the_rest_is_unchanged(small)
     rec, models, config = small
     everything = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models))
     recorded = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models, listeners=(T.MAP,)))
-    optional = {T.DISPARITY, T.POINTS, *T.CLASS_IMAGE.values()}
+    optional = {T.DISPARITY, T.POINTS, *T.CLASS_IMAGE.values(), *T.CLASS_POSTERIORS.values()}
     assert optional <= {e.topic for e in everything}
     assert not optional & {e.topic for e in recorded}
     kept = [e for e in everything if e.topic not in optional]
@@ -470,3 +471,23 @@ def test_the_near_to_far_learner_runs_with_every_bundle_the_repository_ships(bun
     names = BundleInfo.of(load_models(REPO_ROOT / "recordings" / f"{bundle}.models")).class_names
     assert learning_runs(config, names)
     assert not learning_runs(config, (*names, "lava"))
+
+
+def test_the_pixel_labels_travel_without_the_posteriors_unless_those_are_listened_to(small):
+    """``terrain/class/<m>/image`` carries the ML labels only (0.3 MB a frame); ``.../posteriors`` the 32FC<k>
+    posteriors too (3.7 MB), and its labels are their argmax."""
+    rec, models, config = small
+    inputs = [e for f in frames(rec, 2) for e in f]
+    labels_only = list(run_in_process(config, iter(inputs), models, listeners=(T.CLASS_IMAGE["color"],)))
+    both = list(run_in_process(config, iter(inputs), models, listeners=(T.CLASS_POSTERIORS["color"],)))
+    images = [e.decode() for e in labels_only if e.topic == T.CLASS_IMAGE["color"]]
+    posteriors = [e.decode() for e in both if e.topic == T.CLASS_POSTERIORS["color"]]
+    assert len(images) == len(posteriors) == 2
+    assert not any(e.topic == T.CLASS_POSTERIORS["color"] for e in labels_only)
+    assert not any(e.topic == T.CLASS_IMAGE["color"] for e in both)
+    for image, full in zip(images, posteriors, strict=True):
+        assert image.probabilities.width == image.probabilities.height == 0
+        probabilities = image_array(full.probabilities)
+        assert probabilities.dtype == np.float32 and probabilities.shape[2] == len(full.class_names)
+        np.testing.assert_array_equal(image_array(image.labels), image_array(full.labels))
+        np.testing.assert_array_equal(image_array(full.labels), np.argmax(probabilities, axis=2))

@@ -6,6 +6,7 @@ import argparse
 import socket
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -631,15 +632,21 @@ def test_stereo_depth_is_millimetres_on_a_fixed_range() -> None:
 
 
 def test_posteriors_are_logged_only_on_demand(tmp_path: Path) -> None:
+    """Without ``posteriors`` the view takes the labels-only ClassImage (``terrain/class/<m>/image``), with it the
+    labels-and-posteriors one (``.../posteriors``) in its place; both draw the overlay."""
     rng = np.random.default_rng(5)
-    class_image = next(e for e in _frame(1, rng) if e.topic == T.CLASS_IMAGE["color"])
-    for posteriors, expected in ((False, 0), (True, 1)):
+    full = next(e for e in _frame(1, rng) if e.topic == T.CLASS_IMAGE["color"])
+    msg = full.decode()
+    labels_only = replace(full, msg=replace(msg, probabilities=make("sensor_msgs/msg/Image")), data=None)
+    with_posteriors = replace(full, topic=T.CLASS_POSTERIORS["color"])
+    for posteriors, env, expected in ((False, labels_only, 0), (True, with_posteriors, 1)):
         path = tmp_path / f"posteriors_{posteriors}.rrd"
         node = ViewNode(open_sink(save=path), posteriors=posteriors)
-        assert collect(node, [class_image]) == []
+        assert (T.CLASS_POSTERIORS["color"] in node.inputs) == posteriors != (T.CLASS_IMAGE["color"] in node.inputs)
+        assert collect(node, [env]) == []
         node.close()
         temporal, _ = _rows(path)
-        assert temporal["/rover/terrain/class/color/image/max_posterior"] == expected
+        assert temporal.get("/rover/terrain/class/color/image/max_posterior", 0) == expected
         assert temporal["/rover/stereo/left/classes/color"] == 1
 
 

@@ -11,7 +11,8 @@ float64 source_publish_time
 string modality
 # the k classes, in channel order of `probabilities`
 string[] class_names
-# 32FC<k> image (H, W, k) of posteriors P(C_i | y) per pixel; channels sum to 1 (NaN where not classified)
+# 32FC<k> image (H, W, k) of posteriors P(C_i | y) per pixel; channels sum to 1 (NaN where not classified);
+# height = width = 0 when not sent (terrain/class/<m>/image: the labels only; terrain/class/<m>/posteriors has both)
 sensor_msgs/Image probabilities
-# optional mono8 ML labels (Eq. 4), 255 = unknown; height = width = 0 when not sent
+# mono8 ML labels (Eq. 4), 255 = unknown; height = width = 0 when not sent (then probabilities must be)
 sensor_msgs/Image labels
