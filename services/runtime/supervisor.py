@@ -17,12 +17,16 @@ from services.errors import ServiceFailed
 from services.runtime.kernel_cache import compile_kernels_once
 from services.runtime.process import MALLOC
 from services.runtime.signals import DEATHSIG_ENV, PARENT_ENV
+from services.runtime.zygote import ForkedProcess, Zygote
 
 log = logging.getLogger(__name__)
 
 READY_FILE_ENV = "TERRAIN_READY_FILE"
 """Environment variable naming the file a supervised service creates once it serves (subscribed, publishers
 declared): see :func:`signal_ready`."""
+FORK_ENV = "TERRAIN_FORK_SERVICES"
+"""``0`` in the environment: every service starts as a fresh interpreter (``python -m services.cli``), not forked
+from the zygote (:mod:`services.runtime.zygote`)."""
 READY_TIMEOUT_S = 60.0
 """How long a restart waits for the restarted service to be ready before it starts the rest of its group."""
 
@@ -69,7 +73,7 @@ class ServiceSpec:
 @dataclass
 class _Running:
     spec: ServiceSpec
-    process: subprocess.Popen
+    process: subprocess.Popen | ForkedProcess
     log_path: Path
     deaths: deque = field(default_factory=deque)
     restarts: int = 0
@@ -92,6 +96,10 @@ class Supervisor:
         Deaths within ``window_s`` after which the run stops with the service's last error.
     env : dict, optional
         Extra environment (one BLAS thread per process is always set).
+    fork : bool, optional
+        Fork the services from a zygote that has imported what they import (:mod:`services.runtime.zygote`; a
+        start without their imports, ~1.5-3.5 CPU s each); False: each a fresh interpreter. Default: unless
+        :data:`FORK_ENV` is ``0``. A zygote that fails to load falls back to fresh interpreters.
     """
 
     def __init__(
@@ -102,8 +110,11 @@ class Supervisor:
         max_restarts: int = 3,
         window_s: float = 60.0,
         env: dict | None = None,
+        fork: bool | None = None,
     ) -> None:
         self.specs = specs
+        self.fork = os.environ.get(FORK_ENV, "1") != "0" if fork is None else fork
+        self.zygote: Zygote | None = None
         self.log_dir = Path(log_dir)
         self.max_restarts = max_restarts
         self.window_s = window_s
@@ -122,19 +133,27 @@ class Supervisor:
     def _ready_file(self, spec: ServiceSpec) -> Path:
         return self.log_dir / f"{spec.name}.ready"
 
-    def _spawn(self, spec: ServiceSpec) -> subprocess.Popen:
-        path = self.log_dir / f"{spec.name}.log"
-        self._ready_file(spec).unlink(missing_ok=True)
-        handle = path.open("ab")
-        cmd = [sys.executable, "-m", "services.cli", *spec.argv]
-        env = {
-            **self.env,
-            **(spec.env or {}),
-            READY_FILE_ENV: str(self._ready_file(spec)),
-            PARENT_ENV: str(os.getpid()),
-        }  # the service stops when we die, however we die
+    def _parent_env(self) -> dict[str, str]:
+        """The environment that stops a process we start when we die, however we die."""
+        env = {PARENT_ENV: str(os.getpid())}
         if threading.current_thread() is threading.main_thread():  # the kernel's signal follows the forking thread
             env[DEATHSIG_ENV] = "1"
+        return env
+
+    def _spawn(self, spec: ServiceSpec) -> subprocess.Popen | ForkedProcess:
+        path = self.log_dir / f"{spec.name}.log"
+        self._ready_file(spec).unlink(missing_ok=True)
+        env = {**self.env, **(spec.env or {}), READY_FILE_ENV: str(self._ready_file(spec))}
+        if self.zygote is not None and self.zygote.alive():
+            try:  # the zygote is its parent: it stops when the zygote does, and the zygote when we do
+                return self.zygote.spawn(
+                    spec.argv, {**env, PARENT_ENV: str(self.zygote.process.pid), DEATHSIG_ENV: "1"}, path
+                )
+            except OSError as exc:
+                log.warning("%s: not forked (%s); starting it as a process of its own", spec.name, exc)
+        env.update(self._parent_env())
+        handle = path.open("ab")
+        cmd = [sys.executable, "-m", "services.cli", *spec.argv]
         try:
             return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         finally:
@@ -145,6 +164,15 @@ class Supervisor:
         this process, None when they were cached)."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.compiled_s = compile_kernels_once()
+        if self.fork and self.zygote is None:
+            self.zygote = Zygote({**self.env, **self._parent_env()}, self.log_dir / "zygote.log")
+            if not self.zygote.wait_loaded():
+                log.warning(
+                    "the zygote did not load (%s): each service starts as a process of its own",
+                    self.log_dir / "zygote.log",
+                )
+                self.zygote.close(timeout=1.0)
+                self.zygote = None
         for spec in self.specs:
             self.running[spec.name] = _Running(spec, self._spawn(spec), self.log_dir / f"{spec.name}.log")
             log.info("started %s (pid %d)", spec.name, self.running[spec.name].process.pid)
@@ -281,4 +309,7 @@ class Supervisor:
                 r.process.kill()
                 codes[r.spec.name] = r.process.wait()
         self.exit_codes.update(codes)
+        if self.zygote is not None and all(r.process.poll() is not None for r in self.running.values()):
+            self.zygote.close()
+            self.zygote = None
         return codes
