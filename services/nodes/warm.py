@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import logging
+import os
+import time
+
 import numpy as np
 
 from pipeline.features.frame import FeatureConfig, FrameFeatures, StereoInput, extract_features
 from pipeline.sensors.camera import PinholeCamera
 
 WARM_SHAPE = (480, 640)  # (H, W): the cameras this project meets; another size warms most of the same code
+WARM_DELAY_ENV = "TERRAIN_WARM_UP_DELAY_S"
+"""Seconds a warm-up sleeps before it starts (unset: none): a deliberately slow start, with which the tests show
+that the supervisor's wait names a slow service and its phase (``services.runtime.launch.wait_ready``)."""
 _SHIFT_PX = 8  # the right image is the left one shifted: a plane 500 px x 0.1 m / 8 px = 6.25 m ahead
 
 
@@ -29,4 +36,7 @@ def warm_stereo_frame(shape: tuple[int, int] = WARM_SHAPE) -> StereoInput:
 
 def warm_features(config: FeatureConfig, shape: tuple[int, int] = WARM_SHAPE) -> FrameFeatures:
     """The features of :func:`warm_stereo_frame` under ``config``."""
+    if delay := float(os.environ.get(WARM_DELAY_ENV) or 0.0):
+        logging.getLogger(__name__).warning("warm-up delayed %.1f s (%s)", delay, WARM_DELAY_ENV)
+        time.sleep(delay)
     return extract_features(warm_stereo_frame(shape), config)

@@ -17,6 +17,8 @@ import sys
 from dataclasses import dataclass, field
 from typing import Any
 
+from services.runtime.start_status import signal_phase
+
 log = logging.getLogger(__name__)
 
 THREADS = 1
@@ -76,6 +78,7 @@ def configure_process(threads: int = THREADS) -> ProcessSettings:
         settings.threads[pool["internal_api"]] = int(pool["num_threads"])
     settings.malloc = _configure_malloc()
     log.info("process settings: %s", settings.describe())
+    signal_phase("opening its zenoh session")  # serve's next step; the health says what follows
     return settings
 
 

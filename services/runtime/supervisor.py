@@ -17,6 +17,7 @@ from services.errors import ServiceFailed
 from services.runtime.kernel_cache import compile_kernels_once
 from services.runtime.process import MALLOC
 from services.runtime.signals import DEATHSIG_ENV, PARENT_ENV
+from services.runtime.start_status import STATUS_FILE_ENV, read_phase
 from services.runtime.zygote import ForkedProcess, Zygote
 
 log = logging.getLogger(__name__)
@@ -133,6 +134,14 @@ class Supervisor:
     def _ready_file(self, spec: ServiceSpec) -> Path:
         return self.log_dir / f"{spec.name}.ready"
 
+    def _status_file(self, name: str) -> Path:
+        return self.log_dir / f"{name}.status"
+
+    def phase(self, name: str) -> str | None:
+        """What service ``name`` last said it does while starting (its status file,
+        :func:`services.runtime.start_status.signal_phase`); None before its first word."""
+        return read_phase(self._status_file(name))
+
     def _parent_env(self) -> dict[str, str]:
         """The environment that stops a process we start when we die, however we die."""
         env = {PARENT_ENV: str(os.getpid())}
@@ -143,7 +152,13 @@ class Supervisor:
     def _spawn(self, spec: ServiceSpec) -> subprocess.Popen | ForkedProcess:
         path = self.log_dir / f"{spec.name}.log"
         self._ready_file(spec).unlink(missing_ok=True)
-        env = {**self.env, **(spec.env or {}), READY_FILE_ENV: str(self._ready_file(spec))}
+        self._status_file(spec.name).unlink(missing_ok=True)
+        env = {
+            **self.env,
+            **(spec.env or {}),
+            READY_FILE_ENV: str(self._ready_file(spec)),
+            STATUS_FILE_ENV: str(self._status_file(spec.name)),
+        }
         if self.zygote is not None and self.zygote.alive():
             try:  # the zygote is its parent: it stops when the zygote does, and the zygote when we do
                 return self.zygote.spawn(

@@ -35,6 +35,8 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from services.runtime.start_status import signal_phase
+
 log = logging.getLogger(__name__)
 
 PRELOAD: tuple[str, ...] = (
@@ -99,6 +101,7 @@ def _child(request: dict) -> int:
         signal.signal(sig, signal.SIG_DFL if sig != signal.SIGPIPE else signal.SIG_IGN)  # as a fresh interpreter
     os.environ.clear()
     os.environ.update(request["env"])
+    signal_phase("forked: loading its configuration and models")
     sys.argv = ["terrain", *request["argv"]]
     runpy.run_module("services.cli", run_name="__main__")  # as ``python -m services.cli ARGV``: it exits
     return 0
