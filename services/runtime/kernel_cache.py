@@ -9,8 +9,10 @@ too (``python -m services.runtime.kernel_cache``).
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import logging
+import os
 import re
 import time
 from pathlib import Path
@@ -24,18 +26,29 @@ KERNEL_MODULES: tuple[str, ...] = ("pipeline.features.kernels", "pipeline.classi
 _KERNEL = re.compile(r"^@numba\.njit\(.*cache=True.*\)\s*\ndef (\w+)\(", re.MULTILINE)
 
 
+def cache_folder(source: Path) -> Path:
+    """The folder numba caches the kernels of ``source`` in: ``__pycache__`` beside it, or with ``NUMBA_CACHE_DIR``
+    set, the folder numba names in it (``numba.core.caching._CacheLocator.get_suitable_cache_subpath``: the source
+    folder's name and the SHA-1 of its absolute path), so that the check below needs no numba import."""
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    if not root:
+        return source.parent / "__pycache__"
+    folder = os.path.dirname(os.path.abspath(source))
+    return Path(root) / f"{os.path.split(folder)[-1]}_{hashlib.sha1(folder.encode()).hexdigest()}"
+
+
 def _cached(module: str) -> bool:
-    """Whether every cached kernel of ``module`` has an index in its ``__pycache__`` (numba's default place)."""
+    """Whether every cached kernel of ``module`` has an index in numba's cache (:func:`cache_folder`)."""
     origin = Path(importlib.util.find_spec(module).origin)  # type: ignore[union-attr, arg-type]
     names = _KERNEL.findall(origin.read_text())
-    cache = origin.parent / "__pycache__"
+    cache = cache_folder(origin)
     return all(any(cache.glob(f"{origin.stem}.{name}-*.nbi")) for name in names)
 
 
 def kernels_cached() -> bool:
-    """Whether every kernel of :data:`KERNEL_MODULES` has been compiled into numba's cache (a source edited since is
-    recompiled by the first process that runs it; numba checks the source's time stamp). With ``NUMBA_CACHE_DIR``
-    set the cache lies elsewhere: this says False, and the supervisor loads the kernels once each start (~1 s)."""
+    """Whether every kernel of :data:`KERNEL_MODULES` has been compiled into numba's cache, beside the sources or
+    under ``NUMBA_CACHE_DIR`` (a source edited since is recompiled by the first process that runs it; numba checks
+    the source's time stamp)."""
     return all(_cached(m) for m in KERNEL_MODULES)
 
 
