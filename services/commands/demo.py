@@ -605,8 +605,14 @@ def _replay_demo(
 
     names = [s.name for s in run.supervisor.specs if s.name != ROUTER]
     t_ready = time.perf_counter()
+    zygote = run.supervisor.zygote
+    forked = (
+        f" (forked from one process that loaded their modules once, in {zygote.ready_cpu_s:.1f} s of CPU)"
+        if zygote is not None and zygote.ready_cpu_s is not None
+        else ""
+    )
     print(
-        f"all services ready after {run.ready_s:.1f} s; replaying {args.recording.name} in lockstep "
+        f"all services ready after {run.ready_s:.1f} s{forked}; replaying {args.recording.name} in lockstep "
         f"({args.window} frames in flight)"
     )
     for line in live_view.how_to_watch() if live_view is not None else []:

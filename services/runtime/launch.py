@@ -50,8 +50,9 @@ class RunningPipeline:
     bus : Bus
         A client of the router, open until the body ends.
     ready_s : float
-        Seconds from the start of the processes (the numba kernels compiled first where their cache is missing) to
-        every service waited for serving: the cold or warm start a user waits through.
+        Seconds from the start of the processes (the numba kernels compiled first where their cache is missing, the
+        zygote's loading, :mod:`services.runtime.zygote`) to every service waited for serving: the cold or warm start
+        a user waits through.
     """
 
     supervisor: Supervisor

@@ -28,7 +28,7 @@ def test_stop_interrupts_every_service(tmp_path):
     endpoint = free_endpoint()
     sup = Supervisor([ServiceSpec("router", ["service", "router", "--listen", endpoint])], log_dir=tmp_path / "logs")
     sup.start()
-    wait_listening(endpoint, sup, timeout=60)  # up (signal handlers installed), however loaded the machine is
+    wait_listening(endpoint, sup)  # up (signal handlers installed), however loaded the machine is
     codes = sup.stop(timeout=30)
     assert codes == {"router": 0}
     assert sup.restarts() == {"router": 0}
@@ -45,7 +45,7 @@ def test_a_restart_group_starts_after_the_restarted_service_serves(tmp_path):
     sup = Supervisor(specs, log_dir=tmp_path / "logs")
     sup.start()
     try:
-        wait_listening(endpoint, sup, timeout=60)
+        wait_listening(endpoint, sup)
         ready = tmp_path / "logs" / "router.ready"
         deadline = time.monotonic() + 60
         while not ready.exists() and time.monotonic() < deadline:
