@@ -152,7 +152,9 @@ class _Starts:
         now = time.monotonic()
         self.progress = dict.fromkeys(names, now)
         self.phase: dict[str, str] = {}
-        self.since = dict.fromkeys(names, now)  # when the current phase began
+        self.since = {n: supervisor.spawned.get(n, now) for n in names}  # when the current phase began
+        # a forked service's phases and a fresh interpreter's are timed apart (importing: ~0 s or seconds)
+        self.key = {n: n if supervisor.forked(n) else f"{n} (own process)" for n in names}
         self.slow_said: set[tuple[str, str]] = set()
         self.said: dict[str, set[str]] = {}  # the phases read from each status file (a later health moves on)
         self.cpu = supervisor.cpu_seconds()
@@ -172,7 +174,7 @@ class _Starts:
         seconds = now - self.since[name]
         self.check_slow(name, now)
         if self.history is not None:
-            self.history.record(name, self.doing(name), seconds)
+            self.history.record(self.key[name], self.doing(name), seconds)
 
     def ready(self, name: str, now: float) -> None:
         self._close(name, now)
@@ -193,10 +195,11 @@ class _Starts:
     def check_slow(self, name: str, now: float) -> None:
         """Log once when ``name`` has been longer in its phase than usual (:class:`StartHistory`)."""
         phase, seconds = self.doing(name), now - self.since[name]
-        bound = self.history.slow_bound(name, phase) if self.history is not None else FIRST_SLOW_S
+        key = self.key[name]
+        bound = self.history.slow_bound(key, phase) if self.history is not None else FIRST_SLOW_S
         if seconds > bound and (name, phase) not in self.slow_said:
             self.slow_said.add((name, phase))
-            usual = self.history.usual_text(name, phase) if self.history is not None else "no earlier start known"
+            usual = self.history.usual_text(key, phase) if self.history is not None else "no earlier start known"
             log.warning("%s is slow to start: %s for %.1f s (%s)", name, phase, seconds, usual)
 
     def stalled(self, now: float, stall_s: float) -> list[str]:

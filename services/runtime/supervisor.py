@@ -129,6 +129,7 @@ class Supervisor:
         }
         self.running: dict[str, _Running] = {}
         self.compiled_s: float | None = None
+        self.spawned: dict[str, float] = {}  # when each service's process was last started (time.monotonic)
         self.exit_codes: dict[str, int | None] = {}  # of every service stopped so far (stop), by name
 
     def _ready_file(self, spec: ServiceSpec) -> Path:
@@ -149,7 +150,12 @@ class Supervisor:
             env[DEATHSIG_ENV] = "1"
         return env
 
+    def forked(self, name: str) -> bool:
+        """Whether service ``name`` runs forked from the zygote (else as a fresh interpreter)."""
+        return isinstance(self.running[name].process, ForkedProcess) if name in self.running else False
+
     def _spawn(self, spec: ServiceSpec) -> subprocess.Popen | ForkedProcess:
+        self.spawned[spec.name] = time.monotonic()
         path = self.log_dir / f"{spec.name}.log"
         self._ready_file(spec).unlink(missing_ok=True)
         self._status_file(spec.name).unlink(missing_ok=True)
