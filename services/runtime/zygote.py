@@ -170,6 +170,14 @@ def serve() -> int:
     return 0
 
 
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie no one reaps, as under a container's init, does not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
 class ForkedProcess:
     """A service the zygote forked, handled as a :class:`subprocess.Popen` is: ``pid``, ``poll``, ``wait``,
     ``send_signal``, ``kill``, ``returncode`` (the exit codes come from the zygote, its parent)."""
@@ -258,11 +266,13 @@ class Zygote:
         self._loaded.set()  # ended: whoever waits sees it is not ready
 
     def wait_loaded(self, stall_s: float = STALL_S) -> bool:
-        """Wait until the zygote has loaded (True), or it died or said nothing new for ``stall_s`` (False)."""
-        last, seen = time.monotonic(), None
+        """Wait until the zygote has loaded (True), or it died or showed no progress (a new module, more CPU time:
+        a kernel compiling says nothing for a while) for ``stall_s`` (False)."""
+        last, seen, cpu = time.monotonic(), None, 0.0
         while not self._loaded.wait(0.2):
-            if self.loading != seen:
-                last, seen = time.monotonic(), self.loading
+            now_cpu = self.cpu_seconds()
+            if self.loading != seen or now_cpu > cpu:  # NaN (gone) compares False
+                last, seen, cpu = time.monotonic(), self.loading, now_cpu
             elif time.monotonic() - last > stall_s:
                 log.warning("the zygote loaded nothing for %.0f s (at %s)", stall_s, self.loading)
                 return False
@@ -298,11 +308,8 @@ class Zygote:
         if code is None and not self.alive():
             self._reader.join(timeout=1.0)  # its last words
             code = self._codes.get(pid)
-            if code is None:
-                try:
-                    os.kill(pid, 0)
-                except ProcessLookupError:
-                    return -signal.SIGKILL
+            if code is None and not _alive(pid):  # its exit status went to whoever adopted it
+                return -signal.SIGKILL
         return code
 
     def cpu_seconds(self) -> float:

@@ -11,15 +11,13 @@ import time
 import pytest
 
 from services.errors import ServiceFailed
-from services.nodes.warm import WARM_DELAY_ENV
+from services.nodes.warm import WARM_DELAY_ENV, WARMING
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.launch import wait_listening, wait_ready
 from services.runtime.router import free_endpoint
 from services.runtime.start_status import StartHistory
 from services.runtime.supervisor import ServiceSpec, Supervisor
 from services.runtime.zygote import ForkedProcess
-
-WARMING = "warming up on a synthetic frame"
 
 
 def _features(tmp_path, endpoint, *, delay_s=0.0, fork=None):
@@ -52,7 +50,13 @@ def test_a_service_slow_in_its_warm_up_is_named_with_its_phase_and_logged_slower
     assert "(usually 0.2 s)" in slow[0]
     kept = json.loads(history_path.read_text())["features"]
     assert kept[WARMING] > 0.5 * (4.0 + 0.2) * 0.9  # this run's ~4 s folded in (half weight)
-    assert "opening its zenoh session" in kept  # the status file's phase, timed too
+    # the phases seen (a short one may pass between two reads of the status file), each timed
+    assert set(kept) <= {
+        "importing",
+        "forked: loading its configuration and models",
+        "opening its zenoh session",
+        WARMING,
+    }
 
 
 def test_a_hung_service_fails_the_start_within_the_bound_naming_it_and_its_phase(tmp_path):
@@ -115,6 +119,26 @@ def test_without_the_zygote_every_service_is_a_process_of_its_own(tmp_path):
     try:
         assert sup.zygote is None and not isinstance(sup.running["features"].process, ForkedProcess)
         wait_listening(endpoint, sup)
+        with Bus(BusOptions(mode="client", connect=(endpoint,))) as bus:
+            wait_ready(bus, {"features"}, sup, stall_s=60.0)
+    finally:
+        sup.stop()
+
+
+def test_a_zygote_that_dies_takes_its_services_along_and_they_restart_as_processes_of_their_own(tmp_path):
+    endpoint = free_endpoint()
+    sup = _features(tmp_path, endpoint)
+    sup.start()
+    try:
+        wait_listening(endpoint, sup)
+        forked = dict(sup.pids())
+        sup.zygote.process.kill()  # the services get their parent-death signal
+        for name in forked:
+            assert sup.running[name].process.wait(timeout=30) is not None, name
+        sup.poll()
+        assert sup.restarts() == {"router": 1, "features": 1}
+        assert not any(isinstance(r.process, ForkedProcess) for r in sup.running.values())
+        wait_listening(endpoint, sup)  # the router serves again, as a process of its own
         with Bus(BusOptions(mode="client", connect=(endpoint,))) as bus:
             wait_ready(bus, {"features"}, sup, stall_s=60.0)
     finally:
