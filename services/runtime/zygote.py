@@ -19,6 +19,7 @@ signal), and while it loads, ``{"loading": MODULE}`` then ``{"ready": CPU_S}``.
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import json
 import logging
@@ -123,6 +124,7 @@ def _fork(request: dict) -> int:
         traceback.print_exc()
     finally:
         try:
+            atexit._run_exitfuncs()  # as an interpreter's exit does (rerun's flush, logging's shutdown ...)
             sys.stdout.flush()
             sys.stderr.flush()
         finally:
