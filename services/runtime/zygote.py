@@ -20,6 +20,7 @@ signal), and while it loads, ``{"loading": MODULE}`` then ``{"ready": CPU_S}``.
 from __future__ import annotations
 
 import atexit
+import gc
 import importlib
 import json
 import logging
@@ -141,6 +142,8 @@ def serve() -> int:
     parent = os.getppid()
     started = time.process_time()
     _preload()
+    gc.collect()
+    gc.freeze()  # the loaded objects out of the collector's reach: its passes in a child do not copy their pages
     _say(ready=round(time.process_time() - started, 3))
     children: set[int] = set()
     open_ = True
