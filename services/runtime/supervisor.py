@@ -17,12 +17,17 @@ from services.errors import ServiceFailed
 from services.runtime.kernel_cache import compile_kernels_once
 from services.runtime.process import MALLOC
 from services.runtime.signals import DEATHSIG_ENV, PARENT_ENV
+from services.runtime.start_status import STATUS_FILE_ENV, read_phase
+from services.runtime.zygote import ForkedProcess, Zygote
 
 log = logging.getLogger(__name__)
 
 READY_FILE_ENV = "TERRAIN_READY_FILE"
 """Environment variable naming the file a supervised service creates once it serves (subscribed, publishers
 declared): see :func:`signal_ready`."""
+FORK_ENV = "TERRAIN_FORK_SERVICES"
+"""``0`` in the environment: every service starts as a fresh interpreter (``python -m services.cli``), not forked
+from the zygote (:mod:`services.runtime.zygote`)."""
 READY_TIMEOUT_S = 60.0
 """How long a restart waits for the restarted service to be ready before it starts the rest of its group."""
 
@@ -69,7 +74,7 @@ class ServiceSpec:
 @dataclass
 class _Running:
     spec: ServiceSpec
-    process: subprocess.Popen
+    process: subprocess.Popen | ForkedProcess
     log_path: Path
     deaths: deque = field(default_factory=deque)
     restarts: int = 0
@@ -92,6 +97,10 @@ class Supervisor:
         Deaths within ``window_s`` after which the run stops with the service's last error.
     env : dict, optional
         Extra environment (one BLAS thread per process is always set).
+    fork : bool, optional
+        Fork the services from a zygote that has imported what they import (:mod:`services.runtime.zygote`; a
+        start without their imports, ~1.5-3.5 CPU s each); False: each a fresh interpreter. Default: unless
+        :data:`FORK_ENV` is ``0``. A zygote that fails to load falls back to fresh interpreters.
     """
 
     def __init__(
@@ -102,8 +111,11 @@ class Supervisor:
         max_restarts: int = 3,
         window_s: float = 60.0,
         env: dict | None = None,
+        fork: bool | None = None,
     ) -> None:
         self.specs = specs
+        self.fork = os.environ.get(FORK_ENV, "1") != "0" if fork is None else fork
+        self.zygote: Zygote | None = None
         self.log_dir = Path(log_dir)
         self.max_restarts = max_restarts
         self.window_s = window_s
@@ -117,24 +129,52 @@ class Supervisor:
         }
         self.running: dict[str, _Running] = {}
         self.compiled_s: float | None = None
+        self.spawned: dict[str, float] = {}  # when each service's process was last started (time.monotonic)
         self.exit_codes: dict[str, int | None] = {}  # of every service stopped so far (stop), by name
 
     def _ready_file(self, spec: ServiceSpec) -> Path:
         return self.log_dir / f"{spec.name}.ready"
 
-    def _spawn(self, spec: ServiceSpec) -> subprocess.Popen:
+    def _status_file(self, name: str) -> Path:
+        return self.log_dir / f"{name}.status"
+
+    def phase(self, name: str) -> str | None:
+        """What service ``name`` last said it does while starting (its status file,
+        :func:`services.runtime.start_status.signal_phase`); None before its first word."""
+        return read_phase(self._status_file(name))
+
+    def _parent_env(self) -> dict[str, str]:
+        """The environment that stops a process we start when we die, however we die."""
+        env = {PARENT_ENV: str(os.getpid())}
+        if threading.current_thread() is threading.main_thread():  # the kernel's signal follows the forking thread
+            env[DEATHSIG_ENV] = "1"
+        return env
+
+    def forked(self, name: str) -> bool:
+        """Whether service ``name`` runs forked from the zygote (else as a fresh interpreter)."""
+        return isinstance(self.running[name].process, ForkedProcess) if name in self.running else False
+
+    def _spawn(self, spec: ServiceSpec) -> subprocess.Popen | ForkedProcess:
+        self.spawned[spec.name] = time.monotonic()
         path = self.log_dir / f"{spec.name}.log"
         self._ready_file(spec).unlink(missing_ok=True)
-        handle = path.open("ab")
-        cmd = [sys.executable, "-m", "services.cli", *spec.argv]
+        self._status_file(spec.name).unlink(missing_ok=True)
         env = {
             **self.env,
             **(spec.env or {}),
             READY_FILE_ENV: str(self._ready_file(spec)),
-            PARENT_ENV: str(os.getpid()),
-        }  # the service stops when we die, however we die
-        if threading.current_thread() is threading.main_thread():  # the kernel's signal follows the forking thread
-            env[DEATHSIG_ENV] = "1"
+            STATUS_FILE_ENV: str(self._status_file(spec.name)),
+        }
+        if self.zygote is not None and self.zygote.alive():
+            try:  # the zygote is its parent: it stops when the zygote does, and the zygote when we do
+                return self.zygote.spawn(
+                    spec.argv, {**env, PARENT_ENV: str(self.zygote.process.pid), DEATHSIG_ENV: "1"}, path
+                )
+            except OSError as exc:
+                log.warning("%s: not forked (%s); starting it as a process of its own", spec.name, exc)
+        env.update(self._parent_env())
+        handle = path.open("ab")
+        cmd = [sys.executable, "-m", "services.cli", *spec.argv]
         try:
             return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         finally:
@@ -145,6 +185,15 @@ class Supervisor:
         this process, None when they were cached)."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.compiled_s = compile_kernels_once()
+        if self.fork and self.zygote is None:
+            self.zygote = Zygote({**self.env, **self._parent_env()}, self.log_dir / "zygote.log")
+            if not self.zygote.wait_loaded():
+                log.warning(
+                    "the zygote did not load (%s): each service starts as a process of its own",
+                    self.log_dir / "zygote.log",
+                )
+                self.zygote.close(timeout=1.0)
+                self.zygote = None
         for spec in self.specs:
             self.running[spec.name] = _Running(spec, self._spawn(spec), self.log_dir / f"{spec.name}.log")
             log.info("started %s (pid %d)", spec.name, self.running[spec.name].process.pid)
@@ -281,4 +330,7 @@ class Supervisor:
                 r.process.kill()
                 codes[r.spec.name] = r.process.wait()
         self.exit_codes.update(codes)
+        if self.zygote is not None and all(r.process.poll() is not None for r in self.running.values()):
+            self.zygote.close()
+            self.zygote = None
         return codes
