@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import pytest
@@ -20,48 +21,53 @@ from mcap.reader import make_reader
 from services.runtime.bus import DRAIN_S
 from services.runtime.paths import REPO_ROOT
 
+RUN_MARK = "TERRAIN_TEST_RUN"
+"""An environment variable every process of a run started here inherits: the demo, its router, the zygote and the
+services it forks (a forked child's ``/proc/<pid>/environ`` is its parent's; its command line is the zygote's, so
+the services cannot be told by their command lines)."""
 
-def _services_of(endpoint: str) -> list[int]:
-    """Pids of the processes whose command line names the run's router endpoint."""
+
+def _run_env() -> tuple[dict[str, str], str]:
+    """The environment of one run, marked, and its mark."""
+    mark = f"{RUN_MARK}={uuid.uuid4().hex}"
+    return {**os.environ, "OMP_NUM_THREADS": "1", RUN_MARK: mark.split("=", 1)[1]}, mark
+
+
+def _services_of(mark: str) -> list[int]:
+    """Pids of the live processes of the run marked ``mark`` (zombies, which hold nothing, left out)."""
     pids = []
+    needle = mark.encode() + b"\0"
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            marked = needle in (entry / "environ").read_bytes()
+            zombie = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
         except OSError:
             continue
-        if endpoint in cmdline and "services.cli" in cmdline:
+        if marked and not zombie:
             pids.append(int(entry.name))
     return pids
 
 
 def _start_demo(tmp_path: Path) -> tuple[subprocess.Popen, str]:
-    """The demo over the whole traverse, once its services are ready; its router endpoint."""
+    """The demo over the whole traverse, once its services are ready; the mark of its processes."""
     cmd = [sys.executable, "-m", "services.cli", "demo", "--name", "s", "--results", str(tmp_path), "--no-rrd"]
-    proc = subprocess.Popen(
-        cmd,
-        cwd=REPO_ROOT,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    endpoint = None
+    env, mark = _run_env()
+    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 90
     for line in proc.stdout:
-        if m := re.search(r"router at (tcp/\S+)", line):
-            endpoint = m.group(1)
         if "all services ready" in line or time.monotonic() > deadline:
             break
-    assert endpoint and _services_of(endpoint), "the demo did not start its services"
-    return proc, endpoint
+    # the demo, its router and a dozen services (forked or not)
+    assert len(_services_of(mark)) >= 10, "the demo did not start its services"
+    return proc, mark
 
 
-def _gone(endpoint: str, within_s: float) -> list[str]:
-    """The services of the run still alive after ``within_s`` (their command lines, to name the one that stayed)."""
+def _gone(mark: str, within_s: float) -> list[str]:
+    """The processes of the run still alive after ``within_s`` (their command lines, to name the one that stayed)."""
     deadline = time.monotonic() + within_s
-    while (left := _services_of(endpoint)) and time.monotonic() < deadline:
+    while (left := _services_of(mark)) and time.monotonic() < deadline:
         time.sleep(0.2)
     return [_cmdline(pid) for pid in left]
 
@@ -81,24 +87,24 @@ def _finalised(path: Path) -> bool:
 # SIGINT slow: 40 s more of the whole demo (SIGTERM checks the same path by default)
 @pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_a_stop_signal_mid_demo_ends_every_service_and_scores_what_ran(tmp_path, sig):
-    proc, endpoint = _start_demo(tmp_path)
+    proc, mark = _start_demo(tmp_path)
     time.sleep(2.0)  # a few frames in
     proc.send_signal(sig)
     out, _ = proc.communicate(timeout=90)
     assert proc.returncode == 130, out[-2000:]
     frames = int(re.search(r"interrupted after (\d+) frames", out).group(1))
     assert 0 < frames < 64 and f"{frames} frames replayed in lockstep" in out
-    assert _gone(endpoint, 5.0) == []
+    assert _gone(mark, 5.0) == []
     assert _finalised(tmp_path / "s" / "s_0.mcap")
 
 
 def test_services_stop_when_the_demo_is_killed_outright(tmp_path):
-    proc, endpoint = _start_demo(tmp_path)
+    proc, mark = _start_demo(tmp_path)
     proc.kill()  # SIGKILL: no handler runs in the demo
     proc.communicate(timeout=30)
     # each service sees its parent go and stops itself; a sink first handles what it has queued (DRAIN_S at most:
     # the learner's wheel backlog on a loaded machine), then closes; CI once saw one still draining at 15 s
-    assert _gone(endpoint, DRAIN_S + 15.0) == []
+    assert _gone(mark, DRAIN_S + 15.0) == []
     assert _finalised(tmp_path / "s" / "s_0.mcap")  # the recorder finished its file on the way out
 
 
@@ -108,40 +114,42 @@ def test_a_demo_killed_while_its_services_start_leaves_no_orphan(tmp_path, after
     none has reached its main) and later, while they import: the kernel's parent-death signal and the check at
     start stop every one of them."""
     cmd = [sys.executable, "-m", "services.cli", "demo", "--name", "k", "--results", str(tmp_path), "--no-rrd"]
-    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env, mark = _run_env()
+    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     line = ""
-    while (found := re.search(r"router at (tcp/\S+)", line)) is None:
+    while re.search(r"router at (tcp/\S+)", line) is None:
         line = proc.stdout.readline()
         assert line, "the demo printed no router line"
     time.sleep(after_s)
     proc.kill()
     proc.communicate(timeout=30)
-    assert _gone(found.group(1), 15.0) == []
+    assert _gone(mark, 15.0) == []
 
 
 def test_terrain_up_started_from_a_background_shell_stops_on_sigterm_at_once():
     """A background shell starts its jobs with SIGINT ignored, and children inherit it: the supervisor stops its
     services with SIGTERM, which ``terrain`` takes as Ctrl-C from its first line, even while a service starts."""
+    env, mark = _run_env()
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "up"],
         cwd=REPO_ROOT,
+        env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     line = ""
-    while (found := re.search(r"router at (tcp/\S+?);", line)) is None:  # after the bundle's line
+    while re.search(r"router at (tcp/\S+?);", line) is None:  # after the bundle's line
         line = proc.stdout.readline()
         assert line, "terrain up printed no router line"
-    endpoint = found.group(1)
     time.sleep(1.0)  # services still importing
     t0 = time.monotonic()
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=60)
     assert time.monotonic() - t0 < 12, out  # not the 15 s kill timeout
     assert "-9" not in out.split("exit codes")[-1], out
-    assert _gone(endpoint, 5.0) == []
+    assert _gone(mark, 5.0) == []
 
 
 def _free_port() -> int:
