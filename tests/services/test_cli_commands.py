@@ -41,10 +41,15 @@ def test_missing_file_is_a_clear_error(tmp_path, capsys):
 
 
 def test_eval_all_without_real_data_uses_the_committed_crops(tmp_path, monkeypatch, capsys):
+    from services.commands.eval import eval_all
+
     monkeypatch.setenv("TERRAIN_DATA", str(tmp_path / "no-data-here"))
+    # not the bundled traverse too (25-36 s): test_eval_recording.py tests `terrain eval recording`
+    monkeypatch.setattr(eval_all, "BEACH", tmp_path / "no-traverse-here.mcap")
     assert main(["eval-all", "--out", str(tmp_path / "demo")]) == 0
     out = capsys.readouterr().out
     assert "MarsScapes crops rock,sand,mixed" in out and "committed Cones strip" in out
+    assert "Beach traverse" not in out
     result = json.loads((tmp_path / "demo" / "0_marsscapes_crops.json").read_text())
     assert result["test"] == ["147_1", "388_4", "412_1", "527_1"]
     # real Mars pixels: the low-level classifiers beat the 1/3 of always guessing one class

@@ -22,6 +22,8 @@ from services.runtime.paths import REPO_ROOT, data_root
 
 CROPS = REPO_ROOT / "tests" / "data" / "marsscapes_crops"
 STEREO_STRIP = REPO_ROOT / "tests" / "data" / "middlebury_cones_strip"
+BEACH = REPO_ROOT / "recordings" / "beach.mcap"
+"""The bundled traverse, evaluated with its own models when it is there."""
 
 
 def _jobs(out: Path) -> list[tuple[str, list[str]]]:
@@ -37,12 +39,11 @@ def _jobs(out: Path) -> list[tuple[str, list[str]]]:
     if (root / "ai4mars_msl_gold256").is_dir():
         for classes in ("soil,bedrock,sand", "rock,sand"):
             jobs.append((f"AI4Mars {classes}", ["ai4mars", str(root / "ai4mars_msl_gold256"), "--classes", classes]))
-    beach = REPO_ROOT / "recordings" / "beach.mcap"
-    if beach.is_file():
+    if BEACH.is_file():
         jobs.append(
             (
                 "Beach traverse (bundled, test segment)",
-                ["recording", str(beach), "--models", str(beach.with_suffix(".models"))],
+                ["recording", str(BEACH), "--models", str(BEACH.with_suffix(".models"))],
             )
         )
     for i, (label, argv) in enumerate(jobs):
