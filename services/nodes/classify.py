@@ -3,12 +3,11 @@
 Color and texture are pixel-wise (§2.3, §2.4): their pixel features are computed here from the left image (cheaper
 than shipping a float image) and their posteriors averaged over the frame's patches (Eq. 17). The texture stage also
 sends its HDV features' patch means (Eq. 23, ``PatchClasses.feature_means``): in a stream with a texture classifier
-no other stage computes the texture features. Range is patch-wise
-(§2.5) on the range features of ``PatchFeatures``. Block (when the models hold a block classifier) classifies the
-left image's 16 px blocks into the fused classes and averages them over the patches. Output: ``PatchClasses`` on
-``terrain/class/<modality>`` and, for color and texture, when listened to, the pixel-wise ``ClassImage``: the ML
-labels on ``terrain/class/<modality>/image`` (the viewer's overlays), the labels and posteriors on
-``terrain/class/<modality>/posteriors`` (its ``--posteriors``).
+no other stage computes the texture features. Range is patch-wise (§2.5) on the range features of
+``PatchFeatures``. Block (when the models hold a block classifier) classifies the left image's 16 px blocks into the
+fused classes and averages them over the patches. Output: ``PatchClasses`` on ``terrain/class/<modality>`` and, for
+color and texture, when listened to, the pixel-wise ``ClassImage``: the ML labels on ``terrain/class/<modality>/image``
+(the viewer's overlays), the labels and posteriors on ``terrain/class/<modality>/posteriors`` (its ``--posteriors``).
 
 A left image larger than ``max_image_pixels`` (its message's header, before it is decoded) is not kept: the features
 stage refuses its frame (``too_large``), so no ``PatchFeatures`` would come for it; counted ``dropped.too_large``.
@@ -183,7 +182,7 @@ class ClassifyNode(Node):
 
     def _image_topics(self) -> tuple[str, ...]:
         """The pixel-wise outputs someone listens to: the labels (``terrain/class/<m>/image``) and the posteriors
-        (``.../posteriors``, 12x the bytes); none for range and block."""
+        (``.../posteriors``, 9-13x the bytes); none for range and block."""
         if self.modality not in T.CLASS_IMAGE:
             return ()
         return tuple(t for t in (T.CLASS_IMAGE[self.modality], T.CLASS_POSTERIORS[self.modality]) if self.listened(t))

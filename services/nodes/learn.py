@@ -2,9 +2,9 @@
 
 For every features frame, in sequence order, the learner (:class:`~pipeline.proprio.online.NearToFarLearner`)
 takes in the frame's patches (mean colour and texture per ground cell; the texture means come with the texture
-stage's classes when the stream runs one), then every wheel window that ended at or
-before the frame's stamp: each wheel leg's IMU (``wheels/<wheel>/imu``, gravity removed) and its sinkage and speed
-(``wheels/<wheel>/state``) are cut into 1 s windows (:class:`~pipeline.proprio.windows.WheelWindows`), classified
+stage's classes when the stream runs one), then every wheel window that ended at or before the frame's stamp: each
+wheel leg's IMU (``wheels/<wheel>/imu``, gravity removed) and its sinkage and speed (``wheels/<wheel>/state``) are
+cut into 1 s windows (:class:`~pipeline.proprio.windows.WheelWindows`), classified
 by the Brooks-Iagnemma vibration classifier (trained at start on a synthetic drive,
 :func:`~pipeline.evaluation.proprio.drive_classifier`), and the label goes to the odometry cell under the wheel at
 the window's centre (the rover pose from ``odom``/``tf`` at that stamp, the wheel's contact point from ``[learn]
