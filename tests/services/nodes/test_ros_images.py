@@ -51,22 +51,28 @@ GRID = PatchGrid(
 # the node on a synthetic frame
 
 
-def _frame(seq: int, *, abstain: str = "", sources=("color", "bayes")) -> dict[str, Envelope]:
-    f = FrameFeatures(
+def _frame_features(grid: PatchGrid, seq: int) -> FrameFeatures:
+    """Frame ``seq``'s features on ``grid`` (stamp seq + 1 s): zero colour and texture means, no range."""
+    n = grid.n_patches
+    return FrameFeatures(
         sequence=seq,
         stamp_ns=(seq + 1) * 10**9,
-        grid=GRID,
+        grid=grid,
         color=None,
         texture=None,
-        patch_color=np.zeros((3, 3)),
-        patch_texture=np.zeros((3, 3)),
-        patch_range=np.full((3, 3), np.nan),
+        patch_color=np.zeros((n, 3)),
+        patch_texture=np.zeros((n, 3)),
+        patch_range=np.full((n, 3), np.nan),
         has_range=False,
         coverage=1.0,
-        cell_centers=GRID.cell_centers(),
+        cell_centers=grid.cell_centers(),
         rover_xy=np.zeros(2),
         camera_to_world=np.eye(4),
     )
+
+
+def _frame(seq: int, *, abstain: str = "", sources=("color", "bayes")) -> dict[str, Envelope]:
+    f = _frame_features(GRID, seq)
     envs = {"features": out(T.FEATURES, features_msg(f, source_time=1.0), seq, 1.0)}
     left = np.full((H, W, 3), 100, np.uint8)
     envs["left"] = out(
@@ -171,21 +177,7 @@ def test_a_jpeg_left_is_decoded_at_the_overlay_step(step) -> None:
     )
     yy, xx = np.mgrid[:h, :w]
     left = np.dstack((2 * xx, 3 * yy, xx + yy)).clip(0, 255).astype(np.uint8)  # smooth: JPEG keeps it
-    f = FrameFeatures(
-        sequence=0,
-        stamp_ns=10**9,
-        grid=grid,
-        color=None,
-        texture=None,
-        patch_color=np.zeros((12, 3)),
-        patch_texture=np.zeros((12, 3)),
-        patch_range=np.full((12, 3), np.nan),
-        has_range=False,
-        coverage=1.0,
-        cell_centers=grid.cell_centers(),
-        rover_xy=np.zeros(2),
-        camera_to_world=np.eye(4),
-    )
+    f = _frame_features(grid, 0)
     post = np.eye(3, dtype=np.float32)[np.arange(12) % 3]
     classes = classes_msg(
         method="bayes",
