@@ -35,6 +35,7 @@ __all__ = [
     "DONE",
     "SHOWN",
     "FEATURES",
+    "PATCH_FEATURES",
     "FUSED",
     "FUSION_METHODS",
     "GLOBAL_TOPICS",
@@ -111,6 +112,10 @@ WHEEL_STATE: dict[str, str] = {w: f"wheels/{w}/state" for w in WHEELS}
 DISPARITY = "stereo/disparity"
 POINTS = "stereo/points2"
 FEATURES = "terrain/features"
+"""The frame's ``PatchFeatures`` with its pixel -> patch id image (for the stages that work on pixels)."""
+PATCH_FEATURES = "terrain/features/patches"
+"""The same ``PatchFeatures`` without the id image (0x0): for the stages that read patches only (range, fusion, the
+learner and its head), 5 % of the bytes that each of them would otherwise receive and decode a frame."""
 
 # classifiers and fusion
 MODALITIES: tuple[str, ...] = ("color", "texture", "range", "block")
@@ -200,6 +205,7 @@ TOPIC_TYPES: dict[str, str] = {
     DISPARITY: "stereo_msgs/msg/DisparityImage",
     POINTS: "sensor_msgs/msg/PointCloud2",
     FEATURES: "terrain_msgs/msg/PatchFeatures",
+    PATCH_FEATURES: "terrain_msgs/msg/PatchFeatures",
     **{name: _PATCH_CLASSES for name in CLASS.values()},
     **{name: "terrain_msgs/msg/ClassImage" for name in (*CLASS_IMAGE.values(), *CLASS_POSTERIORS.values())},
     **{name: _PATCH_CLASSES for name in FUSED.values()},

@@ -22,11 +22,20 @@ FEATURES_TYPE = "terrain_msgs/msg/PatchFeatures"
 CLASSES_TYPE = "terrain_msgs/msg/PatchClasses"
 
 
-def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom", camera_info: Any = None) -> Any:
+def features_msg(
+    f: FrameFeatures,
+    *,
+    source_time: float,
+    frame_id: str = "odom",
+    camera_info: Any = None,
+    with_patch_ids: bool = True,
+) -> Any:
     """A ``PatchFeatures`` message of one frame (patch ids as a 16SC1 image, 32SC1 past 32,767 patches; features
     flat float32, the pose ``f.camera_to_world``, the left ``camera_info`` as received: default ``f.camera_info``,
     else an empty one); its pixel feature images stay behind. Without ``f.patch_texture`` (the stream's texture stage
-    sends the texture means) ``texture_names`` and ``texture_means`` are empty."""
+    sends the texture means) ``texture_names`` and ``texture_means`` are empty. ``with_patch_ids=False``: the
+    ``patch_ids`` image is 0x0 (``terrain/features/patches``, for the stages that read patches only: 5 % of the
+    bytes)."""
     camera_info = f.camera_info if camera_info is None else camera_info
     if f.camera_to_world is None:
         raise ValueError(f"frame {f.sequence}: features without camera_to_world cannot be sent")
@@ -48,9 +57,15 @@ def features_msg(f: FrameFeatures, *, source_time: float, frame_id: str = "odom"
         color_means=f.patch_color.astype(np.float32).ravel(),
         texture_names=[] if f.patch_texture is None else list(TEXTURE_NAMES),
         texture_means=_flat_float32(f.patch_texture),
-        patch_ids=_patch_ids_msg(f.grid.ids, f.grid.n_patches, stamp_ns=f.stamp_ns, frame_id=frame_id),
+        patch_ids=_patch_ids_msg(
+            f.grid.ids if with_patch_ids else _NO_IDS, f.grid.n_patches, stamp_ns=f.stamp_ns, frame_id=frame_id
+        ),
         camera_info=codec.make("sensor_msgs/msg/CameraInfo") if camera_info is None else camera_info,
     )
+
+
+_NO_IDS = np.zeros((0, 0), np.int16)
+"""The 0x0 ``patch_ids`` of a patches-only ``PatchFeatures``."""
 
 
 def _flat_float32(values: np.ndarray | None) -> np.ndarray:

@@ -97,7 +97,9 @@ class ClassifyNode(Node):
                 f"the models have no {self.modality} classifier (they have {', '.join(self.models.modalities_)})"
             )
         self.name = f"classify_{self.modality}"
-        self.inputs = (T.FEATURES,) if self.modality == "range" else (T.FEATURES, *LEFT)
+        # range reads patches only: the features without their pixel id image
+        self.features_topic = T.PATCH_FEATURES if self.modality == "range" else T.FEATURES
+        self.inputs = (self.features_topic,) if self.modality == "range" else (self.features_topic, *LEFT)
         self.outputs = (T.CLASS[self.modality],)
         self.optional_outputs = (
             (T.CLASS_IMAGE[self.modality], T.CLASS_POSTERIORS[self.modality]) if self.modality in T.CLASS_IMAGE else ()
@@ -119,7 +121,7 @@ class ClassifyNode(Node):
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features (and left image); bad payloads raise ``SchemaError`` naming topic and field
         before they take the frame's slot."""
-        slot = "features" if env.topic == T.FEATURES else "left"
+        slot = "features" if env.topic == self.features_topic else "left"
         if slot == "features":
             env.parsed(features_from_msg)  # validated on arrival: lengths against n_patches, patch ids
         elif self._too_large(env):

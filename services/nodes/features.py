@@ -126,7 +126,7 @@ class FeaturesNode(Node):
 
     name = "features"
     inputs = (*LEFT, *RIGHT, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF, T.TF_STATIC)
-    outputs = (T.FEATURES, T.DONE)
+    outputs = (T.FEATURES, T.PATCH_FEATURES, T.DONE)
     optional_outputs = (T.DISPARITY, T.POINTS)
 
     def __post_init__(self, policy: FramePolicy | None) -> None:
@@ -249,7 +249,8 @@ class FeaturesNode(Node):
             log.warning("features: %s", note)
 
     def _features(self, assembled: Assembled) -> Iterable[Envelope]:
-        """The frame's ``PatchFeatures`` and, when listened to, its disparity and point cloud."""
+        """The frame's ``PatchFeatures`` (with and without its id image) and, when listened to, its disparity and point
+        cloud."""
         frame, t = assembled.frame, assembled.source_time
         self._check_training_input(frame)
         f = extract_features(frame, self.config, texture=self.texture_means)
@@ -261,7 +262,9 @@ class FeaturesNode(Node):
             log.warning("features: %s", self.stats.last_error)
             self._end(seq, stamp, f"no_patches: {why}", t)
             return
-        yield out(T.FEATURES, features_msg(f, source_time=t, camera_info=assembled.camera_info), seq, t)
+        info = assembled.camera_info
+        yield out(T.FEATURES, features_msg(f, source_time=t, camera_info=info), seq, t)
+        yield out(T.PATCH_FEATURES, features_msg(f, source_time=t, camera_info=info, with_patch_ids=False), seq, t)
         if not (self.publish_clouds and f.has_range):
             return
         if self.listened(T.DISPARITY):

@@ -44,7 +44,7 @@ class FuseNode(Node):
     def __post_init__(self) -> None:
         super().__init__()
         self.modalities = self.models.modalities_
-        self.inputs = (T.FEATURES, *(T.CLASS[m] for m in self.modalities))
+        self.inputs = (T.PATCH_FEATURES, *(T.CLASS[m] for m in self.modalities))
         self.outputs = tuple(T.FUSED[m] for m in self.methods)
         self.frames = FrameGather(self.stats)
 
@@ -66,7 +66,7 @@ class FuseNode(Node):
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features and class messages; bad payloads raise ``SchemaError``/``ValueError`` naming
         topic and field before they take the frame's slot."""
-        if env.topic == T.FEATURES:
+        if env.topic == T.PATCH_FEATURES:
             env.parsed(features_from_msg)
         else:
             got = env.parsed(checked_classes_from_msg)
@@ -78,17 +78,17 @@ class FuseNode(Node):
         return [] if frame is None else list(self._fuse(frame))
 
     def _fuse(self, slot: dict[str, Envelope]) -> Iterable[Envelope]:
-        data = slot[T.FEATURES].parsed(features_from_msg)
+        data = slot[T.PATCH_FEATURES].parsed(features_from_msg)
         classes = {m: slot[T.CLASS[m]].parsed(checked_classes_from_msg) for m in self.modalities}
         for m, c in classes.items():
             if c.posteriors.shape[0] != data.grid.n_patches:
                 raise ValueError(
-                    f"{T.CLASS[m]}: {c.posteriors.shape[0]} patches but {T.FEATURES} has {data.grid.n_patches} "
-                    f"(frame {slot[T.FEATURES].sequence}, field n_patches)"
+                    f"{T.CLASS[m]}: {c.posteriors.shape[0]} patches but {T.PATCH_FEATURES} has {data.grid.n_patches} "
+                    f"(frame {slot[T.PATCH_FEATURES].sequence}, field n_patches)"
                 )
         abstained = {m: c.abstained for m, c in classes.items() if c.abstained}
         judged = {m: c for m, c in classes.items() if m not in abstained}
-        seq, t = slot[T.FEATURES].sequence, slot[T.FEATURES].source_time
+        seq, t = slot[T.PATCH_FEATURES].sequence, slot[T.PATCH_FEATURES].source_time
         names = self.models.setup.classes.names
         if not judged:  # no modality could judge the frame: every method abstains (the map refuses the frame)
             detail = "every modality abstained (" + "; ".join(f"{m}: {a}" for m, a in abstained.items()) + ")"

@@ -114,7 +114,7 @@ class LearnNode(Node):
         super().__init__()
         self.imu_topics = {T.WHEEL_IMU[w]: w for w in self.config.wheels}
         self.state_topics = {T.WHEEL_STATE[w]: w for w in self.config.wheels}
-        frame_inputs = (T.FEATURES, T.CLASS["texture"]) if self.texture_classes else (T.FEATURES,)
+        frame_inputs = (T.PATCH_FEATURES, T.CLASS["texture"]) if self.texture_classes else (T.PATCH_FEATURES,)
         self.inputs = (*frame_inputs, T.ODOM, T.TF, T.TF_STATIC, *self.imu_topics, *self.state_topics)
         self.unclocked_topics = self.sampled_topics = frozenset((*self.imu_topics, *self.state_topics))
         # appended by take_sample (behind zenoh: the loop's thread, pulling the bus's channels), as plain tuples of
@@ -141,7 +141,7 @@ class LearnNode(Node):
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """File one input; the ``ModelVersion`` of every frame it lets through."""
         topic = env.topic
-        if topic == T.FEATURES or topic == T.CLASS["texture"]:
+        if topic == T.PATCH_FEATURES or topic == T.CLASS["texture"]:
             self._gather(env)
         elif topic in self.sampled_topics:  # behind zenoh these come to take_sample directly
             if wrong := wrong_type(env):
@@ -157,7 +157,7 @@ class LearnNode(Node):
 
     def _gather(self, env: Envelope) -> None:
         """File a frame's features (and texture classes); a complete frame waits for the wheels."""
-        if env.topic == T.FEATURES:
+        if env.topic == T.PATCH_FEATURES:
             env.parsed(features_from_msg)
         else:
             env.parsed(classes_from_msg)
@@ -166,7 +166,7 @@ class LearnNode(Node):
             return
         frame = self.frames.add(env, env.topic, 2 if self.texture_classes else 1)
         if frame is not None:
-            feats = frame[T.FEATURES]
+            feats = frame[T.PATCH_FEATURES]
             stamp_ns = feats.parsed(features_from_msg).stamp_ns
             self.waiting[env.sequence] = _Waiting(feats, stamp_ns, time.monotonic(), frame.get(T.CLASS["texture"]))
 

@@ -46,7 +46,7 @@ class LearnedClassifyNode(Node):
 
     def __post_init__(self) -> None:
         super().__init__()
-        self.inputs = (T.FEATURES, T.LEARN_MODEL, *((T.CLASS["texture"],) if self.texture_classes else ()))
+        self.inputs = (T.PATCH_FEATURES, T.LEARN_MODEL, *((T.CLASS["texture"],) if self.texture_classes else ()))
         self.outputs = (T.CLASS_LEARNED,)
         self.frames = FrameGather(self.stats)
         self.head: NearToFarLearner | None = None
@@ -58,7 +58,7 @@ class LearnedClassifyNode(Node):
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features, model version (and texture classes); classify once all are there."""
-        if env.topic == T.FEATURES:
+        if env.topic == T.PATCH_FEATURES:
             env.parsed(features_from_msg)
             slot = "features"
         elif env.topic != T.LEARN_MODEL:

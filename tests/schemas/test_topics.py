@@ -59,8 +59,10 @@ def test_constants():
     assert TOPIC_TYPES[topics.MAP_CELLS] == "terrain_msgs/msg/MapCells"
     assert TOPIC_TYPES[topics.LEFT_IMAGE_COMPRESSED] == "sensor_msgs/msg/CompressedImage"
     assert TOPIC_TYPES[topics.LEFT_DEPTH] == "sensor_msgs/msg/CompressedImage"
-    assert len(TOPIC_TYPES) == 66  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera, the view's
-    # shown frames, for Foxglove 8 class-id images, 8 overlays and the patch cloud, and 2 pixel posteriors
+    assert len(TOPIC_TYPES) == 67  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera, the view's
+    # shown frames, for Foxglove 8 class-id images, 8 overlays and the patch cloud, 2 pixel posteriors, and the
+    # patches-only features
+    assert TOPIC_TYPES[topics.PATCH_FEATURES] == TOPIC_TYPES[topics.FEATURES] == "terrain_msgs/msg/PatchFeatures"
     assert TOPIC_TYPES[topics.CLASS_IDS["bayes"]] == "sensor_msgs/msg/Image"
     assert topics.CLASS_IDS["bayes"] == "terrain/fused/bayes/ids"
     assert topics.CLASS_OVERLAY["learned"] == "terrain/class/learned/overlay/compressed"

@@ -256,11 +256,17 @@ def test_downstream_payloads_are_validated_on_arrival(setup):
             for e in _copy(frames)[0]:
                 run(n, [e], good.append)
     feats = next(e for e in good if e.topic == T.FEATURES)
-    short = _remsg(feats, lambda m: setattr(m, "pixel_counts", np.asarray(m.pixel_counts)[:-1]))
-    for name in ("classify_range", "fuse"):
+    for name, topic in (
+        ("classify_color", T.FEATURES),
+        ("classify_range", T.PATCH_FEATURES),
+        ("fuse", T.PATCH_FEATURES),
+    ):
+        sent = next(e for e in good if e.topic == topic)
+        short = _remsg(sent, lambda m: setattr(m, "pixel_counts", np.asarray(m.pixel_counts)[:-1]))
         stats = run(nodes[name], [short], lambda e: None)
-        assert stats.bad == 1 and "terrain/features" in stats.last_error
+        assert stats.bad == 1 and stats.last_error.startswith(f"{topic}: "), stats.last_error
         assert "(field 'pixel_counts'): holds" in stats.last_error
+    nodes["classify_color"].new_source()  # the refused frame forgotten
     color = []
     run(nodes["classify_color"], [feats, *(e for e in _copy(frames)[0] if e.topic == LEFT_C)], color.append)
     cls = next(e for e in color if e.topic == T.CLASS["color"])

@@ -28,7 +28,7 @@ WHEELS = {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
 
 
 TEXTURE = T.CLASS["texture"]
-FRAME = (T.FEATURES, TEXTURE)
+FRAME = (T.PATCH_FEATURES, TEXTURE)
 """What the learner and its head take of a frame: its features and the texture stage's classes (the texture means)."""
 
 
@@ -44,7 +44,7 @@ def stream():
     for frame in list(recording_envelopes(BEACH))[:FRAMES]:
         envelopes += frame
         taken = [e for e in frame if e.topic in features.inputs]
-        made = [e for e in collect(features, taken) if e.topic == T.FEATURES]
+        made = [e for e in collect(features, taken) if e.topic in (T.FEATURES, T.PATCH_FEATURES)]
         envelopes += made
         envelopes += [
             e for e in collect(texture, [*made, *(e for e in frame if e.topic in texture.inputs)]) if e.topic == TEXTURE
@@ -114,7 +114,7 @@ def test_the_models_do_not_depend_on_arrival_order(stream):
 def test_the_head_is_swapped_in_per_frame_and_its_version_recorded(stream):
     config, info, envelopes = stream
     models = collect(build_node("learn", config, info), envelopes)
-    features = [e for e in envelopes if e.topic == T.FEATURES]
+    features = [e for e in envelopes if e.topic == T.PATCH_FEATURES]
     textures = [e for e in envelopes if e.topic == TEXTURE]
     node = build_node("classify", config, info, modality=T.LEARNED)
     assert isinstance(node, LearnedClassifyNode)
@@ -150,7 +150,7 @@ def test_the_wheels_100_hz_stamps_do_not_move_the_learners_data_clock(stream):
     their windows only (no header read per 100 Hz message for the clock)."""
     config, info, envelopes = stream
     learn = build_node("learn", config, info)
-    features = [e for e in envelopes if e.topic == T.FEATURES]
+    features = [e for e in envelopes if e.topic == T.PATCH_FEATURES]
     collect(learn, [e for e in envelopes if e.topic in WHEELS])
     assert learn.clock.now_ns == 0  # wheel samples alone: no clock yet
     collect(learn, features)
@@ -233,7 +233,7 @@ def test_the_learner_served_behind_zenoh_takes_every_wheel_message_and_makes_the
         probe.subscribe([T.LEARN_MODEL], models)
         server.start()
         deadline = time.monotonic() + 60.0  # its warm-up, then its subscriptions
-        while not all(probe.has_subscribers(t) for t in (T.FEATURES, *WHEELS)) and time.monotonic() < deadline:
+        while not all(probe.has_subscribers(t) for t in (T.PATCH_FEATURES, *WHEELS)) and time.monotonic() < deadline:
             time.sleep(0.05)
         taken = [replace(e, source=7) for e in envelopes if e.topic in learn.inputs]
         for e in taken:

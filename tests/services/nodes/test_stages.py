@@ -24,6 +24,9 @@ from services.nodes.stages import build_nodes, run_in_process
 from services.runtime.config import ClassifySection, FeaturesSection, PipelineConfig
 from services.runtime.node import Envelope, run
 
+FEATURE_TOPICS = (T.FEATURES, T.PATCH_FEATURES)
+"""The features with their pixel id image, and without (the stages that read patches only)."""
+
 
 @pytest.fixture(scope="module")
 def small(small_trained_traverse):
@@ -167,8 +170,9 @@ def test_each_patch_features_message_is_parsed_once_for_every_stage_that_takes_i
     monkeypatch.setattr(classify_node, "features_from_msg", counted)
     monkeypatch.setattr(fuse_node, "features_from_msg", counted)
     outs = list(run_in_process(config, (e for f in frames(rec, 3) for e in f), models))
-    # three classifiers and fuse take every frame's features, each twice (on arrival, then to work): parsed once
-    assert calls == [0, 1, 2] and sum(1 for e in outs if e.topic == T.FUSED["data"]) == 3
+    # three classifiers and fuse take every frame's features, each twice (on arrival, then to work): parsed once a
+    # message, the one with the pixel ids (colour, texture) and the patches-only one (range, fuse)
+    assert sorted(calls) == [0, 0, 1, 1, 2, 2] and sum(1 for e in outs if e.topic == T.FUSED["data"]) == 3
 
 
 def test_a_classifier_computes_only_its_own_pixel_features(small):
@@ -355,7 +359,7 @@ def test_when_every_modality_abstains_every_method_does_and_the_map_refuses_the_
 
     rec, models, config = small
     feats_env = next(
-        e for e in run_in_process(config, (e for f in frames(rec, 1) for e in f), models) if e.topic == T.FEATURES
+        e for e in run_in_process(config, (e for f in frames(rec, 1) for e in f), models) if e.topic == T.PATCH_FEATURES
     )
     data = features_from_msg(feats_env.decode())
     inputs = [feats_env] + [
@@ -432,21 +436,21 @@ def test_offline_classification_abstains_as_the_stream_does(small):
 
 
 def test_a_message_of_another_type_on_a_topic_is_bad_input_for_every_stage_that_takes_it(small):
-    """A well-formed CameraInfo on terrain/features, named CameraInfo in its attachment (it would decode as what it
-    is and break a stage reading patch features): every stage that takes terrain/features counts it bad, ends its
-    frame, and the next frames flow as before."""
+    """A well-formed CameraInfo on terrain/features (and on terrain/features/patches), named CameraInfo in its
+    attachment (it would decode as what it is and break a stage reading patch features): every stage that takes
+    either counts it bad, ends its frame, and the next frames flow as before."""
     from schemas import codec
     from schemas.images import camera_info_msg
 
     rec, models, config = small
     nodes = build_nodes(config, models)
     info = camera_info_msg(width=4, height=3, k=np.eye(3), stamp_ns=1, frame_id="cam")
-    spoof = Envelope(T.FEATURES, "sensor_msgs/msg/CameraInfo", 99, 0.0, codec.encode(info))
-    takers = [n for n in nodes if T.FEATURES in n.inputs]
-    assert {n.name for n in takers} >= {"classify_color", "classify_texture", "classify_range", "fuse", "learn"}
-    for node in takers:
+    spoofs = {t: Envelope(t, "sensor_msgs/msg/CameraInfo", 99, 0.0, codec.encode(info)) for t in FEATURE_TOPICS}
+    takers = [(n, t) for n in nodes for t in FEATURE_TOPICS if t in n.inputs]
+    assert {n.name for n, _ in takers} >= {"classify_color", "classify_texture", "classify_range", "fuse", "learn"}
+    for node, topic in takers:
         published = []
-        stats = run(node, [spoof], published.append)
+        stats = run(node, [spoofs[topic]], published.append)
         assert (
             stats.bad == 1
             and "a sensor_msgs/msg/CameraInfo where terrain_msgs/msg/PatchFeatures goes" in stats.last_error
@@ -454,7 +458,7 @@ def test_a_message_of_another_type_on_a_topic_is_bad_input_for_every_stage_that_
         if node.ends_bad_frames:
             (done,) = [e.decode() for e in published if e.topic == T.DONE]
             assert (done.sequence, done.ok) == (99, False) and done.message.startswith("bad_input: "), node.name
-    outs = list(run_in_process(config, [spoof, *(e for f in frames(rec, 2) for e in f)], models))
+    outs = list(run_in_process(config, [*spoofs.values(), *(e for f in frames(rec, 2) for e in f)], models))
     done = [e.decode() for e in outs if e.topic == T.DONE and e.decode().stage == "map"]
     assert [d.sequence for d in done] == [0, 1] and all(d.ok for d in done)
 
