@@ -14,6 +14,13 @@ The window is a circular buffer in the manner of grid_map [2]_: world cell (i, j
 leave the window are read out (returned as :class:`EvictedCells` for the caller to write out) and cleared,
 so a frame costs O(cells observed) + O(strip area), never O(map) or O(history).
 
+The labels are kept too: every method's decision (:func:`decide_all`) of every buffer cell, re-decided for the
+cells a frame observes and reset to UNKNOWN for the cells it evicts, so reading the labels of a region
+(:meth:`TerrainMap.region_labels`, :meth:`TerrainMap.lookup`, :meth:`TerrainMap.class_map`) costs a gather of
+bytes, not a decision over its votes. They are the labels :func:`decide` gives on the layers, bit for bit (a cell's
+decision reads that cell's layers only), and are not part of a checkpoint (:meth:`TerrainMap.from_state` decides
+them again).
+
 The distance floor
 ------------------
 Eq. 31's weight 1/d is unbounded as d -> 0, and a cell under the rover is one the mast cameras cannot see:
@@ -58,6 +65,7 @@ _METHOD_LAYER = {
     "weighted_posterior": "posterior_votes",
     "confidence": "confidence_sums",
 }
+_DECIDED_LAYERS = (*_METHOD_LAYER.values(), "vote_sequence")  # the per-class layers decide_all reads
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -82,6 +90,8 @@ class EvictedCells:
         Buffer cells read while evicting (the area of the strips that left the window).
     n_outside : int
         Observations dropped because their cell is outside the window even after re-centring (logged).
+    decided : (len(METHODS), m) uint8, optional
+        Their labels by every method (:func:`decide_all`) as the map held them; decided from ``layers`` if None.
     """
 
     cells: np.ndarray
@@ -89,13 +99,16 @@ class EvictedCells:
     n_integrated: int = 0
     n_scanned: int = 0
     n_outside: int = 0
+    decided: np.ndarray | None = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return len(self.cells)
 
     def labels(self, method: str) -> np.ndarray:
         """The evicted cells' fused labels by ``method``. (m,) uint8."""
-        return decide(self.layers, method)
+        if self.decided is None:
+            return decide(self.layers, method)
+        return self.decided[_method_index(method)].copy()
 
 
 def decide(layers: dict[str, np.ndarray], method: str) -> np.ndarray:
@@ -116,6 +129,42 @@ def decide(layers: dict[str, np.ndarray], method: str) -> np.ndarray:
     labels = pick.astype(np.uint8)
     labels[(layers["observations"] == 0) | (best[..., 0] <= 0)] = UNKNOWN
     return labels
+
+
+def decide_all(layers: dict[str, np.ndarray]) -> np.ndarray:
+    """:func:`decide` for every method of :data:`METHODS` in one pass: (len(METHODS), ...) uint8.
+
+    ``[k]`` equals ``decide(layers, METHODS[k])`` bit for bit: the scores are compared as float64, which holds the
+    int32 votes exactly, and the tie rule (the class voted most recently, the first such class if several) and the
+    UNKNOWN rule are :func:`decide`'s. The classes are put first: numpy reduces over a leading axis element-wise
+    and over a short last axis row by row, ~30 times slower for K = 3. The tie rule's argmax becomes one max of
+    an integer key: a tied class ranks ``vote_sequence + 2`` (>= 1), an untied one 0, times K, plus K - 1 - k so
+    that of equal ranks the lowest class k wins, as argmax's first maximum does (sequences below 2**62 / K).
+
+    Parameters
+    ----------
+    layers : dict of str -> array
+        ``votes``, ``distance_votes``, ``posterior_votes``, ``confidence_sums``, ``vote_sequence`` (..., K) and
+        ``observations`` (...), any leading shape.
+    """
+    seq = np.moveaxis(layers["vote_sequence"], -1, 0)[:, None]  # (K, 1, ...)
+    K = len(seq)
+    score = np.stack([layers[_METHOD_LAYER[m]] for m in METHODS])  # (M, ..., K) float64
+    score = np.ascontiguousarray(np.moveaxis(score, -1, 0))  # (K, M, ...), C order: the reductions run along rows
+    best = score.max(axis=0)  # (M, ...)
+    key = np.where(score == best, seq + 2, 0)
+    key *= K
+    key += np.arange(K - 1, -1, -1).reshape(K, *(1,) * (key.ndim - 1))
+    labels = (K - 1 - key.max(axis=0) % K).astype(np.uint8)
+    labels[(layers["observations"] == 0) | (best <= 0)] = UNKNOWN
+    return labels
+
+
+def _method_index(method: str) -> int:
+    """The index of ``method`` in :data:`METHODS` (ValueError naming the methods for another name)."""
+    if method not in _METHOD_LAYER:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    return METHODS.index(method)
 
 
 class TerrainMap:
@@ -171,6 +220,8 @@ class TerrainMap:
             "observations": np.zeros((H, W), np.int32),
             "last_seen": np.full((H, W), -1, np.int64),
         }
+        # every method's label of every buffer cell (decide_all of the layers, kept current: module docstring)
+        self._labels = np.full((len(METHODS), H, W), UNKNOWN, np.uint8)
         self._origin: np.ndarray | None = None  # world cell of the window's low corner; set by the first frame
 
     # ---- geometry
@@ -181,8 +232,8 @@ class TerrainMap:
 
     @property
     def nbytes(self) -> int:
-        """Memory held by the layers, bytes."""
-        return sum(a.nbytes for a in self._layers.values())
+        """Memory held by the layers and the labels kept of them, bytes."""
+        return sum(a.nbytes for a in self._layers.values()) + self._labels.nbytes
 
     def world_to_cell(self, xy: np.ndarray) -> np.ndarray:
         """World coordinates (n, 2) metres -> cell indices (n, 2) int64."""
@@ -192,11 +243,24 @@ class TerrainMap:
         if self._origin is None:
             return np.zeros(len(cells), dtype=bool)
         rel = cells - self._origin
-        return ((rel >= 0) & (rel < np.asarray(self.window_cells))).all(axis=1)
+        if rel.dtype != np.int64:  # (uint64 cells: float offsets)
+            return ((rel >= 0) & (rel < np.asarray(self.window_cells))).all(axis=1)
+        # 0 <= rel < size as one unsigned comparison (a negative offset wraps to >= 2**63), then both axes
+        ok = rel.view(np.uint64) < np.array(self.window_cells, np.uint64)
+        return ok[:, 0] & ok[:, 1]
 
     def _clear(self, index: tuple) -> None:
         for name, a in self._layers.items():
             a[index] = -1 if name in ("vote_sequence", "last_seen") else 0
+        self._labels[(slice(None), *index)] = UNKNOWN
+
+    def _redecide(self, flat: np.ndarray) -> None:
+        """Decide the labels of buffer cells ``flat`` (m,) (flat buffer indices, repeats allowed) again from their
+        layers."""
+        K = len(self.class_names)
+        needed = {n: self._layers[n].reshape(-1, K).take(flat, axis=0) for n in _DECIDED_LAYERS}
+        needed["observations"] = self._layers["observations"].reshape(-1).take(flat)
+        self._labels.reshape(len(METHODS), -1)[:, flat] = decide_all(needed)
 
     def _evict_strip(self, axis: int, world: np.ndarray) -> tuple[list, list, int]:
         """Read out and clear the buffer slices of world rows (axis 0) or columns (axis 1) ``world``."""
@@ -209,6 +273,7 @@ class TerrainMap:
         obs = self._layers["observations"][index]  # (len(world), W) or (H, len(world))
         hit = np.nonzero(obs > 0)
         got = {name: a[index][hit] for name, a in self._layers.items()}
+        got["decided"] = self._labels[(slice(None), *index)][(slice(None), *hit)]
         if axis == 0:
             wi, wj = world[hit[0]], (other_world[np.argsort(other_world % W)])[hit[1]]
         else:
@@ -240,8 +305,10 @@ class TerrainMap:
         K = len(self.class_names)
         if not cells:
             empty = {n: np.empty((0, K) if n in _CLASS_LAYERS else (0,), a.dtype) for n, a in self._layers.items()}
+            empty["decided"] = np.empty((len(METHODS), 0), np.uint8)
             return np.empty((0, 2), np.int64), empty, scanned
         out = {n: np.concatenate([g[n] for g in layers]) for n in self._layers}
+        out["decided"] = np.concatenate([g["decided"] for g in layers], axis=1)
         return np.concatenate(cells).astype(np.int64), out, scanned
 
     # ---- frames
@@ -303,7 +370,8 @@ class TerrainMap:
         keep = valid & inside
         c, P, conf = cells[keep], posteriors[keep], confidence[keep]
         self._accumulate(c, P, conf, rover_xy, sequence)
-        return EvictedCells(ev_cells, ev_layers, int(keep.sum()), scanned, outside)
+        decided = ev_layers.pop("decided")
+        return EvictedCells(ev_cells, ev_layers, int(keep.sum()), scanned, outside, decided)
 
     def _accumulate(self, c: np.ndarray, P: np.ndarray, conf: np.ndarray, rover_xy: np.ndarray, sequence: int) -> None:
         H, W = self.window_cells
@@ -314,13 +382,18 @@ class TerrainMap:
         centre = (c + 0.5) * self.resolution
         dist = np.maximum(np.hypot(*(centre - rover_xy).T), self.min_distance)
         L = self._layers
-        np.add.at(L["votes"].reshape(-1), fk, 1)  # Eq. 29-30
-        np.maximum.at(L["vote_sequence"].reshape(-1), fk, sequence)
+        # ufunc.at takes its fast path for 1-d operands of the target's dtype (~20x the general one); the sums are
+        # accumulated in the same order either way (row by row), so bit for bit the same
+        one, seq = np.int32(1), np.int64(sequence)
+        np.add.at(L["votes"].reshape(-1), fk, one)  # Eq. 29-30
+        np.maximum.at(L["vote_sequence"].reshape(-1), fk, seq)
         np.add.at(L["distance_votes"].reshape(-1), fk, 1.0 / dist)  # Eq. 31
         np.add.at(L["posterior_votes"].reshape(-1), fk, P[np.arange(len(P)), label])  # Eq. 32
-        np.add.at(L["confidence_sums"].reshape(-1, K), flat, conf[:, None] * P)  # Eq. 34
-        np.add.at(L["observations"].reshape(-1), flat, 1)
-        np.maximum.at(L["last_seen"].reshape(-1), flat, sequence)
+        fki = (flat[:, None] * K + np.arange(K)).reshape(-1)  # every class of each row's cell, row-major
+        np.add.at(L["confidence_sums"].reshape(-1), fki, (conf[:, None] * P).reshape(-1))  # Eq. 34
+        np.add.at(L["observations"].reshape(-1), flat, one)
+        np.maximum.at(L["last_seen"].reshape(-1), flat, seq)
+        self._redecide(flat)  # a repeated cell is decided twice alike
 
     # ---- read-out
     def _window_order(self) -> tuple[np.ndarray, np.ndarray]:
@@ -337,25 +410,46 @@ class TerrainMap:
 
     def class_map(self, method: str) -> np.ndarray:
         """(H, W) uint8 fused labels of the window by ``method`` (window order); 255 = never observed."""
-        if method not in _METHOD_LAYER:
-            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-        labels = decide(self._layers, method)  # in buffer order, then unrolled
+        labels = self._labels[_method_index(method)]  # in buffer order, then unrolled
         rows, cols = self._window_order()
         return labels[np.ix_(rows, cols)]
+
+    def region_labels(self, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """Every method's fused labels of a rectangle of world cells, in one gather.
+
+        Parameters
+        ----------
+        lo : (2,) int
+            World cell index of the rectangle's low corner.
+        shape : (int, int)
+            (nx, ny), its extent in cells.
+
+        Returns
+        -------
+        (len(METHODS), nx, ny) uint8
+            ``[k, a, b]`` = ``lookup([lo + (a, b)], METHODS[k])``: 255 where outside the window or unobserved.
+        """
+        nx, ny = (max(int(v), 0) for v in shape)
+        if self._origin is None:
+            return np.full((len(METHODS), nx, ny), UNKNOWN, np.uint8)
+        (H, W), lo = self.window_cells, np.asarray(lo, np.int64)
+        rows, cols = lo[0] + np.arange(nx), lo[1] + np.arange(ny)
+        out = self._labels.take(rows % H, axis=1).take(cols % W, axis=2)
+        # the window is a rectangle: a cell is inside when its row and its column are
+        out[:, (rows < self._origin[0]) | (rows >= self._origin[0] + H)] = UNKNOWN
+        out[:, :, (cols < self._origin[1]) | (cols >= self._origin[1] + W)] = UNKNOWN
+        return out
 
     def lookup(self, cells: np.ndarray, method: str) -> np.ndarray:
         """Fused labels by ``method`` of world ``cells`` (n, 2); 255 where outside the window or unobserved."""
         cells = np.asarray(cells)
         if cells.ndim != 2 or cells.shape[1] != 2 or not np.issubdtype(cells.dtype, np.integer):
             raise ValueError(f"cells must be (n, 2) integers, got {cells.dtype} {cells.shape}")
-        if method not in _METHOD_LAYER:
-            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        k = _method_index(method)
         out = np.full(len(cells), UNKNOWN, dtype=np.uint8)
         inside = self._in_window(cells)
         H, W = self.window_cells
-        i, j = cells[inside, 0] % H, cells[inside, 1] % W
-        needed = (_METHOD_LAYER[method], "vote_sequence", "observations")  # what decide reads, not every layer
-        out[inside] = decide({n: self._layers[n][i, j] for n in needed}, method)
+        out[inside] = self._labels[k, cells[inside, 0] % H, cells[inside, 1] % W]
         return out
 
     # ---- checkpoints
@@ -401,4 +495,5 @@ class TerrainMap:
             a[...] = saved
         if bool(np.asarray(state["origin_set"])):
             m._origin = np.asarray(state["origin"], dtype=np.int64).copy()
+        m._labels[...] = decide_all(m._layers)
         return m

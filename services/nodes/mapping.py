@@ -68,6 +68,10 @@ CHECKPOINT_ENV = "TERRAIN_MAP_CHECKPOINT"
 _RECORD = struct.Struct("<IqdH")  # payload length, sequence, source time, type-name length
 
 
+LABEL_VALUE = np.where(np.arange(256) == UNKNOWN, np.nan, np.arange(256)).astype(np.float32)
+"""(256,) float32 class id -> its value in a method's GridMap layer: the id, NaN for UNKNOWN (unobserved)."""
+
+
 def cost_lut(class_names: tuple[str, ...], cost: dict) -> np.ndarray:
     """(256,) float32 class id → traversability cost (0-100); unknown classes and 255 → NaN."""
     lut = np.full(256, np.nan, np.float32)
@@ -489,25 +493,24 @@ class MapNode(Node):
     def _grow_bbox(self, cells: np.ndarray) -> None:
         if len(cells) == 0:
             return
-        lo, hi = cells.min(axis=0), cells.max(axis=0) + 1
+        x, y = cells[:, 0], cells[:, 1]  # a column's min is one pass; (n, 2).min(axis=0) strides across rows
+        lo, hi = np.array([x.min(), y.min()]), np.array([x.max(), y.max()]) + 1
         self.lo = lo if self.lo is None else np.minimum(self.lo, lo)
         self.hi = hi if self.hi is None else np.maximum(self.hi, hi)
         origin, size = self.terrain.origin, np.asarray(self.terrain.window_cells)
         self.lo, self.hi = np.maximum(self.lo, origin), np.minimum(self.hi, origin + size)
 
     def current_layers(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """The observed part of the window: ({layer: (nx, ny) float32}, lo world cell)."""
+        """The observed part of the window: ({layer: (nx, ny) float32}, lo world cell).
+
+        One gather of every method's labels (:meth:`TerrainMap.region_labels`, kept current by the map), turned into
+        the methods' layers (class id, NaN = unobserved) by one table look-up and into ``cost`` (the occupancy
+        method's class -> cost) by another."""
         if self.lo is None:
             return {}, np.zeros(2, np.int64)
-        nx, ny = (self.hi - self.lo).tolist()
-        ii, jj = np.meshgrid(np.arange(nx) + self.lo[0], np.arange(ny) + self.lo[1], indexing="ij")
-        cells = np.column_stack([ii.ravel(), jj.ravel()])
-        layers = {}
-        for m in METHODS:
-            lab = self.terrain.lookup(cells, m).reshape(nx, ny)
-            layers[m] = np.where(lab == UNKNOWN, np.nan, lab).astype(np.float32)
-        occ = self.terrain.lookup(cells, self.config.occupancy_method).reshape(nx, ny)
-        layers["cost"] = self.lut[occ]
+        labels = self.terrain.region_labels(self.lo, tuple((self.hi - self.lo).tolist()))  # (M, nx, ny) uint8
+        layers = dict(zip(METHODS, LABEL_VALUE[labels], strict=True))
+        layers["cost"] = self.lut[labels[METHODS.index(self.config.occupancy_method)]]
         return layers, self.lo.copy()
 
     def _map_messages(self, stamp_ns: int, seq: int, t: float) -> list[Envelope]:

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.classes import UNKNOWN
-from pipeline.mapping.terrain_map import METHODS, TerrainMap, decide
+from pipeline.mapping.terrain_map import METHODS, TerrainMap, decide, decide_all
 
 CELL = np.array([[0, 0]])
 
@@ -168,8 +168,8 @@ def test_validation():
 
 def test_memory_of_default_map():
     m = TerrainMap(("rock", "sand", "mixed"))
-    # per cell: K x (int32 + int64 + 3 float64) + int32 + int64
-    assert m.nbytes == 512 * 512 * (3 * (4 + 8 + 24) + 12)
+    # per cell: K x (int32 + int64 + 3 float64) + int32 + int64, and a uint8 label per method
+    assert m.nbytes == 512 * 512 * (3 * (4 + 8 + 24) + 12 + len(METHODS))
 
 
 @settings(max_examples=30, deadline=None)
@@ -197,3 +197,140 @@ def test_decide_picks_the_maximum(seed):
     tied = votes[rows] == votes[rows].max(axis=1, keepdims=True)
     latest = np.where(tied, layers["vote_sequence"][rows], -1).max(axis=1)
     assert (layers["vote_sequence"][rows, lab[rows]] == latest).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), K=st.integers(1, 6))
+def test_decide_all_is_decide_for_every_method_bit_for_bit(seed, K):
+    """Scores with many ties (few distinct values, zeros), vote sequences repeated and -1 (never voted), cells
+    never observed: decide_all's one pass gives every method's decide, for any leading shape."""
+    rng = np.random.default_rng(seed)
+    shape = (7, 5)
+    small = lambda: rng.integers(0, 3, (*shape, K)).astype(np.float64) / rng.choice([1.0, 3.0])  # noqa: E731
+    layers = {
+        "votes": rng.integers(0, 3, (*shape, K)).astype(np.int32),
+        "vote_sequence": rng.integers(-1, 3, (*shape, K)).astype(np.int64),
+        "distance_votes": small(),
+        "posterior_votes": small(),
+        "confidence_sums": rng.choice([0.0, 0.25, 1 / 3, 0.5], (*shape, K)),
+        "observations": rng.integers(0, 3, shape).astype(np.int32),
+    }
+    got = decide_all(layers)
+    assert got.shape == (len(METHODS), *shape) and got.dtype == np.uint8
+    for k, method in enumerate(METHODS):
+        np.testing.assert_array_equal(got[k], decide(layers, method), err_msg=method)
+    rows = {n: a.reshape(-1, *a.shape[2:]) for n, a in layers.items()}  # (n, K) rows: the same labels
+    np.testing.assert_array_equal(decide_all(rows), got.reshape(len(METHODS), -1))
+
+
+class _RowByRow:
+    """The straightforward successive-frame state (Eq. 29-34) a :class:`TerrainMap` must hold bit for bit: a dict of
+    world cells summed one observation at a time in Python, the cells outside the window evicted first."""
+
+    def __init__(self, K: int, window: tuple[int, int], resolution: float, min_distance: float) -> None:
+        self.K, self.window, self.res, self.min_distance = K, np.array(window), resolution, min_distance
+        self.cells: dict[tuple[int, int], dict[str, np.ndarray]] = {}
+
+    def _new(self) -> dict[str, np.ndarray]:
+        K = self.K
+        return {
+            "votes": np.zeros(K, np.int32),
+            "vote_sequence": np.full(K, -1, np.int64),
+            "distance_votes": np.zeros(K),
+            "posterior_votes": np.zeros(K),
+            "confidence_sums": np.zeros(K),
+            "observations": np.zeros((), np.int32),
+            "last_seen": np.full((), -1, np.int64),
+        }
+
+    def integrate(self, cells, P, conf, rover_xy, seq) -> tuple[np.ndarray, dict]:
+        origin = np.floor(rover_xy / self.res).astype(np.int64) - self.window // 2
+        inside = lambda c: bool(((c - origin >= 0) & (c - origin < self.window)).all())  # noqa: E731
+        gone = {c: s for c, s in self.cells.items() if not inside(np.array(c))}
+        for c in gone:
+            del self.cells[c]
+        conf = np.nan_to_num(conf, nan=0.0)
+        centre = (cells + 0.5) * self.res
+        dist = np.maximum(np.hypot(*(centre - rover_xy).T), self.min_distance)  # the weights as the map has them
+        for i in range(len(cells)):
+            if np.isnan(P[i]).any() or not inside(cells[i]):
+                continue
+            s = self.cells.setdefault(tuple(cells[i].tolist()), self._new())
+            k = int(np.argmax(P[i]))
+            s["votes"][k] += 1
+            s["vote_sequence"][k] = max(s["vote_sequence"][k], seq)
+            s["distance_votes"][k] += 1.0 / dist[i]
+            s["posterior_votes"][k] += P[i, k]
+            for j in range(self.K):
+                s["confidence_sums"][j] += conf[i] * P[i, j]
+            s["observations"] += 1
+            s["last_seen"] = max(int(s["last_seen"]), seq)
+        return origin, gone
+
+
+def test_a_traverse_holds_the_row_by_row_sums_and_the_labels_decide_gives():
+    """A seeded traverse (steps of up to 3 cells: strips evicted every frame, a jump beyond the window; repeated
+    cells, NaN rows, cells outside the window, tied posteriors, NaN and zero confidences): after every frame the
+    layers equal the row-by-row sums exactly, the evicted cells are the ones that left with their sums, and every
+    read-out (lookup, class_map, region_labels, the evicted cells' labels) is decide on those layers."""
+    rng = np.random.default_rng(31)
+    K, window, res = 3, (24, 20), 0.5
+    m = TerrainMap(("a", "b", "c"), resolution=res, window_cells=window, min_distance=1.0)
+    ref = _RowByRow(K, window, res, 1.0)
+    rover = np.array([3.3, -1.2])
+    for seq in range(60):
+        rover = rover + (np.array([30.0, -4.0]) if seq == 40 else rng.uniform(-1.5, 1.5, 2))
+        n = int(rng.integers(0, 80))
+        cells = m.world_to_cell(rover) + rng.integers(-14, 15, (n, 2))
+        cells[n // 2 : n // 2 + n // 8] = cells[: n // 8]  # repeats within the frame
+        P = rng.dirichlet(np.ones(K), n)
+        P[rng.random(n) < 0.1] = np.nan
+        P[rng.random(n) < 0.2] = [0.4, 0.4, 0.2]  # tied decisions (the first class wins the argmax)
+        conf = rng.random(n)
+        conf[rng.random(n) < 0.1] = np.nan
+        conf[rng.random(n) < 0.1] = 0.0
+        ev = m.integrate(cells, P, confidence=conf, rover_xy=rover, sequence=seq)
+        origin, gone = ref.integrate(cells, P, conf, rover, seq)
+        # the evicted cells, with their sums and labels
+        assert {tuple(c) for c in ev.cells.tolist()} == set(gone)
+        for i, c in enumerate(map(tuple, ev.cells.tolist())):
+            for name, a in ev.layers.items():
+                assert np.array_equal(a[i], gone[c][name]), (seq, c, name)
+        for method in METHODS:
+            np.testing.assert_array_equal(ev.labels(method), decide(ev.layers, method))
+        # the window's layers, cell by cell
+        L = m.layers()
+        assert L["origin"].tolist() == origin.tolist()
+        expected = {n: np.zeros_like(a) for n, a in L.items() if n != "origin"}
+        expected["vote_sequence"][...] = -1
+        expected["last_seen"][...] = -1
+        for c, s in ref.cells.items():
+            a, b = np.array(c) - origin
+            for name in expected:
+                expected[name][a, b] = s[name]
+        for name, a in expected.items():
+            assert a.tobytes() == L[name].tobytes(), (seq, name)
+        # every read-out is decide on those layers
+        lo = origin - 3  # a rectangle over the window's edge: the cells outside it are UNKNOWN
+        region = m.region_labels(lo, (window[0] + 6, window[1] + 5))
+        ii, jj = np.meshgrid(np.arange(window[0] + 6) + lo[0], np.arange(window[1] + 5) + lo[1], indexing="ij")
+        probe = np.column_stack([ii.ravel(), jj.ravel()])
+        for k, method in enumerate(METHODS):
+            want = decide(L, method)
+            np.testing.assert_array_equal(m.class_map(method), want)
+            padded = np.full(region.shape[1:], UNKNOWN, np.uint8)
+            padded[3 : 3 + window[0], 3 : 3 + window[1]] = want
+            np.testing.assert_array_equal(region[k], padded)
+            np.testing.assert_array_equal(m.lookup(probe, method), padded.ravel())
+
+
+def test_from_state_decides_the_labels_again():
+    rng = np.random.default_rng(3)
+    m = TerrainMap(("a", "b"), resolution=1.0, window_cells=(16, 16))
+    for seq in range(5):
+        cells = rng.integers(-6, 7, (30, 2))
+        m.integrate(cells, rng.dirichlet(np.ones(2), 30), rover_xy=(0.5 * seq, 0.0), sequence=seq)
+    back = TerrainMap.from_state(m.state())
+    assert back._labels.tobytes() == m._labels.tobytes()
+    for method in METHODS:
+        np.testing.assert_array_equal(back.class_map(method), decide(back.layers(), method))
