@@ -112,6 +112,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--base", default=None, help="git revision of the old implementation (default: merge base)")
     ap.add_argument("--cache", type=Path, default=None, help="keep the fused frames in this file")
     ap.add_argument("--profile", action="store_true", help="cProfile the new implementation's passes")
+    ap.add_argument("--sort", default="tottime", help="the profile's order (a pstats key: tottime, cumulative)")
     args = ap.parse_args(argv)
 
     config = load_config(None)
@@ -162,7 +163,7 @@ def main(argv: list[str] | None = None) -> None:
     ratio = statistics.median(per["old"]["total"]) / statistics.median(per["new"]["total"])
     print(f"  old / new: {ratio:.2f}x")
     if prof is not None:
-        pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+        pstats.Stats(prof).sort_stats(args.sort).print_stats(30)
 
 
 if __name__ == "__main__":
