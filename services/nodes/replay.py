@@ -15,7 +15,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -143,10 +143,10 @@ class _Sender:
 
     def send(self, envs: list[Envelope], sequence: int, extra: list[Envelope]) -> None:
         """Publish a frame's envelopes (after ``extra``) with its sequence, the wall time and the session."""
-        now = time.time()
+        now, session, publish = time.time(), self.stats.session, self.bus.publish_encoded
         for e in [*extra, *envs]:
-            self.bus.publish(replace(e, sequence=sequence, source_time=now, msg=None, source=self.stats.session))
-            self.stats.messages += 1
+            publish(e.topic, e.typename, e.encode(), sequence, now, session)
+        self.stats.messages += len(extra) + len(envs)
 
     def give_up(self, sequence: int, why: str) -> None:
         """End frame ``sequence`` on ``terrain/done`` (``ok = false``, stage ``replay``: the results list it).
@@ -218,6 +218,37 @@ def _check_pacing(rate: float | None, timeout_s: float, window: int) -> None:
         raise ValueError(f"timeout_s must be positive, got {timeout_s}")
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
+
+
+LOOP_CACHE_BYTES = 256 * 2**20
+"""A looping replay keeps the first pass's frames (their payloads as read) and sends the later passes from memory
+when they fit in this many bytes (the bundled traverse: 16 MB); a larger recording is read again each pass."""
+
+
+class _LoopPasses:
+    """The frames of each pass of a replay: read from the recording, or, once a whole pass fitted in
+    :data:`LOOP_CACHE_BYTES`, again from memory (reading and grouping the MCAP cost the source more CPU a frame
+    than sending it)."""
+
+    def __init__(self, read: Callable[[], Iterator[GroupedFrame]], *, keep: bool) -> None:
+        self.read, self.keep = read, keep
+        self.kept: list[GroupedFrame] | None = None
+
+    def frames(self) -> Iterator[GroupedFrame]:
+        """One pass's frames, in order."""
+        if self.kept is not None:
+            yield from self.kept
+            return
+        kept: list[GroupedFrame] | None = [] if self.keep else None
+        size = 0
+        for frame in self.read():
+            if kept is not None:
+                size += sum(len(e.data or b"") for e in frame.envelopes)
+                kept.append(frame)
+                if size > LOOP_CACHE_BYTES:
+                    kept = None
+            yield frame
+        self.kept = kept  # a whole pass: the next ones come from memory
 
 
 def replay(
@@ -306,13 +337,17 @@ def replay(
     sender = _Sender(bus, path, steps, stats, timeout_s=timeout_s, window=window, max_resends=max_resends)
     latched, send, wait_below = sender.latched, sender.send, sender.wait_below
     offset = 0  # sequence offset of the current pass (loop)
+    passes = _LoopPasses(
+        lambda: recording_frames(
+            path, namespace=ns, remap=remap, start_ns=start_ns, end_ns=end_ns, tolerance_ns=tolerance_ns
+        ),
+        keep=loop,
+    )
 
     while not stop.is_set():
         frames_this_pass = 0
         wall0 = stamp0 = None
-        for frame in recording_frames(
-            path, namespace=ns, remap=remap, start_ns=start_ns, end_ns=end_ns, tolerance_ns=tolerance_ns
-        ):
+        for frame in passes.frames():
             if stop.is_set() or (max_frames is not None and stats.frames >= max_frames):
                 break
             envs, stamp = frame.envelopes, frame.stamp_ns

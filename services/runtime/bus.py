@@ -9,6 +9,7 @@ stale frames at the stage queues instead, and count it.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import queue
@@ -125,8 +126,9 @@ def open_session(options: BusOptions, *, retry_s: float = CONNECT_RETRY_S) -> ze
             time.sleep(0.5)
 
 
+@functools.lru_cache(maxsize=4096)
 def key_of(topic: str, namespace: str) -> str:
-    """The zenoh key of a relative topic."""
+    """The zenoh key of a relative topic (checked once per name: every message of a replay asks)."""
     return T.topic(topic, namespace)
 
 
@@ -207,15 +209,21 @@ class Bus:
 
     def publish(self, env: Envelope) -> None:
         """Put an envelope on its key (RELIABLE, BLOCK), and on its rmw_zenoh key when ROS 2 is on."""
-        key = key_of(env.topic, self.options.namespace)
+        self.publish_encoded(env.topic, env.typename, env.encode(), env.sequence, env.source_time, env.source)
+
+    def publish_encoded(
+        self, topic: str, typename: str, payload: bytes, sequence: int, source_time: float, source: int
+    ) -> None:
+        """:meth:`publish` of an envelope's parts, its payload already encoded (a replay sends each recorded
+        message as it is, without an envelope a message)."""
+        key = key_of(topic, self.options.namespace)
         with self._lock:
             pub = self._publishers.get(key)
             if pub is None:
                 pub = self._declare(key)
-        payload = env.encode()
-        pub.put(payload, attachment=attachment(env))
+        pub.put(payload, attachment=_ATTACHMENT.pack(sequence, source_time, source) + typename.encode())
         if self.ros2 is not None:
-            self.ros2.publish(env.topic, env.typename, payload)
+            self.ros2.publish(topic, typename, payload)
 
     def has_subscribers(self, topic: str) -> bool:
         """Whether any subscriber matches ``topic`` now (zenoh's matching status, kept current by the router): a

@@ -414,6 +414,10 @@ def _print_end_to_end(
         f"{n} {v:.1f} ({100 * v / total:.0f} %)" for n, v in sorted(cpu.items(), key=lambda kv: -kv[1])
     )
     print(f"  CPU ms per frame (run A, {total:.0f} in all; share of the total): {per_service}")
+    print(
+        f"  and the source beside them on the same cores (the replay, in the bench's process): "
+        f"{a['source_cpu_ms_per_frame']:.1f} ms CPU a frame"
+    )
 
 
 def kernel_limited_rate(stages: dict[str, dict[str, float]], modalities: tuple[str, ...]) -> float:

@@ -108,7 +108,7 @@ def run_e2e(
         with running_pipeline(sup, endpoint) as run:
             collector = _collect_done(run.bus, stop, done, learned)
             cpu0 = {n: _cpu_s(r.process.pid) for n, r in sup.running.items()}
-            t0 = time.perf_counter()
+            t0, source0 = time.perf_counter(), time.process_time()
             stats = replay_mod.replay(
                 recording,
                 run.bus,
@@ -120,6 +120,7 @@ def run_e2e(
                 timeout_s=30.0,
                 acks=("view",) if view else (),
             )
+            source_cpu = time.process_time() - source0  # this process: the replay, and the FrameDone collector
             # frames still in the pipeline are not lost: wait until no FrameDone came for drain_s
             last, count = time.monotonic(), len(done)
             while len({s for s, _ in done}) < stats.frames and time.monotonic() - last < drain_s:
@@ -146,4 +147,6 @@ def run_e2e(
         "peak_rss_mb": rss,
         # CPU per mapped frame of every process, ms: where the two cores go
         "cpu_ms_per_frame": {n: 1000 * c / max(len(seqs), 1) for n, c in cpu.items()},
+        # the source shares the cores too: the replay in this process (a camera driver's process in a rover)
+        "source_cpu_ms_per_frame": 1000 * source_cpu / max(stats.frames, 1),
     }

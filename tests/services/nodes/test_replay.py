@@ -13,6 +13,7 @@ import pytest
 from schemas import codec
 from schemas import topics as T
 from services.cli import build_parser
+from services.nodes import replay as replay_mod
 from services.nodes.replay import ReplayTimeout, recording_envelopes, replay
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import out
@@ -214,6 +215,41 @@ def test_loop_keeps_sequences_increasing(router):
         sub.close()
     assert stats.frames == 4
     assert [e.sequence for e in got] == [0, 1, 2, 3]
+
+
+@pytest.mark.parametrize("cache_bytes", [replay_mod.LOOP_CACHE_BYTES, 1])
+def test_a_looped_pass_sends_what_the_first_read_from_memory_or_again_from_the_file(router, monkeypatch, cache_bytes):
+    """Three passes of a 2-frame slice: every pass sends the first's messages, byte for byte (in order on each key:
+    zenoh keeps no order across keys); the recording is read once when a pass fits in the loop cache, each pass when
+    it does not."""
+    per_pass = sum(_expected(2).values())
+    reads = []
+    read = replay_mod.recording_frames
+
+    def counted(*args, **kwargs):
+        reads.append(1)
+        return read(*args, **kwargs)
+
+    monkeypatch.setattr(replay_mod, "recording_frames", counted)
+    monkeypatch.setattr(replay_mod, "LOOP_CACHE_BYTES", cache_bytes)
+    sub = Bus(_options(router))
+    inbox: queue.Queue = queue.Queue()
+    sub.subscribe(INPUTS, inbox)
+    time.sleep(0.5)
+    bus = Bus(_options(router))
+    try:
+        stats = replay(BEACH, bus, rate=None, loop=True, end_ns=2_000_000_000, max_frames=6)
+        got = _drain(inbox, 3 * per_pass)
+    finally:
+        bus.close()
+        sub.close()
+    assert stats.frames == 6 and len(got) == 3 * per_pass
+    by_pass = [
+        {t: [e.data for e in got if e.topic == t and e.sequence in (2 * p, 2 * p + 1)] for t in INPUTS}
+        for p in range(3)
+    ]
+    assert by_pass[1] == by_pass[0] and by_pass[2] == by_pass[0]
+    assert len(reads) == (1 if cache_bytes > 10**6 else 3)
 
 
 def test_bad_rate_is_refused(router):
