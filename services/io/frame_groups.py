@@ -109,6 +109,7 @@ class FrameGrouper:
         self.open: list[_Open] = []  # by stamp
         self.matched: list[_Loose] = []  # right images, infos, labels whose left image has not come
         self.other: list[_Loose] = []  # poses, tf_static, other topics while no frame is open
+        self.loose_first: int | None = None  # the earliest log time in matched + other (None: both empty)
         self.latest_pose: dict[str, int] = {}  # pose stream -> latest stamp seen
         self.cursor = None
         self.sequence = 0
@@ -130,7 +131,7 @@ class FrameGrouper:
             if self.open:
                 self.open[0].envelopes.append(env)
             else:
-                self.other.append(_Loose(stamp, log_time_ns, env))
+                self._keep(self.other, _Loose(stamp, log_time_ns, env))
         return closed
 
     def flush(self) -> list[GroupedFrame]:
@@ -157,6 +158,7 @@ class FrameGrouper:
         waiting = [m for m in self.matched if abs(m.stamp_ns - stamp) <= self.tolerance_ns]
         frame.envelopes += [m.envelope for m in waiting]
         self.matched = [m for m in self.matched if abs(m.stamp_ns - stamp) > self.tolerance_ns]
+        self._rescan()
 
     def _match(self, item: _Loose) -> None:
         """A right image (camera_info, labels, a left image on a less preferred topic) joins the open frame of the
@@ -165,7 +167,16 @@ class FrameGrouper:
         if near:
             min(near, key=lambda f: abs(f.stamp_ns - item.stamp_ns)).envelopes.append(item.envelope)
         else:
-            self.matched.append(item)
+            self._keep(self.matched, item)
+
+    def _keep(self, loose: list[_Loose], item: _Loose) -> None:
+        """``item`` waits in ``loose`` (matched or other)."""
+        loose.append(item)
+        self.loose_first = item.log_time_ns if self.loose_first is None else min(self.loose_first, item.log_time_ns)
+
+    def _rescan(self) -> None:
+        """The earliest waiting log time again, after some of matched or other left (once a frame, not a message)."""
+        self.loose_first = min((m.log_time_ns for m in (*self.matched, *self.other)), default=None)
 
     # ---- closing frames
 
@@ -181,11 +192,13 @@ class FrameGrouper:
             # what can no longer match a later left image goes with this frame (the assembler counts it unpaired)
             stale = [m for m in self.matched if final or m.stamp_ns <= frame.stamp_ns + self.tolerance_ns]
             self.matched = [m for m in self.matched if m not in stale]
+            self._rescan()
             frame.envelopes += [m.envelope for m in stale]
             closed.append(self._grouped(frame.stamp_ns, frame.envelopes, anchored=True))
-        loose = sorted(self.matched + self.other, key=lambda m: m.log_time_ns)
-        if loose and not self.open and (final or self.cursor - loose[0].log_time_ns >= self.pose_horizon_ns):
-            self.matched, self.other = [], []
+        first = self.loose_first  # sorted only when they go: this runs for every message
+        if first is not None and not self.open and (final or self.cursor - first >= self.pose_horizon_ns):
+            loose = sorted(self.matched + self.other, key=lambda m: m.log_time_ns)
+            self.matched, self.other, self.loose_first = [], [], None
             closed.append(self._grouped(loose[0].stamp_ns, [m.envelope for m in loose], anchored=False))
         return closed
 
