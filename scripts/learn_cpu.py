@@ -53,7 +53,7 @@ def learn_frames(frames: int) -> list[list[Envelope]]:
     learn_inputs = set(build_node("learn", config, info).inputs)
     out = []
     for frame in recording_envelopes(BEACH):
-        made = [e for e in collect(features, [e for e in frame if e.topic in features.inputs]) if e.topic == T.FEATURES]
+        made = collect(features, [e for e in frame if e.topic in features.inputs])
         out.append([replace(e, source=SOURCE) for e in (*frame, *made) if e.topic in learn_inputs])
         if len(out) == frames:
             break
@@ -80,7 +80,7 @@ def run_tree(tree: Path, frames: list[list[Envelope]], fps: float) -> dict:
             bus.subscribe([T.LEARN_MODEL], models)
             deadline = time.monotonic() + 180.0
             wheels = (*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values())
-            while not all(bus.has_subscribers(t) for t in (T.FEATURES, *wheels)):
+            while not all(bus.has_subscribers(t) for t in (T.PATCH_FEATURES, *wheels)):
                 if time.monotonic() > deadline or proc.poll() is not None:
                     raise RuntimeError(f"{tree}: the learn service did not subscribe")
                 time.sleep(0.1)
