@@ -23,6 +23,45 @@ from __future__ import annotations
 import numpy as np
 
 
+class DensityReference:
+    """A model's training log densities, sorted once, to rate many features against (:func:`density_confidence`).
+
+    A fusion model rates every frame's patches against the same reference: sorting it (and dropping its non-finite
+    values) on every call cost more than the ranking itself.
+
+    Parameters
+    ----------
+    reference_log_densities : (r,) float array
+        ln f(y) of the model's training features (sorted or not; non-finite values are ignored).
+    """
+
+    def __init__(self, reference_log_densities: np.ndarray) -> None:
+        ref = np.asarray(reference_log_densities, dtype=np.float64).ravel()
+        ref = np.sort(ref[np.isfinite(ref)])
+        if ref.size == 0:
+            raise ValueError("reference_log_densities has no finite value")
+        self.sorted = ref
+        # without ties a value's count of equal references is 0 or 1: one search and a look at the next value
+        self._distinct = bool((ref[1:] > ref[:-1]).all())
+        self._next = np.append(ref, np.nan)  # ref[lo], NaN past the end (equal to nothing)
+
+    def confidence(self, log_density: np.ndarray) -> np.ndarray:
+        """The mid-rank empirical distribution function of ``log_density`` (n,): (#{ref < v} + #{ref <= v}) / (2 r)
+        in [0, 1], float64; NaN where the input is NaN."""
+        ld = np.asarray(log_density, dtype=np.float64)
+        if ld.ndim != 1:
+            raise ValueError(f"log_density must be (n,), got shape {ld.shape}")
+        lo = np.searchsorted(self.sorted, ld, side="left")
+        if self._distinct:
+            hi = lo + (self._next[lo] == ld)
+        else:
+            hi = np.searchsorted(self.sorted, ld, side="right")
+        out = lo + hi
+        out = out / (2.0 * self.sorted.size)
+        out[np.isnan(ld)] = np.nan
+        return out
+
+
 def density_confidence(log_density: np.ndarray, reference_log_densities: np.ndarray) -> np.ndarray:
     """Calibrated P(y_t): the rank of ln f(y) among the training log densities (module docstring).
 
@@ -30,8 +69,9 @@ def density_confidence(log_density: np.ndarray, reference_log_densities: np.ndar
     ----------
     log_density : (n,) float array
         ln f(y_t) of the features to rate; NaN allowed.
-    reference_log_densities : (r,) float array
-        ln f(y) of the model's training features (sorted or not; non-finite values are ignored).
+    reference_log_densities : (r,) float array or DensityReference
+        ln f(y) of the model's training features (sorted or not; non-finite values are ignored), or those sorted
+        once (:class:`DensityReference`, for repeated calls).
 
     Returns
     -------
@@ -39,18 +79,12 @@ def density_confidence(log_density: np.ndarray, reference_log_densities: np.ndar
         The mid-rank empirical distribution function (#{ref < v} + #{ref <= v}) / (2 r); NaN where the input is
         NaN.
     """
-    ld = np.asarray(log_density, dtype=np.float64)
-    ref = np.asarray(reference_log_densities, dtype=np.float64).ravel()
-    ref = np.sort(ref[np.isfinite(ref)])
-    if ld.ndim != 1:
-        raise ValueError(f"log_density must be (n,), got shape {ld.shape}")
-    if ref.size == 0:
-        raise ValueError("reference_log_densities has no finite value")
-    lo = np.searchsorted(ref, ld, side="left")
-    hi = np.searchsorted(ref, ld, side="right")
-    out = (lo + hi) / (2.0 * ref.size)
-    out[np.isnan(ld)] = np.nan
-    return out
+    if not isinstance(reference_log_densities, DensityReference):
+        ld = np.asarray(log_density)
+        if ld.ndim != 1:  # the shape error first, as before the reference is looked at
+            raise ValueError(f"log_density must be (n,), got shape {ld.shape}")
+        reference_log_densities = DensityReference(reference_log_densities)
+    return reference_log_densities.confidence(log_density)
 
 
 def product_confidence(confidences: np.ndarray) -> np.ndarray:
@@ -71,16 +105,24 @@ def product_confidence(confidences: np.ndarray) -> np.ndarray:
     u = np.asarray(confidences, dtype=np.float64)
     if u.ndim != 2:
         raise ValueError(f"confidences must be (n, m), got shape {u.shape}")
-    ok = ~np.isnan(u)
-    if ((u[ok] < 0) | (u[ok] > 1)).any():
+    if ((u < 0) | (u > 1)).any():  # NaN compares false: only the values present are checked
         raise ValueError("confidences must lie in [0, 1]")
-    k = ok.sum(axis=1)
+    n, m = u.shape
+    # per modality (m <= a few) one pass over the patches, on contiguous columns: a reduction over the short rows,
+    # or a log of a strided column, is several times slower
+    columns = np.ascontiguousarray(u.T)
+    k = np.zeros(n, dtype=np.int64)
+    log_p = np.zeros(n)
+    with np.errstate(divide="ignore"):
+        for col in columns:
+            ok = ~np.isnan(col)
+            k += ok
+            log_p += np.where(ok, np.log(col), 0.0)
     with np.errstate(all="ignore"):
-        log_p = np.where(ok, np.log(u), 0.0).sum(axis=1)
         t = -log_p
-        out = np.zeros(len(u))
-        term = np.ones(len(u))
-        for j in range(u.shape[1]):  # a loop over modalities (m <= a few), vectorised over patches
+        out = np.zeros(n)
+        term = np.ones(n)
+        for j in range(m):
             out += np.where(j < k, term, 0.0)
             term = term * t / (j + 1)
         out = np.where(np.isfinite(log_p), np.exp(log_p) * out, 0.0)

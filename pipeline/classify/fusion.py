@@ -36,8 +36,9 @@ References
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
@@ -46,7 +47,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.exceptions import NotFittedError
 
 from pipeline.classes import MODALITIES, UNKNOWN, ClassSet
-from pipeline.classify.confidence import density_confidence
+from pipeline.classify.confidence import DensityReference
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
 
@@ -129,7 +130,7 @@ class GroupingTable:
             raise ValueError("class_names and modalities must be non-empty")
         return cls(tuple(class_names), tuple(((tuple((m, c) for m in modalities)),) for c in class_names))
 
-    @property
+    @cached_property
     def modalities(self) -> tuple[str, ...]:
         """The modalities the table uses, in canonical (bit) order."""
         return order_modalities({m for group in self.terms for term in group for m, _ in term})
@@ -224,25 +225,92 @@ class FusionResult:
     classes: tuple[str, ...]
 
 
-def _check_posteriors(name: str, P: np.ndarray, k: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """Validate one modality's patch posteriors; returns (float64 array, (n,) available mask)."""
+def finite_rows(A: np.ndarray) -> np.ndarray:
+    """(n,) bool: whether each row of a float (n, k) array is all finite.
+
+    The row sums' ``isfinite``, as k - 1 adds of whole columns (NumPy's reduction over a short last axis runs a loop
+    per row, ~3x slower on a frame's patches); rows whose sum is not finite are looked at element by element, so
+    that a row of finite values whose sum overflows still counts as finite.
+    """
+    return _sums_and_finite(A)[1]
+
+
+def _sums_and_finite(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The (n,) row sums of a float (n, k) array and :func:`finite_rows`."""
+    n, k = A.shape
+    if k == 0:
+        return np.zeros(n), np.ones(n, dtype=bool)
+    total = A[:, 0].copy()
+    with np.errstate(over="ignore", invalid="ignore"):
+        for j in range(1, k):
+            total += A[:, j]
+    ok = np.isfinite(total)
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        ok[bad] = np.isfinite(A[bad]).all(axis=1)
+    return total, ok
+
+
+@dataclass(frozen=True, eq=False)
+class CheckedPosteriors:
+    """One modality's patch posteriors, validated once (:func:`check_posteriors`).
+
+    Every fusion function and model that takes patch posteriors also takes this in their place and then only checks
+    its shape: a frame's posteriors are validated once for all the fusion methods, not once per method.
+
+    Attributes
+    ----------
+    values : (n, k) float64
+        The posteriors; rows that are not all finite are patches without data.
+    available : (n,) bool
+        The rows that are all finite.
+    """
+
+    values: np.ndarray
+    available: np.ndarray
+
+
+def check_posteriors(name: str, P: np.ndarray | CheckedPosteriors, k: int | None = None) -> CheckedPosteriors:
+    """Validate one modality's (n, k) patch posteriors: rows non-negative and summing to 1 (within 1e-6), or not all
+    finite (no data). ``k`` None: any number of columns. Raises ``ValueError`` naming ``posteriors[name]``."""
+    if isinstance(P, CheckedPosteriors):
+        _check_shape(name, P.values, k)
+        return P
     P = np.asarray(P, dtype=np.float64)
+    _check_shape(name, P, k)
+    total, ok = _sums_and_finite(P)
+    off = np.abs(total - 1.0) > _SUM_TOL  # NaN rows compare false; rows of an inf value are not ``ok``
+    negative = (P < 0).any() and (P[ok] < 0).any()  # NaN compares false; -inf only in rows that are not ``ok``
+    if negative or (off & ok).any():
+        raise ValueError(f"posteriors[{name!r}]: rows must be non-negative and sum to 1 (or be NaN)")
+    return CheckedPosteriors(P, ok)
+
+
+def _check_shape(name: str, P: np.ndarray, k: int | None) -> None:
     if P.ndim != 2 or (k is not None and P.shape[1] != k):
         want = f"(n, {k})" if k is not None else "(n, k)"
         raise ValueError(f"posteriors[{name!r}] must be {want}, got shape {P.shape}")
-    ok = np.isfinite(P).all(axis=1)
-    Pok = P[ok]
-    if (Pok < 0).any() or (np.abs(Pok.sum(axis=1) - 1.0) > _SUM_TOL).any():
-        raise ValueError(f"posteriors[{name!r}]: rows must be non-negative and sum to 1 (or be NaN)")
-    return P, ok
 
 
-def missing_modalities(posteriors: Mapping[str, np.ndarray | None], modalities: Sequence[str], n: int) -> np.ndarray:
+def _check_posteriors(name: str, P: np.ndarray | CheckedPosteriors, k: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Validate one modality's patch posteriors; returns (float64 array, (n,) available mask)."""
+    checked = check_posteriors(name, P, k)
+    return checked.values, checked.available
+
+
+def _available(P: np.ndarray | CheckedPosteriors) -> np.ndarray:
+    if isinstance(P, CheckedPosteriors):
+        return P.available
+    P = np.asarray(P)
+    return finite_rows(P) if P.ndim == 2 and P.dtype.kind == "f" else np.isfinite(P).all(axis=1)
+
+
+def missing_modalities(
+    posteriors: Mapping[str, np.ndarray | CheckedPosteriors | None], modalities: Sequence[str], n: int
+) -> np.ndarray:
     """The (n,) uint8 bitmask of the fused outputs: bit i set where ``modalities[i]`` has no posterior for the patch
     (absent, or a row that is not all finite), as :func:`bayes_fuse` reports it, without fusing."""
-    available = {
-        m: np.isfinite(np.asarray(posteriors[m])).all(axis=1) for m in modalities if posteriors.get(m) is not None
-    }
+    available = {m: _available(posteriors[m]) for m in modalities if posteriors.get(m) is not None}
     return _missing_bits(modalities, available, n)
 
 
@@ -250,14 +318,14 @@ def _missing_bits(modalities: Sequence[str], available: Mapping[str, np.ndarray]
     missing = np.zeros(n, dtype=np.uint8)
     for bit, m in enumerate(modalities):
         if m in available:
-            missing[~available[m]] |= np.uint8(1 << bit)
+            missing |= ~available[m] * np.uint8(1 << bit)
         else:
             missing |= np.uint8(1 << bit)
     return missing
 
 
 def bayes_fuse(
-    posteriors: Mapping[str, np.ndarray | None],
+    posteriors: Mapping[str, np.ndarray | CheckedPosteriors | None],
     table: GroupingTable,
     modality_classes: Mapping[str, ClassSet | Sequence[str]],
     *,
@@ -267,9 +335,10 @@ def bayes_fuse(
 
     Parameters
     ----------
-    posteriors : dict of str -> (n, k_m) array or None
+    posteriors : dict of str -> (n, k_m) array, CheckedPosteriors or None
         Per modality, patch posteriors P(x | y_m) in the order of ``modality_classes[m]``; NaN rows where the
-        modality has no data for the patch; None (or no key) where it is absent.
+        modality has no data for the patch; None (or no key) where it is absent. Arrays are validated here
+        (:func:`check_posteriors`), :class:`CheckedPosteriors` only for their shape.
     table : GroupingTable
         The fused classes as sums of products.
     modality_classes : dict of str -> ClassSet or tuple of str
@@ -318,26 +387,38 @@ def bayes_fuse(
         )
     n = sizes.pop()
     missing = _missing_bits(mods, {m: ok for m, (_, ok) in arrays.items()}, n)
-    # a missing modality drops out of the product
-    factors = {m: np.where(ok[:, None], P, 1.0) for m, (P, ok) in arrays.items()}
-    fused = np.zeros((n, len(table.classes)))
+    # per modality its posteriors' columns, contiguous (k_m, n); a missing modality drops out of the product (1)
+    factors = {}
+    for m, (P, ok) in arrays.items():
+        columns = np.ascontiguousarray(P.T)
+        if not ok.all():
+            columns[:, ~ok] = 1.0
+        factors[m] = columns
+    fused = np.zeros((len(table.classes), n))  # (n_fused, n): whole rows per product term
     for k, group in enumerate(table.terms):
         for term in group:
             prod = np.ones(n)
             for m, c in term:
                 if m in factors:
-                    prod *= factors[m][:, names[m].index(c)]
-            fused[:, k] += prod
-    evidence = fused.sum(axis=1)
+                    prod *= factors[m][names[m].index(c)]
+            fused[k] += prod
+    evidence = fused[0].copy()
+    for row in fused[1:]:
+        evidence += row
     all_missing = missing == (1 << len(mods)) - 1
     valid = ~all_missing & (evidence > 0)
     n_conflict = int((~all_missing & ~valid).sum())
     if n_conflict:
         log.warning("bayes_fuse: %d patches have zero evidence (modalities contradict); labelled unknown", n_conflict)
-    out = np.full_like(fused, np.nan)
-    out[valid] = fused[valid] / evidence[valid, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fused /= evidence
+    out = np.ascontiguousarray(fused.T)
     labels = np.full(n, UNKNOWN, dtype=np.uint8)
-    labels[valid] = np.argmax(out[valid], axis=1).astype(np.uint8)
+    if valid.all():
+        labels[:] = np.argmax(out, axis=1)
+    else:
+        out[~valid] = np.nan
+        labels[valid] = np.argmax(out[valid], axis=1).astype(np.uint8)
     evidence = np.where(all_missing, np.nan, evidence)
     return FusionResult(out, labels, missing, evidence, mods, table.classes)
 
@@ -384,6 +465,18 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
     def _blocks(
         self, inputs: Mapping[str, np.ndarray | None], *, fitting: bool
     ) -> tuple[int, dict[str, np.ndarray], np.ndarray]:
+        """(n, {modality: checked (n, d_m) block}, (n, n_modalities) bool available mask)."""
+        n, blocks, avail = self._checked(inputs, fitting=fitting)
+        mask = np.zeros((n, len(self.modalities_)), dtype=bool)
+        for j, m in enumerate(self.modalities_):
+            if m in avail:
+                mask[:, j] = avail[m]
+        return n, blocks, mask
+
+    def _checked(
+        self, inputs: Mapping[str, np.ndarray | None], *, fitting: bool
+    ) -> tuple[int, dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """(n, {modality: checked (n, d_m) block}, {modality: (n,) bool available}) of the modalities given."""
         if not isinstance(inputs, Mapping):
             raise ValueError("inputs must be a dict of modality -> (n, d) array or None")
         present = {m: a for m, a in inputs.items() if a is not None}
@@ -408,12 +501,7 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
                 sizes.add(A.shape[0])
         if len(sizes) != 1:
             raise ValueError(f"inputs: modalities disagree on the number of patches ({sorted(sizes)})")
-        n = sizes.pop()
-        mask = np.zeros((n, len(self.modalities_)), dtype=bool)
-        for j, m in enumerate(self.modalities_):
-            if m in avail:
-                mask[:, j] = avail[m]
-        return n, blocks, mask
+        return sizes.pop(), blocks, avail
 
     def _features(self, blocks: dict[str, np.ndarray], subset: tuple[str, ...], rows: np.ndarray) -> np.ndarray:
         return np.concatenate([self._block_features(m, blocks[m][rows]) for m in subset], axis=1)
@@ -447,7 +535,8 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
         else:
             wanted = {int(c) for c in np.unique(codes[keep]) if c} | {full}
         rng = np.random.default_rng(self.random_state)
-        self.__dict__.pop("_evaluators", None)  # evaluators of a previous fit
+        for cache in ("_prepared_cache", "_routing_cache"):  # of a previous fit
+            self.__dict__.pop(cache, None)
         self.models_: dict[tuple[str, ...], MoGClassifier] = {}
         self.reference_log_density_: dict[tuple[str, ...], np.ndarray] = {}
         for code in sorted(wanted, key=lambda c: (-bin(c).count("1"), c)):
@@ -485,18 +574,37 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
     def _subset(self, code: int) -> tuple[str, ...]:
         return tuple(m for j, m in enumerate(self.modalities_) if code >> j & 1)
 
-    def _route(self, mask: np.ndarray) -> tuple[np.ndarray, dict[int, tuple[str, ...]]]:
-        """Per patch, the bitmask of the model that classifies it (0 = none) and {bitmask: subset}."""
+    def _routing(self) -> tuple[dict[int, tuple[str, ...]], np.ndarray]:
+        """{bitmask: subset} of the trained models, and per bitmask of available modalities (2^M,) the bitmask of
+        the model that classifies such a patch (0 = none): the subset itself if trained, else the largest trained one
+        inside it. Made once per fit (the models' keys are checked on every call)."""
         if not hasattr(self, "models_"):
             raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(inputs, y) first")
-        M = len(self.modalities_)
-        codes = mask @ (1 << np.arange(M))
-        trained = {sum(1 << self.modalities_.index(m) for m in s): s for s in self.models_}
-        choice = np.zeros(1 << M, dtype=np.int64)
-        for code in range(1, 1 << M):  # a loop over subsets (<= 2^M), not patches
-            usable = [c for c in trained if (c & code) == c]
-            if usable:
-                choice[code] = max(usable, key=lambda c: (bin(c).count("1"), -c))
+        key = (self.modalities_, tuple(self.models_))
+        cached = self.__dict__.get("_routing_cache")
+        if cached is None or cached[0] != key:
+            M = len(self.modalities_)
+            trained = {sum(1 << self.modalities_.index(m) for m in s): s for s in self.models_}
+            choice = np.zeros(1 << M, dtype=np.intp)
+            for code in range(1, 1 << M):  # a loop over subsets (<= 2^M), not patches
+                usable = [c for c in trained if (c & code) == c]
+                if usable:
+                    choice[code] = max(usable, key=lambda c: (bin(c).count("1"), -c))
+            cached = self.__dict__["_routing_cache"] = (key, trained, choice)
+        return cached[1], cached[2]
+
+    def _codes(self, avail: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+        """(n,) bitmask of the available modalities of each patch (bit j = ``modalities_[j]``)."""
+        codes = np.zeros(n, dtype=np.intp)
+        for j, m in enumerate(self.modalities_):
+            if m in avail:
+                codes += avail[m] * (1 << j)
+        return codes
+
+    def _route(self, mask: np.ndarray) -> tuple[np.ndarray, dict[int, tuple[str, ...]]]:
+        """Per patch, the bitmask of the model that classifies it (0 = none) and {bitmask: subset}."""
+        trained, choice = self._routing()
+        codes = mask @ (1 << np.arange(len(self.modalities_)))
         route = choice[codes]
         fallback = (route != codes) & (route != 0)
         if fallback.any():
@@ -505,25 +613,67 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
             )
         return route, trained
 
-    def _evaluator(self, subset: tuple[str, ...]) -> MixtureEvaluator:
+    def _groups(self, codes: np.ndarray) -> Iterator[tuple[np.ndarray, tuple[str, ...]]]:
+        """(row indices, subset) of every trained model that classifies some patch, from :meth:`_codes`: as
+        :meth:`_route`, from the counts of the few bitmasks that occur rather than a pass per model."""
+        trained, choice = self._routing()
+        counts = np.bincount(codes, minlength=len(choice))
+        used = np.flatnonzero(counts)
+        n_fallback = sum(int(counts[c]) for c in used if choice[c] not in (0, c))
+        if n_fallback:
+            log.info("%s: %d patches use a smaller model than their modalities", type(self).__name__, n_fallback)
+        route = choice[codes] if n_fallback else codes  # without fallbacks a patch's model is its own bitmask
+        models = {int(choice[c]) for c in used} - {0}
+        for code, subset in trained.items():
+            if code in models:
+                yield np.flatnonzero(route == code), subset
+
+    def _prepared(self, subset: tuple[str, ...]) -> _SubsetModel:
         """The subset model's float64 one-GEMM evaluator (same values as the classifier, without scikit-learn's
-        per-call validation and per-component loop: ~5x less time per frame of ~2,000 patches)."""
-        cache = self.__dict__.setdefault("_evaluators", {})
-        if subset not in cache:
-            cache[subset] = MixtureEvaluator(self.models_[subset], dtype=np.float64)
-        return cache[subset]
+        per-call validation and per-component loop: ~5x less time per frame of ~2,000 patches), its classes' columns
+        and its sorted training densities; made once per fit (and again if the model or reference is replaced)."""
+        cache = self.__dict__.setdefault("_prepared_cache", {})
+        clf, reference = self.models_[subset], self.reference_log_density_[subset]
+        got = cache.get(subset)
+        if got is None or got.classifier is not clf or got.reference is not reference:
+            columns = np.searchsorted(self.classes_, clf.classes_)
+            got = cache[subset] = _SubsetModel(
+                classifier=clf,
+                evaluator=MixtureEvaluator(clf, dtype=np.float64),
+                columns=None if len(columns) == len(self.classes_) else columns,
+                reference=reference,
+                ranks=DensityReference(reference),
+            )
+        return got
+
+    def _evaluator(self, subset: tuple[str, ...]) -> MixtureEvaluator:
+        """The subset model's float64 evaluator (:meth:`_prepared`)."""
+        return self._prepared(subset).evaluator
 
     def _per_model(self, inputs: Mapping[str, np.ndarray | None]):
-        _, blocks, mask = self._blocks(inputs, fitting=False)
-        return self._per_model_of(blocks, mask)
+        n, blocks, avail = self._checked(inputs, fitting=False)
+        return self._per_model_of(blocks, self._codes(avail, n))
 
-    def _per_model_of(self, blocks: dict[str, np.ndarray], mask: np.ndarray):
-        """(rows, subset, evaluator, fused features) of every trained subset model that classifies some patch."""
-        route, trained = self._route(mask)
-        for code, subset in trained.items():
-            rows = route == code
-            if rows.any():
-                yield rows, subset, self._evaluator(subset), self._features(blocks, subset, rows)
+    def _per_model_of(
+        self, blocks: dict[str, np.ndarray], codes: np.ndarray
+    ) -> Iterator[tuple[np.ndarray, tuple[str, ...], _SubsetModel, np.ndarray]]:
+        """(row indices, subset, prepared model, fused features) of every trained subset model that classifies some
+        patch. The fused features of every modality given are made once, each model's rows and columns taken."""
+        parts, columns, width = [], {}, 0
+        for m in self.modalities_:
+            if m in blocks:
+                part = self._block_features(m, blocks[m])
+                parts.append(part)
+                columns[m] = range(width, width + part.shape[1])
+                width += part.shape[1]
+        features = None
+        for rows, subset in self._groups(codes):
+            if features is None:
+                features = np.concatenate(parts, axis=1) if len(parts) > 1 else np.asarray(parts[0])
+            X = features.take(rows, axis=0)
+            if len(subset) < len(columns):
+                X = X.take([j for m in subset for j in columns[m]], axis=1)
+            yield rows, subset, self._prepared(subset), X
 
     def model_subsets(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
         """(n,) uint8 bitmask (bit j = ``modalities_[j]``) of the modalities of the model used; 0 = none."""
@@ -533,11 +683,11 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
     def class_log_likelihood(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
         """ln f(y | x_i) of each patch under its subset's model (Eq. 1). (n, n_classes) float64; NaN rows where
         no model applies; -inf for a class the subset's model never saw."""
-        n = self._blocks(inputs, fitting=False)[0]
+        n, blocks, avail = self._checked(inputs, fitting=False)
         out = np.full((n, len(self.classes_)), np.nan)
-        for rows, _, clf, X in self._per_model(inputs):
-            ll = np.full((int(rows.sum()), len(self.classes_)), -np.inf)
-            ll[:, np.searchsorted(self.classes_, clf.classes_)] = clf.class_log_likelihood(X)
+        for rows, _, model, X in self._per_model_of(blocks, self._codes(avail, n)):
+            ll = np.full((len(rows), len(self.classes_)), -np.inf)
+            ll[:, np.searchsorted(self.classes_, model.classifier.classes_)] = model.evaluator.class_log_likelihood(X)
             out[rows] = ll
         return out
 
@@ -572,24 +722,38 @@ class _SubsetFusion(ClassifierMixin, BaseEstimator):
     def predict_proba_and_confidence(self, inputs: Mapping[str, np.ndarray | None]) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`predict_proba` and :meth:`confidence` from one evaluation of each subset's model (what a stream's
         fuse stage publishes): (n, n_classes) and (n,) float64, NaN rows where no model applies."""
-        n, blocks, mask = self._blocks(inputs, fitting=False)
+        n, blocks, avail = self._checked(inputs, fitting=False)
         post, conf = np.full((n, len(self.classes_)), np.nan), np.full(n, np.nan)
-        for rows, subset, clf, X in self._per_model_of(blocks, mask):
-            p, log_density = clf.posteriors_and_log_density(X)
-            full = np.zeros((len(p), len(self.classes_)))  # a class the subset's model never saw: posterior 0
-            full[:, np.searchsorted(self.classes_, clf.classes_)] = p
-            post[rows] = full
-            conf[rows] = density_confidence(log_density, self.reference_log_density_[subset])
+        for rows, _, model, X in self._per_model_of(blocks, self._codes(avail, n)):
+            p, log_density = model.evaluator.posteriors_and_log_density(X)
+            if model.columns is not None:  # a class the subset's model never saw: posterior 0
+                p, full = np.zeros((len(p), len(self.classes_))), p
+                p[:, model.columns] = full
+            post[rows] = p
+            conf[rows] = model.ranks.confidence(log_density)
         return post, conf
 
     def confidence(self, inputs: Mapping[str, np.ndarray | None]) -> np.ndarray:
         """Calibrated P(y_t) in [0, 1]: the rank of ln f(y) among the training densities of the same model
         (:func:`pipeline.classify.confidence.density_confidence`). (n,) float64, NaN where no model applies."""
-        n = self._blocks(inputs, fitting=False)[0]
+        n, blocks, avail = self._checked(inputs, fitting=False)
         out = np.full(n, np.nan)
-        for rows, subset, clf, X in self._per_model(inputs):
-            out[rows] = density_confidence(clf.log_density(X), self.reference_log_density_[subset])
+        for rows, _, model, X in self._per_model_of(blocks, self._codes(avail, n)):
+            out[rows] = model.ranks.confidence(model.evaluator.log_density(X))
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class _SubsetModel:
+    """What predicting with one trained subset model takes (:meth:`_SubsetFusion._prepared`)."""
+
+    classifier: MoGClassifier
+    evaluator: MixtureEvaluator
+    columns: np.ndarray | None
+    """The model's classes' columns among the fusion's ``classes_``; None when it has them all."""
+    reference: np.ndarray
+    """The ``reference_log_density_`` entry ``ranks`` was made from."""
+    ranks: DensityReference
 
 
 class MetaClassifier(_SubsetFusion):

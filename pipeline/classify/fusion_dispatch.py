@@ -3,7 +3,8 @@
 ``bayes`` is the Bayesian product [1]_ over the grouping table (Eq. 18-19), ``meta`` the meta-classifier on the
 posteriors (Eq. 20-21), ``data`` data fusion on the patch features (Eq. 22-24); each returns fused patch posteriors,
 their confidence P(y_t) (Eq. 34) and the missing-modality bitmask.
-:class:`~pipeline.classify.terrain_models.TerrainModels` dispatches to :func:`fuse`.
+:class:`~pipeline.classify.terrain_models.TerrainModels` dispatches to :func:`fuse`, the stream's fuse stage to
+:func:`fuse_methods` (every method of a frame, its posteriors validated once).
 
 References
 ----------
@@ -19,7 +20,14 @@ import numpy as np
 
 from pipeline.classes import FUSION_METHODS, MODALITIES
 from pipeline.classify.confidence import product_confidence
-from pipeline.classify.fusion import DataFusionClassifier, GroupingTable, MetaClassifier, bayes_fuse, missing_modalities
+from pipeline.classify.fusion import (
+    DataFusionClassifier,
+    GroupingTable,
+    MetaClassifier,
+    bayes_fuse,
+    check_posteriors,
+    missing_modalities,
+)
 from pipeline.features.frame import FrameFeatures
 
 
@@ -65,16 +73,51 @@ def fuse(
         The modalities that have a trained classifier, in canonical order.
     meta, data : MetaClassifier, DataFusionClassifier
         The fitted fusion models.
+
+    See Also
+    --------
+    fuse_methods : several methods of one frame, its posteriors validated once.
     """
-    posts = {k: v for k, v in posteriors.items() if k in modalities}
-    if method == "bayes":
-        bayes = bayes_fuse(posts, table, class_names, n_patches=n_patches)
-        conf = product_confidence(np.column_stack([confidences[k] for k in modalities if k in posts]))
-        return bayes.posteriors, conf, bayes.missing
-    missing = missing_modalities(posts, table.modalities, n_patches)
-    if method == "meta":
-        return (*meta.predict_proba_and_confidence(posts), missing)
-    if method == "data":
-        feats = {k: features[k] for k in data_modalities(modalities)}
-        return (*data.predict_proba_and_confidence(feats), missing)
-    raise ValueError(f"unknown fusion method {method!r}; use one of {', '.join(FUSION_METHODS)}")
+    return fuse_methods(
+        (method,), posteriors, confidences, features, n_patches, table=table, class_names=class_names,
+        modalities=modalities, meta=meta, data=data,
+    )[method]  # fmt: skip
+
+
+def fuse_methods(
+    methods: Sequence[str],
+    posteriors: Mapping[str, np.ndarray],
+    confidences: Mapping[str, np.ndarray],
+    features: Mapping[str, np.ndarray | None],
+    n_patches: int,
+    *,
+    table: GroupingTable,
+    class_names: Mapping[str, Sequence[str]],
+    modalities: Sequence[str],
+    meta: MetaClassifier,
+    data: DataFusionClassifier,
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Several fusion methods on one frame's patches, ``{method: (posteriors, P(y_t), missing bitmask)}`` as
+    :func:`fuse` gives each: the modality posteriors are validated
+    (:func:`~pipeline.classify.fusion.check_posteriors`) and the missing bitmask made once for all of them (what a
+    stream's fuse stage runs on every frame). Parameters as :func:`fuse`; ``methods`` in any order, each at most once.
+    """
+    unknown = [m for m in methods if m not in FUSION_METHODS]
+    if unknown:
+        raise ValueError(f"unknown fusion method {unknown[0]!r}; use one of {', '.join(FUSION_METHODS)}")
+    posts = {k: None if v is None else check_posteriors(k, v) for k, v in posteriors.items() if k in modalities}
+    out = {}
+    missing = None
+    if "meta" in methods or "data" in methods:
+        missing = missing_modalities(posts, table.modalities, n_patches)
+    for method in methods:
+        if method == "bayes":
+            bayes = bayes_fuse(posts, table, class_names, n_patches=n_patches)
+            conf = product_confidence(np.column_stack([confidences[k] for k in modalities if k in posts]))
+            out[method] = bayes.posteriors, conf, bayes.missing
+        elif method == "meta":
+            out[method] = (*meta.predict_proba_and_confidence(posts), missing)
+        else:
+            feats = {k: features[k] for k in data_modalities(modalities)}
+            out[method] = (*data.predict_proba_and_confidence(feats), missing)
+    return out

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.classes import FUSION_METHODS
+from pipeline.classify.fusion_dispatch import fuse_methods
 from pipeline.classify.terrain_models import TerrainModels
 from schemas import topics as T
 from services.io.messages import (
@@ -60,8 +61,22 @@ class FuseNode(Node):
         sizes = {m: len(tuple(self.models.setup.modality(m).classes)) for m in self.modalities}
         posts = {m: rng.dirichlet(np.ones(k), n) for m, k in sizes.items()}
         confs = {m: rng.random(n) for m in self.modalities}
-        for method in self.methods:
-            self.models.fuse(method, posts, confs, f.patch_blocks(), n)
+        self._fuse_all(posts, confs, f.patch_blocks(), n)
+
+    def _fuse_all(
+        self,
+        posts: dict[str, np.ndarray],
+        confs: dict[str, np.ndarray],
+        features: dict[str, np.ndarray | None],
+        n: int,
+    ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Every method of one frame, ``{method: (posteriors, P(y_t), missing)}`` as ``TerrainModels.fuse`` gives
+        each, the frame's posteriors validated once for all
+        (:func:`~pipeline.classify.fusion_dispatch.fuse_methods`)."""
+        m = self.models
+        return fuse_methods(self.methods, posts, confs, features, n, table=m.setup.table,
+                            class_names={s.name: s.classes for s in m.setup.modalities}, modalities=m.modalities_,
+                            meta=m.meta_, data=m.data_)  # fmt: skip
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features and class messages; bad payloads raise ``SchemaError``/``ValueError`` naming
@@ -111,8 +126,9 @@ class FuseNode(Node):
         if "texture" in judged:  # the texture means come with the texture stage's classes
             data = with_texture_means(data, judged["texture"])
         features = {m: (None if m in abstained else block) for m, block in data.patch_blocks().items()}
+        fused = self._fuse_all(posts, confs, features, data.grid.n_patches)
         for method in self.methods:
-            post, conf, missing = self.models.fuse(method, posts, confs, features, data.grid.n_patches)
+            post, conf, missing = fused[method]
             msg = classes_msg(
                 method=method,
                 class_names=names,
