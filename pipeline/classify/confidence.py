@@ -41,9 +41,8 @@ class DensityReference:
         if ref.size == 0:
             raise ValueError("reference_log_densities has no finite value")
         self.sorted = ref
-        # without ties a value's count of equal references is 0 or 1: one search and a look at the next value
+        # without ties a value's count of equal references is 0 or 1: one search and a look at the value found
         self._distinct = bool((ref[1:] > ref[:-1]).all())
-        self._next = np.append(ref, np.nan)  # ref[lo], NaN past the end (equal to nothing)
 
     def confidence(self, log_density: np.ndarray) -> np.ndarray:
         """The mid-rank empirical distribution function of ``log_density`` (n,): (#{ref < v} + #{ref <= v}) / (2 r)
@@ -52,8 +51,8 @@ class DensityReference:
         if ld.ndim != 1:
             raise ValueError(f"log_density must be (n,), got shape {ld.shape}")
         lo = np.searchsorted(self.sorted, ld, side="left")
-        if self._distinct:
-            hi = lo + (self._next[lo] == ld)
+        if self._distinct:  # lo = r (every reference below, or NaN) looks at ref[r - 1] < v: not equal
+            hi = lo + (self.sorted.take(lo, mode="clip") == ld)
         else:
             hi = np.searchsorted(self.sorted, ld, side="right")
         out = lo + hi

@@ -229,7 +229,7 @@ def finite_rows(A: np.ndarray) -> np.ndarray:
     """(n,) bool: whether each row of a float (n, k) array is all finite.
 
     The row sums' ``isfinite``, as k - 1 adds of whole columns (NumPy's reduction over a short last axis runs a loop
-    per row, ~3x slower on a frame's patches); rows whose sum is not finite are looked at element by element, so
+    per row, ~3x slower on a frame's patches); rows whose sum is infinite are looked at element by element, so
     that a row of finite values whose sum overflows still counts as finite.
     """
     return _sums_and_finite(A)[1]
@@ -246,8 +246,11 @@ def _sums_and_finite(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             total += A[:, j]
     ok = np.isfinite(total)
     if not ok.all():
-        bad = np.flatnonzero(~ok)
-        ok[bad] = np.isfinite(A[bad]).all(axis=1)
+        # a NaN sum has a NaN or both infinities among its terms (a sum of finite values that overflows stays one
+        # infinity); an infinite one may be finite values that overflow
+        overflow = np.flatnonzero(np.isinf(total))
+        if overflow.size:
+            ok[overflow] = np.isfinite(A[overflow]).all(axis=1)
     return total, ok
 
 
@@ -390,7 +393,7 @@ def bayes_fuse(
     # per modality its posteriors' columns, contiguous (k_m, n); a missing modality drops out of the product (1)
     factors = {}
     for m, (P, ok) in arrays.items():
-        columns = np.ascontiguousarray(P.T)
+        columns = P.T.copy()  # a copy even where P.T is contiguous (n = 1): the caller's rows stay
         if not ok.all():
             columns[:, ~ok] = 1.0
         factors[m] = columns
@@ -817,7 +820,7 @@ class DataFusionClassifier(_SubsetFusion):
             A = A[:, None]
         if A.ndim != 2 or (width is not None and A.shape[1] != width):
             raise ValueError(f"inputs[{name!r}] must be (n, {width or 'd'}), got shape {A.shape}")
-        return A, np.isfinite(A).all(axis=1)
+        return A, finite_rows(A)
 
     def _block_features(self, name: str, A: np.ndarray) -> np.ndarray:
         return A

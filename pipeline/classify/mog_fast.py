@@ -71,6 +71,9 @@ class MixtureEvaluator:
         counts = np.bincount(self._owner, minlength=self._n_classes)
         # equal K per class, classes in order: the log-sum-exp over components is one reshape
         self._equal_k = bool((counts == counts[0]).all()) and bool((np.diff(self._owner) >= 0).all())
+        self._center = np.asarray(m, dtype=np.float64)  # the training features' mean: phi's origin (float64 path)
+        self._quadratic: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._class_sum_matrix: np.ndarray | None = None
 
     def _check(self, X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=self.dtype)
@@ -138,7 +141,7 @@ class MixtureEvaluator:
         return self.dtype == np.float32 and bool(np.isfinite(X.sum()))
 
     def _numpy_posteriors(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.dtype == np.float64:
+        if self.dtype == np.float64 and np.isfinite(X.sum()):
             return self._one_peak_posteriors(X)
         ll = self.class_log_likelihood_t(X)  # (C, N)
         peak = np.maximum.reduce(ll, axis=0)
@@ -151,26 +154,65 @@ class MixtureEvaluator:
         log_density -= np.log(self._n_classes)
         return np.ascontiguousarray(ll.T), log_density
 
+    def _quadratic_weights(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """ln alpha_k G_k of Eq. 2 as one linear map of quadratic features (made once, float64).
+
+        With u = y - c (c the training mean, so that the terms stay small and cancel little) and z_k = A_k u - o_k
+        the whitened coordinates of component k, -1/2 |z_k|^2 + c_k = -1/2 u^T A_k^T A_k u + (A_k^T o_k)^T u
+        - 1/2 |o_k|^2 + c_k: a weight matrix W (M, P) on phi(u) = [u_i u_j (i <= j), u_i, 1] (P = d (d + 1) / 2 +
+        d + 1). Returns (W, i, j, c), i and j the index pairs of phi's products.
+        """
+        if self._quadratic is None:
+            d, n_comp = self.n_features_in_, self._n_comp
+            A = self._factors.astype(np.float64).reshape(n_comp, d, d)
+            o = self._offsets.astype(np.float64).reshape(n_comp, d) - A @ self._center  # offsets of u = y - c
+            gram = np.einsum("mki,mkj->mij", A, A)  # A_k^T A_k, the precision in y's units
+            i, j = np.triu_indices(d)
+            pairs = -0.5 * gram[:, i, j] * np.where(i == j, 1.0, 2.0)  # u_i u_j and u_j u_i, i < j, as one term
+            linear = np.einsum("mki,mk->mi", A, o)
+            const = self._consts[:, 0].astype(np.float64) - 0.5 * np.einsum("mk,mk->m", o, o)
+            W = np.ascontiguousarray(np.concatenate([pairs, linear, const[:, None]], axis=1))
+            self._quadratic = (W, i, j, self._center)
+        return self._quadratic
+
     def _one_peak_posteriors(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Posteriors (Eq. 5) and ln f(y) with one shared peak over every component of every class (as the compiled
-        kernel does): with equal priors P(x_i | y) = sum_{k in i} e^(c_k - c*) / sum_k e^(c_k - c*), c* the largest
-        component term, so no per-class log-sum-exp (its exp, log and peaks) is made first. The float64 path: a
-        patch-wise frame of ~1,000 rows costs a few dozen NumPy calls, ~30 % fewer than the two-stage log-sum-exp,
-        whose values these equal within float64 rounding (tests compare both and scikit-learn's)."""
-        comp = self.component_log_likelihood_t(X)  # (M, N)
+        """Posteriors (Eq. 5) and ln f(y) of finite float64 rows in a few whole-array passes (the patch-wise path).
+
+        * ln alpha_k G_k of every component: one GEMM of :meth:`_quadratic_weights` on the (P, N) quadratic
+          features, instead of a (M d, N) GEMM, its offset, square and the d - 1 adds of :meth:`
+          component_log_likelihood_t` (half the products and a fraction of the memory);
+        * one shared peak over every component of every class (as the compiled kernel): with equal priors
+          P(x_i | y) = sum_{k in i} e^(c_k - c*) / sum_k e^(c_k - c*), c* the largest term, so no per-class
+          log-sum-exp is made first; the class sums and their total are one more (tiny) GEMM.
+
+        The values equal the two-stage evaluation (:meth:`class_log_likelihood_t`) within float64 rounding of the
+        terms near the peak (tests compare both and scikit-learn's)."""
+        W, i, j, center = self._quadratic_weights()
+        n, d = X.shape
+        u = np.subtract(X.T, center[:, None], order="C")  # (d, N), rows contiguous
+        phi = np.empty((W.shape[1], n))
+        np.multiply(u[i], u[j], out=phi[: len(i)])
+        phi[len(i) : len(i) + d] = u
+        phi[-1] = 1.0
+        comp = W @ phi  # (M, N)
         peak = np.maximum.reduce(comp, axis=0)
         comp -= peak
         np.exp(comp, out=comp)
-        if self._equal_k:
-            sums = _sum_middle(comp.reshape(self._n_classes, -1, comp.shape[1]))  # (C, N)
-        else:
-            sums = np.stack([_sum_middle(comp[self._owner == ci][None])[0] for ci in range(self._n_classes)])
-        total = _sum_middle(sums[None])[0]
-        sums /= total
-        log_density = np.log(total)
+        sums = comp.T @ self._class_sums()  # (N, C + 1): the class sums, their total last
+        post = sums[:, :-1] / sums[:, -1:]
+        log_density = np.log(sums[:, -1])
         log_density += peak
         log_density -= np.log(self._n_classes)
-        return np.ascontiguousarray(sums.T), log_density
+        return post, log_density
+
+    def _class_sums(self) -> np.ndarray:
+        """(M, C + 1) float64: column i sums the components of class i, the last one all."""
+        if self._class_sum_matrix is None:
+            S = np.zeros((self._n_comp, self._n_classes + 1))
+            S[np.arange(self._n_comp), self._owner] = 1.0
+            S[:, -1] = 1.0
+            self._class_sum_matrix = S
+        return self._class_sum_matrix
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """Posteriors with equal priors (Eq. 5). Shape (N, n_classes); rows sum to 1."""

@@ -19,6 +19,8 @@ from pipeline.classify.fusion import (
     GroupingTable,
     MetaClassifier,
     bayes_fuse,
+    check_posteriors,
+    finite_rows,
     missing_modalities,
 )
 
@@ -294,3 +296,121 @@ def test_missing_modalities_is_the_bitmask_bayes_fusion_reports():
         expected = bayes_fuse(inputs, MARS_TABLE, MARS_MODS).missing
         assert expected.any()
         np.testing.assert_array_equal(missing_modalities(inputs, MARS_TABLE.modalities, 50), expected)
+
+
+# ---- validated once: the checks, the Bayesian product and the subset routing against straightforward versions
+
+
+def _check_written_out(P: np.ndarray) -> tuple[bool, np.ndarray]:
+    """(valid, available) as the validation reads: rows all finite are data, and must be >= 0 and sum to 1."""
+    ok = np.isfinite(P).all(axis=1)
+    rows = P[ok]
+    return bool(not (rows < 0).any() and not (np.abs(rows.sum(axis=1) - 1.0) > 1e-6).any()), ok
+
+
+def test_finite_rows_and_the_posterior_check_equal_the_element_wise_versions():
+    rng = np.random.default_rng(12)
+    P = rng.dirichlet(np.ones(3), 400)
+    specials = [np.nan, np.inf, -np.inf, 1e308]
+    for i in range(60):  # a few rows with non-finite or huge entries, alone or together
+        P[i, rng.integers(0, 3, rng.integers(1, 3))] = specials[i % 4]
+    P[60] = [1e308, 1e308, -1e308]  # finite, its sum overflows
+    np.testing.assert_array_equal(finite_rows(P), np.isfinite(P).all(axis=1))
+    assert finite_rows(P)[60] and finite_rows(np.zeros((3, 0))).all()
+    good = P.copy()
+    good[np.isfinite(good).all(axis=1)] = [0.2, 0.3, 0.5]
+    valid, ok = _check_written_out(good)
+    assert valid
+    checked = check_posteriors("color", good, 3)
+    np.testing.assert_array_equal(checked.available, ok)
+    np.testing.assert_array_equal(checked.values, good)
+    for bad in ([0.5, 0.6, -0.1 + 1e-9], [0.2, 0.3, 0.5 + 2e-6], [1e308, 1e308, -1e308]):
+        rows = good.copy()
+        rows[100] = bad
+        assert not _check_written_out(rows)[0]
+        with pytest.raises(ValueError, match=r"posteriors\['color'\]: rows must be non-negative"):
+            check_posteriors("color", rows)
+    # once checked, only the shape is looked at
+    assert check_posteriors("color", checked, 3) is checked
+    with pytest.raises(ValueError, match=r"posteriors\['color'\] must be \(n, 2\)"):
+        check_posteriors("color", checked, 2)
+
+
+def _bayes_written_out(posts, table, names) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 18-19 row by row: each fused class the sum over its terms of the product of the present modalities'
+    posteriors; (normalised posteriors, NaN where no modality or no evidence; evidence)."""
+    n = len(next(iter(posts.values())))
+    out, evidence = np.full((n, len(table.classes)), np.nan), np.full(n, np.nan)
+    for r in range(n):
+        here = {m: P[r] for m, P in posts.items() if np.isfinite(P[r]).all()}
+        if not here:
+            continue
+        fused = np.array(
+            [sum(np.prod([here[m][names[m].index(c)] for m, c in t if m in here]) for t in g) for g in table.terms]
+        )
+        evidence[r] = fused.sum()
+        if evidence[r] > 0:
+            out[r] = fused / evidence[r]
+    return out, evidence
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 60))
+def test_bayes_fuse_equals_the_products_written_out_and_takes_checked_posteriors(seed, n):
+    rng = np.random.default_rng(seed)
+    posts = {m: rng.dirichlet(np.ones(k), n) for m, k in (("color", 3), ("texture", 2), ("range", 2))}
+    for P in posts.values():
+        P[rng.random(n) < 0.3] = np.nan
+    posts["color"][rng.random(n) < 0.2] = [0.0, 0.0, 1.0]  # grass for sure: no evidence where range or texture deny
+    want, evidence = _bayes_written_out(posts, BEACH_TABLE, BEACH_MODS)
+    given = {m: P.copy() for m, P in posts.items()}
+    res = bayes_fuse(posts, BEACH_TABLE, BEACH_MODS)
+    for m, P in posts.items():  # the inputs are left as they were
+        np.testing.assert_array_equal(P, given[m])
+    np.testing.assert_allclose(res.posteriors, want, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(res.evidence, evidence, rtol=1e-12, atol=1e-15)
+    assert res.posteriors.flags.c_contiguous
+    ok = ~np.isnan(want).any(axis=1)
+    assert (res.labels[~ok] == UNKNOWN).all() and (res.labels[ok] == np.argmax(want[ok], axis=1)).all()
+    checked = {m: check_posteriors(m, P) for m, P in posts.items()}
+    again = bayes_fuse(checked, BEACH_TABLE, BEACH_MODS)
+    for field in ("posteriors", "labels", "missing", "evidence"):
+        np.testing.assert_array_equal(getattr(again, field), getattr(res, field))
+    np.testing.assert_array_equal(missing_modalities(checked, BEACH_TABLE.modalities, n), res.missing)
+
+
+def test_subset_routing_and_features_equal_each_model_called_on_its_patches():
+    """predict_proba_and_confidence (features made once, each model's rows taken, routing and sorted references made
+    once per fit) equals, patch by patch, the model model_subsets names, called on the features built directly,
+    with confidence the rank among its training densities; fallbacks and patches without a model included."""
+    post, y = _mars_patches(2000, seed=5)
+    post["texture"][np.isnan(post["range"]).any(axis=1)] = np.nan
+    meta = MetaClassifier(n_components=2, subsets="observed").fit(post, y)
+    test, _ = _mars_patches(300, seed=6, p_missing_range=0.3)
+    test["texture"][:20] = np.nan  # (color, range) and (color,): the (color,) model
+    test["color"][20:30] = np.nan  # (texture, range), (texture,): none
+    used = meta.model_subsets(test)
+    assert {0, 0b001, 0b111} <= set(used.tolist())
+    got_post, got_conf = meta.predict_proba_and_confidence({m: check_posteriors(m, P) for m, P in test.items()})
+    for code in np.unique(used):
+        rows = used == code
+        if code == 0:
+            assert np.isnan(got_post[rows]).all() and np.isnan(got_conf[rows]).all()
+            continue
+        subset = tuple(m for j, m in enumerate(meta.modalities_) if code >> j & 1)
+        clf = meta.models_[subset]
+        X = np.column_stack([test[m][rows, :-1] for m in subset])
+        np.testing.assert_allclose(got_post[rows], clf.predict_proba(X), rtol=0, atol=1e-10)
+        ref = np.sort(meta.reference_log_density_[subset])
+        ld = clf.log_density(X)
+        # the mid-rank of ln f(y) within 1e-9 (it ties references where patches repeat training features)
+        low = np.searchsorted(ref, ld - 1e-9, "left") / ref.size
+        high = np.searchsorted(ref, ld + 1e-9, "right") / ref.size
+        assert ((low <= got_conf[rows]) & (got_conf[rows] <= high)).all()
+        want = (np.searchsorted(ref, ld, "left") + np.searchsorted(ref, ld, "right")) / (2.0 * ref.size)
+        np.testing.assert_array_equal(got_conf[rows][low == high], want[low == high])
+        assert (low == high).mean() > 0.9
+    # refitting drops what was made for the previous models
+    meta.fit(post, y)
+    assert "_prepared_cache" not in meta.__dict__ and "_routing_cache" not in meta.__dict__
+    np.testing.assert_allclose(meta.predict_proba_and_confidence(test)[0], meta.predict_proba(test), atol=1e-12)

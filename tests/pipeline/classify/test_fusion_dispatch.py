@@ -8,7 +8,7 @@ import pytest
 from pipeline.classify.class_setup import BEACH_SETUP
 from pipeline.classify.confidence import product_confidence
 from pipeline.classify.fusion import bayes_fuse, missing_modalities
-from pipeline.classify.fusion_dispatch import data_modalities, fuse, patch_features
+from pipeline.classify.fusion_dispatch import data_modalities, fuse, fuse_methods, patch_features
 from pipeline.classify.terrain_models import TerrainModels
 from tests.pipeline.classify.test_block_model import mono_frames
 
@@ -56,3 +56,24 @@ def test_posteriors_of_modalities_not_trained_are_ignored_and_unknown_methods_re
     with pytest.raises(ValueError, match="unknown fusion method 'vote'"):
         fuse("vote", posts, conf, feats, n, **kw)
     assert data_modalities(("color", "range", "block")) == ("color", "range")
+
+
+def test_every_method_at_once_is_each_method_on_its_own(frame_inputs):
+    """fuse_methods (the stream's call: posteriors validated once, the missing mask made once) gives what fuse gives
+    for each method, in any order, and leaves its inputs as they were."""
+    _, f, posts, conf, feats, kw = frame_inputs
+    n = f.grid.n_patches
+    given = {k: v.copy() for k, v in posts.items()}
+    together = fuse_methods(("data", "bayes", "meta"), posts, conf, feats, n, **kw)
+    assert list(together) == ["data", "bayes", "meta"]
+    for method, got in together.items():
+        for a, b in zip(got, fuse(method, posts, conf, feats, n, **kw), strict=True):
+            np.testing.assert_array_equal(a, b)
+    for k, v in posts.items():
+        np.testing.assert_array_equal(v, given[k])
+    assert list(fuse_methods(("meta",), posts, conf, feats, n, **kw)) == ["meta"]
+    with pytest.raises(ValueError, match="unknown fusion method 'vote'"):
+        fuse_methods(("bayes", "vote"), posts, conf, feats, n, **kw)
+    bad = {**posts, "color": np.full_like(posts["color"], 0.6)}
+    with pytest.raises(ValueError, match=r"posteriors\['color'\]"):
+        fuse_methods(("meta",), bad, conf, feats, n, **kw)

@@ -165,3 +165,79 @@ def test_fast_evaluation_paths_agree_and_return_posteriors_with_density():
     assert post.shape == (5000, 2) and post.flags.c_contiguous and dens.shape == (5000,)
     np.testing.assert_allclose(post, clf.predict_proba(pixels), atol=1e-12)
     np.testing.assert_allclose(dens, clf.log_density(pixels), rtol=1e-10)
+
+
+def _two_stage(ev: MixtureEvaluator, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The reference float64 evaluation: per-class log-sum-exp over the components, then Eq. 5 over the classes."""
+    from pipeline.classify.mog_fast import posteriors_and_log_density
+
+    return posteriors_and_log_density(np.ascontiguousarray(ev.class_log_likelihood(X)))
+
+
+@pytest.mark.parametrize("d, k, n_classes", [(3, 3, 2), (9, 3, 3), (4, 2, 3), (6, 1, 4)])
+def test_float64_one_peak_quadratic_path_equals_the_two_stage_evaluation_and_scikit_learn(d, k, n_classes):
+    """The float64 path (one GEMM of quadratic features, one shared peak) gives the two-stage log-sum-exp's and the
+    classifier's posteriors and ln f(y), overlapping classes of very different feature scales, rows far from the
+    mean too: to ~1e-11 (the quadratic terms cancel a little; the two-stage path is within ~1e-13 of scikit-learn)."""
+    rng = np.random.default_rng(20 + d)
+    centres = rng.normal(0.0, 0.7, (n_classes, d))
+    y = rng.integers(0, n_classes, 3000)
+    scales = np.array([1.0, 40.0, 0.01, 5.0, 1.0, 2.0, 1.0, 1.0, 100.0])[:d]
+    X = (centres[y] + rng.standard_normal((3000, d))) * scales + 50.0
+    clf = MoGClassifier(k).fit(X, y)
+    ev = MixtureEvaluator(clf, dtype=np.float64)
+    test = np.vstack([X[:500], X[:200] + rng.normal(0.0, 4.0, (200, d)) * scales])  # training-like, far rows
+    post, dens = ev.posteriors_and_log_density(test)
+    assert post.shape == (700, n_classes) and post.flags.c_contiguous and dens.shape == (700,)
+    ref_post, ref_dens = _two_stage(ev, test)
+    assert 0.05 < np.median(ref_post.max(axis=1)) < 0.999  # the classes overlap: posteriors are not all 0 or 1
+    np.testing.assert_allclose(post, ref_post, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(dens, ref_dens, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(post, clf.predict_proba(test), rtol=0, atol=1e-11)
+    np.testing.assert_allclose(dens, clf.log_density(test), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(post.sum(axis=1), 1.0, rtol=0, atol=1e-14)
+    assert (post.argmax(axis=1) == ref_post.argmax(axis=1)).all()
+
+
+def test_float64_path_on_saturated_posterior_features_and_unequal_components():
+    """Meta fusion's features are posteriors, many at 0 or 1: some components are very narrow (precisions ~1e6),
+    the quadratic terms large; the values still equal the two-stage evaluation's to ~1e-9. A class with fewer
+    components (the per-class loop of the two-stage path) gives the same too."""
+    rng = np.random.default_rng(31)
+    y = rng.integers(0, 3, 4000)
+    p = np.clip(np.array([0.9, 0.2, 0.5])[y] + 0.2 * rng.standard_normal(4000), 0.0, 1.0)
+    q = np.clip(np.array([0.1, 0.8, 0.5])[y] + 0.2 * rng.standard_normal(4000), 0.0, 1.0)
+    X = np.column_stack([p, q, 1 - p])
+    clf = MoGClassifier(3).fit(X, y)
+    ev = MixtureEvaluator(clf, dtype=np.float64)
+    post, dens = ev.posteriors_and_log_density(X)
+    ref_post, ref_dens = _two_stage(ev, X)
+    np.testing.assert_allclose(post, ref_post, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(dens, ref_dens, rtol=0, atol=1e-8)
+    assert (post.argmax(axis=1) == ref_post.argmax(axis=1)).all()
+    # drop one component of class 0: K = 2, 3, 3
+    keep = np.flatnonzero(~((ev._owner == 0) & (np.arange(ev._n_comp) == 0)))
+    d = ev.n_features_in_
+    rows = (keep[:, None] * d + np.arange(d)).ravel()
+    ev._factors, ev._offsets = ev._factors[rows], ev._offsets[rows]
+    ev._consts, ev._owner, ev._n_comp = ev._consts[keep], ev._owner[keep], len(keep)
+    ev._equal_k, ev._quadratic, ev._class_sum_matrix = False, None, None
+    post, dens = ev.posteriors_and_log_density(X)
+    ref_post, ref_dens = _two_stage(ev, X)
+    np.testing.assert_allclose(post, ref_post, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(dens, ref_dens, rtol=0, atol=1e-8)
+
+
+def test_float64_rows_that_are_not_finite_take_the_two_stage_path():
+    rng = np.random.default_rng(9)
+    X, y = two_classes(rng, 300)
+    ev = MixtureEvaluator(MoGClassifier(2).fit(X, y), dtype=np.float64)
+    test = X[:6].copy()
+    test[2, 1] = np.nan
+    test[4, 0] = np.inf
+    post, dens = ev.posteriors_and_log_density(test)
+    ref_post, ref_dens = _two_stage(ev, test)
+    np.testing.assert_array_equal(post, ref_post)
+    np.testing.assert_array_equal(dens, ref_dens)
+    assert np.isnan(post[2]).all() and np.isnan(dens[2])
+    np.testing.assert_allclose(post[[0, 1, 3, 5]], ev.posteriors_and_log_density(test[[0, 1, 3, 5]])[0], atol=1e-12)
