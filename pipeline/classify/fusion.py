@@ -399,12 +399,20 @@ def bayes_fuse(
         factors[m] = columns
     fused = np.zeros((len(table.classes), n))  # (n_fused, n): whole rows per product term
     for k, group in enumerate(table.terms):
-        for term in group:
-            prod = np.ones(n)
-            for m, c in term:
-                if m in factors:
-                    prod *= factors[m][names[m].index(c)]
-            fused[k] += prod
+        for t, term in enumerate(group):
+            columns = [factors[m][names[m].index(c)] for m, c in term if m in factors]
+            # 1 * a * b ... as a * b ...: the same values, two passes fewer; the first term is the class's row
+            prod = fused[k] if t == 0 else np.empty(n)
+            if not columns:
+                prod[:] = 1.0
+            elif len(columns) == 1:
+                prod[:] = columns[0]
+            else:
+                np.multiply(columns[0], columns[1], out=prod)
+                for col in columns[2:]:
+                    prod *= col
+            if t:
+                fused[k] += prod
     evidence = fused[0].copy()
     for row in fused[1:]:
         evidence += row

@@ -6,7 +6,10 @@ ln alpha_k - d/2 ln 2pi + ln|L| - 1/2 |(y - mu) L|^2 (Eq. 2 [1]_). In float32 (t
 compiled pass (:mod:`pipeline.classify.mog_kernel`, ~30x scikit-learn); in float64 (the patch-wise classifiers, and
 the reference) one GEMM in a *transposed* layout, (components x d, N) with pixels along the contiguous axis, so that
 the square, the sum over d, the log-sum-exp and the posteriors of Eq. 5 are SIMD passes over whole rows (3-3.5x the
-row-major layout). ``terrain bench`` measures the float32 path against scikit-learn; tests check both.
+row-major layout). The float64 posteriors and ln f(y) of finite rows (the patch-wise classifiers and fusion models,
+~1,000 rows a frame, where NumPy's per-call cost counts) take fewer passes: every component's term as one GEMM of the
+rows' quadratic features, one shared peak, the class sums as another GEMM (:meth:`MixtureEvaluator.
+_one_peak_posteriors`). ``terrain bench`` measures the float32 path against scikit-learn; tests check every path.
 
 References
 ----------
