@@ -41,6 +41,7 @@ _SOURCE = 0x1234
 
 def prepare_frames(frames: int) -> list[list[tuple[str, str, int, float, bytes]]]:
     """The fuse stage's inputs of the first ``frames`` frames: (topic, type, sequence, time, payload) each."""
+    from schemas import topics as T
     from services.nodes.replay import recording_envelopes
     from services.nodes.stages import build_node, stream_models
     from services.runtime.config import PipelineConfig
@@ -50,7 +51,7 @@ def prepare_frames(frames: int) -> list[list[tuple[str, str, int, float, bytes]]
     models = stream_models(config)
     stages = [build_node("features", config, models)]
     stages += [build_node("classify", config, models, modality=m) for m in models.modalities_]
-    wanted = set(build_node("fuse", config, models).inputs)
+    wanted = set(build_node("fuse", config, models).inputs) | {T.FEATURES}  # a tree before terrain/features/patches
     out = []
     for frame in recording_envelopes(BEACH):
         got = [e for e in chain(stages, frame) if e.topic in wanted]
@@ -82,7 +83,7 @@ class Worker:
         self.inputs = []  # per frame (posteriors, confidences, features, n) as the node hands them to the models
         for frame in self.frames:
             envs = {topic: Envelope(topic, typename, seq, t, data) for topic, typename, seq, t, data in frame}
-            f = envs[T.FEATURES].parsed(features_from_msg)
+            f = envs[self.node.inputs[0]].parsed(features_from_msg)  # its features topic
             classes = {m: envs[T.CLASS[m]].parsed(checked_classes_from_msg) for m in self.node.modalities}
             if "texture" in classes:
                 f = with_texture_means(f, classes["texture"])
@@ -93,6 +94,8 @@ class Worker:
     def _node_frame(self, frame) -> list:
         outs = []
         for topic, typename, seq, t, data in frame:
+            if topic not in self.node.inputs:
+                continue
             outs += self.node.handle(self.Envelope(topic, typename, seq, t, data, None, self.source))
         for e in outs:
             e.encode()
