@@ -21,21 +21,27 @@ import cv2
 import numpy as np
 
 from pipeline.features.color import color_features, luminance
+from pipeline.features.kernels import disparity_points
 from pipeline.features.patches import (
     PatchGrid,
     block_patches,
-    ground_patches,
+    ground_patch_moments,
     majority_patch_truth,
     patch_label_counts,
     patch_mean,
-    patch_points,
 )
-from pipeline.features.range_features import RANGE_FEATURE_NAMES, extended_range_features, range_features
+from pipeline.features.range_features import (
+    RANGE_FEATURE_NAMES,
+    extended_range_features_of_moments,
+    range_features_of_moments,
+)
 from pipeline.features.texture import texture_features
 from pipeline.sensors.camera import PinholeCamera
-from pipeline.sensors.stereo import PRESETS, StereoConfig, compute_disparity, stereo_coverage
+from pipeline.sensors.stereo import PRESETS, StereoConfig, compute_disparity
 
 log = logging.getLogger(__name__)
+
+_UP = np.array([0.0, 0.0, 1.0])  # the world frame's up (REP 103): the heights of the step feature, the normals' side
 
 
 @dataclass(frozen=True)
@@ -193,6 +199,9 @@ def disparity_to_points(
 ) -> np.ndarray:
     """Points in the left optical frame from a rectified disparity: Z = f b / d, X = (u - cx) Z / fx, ...
 
+    In float32 throughout, as NumPy's float32 formulation (``z = (fx * b) / d``, ``x = ((u - cx) / fx) * z``) rounds
+    it, in one compiled pass (:func:`pipeline.features.kernels.disparity_points`; a test holds the two equal).
+
     Parameters
     ----------
     disparity : (H, W) float32, NaN invalid
@@ -204,17 +213,17 @@ def disparity_to_points(
     -------
     (H, W, 3) float32, NaN where there is no point.
     """
-    h, w = disparity.shape
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = (camera.fx * baseline) / disparity
-    z[~(z > 0) | (z > max_range)] = np.nan
-    u = (np.arange(w, dtype=np.float32) - camera.cx) / camera.fx
-    v = (np.arange(h, dtype=np.float32) - camera.cy) / camera.fy
-    out = np.empty((h, w, 3), np.float32)
-    out[..., 0] = u[None, :] * z
-    out[..., 1] = v[:, None] * z
-    out[..., 2] = z
-    return out
+    return _points(disparity, camera, baseline, max_range)[0]
+
+
+def _points(disparity: np.ndarray, camera: PinholeCamera, baseline: float, max_range: float) -> tuple[np.ndarray, int]:
+    """:func:`disparity_to_points` and the number of finite disparities."""
+    d = np.asarray(disparity)
+    if d.ndim != 2:
+        raise ValueError(f"disparity must be (H, W), got shape {d.shape}")
+    fb = float(camera.fx) * float(baseline)
+    points, finite = disparity_points(d, fb, camera.cx, camera.cy, camera.fx, camera.fy, max_range)
+    return points.reshape(*d.shape, 3), finite
 
 
 def transform_points(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -224,7 +233,12 @@ def transform_points(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     if points.dtype != np.float32 or points.shape[-1] != 3:
         raise ValueError(f"points must be (..., 3) float32, got {points.dtype} {points.shape}")
     flat = np.ascontiguousarray(points.reshape(-1, 1, 3))
-    return cv2.transform(flat, np.asarray(pose, np.float64)[:3].astype(np.float32)).reshape(points.shape)
+    return cv2.transform(flat, _pose_matrix(pose)).reshape(points.shape)
+
+
+def _pose_matrix(pose: np.ndarray) -> np.ndarray:
+    """The (3, 4) float32 matrix ``cv2.transform`` applies to float32 points."""
+    return np.asarray(pose, np.float64)[:3].astype(np.float32)
 
 
 def extract_features(frame: StereoInput, config: FeatureConfig | None = None, *, texture: bool = True) -> FrameFeatures:
@@ -259,29 +273,32 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None, *,
         if frame.right.shape != frame.left.shape:
             raise ValueError(f"left {frame.left.shape} and right {frame.right.shape} images differ in size")
         disparity = compute_disparity(frame.left, frame.right, config=config.stereo)
-        coverage = stereo_coverage(disparity)
-        world = transform_points(
-            disparity_to_points(disparity, frame.camera, frame.baseline, max_range=config.max_range),
-            camera_to_world,
-        )
-        grid = ground_patches(world, cell_size=config.cell_size)
-        pts, ids = patch_points(world, grid)
+        points, finite = _points(disparity, frame.camera, frame.baseline, config.max_range)
+        coverage = finite / disparity.size  # stereo_coverage
+        flat = points.reshape(-1, 1, 3)
+        world = cv2.transform(flat, _pose_matrix(camera_to_world), dst=flat).reshape(points.shape)  # in place
+        # the grid, the plane fits' moments and the colour means (Eq. 22) in one compiled scatter
+        patches = ground_patch_moments(world, color, cell_size=config.cell_size, up=_UP)
+        grid = patches.grid
+        moments = (patches.count, patches.mean, patches.cov, patches.h_min, patches.h_max)
         fit = {
             "method": config.range_method,
             "min_points": config.min_points,
             "origin": tuple(np.asarray(frame.camera_to_world)[:3, 3]),
         }
         if config.range_set == "extended":
-            rf = extended_range_features(pts, ids, grid.cells, **fit)
+            rf = extended_range_features_of_moments(*moments, grid.cells, **fit)
         else:
-            rf = range_features(pts, ids, grid.n_patches, **fit)
+            rf = range_features_of_moments(*moments, **fit)
         range_names = rf.names
         patch_range = rf.features.astype(np.float64)
+        patch_color = patches.value_means
         centers = grid.cell_centers()
         has_range = True
         extras = {"disparity": disparity, "points": world}
     else:
         grid = block_patches(frame.left.shape[:2], block=config.block_px)
+        patch_color = patch_mean(color, grid)
         range_names = RANGE_FEATURE_NAMES
         patch_range = np.full((grid.n_patches, len(range_names)), np.nan)
         coverage, centers, has_range, extras = 0.0, None, False, {}
@@ -291,7 +308,7 @@ def extract_features(frame: StereoInput, config: FeatureConfig | None = None, *,
         grid=grid,
         color=color,
         texture=hdv,
-        patch_color=patch_mean(color, grid),
+        patch_color=patch_color,
         patch_texture=None if hdv is None else patch_mean(hdv, grid),
         patch_range=patch_range,
         has_range=has_range,

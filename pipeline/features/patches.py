@@ -25,14 +25,24 @@ from typing import Literal
 import numpy as np
 
 from pipeline.classes import UNKNOWN
-from pipeline.features.kernels import dense_cell_ids, ground_cell_coordinates, paint_by_id, sums_by_id
+from pipeline.features.kernels import (
+    dense_cell_ids,
+    dense_patch_moments,
+    ground_cell_coordinates,
+    ground_cells,
+    moments_by_id,
+    paint_by_id,
+    sums_by_id,
+)
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "cell_keys",
+    "GroundPatchMoments",
     "PatchGrid",
     "block_patches",
+    "ground_patch_moments",
     "ground_patches",
     "majority_patch_truth",
     "mars_patch_truth",
@@ -140,9 +150,14 @@ def _grid(
     return PatchGrid(ids.reshape(shape), int(cells.shape[0]), cells.astype(np.int32), counts, float(cell_size), kind)
 
 
-def _dense_box(ix: np.ndarray, iy: np.ndarray) -> bool:
-    """Whether the cells' bounding box is small enough for a dense key table (else sorting is cheaper)."""
-    nx, ny = int(ix.max()) - int(ix.min()) + 1, int(iy.max()) - int(iy.min()) + 1
+def _dense_box(ix: np.ndarray, iy: np.ndarray, bounds: np.ndarray | None = None) -> bool:
+    """Whether the cells' bounding box (``(min ix, max ix, min iy, max iy)``, else found) is small enough for a dense
+    key table (else sorting is cheaper)."""
+    if bounds is None:
+        bounds = np.array([ix.min(), ix.max(), iy.min(), iy.max()], dtype=np.float64)
+    if max(-bounds[0], bounds[1], -bounds[2], bounds[3]) >= _INT32_MAX:
+        return False  # ground_patches refuses these
+    nx, ny = int(bounds[1]) - int(bounds[0]) + 1, int(bounds[3]) - int(bounds[2]) + 1
     return nx * ny <= _DENSE_MAX_CELLS + 4 * ix.size
 
 
@@ -187,6 +202,97 @@ def ground_patches(points: np.ndarray, *, cell_size: float = 0.2, valid: np.ndar
     grid = _grid(shape, flat, ix.astype(np.int64), iy.astype(np.int64), cell_size, "ground")
     log.debug("ground_patches: %d pixels in %d cells of %.3g m", flat.size, grid.n_patches, cell_size)
     return grid
+
+
+@dataclass(frozen=True)
+class GroundPatchMoments:
+    """The ground patches of one image with their points' moments and the patch means of per-pixel values.
+
+    Attributes
+    ----------
+    grid : PatchGrid
+        As :func:`ground_patches` makes it.
+    count : (n_patches,) int64
+        Points per patch (``grid.counts``).
+    mean : (n_patches, 3) float64
+        Centroid of each patch's points (Eq. 15).
+    cov : (n_patches, 3, 3) float64
+        Their covariance, divided by the count (Eq. 14).
+    h_min, h_max : (n_patches,) float64
+        Extremes of the points' height along ``up``.
+    value_means : (n_patches, C) float64
+        :func:`patch_mean` of the per-pixel values.
+    """
+
+    grid: PatchGrid
+    count: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+    h_min: np.ndarray
+    h_max: np.ndarray
+    value_means: np.ndarray
+
+
+def ground_patch_moments(
+    points: np.ndarray, values: np.ndarray, *, cell_size: float = 0.2, up: np.ndarray | None = None
+) -> GroundPatchMoments:
+    """:func:`ground_patches`, the moments of each patch's points (the plane fits' input,
+    :func:`pipeline.features.range_features.patch_moments`) and :func:`patch_mean` of ``values``, together.
+
+    One compiled pass finds the pixels with a point and their cells' bounding box, and a second numbers the cells,
+    assigns the pixels and sums the points and the values; a third makes the centred second moments. Only pixels with
+    a point are visited after the first pass. The numbers are those of the three functions run one after the other
+    (every sum is made in the same order; a test holds them equal on the bundled traverse). Cells too spread out for
+    a dense table (see :func:`ground_patches`) take those three functions.
+
+    Parameters
+    ----------
+    points : (H, W, 3) float array
+        As :func:`ground_patches` takes it; a pixel with a non-finite coordinate has no point.
+    values : (H, W, C) float array
+        Per-pixel values (e.g. the color features) to average over each patch.
+    cell_size : float, keyword-only
+    up : (3,) float64 unit vector, optional, keyword-only
+        Direction of the heights (default z).
+
+    Returns
+    -------
+    GroundPatchMoments
+
+    Raises
+    ------
+    ValueError
+        As :func:`ground_patches`; or if ``values`` is not (H, W, C) of the points' image.
+    """
+    points = np.asarray(points)
+    values = np.asarray(values)
+    if points.ndim != 3 or points.shape[2] != 3 or not np.issubdtype(points.dtype, np.floating):
+        raise ValueError(f"points must be (H, W, 3) floats, got {points.dtype} {points.shape}")
+    if values.ndim != 3 or values.shape[:2] != points.shape[:2] or not np.issubdtype(values.dtype, np.floating):
+        raise ValueError(f"values must be (H, W, C) floats like the points' image, got {values.dtype} {values.shape}")
+    if not (np.isfinite(cell_size) and cell_size > 0):
+        raise ValueError(f"cell_size must be a positive number of metres, got {cell_size}")
+    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=np.float64)
+    shape = (int(points.shape[0]), int(points.shape[1]))
+    flat_points = points.reshape(-1, 3)
+    flat_values = values.reshape(shape[0] * shape[1], -1)
+    flat, ix, iy, bounds = ground_cells(flat_points, cell_size)
+    if flat.size == 0 or not _dense_box(ix, iy, bounds):  # no point, or spread out: the functions one by one
+        grid = ground_patches(points, cell_size=cell_size)
+        count, mean, cov, h_min, h_max = moments_by_id(flat_points, grid.ids.ravel(), grid.n_patches, up)
+        return GroundPatchMoments(grid, count, mean, cov, h_min, h_max, patch_mean_of_rows(flat_values, grid))
+    ids, cells, count, mean, cov, h_min, h_max, sums, counts = dense_patch_moments(
+        flat_points, flat, ix, iy, bounds, flat_values, up
+    )
+    grid = PatchGrid(ids.reshape(shape), int(cells.shape[0]), cells.astype(np.int32), count, float(cell_size), "ground")
+    log.debug("ground_patch_moments: %d pixels in %d cells of %.3g m", flat.size, grid.n_patches, cell_size)
+    return GroundPatchMoments(grid, count, mean, cov, h_min, h_max, _means(sums, counts))
+
+
+def _means(sums: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Sums over counts, NaN where the count is 0."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
 
 
 def block_patches(shape: tuple[int, int], *, block: int = 16, valid: np.ndarray | None = None) -> PatchGrid:
@@ -288,8 +394,7 @@ def patch_mean_of_rows(values: np.ndarray, grid: PatchGrid, rows: np.ndarray | N
         values = values.astype(np.float64)
     # one compiled pass, NaN/inf left out
     sums, counts = sums_by_id(grid.ids.ravel(), values, grid.n_patches, rows=rows)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+    return _means(sums, counts)
 
 
 def patch_points(points: np.ndarray, grid: PatchGrid) -> tuple[np.ndarray, np.ndarray]:

@@ -29,7 +29,7 @@ from typing import Literal
 import numpy as np
 from scipy.ndimage import minimum_filter
 
-from pipeline.features.kernels import moments_by_id
+from pipeline.features.kernels import eigh_3x3, moments_by_id
 
 log = logging.getLogger(__name__)
 
@@ -40,12 +40,14 @@ __all__ = [
     "PatchMoments",
     "RangeFeatures",
     "extended_range_features",
+    "extended_range_features_of_moments",
     "fit_planes_lsq",
     "fit_planes_svd",
     "ground_rotation",
     "local_minimum",
     "patch_moments",
     "range_features",
+    "range_features_of_moments",
     "vandapel_hebert_features",
 ]
 
@@ -140,7 +142,11 @@ def _prepare(points: np.ndarray, patch_ids: np.ndarray, n_patches: int) -> tuple
 
 def _moments(points: np.ndarray, ids: np.ndarray, n: int, up: np.ndarray) -> PatchMoments:
     """One compiled two-pass scatter over the points (centred second moments: no cancellation)."""
-    count, mean, cov, z_min, z_max = moments_by_id(points, ids, n, up)
+    return _marked(*moments_by_id(points, ids, n, up))
+
+
+def _marked(count: np.ndarray, mean: np.ndarray, cov: np.ndarray, z_min: np.ndarray, z_max: np.ndarray) -> PatchMoments:
+    """The kernel's moments as :class:`PatchMoments`: NaN for the empty patches (in place)."""
     empty = count == 0
     mean[empty] = np.nan
     cov[empty] = np.nan
@@ -182,7 +188,7 @@ def _svd(m: PatchMoments, up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     n = m.count.size
     ok = m.count >= 3
     cov = np.where((m.count > 0)[:, None, None], m.cov, np.eye(3))  # empty patches have NaN moments
-    w, v = np.linalg.eigh(cov)  # ascending
+    w, v = eigh_3x3(cov)  # ascending, as np.linalg.eigh (a test holds them equal): ~10x faster on 900 patches
     w = np.maximum(w[:, ::-1], 0.0)  # lambda_0 >= lambda_1 >= lambda_2 >= 0 (round-off can give -1e-20)
     normals = _orient(v[:, :, 0], up)
     ok &= (w[:, 0] > 0) & (w[:, 1] > _DEGENERATE * w[:, 0])
@@ -377,6 +383,41 @@ def range_features(
     return _from_moments(_moments(pts, ids, n, up_v), up_v, origin_v, method, min_points, min_offset)
 
 
+def range_features_of_moments(
+    count: np.ndarray,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    h_min: np.ndarray,
+    h_max: np.ndarray,
+    *,
+    method: Literal["svd", "lsq"] = "svd",
+    min_points: int = 10,
+    up: tuple[float, float, float] = (0, 0, 1),
+    origin: tuple[float, float, float] | np.ndarray = (0, 0, 0),
+    min_offset: float = 0.1,
+) -> RangeFeatures:
+    """:func:`range_features` from the patches' moments, as :func:`pipeline.features.kernels.moments_by_id` and
+    :func:`pipeline.features.patches.ground_patch_moments` give them (``h_min``, ``h_max`` along the same ``up``).
+
+    Parameters
+    ----------
+    count : (n,) int64
+    mean : (n, 3) float64
+    cov : (n, 3, 3) float64
+    h_min, h_max : (n,) float64
+        Of the points along ``up``; the moments of empty patches are ignored (made NaN here, in place).
+    method, min_points, up, origin, min_offset : keyword-only
+        As :func:`range_features`.
+
+    Returns
+    -------
+    RangeFeatures
+    """
+    up_v, origin_v = _check_fit(method, min_points, up, origin)
+    m = _marked(count, mean, cov, h_min, h_max)
+    return _from_moments(m, up_v, origin_v, method, min_points, min_offset)
+
+
 def _check_fit(method: str, min_points: int, up, origin) -> tuple[np.ndarray, np.ndarray]:
     """Validate the plane-fit options; the unit ``up`` and the ``origin`` as float64 3-vectors."""
     if method not in ("svd", "lsq"):
@@ -447,6 +488,45 @@ def extended_range_features(
     up_v, origin_v = _check_fit(method, min_points, up, origin)
     pts, ids, n = _prepare(points, patch_ids, len(cells))
     m = _moments(pts, ids, n, up_v)  # one scatter pass for both feature sets
+    return _extended(m, cells, radius, up_v, origin_v, method, min_points, min_offset)
+
+
+def extended_range_features_of_moments(
+    count: np.ndarray,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    h_min: np.ndarray,
+    h_max: np.ndarray,
+    cells: np.ndarray,
+    *,
+    radius: int = 2,
+    method: Literal["svd", "lsq"] = "svd",
+    min_points: int = 10,
+    up: tuple[float, float, float] = (0, 0, 1),
+    origin: tuple[float, float, float] | np.ndarray = (0, 0, 0),
+    min_offset: float = 0.1,
+) -> RangeFeatures:
+    """:func:`extended_range_features` from the patches' moments (as :func:`range_features_of_moments` takes them)
+    and their ``cells`` ((n, 2) int)."""
+    cells = np.asarray(cells)
+    if len(cells) != len(count):
+        raise ValueError(f"cells must have one row per patch ({len(count)}), got {len(cells)}")
+    up_v, origin_v = _check_fit(method, min_points, up, origin)
+    m = _marked(count, mean, cov, h_min, h_max)
+    return _extended(m, cells, radius, up_v, origin_v, method, min_points, min_offset)
+
+
+def _extended(
+    m: PatchMoments,
+    cells: np.ndarray,
+    radius: int,
+    up_v: np.ndarray,
+    origin_v: np.ndarray,
+    method: str,
+    min_points: int,
+    min_offset: float,
+) -> RangeFeatures:
+    """The extended features of :func:`extended_range_features` from the moments."""
     base = _from_moments(m, up_v, origin_v, method, min_points, min_offset)
     w, _, _ = _svd(m, up_v)  # descending eigenvalues of M
     with np.errstate(invalid="ignore", divide="ignore"):

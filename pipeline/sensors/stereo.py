@@ -383,13 +383,21 @@ def upsample_disparity(
     height, width = int(shape[0]), int(shape[1])
     factor = np.float32(width / d.shape[1])
     if method == "nearest":
-        return cv2.resize(d, (width, height), interpolation=cv2.INTER_NEAREST) * factor
+        out = cv2.resize(d, (width, height), interpolation=cv2.INTER_NEAREST)
+        return np.multiply(out, factor, out=out)
     if method != "linear":
         raise ValueError(f"method must be 'nearest' or 'linear', got {method!r}")
+    if (height, width) == (2 * d.shape[0], 2 * d.shape[1]) and not np.isinf(d).any():
+        # Twice the size, NaN the only non-finite value: every output pixel weighs its 2 x 2 source pixels by 9/16,
+        # 3/16, 3/16, 1/16 (OpenCV leaves the taps of weight 0 at the borders out), so a NaN among them makes it NaN
+        # by itself: the pixels of the weights' rule below, and the same values (a test holds them equal), in one
+        # resize instead of two
+        out = cv2.resize(d, (width, height), interpolation=cv2.INTER_LINEAR)
+        return np.multiply(out, factor, out=out)
     valid = np.isfinite(d)
     values = cv2.resize(np.where(valid, d, np.float32(0)), (width, height), interpolation=cv2.INTER_LINEAR)
     weight = cv2.resize(valid.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR)
-    out = values * factor
+    out = np.multiply(values, factor, out=values)
     out[weight < np.float32(0.999)] = np.nan
     return out
 

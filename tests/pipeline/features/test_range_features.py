@@ -224,7 +224,10 @@ def test_up_vector_gives_the_same_features_as_the_rotated_frame():
     rot = ground_rotation((0.2, -0.5, 0.8))  # rows: ground axes in the tilted frame
     tilted = pts @ rot  # the same points expressed in the tilted frame: p_t = rot^T p
     got = range_features(tilted, ids, 2, up=(0.2, -0.5, 0.8))
-    np.testing.assert_allclose(got.features, ref.features, atol=1e-6)
+    # patch 1 slopes along y only: its normal's x is 0 up to rounding, so its azimuth is +-pi, the same angle
+    turn = np.angle(np.exp(1j * (got.features[:, 0].astype(np.float64) - ref.features[:, 0])))
+    np.testing.assert_allclose(turn, 0.0, atol=1e-6)
+    np.testing.assert_allclose(got.features[:, 1:], ref.features[:, 1:], atol=1e-6)
     np.testing.assert_allclose(got.normals, ref.normals @ rot, atol=1e-12)
 
 
