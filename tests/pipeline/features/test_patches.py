@@ -9,8 +9,10 @@ from hypothesis import strategies as st
 
 from pipeline.classes import MARS, UNKNOWN
 from pipeline.features import patches
+from pipeline.features.kernels import moments_by_id
 from pipeline.features.patches import (
     block_patches,
+    ground_patch_moments,
     ground_patches,
     majority_patch_truth,
     mars_patch_truth,
@@ -105,6 +107,50 @@ def test_ground_patches_empty_and_errors():
         ground_patches(np.zeros((3, 4, 3), np.float32), valid=np.ones((4, 3), bool))
     with pytest.raises(ValueError, match="overflows"):
         ground_patches(_points([[(1e9, 0.0)]]))
+
+
+def _one_by_one(pts: np.ndarray, values: np.ndarray, up: np.ndarray):
+    """ground_patches, moments_by_id and patch_mean, one after the other: what ground_patch_moments fuses."""
+    grid = ground_patches(pts)
+    moments = moments_by_id(pts.reshape(-1, 3), grid.ids.ravel(), grid.n_patches, up)
+    return grid, moments, patch_mean(values, grid)
+
+
+def _assert_same(fused, grid, moments, means):
+    for name in ("ids", "n_patches", "cells", "counts", "cell_size", "kind"):
+        np.testing.assert_array_equal(getattr(fused.grid, name), getattr(grid, name))
+    assert fused.grid.cells.dtype == grid.cells.dtype == np.int32 and fused.grid.ids.dtype == np.int32
+    for got, expected in zip((fused.count, fused.mean, fused.cov, fused.h_min, fused.h_max), moments, strict=True):
+        np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(fused.value_means, means)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_ground_patch_moments_equal_the_three_functions(dtype):
+    rng = np.random.default_rng(21)
+    pts = rng.uniform(-1, 1, size=(40, 50, 3)).astype(dtype)
+    pts[rng.random((40, 50)) < 0.3] = np.nan
+    pts[3, 4, 2] = np.inf
+    values = rng.random((40, 50, 3)).astype(np.float32)
+    values[rng.random((40, 50)) < 0.1, 1] = np.nan
+    up = np.array([0.0, 0.0, 1.0])
+    _assert_same(ground_patch_moments(pts, values, cell_size=0.2, up=up), *_one_by_one(pts, values, up))
+
+
+def test_ground_patch_moments_spread_out_and_empty(monkeypatch):
+    up = np.array([0.0, 0.0, 1.0])
+    far = _points([[(0.05, 0.05), (1e6, -1e6), (0.07, 0.01)]])  # the sort path
+    values = np.arange(9, dtype=np.float32).reshape(1, 3, 3)
+    fused = ground_patch_moments(far, values, up=up)
+    _assert_same(fused, *_one_by_one(far, values, up))
+    np.testing.assert_array_equal(fused.value_means, [[3.0, 4.0, 5.0], [3.0, 4.0, 5.0]])
+    nothing = np.full((3, 4, 3), np.nan, np.float32)
+    fused = ground_patch_moments(nothing, np.zeros((3, 4, 2), np.float32))
+    assert fused.grid.n_patches == 0 and fused.value_means.shape == (0, 2) and (fused.grid.ids == -1).all()
+    with pytest.raises(ValueError, match="overflows"):
+        ground_patch_moments(_points([[(1e9, 0.0)]]), np.zeros((1, 1, 3), np.float32))
+    with pytest.raises(ValueError, match="values"):
+        ground_patch_moments(far, np.zeros((1, 2, 3), np.float32))
 
 
 # ---------------------------------------------------------------- block_patches

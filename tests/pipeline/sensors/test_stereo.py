@@ -227,3 +227,39 @@ def test_new_options_are_validated():
         StereoConfig(upsample="cubic")
     with pytest.raises(ValueError, match="pad_right"):
         StereoConfig(pad_right=-1)
+
+
+def _weights_rule(d: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The NaN-aware linear upsample written out: values and validity resized apart, a pixel valid only where all
+    its interpolation taps are (the general path of ``upsample_disparity``)."""
+    import cv2
+
+    valid = np.isfinite(d)
+    size = (shape[1], shape[0])
+    values = cv2.resize(np.where(valid, d, np.float32(0)), size, interpolation=cv2.INTER_LINEAR)
+    weight = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_LINEAR)
+    out = values * np.float32(shape[1] / d.shape[1])
+    out[weight < np.float32(0.999)] = np.nan
+    return out
+
+
+@pytest.mark.parametrize("size", [(240, 320), (17, 23), (1, 6), (5, 1)])
+@pytest.mark.parametrize("holes", [0.0, 0.05, 0.3, 0.9])
+def test_linear_upsample_at_twice_the_size_equals_the_weights_rule(size, holes):
+    """The one-resize path (NaN carried by the interpolation itself) gives the numbers of the two-resize rule, holes
+    at the borders and corners included."""
+    rng = np.random.default_rng(int(holes * 100) + size[0])
+    d = rng.uniform(0.5, 64.0, size).astype(np.float32)
+    d[rng.random(size) < holes] = np.nan
+    d[0, 0] = np.nan if holes else d[0, 0]
+    shape = (2 * size[0], 2 * size[1])
+    np.testing.assert_array_equal(upsample_disparity(d, shape, method="linear"), _weights_rule(d, shape))
+
+
+def test_linear_upsample_keeps_the_weights_rule_for_other_sizes_and_infinities():
+    rng = np.random.default_rng(11)
+    d = rng.uniform(0.5, 64.0, (24, 31)).astype(np.float32)
+    d[rng.random(d.shape) < 0.2] = np.nan
+    np.testing.assert_array_equal(upsample_disparity(d, (49, 61), method="linear"), _weights_rule(d, (49, 61)))
+    d[3, 4] = np.inf  # not a disparity: an invalid pixel, as in the rule
+    np.testing.assert_array_equal(upsample_disparity(d, (48, 62), method="linear"), _weights_rule(d, (48, 62)))
