@@ -29,6 +29,34 @@ def test_hard_labels_give_scikit_learns_logistic_regression():
     np.testing.assert_allclose(_proba(X, coef, intercept), ref.predict_proba(X), atol=0.02)
 
 
+def _gradient_steps(X, targets, weights, start, steps, learning_rate=0.5, l2=0.01):
+    """The update written out patch-major, the softmax of each row (as before the class-major arrays)."""
+    coef, intercept = start[0].copy(), start[1].copy()
+    w = weights / weights.sum()
+    for _ in range(steps):
+        residual = (_proba(X, coef, intercept) - targets) * w[:, None]
+        coef -= learning_rate * (X.T @ residual + l2 * coef)
+        intercept -= learning_rate * residual.sum(axis=0)
+    return coef, intercept
+
+
+@pytest.mark.parametrize("n", [1, 40, 2000])
+def test_the_class_major_steps_equal_the_update_written_out(n):
+    """Soft targets, some zero weights, a warm start: the same weights to float64 rounding."""
+    rng = np.random.default_rng(n)
+    X = rng.normal(size=(n, 9))
+    targets = rng.dirichlet(np.ones(3), size=n)
+    weights = rng.uniform(0.0, 1.0, n)
+    weights[: n // 4] = 0.0
+    weights[-1] = 0.5
+    start = (rng.normal(0, 0.1, (9, 3)), rng.normal(0, 0.1, 3))
+    coef, intercept = softmax_regression(X, targets, weights, start=start, steps=50)
+    ref_coef, ref_intercept = _gradient_steps(X, targets, weights, start, 50)
+    np.testing.assert_allclose(coef, ref_coef, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(intercept, ref_intercept, rtol=0, atol=1e-12)
+    assert not np.allclose(coef, start[0], atol=1e-3)  # the steps moved the weights
+
+
 def _proba(X, coef, intercept):
     z = X @ coef + intercept
     e = np.exp(z - z.max(axis=1, keepdims=True))
