@@ -176,7 +176,7 @@ class ClassesLogger:
             truth, labels, truth_names=self.scene.label_classes.names, class_names=data.class_names
         )
         if np.isfinite(accuracy):
-            self.scene.log(f"{self.scene.paths.accuracy}/{name}", rr.Scalars(100.0 * accuracy))
+            self.scene.scalar(f"{self.scene.paths.accuracy}/{name}", 100.0 * accuracy)
 
     def _ground_patches(self, env: Envelope, msg: Any, data: PatchClassesData) -> None:
         """The patches as flat boxes (solid, in their class colour) at their cell centres, in the message's frame."""

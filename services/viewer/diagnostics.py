@@ -52,7 +52,7 @@ class DiagnosticsLogger:
             counts = {key: number(value) for key, value in texts.items()}
             for key, value in counts.items():
                 if value is not None:
-                    self.scene.log(self._path(name, key), rr.Scalars(value))
+                    self.scene.scalar(self._path(name, key), value)
             received = counts.get("in")
             if received is None or stamp_s <= 0:
                 continue
@@ -61,7 +61,7 @@ class DiagnosticsLogger:
             self._counters[stage] = (stamp_s, received)
             if previous is not None and stamp_s > previous[0]:
                 rate = (received - previous[1]) / (stamp_s - previous[0])
-                self.scene.log(self._path(name, "rate_hz", group="throughput"), rr.Scalars(rate))
+                self.scene.scalar(self._path(name, "rate_hz", group="throughput"), rate)
 
     def _path(self, name: str, key: str | None, *, group: str | None = None) -> str:
         """The entity of a status's ``key`` (``diagnostics/<group>/<stage>/<key>``; None: the stage's escaped name),
@@ -86,19 +86,17 @@ class DiagnosticsLogger:
         self._done_times = [t for t in self._done_times if now - t < RATE_WINDOW_S] + [now]
         if len(self._done_times) > 1:
             rate = (len(self._done_times) - 1) / max(now - self._done_times[0], 1e-3)
-            self.scene.log(f"{self.scene.paths.diagnostics('throughput')}/pipeline/frames_per_s", rr.Scalars(rate))
+            self.scene.scalar(f"{self.scene.paths.diagnostics('throughput')}/pipeline/frames_per_s", rate)
         if not msg.ok:
             self._refused += 1
-        self.scene.log(
-            f"{self.scene.paths.diagnostics('problems')}/pipeline/frames_refused", rr.Scalars(float(self._refused))
-        )
+        self.scene.scalar(f"{self.scene.paths.diagnostics('problems')}/pipeline/frames_refused", float(self._refused))
 
     def map_shown(self, env: Envelope, msg: Any) -> None:
         """The map's latency from the camera to the screen [ms] (the last stage's output), when its source time is
         known."""
         if env.source_time > 0:
             latency = 1000.0 * (time.time() - env.source_time)
-            self.scene.log(f"{self.scene.paths.diagnostics('latency')}/view/map_shown_ms", rr.Scalars(latency))
+            self.scene.scalar(f"{self.scene.paths.diagnostics('latency')}/view/map_shown_ms", latency)
 
 
 def _wall_s(text: str | None, msg: Any) -> float:

@@ -39,7 +39,7 @@ class LearnerLogger:
             ("labelled_cells", data.n_labelled),
             ("update_ms", data.update_ms),
         ):
-            self.scene.log(f"{self.scene.paths.learning}/{name}", rr.Scalars(float(value)))
+            self.scene.scalar(f"{self.scene.paths.learning}/{name}", float(value))
         for cell, label in zip(map(tuple, data.labelled_cells.tolist()), data.labelled_classes.tolist(), strict=True):
             if label != UNKNOWN:
                 self._wheel_labels[cell] = label

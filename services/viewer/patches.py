@@ -7,7 +7,6 @@ from collections import OrderedDict
 from typing import Any
 
 import numpy as np
-import rerun as rr
 
 from pipeline.classes import UNKNOWN
 from pipeline.features.patches import PatchGrid, majority_patch_truth, patch_label_counts
@@ -54,7 +53,7 @@ class PatchFrames:
         paths = self.scene.paths
         self.scene.context(paths.patches, ("no patch", "patch", "patch edge"), unknown_alpha=0)
         self.scene.log(paths.patches, segmentation_image(patch_ids(grid.ids), opacity=0.35))
-        self.scene.log(paths.coverage, rr.Scalars(100.0 * float((grid.ids >= 0).mean())))
+        self.scene.scalar(paths.coverage, 100.0 * float((grid.ids >= 0).mean()))
         seq = int(env.sequence)
         labels = self._labels.get(seq)
         truth = None
