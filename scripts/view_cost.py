@@ -15,11 +15,11 @@ demo's twelve services at about ten frames/s). Then:
   (``/proc/PID/task``) from its first frame to its last, less what it spends idle over as long. ``--serve`` also
   serves the recording over gRPC (``terrain demo --view``).
 
-``--compare REV`` measures the code of git revision REV (exported to a temporary folder) against this tree's, one
-run of each in turn in fresh processes fed the same messages, and prints both medians.
+``--compare REV`` measures the code of git revision REV (exported to a temporary folder) against this tree's (or
+``--against REV2``'s), one run of each in turn in fresh processes fed the same messages, and prints both medians.
 
     PYTHONPATH=. .venv/bin/python scripts/view_cost.py [--frames 30] [--warm 5] [--runs 5]
-        [--bus 3 [--window 3] [--serve]] [--no-inproc] [--compare REV]
+        [--bus 3 [--window 3] [--serve]] [--no-inproc] [--compare REV [--against REV2]]
 """
 
 from __future__ import annotations
@@ -217,19 +217,27 @@ def show(title: str, ms: dict[str, float]) -> None:
     print(f"{title}: {ms['total']:5.1f} ms a frame  (" + ", ".join(f"{k} {v:.1f}" for k, v in parts) + ")")
 
 
-def compare(rev: str, args: argparse.Namespace, rows: list[tuple], tmp: Path) -> None:
-    """``args.runs`` runs of the code of ``rev`` and of this tree in turn, each in a fresh process; the medians."""
-    old = tmp / "old"
-    old.mkdir()
+def _export(rev: str, folder: Path) -> Path:
+    """The tree of git revision ``rev`` in ``folder`` (without the recordings)."""
+    folder.mkdir()
     archive = subprocess.run(["git", "-C", str(REPO), "archive", rev], check=True, capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(old), "--exclude=recordings"], input=archive, check=True)
+    subprocess.run(["tar", "-x", "-C", str(folder), "--exclude=recordings"], input=archive, check=True)
+    return folder
+
+
+def compare(rev: str, args: argparse.Namespace, rows: list[tuple], tmp: Path) -> None:
+    """``args.runs`` runs of the code of ``rev`` and of this tree (``args.against``'s) in turn, each in a fresh
+    process; the medians."""
+    old = _export(rev, tmp / "old")
+    new = _export(args.against, tmp / "new") if args.against else REPO
+    this = args.against or "this tree"
     (tmp / "rows.pkl").write_bytes(pickle.dumps(rows))
     flags = ["--rows", str(tmp / "rows.pkl"), "--runs", "1", "--warm", str(args.warm)]
     flags += ["--bus", str(args.bus), "--window", str(args.window), *(["--serve"] if args.serve else [])]
     flags += ["--no-inproc"] if args.no_inproc else []
-    results: dict[str, list[dict]] = {rev: [], "this tree": []}
+    results: dict[str, list[dict]] = {rev: [], this: []}
     for i in range(args.runs):
-        for name, code in ((rev, old), ("this tree", REPO)):
+        for name, code in ((rev, old), (this, new)):
             out = tmp / f"{i}.json"
             cmd = [sys.executable, str(Path(__file__).resolve()), "--code", str(code), *flags, "--json", str(out)]
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": str(code)})
@@ -254,6 +262,7 @@ def main() -> int:
     parser.add_argument("--window", type=int, default=3, help="frames in flight over the bus")
     parser.add_argument("--serve", action="store_true", help="the service also serves gRPC (demo --view)")
     parser.add_argument("--compare", metavar="REV", help="also the code of git revision REV, in turn")
+    parser.add_argument("--against", metavar="REV2", help="with --compare: REV2's code instead of this tree's")
     parser.add_argument("--code", type=Path, help=argparse.SUPPRESS)  # the tree measured (read at import)
     parser.add_argument("--rows", type=Path, help=argparse.SUPPRESS)  # the messages, pickled by --compare
     parser.add_argument("--json", type=Path, help=argparse.SUPPRESS)  # where a --compare run writes its figures
