@@ -3,6 +3,7 @@ path, and the rover's box at ``base_link``."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -31,7 +32,9 @@ class TransformLogger:
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
-        self._path: list[tuple[float, float, float]] = []
+        self._path = np.empty((_MAX_PATH + 1, 3), dtype=np.float32)  # the drawn path: its first _n rows
+        self._n = 0
+        self._last = np.zeros(3)  # the last point drawn (float64, as it came)
         self._tf_children: set[str] = set()  # child frames a tf_static / tf transform defined: odometry's are not
         box = rr.Boxes3D(
             centers=[[0.0, 0.0, _ROVER_HALF_SIZE[2]]],
@@ -77,15 +80,18 @@ class TransformLogger:
                 rr.Transform3D(translation=list(position), quaternion=rotation, parent_frame=parent, child_frame=child),
             )
         path = self.scene.paths.entity(env.topic)
-        if self._path and np.hypot(*np.subtract(position, self._path[-1])[:2]) < _PATH_STEP_M:
+        if self._n and math.hypot(*(position[:2] - self._last[:2])) < _PATH_STEP_M:
             self.scene.log(path, rr.CoordinateFrame(parent))
             return
-        self._path.append(position)
-        if len(self._path) > _MAX_PATH:
-            self._path = self._path[::2]
-        self.scene.log(
-            path, rr.CoordinateFrame(parent), rr.LineStrips3D([self._path], radii=0.03, colors=[(255, 200, 0)])
-        )
+        self._last = np.array(position)
+        self._path[self._n] = position
+        self._n += 1
+        if self._n > _MAX_PATH:  # every other point kept (the first and, the count odd, the last)
+            kept = self._path[: self._n : 2].copy()
+            self._n = len(kept)
+            self._path[: self._n] = kept
+        strip = self._path[: self._n]  # float32 (n, 3), what LineStrips3D makes of the points
+        self.scene.log(path, rr.CoordinateFrame(parent), rr.LineStrips3D([strip], radii=0.03, colors=[(255, 200, 0)]))
 
 
 def _transform_entity(topic: str, child_frame: str) -> str:
