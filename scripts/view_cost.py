@@ -17,9 +17,10 @@ demo's twelve services at about ten frames/s). Then:
 
 ``--compare REV`` measures the code of git revision REV (exported to a temporary folder) against this tree's (or
 ``--against REV2``'s), one run of each in turn in fresh processes fed the same messages, and prints both medians.
+``--rr-log`` measures in-process the scene's logging through ``rr.log`` against its fast path, in turn.
 
     PYTHONPATH=. .venv/bin/python scripts/view_cost.py [--frames 30] [--warm 5] [--runs 5]
-        [--bus 3 [--window 3] [--serve]] [--no-inproc] [--compare REV [--against REV2]]
+        [--bus 3 [--window 3] [--serve]] [--no-inproc] [--compare REV [--against REV2]] [--rr-log]
 """
 
 from __future__ import annotations
@@ -117,12 +118,15 @@ def health_rows(per_frame: float, frames: list[int]) -> list[tuple]:
     return rows
 
 
-def in_process(rows: list[tuple], *, warm: int, runs: int, tmp: Path) -> dict[str, float]:
-    """Median CPU ms a frame by thread of ``runs`` fresh view nodes fed ``rows`` (from frame ``warm`` on)."""
+def in_process(rows: list[tuple], *, warm: int, runs: int, tmp: Path, through_rr_log: bool = False) -> dict[str, float]:
+    """Median CPU ms a frame by thread of ``runs`` fresh view nodes fed ``rows`` (from frame ``warm`` on);
+    ``through_rr_log``: the scene logs through ``rr.log`` (its fast path off)."""
     per_run: list[Counter] = []
     for _ in range(runs):
         path = tmp / f"view_{time.monotonic_ns()}.rrd"
         node = ViewNode(open_sink(save=path, default_blueprint=blueprint()))
+        if through_rr_log:
+            node._scene._native = None
         envs = [Envelope(t, ty, s, st, data, source=so) for t, ty, s, st, data, so in rows if t in node.inputs]
         run(node, [e for e in envs if e.sequence < warm], lambda e: None)
         node.rec.flush()
@@ -261,6 +265,7 @@ def main() -> int:
     parser.add_argument("--bus", type=int, default=0, metavar="PASSES", help="also the service over zenoh")
     parser.add_argument("--window", type=int, default=3, help="frames in flight over the bus")
     parser.add_argument("--serve", action="store_true", help="the service also serves gRPC (demo --view)")
+    parser.add_argument("--rr-log", action="store_true", help="in-process: rr.log against the fast path, in turn")
     parser.add_argument("--compare", metavar="REV", help="also the code of git revision REV, in turn")
     parser.add_argument("--against", metavar="REV2", help="with --compare: REV2's code instead of this tree's")
     parser.add_argument("--code", type=Path, help=argparse.SUPPRESS)  # the tree measured (read at import)
@@ -278,6 +283,15 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="view_cost_") as tmp:
         if args.compare:
             compare(args.compare, args, rows, Path(tmp))
+            return 0
+        if args.rr_log:  # one run of each in turn
+            both: dict[bool, list[Counter]] = {False: [], True: []}
+            for _ in range(args.runs):
+                for slow in (True, False):
+                    ms = in_process(rows, warm=args.warm, runs=1, tmp=Path(tmp), through_rr_log=slow)
+                    both[slow].append(Counter({k: v for k, v in ms.items() if k != "total"}))
+            for slow, name in ((True, "rr.log"), (False, "Scene.log's fast path")):
+                show(f"in-process, {name} (median of {args.runs})", _medians(both[slow]))
             return 0
         if not args.no_inproc:
             ms = in_process(rows, warm=args.warm, runs=args.runs, tmp=Path(tmp))
