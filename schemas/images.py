@@ -265,7 +265,7 @@ def image_array(msg: Any, *, topic: str | None = None, rgb: bool = True) -> np.n
 
 
 def compressed_image_msg(
-    array: np.ndarray, *, fmt: str = "png", quality: int = 90, stamp_ns: int, frame_id: str
+    array: np.ndarray, *, fmt: str = "png", quality: int = 90, stamp_ns: int, frame_id: str, bgr: bool = False
 ) -> Any:
     """A ``sensor_msgs/msg/CompressedImage`` of ``array`` (``cv2.imencode``).
 
@@ -280,6 +280,9 @@ def compressed_image_msg(
         JPEG quality 1..100 (ignored for PNG).
     stamp_ns, frame_id
         Header.
+    bgr : bool
+        A (H, W, 3) ``array`` is in OpenCV's BGR order already (``cv2.imdecode``'s): compressed as it is, with no
+        conversion; the message is the one of its RGB twin (``"rgb8; ... compressed bgr8"``).
 
     Returns
     -------
@@ -301,7 +304,7 @@ def compressed_image_msg(
     if fmt == "jpeg" and encoding in ("mono16", "rgba8"):
         raise ValueError(f"JPEG cannot hold {encoding}; use fmt='png'")
     if encoding == "rgb8":
-        stored, img = "bgr8", cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
+        stored, img = "bgr8", arr if bgr else cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
     elif encoding == "rgba8":
         stored, img = "bgra8", cv2.cvtColor(arr, cv2.COLOR_RGBA2BGRA)
     else:

@@ -18,6 +18,7 @@ __all__ = [
     "dense_cell_ids",
     "distinct_rows",
     "ground_cell_coordinates",
+    "blend_by_id",
     "moments_by_id",
     "paint_by_id",
     "sums_by_id",
@@ -364,6 +365,73 @@ def paint_by_id(values: np.ndarray, ids: np.ndarray, fill: float | int) -> np.nd
     return _paint_by_id(values, ids, values.dtype.type(fill)).reshape(ids.shape)
 
 
+@numba.njit(cache=True, nogil=True)
+def _blend_by_id(picture, ids, step, labels, table):  # pragma: no cover - compiled
+    h, w = picture.shape[0], picture.shape[1]
+    out = np.empty_like(picture)
+    n, k = labels.shape[0], table.shape[0]
+    for y in range(h):
+        row = ids[y * step]
+        for x in range(w):
+            p = row[x * step]
+            c = labels[p] if 0 <= p < n else k
+            if c < k:
+                for b in range(3):
+                    out[y, x, b] = table[c, b, picture[y, x, b]]
+            else:
+                for b in range(3):
+                    out[y, x, b] = picture[y, x, b]
+    return out
+
+
+def blend_by_id(
+    picture: np.ndarray, ids: np.ndarray, labels: np.ndarray, table: np.ndarray, *, step: int = 1
+) -> np.ndarray:
+    """Each pixel of a picture through its class's table: ``table[labels[ids], band, picture]``, in one pass.
+
+    What painting the labels through the ids (:func:`paint_by_id`), three table lookups of the class colours, a
+    blend and a masked copy make in six passes over the picture (``services.viewer.foxglove.class_overlay``),
+    made in one: the blend of every (class, band, value) is the (k, 3, 256) ``table``.
+
+    Parameters
+    ----------
+    picture : (h, w, 3) uint8
+        The picture at the ids' ``step``: ``h = ceil(H / step)``, ``w = ceil(W / step)``.
+    ids : (H, W) integer array
+        Patch id of each full-size pixel (negative or ``>= n``: no patch); pixel ``(y, x)`` of the picture is
+        pixel ``(step y, step x)`` of the ids.
+    labels : (n,) uint8
+        Class id of each patch; ids ``>= k`` (255: unknown) keep the picture.
+    table : (k, 3, 256) uint8
+        ``table[c, b, v]``: the value of band ``b`` of a pixel of class ``c`` whose picture value is ``v``.
+    step : int
+        The picture's pixel step in the ids.
+
+    Returns
+    -------
+    (h, w, 3) uint8
+        ``table[c, b, picture[y, x, b]]`` where the pixel's patch has class ``c < k``, else the picture's pixel.
+
+    Raises
+    ------
+    ValueError
+        For arrays of other dtypes or shapes (a picture larger than the ids at the step).
+    """
+    picture, ids = np.ascontiguousarray(picture), np.ascontiguousarray(ids)
+    labels, table, step = np.ascontiguousarray(labels), np.ascontiguousarray(table), int(step)
+    if picture.dtype != np.uint8 or picture.ndim != 3 or picture.shape[2] != 3:
+        raise ValueError(f"picture must be (h, w, 3) uint8, got {picture.dtype} {picture.shape}")
+    if step < 1 or ids.ndim != 2 or ids.dtype.kind not in "iu":
+        raise ValueError(f"ids must be (H, W) integers and step >= 1, got {ids.dtype} {ids.shape}, step {step}")
+    if picture.shape[:2] != (-(-ids.shape[0] // step), -(-ids.shape[1] // step)):
+        raise ValueError(f"picture {picture.shape[:2]} is not the ids {ids.shape} at step {step}")
+    if labels.dtype != np.uint8 or labels.ndim != 1:
+        raise ValueError(f"labels must be (n,) uint8, got {labels.dtype} {labels.shape}")
+    if table.dtype != np.uint8 or table.ndim != 3 or table.shape[1:] != (3, 256):
+        raise ValueError(f"table must be (k, 3, 256) uint8, got {table.dtype} {table.shape}")
+    return _blend_by_id(picture, ids, step, labels, table)
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels for the dtypes the stages use, so that a service's first
     frame does not pay for it (~1 s)."""
@@ -378,3 +446,10 @@ def warm_up() -> None:
         flat, ix, iy = ground_cell_coordinates(np.zeros((2, 3), dtype), 0.2)
     dense_cell_ids(flat, ix.astype(np.int64), iy.astype(np.int64), 2)
     paint_by_id(np.zeros(2, np.uint8), ids, 255)  # the class ids the viewers paint
+    blend_by_id(
+        np.zeros((1, 1, 3), np.uint8),
+        np.zeros((2, 2), np.int32),
+        np.zeros(1, np.uint8),
+        np.zeros((1, 3, 256), np.uint8),
+        step=2,
+    )  # ros-images' overlays

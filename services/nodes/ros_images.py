@@ -21,10 +21,11 @@ and ``cost``) and ``terrain/map/occupancy`` an ``OccupancyGrid`` of the traversa
 (−1 unknown) of the configured method's classes (:mod:`services.nodes.mapping`), both standard already.
 
 Off the lockstep path: it sends no ``FrameDone``, and every output is optional (made only for a topic someone
-subscribes to: behind zenoh the bus's matching status). The pixel work is a frame's left image decoded once (a JPEG
-that needs no rectification straight at the overlays' step: libjpeg's scaled decode, a third of the full one's
-time), and per source a paint of its ids, a blend at the overlays' step and a JPEG encode (quality
-:data:`JPEG_QUALITY`).
+subscribes to: behind zenoh the bus's matching status, asked at most every :data:`LISTEN_S`). The pixel work is a
+frame's left image decoded once (a JPEG that needs no rectification straight at the overlays' step: libjpeg's scaled
+decode, a third of the full one's time; kept in OpenCV's BGR order), and per source one pass that blends each pixel
+at the overlays' step with its patch's class colour (:func:`services.viewer.foxglove.patch_overlay`) and a JPEG
+encode of that as it is (quality :data:`JPEG_QUALITY`).
 """
 
 from __future__ import annotations
@@ -55,13 +56,14 @@ from services.io.messages import features_from_msg
 from services.io.rectification import rectifier_of
 from services.nodes.features import decode_rectified
 from services.runtime.node import Envelope, Node, out
-from services.viewer.foxglove import DEFAULT_ALPHA, class_id_image, class_overlay, patch_cloud, patch_labels
+from services.viewer.foxglove import DEFAULT_ALPHA, patch_cloud, patch_labels, patch_overlay
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "JPEG_QUALITY",
     "KEEP_FRAMES",
+    "LISTEN_S",
     "OVERLAY_STEP",
     "WAIT_S",
     "RosImagesNode",
@@ -81,6 +83,8 @@ KEEP_FRAMES = 8
 """Frames kept waiting for their inputs; an older one's cloud goes with the sources that came."""
 WAIT_S = 2.0
 """Wall seconds a frame's cloud waits for its missing sources (a source off the lockstep path, a dead classifier)."""
+LISTEN_S = 0.5
+"""Seconds a topic's listened status is kept (a subscriber that comes gets the frames from at most this late on)."""
 CAMERA_FRAME = "left_camera_optical_frame"
 """Frame of the images when the left image names none (as the classifiers' ``ClassImage``)."""
 CLOUD_FRAME = "odom"
@@ -111,7 +115,7 @@ class _Frame:
     arrived: float
     features: FrameFeatures | None = None
     left_env: Envelope | None = None
-    left: np.ndarray | None = None  # the decoded, rectified picture at the overlays' step (decoded once)
+    left: np.ndarray | None = None  # the decoded, rectified picture at the overlays' step, BGR (decoded once)
     frame_id: str = CAMERA_FRAME
     cloud_frame: str = "odom"
     stamp_ns: int = 0
@@ -120,7 +124,6 @@ class _Frame:
     sent_ids: set[str] = field(default_factory=set)
     sent_overlay: set[str] = field(default_factory=set)
     cloud_sent: bool = False
-    step_ids: np.ndarray | None = None  # the pixel -> patch map at the overlays' step
 
 
 class RosImagesNode(Node):
@@ -168,6 +171,7 @@ class RosImagesNode(Node):
         )
         self.frames: OrderedDict[int, _Frame] = OrderedDict()
         self.done: set[int] = set()  # frames whose cloud has left (their late classes still make images)
+        self._listening: dict[str, tuple[bool, float]] = {}  # topic -> (listened to, until when: monotonic s)
 
     def new_source(self) -> None:
         """A new source session: every frame kept is forgotten."""
@@ -186,9 +190,14 @@ class RosImagesNode(Node):
             cell_size=0.2,
             kind="ground",
         )
-        labels = class_id_image(np.array([0, 1], np.uint8), grid)
-        picture = class_overlay(np.zeros((48, 64, 3), np.uint8), labels, ("rock", "sand"), alpha=self.alpha)
-        compressed_image_msg(picture, fmt="jpeg", quality=self.jpeg_quality, stamp_ns=0, frame_id=CAMERA_FRAME)
+        labels = patch_labels(np.array([0, 1], np.uint8), grid)
+        paint_by_id(labels, grid.ids, UNKNOWN)
+        step = self.overlay_step
+        left = np.zeros((-(-48 // step), -(-64 // step), 3), np.uint8)
+        picture = patch_overlay(left, ids, labels, ("rock", "sand"), alpha=self.alpha, step=step, bgr=True)
+        compressed_image_msg(
+            picture, fmt="jpeg", quality=self.jpeg_quality, stamp_ns=0, frame_id=CAMERA_FRAME, bgr=True
+        )
         cloud = patch_cloud(np.zeros((2, 2)), {}, sources=self.sources)
         codec.encode(structured_cloud_msg(cloud, stamp_ns=0, frame_id="odom"))
 
@@ -278,8 +287,8 @@ class RosImagesNode(Node):
             return
         grid = frame.features.grid
         for source, msg in frame.classes.items():
-            wants_overlay = source not in frame.sent_overlay and self.listened(T.CLASS_OVERLAY[source])
-            wants_ids = source not in frame.sent_ids and self.listened(T.CLASS_IDS[source])
+            wants_overlay = source not in frame.sent_overlay and self._listened(T.CLASS_OVERLAY[source])
+            wants_ids = source not in frame.sent_ids and self._listened(T.CLASS_IDS[source])
             if not (wants_ids or (wants_overlay and frame.left_env is not None)):
                 continue
             labels = self._labels(msg, grid, T.ROS_IMAGE_SOURCES[source])
@@ -298,12 +307,18 @@ class RosImagesNode(Node):
                 )
             if wants_overlay and (left := self._left(frame)) is not None:
                 frame.sent_overlay.add(source)
-                ids = paint_by_id(labels, self._step_ids(frame), UNKNOWN)  # the class ids at the overlays' step
-                picture = class_overlay(left, ids, [str(c) for c in msg.class_names], alpha=self.alpha)
+                names = tuple(str(c) for c in msg.class_names)
+                step = self.overlay_step
+                picture = patch_overlay(left, grid.ids, labels, names, alpha=self.alpha, step=step, bgr=True)
                 yield out(
                     T.CLASS_OVERLAY[source],
                     compressed_image_msg(
-                        picture, fmt="jpeg", quality=self.jpeg_quality, stamp_ns=frame.stamp_ns, frame_id=frame.frame_id
+                        picture,
+                        fmt="jpeg",
+                        quality=self.jpeg_quality,
+                        stamp_ns=frame.stamp_ns,
+                        frame_id=frame.frame_id,
+                        bgr=True,
                     ),
                     seq,
                     frame.source_time,
@@ -311,10 +326,20 @@ class RosImagesNode(Node):
         if not frame.cloud_sent and len(frame.classes) == len(self.sources):
             yield from self._cloud(seq, frame)
         if frame.cloud_sent and (
-            frame.left is not None or not any(self.listened(T.CLASS_OVERLAY[s]) for s in self.sources)
+            frame.left is not None or not any(self._listened(T.CLASS_OVERLAY[s]) for s in self.sources)
         ):
             self.frames.pop(seq, None)  # nothing more to make of it
             self._mark_done(seq)
+
+    def _listened(self, topic: str) -> bool:
+        """Whether ``topic`` is listened to, asked at most once every :data:`LISTEN_S` (behind zenoh each question
+        is the publisher's matching status, ~30 us: 15 topics asked at each of a frame's nine inputs were ~1 ms a
+        frame)."""
+        now = time.monotonic()
+        known = self._listening.get(topic)
+        if known is None or now >= known[1]:
+            known = self._listening[topic] = (bool(self.listened(topic)), now + LISTEN_S)
+        return known[0]
 
     def _labels(self, msg: Any, grid: PatchGrid, topic: str) -> np.ndarray:
         """(n_patches,) uint8 class ids of one source's ``PatchClasses`` (255 beyond 254; all 255 when it
@@ -330,7 +355,7 @@ class RosImagesNode(Node):
         return patch_labels(labels, grid)
 
     def _left(self, frame: _Frame) -> np.ndarray | None:
-        """The frame's left picture at the overlays' step, decoded and rectified once (None: none came)."""
+        """The frame's left picture at the overlays' step, decoded and rectified once, BGR (None: none came)."""
         if frame.left is None and frame.left_env is not None:
             env, shape = frame.left_env, frame.features.grid.ids.shape
             frame.left_env = None  # one that cannot be used is not tried again (another left topic may come)
@@ -349,12 +374,12 @@ class RosImagesNode(Node):
                         f"{env.topic}: rectified image is {left.shape[1]}x{left.shape[0]} but "
                         f"{T.FEATURES} patch_ids are {shape[1]}x{shape[0]} (frame {env.sequence})"
                     )
-                left = left if step == 1 else np.ascontiguousarray(left[::step, ::step])
+                left = cv2.cvtColor(left if step == 1 else left[::step, ::step], cv2.COLOR_RGB2BGR)
             frame.left, frame.left_env = left, env
         return frame.left
 
     def _reduced_jpeg(self, env: Envelope, camera_info: Any, shape: tuple[int, int]) -> np.ndarray | None:
-        """A colour JPEG left image that needs no rectification, decoded straight at the overlays' step (RGB); None
+        """A colour JPEG left image that needs no rectification, decoded straight at the overlays' step (BGR); None
         for any other (a PNG, a Bayer mosaic, one to rectify, a step libjpeg does not scale by): decoded in full."""
         flag = _REDUCED_JPEG.get(self.overlay_step)
         if flag is None or not env.typename.endswith("CompressedImage"):
@@ -375,21 +400,13 @@ class RosImagesNode(Node):
         wanted = tuple(-(-n // self.overlay_step) for n in shape)
         if picture is None or picture.shape[:2] != wanted:
             return None
-        return cv2.cvtColor(picture, cv2.COLOR_BGR2RGB)
-
-    def _step_ids(self, frame: _Frame) -> np.ndarray:
-        """The frame's pixel -> patch map at the overlays' step (every ``overlay_step``-th pixel), made once."""
-        if frame.step_ids is None:
-            step = self.overlay_step
-            ids = frame.features.grid.ids
-            frame.step_ids = ids if step == 1 else np.ascontiguousarray(ids[::step, ::step])
-        return frame.step_ids
+        return picture
 
     def _cloud(self, seq: int, frame: _Frame) -> list[Envelope]:
         """The frame's patch cloud (ground patches only; when listened to)."""
         frame.cloud_sent = True
         f = frame.features
-        if f.grid.kind != "ground" or not self.listened(T.PATCH_CLOUD):
+        if f.grid.kind != "ground" or not self._listened(T.PATCH_CLOUD):
             return []
         results = {}
         for source, msg in frame.classes.items():

@@ -6,6 +6,8 @@ What :mod:`services.nodes.ros_images` turns into standard messages:
   ``patch_ids``, :func:`pipeline.features.patches.paint_patches`): (H, W) uint8 class ids, 255 where no patch;
 * :func:`class_overlay`: the classes' colours (:func:`pipeline.classes.color_table`, as the Rerun view paints them)
   blended over the left picture with weight ``alpha``; pixels of no patch (or unknown class) keep the picture;
+  :func:`patch_overlay` makes the same from the patch labels and the pixel -> patch map in one pass (what
+  ``ros-images`` sends), at a pixel step and in either channel order;
 * :func:`patch_cloud`: one point per patch at its ground cell centre with, per source (modality or fusion method),
   ``class_<source>`` (uint8, 255 unknown) and ``confidence_<source>`` (float32, NaN unknown): the structured array
   :func:`schemas.clouds.structured_cloud_msg` sends as a ``PointCloud2``. The float fields come first (x, y, z at
@@ -21,9 +23,19 @@ import cv2
 import numpy as np
 
 from pipeline.classes import UNKNOWN, color_table
+from pipeline.features.kernels import blend_by_id
 from pipeline.features.patches import PatchGrid, paint_patches
 
-__all__ = ["DEFAULT_ALPHA", "class_id_image", "class_overlay", "cloud_dtype", "patch_cloud", "patch_labels"]
+__all__ = [
+    "DEFAULT_ALPHA",
+    "blend_table",
+    "class_id_image",
+    "class_overlay",
+    "cloud_dtype",
+    "patch_cloud",
+    "patch_labels",
+    "patch_overlay",
+]
 
 DEFAULT_ALPHA = 0.6
 """Weight of the class colour in an overlay: the class colours are those of the terrain itself (sand is
@@ -64,6 +76,8 @@ def patch_labels(labels: np.ndarray, grid: PatchGrid) -> np.ndarray:
     ids = np.asarray(labels)
     if ids.ndim != 1 or ids.shape[0] != grid.n_patches:
         raise ValueError(f"labels must be ({grid.n_patches},) for the frame's patches, got shape {ids.shape}")
+    if ids.dtype == np.uint8:  # as PatchClasses carry them: 0 .. 254 and 255 = unknown already
+        return ids
     return np.where((ids >= 0) & (ids < UNKNOWN), ids, UNKNOWN).astype(np.uint8)
 
 
@@ -109,6 +123,81 @@ def class_overlay(
     blended = cv2.addWeighted(left, 1.0 - alpha, colours, alpha, 0.0)
     cv2.copyTo(left, cv2.compare(ids, len(class_names), cv2.CMP_GE), blended)  # pixels of no class keep the picture
     return blended
+
+
+def patch_overlay(
+    picture: np.ndarray,
+    patch_ids: np.ndarray,
+    labels: np.ndarray,
+    class_names: Sequence[str],
+    *,
+    alpha: float = DEFAULT_ALPHA,
+    step: int = 1,
+    bgr: bool = False,
+) -> np.ndarray:
+    """:func:`class_overlay` of a picture and its patches' labels, in one pass (:func:`blend_by_id`).
+
+    The same pixels as ``class_overlay(picture, paint_by_id(patch_labels(labels, grid), patch_ids[::step,
+    ::step], 255), class_names, alpha=alpha)`` (a test), without the (h, w) class-id image, the colour image and
+    the blend's and the mask's passes: each pixel's band is read from :func:`blend_table`, which holds the blend
+    of every class colour with every picture value (made once per class set).
+
+    Parameters
+    ----------
+    picture : (h, w, 3) uint8
+        The left picture at ``step`` (``h = ceil(H / step)``, ``w = ceil(W / step)``), RGB (or BGR with ``bgr``).
+    patch_ids : (H, W) integer array
+        The frame's pixel -> patch map (``PatchGrid.ids``, -1 = no patch).
+    labels : (n_patches,) integer array
+        Class id per patch (``PatchClasses.labels``); 255, ids outside 0 .. 254 and ids beyond the classes keep the
+        picture.
+    class_names : sequence of str
+        The classes of the ids.
+    alpha : float
+        Weight of the class colour, 0 .. 1.
+    step : int
+        The picture's pixel step in ``patch_ids``.
+    bgr : bool
+        ``picture`` (and so the result) is in OpenCV's BGR order: what ``cv2.imdecode`` gives and
+        ``cv2.imencode`` takes, so neither needs a conversion.
+
+    Returns
+    -------
+    (h, w, 3) uint8
+        In the picture's channel order.
+
+    Raises
+    ------
+    ValueError
+        For a picture that is not ``patch_ids`` at ``step``, or ``alpha`` outside 0 .. 1.
+    """
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"alpha must be in 0 .. 1, got {alpha!r}")
+    ids = np.asarray(labels)
+    if ids.dtype != np.uint8:
+        ids = np.where((ids >= 0) & (ids < UNKNOWN), ids, UNKNOWN).astype(np.uint8)
+    table = blend_table(tuple(map(str, class_names)), float(alpha), bool(bgr))
+    return blend_by_id(picture, patch_ids, ids, table, step=step)
+
+
+@lru_cache(maxsize=64)
+def blend_table(class_names: tuple[str, ...], alpha: float, bgr: bool = False) -> np.ndarray:
+    """(k, 3, 256) uint8: band ``b`` of a pixel of class ``c`` whose picture value is ``v`` in an overlay, for the
+    k classes (:func:`pipeline.classes.color_table`; RGB bands, BGR with ``bgr``; read-only, made once per set).
+
+    Made by ``cv2.addWeighted`` itself, as :func:`class_overlay` blends, so the two round alike.
+    """
+    ramp = np.arange(256, dtype=np.uint8)
+    colours = color_table(class_names)[: len(class_names)].astype(np.uint8)
+    if bgr:
+        colours = colours[:, ::-1]
+    table = np.empty((len(class_names), 3, 256), np.uint8)
+    for c, colour in enumerate(colours):
+        for b in range(3):
+            flat = cv2.addWeighted(ramp, 1.0 - alpha, np.full(256, colour[b], np.uint8), alpha, 0.0)
+            table[c, b] = flat.reshape(-1)
+    table.flags.writeable = False
+    return table
 
 
 @lru_cache(maxsize=64)

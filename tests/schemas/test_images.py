@@ -214,6 +214,18 @@ def test_jpeg_round_trip_is_close_and_keeps_colour_order():
     assert out[..., 0].min() > 240 and out[..., 2].max() < 15
 
 
+@pytest.mark.parametrize("fmt", ["jpeg", "png"])
+def test_a_bgr_array_compresses_to_the_message_of_its_rgb_twin(fmt):
+    rgb = rng().integers(0, 256, size=(24, 32, 3), dtype=np.uint8)
+    bgr = np.ascontiguousarray(rgb[..., ::-1])
+    twin = images.compressed_image_msg(rgb, fmt=fmt, quality=80, stamp_ns=5, frame_id="cam")
+    msg = images.compressed_image_msg(bgr, fmt=fmt, quality=80, stamp_ns=5, frame_id="cam", bgr=True)
+    assert msg.format == twin.format == f"rgb8; {fmt} compressed bgr8"
+    np.testing.assert_array_equal(msg.data, twin.data)
+    if fmt == "png":
+        np.testing.assert_array_equal(images.compressed_image_array(msg), rgb)
+
+
 def test_compressed_mono_and_foreign_formats():
     mono = rng().integers(0, 256, size=(10, 12), dtype=np.uint8)
     msg = images.compressed_image_msg(mono, fmt="png", stamp_ns=0, frame_id="cam")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.features.kernels import distinct_rows, moments_by_id, paint_by_id, sums_by_id
+from pipeline.features.kernels import blend_by_id, distinct_rows, moments_by_id, paint_by_id, sums_by_id
 
 
 def _with_holes(rng: np.random.Generator, n_rows: int, n: int, dtype) -> tuple[np.ndarray, np.ndarray]:
@@ -65,12 +65,38 @@ def test_paint_by_id_matches_take_with_the_fill_appended(dtype):
     np.testing.assert_array_equal(paint_by_id(values, ids[:, ::2], 255), expected[:, ::2])  # a strided view
 
 
+@pytest.mark.parametrize("step", [1, 2, 3])
+def test_blend_by_id_matches_numpy_indexing_of_the_table(step):
+    """``table[labels[ids], band, picture]`` at the step, the picture where no patch or no class (fancy indexing)."""
+    rng = np.random.default_rng(11)
+    h, w, n, k = 31, 45, 37, 4
+    ids = rng.integers(-1, n + 2, size=(h, w)).astype(np.int32)  # -1 and ids >= n: no patch
+    labels = rng.integers(0, k + 2, size=n).astype(np.uint8)  # k, k + 1: no class of the table
+    labels[:3] = 255
+    table = rng.integers(0, 256, size=(k, 3, 256)).astype(np.uint8)
+    picture = rng.integers(0, 256, size=(-(-h // step), -(-w // step), 3)).astype(np.uint8)
+    at = ids[::step, ::step]
+    cls = np.where((at >= 0) & (at < n), labels[np.clip(at, 0, n - 1)], 255).astype(np.int64)
+    known = cls < k
+    expected = picture.copy()
+    c, y, x = cls[known], *np.nonzero(known)
+    for b in range(3):
+        expected[y, x, b] = table[c, b, picture[y, x, b]]
+    blended = blend_by_id(picture, ids, labels, table, step=step)
+    assert blended.dtype == np.uint8 and blended.shape == picture.shape
+    np.testing.assert_array_equal(blended, expected)
+    with pytest.raises(ValueError, match="at step"):
+        blend_by_id(picture[:-1], ids, labels, table, step=step)
+    with pytest.raises(ValueError, match="labels"):
+        blend_by_id(picture, ids, labels.astype(np.int32), table, step=step)
+
+
 def test_warm_up_compiles_the_stage_signatures():
-    from pipeline.features.kernels import _moments_by_id, _paint_by_id, _sums_by_id, warm_up
+    from pipeline.features.kernels import _blend_by_id, _moments_by_id, _paint_by_id, _sums_by_id, warm_up
 
     warm_up()
     assert len(_sums_by_id.signatures) >= 2 and len(_moments_by_id.signatures) >= 2
-    assert _paint_by_id.signatures
+    assert _paint_by_id.signatures and _blend_by_id.signatures
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.float32])

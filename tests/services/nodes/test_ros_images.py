@@ -127,6 +127,21 @@ def test_nothing_is_made_for_topics_nobody_listens_to() -> None:
     assert [e.topic for e in outs] == [T.CLASS_IDS["bayes"]]
 
 
+def test_whether_a_topic_is_listened_to_is_asked_once_within_listen_s(monkeypatch) -> None:
+    node = RosImagesNode(("color", "bayes"))
+    asked: Counter = Counter()
+    listening = {T.CLASS_IDS["bayes"]}
+    node.listened = lambda topic: asked.update([topic]) or topic in listening
+    outs = collect(node, [env for seq in range(3) for env in _frame(seq).values()])
+    assert {e.topic for e in outs} == {T.CLASS_IDS["bayes"]} and len(outs) == 3
+    assert set(asked) == set(node.optional_outputs) and set(asked.values()) == {1}  # 3 frames of 4 inputs each
+    listening.add(T.CLASS_OVERLAY["color"])  # a subscriber comes: its frames follow once the status is old
+    monkeypatch.setattr(ros_images, "LISTEN_S", 0.0)
+    node._listening.clear()
+    outs = collect(node, list(_frame(3).values()))
+    assert {e.topic for e in outs} == {T.CLASS_IDS["bayes"], T.CLASS_OVERLAY["color"]}
+
+
 def test_an_abstaining_source_has_no_classes_and_a_missing_one_leaves_its_fields_unknown() -> None:
     node = RosImagesNode(("color", "bayes", "meta"))
     envs = _frame(0, abstain="gray_input: a gray image")

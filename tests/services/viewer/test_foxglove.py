@@ -6,8 +6,17 @@ import numpy as np
 import pytest
 
 from pipeline.classes import BEACH, UNKNOWN, color_table
+from pipeline.features.kernels import paint_by_id
 from pipeline.features.patches import PatchGrid
-from services.viewer.foxglove import class_id_image, class_overlay, cloud_dtype, patch_cloud
+from services.viewer.foxglove import (
+    blend_table,
+    class_id_image,
+    class_overlay,
+    cloud_dtype,
+    patch_cloud,
+    patch_labels,
+    patch_overlay,
+)
 
 #: a 4 x 6 picture cut into three patches, the top-right corner in none
 IDS = np.array([[0, 0, 1, 1, -1, -1], [0, 0, 1, 1, -1, -1], [2, 2, 2, 1, 1, -1], [2, 2, 2, 1, 1, 1]], np.int32)
@@ -56,6 +65,48 @@ def test_overlay_is_the_class_colour_at_full_alpha_and_the_picture_where_no_clas
     assert np.abs(half[classified] - mixed).max() <= 0.5 + 1e-9  # rounded to the nearest
     np.testing.assert_array_equal(half[~classified], left[~classified])
     np.testing.assert_array_equal(class_overlay(left, ids, BEACH.names, alpha=0.0), left)
+
+
+@pytest.mark.parametrize("step", [1, 2, 3])
+@pytest.mark.parametrize("alpha", [0.6, 0.25, 1.0])
+def test_patch_overlay_is_the_class_overlay_of_the_painted_ids_pixel_for_pixel(step, alpha) -> None:
+    """The one-pass overlay of ``ros-images`` against the class-id image, its colours and OpenCV's blend."""
+    rng = np.random.default_rng(7)
+    patch_ids = np.kron(rng.integers(-1, 40, size=(12, 16)), np.ones((8, 8), np.int64)).astype(np.int32)
+    patch_ids[5, 7] = -1
+    grid = _grid(np.where(patch_ids < 40, patch_ids, -1))
+    grid = PatchGrid(**{**grid.__dict__, "n_patches": 40})
+    labels = rng.integers(0, 3, size=40).astype(np.uint8)
+    labels[:4] = [255, 7, 254, 3]  # unknown, and ids beyond the three classes: the picture stays
+    left = rng.integers(0, 256, size=(-(-96 // step), -(-128 // step), 3), dtype=np.uint8)
+    ids = paint_by_id(patch_labels(labels, grid), np.ascontiguousarray(grid.ids[::step, ::step]), UNKNOWN)
+    expected = class_overlay(left, ids, BEACH.names, alpha=alpha)
+    rgb = patch_overlay(left, grid.ids, labels, BEACH.names, alpha=alpha, step=step)
+    np.testing.assert_array_equal(rgb, expected)
+    bgr = patch_overlay(
+        np.ascontiguousarray(left[..., ::-1]), grid.ids, labels, BEACH.names, alpha=alpha, step=step, bgr=True
+    )
+    np.testing.assert_array_equal(bgr, expected[..., ::-1])
+    wide = patch_overlay(left, grid.ids, labels.astype(np.int64) - 1, BEACH.names, alpha=alpha, step=step)
+    np.testing.assert_array_equal(
+        wide,
+        class_overlay(
+            left,
+            paint_by_id(patch_labels(labels.astype(np.int64) - 1, grid), grid.ids[::step, ::step], UNKNOWN),
+            BEACH.names,
+            alpha=alpha,
+        ),
+    )
+
+
+def test_blend_table_rows_are_the_blend_of_each_class_colour() -> None:
+    table = blend_table(BEACH.names, 0.6)
+    colours = color_table(BEACH.names)[:3].astype(float)
+    values = np.arange(256, dtype=float)
+    mixed = 0.4 * values[None, None, :] + 0.6 * colours[:, :, None]
+    assert table.shape == (3, 3, 256) and np.abs(table - mixed).max() <= 0.5 + 1e-6
+    np.testing.assert_array_equal(blend_table(BEACH.names, 0.6, True), table[:, ::-1])
+    assert not table.flags.writeable
 
 
 def test_overlay_refuses_mismatched_sizes_and_alpha() -> None:
