@@ -8,11 +8,12 @@ features and the ROS images) are kept as bytes. Then each configuration writes t
 ``.mcap`` (write, a flush a frame as the loop does at 1 Hz, close) and the median ms a frame is printed, with the
 messages and bytes a frame by topic. ``--profile`` prints cProfile's top functions (CPU time) of the steady state
 of one pass with lz4 and 1 MB chunks. ``--bus PASSES`` first runs the ``record`` service itself behind a loopback
-zenoh router, fed the frames PASSES times at ``--fps``, and prints its CPU a frame (per ``--bus-compression``; with
-``--gc`` the part its garbage collector took).
+zenoh router, fed the frames PASSES times at ``--fps``, and prints its CPU a frame and its main thread's (per
+``--bus-compression``; with ``--gc`` the part its garbage collector took); with ``--tree`` (repeatable) the service
+of each checkout given (e.g. ``git archive <commit> | tar -x -C /tmp/old``), ``--bus-runs`` times alternately.
 
     PYTHONPATH=. .venv/bin/python scripts/recorder_cost.py [--frames 12] [--repeat 5] [--profile]
-        [--bus 5 [--bus-compression lz4 none] [--gc]]
+        [--bus 5 [--bus-compression lz4 none] [--gc] [--bus-runs 3 --tree /tmp/old --tree .]]
 """
 
 from __future__ import annotations
@@ -49,8 +50,16 @@ from services.runtime.node import Envelope, chain  # noqa: E402
 
 BEACH = REPO / "recordings" / "beach.mcap"
 WHEELS = {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
-RECORDED = frozenset((*(t for t in DEFAULT_TOPICS if t not in WHEELS), T.FEATURES, *T.ROS_IMAGE_TOPICS))
-"""What the demo's (and the e2e bench's) recorder records."""
+CLASS_IDS = set(T.CLASS_IDS.values())
+RECORDED = frozenset(
+    (
+        *(t for t in DEFAULT_TOPICS if t not in WHEELS),
+        T.FEATURES,
+        *(t for t in T.ROS_IMAGE_TOPICS if t not in CLASS_IDS),
+    )
+)
+"""What the demo's (and the e2e bench's) recorder records (``service_specs(record_wheels=False,
+record_class_ids=False)``: no wheels, no per-pixel class ids)."""
 
 
 def pipeline_frames(recording: Path, n: int) -> list[list[Envelope]]:
@@ -119,9 +128,10 @@ def one_pass(
     return t
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far (``/proc/PID/stat``)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def _cpu_s(pid: int, tid: int | None = None) -> float:
+    """User + system CPU seconds of process ``pid`` (or its thread ``tid``) so far (``/proc/PID/stat``)."""
+    path = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
+    fields = Path(path).read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
@@ -150,11 +160,13 @@ def over_the_bus(
     out: Path,
     compression: str = "lz4",
     gc_probe: bool = False,
-) -> tuple[float, float]:
+    tree: Path = REPO,
+) -> tuple[float, float, float]:
     """CPU ms a frame of a ``terrain service record`` process (``compression``, bare file) fed ``passes`` times
     the frames over a loopback zenoh router at ``fps`` frames a second, less its idle CPU over as long: what the
     service costs with the bus (zenoh's threads, the queue, the loop, its health), beside the writer alone; and
-    with ``gc_probe``, the ms a frame in its garbage collector (NaN without)."""
+    with ``gc_probe``, the ms a frame in its garbage collector (NaN without); and its main thread's ms a frame.
+    The service is that of ``tree`` (a checkout; default this one)."""
     from services.runtime.bus import Bus, BusOptions
     from services.runtime.router import free_endpoint, open_router
 
@@ -166,7 +178,8 @@ def over_the_bus(
         cmd = [sys.executable, "-c", GC_PROBE, str(report)]
     cmd += ["service", "record", "--out", str(out), "--connect", endpoint]
     cmd += ["--compression", compression]
-    proc = subprocess.Popen([*cmd, "--topics", *sorted(RECORDED)], stdout=subprocess.DEVNULL)
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    proc = subprocess.Popen([*cmd, "--topics", *sorted(RECORDED)], stdout=subprocess.DEVNULL, env=env, cwd=tree)
     bus = Bus(BusOptions(connect=(endpoint,), mode="client"))
     try:
         health: queue.Queue = queue.Queue()
@@ -176,7 +189,7 @@ def over_the_bus(
         idle0, t0 = _cpu_s(proc.pid), time.monotonic()
         time.sleep(5.0)
         idle_per_s = (_cpu_s(proc.pid) - idle0) / (time.monotonic() - t0)
-        cpu0, t0, sent = _cpu_s(proc.pid), time.monotonic(), 0
+        cpu0, main0, t0, sent = _cpu_s(proc.pid), _cpu_s(proc.pid, proc.pid), time.monotonic(), 0
         for p in range(passes):
             for frame in frames:
                 for env in frame:  # a new sequence each pass: a new frame, not a re-send
@@ -186,13 +199,14 @@ def over_the_bus(
                 time.sleep(max(0.0, t0 + sent / fps - time.monotonic()))
         time.sleep(split_recorder.HOLD_S + 2.0)  # the held messages written at the loop's next flush
         busy = _cpu_s(proc.pid) - cpu0 - idle_per_s * (time.monotonic() - t0)
+        main = _cpu_s(proc.pid, proc.pid) - main0
     finally:
         bus.close()
         proc.terminate()
         proc.wait(timeout=30)
         router.close()
     gc_ms = float(report.read_text().split()[0]) * 1000 / sent if report.exists() else float("nan")
-    return 1000 * busy / sent, gc_ms
+    return 1000 * busy / sent, gc_ms, 1000 * main / sent
 
 
 def per_topic(frames: list[list[Envelope]]) -> None:
@@ -221,16 +235,30 @@ def main() -> int:
     p.add_argument("--bus-compression", nargs="+", default=["lz4"], choices=("lz4", "zstd", "none"))
     p.add_argument("--gc", action="store_true", help="over the bus: also the CPU its garbage collector takes")
     p.add_argument("--fps", type=float, default=5.0, help="the frames' rate over the bus (default 5)")
+    p.add_argument("--bus-runs", type=int, default=1, help="runs over the bus of each tree, alternated (default 1)")
+    p.add_argument(
+        "--tree", type=Path, action="append", help="over the bus: the checkout whose service runs (repeatable)"
+    )
     args = p.parse_args()
     frames = pipeline_frames(args.recording, args.frames)
     per_topic(frames)
     if args.bus:
+        trees = [t.resolve() for t in (args.tree or [REPO])]
         for compression in args.bus_compression:
-            with tempfile.TemporaryDirectory() as tmp:
-                ms, gc_ms = over_the_bus(frames, args.bus, args.fps, Path(tmp) / "bus.mcap", compression, args.gc)
+            got: dict[Path, list[tuple[float, float, float]]] = defaultdict(list)
+            for _ in range(args.bus_runs):  # alternated: the machine's load falls on every tree alike
+                for tree in trees:
+                    with tempfile.TemporaryDirectory() as tmp:
+                        path = Path(tmp) / "bus.mcap"
+                        got[tree].append(over_the_bus(frames, args.bus, args.fps, path, compression, args.gc, tree))
             n = args.bus * len(frames)
-            in_gc = f", {gc_ms:.2f} of them in its garbage collector" if args.gc else ""
-            print(f"over the bus, {compression}: {ms:.2f} ms a frame of the record service's CPU{in_gc} ({n} frames)")
+            for tree in trees:
+                ms, gc_ms, main_ms = (statistics.median(v) for v in zip(*got[tree], strict=True))
+                in_gc = f", {gc_ms:.2f} of them in its garbage collector" if args.gc else ""
+                print(
+                    f"over the bus, {compression}, {tree}: {ms:.2f} ms a frame of the record service's CPU (main "
+                    f"thread {main_ms:.2f}){in_gc}, median of {args.bus_runs} runs of {n} frames"
+                )
     split_recorder.HOLD_S = 0.0  # each flush writes the frame out (a second later in a run)
     configs: dict[str, Callable[[Path], float]] = {
         f"{c} {mb} MB chunks": lambda path, c=c, mb=mb: one_pass(frames, path, chunk_bytes=mb << 20, compression=c)
