@@ -178,7 +178,9 @@ def over_the_bus(
         cmd = [sys.executable, "-c", GC_PROBE, str(report)]
     cmd += ["service", "record", "--out", str(out), "--connect", endpoint]
     cmd += ["--compression", compression]
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    from services.runtime.supervisor import SERVICE_MALLOC
+
+    env = {**os.environ, **SERVICE_MALLOC, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(tree)}  # as a supervisor starts it
     proc = subprocess.Popen([*cmd, "--topics", *sorted(RECORDED)], stdout=subprocess.DEVNULL, env=env, cwd=tree)
     bus = Bus(BusOptions(connect=(endpoint,), mode="client"))
     try:

@@ -120,7 +120,10 @@ def over_the_bus(tree: Path, rows: list[tuple], sources: tuple[str, ...], passes
     cmd = [sys.executable, "-m", "services.cli", "service", "ros-images", "--modalities", *modalities]
     cmd += ["--learned"] if T.LEARNED in sources else []
     cmd += ["--connect", endpoint]
-    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(tree)}, cwd=tree, stdout=subprocess.DEVNULL)
+    from services.runtime.supervisor import SERVICE_MALLOC
+
+    env = {**os.environ, **SERVICE_MALLOC, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(tree)}  # as a supervisor starts it
+    proc = subprocess.Popen(cmd, env=env, cwd=tree, stdout=subprocess.DEVNULL)
     bus = Bus(BusOptions(connect=(endpoint,), mode="client"))
     try:
         got: queue.Queue = queue.Queue()
