@@ -15,6 +15,7 @@ References
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -25,6 +26,7 @@ from pipeline.classify.classifiers import PosteriorEvaluator
 from pipeline.classify.confidence import density_confidence
 from pipeline.classify.mog import MoGClassifier
 from pipeline.classify.mog_fast import MixtureEvaluator
+from pipeline.classify.mog_kernel import ColourTable, PatchPosteriors, colour_patch_posteriors, patch_posteriors
 from pipeline.features.color import is_gray
 from pipeline.features.frame import FrameFeatures
 from pipeline.features.kernels import ColourIndex, distinct_rows
@@ -67,6 +69,31 @@ def classify_range(
     return p, c, None
 
 
+@dataclass
+class PixelClasses:
+    """One frame's pixel-wise classification (color or texture): what :func:`classify_pixelwise` gives.
+
+    Attributes
+    ----------
+    posteriors : (n, k) float64
+        Patch posteriors (Eq. 17).
+    confidence : (n,) float64
+        Calibrated density rank of each patch's mean ln f(y).
+    pixel : (H, W, k) float32 or None
+        Every pixel's posteriors, when asked for.
+    labels : (H, W) uint8 or None
+        Every pixel's ML class (the argmax of its posteriors), when asked for.
+    feature_means : (n, d) float64 or None
+        The patch means of the pixel features (Eq. 22-23), when asked for.
+    """
+
+    posteriors: np.ndarray
+    confidence: np.ndarray
+    pixel: np.ndarray | None = None
+    labels: np.ndarray | None = None
+    feature_means: np.ndarray | None = None
+
+
 def classify_pixels(
     pixel_evaluator: Evaluator,
     reference: np.ndarray,
@@ -75,23 +102,107 @@ def classify_pixels(
     colour_index: ColourIndex | None,
     *,
     pixels: bool = True,
+    colour_table: ColourTable | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Color or texture on every pixel of one frame: patch posteriors (n, k) (Eq. 17), confidence (n,), and the
-    pixel posteriors (H, W, k) when ``pixels``. Color evaluates each distinct colour once (:func:`distinct_colours`,
-    by ``colour_index``'s direct table or, None, by hashing).
+    pixel posteriors (H, W, k) when ``pixels`` (:func:`classify_pixelwise`)."""
+    got = classify_pixelwise(
+        pixel_evaluator, reference, name, f, colour_index, colour_table=colour_table, posteriors=pixels
+    )
+    return got.posteriors, got.confidence, got.pixel
+
+
+def classify_pixelwise(
+    pixel_evaluator: Evaluator,
+    reference: np.ndarray,
+    name: str,
+    f: FrameFeatures,
+    colour_index: ColourIndex | None,
+    *,
+    colour_table: ColourTable | None = None,
+    posteriors: bool = False,
+    labels: bool = False,
+    feature_means: bool = False,
+) -> PixelClasses:
+    """Color or texture on every pixel of one frame: the patch posteriors (Eq. 17) and confidence, and as asked
+    the pixel posteriors, the pixel labels and the features' patch means.
+
+    A float32 MoG evaluator on finite features takes one compiled pass
+    (:func:`~pipeline.classify.mog_kernel.patch_posteriors`) that adds every pixel's posteriors into its patch's
+    sums without writing them out, and evaluates pixels in no patch only for the pixel outputs; color with the 8-bit
+    left image and ``colour_table`` evaluates each distinct colour once
+    (:func:`~pipeline.classify.mog_kernel.colour_patch_posteriors`). Other evaluators: the pixel posteriors, then
+    their patch means (color by distinct colour: :func:`distinct_colours`, by ``colour_index``'s direct table or,
+    None, by hashing). Both give the same results within float32 rounding.
     """
     image = getattr(f, name)
     rows = image.reshape(-1, image.shape[-1])
+    shape = image.shape[:2]
+    fused = _fused(pixel_evaluator, rows)
+    if fused is not None:
+        got = _fused_pass(fused, name, f, rows, colour_table, posteriors, labels, feature_means)
+        means, k = got.means, fused[4]
+        pixel = None if got.posteriors is None else got.posteriors.reshape(*shape, k)
+        lab = None if got.labels is None else got.labels.reshape(shape)
+        x_means = means[:, k + 1 :] if means.shape[1] > k + 1 else None  # the colour pass sums no features
+        if feature_means and x_means is None:
+            x_means = patch_mean(image, f.grid)
+        return PixelClasses(means[:, :k], density_confidence(means[:, k], reference), pixel, lab, x_means)
     inverse = None
+    values_rows = rows
     if name == "color":  # a camera's colours repeat (~30,000 distinct in 640x480): each is evaluated once
         first, inverse = distinct_colours(f, rows, colour_index)
-        rows = rows[first]
-    values = pixel_evaluator.posterior_density_rows(rows)  # (rows, k + 1): posteriors, ln f(y)
+        values_rows = rows[first]
+    values = pixel_evaluator.posterior_density_rows(values_rows)  # (rows, k + 1): posteriors, ln f(y)
     means = patch_mean_of_rows(values, f.grid, inverse)  # Eq. 17, posteriors and ln f(y) in one pass
-    pixel = None
-    if pixels:
-        pixel = (values[:, :-1] if inverse is None else values[inverse, :-1]).reshape(*image.shape[:2], -1)
-    return means[:, :-1], density_confidence(means[:, -1], reference), pixel
+    pixel = lab = None
+    if posteriors or labels:
+        pixel = (values[:, :-1] if inverse is None else values[inverse, :-1]).reshape(*shape, -1)
+        lab = np.argmax(pixel, axis=2).astype(np.uint8) if labels else None
+    x_means = patch_mean(image, f.grid) if feature_means else None
+    return PixelClasses(
+        means[:, :-1], density_confidence(means[:, -1], reference), pixel if posteriors else None, lab, x_means
+    )
+
+
+def _fused(pixel_evaluator: Evaluator, rows: np.ndarray) -> tuple | None:
+    """The compiled kernels' mixture arguments when they evaluate ``rows``: a float32 MoG evaluator and finite
+    rows (the kernels use fastmath); else None."""
+    if not isinstance(pixel_evaluator, MixtureEvaluator) or pixel_evaluator.dtype != np.float32:
+        return None
+    if rows.shape[1] != pixel_evaluator.n_features_in_ or not np.isfinite(rows.sum()):
+        return None
+    return pixel_evaluator.kernel_args
+
+
+def _fused_pass(
+    mixtures: tuple,
+    name: str,
+    f: FrameFeatures,
+    rows: np.ndarray,
+    colour_table: ColourTable | None,
+    posteriors: bool,
+    labels: bool,
+    feature_means: bool,
+) -> PatchPosteriors:
+    """The compiled pass of :func:`classify_pixelwise`: by distinct 8-bit colour for color when the frame carries
+    its left image, else over the pixels (with the features' patch sums when ``feature_means``)."""
+    ids = f.grid.ids.ravel()
+    left = f.left
+    if (
+        name == "color"
+        and colour_table is not None
+        and left is not None
+        and left.dtype == np.uint8
+        and left.shape == (*f.grid.shape, 3)
+    ):
+        return colour_patch_posteriors(
+            left.reshape(-1, 3), rows, ids, f.grid.n_patches, colour_table, *mixtures, labels=labels,
+            posteriors=posteriors,
+        )  # fmt: skip
+    return patch_posteriors(
+        rows, ids, f.grid.n_patches, *mixtures, labels=labels, posteriors=posteriors, feature_sums=feature_means
+    )
 
 
 def distinct_colours(

@@ -30,17 +30,21 @@ from pipeline.classify.classifiers import CLASSIFIER_TYPES
 from pipeline.classify.fusion import DataFusionClassifier, MetaClassifier
 from pipeline.classify.fusion_dispatch import data_modalities, fuse, patch_features
 from pipeline.classify.model_prediction import (
+    PixelClasses,
     abstention,
     build_evaluators,
     classify_block,
     classify_pixels,
+    classify_pixelwise,
     classify_range,
     classify_strided,
     trained_on_gray,
 )
 from pipeline.classify.model_training import fit_block, fit_low_level_models, held_out_block_posteriors
+from pipeline.classify.mog_kernel import ColourTable
 from pipeline.features.frame import FeatureConfig, FrameFeatures, patch_truth
 from pipeline.features.kernels import ColourIndex
+from pipeline.features.patches import patch_mean
 
 log = logging.getLogger(__name__)
 
@@ -256,8 +260,39 @@ class TerrainModels:
             raise ValueError(f"these models have no {name} classifier (they have {', '.join(self.modalities_)})")
         if stride > 1:
             return classify_strided(self.evaluators_[name], self.reference_[name], name, f, stride)
-        colours = self._colour_index() if name == "color" else None
-        return classify_pixels(self.evaluators_[name], self.reference_[name], name, f, colours, pixels=pixels)
+        colours, table = (self._colour_index(), self._colour_table()) if name == "color" else (None, None)
+        return classify_pixels(
+            self.evaluators_[name], self.reference_[name], name, f, colours, pixels=pixels, colour_table=table
+        )
+
+    def classify_pixelwise(
+        self,
+        name: str,
+        f: FrameFeatures,
+        *,
+        stride: int = 1,
+        posteriors: bool = False,
+        labels: bool = False,
+        feature_means: bool = False,
+    ) -> PixelClasses:
+        """The color or texture classifier on one frame, with what the stream's classify stage sends: the patch
+        posteriors (Eq. 17) and confidence and, as asked, the pixel posteriors (H, W, k), the pixel ML labels
+        (H, W) and the features' patch means (Eq. 22-23). At ``stride`` 1 one compiled pass makes them (no pixel
+        output is made unless asked for: :func:`~pipeline.classify.model_prediction.classify_pixelwise`); ``stride``
+        > 1 as :meth:`classify_modality`.
+        """
+        self._check_trained()
+        if name not in ("color", "texture") or name not in self.classifiers_:
+            raise ValueError(f"{name} is not a pixel-wise classifier of these models ({', '.join(self.modalities_)})")
+        if stride > 1:
+            post, conf, pixel = classify_strided(self.evaluators_[name], self.reference_[name], name, f, stride)
+            lab = np.argmax(pixel, axis=2).astype(np.uint8) if labels else None
+            means = patch_mean(getattr(f, name), f.grid) if feature_means else None
+            return PixelClasses(post, conf, pixel if posteriors else None, lab, means)
+        colours, table = (self._colour_index(), self._colour_table()) if name == "color" else (None, None)
+        return classify_pixelwise(self.evaluators_[name], self.reference_[name], name, f, colours,
+                                  colour_table=table, posteriors=posteriors, labels=labels,
+                                  feature_means=feature_means)  # fmt: skip
 
     def _colour_index(self) -> ColourIndex:
         """The direct colour table of distinct-colour classification, made on first use (copies of these models
@@ -266,6 +301,13 @@ class TerrainModels:
         if index is None:
             index = self.__dict__["_colours"] = ColourIndex()
         return index
+
+    def _colour_table(self) -> ColourTable:
+        """The direct colour table of the compiled distinct-colour pass, made on first use (copies share it)."""
+        table = self.__dict__.get("_colour_table_")
+        if table is None:
+            table = self.__dict__["_colour_table_"] = ColourTable()
+        return table
 
     def modality_posteriors(self, f: FrameFeatures, *, skip: Sequence[str] = ()) -> tuple[dict, dict, dict]:
         """Every modality's patch posteriors, confidence and pixel posteriors of one frame, by modality name (those

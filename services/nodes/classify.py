@@ -27,7 +27,6 @@ from pipeline.classes import BLOCK, STREAM_MODALITIES
 from pipeline.classify.terrain_models import TerrainModels
 from pipeline.features.color import color_features, intensity
 from pipeline.features.frame import FeatureConfig, FrameFeatures
-from pipeline.features.patches import patch_mean
 from pipeline.features.texture import FEATURE_NAMES as TEXTURE_NAMES
 from pipeline.features.texture import texture_features
 from schemas import codec
@@ -110,11 +109,17 @@ class ClassifyNode(Node):
         self.frames.clear()
 
     def warm_up(self) -> None:
-        """Classify :func:`~services.nodes.warm.warm_stereo_frame` once (the color stage's colour table is
-        page-faulted in here, not on the first frame)."""
+        """Classify :func:`~services.nodes.warm.warm_stereo_frame` (color and texture: without and with the pixel
+        labels; the color stage's colour table is page-faulted in here, not on the first frame)."""
         f = warm_features(self.models.feature_config)
         f = with_pixel_features(f, f.left, self.models.feature_config, self.modality)
-        self.models.classify_modality(self.modality, f, stride=self.stride, pixels=False)
+        if self.modality not in T.CLASS_IMAGE:
+            self.models.classify_modality(self.modality, f, stride=self.stride, pixels=False)
+            return
+        for labels in (False, True):  # as without and with a listener of the class image
+            self.models.classify_pixelwise(
+                self.modality, f, stride=self.stride, labels=labels, feature_means=self.modality == "texture"
+            )
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """Gather a frame's features (and left image); bad payloads raise ``SchemaError`` naming topic and field
@@ -157,11 +162,20 @@ class ClassifyNode(Node):
             return
         f = with_pixel_features(data, left, self.models.feature_config, self.modality)
         image_topics = self._image_topics()
-        post, conf, pixel = self.models.classify_modality(
-            self.modality, f, stride=self.stride, pixels=bool(image_topics)
-        )
-        # the texture stage's HDV patch means (Eq. 23): data fusion and the learner take them from here
-        means = patch_mean(f.texture, data.grid) if self.modality == "texture" else None
+        labels = pixel = means = None
+        if self.modality in T.CLASS_IMAGE:  # color, texture: pixel outputs only when listened to
+            got = self.models.classify_pixelwise(
+                self.modality,
+                f,
+                stride=self.stride,
+                posteriors=T.CLASS_POSTERIORS[self.modality] in image_topics,
+                labels=bool(image_topics),
+                # the texture stage's HDV patch means (Eq. 23): data fusion and the learner take them from here
+                feature_means=self.modality == "texture",
+            )
+            post, conf, labels, pixel, means = got.posteriors, got.confidence, got.labels, got.pixel, got.feature_means
+        else:
+            post, conf, _ = self.models.classify_modality(self.modality, f, stride=self.stride, pixels=False)
         yield out(
             T.CLASS[self.modality],
             classes_msg(
@@ -177,8 +191,8 @@ class ClassifyNode(Node):
             seq,
             t,
         )
-        if pixel is not None:
-            yield from self._class_images(pixel, image_topics, data.stamp_ns, seq, t)
+        if labels is not None:
+            yield from self._class_images(labels, pixel, image_topics, data.stamp_ns, seq, t)
 
     def _image_topics(self) -> tuple[str, ...]:
         """The pixel-wise outputs someone listens to: the labels (``terrain/class/<m>/image``) and the posteriors
@@ -188,14 +202,20 @@ class ClassifyNode(Node):
         return tuple(t for t in (T.CLASS_IMAGE[self.modality], T.CLASS_POSTERIORS[self.modality]) if self.listened(t))
 
     def _class_images(
-        self, pixel: np.ndarray, topics: tuple[str, ...], stamp_ns: int, seq: int, t: float
+        self,
+        labels: np.ndarray,
+        pixel: np.ndarray | None,
+        topics: tuple[str, ...],
+        stamp_ns: int,
+        seq: int,
+        t: float,
     ) -> Iterable[Envelope]:
-        """The ``ClassImage`` of each topic of ``topics``: the (H, W) ML labels, and on the posteriors topic the
-        (H, W, k) pixel posteriors too."""
+        """The ``ClassImage`` of each topic of ``topics``: the (H, W) uint8 ML labels, and on the posteriors topic
+        the (H, W, k) pixel posteriors ``pixel`` too."""
         frame_id = "left_camera_optical_frame"
-        labels = image_msg(np.argmax(pixel, axis=2).astype(np.uint8), stamp_ns=stamp_ns, frame_id=frame_id)
+        label_image = image_msg(labels, stamp_ns=stamp_ns, frame_id=frame_id)
         for topic in topics:
-            with_posteriors = topic == T.CLASS_POSTERIORS[self.modality]
+            with_posteriors = topic == T.CLASS_POSTERIORS[self.modality] and pixel is not None
             probabilities = (
                 image_msg(np.ascontiguousarray(pixel, dtype=np.float32), stamp_ns=stamp_ns, frame_id=frame_id)
                 if with_posteriors
@@ -209,7 +229,7 @@ class ClassifyNode(Node):
                 modality=self.modality,
                 class_names=list(self.classes),
                 probabilities=probabilities,
-                labels=labels,
+                labels=label_image,
             )
             yield out(topic, msg, seq, t)
 
