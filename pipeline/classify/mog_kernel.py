@@ -29,9 +29,6 @@ _LN2_HI = np.float32(0.693359375)  # ln 2 split in two (Cody-Waite) so r = v - q
 _LN2_LO = np.float32(-2.12194440e-4)
 _EXP_FLOOR = np.float32(-87.0)  # exp(-87) is still a normal float32; farther components count as 1.6e-38
 _SQRT2 = np.float32(1.4142135623730951)
-# fastmath without reassociation: the loops vectorise all the same, and every pixel's value is _posteriors' sums
-# in _posteriors' order (so also the same whether a pixel is evaluated alone or with its distinct colour)
-_FAST = {"nnan", "ninf", "nsz", "arcp", "contract", "afn"}
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
@@ -140,13 +137,14 @@ def mixture_posteriors(
 
 
 # ---- the fused pass: posteriors straight into patch sums ---------------------------------------------------------
-# The helpers are inlined into the kernels (numba IR inlining: compiled under the kernel's flags). Their loops are
-# written so that LLVM vectorises them: numba's max() of two loaded values and conditional stores stay scalar, so the
-# peak and the argmax are selects by a 0/1 factor (exact: x * 1 + y * 0), and the logarithm's range reduction is
-# arithmetic too.
+# Every pixel's posteriors are _posteriors' bit for bit (its operations in its order and its flags: a test checks it
+# on real frames), ln f(y) within an ulp (its logarithm is a polynomial here, NumPy's there). The helpers are inlined
+# into the kernels (numba IR inlining: compiled under the kernel's flags). Their loops are written so that LLVM
+# vectorises them: numba's max() of two loaded values and conditional stores stay scalar, so the peak and the argmax
+# are selects by a 0/1 factor (exact: x * 1 + y * 0), and the logarithm's range reduction is arithmetic too.
 
 
-@numba.njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
 def _block_posteriors(
     xs, n, factors, offsets, consts, owner, comp, peak, sums, lnf, acc, bits, scale, ln_c
 ):  # pragma: no cover - compiled
@@ -159,17 +157,24 @@ def _block_posteriors(
     for k in range(m):  # ln alpha_k G_k = c_k - 1/2 |(y - mu_k) L_k|^2 (Eq. 2)
         ck = comp[k]
         c = consts[k]
-        if d == 3:  # the color and texture features: every coefficient in a register, one pass
+        if d == 3:  # the color and texture features: the coefficients in registers
             x0, x1, x2 = xs[0], xs[1], xs[2]
             f00, f01, f02 = factors[k, 0, 0], factors[k, 0, 1], factors[k, 0, 2]
             f10, f11, f12 = factors[k, 1, 0], factors[k, 1, 1], factors[k, 1, 2]
             f20, f21, f22 = factors[k, 2, 0], factors[k, 2, 1], factors[k, 2, 2]
             o0, o1, o2 = -offsets[k, 0], -offsets[k, 1], -offsets[k, 2]
+            # one pass a coordinate, as _posteriors sums the squares (fastmath would reorder one expression's sum)
             for i in range(n):
                 t0 = o0 + f00 * x0[i] + f01 * x1[i] + f02 * x2[i]
+                acc[i] = t0 * t0
+            for i in range(n):
                 t1 = o1 + f10 * x0[i] + f11 * x1[i] + f12 * x2[i]
+                acc[i] += t1 * t1
+            for i in range(n):
                 t2 = o2 + f20 * x0[i] + f21 * x1[i] + f22 * x2[i]
-                ck[i] = c - np.float32(0.5) * (t0 * t0 + t1 * t1 + t2 * t2)
+                acc[i] += t2 * t2
+            for i in range(n):
+                ck[i] = c - np.float32(0.5) * acc[i]
         else:
             t = scale  # free until the exp below
             acc[:n] = 0.0
@@ -258,7 +263,7 @@ def _block_posteriors(
         lnf[i] = (z + y + ex * _LN2_HI + peak[i]) - ln_c
 
 
-@numba.njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
 def _block_labels(sums, n, best, lab):  # pragma: no cover - compiled
     # argmax over the classes of the block's posteriors (the first of equal ones, as np.argmax) into lab (B,) float32
     one = np.float32(1.0)
@@ -329,7 +334,7 @@ def _scratch(d, m, n_classes):  # pragma: no cover - compiled
     )
 
 
-@numba.njit(cache=True, nogil=True, fastmath=_FAST)
+@numba.njit(cache=True, nogil=True, fastmath=True)
 def _pixel_patch_sums(
     x, ids, n_patches, factors, offsets, consts, owner, n_classes, every, labels, post_out, with_x
 ):  # pragma: no cover - compiled
@@ -382,7 +387,7 @@ def _pixel_patch_sums(
     return out, counts
 
 
-@numba.njit(cache=True, nogil=True, fastmath=_FAST)
+@numba.njit(cache=True, nogil=True, fastmath=True)
 def _colour_patch_sums(
     rgb, rows, ids, table, n_patches, factors, offsets, consts, owner, n_classes, every, labels, post_out
 ):  # pragma: no cover - compiled

@@ -48,8 +48,8 @@ def test_distinct_colours_of_the_left_image_are_those_of_hashing(trained):
 
 
 def test_color_by_distinct_colour_equals_every_pixel(trained):
-    """By distinct colour (the hashed or direct index, or the compiled pass's table) as on every pixel: the compiled
-    pixel pass bit for bit, the NumPy-side kernel and its patch means within float32 rounding."""
+    """By distinct colour (the hashed or direct index, or the compiled pass's table) as on every pixel: the pixel
+    kernel's and the compiled pixel pass's posteriors bit for bit, their patch means within float64 rounding."""
     models, f = trained
     ev, ref = models.evaluators_["color"], models.reference_["color"]
     rows = f.color.reshape(-1, 3)
@@ -59,9 +59,9 @@ def test_color_by_distinct_colour_equals_every_pixel(trained):
     for table in (ColourTable(), None):
         post, conf, pixel = classify_pixels(ev, ref, "color", f, ColourIndex(), colour_table=table)
         flat = pixel.reshape(-1, pixel.shape[-1])
-        np.testing.assert_allclose(flat, values[:, :-1], rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(flat, values[:, :-1])
         np.testing.assert_array_equal(flat, every.posteriors)
-        np.testing.assert_allclose(post, means[:, :-1], atol=1e-6)
+        np.testing.assert_allclose(post, means[:, :-1], rtol=1e-12, atol=1e-12)
         assert post.shape == (f.grid.n_patches, 3) and conf.shape == (f.grid.n_patches,)
         np.testing.assert_allclose(post.sum(axis=1), 1.0, rtol=1e-5)
         got = classify_pixelwise(ev, ref, "color", f, ColourIndex(), colour_table=table, labels=True)
@@ -72,8 +72,8 @@ def test_color_by_distinct_colour_equals_every_pixel(trained):
 
 def test_the_compiled_pass_and_the_numpy_side_path_agree(trained):
     """A NaN feature takes the NumPy-side path (posteriors, then their patch means): elsewhere than that pixel's
-    patch the compiled pass gives the same patch posteriors, confidence, pixel posteriors, labels and feature means
-    within float32 rounding."""
+    patch the compiled pass gives the same patch posteriors, pixel posteriors, labels and confidence within float32
+    rounding (the NumPy-side evaluation is another float32 computation) and the same feature means."""
     models, f = trained
     ev, ref = models.evaluators_["texture"], models.reference_["texture"]
     fast = classify_pixelwise(ev, ref, "texture", f, None, posteriors=True, labels=True, feature_means=True)
@@ -98,7 +98,7 @@ def test_stride_one_equals_every_pixel_and_stride_two_paints_back_full_size(trai
     full = classify_pixels(ev, ref, "texture", f, ColourIndex())
     once = classify_strided(ev, ref, "texture", f, 1)
     np.testing.assert_allclose(once[0], full[0], rtol=1e-5)
-    np.testing.assert_allclose(once[2], full[2], rtol=1e-5, atol=1e-6)  # two kernels: float32 rounding
+    np.testing.assert_allclose(once[2], full[2], rtol=1e-6)
     post, _, pixel = classify_strided(ev, ref, "texture", f, 2)
     assert pixel.shape == full[2].shape and post.shape == full[0].shape
     np.testing.assert_array_equal(pixel[::2, ::2], pixel[1::2, 1::2])  # nearest: each sample covers 2 x 2 pixels
