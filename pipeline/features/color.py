@@ -54,11 +54,13 @@ def _scale_to_unit(image: np.ndarray, max_value: float | None) -> np.ndarray:
         top = float(np.iinfo(image.dtype).max) if max_value is None else float(max_value)
         if not np.isfinite(top) or top <= 0:
             raise ValueError(f"max_value must be a positive finite number, got {max_value!r}")
-        lo, hi = int(image.min()), int(image.max())
-        if lo < 0:
-            raise ValueError(f"image holds negative values (min {lo}); integer images must be >= 0")
-        if hi > top:
-            raise ValueError(f"image holds values up to {hi}, above max_value={top:g} (12-bit MER data: 4095)")
+        full_range = np.issubdtype(image.dtype, np.unsignedinteger) and top >= np.iinfo(image.dtype).max
+        if not full_range:  # an 8-bit camera image at full scale cannot be out of range: no two passes to check it
+            lo, hi = int(image.min()), int(image.max())
+            if lo < 0:
+                raise ValueError(f"image holds negative values (min {lo}); integer images must be >= 0")
+            if hi > top:
+                raise ValueError(f"image holds values up to {hi}, above max_value={top:g} (12-bit MER data: 4095)")
         return np.multiply(image, np.float32(1.0 / top), dtype=np.float32)  # one pass: cast and scale
     if not np.issubdtype(image.dtype, np.floating):
         raise ValueError(f"image must be an integer or float array, got dtype {image.dtype}")

@@ -274,7 +274,9 @@ def texture_features(
         else:
             cv2.resize(field, size, dst=scratch, interpolation=cv2.INTER_LINEAR)
             cv2.add(hdv, scratch, dst=hdv)
-    np.maximum(hdv, 0.0, out=hdv)  # amplitudes are >= 0; OpenCV's fixed-point resize can leave -1e-27
+    # amplitudes are >= 0; OpenCV's fixed-point resize can leave -1e-27 (cv2.max: ~0.08 ms, np.maximum's in-place
+    # pass ~0.5 ms)
+    cv2.max(hdv, (0.0, 0.0, 0.0, 0.0), dst=hdv)
     if padded.shape != img.shape:
         hdv = np.ascontiguousarray(hdv[:height, :width])
     return hdv
