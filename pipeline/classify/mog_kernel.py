@@ -139,12 +139,13 @@ def mixture_posteriors(
 # ---- the fused pass: posteriors straight into patch sums ---------------------------------------------------------
 # Every pixel's posteriors are _posteriors' bit for bit (its operations in its order and its flags: a test checks it
 # on real frames), ln f(y) within an ulp (its logarithm is a polynomial here, NumPy's there). The helpers are inlined
-# into the kernels (numba IR inlining: compiled under the kernel's flags). Their loops are written so that LLVM
+# into the kernels (numba IR inlining: compiled under the kernel's flags and cached with it, so not cached themselves:
+# services.runtime.kernel_cache expects an index for every cached function). Their loops are written so that LLVM
 # vectorises them: numba's max() of two loaded values and conditional stores stay scalar, so the peak and the argmax
 # are selects by a 0/1 factor (exact: x * 1 + y * 0), and the logarithm's range reduction is arithmetic too.
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
+@numba.njit(nogil=True, fastmath=True, inline="always")
 def _block_posteriors(
     xs, n, factors, offsets, consts, owner, comp, peak, sums, lnf, acc, bits, scale, ln_c
 ):  # pragma: no cover - compiled
@@ -263,7 +264,7 @@ def _block_posteriors(
         lnf[i] = (z + y + ex * _LN2_HI + peak[i]) - ln_c
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
+@numba.njit(nogil=True, fastmath=True, inline="always")
 def _block_labels(sums, n, best, lab):  # pragma: no cover - compiled
     # argmax over the classes of the block's posteriors (the first of equal ones, as np.argmax) into lab (B,) float32
     one = np.float32(1.0)
@@ -279,7 +280,7 @@ def _block_labels(sums, n, best, lab):  # pragma: no cover - compiled
             lab[i] = fc * s + lab[i] * (one - s)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(nogil=True, inline="always")
 def _run_sum(a, i, j):  # pragma: no cover - compiled
     # a[i:j] summed in float64, four chains (a run of pixels is short: LLVM's vector reduction would not start)
     s0 = s1 = s2 = s3 = 0.0
@@ -296,7 +297,7 @@ def _run_sum(a, i, j):  # pragma: no cover - compiled
     return (s0 + s1) + (s2 + s3)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(nogil=True, inline="always")
 def _add_runs(pid, n, sums, lnf, xs, with_x, out, counts):  # pragma: no cover - compiled
     # the block's posteriors, ln f and (with_x) features into their patch's float64 sums, a run of equal ids at a time
     n_classes = sums.shape[0]
@@ -317,7 +318,7 @@ def _add_runs(pid, n, sums, lnf, xs, with_x, out, counts):  # pragma: no cover -
         i = j
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(nogil=True, inline="always")
 def _scratch(d, m, n_classes):  # pragma: no cover - compiled
     bits = np.empty(_BLOCK, np.int32)
     return (
