@@ -444,9 +444,9 @@ def _colour_patch_sums(
             counts[q] += j - i
             run[:] = 0.0
             for t in range(i, j):
-                v = values[inverse[t]]
+                k = inverse[t]
                 for c in range(width):
-                    run[c] += v[c]
+                    run[c] += values[k, c]
             for c in range(width):
                 out[q, c] += run[c]
         i = j
