@@ -7,7 +7,9 @@ color and texture and each listener case (``none``; ``labels``: someone subscrib
 ``posteriors``: to ``.../posteriors``), hands each frame's left image and features to a ``ClassifyNode`` as the
 service gets them (fresh envelopes from CDR bytes: decoding included) and encodes what it sends; the CPU
 (``time.process_time``, one thread a pool as in a service) of each frame is one sample. Workers of the trees
-alternate over ``--repeat`` rounds; the medians over every frame and round are printed per tree, modality and case.
+alternate over ``--repeat`` rounds; the medians over every frame and round are printed per tree, modality and case,
+and each later tree's ratio to the first (the median over the rounds of the ratio of their medians: the load of a
+shared machine drifts between rounds).
 
     .venv/bin/python scripts/classify_cost.py [--tree /tmp/base --tree .] [--frames 16] [--repeat 5]
 
@@ -100,11 +102,13 @@ def main() -> int:
         return 0
     trees = [t.resolve() for t in (args.tree or [REPO])]
     samples: dict[Path, dict[str, list[float]]] = {t: {} for t in trees}
+    rounds: dict[Path, list[dict[str, float]]] = {t: [] for t in trees}  # each round's medians
     for r in range(args.repeat):
         for tree in trees:
             got = run_tree(tree, args.frames, args.passes)
             for key, ms in got.items():
                 samples[tree].setdefault(key, []).extend(ms)
+            rounds[tree].append({k: statistics.median(v) for k, v in got.items()})
             line = ", ".join(f"{k} {statistics.median(v):.2f}" for k, v in got.items())
             print(f"  round {r + 1} {tree}: {line}", flush=True)
     n = len(next(iter(samples[trees[0]].values())))
@@ -113,6 +117,13 @@ def main() -> int:
     for tree in trees:
         row = " ".join(f"{statistics.median(samples[tree][f'{m}/{c}']):19.2f}" for m in MODALITIES for c in CASES)
         print(f"{str(tree):40s} {row}")
+    for tree in trees[
+        1:
+    ]:  # the load of a shared machine drifts: each round's ratio to the first tree's, then their median
+        ratio = {k: statistics.median(b[k] / a[k] for a, b in zip(rounds[trees[0]], rounds[tree], strict=True))
+                 for k in rounds[tree][0]}  # fmt: skip
+        row = " ".join(f"{ratio[f'{m}/{c}']:19.2f}" for m in MODALITIES for c in CASES)
+        print(f"{'x ' + str(trees[0].name) + ' (median of rounds)':40s} {row}")
     return 0
 
 
