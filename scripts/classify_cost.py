@@ -117,11 +117,9 @@ def main() -> int:
     for tree in trees:
         row = " ".join(f"{statistics.median(samples[tree][f'{m}/{c}']):19.2f}" for m in MODALITIES for c in CASES)
         print(f"{str(tree):40s} {row}")
-    for tree in trees[
-        1:
-    ]:  # the load of a shared machine drifts: each round's ratio to the first tree's, then their median
-        ratio = {k: statistics.median(b[k] / a[k] for a, b in zip(rounds[trees[0]], rounds[tree], strict=True))
-                 for k in rounds[tree][0]}  # fmt: skip
+    base = rounds[trees[0]]
+    for tree in trees[1:]:  # the load drifts: each round's ratio to the first tree's, then their median
+        ratio = {k: statistics.median(b[k] / a[k] for a, b in zip(base, rounds[tree], strict=True)) for k in base[0]}
         row = " ".join(f"{ratio[f'{m}/{c}']:19.2f}" for m in MODALITIES for c in CASES)
         print(f"{'x ' + str(trees[0].name) + ' (median of rounds)':40s} {row}")
     return 0
