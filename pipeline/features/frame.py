@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from pipeline.features.color import color_features, luminance
-from pipeline.features.kernels import disparity_points
+from pipeline.features.ground_kernels import disparity_points
 from pipeline.features.patches import (
     PatchGrid,
     block_patches,
@@ -200,7 +200,7 @@ def disparity_to_points(
     """Points in the left optical frame from a rectified disparity: Z = f b / d, X = (u - cx) Z / fx, ...
 
     In float32 throughout, as NumPy's float32 formulation (``z = (fx * b) / d``, ``x = ((u - cx) / fx) * z``) rounds
-    it, in one compiled pass (:func:`pipeline.features.kernels.disparity_points`; a test holds the two equal).
+    it, in one compiled pass (:func:`pipeline.features.ground_kernels.disparity_points`; a test holds the two equal).
 
     Parameters
     ----------

@@ -25,15 +25,13 @@ from typing import Literal
 import numpy as np
 
 from pipeline.classes import UNKNOWN
-from pipeline.features.kernels import (
+from pipeline.features.ground_kernels import (
     dense_cell_ids,
     dense_patch_moments,
     ground_cell_coordinates,
     ground_cells,
-    moments_by_id,
-    paint_by_id,
-    sums_by_id,
 )
+from pipeline.features.kernels import moments_by_id, paint_by_id, sums_by_id
 
 log = logging.getLogger(__name__)
 
@@ -121,8 +119,8 @@ def _valid_mask(valid: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray 
 def _compact(ix: np.ndarray, iy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Compact ids of the cells ``(ix, iy)`` (int64, 1-D, not empty), numbered in lexicographic cell order, by
     ``np.unique(return_inverse=True)`` on the packed key ``(ix << 32) + (iy + 2**31)``: for cells too spread out for
-    :func:`~pipeline.features.kernels.dense_cell_ids`'s table (the same numbering). Returns ``(inverse (N,) int64,
-    cells (n, 2) int64)``."""
+    :func:`~pipeline.features.ground_kernels.dense_cell_ids`'s table (the same numbering). Returns
+    ``(inverse (N,) int64, cells (n, 2) int64)``."""
     key = (ix << 32) + (iy + 2**31)
     ukey, inverse = np.unique(key, return_inverse=True)
     cells = np.stack([ukey >> 32, (ukey & 0xFFFFFFFF) - 2**31], axis=1)

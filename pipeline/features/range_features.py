@@ -29,7 +29,8 @@ from typing import Literal
 import numpy as np
 from scipy.ndimage import minimum_filter
 
-from pipeline.features.kernels import eigh_3x3, moments_by_id
+from pipeline.features.eigh3 import eigh_3x3
+from pipeline.features.kernels import moments_by_id
 
 log = logging.getLogger(__name__)
 

@@ -21,7 +21,12 @@ __all__ = ["KERNEL_MODULES", "compile_kernels", "compile_kernels_once", "kernels
 
 log = logging.getLogger(__name__)
 
-KERNEL_MODULES: tuple[str, ...] = ("pipeline.features.kernels", "pipeline.classify.mog_kernel")
+KERNEL_MODULES: tuple[str, ...] = (
+    "pipeline.features.kernels",
+    "pipeline.features.ground_kernels",
+    "pipeline.features.eigh3",
+    "pipeline.classify.mog_kernel",
+)
 """The modules whose ``@numba.njit(cache=True)`` kernels the services run."""
 _KERNEL = re.compile(r"^@numba\.njit\(.*cache=True.*\)\s*\ndef (\w+)\(", re.MULTILINE)
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pipeline.features.eigh3 import eigh_3x3
 from pipeline.features.frame import FeatureConfig, disparity_to_points, extract_features, transform_points
-from pipeline.features.kernels import eigh_3x3
 from pipeline.features.patches import ground_patches, patch_mean, patch_points
 from pipeline.features.range_features import extended_range_features, range_features
 from pipeline.sensors.stereo import compute_disparity, stereo_coverage
