@@ -38,6 +38,7 @@ from services.io.split_recorder import (
 )
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.node import Envelope, Node, NodeStats
+from services.runtime.process import freeze_startup_objects
 from services.runtime.sessions import SessionGate
 from services.runtime.signals import stop_on_signals
 from services.runtime.topic_names import given_topic
@@ -192,6 +193,7 @@ def record(
 
     try:
         bus.subscribe(list(topics), inbox, admit=admit if gate.pinned else None)
+        freeze_startup_objects()
         if ready is not None:
             ready.set()
         health = Node()

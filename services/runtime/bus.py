@@ -26,7 +26,7 @@ from schemas import codec
 from schemas import topics as T
 from schemas.errors import SchemaError
 from services.runtime.node import Envelope, Node, run, starting_envelope
-from services.runtime.process import configure_process
+from services.runtime.process import configure_process, freeze_startup_objects
 from services.runtime.ros2 import Ros2Mirror
 from services.runtime.sessions import SessionGate
 from services.runtime.signals import stop_on_signals
@@ -486,6 +486,7 @@ def _start(node: Node, bus: Bus, options: BusOptions, *, queue_size: int, drop_o
     bus.subscribe_samples(
         tuple(t for t in node.inputs if t in node.sampled_topics), node.take_sample, admit=_prefilter(node)
     )
+    freeze_startup_objects()
     signal_ready()
     return inbox
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import gc
 import logging
 import os
 import sys
@@ -95,3 +96,12 @@ def _configure_malloc() -> dict[str, str]:
         elif mallopt is not None and mallopt(param, value) == 1:
             out[var] = f"{value >> 20} MB (mallopt)"
     return out
+
+
+def freeze_startup_objects() -> None:
+    """Collect what start-up left behind, then move every object alive (modules, models, codecs, caches) into the
+    collector's permanent generation: a full pass over the ~150,000 objects a warmed service holds takes 30-70 ms,
+    a pause of every frame queued behind it, and finds nothing to free among them. Called once a service has warmed
+    up, before it serves (the zygote freezes before it forks, for the same reason and copy-on-write)."""
+    gc.collect()
+    gc.freeze()

@@ -42,3 +42,23 @@ def test_malloc_settings_from_the_environment_are_kept_and_said_so():
     assert got["malloc"]["MALLOC_TOP_PAD_"] == "2 MB (environment)"
     assert got["malloc"]["MALLOC_MMAP_THRESHOLD_"] == "4096 (environment)"
     assert got["malloc"]["MALLOC_TRIM_THRESHOLD_"] == "256 MB (mallopt)"
+
+
+def test_the_objects_alive_at_the_start_leave_the_collectors_passes():
+    """What a warmed service holds goes into the permanent generation (no full pass walks it again); what it makes
+    afterwards is collected as before."""
+    import gc
+
+    from services.runtime.process import freeze_startup_objects
+
+    try:
+        kept = [[i] for i in range(1000)]
+        freeze_startup_objects()
+        frozen = gc.get_freeze_count()
+        assert frozen >= len(kept) and all(gc.is_tracked(x) for x in kept[:3])
+        cycle: list = []
+        cycle.append(cycle)
+        del cycle
+        assert gc.collect() >= 1 and gc.get_freeze_count() == frozen  # a later cycle is still found and freed
+    finally:
+        gc.unfreeze()
