@@ -187,6 +187,8 @@ class TransformBuffer:
             return self._held(h, -1, late, f"{name}: {_seconds(late)} after its last transform")
         if i == 0:  # before the first
             early = h.stamps[0] - stamp_ns
+            if early > self.cache_ns and not final:  # time went back (a looped replay): its transforms start over
+                return Lookup(WAIT, detail=f"{name} at {_seconds(stamp_ns)} (time went back {_seconds(early)})")
             return self._held(h, 0, early, f"{name}: {_seconds(early)} before its first transform")
         t0, t1 = h.stamps[i - 1], h.stamps[i]
         if t1 - t0 > self.max_gap_ns:

@@ -389,11 +389,12 @@ def _print_end_to_end(
     print(
         f"  A, as fast as possible ({window} frames in flight): {a['fps']:.2f} frames/s at the map, "
         f"latency p50 {a['latency_p50_ms']:.0f} ms, "
-        f"p99 {a['latency_p99_ms']:.0f} ms, {a['dropped']} frames lost"
+        f"p99 {a['latency_p99_ms']:.0f} ms, {a['dropped']} frames not mapped ({a['refused']} of them refused)"
     )
     print(
         f"  B, source at 15 frames/s, live stages: {b['frames_mapped']} of {b['frames_sent']} frames mapped "
-        f"({b['dropped']} dropped), {b['fps']:.2f} frames/s, latency p99 {b['latency_p99_ms']:.0f} ms"
+        f"({b['dropped']} not: {b['refused']} refused, the rest dropped), {b['fps']:.2f} frames/s, latency p99 "
+        f"{b['latency_p99_ms']:.0f} ms"
     )
     print(f"  in one process: {local:.2f} frames/s; transport overhead (in-process / zenoh A) {overhead:.2f}")
     if a0 is not None:
@@ -404,7 +405,7 @@ def _print_end_to_end(
         )
     print(
         f"  A with the Rerun viewer too (saving an .rrd; a frame ends once the view has shown it, as in the demo): "
-        f"{viewed['fps']:.2f} frames/s beside A's {a['fps']:.2f}, {viewed['dropped']} frames lost; the view "
+        f"{viewed['fps']:.2f} frames/s beside A's {a['fps']:.2f}, {viewed['dropped']} frames not mapped; the view "
         f"{viewed['cpu_ms_per_frame'].get('view', float('nan')):.1f} ms CPU a frame"
     )
     print("  peak RSS (MB): " + ", ".join(f"{n} {v:.0f}" for n, v in a["peak_rss_mb"].items()))

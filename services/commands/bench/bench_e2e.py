@@ -48,9 +48,12 @@ def _cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def _collect_done(bus: Bus, stop: threading.Event, out: list[tuple[int, float]], learned: set[int]) -> threading.Thread:
-    """Collect (sequence, latency s) of every FrameDone into ``out`` and the sequences the learned head
-    classified into ``learned``, until ``stop``."""
+def _collect_done(
+    bus: Bus, stop: threading.Event, out: list[tuple[int, float, bool]], learned: set[int]
+) -> threading.Thread:
+    """Collect (sequence, latency s, mapped) of every FrameDone into ``out`` (mapped: the map's ``ok`` one; a
+    frame a stage refused ends too, and is not counted mapped) and the sequences the learned head classified into
+    ``learned``, until ``stop``."""
     inbox: queue.Queue = queue.Queue()
     bus.subscribe([T.DONE, T.CLASS_LEARNED], inbox)
 
@@ -63,7 +66,8 @@ def _collect_done(bus: Bus, stop: threading.Event, out: list[tuple[int, float]],
             if env.topic == T.CLASS_LEARNED:
                 learned.add(env.sequence)
             else:
-                out.append((env.sequence, time.time() - env.decode().source_publish_time))
+                done = env.decode()
+                out.append((env.sequence, time.time() - done.source_publish_time, done.ok and done.stage == "map"))
 
     t = threading.Thread(target=loop, daemon=True)
     t.start()
@@ -102,7 +106,7 @@ def run_e2e(
             record_class_ids=False,
         )  # as the demo: the replayed file has the wheels, the recorded patch ids and classes paint the class ids
         sup = Supervisor(specs, log_dir=work_dir() / "bench_logs" / ("live" if live else "fast"))
-        done: list[tuple[int, float]] = []
+        done: list[tuple[int, float, bool]] = []
         learned: set[int] = set()
         stop = threading.Event()
         with running_pipeline(sup, endpoint) as run:
@@ -123,7 +127,7 @@ def run_e2e(
             source_cpu = time.process_time() - source0  # this process: the replay, and the FrameDone collector
             # frames still in the pipeline are not lost: wait until no FrameDone came for drain_s
             last, count = time.monotonic(), len(done)
-            while len({s for s, _ in done}) < stats.frames and time.monotonic() - last < drain_s:
+            while len({s for s, _, _ in done}) < stats.frames and time.monotonic() - last < drain_s:
                 time.sleep(0.1)
                 if len(done) != count:
                     last, count = time.monotonic(), len(done)
@@ -132,8 +136,10 @@ def run_e2e(
             collector.join()
             rss = {n: _peak_rss_mb(r.process.pid) for n, r in sup.running.items() if n != "router"}
             cpu = {n: _cpu_s(r.process.pid) - cpu0.get(n, float("nan")) for n, r in sup.running.items()}
-    seqs = {s for s, _ in done}
-    lat = np.array([latency for _, latency in done]) * 1000 if done else np.array([np.nan])
+    mapped = [(s, latency) for s, latency, ok in done if ok]
+    seqs = {s for s, _ in mapped}
+    refused = {s for s, _, _ in done} - seqs  # ended by a stage that refused them (named on its diagnostics)
+    lat = np.array([latency for _, latency in mapped]) * 1000 if mapped else np.array([np.nan])
     return {
         "frames_sent": stats.frames,
         "frames_mapped": len(seqs),
@@ -143,7 +149,8 @@ def run_e2e(
         "latency_p99_ms": float(np.percentile(lat, 99)),
         "dropped": stats.frames - len(seqs),
         "learned_frames": len(learned),
-        "latency_ms_by_sequence": {int(seq): round(1000 * lat_s, 1) for seq, lat_s in done},
+        "latency_ms_by_sequence": {int(seq): round(1000 * lat_s, 1) for seq, lat_s in mapped},
+        "refused": len(refused),
         "peak_rss_mb": rss,
         # CPU per mapped frame of every process, ms: where the two cores go
         "cpu_ms_per_frame": {n: 1000 * c / max(len(seqs), 1) for n, c in cpu.items()},

@@ -73,7 +73,13 @@ def test_same_stamp_replaces_and_time_going_far_back_starts_over():
     assert buf.dynamic["base_link"].stamps == [20 * S]
     assert buf.lookup("odom", "base_link", 20 * S).matrix[0, 3] == 2
     buf.add("odom", "base_link", 25 * S, _pose(3))
+    # an image of the next pass before its odometry (zenoh orders per key): waited for, not refused
+    early = buf.lookup("odom", "base_link", 0)
+    assert early.status == WAIT and "time went back 20.000 s" in early.detail  # before the first it holds
+    assert buf.lookup("odom", "base_link", 0, final=True).status == REFUSED  # nothing more comes: refused
+    assert buf.lookup("odom", "base_link", 15 * S).status == REFUSED  # within the cache: before its first, refused
     buf.add("odom", "base_link", 0, _pose(0))  # 25 s back: a looped replay
+    assert buf.lookup("odom", "base_link", 0).matrix[0, 3] == 0
     assert buf.dynamic["base_link"].stamps == [0]
     for t in range(1, 40):  # history kept for cache_ns behind the newest
         buf.add("odom", "base_link", t * S, _pose(t))
