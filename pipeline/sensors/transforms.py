@@ -51,6 +51,8 @@ class _History:
     stamps: list[int] = field(default_factory=list)
     translations: list[np.ndarray] = field(default_factory=list)
     rotations: list[np.ndarray] = field(default_factory=list)
+    #: the newest stamp before time last went back (the history then started over), None while it never did
+    before_jump: int | None = None
 
 
 def _matrix(translation: np.ndarray, quaternion: np.ndarray) -> np.ndarray:
@@ -108,6 +110,7 @@ class TransformBuffer:
             self.parents[child] = parent
             self.static.pop(child, None)
         if history.stamps and stamp_ns < history.stamps[-1] - self.cache_ns:
+            history.before_jump = history.stamps[-1]
             history.stamps.clear(), history.translations.clear(), history.rotations.clear()
         m = np.asarray(matrix, dtype=np.float64)
         translation, quaternion = m[:3, 3].copy(), np.array(quaternion_from_matrix(m[:3, :3]))
@@ -182,6 +185,9 @@ class TransformBuffer:
             return Lookup(OK, _matrix(h.translations[i], h.rotations[i]))
         if i == len(h.stamps):  # after the last transform
             late = stamp_ns - h.stamps[-1]
+            if h.before_jump is not None and late > self.cache_ns and stamp_ns <= h.before_jump:
+                # from before time went back (a looped replay's previous pass): what came then is gone
+                return self._held(h, -1, late, f"{name}: {_seconds(late)} after its last transform, time went back")
             if not final:
                 return Lookup(WAIT, detail=f"{name} at {_seconds(stamp_ns)}")
             return self._held(h, -1, late, f"{name}: {_seconds(late)} after its last transform")

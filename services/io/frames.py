@@ -54,6 +54,9 @@ UNRECTIFIABLE = "unrectifiable"
 #: it is decoded; the detail names the size and the limit.
 TOO_LARGE = "too_large"
 STAMPS_KEPT = 1024  # left image stamps remembered for the duplicate check
+TIME_JUMP_NS = 10_000_000_000
+"""A right image this much later than a left one is from before a jump back in time (as a transform this much
+older than the newest starts its history again: ``pipeline.sensors.transforms.TransformBuffer``'s cache)."""
 CALIBRATIONS_KEPT = 16  # camera_infos kept per camera: each frame in flight is taken with its own
 LIMIT_KEY = "[features] max_image_pixels"  # the config key that sets FramePolicy.max_image_pixels, for messages
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -549,7 +552,7 @@ class FrameAssembler:
         if self.policy.stereo:
             right = self._match(self.rights, left)
             if right is None:
-                if not (given_up or any(r.stamp_ns > left.stamp_ns + self.policy.tolerance_ns for r in self.rights)):
+                if not (given_up or self._later_right_came(left)):
                     return None
                 return self._refuse(
                     UNPAIRED,
@@ -637,6 +640,13 @@ class FrameAssembler:
         self.stats.frames += 1
         remapped = rect_l.rectifier is not None and not left.rectified
         return Assembled(frame, left.source_time, info.header.frame_id, info if remapped else None)
+
+    def _later_right_came(self, left: _Image) -> bool:
+        """Whether a right image after ``left``'s came (each camera's images come in order: its own is lost). One
+        more than :data:`TIME_JUMP_NS` after it is from before time went back (a looped replay's previous pass, a
+        restarted recording) and says nothing of the right image still on its way."""
+        low, high = left.stamp_ns + self.policy.tolerance_ns, left.stamp_ns + TIME_JUMP_NS
+        return any(low < r.stamp_ns <= high for r in self.rights)
 
     def _trim(self) -> None:
         """Beyond ``max_pending`` right (label) images, forget those no waiting frame can use (the newest

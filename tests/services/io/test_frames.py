@@ -106,6 +106,28 @@ def test_pairs_within_the_tolerance_and_refuses_a_left_whose_right_is_later():
     assert a.flush() == [] and a.stats.unpaired == 2  # the right image at 210 made no frame
 
 
+def test_after_time_went_back_a_right_image_of_before_does_not_refuse_the_left_waiting_for_its_own():
+    """A looped replay's next pass: the previous pass's last right image is still pending (its left was dropped),
+    the new pass's left comes before its right (zenoh orders per key): the left waits and pairs."""
+    a = FrameAssembler(FramePolicy(tolerance_ns=3, wait_for_pose=False))
+    out = _feed(
+        a,
+        [
+            *_calibration(),
+            (T.RIGHT_IMAGE, _img(63 * S, 9), 63),  # the end of the previous pass, never paired
+            (T.LEFT_IMAGE, _img(S, 1), 64),  # the next pass starts at 1 s
+            (T.RIGHT_IMAGE, _img(S + 1, 2), 64),
+            (T.LEFT_IMAGE, _img(2 * S, 3), 65),
+            (T.RIGHT_IMAGE, _img(2 * S + 50, 4), 65),  # lost: one later than the tolerance came next
+            (T.RIGHT_IMAGE, _img(3 * S, 5), 66),
+        ],
+    )
+    frame, refusal = out
+    assert isinstance(frame, Assembled) and (frame.frame.sequence, frame.frame.stamp_ns) == (64, S)
+    assert frame.frame.right[0, 0].tolist() == [2, 2, 2]
+    assert isinstance(refusal, Refusal) and (refusal.sequence, refusal.reason) == (65, UNPAIRED)
+
+
 def test_a_frame_waits_for_odometry_up_to_its_stamp_and_takes_the_pose_interpolated_then():
     a = FrameAssembler(FramePolicy(max_gap_ns=2 * S))
     assert _feed(a, [*_calibration(), (T.LEFT_IMAGE, _img(S, 1), 0), (T.RIGHT_IMAGE, _img(S, 1), 0)]) == []
