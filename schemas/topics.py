@@ -176,6 +176,14 @@ GLOBAL_TOPICS: frozenset[str] = frozenset({TF_STATIC, TF})
 LATCHED_TOPICS: frozenset[str] = frozenset({TF_STATIC})
 """Topics offered transient local (latched) with a history of one, as tf2's static broadcaster offers ``tf_static``:
 a late subscriber still gets the last message. Every other topic is volatile."""
+STATE_TOPICS: frozenset[str] = frozenset(
+    {TF_STATIC, TF, ODOM, LEFT_CAMERA_INFO, RIGHT_CAMERA_INFO, LEARN_MODEL, DONE, SHOWN, DIAGNOSTICS}
+    | set(WHEEL_IMU.values())
+    | set(WHEEL_STATE.values())
+)
+"""Topics that carry state rather than a frame (poses, calibration, the learner's model, what ended): a live stage
+that falls behind drops whole frames (``services.runtime.live_inbox``), never these; a lost one would refuse the
+frames after it that did come."""
 
 _IMAGE = "sensor_msgs/msg/Image"
 _PATCH_CLASSES = "terrain_msgs/msg/PatchClasses"

@@ -51,8 +51,9 @@ class _History:
     stamps: list[int] = field(default_factory=list)
     translations: list[np.ndarray] = field(default_factory=list)
     rotations: list[np.ndarray] = field(default_factory=list)
-    #: the newest stamp before time last went back (the history then started over), None while it never did
-    before_jump: int | None = None
+    #: the history before time last went back (this one then started over), None while it never did: a lookup from
+    #: then (a looped replay's last frame of the previous pass, its images late) is answered from it
+    previous: _History | None = None
 
 
 def _matrix(translation: np.ndarray, quaternion: np.ndarray) -> np.ndarray:
@@ -110,8 +111,9 @@ class TransformBuffer:
             self.parents[child] = parent
             self.static.pop(child, None)
         if history.stamps and stamp_ns < history.stamps[-1] - self.cache_ns:
-            history.before_jump = history.stamps[-1]
-            history.stamps.clear(), history.translations.clear(), history.rotations.clear()
+            history = self.dynamic[child] = _History(
+                previous=_History(history.stamps, history.translations, history.rotations)
+            )
         m = np.asarray(matrix, dtype=np.float64)
         translation, quaternion = m[:3, 3].copy(), np.array(quaternion_from_matrix(m[:3, :3]))
         i = bisect.bisect_left(history.stamps, stamp_ns)
@@ -179,15 +181,24 @@ class TransformBuffer:
         """``T_parent_child`` of one edge at ``stamp_ns``."""
         if child in self.static:
             return Lookup(OK, self.static[child])
-        h, name = self.dynamic[child], f"{self.parents[child]} -> {child}"
+        return self._on(self.dynamic[child], f"{self.parents[child]} -> {child}", stamp_ns, final=final)
+
+    def _on(self, h: _History, name: str, stamp_ns: int, *, final: bool) -> Lookup:
+        """The transform of the edge ``name`` at ``stamp_ns`` from its history ``h``."""
         i = bisect.bisect_left(h.stamps, stamp_ns)
         if i < len(h.stamps) and h.stamps[i] == stamp_ns:
             return Lookup(OK, _matrix(h.translations[i], h.rotations[i]))
         if i == len(h.stamps):  # after the last transform
             late = stamp_ns - h.stamps[-1]
-            if h.before_jump is not None and late > self.cache_ns and stamp_ns <= h.before_jump:
-                # from before time went back (a looped replay's previous pass): what came then is gone
-                return self._held(h, -1, late, f"{name}: {_seconds(late)} after its last transform, time went back")
+            before = h.previous
+            if (
+                before is not None
+                and late > self.cache_ns
+                and stamp_ns <= before.stamps[-1] + self.max_extrapolation_ns
+            ):
+                # from before time went back (a looped replay's previous pass, its images late): answered from what
+                # came then, all of which came
+                return self._on(before, name, stamp_ns, final=True)
             if not final:
                 return Lookup(WAIT, detail=f"{name} at {_seconds(stamp_ns)}")
             return self._held(h, -1, late, f"{name}: {_seconds(late)} after its last transform")

@@ -21,17 +21,15 @@ from services.nodes.stages import NEEDS_CLASSIFIERS, build_node, stream_models
 from services.runtime.bus import serve
 from services.runtime.bus_flags import bus_options
 from services.runtime.config import load_config
+from services.runtime.live_inbox import LIVE_FRAMES
 from services.runtime.node import FrameGather
 
 log = logging.getLogger(__name__)
 
 
-LIVE_QUEUE = 16
-"""Inbox of a live stage (messages): when it is full the oldest is dropped; a few frames' worth, so queueing adds at
-most a few frame periods of latency."""
-LEARN_QUEUE = 4096
-"""Inbox of a live ``learn``: it takes every wheel sample (a lost one leaves a gap in a window's spectrum), so it
-holds ~10 s of four wheels at 100 Hz before the oldest is dropped; it is off the lockstep path, latency matters less."""
+LEARN_FRAMES = 150
+"""Frames a live ``learn`` holds (~10 s at 15 frames/s) before the oldest goes: it is off the lockstep path, latency
+matters less than the frames it learns from. Its wheel samples wait in zenoh's channels (lossless) whatever this is."""
 LIVE_MAX_PENDING = 4
 """Live features: frames waiting for a missing message (right image, pose) before the oldest is given up."""
 LIVE_GATHER = 8
@@ -87,5 +85,5 @@ def run_stage(args: argparse.Namespace) -> int:
         max_messages=args.max_messages,
         idle_timeout=args.idle_timeout,
         drop_oldest=args.live,
-        queue_size=(LEARN_QUEUE if args.stage == "learn" else LIVE_QUEUE) if args.live else 64,
+        queue_size=(LEARN_FRAMES if args.stage == "learn" else LIVE_FRAMES) if args.live else 64,
     )

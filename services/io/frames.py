@@ -55,8 +55,9 @@ UNRECTIFIABLE = "unrectifiable"
 TOO_LARGE = "too_large"
 STAMPS_KEPT = 1024  # left image stamps remembered for the duplicate check
 TIME_JUMP_NS = 10_000_000_000
-"""A right image this much later than a left one is from before a jump back in time (as a transform this much
-older than the newest starts its history again: ``pipeline.sensors.transforms.TransformBuffer``'s cache)."""
+"""An image this much older than the newest of its camera is from after a jump back in time: it starts a new epoch,
+in which alone it pairs (as a transform this much older than the newest starts its history again:
+``pipeline.sensors.transforms.TransformBuffer``'s cache)."""
 CALIBRATIONS_KEPT = 16  # camera_infos kept per camera: each frame in flight is taken with its own
 LIMIT_KEY = "[features] max_image_pixels"  # the config key that sets FramePolicy.max_image_pixels, for messages
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -248,6 +249,7 @@ class _Image:
     arrived: float = field(default_factory=time.monotonic)
     rectified: bool = False  # came on an image_rect topic: not remapped again
     rank: int = 0  # of its topic among its side's (LEFT, RIGHT: most preferred first)
+    epoch: int = 0  # how often its camera's time went back before it (a looped replay's pass): pairs only within one
 
 
 class FrameAssembler:
@@ -280,6 +282,8 @@ class FrameAssembler:
         self._newest_left: tuple[int, int] | None = None  # (stamp, sequence) of the latest left image
         self.rights: list[_Image] = []
         self.labels: list[_Image] = []
+        # the images' clock: (newest stamp, epoch, the newest stamp of the epoch before or None)
+        self._clock: tuple[int, int, int | None] | None = None
 
     @property
     def pending(self) -> int:
@@ -474,15 +478,42 @@ class FrameAssembler:
     def _image(self, topic: str, typename: str, msg: Any, sequence: int, source_time: float) -> None:
         stamp = codec.stamp_ns(msg.header)
         if topic == T.LEFT_LABELS:
-            self.labels.append(_Image(stamp, sequence, source_time, message_pixels(msg, typename, topic)))
+            pixels = message_pixels(msg, typename, topic)
+            self.labels.append(_Image(stamp, sequence, source_time, pixels, epoch=self._epoch(stamp)))
             return
         image = camera_image(msg, typename, topic)
         if (why := size_problem(image.shape[1], image.shape[0], self.policy.max_image_pixels)) is not None:
             raise ValueError(f"{topic}: {why} (its compressed header gave no size: refused once decoded)")
         side = LEFT if topic in LEFT else RIGHT
         (self.lefts if side is LEFT else self.rights).append(
-            _Image(stamp, sequence, source_time, image, rectified=topic in RECTIFIED, rank=side.index(topic))
+            _Image(
+                stamp,
+                sequence,
+                source_time,
+                image,
+                rectified=topic in RECTIFIED,
+                rank=side.index(topic),
+                epoch=self._epoch(stamp),
+            )
         )
+
+    def _epoch(self, stamp_ns: int) -> int:
+        """The epoch of an image at ``stamp_ns``, on one clock for every camera: one more than the last when it is
+        more than :data:`TIME_JUMP_NS` before the newest image (time went back: a looped replay's next pass, a
+        restarted recording); the last one's when it is as far after the newest but not after the previous
+        epoch's end (the other camera's last images of the previous pass, which zenoh may deliver after this
+        pass's first: it orders per key only). Images pair only within one epoch: a right image of the previous pass
+        says nothing of this one's."""
+        if self._clock is None:
+            self._clock = (stamp_ns, 0, None)
+        newest, epoch, before = self._clock
+        if stamp_ns < newest - TIME_JUMP_NS:
+            self._clock = (stamp_ns, epoch + 1, newest)
+            return epoch + 1
+        if before is not None and newest + TIME_JUMP_NS < stamp_ns <= before + TIME_JUMP_NS:
+            return epoch - 1
+        self._clock = (max(newest, stamp_ns), epoch, before)
+        return epoch
 
     # ---- what a frame waits for
 
@@ -596,16 +627,18 @@ class FrameAssembler:
         return Refusal(left.sequence, left.stamp_ns, reason, detail, left.source_time)
 
     def _match(self, images: list[_Image], left: _Image) -> _Image | None:
-        """The first of ``images`` within the tolerance of ``left``."""
-        return next((i for i in images if abs(i.stamp_ns - left.stamp_ns) <= self.policy.tolerance_ns), None)
+        """The first of ``images`` of ``left``'s epoch within the tolerance of it."""
+        tolerance = self.policy.tolerance_ns
+        return next((i for i in images if i.epoch == left.epoch and abs(i.stamp_ns - left.stamp_ns) <= tolerance), None)
 
     def _take(self, images: list[_Image], match: _Image | None) -> np.ndarray | None:
-        """Remove ``match`` from ``images`` with those not after it (the older ones counted unpaired: they can
-        pair no more); its image."""
+        """Remove ``match`` from ``images`` with those not after it (the older ones, and those of an earlier epoch,
+        counted unpaired: they can pair no more); its image."""
         if match is None:
             return None
-        self.stats.unpaired += sum(1 for i in images if i.stamp_ns < match.stamp_ns)
-        images[:] = [i for i in images if i.stamp_ns > match.stamp_ns]
+        keep = [i for i in images if (i.epoch, i.stamp_ns) > (match.epoch, match.stamp_ns)]
+        self.stats.unpaired += len(images) - len(keep) - 1
+        images[:] = keep
         return match.image
 
     def _camera_frame(self, left: _Image) -> str:
@@ -642,11 +675,10 @@ class FrameAssembler:
         return Assembled(frame, left.source_time, info.header.frame_id, info if remapped else None)
 
     def _later_right_came(self, left: _Image) -> bool:
-        """Whether a right image after ``left``'s came (each camera's images come in order: its own is lost). One
-        more than :data:`TIME_JUMP_NS` after it is from before time went back (a looped replay's previous pass, a
-        restarted recording) and says nothing of the right image still on its way."""
-        low, high = left.stamp_ns + self.policy.tolerance_ns, left.stamp_ns + TIME_JUMP_NS
-        return any(low < r.stamp_ns <= high for r in self.rights)
+        """Whether a right image after ``left``'s came in its epoch (each camera's images come in order: its own is
+        lost). One of another epoch (a looped replay's previous pass) says nothing of the right image on its way."""
+        low = left.stamp_ns + self.policy.tolerance_ns
+        return any(r.epoch == left.epoch and r.stamp_ns > low for r in self.rights)
 
     def _trim(self) -> None:
         """Beyond ``max_pending`` right (label) images, forget those no waiting frame can use (the newest
@@ -655,8 +687,8 @@ class FrameAssembler:
             if len(images) <= self.policy.max_pending:
                 continue
             if self.lefts:
-                oldest = self.lefts[0].stamp_ns - self.policy.tolerance_ns
-                keep = [i for i in images if i.stamp_ns >= oldest]
+                oldest = (self.lefts[0].epoch, self.lefts[0].stamp_ns - self.policy.tolerance_ns)
+                keep = [i for i in images if (i.epoch, i.stamp_ns) >= oldest]
             else:
                 keep = images[-self.policy.max_pending :]
             self.stats.unpaired += len(images) - len(keep)

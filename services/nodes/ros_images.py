@@ -456,6 +456,6 @@ def main(args: argparse.Namespace, bus_options: Any) -> int:
         bus_options,
         max_messages=getattr(args, "max_messages", None),
         idle_timeout=getattr(args, "idle_timeout", None),
-        queue_size=1024,
+        queue_size=KEEP_FRAMES if getattr(args, "live", False) else 1024,  # live: frames (a sink, off the path)
         drop_oldest=getattr(args, "live", False),
     )

@@ -25,6 +25,7 @@ import zenoh
 from schemas import codec
 from schemas import topics as T
 from schemas.errors import SchemaError
+from services.runtime.live_inbox import LiveInbox
 from services.runtime.node import Envelope, Node, run, starting_envelope
 from services.runtime.process import configure_process, freeze_startup_objects
 from services.runtime.ros2 import Ros2Mirror
@@ -252,8 +253,10 @@ class Bus:
     ) -> None:
         """Deliver envelopes of ``topics`` into ``inbox``; when it is full, block (lockstep) or drop the oldest
         (live: the newest frame wins), counting drops. ``admit`` (a served stage's session check) sees each
-        envelope first: one it refuses never takes a place in the queue, however many come."""
+        envelope first: one it refuses never takes a place in the queue, however many come. A
+        :class:`~services.runtime.live_inbox.LiveInbox` drops whole frames and keeps state (``drop_oldest`` aside)."""
         ns, remap = self.options.namespace, self.options.remap
+        live = inbox if isinstance(inbox, LiveInbox) else None
 
         def deliver(sample: zenoh.Sample) -> None:
             try:
@@ -262,6 +265,9 @@ class Bus:
                 log.warning("%s", exc)
                 return
             if admit is not None and not admit(env):
+                return
+            if live is not None:
+                self.dropped += live.offer(env)
                 return
             if not drop_oldest:
                 inbox.put(env)
@@ -477,7 +483,8 @@ def _start(node: Node, bus: Bus, options: BusOptions, *, queue_size: int, drop_o
     started = time.perf_counter()
     node.warm_up()
     log.info("%s: warmed up on a synthetic frame in %.0f ms", node.name, 1000 * (time.perf_counter() - started))
-    inbox: queue.Queue = queue.Queue(maxsize=queue_size)
+    # live: at most queue_size frames wait, whole frames go and state stays; else queue_size messages, then zenoh waits
+    inbox = LiveInbox(queue_size, T.STATE_TOPICS) if drop_oldest else queue.Queue(maxsize=queue_size)
     node.gate = SessionGate(options.session)
     queued = tuple(t for t in node.inputs if t not in node.sampled_topics)
     bus.subscribe(queued, inbox, drop_oldest=drop_oldest, admit=_prefilter(node))

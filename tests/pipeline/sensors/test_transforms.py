@@ -80,9 +80,10 @@ def test_same_stamp_replaces_and_time_going_far_back_starts_over():
     assert buf.lookup("odom", "base_link", 15 * S).status == REFUSED  # within the cache: before its first, refused
     buf.add("odom", "base_link", 0, _pose(0))  # 25 s back: a looped replay
     assert buf.lookup("odom", "base_link", 0).matrix[0, 3] == 0
-    # the previous pass's last image still waiting for its pose: it will not come, refused now (not waited for)
+    # the previous pass's last image, late (its right image came after the next pass's odometry): its pose came
     late = buf.lookup("odom", "base_link", 25 * S)
-    assert late.status == REFUSED and "time went back" in late.detail
+    assert late.status == OK and late.matrix[0, 3] == 3
+    assert buf.lookup("odom", "base_link", 25 * S + 50_000_000).matrix[0, 3] == 3  # held within the 0.1 s limit
     assert buf.lookup("odom", "base_link", 30 * S).status == WAIT  # later than anything before: waited for
     assert buf.dynamic["base_link"].stamps == [0]
     for t in range(1, 40):  # history kept for cache_ns behind the newest

@@ -593,3 +593,40 @@ def test_a_calibration_that_cannot_rectify_ends_its_frame_naming_why():
     published = collect(node, [Envelope(t, codec.typename_of(m), seq, 0.0, msg=m) for t, m, seq in items])
     (done,) = [e.decode() for e in published if e.topic == T.DONE]
     assert not done.ok and done.message.startswith("unrectifiable: stereo/left/camera_info: unknown distortion")
+
+
+def test_a_looped_replays_last_right_images_do_not_refuse_the_next_pass_near_its_end():
+    """The previous pass's rights at 55-63 s still wait (their lefts were dropped by a live queue); the next pass's
+    lefts at 53-57 s pair with their own rights, not refused because "a later right came" (one of the pass before)."""
+    a = FrameAssembler(FramePolicy(tolerance_ns=3, wait_for_pose=False, max_pending=32))
+    stale = [(T.RIGHT_IMAGE, _img(t * S, 9), t) for t in range(55, 64)]
+    next_pass = [
+        item
+        for t in range(0, 58)
+        for item in ((T.LEFT_IMAGE, _img(t * S, 1), 64 + t), (T.RIGHT_IMAGE, _img(t * S + 1, 2), 64 + t))
+    ]
+    out = _feed(a, [*_calibration(), (T.LEFT_IMAGE, _img(50 * S, 1), 50), *stale[:1], *next_pass])
+    frames = [o for o in out if isinstance(o, Assembled)]
+    refusals = [o for o in out if isinstance(o, Refusal)]
+    assert [f.frame.sequence for f in frames] == list(range(64, 64 + 58))
+    assert all(f.frame.right[0, 0, 0] == 2 for f in frames)  # each with its own pass's right image
+    assert [(r.sequence, r.reason) for r in refusals] == [(50, UNPAIRED)]  # the old pass's left: its right at 55 s
+
+
+def test_the_previous_pass_last_frame_pairs_with_its_right_image_delivered_after_the_next_pass_began():
+    """zenoh orders per key: the next pass's first left (0 s) may come before the previous pass's last right (63 s);
+    the right is of the previous pass's epoch and pairs with its own left."""
+    a = FrameAssembler(FramePolicy(tolerance_ns=3, wait_for_pose=False))
+    out = _feed(
+        a,
+        [
+            *_calibration(),
+            (T.LEFT_IMAGE, _img(62 * S, 1), 62),
+            (T.RIGHT_IMAGE, _img(62 * S, 2), 62),
+            (T.LEFT_IMAGE, _img(63 * S, 3), 63),
+            (T.LEFT_IMAGE, _img(0, 5), 64),  # the next pass
+            (T.RIGHT_IMAGE, _img(63 * S, 4), 63),  # the previous pass's last right, late
+            (T.RIGHT_IMAGE, _img(0, 6), 64),
+        ],
+    )
+    assert [(o.frame.sequence, int(o.frame.right[0, 0, 0])) for o in out] == [(62, 2), (63, 4), (64, 6)]
