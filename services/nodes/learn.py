@@ -11,10 +11,11 @@ the window's centre (the rover pose from ``odom``/``tf`` at that stamp, the whee
 wheels``). Once per ``[learn] period_s`` of stream time the head is refitted; the frame's ``ModelVersion`` goes out
 on ``terrain/learn/model`` either way.
 
-Deterministic: a frame waits until every wheel of ``[learn] wheels`` has sent a sample at or after its stamp, so the
-windows it takes are those of the stamps, not of the arrival order (in lockstep replay and in one process alike); a
-frame that waits longer than ``[learn] max_wait_s`` is taken with what came (``late.wheels`` on diagnostics: a
-stream without those wheels learns nothing, and says so).
+Deterministic: a frame waits until every wheel of ``[learn] wheels`` has sent a sample at or after its stamp, and
+(once the stream has shown a pose source) until the rover's pose at its stamp is in, so the windows it takes, and
+where they are placed, are those of the stamps, not of the arrival order (in lockstep replay, in one process, on a
+loaded machine alike); a frame that waits longer than ``[learn] max_wait_s`` is taken with what came
+(``late.wheels`` or ``late.pose`` on diagnostics: a stream without those wheels learns nothing, and says so).
 
 :class:`~services.nodes.learned.LearnedClassifyNode` (``classify --modality learned``) classifies each frame with
 the version that frame made.
@@ -45,7 +46,7 @@ from services.io.messages import (
     model_version_msg,
     with_texture_means,
 )
-from services.io.poses import OK, RoverPoses
+from services.io.poses import OK, WAIT, RoverPoses
 from services.nodes.learned import frame_patch_features
 from services.runtime.config import LearnSection
 from services.runtime.node import Envelope, FrameGather, Node, SeenSequences, out, wrong_type
@@ -211,12 +212,20 @@ class LearnNode(Node):
         self.stats.received += received
 
     def idle(self) -> Iterable[Envelope]:
-        """Frames that waited longer than ``max_wait_s`` for the wheels go in with what came."""
+        """Frames that waited longer than ``max_wait_s`` for the wheels or their pose go in with what came."""
         return self._release(timed_out=True)
 
     def _ready(self, stamp_ns: int) -> bool:
         """Whether every wheel has sent a sample at or after ``stamp_ns`` (all its windows ended by then are in)."""
         return all(w.latest_ns is not None and w.latest_ns >= stamp_ns for w in self.wheels.values())
+
+    def _posed(self, stamp_ns: int) -> bool:
+        """Whether the rover's pose at ``stamp_ns`` is in (the odometry has passed it, so every window ended by then
+        is placed where the wheel was), or the stream has no pose source. The wheels come through their own channels
+        and the odometry through the queue: on a loaded machine either may be ahead, and a window placed on a pose
+        held past the last odometry would label another cell than the same stream did unloaded."""
+        p = self.poses
+        return p.world is None or p.base is None or p.buffer.lookup(p.world, p.base, stamp_ns).status != WAIT
 
     def _note(self, reason: str) -> None:
         """Count ``reason`` on diagnostics (not a dropped frame or a bad input: the frame goes on)."""
@@ -232,7 +241,11 @@ class LearnNode(Node):
             w = self.waiting[seq]
             self._wanted_ns = w.stamp_ns  # set before absorbing: a sample taken after it wakes the loop
             self._absorb()
-            if not self._ready(w.stamp_ns):
+            if self._ready(w.stamp_ns) and not self._posed(w.stamp_ns):
+                if not (timed_out and now - w.since >= self.config.max_wait_s):
+                    break
+                self._note("late.pose")
+            elif not self._ready(w.stamp_ns):
                 if not (timed_out and now - w.since >= self.config.max_wait_s):
                     break
                 self._note("late.wheels")

@@ -106,9 +106,14 @@ def test_the_models_do_not_depend_on_arrival_order(stream):
     late_wheels, _ = _models(config, info, rest + features + wheels)
     # the wheels long ahead of the cameras: each frame takes only the windows ended by its stamp
     early_wheels, _ = _models(config, info, rest + wheels + features)
-    for a, b, c in zip(in_order, late_wheels, early_wheels, strict=True):
-        assert _same(a, b) and _same(a, c)
+    # the odometry behind the wheels and the frames (its queue behind their channels on a loaded machine): each frame
+    # waits for the pose at its stamp, so its windows are placed where the wheels were
+    late = [e for e in rest if e.topic == T.ODOM][1:]  # the first came: the stream has a pose source
+    late_pose, _ = _models(config, info, [e for e in rest if e not in late] + wheels + features + late)
+    for a, b, c, d in zip(in_order, late_wheels, early_wheels, late_pose, strict=True):
+        assert _same(a, b) and _same(a, c) and _same(a, d)
         np.testing.assert_array_equal(a.labelled_cells, c.labelled_cells)
+        np.testing.assert_array_equal(a.labelled_cells, d.labelled_cells)
 
 
 def test_the_head_is_swapped_in_per_frame_and_its_version_recorded(stream):
