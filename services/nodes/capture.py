@@ -631,6 +631,7 @@ def _capture(args: argparse.Namespace, stop: threading.Event) -> int:
             return 1
         raise
     bus = Bus(bus_options(args))
+    bus.warm_transport()  # the first frames leave on grown buffers
     capture = Capture(
         device,
         bus.publish,

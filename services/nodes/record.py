@@ -192,6 +192,7 @@ def record(
         return False
 
     try:
+        bus.warm_transport()  # its first frames' large messages arrive on grown buffers
         bus.subscribe(list(topics), inbox, admit=admit if gate.pinned else None)
         freeze_startup_objects()
         if ready is not None:

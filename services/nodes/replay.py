@@ -403,6 +403,7 @@ def main(args: argparse.Namespace) -> int:
     rate = None if args.fast else args.rate
     bus = Bus(bus_options(args))
     try:
+        bus.warm_transport()  # the first frames leave on grown buffers
         with stop_on_signals(threading.Event()) as stop:
             stats = replay(
                 path,

@@ -50,6 +50,12 @@ IDLE_S = 0.2
 CONNECT_RETRY_S = 60.0
 DRAIN_S = 10.0
 """Seconds a sink (:attr:`Node.drains_on_stop`) may take at a stop to handle what it has received."""
+WARM_BYTES = 1 << 20
+"""Payload of each query of :meth:`Bus.warm_transport`: larger than a frame's largest message (the patch features)."""
+WARM_ROUNDS = 2
+"""Queries of :meth:`Bus.warm_transport`. Through a loopback router a fresh pair of sessions' first two 0.65 MB
+messages took 10-23 and 6-20 ms, the third ~1 ms; warmed, 5-7 and 0.7 ms (``scripts/transport_warmup.py``)."""
+WARM_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -353,6 +359,22 @@ class Bus:
         self._subscribers.clear()
         self._channels.clear()
 
+    def warm_transport(self, *, rounds: int = WARM_ROUNDS, nbytes: int = WARM_BYTES) -> float:
+        """Send ``rounds`` queries of ``nbytes`` to the router on a key of this session's own that nothing answers
+        (``<namespace>/terrain/warmup/<zid>``, remote destinations only): the first large messages of a session
+        grow its buffers and the link's, and would otherwise make the first frames of a run 15-40 ms a message
+        late at every stage. Nothing is delivered to anyone; a query is what the locked-down router's ACL lets
+        every session send. Returns the seconds it took (at most ``rounds`` x :data:`WARM_TIMEOUT_S`)."""
+        started = time.perf_counter()
+        key = key_of(f"terrain/warmup/{self.session.info.zid()}", self.options.namespace)
+        blob = bytes(nbytes)
+        for _ in range(rounds):
+            for _reply in self.session.get(
+                key, payload=blob, timeout=WARM_TIMEOUT_S, allowed_destination=zenoh.Locality.REMOTE
+            ):
+                pass  # none: no queryable has the key
+        return time.perf_counter() - started
+
     def close(self) -> None:
         """Undeclare and close the session (once: closing a closed bus does nothing)."""
         if self.closed:
@@ -480,6 +502,7 @@ def _start(node: Node, bus: Bus, options: BusOptions, *, queue_size: int, drop_o
     topics = {*node.inputs, *node.outputs, *node.optional_outputs}
     codec.warm_up(sorted({T.TOPIC_TYPES[t] for t in topics if t in T.TOPIC_TYPES}))
     bus.publish(starting_envelope(node.name, "warming up on a synthetic frame"))
+    log.info("%s: transport warmed in %.0f ms", node.name, 1000 * bus.warm_transport())
     started = time.perf_counter()
     node.warm_up()
     log.info("%s: warmed up on a synthetic frame in %.0f ms", node.name, 1000 * (time.perf_counter() - started))

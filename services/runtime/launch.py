@@ -109,6 +109,7 @@ def running_pipeline(
         with stop_on_signals(stop) if stop is not None else nullcontext():
             wait_listening(endpoint, supervisor)
             with Bus(bus or BusOptions(mode="client", connect=(endpoint,)), node_name=node_name) as client:
+                client.warm_transport()  # the source's first frames leave on grown buffers
                 if names:
                     wait_ready(client, names, supervisor, history=StartHistory(supervisor.log_dir / START_TIMES))
                 yield RunningPipeline(supervisor, client, time.monotonic() - t0)

@@ -294,3 +294,23 @@ def test_a_pulled_message_of_another_session_is_refused_each_time_and_never_take
     finally:
         sink.close()
         probe.close()
+
+
+def test_warming_the_transport_delivers_nothing_and_ends_at_once(router):
+    """The warm-up's large queries go to the router and back with no answer: a subscriber of every key, a queryable
+    of another key and the session's own queryable of the warm-up key (remote destinations only) see nothing, and it
+    takes far less than its timeouts."""
+    from services.runtime.bus import WARM_TIMEOUT_S
+
+    seen: list = []
+    options = BusOptions(mode="client", connect=(router,))
+    with Bus(options) as watcher, Bus(options) as bus:
+        watcher.session.declare_subscriber("**", seen.append)
+        other = watcher.session.declare_queryable("rover/terrain/other/**", seen.append)
+        own = bus.session.declare_queryable("rover/terrain/warmup/**", seen.append)
+        time.sleep(0.5)  # the declarations reach the router
+        took = bus.warm_transport(rounds=3)
+        time.sleep(0.3)
+        other.undeclare()
+        own.undeclare()
+    assert seen == [] and took < WARM_TIMEOUT_S
