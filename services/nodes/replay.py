@@ -344,6 +344,7 @@ def replay(
         keep=loop,
     )
 
+    seam = _Seam()  # paced and looped: the next pass's first frame one frame period after the last, as a camera's
     while not stop.is_set():
         frames_this_pass = 0
         wall0 = stamp0 = None
@@ -358,8 +359,10 @@ def replay(
                 wait_below(window)
             if rate is not None:
                 if wall0 is None:
-                    wall0, stamp0 = time.monotonic(), stamp
-                delay = wall0 + (stamp - stamp0) / 1e9 / rate - time.monotonic()
+                    wall0, stamp0 = seam.next_due() or time.monotonic(), stamp
+                due = wall0 + (stamp - stamp0) / 1e9 / rate
+                seam.sent(due)
+                delay = due - time.monotonic()
                 if delay > 0 and stop.wait(delay):
                     break
             send(envs, sequence, [])
@@ -378,6 +381,25 @@ def replay(
         wait_below(1)  # the last frames' FrameDones
     stats.seconds = time.monotonic() - t_start
     return stats
+
+
+class _Seam:
+    """The wall times paced frames were due at, so that a looped pass starts one frame period (the last one's) after
+    the pass before ended, not at once: a frame then never comes right behind the one before, as no camera sends
+    them."""
+
+    def __init__(self) -> None:
+        self.last: float | None = None
+        self.step = 0.0
+
+    def sent(self, due: float) -> None:
+        if self.last is not None and due > self.last:
+            self.step = due - self.last
+        self.last = due
+
+    def next_due(self) -> float | None:
+        """When the next pass's first frame is due (None before any frame: now)."""
+        return None if self.last is None else self.last + self.step
 
 
 # ------------------------------------------------------------------------------------------------ command line

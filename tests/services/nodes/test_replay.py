@@ -8,6 +8,7 @@ import time
 from collections import Counter
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from schemas import codec
@@ -335,3 +336,23 @@ def test_lockstep_gives_up_a_frame_nobody_answers_and_goes_on(router):
     ends = [m for m in (dones.get(timeout=5).decode() for _ in range(3)) if m.stage == "replay"]
     assert [(m.sequence, m.ok) for m in ends] == [(1, False)] and ends[0].message.startswith("given_up: no FrameDone")
     assert codec.stamp_ns(ends[0].header) == stamps[1] > 0  # a frame given up keeps its stamp (not 1970)
+
+
+def test_a_paced_loop_keeps_the_frame_period_across_its_seam(router):
+    """The traverse's first two frames looped at 10x (stamps 1 s apart: a frame every 0.1 s): each pass's first frame
+    comes one period after the last of the pass before, as from a camera, not right behind it."""
+    sub = Bus(_options(router))
+    inbox: queue.Queue = queue.Queue()
+    sub.subscribe([T.ODOM], inbox)
+    time.sleep(0.5)
+    bus = Bus(_options(router))
+    try:
+        replay(BEACH, bus, rate=10.0, loop=True, end_ns=2_000_000_000, max_frames=6)
+        got = _drain(inbox, 6)
+    finally:
+        bus.close()
+        sub.close()
+    sent = [e.source_time for e in got]
+    gaps = np.diff(sent)
+    assert [e.sequence for e in got] == list(range(6)) and gaps.shape == (5,)
+    assert np.all(gaps > 0.07), gaps  # the seams (after frames 1 and 3) included
