@@ -3,7 +3,8 @@
 Processing stages (``features``, ``classify --modality M``, ``fuse --method M ...``, ``map``, ``learn``) share the flags
 ``--config pipeline.toml``, ``--models DIR`` (the bundle, in place of the config's ``models``), ``--namespace``,
 ``--zenoh-config FILE``, ``--connect``, ``--mode``, ``--max-messages``, ``--idle-timeout`` and ``--live`` (drop the
-oldest queued input when a stage falls behind, so the newest frame wins; default: never drop, as lockstep replay
+oldest queued frame whole when a stage falls behind, its odometry, tf and calibration kept, so the newest frame wins
+(``services.runtime.live_inbox``); default: never drop, as lockstep replay
 needs). ``replay``, ``record``, ``view``, ``router`` and ``capture`` run
 through their own modules (flags: :mod:`services.cli.streaming`).
 """

@@ -258,7 +258,7 @@ class Bus:
         admit: Callable[[Envelope], bool] | None = None,
     ) -> None:
         """Deliver envelopes of ``topics`` into ``inbox``; when it is full, block (lockstep) or drop the oldest
-        (live: the newest frame wins), counting drops. ``admit`` (a served stage's session check) sees each
+        (``drop_oldest``), counting drops. ``admit`` (a served stage's session check) sees each
         envelope first: one it refuses never takes a place in the queue, however many come. A
         :class:`~services.runtime.live_inbox.LiveInbox` drops whole frames and keeps state (``drop_oldest`` aside)."""
         ns, remap = self.options.namespace, self.options.remap

@@ -12,7 +12,8 @@ bounds the frames in it instead:
   queued (counted per message, as ``queue_dropped`` on diagnostics), except the frame being taken (some of its
   messages already handed out: it is kept whole, so that no stage waits for half a frame);
 - a message of a *state* topic (:data:`schemas.topics.STATE_TOPICS`: odometry, tf, calibration, the learner's
-  model) is never dropped: it is small, and later frames need it.
+  model) is not dropped for a frame: it is small, and later frames need it. Only beyond :data:`STATE_LIMIT` of them
+  (a stage that stopped taking anything) does the oldest go, so the inbox's memory is bounded whatever comes.
 
 The queue's latency is then at most ``frames`` frame periods of frame messages, whatever each stage receives per
 frame (two images for the features stage, a dozen results for ros-images).
@@ -30,6 +31,8 @@ log = logging.getLogger(__name__)
 LIVE_FRAMES = 3
 """Frames whose messages a live stage's inbox holds: queueing adds at most a few frame periods of latency at each
 stage."""
+STATE_LIMIT = 4096
+"""State messages a live inbox holds at most (~3 MB of odometry; ~7 minutes of it at 10 Hz)."""
 
 
 class LiveInbox(queue.Queue):
@@ -40,15 +43,19 @@ class LiveInbox(queue.Queue):
     frames : int
         Frames whose messages may wait (>= 1).
     state_topics : collection of str
-        Topics never dropped.
+        Topics not dropped for a frame.
+    state_limit : int
+        State messages held at most; beyond, the oldest goes.
     """
 
-    def __init__(self, frames: int, state_topics: Collection[str]) -> None:
-        if frames < 1:
-            raise ValueError(f"frames must be >= 1, got {frames}")
+    def __init__(self, frames: int, state_topics: Collection[str], *, state_limit: int = STATE_LIMIT) -> None:
+        if frames < 1 or state_limit < 1:
+            raise ValueError(f"frames and state_limit must be >= 1, got {frames} and {state_limit}")
         super().__init__()
         self.frames = frames
         self.state_topics = frozenset(state_topics)
+        self.state_limit = state_limit
+        self._state = 0  # state messages queued
         self._waiting: dict[int, int] = {}  # sequence -> its frame messages queued, oldest frame first
         self._taking: int | None = None  # the sequence of the frame message handed out last
 
@@ -56,7 +63,11 @@ class LiveInbox(queue.Queue):
         """Queue ``env`` (it is always queued); returns how many queued messages went to make room."""
         with self.mutex:
             dropped = 0
-            if env.topic not in self.state_topics:
+            if env.topic in self.state_topics:
+                if self._state >= self.state_limit:
+                    dropped += self._drop_oldest_state()
+                self._state += 1
+            else:
                 seq = env.sequence
                 if seq not in self._waiting:
                     while len(self._waiting) >= self.frames and (victim := self._oldest_droppable()) is not None:
@@ -83,15 +94,28 @@ class LiveInbox(queue.Queue):
         self.unfinished_tasks -= gone
         return gone
 
+    def _drop_oldest_state(self) -> int:
+        for i, e in enumerate(self.queue):
+            if e.topic in self.state_topics:
+                del self.queue[i]
+                self._state -= 1
+                self.unfinished_tasks -= 1
+                return 1
+        return 0
+
     # queue.Queue's hooks, called under its mutex
-    def _put(self, item: Any) -> None:  # a plain put() (not offer): counted as offer counts
-        if item.topic not in self.state_topics:
+    def _put(self, item: Any) -> None:  # a plain put() (not offer): counted as offer counts, never dropping
+        if item.topic in self.state_topics:
+            self._state += 1
+        else:
             self._waiting[item.sequence] = self._waiting.get(item.sequence, 0) + 1
         self.queue.append(item)
 
     def _get(self) -> Any:
         env = self.queue.popleft()
-        if env.topic not in self.state_topics:
+        if env.topic in self.state_topics:
+            self._state -= 1
+        else:
             seq = env.sequence
             self._taking = seq
             left = self._waiting.get(seq, 0) - 1

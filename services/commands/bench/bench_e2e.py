@@ -3,7 +3,7 @@
 Run A replays as fast as the pipeline allows: lockstep with a window of frames in flight (credit-based flow
 control, so the stages overlap successive frames and no bounded queue overflows), frames/s at the map and latency
 from the source's publish time to the map's FrameDone, p50/p99; run B paces the source at 15 frames/s with the
-stages in live mode (drop the oldest queued frame when behind) and counts the frames that never reach the map.
+stages in live mode (drop the oldest queued frame whole when behind) and counts the frames that never reach the map.
 Peak RSS of every service is read from ``/proc/<pid>/status`` (VmHWM). The in-process chain on the same frames
 gives the transport overhead.
 """

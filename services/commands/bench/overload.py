@@ -1,12 +1,13 @@
 """``terrain overload``: a live source faster than the pipeline; memory, drops and latency must stay bounded.
 
-Every service runs as its own process in live mode (``--live``: each stage's inbox holds at most
-``services.runtime.bus`` 's 64 messages and drops the oldest when full, so the newest frame wins); the bundled
+Every service runs as its own process in live mode (``--live``: each stage's inbox holds the messages of at most
+``services.runtime.live_inbox.LIVE_FRAMES`` frames and drops the oldest frame whole, so the newest frame wins, and
+odometry, tf and calibration up to ``STATE_LIMIT``); the bundled
 traverse is replayed at ``--fps`` (30 by default, about twice what two cores can process) for ``--seconds``, not in
 lockstep. Measured: frames sent and mapped, drops per stage (their diagnostics), RSS of every service every
 ``--sample-s`` s (``/proc/<pid>/status`` VmRSS), and the source-to-map latency (the map's FrameDone) p50/p99 over the
-first and the last 20 s. Memory is bounded by construction: per stage at most 64 queued messages (at 640x480 a
-compressed image is ~100 kB and a frame's patch features ~0.5 MB, i.e. ≤ ~32 MB of queue per stage) plus the map's fixed
+first and the last 20 s. Memory is bounded by construction: per stage at most a few frames' messages (at 640x480 a
+compressed image is ~100 kB and a frame's patch features ~0.5 MB) and 4,096 small state messages, plus the map's fixed
 window.
 """
 

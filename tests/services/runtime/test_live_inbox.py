@@ -57,5 +57,12 @@ def test_a_plain_put_counts_towards_its_frame_and_frames_must_be_positive():
     inbox = LiveInbox(1, T.STATE_TOPICS)
     inbox.put(_env(T.LEFT_IMAGE, 0))
     assert inbox.offer(_env(T.LEFT_IMAGE, 1)) == 1 and _drain(inbox) == [(T.LEFT_IMAGE, 1)]
-    with pytest.raises(ValueError, match="frames must be >= 1"):
+    with pytest.raises(ValueError, match="frames and state_limit must be >= 1"):
         LiveInbox(0, ())
+
+
+def test_beyond_its_limit_the_oldest_state_message_goes():
+    inbox = LiveInbox(1, T.STATE_TOPICS, state_limit=2)
+    drops = [inbox.offer(_env(T.ODOM, seq)) for seq in range(3)] + [inbox.offer(_env(T.LEFT_IMAGE, 9))]
+    assert drops == [0, 0, 1, 0] and _drain(inbox) == [(T.ODOM, 1), (T.ODOM, 2), (T.LEFT_IMAGE, 9)]
+    assert inbox.offer(_env(T.TF, 0)) == 0  # the queue emptied: room again
