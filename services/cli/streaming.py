@@ -215,7 +215,11 @@ def add_serving(p: argparse.ArgumentParser) -> None:
     """What every served stage takes: when to stop, ``--live``, the bus, ``--ros2`` and the input remaps."""
     p.add_argument("--max-messages", type=int, help="stop after this many inputs")
     p.add_argument("--idle-timeout", type=float, help="stop after this many seconds without input")
-    p.add_argument("--live", action="store_true", help="live source: when behind, drop the oldest queued frame whole (odometry, tf, calibration kept)")
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="live source: when behind, drop the oldest queued frame whole (odometry, tf, calibration kept)",
+    )
     add_bus_arguments(p)
     add_ros2_argument(p)
     add_input_remap(p)
