@@ -201,19 +201,24 @@ def test_lockstep_without_map_gives_up_after_max_resends(router):
         bus.close()
 
 
-def test_loop_keeps_sequences_increasing(router):
-    # a 2-frame slice looped: sequences 0, 1, 2, 3 (never repeated, so stages do not drop them as duplicates)
+def _looped_odometry(router: str, rate: float | None, frames: int) -> tuple:
+    """Replay the traverse's first two frames looped for ``frames`` frames; its stats and the odometry received."""
     sub = Bus(_options(router))
     inbox: queue.Queue = queue.Queue()
     sub.subscribe([T.ODOM], inbox)
     time.sleep(0.5)
     bus = Bus(_options(router))
     try:
-        stats = replay(BEACH, bus, rate=None, loop=True, end_ns=2_000_000_000, max_frames=4)
-        got = _drain(inbox, 4)
+        stats = replay(BEACH, bus, rate=rate, loop=True, end_ns=2_000_000_000, max_frames=frames)
+        return stats, _drain(inbox, frames)
     finally:
         bus.close()
         sub.close()
+
+
+def test_loop_keeps_sequences_increasing(router):
+    # a 2-frame slice looped: sequences 0, 1, 2, 3 (never repeated, so stages do not drop them as duplicates)
+    stats, got = _looped_odometry(router, None, 4)
     assert stats.frames == 4
     assert [e.sequence for e in got] == [0, 1, 2, 3]
 
@@ -341,17 +346,7 @@ def test_lockstep_gives_up_a_frame_nobody_answers_and_goes_on(router):
 def test_a_paced_loop_keeps_the_frame_period_across_its_seam(router):
     """The traverse's first two frames looped at 10x (stamps 1 s apart: a frame every 0.1 s): each pass's first frame
     comes one period after the last of the pass before, as from a camera, not right behind it."""
-    sub = Bus(_options(router))
-    inbox: queue.Queue = queue.Queue()
-    sub.subscribe([T.ODOM], inbox)
-    time.sleep(0.5)
-    bus = Bus(_options(router))
-    try:
-        replay(BEACH, bus, rate=10.0, loop=True, end_ns=2_000_000_000, max_frames=6)
-        got = _drain(inbox, 6)
-    finally:
-        bus.close()
-        sub.close()
+    _, got = _looped_odometry(router, 10.0, 6)
     sent = [e.source_time for e in got]
     gaps = np.diff(sent)
     assert [e.sequence for e in got] == list(range(6)) and gaps.shape == (5,)
