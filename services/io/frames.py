@@ -55,8 +55,8 @@ UNRECTIFIABLE = "unrectifiable"
 TOO_LARGE = "too_large"
 STAMPS_KEPT = 1024  # left image stamps remembered for the duplicate check
 TIME_JUMP_NS = 10_000_000_000
-"""An image this much older than the newest of its camera is from after a jump back in time: it starts a new epoch,
-in which alone it pairs (as a transform this much older than the newest starts its history again:
+"""An image this much older than the newest image (of either camera) is from after a jump back in time: it starts a
+new epoch, in which alone it pairs (as a transform this much older than the newest starts its history again:
 ``pipeline.sensors.transforms.TransformBuffer``'s cache)."""
 CALIBRATIONS_KEPT = 16  # camera_infos kept per camera: each frame in flight is taken with its own
 LIMIT_KEY = "[features] max_image_pixels"  # the config key that sets FramePolicy.max_image_pixels, for messages
@@ -249,7 +249,7 @@ class _Image:
     arrived: float = field(default_factory=time.monotonic)
     rectified: bool = False  # came on an image_rect topic: not remapped again
     rank: int = 0  # of its topic among its side's (LEFT, RIGHT: most preferred first)
-    epoch: int = 0  # how often its camera's time went back before it (a looped replay's pass): pairs only within one
+    epoch: int = 0  # how often the images' time went back before it (a looped replay's pass): pairs only within one
 
 
 class FrameAssembler:

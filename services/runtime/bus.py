@@ -362,7 +362,7 @@ class Bus:
     def warm_transport(self, *, rounds: int = WARM_ROUNDS, nbytes: int = WARM_BYTES) -> float:
         """Send ``rounds`` queries of ``nbytes`` to the router on a key of this session's own that nothing answers
         (``<namespace>/terrain/warmup/<zid>``, remote destinations only): the first large messages of a session
-        grow its buffers and the link's, and would otherwise make the first frames of a run 15-40 ms a message
+        grow its buffers and the link's, and would otherwise make the first frames of a run 10-40 ms a message
         late at every stage. Nothing is delivered to anyone; a query is what the locked-down router's ACL lets
         every session send. Returns the seconds it took (at most ``rounds`` x :data:`WARM_TIMEOUT_S`)."""
         started = time.perf_counter()
