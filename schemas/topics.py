@@ -182,8 +182,8 @@ STATE_TOPICS: frozenset[str] = frozenset(
     | set(WHEEL_STATE.values())
 )
 """Topics that carry state rather than a frame (poses, calibration, the learner's model, what ended): a live stage
-that falls behind drops whole frames (``services.runtime.live_inbox``), never these; a lost one would refuse the
-frames after it that did come."""
+that falls behind drops whole frames (``services.runtime.live_inbox``), not these (only beyond its bound on them);
+a lost one would refuse the frames after it that did come."""
 
 _IMAGE = "sensor_msgs/msg/Image"
 _PATCH_CLASSES = "terrain_msgs/msg/PatchClasses"

@@ -1,4 +1,4 @@
-"""A live stage's inbox: the newest frames win, whole frames go, state is never lost.
+"""A live stage's inbox: the newest frames win, whole frames go, state is kept (up to a bound).
 
 A live source does not wait for the pipeline: a stage that falls behind must drop something, and what it drops
 decides what the frames it keeps can still be. A plain bounded queue that drops its oldest message drops whatever
