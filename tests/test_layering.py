@@ -38,6 +38,7 @@ ALLOWED: dict[str, set[str]] = {
         "services.errors",
         "services.runtime.bus_flags",
         "services.runtime.config",
+        "services.runtime.numerics",
         "services.runtime.paths",
         "services.runtime.signals",
         "schemas.topics",

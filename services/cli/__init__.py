@@ -21,6 +21,7 @@ from schemas.errors import SchemaError
 from services.cli import batch, bench, evaluation, results, streaming, tools
 from services.cli.flags import Parser
 from services.errors import TerrainError
+from services.runtime.numerics import cap_numpy_simd
 from services.runtime.signals import guard_orphan, stop_with_parent
 
 log = logging.getLogger("terrain")
@@ -45,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``terrain``; returns the process exit status."""
+    cap_numpy_simd()  # before any command imports numpy: the same bits on AVX2 and AVX-512 machines
     guard_orphan()  # a service whose supervisor is already gone stops here, before any command's code loads
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2), format="%(levelname)s %(name)s: %(message)s")

@@ -34,10 +34,15 @@ from services.io.results import FUSED_TOPICS, Results, read_results
 from services.nodes.replay import recording_envelopes
 from services.runtime.config import PipelineConfig, load_config
 from services.runtime.node import Envelope
+from services.runtime.numerics import kernel_cpu
 
 log = logging.getLogger(__name__)
 
 COMPARED_CLASSES: tuple[str, ...] = (*FUSED_TOPICS, T.CLASS_LEARNED)
+MODEL_RTOL = 1e-9
+"""How far the learner's weights may be from a baseline made with kernels for another CPU, relative to each array's
+largest magnitude: the same run on an AVX-512 (znver4) machine against a baseline of an AVX2 one differs by at most
+5e-11, a change of the code by orders more (one wheel label more moves them by ~1e-2)."""
 """Patch classes compared frame by frame."""
 RESULT_TOPICS: tuple[str, ...] = (*COMPARED_CLASSES, T.LEARN_MODEL, T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE)
 """What a regression run writes to its results file."""
@@ -211,6 +216,8 @@ class RegressionReport:
         Why the maps could not be compared layer by layer (missing on one side, other resolution), else "".
     models_compared : int
         Frames whose learner model (``terrain/learn/model``) either side holds.
+    models_rule, models_max_difference : str, float
+        How they were compared (:func:`model_tolerance`) and the largest relative weight difference found.
     done_missing, done_extra : list of int
         Sequences confirmed on ``terrain/done`` in the baseline only / in the results only.
     first_difference : (sequence, topic, what) or None
@@ -224,6 +231,8 @@ class RegressionReport:
     map_layers: list[LayerComparison] = field(default_factory=list)
     map_note: str = ""
     models_compared: int = 0
+    models_rule: str = ""
+    models_max_difference: float = 0.0
     done_missing: list[int] = field(default_factory=list)
     done_extra: list[int] = field(default_factory=list)
     first_difference: tuple[int, str, str] | None = None
@@ -291,10 +300,13 @@ def compare_frame(res: PatchClassesData, base: PatchClassesData) -> tuple[int, f
     return union, same / union, diff, note
 
 
-def compare_models(res: Results, base: Results) -> tuple[int, list[tuple[int, str]]]:
-    """The learner's models of every frame of either side, bit for bit: (frames compared, [(sequence, what
-    differs)]). The update's CPU time is no part of the model and not compared."""
+def compare_models(res: Results, base: Results, *, rtol: float = 0.0) -> tuple[int, list[tuple[int, str]], float]:
+    """The learner's models of every frame of either side: (frames compared, [(sequence, what differs)], the largest
+    weight difference relative to its array's largest magnitude). ``rtol`` 0: bit for bit; else the weights may
+    differ by that much (a baseline of another CPU, :func:`model_tolerance`); versions and the wheel labels taken in
+    are always compared exactly. The update's CPU time is no part of the model and not compared."""
     diffs = []
+    worst = 0.0
     for seq in sorted(set(res.models) | set(base.models)):
         a, b = res.models.get(seq), base.models.get(seq)
         if a is None or b is None:
@@ -302,7 +314,7 @@ def compare_models(res: Results, base: Results) -> tuple[int, list[tuple[int, st
         elif a.version != b.version:
             diffs.append((seq, f"model version {a.version} vs {b.version} in the baseline"))
         elif (a.state is None) != (b.state is None) or (
-            a.state is not None and not all(np.array_equal(a.state[k], b.state[k]) for k in MODEL_ARRAYS)
+            a.state is not None and _relative_difference(a.state, b.state) > rtol
         ):
             diffs.append((seq, f"model version {a.version}: weights differ from the baseline's"))
         elif not (
@@ -310,7 +322,37 @@ def compare_models(res: Results, base: Results) -> tuple[int, list[tuple[int, st
             and np.array_equal(a.labelled_classes, b.labelled_classes)
         ):
             diffs.append((seq, "the wheel labels taken in differ from the baseline's"))
-    return len(set(res.models) | set(base.models)), diffs
+        if a is not None and b is not None and a.state is not None and b.state is not None:
+            worst = max(worst, _relative_difference(a.state, b.state))
+    return len(set(res.models) | set(base.models)), diffs, worst
+
+
+def _relative_difference(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> float:
+    """The largest |a - b| of the model arrays, each relative to the largest magnitude of ``b``'s (inf when their
+    shapes differ); 0.0 when every array is equal bit for bit."""
+    worst = 0.0
+    for k in MODEL_ARRAYS:
+        x, y = np.asarray(a[k], np.float64), np.asarray(b[k], np.float64)
+        if x.shape != y.shape:
+            return math.inf
+        if not np.array_equal(x, y):
+            scale = float(np.max(np.abs(y), initial=0.0)) or 1.0
+            worst = max(worst, float(np.max(np.abs(x - y))) / scale)
+    return worst
+
+
+def model_tolerance(base: Results) -> tuple[float, str]:
+    """How closely this machine's learner models must match ``base``'s: (relative tolerance, why).
+
+    Bit for bit (0.0) when the baseline was made with its kernels compiled for this machine's CPU (its ``terrain
+    regress`` metadata names it: :func:`services.runtime.numerics.kernel_cpu`); else within :data:`MODEL_RTOL`, as
+    the fastmath kernels of another CPU round otherwise in the last bits."""
+    made_on = base.metadata.get("terrain regress", {}).get("cpu", "")
+    here = kernel_cpu()
+    if made_on == here:
+        return 0.0, f"bit for bit (the baseline's CPU, {here})"
+    other = f"made on {made_on}" if made_on else "names no CPU"
+    return MODEL_RTOL, f"within {MODEL_RTOL:g} relative (the baseline {other}; this is {here})"
 
 
 def _map_on(
@@ -418,7 +460,8 @@ def compare(
                 f"label agreement {row.agreement:.4f}, max posterior difference {row.max_posterior_diff:.3g}"
             )
             diffs.append((seq, topic, what))
-    report.models_compared, model_diffs = compare_models(res, base)
+    rtol, report.models_rule = model_tolerance(base)
+    report.models_compared, model_diffs, report.models_max_difference = compare_models(res, base, rtol=rtol)
     diffs += [(seq, T.topic(T.LEARN_MODEL), what) for seq, what in model_diffs]
     report.done_missing = sorted(base.done - res.done)
     report.done_extra = sorted(res.done - base.done)
@@ -443,6 +486,14 @@ def compare(
     if diffs:
         report.first_difference = min(diffs, key=lambda d: (d[0], d[1] == T.topic(T.MAP)))
     return report
+
+
+def _models_line(report: RegressionReport) -> str:
+    """What the learner's models were compared by, and the largest difference when not bit for bit."""
+    line = f"{report.models_compared} frames' models compared {report.models_rule}"
+    if report.models_max_difference:
+        line += f"; largest weight difference {report.models_max_difference:.2g} relative"
+    return line
 
 
 def _pct(x: float) -> str:
@@ -491,7 +542,7 @@ def report_markdown(report: RegressionReport) -> str:
         if len(bad) > 200:
             lines.append(f"| ... | {len(bad) - 200} more | | | | |")
     if report.models_compared:
-        lines += ["", "## Near-to-far models", "", f"- {report.models_compared} frames' models compared bit for bit"]
+        lines += ["", "## Near-to-far models", "", f"- {_models_line(report)}"]
     lines += [
         "",
         "## Frames done",
@@ -553,6 +604,7 @@ def main(args: argparse.Namespace) -> int:
             "models": str(config.models),
             "max_frames": str(args.max_frames or ""),
             "created": _dt.datetime.now(_dt.UTC).isoformat(),
+            "cpu": kernel_cpu(),
         }
         outputs = run_outputs(recording, config, max_frames=args.max_frames, namespace=args.namespace)
         if args.update:
@@ -585,7 +637,7 @@ def main(args: argparse.Namespace) -> int:
             f"{s['differing']} differing"
         )
     if report.models_compared:
-        print(f"  {T.LEARN_MODEL}: {report.models_compared} frames' models compared bit for bit")
+        print(f"  {T.LEARN_MODEL}: {_models_line(report)}")
     for layer in report.map_layers:
         print(f"  terrain/map [{layer.layer}]: {layer.cells} cells, agreement {_pct(layer.agreement)} %")
     if args.report:

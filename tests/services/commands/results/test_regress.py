@@ -18,12 +18,14 @@ from schemas import codec
 from schemas import topics as T
 from schemas.gridmap import grid_map_layers
 from services.cli import build_parser
-from services.commands.results.regress import compare, report_markdown
+from services.commands.results.regress import MODEL_RTOL, compare, report_markdown
 from services.io.bundles import load_models
 from services.io.frames import read_stereo_frames
 from services.io.recording_reader import open_recording
 from services.io.recording_writer import RecordingWriter
+from services.io.results import read_results
 from services.runtime.config import load_config
+from services.runtime.numerics import kernel_cpu
 from services.runtime.paths import REPO_ROOT
 
 ROOT = REPO_ROOT
@@ -80,16 +82,21 @@ def _perturbed_copy(src: Path, dst: Path, *, sequence: int, topic: str, delta: f
             w.write_raw(m.topic, m.typename, data, log_time_ns=m.log_time_ns, publish_time_ns=m.publish_time_ns)
 
 
-def _perturbed_model_copy(src: Path, dst: Path, *, sequence: int) -> None:
-    """``src`` with one weight of the learner's model of frame ``sequence`` off by one unit in the last place."""
+def _perturbed_model_copy(
+    src: Path, dst: Path, *, sequence: int, relative: float = 0.0, metadata: dict[str, str] | None = None
+) -> None:
+    """``src`` with one weight of the learner's model of frame ``sequence`` off by one unit in the last place (by
+    ``relative`` of the largest weight, when given), and with ``metadata`` as its ``terrain regress`` record."""
     topic = T.topic(T.LEARN_MODEL)
     with RecordingWriter(dst) as w:
+        if metadata is not None:
+            w.add_metadata("terrain regress", metadata)
         for m in open_recording(src).messages():
             data = m.data
             if m.topic == topic and m.decode().sequence == sequence:
                 msg = m.decode()
                 coef = np.array(msg.coef)
-                coef[0] = np.nextafter(coef[0], np.inf)
+                coef[0] = coef[0] + relative * np.abs(coef).max() if relative else np.nextafter(coef[0], np.inf)
                 msg.coef = coef
                 data = codec.encode(msg, topic=topic)
             w.write_raw(m.topic, m.typename, data, log_time_ns=m.log_time_ns, publish_time_ns=m.publish_time_ns)
@@ -133,6 +140,30 @@ def test_a_learned_model_one_ulp_off_fails(tmp_path, ten_frames):
         T.topic(T.LEARN_MODEL),
         "model version 2: weights differ from the baseline's",
     )
+
+
+def test_a_baseline_of_another_cpu_holds_the_models_within_the_tolerance_and_says_so(tmp_path, ten_frames):
+    base, res = ten_frames[0], ten_frames[1]
+    meta = {**read_results(base).metadata["terrain regress"], "cpu": "another-cpu"}
+    assert read_results(base).metadata["terrain regress"]["cpu"] == kernel_cpu()  # --update names this machine's
+    ulp, far = tmp_path / "ulp.mcap", tmp_path / "far.mcap"
+    _perturbed_model_copy(base, ulp, sequence=FRAMES - 1, metadata=meta)
+    _perturbed_model_copy(base, far, sequence=FRAMES - 1, relative=10 * MODEL_RTOL, metadata=meta)
+    near = compare(res, ulp)
+    assert near.passed and near.models_compared == FRAMES
+    assert (
+        near.models_rule == f"within {MODEL_RTOL:g} relative (the baseline made on another-cpu; this is {kernel_cpu()})"
+    )
+    assert 0 < near.models_max_difference < 1e-15
+    assert "largest weight difference" in report_markdown(near)
+    off = compare(res, far)
+    assert off.first_difference == (
+        FRAMES - 1,
+        T.topic(T.LEARN_MODEL),
+        "model version 2: weights differ from the baseline's",
+    )
+    assert 9 * MODEL_RTOL < off.models_max_difference < 11 * MODEL_RTOL
+    assert compare(res, base).models_rule == f"bit for bit (the baseline's CPU, {kernel_cpu()})"
 
 
 def test_missing_frames_are_differences(tmp_path):
