@@ -5,7 +5,9 @@ overlapping, from its first sample. A running rover has no whole track: :class:`
 vertical vibration sample by sample (and its sinkage and speed at their own, slower rate) and hands out each window once
 it is complete, cut the same way (from the first sample's stamp, every half window), with the time it is known (its
 end), the time it describes (its centre sample, where the wheel was) and the states stamped within it. A sample that is
-not newer than the last one (a re-sent frame's copy) is dropped, so what comes out depends only on the samples' stamps.
+not newer than the last one (a re-sent frame's copy) is dropped, so what comes out depends only on the samples' stamps;
+one more than :data:`TIME_JUMP_NS` older is from after a jump back in time (a looped replay's next pass) and starts the
+windows over from itself, as the transform buffer starts its history over.
 
 References
 ----------
@@ -23,7 +25,11 @@ import numpy as np
 from pipeline.proprio.classifier import WINDOW_S
 from pipeline.proprio.wheel_signals import IMU_RATE_HZ
 
-__all__ = ["VibrationWindow", "WheelWindows"]
+__all__ = ["TIME_JUMP_NS", "VibrationWindow", "WheelWindows"]
+
+TIME_JUMP_NS = 10_000_000_000
+"""A sample this much older than the newest is from after a jump back in time, not a re-sent copy (the transform
+buffer's ``cache_ns`` and the frame assembler's epochs take the same 10 s)."""
 
 
 def _stamp(state: tuple[int, float, float]) -> int:
@@ -72,12 +78,23 @@ class WheelWindows:
         self._latest_state_ns: int | None = None
         self._period_ns = 1e9 / rate_hz
         self.gaps = 0  # windows skipped: fewer samples than they span (samples lost)
+        self.jumped_from_ns: int | None = None  # the newest sample's stamp before time last went back
+        self.jumps = 0  # times time went back (the windows started over)
 
     def add_sample(self, stamp_ns: int, vertical: float) -> bool:
-        """One vibration sample (m/s², gravity removed); False (dropped) when not newer than the last or not
-        finite."""
-        if (self.latest_ns is not None and stamp_ns <= self.latest_ns) or not np.isfinite(vertical):
+        """One vibration sample (m/s², gravity removed); False (dropped) when not finite, or not newer than the last
+        and less than :data:`TIME_JUMP_NS` older (a re-sent copy). An older one starts the windows over: the
+        samples of the time before, in no complete window, are let go."""
+        if not np.isfinite(vertical):
             return False
+        if self.latest_ns is not None and stamp_ns <= self.latest_ns:
+            if stamp_ns >= self.latest_ns - TIME_JUMP_NS:
+                return False
+            self.jumped_from_ns, self.jumps = self.latest_ns, self.jumps + 1
+            self.next_start_ns, self.latest_ns = None, None
+            self._stamps.clear()
+            self._values.clear()
+            self._states = [s for s in self._states if s[0] <= stamp_ns + TIME_JUMP_NS]  # the new time's only
         if self.next_start_ns is None:
             self.next_start_ns = int(stamp_ns)  # windows are cut from the first sample on
         self._stamps.append(int(stamp_ns))
@@ -86,14 +103,27 @@ class WheelWindows:
         return True
 
     def add_state(self, stamp_ns: int, sinkage: float, speed: float) -> bool:
-        """One state (sinkage m, speed m/s); False (dropped) when not newer than the last or not finite."""
-        if (self._latest_state_ns is not None and stamp_ns <= self._latest_state_ns) or not (
-            np.isfinite(sinkage) and np.isfinite(speed)
-        ):
+        """One state (sinkage m, speed m/s); False (dropped) when not finite or not newer than the last (as
+        :meth:`add_sample`: one more than :data:`TIME_JUMP_NS` older starts the states over)."""
+        if not (np.isfinite(sinkage) and np.isfinite(speed)):
             return False
+        if self._latest_state_ns is not None and stamp_ns <= self._latest_state_ns:
+            if stamp_ns >= self._latest_state_ns - TIME_JUMP_NS:
+                return False
+            self._states.clear()
         self._states.append((int(stamp_ns), float(sinkage), float(speed)))
         self._latest_state_ns = int(stamp_ns)
         return True
+
+    def before_jump(self, stamp_ns: int) -> bool:
+        """Whether ``stamp_ns`` is of the time before time last went back: more than :data:`TIME_JUMP_NS` past the
+        newest sample since, and no later than that much past the newest before (a looped replay's previous pass's
+        last frame, come late). Its windows were handed out or let go: it waits for none."""
+        return (
+            self.jumped_from_ns is not None
+            and self.latest_ns is not None
+            and self.latest_ns + TIME_JUMP_NS < stamp_ns <= self.jumped_from_ns + TIME_JUMP_NS
+        )
 
     def windows(self, until_ns: int) -> list[VibrationWindow]:
         """The complete windows that end at or before ``until_ns``, in order, each handed out once. Windows start

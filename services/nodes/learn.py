@@ -16,6 +16,9 @@ Deterministic: a frame waits until every wheel of ``[learn] wheels`` has sent a 
 where they are placed, are those of the stamps, not of the arrival order (in lockstep replay, in one process, on a
 loaded machine alike); a frame that waits longer than ``[learn] max_wait_s`` is taken with what came
 (``late.wheels`` or ``late.pose`` on diagnostics: a stream without those wheels learns nothing, and says so).
+A jump back in time (a looped replay's next pass: the wheels' samples and the frames' stamps go back) starts the
+wheels' windows and the update clock over, so the learner goes on learning pass after pass; the cells it saw and the
+head it fitted are kept (the rover crosses the same ground again).
 
 :class:`~services.nodes.learned.LearnedClassifyNode` (``classify --modality learned``) classifies each frame with
 the version that frame made.
@@ -216,8 +219,10 @@ class LearnNode(Node):
         return self._release(timed_out=True)
 
     def _ready(self, stamp_ns: int) -> bool:
-        """Whether every wheel has sent a sample at or after ``stamp_ns`` (all its windows ended by then are in)."""
-        return all(w.latest_ns is not None and w.latest_ns >= stamp_ns for w in self.wheels.values())
+        """Whether every wheel has sent a sample at or after ``stamp_ns`` (all its windows ended by then are in), or
+        went back in time after it (the frame is of a looped replay's previous pass)."""
+        wheels = self.wheels.values()
+        return all(w.latest_ns is not None and (w.latest_ns >= stamp_ns or w.before_jump(stamp_ns)) for w in wheels)
 
     def _posed(self, stamp_ns: int) -> bool:
         """Whether the rover's pose at ``stamp_ns`` is in (the odometry has passed it, so every window ended by then
@@ -274,7 +279,9 @@ class LearnNode(Node):
         cells, classes, confidence = self._wheel_labels(f.stamp_ns, f.grid.cell_size)
         update_ms = 0.0
         period_ns = round(self.config.period_s * 1e9)
-        if self.last_update_ns is None or f.stamp_ns - self.last_update_ns >= period_ns:
+        # frames come in sequence order: one stamped before the last update is from after a jump back in time (a
+        # looped replay's next pass), whose updates start over
+        if self.last_update_ns is None or not 0 <= f.stamp_ns - self.last_update_ns < period_ns:
             started = time.process_time()
             with _one_thread():
                 self.learner.update()
@@ -301,6 +308,8 @@ class LearnNode(Node):
         (:data:`UNSEEN` where the cameras never saw the cell) and confidences."""
         placed = []
         for wheel, windows in self.wheels.items():
+            if windows.before_jump(until_ns):
+                continue  # a frame of the time before the wheels went back: its windows went with it
             for w in windows.windows(until_ns):
                 cell = self._cell_under(wheel, w, cell_size)
                 if cell is not None:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pipeline.proprio.classifier import window_features, window_starts
-from pipeline.proprio.windows import WheelWindows
+from pipeline.proprio.windows import TIME_JUMP_NS, WheelWindows
 
 MS = 1_000_000
 
@@ -61,3 +61,30 @@ def test_windows_across_lost_samples_are_skipped_and_counted():
     assert [x.start_ns for x in got] == [0, 1_500 * MS, 2_000 * MS] and w.gaps == 2
     with pytest.raises(ValueError, match="fewer than 2"):
         WheelWindows(rate_hz=1.0, window_s=1.0)
+
+
+def _same_windows(a, b) -> bool:
+    return [(x.start_ns, x.end_ns, x.centre_ns, x.sinkage, x.speed) for x in a] == [
+        (x.start_ns, x.end_ns, x.centre_ns, x.sinkage, x.speed) for x in b
+    ] and all(np.array_equal(x.vibration, y.vibration) for x, y in zip(a, b, strict=True))
+
+
+def test_time_going_back_more_than_the_jump_starts_the_windows_over_as_a_second_pass():
+    """A looped replay's next pass: the same 25 s track again from 0. Its windows are the first pass's, cut again;
+    a re-sent copy (less than TIME_JUMP_NS older) is still dropped; a frame of the pass before waits for none."""
+    vibration, sinkage, speed = _track(2500)
+    w = WheelWindows()
+    _feed(w, vibration, sinkage, speed)
+    first = w.windows(until_ns=25_000 * MS)
+    assert len(first) == 49 and w.jumps == 0
+    assert not w.add_sample(24_990 * MS - TIME_JUMP_NS, 0.0)  # 10 s back: a copy, not a jump
+    assert not w.before_jump(24_500 * MS)
+    _feed(w, vibration[:300], sinkage[:300], speed[:300])  # the next pass's first 3 s
+    assert w.jumps == 1 and w.jumped_from_ns == 24_990 * MS and w.latest_ns == 2_990 * MS
+    # the old pass's last frame; the new pass's; one 13 s on, which the wheels of the new pass have yet to reach
+    assert w.before_jump(24_500 * MS) and not w.before_jump(2_000 * MS) and not w.before_jump(12_000 * MS)
+    again = w.windows(until_ns=3_000 * MS)
+    assert _same_windows(again, first[: len(again)]) and len(again) == 5
+    _feed(w, vibration, sinkage, speed)  # the rest of the pass (its first 3 s dropped as copies)
+    assert w.jumps == 1
+    assert _same_windows(again + w.windows(until_ns=25_000 * MS), first)

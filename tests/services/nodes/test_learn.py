@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.proprio.online import NearToFarLearner
+from pipeline.proprio.windows import TIME_JUMP_NS
 from schemas import topics as T
 from services.io.bundles import load_models, read_bundle_info
 from services.io.messages import classes_from_msg, features_from_msg, model_version_from_msg, with_texture_means
@@ -252,3 +253,25 @@ def test_the_learner_served_behind_zenoh_takes_every_wheel_message_and_makes_the
     assert all(_same(a, b) for a, b in zip(in_loop, served, strict=True))
     wheels = sum(e.topic in WHEELS for e in taken)
     assert wheels > 1000 and learn.stats.received == len(taken) and learn.stats.bad == 0
+
+
+def test_a_looped_replays_next_pass_goes_on_labelling_and_updating(stream):
+    """A looped replay sends the same stamps again, the sequences going on: the wheels' windows and the update clock
+    start over at the jump back, so the second pass takes in the same wheel labels as the first and refits the head
+    every period again (before, every sample of the second pass was dropped as older than the last: it learned
+    nothing more)."""
+    config, info, envelopes = stream
+    wheel_stamps = [e.decode().header.stamp for e in envelopes if e.topic in T.WHEEL_IMU.values()]
+    ns = [s.sec * 1_000_000_000 + s.nanosec for s in wheel_stamps]
+    assert max(ns) - min(ns) > TIME_JUMP_NS  # the pass is long enough for its next one to be a jump back
+    again = [e if e.topic == T.TF_STATIC else replace(e, sequence=e.sequence + FRAMES) for e in envelopes]
+    models, learn = _models(config, info, envelopes + again)
+    first, second = models[:FRAMES], models[FRAMES:]
+    assert [m.sequence for m in second] == list(range(FRAMES, 2 * FRAMES))
+    assert all(w.jumps == 1 for w in learn.wheels.values())
+    for a, b in zip(first, second, strict=True):  # the same windows, labelled on the same cells
+        np.testing.assert_array_equal(a.labelled_cells, b.labelled_cells)
+        np.testing.assert_array_equal(a.labelled_confidence, b.labelled_confidence)
+    assert sum(len(m.labelled_cells) for m in second) > 0
+    updates = [m.version for m in second]
+    assert updates[-1] > first[-1].version and len(set(updates)) > 1  # refitted on the way, not held
