@@ -10,7 +10,8 @@ previous weights (warm start, L2 0.01). Each update makes a new, numbered model 
 order give the same weights bit for bit (no randomness, float64, a fixed order by cell).
 
 scikit-learn's logistic regression takes hard labels and no warm start from given weights with soft targets: the
-head is these few lines of NumPy; a test checks that on hard labels it agrees with ``LogisticRegression``.
+head is these few lines of NumPy (compiled for the few hundred cells of a traverse:
+:mod:`pipeline.proprio.softmax_kernel`); a test checks that on hard labels it agrees with ``LogisticRegression``.
 
 References
 ----------
@@ -25,9 +26,14 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.features.patches import cell_keys
+from pipeline.proprio.softmax_kernel import gradient_steps
 
 __all__ = ["FAR_FIELD_M", "NearToFarLearner", "softmax_regression"]
 
+COMPILED_MAX_CELLS = 400
+"""Up to this many labelled cells an update runs its steps in the compiled kernel
+(:mod:`pipeline.proprio.softmax_kernel`: 0.75 vs 4.3 ms at 60 cells, 6.8 vs 6.2 at 500), beyond it in NumPy (whose
+vectorised ``exp`` then wins)."""
 FAR_FIELD_M = (4.0, 8.0)
 """Distances from the rover (m) of the far field whose accuracy near-to-far learning is judged by."""
 
@@ -68,6 +74,10 @@ def softmax_regression(
     k = targets.shape[1]
     coef, intercept = (np.zeros((d, k)), np.zeros(k)) if start is None else (start[0].copy(), start[1].copy())
     w = weights / max(weights.sum(), 1e-12)
+    if n <= COMPILED_MAX_CELLS:  # few cells: NumPy's per-call overhead is the cost; one compiled call does all steps
+        coef, intercept = np.ascontiguousarray(coef, np.float64), np.ascontiguousarray(intercept, np.float64)
+        gradient_steps(X, targets * w[:, None], w, coef, intercept, steps=steps, learning_rate=learning_rate, l2=l2)
+        return coef, intercept
     # class-major (k, n) arrays: the softmax's max and sum over the k classes are then k - 1 whole-row operations,
     # not reductions along a short axis (2-3x faster a step; the same values to ~1e-16)
     xt = np.ascontiguousarray(X.T)

@@ -26,6 +26,7 @@ KERNEL_MODULES: tuple[str, ...] = (
     "pipeline.features.ground_kernels",
     "pipeline.features.eigh3",
     "pipeline.classify.mog_kernel",
+    "pipeline.proprio.softmax_kernel",
 )
 """The modules whose ``@numba.njit(cache=True)`` kernels the services run."""
 _KERNEL = re.compile(r"^@numba\.njit\(.*cache=True.*\)\s*\ndef (\w+)\(", re.MULTILINE)
@@ -61,10 +62,12 @@ def compile_kernels() -> float:
     """Compile (or load) every kernel for the dtypes the stages use; returns the seconds it took."""
     from pipeline.classify import mog_kernel  # numba only when there is something to compile
     from pipeline.features import kernels
+    from pipeline.proprio import softmax_kernel
 
     t0 = time.perf_counter()
     kernels.warm_up()
     mog_kernel.warm_up()
+    softmax_kernel.warm_up()
     return time.perf_counter() - t0
 
 
