@@ -76,7 +76,9 @@ def softmax_regression(
     w = weights / max(weights.sum(), 1e-12)
     if n <= COMPILED_MAX_CELLS:  # few cells: NumPy's per-call overhead is the cost; one compiled call does all steps
         coef, intercept = np.ascontiguousarray(coef, np.float64), np.ascontiguousarray(intercept, np.float64)
-        gradient_steps(X, targets * w[:, None], w, coef, intercept, steps=steps, learning_rate=learning_rate, l2=l2)
+        X, w = np.ascontiguousarray(X, np.float64), np.ascontiguousarray(w, np.float64)
+        weighted = np.ascontiguousarray(targets * w[:, None], np.float64)
+        gradient_steps(X, weighted, w, coef, intercept, int(steps), float(learning_rate), float(l2))
         return coef, intercept
     # class-major (k, n) arrays: the softmax's max and sum over the k classes are then k - 1 whole-row operations,
     # not reductions along a short axis (2-3x faster a step; the same values to ~1e-16)

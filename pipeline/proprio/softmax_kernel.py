@@ -18,7 +18,7 @@ __all__ = ["gradient_steps", "warm_up"]
 
 
 @numba.njit(cache=True, nogil=True)
-def _gradient_steps(
+def gradient_steps(
     X: np.ndarray,
     weighted_targets: np.ndarray,
     w: np.ndarray,
@@ -28,6 +28,18 @@ def _gradient_steps(
     learning_rate: float,
     l2: float,
 ) -> None:
+    """``steps`` full-batch gradient steps of the weighted soft-target cross-entropy, updating ``coef`` and
+    ``intercept`` in place (NumPy's :func:`pipeline.proprio.online.softmax_regression`, its arrays contiguous).
+
+    Parameters
+    ----------
+    X : (n, d) float64, standardised features (finite)
+    weighted_targets : (n, k) float64, the targets times the normalised weights ``w``
+    w : (n,) float64, the cell weights, summing to 1
+    coef : (d, k) float64, updated in place
+    intercept : (k,) float64, updated in place
+    steps, learning_rate, l2 : int, float, float
+    """
     n, d = X.shape
     k = intercept.shape[0]
     p = np.empty(k)
@@ -61,44 +73,7 @@ def _gradient_steps(
             intercept[c] -= learning_rate * grad_b[c]
 
 
-def gradient_steps(
-    X: np.ndarray,
-    weighted_targets: np.ndarray,
-    w: np.ndarray,
-    coef: np.ndarray,
-    intercept: np.ndarray,
-    *,
-    steps: int,
-    learning_rate: float,
-    l2: float,
-) -> None:
-    """``steps`` full-batch gradient steps of the weighted soft-target cross-entropy, updating ``coef`` and
-    ``intercept`` in place.
-
-    Parameters
-    ----------
-    X : (n, d) float64, standardised features (finite)
-    weighted_targets : (n, k) float64, the targets times the normalised weights ``w``
-    w : (n,) float64, the cell weights, summing to 1
-    coef : (d, k) float64, updated in place
-    intercept : (k,) float64, updated in place
-    steps, learning_rate, l2 : int, float, float
-    """
-    _gradient_steps(
-        np.ascontiguousarray(X, np.float64),
-        np.ascontiguousarray(weighted_targets, np.float64),
-        np.ascontiguousarray(w, np.float64),
-        coef,
-        intercept,
-        int(steps),
-        float(learning_rate),
-        float(l2),
-    )
-
-
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernel for the float64 arrays the learner passes."""
     coef, intercept = np.zeros((2, 2)), np.zeros(2)
-    gradient_steps(
-        np.ones((3, 2)), np.full((3, 2), 1 / 6), np.full(3, 1 / 3), coef, intercept, steps=1, learning_rate=0.5, l2=0.01
-    )
+    gradient_steps(np.ones((3, 2)), np.full((3, 2), 1 / 6), np.full(3, 1 / 3), coef, intercept, 1, 0.5, 0.01)

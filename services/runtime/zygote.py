@@ -37,6 +37,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from services.runtime.kernel_cache import compile_kernels
 from services.runtime.start_status import signal_phase
 
 log = logging.getLogger(__name__)
@@ -71,11 +72,7 @@ def _preload() -> None:
         _say(loading=name)
         importlib.import_module(name)
     _say(loading="numba kernels")
-    from pipeline.classify import mog_kernel
-    from pipeline.features import kernels
-
-    kernels.warm_up()
-    mog_kernel.warm_up()
+    compile_kernels()  # loaded from the cache the install step (or the supervisor) filled
     _say(loading="codecs")
     from schemas import codec
     from schemas import topics as T
