@@ -1,12 +1,13 @@
 """numpy's SIMD ceiling held at AVX2, so what numpy computes is the same bits on AVX2 and AVX-512 machines.
 
 numpy picks its vector loops when it is imported, by what the CPU has: on a machine with AVX-512 (``X86_V4`` and
-beyond, e.g. an AMD EPYC Zen 4) its ``sin``, ``exp`` and reductions round differently in the last bit than on an
-AVX2-only one. The bundled traverse is rendered by numpy, and ``terrain synth`` promises its recording byte for
-byte: on an AVX-512 machine 57 of the first two frames' 895 messages came out different (wheel IMU values, two
-depth pixels) until numpy was held at AVX2, where they are identical. ``NPY_DISABLE_CPU_FEATURES`` is read once,
-when numpy is imported, so :func:`cap_numpy_simd` must run before anything imports numpy: the ``terrain`` command
-line calls it first (every service it starts inherits the setting), and so do the tests' conftest.
+beyond, as this project's AMD EPYC ``znver5`` machines) its vectorised maths (``sin``, ``exp`` and the like) can
+round otherwise in the last bit than on an AVX2-only one. The bundled traverse is rendered by numpy, and ``terrain
+synth`` promises its recording byte for byte: on an AVX-512 machine 57 of the first two frames' 895 messages came
+out different (wheel IMU values, two depth pixels) until numpy was held at AVX2, where they are identical.
+``NPY_DISABLE_CPU_FEATURES`` is read once, when numpy is imported, so :func:`cap_numpy_simd` must run before
+anything imports numpy: the ``terrain`` command line calls it first (every service it starts inherits the setting),
+and so do the tests' conftest.
 
 The numba kernels are not held: those built with ``fastmath`` (the MoG evaluation) may round differently on
 another CPU, which is why ``terrain regress`` compares the learner's models within a relative tolerance across

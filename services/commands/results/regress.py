@@ -39,11 +39,11 @@ from services.runtime.numerics import kernel_cpu
 log = logging.getLogger(__name__)
 
 COMPARED_CLASSES: tuple[str, ...] = (*FUSED_TOPICS, T.CLASS_LEARNED)
+"""Patch classes compared frame by frame."""
 MODEL_RTOL = 1e-9
 """How far the learner's weights may be from a baseline made with kernels for another CPU, relative to each array's
-largest magnitude: the same run on an AVX-512 (znver4) machine against a baseline of an AVX2 one differs by at most
-5e-11, a change of the code by orders more (one wheel label more moves them by ~1e-2)."""
-"""Patch classes compared frame by frame."""
+largest magnitude: the same run on an AVX-512 machine (znver5) against the committed baseline, made on an AVX2 one,
+differs by 5.1e-11 at most; the compiled and NumPy gradient steps of the head by ~1e-15."""
 RESULT_TOPICS: tuple[str, ...] = (*COMPARED_CLASSES, T.LEARN_MODEL, T.MAP, T.MAP_OCCUPANCY, T.MAP_CELLS, T.DONE)
 """What a regression run writes to its results file."""
 BASELINE_TOPICS: tuple[str, ...] = (*COMPARED_CLASSES, T.LEARN_MODEL, T.MAP, T.DONE)
@@ -313,17 +313,18 @@ def compare_models(res: Results, base: Results, *, rtol: float = 0.0) -> tuple[i
             diffs.append((seq, f"model missing in the {'results' if a is None else 'baseline'}"))
         elif a.version != b.version:
             diffs.append((seq, f"model version {a.version} vs {b.version} in the baseline"))
-        elif (a.state is None) != (b.state is None) or (
-            a.state is not None and _relative_difference(a.state, b.state) > rtol
-        ):
+        elif (a.state is None) != (b.state is None):
             diffs.append((seq, f"model version {a.version}: weights differ from the baseline's"))
-        elif not (
-            np.array_equal(a.labelled_cells, b.labelled_cells)
-            and np.array_equal(a.labelled_classes, b.labelled_classes)
-        ):
-            diffs.append((seq, "the wheel labels taken in differ from the baseline's"))
-        if a is not None and b is not None and a.state is not None and b.state is not None:
-            worst = max(worst, _relative_difference(a.state, b.state))
+        else:
+            difference = 0.0 if a.state is None else _relative_difference(a.state, b.state)
+            worst = max(worst, difference)
+            if difference > rtol:
+                diffs.append((seq, f"model version {a.version}: weights differ from the baseline's"))
+            elif not (
+                np.array_equal(a.labelled_cells, b.labelled_cells)
+                and np.array_equal(a.labelled_classes, b.labelled_classes)
+            ):
+                diffs.append((seq, "the wheel labels taken in differ from the baseline's"))
     return len(set(res.models) | set(base.models)), diffs, worst
 
 
