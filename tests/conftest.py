@@ -13,7 +13,7 @@ from services.runtime.paths import data_root
 
 # numpy at AVX2, as `terrain` runs it (the committed recordings are its bytes): before anything imports numpy (none of
 # the imports above does)
-NUMPY_CAPPED = cap_numpy_simd()
+cap_numpy_simd()
 
 # CI is deterministic: the same examples every run (HYPOTHESIS_PROFILE=thorough hunts with many random ones)
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)

@@ -6,7 +6,7 @@ import os
 import subprocess
 import sys
 
-from services.runtime.numerics import NUMPY_ABOVE_AVX2, NUMPY_SIMD_ENV, cap_numpy_simd, kernel_cpu
+from services.runtime.numerics import NUMPY_ABOVE_AVX2, NUMPY_SIMD_ENV, cap_numpy_simd
 from services.runtime.paths import REPO_ROOT
 
 PROBE = """
@@ -56,14 +56,8 @@ def test_the_command_line_caps_numpy_before_any_command_runs():
     assert _probe(_without_the_variable(), code).endswith(f"{NUMPY_ABOVE_AVX2} False")
 
 
-def test_kernel_cpu_is_numbas_target_name():
-    from numba.core import config
-
-    assert kernel_cpu() == (config.CPU_NAME or __import__("llvmlite.binding").binding.get_host_cpu_name())
-    assert (
-        _probe(
-            {**os.environ, "NUMBA_CPU_NAME": "haswell"},
-            "from services.runtime.numerics import kernel_cpu\nprint(kernel_cpu())",
-        )
-        == "haswell"
-    )
+def test_kernel_cpu_is_llvms_host_name_unless_numba_is_told_another():
+    code = "from services.runtime.numerics import kernel_cpu\nprint(kernel_cpu())"
+    host = _probe({}, "from llvmlite import binding\nprint(binding.get_host_cpu_name())")
+    assert host and _probe({k: v for k, v in os.environ.items() if k != "NUMBA_CPU_NAME"}, code) == host
+    assert _probe({**os.environ, "NUMBA_CPU_NAME": "haswell"}, code) == "haswell"
