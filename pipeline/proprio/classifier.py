@@ -21,7 +21,7 @@ References
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
+from scipy import signal, special
 from sklearn.decomposition import PCA
 from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
 from sklearn.pipeline import Pipeline, make_pipeline
@@ -182,9 +182,48 @@ class VibrationClassifier:
         return self
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
-        """Posteriors (W, n_classes), columns in ``classes_`` order."""
-        return self.model_.predict_proba(np.asarray(features, dtype=np.float64))
+        """Posteriors (W, n_classes), columns in ``classes_`` order: scikit-learn's pipeline's, bit for bit.
+
+        Finite (W, F) features take :func:`_pipeline_posteriors`, the pipeline's own arithmetic without its input
+        checks (the learner asks for a frame's few windows every frame: the checks cost ten times the sums); any
+        other input goes to scikit-learn, which raises its own error.
+        """
+        X = np.asarray(features, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.model_.n_features_in_ or not np.isfinite(X).all():
+            return self.model_.predict_proba(X)
+        return _pipeline_posteriors(self.model_, X)
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Class ids (W,)."""
         return self.classes_[np.argmax(self.predict_proba(features), axis=1)]
+
+
+def _pipeline_posteriors(model: Pipeline, X: np.ndarray) -> np.ndarray:
+    """``model.predict_proba(X)`` of a fitted standardise -> PCA -> LDA pipeline, the same operations in the same
+    order as scikit-learn's (``StandardScaler.transform``, ``PCA.transform`` without whitening,
+    ``LinearClassifierMixin.decision_function``, then LDA's softmax, or its logistic for two classes), unchecked.
+
+    Parameters
+    ----------
+    model : Pipeline
+        A fitted :class:`VibrationClassifier` ``model_``.
+    X : (W, F) float64, finite
+
+    Returns
+    -------
+    (W, n_classes) float64
+        Bit for bit what ``model.predict_proba(X)`` returns (a test holds them equal).
+    """
+    scaler, pca, lda = (step for _, step in model.steps)
+    Z = X - scaler.mean_
+    Z /= scaler.scale_
+    P = Z @ pca.components_.T
+    P -= pca.mean_.reshape(1, -1) @ pca.components_.T  # the centring after the projection, as scikit-learn does
+    scores = P @ lda.coef_.T + lda.intercept_
+    if len(lda.classes_) == 2:  # one decision value: the second class's logistic
+        p = special.expit(scores.reshape(-1))
+        return np.stack([1 - p, p], axis=1)
+    scores -= scores.max(axis=1).reshape(-1, 1)
+    np.exp(scores, out=scores)
+    scores /= scores.sum(axis=1).reshape(-1, 1)
+    return scores

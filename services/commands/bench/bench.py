@@ -436,6 +436,59 @@ def kernel_limited_rate(stages: dict[str, dict[str, float]], modalities: tuple[s
     return rate
 
 
+def ratio_ceiling(
+    floor_ms: float, cpu_ms_per_frame: dict[str, float], source_ms: float, modalities: tuple[str, ...]
+) -> dict[str, float]:
+    """How far achieved / kernel-limited can go at run A's CPU a frame, and where that CPU goes.
+
+    The stream cannot outrun its cores: achieved <= cores x 1000 / CPU a frame (every process, the source's too),
+    and kernel-limited = cores x 1000 / ``floor_ms``, so achieved / kernel-limited <= ``floor_ms`` / CPU a frame
+    whatever the transport does. The CPU splits into the chain's kernels (``floor_ms``), the chain's services
+    around them (features, each modality's classifier, fuse and map beyond their kernels: decoding, messages,
+    frame assembly), the services outside the chain (the learner and its head, ros-images, the recorder, the
+    router) and the source.
+
+    Parameters
+    ----------
+    floor_ms : float
+        The kernels of every stage a frame passes (:func:`kernel_limited_rate`), ms.
+    cpu_ms_per_frame : dict
+        Run A's CPU a frame per service, ms.
+    source_ms : float
+        The source's (the replay's) CPU a frame, ms.
+    modalities : tuple of str
+        The classifiers of the chain (their services ``classify_<m>``).
+
+    Returns
+    -------
+    dict
+        ``ceiling`` (the bound on the ratio), ``cpu_ms`` (all of it), ``chain_ms`` (the chain's services),
+        ``around_kernels_ms`` (``chain_ms`` - ``floor_ms``), ``outside_ms`` (the other services), ``source_ms``.
+    """
+    chain = {"features", *(f"classify_{m}" for m in modalities), "fuse", "map"}
+    chain_ms = sum(v for n, v in cpu_ms_per_frame.items() if n in chain)
+    outside_ms = sum(v for n, v in cpu_ms_per_frame.items() if n not in chain)
+    cpu_ms = chain_ms + outside_ms + source_ms
+    return {
+        "ceiling": floor_ms / cpu_ms,
+        "cpu_ms": cpu_ms,
+        "chain_ms": chain_ms,
+        "around_kernels_ms": chain_ms - floor_ms,
+        "outside_ms": outside_ms,
+        "source_ms": source_ms,
+    }
+
+
+def _print_ceiling(c: dict[str, float], floor_ms: float, target: float = 0.45) -> None:
+    print(
+        f"  its ceiling at run A's CPU a frame (achieved <= cores x 1000 / CPU a frame): kernels / CPU a frame = "
+        f"{floor_ms:.1f} / {c['cpu_ms']:.1f} = {c['ceiling']:.2f} ({target} needs <= {floor_ms / target:.0f} ms a "
+        f"frame); the {c['cpu_ms']:.1f} ms: the chain's kernels {floor_ms:.1f}, its services around them "
+        f"{c['around_kernels_ms']:.1f}, the services outside the chain {c['outside_ms']:.1f}, the source "
+        f"{c['source_ms']:.1f}"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Time, print, write."""
     models = load_models(args.models or args.recording.with_suffix(".models"))
@@ -489,6 +542,11 @@ def run(args: argparse.Namespace) -> int:
             f"  achieved / kernel-limited rate: {result['e2e_fps']:.2f} / {limit_fps:.1f} = "
             f"{result['e2e_over_kernel_limit']:.2f}"
         )
+        floor = len(os.sched_getaffinity(0)) * 1000 / limit_fps
+        a = result["e2e_run_a"]
+        ceiling = ratio_ceiling(floor, a["cpu_ms_per_frame"], a["source_cpu_ms_per_frame"], models.modalities_)
+        _print_ceiling(ceiling, floor)
+        result["e2e_ratio_ceiling"] = ceiling
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1))

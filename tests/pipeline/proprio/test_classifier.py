@@ -58,6 +58,27 @@ def test_classifier_refuses_one_class_and_gives_posteriors():
     np.testing.assert_allclose(p.sum(axis=1), 1.0)
 
 
+@pytest.mark.parametrize("classes", [3, 2])
+def test_posteriors_are_scikit_learns_pipeline_bit_for_bit(classes):
+    """The unchecked arithmetic gives what scikit-learn's pipeline gives, to the bit (softmax for three classes,
+    the logistic for two), on a drive's windows and on windows far outside it; an input scikit-learn refuses is
+    still refused by it."""
+    drive = synthetic_drive(200, names=BEACH.names, seed=4)
+    X, y = window_features(drive.vibration, drive.sinkage), window_labels(drive.classes)
+    if classes == 2:
+        y = np.where(y == 2, 1, y)
+    clf = VibrationClassifier().fit(X, y)
+    far = np.random.default_rng(5).standard_normal((17, X.shape[1])) * 50
+    for batch in (X, X[:1], far):
+        got = clf.predict_proba(batch)
+        assert got.shape == (len(batch), classes)
+        assert np.array_equal(got, clf.model_.predict_proba(batch))
+    with pytest.raises(ValueError, match="NaN"):
+        clf.predict_proba(np.where(np.arange(X.shape[1]) == 3, np.nan, X[:2]))
+    with pytest.raises(ValueError, match="features"):
+        clf.predict_proba(X[:2, :-1])
+
+
 @pytest.mark.parametrize("names", [("rock", "sand", "mixed"), ("soil", "bedrock", "sand")])
 def test_the_wheels_tell_the_mars_bundles_classes_apart(names):
     """The ``mars`` and ``navcam`` bundles' classes have wheel responses too (the near-to-far learner runs with

@@ -18,7 +18,7 @@ from pipeline.classes import FUSION_METHODS
 from pipeline.classify.mog_fast import MixtureEvaluator
 from pipeline.features.frame import extract_features
 from services.cli import main
-from services.commands.bench.bench import BEACH
+from services.commands.bench.bench import BEACH, ratio_ceiling
 from services.io.bundles import load_models
 from services.io.frames import read_stereo_frames
 
@@ -90,3 +90,31 @@ def test_map_scaling_reports_cost_and_bounded_memory():
     assert set(grow) == {100, 400}
     assert all(g["ms"] > 0 for g in grow.values())
     assert grow[100]["mb"] == grow[400]["mb"] > 0  # the rover-centred window: memory does not grow with frames
+
+
+def test_the_ratio_ceiling_splits_run_a_cpu_and_bounds_the_ratio():
+    # run A's figures of `terrain bench --e2e` (2026-12-25): the chain's services, those outside it, the source
+    cpu = {
+        "features": 17.2,
+        "classify_color": 6.3,
+        "classify_texture": 8.2,
+        "classify_range": 1.2,
+        "fuse": 3.7,
+        "map": 1.7,
+        "learn": 6.7,
+        "classify_learned": 1.8,
+        "ros_images": 7.2,
+        "record": 5.7,
+        "router": 2.4,
+    }
+    c = ratio_ceiling(20.3, cpu, 2.9, ("color", "texture", "range"))
+    assert c["chain_ms"] == pytest.approx(38.3)
+    assert c["outside_ms"] == pytest.approx(23.8)
+    assert c["cpu_ms"] == pytest.approx(sum(cpu.values()) + 2.9)
+    assert c["around_kernels_ms"] == pytest.approx(38.3 - 20.3)
+    assert c["ceiling"] == pytest.approx(20.3 / 65.0)
+    # the bound itself: at full use of both cores the stream reaches 2000 / 65 frames/s, the kernels 2000 / 20.3
+    assert (2000 / c["cpu_ms"]) / (2000 / 20.3) == pytest.approx(c["ceiling"])
+    # the learned head is no modality of the chain; a block classifier of the chain is
+    assert ratio_ceiling(20.3, {"classify_learned": 1.0}, 0.0, ("color",))["outside_ms"] == 1.0
+    assert ratio_ceiling(20.3, {"classify_block": 1.0}, 0.0, ("block",))["chain_ms"] == 1.0
