@@ -18,11 +18,22 @@ References
 
 from __future__ import annotations
 
+import functools
 import struct
+from collections.abc import Sequence
+
+import numpy as np
 
 from schemas.errors import DecodeError
 
-__all__ = ["IMU_TYPE", "WHEEL_STATE_TYPE", "imu_linear_acceleration", "wheel_state_values"]
+__all__ = [
+    "IMU_TYPE",
+    "WHEEL_STATE_TYPE",
+    "imu_linear_acceleration",
+    "imu_linear_accelerations",
+    "wheel_state_values",
+    "wheel_states_values",
+]
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 WHEEL_STATE_TYPE = "rover_msgs/msg/WheelState"
@@ -47,6 +58,84 @@ def _header(
         raise DecodeError(f"not CDR ({len(data)} bytes)", schema=schema, topic=topic)
     sec, nanosec, length = structs[0].unpack_from(data, 4)
     return structs, sec * 1_000_000_000 + nanosec, length
+
+
+_LITTLE_ENDIAN = 0x0100  # the encapsulation bytes 00 01 read as a little-endian uint16
+
+
+def _uniform_batch(datas: Sequence[bytes], body_format: str, body_offset: int) -> np.ndarray | None:
+    """The records of little-endian CDR messages of one length whose frame_ids are of one length, read in one pass
+    (a structured view: the encapsulation, ``sec``, ``nanosec``, the frame_id's length and ``body`` of
+    ``body_format`` at ``body_offset`` bytes), or None when they are not such a batch. Only the first message's
+    frame_id length is read here: the caller checks it against the type's size, and the view checks the others."""
+    size = len(datas[0])
+    if size < 16 or any(len(d) != size for d in datas):
+        return None
+    records = np.frombuffer(b"".join(datas), dtype=_record_dtype(size, body_format, body_offset))
+    if (records["enc"] != _LITTLE_ENDIAN).any() or (records["length"] != records["length"][0]).any():
+        return None
+    return records
+
+
+@functools.lru_cache(maxsize=64)
+def _record_dtype(size: int, body_format: str, body_offset: int) -> np.dtype:
+    """A message's header fields and ``body`` as one structured record of ``size`` bytes (made once per layout)."""
+    return np.dtype(
+        {
+            "names": ["enc", "sec", "nanosec", "length", "body"],
+            "formats": ["<u2", "<i4", "<u4", "<u4", body_format],
+            "offsets": [0, 4, 8, 12, body_offset],
+            "itemsize": size,
+        }
+    )
+
+
+def _stamps_ns(records: np.ndarray) -> np.ndarray:
+    return records["sec"].astype(np.int64) * 1_000_000_000 + records["nanosec"]
+
+
+def _first_frame_id_length(datas: Sequence[bytes]) -> int | None:
+    data = datas[0]
+    if len(data) < 16 or data[:2] != b"\x00\x01":
+        return None
+    return _STRUCTS[b"\x00\x01"][0].unpack_from(data, 4)[2]
+
+
+def imu_linear_accelerations(datas: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`imu_linear_acceleration` of many ``sensor_msgs/Imu`` at once: (n,) int64 stamps ns and (n, 3)
+    float64 accelerations (m/s²), the same values. A wheel's driver sends every message alike (one frame_id, little
+    endian), so a batch is one structured view of the joined bytes (~0.3 us a message against ~2 for each alone).
+
+    Returns None when the messages are not alike (lengths, frame_id lengths or byte orders differ), or not Imus:
+    read each with :func:`imu_linear_acceleration` then, which says what is wrong with which.
+    """
+    length = _first_frame_id_length(datas) if datas else None
+    if not length:
+        return None
+    doubles = 4 + ((12 + length + 7) & ~7)
+    if len(datas[0]) < doubles + _SIZE_AFTER:
+        return None
+    records = _uniform_batch(datas, "(3,)<f8", doubles + 8 * _DOUBLES_BEFORE)
+    if records is None:
+        return None
+    return _stamps_ns(records), records["body"].astype(np.float64)
+
+
+def wheel_states_values(datas: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """:func:`wheel_state_values` of many ``rover_msgs/WheelState`` at once: (n,) int64 stamps ns, (n,) sinkage m
+    and (n,) speed m/s (float32s widened), the same values; None when they are not alike (as
+    :func:`imu_linear_accelerations`)."""
+    length = _first_frame_id_length(datas) if datas else None
+    if not length:
+        return None
+    floats = 4 + ((12 + length + 3) & ~3)
+    if len(datas[0]) < floats + 8:
+        return None
+    records = _uniform_batch(datas, "(2,)<f4", floats)
+    if records is None:
+        return None
+    values = records["body"].astype(np.float64)
+    return _stamps_ns(records), values[:, 0], values[:, 1]
 
 
 def imu_linear_acceleration(

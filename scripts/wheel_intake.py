@@ -22,8 +22,11 @@ Options (``--options``; default all):
 - ``wildcard-fifo-noop`` / ``wildcard-default-noop``: one subscriber on ``<ns>/wheels/**``, a ``FifoChannel`` / the
   default handler, drained the same way; ``wildcard-fifo-read``: reading key, attachment and payload too;
   ``wildcard-fifo-full``: what ``callback-today`` does per message, drained from the loop.
-- ``bus``: the current ``Bus`` sample intake (``Bus.subscribe_samples`` + ``Bus.pull_samples`` when there is one)
-  into the learner's ``take_sample`` readers.
+- ``bus``: the ``Bus`` sample intake (``Bus.subscribe_samples`` + ``Bus.pull_samples``) into the learner's byte
+  readers one message at a time (``take_each``).
+- ``bus-learner``: the same intake into the learn service's own ``take_samples`` (a pull read in one pass) and its
+  windows; ``bus-learner-each``: into its ``take_sample``, one message at a time (as before a pull was read at
+  once), and its windows.
 
 Also prints the cost of reading one message's values in this process (the learner's byte readers against rosbags'
 decoder, the attachment).
@@ -35,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import queue
 import statistics
 import struct
 import subprocess
@@ -56,7 +58,7 @@ from schemas import codec  # noqa: E402
 from schemas import topics as T  # noqa: E402
 from schemas.imu import imu_linear_acceleration, wheel_state_values  # noqa: E402
 from services.runtime.bus import SAMPLE_CAPACITY, Bus, BusOptions, attachment  # noqa: E402
-from services.runtime.node import Envelope, wrong_type  # noqa: E402
+from services.runtime.node import Envelope, take_each, wrong_type  # noqa: E402
 from services.runtime.router import free_endpoint, open_router  # noqa: E402
 
 BEACH = REPO / "recordings" / "beach.mcap"
@@ -75,6 +77,8 @@ OPTIONS = (
     "wildcard-fifo-read",
     "wildcard-fifo-full",
     "bus",
+    "bus-learner",
+    "bus-learner-each",
 )
 POLL_S = 0.01
 CAPACITY = SAMPLE_CAPACITY  # never full here: drained every 10 ms
@@ -111,6 +115,16 @@ class _Taker:
             stamp, sinkage, speed = wheel_state_values(data, topic=topic)
             self.samples.append((source, topic, stamp, sinkage, speed))
         return False
+
+
+def _learner():
+    """The learn service's node, as the demo builds it (its ``take_samples`` and windows)."""
+    from services.io.bundles import read_bundle_info
+    from services.nodes.stages import build_node
+    from services.runtime.config import PipelineConfig
+
+    config = PipelineConfig()
+    return build_node("learn", config, read_bundle_info(config.models))
 
 
 def _today(taker: _Taker, ns: str):
@@ -173,29 +187,35 @@ def receive(option: str, connect: str, count: int, idle_s: float) -> dict:
         channels = [session.declare_subscriber(wildcard, handler)]
         drain = {"noop": noop, "read": read, "full": full}[option.rsplit("-", 1)[1]]
     elif option == "bus":
-        pull = getattr(bus, "pull_samples", None)
-        if pull is None:  # before the third slice: delivered in zenoh's thread, wakes through a queue
-            bus.subscribe_samples(WHEEL_TOPICS, taker.take, queue.Queue())
-        else:
-            bus.subscribe_samples(WHEEL_TOPICS, taker.take)
-        if pull is not None:
+        bus.subscribe_samples(WHEEL_TOPICS, take_each(taker.take))
 
-            def drain_bus() -> None:
-                pull()  # into taker.take
-                got[0] = len(taker.samples)
+        def drain_bus() -> None:
+            bus.pull_samples()  # into taker.take, one message at a time
+            got[0] = len(taker.samples)
 
-            drain = drain_bus
-        else:
-            channels = None  # counted from the taker
+        drain = drain_bus
+    elif option in ("bus-learner", "bus-learner-each"):
+        learner = _learner()
+        each = option == "bus-learner-each"
+        take_pull = take_each(learner.take_sample) if each else learner.take_samples
+
+        def take(topic: str, datas: list[bytes], sources: list[int]) -> tuple[bool, list[int]]:
+            got[0] += len(datas)
+            return take_pull(topic, datas, sources)
+
+        bus.subscribe_samples(WHEEL_TOPICS, take)
+
+        def drain_learner() -> None:
+            bus.pull_samples()  # a channel's pull at a time, read in one pass
+            learner._absorb()  # into the wheels' windows, as the learner's loop does before each frame
+
+        drain = drain_learner
     else:
         raise SystemExit(f"unknown option {option}")
 
     def poll() -> None:
-        if option == "bus":
-            if drain is not None:
-                drain()
-            else:
-                got[0] = len(taker.samples)
+        if option.startswith("bus"):
+            drain()
             return
         for ch in channels:
             while (s := ch.try_recv()) is not None:

@@ -102,6 +102,37 @@ class WheelWindows:
         self.latest_ns = int(stamp_ns)
         return True
 
+    def add_samples(self, stamps_ns: np.ndarray, vertical: np.ndarray) -> int:
+        """:meth:`add_sample` of each of (n,) stamps and (n,) values in turn; returns how many were kept. A batch
+        that is all finite, rising and newer than the last sample (a wheel's driver's messages) is appended in one
+        step; any other goes sample by sample, so what is kept is always what the samples one at a time keep."""
+        n = len(stamps_ns)
+        if n and self._appends_as_is(stamps_ns, self.latest_ns) and np.isfinite(vertical).all():
+            if self.next_start_ns is None:
+                self.next_start_ns = int(stamps_ns[0])
+            self._stamps += stamps_ns.tolist()
+            self._values += vertical.tolist()
+            self.latest_ns = self._stamps[-1]
+            return n
+        return sum(self.add_sample(int(t), float(v)) for t, v in zip(stamps_ns, vertical, strict=True))
+
+    def add_states(self, stamps_ns: np.ndarray, sinkage: np.ndarray, speed: np.ndarray) -> int:
+        """:meth:`add_state` of each of (n,) stamps, sinkages and speeds in turn, as :meth:`add_samples`."""
+        n = len(stamps_ns)
+        if n and self._appends_as_is(stamps_ns, self._latest_state_ns) and np.isfinite(sinkage).all():
+            if np.isfinite(speed).all():
+                self._states += zip(stamps_ns.tolist(), sinkage.tolist(), speed.tolist(), strict=True)
+                self._latest_state_ns = self._states[-1][0]
+                return n
+        return sum(
+            self.add_state(int(t), float(k), float(v)) for t, k, v in zip(stamps_ns, sinkage, speed, strict=True)
+        )
+
+    @staticmethod
+    def _appends_as_is(stamps_ns: np.ndarray, latest_ns: int | None) -> bool:
+        """Whether stamps rise throughout and start after ``latest_ns``: no sample of them is a copy or a jump."""
+        return (latest_ns is None or int(stamps_ns[0]) > latest_ns) and bool((np.diff(stamps_ns) > 0).all())
+
     def add_state(self, stamp_ns: int, sinkage: float, speed: float) -> bool:
         """One state (sinkage m, speed m/s); False (dropped) when not finite or not newer than the last (as
         :meth:`add_sample`: one more than :data:`TIME_JUMP_NS` older starts the states over)."""

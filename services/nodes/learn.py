@@ -41,7 +41,7 @@ from pipeline.proprio.online import NearToFarLearner
 from pipeline.proprio.windows import VibrationWindow, WheelWindows
 from schemas import topics as T
 from schemas.errors import DecodeError
-from schemas.imu import imu_linear_acceleration, wheel_state_values
+from schemas.imu import imu_linear_acceleration, imu_linear_accelerations, wheel_state_values, wheel_states_values
 from services.io.messages import (
     ModelVersionData,
     classes_from_msg,
@@ -92,6 +92,15 @@ class _Sample(NamedTuple):
     value: float  # vertical acceleration (gravity removed) of an IMU, or a state's sinkage
     speed: float | None  # a state's speed; None for an IMU sample
     counted: bool  # counted as an input by the loop already (it came as an envelope)
+
+
+def _samples_of(
+    source: int, wheel: str, stamps_ns: np.ndarray, values: np.ndarray, speeds: np.ndarray | None
+) -> list[_Sample]:
+    """A batch of :meth:`LearnNode.take_samples` as its samples, one by one (to be held for their session)."""
+    each_speed = [None] * len(values) if speeds is None else speeds.tolist()
+    rows = zip(stamps_ns.tolist(), values.tolist(), each_speed, strict=True)
+    return [_Sample(source, wheel, t, v, u, True) for t, v, u in rows]
 
 
 @dataclass
@@ -180,6 +189,26 @@ class LearnNode(Node):
         frame waits for."""
         return self._queue_sample(topic, data, source, counted=False)
 
+    def waits_on_samples(self) -> bool:
+        """Whether a frame waits for the wheels (the bus pulls their channels often only then)."""
+        return bool(self.waiting)
+
+    def take_samples(self, topic: str, datas: list[bytes], sources: list[int]) -> tuple[bool, list[int]]:
+        """A pull's messages of one wheel topic, read in one pass when they are alike (one session, one layout: a
+        wheel driver's) and queued as one batch, else each by :meth:`take_sample`."""
+        batch = None
+        if sources.count(sources[0]) == len(sources):
+            if (wheel := self.imu_topics.get(topic)) is not None:
+                if (read := imu_linear_accelerations(datas)) is not None:
+                    batch = (sources[0], wheel, read[0], read[1][:, 2] - GRAVITY, None, False)
+            elif (read := wheel_states_values(datas)) is not None:
+                batch = (sources[0], self.state_topics[topic], *read, False)
+        if batch is None:
+            return super().take_samples(topic, datas, sources)
+        self._samples.append(batch)
+        wanted = self._wanted_ns
+        return wanted is not None and int(batch[2][-1]) >= wanted, []
+
     def _queue_sample(self, topic: str, data: bytes, source: int, *, counted: bool) -> bool:
         if (wheel := self.imu_topics.get(topic)) is not None:
             stamp_ns, _, _, vertical = imu_linear_acceleration(data, topic=topic)
@@ -200,14 +229,24 @@ class LearnNode(Node):
         self._held = [h for h in self._held if h.source != current]
         samples, wheels, received = self._samples, self.wheels, 0
         while samples:
-            source, wheel, stamp_ns, value, speed, counted = samples.popleft()  # a _Sample's fields
-            if not counted:  # came from take_sample: an input the loop never saw
-                received += 1
+            source, wheel, stamp_ns, value, speed, counted = samples.popleft()  # a _Sample's fields, or a batch's
+            batch = type(stamp_ns) is np.ndarray  # take_samples's: (n,) stamps, values (and speeds)
+            if not counted:  # came from take_sample(s): inputs the loop never saw
+                received += len(stamp_ns) if batch else 1
             if source and current and source != current:
                 if self._held and self._held[0].source != source:
                     self._held = []  # one session ahead is held at most
-                if len(self._held) < MAX_HELD_SAMPLES:
-                    self._held.append(_Sample(source, wheel, stamp_ns, value, speed, True))
+                come = (
+                    _samples_of(source, wheel, stamp_ns, value, speed)
+                    if batch
+                    else [_Sample(source, wheel, stamp_ns, value, speed, True)]
+                )
+                self._held += come[: max(MAX_HELD_SAMPLES - len(self._held), 0)]
+            elif batch:
+                if speed is None:
+                    wheels[wheel].add_samples(stamp_ns, value)
+                else:
+                    wheels[wheel].add_states(stamp_ns, value, speed)
             elif speed is None:
                 wheels[wheel].add_sample(stamp_ns, value)
             else:

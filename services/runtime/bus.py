@@ -24,9 +24,8 @@ import zenoh
 
 from schemas import codec
 from schemas import topics as T
-from schemas.errors import SchemaError
 from services.runtime.live_inbox import LiveInbox
-from services.runtime.node import Envelope, Node, run, starting_envelope
+from services.runtime.node import Envelope, Node, TakeSamples, run, starting_envelope
 from services.runtime.process import configure_process, freeze_startup_objects
 from services.runtime.ros2 import Ros2Mirror
 from services.runtime.sessions import SessionGate
@@ -42,8 +41,11 @@ SAMPLE_CAPACITY = 4096
 IMU replayed at 15 frames/s (1,500 messages a second) while the loop is busy (it pulls every 10 ms otherwise), ~1.6
 MB of IMUs at the most."""
 POLL_S = 0.01
-"""Seconds between two pulls of the sampled topics' channels while no other input comes (a frame that waits for
-the wheels goes at most this late after they pass it)."""
+"""Seconds between two pulls of the sampled topics' channels while no other input comes and the node waits on them
+(:meth:`~services.runtime.node.Node.waits_on_samples`: a frame that waits for the wheels goes at most this late after
+they pass it); while it waits on nothing, every :data:`IDLE_S`. Each timed wait costs its wakeup: on this two-core
+virtual machine ~130 us of CPU for a ``queue.get`` that times out (65 for a bare ``time.sleep``), so a learner
+polling every 10 ms spent 13-15 ms CPU a second idle, the other services 1-2."""
 DIAGNOSTICS_PERIOD_S = 1.0
 IDLE_S = 0.2
 """Seconds without input after which a served node gets an idle turn (frames waiting for what never comes end)."""
@@ -177,7 +179,7 @@ class _Channel:
     topic: str
     types: frozenset[bytes] | None
     sub: zenoh.Subscriber
-    take: Callable[[str, bytes, int], bool]
+    take: TakeSamples
     admit: Callable[[Envelope], bool] | None
     capacity: int
 
@@ -295,18 +297,20 @@ class Bus:
     def subscribe_samples(
         self,
         topics: Sequence[str],
-        take: Callable[[str, bytes, int], bool],
+        take: TakeSamples,
         *,
         admit: Callable[[Envelope], bool] | None = None,
         capacity: int = SAMPLE_CAPACITY,
     ) -> None:
         """Keep each message of ``topics`` in a zenoh FIFO channel (one per key, ``capacity`` messages) until
-        :meth:`pull_samples` hands it to ``take(topic, bytes, source)`` (a node's
-        :meth:`~services.runtime.node.Node.take_sample`) in the caller's thread, a batch at a time: zenoh's thread
-        runs no Python for them (a callable subscriber takes the GIL per message: ~9 us a message against ~2 to
-        drain a channel, ``scripts/wheel_intake.py``). Nothing is lost: a full channel blocks zenoh's receiving
-        thread until it is pulled (the router then holds what comes, and the publishers block: RELIABLE, BLOCK).
-        Channels are pulled in the order of ``topics``, each in arrival order."""
+        :meth:`pull_samples` hands them to ``take(topic, payloads, sources)`` (a node's
+        :meth:`~services.runtime.node.Node.take_samples`; :func:`~services.runtime.node.take_each` of a taker of
+        one) in the caller's thread, a channel's pull at a time: zenoh's thread runs no Python for them (a callable
+        subscriber takes the GIL per message: ~9 us a message against ~2 to drain a channel,
+        ``scripts/wheel_intake.py``), and a taker reads a pull's messages in one pass. Nothing is lost: a full
+        channel blocks zenoh's receiving thread until it is pulled (the router then holds what comes, and the
+        publishers block: RELIABLE, BLOCK). Channels are pulled in the order of ``topics``, each in arrival
+        order."""
         ns, remap = self.options.namespace, self.options.remap
         for topic in topics:
             accepted = T.ACCEPTED_TYPES.get(topic)
@@ -318,18 +322,22 @@ class Bus:
 
     def pull_samples(self) -> tuple[list[Envelope], bool]:
         """Hand what the channels of :meth:`subscribe_samples` hold to their ``take`` (at most a channel's capacity
-        each, so a pull ends however fast they fill). Returns the messages ``take`` could not read, as envelopes (to
-        be counted bad in order by the node's loop: bytes ``take`` raises on, a type the topic does not carry), and
-        whether a ``take`` asked for a turn (True: a frame it waits for can go). ``admit`` (a pinned stage's check,
-        whose verdict depends on the source session alone) sees the first message of a pull from each session and
-        every one it refuses (counted there, let go)."""
+        each, so a pull ends however fast they fill). Returns the messages that could not be read, as envelopes in
+        the order they came (to be counted bad in order by the node's loop: bytes ``take`` could not read, a type
+        the topic does not carry), and whether a ``take`` asked for a turn (True: a frame it waits for can go).
+        ``admit`` (a pinned stage's check, whose verdict depends on the source session alone) sees the first message
+        of a pull from each session and every one it refuses (counted there, let go)."""
         bad: list[Envelope] = []
         wake = False
         ns, remap = self.options.namespace, self.options.remap
         for ch in self._channels:
-            recv, take, topic, types, admit = ch.sub.try_recv, ch.take, ch.topic, ch.types, ch.admit
+            recv, topic, types, admit = ch.sub.try_recv, ch.topic, ch.types, ch.admit
             admitted = None  # the source admit let through last: a pinned gate's verdict depends on the source only
-            for _ in range(ch.capacity):
+            datas: list[bytes] = []
+            sources: list[int] = []
+            taken: list[tuple[int, zenoh.Sample]] = []  # (arrival index, sample) of each payload handed on
+            refused: list[tuple[int, zenoh.Sample]] = []  # of the wrong type
+            for i in range(ch.capacity):
                 sample = recv()
                 if sample is None:
                     break
@@ -344,12 +352,18 @@ class Bus:
                         continue
                     admitted = source
                 if types is not None and att[_ATTACHMENT.size :] not in types:
-                    bad.append(envelope_from_sample(sample, ns, remap))
+                    refused.append((i, sample))
                     continue
-                try:
-                    wake = take(topic, sample.payload.to_bytes(), source) or wake
-                except (SchemaError, ValueError):  # counted bad by the loop, in order
-                    bad.append(envelope_from_sample(sample, ns, remap))
+                datas.append(sample.payload.to_bytes())
+                sources.append(source)
+                taken.append((i, sample))
+            unread: list[int] = []
+            if datas:
+                woke, unread = ch.take(topic, datas, sources)
+                wake = woke or wake
+            if refused or unread:  # counted bad in the order they came
+                failed = sorted([*refused, *(taken[k] for k in unread)], key=lambda pair: pair[0])
+                bad += [envelope_from_sample(sample, ns, remap) for _, sample in failed]
         return bad, wake
 
     def unsubscribe(self) -> None:
@@ -435,14 +449,15 @@ def _drain(
     stop: threading.Event,
     idle_timeout: float | None,
     pull: Callable[[], tuple[list[Envelope], bool]] | None = None,
+    waits_on_samples: Callable[[], bool] = lambda: True,
 ) -> Iterator[Envelope | None]:
     """What arrives, and None after each 0.2 s without input (the node's :meth:`~Node.idle` turn). With sampled
-    topics (``pull``: :meth:`Bus.pull_samples`), their channels are pulled before each input is handed on and every
-    :data:`POLL_S` while none comes; what they could not read is handed on (to be counted bad), and a pull that
-    asks for a turn yields None at once."""
+    topics (``pull``: :meth:`Bus.pull_samples`), their channels are pulled before each input is handed on, and
+    while none comes every :data:`POLL_S` when ``waits_on_samples()`` (else every :data:`IDLE_S`); what they could
+    not read is handed on (to be counted bad), and a pull that asks for a turn yields None at once."""
     last = last_turn = time.monotonic()
-    wait = IDLE_S if pull is None else POLL_S
     while not stop.is_set():
+        wait = POLL_S if pull is not None and waits_on_samples() else IDLE_S
         try:
             env = inbox.get(timeout=wait)
         except queue.Empty:
@@ -514,7 +529,7 @@ def _start(node: Node, bus: Bus, options: BusOptions, *, queue_size: int, drop_o
     # pulled in the order of the node's inputs (the learner's IMUs before the states: a state that came before the
     # last IMU taken is taken in the same pull)
     bus.subscribe_samples(
-        tuple(t for t in node.inputs if t in node.sampled_topics), node.take_sample, admit=_prefilter(node)
+        tuple(t for t in node.inputs if t in node.sampled_topics), node.take_samples, admit=_prefilter(node)
     )
     freeze_startup_objects()
     signal_ready()
@@ -546,7 +561,8 @@ def _serve(
     beat.start()
     try:
         pull = bus.pull_samples if node.sampled_topics else None
-        run(node, _drain(inbox, stop, idle_timeout, pull), bus.publish, max_messages=max_messages)
+        inputs = _drain(inbox, stop, idle_timeout, pull, node.waits_on_samples)
+        run(node, inputs, bus.publish, max_messages=max_messages)
         if node.drains_on_stop:
             _drain_queued(node, bus, inbox)
     finally:

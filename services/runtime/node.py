@@ -239,6 +239,27 @@ class FrameGather:
         return frame
 
 
+TakeSamples = Callable[[str, list[bytes], list[int]], tuple[bool, list[int]]]
+"""A taker of sampled messages (:meth:`Node.take_samples`): ``take(topic, payloads, sources)`` -> (whether the
+loop should take a turn now, the indices of the payloads it could not read)."""
+
+
+def take_each(take: Callable[[str, bytes, int], bool]) -> TakeSamples:
+    """A :data:`TakeSamples` of a taker of one message (:meth:`Node.take_sample`): each in turn, those it raises
+    ``SchemaError`` or ``ValueError`` on not read."""
+
+    def take_samples(topic: str, datas: list[bytes], sources: list[int]) -> tuple[bool, list[int]]:
+        wake, unread = False, []
+        for i, (data, source) in enumerate(zip(datas, sources, strict=True)):
+            try:
+                wake = take(topic, data, source) or wake
+            except (SchemaError, ValueError):
+                unread.append(i)
+        return wake, unread
+
+    return take_samples
+
+
 class Node:
     """Base of every service: subclasses set ``name`` and ``inputs`` and implement :meth:`handle`."""
 
@@ -281,6 +302,19 @@ class Node:
         hands the message to the loop as an envelope, to be counted bad in order). Returns whether the loop should
         take an idle turn now (a frame it waits for can go)."""
         raise NotImplementedError
+
+    def waits_on_samples(self) -> bool:
+        """Whether an input waits for messages of :attr:`sampled_topics` now (a frame for the wheels to pass its
+        stamp): behind zenoh their channels are then pulled every ``POLL_S``, else only before each input and on
+        the idle turns (every wakeup of a thread costs tens of microseconds of CPU on a virtual machine). True by
+        default."""
+        return True
+
+    def take_samples(self, topic: str, datas: list[bytes], sources: list[int]) -> tuple[bool, list[int]]:
+        """:meth:`take_sample` of many messages of one topic (what a pull of its channel gave, in order): whether
+        the loop should take a turn now, and the indices of those it could not read. Each in turn by default; a
+        node whose messages come at hundreds a frame reads them in one pass."""
+        return take_each(self.take_sample)(topic, datas, sources)
 
     def idle(self) -> Iterable[Envelope]:
         """A turn while no input comes (behind zenoh, every 0.2 s idle); what to publish. Nothing by default."""

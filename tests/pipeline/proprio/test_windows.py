@@ -88,3 +88,52 @@ def test_time_going_back_more_than_the_jump_starts_the_windows_over_as_a_second_
     _feed(w, vibration, sinkage, speed)  # the rest of the pass (its first 3 s dropped as copies)
     assert w.jumps == 1
     assert _same_windows(again + w.windows(until_ns=25_000 * MS), first)
+
+
+def _fed(batches, *, one_by_one: bool) -> tuple[WheelWindows, list, list[int]]:
+    """A wheel fed ``batches`` of (stamps, values, sinkage, speed): each batch at once, or sample by sample; its
+    windows after each batch and how many of each batch it kept."""
+    w, windows, kept = WheelWindows(), [], []
+    for stamps, values, sinkage, speed in batches:
+        if one_by_one:
+            kept.append(sum(w.add_sample(int(t), float(v)) for t, v in zip(stamps, values, strict=True)))
+            for t, k, v in zip(stamps[::8], sinkage, speed, strict=True):
+                w.add_state(int(t), float(k), float(v))
+        else:
+            kept.append(w.add_samples(stamps, values))
+            w.add_states(stamps[::8], sinkage, speed)
+        windows.append(w.windows(int(stamps.max()) + 1))
+    return w, windows, kept
+
+
+def test_a_batch_keeps_what_its_samples_one_by_one_keep():
+    """Rising batches (a driver's), one with a re-sent copy in it, one with a NaN, one that jumps back in time
+    and a stale one: the same samples kept, the same windows, the same states and jumps as one sample at a time."""
+    rng = np.random.default_rng(3)
+    period = 10_000_000
+
+    def batch(start_ns, n):
+        stamps = start_ns + period * np.arange(n, dtype=np.int64)
+        m = len(stamps[::8])
+        return stamps, rng.normal(size=n), rng.uniform(0, 0.05, m), rng.uniform(0.05, 0.2, m)
+
+    t0 = 2500 * period  # 25 s in
+    batches = [batch(t0, 120), batch(t0 + 120 * period, 150)]
+    copy = batch(t0 + 270 * period, 60)
+    copy[0][30:] -= 5 * period  # the last 30 overlap the first: re-sent copies among them
+    nan = batch(t0 + 400 * period, 80)
+    nan[1][17] = np.nan
+    jump = batch(10 * period, 200)  # 29 s back: the next pass
+    batches += [copy, nan, jump, batch(5 * period, 40), batch(210 * period, 100)]
+    a, windows_a, kept_a = _fed(batches, one_by_one=False)
+    b, windows_b, kept_b = _fed(batches, one_by_one=True)
+    assert kept_a == kept_b and kept_a[:2] == [120, 150] and kept_a[2] < 60 and kept_a[3] == 79
+    assert (a.jumps, a.jumped_from_ns, a.latest_ns, a.gaps) == (b.jumps, b.jumped_from_ns, b.latest_ns, b.gaps)
+    assert a.jumps >= 1 and a._states == b._states and a._stamps == b._stamps and a._values == b._values
+    for got, want in zip(windows_a, windows_b, strict=True):
+        assert len(got) == len(want)
+        for x, y in zip(got, want, strict=True):
+            assert (x.start_ns, x.end_ns, x.centre_ns) == (y.start_ns, y.end_ns, y.centre_ns)
+            assert np.array_equal(x.vibration, y.vibration)
+            assert (x.sinkage, x.speed) == (y.sinkage, y.speed) or np.isnan([x.sinkage, y.sinkage]).all()
+    assert sum(map(len, windows_a)) >= 8  # windows of both passes compared

@@ -163,23 +163,45 @@ def test_the_wheels_100_hz_stamps_do_not_move_the_learners_data_clock(stream):
     assert learn.clock.now_ns == max(e.parsed(features_from_msg).stamp_ns for e in features)
 
 
-def test_the_wheels_taken_straight_from_the_bus_make_the_same_models_and_wait_for_their_session(stream):
-    """Behind zenoh the wheels come to ``take_sample`` as bytes, not through the loop (``Node.sampled_topics``):
-    the models are the loop's, every wheel message is counted in; a new run's wheels that come before its first
-    frame (another source session) wait for it rather than going into the old run's windows."""
+def _pulls(learn, wheels, source):
+    """``take_samples`` of what the bus's channels would hold between two inputs: each wheel topic's messages in one
+    call, in the node's order of its inputs (``Bus.pull_samples``); True when one asked for a turn."""
+    wake = False
+    for topic in (t for t in learn.inputs if t in learn.sampled_topics):
+        datas = [e.encode() for e in wheels if e.topic == topic]
+        if datas:
+            woke, unread = learn.take_samples(topic, datas, [source] * len(datas))
+            assert unread == []
+            wake = woke or wake
+    return wake
+
+
+@pytest.mark.parametrize("pulled", [False, True], ids=["one by one", "a pull at a time"])
+def test_the_wheels_taken_straight_from_the_bus_make_the_same_models_and_wait_for_their_session(stream, pulled):
+    """Behind zenoh the wheels come to ``take_sample`` as bytes, not through the loop (``Node.sampled_topics``), a
+    channel's pull at a time (``take_samples``, read in one pass): the models are the loop's, every wheel message is
+    counted in; a new run's wheels that come before its first frame (another source session) wait for it rather
+    than going into the old run's windows."""
     config, info, envelopes = stream
     in_loop, _ = _models(config, info, envelopes)
 
     def sampled(learn, source):
-        outputs = []
+        outputs, pending = [], []
         for e in (e for e in envelopes if e.topic in learn.inputs):
             if e.topic in learn.sampled_topics:
-                if learn.take_sample(e.topic, e.encode(), source):
+                if pulled:
+                    pending.append(e)
+                elif learn.take_sample(e.topic, e.encode(), source):
                     outputs += list(learn.idle())
             else:
+                if pending and _pulls(learn, pending, source):
+                    outputs += list(learn.idle())
+                pending = []
                 e = replace(e, source=source)
                 if learn.admit(e):
                     outputs += list(learn.handle(e))
+        if pending and _pulls(learn, pending, source):
+            outputs += list(learn.idle())
         return [o.parsed(model_version_from_msg) for o in outputs], learn
 
     learn = build_node("learn", config, info)
@@ -194,7 +216,8 @@ def test_the_wheels_taken_straight_from_the_bus_make_the_same_models_and_wait_fo
     assert all(_same(a, b) for a, b in zip(in_loop, second, strict=True))
 
 
-def test_a_new_runs_wheels_that_come_while_the_old_runs_frame_waits_are_held_for_it(stream):
+@pytest.mark.parametrize("pulled", [False, True], ids=["one by one", "a pull at a time"])
+def test_a_new_runs_wheels_that_come_while_the_old_runs_frame_waits_are_held_for_it(stream, pulled):
     config, info, envelopes = stream
     in_loop, _ = _models(config, info, envelopes)
     # the old run's frame must wait through the new run's wheels however slow the machine (not give up after
@@ -204,8 +227,12 @@ def test_a_new_runs_wheels_that_come_while_the_old_runs_frame_waits_are_held_for
     inputs = [e for e in envelopes if e.topic in learn.inputs]
     for first in (next(e for e in inputs if e.topic == topic) for topic in FRAME):
         assert learn.admit(replace(first, source=7)) and not list(learn.handle(replace(first, source=7)))  # it waits
-    for e in (e for e in inputs if e.topic in learn.sampled_topics):
-        if learn.take_sample(e.topic, e.encode(), 9):  # the new run's wheels, before any frame of it
+    wheels = [e for e in inputs if e.topic in learn.sampled_topics]  # the new run's wheels, before any frame of it
+    if pulled:
+        _pulls(learn, wheels, 9)
+        assert not list(learn.idle())
+    for e in [] if pulled else wheels:
+        if learn.take_sample(e.topic, e.encode(), 9):
             assert not list(learn.idle())
     assert learn._held and all(w.latest_ns is None for w in learn.wheels.values())  # not in the old run's windows
     outputs = []

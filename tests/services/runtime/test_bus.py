@@ -12,7 +12,7 @@ from schemas import topics as T
 from schemas.images import image_msg
 from services.runtime.bus import Bus, BusOptions
 from services.runtime.bus_flags import input_remap
-from services.runtime.node import out
+from services.runtime.node import out, take_each
 
 
 def test_a_remapped_key_arrives_as_our_topic_and_ours_still_does(router):
@@ -226,7 +226,7 @@ def test_sampled_topics_wait_in_bounded_channels_and_every_message_is_pulled_in_
     sink = Bus(BusOptions(mode="client", connect=(router,)))
     probe = Bus(BusOptions(mode="client", connect=(router,)))
     try:
-        sink.subscribe_samples((imu, state), take, capacity=8)
+        sink.subscribe_samples((imu, state), take_each(take), capacity=8)
         deadline = time.monotonic() + 15.0
         while not probe.has_subscribers(state) and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -276,7 +276,9 @@ def test_a_pulled_message_of_another_session_is_refused_each_time_and_never_take
     sink = Bus(BusOptions(mode="client", connect=(router,)))
     probe = Bus(BusOptions(mode="client", connect=(router,)))
     try:
-        sink.subscribe_samples((imu,), lambda t, d, s: taken.append((imu_linear_acceleration(d)[0], s)), admit=admit)
+        sink.subscribe_samples(
+            (imu,), take_each(lambda t, d, s: taken.append((imu_linear_acceleration(d)[0], s))), admit=admit
+        )
         deadline = time.monotonic() + 15.0
         while not probe.has_subscribers(imu) and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -314,3 +316,43 @@ def test_warming_the_transport_delivers_nothing_and_ends_at_once(router):
         other.undeclare()
         own.undeclare()
     assert seen == [] and took < WARM_TIMEOUT_S
+
+
+def test_a_pull_hands_a_channels_messages_to_take_at_once_and_returns_the_unread_in_the_order_they_came(router):
+    """``take`` gets a channel's pull in one call (payloads and sources in arrival order); the messages it could
+    not read and those of a type the topic does not carry come back as envelopes, in the order they came."""
+    from schemas.imu import IMU_TYPE, imu_linear_acceleration
+
+    imu = T.WHEEL_IMU["front_left"]
+    calls = []
+
+    def take(topic, datas, sources):
+        stamps = [imu_linear_acceleration(d)[0] for d in datas]
+        calls.append((topic, stamps, sources))
+        return False, [i for i, t in enumerate(stamps) if t % 5 == 0]  # unreadable: every stamp divisible by 5
+
+    sink = Bus(BusOptions(mode="client", connect=(router,)))
+    probe = Bus(BusOptions(mode="client", connect=(router,)))
+    try:
+        sink.subscribe_samples((imu,), take, capacity=64)
+        deadline = time.monotonic() + 15.0
+        while not probe.has_subscribers(imu) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        expected_bad = []
+        for i in range(1, 21):
+            typename = "sensor_msgs/msg/CameraInfo" if i in (3, 12) else IMU_TYPE  # a type the topic lacks
+            env = out(imu, codec.make(typename, header=codec.header(i, "w")), i, 0.0)
+            env.source = 4
+            probe.publish(env)
+            if i % 5 == 0 or i in (3, 12):
+                expected_bad.append(i)
+        time.sleep(0.5)
+        bad, wake = sink.pull_samples()
+        assert not wake and len(calls) == 1
+        topic, stamps, sources = calls[0]
+        assert topic == imu and stamps == [i for i in range(1, 21) if i not in (3, 12)] and set(sources) == {4}
+        assert [e.sequence for e in bad] == expected_bad == [3, 5, 10, 12, 15, 20]
+        assert sink.pull_samples() == ([], False) and len(calls) == 1  # nothing left: take is not called empty
+    finally:
+        sink.close()
+        probe.close()
