@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import queue
 import threading
 import time
 from collections import deque
@@ -36,7 +35,7 @@ from services.io.split_recorder import (
     SplitRecorder,
     drop_reason,
 )
-from services.runtime.bus import Bus, BusOptions
+from services.runtime.bus import Arrivals, Bus, BusOptions
 from services.runtime.node import Envelope, Node, NodeStats
 from services.runtime.process import freeze_startup_objects
 from services.runtime.sessions import SessionGate
@@ -70,6 +69,11 @@ log = logging.getLogger(__name__)
 
 FLUSH_S = 1.0
 """Seconds between chunk flushes (what a kill -9 of the recorder can lose)."""
+TAKE_S = 0.01
+"""Seconds between two takes of what arrived while none waits (:class:`~services.runtime.bus.Arrivals`): a wakeup
+of a waiting thread costs ~50-60 us of CPU on a two-core virtual machine, and the recorder takes ~30 messages a
+frame (``scripts/delivery_cost.py``: a message received 128 -> 97 us, medians of 3 runs). A message waits at most
+this long on top of the ``HOLD_S`` it may be held for its log-time order."""
 
 INPUT_TOPICS: tuple[str, ...] = (
     T.LEFT_IMAGE,
@@ -172,7 +176,7 @@ def record(
     RecordStats
     """
     stop = stop or threading.Event()
-    inbox: queue.Queue = queue.Queue()  # unbounded: zenoh's callback never blocks, so closing cannot deadlock
+    inbox = Arrivals()  # unbounded: zenoh's callback never blocks, so closing cannot deadlock
     bus = Bus(options)
     recorder = SplitRecorder(
         path,
@@ -217,27 +221,32 @@ def record(
                 last_flush = now
                 if max_messages is not None and recorder.stats.messages >= max_messages:
                     break  # the flush wrote the last of them out of the hold
-            try:
-                env = inbox.get(timeout=0.1)
-            except queue.Empty:
+            if not inbox:  # what came is taken every TAKE_S: no wakeup of this loop per message
                 if idle_timeout is not None and recorder.stats.messages and now - last > idle_timeout:
                     break
+                stop.wait(TAKE_S)
                 continue
             last = time.monotonic()
-            if env.topic == T.DIAGNOSTICS and env.data in own:
-                continue
-            recorder.write(env, received_ns=time.time_ns())
-            if max_messages is not None and recorder.stats.messages >= max_messages:
+            if _write_arrived(recorder, inbox, own, max_messages):
                 break
     finally:
         bus.close()
-        while max_messages is None or recorder.stats.messages < max_messages:
-            try:  # what arrived before the session closed is still written
-                recorder.write(inbox.get_nowait())
-            except queue.Empty:
-                break
+        while inbox and (max_messages is None or recorder.stats.messages < max_messages):
+            recorder.write(inbox.popleft())  # what arrived before the session closed is still written
         recorder.close()
     return recorder.stats
+
+
+def _write_arrived(recorder: SplitRecorder, inbox: Arrivals, own: deque[bytes], max_messages: int | None) -> bool:
+    """Write what had arrived (in arrival order; our own health left out); True once ``max_messages`` are written."""
+    for _ in range(len(inbox)):  # what is there now: the loop's health and flushes come between two takes
+        env = inbox.popleft()
+        if env.topic == T.DIAGNOSTICS and env.data in own:
+            continue
+        recorder.write(env, received_ns=time.time_ns())
+        if max_messages is not None and recorder.stats.messages >= max_messages:
+            return True
+    return False
 
 
 def main(args: argparse.Namespace) -> int:

@@ -16,6 +16,7 @@ import queue
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -171,6 +172,15 @@ def topic_of_key(key: str, namespace: str, remap: dict[str, str] | None = None) 
     return T.relative(key, namespace) if key not in T.GLOBAL_TOPICS else key
 
 
+class Arrivals(deque):
+    """An unbounded inbox that wakes nobody (:meth:`Bus.subscribe`'s callbacks ``put`` into it, a plain
+    ``deque.append``): for a sink off the frame's path that takes what came every few milliseconds (the recorder)
+    instead of being woken for each message, as a ``queue.Queue``'s ``get`` is."""
+
+    def put(self, env: Envelope) -> None:
+        self.append(env)
+
+
 @dataclass(frozen=True)
 class _Channel:
     """One key's FIFO channel of :meth:`Bus.subscribe_samples`: its topic, the type names (attachment bytes) the
@@ -254,7 +264,7 @@ class Bus:
     def subscribe(
         self,
         topics: Sequence[str],
-        inbox: queue.Queue,
+        inbox: queue.Queue | LiveInbox | Arrivals,
         *,
         drop_oldest: bool = False,
         admit: Callable[[Envelope], bool] | None = None,
