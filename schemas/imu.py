@@ -66,8 +66,8 @@ _LITTLE_ENDIAN = 0x0100  # the encapsulation bytes 00 01 read as a little-endian
 def _uniform_batch(datas: Sequence[bytes], body_format: str, body_offset: int) -> np.ndarray | None:
     """The records of little-endian CDR messages of one length whose frame_ids are of one length, read in one pass
     (a structured view: the encapsulation, ``sec``, ``nanosec``, the frame_id's length and ``body`` of
-    ``body_format`` at ``body_offset`` bytes), or None when they are not such a batch. Only the first message's
-    frame_id length is read here: the caller checks it against the type's size, and the view checks the others."""
+    ``body_format`` at ``body_offset`` bytes), or None when they are not such a batch. The caller has read the
+    first message's frame_id length and checked it against the type's size; the view checks the others'."""
     size = len(datas[0])
     if size < 16 or any(len(d) != size for d in datas):
         return None
@@ -104,7 +104,8 @@ def _first_frame_id_length(datas: Sequence[bytes]) -> int | None:
 def imu_linear_accelerations(datas: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray] | None:
     """:func:`imu_linear_acceleration` of many ``sensor_msgs/Imu`` at once: (n,) int64 stamps ns and (n, 3)
     float64 accelerations (m/s²), the same values. A wheel's driver sends every message alike (one frame_id, little
-    endian), so a batch is one structured view of the joined bytes (~0.3 us a message against ~2 for each alone).
+    endian), so a batch is one structured view of the joined bytes (450 messages: 0.12 us a message against 0.70
+    for each alone).
 
     Returns None when the messages are not alike (lengths, frame_id lengths or byte orders differ), or not Imus:
     read each with :func:`imu_linear_acceleration` then, which says what is wrong with which.

@@ -207,7 +207,7 @@ class LearnNode(Node):
             return super().take_samples(topic, datas, sources)
         self._samples.append(batch)
         wanted = self._wanted_ns
-        return wanted is not None and int(batch[2][-1]) >= wanted, []
+        return wanted is not None and int(batch[2].max()) >= wanted, []
 
     def _queue_sample(self, topic: str, data: bytes, source: int, *, counted: bool) -> bool:
         if (wheel := self.imu_topics.get(topic)) is not None:
