@@ -73,7 +73,10 @@ TAKE_S = 0.01
 """Seconds between two takes of what arrived while none waits (:class:`~services.runtime.bus.Arrivals`): a wakeup
 of a waiting thread costs ~50-60 us of CPU on a two-core virtual machine, and the recorder takes ~30 messages a
 frame (``scripts/delivery_cost.py``: a message received 128 -> 97 us, medians of 3 runs). A message waits at most
-this long on top of the ``HOLD_S`` it may be held for its log-time order."""
+this long on top of the ``HOLD_S`` it may be held for its log-time order; once nothing came, the wait doubles up to
+:data:`QUIET_TAKE_S` (the idle recorder 11 -> 5 ms CPU a second)."""
+QUIET_TAKE_S = 0.1
+"""Longest wait between two takes while nothing comes."""
 
 INPUT_TOPICS: tuple[str, ...] = (
     T.LEFT_IMAGE,
@@ -206,6 +209,7 @@ def record(
         last_health = 0.0
         last_flush = time.monotonic()
         own: deque[bytes] = deque(maxlen=8)  # our own health messages come back: not recorded
+        wait = TAKE_S
         while not stop.is_set():
             now = time.monotonic()
             if now - last_health >= 1.0:  # health each second: a supervisor waits for it to know we subscribed
@@ -224,8 +228,10 @@ def record(
             if not inbox:  # what came is taken every TAKE_S: no wakeup of this loop per message
                 if idle_timeout is not None and recorder.stats.messages and now - last > idle_timeout:
                     break
-                stop.wait(TAKE_S)
+                stop.wait(wait)
+                wait = min(2 * wait, QUIET_TAKE_S)  # quiet: fewer wakeups, up to what the old queue's timeout was
                 continue
+            wait = TAKE_S
             last = time.monotonic()
             if _write_arrived(recorder, inbox, own, max_messages):
                 break
