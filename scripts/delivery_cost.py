@@ -24,7 +24,6 @@ import argparse
 import json
 import queue
 import statistics
-import subprocess
 import sys
 import threading
 import time
@@ -36,6 +35,9 @@ import zenoh
 
 from services.runtime.bus import Arrivals, BusOptions, open_session
 from services.runtime.router import free_endpoint, open_router
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from wheel_intake import measured_receiver
 
 OPTIONS = ("callback-queue", "callback-arrivals", "fifo-poll")
 TAKE_S = 0.01
@@ -121,37 +123,17 @@ def wakeup_costs(n: int = 300) -> dict[str, float]:
 
 def run_option(option: str, endpoint: str, pubs: list, args: argparse.Namespace) -> dict:
     count = args.frames * args.per_frame
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            __file__,
-            "--receive",
-            option,
-            "--connect",
-            endpoint,
-            "--count",
-            str(count),
-            "--keys",
-            str(args.keys),
-        ],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        if proc.stdout.readline().strip() != "ready":
-            raise RuntimeError(f"{option}: the receiver did not start")
-        time.sleep(0.5)
+    argv = [__file__, "--receive", option, "--connect", endpoint, "--count", str(count), "--keys", str(args.keys)]
+
+    def send() -> None:
         blob = bytes(args.bytes)
         for _ in range(args.frames):
             for i in range(args.per_frame):
                 pubs[i % len(pubs)].put(blob)
                 time.sleep(0.001)
             time.sleep(0.004)
-        out, _ = proc.communicate(timeout=150)
-        return json.loads(out.strip().splitlines()[-1])
-    finally:
-        proc.kill()
-        proc.wait()
+
+    return measured_receiver(argv, send)
 
 
 def main() -> int:

@@ -46,6 +46,7 @@ import threading
 import time
 import timeit
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -265,24 +266,27 @@ def publish_frames(bus: Bus, frames: list[list[Envelope]], fps: float) -> None:
             bus.publish(e)
 
 
-def run_option(option: str, endpoint: str, bus: Bus, frames: list[list[Envelope]], fps: float) -> dict:
-    count = sum(len(f) for f in frames)
-    proc = subprocess.Popen(
-        [sys.executable, __file__, "--receive", option, "--connect", endpoint, "--count", str(count)],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
+def measured_receiver(argv: list[str], send: Callable[[], None]) -> dict:
+    """Start a receiving process (``argv``; it prints ``ready`` once subscribed, then one JSON line), ``send`` to it,
+    and return what it reported."""
+    proc = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
         if line.strip() != "ready":
-            raise RuntimeError(f"{option}: receiver said {line!r}")
+            raise RuntimeError(f"{' '.join(argv)}: the receiver said {line!r}")
         time.sleep(0.3)
-        publish_frames(bus, frames, fps)
+        send()
         out, _ = proc.communicate(timeout=150)
         return json.loads(out.strip().splitlines()[-1])
     finally:
         proc.kill()
         proc.wait()
+
+
+def run_option(option: str, endpoint: str, bus: Bus, frames: list[list[Envelope]], fps: float) -> dict:
+    count = sum(len(f) for f in frames)
+    argv = [__file__, "--receive", option, "--connect", endpoint, "--count", str(count)]
+    return measured_receiver(argv, lambda: publish_frames(bus, frames, fps))
 
 
 def parse_costs() -> dict[str, float]:

@@ -356,3 +356,34 @@ def test_a_pull_hands_a_channels_messages_to_take_at_once_and_returns_the_unread
     finally:
         sink.close()
         probe.close()
+
+
+def test_sampled_channels_are_pulled_every_poll_only_while_the_node_waits_on_them():
+    """``_drain`` waits ``POLL_S`` for the next input (a pull after each wait) while ``waits_on_samples()``, else
+    ``IDLE_S``: a learner with no frame waiting for the wheels is not woken a hundred times a second."""
+    import queue
+    import threading
+
+    from services.runtime.bus import IDLE_S, POLL_S, _drain
+
+    waiting = [True]
+    timeouts: list[float] = []
+    pulls: list[bool] = []
+    stop = threading.Event()
+
+    class Recording(queue.Queue):
+        def get(self, block=True, timeout=None):
+            timeouts.append(timeout)
+            if len(timeouts) == 3:
+                waiting[0] = False  # the frame went: nothing waits on the wheels any more
+            if len(timeouts) == 6:
+                stop.set()
+            raise queue.Empty
+
+    def pull():
+        pulls.append(waiting[0])
+        return [], False
+
+    list(_drain(Recording(), stop, None, pull, lambda: waiting[0]))
+    assert timeouts == [POLL_S] * 3 + [IDLE_S] * 3 and POLL_S < IDLE_S
+    assert len(pulls) == 6  # still pulled after every wait: nothing is left in the channels for long
