@@ -21,12 +21,13 @@ References
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal, special
+from scipy import special
 from sklearn.decomposition import PCA
 from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
 from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 
+from pipeline.proprio.welch import welch_psd
 from pipeline.proprio.wheel_signals import IMU_RATE_HZ
 
 __all__ = [
@@ -125,7 +126,7 @@ def cut_window_features(
     windows = np.asarray(windows, dtype=np.float64)
     if windows.ndim != 2 or not np.isfinite(windows).all():
         raise ValueError(f"windows must be a finite (W, size) array, got shape {windows.shape}")
-    freqs, psd = signal.welch(windows, fs=rate_hz, nperseg=int(round(_SEGMENT_S * rate_hz)), axis=-1)
+    freqs, psd = welch_psd(windows, rate_hz, int(round(_SEGMENT_S * rate_hz)))  # scipy.signal.welch's, faster
     features = np.log10(psd + _FLOOR)
     if speed is not None:
         features = _at_reference_speed(freqs, features, np.asarray(speed, dtype=np.float64))
