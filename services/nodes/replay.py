@@ -15,6 +15,7 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -222,7 +223,35 @@ def _check_pacing(rate: float | None, timeout_s: float, window: int) -> None:
 
 LOOP_CACHE_BYTES = 256 * 2**20
 """A looping replay keeps the first pass's frames (their payloads as read) and sends the later passes from memory
-when they fit in this many bytes (the bundled traverse: 16 MB); a larger recording is read again each pass."""
+when they fit in this many bytes (the bundled traverse: 44 MB of payloads, 64 frames); a larger recording is read
+again each pass."""
+READ_AHEAD_BYTES = 64 * 2**20
+"""Payload bytes of frames read before the first one is sent, as ``ros2 bag play`` fills its read-ahead queue before
+it plays. Reading and grouping an MCAP costs the source ~8 ms CPU a frame of the bundled traverse (its ~440 wheel
+messages), as much as the services' work outside the chain: read while the first frames are sent, it raised their
+latency (a paced replay's first pass). The bundled traverse is read whole before its first frame."""
+
+
+def _payload_bytes(frame: GroupedFrame) -> int:
+    return sum(len(e.data or b"") for e in frame.envelopes)
+
+
+def _read_ahead(
+    frames: Iterator[GroupedFrame], limit_bytes: int, limit_frames: int | None = None
+) -> Iterator[GroupedFrame]:
+    """``frames``, of which the first are read until ``limit_bytes`` of payload, ``limit_frames`` frames or the end
+    before any is given; the rest as they are read."""
+    ahead: deque[GroupedFrame] = deque()
+    size = 0
+    for frame in frames:
+        ahead.append(frame)
+        size += _payload_bytes(frame)
+        if size >= limit_bytes or (limit_frames is not None and len(ahead) >= limit_frames):
+            break
+    log.debug("replay: read %d frames (%.1f MB) ahead", len(ahead), size / 2**20)
+    while ahead:
+        yield ahead.popleft()  # given away: a frame the loop cache does not keep is freed as it is sent
+    yield from frames
 
 
 class _LoopPasses:
@@ -230,20 +259,25 @@ class _LoopPasses:
     :data:`LOOP_CACHE_BYTES`, again from memory (reading and grouping the MCAP cost the source more CPU a frame
     than sending it)."""
 
-    def __init__(self, read: Callable[[], Iterator[GroupedFrame]], *, keep: bool) -> None:
-        self.read, self.keep = read, keep
+    def __init__(
+        self, read: Callable[[], Iterator[GroupedFrame]], *, keep: bool, ahead_frames: int | None = None
+    ) -> None:
+        self.read, self.keep, self.ahead_frames = read, keep, ahead_frames
         self.kept: list[GroupedFrame] | None = None
+        self.passes = 0  # passes read from the recording
 
     def frames(self) -> Iterator[GroupedFrame]:
-        """One pass's frames, in order."""
+        """One pass's frames, in order; the first pass's read :data:`READ_AHEAD_BYTES` ahead before its first."""
         if self.kept is not None:
             yield from self.kept
             return
         kept: list[GroupedFrame] | None = [] if self.keep else None
         size = 0
-        for frame in self.read():
+        first_pass, self.passes = self.passes == 0, self.passes + 1
+        read = _read_ahead(self.read(), READ_AHEAD_BYTES, self.ahead_frames) if first_pass else self.read()
+        for frame in read:
             if kept is not None:
-                size += sum(len(e.data or b"") for e in frame.envelopes)
+                size += _payload_bytes(frame)
                 kept.append(frame)
                 if size > LOOP_CACHE_BYTES:
                     kept = None
@@ -342,6 +376,7 @@ def replay(
             path, namespace=ns, remap=remap, start_ns=start_ns, end_ns=end_ns, tolerance_ns=tolerance_ns
         ),
         keep=loop,
+        ahead_frames=max_frames,
     )
 
     seam = _Seam()  # paced and looped: the next pass's first frame one frame period after the last, as a camera's

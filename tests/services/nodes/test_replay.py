@@ -258,6 +258,39 @@ def test_a_looped_pass_sends_what_the_first_read_from_memory_or_again_from_the_f
     assert len(reads) == (1 if cache_bytes > 10**6 else 3)
 
 
+@pytest.mark.parametrize("ahead_bytes", [replay_mod.READ_AHEAD_BYTES, 1])
+def test_the_first_frame_goes_once_the_read_ahead_is_full(router, monkeypatch, ahead_bytes):
+    """As ``ros2 bag play`` fills its read-ahead queue before it plays: the first 4 s of the traverse are read whole
+    before their first frame is sent; with a read-ahead of one byte, the frames are read one at a time as they go.
+    Every frame is sent either way."""
+    read, reads, read_at_send = replay_mod.recording_frames, [], []
+
+    def counted(*args, **kwargs):
+        for frame in read(*args, **kwargs):
+            reads.append(frame.sequence)
+            yield frame
+
+    send = replay_mod._Sender.send
+
+    def noted(self, envs, sequence, extra):
+        read_at_send.append(len(reads))
+        return send(self, envs, sequence, extra)
+
+    monkeypatch.setattr(replay_mod, "recording_frames", counted)
+    monkeypatch.setattr(replay_mod._Sender, "send", noted)
+    monkeypatch.setattr(replay_mod, "READ_AHEAD_BYTES", ahead_bytes)
+    bus = Bus(_options(router))
+    try:
+        stats = replay(BEACH, bus, rate=None, end_ns=4_000_000_000)
+    finally:
+        bus.close()
+    assert stats.frames == 4 and len(read_at_send) == len(reads) >= 4
+    if ahead_bytes > 1:
+        assert set(read_at_send) == {len(reads)}  # all read before the first went
+    else:
+        assert read_at_send == list(range(1, len(reads) + 1))
+
+
 def test_bad_rate_is_refused(router):
     bus = Bus(_options(router))
     try:
