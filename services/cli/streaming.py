@@ -277,6 +277,14 @@ def _replay(sub: argparse._SubParsersAction) -> None:
     add_remap(p)
     p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
     p.add_argument(
+        "--read-ahead",
+        type=float,
+        default=None,
+        metavar="MB",
+        help="MB of frames read before the first is sent, as ros2 bag play fills its read-ahead queue "
+        "(default 64; 0: read as they go)",
+    )
+    p.add_argument(
         "--recording-namespace",
         default=None,
         metavar="NS",

@@ -260,21 +260,28 @@ class _LoopPasses:
     than sending it)."""
 
     def __init__(
-        self, read: Callable[[], Iterator[GroupedFrame]], *, keep: bool, ahead_frames: int | None = None
+        self,
+        read: Callable[[], Iterator[GroupedFrame]],
+        *,
+        keep: bool,
+        ahead_bytes: int = 0,
+        ahead_frames: int | None = None,
     ) -> None:
-        self.read, self.keep, self.ahead_frames = read, keep, ahead_frames
+        self.read, self.keep = read, keep
+        self.ahead_bytes, self.ahead_frames = ahead_bytes, ahead_frames
         self.kept: list[GroupedFrame] | None = None
         self.passes = 0  # passes read from the recording
 
     def frames(self) -> Iterator[GroupedFrame]:
-        """One pass's frames, in order; the first pass's read :data:`READ_AHEAD_BYTES` ahead before its first."""
+        """One pass's frames, in order; the first pass's read ``ahead_bytes`` ahead before its first."""
         if self.kept is not None:
             yield from self.kept
             return
         kept: list[GroupedFrame] | None = [] if self.keep else None
         size = 0
         first_pass, self.passes = self.passes == 0, self.passes + 1
-        read = _read_ahead(self.read(), READ_AHEAD_BYTES, self.ahead_frames) if first_pass else self.read()
+        ahead = first_pass and self.ahead_bytes > 0
+        read = _read_ahead(self.read(), self.ahead_bytes, self.ahead_frames) if ahead else self.read()
         for frame in read:
             if kept is not None:
                 size += _payload_bytes(frame)
@@ -305,6 +312,7 @@ def replay(
     session: int | None = None,
     acks: tuple[str, ...] = (),
     expected: tuple[str, ...] = (),
+    read_ahead_bytes: int | None = None,
 ) -> ReplayStats:
     """Publish a recording frame by frame on ``bus``, each message stamped with the wall time it is sent.
 
@@ -352,6 +360,8 @@ def replay(
         one goes, so a viewer's recording misses nothing (:mod:`services.nodes.lockstep`).
     expected : tuple of str
         Lockstep: the stages that run, silent until they report.
+    read_ahead_bytes : int, optional
+        Payload bytes of frames read before the first is sent (default :data:`READ_AHEAD_BYTES`; 0: none).
 
     Returns
     -------
@@ -376,6 +386,7 @@ def replay(
             path, namespace=ns, remap=remap, start_ns=start_ns, end_ns=end_ns, tolerance_ns=tolerance_ns
         ),
         keep=loop,
+        ahead_bytes=READ_AHEAD_BYTES if read_ahead_bytes is None else read_ahead_bytes,
         ahead_frames=max_frames,
     )
 
@@ -479,6 +490,7 @@ def main(args: argparse.Namespace) -> int:
                 max_resends=max_resends,
                 stop=stop,
                 session=bus.options.session or None,
+                read_ahead_bytes=None if args.read_ahead is None else round(args.read_ahead * 2**20),
             )
             time.sleep(args.linger)  # let zenoh deliver what is queued before the session closes
     finally:

@@ -258,11 +258,11 @@ def test_a_looped_pass_sends_what_the_first_read_from_memory_or_again_from_the_f
     assert len(reads) == (1 if cache_bytes > 10**6 else 3)
 
 
-@pytest.mark.parametrize("ahead_bytes", [replay_mod.READ_AHEAD_BYTES, 1])
+@pytest.mark.parametrize("ahead_bytes", [None, 1, 0])
 def test_the_first_frame_goes_once_the_read_ahead_is_full(router, monkeypatch, ahead_bytes):
     """As ``ros2 bag play`` fills its read-ahead queue before it plays: the first 4 s of the traverse are read whole
-    before their first frame is sent; with a read-ahead of one byte, the frames are read one at a time as they go.
-    Every frame is sent either way."""
+    before their first frame is sent (the default, 64 MB); with a read-ahead of one byte, or none, the frames are
+    read one at a time as they go. Every frame is sent either way."""
     read, reads, read_at_send = replay_mod.recording_frames, [], []
 
     def counted(*args, **kwargs):
@@ -278,14 +278,13 @@ def test_the_first_frame_goes_once_the_read_ahead_is_full(router, monkeypatch, a
 
     monkeypatch.setattr(replay_mod, "recording_frames", counted)
     monkeypatch.setattr(replay_mod._Sender, "send", noted)
-    monkeypatch.setattr(replay_mod, "READ_AHEAD_BYTES", ahead_bytes)
     bus = Bus(_options(router))
     try:
-        stats = replay(BEACH, bus, rate=None, end_ns=4_000_000_000)
+        stats = replay(BEACH, bus, rate=None, end_ns=4_000_000_000, read_ahead_bytes=ahead_bytes)
     finally:
         bus.close()
     assert stats.frames == 4 and len(read_at_send) == len(reads) >= 4
-    if ahead_bytes > 1:
+    if ahead_bytes is None:
         assert set(read_at_send) == {len(reads)}  # all read before the first went
     else:
         assert read_at_send == list(range(1, len(reads) + 1))
