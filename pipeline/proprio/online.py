@@ -223,7 +223,9 @@ class NearToFarLearner:
         Crossings add up: the cell's target is the confidence-weighted mean posterior, its weight the mean
         confidence. False when the cameras never saw the cell (nothing to learn from)."""
         posterior = np.asarray(posterior, dtype=np.float64)
-        if posterior.shape != (self.n_classes,) or not np.isclose(posterior.sum(), 1.0) or (posterior < 0).any():
+        # np.isclose(sum, 1)'s test (rtol 1e-5, atol 1e-8) without its array machinery: ~20 us a window
+        sums_to_one = abs(float(posterior.sum()) - 1.0) <= 1e-8 + 1e-5
+        if posterior.shape != (self.n_classes,) or not sums_to_one or (posterior < 0).any():
             raise ValueError(f"posterior must be ({self.n_classes},), non-negative, summing to 1, got {posterior}")
         if not 0.0 <= confidence <= 1.0:
             raise ValueError(f"confidence must be in [0, 1], got {confidence}")

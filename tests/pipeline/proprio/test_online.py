@@ -116,5 +116,13 @@ def test_observations_average_per_cell_and_the_oldest_cells_are_forgotten():
     assert learner.wheel_label((0, 0), np.array([1.0, 0.0]), 1.0)
     with pytest.raises(ValueError, match="posterior"):
         learner.wheel_label((0, 0), np.array([0.7, 0.7]), 1.0)
+    for excess in (0.99e-5, 1.02e-5, np.nan):  # a posterior's sum is taken as 1 where np.isclose takes it so
+        posterior = np.array([1.0 + excess, 0.0])
+        if np.isclose(posterior.sum(), 1.0):
+            assert learner.wheel_label((0, 0), posterior, 1.0)
+        else:
+            with pytest.raises(ValueError, match="summing to 1"):
+                learner.wheel_label((0, 0), posterior, 1.0)
+    assert np.isclose(1.0 + 0.99e-5, 1.0) and not np.isclose(1.0 + 1.02e-5, 1.0)  # both sides of the edge ran
     with pytest.raises(ValueError, match="no model version"):
         learner.state()
