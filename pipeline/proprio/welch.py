@@ -1,7 +1,7 @@
 """Welch's power spectral density of many short windows at once, in NumPy.
 
 ``scipy.signal.welch`` gives the same numbers, but for the learner's windows (100 samples, three 50-sample
-segments) its set-up costs ~20 times the arithmetic: ~150 us a call against ~15 us here. The learner cuts a few
+segments) its set-up is most of its time: ~210 us a call against ~45 us here (1-12 windows). The learner cuts a few
 windows a frame for every wheel (:mod:`pipeline.proprio.windows`), so this is on its frame path. Only SciPy's
 defaults the classifier uses are implemented (a periodic Hann window, half-overlapping segments, each segment's mean
 removed, one-sided density, mean over segments); ``tests/pipeline/proprio/test_welch.py`` holds it equal to SciPy.

@@ -228,11 +228,12 @@ again each pass."""
 READ_AHEAD_BYTES = 64 * 2**20
 """Payload bytes of frames read before the first one is sent, as ``ros2 bag play`` fills its read-ahead queue before
 it plays. Reading and grouping an MCAP costs the source ~8 ms CPU a frame of the bundled traverse (its ~440 wheel
-messages), as much as the services' work outside the chain: read while the first frames are sent, it raised their
-latency (a paced replay's first pass). The bundled traverse is read whole before its first frame."""
+messages): read while the first frames are sent, it raised their latency (a paced replay's first pass). The bundled
+traverse is read whole before its first frame."""
 
 
 def _payload_bytes(frame: GroupedFrame) -> int:
+    """The bytes of a frame's messages as read."""
     return sum(len(e.data or b"") for e in frame.envelopes)
 
 
