@@ -37,7 +37,7 @@ from services.runtime.bus import Arrivals, BusOptions, open_session
 from services.runtime.router import free_endpoint, open_router
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from wheel_intake import measured_receiver
+from wheel_intake import add_receiver_flags, measured_receiver
 
 OPTIONS = ("callback-queue", "callback-arrivals", "fifo-poll")
 TAKE_S = 0.01
@@ -144,9 +144,7 @@ def main() -> int:
     parser.add_argument("--bytes", type=int, default=20_000)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--options", default=",".join(OPTIONS))
-    parser.add_argument("--receive", help=argparse.SUPPRESS)
-    parser.add_argument("--connect", help=argparse.SUPPRESS)
-    parser.add_argument("--count", type=int, help=argparse.SUPPRESS)
+    add_receiver_flags(parser)
     args = parser.parse_args()
     if args.receive:
         print(json.dumps(receive(args.receive, args.connect, args.count, args.keys)), flush=True)

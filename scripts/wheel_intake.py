@@ -266,6 +266,13 @@ def publish_frames(bus: Bus, frames: list[list[Envelope]], fps: float) -> None:
             bus.publish(e)
 
 
+def add_receiver_flags(parser: argparse.ArgumentParser) -> None:
+    """The hidden flags a measuring script gives the receiving copy of itself that :func:`measured_receiver` starts."""
+    parser.add_argument("--receive", help=argparse.SUPPRESS)
+    parser.add_argument("--connect", help=argparse.SUPPRESS)
+    parser.add_argument("--count", type=int, help=argparse.SUPPRESS)
+
+
 def measured_receiver(argv: list[str], send: Callable[[], None]) -> dict:
     """Start a receiving process (``argv``; it prints ``ready`` once subscribed, then one JSON line), ``send`` to it,
     and return what it reported."""
@@ -317,9 +324,7 @@ def main() -> int:
     parser.add_argument("--fps", type=float, default=15.0)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--options", default=",".join(OPTIONS))
-    parser.add_argument("--receive", help=argparse.SUPPRESS)
-    parser.add_argument("--connect", help=argparse.SUPPRESS)
-    parser.add_argument("--count", type=int, help=argparse.SUPPRESS)
+    add_receiver_flags(parser)
     parser.add_argument("--idle-s", type=float, default=1.0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.receive:

@@ -271,7 +271,6 @@ class _LoopPasses:
         self.read, self.keep = read, keep
         self.ahead_bytes, self.ahead_frames = ahead_bytes, ahead_frames
         self.kept: list[GroupedFrame] | None = None
-        self.passes = 0  # passes read from the recording
 
     def frames(self) -> Iterator[GroupedFrame]:
         """One pass's frames, in order; the first pass's read ``ahead_bytes`` ahead before its first."""
@@ -280,9 +279,9 @@ class _LoopPasses:
             return
         kept: list[GroupedFrame] | None = [] if self.keep else None
         size = 0
-        first_pass, self.passes = self.passes == 0, self.passes + 1
-        ahead = first_pass and self.ahead_bytes > 0
+        ahead = self.ahead_bytes > 0
         read = _read_ahead(self.read(), self.ahead_bytes, self.ahead_frames) if ahead else self.read()
+        self.ahead_bytes = 0  # a later pass (too large to keep) is read as it goes: its clock is already running
         for frame in read:
             if kept is not None:
                 size += _payload_bytes(frame)

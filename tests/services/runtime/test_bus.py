@@ -2,6 +2,7 @@
 ``with`` block that closes it."""
 
 import queue
+import threading
 import time
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from schemas import codec
 from schemas import topics as T
 from schemas.images import image_msg
-from services.runtime.bus import Bus, BusOptions
+from services.runtime.bus import IDLE_S, POLL_S, Bus, BusOptions, _drain
 from services.runtime.bus_flags import input_remap
 from services.runtime.node import out, take_each
 
@@ -361,11 +362,6 @@ def test_a_pull_hands_a_channels_messages_to_take_at_once_and_returns_the_unread
 def test_sampled_channels_are_pulled_every_poll_only_while_the_node_waits_on_them():
     """``_drain`` waits ``POLL_S`` for the next input (a pull after each wait) while ``waits_on_samples()``, else
     ``IDLE_S``: a learner with no frame waiting for the wheels is not woken a hundred times a second."""
-    import queue
-    import threading
-
-    from services.runtime.bus import IDLE_S, POLL_S, _drain
-
     waiting = [True]
     timeouts: list[float] = []
     pulls: list[bool] = []
