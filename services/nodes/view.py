@@ -143,8 +143,10 @@ class ViewNode(Node):
         self.rec = recording
         self._scene = Scene(recording, namespace=namespace, world_frame=world_frame, label_classes=label_classes)
         frames = PatchFrames(self._scene, n_label_classes=len(label_classes.names))
-        self._cameras = CameraLogger(self._scene, self.stats, max_image_pixels=max_image_pixels, labelled=frames.labels)
         self._classes = ClassesLogger(self._scene, frames, ground_boxes=ground_boxes, posteriors=posteriors)
+        self._cameras = CameraLogger(
+            self._scene, self.stats, max_image_pixels=max_image_pixels, labelled=self._classes.labels
+        )
         self._stereo = StereoLogger(self._scene, max_range_m=max_range_m, max_points=max_points)
         self._transforms = TransformLogger(self._scene)
         self._map = MapLogger(self._scene, class_names=self._classes.fused_class_names)

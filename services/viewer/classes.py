@@ -57,7 +57,15 @@ class ClassesLogger:
         at its own time."""
         for waiting_env, waiting_msg, data in self.frames.features(env, msg):
             self.scene.set_time(waiting_env, waiting_msg)
-            self._overlay(waiting_env, data)
+            self._overlay(waiting_env, waiting_msg, data)
+
+    def labels(self, sequence: int, ids: np.ndarray) -> None:
+        """A frame's label ids (:meth:`PatchFrames.labels`); the class messages of the frame shown before them are
+        scored now, each at its own time."""
+        for env, msg, data in self.frames.labels(sequence, ids):
+            self.scene.set_time(env, msg)
+            _, truth = self.frames.grid(sequence)
+            self._score(_method(env, data), truth, np.asarray(data.labels, dtype=np.uint8), data)
 
     def patch_classes(self, env: Envelope, msg: Any) -> None:
         """A modality's or fusion method's patch classes: painted over the picture (and scored) once the frame's
@@ -76,7 +84,7 @@ class ClassesLogger:
             return
         seq = int(env.sequence)
         if self.frames.grid(seq) is not None:
-            self._overlay(env, data)
+            self._overlay(env, msg, data)
         else:
             self.frames.wait(seq, (env, msg, data))
         if env.topic == T.FUSED[self.ground_boxes]:
@@ -148,8 +156,9 @@ class ClassesLogger:
             self._abstaining.discard(method)
             self.scene.clear(f"{self.scene.paths.overlay(method)}/abstained")
 
-    def _overlay(self, env: Envelope, data: PatchClassesData) -> None:
-        """Patch labels painted through the frame's grid over the picture; accuracy against the patch truth."""
+    def _overlay(self, env: Envelope, msg: Any, data: PatchClassesData) -> None:
+        """Patch labels painted through the frame's grid over the picture; accuracy against the patch truth (once
+        the frame's labels came)."""
         grid, truth = self.frames.grid(int(env.sequence))
         labels = np.asarray(data.labels, dtype=np.uint8)
         if labels.size != grid.n_patches:
@@ -160,8 +169,12 @@ class ClassesLogger:
             self.scene.context(path, data.class_names, unknown_alpha=0)
             self.scene.log(path, segmentation_image(paint_patches(labels, grid), opacity=_OVERLAY_OPACITY))
         self._judged(method)
-        if truth is not None and not (method == T.LEARNED and data.model_version == 0):  # no model yet: no score
+        if method == T.LEARNED and data.model_version == 0:  # no model yet: no score
+            return
+        if truth is not None:
             self._score(method, truth, labels, data)
+        else:
+            self.frames.unscored(int(env.sequence), (env, msg, data))
 
     def _score(self, method: str, truth: np.ndarray, labels: np.ndarray, data: PatchClassesData) -> None:
         """The method's patch accuracy against the patch truth [%]; the learned head's in the far field too (what

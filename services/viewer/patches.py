@@ -1,5 +1,6 @@
 """The frames' patch grids: each grid over the left picture with its coverage, kept a few frames with the patch
-truth of a labelled frame, and the class messages that came before their frame's grid."""
+truth of a labelled frame, the class messages that came before their frame's grid, and those shown before their
+frame's labels (scored once the labels come)."""
 
 from __future__ import annotations
 
@@ -38,10 +39,22 @@ class PatchFrames:
         self._labels: OrderedDict[int, np.ndarray] = OrderedDict()  # sequence -> label ids
         self._grids: OrderedDict[int, tuple[PatchGrid, np.ndarray | None]] = OrderedDict()  # -> grid, patch truth
         self._waiting: OrderedDict[int, list[Any]] = OrderedDict()  # class messages before their features
+        self._unscored: OrderedDict[int, list[Any]] = OrderedDict()  # class messages shown before their labels
 
-    def labels(self, sequence: int, ids: np.ndarray) -> None:
-        """Keep a frame's label ids (H, W) uint8 as shown, for its grid's patch truth."""
+    def labels(self, sequence: int, ids: np.ndarray) -> list[Any]:
+        """Keep a frame's label ids (H, W) uint8 as shown, for its grid's patch truth. Labels that come after the
+        frame's grid (each message has its own path to the viewer) give that grid its truth now; returns what
+        :meth:`unscored` put aside for this frame, oldest first, to be scored."""
         _remember(self._labels, sequence, ids)
+        shown = self._grids.get(sequence)
+        if shown is None or shown[1] is not None:
+            return []
+        grid, _ = shown
+        truth = self._truth(ids, grid)
+        if truth is None:
+            return []
+        self._grids[sequence] = (grid, truth)  # in place: its age among the kept grids stays
+        return self._unscored.pop(sequence, [])
 
     def features(self, env: Envelope, msg: Any) -> list[Any]:
         """Log a ``PatchFeatures``' patch grid over the picture and its coverage; keep the grid and (a labelled
@@ -56,11 +69,14 @@ class PatchFrames:
         self.scene.scalar(paths.coverage, 100.0 * float((grid.ids >= 0).mean()))
         seq = int(env.sequence)
         labels = self._labels.get(seq)
-        truth = None
-        if labels is not None and labels.shape == grid.ids.shape:
-            truth = majority_patch_truth(patch_label_counts(labels, grid, n_classes=self.n_label_classes))
-        _remember(self._grids, seq, (grid, truth))
+        _remember(self._grids, seq, (grid, None if labels is None else self._truth(labels, grid)))
         return self._waiting.pop(seq, [])
+
+    def _truth(self, labels: np.ndarray, grid: PatchGrid) -> np.ndarray | None:
+        """The grid's patch truth (Eq. 25) from label ids of its size, else None."""
+        if labels.shape != grid.ids.shape:
+            return None
+        return majority_patch_truth(patch_label_counts(labels, grid, n_classes=self.n_label_classes))
 
     def grid(self, sequence: int) -> tuple[PatchGrid, np.ndarray | None] | None:
         """The frame's grid and its patch truth ((n_patches,) uint8, None unlabelled), None before its features."""
@@ -69,6 +85,11 @@ class PatchFrames:
     def wait(self, sequence: int, item: Any) -> None:
         """Put ``item`` aside until the frame's features come (:meth:`features` returns it)."""
         _remember(self._waiting, sequence, [*self._waiting.get(sequence, []), item])
+
+    def unscored(self, sequence: int, item: Any) -> None:
+        """Put ``item`` aside until the frame's labels come (:meth:`labels` returns it; an unlabelled frame's go
+        with the oldest of the :data:`KEEP_FRAMES` kept)."""
+        _remember(self._unscored, sequence, [*self._unscored.get(sequence, []), item])
 
 
 def patch_ids(ids: np.ndarray) -> np.ndarray:

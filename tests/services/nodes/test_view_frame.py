@@ -155,3 +155,27 @@ def test_the_frame_logs_these_values(rrd: Path) -> None:
     opacity = _column(rrd, "/rover/stereo/left/patches", "SegmentationImage:opacity")
     assert [v[0] for v in opacity] == pytest.approx([0.35])
     assert _column(rrd, "/rover/terrain/accuracy/learned", "frame") == [1]
+
+
+@pytest.mark.parametrize(
+    "order",
+    [
+        (T.FEATURES, T.CLASS_LEARNED, T.LEFT_LABELS),  # the labels last: each message has its own path to the view
+        (T.CLASS_LEARNED, T.FEATURES, T.LEFT_LABELS),  # the classes before their grid, the labels after both
+        (T.CLASS_LEARNED, T.LEFT_LABELS, T.FEATURES),
+    ],
+)
+def test_the_frame_is_scored_whatever_order_its_labels_grid_and_classes_come_in(tmp_path: Path, order) -> None:
+    envs = {e.topic: e for e in _envelopes()}
+    path = tmp_path / "frame.rrd"
+    node = ViewNode(open_sink(save=path))
+    stats = run(node, [envs[T.LEARN_MODEL], *(envs[t] for t in order)], lambda e: None)
+    node.close()
+    assert stats.bad == 0
+    assert [v[0] for v in _column(path, "/rover/terrain/accuracy/learned", "Scalars:scalars")] == pytest.approx(
+        [100.0 * 10 / 12]
+    )
+    assert [v[0] for v in _column(path, "/rover/terrain/accuracy/learned_4-8m", "Scalars:scalars")] == pytest.approx(
+        [80.0]
+    )
+    assert _column(path, "/rover/terrain/accuracy/learned", "frame") == [1]
