@@ -35,6 +35,7 @@ __all__ = [
     "DONE",
     "SHOWN",
     "FEATURES",
+    "FEATURES_IMAGE",
     "PATCH_FEATURES",
     "FUSED",
     "FUSION_METHODS",
@@ -116,6 +117,10 @@ FEATURES = "terrain/features"
 PATCH_FEATURES = "terrain/features/patches"
 """The same ``PatchFeatures`` without the id image (0x0): for the stages that read patches only (range, fusion, the
 learner and its head), 5 % of the bytes that each of them would otherwise receive and decode a frame."""
+FEATURES_IMAGE = "terrain/features/image_rect_color"
+"""The frame's left image as the features stage decoded and rectified it (``Image`` rgb8, the size of the patch
+ids; a gray camera's repeated into three bands), sent only when listened to: the colour, texture and block stages
+read it instead of decoding and rectifying the camera's JPEG again (stereo_image_proc's ``image_rect_color``)."""
 
 # classifiers and fusion
 MODALITIES: tuple[str, ...] = ("color", "texture", "range", "block")
@@ -214,6 +219,7 @@ TOPIC_TYPES: dict[str, str] = {
     POINTS: "sensor_msgs/msg/PointCloud2",
     FEATURES: "terrain_msgs/msg/PatchFeatures",
     PATCH_FEATURES: "terrain_msgs/msg/PatchFeatures",
+    FEATURES_IMAGE: _IMAGE,
     **{name: _PATCH_CLASSES for name in CLASS.values()},
     **{name: "terrain_msgs/msg/ClassImage" for name in (*CLASS_IMAGE.values(), *CLASS_POSTERIORS.values())},
     **{name: _PATCH_CLASSES for name in FUSED.values()},

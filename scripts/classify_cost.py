@@ -4,8 +4,9 @@ code trees in one run (before / after a change), with and without a listener of 
 For each tree (``--tree``, default this one) a worker process runs with that tree on its path: it loads the beach
 models, makes the first ``--frames`` frames' ``terrain/features`` with the features stage (once) and then, for
 color and texture and each listener case (``none``; ``labels``: someone subscribes to ``terrain/class/<m>/image``;
-``posteriors``: to ``.../posteriors``), hands each frame's left image and features to a ``ClassifyNode`` as the
-service gets them (fresh envelopes from CDR bytes: decoding included) and encodes what it sends; the CPU
+``posteriors``: to ``.../posteriors``), hands each frame's left image (the camera's, or the features stage's
+rectified one where the tree's classifiers read that) and features to a ``ClassifyNode`` as the service gets them
+(fresh envelopes from CDR bytes: decoding included) and encodes what it sends; the CPU
 (``time.process_time``, one thread a pool as in a service) of each frame is one sample. Workers of the trees
 alternate over ``--repeat`` rounds; the medians over every frame and round are printed per tree, modality and case,
 and each later tree's ratio to the first (the median over the rounds of the ratio of their medians: the load of a
@@ -51,7 +52,7 @@ def worker(frames: int, passes: int) -> dict:
     inputs = set(nodes["color"].inputs)
     raw = []  # (topic, typename, sequence, bytes) of each frame's classify inputs
     for envs in recording_envelopes(root / "recordings" / "beach.mcap"):
-        made = [e for e in collect(features, [e for e in envs if e.topic in features.inputs]) if e.topic == T.FEATURES]
+        made = collect(features, [e for e in envs if e.topic in features.inputs])  # its left image too, if taken
         raw.append([(e.topic, e.typename, e.sequence, e.encode()) for e in (*envs, *made) if e.topic in inputs])
         if len(raw) == frames:
             break

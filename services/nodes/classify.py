@@ -1,7 +1,9 @@
 """``classify`` service: one low-level classifier (``--modality color|texture|range|block``) on each frame's patches.
 
-Color and texture are pixel-wise (§2.3, §2.4): their pixel features are computed here from the left image (cheaper
-than shipping a float image) and their posteriors averaged over the frame's patches (Eq. 17). The texture stage also
+Color and texture are pixel-wise (§2.3, §2.4): their pixel features are computed here from the left image as the
+features stage decoded and rectified it (``terrain/features/image_rect_color``: a raw rgb8 image costs ~0.1 ms to
+receive where decoding the camera's JPEG again cost 2.4 ms; cheaper than shipping a float image too) and their
+posteriors averaged over the frame's patches (Eq. 17). The texture stage also
 sends its HDV features' patch means (Eq. 23, ``PatchClasses.feature_means``): in a stream with a texture classifier
 no other stage computes the texture features. Range is patch-wise (§2.5) on the range features of
 ``PatchFeatures``. Block (when the models hold a block classifier) classifies the left image's 16 px blocks into the
@@ -9,10 +11,9 @@ fused classes and averages them over the patches. Output: ``PatchClasses`` on ``
 color and texture, when listened to, the pixel-wise ``ClassImage``: the ML labels on ``terrain/class/<modality>/image``
 (the viewer's overlays), the labels and posteriors on ``terrain/class/<modality>/posteriors`` (its ``--posteriors``).
 
-A left image larger than ``max_image_pixels`` (its message's header, before it is decoded) is not kept: the features
+A left image larger than ``max_image_pixels`` (its message's header, before it is read) is not kept: the features
 stage refuses its frame (``too_large``), so no ``PatchFeatures`` would come for it; counted ``dropped.too_large``.
-A left image is decoded only once its frame's ``PatchFeatures`` came and its header's size is that of their patch
-ids.
+A left image is read only once its frame's ``PatchFeatures`` came and its header's size is that of their patch ids.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from schemas import topics as T
 from schemas.images import image_msg
 from services.io.frames import image_size, size_problem
 from services.io.messages import abstained_msg, classes_msg, features_from_msg
-from services.nodes.features import LEFT, decode_rectified
+from services.nodes.features import decode_image
 from services.nodes.warm import warm_features
 from services.runtime.config import DEFAULT_MAX_IMAGE_PIXELS
 from services.runtime.node import Envelope, FrameGather, Node, out
@@ -98,7 +99,7 @@ class ClassifyNode(Node):
         self.name = f"classify_{self.modality}"
         # range reads patches only: the features without their pixel id image
         self.features_topic = T.PATCH_FEATURES if self.modality == "range" else T.FEATURES
-        self.inputs = (self.features_topic,) if self.modality == "range" else (self.features_topic, *LEFT)
+        self.inputs = (self.features_topic,) if self.modality == "range" else (self.features_topic, T.FEATURES_IMAGE)
         self.outputs = (T.CLASS[self.modality],)
         self.optional_outputs = (
             (T.CLASS_IMAGE[self.modality], T.CLASS_POSTERIORS[self.modality]) if self.modality in T.CLASS_IMAGE else ()
@@ -152,7 +153,7 @@ class ClassifyNode(Node):
         data = feats_env.parsed(features_from_msg)
         if "left" in slot:
             _check_left_size(slot["left"], data.grid.ids.shape, feats_env.sequence)
-        left = decode_rectified(slot["left"], data.camera_info) if "left" in slot else None
+        left = decode_image(slot["left"]) if "left" in slot else None  # rectified by the features stage
         if left is not None and left.shape[:2] != data.grid.ids.shape:
             raise ValueError(
                 f"{slot['left'].topic}: image is {left.shape[1]}x{left.shape[0]} but {T.FEATURES} patch_ids are "

@@ -10,8 +10,10 @@ ends with a ``FrameDone`` (``ok = false``, stage ``features``, the reason), so l
 larger than ``[features] max_image_pixels`` is refused from its header before it is decoded (``too_large: 6000x4000
 = 24.0 MP > [features] max_image_pixels 3.0 MP``, counted ``dropped.too_large``). For a
 recording without a right camera the service runs in mono mode (``mono``): image-block patches, range absent
-(``has_range = false`` downstream). Output: ``PatchFeatures`` on ``terrain/features``, plus disparity
-(``stereo/disparity``) and a decimated point cloud (``stereo/points2``) for the viewer.
+(``has_range = false`` downstream). Output: ``PatchFeatures`` on ``terrain/features``, plus, each only when listened
+to, the left image as decoded and rectified here (``terrain/features/image_rect_color``, rgb8: the colour, texture
+and block stages take it instead of decoding the camera's image again), disparity (``stereo/disparity``) and a
+decimated point cloud (``stereo/points2``) for the viewer.
 """
 
 from __future__ import annotations
@@ -127,7 +129,7 @@ class FeaturesNode(Node):
     name = "features"
     inputs = (*LEFT, *RIGHT, T.LEFT_CAMERA_INFO, T.RIGHT_CAMERA_INFO, T.ODOM, T.TF, T.TF_STATIC)
     outputs = (T.FEATURES, T.PATCH_FEATURES, T.DONE)
-    optional_outputs = (T.DISPARITY, T.POINTS)
+    optional_outputs = (T.FEATURES_IMAGE, T.DISPARITY, T.POINTS)
 
     def __post_init__(self, policy: FramePolicy | None) -> None:
         super().__init__()
@@ -249,8 +251,8 @@ class FeaturesNode(Node):
             log.warning("features: %s", note)
 
     def _features(self, assembled: Assembled) -> Iterable[Envelope]:
-        """The frame's ``PatchFeatures`` (with and without its id image) and, when listened to, its disparity and point
-        cloud."""
+        """The frame's ``PatchFeatures`` (with and without its id image) and, when listened to, its rectified left
+        image, disparity and point cloud."""
         frame, t = assembled.frame, assembled.source_time
         self._check_training_input(frame)
         f = extract_features(frame, self.config, texture=self.texture_means)
@@ -263,6 +265,8 @@ class FeaturesNode(Node):
             self._end(seq, stamp, f"no_patches: {why}", t)
             return
         info = assembled.camera_info
+        if self.listened(T.FEATURES_IMAGE):  # one JPEG decode a frame in the stream, not one per pixel stage
+            yield out(T.FEATURES_IMAGE, image_msg(frame.left, stamp_ns=stamp, frame_id=assembled.frame_id), seq, t)
         yield out(T.FEATURES, features_msg(f, source_time=t, camera_info=info), seq, t)
         yield out(T.PATCH_FEATURES, features_msg(f, source_time=t, camera_info=info, with_patch_ids=False), seq, t)
         if not (self.publish_clouds and f.has_range):

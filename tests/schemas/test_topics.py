@@ -59,10 +59,12 @@ def test_constants():
     assert TOPIC_TYPES[topics.MAP_CELLS] == "terrain_msgs/msg/MapCells"
     assert TOPIC_TYPES[topics.LEFT_IMAGE_COMPRESSED] == "sensor_msgs/msg/CompressedImage"
     assert TOPIC_TYPES[topics.LEFT_DEPTH] == "sensor_msgs/msg/CompressedImage"
-    assert len(TOPIC_TYPES) == 67  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera, the view's
-    # shown frames, for Foxglove 8 class-id images, 8 overlays and the patch cloud, 2 pixel posteriors, and the
-    # patches-only features
+    assert len(TOPIC_TYPES) == 68  # 38 + stereo_image_proc's image_rect[_color][/compressed] per camera, the view's
+    # shown frames, for Foxglove 8 class-id images, 8 overlays and the patch cloud, 2 pixel posteriors, the
+    # patches-only features and the features stage's rectified left image
     assert TOPIC_TYPES[topics.PATCH_FEATURES] == TOPIC_TYPES[topics.FEATURES] == "terrain_msgs/msg/PatchFeatures"
+    assert topics.FEATURES_IMAGE == "terrain/features/image_rect_color"
+    assert TOPIC_TYPES[topics.FEATURES_IMAGE] == "sensor_msgs/msg/Image"
     assert TOPIC_TYPES[topics.CLASS_IDS["bayes"]] == "sensor_msgs/msg/Image"
     assert topics.CLASS_IDS["bayes"] == "terrain/fused/bayes/ids"
     assert topics.CLASS_OVERLAY["learned"] == "terrain/class/learned/overlay/compressed"

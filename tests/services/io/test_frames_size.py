@@ -178,10 +178,11 @@ def test_a_classifier_drops_a_too_large_left_image_undecoded_instead_of_holding_
 
     from services.nodes import classify as classify_mod
 
-    monkeypatch.setattr(classify_mod, "decode_rectified", lambda *_: pytest.fail("decoded a too large image"))
+    monkeypatch.setattr(classify_mod, "decode_image", lambda *_: pytest.fail("read a too large image"))
     setup = SimpleNamespace(modality=lambda m: SimpleNamespace(classes=("rock", "sand")))
     node = classify_mod.ClassifyNode(SimpleNamespace(modalities_=("color",), setup=setup), "color")
-    for topic, msg in ((T.LEFT_IMAGE, _raw(5)), (T.LEFT_IMAGE_COMPRESSED, _jpeg(6))):
-        assert list(node.handle(Envelope(topic, codec.typename_of(msg), 3, 0.0, msg=msg))) == []
+    for sequence in (3, 4):
+        msg = _raw(5)
+        assert list(node.handle(Envelope(T.FEATURES_IMAGE, codec.typename_of(msg), sequence, 0.0, msg=msg))) == []
     assert node.stats.reasons == {"dropped.too_large": 2} and LIMIT_TEXT in node.stats.last_error
     assert not node.frames.waiting

@@ -30,24 +30,27 @@ FRAMES = 2
 
 @pytest.fixture(scope="module")
 def beach():
-    """The beach models and the first frames' classify inputs (left image, ``PatchFeatures``)."""
+    """The beach models and the first frames' classify inputs (the features stage's rectified left image and
+    ``PatchFeatures``), each with the camera's own left image (the reference decodes and rectifies that)."""
     config = PipelineConfig(models=REPO_ROOT / "recordings" / "beach.models")
     models = load_models(config.models)
     features = build_node("features", config, models)
-    left_topics = set(build_node("classify", config, models, modality="color").inputs) - {T.FEATURES}
+    assert set(build_node("classify", config, models, modality="color").inputs) == {T.FEATURES, T.FEATURES_IMAGE}
     frames = []
     for envs in recording_envelopes(REPO_ROOT / "recordings" / "beach.mcap"):
-        made = [e for e in collect(features, [e for e in envs if e.topic in features.inputs]) if e.topic == T.FEATURES]
-        frames.append([*(e for e in envs if e.topic in left_topics), *made])
+        made = {e.topic: e for e in collect(features, [e for e in envs if e.topic in features.inputs])}
+        camera = next(e for e in envs if e.topic == T.LEFT_IMAGE_COMPRESSED)
+        frames.append({"camera": camera, "inputs": [made[T.FEATURES_IMAGE], made[T.FEATURES]]})
         if len(frames) == FRAMES:
             break
     return config, models, frames
 
 
 def _reference(models, modality, frame):
-    """Patch posteriors, confidence, pixel labels and (texture) HDV means the reference way."""
-    data = frame[-1].parsed(features_from_msg)
-    left = decode_rectified(frame[0], data.camera_info)
+    """Patch posteriors, confidence, pixel labels and (texture) HDV means the reference way, from the camera's JPEG
+    decoded and rectified here."""
+    data = frame["inputs"][-1].parsed(features_from_msg)
+    left = decode_rectified(frame["camera"], data.camera_info)
     config = models.feature_config
     if modality == "color":
         image = color_features(left)
@@ -60,6 +63,16 @@ def _reference(models, modality, frame):
     return means[:, :-1], density_confidence(means[:, -1], models.reference_[modality]), labels, hdv
 
 
+def test_the_features_stage_sends_the_left_image_the_camera_gave_decoded(beach):
+    """What the pixel stages read in place of the camera's JPEG: that JPEG decoded (and rectified), pixel for pixel."""
+    _, _, frames = beach
+    for frame in frames:
+        data = frame["inputs"][-1].parsed(features_from_msg)
+        image = frame["inputs"][0].decode()
+        assert (image.encoding, image.height, image.width) == ("rgb8", *data.grid.ids.shape)
+        np.testing.assert_array_equal(image_array(image), decode_rectified(frame["camera"], data.camera_info))
+
+
 @pytest.mark.parametrize("modality", ["color", "texture"])
 @pytest.mark.parametrize("listening", [(), ("image",), ("posteriors",)])
 def test_color_and_texture_equal_the_reference_on_real_frames(beach, modality, listening):
@@ -69,7 +82,7 @@ def test_color_and_texture_equal_the_reference_on_real_frames(beach, modality, l
     node.listened = {topics[t] for t in listening}.__contains__
     n_ref = len(models.reference_[modality])
     for frame in frames:
-        out = [e for env in frame for e in node.handle(env)]
+        out = [e for env in frame["inputs"] for e in node.handle(env)]
         post, conf, labels, hdv = _reference(models, modality, frame)
         classes = classes_from_msg(next(e for e in out if e.topic == T.CLASS[modality]).decode())
         np.testing.assert_allclose(classes.posteriors, post, atol=1e-7)  # float32 in the message

@@ -45,11 +45,9 @@ def stream():
     for frame in list(recording_envelopes(BEACH))[:FRAMES]:
         envelopes += frame
         taken = [e for e in frame if e.topic in features.inputs]
-        made = [e for e in collect(features, taken) if e.topic in (T.FEATURES, T.PATCH_FEATURES)]
-        envelopes += made
-        envelopes += [
-            e for e in collect(texture, [*made, *(e for e in frame if e.topic in texture.inputs)]) if e.topic == TEXTURE
-        ]
+        made = [e for e in collect(features, taken) if e.topic in (T.FEATURES, T.PATCH_FEATURES, T.FEATURES_IMAGE)]
+        envelopes += [e for e in made if e.topic != T.FEATURES_IMAGE]
+        envelopes += [e for e in collect(texture, [e for e in made if e.topic in texture.inputs]) if e.topic == TEXTURE]
     return config, info, envelopes
 
 
