@@ -14,7 +14,8 @@ them into standard ones, beside them (every topic of :data:`schemas.topics.ROS_I
   ground patch at its cell centre (z = 0: the ground plane, where the map's GridMap lies) with fields x, y, z,
   ``confidence_<source>`` (float32, NaN unknown) and ``class_<source>`` (uint8, 255 unknown) for every source the
   stream runs (:func:`services.viewer.foxglove.patch_cloud`); one cloud per frame, sent once every source's classes
-  came, or after :data:`WAIT_S` of wall time (or :data:`KEEP_FRAMES` newer frames) with those that did.
+  came, or once :data:`WAIT_S` of wall time passed with none of its inputs coming (or :data:`KEEP_FRAMES` newer
+  frames came) with those that did.
 
 The map needs nothing here: ``terrain/map`` is a ``grid_map_msgs/GridMap`` (class-id layers of the four map methods
 and ``cost``) and ``terrain/map/occupancy`` an ``OccupancyGrid`` of the traversability cost 0-100
@@ -81,8 +82,10 @@ camera): a quarter of the pixels to blend and encode, ~14 ms less CPU a frame fo
 class-id images keep every pixel. 1 = full size (``--overlay-step 1``)."""
 KEEP_FRAMES = 8
 """Frames kept waiting for their inputs; an older one's cloud goes with the sources that came."""
-WAIT_S = 2.0
-"""Wall seconds a frame's cloud waits for its missing sources (a source off the lockstep path, a dead classifier)."""
+WAIT_S = 10.0
+"""Wall seconds a frame's cloud waits, after its last input, for its missing sources (a dead classifier, a source off
+the lockstep path). Not shorter: with two busy loops beside `terrain demo`, the colour stage's first classes came
+2.2 s after their frame's features, and at 2 s the first three frames lost their colour and fusion overlays."""
 LISTEN_S = 0.5
 """Seconds a topic's listened status is kept (a subscriber that comes gets the frames from at most this late on)."""
 CAMERA_FRAME = "left_camera_optical_frame"
@@ -113,6 +116,7 @@ class _Frame:
     """What one frame has gathered, and what of it has left."""
 
     arrived: float
+    last_input: float = 0.0
     features: FrameFeatures | None = None
     left_env: Envelope | None = None
     left: np.ndarray | None = None  # the decoded, rectified picture at the overlays' step, BGR (decoded once)
@@ -203,7 +207,7 @@ class RosImagesNode(Node):
 
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         seq = int(env.sequence)
-        if seq in self.done and seq not in self.frames:  # a re-sent frame, or a source later than its cloud
+        if seq in self.done and seq not in self.frames:  # a re-sent frame, or a source later than its frame's end
             self.stats.duplicates += 1
             return []
         if env.topic == T.FEATURES:
@@ -232,16 +236,18 @@ class RosImagesNode(Node):
                 return []
             frame.left_env = env
             frame.frame_id = str(env.decode().header.frame_id) or frame.frame_id
+        frame.last_input = time.monotonic()
         outs = list(self._emit(seq, frame))
         outs += self._expire(newest=seq)
         return outs
 
     def idle(self) -> Iterable[Envelope]:
-        """Send the clouds of frames that waited :data:`WAIT_S` for a source that did not come."""
+        """Send the clouds of frames that waited :data:`WAIT_S` since their last input for a source that did not
+        come."""
         now = time.monotonic()
         outs: list[Envelope] = []
         for seq, frame in list(self.frames.items()):
-            if now - frame.arrived >= WAIT_S:
+            if now - frame.last_input >= WAIT_S:
                 outs += self._finish(seq)
         return outs
 
@@ -249,7 +255,8 @@ class RosImagesNode(Node):
     def _frame(self, seq: int) -> _Frame:
         frame = self.frames.get(seq)
         if frame is None:
-            frame = self.frames[seq] = _Frame(arrived=time.monotonic())
+            now = time.monotonic()
+            frame = self.frames[seq] = _Frame(arrived=now, last_input=now)
         return frame
 
     def _expire(self, *, newest: int) -> list[Envelope]:

@@ -160,6 +160,34 @@ def test_an_abstaining_source_has_no_classes_and_a_missing_one_leaves_its_fields
     assert node.stats.reasons["dropped.incomplete"] >= 1 and "no meta" in node.stats.last_error
 
 
+def test_a_source_late_on_a_loaded_machine_still_gets_its_overlay_and_the_cloud_waits_after_the_last_input(
+    monkeypatch,
+) -> None:
+    """Two busy loops beside the demo: the colour stage's first classes came 2.2 s after their features. The frame
+    waits :data:`WAIT_S` from its last input, so they still make their overlay and the cloud goes once, complete; a
+    source that never comes lets the cloud go without it once that long passed with nothing of the frame coming."""
+    clock = [100.0]
+    monkeypatch.setattr(ros_images.time, "monotonic", lambda: clock[0])
+    node = RosImagesNode(("color", "bayes"))
+    envs = _frame(0)
+    assert collect(node, [envs["features"], envs["left"], envs["bayes"]])
+    clock[0] += 2.2  # the colour stage's first frame on the loaded machine
+    assert list(node.idle()) == []
+    outs = collect(node, [envs["color"]])
+    assert Counter(e.topic for e in outs)[T.CLASS_OVERLAY["color"]] == 1
+    assert [e.topic for e in outs].count(T.PATCH_CLOUD) == 1 and "dropped.incomplete" not in node.stats.reasons
+    later = _frame(1)
+    collect(node, [later["features"], later["left"]])
+    clock[0] += ros_images.WAIT_S - 0.1
+    assert collect(node, [later["bayes"]])  # its overlay; the frame's wait starts again
+    clock[0] += ros_images.WAIT_S - 0.1
+    assert list(node.idle()) == []
+    clock[0] += 0.2
+    clouds = [e for e in node.idle() if e.topic == T.PATCH_CLOUD]
+    assert [e.sequence for e in clouds] == [1] and node.stats.reasons["dropped.incomplete"] == 1
+    assert "frame 1: no color after" in node.stats.last_error
+
+
 @pytest.mark.parametrize("step", [1, 2, 3])
 def test_an_overlay_is_the_blend_of_the_left_pixels_and_class_ids_at_its_step(step) -> None:
     """Every ``step``-th pixel of the picture blended with the class colour of the same pixel's id (JPEG-lossy)."""
