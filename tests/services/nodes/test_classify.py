@@ -101,3 +101,24 @@ def test_color_and_texture_equal_the_reference_on_real_frames(beach, modality, l
                 np.testing.assert_array_equal(got, np.argmax(probabilities, axis=2))
             else:
                 assert msg.probabilities.width == 0
+
+
+@pytest.mark.parametrize("name", ["ros2_mcap_raw_plumb_bob", "ros2_mcap_raw_rational_polynomial"])
+def test_a_raw_distorted_cameras_left_image_reaches_the_classifiers_rectified(corpus_recordings, name):
+    """A stereo driver's raw ``image_raw`` with its camera_info (tests/services/corpus.py): the features stage's
+    image is the raw one rectified as the classifiers rectified it themselves before (``decode_rectified`` with the
+    calibration ``PatchFeatures`` carry), pixel for pixel, and unlike the raw image."""
+    config = PipelineConfig(models=REPO_ROOT / "recordings" / "beach.models")
+    features = build_node("features", config, load_models(config.models))
+    checked = 0
+    for envs in recording_envelopes(corpus_recordings(name)):
+        made = {e.topic: e for e in collect(features, [e for e in envs if e.topic in features.inputs])}
+        if T.FEATURES not in made:
+            continue
+        data = made[T.FEATURES].parsed(features_from_msg)
+        raw = next(e for e in envs if e.topic == T.LEFT_IMAGE)
+        got = image_array(made[T.FEATURES_IMAGE].decode())
+        np.testing.assert_array_equal(got, decode_rectified(raw, data.camera_info))
+        assert np.abs(got.astype(int) - image_array(raw.decode()).astype(int)).mean() > 3
+        checked += 1
+    assert checked >= 2
