@@ -32,9 +32,20 @@ from services.nodes.stages import run_in_process  # noqa: E402
 from services.runtime.config import load_config  # noqa: E402
 
 RAW = "stereo/{side}/image_raw"
-LOCAL = {T.LEFT_IMAGE, T.RIGHT_IMAGE, T.DISPARITY, T.POINTS, T.LEFT_DEPTH, T.FEATURES, *T.CLASS_IMAGE.values()}
+LOCAL = {
+    T.LEFT_IMAGE,
+    T.RIGHT_IMAGE,
+    T.DISPARITY,
+    T.POINTS,
+    T.LEFT_DEPTH,
+    T.FEATURES,
+    T.FEATURES_IMAGE,
+    *T.CLASS_IMAGE.values(),
+    *T.CLASS_POSTERIORS.values(),
+}
 """Topics that stay on the host that makes them and are not recorded by default: raw images (the camera's side),
-disparity, point clouds, pixel class images, the patch features (pixel → patch ids), ground-truth depth."""
+disparity, point clouds, pixel class images (labels and posteriors), the patch features (pixel → patch ids) and the
+features stage's rectified left image, ground-truth depth."""
 
 
 def raw_image_bytes(width: int = 640, height: int = 480) -> int:
