@@ -1,10 +1,10 @@
 """``classify`` service: one low-level classifier (``--modality color|texture|range|block``) on each frame's patches.
 
 Color and texture are pixel-wise (§2.3, §2.4): their pixel features are computed here from the left image as the
-features stage decoded and rectified it (``terrain/features/image_rect_color``: a raw rgb8 image costs ~0.1 ms to
-receive where decoding the camera's JPEG again cost 2.4 ms; cheaper than shipping a float image too) and their
-posteriors averaged over the frame's patches (Eq. 17). The texture stage also
-sends its HDV features' patch means (Eq. 23, ``PatchClasses.feature_means``): in a stream with a texture classifier
+features stage decoded and rectified it (``terrain/features/image_rect_color``: a raw rgb8 image is read in 0.015 ms,
+a view on its bytes, where decoding the camera's JPEG again cost 2.4 ms; cheaper than shipping a float image too)
+and their posteriors averaged over the frame's patches (Eq. 17). The texture stage also sends its HDV features'
+patch means (Eq. 23, ``PatchClasses.feature_means``): in a stream with a texture classifier
 no other stage computes the texture features. Range is patch-wise (§2.5) on the range features of
 ``PatchFeatures``. Block (when the models hold a block classifier) classifies the left image's 16 px blocks into the
 fused classes and averages them over the patches. Output: ``PatchClasses`` on ``terrain/class/<modality>`` and, for

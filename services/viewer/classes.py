@@ -62,9 +62,12 @@ class ClassesLogger:
     def labels(self, sequence: int, ids: np.ndarray) -> None:
         """A frame's label ids (:meth:`PatchFrames.labels`); the class messages of the frame shown before them are
         scored now, each at its own time."""
-        for env, msg, data in self.frames.labels(sequence, ids):
+        waiting = self.frames.labels(sequence, ids)
+        if not waiting:
+            return
+        _, truth = self.frames.grid(sequence)  # the truth these labels just gave the frame's grid
+        for env, msg, data in waiting:
             self.scene.set_time(env, msg)
-            _, truth = self.frames.grid(sequence)
             self._score(_method(env, data), truth, np.asarray(data.labels, dtype=np.uint8), data)
 
     def patch_classes(self, env: Envelope, msg: Any) -> None:
