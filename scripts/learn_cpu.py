@@ -3,7 +3,8 @@ trees in one run (before / after a change).
 
 The traverse's first ``--frames`` frames are prepared here once: each frame's odometry, tf and wheel messages (1 Hz
 frames, 100 Hz IMUs and 10 Hz states on four wheels: ~433 wheel messages a frame) and its ``terrain/features``
-(made by the features stage in this process, so no other stage runs beside the learner). For each tree
+(made by the features stage in this process, so no other stage runs beside the learner) and, where the texture stage
+runs (the default), the texture classes that bring the learner the texture means. For each tree
 (``--tree``, default this one) a zenoh router is opened here and ``terrain service learn`` is started from that
 tree as its own process; once it subscribes, every frame's messages go out as one burst a frame every 1/fps s and
 the script waits for every frame's ``ModelVersion``. The service's CPU (user + system, every thread, from
@@ -31,7 +32,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from schemas import topics as T  # noqa: E402
-from services.io.bundles import read_bundle_info  # noqa: E402
+from services.io.bundles import load_models, read_bundle_info  # noqa: E402
 from services.io.messages import model_version_from_msg  # noqa: E402
 from services.nodes.replay import recording_envelopes  # noqa: E402
 from services.nodes.stages import build_node  # noqa: E402
@@ -51,9 +52,14 @@ def learn_frames(frames: int) -> list[list[Envelope]]:
     info = read_bundle_info(config.models)
     features = build_node("features", config, info)
     learn_inputs = set(build_node("learn", config, info).inputs)
+    # the learner takes the texture means with the texture stage's classes where that stage runs (the default)
+    texture = build_node("classify", config, load_models(config.models), modality="texture")
+    texture.listened = lambda topic: False  # its pixel outputs: nobody here listens
     out = []
     for frame in recording_envelopes(BEACH):
         made = collect(features, [e for e in frame if e.topic in features.inputs])
+        if T.CLASS["texture"] in learn_inputs:
+            made += collect(texture, [e for e in made if e.topic in texture.inputs])
         out.append([replace(e, source=SOURCE) for e in (*frame, *made) if e.topic in learn_inputs])
         if len(out) == frames:
             break

@@ -72,8 +72,8 @@ def run_stage(args: argparse.Namespace) -> int:
     if args.live and isinstance(gather, FrameGather):
         gather.capacity = LIVE_GATHER
     if trained or args.stage == "features":
-        # numba kernels compiled (or loaded from its cache) before the first frame (the map, the learner and its
-        # head run none)
+        # numba kernels compiled (or loaded from its cache) before the first frame (the map and the learned head run
+        # none; the learner loads its refit's in LearnNode.warm_up)
         from pipeline.classify import mog_kernel
         from pipeline.features import kernels
 

@@ -151,6 +151,15 @@ class LearnNode(Node):
         """A new source session: a new learner (what was learned belongs to the old run)."""
         self._reset()
 
+    def warm_up(self) -> None:
+        """Load the refit's compiled gradient steps before serving (:func:`pipeline.proprio.softmax_kernel.warm_up`,
+        the learner untouched). A service forked from the supervisor's zygote has them already; one started on its
+        own (a container of ``docker-compose.yml``, ``terrain service learn``) loaded them at its first refit
+        instead, 0.2-0.5 s on the frame's handler."""
+        from pipeline.proprio import softmax_kernel  # numba only in the process that refits
+
+        softmax_kernel.warm_up()
+
     def handle(self, env: Envelope) -> Iterable[Envelope]:
         """File one input; the ``ModelVersion`` of every frame it lets through."""
         topic = env.topic
@@ -321,10 +330,10 @@ class LearnNode(Node):
         # frames come in sequence order: one stamped before the last update is from after a jump back in time (a
         # looped replay's next pass), whose updates start over
         if self.last_update_ns is None or not 0 <= f.stamp_ns - self.last_update_ns < period_ns:
-            started = time.process_time()
+            started = time.thread_time()  # the refit's own CPU: not zenoh's threads receiving wheels meanwhile
             with _one_thread():
                 self.learner.update()
-            update_ms = 1000 * (time.process_time() - started)
+            update_ms = 1000 * (time.thread_time() - started)
             self.last_update_ns = f.stamp_ns
         data = ModelVersionData(
             sequence=env.sequence,

@@ -300,3 +300,29 @@ def test_a_looped_replays_next_pass_goes_on_labelling_and_updating(stream):
     assert sum(len(m.labelled_cells) for m in second) > 0
     updates = [m.version for m in second]
     assert updates[-1] > first[-1].version and len(set(updates)) > 1  # refitted on the way, not held
+
+
+WARM_CHECK = """
+from pipeline.proprio.softmax_kernel import gradient_steps
+from services.io.bundles import read_bundle_info
+from services.nodes.stages import build_node
+from services.runtime.config import PipelineConfig
+config = PipelineConfig()
+learn = build_node("learn", config, read_bundle_info(config.models))
+before = len(gradient_steps.signatures)
+learn.warm_up()
+print(before, len(gradient_steps.signatures), learn.learner.version, learn.learner.n_seen)
+"""
+
+
+def test_warm_up_loads_the_refits_kernel_and_leaves_the_learner_untouched():
+    """A learn service started on its own (a compose container) loads the refit's compiled gradient steps before
+    it serves, not at its first refit on a frame's handler; the learner itself learns nothing from it. In a fresh
+    interpreter: nothing else in it has called the kernel."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", WARM_CHECK], cwd=REPO_ROOT, capture_output=True, text=True, timeout=300, check=True
+    )
+    assert out.stdout.split() == ["0", "1", "0", "0"]
