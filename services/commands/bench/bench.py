@@ -336,9 +336,12 @@ def scale(frame, models) -> dict:
     }
 
 
-def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
+def end_to_end(recording: Path, models, frames: int, window: int, floor_now: Callable[[], float] | None = None) -> dict:
     """Runs A and B over zenoh (and, when the stream runs the near-to-far learner, A again without it: the cost of
-    learning measured in the same run) and the in-process reference; prints and returns the flat keys."""
+    learning measured in the same run) and the in-process reference; prints and returns the flat keys. With
+    ``floor_now`` (the kernel floor timed afresh, ms), the kernels are timed right before and right after run A
+    too (``kernel_floor_around_a_ms``): this host's speed moves within seconds, and run A comes minutes after the
+    stage table."""
     from services.commands.bench.bench_e2e import run_e2e  # starts processes: only when asked
     from services.io.bundles import BundleInfo
     from services.nodes.stages import learning_runs
@@ -347,7 +350,9 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
     learning = learning_runs(PipelineConfig(), BundleInfo.of(models).class_names)
     common = {"frames": frames, "modalities": models.modalities_}
     fast = {**common, "rate": None, "live": False, "window": window}
+    around = [floor_now()] if floor_now else []
     a = run_e2e(recording, **fast, learning=learning)
+    around += [floor_now()] if floor_now else []
     b = run_e2e(recording, **common, rate=15.0, live=True, learning=learning)
     a0 = run_e2e(recording, **fast, learning=False) if learning else None
     viewed = run_e2e(recording, **fast, learning=learning, view=True)
@@ -367,6 +372,7 @@ def end_to_end(recording: Path, models, frames: int, window: int) -> dict:
         **({"e2e_fps_without_learning": a0["fps"], "e2e_run_a_without_learning": a0} if a0 is not None else {}),
         "e2e_fps_with_view": viewed["fps"],
         "e2e_run_a_with_view": viewed,
+        **({"kernel_floor_around_a_ms": around} if around else {}),
     }
 
 
@@ -421,13 +427,18 @@ def _print_end_to_end(
     )
 
 
-def kernel_limited_rate(stages: dict[str, dict[str, float]], modalities: tuple[str, ...]) -> float:
-    """Frames/s the stream could reach on this machine's cores if every stage cost only its kernel (or itself, where
-    it beats the bare library call): cores x 1000 / the sum over every stage a frame passes (each classifier, all
-    three fusion methods, the map). Prints it; the end-to-end rate over it is the figure to push up."""
-    cores = len(os.sched_getaffinity(0))
+def kernel_floor_ms(stages: dict[str, dict[str, float]], modalities: tuple[str, ...]) -> float:
+    """The kernels of every stage a frame passes (each classifier, all three fusion methods, the map), ms: the sum of
+    each stage's kernel, or of the stage itself where it beats the bare library call."""
     chain = ("stereo", "reproject", *modalities, *FUSION_METHODS, "map")
-    floor = sum(min(stages[s]["median_ms"], stages[s]["limit_ms"]) for s in chain)
+    return sum(min(stages[s]["median_ms"], stages[s]["limit_ms"]) for s in chain)
+
+
+def kernel_limited_rate(stages: dict[str, dict[str, float]], modalities: tuple[str, ...]) -> float:
+    """Frames/s the stream could reach on this machine's cores if every stage cost only its kernel: cores x 1000 /
+    :func:`kernel_floor_ms`. Prints it; the end-to-end rate over it is the figure to push up."""
+    cores = len(os.sched_getaffinity(0))
+    floor = kernel_floor_ms(stages, modalities)
     rate = cores * 1000 / floor
     print(
         f"kernel-limited rate on {cores} cores: {rate:.1f} frames/s (the kernels of every stage: {floor:.1f} ms a "
@@ -489,6 +500,27 @@ def _print_ceiling(c: dict[str, float], floor_ms: float, target: float = 0.45) -
     )
 
 
+def e2e_ratios(result: dict, limit_fps: float, modalities: tuple[str, ...]) -> dict:
+    """Achieved / kernel-limited of :func:`end_to_end`'s ``result``: against the rate of the stage table (timed
+    minutes before run A) and against the kernels timed right before and after run A (their mean: the host as fast
+    as while run A ran), with the latter's ceiling (:func:`ratio_ceiling`); prints them, returns the flat keys."""
+    cores = len(os.sched_getaffinity(0))
+    fps = result["e2e_fps"]
+    before, after = result["kernel_floor_around_a_ms"]
+    floor = (before + after) / 2
+    out = {"e2e_over_kernel_limit": fps / limit_fps, "e2e_over_kernel_limit_around_a": fps * floor / (cores * 1000)}
+    print(f"  achieved / kernel-limited rate: {fps:.2f} / {limit_fps:.1f} = {out['e2e_over_kernel_limit']:.2f}")
+    print(
+        f"  the kernels timed again right before and after run A: {before:.1f} and {after:.1f} ms a frame (at the "
+        f"start {cores * 1000 / limit_fps:.1f}); achieved / kernel-limited at their mean: {fps:.2f} / "
+        f"{cores * 1000 / floor:.1f} = {out['e2e_over_kernel_limit_around_a']:.2f}"
+    )
+    a = result["e2e_run_a"]
+    out["e2e_ratio_ceiling"] = ratio_ceiling(floor, a["cpu_ms_per_frame"], a["source_cpu_ms_per_frame"], modalities)
+    _print_ceiling(out["e2e_ratio_ceiling"], floor)
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     """Time, print, write."""
     models = load_models(args.models or args.recording.with_suffix(".models"))
@@ -536,17 +568,12 @@ def run(args: argparse.Namespace) -> int:
     if args.scale:
         result.update(scale(frames[0], models))
     if args.e2e:
-        result.update(end_to_end(args.recording, models, args.e2e_frames, args.e2e_window))
-        result["e2e_over_kernel_limit"] = result["e2e_fps"] / limit_fps
-        print(
-            f"  achieved / kernel-limited rate: {result['e2e_fps']:.2f} / {limit_fps:.1f} = "
-            f"{result['e2e_over_kernel_limit']:.2f}"
-        )
-        floor = len(os.sched_getaffinity(0)) * 1000 / limit_fps
-        a = result["e2e_run_a"]
-        ceiling = ratio_ceiling(floor, a["cpu_ms_per_frame"], a["source_cpu_ms_per_frame"], models.modalities_)
-        _print_ceiling(ceiling, floor)
-        result["e2e_ratio_ceiling"] = ceiling
+
+        def floor_now() -> float:
+            return kernel_floor_ms(stage_timings(frames, models, args.repeats), models.modalities_)
+
+        result.update(end_to_end(args.recording, models, args.e2e_frames, args.e2e_window, floor_now))
+        result.update(e2e_ratios(result, limit_fps, models.modalities_))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1))

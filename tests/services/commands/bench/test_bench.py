@@ -118,3 +118,24 @@ def test_the_ratio_ceiling_splits_run_a_cpu_and_bounds_the_ratio():
     # the learned head is no modality of the chain; a block classifier of the chain is
     assert ratio_ceiling(20.3, {"classify_learned": 1.0}, 0.0, ("color",))["outside_ms"] == 1.0
     assert ratio_ceiling(20.3, {"classify_block": 1.0}, 0.0, ("block",))["chain_ms"] == 1.0
+
+
+def test_the_ratio_is_also_taken_at_the_kernels_timed_around_run_a(capsys):
+    """The host's speed moves between the stage table and run A: the ratio at the kernels timed right before and
+    after run A (their mean) beside the one at the table's, and the ceiling at the former."""
+    from services.commands.bench.bench import e2e_ratios
+
+    cores = len(os.sched_getaffinity(0))
+    cpu = {"features": 30.0, "fuse": 5.0, "ros_images": 10.0}
+    result = {
+        "e2e_fps": 25.0,
+        "kernel_floor_around_a_ms": [22.0, 26.0],
+        "e2e_run_a": {"cpu_ms_per_frame": cpu, "source_cpu_ms_per_frame": 3.0},
+    }
+    out = e2e_ratios(result, cores * 1000 / 20.0, ("color",))  # the table's kernels: 20 ms a frame
+    assert out["e2e_over_kernel_limit"] == pytest.approx(25.0 * 20.0 / (cores * 1000))
+    assert out["e2e_over_kernel_limit_around_a"] == pytest.approx(25.0 * 24.0 / (cores * 1000))
+    assert out["e2e_ratio_ceiling"]["ceiling"] == pytest.approx(24.0 / 48.0)  # kernels / (45 + 3) ms a frame
+    printed = capsys.readouterr().out
+    assert "right before and after run A: 22.0 and 26.0 ms a frame (at the start 20.0)" in printed
+    assert f"= {25.0 * 24.0 / (cores * 1000):.2f}" in printed
