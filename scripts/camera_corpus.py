@@ -43,9 +43,9 @@ BAYES = re.compile(r"^\| bayes \| \d+ \| \d+ \| ([\d.]+) ", re.M)
 WELL_SEEN_PX = 50  # a cell "well seen" in a frame: at least this many of its pixels in the image
 
 
-def observed_cells(results_mcap: Path) -> Counter:
+def observed_cells(results: Path) -> Counter:
     """Every ground cell (odom grid index) some frame's patches covered, with its pixels summed over the frames."""
-    features = read_results(results_mcap, topics=(T.FEATURES,)).features
+    features = read_results(results, topics=(T.FEATURES,)).features
     seen: Counter = Counter()
     for f in features.values():
         if f.grid.kind != "ground":
@@ -136,19 +136,27 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['exit']} |"
         )
     iou = {}
-    reference = args.out / "results" / f"{RECTIFIED_REFERENCE}.mcap"
-    for raw in RAW_PAIRS:
-        mine = args.out / "results" / f"{raw}.mcap"
-        if reference.exists() and mine.exists():
-            iou[raw] = o = overlap(observed_cells(reference), observed_cells(mine))
-            print(
-                f"\n{raw} vs {RECTIFIED_REFERENCE}: {o['cells'][1]} and {o['cells'][0]} observed ground cells, "
-                f"{o['both']} in both: IoU {o['iou']:.3f}; of the cells seen with >= {WELL_SEEN_PX} px "
-                f"{o['iou_well_seen']:.3f}; weighted by pixels {o['iou_pixels']:.3f}"
-            )
+    reference = args.out / "results" / RECTIFIED_REFERENCE  # terrain demo's results: a rosbag2 folder each
+    for raw in (r for r in RAW_PAIRS if r in names):
+        mine = args.out / "results" / raw
+        if not (reference.exists() and mine.exists()):
+            print(f"\n{raw}: no IoU against {RECTIFIED_REFERENCE} (run both: {reference} or {mine} is missing)")
+            continue
+        iou[raw] = o = overlap(observed_cells(reference), observed_cells(mine))
+        print(
+            f"\n{raw} vs {RECTIFIED_REFERENCE}: {o['cells'][1]} and {o['cells'][0]} observed ground cells, "
+            f"{o['both']} in both: IoU {o['iou']:.3f}; of the cells seen with >= {WELL_SEEN_PX} px "
+            f"{o['iou_well_seen']:.3f}; weighted by pixels {o['iou_pixels']:.3f}"
+        )
     if args.json is not None:
         args.json.write_text(json.dumps({"rows": rows, "iou": iou}, indent=2))
-    return 0 if all(r["exit"] == 0 for r in rows) else 1
+    return 0 if all(r["exit"] == expected_exit(r["recording"]) for r in rows) else 1
+
+
+def expected_exit(label: str) -> int:
+    """The exit code a row should end with: 3 (nothing could start) for the left-only rig streamed as a stereo pair,
+    which the features stage refuses by design; 0 for every other."""
+    return 3 if label == LEFT_ONLY else 0
 
 
 if __name__ == "__main__":

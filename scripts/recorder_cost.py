@@ -242,6 +242,8 @@ def main() -> int:
         "--tree", type=Path, action="append", help="over the bus: the checkout whose service runs (repeatable)"
     )
     args = p.parse_args()
+    if args.frames <= WARM:
+        p.error(f"--frames must be more than the {WARM} untimed first frames")
     frames = pipeline_frames(args.recording, args.frames)
     per_topic(frames)
     if args.bus:

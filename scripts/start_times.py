@@ -158,7 +158,8 @@ def _child(argv: list[str], report: Path) -> None:
                 )
         if name == "services.runtime.bus":
             bus_cls = module.Bus  # type: ignore[attr-defined]
-            bus_cls.__enter__ = ph.wrap("zenoh session", bus_cls.__enter__)
+            # Bus() opens its session in __init__ through the module's open_session (its __enter__ only returns it)
+            module.open_session = ph.wrap("zenoh session", module.open_session)  # type: ignore[attr-defined]
             start = module._start  # type: ignore[attr-defined]
 
             def traced_start(node, *a, **k):
@@ -406,7 +407,11 @@ def run_phases(out: Path) -> None:
     shown = [p for p in order if any(p in r["cpu"] for r in results.values())]
     print("CPU s (wall s) per phase of each service's start, alone; 'start' is the rest (the CLI, building the node)")
     for name, r in results.items():
-        cells = [f"{p} {r['cpu'][p]:.2f} ({r['wall'][p]:.2f})" for p in shown if r["cpu"].get(p, 0) >= 0.01]
+        cells = [
+            f"{p} {r['cpu'][p]:.2f} ({r['wall'][p]:.2f})"
+            for p in shown
+            if max(r["cpu"].get(p, 0), r["wall"].get(p, 0)) >= 0.01
+        ]
         print(
             f"{name}: total {sum(r['cpu'].values()):.2f} CPU s ({sum(r['wall'].values()):.2f} s): " + ", ".join(cells)
         )
