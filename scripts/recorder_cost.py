@@ -38,10 +38,10 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from schemas import topics as T  # noqa: E402
+from services.commands.bench.in_process import DEMO_RECORDED  # noqa: E402
 from services.io import split_recorder  # noqa: E402
 from services.io.bundles import load_models  # noqa: E402
 from services.io.split_recorder import SplitRecorder  # noqa: E402
-from services.nodes.record import DEFAULT_TOPICS  # noqa: E402
 from services.nodes.replay import recording_envelopes, stamp_envelopes  # noqa: E402
 from services.nodes.ros_images import RosImagesNode, default_sources  # noqa: E402
 from services.nodes.stages import build_nodes  # noqa: E402
@@ -49,17 +49,7 @@ from services.runtime.config import load_config  # noqa: E402
 from services.runtime.node import Envelope, chain  # noqa: E402
 
 BEACH = REPO / "recordings" / "beach.mcap"
-WHEELS = {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
-CLASS_IDS = set(T.CLASS_IDS.values())
-RECORDED = frozenset(
-    (
-        *(t for t in DEFAULT_TOPICS if t not in WHEELS),
-        T.FEATURES,
-        *(t for t in T.ROS_IMAGE_TOPICS if t not in CLASS_IDS),
-    )
-)
-"""What the demo's (and the e2e bench's) recorder records (``service_specs(record_wheels=False,
-record_class_ids=False)``: no wheels, no per-pixel class ids)."""
+RECORDED = DEMO_RECORDED  # what the demo's (and the e2e bench's) recorder records
 
 
 def pipeline_frames(recording: Path, n: int) -> list[list[Envelope]]:

@@ -29,7 +29,7 @@ from pipeline.features.range_features import range_features
 from pipeline.features.texture import texture_features
 from pipeline.mapping.terrain_map import TerrainMap
 from pipeline.sensors.stereo import StereoConfig, compute_disparity
-from schemas import topics as T
+from services.commands.bench.in_process import in_process_cpu, in_process_fps
 from services.io.bundles import load_models
 from services.io.frames import read_stereo_frames
 from services.runtime.paths import BUNDLED_TRAVERSE, REPO_ROOT, work_dir
@@ -260,24 +260,6 @@ def mog_comparison(frames: list, models) -> dict[str, dict[str, float]]:
     return out
 
 
-def in_process_fps(recording: Path, models, n_frames: int = 12) -> float:
-    """Frames/s of the whole chain in one process (no zenoh) over the first frames of the recording (the same
-    outputs as the zenoh runs, whose recorder listens to its default topics)."""
-    from services.nodes.record import DEFAULT_TOPICS
-    from services.nodes.replay import recording_envelopes, stamp_envelopes
-    from services.nodes.stages import run_in_process
-    from services.runtime.config import PipelineConfig
-
-    frames = [stamp_envelopes(envs) for envs in islice(recording_envelopes(recording), n_frames)]
-    inputs = (e for f in frames for e in f)
-    # the recorder of the zenoh runs listens to its default topics: the same outputs are made here (the stages are
-    # built before the clock starts, as the services are before they serve)
-    outputs = run_in_process(PipelineConfig(), inputs, models, listeners=DEFAULT_TOPICS)
-    t = time.perf_counter()
-    done = sum(1 for e in outputs if e.topic == T.DONE)
-    return done / (time.perf_counter() - t)
-
-
 def map_scaling(
     frame, models, *, frames: int = 10_000, probes: tuple[int, ...] = (1_000, 10_000), speed_m: float = 0.1
 ) -> dict[int, dict[str, float]]:
@@ -357,8 +339,9 @@ def end_to_end(recording: Path, models, frames: int, window: int, floor_now: Cal
     a0 = run_e2e(recording, **fast, learning=False) if learning else None
     viewed = run_e2e(recording, **fast, learning=learning, view=True)
     local = in_process_fps(recording, models)
+    local_cpu = in_process_cpu(recording, models)
     overhead = local / a["fps"] if a["fps"] > 0 else float("inf")
-    _print_end_to_end(frames, window, learning, a, b, a0, viewed, local, overhead)
+    _print_end_to_end(frames, window, learning, a, b, a0, viewed, local, overhead, local_cpu)
     return {
         "e2e_fps": a["fps"],
         "e2e_latency_p50_ms": a["latency_p50_ms"],
@@ -367,6 +350,7 @@ def end_to_end(recording: Path, models, frames: int, window: int, floor_now: Cal
         "transport_overhead": overhead,
         "peak_rss_mb": a["peak_rss_mb"],
         "in_process_fps": local,
+        "in_process_cpu_ms_per_frame": local_cpu,
         "e2e_run_a": a,
         "e2e_run_b": b,
         **({"e2e_fps_without_learning": a0["fps"], "e2e_run_a_without_learning": a0} if a0 is not None else {}),
@@ -386,6 +370,7 @@ def _print_end_to_end(
     viewed: dict,
     local: float,
     overhead: float,
+    local_cpu: float,
 ) -> None:
     """The end-to-end figures of :func:`end_to_end`'s runs, one line each."""
     print(
@@ -403,6 +388,11 @@ def _print_end_to_end(
         f"{b['latency_p99_ms']:.0f} ms"
     )
     print(f"  in one process: {local:.2f} frames/s; transport overhead (in-process / zenoh A) {overhead:.2f}")
+    print(
+        f"  run A's services as calls in one process (the chain, the learner and its head, ros-images, the recorder; "
+        f"nothing sent, nothing decoded): {local_cpu:.1f} ms CPU a frame against run A's "
+        f"{sum(a['cpu_ms_per_frame'].values()):.1f}"
+    )
     if a0 is not None:
         print(
             f"  learned head: classified {a['learned_frames']} of {a['frames_mapped']} mapped frames in A, "
@@ -518,6 +508,13 @@ def e2e_ratios(result: dict, limit_fps: float, modalities: tuple[str, ...]) -> d
     a = result["e2e_run_a"]
     out["e2e_ratio_ceiling"] = ratio_ceiling(floor, a["cpu_ms_per_frame"], a["source_cpu_ms_per_frame"], modalities)
     _print_ceiling(out["e2e_ratio_ceiling"], floor)
+    local = result.get("in_process_cpu_ms_per_frame")
+    if local:
+        out["e2e_ratio_ceiling_without_transport"] = floor / local
+        print(
+            f"  and with no transport at all (run A's services as calls in one process, the source not counted): "
+            f"{floor:.1f} / {local:.1f} = {floor / local:.2f}"
+        )
     return out
 
 
