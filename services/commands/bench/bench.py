@@ -322,8 +322,9 @@ def end_to_end(recording: Path, models, frames: int, window: int, floor_now: Cal
     """Runs A and B over zenoh (and, when the stream runs the near-to-far learner, A again without it: the cost of
     learning measured in the same run) and the in-process reference; prints and returns the flat keys. With
     ``floor_now`` (the kernel floor timed afresh, ms), the kernels are timed right before and right after run A
-    too (``kernel_floor_around_a_ms``): this host's speed moves within seconds, and run A comes minutes after the
-    stage table."""
+    too (``kernel_floor_around_a_ms``), and after run A's services as calls in one process (:func:`in_process_cpu`,
+    right after run A: ``kernel_floor_around_in_process_ms``): this host's speed moves within seconds, and run A
+    comes minutes after the stage table."""
     from services.commands.bench.bench_e2e import run_e2e  # starts processes: only when asked
     from services.io.bundles import BundleInfo
     from services.nodes.stages import learning_runs
@@ -335,11 +336,12 @@ def end_to_end(recording: Path, models, frames: int, window: int, floor_now: Cal
     around = [floor_now()] if floor_now else []
     a = run_e2e(recording, **fast, learning=learning)
     around += [floor_now()] if floor_now else []
+    local_cpu = in_process_cpu(recording, models)  # right after run A, the kernels timed again after it
+    around += [floor_now()] if floor_now else []
     b = run_e2e(recording, **common, rate=15.0, live=True, learning=learning)
     a0 = run_e2e(recording, **fast, learning=False) if learning else None
     viewed = run_e2e(recording, **fast, learning=learning, view=True)
     local = in_process_fps(recording, models)
-    local_cpu = in_process_cpu(recording, models)
     overhead = local / a["fps"] if a["fps"] > 0 else float("inf")
     _print_end_to_end(frames, window, learning, a, b, a0, viewed, local, overhead, local_cpu)
     return {
@@ -356,7 +358,7 @@ def end_to_end(recording: Path, models, frames: int, window: int, floor_now: Cal
         **({"e2e_fps_without_learning": a0["fps"], "e2e_run_a_without_learning": a0} if a0 is not None else {}),
         "e2e_fps_with_view": viewed["fps"],
         "e2e_run_a_with_view": viewed,
-        **({"kernel_floor_around_a_ms": around} if around else {}),
+        **({"kernel_floor_around_a_ms": around[:2], "kernel_floor_around_in_process_ms": around[1:]} if around else {}),
     }
 
 
@@ -510,10 +512,11 @@ def e2e_ratios(result: dict, limit_fps: float, modalities: tuple[str, ...]) -> d
     _print_ceiling(out["e2e_ratio_ceiling"], floor)
     local = result.get("in_process_cpu_ms_per_frame")
     if local:
-        out["e2e_ratio_ceiling_without_transport"] = floor / local
+        beside = sum(result["kernel_floor_around_in_process_ms"]) / 2  # the kernels timed before and after it
+        out["e2e_ratio_ceiling_without_transport"] = beside / local
         print(
-            f"  and with no transport at all (run A's services as calls in one process, the source not counted): "
-            f"{floor:.1f} / {local:.1f} = {floor / local:.2f}"
+            f"  and with no transport at all (run A's services as calls in one process, the source not counted; the "
+            f"kernels timed before and after it): {beside:.1f} / {local:.1f} = {beside / local:.2f}"
         )
     return out
 

@@ -122,7 +122,8 @@ def test_the_ratio_ceiling_splits_run_a_cpu_and_bounds_the_ratio():
 
 def test_the_ratio_is_also_taken_at_the_kernels_timed_around_run_a(capsys):
     """The host's speed moves between the stage table and run A: the ratio at the kernels timed right before and
-    after run A (their mean) beside the one at the table's, and the ceiling at the former."""
+    after run A (their mean) beside the one at the table's, and the ceiling at the former; the ceiling without
+    transport at the kernels timed around the in-process pass."""
     from services.commands.bench.bench import e2e_ratios
 
     cores = len(os.sched_getaffinity(0))
@@ -131,11 +132,15 @@ def test_the_ratio_is_also_taken_at_the_kernels_timed_around_run_a(capsys):
         "e2e_fps": 25.0,
         "kernel_floor_around_a_ms": [22.0, 26.0],
         "e2e_run_a": {"cpu_ms_per_frame": cpu, "source_cpu_ms_per_frame": 3.0},
+        "in_process_cpu_ms_per_frame": 40.0,
+        "kernel_floor_around_in_process_ms": [26.0, 30.0],  # after run A, and after the in-process pass
     }
     out = e2e_ratios(result, cores * 1000 / 20.0, ("color",))  # the table's kernels: 20 ms a frame
     assert out["e2e_over_kernel_limit"] == pytest.approx(25.0 * 20.0 / (cores * 1000))
     assert out["e2e_over_kernel_limit_around_a"] == pytest.approx(25.0 * 24.0 / (cores * 1000))
     assert out["e2e_ratio_ceiling"]["ceiling"] == pytest.approx(24.0 / 48.0)  # kernels / (45 + 3) ms a frame
+    # without transport: the in-process CPU against the kernels timed beside it, not those around run A
+    assert out["e2e_ratio_ceiling_without_transport"] == pytest.approx(28.0 / 40.0)
     printed = capsys.readouterr().out
     assert "right before and after run A: 22.0 and 26.0 ms a frame (at the start 20.0)" in printed
     assert f"= {25.0 * 24.0 / (cores * 1000):.2f}" in printed
