@@ -57,6 +57,12 @@ def _demo(sub: argparse._SubParsersAction) -> None:
         help="frames in flight in lockstep (default 3: the stages overlap successive frames; 1 = one at a time)",
     )
     d.add_argument("--no-rrd", action="store_true", help="do not write results/<name>.rrd")
+    d.add_argument(
+        "--compose",
+        action="store_true",
+        help="the classifiers, fuse, the map and the learned head in one process (terrain service compose): what "
+        "one sends another goes to it as a call; less CPU a frame on a small machine",
+    )
     add_ros2_argument(d)
     add_live_view(d)
     d.add_argument(
@@ -179,7 +185,8 @@ def add_live_view(parser: argparse.ArgumentParser) -> None:
 def _service(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "service",
-        help="run one streaming service (features, classify, fuse, map, learn, replay, record, view, router)",
+        help="run one streaming service (features, classify, fuse, map, learn, replay, record, view, router), or "
+        "several stages in one process (compose)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.doc_module = "services.commands.service"
@@ -197,6 +204,22 @@ def _service(sub: argparse._SubParsersAction) -> None:
     f = _stage(services, "fuse", "Bayesian, meta-classifier and/or data fusion")
     f.add_argument("--method", nargs="+", choices=T.FUSION_METHODS, help="default: [fuse] methods")
     _stage(services, "map", "successive-frame fusion into a grid map (GridMap, OccupancyGrid, FrameDone)")
+    cp = command(
+        services,
+        "compose",
+        "services.commands.service:run_composed",
+        "several processing stages in one process, as a ROS 2 component container: what one sends another goes "
+        "to it as a call (services.runtime.composed)",
+    )
+    cp.add_argument(
+        "stages",
+        nargs="+",
+        metavar="STAGE",
+        help="features, classify:MODALITY (color, texture, range, block, learned), fuse, map",
+    )
+    cp.add_argument("--config", type=Path, help="pipeline.toml (default: the bundled traverse's settings)")
+    add_models(cp)
+    add_serving(cp)
     _stage(
         services,
         "learn",

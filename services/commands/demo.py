@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas import topics as T
+from services.commands.service import COMPOSABLE
 from services.errors import BundleError, TerrainError
 from services.io.bundles import BundleInfo, read_bundle_info
 from services.io.frame_groups import LEFT, RIGHT
@@ -90,6 +91,7 @@ def service_specs(
     models: Path | None = None,
     session: int = 0,
     ros2: int | None = None,
+    compose: Sequence[Sequence[str]] = (),
 ) -> list[ServiceSpec]:
     """The router, the processing services and the optional recorder and viewer, as supervised processes.
 
@@ -116,7 +118,8 @@ def service_specs(
     the run's replay's) pins every service to that source session (``--session``,
     :mod:`services.runtime.sessions`): another client's messages are refused and counted, never a reset.
     ``ros2`` (a ROS 2 domain id) gives every processing stage ``--ros2 DOMAIN`` (:mod:`services.runtime.ros2`),
-    and the standard images of the classes (``ros-images``, also run to be recorded) with them.
+    and the standard images of the classes (``ros-images``, also run to be recorded) with them. ``compose``: groups of
+    processing stages each run as one process (:func:`composed_specs`, :mod:`services.runtime.composed`).
     """
     remaps = [arg for item in remap for arg in ("--remap", item)]
     remaps += ["--session", f"{session:08x}"] if session else []
@@ -160,7 +163,45 @@ def service_specs(
         save = ["--save", str(rrd), "--recording-name", f"terrain demo: {Path(rrd).stem}"] if rrd is not None else []
         serve = live_view.flags() if live_view is not None else []
         specs.append(ServiceSpec("view", ["service", "view", *save, *serve, "--zenoh-connect", endpoint, *remaps]))
+    for group in compose:
+        specs = composed_specs(specs, group, stage)
     return specs
+
+
+def heads(modalities: Sequence[str], learning: bool) -> tuple[str, ...]:
+    """The stages after the features one (the classifiers, fuse, the map, with ``learning`` the learned head): the
+    group ``terrain demo --compose`` runs as one process."""
+    return (*(f"classify_{m}" for m in modalities), "fuse", "map", *(("classify_learned",) if learning else ()))
+
+
+def composed_specs(specs: list[ServiceSpec], group: Sequence[str], stage_flags: Sequence[str]) -> list[ServiceSpec]:
+    """``specs`` with the processing stages named in ``group`` (``features``, ``classify_<m>``, ``fuse``, ``map``)
+    as one ``terrain service compose`` process, named ``a+b+...``, where the first of them was: restarted with the
+    stages any of them was restarted with, and restarted in their place with any other.
+
+    Raises
+    ------
+    ValueError
+        Naming a stage of ``group`` that ``specs`` does not run, or one that cannot be hosted.
+    """
+    names = {s.name for s in specs}
+    if missing := [n for n in group if n not in names]:
+        raise ValueError(f"cannot compose {', '.join(missing)}: not a service of this run ({', '.join(sorted(names))})")
+    tokens = [f"classify:{n.removeprefix('classify_')}" if n.startswith("classify_") else n for n in group]
+    if bad := [n for n, t in zip(group, tokens, strict=True) if t.partition(":")[0] not in COMPOSABLE or n == "learn"]:
+        raise ValueError(f"cannot compose {', '.join(bad)}: only features, classify_<m>, fuse and map")
+    members = [s for s in specs if s.name in group]
+    name = "+".join(group)
+    env = {k: v for s in members for k, v in (s.env or {}).items()} or None
+    restart = tuple(dict.fromkeys(r for s in members for r in s.restart_with if r not in group))
+    composite = ServiceSpec(name, ["service", "compose", *tokens, *stage_flags], restart_with=restart, env=env)
+    out = []
+    for s in specs:
+        if s.name in group:
+            out += [composite] if s is members[0] else []
+            continue
+        out.append(replace(s, restart_with=tuple(dict.fromkeys(name if r in group else r for r in s.restart_with))))
+    return out
 
 
 @dataclass(frozen=True)
@@ -489,6 +530,7 @@ def run_demo(args: argparse.Namespace) -> int:
     endpoint = free_endpoint()
     checkpoint = fresh_folder(results / f"{name}_logs" / "map_checkpoint")
     session = new_source_id()  # the replay's: every service takes this session's frames only
+    learning = learning_runs(config, BundleInfo.of(models).class_names)
     specs = service_specs(
         endpoint,
         args.config,
@@ -498,11 +540,12 @@ def run_demo(args: argparse.Namespace) -> int:
         live_view=live_view,
         checkpoint_dir=checkpoint,
         models=config.models,
-        learning=learning_runs(config, BundleInfo.of(models).class_names),
+        learning=learning,
         record_wheels=False,
         record_class_ids=False,
         session=session,
         ros2=getattr(args, "ros2", None),
+        compose=(heads(models.modalities_, learning),) if getattr(args, "compose", False) else (),
     )
     supervisor = Supervisor(specs, log_dir=results / f"{name}_logs")
     print(f"starting {len(specs)} services around a zenoh router at {endpoint} (logs in {supervisor.log_dir})")

@@ -562,7 +562,8 @@ def _serve(
         """Health every second, busy or idle: a supervisor sees a service is up (and alive) from its first one."""
         while True:
             node.stats.queue_dropped = bus.dropped
-            bus.publish(node.diagnostics(time.time_ns()))
+            for health in node.health(time.time_ns()):
+                bus.publish(health)
             if done.wait(DIAGNOSTICS_PERIOD_S):
                 return
 
@@ -579,4 +580,5 @@ def _serve(
         done.set()
         beat.join()
         node.stats.queue_dropped = bus.dropped
-        bus.publish(node.diagnostics(time.time_ns()))
+        for health in node.health(time.time_ns()):
+            bus.publish(health)

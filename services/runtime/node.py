@@ -361,6 +361,11 @@ class Node:
         data clock, made at wall time ``wall_ns`` (default now)."""
         return diagnostics_envelope(self.name, self.stats, self.clock.now_ns, wall_ns=wall_ns)
 
+    def health(self, wall_ns: int | None = None) -> list[Envelope]:
+        """What the serving loop publishes every second: :meth:`diagnostics` (a composition: each hosted stage's,
+        :class:`~services.runtime.composed.ComposedNode`)."""
+        return [self.diagnostics(wall_ns)]
+
 
 def diagnostics_envelope(
     name: str, stats: NodeStats, stamp_ns: int, *, wall_ns: int | None = None, extra: Mapping[str, str] | None = None

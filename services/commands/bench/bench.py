@@ -323,9 +323,11 @@ def end_to_end(recording: Path, models, frames: int, window: int, floor_now: Cal
     learning measured in the same run) and the in-process reference; prints and returns the flat keys. With
     ``floor_now`` (the kernel floor timed afresh, ms), the kernels are timed right before and right after run A
     too (``kernel_floor_around_a_ms``), and after run A's services as calls in one process (:func:`in_process_cpu`,
-    right after run A: ``kernel_floor_around_in_process_ms``): this host's speed moves within seconds, and run A
-    comes minutes after the stage table."""
+    right after run A: ``kernel_floor_around_in_process_ms``) and run A with the stages after the features one
+    composed (``terrain demo --compose``, next: ``kernel_floor_around_composed_ms``): this host's speed moves within
+    seconds, and run A comes minutes after the stage table."""
     from services.commands.bench.bench_e2e import run_e2e  # starts processes: only when asked
+    from services.commands.demo import heads
     from services.io.bundles import BundleInfo
     from services.nodes.stages import learning_runs
     from services.runtime.config import PipelineConfig
@@ -338,12 +340,21 @@ def end_to_end(recording: Path, models, frames: int, window: int, floor_now: Cal
     around += [floor_now()] if floor_now else []
     local_cpu = in_process_cpu(recording, models)  # right after run A, the kernels timed again after it
     around += [floor_now()] if floor_now else []
+    composed = run_e2e(recording, **fast, learning=learning, compose=(heads(models.modalities_, learning),))
+    around += [floor_now()] if floor_now else []
     b = run_e2e(recording, **common, rate=15.0, live=True, learning=learning)
     a0 = run_e2e(recording, **fast, learning=False) if learning else None
     viewed = run_e2e(recording, **fast, learning=learning, view=True)
     local = in_process_fps(recording, models)
     overhead = local / a["fps"] if a["fps"] > 0 else float("inf")
     _print_end_to_end(frames, window, learning, a, b, a0, viewed, local, overhead, local_cpu)
+    cpu_c, cpu_a = (sum(r["cpu_ms_per_frame"].values()) for r in (composed, a))
+    print(
+        f"  A with the classifiers, fuse, the map{' and the learned head' if learning else ''} in one process "
+        f"(terrain demo --compose): {composed['fps']:.2f} frames/s beside A's {a['fps']:.2f}, {cpu_c:.1f} ms CPU a "
+        f"frame against {cpu_a:.1f}, latency p99 {composed['latency_p99_ms']:.0f} ms, {composed['dropped']} frames "
+        "not mapped"
+    )
     return {
         "e2e_fps": a["fps"],
         "e2e_latency_p50_ms": a["latency_p50_ms"],
@@ -356,9 +367,19 @@ def end_to_end(recording: Path, models, frames: int, window: int, floor_now: Cal
         "e2e_run_a": a,
         "e2e_run_b": b,
         **({"e2e_fps_without_learning": a0["fps"], "e2e_run_a_without_learning": a0} if a0 is not None else {}),
+        "e2e_fps_composed": composed["fps"],
+        "e2e_run_a_composed": composed,
         "e2e_fps_with_view": viewed["fps"],
         "e2e_run_a_with_view": viewed,
-        **({"kernel_floor_around_a_ms": around[:2], "kernel_floor_around_in_process_ms": around[1:]} if around else {}),
+        **(
+            {
+                "kernel_floor_around_a_ms": around[:2],
+                "kernel_floor_around_in_process_ms": around[1:3],
+                "kernel_floor_around_composed_ms": around[2:],
+            }
+            if around
+            else {}
+        ),
     }
 
 
@@ -510,6 +531,14 @@ def e2e_ratios(result: dict, limit_fps: float, modalities: tuple[str, ...]) -> d
     a = result["e2e_run_a"]
     out["e2e_ratio_ceiling"] = ratio_ceiling(floor, a["cpu_ms_per_frame"], a["source_cpu_ms_per_frame"], modalities)
     _print_ceiling(out["e2e_ratio_ceiling"], floor)
+    if "e2e_run_a_composed" in result:
+        beside = sum(result["kernel_floor_around_composed_ms"]) / 2
+        fps_c = result["e2e_fps_composed"]
+        out["e2e_over_kernel_limit_composed"] = fps_c * beside / (cores * 1000)
+        print(
+            f"  composed (terrain demo --compose), the kernels timed before and after it: {fps_c:.2f} / "
+            f"{cores * 1000 / beside:.1f} = {out['e2e_over_kernel_limit_composed']:.2f}"
+        )
     local = result.get("in_process_cpu_ms_per_frame")
     if local:
         beside = sum(result["kernel_floor_around_in_process_ms"]) / 2  # the kernels timed before and after it

@@ -85,13 +85,15 @@ def run_e2e(
     drain_s: float = 10.0,
     learning: bool = False,
     view: bool = False,
+    compose: tuple[tuple[str, ...], ...] = (),
 ) -> dict:
     """One run: start the services, replay ``frames`` frames (looping the recording), measure at the map.
 
     ``window`` set: lockstep with that many frames in flight; None: the source does not wait for the map. With
     ``learning`` the near-to-far learner and its head run too (counted: the frames the head classified); with
     ``view`` the Rerun viewer service too, saving an ``.rrd``, and a frame ends once it has shown it (as in the
-    demo)."""
+    demo); ``compose``: groups of processing stages run as one process each
+    (:func:`~services.commands.demo.composed_specs`)."""
     endpoint = free_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
         specs = service_specs(
@@ -104,6 +106,7 @@ def run_e2e(
             learning=learning,
             record_wheels=False,
             record_class_ids=False,
+            compose=compose,
         )  # as the demo: the replayed file has the wheels, the recorded patch ids and classes paint the class ids
         sup = Supervisor(specs, log_dir=work_dir() / "bench_logs" / ("live" if live else "fast"))
         done: list[tuple[int, float, bool]] = []

@@ -134,6 +134,9 @@ def test_the_ratio_is_also_taken_at_the_kernels_timed_around_run_a(capsys):
         "e2e_run_a": {"cpu_ms_per_frame": cpu, "source_cpu_ms_per_frame": 3.0},
         "in_process_cpu_ms_per_frame": 40.0,
         "kernel_floor_around_in_process_ms": [26.0, 30.0],  # after run A, and after the in-process pass
+        "e2e_run_a_composed": {},
+        "e2e_fps_composed": 30.0,
+        "kernel_floor_around_composed_ms": [30.0, 32.0],  # after the in-process pass, and after the composed run
     }
     out = e2e_ratios(result, cores * 1000 / 20.0, ("color",))  # the table's kernels: 20 ms a frame
     assert out["e2e_over_kernel_limit"] == pytest.approx(25.0 * 20.0 / (cores * 1000))
@@ -141,6 +144,7 @@ def test_the_ratio_is_also_taken_at_the_kernels_timed_around_run_a(capsys):
     assert out["e2e_ratio_ceiling"]["ceiling"] == pytest.approx(24.0 / 48.0)  # kernels / (45 + 3) ms a frame
     # without transport: the in-process CPU against the kernels timed beside it, not those around run A
     assert out["e2e_ratio_ceiling_without_transport"] == pytest.approx(28.0 / 40.0)
+    assert out["e2e_over_kernel_limit_composed"] == pytest.approx(30.0 * 31.0 / (cores * 1000))
     printed = capsys.readouterr().out
     assert "right before and after run A: 22.0 and 26.0 ms a frame (at the start 20.0)" in printed
     assert f"= {25.0 * 24.0 / (cores * 1000):.2f}" in printed
