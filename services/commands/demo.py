@@ -188,7 +188,7 @@ def composed_specs(specs: list[ServiceSpec], group: Sequence[str], stage_flags: 
     if missing := [n for n in group if n not in names]:
         raise ValueError(f"cannot compose {', '.join(missing)}: not a service of this run ({', '.join(sorted(names))})")
     tokens = [f"classify:{n.removeprefix('classify_')}" if n.startswith("classify_") else n for n in group]
-    if bad := [n for n, t in zip(group, tokens, strict=True) if t.partition(":")[0] not in COMPOSABLE or n == "learn"]:
+    if bad := [n for n, t in zip(group, tokens, strict=True) if t.partition(":")[0] not in COMPOSABLE]:
         raise ValueError(f"cannot compose {', '.join(bad)}: only features, classify_<m>, fuse and map")
     members = [s for s in specs if s.name in group]
     name = "+".join(group)
