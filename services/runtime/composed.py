@@ -100,6 +100,8 @@ class ComposedNode(Node):
         return self._spread(None, self.nodes)
 
     def _spread(self, env: Envelope | None, idle: Sequence[Node]) -> list[Envelope]:
+        """``env`` (from the bus) and the idle turns of ``idle`` through the hosted stages, breadth first: what each
+        sends goes to its hosted takers in the order it was sent."""
         sent: list[Envelope] = []
         waiting: deque[Envelope] = deque()
 
@@ -119,6 +121,7 @@ class ComposedNode(Node):
         return sent
 
     def warm_up(self) -> None:
+        """Each hosted stage's warm-up, in turn."""
         for n in self.nodes:
             n.warm_up()
 
