@@ -150,9 +150,7 @@ def service_specs(
         )
     if record is not None:
         # the recorder's defaults plus the patch features, whose pixel → patch ids score the run against its labels
-        skipped = set() if record_wheels else {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
-        skipped |= set() if record_class_ids else set(T.CLASS_IDS.values())
-        topics = [*(t for t in (*DEFAULT_TOPICS, T.FEATURES, *T.ROS_IMAGE_TOPICS) if t not in skipped)]
+        topics = recorded_topics(record_wheels=record_wheels, record_class_ids=record_class_ids)
         specs.append(
             ServiceSpec(
                 "record",
@@ -166,6 +164,15 @@ def service_specs(
     for group in compose:
         specs = composed_specs(specs, group, stage)
     return specs
+
+
+def recorded_topics(*, record_wheels: bool = True, record_class_ids: bool = True) -> list[str]:
+    """What the demo's recorder records: the recorder's defaults, the patch features (whose pixel -> patch ids score
+    the run against its labels) and the ROS images; without the wheels' samples or the per-pixel class ids when
+    asked (:func:`service_specs`)."""
+    skipped = set() if record_wheels else {*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()}
+    skipped |= set() if record_class_ids else set(T.CLASS_IDS.values())
+    return [t for t in (*DEFAULT_TOPICS, T.FEATURES, *T.ROS_IMAGE_TOPICS) if t not in skipped]
 
 
 def heads(modalities: Sequence[str], learning: bool) -> tuple[str, ...]:

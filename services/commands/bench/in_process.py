@@ -12,6 +12,7 @@ from itertools import islice
 from pathlib import Path
 
 from schemas import topics as T
+from services.commands.demo import recorded_topics
 from services.io.bundles import BundleInfo
 from services.io.split_recorder import SplitRecorder
 from services.nodes.record import DEFAULT_TOPICS
@@ -22,12 +23,8 @@ from services.runtime.config import PipelineConfig
 
 __all__ = ["DEMO_RECORDED", "in_process_cpu", "in_process_cpu_once", "in_process_fps"]
 
-WHEELS = frozenset((*T.WHEEL_IMU.values(), *T.WHEEL_STATE.values()))
-DEMO_RECORDED = frozenset(
-    t for t in (*DEFAULT_TOPICS, T.FEATURES, *T.ROS_IMAGE_TOPICS) if t not in WHEELS and t not in T.CLASS_IDS.values()
-)
-"""What the e2e bench's recorder records (``services.commands.demo.service_specs`` without the wheels and the
-per-pixel class ids)."""
+DEMO_RECORDED = frozenset(recorded_topics(record_wheels=False, record_class_ids=False))
+"""What the e2e bench's recorder records (as the demo's: without the wheels and the per-pixel class ids)."""
 
 
 def _frames(recording: Path, n_frames: int) -> list:
